@@ -1,0 +1,47 @@
+# omnigen — `make` sets up, generates and builds the default robot's firmware; `make test`
+# runs the whole suite. Both install what they need on a fresh Debian machine.
+
+ROBOT      ?= robots/zheng2013.toml
+BUILD      ?= build
+VENV       := .venv
+PY         := $(VENV)/bin/python
+OMNIGEN    := $(VENV)/bin/omnigen
+PYTEST_ARGS ?=
+
+# Debian packages the targets need (apt-get, via sudo when not root).
+APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc make
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: all setup system-packages test test-quick clean
+
+all: setup
+	$(OMNIGEN) angles --robot $(ROBOT) --radius inf --radius 1000 --radius 500 --radius -500
+
+# ---- set-up -------------------------------------------------------------------------------
+setup: system-packages $(VENV)/.installed
+
+system-packages:
+	@missing=""; for p in $(APT_PACKAGES); do \
+	  dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  $(SUDO) apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	fi
+
+$(VENV)/.installed: pyproject.toml setup.py
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+# ---- tests --------------------------------------------------------------------------------
+test: setup
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+# Inner loop: everything but the simavr runs.
+test-quick: setup
+	$(PY) -m pytest -q -m 'not simavr' $(PYTEST_ARGS)
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,323 @@
+"""Load and validate a robot description (TOML) into a frozen dataclass tree.
+
+Every error names the file and the dotted key: `FILE: KEY: what is wrong (got X; expected Y)`.
+The schema below is the single source of the keys, their types, ranges and defaults; the
+table in docs/robot.md follows it.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import UserError
+
+MODULES = ("FL", "FR", "RL", "RR")
+REQUIRED = object()
+
+# The ATmega128's output-compare pins: which timer channel drives each.
+SERVO_PINS = {"PB5": "1A", "PB6": "1B", "PB7": "1C", "PE3": "3A", "PE4": "3B", "PE5": "3C"}
+MOTOR_PINS = {"PB4": "0", "PB7": "2"}
+UART0_PINS = ("PE0", "PE1")
+PORT_WIDTH = {"A": 8, "B": 8, "C": 8, "D": 8, "E": 8, "F": 8, "G": 5}
+_PIN_RE = re.compile(r"^P([A-G])([0-7])$")
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of the schema: its type, default (REQUIRED if none) and allowed range."""
+    type: type
+    default: Any = REQUIRED
+    lo: float | None = None          # inclusive lower bound
+    hi: float | None = None          # inclusive upper bound
+    lo_open: bool = False            # lower bound exclusive
+    choices: tuple | None = None
+    pin: bool = False
+
+
+def _f(default=REQUIRED, lo=None, hi=None, lo_open=False):
+    return Key(float, default, lo, hi, lo_open)
+
+
+SCHEMA: dict[str, dict[str, Key] | Key] = {
+    "name": Key(str, REQUIRED),
+    "geometry": {
+        "pivot_distance_mm": _f(lo=0, lo_open=True, hi=2000),
+        "pivot_angle_deg": _f(lo=0, lo_open=True, hi=90),
+        "link_mm": _f(lo=0, lo_open=True, hi=2000),
+        "link_wheel_angle_deg": _f(lo=0, hi=90),
+        "wheel_radius_mm": _f(lo=0, lo_open=True, hi=1000),
+        "wheel_width_mm": _f(20.0, lo=0, hi=1000),
+    },
+    "servo": {
+        "max_deg": _f(lo=0, lo_open=True, hi=90),
+        "center_pulse_us": _f(1500.0, lo=500, hi=2500),
+        "us_per_deg": _f(2000.0 / 180.0, lo=0, lo_open=True, hi=100),
+        "pulse_min_us": _f(1000.0, lo=100, hi=20000),
+        "pulse_max_us": _f(2000.0, lo=100, hi=20000),
+        "slew_deg_per_s": _f(300.0, lo=0, lo_open=True, hi=100000),
+        "dead_time_ms": _f(20.0, lo=0, hi=1000),
+        "presteer_ms": _f(40.0, lo=0, hi=1000),
+    },
+    "modules": {m: {"trim_us": _f(0.0, lo=-500, hi=500), "reversed": Key(bool, False)}
+                for m in MODULES},
+    "motor": {
+        "full_duty_speed_mm_s": _f(540.0, lo=0, lo_open=True, hi=100000),
+        "max_wheel_speed_mm_s": _f(200.0, lo=0, lo_open=True, hi=100000),
+    },
+    "drive": {
+        "max_speed_mm_s": _f(120.0, lo=0, lo_open=True, hi=100000),
+        "accel_mm_s2": _f(200.0, lo=0, lo_open=True, hi=100000),
+        "drive_timeout_ms": Key(int, 1000, 20, 60000),
+        "radius_straight_mm": _f(0.0, lo=0, hi=1e9),   # 0 = derive from servo resolution
+    },
+    "ir": {
+        "active_low": Key(bool, True),
+        "clear_ms": Key(int, 500, 0, 60000),
+        "on_clear": Key(str, "resume", choices=("resume", "abort")),
+    },
+    "pins": {
+        **{f"servo_{m}": Key(str, d, pin=True)
+           for m, d in zip(MODULES, ("PB5", "PB6", "PE3", "PE4"))},
+        "motor_left": Key(str, "PB4", pin=True),
+        "motor_right": Key(str, "PB7", pin=True),
+        **{f"dir_{m}": Key(str, f"PC{i}", pin=True) for i, m in enumerate(MODULES)},
+        **{f"ir_{m}": Key(str, f"PA{i}", pin=True) for i, m in enumerate(MODULES)},
+    },
+    "mcu": {
+        "f_cpu_hz": Key(int, 16000000, choices=(16000000,)),
+        "baud": Key(int, 38400, choices=(9600, 19200, 38400, 76800, 250000, 500000)),
+    },
+}
+
+
+@dataclass(frozen=True)
+class Geometry:
+    pivot_distance_mm: float
+    pivot_angle_deg: float
+    link_mm: float
+    link_wheel_angle_deg: float
+    wheel_radius_mm: float
+    wheel_width_mm: float
+
+
+@dataclass(frozen=True)
+class Servo:
+    max_deg: float
+    center_pulse_us: float
+    us_per_deg: float
+    pulse_min_us: float
+    pulse_max_us: float
+    slew_deg_per_s: float
+    dead_time_ms: float
+    presteer_ms: float
+
+
+@dataclass(frozen=True)
+class Module:
+    trim_us: float
+    reversed: bool
+
+
+@dataclass(frozen=True)
+class Motor:
+    full_duty_speed_mm_s: float
+    max_wheel_speed_mm_s: float
+
+
+@dataclass(frozen=True)
+class Drive:
+    max_speed_mm_s: float
+    accel_mm_s2: float
+    drive_timeout_ms: int
+    radius_straight_mm: float
+
+
+@dataclass(frozen=True)
+class IR:
+    active_low: bool
+    clear_ms: int
+    on_clear: str
+
+
+@dataclass(frozen=True)
+class Pin:
+    port: str      # "A".."G"
+    bit: int
+
+    @property
+    def name(self) -> str:
+        return f"P{self.port}{self.bit}"
+
+
+@dataclass(frozen=True)
+class Pins:
+    servo: dict[str, Pin]     # by module
+    motor_left: Pin
+    motor_right: Pin
+    dir: dict[str, Pin]
+    ir: dict[str, Pin]
+
+
+@dataclass(frozen=True)
+class MCU:
+    f_cpu_hz: int
+    baud: int
+
+
+@dataclass(frozen=True)
+class Robot:
+    name: str
+    path: str                  # as given, for messages and banners
+    sha256: str                # of the file's bytes: the firmware reports it
+    geometry: Geometry
+    servo: Servo
+    modules: dict[str, Module] = field(hash=False)
+    motor: Motor = None
+    drive: Drive = None
+    ir: IR = None
+    pins: Pins = None
+    mcu: MCU = None
+
+
+def _describe(t) -> str:
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}[t]
+
+
+def _check_value(path: str, key: str, spec: Key, value: Any) -> Any:
+    def fail(what: str, expected: str):
+        raise UserError(f"{path}: {key}: {what} (got {value!r}; expected {expected})")
+
+    if spec.type is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail("wrong type", _describe(float))
+        value = float(value)
+        if not math.isfinite(value):
+            fail("not a finite number", "a finite number")
+    elif spec.type is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail("wrong type", _describe(int))
+    elif not isinstance(value, spec.type):
+        fail("wrong type", _describe(spec.type))
+    if spec.choices is not None and value not in spec.choices:
+        fail("not allowed", "one of " + ", ".join(map(str, spec.choices)))
+    if spec.lo is not None and (value < spec.lo or (spec.lo_open and value == spec.lo)):
+        fail("out of range", f"{'>' if spec.lo_open else '>='} {spec.lo:g}"
+             + (f" and <= {spec.hi:g}" if spec.hi is not None else ""))
+    if spec.hi is not None and value > spec.hi:
+        fail("out of range", f"<= {spec.hi:g}")
+    if spec.pin:
+        m = _PIN_RE.match(value)
+        if not m or int(m.group(2)) >= PORT_WIDTH[m.group(1)]:
+            fail("not an ATmega128 pin", "a pin name like PB5")
+    return value
+
+
+def _walk(path: str, prefix: str, schema: dict, data: dict) -> dict:
+    """Check `data` against `schema`, fill defaults, return a plain nested dict."""
+    out: dict[str, Any] = {}
+    for key in data:
+        if key not in schema:
+            known = ", ".join(schema)
+            raise UserError(f"{path}: {prefix}{key}: unknown key (got {key!r}; expected one of {known})")
+    for key, spec in schema.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(spec, dict):
+            sub = data.get(key, {})
+            if not isinstance(sub, dict):
+                raise UserError(f"{path}: {dotted}: wrong type (got {sub!r}; expected a table [{dotted}])")
+            out[key] = _walk(path, dotted + ".", spec, sub)
+        elif key in data:
+            out[key] = _check_value(path, dotted, spec, data[key])
+        elif spec.default is REQUIRED:
+            raise UserError(f"{path}: {dotted}: missing key (got nothing; expected {_describe(spec.type)})")
+        else:
+            out[key] = spec.default
+    return out
+
+
+def _pin(name: str) -> Pin:
+    m = _PIN_RE.match(name)
+    return Pin(m.group(1), int(m.group(2)))
+
+
+def _check_pins(path: str, pins: dict) -> Pins:
+    for m in MODULES:
+        key = f"servo_{m}"
+        if pins[key] not in SERVO_PINS:
+            raise UserError(f"{path}: pins.{key}: not a 16-bit timer output (got {pins[key]!r}; "
+                            f"expected one of {', '.join(SERVO_PINS)})")
+    for key in ("motor_left", "motor_right"):
+        if pins[key] not in MOTOR_PINS:
+            raise UserError(f"{path}: pins.{key}: not an 8-bit timer output (got {pins[key]!r}; "
+                            "expected PB4 (OC0) or PB7 (OC2))")
+    if pins["motor_left"] == pins["motor_right"]:
+        raise UserError(f"{path}: pins.motor_right: same pin as motor_left (got {pins['motor_right']!r}; "
+                        "expected the other of PB4, PB7)")
+    seen: dict[str, str] = {}
+    for key, name in pins.items():
+        if name in UART0_PINS:
+            raise UserError(f"{path}: pins.{key}: reserved for USART0 (got {name!r}; expected a pin other than PE0, PE1)")
+        if name in seen:
+            raise UserError(f"{path}: pins.{key}: already used by pins.{seen[name]} (got {name!r}; expected a free pin)")
+        seen[name] = key
+    return Pins(
+        servo={m: _pin(pins[f"servo_{m}"]) for m in MODULES},
+        motor_left=_pin(pins["motor_left"]),
+        motor_right=_pin(pins["motor_right"]),
+        dir={m: _pin(pins[f"dir_{m}"]) for m in MODULES},
+        ir={m: _pin(pins[f"ir_{m}"]) for m in MODULES},
+    )
+
+
+def parse(text: str, path: str = "<robot>") -> Robot:
+    """Parse and validate robot TOML text. Raises UserError with one line."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{path}: (file): not valid TOML ({e}; expected TOML, see docs/robot.md)") from None
+    d = _walk(path, "", SCHEMA, data)
+    servo = d["servo"]
+    if servo["pulse_min_us"] >= servo["pulse_max_us"]:
+        raise UserError(f"{path}: servo.pulse_max_us: not above pulse_min_us "
+                        f"(got {servo['pulse_max_us']!r}; expected > {servo['pulse_min_us']!r})")
+    # One PWM tick is 0.5 µs on a 20,000 µs frame (Timer ICR = 39999).
+    if servo["pulse_max_us"] > 19000:
+        raise UserError(f"{path}: servo.pulse_max_us: longer than the servo frame allows "
+                        f"(got {servo['pulse_max_us']!r}; expected <= 19000)")
+    robot = Robot(
+        name=d["name"],
+        path=path,
+        sha256=hashlib.sha256(text.encode()).hexdigest(),
+        geometry=Geometry(**d["geometry"]),
+        servo=Servo(**servo),
+        modules={m: Module(**d["modules"][m]) for m in MODULES},
+        motor=Motor(**d["motor"]),
+        drive=Drive(**d["drive"]),
+        ir=IR(**d["ir"]),
+        pins=_check_pins(path, d["pins"]),
+        mcu=MCU(**d["mcu"]),
+    )
+    if not re.fullmatch(r"[A-Za-z0-9_.-]{1,32}", robot.name):
+        raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; "
+                        "expected 1-32 letters, digits, '_', '.', '-')")
+    # Late import: kinematics needs the dataclasses above.
+    from .kinematics import check_straight_ahead
+    check_straight_ahead(robot)
+    return robot
+
+
+def load(path: str | Path) -> Robot:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected a robot TOML file, "
+                        "e.g. robots/zheng2013.toml)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
+    return parse(text, str(path))
