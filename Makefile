@@ -14,6 +14,9 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: all setup system-packages test test-quick clean
 
+# Rule fragments owned by their subsystems.
+-include firmware/firmware.mk harness/harness.mk
+
 all: setup
 	$(OMNIGEN) angles --robot $(ROBOT) --radius inf --radius 1000 --radius 500 --radius -500
 
