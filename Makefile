@@ -12,6 +12,7 @@ PYTEST_ARGS ?=
 APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc make
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
+.DEFAULT_GOAL := all
 .PHONY: all setup system-packages test test-quick clean
 
 # Rule fragments owned by their subsystems.
