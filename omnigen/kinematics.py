@@ -273,14 +273,16 @@ class Twist:
     slip_mm_s: float     # RMS residual of the 8 constraints, unweighted
 
 
-def forward(geometry, servo_deg, servo_rate_deg_s, wheel_speed_mm_s) -> Twist:
-    """Chassis twist from four (servo angle, servo rate, wheel speed) by weighted least squares.
+def _constraint_rows(geometry, servo_deg, servo_rate_deg_s):
+    """Per module the rolling and no-side-slip rows: velocity = rows @ twist + swing.
 
-    Per module the contact point D = C + CD·u(link) moves with the chassis twist plus the link's
-    own swing: v_D = (vx - ω·Dy + ..., vy + ω·Dx) + CD·β̇·u⊥(link). Rolling: v_D·u(ψ) = wheel
-    speed; no side slip: v_D·u⊥(ψ) = 0. (NOTES §1 item 10: the paper's eq. 1-2 corrected.)
+    The contact point D = C + CD·u(link) moves with the chassis twist (vx, vy, ω) plus the
+    link's own swing CD·β̇·u⊥(link): v_D = (vx - ω·Dy, vy + ω·Dx) + swing. Its component along
+    the wheel's rolling direction u(ψ) is the wheel speed; across it, zero unless the wheel
+    slides. (NOTES §1 item 10: the paper's eq. 1-2, corrected, with the offset terms.)
+    Returns rows (8, 3) and swing (8,), in the order FL roll, FL slide, FR roll, ...
     """
-    rows, rhs, weights = [], [], []
+    rows, swing_terms = [], []
     for i, m in enumerate(MODULES):
         cx, cy = pivot_xy_mm(geometry, m)
         link = math.atan2(cy, cx) + math.radians(servo_deg[i])
@@ -288,17 +290,30 @@ def forward(geometry, servo_deg, servo_rate_deg_s, wheel_speed_mm_s) -> Twist:
         dy = cy + geometry.link_mm * math.sin(link)
         psi = math.radians(float(_wrap_heading(
             math.degrees(link) - SIDE_X[m] * SIDE_Y[m] * geometry.link_wheel_angle_deg)))
-        swing = geometry.link_mm * math.radians(servo_rate_deg_s[i])   # |v| of D from the servo
+        swing = geometry.link_mm * math.radians(servo_rate_deg_s[i])
         sx, sy = -swing * math.sin(link), swing * math.cos(link)
-        for u, target, w in (((math.cos(psi), math.sin(psi)), wheel_speed_mm_s[i], ROLLING_WEIGHT),
-                             ((-math.sin(psi), math.cos(psi)), 0.0, SLIDING_WEIGHT)):
-            # v_D·u = vx·ux + vy·uy + ω·(Dx·uy - Dy·ux) + swing·u
-            rows.append((u[0], u[1], dx * u[1] - dy * u[0]))
-            rhs.append(target - (sx * u[0] + sy * u[1]))
-            weights.append(w)
-    a, b, w = np.array(rows), np.array(rhs), np.array(weights)
-    sol, *_ = np.linalg.lstsq(a * w[:, None], b * w, rcond=None)
-    residual = a @ sol - b
+        for ux, uy in ((math.cos(psi), math.sin(psi)), (-math.sin(psi), math.cos(psi))):
+            rows.append((ux, uy, dx * uy - dy * ux))
+            swing_terms.append(sx * ux + sy * uy)
+    return np.array(rows), np.array(swing_terms)
+
+
+def contact_velocity(geometry, servo_deg, servo_rate_deg_s, twist) -> np.ndarray:
+    """(rolling, sliding) velocity of each contact point, shape (4, 2), for a chassis twist."""
+    rows, swing = _constraint_rows(geometry, servo_deg, servo_rate_deg_s)
+    return (rows @ np.asarray(twist, dtype=float) + swing).reshape(4, 2)
+
+
+def forward(geometry, servo_deg, servo_rate_deg_s, wheel_speed_mm_s) -> Twist:
+    """Chassis twist from four (servo angle, servo rate, wheel speed) by weighted least squares
+    over the 8 rolling and no-side-slip constraints; the residual is the slip."""
+    rows, swing = _constraint_rows(geometry, servo_deg, servo_rate_deg_s)
+    target = np.zeros(8)
+    target[0::2] = wheel_speed_mm_s
+    b = target - swing
+    w = np.tile([ROLLING_WEIGHT, SLIDING_WEIGHT], 4)
+    sol, *_ = np.linalg.lstsq(rows * w[:, None], b * w, rcond=None)
+    residual = rows @ sol - b
     return Twist(float(sol[0]), float(sol[1]), float(sol[2]), float(np.sqrt(np.mean(residual**2))))
 
 

@@ -279,7 +279,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{path}: (file): not valid TOML ({e}; expected TOML, see docs/robot.md)") from None
+        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected TOML as in docs/robot.md)") from None
     d = _walk(path, "", SCHEMA, data)
     servo = d["servo"]
     if servo["pulse_min_us"] >= servo["pulse_max_us"]:

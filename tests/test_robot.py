@@ -1,0 +1,120 @@
+"""Robot description: the default file loads; every kind of bad input is one clear line."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from conftest import assert_one_error_line, run_omnigen
+from omnigen.errors import UserError
+from omnigen.robot import load, parse
+
+
+def test_default_robot_loads():
+    r = load("robots/zheng2013.toml")
+    assert r.name == "zheng2013"
+    assert r.geometry.pivot_distance_mm == 92 and r.servo.max_deg == 36
+    assert r.pins.servo["FL"].name == "PB5" and r.pins.ir["RR"].name == "PA3"
+    assert len(r.sha256) == 64
+
+
+def _mutate(text, old, new):
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+BAD = [
+    # (replace this, with this, fragments the error line must contain)
+    ("link_mm = 75.0", "link_mm = 75.0\nlink_cm = 7.5", ["geometry.link_cm", "unknown key"]),
+    ("link_mm = 75.0", "", ["geometry.link_mm", "missing key"]),
+    ("link_mm = 75.0", 'link_mm = "75"', ["geometry.link_mm", "wrong type", "got '75'"]),
+    ("link_mm = 75.0", "link_mm = -75.0", ["geometry.link_mm", "out of range", "got -75.0"]),
+    ("max_deg = 36.0", "max_deg = 360.0", ["servo.max_deg", "out of range"]),
+    ('on_clear = "resume"', 'on_clear = "maybe"', ["ir.on_clear", "resume, abort"]),
+    ('servo_FL = "PB5"', 'servo_FL = "PC4"', ["pins.servo_FL", "16-bit timer output"]),
+    ('dir_FL = "PC0"', 'dir_FL = "PC1"', ["pins.dir_FR", "already used"]),
+    ('ir_FL = "PA0"', 'ir_FL = "PE0"', ["pins.ir_FL", "USART0"]),
+    ('ir_FL = "PA0"', 'ir_FL = "PG7"', ["pins.ir_FL", "not an ATmega128 pin"]),
+    ("f_cpu_hz = 16000000", "f_cpu_hz = 8000000", ["mcu.f_cpu_hz"]),
+    ("pulse_min_us = 1000.0", "pulse_min_us = 2500.0", ["servo.pulse_max_us", "not above"]),
+    # straight ahead at servo 53 - (90 - 49) = 12°, so a 10° limit has no straight-ahead solution
+    ("max_deg = 36.0", "max_deg = 10.0", ["geometry.link_wheel_angle_deg", "no straight-ahead solution"]),
+    ('name = "zheng2013"', "name = 'x y'", ["name", "plain name"]),
+    ("[geometry]", "[geometry\n", ["not valid TOML"]),
+]
+
+
+@pytest.mark.parametrize("old,new,fragments", BAD)
+def test_bad_robot_file_is_one_line_exit_2(tmp_path, paper_robot_text, old, new, fragments):
+    path = tmp_path / "bad.toml"
+    path.write_text(_mutate(paper_robot_text, old, new))
+    with pytest.raises(UserError) as e:
+        load(path)
+    msg = str(e.value)
+    assert msg.startswith(f"{path}: ") and "\n" not in msg
+    assert "(got " in msg and "expected " in msg
+    for f in fragments:
+        assert f in msg, (f, msg)
+
+
+def test_cli_reports_bad_robot_with_exit_2(tmp_path, paper_robot_text):
+    path = tmp_path / "bad.toml"
+    path.write_text(_mutate(paper_robot_text, "link_mm = 75.0", "link_mm = true"))
+    proc = run_omnigen("angles", "--robot", path, "--radius", "500")
+    assert_one_error_line(proc, f"{path}: geometry.link_mm: wrong type (got True; expected a number)")
+    assert proc.stdout == ""
+
+
+def test_missing_robot_file():
+    assert_one_error_line(run_omnigen("angles", "--robot", "nope.toml", "--radius", "500"),
+                          "nope.toml", "not found")
+
+
+def test_defaults_fill_optional_sections(paper_robot_text):
+    # A file with only the required keys is complete: the rest comes from the defaults.
+    minimal = """name = "mini"
+[geometry]
+pivot_distance_mm = 92.0
+pivot_angle_deg = 49.0
+link_mm = 75.0
+link_wheel_angle_deg = 53.0
+wheel_radius_mm = 30.0
+[servo]
+max_deg = 36.0
+"""
+    r = parse(minimal, "mini.toml")
+    full = parse(paper_robot_text, "zheng2013.toml")
+    assert r.pins == full.pins and r.motor == full.motor and r.drive == full.drive
+
+
+def test_angles_json_contract():
+    proc = run_omnigen("angles", "--radius", "500", "--radius", "-800", "--radius", "inf", "--json", check=True)
+    out = json.loads(proc.stdout)
+    assert set(out) == {"robot", "radius_min_mm", "radius_straight_mm", "results"}
+    assert out["robot"] == "zheng2013"
+    assert [r["radius_mm"] for r in out["results"]] == [500.0, -800.0, None]
+    for res in out["results"]:
+        assert list(res["modules"]) == ["FL", "FR", "RL", "RR"]
+        for v in res["modules"].values():
+            assert set(v) == {"servo_deg", "heading_deg", "speed_ratio"}
+    straight = out["results"][2]["modules"]
+    assert [straight[m]["servo_deg"] for m in ("FL", "FR", "RL", "RR")] == [12.0, -12.0, -12.0, 12.0]
+    assert "Infinity" not in proc.stdout and "NaN" not in proc.stdout
+
+
+def test_angles_negative_radius_spellings():
+    a = run_omnigen("angles", "--radius", "-800", "--json", check=True).stdout
+    b = run_omnigen("angles", "--radius=-800", "--json", check=True).stdout
+    assert a == b
+
+
+def test_angles_refuses_tight_radius():
+    proc = run_omnigen("angles", "--radius", "300")
+    assert_one_error_line(proc, "FL", "radius_min_mm = 327.3")
+    assert proc.stdout == ""
+
+
+def test_angles_human_table():
+    out = run_omnigen("angles", "--radius", "500", check=True).stdout
+    assert "radius_min_mm 327.28" in out
+    assert "FL" in out and "+26.795" in out
