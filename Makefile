@@ -13,7 +13,7 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean
+.PHONY: all setup system-packages test test-quick clean figures
 
 # Rule fragments owned by their subsystems.
 -include firmware/firmware.mk harness/harness.mk
@@ -46,6 +46,10 @@ test: setup
 # Inner loop: everything but the simavr runs.
 test-quick: setup
 	$(PY) -m pytest -q -m 'not simavr' $(PYTEST_ARGS)
+
+# Committed figures: regenerated only by this target.
+figures: setup
+	$(PY) tools/kinematics_figure.py robots/zheng2013.toml docs/figures/kinematics.png
 
 clean:
 	rm -rf $(BUILD)
