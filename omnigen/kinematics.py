@@ -280,41 +280,59 @@ def _constraint_rows(geometry, servo_deg, servo_rate_deg_s):
     link's own swing CD·β̇·u⊥(link): v_D = (vx - ω·Dy, vy + ω·Dx) + swing. Its component along
     the wheel's rolling direction u(ψ) is the wheel speed; across it, zero unless the wheel
     slides. (NOTES §1 item 10: the paper's eq. 1-2, corrected, with the offset terms.)
-    Returns rows (8, 3) and swing (8,), in the order FL roll, FL slide, FR roll, ...
+    servo_deg, servo_rate_deg_s: shape (4, N). Returns rows (N, 8, 3) and swing (N, 8), rows in
+    the order FL roll, FL slide, FR roll, ...
     """
-    rows, swing_terms = [], []
+    servo = np.radians(np.atleast_2d(np.asarray(servo_deg, dtype=float).T).T)
+    rate = np.radians(np.atleast_2d(np.asarray(servo_rate_deg_s, dtype=float).T).T)
+    n = servo.shape[1]
+    rows = np.empty((n, 8, 3))
+    swing_terms = np.empty((n, 8))
     for i, m in enumerate(MODULES):
         cx, cy = pivot_xy_mm(geometry, m)
-        link = math.atan2(cy, cx) + math.radians(servo_deg[i])
-        dx = cx + geometry.link_mm * math.cos(link)
-        dy = cy + geometry.link_mm * math.sin(link)
-        psi = math.radians(float(_wrap_heading(
-            math.degrees(link) - SIDE_X[m] * SIDE_Y[m] * geometry.link_wheel_angle_deg)))
-        swing = geometry.link_mm * math.radians(servo_rate_deg_s[i])
-        sx, sy = -swing * math.sin(link), swing * math.cos(link)
-        for ux, uy in ((math.cos(psi), math.sin(psi)), (-math.sin(psi), math.cos(psi))):
-            rows.append((ux, uy, dx * uy - dy * ux))
-            swing_terms.append(sx * ux + sy * uy)
-    return np.array(rows), np.array(swing_terms)
+        link = math.atan2(cy, cx) + servo[i]
+        dx = cx + geometry.link_mm * np.cos(link)
+        dy = cy + geometry.link_mm * np.sin(link)
+        psi = np.radians(_wrap_heading(
+            np.degrees(link) - SIDE_X[m] * SIDE_Y[m] * geometry.link_wheel_angle_deg))
+        swing = geometry.link_mm * rate[i]
+        sx, sy = -swing * np.sin(link), swing * np.cos(link)
+        for j, (ux, uy) in enumerate(((np.cos(psi), np.sin(psi)), (-np.sin(psi), np.cos(psi)))):
+            rows[:, 2 * i + j] = np.stack([ux, uy, dx * uy - dy * ux], axis=-1)
+            swing_terms[:, 2 * i + j] = sx * ux + sy * uy
+    return rows, swing_terms
 
 
 def contact_velocity(geometry, servo_deg, servo_rate_deg_s, twist) -> np.ndarray:
-    """(rolling, sliding) velocity of each contact point, shape (4, 2), for a chassis twist."""
+    """(rolling, sliding) velocity of each contact point, shape (4, 2), for one chassis twist."""
+    rows, swing = _constraint_rows(geometry, np.reshape(servo_deg, (4, 1)),
+                                   np.reshape(servo_rate_deg_s, (4, 1)))
+    return (rows[0] @ np.asarray(twist, dtype=float) + swing[0]).reshape(4, 2)
+
+
+def forward_batch(geometry, servo_deg, servo_rate_deg_s, wheel_speed_mm_s):
+    """Chassis twists for N samples: arrays (4, N) in, (vx, vy, ω, slip) arrays (N,) out.
+
+    Weighted least squares over the 8 rolling and no-side-slip constraints per sample, solved
+    through the 3x3 normal equations; the slip is the RMS residual (mm/s), unweighted.
+    """
     rows, swing = _constraint_rows(geometry, servo_deg, servo_rate_deg_s)
-    return (rows @ np.asarray(twist, dtype=float) + swing).reshape(4, 2)
+    target = np.zeros_like(swing)
+    target[:, 0::2] = np.asarray(wheel_speed_mm_s, dtype=float).T
+    b = target - swing
+    w2 = np.tile([ROLLING_WEIGHT, SLIDING_WEIGHT], 4) ** 2
+    normal = np.einsum("nki,k,nkj->nij", rows, w2, rows)
+    sol = np.linalg.solve(normal, np.einsum("nki,k,nk->ni", rows, w2, b)[..., None])[..., 0]
+    residual = np.einsum("nki,ni->nk", rows, sol) - b
+    return sol[:, 0], sol[:, 1], sol[:, 2], np.sqrt(np.mean(residual**2, axis=1))
 
 
 def forward(geometry, servo_deg, servo_rate_deg_s, wheel_speed_mm_s) -> Twist:
-    """Chassis twist from four (servo angle, servo rate, wheel speed) by weighted least squares
-    over the 8 rolling and no-side-slip constraints; the residual is the slip."""
-    rows, swing = _constraint_rows(geometry, servo_deg, servo_rate_deg_s)
-    target = np.zeros(8)
-    target[0::2] = wheel_speed_mm_s
-    b = target - swing
-    w = np.tile([ROLLING_WEIGHT, SLIDING_WEIGHT], 4)
-    sol, *_ = np.linalg.lstsq(rows * w[:, None], b * w, rcond=None)
-    residual = rows @ sol - b
-    return Twist(float(sol[0]), float(sol[1]), float(sol[2]), float(np.sqrt(np.mean(residual**2))))
+    """Chassis twist from four (servo angle, servo rate, wheel speed); see forward_batch."""
+    vx, vy, om, slip = forward_batch(geometry, np.reshape(servo_deg, (4, 1)),
+                                     np.reshape(servo_rate_deg_s, (4, 1)),
+                                     np.reshape(wheel_speed_mm_s, (4, 1)))
+    return Twist(float(vx[0]), float(vy[0]), float(om[0]), float(slip[0]))
 
 
 def check_radius(robot, radius_mm: float) -> None:

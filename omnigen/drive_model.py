@@ -1,0 +1,102 @@
+"""From what the firmware commands to where the robot goes.
+
+The simulator reads servo pulses and motor duties off the compiled firmware's pins; this module
+turns those per-frame commands into a chassis path: a servo model (dead time, then a
+slew-limited move towards the commanded angle), a motor model (wheel speed proportional to
+duty, open loop), and the forward kinematics (weighted least squares, residual = slip),
+integrated into a pose. The bit-exact model executor feeds the same function, so firmware and
+model runs are compared through identical physics.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kinematics
+
+
+@dataclass(frozen=True)
+class ServoModel:
+    slew_deg_per_s: float      # inf = ideal servo
+    dead_time_s: float
+
+    @classmethod
+    def from_robot(cls, robot) -> "ServoModel":
+        return cls(robot.servo.slew_deg_per_s, robot.servo.dead_time_ms / 1000.0)
+
+    @classmethod
+    def ideal(cls) -> "ServoModel":
+        return cls(float("inf"), 0.0)
+
+
+@dataclass(frozen=True)
+class DrivenPath:
+    t_s: np.ndarray            # (M,)
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    theta_rad: np.ndarray
+    servo_deg: np.ndarray      # (4, M) actual (modelled) servo angles
+    wheel_speed_mm_s: np.ndarray  # (4, M)
+    slip_mm_s: np.ndarray      # (M,)
+
+
+def servo_response(frame_t_s, cmd_deg, model: ServoModel, t_s):
+    """Actual servo angles at times t_s for commands cmd_deg (4, F) issued at frame_t_s (F,).
+
+    Each command reaches the servo after the dead time; the servo then moves towards it at no
+    more than the slew rate. Starts at the first command (power-on straight ahead).
+    """
+    cmd = np.asarray(cmd_deg, dtype=float)
+    frame_t = np.asarray(frame_t_s, dtype=float)
+    idx = np.clip(np.searchsorted(frame_t + model.dead_time_s, t_s, side="right") - 1, 0, len(frame_t) - 1)
+    target = cmd[:, idx]
+    if np.isinf(model.slew_deg_per_s):
+        angle = target
+    else:
+        angle = np.empty_like(target)
+        angle[:, 0] = cmd[:, 0]
+        dt = np.diff(t_s, prepend=t_s[0])
+        for k in range(1, len(t_s)):
+            step = model.slew_deg_per_s * dt[k]
+            angle[:, k] = angle[:, k - 1] + np.clip(target[:, k] - angle[:, k - 1], -step, step)
+    rate = np.gradient(angle, t_s, axis=1) if len(t_s) > 1 else np.zeros_like(angle)
+    return angle, rate
+
+
+def integrate_pose(t_s, vx, vy, omega, pose0=(0.0, 0.0, 0.0)):
+    """Integrate a robot-frame twist (held over each step) into world poses, exactly per step."""
+    h = np.diff(t_s)
+    vx, vy, w = (np.asarray(a, dtype=float)[:len(h)] for a in (vx, vy, omega))
+    dth = w * h
+    th = pose0[2] + np.concatenate([[0.0], np.cumsum(dth)])
+    # Exact arc of a constant twist over a step: the robot-frame displacement (fx, fy), with
+    # the small-angle series where dθ → 0 (sin(dθ)/w and (1 - cos dθ)/w are both ~h).
+    small = np.abs(dth) < 1e-7
+    safe_w = np.where(small, 1.0, w)
+    sin_w = np.where(small, h * (1 - dth**2 / 6), np.sin(dth) / safe_w)
+    cos_w = np.where(small, h * dth / 2, (1 - np.cos(dth)) / safe_w)
+    fx = vx * sin_w - vy * cos_w
+    fy = vx * cos_w + vy * sin_w
+    c0, s0 = np.cos(th[:-1]), np.sin(th[:-1])
+    x = pose0[0] + np.concatenate([[0.0], np.cumsum(c0 * fx - s0 * fy)])
+    y = pose0[1] + np.concatenate([[0.0], np.cumsum(s0 * fx + c0 * fy)])
+    return x, y, th
+
+
+def drive(robot, frame_t_s, servo_cmd_deg, wheel_speed_mm_s, servo_model: ServoModel,
+          substeps: int = 10, pose0=(0.0, 0.0, 0.0)) -> DrivenPath:
+    """Chassis path for per-frame servo commands (4, F) and wheel speeds (4, F, signed).
+
+    Each frame (20 ms) is cut into `substeps` steps so the servo's slew shows in the path.
+    """
+    frame_t = np.asarray(frame_t_s, dtype=float)
+    period = float(np.median(np.diff(frame_t))) if len(frame_t) > 1 else 0.02
+    t = (frame_t[:, None] + np.arange(substeps)[None, :] * (period / substeps)).ravel()
+    t = np.append(t, frame_t[-1] + period)
+    angle, rate = servo_response(frame_t, servo_cmd_deg, servo_model, t)
+    frame_of = np.clip(np.searchsorted(frame_t, t, side="right") - 1, 0, len(frame_t) - 1)
+    wheel = np.asarray(wheel_speed_mm_s, dtype=float)[:, frame_of]
+    vx, vy, om, slip = kinematics.forward_batch(robot.geometry, angle, rate, wheel)
+    x, y, th = integrate_pose(t, vx, vy, om, pose0)
+    return DrivenPath(t, x, y, th, angle, wheel, slip)
