@@ -1,0 +1,31 @@
+# Simulator harness (docs/harness.md): included by the top Makefile, or on its own:
+#   make -f harness/harness.mk            # harness and its test fixture
+# libsimavr has no usable pkg-config file (missing libelf.pc), hence the explicit flags.
+
+_harness_saved_goal := $(.DEFAULT_GOAL)
+
+HARNESS_BIN     := build/harness/omnigen-sim
+HARNESS_FIXTURE := build/harness/fixture.elf
+HARNESS_SRC     := $(wildcard harness/*.c)
+HARNESS_HDR     := $(wildcard harness/*.h)
+HARNESS_CC      ?= gcc
+HARNESS_CFLAGS  ?= -O2 -g -std=gnu11 -Wall -Wextra -Werror
+HARNESS_LDLIBS  := -lsimavr -lpthread -lutil -lm
+HARNESS_AVR_CC  ?= avr-gcc
+
+.PHONY: harness harness-fixture
+harness: $(HARNESS_BIN) $(HARNESS_FIXTURE)
+harness-fixture: $(HARNESS_FIXTURE)
+
+$(HARNESS_BIN): $(HARNESS_SRC) $(HARNESS_HDR) harness/harness.mk
+	@mkdir -p $(@D)
+	$(HARNESS_CC) $(HARNESS_CFLAGS) -I/usr/include/simavr -o $@ $(HARNESS_SRC) $(HARNESS_LDLIBS)
+
+$(HARNESS_FIXTURE): tests/harness_fixture/fixture.c harness/harness.mk
+	@mkdir -p $(@D)
+	$(HARNESS_AVR_CC) -mmcu=atmega128 -DF_CPU=16000000UL -Os -Wall -Wextra -Werror -o $@ $<
+
+# Included from another Makefile: do not take over its default goal.
+ifneq ($(words $(MAKEFILE_LIST)),1)
+.DEFAULT_GOAL := $(_harness_saved_goal)
+endif

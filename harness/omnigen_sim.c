@@ -1,0 +1,505 @@
+/*
+ * omnigen-sim: runs an AVR ELF in simavr and writes what its pins and UART do as a JSON-lines
+ * trace (docs/harness.md). Unpaced by default; --pty bridges USART0 to a pseudo-terminal
+ * and runs paced to real time until killed.
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <getopt.h>
+#include <math.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "avr_eeprom.h"
+#include "avr_extint.h"
+#include "avr_watchdog.h"
+#include "sim.h"
+#include "sim_elf.h"
+
+/* ATmega128 MCUCSR (data address 0x54): simavr's core does not declare its reset flags. */
+#define M128_MCUCSR 0x54
+#define M128_PORF 0
+#define M128_EXTRF 1
+
+#define PACE_INTERVAL_US 1000 /* pty mode: pty polled and clock compared every 1 ms sim */
+
+struct harness H = {.pty_master_fd = -1};
+
+static volatile sig_atomic_t stop_requested;
+static avr_watchdog_t *watchdog;
+static int is_atmega128;
+
+static void usage(FILE *out)
+{
+    fputs("usage: omnigen-sim --elf FILE (--time-s T | --pty) [options]\n"
+          "  --elf FILE          firmware ELF\n"
+          "  --mcu NAME          default atmega128\n"
+          "  --freq HZ           default 16000000\n"
+          "  --time-s T          simulated seconds to run (unpaced)\n"
+          "  --servo PINS        default PB5,PB6,PE3,PE4 ('none' for no pins)\n"
+          "  --motor PINS        default PB4,PB7\n"
+          "  --dir PINS          default PC0,PC1,PC2,PC3\n"
+          "  --ir PINS           default PA0,PA1,PA2,PA3 (driven inputs)\n"
+          "  --probe PINS        default none (raw edges)\n"
+          "  --frame-us US       motor duty window when servo 0 is silent, default 20000\n"
+          "  --ir-scenario FILE  lines 't_s sensor level'\n"
+          "  --ir-idle 0|1       IR input level when not driven by the scenario, default 1\n"
+          "  --uart-script FILE  lines 't_s<TAB>text' (C escapes: \\n \\r \\t \\0 \\\\ \\xNN)\n"
+          "  --eeprom FILE       raw EEPROM image: loaded if present, saved at exit\n"
+          "  --reset-at T        reset the MCU (reset pin) at T seconds; repeatable\n"
+          "  --trace FILE        JSON-lines trace, default stdout ('-')\n"
+          "  --pty               bridge USART0 to a new pty (path printed first), paced\n",
+          out);
+}
+
+static void die_usage(const char *fmt, ...) __attribute__((format(printf, 1, 2), noreturn));
+static void die_usage(const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    fputs("omnigen-sim: error: ", stderr);
+    vfprintf(stderr, fmt, ap);
+    fputc('\n', stderr);
+    va_end(ap);
+    exit(2);
+}
+
+static double parse_number(const char *opt, const char *s, double min)
+{
+    char *end;
+    errno = 0;
+    double v = strtod(s, &end);
+    if (end == s || *end || errno || !isfinite(v) || v < min)
+        die_usage("bad value '%s' for --%s", s, opt);
+    return v;
+}
+
+static double monotonic_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    stop_requested = 1;
+}
+
+/* simavr's default sleep callback usleeps to pace idle firmware to real time; the core
+ * itself advances avr->cycle past the sleep, so doing nothing here runs unpaced. */
+static void sleep_unpaced(avr_t *avr, avr_cycle_count_t how_long)
+{
+    (void)avr;
+    (void)how_long;
+}
+
+/* simavr 1.6 models 16-bit mode 14 as phase-correct PWM (fixed upstream in 1.8). */
+static void fix_timer_mode14(void)
+{
+    for (avr_io_t *io = H.avr->io_port; io; io = io->next) {
+        if (strcmp(io->kind, "timer") != 0)
+            continue;
+        avr_timer_t *t = (avr_timer_t *)io;
+        if (t->name == '1' || t->name == '3')
+            t->wgm_op[14].kind = avr_timer_wgm_fast_pwm;
+    }
+}
+
+/*
+ * simavr polls a level-triggered external interrupt (ISC = 00, the reset default) every
+ * cycle while its pin is low, interrupt enabled or not; INT4 is PE4, a servo output, so
+ * that would cost a poll per cycle for most of every frame. Level-triggered INTs behave as
+ * falling-edge ones instead. simavr re-enables the polling on every reset.
+ */
+static void disable_level_int_polling(void)
+{
+    for (int i = 0; i < EXTINT_COUNT; i++)
+        avr_extint_set_strict_lvl_trig(H.avr, (uint8_t)i, 0);
+}
+
+static avr_watchdog_t *find_watchdog(void)
+{
+    for (avr_io_t *io = H.avr->io_port; io; io = io->next)
+        if (strcmp(io->kind, "watchdog") == 0)
+            return (avr_watchdog_t *)io;
+    return NULL;
+}
+
+/* ---- events ------------------------------------------------------------------------------ */
+
+static avr_cycle_count_t events_timer(avr_t *avr, avr_cycle_count_t when, void *param);
+
+static void events_arm(void)
+{
+    if (H.next_event >= H.n_events)
+        return;
+    uint64_t at = H.events[H.next_event].cycle;
+    avr_cycle_timer_register(H.avr, at > H.avr->cycle ? at - H.avr->cycle : 0, events_timer,
+                             NULL);
+}
+
+static avr_cycle_count_t events_timer(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)when;
+    (void)param;
+    while (H.next_event < H.n_events && H.events[H.next_event].cycle <= avr->cycle) {
+        struct event *ev = &H.events[H.next_event++];
+        switch (ev->kind) {
+        case EV_IR: {
+            struct watched_pin *pin = &H.groups[ROLE_IR].pins[ev->ir_ch];
+            trace_printf("{\"t\":%llu,\"ev\":\"ir\",\"ch\":%d,\"pin\":\"%s\",\"level\":%d}\n",
+                         (unsigned long long)avr->cycle, ev->ir_ch, pin->name, ev->ir_level);
+            ir_drive(ev->ir_ch, ev->ir_level);
+            break;
+        }
+        case EV_UART:
+            uart_queue(ev->bytes, ev->len, "script");
+            break;
+        case EV_RESET:
+            /* avr_reset() must not run inside the timer pool walk: the run loop does it. */
+            H.reset_pending = 1;
+            return 0;
+        case EV_WAKE:
+            break;
+        }
+    }
+    return H.next_event < H.n_events ? H.events[H.next_event].cycle : 0;
+}
+
+/* ---- resets ------------------------------------------------------------------------------ */
+
+/* Registered as an IO module so simavr calls it from every avr_reset(), the watchdog's
+ * included; it is first in the module list, so the watchdog has not yet cleared its flag. */
+static void harness_reset_hook(avr_io_t *io)
+{
+    (void)io;
+    const char *cause = H.reset_cause;
+    if (!cause)
+        cause = (watchdog && watchdog->reset_context.wdrf) ? "watchdog" : "other";
+    H.reset_cause = NULL;
+    H.reset_happened = 1;
+    trace_printf("{\"t\":%llu,\"ev\":\"reset\",\"cause\":\"%s\"}\n",
+                 (unsigned long long)H.avr->cycle, cause);
+    pins_release_outputs();
+    pins_after_reset();
+    uart_after_reset();
+    events_arm(); /* avr_reset() emptied the cycle timer pool */
+}
+
+static avr_io_t harness_io = {.kind = "omnigen-harness", .reset = harness_reset_hook};
+
+static void scripted_reset(void)
+{
+    H.reset_pending = 0;
+    H.reset_cause = "script";
+    avr_reset(H.avr);
+    disable_level_int_polling();
+    if (is_atmega128)
+        H.avr->data[M128_MCUCSR] |= 1 << M128_EXTRF;
+}
+
+/* ---- EEPROM ------------------------------------------------------------------------------ */
+
+static uint8_t *eeprom_bytes(uint32_t *size)
+{
+    avr_eeprom_desc_t desc = {.ee = NULL, .offset = 0, .size = 0};
+    avr_ioctl(H.avr, AVR_IOCTL_EEPROM_GET, &desc); /* ee == NULL: hands out its buffer */
+    *size = H.avr->e2end + 1;
+    return desc.ee;
+}
+
+static void eeprom_load(void)
+{
+    struct stat st;
+    if (!H.eeprom_path || stat(H.eeprom_path, &st) != 0 || st.st_size == 0)
+        return; /* absent or empty: keep the ELF's .eeprom (or erased 0xFF) */
+    uint32_t size;
+    uint8_t *ee = eeprom_bytes(&size);
+    if (!ee)
+        die_usage("%s has no EEPROM", H.mcu);
+    if ((uint64_t)st.st_size != size)
+        die_usage("%s: %lld bytes, expected a raw %u-byte EEPROM image", H.eeprom_path,
+                  (long long)st.st_size, size);
+    FILE *f = fopen(H.eeprom_path, "rb");
+    if (!f || fread(ee, 1, size, f) != size)
+        die_usage("%s: cannot read: %s", H.eeprom_path, strerror(errno));
+    fclose(f);
+}
+
+static int eeprom_save(void)
+{
+    if (!H.eeprom_path)
+        return 0;
+    uint32_t size;
+    uint8_t *ee = eeprom_bytes(&size);
+    if (!ee)
+        return 0;
+    char tmp[4096];
+    snprintf(tmp, sizeof tmp, "%s.tmp.%d", H.eeprom_path, (int)getpid());
+    FILE *f = fopen(tmp, "wb");
+    int ok = f && fwrite(ee, 1, size, f) == size;
+    if (f && fclose(f) != 0)
+        ok = 0;
+    if (ok && rename(tmp, H.eeprom_path) != 0)
+        ok = 0;
+    if (!ok) {
+        fprintf(stderr, "omnigen-sim: error: cannot save EEPROM to %s: %s\n", H.eeprom_path,
+                strerror(errno));
+        unlink(tmp);
+        return -1;
+    }
+    return 0;
+}
+
+/* ---- run ----------------------------------------------------------------------------------- */
+
+static const char *state_name(int state)
+{
+    switch (state) {
+    case cpu_Running: return "running";
+    case cpu_Sleeping: return "sleeping";
+    case cpu_Done: return "done";
+    case cpu_Crashed: return "crashed";
+    case cpu_Stopped: return "stopped";
+    default: return "other";
+    }
+}
+
+/* Options that are resolved after parsing (they need --freq and the pins). */
+struct cli {
+    const char *trace_path;
+    const char *ir_scenario_path;
+    const char *uart_script_path;
+    double *reset_at_s;
+    int n_resets;
+};
+
+static void parse_args(int argc, char **argv, struct cli *cli)
+{
+    enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT };
+    static const int role_opt[ROLE_COUNT] = {'S', 'M', 'D', 'I', 'P'};
+    static const struct option opts[] = {
+        {"elf", required_argument, 0, 'e'},
+        {"mcu", required_argument, 0, 'm'},
+        {"freq", required_argument, 0, 'f'},
+        {"time-s", required_argument, 0, 't'},
+        {"servo", required_argument, 0, 'S'},
+        {"motor", required_argument, 0, 'M'},
+        {"dir", required_argument, 0, 'D'},
+        {"ir", required_argument, 0, 'I'},
+        {"probe", required_argument, 0, 'P'},
+        {"frame-us", required_argument, 0, OPT_FRAME_US},
+        {"ir-scenario", required_argument, 0, OPT_IR_SCENARIO},
+        {"ir-idle", required_argument, 0, OPT_IR_IDLE},
+        {"uart-script", required_argument, 0, OPT_UART_SCRIPT},
+        {"eeprom", required_argument, 0, 'E'},
+        {"reset-at", required_argument, 0, OPT_RESET_AT},
+        {"trace", required_argument, 0, 'o'},
+        {"pty", no_argument, 0, 'p'},
+        {"help", no_argument, 0, 'h'},
+        {0, 0, 0, 0},
+    };
+    const char *pins[ROLE_COUNT] = {"PB5,PB6,PE3,PE4", "PB4,PB7", "PC0,PC1,PC2,PC3",
+                                    "PA0,PA1,PA2,PA3", "none"};
+    double frame_us = 20000;
+    H.mcu = "atmega128";
+    H.freq_hz = 16000000;
+    H.time_s = -1;
+    H.ir_idle_level = 1;
+    cli->trace_path = "-";
+    cli->reset_at_s = calloc((size_t)argc, sizeof *cli->reset_at_s);
+    opterr = 0;
+    int c;
+    while ((c = getopt_long(argc, argv, "", opts, NULL)) != -1) {
+        switch (c) {
+        case 'e': H.elf_path = optarg; break;
+        case 'm': H.mcu = optarg; break;
+        case 'f': H.freq_hz = (uint32_t)parse_number("freq", optarg, 1); break;
+        case 't': H.time_s = parse_number("time-s", optarg, 0); break;
+        case OPT_FRAME_US: frame_us = parse_number("frame-us", optarg, 1); break;
+        case OPT_IR_SCENARIO: cli->ir_scenario_path = optarg; break;
+        case OPT_IR_IDLE:
+            if (strcmp(optarg, "0") != 0 && strcmp(optarg, "1") != 0)
+                die_usage("bad value '%s' for --ir-idle (0 or 1)", optarg);
+            H.ir_idle_level = optarg[0] - '0';
+            break;
+        case OPT_UART_SCRIPT: cli->uart_script_path = optarg; break;
+        case 'E': H.eeprom_path = optarg; break;
+        case OPT_RESET_AT:
+            cli->reset_at_s[cli->n_resets++] = parse_number("reset-at", optarg, 0);
+            break;
+        case 'o': cli->trace_path = optarg; break;
+        case 'p': H.pty_mode = 1; break;
+        case 'h': usage(stdout); exit(0);
+        case '?':
+            if (!optopt)
+                die_usage("unknown option '%s' (see --help)", argv[optind - 1]);
+            if (strchr(argv[optind - 1], '='))
+                die_usage("option '%s' takes no value", argv[optind - 1]);
+            die_usage("option '%s' needs a value", argv[optind - 1]);
+        default:
+            for (int r = 0; r < ROLE_COUNT; r++)
+                if (c == role_opt[r])
+                    pins[r] = optarg;
+            break;
+        }
+    }
+    if (optind < argc)
+        die_usage("unexpected argument '%s'", argv[optind]);
+    if (!H.elf_path)
+        die_usage("--elf FILE is required");
+    if (H.time_s < 0 && !H.pty_mode)
+        die_usage("--time-s T is required (or --pty to run until killed)");
+    char err[256];
+    for (int r = 0; r < ROLE_COUNT; r++)
+        if (pins_parse_list((enum pin_role)r, pins[r], err, sizeof err) != 0)
+            die_usage("%s", err);
+    H.frame_cycles_nominal = (uint32_t)llround(frame_us * 1e-6 * H.freq_hz);
+}
+
+static avr_t *load_firmware(void)
+{
+    if (access(H.elf_path, R_OK) != 0)
+        die_usage("cannot read ELF '%s': %s", H.elf_path, strerror(errno));
+    static elf_firmware_t fw; /* large; simavr keeps pointers into it */
+    if (elf_read_firmware(H.elf_path, &fw) != 0 || !fw.flashsize)
+        die_usage("'%s' is not an AVR ELF file", H.elf_path);
+    avr_t *avr = avr_make_mcu_by_name(H.mcu);
+    if (!avr)
+        die_usage("unknown --mcu '%s'", H.mcu);
+    avr_init(avr);
+    avr_load_firmware(avr, &fw);
+    avr->frequency = H.freq_hz; /* the command line wins over the ELF's .mmcu section */
+    return avr;
+}
+
+static void write_start_event(void)
+{
+    trace_printf("{\"t\":0,\"ev\":\"start\",\"mcu\":\"%s\",\"freq_hz\":%u,\"elf\":", H.mcu,
+                 H.freq_hz);
+    trace_json_bytes((const uint8_t *)H.elf_path, strlen(H.elf_path));
+    for (int r = 0; r < ROLE_COUNT; r++) {
+        trace_printf(",\"%s\":[", role_name((enum pin_role)r));
+        for (int i = 0; i < H.groups[r].count; i++)
+            trace_printf("%s\"%s\"", i ? "," : "", H.groups[r].pins[i].name);
+        trace_printf("]");
+    }
+    trace_printf(",\"ir_idle\":%d,\"frame_cycles\":%u,\"pty\":%s}\n", H.ir_idle_level,
+                 H.frame_cycles_nominal, H.pty_mode ? "true" : "false");
+}
+
+/* Sleep (while listening to the pty) until wall time catches up with simulated time. */
+static void pace(double wall_start_s)
+{
+    double sim_s = (double)H.avr->cycle / H.freq_hz;
+    double ahead_s = sim_s - (monotonic_s() - wall_start_s);
+    int timeout_ms = ahead_s > 0.001 ? (int)(ahead_s * 1000) : 0;
+    pty_poll(timeout_ms);
+}
+
+int main(int argc, char **argv)
+{
+    struct cli cli = {0};
+    parse_args(argc, argv, &cli);
+
+    signal(SIGPIPE, SIG_IGN);
+    struct sigaction sa = {.sa_handler = on_signal};
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGINT, &sa, NULL);
+
+    trace_logger_install(); /* stderr only until the trace is open */
+
+    H.avr = load_firmware();
+    is_atmega128 = strcmp(H.avr->mmcu, "atmega128") == 0;
+    H.avr->sleep = sleep_unpaced;
+    fix_timer_mode14();
+    disable_level_int_polling();
+    watchdog = find_watchdog();
+    if (is_atmega128)
+        H.avr->data[M128_MCUCSR] = 1 << M128_PORF; /* power-on reset, as silicon reports */
+
+    char err[512];
+    if (pins_attach(err, sizeof err) != 0 || uart_attach(err, sizeof err) != 0)
+        die_usage("%s", err);
+    if (cli.ir_scenario_path && script_load_ir(cli.ir_scenario_path, err, sizeof err) != 0)
+        die_usage("%s", err);
+    if (cli.uart_script_path && script_load_uart(cli.uart_script_path, err, sizeof err) != 0)
+        die_usage("%s", err);
+    for (int i = 0; i < cli.n_resets; i++)
+        events_add((struct event){.kind = EV_RESET,
+                                  .cycle = (uint64_t)llround(cli.reset_at_s[i] * H.freq_hz)});
+    H.end_cycle = H.time_s >= 0 ? (uint64_t)llround(H.time_s * H.freq_hz) : UINT64_MAX;
+    if (H.time_s >= 0)
+        events_add((struct event){.kind = EV_WAKE, .cycle = H.end_cycle}); /* stop on time */
+    events_sort();
+    eeprom_load();
+
+    /* In pty mode stdout carries the pty path alone; the trace needs --trace there. */
+    if (H.pty_mode && strcmp(cli.trace_path, "-") == 0)
+        cli.trace_path = NULL;
+    if (cli.trace_path)
+        trace_open(cli.trace_path);
+
+    /* Registered last, so simavr calls it first on every reset. */
+    avr_register_io(H.avr, &harness_io);
+    events_arm();
+
+    if (H.pty_mode && pty_open(err, sizeof err) != 0) {
+        fprintf(stderr, "omnigen-sim: error: %s\n", err);
+        return 1;
+    }
+    write_start_event();
+
+    const uint64_t pace_cycles = (uint64_t)H.freq_hz * PACE_INTERVAL_US / 1000000;
+    uint64_t next_pace_cycle = pace_cycles;
+    const char *reason = "time";
+    double wall_start_s = monotonic_s();
+    int state = cpu_Running;
+    while (H.avr->cycle < H.end_cycle) {
+        if (stop_requested) {
+            reason = "signal";
+            break;
+        }
+        state = avr_run(H.avr);
+        if (state == cpu_Done || state == cpu_Crashed) {
+            reason = "core";
+            break;
+        }
+        /* A jump to address 0 that was no reset: avr-libc's handler for an interrupt
+         * without an ISR does this, and so does a return through a smashed stack. */
+        if (H.avr->pc == 0 && !H.reset_happened)
+            trace_printf("{\"t\":%llu,\"ev\":\"reset\",\"cause\":\"jump0\"}\n",
+                         (unsigned long long)H.avr->cycle);
+        if (H.reset_happened) /* by the watchdog, inside avr_run() */
+            disable_level_int_polling();
+        H.reset_happened = 0;
+        if (H.reset_pending)
+            scripted_reset();
+        if (H.pty_mode && H.avr->cycle >= next_pace_cycle) {
+            next_pace_cycle = H.avr->cycle + pace_cycles;
+            pace(wall_start_s);
+        }
+    }
+    double wall_s = monotonic_s() - wall_start_s;
+    uint64_t end_cycle = H.avr->cycle;
+
+    pins_finish(end_cycle);
+    uart_finish();
+    int rc = eeprom_save() != 0 ? 1 : 0;
+    double sim_s = (double)end_cycle / H.freq_hz;
+    trace_printf("{\"t\":%llu,\"ev\":\"end\",\"reason\":\"%s\",\"state\":\"%s\",\"pc\":%u,"
+                 "\"sim_s\":%.6f,\"wall_s\":%.6f,\"speed\":%.3f,\"uart_rx_pending\":%zu,"
+                 "\"log_dropped\":%u}\n",
+                 (unsigned long long)end_cycle, reason, state_name(state),
+                 (unsigned)H.avr->pc, sim_s, wall_s, wall_s > 0 ? sim_s / wall_s : 0.0,
+                 uart_pending_bytes(), H.log_dropped);
+    trace_close();
+    return rc;
+}

@@ -1,0 +1,141 @@
+/*
+ * omnigen-sim: firmware-in-the-loop harness around libsimavr (docs/harness.md).
+ * Shared state and the interfaces between the harness's parts.
+ */
+#ifndef OMNIGEN_SIM_H
+#define OMNIGEN_SIM_H
+
+#include <stdint.h>
+#include <stdio.h>
+
+#include "avr_timer.h"
+#include "sim_avr.h"
+#include "sim_irq.h"
+
+#define MAX_GROUP_PINS 8
+#define PIN_NAME_LEN 4 /* "PB5" + NUL */
+
+enum pin_role { ROLE_SERVO, ROLE_MOTOR, ROLE_DIR, ROLE_IR, ROLE_PROBE, ROLE_COUNT };
+
+struct watched_pin;
+
+/* A timer compare unit whose output (OCnx) can drive a watched pin. */
+struct oc_source {
+    avr_timer_t *timer;
+    int comp;               /* AVR_TIMER_COMPA.. */
+    int connected;          /* COM bits non-zero at the last look */
+    struct watched_pin *pin;
+};
+
+struct watched_pin {
+    char name[PIN_NAME_LEN];
+    char port; /* 'A'.. */
+    int bit;
+    enum pin_role role;
+    int ch; /* index within its group */
+    avr_irq_t *irq;
+    struct oc_source oc[2]; /* PB7 is both OC2 and OC1C */
+    int n_oc;
+    int level;                /* last recorded level */
+    uint64_t last_edge_cycle; /* for monotonic exact stamps */
+
+    /* servo: the rising edge of the pulse in progress */
+    int have_rise;
+    uint64_t rise_cycle;
+
+    /* motor: high time inside the current frame, and the last whole PWM period */
+    uint64_t high_cycles;
+    uint64_t high_since;      /* valid while level == 1 */
+    int have_pwm_rise, have_pwm_fall;
+    uint64_t pwm_rise_cycle, pwm_fall_cycle;
+    int have_period;          /* a whole period ended in this frame */
+    uint64_t period_cycles, pulse_cycles;
+
+    /* ir: the level the harness drives */
+    int ir_level;
+};
+
+struct pin_group {
+    struct watched_pin pins[MAX_GROUP_PINS];
+    int count;
+};
+
+/* Scripted events, sorted by cycle. */
+enum event_kind { EV_IR, EV_UART, EV_RESET, EV_WAKE };
+
+struct event {
+    uint64_t cycle;
+    enum event_kind kind;
+    int ir_ch, ir_level;      /* EV_IR */
+    uint8_t *bytes;           /* EV_UART */
+    size_t len;
+    unsigned order;           /* stable sort */
+};
+
+struct harness {
+    avr_t *avr;
+    const char *elf_path;
+    const char *mcu;
+    uint32_t freq_hz;
+    double time_s; /* < 0: until killed (pty mode) */
+    uint64_t end_cycle;
+    uint32_t frame_cycles_nominal;
+
+    struct pin_group groups[ROLE_COUNT];
+    int ir_idle_level;
+
+    struct event *events;
+    size_t n_events, next_event;
+
+    const char *eeprom_path;
+    int pty_mode;
+    int pty_master_fd;
+
+    FILE *trace;
+
+    /* frame clock for the motor duty aggregation */
+    uint64_t frame_start_cycle;
+
+    /* reset bookkeeping */
+    int reset_pending;         /* a scripted reset is due */
+    const char *reset_cause;   /* set by whoever calls avr_reset */
+    int reset_happened;        /* set by the reset hook, cleared by the run loop */
+    int in_reset;              /* outputs are being released by a reset */
+    unsigned log_events, log_dropped;
+};
+
+extern struct harness H;
+
+/* trace.c: JSON lines */
+void trace_open(const char *path);
+void trace_close(void);
+void trace_printf(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+void trace_json_bytes(const uint8_t *bytes, size_t len); /* a JSON string, latin-1 */
+void trace_logger_install(void);
+
+/* pins.c: watching outputs, driving IR inputs */
+int pins_parse_list(enum pin_role role, const char *list, char *err, size_t err_len);
+int pins_attach(char *err, size_t err_len);
+void pins_after_reset(void);
+void pins_release_outputs(void);
+void pins_finish(uint64_t end_cycle);
+void ir_drive(int ch, int level);
+int ir_lookup(const char *token); /* index or pin name -> channel, -1 if unknown */
+const char *role_name(enum pin_role role);
+
+/* uart.c: script feed, output lines, pty bridge */
+int uart_attach(char *err, size_t err_len);
+void uart_queue(const uint8_t *bytes, size_t len, const char *source);
+void uart_after_reset(void);
+size_t uart_pending_bytes(void);
+void uart_finish(void);
+int pty_open(char *err, size_t err_len);
+void pty_poll(int timeout_ms);
+
+/* script.c: input files */
+int script_load_ir(const char *path, char *err, size_t err_len);
+int script_load_uart(const char *path, char *err, size_t err_len);
+void events_add(struct event ev);
+void events_sort(void);
+
+#endif
