@@ -27,6 +27,7 @@
 #define M128_EXTRF 1
 
 #define PACE_INTERVAL_US 1000 /* pty mode: pty polled and clock compared every 1 ms sim */
+#define TRACE_FLUSH_INTERVAL_S 0.2
 
 struct harness H = {.pty_master_fd = -1};
 
@@ -395,11 +396,18 @@ static void write_start_event(void)
                  H.frame_cycles_nominal, H.pty_mode ? "true" : "false");
 }
 
-/* Sleep (while listening to the pty) until wall time catches up with simulated time. */
+/* Sleep (while listening to the pty) until wall time catches up with simulated time. The
+ * trace is flushed now and then so that it can be followed while the run goes on. */
 static void pace(double wall_start_s)
 {
+    static double last_flush_s;
+    double now_s = monotonic_s();
+    if (H.trace && now_s - last_flush_s > TRACE_FLUSH_INTERVAL_S) {
+        fflush(H.trace);
+        last_flush_s = now_s;
+    }
     double sim_s = (double)H.avr->cycle / H.freq_hz;
-    double ahead_s = sim_s - (monotonic_s() - wall_start_s);
+    double ahead_s = sim_s - (now_s - wall_start_s);
     int timeout_ms = ahead_s > 0.001 ? (int)(ahead_s * 1000) : 0;
     pty_poll(timeout_ms);
 }

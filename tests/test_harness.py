@@ -352,6 +352,7 @@ def test_pty_mode_with_pyserial(built, tmp_path):
             read_until(port, b"echo:hello pty")
             port.write(b"!ew 1 66\n")
             read_until(port, b"ew:ok")
+        time.sleep(0.3)  # long enough to see the pacing
     finally:
         other.terminate()
         proc.send_signal(signal.SIGTERM)
@@ -360,7 +361,8 @@ def test_pty_mode_with_pyserial(built, tmp_path):
     assert proc.stdout.read() == ""  # the path is the only thing on stdout
     end = json.loads(trace.read_text().splitlines()[-1])
     assert end["ev"] == "end" and end["reason"] == "signal"
-    assert end["speed"] <= 1.05  # paced to real time, not ahead of it
+    # paced: it kept running while idle, and never ran ahead of the wall clock
+    assert 0.3 <= end["sim_s"] <= end["wall_s"] + 0.005
     assert image.read_bytes()[1] == 66  # EEPROM saved on SIGTERM
 
 
