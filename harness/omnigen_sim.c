@@ -28,6 +28,7 @@
 
 #define PACE_INTERVAL_US 1000 /* pty mode: pty polled and clock compared every 1 ms sim */
 #define TRACE_FLUSH_INTERVAL_S 0.2
+#define MAX_JUMP0_EVENTS 100 /* a firmware caught in a loop of them would flood the trace */
 
 struct harness H = {.pty_master_fd = -1};
 
@@ -322,7 +323,13 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         switch (c) {
         case 'e': H.elf_path = optarg; break;
         case 'm': H.mcu = optarg; break;
-        case 'f': H.freq_hz = (uint32_t)parse_number("freq", optarg, 1); break;
+        case 'f': {
+            double freq_hz = parse_number("freq", optarg, 1);
+            if (freq_hz > UINT32_MAX)
+                die_usage("bad value '%s' for --freq", optarg);
+            H.freq_hz = (uint32_t)freq_hz;
+            break;
+        }
         case 't': H.time_s = parse_number("time-s", optarg, 0); break;
         case OPT_FRAME_US: frame_us = parse_number("frame-us", optarg, 1); break;
         case OPT_IR_SCENARIO: cli->ir_scenario_path = optarg; break;
@@ -383,8 +390,9 @@ static avr_t *load_firmware(void)
 
 static void write_start_event(void)
 {
-    trace_printf("{\"t\":0,\"ev\":\"start\",\"mcu\":\"%s\",\"freq_hz\":%u,\"elf\":", H.mcu,
-                 H.freq_hz);
+    trace_printf("{\"t\":0,\"ev\":\"start\",\"mcu\":");
+    trace_json_bytes((const uint8_t *)H.mcu, strlen(H.mcu));
+    trace_printf(",\"freq_hz\":%u,\"elf\":", H.freq_hz);
     trace_json_bytes((const uint8_t *)H.elf_path, strlen(H.elf_path));
     for (int r = 0; r < ROLE_COUNT; r++) {
         trace_printf(",\"%s\":[", role_name((enum pin_role)r));
@@ -468,6 +476,7 @@ int main(int argc, char **argv)
     const uint64_t pace_cycles = (uint64_t)H.freq_hz * PACE_INTERVAL_US / 1000000;
     uint64_t next_pace_cycle = pace_cycles;
     const char *reason = "time";
+    unsigned long jump0_count = 0;
     double wall_start_s = monotonic_s();
     int state = cpu_Running;
     while (H.avr->cycle < H.end_cycle) {
@@ -482,7 +491,7 @@ int main(int argc, char **argv)
         }
         /* A jump to address 0 that was no reset: avr-libc's handler for an interrupt
          * without an ISR does this, and so does a return through a smashed stack. */
-        if (H.avr->pc == 0 && !H.reset_happened)
+        if (H.avr->pc == 0 && !H.reset_happened && jump0_count++ < MAX_JUMP0_EVENTS)
             trace_printf("{\"t\":%llu,\"ev\":\"reset\",\"cause\":\"jump0\"}\n",
                          (unsigned long long)H.avr->cycle);
         if (H.reset_happened) /* by the watchdog, inside avr_run() */
@@ -504,10 +513,10 @@ int main(int argc, char **argv)
     double sim_s = (double)end_cycle / H.freq_hz;
     trace_printf("{\"t\":%llu,\"ev\":\"end\",\"reason\":\"%s\",\"state\":\"%s\",\"pc\":%u,"
                  "\"sim_s\":%.6f,\"wall_s\":%.6f,\"speed\":%.3f,\"uart_rx_pending\":%zu,"
-                 "\"log_dropped\":%u}\n",
+                 "\"log_dropped\":%u,\"jump0_count\":%lu}\n",
                  (unsigned long long)end_cycle, reason, state_name(state),
                  (unsigned)H.avr->pc, sim_s, wall_s, wall_s > 0 ? sim_s / wall_s : 0.0,
-                 uart_pending_bytes(), H.log_dropped);
+                 uart_pending_bytes(), H.log_dropped, jump0_count);
     trace_close();
     return rc;
 }

@@ -1,4 +1,5 @@
 /* JSON-lines trace output (format in docs/harness.md). */
+#include <ctype.h>
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
@@ -79,11 +80,21 @@ static void trace_logger(avr_t *avr, const int level, const char *format, va_lis
         H.log_dropped++;
         return;
     }
-    char msg[512];
-    vsnprintf(msg, sizeof msg, format, ap);
-    size_t len = strlen(msg);
-    while (len && (msg[len - 1] == '\n' || msg[len - 1] == '\r'))
-        msg[--len] = 0;
+    char raw[512], msg[512];
+    vsnprintf(raw, sizeof raw, format, ap);
+    /* simavr colours its errors: drop the ANSI sequences and the line breaks */
+    size_t len = 0;
+    for (const char *r = raw; *r; r++) {
+        if (*r == '\033') {
+            while (r[1] && !isalpha((unsigned char)r[1]))
+                r++;
+            if (r[1])
+                r++;
+        } else if (*r != '\n' && *r != '\r') {
+            msg[len++] = *r;
+        }
+    }
+    msg[len] = 0;
     H.log_events++;
     trace_printf("{\"t\":%llu,\"ev\":\"log\",\"level\":\"error\",\"msg\":",
                  avr ? (unsigned long long)avr->cycle : 0ULL);

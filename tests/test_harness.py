@@ -266,11 +266,24 @@ def test_watchdog_reset_is_reported(built, tmp_path):
     assert tx_lines(events)[-1] == "boot:mcucsr=08 ee0=FF"  # WDRF
 
 
-def test_core_stop_is_reported(built, tmp_path):
-    events = run_harness(tmp_path, 1.0, uart=[(0.01, "!halt\\n")])
+@pytest.mark.parametrize("command, state", [("!halt", "done"), ("!crash", "crashed")])
+def test_core_stop_is_reported(built, tmp_path, command, state):
+    events = run_harness(tmp_path, 1.0, uart=[(0.01, command + "\\n")])
     end = events[-1]
-    assert end["ev"] == "end" and end["reason"] == "core" and end["state"] == "done"
+    assert end["ev"] == "end" and end["reason"] == "core" and end["state"] == state
     assert end["sim_s"] < 0.02
+    if state == "crashed":
+        assert "Invalid write address" in of(events, "log")[0]["msg"]
+
+
+def test_jump_to_address_zero_is_reported(built, tmp_path):
+    # An enabled interrupt without an ISR: the firmware restarts without an MCU reset.
+    events = run_harness(tmp_path, 0.05, uart=[(0.01, "!badisr\\n")])
+    resets = of(events, "reset")
+    # TOIE0 survives the jump, so the interrupt strikes again as soon as main() enables them
+    assert len(resets) == 100 and {r["cause"] for r in resets} == {"jump0"}  # capped
+    assert resets[0]["t"] > 0.01 * F_CPU_HZ
+    assert events[-1]["jump0_count"] > 100
 
 
 # ---- errors -------------------------------------------------------------------------------

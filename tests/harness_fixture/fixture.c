@@ -20,6 +20,9 @@
  *             !m L R       -> "m:ok"      OCR0 = L, OCR2 = R (decimal)
  *             !moff/!mon   -> "m:off"/"m:on"  motor outputs disconnected (pins low) / again PWM
  *             !halt        -> "halt", then cli + sleep: simavr stops the core ("done")
+ *             !crash       -> "crash", then a store beyond RAM: simavr stops ("crashed")
+ *             !badisr      -> "badisr", then the Timer0 overflow interrupt, which has no
+ *                             ISR: avr-libc's default handler jumps to address 0
  *           anything else  -> "echo:" + the line, bytes unchanged.
  */
 #include <avr/eeprom.h>
@@ -218,6 +221,12 @@ static void handle_line(char *line, uint8_t len)
         cli();
         sleep_enable();
         sleep_cpu();
+    } else if (strcmp(line, "!crash") == 0) {
+        uart_puts("crash\r\n");
+        *(volatile uint8_t *)(RAMEND + 0x100) = 1;
+    } else if (strcmp(line, "!badisr") == 0) {
+        uart_puts("badisr");
+        TIMSK |= _BV(TOIE0);
     } else {
         uart_puts("echo:");
         for (uint8_t i = 0; i < len; i++)
