@@ -3,11 +3,10 @@
 The fixture (tests/harness_fixture/fixture.c) drives every output by a fixed rule, so each
 expected edge below is derived from that rule, not from an earlier run. Every test needs
 the harness binary, which links libsimavr, so all are marked simavr; the whole module
-simulates about 6 s of firmware time.
+simulates about 8 s of firmware time in about 2.5 s.
 """
 
 import json
-import os
 import signal
 import subprocess
 import time
@@ -46,7 +45,7 @@ def built():
     return HARNESS
 
 
-def run_harness(tmp_path, time_s, *args, uart=None, ir=None, check=True):
+def run_harness(tmp_path, time_s, *args, uart=None, ir=None):
     """Run the harness on the fixture; uart = [(t_s, text)], ir = ["t_s sensor level"]."""
     cmd = [str(HARNESS), "--elf", str(FIXTURE), "--time-s", str(time_s)]
     if uart is not None:
@@ -60,8 +59,7 @@ def run_harness(tmp_path, time_s, *args, uart=None, ir=None, check=True):
     trace = tmp_path / "trace.jsonl"
     cmd += ["--trace", str(trace), *args]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    if check:
-        assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0, proc.stderr
     return [json.loads(line) for line in trace.read_text().splitlines()]
 
 
