@@ -1,0 +1,142 @@
+"""Run a compiled ELF in the simavr harness (harness/, docs/harness.md) and read its trace.
+
+The harness is C linked against libsimavr; `harness_binary()` builds it with host gcc from the
+shipped sources when it is missing or older than them, so an installed omnigen can simulate
+too. `run()` writes the scripts, runs it unpaced for a simulated time and parses the JSON-lines
+trace into arrays.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UserError
+from .resources import harness_dir
+
+F_CPU_HZ = 16_000_000
+CFLAGS = ["-O2", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-I/usr/include/simavr"]
+LDLIBS = ["-lsimavr", "-lpthread", "-lutil", "-lm"]
+
+
+def harness_binary(build_dir: str | Path = "build") -> Path:
+    """build/harness/omnigen-sim, (re)built from the shipped sources when stale."""
+    out = Path(build_dir) / "harness" / "omnigen-sim"
+    sources = sorted(harness_dir().glob("*.c"))
+    headers = sorted(harness_dir().glob("*.h"))
+    newest = max(p.stat().st_mtime for p in sources + headers)
+    if out.exists() and out.stat().st_mtime >= newest:
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.run(["gcc", *CFLAGS, "-o", str(out), *map(str, sources), *LDLIBS],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise UserError(f"building the simulator harness failed (got: {proc.stderr.strip().splitlines()[-1:]}; "
+                        "expected gcc and libsimavr-dev installed: apt-get install gcc libsimavr-dev)")
+    return out
+
+
+def pin_args(robot) -> list[str]:
+    """The harness's pin lists from the robot's wiring (module order FL, FR, RL, RR)."""
+    p = robot.pins
+    mods = ("FL", "FR", "RL", "RR")
+    return ["--servo", ",".join(p.servo[m].name for m in mods),
+            "--motor", f"{p.motor_left.name},{p.motor_right.name}",
+            "--dir", ",".join(p.dir[m].name for m in mods),
+            "--ir", ",".join(p.ir[m].name for m in mods),
+            "--ir-idle", "1" if robot.ir.active_low else "0"]
+
+
+def _escape(data: bytes) -> str:
+    """Bytes as the UART script's text: printable ASCII as is, everything else \\xNN."""
+    out = []
+    for b in data:
+        if 32 <= b < 127 and b not in (ord("\\"),):
+            out.append(chr(b))
+        else:
+            out.append(f"\\x{b:02x}")
+    return "".join(out)
+
+
+@dataclass
+class Trace:
+    freq_hz: int
+    servo: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)   # per ch: (t_cycles, width_cycles)
+    motor: list[dict[str, np.ndarray]] = field(default_factory=list)          # per ch: t, duty, pulse_duty
+    dir: list[list[tuple[int, int]]] = field(default_factory=list)            # per ch: (t, level)
+    probe: list[tuple[int, str, int]] = field(default_factory=list)           # (t, pin, level)
+    uart_tx: list[tuple[int, str]] = field(default_factory=list)              # (t, line)
+    resets: list[tuple[int, str]] = field(default_factory=list)
+    end: dict = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        return [line for _, line in self.uart_tx]
+
+
+def parse_trace(text: str) -> Trace:
+    events = [json.loads(line) for line in text.splitlines() if line.strip()]
+    start = events[0]
+    tr = Trace(freq_hz=start["freq_hz"])
+    n_servo, n_motor, n_dir = len(start["servo"]), len(start["motor"]), len(start["dir"])
+    servo = [([], []) for _ in range(n_servo)]
+    motor = [{"t": [], "duty": [], "pulse_duty": []} for _ in range(n_motor)]
+    tr.dir = [[] for _ in range(n_dir)]
+    for e in events:
+        ev = e["ev"]
+        if ev == "servo":
+            servo[e["ch"]][0].append(e["t"])
+            servo[e["ch"]][1].append(e["width_cycles"])
+        elif ev == "motor":
+            m = motor[e["ch"]]
+            m["t"].append(e["t"])
+            m["duty"].append(e["duty"])
+            pd = e["pulse_cycles"] / e["period_cycles"] if "period_cycles" in e else np.nan
+            m["pulse_duty"].append(pd)
+        elif ev == "dir":
+            tr.dir[e["ch"]].append((e["t"], e["level"]))
+        elif ev == "probe":
+            tr.probe.append((e["t"], e["pin"], e["level"]))
+        elif ev == "uart_tx":
+            tr.uart_tx.append((e["t"], e["line"]))
+        elif ev == "reset":
+            tr.resets.append((e["t"], e["cause"]))
+        elif ev == "end":
+            tr.end = e
+    tr.servo = [(np.array(t, dtype=np.int64), np.array(w, dtype=np.int64)) for t, w in servo]
+    tr.motor = [{k: np.array(v) for k, v in m.items()} for m in motor]
+    return tr
+
+
+def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, bytes]] = (),
+        ir: list[tuple[float, int, int]] = (), eeprom: str | Path | None = None,
+        reset_at: list[float] = (), probe: list[str] = (), build_dir: str | Path = "build",
+        timeout_s: float = 1800) -> Trace:
+    """Run `elf` for `time_s` simulated seconds; returns the parsed trace."""
+    binary = harness_binary(build_dir)
+    with tempfile.TemporaryDirectory(prefix="omnigen-sim-") as tmp:
+        tmpd = Path(tmp)
+        args = [str(binary), "--elf", str(elf), "--time-s", repr(float(time_s)),
+                "--trace", str(tmpd / "trace.jsonl")]
+        if robot is not None:
+            args += pin_args(robot)
+        if uart:
+            (tmpd / "uart.txt").write_text("".join(f"{t!r}\t{_escape(b)}\n" for t, b in uart), encoding="ascii")
+            args += ["--uart-script", str(tmpd / "uart.txt")]
+        if ir:
+            (tmpd / "ir.txt").write_text("".join(f"{t!r} {ch} {lv}\n" for t, ch, lv in ir))
+            args += ["--ir-scenario", str(tmpd / "ir.txt")]
+        if eeprom is not None:
+            args += ["--eeprom", str(eeprom)]
+        for t in reset_at:
+            args += ["--reset-at", repr(float(t))]
+        if probe:
+            args += ["--probe", ",".join(probe)]
+        proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
+        if proc.returncode != 0:
+            raise UserError(f"simulator harness failed on {elf} (got: {proc.stderr.strip()}; "
+                            "expected an ATmega128 ELF built by omnigen)")
+        return parse_trace((tmpd / "trace.jsonl").read_text(encoding="utf-8"))
