@@ -1,0 +1,81 @@
+/* Line protocol parser: bytes -> lines -> one parsed command or one reply code per line.
+ * Hardware-free (no <avr/...>), builds on the host where tests/test_line.py drives it with
+ * every command, every error path and random garbage. The reply-code numbers are the table in
+ * omnigen/protocol.py (docs/protocol.md); the test checks that both say the same. */
+#ifndef CORE_LINE_H
+#define CORE_LINE_H
+
+#include <stdint.h>
+
+enum { LINE_MAX_CHARS = 64 }; /* longer lines (terminator excluded) are rejected whole */
+
+/* Reply codes: 0 = ok, else error:N. The tens digit is the kind (omnigen/protocol.py). */
+typedef enum {
+    LINE_OK = 0,
+    /* line: malformed, nothing executed */
+    LINE_ERR_TOO_LONG = 10,
+    LINE_ERR_BAD_BYTE = 11,
+    LINE_ERR_OVERRUN = 12,
+    LINE_ERR_UNKNOWN_COMMAND = 13,
+    LINE_ERR_BAD_NUMBER = 14,
+    LINE_ERR_MISSING_ARGUMENT = 15,
+    LINE_ERR_EXTRA_ARGUMENT = 16,
+    /* range: refused, nothing changed */
+    LINE_ERR_RADIUS = 20,
+    LINE_ERR_SPEED = 21,
+    LINE_ERR_WHEEL_SPEED = 22,
+    LINE_ERR_PERIOD = 23,
+    /* state */
+    LINE_ERR_NOT_RUNNING = 30,
+    LINE_ERR_NOT_PAUSED = 31,
+    /* schedule */
+    LINE_ERR_SCHED_VERSION = 40,
+    LINE_ERR_SCHED_SIZE = 41,
+    LINE_ERR_SCHED_CRC = 42
+} line_reply_t;
+
+/* Reply codes below this one are malformed lines (the `bad` counter). */
+enum { LINE_FIRST_REFUSAL = 20 };
+
+typedef enum {
+    LINE_CMD_EMPTY = 0, /* blank line: answered ok, does nothing */
+    LINE_CMD_DRIVE,
+    LINE_CMD_STOP,
+    LINE_CMD_RUN,
+    LINE_CMD_PAUSE,
+    LINE_CMD_RESUME,
+    LINE_CMD_STATUS,
+    LINE_CMD_VERSION,
+    LINE_CMD_TELEMETRY
+} line_cmd_kind_t;
+
+typedef struct {
+    uint8_t kind;       /* line_cmd_kind_t */
+    uint8_t straight;   /* drive: R was inf / -inf */
+    int32_t radius_mm;  /* drive: as given (0 when straight) */
+    int32_t kappa_q32;  /* drive: round(2^32 / R), 0 when straight (docs/fixedpoint.md) */
+    int32_t speed_mm_s; /* drive */
+    uint16_t period_ms; /* telemetry: 0 = off */
+} line_cmd_t;
+
+typedef struct {
+    char text[LINE_MAX_CHARS + 1];
+    uint8_t len;
+    uint8_t error;      /* first framing error of this line (line_reply_t), LINE_OK if none */
+    uint8_t cr_pending; /* the previous byte was '\r': fine only if '\n' follows */
+} line_buf_t;
+
+void line_init(line_buf_t *b);
+/* Feed one received byte. Returns 1 when the byte ended a line (call line_parse next), else 0. */
+uint8_t line_feed(line_buf_t *b, uint8_t byte);
+/* Bytes of the line being received were lost (receive buffer overflow). */
+void line_mark_overrun(line_buf_t *b);
+/* Parse the completed line into *out, reset the buffer for the next one, and return the reply
+ * code: LINE_OK, a `line`-kind error, or LINE_ERR_RADIUS / LINE_ERR_PERIOD for values beyond
+ * the protocol's formats (|R| <= 2 mm, N > 60000). The robot's own limits are the caller's.
+ * On any error out->kind is LINE_CMD_EMPTY. */
+uint8_t line_parse(line_buf_t *b, line_cmd_t *out);
+/* round(2^32 / |r|) with the sign of r, for 2 < |r| (32-bit arithmetic only). */
+int32_t line_kappa_q32(int32_t radius_mm);
+
+#endif

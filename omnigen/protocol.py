@@ -1,0 +1,202 @@
+"""The firmware's line protocol on USART0: the one table of reply codes, commands and fields.
+
+The firmware sends numbers only (`ok`, `error:N`); the text for each code lives here and in
+docs/protocol.md (written by `write_docs`, between markers, by `make docs-protocol`), not in
+flash. firmware/core/line.h spells the same numbers as C enums; tests/test_line.py checks
+that the two agree. Host tools decode replies, status and telemetry lines with this module.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+LINE_MAX_CHARS = 64          # longer lines (terminator excluded) are rejected whole
+DEFAULT_BAUD = 38400
+TICK_HZ = 50                 # docs/fixedpoint.md
+UART_MAX_ERROR_PCT = 0.5     # the issue's bound on the baud-rate error
+
+
+@dataclass(frozen=True)
+class Code:
+    number: int
+    name: str                # the C enum is LINE_ERR_<name>
+    kind: str
+    text: str
+
+
+# Grouped by kind: the tens digit is the kind.
+KINDS = {
+    1: ("line", "the line itself is malformed: nothing was executed; counted in `bad`"),
+    2: ("range", "a well-formed command with a value the robot refuses: nothing changed; counted in `ref`"),
+    3: ("state", "a well-formed command that makes no sense in the current mode: nothing changed; counted in `ref`"),
+    4: ("schedule", "the stored schedule failed its check when `run` opened it: nothing changed; counted in `ref`"),
+}
+
+CODES = (
+    Code(10, "TOO_LONG", "line", f"line longer than {LINE_MAX_CHARS} characters (terminator excluded)"),
+    Code(11, "BAD_BYTE", "line", "a byte that is not printable ASCII, tab or the CR of a CR LF"),
+    Code(12, "OVERRUN", "line", "bytes of this line were lost: the receive buffer overflowed"),
+    Code(13, "UNKNOWN_COMMAND", "line", "unknown command word"),
+    Code(14, "BAD_NUMBER", "line", "an argument is not a decimal integer in range (radius also: inf, -inf)"),
+    Code(15, "MISSING_ARGUMENT", "line", "too few arguments"),
+    Code(16, "EXTRA_ARGUMENT", "line", "too many arguments"),
+    Code(20, "RADIUS", "range", "|R| below the table's radius_min (|κ| above KIN_KAPPA_MAX_Q32), or |R| <= 2 mm"),
+    Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s"),
+    Code(22, "WHEEL_SPEED", "range", "a wheel would exceed motor.max_wheel_speed_mm_s on this arc"),
+    Code(23, "PERIOD", "range", "telemetry period above 60000 ms"),
+    Code(30, "NOT_RUNNING", "state", "`pause` while no schedule run is in progress"),
+    Code(31, "NOT_PAUSED", "state", "`resume` while the run is neither paused nor aborted by an obstacle"),
+    Code(40, "SCHED_VERSION", "schedule", "schedule format version differs from the firmware's"),
+    Code(41, "SCHED_SIZE", "schedule", "schedule header length disagrees with the image size"),
+    Code(42, "SCHED_CRC", "schedule", "schedule CRC mismatch"),
+)
+BY_NUMBER = {c.number: c for c in CODES}
+
+
+@dataclass(frozen=True)
+class Command:
+    syntax: str
+    reply: str
+    text: str
+
+
+COMMANDS = (
+    Command("drive R V", "ok",
+            "drive on an arc of signed radius R mm (R > 0 turns left; `inf` or `-inf` = straight) "
+            "at V mm/s at the chassis centre (V < 0 reverses); integers. Refused, not clamped: "
+            "|R| below radius_min, |V| above max_speed_mm_s, or a wheel above its limit. "
+            "Deadman: the drive stops drive.drive_timeout_ms after the last accepted `drive`. "
+            "Replaces a schedule run."),
+    Command("stop", "ok", "motors off at once (PWM outputs disconnected), servos hold; mode idle"),
+    Command("run", "ok", "open the stored schedule (version, size, CRC checked) and run it from s = 0"),
+    Command("pause", "ok", "stop the run where it is (motors off, servos hold); `resume` goes on"),
+    Command("resume", "ok", "go on with a paused run, or with a run an obstacle aborted"),
+    Command("?", "status line, then ok", "one status line (fields below)"),
+    Command("version", "version line, then ok",
+            "firmware version, table/schedule/config format versions, robot name, robot file hash"),
+    Command("telemetry N", "ok",
+            "send a `tlm` line (the status fields) every N ms, rounded up to whole 20 ms ticks; "
+            "0 = off (the default after reset); N <= 60000"),
+)
+
+# Status (`?`) and telemetry lines: `status` or `tlm`, then space-separated key=value fields.
+MODES = ("idle", "drive", "run", "pause", "done", "abort")
+RESET_CAUSES = {0x01: "por", 0x02: "ext", 0x04: "bor", 0x08: "wdt", 0x10: "jtag"}
+STATUS_FIELDS = (
+    ("t", "int", "control ticks since reset (50 Hz)"),
+    ("mode", "str", "one of " + ", ".join(MODES)),
+    ("s", "float", "schedule position, mm (one decimal, truncated)"),
+    ("k", "int", "commanded curvature κ·2³² (1/mm); 0 = straight"),
+    ("v", "int", "commanded chassis speed, mm/s (after the acceleration ramp; < 0 reverse)"),
+    ("ir", "bits", "IR sensors FL FR RL RR, 1 = obstacle seen this tick"),
+    ("obst", "int", "1 while the motors are held off by an obstacle"),
+    ("bad", "int", "lines answered with a `line` kind error (10-19)"),
+    ("ref", "int", "well-formed commands refused (errors 20-49)"),
+    ("ovr", "int", "receive-buffer overruns (bytes lost)"),
+    ("late", "int", "servo frames the control tick missed"),
+    ("rst", "str", "reset cause from MCUCSR: " + ", ".join(RESET_CAUSES.values())
+     + " joined by '+', or none"),
+)
+VERSION_FIELDS = (
+    ("fw", "str", "omnigen version the firmware was generated and built with"),
+    ("tables", "int", "TABLES_FORMAT_VERSION"),
+    ("sched", "int", "SCHED_FORMAT_VERSION"),
+    ("config", "int", "CONFIG_FORMAT_VERSION (board and config headers)"),
+    ("robot", "str", "robot name from the robot file"),
+    ("sha", "str", "first 16 hex digits of the robot file's SHA-256"),
+)
+
+
+def describe(reply: str) -> str:
+    """Human text for one reply line: `ok`, `error:N` or anything else as it is."""
+    m = re.fullmatch(r"error:(\d+)", reply.strip())
+    if not m:
+        return reply.strip()
+    code = BY_NUMBER.get(int(m.group(1)))
+    return f"error {m.group(1)} ({code.kind}): {code.text}" if code else f"error {m.group(1)}: unknown code"
+
+
+def parse_fields(line: str, prefix: str) -> dict:
+    """`prefix k=v k=v …` -> dict with the documented types; ValueError if it is not one."""
+    words = line.strip().split()
+    if not words or words[0] != prefix:
+        raise ValueError(f"not a {prefix} line: {line!r}")
+    types = {name: t for name, t, _ in (STATUS_FIELDS if prefix in ("status", "tlm") else VERSION_FIELDS)}
+    out = {}
+    for word in words[1:]:
+        key, sep, value = word.partition("=")
+        if not sep or key not in types:
+            raise ValueError(f"unexpected field {word!r} in {line!r}")
+        t = types[key]
+        out[key] = int(value) if t == "int" else float(value) if t == "float" else value
+    missing = set(types) - set(out)
+    if missing:
+        raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
+    return out
+
+
+def parse_status(line: str) -> dict:
+    return parse_fields(line, "tlm" if line.startswith("tlm") else "status")
+
+
+def uart_divisor(f_cpu_hz: int, baud: int) -> tuple[int, bool, float]:
+    """(UBRR, U2X, error %) with the smaller error; normal speed (U2X = 0) on a tie."""
+    best = None
+    for u2x, div in ((False, 16), (True, 8)):
+        ubrr = round(f_cpu_hz / (div * baud)) - 1
+        if not 0 <= ubrr <= 4095:
+            continue
+        err = (f_cpu_hz / (div * (ubrr + 1)) / baud - 1.0) * 100.0
+        if best is None or abs(err) < abs(best[2]) - 1e-12:
+            best = (ubrr, u2x, err)
+    if best is None:
+        raise ValueError(f"baud {baud} not reachable from {f_cpu_hz} Hz")
+    return best
+
+
+# ---- docs/protocol.md --------------------------------------------------------------------------
+BEGIN = "<!-- BEGIN GENERATED by omnigen.protocol.write_docs: do not edit -->"
+END = "<!-- END GENERATED -->"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _markdown_tables() -> str:
+    out = ["### Commands", "", "| command | reply | what it does |", "|---|---|---|"]
+    out += [f"| `{c.syntax}` | {c.reply} | {_cell(c.text)} |" for c in COMMANDS]
+    out += ["", "### Error codes", "", "| code | kind | name | meaning |", "|---|---|---|---|"]
+    out += [f"| `error:{c.number}` | {c.kind} | `LINE_ERR_{c.name}` | {_cell(c.text)} |" for c in CODES]
+    out += ["", "Kinds (the tens digit):", ""]
+    out += [f"- **{name}** ({d}x): {text}" for d, (name, text) in KINDS.items()]
+    out += ["", "### Status and telemetry fields", "",
+            "`?` answers `status` then these fields, then `ok`; telemetry lines are the same with "
+            "`tlm` in place of `status`.", "", "| field | type | meaning |", "|---|---|---|"]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in STATUS_FIELDS]
+    out += ["", "### Version fields", "", "`version` answers `version` then these fields, then `ok`.",
+            "", "| field | type | meaning |", "|---|---|---|"]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in VERSION_FIELDS]
+    return "\n".join(out) + "\n"
+
+
+def write_docs(path: str | Path) -> bool:
+    """Replace the generated part of docs/protocol.md; True if the file changed."""
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    if BEGIN not in text or END not in text:
+        raise ValueError(f"{p}: markers {BEGIN!r} … {END!r} not found")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    new = head + BEGIN + "\n" + _markdown_tables() + END + tail
+    if new != text:
+        p.write_text(new, encoding="utf-8")
+        return True
+    return False
+
+
+if __name__ == "__main__":
+    import sys
+    for target in sys.argv[1:] or ["docs/protocol.md"]:
+        print(f"{target}: {'updated' if write_docs(target) else 'up to date'}")

@@ -1,0 +1,291 @@
+"""The firmware's line parser (firmware/core/line.c) on the host: every command, every error
+path, over-long lines, binary garbage, partial lines — exactly one reply per line, never a crash
+(built with AddressSanitizer and UBSan). Also: its reply codes equal omnigen.protocol's table,
+and docs/protocol.md's generated part is current."""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from omnigen import protocol
+
+REPO = Path(__file__).resolve().parent.parent
+CORE = REPO / "firmware" / "core"
+STRICT = ["-std=c11", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror"]
+
+# Feeds stdin byte by byte; argv[1] (optional) lists byte offsets before which bytes were
+# "lost" (line_mark_overrun). One output line per reply:
+# code kind straight radius kappa speed period
+DRIVER = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "line.h"
+
+int main(int argc, char **argv)
+{
+    static unsigned char in[1 << 20];
+    size_t n = fread(in, 1, sizeof in, stdin), lost_i = 0, lost[256];
+    size_t nlost = 0;
+    for (char *p = argc > 1 ? argv[1] : NULL; p && *p && nlost < 256;) {
+        lost[nlost++] = strtoul(p, &p, 10);
+        if (*p == ',') p++;
+    }
+    line_buf_t b;
+    line_init(&b);
+    for (size_t i = 0; i < n; i++) {
+        while (lost_i < nlost && lost[lost_i] == i) { line_mark_overrun(&b); lost_i++; }
+        if (line_feed(&b, in[i])) {
+            line_cmd_t c;
+            unsigned code = line_parse(&b, &c);
+            printf("%u %u %u %ld %ld %ld %u\n", code, (unsigned)c.kind, (unsigned)c.straight,
+                   (long)c.radius_mm, (long)c.kappa_q32, (long)c.speed_mm_s, (unsigned)c.period_ms);
+        }
+    }
+    return 0;
+}
+"""
+
+KIND = {"empty": 0, "drive": 1, "stop": 2, "run": 3, "pause": 4, "resume": 5, "status": 6,
+        "version": 7, "telemetry": 8}
+CODE = {c.name: c.number for c in protocol.CODES}
+
+
+@pytest.fixture(scope="module")
+def driver(tmp_path_factory):
+    if not shutil.which("gcc"):
+        pytest.fail("host gcc is required (apt-get install gcc)")
+    d = tmp_path_factory.mktemp("line")
+    # The parser itself with the strictest warnings the brief asks for ...
+    subprocess.run(["gcc", *STRICT, "-c", str(CORE / "line.c"), "-o", str(d / "line.o")], check=True)
+    # ... and the driver around it with the sanitizers (aborting on the first report).
+    (d / "driver.c").write_text(DRIVER)
+    exe = d / "driver"
+    subprocess.run(["gcc", "-std=c11", "-g", "-O1", "-Wall", "-Wextra", "-Werror",
+                    "-fsanitize=address,undefined", "-fno-sanitize-recover=all", f"-I{CORE}",
+                    str(d / "driver.c"), str(CORE / "line.c"), "-o", str(exe)], check=True)
+    return exe
+
+
+def feed(driver, data: bytes, lost: list[int] | None = None) -> list[tuple]:
+    args = [str(driver)] + ([",".join(map(str, lost))] if lost else [])
+    proc = subprocess.run(args, input=data, capture_output=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr.decode(errors="replace")
+    assert not proc.stderr, proc.stderr.decode(errors="replace")
+    return [tuple(int(v) for v in line.split()) for line in proc.stdout.decode().splitlines()]
+
+
+def one(driver, line: bytes) -> tuple:
+    replies = feed(driver, line)
+    assert len(replies) == 1, (line, replies)
+    return replies[0]
+
+
+def kappa_q32(radius: int) -> int:
+    """round(2^32 / |R|) half up, with the sign of R: the parser's contract (line.h)."""
+    q = ((1 << 32) + abs(radius) // 2) // abs(radius)
+    return q if radius > 0 else -q
+
+
+def test_parser_builds_with_strict_host_warnings(driver):
+    assert driver.exists()
+
+
+@pytest.mark.parametrize("text,kind", [
+    (b"stop", "stop"), (b"run", "run"), (b"pause", "pause"), (b"resume", "resume"),
+    (b"?", "status"), (b"version", "version"), (b"STOP", "stop"), (b"Version", "version"),
+    (b"  run \t", "run"), (b"", "empty"), (b"   \t ", "empty"),
+])
+def test_commands_without_arguments(driver, text, kind):
+    for end in (b"\n", b"\r\n"):
+        assert one(driver, text + end) == (0, KIND[kind], 0, 0, 0, 0, 0)
+
+
+@pytest.mark.parametrize("text,straight,radius,speed", [
+    (b"drive 500 100", 0, 500, 100),
+    (b"drive -500 100", 0, -500, 100),
+    (b"drive +327 -120", 0, 327, -120),
+    (b"drive inf 120", 1, 0, 120),
+    (b"drive -inf -5", 1, 0, -5),
+    (b"drive +INF 0", 1, 0, 0),
+    (b"DRIVE\t3\t-0", 0, 3, 0),
+    (b"drive 2147483647 -2147483647", 0, 2147483647, -2147483647),
+    (b"drive -2147483647 1", 0, -2147483647, 1),
+])
+def test_drive(driver, text, straight, radius, speed):
+    k = 0 if straight else kappa_q32(radius)
+    assert one(driver, text + b"\n") == (0, KIND["drive"], straight, radius, k, speed, 0)
+
+
+@pytest.mark.parametrize("period", [0, 1, 20, 999, 60000])
+def test_telemetry(driver, period):
+    assert one(driver, b"telemetry %d\n" % period) == (0, KIND["telemetry"], 0, 0, 0, 0, period)
+
+
+@pytest.mark.parametrize("text,code", [
+    (b"fly", "UNKNOWN_COMMAND"), (b"drives 1 2", "UNKNOWN_COMMAND"), (b"dr", "UNKNOWN_COMMAND"),
+    (b"??", "UNKNOWN_COMMAND"), (b"telemetryy 5", "UNKNOWN_COMMAND"), (b"500 100", "UNKNOWN_COMMAND"),
+    (b"drive", "MISSING_ARGUMENT"), (b"drive 500", "MISSING_ARGUMENT"), (b"telemetry", "MISSING_ARGUMENT"),
+    (b"drive 500 100 7", "EXTRA_ARGUMENT"), (b"stop now", "EXTRA_ARGUMENT"), (b"? ?", "EXTRA_ARGUMENT"),
+    (b"telemetry 5 5", "EXTRA_ARGUMENT"), (b"run a b c", "EXTRA_ARGUMENT"),
+    (b"drive 500.0 100", "BAD_NUMBER"), (b"drive 5x 100", "BAD_NUMBER"), (b"drive 500 1e2", "BAD_NUMBER"),
+    (b"drive - 100", "BAD_NUMBER"), (b"drive + 100", "BAD_NUMBER"), (b"drive 0x10 5", "BAD_NUMBER"),
+    (b"drive 2147483648 5", "BAD_NUMBER"), (b"drive -2147483648 5", "BAD_NUMBER"),
+    (b"drive 99999999999999999999 5", "BAD_NUMBER"), (b"drive infinity 5", "BAD_NUMBER"),
+    (b"drive --5 5", "BAD_NUMBER"), (b"drive 500 inf", "BAD_NUMBER"), (b"drive nan 5", "BAD_NUMBER"),
+    (b"telemetry -1", "BAD_NUMBER"), (b"telemetry x", "BAD_NUMBER"), (b"telemetry 1.5", "BAD_NUMBER"),
+    (b"drive 0 100", "RADIUS"), (b"drive 2 100", "RADIUS"), (b"drive -2 100", "RADIUS"),
+    (b"drive 1 100", "RADIUS"), (b"drive -0 5", "RADIUS"),
+    (b"telemetry 60001", "PERIOD"), (b"telemetry 2147483647", "PERIOD"),
+])
+def test_error_paths(driver, text, code):
+    r = one(driver, text + b"\n")
+    assert r == (CODE[code], 0, 0, 0, 0, 0, 0), (text, r)
+
+
+def test_line_length_limit(driver):
+    body = b"drive 500 100" + b" " * (protocol.LINE_MAX_CHARS - 13)
+    assert len(body) == protocol.LINE_MAX_CHARS
+    assert one(driver, body + b"\n")[0] == 0
+    assert one(driver, body + b"\r\n")[0] == 0            # the CR LF is the terminator
+    assert one(driver, body + b" \n")[0] == CODE["TOO_LONG"]
+    # rejected whole, however long, and the next line is unaffected
+    replies = feed(driver, b"x" * 5000 + b"\n" + b"stop\n")
+    assert [r[0] for r in replies] == [CODE["TOO_LONG"], 0]
+    assert replies[1][1] == KIND["stop"]
+
+
+@pytest.mark.parametrize("garbage", [b"\x00", b"\x80", b"\xff", b"\x7f", b"\x1b", b"\r", b"\x0b"])
+def test_bad_bytes(driver, garbage):
+    for line in (garbage + b"stop\n", b"st" + garbage + b"op\n", b"stop" + garbage + b"\n"):
+        if line == b"stop\r\n":
+            continue                                      # that is a CR LF
+        assert one(driver, line)[0] == CODE["BAD_BYTE"], line
+
+
+def test_first_error_of_a_line_wins(driver):
+    # a bad byte early, then too long: BAD_BYTE; too long first, then a bad byte: TOO_LONG
+    assert one(driver, b"\x01" + b"a" * 100 + b"\n")[0] == CODE["BAD_BYTE"]
+    assert one(driver, b"a" * 100 + b"\x01\n")[0] == CODE["TOO_LONG"]
+
+
+def test_cr_alone_is_not_a_terminator(driver):
+    assert feed(driver, b"stop\r") == []
+    assert [r[0] for r in feed(driver, b"stop\rrun\n")] == [CODE["BAD_BYTE"]]
+    assert [r[0] for r in feed(driver, b"stop\r\r\n")] == [CODE["BAD_BYTE"]]
+
+
+def test_overrun_marks_only_its_line(driver):
+    data = b"stop\nrun\npause\n"
+    replies = feed(driver, data, lost=[6])                # inside "run"
+    assert [r[0] for r in replies] == [0, CODE["OVERRUN"], 0]
+    replies = feed(driver, data, lost=[5])                # just before "run": that line lost bytes
+    assert [r[0] for r in replies] == [0, CODE["OVERRUN"], 0]
+
+
+def test_partial_lines_wait_for_their_newline(driver):
+    assert feed(driver, b"drive 5") == []
+    assert feed(driver, b"drive 500 100") == []
+    assert feed(driver, b"x" * 200) == []
+    assert one(driver, b"drive 5" + b"00 100\n") == (0, KIND["drive"], 0, 500, kappa_q32(500), 100, 0)
+
+
+def test_many_lines_one_reply_each(driver):
+    lines = [b"stop", b"drive 400 80", b"fly", b"", b"telemetry 100", b"x" * 80, b"?", b"drive 1 1"]
+    replies = feed(driver, b"\n".join(lines * 50) + b"\n")
+    assert len(replies) == len(lines) * 50
+    expected = [0, 0, CODE["UNKNOWN_COMMAND"], 0, 0, CODE["TOO_LONG"], 0, CODE["RADIUS"]] * 50
+    assert [r[0] for r in replies] == expected
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.binary(min_size=0, max_size=3000))
+def test_binary_garbage_one_reply_per_newline(driver, data):
+    replies = feed(driver, data)
+    assert len(replies) == data.count(b"\n")
+    valid = {0} | {c.number for c in protocol.CODES}
+    assert all(r[0] in valid for r in replies)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.one_of(
+    st.tuples(st.integers(-2**31 + 1, 2**31 - 1), st.integers(-2**31 + 1, 2**31 - 1)),
+    st.binary(max_size=90).filter(lambda b: b"\n" not in b)), min_size=1, max_size=40))
+def test_valid_lines_survive_garbage_lines(driver, items):
+    """Drive lines between random garbage lines are parsed exactly as on their own."""
+    data = b"".join(b"drive %d %d\n" % it if isinstance(it, tuple) else it + b"\n" for it in items)
+    replies = feed(driver, data)
+    assert len(replies) == len(items)
+    for it, r in zip(items, replies):
+        if not isinstance(it, tuple):
+            continue
+        radius, speed = it
+        if -2 <= radius <= 2:
+            assert r[0] == CODE["RADIUS"]
+        else:
+            assert r == (0, KIND["drive"], 0, radius, kappa_q32(radius), speed, 0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(3, 2**31 - 1), st.booleans())
+def test_kappa_is_rounded_exactly(driver, radius, negative):
+    r = -radius if negative else radius
+    assert one(driver, b"drive %d 1\n" % r)[4] == kappa_q32(r)
+
+
+def test_kappa_edge_radii(driver):
+    for r in (3, 4, 5, 7, 8, 327, 328, 65536, 65537, 2**31 - 1):
+        for s in (r, -r):
+            assert one(driver, b"drive %d 1\n" % s)[4] == kappa_q32(s)
+
+
+def test_reply_codes_match_the_python_table():
+    header = (CORE / "line.h").read_text()
+    enum = {m.group(1): int(m.group(2)) for m in re.finditer(r"LINE_ERR_(\w+) = (\d+)", header)}
+    assert enum == {c.name: c.number for c in protocol.CODES}
+    assert int(re.search(r"LINE_MAX_CHARS = (\d+)", header).group(1)) == protocol.LINE_MAX_CHARS
+    assert int(re.search(r"LINE_FIRST_REFUSAL = (\d+)", header).group(1)) == 20
+    for c in protocol.CODES:                                   # kind = tens digit
+        assert protocol.KINDS[c.number // 10][0] == c.kind
+
+
+def test_protocol_doc_is_generated_from_the_table(tmp_path):
+    doc = REPO / "docs" / "protocol.md"
+    copy = tmp_path / "protocol.md"
+    copy.write_text(doc.read_text())
+    assert protocol.write_docs(copy) is False, "docs/protocol.md is stale: run make docs-protocol"
+    text = doc.read_text()
+    for c in protocol.CODES:
+        assert f"`error:{c.number}`" in text
+    for cmd in protocol.COMMANDS:
+        assert f"`{cmd.syntax}`" in text
+
+
+def test_status_line_decoder():
+    line = ("status t=12 mode=drive s=10.5 k=8589935 v=-99 ir=0100 obst=1 bad=2 ref=3 ovr=0 "
+            "late=0 rst=por+wdt")
+    f = protocol.parse_status(line)
+    assert f["mode"] == "drive" and f["s"] == 10.5 and f["v"] == -99 and f["ir"] == "0100"
+    assert protocol.parse_status(line.replace("status", "tlm", 1))["t"] == 12
+    with pytest.raises(ValueError):
+        protocol.parse_status("status t=1")
+    assert "too long" not in protocol.describe("ok")
+    assert protocol.describe("error:10").startswith("error 10 (line)")
+
+
+@pytest.mark.parametrize("baud,ubrr,u2x", [(38400, 25, False), (250000, 3, False), (9600, 103, False),
+                                           (500000, 1, False), (19200, 51, False), (76800, 12, False)])
+def test_uart_divisor(baud, ubrr, u2x):
+    got_ubrr, got_u2x, err = protocol.uart_divisor(16_000_000, baud)
+    assert (got_ubrr, got_u2x) == (ubrr, u2x)
+    assert abs(err) <= protocol.UART_MAX_ERROR_PCT
+    assert 16_000_000 / (16 * (ubrr + 1)) == pytest.approx(baud * (1 + err / 100), rel=1e-12)
+
+
+def test_115200_is_refused_by_the_error_bound():
+    _, _, err = protocol.uart_divisor(16_000_000, 115200)
+    assert abs(err) > protocol.UART_MAX_ERROR_PCT
