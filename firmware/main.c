@@ -1,0 +1,76 @@
+/* Reset, safe state, watchdog and the main loop; see docs/firmware.md. */
+#include "main.h"
+
+#include <avr/interrupt.h>
+#include <avr/sleep.h>
+#include <avr/wdt.h>
+
+#include "control.h"
+#include "hw.h"
+#include "ir.h"
+#include "motor.h"
+#include "protocol.h"
+#include "servo.h"
+#include "uart.h"
+
+/* .noinit: .init4 clears .bss after .init3 has captured this. */
+static uint8_t reset_cause __attribute__((section(".noinit")));
+
+/* First code after any reset, before .data/.bss are set up (so before anything slow): the
+ * watchdog may still be running after a watchdog reset, and the motor and servo pins must be
+ * safe before anything else happens. Uses no RAM variables but reset_cause (.noinit).
+ * .init3 runs after .init2 has set up the stack, so it may call an ordinary function (a
+ * naked one in .init3 would defeat -fstack-usage). */
+__asm__(".section .init3,\"ax\",@progbits\n\tcall main_early\n\t.text\n");
+void main_early(void) __attribute__((used));
+void main_early(void)
+{
+    reset_cause = MCUCSR;
+    MCUCSR = 0;
+    wdt_enable(WDTO_60MS);
+    motor_safe_init();
+    servo_safe_init();
+    ir_safe_init();
+    BOARD_PROBE_PORT &= (uint8_t)~BOARD_PROBE_MASK;
+    BOARD_PROBE_DDR |= BOARD_PROBE_MASK;
+}
+
+uint8_t main_reset_cause(void)
+{
+    return reset_cause;
+}
+
+int main(void)
+{
+    servo_init();
+    uart_init();
+    control_init();
+    protocol_init(reset_cause);
+    uint8_t frames_seen = control_frames();
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    sei();
+    for (;;) {
+        const uint8_t frames = control_frames();
+        if (frames != frames_seen) {
+            control_tick((uint8_t)(frames - frames_seen));
+            frames_seen = frames;
+            protocol_tick();
+            /* Fed only here: a stalled timer, a hung tick or a runaway loop resets the MCU
+             * within ~60 ms, and reset means motors off, servos straight. */
+            wdt_reset();
+            continue;
+        }
+        if (protocol_poll())
+            continue;
+        /* Sleep until the next interrupt unless work arrived since the checks above; sei
+         * takes effect after the next instruction, so no wake-up is lost in between. */
+        cli();
+        if (control_frames() == frames_seen && !protocol_has_work()) {
+            sleep_enable();
+            sei();
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
+    }
+}

@@ -1,0 +1,10 @@
+/* Reset, safe state, watchdog and the idle loop (docs/firmware.md, "Safety"). */
+#ifndef MAIN_H
+#define MAIN_H
+
+#include <stdint.h>
+
+/* MCUCSR as it was at this reset (PORF, EXTRF, BORF, WDRF, JTRF bits). */
+uint8_t main_reset_cause(void);
+
+#endif

@@ -1,0 +1,117 @@
+/* Drive motors; see motor.h. */
+#include "motor.h"
+
+#include <avr/interrupt.h>
+
+#include "fixmul.h"
+#include "hw.h"
+
+static uint16_t dither_q16[2]; /* fraction of a count carried to the next tick */
+static uint16_t counts[2];
+/* Staged registers for the next frame, applied by motor_latch(). */
+static volatile struct {
+    uint8_t pending;
+    uint8_t forward;
+    uint8_t ocr[2];
+    uint8_t tccr[2];
+} next;
+
+void motor_safe_init(void)
+{
+    BOARD_MOTOR_LEFT_TCCR = 0; /* COM off: the pin is its PORT bit, which is low */
+    BOARD_MOTOR_RIGHT_TCCR = 0;
+    BOARD_MOTOR_LEFT_PORT &= (uint8_t)~BOARD_MOTOR_LEFT_MASK;
+    BOARD_MOTOR_RIGHT_PORT &= (uint8_t)~BOARD_MOTOR_RIGHT_MASK;
+    BOARD_MOTOR_LEFT_DDR |= BOARD_MOTOR_LEFT_MASK;
+    BOARD_MOTOR_RIGHT_DDR |= BOARD_MOTOR_RIGHT_MASK;
+    BOARD_DIR_FL_PORT &= (uint8_t)~BOARD_DIR_FL_MASK;
+    BOARD_DIR_FR_PORT &= (uint8_t)~BOARD_DIR_FR_MASK;
+    BOARD_DIR_RL_PORT &= (uint8_t)~BOARD_DIR_RL_MASK;
+    BOARD_DIR_RR_PORT &= (uint8_t)~BOARD_DIR_RR_MASK;
+    BOARD_DIR_FL_DDR |= BOARD_DIR_FL_MASK;
+    BOARD_DIR_FR_DDR |= BOARD_DIR_FR_MASK;
+    BOARD_DIR_RL_DDR |= BOARD_DIR_RL_MASK;
+    BOARD_DIR_RR_DDR |= BOARD_DIR_RR_MASK;
+    /* Timers run from here on, outputs still disconnected. */
+    BOARD_MOTOR_LEFT_OCR = 0;
+    BOARD_MOTOR_RIGHT_OCR = 0;
+    BOARD_MOTOR_LEFT_TCCR = (uint8_t)BOARD_MOTOR_LEFT_MODE;
+    BOARD_MOTOR_RIGHT_TCCR = (uint8_t)BOARD_MOTOR_RIGHT_MODE;
+}
+
+void motor_off(void)
+{
+    uint8_t sreg = SREG;
+    cli(); /* the frame interrupt must not re-enable what is being stopped */
+    next.pending = 0;
+    BOARD_MOTOR_LEFT_TCCR = (uint8_t)BOARD_MOTOR_LEFT_MODE;
+    BOARD_MOTOR_RIGHT_TCCR = (uint8_t)BOARD_MOTOR_RIGHT_MODE;
+    SREG = sreg;
+    dither_q16[0] = dither_q16[1] = 0;
+    counts[0] = counts[1] = 0;
+}
+
+/* Whole counts (0..256) for this tick; the remainder goes to the next (first-order error
+ * diffusion: over n ticks the counts sum to the requested duty within one count). */
+static uint16_t dither(uint8_t side, uint32_t duty_q16)
+{
+    uint32_t acc = duty_q16 + dither_q16[side];
+    uint16_t n = (uint16_t)(acc >> 16);
+    dither_q16[side] = (uint16_t)acc;
+    return n > 256 ? 256 : n; /* never beyond 256/256 */
+}
+
+void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2])
+{
+    /* The chassis step's duty at ratio 1, then per side: three multiplies, not four
+     * (config.h: CONFIG_MOTOR_DUTY_*). */
+    if (step_q16 > CONFIG_MOTOR_FULL_STEP_Q16)
+        step_q16 = CONFIG_MOTOR_FULL_STEP_Q16; /* beyond full duty anyway (and no overflow) */
+    const uint32_t unit = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
+    const uint16_t n_left = dither(MOTOR_LEFT, fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_LEFT]));
+    const uint16_t n_right = dither(MOTOR_RIGHT, fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_RIGHT]));
+    counts[MOTOR_LEFT] = n_left;
+    counts[MOTOR_RIGHT] = n_right;
+    /* duty = (OCR + 1)/256 while connected; 0 counts = disconnected, pin low. */
+    const uint8_t ocr_l = n_left ? (uint8_t)(n_left - 1u) : 0;
+    const uint8_t ocr_r = n_right ? (uint8_t)(n_right - 1u) : 0;
+    const uint8_t tccr_l = (uint8_t)(n_left ? BOARD_MOTOR_LEFT_MODE | BOARD_MOTOR_LEFT_COM : BOARD_MOTOR_LEFT_MODE);
+    const uint8_t tccr_r = (uint8_t)(n_right ? BOARD_MOTOR_RIGHT_MODE | BOARD_MOTOR_RIGHT_COM : BOARD_MOTOR_RIGHT_MODE);
+    uint8_t sreg = SREG;
+    cli();
+    next.forward = forward;
+    next.ocr[MOTOR_LEFT] = ocr_l;
+    next.ocr[MOTOR_RIGHT] = ocr_r;
+    next.tccr[MOTOR_LEFT] = tccr_l;
+    next.tccr[MOTOR_RIGHT] = tccr_r;
+    next.pending = 1;
+    SREG = sreg;
+}
+
+void motor_latch(void)
+{
+    if (!next.pending)
+        return;
+    next.pending = 0;
+    if (next.forward) {
+        BOARD_DIR_FL_PORT |= BOARD_DIR_FL_MASK;
+        BOARD_DIR_FR_PORT |= BOARD_DIR_FR_MASK;
+        BOARD_DIR_RL_PORT |= BOARD_DIR_RL_MASK;
+        BOARD_DIR_RR_PORT |= BOARD_DIR_RR_MASK;
+    } else {
+        BOARD_DIR_FL_PORT &= (uint8_t)~BOARD_DIR_FL_MASK;
+        BOARD_DIR_FR_PORT &= (uint8_t)~BOARD_DIR_FR_MASK;
+        BOARD_DIR_RL_PORT &= (uint8_t)~BOARD_DIR_RL_MASK;
+        BOARD_DIR_RR_PORT &= (uint8_t)~BOARD_DIR_RR_MASK;
+    }
+    /* OCR0/OCR2 are double-buffered in fast PWM: a PWM period is never cut. */
+    BOARD_MOTOR_LEFT_OCR = next.ocr[MOTOR_LEFT];
+    BOARD_MOTOR_RIGHT_OCR = next.ocr[MOTOR_RIGHT];
+    BOARD_MOTOR_LEFT_TCCR = next.tccr[MOTOR_LEFT];
+    BOARD_MOTOR_RIGHT_TCCR = next.tccr[MOTOR_RIGHT];
+}
+
+uint16_t motor_counts(uint8_t side)
+{
+    return counts[side];
+}

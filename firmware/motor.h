@@ -1,0 +1,28 @@
+/* Drive motors: one 8-bit fast PWM per side (Timer0, Timer2; clk/8, 7812.5 Hz) and four
+ * direction pins (high = forward). Stopped = compare output disconnected and pin low: with
+ * the output on, OCR = 0 still gives a 1/256 pulse. Duty follows the wheel speed through the
+ * motor calibration (wheel speed = full_duty_speed × (OCR + 1)/256), error-diffused across
+ * ticks so that the average duty is the requested one, not just the nearest 1/256.
+ * A new duty is staged by the tick and latched at the start of the next servo frame together
+ * with the servo commands; stopping is immediate. */
+#ifndef MOTOR_H
+#define MOTOR_H
+
+#include <stdint.h>
+
+enum { MOTOR_LEFT = 0, MOTOR_RIGHT = 1 };
+
+/* Reset state, from .init3 (no RAM used): PWM pins and direction pins outputs, low. */
+void motor_safe_init(void);
+/* Both motors off now (outputs disconnected, pins low), anything staged dropped; the dither
+ * restarts from zero. */
+void motor_off(void);
+/* Stage the next frame's drive: chassis step (mm per tick · 2^16) and the wheel/chassis
+ * speed ratio of each side (Q14), in one direction. */
+void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2]);
+/* From the frame interrupt: apply what was staged. */
+void motor_latch(void);
+/* Duty counts (of 256, 0 = off) each side got at the last motor_stage / motor_off. */
+uint16_t motor_counts(uint8_t side);
+
+#endif

@@ -1,0 +1,26 @@
+/* USART0 (PE0 RXD0, PE1 TXD0), 8N1 at CONFIG_BAUD. RX by interrupt into a ring the main loop
+ * drains; TX through a ring emptied by the data-register-empty interrupt: writers never wait,
+ * so the control tick is never blocked by the link. */
+#ifndef UART_H
+#define UART_H
+
+#include <stdint.h>
+
+enum { UART_TX_SIZE = 256, UART_RX_SIZE = 64 };
+typedef enum { UART_RX_NONE = 0, UART_RX_BYTE, UART_RX_LOST } uart_rx_t;
+
+void uart_init(void);
+/* Next received byte, or UART_RX_LOST where bytes were dropped (ring full or hardware
+ * overrun) before the bytes that follow. */
+uint8_t uart_rx_pop(uint8_t *byte);
+uint8_t uart_rx_pending(void);
+/* Bytes dropped since reset (saturates). */
+uint16_t uart_rx_lost(void);
+/* Free space in the TX ring. */
+uint16_t uart_tx_free(void);
+/* Queue n bytes (RAM / flash); the caller checked uart_tx_free(): bytes that do not fit are
+ * dropped, never waited for. */
+void uart_write(const char *s, uint8_t n);
+void uart_write_P(const char *flash_str);
+
+#endif
