@@ -178,10 +178,14 @@ static uint8_t obstacle_holds(int32_t heading)
 #endif
 }
 
-/* Chassis step toward the target by at most CONFIG_ACCEL_STEP_Q16 per tick. */
+/* Chassis step toward the target by at most CONFIG_ACCEL_STEP_Q16 per tick. A reversal
+ * stops at zero for one tick first: the obstacle check then looks the new way before the
+ * motors ever turn that way. */
 static int32_t ramp(int32_t speed, int32_t target)
 {
     const int32_t a = (int32_t)CONFIG_ACCEL_STEP_Q16;
+    if ((speed > 0 && target < 0) || (speed < 0 && target > 0))
+        target = 0;
     if (target > speed)
         return target - speed > a ? speed + a : target;
     return speed - target > a ? speed - a : target;

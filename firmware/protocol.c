@@ -217,8 +217,10 @@ void protocol_tick(void)
     if (telemetry_ticks == 0 || ++telemetry_count < telemetry_ticks)
         return;
     telemetry_count = 0;
-    /* Whole lines or none: a period shorter than the link can carry drops telemetry lines,
-     * never replies (those wait for room, see protocol_poll). */
+    /* Whole lines or none, and none while a command waits for room to answer: a period
+     * shorter than the link can carry drops telemetry lines, never delays replies for long. */
+    if (line_ready)
+        return;
     out_t o = {.n = 0};
     status_line(&o, PSTR("tlm"));
     if (uart_tx_free() >= o.n)

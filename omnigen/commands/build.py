@@ -46,19 +46,24 @@ def register(sub) -> None:
 
 
 # ---- generation -----------------------------------------------------------------------------
-def generated_files(robot, source_name: str) -> dict[str, str]:
-    """Every generated file the firmware needs, rendered in memory (nothing written)."""
+def generated_files(robot, source_name: str, path=None) -> dict[str, str | bytes]:
+    """Every generated file the firmware needs, rendered in memory (nothing written).
+
+    `path` (an omnigen.paths.Path) replaces the default schedule (the spiral)."""
     from .. import board, schedule, tables
     table = tables.tables_for(robot)
     files = dict(tables.render_tables(robot, table, source_name))
-    files.update(schedule.default_files(robot, source_name))
+    if path is None:
+        files.update(schedule.default_files(robot, source_name))
+    else:
+        files.update(schedule.render_schedule(schedule.schedule_for(robot, path), source_name))
     files.update(board.render_board(robot, source_name, table))
     return files
 
 
-def generate(robot, source_name: str, gen_dir: Path) -> list[Path]:
+def generate(robot, source_name: str, gen_dir: Path, path=None) -> list[Path]:
     from ..codegen import write_files
-    files = generated_files(robot, source_name)   # all rendered before anything is written
+    files = generated_files(robot, source_name, path)   # all rendered before anything is written
     gen_dir.mkdir(parents=True, exist_ok=True)
     for stale in gen_dir.glob("*.[ch]"):
         if stale.name not in files:
