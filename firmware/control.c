@@ -23,7 +23,8 @@ static uint16_t deadman_ticks;  /* drive: ticks left before it stops by itself *
 static uint16_t clear_ticks;    /* obstacle: consecutive clear samples so far */
 static uint8_t ramping;         /* run: catching up with the planned speed after a hold */
 static uint8_t run_ended;       /* run: the last (partial) step has been staged */
-static uint8_t sched_valid;
+static uint8_t sched_status;    /* sched_open of the built-in image, once at init */
+static uint8_t sched_valid;     /* a run was started: pause/resume apply */
 static sched_t sched;           /* where the chassis is */
 static sched_t lead;            /* half a step ahead: the curvature of the coming frame */
 
@@ -60,6 +61,9 @@ void control_init(void)
 {
     st.mode = CONTROL_IDLE;
     motor_off();
+    /* The built-in image cannot change: check its version, size and CRC once here (a long
+     * loop, see main.c) rather than at every `run`. */
+    sched_status = (uint8_t)sched_open(&sched, read_builtin, SCHEDULE_IMAGE_BYTES);
 }
 
 const control_state_t *control_state(void)
@@ -109,19 +113,17 @@ void control_stop(void)
 
 uint8_t control_run(void)
 {
-    switch (sched_open(&sched, read_builtin, SCHEDULE_IMAGE_BYTES)) {
+    switch (sched_status) {
     case SCHED_OK:
         break;
     case SCHED_ERR_VERSION:
-        sched_valid = 0;
         return LINE_ERR_SCHED_VERSION;
     case SCHED_ERR_SIZE:
-        sched_valid = 0;
         return LINE_ERR_SCHED_SIZE;
     default:
-        sched_valid = 0;
         return LINE_ERR_SCHED_CRC;
     }
+    sched_rewind(&sched);
     lead = sched; /* a copy is an independent cursor (core/sched.h) */
     sched_valid = 1;
     run_ended = 0;
@@ -254,8 +256,16 @@ void control_tick(uint8_t elapsed)
     else if (st.mode == CONTROL_RUN)
         tick_run();
 
-    kin_cmd_t cmd;
-    kin_lookup(st.kappa_q32, &cmd);
+    /* kin_lookup is a pure function of κ: while κ holds (a drive, straight stretches, idle)
+     * the last result stands. */
+    static kin_cmd_t cmd;
+    static int32_t cmd_kappa_q32;
+    static uint8_t cmd_valid;
+    if (!cmd_valid || cmd_kappa_q32 != st.kappa_q32) {
+        kin_lookup(st.kappa_q32, &cmd);
+        cmd_kappa_q32 = st.kappa_q32;
+        cmd_valid = 1;
+    }
     servo_stage(cmd.servo_ocr);
     if (st.speed_q16 == 0) {
         motor_off(); /* at once: stopping never waits for the frame */

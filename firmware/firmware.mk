@@ -80,11 +80,11 @@ PROGRAMMER    ?= usbasp
 PORT          ?= usb
 AVRDUDE       ?= avrdude
 AVRDUDE_EXTRA ?=
-AVRDUDE_CMD    = $(AVRDUDE) -p m128 -c $(PROGRAMMER) -P $(PORT) $(AVRDUDE_EXTRA)
+AVRDUDE_CMD    = $(strip $(AVRDUDE) -p m128 -c $(PROGRAMMER) -P $(PORT) $(AVRDUDE_EXTRA))
 _avrdude_check = command -v $(AVRDUDE) >/dev/null 2>&1 || { \
   echo "error: $(AVRDUDE) not found: install it (sudo apt-get install avrdude, or make setup)" >&2; exit 2; }
-_avrdude_fail  = { echo "error: avrdude got no answer from the ATmega128 through \
-PROGRAMMER=$(PROGRAMMER) PORT=$(PORT): check that the programmer is plugged in and the ISP \
+_avrdude_fail  = { echo "error: avrdude failed with the ATmega128 through \
+PROGRAMMER=$(PROGRAMMER) PORT=$(PORT) (its own message is above): check that the programmer is plugged in and the ISP \
 cable seated (ISP uses PE0/PE1: unplug the serial link), that the robot is powered, and the \
 PROGRAMMER/PORT values (avrdude -c ? lists programmers); a chip still on its 1 MHz clock may \
 need AVRDUDE_EXTRA=-B10" >&2; exit 2; }

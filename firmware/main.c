@@ -28,6 +28,9 @@ void main_early(void)
     reset_cause = MCUCSR;
     MCUCSR = 0;
     wdt_enable(WDTO_60MS);
+    /* simavr 1.6 keeps the 16 ms timer of a watchdog reset running through this change (it
+     * compares the new prescaler with itself); a kick restarts it at the new period. */
+    wdt_reset();
     motor_safe_init();
     servo_safe_init();
     ir_safe_init();
@@ -44,7 +47,13 @@ int main(void)
 {
     servo_init();
     uart_init();
+    /* control_init checks the built-in schedule's CRC over every byte (~100 cycles each: up to
+     * ~0.1 s for a 16 KiB image), longer than the 60 ms watchdog: give it 0.5 s meanwhile.
+     * The outputs are already safe (.init3) and no tick runs yet. */
+    wdt_enable(WDTO_500MS);
     control_init();
+    wdt_enable(WDTO_60MS);
+    wdt_reset();
     protocol_init(reset_cause);
     uint8_t frames_seen = control_frames();
     set_sleep_mode(SLEEP_MODE_IDLE);

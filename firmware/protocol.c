@@ -195,6 +195,13 @@ uint8_t protocol_poll(void)
     if (uart_tx_free() < PROTOCOL_MAX_REPLY)
         return 0;
     line_ready = 0;
+#ifdef FW_TEST_HOOKS
+    /* Test builds only (tests/test_firmware.py): `hang` stops the main loop, so the watchdog
+     * path can be exercised in simavr. Never in a firmware built by make or omnigen build. */
+    if (rx_line.len == 4 && memcmp(rx_line.text, "hang", 4) == 0)
+        for (;;) {
+        }
+#endif
     line_cmd_t cmd;
     uint8_t code = line_parse(&rx_line, &cmd);
     if (code == LINE_OK)

@@ -29,11 +29,11 @@ PWM_PERIOD_CYCLES = 2048         # 8-bit fast PWM at clk/8
 
 # ---- builds -------------------------------------------------------------------------------------
 class Firmware:
-    def __init__(self, out: Path, robot_path: Path, path=None):
+    def __init__(self, out: Path, robot_path: Path, path=None, extra_cflags=()):
         self.robot = robot_mod.load(robot_path)
         self.table = tables.tables_for(self.robot)
         build.generate(self.robot, robot_path.name, out / "gen", path)
-        self.elf = build.compile_firmware(out / "gen", out)
+        self.elf = build.compile_firmware(out / "gen", out, extra_cflags=tuple(extra_cflags))
         self.out = out
         self.ocr_min, self.ocr_max = board.servo_ocr_limits(self.robot)
 
@@ -81,6 +81,14 @@ def fw_short(tmp_path_factory):
     """The default robot with a short schedule (a 150 mm line), to see a run end."""
     from omnigen import paths
     return Firmware(tmp_path_factory.mktemp("fw_short"), DEFAULT_ROBOT, paths.line(150.0))
+
+
+@pytest.fixture(scope="module")
+def fw_hooks(tmp_path_factory):
+    """The default robot built with the test hook `hang` (FW_TEST_HOOKS)."""
+    from omnigen import paths
+    return Firmware(tmp_path_factory.mktemp("fw_hooks"), DEFAULT_ROBOT, paths.line(150.0),
+                    extra_cflags=("-DFW_TEST_HOOKS",))
 
 
 @pytest.fixture(scope="module")
@@ -262,7 +270,7 @@ def test_flash_messages(fw):
     if shutil.which("avrdude"):
         proc = _make(*common, "PROGRAMMER=stk500v1", f"PORT={fw.out}/no-such-port")
         assert proc.returncode != 0
-        assert "error: avrdude got no answer from the ATmega128 through PROGRAMMER=stk500v1" in proc.stderr
+        assert "error: avrdude failed with the ATmega128 through PROGRAMMER=stk500v1" in proc.stderr
 
 
 def test_build_from_an_installed_wheel(tmp_path):
@@ -299,7 +307,8 @@ def _escape(data: bytes) -> str:
     return "".join(chr(b) if 32 <= b < 127 and b != 0x5C else f"\\x{b:02x}" for b in data)
 
 
-def sim(f: Firmware, time_s: float, uart=(), ir=(), reset_at=(), raw_motor=False, probe=("PD7",)):
+def sim(f: Firmware, time_s: float, uart=(), ir=(), reset_at=(), raw_motor=False, probe=("PD7",),
+        allow_watchdog=False):
     """Run the ELF in the harness; raw_motor records every edge of the motor pins as probes."""
     import tempfile
     p = f.robot.pins
@@ -327,7 +336,7 @@ def sim(f: Firmware, time_s: float, uart=(), ir=(), reset_at=(), raw_motor=False
         proc = subprocess.run(args, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr
         tr = harness.parse_trace((tmp / "t.jsonl").read_text(encoding="utf-8"))
-    assert not tr.resets or reset_at, f"unexpected reset: {tr.resets}"
+    assert not tr.resets or reset_at or allow_watchdog, f"unexpected reset: {tr.resets}"
     assert tr.end["state"] in ("running", "sleeping"), tr.end
     check_pulse_limits(f, tr)
     return tr
@@ -555,17 +564,95 @@ def test_scripted_reset_goes_straight_and_stops(fw):
 
 
 @pytest.mark.simavr
+def test_a_hang_resets_through_the_watchdog(fw_hooks, fw):
+    """The main loop stops feeding the watchdog: it resets within ~60 ms, the motors stop, the
+    servos go straight, the status says wdt, and it boots once (no reset loop)."""
+    f = fw_hooks
+    tr = sim(f, 1.5, uart=[(0.05, b"drive 500 100\n"), (0.7, b"hang\n"), (1.2, b"?\n")],
+             raw_motor=True, allow_watchdog=True)
+    resets = [(t / F_CPU, c) for t, c in tr.resets]
+    assert len(resets) == 1 and resets[0][1] == "watchdog", resets
+    assert 0.7 + 0.055 <= resets[0][0] <= 0.7 + 0.075, resets      # 64 ms watchdog (simavr's model)
+    rises = np.array(edges(tr, "PB4", 1))
+    assert np.any(rises < 0.7) and not np.any(rises > resets[0][0])
+    want = (f.expected_ocr(0) + 1) * CYCLES_PER_TICK
+    for ch in range(4):
+        assert np.all(pulses_between(tr, ch, resets[0][0], 1.5) == want[ch])
+    st = protocol.parse_status([l for _, l in replies(tr) if l.startswith("status")][0])
+    assert st["rst"] == "wdt" and st["mode"] == "idle"
+    # the release firmware has no such hook: `hang` is an unknown command there
+    tr = sim(fw, 0.3, uart=[(0.05, b"hang\n")])
+    assert [l for _, l in replies(tr)] == ["error:13"]
+
+
+FIXMUL_PROGRAM = r"""
+#include <avr/io.h>
+#include "fixmul.h"
+
+static void put(char c) { while (!(UCSR0A & (1 << UDRE0))) {} UDR0 = (uint8_t)c; }
+static void hex(uint32_t v, uint8_t digits)
+{
+    while (digits--) put("0123456789abcdef"[(v >> (4 * digits)) & 0xfu]);
+}
+static const uint32_t XS[] = {0, 1, 0xffffUL, 0x10000UL, 0x12345678UL, 0x7fffffffUL, 0x80000000UL, 0xffffffffUL};
+static const uint16_t RS[] = {0, 1, 0x7fff, 0x8000, 0xffff, 0x4000, 0x1234};
+
+int main(void)
+{
+    UBRR0L = 1; /* 500000 baud */
+    UCSR0B = (1 << TXEN0);
+    uint32_t s = 2463534242UL; /* xorshift32 */
+    for (uint16_t i = 0; i < 400; i++) {
+        uint32_t x;
+        uint16_t r;
+        if (i < 56) {
+            x = XS[i % 8];
+            r = RS[i / 8];
+        } else {
+            s ^= s << 13; s ^= s >> 17; s ^= s << 5; x = s;
+            s ^= s << 13; s ^= s >> 17; s ^= s << 5; r = (uint16_t)s;
+        }
+        hex(x, 8); put(' '); hex(r, 4); put(' '); hex(fixmul_u32_u16_shr16(x, r), 8); put('\n');
+    }
+    put('.'); put('\n');
+    for (;;) {}
+}
+"""
+
+
+@pytest.mark.simavr
+def test_fixmul_assembly_is_exact(tmp_path):
+    """firmware/fixmul.h's AVR assembly = floor(x·r / 2^16) on edge and random operands."""
+    src = tmp_path / "fixmul_test.c"
+    src.write_text(FIXMUL_PROGRAM)
+    elf = tmp_path / "fixmul_test.elf"
+    subprocess.run(["avr-gcc", *build.FW_CFLAGS, f"-I{REPO / 'firmware'}", str(src), "-o", str(elf)],
+                   check=True, cwd=tmp_path)
+    proc = subprocess.run([str(harness.harness_binary(REPO / "build")), "--elf", str(elf), "--time-s", "0.5",
+                           "--servo", "none", "--motor", "none", "--dir", "none", "--ir", "none"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for _, line in harness.parse_trace(proc.stdout).uart_tx]
+    assert lines[-1] == "." and len(lines) == 401
+    for line in lines[:-1]:
+        x, r, got = (int(v, 16) for v in line.split())
+        assert got == (x * r) >> 16, line
+
+
+@pytest.mark.simavr
 def test_tick_cycles(fw):
-    """The control tick, timed by the PD7 probe: idle, driving, and running the schedule."""
-    tr = sim(fw, 2.0, uart=[(0.1, b"drive 500 100\n"), (0.8, b"run\n")])
+    """The control tick, timed by the PD7 probe: idle, driving, and 20 s of the spiral (its
+    clamped start holds κ, later κ changes every tick)."""
+    tr = sim(fw, 21.0, uart=[(0.1, b"drive 500 100\n"), (0.8, b"run\n")])
     rise, fall = edges(tr, "PD7", 1), edges(tr, "PD7", 0)
     n = min(len(rise), len(fall))
     width = (np.array(fall[:n]) - np.array(rise[:n])) * F_CPU
     starts = np.array(rise[:n])
     idle, drive, run = (width[starts < 0.1], width[(starts > 0.7) & (starts < 0.8)], width[starts > 0.9])
-    print(f"\ntick cycles: idle {int(idle.max())}, drive {int(drive.max())}, run {int(np.median(run))} median "
-          f"/ {int(run.max())} max (segment entries)")
-    assert len(idle) >= 4 and len(drive) >= 4 and len(run) >= 40
+    assert len(idle) >= 4 and len(drive) >= 4 and len(run) >= 900
+    print(f"\ntick cycles: idle {int(np.median(idle))} (first {int(idle[0])}), drive {int(np.median(drive))}, "
+          f"run median {int(np.median(run))}, 90 % {int(np.percentile(run, 90))}, max {int(run.max())}; "
+          f"distinct run values {sorted(set(int(v) for v in run))[:3]}..{sorted(set(int(v) for v in run))[-3:]}")
     # far inside the 320,000-cycle frame, so the tick never runs late (see docs/firmware.md)
     assert width.max() < 10_000
 

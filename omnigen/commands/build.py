@@ -91,8 +91,10 @@ def _run(cmd: list[str]) -> None:
                         f"build: run `{' '.join(cmd)}` to see everything)")
 
 
-def compile_firmware(gen_dir: Path, out_dir: Path, firmware_dir: Path | None = None) -> Path:
-    """Objects into out_dir/fw, then out_dir/omnigen.elf/.hex/.map. Returns the ELF path."""
+def compile_firmware(gen_dir: Path, out_dir: Path, firmware_dir: Path | None = None,
+                     extra_cflags: tuple[str, ...] = ()) -> Path:
+    """Objects into out_dir/fw, then out_dir/omnigen.elf/.hex/.map. Returns the ELF path.
+    `extra_cflags` is for the tests' builds (e.g. -DFW_TEST_HOOKS), never for a release."""
     from ..resources import firmware_dir as default_firmware_dir
     fw = Path(firmware_dir or default_firmware_dir())
     cc = _need_tool(FW_CC)
@@ -105,7 +107,7 @@ def compile_firmware(gen_dir: Path, out_dir: Path, firmware_dir: Path | None = N
     objects = []
     for src, obj in sources:
         obj.parent.mkdir(parents=True, exist_ok=True)
-        _run([cc, *FW_CFLAGS, *includes, "-c", str(src), "-o", str(obj)])
+        _run([cc, *FW_CFLAGS, *extra_cflags, *includes, "-c", str(src), "-o", str(obj)])
         objects.append(str(obj))
     elf = out_dir / "omnigen.elf"
     _run([cc, *FW_LDFLAGS, f"-Wl,-Map={elf.with_suffix('.map')}", "-o", str(elf), *objects])
