@@ -222,6 +222,18 @@ def test_build_command_bad_robot_writes_nothing(tmp_path):
     assert not out.exists()
 
 
+def test_build_command_without_avr_gcc_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    env = {**os.environ, "PATH": str(tmp_path / "empty"), "PYTHONPATH": str(REPO)}
+    proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "build", "--out", str(out)], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=120)
+    assert_one_error_line(proc, "avr-gcc: not found", "apt-get install gcc-avr")
+    assert not out.exists()
+    afile = tmp_path / "a-file"
+    afile.write_text("")
+    assert_one_error_line(run_omnigen("build", "--out", afile), "--out", "not a directory")
+
+
 def test_make_firmware_in_a_scratch_build_dir(tmp_path):
     """`make firmware` (firmware.mk) end to end: generate, compile, link, hex, size summary."""
     proc = subprocess.run(["make", "--no-print-directory", "-f", "firmware/firmware.mk", "firmware",
