@@ -563,6 +563,19 @@ def test_run_pause_resume_done(fw_short):
 
 
 @pytest.mark.simavr
+def test_run_held_by_an_obstacle_resumes_and_finishes(fw_short):
+    tr = sim(fw_short, 4.0, uart=[(0.05, b"run\n"), (0.7, b"?\n"), (3.8, b"?\n")],
+             ir=[(0.6, 0, 0), (0.9, 0, 1)], raw_motor=True)
+    held = protocol.parse_status(replies(tr)[1][1])
+    assert held["mode"] == "run" and held["obst"] == 1 and held["v"] == 0 and held["ir"] == "1000"
+    rises = np.array(edges(tr, "PB4", 1))
+    assert not np.any((rises > 0.6 + TICK_S + 0.001) & (rises < 0.9 + 0.5 - TICK_S))
+    assert np.any(rises > 0.9 + 0.5)                                     # going on after clear_ms
+    done = protocol.parse_status(replies(tr)[-2][1])
+    assert done["mode"] == "done" and done["s"] == pytest.approx(150.0, abs=0.1)
+
+
+@pytest.mark.simavr
 def test_scripted_reset_goes_straight_and_stops(fw):
     tr = sim(fw, 1.5, uart=[(0.05, b"drive 500 100\n"), (1.2, b"?\n")], reset_at=[0.8], raw_motor=True)
     assert [c for _, c in tr.resets] == ["script"]
@@ -673,17 +686,23 @@ def test_tick_cycles(fw):
 def test_alt_wiring(fw_alt):
     f = fw_alt
     # active-high IR idles low; straight pulses on the other pins, drive on the swapped motors
-    tr = sim(f, 1.0, uart=[(0.05, b"drive 500 100\n"), (0.1, b"drive 400 120\n"), (0.15, b"drive inf 120\n")],
-             ir=[(0.7, 1, 1)], raw_motor=True)
-    assert [l for _, l in replies(tr)] == ["ok", "error:22", "ok"]      # 125 mm/s wheel limit
+    tr = sim(f, 1.3, uart=[(0.05, b"drive 500 100\n"), (0.1, b"drive 400 120\n"), (0.15, b"drive inf 120\n"),
+                           (0.6, b"drive inf 120\n"), (1.1, b"?\n")],
+             ir=[(0.7, 1, 1), (0.8, 1, 0)], raw_motor=True)
+    lines = [l for _, l in replies(tr)]
+    assert lines[:4] == ["ok", "error:22", "ok", "ok"]                   # 125 mm/s wheel limit
+    # on_clear = "abort": 100 ms after the sensor cleared the drive ended instead of resuming
+    st = protocol.parse_status(lines[4])
+    assert st["mode"] == "idle" and st["obst"] == 0 and st["v"] == 0
     straight = (f.expected_ocr(0) + 1) * CYCLES_PER_TICK
     arc = (f.expected_ocr(round(2**32 / 500)) + 1) * CYCLES_PER_TICK
     for ch in range(4):
         assert np.all(pulses_between(tr, ch, 0, 0.05) == straight[ch])
         assert np.all(pulses_between(tr, ch, 0.1, 0.15) == arc[ch])
-        assert np.all(pulses_between(tr, ch, 0.2, 1.0) == straight[ch])
+        assert np.all(pulses_between(tr, ch, 0.2, 1.3) == straight[ch])
     left, right = np.array(edges(tr, "PB7", 1)), np.array(edges(tr, "PB4", 1))
     assert np.sum((left > 0.3) & (left < 0.7)) > 100 and np.sum((right > 0.3) & (right < 0.7)) > 100
     assert not np.any(left > 0.7 + TICK_S + 0.001) and not np.any(right > 0.7 + TICK_S + 0.001)
+    assert len(left) and left.max() < 0.8
     for d in tr.dir:
         assert d and d[0][1] == 1
