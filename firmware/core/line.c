@@ -114,7 +114,8 @@ static uint8_t parse_int(const char *tok, uint8_t len, int32_t *out)
         if (c < '0' || c > '9')
             return 0;
         uint32_t digit = (uint32_t)(c - '0');
-        if (v > (UINT32_C(2147483647) - digit) / 10u)
+        /* v·10 + digit <= 2^31 - 1 = 214748364·10 + 7, without a division */
+        if (v > UINT32_C(214748364) || (v == UINT32_C(214748364) && digit > 7u))
             return 0;
         v = v * 10u + digit;
     }
