@@ -1,0 +1,76 @@
+"""`omnigen tables`: the fixed-point curvature -> servo tables as C (tables.h, tables.c)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..cli import add_robot_arg, finite_float, load_robot, print_json
+from ..errors import UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("tables", help="fixed-point curvature -> servo lookup tables, rendered to C")
+    add_robot_arg(p)
+    p.add_argument("--radius-min", type=finite_float, default=None, metavar="MM",
+                   help="tightest radius the tables cover (default: the robot's geometric minimum; "
+                        "a larger one is allowed)")
+    p.add_argument("--max-error-ticks", type=finite_float, default=None, metavar="E",
+                   help="largest error allowed against the float model, in 0.5 µs servo PWM ticks "
+                        "(default 0.6; the rounding floor is 0.5)")
+    p.add_argument("--out", default="build/gen", metavar="DIR",
+                   help="output directory (default: build/gen/)")
+    p.add_argument("--json", action="store_true", help="print the JSON report instead of text")
+    p.set_defaults(func=run)
+
+
+def source_name(args) -> str:
+    """The robot file as the banner names it: as given, or the shipped default's relative name
+    (never an install path, so every install renders the same bytes)."""
+    return args.robot if args.robot else "robots/zheng2013.toml"
+
+
+def text_report(robot, table, written) -> str:
+    lay = table.layout
+    worst = table.worst_radius_mm
+    lines = [
+        f"robot {robot.name}: radius_min {table.radius_min_mm:.2f} mm "
+        f"(geometric minimum {table.radius_min_geometric_mm:.2f} mm), "
+        f"|kappa_q32| <= {table.kappa_max_q32}",
+        f"nodes {table.nodes}, uniform spacing 2^{lay.spacing_log2} in kappa_q32 "
+        f"({lay.node_spacing_per_mm:.4e} /mm; index = |kappa_q32| >> {lay.shift}, no multiply)",
+        f"  alternatives meeting the same target: any uniform spacing {_n(table.uniform_any_nodes)} "
+        f"nodes (index needs a multiply), free node placement about {_n(table.free_nodes_estimate)}",
+        f"table bytes {table.table_bytes} ({table.nodes} nodes x 12: 2 servo columns int32 1/256 tick, "
+        f"2 speed ratio columns uint16 Q14)",
+        f"max error {table.max_error_ticks:.4f} ticks = {table.max_error_deg:.4f} deg "
+        f"(target {table.max_error_target_ticks:g}) at R = "
+        f"{'inf (straight)' if worst is None else f'{worst:.1f} mm'} ({table.worst_module})",
+        f"mean error {table.mean_error_ticks:.4f} ticks = {table.mean_error_deg:.4f} deg; "
+        f"speed ratio max error {table.ratio_max_error_lsb:.3f} LSB of Q14",
+        f"samples {table.samples} (uniform sweep of both signs plus every node and node midpoint; "
+        f"bit-exact model of kin.c vs the float model)",
+    ]
+    lines += [f"wrote {p}" for p in written]
+    return "\n".join(lines)
+
+
+def _n(value) -> str:
+    return "more" if value is None else str(value)
+
+
+def run(args) -> int:
+    from .. import tables
+    from ..codegen import write_files
+    robot = load_robot(args)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out: not a directory (got {args.out!r}; expected a directory to write "
+                        "tables.h and tables.c into)")
+    kwargs = {} if args.max_error_ticks is None else {"max_error_ticks": args.max_error_ticks}
+    table = tables.tables_for(robot, radius_min_mm=args.radius_min, **kwargs)
+    files = tables.render_tables(robot, table, source_name(args))
+    written = write_files(out, files)      # only after everything computed and rendered
+    if args.json:
+        print_json(table.report())
+    else:
+        print(text_report(robot, table, written))
+    return 0

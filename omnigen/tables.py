@@ -1,0 +1,445 @@
+"""Fixed-point curvature -> servo lookup tables: node choice, quantisation, error measurement,
+and a bit-exact Python model of the C interpolation in firmware/core/kin.c.
+
+Everything here returns data and writes nothing. The format is documented in docs/tables.md;
+in short:
+
+- input: kappa_q32 = κ·2³² (1/mm, signed). u = min(|kappa_q32|, KIN_KAPPA_MAX_Q32), where
+  KIN_KAPPA_MAX_Q32 = floor(2³² / radius_min_mm), so the tightest turn is never below radius_min.
+- position: nodes are 2^S apart in kappa_q32, so pos = u >> (S - 16) holds the node index in its
+  high bits and the 16-bit fraction within the segment in its low 16: no multiply, no division.
+  NODES = (KIN_KAPPA_MAX_Q32 >> S) + 2, so the index never exceeds NODES - 2 (no bounds check).
+- each node holds the FL servo angle for κ >= 0 (inner wheel) and κ <= 0 (outer wheel) as int32
+  in 1/256 PWM tick relative to straight ahead, and the wheel speed ratios inner/outer as uint16
+  Q14: the float model's values at the node, rounded. Between nodes: a + round(d·frac / 2¹⁶).
+- per module: OCR = clamp(floor((BASE + SIGN·X) / 256)), X the interpolated column of the
+  module's side, SIGN the module's mirror sign times its reversal, BASE its straight-ahead OCR in
+  1/256 tick with the 1/2 of the rounding folded in. The clamp to the pulse limits is the last
+  step, so no int32 input can leave them.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kinematics
+from .errors import UserError
+from .kinematics import MODULES
+
+FORMAT_VERSION = 1
+TICK_US = 0.5              # servo PWM tick: Timer1/3 at prescaler 8, 16 MHz
+SERVO_FRAC_BITS = 8        # servo entries in 1/256 tick
+RATIO_FRAC_BITS = 14       # docs/fixedpoint.md: ratio_q14
+POS_FRAC_BITS = 16         # fraction of the position within a segment
+MAX_NODES = 256            # the node index is one byte
+NODE_BYTES = 12            # int32 servo[2] + uint16 ratio[2]
+SAMPLES_PER_SIGN = 100_001 # uniform |κ| sweep, each sign, plus every node and midpoint
+KAPPA_Q32_LIMIT = 2**31 - 1  # docs/fixedpoint.md: |κ| ≤ 0.5 /mm
+DEFAULT_MAX_ERROR_TICKS = 0.6
+ROUNDING_FLOOR_TICKS = 0.5
+# Which FL column (0 inner, 1 outer) each module reads for κ >= 0, and its mirror sign
+# (FR(κ) = -FL(-κ), RL(κ) = -FL(κ), RR(κ) = FL(-κ)). For κ < 0 the columns swap.
+MODULE_COLUMN = {"FL": 0, "FR": 1, "RL": 0, "RR": 1}
+MODULE_MIRROR = {"FL": 1, "FR": -1, "RL": -1, "RR": 1}
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Index arithmetic. The firmware's: nodes 2^spacing_log2 apart in kappa_q32, so that
+    pos = |kappa_q32| >> (spacing_log2 - 16) is index (high bits) and 16-bit fraction at once.
+    With `mul` set, the alternative measured for the report: any uniform spacing, at the cost of
+    a 32x16 multiply pos = floor(|kappa_q32| * mul / 2^16) (not rendered)."""
+    nodes: int
+    kappa_max_q32: int
+    spacing_log2: int | None = None
+    mul: int | None = None
+
+    @property
+    def shift(self) -> int:
+        return self.spacing_log2 - POS_FRAC_BITS
+
+    @property
+    def spacing_q32(self) -> float:
+        return float(2**self.spacing_log2) if self.mul is None else 2.0**32 / self.mul
+
+    @property
+    def node_spacing_per_mm(self) -> float:
+        return self.spacing_q32 / 2.0**32
+
+    def node_kappa_per_mm(self) -> np.ndarray:
+        return np.arange(self.nodes) * self.node_spacing_per_mm
+
+
+@dataclass(frozen=True, eq=False)
+class Table:
+    """One robot's tables and their measured accuracy (bit-exact model vs float model)."""
+    robot_name: str
+    robot_sha256: str
+    us_per_deg: float
+    radius_min_mm: float             # the table's tightest radius (>= the geometric minimum)
+    radius_min_geometric_mm: float
+    layout: Layout
+    servo_q8: np.ndarray = field(repr=False)   # (nodes, 2) int64: FL inner, outer; 1/256 tick
+    ratio_q14: np.ndarray = field(repr=False)  # (nodes, 2) int64: inner, outer
+    base_q8: dict = field(repr=False)          # per module, +128 rounding folded in
+    sign: dict = field(repr=False)             # per module, ±1
+    ocr_min: int
+    ocr_max: int
+    straight_ocr: dict = field(repr=False)     # per module: the float model rounded, = kin_lookup(0)
+    max_error_target_ticks: float
+    max_error_ticks: float
+    mean_error_ticks: float
+    worst_kappa_q32: int
+    worst_module: str
+    ratio_max_error_lsb: float
+    samples: int
+    uniform_any_nodes: int | None   # any uniform spacing (multiply in the index) meeting the target
+    free_nodes_estimate: int | None  # freely placed nodes, estimated (not implemented in C)
+
+    @property
+    def nodes(self) -> int:
+        return self.layout.nodes
+
+    @property
+    def kappa_max_q32(self) -> int:
+        return self.layout.kappa_max_q32
+
+    @property
+    def table_bytes(self) -> int:
+        return self.layout.nodes * NODE_BYTES
+
+    @property
+    def max_error_deg(self) -> float:
+        return self.max_error_ticks * TICK_US / self.us_per_deg
+
+    @property
+    def mean_error_deg(self) -> float:
+        return self.mean_error_ticks * TICK_US / self.us_per_deg
+
+    @property
+    def worst_radius_mm(self) -> float | None:
+        """Signed radius of the worst sample; None if it is straight ahead (κ = 0)."""
+        return None if self.worst_kappa_q32 == 0 else 2.0**32 / self.worst_kappa_q32
+
+    def report(self) -> dict:
+        """The `omnigen tables --json` contract, exactly."""
+        return {"radius_min_mm": float(self.radius_min_mm), "nodes": int(self.nodes),
+                "table_bytes": int(self.table_bytes),
+                "max_error_ticks": float(self.max_error_ticks),
+                "max_error_deg": float(self.max_error_deg),
+                "worst_radius_mm": self.worst_radius_mm, "samples": int(self.samples)}
+
+
+# ---- index arithmetic ----------------------------------------------------------------------------
+def shift_layout(spacing_log2: int, kappa_max_q32: int) -> Layout:
+    """Nodes 2^spacing_log2 apart, enough that |kappa| <= kappa_max never reads past the last:
+    the index u >> spacing_log2 is at most nodes - 2, so node index + 1 always exists."""
+    return Layout((kappa_max_q32 >> spacing_log2) + 2, kappa_max_q32, spacing_log2=spacing_log2)
+
+
+def mul_layout(nodes: int, kappa_max_q32: int) -> Layout | None:
+    """Any uniform spacing: the largest 16-bit multiplier keeping pos(kappa_max) inside the last
+    segment (kappa_max * mul < (nodes - 1) * 2^32). For the report's comparison only."""
+    mul = ((nodes - 1) * 2**32 - 1) // kappa_max_q32
+    return Layout(nodes, kappa_max_q32, mul=mul) if 1 <= mul < 2**16 else None
+
+
+def position(layout: Layout, u: np.ndarray) -> np.ndarray:
+    """Segment index << 16 | fraction, as kin.c computes it (the mul form as it would)."""
+    if layout.mul is not None:
+        return (u >> 16) * layout.mul + (((u & 0xFFFF) * layout.mul) >> 16)
+    return u >> layout.shift if layout.shift >= 0 else u << -layout.shift
+
+
+# ---- the bit-exact model of kin.c ------------------------------------------------------------------
+def _interp(col: np.ndarray, at, frac) -> np.ndarray:
+    """Column `col` (nodes, 2) at flat index at = 2*node + column, towards the next node."""
+    flat = col.ravel()
+    a = flat[at]
+    d = flat[at + 2] - a                  # fits int16: checked when the table is built
+    return a + ((d * frac + 0x8000) >> 16)  # round half up (gcc's >> on int32 is arithmetic)
+
+
+def lookup_arrays(layout, servo_q8, ratio_q14, base_q8, sign, ocr_min, ocr_max, kappa_q32):
+    """kin_lookup over an array of int32 inputs: (ocr (4, N), ratio (2, N)), int64."""
+    k = np.asarray(kappa_q32, dtype=np.int64)
+    left = (k < 0).astype(np.int64)        # left wheels read the inner column when κ >= 0
+    right = 1 - left
+    u = np.minimum(np.abs(k), layout.kappa_max_q32)
+    pos = position(layout, u)
+    at, frac = 2 * (pos >> 16), pos & 0xFFFF
+    at_left, at_right = at + left, at + right
+    x = {0: _interp(servo_q8, at_left, frac), 1: _interp(servo_q8, at_right, frac)}
+    ocr = np.empty((4, k.size), dtype=np.int64)
+    for i, m in enumerate(MODULES):
+        s = base_q8[m] + sign[m] * x[MODULE_COLUMN[m]]
+        # kin.c keeps bits 8..23 (s is within [0, 2^24): checked when the table is built)
+        ocr[i] = np.clip(((s & 0xFFFFFFFF) >> 8) & 0xFFFF, ocr_min, ocr_max)
+    ratio = np.stack([_interp(ratio_q14, at_left, frac), _interp(ratio_q14, at_right, frac)])
+    return ocr, ratio
+
+
+def lookup(table: Table, kappa_q32) -> tuple[np.ndarray, np.ndarray]:
+    """Bit-exact model of kin_lookup: servo OCRs (4, N) and ratios Q14 (2, N)."""
+    return lookup_arrays(table.layout, table.servo_q8, table.ratio_q14, table.base_q8, table.sign,
+                         table.ocr_min, table.ocr_max, kappa_q32)
+
+
+# ---- the float model as the firmware should see it ----------------------------------------------
+def ocr_limits(robot) -> tuple[int, int]:
+    """OCR range whose pulses (OCR + 1 ticks) stay within [pulse_min_us, pulse_max_us]."""
+    lo = math.ceil(robot.servo.pulse_min_us / TICK_US) - 1
+    hi = math.floor(robot.servo.pulse_max_us / TICK_US) - 1
+    if lo > hi:
+        raise UserError(f"{robot.path}: servo.pulse_max_us: no whole 0.5 µs tick between the pulse "
+                        f"limits (got {robot.servo.pulse_min_us:g}..{robot.servo.pulse_max_us:g} µs; "
+                        "expected at least 0.5 µs apart)")
+    return lo, hi
+
+
+def ideal_ocr(robot, kappa_q32) -> tuple[np.ndarray, np.ndarray]:
+    """Float model: real-valued OCR (pulse clamped to the limits, /tick - 1), shape (4, N), and
+    speed ratios ·2¹⁴ per side (2, N), at exactly the represented curvature kappa_q32 / 2³²."""
+    kappa = np.asarray(kappa_q32, dtype=np.float64) / 2.0**32
+    st = kinematics.inverse(robot.geometry, kappa)
+    ocr = np.empty((4, kappa.size))
+    for i, m in enumerate(MODULES):
+        pulse = np.clip(kinematics.servo_pulse_us(robot, m, st.servo_deg[i]),
+                        robot.servo.pulse_min_us, robot.servo.pulse_max_us)
+        ocr[i] = pulse / TICK_US - 1.0
+    ratio = np.stack([st.speed_ratio[0], st.speed_ratio[1]]) * 2.0**RATIO_FRAC_BITS
+    return ocr, ratio
+
+
+def _straight_base(robot, module: str) -> tuple[int, int]:
+    """(BASE in 1/256 tick with +128 folded in, straight-ahead OCR before the clamp).
+
+    BASE is round(256·(2·pulse - 1)), nudged by at most one unit so that floor(BASE/256) is the
+    float model's own rounding: κ = 0 gives exactly the straight-ahead command."""
+    s0 = kinematics.straight_servo_deg(robot.geometry) * MODULE_MIRROR[module]
+    x = float(kinematics.servo_pulse_us(robot, module, s0)) / TICK_US - 1.0
+    target = math.floor(x + 0.5)
+    c = round(x * 256)
+    c = min(max(c, target * 256 - 128), target * 256 + 127)
+    return c + 128, target
+
+
+# ---- building -----------------------------------------------------------------------------------
+def _columns(robot, layout: Layout):
+    """Node entries: FL servo (1/256 tick rel. straight) and ratios (Q14), inner and outer.
+    None where the float model has no solution (a last node far beyond radius_min)."""
+    kappa = layout.node_kappa_per_mm()
+    inner = kinematics.inverse(robot.geometry, kappa)
+    outer = kinematics.inverse(robot.geometry, -kappa)
+    z = kinematics.straight_servo_deg(robot.geometry)
+    q8_per_deg = robot.servo.us_per_deg / TICK_US * 2**SERVO_FRAC_BITS
+    servo = np.stack([(inner.servo_deg[0] - z) * q8_per_deg, (outer.servo_deg[0] - z) * q8_per_deg], axis=1)
+    ratio = np.stack([inner.speed_ratio[0], outer.speed_ratio[0]], axis=1) * 2**RATIO_FRAC_BITS
+    if not (np.all(np.isfinite(servo)) and np.all(np.isfinite(ratio))):
+        return None
+    return np.round(servo).astype(np.int64), np.round(ratio).astype(np.int64)
+
+
+def _fits(servo, ratio, base_q8, sign) -> str | None:
+    """Why these entries do not fit kin.c's arithmetic, or None: int32 servo entries whose
+    neighbours differ by less than 2^15 (one 16x16 multiply), uint16 ratios likewise, and every
+    module's BASE + SIGN*x within [0, 2^24) so bits 8..23 are its OCR."""
+    if np.any(np.abs(np.diff(servo, axis=0)) >= 2**15) or np.any(np.abs(np.diff(ratio, axis=0)) >= 2**15):
+        return "steps between nodes too large"
+    if np.any(ratio < 0) or np.any(ratio >= 2**16):
+        return "speed ratio beyond Q2.14 (>= 4)"
+    for m in MODULES:
+        reach = base_q8[m] + sign[m] * servo
+        if reach.min() < 0 or reach.max() >= 2**24:
+            return f"servo {m} pulse beyond the OCR format"
+    return None
+
+
+def _extra_samples(layout: Layout) -> np.ndarray:
+    """Every node and node midpoint up to kappa_max (magnitudes, int64 kappa_q32)."""
+    i = np.arange(layout.nodes)
+    extra = np.concatenate([i, i[:-1] + 0.5]) * layout.node_spacing_per_mm * 2.0**32
+    return np.unique(np.round(extra[extra <= layout.kappa_max_q32]).astype(np.int64))
+
+
+class _Evaluator:
+    """Measures candidate layouts against the float model; the sweep's float values are
+    computed once, the nodes and midpoints of each candidate on demand."""
+
+    def __init__(self, robot, kappa_max_q32: int):
+        self.robot = robot
+        mags = np.unique(np.round(np.linspace(0, kappa_max_q32, SAMPLES_PER_SIGN)).astype(np.int64))
+        self.sweep = np.unique(np.concatenate([-mags, mags]))
+        self.sweep_ocr, self.sweep_ratio = ideal_ocr(robot, self.sweep)
+        self.ocr_min, self.ocr_max = ocr_limits(robot)
+        self.base_q8, self.sign, self.straight = {}, {}, {}
+        for m in MODULES:
+            self.base_q8[m], target = _straight_base(robot, m)
+            self.straight[m] = int(np.clip(target, self.ocr_min, self.ocr_max))
+            self.sign[m] = MODULE_MIRROR[m] * (-1 if robot.modules[m].reversed else 1)
+
+    def samples(self, layout: Layout) -> np.ndarray:
+        extra = _extra_samples(layout)
+        extra = np.unique(np.concatenate([-extra, extra]))
+        at = np.minimum(np.searchsorted(self.sweep, extra), self.sweep.size - 1)
+        return np.concatenate([self.sweep, extra[self.sweep[at] != extra]])
+
+    def measure(self, layout: Layout, servo, ratio) -> dict:
+        kq = self.samples(layout)
+        extra = kq[self.sweep.size:]
+        ideal_o, ideal_r = ideal_ocr(self.robot, extra)
+        ideal_o = np.concatenate([self.sweep_ocr, ideal_o], axis=1)
+        ideal_r = np.concatenate([self.sweep_ratio, ideal_r], axis=1)
+        ocr, rat = lookup_arrays(layout, servo, ratio, self.base_q8, self.sign,
+                                 self.ocr_min, self.ocr_max, kq)
+        err = np.abs(ocr - ideal_o)
+        mod, col = divmod(int(np.argmax(err)), kq.size)
+        return {"max": float(err[mod, col]), "mean": float(np.mean(err)),
+                "worst_kappa_q32": int(kq[col]), "worst_module": MODULES[mod],
+                "ratio_max": float(np.max(np.abs(rat - ideal_r))), "samples": int(kq.size)}
+
+
+def check_radius_min(robot, radius_min_mm: float | None) -> float:
+    """The table's radius_min: the geometric one by default; a smaller one is refused."""
+    geometric = kinematics.radius_min_mm(robot)
+    if radius_min_mm is None:
+        return geometric
+    if not math.isfinite(radius_min_mm) or radius_min_mm <= 0:
+        raise UserError(f"--radius-min: not a positive radius (got {radius_min_mm:g}; expected "
+                        f"a radius in mm >= the geometric minimum {geometric:.2f})")
+    if radius_min_mm < geometric * (1 - 1e-12):
+        st = kinematics.inverse(robot.geometry, [1.0 / radius_min_mm])
+        i = int(np.argmax(np.abs(st.servo_deg[:, 0])))
+        raise UserError(
+            f"--radius-min: {radius_min_mm:g} mm needs servo {MODULES[i]} at "
+            f"{st.servo_deg[i, 0]:+.3f}°, beyond ±{robot.servo.max_deg:g}° (got {radius_min_mm:g}; "
+            f"expected >= the geometric minimum {geometric:.2f} mm for robot {robot.name})")
+    return max(radius_min_mm, geometric)
+
+
+def _nonuniform_estimate(robot, kappa_max_q32: int, budget_ticks: float) -> int | None:
+    """Fewest nodes with free placement: greedy longest segments whose chord stays within the
+    interpolation budget on both servo columns. An estimate for the report, not a C layout."""
+    if budget_ticks <= 0:
+        return None
+    grid = np.linspace(0.0, kappa_max_q32 / 2.0**32, 20001)
+    per_deg = robot.servo.us_per_deg / TICK_US
+    f = np.stack([kinematics.inverse(robot.geometry, grid).servo_deg[0],
+                  kinematics.inverse(robot.geometry, -grid).servo_deg[0]]) * per_deg
+    start, nodes = 0, 1
+    while start < grid.size - 1:
+        def ok(end):
+            t = (grid[start:end + 1] - grid[start]) / (grid[end] - grid[start])
+            chord = f[:, start:start + 1] + (f[:, end:end + 1] - f[:, start:start + 1]) * t
+            return np.max(np.abs(chord - f[:, start:end + 1])) <= budget_ticks
+        lo, hi = start + 1, grid.size - 1
+        if ok(hi):
+            lo = hi
+        else:
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        start, nodes = lo, nodes + 1
+    return nodes
+
+
+def tables_for(robot, radius_min_mm: float | None = None,
+               max_error_ticks: float = DEFAULT_MAX_ERROR_TICKS) -> Table:
+    """The fewest power-of-two-spaced nodes whose table, through the bit-exact model of kin.c,
+    stays within max_error_ticks of the float model on every sample (UserError if none)."""
+    rmin = check_radius_min(robot, radius_min_mm)
+    if not math.isfinite(max_error_ticks) or max_error_ticks <= ROUNDING_FLOOR_TICKS:
+        raise UserError(f"--max-error-ticks: {max_error_ticks:g} cannot be met: rounding to whole "
+                        f"ticks alone costs up to {ROUNDING_FLOOR_TICKS} tick (got {max_error_ticks:g}; "
+                        f"expected a bound above {ROUNDING_FLOOR_TICKS}, e.g. {DEFAULT_MAX_ERROR_TICKS})")
+    kappa_max = math.floor(2.0**32 / rmin)
+    if kappa_max > KAPPA_Q32_LIMIT:
+        raise UserError(f"--radius-min: {rmin:g} mm is beyond the kappa_q32 range (got {rmin:g}; "
+                        "expected >= 2 mm, docs/fixedpoint.md)")
+    ev = _Evaluator(robot, kappa_max)
+
+    def candidate(layout):
+        """(layout, servo, ratio, measurement), or (None, why it cannot be one)."""
+        if layout is None or layout.nodes > MAX_NODES:
+            return None, f"more than {MAX_NODES} nodes"
+        cols = _columns(robot, layout)
+        if cols is None:
+            return None, "the float model has no solution at the last node"
+        why = _fits(*cols, ev.base_q8, ev.sign)
+        return (None, why) if why else ((layout, *cols, ev.measure(layout, *cols)), None)
+
+    # The firmware's layout: power-of-two spacing, widest first (fewest nodes).
+    chosen, best, why = None, None, None
+    for spacing_log2 in range(kappa_max.bit_length(), -1, -1):
+        layout = shift_layout(spacing_log2, kappa_max)
+        if layout.nodes > MAX_NODES:
+            break
+        c, why_not = candidate(layout)
+        if c is None:
+            why = why_not
+            continue
+        if best is None or c[3]["max"] < best[3]["max"]:
+            best = c
+        if c[3]["max"] <= max_error_ticks:
+            chosen = c
+            break
+    if best is None:
+        raise UserError(f"{robot.path}: servo: no table of up to {MAX_NODES} nodes fits kin.c's integer "
+                        f"format (got {why}; expected servo steps under 128 ticks between nodes, speed "
+                        f"ratios below 4 and pulses under 2^16 ticks: a larger --radius-min, or see "
+                        f"docs/tables.md)")
+    if chosen is None:
+        raise UserError(f"--max-error-ticks: {max_error_ticks:g} not reached with up to {MAX_NODES} "
+                        f"nodes (got {max_error_ticks:g}; expected a bound the table can meet: best "
+                        f"{best[3]['max']:.3f} ticks with {best[0].nodes} nodes)")
+    layout, servo, ratio, m = chosen
+    # For the report: any uniform spacing (a multiply in the index) and free node placement.
+    alt_uniform = None
+    for n in range(2, layout.nodes + 1):
+        c, _ = candidate(mul_layout(n, kappa_max))
+        if c is not None and c[3]["max"] <= max_error_ticks:
+            alt_uniform = n
+            break
+    alt_free = _nonuniform_estimate(robot, kappa_max,
+                                    max_error_ticks - ROUNDING_FLOOR_TICKS - 3 / 2**(SERVO_FRAC_BITS + 1))
+    return Table(
+        robot_name=robot.name, robot_sha256=robot.sha256, us_per_deg=robot.servo.us_per_deg,
+        radius_min_mm=2.0**32 / kappa_max, radius_min_geometric_mm=kinematics.radius_min_mm(robot),
+        layout=layout, servo_q8=servo, ratio_q14=ratio, base_q8=dict(ev.base_q8),
+        sign=dict(ev.sign), ocr_min=ev.ocr_min, ocr_max=ev.ocr_max, straight_ocr=dict(ev.straight),
+        max_error_target_ticks=float(max_error_ticks), max_error_ticks=m["max"],
+        mean_error_ticks=m["mean"], worst_kappa_q32=m["worst_kappa_q32"],
+        worst_module=m["worst_module"], ratio_max_error_lsb=m["ratio_max"], samples=m["samples"],
+        uniform_any_nodes=alt_uniform, free_nodes_estimate=alt_free)
+
+
+# ---- rendering ------------------------------------------------------------------------------------
+def render_tables(robot, table: Table, source_name: str | None = None) -> dict[str, str]:
+    """{"tables.h": ..., "tables.c": ...}: a pure function of its inputs."""
+    from .codegen import render
+    source = source_name or robot.path
+    lay = table.layout
+    nodes = []
+    for i, kappa in enumerate(lay.node_kappa_per_mm()):
+        nodes.append({"i": i,
+                      "radius": "inf" if i == 0 else f"{1.0 / kappa:.1f}",
+                      "servo": [int(v) for v in table.servo_q8[i]],
+                      "ratio": [int(v) for v in table.ratio_q14[i]]})
+    modules = [{"name": m, "base_q8": int(table.base_q8[m]), "sign": int(table.sign[m]),
+                "straight_ocr": int(table.straight_ocr[m]), "trim_us": robot.modules[m].trim_us,
+                "reversed": robot.modules[m].reversed} for m in MODULES]
+    worst = table.worst_radius_mm
+    ctx = dict(source=source, robot=robot, t=table, lay=lay, nodes=nodes, modules=modules,
+               format_version=FORMAT_VERSION, node_bytes=NODE_BYTES,
+               worst_radius="inf (straight)" if worst is None else f"{worst:.1f} mm",
+               spacing_per_mm=f"{lay.node_spacing_per_mm:.6e}",
+               radius_min=f"{table.radius_min_mm:.3f}",
+               radius_min_geometric=f"{table.radius_min_geometric_mm:.3f}",
+               max_error=f"{table.max_error_ticks:.4f}", max_error_deg=f"{table.max_error_deg:.4f}",
+               mean_error=f"{table.mean_error_ticks:.4f}", target=f"{table.max_error_target_ticks:g}",
+               ratio_error=f"{table.ratio_max_error_lsb:.3f}",
+               alt_uniform="more than that" if table.uniform_any_nodes is None else table.uniform_any_nodes,
+               alt_free="?" if table.free_nodes_estimate is None else table.free_nodes_estimate)
+    return {"tables.h": render("tables.h.j2", **ctx), "tables.c": render("tables.c.j2", **ctx)}
