@@ -16,10 +16,13 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .PHONY: all setup system-packages test test-quick clean figures
 
 # Rule fragments owned by their subsystems.
--include firmware/firmware.mk harness/harness.mk
+include firmware/firmware.mk harness/harness.mk
 
+# The main job: the default robot's angles and limits, then its firmware (generated, built,
+# sized). ROBOT=path/to/robot.toml for another robot.
 all: setup
 	$(OMNIGEN) angles --robot $(ROBOT) --radius inf --radius 1000 --radius 500 --radius -500
+	$(MAKE) --no-print-directory firmware
 
 # ---- set-up -------------------------------------------------------------------------------
 setup: system-packages $(VENV)/.installed
