@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnigen import board, harness, kinematics, protocol, robot as robot_mod, tables
+from omnigen import board, harness, kinematics, protocol, robot as robot_mod, schedule, tables
 from omnigen.commands import build
 
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
@@ -32,7 +32,8 @@ class Firmware:
     def __init__(self, out: Path, robot_path: Path, path=None, extra_cflags=()):
         self.robot = robot_mod.load(robot_path)
         self.table = tables.tables_for(self.robot)
-        build.generate(self.robot, robot_path.name, out / "gen", path)
+        sched = schedule.schedule_for(self.robot, path) if path is not None else None
+        build.generate(self.robot, robot_path.name, out / "gen", sched)
         self.elf = build.compile_firmware(out / "gen", out, extra_cflags=tuple(extra_cflags))
         self.out = out
         self.ocr_min, self.ocr_max = board.servo_ocr_limits(self.robot)

@@ -46,31 +46,9 @@ def register(sub) -> None:
 
 
 # ---- generation -----------------------------------------------------------------------------
-def generated_files(robot, source_name: str, path=None) -> dict[str, str | bytes]:
-    """Every generated file the firmware needs, rendered in memory (nothing written).
-
-    `path` (an omnigen.paths.Path) replaces the default schedule (the spiral)."""
-    from .. import board, schedule, tables
-    table = tables.tables_for(robot)
-    files = dict(tables.render_tables(robot, table, source_name))
-    if path is None:
-        files.update(schedule.default_files(robot, source_name))
-    else:
-        files.update(schedule.render_schedule(schedule.schedule_for(robot, path), source_name))
-    files.update(board.render_board(robot, source_name, table))
-    return files
-
-
-def generate(robot, source_name: str, gen_dir: Path, path=None) -> list[Path]:
-    from ..codegen import write_files
-    files = generated_files(robot, source_name, path)   # all rendered before anything is written
-    gen_dir.mkdir(parents=True, exist_ok=True)
-    for stale in gen_dir.glob("*.[ch]"):
-        if stale.name not in files:
-            stale.unlink()
-    written = write_files(gen_dir, files)
-    (gen_dir / ".generated").touch()
-    return written
+def generate(robot, source_name: str, gen_dir: Path, sched=None) -> list[Path]:
+    from ..generate import generated_files, write_generated
+    return write_generated(generated_files(robot, source_name, sched), gen_dir)
 
 
 # ---- compiling --------------------------------------------------------------------------------
@@ -248,9 +226,9 @@ def summary(elf: Path, obj_dir: Path) -> str:
 # ---- the command --------------------------------------------------------------------------------
 def run(args) -> int:
     from ..cli import load_robot
-    from ..resources import default_robot
+    from ..generate import source_name_for
     robot = load_robot(args)
-    source = args.robot or f"robots/{Path(default_robot()).name}"
+    source = source_name_for(args.robot)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out: not a directory (got {args.out!r}; expected a directory to write into)")
