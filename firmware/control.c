@@ -229,10 +229,10 @@ static void tick_run(void)
         speed = ramp(st.speed_q16, planned);
         ramping = speed != planned;
     }
-    /* The coming frame's curvature at its middle: the lead cursor at s + step/2 (monotone:
-     * each tick's target is at least the previous one's). */
+    /* The coming frame's curvature at its middle plus the servo pre-steer: the lead cursor at
+     * s + step·(1/2 + τ·TICK_HZ) (it never moves back: a slower step leaves it where it is). */
     const uint32_t pos = sched_position_q16(&sched);
-    const uint32_t lead_target = pos + ((uint32_t)speed >> 1);
+    const uint32_t lead_target = pos + fixmul_u32_u16_shr16((uint32_t)speed << 8, CONFIG_LEAD_Q8);
     const uint32_t lead_pos = sched_position_q16(&lead);
     if (lead_target > lead_pos)
         (void)sched_advance(&lead, lead_target - lead_pos);

@@ -166,6 +166,9 @@ def config_context(robot, source_name: str, table=None) -> dict:
         "max_speed_mm_s_int": int(math.floor(robot.drive.max_speed_mm_s + 1e-9)),
         "max_step_q16": round(robot.drive.max_speed_mm_s / TICK_HZ * Q16),
         "accel_mm_s2": robot.drive.accel_mm_s2,
+        # the lead cursor: half a step (the frame's middle) plus the pre-steer time in steps
+        "presteer_ms": robot.servo.presteer_ms,
+        "lead_q8": round((0.5 + robot.servo.presteer_ms / 1000 * TICK_HZ) * 256),
         "accel_step_q16": max(1, round(robot.drive.accel_mm_s2 / TICK_HZ**2 * Q16)),
         "drive_timeout_ms": robot.drive.drive_timeout_ms,
         "drive_timeout_ticks": max(1, math.ceil(robot.drive.drive_timeout_ms * TICK_HZ / 1000)),

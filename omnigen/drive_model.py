@@ -52,7 +52,9 @@ def servo_response(frame_t_s, cmd_deg, model: ServoModel, t_s):
     idx = np.clip(np.searchsorted(frame_t + model.dead_time_s, t_s, side="right") - 1, 0, len(frame_t) - 1)
     target = cmd[:, idx]
     if np.isinf(model.slew_deg_per_s):
-        angle = target
+        # An ideal servo jumps: no swing of the contact point is modelled (its rate would be
+        # an impulse), the wheel is simply where it is commanded.
+        return target, np.zeros_like(target)
     else:
         angle = np.empty_like(target)
         angle[:, 0] = cmd[:, 0]

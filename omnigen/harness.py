@@ -66,7 +66,7 @@ def _escape(data: bytes) -> str:
 class Trace:
     freq_hz: int
     servo: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)   # per ch: (t_cycles, width_cycles)
-    motor: list[dict[str, np.ndarray]] = field(default_factory=list)          # per ch: t, duty, pulse_duty
+    motor: list[dict[str, np.ndarray]] = field(default_factory=list)          # per ch: t, duty, high, pulse_duty
     dir: list[list[tuple[int, int]]] = field(default_factory=list)            # per ch: (t, level)
     probe: list[tuple[int, str, int]] = field(default_factory=list)           # (t, pin, level)
     uart_tx: list[tuple[int, str]] = field(default_factory=list)              # (t, line)
@@ -83,7 +83,7 @@ def parse_trace(text: str) -> Trace:
     tr = Trace(freq_hz=start["freq_hz"])
     n_servo, n_motor, n_dir = len(start["servo"]), len(start["motor"]), len(start["dir"])
     servo = [([], []) for _ in range(n_servo)]
-    motor = [{"t": [], "duty": [], "pulse_duty": []} for _ in range(n_motor)]
+    motor = [{"t": [], "duty": [], "high": [], "pulse_duty": []} for _ in range(n_motor)]
     tr.dir = [[] for _ in range(n_dir)]
     for e in events:
         ev = e["ev"]
@@ -94,6 +94,7 @@ def parse_trace(text: str) -> Trace:
             m = motor[e["ch"]]
             m["t"].append(e["t"])
             m["duty"].append(e["duty"])
+            m["high"].append(e["high_cycles"])
             pd = e["pulse_cycles"] / e["period_cycles"] if "period_cycles" in e else np.nan
             m["pulse_duty"].append(pd)
         elif ev == "dir":

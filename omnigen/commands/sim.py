@@ -1,0 +1,143 @@
+"""`omnigen sim`: the compiled firmware in simavr (or its bit-exact twin), driven path vs ideal.
+
+    omnigen sim [--robot FILE] [--firmware ELF | --model | --pty] [path options]
+                [--servo-model robot|ideal] [--slew-deg-s V] [--dead-time-ms T]
+                [--presteer-ms T] [--scenario FILE] [--plot FILE.png] [--json]
+
+Default firmware: the one for the requested robot and path, generated and built into
+build/sim/<key>/ when missing. `--pty` starts the harness on a pseudo-terminal of its own and
+prints its path alone on the first line, for pyserial and for people.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+from ..errors import UserError
+
+
+def register(sub) -> None:
+    from ..cli import add_robot_arg, finite_float
+    from .schedule import add_path_args
+    p = sub.add_parser("sim", help="run the firmware in simavr and compare the driven path with the plan")
+    add_robot_arg(p)
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--firmware", metavar="ELF", help="this ELF instead of one built for the robot and path")
+    src.add_argument("--model", action="store_true", help="the bit-exact Python twin of the firmware, no simavr")
+    src.add_argument("--pty", action="store_true",
+                     help="run the firmware on a pseudo-terminal, paced to real time, until killed")
+    add_path_args(p)
+    p.add_argument("--servo-model", choices=("robot", "ideal"), default="robot",
+                   help="robot (default): the robot file's slew rate and dead time; ideal: instant servos")
+    p.add_argument("--slew-deg-s", type=finite_float, metavar="V", help="servo slew rate (overrides the robot file)")
+    p.add_argument("--dead-time-ms", type=finite_float, metavar="T", help="servo dead time (overrides the robot file)")
+    p.add_argument("--presteer-ms", type=finite_float, metavar="T",
+                   help="firmware pre-steer time (overrides servo.presteer_ms; rebuilds the firmware)")
+    p.add_argument("--scenario", metavar="FILE",
+                   help="IR scenario: lines `t_s sensor level` (sensor 0..3 = FL FR RL RR or a pin name)")
+    p.add_argument("--plot", metavar="FILE.png", help="ideal vs driven path, servo angles and wheel speeds")
+    p.add_argument("--json", action="store_true", help="print the JSON report only")
+    p.set_defaults(func=run)
+
+
+def servo_model_from_args(args, robot):
+    from ..drive_model import ServoModel
+    if args.servo_model == "ideal":
+        if args.slew_deg_s is not None or args.dead_time_ms is not None:
+            raise UserError("--slew-deg-s/--dead-time-ms: only with --servo-model robot (got --servo-model ideal)")
+        return ServoModel.ideal()
+    model = ServoModel.from_robot(robot)
+    if args.slew_deg_s is not None:
+        if args.slew_deg_s <= 0:
+            raise UserError(f"--slew-deg-s: not positive (got {args.slew_deg_s:g}; expected > 0 deg/s)")
+        model = ServoModel(args.slew_deg_s, model.dead_time_s)
+    if args.dead_time_ms is not None:
+        if not 0 <= args.dead_time_ms <= 1000:
+            raise UserError(f"--dead-time-ms: out of range (got {args.dead_time_ms:g}; expected 0..1000 ms)")
+        model = ServoModel(model.slew_deg_per_s, args.dead_time_ms / 1000)
+    return model
+
+
+def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
+    """IR events from a scenario file, checked here so a bad line is one clear error."""
+    names = {p.name.lower(): i for i, p in enumerate(robot.pins.ir[m] for m in ("FL", "FR", "RL", "RR"))}
+    names.update({m.lower(): i for i, m in enumerate(("FL", "FR", "RL", "RR"))})
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as e:
+        raise UserError(f"--scenario: cannot read {path} (got {e.strerror}; expected a readable file)") from None
+    events = []
+    for n, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        try:
+            t_s, sensor, level = float(parts[0]), parts[1].lower(), int(parts[2])
+            ch = int(sensor) if sensor.isdigit() else names[sensor]
+            if len(parts) != 3 or not (math.isfinite(t_s) and t_s >= 0) or ch not in range(4) or level not in (0, 1):
+                raise ValueError
+        except (ValueError, IndexError, KeyError):
+            raise UserError(f"--scenario: {path}:{n}: not `t_s sensor level` (got {raw.strip()!r}; expected "
+                            "e.g. `12.5 FL 0`: time >= 0 s, sensor 0..3, FL..RR or its pin, level 0 or 1)") from None
+        events.append((t_s, ch, level))
+    return events
+
+
+def run(args) -> int:
+    from .. import sim
+    from ..cli import load_robot, print_json
+    from ..generate import source_name_for
+    from .schedule import schedule_from_args
+    robot = sim.with_presteer(load_robot(args), args.presteer_ms)
+    servo_model = servo_model_from_args(args, robot)
+    if args.model and args.scenario:
+        raise UserError("--scenario: needs the firmware (got --model; the twin models no IR sensors)")
+    ir = read_scenario(args.scenario, robot) if args.scenario else []
+    sched = schedule_from_args(args, robot)
+    if args.firmware:
+        elf = Path(args.firmware)
+        if not elf.is_file():
+            raise UserError(f"--firmware: not found (got {args.firmware!r}; expected an ELF built by "
+                            "`make` or `omnigen build`)")
+    elif not args.model:
+        elf = sim.firmware_for(robot, sched, source_name_for(args.robot))
+    if args.pty:
+        return _pty(robot, elf)
+    result = sim.run_model(robot, sched, servo_model) if args.model else \
+        sim.run_firmware(robot, sched, elf, servo_model, ir)
+    if args.plot:
+        sim.plot_png([result], sched, args.plot)
+    rep = result.report()
+    if args.json:
+        print_json({k: rep[k] for k in ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks",
+                                        "max_slip_mm_s", "stops", "duration_s")})
+        return 0
+    print(f"{result.source} run of {sched.path.description} ({sched.plan.planner} planner), "
+          f"{rep['duration_s']:.1f} s")
+    print(f"  deviation from the planned path: max {rep['max_deviation_mm']:.3f} mm at "
+          f"{tuple(rep['worst_point_mm'])}, RMS {rep['rms_deviation_mm']:.3f} mm")
+    print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
+    print(f"  servo pulse error:               max {rep['max_servo_error_ticks']:.3f} ticks")
+    print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
+    for stop in rep["stops"]:
+        print(f"  obstacle at {stop['t_s']:.3f} s: motors off after {stop['latency_ms']:.2f} ms")
+    if args.plot:
+        print(f"  plot: {args.plot}")
+    return 0
+
+
+def _pty(robot, elf) -> int:
+    """Hand over to the harness in pty mode: it prints the pty's path on its first line."""
+    from ..harness import harness_binary, pin_args
+    proc = subprocess.Popen([str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)])
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.terminate()
+        proc.wait()
+        return 0
+    finally:
+        sys.stdout.flush()

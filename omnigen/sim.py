@@ -1,0 +1,280 @@
+"""Firmware in the loop: the compiled ELF in simavr, its pins turned back into a driven path.
+
+    robot + path -> schedule -> firmware ELF -> harness trace -> per-frame servo OCRs, motor
+    counts, directions -> servo model + motor model + forward kinematics -> driven pose
+
+`--model` produces the same per-frame commands from the bit-exact Python twin of the control
+tick (omnigen.control_model) instead of simavr; both go through the same physics
+(omnigen.drive_model), so their driven paths must agree. The driven path is compared with the
+planned path (nearest-point distance, as `omnigen schedule` does for its replay) and with the
+original ideal path (departure).
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import drive_model, harness, kinematics, tables
+from .errors import UserError
+from .paths import distance_to_polyline
+from .resources import firmware_dir
+
+F_CPU_HZ = 16_000_000
+FRAME_S = 0.02
+CYCLES_PER_TICK = 8            # servo timer: prescaler 8
+RUN_AT_S = 0.5                 # `run` goes over the UART here (after boot and its checks)
+MARGIN_S = 1.0                 # simulated beyond the schedule's duration
+SIDE_OF_MODULE = (0, 1, 0, 1)  # FL, FR, RL, RR -> left, right motor
+
+
+@dataclass(frozen=True)
+class FrameCommands:
+    """What the pins carry, frame by frame from the run's first driven frame."""
+    t_s: np.ndarray            # (F,) frame start, seconds from the first driven frame
+    servo_ocr: np.ndarray      # (4, F)
+    counts: np.ndarray         # (2, F) motor duty counts of 256, 0 = output off
+    forward: np.ndarray        # (4, F) direction pins high
+
+
+@dataclass(frozen=True)
+class SimResult:
+    source: str                            # "firmware" or "model"
+    commands: FrameCommands
+    path: drive_model.DrivenPath
+    deviation_mm: np.ndarray               # driven pose -> planned path
+    departure_mm: float                    # driven pose -> ideal path, max
+    servo_error_ticks: np.ndarray          # (4, F) |OCR - float model at the commanded kappa|
+    stops: list                            # [{"t_s", "latency_ms"}]
+    duration_s: float
+    trace: harness.Trace | None = None
+
+    def report(self) -> dict:
+        worst = int(np.argmax(self.deviation_mm))
+        return {
+            "max_deviation_mm": round(float(self.deviation_mm.max()), 4),
+            "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm**2))), 4),
+            "max_servo_error_ticks": round(float(np.max(self.servo_error_ticks)), 4),
+            "max_slip_mm_s": round(float(np.max(self.path.slip_mm_s)), 4),
+            "stops": self.stops,
+            "duration_s": round(self.duration_s, 3),
+            # beyond the contract, for the human report
+            "worst_point_mm": [round(float(self.path.x_mm[worst]), 1), round(float(self.path.y_mm[worst]), 1)],
+            "departure_mm": round(self.departure_mm, 3),
+        }
+
+
+# ---- building the firmware for a robot and a path ------------------------------------------------
+def firmware_for(robot, sched, source_name: str, build_root: str | Path = "build/sim") -> Path:
+    """The ELF for this robot and schedule: generated and built into build/sim/<key>/ unless an
+    identical one is there (key = hash of every generated file and every firmware source)."""
+    from .commands.build import compile_firmware
+    from .generate import generated_files, write_generated
+    files = generated_files(robot, source_name, sched)
+    h = hashlib.sha256()
+    for name in sorted(files):
+        data = files[name]
+        h.update(name.encode() + b"\0" + (data.encode() if isinstance(data, str) else data))
+    for src in sorted(firmware_dir().rglob("*.[ch]")):
+        h.update(str(src.relative_to(firmware_dir())).encode() + b"\0" + src.read_bytes())
+    out = Path(build_root) / h.hexdigest()[:16]
+    elf = out / "omnigen.elf"
+    if not elf.exists():
+        write_generated(files, out / "gen")
+        compile_firmware(out / "gen", out)
+    return elf
+
+
+def with_presteer(robot, presteer_ms: float | None):
+    if presteer_ms is None:
+        return robot
+    if not (math.isfinite(presteer_ms) and 0 <= presteer_ms <= 1000):
+        raise UserError(f"--presteer-ms: out of range (got {presteer_ms!r}; expected 0..1000 ms)")
+    return replace(robot, servo=replace(robot.servo, presteer_ms=presteer_ms))
+
+
+# ---- reading the pins ----------------------------------------------------------------------------
+def frames_from_trace(tr: harness.Trace) -> tuple[np.ndarray, FrameCommands]:
+    """Per-frame commands from a harness trace (frames = servo channel 0's pulses)."""
+    t0, _ = tr.servo[0]
+    n = len(t0)
+    ocr = np.zeros((4, n), dtype=np.int64)
+    for ch, (t, width) in enumerate(tr.servo):
+        idx = np.clip(np.searchsorted(t0, t + CYCLES_PER_TICK * 4, side="right") - 1, 0, n - 1)
+        ocr[ch, idx] = width // CYCLES_PER_TICK - 1
+    counts = np.zeros((2, n), dtype=np.int64)
+    for side, m in enumerate(tr.motor):
+        idx = np.searchsorted(t0, m["t"])
+        ok = (idx < n) & (t0[np.minimum(idx, n - 1)] == m["t"])
+        pd = np.nan_to_num(m["pulse_duty"], nan=0.0)
+        # A frame in which the tick stopped the motors carries a few PWM periods before the
+        # stop: count it as off (its mean duty is a fraction of its last period's duty).
+        on = (pd > 0) & (m["duty"] > pd / 2)
+        counts[side, idx[ok]] = np.where(on, np.round(pd * 256), 0)[ok].astype(np.int64)
+    forward = np.zeros((4, n), dtype=bool)
+    probe_t = t0 + F_CPU_HZ // 1000          # the latch sets the pins at the frame's start
+    for ch, events in enumerate(tr.dir):
+        if events:
+            et = np.array([e[0] for e in events])
+            lv = np.array([e[1] for e in events], dtype=bool)
+            k = np.searchsorted(et, probe_t, side="right") - 1
+            forward[ch] = np.where(k >= 0, lv[np.maximum(k, 0)], False)
+    return t0, FrameCommands(t0 / tr.freq_hz, ocr, counts, forward)
+
+
+def _first_driven(counts: np.ndarray) -> int:
+    on = np.flatnonzero(counts.sum(axis=0) > 0)
+    if not len(on):
+        raise UserError("sim: the firmware never drove the motors (got no motor PWM; expected the run to start)")
+    return int(on[0])
+
+
+def _from(cmds: FrameCommands, start: int, stop: int | None = None) -> FrameCommands:
+    sl = slice(start, stop)
+    return FrameCommands(cmds.t_s[sl] - cmds.t_s[start], cmds.servo_ocr[:, sl], cmds.counts[:, sl],
+                         cmds.forward[:, sl])
+
+
+# ---- the physics and the comparison ----------------------------------------------------------------
+def drive_commands(robot, cmds: FrameCommands, servo_model, pose0) -> drive_model.DrivenPath:
+    pulse_us = (cmds.servo_ocr + 1) * 0.5
+    servo_deg = np.stack([kinematics.servo_deg_from_pulse_us(robot, m, pulse_us[i])
+                          for i, m in enumerate(kinematics.MODULES)])
+    side = np.array(SIDE_OF_MODULE)
+    wheel = robot.motor.full_duty_speed_mm_s * cmds.counts[side] / 256.0 * np.where(cmds.forward, 1.0, -1.0)
+    return drive_model.drive(robot, cmds.t_s, servo_deg, wheel, servo_model, pose0=pose0)
+
+
+def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None) -> SimResult:
+    plan = sched.plan
+    path = drive_commands(robot, cmds, servo_model, sched.path.pose0)
+    dev = distance_to_polyline(path.x_mm, path.y_mm, plan.x_mm, plan.y_mm)
+    dep = distance_to_polyline(path.x_mm, path.y_mm, plan.ideal.x_mm, plan.ideal.y_mm)
+    ideal, _ = tables.ideal_ocr(robot, kappa_q32)
+    err = np.abs(cmds.servo_ocr[:, :len(kappa_q32)] - ideal)
+    return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,
+                     float(cmds.t_s[-1] + FRAME_S), trace)
+
+
+def model_commands(robot, sched, table=None):
+    """(FrameCommands from the first driven frame, kappa per frame) from the bit-exact twin."""
+    from .control_model import RunModel
+    table = table or tables.tables_for(robot)
+    fr = RunModel(robot, table, sched.image).frames()
+    start = _first_driven(fr.counts)
+    n = fr.servo_ocr.shape[1]
+    cmds = FrameCommands(np.arange(n) * FRAME_S, fr.servo_ocr, fr.counts,
+                         np.repeat(fr.forward[None, :], 4, axis=0))
+    return _from(cmds, start), fr.kappa_q32[start:]
+
+
+def run_model(robot, sched, servo_model) -> SimResult:
+    cmds, kappa = model_commands(robot, sched)
+    return _compare(robot, sched, cmds, kappa, servo_model, "model", [])
+
+
+def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=()) -> SimResult:
+    """Run the ELF: `run` at RUN_AT_S, IR events [(t_s, sensor, level)], until the schedule's
+    duration plus a margin (obstacle holds extend it)."""
+    hold_s = sum(max(0.0, robot.ir.clear_ms / 1000 + 0.5) for _, _, lv in ir_events
+                 if lv == (0 if robot.ir.active_low else 1))
+    time_s = RUN_AT_S + sched.duration_s + MARGIN_S + hold_s + (max((t for t, _, _ in ir_events), default=0))
+    tr = harness.run(elf, time_s, robot=robot, uart=[(RUN_AT_S, b"run\n"), *uart_extra], ir=list(ir_events))
+    if tr.resets:
+        raise UserError(f"sim: the firmware reset during the run (got {tr.resets[0][1]} at "
+                        f"{tr.resets[0][0] / F_CPU_HZ:.3f} s; expected none)")
+    _, cmds = frames_from_trace(tr)
+    start = _first_driven(cmds.counts)
+    stops = _stops(tr, robot, ir_events)
+    if ir_events:
+        # Obstacle holds put the run out of step with the twin (which sees no IR): the run ends
+        # two frames after the motors last ran (the halting tick, then straight servos), and
+        # each frame is measured against the float model at the curvature its FL OCR stands for.
+        last_on = int(np.flatnonzero(cmds.counts.sum(axis=0) > 0)[-1])
+        fw = _from(cmds, start, last_on + 3)
+        res = _compare(robot, sched, fw, np.zeros(0, dtype=np.int64), servo_model, "firmware", stops, tr)
+        return replace(res, servo_error_ticks=_servo_error_by_inverse(robot, fw))
+    # The same frames as the twin, whose curvature per frame is the one each frame's servos
+    # were looked up for (tests require the twin's and the firmware's commands to be equal).
+    model, kappa = model_commands(robot, sched)
+    fw = _from(cmds, start, start + len(model.t_s))
+    return _compare(robot, sched, fw, kappa, servo_model, "firmware", stops, tr)
+
+
+def _servo_error_by_inverse(robot, cmds: FrameCommands) -> np.ndarray:
+    """Frames held by obstacles: the nearest table curvature for FL's OCR, then the float model."""
+    table = tables.tables_for(robot)
+    grid = np.linspace(-table.kappa_max_q32, table.kappa_max_q32, 20001).astype(np.int64)
+    ocr, _ = tables.lookup(table, grid)
+    # FL's OCR is monotonic in kappa: invert it, then measure all four at that kappa.
+    order = np.argsort(ocr[0], kind="stable")
+    k = grid[order][np.clip(np.searchsorted(ocr[0][order], cmds.servo_ocr[0]), 0, len(grid) - 1)]
+    ideal, _ = tables.ideal_ocr(robot, k)
+    return np.abs(cmds.servo_ocr - ideal)
+
+
+def _stops(tr: harness.Trace, robot, ir_events) -> list:
+    """For each obstacle appearing: time, and latency until the motor PWM stopped."""
+    active = 0 if robot.ir.active_low else 1
+    stops = []
+    for t_s, _, level in sorted(ir_events):
+        if level != active:
+            continue
+        t_cyc = int(round(t_s * F_CPU_HZ))
+        m = tr.motor[0]
+        # the first frame starting after the sensor went active whose PWM stops early
+        for j in np.flatnonzero(m["t"] >= t_cyc):
+            pd = 0.0 if np.isnan(m["pulse_duty"][j]) else m["pulse_duty"][j]
+            if pd == 0 or m["duty"][j] <= pd / 2:
+                # it ran high_cycles at duty pd in this frame before the stop
+                ran = m["high"][j] / pd if pd > 0 else 0
+                latency = (m["t"][j] + ran - t_cyc) / F_CPU_HZ
+                stops.append({"t_s": round(t_s, 4), "latency_ms": round(latency * 1000, 3)})
+                break
+    return stops
+
+
+# ---- plot --------------------------------------------------------------------------------------------
+def plot_png(results: list[SimResult], sched, out_path: str | Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(13, 8.5))
+    ax_ideal = fig.add_subplot(2, 2, 1)
+    ax_driven = fig.add_subplot(2, 2, 2)
+    ax_servo = fig.add_subplot(4, 1, 3)
+    ax_speed = fig.add_subplot(4, 1, 4, sharex=ax_servo)
+    plan, ideal = sched.plan, sched.plan.ideal
+    ax_ideal.plot(ideal.x_mm, ideal.y_mm, "k-", lw=1, label="ideal path")
+    ax_ideal.plot(plan.x_mm, plan.y_mm, "b--", lw=1, label=f"planned ({plan.planner})")
+    ax_ideal.set_title("(a) ideal and planned path")
+    ax_driven.plot(plan.x_mm, plan.y_mm, "b-", lw=2.5, alpha=0.25, label="planned")
+    for res, style in zip(results, ("r-", "g--", "m:")):
+        r = res.report()
+        ax_driven.plot(res.path.x_mm, res.path.y_mm, style, lw=0.9,
+                       label=f"driven, {res.source} (max dev {r['max_deviation_mm']:.2f} mm)")
+    ax_driven.set_title("(b) driven by the simulated firmware")
+    for ax in (ax_ideal, ax_driven):
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("x, mm")
+        ax.set_ylabel("y, mm")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    res = results[0]
+    t = res.path.t_s
+    for i, m in enumerate(kinematics.MODULES):
+        ax_servo.plot(t, res.path.servo_deg[i], lw=0.8, label=m)
+        ax_speed.plot(t, res.path.wheel_speed_mm_s[i], lw=0.8, label=m)
+    ax_servo.set_ylabel("servo, deg")
+    ax_speed.set_ylabel("wheel speed, mm/s")
+    ax_speed.set_xlabel(f"time, s ({res.source})")
+    for ax in (ax_servo, ax_speed):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=4, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=100, metadata={"Software": None})
+    plt.close(fig)
