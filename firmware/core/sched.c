@@ -1,0 +1,127 @@
+/* Schedule stepping (core/sched.h): integer only, no division, no floating point.
+ * Per tick the firmware calls sched_advance + sched_kappa_q32 + sched_step_q16: a 32-bit
+ * compare and add, and two 16x16->32 multiplies for the interpolation. A segment's 12 bytes
+ * are read (through the read function) only when the cursor enters it. */
+#include "sched.h"
+
+static uint16_t rd16(sched_read_fn read, uint16_t at)
+{
+    return (uint16_t)(read(at) | (uint16_t)((uint16_t)read((uint16_t)(at + 1u)) << 8));
+}
+
+static uint32_t rd32(sched_read_fn read, uint16_t at)
+{
+    return (uint32_t)rd16(read, at) | ((uint32_t)rd16(read, (uint16_t)(at + 2u)) << 16);
+}
+
+/* CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF (Python: binascii.crc_hqx(data, 0xFFFF)). */
+static uint16_t crc16_update(uint16_t crc, uint8_t byte)
+{
+    crc ^= (uint16_t)((uint16_t)byte << 8);
+    for (uint8_t bit = 0; bit < 8u; bit++) {
+        crc = (crc & 0x8000u) ? (uint16_t)((uint16_t)(crc << 1) ^ 0x1021u) : (uint16_t)(crc << 1);
+    }
+    return crc;
+}
+
+static void load_segment(sched_t *s)
+{
+    const uint16_t at = s->offset;
+    const uint32_t length_u = rd16(s->read, at);
+    const uint32_t slope = rd32(s->read, (uint16_t)(at + 6u));
+    const uint16_t speed = rd16(s->read, (uint16_t)(at + 10u));
+    s->coarse = (speed & SCHED_COARSE_FLAG) != 0u;
+    s->seg_end_q16 = s->seg_start_q16 + (length_u << (s->coarse ? SCHED_COARSE_SHIFT : SCHED_FINE_SHIFT));
+    s->kappa0_q32 = (int32_t)rd32(s->read, (uint16_t)(at + 2u));
+    s->slope_hi = (int16_t)(slope >> 16);
+    s->slope_lo = (uint16_t)slope;
+    s->step_q16 = (uint32_t)(speed & ~SCHED_COARSE_FLAG & 0xFFFFu) << 4;
+}
+
+sched_status_t sched_open(sched_t *s, sched_read_fn read, uint16_t size_bytes)
+{
+    if (size_bytes < SCHED_HEADER_BYTES + SCHED_CRC_BYTES) {
+        return SCHED_ERR_SIZE;
+    }
+    if (read(0) != (uint8_t)SCHED_MAGIC0 || read(1) != (uint8_t)SCHED_MAGIC1
+        || read(2) != SCHED_FORMAT_VERSION || read(3) != SCHED_SEGMENT_BYTES) {
+        return SCHED_ERR_VERSION;
+    }
+    const uint16_t count = rd16(read, 4);
+    if (count == 0u || rd16(read, 6) != size_bytes
+        || SCHED_HEADER_BYTES + (uint32_t)count * SCHED_SEGMENT_BYTES + SCHED_CRC_BYTES != size_bytes) {
+        return SCHED_ERR_SIZE;
+    }
+    const uint16_t body = (uint16_t)(size_bytes - SCHED_CRC_BYTES);
+    uint16_t crc = 0xFFFFu;
+    for (uint16_t i = 0; i < body; i++) {
+        crc = crc16_update(crc, read(i));
+    }
+    if (crc != rd16(read, body)) {
+        return SCHED_ERR_CRC;
+    }
+    s->read = read;
+    s->count = count;
+    s->length_q16 = rd32(read, 8);
+    sched_rewind(s);
+    return SCHED_OK;
+}
+
+void sched_rewind(sched_t *s)
+{
+    s->index = 0;
+    s->offset = SCHED_HEADER_BYTES;
+    s->pos_q16 = 0;
+    s->seg_start_q16 = 0;
+    load_segment(s);
+}
+
+uint8_t sched_advance(sched_t *s, uint32_t ds_q16)
+{
+    if (s->index >= s->count) {
+        return 0;
+    }
+    /* Compare against the room left rather than adding first: no wrap near 65.5 m. */
+    while (ds_q16 >= s->seg_end_q16 - s->pos_q16) {
+        ds_q16 -= s->seg_end_q16 - s->pos_q16;
+        s->pos_q16 = s->seg_end_q16;
+        if ((uint16_t)(s->index + 1u) >= s->count) {
+            s->index = s->count;
+            s->step_q16 = 0;
+            return 0;
+        }
+        s->index++;
+        s->offset = (uint16_t)(s->offset + SCHED_SEGMENT_BYTES);
+        s->seg_start_q16 = s->seg_end_q16;
+        load_segment(s);
+    }
+    s->pos_q16 += ds_q16;
+    return 1;
+}
+
+int32_t sched_kappa_q32(const sched_t *s)
+{
+    /* u < 2^16 by construction (segment length_u is a u16); both shifts are constants.
+     * floor(slope * u / 2^16) as slope_hi*u + ((slope_lo*u) >> 16): exact, and both are
+     * 16x16->32 multiplies. */
+    const uint32_t d = s->pos_q16 - s->seg_start_q16;
+    const uint16_t u = s->coarse ? (uint16_t)(d >> SCHED_COARSE_SHIFT) : (uint16_t)(d >> SCHED_FINE_SHIFT);
+    const int32_t hi = (int32_t)s->slope_hi * (int32_t)u;
+    const int32_t lo = (int32_t)(((uint32_t)s->slope_lo * u) >> 16);
+    return s->kappa0_q32 + hi + lo;
+}
+
+uint32_t sched_step_q16(const sched_t *s)
+{
+    return s->step_q16;
+}
+
+uint32_t sched_position_q16(const sched_t *s)
+{
+    return s->pos_q16;
+}
+
+uint32_t sched_length_q16(const sched_t *s)
+{
+    return s->length_q16;
+}

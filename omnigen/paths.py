@@ -1,0 +1,451 @@
+"""Path sources: a curve the user describes -> arc-length samples with signed curvature.
+
+Every source ends as a `Path`: uniform arc-length samples s_mm (spacing <= 1 mm) with the
+exact position, heading and signed curvature of the curve at each sample (kappa > 0 turns
+left, NOTES.md §1 item 6). Curves given by a parameter t go through one sampler: derivatives
+x', y', x'', y'' (closed forms, sympy, or the smoothing spline), a fine t grid for the arc
+length (cumulative Simpson), then the curve evaluated again at the t of each uniform s.
+
+Sources: Archimedean spiral (the paper's coverage run), circle, line, figure eight, lane
+change, sympy expressions y = f(x), parametric (x(t), y(t)), polar r(theta), and CSV
+waypoints joined by a cubic smoothing spline (scipy's splprep: C2, so curvature-continuous).
+
+Bad input raises UserError naming the option: unparsable expression, unknown symbol, empty or
+reversed range, NaN/inf values, a cusp or a zero-speed point, an unusable CSV.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+
+import numpy as np
+
+from .errors import UserError
+
+MAX_SPACING_MM = 1.0        # sample spacing ceiling: chord error kappa*h^2/8 < 1e-4 mm at R = 1 m
+MIN_SAMPLES = 2001          # short paths are sampled finer than 1 mm
+MAX_LENGTH_MM = 65_000.0    # the schedule's position is uint32 mm*2^16 (65.5 m); no longer paths
+FINE_PER_SAMPLE = 4         # t-grid points per output sample for the arc-length integral
+CUSP_TURN_RAD = 0.5         # heading change between adjacent fine t samples that means a cusp
+
+
+@dataclass(frozen=True)
+class Path:
+    """A curve sampled uniformly in arc length. Arrays have shape (N,)."""
+    description: str            # one line, echoed into generated files
+    option: str                 # the command-line option that defined it (for messages)
+    s_mm: np.ndarray
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    heading_rad: np.ndarray     # unwrapped tangent direction
+    kappa_per_mm: np.ndarray    # signed curvature, > 0 turns left
+
+    @property
+    def length_mm(self) -> float:
+        return float(self.s_mm[-1])
+
+    @property
+    def spacing_mm(self) -> float:
+        return float(self.s_mm[1] - self.s_mm[0])
+
+    @property
+    def pose0(self) -> tuple[float, float, float]:
+        return float(self.x_mm[0]), float(self.y_mm[0]), float(self.heading_rad[0])
+
+
+def sample_count(length_mm: float) -> int:
+    """Samples for a path of this length: spacing <= MAX_SPACING_MM and >= MIN_SAMPLES."""
+    return max(MIN_SAMPLES, int(math.ceil(length_mm / MAX_SPACING_MM)) + 1)
+
+
+def _check_length(length_mm: float, option: str) -> None:
+    if not math.isfinite(length_mm) or length_mm <= 0:
+        raise UserError(f"{option}: the path has no length (got {length_mm:g} mm; expected > 0)")
+    if length_mm > MAX_LENGTH_MM:
+        raise UserError(f"{option}: the path is {length_mm / 1000:.1f} m long, beyond the schedule "
+                        f"format's range (got {length_mm:.0f} mm; expected <= {MAX_LENGTH_MM:.0f} mm)")
+
+
+# ---- curves given by a parameter ---------------------------------------------------------------
+@dataclass(frozen=True)
+class ParametricCurve:
+    """x(t), y(t) and their first and second derivatives, each a numpy function of t."""
+    x: object
+    y: object
+    dx: object
+    dy: object
+    ddx: object
+    ddy: object
+
+
+def _evaluate(fn, t, option: str, tname: str):
+    with np.errstate(all="ignore"):
+        v = np.asarray(fn(t), dtype=float)
+    v = np.broadcast_to(v, t.shape).astype(float)
+    bad = ~np.isfinite(v)
+    if bad.any():
+        raise UserError(f"{option}: not a finite number at {tname} = {t[np.argmax(bad)]:.6g} (got NaN or "
+                        f"inf; expected a curve defined over the whole range)")
+    return v
+
+
+def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, option: str, tname: str,
+                    description: str) -> Path:
+    """Sample a parametric curve uniformly in arc length from t0 to t1 (t0 < t1)."""
+    from scipy.integrate import cumulative_simpson
+
+    n_fine = 40_001
+    for _ in range(2):                  # a second pass when the curve turns out longer
+        t = np.linspace(t0, t1, n_fine)
+        dx, dy = _evaluate(curve.dx, t, option, tname), _evaluate(curve.dy, t, option, tname)
+        speed = np.hypot(dx, dy)
+        s_fine = cumulative_simpson(speed, x=t, initial=0.0)
+        length = float(s_fine[-1])
+        _check_length(length, option)
+        needed = FINE_PER_SAMPLE * sample_count(length)
+        if needed <= n_fine:
+            break
+        n_fine = needed
+    peak = float(np.max(speed))
+    slow = speed <= 1e-9 * peak
+    turn = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(dy, dx)))))
+    if slow.any() or (turn > CUSP_TURN_RAD).any():
+        where = t[np.argmax(slow)] if slow.any() else t[np.argmax(turn > CUSP_TURN_RAD)]
+        raise UserError(f"{option}: the curve stops or has a cusp near {tname} = {where:.6g} (got a zero or "
+                        f"reversing velocity; expected a regular curve: (dx/d{tname}, dy/d{tname}) != 0)")
+    if np.any(np.diff(s_fine) <= 0):
+        raise UserError(f"{option}: arc length does not grow along {tname} (got a degenerate curve; "
+                        "expected a regular curve)")
+
+    n = sample_count(length)
+    s = np.linspace(0.0, length, n)
+    ts = np.interp(s, s_fine, t)
+    ts[0], ts[-1] = t0, t1
+    x = _evaluate(curve.x, ts, option, tname)
+    y = _evaluate(curve.y, ts, option, tname)
+    dx, dy = _evaluate(curve.dx, ts, option, tname), _evaluate(curve.dy, ts, option, tname)
+    ddx, ddy = _evaluate(curve.ddx, ts, option, tname), _evaluate(curve.ddy, ts, option, tname)
+    sp2 = dx * dx + dy * dy
+    kappa = (dx * ddy - dy * ddx) / (sp2 * np.sqrt(sp2))      # NOTES §1 item 6
+    heading = np.unwrap(np.arctan2(dy, dx))
+    if not np.all(np.isfinite(kappa)):
+        raise UserError(f"{option}: curvature is not finite (got NaN or inf; expected a regular curve)")
+    return Path(description, option, s, x, y, heading, kappa)
+
+
+# ---- closed-form sources -------------------------------------------------------------------------
+def spiral(spacing_mm: float, turns: float) -> Path:
+    """Archimedean spiral r = b*theta from its centre outward, counter-clockwise (turning left);
+    b = spacing/(2 pi), so neighbouring turns are `spacing_mm` apart."""
+    if not (math.isfinite(spacing_mm) and spacing_mm > 0):
+        raise UserError(f"--spacing-mm: not a positive length (got {spacing_mm!r}; expected > 0 mm)")
+    if not (math.isfinite(turns) and turns > 0):
+        raise UserError(f"--turns: not a positive number of turns (got {turns!r}; expected > 0)")
+    b = spacing_mm / (2 * math.pi)
+    c, s_ = np.cos, np.sin
+    curve = ParametricCurve(
+        x=lambda t: b * t * c(t), y=lambda t: b * t * s_(t),
+        dx=lambda t: b * (c(t) - t * s_(t)), dy=lambda t: b * (s_(t) + t * c(t)),
+        ddx=lambda t: b * (-2 * s_(t) - t * c(t)), ddy=lambda t: b * (2 * c(t) - t * s_(t)))
+    return from_parametric(curve, 0.0, 2 * math.pi * turns, option="--spiral", tname="theta",
+                           description=f"Archimedean spiral, spacing {spacing_mm:.3f} mm, {turns:g} turns")
+
+
+def spiral_arc_length_mm(spacing_mm: float, theta) -> np.ndarray:
+    """Closed-form arc length of r = b*theta from 0 (for tests and docs)."""
+    b = spacing_mm / (2 * math.pi)
+    th = np.asarray(theta, dtype=float)
+    return b / 2 * (th * np.sqrt(1 + th * th) + np.arcsinh(th))
+
+
+def _arcs(description: str, option: str, length_mm: float, kappa_of_s, odd: bool = False) -> Path:
+    """A path of known curvature kappa(s), integrated exactly (constant-curvature pieces).
+    odd: an odd sample count, so the middle of the path is a sample (figure eight's crossing)."""
+    _check_length(length_mm, option)
+    n = sample_count(length_mm)
+    s = np.linspace(0.0, length_mm, n + (odd and n % 2 == 0))
+    kappa = kappa_of_s(s)
+    x, y, th = integrate_arcs(np.diff(s), kappa, (0.0, 0.0, 0.0), per_step=kappa_of_s(s[:-1] + np.diff(s) / 2))
+    return Path(description, option, s, x, y, th, kappa)
+
+
+def line(length_mm: float) -> Path:
+    if not (math.isfinite(length_mm) and length_mm > 0):
+        raise UserError(f"--line: not a positive length (got {length_mm!r}; expected > 0 mm)")
+    return _arcs(f"straight line, {length_mm:g} mm", "--line", length_mm, lambda s: np.zeros_like(s))
+
+
+def circle(radius_mm: float) -> Path:
+    """One full circle, starting at the origin heading +x; R > 0 turns left, R < 0 right."""
+    if not math.isfinite(radius_mm) or radius_mm == 0:
+        raise UserError(f"--circle: not a signed radius (got {radius_mm!r}; expected a non-zero number of "
+                        "mm, > 0 turns left)")
+    return _arcs(f"circle, radius {radius_mm:g} mm", "--circle", 2 * math.pi * abs(radius_mm),
+                 lambda s: np.full_like(s, 1.0 / radius_mm))
+
+
+def figure8(radius_mm: float) -> Path:
+    """Two full circles of radius |R| through the origin: the first turning towards sign(R), then
+    the other way. Curvature steps from +1/R to -1/R at the crossing."""
+    if not math.isfinite(radius_mm) or radius_mm == 0:
+        raise UserError(f"--figure8: not a signed radius (got {radius_mm!r}; expected a non-zero number of "
+                        "mm, > 0 starts turning left)")
+    half = 2 * math.pi * abs(radius_mm)
+    return _arcs(f"figure eight, two circles of radius {radius_mm:g} mm", "--figure8", 2 * half,
+                 lambda s: np.where(s <= half, 1.0, -1.0) / radius_mm, odd=True)
+
+
+def lane_change(offset_mm: float, length_mm: float) -> Path:
+    """y(x) = offset*(u - sin(2 pi u)/(2 pi)), u = x/length: straight at both ends (y' = y'' = 0)."""
+    if not math.isfinite(offset_mm) or offset_mm == 0:
+        raise UserError(f"--lane-change: not a lateral offset (got {offset_mm!r}; expected a non-zero number "
+                        "of mm, > 0 to the left)")
+    if not (math.isfinite(length_mm) and length_mm > 0):
+        raise UserError(f"--length: not a positive length (got {length_mm!r}; expected > 0 mm for "
+                        "--lane-change)")
+    k = 2 * math.pi / length_mm
+    a = offset_mm / length_mm
+    curve = ParametricCurve(
+        x=lambda t: t, y=lambda t: a * (t - np.sin(k * t) / k),
+        dx=lambda t: np.ones_like(t), dy=lambda t: a * (1 - np.cos(k * t)),
+        ddx=lambda t: np.zeros_like(t), ddy=lambda t: a * k * np.sin(k * t))
+    return from_parametric(curve, 0.0, length_mm, option="--lane-change", tname="x",
+                           description=f"lane change, offset {offset_mm:g} mm over {length_mm:g} mm")
+
+
+# ---- sympy expressions ---------------------------------------------------------------------------
+_ALLOWED_CHARS = re.compile(r"^[0-9A-Za-z+\-*/^()., \t]*$")
+_ATTRIBUTE = re.compile(r"[A-Za-z)]\s*\.|\.\s*[A-Za-z]")   # x.attr, (..).attr, 1.e5
+_FUNCTION_NAMES = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh",
+                   "asinh", "acosh", "atanh", "exp", "log", "sqrt", "cbrt")
+
+
+def _namespace():
+    import sympy as sp
+    ns = {name: getattr(sp, name) for name in _FUNCTION_NAMES}
+    ns.update(ln=sp.log, abs=sp.Abs, Abs=sp.Abs, pi=sp.pi, e=sp.E, E=sp.E)
+    return ns
+
+
+def parse_expression(text: str, variable: str | None, option: str):
+    """A sympy expression in `variable` (None: a constant), from a restricted namespace."""
+    import sympy as sp
+    from sympy.core.function import AppliedUndef
+    from sympy.parsing.sympy_parser import convert_xor, parse_expr, standard_transformations
+
+    expected = f"an expression in {variable}" if variable else "a number (pi allowed)"
+    if not isinstance(text, str) or not text.strip():
+        raise UserError(f"{option}: empty expression (got {text!r}; expected {expected})")
+    if len(text) > 500 or not _ALLOWED_CHARS.match(text) or _ATTRIBUTE.search(text):
+        raise UserError(f"{option}: cannot parse {text!r} (got characters outside numbers, names, "
+                        f"+ - * / ^ ( ) and ','; expected {expected}, e.g. 100*sin(x/200))")
+    local = _namespace()
+    if variable:
+        local[variable] = sp.Symbol(variable, real=True)
+    glob = {"__builtins__": {}, "Integer": sp.Integer, "Float": sp.Float, "Rational": sp.Rational,
+            "Symbol": sp.Symbol, "Function": sp.Function}
+    try:
+        expr = parse_expr(text, local_dict=local, global_dict=glob,
+                          transformations=standard_transformations + (convert_xor,))
+    except Exception as e:      # sympy raises many kinds (SyntaxError, TokenError, TypeError, ...)
+        raise UserError(f"{option}: cannot parse {text!r} ({type(e).__name__}; expected {expected}, "
+                        "e.g. 100*sin(x/200))") from None
+    if not isinstance(expr, sp.Expr):
+        raise UserError(f"{option}: not an expression {text!r} (got a {type(expr).__name__}; expected "
+                        f"{expected})")
+    undefined = sorted(str(f.func) for f in expr.atoms(AppliedUndef))
+    if undefined:
+        raise UserError(f"{option}: unknown function {undefined[0]!r} in {text!r} (expected one of "
+                        f"{', '.join(_FUNCTION_NAMES)}, ln, abs)")
+    unknown = sorted(str(sym) for sym in expr.free_symbols if str(sym) != variable)
+    if unknown:
+        raise UserError(f"{option}: unknown symbol {unknown[0]!r} in {text!r} (expected {expected}; "
+                        "constants: pi, e)")
+    if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+        raise UserError(f"{option}: not finite {text!r} (got {expr}; expected a finite {expected})")
+    return expr
+
+
+def parse_range(text: str, option: str) -> tuple[float, float]:
+    """'A:B' with A < B, each a number or a constant expression such as 2*pi."""
+    parts = str(text).split(":")
+    if len(parts) != 2:
+        raise UserError(f"{option}: not a range (got {text!r}; expected START:END, e.g. 0:500; a negative "
+                        f"start as {option}=-100:100)")
+    ends = []
+    for part in parts:
+        expr = parse_expression(part, None, option)
+        value = float(expr.evalf()) if expr.is_real is not False else float("nan")
+        if not math.isfinite(value):
+            raise UserError(f"{option}: not a finite range end (got {part!r}; expected a number)")
+        ends.append(value)
+    a, b = ends
+    if a == b:
+        raise UserError(f"{option}: empty range (got {text!r}; expected START < END)")
+    if a > b:
+        raise UserError(f"{option}: reversed range (got {text!r}; expected START < END, e.g. {parts[1]}:{parts[0]})")
+    return a, b
+
+
+def _lambdify(expr, variable: str, option: str):
+    import sympy as sp
+    sym = sp.Symbol(variable, real=True)
+    try:
+        fn = sp.lambdify(sym, expr, modules="numpy")
+    except Exception as e:
+        raise UserError(f"{option}: cannot evaluate {expr} numerically ({type(e).__name__}; expected "
+                        "elementary functions)") from None
+    return fn
+
+
+def curve_from_exprs(x_expr, y_expr, variable: str, option: str) -> ParametricCurve:
+    import sympy as sp
+    sym = sp.Symbol(variable, real=True)
+    exprs = [x_expr, y_expr, sp.diff(x_expr, sym), sp.diff(y_expr, sym),
+             sp.diff(x_expr, sym, 2), sp.diff(y_expr, sym, 2)]
+    return ParametricCurve(*(_lambdify(e, variable, option) for e in exprs))
+
+
+def explicit(y_text: str, x_range: str) -> Path:
+    """The paper's y = f(x), driven towards +x from x = A to B."""
+    import sympy as sp
+    a, b = parse_range(x_range, "--x-range")
+    y = parse_expression(y_text, "x", "--y")
+    curve = curve_from_exprs(sp.Symbol("x", real=True), y, "x", "--y")
+    return from_parametric(curve, a, b, option="--y", tname="x",
+                           description=f"y = {y_text} for x in [{a:g}, {b:g}] mm")
+
+
+def parametric(x_text: str, y_text: str, t_range: str) -> Path:
+    a, b = parse_range(t_range, "--t-range")
+    x = parse_expression(x_text, "t", "--x")
+    y = parse_expression(y_text, "t", "--y")
+    curve = curve_from_exprs(x, y, "t", "--x/--y")
+    return from_parametric(curve, a, b, option="--x/--y", tname="t",
+                           description=f"x = {x_text}, y = {y_text} for t in [{a:g}, {b:g}]")
+
+
+def polar(r_text: str, theta_range: str) -> Path:
+    import sympy as sp
+    a, b = parse_range(theta_range, "--theta-range")
+    r = parse_expression(r_text, "theta", "--r")
+    th = sp.Symbol("theta", real=True)
+    curve = curve_from_exprs(r * sp.cos(th), r * sp.sin(th), "theta", "--r")
+    return from_parametric(curve, a, b, option="--r", tname="theta",
+                           description=f"r = {r_text} for theta in [{a:g}, {b:g}] rad")
+
+
+# ---- CSV waypoints ---------------------------------------------------------------------------------
+def read_waypoints(file: str) -> np.ndarray:
+    """(x_mm, y_mm) rows; an optional header line; blank lines and '#' comments ignored."""
+    try:
+        text = FsPath(file).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"--csv: file not found (got {file!r}; expected a CSV of x_mm,y_mm rows)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"--csv: cannot read {file!r} ({e}; expected a readable UTF-8 CSV)") from None
+    points = []
+    header_seen = False
+    for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
+        cells = [c.strip() for c in row]
+        if not cells or not any(cells) or cells[0].startswith("#"):
+            continue
+        if len(cells) != 2:
+            raise UserError(f"--csv: {file}:{lineno}: not two columns (got {row!r}; expected x_mm,y_mm)")
+        try:
+            x, y = float(cells[0]), float(cells[1])
+        except ValueError:
+            if not points and not header_seen:
+                header_seen = True      # a header row, e.g. x_mm,y_mm
+                continue
+            raise UserError(f"--csv: {file}:{lineno}: not numbers (got {row!r}; expected x_mm,y_mm)") from None
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise UserError(f"--csv: {file}:{lineno}: not finite (got {row!r}; expected finite mm)")
+        if points and (x, y) == points[-1]:
+            raise UserError(f"--csv: {file}:{lineno}: repeats the previous waypoint (got {row!r}; expected "
+                            "distinct consecutive waypoints)")
+        points.append((x, y))
+    if len(points) < 2:
+        raise UserError(f"--csv: {file}: fewer than two waypoints (got {len(points)}; expected >= 2 rows "
+                        "of x_mm,y_mm)")
+    return np.array(points)
+
+
+def waypoints(file: str, smoothing_mm: float = 0.0) -> Path:
+    """CSV waypoints joined by a parametric cubic smoothing spline (scipy splprep; C2, so the
+    curvature is continuous). smoothing_mm = 0 passes through every waypoint; otherwise the RMS
+    distance from the waypoints may reach about smoothing_mm."""
+    from scipy.interpolate import splev, splprep
+
+    if not (math.isfinite(smoothing_mm) and smoothing_mm >= 0):
+        raise UserError(f"--smoothing-mm: not a length (got {smoothing_mm!r}; expected >= 0 mm)")
+    pts = read_waypoints(file)
+    chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    degree = min(3, len(pts) - 1)
+    try:
+        tck, _ = splprep([pts[:, 0], pts[:, 1]], u=chord, k=degree, s=len(pts) * smoothing_mm ** 2)
+    except Exception as e:      # FITPACK's errors are ValueError/TypeError with its own text
+        raise UserError(f"--csv: {file}: cannot fit a spline through the waypoints ({e}; expected "
+                        "distinct waypoints along a path)") from None
+
+    def der(order, axis):
+        return lambda t: np.asarray(splev(t, tck, der=order))[axis]
+    curve = ParametricCurve(der(0, 0), der(0, 1), der(1, 0), der(1, 1), der(2, 0), der(2, 1))
+    name = FsPath(file).name
+    return from_parametric(curve, 0.0, float(chord[-1]), option="--csv", tname="chord length",
+                           description=f"{len(pts)} waypoints from {name}, cubic spline, smoothing "
+                                       f"{smoothing_mm:g} mm")
+
+
+# ---- shared geometry ---------------------------------------------------------------------------------
+def integrate_arcs(step_mm, kappa_nodes, pose0, per_step=None):
+    """Poses after each step of an arc-length grid, each step an exact arc.
+
+    step_mm (N-1,) lengths; kappa_nodes (N,) curvature at the nodes; per_step (N-1,) curvature
+    held over each step (default: the mean of its two nodes, which is exact in heading for a
+    curvature linear between nodes; kappa_nodes is unused when per_step is given). Returns x,
+    y, heading arrays (N,).
+    """
+    h = np.asarray(step_mm, dtype=float)
+    if per_step is None:
+        k = np.asarray(kappa_nodes, dtype=float)
+        km = (k[:-1] + k[1:]) / 2
+    else:
+        km = np.asarray(per_step, dtype=float)
+    dth = km * h
+    th = pose0[2] + np.concatenate([[0.0], np.cumsum(dth)])
+    chord = h * np.sinc(dth / (2 * np.pi))        # 2 sin(dth/2)/kappa, exact arc chord
+    mid = th[:-1] + dth / 2
+    x = pose0[0] + np.concatenate([[0.0], np.cumsum(chord * np.cos(mid))])
+    y = pose0[1] + np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
+    return x, y, th
+
+
+def distance_to_polyline(px, py, path_x, path_y, tree=None):
+    """Nearest-point distance from each point (px, py) to the polyline through path_x, path_y.
+
+    The two nearest vertices (k-d tree) and their adjacent segments are checked exactly.
+    """
+    from scipy.spatial import cKDTree
+
+    px, py = np.atleast_1d(np.asarray(px, float)), np.atleast_1d(np.asarray(py, float))
+    verts = np.column_stack([path_x, path_y])
+    tree = tree or cKDTree(verts)
+    k = min(2, len(verts))
+    _, idx = tree.query(np.column_stack([px, py]), k=k)
+    idx = np.atleast_2d(idx.T).T if k > 1 else idx[:, None]
+    best = np.full(px.shape, np.inf)
+    n = len(verts)
+    for col in range(idx.shape[1]):
+        for off in (-1, 0):
+            a = np.clip(idx[:, col] + off, 0, n - 2)
+            ax, ay = verts[a, 0], verts[a, 1]
+            bx, by = verts[a + 1, 0], verts[a + 1, 1]
+            dx, dy = bx - ax, by - ay
+            ll = dx * dx + dy * dy
+            u = np.clip(((px - ax) * dx + (py - ay) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+            best = np.minimum(best, np.hypot(px - ax - u * dx, py - ay - u * dy))
+    return best

@@ -1,0 +1,367 @@
+"""Planners: from the ideal path to a curvature profile the robot can drive.
+
+The robot drives curvature only, within two limits from the float model:
+- |kappa| <= 1/radius_min (every servo within its range);
+- |dkappa/ds| <= slew / (v * max_module |dservo/dkappa|): the servo's slew rate at the planned
+  speed v, carried through the model's servo angle as a function of curvature.
+
+`clamp` is the paper's rule (Zheng 2013 §2.3.3): |kappa| > 1/radius_min -> radius_min,
+|kappa| < 1/radius_straight -> straight, open loop, so everything after a clamped stretch is
+displaced. `track` (default) is a curvature-limited follower run offline: a vector-field path
+follower with curvature feed-forward (heading error towards atan(d/approach)), whose output is
+clamped to the curvature limit and rate-limited by the slew limit, so after an infeasible
+stretch it rejoins the ideal path instead of running parallel to it.
+
+Both return a `Plan`: curvature on a uniform arc-length grid, the planned path (that curvature
+driven exactly), the ideal path's infeasible stretches, departure_mm (max distance from the
+planned to the ideal path) and where the plan rejoins the ideal path after each stretch.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kinematics
+from .paths import Path, distance_to_polyline, integrate_arcs
+
+PLANNERS = ("track", "clamp")
+REJOIN_MM = 1.0             # "rejoined": the planned path within this of the ideal, for good
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What the robot can drive, from the float model and the robot file."""
+    kappa_max_per_mm: float         # 1/radius_min
+    kappa_straight_per_mm: float    # 1/radius_straight (clamp planner only)
+    speed_mm_s: float               # planned cruise speed (the slew limit's worst case)
+    slew_deg_per_s: float
+    half_tick_deg: float            # half a servo PWM tick, as servo angle
+    grid_kappa: np.ndarray = field(repr=False)            # curvature grid for the slope below
+    grid_dservo_dkappa: np.ndarray = field(repr=False)    # max over modules |dservo/dkappa|, deg*mm
+
+    @classmethod
+    def from_robot(cls, robot, speed_mm_s: float) -> "Limits":
+        kmax = 1.0 / kinematics.radius_min_mm(robot)
+        grid = np.linspace(-kmax, kmax, 401)
+        servo = kinematics.inverse(robot.geometry, grid).servo_deg
+        slope = np.max(np.abs(np.gradient(servo, grid, axis=1)), axis=0)
+        return cls(kmax, 1.0 / kinematics.radius_straight_mm(robot), float(speed_mm_s),
+                   robot.servo.slew_deg_per_s, kinematics.half_tick_deg(robot), grid, slope)
+
+    def _dservo_dkappa(self, kappa):
+        return np.interp(np.clip(kappa, -self.kappa_max_per_mm, self.kappa_max_per_mm),
+                         self.grid_kappa, self.grid_dservo_dkappa)
+
+    def rate_per_mm2(self, kappa):
+        """Largest |dkappa/ds| the servos follow at the planned speed, at curvature kappa."""
+        return self.slew_deg_per_s / (self.speed_mm_s * self._dservo_dkappa(kappa))
+
+    def kappa_tol_per_mm(self, kappa):
+        """The curvature change that moves the most sensitive servo by half a PWM tick."""
+        return self.half_tick_deg / self._dservo_dkappa(kappa)
+
+
+def jump_nodes(kappa: np.ndarray, limits: Limits) -> np.ndarray:
+    """Nodes b where the curvature steps between b-1 and b: an isolated change of more than a
+    servo tick (not a steep ramp, whose neighbouring changes are alike). The planned path
+    holds the old curvature up to b and switches there."""
+    dk = np.abs(np.diff(kappa))
+    if len(dk) < 3:
+        return np.zeros(0, dtype=np.int64)
+    neighbours = np.maximum(np.concatenate(([0.0], dk[:-1])), np.concatenate((dk[1:], [0.0])))
+    tol = limits.kappa_tol_per_mm(kappa[1:])
+    return np.flatnonzero((dk > 2 * tol) & (dk > 4 * neighbours)) + 1
+
+
+@dataclass(frozen=True)
+class Stretch:
+    """Where the ideal path asks for more than the robot can do."""
+    kind: str           # "curvature" (|kappa| > 1/radius_min) or "curvature rate" (servo slew)
+    start_mm: float     # along the ideal path
+    length_mm: float
+    peak: float         # max |kappa| (1/mm) or max |dkappa/ds| (1/mm^2) inside
+    limit: float        # the limit it exceeds, same unit
+
+
+@dataclass(frozen=True)
+class Rejoin:
+    """After an infeasible stretch: where the planned path is back within REJOIN_MM of the ideal
+    path for good (until the next stretch)."""
+    stretch: Stretch
+    at_mm: float | None         # along the planned path; None = never rejoins
+    ideal_at_mm: float | None   # the ideal path's s there
+    after_mm: float | None      # along the ideal path, from the stretch's end to the rejoin
+
+
+@dataclass(frozen=True)
+class Plan:
+    planner: str
+    ideal: Path
+    limits: Limits
+    s_mm: np.ndarray            # uniform grid, same spacing as the ideal path
+    kappa_per_mm: np.ndarray    # planned curvature at the nodes (linear in between)
+    x_mm: np.ndarray            # the planned path: that curvature driven exactly
+    y_mm: np.ndarray
+    heading_rad: np.ndarray
+    ideal_s_mm: np.ndarray      # the ideal path's s each node tracks
+    jumps: np.ndarray           # nodes where the curvature steps (held up to the node)
+    stretches: tuple[Stretch, ...]
+    distance_to_ideal_mm: np.ndarray
+    rejoins: tuple[Rejoin, ...]
+
+    @property
+    def length_mm(self) -> float:
+        return float(self.s_mm[-1])
+
+    @property
+    def departure_mm(self) -> float:
+        return float(np.max(self.distance_to_ideal_mm))
+
+    @property
+    def infeasible_mm(self) -> float:
+        return float(sum(st.length_mm for st in self.stretches))
+
+
+def _runs(mask: np.ndarray):
+    """(start, stop) index pairs of the True runs of a boolean array (stop exclusive)."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
+
+
+def infeasible_masks(path: Path, limits: Limits):
+    """Per sample: over the curvature limit; over the curvature-rate limit (but within the first)."""
+    k = path.kappa_per_mm
+    over_k = np.abs(k) > limits.kappa_max_per_mm * (1 + 1e-9)
+    rate = np.abs(np.gradient(k, path.s_mm))
+    over_rate = ~over_k & (rate > limits.rate_per_mm2(k) * (1 + 1e-9))
+    return over_k, over_rate, rate
+
+
+def infeasible_stretches(path: Path, limits: Limits) -> tuple[Stretch, ...]:
+    over_k, over_rate, rate = infeasible_masks(path, limits)
+    s, h = path.s_mm, path.spacing_mm
+    out = []
+    for kind, mask, value, limit in (("curvature", over_k, np.abs(path.kappa_per_mm), None),
+                                     ("curvature rate", over_rate, rate, None)):
+        for a, b in _runs(mask):
+            lim = limits.kappa_max_per_mm if kind == "curvature" else float(
+                np.min(limits.rate_per_mm2(path.kappa_per_mm[a:b])))
+            # each sample stands for h of path (half a spacing either side, within the path)
+            start = max(0.0, s[a] - h / 2)
+            stop = min(path.length_mm, s[b - 1] + h / 2)
+            out.append(Stretch(kind, float(start), float(stop - start), float(np.max(value[a:b])), float(lim)))
+    return tuple(sorted(out, key=lambda st: st.start_mm))
+
+
+def _finish(planner: str, path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray,
+            ideal_s: np.ndarray) -> Plan:
+    jumps = jump_nodes(kappa, limits)
+    per_step = (kappa[:-1] + kappa[1:]) / 2         # linear between nodes...
+    per_step[jumps - 1] = kappa[jumps - 1]          # ...except into a jump: held, then switched
+    x, y, th = integrate_arcs(np.diff(s), kappa, path.pose0, per_step=per_step)
+    dist = distance_to_polyline(x, y, path.x_mm, path.y_mm)
+    stretches = infeasible_stretches(path, limits)
+    return Plan(planner, path, limits, s, kappa, x, y, th, ideal_s, jumps, stretches, dist,
+                _rejoins(s, ideal_s, dist, stretches))
+
+
+def _rejoins(s, ideal_s, dist, stretches) -> tuple[Rejoin, ...]:
+    out = []
+    for n, st in enumerate(stretches):
+        end_ideal = st.start_mm + st.length_mm
+        i_end = min(int(np.searchsorted(ideal_s, end_ideal)), len(s) - 1)
+        nxt = stretches[n + 1].start_mm if n + 1 < len(stretches) else math.inf
+        i_next = max(i_end + 1, min(int(np.searchsorted(ideal_s, nxt)), len(s)))
+        far = np.flatnonzero(dist[i_end:i_next] >= REJOIN_MM)
+        if len(far) and i_end + far[-1] == i_next - 1:
+            out.append(Rejoin(st, None, None, None))
+            continue
+        i = i_end + (far[-1] + 1 if len(far) else 0)
+        out.append(Rejoin(st, float(s[i]), float(ideal_s[i]), float(max(0.0, ideal_s[i] - end_ideal))))
+    return tuple(out)
+
+
+def plan_spacing_mm(path: Path, unit_mm: float | None) -> float:
+    """The plan's grid: the path's spacing, rounded to a multiple of unit_mm (the schedule's
+    length unit, so every node is a representable segment boundary)."""
+    if not unit_mm:
+        return path.spacing_mm
+    return unit_mm * max(1, round(path.spacing_mm / unit_mm))
+
+
+# ---- clamp: the paper's rule --------------------------------------------------------------------
+def clamp(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: float | None = None) -> Plan:
+    step = step_mm or path.spacing_mm
+    s = np.arange(int(path.length_mm / step + 1e-9) + 1) * step
+    # the last node at the path's end (on the unit grid), not up to a step short of it
+    end = path.length_mm if not unit_mm else math.floor(path.length_mm / unit_mm + 1e-9) * unit_mm
+    if end - s[-1] > 1e-9 * step:
+        s = np.append(s, end)
+    k = np.interp(s, path.s_mm, path.kappa_per_mm)
+    # a step of the ideal curvature (between two of its samples) stays a step on this grid:
+    # a node inside it takes the value of its nearer side, not a blend
+    for b in jump_nodes(path.kappa_per_mm, limits):
+        lo, hi = path.s_mm[b - 1], path.s_mm[b]
+        inside = (s > lo) & (s < hi)
+        k[inside] = np.where(s[inside] < (lo + hi) / 2, path.kappa_per_mm[b - 1], path.kappa_per_mm[b])
+    kmax = limits.kappa_max_per_mm
+    planned = np.where(np.abs(k) < limits.kappa_straight_per_mm, 0.0, np.clip(k, -kmax, kmax))
+    return _finish("clamp", path, limits, s, planned, s.copy())
+
+
+# ---- track: a curvature-limited follower, offline ---------------------------------------------------
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _project(X, Y, TH, K, hi: float, m: int, x: float, y: float) -> float:
+    """Arc length of the point nearest (x, y) on the ideal path near its sample m (spacing hi):
+    one Newton step in the curve's local frame (tangent and curvature) there, so the result
+    moves smoothly with (x, y) (a polyline projection sticks to the vertices from afar)."""
+    c, s = math.cos(TH[m]), math.sin(TH[m])
+    along = (x - X[m]) * c + (y - Y[m]) * s
+    lat = -(x - X[m]) * s + (y - Y[m]) * c
+    step = along / max(1.0 - K[m] * lat, 0.1)
+    return m * hi + max(-2.0 * hi, min(2.0 * hi, step))
+
+
+def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: float | None = None,
+          approach_mm: float | None = None, ramp_mm: float = 10.0) -> Plan:
+    """Follow the ideal path with |kappa| <= kappa_max and |dkappa/ds| <= the slew limit.
+
+    Law (per step h of the plan's grid): lateral offset d (left +) and heading error e from
+    the reference point, which moves along the ideal path as the robot's projection does
+    (Frenet rate cos(e)/(1 - kappa_ref d), corrected by one Newton step and kept monotone);
+    command kappa_ff - (4/approach)*wrap(e + atan(d/approach)), kappa_ff = kappa_ref cos(e)/(1 -
+    kappa_ref d). Linearised: d'' + (4/a) d' + (4/a^2) d = 0, critically damped over a/2.
+    Once the follower sits on the ideal path (|d| < 1 um, |e| < 1 urad) and the path ahead is
+    feasible, the follower's output is the ideal curvature: copy it up to the next infeasible
+    sample instead of stepping.
+    """
+    kmax = limits.kappa_max_per_mm
+    a = approach_mm if approach_mm is not None else 0.5 / kmax
+    gain = 4.0 / a
+    h = step_mm or path.spacing_mm      # the robot's step
+    hi = path.spacing_mm                # the ideal path's grid
+    n = len(path.s_mm)
+    length = path.length_mm
+    X, Y, TH, K = (arr.tolist() for arr in (path.x_mm, path.y_mm, path.heading_rad, path.kappa_per_mm))
+    over_k, over_rate, _ = infeasible_masks(path, limits)
+    infeasible_idx = np.flatnonzero(over_k | over_rate)
+    # per sample: the last sample the nearest-point search may reach from here (itself if the
+    # path is feasible here and for the next approach distance)
+    window_end = np.arange(n)
+    margin = int(math.ceil(a / hi))
+    # ...and at most half the robot's tightest circle ahead, so a path that comes back near
+    # itself (a figure eight's crossing) is not skipped
+    reach = int(math.pi / kmax / hi)
+    for first, end in _runs(over_k):
+        stop = min(n - 1, end - 1 + margin)
+        span = slice(max(0, first - margin), stop + 1)
+        window_end[span] = np.maximum(window_end[span], stop)
+    # rate limit per step as a function of the current curvature (fine table, linear lookup)
+    rate_grid = np.linspace(-kmax, kmax, 2001)
+    rate_step = (limits.rate_per_mm2(rate_grid) * h).tolist()
+    rate_scale = (len(rate_grid) - 1) / (2 * kmax)
+
+    def ref(sr):
+        f = sr / hi
+        j = min(int(f), n - 2)
+        f -= j
+        th0 = TH[j]
+        return (X[j] + f * (X[j + 1] - X[j]), Y[j] + f * (Y[j + 1] - Y[j]),
+                th0 + f * (TH[j + 1] - th0), K[j] + f * (K[j + 1] - K[j]))
+
+    x, y, th = path.pose0
+    kap = max(-kmax, min(kmax, K[0]))
+    rate = 0.0                      # dkappa per step
+    ramp = max(ramp_mm, 2 * h)
+    sr = 0.0
+    kappas, refs = [kap], [0.0]
+    cos, sin, atan = math.cos, math.sin, math.atan
+    max_steps = 4 * n + 1000        # a follower that never reaches the end is a bug: stop anyway
+    while len(kappas) < max_steps:
+        xr, yr, thr, kr = ref(sr)
+        c, s_ = cos(thr), sin(thr)
+        ex, ey = x - xr, y - yr
+        d = -ex * s_ + ey * c
+        e = _wrap(th - thr)
+        denom = max(1.0 - kr * d, 0.1)
+        j = int(sr / hi)
+        if abs(d) < 1e-3 and abs(e) < 1e-6 and abs(kap - kr) < 1e-8:
+            nxt = int(np.searchsorted(infeasible_idx, j + 1))
+            stop = int(infeasible_idx[nxt]) - 1 if nxt < len(infeasible_idx) else n - 1
+            m = int((path.s_mm[stop] - sr) / h)
+            if m > 2:
+                sr_new = sr + np.arange(1, m + 1) * h
+                kappas.extend(np.interp(sr_new, path.s_mm, path.kappa_per_mm).tolist())
+                refs.extend(sr_new.tolist())
+                sr = float(sr_new[-1])
+                x, y, th, kap = *ref(sr)[:3], kappas[-1]
+                rate = kappas[-1] - kappas[-2]
+                continue
+        cmd = kr * cos(e) / denom - gain * _wrap(e + atan(d / a))
+        cmd = max(-kmax, min(kmax, cmd))
+        # smooth rate limit: the curvature heads for the command over 2*ramp mm, its rate
+        # within the slew limit and changing by at most that limit per `ramp` mm (no kinks
+        # for a 50 Hz executor to straddle; the approach over twice the jerk's length never
+        # asks for more jerk than that, so it does not overshoot)
+        lim = rate_step[int((kap + kmax) * rate_scale + 0.5)]          # per step
+        want = max(-lim, min(lim, (cmd - kap) * h / (2 * ramp)))
+        rate += max(-lim * h / ramp, min(lim * h / ramp, want - rate))
+        new = max(-kmax, min(kmax, kap + rate))
+        dth = (kap + new) * 0.5 * h
+        chord = h if dth == 0.0 else 2.0 * sin(dth / 2) * h / dth
+        x += chord * cos(th + dth / 2)
+        y += chord * sin(th + dth / 2)
+        th += dth
+        kap = new
+        # reference progress: inside (or just before) an infeasible stretch the robot cannot
+        # follow the ideal path, so the reference is the nearest point up to just past the
+        # stretch's end (window_end, reach); elsewhere the Frenet rate, then one Newton step on the projection.
+        j = min(int(sr / hi), n - 1)
+        w_end = min(window_end[j], j + reach)
+        if w_end > j:
+            seg = slice(j, w_end + 1)
+            near = j + int(np.argmin((path.x_mm[seg] - x) ** 2 + (path.y_mm[seg] - y) ** 2))
+            sp = max(sr, _project(X, Y, TH, K, hi, near, x, y))      # continuous: no steps of hi
+        else:
+            sp = sr + max(0.0, h * cos(e) / denom)
+            if sp < length:
+                xr, yr, thr, kr = ref(sp)
+                c, s_ = cos(thr), sin(thr)
+                along = (x - xr) * c + (y - yr) * s_
+                lat = -(x - xr) * s_ + (y - yr) * c
+                sp += along / max(1.0 - kr * lat, 0.1)
+            sp = min(max(sp, sr), sr + 4 * h)
+        if sp >= length:
+            # this node would pass the ideal path's end: a last, shorter step to the end
+            frac = (length - sr) / (sp - sr) if sp > sr else 0.0
+            last = frac * h if not unit_mm else math.floor(frac * h / unit_mm + 1e-9) * unit_mm
+            s = np.arange(len(kappas)) * h
+            if last > 1e-9 * h:
+                kappas.append(kappas[-1] + (kap - kappas[-1]) * last / h)
+                refs.append(length)
+                s = np.append(s, s[-1] + last)
+            break
+        sr = sp
+        kappas.append(kap)
+        refs.append(sr)
+    else:
+        s = np.arange(len(kappas)) * h
+    return _finish("track", path, limits, s, np.array(kappas), np.array(refs))
+
+
+def plan(path: Path, robot, planner: str = "track", speed_mm_s: float | None = None,
+         unit_mm: float | None = None) -> Plan:
+    """Plan `path` for `robot`; the grid's spacing is a multiple of unit_mm when given."""
+    speed = robot.drive.max_speed_mm_s if speed_mm_s is None else speed_mm_s
+    limits = Limits.from_robot(robot, speed)
+    step = plan_spacing_mm(path, unit_mm)
+    if planner == "clamp":
+        return clamp(path, limits, step, unit_mm)
+    if planner == "track":
+        return track(path, limits, step, unit_mm)
+    raise ValueError(f"unknown planner {planner!r}")
