@@ -1,0 +1,648 @@
+"""The benchmark behind `make bench` (docs/benchmark.md): exact simavr cycle counts of the
+kinematics step, of the float baseline on the same inputs and of the real firmware's control
+tick over the default spiral; flash, RAM, table and schedule bytes; the wall time of generation.
+
+    python -m omnigen.bench [--robot FILE] [--firmware ELF] [--gen DIR] [--out FILE.json]
+
+Everything is measured first, then build/bench.json (the contract of issue 7, exactly
+BENCH_KEYS) and build/bench-details.json (what docs/results.md shows beside it) are written and
+a table of the targets printed. Cycles follow simavr's instruction timing (not silicon-checked).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UserError
+
+INPUTS_FORMAT = 1
+CALIBRATIONS = 16           # firmware/bench/bench_kin.c: BENCH_CALIBRATIONS
+SWEEP_INPUTS = 1001         # uniform over [-kappa_max, +kappa_max]: 0 and both ends included
+REDUCED_SWEEP_INPUTS = 51   # the tests' quick run
+TICK_HZ = 50
+RUN_AT_S = 0.11             # `run` arrives mid-frame, away from any tick
+GENERATE_RUNS = 5
+# The contract of issue 7: these keys, in this order, these types.
+BENCH_KEYS = (("kin_cycles_min", int), ("kin_cycles_max", int), ("tick_cycles_min", int),
+              ("tick_cycles_max", int), ("float_kin_cycles_min", int), ("float_kin_cycles_max", int),
+              ("speedup_worst", float), ("flash_bytes", int), ("ram_bytes", int),
+              ("table_bytes", int), ("schedule_bytes", int), ("f_cpu_hz", int))
+# (bench.json key or details key, comparison, limit, unit) — issue 7's targets.
+TARGETS = (("kin_cycles_max", "<=", 400, "cycles"), ("tick_cycles_max", "<=", 1000, "cycles"),
+           ("speedup_worst", ">=", 30, "x"), ("flash_bytes", "<=", 16 * 1024, "B"),
+           ("ram_bytes", "<=", 1024, "B"), ("generate_s_median", "<=", 2.0, "s"))
+WINDOWS = {"window_empty": None, "window_nop": "bench_nop", "window_kin": "kin_lookup",
+           "window_float": "float_kin_lookup", "window_advance": "sched_advance",
+           "window_kappa": "sched_kappa_q32"}
+
+
+def bench_dir() -> Path:
+    from .resources import firmware_dir
+    return firmware_dir() / "bench"
+
+
+# ---- inputs ---------------------------------------------------------------------------------------
+def bench_inputs(table, sweep: int = SWEEP_INPUTS, nodes: bool = True) -> tuple[np.ndarray, list[str]]:
+    """Ascending distinct kappa_q32 inputs and what they are: a uniform sweep of both signs
+    through 0 to the table's ends, every node and node midpoint (nodes=True), one step beyond
+    each end, far beyond (2x, the int32 extremes), and the tables' worst-accuracy curvature."""
+    kmax = int(table.kappa_max_q32)
+    sweep_vals = np.round(np.linspace(-kmax, kmax, sweep)).astype(np.int64)
+    parts = [sweep_vals]
+    lines = [f"uniform sweep: {sweep} values from -{kmax} to {kmax} (0 and both table ends included)"]
+    if nodes:
+        spacing = 2 ** table.layout.spacing_log2
+        at = np.arange(table.nodes, dtype=np.int64) * spacing
+        mids = at[:-1] + spacing // 2
+        inside = np.concatenate([at, mids])
+        inside = inside[inside <= kmax]
+        parts += [inside, -inside]
+        lines.append(f"every node and node midpoint within the table, both signs (spacing 2^{table.layout.spacing_log2})")
+    beyond = np.array([kmax + 1, 2 * kmax, 2**31 - 1], dtype=np.int64)
+    parts += [beyond, -beyond, np.array([-2**31, 1, -1], dtype=np.int64)]
+    lines.append(f"beyond the table: +-{kmax + 1}, +-{2 * kmax}, +-(2^31 - 1), -2^31 (saturate at radius_min)")
+    lines.append("nearly straight: +-1 (R = 4.3e9 mm)")
+    worst = int(table.worst_kappa_q32)
+    parts.append(np.array([worst, -worst], dtype=np.int64))
+    lines.append(f"the tables' worst-accuracy curvature and its mirror: +-{abs(worst)}")
+    values = np.unique(np.concatenate(parts))
+    assert values.min() >= -2**31 and values.max() <= 2**31 - 1
+    return values, lines
+
+
+def render_inputs(robot, table, values, provenance, source_name: str) -> dict[str, str]:
+    """{"bench_inputs.h": text}, from firmware/bench/bench_inputs.h.j2 (pure)."""
+    import jinja2
+
+    from .codegen import banner, environment
+    env = environment()
+    env.loader = jinja2.FileSystemLoader(str(bench_dir()))
+    text = env.get_template("bench_inputs.h.j2").render(
+        banner=banner(source_name), robot=robot, count=len(values), values=[int(v) for v in values],
+        kappa_max_q32=int(table.kappa_max_q32), radius_min_mm=float(table.radius_min_mm),
+        nodes=int(table.nodes), provenance=provenance, format_version=INPUTS_FORMAT)
+    return {"bench_inputs.h": text}
+
+
+# ---- building the bench ELF ----------------------------------------------------------------------
+def _run(cmd: list[str]) -> str:
+    if not shutil.which(cmd[0]):
+        raise UserError(f"{cmd[0]}: not found (got no {cmd[0]} on PATH; expected the AVR toolchain: "
+                        "sudo apt-get install gcc-avr avr-libc binutils-avr)")
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0 or proc.stderr.strip():
+        first = (proc.stderr or proc.stdout).strip().splitlines()[:1]
+        raise UserError(f"{cmd[0]}: failed (got `{first[0] if first else proc.returncode}`; expected a "
+                        f"warning-free run: try `{' '.join(cmd)}`)")
+    return proc.stdout
+
+
+@dataclass(frozen=True)
+class BenchElf:
+    elf: Path
+    values: np.ndarray          # the inputs, in the order the ELF times them
+    provenance: list
+
+
+def build_bench(robot, table, source_name: str, out_dir: Path, sweep: int = SWEEP_INPUTS,
+                nodes: bool = True) -> BenchElf:
+    """Render the inputs, the tables, the default schedule, the board header and the float
+    baseline into out_dir/gen, compile them with core/kin.c, core/sched.c and firmware/bench/*.c
+    using the firmware's flags (+ -lm for the baseline) and link out_dir/bench.elf."""
+    from . import baseline, board, schedule, tables
+    from .codegen import write_files
+    from .commands.build import FW_CC, FW_CFLAGS, FW_LDFLAGS
+    from .resources import firmware_dir
+
+    values, provenance = bench_inputs(table, sweep, nodes)
+    files = dict(tables.render_tables(robot, table, source_name))
+    files.update(schedule.default_files(robot, source_name))
+    files.update(board.render_board(robot, source_name, table))
+    files.update(baseline.render_baseline(robot, source_name))
+    files.update(render_inputs(robot, table, values, provenance, source_name))
+    gen = out_dir / "gen"
+    write_files(gen, files)
+    fw = firmware_dir()
+    includes = [f"-I{gen}", f"-I{fw}", f"-I{fw / 'core'}", f"-I{bench_dir()}"]
+    sources = [fw / "core" / "kin.c", fw / "core" / "sched.c", gen / "tables.c", gen / "schedule.c",
+               gen / "float_kin.c", *sorted(bench_dir().glob("*.c"))]
+    objects = []
+    for src in sources:
+        obj = out_dir / "obj" / (src.stem + ".o")
+        obj.parent.mkdir(parents=True, exist_ok=True)
+        _run([FW_CC, *FW_CFLAGS, *includes, "-c", str(src), "-o", str(obj)])
+        objects.append(str(obj))
+    elf = out_dir / "bench.elf"
+    _run([FW_CC, *FW_LDFLAGS, "-o", str(elf), *objects, "-lm"])
+    return BenchElf(elf, values, provenance)
+
+
+# ---- what is inside a window --------------------------------------------------------------------
+_FUNC_RE = re.compile(r"^[0-9a-f]+ <([^>]+)>:$")
+_INSN_RE = re.compile(r"^\s+[0-9a-f]+:\t(?:[0-9a-f]{2} )+\s*\t([^;]*?)\s*(?:;\s*(?:0x[0-9a-f]+ <([^>]+)>.*|.*))?$")
+
+
+def disassembly(elf: Path) -> dict[str, list[str]]:
+    """{function: [instruction text]} from avr-objdump -d; addresses and encodings dropped, a
+    call's target by name (`call <kin_lookup>`)."""
+    out = _run(["avr-objdump", "-d", str(elf)])
+    funcs: dict[str, list[str]] = {}
+    current = None
+    for line in out.splitlines():
+        m = _FUNC_RE.match(line)
+        if m:
+            current = funcs.setdefault(m.group(1), [])
+            continue
+        i = _INSN_RE.match(line)
+        if i and current is not None:
+            insn = re.sub(r"\s+", " ", i.group(1)).strip()
+            if i.group(2) and insn.split()[0] in ("call", "rcall", "jmp", "rjmp"):
+                insn = f"{insn.split()[0]} <{i.group(2)}>"
+            current.append(insn)
+    return funcs
+
+
+def probe_instructions(bench_elf: Path) -> tuple[list[str], list[str]]:
+    """(set, clear) instruction sequences of the probe, from window_empty."""
+    body = disassembly(bench_elf).get("window_empty")
+    if not body or body[-1] != "ret" or len(body) < 3:
+        raise UserError(f"{bench_elf}: window_empty not found or not a leaf (got {body}; expected "
+                        "the probe set and clear, then ret)")
+    n = (len(body) - 1) // 2
+    return body[:n], body[n:-1]
+
+
+def check_windows(bench_elf: Path, windows: dict | None = None) -> tuple[list[str], list[str]]:
+    """Every timed window is exactly: probe set, `call CALLEE`, probe clear, ret — nothing of the
+    caller's own work can fall between the edges. Returns the probe's (set, clear) code."""
+    funcs = disassembly(bench_elf)
+    set_seq, clear_seq = probe_instructions(bench_elf)
+    for name, callee in (WINDOWS if windows is None else windows).items():
+        middle = [] if callee is None else [f"call <{callee}>"]
+        want = set_seq + middle + clear_seq + ["ret"]
+        got = funcs.get(name, [])
+        if got != want:
+            raise UserError(f"{bench_elf}: {name} is not a clean window (got {got}; expected {want}: "
+                            "the compiler moved code between the probe edges)")
+    return set_seq, clear_seq
+
+
+def check_tick_probe(fw_elf: Path, set_seq: list[str], clear_seq: list[str]) -> None:
+    """The firmware's control_tick sets and clears the probe with the very instructions the
+    bench calibrated, so the same calibration applies to the tick."""
+    body = disassembly(fw_elf).get("control_tick", [])
+    text = "\n".join(body)
+    if "\n".join(set_seq) not in text or "\n".join(clear_seq) not in text:
+        raise UserError(f"{fw_elf}: control_tick does not write the probe as the bench calibrated "
+                        f"(expected {set_seq} and {clear_seq} in it): rebuild both for the same robot")
+
+
+# ---- probe windows --------------------------------------------------------------------------------
+def probe_windows(trace, pin: str) -> tuple[np.ndarray, np.ndarray]:
+    """(rise cycles, widths in cycles) of every high pulse on the probe pin, in order."""
+    edges = sorted((t, lv) for t, p, lv in trace.probe if p == pin)
+    levels = np.array([lv for _, lv in edges])
+    t = np.array([c for c, _ in edges], dtype=np.int64)
+    if len(edges) % 2 or np.any(levels[0::2] != 1) or np.any(levels[1::2] != 0):
+        raise UserError(f"probe {pin}: edges do not alternate rise/fall ({len(edges)} edges; expected "
+                        "pairs, starting low)")
+    return t[0::2], t[1::2] - t[0::2]
+
+
+def _hex_fields(line: str, n: int) -> list[int]:
+    return [int(f, 16) for f in line.split()[1:1 + n]]
+
+
+@dataclass
+class KinRun:
+    calibration_cycles: int          # the probe's own cost: an empty window
+    call_cycles: int                 # an empty call and return, calibration subtracted
+    values: np.ndarray               # inputs
+    kin_cycles: np.ndarray           # per input, calibration subtracted
+    float_cycles: np.ndarray
+    kin_out: np.ndarray              # (N, 6): 4 OCRs, 2 ratios, as the AVR computed them
+    float_out: np.ndarray
+    advance_cycles: np.ndarray       # per tick of the default schedule: sched_advance
+    kappa_cycles: np.ndarray         # and sched_kappa_q32
+    f_cpu_hz: int
+    sim_wall_s: float
+
+
+def run_bench(bench: BenchElf, robot, build_dir: Path | str = "build") -> KinRun:
+    """Run the bench ELF in the harness; the counts of every window minus the calibration."""
+    from . import board, harness
+    pin = board.probe_pin(robot)["pin"]
+    n = len(bench.values)
+    # Per input ~20k cycles of float and ~11k of report, per schedule tick ~1k; the ELF stops
+    # itself when done.
+    tr = harness.run(bench.elf, 2.0 + n * 0.004, robot=robot, probe=[pin], build_dir=build_dir)
+    if tr.end.get("state") != "done":
+        raise UserError(f"{bench.elf}: the benchmark did not finish (got state {tr.end.get('state')}; "
+                        "expected it to sleep with interrupts off at the end)")
+    lines = tr.lines()
+    if len(lines) != n + 3 or lines[-1] != "end" or not lines[0].startswith("bench n="):
+        raise UserError(f"{bench.elf}: unexpected report ({len(lines)} lines; expected {n + 3})")
+    head = dict(f.split("=") for f in lines[0].split()[1:])
+    if int(head["n"], 16) != n or int(head["cal"], 16) != CALIBRATIONS:
+        raise UserError(f"{bench.elf}: built for other inputs (got {lines[0]!r}; expected n={n})")
+    if not lines[-2].startswith("sched n="):
+        raise UserError(f"{bench.elf}: the schedule did not open (got {lines[-2]!r})")
+    steps = int(lines[-2].split()[1].split("=")[1], 16)
+    rows = np.array([_hex_fields(line, 13) for line in lines[1:-2]], dtype=np.int64)
+    kappa = np.where(rows[:, 0] >= 2**31, rows[:, 0] - 2**32, rows[:, 0])
+    if not np.array_equal(kappa, bench.values):
+        raise UserError(f"{bench.elf}: inputs reported back differ from the list it was built with")
+    _, widths = probe_windows(tr, pin)
+    want = 2 * CALIBRATIONS + 2 * n + 2 * steps
+    if widths.size != want:
+        raise UserError(f"probe {pin}: {widths.size} windows (expected {want})")
+    cal = widths[:CALIBRATIONS]
+    nop = widths[CALIBRATIONS:2 * CALIBRATIONS]
+    if np.unique(cal).size != 1 or np.unique(nop).size != 1:
+        raise UserError(f"probe {pin}: calibration windows differ ({sorted(set(cal.tolist()))}, "
+                        f"{sorted(set(nop.tolist()))}; expected identical counts with interrupts off)")
+    c = int(cal[0])
+    kin = widths[2 * CALIBRATIONS:2 * CALIBRATIONS + 2 * n] - c
+    sched = widths[2 * CALIBRATIONS + 2 * n:] - c
+    return KinRun(calibration_cycles=c, call_cycles=int(nop[0]) - c, values=bench.values,
+                  kin_cycles=kin[0::2], float_cycles=kin[1::2],
+                  kin_out=rows[:, 1:7], float_out=rows[:, 7:13],
+                  advance_cycles=sched[0::2], kappa_cycles=sched[1::2], f_cpu_hz=int(tr.freq_hz),
+                  sim_wall_s=float(tr.end.get("wall_s", 0.0)))
+
+
+def check_outputs(run: KinRun, robot, table) -> dict:
+    """The AVR's kin_lookup equals the tables' bit-exact model on every input (else the bench
+    timed something else); the float baseline's distance from the float64 model and from the
+    tables, within the table's range."""
+    from . import tables
+    ocr, ratio = tables.lookup(table, run.values)
+    model = np.concatenate([ocr, ratio]).T
+    bad = np.nonzero(np.any(run.kin_out != model, axis=1))[0]
+    if bad.size:
+        i = int(bad[0])
+        raise UserError(f"kin_lookup on the AVR differs from omnigen.tables' model at kappa_q32 "
+                        f"{int(run.values[i])} (got {run.kin_out[i].tolist()}; expected {model[i].tolist()})")
+    inside = np.abs(run.values) <= table.kappa_max_q32
+    ideal, _ = tables.ideal_ocr(robot, run.values[inside])
+    float_err = np.abs(run.float_out[inside, :4].T - ideal)
+    fixed_err = np.abs(run.kin_out[inside, :4].T - ideal)
+    diff = np.abs(run.float_out[inside, :4] - run.kin_out[inside, :4])
+    return {"kin_equals_model": int(run.values.size),
+            "float_max_error_ticks": round(float(float_err.max()), 4),
+            "fixed_max_error_ticks": round(float(fixed_err.max()), 4),
+            "float_vs_fixed_max_ticks": int(diff.max()),
+            "float_vs_fixed_differ": int(np.count_nonzero(np.any(diff != 0, axis=1)))}
+
+
+# ---- the control tick over the spiral -----------------------------------------------------------
+def _define(header: Path, name: str) -> int:
+    m = re.search(rf"^#define {name} (\d+)U?L?\b", header.read_text(), re.M)
+    if not m:
+        raise UserError(f"{header}: no {name} (got a header without it; expected one generated by "
+                        "this omnigen: make firmware)")
+    return int(m.group(1))
+
+
+@dataclass
+class TickRun:
+    cycles: np.ndarray              # per run tick, calibration subtracted
+    idle_cycles: int                # a tick before the run (nothing to do)
+    first_tick: int                 # index of the run's first tick among all ticks
+    duration_ticks: int             # SCHEDULE_DURATION_TICKS
+    status: str
+    sim_s: float
+    sim_wall_s: float
+
+
+def run_ticks(fw_elf: Path, gen_dir: Path, robot, calibration_cycles: int,
+              build_dir: Path | str = "build") -> TickRun:
+    """The shipped firmware runs its built-in schedule (`run`) to the end; every control tick
+    from the first after the `run` reply to the one that ends the run is timed on the probe."""
+    from . import board, harness
+    pin = board.probe_pin(robot)["pin"]
+    duration = _define(gen_dir / "schedule.h", "SCHEDULE_DURATION_TICKS")
+    end_s = RUN_AT_S + (duration + 10) / TICK_HZ
+    query_s = end_s + 0.5
+    tr = harness.run(fw_elf, query_s + 0.2, robot=robot, probe=[pin], build_dir=build_dir,
+                     uart=[(RUN_AT_S, b"run\n"), (query_s, b"?\n")])
+    lines = tr.uart_tx
+    if len(lines) < 3 or lines[0][1] != "ok":
+        raise UserError(f"{fw_elf}: `run` was not accepted (got {[l for _, l in lines[:2]]}; expected ok)")
+    status = next((l for _, l in lines[1:] if l.startswith("status")), "")
+    if " mode=done" not in status:
+        raise UserError(f"{fw_elf}: the run had not ended {end_s - RUN_AT_S:.1f} s after `run` "
+                        f"(got {status!r}; expected mode=done after {duration} ticks)")
+    rises, widths = probe_windows(tr, pin)
+    widths = widths - calibration_cycles
+    first = int(np.searchsorted(rises, lines[0][0]))
+    last = first + duration          # the tick after the last step halts the run (control.c)
+    after = widths[last + 1:np.searchsorted(rises, int(query_s * tr.freq_hz))]
+    if first < 1 or after.size < 10 or np.unique(after).size != 1 or widths[first - 1] != after[0]:
+        raise UserError(f"{fw_elf}: the run did not last {duration} + 1 ticks (idle ticks before and "
+                        "after it differ): regenerate and rebuild (make firmware)")
+    # The tick must not share its window with a UART interrupt: every reply must have left
+    # (simavr counts 11 bits a byte) before the first timed tick or start after the last.
+    byte_cycles = 11 * (8 if _define(gen_dir / "config.h", "CONFIG_U2X") else 16) \
+        * (_define(gen_dir / "config.h", "CONFIG_UBRR") + 1)
+    t_first, t_last = rises[first], rises[last] + widths[last] + calibration_cycles
+    for t, line in lines:
+        if t <= t_last and t + (len(line) + 2) * byte_cycles >= t_first:
+            raise UserError(f"{fw_elf}: UART line {line!r} at cycle {t} overlaps the timed ticks "
+                            "(expected none: its interrupts would count as tick time)")
+    # Nor with the frame's Timer1 overflow: each timed tick starts after one frame start (servo
+    # FL's rising edge, Timer1 BOTTOM) and ends before the next.
+    frame_starts = tr.servo[0][0]
+    nxt = np.searchsorted(frame_starts, rises[first:last + 1], side="right")
+    if np.any(nxt >= frame_starts.size) or np.any(
+            rises[first:last + 1] + widths[first:last + 1] + calibration_cycles >= frame_starts[np.minimum(nxt, frame_starts.size - 1)]):
+        raise UserError(f"{fw_elf}: a timed tick runs into the next servo frame (expected every tick "
+                        "to end within its 20 ms frame)")
+    return TickRun(widths[first:last + 1], int(after[0]), first, duration, status,
+                   float(tr.end.get("sim_s", 0.0)), float(tr.end.get("wall_s", 0.0)))
+
+
+# ---- sizes ---------------------------------------------------------------------------------------
+def symbol_sizes(elf: Path) -> dict[str, int]:
+    out = _run(["avr-nm", "-S", "--size-sort", str(elf)])
+    sizes = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 4:
+            sizes[parts[3]] = int(parts[1], 16)
+    return sizes
+
+
+def firmware_sizes(fw_elf: Path, gen_dir: Path) -> dict[str, int]:
+    """Flash and RAM of the ELF (avr-size), table and schedule bytes of the generated data,
+    checked against the sizes of those arrays in the ELF (a stale build would differ)."""
+    from .commands.build import sizes
+    s = sizes(fw_elf)
+    table_bytes = _define(gen_dir / "tables.h", "KIN_TABLE_BYTES")
+    schedule_bytes = _define(gen_dir / "schedule.h", "SCHEDULE_IMAGE_BYTES")
+    sym = symbol_sizes(fw_elf)
+    for name, want in (("kin_nodes", table_bytes), ("schedule_image", schedule_bytes)):
+        if sym.get(name) != want:
+            raise UserError(f"{fw_elf}: {name} is {sym.get(name)} bytes but {gen_dir} says {want} "
+                            "(got a firmware built from other generated data; expected make firmware)")
+    return {"flash_bytes": s.flash, "ram_bytes": s.ram, "table_bytes": table_bytes,
+            "schedule_bytes": schedule_bytes, "text_bytes": s.text, "data_bytes": s.data,
+            "bss_bytes": s.bss, "noinit_bytes": s.noinit}
+
+
+def check_firmware_robot(gen_dir: Path, robot) -> None:
+    m = re.search(r'^#define CONFIG_ROBOT_SHA256_PREFIX "([0-9a-f]+)"', (gen_dir / "config.h").read_text(), re.M)
+    if not m or not robot.sha256.startswith(m.group(1)):
+        raise UserError(f"{gen_dir}/config.h: generated for another robot file (got sha256 prefix "
+                        f"{m.group(1) if m else '?'}; expected {robot.sha256[:16]}…: make firmware ROBOT=…)")
+
+
+# ---- host-side generation time ------------------------------------------------------------------
+def generate_command(robot_arg: str | None, out: Path) -> list[str]:
+    """`omnigen generate`, or `omnigen build --generate-only` while generate does not exist."""
+    exe = Path(sys.executable).with_name("omnigen")
+    base = [str(exe)] if exe.exists() else [sys.executable, "-m", "omnigen.cli"]
+    robot = ["--robot", robot_arg] if robot_arg else []
+    if importlib.util.find_spec("omnigen.commands.generate") is not None:
+        return [*base, "generate", *robot, "--out", str(out / "gen")]
+    return [*base, "build", "--generate-only", *robot, "--out", str(out)]
+
+
+def time_generate(robot_arg: str | None, runs: int = GENERATE_RUNS) -> tuple[list[float], list[str]]:
+    """Wall-clock seconds of each run (a fresh process and output directory each time)."""
+    times, cmd = [], []
+    for i in range(runs):
+        with tempfile.TemporaryDirectory(prefix="omnigen-gen-") as tmp:
+            cmd = generate_command(robot_arg, Path(tmp))
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            times.append(time.perf_counter() - t0)
+            if proc.returncode != 0:
+                raise UserError(f"{' '.join(cmd[1:3])}: failed (got `{proc.stderr.strip()}`; expected exit 0)")
+    return times, [Path(cmd[0]).name, *cmd[1:-2], "--out", "DIR"]
+
+
+# Where generation's time goes, in one fresh process: what `omnigen generate` does, phase by phase.
+_PHASES = r"""
+import json, sys, time
+t0 = time.perf_counter()
+from omnigen import board, cli, codegen, generate, kinematics, schedule, tables
+from omnigen.robot import load
+from omnigen.resources import default_robot
+t1 = time.perf_counter()
+robot = load(sys.argv[1] if len(sys.argv) > 1 else default_robot())
+table = tables.tables_for(robot)
+t2 = time.perf_counter()
+sched = schedule.schedule_for(robot, schedule.default_path(robot))
+t3 = time.perf_counter()
+files = dict(tables.render_tables(robot, table, "robot"))
+files.update(schedule.render_schedule(sched, "robot"))
+files.update(board.render_board(robot, "robot", table))
+t4 = time.perf_counter()
+print(json.dumps({"imports": t1 - t0, "tables": t2 - t1, "schedule": t3 - t2, "render": t4 - t3}))
+"""
+
+
+def generate_phases(robot_arg: str | None) -> dict[str, float]:
+    """Seconds of each phase of generation (imports, table search, schedule fit, rendering)."""
+    proc = subprocess.run([sys.executable, "-c", _PHASES, *([robot_arg] if robot_arg else [])],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise UserError(f"timing the generation phases failed (got `{proc.stderr.strip().splitlines()[-1:]}`)")
+    return {k: round(v, 3) for k, v in json.loads(proc.stdout).items()}
+
+
+# ---- the whole benchmark --------------------------------------------------------------------------
+def bench_json(kin: KinRun, ticks: TickRun, sizes: dict) -> dict:
+    """Issue 7's bench.json, exactly: BENCH_KEYS in that order and those types."""
+    kin_max, float_max = int(kin.kin_cycles.max()), int(kin.float_cycles.max())
+    out = {"kin_cycles_min": int(kin.kin_cycles.min()), "kin_cycles_max": kin_max,
+           "tick_cycles_min": int(ticks.cycles.min()), "tick_cycles_max": int(ticks.cycles.max()),
+           "float_kin_cycles_min": int(kin.float_cycles.min()), "float_kin_cycles_max": float_max,
+           "speedup_worst": round(float_max / kin_max, 2),
+           "flash_bytes": sizes["flash_bytes"], "ram_bytes": sizes["ram_bytes"],
+           "table_bytes": sizes["table_bytes"], "schedule_bytes": sizes["schedule_bytes"],
+           "f_cpu_hz": kin.f_cpu_hz}
+    check_bench_json(out)
+    return out
+
+
+def check_bench_json(data: dict) -> None:
+    keys = [k for k, _ in BENCH_KEYS]
+    if list(data) != keys:
+        raise UserError(f"bench.json: keys {list(data)} (expected exactly {keys})")
+    for k, typ in BENCH_KEYS:
+        if type(data[k]) is not typ or (typ is float and not math.isfinite(data[k])):
+            raise UserError(f"bench.json: {k} = {data[k]!r} (expected a finite {typ.__name__})")
+
+
+def _at(values, cycles, pick) -> int:
+    return int(values[int(pick(cycles))])
+
+
+def details_json(kin: KinRun, ticks: TickRun, sizes: dict, outputs: dict, table,
+                 generate_s: list[float], generate_cmd: list[str], tick_probe: list[str],
+                 generate_phases_s: dict) -> dict:
+    inside = np.abs(kin.values) <= table.kappa_max_q32
+    return {
+        "inputs": int(kin.values.size), "inputs_in_table": int(np.count_nonzero(inside)),
+        "calibration_cycles": kin.calibration_cycles, "call_cycles": kin.call_cycles,
+        "probe_instructions": tick_probe,
+        "kin_worst_kappa_q32": _at(kin.values, kin.kin_cycles, np.argmax),
+        "kin_best_kappa_q32": _at(kin.values, kin.kin_cycles, np.argmin),
+        "kin_cycles_mean": round(float(kin.kin_cycles.mean()), 1),
+        "kin_cycles_in_table_max": int(kin.kin_cycles[inside].max()),
+        "float_worst_kappa_q32": _at(kin.values, kin.float_cycles, np.argmax),
+        "float_best_kappa_q32": _at(kin.values, kin.float_cycles, np.argmin),
+        "float_cycles_mean": round(float(kin.float_cycles.mean()), 1),
+        "float_cycles_in_table_max": int(kin.float_cycles[inside].max()),
+        "float_cycles_in_table_min": int(kin.float_cycles[inside].min()),
+        **outputs,
+        "sched_advance_cycles_min": int(kin.advance_cycles.min()),
+        "sched_advance_cycles_max": int(kin.advance_cycles.max()),
+        "sched_advance_cycles_mean": round(float(kin.advance_cycles.mean()), 1),
+        "sched_kappa_cycles_min": int(kin.kappa_cycles.min()),
+        "sched_kappa_cycles_max": int(kin.kappa_cycles.max()),
+        "sched_steps": int(kin.advance_cycles.size),
+        "tick_count": int(ticks.cycles.size), "tick_cycles_mean": round(float(ticks.cycles.mean()), 1),
+        "tick_cycles_p99": int(np.percentile(ticks.cycles, 99, method="higher")),
+        "tick_worst_index": int(np.argmax(ticks.cycles)), "tick_idle_cycles": ticks.idle_cycles,
+        "schedule_duration_ticks": ticks.duration_ticks, "spiral_sim_s": round(ticks.sim_s, 3),
+        "spiral_sim_wall_s": round(ticks.sim_wall_s, 3),
+        **{k: v for k, v in sizes.items() if k not in ("flash_bytes", "ram_bytes", "table_bytes", "schedule_bytes")},
+        "generate_command": " ".join(generate_cmd),
+        "generate_s": [round(t, 3) for t in generate_s],
+        "generate_s_median": round(statistics.median(generate_s), 3),
+        "generate_phases_s": generate_phases_s,
+    }
+
+
+def target_rows(bench: dict, details: dict | None) -> list[tuple[str, str, str, str]]:
+    """(quantity, measured, target, met/missed) for each of issue 7's targets."""
+    rows = []
+    for key, op, limit, unit in TARGETS:
+        value = bench.get(key, (details or {}).get(key))
+        if value is None:
+            rows.append((key, "not measured", f"{op} {limit:g} {unit}", "not measured"))
+            continue
+        ok = value <= limit if op == "<=" else value >= limit
+        shown = f"{value:g} {unit}" if isinstance(value, float) else f"{value} {unit}"
+        rows.append((key, shown, f"{op} {limit:g} {unit}", "met" if ok else "MISSED"))
+    return rows
+
+
+def human_table(bench: dict, details: dict) -> str:
+    f = bench["f_cpu_hz"]
+    us = lambda c: f"{c * 1e6 / f:,.2f} µs"  # noqa: E731
+    d = details
+    lines = [
+        f"omnigen benchmark (simavr, ATmega128 @ {f / 1e6:g} MHz; probe calibration "
+        f"{d['calibration_cycles']} cycles subtracted, call + return {d['call_cycles']} cycles included)",
+        f"  kin_lookup        {bench['kin_cycles_min']:6d} .. {bench['kin_cycles_max']:6d} cycles "
+        f"({us(bench['kin_cycles_max'])} worst) over {d['inputs']} curvatures; "
+        f"bit-exact with the tables' model on all of them",
+        f"  float_kin_lookup  {bench['float_kin_cycles_min']:6d} .. {bench['float_kin_cycles_max']:6d} cycles "
+        f"({us(bench['float_kin_cycles_max'])} worst), same inputs",
+        f"  control tick      {bench['tick_cycles_min']:6d} .. {bench['tick_cycles_max']:6d} cycles "
+        f"({us(bench['tick_cycles_max'])} worst, mean {d['tick_cycles_mean']:g}) over "
+        f"{d['tick_count']} ticks of the default spiral",
+        f"  speedup (worst)   {bench['speedup_worst']:g}x",
+        f"  flash {bench['flash_bytes']} B, RAM {bench['ram_bytes']} B, tables {bench['table_bytes']} B, "
+        f"schedule {bench['schedule_bytes']} B",
+        f"  generate          median {d['generate_s_median']:.3f} s of {len(d['generate_s'])} runs "
+        f"({', '.join(f'{t:.2f}' for t in d['generate_s'])}) `{d['generate_command']}`; one run's "
+        f"phases: {', '.join(f'{k} {v:.2f} s' for k, v in d['generate_phases_s'].items())}",
+        "",
+        f"  {'target':<18} {'measured':>14}  {'target':>12}  result",
+    ]
+    for name, shown, want, verdict in target_rows(bench, details):
+        lines.append(f"  {name:<18} {shown:>14}  {want:>12}  {verdict}")
+    return "\n".join(lines)
+
+
+def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
+            generate_runs: int = GENERATE_RUNS) -> tuple[dict, dict]:
+    from . import tables
+    from .cli import load_robot
+    from .resources import default_robot
+    robot = load_robot(argparse.Namespace(robot=robot_arg))
+    source = robot_arg or f"robots/{Path(default_robot()).name}"
+    if not fw_elf.is_file():
+        raise UserError(f"--firmware: {fw_elf} not found (got no firmware ELF; expected one built "
+                        "by `make firmware` or `omnigen build`)")
+    for name in ("tables.h", "schedule.h", "config.h"):
+        if not (gen_dir / name).is_file():
+            raise UserError(f"--gen: {gen_dir / name} not found (got no generated headers; expected the "
+                            "directory the firmware was built from, e.g. build/gen)")
+    check_firmware_robot(gen_dir, robot)
+    table = tables.tables_for(robot)
+    bench = build_bench(robot, table, source, build_dir / "bench")
+    set_seq, clear_seq = check_windows(bench.elf)
+    check_tick_probe(fw_elf, set_seq, clear_seq)
+    kin = run_bench(bench, robot, build_dir)
+    outputs = check_outputs(kin, robot, table)
+    ticks = run_ticks(fw_elf, gen_dir, robot, kin.calibration_cycles, build_dir)
+    sizes = firmware_sizes(fw_elf, gen_dir)
+    gen_s, gen_cmd = time_generate(robot_arg, generate_runs)
+    phases = generate_phases(robot_arg)
+    data = bench_json(kin, ticks, sizes)
+    details = details_json(kin, ticks, sizes, outputs, table, gen_s, gen_cmd, set_seq + clear_seq, phases)
+    return data, details
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one `error:` line (exit 2), as omnigen's own CLI."""
+
+    def error(self, message):
+        raise UserError(f"{self.prog}: {message}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = OneLineParser(prog="python -m omnigen.bench", description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default=None, metavar="FILE", help="robot file (default: the paper robot)")
+    p.add_argument("--firmware", default="build/omnigen.elf", metavar="ELF",
+                   help="the firmware to time (default: build/omnigen.elf, from make firmware)")
+    p.add_argument("--gen", default="build/gen", metavar="DIR",
+                   help="the generated headers it was built from (default: build/gen)")
+    p.add_argument("--build", default="build", metavar="DIR",
+                   help="where the bench ELF and the harness are built (default: build)")
+    p.add_argument("--out", default="build/bench.json", metavar="FILE.json",
+                   help="bench.json to write; bench-details.json goes beside it")
+    p.add_argument("--generate-runs", type=int, default=GENERATE_RUNS, metavar="N",
+                   help=f"timed runs of omnigen generate (default {GENERATE_RUNS}; the median is reported)")
+    try:
+        args = p.parse_args(argv)
+        if args.generate_runs < 1:
+            raise UserError(f"--generate-runs: too few (got {args.generate_runs}; expected at least 1)")
+        out = Path(args.out)
+        if out.suffix != ".json":
+            raise UserError(f"--out: not a .json file name (got {args.out!r}; expected e.g. build/bench.json)")
+        data, details = run_all(args.robot, Path(args.firmware), Path(args.gen), Path(args.build),
+                                args.generate_runs)
+        from .codegen import write_files
+        write_files(out.parent, {out.name: json.dumps(data) + "\n",
+                                 out.with_name(out.stem + "-details.json").name:
+                                     json.dumps(details, indent=1) + "\n"})
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(human_table(data, details))
+    print(f"wrote {out} and {out.with_name(out.stem + '-details.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
