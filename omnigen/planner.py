@@ -250,6 +250,7 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
     X, Y, TH, K = (arr.tolist() for arr in (path.x_mm, path.y_mm, path.heading_rad, path.kappa_per_mm))
     over_k, over_rate, _ = infeasible_masks(path, limits)
     infeasible_idx = np.flatnonzero(over_k | over_rate)
+    infeasible_at = (over_k | over_rate).tolist()
     # per sample: the last sample the nearest-point search may reach from here (itself if the
     # path is feasible here and for the next approach distance)
     window_end = np.arange(n)
@@ -309,7 +310,10 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
         # for a 50 Hz executor to straddle; the approach over twice the jerk's length never
         # asks for more jerk than that, so it does not overshoot)
         lim = rate_step[int((kap + kmax) * rate_scale + 0.5)]          # per step
-        want = max(-lim, min(lim, (cmd - kap) * h / (2 * ramp)))
+        jr = min(j, n - 2)
+        # the reference's own slope, where the robot can follow it
+        ff = 0.0 if infeasible_at[jr] else (K[jr + 1] - K[jr]) / hi * h * max(0.0, cos(e)) / denom
+        want = max(-lim, min(lim, ff + (cmd - kap) * h / (2 * ramp)))
         rate += max(-lim * h / ramp, min(lim * h / ramp, want - rate))
         new = max(-kmax, min(kmax, kap + rate))
         dth = (kap + new) * 0.5 * h
