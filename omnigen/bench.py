@@ -14,6 +14,7 @@ import argparse
 import importlib.util
 import json
 import math
+import os
 import re
 import shutil
 import statistics
@@ -422,7 +423,8 @@ def generate_command(robot_arg: str | None, out: Path) -> list[str]:
 
 
 def time_generate(robot_arg: str | None, runs: int = GENERATE_RUNS) -> tuple[list[float], list[str]]:
-    """Wall-clock seconds of each run (a fresh process and output directory each time)."""
+    """Wall-clock seconds of each run (a fresh process and output directory each time).
+    Other work on the machine slows it: details_json records the load average beside it."""
     times, cmd = [], []
     for i in range(runs):
         with tempfile.TemporaryDirectory(prefix="omnigen-gen-") as tmp:
@@ -527,6 +529,7 @@ def details_json(kin: KinRun, ticks: TickRun, sizes: dict, outputs: dict, table,
         "generate_s": [round(t, 3) for t in generate_s],
         "generate_s_median": round(statistics.median(generate_s), 3),
         "generate_phases_s": generate_phases_s,
+        "generate_load_avg": round(os.getloadavg()[0], 2), "cpu_count": os.cpu_count() or 1,
     }
 
 
@@ -564,7 +567,8 @@ def human_table(bench: dict, details: dict) -> str:
         f"schedule {bench['schedule_bytes']} B",
         f"  generate          median {d['generate_s_median']:.3f} s of {len(d['generate_s'])} runs "
         f"({', '.join(f'{t:.2f}' for t in d['generate_s'])}) `{d['generate_command']}`; one run's "
-        f"phases: {', '.join(f'{k} {v:.2f} s' for k, v in d['generate_phases_s'].items())}",
+        f"phases: {', '.join(f'{k} {v:.2f} s' for k, v in d['generate_phases_s'].items())}; "
+        f"load average {d['generate_load_avg']:g} on {d['cpu_count']} CPUs",
         "",
         f"  {'target':<18} {'measured':>14}  {'target':>12}  result",
     ]

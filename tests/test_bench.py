@@ -250,7 +250,8 @@ def test_results_show_the_details_and_a_missing_sim(tmp_path):
                "tick_worst_index": 620, "tick_idle_cycles": 212, "schedule_duration_ticks": 8577,
                "spiral_sim_s": 172.55, "spiral_sim_wall_s": 0.586, "generate_command": "omnigen generate --out DIR",
                "generate_s": [1.9, 2.0, 2.1], "generate_s_median": 2.0,
-               "generate_phases_s": {"imports": 0.9, "tables": 0.8, "schedule": 0.3, "render": 0.05}}
+               "generate_phases_s": {"imports": 0.9, "tables": 0.8, "schedule": 0.3, "render": 0.05},
+               "generate_load_avg": 0.5, "cpu_count": 2}
     (tmp_path / "bench-details.json").write_text(json.dumps(details))
     page = results.build_page(tmp_path / "bench.json", None, tmp_path / "results.md", tmp_path / "fig",
                               sim={"ideal": None, "robot": None})
