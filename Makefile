@@ -16,7 +16,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .PHONY: all setup system-packages test test-quick clean figures
 
 # Rule fragments owned by their subsystems.
-include firmware/firmware.mk harness/harness.mk
+include firmware/firmware.mk harness/harness.mk bench/bench.mk
 
 # The main job: the default robot's angles and limits, then its firmware (generated, built,
 # sized). ROBOT=path/to/robot.toml for another robot.
