@@ -335,6 +335,44 @@ def forward(geometry, servo_deg, servo_rate_deg_s, wheel_speed_mm_s) -> Twist:
     return Twist(float(vx[0]), float(vy[0]), float(om[0]), float(slip[0]))
 
 
+def swing_gain(geometry, kappa_per_mm, dkappa: float = 1e-7) -> np.ndarray:
+    """Chassis displacement per unit change of curvature from the wheels' own swing, (3, N):
+    (dx_mm, dy_mm, dθ_rad) per 1/mm of Δκ, in the robot frame.
+
+    Steering an offset module moves its contact point D around the servo axis C, across the
+    wheel as well as along it; the wheels, which do not slide sideways, push the chassis. The
+    forward model with zero wheel speeds and the servo rates of a unit curvature rate gives
+    that motion; it is linear in the curvature change and does not depend on the speed, so a
+    path planner adds G(κ)·Δκ to each step's arc.
+    """
+    kappa = np.atleast_1d(np.asarray(kappa_per_mm, dtype=float))
+    rate = (inverse(geometry, kappa + dkappa / 2).servo_deg
+            - inverse(geometry, kappa - dkappa / 2).servo_deg) / dkappa     # deg per (1/mm)
+    vx, vy, om, _ = forward_batch(geometry, inverse(geometry, kappa).servo_deg, rate, np.zeros_like(rate))
+    return np.stack([vx, vy, om])
+
+
+@lru_cache(maxsize=16)
+def _swing_offset_table(geometry, kappa_max: float):
+    grid = np.linspace(-kappa_max, kappa_max, 2001)
+    gy = swing_gain(geometry, grid)[1]
+    offset = np.concatenate([[0.0], np.cumsum((gy[1:] + gy[:-1]) / 2 * np.diff(grid))])
+    return grid, offset - np.interp(0.0, grid, offset)
+
+
+def swing_offset_mm(geometry, kappa_per_mm, kappa_max_per_mm: float) -> np.ndarray:
+    """Lateral offset (mm, + = left) of the chassis centre A from the point that follows the
+    curvature's arcs, once the servos have been steered from straight ahead to κ.
+
+    swing_gain has no forward and no turning part (the modules' mirror symmetry cancels them),
+    so steering only slides the chassis sideways, by ∫₀^κ G_y dκ — a function of κ alone,
+    whatever the speed or the way κ got there. A planner that wants A on a path plans the arc
+    point, offset by this. Valid for |κ| <= kappa_max_per_mm (the table's range).
+    """
+    grid, offset = _swing_offset_table(geometry, float(kappa_max_per_mm))
+    return np.interp(kappa_per_mm, grid, offset)
+
+
 def check_radius(robot, radius_mm: float) -> None:
     """A radius tighter than radius_min is refused, naming the module and servo it would need."""
     if math.isinf(radius_mm):

@@ -161,3 +161,22 @@ def test_slip_residual_for_inconsistent_wheels():
     # all wheels at the same speed on a curve: they scrub
     tw = k.forward(G, st1.servo_deg[:, 0], [0] * 4, [100.0] * 4)
     assert tw.slip_mm_s > 1.0
+
+
+def test_swing_offset_is_what_the_forward_model_integrates():
+    # Steer from straight to a 400 mm left turn with the wheels not driven: integrating the
+    # forward model over the servo motion slides the chassis sideways by swing_offset_mm, with
+    # no forward motion and no rotation (mirror symmetry), whatever the steering rate.
+    from omnigen import drive_model as dm
+    kmax = 1 / k.radius_min_mm(ROBOT)
+    for duration_s in (0.1, 1.0):
+        t = np.linspace(0, duration_s, 2001)
+        kappa = np.linspace(0, 1 / 400, len(t))
+        servo = k.inverse(G, kappa).servo_deg
+        rate = np.gradient(servo, t, axis=1)
+        vx, vy, om, _ = k.forward_batch(G, servo, rate, np.zeros_like(servo))
+        x, y, th = dm.integrate_pose(t, vx, vy, om)
+        assert abs(x[-1]) < 1e-6 and abs(th[-1]) < 1e-9
+        assert y[-1] == pytest.approx(float(k.swing_offset_mm(G, 1 / 400, kmax)), rel=1e-4)
+    assert float(k.swing_offset_mm(G, 0.0, kmax)) == 0.0
+    assert float(k.swing_offset_mm(G, 1 / 400, kmax)) < -5.0     # steering left slides it right
