@@ -9,28 +9,34 @@
 #include "hw.h"
 #include "line.h"
 #include "sched.h"
+#include "schedule.h"
+#include "store.h"
 #include "tables.h"
 #include "uart.h"
 
-/* The longest line sent: a status line with every field at its widest is 146 characters. */
-enum { PROTOCOL_LINE_CHARS = 152 };
+/* The longest line sent: a status line with every field at its widest is 186 characters. */
+enum { PROTOCOL_LINE_CHARS = 192 };
 /* A command is answered only when this much TX room is free: its line and the "ok\n". */
 enum { PROTOCOL_MAX_REPLY = PROTOCOL_LINE_CHARS + 3 };
 _Static_assert((int)PROTOCOL_MAX_REPLY < (int)UART_TX_SIZE, "one reply fits the TX ring");
 
 static line_buf_t rx_line;
 static uint8_t line_ready; /* a complete line waits for TX room */
+static line_cmd_t rx_cmd;  /* parsed; static: a `data` chunk may wait here for EEPROM room */
+static uint8_t cmd_waiting;
 static uint8_t reset_cause;
 static uint16_t bad_lines, refused;
 static uint16_t telemetry_ticks, telemetry_count;
 
 static const char MODE_NAMES[][6] PROGMEM = {"idle", "drive", "run", "pause", "done", "abort"};
 static const char RESET_NAMES[][5] PROGMEM = {"por", "ext", "bor", "wdt", "jtag"};
+static const char UPLOAD_NAMES[][5] PROGMEM = {"idle", "recv", "save", "done", "fail"};
 
 void protocol_init(uint8_t cause)
 {
     line_init(&rx_line);
     reset_cause = cause;
+    store_init(); /* the stored schedule's pointer and CRC: a few ms per KiB */
 }
 
 /* A small appender over one reply line (never longer than PROTOCOL_MAX_REPLY). */
@@ -62,6 +68,15 @@ static void put_i32(out_t *o, int32_t v)
 {
     char digits[12];
     put_s(o, ltoa(v, digits, 10));
+}
+
+static void put_hex16(out_t *o, uint16_t v)
+{
+    for (int8_t shift = 12; shift >= 0; shift -= 4) {
+        const uint8_t d = (uint8_t)((v >> shift) & 0xfu);
+        if (o->n < sizeof o->buf)
+            o->buf[o->n++] = (char)(d < 10u ? (uint8_t)('0' + d) : (uint8_t)('A' - 10u + d));
+    }
 }
 
 static void field_u32(out_t *o, const char *key_P, uint32_t v)
@@ -126,6 +141,13 @@ static void status_line(out_t *o, const char *prefix_P)
     }
     if (!any)
         put_P(o, PSTR("none"));
+    /* which schedule `run` starts, its image CRC, and the upload's progress (docs/link.md) */
+    const uint8_t stored = store_schedule() != 0;
+    put_P(o, stored ? PSTR(" src=stored scrc=") : PSTR(" src=builtin scrc="));
+    put_hex16(o, stored ? store_image_crc() : (uint16_t)SCHEDULE_CRC16);
+    put_P(o, PSTR(" up="));
+    put_P(o, UPLOAD_NAMES[store_upload_state()]);
+    field_u32(o, PSTR(" upn="), store_upload_bytes());
     put_P(o, PSTR("\n"));
 }
 
@@ -161,6 +183,16 @@ static uint8_t execute(const line_cmd_t *cmd)
         version_line(&o);
         send(&o);
         return LINE_OK;
+    case LINE_CMD_LOAD: {
+        /* The EEPROM is written while nothing reads it: no run of the stored schedule may be
+         * in progress, paused or waiting to resume. */
+        const uint8_t mode = control_state()->mode;
+        if (mode == CONTROL_RUN || mode == CONTROL_PAUSE || mode == CONTROL_ABORT)
+            return LINE_ERR_RUN_ACTIVE;
+        return store_begin(cmd);
+    }
+    case LINE_CMD_DATA:
+        return store_chunk(cmd);
     case LINE_CMD_TELEMETRY:
         /* ms -> whole ticks, rounded up; a period restarts from now */
         telemetry_ticks = (uint16_t)((cmd->period_ms + (1000u / CONFIG_TICK_HZ) - 1u) / (1000u / CONFIG_TICK_HZ));
@@ -177,7 +209,8 @@ static void count(uint16_t *counter)
         (*counter)++;
 }
 
-uint8_t protocol_poll(void)
+/* The next complete line parsed into rx_cmd, or 0 (none yet, or no TX room to answer). */
+static uint8_t next_line(uint8_t *code)
 {
     /* Drain RX into the line buffer up to the end of one line. */
     while (!line_ready) {
@@ -202,10 +235,25 @@ uint8_t protocol_poll(void)
         for (;;) {
         }
 #endif
-    line_cmd_t cmd;
-    uint8_t code = line_parse(&rx_line, &cmd);
-    if (code == LINE_OK)
-        code = execute(&cmd);
+    *code = line_parse(&rx_line, &rx_cmd);
+    return 1;
+}
+
+uint8_t protocol_poll(void)
+{
+    uint8_t code = LINE_OK;
+    if (!cmd_waiting && !next_line(&code))
+        return 0;
+    if (code == LINE_OK) {
+        /* A chunk is answered once its bytes are queued for the EEPROM: the reply is the
+         * host's flow control (at most ~0.3 s; the lines behind it wait in the RX ring). */
+        if (rx_cmd.kind == LINE_CMD_DATA && !store_can_take(rx_cmd.data_len)) {
+            cmd_waiting = 1;
+            return 0;
+        }
+        cmd_waiting = 0;
+        code = execute(&rx_cmd);
+    }
     if (code >= LINE_FIRST_REFUSAL)
         count(&refused);
     else if (code != LINE_OK)
@@ -216,17 +264,20 @@ uint8_t protocol_poll(void)
 
 uint8_t protocol_has_work(void)
 {
+    if (cmd_waiting) /* the EEPROM interrupt that makes room also wakes the loop */
+        return store_can_take(rx_cmd.data_len);
     return line_ready ? uart_tx_free() >= PROTOCOL_MAX_REPLY : uart_rx_pending();
 }
 
 void protocol_tick(void)
 {
+    store_tick(); /* right after the control tick: the store's longer steps fit the frame */
     if (telemetry_ticks == 0 || ++telemetry_count < telemetry_ticks)
         return;
     telemetry_count = 0;
     /* Whole lines or none, and none while a command waits for room to answer: a period
      * shorter than the link can carry drops telemetry lines, never delays replies for long. */
-    if (line_ready)
+    if (line_ready || cmd_waiting)
         return;
     out_t o = {.n = 0};
     status_line(&o, PSTR("tlm"));

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 LINE_MAX_CHARS = 64          # longer lines (terminator excluded) are rejected whole
+DATA_MAX_BYTES = 16          # bytes one `data` line carries (core/line.h LINE_DATA_MAX)
 DEFAULT_BAUD = 38400
 TICK_HZ = 50                 # docs/fixedpoint.md
 UART_MAX_ERROR_PCT = 0.5     # the bound on the baud-rate error
@@ -30,7 +31,8 @@ KINDS = {
     1: ("line", "the line itself is malformed: nothing was executed; counted in `bad`"),
     2: ("range", "a well-formed command with a value the robot refuses: nothing changed; counted in `ref`"),
     3: ("state", "a well-formed command that makes no sense in the current mode: nothing changed; counted in `ref`"),
-    4: ("schedule", "the stored schedule failed its check when `run` opened it: nothing changed; counted in `ref`"),
+    4: ("schedule", "a schedule failed its check (when `run` opened the built-in one, or during an upload): "
+                    "the schedule in force is unchanged; counted in `ref`"),
 }
 
 CODES = (
@@ -41,15 +43,28 @@ CODES = (
     Code(14, "BAD_NUMBER", "line", "an argument is not a decimal integer in range (radius also: inf, -inf)"),
     Code(15, "MISSING_ARGUMENT", "line", "too few arguments"),
     Code(16, "EXTRA_ARGUMENT", "line", "too many arguments"),
+    Code(17, "CHUNK_CRC", "line", "a `data` line whose CRC does not match its offset and bytes (garbled on the "
+         "way: send it again)"),
+    Code(18, "BAD_HEX", "line", f"`data` bytes not 2 to {2 * DATA_MAX_BYTES} hex digits (an even number), or a "
+         "CRC not exactly 4 hex digits"),
     Code(20, "RADIUS", "range", "|R| below the table's radius_min (|κ| above KIN_KAPPA_MAX_Q32), or |R| <= 2 mm"),
     Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s"),
     Code(22, "WHEEL_SPEED", "range", "a wheel would exceed motor.max_wheel_speed_mm_s on this arc"),
     Code(23, "PERIOD", "range", "telemetry period above 60000 ms"),
     Code(30, "NOT_RUNNING", "state", "`pause` while no schedule run is in progress"),
     Code(31, "NOT_PAUSED", "state", "`resume` while the run is neither paused nor aborted by an obstacle"),
-    Code(40, "SCHED_VERSION", "schedule", "schedule format version differs from the firmware's"),
-    Code(41, "SCHED_SIZE", "schedule", "schedule header length disagrees with the image size"),
-    Code(42, "SCHED_CRC", "schedule", "schedule CRC mismatch"),
+    Code(32, "UPLOAD_BUSY", "state", "`run` while an upload is being received or saved (status `up=recv` or "
+         "`save`), or `load` while one is being saved: wait for `up=done`/`fail` (a reception "
+         "abandoned by its host times out after 5 s)"),
+    Code(33, "RUN_ACTIVE", "state", "`load` while a run is in progress, paused or aborted: `stop` first"),
+    Code(40, "SCHED_VERSION", "schedule", "schedule format version differs from the firmware's (`load` V, or "
+         "the image's own header: the upload is abandoned)"),
+    Code(41, "SCHED_SIZE", "schedule", "schedule header length disagrees with the image size (`load` N: not "
+         "header + whole segments + CRC, or larger than an EEPROM slot; or the image's own header)"),
+    Code(42, "SCHED_CRC", "schedule", "schedule CRC mismatch (an upload: the bytes received do not match the "
+         "`load` CRC; the upload is abandoned)"),
+    Code(43, "UPLOAD_SEQUENCE", "schedule", "`data` with no upload being received, at an offset other than the "
+         "next one, or past the announced length: nothing changed"),
 )
 BY_NUMBER = {c.number: c for c in CODES}
 
@@ -69,7 +84,8 @@ COMMANDS = (
             "Deadman: the drive stops drive.drive_timeout_ms after the last accepted `drive`. "
             "Replaces a schedule run."),
     Command("stop", "ok", "motors off at once (PWM outputs disconnected), servos hold; mode idle"),
-    Command("run", "ok", "open the stored schedule (version, size, CRC checked) and run it from s = 0"),
+    Command("run", "ok", "run the uploaded schedule from s = 0 when one is stored and valid (status "
+            "`src=stored`), else the built-in one (its version, size and CRC checked at boot)"),
     Command("pause", "ok", "stop the run where it is (motors off, servos hold); `resume` goes on"),
     Command("resume", "ok", "go on with a paused run, or with a run an obstacle aborted"),
     Command("?", "status line, then ok", "one status line (fields below)"),
@@ -78,10 +94,19 @@ COMMANDS = (
     Command("telemetry N", "ok",
             "send a `tlm` line (the status fields) every N ms, rounded up to whole 20 ms ticks; "
             "0 = off (the default after reset); N <= 60000"),
+    Command("load V N CRC", "ok",
+            "start a schedule upload (docs/link.md): format version V, N image bytes (decimal), CRC-16/CCITT-"
+            "FALSE of the whole image (4 hex digits); it goes into the EEPROM slot not in force"),
+    Command("data OFF HEX CRC", "ok (once queued)",
+            f"one chunk of an upload: offset OFF (decimal, in order from 0), up to {DATA_MAX_BYTES} bytes as hex, "
+            "CRC-16 of the offset (2 bytes, little-endian) and the bytes; after the last one the firmware "
+            "reads the slot back, checks it and switches the pointer (`up=save`, then `done`)"),
 )
 
 # Status (`?`) and telemetry lines: `status` or `tlm`, then space-separated key=value fields.
 MODES = ("idle", "drive", "run", "pause", "done", "abort")
+SOURCES = ("builtin", "stored")
+UPLOAD_STATES = ("idle", "recv", "save", "done", "fail")    # firmware/store.h store_up_t
 RESET_CAUSES = {0x01: "por", 0x02: "ext", 0x04: "bor", 0x08: "wdt", 0x10: "jtag"}
 STATUS_FIELDS = (
     ("t", "int", "control ticks since reset (50 Hz)"),
@@ -97,6 +122,11 @@ STATUS_FIELDS = (
     ("late", "int", "servo frames the control tick missed"),
     ("rst", "str", "reset cause from MCUCSR: " + ", ".join(RESET_CAUSES.values())
      + " joined by '+', or none"),
+    ("src", "str", "the schedule `run` starts: stored (uploaded, checked) or builtin"),
+    ("scrc", "hex", "that schedule image's own CRC-16 (its last two bytes), 4 hex digits"),
+    ("up", "str", "upload: idle (none since reset), recv (receiving), save (writing, reading back, "
+     "switching), done (in force), fail (abandoned: the previous schedule stands)"),
+    ("upn", "int", "bytes of the current or last upload received"),
 )
 VERSION_FIELDS = (
     ("fw", "str", "omnigen version the firmware was generated and built with"),
@@ -129,7 +159,8 @@ def parse_fields(line: str, prefix: str) -> dict:
         if not sep or key not in types:
             raise ValueError(f"unexpected field {word!r} in {line!r}")
         t = types[key]
-        out[key] = int(value) if t == "int" else float(value) if t == "float" else value
+        out[key] = int(value) if t == "int" else float(value) if t == "float" else \
+            int(value, 16) if t == "hex" else value
     missing = set(types) - set(out)
     if missing:
         raise ValueError(f"missing fields {sorted(missing)} in {line!r}")

@@ -267,7 +267,7 @@ def test_protocol_doc_is_generated_from_the_table(tmp_path):
 
 def test_status_line_decoder():
     line = ("status t=12 mode=drive s=10.5 k=8589935 v=-99 ir=0100 obst=1 bad=2 ref=3 ovr=0 "
-            "late=0 rst=por+wdt")
+            "late=0 rst=por+wdt src=stored scrc=1A2B up=done upn=602")
     f = protocol.parse_status(line)
     assert f["mode"] == "drive" and f["s"] == 10.5 and f["v"] == -99 and f["ir"] == "0100"
     assert protocol.parse_status(line.replace("status", "tlm", 1))["t"] == 12

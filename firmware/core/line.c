@@ -75,6 +75,7 @@ static const line_keyword_t KEYWORDS[] CORE_CONST_DATA = {
     {"run", LINE_CMD_RUN, 0},       {"pause", LINE_CMD_PAUSE, 0},
     {"resume", LINE_CMD_RESUME, 0}, {"?", LINE_CMD_STATUS, 0},
     {"version", LINE_CMD_VERSION, 0}, {"telemetry", LINE_CMD_TELEMETRY, 1},
+    {"load", LINE_CMD_LOAD, 3},     {"data", LINE_CMD_DATA, 3},
 };
 static const char INF_WORD[] CORE_CONST_DATA = "inf";
 
@@ -123,7 +124,84 @@ static uint8_t parse_int(const char *tok, uint8_t len, int32_t *out)
     return 1;
 }
 
-enum { LINE_MAX_TOKENS = 3 };
+/* A decimal integer 0..max (a u16 or u8 field of an upload line). */
+static uint8_t parse_uint(const char *tok, uint8_t len, uint16_t max, uint16_t *out)
+{
+    int32_t v = 0;
+    if (!parse_int(tok, len, &v) || v < 0 || v > (int32_t)max)
+        return 0;
+    *out = (uint16_t)v;
+    return 1;
+}
+
+static uint8_t hex_digit(char c)
+{
+    c = lower(c);
+    if (c >= '0' && c <= '9')
+        return (uint8_t)(c - '0');
+    if (c >= 'a' && c <= 'f')
+        return (uint8_t)(c - 'a' + 10);
+    return 0xffu;
+}
+
+/* 2·n hex digits (either case) -> n bytes, 1 <= n <= max; returns n, 0 if malformed. */
+static uint8_t parse_hex(const char *tok, uint8_t len, uint8_t *out, uint8_t max)
+{
+    if (len == 0 || (len & 1u) || len / 2u > max)
+        return 0;
+    for (uint8_t i = 0; i < len; i += 2) {
+        const uint8_t hi = hex_digit(tok[i]), lo = hex_digit(tok[i + 1]);
+        if (hi > 15u || lo > 15u)
+            return 0;
+        out[i / 2u] = (uint8_t)((hi << 4) | lo);
+    }
+    return (uint8_t)(len / 2u);
+}
+
+/* Exactly four hex digits, most significant first. */
+static uint8_t parse_crc(const char *tok, uint8_t len, uint16_t *out)
+{
+    uint8_t b[2];
+    if (len != 4 || parse_hex(tok, len, b, 2) != 2)
+        return 0;
+    *out = (uint16_t)((uint16_t)b[0] << 8 | b[1]);
+    return 1;
+}
+
+uint16_t line_crc16_update(uint16_t crc, uint8_t byte)
+{
+    crc ^= (uint16_t)((uint16_t)byte << 8);
+    for (uint8_t bit = 0; bit < 8u; bit++)
+        crc = (crc & 0x8000u) ? (uint16_t)((uint16_t)(crc << 1) ^ 0x1021u) : (uint16_t)(crc << 1);
+    return crc;
+}
+
+/* `load V N CRC` and `data OFF HEX CRC` (docs/link.md). A `data` line's CRC covers its offset
+ * (2 bytes, little-endian) and its bytes: a line garbled on the wire is a bad line here,
+ * before the upload decoder (core/upload.c) ever sees it. */
+static uint8_t parse_upload(line_cmd_t *out, const char *const *tok, const uint8_t *tlen)
+{
+    uint16_t a = 0, crc = 0;
+    if (out->kind == LINE_CMD_LOAD) {
+        if (!parse_uint(tok[1], tlen[1], 0xffu, &a) || !parse_uint(tok[2], tlen[2], 0xffffu, &out->size))
+            return LINE_ERR_BAD_NUMBER;
+        if (!parse_crc(tok[3], tlen[3], &out->crc))
+            return LINE_ERR_BAD_HEX;
+        out->version = (uint8_t)a;
+        return LINE_OK;
+    }
+    if (!parse_uint(tok[1], tlen[1], 0xffffu, &out->offset))
+        return LINE_ERR_BAD_NUMBER;
+    out->data_len = parse_hex(tok[2], tlen[2], out->data, LINE_DATA_MAX);
+    if (out->data_len == 0 || !parse_crc(tok[3], tlen[3], &out->crc))
+        return LINE_ERR_BAD_HEX;
+    crc = line_crc16_update(line_crc16_update(0xFFFFu, (uint8_t)out->offset), (uint8_t)(out->offset >> 8));
+    for (uint8_t i = 0; i < out->data_len; i++)
+        crc = line_crc16_update(crc, out->data[i]);
+    return crc == out->crc ? LINE_OK : LINE_ERR_CHUNK_CRC;
+}
+
+enum { LINE_MAX_TOKENS = 4 };
 
 uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
 {
@@ -139,6 +217,11 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
     out->kappa_q32 = 0;
     out->speed_mm_s = 0;
     out->period_ms = 0;
+    out->version = 0;
+    out->data_len = 0;
+    out->offset = 0;
+    out->size = 0;
+    out->crc = 0;
     if (code != LINE_OK)
         return code;
 
@@ -204,6 +287,13 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
             return LINE_ERR_PERIOD;
         }
         out->period_ms = (uint16_t)period;
+    } else if (out->kind == LINE_CMD_LOAD || out->kind == LINE_CMD_DATA) {
+        const uint8_t upload_code = parse_upload(out, tok, tlen);
+        if (upload_code != LINE_OK) {
+            out->kind = LINE_CMD_EMPTY;
+            out->data_len = 0;
+            return upload_code;
+        }
     }
     return LINE_OK;
 }

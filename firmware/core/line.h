@@ -20,6 +20,8 @@ typedef enum {
     LINE_ERR_BAD_NUMBER = 14,
     LINE_ERR_MISSING_ARGUMENT = 15,
     LINE_ERR_EXTRA_ARGUMENT = 16,
+    LINE_ERR_CHUNK_CRC = 17,
+    LINE_ERR_BAD_HEX = 18,
     /* range: refused, nothing changed */
     LINE_ERR_RADIUS = 20,
     LINE_ERR_SPEED = 21,
@@ -28,10 +30,13 @@ typedef enum {
     /* state */
     LINE_ERR_NOT_RUNNING = 30,
     LINE_ERR_NOT_PAUSED = 31,
+    LINE_ERR_UPLOAD_BUSY = 32,
+    LINE_ERR_RUN_ACTIVE = 33,
     /* schedule */
     LINE_ERR_SCHED_VERSION = 40,
     LINE_ERR_SCHED_SIZE = 41,
-    LINE_ERR_SCHED_CRC = 42
+    LINE_ERR_SCHED_CRC = 42,
+    LINE_ERR_UPLOAD_SEQUENCE = 43
 } line_reply_t;
 
 /* Reply codes below this one are malformed lines (the `bad` counter). */
@@ -46,8 +51,13 @@ typedef enum {
     LINE_CMD_RESUME,
     LINE_CMD_STATUS,
     LINE_CMD_VERSION,
-    LINE_CMD_TELEMETRY
+    LINE_CMD_TELEMETRY,
+    LINE_CMD_LOAD, /* upload header: format version, image bytes, CRC of the whole image */
+    LINE_CMD_DATA  /* upload chunk: offset, bytes (hex), CRC of offset and bytes */
 } line_cmd_kind_t;
+
+/* Most bytes one `data` line carries (2 hex digits each; the line stays within 64 chars). */
+enum { LINE_DATA_MAX = 16 };
 
 typedef struct {
     uint8_t kind;       /* line_cmd_kind_t */
@@ -56,6 +66,12 @@ typedef struct {
     int32_t kappa_q32;  /* drive: round(2^32 / R), 0 when straight (docs/fixedpoint.md) */
     int32_t speed_mm_s; /* drive */
     uint16_t period_ms; /* telemetry: 0 = off */
+    uint8_t version;    /* load: schedule format version */
+    uint8_t data_len;   /* data: bytes in data[] (1..LINE_DATA_MAX) */
+    uint16_t offset;    /* data: where data[0] goes in the image */
+    uint16_t size;      /* load: image bytes */
+    uint16_t crc;       /* load: CRC-16 of the whole image; data: of offset (LE) + data (checked) */
+    uint8_t data[LINE_DATA_MAX];
 } line_cmd_t;
 
 typedef struct {
@@ -77,5 +93,8 @@ void line_mark_overrun(line_buf_t *b);
 uint8_t line_parse(line_buf_t *b, line_cmd_t *out);
 /* round(2^32 / |r|) with the sign of r, for 2 < |r| (32-bit arithmetic only). */
 int32_t line_kappa_q32(int32_t radius_mm);
+/* CRC-16/CCITT-FALSE step (poly 0x1021; start from 0xFFFF): the `data` line check, the
+ * `load` image CRC (Python: binascii.crc_hqx(data, 0xFFFF)). */
+uint16_t line_crc16_update(uint16_t crc, uint8_t byte);
 
 #endif
