@@ -13,6 +13,7 @@
 #include "sched.h"
 #include "schedule.h"
 #include "servo.h"
+#include "store.h"
 #include "tables.h"
 
 static control_state_t st;
@@ -25,6 +26,7 @@ static uint8_t ramping;         /* run: catching up with the planned speed after
 static uint8_t run_ended;       /* run: the last (partial) step has been staged */
 static uint8_t sched_status;    /* sched_open of the built-in image, once at init */
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
+static sched_t builtin;         /* the built-in image opened at init, at s = 0 */
 static sched_t sched;           /* where the chassis is */
 static sched_t lead;            /* half a step ahead: the curvature of the coming frame */
 
@@ -63,7 +65,7 @@ void control_init(void)
     motor_off();
     /* The built-in image cannot change: check its version, size and CRC once here (a long
      * loop, see main.c) rather than at every `run`. */
-    sched_status = (uint8_t)sched_open(&sched, read_builtin, SCHEDULE_IMAGE_BYTES);
+    sched_status = (uint8_t)sched_open(&builtin, read_builtin, SCHEDULE_IMAGE_BYTES);
 }
 
 const control_state_t *control_state(void)
@@ -113,16 +115,25 @@ void control_stop(void)
 
 uint8_t control_run(void)
 {
-    switch (sched_status) {
-    case SCHED_OK:
-        break;
-    case SCHED_ERR_VERSION:
-        return LINE_ERR_SCHED_VERSION;
-    case SCHED_ERR_SIZE:
-        return LINE_ERR_SCHED_SIZE;
-    default:
-        return LINE_ERR_SCHED_CRC;
+    /* The uploaded schedule when one is stored and valid (store.c), else the built-in one;
+     * none while an upload writes the EEPROM (reading it then would stall for each byte). */
+    if (store_busy())
+        return LINE_ERR_UPLOAD_BUSY;
+    const sched_t *source = store_schedule();
+    if (!source) {
+        switch (sched_status) {
+        case SCHED_OK:
+            break;
+        case SCHED_ERR_VERSION:
+            return LINE_ERR_SCHED_VERSION;
+        case SCHED_ERR_SIZE:
+            return LINE_ERR_SCHED_SIZE;
+        default:
+            return LINE_ERR_SCHED_CRC;
+        }
+        source = &builtin;
     }
+    sched = *source;
     sched_rewind(&sched);
     lead = sched; /* a copy is an independent cursor (core/sched.h) */
     sched_valid = 1;
