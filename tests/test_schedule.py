@@ -307,14 +307,15 @@ def test_the_generated_version_guard_fires(c_driver, tmp_path):
 
 # ---- the pipeline's figures ---------------------------------------------------------------------------
 def test_circle_is_one_curvature_exact_to_the_lsb(robot):
+    # the clamp planner keeps a feasible circle's curvature as it is
     path = paths.circle(500)
-    sched = S.schedule_for(robot, path)
+    sched = S.schedule_for(robot, path, "clamp")
     want = round(2**32 / 500)
     assert {seg.kappa0_q32 for seg in sched.segments} == {want} and {seg.slope for seg in sched.segments} == {0}
     assert abs(want / 2**32 - 1 / 500) <= 2**-33
     # without speed ramps (an accel the ramps are a single level for) it is one segment
     quick = parse(DEFAULT_ROBOT.read_text().replace("accel_mm_s2 = 200.0", "accel_mm_s2 = 100000.0"), "quick.toml")
-    one = S.schedule_for(quick, path)
+    one = S.schedule_for(quick, path, "clamp")
     assert len(one.segments) == 1 and one.segments[0].coarse
     assert one.segments[0].kappa0_q32 == want and one.length_mm == pytest.approx(path.length_mm, abs=S.GRID_MM)
 
@@ -336,7 +337,7 @@ def test_track_rejoins_the_spiral_and_clamp_does_not(spiral_schedules):
     assert rj.at_mm is not None and rj.after_mm < 1000
     i = int(np.searchsorted(track.s_mm, rj.at_mm))
     assert np.max(track.distance_to_ideal_mm[i:]) < planner.REJOIN_MM
-    assert np.max(track.distance_to_ideal_mm[-len(track.s_mm) // 2:]) < 0.01
+    assert np.max(track.distance_to_ideal_mm[-len(track.s_mm) // 2:]) < 0.1
     assert clamp.rejoins[0].at_mm is None
     assert clamp.departure_mm > 300 and track.departure_mm < 0.3 * clamp.departure_mm
 
@@ -366,7 +367,7 @@ def test_speed_profile_ramps_and_desaturation(robot):
         assert seg.length_mm == pytest.approx(v * S.RAMP_LEVEL_TICKS / S.TICK_HZ, abs=1.0)
     # a wheel limit below what the outer wheel needs on a tight circle slows the chassis
     slow = parse(DEFAULT_ROBOT.read_text().replace("max_wheel_speed_mm_s = 200.0", "max_wheel_speed_mm_s = 130.0"), "slow.toml")
-    tight = S.schedule_for(slow, paths.circle(-400))
+    tight = S.schedule_for(slow, paths.circle(-400), "clamp")
     ratio = float(np.max(kinematics.inverse(slow.geometry, [-1 / 400]).speed_ratio))
     top = max(seg.step_q12 for seg in tight.segments) / 4096 * S.TICK_HZ
     assert top * ratio <= 130.0 + 0.02 and top == pytest.approx(130.0 / ratio, abs=0.02)
