@@ -24,15 +24,30 @@ static uint16_t crc16_update(uint16_t crc, uint8_t byte)
     return crc;
 }
 
+/* Little-endian fields of the segment record at b (constant shifts: byte moves on the AVR). */
+static uint16_t get16(const uint8_t *b)
+{
+    return (uint16_t)(b[0] | (uint16_t)((uint16_t)b[1] << 8));
+}
+
+static uint32_t get32(const uint8_t *b)
+{
+    return (uint32_t)get16(b) | ((uint32_t)get16(b + 2) << 16);
+}
+
+/* Entering a segment: its 12 bytes in one pass through the reader, the fields cached. */
 static void load_segment(sched_t *s)
 {
-    const uint16_t at = s->offset;
-    const uint32_t length_u = rd16(s->read, at);
-    const uint32_t slope = rd32(s->read, (uint16_t)(at + 6u));
-    const uint16_t speed = rd16(s->read, (uint16_t)(at + 10u));
+    uint8_t b[SCHED_SEGMENT_BYTES];
+    for (uint8_t i = 0; i < SCHED_SEGMENT_BYTES; i++) {
+        b[i] = s->read((uint16_t)(s->offset + i));
+    }
+    const uint16_t speed = get16(b + 10);
+    const uint32_t slope = get32(b + 6);
     s->coarse = (speed & SCHED_COARSE_FLAG) != 0u;
-    s->seg_end_q16 = s->seg_start_q16 + (length_u << (s->coarse ? SCHED_COARSE_SHIFT : SCHED_FINE_SHIFT));
-    s->kappa0_q32 = (int32_t)rd32(s->read, (uint16_t)(at + 2u));
+    s->seg_end_q16 = s->seg_start_q16
+                     + ((uint32_t)get16(b) << (s->coarse ? SCHED_COARSE_SHIFT : SCHED_FINE_SHIFT));
+    s->kappa0_q32 = (int32_t)get32(b + 2);
     s->slope_hi = (int16_t)(slope >> 16);
     s->slope_lo = (uint16_t)slope;
     s->step_q16 = (uint32_t)(speed & ~SCHED_COARSE_FLAG & 0xFFFFu) << 4;
@@ -76,7 +91,11 @@ void sched_rewind(sched_t *s)
     load_segment(s);
 }
 
-uint8_t sched_advance(sched_t *s, uint32_t ds_q16)
+/* Crossing into the next segment(s), or past the end: the rare path, kept out of line so the
+ * common one (a step inside the segment) needs few registers. */
+static uint8_t advance_across(sched_t *s, uint32_t ds_q16) __attribute__((noinline));
+
+static uint8_t advance_across(sched_t *s, uint32_t ds_q16)
 {
     if (s->index >= s->count) {
         return 0;
@@ -99,13 +118,25 @@ uint8_t sched_advance(sched_t *s, uint32_t ds_q16)
     return 1;
 }
 
+uint8_t sched_advance(sched_t *s, uint32_t ds_q16)
+{
+    /* Past the end pos == seg_end (room 0), so that case takes the other path too. */
+    if (ds_q16 < s->seg_end_q16 - s->pos_q16) {
+        s->pos_q16 += ds_q16;
+        return 1;
+    }
+    return advance_across(s, ds_q16);
+}
+
 int32_t sched_kappa_q32(const sched_t *s)
 {
     /* u < 2^16 by construction (segment length_u is a u16); both shifts are constants.
      * floor(slope * u / 2^16) as slope_hi*u + ((slope_lo*u) >> 16): exact, and both are
      * 16x16->32 multiplies. */
     const uint32_t d = s->pos_q16 - s->seg_start_q16;
-    const uint16_t u = s->coarse ? (uint16_t)(d >> SCHED_COARSE_SHIFT) : (uint16_t)(d >> SCHED_FINE_SHIFT);
+    const uint16_t mid = (uint16_t)(d >> SCHED_FINE_SHIFT);      /* bits 8..23: byte moves */
+    /* coarse: bits 12..27, assembled from 16-bit shifts (a 32-bit shift by 12 is a loop) */
+    const uint16_t u = s->coarse ? (uint16_t)((uint16_t)(mid >> 4) | (uint16_t)((uint16_t)(d >> 16) << 12)) : mid;
     const int32_t hi = (int32_t)s->slope_hi * (int32_t)u;
     const int32_t lo = (int32_t)(((uint32_t)s->slope_lo * u) >> 16);
     return s->kappa0_q32 + hi + lo;
