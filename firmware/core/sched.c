@@ -135,8 +135,9 @@ int32_t sched_kappa_q32(const sched_t *s)
      * 16x16->32 multiplies. */
     const uint32_t d = s->pos_q16 - s->seg_start_q16;
     const uint16_t mid = (uint16_t)(d >> SCHED_FINE_SHIFT);      /* bits 8..23: byte moves */
-    /* coarse: bits 12..27, assembled from 16-bit shifts (a 32-bit shift by 12 is a loop) */
-    const uint16_t u = s->coarse ? (uint16_t)((uint16_t)(mid >> 4) | (uint16_t)((uint16_t)(d >> 16) << 12)) : mid;
+    /* coarse: bits 12..27 = bits 12..23 from mid, 24..27 from the top byte (a 32-bit shift by
+     * 12 would be a loop of single-bit shifts) */
+    const uint16_t u = s->coarse ? (uint16_t)((uint16_t)(mid >> 4) | (uint16_t)((uint16_t)(d >> 24) << 12)) : mid;
     const int32_t hi = (int32_t)s->slope_hi * (int32_t)u;
     const int32_t lo = (int32_t)(((uint32_t)s->slope_lo * u) >> 16);
     return s->kappa0_q32 + hi + lo;
