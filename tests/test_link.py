@@ -1,0 +1,473 @@
+"""The host link (omnigen/link.py, omnigen/commands/link.py) against the compiled firmware in
+simavr through a pseudo-terminal with pyserial — the code path of a real port — and the EEPROM
+schedule slots (firmware/store.c): upload then run drives what the uploaded schedule says; a
+corrupted chunk, a wrong version, a reset mid-upload (or at any moment of the save) leave the
+previous schedule in force. Port problems are one clear `error:` line, exit 2."""
+from __future__ import annotations
+
+import csv
+import os
+import re
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+from conftest import REPO, assert_one_error_line, run_omnigen
+from omnigen import drive_model, harness, link, paths, protocol, schedule, sim
+from omnigen.robot import load
+
+ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
+ROBOT = load(ROBOT_FILE)
+BUILTIN_PATH = ("--line", "150")          # the firmware's built-in schedule in these tests
+IDEAL = drive_model.ServoModel.ideal()
+SLEW = drive_model.ServoModel.from_robot(ROBOT)
+SIM_BOUND_MM = 5.0                        # tests/test_sim.py: the driven path vs the plan
+
+
+def status_of(port: str) -> dict:
+    with link.Link(port) as ln:
+        return ln.status()
+
+
+def omnigen(*args, timeout=120):
+    return run_omnigen(*args, timeout=timeout)
+
+
+# ---- schedules and firmware ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def images(tmp_path_factory):
+    """Two schedules made by `omnigen schedule --out` (A: a lane change, B: a circle) and the
+    Schedule objects behind them."""
+    d = tmp_path_factory.mktemp("schedules")
+    out = {}
+    for name, path_args, path in (("A", ("--lane-change", "100", "--length", "1000"), paths.lane_change(100.0, 1000.0)),
+                                  ("B", ("--circle", "400"), paths.circle(400.0))):
+        proc = omnigen("schedule", "--robot", ROBOT_FILE, *path_args, "--out", d / name)
+        assert proc.returncode == 0, proc.stderr
+        image = (d / name / "schedule.bin").read_bytes()
+        sched = schedule.schedule_for(ROBOT, path)
+        assert sched.image == image
+        assert len(image) <= link.SLOT_BYTES
+        out[name] = (d / name / "schedule.bin", image, sched)
+    return out
+
+
+@pytest.fixture(scope="module")
+def builtin_sched():
+    return schedule.schedule_for(ROBOT, paths.line(150.0))
+
+
+@pytest.fixture(scope="module")
+def elf(builtin_sched):
+    return sim.firmware_for(ROBOT, builtin_sched, str(ROBOT_FILE))
+
+
+def image_crc(image: bytes) -> int:
+    return struct.unpack_from("<H", image, len(image) - 2)[0]
+
+
+# ---- a simulated robot on a pty -------------------------------------------------------------------
+class PtySim:
+    """`omnigen sim --pty` (or the harness itself, when an EEPROM file or a trace is wanted)."""
+
+    def __init__(self, argv):
+        self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env={**os.environ, "PYTHONPATH": str(REPO)})
+        self.port = self.proc.stdout.readline().strip()
+        assert self.port.startswith("/dev/"), (self.port, self.proc.stderr.read() if self.proc.poll() else "")
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)    # omnigen sim ends its harness; the harness saves
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+@pytest.fixture(scope="module")
+def robot_pty():
+    """The firmware on a pty through `omnigen sim --pty`, exactly as a person would start it."""
+    s = PtySim([sys.executable, "-m", "omnigen.cli", "sim", "--robot", str(ROBOT_FILE), *BUILTIN_PATH, "--pty"])
+    yield s.port
+    s.close()
+
+
+def harness_pty(elf, eeprom: Path, trace: Path | None = None) -> PtySim:
+    args = [str(harness.harness_binary()), "--elf", str(elf), "--pty", "--eeprom", str(eeprom),
+            *harness.pin_args(ROBOT)]
+    if trace:
+        args += ["--trace", str(trace)]
+    return PtySim(args)
+
+
+# ---- the EEPROM layout (no simulator) --------------------------------------------------------------
+def test_eeprom_layout_matches_store_h():
+    text = (REPO / "firmware" / "store.h").read_text()
+    enum = {m.group(1): m.group(2) for m in re.finditer(r"STORE_(\w+) = ([^,\n]+)", text)}
+    assert int(enum["EEPROM_BYTES"]) == link.EEPROM_BYTES
+    assert int(enum["FORMAT_VERSION"]) == link.STORE_FORMAT_VERSION
+    assert int(enum["POINTER_BYTES"]) == link.POINTER.size
+    assert (int(enum["POINTER0"], 16), int(enum["POINTER1"], 16)) == link.POINTER_COPIES
+    assert int(enum["SLOT0"], 16) == link.SLOT_BASES[0]
+    assert int(enum["SLOT_BYTES"]) == link.SLOT_BYTES == link.SLOT_BASES[1] - link.SLOT_BASES[0]
+    assert link.SLOT_BASES[1] + link.SLOT_BYTES == link.EEPROM_BYTES
+    assert int(re.search(r"LINE_DATA_MAX = (\d+)", (REPO / "firmware/core/line.h").read_text()).group(1)) \
+        == protocol.DATA_MAX_BYTES == link.CHUNK_BYTES
+    names = re.search(r"UPLOAD_NAMES\[\]\[5\] PROGMEM = \{(.*?)\};", (REPO / "firmware/protocol.c").read_text())
+    assert tuple(re.findall(r'"(\w+)"', names.group(1))) == protocol.UPLOAD_STATES
+
+
+def test_stored_schedule_picks_the_newest_valid_copy(images):
+    _, a, _ = images["A"]
+    _, b, _ = images["B"]
+    assert link.stored_schedule(b"\xff" * link.EEPROM_BYTES) is None
+    ee = link.eeprom_image(a, slot=0, copy=0, seq=255)
+    assert link.stored_schedule(ee).image == a
+    ee2 = link.eeprom_image(b, slot=1, copy=1, seq=0, base=ee)        # 0 follows 255
+    assert link.stored_schedule(ee2).image == b
+    # the newer copy's slot damaged: the older one stands
+    bad = bytearray(ee2)
+    bad[link.SLOT_BASES[1] + 20] ^= 0x40
+    assert link.stored_schedule(bytes(bad)).image == a
+    # the newer pointer record damaged (a reset while it was written): the older one stands
+    bad = bytearray(ee2)
+    bad[link.POINTER_COPIES[1] + 3] ^= 1
+    assert link.stored_schedule(bytes(bad)).image == a
+
+
+def test_upload_lines_carry_checkable_crcs(images):
+    _, a, _ = images["A"]
+    head = link.load_line(a).split()
+    assert head[:3] == ["load", "1", str(len(a))] and int(head[3], 16) == link.crc16(a)
+    lines = link.data_lines(a)
+    assert len(lines) == -(-len(a) // protocol.DATA_MAX_BYTES)
+    assert all(len(line) <= protocol.LINE_MAX_CHARS for _, line in lines)
+    off, line = lines[3]
+    _, o, hexdata, crc = line.split()
+    assert int(o) == off and bytes.fromhex(hexdata) == a[off:off + 16]
+    assert int(crc, 16) == link.crc16(struct.pack("<H", off) + a[off:off + 16])
+
+
+# ---- port problems (no simulator) --------------------------------------------------------------------
+def test_missing_port_is_one_clear_line(tmp_path):
+    proc = omnigen("status", "--port", str(tmp_path / "ttyUSB9"))
+    assert_one_error_line(proc, str(tmp_path / "ttyUSB9"), "38400 baud", "no such port", "plugged in")
+
+
+def test_silent_port_is_one_clear_line():
+    master, slave = os.openpty()            # a port nothing answers on
+    try:
+        t0 = time.monotonic()
+        proc = omnigen("status", "--port", os.ttyname(slave), "--baud", "9600", "--timeout-s", "0.3")
+        assert_one_error_line(proc, os.ttyname(slave), "9600 baud", "no answer", "powered", "--baud")
+        assert time.monotonic() - t0 < 10
+        proc = omnigen("upload", "--port", os.ttyname(slave), "--timeout-s", "0.3", REPO / "README.md")
+        assert_one_error_line(proc, "README.md", "schedule")      # the file is checked before the port
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+@pytest.mark.simavr
+def test_busy_port_is_one_clear_line(robot_pty):
+    with serial.Serial(robot_pty, 38400, exclusive=True):
+        proc = omnigen("status", "--port", robot_pty)
+    assert_one_error_line(proc, robot_pty, "busy")
+
+
+# ---- every host command through `omnigen sim --pty` ---------------------------------------------------
+@pytest.mark.simavr
+def test_status_decodes_named_fields(robot_pty):
+    proc = omnigen("status", "--port", robot_pty)
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    for word in ("robot       zheng2013", "mode        ", "schedule    ", "errors      bad lines", "reset cause"):
+        assert word in out, out
+    proc = omnigen("status", "--port", robot_pty, "--json")
+    import json
+    doc = json.loads(proc.stdout)
+    assert set(doc["status"]) == {name for name, _, _ in protocol.STATUS_FIELDS}
+    assert doc["version"]["robot"] == "zheng2013" and doc["version"]["sched"] == schedule.FORMAT_VERSION
+
+
+@pytest.mark.simavr
+def test_drive_stop_and_refusals(robot_pty):
+    proc = omnigen("drive", "--port", robot_pty, "--radius", "500", "--speed", "80")
+    assert proc.returncode == 0, proc.stderr
+    st = status_of(robot_pty)
+    assert st["mode"] == "drive" and st["k"] == round(2**32 / 500) and st["v"] > 0
+    assert omnigen("stop", "--port", robot_pty).returncode == 0
+    st = status_of(robot_pty)
+    assert st["mode"] == "idle" and st["v"] == 0
+    t0 = time.monotonic()
+    proc = omnigen("drive", "--port", robot_pty, "--radius", "inf", "--speed", "60", "--duration", "1.5")
+    assert proc.returncode == 0, proc.stderr
+    assert time.monotonic() - t0 >= 1.5                     # refreshed past the 1 s deadman
+    assert status_of(robot_pty)["mode"] == "idle"           # and stopped at the end
+    proc = omnigen("drive", "--port", robot_pty, "--radius", "100", "--speed", "80")
+    assert_one_error_line(proc, "drive 100 80", "error 20", "radius_min")
+    proc = omnigen("drive", "--port", robot_pty, "--radius=-inf", "--speed", "9000")
+    assert_one_error_line(proc, "error 21")
+
+
+@pytest.mark.simavr
+def test_run_reports_the_builtin_schedule(robot_pty, builtin_sched):
+    st0 = status_of(robot_pty)
+    if st0["src"] != "builtin":
+        pytest.fail(f"expected the built-in schedule before any upload in this session (got {st0})")
+    proc = omnigen("run", "--port", robot_pty)
+    assert proc.returncode == 0, proc.stderr
+    assert f"builtin schedule (image CRC {image_crc(builtin_sched.image):04X})" in proc.stdout
+    st = status_of(robot_pty)
+    assert st["mode"] in ("run", "done") and st["src"] == "builtin"
+    omnigen("stop", "--port", robot_pty)
+
+
+def monitor_until_ctrl_c(port: str, seconds: float, *args) -> tuple[str, str]:
+    mon = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "monitor", "--port", port, *map(str, args)],
+                           cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           env={**os.environ, "PYTHONPATH": str(REPO)})
+    time.sleep(seconds)
+    mon.send_signal(signal.SIGINT)
+    out, err = mon.communicate(timeout=20)
+    assert mon.returncode == 0, err
+    return out, err
+
+
+@pytest.mark.simavr
+def test_monitor_logs_rows_and_ctrl_c_stops_first(robot_pty, tmp_path):
+    # The built-in run (a 150 mm line, 1.8 s) ends in mode `done`; only a `stop` makes it idle.
+    log = tmp_path / "tlm.csv"
+    assert omnigen("run", "--port", robot_pty).returncode == 0
+    out, _ = monitor_until_ctrl_c(robot_pty, 4.0, "--log", log, "--period-ms", 100, "--no-stop")
+    assert "stopped the robot" not in out
+    with open(log, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) >= 20, out
+    assert set(rows[0]) == {"host_s"} | {name for name, _, _ in protocol.STATUS_FIELDS}
+    ticks = [int(r["t"]) for r in rows]
+    host = [float(r["host_s"]) for r in rows]
+    assert all(b > a for a, b in zip(ticks, ticks[1:])) and all(b > a for a, b in zip(host, host[1:]))
+    modes = [r["mode"] for r in rows]
+    assert set(modes) <= {"run", "done"} and modes[-1] == "done"
+    assert float(rows[-1]["s"]) == pytest.approx(150.0, abs=0.1)
+    assert status_of(robot_pty)["mode"] == "done"          # --no-stop: left as it was
+    out, _ = monitor_until_ctrl_c(robot_pty, 2.0)
+    assert "stopped the robot" in out and "done" in out
+    st = status_of(robot_pty)
+    assert st["mode"] == "idle"                             # Ctrl-C sent `stop`
+    proc = omnigen("monitor", "--port", robot_pty, "--duration", "0.5")
+    assert proc.returncode == 0 and "idle" in proc.stdout, proc.stderr
+    proc = omnigen("monitor", "--port", robot_pty, "--log", str(tmp_path / "no" / "dir.csv"))
+    assert_one_error_line(proc, "--log", "does not exist")
+
+
+@pytest.mark.simavr
+def test_upload_through_the_cli_then_run(robot_pty, images):
+    path, image, _ = images["A"]
+    t0 = time.monotonic()
+    proc = omnigen("upload", "--port", robot_pty, path)
+    took = time.monotonic() - t0
+    assert proc.returncode == 0, proc.stderr
+    assert f"in force: src=stored scrc={image_crc(image):04X}" in proc.stdout
+    print(f"\nupload of {len(image)} bytes: {took:.1f} s wall\n$ omnigen upload --port PTY {path.name}\n{proc.stdout}")
+    st = status_of(robot_pty)
+    assert st["src"] == "stored" and st["scrc"] == image_crc(image) and st["up"] == "done" and st["upn"] == len(image)
+    proc = omnigen("run", "--port", robot_pty)
+    assert "running the stored schedule" in proc.stdout, proc.stdout + proc.stderr
+    omnigen("stop", "--port", robot_pty)
+    # a damaged file is refused before anything is sent
+    bad = path.parent / "damaged.bin"
+    bad.write_bytes(image[:40] + bytes([image[40] ^ 1]) + image[41:])
+    proc = omnigen("upload", "--port", robot_pty, bad)
+    assert_one_error_line(proc, "damaged.bin", "CRC")
+    st2 = status_of(robot_pty)
+    assert (st2["bad"], st2["ref"], st2["up"], st2["scrc"]) == (st["bad"], st["ref"], "done", st["scrc"])
+
+
+# ---- upload then run: the driven path is the uploaded schedule's ------------------------------------
+def driven_from_eeprom(elf, eeprom: Path, sched, servo_model) -> sim.SimResult:
+    """sim.run_firmware's measurement, the firmware reading its schedule from `eeprom`."""
+    tr = harness.run(elf, sim.RUN_AT_S + sched.duration_s + sim.MARGIN_S, robot=ROBOT,
+                     uart=[(sim.RUN_AT_S, b"run\n"), (sim.RUN_AT_S + 0.1, b"?\n")], eeprom=eeprom)
+    assert not tr.resets
+    st = protocol.parse_status(next(l for l in tr.lines() if l.startswith("status")))
+    assert st["src"] == "stored" and st["mode"] == "run" and st["scrc"] == image_crc(sched.image)
+    _, cmds = sim.frames_from_trace(tr)
+    start = sim._first_driven(cmds.counts)
+    model, kappa = sim.model_commands(ROBOT, sched)
+    fw = sim._from(cmds, start, start + len(model.t_s))
+    return sim._compare(ROBOT, sched, fw, kappa, servo_model, "firmware", [], tr)
+
+
+@pytest.mark.simavr
+def test_upload_then_run_drives_the_uploaded_schedule(elf, images, builtin_sched, tmp_path):
+    path, image, sched = images["A"]
+    assert image != builtin_sched.image
+    ee = tmp_path / "ee.bin"
+    robot = harness_pty(elf, ee)
+    try:
+        proc = omnigen("upload", "--port", robot.port, path)
+        assert proc.returncode == 0, proc.stderr
+    finally:
+        robot.close()                                       # power off: the EEPROM file is saved
+    assert link.stored_schedule(ee.read_bytes()).image == image
+    up = driven_from_eeprom(elf, ee, sched, IDEAL)
+    # the same schedule built into a firmware of its own, measured by sim.run_firmware
+    ref = sim.run_firmware(ROBOT, sched, sim.firmware_for(ROBOT, sched, str(ROBOT_FILE)), IDEAL)
+    np.testing.assert_array_equal(up.commands.servo_ocr, ref.commands.servo_ocr)
+    np.testing.assert_array_equal(up.commands.counts, ref.commands.counts)
+    np.testing.assert_array_equal(up.commands.forward, ref.commands.forward)
+    rep = up.report()
+    slew = driven_from_eeprom(elf, ee, sched, SLEW).report()
+    print(f"\nuploaded lane change: ideal servos max deviation {rep['max_deviation_mm']} mm, "
+          f"servo model {slew['max_deviation_mm']} mm, servo error {rep['max_servo_error_ticks']} ticks")
+    assert rep["max_servo_error_ticks"] <= 1.0
+    assert slew["max_deviation_mm"] <= SIM_BOUND_MM
+    assert rep["duration_s"] == pytest.approx(sched.duration_s, abs=0.05)
+
+
+# ---- failures leave the old schedule in force -------------------------------------------------------------
+def raw(ser: serial.Serial, line: str, timeout_s: float = 2.0) -> str:
+    """One line to the robot, its reply (status lines skipped)."""
+    ser.write(line.encode() + b"\n")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = ser.readline().decode("latin-1").strip()
+        if got == "ok" or got.startswith("error:"):
+            return got
+    raise AssertionError(f"no reply to {line!r}")
+
+
+def raw_status(ser) -> dict:
+    ser.write(b"?\n")
+    line = ser.readline().decode("latin-1").strip()
+    assert ser.readline().strip() == b"ok"
+    return protocol.parse_status(line)
+
+
+def wait_upload(ser, timeout_s=5.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        st = raw_status(ser)
+        if st["up"] not in ("recv", "save"):
+            return st
+        time.sleep(0.05)
+    return st
+
+
+@pytest.mark.simavr
+def test_corrupted_chunk_and_wrong_version_keep_the_old_schedule(elf, images, tmp_path):
+    _, a, _ = images["A"]
+    _, b, _ = images["B"]
+    ee = tmp_path / "ee.bin"
+    ee.write_bytes(link.eeprom_image(a))                    # A stored and in force
+    robot = harness_pty(elf, ee)
+    try:
+        with serial.Serial(robot.port, 38400, timeout=0.5) as ser:
+            raw(ser, "")
+            st = raw_status(ser)
+            assert (st["src"], st["scrc"], st["up"]) == ("stored", image_crc(a), "idle")
+            chunks = link.data_lines(b)
+            # 1. a chunk garbled on the wire (its line CRC wrong), never resent
+            assert raw(ser, link.load_line(b)) == "ok"
+            assert raw(ser, chunks[0][1]) == "ok"
+            off, line = chunks[1]
+            assert raw(ser, line[:-4] + f"{int(line[-4:], 16) ^ 0x0100:04X}") == "error:17"
+            assert [raw(ser, l) for _, l in chunks[2:4]] == ["error:43", "error:43"]
+            st = raw_status(ser)
+            assert (st["src"], st["scrc"], st["up"], st["bad"]) == ("stored", image_crc(a), "recv", 1)
+            # 2. a chunk whose bytes are wrong (line CRC recomputed): the whole-image CRC fails
+            assert raw(ser, link.load_line(b)) == "ok"          # restarts the reception
+            replies = []
+            for off, line in chunks:
+                data = bytearray(b[off:off + 16])
+                if off == 32:
+                    data[5] ^= 0x10
+                replies.append(raw(ser, link.data_line(off, bytes(data))))
+            assert replies[:-1] == ["ok"] * (len(chunks) - 1) and replies[-1] == "error:42"
+            st = wait_upload(ser)
+            assert (st["src"], st["scrc"], st["up"]) == ("stored", image_crc(a), "fail")
+            # 3. a wrong version: on the load line, and inside the image
+            assert raw(ser, link.load_line(b, version=2)) == "error:40"
+            b2 = bytearray(b)
+            b2[2] = 2
+            assert raw(ser, link.load_line(bytes(b2), version=1)) == "ok"
+            assert raw(ser, link.data_line(0, bytes(b2[:16]))) == "error:40"
+            st = wait_upload(ser)
+            assert (st["src"], st["scrc"], st["up"]) == ("stored", image_crc(a), "fail")
+            assert raw(ser, "run") == "ok"
+            st = raw_status(ser)
+            assert (st["mode"], st["src"], st["scrc"]) == ("run", "stored", image_crc(a))
+            assert raw(ser, "load 1 26 FFFF") == "error:33"       # not while a run is active
+            assert raw(ser, "stop") == "ok"
+    finally:
+        robot.close()
+    assert link.stored_schedule(ee.read_bytes()).image == a
+    # a wrong-version file through the CLI is refused before anything is sent
+    b3 = bytearray(b)
+    b3[2] = 2
+    (tmp_path / "v2.bin").write_bytes(bytes(b3))
+    proc = omnigen("upload", "--port", "/dev/null", tmp_path / "v2.bin")
+    assert_one_error_line(proc, "v2.bin", "format")
+
+
+def upload_script(image: bytes, t0: float, spacing_s: float = 0.1) -> list[tuple[float, bytes]]:
+    """Timed UART lines of a whole upload (a chunk's 16 EEPROM writes take 54 ms in simavr)."""
+    out = [(t0, (link.load_line(image) + "\n").encode())]
+    for i, (_, line) in enumerate(link.data_lines(image)):
+        out.append((t0 + spacing_s * (i + 1), (line + "\n").encode()))
+    return out
+
+
+@pytest.mark.simavr
+def test_a_reset_mid_upload_keeps_the_old_schedule(elf, images, tmp_path):
+    _, a, _ = images["A"]
+    _, b, _ = images["B"]
+    ee = tmp_path / "ee.bin"
+    ee.write_bytes(link.eeprom_image(a))
+    script = upload_script(b, 0.2)
+    t_mid = script[len(script) // 2][0] + 0.05
+    tr = harness.run(elf, script[-1][0] + 1.0, robot=ROBOT, uart=[*script, (script[-1][0] + 0.8, b"?\n")],
+                     eeprom=ee, reset_at=[t_mid])
+    assert [c for _, c in tr.resets] == ["script"]
+    st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
+    assert (st["src"], st["scrc"], st["up"], st["rst"]) == ("stored", image_crc(a), "idle", "ext")
+    assert link.stored_schedule(ee.read_bytes()).image == a
+    # after a power cycle too, and `run` runs it
+    tr = harness.run(elf, 0.6, robot=ROBOT, uart=[(0.1, b"run\n"), (0.2, b"?\n")], eeprom=ee)
+    st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][0])
+    assert (st["mode"], st["src"], st["scrc"]) == ("run", "stored", image_crc(a))
+
+
+@pytest.mark.simavr
+def test_a_reset_at_any_moment_of_the_save_leaves_one_valid_schedule(elf, images, tmp_path):
+    """Resets swept over the end of an upload (last chunks, read-back, pointer write): after each,
+    either the old or the new schedule is in force, never neither, and both outcomes occur."""
+    _, a, _ = images["A"]
+    _, b, _ = images["B"]
+    script = upload_script(b, 0.2)
+    t_last = script[-1][0]
+    seen = []
+    for k, dt in enumerate(np.arange(-0.05, 0.25, 0.01)):
+        ee = tmp_path / f"ee{k}.bin"
+        ee.write_bytes(link.eeprom_image(a))
+        tr = harness.run(elf, t_last + 0.6, robot=ROBOT, uart=[*script, (t_last + 0.5, b"?\n")], eeprom=ee,
+                         reset_at=[t_last + dt])
+        st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
+        stored = link.stored_schedule(ee.read_bytes())
+        assert st["src"] == "stored" and stored is not None
+        assert st["scrc"] == image_crc(stored.image) and stored.image in (a, b)
+        seen.append("new" if stored.image == b else "old")
+    print(f"\nreset at t_last-0.05 .. +0.24 s: {''.join(s[0] for s in seen)} (o = old kept, n = new in force)")
+    assert "old" in seen and "new" in seen
+    assert seen == sorted(seen, key=lambda s: s == "new")   # old until the switch, new after it
