@@ -9,9 +9,11 @@ in short:
 - position: nodes are 2^S apart in kappa_q32, so pos = u >> (S - 16) holds the node index in its
   high bits and the 16-bit fraction within the segment in its low 16: no multiply, no division.
   NODES = (KIN_KAPPA_MAX_Q32 >> S) + 2, so the index never exceeds NODES - 2 (no bounds check).
-- each node holds the FL servo angle for κ >= 0 (inner wheel) and κ <= 0 (outer wheel) as int32
-  in 1/256 PWM tick relative to straight ahead, and the wheel speed ratios inner/outer as uint16
-  Q14: the float model's values at the node, rounded. Between nodes: a + round(d·frac / 2¹⁶).
+- each node holds the FL servo angle for κ >= 0 (inner wheel) and κ <= 0 (outer wheel) in 1/256
+  PWM tick relative to straight ahead, and the wheel speed ratios inner/outer in Q14: the float
+  model's values at the node, rounded. Between nodes: a + round(d·frac / 2¹⁶). A node's row in
+  flash (format 2) stores each column's value a (servo int24, ratio uint16) next to its step d to
+  the next node (int16; 0 in the last row), so a lookup reads one row, in order.
 - per module: OCR = clamp(floor((BASE + SIGN·X) / 256)), X the interpolated column of the
   module's side, SIGN the module's mirror sign times its reversal, BASE its straight-ahead OCR in
   1/256 tick with the 1/2 of the rounding folded in. The clamp to the pulse limits is the last
@@ -28,13 +30,14 @@ from . import kinematics
 from .errors import UserError
 from .kinematics import MODULES
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 TICK_US = 0.5              # servo PWM tick: Timer1/3 at prescaler 8, 16 MHz
 SERVO_FRAC_BITS = 8        # servo entries in 1/256 tick
 RATIO_FRAC_BITS = 14       # docs/fixedpoint.md: ratio_q14
 POS_FRAC_BITS = 16         # fraction of the position within a segment
 MAX_NODES = 256            # the node index is one byte
-NODE_BYTES = 12            # int32 servo[2] + uint16 ratio[2]
+NODE_BYTES = 18            # per column value and step: servo 2 x (int24 + int16), ratio 2 x (uint16 + int16)
+SERVO_ENTRY_LIMIT = 2**23  # servo values are int24 in flash
 SAMPLES_PER_SIGN = 100_001 # uniform |κ| sweep, each sign, plus every node and midpoint
 KAPPA_Q32_LIMIT = 2**31 - 1  # docs/fixedpoint.md: |κ| ≤ 0.5 /mm
 DEFAULT_MAX_ERROR_TICKS = 0.6
@@ -88,6 +91,8 @@ class Table:
     ocr_min: int
     ocr_max: int
     straight_ocr: dict = field(repr=False)     # per module: the float model rounded, = kin_lookup(0)
+    clamp_lo: dict = field(repr=False)         # per module: whether any node lies below KIN_OCR_MIN
+    clamp_hi: dict = field(repr=False)         # ... above KIN_OCR_MAX (else kin.c leaves that test out)
     max_error_target_ticks: float
     max_error_ticks: float
     mean_error_ticks: float
@@ -243,11 +248,13 @@ def _columns(robot, layout: Layout):
 
 
 def _fits(servo, ratio, base_q8, sign) -> str | None:
-    """Why these entries do not fit kin.c's arithmetic, or None: int32 servo entries whose
+    """Why these entries do not fit kin.c's arithmetic, or None: int24 servo entries whose
     neighbours differ by less than 2^15 (one 16x16 multiply), uint16 ratios likewise, and every
     module's BASE + SIGN*x within [0, 2^24) so bits 8..23 are its OCR."""
     if np.any(np.abs(np.diff(servo, axis=0)) >= 2**15) or np.any(np.abs(np.diff(ratio, axis=0)) >= 2**15):
         return "steps between nodes too large"
+    if np.any(np.abs(servo) >= SERVO_ENTRY_LIMIT):
+        return "servo angles beyond the int24 entries"
     if np.any(ratio < 0) or np.any(ratio >= 2**16):
         return "speed ratio beyond Q2.14 (>= 4)"
     for m in MODULES:
@@ -255,6 +262,18 @@ def _fits(servo, ratio, base_q8, sign) -> str | None:
         if reach.min() < 0 or reach.max() >= 2**24:
             return f"servo {m} pulse beyond the OCR format"
     return None
+
+
+def _clamp_needed(servo, base_q8, sign, ocr_min, ocr_max) -> tuple[dict, dict]:
+    """Per module, whether the clamp at each end can change an output. An interpolated value
+    lies between its segment's two node values and the OCR is monotone in it, so every output
+    lies within the node OCRs of both columns (either column feeds each module, by the sign of
+    κ); where they all lie within a limit, kin.c leaves that comparison out."""
+    lo, hi = {}, {}
+    for m in MODULES:
+        ocr = (base_q8[m] + sign[m] * servo) >> SERVO_FRAC_BITS
+        lo[m], hi[m] = bool(ocr.min() < ocr_min), bool(ocr.max() > ocr_max)
+    return lo, hi
 
 
 def _extra_samples(layout: Layout) -> np.ndarray:
@@ -395,6 +414,7 @@ def tables_for(robot, radius_min_mm: float | None = None,
                         f"nodes (got {max_error_ticks:g}; expected a bound the table can meet: best "
                         f"{best[3]['max']:.3f} ticks with {best[0].nodes} nodes)")
     layout, servo, ratio, m = chosen
+    clamp_lo, clamp_hi = _clamp_needed(servo, ev.base_q8, ev.sign, ev.ocr_min, ev.ocr_max)
     # For the report: any uniform spacing (a multiply in the index) and free node placement.
     alt_uniform = None
     for n in range(2, layout.nodes + 1):
@@ -409,6 +429,7 @@ def tables_for(robot, radius_min_mm: float | None = None,
         radius_min_mm=2.0**32 / kappa_max, radius_min_geometric_mm=kinematics.radius_min_mm(robot),
         layout=layout, servo_q8=servo, ratio_q14=ratio, base_q8=dict(ev.base_q8),
         sign=dict(ev.sign), ocr_min=ev.ocr_min, ocr_max=ev.ocr_max, straight_ocr=dict(ev.straight),
+        clamp_lo=clamp_lo, clamp_hi=clamp_hi,
         max_error_target_ticks=float(max_error_ticks), max_error_ticks=m["max"],
         mean_error_ticks=m["mean"], worst_kappa_q32=m["worst_kappa_q32"],
         worst_module=m["worst_module"], ratio_max_error_lsb=m["ratio_max"], samples=m["samples"],
@@ -422,14 +443,20 @@ def render_tables(robot, table: Table, source_name: str | None = None) -> dict[s
     source = source_name or robot.path
     lay = table.layout
     nodes = []
+    # each row: a column's value and its step to the next node (0 in the last row)
+    servo_d = np.diff(table.servo_q8, axis=0, append=table.servo_q8[-1:])
+    ratio_d = np.diff(table.ratio_q14, axis=0, append=table.ratio_q14[-1:])
     for i, kappa in enumerate(lay.node_kappa_per_mm()):
         nodes.append({"i": i,
                       "radius": "inf" if i == 0 else f"{1.0 / kappa:.1f}",
                       "servo": [int(v) for v in table.servo_q8[i]],
-                      "ratio": [int(v) for v in table.ratio_q14[i]]})
+                      "servo_d": [int(v) for v in servo_d[i]],
+                      "ratio": [int(v) for v in table.ratio_q14[i]],
+                      "ratio_d": [int(v) for v in ratio_d[i]]})
     modules = [{"name": m, "base_q8": int(table.base_q8[m]), "sign": int(table.sign[m]),
                 "straight_ocr": int(table.straight_ocr[m]), "trim_us": robot.modules[m].trim_us,
-                "reversed": robot.modules[m].reversed} for m in MODULES]
+                "reversed": robot.modules[m].reversed, "clamp_lo": int(table.clamp_lo[m]),
+                "clamp_hi": int(table.clamp_hi[m])} for m in MODULES]
     worst = table.worst_radius_mm
     ctx = dict(source=source, robot=robot, t=table, lay=lay, nodes=nodes, modules=modules,
                format_version=FORMAT_VERSION, node_bytes=NODE_BYTES,

@@ -226,7 +226,7 @@ def test_error_against_float_model_within_bound(built):
 def test_paper_robot_meets_the_issue_target(paper):
     t = paper.table
     assert t.max_error_ticks <= 0.6 and t.table_bytes <= 1024
-    assert t.table_bytes == t.nodes * 12
+    assert t.table_bytes == t.nodes * 18        # format 2: one 18-byte row per node
 
 
 def test_tighter_bound_needs_more_nodes(paper):
@@ -288,7 +288,7 @@ def test_generated_files_are_deterministic_and_stamped(paper):
         assert b.robot.sha256 in text
     h = a["tables.h"]
     assert f"#define KIN_KAPPA_MAX_Q32 {b.table.kappa_max_q32}L" in h
-    assert "#define KIN_TABLES_FORMAT 1" in h and "_Static_assert" in h
+    assert "#define KIN_TABLES_FORMAT 2" in h and "_Static_assert" in h
     assert f"max error {b.table.max_error_ticks:.4f} ticks" in h
 
 
@@ -311,7 +311,7 @@ def test_kin_c_refuses_tables_of_another_format(paper, tmp_path):
     gen = tmp_path / "gen"
     write_files(gen, tables.render_tables(b.robot, b.table, "test"))
     h = gen / "tables.h"
-    h.write_text(h.read_text().replace("#define KIN_TABLES_FORMAT 1", "#define KIN_TABLES_FORMAT 2"))
+    h.write_text(h.read_text().replace("#define KIN_TABLES_FORMAT 2", "#define KIN_TABLES_FORMAT 3"))
     proc = subprocess.run(["gcc", *HOST_CFLAGS, f"-I{CORE}", f"-I{gen}", "-c", str(CORE / "kin.c"),
                            "-o", str(tmp_path / "kin.o")], capture_output=True, text=True)
     assert proc.returncode != 0 and "Regenerate" in proc.stderr
@@ -356,10 +356,11 @@ int main(void)
 
 
 @pytest.mark.simavr
-def test_avr_build_equals_model_in_simavr(paper, tmp_path):
-    """The AVR code path (inline-asm multiply, 16-bit int) on simavr, against the Python model,
-    and the cycles of one lookup (Timer1 at the CPU clock, simavr's timing model)."""
-    b = paper
+def test_avr_build_equals_model_in_simavr(built, tmp_path):
+    """The AVR code path (kin_lookup in assembly) on simavr, against the Python model, for each
+    robot (signs and reversals, trims, the clamp), and the cycles of one lookup (Timer1 at the CPU
+    clock, simavr's timing model)."""
+    b = built
     k_max = b.table.kappa_max_q32
     rng = np.random.default_rng(7)
     nodes = np.arange(b.table.nodes) * int(b.table.layout.spacing_q32)
@@ -388,20 +389,33 @@ def test_avr_build_equals_model_in_simavr(paper, tmp_path):
     c = re.search(r"^c([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})\.?$", text, re.M)
     worst, mean, empty = (int(c.group(i), 16) for i in (1, 2, 3))
     cycles = worst - empty
-    print(f"kin_lookup: worst {cycles} cycles, mean {mean - empty} (simavr, atmega128 -Os)")
-    # Measured 510 worst, 498 mean with avr-gcc 5.4.0: a regression guard, not the 400 target.
-    assert cycles <= 600
+    print(f"kin_lookup {b.robot.name}: worst {cycles} cycles, mean {mean - empty} (simavr, atmega128 -Os)")
+    # Measured 269 worst, 263 mean for the paper robot (format 2, assembly), 315 for the clamped
+    # one (all eight limit comparisons in): the issue's target is 400.
+    assert cycles <= 400
 
 
 AVR_MUL_MAIN = r"""
 #include <avr/io.h>
 #include <avr/interrupt.h>
 #include <avr/sleep.h>
-#include "kin.c"   /* for its static mul_round16 */
+#include "kin.c"   /* for its KIN_MUL_ROUND, the product inside kin_lookup's assembly */
 
 static void put(char c) { while (!(UCSR0A & (1 << UDRE0))) {} UDR0 = (uint8_t)c; }
 static void hex16(uint16_t v) { for (int8_t s = 12; s >= 0; s -= 4) put("0123456789abcdef"[(v >> s) & 15]); }
 static volatile int32_t sink;
+
+/* The same instruction text, on registers the compiler picks within the macro's constraints. */
+static __attribute__((noinline)) int16_t mul_asm(int16_t d, uint16_t f)
+{
+    int16_t p;
+    uint8_t t;
+    __asm__(KIN_MUL_ROUND("%A[d]", "%B[d]", "%A[f]", "%B[f]", "%[t]", "%A[p]", "%B[p]") "clr r1"
+            : [p] "=&r"(p), [t] "=&r"(t), [d] "+a"(d)
+            : [f] "a"(f)
+            : "r0");
+    return p;
+}
 
 int main(void)
 {
@@ -415,7 +429,7 @@ int main(void)
         for (uint8_t j = 0; j < sizeof fs / sizeof fs[0]; j++) {
             const uint16_t f = fs[j];
             const int16_t want = (int16_t)(((int32_t)d * (int32_t)f + INT32_C(0x8000)) >> 16);
-            if (mul_round16(d, f) != want && bad++ == 0) { first_d = (uint16_t)d; first_f = f; }
+            if (mul_asm(d, f) != want && bad++ == 0) { first_d = (uint16_t)d; first_f = f; }
             pairs++;
         }
     } while (d++ != 32767);
@@ -430,8 +444,9 @@ int main(void)
 
 @pytest.mark.simavr
 def test_avr_multiply_equals_c_for_every_multiplicand(paper, tmp_path):
-    """The inline-assembly product against libgcc's, for every int16 d and 18 fractions
-    (edges of each byte, both halves, and two arbitrary ones): 1.2 million pairs."""
+    """kin_lookup's rounded product (KIN_MUL_ROUND, the assembly text inside it) against libgcc's,
+    for every int16 d and 18 fractions (edges of each byte, both halves, and two arbitrary ones):
+    1.2 million pairs."""
     (tmp_path / "main.c").write_text(AVR_MUL_MAIN)
     elf = tmp_path / "mul.elf"
     subprocess.run(["avr-gcc", *AVR_CFLAGS, "-std=gnu11", f"-I{CORE}", f"-I{paper.gen}",

@@ -29,6 +29,7 @@ def source_name(args) -> str:
 
 
 def text_report(robot, table, written) -> str:
+    from .. import tables
     lay = table.layout
     worst = table.worst_radius_mm
     lines = [
@@ -39,8 +40,8 @@ def text_report(robot, table, written) -> str:
         f"({lay.node_spacing_per_mm:.4e} /mm; index = |kappa_q32| >> {lay.shift}, no multiply)",
         f"  alternatives meeting the same target: any uniform spacing {_n(table.uniform_any_nodes)} "
         f"nodes (index needs a multiply), free node placement about {_n(table.free_nodes_estimate)}",
-        f"table bytes {table.table_bytes} ({table.nodes} nodes x 12: 2 servo columns int32 1/256 tick, "
-        f"2 speed ratio columns uint16 Q14)",
+        f"table bytes {table.table_bytes} ({table.nodes} nodes x {tables.NODE_BYTES}: per column value "
+        f"and step to the next node; 2 servo columns int24 1/256 tick, 2 speed ratio columns uint16 Q14)",
         f"max error {table.max_error_ticks:.4f} ticks = {table.max_error_deg:.4f} deg "
         f"(target {table.max_error_target_ticks:g}) at R = "
         f"{'inf (straight)' if worst is None else f'{worst:.1f} mm'} ({table.worst_module})",
