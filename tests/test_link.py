@@ -78,8 +78,9 @@ class PtySim:
     """`omnigen sim --pty` (or the harness itself, when an EEPROM file or a trace is wanted)."""
 
     def __init__(self, argv):
+        # its own process group: closing it can never leave a harness running behind
         self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env={**os.environ, "PYTHONPATH": str(REPO)})
+                                     env={**os.environ, "PYTHONPATH": str(REPO)}, start_new_session=True)
         self.port = self.proc.stdout.readline().strip()
         assert self.port.startswith("/dev/"), (self.port, self.proc.stderr.read() if self.proc.poll() else "")
 
@@ -87,10 +88,14 @@ class PtySim:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)    # omnigen sim ends its harness; the harness saves
             try:
-                self.proc.wait(timeout=20)
+                self.proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+                pass
+        try:
+            os.killpg(self.proc.pid, signal.SIGTERM)  # whatever is left of the group (saves, exits)
+        except ProcessLookupError:
+            pass
+        self.proc.wait(timeout=10)
 
 
 @pytest.fixture(scope="module")
@@ -462,7 +467,7 @@ def test_a_reset_at_any_moment_of_the_save_leaves_one_valid_schedule(elf, images
         ee = tmp_path / f"ee{k}.bin"
         ee.write_bytes(link.eeprom_image(a))
         tr = harness.run(elf, t_last + 0.6, robot=ROBOT, uart=[*script, (t_last + 0.5, b"?\n")], eeprom=ee,
-                         reset_at=[t_last + dt])
+                         reset_at=[float(t_last + dt)])
         st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
         stored = link.stored_schedule(ee.read_bytes())
         assert st["src"] == "stored" and stored is not None
@@ -471,3 +476,29 @@ def test_a_reset_at_any_moment_of_the_save_leaves_one_valid_schedule(elf, images
     print(f"\nreset at t_last-0.05 .. +0.24 s: {''.join(s[0] for s in seen)} (o = old kept, n = new in force)")
     assert "old" in seen and "new" in seen
     assert seen == sorted(seen, key=lambda s: s == "new")   # old until the switch, new after it
+
+
+@pytest.mark.simavr
+def test_a_full_slot_uploads_while_driving_without_a_late_frame(elf, tmp_path):
+    """The largest image a slot holds, uploaded while a `drive` goes on: the EEPROM writes ride on
+    their interrupt and the read-back/open step (~17 ms for 2 KiB) fits after a tick, so no frame
+    is late and the drive is never interrupted; the boot check of that slot fits the watchdog."""
+    segs = [schedule.Segment(1000, 0, 0, 2000)] * ((link.SLOT_BYTES - 14) // 12)
+    big = schedule.encode(segs)
+    assert link.SLOT_BYTES - 12 < len(big) <= link.SLOT_BYTES
+    ee = tmp_path / "ee.bin"
+    script = upload_script(big, 0.3)
+    t_end = script[-1][0] + 1.0
+    drives = [(float(t), b"drive 800 60\n") for t in np.arange(0.2, t_end, 0.5)]
+    uart = sorted([*script, *drives, (t_end - 0.2, b"?\n")], key=lambda e: e[0])
+    tr = harness.run(elf, t_end, robot=ROBOT, uart=uart, eeprom=ee)
+    assert not tr.resets
+    st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
+    assert (st["src"], st["scrc"], st["up"], st["upn"]) == ("stored", image_crc(big), "done", len(big))
+    assert st["mode"] == "drive" and st["late"] == 0 and st["ovr"] == 0 and st["bad"] == 0
+    assert link.stored_schedule(ee.read_bytes()).image == big
+    # boot with it stored: the first reply shows how long the slot check at reset takes
+    tr = harness.run(elf, 0.2, robot=ROBOT, uart=[(0.0, b"?\n")], eeprom=ee)
+    boot_ms = tr.uart_tx[0][0] / harness.F_CPU_HZ * 1000
+    print(f"\n{len(big)}-byte upload while driving: late={st['late']}; first reply after reset {boot_ms:.1f} ms")
+    assert boot_ms < 40                                      # inside the 60 ms watchdog
