@@ -209,7 +209,7 @@ class Link:
                     return version
                 elif not _is_reply(line):
                     self.noise.append(line)
-        raise self._silent("version", self.timeout_s)
+        raise self._silent("version", 2 * self.timeout_s)
 
     def request(self, line: str, timeout_s: float | None = None) -> Reply:
         """Send one line and collect everything up to its reply (telemetry set aside)."""
@@ -276,8 +276,8 @@ class Link:
                 progress(done, len(image))
         # The last bytes, the read-back, the open and the pointer switch take a few
         # EEPROM-write times more.
-        deadline = time.monotonic() + 3.0 + 2 * (CHUNK_BYTES * 2 + POINTER.size) * EEPROM_BYTE_S \
-            + len(image) * 0.0005
+        wait_s = 3.0 + 2 * (CHUNK_BYTES * 2 + POINTER.size) * EEPROM_BYTE_S + len(image) * 0.0005
+        deadline = time.monotonic() + wait_s
         want = struct.unpack_from("<H", image, len(image) - 2)[0]
         while True:
             st = self.status()
@@ -290,8 +290,8 @@ class Link:
                 raise LinkError(f"{name}: the robot abandoned the upload (up={st['up']}; the EEPROM "
                                 "read-back did not match: the previous schedule stays in force)")
             if time.monotonic() > deadline:
-                raise LinkError(f"{name}: the robot did not finish saving within "
-                                f"{deadline - time.monotonic() + 0:.0f} s (still up=save)")
+                raise LinkError(f"{name}: the robot did not finish saving within {wait_s:.1f} s after the "
+                                "last chunk (still up=save; check the link and try again)")
             time.sleep(0.05)
 
 
