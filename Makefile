@@ -9,14 +9,14 @@ OMNIGEN    := $(VENV)/bin/omnigen
 PYTEST_ARGS ?=
 
 # Debian packages the targets need (apt-get, via sudo when not root).
-APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc make
+APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc make clang libclang-rt-14-dev
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
 .PHONY: all setup system-packages test test-quick clean figures
 
 # Rule fragments owned by their subsystems.
-include firmware/firmware.mk harness/harness.mk bench/bench.mk
+include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
 
 # The main job: the default robot's angles and limits, then its firmware (generated, built,
 # sized). ROBOT=path/to/robot.toml for another robot.
