@@ -24,6 +24,7 @@ static uint16_t deadman_ticks;  /* drive: ticks left before it stops by itself *
 static uint16_t clear_ticks;    /* obstacle: consecutive clear samples so far */
 static uint8_t ramping;         /* run: catching up with the planned speed after a hold */
 static uint8_t run_ended;       /* run: the last (partial) step has been staged */
+static uint8_t settle;          /* run: ticks left for the servos to reach the start's curvature */
 static uint8_t sched_status;    /* sched_open of the built-in image, once at init */
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
 static sched_t builtin;         /* the built-in image opened at init, at s = 0 */
@@ -138,6 +139,7 @@ uint8_t control_run(void)
     lead = sched; /* a copy is an independent cursor (core/sched.h) */
     sched_valid = 1;
     run_ended = 0;
+    settle = CONFIG_SETTLE_TICKS;
     ramping = st.speed_q16 != 0; /* already moving (a drive): ramp onto the plan */
     st.mode = CONTROL_RUN;
     st.obstacle = 0;
@@ -225,6 +227,12 @@ static void tick_run(void)
     if (run_ended) { /* the last partial step has been driven */
         halt(CONTROL_DONE);
         st.kappa_q32 = 0;
+        return;
+    }
+    if (settle) { /* steer first, then drive: a wheel swinging while it rolls slips */
+        settle--;
+        st.kappa_q32 = sched_kappa_q32(&lead);
+        st.speed_q16 = 0;
         return;
     }
     const int32_t planned = (int32_t)sched_step_q16(&sched);

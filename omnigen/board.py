@@ -169,6 +169,10 @@ def config_context(robot, source_name: str, table=None) -> dict:
         # the lead cursor: half a step (the frame's middle) plus the pre-steer time in steps
         "presteer_ms": robot.servo.presteer_ms,
         "lead_q8": round((0.5 + robot.servo.presteer_ms / 1000 * TICK_HZ) * 256),
+        # run start: time for the servos to steer from straight to any curvature (dead time
+        # plus the whole range at the slew rate) before the motors go
+        "settle_ticks": math.ceil((robot.servo.dead_time_ms / 1000
+                                   + 2 * robot.servo.max_deg / robot.servo.slew_deg_per_s) * TICK_HZ),
         "accel_step_q16": max(1, round(robot.drive.accel_mm_s2 / TICK_HZ**2 * Q16)),
         "drive_timeout_ms": robot.drive.drive_timeout_ms,
         "drive_timeout_ticks": max(1, math.ceil(robot.drive.drive_timeout_ms * TICK_HZ / 1000)),

@@ -52,7 +52,8 @@ class _Tick:
 
 
 class RunModel:
-    """The firmware after `run`: idle frames are not modelled (servos straight, motors off)."""
+    """The firmware after `run`: the settle ticks (servos steer to the start, motors off), then
+    the schedule; idle frames before `run` are not modelled (servos straight, motors off)."""
 
     def __init__(self, robot, table, image: bytes):
         cfg = config_context(robot, "model", table)
@@ -64,6 +65,7 @@ class RunModel:
         self.clear_ticks = cfg["ir_clear_ticks"]
         self.resume = cfg["on_clear"] == "resume"
         self.lead_q8 = cfg["lead_q8"]
+        self.settle_ticks = cfg["settle_ticks"]
         self.image = image
 
     def _ramp(self, speed: int, target: int) -> int:
@@ -88,6 +90,8 @@ class RunModel:
             halt, held = False, False
             if run_ended:
                 halt, kappa, speed = True, 0, 0
+            elif j < self.settle_ticks:         # steer to the start's curvature, motors off
+                kappa, speed = lead.kappa_q32(), 0
             else:
                 planned = sched.step_q16
                 facing = IR_FRONT if planned > 0 else 0

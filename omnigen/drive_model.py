@@ -52,9 +52,9 @@ def servo_response(frame_t_s, cmd_deg, model: ServoModel, t_s):
     idx = np.clip(np.searchsorted(frame_t + model.dead_time_s, t_s, side="right") - 1, 0, len(frame_t) - 1)
     target = cmd[:, idx]
     if np.isinf(model.slew_deg_per_s):
-        # An ideal servo jumps: no swing of the contact point is modelled (its rate would be
-        # an impulse), the wheel is simply where it is commanded.
-        return target, np.zeros_like(target)
+        # An ideal servo jumps; the rate below spreads each jump over the sample steps around
+        # it, so the contact point's swing still moves the chassis by the right amount.
+        angle = target
     else:
         angle = np.empty_like(target)
         angle[:, 0] = cmd[:, 0]

@@ -40,6 +40,7 @@ class Limits:
     half_tick_deg: float            # half a servo PWM tick, as servo angle
     grid_kappa: np.ndarray = field(repr=False)            # curvature grid for the slope below
     grid_dservo_dkappa: np.ndarray = field(repr=False)    # max over modules |dservo/dkappa|, deg*mm
+    grid_swing_mm: np.ndarray = field(repr=False)         # kinematics.swing_offset_mm on the grid
 
     @classmethod
     def from_robot(cls, robot, speed_mm_s: float) -> "Limits":
@@ -47,8 +48,14 @@ class Limits:
         grid = np.linspace(-kmax, kmax, 401)
         servo = kinematics.inverse(robot.geometry, grid).servo_deg
         slope = np.max(np.abs(np.gradient(servo, grid, axis=1)), axis=0)
+        swing = kinematics.swing_offset_mm(robot.geometry, grid, kmax)
         return cls(kmax, 1.0 / kinematics.radius_straight_mm(robot), float(speed_mm_s),
-                   robot.servo.slew_deg_per_s, kinematics.half_tick_deg(robot), grid, slope)
+                   robot.servo.slew_deg_per_s, kinematics.half_tick_deg(robot), grid, slope, swing)
+
+    def swing_offset_mm(self, kappa):
+        """Sideways offset of the chassis centre from the arc point at curvature kappa
+        (kinematics.swing_offset_mm): steering an offset module slides the chassis."""
+        return np.interp(kappa, self.grid_kappa, self.grid_swing_mm)
 
     def _dservo_dkappa(self, kappa):
         return np.interp(np.clip(kappa, -self.kappa_max_per_mm, self.kappa_max_per_mm),
@@ -102,9 +109,11 @@ class Plan:
     limits: Limits
     s_mm: np.ndarray            # uniform grid, same spacing as the ideal path
     kappa_per_mm: np.ndarray    # planned curvature at the nodes (linear in between)
-    x_mm: np.ndarray            # the planned path: that curvature driven exactly
+    x_mm: np.ndarray            # the arc point: that curvature driven exactly, as arcs
     y_mm: np.ndarray
     heading_rad: np.ndarray
+    chassis_x_mm: np.ndarray    # the planned path of the chassis centre A: the arc point
+    chassis_y_mm: np.ndarray    # offset sideways by the modules' swing (Limits.swing_offset_mm)
     ideal_s_mm: np.ndarray      # the ideal path's s each node tracks
     jumps: np.ndarray           # nodes where the curvature steps (held up to the node)
     stretches: tuple[Stretch, ...]
@@ -161,10 +170,32 @@ def _finish(planner: str, path: Path, limits: Limits, s: np.ndarray, kappa: np.n
     per_step = (kappa[:-1] + kappa[1:]) / 2         # linear between nodes...
     per_step[jumps - 1] = kappa[jumps - 1]          # ...except into a jump: held, then switched
     x, y, th = integrate_arcs(np.diff(s), kappa, path.pose0, per_step=per_step)
-    dist = distance_to_polyline(x, y, path.x_mm, path.y_mm)
+    cx, cy = chassis_path(np.diff(s), per_step, kappa, path.pose0, limits)
+    dist = distance_to_polyline(cx, cy, path.x_mm, path.y_mm)
     stretches = infeasible_stretches(path, limits)
-    return Plan(planner, path, limits, s, kappa, x, y, th, ideal_s, jumps, stretches, dist,
+    return Plan(planner, path, limits, s, kappa, x, y, th, cx, cy, ideal_s, jumps, stretches, dist,
                 _rejoins(s, ideal_s, dist, stretches))
+
+
+def chassis_path(step_mm, kappa_step, kappa_nodes, pose0, limits: Limits):
+    """Where the chassis centre A goes for a curvature profile, the modules' swing included.
+
+    A moves at the schedule's speed along its heading (s is A's arc length, dθ/ds = κ) and
+    slides sideways by dY(κ) as the servos steer (Limits.swing_offset_mm, Y = 0 straight
+    ahead, where every run starts). With V = A - n(θ)·Y, V' = u(θ)·(1 + κ·Y): V follows arcs,
+    A sits Y beside it. Returns A's x, y at the nodes.
+    """
+    h = np.asarray(step_mm, dtype=float)
+    k = np.asarray(kappa_step, dtype=float)
+    off_nodes = limits.swing_offset_mm(kappa_nodes)
+    off_step = (off_nodes[:-1] + off_nodes[1:]) / 2
+    dth = k * h
+    th = pose0[2] + np.concatenate([[0.0], np.cumsum(dth)])
+    chord = h * (1.0 + k * off_step) * np.sinc(dth / (2 * np.pi))
+    mid = th[:-1] + dth / 2
+    vx = pose0[0] + np.concatenate([[0.0], np.cumsum(chord * np.cos(mid))])
+    vy = pose0[1] + np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
+    return vx - np.sin(th) * off_nodes, vy + np.cos(th) * off_nodes
 
 
 def _rejoins(s, ideal_s, dist, stretches) -> tuple[Rejoin, ...]:
@@ -236,9 +267,9 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
     (Frenet rate cos(e)/(1 - kappa_ref d), corrected by one Newton step and kept monotone);
     command kappa_ff - (4/approach)*wrap(e + atan(d/approach)), kappa_ff = kappa_ref cos(e)/(1 -
     kappa_ref d). Linearised: d'' + (4/a) d' + (4/a^2) d = 0, critically damped over a/2.
-    Once the follower sits on the ideal path (|d| < 1 um, |e| < 1 urad) and the path ahead is
-    feasible, the follower's output is the ideal curvature: copy it up to the next infeasible
-    sample instead of stepping.
+    The offsets are those of the chassis centre A, which sits beside the arc point by the
+    modules' swing (Limits.swing_offset_mm): so the follower never simply copies the ideal
+    curvature, whose changes would slide A off the path.
     """
     kmax = limits.kappa_max_per_mm
     a = approach_mm if approach_mm is not None else 0.5 / kmax
@@ -249,7 +280,6 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
     length = path.length_mm
     X, Y, TH, K = (arr.tolist() for arr in (path.x_mm, path.y_mm, path.heading_rad, path.kappa_per_mm))
     over_k, over_rate, _ = infeasible_masks(path, limits)
-    infeasible_idx = np.flatnonzero(over_k | over_rate)
     infeasible_at = (over_k | over_rate).tolist()
     # per sample: the last sample the nearest-point search may reach from here (itself if the
     # path is feasible here and for the next approach distance)
@@ -283,26 +313,24 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
     kappas, refs = [kap], [0.0]
     cos, sin, atan = math.cos, math.sin, math.atan
     max_steps = 4 * n + 1000        # a follower that never reaches the end is a bug: stop anyway
+    sw_grid, sw_mm = limits.grid_kappa.tolist(), limits.grid_swing_mm.tolist()
+    sw_scale = (len(sw_grid) - 1) / (sw_grid[-1] - sw_grid[0])
+
+    def swing(k):
+        f = (k - sw_grid[0]) * sw_scale
+        j = max(0, min(int(f), len(sw_grid) - 2))
+        return sw_mm[j] + (f - j) * (sw_mm[j + 1] - sw_mm[j])
+
     while len(kappas) < max_steps:
         xr, yr, thr, kr = ref(sr)
         c, s_ = cos(thr), sin(thr)
-        ex, ey = x - xr, y - yr
+        # the chassis centre A, not the arc point, is what must follow the path
+        off = swing(kap)
+        ex, ey = x - sin(th) * off - xr, y + cos(th) * off - yr
         d = -ex * s_ + ey * c
         e = _wrap(th - thr)
         denom = max(1.0 - kr * d, 0.1)
         j = int(sr / hi)
-        if abs(d) < 1e-3 and abs(e) < 1e-6 and abs(kap - kr) < 1e-8:
-            nxt = int(np.searchsorted(infeasible_idx, j + 1))
-            stop = int(infeasible_idx[nxt]) - 1 if nxt < len(infeasible_idx) else n - 1
-            m = int((path.s_mm[stop] - sr) / h)
-            if m > 2:
-                sr_new = sr + np.arange(1, m + 1) * h
-                kappas.extend(np.interp(sr_new, path.s_mm, path.kappa_per_mm).tolist())
-                refs.extend(sr_new.tolist())
-                sr = float(sr_new[-1])
-                x, y, th, kap = *ref(sr)[:3], kappas[-1]
-                rate = kappas[-1] - kappas[-2]
-                continue
         cmd = kr * cos(e) / denom - gain * _wrap(e + atan(d / a))
         cmd = max(-kmax, min(kmax, cmd))
         # smooth rate limit: the curvature heads for the command over 2*ramp mm, its rate
@@ -317,7 +345,9 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
         rate += max(-lim * h / ramp, min(lim * h / ramp, want - rate))
         new = max(-kmax, min(kmax, kap + rate))
         dth = (kap + new) * 0.5 * h
-        chord = h if dth == 0.0 else 2.0 * sin(dth / 2) * h / dth
+        # (x, y) is the arc point V: it moves (1 + κ·Y) per mm of the chassis centre's arc
+        hv = h * (1.0 + (kap + new) * 0.5 * swing((kap + new) * 0.5))
+        chord = hv if dth == 0.0 else 2.0 * sin(dth / 2) * hv / dth
         x += chord * cos(th + dth / 2)
         y += chord * sin(th + dth / 2)
         th += dth

@@ -61,7 +61,7 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
         "pulse_max_us": _f(2000.0, lo=100, hi=20000),
         "slew_deg_per_s": _f(300.0, lo=0, lo_open=True, hi=100000),
         "dead_time_ms": _f(20.0, lo=0, hi=1000),
-        "presteer_ms": _f(40.0, lo=0, hi=1000),
+        "presteer_ms": _f(20.0, lo=0, hi=1000),
     },
     "modules": {m: {"trim_us": _f(0.0, lo=-500, hi=500), "reversed": Key(bool, False)}
                 for m in MODULES},

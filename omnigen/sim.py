@@ -33,7 +33,8 @@ SIDE_OF_MODULE = (0, 1, 0, 1)  # FL, FR, RL, RR -> left, right motor
 
 @dataclass(frozen=True)
 class FrameCommands:
-    """What the pins carry, frame by frame from the run's first driven frame."""
+    """What the pins carry, frame by frame from the run's start (the idle frame before the
+    first one with motor PWM)."""
     t_s: np.ndarray            # (F,) frame start, seconds from the first driven frame
     servo_ocr: np.ndarray      # (4, F)
     counts: np.ndarray         # (2, F) motor duty counts of 256, 0 = output off
@@ -125,11 +126,17 @@ def frames_from_trace(tr: harness.Trace) -> tuple[np.ndarray, FrameCommands]:
     return t0, FrameCommands(t0 / tr.freq_hz, ocr, counts, forward)
 
 
-def _first_driven(counts: np.ndarray) -> int:
+def _run_start(robot, counts: np.ndarray) -> int:
+    """The frame of the run's first tick, servos still straight (the plan's chassis path starts
+    there too): the settle frames (servos steering, motors off) come before the first frame
+    with motor PWM, and that tick's frame before them."""
+    from .board import config_context
+    settle = config_context(robot, "sim")["settle_ticks"]
     on = np.flatnonzero(counts.sum(axis=0) > 0)
-    if not len(on):
-        raise UserError("sim: the firmware never drove the motors (got no motor PWM; expected the run to start)")
-    return int(on[0])
+    if not len(on) or on[0] < settle + 1:
+        raise UserError("sim: the run did not start as `run` starts it (got motor PWM too early or "
+                        "never; expected the settle frames, then the motors)")
+    return int(on[0]) - settle - 1
 
 
 def _from(cmds: FrameCommands, start: int, stop: int | None = None) -> FrameCommands:
@@ -151,7 +158,14 @@ def drive_commands(robot, cmds: FrameCommands, servo_model, pose0) -> drive_mode
 def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None) -> SimResult:
     plan = sched.plan
     path = drive_commands(robot, cmds, servo_model, sched.path.pose0)
-    dev = distance_to_polyline(path.x_mm, path.y_mm, plan.x_mm, plan.y_mm)
+    # The planned chassis path from where the run starts, servos straight at pose0, through the
+    # slide of the first steering (planner.chassis_path) to the first node, to where the end's
+    # straightening of the servos slides it back by the swing offset.
+    x0, y0, _ = sched.path.pose0
+    th, back = plan.heading_rad[-1], float(plan.limits.swing_offset_mm(plan.kappa_per_mm[-1]))
+    ref_x = np.concatenate([[x0], plan.chassis_x_mm, [plan.chassis_x_mm[-1] + np.sin(th) * back]])
+    ref_y = np.concatenate([[y0], plan.chassis_y_mm, [plan.chassis_y_mm[-1] - np.cos(th) * back]])
+    dev = distance_to_polyline(path.x_mm, path.y_mm, ref_x, ref_y)
     dep = distance_to_polyline(path.x_mm, path.y_mm, plan.ideal.x_mm, plan.ideal.y_mm)
     ideal, _ = tables.ideal_ocr(robot, kappa_q32)
     err = np.abs(cmds.servo_ocr[:, :len(kappa_q32)] - ideal)
@@ -159,12 +173,13 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
                      float(cmds.t_s[-1] + FRAME_S), trace)
 
 
-def model_commands(robot, sched, table=None):
-    """(FrameCommands from the first driven frame, kappa per frame) from the bit-exact twin."""
+def model_commands(robot, sched, table=None, ir_by_tick=None):
+    """(FrameCommands from the run's start, kappa per frame) from the bit-exact twin;
+    ir_by_tick(j) gives the IR bits its tick j sees (default: none)."""
     from .control_model import RunModel
     table = table or tables.tables_for(robot)
-    fr = RunModel(robot, table, sched.image).frames()
-    start = _first_driven(fr.counts)
+    fr = RunModel(robot, table, sched.image).frames(ir_by_tick)
+    start = _run_start(robot, fr.counts)
     n = fr.servo_ocr.shape[1]
     cmds = FrameCommands(np.arange(n) * FRAME_S, fr.servo_ocr, fr.counts,
                          np.repeat(fr.forward[None, :], 4, axis=0))
@@ -186,34 +201,32 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=()) ->
     if tr.resets:
         raise UserError(f"sim: the firmware reset during the run (got {tr.resets[0][1]} at "
                         f"{tr.resets[0][0] / F_CPU_HZ:.3f} s; expected none)")
-    _, cmds = frames_from_trace(tr)
-    start = _first_driven(cmds.counts)
+    t0, cmds = frames_from_trace(tr)
+    start = _run_start(robot, cmds.counts)
     stops = _stops(tr, robot, ir_events)
-    if ir_events:
-        # Obstacle holds put the run out of step with the twin (which sees no IR): the run ends
-        # two frames after the motors last ran (the halting tick, then straight servos), and
-        # each frame is measured against the float model at the curvature its FL OCR stands for.
-        last_on = int(np.flatnonzero(cmds.counts.sum(axis=0) > 0)[-1])
-        fw = _from(cmds, start, last_on + 3)
-        res = _compare(robot, sched, fw, np.zeros(0, dtype=np.int64), servo_model, "firmware", stops, tr)
-        return replace(res, servo_error_ticks=_servo_error_by_inverse(robot, fw))
-    # The same frames as the twin, whose curvature per frame is the one each frame's servos
-    # were looked up for (tests require the twin's and the firmware's commands to be equal).
-    model, kappa = model_commands(robot, sched)
+    # The twin sees the sensors as the firmware's ticks sample them (just after each frame's
+    # start); its frames, and the curvature each one's servos were looked up for, are then the
+    # firmware's (tests require the two command sequences to be equal).
+    ir_by_tick = _ir_sampler(robot, ir_events, t0[start:] / tr.freq_hz) if ir_events else None
+    model, kappa = model_commands(robot, sched, ir_by_tick=ir_by_tick)
     fw = _from(cmds, start, start + len(model.t_s))
     return _compare(robot, sched, fw, kappa, servo_model, "firmware", stops, tr)
 
 
-def _servo_error_by_inverse(robot, cmds: FrameCommands) -> np.ndarray:
-    """Frames held by obstacles: the nearest table curvature for FL's OCR, then the float model."""
-    table = tables.tables_for(robot)
-    grid = np.linspace(-table.kappa_max_q32, table.kappa_max_q32, 20001).astype(np.int64)
-    ocr, _ = tables.lookup(table, grid)
-    # FL's OCR is monotonic in kappa: invert it, then measure all four at that kappa.
-    order = np.argsort(ocr[0], kind="stable")
-    k = grid[order][np.clip(np.searchsorted(ocr[0][order], cmds.servo_ocr[0]), 0, len(grid) - 1)]
-    ideal, _ = tables.ideal_ocr(robot, k)
-    return np.abs(cmds.servo_ocr - ideal)
+def _ir_sampler(robot, ir_events, tick_t_s):
+    """IR bits (bit i = module i sees an obstacle) at tick j, from the scenario's levels."""
+    active = 0 if robot.ir.active_low else 1
+    events = sorted(ir_events)
+    sample_s = 100e-6                       # the tick reads the pins this soon after the frame starts
+
+    def bits(j: int) -> int:
+        t = (tick_t_s[j] if j < len(tick_t_s) else tick_t_s[-1] + (j - len(tick_t_s) + 1) * FRAME_S) + sample_s
+        level = [1 - active] * 4
+        for te, ch, lv in events:
+            if te <= t:
+                level[ch] = lv
+        return sum(1 << ch for ch in range(4) if level[ch] == active)
+    return bits
 
 
 def _stops(tr: harness.Trace, robot, ir_events) -> list:
@@ -250,9 +263,9 @@ def plot_png(results: list[SimResult], sched, out_path: str | Path) -> None:
     ax_speed = fig.add_subplot(4, 1, 4, sharex=ax_servo)
     plan, ideal = sched.plan, sched.plan.ideal
     ax_ideal.plot(ideal.x_mm, ideal.y_mm, "k-", lw=1, label="ideal path")
-    ax_ideal.plot(plan.x_mm, plan.y_mm, "b--", lw=1, label=f"planned ({plan.planner})")
+    ax_ideal.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b--", lw=1, label=f"planned ({plan.planner})")
     ax_ideal.set_title("(a) ideal and planned path")
-    ax_driven.plot(plan.x_mm, plan.y_mm, "b-", lw=2.5, alpha=0.25, label="planned")
+    ax_driven.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b-", lw=2.5, alpha=0.25, label="planned")
     for res, style in zip(results, ("r-", "g--", "m:")):
         r = res.report()
         ax_driven.plot(res.path.x_mm, res.path.y_mm, style, lw=0.9,

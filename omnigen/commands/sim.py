@@ -26,8 +26,10 @@ def register(sub) -> None:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--firmware", metavar="ELF", help="this ELF instead of one built for the robot and path")
     src.add_argument("--model", action="store_true", help="the bit-exact Python twin of the firmware, no simavr")
-    src.add_argument("--pty", action="store_true",
-                     help="run the firmware on a pseudo-terminal, paced to real time, until killed")
+    p.add_argument("--pty", action="store_true",
+                   help="run the firmware on a pseudo-terminal, paced to real time, until killed")
+    p.add_argument("--eeprom", metavar="FILE",
+                   help="--pty: the simulated EEPROM image (loaded if it exists, saved at exit)")
     add_path_args(p)
     p.add_argument("--servo-model", choices=("robot", "ideal"), default="robot",
                    help="robot (default): the robot file's slew rate and dead time; ideal: instant servos")
@@ -93,6 +95,8 @@ def run(args) -> int:
     from .schedule import schedule_from_args
     robot = sim.with_presteer(load_robot(args), args.presteer_ms)
     servo_model = servo_model_from_args(args, robot)
+    if args.model and args.pty:
+        raise UserError("--pty: needs the firmware (got --model; the twin has no serial port)")
     if args.model and args.scenario:
         raise UserError("--scenario: needs the firmware (got --model; the twin models no IR sensors)")
     ir = read_scenario(args.scenario, robot) if args.scenario else []
@@ -104,8 +108,10 @@ def run(args) -> int:
                             "`make` or `omnigen build`)")
     elif not args.model:
         elf = sim.firmware_for(robot, sched, source_name_for(args.robot))
+    if args.eeprom and not args.pty:
+        raise UserError("--eeprom: only with --pty (got it without; expected --pty --eeprom FILE)")
     if args.pty:
-        return _pty(robot, elf)
+        return _pty(robot, elf, args.eeprom)
     result = sim.run_model(robot, sched, servo_model) if args.model else \
         sim.run_firmware(robot, sched, elf, servo_model, ir)
     if args.plot:
@@ -129,15 +135,17 @@ def run(args) -> int:
     return 0
 
 
-def _pty(robot, elf) -> int:
-    """Hand over to the harness in pty mode: it prints the pty's path on its first line."""
+def _pty(robot, elf, eeprom=None) -> int:
+    """Hand over to the harness in pty mode: it prints the pty's path on its first line. A
+    SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too."""
+    import signal
     from ..harness import harness_binary, pin_args
-    proc = subprocess.Popen([str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)])
-    try:
-        return proc.wait()
-    except KeyboardInterrupt:
-        proc.terminate()
-        proc.wait()
-        return 0
-    finally:
-        sys.stdout.flush()
+    cmd = [str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)]
+    if eeprom:
+        cmd += ["--eeprom", str(eeprom)]
+    sys.stdout.flush()
+    proc = subprocess.Popen(cmd)
+    forward = lambda signum, frame: proc.send_signal(signum)  # noqa: E731
+    signal.signal(signal.SIGTERM, forward)
+    signal.signal(signal.SIGINT, forward)
+    return proc.wait()
