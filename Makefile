@@ -53,6 +53,7 @@ test-quick: setup
 # Committed figures: regenerated only by this target.
 figures: setup
 	$(PY) tools/kinematics_figure.py robots/zheng2013.toml docs/figures/kinematics.png
+	$(OMNIGEN) sim --plot docs/figures/sim_spiral.png
 
 clean:
 	rm -rf $(BUILD)

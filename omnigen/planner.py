@@ -324,9 +324,11 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
     while len(kappas) < max_steps:
         xr, yr, thr, kr = ref(sr)
         c, s_ = cos(thr), sin(thr)
-        # the chassis centre A, not the arc point, is what must follow the path
-        off = swing(kap)
-        ex, ey = x - sin(th) * off - xr, y + cos(th) * off - yr
+        # the chassis centre A = V + n(θ)·Y(κ), not the arc point V, must follow the path: V
+        # is steered onto the path shifted by -n·Y at the reference's own curvature (the
+        # current κ's slide would feed straight through into the error and ring)
+        off = swing(kr)
+        ex, ey = x - (xr + s_ * off), y - (yr - c * off)
         d = -ex * s_ + ey * c
         e = _wrap(th - thr)
         denom = max(1.0 - kr * d, 0.1)
