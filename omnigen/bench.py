@@ -335,7 +335,9 @@ def run_ticks(fw_elf: Path, gen_dir: Path, robot, calibration_cycles: int,
     from the first after the `run` reply to the one that ends the run is timed on the probe."""
     from . import board, harness
     pin = board.probe_pin(robot)["pin"]
-    duration = _define(gen_dir / "schedule.h", "SCHEDULE_DURATION_TICKS")
+    # the settle ticks (servos steering to the start, motors off), then the schedule's ticks
+    duration = _define(gen_dir / "config.h", "CONFIG_SETTLE_TICKS") \
+        + _define(gen_dir / "schedule.h", "SCHEDULE_DURATION_TICKS")
     end_s = RUN_AT_S + (duration + 10) / TICK_HZ
     query_s = end_s + 0.5
     tr = harness.run(fw_elf, query_s + 0.2, robot=robot, probe=[pin], build_dir=build_dir,

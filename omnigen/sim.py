@@ -191,13 +191,15 @@ def run_model(robot, sched, servo_model) -> SimResult:
     return _compare(robot, sched, cmds, kappa, servo_model, "model", [])
 
 
-def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=()) -> SimResult:
+def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None) -> SimResult:
     """Run the ELF: `run` at RUN_AT_S, IR events [(t_s, sensor, level)], until the schedule's
-    duration plus a margin (obstacle holds extend it)."""
+    duration plus a margin (obstacle holds extend it). `sched` is the schedule the firmware
+    runs: its built-in one, or the one stored in the `eeprom` image file."""
     hold_s = sum(max(0.0, robot.ir.clear_ms / 1000 + 0.5) for _, _, lv in ir_events
                  if lv == (0 if robot.ir.active_low else 1))
     time_s = RUN_AT_S + sched.duration_s + MARGIN_S + hold_s + (max((t for t, _, _ in ir_events), default=0))
-    tr = harness.run(elf, time_s, robot=robot, uart=[(RUN_AT_S, b"run\n"), *uart_extra], ir=list(ir_events))
+    tr = harness.run(elf, time_s, robot=robot, uart=[(RUN_AT_S, b"run\n"), *uart_extra], ir=list(ir_events),
+                     eeprom=eeprom)
     if tr.resets:
         raise UserError(f"sim: the firmware reset during the run (got {tr.resets[0][1]} at "
                         f"{tr.resets[0][0] / F_CPU_HZ:.3f} s; expected none)")

@@ -20,7 +20,7 @@ import pytest
 import serial
 
 from conftest import REPO, assert_one_error_line, run_omnigen
-from omnigen import drive_model, harness, link, paths, protocol, schedule, sim
+from omnigen import board, drive_model, harness, link, paths, protocol, schedule, sim
 from omnigen.robot import load
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
@@ -302,16 +302,11 @@ def test_upload_through_the_cli_then_run(robot_pty, images):
 # ---- upload then run: the driven path is the uploaded schedule's ------------------------------------
 def driven_from_eeprom(elf, eeprom: Path, sched, servo_model) -> sim.SimResult:
     """sim.run_firmware's measurement, the firmware reading its schedule from `eeprom`."""
-    tr = harness.run(elf, sim.RUN_AT_S + sched.duration_s + sim.MARGIN_S, robot=ROBOT,
-                     uart=[(sim.RUN_AT_S, b"run\n"), (sim.RUN_AT_S + 0.1, b"?\n")], eeprom=eeprom)
-    assert not tr.resets
-    st = protocol.parse_status(next(l for l in tr.lines() if l.startswith("status")))
+    res = sim.run_firmware(ROBOT, sched, elf, servo_model, uart_extra=[(sim.RUN_AT_S + 0.1, b"?\n")],
+                           eeprom=eeprom)
+    st = protocol.parse_status(next(l for l in res.trace.lines() if l.startswith("status")))
     assert st["src"] == "stored" and st["mode"] == "run" and st["scrc"] == image_crc(sched.image)
-    _, cmds = sim.frames_from_trace(tr)
-    start = sim._first_driven(cmds.counts)
-    model, kappa = sim.model_commands(ROBOT, sched)
-    fw = sim._from(cmds, start, start + len(model.t_s))
-    return sim._compare(ROBOT, sched, fw, kappa, servo_model, "firmware", [], tr)
+    return res
 
 
 @pytest.mark.simavr
@@ -338,7 +333,9 @@ def test_upload_then_run_drives_the_uploaded_schedule(elf, images, builtin_sched
           f"servo model {slew['max_deviation_mm']} mm, servo error {rep['max_servo_error_ticks']} ticks")
     assert rep["max_servo_error_ticks"] <= 1.0
     assert slew["max_deviation_mm"] <= SIM_BOUND_MM
-    assert rep["duration_s"] == pytest.approx(sched.duration_s, abs=0.05)
+    # `run` first settles the servos at the start's curvature (CONFIG_SETTLE_TICKS), then drives
+    settle_s = board.config_context(ROBOT, "test")["settle_ticks"] / 50
+    assert rep["duration_s"] == pytest.approx(settle_s + sched.duration_s, abs=0.05)
 
 
 # ---- failures leave the old schedule in force -------------------------------------------------------------
