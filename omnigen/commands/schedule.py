@@ -14,6 +14,7 @@ import io
 from pathlib import Path as FsPath
 
 from ..errors import UserError
+from ..generate import source_name_for
 
 SOURCES = ("--spiral", "--circle", "--line", "--figure8", "--lane-change", "--y", "--x", "--r", "--csv")
 
@@ -206,12 +207,6 @@ def plot_png(sched) -> bytes:
     return buf.getvalue()
 
 
-def source_name(args) -> str:
-    """The robot file as the banner names it: as given, or the default's repository path."""
-    from ..resources import default_robot
-    return args.robot or f"robots/{FsPath(default_robot()).name}"
-
-
 # ---- the command --------------------------------------------------------------------------------
 def _text_report(sched, written) -> str:
     r = sched.report()
@@ -244,7 +239,7 @@ def run(args) -> int:
         raise UserError(f"--plot: not a PNG file name (got {args.plot!r}; expected FILE.png)")
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
-    files = render_schedule(sched, source_name(args)) if args.out else {}
+    files = render_schedule(sched, source_name_for(args.robot)) if args.out else {}
     png = plot_png(sched) if args.plot else None
     written = []
     if args.out:

@@ -5,6 +5,7 @@ from pathlib import Path
 
 from ..cli import add_robot_arg, finite_float, load_robot, print_json
 from ..errors import UserError
+from ..generate import source_name_for
 
 
 def register(sub) -> None:
@@ -20,12 +21,6 @@ def register(sub) -> None:
                    help="output directory (default: build/gen/)")
     p.add_argument("--json", action="store_true", help="print the JSON report instead of text")
     p.set_defaults(func=run)
-
-
-def source_name(args) -> str:
-    """The robot file as the banner names it: as given, or the shipped default's relative name
-    (never an install path, so every install renders the same bytes)."""
-    return args.robot if args.robot else "robots/zheng2013.toml"
 
 
 def text_report(robot, table, written) -> str:
@@ -68,7 +63,7 @@ def run(args) -> int:
                         "tables.h and tables.c into)")
     kwargs = {} if args.max_error_ticks is None else {"max_error_ticks": args.max_error_ticks}
     table = tables.tables_for(robot, radius_min_mm=args.radius_min, **kwargs)
-    files = tables.render_tables(robot, table, source_name(args))
+    files = tables.render_tables(robot, table, source_name_for(args.robot))
     written = write_files(out, files)      # only after everything computed and rendered
     if args.json:
         print_json(table.report())
