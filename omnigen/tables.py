@@ -39,6 +39,7 @@ MAX_NODES = 256            # the node index is one byte
 NODE_BYTES = 18            # per column value and step: servo 2 x (int24 + int16), ratio 2 x (uint16 + int16)
 SERVO_ENTRY_LIMIT = 2**23  # servo values are int24 in flash
 SAMPLES_PER_SIGN = 100_001 # uniform |κ| sweep, each sign, plus every node and midpoint
+QUICK_STRIDE = 16          # candidates are first screened on every 16th sweep sample (and nodes, midpoints)
 KAPPA_Q32_LIMIT = 2**31 - 1  # docs/fixedpoint.md: |κ| ≤ 0.5 /mm
 DEFAULT_MAX_ERROR_TICKS = 0.6
 ROUNDING_FLOOR_TICKS = 0.5
@@ -305,6 +306,17 @@ class _Evaluator:
         at = np.minimum(np.searchsorted(self.sweep, extra), self.sweep.size - 1)
         return np.concatenate([self.sweep, extra[self.sweep[at] != extra]])
 
+    def lower_bound(self, layout: Layout, servo, ratio) -> float:
+        """The max error over a subset of the samples (every node and midpoint, where the chord
+        is furthest off, and every 16th of the sweep): a candidate above the bound here is above
+        it on all of them, at a tenth of the cost of measuring it."""
+        extra = _extra_samples(layout)
+        kq = np.concatenate([-extra, extra, self.sweep[::QUICK_STRIDE]])
+        ideal_o, _ = ideal_ocr(self.robot, kq[:2 * extra.size])
+        ideal_o = np.concatenate([ideal_o, self.sweep_ocr[:, ::QUICK_STRIDE]], axis=1)
+        ocr, _ = lookup_arrays(layout, servo, ratio, self.base_q8, self.sign, self.ocr_min, self.ocr_max, kq)
+        return float(np.max(np.abs(ocr - ideal_o)))
+
     def measure(self, layout: Layout, servo, ratio) -> dict:
         kq = self.samples(layout)
         extra = kq[self.sweep.size:]
@@ -379,18 +391,26 @@ def tables_for(robot, radius_min_mm: float | None = None,
                         "expected >= 2 mm, docs/fixedpoint.md)")
     ev = _Evaluator(robot, kappa_max)
 
-    def candidate(layout):
-        """(layout, servo, ratio, measurement), or (None, why it cannot be one)."""
+    def candidate(layout, screen=True):
+        """(layout, servo, ratio, measurement), or (None, why it cannot be one). Screened, a
+        candidate that misses the bound on the subset is measured no further: its "max" is then
+        that subset's (a lower bound, flagged "screened")."""
         if layout is None or layout.nodes > MAX_NODES:
             return None, f"more than {MAX_NODES} nodes"
         cols = _columns(robot, layout)
         if cols is None:
             return None, "the float model has no solution at the last node"
         why = _fits(*cols, ev.base_q8, ev.sign)
-        return (None, why) if why else ((layout, *cols, ev.measure(layout, *cols)), None)
+        if why:
+            return None, why
+        if screen:
+            low = ev.lower_bound(layout, *cols)
+            if low > max_error_ticks:
+                return (layout, *cols, {"max": low, "screened": True}), None
+        return (layout, *cols, ev.measure(layout, *cols)), None
 
     # The firmware's layout: power-of-two spacing, widest first (fewest nodes).
-    chosen, best, why = None, None, None
+    chosen, best, why, tried = None, None, None, []
     for spacing_log2 in range(kappa_max.bit_length(), -1, -1):
         layout = shift_layout(spacing_log2, kappa_max)
         if layout.nodes > MAX_NODES:
@@ -399,11 +419,15 @@ def tables_for(robot, radius_min_mm: float | None = None,
         if c is None:
             why = why_not
             continue
+        tried.append(layout)
         if best is None or c[3]["max"] < best[3]["max"]:
             best = c
         if c[3]["max"] <= max_error_ticks:
             chosen = c
             break
+    if chosen is None and tried:
+        # none meets the bound: the message quotes the best one's full measurement
+        best = min((candidate(lay, screen=False)[0] for lay in tried), key=lambda c: c[3]["max"])
     if best is None:
         raise UserError(f"{robot.path}: servo: no table of up to {MAX_NODES} nodes fits kin.c's integer "
                         f"format (got {why}; expected servo steps under 128 ticks between nodes, speed "
