@@ -29,7 +29,8 @@ static uint8_t sched_status;    /* sched_open of the built-in image, once at ini
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
 static sched_t builtin;         /* the built-in image opened at init, at s = 0 */
 static sched_t sched;           /* where the chassis is */
-static sched_t lead;            /* half a step ahead: the curvature of the coming frame */
+static sched_t lead;            /* control_run copies the run's cursor here; the tick takes the lead
+                                 * position from `sched` itself (sched_kappa_lead_q32) */
 
 static uint8_t read_builtin(uint16_t offset)
 {
@@ -72,6 +73,12 @@ void control_init(void)
 const control_state_t *control_state(void)
 {
     return &st;
+}
+
+uint8_t control_idle(void)
+{
+    /* A segment a call: a command or a frame waits a few hundred cycles at most. */
+    return sched_prefetch();
 }
 
 /* Motors off at once, no ramp: a command or an obstacle must not coast on under power. */
@@ -167,13 +174,20 @@ uint8_t control_resume(void)
 
 /* Asymmetric debounce: the first obstacle sample on a sensor facing the direction of travel
  * holds the motors off; going on needs CONFIG_IR_CLEAR_TICKS clear samples in a row. Returns
- * 1 while the motors must stay off. */
-static uint8_t obstacle_holds(int32_t heading)
+ * 1 while the motors must stay off. The common case (no obstacle, none seen) is inline. */
+static uint8_t obstacle_debounce(uint8_t facing) __attribute__((noinline));
+
+__attribute__((always_inline)) static inline uint8_t obstacle_holds(int32_t heading)
 {
     const uint8_t facing = heading > 0 ? IR_FRONT : heading < 0 ? IR_REAR : 0;
+    if (!st.obstacle && !(st.ir & facing))
+        return 0;
+    return obstacle_debounce(facing);
+}
+
+static uint8_t obstacle_debounce(uint8_t facing)
+{
     if (!st.obstacle) {
-        if (!(st.ir & facing))
-            return 0;
         st.obstacle = 1;
         clear_ticks = 0;
         return 1;
@@ -231,7 +245,7 @@ static void tick_run(void)
     }
     if (settle) { /* steer first, then drive: a wheel swinging while it rolls slips */
         settle--;
-        st.kappa_q32 = sched_kappa_q32(&lead);
+        st.kappa_q32 = sched_kappa_lead_q32(&sched, 0);
         st.speed_q16 = 0;
         return;
     }
@@ -248,14 +262,16 @@ static void tick_run(void)
         speed = ramp(st.speed_q16, planned);
         ramping = speed != planned;
     }
-    /* The coming frame's curvature at its middle plus the servo pre-steer: the lead cursor at
-     * s + step·(1/2 + τ·TICK_HZ) (it never moves back: a slower step leaves it where it is). */
+    /* The coming frame's curvature at its middle plus the servo pre-steer: at the lead position
+     * s + step·(1/2 + τ·TICK_HZ), which never moves back (a slower step leaves it where it is).
+     * The distance is a function of the step alone: recomputed only when the step changes. */
+    static uint32_t lead_step_q16, lead_dist_q16; /* 0 -> 0 */
+    if ((uint32_t)speed != lead_step_q16) {
+        lead_step_q16 = (uint32_t)speed;
+        lead_dist_q16 = fixmul_u32_u16_shr16((uint32_t)speed << 8, CONFIG_LEAD_Q8);
+    }
     const uint32_t pos = sched_position_q16(&sched);
-    const uint32_t lead_target = pos + fixmul_u32_u16_shr16((uint32_t)speed << 8, CONFIG_LEAD_Q8);
-    const uint32_t lead_pos = sched_position_q16(&lead);
-    if (lead_target > lead_pos)
-        (void)sched_advance(&lead, lead_target - lead_pos);
-    st.kappa_q32 = sched_kappa_q32(&lead);
+    st.kappa_q32 = sched_kappa_lead_q32(&sched, lead_dist_q16);
     /* Advance by what the motors are told; the last step is only what is left. */
     if (!sched_advance(&sched, (uint32_t)speed))
         run_ended = 1;

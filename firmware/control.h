@@ -37,6 +37,9 @@ uint8_t control_frames(void);
 /* Run once per frame; `frames` = frames started since the previous call (1 unless late). */
 void control_tick(uint8_t frames);
 const control_state_t *control_state(void);
+/* Work for the time between ticks (reading the schedule ahead); returns nonzero while there is
+ * more of it, so the main loop sleeps only once it is done. */
+uint8_t control_idle(void);
 
 /* Commands: LINE_OK or a refusal code (core/line.h); a refusal changes nothing. */
 uint8_t control_drive(int32_t kappa_q32, int32_t speed_mm_s);

@@ -69,7 +69,7 @@ int main(void)
             wdt_reset();
             continue;
         }
-        if (protocol_poll())
+        if (protocol_poll() || control_idle())
             continue;
         /* Sleep until the next interrupt unless work arrived since the checks above; sei
          * takes effect after the next instruction, so no wake-up is lost in between. */

@@ -53,7 +53,7 @@ void motor_off(void)
 
 /* Whole counts (0..256) for this tick; the remainder goes to the next (first-order error
  * diffusion: over n ticks the counts sum to the requested duty within one count). */
-static uint16_t dither(uint8_t side, uint32_t duty_q16)
+__attribute__((always_inline)) static inline uint16_t dither(uint8_t side, uint32_t duty_q16)
 {
     uint32_t acc = duty_q16 + dither_q16[side];
     uint16_t n = (uint16_t)(acc >> 16);
@@ -67,7 +67,12 @@ void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2]
      * (config.h: CONFIG_MOTOR_DUTY_*). */
     if (step_q16 > CONFIG_MOTOR_FULL_STEP_Q16)
         step_q16 = CONFIG_MOTOR_FULL_STEP_Q16; /* beyond full duty anyway (and no overflow) */
-    const uint32_t unit = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
+    /* A function of the step alone, which holds for long stretches: recomputed when it changes. */
+    static uint32_t unit_step_q16, unit; /* 0 -> 0 */
+    if (step_q16 != unit_step_q16) {
+        unit_step_q16 = step_q16;
+        unit = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
+    }
     const uint16_t n_left = dither(MOTOR_LEFT, fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_LEFT]));
     const uint16_t n_right = dither(MOTOR_RIGHT, fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_RIGHT]));
     counts[MOTOR_LEFT] = n_left;

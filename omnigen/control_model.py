@@ -1,7 +1,7 @@
 """Bit-exact Python twin of the firmware's run-mode control tick (firmware/control.c, motor.c).
 
 Per 50 Hz tick it does what `control_tick` does in CONTROL_RUN: the IR debounce, the catch-up
-ramp after an obstacle, the lead cursor (mid-step plus the pre-steer distance), the schedule
+ramp after an obstacle, the lead position (mid-step plus the pre-steer distance), the schedule
 advance, the table lookup (omnigen.tables.lookup, bit-exact with kin_lookup) and the motor
 duty with its error diffusion. `omnigen sim --model` drives the same physics with its output
 as `--firmware` does with the pins of the compiled ELF; tests require both to agree frame by
@@ -79,7 +79,6 @@ class RunModel:
 
         ir_by_tick(j) -> active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR)."""
         sched = Cursor(self.image)
-        lead = sched.copy()
         speed, ramping, run_ended, obstacle, clear = 0, False, False, False, 0
         dither = [0, 0]
         kappa = 0
@@ -91,7 +90,7 @@ class RunModel:
             if run_ended:
                 halt, kappa, speed = True, 0, 0
             elif j < self.settle_ticks:         # steer to the start's curvature, motors off
-                kappa, speed = lead.kappa_q32(), 0
+                kappa, speed = sched.kappa_lead_q32(0), 0
             else:
                 planned = sched.step_q16
                 facing = IR_FRONT if planned > 0 else 0
@@ -116,10 +115,8 @@ class RunModel:
                         step = self._ramp(speed, planned)
                         ramping = step != planned
                     pos = sched.position_q16()
-                    target = pos + fixmul(step << 8, self.lead_q8)
-                    if target > lead.position_q16():
-                        lead.advance(target - lead.position_q16())
-                    kappa = lead.kappa_q32()
+                    # the lead position: mid-frame plus the pre-steer, never moving back
+                    kappa = sched.kappa_lead_q32(fixmul(step << 8, self.lead_q8))
                     if not sched.advance(step):
                         run_ended = True
                     speed = sched.position_q16() - pos

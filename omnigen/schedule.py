@@ -167,7 +167,7 @@ class Cursor:
     """Bit-exact twin of firmware/core/sched.c: the same fields, the same integer arithmetic,
     the segment's bytes read only when it is entered. A copy is an independent cursor."""
     __slots__ = ("image", "count", "length_q16", "index", "offset", "seg_start_q16", "seg_end_q16",
-                 "pos_q16", "kappa0_q32", "slope_hi", "slope_lo", "shift", "step_q16")
+                 "pos_q16", "kappa0_q32", "slope_hi", "slope_lo", "shift", "step_q16", "lead_q16")
 
     def __init__(self, image: bytes):
         status = check_image(image)
@@ -179,7 +179,7 @@ class Cursor:
 
     def rewind(self) -> None:
         self.index, self.offset = 0, HEADER.size
-        self.seg_start_q16 = self.pos_q16 = 0
+        self.seg_start_q16 = self.pos_q16 = self.lead_q16 = 0
         self._load()
 
     def _load(self) -> None:
@@ -226,6 +226,12 @@ class Cursor:
         probe = self.copy()
         probe.advance(ds_q16)
         return probe.kappa_q32()
+
+    def kappa_lead_q32(self, ahead_q16: int) -> int:
+        """sched_kappa_lead_q32: the curvature at max(position + ahead, the furthest lead
+        position asked for before), held at the end: what a second cursor advanced there reads."""
+        self.lead_q16 = max(self.lead_q16, min(self.pos_q16 + ahead_q16, self.length_q16))
+        return self.kappa_ahead_q32(self.lead_q16 - self.pos_q16)
 
     def position_q16(self) -> int:
         return self.pos_q16

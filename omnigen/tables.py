@@ -290,8 +290,10 @@ class _Evaluator:
 
     def __init__(self, robot, kappa_max_q32: int):
         self.robot = robot
-        mags = np.unique(np.round(np.linspace(0, kappa_max_q32, SAMPLES_PER_SIGN)).astype(np.int64))
-        self.sweep = np.unique(np.concatenate([-mags, mags]))
+        # sorted already: dropping repeats (only a tiny kappa_max makes any) is np.unique
+        mags = np.round(np.linspace(0, kappa_max_q32, SAMPLES_PER_SIGN)).astype(np.int64)
+        mags = mags[np.concatenate([[True], np.diff(mags) != 0])]
+        self.sweep = np.concatenate([-mags[:0:-1], mags])          # mags[0] is 0: once
         self.sweep_ocr, self.sweep_ratio = ideal_ocr(robot, self.sweep)
         self.ocr_min, self.ocr_max = ocr_limits(robot)
         self.base_q8, self.sign, self.straight = {}, {}, {}

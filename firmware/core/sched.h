@@ -26,13 +26,40 @@ void sched_rewind(sched_t *s);
 /* Advance by ds (mm * 2^16). Returns 1 while on the schedule, 0 once past its end. A copy of
  * a sched_t is an independent cursor (the pre-steer lead cursor is one). */
 uint8_t sched_advance(sched_t *s, uint32_t ds_q16);
+/* Read the next segment ahead of the run (the cursors of the image last rewound) into a small
+ * cache they share, decoded, so a tick that enters segments copies them rather than reads 12
+ * bytes each through the reader. For the idle time between ticks (~400 cycles a call); returns
+ * 1 if it read one, 0 once it is as far ahead as it goes. Results never depend on it, only the
+ * time a tick takes. */
+uint8_t sched_prefetch(void);
 /* Curvature (1/mm * 2^32) and planned speed (mm per tick * 2^16) at the current position. */
 int32_t sched_kappa_q32(const sched_t *s);
-uint32_t sched_step_q16(const sched_t *s);
+/* Curvature at a lead position ahead of s: at s + ahead_q16, or at the furthest lead position
+ * asked for before if that is further (a lead never moves back; sched_open and sched_rewind
+ * start it at 0), and at the schedule's end beyond it. What a second cursor advanced to that
+ * position would read, without one. */
+int32_t sched_kappa_lead_q32(sched_t *s, uint32_t ahead_q16);
+static inline uint32_t sched_step_q16(const sched_t *s);
 /* Position from the start (mm * 2^16), and the whole length. */
-uint32_t sched_position_q16(const sched_t *s);
-uint32_t sched_length_q16(const sched_t *s);
+static inline uint32_t sched_position_q16(const sched_t *s);
+static inline uint32_t sched_length_q16(const sched_t *s);
 
 #include "sched_impl.h" /* struct sched: the schedule module's own layout */
+
+/* The plain accessors are inline: a tick reads them several times. */
+static inline uint32_t sched_step_q16(const sched_t *s)
+{
+    return s->seg.step_q16;
+}
+
+static inline uint32_t sched_position_q16(const sched_t *s)
+{
+    return s->pos_q16;
+}
+
+static inline uint32_t sched_length_q16(const sched_t *s)
+{
+    return s->length_q16;
+}
 
 #endif

@@ -23,20 +23,33 @@
 #define SCHED_COARSE_SHIFT 12u
 #define SCHED_COARSE_FLAG 0x8000u
 
+/* A segment as a cursor uses it: its record decoded, its end as a position. */
+struct sched_seg {
+    uint32_t end_q16;   /* where it ends (mm * 2^16 from the start) */
+    uint32_t step_q16;  /* 0 once past the end */
+    uint8_t coarse;     /* its unit: 1 = 1/16 mm, 0 = 1/256 mm */
+    int32_t kappa0_q32;
+    int32_t slope;      /* curvature per unit * 2^16 */
+};
+
 struct sched {
     sched_read_fn read;
     uint16_t count;          /* segments */
     uint16_t index;          /* current segment; == count once past the end */
-    uint16_t offset;         /* byte offset of the current segment's record */
     uint32_t length_q16;     /* whole schedule */
     uint32_t pos_q16;        /* position from the start */
-    uint32_t seg_start_q16;  /* current segment: where it starts and ends */
-    uint32_t seg_end_q16;
-    int32_t kappa0_q32;      /* current segment: cached fields */
-    int16_t slope_hi;        /* slope = slope_hi * 2^16 + slope_lo */
-    uint16_t slope_lo;
-    uint8_t coarse;          /* the segment's unit: 1 = 1/16 mm, 0 = 1/256 mm */
-    uint32_t step_q16;       /* 0 once past the end */
+    uint32_t seg_start_q16;  /* where the current segment starts */
+    uint32_t lead_q16;       /* sched_kappa_lead_q32: the furthest lead position so far */
+    struct sched_seg seg;    /* the current segment */
 };
+
+/* Records are read ahead and decoded into a cache that all cursors of the image share
+ * (sched.c): sched_prefetch fills it between ticks, so a tick that enters a segment copies it
+ * from there instead of reading 12 bytes through the reader, and the curvature at a lead
+ * position a segment or two ahead (sched_kappa_lead_q32) is found there too. SCHED_CACHE_SEGMENTS (a power of two) are held,
+ * up to SCHED_CACHE_AHEAD beyond the furthest one entered. A cache of the image only: a cursor
+ * that misses reads the record itself, with the same result. */
+#define SCHED_CACHE_SEGMENTS 8u
+#define SCHED_CACHE_AHEAD 3u
 
 #endif
