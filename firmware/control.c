@@ -29,8 +29,6 @@ static uint8_t sched_status;    /* sched_open of the built-in image, once at ini
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
 static sched_t builtin;         /* the built-in image opened at init, at s = 0 */
 static sched_t sched;           /* where the chassis is */
-static sched_t lead;            /* control_run copies the run's cursor here; the tick takes the lead
-                                 * position from `sched` itself (sched_kappa_lead_q32) */
 
 static uint8_t read_builtin(uint16_t offset)
 {
@@ -143,7 +141,6 @@ uint8_t control_run(void)
     }
     sched = *source;
     sched_rewind(&sched);
-    lead = sched; /* a copy is an independent cursor (core/sched.h) */
     sched_valid = 1;
     run_ended = 0;
     settle = CONFIG_SETTLE_TICKS;
