@@ -18,6 +18,7 @@ from sympy.printing.c import C99CodePrinter
 
 from . import kinematics
 from .codegen import render
+from .tables import ocr_limits
 from .kinematics import MODULES
 
 TICK_US = 0.5          # servo PWM tick (Timer1/3, prescaler 8 at 16 MHz)
@@ -65,8 +66,7 @@ def render_baseline(robot, source_name: str) -> dict[str, str]:
         per_rad = sign * math.degrees(1.0) * robot.servo.us_per_deg / TICK_US
         offset = (robot.servo.center_pulse_us + mod.trim_us) / TICK_US - 1.0
         modules.append({"name": m, "per_rad": repr(per_rad) + "f", "offset": repr(offset) + "f"})
-    ocr_min = math.ceil(robot.servo.pulse_min_us / TICK_US) - 1
-    ocr_max = math.floor(robot.servo.pulse_max_us / TICK_US) - 1
+    ocr_min, ocr_max = ocr_limits(robot)
     straight_rad = math.radians(kinematics.straight_servo_deg(robot.geometry))
     text = render("float_kin.c.j2", source=source_name, robot=robot, body=body,
                   modules=modules, ocr_min=ocr_min, ocr_max=ocr_max,

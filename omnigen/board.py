@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 from . import kinematics, protocol
+from .tables import ocr_limits as servo_ocr_limits  # the one definition of the hard clamp
 from .codegen import render
 from .errors import UserError
 from .robot import MODULES, MOTOR_PINS, SERVO_PINS, UART0_PINS
@@ -25,13 +26,6 @@ PROBE_CANDIDATES = ("PD7", "PD6", "PD5", "PD4", "PG0", "PG1", "PF0", "PF1")
 def pulse_to_ocr(pulse_us: float) -> int:
     """Nearest OCR: fast PWM mode 14 makes a pulse of OCR + 1 ticks."""
     return int(math.floor(pulse_us * TICKS_PER_US + 0.5)) - 1
-
-
-def servo_ocr_limits(robot) -> tuple[int, int]:
-    """The hard clamp: the widest OCR range whose pulses stay inside the configured limits."""
-    lo = math.ceil(robot.servo.pulse_min_us * TICKS_PER_US - 1e-9) - 1
-    hi = math.floor(robot.servo.pulse_max_us * TICKS_PER_US + 1e-9) - 1
-    return lo, hi
 
 
 def straight_ocrs(robot, table=None) -> tuple[dict, str]:
