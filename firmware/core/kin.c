@@ -25,6 +25,32 @@ _Static_assert(sizeof(kin_cmd_t) == 12, "kin_cmd_t: servo_ocr at 0, 2, 4, 6; rat
  * so documented by gcc and avr-gcc. */
 _Static_assert((-3 >> 1) == -2, "arithmetic right shift");
 
+/* Crab, the same on every target: x = phi * KIN_CRAB_MUL >> KIN_CRAB_SHIFT in 1/256 tick (a
+ * 16 x 16 product), each module's straight-ahead base plus its reversal sign times x, clamped. */
+_Static_assert(KIN_CRAB_MAX_CDEG < 32768 && KIN_CRAB_MUL < 32768
+                   && (int32_t)KIN_CRAB_MAX_CDEG * KIN_CRAB_MUL < INT32_C(0x40000000),
+               "crab product fits 32 bits");
+
+static uint16_t crab_ocr(int32_t q8)
+{
+    const uint16_t ocr = (uint16_t)((uint32_t)q8 >> 8);
+    return ocr < KIN_OCR_MIN ? KIN_OCR_MIN : ocr > KIN_OCR_MAX ? KIN_OCR_MAX : ocr;
+}
+
+void kin_crab(int32_t phi_cdeg, kin_cmd_t *out)
+{
+    if (phi_cdeg > KIN_CRAB_MAX_CDEG)
+        phi_cdeg = KIN_CRAB_MAX_CDEG;
+    else if (phi_cdeg < -KIN_CRAB_MAX_CDEG)
+        phi_cdeg = -KIN_CRAB_MAX_CDEG;
+    const int32_t x = ((int32_t)(int16_t)phi_cdeg * (int32_t)KIN_CRAB_MUL) >> KIN_CRAB_SHIFT;
+    out->servo_ocr[KIN_FL] = crab_ocr(KIN_BASE_Q8_FL + KIN_CRAB_SIGN_FL * x);
+    out->servo_ocr[KIN_FR] = crab_ocr(KIN_BASE_Q8_FR + KIN_CRAB_SIGN_FR * x);
+    out->servo_ocr[KIN_RL] = crab_ocr(KIN_BASE_Q8_RL + KIN_CRAB_SIGN_RL * x);
+    out->servo_ocr[KIN_RR] = crab_ocr(KIN_BASE_Q8_RR + KIN_CRAB_SIGN_RR * x);
+    out->ratio_q14[KIN_LEFT] = out->ratio_q14[KIN_RIGHT] = (uint16_t)1u << 14;
+}
+
 #if defined(__AVR_HAVE_MUL__)
 
 /* p = (d * f + 2^15) >> 16 for a signed 16-bit d (d1:d0) and unsigned f (f1:f0) into p1:p0: four

@@ -16,5 +16,9 @@ typedef struct {
 
 /* |kappa| beyond the table's range saturates at the table's end (radius_min). */
 void kin_lookup(int32_t kappa_q32, kin_cmd_t *out);
+/* Crab: every wheel parallel at phi (0.01 deg, CCW, relative to the chassis), all at the chassis
+ * speed. A wheel's heading is its servo angle minus its straight-ahead angle, so each servo turns
+ * by phi from straight ahead. |phi| beyond KIN_CRAB_MAX_CDEG saturates there. */
+void kin_crab(int32_t phi_cdeg, kin_cmd_t *out);
 
 #endif

@@ -1,6 +1,7 @@
 /* Line protocol parser (docs/protocol.md). Hardware-free; see line.h. */
 #include "line.h"
 
+#include "bytes.h"
 #include "progmem.h"
 
 void line_init(line_buf_t *b)
@@ -18,6 +19,10 @@ static void line_fail(line_buf_t *b, uint8_t code)
 
 uint8_t line_feed(line_buf_t *b, uint8_t byte)
 {
+    if (byte == LINE_CANCEL_BYTE) {
+        line_init(b);
+        return 0;
+    }
     if (byte == '\n') {
         b->cr_pending = 0; /* "\r\n": the CR is part of the terminator */
         return 1;
@@ -76,8 +81,12 @@ static const line_keyword_t KEYWORDS[] CORE_CONST_DATA = {
     {"resume", LINE_CMD_RESUME, 0}, {"?", LINE_CMD_STATUS, 0},
     {"version", LINE_CMD_VERSION, 0}, {"telemetry", LINE_CMD_TELEMETRY, 1},
     {"load", LINE_CMD_LOAD, 3},     {"data", LINE_CMD_DATA, 3},
+    {"crab", LINE_CMD_CRAB, 2},     {"sync", LINE_CMD_SYNC, 1},
+    {"forget", LINE_CMD_FORGET, 0},
 };
 static const char INF_WORD[] CORE_CONST_DATA = "inf";
+static const char STOP_WORD[] CORE_CONST_DATA = "stop";
+static const char PAUSE_WORD[] CORE_CONST_DATA = "pause";
 
 /* Token equals the lowercase keyword in constant data, case-insensitively. */
 static uint8_t word_is(const char *tok, uint8_t len, const char *kw)
@@ -168,14 +177,6 @@ static uint8_t parse_crc(const char *tok, uint8_t len, uint16_t *out)
     return 1;
 }
 
-uint16_t line_crc16_update(uint16_t crc, uint8_t byte)
-{
-    crc ^= (uint16_t)((uint16_t)byte << 8);
-    for (uint8_t bit = 0; bit < 8u; bit++)
-        crc = (crc & 0x8000u) ? (uint16_t)((uint16_t)(crc << 1) ^ 0x1021u) : (uint16_t)(crc << 1);
-    return crc;
-}
-
 /* `load V N CRC` and `data OFF HEX CRC` (docs/link.md). A `data` line's CRC covers its offset
  * (2 bytes, little-endian) and its bytes: a line garbled on the wire is a bad line here,
  * before the upload decoder (core/upload.c) ever sees it. */
@@ -195,9 +196,9 @@ static uint8_t parse_upload(line_cmd_t *out, const char *const *tok, const uint8
     out->data_len = parse_hex(tok[2], tlen[2], out->data, LINE_DATA_MAX);
     if (out->data_len == 0 || !parse_crc(tok[3], tlen[3], &out->crc))
         return LINE_ERR_BAD_HEX;
-    crc = line_crc16_update(line_crc16_update(0xFFFFu, (uint8_t)out->offset), (uint8_t)(out->offset >> 8));
+    crc = crc16_update(crc16_update(CRC16_INIT, (uint8_t)out->offset), (uint8_t)(out->offset >> 8));
     for (uint8_t i = 0; i < out->data_len; i++)
-        crc = line_crc16_update(crc, out->data[i]);
+        crc = crc16_update(crc, out->data[i]);
     return crc == out->crc ? LINE_OK : LINE_ERR_CHUNK_CRC;
 }
 
@@ -216,6 +217,7 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
     out->radius_mm = 0;
     out->kappa_q32 = 0;
     out->speed_mm_s = 0;
+    out->phi_cdeg = 0;
     out->period_ms = 0;
     out->version = 0;
     out->data_len = 0;
@@ -225,13 +227,16 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
     if (code != LINE_OK)
         return code;
 
+    uint8_t too_many = 0;
     while (i < len) {
         while (i < len && (b->text[i] == ' ' || b->text[i] == '\t'))
             i++;
         if (i == len)
             break;
-        if (n == LINE_MAX_TOKENS)
-            return LINE_ERR_EXTRA_ARGUMENT;
+        if (n == LINE_MAX_TOKENS) { /* reported once the command word is known */
+            too_many = 1;
+            break;
+        }
         const uint8_t start = i;
         while (i < len && b->text[i] != ' ' && b->text[i] != '\t')
             i++;
@@ -256,7 +261,7 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
         out->kind = LINE_CMD_EMPTY;
         return LINE_ERR_MISSING_ARGUMENT;
     }
-    if (n - 1 > nargs) {
+    if (too_many || n - 1 > nargs) {
         out->kind = LINE_CMD_EMPTY;
         return LINE_ERR_EXTRA_ARGUMENT;
     }
@@ -276,6 +281,19 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
         out->radius_mm = radius;
         out->kappa_q32 = straight ? 0 : line_kappa_q32(radius);
         out->speed_mm_s = speed;
+    } else if (out->kind == LINE_CMD_CRAB) {
+        int32_t phi = 0, speed = 0;
+        if (!parse_int(tok[1], tlen[1], &phi) || !parse_int(tok[2], tlen[2], &speed)) {
+            out->kind = LINE_CMD_EMPTY;
+            return LINE_ERR_BAD_NUMBER;
+        }
+        out->phi_cdeg = phi;
+        out->speed_mm_s = speed;
+    } else if (out->kind == LINE_CMD_SYNC) {
+        if (!parse_uint(tok[1], tlen[1], 0xffffu, &out->offset)) {
+            out->kind = LINE_CMD_EMPTY;
+            return LINE_ERR_BAD_NUMBER;
+        }
     } else if (out->kind == LINE_CMD_TELEMETRY) {
         int32_t period = 0;
         if (!parse_int(tok[1], tlen[1], &period) || period < 0) {
@@ -296,4 +314,17 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
         }
     }
     return LINE_OK;
+}
+
+uint8_t line_is_urgent(const line_buf_t *b)
+{
+    /* the one word, with optional blanks around it, and no framing error */
+    uint8_t i = 0, len = b->len;
+    if (b->error != LINE_OK)
+        return 0;
+    while (i < len && (b->text[i] == ' ' || b->text[i] == '\t'))
+        i++;
+    while (len > i && (b->text[len - 1] == ' ' || b->text[len - 1] == '\t'))
+        len--;
+    return word_is(&b->text[i], (uint8_t)(len - i), STOP_WORD) || word_is(&b->text[i], (uint8_t)(len - i), PAUSE_WORD);
 }

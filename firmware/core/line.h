@@ -8,6 +8,10 @@
 #include <stdint.h>
 
 enum { LINE_MAX_CHARS = 64 }; /* longer lines (terminator excluded) are rejected whole */
+/* CAN (Ctrl-X): voids the partial line, silently (no reply). The host tools send it on connect,
+ * so whatever half line a terminal left in the buffer never runs. Not the realtime stop byte
+ * (core/rx.h), so connecting never stops a run. */
+enum { LINE_CANCEL_BYTE = 0x18 };
 
 /* Reply codes: 0 = ok, else error:N. The tens digit is the kind (omnigen/protocol.py). */
 typedef enum {
@@ -27,16 +31,21 @@ typedef enum {
     LINE_ERR_SPEED = 21,
     LINE_ERR_WHEEL_SPEED = 22,
     LINE_ERR_PERIOD = 23,
+    LINE_ERR_CRAB_ANGLE = 24,
     /* state */
     LINE_ERR_NOT_RUNNING = 30,
     LINE_ERR_NOT_PAUSED = 31,
     LINE_ERR_UPLOAD_BUSY = 32,
     LINE_ERR_RUN_ACTIVE = 33,
+    LINE_ERR_SCHED_CHECKING = 34,
     /* schedule */
     LINE_ERR_SCHED_VERSION = 40,
     LINE_ERR_SCHED_SIZE = 41,
     LINE_ERR_SCHED_CRC = 42,
-    LINE_ERR_UPLOAD_SEQUENCE = 43
+    LINE_ERR_UPLOAD_SEQUENCE = 43,
+    LINE_ERR_SCHED_FOREIGN = 44,
+    LINE_ERR_SCHED_LIMITS = 45,
+    LINE_ERR_NO_ROOM = 46
 } line_reply_t;
 
 /* Reply codes below this one are malformed lines (the `bad` counter). */
@@ -53,7 +62,10 @@ typedef enum {
     LINE_CMD_VERSION,
     LINE_CMD_TELEMETRY,
     LINE_CMD_LOAD, /* upload header: format version, image bytes, CRC of the whole image */
-    LINE_CMD_DATA  /* upload chunk: offset, bytes (hex), CRC of offset and bytes */
+    LINE_CMD_DATA, /* upload chunk: offset, bytes (hex), CRC of offset and bytes */
+    LINE_CMD_CRAB, /* crab PHI V: all wheels at PHI (0.01 deg), V mm/s */
+    LINE_CMD_SYNC, /* sync N: answered `sync N`, then ok (the host matches replies to requests) */
+    LINE_CMD_FORGET /* drop the stored schedule: `run` takes the built-in one */
 } line_cmd_kind_t;
 
 /* Most bytes one `data` line carries (2 hex digits each; the line stays within 64 chars). */
@@ -64,11 +76,12 @@ typedef struct {
     uint8_t straight;   /* drive: R was inf / -inf */
     int32_t radius_mm;  /* drive: as given (0 when straight) */
     int32_t kappa_q32;  /* drive: round(2^32 / R), 0 when straight (docs/fixedpoint.md) */
-    int32_t speed_mm_s; /* drive */
+    int32_t speed_mm_s; /* drive, crab */
+    int32_t phi_cdeg;   /* crab */
     uint16_t period_ms; /* telemetry: 0 = off */
     uint8_t version;    /* load: schedule format version */
     uint8_t data_len;   /* data: bytes in data[] (1..LINE_DATA_MAX) */
-    uint16_t offset;    /* data: where data[0] goes in the image */
+    uint16_t offset;    /* data: where data[0] goes in the image; sync: the token */
     uint16_t size;      /* load: image bytes */
     uint16_t crc;       /* load: CRC-16 of the whole image; data: of offset (LE) + data (checked) */
     uint8_t data[LINE_DATA_MAX];
@@ -93,8 +106,8 @@ void line_mark_overrun(line_buf_t *b);
 uint8_t line_parse(line_buf_t *b, line_cmd_t *out);
 /* round(2^32 / |r|) with the sign of r, for 2 < |r| (32-bit arithmetic only). */
 int32_t line_kappa_q32(int32_t radius_mm);
-/* CRC-16/CCITT-FALSE step (poly 0x1021; start from 0xFFFF): the `data` line check, the
- * `load` image CRC (Python: binascii.crc_hqx(data, 0xFFFF)). */
-uint16_t line_crc16_update(uint16_t crc, uint8_t byte);
+/* The line is `stop` or `pause` (what is acted on at once, even behind a command waiting for
+ * room). Does not consume it. */
+uint8_t line_is_urgent(const line_buf_t *b);
 
 #endif

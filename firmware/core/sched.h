@@ -1,65 +1,176 @@
-/* Schedule stepping: advance the position s along a fixed-point curvature schedule and
- * interpolate kappa(s) and the planned speed. Hardware-free; bytes come through a read
- * function (PROGMEM now, an EEPROM slot later). Encoding: docs/schedule.md. The Python twin
- * (omnigen.schedule) is bit-exact with this code. */
+/* Schedules, format 2: the image (header, segments, CRC), its check against this firmware's
+ * identity and limits, and the executor that steps a run through it tick by tick.
+ * Hardware-free (bytes come through a read function: PROGMEM or an EEPROM slot), integer only,
+ * no division in the tick. Format and semantics: docs/schedule.md. The Python twin is
+ * omnigen/sched.py, bit-exact with this code. */
 #ifndef CORE_SCHED_H
 #define CORE_SCHED_H
 
 #include <stdint.h>
 
-/* One byte of the schedule image at `offset`. */
-typedef uint8_t (*sched_read_fn)(uint16_t offset);
+#define SCHED_FORMAT_VERSION 2
+#define SCHED_MAGIC0 'O'
+#define SCHED_MAGIC1 'S'
+
+/* Header (little-endian), SCHED_HEADER_BYTES: */
+enum {
+    SCHED_AT_MAGIC = 0,         /* 'O' 'S' */
+    SCHED_AT_VERSION = 2,       /* u8 SCHED_FORMAT_VERSION */
+    SCHED_AT_HEADER_BYTES = 3,  /* u8 SCHED_HEADER_BYTES */
+    SCHED_AT_SEGMENT_BYTES = 4, /* u8 SCHED_SEGMENT_BYTES */
+    SCHED_AT_RESERVED = 5,      /* u8 0 */
+    SCHED_AT_COUNT = 6,         /* u16 segments */
+    SCHED_AT_IMAGE_BYTES = 8,   /* u16 the whole image, CRC included */
+    SCHED_AT_ACCEL = 10,        /* u16 planned acceleration: step_q16 per tick */
+    SCHED_AT_LENGTH = 12,       /* u32 total length, mm * 2^8 */
+    SCHED_AT_TICKS = 16,        /* u32 planned duration, ticks (no obstacle holds) */
+    SCHED_AT_MAX_SPEED = 20,    /* u16 drive.max_speed_mm_s it was planned for (informative) */
+    SCHED_AT_MAX_WHEEL = 22,    /* u16 motor.max_wheel_speed_mm_s it was planned for (informative) */
+    SCHED_AT_PLAN_HASH = 24,    /* 8 bytes: the robot parameters it was planned for */
+    SCHED_AT_NAME = 32,         /* 32 bytes: the robot's name, NUL-padded (informative) */
+    SCHED_HEADER_BYTES = 64
+};
+enum { SCHED_PLAN_HASH_BYTES = 8, SCHED_NAME_BYTES = 32 };
+
+/* Segment (SCHED_SEGMENT_BYTES): flags u8, settle u8, length_u u16, step_q12 u16, a i32, b i32.
+ *   flags: bits 0-1 kind (ARC: a = kappa0_q32, b = slope; CRAB: a = phi in 0.01 deg, b = 0),
+ *          REVERSE (motors backwards), COARSE (length unit 1/16 mm, else 1/256 mm),
+ *          CUSP (stop at its end, wait `settle` ticks for the servos, go on from rest).
+ *   step_q12: the speed the segment ramps to (mm per tick * 2^12, 1..32767).
+ *   ARC curvature u units into the segment: a + floor(b * u / 2^16). */
+enum {
+    SCHED_AT_SEG_FLAGS = 0,
+    SCHED_AT_SEG_SETTLE = 1,
+    SCHED_AT_SEG_LENGTH = 2,
+    SCHED_AT_SEG_STEP = 4,
+    SCHED_AT_SEG_A = 6,
+    SCHED_AT_SEG_B = 10,
+    SCHED_SEGMENT_BYTES = 14,
+    SCHED_CRC_BYTES = 2
+};
+enum {
+    SCHED_KIND_MASK = 0x03,
+    SCHED_KIND_ARC = 0x00,
+    SCHED_KIND_CRAB = 0x01,
+    SCHED_FLAG_REVERSE = 0x04,
+    SCHED_FLAG_COARSE = 0x08,
+    SCHED_FLAG_CUSP = 0x10,
+    SCHED_FLAGS_KNOWN = 0x1F
+};
+enum { SCHED_FINE_SHIFT = 8, SCHED_COARSE_SHIFT = 12 };
+/* Smallest image: header, one segment, CRC. */
+enum { SCHED_MIN_BYTES = SCHED_HEADER_BYTES + SCHED_SEGMENT_BYTES + SCHED_CRC_BYTES };
 
 typedef enum {
     SCHED_OK = 0,
-    SCHED_ERR_VERSION, /* format version differs from SCHED_FORMAT_VERSION */
-    SCHED_ERR_SIZE,    /* header length disagrees with the image size */
-    SCHED_ERR_CRC      /* image CRC mismatch */
+    SCHED_ERR_VERSION, /* not format 2 (magic, version, header or segment size) */
+    SCHED_ERR_SIZE,    /* header sizes disagree with the image size */
+    SCHED_ERR_CRC,     /* image CRC mismatch */
+    SCHED_ERR_FOREIGN, /* planned for other robot parameters (the plan hash differs) */
+    SCHED_ERR_LIMITS,  /* a segment beyond this firmware's limits, or an impossible sequence */
+    SCHED_PENDING      /* sched_check_step: not done yet */
 } sched_status_t;
 
-typedef struct sched sched_t; /* defined in sched_impl below */
+/* One byte of the image at `offset`. */
+typedef uint8_t (*sched_read_fn)(uint16_t offset);
 
-/* Validate the image (version, size, CRC: once, not per tick) and rewind to s = 0. */
-sched_status_t sched_open(sched_t *s, sched_read_fn read, uint16_t size_bytes);
-/* Back to s = 0 of the same image. */
-void sched_rewind(sched_t *s);
-/* Advance by ds (mm * 2^16). Returns 1 while on the schedule, 0 once past its end. A copy of
- * a sched_t is an independent cursor (the pre-steer lead cursor is one). */
-uint8_t sched_advance(sched_t *s, uint32_t ds_q16);
-/* Read the next segment ahead of the run (the cursors of the image last rewound) into a small
- * cache they share, decoded, so a tick that enters segments copies them rather than reads 12
- * bytes each through the reader. For the idle time between ticks (~400 cycles a call); returns
- * 1 if it read one, 0 once it is as far ahead as it goes. Results never depend on it, only the
- * time a tick takes. */
-uint8_t sched_prefetch(void);
-/* Curvature (1/mm * 2^32) and planned speed (mm per tick * 2^16) at the current position. */
-int32_t sched_kappa_q32(const sched_t *s);
-/* Curvature at a lead position ahead of s: at s + ahead_q16, or at the furthest lead position
- * asked for before if that is further (a lead never moves back; sched_open and sched_rewind
- * start it at 0), and at the schedule's end beyond it. What a second cursor advanced to that
- * position would read, without one. */
-int32_t sched_kappa_lead_q32(sched_t *s, uint32_t ahead_q16);
-static inline uint32_t sched_step_q16(const sched_t *s);
-/* Position from the start (mm * 2^16), and the whole length. */
-static inline uint32_t sched_position_q16(const sched_t *s);
-static inline uint32_t sched_length_q16(const sched_t *s);
+/* What this firmware allows (config.h, tables.h), whatever an image says. */
+typedef struct {
+    uint8_t plan_hash[SCHED_PLAN_HASH_BYTES];
+    uint32_t max_step_q16;       /* drive.max_speed_mm_s, mm per tick * 2^16 */
+    uint32_t max_wheel_step_q16; /* motor.max_wheel_speed_mm_s */
+    int32_t kappa_max_q32;       /* the tables' range */
+    int16_t crab_max_cdeg;       /* the crab range */
+    uint16_t accel_max_q16;      /* drive.accel_mm_s2 */
+} sched_limits_t;
 
-#include "sched_impl.h" /* struct sched: the schedule module's own layout */
+/* A segment decoded. */
+struct sched_seg {
+    uint32_t len_q16;  /* its length, mm * 2^16 */
+    uint32_t step_q16; /* its speed: what the step ramps to */
+    int32_t a;         /* ARC kappa0_q32, CRAB phi_cdeg */
+    int32_t b;         /* ARC slope */
+    uint8_t flags;
+    uint8_t settle;
+};
 
-/* The plain accessors are inline: a tick reads them several times. */
-static inline uint32_t sched_step_q16(const sched_t *s)
+void sched_decode(struct sched_seg *g, const uint8_t b[SCHED_SEGMENT_BYTES]);
+/* The segment's ARC curvature (1/mm * 2^32) or CRAB angle at d (mm * 2^16) into it, d <= len. */
+int32_t sched_value_at(const struct sched_seg *g, uint32_t d);
+/* The segment within `lim`: speed, curvature at both ends (it is linear), crab angle, wheel speed
+ * at both ends (the tables' speed ratios), known flags, a cusp's settle of at least one tick. */
+uint8_t sched_segment_ok(const struct sched_seg *g, const sched_limits_t *lim);
+
+/* ---- the check: every byte once, in order, a few at a time (never long in one call) ------- */
+typedef struct {
+    uint16_t size;     /* image bytes */
+    uint16_t count;    /* segments, from the size */
+    uint16_t at;       /* bytes checked so far */
+    uint16_t crc;
+    uint8_t buf[SCHED_SEGMENT_BYTES];
+    uint8_t seg_byte;   /* bytes of the current segment in buf */
+    uint8_t prev_flags; /* the previous segment's */
+    uint8_t status;     /* sched_status_t */
+} sched_check_t;
+
+void sched_check_begin(sched_check_t *c, uint16_t size_bytes);
+/* The next byte of the image: header fields (version, sizes, plan hash, acceleration) as they
+ * come, every segment against `lim` and its predecessor (a kind or direction change only after a
+ * cusp), the CRC at the end. Returns SCHED_PENDING until the last byte, then the verdict (kept in
+ * c->status); the first problem stays the verdict. */
+uint8_t sched_check_feed(sched_check_t *c, const sched_limits_t *lim, uint8_t byte);
+/* Up to `budget` more bytes through `read` (offsets from c->at). */
+uint8_t sched_check_step(sched_check_t *c, const sched_limits_t *lim, sched_read_fn read, uint16_t budget);
+
+/* ---- the executor -------------------------------------------------------------------------- */
+typedef enum {
+    SCHED_SETTLE = 0, /* motors off while the servos reach the segment's start (run start, cusp) */
+    SCHED_DRIVE,      /* driving */
+    SCHED_END         /* the last segment's end has been reached */
+} sched_state_t;
+
+typedef struct {
+    uint32_t ds_q16; /* driven this tick (0 while settling) */
+    int32_t a;       /* for the servos: ARC curvature, CRAB angle */
+    uint8_t flags;   /* the driven segment's flags: kind, REVERSE */
+} sched_out_t;
+
+typedef struct sched {
+    sched_read_fn read;
+    uint16_t count;
+    uint16_t index;     /* the current segment */
+    uint32_t accel_q16; /* the image's: step change per tick */
+    uint32_t pos_q16;   /* into the current segment */
+    uint32_t lead_q16;  /* the lead position, from the current segment's start; never moves back */
+    uint32_t step_q16;  /* the speed now */
+    uint32_t done_q8;   /* length of the segments before the current one, mm * 2^8 */
+    struct sched_seg seg, nxt;
+    uint8_t nxt_ready;  /* nxt holds segment index + 1 */
+    uint8_t settle;     /* ticks left in SCHED_SETTLE */
+    uint8_t state;      /* sched_state_t */
+} sched_t;
+
+/* An image that passed the check: its count and acceleration; then sched_start. */
+void sched_open(sched_t *s, sched_read_fn read);
+/* From the start: `settle_ticks` of steering to the first segment, then drive from rest. */
+void sched_start(sched_t *s, uint8_t settle_ticks);
+/* One tick: settle, or ramp the step toward the segment's speed by the image's acceleration and
+ * advance by it (only to the end at a cusp or the last segment); out->a is the value at the lead
+ * position pos + step * lead_q8 / 256, which never moves back and never looks across a cusp.
+ * Returns the state after the tick. */
+uint8_t sched_tick(sched_t *s, uint16_t lead_q8, sched_out_t *out);
+/* Held (an obstacle, a pause): the speed drops to zero; the run ramps up again from rest. */
+static inline void sched_hold(sched_t *s)
 {
-    return s->seg.step_q16;
+    s->step_q16 = 0;
 }
-
-static inline uint32_t sched_position_q16(const sched_t *s)
+/* Decode the next segment ahead of the tick (the idle time between ticks); 1 if it read one.
+ * Results never depend on it, only the time a tick takes. */
+uint8_t sched_prefetch(sched_t *s);
+/* Position along the whole schedule, mm * 2^8. */
+static inline uint32_t sched_position_q8(const sched_t *s)
 {
-    return s->pos_q16;
-}
-
-static inline uint32_t sched_length_q16(const sched_t *s)
-{
-    return s->length_q16;
+    return s->done_q8 + (s->pos_q16 >> 8);
 }
 
 #endif
