@@ -15,30 +15,43 @@
 #include "servo.h"
 #include "store.h"
 #include "tables.h"
+#include "upload.h"
+
+/* What this firmware lets any schedule do, whatever the image says (store.c checks uploads
+ * against it too). */
+const sched_limits_t control_limits = {
+    .plan_hash = CONFIG_PLAN_HASH,
+    .max_step_q16 = CONFIG_MAX_STEP_Q16,
+    .max_wheel_step_q16 = CONFIG_MAX_WHEEL_STEP_Q16,
+    .kappa_max_q32 = KIN_KAPPA_MAX_Q32,
+    .crab_max_cdeg = KIN_CRAB_MAX_CDEG,
+    .accel_max_q16 = CONFIG_ACCEL_STEP_Q16,
+};
+
+/* The built-in image's check runs between ticks after reset: so many bytes a call. */
+enum { BUILTIN_CHECK_BYTES = 32 };
 
 static control_state_t st;
 static volatile uint8_t frames;
-static int32_t target_q16;      /* drive: requested chassis step, signed */
-static int32_t drive_kappa_q32;
-static uint16_t deadman_ticks;  /* drive: ticks left before it stops by itself */
-static uint16_t clear_ticks;    /* obstacle: consecutive clear samples so far */
-static uint8_t ramping;         /* run: catching up with the planned speed after a hold */
-static uint8_t run_ended;       /* run: the last (partial) step has been staged */
-static uint8_t settle;          /* run: ticks left for the servos to reach the start's curvature */
-static uint8_t sched_status;    /* sched_open of the built-in image, once at init */
+static volatile uint8_t estop_seq; /* realtime stops seen by the receive interrupt */
+static uint8_t estop_seen;         /* ... and acted on here */
+/* live drive */
+static uint8_t live_steer;
+static int32_t live_value;      /* kappa_q32 or phi_cdeg */
+static int32_t target_q16;      /* requested chassis step, signed */
+static uint16_t deadman_ticks;  /* ticks left before it stops by itself */
+static uint8_t live_settle;     /* ticks left with the motors off after a switch arc <-> crab */
+/* obstacle hold */
+static uint16_t clear_ticks;    /* consecutive clear samples of the sensors that held */
+static uint8_t hold_facing;
+/* run */
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
-static sched_t builtin;         /* the built-in image opened at init, at s = 0 */
-static sched_t sched;           /* where the chassis is */
+static sched_t sched;
+static sched_check_t builtin_check;
 
 static uint8_t read_builtin(uint16_t offset)
 {
     return CORE_READ_U8(&SCHEDULE_IMAGE[offset]);
-}
-
-/* floor(step · ratio / 2^14) exactly: (4·step)·ratio / 2^16 keeps the shifts whole bytes. */
-static uint32_t mul_q14(uint32_t step_q16, uint16_t ratio_q14)
-{
-    return fixmul_u32_u16_shr16(step_q16 << 2, ratio_q14);
 }
 
 static uint32_t abs_u32(int32_t v)
@@ -46,12 +59,20 @@ static uint32_t abs_u32(int32_t v)
     return v < 0 ? 0u - (uint32_t)v : (uint32_t)v;
 }
 
-/* Start of a servo frame: apply what the last tick staged, then let the main loop tick. */
+/* Start of a servo frame: apply what the last tick staged, then let the main loop tick. A
+ * realtime stop the tick has not yet seen keeps the motors off whatever was staged. */
 ISR(TIMER1_OVF_vect)
 {
     servo_latch();
-    motor_latch();
+    if (estop_seq == estop_seen)
+        motor_latch();
     frames++;
+}
+
+void control_estop_isr(void)
+{
+    motor_off();
+    estop_seq++;
 }
 
 uint8_t control_frames(void)
@@ -63,9 +84,13 @@ void control_init(void)
 {
     st.mode = CONTROL_IDLE;
     motor_off();
-    /* The built-in image cannot change: check its version, size and CRC once here (a long
-     * loop, see main.c) rather than at every `run`. */
-    sched_status = (uint8_t)sched_open(&builtin, read_builtin, SCHEDULE_IMAGE_BYTES);
+    /* The built-in image is checked between ticks (control_idle): bounded whatever its size. */
+    sched_check_begin(&builtin_check, SCHEDULE_IMAGE_BYTES);
+}
+
+uint8_t control_builtin_status(void)
+{
+    return builtin_check.status;
 }
 
 const control_state_t *control_state(void)
@@ -75,47 +100,82 @@ const control_state_t *control_state(void)
 
 uint8_t control_idle(void)
 {
-    /* A segment a call: a command or a frame waits a few hundred cycles at most. */
-    return sched_prefetch();
+    if (builtin_check.status == SCHED_PENDING) {
+        (void)sched_check_step(&builtin_check, &control_limits, read_builtin, BUILTIN_CHECK_BYTES);
+        return 1;
+    }
+    return (st.mode == CONTROL_RUN || st.mode == CONTROL_PAUSE) && sched_prefetch(&sched);
 }
 
-/* Motors off at once, no ramp: a command or an obstacle must not coast on under power. */
+/* Motors off at once, no ramp: a command or an obstacle must not coast on under power. The
+ * obstacle hold stays: only ir.clear_ms of continuous clear ends it. */
 static void halt(uint8_t mode)
 {
     st.mode = mode;
     st.speed_q16 = 0;
-    st.obstacle = 0;
     target_q16 = 0;
     motor_off();
 }
 
+/* mm/s -> mm/tick·2^16 = v·2^16/50 = v·2^15/25, rounded; one division per command. */
+static uint32_t step_of(uint32_t speed_mm_s)
+{
+    return ((speed_mm_s << 15) + 12u) / 25u;
+}
+
+/* A live command: `steer`, `value`, the chassis step signed. A switch between arc and crab
+ * stops the motors while the servos swing (as a cusp does). */
+static void live(uint8_t steer, int32_t value, int32_t target)
+{
+    if (st.steer != steer) { /* the servos swing from one kind of steering to the other */
+        st.speed_q16 = 0;
+        motor_off();
+        live_settle = CONFIG_SETTLE_TICKS;
+    } else if (st.mode != CONTROL_DRIVE) {
+        live_settle = 0;
+    }
+    st.mode = CONTROL_DRIVE;
+    live_steer = steer;
+    live_value = value;
+    target_q16 = target;
+    deadman_ticks = CONFIG_DRIVE_TIMEOUT_TICKS;
+}
+
 uint8_t control_drive(int32_t kappa_q32, int32_t speed_mm_s)
 {
-    const uint32_t k = abs_u32(kappa_q32);
     const uint32_t v = abs_u32(speed_mm_s);
-    if (k > KIN_KAPPA_MAX_Q32)
+    if (abs_u32(kappa_q32) > KIN_KAPPA_MAX_Q32)
         return LINE_ERR_RADIUS;
     if (v > CONFIG_MAX_SPEED_MM_S)
         return LINE_ERR_SPEED;
-    /* mm/s -> mm/tick·2^16 = v·2^16/50 = v·2^15/25, rounded; one division per command. */
-    const uint32_t step = ((v << 15) + 12u) / 25u;
+    const uint32_t step = step_of(v);
     kin_cmd_t cmd;
     kin_lookup(kappa_q32, &cmd);
     const uint16_t ratio = cmd.ratio_q14[KIN_LEFT] > cmd.ratio_q14[KIN_RIGHT] ? cmd.ratio_q14[KIN_LEFT]
                                                                               : cmd.ratio_q14[KIN_RIGHT];
-    if (mul_q14(step, ratio) > CONFIG_MAX_WHEEL_STEP_Q16)
+    if (fixmul_u32_u16_shr16(step << 2, ratio) > CONFIG_MAX_WHEEL_STEP_Q16)
         return LINE_ERR_WHEEL_SPEED;
-    if (st.mode != CONTROL_DRIVE)
-        st.obstacle = 0;
-    st.mode = CONTROL_DRIVE;
-    drive_kappa_q32 = kappa_q32;
-    target_q16 = speed_mm_s < 0 ? -(int32_t)step : (int32_t)step;
-    deadman_ticks = CONFIG_DRIVE_TIMEOUT_TICKS;
+    live(CONTROL_STEER_ARC, kappa_q32, speed_mm_s < 0 ? -(int32_t)step : (int32_t)step);
+    return LINE_OK;
+}
+
+uint8_t control_crab(int32_t phi_cdeg, int32_t speed_mm_s)
+{
+    const uint32_t v = abs_u32(speed_mm_s);
+    if (abs_u32(phi_cdeg) > (uint32_t)KIN_CRAB_MAX_CDEG)
+        return LINE_ERR_CRAB_ANGLE;
+    if (v > CONFIG_MAX_SPEED_MM_S)
+        return LINE_ERR_SPEED;
+    const uint32_t step = step_of(v);
+    if (step > CONFIG_MAX_WHEEL_STEP_Q16) /* every wheel at the chassis speed */
+        return LINE_ERR_WHEEL_SPEED;
+    live(CONTROL_STEER_CRAB, phi_cdeg, speed_mm_s < 0 ? -(int32_t)step : (int32_t)step);
     return LINE_OK;
 }
 
 void control_stop(void)
 {
+    estop_seen = estop_seq; /* a realtime stop is acted on by this one */
     halt(CONTROL_IDLE);
 }
 
@@ -125,29 +185,26 @@ uint8_t control_run(void)
      * none while an upload writes the EEPROM (reading it then would stall for each byte). */
     if (store_busy())
         return LINE_ERR_UPLOAD_BUSY;
-    const sched_t *source = store_schedule();
-    if (!source) {
-        switch (sched_status) {
-        case SCHED_OK:
-            break;
-        case SCHED_ERR_VERSION:
-            return LINE_ERR_SCHED_VERSION;
-        case SCHED_ERR_SIZE:
-            return LINE_ERR_SCHED_SIZE;
-        default:
-            return LINE_ERR_SCHED_CRC;
-        }
-        source = &builtin;
+    sched_read_fn source = store_schedule();
+    switch (store_sched_state()) {
+    case STORE_SCHED_CHECKING:
+        return LINE_ERR_SCHED_CHECKING;
+    case STORE_SCHED_BAD: /* a stored schedule that failed its check is not replaced silently */
+        return upload_code(store_sched_code());
+    case STORE_SCHED_OK:
+        break;
+    default: /* none stored: the built-in one, once its check passed */
+        if (builtin_check.status != SCHED_OK)
+            return upload_code(builtin_check.status);
+        source = read_builtin;
     }
-    sched = *source;
-    sched_rewind(&sched);
+    sched_open(&sched, source);
+    sched_start(&sched, CONFIG_SETTLE_TICKS);
     sched_valid = 1;
-    run_ended = 0;
-    settle = CONFIG_SETTLE_TICKS;
-    ramping = st.speed_q16 != 0; /* already moving (a drive): ramp onto the plan */
+    motor_off();
+    st.speed_q16 = 0;
     st.mode = CONTROL_RUN;
-    st.obstacle = 0;
-    st.s_q16 = 0;
+    st.s_q8 = 0;
     return LINE_OK;
 }
 
@@ -156,6 +213,7 @@ uint8_t control_pause(void)
     if (st.mode != CONTROL_RUN)
         return LINE_ERR_NOT_RUNNING;
     halt(CONTROL_PAUSE);
+    sched_hold(&sched);
     return LINE_OK;
 }
 
@@ -164,36 +222,36 @@ uint8_t control_resume(void)
     if ((st.mode != CONTROL_PAUSE && st.mode != CONTROL_ABORT) || !sched_valid)
         return LINE_ERR_NOT_PAUSED;
     st.mode = CONTROL_RUN;
-    st.obstacle = 0;
-    ramping = 1;
     return LINE_OK;
 }
 
-/* Asymmetric debounce: the first obstacle sample on a sensor facing the direction of travel
- * holds the motors off; going on needs CONFIG_IR_CLEAR_TICKS clear samples in a row. Returns
- * 1 while the motors must stay off. The common case (no obstacle, none seen) is inline. */
-static uint8_t obstacle_debounce(uint8_t facing) __attribute__((noinline));
-
-__attribute__((always_inline)) static inline uint8_t obstacle_holds(int32_t heading)
+/* Obstacles. The first sample of a sensor facing the way the robot goes holds the motors off;
+ * the hold ends only after CONFIG_IR_CLEAR_TICKS clear samples in a row of the sensors that
+ * held, counted every tick whatever the mode (a pause, a stop or a new command does not end
+ * it). Returns 1 while the motors must stay off. */
+static void obstacle_track(void)
 {
-    const uint8_t facing = heading > 0 ? IR_FRONT : heading < 0 ? IR_REAR : 0;
-    if (!st.obstacle && !(st.ir & facing))
-        return 0;
-    return obstacle_debounce(facing);
+    if (!st.obstacle)
+        return;
+    if (st.ir & hold_facing)
+        clear_ticks = 0;
+    else if (clear_ticks != 0xffffu)
+        clear_ticks++;
 }
 
-static uint8_t obstacle_debounce(uint8_t facing)
+static uint8_t obstacle_holds(uint8_t facing) __attribute__((noinline));
+
+static uint8_t obstacle_holds(uint8_t facing)
 {
-    if (!st.obstacle) {
-        st.obstacle = 1;
-        clear_ticks = 0;
-        return 1;
-    }
     if (st.ir & facing) {
+        st.obstacle = 1;
+        hold_facing = facing;
         clear_ticks = 0;
         return 1;
     }
-    if (++clear_ticks < CONFIG_IR_CLEAR_TICKS)
+    if (!st.obstacle)
+        return 0;
+    if (clear_ticks < CONFIG_IR_CLEAR_TICKS)
         return 1;
     st.obstacle = 0;
 #if !CONFIG_IR_ON_CLEAR_RESUME
@@ -202,6 +260,11 @@ static uint8_t obstacle_debounce(uint8_t facing)
 #else
     return 0;
 #endif
+}
+
+static uint8_t facing_of(int32_t heading)
+{
+    return heading > 0 ? IR_FRONT : heading < 0 ? IR_REAR : 0;
 }
 
 /* Chassis step toward the target by at most CONFIG_ACCEL_STEP_Q16 per tick. A reversal
@@ -224,9 +287,14 @@ static void tick_drive(void)
         return;
     }
     deadman_ticks--;
-    st.kappa_q32 = drive_kappa_q32;
-    const int32_t heading = st.speed_q16 != 0 ? st.speed_q16 : target_q16;
-    if (obstacle_holds(heading)) {
+    st.steer = live_steer;
+    st.steer_value = live_value;
+    if (live_settle) {
+        live_settle--;
+        st.speed_q16 = 0;
+        return;
+    }
+    if (obstacle_holds(facing_of(st.speed_q16 != 0 ? st.speed_q16 : target_q16))) {
         st.speed_q16 = 0; /* motors off in this tick, not at the next frame (control_tick) */
         return;
     }
@@ -235,45 +303,24 @@ static void tick_drive(void)
 
 static void tick_run(void)
 {
-    if (run_ended) { /* the last partial step has been driven */
+    if (sched.state == SCHED_END) { /* the last step has been driven */
         halt(CONTROL_DONE);
-        st.kappa_q32 = 0;
+        st.steer = CONTROL_STEER_ARC;
+        st.steer_value = 0;
         return;
     }
-    if (settle) { /* steer first, then drive: a wheel swinging while it rolls slips */
-        settle--;
-        st.kappa_q32 = sched_kappa_lead_q32(&sched, 0);
-        st.speed_q16 = 0;
-        return;
-    }
-    const int32_t planned = (int32_t)sched_step_q16(&sched);
-    if (obstacle_holds(planned)) {
+    if (sched.state == SCHED_DRIVE
+        && obstacle_holds(sched.seg.flags & SCHED_FLAG_REVERSE ? IR_REAR : IR_FRONT)) {
+        sched_hold(&sched);
         st.speed_q16 = 0; /* motors off in this tick (control_tick) */
-        ramping = 1;
         return;
     }
-    /* The plan's own profile (start and end ramps, desaturation) is followed exactly; the
-     * firmware ramps only to catch up after a pause or an obstacle. */
-    int32_t speed = planned;
-    if (ramping) {
-        speed = ramp(st.speed_q16, planned);
-        ramping = speed != planned;
-    }
-    /* The coming frame's curvature at its middle plus the servo pre-steer: at the lead position
-     * s + step·(1/2 + τ·TICK_HZ), which never moves back (a slower step leaves it where it is).
-     * The distance is a function of the step alone: recomputed only when the step changes. */
-    static uint32_t lead_step_q16, lead_dist_q16; /* 0 -> 0 */
-    if ((uint32_t)speed != lead_step_q16) {
-        lead_step_q16 = (uint32_t)speed;
-        lead_dist_q16 = fixmul_u32_u16_shr16((uint32_t)speed << 8, CONFIG_LEAD_Q8);
-    }
-    const uint32_t pos = sched_position_q16(&sched);
-    st.kappa_q32 = sched_kappa_lead_q32(&sched, lead_dist_q16);
-    /* Advance by what the motors are told; the last step is only what is left. */
-    if (!sched_advance(&sched, (uint32_t)speed))
-        run_ended = 1;
-    st.s_q16 = sched_position_q16(&sched);
-    st.speed_q16 = (int32_t)(st.s_q16 - pos);
+    sched_out_t out;
+    (void)sched_tick(&sched, CONFIG_LEAD_Q8, &out);
+    st.steer = (out.flags & SCHED_KIND_MASK) == SCHED_KIND_CRAB ? CONTROL_STEER_CRAB : CONTROL_STEER_ARC;
+    st.steer_value = out.a;
+    st.speed_q16 = out.flags & SCHED_FLAG_REVERSE ? -(int32_t)out.ds_q16 : (int32_t)out.ds_q16;
+    st.s_q8 = sched_position_q8(&sched);
 }
 
 void control_tick(uint8_t elapsed)
@@ -283,20 +330,26 @@ void control_tick(uint8_t elapsed)
         st.late = (uint16_t)(st.late + elapsed - 1u);
     st.ticks++;
     st.ir = ir_read();
+    if (estop_seq != estop_seen) /* the realtime stop byte arrived since the last tick */
+        control_stop();
+    obstacle_track();
     if (st.mode == CONTROL_DRIVE)
         tick_drive();
     else if (st.mode == CONTROL_RUN)
         tick_run();
 
-    /* kin_lookup is a pure function of κ: while κ holds (a drive, straight stretches, idle)
-     * the last result stands. */
+    /* The servo commands are a pure function of (steer, value): while they hold (a drive,
+     * straight stretches, idle) the last result stands. */
     static kin_cmd_t cmd;
-    static int32_t cmd_kappa_q32;
-    static uint8_t cmd_valid;
-    if (!cmd_valid || cmd_kappa_q32 != st.kappa_q32) {
-        kin_lookup(st.kappa_q32, &cmd);
-        cmd_kappa_q32 = st.kappa_q32;
-        cmd_valid = 1;
+    static int32_t cmd_value;
+    static uint8_t cmd_steer = 0xff;
+    if (cmd_steer != st.steer || cmd_value != st.steer_value) {
+        if (st.steer == CONTROL_STEER_CRAB)
+            kin_crab(st.steer_value, &cmd);
+        else
+            kin_lookup(st.steer_value, &cmd);
+        cmd_steer = st.steer;
+        cmd_value = st.steer_value;
     }
     servo_stage(cmd.servo_ocr);
     if (st.speed_q16 == 0) {

@@ -3,31 +3,41 @@
  * The tick rides on the Timer1 overflow, the start of each 20 ms servo frame. That interrupt
  * latches the servo OCRs and motor duty/directions the previous tick staged and counts the
  * frame; the main loop then runs control_tick(), which reads the IR sensors, steps the
- * schedule or the live drive, looks up the tables and stages the next frame's commands.
+ * schedule or the live drive, looks up the servo commands and stages the next frame's.
  * So frame k + 1 is driven, servos and motors alike, by what tick k computed; only stopping
- * (an obstacle, `stop`, the deadman) acts at once. Integer only. */
+ * (an obstacle, `stop`, the realtime stop byte, the deadman) acts at once. Integer only. */
 #ifndef CONTROL_H
 #define CONTROL_H
 
 #include <stdint.h>
 
+#include "sched.h"
+
+/* What this firmware lets any schedule do, whatever the image says: its plan hash, speed, wheel
+ * speed, curvature, crab angle and acceleration (store.c checks uploads against it too). */
+extern const sched_limits_t control_limits;
+
 typedef enum {
     CONTROL_IDLE = 0, /* after reset or `stop`: motors off */
-    CONTROL_DRIVE,    /* live `drive R V` under its deadman */
-    CONTROL_RUN,      /* executing the stored schedule */
+    CONTROL_DRIVE,    /* live `drive R V` or `crab PHI V` under its deadman */
+    CONTROL_RUN,      /* executing a schedule */
     CONTROL_PAUSE,    /* run held by `pause` */
     CONTROL_DONE,     /* schedule finished: motors off, servos straight */
     CONTROL_ABORT     /* run ended by an obstacle (ir.on_clear = "abort") */
 } control_mode_t;
+
+/* What the servos are commanded: a curvature, or all wheels parallel (crab). */
+enum { CONTROL_STEER_ARC = 0, CONTROL_STEER_CRAB = 1 };
 
 typedef struct {
     uint32_t ticks;      /* control ticks since reset */
     uint8_t mode;        /* control_mode_t */
     uint8_t ir;          /* last IR sample, bit per module (ir.h) */
     uint8_t obstacle;    /* 1 while an obstacle holds the motors off */
-    int32_t kappa_q32;   /* curvature of the servo commands staged last */
+    uint8_t steer;       /* CONTROL_STEER_* of the servo commands staged last */
+    int32_t steer_value; /* ARC: kappa_q32; CRAB: phi in 0.01 deg */
     int32_t speed_q16;   /* chassis step staged for the next frame (mm/tick·2^16, < 0 reverse) */
-    uint32_t s_q16;      /* schedule position (mm·2^16) */
+    uint32_t s_q8;       /* schedule position (mm·2^8) */
     uint16_t late;       /* frames the tick missed */
 } control_state_t;
 
@@ -37,15 +47,22 @@ uint8_t control_frames(void);
 /* Run once per frame; `frames` = frames started since the previous call (1 unless late). */
 void control_tick(uint8_t frames);
 const control_state_t *control_state(void);
-/* Work for the time between ticks (reading the schedule ahead); returns nonzero while there is
- * more of it, so the main loop sleeps only once it is done. */
+/* Work for the time between ticks (reading the schedule ahead, checking the built-in image);
+ * returns nonzero while there is more of it, so the main loop sleeps only once it is done. */
 uint8_t control_idle(void);
 
 /* Commands: LINE_OK or a refusal code (core/line.h); a refusal changes nothing. */
 uint8_t control_drive(int32_t kappa_q32, int32_t speed_mm_s);
+uint8_t control_crab(int32_t phi_cdeg, int32_t speed_mm_s);
 void control_stop(void);
 uint8_t control_run(void);
 uint8_t control_pause(void);
 uint8_t control_resume(void);
+/* The built-in schedule's check: SCHED_PENDING while it runs (control_idle), then its verdict. */
+uint8_t control_builtin_status(void);
+
+/* The realtime stop (the UART receive interrupt calls it): motors off now, and a latch the
+ * tick obeys, so no frame staged before it re-enables them. */
+void control_estop_isr(void);
 
 #endif

@@ -8,7 +8,8 @@
 #   make fuses           program the fuses of NOTES §4 (see FUSE_* below)
 #   make docs-protocol   rewrite the generated table in docs/protocol.md from omnigen/protocol.py
 #
-# `omnigen build` (omnigen/commands/build.py) compiles with exactly these flags; a test checks.
+# The compile flags are omnigen.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
+# the bench and the tests use too: defined once.
 
 _firmware_saved_goal := $(.DEFAULT_GOAL)
 
@@ -22,28 +23,22 @@ FW_OBJ     := $(BUILD)/fw
 FW_ELF     := $(BUILD)/omnigen.elf
 FW_HEX     := $(FW_ELF:.elf=.hex)
 FW_MAP     := $(FW_ELF:.elf=.map)
-FW_CC      := avr-gcc
-FW_CFLAGS  := -mmcu=atmega128 -DF_CPU=16000000UL -Os -std=c11 -Wall -Wextra -Werror \
-              -ffunction-sections -fdata-sections -fstack-usage
+# Asked once, when first used (after the set-up has made the venv).
+FW_CC       = $(eval FW_CC := $(shell $(OMNIGEN) firmware-flags cc))$(FW_CC)
+FW_CFLAGS   = $(eval FW_CFLAGS := $(shell $(OMNIGEN) firmware-flags cflags))$(FW_CFLAGS)
+FW_LDFLAGS  = $(eval FW_LDFLAGS := $(shell $(OMNIGEN) firmware-flags ldflags))$(FW_LDFLAGS)
 FW_INCLUDE := -I$(FW_GEN) -Ifirmware -Ifirmware/core
-FW_LDFLAGS := -mmcu=atmega128 -Wl,--gc-sections
 FW_SRC     := $(wildcard firmware/*.c firmware/core/*.c)
 FW_OBJS    := $(patsubst firmware/%.c,$(FW_OBJ)/%.o,$(FW_SRC))
 FW_STAMP   := $(FW_GEN)/.generated
 
-# Generation: `omnigen generate` once it exists; until then the same pure functions through
-# omnigen build's --generate-only. Either writes board/config/tables/schedule into FW_GEN.
-ifneq ($(wildcard omnigen/commands/generate.py),)
 FW_GENERATE ?= $(OMNIGEN) generate --robot $(ROBOT) --out $(FW_GEN)
-else
-FW_GENERATE ?= $(PY) -m omnigen.cli build --robot $(ROBOT) --out $(BUILD) --generate-only
-endif
 
 .PHONY: firmware size flash fuses docs-protocol
 
 define _fw_size
 	@avr-size -C --mcu=atmega128 $(FW_ELF)
-	@$(PY) -m omnigen.commands.build --summary $(FW_ELF) $(FW_OBJ)
+	@$(OMNIGEN) size $(FW_ELF) $(FW_OBJ)
 endef
 
 firmware: $(FW_ELF) $(FW_HEX)

@@ -11,7 +11,7 @@
 #if !defined(BOARD_FORMAT_VERSION) || BOARD_FORMAT_VERSION != 1
 #error Regenerate build/gen/board.h with this omnigen (omnigen generate): pin-map format differs
 #endif
-#if !defined(CONFIG_FORMAT_VERSION) || CONFIG_FORMAT_VERSION != 1
+#if !defined(CONFIG_FORMAT_VERSION) || CONFIG_FORMAT_VERSION != 2
 #error Regenerate build/gen/config.h with this omnigen (omnigen generate): config format differs
 #endif
 #if CONFIG_F_CPU_HZ != F_CPU

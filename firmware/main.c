@@ -11,6 +11,7 @@
 #include "motor.h"
 #include "protocol.h"
 #include "servo.h"
+#include "store.h"
 #include "uart.h"
 
 /* .noinit: .init4 clears .bss after .init3 has captured this. */
@@ -47,13 +48,9 @@ int main(void)
 {
     servo_init();
     uart_init();
-    /* control_init checks the built-in schedule's CRC over every byte (~100 cycles each: up to
-     * ~0.1 s for a 16 KiB image), longer than the 60 ms watchdog: give it 0.5 s meanwhile.
-     * The outputs are already safe (.init3) and no tick runs yet. */
-    wdt_enable(WDTO_500MS);
+    /* Nothing here is long: the schedules are checked between ticks (control_idle, store_idle),
+     * so boot is bounded whatever their size. */
     control_init();
-    wdt_enable(WDTO_60MS);
-    wdt_reset();
     protocol_init(reset_cause);
     uint8_t frames_seen = control_frames();
     set_sleep_mode(SLEEP_MODE_IDLE);
@@ -69,7 +66,8 @@ int main(void)
             wdt_reset();
             continue;
         }
-        if (protocol_poll() || control_idle())
+        /* Lines first, then the work between ticks, a small piece at a time. */
+        if (protocol_poll() || control_idle() || store_idle())
             continue;
         /* Sleep until the next interrupt unless work arrived since the checks above; sei
          * takes effect after the next instruction, so no wake-up is lost in between. */

@@ -65,16 +65,25 @@ void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2]
 {
     /* The chassis step's duty at ratio 1, then per side: three multiplies, not four
      * (config.h: CONFIG_MOTOR_DUTY_*). */
-    if (step_q16 > CONFIG_MOTOR_FULL_STEP_Q16)
-        step_q16 = CONFIG_MOTOR_FULL_STEP_Q16; /* beyond full duty anyway (and no overflow) */
+    /* Never beyond the robot's limits, whatever was asked (a schedule is checked against them
+     * when it is stored, and this holds even if it were not): the chassis speed here, each
+     * side's wheel speed below. */
+    if (step_q16 > CONFIG_MAX_STEP_Q16)
+        step_q16 = CONFIG_MAX_STEP_Q16;
     /* A function of the step alone, which holds for long stretches: recomputed when it changes. */
     static uint32_t unit_step_q16, unit; /* 0 -> 0 */
     if (step_q16 != unit_step_q16) {
         unit_step_q16 = step_q16;
         unit = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
     }
-    const uint16_t n_left = dither(MOTOR_LEFT, fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_LEFT]));
-    const uint16_t n_right = dither(MOTOR_RIGHT, fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_RIGHT]));
+    uint32_t duty_left = fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_LEFT]);
+    uint32_t duty_right = fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_RIGHT]);
+    if (duty_left > CONFIG_MAX_WHEEL_DUTY_Q16)
+        duty_left = CONFIG_MAX_WHEEL_DUTY_Q16;
+    if (duty_right > CONFIG_MAX_WHEEL_DUTY_Q16)
+        duty_right = CONFIG_MAX_WHEEL_DUTY_Q16;
+    const uint16_t n_left = dither(MOTOR_LEFT, duty_left);
+    const uint16_t n_right = dither(MOTOR_RIGHT, duty_right);
     counts[MOTOR_LEFT] = n_left;
     counts[MOTOR_RIGHT] = n_right;
     /* duty = (OCR + 1)/256 while connected; 0 counts = disconnected, pin low. */

@@ -1,4 +1,9 @@
-/* The line protocol; see protocol.h and docs/protocol.md (codes in omnigen/protocol.py). */
+/* The line protocol; see protocol.h and docs/protocol.md (codes in omnigen/protocol.py).
+ *
+ * Every line gets exactly one reply, in order. A parsed command is executed as soon as what it
+ * needs is there (room in the TX ring for a command that prints a line, room in the EEPROM
+ * queue for a `data` chunk); its reply waits in a short queue of owed replies, so `stop` and
+ * `pause` act at once (even behind a command that waits), and only their replies wait. */
 #include "protocol.h"
 
 #include <avr/pgmspace.h>
@@ -14,16 +19,19 @@
 #include "tables.h"
 #include "uart.h"
 
-/* The longest line sent: a status line with every field at its widest is 186 characters. */
-enum { PROTOCOL_LINE_CHARS = 192 };
-/* A command is answered only when this much TX room is free: its line and the "ok\n". */
+/* The longest line sent: a status line with every field at its widest is ~215 characters. */
+enum { PROTOCOL_LINE_CHARS = 224 };
+/* A command that prints a line runs only when this much TX room is free: its line and "ok\n". */
 enum { PROTOCOL_MAX_REPLY = PROTOCOL_LINE_CHARS + 3 };
+enum { PROTOCOL_SHORT_REPLY = 10 }; /* "error:NN\n" */
 _Static_assert((int)PROTOCOL_MAX_REPLY < (int)UART_TX_SIZE, "one reply fits the TX ring");
+enum { OWED_MAX = 4, OWED_HELD = 0xff }; /* OWED_HELD: the place of the waiting command's reply */
 
 static line_buf_t rx_line;
-static uint8_t line_ready; /* a complete line waits for TX room */
-static line_cmd_t rx_cmd;  /* parsed; static: a `data` chunk may wait here for EEPROM room */
-static uint8_t cmd_waiting;
+static uint8_t line_ready;  /* a complete line waits in rx_line */
+static line_cmd_t held_cmd; /* parsed, waiting for what it needs; static: a `data` chunk may wait here */
+static uint8_t held;
+static uint8_t owed[OWED_MAX], owed_n;
 static uint8_t reset_cause;
 static uint16_t bad_lines, refused;
 static uint16_t telemetry_ticks, telemetry_count;
@@ -31,15 +39,17 @@ static uint16_t telemetry_ticks, telemetry_count;
 static const char MODE_NAMES[][6] PROGMEM = {"idle", "drive", "run", "pause", "done", "abort"};
 static const char RESET_NAMES[][5] PROGMEM = {"por", "ext", "bor", "wdt", "jtag"};
 static const char UPLOAD_NAMES[][5] PROGMEM = {"idle", "recv", "save", "done", "fail"};
+/* sched_status_t as the status line's sst field names it */
+static const char CHECK_NAMES[][9] PROGMEM = {"ok", "version", "size", "crc", "foreign", "limits", "checking"};
 
 void protocol_init(uint8_t cause)
 {
     line_init(&rx_line);
     reset_cause = cause;
-    store_init(); /* the stored schedule's pointer and CRC: a few ms per KiB */
+    store_init(); /* the stored schedule's pointer; its image is checked between ticks */
 }
 
-/* A small appender over one reply line (never longer than PROTOCOL_MAX_REPLY). */
+/* A small appender over one reply line (never longer than PROTOCOL_LINE_CHARS). */
 typedef struct {
     char buf[PROTOCOL_LINE_CHARS];
     uint8_t n;
@@ -70,13 +80,19 @@ static void put_i32(out_t *o, int32_t v)
     put_s(o, ltoa(v, digits, 10));
 }
 
-static void put_hex16(out_t *o, uint16_t v)
+static void put_hex8(out_t *o, uint8_t v)
 {
-    for (int8_t shift = 12; shift >= 0; shift -= 4) {
+    for (int8_t shift = 4; shift >= 0; shift -= 4) {
         const uint8_t d = (uint8_t)((v >> shift) & 0xfu);
         if (o->n < sizeof o->buf)
             o->buf[o->n++] = (char)(d < 10u ? (uint8_t)('0' + d) : (uint8_t)('A' - 10u + d));
     }
+}
+
+static void put_hex16(out_t *o, uint16_t v)
+{
+    put_hex8(o, (uint8_t)(v >> 8));
+    put_hex8(o, (uint8_t)v);
 }
 
 static void field_u32(out_t *o, const char *key_P, uint32_t v)
@@ -103,6 +119,41 @@ static void reply(uint8_t code)
     send(&o);
 }
 
+/* ---- replies owed, in order ---------------------------------------------------------------- */
+static void count(uint8_t code)
+{
+    uint16_t *counter = code >= LINE_FIRST_REFUSAL ? &refused : code != LINE_OK ? &bad_lines : 0;
+    if (counter && *counter != 0xffffu)
+        (*counter)++;
+}
+
+static void owe(uint8_t code)
+{
+    owed[owed_n++] = code;
+}
+
+static void flush_owed(void)
+{
+    while (owed_n && owed[0] != OWED_HELD && uart_tx_free() >= PROTOCOL_SHORT_REPLY) {
+        reply(owed[0]);
+        owed_n--;
+        for (uint8_t i = 0; i < owed_n; i++)
+            owed[i] = owed[i + 1];
+    }
+}
+
+/* The waiting command's reply goes into its place. */
+static void settle_held(uint8_t code)
+{
+    for (uint8_t i = 0; i < owed_n; i++)
+        if (owed[i] == OWED_HELD) {
+            owed[i] = code;
+            break;
+        }
+    held = 0;
+}
+
+/* ---- status and version lines ------------------------------------------------------------------ */
 /* `status ...` / `tlm ...`: the fields of omnigen.protocol.STATUS_FIELDS, in that order. */
 static void status_line(out_t *o, const char *prefix_P)
 {
@@ -111,11 +162,14 @@ static void status_line(out_t *o, const char *prefix_P)
     field_u32(o, PSTR(" t="), c->ticks);
     put_P(o, PSTR(" mode="));
     put_P(o, MODE_NAMES[c->mode]);
-    field_u32(o, PSTR(" s="), c->s_q16 >> 16);
+    field_u32(o, PSTR(" s="), c->s_q8 >> 8);
     put_P(o, PSTR("."));
-    put_u32(o, ((c->s_q16 & 0xffffu) * 10u) >> 16); /* one decimal, truncated */
+    put_u32(o, ((c->s_q8 & 0xffu) * 10u) >> 8); /* one decimal, truncated */
+    const uint8_t crab = c->steer == CONTROL_STEER_CRAB;
     put_P(o, PSTR(" k="));
-    put_i32(o, c->kappa_q32);
+    put_i32(o, crab ? 0 : c->steer_value);
+    put_P(o, PSTR(" phi="));
+    put_i32(o, crab ? c->steer_value : 0);
     /* mm/s = step·50 / 2^16, rounded toward zero like the decimal above */
     int32_t v = (int32_t)(((c->speed_q16 < 0 ? 0u - (uint32_t)c->speed_q16 : (uint32_t)c->speed_q16)
                            * CONFIG_TICK_HZ) >> 16);
@@ -141,11 +195,17 @@ static void status_line(out_t *o, const char *prefix_P)
     }
     if (!any)
         put_P(o, PSTR("none"));
-    /* which schedule `run` starts, its image CRC, and the upload's progress (docs/link.md) */
-    const uint8_t stored = store_schedule() != 0;
-    put_P(o, stored ? PSTR(" src=stored scrc=") : PSTR(" src=builtin scrc="));
+    /* which schedule `run` starts, its check and its image CRC (docs/link.md) */
+    const uint8_t sst = store_sched_state();
+    const uint8_t stored = sst == STORE_SCHED_OK || sst == STORE_SCHED_CHECKING || sst == STORE_SCHED_BAD;
+    const uint8_t check = !stored ? control_builtin_status()
+                                  : sst == STORE_SCHED_OK ? SCHED_OK
+                                  : sst == STORE_SCHED_CHECKING ? SCHED_PENDING : store_sched_code();
+    put_P(o, stored ? PSTR(" src=stored sst=") : PSTR(" src=builtin sst="));
+    put_P(o, CHECK_NAMES[check]);
+    put_P(o, PSTR(" scrc="));
     put_hex16(o, stored ? store_image_crc() : (uint16_t)SCHEDULE_CRC16);
-    put_P(o, PSTR(" up="));
+    put_P(o, sst == STORE_SCHED_OLD ? PSTR(" ee=old up=") : PSTR(" ee=ok up="));
     put_P(o, UPLOAD_NAMES[store_upload_state()]);
     field_u32(o, PSTR(" upn="), store_upload_bytes());
     put_P(o, PSTR("\n"));
@@ -153,11 +213,41 @@ static void status_line(out_t *o, const char *prefix_P)
 
 static void version_line(out_t *o)
 {
+    static const uint8_t plan_hash[SCHED_PLAN_HASH_BYTES] PROGMEM = CONFIG_PLAN_HASH;
     put_P(o, PSTR("version fw=" CONFIG_OMNIGEN_VERSION));
     field_u32(o, PSTR(" tables="), KIN_TABLES_FORMAT);
     field_u32(o, PSTR(" sched="), SCHED_FORMAT_VERSION);
     field_u32(o, PSTR(" config="), CONFIG_FORMAT_VERSION);
-    put_P(o, PSTR(" robot=" CONFIG_ROBOT_NAME " sha=" CONFIG_ROBOT_SHA256_PREFIX "\n"));
+    field_u32(o, PSTR(" ee="), STORE_LAYOUT_VERSION);
+    put_P(o, PSTR(" robot=" CONFIG_ROBOT_NAME " sha=" CONFIG_ROBOT_SHA256_PREFIX " id="));
+    for (uint8_t i = 0; i < SCHED_PLAN_HASH_BYTES; i++)
+        put_hex8(o, pgm_read_byte(&plan_hash[i]));
+    put_P(o, PSTR("\n"));
+}
+
+/* ---- commands --------------------------------------------------------------------------------- */
+static uint8_t prints_a_line(uint8_t kind)
+{
+    return kind == LINE_CMD_STATUS || kind == LINE_CMD_VERSION || kind == LINE_CMD_SYNC;
+}
+
+/* What a waiting command needs is there: its line and reply fit the TX ring (and come after
+ * every reply owed before it), or the EEPROM queue takes the chunk. */
+static uint8_t can_execute(const line_cmd_t *cmd)
+{
+    if (prints_a_line(cmd->kind))
+        return owed[0] == OWED_HELD && uart_tx_free() >= PROTOCOL_MAX_REPLY;
+    if (cmd->kind == LINE_CMD_DATA)
+        return store_can_take(cmd->data_len);
+    return 1;
+}
+
+static uint8_t stored_run_active(void)
+{
+    /* The EEPROM is written while nothing reads it: no run may be in progress, paused or
+     * waiting to resume. */
+    const uint8_t mode = control_state()->mode;
+    return mode == CONTROL_RUN || mode == CONTROL_PAUSE || mode == CONTROL_ABORT;
 }
 
 static uint8_t execute(const line_cmd_t *cmd)
@@ -166,6 +256,8 @@ static uint8_t execute(const line_cmd_t *cmd)
     switch (cmd->kind) {
     case LINE_CMD_DRIVE:
         return control_drive(cmd->kappa_q32, cmd->speed_mm_s);
+    case LINE_CMD_CRAB:
+        return control_crab(cmd->phi_cdeg, cmd->speed_mm_s);
     case LINE_CMD_STOP:
         control_stop();
         return LINE_OK;
@@ -183,16 +275,18 @@ static uint8_t execute(const line_cmd_t *cmd)
         version_line(&o);
         send(&o);
         return LINE_OK;
-    case LINE_CMD_LOAD: {
-        /* The EEPROM is written while nothing reads it: no run of the stored schedule may be
-         * in progress, paused or waiting to resume. */
-        const uint8_t mode = control_state()->mode;
-        if (mode == CONTROL_RUN || mode == CONTROL_PAUSE || mode == CONTROL_ABORT)
-            return LINE_ERR_RUN_ACTIVE;
-        return store_begin(cmd);
-    }
+    case LINE_CMD_SYNC:
+        put_P(&o, PSTR("sync "));
+        put_u32(&o, cmd->offset);
+        put_P(&o, PSTR("\n"));
+        send(&o);
+        return LINE_OK;
+    case LINE_CMD_LOAD:
+        return stored_run_active() ? LINE_ERR_RUN_ACTIVE : store_begin(cmd);
     case LINE_CMD_DATA:
         return store_chunk(cmd);
+    case LINE_CMD_FORGET:
+        return stored_run_active() ? LINE_ERR_RUN_ACTIVE : store_forget();
     case LINE_CMD_TELEMETRY:
         /* ms -> whole ticks, rounded up; a period restarts from now */
         telemetry_ticks = (uint16_t)((cmd->period_ms + (1000u / CONFIG_TICK_HZ) - 1u) / (1000u / CONFIG_TICK_HZ));
@@ -203,84 +297,117 @@ static uint8_t execute(const line_cmd_t *cmd)
     }
 }
 
-static void count(uint16_t *counter)
+/* A realtime stop: everything received before it is gone (the partial line, a complete one
+ * not yet parsed, the command waiting); replies owed for commands already executed stay. */
+static void flush(void)
 {
-    if (*counter != 0xffffu)
-        (*counter)++;
+    line_init(&rx_line);
+    line_ready = 0;
+    if (held) {
+        uint8_t j = 0;
+        for (uint8_t i = 0; i < owed_n; i++)
+            if (owed[i] != OWED_HELD)
+                owed[j++] = owed[i];
+        owed_n = j;
+        held = 0;
+    }
+    control_stop();
 }
 
-/* The next complete line parsed into rx_cmd, or 0 (none yet, or no TX room to answer). */
-static uint8_t next_line(uint8_t *code)
+/* Received bytes into the line buffer, up to the end of one line. */
+static void take_bytes(void)
 {
-    /* Drain RX into the line buffer up to the end of one line. */
     while (!line_ready) {
         uint8_t byte = 0;
-        uint8_t got = uart_rx_pop(&byte);
-        if (got == UART_RX_NONE)
-            return 0;
-        if (got == UART_RX_LOST)
+        const uint8_t got = uart_rx_pop(&byte);
+        if (got == RX_NONE)
+            return;
+        if (got == RX_FLUSH)
+            flush();
+        else if (got == RX_LOST)
             line_mark_overrun(&rx_line);
         else if (line_feed(&rx_line, byte))
             line_ready = 1;
     }
-    /* Answer only when the longest reply fits: replies are never dropped or waited for inside
-     * the loop; meanwhile the RX ring holds what the host sends next. */
-    if (uart_tx_free() < PROTOCOL_MAX_REPLY)
-        return 0;
+}
+
+static uint8_t parse_line(line_cmd_t *cmd)
+{
     line_ready = 0;
 #ifdef FW_TEST_HOOKS
-    /* Test builds only (tests/test_firmware.py): `hang` stops the main loop, so the watchdog
-     * path can be exercised in simavr. Never in a firmware built by make or omnigen build. */
+    /* Test builds only (tests/): `hang` stops the main loop, so the watchdog path can be
+     * exercised in simavr. Never in a firmware built by make or omnigen build. */
     if (rx_line.len == 4 && memcmp(rx_line.text, "hang", 4) == 0)
         for (;;) {
         }
 #endif
-    *code = line_parse(&rx_line, &rx_cmd);
-    return 1;
+    return line_parse(&rx_line, cmd);
 }
 
 uint8_t protocol_poll(void)
 {
-    uint8_t code = LINE_OK;
-    if (!cmd_waiting && !next_line(&code))
-        return 0;
-    if (code == LINE_OK) {
-        /* A chunk is answered once its bytes are queued for the EEPROM: the reply is the
-         * host's flow control (at most ~0.3 s; the lines behind it wait in the RX ring). */
-        if (rx_cmd.kind == LINE_CMD_DATA && !store_can_take(rx_cmd.data_len)) {
-            cmd_waiting = 1;
-            return 0;
+    flush_owed();
+    take_bytes();
+    if (held) {
+        if (can_execute(&held_cmd)) {
+            const uint8_t code = execute(&held_cmd);
+            count(code);
+            settle_held(code);
+            flush_owed();
+            return 1;
         }
-        cmd_waiting = 0;
-        code = execute(&rx_cmd);
+        /* stop and pause behind a waiting command act at once; their replies wait behind its */
+        if (line_ready && owed_n < OWED_MAX && line_is_urgent(&rx_line)) {
+            line_cmd_t cmd;
+            const uint8_t code = parse_line(&cmd);
+            const uint8_t done = code == LINE_OK ? execute(&cmd) : code;
+            count(done);
+            owe(done);
+            return 1;
+        }
+        return 0;
     }
-    if (code >= LINE_FIRST_REFUSAL)
-        count(&refused);
-    else if (code != LINE_OK)
-        count(&bad_lines);
-    reply(code);
+    if (!line_ready || owed_n >= OWED_MAX)
+        return 0;
+    uint8_t code = parse_line(&held_cmd);
+    if (code == LINE_OK) {
+        held = 1;
+        owe(OWED_HELD);
+        if (!can_execute(&held_cmd))
+            return 1; /* it waits; the next calls look again */
+        code = execute(&held_cmd);
+        settle_held(code);
+    } else {
+        owe(code);
+    }
+    count(code);
+    flush_owed();
     return 1; /* one line per call: the control tick is never held up for long */
 }
 
 uint8_t protocol_has_work(void)
 {
-    if (cmd_waiting) /* the EEPROM interrupt that makes room also wakes the loop */
-        return store_can_take(rx_cmd.data_len);
-    return line_ready ? uart_tx_free() >= PROTOCOL_MAX_REPLY : uart_rx_pending();
+    if (owed_n && owed[0] != OWED_HELD && uart_tx_free() >= PROTOCOL_SHORT_REPLY)
+        return 1;
+    if (held) /* the EEPROM interrupt or the TX interrupt that makes room also wakes the loop */
+        return can_execute(&held_cmd) || (line_ready && line_is_urgent(&rx_line));
+    return line_ready ? owed_n < OWED_MAX : uart_rx_pending();
 }
 
 void protocol_tick(void)
 {
-    store_tick(); /* right after the control tick: the store's longer steps fit the frame */
+    store_tick(); /* right after the control tick */
+    /* Lines first: a `stop` that has arrived never waits behind a telemetry line's formatting. */
+    for (uint8_t i = 0; i < OWED_MAX && protocol_poll(); i++) {
+    }
     if (telemetry_ticks == 0 || ++telemetry_count < telemetry_ticks)
         return;
     telemetry_count = 0;
-    /* Whole lines or none, and none while a command waits for room to answer: a period
-     * shorter than the link can carry drops telemetry lines, never delays replies for long. */
-    if (line_ready || cmd_waiting)
+    /* Whole lines or none, and none while a reply is owed: a period shorter than the link can
+     * carry drops telemetry lines, never delays replies. */
+    if (held || owed_n || uart_tx_free() < PROTOCOL_LINE_CHARS)
         return;
     out_t o = {.n = 0};
     status_line(&o, PSTR("tlm"));
-    if (uart_tx_free() >= o.n)
-        send(&o);
+    send(&o);
 }

@@ -1,21 +1,22 @@
-/* The uploaded schedule in EEPROM; see store.h and docs/link.md. */
+/* The EEPROM; see store.h and docs/link.md. */
 #include "store.h"
 
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
 
+#include "bytes.h"
+#include "control.h"
 #include "upload.h"
 
 enum {
-    RING_BYTES = 32,             /* two chunks: one written while the next is received */
-    VERIFY_BYTES_PER_TICK = 128, /* read-back: ~0.9 ms of a tick */
-    TIMEOUT_TICKS = 250          /* 5 s without a chunk abandons a reception */
+    RING_BYTES = 32,         /* two chunks: one written while the next is received */
+    IDLE_BYTES = 16,         /* read and checked per idle call: ~0.1 ms, so a line never waits long */
+    TIMEOUT_TICKS = 250      /* 5 s without a chunk abandons a reception */
 };
 _Static_assert(RING_BYTES >= 2 * LINE_DATA_MAX && (RING_BYTES & (RING_BYTES - 1)) == 0 && RING_BYTES <= 128,
                "ring: a power of two holding two chunks, indices wrap as uint8_t");
-_Static_assert(STORE_SLOT_BYTES <= 0xffff && STORE_POINTER1 >= STORE_POINTER0 + STORE_POINTER_BYTES
-               && STORE_SLOT0 >= STORE_POINTER1 + STORE_POINTER_BYTES, "layout");
+_Static_assert(STORE_AREA_BYTES <= 0xffff, "offsets in the area are 16 bits");
 
 typedef enum { PH_IDLE = 0, PH_RECV, PH_DRAIN, PH_VERIFY, PH_POINTER, PH_DONE, PH_FAIL } phase_t;
 
@@ -27,36 +28,24 @@ static volatile uint16_t ring_addr;
 static upload_t up;
 static uint8_t phase;
 static uint16_t quiet_ticks, verify_at, verify_crc;
-static uint8_t target_slot, target_copy, target_seq;
+static uint16_t target_start;               /* where the upload goes in the area */
+static uint8_t target_copy, target_seq;
+static uint8_t forgetting;                  /* the pointer being written names no schedule */
 
-static uint8_t have_stored, active_slot, active_copy, newest_seq;
-static uint16_t stored_crc, stored_bytes;
-static sched_t stored;
+static uint8_t active_copy, newest_seq;
+static uint8_t sched_state, sched_code;     /* store_sched_t, sched_status_t */
+static uint16_t stored_start, stored_bytes, stored_crc;
+static sched_check_t check;
 
 static uint8_t ee_read(uint16_t addr)
 {
     return eeprom_read_byte((const uint8_t *)(uintptr_t)addr);
 }
 
-/* sched_read_fn has no context argument: one reader per slot. */
-static uint8_t read_slot0(uint16_t offset)
+/* sched_read_fn has no context argument: one reader per image. */
+static uint8_t read_stored(uint16_t offset)
 {
-    return ee_read((uint16_t)(STORE_SLOT0 + offset));
-}
-
-static uint8_t read_slot1(uint16_t offset)
-{
-    return ee_read((uint16_t)(STORE_SLOT1 + offset));
-}
-
-static sched_read_fn slot_reader(uint8_t slot)
-{
-    return slot ? read_slot1 : read_slot0;
-}
-
-static uint16_t slot_base(uint8_t slot)
-{
-    return slot ? STORE_SLOT1 : STORE_SLOT0;
+    return ee_read((uint16_t)(STORE_AREA + stored_start + offset));
 }
 
 static uint16_t copy_base(uint8_t copy)
@@ -123,37 +112,47 @@ static void ring_restart(uint16_t addr)
     SREG = sreg;
 }
 
-static uint16_t rd16(const uint8_t *p)
-{
-    return (uint16_t)(p[0] | (uint16_t)((uint16_t)p[1] << 8));
-}
-
+/* ---- the pointer --------------------------------------------------------------------------- */
 static uint16_t record_crc(const uint8_t *rec)
 {
-    uint16_t crc = 0xFFFFu;
-    for (uint8_t i = 0; i < STORE_POINTER_BYTES - 2u; i++)
-        crc = line_crc16_update(crc, rec[i]);
-    return crc;
+    return crc16(rec, STORE_POINTER_BYTES - 2u);
 }
 
-/* A pointer copy into rec; 1 if it is a valid record of this format. */
 static uint8_t read_record(uint8_t copy, uint8_t *rec)
 {
     for (uint8_t i = 0; i < STORE_POINTER_BYTES; i++)
         rec[i] = ee_read((uint16_t)(copy_base(copy) + i));
-    const uint16_t bytes = rd16(&rec[6]);
-    return rec[0] == 'O' && rec[1] == 'P' && rec[2] == STORE_FORMAT_VERSION && rec[4] <= 1u
-           && bytes >= UPLOAD_MIN_BYTES && bytes <= STORE_SLOT_BYTES && rd16(&rec[10]) == record_crc(rec);
+    const uint16_t start = rd16(&rec[4]), bytes = rd16(&rec[6]);
+    return rec[0] == 'O' && rec[1] == 'P' && rec[2] == STORE_LAYOUT_VERSION && rd16(&rec[14]) == record_crc(rec)
+           && (bytes == 0 || (bytes >= SCHED_MIN_BYTES && bytes <= STORE_AREA_BYTES
+                              && start <= (uint16_t)(STORE_AREA_BYTES - bytes)));
 }
 
-static void use_slot(uint8_t slot, uint8_t copy, uint16_t bytes)
+static void make_record(uint8_t *rec, uint16_t start, uint16_t bytes, uint16_t crc)
 {
-    have_stored = 1;
-    active_slot = slot;
-    active_copy = copy;
+    rec[0] = 'O';
+    rec[1] = 'P';
+    rec[2] = STORE_LAYOUT_VERSION;
+    rec[3] = target_seq;
+    wr16(&rec[4], start);
+    wr16(&rec[6], bytes);
+    wr16(&rec[8], crc);
+    rec[10] = rec[11] = rec[12] = rec[13] = 0;
+    wr16(&rec[14], record_crc(rec));
+}
+
+/* The stored image at start: checked between ticks from now on. */
+static void use_image(uint16_t start, uint16_t bytes, uint16_t crc)
+{
+    stored_start = start;
     stored_bytes = bytes;
-    stored_crc = (uint16_t)(ee_read((uint16_t)(slot_base(slot) + bytes - 2u))
-                            | (uint16_t)((uint16_t)ee_read((uint16_t)(slot_base(slot) + bytes - 1u)) << 8));
+    stored_crc = crc;
+    if (bytes == 0) {
+        sched_state = STORE_SCHED_NONE;
+        return;
+    }
+    sched_check_begin(&check, bytes);
+    sched_state = STORE_SCHED_CHECKING;
 }
 
 void store_init(void)
@@ -162,24 +161,68 @@ void store_init(void)
     const uint8_t valid0 = read_record(0, rec[0]), valid1 = read_record(1, rec[1]);
     /* sequence numbers wrap: copy 1 is newer when it is 1..127 ahead */
     const uint8_t first = valid1 && (!valid0 || (uint8_t)(rec[1][3] - rec[0][3] - 1u) < 127u) ? 1u : 0u;
-    have_stored = 0;
-    active_copy = 1; /* none: the first upload writes copy 0 */
-    newest_seq = valid0 || valid1 ? rec[first][3] : 0;
-    for (uint8_t k = 0; k < 2 && !have_stored; k++) {
-        const uint8_t copy = k ? (uint8_t)(1u - first) : first;
-        if (!(copy ? valid1 : valid0))
-            continue;
-        const uint8_t *r = rec[copy];
-        if (sched_open(&stored, slot_reader(r[4]), rd16(&r[6])) == SCHED_OK)
-            use_slot(r[4], copy, rd16(&r[6]));
-    }
     upload_init(&up);
     phase = PH_IDLE;
+    if (!valid0 && !valid1) {
+        active_copy = 1; /* none: the first pointer written is copy 0 */
+        newest_seq = 0;
+        /* layout 1 kept its pointer at 0x000 ('O' 'P' 1): this firmware cannot run what it names */
+        sched_state = ee_read(0) == 'O' && ee_read(1) == 'P' && ee_read(2) == 1 ? STORE_SCHED_OLD : STORE_SCHED_NONE;
+        return;
+    }
+    active_copy = first;
+    newest_seq = rec[first][3];
+    use_image(rd16(&rec[first][4]), rd16(&rec[first][6]), rd16(&rec[first][8]));
 }
 
-const sched_t *store_schedule(void)
+uint8_t store_idle(void)
 {
-    return have_stored ? &stored : 0;
+    if (sched_state == STORE_SCHED_CHECKING) {
+        const uint8_t st = sched_check_step(&check, &control_limits, read_stored, IDLE_BYTES);
+        if (st != SCHED_PENDING) {
+            sched_code = st;
+            sched_state = st == SCHED_OK ? STORE_SCHED_OK : STORE_SCHED_BAD;
+        }
+        return 1;
+    }
+    if (phase == PH_VERIFY) { /* read back what was written: it must be what was received */
+        const uint16_t base = (uint16_t)(STORE_AREA + target_start);
+        for (uint8_t k = 0; k < IDLE_BYTES && verify_at < up.size; k++, verify_at++)
+            verify_crc = crc16_update(verify_crc, ee_read((uint16_t)(base + verify_at)));
+        if (verify_at == up.size) {
+            if (verify_crc != up.crc) {
+                upload_fail(&up);
+                phase = PH_FAIL;
+            } else {
+                uint8_t rec[STORE_POINTER_BYTES];
+                target_copy = (uint8_t)(1u - active_copy);
+                target_seq = (uint8_t)(newest_seq + 1u);
+                forgetting = 0;
+                make_record(rec, target_start, up.size, (uint16_t)(ee_read((uint16_t)(base + up.size - 2u))
+                                                                   | (uint16_t)ee_read((uint16_t)(base + up.size - 1u)) << 8));
+                ring_restart(copy_base(target_copy));
+                push(rec, STORE_POINTER_BYTES);
+                phase = PH_POINTER;
+            }
+        }
+        return 1;
+    }
+    return 0;
+}
+
+sched_read_fn store_schedule(void)
+{
+    return sched_state == STORE_SCHED_OK ? read_stored : 0;
+}
+
+uint8_t store_sched_state(void)
+{
+    return sched_state;
+}
+
+uint8_t store_sched_code(void)
+{
+    return sched_code;
 }
 
 uint16_t store_image_crc(void)
@@ -209,15 +252,34 @@ uint16_t store_upload_bytes(void)
     return up.next;
 }
 
+/* Where an image of n bytes goes without touching the one in force: the free end of the area
+ * with more room, or 0xffff when neither end holds it. */
+static uint16_t place(uint16_t n)
+{
+    if (sched_state == STORE_SCHED_NONE || sched_state == STORE_SCHED_OLD)
+        return 0;
+    const uint16_t below = stored_start, above = (uint16_t)(STORE_AREA_BYTES - stored_start - stored_bytes);
+    if (n <= above && (above >= below || n > below))
+        return (uint16_t)(STORE_AREA_BYTES - n);
+    if (n <= below)
+        return 0;
+    return 0xffffu;
+}
+
 uint8_t store_begin(const line_cmd_t *cmd)
 {
     if (store_upload_state() == STORE_UP_SAVE)
         return LINE_ERR_UPLOAD_BUSY;
-    const uint8_t code = upload_begin(&up, cmd, STORE_SLOT_BYTES);
+    upload_t next;
+    const uint8_t code = upload_begin(&next, cmd, STORE_AREA_BYTES);
     if (code != LINE_OK)
         return code;
-    target_slot = have_stored ? (uint8_t)(1u - active_slot) : 0u;
-    ring_restart(slot_base(target_slot));
+    const uint16_t start = place(cmd->size);
+    if (start == 0xffffu)
+        return LINE_ERR_NO_ROOM;
+    up = next;
+    target_start = start;
+    ring_restart((uint16_t)(STORE_AREA + start));
     quiet_ticks = 0;
     phase = PH_RECV;
     return LINE_OK;
@@ -230,38 +292,15 @@ uint8_t store_can_take(uint8_t n)
 
 static void fail(void)
 {
-    /* The check of the new slot opened it into `stored` (no run can use it while saving):
-     * then the schedule in force is opened again (it is untouched in its own slot). */
-    const uint8_t reopen = have_stored && (phase == PH_VERIFY || phase == PH_POINTER);
     upload_fail(&up);
     ring_restart(0);
     phase = PH_FAIL;
-    if (reopen && sched_open(&stored, slot_reader(active_slot), stored_bytes) != SCHED_OK)
-        have_stored = 0;
-}
-
-/* The pointer record naming the slot being saved. */
-static void make_record(uint8_t *rec)
-{
-    rec[0] = 'O';
-    rec[1] = 'P';
-    rec[2] = STORE_FORMAT_VERSION;
-    rec[3] = target_seq;
-    rec[4] = target_slot;
-    rec[5] = 0;
-    rec[6] = (uint8_t)up.size;
-    rec[7] = (uint8_t)(up.size >> 8);
-    rec[8] = (uint8_t)up.crc;
-    rec[9] = (uint8_t)(up.crc >> 8);
-    const uint16_t crc = record_crc(rec);
-    rec[10] = (uint8_t)crc;
-    rec[11] = (uint8_t)(crc >> 8);
 }
 
 uint8_t store_chunk(const line_cmd_t *cmd)
 {
     uint8_t write = 0;
-    const uint8_t code = upload_chunk(&up, cmd, &write);
+    const uint8_t code = upload_chunk(&up, cmd, &control_limits, &write);
     if (code != LINE_OK) {
         if (up.state == UPLOAD_FAILED && phase == PH_RECV)
             fail();
@@ -276,43 +315,39 @@ uint8_t store_chunk(const line_cmd_t *cmd)
     return LINE_OK;
 }
 
-/* All bytes read back and matching the `load` CRC, and sched_open accepts the slot: write the
- * older pointer copy to name it. */
-static void verify_step(void)
+uint8_t store_forget(void)
 {
-    const uint16_t base = slot_base(target_slot);
-    for (uint8_t k = 0; k < VERIFY_BYTES_PER_TICK && verify_at < up.size; k++, verify_at++)
-        verify_crc = line_crc16_update(verify_crc, ee_read((uint16_t)(base + verify_at)));
-    if (verify_at < up.size)
-        return;
-    if (verify_crc != up.crc || sched_open(&stored, slot_reader(target_slot), up.size) != SCHED_OK) {
-        fail();
-        return;
-    }
+    if (store_busy())
+        return LINE_ERR_UPLOAD_BUSY;
+    if (sched_state == STORE_SCHED_NONE)
+        return LINE_OK;
     uint8_t rec[STORE_POINTER_BYTES];
     target_copy = (uint8_t)(1u - active_copy);
     target_seq = (uint8_t)(newest_seq + 1u);
-    make_record(rec);
+    forgetting = 1;
+    make_record(rec, 0, 0, 0);
     ring_restart(copy_base(target_copy));
     push(rec, STORE_POINTER_BYTES);
     phase = PH_POINTER;
+    return LINE_OK;
 }
 
-/* The pointer copy is written: read it back; only now is the new schedule in force. */
+/* The pointer copy is written: read it back; only now is the new state in force. */
 static void switch_step(void)
 {
-    uint8_t rec[STORE_POINTER_BYTES], want[STORE_POINTER_BYTES];
-    make_record(want);
-    uint8_t same = read_record(target_copy, rec);
-    for (uint8_t i = 0; i < STORE_POINTER_BYTES; i++)
-        same = (uint8_t)(same & (rec[i] == want[i]));
-    if (!same) {
+    uint8_t rec[STORE_POINTER_BYTES];
+    if (!read_record(target_copy, rec) || rec[3] != target_seq) {
         fail();
         return;
     }
     newest_seq = target_seq;
-    use_slot(target_slot, target_copy, up.size);
-    phase = PH_DONE;
+    active_copy = target_copy;
+    use_image(rd16(&rec[4]), rd16(&rec[6]), rd16(&rec[8]));
+    if (sched_state == STORE_SCHED_CHECKING) { /* just read back whole: no need to check it again */
+        sched_state = STORE_SCHED_OK;
+        sched_code = SCHED_OK;
+    }
+    phase = forgetting ? PH_IDLE : PH_DONE;
 }
 
 void store_tick(void)
@@ -325,12 +360,9 @@ void store_tick(void)
     case PH_DRAIN:
         if (ring_idle()) {
             verify_at = 0;
-            verify_crc = 0xFFFFu;
+            verify_crc = CRC16_INIT;
             phase = PH_VERIFY;
         }
-        break;
-    case PH_VERIFY:
-        verify_step();
         break;
     case PH_POINTER:
         if (ring_idle())

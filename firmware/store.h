@@ -1,10 +1,12 @@
-/* The uploaded schedule in EEPROM (docs/link.md): two slots and a versioned, checksummed
- * pointer kept in two copies (grbl-style settings, made atomic). An upload goes into the slot
- * the pointer does not name, one byte per EEPROM-ready interrupt (a byte takes 8.5 ms on
- * silicon: never a blocking write under the 60 ms watchdog); once every byte is in, the slot
- * is read back and checked, opened with sched_open, and only then is the older pointer copy
- * rewritten to name it. A bad chunk, a wrong version or a reset at any moment leaves the
- * previous schedule in force. */
+/* The EEPROM (docs/link.md, "EEPROM layout"): the uploaded schedule and its pointer, kept in
+ * two versioned, checksummed copies (the newer one in force), so that a reset at any byte leaves
+ * the old schedule or the new one. An upload goes into the part of the schedule area the
+ * schedule in force does not use, one byte per EEPROM-ready interrupt (a byte takes 8.5 ms on
+ * silicon: never a blocking write under the 60 ms watchdog); once every byte is in, the region
+ * is read back and checked, and only then is the older pointer copy rewritten to name it. A bad
+ * chunk, a wrong version or a reset at any moment leaves the previous schedule in force. The
+ * image the pointer names is checked again after every reset (between ticks), as the built-in
+ * one is. */
 #ifndef STORE_H
 #define STORE_H
 
@@ -13,18 +15,24 @@
 #include "line.h"
 #include "sched.h"
 
-/* EEPROM layout (ATmega128: 4096 bytes). omnigen/link.py mirrors it; a test compares. */
+/* EEPROM layout 2 (ATmega128: 4096 bytes). omnigen/store.py mirrors it; a test compares. */
 enum {
     STORE_EEPROM_BYTES = 4096,
-    STORE_FORMAT_VERSION = 1, /* of the pointer record */
-    STORE_POINTER_BYTES = 12, /* 'O' 'P' version seq slot 0 bytes:u16 image_crc:u16 crc:u16 */
-    STORE_POINTER0 = 0x000,
-    STORE_POINTER1 = 0x010,
-    STORE_SLOT0 = 0x040,
-    STORE_SLOT_BYTES = 2016,
-    STORE_SLOT1 = STORE_SLOT0 + STORE_SLOT_BYTES
+    STORE_LAYOUT_VERSION = 2,
+    STORE_SETTINGS0 = 0x000,  /* settings, two copies (store_settings_*) */
+    STORE_SETTINGS1 = 0x040,
+    STORE_SETTINGS_BYTES = 64,
+    STORE_POINTER0 = 0x080,   /* the schedule pointer, two copies */
+    STORE_POINTER1 = 0x090,
+    STORE_POINTER_BYTES = 16, /* 'O' 'P' version seq start:u16 bytes:u16 image_crc:u16 0[4] crc:u16 */
+    STORE_AREA = 0x100,       /* the schedule area */
+    STORE_AREA_BYTES = STORE_EEPROM_BYTES - STORE_AREA
 };
-_Static_assert(STORE_SLOT1 + STORE_SLOT_BYTES == STORE_EEPROM_BYTES, "two slots fill the EEPROM");
+_Static_assert(STORE_SETTINGS1 >= STORE_SETTINGS0 + STORE_SETTINGS_BYTES
+                   && STORE_POINTER0 >= STORE_SETTINGS1 + STORE_SETTINGS_BYTES
+                   && STORE_POINTER1 >= STORE_POINTER0 + STORE_POINTER_BYTES
+                   && STORE_AREA >= STORE_POINTER1 + STORE_POINTER_BYTES,
+               "EEPROM layout");
 
 /* Upload progress, as the status line names it (omnigen.protocol.UPLOAD_STATES). */
 typedef enum {
@@ -35,23 +43,41 @@ typedef enum {
     STORE_UP_FAIL      /* the last upload was abandoned; the previous schedule stands */
 } store_up_t;
 
-/* Read the pointer copies and open the schedule they name (boot: a full CRC pass, <= 2 KiB). */
+/* The stored schedule, as the status line names it (omnigen.protocol.STORED_STATES). */
+typedef enum {
+    STORE_SCHED_NONE = 0, /* none stored (or forgotten) */
+    STORE_SCHED_CHECKING, /* being checked after a reset */
+    STORE_SCHED_OK,       /* checked: `run` runs it */
+    STORE_SCHED_BAD,      /* it failed its check (store_sched_code says why): `forget` it */
+    STORE_SCHED_OLD       /* an EEPROM of an older layout (kept by EESAVE): ignored */
+} store_sched_t;
+
+/* Read the pointer copies; the image they name is checked by store_idle. */
 void store_init(void);
-/* The stored schedule opened and at s = 0, or 0 when there is none valid. */
-const sched_t *store_schedule(void);
+/* Work between ticks (the check after a reset, the read-back of an upload); 1 while there is
+ * more of it. */
+uint8_t store_idle(void);
+/* The stored schedule's reader when it is checked and good, else 0. */
+sched_read_fn store_schedule(void);
+uint8_t store_sched_state(void);
+/* Why it is BAD (sched_status_t). */
+uint8_t store_sched_code(void);
 /* Its image CRC (the image's last two bytes). */
 uint16_t store_image_crc(void);
 /* An upload is being received or saved: nothing may read the EEPROM meanwhile (`run`). */
 uint8_t store_busy(void);
 uint8_t store_upload_state(void);
 uint16_t store_upload_bytes(void);
-/* `load`: LINE_OK or a refusal (version, size, LINE_ERR_UPLOAD_BUSY while saving). */
+/* `load`: LINE_OK or a refusal (version, size, LINE_ERR_UPLOAD_BUSY while saving,
+ * LINE_ERR_NO_ROOM when it cannot go beside the schedule in force). */
 uint8_t store_begin(const line_cmd_t *cmd);
 /* The write queue has room for a chunk of n bytes (else the chunk waits: the reply with it). */
 uint8_t store_can_take(uint8_t n);
 /* `data`: LINE_OK or a refusal (core/upload.h); queues the bytes for writing. */
 uint8_t store_chunk(const line_cmd_t *cmd);
-/* Once per control tick, right after it: timeouts and the read-back / open / switch steps. */
+/* `forget`: a pointer copy naming no schedule (LINE_ERR_UPLOAD_BUSY while an upload is saved). */
+uint8_t store_forget(void);
+/* Once per control tick, right after it: timeouts, and the steps that wait for the EEPROM. */
 void store_tick(void);
 
 #endif

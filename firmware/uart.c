@@ -4,20 +4,18 @@
 #include <avr/interrupt.h>
 #include <avr/pgmspace.h>
 
+#include "control.h"
 #include "hw.h"
 
 _Static_assert(UART_TX_SIZE == 256, "TX indices wrap as uint8_t");
-_Static_assert((UART_RX_SIZE & (UART_RX_SIZE - 1)) == 0 && UART_RX_SIZE <= 128, "RX ring is a power of two");
 
-static volatile uint8_t rx_buf[UART_RX_SIZE];
-static volatile uint8_t rx_head, rx_tail;
-static volatile uint8_t rx_lost_flag, rx_lost_at; /* bytes lost just before index rx_lost_at */
-static volatile uint16_t rx_lost_count;
+static rx_ring_t rx;
 static volatile char tx_buf[UART_TX_SIZE];
 static volatile uint8_t tx_head, tx_tail;
 
 void uart_init(void)
 {
+    rx_init(&rx);
     UBRR0H = (uint8_t)(CONFIG_UBRR >> 8);
     UBRR0L = (uint8_t)(CONFIG_UBRR & 0xffu);
     UCSR0A = CONFIG_U2X ? (uint8_t)(1U << U2X0) : 0;
@@ -25,50 +23,25 @@ void uart_init(void)
     UCSR0B = (uint8_t)((1U << RXEN0) | (1U << TXEN0) | (1U << RXCIE0));
 }
 
-static void rx_mark_lost(void)
-{
-    if (!rx_lost_flag) {
-        rx_lost_flag = 1;
-        rx_lost_at = rx_head;
-    }
-    if (rx_lost_count != 0xffffu)
-        rx_lost_count++;
-}
-
 ISR(USART0_RX_vect)
 {
-    uint8_t status = UCSR0A;
+    const uint8_t status = UCSR0A;
     uint8_t byte = UDR0;
-    if (status & (1U << DOR0)) /* the hardware dropped bytes before this one */
-        rx_mark_lost();
     if (status & (1U << FE0)) /* a garbled byte: NUL makes its line a bad-byte error */
         byte = 0;
-    uint8_t next = (uint8_t)((rx_head + 1u) & (UART_RX_SIZE - 1u));
-    if (next == rx_tail) {
-        rx_mark_lost();
-        return;
-    }
-    rx_buf[rx_head] = byte;
-    rx_head = next;
+    /* DOR: the hardware dropped bytes before this one. The stop byte acts here, at once. */
+    if (rx_push(&rx, byte, (uint8_t)(status & (1U << DOR0))))
+        control_estop_isr();
 }
 
 uint8_t uart_rx_pop(uint8_t *byte)
 {
-    uint8_t tail = rx_tail;
-    if (rx_lost_flag && tail == rx_lost_at) {
-        rx_lost_flag = 0;
-        return UART_RX_LOST;
-    }
-    if (tail == rx_head)
-        return UART_RX_NONE;
-    *byte = rx_buf[tail];
-    rx_tail = (uint8_t)((tail + 1u) & (UART_RX_SIZE - 1u));
-    return UART_RX_BYTE;
+    return rx_pop(&rx, byte);
 }
 
 uint8_t uart_rx_pending(void)
 {
-    return rx_tail != rx_head || rx_lost_flag;
+    return rx_pending(&rx);
 }
 
 uint16_t uart_rx_lost(void)
@@ -76,7 +49,7 @@ uint16_t uart_rx_lost(void)
     uint16_t n;
     uint8_t sreg = SREG;
     cli();
-    n = rx_lost_count;
+    n = rx.lost_count;
     SREG = sreg;
     return n;
 }

@@ -1,17 +1,19 @@
-/* USART0 (PE0 RXD0, PE1 TXD0), 8N1 at CONFIG_BAUD. RX by interrupt into a ring the main loop
- * drains; TX through a ring emptied by the data-register-empty interrupt: writers never wait,
- * so the control tick is never blocked by the link. */
+/* USART0 (PE0 RXD0, PE1 TXD0), 8N1 at CONFIG_BAUD. RX by interrupt into the ring of core/rx.h
+ * (loss marks, the realtime stop byte acted on in the interrupt); TX through a ring emptied by
+ * the data-register-empty interrupt: writers never wait, so the control tick is never blocked
+ * by the link. */
 #ifndef UART_H
 #define UART_H
 
 #include <stdint.h>
 
-enum { UART_TX_SIZE = 256, UART_RX_SIZE = 64 };
-typedef enum { UART_RX_NONE = 0, UART_RX_BYTE, UART_RX_LOST } uart_rx_t;
+#include "rx.h"
+
+enum { UART_TX_SIZE = 256 };
 
 void uart_init(void);
-/* Next received byte, or UART_RX_LOST where bytes were dropped (ring full or hardware
- * overrun) before the bytes that follow. */
+/* RX_BYTE with *byte, RX_LOST where bytes were lost before the next one, RX_FLUSH after a
+ * realtime stop (everything received before it is gone), RX_NONE. */
 uint8_t uart_rx_pop(uint8_t *byte);
 uint8_t uart_rx_pending(void);
 /* Bytes dropped since reset (saturates). */

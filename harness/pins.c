@@ -273,6 +273,11 @@ static void com_write_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     int was = src->connected;
     src->connected = now;
     struct watched_pin *pin = src->pin;
+    /* A motor's PWM switched on or off: the cycle of the instruction that wrote the COM bits
+     * (stop latencies are measured from it). */
+    if (pin->role == ROLE_MOTOR && was != now)
+        trace_printf("{\"t\":%llu,\"ev\":\"pwm\",\"ch\":%d,\"on\":%d}\n",
+                     (unsigned long long)H.avr->cycle, pin->ch, now);
     if (!was || now || pin_owned_by_timer(pin))
         return;
     avr_ioport_state_t state;

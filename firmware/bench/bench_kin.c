@@ -6,8 +6,8 @@
  *   BENCH_CALIBRATIONS empty windows (probe set, probe cleared: the instrumentation alone),
  *   BENCH_CALIBRATIONS windows around an empty call (the call and return alone),
  *   then per input: one window around kin_lookup, one around float_kin_lookup,
- *   then per control tick of the built-in schedule: one window around sched_advance (by the
- *   planned step) and one around sched_kappa_q32, until the schedule ends.
+ *   then per control tick of the built-in schedule: one window around sched_tick, until the
+ *   schedule ends.
  * Each input's results go out on USART0 (polled, 1 Mbit/s) between windows, for the check
  * against the tables' bit-exact model. Interrupts stay off throughout: nothing can land in a
  * window, so every count is exact and the same run to run. */
@@ -20,6 +20,7 @@
 #include "bench.h"
 #include "bench_inputs.h"
 #include "board.h"
+#include "config.h"
 #include "kin.h"
 #include "progmem.h"
 #include "sched.h"
@@ -72,21 +73,23 @@ static WINDOW void window_float(int32_t kappa_q32, kin_cmd_t *out)
     PROBE_CLEAR();
 }
 
-static WINDOW uint8_t window_advance(sched_t *s, uint32_t ds_q16)
+static WINDOW uint8_t window_tick(sched_t *s, uint16_t lead_q8, sched_out_t *out)
 {
     PROBE_SET();
-    const uint8_t more = sched_advance(s, ds_q16);
+    const uint8_t state = sched_tick(s, lead_q8, out);
     PROBE_CLEAR();
-    return more;
+    return state;
 }
 
-static WINDOW int32_t window_kappa(const sched_t *s)
-{
-    PROBE_SET();
-    const int32_t kappa_q32 = sched_kappa_q32(s);
-    PROBE_CLEAR();
-    return kappa_q32;
-}
+/* The firmware's limits (control.c control_limits), for the image's check. */
+static const sched_limits_t bench_limits = {
+    .plan_hash = CONFIG_PLAN_HASH,
+    .max_step_q16 = CONFIG_MAX_STEP_Q16,
+    .max_wheel_step_q16 = CONFIG_MAX_WHEEL_STEP_Q16,
+    .kappa_max_q32 = KIN_KAPPA_MAX_Q32,
+    .crab_max_cdeg = KIN_CRAB_MAX_CDEG,
+    .accel_max_q16 = CONFIG_ACCEL_STEP_Q16,
+};
 
 static uint8_t read_image(uint16_t offset)
 {
@@ -167,23 +170,28 @@ int main(void)
         put('\n');
     }
 
-    /* The schedule as the tick steps it: by the planned step, curvature read after each. */
+    /* The schedule as the run tick steps it (sched_tick, from rest, no prefetch between ticks:
+     * every segment entered is read in the tick, the worst case). */
     static sched_t cursor;
-    if (sched_open(&cursor, read_image, SCHEDULE_IMAGE_BYTES) != SCHED_OK) {
+    static sched_check_t check;
+    sched_check_begin(&check, SCHEDULE_IMAGE_BYTES);
+    if (sched_check_step(&check, &bench_limits, read_image, 0xffffu) != SCHED_OK) {
         put_str("sched error\n");
     } else {
+        sched_open(&cursor, read_image);
         uint16_t steps = 0;
-        uint32_t kappa_sum = 0; /* the curvatures are used: none of the calls is dead code */
-        uint8_t more;
+        uint32_t value_sum = 0; /* the outputs are used: none of the calls is dead code */
+        sched_out_t out;
+        uint8_t state;
         do {
-            more = window_advance(&cursor, sched_step_q16(&cursor));
-            kappa_sum += (uint32_t)window_kappa(&cursor);
+            state = window_tick(&cursor, CONFIG_LEAD_Q8, &out);
+            value_sum += (uint32_t)out.a + out.ds_q16;
             steps++;
-        } while (more);
+        } while (state != SCHED_END);
         put_str("sched n=");
         put_hex(steps, 4);
         put_str(" sum=");
-        put_hex(kappa_sum, 8);
+        put_hex(value_sum, 8);
         put('\n');
     }
     put_str("end\n"); /* the harness records bytes as they are written to UDR0 */
