@@ -7,14 +7,14 @@ from __future__ import annotations
 
 import math
 
-from . import kinematics, protocol
+from . import identity, kinematics, protocol
 from .tables import ocr_limits as servo_ocr_limits  # the one definition of the hard clamp
 from .codegen import render
 from .errors import UserError
 from .robot import MODULES, MOTOR_PINS, SERVO_PINS, UART0_PINS
 
 BOARD_FORMAT_VERSION = 1
-CONFIG_FORMAT_VERSION = 1
+CONFIG_FORMAT_VERSION = 2
 TICK_HZ = protocol.TICK_HZ
 SERVO_TOP = 39999                  # ICR1/ICR3: 40,000 ticks of 0.5 µs = 20 ms
 TICKS_PER_US = 2                   # prescaler 8 at 16 MHz
@@ -44,6 +44,28 @@ def straight_ocrs(robot, table=None) -> tuple[dict, str]:
         pulse = float(kinematics.servo_pulse_us(robot, m, st.servo_deg[i, 0]))
         out[m] = min(max(pulse_to_ocr(pulse), lo), hi)
     return out, "float model rounded to the nearest tick"
+
+
+def accel_step_q16(robot) -> int:
+    """drive.accel_mm_s2 as a step change per tick (mm/tick² · 2^16)."""
+    return max(1, round(robot.drive.accel_mm_s2 / TICK_HZ**2 * Q16))
+
+
+def max_step_q16(robot) -> int:
+    """drive.max_speed_mm_s as a step (mm/tick · 2^16)."""
+    return round(robot.drive.max_speed_mm_s / TICK_HZ * Q16)
+
+
+def max_wheel_step_q16(robot) -> int:
+    """motor.max_wheel_speed_mm_s as a step (mm/tick · 2^16)."""
+    return round(robot.motor.max_wheel_speed_mm_s / TICK_HZ * Q16)
+
+
+def sched_limits(robot, table):
+    """What the firmware lets any schedule do (control.c control_limits), for the twin's check."""
+    from .sched import Limits
+    return Limits(identity.plan_hash(robot), max_step_q16(robot), max_wheel_step_q16(robot),
+                  int(table.kappa_max_q32), int(table.crab.max_cdeg), accel_step_q16(robot))
 
 
 def _pin_fields(pin) -> dict:
@@ -154,11 +176,15 @@ def config_context(robot, source_name: str, table=None) -> dict:
         "motor_full_step_q16": full_step,
         "motor_duty_preshift": preshift, "motor_duty_mul": mul, "motor_mul_error": mul_err,
         "max_wheel_speed_mm_s": robot.motor.max_wheel_speed_mm_s,
-        "max_wheel_step_q16": round(robot.motor.max_wheel_speed_mm_s / TICK_HZ * Q16),
+        "max_wheel_step_q16": max_wheel_step_q16(robot),
+        # the duty (counts of 256, * 2^16) that no side's motor ever exceeds: the wheel limit
+        "max_wheel_duty_q16": min(256 << 16, math.floor(robot.motor.max_wheel_speed_mm_s
+                                                        / robot.motor.full_duty_speed_mm_s * (256 << 16))),
+        "plan_hash": list(identity.plan_hash(robot)), "plan_id": identity.plan_id(robot),
         "max_speed_mm_s": robot.drive.max_speed_mm_s,
         # `drive V` takes whole mm/s: the largest one allowed.
         "max_speed_mm_s_int": int(math.floor(robot.drive.max_speed_mm_s + 1e-9)),
-        "max_step_q16": round(robot.drive.max_speed_mm_s / TICK_HZ * Q16),
+        "max_step_q16": max_step_q16(robot),
         "accel_mm_s2": robot.drive.accel_mm_s2,
         # the lead cursor: half a step (the frame's middle) plus the pre-steer time in steps
         "presteer_ms": robot.servo.presteer_ms,
@@ -167,7 +193,7 @@ def config_context(robot, source_name: str, table=None) -> dict:
         # plus the whole range at the slew rate) before the motors go
         "settle_ticks": math.ceil((robot.servo.dead_time_ms / 1000
                                    + 2 * robot.servo.max_deg / robot.servo.slew_deg_per_s) * TICK_HZ),
-        "accel_step_q16": max(1, round(robot.drive.accel_mm_s2 / TICK_HZ**2 * Q16)),
+        "accel_step_q16": accel_step_q16(robot),
         "drive_timeout_ms": robot.drive.drive_timeout_ms,
         "drive_timeout_ticks": max(1, math.ceil(robot.drive.drive_timeout_ms * TICK_HZ / 1000)),
         "ir_active_low": robot.ir.active_low,

@@ -1,11 +1,11 @@
 """Bit-exact Python twin of the firmware's run-mode control tick (firmware/control.c, motor.c).
 
-Per 50 Hz tick it does what `control_tick` does in CONTROL_RUN: the IR debounce, the catch-up
-ramp after an obstacle, the lead position (mid-step plus the pre-steer distance), the schedule
-advance, the table lookup (omnigen.tables.lookup, bit-exact with kin_lookup) and the motor
-duty with its error diffusion. `omnigen sim --model` drives the same physics with its output
-as `--firmware` does with the pins of the compiled ELF; tests require both to agree frame by
-frame.
+Per 50 Hz tick it does what `control_tick` does in CONTROL_RUN: the obstacle hold (tracked every
+tick, released after ir.clear_ms of continuous clear), the schedule tick (omnigen.sched.Sched,
+bit-exact with core/sched.c: settle, ramp, lead, advance), the servo lookup (tables.lookup or
+tables.crab_lookup, bit-exact with kin_lookup and kin_crab) and the motor duty with its limits
+and error diffusion. `omnigen sim --model` drives the same physics with its output as `--firmware`
+does with the pins of the compiled ELF; tests require both to agree frame by frame.
 
 Frame convention (as the firmware): tick j runs at the start of frame j and stages the servo
 OCRs and motor counts that frame j+1 carries; a tick that stops the motors does so at once,
@@ -17,15 +17,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import tables
+from . import sched, tables
 from .board import config_context
-from .schedule import Cursor
 
 IR_FRONT, IR_REAR = 0b0011, 0b1100      # FL|FR, RL|RR (firmware/ir.h)
+STEER_ARC, STEER_CRAB = 0, 1           # control.h CONTROL_STEER_*
 
 
 def fixmul(x: int, r: int) -> int:
-    """floor(x · r / 2^16) for uint32 x, uint16 r (firmware/fixmul.h)."""
+    """floor(x · r / 2^16) for uint32 x, uint16 r (firmware/core/fixmul.h)."""
     return ((x & 0xFFFFFFFF) * r) >> 16
 
 
@@ -35,19 +35,25 @@ class Frames:
     servo_ocr: np.ndarray      # (4, F)
     counts: np.ndarray         # (2, F) motor duty counts of 256 (0 = disconnected)
     forward: np.ndarray        # (F,) direction pins high
-    kappa_q32: np.ndarray      # (F,) curvature the servo OCRs of the frame were looked up for
-    s_q16: np.ndarray          # (F,) schedule position at the frame's end
+    steer: np.ndarray          # (F,) STEER_ARC / STEER_CRAB the servo OCRs of the frame were looked up for
+    value: np.ndarray          # (F,) ... and their value (kappa_q32, phi_cdeg)
+    s_q8: np.ndarray           # (F,) schedule position at the frame's end
     obstacle: np.ndarray       # (F,) bool: held by an obstacle in that frame's tick
+
+    @property
+    def kappa_q32(self) -> np.ndarray:
+        return np.where(self.steer == STEER_ARC, self.value, 0)
 
 
 @dataclass
 class _Tick:
-    kappa_q32: int
+    steer: int
+    value: int
     ocr: tuple            # staged servo OCRs (the next frame)
     counts: tuple         # staged motor counts (the next frame); (0, 0) when stopped
     forward: bool
     stopped: bool         # the tick turned the motors off at once (this frame)
-    s_q16: int
+    s_q8: int
     obstacle: bool
 
 
@@ -58,84 +64,79 @@ class RunModel:
     def __init__(self, robot, table, image: bytes):
         cfg = config_context(robot, "model", table)
         self.table = table
-        self.full_step = cfg["motor_full_step_q16"]
+        self.max_step = cfg["max_step_q16"]
+        self.max_duty = cfg["max_wheel_duty_q16"]
         self.preshift = cfg["motor_duty_preshift"]
         self.mul = cfg["motor_duty_mul"]
-        self.accel = cfg["accel_step_q16"]
         self.clear_ticks = cfg["ir_clear_ticks"]
         self.resume = cfg["on_clear"] == "resume"
         self.lead_q8 = cfg["lead_q8"]
         self.settle_ticks = cfg["settle_ticks"]
         self.image = image
 
-    def _ramp(self, speed: int, target: int) -> int:
-        a = self.accel
-        if target > speed:
-            return speed + a if target - speed > a else target
-        return speed - a if speed - target > a else target
+    def _servo(self, steer: int, value: int):
+        if steer == STEER_CRAB:
+            ocr, ratio = tables.crab_lookup(self.table, [value])
+        else:
+            ocr, ratio = tables.lookup(self.table, [value])
+        return tuple(int(v) for v in ocr[:, 0]), tuple(int(v) for v in ratio[:, 0])
+
+    def _duty(self, step: int, ratio, dither):
+        """motor_stage: the chassis step within its limit, each side's duty within the wheel
+        limit, first-order error diffusion."""
+        step = min(step, self.max_step)
+        unit = fixmul(step << self.preshift, self.mul)
+        counts = []
+        for side in (0, 1):
+            acc = min(fixmul(unit, ratio[side]), self.max_duty) + dither[side]
+            counts.append(min(acc >> 16, 256))
+            dither[side] = acc & 0xFFFF
+        return tuple(counts)
 
     def ticks(self, ir_by_tick=None, max_ticks: int = 10**6) -> list[_Tick]:
         """Tick until the run halts (done or aborted), that tick included.
 
         ir_by_tick(j) -> active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR)."""
-        sched = Cursor(self.image)
-        speed, ramping, run_ended, obstacle, clear = 0, False, False, False, 0
+        ex = sched.Sched(self.image)
+        ex.start(self.settle_ticks)
+        obstacle, clear, hold_facing = False, 0, 0
         dither = [0, 0]
-        kappa = 0
-        cmd_kappa, cmd = None, None
+        steer, value, speed = STEER_ARC, 0, 0
+        cmd_key, cmd = None, None
         out: list[_Tick] = []
         for j in range(max_ticks):
             ir = ir_by_tick(j) if ir_by_tick else 0
             halt, held = False, False
-            if run_ended:
-                halt, kappa, speed = True, 0, 0
-            elif j < self.settle_ticks:         # steer to the start's curvature, motors off
-                kappa, speed = sched.kappa_lead_q32(0), 0
+            if obstacle:                    # obstacle_track
+                clear = 0 if ir & hold_facing else clear + 1
+            if ex.state == sched.END:
+                halt, steer, value, speed = True, STEER_ARC, 0, 0
             else:
-                planned = sched.step_q16
-                facing = IR_FRONT if planned > 0 else 0
-                # obstacle_holds(): the first active sample holds, going on needs clear_ticks
-                if not obstacle:
-                    held = obstacle = bool(ir & facing)
-                    clear = 0
-                elif ir & facing:
-                    held, clear = True, 0
-                else:
-                    clear += 1
-                    held = clear < self.clear_ticks
-                    if not held:
-                        obstacle = False
-                        if not self.resume:
-                            held = halt = True
+                if ex.state == sched.DRIVE:  # obstacle_holds
+                    facing = IR_REAR if ex.seg.flags & sched.FLAG_REVERSE else IR_FRONT
+                    if ir & facing:
+                        obstacle, hold_facing, clear, held = True, facing, 0, True
+                    elif obstacle:
+                        held = clear < self.clear_ticks
+                        if not held:
+                            obstacle = False
+                            if not self.resume:
+                                held = halt = True
                 if held:
-                    speed, ramping = 0, True
+                    ex.hold()
+                    speed = 0
                 else:
-                    step = planned
-                    if ramping:
-                        step = self._ramp(speed, planned)
-                        ramping = step != planned
-                    pos = sched.position_q16()
-                    # the lead position: mid-frame plus the pre-steer, never moving back
-                    kappa = sched.kappa_lead_q32(fixmul(step << 8, self.lead_q8))
-                    if not sched.advance(step):
-                        run_ended = True
-                    speed = sched.position_q16() - pos
-            if cmd_kappa != kappa:
-                ocr, ratio = tables.lookup(self.table, [kappa])
-                cmd = (tuple(int(v) for v in ocr[:, 0]), tuple(int(v) for v in ratio[:, 0]))
-                cmd_kappa = kappa
+                    _, o = ex.tick(self.lead_q8)
+                    steer = STEER_CRAB if o.flags & sched.KIND_MASK == sched.KIND_CRAB else STEER_ARC
+                    value = o.a
+                    speed = -o.ds_q16 if o.flags & sched.FLAG_REVERSE else o.ds_q16
+            if cmd_key != (steer, value):
+                cmd, cmd_key = self._servo(steer, value), (steer, value)
             if speed == 0:
                 counts, dither = (0, 0), [0, 0]
             else:
-                step = min(abs(speed), self.full_step)
-                unit = fixmul(step << self.preshift, self.mul)
-                counts = []
-                for side in (0, 1):
-                    acc = fixmul(unit, cmd[1][side]) + dither[side]
-                    counts.append(min(acc >> 16, 256))
-                    dither[side] = acc & 0xFFFF
-                counts = tuple(counts)
-            out.append(_Tick(kappa, cmd[0], counts, speed >= 0, speed == 0, sched.position_q16(), held))
+                counts = self._duty(abs(speed), cmd[1], dither)
+            out.append(_Tick(steer, value, cmd[0], counts, speed >= 0, speed == 0, ex.position_q8(), held))
             if halt:
                 break
         return out
@@ -145,12 +146,13 @@ class RunModel:
         straight-ahead idle state), with the motors off where tick j stopped them."""
         ticks = self.ticks(ir_by_tick)
         straight = tuple(int(v) for v in tables.lookup(self.table, [0])[0][:, 0])
-        prev = [_Tick(0, straight, (0, 0), True, True, 0, False)] + ticks
-        now = ticks + [_Tick(0, ticks[-1].ocr, (0, 0), True, True, ticks[-1].s_q16, False)]
+        prev = [_Tick(STEER_ARC, 0, straight, (0, 0), True, True, 0, False)] + ticks
+        now = ticks + [_Tick(STEER_ARC, 0, ticks[-1].ocr, (0, 0), True, True, ticks[-1].s_q8, False)]
         return Frames(
             servo_ocr=np.array([p.ocr for p in prev]).T,
             counts=np.array([(0, 0) if n.stopped else p.counts for p, n in zip(prev, now)]).T,
             forward=np.array([p.forward for p in prev]),
-            kappa_q32=np.array([p.kappa_q32 for p in prev], dtype=np.int64),
-            s_q16=np.array([n.s_q16 for n in now], dtype=np.int64),
+            steer=np.array([p.steer for p in prev], dtype=np.int64),
+            value=np.array([p.value for p in prev], dtype=np.int64),
+            s_q8=np.array([n.s_q8 for n in now], dtype=np.int64),
             obstacle=np.array([n.obstacle for n in now]))

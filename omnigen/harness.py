@@ -70,6 +70,8 @@ class Trace:
     dir: list[list[tuple[int, int]]] = field(default_factory=list)            # per ch: (t, level)
     probe: list[tuple[int, str, int]] = field(default_factory=list)           # (t, pin, level)
     uart_tx: list[tuple[int, str]] = field(default_factory=list)              # (t, line)
+    uart_rx: list[tuple[int, bytes]] = field(default_factory=list)            # (t, bytes handed to the UART)
+    pwm: list[tuple[int, int, int]] = field(default_factory=list)             # (t, motor ch, on): COM writes
     resets: list[tuple[int, str]] = field(default_factory=list)
     end: dict = field(default_factory=dict)
 
@@ -103,6 +105,10 @@ def parse_trace(text: str) -> Trace:
             tr.probe.append((e["t"], e["pin"], e["level"]))
         elif ev == "uart_tx":
             tr.uart_tx.append((e["t"], e["line"]))
+        elif ev == "uart_rx":
+            tr.uart_rx.append((e["t"], e["text"].encode("latin-1")))
+        elif ev == "pwm":
+            tr.pwm.append((e["t"], e["ch"], e["on"]))
         elif ev == "reset":
             tr.resets.append((e["t"], e["cause"]))
         elif ev == "end":

@@ -293,6 +293,40 @@ def radius_straight_mm(robot) -> float:
 
 
 # ---- wheel speeds and desaturation --------------------------------------------------------------
+# ---- crab: every wheel parallel ----------------------------------------------------------------
+def straight_servo_by_module_deg(geometry) -> np.ndarray:
+    """Each module's servo angle at straight ahead (FL, FR, RL, RR): ±straight_servo_deg."""
+    s0 = straight_servo_deg(geometry)
+    return np.array([s0 * SIDE_X[m] * SIDE_Y[m] for m in MODULES])
+
+
+def crab_servo_deg(geometry, phi_deg) -> np.ndarray:
+    """Servo angles (4, N) for every wheel at heading phi (deg, CCW, relative to the chassis).
+
+    A wheel's plane is fixed to its link, so its heading is its servo angle minus its
+    straight-ahead angle: each servo turns by phi from straight ahead (servo angles are
+    counter-clockwise for every module, mirror or not)."""
+    phi = np.atleast_1d(np.asarray(phi_deg, dtype=float))
+    return straight_servo_by_module_deg(geometry)[:, None] + phi[None, :]
+
+
+def crab_range_deg(robot) -> float:
+    """The largest |phi| with every servo within ±servo.max_deg and every pulse within the pulse
+    limits after trim and reversal, for both signs: the crab range (symmetric)."""
+    s0 = straight_servo_by_module_deg(robot.geometry)
+    limit = math.inf
+    for i, m in enumerate(MODULES):
+        # the servo's mechanical range, either way
+        limit = min(limit, robot.servo.max_deg - s0[i], robot.servo.max_deg + s0[i])
+        # the pulse: linear in the servo angle, sign by reversal
+        p0 = float(servo_pulse_us(robot, m, s0[i]))
+        slope = (-1.0 if robot.modules[m].reversed else 1.0) * robot.servo.us_per_deg
+        room_up = (robot.servo.pulse_max_us - p0) / abs(slope)      # pulses away from p0 either way
+        room_down = (p0 - robot.servo.pulse_min_us) / abs(slope)
+        limit = min(limit, room_up, room_down)
+    return max(0.0, float(limit))
+
+
 def desaturate(speed_mm_s, speed_ratio, max_wheel_speed_mm_s):
     """Scale the chassis speed so no wheel exceeds its limit (WPILib's desaturateWheelSpeeds)."""
     speed = np.asarray(speed_mm_s, dtype=float)

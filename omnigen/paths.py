@@ -449,3 +449,31 @@ def distance_to_polyline(px, py, path_x, path_y, tree=None):
             u = np.clip(((px - ax) * dx + (py - ay) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
             best = np.minimum(best, np.hypot(px - ax - u * dx, py - ay - u * dy))
     return best
+
+
+def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: int = 4096):
+    """Distance from each point (px, py), which is at ps along its own path, to the polyline
+    (path_x, path_y) with arc lengths path_s, looking only at the polyline within window_mm of
+    ps: a path that retraces itself (a cusp, a row driven back) is never matched to the other
+    pass, and an along-track offset below the window costs nothing."""
+    px, py, ps = (np.atleast_1d(np.asarray(a, float)) for a in (px, py, ps))
+    vx, vy, vs = (np.asarray(a, float) for a in (path_x, path_y, path_s))
+    n = len(vx)
+    lo = np.clip(np.searchsorted(vs, ps - window_mm, side="left") - 1, 0, n - 2)
+    hi = np.clip(np.searchsorted(vs, ps + window_mm, side="right"), 1, n - 1)
+    out = np.empty(px.shape)
+    for c0 in range(0, len(px), chunk):
+        sl = slice(c0, c0 + chunk)
+        l, h = lo[sl], hi[sl]
+        width = int(np.max(h - l)) if len(l) else 0
+        idx = l[:, None] + np.arange(max(width, 1))[None, :]
+        valid = idx < h[:, None]
+        a = np.minimum(idx, n - 2)
+        ax, ay = vx[a], vy[a]
+        dx, dy = vx[a + 1] - ax, vy[a + 1] - ay
+        qx, qy = px[sl, None], py[sl, None]
+        ll = dx * dx + dy * dy
+        u = np.clip(((qx - ax) * dx + (qy - ay) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+        d = np.hypot(qx - ax - u * dx, qy - ay - u * dy)
+        out[sl] = np.min(np.where(valid, d, np.inf), axis=1)
+    return out

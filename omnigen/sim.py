@@ -52,6 +52,7 @@ class SimResult:
     stops: list                            # [{"t_s", "latency_ms"}]
     duration_s: float
     trace: harness.Trace | None = None
+    twin: "FrameCommands | None" = None    # firmware runs: the bit-exact twin's frames, same sensor samples
 
     def report(self) -> dict:
         worst = int(np.argmax(self.deviation_mm))
@@ -72,7 +73,7 @@ class SimResult:
 def firmware_for(robot, sched, source_name: str, build_root: str | Path = "build/sim") -> Path:
     """The ELF for this robot and schedule: generated and built into build/sim/<key>/ unless an
     identical one is there (key = hash of every generated file and every firmware source)."""
-    from .commands.build import compile_firmware
+    from .toolchain import compile_firmware
     from .generate import generated_files, write_generated
     files = generated_files(robot, source_name, sched)
     h = hashlib.sha256()
@@ -212,7 +213,7 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     ir_by_tick = _ir_sampler(robot, ir_events, t0[start:] / tr.freq_hz) if ir_events else None
     model, kappa = model_commands(robot, sched, ir_by_tick=ir_by_tick)
     fw = _from(cmds, start, start + len(model.t_s))
-    return _compare(robot, sched, fw, kappa, servo_model, "firmware", stops, tr)
+    return replace(_compare(robot, sched, fw, kappa, servo_model, "firmware", stops, tr), twin=model)
 
 
 def _ir_sampler(robot, ir_events, tick_t_s):

@@ -103,6 +103,7 @@ class Table:
     samples: int
     uniform_any_nodes: int | None   # any uniform spacing (multiply in the index) meeting the target
     free_nodes_estimate: int | None  # freely placed nodes, estimated (not implemented in C)
+    crab: "Crab" = None                # the crab command's constants
 
     @property
     def nodes(self) -> int:
@@ -136,6 +137,58 @@ class Table:
                 "max_error_ticks": float(self.max_error_ticks),
                 "max_error_deg": float(self.max_error_deg),
                 "worst_radius_mm": self.worst_radius_mm, "samples": int(self.samples)}
+
+
+@dataclass(frozen=True)
+class Crab:
+    """kin_crab's constants: x = phi_cdeg * mul >> shift (1/256 tick), OCR_m = clamp((BASE_m +
+    sign_m * x) >> 8) with sign_m the module's reversal (no mirror: a crab turns every servo the
+    same way), |phi| <= max_cdeg."""
+    max_cdeg: int
+    mul: int
+    shift: int
+    sign: dict
+
+
+CRAB_MUL_LIMIT = 1 << 15     # kin_crab: a signed 16 x 16 product
+
+
+def crab_constants(robot, base_q8: dict, ocr_min: int, ocr_max: int) -> Crab:
+    """The crab range in 0.01 deg (kinematics.crab_range_deg, floored, and every OCR it gives
+    inside the pulse limits) and the multiplier, as precise as a 16-bit one gets."""
+    q8_per_cdeg = robot.servo.us_per_deg / TICK_US * 2**SERVO_FRAC_BITS / 100.0
+    sign = {m: -1 if robot.modules[m].reversed else 1 for m in MODULES}
+    max_cdeg = min(int(math.floor(kinematics.crab_range_deg(robot) * 100 + 1e-9)), 9000)
+    shift = 0
+    while round(q8_per_cdeg * 2**(shift + 1)) < CRAB_MUL_LIMIT and shift < 24:
+        shift += 1
+    mul = int(round(q8_per_cdeg * 2**shift))
+    if not 1 <= mul < CRAB_MUL_LIMIT:
+        raise UserError(f"{robot.path}: servo.us_per_deg: no 16-bit crab multiplier for it (got "
+                        f"{robot.servo.us_per_deg:g}; expected 0.01..1000 µs per degree)")
+    while max_cdeg > 0 and max_cdeg * mul >= 1 << 30:
+        max_cdeg -= 1
+    crab = Crab(max_cdeg, mul, shift, sign)
+    while crab.max_cdeg > 0:       # the fixed point must not need the clamp at the range's ends
+        ocr = crab_ocr(crab, base_q8, ocr_min, ocr_max, [-crab.max_cdeg, crab.max_cdeg], clamp=False)
+        if ocr.min() >= ocr_min and ocr.max() <= ocr_max:
+            break
+        crab = Crab(crab.max_cdeg - 1, mul, shift, sign)
+    return crab
+
+
+def crab_ocr(crab: Crab, base_q8: dict, ocr_min: int, ocr_max: int, phi_cdeg, clamp: bool = True) -> np.ndarray:
+    """kin_crab's OCRs (4, N), bit-exact."""
+    phi = np.clip(np.asarray(phi_cdeg, dtype=np.int64), -crab.max_cdeg, crab.max_cdeg)
+    x = (phi * crab.mul) >> crab.shift
+    ocr = np.stack([((base_q8[m] + crab.sign[m] * x) & 0xFFFFFFFF) >> 8 for m in MODULES]) & 0xFFFF
+    return np.clip(ocr, ocr_min, ocr_max) if clamp else ocr
+
+
+def crab_lookup(table, phi_cdeg) -> tuple[np.ndarray, np.ndarray]:
+    """Bit-exact model of kin_crab: servo OCRs (4, N) and ratios Q14 (2, N), all 1."""
+    ocr = crab_ocr(table.crab, table.base_q8, table.ocr_min, table.ocr_max, np.atleast_1d(phi_cdeg))
+    return ocr, np.full((2, ocr.shape[1]), 1 << RATIO_FRAC_BITS, dtype=np.int64)
 
 
 # ---- index arithmetic ----------------------------------------------------------------------------
@@ -441,6 +494,13 @@ def tables_for(robot, radius_min_mm: float | None = None,
                         f"{best[3]['max']:.3f} ticks with {best[0].nodes} nodes)")
     layout, servo, ratio, m = chosen
     clamp_lo, clamp_hi = _clamp_needed(servo, ev.base_q8, ev.sign, ev.ocr_min, ev.ocr_max)
+    # The firmware bounds a segment's wheel speeds by the speed ratios at its two ends: the
+    # faster side's ratio must not fall as |kappa| grows.
+    faster = np.maximum(ratio[:, 0], ratio[:, 1])
+    if np.any(np.diff(faster) < 0):
+        raise UserError(f"{robot.path}: geometry: the faster wheel's speed ratio falls somewhere as the "
+                        "curvature grows (got a geometry the firmware's wheel-speed check cannot bound; "
+                        "expected a ratio growing with |kappa|, docs/tables.md)")
     # For the report: any uniform spacing (a multiply in the index) and free node placement.
     alt_uniform = None
     for n in range(2, layout.nodes + 1):
@@ -459,7 +519,8 @@ def tables_for(robot, radius_min_mm: float | None = None,
         max_error_target_ticks=float(max_error_ticks), max_error_ticks=m["max"],
         mean_error_ticks=m["mean"], worst_kappa_q32=m["worst_kappa_q32"],
         worst_module=m["worst_module"], ratio_max_error_lsb=m["ratio_max"], samples=m["samples"],
-        uniform_any_nodes=alt_uniform, free_nodes_estimate=alt_free)
+        uniform_any_nodes=alt_uniform, free_nodes_estimate=alt_free,
+        crab=crab_constants(robot, ev.base_q8, ev.ocr_min, ev.ocr_max))
 
 
 # ---- rendering ------------------------------------------------------------------------------------
@@ -482,7 +543,7 @@ def render_tables(robot, table: Table, source_name: str | None = None) -> dict[s
     modules = [{"name": m, "base_q8": int(table.base_q8[m]), "sign": int(table.sign[m]),
                 "straight_ocr": int(table.straight_ocr[m]), "trim_us": robot.modules[m].trim_us,
                 "reversed": robot.modules[m].reversed, "clamp_lo": int(table.clamp_lo[m]),
-                "clamp_hi": int(table.clamp_hi[m])} for m in MODULES]
+                "clamp_hi": int(table.clamp_hi[m]), "crab_sign": int(table.crab.sign[m])} for m in MODULES]
     worst = table.worst_radius_mm
     ctx = dict(source=source, robot=robot, t=table, lay=lay, nodes=nodes, modules=modules,
                format_version=FORMAT_VERSION, node_bytes=NODE_BYTES,
