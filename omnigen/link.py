@@ -1,41 +1,38 @@
 """The host end of the robot's serial link (pyserial): request/response, status decoding,
 telemetry and schedule upload (docs/link.md, docs/protocol.md).
 
-Every line sent gets exactly one reply, `ok` or `error:N` (after its `status`/`version` line
-when it has one); `tlm` telemetry lines may arrive between them at any time and are queued
-apart. Upload lines: `load V N CRC`, then `data OFF HEX CRC` chunks in order (see
-`load_line`, `data_line`); the firmware answers a chunk once its bytes are queued for the
-EEPROM, which is the flow control. Also here: the EEPROM layout of firmware/store.h, so tests
-(and people) can build and read EEPROM images.
+Every line sent gets exactly one reply, `ok` or `error:N` (after its `status`/`version`/`sync`
+line when it has one); `tlm` telemetry lines may arrive between them at any time and are queued
+apart. Connecting sends the cancel byte (the firmware drops whatever half line it holds, silently:
+a line half typed in a terminal never runs) and `sync N` with a fresh N, reading until that N comes
+back: every reply after it belongs to the request it follows. After a reply that did not come in
+time the link synchronises again the same way before the next request, so replies never go out
+of step. Upload lines: `load V N CRC`, then `data OFF HEX CRC` chunks in order (`load_line`,
+`data_line`); the firmware answers a chunk once its bytes are queued for the EEPROM, which is
+the flow control.
 """
 from __future__ import annotations
 
 import collections
 import errno
+import random
 import struct
 import time
 from dataclasses import dataclass
 
-from . import protocol, schedule
+from . import identity, protocol, sched, store
 from .errors import UserError
-
-# ---- EEPROM layout (firmware/store.h; a test compares) -------------------------------------------
-EEPROM_BYTES = 4096
-STORE_FORMAT_VERSION = 1
-POINTER = struct.Struct("<2sBBBBHHH")   # 'OP', version, seq, slot, 0, image bytes, image CRC, record CRC
-POINTER_COPIES = (0x000, 0x010)
-SLOT_BASES = (0x040, 0x040 + 2016)
-SLOT_BYTES = 2016
 
 CHUNK_BYTES = protocol.DATA_MAX_BYTES
 REPLY_TIMEOUT_S = 1.0
 CHUNK_TIMEOUT_S = 2.0        # a chunk is answered once the EEPROM queue has room (<= ~0.3 s)
 RETRIES = 3
 EEPROM_BYTE_S = 0.0085       # ATmega128 EEPROM write time per byte (datasheet, typical)
+LINE_KIND = range(10, 20)    # errors of a malformed line: nothing was executed, safe to send again
 
 
 def crc16(data: bytes) -> int:
-    return schedule.crc16(data)
+    return sched.crc16(data)
 
 
 def load_line(image: bytes, version: int | None = None) -> str:
@@ -51,51 +48,6 @@ def data_line(offset: int, data: bytes) -> str:
 
 def data_lines(image: bytes, chunk: int = CHUNK_BYTES) -> list[tuple[int, str]]:
     return [(off, data_line(off, image[off:off + chunk])) for off in range(0, len(image), chunk)]
-
-
-def pointer_record(seq: int, slot: int, image: bytes) -> bytes:
-    body = POINTER.pack(b"OP", STORE_FORMAT_VERSION, seq & 0xFF, slot, 0, len(image), crc16(image), 0)[:-2]
-    return body + struct.pack("<H", crc16(body))
-
-
-def eeprom_image(image: bytes, slot: int = 0, copy: int = 0, seq: int = 1,
-                 base: bytes | None = None) -> bytes:
-    """A 4096-byte EEPROM holding `image` in `slot`, named by pointer copy `copy` (on top of
-    `base`, default erased 0xFF): what a finished upload leaves."""
-    if len(image) > SLOT_BYTES:
-        raise ValueError(f"{len(image)}-byte image exceeds a {SLOT_BYTES}-byte slot")
-    ee = bytearray(base if base is not None else b"\xff" * EEPROM_BYTES)
-    ee[SLOT_BASES[slot]:SLOT_BASES[slot] + len(image)] = image
-    rec = pointer_record(seq, slot, image)
-    ee[POINTER_COPIES[copy]:POINTER_COPIES[copy] + len(rec)] = rec
-    return bytes(ee)
-
-
-@dataclass(frozen=True)
-class Stored:
-    copy: int
-    seq: int
-    slot: int
-    image: bytes
-
-
-def stored_schedule(ee: bytes) -> Stored | None:
-    """What firmware/store.c's store_init puts in force: the newest valid pointer copy whose
-    slot holds a valid image, else the other one, else None (the built-in schedule)."""
-    recs = {}
-    for copy, at in enumerate(POINTER_COPIES):
-        raw = ee[at:at + POINTER.size]
-        magic, version, seq, slot, _, size, _, crc = POINTER.unpack(raw)
-        if (magic == b"OP" and version == STORE_FORMAT_VERSION and slot <= 1 and 26 <= size <= SLOT_BYTES
-                and crc == crc16(raw[:-2])):
-            recs[copy] = Stored(copy, seq, slot, bytes(ee[SLOT_BASES[slot]:SLOT_BASES[slot] + size]))
-    # sequence numbers wrap: copy 1 goes first when it is 1..127 ahead of copy 0
-    first = 1 if 1 in recs and (0 not in recs or (recs[1].seq - recs[0].seq) % 256 in range(1, 128)) else 0
-    order = [recs[c] for c in (first, 1 - first) if c in recs]
-    for r in order:
-        if schedule.check_image(r.image) == schedule.STATUS_OK:
-            return r
-    return None
 
 
 # ---- the link --------------------------------------------------------------------------------------
@@ -118,11 +70,11 @@ class Reply:
 
 
 def _is_reply(line: str) -> bool:
-    return line == "ok" or (line.startswith("error:") and line[6:].isdigit())
+    return line == "ok" or (line.startswith("error:") and line[6:].isdigit() and len(line) <= 9)
 
 
 class Link:
-    """An open serial link to the robot, synchronised (a `version` exchange) on open."""
+    """An open serial link to the robot, synchronised on open."""
 
     def __init__(self, port: str, baud: int = protocol.DEFAULT_BAUD, timeout_s: float = REPLY_TIMEOUT_S):
         import serial
@@ -130,11 +82,12 @@ class Link:
         self.telemetry: collections.deque = collections.deque(maxlen=10000)
         self.noise: list[str] = []
         self._buf = bytearray()
-        where = f"--port {port} at {baud} baud"
+        self._in_step = False
+        where = self.where
         try:
             self.ser = serial.Serial(port, baud, timeout=0.05, write_timeout=2.0, exclusive=True)
-        except serial.SerialException as e:
-            code = e.errno if isinstance(e.errno, int) else None
+        except (serial.SerialException, OSError) as e:
+            code = e.errno if isinstance(getattr(e, "errno", None), int) else None
             text = str(e)
             if code == errno.ENOENT or "No such file" in text:
                 raise LinkError(f"{where}: no such port (check that the USB-serial adapter is plugged in "
@@ -148,14 +101,22 @@ class Link:
             raise LinkError(f"{where}: cannot open the port (got {text}; check the port name and the "
                             "adapter)") from None
         try:
-            self.version = self._sync()
+            self.sync()
+            self.version = self._version()
         except BaseException:
-            self.ser.close()
+            self.close()
             raise
+
+    @property
+    def where(self) -> str:
+        return f"--port {self.port_name} at {self.baud} baud"
 
     # -- plumbing --
     def close(self) -> None:
-        self.ser.close()
+        try:
+            self.ser.close()
+        except Exception:       # a port that vanished cannot be closed either: nothing to do
+            pass
 
     def __enter__(self):
         return self
@@ -163,16 +124,27 @@ class Link:
     def __exit__(self, *exc):
         self.close()
 
-    def _write(self, line: str) -> None:
+    def _lost(self, what: str, e: Exception) -> LinkError:
+        return LinkError(f"{self.where}: the port went away while {what} (got {e}; check the cable and "
+                         "the USB-serial adapter)")
+
+    def write_raw(self, data: bytes) -> None:
         import serial
         try:
-            self.ser.write(line.encode("ascii") + b"\n")
+            self.ser.write(data)
+            self.ser.flush()
         except serial.SerialTimeoutException:
-            raise LinkError(f"--port {self.port_name} at {self.baud} baud: writing `{line}` timed out "
-                            "(check the cable and that the robot is powered)") from None
+            raise LinkError(f"{self.where}: writing timed out (check the cable and that the robot is "
+                            "powered)") from None
+        except (serial.SerialException, OSError) as e:
+            raise self._lost("writing", e) from None
+
+    def _write(self, line: str) -> None:
+        self.write_raw(line.encode("ascii") + b"\n")
 
     def _readline(self, deadline: float) -> str | None:
         """The next complete line (latin-1, without CR LF), or None at the deadline."""
+        import serial
         while True:
             i = self._buf.find(b"\n")
             if i >= 0:
@@ -181,39 +153,56 @@ class Link:
                 return raw.rstrip(b"\r").decode("latin-1")
             if time.monotonic() >= deadline:
                 return None
-            self._buf += self.ser.read(max(1, self.ser.in_waiting))
+            try:
+                self._buf += self.ser.read(max(1, self.ser.in_waiting))
+            except (serial.SerialException, OSError, TypeError) as e:
+                raise self._lost("reading", e) from None
 
     def _silent(self, what: str, timeout_s: float) -> LinkError:
         got = f"got garbled bytes {self.noise[-1][:40]!r}" if self.noise else "got nothing"
-        return LinkError(f"--port {self.port_name} at {self.baud} baud: no answer to `{what}` within "
-                         f"{timeout_s:g} s ({got}; check that the robot is powered and runs the omnigen "
-                         "firmware, that TX and RX are crossed, and that --baud equals mcu.baud of the robot file)")
+        return LinkError(f"{self.where}: no answer to `{what}` within {timeout_s:g} s ({got}; check that "
+                         "the robot is powered and runs the omnigen firmware, that TX and RX are crossed, "
+                         "and that --baud equals mcu.baud of the robot file)")
 
-    def _sync(self) -> dict:
-        """End whatever half line the firmware holds, then `version` until its answer comes."""
-        self.ser.reset_input_buffer()
-        self._write("")
-        for _ in range(2):
-            self._write("version")
+    def sync(self, attempts: int = 2) -> None:
+        """Void any half line (the cancel byte), then `sync N` until N comes back and its `ok`:
+        whatever came before (late replies, telemetry, noise) is dropped."""
+        for _ in range(attempts):
+            token = random.randrange(65536)
+            self.write_raw(bytes([protocol.CANCEL_BYTE]))
+            self._write(f"sync {token}")
             deadline = time.monotonic() + self.timeout_s
-            version = None
+            echoed = False
             while (line := self._readline(deadline)) is not None:
-                if line.startswith("version "):
-                    try:
-                        version = protocol.parse_fields(line, "version")
-                    except ValueError:
-                        self.noise.append(line)
+                if line == f"sync {token}":
+                    echoed = True
+                elif echoed and _is_reply(line):
+                    self._in_step = True
+                    return
                 elif line.startswith("tlm "):
-                    continue
-                elif version is not None and _is_reply(line):
-                    return version
-                elif not _is_reply(line):
+                    self.telemetry.append((time.monotonic(), line))
+                elif not _is_reply(line) and not line.startswith("sync "):
                     self.noise.append(line)
-        raise self._silent("version", 2 * self.timeout_s)
+        raise self._silent("sync", attempts * self.timeout_s)
+
+    def _version(self) -> dict:
+        r = self.command("version")
+        for line in r.lines:
+            if line.startswith("version "):
+                try:
+                    return protocol.parse_fields(line, "version")
+                except ValueError as e:
+                    raise LinkError(f"{self.where}: `version`: a garbled answer ({e}; check the baud rate "
+                                    "and the cable)") from None
+        raise LinkError(f"{self.where}: `version`: no version line in the answer (got {r.lines!r}; "
+                        "expected `version fw=...`: is this the omnigen firmware?)")
 
     def request(self, line: str, timeout_s: float | None = None) -> Reply:
-        """Send one line and collect everything up to its reply (telemetry set aside)."""
+        """Send one line and collect everything up to its reply (telemetry set aside). A reply
+        that does not come in time leaves the link to be synchronised before the next request."""
         timeout_s = self.timeout_s if timeout_s is None else timeout_s
+        if not self._in_step:
+            self.sync()
         self._write(line)
         deadline = time.monotonic() + timeout_s
         lines = []
@@ -224,6 +213,7 @@ class Link:
                 return Reply(lines, got)
             else:
                 lines.append(got)
+        self._in_step = False
         raise self._silent(line, timeout_s)
 
     def command(self, line: str, timeout_s: float | None = None) -> Reply:
@@ -233,12 +223,23 @@ class Link:
             raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(r.reply)}")
         return r
 
+    def stop_now(self) -> None:
+        """The realtime stop byte: motors off in the receive interrupt, lines not yet executed
+        dropped (so the link synchronises again before the next request)."""
+        self.write_raw(bytes([protocol.STOP_BYTE]))
+        self._in_step = False
+
     def status(self) -> dict:
         r = self.command("?")
         for line in r.lines:
             if line.startswith("status "):
-                return protocol.parse_status(line)
-        raise LinkError(f"`?`: no status line in the answer (got {r.lines!r}; expected `status t=...`)")
+                try:
+                    return protocol.parse_status(line)
+                except ValueError as e:
+                    raise LinkError(f"{self.where}: `?`: a garbled status line ({e}; check the baud rate "
+                                    "and the cable, and that host and firmware are of one omnigen)") from None
+        raise LinkError(f"{self.where}: `?`: no status line in the answer (got {r.lines!r}; expected "
+                        "`status t=...`)")
 
     def read_telemetry(self, timeout_s: float) -> tuple[float, str] | None:
         """The next queued or arriving `tlm` line (host time, text), or None."""
@@ -252,62 +253,90 @@ class Link:
         return None
 
     # -- upload --
-    def upload(self, image: bytes, progress=None, name: str = "schedule") -> dict:
+    def upload(self, image: bytes, progress=None, name: str = "schedule", replace: bool = False) -> dict:
         """Send a schedule image into the robot's EEPROM; returns the status once it is in
-        force. progress(bytes_acknowledged, total) is called after every chunk."""
-        check_upload_image(image, name, int(self.version["sched"]))
-        self.command(load_line(image))
-        done = 0
+        force. progress(bytes_acknowledged, total) is called after every chunk. replace: drop
+        the schedule in force first when both do not fit."""
+        check_upload_image(image, name, self.version)
+        r = self.request(load_line(image))
+        if r.code == 46 and replace:
+            self.command("forget")
+            self._wait_saved(name, want=None)
+            r = self.request(load_line(image))
+        if not r.ok:
+            hint = (" (the EEPROM keeps the schedule in force until the new one is checked, and both do "
+                    "not fit: upload with --replace to drop it first)") if r.code == 46 else ""
+            raise LinkError(f"{name}: `load` refused by the robot: {protocol.describe(r.reply)}{hint}")
         for off, line in data_lines(image):
             for attempt in range(RETRIES + 1):
                 try:
                     r = self.request(line, CHUNK_TIMEOUT_S)
-                except LinkError:
-                    if attempt == RETRIES:
+                except LinkError as e:
+                    if attempt == RETRIES or "went away" in str(e):
                         raise
                     continue            # a lost reply: the firmware acknowledges a repeat
                 if r.ok:
                     break
-                if r.code == 17 and attempt < RETRIES:
-                    continue            # garbled on the way
+                if r.code in LINE_KIND and attempt < RETRIES:
+                    continue            # garbled on the way: nothing was executed
                 raise LinkError(f"{name}: chunk at byte {off} refused by the robot: {protocol.describe(r.reply)}")
-            done = min(len(image), off + CHUNK_BYTES)
             if progress:
-                progress(done, len(image))
-        # The last bytes, the read-back, the open and the pointer switch take a few
-        # EEPROM-write times more.
-        wait_s = 3.0 + 2 * (CHUNK_BYTES * 2 + POINTER.size) * EEPROM_BYTE_S + len(image) * 0.0005
+                progress(min(len(image), off + CHUNK_BYTES), len(image))
+        return self._wait_saved(name, want=sched.image_crc(image), image_bytes=len(image))
+
+    def _wait_saved(self, name: str, want: int | None, image_bytes: int = 0) -> dict:
+        """Status until the upload (or `forget`) is in force; the last bytes, the read-back and
+        the pointer switch take a few EEPROM-write times more."""
+        wait_s = 3.0 + 2 * (CHUNK_BYTES * 2 + store.POINTER.size) * EEPROM_BYTE_S + image_bytes * 0.0005
         deadline = time.monotonic() + wait_s
-        want = struct.unpack_from("<H", image, len(image) - 2)[0]
         while True:
             st = self.status()
-            if st["up"] == "done":
+            if want is None and st["up"] != "save":
+                return st
+            if want is not None and st["up"] == "done":
                 if st["src"] != "stored" or st["scrc"] != want:
                     raise LinkError(f"{name}: the robot reports src={st['src']} scrc={st['scrc']:04X} after "
                                     f"the upload (expected src=stored scrc={want:04X})")
                 return st
-            if st["up"] != "save":
+            if want is not None and st["up"] != "save":
                 raise LinkError(f"{name}: the robot abandoned the upload (up={st['up']}; the EEPROM "
                                 "read-back did not match: the previous schedule stays in force)")
             if time.monotonic() > deadline:
-                raise LinkError(f"{name}: the robot did not finish saving within {wait_s:.1f} s after the "
-                                "last chunk (still up=save; check the link and try again)")
+                raise LinkError(f"{name}: the robot did not finish saving within {wait_s:.1f} s (still "
+                                "up=save; check the link and try again)")
             time.sleep(0.05)
 
 
-def check_upload_image(image: bytes, name: str, firmware_version: int | None = None) -> None:
-    """A schedule image the firmware would accept, else a UserError saying why (nothing sent)."""
-    status = schedule.check_image(image)
-    if status != schedule.STATUS_OK:
-        what = {schedule.STATUS_VERSION: "not an omnigen schedule image of this format (magic, version or "
-                                         "segment size)",
-                schedule.STATUS_SIZE: "its header length disagrees with the file size",
-                schedule.STATUS_CRC: "its CRC does not match (a damaged file)"}[status]
+def check_upload_image(image: bytes, name: str, version: dict | None = None) -> None:
+    """A schedule image this firmware would accept (format, size, identity), else a UserError
+    saying why (nothing sent)."""
+    status = sched.check_format(image)
+    if status != sched.STATUS_OK:
+        what = {sched.STATUS_VERSION: "not an omnigen schedule image of this format (magic, version or "
+                                      "sizes)",
+                sched.STATUS_SIZE: "its header sizes disagree with the file size",
+                sched.STATUS_CRC: "its CRC does not match (a damaged file)"}[status]
         raise UserError(f"{name}: {what} (got {len(image)} bytes; expected a file written by "
                         "`omnigen schedule --out DIR`: DIR/schedule.bin)")
-    if firmware_version is not None and image[2] != firmware_version:
-        raise UserError(f"{name}: schedule format {image[2]}, the robot's firmware reads format "
-                        f"{firmware_version} (regenerate it with the omnigen that built the firmware)")
-    if len(image) > SLOT_BYTES:
-        raise UserError(f"{name}: {len(image)} bytes, an EEPROM slot holds {SLOT_BYTES} (expected a shorter "
-                        "path, or a larger --tolerance-mm for fewer segments)")
+    if len(image) > store.AREA_BYTES:
+        raise UserError(f"{name}: {len(image)} bytes, the EEPROM's schedule area holds {store.AREA_BYTES} "
+                        "(expected a shorter path, or a larger --tolerance-mm for fewer segments)")
+    if version is None:
+        return
+    if int(version.get("sched", -1)) != sched.FORMAT_VERSION:
+        raise UserError(f"{name}: schedule format {sched.FORMAT_VERSION}, the robot's firmware reads format "
+                        f"{version.get('sched')} (build and flash the firmware with this omnigen)")
+    h = sched.header(image)
+    if h.plan_hash.hex().upper() != str(version.get("id", "")).upper():
+        raise UserError(f"{name}: planned for robot {h.name!r} (plan id {h.plan_hash.hex().upper()}), but the "
+                        f"robot runs firmware for {version.get('robot')!r} (plan id {version.get('id')}): plan "
+                        "it with that robot's file (`omnigen schedule --robot FILE`)")
+
+
+def check_identity(version: dict, robot) -> str | None:
+    """None when the firmware is for this robot file's parameters, else what differs (one line)."""
+    want = identity.plan_id(robot)
+    if str(version.get("id", "")).upper() == want and version.get("robot") == robot.name:
+        return None
+    return (f"the robot runs firmware for {version.get('robot')!r} (plan id {version.get('id')}), the robot "
+            f"file {robot.path} describes {robot.name!r} (plan id {want})")

@@ -51,20 +51,31 @@ CODES = (
     Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s"),
     Code(22, "WHEEL_SPEED", "range", "a wheel would exceed motor.max_wheel_speed_mm_s on this arc"),
     Code(23, "PERIOD", "range", "telemetry period above 60000 ms"),
+    Code(24, "CRAB_ANGLE", "range", "|PHI| beyond the crab range (the servo and pulse limits: `omnigen angles` "
+         "prints it)"),
     Code(30, "NOT_RUNNING", "state", "`pause` while no schedule run is in progress"),
     Code(31, "NOT_PAUSED", "state", "`resume` while the run is neither paused nor aborted by an obstacle"),
     Code(32, "UPLOAD_BUSY", "state", "`run` while an upload is being received or saved (status `up=recv` or "
          "`save`), or `load` while one is being saved: wait for `up=done`/`fail` (a reception "
          "abandoned by its host times out after 5 s)"),
-    Code(33, "RUN_ACTIVE", "state", "`load` while a run is in progress, paused or aborted: `stop` first"),
+    Code(33, "RUN_ACTIVE", "state", "`load` or `forget` while a run is in progress, paused or aborted: `stop` first"),
+    Code(34, "SCHED_CHECKING", "state", "`run` while the schedule it would start is still being checked (a "
+         "fraction of a second after reset, status `sst=checking`): send it again"),
     Code(40, "SCHED_VERSION", "schedule", "schedule format version differs from the firmware's (`load` V, or "
          "the image's own header: the upload is abandoned)"),
-    Code(41, "SCHED_SIZE", "schedule", "schedule header length disagrees with the image size (`load` N: not "
-         "header + whole segments + CRC, or larger than an EEPROM slot; or the image's own header)"),
+    Code(41, "SCHED_SIZE", "schedule", "schedule header sizes disagree with the image size (`load` N: not "
+         "header + whole segments + CRC, or larger than the EEPROM's schedule area; or the image's own header)"),
     Code(42, "SCHED_CRC", "schedule", "schedule CRC mismatch (an upload: the bytes received do not match the "
-         "`load` CRC; the upload is abandoned)"),
+         "`load` CRC, or the image's own CRC; the upload is abandoned)"),
     Code(43, "UPLOAD_SEQUENCE", "schedule", "`data` with no upload being received, at an offset other than the "
          "next one, or past the announced length: nothing changed"),
+    Code(44, "SCHED_FOREIGN", "schedule", "the schedule was planned for other robot parameters (its plan hash is "
+         "not this firmware's `id`): plan it with this robot's file"),
+    Code(45, "SCHED_LIMITS", "schedule", "a segment beyond this firmware's limits (speed, wheel speed, "
+         "curvature, crab angle, acceleration) or an impossible sequence (a change of direction or of "
+         "steering kind without a stop)"),
+    Code(46, "NO_ROOM", "schedule", "`load`: the image does not fit beside the schedule in force (the "
+         "EEPROM keeps that one until the new one is checked): `forget` first, then the new one goes in alone"),
 )
 BY_NUMBER = {c.number: c for c in CODES}
 
@@ -83,9 +94,14 @@ COMMANDS = (
             "|R| below radius_min, |V| above max_speed_mm_s, or a wheel above its limit. "
             "Deadman: the drive stops drive.drive_timeout_ms after the last accepted `drive`. "
             "Replaces a schedule run."),
+    Command("crab PHI V", "ok",
+            "drive with every wheel parallel at PHI (integer, 0.01 deg, > 0 counter-clockwise: the chassis "
+            "translates that way) at V mm/s; refused beyond the crab range, |V| above max_speed_mm_s or a "
+            "wheel above its limit; a switch between `drive` and `crab` stops the motors while the servos "
+            "swing. Same deadman as `drive`"),
     Command("stop", "ok", "motors off at once (PWM outputs disconnected), servos hold; mode idle"),
-    Command("run", "ok", "run the uploaded schedule from s = 0 when one is stored and valid (status "
-            "`src=stored`), else the built-in one (its version, size and CRC checked at boot)"),
+    Command("run", "ok", "run the stored schedule from its start when one is stored (status `src=stored`), "
+            "else the built-in one; refused unless its check passed (status `sst=ok`)"),
     Command("pause", "ok", "stop the run where it is (motors off, servos hold); `resume` goes on"),
     Command("resume", "ok", "go on with a paused run, or with a run an obstacle aborted"),
     Command("?", "status line, then ok", "one status line (fields below)"),
@@ -94,25 +110,33 @@ COMMANDS = (
     Command("telemetry N", "ok",
             "send a `tlm` line (the status fields) every N ms, rounded up to whole 20 ms ticks; "
             "0 = off (the default after reset); N <= 60000"),
+    Command("sync N", "sync line, then ok",
+            "answers `sync N` (N = 0..65535): a host matches replies to its requests by it"),
     Command("load V N CRC", "ok",
             "start a schedule upload (docs/link.md): format version V, N image bytes (decimal), CRC-16/CCITT-"
-            "FALSE of the whole image (4 hex digits); it goes into the EEPROM slot not in force"),
+            "FALSE of the whole image (4 hex digits); it goes into EEPROM the schedule in force does not use"),
     Command("data OFF HEX CRC", "ok (once queued)",
             f"one chunk of an upload: offset OFF (decimal, in order from 0), up to {DATA_MAX_BYTES} bytes as hex, "
             "CRC-16 of the offset (2 bytes, little-endian) and the bytes; after the last one the firmware "
             "reads the slot back, checks it and switches the pointer (`up=save`, then `done`)"),
+    Command("forget", "ok", "drop the stored schedule (`run` then starts the built-in one)"),
 )
+# Bytes outside the lines (docs/protocol.md, "Realtime bytes").
+STOP_BYTE = 0x03             # core/rx.h RX_STOP_BYTE: the receive interrupt stops the motors
+CANCEL_BYTE = 0x18           # core/line.h LINE_CANCEL_BYTE: voids the partial line, silently
 
 # Status (`?`) and telemetry lines: `status` or `tlm`, then space-separated key=value fields.
 MODES = ("idle", "drive", "run", "pause", "done", "abort")
 SOURCES = ("builtin", "stored")
 UPLOAD_STATES = ("idle", "recv", "save", "done", "fail")    # firmware/store.h store_up_t
+CHECK_STATES = ("ok", "version", "size", "crc", "foreign", "limits", "checking")  # sched_status_t
 RESET_CAUSES = {0x01: "por", 0x02: "ext", 0x04: "bor", 0x08: "wdt", 0x10: "jtag"}
 STATUS_FIELDS = (
     ("t", "int", "control ticks since reset (50 Hz)"),
     ("mode", "str", "one of " + ", ".join(MODES)),
-    ("s", "float", "schedule position, mm (one decimal, truncated)"),
-    ("k", "int", "commanded curvature κ·2³² (1/mm); 0 = straight"),
+    ("s", "float", "schedule position, mm along the whole schedule (one decimal, truncated)"),
+    ("k", "int", "commanded curvature κ·2³² (1/mm); 0 = straight (and while crabbing)"),
+    ("phi", "int", "commanded crab angle, 0.01 deg (0 unless crabbing)"),
     ("v", "int", "commanded chassis speed, mm/s (after the acceleration ramp; < 0 reverse)"),
     ("ir", "bits", "IR sensors FL FR RL RR, 1 = obstacle seen this tick"),
     ("obst", "int", "1 while the motors are held off by an obstacle"),
@@ -122,8 +146,10 @@ STATUS_FIELDS = (
     ("late", "int", "servo frames the control tick missed"),
     ("rst", "str", "reset cause from MCUCSR: " + ", ".join(RESET_CAUSES.values())
      + " joined by '+', or none"),
-    ("src", "str", "the schedule `run` starts: stored (uploaded, checked) or builtin"),
+    ("src", "str", "the schedule `run` starts: stored (uploaded) or builtin"),
+    ("sst", "str", "its check: ok, checking (after a reset), or why it failed: " + ", ".join(CHECK_STATES[1:6])),
     ("scrc", "hex", "that schedule image's own CRC-16 (its last two bytes), 4 hex digits"),
+    ("ee", "str", "ok, or old: the EEPROM holds an older firmware's layout (ignored: upload again)"),
     ("up", "str", "upload: idle (none since reset), recv (receiving), save (writing, reading back, "
      "switching), done (in force), fail (abandoned: the previous schedule stands)"),
     ("upn", "int", "bytes of the current or last upload received"),
@@ -133,8 +159,10 @@ VERSION_FIELDS = (
     ("tables", "int", "TABLES_FORMAT_VERSION"),
     ("sched", "int", "SCHED_FORMAT_VERSION"),
     ("config", "int", "CONFIG_FORMAT_VERSION (board and config headers)"),
+    ("ee", "int", "STORE_LAYOUT_VERSION: the EEPROM layout"),
     ("robot", "str", "robot name from the robot file"),
     ("sha", "str", "first 16 hex digits of the robot file's SHA-256"),
+    ("id", "str", "the plan hash: the robot parameters its schedules must be planned for (omnigen.identity)"),
 )
 
 
@@ -147,18 +175,33 @@ def describe(reply: str) -> str:
     return f"error {m.group(1)} ({code.kind}): {code.text}" if code else f"error {m.group(1)}: unknown code"
 
 
+_VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,10}(\.[0-9]{1,3})?"),
+          "hex": re.compile(r"[0-9A-Fa-f]{4}"), "bits": re.compile(r"[01]{4}"),
+          "str": re.compile(r"[A-Za-z0-9_.+-]{1,40}")}
+# The values a field of kind "str" may take, where the firmware has a fixed set.
+_CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES}
+
+
 def parse_fields(line: str, prefix: str) -> dict:
-    """`prefix k=v k=v …` -> dict with the documented types; ValueError if it is not one."""
-    words = line.strip().split()
+    """`prefix k=v k=v …` -> dict with the documented types; ValueError if it is not exactly one
+    (every field once, each value of its type, nothing else)."""
+    words = line.strip().split(" ")
     if not words or words[0] != prefix:
         raise ValueError(f"not a {prefix} line: {line!r}")
-    types = {name: t for name, t, _ in (STATUS_FIELDS if prefix in ("status", "tlm") else VERSION_FIELDS)}
+    status = prefix in ("status", "tlm")
+    fields = STATUS_FIELDS if status else VERSION_FIELDS
+    choices = _CHOICES if status else {}
+    types = {name: t for name, t, _ in fields}
     out = {}
     for word in words[1:]:
         key, sep, value = word.partition("=")
-        if not sep or key not in types:
+        if not sep or key not in types or key in out:
             raise ValueError(f"unexpected field {word!r} in {line!r}")
         t = types[key]
+        if not _VALUE[t].fullmatch(value) or (key in choices and value not in choices[key]):
+            raise ValueError(f"field {key}: {value!r} is not a {t} value it can have, in {line!r}")
+        if status and key == "rst" and not (value == "none" or set(value.split("+")) <= set(RESET_CAUSES.values())):
+            raise ValueError(f"field rst: {value!r} in {line!r}")
         out[key] = int(value) if t == "int" else float(value) if t == "float" else \
             int(value, 16) if t == "hex" else value
     missing = set(types) - set(out)

@@ -1,14 +1,16 @@
-"""Host commands over the robot's serial link (docs/link.md), all with `--port` and `--baud`:
+"""Host commands over the robot's serial link (docs/link.md), all with `--port`, `--baud` and
+`--robot FILE` (the baud from its mcu.baud, and the firmware's identity checked against it):
 
     omnigen status  --port P                       one status query, decoded into named fields
-    omnigen drive   --port P --radius R --speed V [--duration S]
-    omnigen stop    --port P
-    omnigen run     --port P                       the stored schedule if valid, else the built-in one
-    omnigen monitor --port P [--log FILE.csv] [--no-stop] [--period-ms N] [--duration S]
-    omnigen upload  --port P SCHEDULE.bin          into the EEPROM, with a progress bar
+    omnigen drive   --port P --radius-mm R --speed-mm-s V [--duration-s S]
+    omnigen drive   --port P --crab-deg PHI --speed-mm-s V [--duration-s S]
+    omnigen stop    --port P                       the realtime stop byte, then `stop`
+    omnigen run     --port P                       the stored schedule if any, else the built-in one
+    omnigen monitor --port P [--log FILE.csv] [--no-stop] [--period-ms N] [--duration-s S]
+    omnigen upload  --port P SCHEDULE.bin [--replace]   into the EEPROM, with a progress bar
 
-Everything the robot refuses is one `error:` line with the code's meaning from
-omnigen/protocol.py, exit status 2.
+Everything the robot refuses, and every port problem, is one `error:` line with what to do,
+exit status 2.
 """
 from __future__ import annotations
 
@@ -21,14 +23,18 @@ from pathlib import Path
 from ..errors import UserError
 
 DRIVE_REFRESH_S = 0.25       # well inside the firmware's deadman (drive.drive_timeout_ms, >= 100 ms)
+# The monitor's CSV columns: the status fields with their units.
+CSV_UNITS = {"t": "ticks", "s": "mm", "k": "kappa_q32", "phi": "cdeg", "v": "mm_s"}
 
 
 def _port_args(p) -> None:
     from ..protocol import DEFAULT_BAUD
     p.add_argument("--port", required=True, metavar="PORT",
                    help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints)")
-    p.add_argument("--baud", type=int, default=DEFAULT_BAUD, metavar="BAUD",
-                   help=f"line rate (default {DEFAULT_BAUD}, the firmware's; the robot file's mcu.baud)")
+    p.add_argument("--baud", type=int, default=None, metavar="BAUD",
+                   help=f"line rate (default: the --robot file's mcu.baud, else {DEFAULT_BAUD})")
+    p.add_argument("--robot", metavar="FILE", default=None,
+                   help="the robot file: its mcu.baud, and a check that the firmware was built for it")
     p.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
                    help="how long to wait for each reply (default 1 s)")
 
@@ -40,13 +46,16 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the decoded fields as JSON")
     p.set_defaults(func=cmd_status)
 
-    p = sub.add_parser("drive", help="drive on an arc over the serial link")
+    p = sub.add_parser("drive", help="drive on an arc, or crab, over the serial link")
     _port_args(p)
-    p.add_argument("--radius", type=radius_arg, required=True, metavar="R",
-                   help="signed radius in mm (> 0 turns left; inf = straight)")
-    p.add_argument("--speed", type=finite_float, required=True, metavar="V",
+    how = p.add_mutually_exclusive_group(required=True)
+    how.add_argument("--radius-mm", "--radius", type=radius_arg, dest="radius", metavar="R",
+                     help="signed radius in mm (> 0 turns left; inf = straight)")
+    how.add_argument("--crab-deg", type=finite_float, metavar="PHI",
+                     help="crab: every wheel at PHI degrees (> 0 counter-clockwise), the chassis translating that way")
+    p.add_argument("--speed-mm-s", "--speed", type=finite_float, dest="speed", required=True, metavar="V",
                    help="speed at the chassis centre, mm/s (< 0 reverses)")
-    p.add_argument("--duration", type=finite_float, metavar="S",
+    p.add_argument("--duration-s", "--duration", type=finite_float, dest="duration", metavar="S",
                    help="keep driving for S seconds, then stop (default: one command, which the "
                         "robot's deadman ends after drive.drive_timeout_ms)")
     p.set_defaults(func=cmd_drive)
@@ -65,41 +74,68 @@ def register(sub) -> None:
     p.add_argument("--no-stop", action="store_true", help="Ctrl-C leaves the robot as it is")
     p.add_argument("--period-ms", type=int, default=100, metavar="N",
                    help="telemetry period (default 100 ms; whole 20 ms ticks)")
-    p.add_argument("--duration", type=finite_float, metavar="S", help="quit after S seconds")
+    p.add_argument("--duration-s", "--duration", type=finite_float, dest="duration", metavar="S",
+                   help="quit after S seconds (default: until Ctrl-C)")
     p.set_defaults(func=cmd_monitor)
 
     p = sub.add_parser("upload", help="store a schedule (omnigen schedule --out) in the robot's EEPROM")
     _port_args(p)
     p.add_argument("schedule", metavar="SCHEDULE.bin", help="the image `omnigen schedule --out DIR` wrote")
+    p.add_argument("--replace", action="store_true",
+                   help="when it does not fit beside the schedule in force, drop that one first (a failed "
+                        "upload then leaves the built-in schedule)")
     p.set_defaults(func=cmd_upload)
 
 
-def _open(args):
-    from ..link import Link
-    if args.baud <= 0:
-        raise UserError(f"--baud: not positive (got {args.baud}; expected the robot file's mcu.baud, e.g. 38400)")
+def _robot(args):
+    if not args.robot:
+        return None
+    from ..robot import load
+    return load(args.robot)
+
+
+def _open(args, strict: bool = False):
+    """The link; with --robot, the baud from the file and the firmware's identity checked (a
+    warning, or an error when `strict`)."""
+    from ..link import Link, check_identity
+    from ..protocol import DEFAULT_BAUD
+    robot = _robot(args)
+    baud = args.baud if args.baud is not None else (robot.mcu.baud if robot else DEFAULT_BAUD)
+    if baud <= 0:
+        raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. 38400)")
     if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
         raise UserError(f"--timeout-s: not positive (got {args.timeout_s:g}; expected e.g. 1)")
-    return Link(args.port, args.baud, args.timeout_s)
+    link = Link(args.port, baud, args.timeout_s)
+    if robot is not None:
+        why = check_identity(link.version, robot)
+        if why and strict:
+            link.close()
+            raise UserError(f"--robot {args.robot}: {why} (flash the firmware built for this file: "
+                            f"omnigen flash --robot {args.robot})")
+        if why:
+            print(f"warning: --robot {args.robot}: {why}", file=sys.stderr)
+    return link
 
 
 # ---- status ----------------------------------------------------------------------------------------
 def format_status(st: dict, version: dict | None = None) -> list[str]:
     """Named fields, one per line, for people."""
     k = st["k"]
-    radius = "straight" if k == 0 else f"R = {2**32 / k:.0f} mm"
+    steering = (f"crab {st['phi'] / 100:.2f}°" if st["phi"] else
+                "straight" if k == 0 else f"R = {2**32 / k:.0f} mm ({k / 2**32 * 1000:.4f} /m)")
     ir = " ".join(f"{m}{'*' if b == '1' else '-'}" for m, b in zip(("FL", "FR", "RL", "RR"), st["ir"]))
     out = []
     if version:
-        out.append(f"robot       {version['robot']} (firmware {version['fw']}, schedule format "
-                   f"{version['sched']}, robot file {version['sha']})")
+        out.append(f"robot       {version['robot']} (firmware {version['fw']}, plan id {version['id']}, "
+                   f"schedule format {version['sched']}, robot file {version['sha']})")
     out += [f"mode        {st['mode']}",
             f"position    {st['s']:.1f} mm along the schedule",
-            f"curvature   {k} (κ·2³², {radius})",
+            f"steering    {steering}",
             f"speed       {st['v']} mm/s",
             f"ir          {ir}" + ("  (obstacle: motors held off)" if st["obst"] else ""),
-            f"schedule    {st['src']} (image CRC {st['scrc']:04X}); upload {st['up']}"
-            + (f", {st['upn']} bytes" if st["up"] != "idle" else ""),
+            f"schedule    {st['src']} (check {st['sst']}, image CRC {st['scrc']:04X}); upload {st['up']}"
+            + (f", {st['upn']} bytes" if st["up"] != "idle" else "")
+            + ("; EEPROM of an older firmware: ignored" if st["ee"] == "old" else ""),
             f"errors      bad lines {st['bad']}, refused {st['ref']}, bytes lost {st['ovr']}, "
             f"late frames {st['late']}",
             f"since reset {st['t']} ticks ({st['t'] / 50:.1f} s), reset cause {st['rst']}"]
@@ -111,26 +147,31 @@ def cmd_status(args) -> int:
     with _open(args) as link:
         st = link.status()
         if args.json:
-            print_json({"status": st, "version": link.version})
+            print_json({"status": {**st, "scrc": f"{st['scrc']:04X}"}, "version": link.version})
         else:
             print("\n".join(format_status(st, link.version)))
     return 0
 
 
 # ---- drive / stop / run ------------------------------------------------------------------------------
+def drive_line(radius_mm: float | None, crab_deg: float | None, speed_mm_s: float) -> str:
+    speed = int(round(speed_mm_s))
+    if crab_deg is not None:
+        return f"crab {int(round(crab_deg * 100))} {speed}"
+    if math.isinf(radius_mm):
+        return f"drive {'-inf' if radius_mm < 0 else 'inf'} {speed}"
+    return f"drive {int(round(radius_mm))} {speed}"
+
+
 def cmd_drive(args) -> int:
-    r = args.radius
-    radius = "inf" if math.isinf(r) else str(int(round(r)))
-    if math.isinf(r) and r < 0:
-        radius = "-inf"
-    speed = int(round(args.speed))
+    line = drive_line(args.radius, args.crab_deg, args.speed)
     if args.duration is not None and not (0 < args.duration <= 3600):
-        raise UserError(f"--duration: out of range (got {args.duration:g}; expected 0 < S <= 3600 s)")
-    line = f"drive {radius} {speed}"
+        raise UserError(f"--duration-s: out of range (got {args.duration:g}; expected 0 < S <= 3600 s)")
+    what = line.split(" ", 1)[1]
     with _open(args) as link:
         link.command(line)
         if args.duration is None:
-            print(f"driving R={radius} mm at {speed} mm/s (the robot's deadman stops it unless refreshed)")
+            print(f"{line.split()[0]} {what} (the robot's deadman stops it unless refreshed)")
             return 0
         end = time.monotonic() + args.duration
         try:
@@ -139,14 +180,20 @@ def cmd_drive(args) -> int:
                 if time.monotonic() < end:
                     link.command(line)
         finally:
-            link.command("stop")
-        print(f"drove R={radius} mm at {speed} mm/s for {args.duration:g} s, then stopped")
+            _stop(link)
+        print(f"{line.split()[0]} {what} for {args.duration:g} s, then stopped")
     return 0
+
+
+def _stop(link) -> None:
+    """The realtime stop byte (motors off in the receive interrupt), then `stop` for its reply."""
+    link.stop_now()
+    link.command("stop")
 
 
 def cmd_stop(args) -> int:
     with _open(args) as link:
-        link.command("stop")
+        _stop(link)
         print("stopped")
     return 0
 
@@ -161,17 +208,27 @@ def cmd_run(args) -> int:
 
 # ---- monitor -----------------------------------------------------------------------------------------
 def monitor_line(st: dict) -> str:
-    return (f"t {st['t'] / 50:8.2f} s  {st['mode']:<5}  s {st['s']:8.1f} mm  k {st['k']:>9}  "
+    steer = f"phi {st['phi'] / 100:6.2f}°" if st["phi"] else f"k {st['k'] / 2**32 * 1000:8.4f}/m"
+    return (f"t {st['t'] / 50:8.2f} s  {st['mode']:<5}  s {st['s']:8.1f} mm  {steer}  "
             f"v {st['v']:>4} mm/s  ir {st['ir']}{' OBST' if st['obst'] else '     '}  "
             f"bad {st['bad']} ref {st['ref']} ovr {st['ovr']} late {st['late']}  {st['src']}")
 
 
+def _open_log(path: Path):
+    try:
+        f = open(path, "w", newline="", encoding="utf-8")
+    except OSError as e:
+        raise UserError(f"--log: cannot write {str(path)!r} (got {e.strerror}; expected a writable file path)") from None
+    return f
+
+
 def cmd_monitor(args) -> int:
     from .. import protocol
+    from ..link import LinkError
     if not 20 <= args.period_ms <= 60000:
         raise UserError(f"--period-ms: out of range (got {args.period_ms}; expected 20..60000)")
     if args.duration is not None and not args.duration > 0:
-        raise UserError(f"--duration: not positive (got {args.duration:g}; expected seconds > 0)")
+        raise UserError(f"--duration-s: not positive (got {args.duration:g}; expected seconds > 0)")
     log_path = Path(args.log) if args.log else None
     if log_path is not None and not log_path.parent.is_dir():
         raise UserError(f"--log: directory {str(log_path.parent)!r} does not exist (got {args.log!r}; "
@@ -180,15 +237,15 @@ def cmd_monitor(args) -> int:
     hex_fields = {name for name, kind, _ in protocol.STATUS_FIELDS if kind == "hex"}
     tty = sys.stdout.isatty()
     rows = 0
+    log_file = _open_log(log_path) if log_path else None       # before the port: nothing sent yet
     with _open(args) as link:
-        log_file = open(log_path, "w", newline="", encoding="utf-8") if log_path else None
         writer = csv.writer(log_file) if log_file else None
-        if writer:
-            writer.writerow(["host_s", *fields])
         t0 = time.monotonic()
         end = t0 + args.duration if args.duration is not None else math.inf
-        interrupted = False
+        interrupted, failure = False, None
         try:
+            if writer:
+                writer.writerow(["host_s"] + [f"{f}_{CSV_UNITS[f]}" if f in CSV_UNITS else f for f in fields])
             link.command(f"telemetry {args.period_ms}")
             while time.monotonic() < end:
                 got = link.read_telemetry(min(0.5, max(0.01, end - time.monotonic())))
@@ -202,23 +259,34 @@ def cmd_monitor(args) -> int:
                 if writer:
                     writer.writerow([f"{host_t - t0:.3f}",
                                      *(f"{st[f]:04X}" if f in hex_fields else st[f] for f in fields)])
+                    log_file.flush()
                     rows += 1
                 text = monitor_line(st)
-                if tty:
-                    sys.stdout.write("\r\x1b[2K" + text)
-                else:
-                    sys.stdout.write(text + "\n")
+                sys.stdout.write("\r\x1b[2K" + text if tty else text + "\n")
                 sys.stdout.flush()
         except KeyboardInterrupt:
             interrupted = True
+        except OSError as e:            # the log file (a full disk)
+            failure = UserError(f"--log: cannot write {str(log_path)!r} (got {e.strerror}; expected room on "
+                                "its disk): telemetry switched off")
         finally:
             if log_file:
-                log_file.close()
+                try:
+                    log_file.close()
+                except OSError as e:
+                    failure = failure or UserError(f"--log: cannot write {str(log_path)!r} (got {e.strerror}; "
+                                                   "expected room on its disk): telemetry switched off")
             if tty:
                 sys.stdout.write("\n")
-            if interrupted and not args.no_stop:
-                link.command("stop")
-            link.command("telemetry 0")
+            try:
+                if interrupted and not args.no_stop:
+                    _stop(link)
+                link.command("telemetry 0")
+            except LinkError:
+                if failure is None and not interrupted:
+                    raise
+        if failure:
+            raise failure
         if interrupted and not args.no_stop:
             print("stopped the robot (Ctrl-C)")
         if log_path:
@@ -256,11 +324,11 @@ def cmd_upload(args) -> int:
         raise UserError(f"{args.schedule}: cannot read (got {e.strerror}; expected the schedule.bin that "
                         "`omnigen schedule --out DIR` wrote)") from None
     check_upload_image(image, args.schedule)            # before the port: a bad file sends nothing
-    with _open(args) as link:
+    with _open(args, strict=True) as link:
         bar = _Bar(path.name)
         t0 = time.monotonic()
         try:
-            st = link.upload(image, progress=bar, name=args.schedule)
+            st = link.upload(image, progress=bar, name=args.schedule, replace=args.replace)
         finally:
             bar.close()
         print(f"stored {path.name}: {len(image)} bytes (CRC {crc16(image):04X}) in "
