@@ -11,8 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from omnigen import __version__, bench, harness, results, robot as robot_mod, tables
-from omnigen.commands import build
+from omnigen import __version__, bench, generate, harness, results, robot as robot_mod, tables, toolchain
 from omnigen.errors import UserError
 
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line
@@ -113,7 +112,7 @@ def test_a_window_with_code_between_the_edges_is_refused(reduced, tmp_path):
 def test_reduced_run_is_exact_and_repeatable(reduced, table):
     a = bench.run_bench(reduced, ROBOT)
     b = bench.run_bench(reduced, ROBOT)
-    for field in ("kin_cycles", "float_cycles", "advance_cycles", "kappa_cycles", "kin_out", "float_out"):
+    for field in ("kin_cycles", "float_cycles", "sched_tick_cycles", "kin_out", "float_out"):
         assert np.array_equal(getattr(a, field), getattr(b, field)), field
     assert a.values.size <= 64 and a.kin_cycles.size == a.values.size
     # The calibration is the probe-set instruction itself; with it subtracted an empty pair
@@ -131,7 +130,7 @@ def test_reduced_run_is_exact_and_repeatable(reduced, table):
     assert report["float_max_error_ticks"] <= 0.5 + 0.02
     # The schedule phase stepped the whole default schedule once.
     duration = bench._define(reduced.elf.parent / "gen" / "schedule.h", "SCHEDULE_DURATION_TICKS")
-    assert a.advance_cycles.size == duration
+    assert a.sched_tick_cycles.size == duration
 
 
 def test_probe_windows_pairs_edges_and_refuses_a_lone_edge():
@@ -147,8 +146,8 @@ def test_probe_windows_pairs_edges_and_refuses_a_lone_edge():
 # ---- the control tick on the shipped firmware -----------------------------------------------------
 @pytest.mark.simavr
 def test_tick_run_covers_the_whole_schedule(tmp_path):
-    build.generate(ROBOT, SOURCE, tmp_path / "gen")
-    elf = build.compile_firmware(tmp_path / "gen", tmp_path)
+    generate.write_generated(generate.generated_files(ROBOT, SOURCE), tmp_path / "gen")
+    elf = toolchain.compile_firmware(tmp_path / "gen", tmp_path)
     run = bench.run_ticks(elf, tmp_path / "gen", ROBOT, SBI_CYCLES)
     assert run.cycles.size == run.duration_ticks + 1
     assert "mode=done" in run.status
@@ -160,7 +159,7 @@ def _synthetic():
     kin = bench.KinRun(calibration_cycles=2, call_cycles=8, values=np.array([-5, 0, 5]),
                        kin_cycles=np.array([300, 290, 310]), float_cycles=np.array([15000, 2800, 16000]),
                        kin_out=np.zeros((3, 6), int), float_out=np.zeros((3, 6), int),
-                       advance_cycles=np.array([100, 900]), kappa_cycles=np.array([150, 200]),
+                       sched_tick_cycles=np.array([100, 900]),
                        f_cpu_hz=16_000_000, sim_wall_s=0.1)
     ticks = bench.TickRun(cycles=np.array([700, 950, 800]), idle_cycles=200, first_tick=5,
                           duration_ticks=2, status="status mode=done", sim_s=1.0, sim_wall_s=0.1)
@@ -243,9 +242,8 @@ def test_results_show_the_details_and_a_missing_sim(tmp_path):
                "float_worst_kappa_q32": -52493, "float_best_kappa_q32": 0, "float_cycles_mean": 18155.9,
                "float_cycles_in_table_max": 19367, "float_cycles_in_table_min": 2827,
                "kin_equals_model": 1112, "float_max_error_ticks": 0.4997, "fixed_max_error_ticks": 0.5402,
-               "float_vs_fixed_max_ticks": 1, "float_vs_fixed_differ": 60, "sched_advance_cycles_min": 98,
-               "sched_advance_cycles_max": 973, "sched_advance_cycles_mean": 104.6,
-               "sched_kappa_cycles_min": 155, "sched_kappa_cycles_max": 239, "sched_steps": 8577,
+               "float_vs_fixed_max_ticks": 1, "float_vs_fixed_differ": 60, "sched_tick_cycles_min": 98,
+               "sched_tick_cycles_max": 973, "sched_tick_cycles_mean": 104.6, "sched_steps": 8577,
                "tick_count": 8578, "tick_cycles_mean": 1538.4, "tick_cycles_p99": 2328,
                "tick_worst_index": 620, "tick_idle_cycles": 212, "schedule_duration_ticks": 8577,
                "spiral_sim_s": 172.55, "spiral_sim_wall_s": 0.586, "generate_command": "omnigen generate --out DIR",
@@ -258,7 +256,7 @@ def test_results_show_the_details_and_a_missing_sim(tmp_path):
     text = page[tmp_path / "results.md"]
     assert "not measured (`omnigen sim` not available)" in text
     assert "| `generate_s_median` | 2 s | <= 2 s | met |" in text
-    assert "| `sched_advance` (per tick of the spiral) | 98 | 973 |" in text
+    assert "| `sched_tick` (per tick of the spiral, reading every segment in the tick) | 98 | 973 |" in text
     assert "![spiral: ideal path, schedule and curvature](fig/spiral.png)" in text
 
 

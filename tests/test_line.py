@@ -20,7 +20,7 @@ STRICT = ["-std=c11", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror
 
 # Feeds stdin byte by byte; argv[1] (optional) lists byte offsets before which bytes were
 # "lost" (line_mark_overrun). One output line per reply:
-# code kind straight radius kappa speed period
+# code kind straight radius kappa speed period phi offset
 DRIVER = r"""
 #include <stdio.h>
 #include <stdlib.h>
@@ -42,8 +42,9 @@ int main(int argc, char **argv)
         if (line_feed(&b, in[i])) {
             line_cmd_t c;
             unsigned code = line_parse(&b, &c);
-            printf("%u %u %u %ld %ld %ld %u\n", code, (unsigned)c.kind, (unsigned)c.straight,
-                   (long)c.radius_mm, (long)c.kappa_q32, (long)c.speed_mm_s, (unsigned)c.period_ms);
+            printf("%u %u %u %ld %ld %ld %u %ld %u\n", code, (unsigned)c.kind, (unsigned)c.straight,
+                   (long)c.radius_mm, (long)c.kappa_q32, (long)c.speed_mm_s, (unsigned)c.period_ms,
+                   (long)c.phi_cdeg, (unsigned)c.offset);
         }
     }
     return 0;
@@ -51,7 +52,7 @@ int main(int argc, char **argv)
 """
 
 KIND = {"empty": 0, "drive": 1, "stop": 2, "run": 3, "pause": 4, "resume": 5, "status": 6,
-        "version": 7, "telemetry": 8}
+        "version": 7, "telemetry": 8, "load": 9, "data": 10, "crab": 11, "sync": 12, "forget": 13}
 CODE = {c.name: c.number for c in protocol.CODES}
 
 
@@ -62,12 +63,13 @@ def driver(tmp_path_factory):
     d = tmp_path_factory.mktemp("line")
     # The parser itself with the strictest warnings the brief asks for ...
     subprocess.run(["gcc", *STRICT, "-c", str(CORE / "line.c"), "-o", str(d / "line.o")], check=True)
+    subprocess.run(["gcc", *STRICT, "-c", str(CORE / "bytes.c"), "-o", str(d / "bytes.o")], check=True)
     # ... and the driver around it with the sanitizers (aborting on the first report).
     (d / "driver.c").write_text(DRIVER)
     exe = d / "driver"
     subprocess.run(["gcc", "-std=c11", "-g", "-O1", "-Wall", "-Wextra", "-Werror",
                     "-fsanitize=address,undefined", "-fno-sanitize-recover=all", f"-I{CORE}",
-                    str(d / "driver.c"), str(CORE / "line.c"), "-o", str(exe)], check=True)
+                    str(d / "driver.c"), str(CORE / "line.c"), str(CORE / "bytes.c"), "-o", str(exe)], check=True)
     return exe
 
 
@@ -98,11 +100,11 @@ def test_parser_builds_with_strict_host_warnings(driver):
 @pytest.mark.parametrize("text,kind", [
     (b"stop", "stop"), (b"run", "run"), (b"pause", "pause"), (b"resume", "resume"),
     (b"?", "status"), (b"version", "version"), (b"STOP", "stop"), (b"Version", "version"),
-    (b"  run \t", "run"), (b"", "empty"), (b"   \t ", "empty"),
+    (b"  run \t", "run"), (b"", "empty"), (b"   \t ", "empty"), (b"forget", "forget"),
 ])
 def test_commands_without_arguments(driver, text, kind):
     for end in (b"\n", b"\r\n"):
-        assert one(driver, text + end) == (0, KIND[kind], 0, 0, 0, 0, 0)
+        assert one(driver, text + end) == (0, KIND[kind], 0, 0, 0, 0, 0, 0, 0)
 
 
 @pytest.mark.parametrize("text,straight,radius,speed", [
@@ -118,12 +120,31 @@ def test_commands_without_arguments(driver, text, kind):
 ])
 def test_drive(driver, text, straight, radius, speed):
     k = 0 if straight else kappa_q32(radius)
-    assert one(driver, text + b"\n") == (0, KIND["drive"], straight, radius, k, speed, 0)
+    assert one(driver, text + b"\n") == (0, KIND["drive"], straight, radius, k, speed, 0, 0, 0)
 
 
 @pytest.mark.parametrize("period", [0, 1, 20, 999, 60000])
 def test_telemetry(driver, period):
-    assert one(driver, b"telemetry %d\n" % period) == (0, KIND["telemetry"], 0, 0, 0, 0, period)
+    assert one(driver, b"telemetry %d\n" % period) == (0, KIND["telemetry"], 0, 0, 0, 0, period, 0, 0)
+
+
+@pytest.mark.parametrize("text,phi,speed", [(b"crab 2400 100", 2400, 100), (b"CRAB -1250 -60", -1250, -60),
+                                            (b"crab 0 0", 0, 0), (b"crab 99999 5", 99999, 5)])
+def test_crab(driver, text, phi, speed):
+    assert one(driver, text + b"\n") == (0, KIND["crab"], 0, 0, 0, speed, 0, phi, 0)
+
+
+@pytest.mark.parametrize("token", [0, 1, 4242, 65535])
+def test_sync_carries_its_token(driver, token):
+    assert one(driver, b"sync %d\n" % token) == (0, KIND["sync"], 0, 0, 0, 0, 0, 0, token)
+
+
+def test_the_cancel_byte_voids_the_partial_line_silently(driver):
+    cancel = bytes([protocol.CANCEL_BYTE])
+    assert feed(driver, b"drive inf 100" + cancel) == []                 # nothing, and no reply
+    assert [r[:2] for r in feed(driver, b"drive inf 100" + cancel + b"stop\n")] == [(0, KIND["stop"])]
+    # a line's framing error goes with it
+    assert [r[:2] for r in feed(driver, b"\x01xx" + cancel + b"run\n")] == [(0, KIND["run"])]
 
 
 @pytest.mark.parametrize("text,code", [
@@ -131,7 +152,10 @@ def test_telemetry(driver, period):
     (b"??", "UNKNOWN_COMMAND"), (b"telemetryy 5", "UNKNOWN_COMMAND"), (b"500 100", "UNKNOWN_COMMAND"),
     (b"drive", "MISSING_ARGUMENT"), (b"drive 500", "MISSING_ARGUMENT"), (b"telemetry", "MISSING_ARGUMENT"),
     (b"drive 500 100 7", "EXTRA_ARGUMENT"), (b"stop now", "EXTRA_ARGUMENT"), (b"? ?", "EXTRA_ARGUMENT"),
-    (b"telemetry 5 5", "EXTRA_ARGUMENT"), (b"run a b c", "EXTRA_ARGUMENT"),
+    (b"telemetry 5 5", "EXTRA_ARGUMENT"), (b"run a b c", "EXTRA_ARGUMENT"), (b"run a b c d e", "EXTRA_ARGUMENT"),
+    (b"fly 1 2 3 4", "UNKNOWN_COMMAND"), (b"fly 1 2 3 4 5 6 7", "UNKNOWN_COMMAND"),
+    (b"crab 100", "MISSING_ARGUMENT"), (b"crab 1.5 10", "BAD_NUMBER"), (b"sync 65536", "BAD_NUMBER"),
+    (b"sync -1", "BAD_NUMBER"), (b"sync", "MISSING_ARGUMENT"),
     (b"drive 500.0 100", "BAD_NUMBER"), (b"drive 5x 100", "BAD_NUMBER"), (b"drive 500 1e2", "BAD_NUMBER"),
     (b"drive - 100", "BAD_NUMBER"), (b"drive + 100", "BAD_NUMBER"), (b"drive 0x10 5", "BAD_NUMBER"),
     (b"drive 2147483648 5", "BAD_NUMBER"), (b"drive -2147483648 5", "BAD_NUMBER"),
@@ -144,7 +168,7 @@ def test_telemetry(driver, period):
 ])
 def test_error_paths(driver, text, code):
     r = one(driver, text + b"\n")
-    assert r == (CODE[code], 0, 0, 0, 0, 0, 0), (text, r)
+    assert r == (CODE[code], 0, 0, 0, 0, 0, 0, 0, 0), (text, r)
 
 
 def test_line_length_limit(driver):
@@ -191,7 +215,7 @@ def test_partial_lines_wait_for_their_newline(driver):
     assert feed(driver, b"drive 5") == []
     assert feed(driver, b"drive 500 100") == []
     assert feed(driver, b"x" * 200) == []
-    assert one(driver, b"drive 5" + b"00 100\n") == (0, KIND["drive"], 0, 500, kappa_q32(500), 100, 0)
+    assert one(driver, b"drive 5" + b"00 100\n") == (0, KIND["drive"], 0, 500, kappa_q32(500), 100, 0, 0, 0)
 
 
 def test_many_lines_one_reply_each(driver):
@@ -227,7 +251,7 @@ def test_valid_lines_survive_garbage_lines(driver, items):
         if -2 <= radius <= 2:
             assert r[0] == CODE["RADIUS"]
         else:
-            assert r == (0, KIND["drive"], 0, radius, kappa_q32(radius), speed, 0)
+            assert r == (0, KIND["drive"], 0, radius, kappa_q32(radius), speed, 0, 0, 0)
 
 
 @settings(max_examples=200, deadline=None)
@@ -265,14 +289,19 @@ def test_protocol_doc_is_generated_from_the_table(tmp_path):
         assert f"`{cmd.syntax}`" in text
 
 
+STATUS = ("status t=12 mode=drive s=10.5 k=8589935 phi=0 v=-99 ir=0100 obst=1 bad=2 ref=3 ovr=0 "
+          "late=0 rst=por+wdt src=stored sst=ok scrc=1A2B ee=ok up=done upn=602")
+
+
 def test_status_line_decoder():
-    line = ("status t=12 mode=drive s=10.5 k=8589935 v=-99 ir=0100 obst=1 bad=2 ref=3 ovr=0 "
-            "late=0 rst=por+wdt src=stored scrc=1A2B up=done upn=602")
-    f = protocol.parse_status(line)
+    f = protocol.parse_status(STATUS)
     assert f["mode"] == "drive" and f["s"] == 10.5 and f["v"] == -99 and f["ir"] == "0100"
-    assert protocol.parse_status(line.replace("status", "tlm", 1))["t"] == 12
-    with pytest.raises(ValueError):
-        protocol.parse_status("status t=1")
+    assert protocol.parse_status(STATUS.replace("status", "tlm", 1))["t"] == 12
+    for bad in ("status t=1", STATUS + " t=5", STATUS.replace("mode=drive", "mode=fly"),
+                STATUS.replace("s=10.5", "s=nan"), STATUS.replace("t=12", "t=1_2"), STATUS.replace("ir=0100", "ir=01x0"),
+                STATUS.replace("scrc=1A2B", "scrc=1A2"), STATUS.replace("upn=602", "upn=+602"), STATUS + " zz=1"):
+        with pytest.raises(ValueError):
+            protocol.parse_status(bad)
     assert "too long" not in protocol.describe("ok")
     assert protocol.describe("error:10").startswith("error 10 (line)")
 
@@ -289,3 +318,16 @@ def test_uart_divisor(baud, ubrr, u2x):
 def test_115200_is_refused_by_the_error_bound():
     _, _, err = protocol.uart_divisor(16_000_000, 115200)
     assert abs(err) > protocol.UART_MAX_ERROR_PCT
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.one_of(st.text(max_size=300), st.binary(max_size=300).map(lambda b: b.decode("latin-1")),
+                 st.lists(st.sampled_from(STATUS.split() + ["x=", "=", "t=-1", "s=1e9", "k=99999999999999999999"]),
+                          max_size=25).map(" ".join)))
+def test_the_host_status_parser_parses_or_refuses_cleanly(line):
+    """Arbitrary lines: a parse with every field of its documented type, or a ValueError."""
+    try:
+        f = protocol.parse_status(line)
+    except ValueError:
+        return
+    assert set(f) == {name for name, _, _ in protocol.STATUS_FIELDS}

@@ -20,8 +20,8 @@ import pytest
 import serial
 
 from conftest import REPO, assert_one_error_line, run_omnigen
-from omnigen import board, drive_model, harness, link, paths, protocol, schedule, sim
-from omnigen.robot import load
+from omnigen import board, drive_model, harness, identity, link, paths, protocol, sched as S, schedule, sim, store
+from omnigen.robot import load, parse
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 ROBOT = load(ROBOT_FILE)
@@ -54,7 +54,7 @@ def images(tmp_path_factory):
         image = (d / name / "schedule.bin").read_bytes()
         sched = schedule.schedule_for(ROBOT, path)
         assert sched.image == image
-        assert len(image) <= link.SLOT_BYTES
+        assert len(image) <= store.AREA_BYTES // 2
         out[name] = (d / name / "schedule.bin", image, sched)
     return out
 
@@ -118,41 +118,49 @@ def harness_pty(elf, eeprom: Path, trace: Path | None = None) -> PtySim:
 def test_eeprom_layout_matches_store_h():
     text = (REPO / "firmware" / "store.h").read_text()
     enum = {m.group(1): m.group(2) for m in re.finditer(r"STORE_(\w+) = ([^,\n]+)", text)}
-    assert int(enum["EEPROM_BYTES"]) == link.EEPROM_BYTES
-    assert int(enum["FORMAT_VERSION"]) == link.STORE_FORMAT_VERSION
-    assert int(enum["POINTER_BYTES"]) == link.POINTER.size
-    assert (int(enum["POINTER0"], 16), int(enum["POINTER1"], 16)) == link.POINTER_COPIES
-    assert int(enum["SLOT0"], 16) == link.SLOT_BASES[0]
-    assert int(enum["SLOT_BYTES"]) == link.SLOT_BYTES == link.SLOT_BASES[1] - link.SLOT_BASES[0]
-    assert link.SLOT_BASES[1] + link.SLOT_BYTES == link.EEPROM_BYTES
+    assert int(enum["EEPROM_BYTES"]) == store.EEPROM_BYTES
+    assert int(enum["LAYOUT_VERSION"]) == store.LAYOUT_VERSION
+    assert int(enum["POINTER_BYTES"]) == store.POINTER.size
+    assert (int(enum["POINTER0"], 16), int(enum["POINTER1"], 16)) == store.POINTER_COPIES
+    assert (int(enum["SETTINGS0"], 16), int(enum["SETTINGS1"], 16)) == store.SETTINGS_COPIES
+    assert int(enum["SETTINGS_BYTES"]) == store.SETTINGS_BYTES
+    assert int(enum["AREA"], 16) == store.AREA and store.AREA + store.AREA_BYTES == store.EEPROM_BYTES
     assert int(re.search(r"LINE_DATA_MAX = (\d+)", (REPO / "firmware/core/line.h").read_text()).group(1)) \
         == protocol.DATA_MAX_BYTES == link.CHUNK_BYTES
-    names = re.search(r"UPLOAD_NAMES\[\]\[5\] PROGMEM = \{(.*?)\};", (REPO / "firmware/protocol.c").read_text())
+    c = (REPO / "firmware/protocol.c").read_text()
+    names = re.search(r"UPLOAD_NAMES\[\]\[5\] PROGMEM = \{(.*?)\};", c)
     assert tuple(re.findall(r'"(\w+)"', names.group(1))) == protocol.UPLOAD_STATES
+    checks = re.search(r"CHECK_NAMES\[\]\[9\] PROGMEM = \{(.*?)\};", c)
+    assert tuple(re.findall(r'"(\w+)"', checks.group(1))) == protocol.CHECK_STATES
 
 
-def test_stored_schedule_picks_the_newest_valid_copy(images):
+def test_the_pointer_in_force_is_the_newest_valid_copy(images):
     _, a, _ = images["A"]
     _, b, _ = images["B"]
-    assert link.stored_schedule(b"\xff" * link.EEPROM_BYTES) is None
-    ee = link.eeprom_image(a, slot=0, copy=0, seq=255)
-    assert link.stored_schedule(ee).image == a
-    ee2 = link.eeprom_image(b, slot=1, copy=1, seq=0, base=ee)        # 0 follows 255
-    assert link.stored_schedule(ee2).image == b
-    # the newer copy's slot damaged: the older one stands
-    bad = bytearray(ee2)
-    bad[link.SLOT_BASES[1] + 20] ^= 0x40
-    assert link.stored_schedule(bytes(bad)).image == a
+    assert store.stored_image(b"\xff" * store.EEPROM_BYTES) is None
+    ee = store.eeprom_image(a, start=0, copy=0, seq=255)
+    assert store.stored_image(ee) == a
+    at = store.place(store.pointer_in_force(ee), len(b))
+    assert at == store.AREA_BYTES - len(b)                           # the other end of the area
+    ee2 = store.eeprom_image(b, start=at, copy=1, seq=0, base=ee)    # 0 follows 255
+    assert store.stored_image(ee2) == b
     # the newer pointer record damaged (a reset while it was written): the older one stands
     bad = bytearray(ee2)
-    bad[link.POINTER_COPIES[1] + 3] ^= 1
-    assert link.stored_schedule(bytes(bad)).image == a
+    bad[store.POINTER_COPIES[1] + 3] ^= 1
+    assert store.stored_image(bytes(bad)) == a
+    # `forget` names no schedule: the built-in one runs
+    gone = bytearray(ee2)
+    rec = store.pointer_record(1, 0, None)
+    gone[store.POINTER_COPIES[0]:store.POINTER_COPIES[0] + len(rec)] = rec
+    assert store.stored_image(bytes(gone)) is None
+    # an image as large as the area leaves no room beside it
+    assert store.place(store.pointer_in_force(ee2), store.AREA_BYTES - len(b) + 1) is None
 
 
 def test_upload_lines_carry_checkable_crcs(images):
     _, a, _ = images["A"]
     head = link.load_line(a).split()
-    assert head[:3] == ["load", "1", str(len(a))] and int(head[3], 16) == link.crc16(a)
+    assert head[:3] == ["load", str(S.FORMAT_VERSION), str(len(a))] and int(head[3], 16) == link.crc16(a)
     lines = link.data_lines(a)
     assert len(lines) == -(-len(a) // protocol.DATA_MAX_BYTES)
     assert all(len(line) <= protocol.LINE_MAX_CHARS for _, line in lines)
@@ -201,7 +209,8 @@ def test_status_decodes_named_fields(robot_pty):
     import json
     doc = json.loads(proc.stdout)
     assert set(doc["status"]) == {name for name, _, _ in protocol.STATUS_FIELDS}
-    assert doc["version"]["robot"] == "zheng2013" and doc["version"]["sched"] == schedule.FORMAT_VERSION
+    assert doc["version"]["robot"] == "zheng2013" and doc["version"]["sched"] == S.FORMAT_VERSION
+    assert doc["version"]["id"] == identity.plan_id(ROBOT)
 
 
 @pytest.mark.simavr
@@ -258,7 +267,9 @@ def test_monitor_logs_rows_and_ctrl_c_stops_first(robot_pty, tmp_path):
     with open(log, newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) >= 20, out
-    assert set(rows[0]) == {"host_s"} | {name for name, _, _ in protocol.STATUS_FIELDS}
+    units = {"t": "t_ticks", "s": "s_mm", "k": "k_kappa_q32", "phi": "phi_cdeg", "v": "v_mm_s"}
+    assert set(rows[0]) == {"host_s"} | {units.get(name, name) for name, _, _ in protocol.STATUS_FIELDS}
+    rows = [{k.split("_")[0] if k in units.values() else k: v for k, v in r.items()} for r in rows]
     ticks = [int(r["t"]) for r in rows]
     host = [float(r["host_s"]) for r in rows]
     assert all(b > a for a, b in zip(ticks, ticks[1:])) and all(b > a for a, b in zip(host, host[1:]))
@@ -320,7 +331,7 @@ def test_upload_then_run_drives_the_uploaded_schedule(elf, images, builtin_sched
         assert proc.returncode == 0, proc.stderr
     finally:
         robot.close()                                       # power off: the EEPROM file is saved
-    assert link.stored_schedule(ee.read_bytes()).image == image
+    assert store.stored_image(ee.read_bytes()) == image
     up = driven_from_eeprom(elf, ee, sched, IDEAL)
     # the same schedule built into a firmware of its own, measured by sim.run_firmware
     ref = sim.run_firmware(ROBOT, sched, sim.firmware_for(ROBOT, sched, str(ROBOT_FILE)), IDEAL)
@@ -372,13 +383,14 @@ def test_corrupted_chunk_and_wrong_version_keep_the_old_schedule(elf, images, tm
     _, a, _ = images["A"]
     _, b, _ = images["B"]
     ee = tmp_path / "ee.bin"
-    ee.write_bytes(link.eeprom_image(a))                    # A stored and in force
+    ee.write_bytes(store.eeprom_image(a))                   # A stored and in force
     robot = harness_pty(elf, ee)
     try:
         with serial.Serial(robot.port, 38400, timeout=0.5) as ser:
             raw(ser, "")
+            time.sleep(0.3)                                     # the check of A after the reset
             st = raw_status(ser)
-            assert (st["src"], st["scrc"], st["up"]) == ("stored", image_crc(a), "idle")
+            assert (st["src"], st["sst"], st["scrc"], st["up"]) == ("stored", "ok", image_crc(a), "idle")
             chunks = link.data_lines(b)
             # 1. a chunk garbled on the wire (its line CRC wrong), never resent
             assert raw(ser, link.load_line(b)) == "ok"
@@ -400,24 +412,24 @@ def test_corrupted_chunk_and_wrong_version_keep_the_old_schedule(elf, images, tm
             st = wait_upload(ser)
             assert (st["src"], st["scrc"], st["up"]) == ("stored", image_crc(a), "fail")
             # 3. a wrong version: on the load line, and inside the image
-            assert raw(ser, link.load_line(b, version=2)) == "error:40"
+            assert raw(ser, link.load_line(b, version=S.FORMAT_VERSION + 1)) == "error:40"
             b2 = bytearray(b)
-            b2[2] = 2
-            assert raw(ser, link.load_line(bytes(b2), version=1)) == "ok"
+            b2[2] = S.FORMAT_VERSION + 1
+            assert raw(ser, link.load_line(bytes(b2), version=S.FORMAT_VERSION)) == "ok"
             assert raw(ser, link.data_line(0, bytes(b2[:16]))) == "error:40"
             st = wait_upload(ser)
             assert (st["src"], st["scrc"], st["up"]) == ("stored", image_crc(a), "fail")
             assert raw(ser, "run") == "ok"
             st = raw_status(ser)
             assert (st["mode"], st["src"], st["scrc"]) == ("run", "stored", image_crc(a))
-            assert raw(ser, "load 1 26 FFFF") == "error:33"       # not while a run is active
+            assert raw(ser, f"load {S.FORMAT_VERSION} {S.MIN_BYTES} FFFF") == "error:33"   # not while a run is active
             assert raw(ser, "stop") == "ok"
     finally:
         robot.close()
-    assert link.stored_schedule(ee.read_bytes()).image == a
+    assert store.stored_image(ee.read_bytes()) == a
     # a wrong-version file through the CLI is refused before anything is sent
     b3 = bytearray(b)
-    b3[2] = 2
+    b3[2] = S.FORMAT_VERSION + 1
     (tmp_path / "v2.bin").write_bytes(bytes(b3))
     proc = omnigen("upload", "--port", "/dev/null", tmp_path / "v2.bin")
     assert_one_error_line(proc, "v2.bin", "format")
@@ -436,7 +448,7 @@ def test_a_reset_mid_upload_keeps_the_old_schedule(elf, images, tmp_path):
     _, a, _ = images["A"]
     _, b, _ = images["B"]
     ee = tmp_path / "ee.bin"
-    ee.write_bytes(link.eeprom_image(a))
+    ee.write_bytes(store.eeprom_image(a))
     script = upload_script(b, 0.2)
     t_mid = script[len(script) // 2][0] + 0.05
     tr = harness.run(elf, script[-1][0] + 1.0, robot=ROBOT, uart=[*script, (script[-1][0] + 0.8, b"?\n")],
@@ -444,9 +456,9 @@ def test_a_reset_mid_upload_keeps_the_old_schedule(elf, images, tmp_path):
     assert [c for _, c in tr.resets] == ["script"]
     st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
     assert (st["src"], st["scrc"], st["up"], st["rst"]) == ("stored", image_crc(a), "idle", "ext")
-    assert link.stored_schedule(ee.read_bytes()).image == a
+    assert store.stored_image(ee.read_bytes()) == a
     # after a power cycle too, and `run` runs it
-    tr = harness.run(elf, 0.6, robot=ROBOT, uart=[(0.1, b"run\n"), (0.2, b"?\n")], eeprom=ee)
+    tr = harness.run(elf, 0.8, robot=ROBOT, uart=[(0.3, b"run\n"), (0.4, b"?\n")], eeprom=ee)
     st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][0])
     assert (st["mode"], st["src"], st["scrc"]) == ("run", "stored", image_crc(a))
 
@@ -462,40 +474,151 @@ def test_a_reset_at_any_moment_of_the_save_leaves_one_valid_schedule(elf, images
     seen = []
     for k, dt in enumerate(np.arange(-0.05, 0.25, 0.01)):
         ee = tmp_path / f"ee{k}.bin"
-        ee.write_bytes(link.eeprom_image(a))
+        ee.write_bytes(store.eeprom_image(a))
         tr = harness.run(elf, t_last + 0.6, robot=ROBOT, uart=[*script, (t_last + 0.5, b"?\n")], eeprom=ee,
                          reset_at=[float(t_last + dt)])
         st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
-        stored = link.stored_schedule(ee.read_bytes())
+        stored = store.stored_image(ee.read_bytes())
         assert st["src"] == "stored" and stored is not None
-        assert st["scrc"] == image_crc(stored.image) and stored.image in (a, b)
-        seen.append("new" if stored.image == b else "old")
+        assert st["scrc"] == image_crc(stored) and stored in (a, b)
+        seen.append("new" if stored == b else "old")
     print(f"\nreset at t_last-0.05 .. +0.24 s: {''.join(s[0] for s in seen)} (o = old kept, n = new in force)")
     assert "old" in seen and "new" in seen
     assert seen == sorted(seen, key=lambda s: s == "new")   # old until the switch, new after it
 
 
+def _filler_image(n_bytes: int) -> bytes:
+    """The largest image of the paper robot's identity within n_bytes: a long straight."""
+    count = (n_bytes - S.HEADER_BYTES - S.CRC_BYTES) // S.SEGMENT_BYTES
+    segs = [S.Segment(200, 1000)] * count
+    return S.encode(segs, board.accel_step_q16(ROBOT), 0, 120, 200, identity.plan_hash(ROBOT), ROBOT.name)
+
+
 @pytest.mark.simavr
-def test_a_full_slot_uploads_while_driving_without_a_late_frame(elf, tmp_path):
-    """The largest image a slot holds, uploaded while a `drive` goes on: the EEPROM writes ride on
-    their interrupt and the read-back/open step (~17 ms for 2 KiB) fits after a tick, so no frame
-    is late and the drive is never interrupted; the boot check of that slot fits the watchdog."""
-    segs = [schedule.Segment(1000, 0, 0, 2000)] * ((link.SLOT_BYTES - 14) // 12)
-    big = schedule.encode(segs)
-    assert link.SLOT_BYTES - 12 < len(big) <= link.SLOT_BYTES
+def test_an_area_sized_upload_while_driving_without_a_late_frame(elf, tmp_path):
+    """The largest image the EEPROM holds, uploaded while a `drive` goes on: the EEPROM writes ride
+    on their interrupt and the read-back runs between ticks, so no frame is late and the drive is
+    never interrupted; its check after a reset runs between ticks too (the first reply is at once)."""
+    big = _filler_image(store.AREA_BYTES)
+    assert store.AREA_BYTES - S.SEGMENT_BYTES < len(big) <= store.AREA_BYTES
     ee = tmp_path / "ee.bin"
     script = upload_script(big, 0.3)
-    t_end = script[-1][0] + 1.0
+    t_end = script[-1][0] + 1.5
     drives = [(float(t), b"drive 800 60\n") for t in np.arange(0.2, t_end, 0.5)]
     uart = sorted([*script, *drives, (t_end - 0.2, b"?\n")], key=lambda e: e[0])
     tr = harness.run(elf, t_end, robot=ROBOT, uart=uart, eeprom=ee)
     assert not tr.resets
     st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
-    assert (st["src"], st["scrc"], st["up"], st["upn"]) == ("stored", image_crc(big), "done", len(big))
+    assert (st["src"], st["sst"], st["scrc"], st["up"], st["upn"]) == ("stored", "ok", image_crc(big), "done", len(big))
     assert st["mode"] == "drive" and st["late"] == 0 and st["ovr"] == 0 and st["bad"] == 0
-    assert link.stored_schedule(ee.read_bytes()).image == big
-    # boot with it stored: the first reply shows how long the slot check at reset takes
-    tr = harness.run(elf, 0.2, robot=ROBOT, uart=[(0.0, b"?\n")], eeprom=ee)
+    assert store.stored_image(ee.read_bytes()) == big
+    # boot with it stored: the first reply comes at once; the check ends a few hundred ms later
+    tr = harness.run(elf, 1.0, robot=ROBOT, uart=[(0.0, b"?\n"), (0.9, b"?\n")], eeprom=ee)
     boot_ms = tr.uart_tx[0][0] / harness.F_CPU_HZ * 1000
+    first, last = (protocol.parse_status(l) for l in tr.lines() if l.startswith("status"))
     print(f"\n{len(big)}-byte upload while driving: late={st['late']}; first reply after reset {boot_ms:.1f} ms")
-    assert boot_ms < 40                                      # inside the 60 ms watchdog
+    assert boot_ms < 10 and not tr.resets
+    assert first["sst"] == "checking" and last["sst"] == "ok"
+
+
+# ---- the link's safety: identity, limits, half lines, vanishing ports ---------------------------------
+def fast_robot_text() -> str:
+    """A copy of the paper robot's file that allows 380 mm/s (and wheels at 400): another plan."""
+    return (ROBOT_FILE.read_text().replace("max_speed_mm_s = 120.0", "max_speed_mm_s = 380.0")
+            .replace("max_wheel_speed_mm_s = 200.0", "max_wheel_speed_mm_s = 400.0"))
+
+
+def test_the_plan_hash_ignores_calibration_and_comments():
+    text = ROBOT_FILE.read_text()
+    for edit in (text.replace("trim_us = 0.0", "trim_us = 3.5"), text.replace("reversed = false", "reversed = true"),
+                 "# a comment\n" + text, text.replace("clear_ms = 500", "clear_ms = 300")):
+        assert identity.plan_hash(parse(edit, "x.toml")) == identity.plan_hash(ROBOT)
+    assert identity.plan_hash(parse(fast_robot_text(), "fast.toml")) != identity.plan_hash(ROBOT)
+
+
+@pytest.mark.simavr
+def test_a_schedule_for_another_robot_never_drives(robot_pty, tmp_path):
+    fast_file = tmp_path / "fast.toml"
+    fast_file.write_text(fast_robot_text())
+    proc = omnigen("schedule", "--robot", fast_file, "--line", "600", "--out", tmp_path / "fast")
+    assert proc.returncode == 0, proc.stderr
+    image = (tmp_path / "fast" / "schedule.bin").read_bytes()
+    # the host tool refuses it, naming both
+    proc = omnigen("upload", "--port", robot_pty, tmp_path / "fast" / "schedule.bin")
+    fast_id = identity.plan_id(parse(fast_robot_text(), "fast.toml"))
+    assert_one_error_line(proc, "schedule.bin", fast_id, identity.plan_id(ROBOT), "zheng2013")
+    # and so does the firmware, if something else sends it: at the header, before the pointer moves
+    with serial.Serial(robot_pty, 38400, timeout=0.5) as ser:
+        raw(ser, "")
+        assert raw(ser, link.load_line(image)) == "ok"
+        replies = [raw(ser, line) for _, line in link.data_lines(image)[:3]]
+        assert replies[:2] == ["ok", "error:44"], replies       # the plan hash is in bytes 24..31
+        assert raw_status(ser)["up"] == "fail"
+
+
+@pytest.mark.simavr
+def test_a_crafted_image_beyond_the_limits_is_refused(elf, tmp_path):
+    """Valid CRCs and this robot's plan hash, but speeds of 380 mm/s: refused at upload (error:45,
+    the pointer never switches) and, written straight into the EEPROM, refused by the check after
+    reset (`run` answers error:45): nothing beyond the limits is ever driven."""
+    fast = [S.Segment(4000, S.STEP_Q12_MAX // 2, coarse=True)]             # ~200 mm/s
+    image = S.encode(fast, board.accel_step_q16(ROBOT), 0, 380, 400, identity.plan_hash(ROBOT), ROBOT.name)
+    script = upload_script(image, 0.2)
+    tr = harness.run(elf, script[-1][0] + 0.5, robot=ROBOT, uart=[*script, (script[-1][0] + 0.4, b"?\n")])
+    replies = [l for l in tr.lines() if l in ("ok",) or l.startswith("error:")]
+    assert "error:45" in replies
+    st = protocol.parse_status([l for l in tr.lines() if l.startswith("status")][-1])
+    assert (st["src"], st["up"]) == ("builtin", "fail")
+    ee = tmp_path / "ee.bin"
+    ee.write_bytes(store.eeprom_image(image))
+    tr = harness.run(elf, 1.2, robot=ROBOT, uart=[(0.5, b"?\n"), (0.6, b"run\n")], eeprom=ee)
+    st = protocol.parse_status(next(l for l in tr.lines() if l.startswith("status")))
+    assert (st["src"], st["sst"]) == ("stored", "limits")
+    assert tr.lines()[-1] == "error:45"
+    assert not any(m["duty"].max() > 0 for m in tr.motor)                   # the motors never ran
+
+
+@pytest.mark.simavr
+def test_a_half_typed_line_never_runs_on_connect(robot_pty):
+    with serial.Serial(robot_pty, 38400, timeout=0.5) as ser:
+        raw(ser, "stop")
+        ser.write(b"drive inf 100")                         # typed, no Enter
+        ser.flush()
+        time.sleep(0.1)
+    proc = omnigen("status", "--port", robot_pty)
+    assert proc.returncode == 0, proc.stderr
+    st = status_of(robot_pty)
+    assert st["mode"] == "idle" and st["v"] == 0 and st["bad"] == 0
+
+
+@pytest.mark.simavr
+def test_a_port_that_vanishes_is_one_clear_line(elf, tmp_path):
+    for command in (("monitor",), ("upload", tmp_path / "a.bin"), ("drive", "--radius-mm", "inf", "--speed-mm-s",
+                                                                  "50", "--duration-s", "20")):
+        if command[0] == "upload":
+            (tmp_path / "a.bin").write_bytes(_filler_image(store.AREA_BYTES))
+        robot = harness_pty(elf, tmp_path / "ee.bin")
+        cli = subprocess.Popen([sys.executable, "-m", "omnigen.cli", command[0], "--port", robot.port, *map(str, command[1:])],
+                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env={**os.environ, "PYTHONPATH": str(REPO)})
+        time.sleep(2.5)
+        assert cli.poll() is None, cli.communicate()
+        robot.close()                                        # the robot goes away mid-command
+        out, err = cli.communicate(timeout=30)
+        assert cli.returncode == 2, (command, out, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in err, (command, err)
+        assert robot.port in lines[0], lines[0]
+
+
+@pytest.mark.simavr
+def test_monitor_log_that_cannot_be_written(robot_pty, tmp_path):
+    proc = omnigen("monitor", "--port", robot_pty, "--log", tmp_path, "--duration-s", "1")
+    assert_one_error_line(proc, "--log", str(tmp_path))
+    proc = omnigen("monitor", "--port", robot_pty, "--log", "/dev/full", "--duration-s", "2")
+    assert_one_error_line(proc, "--log", "/dev/full", "telemetry switched off")
+    # telemetry is off again: a status query is answered with no telemetry around it
+    with link.Link(robot_pty) as ln:
+        ln.status()
+        time.sleep(0.5)
+        assert ln.read_telemetry(0.5) is None

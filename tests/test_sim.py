@@ -129,7 +129,10 @@ def test_obstacle_mid_run_stops_within_a_tick_and_the_run_finishes(spiral):
     # spiral is driven, and the firmware's frames are the twin's with the same sensor samples
     catch_up_s = ROBOT.drive.max_speed_mm_s / (2 * ROBOT.drive.accel_mm_s2)
     assert rep["duration_s"] == pytest.approx(SETTLE_S + sched.duration_s + 1.0 + ROBOT.ir.clear_ms / 1000
-                                              + catch_up_s, abs=0.05)
+                                              + catch_up_s, abs=0.1)          # frames of 20 ms either side
+    # exactly: the firmware's frames are the twin's, fed the sensor samples its ticks saw
+    np.testing.assert_array_equal(res.commands.servo_ocr, res.twin.servo_ocr)
+    np.testing.assert_array_equal(res.commands.counts, res.twin.counts)
     assert rep["max_deviation_mm"] <= 5.0          # the spiral's bound, obstacle or not
     assert rep["max_servo_error_ticks"] <= 1.0
 
@@ -137,7 +140,8 @@ def test_obstacle_mid_run_stops_within_a_tick_and_the_run_finishes(spiral):
 def test_garbage_on_the_uart_mid_run_leaves_the_pulses_alone(lane):
     sched, elf = lane
     rng = np.random.default_rng(3)
-    garbage = bytes(rng.integers(0, 256, 1000, dtype=np.uint8))
+    # anything but the realtime bytes (the stop, the cancel: tests/test_protocol.py)
+    garbage = bytes(b for b in rng.integers(0, 256, 1100, dtype=np.uint8) if b not in (0x03, 0x18))[:1000]
     clean = sim.run_firmware(ROBOT, sched, elf, IDEAL)
     noisy = sim.run_firmware(ROBOT, sched, elf, IDEAL, uart_extra=[(sim.RUN_AT_S + 3.0, garbage)])
     assert not noisy.trace.resets

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from omnigen import board, harness, link, protocol, schedule, sim
+from omnigen import board, harness, link, protocol, sched as S, schedule, sim
 from omnigen.robot import load
 
 pytestmark = pytest.mark.simavr
@@ -29,7 +29,10 @@ STATUS_REPLY_BYTES = 200     # a status line and its ok
 START_S = 0.3                # `run` here, the soak after it
 CODE = {c.name: c.number for c in protocol.CODES}
 KEYWORDS = ("drive", "stop", "run", "pause", "resume", "version", "telemetry", "load", "data")
-BINARY = bytes(b for b in range(256) if (b < 0x20 and b not in (0x09, 0x0a, 0x0d)) or b > 0x7e)
+# bytes a line may not hold; not the realtime bytes (the stop byte, the cancel byte), whose own
+# effects tests/test_protocol.py checks
+BINARY = bytes(b for b in range(256) if ((b < 0x20 and b not in (0x09, 0x0a, 0x0d)) or b > 0x7e)
+               and b not in (protocol.STOP_BYTE, protocol.CANCEL_BYTE))
 
 
 def valid_line(rng: random.Random) -> bytes:
@@ -49,7 +52,8 @@ def valid_line(rng: random.Random) -> bytes:
     if kind < 0.58:
         return b"drive inf %d" % rng.randint(1000, 99999)   # faster than max_speed
     if kind < 0.66:
-        return b"LOAD 1 %d %04X" % (26 + 12 * rng.randint(0, 100), rng.getrandbits(16))  # refused: a run is active
+        return b"LOAD %d %d %04X" % (S.FORMAT_VERSION, S.MIN_BYTES + S.SEGMENT_BYTES * rng.randint(0, 100),
+                                     rng.getrandbits(16))                    # refused: a run is active
     if kind < 0.80:
         off = rng.randint(0, 2000)
         data = rng.randbytes(rng.randint(1, 16))
@@ -133,7 +137,7 @@ def test_generated_garbage_is_what_it_claims(tmp_path):
     exe = tmp_path / "driver"
     subprocess.run(["gcc", "-std=c11", "-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
                     f"-I{REPO / 'firmware/core'}", str(tmp_path / "driver.c"), str(REPO / "firmware/core/line.c"),
-                    "-o", str(exe)], check=True)
+                    str(REPO / "firmware/core/bytes.c"), "-o", str(exe)], check=True)
     _, plan, _ = make_soak(3000, seed=7)
     out = subprocess.run([str(exe)], input=b"".join(l + b"\n" for l, _ in plan), capture_output=True, check=True)
     codes = [int(r.split()[0]) for r in out.stdout.decode().splitlines()]

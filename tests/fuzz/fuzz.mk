@@ -10,6 +10,7 @@
 
 BUILD          ?= build
 PY             ?= .venv/bin/python
+OMNIGEN        ?= .venv/bin/omnigen
 FUZZ_CC        ?= clang
 FUZZ_RUNS      ?= 1000000
 FUZZ_TIMEOUT_S ?= 5
@@ -17,11 +18,16 @@ SOAK_LINES     ?= 10000
 
 FUZZ_DIR     := $(BUILD)/fuzz
 FUZZ_CFLAGS  := -std=c11 -g -O1 -Wall -Wextra -Werror -fsanitize=fuzzer,address,undefined \
-                -fno-sanitize-recover=all -Ifirmware/core
-FUZZ_CORE    := firmware/core/line.c firmware/core/upload.c
+                -fno-sanitize-recover=all -Ifirmware/core -Itests/c -I$(FUZZ_DIR)/gen
+FUZZ_CORE    := firmware/core/line.c firmware/core/upload.c firmware/core/rx.c firmware/core/sched.c \
+                firmware/core/bytes.c firmware/core/kin.c $(FUZZ_DIR)/gen/tables.c
 FUZZ_TARGETS := line upload
 
 .PHONY: fuzz fuzz-build soak
+
+# The tables the upload check reads (the wheel-speed limit): the paper robot's.
+$(FUZZ_DIR)/gen/tables.c: robots/zheng2013.toml
+	$(OMNIGEN) tables --robot $< --out $(FUZZ_DIR)/gen > /dev/null
 
 $(FUZZ_DIR)/fuzz_%: tests/fuzz/fuzz_%.c $(FUZZ_CORE) $(wildcard firmware/core/*.h)
 	@mkdir -p $(@D)

@@ -1,19 +1,32 @@
 /* libFuzzer target: the upload decoder (firmware/core/upload.c) behind the line parser, writing
- * into a model EEPROM slot. The input is a program: each op is a text line fed through
- * line_feed/line_parse as it is, or a generated `load`/`data` line whose CRCs are computed
- * here (so the fuzzer gets past the CRC gate) from input bytes, optionally corrupted.
- * Checks: bytes only ever written in order, inside the announced size and the slot; a
- * completed upload holds exactly the announced CRC; the decoder's own counters stay sane. */
+ * into a model EEPROM area, checking each image as it arrives against the firmware's limits
+ * (core/sched.c). The input is a program: each op is a text line fed through line_feed/line_parse
+ * as it is, or a generated `load`/`data` line whose CRCs are computed here (so the fuzzer gets
+ * past the CRC gate) of an image with a valid header and segments built from input bytes,
+ * optionally corrupted. Checks: bytes only ever written in order, inside the announced size and
+ * the area; a completed upload holds exactly the announced CRC and passes the image check; the
+ * decoder's own counters stay sane. */
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
+#include "bytes.h"
 #include "line.h"
 #include "sched.h"
+#include "tables.h"
 #include "upload.h"
 
-enum { SLOT_BYTES = 2016 };
+enum { SLOT_BYTES = 3840 };
+
+static const sched_limits_t lim = {
+    .plan_hash = {1, 2, 3, 4, 5, 6, 7, 8},
+    .max_step_q16 = 157286,
+    .max_wheel_step_q16 = 262144,
+    .kappa_max_q32 = KIN_KAPPA_MAX_Q32,
+    .crab_max_cdeg = KIN_CRAB_MAX_CDEG,
+    .accel_max_q16 = 5243,
+};
 
 typedef struct {
     const uint8_t *p;
@@ -31,7 +44,7 @@ static uint8_t take(input_t *in)
 static uint16_t crc_of(const uint8_t *d, size_t n, uint16_t crc)
 {
     for (size_t i = 0; i < n; i++)
-        crc = line_crc16_update(crc, d[i]);
+        crc = crc16_update(crc, d[i]);
     return crc;
 }
 
@@ -51,7 +64,7 @@ static void feed_line(line_buf_t *b, upload_t *u, const char *text, size_t len)
             const uint8_t state = u->state;
             code = upload_begin(u, &c, SLOT_BYTES);
             if (code == LINE_OK) {
-                if (u->size > SLOT_BYTES || u->size < UPLOAD_MIN_BYTES || u->next != 0)
+                if (u->size > SLOT_BYTES || u->size < SCHED_MIN_BYTES || u->next != 0)
                     abort();
                 written = 0;
             } else if (u->state != state || (code != LINE_ERR_SCHED_VERSION && code != LINE_ERR_SCHED_SIZE)) {
@@ -59,7 +72,7 @@ static void feed_line(line_buf_t *b, upload_t *u, const char *text, size_t len)
             }
         } else if (c.kind == LINE_CMD_DATA) {
             const uint16_t before = u->next;
-            code = upload_chunk(u, &c, &write);
+            code = upload_chunk(u, &c, &lim, &write);
             if (write) {
                 if (code != LINE_OK || c.offset != written || c.offset != before
                     || (uint32_t)c.offset + c.data_len > u->size || u->size > SLOT_BYTES)
@@ -72,10 +85,20 @@ static void feed_line(line_buf_t *b, upload_t *u, const char *text, size_t len)
                 abort();
             }
             if (code != LINE_OK && code != LINE_ERR_UPLOAD_SEQUENCE && code != LINE_ERR_SCHED_VERSION
-                && code != LINE_ERR_SCHED_SIZE && code != LINE_ERR_SCHED_CRC)
+                && code != LINE_ERR_SCHED_SIZE && code != LINE_ERR_SCHED_CRC && code != LINE_ERR_SCHED_FOREIGN
+                && code != LINE_ERR_SCHED_LIMITS)
                 abort();
-            if (u->state == UPLOAD_COMPLETE && (written != u->size || crc_of(slot, written, 0xFFFFu) != u->crc))
-                abort();
+            if (u->state == UPLOAD_COMPLETE) {
+                if (written != u->size || crc_of(slot, written, 0xFFFFu) != u->crc)
+                    abort();
+                /* what was taken passes the check a stored image gets after every reset */
+                sched_check_t check;
+                sched_check_begin(&check, written);
+                for (uint16_t i = 0; i < written; i++)
+                    (void)sched_check_feed(&check, &lim, slot[i]);
+                if (check.status != SCHED_OK)
+                    abort();
+            }
         }
         if (u->next > u->size || u->state > UPLOAD_FAILED)
             abort();
@@ -91,22 +114,34 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     line_init(&b);
     upload_init(&u);
     written = 0;
-    /* A valid image header to build on: magic, version, segment size; the fuzzer picks the
-     * segment count (so the size) and everything after the first four bytes. */
+    /* An image to build on: a valid header for `lim`; the fuzzer picks the segment count (so the
+     * size) and each segment's fields, so valid, refused and oddly sequenced images all occur. */
     static uint8_t image[SCHED_HEADER_BYTES + 200 * SCHED_SEGMENT_BYTES + SCHED_CRC_BYTES + LINE_DATA_MAX];
     const uint16_t count = (uint16_t)(1u + take(&in) % 200u);
     const uint16_t n = (uint16_t)(SCHED_HEADER_BYTES + count * SCHED_SEGMENT_BYTES + SCHED_CRC_BYTES);
-    if (image[8] == 0) /* once: any fixed pattern will do for the body */
-        for (size_t i = 8; i < sizeof image; i++)
-            image[i] = (uint8_t)(i * 37u + 11u) | 1u;
+    memset(image, 0, sizeof image);
     image[0] = (uint8_t)SCHED_MAGIC0;
     image[1] = (uint8_t)SCHED_MAGIC1;
-    image[2] = SCHED_FORMAT_VERSION;
-    image[3] = SCHED_SEGMENT_BYTES;
-    image[4] = (uint8_t)count;
-    image[5] = (uint8_t)(count >> 8);
-    image[6] = (uint8_t)n;
-    image[7] = (uint8_t)(n >> 8);
+    image[SCHED_AT_VERSION] = SCHED_FORMAT_VERSION;
+    image[SCHED_AT_HEADER_BYTES] = SCHED_HEADER_BYTES;
+    image[SCHED_AT_SEGMENT_BYTES] = SCHED_SEGMENT_BYTES;
+    wr16(&image[SCHED_AT_COUNT], count);
+    wr16(&image[SCHED_AT_IMAGE_BYTES], n);
+    wr16(&image[SCHED_AT_ACCEL], (uint16_t)(1u + take(&in) % lim.accel_max_q16));
+    memcpy(&image[SCHED_AT_PLAN_HASH], lim.plan_hash, SCHED_PLAN_HASH_BYTES);
+    for (uint16_t k = 0; k < count; k++) {
+        uint8_t *g = &image[SCHED_HEADER_BYTES + k * SCHED_SEGMENT_BYTES];
+        g[SCHED_AT_SEG_FLAGS] = (uint8_t)(take(&in) & 0x1fu);
+        g[SCHED_AT_SEG_SETTLE] = take(&in);
+        wr16(&g[SCHED_AT_SEG_LENGTH], (uint16_t)(1u + take(&in)));
+        wr16(&g[SCHED_AT_SEG_STEP], (uint16_t)(1u + take(&in) * 37u));
+        const int32_t a = (int32_t)(int8_t)take(&in) * 20000;
+        g[SCHED_AT_SEG_A] = (uint8_t)a;
+        g[SCHED_AT_SEG_A + 1] = (uint8_t)(a >> 8);
+        g[SCHED_AT_SEG_A + 2] = (uint8_t)(a >> 16);
+        g[SCHED_AT_SEG_A + 3] = (uint8_t)(a >> 24);
+    }
+    wr16(&image[n - SCHED_CRC_BYTES], crc_of(image, (size_t)n - SCHED_CRC_BYTES, 0xFFFFu));
     const uint16_t image_crc = crc_of(image, n, 0xFFFFu);
     uint16_t next = 0;
     while (in.n) {
