@@ -416,3 +416,238 @@ def _finish_legs(name, room, robot, legs, pose0_plan, angle):
     pose0 = _to_world(pose0_plan, angle)
     traj = L.simulate(robot, legs, pose0)
     return CoveragePlan(name, pose0, tuple(legs), traj, coverage=evaluate(room, robot, traj))
+
+
+# ---- spiral ---------------------------------------------------------------------------------------------
+SPIRAL_SAMPLE_MM = 10.0     # the plan's 1 mm nodes, thinned for the sweep (<= 1.8° of heading apart)
+
+
+def spiral_start(room):
+    """The point of the free area farthest from walls and obstacles (pole of inaccessibility)."""
+    from shapely.ops import polylabel
+    free = room.free
+    poly = max(getattr(free, "geoms", [free]), key=lambda g: g.area)
+    p = polylabel(poly, tolerance=1.0)
+    return float(p.x), float(p.y), float(poly.exterior.distance(p) if not poly.interiors else
+                                         poly.boundary.distance(p))
+
+
+def _plan_trajectory(robot, plan, every: int):
+    """A legs.Trajectory for a planner.Plan: the servos swing from straight ahead to the first
+    curvature at the start (as `run` does), then follow the planned curvature."""
+    idx = np.unique(np.concatenate([np.arange(0, len(plan.s_mm), every), [len(plan.s_mm) - 1]]))
+    k = plan.kappa_per_mm[idx]
+    servo = kinematics.inverse(robot.geometry, k).servo_deg
+    x0, y0, th0 = plan.ideal.pose0
+    s0 = L.straight_servo_deg(robot)
+    sw = L.swing(robot, s0, servo[:, 0], (x0, y0, th0))
+    xs = np.concatenate([sw.x_mm, plan.chassis_x_mm[idx]])
+    ys = np.concatenate([sw.y_mm, plan.chassis_y_mm[idx]])
+    th = np.concatenate([sw.theta_rad, plan.heading_rad[idx]])
+    sv = np.concatenate([sw.servo_deg, servo], axis=1)
+    ratio = float(np.max(kinematics.inverse(robot.geometry, k).speed_ratio))
+    wheel_max = min(robot.motor.max_wheel_speed_mm_s, robot.motor.full_duty_speed_mm_s)
+    v = min(robot.drive.max_speed_mm_s, wheel_max / ratio)
+    time_s = L.swing_time_s(robot, s0, servo[:, 0]) + L.run_time_s(plan.length_mm, v, robot.drive.accel_mm_s2)
+    return L.Trajectory(xs, ys, th, sv, np.zeros(len(xs), dtype=int), (), (), 0, plan.length_mm, time_s)
+
+
+def _truncate_path(path, n: int):
+    from .paths import Path
+    return Path(path.description + f", first {path.s_mm[n - 1]:.0f} mm", path.option, path.s_mm[:n],
+                path.x_mm[:n], path.y_mm[:n], path.heading_rad[:n], path.kappa_per_mm[:n])
+
+
+def plan_spiral(room, robot, spacing_mm: float | None = None, clearance_mm: float = CLEARANCE_MM) -> CoveragePlan:
+    """The paper's Archimedean spiral from the free area's most inner point, through the track
+    planner, truncated before the footprint (buffered by the clearance) leaves the free area."""
+    from . import paths, planner
+    spacing = spacing_mm or kinematics.width_over_wheels_mm(robot.geometry)
+    cx, cy, inradius = spiral_start(room)
+    # one turn past the nearest wall is enough: the truncation stops before it
+    turns = inradius / spacing + 1.0
+    while paths.spiral_arc_length_mm(spacing, 2 * math.pi * turns) > paths.MAX_LENGTH_MM:
+        turns *= 0.95
+    base = paths.spiral(spacing, turns)
+    ideal = paths.Path(f"{base.description}, centred at ({cx:.0f}, {cy:.0f}) mm", base.option, base.s_mm,
+                       base.x_mm + cx, base.y_mm + cy, base.heading_rad, base.kappa_per_mm)
+    free = room.free
+    shapely.prepare(free)
+    every = max(1, int(round(SPIRAL_SAMPLE_MM / ideal.spacing_mm)))
+    for _ in range(6):
+        pl = planner.plan(ideal, robot, "track")
+        traj = _plan_trajectory(robot, pl, every)
+        pieces = fp.sweep_pieces(robot, traj.x_mm, traj.y_mm, traj.theta_rad, traj.servo_deg)
+        ok = shapely.contains(free, shapely.buffer(pieces, clearance_mm, quad_segs=4))
+        if ok.all():
+            break
+        bad = int(np.argmin(ok))
+        if bad == 0:
+            raise UserError(f"{room.name}: spiral: the robot does not fit at the spiral's start ({cx:.0f}, "
+                            f"{cy:.0f}) mm")
+        # the plan node of the last good sample, back to the ideal path's s there (less a step)
+        n_swing = len(traj.x_mm) - len(np.unique(np.concatenate([np.arange(0, len(pl.s_mm), every),
+                                                                 [len(pl.s_mm) - 1]])))
+        node = max(0, (bad - n_swing)) * every
+        s_cut = float(pl.ideal_s_mm[min(node, len(pl.ideal_s_mm) - 1)]) - 2 * SPIRAL_SAMPLE_MM
+        n = int(np.searchsorted(ideal.s_mm, s_cut))
+        if n < 3:
+            raise UserError(f"{room.name}: spiral: the room is too small for the spiral's first turn")
+        ideal = _truncate_path(ideal, n)
+    else:
+        raise UserError(f"{room.name}: spiral: could not truncate the spiral inside the room")
+    return CoveragePlan("spiral", ideal.pose0, (), traj, ideal, pl, evaluate(room, robot, traj))
+
+
+# ---- rows: boustrophedon with U-turns ---------------------------------------------------------------------
+RAMP_MM = 30.0              # curvature ramps into and out of the turns (within the servo slew limit)
+
+
+def _quarter_legs(robot, sign: float):
+    """A curvature-continuous quarter turn (sign +1 left): ramp, arc at radius_min, ramp."""
+    k = sign * 0.999 / kinematics.radius_min_mm(robot)
+    arc_len = (math.pi / 2 - abs(k) * RAMP_MM) / abs(k)
+    return [L.arc(RAMP_MM, 0.0, k), L.arc(arc_len, k), L.arc(RAMP_MM, k, 0.0)]
+
+
+def _quarter_shift(robot):
+    """(along, across) displacement of a left quarter turn from heading 0, and the sweep's
+    reach beyond the turn's end line across and its start line along."""
+    tr = L.simulate(robot, _quarter_legs(robot, 1.0))
+    x, y, _ = tr.end_pose
+    bb = fp.trajectory_sweep(robot, tr).bounds
+    return x, y, bb
+
+
+def plan_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0) -> CoveragePlan:
+    """Boustrophedon rows along x (turned by `angle`) in a room that is one cell: a headland
+    lap along the walls, then the inner rows in a skip-row order joined by U-turns of
+    radius_min (two quarter turns and a straight between them)."""
+    bd = body(robot)
+    c = CLEARANCE_MM + MARGIN_MM
+    free = _rotate_room_geoms(room, angle)
+    cs = cells(free)
+    if len(cs) != 1 or len(room.obstacles):
+        raise UserError(f"{room.name}: rows: only rooms without obstacles and of one cell are planned with "
+                        "U-turns (use crab-rows, which splits the room into cells)")
+    x0, y0, x1, y1 = cs[0].bounds
+    if not cs[0].equals(shapely.box(x0, y0, x1, y1)):
+        raise UserError(f"{room.name}: rows: only rectangular rooms are planned with U-turns (use crab-rows)")
+    a, b = bd.half_length_mm, bd.half_width_mm
+    along, across, qb = _quarter_shift(robot)
+    # a turn reaches qb[2] along from its start; it bulges outwards by `out` (steering left
+    # slides the chassis right, and the footprint is wider at radius_min), so the lap keeps
+    # that much more from the walls
+    out = max(0.0, -qb[1] - b)
+    turn_reach = qb[2]
+    row_lo, row_hi = x0 + c + turn_reach, x1 - c - turn_reach
+    ya, yb = y0 + c + b + out, y1 - c - b - out
+    spacing = spacing_mm or (bd.width_mm - 10.0)
+    n = max(2, math.ceil((yb - ya) / spacing - 1e-9) + 1)
+    ys = np.linspace(ya, yb, n)
+    step = ys[1] - ys[0]
+    skip = math.ceil((2 * across) / step - 1e-9)
+    if row_hi <= row_lo or n - 2 < 1:
+        raise UserError(f"{room.name}: rows: the room is too small for U-turns of radius_min")
+    # the lap: bottom from (row_hi, ya) to the right wall, up, left along the top, down, back
+    xl, xr = x0 + c + b + out, x1 - c - b - out        # the lap's sides, heading along y
+    lap_start = (row_hi, ya, 0.0)
+    bl = _Builder(robot, lap_start)
+    # bottom side to the right corner, quarter turn, right side, ...
+    sides = [(xr - along, 0), (yb - along, 1), (xl + along, 2), (ya + along, 3)]
+    for target, side in sides:
+        dist = abs(target - bl.pose[side % 2])
+        if dist > 0.05:
+            bl.add(L.arc(dist))
+        for leg in _quarter_legs(robot, 1.0):
+            bl.add(leg)
+    # back along the bottom to the lap's start
+    dist = lap_start[0] - bl.pose[0]
+    if dist > 0.05:
+        bl.add(L.arc(dist))
+    # inner rows in a skip order: |row change| >= skip, visiting 1 .. n-2 once
+    order = _skip_order(n, skip)
+    if order is None:
+        raise UserError(f"{room.name}: rows: no skip-row order with U-turns of radius_min for {n} rows")
+    heading_pos = True      # at row 0's x_hi end, heading +x
+    for j in order:
+        dy = ys[j] - bl.pose[1]
+        sgn = (1.0 if dy > 0 else -1.0) * (1.0 if heading_pos else -1.0)
+        for leg in _quarter_legs(robot, sgn):
+            bl.add(leg)
+        conn = abs(ys[j] - bl.pose[1]) - across
+        if conn > 0.05:
+            bl.add(L.arc(conn))
+        for leg in _quarter_legs(robot, sgn):
+            bl.add(leg)
+        heading_pos = not heading_pos
+        bl.add(L.arc(abs((row_hi if heading_pos else row_lo) - bl.pose[0])))
+    return _finish_legs("rows", room, robot, bl.legs, lap_start, angle)
+
+
+def _skip_order(n: int, skip: int):
+    """An order of rows 1..n-2, starting from row 0, each step changing the row by >= skip
+    (depth-first, nearest first)."""
+    todo = set(range(1, n - 1))
+    order: list[int] = []
+
+    def dfs(cur):
+        if not todo:
+            return True
+        for j in sorted(todo, key=lambda r: (abs(r - cur), r)):
+            if abs(j - cur) >= skip:
+                todo.remove(j)
+                order.append(j)
+                if dfs(j):
+                    return True
+                order.pop()
+                todo.add(j)
+        return False
+    return order if dfs(0) else None
+
+
+# ---- choosing ---------------------------------------------------------------------------------------------
+ROW_ANGLES = (0.0, math.pi / 2)     # rows along the room's x axis, or along its y axis
+
+
+def _valid(p: CoveragePlan) -> bool:
+    return p.coverage.collision_mm2 <= 1e-6 and p.coverage.clearance_violation_mm2 <= 1e-6
+
+
+def plan(room, robot, strategy: str = "best") -> CoveragePlan:
+    """One strategy's plan (rows and crab-rows: the better of the two row directions), or for
+    `best` the plan with the highest coverage among those without collision, ties within
+    BEST_TIE_PCT points going to the shortest time."""
+    if strategy == "best":
+        candidates = []
+        for name in STRATEGIES:
+            try:
+                candidates.append(plan(room, robot, name))
+            except UserError:
+                continue        # a strategy that cannot plan this room takes no part
+        candidates = [p for p in candidates if _valid(p)]
+        if not candidates:
+            raise UserError(f"{room.name}: no strategy found a plan without collision")
+        return _pick(candidates)
+    if strategy == "spiral":
+        return plan_spiral(room, robot)
+    if strategy not in ("rows", "crab-rows"):
+        raise UserError(f"--strategy: unknown strategy (got {strategy!r}; expected one of "
+                        f"{', '.join(STRATEGIES)}, best)")
+    fn = plan_rows if strategy == "rows" else plan_crab_rows
+    out, err = [], None
+    for angle in ROW_ANGLES:
+        try:
+            out.append(fn(room, robot, angle=angle))
+        except UserError as e:
+            err = err or e
+    if not out:
+        raise err
+    valid = [p for p in out if _valid(p)]
+    return _pick(valid or out)
+
+
+def _pick(plans):
+    top = max(p.coverage.coverage_pct for p in plans)
+    near = [p for p in plans if p.coverage.coverage_pct >= top - BEST_TIE_PCT]
+    return min(near, key=lambda p: p.time_s)
