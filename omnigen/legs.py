@@ -33,7 +33,8 @@ from .planner import Limits, chassis_path
 KINDS = ("arc", "crab")
 ARC_SAMPLE_MM = 10.0            # sample spacing along arcs (straight legs need only their ends)
 ARC_SAMPLE_RAD = math.radians(2.0)  # ...and at most this much heading change per sample
-SWING_SAMPLE_DEG = 0.5          # servo motion per sample of a swing
+SWING_STEP_DEG = 0.05           # servo motion per integration step of a swing
+SWING_SAMPLE_DEG = 1.0          # ...and per output sample (for the sweep)
 SAME_STEERING_DEG = 1e-6        # servo angles closer than this need no swing
 
 
@@ -130,10 +131,12 @@ class Swing:
     slip_mm_s: np.ndarray       # forward model residual per step (M - 1,)
 
 
-def swing(robot, servo_from, servo_to, pose=(0.0, 0.0, 0.0), step_deg: float = SWING_SAMPLE_DEG) -> Swing:
+def swing(robot, servo_from, servo_to, pose=(0.0, 0.0, 0.0), step_deg: float = SWING_STEP_DEG,
+          sample_deg: float = SWING_SAMPLE_DEG) -> Swing:
     """Integrate the forward model over a servo swing: every servo moves towards its target at
     servo.slew_deg_per_s (as drive_model.servo_response does), the wheel speeds are zero. The
-    twist is evaluated at each step's middle with that step's (constant) servo rates."""
+    twist is evaluated at each step's middle with that step's (constant) servo rates; poses
+    are returned every sample_deg of the largest servo's motion (and at the end)."""
     a0 = np.asarray(servo_from, dtype=float)
     d = np.asarray(servo_to, dtype=float) - a0
     slew = robot.servo.slew_deg_per_s
@@ -154,7 +157,10 @@ def swing(robot, servo_from, servo_to, pose=(0.0, 0.0, 0.0), step_deg: float = S
     rate = np.sign(d)[:, None] * slew * (slew * mid[None, :] < np.abs(d)[:, None])
     vx, vy, om, slip = kinematics.forward_batch(robot.geometry, angle(mid), rate, np.zeros((4, len(mid))))
     x, y, th = integrate_pose(t, vx, vy, om, pose)
-    return Swing(t, x, y, th, angle(t), slip)
+    keep = np.unique(np.concatenate([np.searchsorted(t, np.linspace(0.0, t_end, max(2, math.ceil(big / sample_deg)) + 1)),
+                                     [len(t) - 1]]))
+    keep = keep[keep < len(t)]
+    return Swing(t[keep], x[keep], y[keep], th[keep], angle(t[keep]), slip)
 
 
 def crab_yaw_rad(robot, phi_deg: float) -> float:

@@ -127,10 +127,10 @@ def _polygon(where: str, what: str, geometry) -> Polygon:
     shell = _ring(where, f"{what}, outer ring", rings[0])
     holes = [_ring(where, f"{what}, hole {i}", r) for i, r in enumerate(rings[1:], start=1)]
     poly = Polygon(shell)
-    if poly.area <= 0:
+    if shapely.convex_hull(shapely.multipoints(shell)).area <= 0:
         raise UserError(f"{where}: {what}: the outer ring encloses no area (got corners on one line; "
                         "expected a room outline)")
-    if not poly.is_valid:
+    if not poly.is_valid or poly.area <= 0:
         raise UserError(f"{where}: {what}: the outer ring is not a simple polygon ({explain_validity(poly)}; "
                         "expected a ring that does not cross itself)")
     for i, h in enumerate(holes, start=1):

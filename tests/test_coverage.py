@@ -1,0 +1,250 @@
+"""The legs' motion model against the simulator's physics; coverage metrics; the strategies."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import shapely
+
+from omnigen import coverage as C, drive_model as dm, kinematics as k, legs as L, room as R
+from omnigen.errors import UserError
+from omnigen.robot import load
+
+ROBOT = load("robots/zheng2013.toml")
+FRAME_S = 0.02
+
+
+# ---- ideal commands for drive_model ---------------------------------------------------------------
+def _runs(legs):
+    """Legs grouped into runs between stops."""
+    runs, prev = [], None
+    for lg in legs:
+        if L.is_cusp(ROBOT, prev, lg):
+            runs.append([])
+        runs[-1].append(lg)
+        prev = lg
+    return runs
+
+
+def _s_of_t(total, v, a):
+    """Distance along a run against time: ramp up, cruise, ramp down (rest to rest)."""
+    if total >= v * v / a:
+        T, tr = total / v + v / a, v / a
+        def s(t):
+            t = np.clip(t, 0, T)
+            return np.where(t < tr, a * t * t / 2,
+                            np.where(t < T - tr, v * tr / 2 + v * (t - tr), total - a * (T - t) ** 2 / 2))
+    else:
+        T = 2 * math.sqrt(total / a)
+        def s(t):
+            t = np.clip(t, 0, T)
+            return np.where(t < T / 2, a * t * t / 2, total - a * (T - t) ** 2 / 2)
+    return T, s
+
+
+def frame_commands(legs):
+    """What an ideal executor commands per 20 ms frame: at each cusp the wheels stopped while the
+    servos swing to the next run's steering; then per frame the steering at the position the
+    servo acts on (one dead time ahead: it sees the command then) and the wheel speeds for the
+    distance of the frame: chassis speed x the model's speed ratio (arc), equal (crab), signed."""
+    dead = ROBOT.servo.dead_time_ms / 1000
+    cmds, wheels = [L.straight_servo_deg(ROBOT)], [np.zeros(4)]
+    for run in _runs(legs):
+        target = L.leg_servo_deg(ROBOT, run[0], "start")
+        n = math.ceil((dead + np.max(np.abs(target - cmds[-1])) / ROBOT.servo.slew_deg_per_s) / FRAME_S) + 3
+        cmds += [target] * n
+        wheels += [np.zeros(4)] * n
+        bounds = np.concatenate([[0], np.cumsum([lg.length_mm for lg in run])])
+        v = min(L.leg_speed_mm_s(ROBOT, lg) for lg in run)
+        T, s_of = _s_of_t(bounds[-1], v, ROBOT.drive.accel_mm_s2)
+
+        def steering(sq):
+            sq = min(max(sq, 0.0), bounds[-1] - 1e-9)
+            i = min(int(np.searchsorted(bounds, sq, side="right")) - 1, len(run) - 1)
+            lg = run[i]
+            if lg.kind == "crab":
+                return L.crab_servo_deg(ROBOT, lg.phi_deg), np.ones(4), lg.reverse
+            kap = lg.kappa0_per_mm + (lg.kappa1_per_mm - lg.kappa0_per_mm) * (sq - bounds[i]) / lg.length_mm
+            st = k.inverse(ROBOT.geometry, [kap])
+            return st.servo_deg[:, 0], st.speed_ratio[:, 0], lg.reverse
+
+        tf = np.arange(math.ceil(T / FRAME_S) + 1) * FRAME_S
+        s = s_of(tf)
+        for j in range(len(tf) - 1):
+            cmd, _, _ = steering(float(s_of(tf[j] + dead + FRAME_S / 2)))
+            _, ratio, rev = steering(float((s[j] + s[j + 1]) / 2))
+            cmds.append(cmd)
+            wheels.append((-1 if rev else 1) * (s[j + 1] - s[j]) / FRAME_S * ratio)
+        cmds.append(cmds[-1])
+        wheels.append(np.zeros(4))
+    cmds += [cmds[-1]] * 3
+    wheels += [np.zeros(4)] * 3
+    return np.arange(len(cmds)) * FRAME_S, np.array(cmds).T, np.array(wheels).T
+
+
+PLAN = [L.arc(400), L.arc(30, 0, 1 / 500), L.arc(500, 1 / 500),      # straight, ramp, arc: one run
+        L.arc(500, -1 / 400, reverse=True),                            # cusp: reverse arc
+        L.crab(600, 20.0),                                             # cusp: crab at 20°
+        L.crab(300, -15.0, reverse=True),                              # cusp: crab back at -15°
+        L.arc(300, 1 / 400), L.crab(300, 20.0), L.arc(300)]            # arc state into crab, out
+
+
+@pytest.mark.parametrize("upto", [1, 4, 5, 6, 8, len(PLAN)])
+@pytest.mark.parametrize("substeps, mm, deg", [(10, 5.0, 0.15), (40, 1.0, 0.05)])
+def test_leg_model_agrees_with_drive_model(upto, substeps, mm, deg):
+    # End poses after the cusps of PLAN (3.3 m of legs): drive_model (the servo's dead time and
+    # slew, per 20 ms frame cut into `substeps`) against legs.simulate. Measured: within 4.8 mm
+    # and 0.12° at drive_model's default 10 substeps, within 0.7 mm and 0.035° at 40: the
+    # difference is drive_model's discretisation of the swings (its servo rate is a numerical
+    # derivative), largest for the swing from an arc's steering into a crab, which moves the
+    # chassis 136 mm and turns it 1.9° (both models agree on that to 0.01 mm at 640 substeps).
+    legs = PLAN[:upto]
+    t, cmd, wheel = frame_commands(legs)
+    driven = dm.drive(ROBOT, t, cmd, wheel, dm.ServoModel.from_robot(ROBOT), substeps=substeps)
+    model = L.simulate(ROBOT, legs)
+    x, y, th = model.end_pose
+    assert math.hypot(driven.x_mm[-1] - x, driven.y_mm[-1] - y) < mm
+    assert abs(math.degrees(driven.theta_rad[-1] - th)) < deg
+
+
+def test_leg_semantics():
+    # arc forward: theta' = kappa; reverse: velocity -u(theta), theta' = -kappa
+    tr = L.simulate(ROBOT, [L.arc(math.pi * 500, 1 / 500)])
+    assert tr.end_pose[2] == pytest.approx(math.pi)
+    rev = L.simulate(ROBOT, [L.arc(math.pi * 500, 1 / 500, reverse=True)])
+    assert rev.end_pose[2] == pytest.approx(-math.pi)
+    # steering slid A sideways by Y(kappa) (the swing); A then circles the centre on its left,
+    # forwards and backwards alike, and ends a diameter across
+    off = float(L.limits_for(ROBOT).swing_offset_mm(1 / 500))
+    for t in (tr, rev):
+        assert t.end_pose[0] == pytest.approx(0.0, abs=0.01)
+        assert t.end_pose[1] == pytest.approx(off + 1000.0, abs=0.01)
+    # crab: after the yaw, translation at theta + phi (+ pi reversed), no rotation
+    cr = L.simulate(ROBOT, [L.crab(1000, 24.0), L.crab(1000, 24.0, reverse=True)])
+    yaw = L.crab_yaw_rad(ROBOT, 24.0)
+    x, y, th = cr.leg_end_pose[0]
+    assert th == pytest.approx(yaw)
+    assert math.degrees(math.atan2(y, x)) == pytest.approx(24.0 + math.degrees(yaw))
+    assert cr.end_pose[:2] == pytest.approx((0.0, 0.0), abs=1e-9)
+    assert cr.cusps == 1
+    # cusps: direction, kind or steering changes; a curvature-continuous joint is none
+    assert L.simulate(ROBOT, [L.arc(100), L.arc(50, 0, 0.002), L.arc(100, 0.002)]).cusps == 0
+    assert L.simulate(ROBOT, [L.arc(100), L.arc(100, 0.002)]).cusps == 1
+
+
+def test_time_model():
+    # one run of 1200 mm at 120 mm/s with 200 mm/s² ramps: 10 s + 0.6 s; a cusp adds the dead
+    # time and the largest servo change over the slew (20 ms + 24°/300°/s = 0.1 s) and a run
+    one = L.simulate(ROBOT, [L.arc(1200)])
+    assert one.time_s == pytest.approx(1200 / 120 + 120 / 200)
+    two = L.simulate(ROBOT, [L.arc(1200), L.crab(1200, 24.0)])
+    assert two.time_s == pytest.approx(2 * (1200 / 120 + 120 / 200) + 0.02 + 24 / 300)
+
+
+# ---- metrics on hand-checkable cases -------------------------------------------------------------------
+CORRIDOR = R.rectangle(3000, 400)
+
+
+def test_straight_leg_in_a_corridor_covers_its_rectangle():
+    tr = L.simulate(ROBOT, [L.arc(2000)], (200.0, 200.0, 0.0))
+    cov = C.evaluate(CORRIDOR, ROBOT, tr)
+    a, b = 289.1388162 / 2, 260.5101878 / 2
+    rect = (2000 + 2 * a) * 2 * b
+    assert cov.covered_mm2 == pytest.approx(rect, rel=1e-6)
+    assert cov.coverage_pct == pytest.approx(100 * rect / 1.2e6, rel=1e-6)
+    assert cov.collision_mm2 == 0.0 and cov.clearance_violation_mm2 == 0.0
+    assert cov.min_clearance_mm == pytest.approx(200 - a, abs=1e-6)
+    assert cov.missed.area == pytest.approx(1.2e6 - rect, rel=1e-6)
+
+
+def test_collision_and_clearance():
+    # 2800 mm from x = 200: the front reaches 3144.6, 144.6 mm through the end wall
+    tr = L.simulate(ROBOT, [L.arc(2800)], (200.0, 200.0, 0.0))
+    cov = C.evaluate(CORRIDOR, ROBOT, tr)
+    assert cov.collision_mm2 == pytest.approx(144.5694081 * 260.5101878, rel=1e-6)
+    # 3 mm from the end wall: no collision, but inside the 5 mm clearance
+    tr = L.simulate(ROBOT, [L.arc(3000 - 200 - 144.5694081 - 3.0)], (200.0, 200.0, 0.0))
+    cov = C.evaluate(CORRIDOR, ROBOT, tr)
+    assert cov.collision_mm2 == pytest.approx(0.0, abs=1e-6)
+    # the buffered footprint 2 mm through the wall, plus its two rounded corners' caps
+    cap = 25 * math.acos(3 / 5) - 3 * 4
+    assert cov.clearance_violation_mm2 == pytest.approx(2.0 * 260.5101878 + cap, rel=0.01)
+    assert cov.min_clearance_mm == pytest.approx(3.0, abs=1e-6)
+
+
+def test_a_swing_sweeps_area():
+    # standing still and steering into a crab at 24° sweeps more than the straight footprint
+    tr = L.simulate(ROBOT, [L.crab(0.1, 24.0)], (1500.0, 200.0, 0.0))
+    cov = C.evaluate(CORRIDOR, ROBOT, tr)
+    assert cov.covered_mm2 > 289.1 * 260.5 + 1000
+
+
+def test_sixty_metre_path_evaluates_in_seconds():
+    legs = [L.arc(2000), L.arc(30, 0, 1 / 400), L.arc(math.pi * 400 - 30, 1 / 400), L.arc(30, 1 / 400, 0)] * 24
+    tr = L.simulate(ROBOT, legs, (500.0, 500.0, 0.0))
+    assert tr.length_mm > 60_000
+    t0 = time.perf_counter()
+    C.evaluate(R.rectangle(4000, 3000), ROBOT, tr)
+    assert time.perf_counter() - t0 < 5.0
+
+
+# ---- strategies ------------------------------------------------------------------------------------------
+EMPTY = R.rectangle(3000, 2000)
+TABLE = R.rectangle(4000, 3000, [shapely.box(1600, 1200, 2400, 1800)], name="4 x 3 m, table")
+
+
+@pytest.fixture(scope="module")
+def plans():
+    return {(room.name, s): C.plan(room, ROBOT, s) for room in (EMPTY, TABLE) for s in ("spiral", "crab-rows")} | \
+        {(EMPTY.name, "rows"): C.plan(EMPTY, ROBOT, "rows")}
+
+
+def _check_valid(p, room):
+    c = p.coverage
+    assert c.collision_mm2 == 0.0 and c.clearance_violation_mm2 == 0.0
+    assert c.min_clearance_mm >= C.CLEARANCE_MM
+    # the plan replays to the same trajectory from its start pose (legs are all it needs)
+    if p.legs:
+        again = L.simulate(ROBOT, p.legs, p.pose0)
+        assert again.end_pose == pytest.approx(p.trajectory.end_pose)
+        assert room.free.contains(shapely.Point(again.end_pose[:2]))
+
+
+def test_crab_rows_targets(plans):
+    for room in (EMPTY, TABLE):
+        p = plans[(room.name, "crab-rows")]
+        _check_valid(p, room)
+        assert p.coverage.coverage_pct >= (95.0 if room is EMPTY else 90.0)
+        assert all(lg.kind == "arc" and lg.straight or lg.kind == "crab" for lg in p.legs)   # no turns
+        lo, hi = L.crab_range_deg(ROBOT)
+        assert all(lo <= lg.phi_deg <= hi for lg in p.legs)
+        assert np.max(np.abs(np.diff(np.unwrap(p.trajectory.theta_rad)))) < math.radians(10)
+
+
+def test_rows_uses_no_curvature_tighter_than_radius_min(plans):
+    p = plans[(EMPTY.name, "rows")]
+    _check_valid(p, EMPTY)
+    kmax = 1 / k.radius_min_mm(ROBOT)
+    assert max(max(abs(lg.kappa0_per_mm), abs(lg.kappa1_per_mm)) for lg in p.legs) <= kmax
+    assert p.coverage.coverage_pct > 90.0
+    with pytest.raises(UserError, match="rows: only rooms without obstacles"):
+        C.plan(TABLE, ROBOT, "rows")
+
+
+def test_spiral_is_truncated_inside(plans):
+    for room in (EMPTY, TABLE):
+        p = plans[(room.name, "spiral")]
+        _check_valid(p, room)
+        assert p.path is not None and p.plan is not None
+        # starts at the free area's innermost point: 1000 mm from the walls of the 3 x 2 m room
+        cx, cy, r = C.spiral_start(room)
+        assert p.pose0[:2] == pytest.approx((cx, cy))
+    assert C.spiral_start(EMPTY)[2] == pytest.approx(1000.0, abs=1.0)
+
+
+def test_best_picks_highest_coverage(plans):
+    best = C._pick([plans[(EMPTY.name, s)] for s in ("spiral", "rows", "crab-rows")])
+    assert best.strategy == "crab-rows"
+    assert best.coverage.coverage_pct >= 95.0

@@ -1,0 +1,173 @@
+"""Rooms, the footprint over the wheels, the crab range and the crab yaw."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import shapely
+
+from omnigen import footprint as fp, kinematics as k, legs as L, room as R
+from omnigen.errors import UserError
+from omnigen.robot import load, parse
+
+ROBOT = load("robots/zheng2013.toml")
+
+
+# ---- footprint -----------------------------------------------------------------------------------
+def test_footprint_straight_is_289_by_261():
+    # wheels at D = C + CD·u(41° + 12°): x = 114.57 + 30 (wheel radius), y = 120.26 + 10 (half width)
+    length, width = fp.extent_mm(ROBOT, L.straight_servo_deg(ROBOT))
+    assert length == pytest.approx(289.14, abs=0.01)
+    assert width == pytest.approx(260.51, abs=0.01)
+    assert width == pytest.approx(k.width_over_wheels_mm(ROBOT.geometry), abs=1e-9)
+    # straight ahead every wheel is along x: the hull is exactly the box
+    assert fp.footprint(ROBOT, L.straight_servo_deg(ROBOT)).area == pytest.approx(length * width, rel=1e-12)
+
+
+@pytest.mark.parametrize("phi", [24.0, -24.0])
+def test_footprint_at_crab_24_is_333_by_310(phi):
+    length, width = fp.extent_mm(ROBOT, L.crab_servo_deg(ROBOT, phi))
+    assert length == pytest.approx(333.0, abs=0.1)
+    assert width == pytest.approx(309.5, abs=0.1)
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+def test_footprint_at_radius_min_is_323_by_278(sign):
+    kappa = sign / k.radius_min_mm(ROBOT)
+    length, width = fp.extent_mm(ROBOT, k.inverse(ROBOT.geometry, [kappa]).servo_deg[:, 0])
+    assert length == pytest.approx(323.0, abs=0.1)
+    assert width == pytest.approx(277.7, abs=0.1)
+
+
+def test_footprint_world_pose_and_wheel_rectangles():
+    # each wheel's rectangle is 2r x width: its four corners are in the hull, rotated with the pose
+    s0 = L.straight_servo_deg(ROBOT)
+    poly = fp.footprint(ROBOT, s0, (1000.0, 500.0, math.pi / 2))
+    x0, y0, x1, y1 = poly.bounds
+    assert (x1 - x0, y1 - y0) == pytest.approx((260.51, 289.14), abs=0.01)
+    assert ((x0 + x1) / 2, (y0 + y1) / 2) == pytest.approx((1000.0, 500.0), abs=1e-9)
+
+
+# ---- crab range and yaw ----------------------------------------------------------------------------
+def test_crab_range_paper_robot_is_24():
+    assert L.crab_range_deg(ROBOT) == pytest.approx((-24.0, 24.0), abs=1e-12)
+
+
+def test_crab_range_follows_pulse_limits_and_trim(paper_robot_text):
+    # a +300 µs trim on FL: its pulse at straight ahead is 1500 + 133.3 + 300 = 1933.3 µs, so
+    # pulse_max (2000 µs) leaves 66.7 µs = 6° of +phi
+    text = paper_robot_text.replace("[modules.FL]\ntrim_us = 0.0", "[modules.FL]\ntrim_us = 300.0")
+    robot = parse(text, "trimmed.toml")
+    lo, hi = L.crab_range_deg(robot)
+    assert hi == pytest.approx((2000 - 1500 - 12 * robot.servo.us_per_deg - 300) / robot.servo.us_per_deg)
+    assert lo == pytest.approx(-24.0)
+    # a smaller servo range narrows it on both sides: max_deg - 12°
+    robot = parse(paper_robot_text.replace("max_deg = 36.0", "max_deg = 30.0"), "narrow.toml")
+    assert L.crab_range_deg(robot) == pytest.approx((-18.0, 18.0))
+
+
+def test_wheels_are_parallel_at_crab_phi():
+    st = L.crab_servo_deg(ROBOT, 20.0)
+    # the wheel heading is the servo angle minus the straight-ahead angle, for every module
+    assert np.allclose(st - L.straight_servo_deg(ROBOT), 20.0)
+    corners = fp.wheel_corners_mm(ROBOT, st[:, None])[0].reshape(4, 4, 2)
+    for m in range(4):
+        edge = corners[m, 0] - corners[m, 3]        # along the wheel (the +a corners minus the -a ones)
+        heading = math.degrees(math.atan2(edge[1], edge[0])) % 180.0    # a wheel's plane: mod 180°
+        assert heading == pytest.approx(20.0, abs=1e-9)
+
+
+def test_crab_yaw_is_minus_0394_phi_without_translation():
+    s0 = L.straight_servo_deg(ROBOT)
+    for phi in (5.0, 12.0, 24.0, -24.0):
+        sw = L.swing(ROBOT, s0, s0 + phi)
+        assert math.degrees(sw.theta_rad[-1]) / phi == pytest.approx(-0.394, abs=0.001)
+        assert abs(sw.x_mm[-1]) < 1e-9 and abs(sw.y_mm[-1]) < 1e-9
+    assert math.degrees(L.crab_yaw_rad(ROBOT, 24.0)) == pytest.approx(-9.47, abs=0.01)
+    # travel relative to the heading before the switch: phi + yaw, up to 14.5°
+    assert L.crab_travel_range_deg(ROBOT) == pytest.approx((-14.53, 14.53), abs=0.01)
+    # the yaw returns when phi returns to 0 (the same path through the servo angles)
+    back = L.swing(ROBOT, s0 + 24.0, s0, (0.0, 0.0, L.crab_yaw_rad(ROBOT, 24.0)))
+    assert abs(back.theta_rad[-1]) < 1e-12
+
+
+def test_swing_offset_is_odd_so_reverse_arcs_mirror():
+    kk = np.linspace(-1 / 327.3, 1 / 327.3, 11)
+    off = L.limits_for(ROBOT).swing_offset_mm(kk)
+    assert np.allclose(off, -off[::-1], atol=1e-9)
+
+
+# ---- rooms -------------------------------------------------------------------------------------------
+def test_room_mm_option():
+    room = R.parse_room_mm("3000x2000")
+    assert room.outline.bounds == (0.0, 0.0, 3000.0, 2000.0)
+    assert room.free_area_mm2 == 6e6
+    for bad, frag in (("3000", "not a room size"), ("3x2", "looks like metres"), ("0x2000", "not a positive")):
+        with pytest.raises(UserError, match=frag):
+            R.parse_room_mm(bad)
+
+
+def _write(tmp_path, name, data):
+    p = tmp_path / name
+    p.write_text(data if isinstance(data, str) else json.dumps(data))
+    return p
+
+
+def _poly(*rings):
+    return {"type": "Polygon", "coordinates": [list(map(list, r)) for r in rings]}
+
+
+SQUARE = [(0, 0), (4000, 0), (4000, 3000), (0, 3000), (0, 0)]
+TABLE = [(1600, 1200), (2400, 1200), (2400, 1800), (1600, 1800), (1600, 1200)]
+
+
+def test_geojson_polygon_with_hole_and_obstacle_features(tmp_path):
+    room = R.load_room(_write(tmp_path, "room.geojson", _poly(SQUARE, TABLE)))
+    assert room.free_area_mm2 == pytest.approx(12e6 - 0.48e6)
+    assert len(room.obstacles) == 1
+    fc = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": _poly(SQUARE)},
+        {"type": "Feature", "properties": {"name": "table"}, "geometry": _poly(TABLE)},
+        # a cupboard against the wall, partly outside: clipped to the room
+        {"type": "Feature", "properties": {}, "geometry": _poly([(3600, 2500), (4200, 2500), (4200, 3100),
+                                                                 (3600, 3100)])}]}
+    room = R.load_room(_write(tmp_path, "fc.geojson", fc))
+    assert room.free_area_mm2 == pytest.approx(12e6 - 0.48e6 - 400 * 500)
+    feature = R.load_room(_write(tmp_path, "f.geojson", {"type": "Feature", "geometry": _poly(SQUARE)}))
+    assert feature.free.equals(shapely.box(0, 0, 4000, 3000))
+
+
+@pytest.mark.parametrize("content, fragment", [
+    ("{not json", "not JSON (line 1"),
+    ({"type": "Point", "coordinates": [0, 0]}, "not a GeoJSON polygon (got type 'Point'"),
+    ({"type": "Feature", "geometry": {"type": "MultiPolygon", "coordinates": []}}, "room: not a Polygon"),
+    (_poly([(0, 0), (4000, 3000), (4000, 0), (0, 3000)]), "not a simple polygon (Self-intersection"),
+    (_poly(SQUARE, [(5000, 100), (5500, 100), (5500, 500)]), "hole 1: not inside the outer ring"),
+    (_poly([(0, 0), (4, 0), (4, 3), (0, 3)]), "looks like metres"),
+    (_poly([(0, 0), (4000, 0), (8000, 0)]), "encloses no area"),
+    (_poly([(0, 0), (4000, 0)]), "fewer than 3 distinct corners"),
+    (_poly([(0, 0), (4000, "a"), (0, 3000)]), "not [x, y] numbers"),
+    ({"type": "FeatureCollection", "features": []}, "has no features"),
+    ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": _poly(SQUARE)},
+        {"type": "Feature", "geometry": _poly([(0, 0), (4000, 0), (4000, 3000), (0, 3000)])}]},
+     "no free area"),
+    ({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": _poly(SQUARE)},
+        {"type": "Feature", "geometry": _poly([(9000, 0), (9500, 0), (9500, 500)])}]},
+     "obstacle 1 lies outside the room"),
+])
+def test_geojson_bad_input_is_one_clear_line(tmp_path, content, fragment):
+    path = _write(tmp_path, "bad.geojson", content)
+    with pytest.raises(UserError) as e:
+        R.load_room(path)
+    msg = str(e.value)
+    assert fragment in msg, msg
+    assert msg.startswith(str(path)) and "\n" not in msg and "expected" in msg
+
+
+def test_missing_room_file(tmp_path):
+    with pytest.raises(UserError, match="not found"):
+        R.load_room(tmp_path / "nope.geojson")
