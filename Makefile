@@ -54,6 +54,7 @@ test-quick: setup
 figures: setup
 	$(PY) tools/kinematics_figure.py robots/zheng2013.toml docs/figures/kinematics.png
 	$(OMNIGEN) sim --plot docs/figures/sim_spiral.png
+	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures
 
 clean:
 	rm -rf $(BUILD)

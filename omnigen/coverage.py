@@ -68,11 +68,12 @@ def evaluate_swept(room, swept, clearance_mm: float = CLEARANCE_MM) -> Coverage:
     collision = float(outside.area)
     buffered = swept.buffer(clearance_mm, quad_segs=4)
     violation = float(buffered.difference(free).area)
-    boundary = free.boundary
-    min_clear = 0.0 if collision > 1e-6 else float(swept.distance(boundary)) if not swept.is_empty else math.inf
-    if collision <= 1e-6 and not swept.is_empty:
-        # distance to the boundary from inside: the swept area's own boundary to the free area's
-        min_clear = float(shapely.distance(swept.boundary, boundary))
+    if swept.is_empty:
+        min_clear = math.inf
+    elif collision > 1e-6:
+        min_clear = 0.0
+    else:       # inside the free area: from the swept area's boundary to the free area's
+        min_clear = float(shapely.distance(swept.boundary, free.boundary))
     return Coverage(100.0 * covered.area / free.area, float(covered.area), float(free.area), collision,
                     violation, min_clear, swept, free.difference(swept))
 
@@ -108,20 +109,14 @@ class CoveragePlan:
                 "time_s": round(self.time_s, 1), "cusps": self.cusps, "legs": len(self.legs)}
 
 
-def _rotation(angle: float):
-    c, s = math.cos(angle), math.sin(angle)
-    return c, s
-
-
 def _rotate_room_geoms(room, angle: float):
-    """The room's free area and blocked area turned by -angle (the plan's frame: rows along x)."""
+    """The room's free area turned by -angle (the plan's frame: rows along x)."""
     from shapely import affinity
-    free = affinity.rotate(room.free, -angle, origin=(0, 0), use_radians=True)
-    return free
+    return affinity.rotate(room.free, -angle, origin=(0, 0), use_radians=True)
 
 
 def _to_world(pose, angle: float):
-    c, s = _rotation(angle)
+    c, s = math.cos(angle), math.sin(angle)
     x, y, th = pose
     return (c * x - s * y, s * x + c * y, th + angle)
 
@@ -428,8 +423,12 @@ def spiral_start(room):
     free = room.free
     poly = max(getattr(free, "geoms", [free]), key=lambda g: g.area)
     p = polylabel(poly, tolerance=1.0)
-    return float(p.x), float(p.y), float(poly.exterior.distance(p) if not poly.interiors else
-                                         poly.boundary.distance(p))
+    d = float(poly.boundary.distance(p))
+    # a tie (a rectangle's whole mid-line is as far from the walls) goes to the centroid
+    centre = poly.centroid
+    if poly.contains(centre) and float(poly.boundary.distance(centre)) >= d - 1.0:
+        p, d = centre, float(poly.boundary.distance(centre))
+    return float(p.x), float(p.y), d
 
 
 def _plan_trajectory(robot, plan, every: int):

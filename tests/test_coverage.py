@@ -1,6 +1,7 @@
 """The legs' motion model against the simulator's physics; coverage metrics; the strategies."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -244,7 +245,23 @@ def test_spiral_is_truncated_inside(plans):
     assert C.spiral_start(EMPTY)[2] == pytest.approx(1000.0, abs=1.0)
 
 
-def test_best_picks_highest_coverage(plans):
-    best = C._pick([plans[(EMPTY.name, s)] for s in ("spiral", "rows", "crab-rows")])
-    assert best.strategy == "crab-rows"
-    assert best.coverage.coverage_pct >= 95.0
+def test_best_meets_the_targets(plans):
+    # best on the empty 3 x 2 m room: >= 95 %, collision 0; on the room with the table: >= 90 %
+    for room, target in ((EMPTY, 95.0), (TABLE, 90.0)):
+        best = C.plan(room, ROBOT, "best")
+        _check_valid(best, room)
+        assert best.coverage.coverage_pct >= target
+        others = [p for (name, _), p in plans.items() if name == room.name]
+        assert best.coverage.coverage_pct >= max(p.coverage.coverage_pct for p in others) - C.BEST_TIE_PCT
+    # 4 points apart, coverage decides; within half a point, the shorter time
+    fast, slow = plans[(EMPTY.name, "rows")], plans[(EMPTY.name, "crab-rows")]
+    assert fast.time_s < slow.time_s and fast.coverage.coverage_pct < slow.coverage.coverage_pct - 1
+    assert C._pick([slow, fast]) is slow
+    near = dataclasses.replace(fast, coverage=dataclasses.replace(
+        fast.coverage, coverage_pct=slow.coverage.coverage_pct - 0.4))
+    assert C._pick([slow, near]) is near
+
+
+def test_unknown_strategy():
+    with pytest.raises(UserError, match="--strategy: unknown strategy"):
+        C.plan(EMPTY, ROBOT, "zigzag")
