@@ -23,7 +23,7 @@ from functools import lru_cache
 import numpy as np
 
 from . import _kinematics_numpy
-from .errors import UserError
+from .errors import ParamError, UserError
 
 MODULES = ("FL", "FR", "RL", "RR")
 # Front (+1) / rear (-1) and left (+1) / right (-1) of each module.
@@ -220,19 +220,49 @@ def solve_general(geometry, module: str, radius_mm: float, xtol_deg: float = 1e-
 
 # ---- limits ------------------------------------------------------------------------------------
 def check_straight_ahead(robot) -> None:
-    """A geometry whose wheels cannot point straight ahead within the servo range is an error."""
-    s0 = straight_servo_deg(robot.geometry)
-    if abs(s0) >= robot.servo.max_deg:
-        raise UserError(
-            f"{robot.path}: geometry.link_wheel_angle_deg: no straight-ahead solution within the servo "
-            f"range (got straight ahead at servo {s0:.2f}° = link_wheel_angle_deg - (90° - "
-            f"pivot_angle_deg); expected |that| < servo.max_deg = {robot.servo.max_deg:g}°)")
-    for m in MODULES:
-        pulse = servo_pulse_us(robot, m, s0 * (1 if SIDE_X[m] * SIDE_Y[m] > 0 else -1))
-        if not robot.servo.pulse_min_us <= pulse <= robot.servo.pulse_max_us:
+    """A robot whose wheels cannot point straight ahead within the servo range, or whose
+    straight-ahead pulse is outside the pulse limits, is an error naming the key most likely
+    wrong: the servo limit when the geometry's straight-ahead angle is a plausible one (within
+    45° of servo zero), the geometry otherwise; the trim when one is set and without it the
+    pulse would fit, the pulse limit otherwise."""
+    g, sv = robot.geometry, robot.servo
+    s0 = straight_servo_deg(g)
+    how = (f"straight ahead is at servo ±{abs(s0):.2f}° = link_wheel_angle_deg {g.link_wheel_angle_deg:g}° - "
+           f"(90° - pivot_angle_deg {g.pivot_angle_deg:g}°)")
+    if abs(s0) >= sv.max_deg:
+        if abs(s0) <= 45.0:
             raise UserError(
-                f"{robot.path}: modules.{m}.trim_us: straight ahead is outside the servo pulse limits "
-                f"(got {pulse:.1f} µs; expected {robot.servo.pulse_min_us:g}..{robot.servo.pulse_max_us:g} µs)")
+                f"{robot.path}: servo.max_deg: no straight-ahead solution within the servo range: {how} "
+                f"(got servo.max_deg = {sv.max_deg:g}°; expected servo.max_deg > {abs(s0):.2f}°, or a "
+                "geometry whose straight ahead is nearer servo zero)")
+        raise UserError(
+            f"{robot.path}: geometry.link_wheel_angle_deg: no straight-ahead solution within the servo range: "
+            f"{how}, implausibly far from servo zero (got servo.max_deg = {sv.max_deg:g}°; expected "
+            f"|link_wheel_angle_deg - (90° - pivot_angle_deg)| < servo.max_deg, e.g. link_wheel_angle_deg "
+            f"{90.0 - g.pivot_angle_deg:g}° for straight ahead at servo zero)")
+    for m in MODULES:
+        servo = s0 * (1 if SIDE_X[m] * SIDE_Y[m] > 0 else -1)
+        pulse = float(servo_pulse_us(robot, m, servo))
+        if sv.pulse_min_us <= pulse <= sv.pulse_max_us:
+            continue
+        trim = robot.modules[m].trim_us
+        untrimmed = pulse - trim
+        high = pulse > sv.pulse_max_us
+        limit_key = "pulse_max_us" if high else "pulse_min_us"
+        limit = sv.pulse_max_us if high else sv.pulse_min_us
+        signed = servo * (-1.0 if robot.modules[m].reversed else 1.0)
+        needs = (f"straight ahead {m} needs {pulse:.1f} µs = center_pulse_us {sv.center_pulse_us:g} "
+                 f"{'+' if signed >= 0 else '-'} {abs(servo):.2f}° × us_per_deg {sv.us_per_deg:.4g}"
+                 + (f" {'+' if trim > 0 else '-'} trim {abs(trim):g}" if trim else ""))
+        if trim and sv.pulse_min_us <= untrimmed <= sv.pulse_max_us:
+            bound = (f"<= {sv.pulse_max_us - untrimmed:.1f}" if high else f">= {sv.pulse_min_us - untrimmed:.1f}")
+            raise UserError(
+                f"{robot.path}: modules.{m}.trim_us: the trim moves straight ahead outside the servo pulse "
+                f"limits {sv.pulse_min_us:g}..{sv.pulse_max_us:g} µs: {needs} (got trim_us = {trim:g}; "
+                f"expected trim_us {bound} µs)")
+        raise UserError(
+            f"{robot.path}: servo.{limit_key}: straight ahead is outside the servo pulse limits: {needs} "
+            f"(got {limit_key} = {limit:g} µs; expected {limit_key} {'>=' if high else '<='} {pulse:.1f} µs)")
 
 
 def servo_pulse_us(robot, module: str, servo_deg):
@@ -417,20 +447,22 @@ def swing_offset_mm(geometry, kappa_per_mm, kappa_max_per_mm: float) -> np.ndarr
 
 
 def check_radius(robot, radius_mm: float) -> None:
-    """A radius tighter than radius_min is refused, naming the module and servo it would need."""
+    """A radius tighter than radius_min is refused (ParamError on `radius_mm`), naming the
+    module and servo angle it would need."""
     if math.isinf(radius_mm):
         return
     rmin = radius_min_mm(robot)
     if radius_mm == 0 or abs(radius_mm) < rmin * (1 - 1e-12):
         if radius_mm == 0:
-            raise UserError(f"--radius: 0 is turning on the spot, which this model cannot do "
-                            f"(got 0; expected |R| >= radius_min_mm = {rmin:.1f} or inf)")
+            raise ParamError("radius_mm", f"0 is turning on the spot, which this model cannot do "
+                             f"(got 0; expected |R| >= radius_min_mm = {rmin:.1f} or inf)", radius_mm)
         st = inverse(robot.geometry, [1.0 / radius_mm])
         i = int(np.argmax(np.abs(st.servo_deg[:, 0])))
-        raise UserError(
-            f"--radius: {radius_mm:g} mm needs servo {MODULES[i]} at {st.servo_deg[i, 0]:+.2f}°, beyond "
+        raise ParamError(
+            "radius_mm",
+            f"{radius_mm:g} mm needs servo {MODULES[i]} at {st.servo_deg[i, 0]:+.2f}°, beyond "
             f"±{robot.servo.max_deg:g}° (got {radius_mm:g}; expected |R| >= radius_min_mm = {rmin:.1f} "
-            f"for robot {robot.name})")
+            f"for robot {robot.name})", radius_mm)
 
 
 if __name__ == "__main__":     # regenerate omnigen/_kinematics_numpy.py from the expressions

@@ -2,7 +2,7 @@
 
 Every source ends as a `Path`: uniform arc-length samples s_mm (spacing <= 1 mm) with the
 exact position, heading and signed curvature of the curve at each sample (kappa > 0 turns
-left, NOTES.md §1 item 6). Curves given by a parameter t go through one sampler: derivatives
+left). Curves given by a parameter t go through one sampler: derivatives
 x', y', x'', y'' (closed forms, sympy, or the smoothing spline), a fine t grid for the arc
 length (cumulative Simpson), then the curve evaluated again at the t of each uniform s.
 
@@ -10,8 +10,10 @@ Sources: Archimedean spiral (the paper's coverage run), circle, line, figure eig
 change, sympy expressions y = f(x), parametric (x(t), y(t)), polar r(theta), and CSV
 waypoints joined by a cubic smoothing spline (scipy's splprep: C2, so curvature-continuous).
 
-Bad input raises UserError naming the option: unparsable expression, unknown symbol, empty or
-reversed range, NaN/inf values, a cusp or a zero-speed point, an unusable CSV.
+Bad input raises ParamError naming the function's parameter (`radius_mm`, `y_expr`, `x_range`,
+...; the CLI renames it to the option the user typed): unparsable expression, unknown symbol,
+empty or reversed range, NaN/inf values, a pole or jump, a cusp or a zero-speed point, an
+unusable CSV. `Path.option` names the parameters that defined a path, for later messages.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
-from .errors import UserError
+from .errors import ParamError
 
 MAX_SPACING_MM = 1.0        # sample spacing ceiling: chord error kappa*h^2/8 < 1e-4 mm at R = 1 m
 MIN_SAMPLES = 2001          # short paths are sampled finer than 1 mm
@@ -36,7 +38,8 @@ CUSP_TURN_RAD = 0.5         # heading change between adjacent fine t samples tha
 class Path:
     """A curve sampled uniformly in arc length. Arrays have shape (N,)."""
     description: str            # one line, echoed into generated files
-    option: str                 # the command-line option that defined it (for messages)
+    option: str                 # what defined it, for messages: the source's parameters, or the
+                                # command-line options once the CLI has named them
     s_mm: np.ndarray
     x_mm: np.ndarray
     y_mm: np.ndarray
@@ -61,12 +64,12 @@ def sample_count(length_mm: float) -> int:
     return max(MIN_SAMPLES, int(math.ceil(length_mm / MAX_SPACING_MM)) + 1)
 
 
-def _check_length(length_mm: float, option: str) -> None:
+def _check_length(length_mm: float, param) -> None:
     if not math.isfinite(length_mm) or length_mm <= 0:
-        raise UserError(f"{option}: the path has no length (got {length_mm:g} mm; expected > 0)")
+        raise ParamError(param, f"the path has no length (got {length_mm:g} mm; expected > 0)")
     if length_mm > MAX_LENGTH_MM:
-        raise UserError(f"{option}: the path is {length_mm / 1000:.1f} m long, beyond the schedule "
-                        f"format's range (got {length_mm:.0f} mm; expected <= {MAX_LENGTH_MM:.0f} mm)")
+        raise ParamError(param, f"the path is {length_mm / 1000:.4g} m long, beyond the schedule "
+                         f"format's range (got {length_mm:.6g} mm; expected <= {MAX_LENGTH_MM:.0f} mm)")
 
 
 # ---- curves given by a parameter ---------------------------------------------------------------
@@ -81,59 +84,95 @@ class ParametricCurve:
     ddy: object
 
 
-def _evaluate(fn, t, option: str, tname: str):
+def _evaluate(fn, t, param, tname: str):
     with np.errstate(all="ignore"):
         v = np.asarray(fn(t), dtype=float)
     v = np.broadcast_to(v, t.shape).astype(float)
     bad = ~np.isfinite(v)
     if bad.any():
-        raise UserError(f"{option}: not a finite number at {tname} = {t[np.argmax(bad)]:.6g} (got NaN or "
-                        f"inf; expected a curve defined over the whole range)")
+        raise ParamError(param, f"not a finite number at {tname} = {t[np.argmax(bad)]:.6g} (got NaN or "
+                         f"inf; expected a curve defined over the whole range)")
     return v
 
 
-def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, option: str, tname: str,
+def _check_continuous(t, values, derivatives, param, tname: str) -> None:
+    """A pole or a jump between two fine samples: the step of x (or y) from one to the next
+    disagrees with its derivative at both ends. Where the derivative has one sign at both ends
+    a curve the grid resolves moves that way, by at most a few times the larger of the two
+    over the step; across tan's pole at pi/2 the value falls from +1/h to -1/h while the
+    derivative stays positive."""
+    h = np.diff(t)
+    speed = np.hypot(*derivatives)
+    floor = 1e-3 * np.minimum(speed[:-1], speed[1:])     # rounding noise where a component is ~0
+    bad = np.zeros(len(h), dtype=bool)
+    for v, d in zip(values, derivatives):
+        rate = np.diff(v) / h
+        a, b = d[:-1], d[1:]
+        one_sign = a * b > 0
+        backwards = one_sign & (rate * a < 0) & (np.abs(rate) > floor)
+        leap = one_sign & (np.abs(rate) > 4 * np.maximum(np.abs(a), np.abs(b)) + floor)
+        bad |= backwards | leap
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ParamError(param, f"not continuous near {tname} = {(t[i] + t[i + 1]) / 2:.6g} (got a pole or a "
+                         f"jump between {tname} = {t[i]:.6g} and {t[i + 1]:.6g}: the value leaps where its "
+                         "derivative does not; expected a curve continuous over the whole range)")
+
+
+def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, param, tname: str,
                     description: str) -> Path:
-    """Sample a parametric curve uniformly in arc length from t0 to t1 (t0 < t1)."""
+    """Sample a parametric curve uniformly in arc length from t0 to t1 (t0 < t1). `param`
+    (a name or a tuple of names) is what errors about the whole curve blame."""
     from scipy.integrate import cumulative_simpson
 
     n_fine = 40_001
     for _ in range(2):                  # a second pass when the curve turns out longer
         t = np.linspace(t0, t1, n_fine)
-        dx, dy = _evaluate(curve.dx, t, option, tname), _evaluate(curve.dy, t, option, tname)
+        dx, dy = _evaluate(curve.dx, t, param, tname), _evaluate(curve.dy, t, param, tname)
         speed = np.hypot(dx, dy)
+        # the tangent turning back or jumping: a cusp, a corner (abs(x)) or a pole of even order
+        turn = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(dy, dx)))))
+        if (turn > CUSP_TURN_RAD).any():
+            where = t[np.argmax(turn > CUSP_TURN_RAD)]
+            raise ParamError(param, f"the curve has a cusp, a corner or a pole near {tname} = {where:.6g} (got "
+                             f"its tangent turning by more than {CUSP_TURN_RAD:g} rad between two of {n_fine} "
+                             f"samples; expected a regular curve: (dx/d{tname}, dy/d{tname}) continuous and != 0)")
+        _check_continuous(t, (_evaluate(curve.x, t, param, tname), _evaluate(curve.y, t, param, tname)),
+                          (dx, dy), param, tname)
         s_fine = cumulative_simpson(speed, x=t, initial=0.0)
         length = float(s_fine[-1])
-        _check_length(length, option)
+        _check_length(length, param)
         needed = FINE_PER_SAMPLE * sample_count(length)
         if needed <= n_fine:
             break
         n_fine = needed
     peak = float(np.max(speed))
     slow = speed <= 1e-9 * peak
-    turn = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(dy, dx)))))
-    if slow.any() or (turn > CUSP_TURN_RAD).any():
-        where = t[np.argmax(slow)] if slow.any() else t[np.argmax(turn > CUSP_TURN_RAD)]
-        raise UserError(f"{option}: the curve stops or has a cusp near {tname} = {where:.6g} (got a zero or "
-                        f"reversing velocity; expected a regular curve: (dx/d{tname}, dy/d{tname}) != 0)")
+    if slow.any():
+        raise ParamError(param, f"the curve stops near {tname} = {t[np.argmax(slow)]:.6g} (got a zero "
+                         f"velocity; expected a regular curve: (dx/d{tname}, dy/d{tname}) != 0)")
     if np.any(np.diff(s_fine) <= 0):
-        raise UserError(f"{option}: arc length does not grow along {tname} (got a degenerate curve; "
-                        "expected a regular curve)")
+        raise ParamError(param, f"arc length does not grow along {tname} (got a degenerate curve; "
+                         "expected a regular curve)")
 
     n = sample_count(length)
     s = np.linspace(0.0, length, n)
     ts = np.interp(s, s_fine, t)
     ts[0], ts[-1] = t0, t1
-    x = _evaluate(curve.x, ts, option, tname)
-    y = _evaluate(curve.y, ts, option, tname)
-    dx, dy = _evaluate(curve.dx, ts, option, tname), _evaluate(curve.dy, ts, option, tname)
-    ddx, ddy = _evaluate(curve.ddx, ts, option, tname), _evaluate(curve.ddy, ts, option, tname)
+    x = _evaluate(curve.x, ts, param, tname)
+    y = _evaluate(curve.y, ts, param, tname)
+    dx, dy = _evaluate(curve.dx, ts, param, tname), _evaluate(curve.dy, ts, param, tname)
+    ddx, ddy = _evaluate(curve.ddx, ts, param, tname), _evaluate(curve.ddy, ts, param, tname)
     sp2 = dx * dx + dy * dy
-    kappa = (dx * ddy - dy * ddx) / (sp2 * np.sqrt(sp2))      # NOTES §1 item 6
+    kappa = (dx * ddy - dy * ddx) / (sp2 * np.sqrt(sp2))      # signed: > 0 turns left
     heading = np.unwrap(np.arctan2(dy, dx))
     if not np.all(np.isfinite(kappa)):
-        raise UserError(f"{option}: curvature is not finite (got NaN or inf; expected a regular curve)")
-    return Path(description, option, s, x, y, heading, kappa)
+        raise ParamError(param, "curvature is not finite (got NaN or inf; expected a regular curve)")
+    return Path(description, _names(param), s, x, y, heading, kappa)
+
+
+def _names(param) -> str:
+    return param if isinstance(param, str) else "/".join(param)
 
 
 # ---- closed-form sources -------------------------------------------------------------------------
@@ -141,16 +180,16 @@ def spiral(spacing_mm: float, turns: float) -> Path:
     """Archimedean spiral r = b*theta from its centre outward, counter-clockwise (turning left);
     b = spacing/(2 pi), so neighbouring turns are `spacing_mm` apart."""
     if not (math.isfinite(spacing_mm) and spacing_mm > 0):
-        raise UserError(f"--spacing-mm: not a positive length (got {spacing_mm!r}; expected > 0 mm)")
+        raise ParamError("spacing_mm", f"not a positive length (got {spacing_mm!r}; expected > 0 mm)", spacing_mm)
     if not (math.isfinite(turns) and turns > 0):
-        raise UserError(f"--turns: not a positive number of turns (got {turns!r}; expected > 0)")
+        raise ParamError("turns", f"not a positive number of turns (got {turns!r}; expected > 0)", turns)
     b = spacing_mm / (2 * math.pi)
     c, s_ = np.cos, np.sin
     curve = ParametricCurve(
         x=lambda t: b * t * c(t), y=lambda t: b * t * s_(t),
         dx=lambda t: b * (c(t) - t * s_(t)), dy=lambda t: b * (s_(t) + t * c(t)),
         ddx=lambda t: b * (-2 * s_(t) - t * c(t)), ddy=lambda t: b * (2 * c(t) - t * s_(t)))
-    return from_parametric(curve, 0.0, 2 * math.pi * turns, option="--spiral", tname="theta",
+    return from_parametric(curve, 0.0, 2 * math.pi * turns, param=("spacing_mm", "turns"), tname="theta",
                            description=f"Archimedean spiral, spacing {spacing_mm:.3f} mm, {turns:g} turns")
 
 
@@ -161,29 +200,29 @@ def spiral_arc_length_mm(spacing_mm: float, theta) -> np.ndarray:
     return b / 2 * (th * np.sqrt(1 + th * th) + np.arcsinh(th))
 
 
-def _arcs(description: str, option: str, length_mm: float, kappa_of_s, odd: bool = False) -> Path:
+def _arcs(description: str, param: str, length_mm: float, kappa_of_s, odd: bool = False) -> Path:
     """A path of known curvature kappa(s), integrated exactly (constant-curvature pieces).
     odd: an odd sample count, so the middle of the path is a sample (figure eight's crossing)."""
-    _check_length(length_mm, option)
+    _check_length(length_mm, param)
     n = sample_count(length_mm)
     s = np.linspace(0.0, length_mm, n + (odd and n % 2 == 0))
     kappa = kappa_of_s(s)
     x, y, th = integrate_arcs(np.diff(s), kappa, (0.0, 0.0, 0.0), per_step=kappa_of_s(s[:-1] + np.diff(s) / 2))
-    return Path(description, option, s, x, y, th, kappa)
+    return Path(description, param, s, x, y, th, kappa)
 
 
 def line(length_mm: float) -> Path:
     if not (math.isfinite(length_mm) and length_mm > 0):
-        raise UserError(f"--line: not a positive length (got {length_mm!r}; expected > 0 mm)")
-    return _arcs(f"straight line, {length_mm:g} mm", "--line", length_mm, lambda s: np.zeros_like(s))
+        raise ParamError("length_mm", f"not a positive length (got {length_mm!r}; expected > 0 mm)", length_mm)
+    return _arcs(f"straight line, {length_mm:g} mm", "length_mm", length_mm, lambda s: np.zeros_like(s))
 
 
 def circle(radius_mm: float) -> Path:
     """One full circle, starting at the origin heading +x; R > 0 turns left, R < 0 right."""
     if not math.isfinite(radius_mm) or radius_mm == 0:
-        raise UserError(f"--circle: not a signed radius (got {radius_mm!r}; expected a non-zero number of "
-                        "mm, > 0 turns left)")
-    return _arcs(f"circle, radius {radius_mm:g} mm", "--circle", 2 * math.pi * abs(radius_mm),
+        raise ParamError("radius_mm", f"not a signed radius (got {radius_mm!r}; expected a non-zero number of "
+                         "mm, > 0 turns left)", radius_mm)
+    return _arcs(f"circle, radius {radius_mm:g} mm", "radius_mm", 2 * math.pi * abs(radius_mm),
                  lambda s: np.full_like(s, 1.0 / radius_mm))
 
 
@@ -191,28 +230,28 @@ def figure8(radius_mm: float) -> Path:
     """Two full circles of radius |R| through the origin: the first turning towards sign(R), then
     the other way. Curvature steps from +1/R to -1/R at the crossing."""
     if not math.isfinite(radius_mm) or radius_mm == 0:
-        raise UserError(f"--figure8: not a signed radius (got {radius_mm!r}; expected a non-zero number of "
-                        "mm, > 0 starts turning left)")
+        raise ParamError("radius_mm", f"not a signed radius (got {radius_mm!r}; expected a non-zero number of "
+                         "mm, > 0 starts turning left)", radius_mm)
     half = 2 * math.pi * abs(radius_mm)
-    return _arcs(f"figure eight, two circles of radius {radius_mm:g} mm", "--figure8", 2 * half,
+    return _arcs(f"figure eight, two circles of radius {radius_mm:g} mm", "radius_mm", 2 * half,
                  lambda s: np.where(s <= half, 1.0, -1.0) / radius_mm, odd=True)
 
 
 def lane_change(offset_mm: float, length_mm: float) -> Path:
     """y(x) = offset*(u - sin(2 pi u)/(2 pi)), u = x/length: straight at both ends (y' = y'' = 0)."""
     if not math.isfinite(offset_mm) or offset_mm == 0:
-        raise UserError(f"--lane-change: not a lateral offset (got {offset_mm!r}; expected a non-zero number "
-                        "of mm, > 0 to the left)")
+        raise ParamError("offset_mm", f"not a lateral offset (got {offset_mm!r}; expected a non-zero number "
+                         "of mm, > 0 to the left)", offset_mm)
     if not (math.isfinite(length_mm) and length_mm > 0):
-        raise UserError(f"--length: not a positive length (got {length_mm!r}; expected > 0 mm for "
-                        "--lane-change)")
+        raise ParamError("length_mm", f"not a positive length (got {length_mm!r}; expected > 0 mm for "
+                         "the lane change)", length_mm)
     k = 2 * math.pi / length_mm
     a = offset_mm / length_mm
     curve = ParametricCurve(
         x=lambda t: t, y=lambda t: a * (t - np.sin(k * t) / k),
         dx=lambda t: np.ones_like(t), dy=lambda t: a * (1 - np.cos(k * t)),
         ddx=lambda t: np.zeros_like(t), ddy=lambda t: a * k * np.sin(k * t))
-    return from_parametric(curve, 0.0, length_mm, option="--lane-change", tname="x",
+    return from_parametric(curve, 0.0, length_mm, param=("offset_mm", "length_mm"), tname="x",
                            description=f"lane change, offset {offset_mm:g} mm over {length_mm:g} mm")
 
 
@@ -230,7 +269,7 @@ def _namespace():
     return ns
 
 
-def parse_expression(text: str, variable: str | None, option: str):
+def parse_expression(text: str, variable: str | None, param: str):
     """A sympy expression in `variable` (None: a constant), from a restricted namespace."""
     import sympy as sp
     from sympy.core.function import AppliedUndef
@@ -238,10 +277,10 @@ def parse_expression(text: str, variable: str | None, option: str):
 
     expected = f"an expression in {variable}" if variable else "a number (pi allowed)"
     if not isinstance(text, str) or not text.strip():
-        raise UserError(f"{option}: empty expression (got {text!r}; expected {expected})")
+        raise ParamError(param, f"empty expression (got {text!r}; expected {expected})")
     if len(text) > 500 or not _ALLOWED_CHARS.match(text) or _ATTRIBUTE.search(text):
-        raise UserError(f"{option}: cannot parse {text!r} (got characters outside numbers, names, "
-                        f"+ - * / ^ ( ) and ','; expected {expected}, e.g. 100*sin(x/200))")
+        raise ParamError(param, f"cannot parse {text!r} (got characters outside numbers, names, "
+                         f"+ - * / ^ ( ) and ','; expected {expected}, e.g. 100*sin(x/200))")
     local = _namespace()
     if variable:
         local[variable] = sp.Symbol(variable, real=True)
@@ -251,102 +290,108 @@ def parse_expression(text: str, variable: str | None, option: str):
         expr = parse_expr(text, local_dict=local, global_dict=glob,
                           transformations=standard_transformations + (convert_xor,))
     except Exception as e:      # sympy raises many kinds (SyntaxError, TokenError, TypeError, ...)
-        raise UserError(f"{option}: cannot parse {text!r} ({type(e).__name__}; expected {expected}, "
-                        "e.g. 100*sin(x/200))") from None
+        raise ParamError(param, f"cannot parse {text!r} ({type(e).__name__}; expected {expected}, "
+                         "e.g. 100*sin(x/200))") from None
     if not isinstance(expr, sp.Expr):
-        raise UserError(f"{option}: not an expression {text!r} (got a {type(expr).__name__}; expected "
-                        f"{expected})")
+        raise ParamError(param, f"not an expression {text!r} (got a {type(expr).__name__}; expected "
+                         f"{expected})")
     undefined = sorted(str(f.func) for f in expr.atoms(AppliedUndef))
     if undefined:
-        raise UserError(f"{option}: unknown function {undefined[0]!r} in {text!r} (expected one of "
-                        f"{', '.join(_FUNCTION_NAMES)}, ln, abs)")
+        raise ParamError(param, f"unknown function {undefined[0]!r} in {text!r} (expected one of "
+                         f"{', '.join(_FUNCTION_NAMES)}, ln, abs)")
     unknown = sorted(str(sym) for sym in expr.free_symbols if str(sym) != variable)
     if unknown:
-        raise UserError(f"{option}: unknown symbol {unknown[0]!r} in {text!r} (expected {expected}; "
-                        "constants: pi, e)")
+        raise ParamError(param, f"unknown symbol {unknown[0]!r} in {text!r} (expected {expected}; "
+                         "constants: pi, e)")
     if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
-        raise UserError(f"{option}: not finite {text!r} (got {expr}; expected a finite {expected})")
+        raise ParamError(param, f"not finite {text!r} (got {expr}; expected a finite {expected})")
     return expr
 
 
-def parse_range(text: str, option: str) -> tuple[float, float]:
+def parse_range(text: str, param: str) -> tuple[float, float]:
     """'A:B' with A < B, each a number or a constant expression such as 2*pi."""
     parts = str(text).split(":")
     if len(parts) != 2:
-        raise UserError(f"{option}: not a range (got {text!r}; expected START:END, e.g. 0:500; a negative "
-                        f"start as {option}=-100:100)")
+        raise ParamError(param, f"not a range (got {text!r}; expected START:END, e.g. 0:500 or "
+                         "-100:100)")
     ends = []
     for part in parts:
-        expr = parse_expression(part, None, option)
+        expr = parse_expression(part, None, param)
         value = float(expr.evalf()) if expr.is_real is not False else float("nan")
         if not math.isfinite(value):
-            raise UserError(f"{option}: not a finite range end (got {part!r}; expected a number)")
+            raise ParamError(param, f"not a finite range end (got {part!r}; expected a number)")
         ends.append(value)
     a, b = ends
     if a == b:
-        raise UserError(f"{option}: empty range (got {text!r}; expected START < END)")
+        raise ParamError(param, f"empty range (got {text!r}; expected START < END)")
     if a > b:
-        raise UserError(f"{option}: reversed range (got {text!r}; expected START < END, e.g. {parts[1]}:{parts[0]})")
+        raise ParamError(param, f"reversed range (got {text!r}; expected START < END, e.g. {parts[1]}:{parts[0]})")
     return a, b
 
 
-def _lambdify(expr, variable: str, option: str):
+def _lambdify(expr, variable: str, param):
     import sympy as sp
     sym = sp.Symbol(variable, real=True)
     try:
         fn = sp.lambdify(sym, expr, modules="numpy")
     except Exception as e:
-        raise UserError(f"{option}: cannot evaluate {expr} numerically ({type(e).__name__}; expected "
-                        "elementary functions)") from None
+        raise ParamError(param, f"cannot evaluate {expr} numerically ({type(e).__name__}; expected "
+                         "elementary functions)") from None
     return fn
 
 
-def curve_from_exprs(x_expr, y_expr, variable: str, option: str) -> ParametricCurve:
+def curve_from_exprs(x_expr, y_expr, variable: str, param) -> ParametricCurve:
     import sympy as sp
     sym = sp.Symbol(variable, real=True)
     exprs = [x_expr, y_expr, sp.diff(x_expr, sym), sp.diff(y_expr, sym),
              sp.diff(x_expr, sym, 2), sp.diff(y_expr, sym, 2)]
-    return ParametricCurve(*(_lambdify(e, variable, option) for e in exprs))
+    return ParametricCurve(*(_lambdify(e, variable, param) for e in exprs))
 
 
-def explicit(y_text: str, x_range: str) -> Path:
+def explicit(y_expr: str, x_range: str) -> Path:
     """The paper's y = f(x), driven towards +x from x = A to B."""
     import sympy as sp
-    a, b = parse_range(x_range, "--x-range")
-    y = parse_expression(y_text, "x", "--y")
-    curve = curve_from_exprs(sp.Symbol("x", real=True), y, "x", "--y")
-    return from_parametric(curve, a, b, option="--y", tname="x",
-                           description=f"y = {y_text} for x in [{a:g}, {b:g}] mm")
+    a, b = parse_range(x_range, "x_range")
+    y = parse_expression(y_expr, "x", "y_expr")
+    curve = curve_from_exprs(sp.Symbol("x", real=True), y, "x", "y_expr")
+    return from_parametric(curve, a, b, param="y_expr", tname="x",
+                           description=f"y = {y_expr} for x in [{a:g}, {b:g}] mm")
 
 
-def parametric(x_text: str, y_text: str, t_range: str) -> Path:
-    a, b = parse_range(t_range, "--t-range")
-    x = parse_expression(x_text, "t", "--x")
-    y = parse_expression(y_text, "t", "--y")
-    curve = curve_from_exprs(x, y, "t", "--x/--y")
-    return from_parametric(curve, a, b, option="--x/--y", tname="t",
-                           description=f"x = {x_text}, y = {y_text} for t in [{a:g}, {b:g}]")
+def parametric(x_expr: str, y_expr: str, t_range: str) -> Path:
+    a, b = parse_range(t_range, "t_range")
+    x = parse_expression(x_expr, "t", "x_expr")
+    y = parse_expression(y_expr, "t", "y_expr")
+    curve = curve_from_exprs(x, y, "t", ("x_expr", "y_expr"))
+    return from_parametric(curve, a, b, param=("x_expr", "y_expr"), tname="t",
+                           description=f"x = {x_expr}, y = {y_expr} for t in [{a:g}, {b:g}]")
 
 
-def polar(r_text: str, theta_range: str) -> Path:
+def polar(r_expr: str, theta_range: str) -> Path:
     import sympy as sp
-    a, b = parse_range(theta_range, "--theta-range")
-    r = parse_expression(r_text, "theta", "--r")
+    a, b = parse_range(theta_range, "theta_range")
+    r = parse_expression(r_expr, "theta", "r_expr")
     th = sp.Symbol("theta", real=True)
-    curve = curve_from_exprs(r * sp.cos(th), r * sp.sin(th), "theta", "--r")
-    return from_parametric(curve, a, b, option="--r", tname="theta",
-                           description=f"r = {r_text} for theta in [{a:g}, {b:g}] rad")
+    curve = curve_from_exprs(r * sp.cos(th), r * sp.sin(th), "theta", "r_expr")
+    return from_parametric(curve, a, b, param="r_expr", tname="theta",
+                           description=f"r = {r_expr} for theta in [{a:g}, {b:g}] rad")
 
 
 # ---- CSV waypoints ---------------------------------------------------------------------------------
-def read_waypoints(file: str) -> np.ndarray:
+def read_waypoints(csv_file: str) -> np.ndarray:
     """(x_mm, y_mm) rows; an optional header line; blank lines and '#' comments ignored."""
+    p = "csv_file"
     try:
-        text = FsPath(file).read_text(encoding="utf-8")
+        text = FsPath(csv_file).read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise UserError(f"--csv: file not found (got {file!r}; expected a CSV of x_mm,y_mm rows)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise UserError(f"--csv: cannot read {file!r} ({e}; expected a readable UTF-8 CSV)") from None
+        raise ParamError(p, f"file not found (got {csv_file!r}; expected a CSV of x_mm,y_mm rows)") from None
+    except IsADirectoryError:
+        raise ParamError(p, f"is a directory (got {csv_file!r}; expected a CSV of x_mm,y_mm rows)") from None
+    except OSError as e:
+        raise ParamError(p, f"cannot read {csv_file!r} (got {e.strerror}; expected a readable CSV)") from None
+    except UnicodeDecodeError as e:
+        raise ParamError(p, f"{csv_file}: not UTF-8 text (got byte {e.object[e.start]:#04x} at offset {e.start}; "
+                         "expected a UTF-8 CSV of x_mm,y_mm rows)") from None
     points = []
     header_seen = False
     for lineno, row in enumerate(csv.reader(text.splitlines()), start=1):
@@ -354,49 +399,54 @@ def read_waypoints(file: str) -> np.ndarray:
         if not cells or not any(cells) or cells[0].startswith("#"):
             continue
         if len(cells) != 2:
-            raise UserError(f"--csv: {file}:{lineno}: not two columns (got {row!r}; expected x_mm,y_mm)")
+            raise ParamError(p, f"{csv_file}:{lineno}: not two columns (got {row!r}; expected x_mm,y_mm)")
         try:
             x, y = float(cells[0]), float(cells[1])
         except ValueError:
             if not points and not header_seen:
                 header_seen = True      # a header row, e.g. x_mm,y_mm
                 continue
-            raise UserError(f"--csv: {file}:{lineno}: not numbers (got {row!r}; expected x_mm,y_mm)") from None
+            raise ParamError(p, f"{csv_file}:{lineno}: not numbers (got {row!r}; expected x_mm,y_mm)") from None
         if not (math.isfinite(x) and math.isfinite(y)):
-            raise UserError(f"--csv: {file}:{lineno}: not finite (got {row!r}; expected finite mm)")
+            raise ParamError(p, f"{csv_file}:{lineno}: not finite (got {row!r}; expected finite mm)")
         if points and (x, y) == points[-1]:
-            raise UserError(f"--csv: {file}:{lineno}: repeats the previous waypoint (got {row!r}; expected "
-                            "distinct consecutive waypoints)")
+            raise ParamError(p, f"{csv_file}:{lineno}: repeats the previous waypoint (got {row!r}; expected "
+                             "distinct consecutive waypoints)")
         points.append((x, y))
     if len(points) < 2:
-        raise UserError(f"--csv: {file}: fewer than two waypoints (got {len(points)}; expected >= 2 rows "
-                        "of x_mm,y_mm)")
+        raise ParamError(p, f"{csv_file}: fewer than two waypoints (got {len(points)}; expected >= 2 rows "
+                         "of x_mm,y_mm)")
     return np.array(points)
 
 
-def waypoints(file: str, smoothing_mm: float = 0.0) -> Path:
+def waypoints(csv_file: str, smoothing_mm: float = 0.0) -> Path:
     """CSV waypoints joined by a parametric cubic smoothing spline (scipy splprep; C2, so the
     curvature is continuous). smoothing_mm = 0 passes through every waypoint; otherwise the RMS
-    distance from the waypoints may reach about smoothing_mm."""
+    distance from the waypoints may reach about smoothing_mm. Fewer than four waypoints get
+    the spline of the highest degree they allow: two give a straight segment (degree 1), three
+    a quadratic."""
     from scipy.interpolate import splev, splprep
 
     if not (math.isfinite(smoothing_mm) and smoothing_mm >= 0):
-        raise UserError(f"--smoothing-mm: not a length (got {smoothing_mm!r}; expected >= 0 mm)")
-    pts = read_waypoints(file)
+        raise ParamError("smoothing_mm", f"not a length (got {smoothing_mm!r}; expected >= 0 mm)", smoothing_mm)
+    pts = read_waypoints(csv_file)
     chord = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
     degree = min(3, len(pts) - 1)
     try:
         tck, _ = splprep([pts[:, 0], pts[:, 1]], u=chord, k=degree, s=len(pts) * smoothing_mm ** 2)
     except Exception as e:      # FITPACK's errors are ValueError/TypeError with its own text
-        raise UserError(f"--csv: {file}: cannot fit a spline through the waypoints ({e}; expected "
-                        "distinct waypoints along a path)") from None
+        raise ParamError("csv_file", f"{csv_file}: cannot fit a spline through the waypoints ({e}; expected "
+                         "distinct waypoints along a path)") from None
 
     def der(order, axis):
+        if order > degree:          # a spline of degree k has no derivative beyond the k-th: zero
+            return lambda t: np.zeros_like(np.asarray(t, dtype=float))
         return lambda t: np.asarray(splev(t, tck, der=order))[axis]
     curve = ParametricCurve(der(0, 0), der(0, 1), der(1, 0), der(1, 1), der(2, 0), der(2, 1))
-    name = FsPath(file).name
-    return from_parametric(curve, 0.0, float(chord[-1]), option="--csv", tname="chord length",
-                           description=f"{len(pts)} waypoints from {name}, cubic spline, smoothing "
+    name = FsPath(csv_file).name
+    kind = {1: "straight segment", 2: "quadratic spline", 3: "cubic spline"}[degree]
+    return from_parametric(curve, 0.0, float(chord[-1]), param="csv_file", tname="chord length",
+                           description=f"{len(pts)} waypoints from {name}, {kind}, smoothing "
                                        f"{smoothing_mm:g} mm")
 
 

@@ -50,7 +50,7 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
         "pivot_angle_deg": _f(lo=0, lo_open=True, hi=90),
         "link_mm": _f(lo=0, lo_open=True, hi=2000),
         "link_wheel_angle_deg": _f(lo=0, hi=90),
-        "wheel_radius_mm": _f(lo=0, lo_open=True, hi=1000),
+        "wheel_radius_mm": _f(30.0, lo=0, lo_open=True, hi=1000),   # only drawn (docs figure)
         "wheel_width_mm": _f(20.0, lo=0, hi=1000),
     },
     "servo": {

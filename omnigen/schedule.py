@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kinematics
-from .errors import UserError
+from .errors import ParamError, UserError
 from .paths import Path, distance_to_polyline, integrate_arcs
 from .planner import PLANNERS, Plan, plan as make_plan
 
@@ -651,17 +651,23 @@ def desaturated_speed_mm_s(robot, kappa, cruise_mm_s: float) -> np.ndarray:
 
 
 def check_speed(robot, speed_mm_s: float | None) -> float:
+    """The cruise speed: `speed_mm_s` (ParamError on it when bad), or the robot's
+    drive.max_speed_mm_s when None (an error then names the robot file and that key)."""
     top = robot.drive.max_speed_mm_s
+    format_max = STEP_Q12_MAX / 4096 * TICK_HZ
     if speed_mm_s is None:
-        speed_mm_s = top
+        if speed_to_step_q12(top) > STEP_Q12_MAX:
+            raise UserError(f"{robot.path}: drive.max_speed_mm_s: beyond the schedule format's speed range "
+                            f"(got {top:g}; expected <= {format_max:.1f} mm/s)")
+        return float(top)
     if not (math.isfinite(speed_mm_s) and speed_mm_s > 0):
-        raise UserError(f"--speed-mm-s: not a positive speed (got {speed_mm_s!r}; expected > 0 mm/s)")
+        raise ParamError("speed_mm_s", f"not a positive speed (got {speed_mm_s!r}; expected > 0 mm/s)", speed_mm_s)
     if speed_mm_s > top * (1 + 1e-12):
-        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed_mm_s:g}; "
-                        f"expected <= {top:g} mm/s for robot {robot.name})")
+        raise ParamError("speed_mm_s", f"above the robot's drive.max_speed_mm_s (got {speed_mm_s:g}; "
+                         f"expected <= {top:g} mm/s for robot {robot.name})", speed_mm_s)
     if speed_to_step_q12(speed_mm_s) > STEP_Q12_MAX:
-        raise UserError(f"--speed-mm-s: beyond the schedule format's speed range (got {speed_mm_s:g}; "
-                        f"expected <= {STEP_Q12_MAX / 4096 * TICK_HZ:.1f} mm/s)")
+        raise ParamError("speed_mm_s", f"beyond the schedule format's speed range (got {speed_mm_s:g}; "
+                         f"expected <= {format_max:.1f} mm/s)", speed_mm_s)
     return float(speed_mm_s)
 
 
@@ -669,10 +675,11 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
                  tolerance_mm: float = DEFAULT_TOLERANCE_MM) -> Schedule:
     """Plan, fit, encode and replay a path for a robot. Raises UserError on bad input."""
     if planner not in PLANNERS:
-        raise UserError(f"--planner: unknown planner (got {planner!r}; expected one of {', '.join(PLANNERS)})")
+        raise ParamError("planner", f"unknown planner (got {planner!r}; expected one of {', '.join(PLANNERS)})",
+                         planner)
     if not (math.isfinite(tolerance_mm) and MIN_TOLERANCE_MM <= tolerance_mm <= 100):
-        raise UserError(f"--tolerance-mm: out of range (got {tolerance_mm!r}; expected {MIN_TOLERANCE_MM:g}..100 mm: "
-                        "below that the 50 Hz tick's own sampling error dominates)")
+        raise ParamError("tolerance_mm", f"out of range (got {tolerance_mm!r}; expected {MIN_TOLERANCE_MM:g}..100 mm: "
+                         "below that the 50 Hz tick's own sampling error dominates)", tolerance_mm)
     speed = check_speed(robot, speed_mm_s)
     pl = make_plan(path, robot, planner, speed, unit_mm=GRID_MM)
     kappa_tol = pl.limits.kappa_tol_per_mm(pl.kappa_per_mm)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kinematics
-from .errors import UserError
+from .errors import ParamError, UserError
 from .kinematics import MODULES
 
 FORMAT_VERSION = 2
@@ -340,15 +340,15 @@ def check_radius_min(robot, radius_min_mm: float | None) -> float:
     if radius_min_mm is None:
         return geometric
     if not math.isfinite(radius_min_mm) or radius_min_mm <= 0:
-        raise UserError(f"--radius-min: not a positive radius (got {radius_min_mm:g}; expected "
-                        f"a radius in mm >= the geometric minimum {geometric:.2f})")
+        raise ParamError("radius_min_mm", f"not a positive radius (got {radius_min_mm:g}; expected "
+                         f"a radius in mm >= the geometric minimum {geometric:.2f})", radius_min_mm)
     if radius_min_mm < geometric * (1 - 1e-12):
         st = kinematics.inverse(robot.geometry, [1.0 / radius_min_mm])
         i = int(np.argmax(np.abs(st.servo_deg[:, 0])))
-        raise UserError(
-            f"--radius-min: {radius_min_mm:g} mm needs servo {MODULES[i]} at "
+        raise ParamError(
+            "radius_min_mm", f"{radius_min_mm:g} mm needs servo {MODULES[i]} at "
             f"{st.servo_deg[i, 0]:+.3f}°, beyond ±{robot.servo.max_deg:g}° (got {radius_min_mm:g}; "
-            f"expected >= the geometric minimum {geometric:.2f} mm for robot {robot.name})")
+            f"expected >= the geometric minimum {geometric:.2f} mm for robot {robot.name})", radius_min_mm)
     return max(radius_min_mm, geometric)
 
 
@@ -384,13 +384,14 @@ def tables_for(robot, radius_min_mm: float | None = None,
     stays within max_error_ticks of the float model on every sample (UserError if none)."""
     rmin = check_radius_min(robot, radius_min_mm)
     if not math.isfinite(max_error_ticks) or max_error_ticks <= ROUNDING_FLOOR_TICKS:
-        raise UserError(f"--max-error-ticks: {max_error_ticks:g} cannot be met: rounding to whole "
-                        f"ticks alone costs up to {ROUNDING_FLOOR_TICKS} tick (got {max_error_ticks:g}; "
-                        f"expected a bound above {ROUNDING_FLOOR_TICKS}, e.g. {DEFAULT_MAX_ERROR_TICKS})")
+        raise ParamError("max_error_ticks", f"{max_error_ticks:g} cannot be met: rounding to whole "
+                         f"ticks alone costs up to {ROUNDING_FLOOR_TICKS} tick (got {max_error_ticks:g}; "
+                         f"expected a bound above {ROUNDING_FLOOR_TICKS}, e.g. {DEFAULT_MAX_ERROR_TICKS})",
+                         max_error_ticks)
     kappa_max = math.floor(2.0**32 / rmin)
     if kappa_max > KAPPA_Q32_LIMIT:
-        raise UserError(f"--radius-min: {rmin:g} mm is beyond the kappa_q32 range (got {rmin:g}; "
-                        "expected >= 2 mm, docs/fixedpoint.md)")
+        raise ParamError("radius_min_mm", f"{rmin:g} mm is beyond the kappa_q32 range (got {rmin:g}; "
+                         "expected >= 2 mm, docs/fixedpoint.md)", rmin)
     ev = _Evaluator(robot, kappa_max)
 
     def candidate(layout, screen=True):
@@ -433,12 +434,12 @@ def tables_for(robot, radius_min_mm: float | None = None,
     if best is None:
         raise UserError(f"{robot.path}: servo: no table of up to {MAX_NODES} nodes fits kin.c's integer "
                         f"format (got {why}; expected servo steps under 128 ticks between nodes, speed "
-                        f"ratios below 4 and pulses under 2^16 ticks: a larger --radius-min, or see "
+                        f"ratios below 4 and pulses under 2^16 ticks: a larger radius_min, or see "
                         f"docs/tables.md)")
     if chosen is None:
-        raise UserError(f"--max-error-ticks: {max_error_ticks:g} not reached with up to {MAX_NODES} "
-                        f"nodes (got {max_error_ticks:g}; expected a bound the table can meet: best "
-                        f"{best[3]['max']:.3f} ticks with {best[0].nodes} nodes)")
+        raise ParamError("max_error_ticks", f"{max_error_ticks:g} not reached with up to {MAX_NODES} "
+                         f"nodes (got {max_error_ticks:g}; expected a bound the table can meet: best "
+                         f"{best[3]['max']:.3f} ticks with {best[0].nodes} nodes)", max_error_ticks)
     layout, servo, ratio, m = chosen
     clamp_lo, clamp_hi = _clamp_needed(servo, ev.base_q8, ev.sign, ev.ocr_min, ev.ocr_max)
     # For the report: any uniform spacing (a multiply in the index) and free node placement.

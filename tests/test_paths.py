@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 
 from conftest import assert_one_error_line, run_omnigen
 from omnigen import paths
-from omnigen.errors import UserError
+from omnigen.errors import ParamError, UserError
 
 
 # ---- closed forms -------------------------------------------------------------------------------
@@ -157,9 +157,10 @@ def test_bad_paths_raise_user_error(call, fragment):
 def test_bad_csv(tmp_path, rows, fragment):
     f = tmp_path / "w.csv"
     f.write_text(rows)
-    with pytest.raises(UserError) as exc:
+    with pytest.raises(ParamError) as exc:
         paths.waypoints(str(f))
-    assert fragment in str(exc.value) and "--csv" in str(exc.value)
+    # the library names its parameter, never a command-line option
+    assert fragment in str(exc.value) and exc.value.params == ("csv_file",) and "--" not in str(exc.value)
 
 
 # ---- bad input: the command line ----------------------------------------------------------------------
@@ -175,7 +176,7 @@ def test_bad_csv(tmp_path, rows, fragment):
     (["--line", "inf"], ["--line", "not finite"]),
     (["--circle", "0"], ["--circle", "not a signed radius"]),
     (["--line", "70000"], ["--line", "beyond the schedule format's range"]),
-    (["--spiral", "--turns", "12"], ["--spiral", "beyond the schedule format's range"]),
+    (["--spiral", "--turns", "12"], ["--turns", "beyond the schedule format's range"]),
     (["--turns", "0"], ["--turns", "not a positive number"]),
     (["--circle", "500", "--line", "20"], ["--line", "conflicts with --circle"]),
     (["--length", "20"], ["--length", "only applies to --lane-change"]),

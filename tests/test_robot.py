@@ -37,8 +37,22 @@ BAD = [
     ('ir_FL = "PA0"', 'ir_FL = "PG7"', ["pins.ir_FL", "not an ATmega128 pin"]),
     ("f_cpu_hz = 16000000", "f_cpu_hz = 8000000", ["mcu.f_cpu_hz"]),
     ("pulse_min_us = 1000.0", "pulse_min_us = 2500.0", ["servo.pulse_max_us", "not above"]),
-    # straight ahead at servo 53 - (90 - 49) = 12°, so a 10° limit has no straight-ahead solution
-    ("max_deg = 36.0", "max_deg = 10.0", ["geometry.link_wheel_angle_deg", "no straight-ahead solution"]),
+    # straight ahead at servo 53 - (90 - 49) = 12°, so a 10° limit has no straight-ahead solution:
+    # the limit is what is wrong (12° is a plausible straight-ahead angle)
+    ("max_deg = 36.0", "max_deg = 10.0", ["servo.max_deg", "no straight-ahead solution", "12.00°",
+                                          "expected servo.max_deg > 12.00°"]),
+    ("max_deg = 36.0", "max_deg = 0.7", ["servo.max_deg", "got servo.max_deg = 0.7°"]),
+    # straight ahead at 89.5 - 41 = 48.5° of servo zero: the geometry is what is implausible
+    ("link_wheel_angle_deg = 53.0", "link_wheel_angle_deg = 89.5",
+     ["geometry.link_wheel_angle_deg", "±48.50°", "servo.max_deg = 36°"]),
+    # straight ahead FL is 1500 + 12 × 11.11 = 1633.3 µs: with no trim the pulse limit is wrong
+    ("pulse_max_us = 2000.0", "pulse_max_us = 1600.0",
+     ["servo.pulse_max_us", "straight ahead FL needs 1633.3 µs", "expected pulse_max_us >= 1633.3 µs"]),
+    ("pulse_min_us = 1000.0", "pulse_min_us = 1400.0",
+     ["servo.pulse_min_us", "straight ahead FR needs 1366.7 µs", "expected pulse_min_us <= 1366.7 µs"]),
+    # ... and with a trim that pushes it out, the trim is
+    ("[modules.FR]\ntrim_us = 0.0", "[modules.FR]\ntrim_us = -400.0",
+     ["modules.FR.trim_us", "966.7 µs", "trim_us >= -366.7 µs"]),
     ('name = "zheng2013"', "name = 'x y'", ["name", "plain name"]),
     ("[geometry]", "[geometry\n", ["not valid TOML"]),
 ]
@@ -95,8 +109,9 @@ def test_angles_json_contract():
     assert [r["radius_mm"] for r in out["results"]] == [500.0, -800.0, None]
     for res in out["results"]:
         assert list(res["modules"]) == ["FL", "FR", "RL", "RR"]
-        for v in res["modules"].values():
-            assert set(v) == {"servo_deg", "heading_deg", "speed_ratio"}
+        for m, v in res["modules"].items():
+            assert set(v) == {"servo_deg", "heading_deg", "speed_ratio", "pulse_us"}
+            assert v["pulse_us"] == pytest.approx(1500 + v["servo_deg"] * 2000 / 180, abs=1e-9)
     straight = out["results"][2]["modules"]
     assert [straight[m]["servo_deg"] for m in ("FL", "FR", "RL", "RR")] == [12.0, -12.0, -12.0, 12.0]
     assert "Infinity" not in proc.stdout and "NaN" not in proc.stdout
