@@ -21,7 +21,7 @@ include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.m
 # The main job: the default robot's angles and limits, then its firmware (generated, built,
 # sized). ROBOT=path/to/robot.toml for another robot.
 all: setup
-	$(OMNIGEN) angles --robot $(ROBOT) --radius inf --radius 1000 --radius 500 --radius -500
+	$(OMNIGEN) angles --robot $(ROBOT) --radius-mm inf --radius-mm 1000 --radius-mm 500 --radius-mm -500
 	$(MAKE) --no-print-directory firmware
 
 # ---- set-up -------------------------------------------------------------------------------

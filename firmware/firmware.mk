@@ -31,13 +31,8 @@ FW_SRC     := $(wildcard firmware/*.c firmware/core/*.c)
 FW_OBJS    := $(patsubst firmware/%.c,$(FW_OBJ)/%.o,$(FW_SRC))
 FW_STAMP   := $(FW_GEN)/.generated
 
-# Generation: `omnigen generate` once it exists; until then the same pure functions through
-# omnigen build's --generate-only. Either writes board/config/tables/schedule into FW_GEN.
-ifneq ($(wildcard omnigen/commands/generate.py),)
+# Generation: board/config/tables/schedule into FW_GEN.
 FW_GENERATE ?= $(OMNIGEN) generate --robot $(ROBOT) --out $(FW_GEN)
-else
-FW_GENERATE ?= $(PY) -m omnigen.cli build --robot $(ROBOT) --out $(BUILD) --generate-only
-endif
 
 .PHONY: firmware size flash fuses docs-protocol
 

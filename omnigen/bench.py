@@ -11,7 +11,6 @@ a table of the targets printed. Cycles follow simavr's instruction timing (not s
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import os
@@ -415,13 +414,11 @@ def check_firmware_robot(gen_dir: Path, robot) -> None:
 
 # ---- host-side generation time ------------------------------------------------------------------
 def generate_command(robot_arg: str | None, out: Path) -> list[str]:
-    """`omnigen generate`, or `omnigen build --generate-only` while generate does not exist."""
+    """`omnigen generate` into out/gen."""
     exe = Path(sys.executable).with_name("omnigen")
     base = [str(exe)] if exe.exists() else [sys.executable, "-m", "omnigen.cli"]
     robot = ["--robot", robot_arg] if robot_arg else []
-    if importlib.util.find_spec("omnigen.commands.generate") is not None:
-        return [*base, "generate", *robot, "--out", str(out / "gen")]
-    return [*base, "build", "--generate-only", *robot, "--out", str(out)]
+    return [*base, "generate", *robot, "--out", str(out / "gen")]
 
 
 def time_generate(robot_arg: str | None, runs: int = GENERATE_RUNS) -> tuple[list[float], list[str]]:

@@ -2,13 +2,14 @@
 
 The generator is a pure function: the same inputs give byte-identical files (no timestamps, no
 absolute paths, no dict-order surprises). Writing is the CLI's job (`write_files`), done only
-after every file rendered, so a failure leaves nothing half-written.
+after every file rendered, and all files or none, so a failure leaves nothing half-written.
 
 C-literal filters range-check every value against its C type and add the right suffix, so a
 value that does not fit is an error here, not a silent truncation in the compiler.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import jinja2
 
 from . import __version__
+from .errors import ParamError
 from .resources import templates_dir
 
 C_TYPES = {
@@ -95,17 +97,62 @@ def render(template: str, **context) -> str:
                                                         **context)
 
 
-def write_files(out_dir: str | os.PathLike, files: dict[str, str | bytes]) -> list[Path]:
-    """Write every file atomically (temp file + rename), after all of them rendered."""
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_targets(targets: dict[Path, str | bytes], *, make_dirs: tuple[Path, ...] = ()) -> list[Path]:
+    """Write every file as one step: the missing directories of `make_dirs` first, then every
+    file to a temporary file beside its target, and only when all of them are written rename
+    them all into place. Any OSError removes the temporary files and the directories made
+    here, and is a ParamError on `out_dir` naming the path and the OS's reason: nothing is
+    left half-written. Files get the umask's mode (mkstemp's 0600 is not meant for them)."""
+    mode = 0o666 & ~_umask()
+    made: list[Path] = []
+    temps: list[tuple[str, Path]] = []
+    where = None
+    for target in targets:      # the one thing that would make a rename fail half-way through
+        if target.is_dir():
+            raise ParamError("out_dir", f"cannot write {str(target)!r} (got a directory of that name; "
+                             "expected a file or nothing there)", str(target))
+    try:
+        for d in make_dirs:
+            missing = [p for p in (d, *d.parents) if not p.exists()][::-1]
+            for p in missing:
+                where = p
+                p.mkdir()
+                made.append(p)
+        for target, content in sorted(targets.items()):
+            where = target
+            data = content.encode("utf-8") if isinstance(content, str) else content
+            fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
+            temps.append((tmp, target))
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.chmod(tmp, mode)
+        for tmp, target in temps:
+            where = target
+            os.replace(tmp, target)      # same directory: atomic, and no failure is expected here
+    except OSError as e:
+        for tmp, _ in temps:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        for p in reversed(made):
+            with contextlib.suppress(OSError):
+                p.rmdir()
+        raise ParamError("out_dir", f"cannot write {str(where)!r} (got {e.strerror or e}; expected a "
+                         "writable place)", str(where)) from None
+    return [target for _, target in temps]
+
+
+def write_files(out_dir: str | os.PathLike, files: dict[str, str | bytes], *,
+                parents: bool = False) -> list[Path]:
+    """Write files into out_dir (created if missing; with its missing parents only when
+    `parents`), all of them or none (write_targets)."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    for name, content in sorted(files.items()):
-        target = out / name
-        data = content.encode("utf-8") if isinstance(content, str) else content
-        fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{name}.")
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, target)
-        written.append(target)
-    return written
+    if not out.exists() and not parents and not out.parent.is_dir():
+        raise ParamError("out_dir", f"the parent directory {str(out.parent)!r} does not exist (got "
+                         f"{str(out)!r}; expected a directory in an existing one)")
+    return write_targets({out / name: content for name, content in files.items()}, make_dirs=(out,))

@@ -26,12 +26,13 @@ def generated_files(robot, source_name: str, sched=None) -> dict[str, str | byte
 
 
 def write_generated(files: dict[str, str | bytes], gen_dir: Path) -> list[Path]:
+    """Write every file (all or none, gen_dir and its parents created), then remove the
+    generated sources an earlier run left that this one does not produce."""
     gen_dir = Path(gen_dir)
-    gen_dir.mkdir(parents=True, exist_ok=True)
+    written = write_files(gen_dir, files, parents=True)
     for stale in gen_dir.glob("*.[ch]"):
         if stale.name not in files:
             stale.unlink()
-    written = write_files(gen_dir, files)
     (gen_dir / ".generated").touch()
     return written
 

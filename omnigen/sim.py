@@ -52,6 +52,7 @@ class SimResult:
     stops: list                            # [{"t_s", "latency_ms"}]
     duration_s: float
     trace: harness.Trace | None = None
+    finished: bool = True                  # the schedule ran to its end within the simulated time
 
     def report(self) -> dict:
         worst = int(np.argmax(self.deviation_mm))
@@ -62,6 +63,7 @@ class SimResult:
             "max_slip_mm_s": round(float(np.max(self.path.slip_mm_s)), 4),
             "stops": self.stops,
             "duration_s": round(self.duration_s, 3),
+            "finished": self.finished,
             # beyond the contract, for the human report
             "worst_point_mm": [round(float(self.path.x_mm[worst]), 1), round(float(self.path.y_mm[worst]), 1)],
             "departure_mm": round(self.departure_mm, 3),
@@ -155,7 +157,8 @@ def drive_commands(robot, cmds: FrameCommands, servo_model, pose0) -> drive_mode
     return drive_model.drive(robot, cmds.t_s, servo_deg, wheel, servo_model, pose0=pose0)
 
 
-def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None) -> SimResult:
+def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None,
+             finished=True) -> SimResult:
     plan = sched.plan
     path = drive_commands(robot, cmds, servo_model, sched.path.pose0)
     # The planned chassis path from where the run starts, servos straight at pose0, through the
@@ -170,7 +173,7 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     ideal, _ = tables.ideal_ocr(robot, kappa_q32)
     err = np.abs(cmds.servo_ocr[:, :len(kappa_q32)] - ideal)
     return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,
-                     float(cmds.t_s[-1] + FRAME_S), trace)
+                     float(cmds.t_s[-1] + FRAME_S), trace, finished)
 
 
 def model_commands(robot, sched, table=None, ir_by_tick=None):
@@ -211,8 +214,14 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     # firmware's (tests require the two command sequences to be equal).
     ir_by_tick = _ir_sampler(robot, ir_events, t0[start:] / tr.freq_hz) if ir_events else None
     model, kappa = model_commands(robot, sched, ir_by_tick=ir_by_tick)
-    fw = _from(cmds, start, start + len(model.t_s))
-    return _compare(robot, sched, fw, kappa, servo_model, "firmware", stops, tr)
+    # An obstacle that never clears holds the run past the simulated time: the firmware's
+    # frames end before the twin's, the run did not finish, and both are compared as far as
+    # the firmware got.
+    frames = len(cmds.t_s) - start
+    finished = len(model.t_s) <= frames
+    n = min(len(model.t_s), frames)
+    fw = _from(cmds, start, start + n)
+    return _compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
 
 
 def _ir_sampler(robot, ir_events, tick_t_s):
@@ -222,7 +231,11 @@ def _ir_sampler(robot, ir_events, tick_t_s):
     sample_s = 100e-6                       # the tick reads the pins this soon after the frame starts
 
     def bits(j: int) -> int:
-        t = (tick_t_s[j] if j < len(tick_t_s) else tick_t_s[-1] + (j - len(tick_t_s) + 1) * FRAME_S) + sample_s
+        if j >= len(tick_t_s):
+            # beyond the simulated time (only a run still held there gets this far): clear, so
+            # the twin's run ends; run_firmware compares no frame past the firmware's last
+            return 0
+        t = tick_t_s[j] + sample_s
         level = [1 - active] * 4
         for te, ch, lv in events:
             if te <= t:
@@ -232,12 +245,15 @@ def _ir_sampler(robot, ir_events, tick_t_s):
 
 
 def _stops(tr: harness.Trace, robot, ir_events) -> list:
-    """For each obstacle appearing: time, and latency until the motor PWM stopped."""
+    """For each obstacle appearing: time, latency until the motor PWM stopped, and when that
+    sensor read clear again (None: never, within the scenario)."""
     active = 0 if robot.ir.active_low else 1
     stops = []
-    for t_s, _, level in sorted(ir_events):
+    events = sorted(ir_events)
+    for k, (t_s, sensor, level) in enumerate(events):
         if level != active:
             continue
+        cleared = next((round(t, 4) for t, ch, lv in events[k + 1:] if ch == sensor and lv != active), None)
         t_cyc = int(round(t_s * F_CPU_HZ))
         m = tr.motor[0]
         # the first frame starting after the sensor went active whose PWM stops early
@@ -247,22 +263,31 @@ def _stops(tr: harness.Trace, robot, ir_events) -> list:
                 # it ran high_cycles at duty pd in this frame before the stop
                 ran = m["high"][j] / pd if pd > 0 else 0
                 latency = (m["t"][j] + ran - t_cyc) / F_CPU_HZ
-                stops.append({"t_s": round(t_s, 4), "latency_ms": round(latency * 1000, 3)})
+                stops.append({"t_s": round(t_s, 4), "latency_ms": round(latency * 1000, 3),
+                              "cleared_t_s": cleared})
                 break
     return stops
 
 
 # ---- plot --------------------------------------------------------------------------------------------
-def plot_png(results: list[SimResult], sched, out_path: str | Path) -> None:
+def plot_png(results: list[SimResult], sched) -> bytes:
+    """Ideal, planned and driven paths; servo angles and wheel speeds over time, as PNG bytes.
+    The rear servos mirror the front ones (RL = -FL, RR = -FR) and each side's wheels share a
+    speed (FL with RL, FR with RR): colour tells the module, line style front (solid, wide)
+    from rear (dashed, on top), so coinciding curves stay distinguishable. Legends sit
+    outside the axes."""
+    import io
+
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig = plt.figure(figsize=(13, 8.5))
-    ax_ideal = fig.add_subplot(2, 2, 1)
-    ax_driven = fig.add_subplot(2, 2, 2)
-    ax_servo = fig.add_subplot(4, 1, 3)
-    ax_speed = fig.add_subplot(4, 1, 4, sharex=ax_servo)
+    fig = plt.figure(figsize=(13, 9.5))
+    grid = fig.add_gridspec(4, 2, height_ratios=[3.2, 3.2, 1.3, 1.3])
+    ax_ideal = fig.add_subplot(grid[0:2, 0])
+    ax_driven = fig.add_subplot(grid[0:2, 1])
+    ax_servo = fig.add_subplot(grid[2, :])
+    ax_speed = fig.add_subplot(grid[3, :], sharex=ax_servo)
     plan, ideal = sched.plan, sched.plan.ideal
     ax_ideal.plot(ideal.x_mm, ideal.y_mm, "k-", lw=1, label="ideal path")
     ax_ideal.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b--", lw=1, label=f"planned ({plan.planner})")
@@ -274,22 +299,27 @@ def plot_png(results: list[SimResult], sched, out_path: str | Path) -> None:
                        label=f"driven, {res.source} (max dev {r['max_deviation_mm']:.2f} mm)")
     ax_driven.set_title("(b) driven by the simulated firmware")
     for ax in (ax_ideal, ax_driven):
-        ax.set_aspect("equal", adjustable="box")
+        ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x, mm")
         ax.set_ylabel("y, mm")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper right")
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, frameon=False)
     res = results[0]
     t = res.path.t_s
+    style = {"FL": ("tab:blue", "-", 2.2), "RL": ("tab:cyan", "--", 1.0),
+             "FR": ("tab:red", "-", 2.2), "RR": ("tab:orange", "--", 1.0)}
     for i, m in enumerate(kinematics.MODULES):
-        ax_servo.plot(t, res.path.servo_deg[i], lw=0.8, label=m)
-        ax_speed.plot(t, res.path.wheel_speed_mm_s[i], lw=0.8, label=m)
+        colour, ls, lw = style[m]
+        ax_servo.plot(t, res.path.servo_deg[i], color=colour, ls=ls, lw=lw, label=m)
+        ax_speed.plot(t, res.path.wheel_speed_mm_s[i], color=colour, ls=ls, lw=lw, label=m)
     ax_servo.set_ylabel("servo, deg")
     ax_speed.set_ylabel("wheel speed, mm/s")
-    ax_speed.set_xlabel(f"time, s ({res.source})")
+    ax_speed.set_xlabel(f"time, s ({res.source}; front wheels solid, rear dashed)")
     for ax in (ax_servo, ax_speed):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=4, loc="upper right")
+        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.005, 0.5), frameon=False)
     fig.tight_layout()
-    fig.savefig(out_path, dpi=100, metadata={"Software": None})
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
+    return buf.getvalue()

@@ -168,7 +168,8 @@ def test_sim_json_contract_and_bad_scenario(tmp_path, lane):
     out = run_omnigen("sim", "--model", "--lane-change", "300", "--length", "1500", "--json", check=True).stdout
     rep = json.loads(out)
     assert list(rep) == ["max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s",
-                         "stops", "duration_s"]
+                         "stops", "duration_s", "finished"]
+    assert rep["finished"] is True
     bad = tmp_path / "bad.txt"
     bad.write_text("1.0 FL 0\nsoon FL 1\n")
     proc = run_omnigen("sim", "--firmware", elf, "--line", "300", "--scenario", bad)

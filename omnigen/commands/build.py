@@ -1,7 +1,7 @@
 """`omnigen build`: generate the robot's headers and compile the firmware ELF, from an installed
 package (no clone, no make), with exactly the flags of firmware/firmware.mk.
 
-    omnigen build [--robot FILE] [--out DIR] [--generate-only]
+    omnigen build [--robot FILE] [--out DIR]
 
 writes DIR/gen/ (tables, schedule, board, config), DIR/fw/ (objects, stack-usage files) and
 DIR/omnigen.elf, .hex, .map, then prints the size summary (flash, RAM, worst stack) that
@@ -39,9 +39,8 @@ def register(sub) -> None:
     p = sub.add_parser("build", help="generate and compile the firmware ELF (avr-gcc)")
     add_robot_arg(p)
     p.add_argument("--out", default="build", metavar="DIR",
-                   help="output directory (default: build): DIR/gen, DIR/fw, DIR/omnigen.elf")
-    p.add_argument("--generate-only", action="store_true",
-                   help="only write DIR/gen (what make calls until `omnigen generate` exists)")
+                   help="output directory, created if its parent exists: DIR/gen, DIR/fw, DIR/omnigen.elf "
+                        "(default: build)")
     p.set_defaults(func=run)
 
 
@@ -225,20 +224,15 @@ def summary(elf: Path, obj_dir: Path) -> str:
 
 # ---- the command --------------------------------------------------------------------------------
 def run(args) -> int:
-    from ..cli import load_robot
+    from ..cli import check_out_dir, load_robot, options_for
     from ..generate import source_name_for
+    out = check_out_dir(args, "out")
     robot = load_robot(args)
     source = source_name_for(args.robot)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: not a directory (got {args.out!r}; expected a directory to write into)")
-    if not args.generate_only:
-        _need_tool(FW_CC)                  # fail before writing anything
+    _need_tool(FW_CC)                  # fail before writing anything
     gen = out / "gen"
-    generate(robot, source, gen)
-    if args.generate_only:
-        print(f"generated {gen}")
-        return 0
+    with options_for(args, out_dir="out"):
+        generate(robot, source, gen)
     elf = compile_firmware(gen, out)
     print(summary(elf, out / "fw"))
     return 0

@@ -7,10 +7,6 @@ what `make` calls. Default path: the paper's spiral, 5 turns, at the robot's max
 """
 from __future__ import annotations
 
-from pathlib import Path
-
-from ..errors import UserError
-
 
 def register(sub) -> None:
     from ..cli import add_robot_arg
@@ -18,21 +14,21 @@ def register(sub) -> None:
     p = sub.add_parser("generate", help="tables, schedule and config headers for the firmware")
     add_robot_arg(p)
     add_path_args(p)
-    p.add_argument("--out", default="build/gen", metavar="DIR", help="output directory (default build/gen)")
+    p.add_argument("--out", default="build/gen", metavar="DIR",
+                   help="output directory, created if its parent exists (default build/gen)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from ..cli import load_robot
+    from ..cli import check_out_dir, load_robot, options_for
     from ..generate import generated_files, source_name_for, write_generated
     from .schedule import schedule_from_args
+    out = check_out_dir(args, "out")        # before any work
     robot = load_robot(args)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: not a directory (got {args.out!r}; expected a directory to write into)")
     sched = schedule_from_args(args, robot)
     files = generated_files(robot, source_name_for(args.robot), sched)
-    written = write_generated(files, out)
+    with options_for(args, out_dir="out"):
+        written = write_generated(files, out)
     rep = sched.report()
     print(f"generated {len(written)} files in {out}: {', '.join(p.name for p in written)}")
     print(f"  schedule: {rep['segments']} segments, {rep['bytes']} bytes, {rep['length_mm']:.0f} mm, "

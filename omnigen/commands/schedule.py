@@ -4,19 +4,20 @@
                      [--tolerance-mm T] [--out DIR] [--plot FILE.png] [--json]
 
 The path options (`add_path_args`, `path_from_args`, `schedule_from_args`) are shared with
-`omnigen generate` and `omnigen sim`. Everything is computed and rendered first; files are
-written last, so bad input leaves nothing behind.
+`omnigen generate` and `omnigen sim`. Output paths are checked first; everything is computed
+and rendered next; files are written last, so bad input leaves nothing behind.
 """
 from __future__ import annotations
 
 import argparse
 import io
-from pathlib import Path as FsPath
+from dataclasses import replace
 
 from ..errors import UserError
 from ..generate import source_name_for
 
-SOURCES = ("--spiral", "--circle", "--line", "--figure8", "--lane-change", "--y", "--x", "--r", "--csv")
+# The path sources, by argparse dest (one per run; the spiral by default).
+SOURCES = ("spiral", "circle_mm", "line_mm", "figure8_mm", "lane_change_mm", "y", "x", "r", "csv")
 
 
 def register(sub) -> None:
@@ -26,45 +27,59 @@ def register(sub) -> None:
                                    "bit-exactly and report the deviation. Default path: the paper's spiral.")
     add_robot_arg(p)
     add_path_args(p)
-    p.add_argument("--out", metavar="DIR", help="write schedule.h, schedule.c and schedule.bin into DIR")
-    p.add_argument("--plot", metavar="FILE.png", help="plot ideal vs scheduled path and kappa(s) (PNG)")
-    p.add_argument("--json", action="store_true", help="print the JSON report only")
+    p.add_argument("--out", metavar="DIR",
+                   help="write schedule.h, schedule.c and schedule.bin into DIR (created if its parent exists; "
+                        "default: write nothing)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="plot ideal vs scheduled path and curvature along it, as PNG (default: no plot)")
+    p.add_argument("--json", action="store_true", help="print the JSON report only (default: a text report)")
     p.set_defaults(func=run)
 
 
 def add_path_args(parser: argparse.ArgumentParser) -> None:
-    """The path and planning options, as one argument group."""
+    """The path and planning options, as one argument group. Lengths carry their unit in the
+    name; the old spellings (--circle, --line, --figure8, --lane-change, --length) still work."""
     from ..cli import finite_float
+    from ..schedule import DEFAULT_TOLERANCE_MM
     g = parser.add_argument_group(
-        "path", "one path source (default: --spiral); lengths in mm; a range with a negative start "
-                "as --x-range=-100:100")
+        "path", "one path source (default: --spiral); negative values as --circle-mm -500 or "
+                "--x-range -100:100")
     g.add_argument("--spiral", action="store_true",
-                   help="Archimedean spiral from the origin outward (the paper's coverage run)")
+                   help="Archimedean spiral from the origin outward, the paper's coverage run (the default path)")
     g.add_argument("--spacing-mm", type=finite_float, metavar="MM",
                    help="spiral: distance between turns (default: the robot's width over the wheels)")
     g.add_argument("--turns", type=finite_float, metavar="N", help="spiral: number of turns (default 5)")
-    g.add_argument("--circle", type=finite_float, metavar="R", help="one circle of signed radius R (> 0 turns left)")
-    g.add_argument("--line", type=finite_float, metavar="L", help="a straight line of length L")
-    g.add_argument("--figure8", type=finite_float, metavar="R", help="two circles of radius R, left then right")
-    g.add_argument("--lane-change", type=finite_float, metavar="OFFSET",
-                   help="a smooth lateral offset (> 0 to the left) over --length")
-    g.add_argument("--length", type=finite_float, metavar="L", help="lane change: its length along x")
-    g.add_argument("--y", metavar="EXPR", help="y = f(x) with --x-range (the paper's form), or y(t) with --x")
-    g.add_argument("--x-range", metavar="A:B", help="--y f(x): x from A to B, driven towards +x")
-    g.add_argument("--x", metavar="EXPR", help="parametric x(t), with --y EXPR in t and --t-range")
-    g.add_argument("--t-range", metavar="A:B", help="parametric: t from A to B")
-    g.add_argument("--r", metavar="EXPR", help="polar r(theta), with --theta-range")
-    g.add_argument("--theta-range", metavar="A:B", help="polar: theta from A to B (radians; pi allowed)")
-    g.add_argument("--csv", metavar="FILE", help="waypoints x_mm,y_mm joined by a cubic smoothing spline")
+    g.add_argument("--circle-mm", "--circle", type=finite_float, metavar="R",
+                   help="one circle of signed radius R mm, > 0 turns left (default: none)")
+    g.add_argument("--line-mm", "--line", type=finite_float, metavar="L",
+                   help="a straight line of length L mm (default: none)")
+    g.add_argument("--figure8-mm", "--figure8", type=finite_float, metavar="R",
+                   help="two circles of radius R mm, left then right (default: none)")
+    g.add_argument("--lane-change-mm", "--lane-change", type=finite_float, metavar="OFFSET",
+                   help="a smooth lateral offset of OFFSET mm (> 0 to the left) over --length-mm (default: none)")
+    g.add_argument("--length-mm", "--length", type=finite_float, metavar="L",
+                   help="lane change: its length along x in mm (no default: required with --lane-change-mm)")
+    g.add_argument("--y", metavar="EXPR",
+                   help="y = f(x) with --x-range (the paper's form), or y(t) with --x; mm (default: none)")
+    g.add_argument("--x-range", metavar="A:B",
+                   help="--y f(x): x from A to B mm, driven towards +x (no default: required with --y)")
+    g.add_argument("--x", metavar="EXPR", help="parametric x(t) in mm, with --y EXPR in t and --t-range (default: none)")
+    g.add_argument("--t-range", metavar="A:B", help="parametric: t from A to B (no default: required with --x)")
+    g.add_argument("--r", metavar="EXPR", help="polar r(theta) in mm, with --theta-range (default: none)")
+    g.add_argument("--theta-range", metavar="A:B",
+                   help="polar: theta from A to B radians, pi allowed (no default: required with --r)")
+    g.add_argument("--csv", metavar="FILE",
+                   help="waypoints x_mm,y_mm joined by a cubic smoothing spline (default: none)")
     g.add_argument("--smoothing-mm", type=finite_float, metavar="MM",
                    help="CSV: allowed RMS distance from the waypoints (default 0: through every one)")
     g.add_argument("--planner", choices=("track", "clamp"), default="track",
-                   help="track (default): a curvature-limited follower that rejoins the ideal path; "
+                   help="track (the default): a curvature-limited follower that rejoins the ideal path; "
                         "clamp: the paper's rule (radius_min / straight), open loop")
     g.add_argument("--speed-mm-s", type=finite_float, metavar="V",
-                   help="cruise speed (default and maximum: the robot's drive.max_speed_mm_s)")
+                   help="cruise speed in mm/s (default and maximum: the robot's drive.max_speed_mm_s)")
     g.add_argument("--tolerance-mm", type=finite_float, default=None, metavar="T",
-                   help="largest distance of the replayed schedule from the planned path (default 0.05)")
+                   help="largest distance of the replayed schedule from the planned path "
+                        f"(default {DEFAULT_TOLERANCE_MM:g} mm)")
 
 
 def _given(args, dest: str) -> bool:
@@ -72,63 +87,84 @@ def _given(args, dest: str) -> bool:
     return value is not None and value is not False      # 0 is a given (bad) value
 
 
-def path_from_args(args, robot):
-    """The Path the options describe (UserError naming the option on bad input)."""
-    from .. import kinematics, paths
+# Per source: its library function's parameters -> the options' dests.
+_SOURCE_PARAMS = {
+    "spiral": {"spacing_mm": "spacing_mm", "turns": "turns"},
+    "circle_mm": {"radius_mm": "circle_mm"},
+    "line_mm": {"length_mm": "line_mm"},
+    "figure8_mm": {"radius_mm": "figure8_mm"},
+    "lane_change_mm": {"offset_mm": "lane_change_mm", "length_mm": "length_mm"},
+    "y": {"y_expr": "y", "x_range": "x_range"},
+    "x": {"x_expr": "x", "y_expr": "y", "t_range": "t_range"},
+    "r": {"r_expr": "r", "theta_range": "theta_range"},
+    "csv": {"csv_file": "csv", "smoothing_mm": "smoothing_mm"},
+}
 
-    given = {opt for opt in SOURCES if _given(args, opt.lstrip("-").replace("-", "_"))}
-    if "--x" in given:
-        given.discard("--y")        # --x and --y together: one parametric source
-    spiral_opts = [o for o in ("--spacing-mm", "--turns") if _given(args, o.lstrip("-").replace("-", "_"))]
+
+def path_from_args(args, robot):
+    """The Path the options describe (UserError naming the option as typed on bad input)."""
+    from .. import kinematics, paths
+    from ..cli import option_name, options_for
+
+    opt = lambda dest: option_name(args, dest)      # noqa: E731
+    given = {dest for dest in SOURCES if _given(args, dest)}
+    if "x" in given:
+        given.discard("y")          # --x and --y together: one parametric source
+    spiral_opts = [d for d in ("spacing_mm", "turns") if _given(args, d)]
     if spiral_opts and not given:
-        given = {"--spiral"}
+        given = {"spiral"}
     if len(given) > 1:
         a, b = sorted(given, key=SOURCES.index)[:2]
-        raise UserError(f"{b}: conflicts with {a} (got two path sources; expected one)")
-    source = next(iter(given)) if given else "--spiral"
+        raise UserError(f"{opt(b)}: conflicts with {opt(a)} (got two path sources; expected one)")
+    source = next(iter(given)) if given else "spiral"
+    src = "--x/--y" if source == "x" else opt(source)
 
-    def stray(option: str, needs: str):
-        if _given(args, option.lstrip("-").replace("-", "_")):
-            raise UserError(f"{option}: only applies to {needs} (got it with {source}; expected it with {needs})")
+    def stray(dest: str, needs: str):
+        if _given(args, dest):
+            raise UserError(f"{opt(dest)}: only applies to {needs} (got it with {src}; expected it with {needs})")
 
-    if source != "--spiral":
-        for o in spiral_opts:
-            stray(o, "--spiral")
-    if source != "--lane-change":
-        stray("--length", "--lane-change")
-    if source != "--y":
-        stray("--x-range", "--y EXPR in x")
-    if source != "--x":
-        stray("--t-range", "--x EXPR --y EXPR")
-    if source != "--r":
-        stray("--theta-range", "--r")
-    if source != "--csv":
-        stray("--smoothing-mm", "--csv")
+    if source != "spiral":
+        for d in spiral_opts:
+            stray(d, "--spiral")
+    if source != "lane_change_mm":
+        stray("length_mm", opt("lane_change_mm"))
+    if source != "y":
+        stray("x_range", "--y EXPR in x")
+    if source != "x":
+        stray("t_range", "--x EXPR --y EXPR")
+    if source != "r":
+        stray("theta_range", "--r")
+    if source != "csv":
+        stray("smoothing_mm", "--csv")
 
-    def need(option: str):
-        value = getattr(args, option.lstrip("-").replace("-", "_"))
+    def need(dest: str):
+        value = getattr(args, dest)
         if value is None:
-            raise UserError(f"{option}: missing (got {source} without it; expected {source} ... {option} ...)")
+            raise UserError(f"{opt(dest)}: missing (got {src} without it; expected {src} ... {opt(dest)} ...)")
         return value
 
-    if source == "--spiral":
-        spacing = args.spacing_mm if args.spacing_mm is not None else kinematics.width_over_wheels_mm(robot.geometry)
-        return paths.spiral(spacing, args.turns if args.turns is not None else 5.0)
-    if source == "--circle":
-        return paths.circle(args.circle)
-    if source == "--line":
-        return paths.line(args.line)
-    if source == "--figure8":
-        return paths.figure8(args.figure8)
-    if source == "--lane-change":
-        return paths.lane_change(args.lane_change, need("--length"))
-    if source == "--y":
-        return paths.explicit(args.y, need("--x-range"))
-    if source == "--x":
-        return paths.parametric(args.x, need("--y"), need("--t-range"))
-    if source == "--r":
-        return paths.polar(args.r, need("--theta-range"))
-    return paths.waypoints(args.csv, args.smoothing_mm if args.smoothing_mm is not None else 0.0)
+    with options_for(args, **_SOURCE_PARAMS[source]):
+        if source == "spiral":
+            spacing = args.spacing_mm if args.spacing_mm is not None else \
+                kinematics.width_over_wheels_mm(robot.geometry)
+            path = paths.spiral(spacing, args.turns if args.turns is not None else 5.0)
+        elif source == "circle_mm":
+            path = paths.circle(args.circle_mm)
+        elif source == "line_mm":
+            path = paths.line(args.line_mm)
+        elif source == "figure8_mm":
+            path = paths.figure8(args.figure8_mm)
+        elif source == "lane_change_mm":
+            path = paths.lane_change(args.lane_change_mm, need("length_mm"))
+        elif source == "y":
+            path = paths.explicit(args.y, need("x_range"))
+        elif source == "x":
+            path = paths.parametric(args.x, need("y"), need("t_range"))
+        elif source == "r":
+            path = paths.polar(args.r, need("theta_range"))
+        else:
+            path = paths.waypoints(args.csv, args.smoothing_mm if args.smoothing_mm is not None else 0.0)
+    return replace(path, option=src)       # later messages (the schedule's) name the option
 
 
 def schedule_options(args) -> dict:
@@ -140,40 +176,48 @@ def schedule_options(args) -> dict:
 
 def schedule_from_args(args, robot):
     """path_from_args + schedule_for: what `generate` and `sim` call."""
+    from ..cli import options_for
     from ..schedule import schedule_for
-    return schedule_for(robot, path_from_args(args, robot), **schedule_options(args))
+    path = path_from_args(args, robot)
+    with options_for(args, planner="planner", speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
+        return schedule_for(robot, path, **schedule_options(args))
 
 
 # ---- plot ---------------------------------------------------------------------------------------
 def plot_png(sched) -> bytes:
     """The analogue of the paper's Fig. 7: ideal vs scheduled path, infeasible stretches marked,
-    and kappa(s) below."""
+    and curvature along the path below. Legends sit below their axes, off the data, and name
+    every colour drawn."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.patches import Patch
 
     from .. import planner as planner_mod
     from ..schedule import GRID_MM
 
     pl, path, rep = sched.plan, sched.path, sched.replay
     rpt = sched.report()
-    fig, (ax, axk) = plt.subplots(2, 1, figsize=(8.5, 11), gridspec_kw={"height_ratios": [2.2, 1]})
+    fig, (ax, axk) = plt.subplots(2, 1, figsize=(8.5, 12), gridspec_kw={"height_ratios": [2.2, 1]})
     ax.plot(path.x_mm, path.y_mm, color="0.55", lw=1.0, label="ideal path")
     over_k, over_rate, _ = planner_mod.infeasible_masks(path, pl.limits)
-    first = True
-    for mask, colour in ((over_k, "tab:red"), (over_rate, "tab:orange")):
-        for a, b in planner_mod._runs(mask):
+    kinds = ((over_k, "tab:red", "infeasible: curvature beyond 1/radius_min"),
+             (over_rate, "tab:orange", "infeasible: curvature rate beyond the servo slew"))
+    for mask, colour, label in kinds:
+        for n, (a, b) in enumerate(planner_mod._runs(mask)):
             ax.plot(path.x_mm[a:b + 1], path.y_mm[a:b + 1], color=colour, lw=3.0, alpha=0.6,
-                    label="infeasible (curvature)" if colour == "tab:red" and first else None)
-            first = first and colour != "tab:red"
+                    label=label if n == 0 else None)
+            if path.s_mm[b] - path.s_mm[a] < 0.01 * path.length_mm:    # too short to see: ringed
+                m = (a + b) // 2
+                ax.plot(path.x_mm[m], path.y_mm[m], "o", ms=9, mfc="none", mec=colour, mew=1.5)
     ax.plot(rep.x_mm, rep.y_mm, color="tab:blue", lw=1.0, label=f"scheduled ({pl.planner}), bit-exact replay")
-    ax.plot(rep.x_mm[0], rep.y_mm[0], "ko", ms=4)
-    ax.set_aspect("equal")
+    ax.plot(rep.x_mm[0], rep.y_mm[0], "ko", ms=4, label="start")
+    ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2, fontsize=8, frameon=False)
     ax.set_title(f"{path.description}\nplanner {pl.planner}: departure {rpt['departure_mm']:.1f} mm, "
                  f"deviation max {rpt['max_deviation_mm']:.3f} mm (RMS {rpt['rms_deviation_mm']:.3f}); "
                  f"{rpt['segments']} segments, {rpt['bytes']} bytes", fontsize=9)
@@ -181,28 +225,40 @@ def plot_png(sched) -> bytes:
     kmax = pl.limits.kappa_max_per_mm
     ideal_k = np.interp(pl.ideal_s_mm, path.s_mm, path.kappa_per_mm)
     axk.plot(pl.s_mm, ideal_k * 1000, color="0.55", lw=1.0, label="ideal (at the tracked point)")
-    axk.plot(pl.s_mm, pl.kappa_per_mm * 1000, color="tab:green", lw=1.0, label="planned")
+    axk.plot(pl.s_mm, pl.kappa_per_mm * 1000, color="tab:green", lw=2.5, alpha=0.5, label="planned")
     s_tick = np.concatenate([[0], np.cumsum(rep.ds_q16)])[:-1] / 65536.0
     axk.step(s_tick, rep.kappa_q32 / 2**32 * 1000, where="post", color="tab:blue", lw=0.8,
              label="schedule, per tick")
     for sgn in (1, -1):
-        axk.axhline(sgn * kmax * 1000, color="tab:red", ls="--", lw=0.8)
+        axk.axhline(sgn * kmax * 1000, color="tab:red", ls="--", lw=0.8,
+                    label="±1/radius_min" if sgn > 0 else None)
+    shaded = set()
     for st in pl.stretches:
         lo = np.searchsorted(pl.ideal_s_mm, st.start_mm)
         hi = np.searchsorted(pl.ideal_s_mm, st.start_mm + st.length_mm)
-        axk.axvspan(pl.s_mm[min(lo, len(pl.s_mm) - 1)], pl.s_mm[min(hi, len(pl.s_mm) - 1)],
-                    color="tab:red" if st.kind == "curvature" else "tab:orange", alpha=0.12)
+        colour = "tab:red" if st.kind == "curvature" else "tab:orange"
+        a, b = pl.s_mm[min(lo, len(pl.s_mm) - 1)], pl.s_mm[min(hi, len(pl.s_mm) - 1)]
+        axk.axvspan(a, b, color=colour, alpha=0.12)
+        if b - a < 0.005 * pl.length_mm:            # too narrow to see: a line as well
+            axk.axvline((a + b) / 2, color=colour, alpha=0.5, lw=1.5)
+        shaded.add(st.kind)
+    handles, labels = axk.get_legend_handles_labels()
+    for kind, colour in (("curvature", "tab:red"), ("curvature rate", "tab:orange")):
+        if kind in shaded:
+            handles.append(Patch(color=colour, alpha=0.12))
+            labels.append(f"infeasible stretch: {kind}")
     span = max(1.5 * kmax, 1.1 * float(np.max(np.abs(pl.kappa_per_mm))))
     axk.set_ylim(-span * 1000, span * 1000)
     axk.set_xlim(0, max(pl.length_mm, GRID_MM))
     axk.set_xlabel("s along the schedule (mm)")
     axk.set_ylabel("curvature (1/m)")
     axk.grid(alpha=0.3)
-    axk.legend(loc="upper right", fontsize=8)
-    axk.set_title(f"±1/radius_min = ±{kmax * 1000:.3f} /m (dashed); infeasible stretches shaded", fontsize=9)
+    axk.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=8,
+               frameon=False)
+    axk.set_title(f"curvature along the path: ±1/radius_min = ±{kmax * 1000:.3f} /m (dashed)", fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
     return buf.getvalue()
 
@@ -219,8 +275,7 @@ def _text_report(sched, written) -> str:
              f"departure from the ideal path: {r['departure_mm']:.1f} mm; infeasible: {r['infeasible_mm']:.1f} mm"]
     for rj in pl.rejoins:
         st = rj.stretch
-        where = (f"{st.kind} at {st.start_mm:.1f} mm for {st.length_mm:.1f} mm "
-                 f"(peak {st.peak:.4g}, limit {st.limit:.4g})")
+        where = f"{st.kind} at {st.start_mm:.1f} mm for {st.length_mm:.1f} mm ({_peak_and_limit(st)})"
         if rj.at_mm is None:
             lines.append(f"  {where}: never back within 1 mm of the ideal path")
         else:
@@ -230,23 +285,28 @@ def _text_report(sched, written) -> str:
     return "\n".join(lines)
 
 
+def _peak_and_limit(stretch) -> str:
+    """A stretch's peak and limit in 1/m (curvature) or 1/m² (its rate along the path)."""
+    if stretch.kind == "curvature":
+        return (f"peak {stretch.peak * 1000:.4g} /m, limit {stretch.limit * 1000:.4g} /m = "
+                f"radius {1 / stretch.limit:.1f} mm")
+    return f"peak {stretch.peak * 1e6:.4g} /m², limit {stretch.limit * 1e6:.4g} /m²"
+
+
 def run(args) -> int:
-    from ..cli import load_robot, print_json
-    from ..codegen import write_files
+    from ..cli import check_out_dir, check_out_file, load_robot, print_json, write_outputs
     from ..schedule import render_schedule
 
-    if args.plot is not None and not args.plot.lower().endswith(".png"):
-        raise UserError(f"--plot: not a PNG file name (got {args.plot!r}; expected FILE.png)")
+    plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
+    out = check_out_dir(args, "out")
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
-    files = render_schedule(sched, source_name_for(args.robot)) if args.out else {}
-    png = plot_png(sched) if args.plot else None
-    written = []
-    if args.out:
-        written += write_files(args.out, files)
-    if png is not None:
-        target = FsPath(args.plot)
-        written += write_files(target.parent if str(target.parent) else ".", {target.name: png})
+    outputs = []
+    if out is not None:
+        outputs.append(("out", out, render_schedule(sched, source_name_for(args.robot)), True))
+    if plot is not None:
+        outputs.append(("plot", plot.parent, {plot.name: plot_png(sched)}, False))
+    written = write_outputs(args, outputs) if outputs else []
     if args.json:
         print_json(sched.report())
     else:

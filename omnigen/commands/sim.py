@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import UserError
 
 
@@ -24,23 +26,32 @@ def register(sub) -> None:
     p = sub.add_parser("sim", help="run the firmware in simavr and compare the driven path with the plan")
     add_robot_arg(p)
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--firmware", metavar="ELF", help="this ELF instead of one built for the robot and path")
-    src.add_argument("--model", action="store_true", help="the bit-exact Python twin of the firmware, no simavr")
+    src.add_argument("--firmware", metavar="ELF",
+                     help="this ELF instead of one built for the robot and path (default: built into "
+                          "build/sim/<hash>/ when missing)")
+    src.add_argument("--model", action="store_true",
+                     help="the bit-exact Python twin of the firmware, no simavr (default: the firmware in simavr)")
     p.add_argument("--pty", action="store_true",
-                   help="run the firmware on a pseudo-terminal, paced to real time, until killed")
+                   help="run the firmware on a pseudo-terminal, paced to real time, until killed (default: off)")
     p.add_argument("--eeprom", metavar="FILE",
-                   help="--pty: the simulated EEPROM image (loaded if it exists, saved at exit)")
+                   help="--pty: the simulated EEPROM image, loaded if it exists, saved at exit "
+                        "(default: a blank EEPROM, not saved)")
     add_path_args(p)
     p.add_argument("--servo-model", choices=("robot", "ideal"), default="robot",
-                   help="robot (default): the robot file's slew rate and dead time; ideal: instant servos")
-    p.add_argument("--slew-deg-s", type=finite_float, metavar="V", help="servo slew rate (overrides the robot file)")
-    p.add_argument("--dead-time-ms", type=finite_float, metavar="T", help="servo dead time (overrides the robot file)")
+                   help="robot (the default): the robot file's slew rate and dead time; ideal: instant servos")
+    p.add_argument("--slew-deg-s", type=finite_float, metavar="V",
+                   help="servo slew rate in deg/s (default: the robot's servo.slew_deg_per_s)")
+    p.add_argument("--dead-time-ms", type=finite_float, metavar="T",
+                   help="servo dead time in ms (default: the robot's servo.dead_time_ms)")
     p.add_argument("--presteer-ms", type=finite_float, metavar="T",
-                   help="firmware pre-steer time (overrides servo.presteer_ms; rebuilds the firmware)")
+                   help="firmware pre-steer time in ms, rebuilds the firmware (default: the robot's "
+                        "servo.presteer_ms)")
     p.add_argument("--scenario", metavar="FILE",
-                   help="IR scenario: lines `t_s sensor level` (sensor 0..3 = FL FR RL RR or a pin name)")
-    p.add_argument("--plot", metavar="FILE.png", help="ideal vs driven path, servo angles and wheel speeds")
-    p.add_argument("--json", action="store_true", help="print the JSON report only")
+                   help="IR scenario: lines `t_s sensor level` (sensor 0..3 = FL FR RL RR or a pin name; "
+                        "default: no obstacle)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="ideal vs driven path, servo angles and wheel speeds, as PNG (default: no plot)")
+    p.add_argument("--json", action="store_true", help="print the JSON report only (default: a text report)")
     p.set_defaults(func=run)
 
 
@@ -88,38 +99,45 @@ def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
     return events
 
 
+JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops",
+             "duration_s", "finished")
+
+
 def run(args) -> int:
     from .. import sim
-    from ..cli import load_robot, print_json
+    from ..cli import check_out_file, load_robot, print_json, write_outputs
     from ..generate import source_name_for
     from .schedule import schedule_from_args
-    robot = sim.with_presteer(load_robot(args), args.presteer_ms)
-    servo_model = servo_model_from_args(args, robot)
+    plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
+    if args.eeprom and not args.pty:
+        raise UserError("--eeprom: only with --pty (got it without; expected --pty --eeprom FILE)")
+    if args.eeprom and not Path(args.eeprom).parent.is_dir():
+        raise UserError(f"--eeprom: the directory {str(Path(args.eeprom).parent)!r} does not exist (got "
+                        f"{args.eeprom!r}; expected FILE in an existing directory)")
     if args.model and args.pty:
         raise UserError("--pty: needs the firmware (got --model; the twin has no serial port)")
     if args.model and args.scenario:
         raise UserError("--scenario: needs the firmware (got --model; the twin models no IR sensors)")
+    if args.firmware and not Path(args.firmware).is_file():
+        raise UserError(f"--firmware: not found (got {args.firmware!r}; expected an ELF built by "
+                        "`make` or `omnigen build`)")
+    robot = sim.with_presteer(load_robot(args), args.presteer_ms)
+    servo_model = servo_model_from_args(args, robot)
     ir = read_scenario(args.scenario, robot) if args.scenario else []
     sched = schedule_from_args(args, robot)
     if args.firmware:
         elf = Path(args.firmware)
-        if not elf.is_file():
-            raise UserError(f"--firmware: not found (got {args.firmware!r}; expected an ELF built by "
-                            "`make` or `omnigen build`)")
     elif not args.model:
         elf = sim.firmware_for(robot, sched, source_name_for(args.robot))
-    if args.eeprom and not args.pty:
-        raise UserError("--eeprom: only with --pty (got it without; expected --pty --eeprom FILE)")
     if args.pty:
         return _pty(robot, elf, args.eeprom)
     result = sim.run_model(robot, sched, servo_model) if args.model else \
         sim.run_firmware(robot, sched, elf, servo_model, ir)
-    if args.plot:
-        sim.plot_png([result], sched, args.plot)
+    if plot is not None:
+        write_outputs(args, [("plot", plot.parent, {plot.name: sim.plot_png([result], sched)}, False)])
     rep = result.report()
     if args.json:
-        print_json({k: rep[k] for k in ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks",
-                                        "max_slip_mm_s", "stops", "duration_s")})
+        print_json({k: rep[k] for k in JSON_KEYS})
         return 0
     print(f"{result.source} run of {sched.path.description} ({sched.plan.planner} planner), "
           f"{rep['duration_s']:.1f} s")
@@ -129,9 +147,17 @@ def run(args) -> int:
     print(f"  servo pulse error:               max {rep['max_servo_error_ticks']:.3f} ticks")
     print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
     for stop in rep["stops"]:
-        print(f"  obstacle at {stop['t_s']:.3f} s: motors off after {stop['latency_ms']:.2f} ms")
-    if args.plot:
-        print(f"  plot: {args.plot}")
+        cleared = "never cleared" if stop["cleared_t_s"] is None else f"cleared at {stop['cleared_t_s']:.3f} s"
+        print(f"  obstacle at {stop['t_s']:.3f} s: motors off after {stop['latency_ms']:.2f} ms; {cleared}")
+    if not rep["finished"]:
+        path = result.path
+        driven = float(np.sum(np.hypot(np.diff(path.x_mm), np.diff(path.y_mm))))
+        held = [s_["t_s"] for s_ in rep["stops"] if s_["cleared_t_s"] is None]
+        since = f"from {held[0]:.3f} s (scenario time) " if held else ""
+        print(f"  NOT FINISHED: held by an obstacle {since}to the end of the simulation; "
+              f"driven {driven:.0f} of {sched.plan.length_mm:.0f} mm of the schedule")
+    if plot is not None:
+        print(f"  plot: {plot}")
     return 0
 
 

@@ -1,25 +1,24 @@
 """`omnigen tables`: the fixed-point curvature -> servo tables as C (tables.h, tables.c)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 from ..cli import add_robot_arg, finite_float, load_robot, print_json
-from ..errors import UserError
 from ..generate import source_name_for
 
 
 def register(sub) -> None:
+    from ..tables import DEFAULT_MAX_ERROR_TICKS
     p = sub.add_parser("tables", help="fixed-point curvature -> servo lookup tables, rendered to C")
     add_robot_arg(p)
-    p.add_argument("--radius-min", type=finite_float, default=None, metavar="MM",
+    p.add_argument("--radius-min-mm", "--radius-min", type=finite_float, default=None, metavar="MM",
                    help="tightest radius the tables cover (default: the robot's geometric minimum; "
                         "a larger one is allowed)")
     p.add_argument("--max-error-ticks", type=finite_float, default=None, metavar="E",
                    help="largest error allowed against the float model, in 0.5 µs servo PWM ticks "
-                        "(default 0.6; the rounding floor is 0.5)")
-    p.add_argument("--out", default="build/gen", metavar="DIR",
-                   help="output directory (default: build/gen/)")
-    p.add_argument("--json", action="store_true", help="print the JSON report instead of text")
+                        f"(default {DEFAULT_MAX_ERROR_TICKS:g}; the rounding floor is 0.5)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="write tables.h and tables.c into DIR, created if its parent exists (default: "
+                        "build/gen/ for the text report; --json alone writes nothing)")
+    p.add_argument("--json", action="store_true", help="print the JSON report (default: a text report)")
     p.set_defaults(func=run)
 
 
@@ -27,12 +26,12 @@ def text_report(robot, table, written) -> str:
     from .. import tables
     lay = table.layout
     worst = table.worst_radius_mm
+    kappa_max_per_m = table.kappa_max_q32 / 2**32 * 1000
     lines = [
         f"robot {robot.name}: radius_min {table.radius_min_mm:.2f} mm "
-        f"(geometric minimum {table.radius_min_geometric_mm:.2f} mm), "
-        f"|kappa_q32| <= {table.kappa_max_q32}",
-        f"nodes {table.nodes}, uniform spacing 2^{lay.spacing_log2} in kappa_q32 "
-        f"({lay.node_spacing_per_mm:.4e} /mm; index = |kappa_q32| >> {lay.shift}, no multiply)",
+        f"(geometric minimum {table.radius_min_geometric_mm:.2f} mm), |curvature| <= {kappa_max_per_m:.4f} /m",
+        f"nodes {table.nodes}, uniform spacing {lay.node_spacing_per_mm * 1000:.4g} /m of curvature "
+        f"(a power of two in the firmware's fixed point: the index is a shift, no multiply)",
         f"  alternatives meeting the same target: any uniform spacing {_n(table.uniform_any_nodes)} "
         f"nodes (index needs a multiply), free node placement about {_n(table.free_nodes_estimate)}",
         f"table bytes {table.table_bytes} ({table.nodes} nodes x {tables.NODE_BYTES}: per column value "
@@ -55,16 +54,17 @@ def _n(value) -> str:
 
 def run(args) -> int:
     from .. import tables
-    from ..codegen import write_files
+    from ..cli import check_out_dir, options_for, write_outputs
+    if args.out is None and not args.json:
+        args.out = "build/gen"          # the text report writes the firmware's tables by default
+    out = check_out_dir(args, "out")
     robot = load_robot(args)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: not a directory (got {args.out!r}; expected a directory to write "
-                        "tables.h and tables.c into)")
     kwargs = {} if args.max_error_ticks is None else {"max_error_ticks": args.max_error_ticks}
-    table = tables.tables_for(robot, radius_min_mm=args.radius_min, **kwargs)
+    with options_for(args, radius_min_mm="radius_min_mm", max_error_ticks="max_error_ticks"):
+        table = tables.tables_for(robot, radius_min_mm=args.radius_min_mm, **kwargs)
     files = tables.render_tables(robot, table, source_name_for(args.robot))
-    written = write_files(out, files)      # only after everything computed and rendered
+    # only after everything computed and rendered
+    written = write_outputs(args, [("out", out, files, True)]) if out is not None else []
     if args.json:
         print_json(table.report())
     else:

@@ -1,0 +1,346 @@
+"""Command-line mistakes, as a user makes them: each is one `error:` line naming the option (as
+typed), the file or the robot key, exit status 2, no traceback, and nothing written; and the
+CLI's small promises (negative values, aliases, defaults in the help, closed pipes, modes)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
+from omnigen import codegen, kinematics, paths, schedule
+from omnigen.errors import ParamError, UserError
+from omnigen.robot import load
+
+
+def _robot(tmp_path, old, new, name="robot.toml"):
+    text = DEFAULT_ROBOT.read_text()
+    assert old in text, old
+    path = tmp_path / name
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def _tree(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+# ---- output paths: refused before any work, nothing created --------------------------------------
+@pytest.mark.parametrize("plot, fragments", [
+    ("x.jpg", ["--plot", "not a PNG file name", "only .png"]),
+    ("x.svg", ["--plot", "not a PNG file name"]),
+    ("nonexistent/dir/x.png", ["--plot", "does not exist"]),
+])
+@pytest.mark.parametrize("command", [["sim", "--model", "--line-mm", "300"], ["schedule", "--line-mm", "300"]])
+def test_bad_plot_names_fail_first_and_write_nothing(tmp_path, command, plot, fragments):
+    # a robot file that would fail if it were read: the plot is checked before any work
+    bad_robot = tmp_path / "bad.toml"
+    bad_robot.write_text("not toml [")
+    proc = run_omnigen(*command, "--robot", bad_robot, "--plot", tmp_path / plot, cwd=tmp_path)
+    assert_one_error_line(proc, *fragments)
+    assert _tree(tmp_path) == ["bad.toml"]
+
+
+def test_plot_parent_is_never_created(tmp_path):
+    proc = run_omnigen("schedule", "--line-mm", "300", "--plot", tmp_path / "new" / "x.png")
+    assert_one_error_line(proc, "--plot", str(tmp_path / "new"), "does not exist")
+    assert not (tmp_path / "new").exists()
+
+
+def test_plot_that_is_a_directory(tmp_path):
+    (tmp_path / "x.png").mkdir()
+    proc = run_omnigen("schedule", "--line-mm", "300", "--plot", tmp_path / "x.png")
+    assert_one_error_line(proc, "--plot", "is a directory")
+
+
+@pytest.mark.parametrize("command", [["schedule", "--line-mm", "300"], ["generate", "--line-mm", "300"],
+                                     ["tables"], ["tables", "--json"], ["build"]])
+def test_out_in_an_unwritable_place(command):
+    # /proc refuses new entries even to root: the OS's reason is in the line
+    proc = run_omnigen(*command, "--out", "/proc/nope")
+    assert_one_error_line(proc, "--out", "/proc", "No such file or directory")
+    assert not os.path.exists("/proc/nope")
+
+
+@pytest.mark.parametrize("command", [["schedule", "--line-mm", "300"], ["generate", "--line-mm", "300"],
+                                     ["tables"], ["build"]])
+def test_out_whose_parent_is_missing_or_a_file(tmp_path, command):
+    proc = run_omnigen(*command, "--out", tmp_path / "a" / "b")
+    assert_one_error_line(proc, "--out", str(tmp_path / "a"), "does not exist")
+    (tmp_path / "f").write_text("")
+    proc = run_omnigen(*command, "--out", tmp_path / "f" / "b")
+    assert_one_error_line(proc, "--out", "is not a directory")
+    assert _tree(tmp_path) == ["f"]
+
+
+def test_out_dir_is_created_when_its_parent_exists(tmp_path):
+    run_omnigen("schedule", "--line-mm", "300", "--out", tmp_path / "gen", check=True)
+    assert sorted(p.name for p in (tmp_path / "gen").iterdir()) == ["schedule.bin", "schedule.c", "schedule.h"]
+
+
+def test_a_file_that_cannot_be_renamed_into_place_writes_nothing(tmp_path):
+    out = tmp_path / "gen"
+    (out / "schedule.c").mkdir(parents=True)       # in the way of one of the three files
+    proc = run_omnigen("schedule", "--line-mm", "300", "--out", out)
+    assert_one_error_line(proc, "--out", "schedule.c", "a directory of that name")
+    assert _tree(out) == ["schedule.c"]             # no other file, no temporary file
+
+
+def test_write_targets_removes_its_temporaries_and_directories_on_an_os_error(tmp_path):
+    a = tmp_path / "a"
+    targets = {a / "one.txt": "1", tmp_path / "missing" / "two.txt": "2"}   # the second cannot be made
+    with pytest.raises(ParamError) as e:
+        codegen.write_targets(targets, make_dirs=(a,))
+    assert e.value.params == ("out_dir",) and "missing" in str(e.value)
+    assert "No such file or directory" in str(e.value)
+    assert _tree(tmp_path) == []                    # a/ made here and removed again, no temporaries
+
+
+def test_generated_files_get_the_umask_mode(tmp_path):
+    old = os.umask(0o027)
+    try:
+        written = codegen.write_files(tmp_path / "gen", {"a.h": "x", "b.bin": b"\0"})
+    finally:
+        os.umask(old)
+    assert [p.stat().st_mode & 0o777 for p in written] == [0o640, 0o640]
+    # and through the CLI, with this process's umask (not mkstemp's 0600)
+    run_omnigen("schedule", "--line-mm", "300", "--out", tmp_path / "cli", "--plot", tmp_path / "p.png",
+                check=True)
+    want = 0o666 & ~old
+    modes = {p.name: p.stat().st_mode & 0o777 for p in [*(tmp_path / "cli").iterdir(), tmp_path / "p.png"]}
+    assert set(modes.values()) == {want}, modes
+
+
+def test_tables_json_alone_writes_nothing_and_the_text_report_writes_build_gen(tmp_path):
+    proc = run_omnigen("tables", "--json", cwd=tmp_path, check=True)
+    assert json.loads(proc.stdout)["nodes"] > 0
+    assert _tree(tmp_path) == []
+    proc = run_omnigen("tables", cwd=tmp_path, check=True)
+    assert _tree(tmp_path) == ["build", "build/gen", "build/gen/tables.c", "build/gen/tables.h"]
+    # the text report speaks of curvature in 1/m and radii in mm, never in kappa_q32
+    assert "kappa_q32" not in proc.stdout and " /m" in proc.stdout
+
+
+# ---- paths that work, paths that are refused clearly ---------------------------------------------
+@pytest.mark.parametrize("rows, kind", [("0,0\n500,100\n", "straight segment"),
+                                        ("x_mm,y_mm\n0,0\n500,100\n900,400\n", "quadratic spline")])
+def test_two_and_three_waypoints_make_a_schedule(tmp_path, rows, kind):
+    f = tmp_path / "w.csv"
+    f.write_text(rows)
+    proc = run_omnigen("schedule", "--csv", f, check=True)
+    assert kind in proc.stdout
+    rep = json.loads(run_omnigen("schedule", "--csv", f, "--json", check=True).stdout)
+    assert rep["max_deviation_mm"] <= 0.05
+    if kind == "straight segment":
+        p = paths.waypoints(str(f))
+        assert p.length_mm == pytest.approx((500**2 + 100**2) ** 0.5, rel=1e-9)
+        assert max(abs(p.kappa_per_mm)) == 0.0
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--y", "tan(x)", "--x-range", "0:3"], ["--y", "not continuous near x = 1.5707", "pole or a jump"]),
+    (["--y", "100*tan(x/300)", "--x-range", "-600:600"], ["--y", "not continuous near x = -471.2"]),
+    (["--y", "1/(x-50.3)", "--x-range", "0:100"], ["--y", "not continuous near x = 50.29"]),
+    (["--y", "1/(x-1.3)^2", "--x-range", "0:3"], ["--y", "pole", "near x = 1.29"]),
+    (["--y", "abs(x)", "--x-range", "-100:100"], ["--y", "corner", "near x = -0.005"]),
+])
+def test_poles_jumps_and_corners_name_where(args, fragments):
+    assert_one_error_line(run_omnigen("schedule", *args), *fragments)
+
+
+# ---- errors that blame the right thing ----------------------------------------------------------
+def test_speed_from_the_robot_file_blames_the_robot_key(tmp_path):
+    robot = _robot(tmp_path, "max_speed_mm_s = 120.0", "max_speed_mm_s = 2000.0")
+    proc = run_omnigen("schedule", "--robot", robot, "--line-mm", "300")
+    assert_one_error_line(proc, str(robot), "drive.max_speed_mm_s", "got 2000", "<= 400.0 mm/s")
+    assert "--speed-mm-s" not in proc.stderr
+    # only the option the user gave is named
+    proc = run_omnigen("schedule", "--robot", robot, "--line-mm", "300", "--speed-mm-s", "500")
+    assert_one_error_line(proc, "--speed-mm-s", "beyond the schedule format's speed range", "<= 400.0 mm/s")
+
+
+def test_servo_limit_below_straight_ahead_blames_servo_max_deg(tmp_path):
+    robot = _robot(tmp_path, "max_deg = 36.0", "max_deg = 0.7")
+    proc = run_omnigen("angles", "--robot", robot, "--radius-mm", "500")
+    assert_one_error_line(proc, "servo.max_deg", "±12.00°", "got servo.max_deg = 0.7°", "> 12.00°")
+    assert "link_wheel_angle_deg:" not in proc.stderr
+
+
+def test_low_pulse_limit_blames_the_limit_not_the_trim(tmp_path):
+    robot = _robot(tmp_path, "pulse_max_us = 2000.0", "pulse_max_us = 1600.0")
+    proc = run_omnigen("angles", "--robot", robot, "--radius-mm", "500")
+    assert_one_error_line(proc, "servo.pulse_max_us", "FL needs 1633.3 µs", ">= 1633.3 µs")
+    assert "trim_us" not in proc.stderr
+
+
+@pytest.mark.parametrize("call, param", [
+    (lambda r: kinematics.check_radius(r, 300.0), "radius_mm"),
+    (lambda r: kinematics.check_radius(r, 0.0), "radius_mm"),
+    (lambda r: schedule.check_speed(r, 500.0), "speed_mm_s"),
+    (lambda r: schedule.check_speed(r, -1.0), "speed_mm_s"),
+    (lambda r: schedule.schedule_for(r, paths.line(300), tolerance_mm=0), "tolerance_mm"),
+    (lambda r: schedule.schedule_for(r, paths.line(300), planner="best"), "planner"),
+    (lambda r: paths.circle(0), "radius_mm"),
+    (lambda r: paths.line(-1), "length_mm"),
+    (lambda r: paths.lane_change(100, -5), "length_mm"),
+    (lambda r: paths.spiral(260, 0), "turns"),
+    (lambda r: paths.explicit("x", "9:1"), "x_range"),
+    (lambda r: paths.explicit("x+", "0:1"), "y_expr"),
+    (lambda r: paths.parametric("t^3", "t^2", "-1:1"), "x_expr/y_expr"),
+    (lambda r: paths.polar("theta", "0"), "theta_range"),
+    (lambda r: paths.waypoints("/nonexistent.csv"), "csv_file"),
+    (lambda r: paths.waypoints("/nonexistent.csv", smoothing_mm=-1), "smoothing_mm"),
+])
+def test_library_errors_name_parameters_never_options(call, param):
+    robot = load(DEFAULT_ROBOT)
+    with pytest.raises(ParamError) as e:
+        call(robot)
+    assert "/".join(e.value.params) == param
+    assert str(e.value).startswith(f"{param}: ") and "--" not in str(e.value)
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["angles", "--radius", "300"], ["error: --radius: 300 mm needs servo FL"]),        # as typed
+    (["angles", "--radius-mm", "300"], ["error: --radius-mm: 300 mm needs servo FL"]),
+    (["schedule", "--circle", "0"], ["error: --circle: not a signed radius"]),
+    (["schedule", "--lane-change-mm", "100", "--length", "-5"], ["error: --length: not a positive length"]),
+    (["schedule", "--turns", "12"], ["error: --turns: the path is"]),
+    (["schedule", "--x", "t^3", "--y", "t^2", "--t-range", "-1:1"], ["error: --x/--y: the curve has a cusp"]),
+    (["schedule", "--circle-mm", "500", "--line", "20"], ["error: --line: conflicts with --circle-mm"]),
+    (["tables", "--radius-min", "300"], ["error: --radius-min: 300 mm needs servo FL"]),
+    (["tables", "--radius-min-mm", "-3"], ["error: --radius-min-mm: not a positive radius"]),
+])
+def test_the_cli_names_the_option_as_typed(args, fragments):
+    assert_one_error_line(run_omnigen(*args), *fragments)
+
+
+# ---- the parser -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("args, fragments", [
+    (["angles", "--raduis", "500"], ["--raduis: unknown option", "did you mean --radius?"]),
+    (["angles", "--rad", "500"], ["--rad: unknown option", "did you mean --radius?"]),
+    (["schedule", "--circel", "500"], ["--circel: unknown option", "did you mean --circle?"]),
+    (["tables", "--radius-mn", "400"], ["--radius-mn: unknown option", "did you mean --radius-min?"]),
+    (["build", "--generate-only"], ["--generate-only: unknown option"]),
+    (["--raduis", "angles"], ["--raduis: unknown option of `omnigen`"]),
+])
+def test_unknown_options_say_so_and_suggest(args, fragments):
+    assert_one_error_line(run_omnigen(*args), *fragments)
+
+
+def test_negative_values_parse_as_values():
+    def radii(*args):
+        out = json.loads(run_omnigen("angles", *args, "--json", check=True).stdout)
+        return [r["radius_mm"] for r in out["results"]]
+    assert radii("--radius", "-inf", "--radius", "-500", "--radius-mm", "-1e3", "--radius", "-Infinity") == \
+        [None, -500.0, -1000.0, None]
+    assert radii("--radius", "inf", "--radius", "+inf", "--radius", "INF", "--radius", "infinity") == [None] * 4
+    a = run_omnigen("schedule", "--circle-mm", "-500", "--json", check=True).stdout
+    assert a == run_omnigen("schedule", "--circle=-500", "--json", check=True).stdout
+    run_omnigen("schedule", "--y", "-x^2/1000", "--x-range", "-100:100", "--json", check=True)
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["angles", "--radius", "1e400"], ["--radius", "too large", "1e400"]),
+    (["angles", "--radius", "-1e400"], ["--radius", "too large"]),
+    (["angles", "--radius", "nan"], ["--radius", "not a number"]),
+    (["schedule", "--circle-mm", "1e400"], ["--circle-mm", "too large"]),
+    (["schedule", "--speed-mm-s", "1e999"], ["--speed-mm-s", "too large"]),
+    (["schedule", "--line", "inf"], ["--line", "not finite"]),
+    (["tables", "--radius-min-mm", "-inf"], ["--radius-min-mm", "not finite"]),
+    (["angles"], ["the following arguments are required: --radius-mm"]),
+])
+def test_numbers_that_are_not_numbers(args, fragments):
+    assert_one_error_line(run_omnigen(*args), *fragments)
+
+
+def test_old_spellings_are_aliases_and_the_help_shows_the_new_one_first():
+    for old, new in (("--circle", "--circle-mm"), ("--line", "--line-mm"), ("--figure8", "--figure8-mm")):
+        assert run_omnigen("schedule", old, "600", "--json", check=True).stdout == \
+            run_omnigen("schedule", new, "600", "--json", check=True).stdout
+    lane = run_omnigen("schedule", "--lane-change", "200", "--length", "1500", "--json", check=True).stdout
+    assert lane == run_omnigen("schedule", "--lane-change-mm", "200", "--length-mm", "1500", "--json",
+                               check=True).stdout
+    helps = run_omnigen("schedule", "--help", check=True).stdout
+    for s in ("--circle-mm R, --circle R", "--line-mm L, --line L", "--lane-change-mm OFFSET, --lane-change",
+              "--length-mm L, --length L", "--figure8-mm R, --figure8 R"):
+        assert s in helps, s
+    assert "--radius-mm R, --radius R" in run_omnigen("angles", "--help", check=True).stdout
+    assert "--radius-min-mm MM, --radius-min MM" in run_omnigen("tables", "--help", check=True).stdout
+
+
+def test_every_option_states_its_default():
+    from omnigen.cli import build_parser
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    missing = []
+    for command in ("angles", "tables", "schedule", "generate", "build", "sim"):
+        for action in sub.choices[command]._actions:
+            if action.option_strings and not isinstance(action, argparse._HelpAction):
+                text = action.help or ""
+                if "default" not in text:
+                    missing.append(f"{command} {action.option_strings[0]}")
+                if "until `omnigen" in text or "generate-only" in text:
+                    missing.append(f"{command} {action.option_strings[0]}: speaks of the tool's history")
+    assert missing == []
+
+
+def test_debug_after_the_subcommand_shows_the_traceback():
+    proc = run_omnigen("angles", "--radius", "300", "--debug")
+    assert proc.returncode != 0 and "Traceback" in proc.stderr and "ParamError" in proc.stderr
+
+
+def test_a_closed_stdout_is_exit_141_and_silent():
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "angles", "--radius", "500"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    proc.stdout.close()         # the reader is gone before the first line is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141 and err == ""
+
+
+# ---- angles: pulses and limits -----------------------------------------------------------------
+def test_angles_marks_a_pulse_beyond_the_limit(tmp_path):
+    robot = _robot(tmp_path, "pulse_max_us = 2000.0", "pulse_max_us = 1800.0")
+    out = run_omnigen("angles", "--robot", robot, "--radius-mm", "330", "--radius-mm", "500", check=True).stdout
+    lines = out.splitlines()
+    fl_330 = next(line for line in lines if line.strip().startswith("FL") and "1897.43" in line)
+    assert fl_330.endswith("!")
+    assert "  ! FL: pulse 1897.43 µs beyond servo.pulse_max_us 1800 µs" in out
+    assert sum(line.endswith(" !") for line in lines) == 1       # at R = 500 mm every pulse fits
+    rep = json.loads(run_omnigen("angles", "--robot", robot, "--radius-mm", "330", "--json", check=True).stdout)
+    assert rep["results"][0]["modules"]["FL"]["pulse_us"] == pytest.approx(1897.43, abs=0.01)
+
+
+# ---- the robot file -------------------------------------------------------------------------------
+def test_wheel_radius_is_optional(tmp_path):
+    robot = _robot(tmp_path, "wheel_radius_mm = 30.0\n", "")
+    assert load(robot).geometry.wheel_radius_mm == 30.0
+    run_omnigen("angles", "--robot", robot, "--radius-mm", "500", check=True)
+
+
+def test_a_user_error_is_still_a_user_error():
+    # ParamError is a UserError: library callers that catch UserError keep working
+    assert issubclass(ParamError, UserError)
+    e = ParamError(("a_mm", "b_mm"), "bad (got 1; expected 2)", 1)
+    assert str(e) == "a_mm/b_mm: bad (got 1; expected 2)" and e.value == 1
+    assert str(e.renamed({"a_mm": "--a-mm"})) == "--a-mm/b_mm: bad (got 1; expected 2)"
+
+
+# ---- sim: an obstacle that never clears ----------------------------------------------------------
+@pytest.mark.simavr
+def test_an_obstacle_that_never_clears_is_a_report_not_a_traceback(tmp_path):
+    scenario = tmp_path / "never.txt"
+    scenario.write_text("1.0 FL 0\n")           # active low: an obstacle from 1 s on, for good
+    proc = run_omnigen("sim", "--line-mm", "500", "--scenario", scenario, "--json", check=True)
+    rep = json.loads(proc.stdout)
+    assert rep["finished"] is False
+    assert [(s["t_s"], s["cleared_t_s"]) for s in rep["stops"]] == [(1.0, None)]
+    text = run_omnigen("sim", "--line-mm", "500", "--scenario", scenario, check=True).stdout
+    assert "never cleared" in text and "NOT FINISHED: held by an obstacle from 1.000 s" in text
+    # cleared after a second: finished, and the stop says when it cleared
+    scenario.write_text("1.0 FL 0\n2.0 FL 1\n")
+    rep = json.loads(run_omnigen("sim", "--line-mm", "500", "--scenario", scenario, "--json", check=True).stdout)
+    assert rep["finished"] is True and rep["stops"][0]["cleared_t_s"] == 2.0
