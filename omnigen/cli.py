@@ -245,7 +245,7 @@ class _Parser(argparse.ArgumentParser):
     def _unknown(self, name: str, known) -> str:
         close = difflib.get_close_matches(name, [s for s in known if s.startswith("--")], n=1, cutoff=0.6)
         hint = f"did you mean {close[0]}?" if close else f"see `{self.prog} --help`"
-        return f"{name}: unknown option of `{self.prog}` (got {name!r}; {hint})"
+        return f"{name}: unknown option of `{self.prog}` (got {name!r}; expected one of its options: {hint})"
 
     def parse_known_args(self, args=None, namespace=None):
         args = self._prepare(sys.argv[1:] if args is None else list(args))
