@@ -31,8 +31,9 @@ FW_SRC     := $(wildcard firmware/*.c firmware/core/*.c)
 FW_OBJS    := $(patsubst firmware/%.c,$(FW_OBJ)/%.o,$(FW_SRC))
 FW_STAMP   := $(FW_GEN)/.generated
 
-# Generation: board/config/tables/schedule into FW_GEN.
-FW_GENERATE ?= $(OMNIGEN) generate --robot $(ROBOT) --out $(FW_GEN)
+# Generation: board/config/tables/schedule into FW_GEN (`generate` creates FW_GEN, not the
+# build directory above it: that one is made here).
+FW_GENERATE ?= mkdir -p $(BUILD) && $(OMNIGEN) generate --robot $(ROBOT) --out $(FW_GEN)
 
 .PHONY: firmware size flash fuses docs-protocol
 

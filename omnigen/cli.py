@@ -142,9 +142,10 @@ def check_out_dir(args, dest: str = "out") -> Path | None:
     return out
 
 
-def check_out_file(args, dest: str, suffix: str) -> Path | None:
+def check_out_file(args, dest: str, suffix: str, created: Path | None = None) -> Path | None:
     """An output file option (e.g. --plot FILE.png): the right suffix, an existing writable
-    parent directory (never created), and not a directory itself."""
+    parent directory (never created for it; `created`, the command's --out DIR about to be
+    made, counts as existing), and not a directory itself."""
     value = getattr(args, dest)
     if value is None:
         return None
@@ -155,6 +156,8 @@ def check_out_file(args, dest: str, suffix: str) -> Path | None:
     if target.is_dir():
         raise UserError(f"{option}: is a directory (got {value!r}; expected a file name FILE{suffix})")
     parent = target.parent
+    if created is not None and parent.resolve() == created.resolve() and not parent.exists():
+        return target                       # checked as --out DIR already
     if not parent.is_dir():
         what = "is not a directory" if parent.exists() else "does not exist"
         raise UserError(f"{option}: the directory {str(parent)!r} {what} (got {value!r}; expected "

@@ -51,6 +51,12 @@ def test_plot_parent_is_never_created(tmp_path):
     assert not (tmp_path / "new").exists()
 
 
+def test_plot_into_the_out_dir_the_command_creates(tmp_path):
+    run_omnigen("schedule", "--line-mm", "300", "--out", tmp_path / "gen", "--plot", tmp_path / "gen" / "p.png",
+                check=True)
+    assert _tree(tmp_path) == ["gen", "gen/p.png", "gen/schedule.bin", "gen/schedule.c", "gen/schedule.h"]
+
+
 def test_plot_that_is_a_directory(tmp_path):
     (tmp_path / "x.png").mkdir()
     proc = run_omnigen("schedule", "--line-mm", "300", "--plot", tmp_path / "x.png")

@@ -297,8 +297,8 @@ def run(args) -> int:
     from ..cli import check_out_dir, check_out_file, load_robot, print_json, write_outputs
     from ..schedule import render_schedule
 
-    plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
-    out = check_out_dir(args, "out")
+    out = check_out_dir(args, "out")                    # before any work: a bad name costs nothing
+    plot = check_out_file(args, "plot", ".png", created=out)
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
     outputs = []
