@@ -14,7 +14,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..errors import UserError
 
 
 def register(sub) -> None:
@@ -22,7 +21,8 @@ def register(sub) -> None:
     p = sub.add_parser("build", help="generate and compile the firmware ELF (avr-gcc)")
     add_robot_arg(p)
     p.add_argument("--out", default="build", metavar="DIR",
-                   help="output directory (default: build): DIR/gen, DIR/fw, DIR/omnigen.elf")
+                   help="output directory, created if its parent exists: DIR/gen, DIR/fw, DIR/omnigen.elf "
+                        "(default: build)")
     p.set_defaults(func=run)
     # make's helpers (hidden): the summary, and the compile flags firmware.mk uses
     p = sub.add_parser("size", help=argparse.SUPPRESS)
@@ -44,16 +44,14 @@ def _report(elf: Path, obj_dir: Path) -> int:
 
 def run(args) -> int:
     from .. import toolchain
-    from ..cli import load_robot
+    from ..cli import check_out_dir, load_robot, options_for
     from ..generate import generated_files, source_name_for, write_generated
+    out = check_out_dir(args, "out")
     robot = load_robot(args)
     source = source_name_for(args.robot)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out: not a directory (got {args.out!r}; expected a directory to write into)")
     toolchain._need_tool(toolchain.FW_CC)      # fail before writing anything
-    files = generated_files(robot, source)
-    write_generated(files, out / "gen")
+    with options_for(args, out_dir="out"):
+        write_generated(generated_files(robot, source), out / "gen")
     elf = toolchain.compile_firmware(out / "gen", out)
     return _report(elf, out / "fw")
 
