@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import latency
 from .errors import UserError
 
 INPUTS_FORMAT = 1
@@ -596,10 +597,12 @@ def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
     outputs = check_outputs(kin, robot, table)
     ticks = run_ticks(fw_elf, gen_dir, robot, kin.calibration_cycles, build_dir)
     sizes = firmware_sizes(fw_elf, gen_dir)
+    stops = latency.report(latency.measure(robot, fw_elf, table))
     gen_s, gen_cmd = time_generate(robot_arg, generate_runs)
     phases = generate_phases(robot_arg)
     data = bench_json(kin, ticks, sizes)
     details = details_json(kin, ticks, sizes, outputs, table, gen_s, gen_cmd, set_seq + clear_seq, phases)
+    details["stop_latency"] = stops
     return data, details
 
 

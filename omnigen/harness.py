@@ -131,7 +131,7 @@ def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, b
         if robot is not None:
             args += pin_args(robot)
         if uart:
-            (tmpd / "uart.txt").write_text("".join(f"{t!r}\t{_escape(b)}\n" for t, b in uart), encoding="ascii")
+            (tmpd / "uart.txt").write_text("".join(f"{float(t)!r}\t{_escape(b)}\n" for t, b in uart), encoding="ascii")
             args += ["--uart-script", str(tmpd / "uart.txt")]
         if ir:
             (tmpd / "ir.txt").write_text("".join(f"{t!r} {ch} {lv}\n" for t, ch, lv in ir))

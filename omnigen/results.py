@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import latency
 from .errors import UserError
 
 SPIRAL_PNG = "spiral.png"
@@ -244,6 +245,8 @@ def build_page(bench_path: Path, robot_arg: str | None, out: Path, figures_dir: 
     figures = {"spiral": (rel / SPIRAL_PNG).as_posix(), "accuracy": (rel / ACCURACY_PNG).as_posix()}
     text = render_results(bench, details, robot, source, table, sched.report(), sim,
                           radius_from_straight_mm(robot), figures)
+    if details and "stop_latency" in details:
+        text += "\n## Stop latency\n\n" + latency.markdown(details["stop_latency"])
     return {out: text, figures_dir / SPIRAL_PNG: spiral_png(sched),
             figures_dir / ACCURACY_PNG: accuracy_png(robot, table)}
 
@@ -265,6 +268,11 @@ def main(argv: list[str] | None = None) -> int:
         from .codegen import write_files
         for path, content in files.items():
             write_files(path.parent, {path.name: content})
+        details = load_details(Path(args.bench).with_name(Path(args.bench).stem + "-details.json")) or {}
+        if "stop_latency" in details:
+            protocol_md = out.parent / "protocol.md"
+            if protocol_md.is_file() and latency.write_docs(protocol_md, details["stop_latency"]):
+                files[protocol_md] = None
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

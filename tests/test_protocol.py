@@ -1,0 +1,107 @@
+"""The firmware's line protocol in simavr, as an adversary would use it: stops that must act at
+once in every state with telemetry on, the realtime stop byte, floods at full line rate, an
+obstacle hold that nothing but ir.clear_ms of clear ends, and a stray stop during an upload."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import DEFAULT_ROBOT
+from omnigen import harness, latency, link, paths, protocol, sched, schedule, sim, tables
+from omnigen.robot import load
+
+pytestmark = pytest.mark.simavr
+
+ROBOT = load(DEFAULT_ROBOT)
+
+
+@pytest.fixture(scope="module")
+def table():
+    return tables.tables_for(ROBOT)
+
+
+@pytest.fixture(scope="module")
+def elf(table):
+    """The paper robot's firmware, its built-in schedule a 600 mm line."""
+    sch = schedule.schedule_for(ROBOT, paths.line(600), table=table)
+    return sim.firmware_for(ROBOT, sch, str(DEFAULT_ROBOT))
+
+
+def replies(tr) -> list[str]:
+    return [l for l in tr.lines() if l == "ok" or l.startswith("error:")]
+
+
+def status_lines(tr) -> list[dict]:
+    return [protocol.parse_status(l) for l in tr.lines() if l.startswith("status")]
+
+
+@pytest.mark.parametrize("state", latency.STATES)
+def test_stop_acts_at_once_in_every_state_with_telemetry_on(elf, table, state):
+    image = latency._upload_image(ROBOT, table)
+    line = latency.measure_case(ROBOT, elf, state, "line", image)
+    byte = latency.measure_case(ROBOT, elf, state, "byte", image)
+    print(f"\n{state}: `stop` {max(line.latencies_s) * 1e3:.3f} ms worst of {len(line.latencies_s)}, "
+          f"stop byte {max(byte.latencies_s) * 1e6:.1f} µs worst")
+    assert len(line.latencies_s) == len(byte.latencies_s) == latency.PHASES
+    assert max(line.latencies_s) <= latency.TARGET_LINE_MS / 1e3
+    assert max(byte.latencies_s) <= latency.TARGET_BYTE_US / 1e6
+    assert min(byte.latencies_s) > 0               # after its stop bit: the measurement is causal
+
+
+def test_a_flood_at_full_line_rate_never_runs_a_fragment(elf):
+    """Lines pasted at once with telemetry every tick: 201 drives are taken as fast as they come
+    (each answered `ok`); drives mixed with status queries (each waits ~50 ms for room to answer)
+    overflow the receive ring, and then every reply is `ok`, a status line or error:12 (the line
+    lost bytes): no fragment runs, the motors never faster than the fastest line asked."""
+    drives = b"".join(f"drive inf {v}\n".encode() for v in (12, 0) * 100) + b"stop\n"
+    mixed = b"".join(f"?\ndrive inf {v}\n".encode() for v in (12, 0) * 40) + b"stop\n"
+    for paste, overflows in ((drives, False), (mixed, True)):
+        tr = harness.run(elf, 8.0, robot=ROBOT, uart=[(0.05, b"telemetry 20\n"), (0.3, paste), (7.4, b"telemetry 0\n"),
+                                                      (7.7, b"?\n")])
+        got = replies(tr)
+        assert set(got) <= {"ok", "error:12"}, set(got)
+        st = status_lines(tr)[-1]
+        assert st["bad"] == got.count("error:12") and st["ref"] == 0
+        assert (st["ovr"] > 0 and got.count("error:12") > 0) == overflows, (st["ovr"], got.count("error:12"))
+        # 12 mm/s is the fastest any whole line asked for: duty 12/540 of full (+ one count of diffusion)
+        full_counts = 256 * 12 / ROBOT.motor.full_duty_speed_mm_s
+        for m in tr.motor:
+            assert np.max(m["duty"]) * 256 <= full_counts + 1.0
+
+
+def test_the_stop_byte_drops_queued_lines_and_the_run_stays_stopped(elf):
+    """Lines already buffered behind a realtime stop (a `drive` among them) never run."""
+    stop = bytes([protocol.STOP_BYTE])
+    tr = harness.run(elf, 2.5, robot=ROBOT,
+                     uart=[(0.3, b"run\n"), (1.5, b"drive inf 100\n" + stop), (2.2, b"?\n")])
+    st = status_lines(tr)[-1]
+    assert st["mode"] == "idle" and st["v"] == 0
+    off = [t for t, _, on in tr.pwm if not on and t > 1.5 * harness.F_CPU_HZ]
+    assert off and not [t for t, _, on in tr.pwm if on and t > off[0]]
+
+
+def test_only_clear_ms_of_clear_ends_an_obstacle_hold(elf):
+    """A run held by an obstacle: `pause` + `resume`, or a `drive`, just after the sensor clears
+    do not restart the motors before ir.clear_ms of continuous clear."""
+    clear_s = ROBOT.ir.clear_ms / 1000
+    for extra in ([(1.25, b"pause\n"), (1.3, b"resume\n")], [(1.3, b"drive inf 50\n")]):
+        tr = harness.run(elf, 3.0, robot=ROBOT, uart=[(0.3, b"run\n"), *extra], ir=[(1.0, 0, 0), (1.2, 0, 1)])
+        restart = [t / harness.F_CPU_HZ for t, _, on in tr.pwm if on and t > 1.0 * harness.F_CPU_HZ]
+        assert restart and restart[0] >= 1.2 + clear_s - 0.021, (extra, restart[:1])
+
+
+def test_a_stray_stop_byte_during_an_upload_stops_but_keeps_the_upload(elf, table, tmp_path):
+    image = latency._upload_image(ROBOT, table)
+    lines = [link.load_line(image)] + [line for _, line in link.data_lines(image)]
+    events = [(0.1, b"drive inf 80\n")]
+    t = 0.2
+    for i, line in enumerate(lines):
+        events.append((t, (line + "\n").encode()))
+        if i == 10:
+            events.append((t + 0.05, bytes([protocol.STOP_BYTE])))
+            events.append((t + 0.08, (lines[i] + "\n").encode()))    # the host resends what may be lost
+        t += 0.09
+    events.append((t + 1.5, b"?\n"))
+    tr = harness.run(elf, t + 1.7, robot=ROBOT, uart=events, eeprom=tmp_path / "ee.bin")
+    st = status_lines(tr)[-1]
+    assert (st["mode"], st["up"], st["src"], st["scrc"]) == ("idle", "done", "stored", sched.image_crc(image))
