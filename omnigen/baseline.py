@@ -16,12 +16,12 @@ import sympy as sp
 from sympy.codegen.ast import float32, real
 from sympy.printing.c import C99CodePrinter
 
-from . import kinematics
-from .codegen import render
+from . import kinematics, target
+from .chassis import MODULES
+from .codegen import render, write_files
 from .tables import ocr_limits
-from .kinematics import MODULES
 
-TICK_US = 0.5          # servo PWM tick (Timer1/3, prescaler 8 at 16 MHz)
+TICK_US = target.SERVO_TICK_US
 
 
 class _FloatPrinter(C99CodePrinter):
@@ -75,5 +75,4 @@ def render_baseline(robot, source_name: str) -> dict[str, str]:
 
 
 def write_baseline(robot, out_dir: str | Path) -> None:
-    from .codegen import write_files
     write_files(out_dir, render_baseline(robot, Path(robot.path).name))

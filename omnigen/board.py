@@ -6,26 +6,29 @@ caller's (codegen.write_files). Units and formats: docs/firmware.md, docs/fixedp
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from . import identity, kinematics, protocol
-from .tables import ocr_limits as servo_ocr_limits  # the one definition of the hard clamp
+from .chassis import MODULES
 from .codegen import render
 from .errors import UserError
-from .robot import MODULES, MOTOR_PINS, SERVO_PINS, UART0_PINS
+from .robot import MOTOR_PINS, SERVO_PINS, UART0_PINS
+from .sched import Limits
+from .tables import ocr_limits as servo_ocr_limits  # the one definition of the hard clamp
+from .target import SERVO_TICKS_PER_US, SERVO_TOP, TICK_HZ
 
 BOARD_FORMAT_VERSION = 1
 CONFIG_FORMAT_VERSION = 2
-TICK_HZ = protocol.TICK_HZ
-SERVO_TOP = 39999                  # ICR1/ICR3: 40,000 ticks of 0.5 µs = 20 ms
-TICKS_PER_US = 2                   # prescaler 8 at 16 MHz
 Q16 = 1 << 16
+# `drive V` converts mm/s to a step as V << 15 in 32 bits (control.c step_of; config.h asserts it)
+DRIVE_SPEED_MAX_MM_S = (1 << 17) - 1
 # Spare pins for the tick probe, in order of preference (PD7 is free on the reference wiring).
 PROBE_CANDIDATES = ("PD7", "PD6", "PD5", "PD4", "PG0", "PG1", "PF0", "PF1")
 
 
 def pulse_to_ocr(pulse_us: float) -> int:
     """Nearest OCR: fast PWM mode 14 makes a pulse of OCR + 1 ticks."""
-    return int(math.floor(pulse_us * TICKS_PER_US + 0.5)) - 1
+    return int(math.floor(pulse_us * SERVO_TICKS_PER_US + 0.5)) - 1
 
 
 def straight_ocrs(robot, table=None) -> tuple[dict, str]:
@@ -63,7 +66,6 @@ def max_wheel_step_q16(robot) -> int:
 
 def sched_limits(robot, table):
     """What the firmware lets any schedule do (control.c control_limits), for the twin's check."""
-    from .sched import Limits
     return Limits(identity.plan_hash(robot), max_step_q16(robot), max_wheel_step_q16(robot),
                   int(table.kappa_max_q32), int(table.crab.max_cdeg), accel_step_q16(robot))
 
@@ -138,69 +140,108 @@ def board_context(robot, source_name: str) -> dict:
     }
 
 
-def config_context(robot, source_name: str, table=None) -> dict:
+@dataclass(frozen=True)
+class ModuleConfig:
+    module: str
+    straight_ocr: int           # kin_lookup(0): the reset state and the tables' κ = 0
+    straight_deg: float
+    straight_pulse_us: float
+    trim_us: float
+    reversed: bool
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Every robot constant of the firmware in its own units (config.h renders each field):
+    computed once from the robot file, read by the Python twin, the simulator and the bench
+    as attributes. docs/firmware.md, docs/fixedpoint.md."""
+    robot_name: str
+    sha256: str
+    plan_hash: tuple            # omnigen.identity: what a schedule must have been planned for
+    plan_id: str
+    f_cpu_hz: int
+    tick_hz: int
+    servo_top: int
+    baud: int
+    ubrr: int
+    u2x: int
+    baud_error_pct: float
+    pulse_min_us: float
+    pulse_max_us: float
+    servo_ocr_min: int          # the hard clamp of every servo OCR write
+    servo_ocr_max: int
+    straight_origin: str
+    modules: tuple              # ModuleConfig, in chassis order
+    full_duty_speed_mm_s: float
+    motor_full_step_q16: int
+    motor_duty_preshift: int    # duty unit = floor((step << PRESHIFT) * MUL / 2^16)
+    motor_duty_mul: int
+    motor_mul_error: float
+    max_wheel_speed_mm_s: float
+    max_wheel_step_q16: int
+    max_wheel_duty_q16: int     # the duty (counts of 256 * 2^16) no motor side ever exceeds
+    max_speed_mm_s: float
+    max_speed_mm_s_int: int     # `drive V` takes whole mm/s: the largest one allowed
+    max_step_q16: int
+    accel_mm_s2: float
+    accel_step_q16: int
+    presteer_ms: float
+    lead_q8: int                # the lead position: half a step (the frame's middle) + the pre-steer
+    settle_ticks: int           # `run`: steer before the motors go (dead time + the whole range)
+    drive_timeout_ms: float
+    drive_timeout_ticks: int
+    ir_active_low: bool
+    clear_ms: float
+    ir_clear_ticks: int
+    on_clear: str
+
+    @property
+    def sha256_prefix(self) -> str:
+        return self.sha256[:16]
+
+
+def firmware_config(robot, table=None) -> FirmwareConfig:
+    """The firmware's constants for `robot`. `table` (omnigen.tables.Table) supplies the
+    straight-ahead OCRs, so they equal the generated tables' kin_lookup(0) by construction."""
     ubrr, u2x, err = protocol.uart_divisor(robot.mcu.f_cpu_hz, robot.mcu.baud)
     if abs(err) > protocol.UART_MAX_ERROR_PCT:
         raise UserError(f"{robot.path}: mcu.baud: {robot.mcu.baud} is {err:+.2f} % off at "
                         f"{robot.mcu.f_cpu_hz} Hz (got {robot.mcu.baud}; expected a rate within "
                         f"±{protocol.UART_MAX_ERROR_PCT} %, e.g. 38400 or 250000)")
-    _check_firmware_range(robot, "drive.max_speed_mm_s", robot.drive.max_speed_mm_s, 131071, "mm/s")
+    _check_firmware_range(robot, "drive.max_speed_mm_s", robot.drive.max_speed_mm_s, DRIVE_SPEED_MAX_MM_S, "mm/s")
     ocr_lo, ocr_hi = servo_ocr_limits(robot)
     straight, origin = straight_ocrs(robot, table)
     st = kinematics.inverse(robot.geometry, [0.0])
-    modules = []
-    for i, m in enumerate(MODULES):
-        modules.append({
-            "module": m, "straight_ocr": straight[m],
-            "straight_deg": float(st.servo_deg[i, 0]),
-            "straight_pulse_us": float(kinematics.servo_pulse_us(robot, m, st.servo_deg[i, 0])),
-            "trim_us": robot.modules[m].trim_us, "reversed": robot.modules[m].reversed,
-        })
+    modules = tuple(ModuleConfig(m, straight[m], float(st.servo_deg[i, 0]),
+                                 float(kinematics.servo_pulse_us(robot, m, st.servo_deg[i, 0])),
+                                 robot.modules[m].trim_us, robot.modules[m].reversed)
+                    for i, m in enumerate(MODULES))
     full_step = round(robot.motor.full_duty_speed_mm_s / TICK_HZ * Q16)
     preshift, mul, mul_err = _motor_duty_scale(full_step)
-    return {
-        "source": source_name,
-        "robot_name": robot.name,
-        "format_version": CONFIG_FORMAT_VERSION,
-        "sha256": robot.sha256,
-        "sha256_prefix": robot.sha256[:16],
-        "f_cpu_hz": robot.mcu.f_cpu_hz,
-        "tick_hz": TICK_HZ,
-        "servo_top": SERVO_TOP,
-        "baud": robot.mcu.baud, "ubrr": ubrr, "u2x": int(u2x), "baud_error_pct": err,
-        "pulse_min_us": robot.servo.pulse_min_us, "pulse_max_us": robot.servo.pulse_max_us,
-        "servo_ocr_min": ocr_lo, "servo_ocr_max": ocr_hi,
-        "straight_origin": origin,
-        "modules": modules,
-        "full_duty_speed_mm_s": robot.motor.full_duty_speed_mm_s,
-        "motor_full_step_q16": full_step,
-        "motor_duty_preshift": preshift, "motor_duty_mul": mul, "motor_mul_error": mul_err,
-        "max_wheel_speed_mm_s": robot.motor.max_wheel_speed_mm_s,
-        "max_wheel_step_q16": max_wheel_step_q16(robot),
-        # the duty (counts of 256, * 2^16) that no side's motor ever exceeds: the wheel limit
-        "max_wheel_duty_q16": min(256 << 16, math.floor(robot.motor.max_wheel_speed_mm_s
-                                                        / robot.motor.full_duty_speed_mm_s * (256 << 16))),
-        "plan_hash": list(identity.plan_hash(robot)), "plan_id": identity.plan_id(robot),
-        "max_speed_mm_s": robot.drive.max_speed_mm_s,
-        # `drive V` takes whole mm/s: the largest one allowed.
-        "max_speed_mm_s_int": int(math.floor(robot.drive.max_speed_mm_s + 1e-9)),
-        "max_step_q16": max_step_q16(robot),
-        "accel_mm_s2": robot.drive.accel_mm_s2,
-        # the lead cursor: half a step (the frame's middle) plus the pre-steer time in steps
-        "presteer_ms": robot.servo.presteer_ms,
-        "lead_q8": round((0.5 + robot.servo.presteer_ms / 1000 * TICK_HZ) * 256),
-        # run start: time for the servos to steer from straight to any curvature (dead time
-        # plus the whole range at the slew rate) before the motors go
-        "settle_ticks": math.ceil((robot.servo.dead_time_ms / 1000
-                                   + 2 * robot.servo.max_deg / robot.servo.slew_deg_per_s) * TICK_HZ),
-        "accel_step_q16": accel_step_q16(robot),
-        "drive_timeout_ms": robot.drive.drive_timeout_ms,
-        "drive_timeout_ticks": max(1, math.ceil(robot.drive.drive_timeout_ms * TICK_HZ / 1000)),
-        "ir_active_low": robot.ir.active_low,
-        "clear_ms": robot.ir.clear_ms,
-        "ir_clear_ticks": max(1, math.ceil(robot.ir.clear_ms * TICK_HZ / 1000)),
-        "on_clear": robot.ir.on_clear,
-    }
+    sv = robot.servo
+    return FirmwareConfig(
+        robot_name=robot.name, sha256=robot.sha256,
+        plan_hash=tuple(identity.plan_hash(robot)), plan_id=identity.plan_id(robot),
+        f_cpu_hz=robot.mcu.f_cpu_hz, tick_hz=TICK_HZ, servo_top=SERVO_TOP,
+        baud=robot.mcu.baud, ubrr=ubrr, u2x=int(u2x), baud_error_pct=err,
+        pulse_min_us=sv.pulse_min_us, pulse_max_us=sv.pulse_max_us,
+        servo_ocr_min=ocr_lo, servo_ocr_max=ocr_hi, straight_origin=origin, modules=modules,
+        full_duty_speed_mm_s=robot.motor.full_duty_speed_mm_s, motor_full_step_q16=full_step,
+        motor_duty_preshift=preshift, motor_duty_mul=mul, motor_mul_error=mul_err,
+        max_wheel_speed_mm_s=robot.motor.max_wheel_speed_mm_s, max_wheel_step_q16=max_wheel_step_q16(robot),
+        max_wheel_duty_q16=min(256 << 16, math.floor(robot.motor.max_wheel_speed_mm_s
+                                                     / robot.motor.full_duty_speed_mm_s * (256 << 16))),
+        max_speed_mm_s=robot.drive.max_speed_mm_s,
+        max_speed_mm_s_int=int(math.floor(robot.drive.max_speed_mm_s + 1e-9)),
+        max_step_q16=max_step_q16(robot),
+        accel_mm_s2=robot.drive.accel_mm_s2, accel_step_q16=accel_step_q16(robot),
+        presteer_ms=sv.presteer_ms, lead_q8=round((0.5 + sv.presteer_ms / 1000 * TICK_HZ) * 256),
+        settle_ticks=math.ceil((sv.dead_time_ms / 1000 + 2 * sv.max_deg / sv.slew_deg_per_s) * TICK_HZ),
+        drive_timeout_ms=robot.drive.drive_timeout_ms,
+        drive_timeout_ticks=max(1, math.ceil(robot.drive.drive_timeout_ms * TICK_HZ / 1000)),
+        ir_active_low=robot.ir.active_low, clear_ms=robot.ir.clear_ms,
+        ir_clear_ticks=max(1, math.ceil(robot.ir.clear_ms * TICK_HZ / 1000)), on_clear=robot.ir.on_clear,
+    )
 
 
 def render_board(robot, source_name: str, table=None) -> dict[str, str]:
@@ -210,5 +251,6 @@ def render_board(robot, source_name: str, table=None) -> dict[str, str]:
     equal the generated tables' kin_lookup(0) by construction."""
     return {
         "board.h": render("board.h.j2", **board_context(robot, source_name)),
-        "config.h": render("config.h.j2", **config_context(robot, source_name, table)),
+        "config.h": render("config.h.j2", source=source_name, format_version=CONFIG_FORMAT_VERSION,
+                           cfg=firmware_config(robot, table)),
     }

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .chassis import MODULES
 from .errors import UserError
 from .resources import harness_dir
 
-F_CPU_HZ = 16_000_000
 CFLAGS = ["-O2", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-I/usr/include/simavr"]
 LDLIBS = ["-lsimavr", "-lpthread", "-lutil", "-lm"]
 
@@ -43,7 +43,7 @@ def harness_binary(build_dir: str | Path = "build") -> Path:
 def pin_args(robot) -> list[str]:
     """The harness's pin lists from the robot's wiring (module order FL, FR, RL, RR)."""
     p = robot.pins
-    mods = ("FL", "FR", "RL", "RR")
+    mods = MODULES
     return ["--servo", ",".join(p.servo[m].name for m in mods),
             "--motor", f"{p.motor_left.name},{p.motor_right.name}",
             "--dir", ",".join(p.dir[m].name for m in mods),

@@ -14,9 +14,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from . import target
+from .chassis import MODULES
 from .errors import UserError
+from .kinematics import check_straight_ahead
 
-MODULES = ("FL", "FR", "RL", "RR")
 REQUIRED = object()
 
 # The ATmega128's output-compare pins: which timer channel drives each.
@@ -285,10 +287,10 @@ def parse(text: str, path: str = "<robot>") -> Robot:
     if servo["pulse_min_us"] >= servo["pulse_max_us"]:
         raise UserError(f"{path}: servo.pulse_max_us: not above pulse_min_us "
                         f"(got {servo['pulse_max_us']!r}; expected > {servo['pulse_min_us']!r})")
-    # One PWM tick is 0.5 µs on a 20,000 µs frame (Timer ICR = 39999).
-    if servo["pulse_max_us"] > 19000:
+    # A pulse must leave the frame some low time (omnigen.target).
+    if servo["pulse_max_us"] > target.PULSE_MAX_US:
         raise UserError(f"{path}: servo.pulse_max_us: longer than the servo frame allows "
-                        f"(got {servo['pulse_max_us']!r}; expected <= 19000)")
+                        f"(got {servo['pulse_max_us']!r}; expected <= {target.PULSE_MAX_US})")
     robot = Robot(
         name=d["name"],
         path=path,
@@ -306,7 +308,6 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; "
                         "expected 1-32 letters, digits, '_', '.', '-')")
     # Late import: kinematics needs the dataclasses above.
-    from .kinematics import check_straight_ahead
     check_straight_ahead(robot)
     return robot
 

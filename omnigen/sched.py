@@ -16,6 +16,8 @@ import binascii
 import struct
 from dataclasses import dataclass
 
+from .fixmul import fixmul_u32_u16_shr16
+
 FORMAT_VERSION = 2
 MAGIC = b"OS"
 HEADER = struct.Struct("<2sBBBBHHHIIHH8s32s")
@@ -55,11 +57,6 @@ def crc16(data: bytes) -> int:
 def _s32(v: int) -> int:
     v &= U32
     return v - (1 << 32) if v & 0x80000000 else v
-
-
-def fixmul_u32_u16_shr16(x: int, r: int) -> int:
-    """floor(x * r / 2^16) for a uint32 x and uint16 r (core/fixmul.h)."""
-    return ((x & U32) * (r & 0xFFFF)) >> 16
 
 
 # ---- segments ------------------------------------------------------------------------------------
@@ -148,7 +145,7 @@ def wheel_step_q16(step_q16: int, ratios_q14) -> int:
 
 
 def sched_segment_ok(g: Seg, lim: Limits, ratio_at) -> bool:
-    """ratio_at(kappa_q32) -> the two sides' speed ratios Q14 (kin_lookup's, tables.lookup)."""
+    """ratio_at(kappa_q32) -> the two sides' speed ratios Q14 (kin_lookup's, omnigen.kin)."""
     if (g.flags & ~FLAGS_KNOWN & 0xFF or g.len_q16 == 0 or g.step_q16 == 0 or g.step_q16 > lim.max_step_q16
             or (g.flags & FLAG_CUSP and g.settle == 0)):
         return False

@@ -4,7 +4,7 @@
     counts, directions -> servo model + motor model + forward kinematics -> driven pose
 
 `--model` produces the same per-frame commands from the bit-exact Python twin of the control
-tick (omnigen.control_model) instead of simavr; both go through the same physics
+tick (omnigen.control) instead of simavr; both go through the same physics
 (omnigen.drive_model), so their driven paths must agree. The driven path is compared with the
 planned path (nearest-point distance, as `omnigen schedule` does for its replay) and with the
 original ideal path (departure).
@@ -19,11 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from . import drive_model, harness, kinematics, tables
+from .board import firmware_config
+from .chassis import MODULES
+from .control import run_frames
 from .errors import UserError
+from .generate import generated_files, write_generated
 from .paths import distance_to_polyline
 from .resources import firmware_dir
+from .target import F_CPU_HZ
+from .toolchain import compile_firmware
 
-F_CPU_HZ = 16_000_000
 FRAME_S = 0.02
 CYCLES_PER_TICK = 8            # servo timer: prescaler 8
 RUN_AT_S = 0.5                 # `run` goes over the UART here (after boot and its checks)
@@ -75,8 +80,6 @@ class SimResult:
 def firmware_for(robot, sched, source_name: str, build_root: str | Path = "build/sim") -> Path:
     """The ELF for this robot and schedule: generated and built into build/sim/<key>/ unless an
     identical one is there (key = hash of every generated file and every firmware source)."""
-    from .toolchain import compile_firmware
-    from .generate import generated_files, write_generated
     files = generated_files(robot, source_name, sched)
     h = hashlib.sha256()
     for name in sorted(files):
@@ -133,8 +136,7 @@ def _run_start(robot, counts: np.ndarray) -> int:
     """The frame of the run's first tick, servos still straight (the plan's chassis path starts
     there too): the settle frames (servos steering, motors off) come before the first frame
     with motor PWM, and that tick's frame before them."""
-    from .board import config_context
-    settle = config_context(robot, "sim")["settle_ticks"]
+    settle = firmware_config(robot).settle_ticks
     on = np.flatnonzero(counts.sum(axis=0) > 0)
     if not len(on) or on[0] < settle + 1:
         raise UserError("sim: the run did not start as `run` starts it (got motor PWM too early or "
@@ -152,7 +154,7 @@ def _from(cmds: FrameCommands, start: int, stop: int | None = None) -> FrameComm
 def drive_commands(robot, cmds: FrameCommands, servo_model, pose0) -> drive_model.DrivenPath:
     pulse_us = (cmds.servo_ocr + 1) * 0.5
     servo_deg = np.stack([kinematics.servo_deg_from_pulse_us(robot, m, pulse_us[i])
-                          for i, m in enumerate(kinematics.MODULES)])
+                          for i, m in enumerate(MODULES)])
     side = np.array(SIDE_OF_MODULE)
     wheel = robot.motor.full_duty_speed_mm_s * cmds.counts[side] / 256.0 * np.where(cmds.forward, 1.0, -1.0)
     return drive_model.drive(robot, cmds.t_s, servo_deg, wheel, servo_model, pose0=pose0)
@@ -180,9 +182,8 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
 def model_commands(robot, sched, table=None, ir_by_tick=None):
     """(FrameCommands from the run's start, kappa per frame) from the bit-exact twin;
     ir_by_tick(j) gives the IR bits its tick j sees (default: none)."""
-    from .control_model import RunModel
     table = table or tables.tables_for(robot)
-    fr = RunModel(robot, table, sched.image).frames(ir_by_tick)
+    fr = run_frames(robot, table, sched.image, ir_by_tick)
     start = _run_start(robot, fr.counts)
     n = fr.servo_ocr.shape[1]
     cmds = FrameCommands(np.arange(n) * FRAME_S, fr.servo_ocr, fr.counts,
@@ -271,57 +272,3 @@ def _stops(tr: harness.Trace, robot, ir_events) -> list:
     return stops
 
 
-# ---- plot --------------------------------------------------------------------------------------------
-def plot_png(results: list[SimResult], sched) -> bytes:
-    """Ideal, planned and driven paths; servo angles and wheel speeds over time, as PNG bytes.
-    The rear servos mirror the front ones (RL = -FL, RR = -FR) and each side's wheels share a
-    speed (FL with RL, FR with RR): colour tells the module, line style front (solid, wide)
-    from rear (dashed, on top), so coinciding curves stay distinguishable. Legends sit
-    outside the axes."""
-    import io
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = plt.figure(figsize=(13, 9.5))
-    grid = fig.add_gridspec(4, 2, height_ratios=[3.2, 3.2, 1.3, 1.3])
-    ax_ideal = fig.add_subplot(grid[0:2, 0])
-    ax_driven = fig.add_subplot(grid[0:2, 1])
-    ax_servo = fig.add_subplot(grid[2, :])
-    ax_speed = fig.add_subplot(grid[3, :], sharex=ax_servo)
-    plan, ideal = sched.plan, sched.plan.ideal
-    ax_ideal.plot(ideal.x_mm, ideal.y_mm, "k-", lw=1, label="ideal path")
-    ax_ideal.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b--", lw=1, label=f"planned ({plan.planner})")
-    ax_ideal.set_title("(a) ideal and planned path")
-    ax_driven.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b-", lw=2.5, alpha=0.25, label="planned")
-    for res, style in zip(results, ("r-", "g--", "m:")):
-        r = res.report()
-        ax_driven.plot(res.path.x_mm, res.path.y_mm, style, lw=0.9,
-                       label=f"driven, {res.source} (max dev {r['max_deviation_mm']:.2f} mm)")
-    ax_driven.set_title("(b) driven by the simulated firmware")
-    for ax in (ax_ideal, ax_driven):
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x, mm")
-        ax.set_ylabel("y, mm")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, frameon=False)
-    res = results[0]
-    t = res.path.t_s
-    style = {"FL": ("tab:blue", "-", 2.2), "RL": ("tab:cyan", "--", 1.0),
-             "FR": ("tab:red", "-", 2.2), "RR": ("tab:orange", "--", 1.0)}
-    for i, m in enumerate(kinematics.MODULES):
-        colour, ls, lw = style[m]
-        ax_servo.plot(t, res.path.servo_deg[i], color=colour, ls=ls, lw=lw, label=m)
-        ax_speed.plot(t, res.path.wheel_speed_mm_s[i], color=colour, ls=ls, lw=lw, label=m)
-    ax_servo.set_ylabel("servo, deg")
-    ax_speed.set_ylabel("wheel speed, mm/s")
-    ax_speed.set_xlabel(f"time, s ({res.source}; front wheels solid, rear dashed)")
-    for ax in (ax_servo, ax_speed):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.005, 0.5), frameon=False)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()

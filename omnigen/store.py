@@ -11,9 +11,9 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-from . import sched
+from . import sched, target
 
-EEPROM_BYTES = 4096
+EEPROM_BYTES = target.EEPROM_CHIP_BYTES
 LAYOUT_VERSION = 2
 SETTINGS_COPIES = (0x000, 0x040)
 SETTINGS_BYTES = 64

@@ -26,12 +26,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kinematics
+from . import kin, kinematics, target
+from .chassis import LAYOUT, MODULES
+from .codegen import render
 from .errors import ParamError, UserError
-from .kinematics import MODULES
 
 FORMAT_VERSION = 2
-TICK_US = 0.5              # servo PWM tick: Timer1/3 at prescaler 8, 16 MHz
+TICK_US = target.SERVO_TICK_US
 SERVO_FRAC_BITS = 8        # servo entries in 1/256 tick
 RATIO_FRAC_BITS = 14       # docs/fixedpoint.md: ratio_q14
 POS_FRAC_BITS = 16         # fraction of the position within a segment
@@ -45,8 +46,7 @@ DEFAULT_MAX_ERROR_TICKS = 0.6
 ROUNDING_FLOOR_TICKS = 0.5
 # Which FL column (0 inner, 1 outer) each module reads for κ >= 0, and its mirror sign
 # (FR(κ) = -FL(-κ), RL(κ) = -FL(κ), RR(κ) = FL(-κ)). For κ < 0 the columns swap.
-MODULE_COLUMN = {"FL": 0, "FR": 1, "RL": 0, "RR": 1}
-MODULE_MIRROR = {"FL": 1, "FR": -1, "RL": -1, "RR": 1}
+MODULE_MIRROR = {m.name: m.mirror for m in LAYOUT}
 
 
 @dataclass(frozen=True)
@@ -170,25 +170,11 @@ def crab_constants(robot, base_q8: dict, ocr_min: int, ocr_max: int) -> Crab:
         max_cdeg -= 1
     crab = Crab(max_cdeg, mul, shift, sign)
     while crab.max_cdeg > 0:       # the fixed point must not need the clamp at the range's ends
-        ocr = crab_ocr(crab, base_q8, ocr_min, ocr_max, [-crab.max_cdeg, crab.max_cdeg], clamp=False)
+        ocr = kin.crab_ocr(crab, base_q8, ocr_min, ocr_max, [-crab.max_cdeg, crab.max_cdeg], clamp=False)
         if ocr.min() >= ocr_min and ocr.max() <= ocr_max:
             break
         crab = Crab(crab.max_cdeg - 1, mul, shift, sign)
     return crab
-
-
-def crab_ocr(crab: Crab, base_q8: dict, ocr_min: int, ocr_max: int, phi_cdeg, clamp: bool = True) -> np.ndarray:
-    """kin_crab's OCRs (4, N), bit-exact."""
-    phi = np.clip(np.asarray(phi_cdeg, dtype=np.int64), -crab.max_cdeg, crab.max_cdeg)
-    x = (phi * crab.mul) >> crab.shift
-    ocr = np.stack([((base_q8[m] + crab.sign[m] * x) & 0xFFFFFFFF) >> 8 for m in MODULES]) & 0xFFFF
-    return np.clip(ocr, ocr_min, ocr_max) if clamp else ocr
-
-
-def crab_lookup(table, phi_cdeg) -> tuple[np.ndarray, np.ndarray]:
-    """Bit-exact model of kin_crab: servo OCRs (4, N) and ratios Q14 (2, N), all 1."""
-    ocr = crab_ocr(table.crab, table.base_q8, table.ocr_min, table.ocr_max, np.atleast_1d(phi_cdeg))
-    return ocr, np.full((2, ocr.shape[1]), 1 << RATIO_FRAC_BITS, dtype=np.int64)
 
 
 # ---- index arithmetic ----------------------------------------------------------------------------
@@ -205,48 +191,6 @@ def mul_layout(nodes: int, kappa_max_q32: int) -> Layout | None:
     return Layout(nodes, kappa_max_q32, mul=mul) if 1 <= mul < 2**16 else None
 
 
-def position(layout: Layout, u: np.ndarray) -> np.ndarray:
-    """Segment index << 16 | fraction, as kin.c computes it (the mul form as it would)."""
-    if layout.mul is not None:
-        return (u >> 16) * layout.mul + (((u & 0xFFFF) * layout.mul) >> 16)
-    return u >> layout.shift if layout.shift >= 0 else u << -layout.shift
-
-
-# ---- the bit-exact model of kin.c ------------------------------------------------------------------
-def _interp(col: np.ndarray, at, frac) -> np.ndarray:
-    """Column `col` (nodes, 2) at flat index at = 2*node + column, towards the next node."""
-    flat = col.ravel()
-    a = flat[at]
-    d = flat[at + 2] - a                  # fits int16: checked when the table is built
-    return a + ((d * frac + 0x8000) >> 16)  # round half up (gcc's >> on int32 is arithmetic)
-
-
-def lookup_arrays(layout, servo_q8, ratio_q14, base_q8, sign, ocr_min, ocr_max, kappa_q32):
-    """kin_lookup over an array of int32 inputs: (ocr (4, N), ratio (2, N)), int64."""
-    k = np.asarray(kappa_q32, dtype=np.int64)
-    left = (k < 0).astype(np.int64)        # left wheels read the inner column when κ >= 0
-    right = 1 - left
-    u = np.minimum(np.abs(k), layout.kappa_max_q32)
-    pos = position(layout, u)
-    at, frac = 2 * (pos >> 16), pos & 0xFFFF
-    at_left, at_right = at + left, at + right
-    x = {0: _interp(servo_q8, at_left, frac), 1: _interp(servo_q8, at_right, frac)}
-    ocr = np.empty((4, k.size), dtype=np.int64)
-    for i, m in enumerate(MODULES):
-        s = base_q8[m] + sign[m] * x[MODULE_COLUMN[m]]
-        # kin.c keeps bits 8..23 (s is within [0, 2^24): checked when the table is built)
-        ocr[i] = np.clip(((s & 0xFFFFFFFF) >> 8) & 0xFFFF, ocr_min, ocr_max)
-    ratio = np.stack([_interp(ratio_q14, at_left, frac), _interp(ratio_q14, at_right, frac)])
-    return ocr, ratio
-
-
-def lookup(table: Table, kappa_q32) -> tuple[np.ndarray, np.ndarray]:
-    """Bit-exact model of kin_lookup: servo OCRs (4, N) and ratios Q14 (2, N)."""
-    return lookup_arrays(table.layout, table.servo_q8, table.ratio_q14, table.base_q8, table.sign,
-                         table.ocr_min, table.ocr_max, kappa_q32)
-
-
-# ---- the float model as the firmware should see it ----------------------------------------------
 def ocr_limits(robot) -> tuple[int, int]:
     """OCR range whose pulses (OCR + 1 ticks) stay within [pulse_min_us, pulse_max_us]."""
     lo = math.ceil(robot.servo.pulse_min_us / TICK_US) - 1
@@ -369,7 +313,7 @@ class _Evaluator:
         kq = np.concatenate([-extra, extra, self.sweep[::QUICK_STRIDE]])
         ideal_o, _ = ideal_ocr(self.robot, kq[:2 * extra.size])
         ideal_o = np.concatenate([ideal_o, self.sweep_ocr[:, ::QUICK_STRIDE]], axis=1)
-        ocr, _ = lookup_arrays(layout, servo, ratio, self.base_q8, self.sign, self.ocr_min, self.ocr_max, kq)
+        ocr, _ = kin.kin_lookup_arrays(layout, servo, ratio, self.base_q8, self.sign, self.ocr_min, self.ocr_max, kq)
         return float(np.max(np.abs(ocr - ideal_o)))
 
     def measure(self, layout: Layout, servo, ratio) -> dict:
@@ -378,7 +322,7 @@ class _Evaluator:
         ideal_o, ideal_r = ideal_ocr(self.robot, extra)
         ideal_o = np.concatenate([self.sweep_ocr, ideal_o], axis=1)
         ideal_r = np.concatenate([self.sweep_ratio, ideal_r], axis=1)
-        ocr, rat = lookup_arrays(layout, servo, ratio, self.base_q8, self.sign,
+        ocr, rat = kin.kin_lookup_arrays(layout, servo, ratio, self.base_q8, self.sign,
                                  self.ocr_min, self.ocr_max, kq)
         err = np.abs(ocr - ideal_o)
         mod, col = divmod(int(np.argmax(err)), kq.size)
@@ -527,7 +471,6 @@ def tables_for(robot, radius_min_mm: float | None = None,
 # ---- rendering ------------------------------------------------------------------------------------
 def render_tables(robot, table: Table, source_name: str | None = None) -> dict[str, str]:
     """{"tables.h": ..., "tables.c": ...}: a pure function of its inputs."""
-    from .codegen import render
     source = source_name or robot.path
     lay = table.layout
     nodes = []

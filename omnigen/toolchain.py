@@ -12,23 +12,19 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import resources, target
 from .errors import UserError
-from .resources import firmware_dir
+from .target import FLASH_BUDGET_BYTES, FLASH_CHIP_BYTES, RAM_BUDGET_BYTES, RAM_CHIP_BYTES
 
 # The one definition of the flags: firmware/firmware.mk asks `omnigen firmware-flags` for them.
 FW_CC = "avr-gcc"
-FW_CFLAGS = ("-mmcu=atmega128", "-DF_CPU=16000000UL", "-Os", "-std=c11", "-Wall", "-Wextra",
+FW_CFLAGS = (f"-mmcu={target.MCU}", f"-DF_CPU={target.F_CPU_HZ}UL", "-Os", "-std=c11", "-Wall", "-Wextra",
              "-Werror", "-ffunction-sections", "-fdata-sections", "-fstack-usage")
-FW_LDFLAGS = ("-mmcu=atmega128", "-Wl,--gc-sections")
+FW_LDFLAGS = (f"-mmcu={target.MCU}", "-Wl,--gc-sections")
+HEX_FLAGS = ("-O", "ihex", "-R", ".eeprom", "-R", ".fuse", "-R", ".lock")     # avr-objcopy: the flash only
 # The hardware-free core on the host (the tests' exhaustive runs): as strict as it gets.
 HOST_CC = "gcc"
 HOST_CFLAGS = ("-std=c11", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror")
-# The project's budgets (docs/performance.md): flash for the firmware itself (code, tables, data;
-# the built-in schedule is reported apart and does not count), static RAM (data, bss, noinit).
-FLASH_BUDGET = 32 * 1024
-RAM_BUDGET = 1536
-FLASH_CHIP = 128 * 1024
-RAM_CHIP = 4096
 SCHEDULE_SYMBOL = "schedule_image"
 # avr-libc / libgcc soft-float entry points: none may be linked (no floating point anywhere).
 FLOAT_SYMBOLS = ("__addsf3", "__subsf3", "__mulsf3", "__divsf3", "__fixsfsi", "__fixunssfsi",
@@ -90,7 +86,7 @@ def compile_firmware(gen_dir: Path, out_dir: Path, firmware_dir: Path | None = N
                      extra_cflags: tuple[str, ...] = ()) -> Path:
     """Objects into out_dir/fw, then out_dir/omnigen.elf/.hex/.map. Returns the ELF path.
     `extra_cflags` is for the tests' builds (e.g. -DFW_TEST_HOOKS), never for a release."""
-    fw = Path(firmware_dir or globals()["firmware_dir"]())
+    fw = Path(firmware_dir or resources.firmware_dir())
     cc = _need_tool(FW_CC)
     objcopy = _need_tool("avr-objcopy")
     obj_dir = out_dir / "fw"
@@ -105,8 +101,7 @@ def compile_firmware(gen_dir: Path, out_dir: Path, firmware_dir: Path | None = N
         objects.append(str(obj))
     elf = out_dir / "omnigen.elf"
     _run([cc, *FW_LDFLAGS, f"-Wl,-Map={elf.with_suffix('.map')}", "-o", str(elf), *objects])
-    _run([objcopy, "-O", "ihex", "-R", ".eeprom", "-R", ".fuse", "-R", ".lock", str(elf),
-          str(elf.with_suffix(".hex"))])
+    _run([objcopy, *HEX_FLAGS, str(elf), str(elf.with_suffix(".hex"))])
     return elf
 
 
@@ -240,10 +235,10 @@ class Footprint:
 
     def over_budget(self) -> list[str]:
         out = []
-        if self.flash > FLASH_BUDGET:
-            out.append(f"flash {self.flash} B (the built-in schedule apart) is over the {FLASH_BUDGET} B budget")
-        if self.ram > RAM_BUDGET:
-            out.append(f"static RAM {self.ram} B is over the {RAM_BUDGET} B budget")
+        if self.flash > FLASH_BUDGET_BYTES:
+            out.append(f"flash {self.flash} B (the built-in schedule apart) is over the {FLASH_BUDGET_BYTES} B budget")
+        if self.ram > RAM_BUDGET_BYTES:
+            out.append(f"static RAM {self.ram} B is over the {RAM_BUDGET_BYTES} B budget")
         return out
 
 
@@ -264,14 +259,14 @@ def summary(elf: Path, obj_dir: Path) -> str:
     lines = [
         f"firmware {elf}",
         f"  flash  {fw_flash:6d} B  (text {s.text} + data {s.data}, the built-in schedule apart)  budget "
-        f"{FLASH_BUDGET} B: {100 * fw_flash / FLASH_BUDGET:.1f} % {ok(fw_flash, FLASH_BUDGET)}",
+        f"{FLASH_BUDGET_BYTES} B: {100 * fw_flash / FLASH_BUDGET_BYTES:.1f} % {ok(fw_flash, FLASH_BUDGET_BYTES)}",
         f"  sched  {sched_bytes:6d} B  the built-in schedule image (flash in all {s.flash} of the chip's "
-        f"{FLASH_CHIP} B)",
-        f"  RAM    {s.ram:6d} B  (data {s.data} + bss {s.bss} + noinit {s.noinit})  budget {RAM_BUDGET} B: "
-        f"{100 * s.ram / RAM_BUDGET:.1f} % {ok(s.ram, RAM_BUDGET)}  (chip {RAM_CHIP} B)",
+        f"{FLASH_CHIP_BYTES} B)",
+        f"  RAM    {s.ram:6d} B  (data {s.data} + bss {s.bss} + noinit {s.noinit})  budget {RAM_BUDGET_BYTES} B: "
+        f"{100 * s.ram / RAM_BUDGET_BYTES:.1f} % {ok(s.ram, RAM_BUDGET_BYTES)}  (chip {RAM_CHIP_BYTES} B)",
         f"  stack  {main_bytes + isr_bytes:6d} B  worst: main chain {main_bytes} B "
         f"({' > '.join(chain)}) + ISR {isr_bytes} B ({isr_name})",
-        f"  free   {RAM_CHIP - s.ram - main_bytes - isr_bytes:6d} B of SRAM left at the worst stack depth",
+        f"  free   {RAM_CHIP_BYTES - s.ram - main_bytes - isr_bytes:6d} B of SRAM left at the worst stack depth",
         f"  float  {'none linked' if not floats else 'LINKED: ' + ', '.join(floats)}",
     ]
     return "\n".join(lines)

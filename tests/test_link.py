@@ -345,7 +345,7 @@ def test_upload_then_run_drives_the_uploaded_schedule(elf, images, builtin_sched
     assert rep["max_servo_error_ticks"] <= 1.0
     assert slew["max_deviation_mm"] <= SIM_BOUND_MM
     # `run` first settles the servos at the start's curvature (CONFIG_SETTLE_TICKS), then drives
-    settle_s = board.config_context(ROBOT, "test")["settle_ticks"] / 50
+    settle_s = board.firmware_config(ROBOT).settle_ticks / 50
     assert rep["duration_s"] == pytest.approx(settle_s + sched.duration_s, abs=0.05)
 
 

@@ -7,10 +7,11 @@ import random
 import struct
 
 import pytest
-
-from ctest import build_host, run
 from conftest import DEFAULT_ROBOT
-from omnigen import board, generate, sched as S, tables
+from ctest import build_host, run
+
+from omnigen import board, generate, kin, tables
+from omnigen import sched as S
 from omnigen.robot import load
 
 ROBOT = load(DEFAULT_ROBOT)
@@ -35,7 +36,7 @@ def driver(tmp_path_factory, table):
 
 
 def ratio_at(table):
-    return lambda k: tuple(int(r) for r in tables.lookup(table, [k])[1][:, 0])
+    return lambda k: tuple(int(r) for r in kin.kin_lookup(table, [k])[1][:, 0])
 
 
 def limits_line(lim: S.Limits) -> str:

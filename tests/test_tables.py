@@ -13,13 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO, assert_one_error_line, run_omnigen
 
-from omnigen import kinematics, tables
+from omnigen import kin, kinematics, tables
 from omnigen.codegen import write_files
 from omnigen.kinematics import MODULES
 from omnigen.robot import load, parse
-
-from conftest import REPO, assert_one_error_line, run_omnigen
 
 CORE = REPO / "firmware" / "core"
 OTHER = REPO / "tests" / "robots" / "other.toml"
@@ -98,7 +97,7 @@ class Built:
         return np.frombuffer(out, dtype=RECORD).reshape(-1, 6).astype(np.int64)
 
     def model(self, kappa_q32) -> np.ndarray:
-        ocr, ratio = tables.lookup(self.table, kappa_q32)
+        ocr, ratio = kin.kin_lookup(self.table, kappa_q32)
         return np.concatenate([ocr, ratio]).T
 
 

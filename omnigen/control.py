@@ -1,0 +1,166 @@
+"""Twin of firmware/control.c in run mode: what `control_tick` does after `run`, bit-exact.
+
+Per 50 Hz tick, as the C: `obstacle_track` (the sensors that held, counted clear every tick),
+`tick_run` (the obstacle hold of the way the robot goes, `obstacle_holds`; then the schedule's
+tick, omnigen.sched.Sched, twin of core/sched.c), the servo lookup when (steer, value) changed
+(omnigen.kin: kin_lookup, kin_crab) and the motors (omnigen.motor: motor_stage, or motor_off at
+once when the speed is 0). `omnigen sim --model` drives the same physics with its frames as
+`--firmware` does with the pins of the compiled ELF; tests require both to agree frame by frame.
+
+Frame convention (as the firmware): tick j runs at the start of frame j and stages the servo
+OCRs and motor counts frame j+1 carries; a tick that stops the motors does so at once, in
+frame j. Idle frames before `run` are not modelled (servos straight, motors off).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kin, sched
+from .board import firmware_config
+from .motor import Motor
+
+IR_FRONT, IR_REAR = 0b0011, 0b1100      # FL|FR, RL|RR (firmware/ir.h)
+CONTROL_STEER_ARC, CONTROL_STEER_CRAB = 0, 1
+CONTROL_RUN, CONTROL_DONE, CONTROL_ABORT = "run", "done", "abort"
+
+
+@dataclass(frozen=True)
+class Frames:
+    """Per frame j (0 = the frame of the first tick): what the pins carry."""
+    servo_ocr: np.ndarray      # (4, F)
+    counts: np.ndarray         # (2, F) motor duty counts of 256 (0 = disconnected)
+    forward: np.ndarray        # (F,) direction pins high
+    steer: np.ndarray          # (F,) CONTROL_STEER_* the servo OCRs of the frame were looked up for
+    value: np.ndarray          # (F,) ... and their value (kappa_q32, phi_cdeg)
+    s_q8: np.ndarray           # (F,) schedule position at the frame's end
+    obstacle: np.ndarray       # (F,) bool: held by an obstacle in that frame's tick
+
+    @property
+    def kappa_q32(self) -> np.ndarray:
+        return np.where(self.steer == CONTROL_STEER_ARC, self.value, 0)
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one control_tick staged."""
+    steer: int
+    value: int
+    ocr: tuple            # servo OCRs for the next frame
+    counts: tuple         # motor counts for the next frame; (0, 0) when stopped
+    forward: bool
+    stopped: bool         # motor_off in this tick (this frame)
+    s_q8: int
+    obstacle: bool
+
+
+class Control:
+    """control.c's run-mode state: `control_run()`, then `control_tick(ir)` per tick."""
+
+    def __init__(self, robot, table, image: bytes):
+        cfg = firmware_config(robot, table)
+        self.table = table
+        self.image = image
+        self.motor = Motor.from_config(cfg)
+        self.ir_clear_ticks = cfg.ir_clear_ticks
+        self.on_clear_resume = cfg.on_clear == "resume"
+        self.lead_q8 = cfg.lead_q8
+        self.settle_ticks = cfg.settle_ticks
+
+    def control_run(self) -> None:
+        self.sched = sched.Sched(self.image)
+        self.sched.start(self.settle_ticks)
+        self.motor.motor_off()
+        self.mode = CONTROL_RUN
+        self.steer, self.steer_value, self.speed_q16, self.s_q8 = CONTROL_STEER_ARC, 0, 0, 0
+        self.ir, self.obstacle, self.hold_facing, self.clear_ticks = 0, False, 0, 0
+        self.cmd_key, self.cmd = None, None
+
+    def halt(self, mode: str) -> None:
+        self.mode, self.speed_q16 = mode, 0
+        self.motor.motor_off()
+
+    def obstacle_track(self) -> None:
+        if self.obstacle:
+            self.clear_ticks = 0 if self.ir & self.hold_facing else self.clear_ticks + 1
+
+    def obstacle_holds(self, facing: int) -> bool:
+        if self.ir & facing:
+            self.obstacle, self.hold_facing, self.clear_ticks = True, facing, 0
+            return True
+        if not self.obstacle:
+            return False
+        if self.clear_ticks < self.ir_clear_ticks:
+            return True
+        self.obstacle = False
+        if not self.on_clear_resume:
+            self.halt(CONTROL_ABORT)
+            return True
+        return False
+
+    def tick_run(self) -> bool:
+        """Returns whether the motors are held by an obstacle in this tick."""
+        ex = self.sched
+        if ex.state == sched.END:
+            self.halt(CONTROL_DONE)
+            self.steer, self.steer_value = CONTROL_STEER_ARC, 0
+            return False
+        if ex.state == sched.DRIVE and self.obstacle_holds(
+                IR_REAR if ex.seg.flags & sched.FLAG_REVERSE else IR_FRONT):
+            ex.hold()
+            self.speed_q16 = 0
+            return True
+        _, out = ex.tick(self.lead_q8)
+        self.steer = CONTROL_STEER_CRAB if out.flags & sched.KIND_MASK == sched.KIND_CRAB else CONTROL_STEER_ARC
+        self.steer_value = out.a
+        self.speed_q16 = -out.ds_q16 if out.flags & sched.FLAG_REVERSE else out.ds_q16
+        self.s_q8 = ex.position_q8()
+        return False
+
+    def control_tick(self, ir: int = 0) -> Tick:
+        self.ir = ir
+        self.obstacle_track()
+        held = self.tick_run() if self.mode == CONTROL_RUN else False
+        if self.cmd_key != (self.steer, self.steer_value):
+            lookup = kin.kin_crab if self.steer == CONTROL_STEER_CRAB else kin.kin_lookup
+            ocr, ratio = lookup(self.table, [self.steer_value])
+            self.cmd = (tuple(int(v) for v in ocr[:, 0]), tuple(int(v) for v in ratio[:, 0]))
+            self.cmd_key = (self.steer, self.steer_value)
+        if self.speed_q16 == 0:
+            self.motor.motor_off()
+            counts = (0, 0)
+        else:
+            counts = self.motor.motor_stage(abs(self.speed_q16), self.cmd[1])
+        return Tick(self.steer, self.steer_value, self.cmd[0], counts, self.speed_q16 >= 0,
+                    self.speed_q16 == 0, self.s_q8, held)
+
+
+def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**6) -> list[Tick]:
+    """`run`, then ticks until the run halts (done or aborted), that tick included.
+    ir_by_tick(j) -> the active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR)."""
+    c = Control(robot, table, image)
+    c.control_run()
+    out = []
+    for j in range(max_ticks):
+        out.append(c.control_tick(ir_by_tick(j) if ir_by_tick else 0))
+        if c.mode != CONTROL_RUN:
+            break
+    return out
+
+
+def run_frames(robot, table, image: bytes, ir_by_tick=None) -> Frames:
+    """Frames 0 .. J+1 for ticks 0 .. J: frame j carries tick j-1's staging (frame 0 the
+    straight-ahead idle state), with the motors off where tick j stopped them."""
+    ticks = run_ticks(robot, table, image, ir_by_tick)
+    straight = tuple(int(v) for v in kin.kin_lookup(table, [0])[0][:, 0])
+    prev = [Tick(CONTROL_STEER_ARC, 0, straight, (0, 0), True, True, 0, False)] + ticks
+    now = ticks + [Tick(CONTROL_STEER_ARC, 0, ticks[-1].ocr, (0, 0), True, True, ticks[-1].s_q8, False)]
+    return Frames(
+        servo_ocr=np.array([p.ocr for p in prev]).T,
+        counts=np.array([(0, 0) if n.stopped else p.counts for p, n in zip(prev, now)]).T,
+        forward=np.array([p.forward for p in prev]),
+        steer=np.array([p.steer for p in prev], dtype=np.int64),
+        value=np.array([p.value for p in prev], dtype=np.int64),
+        s_q8=np.array([n.s_q8 for n in now], dtype=np.int64),
+        obstacle=np.array([n.obstacle for n in now]))
