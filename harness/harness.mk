@@ -2,8 +2,6 @@
 #   make -f harness/harness.mk            # harness and its test fixture
 # libsimavr has no usable pkg-config file (missing libelf.pc), hence the explicit flags.
 
-_harness_saved_goal := $(.DEFAULT_GOAL)
-
 HARNESS_BIN     := build/harness/omnigen-sim
 HARNESS_FIXTURE := build/harness/fixture.elf
 HARNESS_SRC     := $(wildcard harness/*.c)
@@ -24,8 +22,3 @@ $(HARNESS_BIN): $(HARNESS_SRC) $(HARNESS_HDR) harness/harness.mk
 $(HARNESS_FIXTURE): tests/harness_fixture/fixture.c harness/harness.mk
 	@mkdir -p $(@D)
 	$(HARNESS_AVR_CC) -mmcu=atmega128 -DF_CPU=16000000UL -Os -Wall -Wextra -Werror -o $@ $<
-
-# Included from another Makefile: do not take over its default goal.
-ifneq ($(words $(MAKEFILE_LIST)),1)
-.DEFAULT_GOAL := $(_harness_saved_goal)
-endif

@@ -2,7 +2,7 @@
 kinematics step, of the float baseline on the same inputs and of the real firmware's control
 tick over the default spiral; flash, RAM, table and schedule bytes; the wall time of generation.
 
-    python -m omnigen.bench [--robot FILE] [--firmware ELF] [--gen DIR] [--out FILE.json]
+    omnigen bench [--robot FILE] [--firmware ELF] [--gen DIR] [--out FILE.json]   (hidden; make bench)
 
 Everything is measured first, then build/bench.json (the contract of issue 7, exactly
 BENCH_KEYS) and build/bench-details.json (what docs/results.md shows beside it) are written and
@@ -10,7 +10,6 @@ a table of the targets printed. Cycles follow simavr's instruction timing (not s
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -24,16 +23,21 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import jinja2
 import numpy as np
 
-from . import latency
+from . import baseline, board, harness, kin, latency, schedule, tables, target
+from . import robot as robot_mod
+from .codegen import banner, environment, write_files
 from .errors import UserError
+from .resources import default_robot, firmware_dir
+from .target import TICK_HZ
+from .toolchain import FW_CC, FW_CFLAGS, FW_LDFLAGS, SCHEDULE_SYMBOL, sizes
 
 INPUTS_FORMAT = 1
 CALIBRATIONS = 16           # firmware/bench/bench_kin.c: BENCH_CALIBRATIONS
 SWEEP_INPUTS = 1001         # uniform over [-kappa_max, +kappa_max]: 0 and both ends included
 REDUCED_SWEEP_INPUTS = 51   # the tests' quick run
-TICK_HZ = 50
 RUN_AT_S = 0.11             # `run` arrives mid-frame, away from any tick
 GENERATE_RUNS = 5
 # The contract of issue 7: these keys, in this order, these types.
@@ -43,14 +47,13 @@ BENCH_KEYS = (("kin_cycles_min", int), ("kin_cycles_max", int), ("tick_cycles_mi
               ("table_bytes", int), ("schedule_bytes", int), ("f_cpu_hz", int))
 # (bench.json key or details key, comparison, limit, unit) — issue 7's targets.
 TARGETS = (("kin_cycles_max", "<=", 400, "cycles"), ("tick_cycles_max", "<=", 1000, "cycles"),
-           ("speedup_worst", ">=", 30, "x"), ("flash_bytes", "<=", 32 * 1024, "B"),
-           ("ram_bytes", "<=", 1536, "B"), ("generate_s_median", "<=", 2.0, "s"))
+           ("speedup_worst", ">=", 30, "x"), ("flash_bytes", "<=", target.FLASH_BUDGET_BYTES, "B"),
+           ("ram_bytes", "<=", target.RAM_BUDGET_BYTES, "B"), ("generate_s_median", "<=", 2.0, "s"))
 WINDOWS = {"window_empty": None, "window_nop": "bench_nop", "window_kin": "kin_lookup",
            "window_float": "float_kin_lookup", "window_tick": "sched_tick"}
 
 
 def bench_dir() -> Path:
-    from .resources import firmware_dir
     return firmware_dir() / "bench"
 
 
@@ -85,9 +88,7 @@ def bench_inputs(table, sweep: int = SWEEP_INPUTS, nodes: bool = True) -> tuple[
 
 def render_inputs(robot, table, values, provenance, source_name: str) -> dict[str, str]:
     """{"bench_inputs.h": text}, from firmware/bench/bench_inputs.h.j2 (pure)."""
-    import jinja2
 
-    from .codegen import banner, environment
     env = environment()
     env.loader = jinja2.FileSystemLoader(str(bench_dir()))
     text = env.get_template("bench_inputs.h.j2").render(
@@ -122,10 +123,6 @@ def build_bench(robot, table, source_name: str, out_dir: Path, sweep: int = SWEE
     """Render the inputs, the tables, the default schedule, the board header and the float
     baseline into out_dir/gen, compile them with core/kin.c, core/sched.c and firmware/bench/*.c
     using the firmware's flags (+ -lm for the baseline) and link out_dir/bench.elf."""
-    from . import baseline, board, schedule, tables
-    from .codegen import write_files
-    from .toolchain import FW_CC, FW_CFLAGS, FW_LDFLAGS
-    from .resources import firmware_dir
 
     values, provenance = bench_inputs(table, sweep, nodes)
     files = dict(tables.render_tables(robot, table, source_name))
@@ -242,7 +239,6 @@ class KinRun:
 
 def run_bench(bench: BenchElf, robot, build_dir: Path | str = "build") -> KinRun:
     """Run the bench ELF in the harness; the counts of every window minus the calibration."""
-    from . import board, harness
     pin = board.probe_pin(robot)["pin"]
     n = len(bench.values)
     # Per input ~20k cycles of float and ~11k of report, per schedule tick ~1k; the ELF stops
@@ -287,8 +283,7 @@ def check_outputs(run: KinRun, robot, table) -> dict:
     """The AVR's kin_lookup equals the tables' bit-exact model on every input (else the bench
     timed something else); the float baseline's distance from the float64 model and from the
     tables, within the table's range."""
-    from . import tables
-    ocr, ratio = tables.lookup(table, run.values)
+    ocr, ratio = kin.kin_lookup(table, run.values)
     model = np.concatenate([ocr, ratio]).T
     bad = np.nonzero(np.any(run.kin_out != model, axis=1))[0]
     if bad.size:
@@ -331,7 +326,6 @@ def run_ticks(fw_elf: Path, gen_dir: Path, robot, calibration_cycles: int,
               build_dir: Path | str = "build") -> TickRun:
     """The shipped firmware runs its built-in schedule (`run`) to the end; every control tick
     from the first after the `run` reply to the one that ends the run is timed on the probe."""
-    from . import board, harness
     pin = board.probe_pin(robot)["pin"]
     # the settle ticks (servos steering to the start, motors off), then the schedule's ticks
     duration = _define(gen_dir / "config.h", "CONFIG_SETTLE_TICKS") \
@@ -390,7 +384,6 @@ def symbol_sizes(elf: Path) -> dict[str, int]:
 def firmware_sizes(fw_elf: Path, gen_dir: Path) -> dict[str, int]:
     """Flash and RAM of the ELF (avr-size), table and schedule bytes of the generated data,
     checked against the sizes of those arrays in the ELF (a stale build would differ)."""
-    from .toolchain import SCHEDULE_SYMBOL, sizes
     s = sizes(fw_elf)
     table_bytes = _define(gen_dir / "tables.h", "KIN_TABLE_BYTES")
     schedule_bytes = _define(gen_dir / "schedule.h", "SCHEDULE_IMAGE_BYTES")
@@ -440,7 +433,7 @@ def time_generate(robot_arg: str | None, runs: int = GENERATE_RUNS) -> tuple[lis
 _PHASES = r"""
 import json, sys, time
 t0 = time.perf_counter()
-from omnigen import board, cli, codegen, generate, kinematics, schedule, tables
+from omnigen import board, codegen, generate, kinematics, schedule, tables
 from omnigen.robot import load
 from omnigen.resources import default_robot
 t1 = time.perf_counter()
@@ -574,12 +567,16 @@ def human_table(bench: dict, details: dict) -> str:
     return "\n".join(lines)
 
 
+def write_bench(out: Path, data: dict, details: dict) -> list[Path]:
+    """bench.json and bench-details.json beside it (the second: what docs/results.md shows)."""
+    details_path = out.with_name(out.stem + "-details.json")
+    write_files(out.parent, {out.name: json.dumps(data) + "\n", details_path.name: json.dumps(details, indent=1) + "\n"})
+    return [out, details_path]
+
+
 def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
             generate_runs: int = GENERATE_RUNS) -> tuple[dict, dict]:
-    from . import tables
-    from .cli import load_robot
-    from .resources import default_robot
-    robot = load_robot(argparse.Namespace(robot=robot_arg))
+    robot = robot_mod.load(robot_arg or default_robot())
     source = robot_arg or f"robots/{Path(default_robot()).name}"
     if not fw_elf.is_file():
         raise UserError(f"--firmware: {fw_elf} not found (got no firmware ELF; expected one built "
@@ -604,48 +601,3 @@ def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
     details = details_json(kin, ticks, sizes, outputs, table, gen_s, gen_cmd, set_seq + clear_seq, phases)
     details["stop_latency"] = stops
     return data, details
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse whose usage errors are one `error:` line (exit 2), as omnigen's own CLI."""
-
-    def error(self, message):
-        raise UserError(f"{self.prog}: {message}")
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = OneLineParser(prog="python -m omnigen.bench", description=__doc__.splitlines()[0])
-    p.add_argument("--robot", default=None, metavar="FILE", help="robot file (default: the paper robot)")
-    p.add_argument("--firmware", default="build/omnigen.elf", metavar="ELF",
-                   help="the firmware to time (default: build/omnigen.elf, from make firmware)")
-    p.add_argument("--gen", default="build/gen", metavar="DIR",
-                   help="the generated headers it was built from (default: build/gen)")
-    p.add_argument("--build", default="build", metavar="DIR",
-                   help="where the bench ELF and the harness are built (default: build)")
-    p.add_argument("--out", default="build/bench.json", metavar="FILE.json",
-                   help="bench.json to write; bench-details.json goes beside it")
-    p.add_argument("--generate-runs", type=int, default=GENERATE_RUNS, metavar="N",
-                   help=f"timed runs of omnigen generate (default {GENERATE_RUNS}; the median is reported)")
-    try:
-        args = p.parse_args(argv)
-        if args.generate_runs < 1:
-            raise UserError(f"--generate-runs: too few (got {args.generate_runs}; expected at least 1)")
-        out = Path(args.out)
-        if out.suffix != ".json":
-            raise UserError(f"--out: not a .json file name (got {args.out!r}; expected e.g. build/bench.json)")
-        data, details = run_all(args.robot, Path(args.firmware), Path(args.gen), Path(args.build),
-                                args.generate_runs)
-        from .codegen import write_files
-        write_files(out.parent, {out.name: json.dumps(data) + "\n",
-                                 out.with_name(out.stem + "-details.json").name:
-                                     json.dumps(details, indent=1) + "\n"})
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(human_table(data, details))
-    print(f"wrote {out} and {out.with_name(out.stem + '-details.json')}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -16,19 +16,21 @@ through its contact point D", module by module, with no symmetry used.
 """
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
 from . import _kinematics_numpy
+from .chassis import LAYOUT, MODULES
 from .errors import ParamError, UserError
 
-MODULES = ("FL", "FR", "RL", "RR")
 # Front (+1) / rear (-1) and left (+1) / right (-1) of each module.
-SIDE_X = {"FL": 1, "FR": 1, "RL": -1, "RR": -1}
-SIDE_Y = {"FL": 1, "FR": -1, "RL": 1, "RR": -1}
+SIDE_X = {m.name: m.x_sign for m in LAYOUT}
+SIDE_Y = {m.name: m.y_sign for m in LAYOUT}
 
 # ---- the closed form, once, in sympy ---------------------------------------------------------
 # Built on first use (`symbolic()`, or an attribute: kinematics.SERVO_INNER, kinematics.L, ...):
@@ -79,7 +81,6 @@ def __getattr__(name):
 def numpy_source() -> str:
     """The text of omnigen/_kinematics_numpy.py: sympy.lambdify's numpy code for each
     expression, as lambdify itself generates and runs it (so the numbers are the same)."""
-    import inspect
 
     import sympy as sp
     sym = symbolic()
@@ -499,6 +500,10 @@ def check_radius(robot, radius_mm: float) -> None:
             f"for robot {robot.name})", radius_mm)
 
 
-if __name__ == "__main__":     # regenerate omnigen/_kinematics_numpy.py from the expressions
-    from pathlib import Path
-    Path(__file__).with_name("_kinematics_numpy.py").write_text(numpy_source())
+def write_numpy_source(path) -> bool:
+    """Regenerate omnigen/_kinematics_numpy.py from the expressions; True if it changed."""
+    p, text = Path(path), numpy_source()
+    if p.is_file() and p.read_text(encoding="utf-8") == text:
+        return False
+    p.write_text(text, encoding="utf-8")
+    return True

@@ -15,10 +15,11 @@ timer's compare-output bits (the harness's `pwm` trace event).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from . import harness, link, protocol
+from . import board, harness, identity, link, protocol, sched
 from .errors import UserError
 
 STATES = ("drive", "run", "upload_receive", "upload_wait", "upload_save")
@@ -42,7 +43,6 @@ def byte_cycles(robot) -> int:
 
 def _upload_image(robot, table) -> bytes:
     """A schedule for this robot of about 1 KiB (its upload lasts a few seconds)."""
-    from . import board, identity, sched
     segs = [sched.Segment(200, 1000)] * 70
     return sched.encode(segs, board.accel_step_q16(robot), 0, robot.drive.max_speed_mm_s,
                         robot.motor.max_wheel_speed_mm_s, identity.plan_hash(robot), robot.name)
@@ -160,7 +160,6 @@ def markdown(report_: dict) -> str:
 
 def write_docs(path, report_: dict) -> bool:
     """Replace the generated stop-latency block of a page; True if it changed."""
-    from pathlib import Path
     p = Path(path)
     text = p.read_text(encoding="utf-8")
     if BEGIN not in text or END not in text:

@@ -20,6 +20,8 @@ import struct
 import time
 from dataclasses import dataclass
 
+import serial
+
 from . import identity, protocol, sched, store
 from .errors import UserError
 
@@ -77,7 +79,6 @@ class Link:
     """An open serial link to the robot, synchronised on open."""
 
     def __init__(self, port: str, baud: int = protocol.DEFAULT_BAUD, timeout_s: float = REPLY_TIMEOUT_S):
-        import serial
         self.port_name, self.baud, self.timeout_s = port, baud, timeout_s
         self.telemetry: collections.deque = collections.deque(maxlen=10000)
         self.noise: list[str] = []
@@ -129,7 +130,6 @@ class Link:
                          "the USB-serial adapter)")
 
     def write_raw(self, data: bytes) -> None:
-        import serial
         try:
             self.ser.write(data)
             self.ser.flush()
@@ -144,7 +144,6 @@ class Link:
 
     def _readline(self, deadline: float) -> str | None:
         """The next complete line (latin-1, without CR LF), or None at the deadline."""
-        import serial
         while True:
             i = self._buf.find(b"\n")
             if i >= 0:

@@ -14,7 +14,6 @@ from pathlib import Path
 LINE_MAX_CHARS = 64          # longer lines (terminator excluded) are rejected whole
 DATA_MAX_BYTES = 16          # bytes one `data` line carries (core/line.h LINE_DATA_MAX)
 DEFAULT_BAUD = 38400
-TICK_HZ = 50                 # docs/fixedpoint.md
 UART_MAX_ERROR_PCT = 0.5     # the bound on the baud-rate error
 
 
@@ -268,9 +267,3 @@ def write_docs(path: str | Path) -> bool:
         p.write_text(new, encoding="utf-8")
         return True
     return False
-
-
-if __name__ == "__main__":
-    import sys
-    for target in sys.argv[1:] or ["docs/protocol.md"]:
-        print(f"{target}: {'updated' if write_docs(target) else 'up to date'}")

@@ -11,24 +11,22 @@ page's template is bench/results.md.j2 (a repository tool: `make results` runs i
 """
 from __future__ import annotations
 
-import argparse
-import importlib.util
-import io
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
+import jinja2
 import numpy as np
 
-from . import latency
+from . import __version__, drive_model, kinematics, latency, plotting, schedule, sim, tables, target
+from . import robot as robot_mod
+from .bench import check_bench_json, target_rows
+from .codegen import banner, write_files
 from .errors import UserError
+from .resources import data_root, default_robot
 
 SPIRAL_PNG = "spiral.png"
 ACCURACY_PNG = "table_accuracy.png"
-ACCURACY_SAMPLES = 20001
-ACCURACY_BINS = 200
 SERVO_MODELS = ("ideal", "robot")
 # Zheng 2013, §3 (ten runs on the real robot).
 PAPER = {"step_s": 0.05, "conventional_s": 0.1, "deviation_mm": 20.0, "speed_mm_s": 120.0,
@@ -36,13 +34,11 @@ PAPER = {"step_s": 0.05, "conventional_s": 0.1, "deviation_mm": 20.0, "speed_mm_
 
 
 def template_path() -> Path:
-    from .resources import data_root
     return data_root() / "bench" / "results.md.j2"
 
 
 # ---- inputs ---------------------------------------------------------------------------------------
 def load_bench(path: Path) -> dict:
-    from .bench import check_bench_json
     try:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -65,28 +61,13 @@ def load_details(path: Path) -> dict | None:
                         "from `make bench`)") from None
 
 
-def sim_available() -> bool:
-    return importlib.util.find_spec("omnigen.commands.sim") is not None
-
-
-def sim_max_deviation_mm(robot_arg: str | None, servo_model: str) -> float | None:
-    """`omnigen sim --servo-model MODEL --json`'s max_deviation_mm for the default spiral, or
-    None while `omnigen sim` does not exist."""
-    if not sim_available():
-        return None
-    cmd = [sys.executable, "-m", "omnigen.cli", "sim", "--servo-model", servo_model, "--json"]
-    if robot_arg:
-        cmd += ["--robot", robot_arg]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    if proc.returncode != 0:
-        err = proc.stderr.strip().splitlines()
-        raise UserError(f"omnigen sim --servo-model {servo_model}: failed (got `{err[-1] if err else proc.returncode}`; "
-                        "expected its JSON report)")
-    try:
-        return float(json.loads(proc.stdout)["max_deviation_mm"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-        raise UserError(f"omnigen sim --servo-model {servo_model} --json: no max_deviation_mm in its "
-                        f"output (got {proc.stdout.strip()[:80]!r}; expected {{\"max_deviation_mm\": F, ...}})") from None
+def sim_max_deviation_mm(robot, source_name: str, servo_model: str) -> float:
+    """What `omnigen sim --servo-model MODEL` reports as max_deviation_mm for the default spiral:
+    the firmware built for it and run in simavr."""
+    sched = schedule.schedule_for(robot, schedule.default_path(robot))
+    model = drive_model.ServoModel.ideal() if servo_model == "ideal" else drive_model.ServoModel.from_robot(robot)
+    elf = sim.firmware_for(robot, sched, source_name)
+    return float(sim.run_firmware(robot, sched, elf, model).report()["max_deviation_mm"])
 
 
 def radius_from_straight_mm(robot) -> float:
@@ -94,7 +75,6 @@ def radius_from_straight_mm(robot) -> float:
     than from servo zero (the misreading docs/kinematics.md warns about)."""
     from scipy.optimize import brentq
 
-    from . import kinematics
     g, limit = robot.geometry, robot.servo.max_deg
     zero = kinematics.inverse(g, [0.0]).servo_deg[:, 0]
 
@@ -105,73 +85,6 @@ def radius_from_straight_mm(robot) -> float:
     while over(hi) < 0:
         hi *= 1.25
     return 1.0 / brentq(over, 1e-9, hi, xtol=1e-15)
-
-
-# ---- figures --------------------------------------------------------------------------------------
-def accuracy_png(robot, table) -> bytes:
-    """Servo command error of the fixed-point tables (the bit-exact model of kin.c, equal to the
-    AVR on every bench input) against the float model, over the table's whole κ range."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from . import tables
-    from .kinematics import MODULES
-    kmax = int(table.kappa_max_q32)
-    kq = np.unique(np.round(np.linspace(-kmax, kmax, ACCURACY_SAMPLES)).astype(np.int64))
-    ocr, ratio = tables.lookup(table, kq)
-    ideal_ocr, ideal_ratio = tables.ideal_ocr(robot, kq)
-    err = np.abs(ocr - ideal_ocr)
-    rerr = np.abs(ratio - ideal_ratio)
-    # The rounding makes the error flip sign from one curvature to the next: show its envelope,
-    # the largest |error| within each of ACCURACY_BINS bins, which is what the target bounds.
-    edges = np.linspace(-kmax, kmax, ACCURACY_BINS + 1)
-    which = np.clip(np.searchsorted(edges, kq, side="right") - 1, 0, ACCURACY_BINS - 1)
-    centre = (edges[:-1] + edges[1:]) / 2 / 2.0**32 * 1000.0
-
-    def envelope(values):
-        out = np.zeros(ACCURACY_BINS)
-        np.maximum.at(out, which, values)
-        return out
-
-    fig, (ax, axr) = plt.subplots(2, 1, figsize=(8.5, 7.5), sharex=True,
-                                  gridspec_kw={"height_ratios": [2, 1]})
-    for i, m in enumerate(MODULES):
-        ax.step(centre, envelope(err[i]), where="mid", lw=0.9, label=m)
-    ax.axhline(tables.ROUNDING_FLOOR_TICKS, color="0.4", ls=":", lw=0.9, label="rounding floor")
-    ax.axhline(table.max_error_target_ticks, color="tab:red", ls="--", lw=0.9, label="target")
-    nodes = table.layout.node_kappa_per_mm() * 1000.0
-    for x in np.concatenate([-nodes, nodes]):
-        if abs(x) <= centre[-1]:
-            ax.axvline(x, color="0.85", lw=0.5, zorder=0)
-    top = max(table.max_error_target_ticks, float(err.max())) * 1.1
-    ax.set_ylim(0.4, top)
-    ax.set_ylabel("largest |servo error| per bin (0.5 µs ticks)")
-    ax.set_title(f"{robot.name}: fixed-point kin_lookup vs the float model, {kq.size} curvatures in "
-                 f"{ACCURACY_BINS} bins; {table.nodes} nodes (grey lines)\nmax {table.max_error_ticks:.4f} ticks "
-                 f"= {table.max_error_deg:.4f}°, target {table.max_error_target_ticks:g} (dashed), "
-                 "rounding to whole ticks alone 0.5 (dotted)", fontsize=9)
-    ax.legend(loc="lower right", fontsize=8, ncol=3)
-    ax.grid(alpha=0.3)
-    axr.step(centre, envelope(rerr[0]), where="mid", lw=0.9, label="left")
-    axr.step(centre, envelope(rerr[1]), where="mid", lw=0.9, label="right")
-    axr.set_ylim(0, max(1.0, float(rerr.max())) * 1.1)
-    axr.set_ylabel("largest |speed ratio error|\nper bin (LSB of Q14)")
-    axr.set_xlabel(f"curvature κ (1/m); ±{kmax / 2.0**32 * 1000:.4f} = 1/radius_min "
-                   f"({table.radius_min_mm:.1f} mm), > 0 turns left")
-    axr.legend(loc="lower right", fontsize=8)
-    axr.grid(alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
-
-
-def spiral_png(sched) -> bytes:
-    """`omnigen schedule --plot` of the default spiral: ideal vs scheduled path, κ(s)."""
-    from .commands.schedule import plot_png
-    return plot_png(sched)
 
 
 # ---- the page -------------------------------------------------------------------------------------
@@ -187,11 +100,7 @@ def render_results(bench: dict, details: dict | None, robot, source_name: str, t
                    sched_report: dict, sim: dict, radius_straight_mm: float,
                    figures: dict[str, str]) -> str:
     """The page's text: a pure function of its inputs."""
-    import jinja2
 
-    from . import __version__, kinematics
-    from .bench import target_rows
-    from .codegen import banner
     f = bench["f_cpu_hz"]
     d = details or {}
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(template_path().parent)),
@@ -208,7 +117,7 @@ def render_results(bench: dict, details: dict | None, robot, source_name: str, t
         "float_min_us": _us(bench["float_kin_cycles_min"], f),
         "step_vs_paper": f"{PAPER['step_s'] * f / bench['tick_cycles_max']:,.0f}",
         "float_vs_paper": f"{PAPER['conventional_s'] * f / bench['float_kin_cycles_max']:,.0f}",
-        "tick_budget_pct": f"{100 * bench['tick_cycles_max'] / (f / 50):.2f}",
+        "tick_budget_pct": f"{100 * bench['tick_cycles_max'] / (f / target.TICK_HZ):.2f}",
         "sim": {m: _mm(v) for m, v in sim.items()}, "sim_available": any(v is not None for v in sim.values()),
         "radius_min_mm": f"{kinematics.radius_min_mm(robot):.1f}",
         "radius_table_mm": f"{table.radius_min_mm:.1f}",
@@ -216,8 +125,8 @@ def render_results(bench: dict, details: dict | None, robot, source_name: str, t
         "straight_deg": f"{abs(kinematics.straight_servo_deg(robot.geometry)):.2f}",
         "table": table, "sched": sched_report,
         "targets": target_rows(bench, details), "figures": figures,
-        "flash_pct": f"{100 * bench['flash_bytes'] / (16 * 1024):.1f}",
-        "ram_pct": f"{100 * bench['ram_bytes'] / 1024:.1f}",
+        "flash_pct": f"{100 * bench['flash_bytes'] / target.FLASH_BUDGET_BYTES:.1f}",
+        "ram_pct": f"{100 * bench['ram_bytes'] / target.RAM_BUDGET_BYTES:.1f}",
     }
     return env.get_template(template_path().name).render(**ctx)
 
@@ -226,13 +135,10 @@ def build_page(bench_path: Path, robot_arg: str | None, out: Path, figures_dir: 
                details_path: Path | None = None, sim: dict | None = None) -> dict[Path, str | bytes]:
     """{path: content} of the page and its figures, all computed before anything is written.
     `sim` replaces the `omnigen sim` runs ({servo model: mm or None})."""
-    from . import schedule, tables
-    from .cli import load_robot
-    from .resources import default_robot
     bench = load_bench(bench_path)
     details = load_details(details_path if details_path is not None
                            else bench_path.with_name(bench_path.stem + "-details.json"))
-    robot = load_robot(argparse.Namespace(robot=robot_arg))
+    robot = robot_mod.load(robot_arg or default_robot())
     source = robot_arg or f"robots/{Path(default_robot()).name}"
     if not template_path().is_file():
         raise UserError(f"{template_path()}: not found (got an omnigen without its repository; "
@@ -240,46 +146,27 @@ def build_page(bench_path: Path, robot_arg: str | None, out: Path, figures_dir: 
     table = tables.tables_for(robot)
     sched = schedule.schedule_for(robot, schedule.default_path(robot))
     if sim is None:
-        sim = {m: sim_max_deviation_mm(robot_arg, m) for m in SERVO_MODELS}
+        sim = {m: sim_max_deviation_mm(robot, source, m) for m in SERVO_MODELS}
     rel = Path(os.path.relpath(figures_dir, out.parent))
     figures = {"spiral": (rel / SPIRAL_PNG).as_posix(), "accuracy": (rel / ACCURACY_PNG).as_posix()}
     text = render_results(bench, details, robot, source, table, sched.report(), sim,
                           radius_from_straight_mm(robot), figures)
     if details and "stop_latency" in details:
         text += "\n## Stop latency\n\n" + latency.markdown(details["stop_latency"])
-    return {out: text, figures_dir / SPIRAL_PNG: spiral_png(sched),
-            figures_dir / ACCURACY_PNG: accuracy_png(robot, table)}
+    return {out: text, figures_dir / SPIRAL_PNG: plotting.schedule_png(sched),
+            figures_dir / ACCURACY_PNG: plotting.table_accuracy_png(robot, table)}
 
 
-def main(argv: list[str] | None = None) -> int:
-    from .bench import OneLineParser
-    p = OneLineParser(prog="python -m omnigen.results", description=__doc__.splitlines()[0])
-    p.add_argument("--robot", default=None, metavar="FILE", help="robot file (default: the paper robot)")
-    p.add_argument("--bench", default="build/bench.json", metavar="FILE",
-                   help="bench.json from `make bench` (bench-details.json is read from beside it)")
-    p.add_argument("--out", default="docs/results.md", metavar="FILE.md", help="the page to write")
-    p.add_argument("--figures", default="docs/figures", metavar="DIR", help="where its PNGs go")
-    try:
-        args = p.parse_args(argv)
-        out = Path(args.out)
-        if out.suffix != ".md":
-            raise UserError(f"--out: not a .md file name (got {args.out!r}; expected e.g. docs/results.md)")
-        files = build_page(Path(args.bench), args.robot, out, Path(args.figures))
-        from .codegen import write_files
-        for path, content in files.items():
-            write_files(path.parent, {path.name: content})
-        details = load_details(Path(args.bench).with_name(Path(args.bench).stem + "-details.json")) or {}
-        if "stop_latency" in details:
-            protocol_md = out.parent / "protocol.md"
-            if protocol_md.is_file() and latency.write_docs(protocol_md, details["stop_latency"]):
-                files[protocol_md] = None
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    for path in files:
-        print(f"wrote {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+def write_page(bench_path: Path, robot_arg: str | None, out: Path, figures_dir: Path) -> list[Path]:
+    """docs/results.md and its figures; the stop-latency block of docs/protocol.md beside it
+    when the bench measured one. Returns what changed or was written."""
+    files = build_page(bench_path, robot_arg, out, figures_dir)
+    for path, content in files.items():
+        write_files(path.parent, {path.name: content})
+    written = list(files)
+    details = load_details(bench_path.with_name(bench_path.stem + "-details.json")) or {}
+    protocol_md = out.parent / "protocol.md"
+    if "stop_latency" in details and protocol_md.is_file() and \
+            latency.write_docs(protocol_md, details["stop_latency"]):
+        written.append(protocol_md)
+    return written

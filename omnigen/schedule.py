@@ -20,13 +20,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import board, identity, kinematics, sched
+from .codegen import render
 from .errors import ParamError, UserError
 from .fit import fit
-from .paths import Path, distance_along
-from .planner import PLANNERS, Plan, plan as make_plan
+from .paths import Path, distance_along, spiral
+from .planner import PLANNERS, Plan
+from .planner import plan as make_plan
 from .sched import COARSE_SHIFT, Segment
+from .kin import kin_lookup
+from .tables import tables_for
+from .target import TICK_HZ
 
-TICK_HZ = board.TICK_HZ
 GRID_MM = 2.0 ** (COARSE_SHIFT - 16)    # plan nodes (segment boundaries) sit on a 1/16 mm grid
 DEFAULT_TOLERANCE_MM = 0.05         # replay: distance from the planned path
 MIN_TOLERANCE_MM = 0.05             # the per-tick sampling alone reaches ~0.03 mm (docs/schedule.md)
@@ -265,10 +269,9 @@ def within_table(p, kappa_max_q32: int):
 
 
 def _wheel_over(robot, table, image: bytes) -> list[int]:
-    """Segments in which some tick of the firmware's run (its lead, control_model's duty path)
+    """Segments in which some tick of the firmware's run (its lead, omnigen.control's duty path)
     commands a wheel step beyond motor.max_wheel_speed_mm_s."""
-    from .tables import lookup
-    cfg_lead = board.config_context(robot, "check", table)["lead_q8"]
+    cfg_lead = board.firmware_config(robot, table).lead_q8
     ex = sched.Sched(image)
     ex.start(0)
     ks, ds, idx = [], [], []
@@ -281,7 +284,7 @@ def _wheel_over(robot, table, image: bytes) -> list[int]:
             idx.append(index)
         if state == sched.END:
             break
-    _, ratio = lookup(table, ks)
+    _, ratio = kin_lookup(table, ks)
     wheel = (np.asarray(ds, dtype=np.int64) << 2) * np.max(ratio, axis=0) >> 16
     bad = np.flatnonzero(wheel > board.max_wheel_step_q16(robot))
     return sorted({idx[i] for i in bad})
@@ -289,14 +292,12 @@ def _wheel_over(robot, table, image: bytes) -> list[int]:
 
 def table_ratio(table, kappa_q32: int):
     """kin_lookup's two speed ratios (Q14) at one curvature."""
-    from .tables import lookup
-    return tuple(int(r) for r in lookup(table, [kappa_q32])[1][:, 0])
+    return tuple(int(r) for r in kin_lookup(table, [kappa_q32])[1][:, 0])
 
 
 def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | None = None,
                  tolerance_mm: float = DEFAULT_TOLERANCE_MM, table=None) -> Schedule:
     """Plan, fit, encode and replay a path for a robot. Raises UserError on bad input."""
-    from .tables import tables_for
     if planner not in PLANNERS:
         raise ParamError("planner", f"unknown planner (got {planner!r}; expected one of {', '.join(PLANNERS)})",
                          planner)
@@ -361,7 +362,6 @@ KIND_NAMES = {sched.KIND_ARC: "arc", sched.KIND_CRAB: "crab"}
 def render_schedule(sch: Schedule, source_name: str | None = None) -> dict[str, str | bytes]:
     """{"schedule.h", "schedule.c": text, "schedule.bin": bytes}: a pure function of its inputs.
     The PROGMEM array in schedule.c holds exactly the bytes of schedule.bin."""
-    from .codegen import render
 
     robot, pl, rep = sch.robot, sch.plan, sch.replay
     image = sch.image
@@ -408,7 +408,6 @@ def render_schedule(sch: Schedule, source_name: str | None = None) -> dict[str, 
 def default_path(robot) -> Path:
     """The product's default run: the paper's Archimedean spiral, 5 turns, spaced by the robot's
     width over the wheels (the floor covered once)."""
-    from .paths import spiral
     return spiral(kinematics.width_over_wheels_mm(robot.geometry), 5)
 
 

@@ -36,7 +36,7 @@ def reduced(table, tmp_path_factory):
 
 
 def _run(cmd, **kw):
-    return subprocess.run([sys.executable, "-m", *cmd], cwd=REPO, capture_output=True, text=True, **kw)
+    return subprocess.run([sys.executable, "-m", "omnigen.cli", *cmd], cwd=REPO, capture_output=True, text=True, **kw)
 
 
 # ---- inputs ----------------------------------------------------------------------------------------
@@ -265,21 +265,21 @@ def test_results_cli_refuses_a_bad_bench_json(tmp_path):
     bad.pop("ram_bytes")
     (tmp_path / "bench.json").write_text(json.dumps(bad))
     out = tmp_path / "results.md"
-    proc = _run(["omnigen.results", "--bench", str(tmp_path / "bench.json"), "--out", str(out),
+    proc = _run(["results", "--bench", str(tmp_path / "bench.json"), "--out", str(out),
                  "--figures", str(tmp_path / "fig")])
     assert_one_error_line(proc, "bench.json", "ram_bytes")
     assert not out.exists() and not (tmp_path / "fig").exists()
-    proc = _run(["omnigen.results", "--bench", str(tmp_path / "missing.json"), "--out", str(out)])
+    proc = _run(["results", "--bench", str(tmp_path / "missing.json"), "--out", str(out)])
     assert_one_error_line(proc, "--bench", "missing.json", "make bench")
 
 
 def test_bench_cli_refuses_a_missing_firmware(tmp_path):
     out = tmp_path / "bench.json"
-    proc = _run(["omnigen.bench", "--firmware", str(tmp_path / "nope.elf"), "--out", str(out),
+    proc = _run(["bench", "--firmware", str(tmp_path / "nope.elf"), "--out", str(out),
                  "--build", str(tmp_path)])
     assert_one_error_line(proc, "--firmware", "nope.elf", "make firmware")
     assert not out.exists()
-    proc = _run(["omnigen.bench", "--out", str(tmp_path / "bench.txt")])
+    proc = _run(["bench", "--out", str(tmp_path / "bench.txt")])
     assert_one_error_line(proc, "--out", "bench.txt")
-    proc = _run(["omnigen.bench", "--generate-runs", "many"])
+    proc = _run(["bench", "--generate-runs", "many"])
     assert_one_error_line(proc, "--generate-runs", "many")

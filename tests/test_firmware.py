@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from omnigen import board, harness, kinematics, protocol, robot as robot_mod, schedule, tables
-from omnigen import generate, identity, sched as sched_mod, store, toolchain
-from omnigen import toolchain as build
-
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
+
+from omnigen import board, generate, harness, identity, kin, kinematics, protocol, schedule, store, tables
+from omnigen import robot as robot_mod
+from omnigen import sched as sched_mod
+from omnigen import target, toolchain as build
 
 F_CPU = 16_000_000
 CYCLES_PER_TICK = 8              # servo timer: prescaler 8, 0.5 µs
@@ -34,14 +34,15 @@ class Firmware:
         self.robot = robot_mod.load(robot_path)
         self.table = tables.tables_for(self.robot)
         sched = schedule.schedule_for(self.robot, path) if path is not None else None
-        generate.write_generated(generate.generated_files(self.robot, robot_path.name, sched), out / "gen")
+        generate.write_generated(generate.generated_files(self.robot, robot_path.name, sched), out / "gen",
+                                 generate.inputs_record(self.robot, robot_path.name))
         self.elf = build.compile_firmware(out / "gen", out, extra_cflags=tuple(extra_cflags))
         self.out = out
         self.ocr_min, self.ocr_max = board.servo_ocr_limits(self.robot)
 
     def expected_ocr(self, kappa_q32: int) -> np.ndarray:
         """The tables' bit-exact kin_lookup: what the firmware must write for this κ."""
-        ocr, _ = tables.lookup(self.table, [kappa_q32])
+        ocr, _ = kin.kin_lookup(self.table, [kappa_q32])
         return ocr[:, 0]
 
     def float_pulse_us(self, kappa_per_mm: float) -> np.ndarray:
@@ -122,10 +123,10 @@ def test_size_budgets(fw):
     print(f"\nflash {fp.flash} B + schedule {fp.schedule} B, RAM {s.ram} B (data {s.data} + bss {s.bss} + "
           f"noinit {s.noinit}), worst stack {main_bytes} + {isr_bytes} B via {' > '.join(chain)}")
     assert fp.flash + fp.schedule == s.flash and fp.schedule == len(schedule.default_files(fw.robot)["schedule.bin"])
-    assert fp.flash <= build.FLASH_BUDGET and not fp.over_budget()
-    assert s.ram <= build.RAM_BUDGET
+    assert fp.flash <= target.FLASH_BUDGET_BYTES and not fp.over_budget()
+    assert s.ram <= target.RAM_BUDGET_BYTES
     assert chain[0] == "main" and main_bytes > 0 and isr_bytes > 0
-    assert s.ram + main_bytes + isr_bytes < build.RAM_CHIP // 2   # the stack has room to spare
+    assert s.ram + main_bytes + isr_bytes < target.RAM_CHIP_BYTES // 2   # the stack has room to spare
     # avr-size agrees with the section sizes the budget uses
     out = subprocess.run(["avr-size", "-C", "--mcu=atmega128", str(fw.elf)], capture_output=True,
                          text=True, check=True).stdout
@@ -244,10 +245,8 @@ def test_build_command_without_avr_gcc_writes_nothing(tmp_path):
 
 
 def test_make_firmware_in_a_scratch_build_dir(tmp_path):
-    """`make firmware` (firmware.mk) end to end: generate, compile, link, hex, size summary."""
-    proc = subprocess.run(["make", "--no-print-directory", "-f", "firmware/firmware.mk", "firmware",
-                           f"BUILD={tmp_path}", f"PY={sys.executable}",
-                           f"OMNIGEN={Path(sys.executable).parent / 'omnigen'}"],
+    """`make firmware` end to end: generate, compile, link, hex, size summary."""
+    proc = subprocess.run(["make", "--no-print-directory", "firmware", f"BUILD={tmp_path}"],
                           cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "warning" not in proc.stderr.lower()
@@ -257,41 +256,48 @@ def test_make_firmware_in_a_scratch_build_dir(tmp_path):
     assert "Program:" in proc.stdout                    # avr-size -C output
 
 
-# ---- make flash / fuses -----------------------------------------------------------------------------
+# ---- make flash / fuses: `omnigen flash` owns avrdude (tests/test_flash.py runs it) -------------------
 def _make(*args, **kw):
     return subprocess.run(["make", "--no-print-directory", *args], cwd=REPO, capture_output=True,
                           text=True, timeout=120, **kw)
 
 
+def _omnigen(*args):
+    return subprocess.run([sys.executable, "-m", "omnigen.cli", *args], cwd=REPO, capture_output=True,
+                          text=True, timeout=300)
+
+
 @pytest.mark.parametrize("programmer,port", [("usbasp", "usb"), ("avrisp2", "/dev/ttyACM0")])
-def test_make_n_flash_prints_avrdude(programmer, port):
+def test_make_n_flash_calls_omnigen_flash(programmer, port):
     proc = _make("-n", "flash", f"PROGRAMMER={programmer}", f"PORT={port}")
     assert proc.returncode == 0, proc.stderr
-    line = next(l for l in proc.stdout.splitlines() if "-U flash:w:" in l)
-    assert f"avrdude -p m128 -c {programmer} -P {port}" in line
-    assert " -F" not in line and "build/omnigen.hex" in line
+    line = next(l for l in proc.stdout.splitlines() if " flash --robot" in l)
+    assert f"--robot robots/zheng2013.toml --out build --programmer {programmer} --port {port}" in line
+    assert "--hex build/omnigen.hex" in line and " -F" not in line
 
 
-def test_make_n_fuses_prints_the_notes_values():
-    proc = _make("-n", "fuses")
+def test_fuses_are_the_documented_values():
+    line = _make("-n", "fuses").stdout
+    assert "flash --robot robots/zheng2013.toml" in line and "--fuses" in line
+    proc = _omnigen("flash", "--fuses", "--dry-run")
     assert proc.returncode == 0, proc.stderr
-    line = next(l for l in proc.stdout.splitlines() if "-U lfuse:w:" in l)
-    assert "avrdude -p m128 -c usbasp -P usb" in line
+    cmd = proc.stdout.splitlines()[-1]
+    assert cmd.startswith("avrdude -p m128 -c usbasp -P usb")
     for f in ("-U lfuse:w:0x3F:m", "-U hfuse:w:0xC1:m", "-U efuse:w:0xFF:m"):
-        assert f in line
-    assert " -F" not in line
+        assert f in cmd
+    assert " -F" not in cmd
 
 
 def test_flash_messages(fw):
     """avrdude missing, and a programmer that does not answer: one clear error, exit 2."""
-    common = ["-f", "firmware/firmware.mk", f"BUILD={fw.out}", "-o", f"{fw.out}/omnigen.hex", "flash"]
-    proc = _make(*common, "AVRDUDE=/nonexistent/avrdude")
-    assert proc.returncode != 0
-    assert "error: /nonexistent/avrdude not found" in proc.stderr and "apt-get install avrdude" in proc.stderr
+    common = ["flash", "--robot", str(fw.robot.path), "--hex", str(fw.out / "omnigen.hex"), "--out", str(fw.out)]
+    proc = _omnigen(*common, "--avrdude", "/nonexistent/avrdude")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "/nonexistent/avrdude not found" in proc.stderr and "apt-get install avrdude" in proc.stderr
     if shutil.which("avrdude"):
-        proc = _make(*common, "PROGRAMMER=stk500v1", f"PORT={fw.out}/no-such-port")
-        assert proc.returncode != 0
-        assert "error: avrdude failed with the ATmega128 through PROGRAMMER=stk500v1" in proc.stderr
+        proc = _omnigen(*common, "--programmer", "stk500v1", "--port", f"{fw.out}/no-such-port")
+        assert proc.returncode == 2
+        assert "failed with the ATmega128 through --programmer stk500v1" in proc.stderr.splitlines()[-1]
 
 
 def test_build_from_an_installed_wheel(tmp_path):

@@ -4,7 +4,8 @@ from __future__ import annotations
 import math
 
 from .. import kinematics
-from ..cli import add_robot_arg, load_robot, options_for, print_json, radius_arg
+from ..chassis import MODULES
+from .args import add_robot_arg, load_robot, options_for, print_json, radius_arg
 
 
 def register(sub) -> None:
@@ -30,7 +31,7 @@ def angles_report(robot, radii_mm) -> dict:
                             "heading_deg": float(st.heading_deg[i, j]),
                             "speed_ratio": float(st.speed_ratio[i, j]),
                             "pulse_us": float(kinematics.servo_pulse_us(robot, m, st.servo_deg[i, j]))}
-                        for i, m in enumerate(kinematics.MODULES)},
+                        for i, m in enumerate(MODULES)},
         })
     return {"robot": robot.name,
             "radius_min_mm": kinematics.radius_min_mm(robot),

@@ -14,10 +14,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from .. import toolchain
+from ..generate import generated_files, inputs_record, source_name_for, write_generated
+from .args import add_robot_arg, check_out_dir, load_robot, options_for
 
 
 def register(sub) -> None:
-    from ..cli import add_robot_arg
     p = sub.add_parser("build", help="generate and compile the firmware ELF (avr-gcc)")
     add_robot_arg(p)
     p.add_argument("--out", default="build", metavar="DIR",
@@ -30,12 +32,12 @@ def register(sub) -> None:
     p.add_argument("objdir", metavar="OBJDIR")
     p.set_defaults(func=run_size)
     p = sub.add_parser("firmware-flags", help=argparse.SUPPRESS)
-    p.add_argument("which", choices=("cc", "cflags", "ldflags"))
+    p.add_argument("which", choices=("cc", "cflags", "ldflags", "hexflags"))
     p.set_defaults(func=run_flags)
 
 
-def _report(elf: Path, obj_dir: Path) -> int:
-    from .. import toolchain
+def report_footprint(elf: Path, obj_dir: Path) -> int:
+    """The size summary; a warning line per budget exceeded."""
     print(toolchain.summary(elf, obj_dir))
     for what in toolchain.footprint(elf, obj_dir).over_budget():
         print(f"warning: {elf}: {what} (docs/performance.md)", file=sys.stderr)
@@ -43,25 +45,21 @@ def _report(elf: Path, obj_dir: Path) -> int:
 
 
 def run(args) -> int:
-    from .. import toolchain
-    from ..cli import check_out_dir, load_robot, options_for
-    from ..generate import generated_files, source_name_for, write_generated
     out = check_out_dir(args, "out")
     robot = load_robot(args)
     source = source_name_for(args.robot)
     toolchain._need_tool(toolchain.FW_CC)      # fail before writing anything
     with options_for(args, out_dir="out"):
-        write_generated(generated_files(robot, source), out / "gen")
+        write_generated(generated_files(robot, source), out / "gen", inputs_record(robot, source))
     elf = toolchain.compile_firmware(out / "gen", out)
-    return _report(elf, out / "fw")
+    return report_footprint(elf, out / "fw")
 
 
 def run_size(args) -> int:
-    return _report(Path(args.elf), Path(args.objdir))
+    return report_footprint(Path(args.elf), Path(args.objdir))
 
 
 def run_flags(args) -> int:
-    from .. import toolchain
     print({"cc": toolchain.FW_CC, "cflags": " ".join(toolchain.FW_CFLAGS),
-           "ldflags": " ".join(toolchain.FW_LDFLAGS)}[args.which])
+           "ldflags": " ".join(toolchain.FW_LDFLAGS), "hexflags": " ".join(toolchain.HEX_FLAGS)}[args.which])
     return 0

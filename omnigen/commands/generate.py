@@ -1,34 +1,43 @@
 """`omnigen generate`: tables + schedule + the robot's config and pin-map headers in one go.
 
-    omnigen generate [--robot FILE] [path options] [--out DIR]
+    omnigen generate [--robot FILE] [path options] [--out DIR] [--if-changed]
 
-Writes DIR (default build/gen/): tables.h/.c, schedule.h/.c/.bin, board.h, config.h. This is
-what `make` calls. Default path: the paper's spiral, 5 turns, at the robot's max speed.
+Writes DIR (default build/gen/): tables.h/.c, schedule.h/.c/.bin, board.h, config.h, and
+inputs.json, the record of what they came from. Only files whose content changes are
+rewritten. `--if-changed` (what `make` calls on every run) does nothing when DIR's record
+equals this run's inputs: the same robot file content, path options and generator. Default
+path: the paper's spiral, 5 turns, at the robot's max speed.
 """
 from __future__ import annotations
 
+from ..generate import generated_files, inputs_record, is_current, source_name_for, write_generated
+from .args import add_robot_arg, check_out_dir, load_robot, options_for
+from .schedule import add_path_args, path_options, schedule_from_args
+
 
 def register(sub) -> None:
-    from ..cli import add_robot_arg
-    from .schedule import add_path_args
     p = sub.add_parser("generate", help="tables, schedule and config headers for the firmware")
     add_robot_arg(p)
     add_path_args(p)
     p.add_argument("--out", default="build/gen", metavar="DIR",
                    help="output directory, created if its parent exists (default build/gen)")
+    p.add_argument("--if-changed", action="store_true",
+                   help="do nothing when DIR was generated from these very inputs (default: generate)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from ..cli import check_out_dir, load_robot, options_for
-    from ..generate import generated_files, source_name_for, write_generated
-    from .schedule import schedule_from_args
     out = check_out_dir(args, "out")        # before any work
     robot = load_robot(args)
+    source = source_name_for(args.robot)
+    inputs = inputs_record(robot, source, path_options(args))
+    if args.if_changed and is_current(out, inputs):
+        print(f"{out}: up to date for {source}")
+        return 0
     sched = schedule_from_args(args, robot)
-    files = generated_files(robot, source_name_for(args.robot), sched)
+    files = generated_files(robot, source, sched)
     with options_for(args, out_dir="out"):
-        written = write_generated(files, out)
+        written = write_generated(files, out, inputs)
     rep = sched.report()
     print(f"generated {len(written)} files in {out}: {', '.join(p.name for p in written)}")
     print(f"  schedule: {rep['segments']} segments, {rep['bytes']} bytes, {rep['length_mm']:.0f} mm, "

@@ -20,7 +20,13 @@ import sys
 import time
 from pathlib import Path
 
+from .. import protocol
+from ..chassis import MODULES
 from ..errors import UserError
+from ..link import Link, LinkError, check_identity, check_upload_image, crc16
+from ..protocol import DEFAULT_BAUD
+from ..robot import load
+from .args import finite_float, print_json, radius_arg
 
 DRIVE_REFRESH_S = 0.25       # well inside the firmware's deadman (drive.drive_timeout_ms, >= 100 ms)
 # The monitor's CSV columns: the status fields with their units.
@@ -28,7 +34,6 @@ CSV_UNITS = {"t": "ticks", "s": "mm", "k": "kappa_q32", "phi": "cdeg", "v": "mm_
 
 
 def _port_args(p) -> None:
-    from ..protocol import DEFAULT_BAUD
     p.add_argument("--port", required=True, metavar="PORT",
                    help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints)")
     p.add_argument("--baud", type=int, default=None, metavar="BAUD",
@@ -40,7 +45,6 @@ def _port_args(p) -> None:
 
 
 def register(sub) -> None:
-    from ..cli import finite_float, radius_arg
     p = sub.add_parser("status", help="query the robot's status over the serial link")
     _port_args(p)
     p.add_argument("--json", action="store_true", help="print the decoded fields as JSON")
@@ -90,15 +94,12 @@ def register(sub) -> None:
 def _robot(args):
     if not args.robot:
         return None
-    from ..robot import load
     return load(args.robot)
 
 
 def _open(args, strict: bool = False):
     """The link; with --robot, the baud from the file and the firmware's identity checked (a
     warning, or an error when `strict`)."""
-    from ..link import Link, check_identity
-    from ..protocol import DEFAULT_BAUD
     robot = _robot(args)
     baud = args.baud if args.baud is not None else (robot.mcu.baud if robot else DEFAULT_BAUD)
     if baud <= 0:
@@ -123,7 +124,7 @@ def format_status(st: dict, version: dict | None = None) -> list[str]:
     k = st["k"]
     steering = (f"crab {st['phi'] / 100:.2f}°" if st["phi"] else
                 "straight" if k == 0 else f"R = {2**32 / k:.0f} mm ({k / 2**32 * 1000:.4f} /m)")
-    ir = " ".join(f"{m}{'*' if b == '1' else '-'}" for m, b in zip(("FL", "FR", "RL", "RR"), st["ir"]))
+    ir = " ".join(f"{m}{'*' if b == '1' else '-'}" for m, b in zip(MODULES, st["ir"]))
     out = []
     if version:
         out.append(f"robot       {version['robot']} (firmware {version['fw']}, plan id {version['id']}, "
@@ -143,7 +144,6 @@ def format_status(st: dict, version: dict | None = None) -> list[str]:
 
 
 def cmd_status(args) -> int:
-    from ..cli import print_json
     with _open(args) as link:
         st = link.status()
         if args.json:
@@ -223,8 +223,6 @@ def _open_log(path: Path):
 
 
 def cmd_monitor(args) -> int:
-    from .. import protocol
-    from ..link import LinkError
     if not 20 <= args.period_ms <= 60000:
         raise UserError(f"--period-ms: out of range (got {args.period_ms}; expected 20..60000)")
     if args.duration is not None and not args.duration > 0:
@@ -316,7 +314,6 @@ class _Bar:
 
 
 def cmd_upload(args) -> int:
-    from ..link import check_upload_image, crc16
     path = Path(args.schedule)
     try:
         image = path.read_bytes()

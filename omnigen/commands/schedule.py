@@ -10,18 +10,31 @@ and rendered next; files are written last, so bad input leaves nothing behind.
 from __future__ import annotations
 
 import argparse
-import io
+import hashlib
 from dataclasses import replace
+from pathlib import Path
 
+from .. import kinematics, paths, plotting
 from ..errors import UserError
 from ..generate import source_name_for
+from ..schedule import DEFAULT_TOLERANCE_MM, render_schedule, schedule_for
+from .args import (
+    add_robot_arg,
+    check_out_dir,
+    check_out_file,
+    finite_float,
+    load_robot,
+    option_name,
+    options_for,
+    print_json,
+    write_outputs,
+)
 
 # The path sources, by argparse dest (one per run; the spiral by default).
 SOURCES = ("spiral", "circle_mm", "line_mm", "figure8_mm", "lane_change_mm", "y", "x", "r", "csv")
 
 
 def register(sub) -> None:
-    from ..cli import add_robot_arg
     p = sub.add_parser("schedule", help="path -> fixed-point curvature schedule (schedule.h/.c/.bin)",
                        description="Plan a path for the robot, fit a fixed-point curvature schedule, replay it "
                                    "bit-exactly and report the deviation. Default path: the paper's spiral.")
@@ -39,47 +52,62 @@ def register(sub) -> None:
 def add_path_args(parser: argparse.ArgumentParser) -> None:
     """The path and planning options, as one argument group. Lengths carry their unit in the
     name; the old spellings (--circle, --line, --figure8, --lane-change, --length) still work."""
-    from ..cli import finite_float
-    from ..schedule import DEFAULT_TOLERANCE_MM
     g = parser.add_argument_group(
         "path", "one path source (default: --spiral); negative values as --circle-mm -500 or "
                 "--x-range -100:100")
-    g.add_argument("--spiral", action="store_true",
+    dests = []
+
+    def add(*names, **kwargs):
+        dests.append(g.add_argument(*names, **kwargs).dest)
+    add("--spiral", action="store_true",
                    help="Archimedean spiral from the origin outward, the paper's coverage run (the default path)")
-    g.add_argument("--spacing-mm", type=finite_float, metavar="MM",
+    add("--spacing-mm", type=finite_float, metavar="MM",
                    help="spiral: distance between turns (default: the robot's width over the wheels)")
-    g.add_argument("--turns", type=finite_float, metavar="N", help="spiral: number of turns (default 5)")
-    g.add_argument("--circle-mm", "--circle", type=finite_float, metavar="R",
+    add("--turns", type=finite_float, metavar="N", help="spiral: number of turns (default 5)")
+    add("--circle-mm", "--circle", type=finite_float, metavar="R",
                    help="one circle of signed radius R mm, > 0 turns left (default: none)")
-    g.add_argument("--line-mm", "--line", type=finite_float, metavar="L",
+    add("--line-mm", "--line", type=finite_float, metavar="L",
                    help="a straight line of length L mm (default: none)")
-    g.add_argument("--figure8-mm", "--figure8", type=finite_float, metavar="R",
+    add("--figure8-mm", "--figure8", type=finite_float, metavar="R",
                    help="two circles of radius R mm, left then right (default: none)")
-    g.add_argument("--lane-change-mm", "--lane-change", type=finite_float, metavar="OFFSET",
+    add("--lane-change-mm", "--lane-change", type=finite_float, metavar="OFFSET",
                    help="a smooth lateral offset of OFFSET mm (> 0 to the left) over --length-mm (default: none)")
-    g.add_argument("--length-mm", "--length", type=finite_float, metavar="L",
+    add("--length-mm", "--length", type=finite_float, metavar="L",
                    help="lane change: its length along x in mm (no default: required with --lane-change-mm)")
-    g.add_argument("--y", metavar="EXPR",
+    add("--y", metavar="EXPR",
                    help="y = f(x) with --x-range (the paper's form), or y(t) with --x; mm (default: none)")
-    g.add_argument("--x-range", metavar="A:B",
+    add("--x-range", metavar="A:B",
                    help="--y f(x): x from A to B mm, driven towards +x (no default: required with --y)")
-    g.add_argument("--x", metavar="EXPR", help="parametric x(t) in mm, with --y EXPR in t and --t-range (default: none)")
-    g.add_argument("--t-range", metavar="A:B", help="parametric: t from A to B (no default: required with --x)")
-    g.add_argument("--r", metavar="EXPR", help="polar r(theta) in mm, with --theta-range (default: none)")
-    g.add_argument("--theta-range", metavar="A:B",
+    add("--x", metavar="EXPR", help="parametric x(t) in mm, with --y EXPR in t and --t-range (default: none)")
+    add("--t-range", metavar="A:B", help="parametric: t from A to B (no default: required with --x)")
+    add("--r", metavar="EXPR", help="polar r(theta) in mm, with --theta-range (default: none)")
+    add("--theta-range", metavar="A:B",
                    help="polar: theta from A to B radians, pi allowed (no default: required with --r)")
-    g.add_argument("--csv", metavar="FILE",
+    add("--csv", metavar="FILE",
                    help="waypoints x_mm,y_mm joined by a cubic smoothing spline (default: none)")
-    g.add_argument("--smoothing-mm", type=finite_float, metavar="MM",
+    add("--smoothing-mm", type=finite_float, metavar="MM",
                    help="CSV: allowed RMS distance from the waypoints (default 0: through every one)")
-    g.add_argument("--planner", choices=("track", "clamp"), default="track",
+    add("--planner", choices=("track", "clamp"), default="track",
                    help="track (the default): a curvature-limited follower that rejoins the ideal path; "
                         "clamp: the paper's rule (radius_min / straight), open loop")
-    g.add_argument("--speed-mm-s", type=finite_float, metavar="V",
+    add("--speed-mm-s", type=finite_float, metavar="V",
                    help="cruise speed in mm/s (default and maximum: the robot's drive.max_speed_mm_s)")
-    g.add_argument("--tolerance-mm", type=finite_float, default=None, metavar="T",
+    add("--tolerance-mm", type=finite_float, default=None, metavar="T",
                    help="largest distance of the replayed schedule from the planned path "
                         f"(default {DEFAULT_TOLERANCE_MM:g} mm)")
+    parser.set_defaults(path_dests=tuple(dests))
+
+
+def path_options(args) -> dict:
+    """The path and planning options given, by dest (what a generated directory records); a
+    CSV's content hash beside its name, so an edited file regenerates."""
+    given = {d: getattr(args, d) for d in getattr(args, "path_dests", ()) if _given(args, d)}
+    if "csv" in given:
+        try:
+            given["csv_sha256"] = hashlib.sha256(Path(args.csv).read_bytes()).hexdigest()
+        except OSError:
+            pass                # path_from_args names the file and its problem
+    return given
 
 
 def _given(args, dest: str) -> bool:
@@ -103,8 +131,6 @@ _SOURCE_PARAMS = {
 
 def path_from_args(args, robot):
     """The Path the options describe (UserError naming the option as typed on bad input)."""
-    from .. import kinematics, paths
-    from ..cli import option_name, options_for
 
     opt = lambda dest: option_name(args, dest)      # noqa: E731
     given = {dest for dest in SOURCES if _given(args, dest)}
@@ -169,101 +195,17 @@ def path_from_args(args, robot):
 
 def schedule_options(args) -> dict:
     """Keyword arguments of schedule.schedule_for from the options."""
-    from ..schedule import DEFAULT_TOLERANCE_MM
     return {"planner": args.planner, "speed_mm_s": args.speed_mm_s,
             "tolerance_mm": DEFAULT_TOLERANCE_MM if args.tolerance_mm is None else args.tolerance_mm}
 
 
 def schedule_from_args(args, robot):
     """path_from_args + schedule_for: what `generate` and `sim` call."""
-    from ..cli import options_for
-    from ..schedule import schedule_for
     path = path_from_args(args, robot)
     with options_for(args, planner="planner", speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
         return schedule_for(robot, path, **schedule_options(args))
 
 
-# ---- plot ---------------------------------------------------------------------------------------
-def plot_png(sched) -> bytes:
-    """The analogue of the paper's Fig. 7: ideal vs scheduled path, infeasible stretches marked,
-    and curvature along the path below. Legends sit below their axes, off the data, and name
-    every colour drawn."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from matplotlib.patches import Patch
-
-    from .. import planner as planner_mod
-    from ..schedule import GRID_MM
-
-    pl, path, rep = sched.plan, sched.path, sched.replay
-    rpt = sched.report()
-    fig, (ax, axk) = plt.subplots(2, 1, figsize=(8.5, 12), gridspec_kw={"height_ratios": [2.2, 1]})
-    ax.plot(path.x_mm, path.y_mm, color="0.55", lw=1.0, label="ideal path")
-    over_k, over_rate, _ = planner_mod.infeasible_masks(path, pl.limits)
-    kinds = ((over_k, "tab:red", "infeasible: curvature beyond 1/radius_min"),
-             (over_rate, "tab:orange", "infeasible: curvature rate beyond the servo slew"))
-    for mask, colour, label in kinds:
-        for n, (a, b) in enumerate(planner_mod._runs(mask)):
-            ax.plot(path.x_mm[a:b + 1], path.y_mm[a:b + 1], color=colour, lw=3.0, alpha=0.6,
-                    label=label if n == 0 else None)
-            if path.s_mm[b] - path.s_mm[a] < 0.01 * path.length_mm:    # too short to see: ringed
-                m = (a + b) // 2
-                ax.plot(path.x_mm[m], path.y_mm[m], "o", ms=9, mfc="none", mec=colour, mew=1.5)
-    ax.plot(rep.x_mm, rep.y_mm, color="tab:blue", lw=1.0, label=f"scheduled ({pl.planner}), bit-exact replay")
-    ax.plot(rep.x_mm[0], rep.y_mm[0], "ko", ms=4, label="start")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("y (mm)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2, fontsize=8, frameon=False)
-    ax.set_title(f"{path.description}\nplanner {pl.planner}: departure {rpt['departure_mm']:.1f} mm, "
-                 f"deviation max {rpt['max_deviation_mm']:.3f} mm (RMS {rpt['rms_deviation_mm']:.3f}); "
-                 f"{rpt['segments']} segments, {rpt['bytes']} bytes", fontsize=9)
-
-    kmax = pl.limits.kappa_max_per_mm
-    ideal_k = np.interp(pl.ideal_s_mm, path.s_mm, path.kappa_per_mm)
-    axk.plot(pl.s_mm, ideal_k * 1000, color="0.55", lw=1.0, label="ideal (at the tracked point)")
-    axk.plot(pl.s_mm, pl.kappa_per_mm * 1000, color="tab:green", lw=2.5, alpha=0.5, label="planned")
-    s_tick = np.concatenate([[0], np.cumsum(rep.ds_q16)])[:-1] / 65536.0
-    axk.step(s_tick, rep.kappa_q32 / 2**32 * 1000, where="post", color="tab:blue", lw=0.8,
-             label="schedule, per tick")
-    for sgn in (1, -1):
-        axk.axhline(sgn * kmax * 1000, color="tab:red", ls="--", lw=0.8,
-                    label="±1/radius_min" if sgn > 0 else None)
-    shaded = set()
-    for st in pl.stretches:
-        lo = np.searchsorted(pl.ideal_s_mm, st.start_mm)
-        hi = np.searchsorted(pl.ideal_s_mm, st.start_mm + st.length_mm)
-        colour = "tab:red" if st.kind == "curvature" else "tab:orange"
-        a, b = pl.s_mm[min(lo, len(pl.s_mm) - 1)], pl.s_mm[min(hi, len(pl.s_mm) - 1)]
-        axk.axvspan(a, b, color=colour, alpha=0.12)
-        if b - a < 0.005 * pl.length_mm:            # too narrow to see: a line as well
-            axk.axvline((a + b) / 2, color=colour, alpha=0.5, lw=1.5)
-        shaded.add(st.kind)
-    handles, labels = axk.get_legend_handles_labels()
-    for kind, colour in (("curvature", "tab:red"), ("curvature rate", "tab:orange")):
-        if kind in shaded:
-            handles.append(Patch(color=colour, alpha=0.12))
-            labels.append(f"infeasible stretch: {kind}")
-    span = max(1.5 * kmax, 1.1 * float(np.max(np.abs(pl.kappa_per_mm))))
-    axk.set_ylim(-span * 1000, span * 1000)
-    axk.set_xlim(0, max(pl.length_mm, GRID_MM))
-    axk.set_xlabel("s along the schedule (mm)")
-    axk.set_ylabel("curvature (1/m)")
-    axk.grid(alpha=0.3)
-    axk.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=3, fontsize=8,
-               frameon=False)
-    axk.set_title(f"curvature along the path: ±1/radius_min = ±{kmax * 1000:.3f} /m (dashed)", fontsize=9)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
-
-
-# ---- the command --------------------------------------------------------------------------------
 def _text_report(sched, written) -> str:
     r = sched.report()
     pl = sched.plan
@@ -294,8 +236,6 @@ def _peak_and_limit(stretch) -> str:
 
 
 def run(args) -> int:
-    from ..cli import check_out_dir, check_out_file, load_robot, print_json, write_outputs
-    from ..schedule import render_schedule
 
     out = check_out_dir(args, "out")                    # before any work: a bad name costs nothing
     plot = check_out_file(args, "plot", ".png", created=out)
@@ -305,7 +245,7 @@ def run(args) -> int:
     if out is not None:
         outputs.append(("out", out, render_schedule(sched, source_name_for(args.robot)), True))
     if plot is not None:
-        outputs.append(("plot", plot.parent, {plot.name: plot_png(sched)}, False))
+        outputs.append(("plot", plot.parent, {plot.name: plotting.schedule_png(sched)}, False))
     written = write_outputs(args, outputs) if outputs else []
     if args.json:
         print_json(sched.report())

@@ -11,18 +11,24 @@ prints its path alone on the first line, for pyserial and for people.
 from __future__ import annotations
 
 import math
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from .. import plotting, sim
+from ..chassis import MODULES
+from ..drive_model import ServoModel
 from ..errors import UserError
+from ..generate import source_name_for
+from ..harness import harness_binary, pin_args
+from .args import add_robot_arg, check_out_file, finite_float, load_robot, print_json, write_outputs
+from .schedule import add_path_args, schedule_from_args
 
 
 def register(sub) -> None:
-    from ..cli import add_robot_arg, finite_float
-    from .schedule import add_path_args
     p = sub.add_parser("sim", help="run the firmware in simavr and compare the driven path with the plan")
     add_robot_arg(p)
     src = p.add_mutually_exclusive_group()
@@ -56,7 +62,6 @@ def register(sub) -> None:
 
 
 def servo_model_from_args(args, robot):
-    from ..drive_model import ServoModel
     if args.servo_model == "ideal":
         if args.slew_deg_s is not None or args.dead_time_ms is not None:
             raise UserError("--slew-deg-s/--dead-time-ms: only with --servo-model robot (got --servo-model ideal)")
@@ -75,8 +80,8 @@ def servo_model_from_args(args, robot):
 
 def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
     """IR events from a scenario file, checked here so a bad line is one clear error."""
-    names = {p.name.lower(): i for i, p in enumerate(robot.pins.ir[m] for m in ("FL", "FR", "RL", "RR"))}
-    names.update({m.lower(): i for i, m in enumerate(("FL", "FR", "RL", "RR"))})
+    names = {p.name.lower(): i for i, p in enumerate(robot.pins.ir[m] for m in MODULES)}
+    names.update({m.lower(): i for i, m in enumerate(MODULES)})
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as e:
@@ -104,10 +109,6 @@ JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "m
 
 
 def run(args) -> int:
-    from .. import sim
-    from ..cli import check_out_file, load_robot, print_json, write_outputs
-    from ..generate import source_name_for
-    from .schedule import schedule_from_args
     plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
     if args.eeprom and not args.pty:
         raise UserError("--eeprom: only with --pty (got it without; expected --pty --eeprom FILE)")
@@ -134,7 +135,7 @@ def run(args) -> int:
     result = sim.run_model(robot, sched, servo_model) if args.model else \
         sim.run_firmware(robot, sched, elf, servo_model, ir)
     if plot is not None:
-        write_outputs(args, [("plot", plot.parent, {plot.name: sim.plot_png([result], sched)}, False)])
+        write_outputs(args, [("plot", plot.parent, {plot.name: plotting.sim_png([result], sched)}, False)])
     rep = result.report()
     if args.json:
         print_json({k: rep[k] for k in JSON_KEYS})
@@ -164,8 +165,6 @@ def run(args) -> int:
 def _pty(robot, elf, eeprom=None) -> int:
     """Hand over to the harness in pty mode: it prints the pty's path on its first line. A
     SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too."""
-    import signal
-    from ..harness import harness_binary, pin_args
     cmd = [str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)]
     if eeprom:
         cmd += ["--eeprom", str(eeprom)]

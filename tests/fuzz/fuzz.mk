@@ -8,9 +8,6 @@
 #                into the committed seeds.
 #   make soak    the 10,000-line UART soak in simavr while a schedule runs (tests/test_soak.py)
 
-BUILD          ?= build
-PY             ?= .venv/bin/python
-OMNIGEN        ?= .venv/bin/omnigen
 FUZZ_CC        ?= clang
 FUZZ_RUNS      ?= 1000000
 FUZZ_TIMEOUT_S ?= 5

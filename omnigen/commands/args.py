@@ -1,0 +1,168 @@
+"""What every command shares: option types, the robot option, JSON output, naming options as
+the user typed them, and output paths checked before any work and written all or none."""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+from ..codegen import write_targets
+from ..errors import ParamError, UserError
+from ..resources import default_robot
+from ..robot import load
+
+# The words that mean infinity where a radius is asked for (straight ahead); any other
+# spelling that overflows to infinity (1e400) is refused, not read as straight.
+INF_WORDS = frozenset({"inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"})
+
+
+def _float(text: str, expected: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number (got {text!r}; expected {expected})") from None
+    if math.isinf(value) and text.strip().lower() not in INF_WORDS:
+        raise argparse.ArgumentTypeError(f"too large (got {text!r}, beyond a double's range; expected {expected})")
+    return value
+
+
+def radius_arg(text: str) -> float:
+    """A signed radius in mm, or inf/-inf (also +inf, infinity) for straight ahead."""
+    value = _float(text, "a number of mm, or inf for straight ahead")
+    if math.isnan(value):
+        raise argparse.ArgumentTypeError(f"not a number (got {text!r}; expected a number of mm, or inf for "
+                                         "straight ahead)")
+    return value
+
+
+def finite_float(text: str) -> float:
+    value = _float(text, "a finite number")
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"not finite (got {text!r}; expected a finite number)")
+    return value
+
+
+def add_robot_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default=None, metavar="FILE",
+                   help="robot description TOML (default: the paper robot, robots/zheng2013.toml)")
+
+
+def load_robot(args):
+    return load(args.robot or default_robot())
+
+
+def print_json(obj) -> None:
+    """Plain JSON: never Infinity/NaN (allow_nan=False raises if one slips through)."""
+    print(json.dumps(obj, allow_nan=False))
+
+
+# ---- naming options as the user typed them -------------------------------------------------------
+def option_name(args, dest: str) -> str:
+    """The option of `dest` as the user typed it (an old spelling stays the user's), else its
+    first spelling (the one the help shows)."""
+    return getattr(args, "_options", {}).get(dest, "--" + dest.replace("_", "-"))
+
+
+def given(args, dest: str) -> bool:
+    """Whether the user typed the option of `dest` (a default is not given)."""
+    return dest in getattr(args, "_typed", ())
+
+
+@contextlib.contextmanager
+def options_for(args, **params):
+    """Library ParamErrors inside become UserErrors naming the option of each parameter:
+    `with options_for(args, radius_mm="radius_mm"): ...` (parameter=dest)."""
+    try:
+        yield
+    except ParamError as e:
+        # of several parameters at fault, name the options the user typed (when any were)
+        typed = tuple(p for p in e.params if p in params and given(args, params[p]))
+        blamed = ParamError(typed, e.message, e.value) if 0 < len(typed) < len(e.params) else e
+        raise blamed.renamed({p: option_name(args, dest) for p, dest in params.items()}) from e
+
+
+# ---- output paths: checked before any work, so a bad one costs nothing and writes nothing ---------
+def _probe_writable(directory: Path, option: str, shown: str) -> None:
+    """A temporary file made and removed in `directory`: the one test that also holds for root
+    and for read-only or pseudo file systems."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=directory, prefix=".omnigen-probe-")
+    except OSError as e:
+        raise UserError(f"{option}: cannot write into {str(directory)!r} (got {e.strerror}; expected a "
+                        f"writable directory for {shown!r})") from None
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def check_out_dir(args, dest: str = "out") -> Path | None:
+    """An output directory option: DIR itself writable, or a missing DIR whose parent exists and
+    is writable (DIR is created when the files are written). A default (the user gave no
+    option) may create its parents: that is the tool's own build/ tree."""
+    value = getattr(args, dest)
+    if value is None:
+        return None
+    option, out = option_name(args, dest), Path(value)
+    if out.exists():
+        if not out.is_dir():
+            raise UserError(f"{option}: not a directory (got {value!r}; expected a directory to write into)")
+        _probe_writable(out, option, value)
+        return out
+    parent = out.parent
+    if not given(args, dest):
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+    if not parent.is_dir():
+        what = "is not a directory" if parent.exists() else "does not exist"
+        raise UserError(f"{option}: the parent directory {str(out.parent)!r} {what} (got {value!r}; "
+                        "expected a directory in an existing one: create it first)")
+    _probe_writable(parent, option, value)
+    return out
+
+
+def check_out_file(args, dest: str, suffix: str, created: Path | None = None) -> Path | None:
+    """An output file option (e.g. --plot FILE.png): the right suffix, an existing writable
+    parent directory (never created for it; `created`, the command's --out DIR about to be
+    made, counts as existing), and not a directory itself."""
+    value = getattr(args, dest)
+    if value is None:
+        return None
+    option, target = option_name(args, dest), Path(value)
+    if target.suffix.lower() != suffix:
+        raise UserError(f"{option}: not a {suffix[1:].upper()} file name (got {value!r}; expected "
+                        f"FILE{suffix}: only {suffix} is supported)")
+    if target.is_dir():
+        raise UserError(f"{option}: is a directory (got {value!r}; expected a file name FILE{suffix})")
+    parent = target.parent
+    if created is not None and parent.resolve() == created.resolve() and not parent.exists():
+        return target                       # checked as --out DIR already
+    if not parent.is_dir():
+        what = "is not a directory" if parent.exists() else "does not exist"
+        raise UserError(f"{option}: the directory {str(parent)!r} {what} (got {value!r}; expected "
+                        f"FILE{suffix} in an existing directory)")
+    _probe_writable(parent, option, value)
+    return target
+
+
+def write_outputs(args, outputs) -> list[Path]:
+    """Write every output of a command as one step (codegen.write_targets: all or nothing).
+    `outputs`: (dest, directory, {file name: content}, make the directory) per option; an OS
+    error names the option whose path failed."""
+    targets, owner, make_dirs = {}, {}, []
+    for dest, directory, files, make in outputs:
+        directory = Path(directory)
+        if make:
+            make_dirs.append(directory)
+        for name, content in files.items():
+            targets[directory / name] = content
+            owner[directory / name] = owner[directory] = dest
+    try:
+        return write_targets(targets, make_dirs=tuple(make_dirs))
+    except ParamError as e:
+        failed = Path(e.value) if e.value is not None else None
+        dest = next((owner[p] for p in (failed, *(failed.parents if failed else ())) if p in owner),
+                    outputs[0][0])
+        raise e.renamed({"out_dir": option_name(args, dest)}) from e

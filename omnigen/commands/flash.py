@@ -1,0 +1,120 @@
+"""`omnigen flash`: program the robot's firmware into the ATmega128 with avrdude, from an
+installed package as from a clone (what `make flash` calls), naming the robot it flashes.
+
+    omnigen flash [--robot FILE] [path options] [--out DIR] [--hex FILE.hex]
+                  [--programmer P] [--port PORT] [--avrdude-options "..."] [--avrdude PATH]
+                  [--fuses [--lfuse X --hfuse X --efuse X]] [--dry-run]
+
+Without --hex it builds first, as `omnigen build` does (DIR, default build), regenerating only
+when the robot file, the path options or the generator changed. With --hex (make's own build)
+it checks that the generated directory beside it (DIR/gen) was generated from this robot file:
+a stale build for another robot is refused. avrdude runs with `-p m128` and never `-F`, so a
+chip whose signature is not an ATmega128's stops it. --fuses writes the fuses instead.
+"""
+from __future__ import annotations
+
+import shlex
+import shutil
+import subprocess
+from pathlib import Path
+
+from .. import target, toolchain
+from ..errors import UserError
+from ..generate import generated_files, inputs_record, is_current, recorded_inputs, source_name_for, write_generated
+from .args import add_robot_arg, check_out_dir, load_robot, options_for
+from .build import report_footprint
+from .schedule import add_path_args, path_options, schedule_from_args
+
+AVRDUDE_FAILED = ("check that the programmer is plugged in and the ISP cable seated (ISP uses PE0/PE1: unplug "
+                  "the serial link), that the robot is powered, the --programmer/--port values (`avrdude -c ?` "
+                  "lists programmers); a chip still on its 1 MHz clock may need --avrdude-options=-B10")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("flash", help="build (when stale) and program the firmware with avrdude")
+    add_robot_arg(p)
+    add_path_args(p)
+    p.add_argument("--out", default="build", metavar="DIR",
+                   help="build directory: DIR/gen, DIR/omnigen.hex (default: build)")
+    p.add_argument("--hex", metavar="FILE.hex",
+                   help="flash this HEX, built from DIR/gen for --robot (default: build it)")
+    p.add_argument("--programmer", default="usbasp", metavar="P", help="avrdude -c (default: usbasp)")
+    p.add_argument("--port", default="usb", metavar="PORT", help="avrdude -P (default: usb)")
+    p.add_argument("--avrdude-options", default="", metavar="'OPTS'",
+                   help="more avrdude options, e.g. -B10 for a slow chip clock (default: none)")
+    p.add_argument("--avrdude", default="avrdude", metavar="PATH", help="the avrdude to run (default: avrdude)")
+    p.add_argument("--fuses", action="store_true",
+                   help="write the fuses instead of the flash (default values: docs/firmware.md, Fuses)")
+    for name, value in target.FUSES.items():
+        p.add_argument(f"--{name}", type=lambda s, n=name: _fuse(n, s), default=value, metavar="0xNN",
+                       help=f"with --fuses: the {name} value (default 0x{value:02X})")
+    p.add_argument("--dry-run", action="store_true", help="print the avrdude command, do not run it (default: run)")
+    p.set_defaults(func=run)
+
+
+def _fuse(name: str, text: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 0xFF:
+        raise UserError(f"--{name}: not a fuse byte (got {text!r}; expected 0x00..0xFF)")
+    return value
+
+
+def avrdude_command(args, *operations: str) -> list[str]:
+    extra = shlex.split(args.avrdude_options)
+    if any(opt == "-F" for opt in extra):
+        raise UserError("--avrdude-options: -F is refused (got -F; expected options that keep avrdude's "
+                        "signature check: a chip that is not an ATmega128 must stop it)")
+    cmd = [args.avrdude, "-p", target.AVRDUDE_PART, "-c", args.programmer, "-P", args.port, *extra]
+    for op in operations:
+        cmd += ["-U", op]
+    return cmd
+
+
+def _hex_for(args, robot, source: str) -> Path:
+    out = Path(args.out)
+    if args.hex:
+        hex_path = Path(args.hex)
+        if not hex_path.is_file():
+            raise UserError(f"--hex: not found (got {args.hex!r}; expected a HEX built by `make` or `omnigen build`)")
+        record = recorded_inputs(out / "gen") or {}
+        if record.get("robot_sha256") != robot.sha256:
+            built = record.get("robot", "nothing recorded")
+            raise UserError(f"--hex: {hex_path} was built for {built}, not {source} (got {out / 'gen'} "
+                            f"generated from another robot file; expected `make ROBOT={source}` first)")
+        return hex_path
+    check_out_dir(args, "out")
+    inputs = inputs_record(robot, source, path_options(args))
+    if not is_current(out / "gen", inputs):
+        sched = schedule_from_args(args, robot)
+        with options_for(args, out_dir="out"):
+            write_generated(generated_files(robot, source, sched), out / "gen", inputs)
+    elf = toolchain.compile_firmware(out / "gen", out)
+    report_footprint(elf, out / "fw")
+    return elf.with_suffix(".hex")
+
+
+def run(args) -> int:
+    robot = load_robot(args)
+    source = source_name_for(args.robot)
+    if args.fuses:
+        fuses = {name: getattr(args, name) for name in target.FUSES}
+        cmd = avrdude_command(args, *(f"{n}:w:0x{v:02X}:m" for n, v in fuses.items()))
+        what = "fuses " + ", ".join(f"{n}=0x{v:02X}" for n, v in fuses.items())
+    else:
+        hex_path = _hex_for(args, robot, source)
+        cmd = avrdude_command(args, f"flash:w:{hex_path}:i")
+        what = f"{hex_path}: robot {robot.name} from {source} (sha256 {robot.sha256[:16]}…)"
+    print(f"flashing {what}")
+    if args.dry_run:
+        print(shlex.join(cmd))
+        return 0
+    if not shutil.which(cmd[0]):
+        raise UserError(f"--avrdude: {cmd[0]} not found (got no {cmd[0]} on PATH; expected avrdude: sudo "
+                        "apt-get install avrdude, or make setup)")
+    if subprocess.run(cmd).returncode != 0:
+        raise UserError(f"{cmd[0]}: failed with the ATmega128 through --programmer {args.programmer} --port "
+                        f"{args.port} (its own message is above): {AVRDUDE_FAILED}")
+    return 0
