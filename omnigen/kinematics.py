@@ -4,9 +4,9 @@ Frames and signs (docs/kinematics.md): robot frame x forward, y left, origin at 
 centre A; a signed radius R > 0 puts the centre of curvature B at (0, R); curvature
 kappa = 1/R (1/mm), 0 = straight. Module order FL, FR, RL, RR.
 
-The inverse model is the paper's triangle construction (Zheng 2013 §2.3.2) with the errata of
-NOTES §1 fixed, written once in sympy for the front-left module (inner wheel when R > 0, outer
-when R < 0) and carried to the other modules by the chassis' mirror symmetries:
+The inverse model is the paper's triangle construction (Zheng 2013 §2.3.2) with the errata
+of docs/kinematics.md fixed, written once in sympy for the front-left module (inner wheel when
+R > 0, outer when R < 0) and carried to the other modules by the chassis' mirror symmetries:
 
     FR(kappa) = mirror_y FL(-kappa),  RL(kappa) = mirror_x FL(kappa),  RR(kappa) = FL(-kappa)
 
@@ -51,7 +51,7 @@ def symbolic() -> dict:
         """Paper §2.3.2 for one wheel kind. r = |R|; angles in radians.
 
         Returns (servo angle ∠DCG, BD). atan2 forms replace the paper's arcsines, whose branch
-        flips (NOTES §1 items 4 and 8).
+        flips (errata 4 and 8, docs/kinematics.md).
         """
         bc = sp.sqrt(L**2 + r**2 - 2 * L * r * sp.cos(angle_at_a))          # erratum 2
         abc = sp.atan2(L * sp.sin(angle_at_a), r - L * sp.cos(angle_at_a))   # ∠ABC
@@ -103,7 +103,7 @@ _bd_outer_f = _kinematics_numpy.bd_outer
 
 
 def straight_servo_deg(geometry) -> float:
-    """FL servo angle at straight ahead: ∠CDF - (90° - ∠BAC) (NOTES §1 item 5)."""
+    """FL servo angle at straight ahead: ∠CDF - (90° - ∠BAC) (erratum 5, docs/kinematics.md)."""
     return geometry.link_wheel_angle_deg - (90.0 - geometry.pivot_angle_deg)
 
 
@@ -386,7 +386,7 @@ def _constraint_rows(geometry, servo_deg, servo_rate_deg_s):
     The contact point D = C + CD·u(link) moves with the chassis twist (vx, vy, ω) plus the
     link's own swing CD·β̇·u⊥(link): v_D = (vx - ω·Dy, vy + ω·Dx) + swing. Its component along
     the wheel's rolling direction u(ψ) is the wheel speed; across it, zero unless the wheel
-    slides. (NOTES §1 item 10: the paper's eq. 1-2, corrected, with the offset terms.)
+    slides (erratum 10 of docs/kinematics.md: the paper's eq. 1-2, corrected, offset terms in).
     servo_deg, servo_rate_deg_s: shape (4, N). Returns rows (N, 8, 3) and swing (N, 8), rows in
     the order FL roll, FL slide, FR roll, ...
     """

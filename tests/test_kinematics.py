@@ -93,7 +93,7 @@ def test_general_solver_on_paper_robot_many_radii():
 
 def test_radius_min():
     rmin = k.radius_min_mm(ROBOT)
-    assert 320 < rmin < 335            # NOTES §2: about 327 mm
+    assert 320 < rmin < 335            # docs/kinematics.md#radius_min: 327.28 mm
     at = k.inverse(G, [1 / rmin]).servo_deg[:, 0]
     assert np.max(np.abs(at)) == pytest.approx(ROBOT.servo.max_deg, abs=1e-9)   # one at the limit
     assert np.all(np.abs(at) <= ROBOT.servo.max_deg + 1e-9)                    # all within
@@ -133,7 +133,7 @@ def test_inverse_then_forward_round_trip(radius):
 def test_contact_velocity_matches_finite_difference():
     # The constraint rows against a finite difference of the contact point in the world frame,
     # with the chassis moving (vx, vy, ω) and the servos swinging: checks the θ̇·d and d·β̇
-    # terms the paper's eq. 1-2 get wrong (NOTES §1 item 10).
+    # terms the paper's eq. 1-2 get wrong (erratum 10, docs/kinematics.md).
     rng = np.random.default_rng(7)
     for _ in range(20):
         servo = rng.uniform(-30, 30, 4)
