@@ -5,7 +5,7 @@
 #   make size            the summary again, for the ELF as built
 #   make flash           program the flash: PROGRAMMER ?= usbasp, PORT ?= usb (avrdude -c/-P),
 #                        AVRDUDE_EXTRA for more options (e.g. -B 10 for a slow chip clock)
-#   make fuses           program the fuses of NOTES §4 (see FUSE_* below)
+#   make fuses           program the fuses (FUSE_* below; docs/firmware.md#fuses)
 #   make docs-protocol   rewrite the generated table in docs/protocol.md from omnigen/protocol.py
 #
 # The compile flags are omnigen.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
@@ -90,7 +90,7 @@ flash: $(FW_HEX)
 	@$(_avrdude_check)
 	$(AVRDUDE_CMD) -U flash:w:$(FW_HEX):i || $(_avrdude_fail)
 
-# NOTES §4, for a 16 MHz crystal at 5 V:
+# The fuses for a 16 MHz crystal at 5 V (docs/firmware.md#fuses says why):
 #   lfuse 0x3F  external crystal (CKSEL 1111, SUT 11), brown-out detection on at 4.0 V
 #               (BODLEVEL programmed: 16 MHz is rated from 4.5 V, 2.7 V would be too low)
 #   hfuse 0xC1  SPIEN and CKOPT programmed (full-swing oscillator for 16 MHz), JTAG off (PF4-7

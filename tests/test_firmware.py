@@ -1,4 +1,4 @@
-"""The ATmega128 firmware (issue 5): it builds warning-free within its budgets and without
+"""The ATmega128 firmware (docs/firmware.md): it builds warning-free within its budgets and without
 floating point, `make` drives avrdude correctly, and under simavr (the harness of docs/harness.md)
 its servo pulses, motor duties, IR stops, deadman and line protocol do what the float model and
 docs/protocol.md say. Figures measured here are printed (pytest -s) for docs/firmware.md."""
@@ -272,7 +272,7 @@ def test_make_n_flash_prints_avrdude(programmer, port):
     assert " -F" not in line and "build/omnigen.hex" in line
 
 
-def test_make_n_fuses_prints_the_notes_values():
+def test_make_n_fuses_prints_the_documented_values():
     proc = _make("-n", "fuses")
     assert proc.returncode == 0, proc.stderr
     line = next(l for l in proc.stdout.splitlines() if "-U lfuse:w:" in l)
