@@ -1,4 +1,4 @@
-# Benchmark and results page (docs/benchmark.md, issue 7). Included by the top Makefile after
+# Benchmark and results page (docs/benchmark.md). Included by the top Makefile after
 # firmware/firmware.mk (whose rules build the firmware ELF timed here).
 #
 #   make bench     build the firmware (when stale), time kin_lookup, the float baseline and the

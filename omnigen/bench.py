@@ -4,9 +4,9 @@ tick over the default spiral; flash, RAM, table and schedule bytes; the wall tim
 
     python -m omnigen.bench [--robot FILE] [--firmware ELF] [--gen DIR] [--out FILE.json]
 
-Everything is measured first, then build/bench.json (the contract of issue 7, exactly
-BENCH_KEYS) and build/bench-details.json (what docs/results.md shows beside it) are written and
-a table of the targets printed. Cycles follow simavr's instruction timing (not silicon-checked).
+Everything is measured first, then build/bench.json (exactly BENCH_KEYS, docs/benchmark.md#files)
+and build/bench-details.json (what docs/results.md shows beside it) are written and a table of
+the targets printed. Cycles follow simavr's instruction timing (not silicon-checked).
 """
 from __future__ import annotations
 
@@ -36,12 +36,12 @@ REDUCED_SWEEP_INPUTS = 51   # the tests' quick run
 TICK_HZ = 50
 RUN_AT_S = 0.11             # `run` arrives mid-frame, away from any tick
 GENERATE_RUNS = 5
-# The contract of issue 7: these keys, in this order, these types.
+# build/bench.json's contract (docs/benchmark.md#files): these keys, in this order, these types.
 BENCH_KEYS = (("kin_cycles_min", int), ("kin_cycles_max", int), ("tick_cycles_min", int),
               ("tick_cycles_max", int), ("float_kin_cycles_min", int), ("float_kin_cycles_max", int),
               ("speedup_worst", float), ("flash_bytes", int), ("ram_bytes", int),
               ("table_bytes", int), ("schedule_bytes", int), ("f_cpu_hz", int))
-# (bench.json key or details key, comparison, limit, unit) — issue 7's targets.
+# (bench.json key or details key, comparison, limit, unit): the targets of docs/benchmark.md#targets.
 TARGETS = (("kin_cycles_max", "<=", 400, "cycles"), ("tick_cycles_max", "<=", 1000, "cycles"),
            ("speedup_worst", ">=", 30, "x"), ("flash_bytes", "<=", 32 * 1024, "B"),
            ("ram_bytes", "<=", 1536, "B"), ("generate_s_median", "<=", 2.0, "s"))
@@ -531,7 +531,7 @@ def details_json(kin: KinRun, ticks: TickRun, sizes: dict, outputs: dict, table,
 
 
 def target_rows(bench: dict, details: dict | None) -> list[tuple[str, str, str, str]]:
-    """(quantity, measured, target, met/missed) for each of issue 7's targets."""
+    """(quantity, measured, target, met/missed) for each of TARGETS."""
     rows = []
     for key, op, limit, unit in TARGETS:
         value = bench.get(key, (details or {}).get(key))

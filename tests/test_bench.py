@@ -1,5 +1,5 @@
-"""The benchmark (issue 7): the bench ELF builds with clean probe windows, a reduced run gives
-exact counts that repeat run to run, the calibration is the probe's own cost, bench.json has
+"""The benchmark (docs/benchmark.md): the bench ELF builds with clean probe windows, a reduced
+run gives exact counts that repeat run to run, the calibration is the probe's own cost, bench.json has
 exactly the contract's keys and types, and docs/results.md renders deterministically. Nothing
 here times anything against a target: `make bench` prints those."""
 from __future__ import annotations
