@@ -1,6 +1,6 @@
 """Ship the top-level templates/, firmware/, harness/ and robots/ inside the wheel.
 
-The design card keeps them at the repository root; at build time they are copied to
+The repository keeps them at its root; at build time they are copied to
 omnigen/_data/ so an installed omnigen can render, build and simulate without a clone.
 """
 import pathlib

@@ -10,7 +10,6 @@ output as the table lookup (`kin_lookup`), so the benchmark calls both on the sa
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import sympy as sp
 from sympy.codegen.ast import float32, real
@@ -72,8 +71,3 @@ def render_baseline(robot, source_name: str) -> dict[str, str]:
                   modules=modules, ocr_min=ocr_min, ocr_max=ocr_max,
                   straight_rad=repr(straight_rad) + "f")
     return {"float_kin.c": text}
-
-
-def write_baseline(robot, out_dir: str | Path) -> None:
-    from .codegen import write_files
-    write_files(out_dir, render_baseline(robot, Path(robot.path).name))

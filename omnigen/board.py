@@ -186,7 +186,7 @@ def config_context(robot, source_name: str, table=None) -> dict:
         "max_speed_mm_s_int": int(math.floor(robot.drive.max_speed_mm_s + 1e-9)),
         "max_step_q16": max_step_q16(robot),
         "accel_mm_s2": robot.drive.accel_mm_s2,
-        # the lead cursor: half a step (the frame's middle) plus the pre-steer time in steps
+        # the lead position: half a step (the frame's middle) plus the pre-steer time in steps
         "presteer_ms": robot.servo.presteer_ms,
         "lead_q8": round((0.5 + robot.servo.presteer_ms / 1000 * TICK_HZ) * 256),
         # run start: time for the servos to steer from straight to any curvature (dead time

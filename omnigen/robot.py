@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import UserError
+from .kinematics import check_straight_ahead
 
 MODULES = ("FL", "FR", "RL", "RR")
 REQUIRED = object()
@@ -305,8 +306,6 @@ def parse(text: str, path: str = "<robot>") -> Robot:
     if not re.fullmatch(r"[A-Za-z0-9_.-]{1,32}", robot.name):
         raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; "
                         "expected 1-32 letters, digits, '_', '.', '-')")
-    # Late import: kinematics needs the dataclasses above.
-    from .kinematics import check_straight_ahead
     check_straight_ahead(robot)
     return robot
 
