@@ -13,7 +13,7 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean figures
+.PHONY: all setup system-packages test test-quick clean figures docs docs-robot
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -55,6 +55,13 @@ figures: setup
 	$(PY) tools/kinematics_figure.py robots/zheng2013.toml docs/figures/kinematics.png
 	$(OMNIGEN) sim --plot docs/figures/sim_spiral.png
 	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures
+
+# Generated parts of docs/ (a test fails when one is stale): the robot keys from
+# omnigen.robot.SCHEMA, the protocol tables from omnigen/protocol.py (firmware/firmware.mk).
+docs: docs-robot docs-protocol
+
+docs-robot:
+	$(PY) -m omnigen.robot_doc docs/robot.md
 
 clean:
 	rm -rf $(BUILD)

@@ -1,8 +1,8 @@
 """Load and validate a robot description (TOML) into a frozen dataclass tree.
 
 Every error names the file and the dotted key: `FILE: KEY: what is wrong (got X; expected Y)`.
-The schema below is the single source of the keys, their types, ranges and defaults; the
-table in docs/robot.md follows it.
+The schema below is the single source of the keys, their types, ranges, defaults, units and
+docs; the tables in docs/robot.md are generated from it (omnigen.robot_doc, `make docs-robot`).
 """
 from __future__ import annotations
 
@@ -30,7 +30,8 @@ _PIN_RE = re.compile(r"^P([A-G])([0-7])$")
 
 @dataclass(frozen=True)
 class Key:
-    """One key of the schema: its type, default (REQUIRED if none) and allowed range."""
+    """One key of the schema: its type, default (REQUIRED if none) and allowed range, and for
+    docs/robot.md (omnigen.robot_doc) its unit and a line of doc."""
     type: type
     default: Any = REQUIRED
     lo: float | None = None          # inclusive lower bound
@@ -38,60 +39,114 @@ class Key:
     lo_open: bool = False            # lower bound exclusive
     choices: tuple | None = None
     pin: bool = False
+    unit: str = ""                   # "" for none (flags, names, pins)
+    doc: str = ""                    # one line: what the key means
+    allowed: str = ""                # the docs' "allowed" when a check elsewhere decides it
 
 
-def _f(default=REQUIRED, lo=None, hi=None, lo_open=False):
-    return Key(float, default, lo, hi, lo_open)
+def _f(default=REQUIRED, lo=None, hi=None, lo_open=False, unit="", doc=""):
+    return Key(float, default, lo, hi, lo_open, unit=unit, doc=doc)
+
+
+NAME_RULE = "1-32 letters, digits, '_', '.', '-'"
+# One PWM tick is 0.5 µs on a 20,000 µs frame (Timer ICR = 39999): the longest pulse it allows.
+PULSE_MAX_FRAME_US = 19000
+_SERVO_ALLOWED = "a 16-bit timer output: " + ", ".join(f"{p} (OC{c})" for p, c in SERVO_PINS.items())
+_MOTOR_ALLOWED = ", ".join(f"{p} (OC{c})" for p, c in MOTOR_PINS.items()) + ", one each"
+_GPIO_ALLOWED = "any free pin"
+
+
+def _pin_key(default: str, doc: str, allowed: str = _GPIO_ALLOWED) -> Key:
+    return Key(str, default, pin=True, doc=doc, allowed=allowed)
 
 
 SCHEMA: dict[str, dict[str, Key] | Key] = {
-    "name": Key(str, REQUIRED),
+    "name": Key(str, REQUIRED, allowed=NAME_RULE,
+                doc="the robot's name; the firmware's `version` reports it"),
     "geometry": {
-        "pivot_distance_mm": _f(lo=0, lo_open=True, hi=2000),
-        "pivot_angle_deg": _f(lo=0, lo_open=True, hi=90),
-        "link_mm": _f(lo=0, lo_open=True, hi=2000),
-        "link_wheel_angle_deg": _f(lo=0, hi=90),
-        "wheel_radius_mm": _f(30.0, lo=0, lo_open=True, hi=1000),   # only drawn (docs figure)
-        "wheel_width_mm": _f(20.0, lo=0, hi=1000),
+        "pivot_distance_mm": _f(lo=0, lo_open=True, hi=2000, unit="mm",
+                                doc="AC: chassis centre A to the servo axis C"),
+        "pivot_angle_deg": _f(lo=0, lo_open=True, hi=90, unit="°", doc="∠BAC: AC from the lateral axis"),
+        "link_mm": _f(lo=0, lo_open=True, hi=2000, unit="mm",
+                      doc="CD: servo axis C to the wheel contact point D"),
+        "link_wheel_angle_deg": _f(lo=0, hi=90, unit="°", doc="∠CDF: the link to the wheel plane"),
+        "wheel_radius_mm": _f(30.0, lo=0, lo_open=True, hi=1000, unit="mm",
+                              doc="only draws the wheels in docs/figures/kinematics.png: the model, the "
+                                  "tables and the firmware steer the contact point D, and "
+                                  "`motor.full_duty_speed_mm_s` is already a wheel speed"),
+        "wheel_width_mm": _f(20.0, lo=0, hi=1000, unit="mm",
+                             doc="only for the width over the wheels (the spiral's spacing)"),
     },
     "servo": {
-        "max_deg": _f(lo=0, lo_open=True, hi=90),
-        "center_pulse_us": _f(1500.0, lo=500, hi=2500),
-        "us_per_deg": _f(2000.0 / 180.0, lo=0, lo_open=True, hi=100),
-        "pulse_min_us": _f(1000.0, lo=100, hi=20000),
-        "pulse_max_us": _f(2000.0, lo=100, hi=20000),
-        "slew_deg_per_s": _f(300.0, lo=0, lo_open=True, hi=100000),
-        "dead_time_ms": _f(20.0, lo=0, hi=1000),
-        "presteer_ms": _f(20.0, lo=0, hi=1000),
+        "max_deg": _f(lo=0, lo_open=True, hi=90, unit="°",
+                      doc="mechanical limit either way from servo zero (the radial direction AC), "
+                          "not from straight ahead"),
+        "center_pulse_us": _f(1500.0, lo=500, hi=2500, unit="µs", doc="pulse at servo zero"),
+        "us_per_deg": _f(2000.0 / 180.0, lo=0, lo_open=True, hi=100, unit="µs/°",
+                         doc="calibration slope (default 2000/180): pulse = center + angle·slope, "
+                             "then reversal and trim"),
+        "pulse_min_us": _f(1000.0, lo=100, hi=20000, unit="µs",
+                           doc="the firmware's hard clamp, after trim; straight ahead must lie within"),
+        "pulse_max_us": _f(2000.0, lo=100, hi=20000, unit="µs",
+                           doc=f"the clamp's other end: above `pulse_min_us`, at most "
+                               f"{PULSE_MAX_FRAME_US} (the 20 ms frame)"),
+        "slew_deg_per_s": _f(300.0, lo=0, lo_open=True, hi=100000, unit="°/s",
+                             doc="servo slew rate: the simulator's servo model, the planner's κ-rate "
+                                 "limit, the settle before a run moves"),
+        "dead_time_ms": _f(20.0, lo=0, hi=1000, unit="ms",
+                           doc="servo dead time: the simulator's servo model, the settle before a run moves"),
+        "presteer_ms": _f(20.0, lo=0, hi=1000, unit="ms",
+                          doc="the firmware commands the curvature this far ahead, for the servos' lag "
+                              "(docs/sim.md)"),
     },
-    "modules": {m: {"trim_us": _f(0.0, lo=-500, hi=500), "reversed": Key(bool, False)}
+    "modules": {m: {"trim_us": _f(0.0, lo=-500, hi=500, unit="µs",
+                                  doc="added to the module's pulse after the lookup"),
+                    "reversed": Key(bool, False,
+                                    doc="servo mounted the other way: its angle is negated about servo zero")}
                 for m in MODULES},
     "motor": {
-        "full_duty_speed_mm_s": _f(540.0, lo=0, lo_open=True, hi=100000),
-        "max_wheel_speed_mm_s": _f(200.0, lo=0, lo_open=True, hi=100000),
+        "full_duty_speed_mm_s": _f(540.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
+                                   doc="wheel speed at duty 256/256 (linear through zero; duty = "
+                                       "(OCR + 1)/256 while the output is on)"),
+        "max_wheel_speed_mm_s": _f(200.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
+                                   doc="per-wheel limit: desaturation scales the chassis speed to keep "
+                                       "every wheel under it"),
     },
     "drive": {
-        "max_speed_mm_s": _f(120.0, lo=0, lo_open=True, hi=100000),
-        "accel_mm_s2": _f(200.0, lo=0, lo_open=True, hi=100000),
-        "drive_timeout_ms": Key(int, 1000, 20, 60000),
-        "radius_straight_mm": _f(0.0, lo=0, hi=1e9),   # 0 = derive from servo resolution
+        "max_speed_mm_s": _f(120.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
+                             doc="chassis speed at A (the paper's 12 cm/s)"),
+        "accel_mm_s2": _f(200.0, lo=0, lo_open=True, hi=100000, unit="mm/s²",
+                          doc="acceleration limit: the schedule's ramps, the firmware's ramp"),
+        "drive_timeout_ms": Key(int, 1000, 20, 60000, unit="ms",
+                                doc="deadman: a `drive` lasts this long after its last line"),
+        "radius_straight_mm": _f(0.0, lo=0, hi=1e9, unit="mm",
+                                 doc="above this |R| a command is straight; 0 = derived from the servo "
+                                     "resolution (docs/kinematics.md#radius_straight)"),
     },
     "ir": {
-        "active_low": Key(bool, True),
-        "clear_ms": Key(int, 500, 0, 60000),
-        "on_clear": Key(str, "resume", choices=("resume", "abort")),
+        "active_low": Key(bool, True, doc="sensor output low = obstacle (TCRT5000/FC-51 style; pull-ups on)"),
+        "clear_ms": Key(int, 500, 0, 60000, unit="ms",
+                        doc="the sensors that stopped the robot must read clear this long before it "
+                            "goes on"),
+        "on_clear": Key(str, "resume", choices=("resume", "abort"),
+                        doc="after the obstacle clears the drive or run goes on (`resume`) or ends "
+                            "(`abort`)"),
     },
     "pins": {
-        **{f"servo_{m}": Key(str, d, pin=True)
+        **{f"servo_{m}": _pin_key(d, f"module {m}'s servo", _SERVO_ALLOWED)
            for m, d in zip(MODULES, ("PB5", "PB6", "PE3", "PE4"))},
-        "motor_left": Key(str, "PB4", pin=True),
-        "motor_right": Key(str, "PB7", pin=True),
-        **{f"dir_{m}": Key(str, f"PC{i}", pin=True) for i, m in enumerate(MODULES)},
-        **{f"ir_{m}": Key(str, f"PA{i}", pin=True) for i, m in enumerate(MODULES)},
+        "motor_left": _pin_key("PB4", "PWM of the left motors (FL and RL)", _MOTOR_ALLOWED),
+        "motor_right": _pin_key("PB7", "PWM of the right motors (FR and RR)", _MOTOR_ALLOWED),
+        **{f"dir_{m}": _pin_key(f"PC{i}", f"module {m}'s motor direction: high = forward")
+           for i, m in enumerate(MODULES)},
+        **{f"ir_{m}": _pin_key(f"PA{i}", f"module {m}'s IR obstacle sensor (input, pull-up)")
+           for i, m in enumerate(MODULES)},
     },
     "mcu": {
-        "f_cpu_hz": Key(int, 16000000, choices=(16000000,)),
-        "baud": Key(int, 38400, choices=(9600, 19200, 38400, 76800, 250000, 500000)),
+        "f_cpu_hz": Key(int, 16000000, choices=(16000000,), unit="Hz",
+                        doc="the clock: the timer and baud constants assume 16 MHz"),
+        "baud": Key(int, 38400, choices=(9600, 19200, 38400, 76800, 250000, 500000), unit="bit/s",
+                    doc="USART0's line rate: each choice within 0.2 % at 16 MHz (115200 would be 2.1 % off)"),
     },
 }
 
@@ -286,10 +341,9 @@ def parse(text: str, path: str = "<robot>") -> Robot:
     if servo["pulse_min_us"] >= servo["pulse_max_us"]:
         raise UserError(f"{path}: servo.pulse_max_us: not above pulse_min_us "
                         f"(got {servo['pulse_max_us']!r}; expected > {servo['pulse_min_us']!r})")
-    # One PWM tick is 0.5 µs on a 20,000 µs frame (Timer ICR = 39999).
-    if servo["pulse_max_us"] > 19000:
+    if servo["pulse_max_us"] > PULSE_MAX_FRAME_US:
         raise UserError(f"{path}: servo.pulse_max_us: longer than the servo frame allows "
-                        f"(got {servo['pulse_max_us']!r}; expected <= 19000)")
+                        f"(got {servo['pulse_max_us']!r}; expected <= {PULSE_MAX_FRAME_US})")
     robot = Robot(
         name=d["name"],
         path=path,
@@ -304,8 +358,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         mcu=MCU(**d["mcu"]),
     )
     if not re.fullmatch(r"[A-Za-z0-9_.-]{1,32}", robot.name):
-        raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; "
-                        "expected 1-32 letters, digits, '_', '.', '-')")
+        raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; expected {NAME_RULE})")
     check_straight_ahead(robot)
     return robot
 

@@ -10,7 +10,6 @@ DIR/omnigen.elf, .hex, .map, then prints the size summary (flash, RAM, worst sta
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -25,11 +24,11 @@ def register(sub) -> None:
                         "(default: build)")
     p.set_defaults(func=run)
     # make's helpers (hidden): the summary, and the compile flags firmware.mk uses
-    p = sub.add_parser("size", help=argparse.SUPPRESS)
+    p = sub.add_parser("size")  # no help=: argparse would list it as ==SUPPRESS==
     p.add_argument("elf", metavar="ELF")
     p.add_argument("objdir", metavar="OBJDIR")
     p.set_defaults(func=run_size)
-    p = sub.add_parser("firmware-flags", help=argparse.SUPPRESS)
+    p = sub.add_parser("firmware-flags")
     p.add_argument("which", choices=("cc", "cflags", "ldflags"))
     p.set_defaults(func=run_flags)
 
