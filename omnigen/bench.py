@@ -468,7 +468,7 @@ def generate_phases(robot_arg: str | None) -> dict[str, float]:
 
 # ---- the whole benchmark --------------------------------------------------------------------------
 def bench_json(kin: KinRun, ticks: TickRun, sizes: dict) -> dict:
-    """Issue 7's bench.json, exactly: BENCH_KEYS in that order and those types."""
+    """build/bench.json's contract, exactly: BENCH_KEYS in that order and those types."""
     kin_max, float_max = int(kin.kin_cycles.max()), int(kin.float_cycles.max())
     out = {"kin_cycles_min": int(kin.kin_cycles.min()), "kin_cycles_max": kin_max,
            "tick_cycles_min": int(ticks.cycles.min()), "tick_cycles_max": int(ticks.cycles.max()),

@@ -15,7 +15,7 @@ LINE_MAX_CHARS = 64          # longer lines (terminator excluded) are rejected w
 DATA_MAX_BYTES = 16          # bytes one `data` line carries (core/line.h LINE_DATA_MAX)
 DEFAULT_BAUD = 38400
 TICK_HZ = 50                 # docs/fixedpoint.md
-UART_MAX_ERROR_PCT = 0.5     # the bound on the baud-rate error
+UART_MAX_ERROR_PCT = 0.5     # the largest baud-rate error the generator accepts (docs/protocol.md)
 
 
 @dataclass(frozen=True)

@@ -98,7 +98,7 @@ def test_benchmark_md_states_the_targets_bench_checks():
 
 # The house rule: the repository states its facts itself. (Spelt in pieces so that this file
 # does not match itself.)
-OUTSIDE = re.compile("NO" + "TES|issues? #?[0-9]+|design" + " card")
+OUTSIDE = re.compile("NO" + "TES|(?i:issues? #?[0-9]+)|design" + " card")
 SKIP_DIRS = {"build", "dist", "__pycache__"}
 
 

@@ -12,7 +12,7 @@ import pytest
 
 from conftest import REPO
 
-SMOKE_S = 20                 # per target: the two stay well under the 60 s the issue allows
+SMOKE_S = 20                 # per target: CI's smoke of docs/link.md, both well under a minute
 TARGETS = ("line", "upload")
 
 

@@ -61,7 +61,7 @@ def driver(tmp_path_factory):
     if not shutil.which("gcc"):
         pytest.fail("host gcc is required (apt-get install gcc)")
     d = tmp_path_factory.mktemp("line")
-    # The parser itself with the strictest warnings the brief asks for ...
+    # The parser itself with the strictest warnings ...
     subprocess.run(["gcc", *STRICT, "-c", str(CORE / "line.c"), "-o", str(d / "line.o")], check=True)
     subprocess.run(["gcc", *STRICT, "-c", str(CORE / "bytes.c"), "-o", str(d / "bytes.o")], check=True)
     # ... and the driver around it with the sanitizers (aborting on the first report).

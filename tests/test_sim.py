@@ -61,7 +61,7 @@ def test_spiral_firmware_vs_model_and_bounds(spiral):
 
 
 def test_spiral_with_the_servo_slew_model(spiral):
-    # The bound: the paper's spiral with the robot file's servo model, <= 5 mm.
+    # docs/sim.md's bound: the paper's spiral with the robot file's servo model, <= 5 mm.
     sched, elf = spiral
     rep = sim.run_firmware(ROBOT, sched, elf, SLEW).report()
     print("spiral, robot servo model:", json.dumps(rep))

@@ -223,7 +223,8 @@ def test_error_against_float_model_within_bound(built):
     assert t.ratio_max_error_lsb < 2.0
 
 
-def test_paper_robot_meets_the_issue_target(paper):
+def test_paper_robot_meets_the_table_targets(paper):
+    # docs/tables.md: within 0.6 tick of the float model, in at most 1024 bytes
     t = paper.table
     assert t.max_error_ticks <= 0.6 and t.table_bytes <= 1024
     assert t.table_bytes == t.nodes * 18        # format 2: one 18-byte row per node
@@ -391,7 +392,7 @@ def test_avr_build_equals_model_in_simavr(built, tmp_path):
     cycles = worst - empty
     print(f"kin_lookup {b.robot.name}: worst {cycles} cycles, mean {mean - empty} (simavr, atmega128 -Os)")
     # Measured 269 worst, 263 mean for the paper robot (format 2, assembly), 315 for the clamped
-    # one (all eight limit comparisons in): the issue's target is 400.
+    # one (all eight limit comparisons in): the target is 400 (docs/benchmark.md#targets).
     assert cycles <= 400
 
 
