@@ -1,5 +1,6 @@
 """The docs hold their facts themselves: docs/robot.md's key tables are the schema's, the
-benchmark's targets are the ones omnigen.bench checks, and no file cites outside material."""
+benchmark's targets are the ones omnigen.bench checks, no file cites outside material, and every
+link to a docs section (page.md#anchor) finds its heading."""
 from __future__ import annotations
 
 import os
@@ -116,3 +117,25 @@ def test_no_file_cites_outside_material():
             if OUTSIDE.search(line):
                 hits.append(f"{rel}:{n}: {line.strip()}")
     assert not hits, "\n".join(hits)
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor for a heading: lower case, punctuation but '-' and '_' dropped, spaces to '-'."""
+    text = re.sub(r"[`*]", "", heading.strip().lower())
+    return re.sub(r"[^\w\- ]", "", text).replace(" ", "-")
+
+
+def test_links_to_doc_sections_resolve():
+    docs = REPO / "docs"
+    anchors = {p.name: {_slug(h) for h in re.findall(r"^#+ (.*)$", p.read_text(encoding="utf-8"), re.M)}
+               for p in docs.glob("*.md")}
+    bad = []
+    for path in [REPO / "README.md", *docs.glob("*.md"), *REPO.glob("omnigen/**/*.py"), *REPO.glob("tests/*.py"),
+                 *REPO.glob("firmware/**/*.[ch]"), *REPO.glob("**/*.mk"), *REPO.glob("bench/*.j2")]:
+        text = path.read_text(encoding="utf-8")
+        refs = re.findall(r"(?<![\w/])(?:docs/)?(\w+\.md)#([\w\-]+)", text)
+        if path.parent == docs:                      # links within the page: [text](#anchor)
+            refs += [(path.name, a) for a in re.findall(r"\]\(#([\w\-]+)\)", text)]
+        bad += [f"{path.relative_to(REPO)}: {page}#{anchor}" for page, anchor in refs
+                if page not in anchors or anchor not in anchors[page]]
+    assert not bad, "\n".join(bad)
