@@ -1,6 +1,6 @@
 """The docs hold their facts themselves: docs/robot.md's key tables are the schema's, the
 benchmark's targets are the ones omnigen.bench checks, no file cites outside material, and every
-link to a docs section (page.md#anchor) finds its heading."""
+link to a docs section (a page and its #anchor) finds its heading."""
 from __future__ import annotations
 
 import os
