@@ -6,7 +6,7 @@
 #   make flash           build (when stale) and program the flash through `omnigen flash`, which
 #                        names the robot it flashes: PROGRAMMER ?= usbasp, PORT ?= usb (avrdude
 #                        -c/-P), AVRDUDE_EXTRA for more options (e.g. -B10 for a slow chip clock)
-#   make fuses           program the fuses (see FUSE_* below; docs/firmware.md, "Fuses")
+#   make fuses           program the fuses (omnigen.target.FUSES; docs/firmware.md#fuses)
 #   make docs-protocol   rewrite the generated table in docs/protocol.md from omnigen/protocol.py
 #
 # The compile flags are omnigen.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
@@ -76,7 +76,7 @@ _flash_args    = --robot $(ROBOT) --out $(BUILD) --programmer $(PROGRAMMER) --po
 flash: $(FW_HEX)
 	$(OMNIGEN) flash $(_flash_args) --hex $(FW_HEX)
 
-# The fuse values are omnigen.target.FUSES (docs/firmware.md, "Fuses"); FUSES_EXTRA e.g.
+# The fuse values are omnigen.target.FUSES (docs/firmware.md#fuses); FUSES_EXTRA e.g.
 # "--hfuse 0xC9" (EESAVE off).
 fuses: | setup
 	$(OMNIGEN) flash $(_flash_args) --fuses $(FUSES_EXTRA)

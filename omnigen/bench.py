@@ -4,9 +4,9 @@ tick over the default spiral; flash, RAM, table and schedule bytes; the wall tim
 
     omnigen bench [--robot FILE] [--firmware ELF] [--gen DIR] [--out FILE.json]   (hidden; make bench)
 
-Everything is measured first, then build/bench.json (the contract of issue 7, exactly
-BENCH_KEYS) and build/bench-details.json (what docs/results.md shows beside it) are written and
-a table of the targets printed. Cycles follow simavr's instruction timing (not silicon-checked).
+Everything is measured first, then build/bench.json (exactly BENCH_KEYS, docs/benchmark.md#files)
+and build/bench-details.json (what docs/results.md shows beside it) are written and a table of
+the targets printed. Cycles follow simavr's instruction timing (not silicon-checked).
 """
 from __future__ import annotations
 
@@ -40,12 +40,12 @@ SWEEP_INPUTS = 1001         # uniform over [-kappa_max, +kappa_max]: 0 and both 
 REDUCED_SWEEP_INPUTS = 51   # the tests' quick run
 RUN_AT_S = 0.11             # `run` arrives mid-frame, away from any tick
 GENERATE_RUNS = 5
-# The contract of issue 7: these keys, in this order, these types.
+# build/bench.json's contract (docs/benchmark.md#files): these keys, in this order, these types.
 BENCH_KEYS = (("kin_cycles_min", int), ("kin_cycles_max", int), ("tick_cycles_min", int),
               ("tick_cycles_max", int), ("float_kin_cycles_min", int), ("float_kin_cycles_max", int),
               ("speedup_worst", float), ("flash_bytes", int), ("ram_bytes", int),
               ("table_bytes", int), ("schedule_bytes", int), ("f_cpu_hz", int))
-# (bench.json key or details key, comparison, limit, unit) — issue 7's targets.
+# (bench.json key or details key, comparison, limit, unit): the targets of docs/benchmark.md#targets.
 TARGETS = (("kin_cycles_max", "<=", 400, "cycles"), ("tick_cycles_max", "<=", 1000, "cycles"),
            ("speedup_worst", ">=", 30, "x"), ("flash_bytes", "<=", target.FLASH_BUDGET_BYTES, "B"),
            ("ram_bytes", "<=", target.RAM_BUDGET_BYTES, "B"), ("generate_s_median", "<=", 2.0, "s"))
@@ -461,7 +461,7 @@ def generate_phases(robot_arg: str | None) -> dict[str, float]:
 
 # ---- the whole benchmark --------------------------------------------------------------------------
 def bench_json(kin: KinRun, ticks: TickRun, sizes: dict) -> dict:
-    """Issue 7's bench.json, exactly: BENCH_KEYS in that order and those types."""
+    """build/bench.json's contract, exactly: BENCH_KEYS in that order and those types."""
     kin_max, float_max = int(kin.kin_cycles.max()), int(kin.float_cycles.max())
     out = {"kin_cycles_min": int(kin.kin_cycles.min()), "kin_cycles_max": kin_max,
            "tick_cycles_min": int(ticks.cycles.min()), "tick_cycles_max": int(ticks.cycles.max()),
@@ -524,7 +524,7 @@ def details_json(kin: KinRun, ticks: TickRun, sizes: dict, outputs: dict, table,
 
 
 def target_rows(bench: dict, details: dict | None) -> list[tuple[str, str, str, str]]:
-    """(quantity, measured, target, met/missed) for each of issue 7's targets."""
+    """(quantity, measured, target, met/missed) for each of TARGETS."""
     rows = []
     for key, op, limit, unit in TARGETS:
         value = bench.get(key, (details or {}).get(key))

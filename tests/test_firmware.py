@@ -1,4 +1,4 @@
-"""The ATmega128 firmware (issue 5): it builds warning-free within its budgets and without
+"""The ATmega128 firmware (docs/firmware.md): it builds warning-free within its budgets and without
 floating point, `make` drives avrdude correctly, and under simavr (the harness of docs/harness.md)
 its servo pulses, motor duties, IR stops, deadman and line protocol do what the float model and
 docs/protocol.md say. Figures measured here are printed (pytest -s) for docs/firmware.md."""

@@ -2,28 +2,28 @@
 
     omnigen bench [--robot FILE] [--firmware ELF] [--gen DIR] [--build DIR] [--out FILE.json]
     omnigen results [--robot FILE] [--bench FILE.json] [--out FILE.md] [--figures DIR]
-    omnigen regen protocol-docs|kinematics-numpy
+    omnigen regen protocol-docs|robot-docs|kinematics-numpy
 
 `bench` measures (docs/benchmark.md) and writes build/ only; `results` writes docs/results.md and
 its figures from what `bench` wrote; `regen` rewrites a generated part of the tree.
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from .. import bench, kinematics, protocol, results
+from .. import bench, kinematics, protocol, results, robot_doc
 from ..errors import UserError
 from .args import add_robot_arg
 
 REGEN = {
     "protocol-docs": ("docs/protocol.md", lambda path: protocol.write_docs(path)),
+    "robot-docs": ("docs/robot.md", lambda path: robot_doc.write_docs(path)),
     "kinematics-numpy": ("omnigen/_kinematics_numpy.py", lambda path: kinematics.write_numpy_source(path)),
 }
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help=argparse.SUPPRESS, description=bench.__doc__.splitlines()[0])
+    p = sub.add_parser("bench", description=bench.__doc__.splitlines()[0])
     add_robot_arg(p)
     p.add_argument("--firmware", default="build/omnigen.elf", metavar="ELF",
                    help="the firmware to time (default: build/omnigen.elf, from make firmware)")
@@ -37,7 +37,7 @@ def register(sub) -> None:
                    help=f"timed runs of omnigen generate (default {bench.GENERATE_RUNS}; the median is reported)")
     p.set_defaults(func=run_bench)
 
-    p = sub.add_parser("results", help=argparse.SUPPRESS, description=results.__doc__.splitlines()[0])
+    p = sub.add_parser("results", description=results.__doc__.splitlines()[0])
     add_robot_arg(p)
     p.add_argument("--bench", default="build/bench.json", metavar="FILE.json",
                    help="bench.json from `make bench`, bench-details.json beside it (default: build/bench.json)")
@@ -47,8 +47,7 @@ def register(sub) -> None:
                    help="where its PNGs go (default: docs/figures)")
     p.set_defaults(func=run_results)
 
-    p = sub.add_parser("regen", help=argparse.SUPPRESS,
-                       description="rewrite a generated part of the repository")
+    p = sub.add_parser("regen", description="rewrite a generated part of the repository")
     p.add_argument("what", choices=sorted(REGEN), metavar="WHAT",
                    help=f"one of {', '.join(sorted(REGEN))}")
     p.add_argument("--path", default=None, metavar="FILE", help="the file to rewrite (default: the tree's)")
@@ -81,5 +80,9 @@ def run_results(args) -> int:
 def run_regen(args) -> int:
     default, write = REGEN[args.what]
     path = Path(args.path or default)
-    print(f"{path}: {'updated' if write(path) else 'up to date'}")
+    try:
+        changed = write(path)
+    except OSError as e:
+        raise UserError(f"{e.filename}: cannot be read or written (got {e.strerror}; expected {default})") from None
+    print(f"{path}: {'updated' if changed else 'up to date'}")
     return 0
