@@ -23,6 +23,10 @@ FW_LDFLAGS = ("-mmcu=atmega128", "-Wl,--gc-sections")
 # The hardware-free core on the host (the tests' exhaustive runs): as strict as it gets.
 HOST_CC = "gcc"
 HOST_CFLAGS = ("-std=c11", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror")
+# Added to HOST_CFLAGS for the tests' drivers that feed the core garbage: the first report aborts.
+# gcc's -Wconversion misfires on ASan-instrumented code (core/bytes.c's CRC shift), so it is off
+# here; the same sources' build without the sanitizers keeps it.
+HOST_SANITIZE_CFLAGS = ("-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-Wno-conversion")
 # The project's budgets (docs/performance.md): flash for the firmware itself (code, tables, data;
 # the built-in schedule is reported apart and does not count), static RAM (data, bss, noinit).
 FLASH_BUDGET = 32 * 1024
@@ -54,12 +58,12 @@ def _run(cmd: list[str]) -> None:
                         f"build: run `{' '.join(cmd)}` to see everything)")
 
 
-def compile_host(out: Path, sources, includes=(), defines=(), extra=()) -> Path:
+def compile_host(out: Path, sources, includes=(), defines=(), extra=(), libs=()) -> Path:
     """A host program from C sources (the core and a test's driver), with HOST_CFLAGS."""
     cc = _need_host_cc()
     out.parent.mkdir(parents=True, exist_ok=True)
     _run([cc, *HOST_CFLAGS, *extra, *(f"-D{d}" for d in defines), *(f"-I{i}" for i in includes),
-          *map(str, sources), "-o", str(out)])
+          *map(str, sources), "-o", str(out), *libs])
     return out
 
 

@@ -1,4 +1,4 @@
-"""The ATmega128 firmware (issue 5): it builds warning-free within its budgets and without
+"""The ATmega128 firmware: it builds warning-free within its budgets and without
 floating point, `make` drives avrdude correctly, and under simavr (the harness of docs/harness.md)
 its servo pulses, motor duties, IR stops, deadman and line protocol do what the float model and
 docs/protocol.md say. Figures measured here are printed (pytest -s) for docs/firmware.md."""
@@ -18,6 +18,7 @@ from omnigen import board, harness, kinematics, protocol, robot as robot_mod, sc
 from omnigen import generate, identity, sched as sched_mod, store, toolchain
 from omnigen import toolchain as build
 
+import ctest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 
 F_CPU = 16_000_000
@@ -206,10 +207,7 @@ def test_config_values(fw, fw_alt, tmp_path):
     duty_q16 = ((step << pre) * mul >> 16) * (1 << 14) >> 16
     assert duty_q16 / 65536 == pytest.approx(100 / 540 * 256, rel=1e-4)
     # config.h is plain C: it compiles on the host with the strictest flags
-    src = tmp_path / "c.c"
-    src.write_text('#include "config.h"\nint main(void) { return CONFIG_TICK_HZ == 50 ? 0 : 1; }\n')
-    subprocess.run(["gcc", "-std=c11", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror",
-                    f"-I{fw.out / 'gen'}", str(src), "-o", str(tmp_path / "c")], check=True)
+    ctest.execute(ctest.build_host("config_h", tmp_path, includes=(fw.out / "gen",)))
 
 
 def test_board_pin_map_follows_the_robot_file(fw_alt):
@@ -620,54 +618,11 @@ def test_a_hang_resets_through_the_watchdog(fw_hooks, fw):
     assert [l for _, l in replies(tr)] == ["error:13"]
 
 
-FIXMUL_PROGRAM = r"""
-#include <avr/io.h>
-#include "fixmul.h"
-
-static void put(char c) { while (!(UCSR0A & (1 << UDRE0))) {} UDR0 = (uint8_t)c; }
-static void hex(uint32_t v, uint8_t digits)
-{
-    while (digits--) put("0123456789abcdef"[(v >> (4 * digits)) & 0xfu]);
-}
-static const uint32_t XS[] = {0, 1, 0xffffUL, 0x10000UL, 0x12345678UL, 0x7fffffffUL, 0x80000000UL, 0xffffffffUL};
-static const uint16_t RS[] = {0, 1, 0x7fff, 0x8000, 0xffff, 0x4000, 0x1234};
-
-int main(void)
-{
-    UBRR0L = 1; /* 500000 baud */
-    UCSR0B = (1 << TXEN0);
-    uint32_t s = 2463534242UL; /* xorshift32 */
-    for (uint16_t i = 0; i < 400; i++) {
-        uint32_t x;
-        uint16_t r;
-        if (i < 56) {
-            x = XS[i % 8];
-            r = RS[i / 8];
-        } else {
-            s ^= s << 13; s ^= s >> 17; s ^= s << 5; x = s;
-            s ^= s << 13; s ^= s >> 17; s ^= s << 5; r = (uint16_t)s;
-        }
-        hex(x, 8); put(' '); hex(r, 4); put(' '); hex(fixmul_u32_u16_shr16(x, r), 8); put('\n');
-    }
-    put('.'); put('\n');
-    for (;;) {}
-}
-"""
-
-
 @pytest.mark.simavr
 def test_fixmul_assembly_is_exact(tmp_path):
-    """firmware/fixmul.h's AVR assembly = floor(x·r / 2^16) on edge and random operands."""
-    src = tmp_path / "fixmul_test.c"
-    src.write_text(FIXMUL_PROGRAM)
-    elf = tmp_path / "fixmul_test.elf"
-    subprocess.run(["avr-gcc", *build.FW_CFLAGS, f"-I{REPO / 'firmware' / 'core'}", str(src), "-o", str(elf)],
-                   check=True, cwd=tmp_path)
-    proc = subprocess.run([str(harness.harness_binary(REPO / "build")), "--elf", str(elf), "--time-s", "0.5",
-                           "--servo", "none", "--motor", "none", "--dir", "none", "--ir", "none"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    lines = [line for _, line in harness.parse_trace(proc.stdout).uart_tx]
+    """firmware/core/fixmul.h's AVR assembly = floor(x·r / 2^16) on edge and random operands
+    (tests/c/fixmul_avr.c)."""
+    lines = ctest.run_avr(ctest.build_avr("fixmul_avr", tmp_path))
     assert lines[-1] == "." and len(lines) == 401
     for line in lines[:-1]:
         x, r, got = (int(v, 16) for v in line.split())

@@ -5,51 +5,14 @@ and docs/protocol.md's generated part is current."""
 from __future__ import annotations
 
 import re
-import shutil
-import subprocess
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings, strategies as st
 
+import ctest
 from omnigen import protocol
 
-REPO = Path(__file__).resolve().parent.parent
-CORE = REPO / "firmware" / "core"
-STRICT = ["-std=c11", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror"]
-
-# Feeds stdin byte by byte; argv[1] (optional) lists byte offsets before which bytes were
-# "lost" (line_mark_overrun). One output line per reply:
-# code kind straight radius kappa speed period phi offset
-DRIVER = r"""
-#include <stdio.h>
-#include <stdlib.h>
-#include "line.h"
-
-int main(int argc, char **argv)
-{
-    static unsigned char in[1 << 20];
-    size_t n = fread(in, 1, sizeof in, stdin), lost_i = 0, lost[256];
-    size_t nlost = 0;
-    for (char *p = argc > 1 ? argv[1] : NULL; p && *p && nlost < 256;) {
-        lost[nlost++] = strtoul(p, &p, 10);
-        if (*p == ',') p++;
-    }
-    line_buf_t b;
-    line_init(&b);
-    for (size_t i = 0; i < n; i++) {
-        while (lost_i < nlost && lost[lost_i] == i) { line_mark_overrun(&b); lost_i++; }
-        if (line_feed(&b, in[i])) {
-            line_cmd_t c;
-            unsigned code = line_parse(&b, &c);
-            printf("%u %u %u %ld %ld %ld %u %ld %u\n", code, (unsigned)c.kind, (unsigned)c.straight,
-                   (long)c.radius_mm, (long)c.kappa_q32, (long)c.speed_mm_s, (unsigned)c.period_ms,
-                   (long)c.phi_cdeg, (unsigned)c.offset);
-        }
-    }
-    return 0;
-}
-"""
+REPO, CORE = ctest.REPO, ctest.CORE
 
 KIND = {"empty": 0, "drive": 1, "stop": 2, "run": 3, "pause": 4, "resume": 5, "status": 6,
         "version": 7, "telemetry": 8, "load": 9, "data": 10, "crab": 11, "sync": 12, "forget": 13}
@@ -58,25 +21,17 @@ CODE = {c.name: c.number for c in protocol.CODES}
 
 @pytest.fixture(scope="module")
 def driver(tmp_path_factory):
-    if not shutil.which("gcc"):
-        pytest.fail("host gcc is required (apt-get install gcc)")
     d = tmp_path_factory.mktemp("line")
-    # The parser itself with the strictest warnings the brief asks for ...
-    subprocess.run(["gcc", *STRICT, "-c", str(CORE / "line.c"), "-o", str(d / "line.o")], check=True)
-    subprocess.run(["gcc", *STRICT, "-c", str(CORE / "bytes.c"), "-o", str(d / "bytes.o")], check=True)
-    # ... and the driver around it with the sanitizers (aborting on the first report).
-    (d / "driver.c").write_text(DRIVER)
-    exe = d / "driver"
-    subprocess.run(["gcc", "-std=c11", "-g", "-O1", "-Wall", "-Wextra", "-Werror",
-                    "-fsanitize=address,undefined", "-fno-sanitize-recover=all", f"-I{CORE}",
-                    str(d / "driver.c"), str(CORE / "line.c"), str(CORE / "bytes.c"), "-o", str(exe)], check=True)
-    return exe
+    # The parser itself with the host's strict flags ...
+    for unit in ("line.c", "bytes.c"):
+        ctest.compile_object(CORE / unit, d / unit.replace(".c", ".o"))
+    # ... and the driver around it (tests/c/line_driver.c) with the sanitizers too.
+    return ctest.build_host("line_driver", d, core=("line.c", "bytes.c"), sanitize=True)
 
 
 def feed(driver, data: bytes, lost: list[int] | None = None) -> list[tuple]:
-    args = [str(driver)] + ([",".join(map(str, lost))] if lost else [])
-    proc = subprocess.run(args, input=data, capture_output=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr.decode(errors="replace")
+    args = [",".join(map(str, lost))] if lost else []
+    proc = ctest.execute(driver, args, data, timeout=60)
     assert not proc.stderr, proc.stderr.decode(errors="replace")
     return [tuple(int(v) for v in line.split()) for line in proc.stdout.decode().splitlines()]
 

@@ -9,7 +9,7 @@ import random
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from ctest import build_host
+from ctest import build_host, execute
 from omnigen import protocol
 
 STOP, CANCEL = protocol.STOP_BYTE, protocol.CANCEL_BYTE
@@ -21,10 +21,8 @@ def driver(tmp_path_factory):
 
 
 def feed(driver, pace: int, budget: int, hw: int, wire: bytes) -> list[tuple[int, int, int]]:
-    import subprocess
-    proc = subprocess.run([str(driver)], input=bytes([pace - 1, budget - 1, hw]) + wire, capture_output=True,
-                          timeout=60)
-    assert proc.returncode == 0, f"the check failed (exit {proc.returncode}): {proc.stderr[-500:]!r}"
+    """The check's replies; a failed check aborts the driver, which fails here with its stderr."""
+    proc = execute(driver, stdin=bytes([pace - 1, budget - 1, hw]) + wire, timeout=60)
     return [tuple(int(v) for v in line.split()) for line in proc.stdout.decode().splitlines()]
 
 

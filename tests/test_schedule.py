@@ -12,13 +12,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from conftest import DEFAULT_ROBOT, REPO, run_omnigen
-from omnigen import __version__, identity, kinematics, paths, planner, sched, toolchain
+import ctest
+from conftest import DEFAULT_ROBOT, run_omnigen
+from omnigen import __version__, identity, kinematics, paths, planner, sched
 from omnigen import schedule as S
 from omnigen.codegen import write_files
 from omnigen.robot import load, parse
-
-CORE = REPO / "firmware" / "core"
 
 
 @pytest.fixture(scope="module")
@@ -197,8 +196,7 @@ def test_cli_writes_files_and_a_plot(tmp_path):
 def test_generated_schedule_builds_for_the_atmega128_in_flash(spiral_schedules, tmp_path):
     write_files(tmp_path, S.render_schedule(spiral_schedules["track"], "robots/zheng2013.toml"))
     obj = tmp_path / "schedule.o"
-    subprocess.run([toolchain.FW_CC, *toolchain.FW_CFLAGS, f"-I{CORE}", f"-I{tmp_path}", "-c",
-                    str(tmp_path / "schedule.c"), "-o", str(obj)], check=True, capture_output=True, text=True)
+    ctest.compile_object(tmp_path / "schedule.c", obj, avr=True, includes=(tmp_path,))
     size = subprocess.run(["avr-size", "-A", str(obj)], check=True, capture_output=True, text=True).stdout
     # the image lives in flash (.progmem.data), not in RAM (.data)
     assert "progmem" in size and not any(line.startswith(".data ") and int(line.split()[1]) > 0
@@ -210,6 +208,5 @@ def test_the_generated_version_guard_fires(spiral_schedules, tmp_path):
     files["schedule.h"] = files["schedule.h"].replace(f"#define SCHEDULE_FORMAT_VERSION {sched.FORMAT_VERSION}",
                                                       f"#define SCHEDULE_FORMAT_VERSION {sched.FORMAT_VERSION + 1}")
     write_files(tmp_path, files)
-    proc = subprocess.run([toolchain.HOST_CC, *toolchain.HOST_CFLAGS, f"-I{CORE}", f"-I{tmp_path}", "-c",
-                           str(tmp_path / "schedule.c"), "-o", str(tmp_path / "s.o")], capture_output=True, text=True)
+    proc = ctest.compile_object(tmp_path / "schedule.c", tmp_path / "s.o", includes=(tmp_path,), check=False)
     assert proc.returncode != 0 and "Regenerate" in proc.stderr

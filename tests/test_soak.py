@@ -16,6 +16,7 @@ import time
 import numpy as np
 import pytest
 
+import ctest
 from conftest import REPO
 from omnigen import board, harness, link, protocol, sched as S, schedule, sim
 from omnigen.robot import load
@@ -131,15 +132,9 @@ def spiral_elf():
 
 def test_generated_garbage_is_what_it_claims(tmp_path):
     """The soak's expectations checked against the host build of the parser itself."""
-    import subprocess
-    from test_line import DRIVER                            # the parser's host driver
-    (tmp_path / "driver.c").write_text(DRIVER)
-    exe = tmp_path / "driver"
-    subprocess.run(["gcc", "-std=c11", "-O1", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
-                    f"-I{REPO / 'firmware/core'}", str(tmp_path / "driver.c"), str(REPO / "firmware/core/line.c"),
-                    str(REPO / "firmware/core/bytes.c"), "-o", str(exe)], check=True)
+    exe = ctest.build_host("line_driver", tmp_path, core=("line.c", "bytes.c"), sanitize=True)
     _, plan, _ = make_soak(3000, seed=7)
-    out = subprocess.run([str(exe)], input=b"".join(l + b"\n" for l, _ in plan), capture_output=True, check=True)
+    out = ctest.execute(exe, stdin=b"".join(l + b"\n" for l, _ in plan))
     codes = [int(r.split()[0]) for r in out.stdout.decode().splitlines()]
     assert len(codes) == len(plan)
     for (line, want), got in zip(plan, codes):

@@ -19,44 +19,13 @@ from omnigen.codegen import write_files
 from omnigen.kinematics import MODULES
 from omnigen.robot import load, parse
 
+import ctest
 from conftest import REPO, assert_one_error_line, run_omnigen
 
 CORE = REPO / "firmware" / "core"
 OTHER = REPO / "tests" / "robots" / "other.toml"
-HOST_CFLAGS = ["-std=c11", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror"]
-AVR_CFLAGS = ["-mmcu=atmega128", "-Os", "-Wall", "-Wextra", "-Werror"]
 RECORD = np.dtype("<u2")          # kin_cmd_t: servo_ocr[4], ratio_q14[2], no padding
 CHUNK = 1 << 20
-
-HOST_MAIN = r"""
-#include <stdio.h>
-#include <stdlib.h>
-#include "kin.h"
-
-/* sweep LO HI: kin_lookup for every kappa_q32 in [LO, HI]; list: int32s from stdin.
- * Writes each kin_cmd_t's 12 bytes to stdout. */
-int main(int argc, char **argv)
-{
-    static char buf[1 << 20];
-    kin_cmd_t c;
-    setvbuf(stdout, buf, _IOFBF, sizeof buf);
-    if (argc == 4) {
-        const long long lo = atoll(argv[2]), hi = atoll(argv[3]);
-        for (long long k = lo; k <= hi; k++) {
-            kin_lookup((int32_t)k, &c);
-            fwrite(&c, sizeof c, 1, stdout);
-        }
-    } else {
-        int32_t k;
-        while (fread(&k, sizeof k, 1, stdin) == 1) {
-            kin_lookup(k, &c);
-            fwrite(&c, sizeof c, 1, stdout);
-        }
-    }
-    return 0;
-}
-"""
-
 
 def _robot_variant(path: Path, **replace) -> str:
     """The robot file's text with `key = value` lines replaced (the first of each key)."""
@@ -85,16 +54,12 @@ class Built:
         self.table = tables.tables_for(robot)
         self.gen = out / "gen"
         write_files(self.gen, tables.render_tables(robot, self.table, "test"))
-        (out / "main.c").write_text(HOST_MAIN)
-        self.exe = out / "kin_host"
-        subprocess.run(["gcc", *HOST_CFLAGS, f"-I{CORE}", f"-I{self.gen}", str(CORE / "kin.c"),
-                        str(self.gen / "tables.c"), str(out / "main.c"), "-o", str(self.exe)],
-                       check=True, capture_output=True, text=True)
+        self.exe = ctest.build_host("kin_host", out, core=("kin.c",), gen=self.gen, gen_sources=("tables.c",))
 
     def c_list(self, kappa_q32) -> np.ndarray:
         """The C kin_lookup on these inputs: (N, 6) = 4 OCRs, 2 ratios."""
         data = np.asarray(kappa_q32, dtype="<i4").tobytes()
-        out = subprocess.run([str(self.exe)], input=data, capture_output=True, check=True).stdout
+        out = ctest.execute(self.exe, stdin=data).stdout
         return np.frombuffer(out, dtype=RECORD).reshape(-1, 6).astype(np.int64)
 
     def model(self, kappa_q32) -> np.ndarray:
@@ -296,13 +261,11 @@ def test_generated_files_are_deterministic_and_stamped(paper):
 def test_generated_c_builds_for_the_avr(paper, tmp_path):
     b = paper
     for src in (CORE / "kin.c", b.gen / "tables.c"):
-        subprocess.run(["avr-gcc", *AVR_CFLAGS, "-std=c11", "-Wpedantic", "-Wconversion",
-                        f"-I{CORE}", f"-I{b.gen}", "-c", str(src), "-o", str(tmp_path / "x.o")],
-                       check=True, capture_output=True, text=True)
+        ctest.compile_object(src, tmp_path / "x.o", avr=True, includes=(b.gen,), extra=ctest.STRICT_WARNINGS)
     size = subprocess.run(["avr-size", "-A", str(tmp_path / "x.o")], capture_output=True,
                           text=True, check=True).stdout
     # tables.c: all of it is the node array, in flash (.progmem.data), none in RAM.
-    assert re.search(rf"\.progmem\.data\s+{b.table.table_bytes}\b", size), size
+    assert re.search(rf"\.progmem\.data(\.\w+)?\s+{b.table.table_bytes}\b", size), size
     assert not re.search(r"^\.data\s+[1-9]", size, re.M), size
 
 
@@ -312,49 +275,11 @@ def test_kin_c_refuses_tables_of_another_format(paper, tmp_path):
     write_files(gen, tables.render_tables(b.robot, b.table, "test"))
     h = gen / "tables.h"
     h.write_text(h.read_text().replace("#define KIN_TABLES_FORMAT 2", "#define KIN_TABLES_FORMAT 3"))
-    proc = subprocess.run(["gcc", *HOST_CFLAGS, f"-I{CORE}", f"-I{gen}", "-c", str(CORE / "kin.c"),
-                           "-o", str(tmp_path / "kin.o")], capture_output=True, text=True)
+    proc = ctest.compile_object(CORE / "kin.c", tmp_path / "kin.o", includes=(gen,), check=False)
     assert proc.returncode != 0 and "Regenerate" in proc.stderr
 
 
 # ---- simavr: the AVR build (hardware multiply) against the model, and its cost --------------------
-AVR_MAIN = r"""
-#include <avr/io.h>
-#include <avr/interrupt.h>
-#include <avr/pgmspace.h>
-#include <avr/sleep.h>
-#include "kin.h"
-#include "inputs.h"
-
-static void put(char c) { while (!(UCSR0A & (1 << UDRE0))) {} UDR0 = (uint8_t)c; }
-static void hex16(uint16_t v) { for (int8_t s = 12; s >= 0; s -= 4) put("0123456789abcdef"[(v >> s) & 15]); }
-
-int main(void)
-{
-    UBRR0H = 0; UBRR0L = 0; UCSR0A = 1 << U2X0; UCSR0B = 1 << TXEN0;   /* 2 Mbit/s */
-    TCCR1A = 0; TCCR1B = 1 << CS10;                                     /* CPU clock */
-    uint16_t max = 0; uint32_t sum = 0;
-    for (uint16_t i = 0; i < N_INPUTS; i++) {
-        const int32_t k = (int32_t)pgm_read_dword(&inputs[i]);
-        kin_cmd_t c;
-        const uint16_t t0 = TCNT1;
-        kin_lookup(k, &c);
-        const uint16_t dt = (uint16_t)(TCNT1 - t0);
-        if (dt > max) max = dt;
-        sum += dt;
-        for (uint8_t j = 0; j < 4; j++) hex16(c.servo_ocr[j]);
-        hex16(c.ratio_q14[0]); hex16(c.ratio_q14[1]);
-        put('\n');
-    }
-    /* the same timer reads around nothing: the measuring overhead */
-    const uint16_t t0 = TCNT1; __asm__ volatile("" ::: "memory"); const uint16_t empty = (uint16_t)(TCNT1 - t0);
-    put('c'); hex16(max); hex16((uint16_t)(sum / N_INPUTS)); hex16(empty); put('\n');
-    cli(); sleep_enable(); sleep_cpu();   /* simavr stops here */
-    return 0;
-}
-"""
-
-
 @pytest.mark.simavr
 def test_avr_build_equals_model_in_simavr(built, tmp_path):
     """The AVR code path (kin_lookup in assembly) on simavr, against the Python model, for each
@@ -373,20 +298,15 @@ def test_avr_build_equals_model_in_simavr(built, tmp_path):
         f"#define N_INPUTS {kq.size}\nstatic const int32_t inputs[N_INPUTS] PROGMEM = {{\n"
         + ",\n".join(f"    {int(v)}L" if v != -2**31 else "    (-2147483647L - 1)" for v in kq)
         + "\n};\n")
-    (tmp_path / "main.c").write_text(AVR_MAIN)
-    elf = tmp_path / "kin.elf"
-    subprocess.run(["avr-gcc", *AVR_CFLAGS, "-std=gnu11", f"-I{CORE}", f"-I{b.gen}", f"-I{tmp_path}",
-                    str(CORE / "kin.c"), str(b.gen / "tables.c"), str(tmp_path / "main.c"),
-                    "-o", str(elf)], check=True, capture_output=True, text=True)
-    proc = subprocess.run(["simavr", "-m", "atmega128", "-f", "16000000", str(elf)],
-                          capture_output=True, text=True, timeout=120)
-    # simavr prints each UART line (ANSI-coloured, a '.' for the newline)
-    text = re.sub(r"\x1b\[[0-9;]*m", "", proc.stdout + proc.stderr)
-    rows = re.findall(r"^([0-9a-f]{24})\.?$", text, re.M)
+    elf = ctest.build_avr("kin_avr", tmp_path, core=("kin.c",), gen=b.gen, gen_sources=("tables.c",),
+                          includes=(tmp_path,))
+    lines = ctest.run_avr(elf)
+    text = "\n".join(lines)
+    rows = [line for line in lines if re.fullmatch(r"[0-9a-f]{24}", line)]
     assert len(rows) == kq.size, text[-2000:]
     got = np.array([[int(r[i:i + 4], 16) for i in range(0, 24, 4)] for r in rows])
     assert np.array_equal(got, b.model(kq))
-    c = re.search(r"^c([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})\.?$", text, re.M)
+    c = re.search(r"^c([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})$", text, re.M)
     worst, mean, empty = (int(c.group(i), 16) for i in (1, 2, 3))
     cycles = worst - empty
     print(f"kin_lookup {b.robot.name}: worst {cycles} cycles, mean {mean - empty} (simavr, atmega128 -Os)")
@@ -395,67 +315,14 @@ def test_avr_build_equals_model_in_simavr(built, tmp_path):
     assert cycles <= 400
 
 
-AVR_MUL_MAIN = r"""
-#include <avr/io.h>
-#include <avr/interrupt.h>
-#include <avr/sleep.h>
-#include "kin.c"   /* for its KIN_MUL_ROUND, the product inside kin_lookup's assembly */
-
-static void put(char c) { while (!(UCSR0A & (1 << UDRE0))) {} UDR0 = (uint8_t)c; }
-static void hex16(uint16_t v) { for (int8_t s = 12; s >= 0; s -= 4) put("0123456789abcdef"[(v >> s) & 15]); }
-static volatile int32_t sink;
-
-/* The same instruction text, on registers the compiler picks within the macro's constraints. */
-static __attribute__((noinline)) int16_t mul_asm(int16_t d, uint16_t f)
-{
-    int16_t p;
-    uint8_t t;
-    __asm__(KIN_MUL_ROUND("%A[d]", "%B[d]", "%A[f]", "%B[f]", "%[t]", "%A[p]", "%B[p]") "clr r1"
-            : [p] "=&r"(p), [t] "=&r"(t), [d] "+a"(d)
-            : [f] "a"(f)
-            : "r0");
-    return p;
-}
-
-int main(void)
-{
-    static const uint16_t fs[] = {0, 1, 2, 0x7f, 0x80, 0xff, 0x100, 0x7fff, 0x8000, 0x8001,
-                                  0xaaaa, 0x5555, 0xfeff, 0xff00, 0xfffe, 0xffff, 12345, 54321};
-    UBRR0H = 0; UBRR0L = 0; UCSR0A = 1 << U2X0; UCSR0B = 1 << TXEN0;
-    uint16_t first_d = 0, first_f = 0;
-    uint32_t bad = 0, pairs = 0;
-    int16_t d = -32768;
-    do {
-        for (uint8_t j = 0; j < sizeof fs / sizeof fs[0]; j++) {
-            const uint16_t f = fs[j];
-            const int16_t want = (int16_t)(((int32_t)d * (int32_t)f + INT32_C(0x8000)) >> 16);
-            if (mul_asm(d, f) != want && bad++ == 0) { first_d = (uint16_t)d; first_f = f; }
-            pairs++;
-        }
-    } while (d++ != 32767);
-    sink = (int32_t)pairs;
-    put('m'); hex16((uint16_t)(bad >> 16)); hex16((uint16_t)bad); hex16(first_d); hex16(first_f);
-    hex16((uint16_t)(pairs >> 16)); put('\n');
-    cli(); sleep_enable(); sleep_cpu();
-    return 0;
-}
-"""
-
-
 @pytest.mark.simavr
 def test_avr_multiply_equals_c_for_every_multiplicand(paper, tmp_path):
     """kin_lookup's rounded product (KIN_MUL_ROUND, the assembly text inside it) against libgcc's,
     for every int16 d and 18 fractions (edges of each byte, both halves, and two arbitrary ones):
     1.2 million pairs."""
-    (tmp_path / "main.c").write_text(AVR_MUL_MAIN)
-    elf = tmp_path / "mul.elf"
-    subprocess.run(["avr-gcc", *AVR_CFLAGS, "-std=gnu11", f"-I{CORE}", f"-I{paper.gen}",
-                    str(tmp_path / "main.c"), str(paper.gen / "tables.c"), "-o", str(elf)],
-                   check=True, capture_output=True, text=True)
-    proc = subprocess.run(["simavr", "-m", "atmega128", "-f", "16000000", str(elf)],
-                          capture_output=True, text=True, timeout=300)
-    text = re.sub(r"\x1b\[[0-9;]*m", "", proc.stdout + proc.stderr)
-    m = re.search(r"^m([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})\.?$", text, re.M)
+    elf = ctest.build_avr("kin_mul_avr", tmp_path, gen=paper.gen, gen_sources=("tables.c",))
+    text = "\n".join(ctest.run_avr(elf))
+    m = re.search(r"^m([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})([0-9a-f]{4})$", text, re.M)
     assert m, text[-2000:]
     bad_hi, bad_lo, d, f, pairs_hi = (int(m.group(i), 16) for i in range(1, 6))
     bad = bad_hi << 16 | bad_lo
