@@ -21,7 +21,7 @@ $(HARNESS_BIN): $(HARNESS_SRC) $(HARNESS_HDR) harness/harness.mk
 	@mkdir -p $(@D)
 	$(HARNESS_CC) $(HARNESS_CFLAGS) -I/usr/include/simavr -o $@ $(HARNESS_SRC) $(HARNESS_LDLIBS)
 
-$(HARNESS_FIXTURE): tests/harness_fixture/fixture.c harness/harness.mk
+$(HARNESS_FIXTURE): tests/c/harness_fixture.c harness/harness.mk
 	@mkdir -p $(@D)
 	$(HARNESS_AVR_CC) -mmcu=atmega128 -DF_CPU=16000000UL -Os -Wall -Wextra -Werror -o $@ $<
 

@@ -1,6 +1,6 @@
 """The simulator harness (build/harness/omnigen-sim) against its fixture firmware.
 
-The fixture (tests/harness_fixture/fixture.c) drives every output by a fixed rule, so each
+The fixture (tests/c/harness_fixture.c) drives every output by a fixed rule, so each
 expected edge below is derived from that rule, not from an earlier run. Every test needs
 the harness binary, which links libsimavr, so all are marked simavr; the whole module
 simulates about 8 s of firmware time in about 2.5 s.
