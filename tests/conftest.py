@@ -1,4 +1,5 @@
-"""Shared test helpers: run the CLI as a user would (a subprocess of the venv's omnigen)."""
+"""Shared test helpers: run the CLI as a user would (a subprocess of the venv's omnigen); the
+markers' one rule (a simavr test needs avr-gcc too). The tests' C programs: tests/ctest.py."""
 from __future__ import annotations
 
 import os
@@ -10,6 +11,13 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_ROBOT = REPO / "robots" / "zheng2013.toml"
+
+
+def pytest_collection_modifyitems(items):
+    """A test that runs the simulator runs an AVR build: `simavr` implies `avr`."""
+    for item in items:
+        if item.get_closest_marker("simavr") and not item.get_closest_marker("avr"):
+            item.add_marker(pytest.mark.avr)
 
 
 def run_omnigen(*args, cwd=None, timeout=300, check=False):

@@ -102,6 +102,7 @@ def fw_alt(tmp_path_factory):
     return Firmware(d, robot_file)
 
 
+@pytest.mark.avr
 def test_builds_warning_free_with_the_one_definition_of_the_flags(fw):
     # compile_firmware fails on any compiler output at all; firmware.mk asks omnigen for the flags
     mk = (REPO / "firmware" / "firmware.mk").read_text()
@@ -116,6 +117,7 @@ def test_builds_warning_free_with_the_one_definition_of_the_flags(fw):
     assert list((fw.out / "fw").rglob("*.su")), "stack usage files"
 
 
+@pytest.mark.avr
 def test_size_budgets(fw):
     s = build.sizes(fw.elf)
     main_bytes, chain, isr_bytes, _ = build.worst_stack(fw.elf, fw.out / "fw")
@@ -134,6 +136,7 @@ def test_size_budgets(fw):
     assert int(re.search(r"Data:\s+(\d+) bytes", out).group(1)) == s.ram
 
 
+@pytest.mark.avr
 def test_no_floating_point_linked(fw, fw_alt):
     for f in (fw, fw_alt):
         syms = build.linked_symbols(f.elf)
@@ -149,6 +152,7 @@ def test_core_is_hardware_free():
         assert not [i for i in includes if i.startswith("avr/")], f"{f} includes an AVR header"
 
 
+@pytest.mark.avr
 def test_generated_headers_are_deterministic_and_versioned(fw):
     a = board.render_board(fw.robot, "robots/zheng2013.toml", fw.table)
     b = board.render_board(fw.robot, "robots/zheng2013.toml", fw.table)
@@ -162,6 +166,7 @@ def test_generated_headers_are_deterministic_and_versioned(fw):
     assert f"CONFIG_FORMAT_VERSION != {board.CONFIG_FORMAT_VERSION}" in hw
 
 
+@pytest.mark.avr
 def test_watchdog_and_safe_state_come_first(fw):
     """.init3 (after the stack pointer, before .data/.bss): MCUCSR captured, the watchdog set
     to ~60 ms with the timed sequence (WDCE|WDE, then WDE|WDP1), motors and servos safe."""
@@ -186,6 +191,7 @@ def _version():
     return __version__
 
 
+@pytest.mark.avr
 def test_config_values(fw, fw_alt, tmp_path):
     cfg = (fw.out / "gen" / "config.h").read_text()
 
@@ -210,6 +216,7 @@ def test_config_values(fw, fw_alt, tmp_path):
     ctest.execute(ctest.build_host("config_h", tmp_path, includes=(fw.out / "gen",)))
 
 
+@pytest.mark.avr
 def test_board_pin_map_follows_the_robot_file(fw_alt):
     text = (fw_alt.out / "gen" / "board.h").read_text()
     assert "#define BOARD_SERVO_FL_OCR OCR3C" in text
@@ -241,6 +248,7 @@ def test_build_command_without_avr_gcc_writes_nothing(tmp_path):
     assert_one_error_line(run_omnigen("build", "--out", afile), "--out", "not a directory")
 
 
+@pytest.mark.avr
 def test_make_firmware_in_a_scratch_build_dir(tmp_path):
     """`make firmware` (firmware.mk) end to end: generate, compile, link, hex, size summary."""
     proc = subprocess.run(["make", "--no-print-directory", "-f", "firmware/firmware.mk", "firmware",
@@ -280,6 +288,7 @@ def test_make_n_fuses_prints_the_notes_values():
     assert " -F" not in line
 
 
+@pytest.mark.avr
 def test_flash_messages(fw):
     """avrdude missing, and a programmer that does not answer: one clear error, exit 2."""
     common = ["-f", "firmware/firmware.mk", f"BUILD={fw.out}", "-o", f"{fw.out}/omnigen.hex", "flash"]
@@ -292,6 +301,7 @@ def test_flash_messages(fw):
         assert "error: avrdude failed with the ATmega128 through PROGRAMMER=stk500v1" in proc.stderr
 
 
+@pytest.mark.avr
 def test_build_from_an_installed_wheel(tmp_path):
     """`omnigen build` from the wheel alone (templates and firmware sources inside it)."""
     src = tmp_path / "src"                      # a copy: setuptools writes build/ next to setup.py
