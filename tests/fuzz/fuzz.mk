@@ -27,6 +27,7 @@ FUZZ_TARGETS := line upload
 
 # The tables the upload check reads (the wheel-speed limit): the paper robot's.
 $(FUZZ_DIR)/gen/tables.c: robots/zheng2013.toml
+	@mkdir -p $(FUZZ_DIR)
 	$(OMNIGEN) tables --robot $< --out $(FUZZ_DIR)/gen > /dev/null
 
 $(FUZZ_DIR)/fuzz_%: tests/fuzz/fuzz_%.c $(FUZZ_CORE) $(wildcard firmware/core/*.h)
