@@ -13,7 +13,7 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean figures docs docs-robot
+.PHONY: all setup system-packages test test-quick clean figures docs docs-robot golden
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -62,6 +62,11 @@ docs: docs-robot docs-protocol
 
 docs-robot:
 	$(OMNIGEN) regen robot-docs
+
+# Golden files of the generated C (tests/golden/, compared by tests/test_golden.py): regenerate
+# them in the same commit as any change of the generated code.
+golden: setup
+	$(PY) tools/golden.py
 
 clean:
 	rm -rf $(BUILD)

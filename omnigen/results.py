@@ -3,7 +3,7 @@ ours, from build/bench.json (and bench-details.json beside it when present) plus
 computed here — the radius_min the servo limit implies, the schedule's replay figures, the
 simulated spiral deviation (`omnigen sim --json`), the spiral plot and the table accuracy plot.
 
-    python -m omnigen.results [--robot FILE] [--bench build/bench.json] [--out docs/results.md]
+    omnigen results [--robot FILE] [--bench build/bench.json] [--out docs/results.md]
                               [--figures docs/figures]
 
 A pure function of its inputs (render_results): the same bench.json gives the same page. The

@@ -25,6 +25,10 @@ HEX_FLAGS = ("-O", "ihex", "-R", ".eeprom", "-R", ".fuse", "-R", ".lock")     # 
 # The hardware-free core on the host (the tests' exhaustive runs): as strict as it gets.
 HOST_CC = "gcc"
 HOST_CFLAGS = ("-std=c11", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror")
+# Added to HOST_CFLAGS for the tests' drivers that feed the core garbage: the first report aborts.
+# gcc's -Wconversion misfires on ASan-instrumented code (core/bytes.c's CRC shift), so it is off
+# here; the same sources' build without the sanitizers keeps it.
+HOST_SANITIZE_CFLAGS = ("-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-Wno-conversion")
 SCHEDULE_SYMBOL = "schedule_image"
 # avr-libc / libgcc soft-float entry points: none may be linked (no floating point anywhere).
 FLOAT_SYMBOLS = ("__addsf3", "__subsf3", "__mulsf3", "__divsf3", "__fixsfsi", "__fixunssfsi",
@@ -50,12 +54,12 @@ def _run(cmd: list[str]) -> None:
                         f"build: run `{' '.join(cmd)}` to see everything)")
 
 
-def compile_host(out: Path, sources, includes=(), defines=(), extra=()) -> Path:
+def compile_host(out: Path, sources, includes=(), defines=(), extra=(), libs=()) -> Path:
     """A host program from C sources (the core and a test's driver), with HOST_CFLAGS."""
     cc = _need_host_cc()
     out.parent.mkdir(parents=True, exist_ok=True)
     _run([cc, *HOST_CFLAGS, *extra, *(f"-D{d}" for d in defines), *(f"-I{i}" for i in includes),
-          *map(str, sources), "-o", str(out)])
+          *map(str, sources), "-o", str(out), *libs])
     return out
 
 

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+import ctest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 
 from omnigen import board, generate, harness, identity, kin, kinematics, protocol, schedule, store, tables
@@ -102,6 +104,7 @@ def fw_alt(tmp_path_factory):
     return Firmware(d, robot_file)
 
 
+@pytest.mark.avr
 def test_builds_warning_free_with_the_one_definition_of_the_flags(fw):
     # compile_firmware fails on any compiler output at all; firmware.mk asks omnigen for the flags
     mk = (REPO / "firmware" / "firmware.mk").read_text()
@@ -116,6 +119,7 @@ def test_builds_warning_free_with_the_one_definition_of_the_flags(fw):
     assert list((fw.out / "fw").rglob("*.su")), "stack usage files"
 
 
+@pytest.mark.avr
 def test_size_budgets(fw):
     s = build.sizes(fw.elf)
     main_bytes, chain, isr_bytes, _ = build.worst_stack(fw.elf, fw.out / "fw")
@@ -134,6 +138,7 @@ def test_size_budgets(fw):
     assert int(re.search(r"Data:\s+(\d+) bytes", out).group(1)) == s.ram
 
 
+@pytest.mark.avr
 def test_no_floating_point_linked(fw, fw_alt):
     for f in (fw, fw_alt):
         syms = build.linked_symbols(f.elf)
@@ -149,6 +154,7 @@ def test_core_is_hardware_free():
         assert not [i for i in includes if i.startswith("avr/")], f"{f} includes an AVR header"
 
 
+@pytest.mark.avr
 def test_generated_headers_are_deterministic_and_versioned(fw):
     a = board.render_board(fw.robot, "robots/zheng2013.toml", fw.table)
     b = board.render_board(fw.robot, "robots/zheng2013.toml", fw.table)
@@ -162,6 +168,7 @@ def test_generated_headers_are_deterministic_and_versioned(fw):
     assert f"CONFIG_FORMAT_VERSION != {board.CONFIG_FORMAT_VERSION}" in hw
 
 
+@pytest.mark.avr
 def test_watchdog_and_safe_state_come_first(fw):
     """.init3 (after the stack pointer, before .data/.bss): MCUCSR captured, the watchdog set
     to ~60 ms with the timed sequence (WDCE|WDE, then WDE|WDP1), motors and servos safe."""
@@ -186,6 +193,7 @@ def _version():
     return __version__
 
 
+@pytest.mark.avr
 def test_config_values(fw, fw_alt, tmp_path):
     cfg = (fw.out / "gen" / "config.h").read_text()
 
@@ -207,12 +215,10 @@ def test_config_values(fw, fw_alt, tmp_path):
     duty_q16 = ((step << pre) * mul >> 16) * (1 << 14) >> 16
     assert duty_q16 / 65536 == pytest.approx(100 / 540 * 256, rel=1e-4)
     # config.h is plain C: it compiles on the host with the strictest flags
-    src = tmp_path / "c.c"
-    src.write_text('#include "config.h"\nint main(void) { return CONFIG_TICK_HZ == 50 ? 0 : 1; }\n')
-    subprocess.run(["gcc", "-std=c11", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Werror",
-                    f"-I{fw.out / 'gen'}", str(src), "-o", str(tmp_path / "c")], check=True)
+    ctest.execute(ctest.build_host("config_h", tmp_path, includes=(fw.out / "gen",)))
 
 
+@pytest.mark.avr
 def test_board_pin_map_follows_the_robot_file(fw_alt):
     text = (fw_alt.out / "gen" / "board.h").read_text()
     assert "#define BOARD_SERVO_FL_OCR OCR3C" in text
@@ -244,6 +250,7 @@ def test_build_command_without_avr_gcc_writes_nothing(tmp_path):
     assert_one_error_line(run_omnigen("build", "--out", afile), "--out", "not a directory")
 
 
+@pytest.mark.avr
 def test_make_firmware_in_a_scratch_build_dir(tmp_path):
     """`make firmware` end to end: generate, compile, link, hex, size summary."""
     proc = subprocess.run(["make", "--no-print-directory", "firmware", f"BUILD={tmp_path}"],
@@ -288,6 +295,7 @@ def test_fuses_are_the_documented_values():
     assert " -F" not in cmd
 
 
+@pytest.mark.avr
 def test_flash_messages(fw):
     """avrdude missing, and a programmer that does not answer: one clear error, exit 2."""
     common = ["flash", "--robot", str(fw.robot.path), "--hex", str(fw.out / "omnigen.hex"), "--out", str(fw.out)]
@@ -300,6 +308,7 @@ def test_flash_messages(fw):
         assert "failed with the ATmega128 through --programmer stk500v1" in proc.stderr.splitlines()[-1]
 
 
+@pytest.mark.avr
 def test_build_from_an_installed_wheel(tmp_path):
     """`omnigen build` from the wheel alone (templates and firmware sources inside it)."""
     src = tmp_path / "src"                      # a copy: setuptools writes build/ next to setup.py
@@ -626,54 +635,11 @@ def test_a_hang_resets_through_the_watchdog(fw_hooks, fw):
     assert [l for _, l in replies(tr)] == ["error:13"]
 
 
-FIXMUL_PROGRAM = r"""
-#include <avr/io.h>
-#include "fixmul.h"
-
-static void put(char c) { while (!(UCSR0A & (1 << UDRE0))) {} UDR0 = (uint8_t)c; }
-static void hex(uint32_t v, uint8_t digits)
-{
-    while (digits--) put("0123456789abcdef"[(v >> (4 * digits)) & 0xfu]);
-}
-static const uint32_t XS[] = {0, 1, 0xffffUL, 0x10000UL, 0x12345678UL, 0x7fffffffUL, 0x80000000UL, 0xffffffffUL};
-static const uint16_t RS[] = {0, 1, 0x7fff, 0x8000, 0xffff, 0x4000, 0x1234};
-
-int main(void)
-{
-    UBRR0L = 1; /* 500000 baud */
-    UCSR0B = (1 << TXEN0);
-    uint32_t s = 2463534242UL; /* xorshift32 */
-    for (uint16_t i = 0; i < 400; i++) {
-        uint32_t x;
-        uint16_t r;
-        if (i < 56) {
-            x = XS[i % 8];
-            r = RS[i / 8];
-        } else {
-            s ^= s << 13; s ^= s >> 17; s ^= s << 5; x = s;
-            s ^= s << 13; s ^= s >> 17; s ^= s << 5; r = (uint16_t)s;
-        }
-        hex(x, 8); put(' '); hex(r, 4); put(' '); hex(fixmul_u32_u16_shr16(x, r), 8); put('\n');
-    }
-    put('.'); put('\n');
-    for (;;) {}
-}
-"""
-
-
 @pytest.mark.simavr
 def test_fixmul_assembly_is_exact(tmp_path):
-    """firmware/fixmul.h's AVR assembly = floor(x·r / 2^16) on edge and random operands."""
-    src = tmp_path / "fixmul_test.c"
-    src.write_text(FIXMUL_PROGRAM)
-    elf = tmp_path / "fixmul_test.elf"
-    subprocess.run(["avr-gcc", *build.FW_CFLAGS, f"-I{REPO / 'firmware' / 'core'}", str(src), "-o", str(elf)],
-                   check=True, cwd=tmp_path)
-    proc = subprocess.run([str(harness.harness_binary(REPO / "build")), "--elf", str(elf), "--time-s", "0.5",
-                           "--servo", "none", "--motor", "none", "--dir", "none", "--ir", "none"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    lines = [line for _, line in harness.parse_trace(proc.stdout).uart_tx]
+    """firmware/core/fixmul.h's AVR assembly = floor(x·r / 2^16) on edge and random operands
+    (tests/c/fixmul_avr.c)."""
+    lines = ctest.run_avr(ctest.build_avr("fixmul_avr", tmp_path))
     assert lines[-1] == "." and len(lines) == 401
     for line in lines[:-1]:
         x, r, got = (int(v, 16) for v in line.split())
