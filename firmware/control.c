@@ -3,6 +3,7 @@
 
 #include <avr/interrupt.h>
 
+#include "battery.h"
 #include "fixmul.h"
 #include "hw.h"
 #include "ir.h"
@@ -44,8 +45,19 @@ static uint8_t live_settle;     /* ticks left with the motors off after a switch
 /* obstacle hold */
 static uint16_t clear_ticks;    /* consecutive clear samples of the sensors that held */
 static uint8_t hold_facing;
+/* the settings (settings.c): live drive limits, the obstacle hold */
+static uint16_t drive_max_mm_s = CONFIG_MAX_SPEED_MM_S;
+static int32_t drive_accel_q16 = CONFIG_ACCEL_STEP_Q16;
+static uint16_t drive_timeout_ticks = CONFIG_DRIVE_TIMEOUT_TICKS;
+static uint16_t ir_clear_ticks = CONFIG_IR_CLEAR_TICKS;
+static uint8_t on_clear_resume = CONFIG_IR_ON_CLEAR_RESUME;
+/* the servo commands of the last (steer, value): a pure function of them and the calibration */
+static kin_cmd_t cmd;
+static int32_t cmd_value;
+static uint8_t cmd_steer = 0xff;
 /* run */
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
+static uint8_t run_stored;      /* ... from the stored schedule (its reads are EEPROM reads) */
 static sched_t sched;
 static sched_check_t builtin_check;
 
@@ -84,8 +96,39 @@ void control_init(void)
 {
     st.mode = CONTROL_IDLE;
     motor_off();
+    /* straight ahead with the calibration in force (settings_init ran): from the first frame on */
+    kin_lookup(0, &cmd);
+    cmd_steer = CONTROL_STEER_ARC;
+    cmd_value = 0;
+    servo_stage(cmd.servo_ocr);
     /* The built-in image is checked between ticks (control_idle): bounded whatever its size. */
     sched_check_begin(&builtin_check, SCHEDULE_IMAGE_BYTES);
+}
+
+void control_set_drive(uint16_t max_speed_mm_s, uint16_t accel_mm_s2, uint16_t timeout_ms)
+{
+    drive_max_mm_s = max_speed_mm_s;
+    /* mm/s² -> mm/tick²·2^16 = a·2^16 / 2500, rounded, at least 1 (outside the tick) */
+    const uint32_t a = ((uint32_t)accel_mm_s2 * 65536u + 1250u) / 2500u;
+    drive_accel_q16 = a ? (int32_t)a : 1;
+    drive_timeout_ticks = (uint16_t)((timeout_ms + 19u) / 20u);
+}
+
+void control_set_obstacle(uint16_t clear_ms, uint8_t resume)
+{
+    const uint16_t ticks = (uint16_t)((clear_ms + 19u) / 20u);
+    ir_clear_ticks = ticks ? ticks : 1;
+    on_clear_resume = resume;
+}
+
+void control_servo_changed(void)
+{
+    cmd_steer = 0xff; /* the next tick looks the servo commands up again */
+}
+
+uint8_t control_reads_stored(void)
+{
+    return run_stored && (st.mode == CONTROL_RUN || st.mode == CONTROL_PAUSE || st.mode == CONTROL_ABORT);
 }
 
 uint8_t control_builtin_status(void)
@@ -138,7 +181,7 @@ static void live(uint8_t steer, int32_t value, int32_t target)
     live_steer = steer;
     live_value = value;
     target_q16 = target;
-    deadman_ticks = CONFIG_DRIVE_TIMEOUT_TICKS;
+    deadman_ticks = drive_timeout_ticks;
 }
 
 uint8_t control_drive(int32_t kappa_q32, int32_t speed_mm_s)
@@ -146,8 +189,10 @@ uint8_t control_drive(int32_t kappa_q32, int32_t speed_mm_s)
     const uint32_t v = abs_u32(speed_mm_s);
     if (abs_u32(kappa_q32) > KIN_KAPPA_MAX_Q32)
         return LINE_ERR_RADIUS;
-    if (v > CONFIG_MAX_SPEED_MM_S)
+    if (v > drive_max_mm_s)
         return LINE_ERR_SPEED;
+    if (battery_low() && v)
+        return LINE_ERR_LOW_BATTERY;
     const uint32_t step = step_of(v);
     kin_cmd_t cmd;
     kin_lookup(kappa_q32, &cmd);
@@ -164,8 +209,10 @@ uint8_t control_crab(int32_t phi_cdeg, int32_t speed_mm_s)
     const uint32_t v = abs_u32(speed_mm_s);
     if (abs_u32(phi_cdeg) > (uint32_t)KIN_CRAB_MAX_CDEG)
         return LINE_ERR_CRAB_ANGLE;
-    if (v > CONFIG_MAX_SPEED_MM_S)
+    if (v > drive_max_mm_s)
         return LINE_ERR_SPEED;
+    if (battery_low() && v)
+        return LINE_ERR_LOW_BATTERY;
     const uint32_t step = step_of(v);
     if (step > CONFIG_MAX_WHEEL_STEP_Q16) /* every wheel at the chassis speed */
         return LINE_ERR_WHEEL_SPEED;
@@ -185,6 +232,8 @@ uint8_t control_run(void)
      * none while an upload writes the EEPROM (reading it then would stall for each byte). */
     if (store_busy())
         return LINE_ERR_UPLOAD_BUSY;
+    if (battery_low())
+        return LINE_ERR_LOW_BATTERY;
     sched_read_fn source = store_schedule();
     switch (store_sched_state()) {
     case STORE_SCHED_CHECKING:
@@ -198,6 +247,7 @@ uint8_t control_run(void)
             return upload_code(builtin_check.status);
         source = read_builtin;
     }
+    run_stored = source != read_builtin;
     sched_open(&sched, source);
     sched_start(&sched, CONFIG_SETTLE_TICKS);
     sched_valid = 1;
@@ -221,6 +271,8 @@ uint8_t control_resume(void)
 {
     if ((st.mode != CONTROL_PAUSE && st.mode != CONTROL_ABORT) || !sched_valid)
         return LINE_ERR_NOT_PAUSED;
+    if (battery_low())
+        return LINE_ERR_LOW_BATTERY;
     st.mode = CONTROL_RUN;
     return LINE_OK;
 }
@@ -251,15 +303,13 @@ static uint8_t obstacle_holds(uint8_t facing)
     }
     if (!st.obstacle)
         return 0;
-    if (clear_ticks < CONFIG_IR_CLEAR_TICKS)
+    if (clear_ticks < ir_clear_ticks)
         return 1;
     st.obstacle = 0;
-#if !CONFIG_IR_ON_CLEAR_RESUME
+    if (on_clear_resume)
+        return 0;
     halt(st.mode == CONTROL_RUN ? CONTROL_ABORT : CONTROL_IDLE);
     return 1;
-#else
-    return 0;
-#endif
 }
 
 static uint8_t facing_of(int32_t heading)
@@ -267,12 +317,12 @@ static uint8_t facing_of(int32_t heading)
     return heading > 0 ? IR_FRONT : heading < 0 ? IR_REAR : 0;
 }
 
-/* Chassis step toward the target by at most CONFIG_ACCEL_STEP_Q16 per tick. A reversal
- * stops at zero for one tick first: the obstacle check then looks the new way before the
- * motors ever turn that way. */
+/* Chassis step toward the target by at most the drive acceleration per tick (drive.accel_mm_s2,
+ * a setting). A reversal stops at zero for one tick first: the obstacle check then looks the
+ * new way before the motors ever turn that way. */
 static int32_t ramp(int32_t speed, int32_t target)
 {
-    const int32_t a = (int32_t)CONFIG_ACCEL_STEP_Q16;
+    const int32_t a = drive_accel_q16;
     if ((speed > 0 && target < 0) || (speed < 0 && target > 0))
         target = 0;
     if (target > speed)
@@ -332,17 +382,17 @@ void control_tick(uint8_t elapsed)
     st.ir = ir_read();
     if (estop_seq != estop_seen) /* the realtime stop byte arrived since the last tick */
         control_stop();
+    battery_tick();
+    if (battery_low() && (st.mode == CONTROL_DRIVE || st.mode == CONTROL_RUN))
+        halt(CONTROL_LOWBAT);
     obstacle_track();
     if (st.mode == CONTROL_DRIVE)
         tick_drive();
     else if (st.mode == CONTROL_RUN)
         tick_run();
 
-    /* The servo commands are a pure function of (steer, value): while they hold (a drive,
-     * straight stretches, idle) the last result stands. */
-    static kin_cmd_t cmd;
-    static int32_t cmd_value;
-    static uint8_t cmd_steer = 0xff;
+    /* The servo commands are a pure function of (steer, value) and the calibration: while they
+     * hold (a drive, straight stretches, idle) the last result stands. */
     if (cmd_steer != st.steer || cmd_value != st.steer_value) {
         if (st.steer == CONTROL_STEER_CRAB)
             kin_crab(st.steer_value, &cmd);

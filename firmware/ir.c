@@ -3,6 +3,13 @@
 
 #include "hw.h"
 
+static uint8_t active_low = CONFIG_IR_ACTIVE_LOW; /* ir.active_low, a setting */
+
+void ir_set_active_low(uint8_t low)
+{
+    active_low = low;
+}
+
 void ir_safe_init(void)
 {
     BOARD_IR_FL_DDR &= (uint8_t)~BOARD_IR_FL_MASK;
@@ -26,9 +33,5 @@ uint8_t ir_read(void)
         high |= IR_RL;
     if (BOARD_IR_RR_PIN & BOARD_IR_RR_MASK)
         high |= IR_RR;
-#if CONFIG_IR_ACTIVE_LOW
-    return (uint8_t)(~high & (IR_FRONT | IR_REAR));
-#else
-    return high;
-#endif
+    return active_low ? (uint8_t)(~high & (IR_FRONT | IR_REAR)) : high;
 }

@@ -12,6 +12,8 @@ enum { IR_FRONT = IR_FL | IR_FR, IR_REAR = IR_RL | IR_RR };
 /* Inputs with pull-ups, from .init3. A sensor that comes loose then reads clear when active
  * low and obstacle (the safe side) when active high. */
 void ir_safe_init(void);
+/* The sensors' polarity (ir.active_low: a low output is an obstacle), a setting. */
+void ir_set_active_low(uint8_t low);
 /* One sample of all four, 1 = obstacle. */
 uint8_t ir_read(void);
 

@@ -5,12 +5,14 @@
 #include <avr/sleep.h>
 #include <avr/wdt.h>
 
+#include "battery.h"
 #include "control.h"
 #include "hw.h"
 #include "ir.h"
 #include "motor.h"
 #include "protocol.h"
 #include "servo.h"
+#include "settings.h"
 #include "store.h"
 #include "uart.h"
 
@@ -48,6 +50,8 @@ int main(void)
 {
     servo_init();
     uart_init();
+    battery_init();
+    settings_init(); /* the stored calibration, before the first tick looks anything up */
     /* Nothing here is long: the schedules are checked between ticks (control_idle, store_idle),
      * so boot is bounded whatever their size. */
     control_init();
@@ -67,7 +71,7 @@ int main(void)
             continue;
         }
         /* Lines first, then the work between ticks, a small piece at a time. */
-        if (protocol_poll() || control_idle() || store_idle())
+        if (protocol_poll() || control_idle() || store_idle() || battery_idle())
             continue;
         /* Sleep until the next interrupt unless work arrived since the checks above; sei
          * takes effect after the next instruction, so no wake-up is lost in between. */

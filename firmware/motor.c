@@ -8,10 +8,18 @@
 
 static uint16_t dither_q16[2]; /* fraction of a count carried to the next tick */
 static uint16_t counts[2];
+/* Per side: the duty factor (Q2.14: 1 / the side's gain, times the battery's nominal / measured
+ * voltage) and the duty no side exceeds once it is applied (the wheel-speed limit, factored). */
+static uint16_t inv_gain_q14[2] = {1u << 14, 1u << 14};
+static uint16_t battery_q14 = 1u << 14;
+static uint16_t factor_q14[2] = {1u << 14, 1u << 14};
+static uint32_t cap_q16[2] = {CONFIG_MAX_WHEEL_DUTY_Q16, CONFIG_MAX_WHEEL_DUTY_Q16};
+static uint8_t factor_gen;    /* changes with every new factor: the tick's cache is stale */
+static uint8_t inverted;      /* bit m: module m's direction pin inverted (motor_reversed) */
 /* Staged registers for the next frame, applied by motor_latch(). */
 static volatile struct {
     uint8_t pending;
-    uint8_t forward;
+    uint8_t dir;              /* bit m: module m's direction pin high */
     uint8_t ocr[2];
     uint8_t tccr[2];
 } next;
@@ -61,27 +69,62 @@ __attribute__((always_inline)) static inline uint16_t dither(uint8_t side, uint3
     return n > 256 ? 256 : n; /* never beyond 256/256 */
 }
 
+/* Outside the tick (settings, the battery's filter): a division is fine here. */
+static void refactor(void)
+{
+    for (uint8_t s = 0; s < 2; s++) {
+        uint32_t f = ((uint32_t)inv_gain_q14[s] * battery_q14) >> 14;
+        factor_q14[s] = f > 0xffffu ? 0xffffu : (uint16_t)f;
+        uint32_t cap = fixmul_u32_u16_shr16((uint32_t)CONFIG_MAX_WHEEL_DUTY_Q16 << 2, factor_q14[s]);
+        cap_q16[s] = cap > (256UL << 16) ? 256UL << 16 : cap;
+    }
+    factor_gen++;
+}
+
+void motor_set_gain(uint8_t side, uint16_t gain_q14)
+{
+    inv_gain_q14[side] = (uint16_t)((1UL << 28) / gain_q14); /* gains within 0.5 .. 1.99: 1/g < 2 */
+    refactor();
+}
+
+void motor_set_battery(uint16_t scale_q14)
+{
+    battery_q14 = scale_q14;
+    refactor();
+}
+
+void motor_set_inverted(uint8_t mask)
+{
+    inverted = mask;
+}
+
 void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2])
 {
-    /* The chassis step's duty at ratio 1, then per side: three multiplies, not four
-     * (config.h: CONFIG_MOTOR_DUTY_*). */
+    /* The chassis step's duty at ratio 1 and each side's factor, then per side the ratio: two
+     * multiplies a tick (config.h: CONFIG_MOTOR_DUTY_*). */
     /* Never beyond the robot's limits, whatever was asked (a schedule is checked against them
      * when it is stored, and this holds even if it were not): the chassis speed here, each
-     * side's wheel speed below. */
+     * side's wheel speed below (the limit is the model's wheel speed: the factor scales it as it
+     * scales the duty, so the wheel itself never goes faster). */
     if (step_q16 > CONFIG_MAX_STEP_Q16)
         step_q16 = CONFIG_MAX_STEP_Q16;
-    /* A function of the step alone, which holds for long stretches: recomputed when it changes. */
-    static uint32_t unit_step_q16, unit; /* 0 -> 0 */
-    if (step_q16 != unit_step_q16) {
+    /* A function of the step and the factors alone, which hold for long stretches: recomputed
+     * when one changes. */
+    static uint32_t unit_step_q16, unit[2]; /* 0 -> 0 */
+    static uint8_t unit_gen;
+    if (step_q16 != unit_step_q16 || unit_gen != factor_gen) {
         unit_step_q16 = step_q16;
-        unit = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
+        unit_gen = factor_gen;
+        const uint32_t u = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
+        unit[MOTOR_LEFT] = fixmul_u32_u16_shr16(u << 2, factor_q14[MOTOR_LEFT]);
+        unit[MOTOR_RIGHT] = fixmul_u32_u16_shr16(u << 2, factor_q14[MOTOR_RIGHT]);
     }
-    uint32_t duty_left = fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_LEFT]);
-    uint32_t duty_right = fixmul_u32_u16_shr16(unit, ratio_q14[MOTOR_RIGHT]);
-    if (duty_left > CONFIG_MAX_WHEEL_DUTY_Q16)
-        duty_left = CONFIG_MAX_WHEEL_DUTY_Q16;
-    if (duty_right > CONFIG_MAX_WHEEL_DUTY_Q16)
-        duty_right = CONFIG_MAX_WHEEL_DUTY_Q16;
+    uint32_t duty_left = fixmul_u32_u16_shr16(unit[MOTOR_LEFT], ratio_q14[MOTOR_LEFT]);
+    uint32_t duty_right = fixmul_u32_u16_shr16(unit[MOTOR_RIGHT], ratio_q14[MOTOR_RIGHT]);
+    if (duty_left > cap_q16[MOTOR_LEFT])
+        duty_left = cap_q16[MOTOR_LEFT];
+    if (duty_right > cap_q16[MOTOR_RIGHT])
+        duty_right = cap_q16[MOTOR_RIGHT];
     const uint16_t n_left = dither(MOTOR_LEFT, duty_left);
     const uint16_t n_right = dither(MOTOR_RIGHT, duty_right);
     counts[MOTOR_LEFT] = n_left;
@@ -93,7 +136,7 @@ void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2]
     const uint8_t tccr_r = (uint8_t)(n_right ? BOARD_MOTOR_RIGHT_MODE | BOARD_MOTOR_RIGHT_COM : BOARD_MOTOR_RIGHT_MODE);
     uint8_t sreg = SREG;
     cli();
-    next.forward = forward;
+    next.dir = (uint8_t)(forward ? ~inverted : inverted);
     next.ocr[MOTOR_LEFT] = ocr_l;
     next.ocr[MOTOR_RIGHT] = ocr_r;
     next.tccr[MOTOR_LEFT] = tccr_l;
@@ -107,17 +150,17 @@ void motor_latch(void)
     if (!next.pending)
         return;
     next.pending = 0;
-    if (next.forward) {
-        BOARD_DIR_FL_PORT |= BOARD_DIR_FL_MASK;
-        BOARD_DIR_FR_PORT |= BOARD_DIR_FR_MASK;
-        BOARD_DIR_RL_PORT |= BOARD_DIR_RL_MASK;
-        BOARD_DIR_RR_PORT |= BOARD_DIR_RR_MASK;
-    } else {
-        BOARD_DIR_FL_PORT &= (uint8_t)~BOARD_DIR_FL_MASK;
-        BOARD_DIR_FR_PORT &= (uint8_t)~BOARD_DIR_FR_MASK;
-        BOARD_DIR_RL_PORT &= (uint8_t)~BOARD_DIR_RL_MASK;
-        BOARD_DIR_RR_PORT &= (uint8_t)~BOARD_DIR_RR_MASK;
-    }
+    const uint8_t dir = next.dir;
+#define MOTOR_DIR(m, bit)                                   \
+    if (dir & (bit))                                        \
+        BOARD_DIR_##m##_PORT |= BOARD_DIR_##m##_MASK;       \
+    else                                                    \
+        BOARD_DIR_##m##_PORT &= (uint8_t)~BOARD_DIR_##m##_MASK;
+    MOTOR_DIR(FL, 1u)
+    MOTOR_DIR(FR, 2u)
+    MOTOR_DIR(RL, 4u)
+    MOTOR_DIR(RR, 8u)
+#undef MOTOR_DIR
     /* OCR0/OCR2 are double-buffered in fast PWM: a PWM period is never cut. */
     BOARD_MOTOR_LEFT_OCR = next.ocr[MOTOR_LEFT];
     BOARD_MOTOR_RIGHT_OCR = next.ocr[MOTOR_RIGHT];

@@ -20,6 +20,12 @@ void motor_off(void);
 /* Stage the next frame's drive: chassis step (mm per tick · 2^16) and the wheel/chassis
  * speed ratio of each side (Q14), in one direction. */
 void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2]);
+/* Calibration, outside the tick (settings.c, battery.c): a side's gain (its speed over the
+ * model's at one duty, Q2.14), the battery's duty scale (nominal / measured voltage, Q2.14) and
+ * which modules' direction pins are inverted (bit m). */
+void motor_set_gain(uint8_t side, uint16_t gain_q14);
+void motor_set_battery(uint16_t scale_q14);
+void motor_set_inverted(uint8_t mask);
 /* From the frame interrupt: apply what was staged. */
 void motor_latch(void);
 /* Duty counts (of 256, 0 = off) each side got at the last motor_stage / motor_off. */

@@ -10,11 +10,13 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "battery.h"
 #include "control.h"
 #include "hw.h"
 #include "line.h"
 #include "sched.h"
 #include "schedule.h"
+#include "settings.h"
 #include "store.h"
 #include "tables.h"
 #include "uart.h"
@@ -36,7 +38,9 @@ static uint8_t reset_cause;
 static uint16_t bad_lines, refused;
 static uint16_t telemetry_ticks, telemetry_count;
 
-static const char MODE_NAMES[][6] PROGMEM = {"idle", "drive", "run", "pause", "done", "abort"};
+static const char MODE_NAMES[][7] PROGMEM = {"idle", "drive", "run", "pause", "done", "abort", "lowbat"};
+/* settings_state_t as the status line's stg field names it */
+static const char SETTINGS_NAMES[][4] PROGMEM = {"ee", "def", "old", "wr"};
 static const char RESET_NAMES[][5] PROGMEM = {"por", "ext", "bor", "wdt", "jtag"};
 static const char UPLOAD_NAMES[][5] PROGMEM = {"idle", "recv", "save", "done", "fail"};
 /* sched_status_t as the status line's sst field names it */
@@ -208,6 +212,9 @@ static void status_line(out_t *o, const char *prefix_P)
     put_P(o, sst == STORE_SCHED_OLD ? PSTR(" ee=old up=") : PSTR(" ee=ok up="));
     put_P(o, UPLOAD_NAMES[store_upload_state()]);
     field_u32(o, PSTR(" upn="), store_upload_bytes());
+    put_P(o, PSTR(" stg="));
+    put_P(o, SETTINGS_NAMES[settings_state()]);
+    field_u32(o, PSTR(" bat="), battery_mv());
     put_P(o, PSTR("\n"));
 }
 
@@ -219,6 +226,7 @@ static void version_line(out_t *o)
     field_u32(o, PSTR(" sched="), SCHED_FORMAT_VERSION);
     field_u32(o, PSTR(" config="), CONFIG_FORMAT_VERSION);
     field_u32(o, PSTR(" ee="), STORE_LAYOUT_VERSION);
+    field_u32(o, PSTR(" set="), SETTINGS_FORMAT);
     put_P(o, PSTR(" robot=" CONFIG_ROBOT_NAME " sha=" CONFIG_ROBOT_SHA256_PREFIX " id="));
     for (uint8_t i = 0; i < SCHED_PLAN_HASH_BYTES; i++)
         put_hex8(o, pgm_read_byte(&plan_hash[i]));
@@ -228,7 +236,7 @@ static void version_line(out_t *o)
 /* ---- commands --------------------------------------------------------------------------------- */
 static uint8_t prints_a_line(uint8_t kind)
 {
-    return kind == LINE_CMD_STATUS || kind == LINE_CMD_VERSION || kind == LINE_CMD_SYNC;
+    return kind == LINE_CMD_STATUS || kind == LINE_CMD_VERSION || kind == LINE_CMD_SYNC || kind == LINE_CMD_GET;
 }
 
 /* What a waiting command needs is there: its line and reply fit the TX ring (and come after
@@ -287,6 +295,24 @@ static uint8_t execute(const line_cmd_t *cmd)
         return store_chunk(cmd);
     case LINE_CMD_FORGET:
         return stored_run_active() ? LINE_ERR_RUN_ACTIVE : store_forget();
+    case LINE_CMD_SET:
+        return settings_set(cmd->setting, cmd->value);
+    case LINE_CMD_GET: {
+        int16_t v = 0;
+        const uint8_t code = settings_get(cmd->setting, &v);
+        if (code != LINE_OK)
+            return code;
+        put_P(&o, PSTR("val "));
+        put_u32(&o, cmd->setting);
+        put_P(&o, PSTR(" "));
+        put_i32(&o, v);
+        put_P(&o, PSTR("\n"));
+        send(&o);
+        return LINE_OK;
+    }
+    case LINE_CMD_DEFAULTS:
+        settings_defaults();
+        return LINE_OK;
     case LINE_CMD_TELEMETRY:
         /* ms -> whole ticks, rounded up; a period restarts from now */
         telemetry_ticks = (uint16_t)((cmd->period_ms + (1000u / CONFIG_TICK_HZ) - 1u) / (1000u / CONFIG_TICK_HZ));

@@ -7,6 +7,7 @@
 
 #include "bytes.h"
 #include "control.h"
+#include "settings.h"
 #include "upload.h"
 
 enum {
@@ -31,6 +32,11 @@ static uint16_t quiet_ticks, verify_at, verify_crc;
 static uint16_t target_start;               /* where the upload goes in the area */
 static uint8_t target_copy, target_seq;
 static uint8_t forgetting;                  /* the pointer being written names no schedule */
+
+/* A settings copy being written: queued as the ring takes it, then read back. */
+typedef enum { SET_NONE = 0, SET_PUSH, SET_DRAIN } set_phase_t;
+static uint8_t set_phase, set_copy, set_at;
+static const uint8_t *set_rec;
 
 static uint8_t active_copy, newest_seq;
 static uint8_t sched_state, sched_code;     /* store_sched_t, sched_status_t */
@@ -175,6 +181,60 @@ void store_init(void)
     use_image(rd16(&rec[first][4]), rd16(&rec[first][6]), rd16(&rec[first][8]));
 }
 
+/* ---- the settings copies ------------------------------------------------------------------- */
+static uint16_t settings_base(uint8_t copy)
+{
+    return copy ? STORE_SETTINGS1 : STORE_SETTINGS0;
+}
+
+void store_settings_read(uint8_t copy, uint8_t *rec)
+{
+    for (uint8_t i = 0; i < STORE_SETTINGS_BYTES; i++)
+        rec[i] = ee_read((uint16_t)(settings_base(copy) + i));
+}
+
+static uint8_t upload_idle(void)
+{
+    return phase == PH_IDLE || phase == PH_DONE || phase == PH_FAIL;
+}
+
+/* A settings copy: started when nothing else writes or reads the EEPROM (no upload, no run of
+ * the stored schedule: a write stalls its reads for 8.5 ms a byte), queued as the ring takes it,
+ * then read back. Returns 1 while it has work. */
+static uint8_t settings_step(void)
+{
+    if (set_phase == SET_NONE) {
+        if (!upload_idle() || !ring_idle() || control_reads_stored())
+            return 0;
+        set_rec = settings_pending(&set_copy);
+        if (!set_rec)
+            return 0;
+        ring_restart(settings_base(set_copy));
+        set_at = 0;
+        set_phase = SET_PUSH;
+    }
+    if (set_phase == SET_PUSH) {
+        const uint8_t room = (uint8_t)(RING_BYTES - ring_used());
+        const uint8_t n = (uint8_t)(STORE_SETTINGS_BYTES - set_at) < room ? (uint8_t)(STORE_SETTINGS_BYTES - set_at) : room;
+        if (n) {
+            push(set_rec + set_at, n);
+            set_at = (uint8_t)(set_at + n);
+        }
+        if (set_at == STORE_SETTINGS_BYTES)
+            set_phase = SET_DRAIN;
+        return 1;
+    }
+    if (!ring_idle())
+        return 1;
+    uint8_t ok = 1;
+    for (uint8_t i = 0; i < STORE_SETTINGS_BYTES; i++)
+        if (ee_read((uint16_t)(settings_base(set_copy) + i)) != set_rec[i])
+            ok = 0;
+    set_phase = SET_NONE;
+    settings_written(ok);
+    return 1;
+}
+
 uint8_t store_idle(void)
 {
     if (sched_state == STORE_SCHED_CHECKING) {
@@ -207,7 +267,7 @@ uint8_t store_idle(void)
         }
         return 1;
     }
-    return 0;
+    return settings_step();
 }
 
 sched_read_fn store_schedule(void)
@@ -244,7 +304,7 @@ uint8_t store_upload_state(void)
 uint8_t store_busy(void)
 {
     const uint8_t s = store_upload_state();
-    return s == STORE_UP_RECV || s == STORE_UP_SAVE;
+    return s == STORE_UP_RECV || s == STORE_UP_SAVE || set_phase != SET_NONE;
 }
 
 uint16_t store_upload_bytes(void)
@@ -268,7 +328,7 @@ static uint16_t place(uint16_t n)
 
 uint8_t store_begin(const line_cmd_t *cmd)
 {
-    if (store_upload_state() == STORE_UP_SAVE)
+    if (store_upload_state() == STORE_UP_SAVE || set_phase != SET_NONE)
         return LINE_ERR_UPLOAD_BUSY;
     upload_t next;
     const uint8_t code = upload_begin(&next, cmd, STORE_AREA_BYTES);

@@ -64,7 +64,8 @@ uint8_t store_sched_state(void);
 uint8_t store_sched_code(void);
 /* Its image CRC (the image's last two bytes). */
 uint16_t store_image_crc(void);
-/* An upload is being received or saved: nothing may read the EEPROM meanwhile (`run`). */
+/* An upload is being received or saved, or a settings copy written: nothing may read the EEPROM
+ * meanwhile (`run` of the stored schedule), nor another upload start. */
 uint8_t store_busy(void);
 uint8_t store_upload_state(void);
 uint16_t store_upload_bytes(void);
@@ -75,6 +76,8 @@ uint8_t store_begin(const line_cmd_t *cmd);
 uint8_t store_can_take(uint8_t n);
 /* `data`: LINE_OK or a refusal (core/upload.h); queues the bytes for writing. */
 uint8_t store_chunk(const line_cmd_t *cmd);
+/* One settings copy, raw (settings.c decides what it is). */
+void store_settings_read(uint8_t copy, uint8_t *rec);
 /* `forget`: a pointer copy naming no schedule (LINE_ERR_UPLOAD_BUSY while an upload is saved). */
 uint8_t store_forget(void);
 /* Once per control tick, right after it: timeouts, and the steps that wait for the EEPROM. */

@@ -194,6 +194,8 @@ class FirmwareConfig:
     clear_ms: float
     ir_clear_ticks: int
     on_clear: str
+    battery_pin: str = ""       # "" without [battery]
+    battery_adc_channel: int = 0
 
     @property
     def sha256_prefix(self) -> str:
@@ -241,6 +243,8 @@ def firmware_config(robot, table=None) -> FirmwareConfig:
         drive_timeout_ticks=max(1, math.ceil(robot.drive.drive_timeout_ms * TICK_HZ / 1000)),
         ir_active_low=robot.ir.active_low, clear_ms=robot.ir.clear_ms,
         ir_clear_ticks=max(1, math.ceil(robot.ir.clear_ms * TICK_HZ / 1000)), on_clear=robot.ir.on_clear,
+        battery_pin=robot.battery.pin.name if robot.battery else "",
+        battery_adc_channel=robot.battery.adc_channel if robot.battery else 0,
     )
 
 

@@ -18,8 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kin, sched
+from . import settings as settings_mod
 from .board import firmware_config
-from .motor import Motor
+from .chassis import MODULES
+from .motor import MOTOR_LEFT, MOTOR_RIGHT, Motor
 
 IR_FRONT, IR_REAR = 0b0011, 0b1100      # FL|FR, RL|RR (firmware/ir.h)
 CONTROL_STEER_ARC, CONTROL_STEER_CRAB = 0, 1
@@ -58,15 +60,28 @@ class Tick:
 class Control:
     """control.c's run-mode state: `control_run()`, then `control_tick(ir)` per tick."""
 
-    def __init__(self, robot, table, image: bytes):
+    def __init__(self, robot, table, image: bytes, values: list[int] | None = None):
+        """`values`: the settings in force, by id (firmware units); default: the robot file's."""
         cfg = firmware_config(robot, table)
         self.table = table
         self.image = image
         self.motor = Motor.from_config(cfg)
-        self.ir_clear_ticks = cfg.ir_clear_ticks
-        self.on_clear_resume = cfg.on_clear == "resume"
         self.lead_q8 = cfg.lead_q8
         self.settle_ticks = cfg.settle_ticks
+        self.settings_apply(values or [s.default for s in settings_mod.specs(robot)])
+
+    def settings_apply(self, values: list[int]) -> None:
+        """settings.c apply() for every setting the run uses: the servo calibration, the motor
+        gains, the obstacle hold (the directions and the live drive's limits do not change a run's
+        frames; the battery's scale has no twin: --model runs without one)."""
+        ids = {s.key: i for i, s in enumerate(settings_mod.SCHEMA)}
+        self.modules = kin.kin_modules(self.table, {m: values[ids[f"modules.{m}.trim_us"]] for m in MODULES},
+                                       {m: bool(values[ids[f"modules.{m}.reversed"]]) for m in MODULES})
+        self.motor.motor_set_gain(MOTOR_LEFT, values[ids["motor.left_gain"]])
+        self.motor.motor_set_gain(MOTOR_RIGHT, values[ids["motor.right_gain"]])
+        clear_ms = values[ids["ir.clear_ms"]]
+        self.ir_clear_ticks = max(1, (clear_ms + 19) // 20)
+        self.on_clear_resume = bool(values[ids["ir.on_clear"]])
 
     def control_run(self) -> None:
         self.sched = sched.Sched(self.image)
@@ -124,7 +139,7 @@ class Control:
         held = self.tick_run() if self.mode == CONTROL_RUN else False
         if self.cmd_key != (self.steer, self.steer_value):
             lookup = kin.kin_crab if self.steer == CONTROL_STEER_CRAB else kin.kin_lookup
-            ocr, ratio = lookup(self.table, [self.steer_value])
+            ocr, ratio = lookup(self.table, [self.steer_value], self.modules)
             self.cmd = (tuple(int(v) for v in ocr[:, 0]), tuple(int(v) for v in ratio[:, 0]))
             self.cmd_key = (self.steer, self.steer_value)
         if self.speed_q16 == 0:
@@ -136,10 +151,12 @@ class Control:
                     self.speed_q16 == 0, self.s_q8, held)
 
 
-def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**6) -> list[Tick]:
+def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**6,
+              values: list[int] | None = None) -> list[Tick]:
     """`run`, then ticks until the run halts (done or aborted), that tick included.
-    ir_by_tick(j) -> the active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR)."""
-    c = Control(robot, table, image)
+    ir_by_tick(j) -> the active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR); `values`: the
+    settings in force (default: the robot file's)."""
+    c = Control(robot, table, image, values)
     c.control_run()
     out = []
     for j in range(max_ticks):
@@ -149,11 +166,12 @@ def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**
     return out
 
 
-def run_frames(robot, table, image: bytes, ir_by_tick=None) -> Frames:
+def run_frames(robot, table, image: bytes, ir_by_tick=None, values: list[int] | None = None) -> Frames:
     """Frames 0 .. J+1 for ticks 0 .. J: frame j carries tick j-1's staging (frame 0 the
     straight-ahead idle state), with the motors off where tick j stopped them."""
-    ticks = run_ticks(robot, table, image, ir_by_tick)
-    straight = tuple(int(v) for v in kin.kin_lookup(table, [0])[0][:, 0])
+    c = Control(robot, table, image, values)
+    ticks = run_ticks(robot, table, image, ir_by_tick, values=values)
+    straight = tuple(int(v) for v in kin.kin_lookup(table, [0], c.modules)[0][:, 0])
     prev = [Tick(CONTROL_STEER_ARC, 0, straight, (0, 0), True, True, 0, False)] + ticks
     now = ticks + [Tick(CONTROL_STEER_ARC, 0, ticks[-1].ocr, (0, 0), True, True, ticks[-1].s_q8, False)]
     return Frames(

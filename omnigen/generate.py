@@ -14,7 +14,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from . import __version__, board, schedule, tables
+from . import __version__, board, schedule, settings, tables
 from .codegen import write_files
 from .resources import default_robot, templates_dir
 
@@ -23,7 +23,7 @@ INPUTS_FORMAT = 1
 
 
 def generated_files(robot, source_name: str, sched=None) -> dict[str, str | bytes]:
-    """tables.h/.c, schedule.h/.c/.bin, board.h, config.h. `sched` (a schedule.Schedule)
+    """tables.h/.c, schedule.h/.c/.bin, board.h, config.h, settings_table.h/.c. `sched` (a schedule.Schedule)
     replaces the default run (the paper's spiral, 5 turns, at the robot's max speed)."""
     table = tables.tables_for(robot)
     files = dict(tables.render_tables(robot, table, source_name))
@@ -32,6 +32,7 @@ def generated_files(robot, source_name: str, sched=None) -> dict[str, str | byte
     files.update(schedule.render_schedule(sched, source_name))
     # The table's straight-ahead OCRs go into config.h, so they equal kin_lookup(0).
     files.update(board.render_board(robot, source_name, table))
+    files.update(settings.render_settings(robot, source_name))
     return files
 
 

@@ -22,7 +22,7 @@ PLAN_KEYS = (
     ("geometry", "link_wheel_angle_deg"), ("geometry", "wheel_radius_mm"), ("geometry", "wheel_width_mm"),
     ("servo", "max_deg"), ("servo", "center_pulse_us"), ("servo", "us_per_deg"),
     ("servo", "pulse_min_us"), ("servo", "pulse_max_us"), ("servo", "slew_deg_per_s"),
-    ("servo", "dead_time_ms"),
+    ("servo", "dead_time_ms"), ("servo", "trim_range_us"),
     ("motor", "full_duty_speed_mm_s"), ("motor", "max_wheel_speed_mm_s"),
     ("drive", "max_speed_mm_s"), ("drive", "accel_mm_s2"), ("drive", "radius_straight_mm"),
     ("mcu", "f_cpu_hz"),

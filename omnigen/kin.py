@@ -9,6 +9,8 @@ limits. docs/tables.md, docs/fixedpoint.md.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .chassis import LAYOUT, MODULES
@@ -16,6 +18,33 @@ from .chassis import LAYOUT, MODULES
 RATIO_ONE_Q14 = 1 << 14
 # Which table column a module reads for a left turn (κ > 0): the inner wheels are on the left.
 MODULE_COLUMN = {m.name: 0 if m.side == "left" else 1 for m in LAYOUT}
+
+
+@dataclass(frozen=True)
+class KinModules:
+    """kin_modules_t: each module's calibration as kin_set_module leaves it (from the settings)."""
+    base_q8: dict           # straight-ahead OCR in 1/256 tick, +128
+    sign: dict              # ±1: mirror times reversal (kin_lookup)
+    reversed: dict          # bool (kin_crab turns a reversed servo the other way)
+
+
+def kin_set_module(table, trim_q8: int, reversed_: bool, module: str) -> tuple[int, int]:
+    """(BASE, SIGN) of one module: BASE = center + trim ± straight, SIGN = mirror · reversal."""
+    rev = -1 if reversed_ else 1
+    return table.center_q8 + trim_q8 + rev * table.straight_q8[module], table.mirror[module] * rev
+
+
+def kin_modules(table, trims_q8: dict | None = None, reversed_: dict | None = None) -> KinModules:
+    """The calibration for these trims (1/256 tick) and reversals; None: the table's defaults."""
+    if trims_q8 is None and reversed_ is None:
+        return KinModules(dict(table.base_q8), dict(table.sign), {m: table.sign[m] != table.mirror[m] for m in MODULES})
+    rev0 = {m: table.sign[m] != table.mirror[m] for m in MODULES}         # the robot file's
+    rev = reversed_ or rev0
+    trims = trims_q8 or {m: table.base_q8[m] - kin_set_module(table, 0, rev0[m], m)[0] for m in MODULES}
+    base, sign = {}, {}
+    for m in MODULES:
+        base[m], sign[m] = kin_set_module(table, trims[m], rev[m], m)
+    return KinModules(base, sign, dict(rev))
 
 
 def kin_position(layout, u: np.ndarray) -> np.ndarray:
@@ -52,22 +81,25 @@ def kin_lookup_arrays(layout, servo_q8, ratio_q14, base_q8, sign, ocr_min, ocr_m
     return ocr, ratio
 
 
-def kin_lookup(table, kappa_q32) -> tuple[np.ndarray, np.ndarray]:
-    """Servo OCRs (4, N) and side speed ratios Q14 (2, N: left, right) for kappa_q32 (N,)."""
-    return kin_lookup_arrays(table.layout, table.servo_q8, table.ratio_q14, table.base_q8, table.sign,
+def kin_lookup(table, kappa_q32, modules: KinModules | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Servo OCRs (4, N) and side speed ratios Q14 (2, N: left, right) for kappa_q32 (N,), with
+    the modules' calibration (default: the table's, the robot file's)."""
+    mod = modules or kin_modules(table)
+    return kin_lookup_arrays(table.layout, table.servo_q8, table.ratio_q14, mod.base_q8, mod.sign,
                              table.ocr_min, table.ocr_max, kappa_q32)
 
 
-def crab_ocr(crab, base_q8: dict, ocr_min: int, ocr_max: int, phi_cdeg, clamp: bool = True) -> np.ndarray:
-    """kin_crab's OCRs (4, N): x = phi·mul >> shift (1/256 tick), OCR = (BASE + sign·x) >> 8,
-    with the module's reversal as its sign and no mirror (a crab turns every servo one way)."""
+def crab_ocr(crab, base_q8: dict, reversed_: dict, ocr_min: int, ocr_max: int, phi_cdeg) -> np.ndarray:
+    """kin_crab's OCRs (4, N): x = phi·mul >> shift (1/256 tick), OCR = (BASE ± x) >> 8 (minus
+    for a reversed servo; no mirror: a crab turns every servo one way), clamped."""
     phi = np.clip(np.asarray(phi_cdeg, dtype=np.int64).ravel(), -crab.max_cdeg, crab.max_cdeg)
     x = (phi * crab.mul) >> crab.shift
-    ocr = np.stack([((base_q8[m] + crab.sign[m] * x) & 0xFFFFFFFF) >> 8 for m in MODULES]) & 0xFFFF
-    return np.clip(ocr, ocr_min, ocr_max) if clamp else ocr
+    ocr = np.stack([((base_q8[m] + (-x if reversed_[m] else x)) & 0xFFFFFFFF) >> 8 for m in MODULES]) & 0xFFFF
+    return np.clip(ocr, ocr_min, ocr_max)
 
 
-def kin_crab(table, phi_cdeg) -> tuple[np.ndarray, np.ndarray]:
+def kin_crab(table, phi_cdeg, modules: KinModules | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Servo OCRs (4, N) and ratios Q14 (2, N), all one (every wheel at the chassis speed)."""
-    ocr = crab_ocr(table.crab, table.base_q8, table.ocr_min, table.ocr_max, phi_cdeg)
+    mod = modules or kin_modules(table)
+    ocr = crab_ocr(table.crab, mod.base_q8, mod.reversed, table.ocr_min, table.ocr_max, phi_cdeg)
     return ocr, np.full((2, ocr.shape[1]), RATIO_ONE_Q14, dtype=np.int64)

@@ -264,6 +264,18 @@ def check_straight_ahead(robot) -> None:
         raise UserError(
             f"{robot.path}: servo.{limit_key}: straight ahead is outside the servo pulse limits: {needs} "
             f"(got {limit_key} = {limit:g} µs; expected {limit_key} {'>=' if high else '<='} {pulse:.1f} µs)")
+    for m in MODULES:
+        servo = s0 * (1 if SIDE_X[m] * SIDE_Y[m] > 0 else -1)
+        lo, hi = servo_window_deg(robot, m)
+        if lo < servo < hi:
+            continue
+        pulse = float(servo_pulse_us(robot, m, servo)) - robot.modules[m].trim_us
+        room = min(sv.pulse_max_us - pulse, pulse - sv.pulse_min_us)
+        raise UserError(
+            f"{robot.path}: servo.trim_range_us: with trims up to ±{sv.trim_range_us:g} µs, module {m}'s "
+            f"straight ahead ({pulse:.1f} µs untrimmed) may leave the pulse limits "
+            f"{sv.pulse_min_us:g}..{sv.pulse_max_us:g} µs (got trim_range_us = {sv.trim_range_us:g}; "
+            f"expected trim_range_us < {max(room, 0.0):.1f} µs, or wider pulse limits)")
 
 
 def servo_pulse_us(robot, module: str, servo_deg):
@@ -284,6 +296,37 @@ def _max_abs_servo(geometry, kappa) -> float:
     return float(np.max(np.abs(inverse(geometry, [kappa]).servo_deg)))
 
 
+def _window_excess(geometry, windows, kappa) -> np.ndarray:
+    """How far (deg) the furthest servo is outside its window at +kappa or -kappa (< 0: inside)."""
+    lo = np.array([w[0] for w in windows])[:, None]
+    hi = np.array([w[1] for w in windows])[:, None]
+    k = np.atleast_1d(kappa)
+    worst = None
+    for sgn in (1.0, -1.0):
+        s = inverse(geometry, sgn * k).servo_deg
+        e = np.max(np.maximum(s - hi, lo - s), axis=0)
+        worst = e if worst is None else np.maximum(worst, e)
+    return worst
+
+
+@lru_cache(maxsize=64)
+def _radius_min_windows(geometry, windows: tuple) -> float:
+    # As _radius_min_cached, for per-module windows: the first curvature where some servo leaves
+    # its window, either turning direction.
+    grid = np.geomspace(1e-6, 1.0 / (geometry.pivot_distance_mm * 0.05), 4000)
+    with np.errstate(invalid="ignore"):
+        excess = _window_excess(geometry, windows, grid)
+    reached = ~(excess < 0)
+    if not reached.any():
+        raise ValueError("no servo limit reached")
+    from scipy.optimize import brentq
+    i = int(np.argmax(reached))
+    prev = 0.0 if i == 0 else float(grid[i - 1])
+    k = brentq(lambda q: float(_window_excess(geometry, windows, q)[0]), prev, float(grid[i]),
+               xtol=1e-16, rtol=4 * np.finfo(float).eps)
+    return 1.0 / k
+
+
 @lru_cache(maxsize=64)
 def _radius_min_cached(geometry, max_deg: float) -> float:
     # Scan curvature upward from straight on a fine log grid (all of it in one vectorised
@@ -301,9 +344,43 @@ def _radius_min_cached(geometry, max_deg: float) -> float:
     return 1.0 / k
 
 
+def servo_window_deg(robot, module: str, reversed_: bool | None = None) -> tuple[float, float]:
+    """The servo angles (from servo zero) a command may give the module: within the mechanical
+    limit `servo.max_deg` either way, and with its pulse within the pulse limits for any trim the
+    firmware accepts (up to `servo.trim_range_us` either way). `reversed_`: the mounting (default:
+    the robot file's); a reversal changes which pulses an angle needs."""
+    sv = robot.servo
+    rev = robot.modules[module].reversed if reversed_ is None else reversed_
+    slope = (-1.0 if rev else 1.0) * sv.us_per_deg
+    lo, hi = sorted(((sv.pulse_min_us + sv.trim_range_us - sv.center_pulse_us) / slope,
+                     (sv.pulse_max_us - sv.trim_range_us - sv.center_pulse_us) / slope))
+    return max(-sv.max_deg, lo), min(sv.max_deg, hi)
+
+
+def servo_windows(robot) -> tuple:
+    """servo_window_deg of every module, in chassis order (the robot file's mountings)."""
+    return tuple(servo_window_deg(robot, m) for m in MODULES)
+
+
 def radius_min_mm(robot) -> float:
-    """Smallest |R| with every servo within ±max_deg (the same for both signs by symmetry)."""
-    return _radius_min_cached(robot.geometry, robot.servo.max_deg)
+    """Smallest |R| with every servo within its window (servo_window_deg), for both signs."""
+    return _radius_min_windows(robot.geometry, servo_windows(robot))
+
+
+def reversible(robot, module: str) -> bool:
+    """Whether the module's servo may be reversed (or un-reversed) at run time: every angle a
+    command gives it (any curvature up to 1/radius_min either way, any crab angle in range) also
+    lies in the window of the other mounting."""
+    lo, hi = servo_window_deg(robot, module, not robot.modules[module].reversed)
+    i = MODULES.index(module)
+    kmax = 1.0 / radius_min_mm(robot)
+    k = np.linspace(-kmax, kmax, 2001)
+    angles = inverse(robot.geometry, k).servo_deg[i]
+    s0 = straight_servo_by_module_deg(robot.geometry)[i]
+    crab = crab_range_deg(robot)
+    eps = 1e-9
+    return bool(angles.min() >= lo - eps and angles.max() <= hi + eps
+                and s0 - crab >= lo - eps and s0 + crab <= hi + eps)
 
 
 def half_tick_deg(robot) -> float:
@@ -342,20 +419,12 @@ def crab_servo_deg(geometry, phi_deg) -> np.ndarray:
 
 
 def crab_range_deg(robot) -> float:
-    """The largest |phi| with every servo within ±servo.max_deg and every pulse within the pulse
-    limits after trim and reversal, for both signs: the crab range (symmetric)."""
+    """The largest |phi| with every servo within its window (servo_window_deg: the mechanical
+    limit, and the pulse limits for any trim the firmware accepts), for both signs: the crab
+    range (symmetric)."""
     s0 = straight_servo_by_module_deg(robot.geometry)
-    limit = math.inf
-    for i, m in enumerate(MODULES):
-        # the servo's mechanical range, either way
-        limit = min(limit, robot.servo.max_deg - s0[i], robot.servo.max_deg + s0[i])
-        # the pulse: linear in the servo angle, sign by reversal
-        p0 = float(servo_pulse_us(robot, m, s0[i]))
-        slope = (-1.0 if robot.modules[m].reversed else 1.0) * robot.servo.us_per_deg
-        room_up = (robot.servo.pulse_max_us - p0) / abs(slope)      # pulses away from p0 either way
-        room_down = (p0 - robot.servo.pulse_min_us) / abs(slope)
-        limit = min(limit, room_up, room_down)
-    return max(0.0, float(limit))
+    limits = [min(hi - s, s - lo) for s, (lo, hi) in zip(s0, servo_windows(robot))]
+    return max(0.0, float(min(limits)))
 
 
 def desaturate(speed_mm_s, speed_ratio, max_wheel_speed_mm_s):

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import serial
 
 from . import identity, protocol, sched, store
+from .bytes import crc16
 from .errors import UserError
 
 CHUNK_BYTES = protocol.DATA_MAX_BYTES
@@ -31,10 +32,6 @@ CHUNK_TIMEOUT_S = 2.0        # a chunk is answered once the EEPROM queue has roo
 RETRIES = 3
 EEPROM_BYTE_S = 0.0085       # ATmega128 EEPROM write time per byte (datasheet, typical)
 LINE_KIND = range(10, 20)    # errors of a malformed line: nothing was executed, safe to send again
-
-
-def crc16(data: bytes) -> int:
-    return sched.crc16(data)
 
 
 def load_line(image: bytes, version: int | None = None) -> str:

@@ -47,19 +47,26 @@ CODES = (
     Code(18, "BAD_HEX", "line", f"`data` bytes not 2 to {2 * DATA_MAX_BYTES} hex digits (an even number), or a "
          "CRC not exactly 4 hex digits"),
     Code(20, "RADIUS", "range", "|R| below the table's radius_min (|κ| above KIN_KAPPA_MAX_Q32), or |R| <= 2 mm"),
-    Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s"),
+    Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s (the setting, at most the robot file's)"),
     Code(22, "WHEEL_SPEED", "range", "a wheel would exceed motor.max_wheel_speed_mm_s on this arc"),
     Code(23, "PERIOD", "range", "telemetry period above 60000 ms"),
     Code(24, "CRAB_ANGLE", "range", "|PHI| beyond the crab range (the servo and pulse limits: `omnigen angles` "
          "prints it)"),
+    Code(25, "SETTING_RANGE", "range", "`set N V`: V outside what this firmware accepts for setting N "
+         "(docs/bringup.md lists the ranges; `omnigen config` converts and checks them)"),
+    Code(26, "SETTING_UNKNOWN", "range", "`set`/`get` of no setting of this firmware: geometry, pins and the "
+         "clock are fixed at build, and `battery.*` needs [battery] in the robot file (regenerate and reflash: "
+         "`omnigen flash`)"),
     Code(30, "NOT_RUNNING", "state", "`pause` while no schedule run is in progress"),
     Code(31, "NOT_PAUSED", "state", "`resume` while the run is neither paused nor aborted by an obstacle"),
     Code(32, "UPLOAD_BUSY", "state", "`run` while an upload is being received or saved (status `up=recv` or "
-         "`save`), or `load` while one is being saved: wait for `up=done`/`fail` (a reception "
-         "abandoned by its host times out after 5 s)"),
+         "`save`) or settings are being written (`stg=wr`, well under a second), or `load` while one is being "
+         "saved: wait for `up=done`/`fail` and `stg=ee` (a reception abandoned by its host times out after 5 s)"),
     Code(33, "RUN_ACTIVE", "state", "`load` or `forget` while a run is in progress, paused or aborted: `stop` first"),
     Code(34, "SCHED_CHECKING", "state", "`run` while the schedule it would start is still being checked (a "
          "fraction of a second after reset, status `sst=checking`): send it again"),
+    Code(35, "LOW_BATTERY", "state", "`drive`, `crab`, `run` or `resume` while the battery is below "
+         "battery.cutoff_v (status `mode=lowbat`, `bat=` the voltage): charge it"),
     Code(40, "SCHED_VERSION", "schedule", "schedule format version differs from the firmware's (`load` V, or "
          "the image's own header: the upload is abandoned)"),
     Code(41, "SCHED_SIZE", "schedule", "schedule header sizes disagree with the image size (`load` N: not "
@@ -119,13 +126,20 @@ COMMANDS = (
             "CRC-16 of the offset (2 bytes, little-endian) and the bytes; after the last one the firmware "
             "reads the slot back, checks it and switches the pointer (`up=save`, then `done`)"),
     Command("forget", "ok", "drop the stored schedule (`run` then starts the built-in one)"),
+    Command("set N V", "ok",
+            "setting N (docs/bringup.md: trims, reversals, motor gains and directions, drive limits, IR, "
+            "battery) to V, an integer in the firmware's unit; applied at once, written to EEPROM when "
+            "nothing else uses it (status `stg=wr` until then)"),
+    Command("get N", "val line, then ok", "answers `val N V`: setting N's value in force"),
+    Command("defaults", "ok", "every setting back to the robot file's value (applied and written as `set`)"),
 )
 # Bytes outside the lines (docs/protocol.md, "Realtime bytes").
 STOP_BYTE = 0x03             # core/rx.h RX_STOP_BYTE: the receive interrupt stops the motors
 CANCEL_BYTE = 0x18           # core/line.h LINE_CANCEL_BYTE: voids the partial line, silently
 
 # Status (`?`) and telemetry lines: `status` or `tlm`, then space-separated key=value fields.
-MODES = ("idle", "drive", "run", "pause", "done", "abort")
+MODES = ("idle", "drive", "run", "pause", "done", "abort", "lowbat")
+SETTINGS_STATES = ("ee", "def", "old", "wr")              # firmware/settings.h settings_state_t
 SOURCES = ("builtin", "stored")
 UPLOAD_STATES = ("idle", "recv", "save", "done", "fail")    # firmware/store.h store_up_t
 CHECK_STATES = ("ok", "version", "size", "crc", "foreign", "limits", "checking")  # sched_status_t
@@ -152,6 +166,10 @@ STATUS_FIELDS = (
     ("up", "str", "upload: idle (none since reset), recv (receiving), save (writing, reading back, "
      "switching), done (in force), fail (abandoned: the previous schedule stands)"),
     ("upn", "int", "bytes of the current or last upload received"),
+    ("stg", "str", "the settings in force: ee (as stored in EEPROM), def (the robot file's: none stored), "
+     "old (a copy of another firmware's format or robot found: the robot file's in force), wr (changed, "
+     "being written)"),
+    ("bat", "int", "battery voltage, mV, filtered (0 without [battery])"),
 )
 VERSION_FIELDS = (
     ("fw", "str", "omnigen version the firmware was generated and built with"),
@@ -159,6 +177,7 @@ VERSION_FIELDS = (
     ("sched", "int", "SCHED_FORMAT_VERSION"),
     ("config", "int", "CONFIG_FORMAT_VERSION (board and config headers)"),
     ("ee", "int", "STORE_LAYOUT_VERSION: the EEPROM layout"),
+    ("set", "int", "SETTINGS_FORMAT: the settings' ids and their record (omnigen.settings)"),
     ("robot", "str", "robot name from the robot file"),
     ("sha", "str", "first 16 hex digits of the robot file's SHA-256"),
     ("id", "str", "the plan hash: the robot parameters its schedules must be planned for (omnigen.identity)"),
@@ -178,7 +197,8 @@ _VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,1
           "hex": re.compile(r"[0-9A-Fa-f]{4}"), "bits": re.compile(r"[01]{4}"),
           "str": re.compile(r"[A-Za-z0-9_.+-]{1,40}")}
 # The values a field of kind "str" may take, where the firmware has a fixed set.
-_CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES}
+_CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES,
+            "stg": SETTINGS_STATES}
 
 
 def parse_fields(line: str, prefix: str) -> dict:
@@ -207,6 +227,14 @@ def parse_fields(line: str, prefix: str) -> dict:
     if missing:
         raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
     return out
+
+
+def parse_val(line: str) -> tuple[int, int]:
+    """`val N V` -> (N, V); ValueError if it is not one."""
+    m = re.fullmatch(r"val (\d{1,3}) (-?\d{1,6})", line.strip())
+    if not m:
+        raise ValueError(f"not a val line: {line!r}")
+    return int(m.group(1)), int(m.group(2))
 
 
 def parse_status(line: str) -> dict:

@@ -21,6 +21,11 @@ from .kinematics import check_straight_ahead
 
 REQUIRED = object()
 
+
+class Optional(dict):
+    """A table of the schema the file may leave out altogether (the robot has no such part):
+    its keys are checked and defaulted only when the table is there."""
+
 # The ATmega128's output-compare pins: which timer channel drives each.
 SERVO_PINS = {"PB5": "1A", "PB6": "1B", "PB7": "1C", "PE3": "3A", "PE4": "3B", "PE5": "3C"}
 MOTOR_PINS = {"PB4": "0", "PB7": "2"}
@@ -50,6 +55,11 @@ def _f(default=REQUIRED, lo=None, hi=None, lo_open=False, unit="", doc=""):
 
 
 NAME_RULE = "1-32 letters, digits, '_', '.', '-'"
+# A trim is stored in 1/256 of a 0.5 µs tick as an int16 in the firmware: at most ±64 µs.
+TRIM_RANGE_MAX_US = 60.0
+# A side's gain: the firmware divides the duty by it, as a Q2.14 factor (up to 4).
+GAIN_MIN, GAIN_MAX = 0.5, 1.99
+BATTERY_DIVIDER_MAX = 6.0           # 30 V onto the 5 V ADC input
 # The longest pulse the 20 ms servo frame allows (omnigen.target).
 PULSE_MAX_FRAME_US = target.PULSE_MAX_US
 _SERVO_ALLOWED = "a 16-bit timer output: " + ", ".join(f"{p} (OC{c})" for p, c in SERVO_PINS.items())
@@ -99,19 +109,30 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
         "presteer_ms": _f(20.0, lo=0, hi=1000, unit="ms",
                           doc="the firmware commands the curvature this far ahead, for the servos' lag "
                               "(docs/sim.md)"),
+        "trim_range_us": _f(50.0, lo=0, hi=TRIM_RANGE_MAX_US, unit="µs",
+                            doc="the firmware accepts trims up to this either way at run time (`omnigen "
+                                "config`); radius_min keeps every pulse within the limits for any of them"),
     },
-    "modules": {m: {"trim_us": _f(0.0, lo=-500, hi=500, unit="µs",
-                                  doc="added to the module's pulse after the lookup"),
+    "modules": {m: {"trim_us": _f(0.0, lo=-TRIM_RANGE_MAX_US, hi=TRIM_RANGE_MAX_US, unit="µs",
+                                  doc="added to the module's pulse after the lookup (at most "
+                                      "`servo.trim_range_us` either way)"),
                     "reversed": Key(bool, False,
-                                    doc="servo mounted the other way: its angle is negated about servo zero")}
+                                    doc="servo mounted the other way: its angle is negated about servo zero"),
+                    "motor_reversed": Key(bool, False,
+                                          doc="the module's motor is wired the other way: its direction "
+                                              "pin is inverted")}
                 for m in MODULES},
     "motor": {
         "full_duty_speed_mm_s": _f(540.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
                                    doc="wheel speed at duty 256/256 (linear through zero; duty = "
-                                       "(OCR + 1)/256 while the output is on)"),
+                                       "(OCR + 1)/256 while the output is on), at `battery.nominal_v`"),
         "max_wheel_speed_mm_s": _f(200.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
                                    doc="per-wheel limit: desaturation scales the chassis speed to keep "
                                        "every wheel under it"),
+        "left_gain": _f(1.0, lo=GAIN_MIN, hi=GAIN_MAX, unit="×",
+                        doc="the left motors' speed over `full_duty_speed_mm_s`'s at the same duty "
+                            "(`omnigen calibrate motors` measures it)"),
+        "right_gain": _f(1.0, lo=GAIN_MIN, hi=GAIN_MAX, unit="×", doc="the same for the right motors"),
     },
     "drive": {
         "max_speed_mm_s": _f(120.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
@@ -133,6 +154,18 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
                         doc="after the obstacle clears the drive or run goes on (`resume`) or ends "
                             "(`abort`)"),
     },
+    "battery": Optional({
+        "pin": _pin_key("PF0", "the ADC input of the battery divider (PF0..PF7 = ADC0..ADC7)",
+                        "PF0 .. PF7"),
+        "divider": _f(3.0, lo=1.0, hi=BATTERY_DIVIDER_MAX, unit="×",
+                      doc="battery voltage over the voltage at the pin (the ADC reads against 5 V)"),
+        "nominal_v": _f(12.0, lo=1.0, hi=30.0, unit="V",
+                        doc="the voltage at which `motor.full_duty_speed_mm_s` holds: the duty is scaled "
+                            "by nominal / measured"),
+        "cutoff_v": _f(10.5, lo=0.0, hi=30.0, unit="V",
+                       doc="below this (filtered) the robot stops and refuses to move (mode lowbat)"),
+        "compensate": Key(bool, True, doc="scale the motor duty by nominal / measured voltage"),
+    }),
     "pins": {
         **{f"servo_{m}": _pin_key(d, f"module {m}'s servo", _SERVO_ALLOWED)
            for m, d in zip(MODULES, ("PB5", "PB6", "PE3", "PE4"))},
@@ -172,18 +205,35 @@ class Servo:
     slew_deg_per_s: float
     dead_time_ms: float
     presteer_ms: float
+    trim_range_us: float = 50.0
 
 
 @dataclass(frozen=True)
 class Module:
     trim_us: float
     reversed: bool
+    motor_reversed: bool = False
 
 
 @dataclass(frozen=True)
 class Motor:
     full_duty_speed_mm_s: float
     max_wheel_speed_mm_s: float
+    left_gain: float = 1.0
+    right_gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class Battery:
+    pin: "Pin"
+    divider: float
+    nominal_v: float
+    cutoff_v: float
+    compensate: bool
+
+    @property
+    def adc_channel(self) -> int:
+        return self.pin.bit
 
 
 @dataclass(frozen=True)
@@ -239,6 +289,7 @@ class Robot:
     ir: IR = None
     pins: Pins = None
     mcu: MCU = None
+    battery: Battery | None = None     # no [battery]: no voltage measured, no compensation
 
 
 def _describe(t) -> str:
@@ -283,7 +334,9 @@ def _walk(path: str, prefix: str, schema: dict, data: dict) -> dict:
             raise UserError(f"{path}: {prefix}{key}: unknown key (got {key!r}; expected one of {known})")
     for key, spec in schema.items():
         dotted = f"{prefix}{key}"
-        if isinstance(spec, dict):
+        if isinstance(spec, Optional) and key not in data:
+            out[key] = None
+        elif isinstance(spec, dict):
             sub = data.get(key, {})
             if not isinstance(sub, dict):
                 raise UserError(f"{path}: {dotted}: wrong type (got {sub!r}; expected a table [{dotted}])")
@@ -331,6 +384,29 @@ def _check_pins(path: str, pins: dict) -> Pins:
     )
 
 
+def _check_battery(path: str, battery: dict | None, pins: dict) -> Battery | None:
+    if battery is None:
+        return None
+    pin = battery["pin"]
+    if not pin.startswith("PF"):
+        raise UserError(f"{path}: battery.pin: not an ADC input (got {pin!r}; expected one of PF0..PF7)")
+    if pin in pins.values():
+        used = next(k for k, v in pins.items() if v == pin)
+        raise UserError(f"{path}: battery.pin: already used by pins.{used} (got {pin!r}; expected a free PF pin)")
+    if battery["cutoff_v"] >= battery["nominal_v"]:
+        raise UserError(f"{path}: battery.cutoff_v: not below nominal_v (got {battery['cutoff_v']:g}; "
+                        f"expected < {battery['nominal_v']:g} V)")
+    return Battery(**{**battery, "pin": _pin(pin)})
+
+
+def _check_trims(path: str, servo: dict, modules: dict) -> None:
+    for m in MODULES:
+        trim = modules[m]["trim_us"]
+        if abs(trim) > servo["trim_range_us"]:
+            raise UserError(f"{path}: modules.{m}.trim_us: beyond servo.trim_range_us (got {trim:g}; expected "
+                            f"within ±{servo['trim_range_us']:g} µs, or a larger servo.trim_range_us)")
+
+
 def parse(text: str, path: str = "<robot>") -> Robot:
     """Parse and validate robot TOML text. Raises UserError with one line."""
     try:
@@ -345,6 +421,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
     if servo["pulse_max_us"] > PULSE_MAX_FRAME_US:
         raise UserError(f"{path}: servo.pulse_max_us: longer than the servo frame allows "
                         f"(got {servo['pulse_max_us']!r}; expected <= {PULSE_MAX_FRAME_US})")
+    _check_trims(path, servo, d["modules"])
     robot = Robot(
         name=d["name"],
         path=path,
@@ -357,6 +434,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         ir=IR(**d["ir"]),
         pins=_check_pins(path, d["pins"]),
         mcu=MCU(**d["mcu"]),
+        battery=_check_battery(path, d["battery"], d["pins"]),
     )
     if not re.fullmatch(r"[A-Za-z0-9_.-]{1,32}", robot.name):
         raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; expected {NAME_RULE})")

@@ -12,10 +12,10 @@ schedule can be stepped on the host exactly as the firmware steps it. The format
 """
 from __future__ import annotations
 
-import binascii
 import struct
 from dataclasses import dataclass
 
+from .bytes import crc16
 from .fixmul import fixmul_u32_u16_shr16
 
 FORMAT_VERSION = 2
@@ -47,11 +47,6 @@ STATUS_NAMES = ("SCHED_OK", "SCHED_ERR_VERSION", "SCHED_ERR_SIZE", "SCHED_ERR_CR
 SETTLE, DRIVE, END = range(3)
 
 U32 = 0xFFFFFFFF
-
-
-def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF): core/bytes.c crc16."""
-    return binascii.crc_hqx(bytes(data), 0xFFFF)
 
 
 def _s32(v: int) -> int:

@@ -12,6 +12,7 @@ import struct
 from dataclasses import dataclass
 
 from . import sched, target
+from .bytes import crc16
 
 EEPROM_BYTES = target.EEPROM_CHIP_BYTES
 LAYOUT_VERSION = 2
@@ -30,7 +31,7 @@ def pointer_record(seq: int, start: int, image: bytes | None) -> bytes:
     n = len(image) if image else 0
     crc = sched.image_crc(image) if image else 0
     body = POINTER.pack(b"OP", LAYOUT_VERSION, seq & 0xFF, start if image else 0, n, crc, b"\0" * 4, 0)[:-2]
-    return body + struct.pack("<H", sched.crc16(body))
+    return body + struct.pack("<H", crc16(body))
 
 
 def eeprom_image(image: bytes, start: int = 0, copy: int = 0, seq: int = 1, base: bytes | None = None) -> bytes:
@@ -58,7 +59,7 @@ def _record(ee: bytes, copy: int) -> Pointer | None:
     at = POINTER_COPIES[copy]
     raw = bytes(ee[at:at + POINTER.size])
     magic, version, seq, start, n, icrc, _, crc = POINTER.unpack(raw)
-    if magic != b"OP" or version != LAYOUT_VERSION or crc != sched.crc16(raw[:-2]):
+    if magic != b"OP" or version != LAYOUT_VERSION or crc != crc16(raw[:-2]):
         return None
     if n and not (sched.MIN_BYTES <= n <= AREA_BYTES and start <= AREA_BYTES - n):
         return None

@@ -104,6 +104,12 @@ class Table:
     uniform_any_nodes: int | None   # any uniform spacing (multiply in the index) meeting the target
     free_nodes_estimate: int | None  # freely placed nodes, estimated (not implemented in C)
     crab: "Crab" = None                # the crab command's constants
+    # what kin.c computes each module's BASE and SIGN from at run time (kin_set_module)
+    center_q8: int = 0                 # servo.center_pulse_us as OCR, 1/256 tick, +128
+    straight_q8: dict = field(default=None, repr=False)    # per module: straight ahead, mirrored
+    mirror: dict = field(default=None, repr=False)         # per module: ±1
+    trim_max_q8: int = 0               # servo.trim_range_us, 1/256 tick
+    reversible: dict = field(default=None, repr=False)     # per module: may its reversal change at run time
 
     @property
     def nodes(self) -> int:
@@ -141,23 +147,21 @@ class Table:
 
 @dataclass(frozen=True)
 class Crab:
-    """kin_crab's constants: x = phi_cdeg * mul >> shift (1/256 tick), OCR_m = clamp((BASE_m +
-    sign_m * x) >> 8) with sign_m the module's reversal (no mirror: a crab turns every servo the
-    same way), |phi| <= max_cdeg."""
+    """kin_crab's constants: x = phi_cdeg * mul >> shift (1/256 tick), OCR_m = clamp((BASE_m ±
+    x) >> 8), minus for a reversed servo (no mirror: a crab turns every servo the same way),
+    |phi| <= max_cdeg."""
     max_cdeg: int
     mul: int
     shift: int
-    sign: dict
 
 
 CRAB_MUL_LIMIT = 1 << 15     # kin_crab: a signed 16 x 16 product
 
 
-def crab_constants(robot, base_q8: dict, ocr_min: int, ocr_max: int) -> Crab:
+def crab_constants(robot, reach: dict, ocr_min: int, ocr_max: int) -> Crab:
     """The crab range in 0.01 deg (kinematics.crab_range_deg, floored, and every OCR it gives
     inside the pulse limits) and the multiplier, as precise as a 16-bit one gets."""
     q8_per_cdeg = robot.servo.us_per_deg / TICK_US * 2**SERVO_FRAC_BITS / 100.0
-    sign = {m: -1 if robot.modules[m].reversed else 1 for m in MODULES}
     max_cdeg = min(int(math.floor(kinematics.crab_range_deg(robot) * 100 + 1e-9)), 9000)
     shift = 0
     while round(q8_per_cdeg * 2**(shift + 1)) < CRAB_MUL_LIMIT and shift < 24:
@@ -168,12 +172,18 @@ def crab_constants(robot, base_q8: dict, ocr_min: int, ocr_max: int) -> Crab:
                         f"{robot.servo.us_per_deg:g}; expected 0.01..1000 µs per degree)")
     while max_cdeg > 0 and max_cdeg * mul >= 1 << 30:
         max_cdeg -= 1
-    crab = Crab(max_cdeg, mul, shift, sign)
+    crab = Crab(max_cdeg, mul, shift)
+    def inside(c: Crab) -> bool:
+        """No OCR of the range's ends needs the clamp, for any base the settings may set."""
+        ends = np.array([-c.max_cdeg, c.max_cdeg])
+        x = (ends * c.mul) >> c.shift
+        return all(ocr_min <= (base + rev * x[i]) >> SERVO_FRAC_BITS <= ocr_max
+                   for m in MODULES for base, _ in reach[m] for rev in (-1, 1) for i in range(2))
+
     while crab.max_cdeg > 0:       # the fixed point must not need the clamp at the range's ends
-        ocr = kin.crab_ocr(crab, base_q8, ocr_min, ocr_max, [-crab.max_cdeg, crab.max_cdeg], clamp=False)
-        if ocr.min() >= ocr_min and ocr.max() <= ocr_max:
+        if inside(crab):
             break
-        crab = Crab(crab.max_cdeg - 1, mul, shift, sign)
+        crab = Crab(crab.max_cdeg - 1, mul, shift)
     return crab
 
 
@@ -216,17 +226,35 @@ def ideal_ocr(robot, kappa_q32) -> tuple[np.ndarray, np.ndarray]:
     return ocr, ratio
 
 
-def _straight_base(robot, module: str) -> tuple[int, int]:
-    """(BASE in 1/256 tick with +128 folded in, straight-ahead OCR before the clamp).
+def center_q8(robot) -> int:
+    """servo.center_pulse_us as an OCR in 1/256 tick, +128 (the rounding half of the >> 8)."""
+    return round((robot.servo.center_pulse_us / TICK_US - 1.0) * 256) + 128
 
-    BASE is round(256·(2·pulse - 1)), nudged by at most one unit so that floor(BASE/256) is the
-    float model's own rounding: κ = 0 gives exactly the straight-ahead command."""
+
+def straight_q8(robot, module: str) -> int:
+    """The module's straight-ahead servo angle (mirrored per module) as pulse, 1/256 tick."""
     s0 = kinematics.straight_servo_deg(robot.geometry) * MODULE_MIRROR[module]
-    x = float(kinematics.servo_pulse_us(robot, module, s0)) / TICK_US - 1.0
-    target = math.floor(x + 0.5)
-    c = round(x * 256)
-    c = min(max(c, target * 256 - 128), target * 256 + 127)
-    return c + 128, target
+    return round(s0 * robot.servo.us_per_deg / TICK_US * 256)
+
+
+def trim_q8(trim_us: float) -> int:
+    """A trim as the firmware holds it: 1/256 tick (1/512 µs)."""
+    return round(trim_us / TICK_US * 256)
+
+
+def module_base(center: int, straight: int, trim: int, reversed_: bool, mirror: int) -> tuple[int, int]:
+    """(BASE, SIGN) of a module as kin.c computes them from the settings (kin_set_module):
+    BASE = center + trim ± straight (1/256 tick, +128 folded in), SIGN = mirror · reversal."""
+    rev = -1 if reversed_ else 1
+    return center + trim + rev * straight, mirror * rev
+
+
+def _straight_base(robot, module: str) -> tuple[int, int]:
+    """(BASE in 1/256 tick with +128 folded in, straight-ahead OCR before the clamp), for the
+    robot file's trim and reversal: what the firmware starts from."""
+    base, _ = module_base(center_q8(robot), straight_q8(robot, module), trim_q8(robot.modules[module].trim_us),
+                          robot.modules[module].reversed, MODULE_MIRROR[module])
+    return base, base >> SERVO_FRAC_BITS
 
 
 # ---- building -----------------------------------------------------------------------------------
@@ -245,10 +273,11 @@ def _columns(robot, layout: Layout):
     return np.round(servo).astype(np.int64), np.round(ratio).astype(np.int64)
 
 
-def _fits(servo, ratio, base_q8, sign) -> str | None:
+def _fits(servo, ratio, reach) -> str | None:
     """Why these entries do not fit kin.c's arithmetic, or None: int24 servo entries whose
     neighbours differ by less than 2^15 (one 16x16 multiply), uint16 ratios likewise, and every
-    module's BASE + SIGN*x within [0, 2^24) so bits 8..23 are its OCR."""
+    module's BASE + SIGN*x within [0, 2^24) so bits 8..23 are its OCR, for every (BASE, SIGN) of
+    `reach` (per module: what the settings may make of it)."""
     if np.any(np.abs(np.diff(servo, axis=0)) >= 2**15) or np.any(np.abs(np.diff(ratio, axis=0)) >= 2**15):
         return "steps between nodes too large"
     if np.any(np.abs(servo) >= SERVO_ENTRY_LIMIT):
@@ -256,20 +285,22 @@ def _fits(servo, ratio, base_q8, sign) -> str | None:
     if np.any(ratio < 0) or np.any(ratio >= 2**16):
         return "speed ratio beyond Q2.14 (>= 4)"
     for m in MODULES:
-        reach = base_q8[m] + sign[m] * servo
-        if reach.min() < 0 or reach.max() >= 2**24:
-            return f"servo {m} pulse beyond the OCR format"
+        for base, sign in reach[m]:
+            q8 = base + sign * servo
+            if q8.min() < 0 or q8.max() >= 2**24:
+                return f"servo {m} pulse beyond the OCR format"
     return None
 
 
-def _clamp_needed(servo, base_q8, sign, ocr_min, ocr_max) -> tuple[dict, dict]:
-    """Per module, whether the clamp at each end can change an output. An interpolated value
-    lies between its segment's two node values and the OCR is monotone in it, so every output
-    lies within the node OCRs of both columns (either column feeds each module, by the sign of
-    κ); where they all lie within a limit, kin.c leaves that comparison out."""
+def _clamp_needed(servo, reach, ocr_min, ocr_max) -> tuple[dict, dict]:
+    """Per module, whether the clamp at each end can change an output for any (BASE, SIGN) the
+    settings may give it. An interpolated value lies between its segment's two node values and
+    the OCR is monotone in it, so every output lies within the node OCRs of both columns (either
+    column feeds each module, by the sign of κ); where they all lie within a limit, kin.c leaves
+    that comparison out."""
     lo, hi = {}, {}
     for m in MODULES:
-        ocr = (base_q8[m] + sign[m] * servo) >> SERVO_FRAC_BITS
+        ocr = np.concatenate([(base + sign * servo).ravel() for base, sign in reach[m]]) >> SERVO_FRAC_BITS
         lo[m], hi[m] = bool(ocr.min() < ocr_min), bool(ocr.max() > ocr_max)
     return lo, hi
 
@@ -298,6 +329,15 @@ class _Evaluator:
             self.base_q8[m], target = _straight_base(robot, m)
             self.straight[m] = int(np.clip(target, self.ocr_min, self.ocr_max))
             self.sign[m] = MODULE_MIRROR[m] * (-1 if robot.modules[m].reversed else 1)
+        # every (BASE, SIGN) the firmware may set at run time: any trim within the range, either
+        # mounting (the extremes of both bound everything between)
+        self.center = center_q8(robot)
+        self.trim_max = trim_q8(robot.servo.trim_range_us)
+        self.reversible = {m: kinematics.reversible(robot, m) for m in MODULES}
+        self.reach = {m: [module_base(self.center, straight_q8(robot, m), trim, rev, MODULE_MIRROR[m])
+                          for trim in (-self.trim_max, self.trim_max)
+                          for rev in ((False, True) if self.reversible[m] else (robot.modules[m].reversed,))]
+                      for m in MODULES}
 
     def samples(self, layout: Layout) -> np.ndarray:
         extra = _extra_samples(layout)
@@ -400,7 +440,7 @@ def tables_for(robot, radius_min_mm: float | None = None,
         cols = _columns(robot, layout)
         if cols is None:
             return None, "the float model has no solution at the last node"
-        why = _fits(*cols, ev.base_q8, ev.sign)
+        why = _fits(*cols, ev.reach)
         if why:
             return None, why
         if screen:
@@ -438,7 +478,7 @@ def tables_for(robot, radius_min_mm: float | None = None,
                          f"nodes (got {max_error_ticks:g}; expected a bound the table can meet: best "
                          f"{best[3]['max']:.3f} ticks with {best[0].nodes} nodes)", max_error_ticks)
     layout, servo, ratio, m = chosen
-    clamp_lo, clamp_hi = _clamp_needed(servo, ev.base_q8, ev.sign, ev.ocr_min, ev.ocr_max)
+    clamp_lo, clamp_hi = _clamp_needed(servo, ev.reach, ev.ocr_min, ev.ocr_max)
     # The firmware bounds a segment's wheel speeds by the speed ratios at its two ends: the
     # faster side's ratio must not fall as |kappa| grows.
     faster = np.maximum(ratio[:, 0], ratio[:, 1])
@@ -465,7 +505,9 @@ def tables_for(robot, radius_min_mm: float | None = None,
         mean_error_ticks=m["mean"], worst_kappa_q32=m["worst_kappa_q32"],
         worst_module=m["worst_module"], ratio_max_error_lsb=m["ratio_max"], samples=m["samples"],
         uniform_any_nodes=alt_uniform, free_nodes_estimate=alt_free,
-        crab=crab_constants(robot, ev.base_q8, ev.ocr_min, ev.ocr_max))
+        crab=crab_constants(robot, ev.reach, ev.ocr_min, ev.ocr_max),
+        center_q8=ev.center, straight_q8={m: straight_q8(robot, m) for m in MODULES},
+        mirror=dict(MODULE_MIRROR), trim_max_q8=ev.trim_max, reversible=dict(ev.reversible))
 
 
 # ---- rendering ------------------------------------------------------------------------------------
@@ -486,8 +528,10 @@ def render_tables(robot, table: Table, source_name: str | None = None) -> dict[s
                       "ratio_d": [int(v) for v in ratio_d[i]]})
     modules = [{"name": m, "base_q8": int(table.base_q8[m]), "sign": int(table.sign[m]),
                 "straight_ocr": int(table.straight_ocr[m]), "trim_us": robot.modules[m].trim_us,
+                "trim_q8": trim_q8(robot.modules[m].trim_us), "straight_q8": int(table.straight_q8[m]),
+                "mirror": int(table.mirror[m]),
                 "reversed": robot.modules[m].reversed, "clamp_lo": int(table.clamp_lo[m]),
-                "clamp_hi": int(table.clamp_hi[m]), "crab_sign": int(table.crab.sign[m])} for m in MODULES]
+                "clamp_hi": int(table.clamp_hi[m])} for m in MODULES]
     worst = table.worst_radius_mm
     ctx = dict(source=source, robot=robot, t=table, lay=lay, nodes=nodes, modules=modules,
                format_version=FORMAT_VERSION, node_bytes=NODE_BYTES,

@@ -17,7 +17,7 @@ import pytest
 import ctest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 
-from omnigen import board, generate, harness, identity, kin, kinematics, protocol, schedule, store, tables
+from omnigen import board, generate, harness, identity, kin, kinematics, protocol, schedule, settings, store, tables
 from omnigen import robot as robot_mod
 from omnigen import sched as sched_mod
 from omnigen import target, toolchain as build
@@ -540,7 +540,7 @@ def test_protocol_lines_version_status_and_garbage(fw):
     v = protocol.parse_fields(lines[0], "version")
     assert v == {"fw": _version(), "tables": tables.FORMAT_VERSION, "sched": sched_mod.FORMAT_VERSION,
                  "config": board.CONFIG_FORMAT_VERSION, "ee": store.LAYOUT_VERSION, "robot": "zheng2013",
-                 "sha": fw.robot.sha256[:16], "id": identity.plan_id(fw.robot)}
+                 "sha": fw.robot.sha256[:16], "id": identity.plan_id(fw.robot), "set": settings.SETTINGS_FORMAT}
     assert lines[1:8] == ["ok", "error:11", "error:10", "error:13", "error:31", "error:30", "ok"]
     tlm = [l for l in lines if l.startswith("tlm")]
     assert 4 <= len(tlm) <= 5                                              # every 100 ms for 0.45 s

@@ -15,7 +15,8 @@ from omnigen import protocol
 REPO, CORE = ctest.REPO, ctest.CORE
 
 KIND = {"empty": 0, "drive": 1, "stop": 2, "run": 3, "pause": 4, "resume": 5, "status": 6,
-        "version": 7, "telemetry": 8, "load": 9, "data": 10, "crab": 11, "sync": 12, "forget": 13}
+        "version": 7, "telemetry": 8, "load": 9, "data": 10, "crab": 11, "sync": 12, "forget": 13,
+        "set": 14, "get": 15, "defaults": 16}
 CODE = {c.name: c.number for c in protocol.CODES}
 
 
@@ -56,10 +57,28 @@ def test_parser_builds_with_strict_host_warnings(driver):
     (b"stop", "stop"), (b"run", "run"), (b"pause", "pause"), (b"resume", "resume"),
     (b"?", "status"), (b"version", "version"), (b"STOP", "stop"), (b"Version", "version"),
     (b"  run \t", "run"), (b"", "empty"), (b"   \t ", "empty"), (b"forget", "forget"),
+    (b"defaults", "defaults"),
 ])
 def test_commands_without_arguments(driver, text, kind):
     for end in (b"\n", b"\r\n"):
-        assert one(driver, text + end) == (0, KIND[kind], 0, 0, 0, 0, 0, 0, 0)
+        assert one(driver, text + end) == (0, KIND[kind], 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+@pytest.mark.parametrize("text,kind,setting,value", [
+    (b"set 0 -25600", "set", 0, -25600), (b"SET 23 10500", "set", 23, 10500), (b"set 255 2147483647", "set", 255, 2147483647),
+    (b"get 7", "get", 7, 0), (b"get 0", "get", 0, 0),
+])
+def test_set_and_get(driver, text, kind, setting, value):
+    assert one(driver, text + b"\n") == (0, KIND[kind], 0, 0, 0, 0, 0, 0, 0, setting, value)
+
+
+@pytest.mark.parametrize("text,code", [
+    (b"set 256 1", "BAD_NUMBER"), (b"set -1 1", "BAD_NUMBER"), (b"set 1 x", "BAD_NUMBER"), (b"set 1", "MISSING_ARGUMENT"),
+    (b"get", "MISSING_ARGUMENT"), (b"get 1 2", "EXTRA_ARGUMENT"), (b"defaults 1", "EXTRA_ARGUMENT"),
+    (b"set 1 2147483648", "BAD_NUMBER"),
+])
+def test_set_and_get_refused(driver, text, code):
+    assert one(driver, text + b"\n") == (CODE[code], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
 @pytest.mark.parametrize("text,straight,radius,speed", [
@@ -75,23 +94,23 @@ def test_commands_without_arguments(driver, text, kind):
 ])
 def test_drive(driver, text, straight, radius, speed):
     k = 0 if straight else kappa_q32(radius)
-    assert one(driver, text + b"\n") == (0, KIND["drive"], straight, radius, k, speed, 0, 0, 0)
+    assert one(driver, text + b"\n") == (0, KIND["drive"], straight, radius, k, speed, 0, 0, 0, 0, 0)
 
 
 @pytest.mark.parametrize("period", [0, 1, 20, 999, 60000])
 def test_telemetry(driver, period):
-    assert one(driver, b"telemetry %d\n" % period) == (0, KIND["telemetry"], 0, 0, 0, 0, period, 0, 0)
+    assert one(driver, b"telemetry %d\n" % period) == (0, KIND["telemetry"], 0, 0, 0, 0, period, 0, 0, 0, 0)
 
 
 @pytest.mark.parametrize("text,phi,speed", [(b"crab 2400 100", 2400, 100), (b"CRAB -1250 -60", -1250, -60),
                                             (b"crab 0 0", 0, 0), (b"crab 99999 5", 99999, 5)])
 def test_crab(driver, text, phi, speed):
-    assert one(driver, text + b"\n") == (0, KIND["crab"], 0, 0, 0, speed, 0, phi, 0)
+    assert one(driver, text + b"\n") == (0, KIND["crab"], 0, 0, 0, speed, 0, phi, 0, 0, 0)
 
 
 @pytest.mark.parametrize("token", [0, 1, 4242, 65535])
 def test_sync_carries_its_token(driver, token):
-    assert one(driver, b"sync %d\n" % token) == (0, KIND["sync"], 0, 0, 0, 0, 0, 0, token)
+    assert one(driver, b"sync %d\n" % token) == (0, KIND["sync"], 0, 0, 0, 0, 0, 0, token, 0, 0)
 
 
 def test_the_cancel_byte_voids_the_partial_line_silently(driver):
@@ -123,7 +142,7 @@ def test_the_cancel_byte_voids_the_partial_line_silently(driver):
 ])
 def test_error_paths(driver, text, code):
     r = one(driver, text + b"\n")
-    assert r == (CODE[code], 0, 0, 0, 0, 0, 0, 0, 0), (text, r)
+    assert r == (CODE[code], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), (text, r)
 
 
 def test_line_length_limit(driver):
@@ -170,7 +189,7 @@ def test_partial_lines_wait_for_their_newline(driver):
     assert feed(driver, b"drive 5") == []
     assert feed(driver, b"drive 500 100") == []
     assert feed(driver, b"x" * 200) == []
-    assert one(driver, b"drive 5" + b"00 100\n") == (0, KIND["drive"], 0, 500, kappa_q32(500), 100, 0, 0, 0)
+    assert one(driver, b"drive 5" + b"00 100\n") == (0, KIND["drive"], 0, 500, kappa_q32(500), 100, 0, 0, 0, 0, 0)
 
 
 def test_many_lines_one_reply_each(driver):
@@ -206,7 +225,7 @@ def test_valid_lines_survive_garbage_lines(driver, items):
         if -2 <= radius <= 2:
             assert r[0] == CODE["RADIUS"]
         else:
-            assert r == (0, KIND["drive"], 0, radius, kappa_q32(radius), speed, 0, 0, 0)
+            assert r == (0, KIND["drive"], 0, radius, kappa_q32(radius), speed, 0, 0, 0, 0, 0)
 
 
 @settings(max_examples=200, deadline=None)
@@ -245,7 +264,7 @@ def test_protocol_doc_is_generated_from_the_table(tmp_path):
 
 
 STATUS = ("status t=12 mode=drive s=10.5 k=8589935 phi=0 v=-99 ir=0100 obst=1 bad=2 ref=3 ovr=0 "
-          "late=0 rst=por+wdt src=stored sst=ok scrc=1A2B ee=ok up=done upn=602")
+          "late=0 rst=por+wdt src=stored sst=ok scrc=1A2B ee=ok up=done upn=602 stg=ee bat=11980")
 
 
 def test_status_line_decoder():

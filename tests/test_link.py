@@ -20,7 +20,7 @@ import pytest
 import serial
 
 from conftest import REPO, assert_one_error_line, run_omnigen
-from omnigen import board, drive_model, harness, identity, link, paths, protocol, sched as S, schedule, sim, store
+from omnigen import board, drive_model, harness, identity, link, paths, protocol, sched as S, schedule, sim, store, target
 from omnigen.robot import load, parse
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
@@ -514,7 +514,7 @@ def test_an_area_sized_upload_while_driving_without_a_late_frame(elf, tmp_path):
     assert store.stored_image(ee.read_bytes()) == big
     # boot with it stored: the first reply comes at once; the check ends a few hundred ms later
     tr = harness.run(elf, 1.0, robot=ROBOT, uart=[(0.0, b"?\n"), (0.9, b"?\n")], eeprom=ee)
-    boot_ms = tr.uart_tx[0][0] / harness.F_CPU_HZ * 1000
+    boot_ms = tr.uart_tx[0][0] / target.F_CPU_HZ * 1000
     first, last = (protocol.parse_status(l) for l in tr.lines() if l.startswith("status"))
     print(f"\n{len(big)}-byte upload while driving: late={st['late']}; first reply after reset {boot_ms:.1f} ms")
     assert boot_ms < 10 and not tr.resets

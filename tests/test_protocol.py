@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import DEFAULT_ROBOT
-from omnigen import harness, latency, link, paths, protocol, sched, schedule, sim, tables
+from omnigen import harness, latency, link, paths, protocol, sched, schedule, sim, tables, target
 from omnigen.robot import load
 
 pytestmark = pytest.mark.simavr
@@ -76,7 +76,7 @@ def test_the_stop_byte_drops_queued_lines_and_the_run_stays_stopped(elf):
                      uart=[(0.3, b"run\n"), (1.5, b"drive inf 100\n" + stop), (2.2, b"?\n")])
     st = status_lines(tr)[-1]
     assert st["mode"] == "idle" and st["v"] == 0
-    off = [t for t, _, on in tr.pwm if not on and t > 1.5 * harness.F_CPU_HZ]
+    off = [t for t, _, on in tr.pwm if not on and t > 1.5 * target.F_CPU_HZ]
     assert off and not [t for t, _, on in tr.pwm if on and t > off[0]]
 
 
@@ -86,7 +86,7 @@ def test_only_clear_ms_of_clear_ends_an_obstacle_hold(elf):
     clear_s = ROBOT.ir.clear_ms / 1000
     for extra in ([(1.25, b"pause\n"), (1.3, b"resume\n")], [(1.3, b"drive inf 50\n")]):
         tr = harness.run(elf, 3.0, robot=ROBOT, uart=[(0.3, b"run\n"), *extra], ir=[(1.0, 0, 0), (1.2, 0, 1)])
-        restart = [t / harness.F_CPU_HZ for t, _, on in tr.pwm if on and t > 1.0 * harness.F_CPU_HZ]
+        restart = [t / target.F_CPU_HZ for t, _, on in tr.pwm if on and t > 1.0 * target.F_CPU_HZ]
         assert restart and restart[0] >= 1.2 + clear_s - 0.021, (extra, restart[:1])
 
 

@@ -51,17 +51,23 @@ BAD = [
     ("pulse_min_us = 1000.0", "pulse_min_us = 1400.0",
      ["servo.pulse_min_us", "straight ahead FR needs 1366.7 µs", "expected pulse_min_us <= 1366.7 µs"]),
     # ... and with a trim that pushes it out, the trim is
-    ("[modules.FR]\ntrim_us = 0.0", "[modules.FR]\ntrim_us = -400.0",
-     ["modules.FR.trim_us", "966.7 µs", "trim_us >= -366.7 µs"]),
+    ("[modules.FR]\ntrim_us = 0.0", "[modules.FR]\ntrim_us = -40.0",
+     ["modules.FR.trim_us", "1326.7 µs", "trim_us >= -26.7 µs"], ("pulse_min_us = 1000.0", "pulse_min_us = 1340.0")),
+    # a trim beyond the range the firmware accepts
+    ("[modules.FR]\ntrim_us = 0.0", "[modules.FR]\ntrim_us = -55.0",
+     ["modules.FR.trim_us", "beyond servo.trim_range_us", "within ±50 µs"]),
+    # a trim range the pulse limits cannot give straight ahead
+    ("pulse_min_us = 1000.0", "pulse_min_us = 1340.0", ["servo.trim_range_us", "FR", "trim_range_us < 26.7 µs"]),
     ('name = "zheng2013"', "name = 'x y'", ["name", "plain name"]),
     ("[geometry]", "[geometry\n", ["not valid TOML"]),
 ]
 
 
-@pytest.mark.parametrize("old,new,fragments", BAD)
-def test_bad_robot_file_is_one_line_exit_2(tmp_path, paper_robot_text, old, new, fragments):
+@pytest.mark.parametrize("old,new,fragments,also", [b if len(b) == 4 else (*b, None) for b in BAD])
+def test_bad_robot_file_is_one_line_exit_2(tmp_path, paper_robot_text, old, new, fragments, also):
     path = tmp_path / "bad.toml"
-    path.write_text(_mutate(paper_robot_text, old, new))
+    text = _mutate(paper_robot_text, old, new)
+    path.write_text(_mutate(text, *also) if also else text)
     with pytest.raises(UserError) as e:
         load(path)
     msg = str(e.value)

@@ -233,11 +233,25 @@ def test_outputs_never_leave_the_pulse_limits(built, sweep):
     assert built.robot.servo.pulse_min_us <= lo_us and hi_us <= built.robot.servo.pulse_max_us
 
 
-def test_the_clamp_bites_on_the_clamped_robot(tmp_path_factory):
+def test_pulse_limits_bound_radius_min_on_the_clamped_robot(tmp_path_factory):
+    """Pulse limits tighter than servo.max_deg: radius_min grows until every pulse, for any trim
+    the firmware accepts, stays within them; the clamps stay compiled in (nodes beyond the range
+    reach out) and nothing, saturated inputs included, leaves the limits."""
     b = _get("clamped", tmp_path_factory)
+    free = kinematics._radius_min_cached(b.robot.geometry, b.robot.servo.max_deg)
+    assert kinematics.radius_min_mm(b.robot) > free * 1.05
+    assert any(b.table.clamp_lo.values()) or any(b.table.clamp_hi.values())
     k = np.array([b.table.kappa_max_q32, -b.table.kappa_max_q32, 2**31 - 1, -2**31])
     got = b.c_list(k)[:, :4]
-    assert np.any(got == b.table.ocr_max) and np.any(got == b.table.ocr_min)
+    assert got.min() >= b.table.ocr_min and got.max() <= b.table.ocr_max
+    # with the largest trim either way the furthest pulse comes within a tick of a limit
+    tmax = b.table.trim_max_q8
+    edge = []
+    for sign in (-1, 1):
+        mods = kin.kin_modules(b.table, {m: sign * tmax for m in MODULES})
+        ocr, _ = kin.kin_lookup(b.table, k[:2], mods)
+        edge += [ocr.min() - b.table.ocr_min, b.table.ocr_max - ocr.max()]
+    assert min(edge) <= 2 and min(edge) >= 0
 
 
 # ---- the generated C ----------------------------------------------------------------------------
@@ -310,9 +324,13 @@ def test_avr_build_equals_model_in_simavr(built, tmp_path):
     worst, mean, empty = (int(c.group(i), 16) for i in (1, 2, 3))
     cycles = worst - empty
     print(f"kin_lookup {b.robot.name}: worst {cycles} cycles, mean {mean - empty} (simavr, atmega128 -Os)")
-    # Measured 269 worst, 263 mean for the paper robot (format 2, assembly), 315 for the clamped
-    # one (all eight limit comparisons in): the target is 400 (docs/benchmark.md#targets).
+    # Measured 288 worst, 282 mean for the paper robot (format 2, assembly, the bases in RAM for
+    # run-time trims), 308 for the clamped one (all eight limit comparisons in): the bench's target
+    # is 400 (docs/benchmark.md#targets), 300 with run-time trims on a robot whose table needs no
+    # clamp (docs/performance.md).
     assert cycles <= 400
+    if not any(b.table.clamp_lo.values()) and not any(b.table.clamp_hi.values()):
+        assert cycles <= 300
 
 
 @pytest.mark.simavr

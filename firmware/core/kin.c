@@ -6,9 +6,11 @@
  * The arithmetic, per column c of the node row i = u >> (16 + KIN_POS_SHIFT) (value a, step d):
  *     X = a + ((d * f + 2^15) >> 16)            f = (u >> KIN_POS_SHIFT) & 0xFFFF
  *     OCR_m = clamp((BASE_m + SIGN_m * X) >> 8)  for the two modules that read column c
- * On the AVR the whole lookup is one block of assembly (about 260 cycles against the ~500 of
- * what avr-gcc 5.4 makes of the C: it widens the 8x8 products, keeps 24-bit values in 32 bits
- * and saves a dozen registers). Elsewhere (the host tests) the C. */
+ * BASE_m comes from RAM (kin_modules: the settings' trim), SIGN_m = KIN_MIRROR_m times the
+ * reversal. On the AVR, with the robot file's reversals, the whole lookup is one block of
+ * assembly with those signs built in (about 290 cycles against the ~500 of what avr-gcc 5.4
+ * makes of the C: it widens the 8x8 products, keeps 24-bit values in 32 bits and saves a dozen
+ * registers); the portable C below serves the host tests and a reversal changed at run time. */
 #include "kin.h"
 
 #include "progmem.h"
@@ -31,7 +33,38 @@ _Static_assert(KIN_CRAB_MAX_CDEG < 32768 && KIN_CRAB_MUL < 32768
                    && (int32_t)KIN_CRAB_MAX_CDEG * KIN_CRAB_MUL < INT32_C(0x40000000),
                "crab product fits 32 bits");
 
-static uint16_t crab_ocr(int32_t q8)
+#define KIN_REVERSED_BITS (KIN_REVERSED_FL << KIN_FL | KIN_REVERSED_FR << KIN_FR | KIN_REVERSED_RL << KIN_RL \
+                           | KIN_REVERSED_RR << KIN_RR)
+
+kin_modules_t kin_modules = {
+    .base_q8 = {(int32_t)KIN_BASE_Q8_FL, (int32_t)KIN_BASE_Q8_FR, (int32_t)KIN_BASE_Q8_RL, (int32_t)KIN_BASE_Q8_RR},
+    .reversed = KIN_REVERSED_BITS,
+    .flipped = 0,
+};
+
+static const int32_t straight_q8[KIN_MODULES] = {(int32_t)KIN_STRAIGHT_Q8_FL, (int32_t)KIN_STRAIGHT_Q8_FR,
+                                                 (int32_t)KIN_STRAIGHT_Q8_RL, (int32_t)KIN_STRAIGHT_Q8_RR};
+_Static_assert(KIN_BASE_Q8_FL == KIN_CENTER_Q8 + KIN_TRIM_Q8_FL + (KIN_REVERSED_FL ? -1 : 1) * KIN_STRAIGHT_Q8_FL
+                   && KIN_BASE_Q8_RR == KIN_CENTER_Q8 + KIN_TRIM_Q8_RR + (KIN_REVERSED_RR ? -1 : 1) * KIN_STRAIGHT_Q8_RR,
+               "the default BASE is kin_set_module's for the robot file's trim and reversal");
+
+void kin_init(void)
+{
+    const int16_t trims[KIN_MODULES] = {KIN_TRIM_Q8_FL, KIN_TRIM_Q8_FR, KIN_TRIM_Q8_RL, KIN_TRIM_Q8_RR};
+    for (uint8_t m = 0; m < KIN_MODULES; m++)
+        kin_set_module(m, trims[m], (uint8_t)((KIN_REVERSED_BITS >> m) & 1));
+}
+
+void kin_set_module(uint8_t m, int16_t trim_q8, uint8_t reversed)
+{
+    const uint8_t bit = (uint8_t)(1u << m);
+    const int32_t base = (int32_t)KIN_CENTER_Q8 + trim_q8 + (reversed ? -straight_q8[m] : straight_q8[m]);
+    kin_modules.base_q8[m] = base;
+    kin_modules.reversed = (uint8_t)(reversed ? kin_modules.reversed | bit : kin_modules.reversed & ~bit);
+    kin_modules.flipped = (uint8_t)(kin_modules.reversed ^ KIN_REVERSED_BITS);
+}
+
+static uint16_t clamp_ocr(int32_t q8)
 {
     const uint16_t ocr = (uint16_t)((uint32_t)q8 >> 8);
     return ocr < KIN_OCR_MIN ? KIN_OCR_MIN : ocr > KIN_OCR_MAX ? KIN_OCR_MAX : ocr;
@@ -44,12 +77,11 @@ void kin_crab(int32_t phi_cdeg, kin_cmd_t *out)
     else if (phi_cdeg < -KIN_CRAB_MAX_CDEG)
         phi_cdeg = -KIN_CRAB_MAX_CDEG;
     const int32_t x = ((int32_t)(int16_t)phi_cdeg * (int32_t)KIN_CRAB_MUL) >> KIN_CRAB_SHIFT;
-    out->servo_ocr[KIN_FL] = crab_ocr(KIN_BASE_Q8_FL + KIN_CRAB_SIGN_FL * x);
-    out->servo_ocr[KIN_FR] = crab_ocr(KIN_BASE_Q8_FR + KIN_CRAB_SIGN_FR * x);
-    out->servo_ocr[KIN_RL] = crab_ocr(KIN_BASE_Q8_RL + KIN_CRAB_SIGN_RL * x);
-    out->servo_ocr[KIN_RR] = crab_ocr(KIN_BASE_Q8_RR + KIN_CRAB_SIGN_RR * x);
+    for (uint8_t m = 0; m < KIN_MODULES; m++)
+        out->servo_ocr[m] = clamp_ocr(kin_modules.base_q8[m] + ((kin_modules.reversed >> m) & 1 ? -x : x));
     out->ratio_q14[KIN_LEFT] = out->ratio_q14[KIN_RIGHT] = (uint16_t)1u << 14;
 }
+
 
 #if defined(__AVR_HAVE_MUL__)
 
@@ -93,19 +125,17 @@ void kin_crab(int32_t phi_cdeg, kin_cmd_t *out)
     "adc  r19, r27\n\t"                                                                          \
     "adc  r20, r24\n\t"
 
-/* OCR of module m from X: BASE + X or BASE - X (24 bits; bits 8..23 are the OCR), clamped where
- * the table can reach beyond a limit, stored at out + at. */
+/* OCR of module m from X: BASE + X or BASE - X (24 bits; bits 8..23 are the OCR; BASE from
+ * kin_modules), clamped where the table can reach beyond a limit, stored at out + at. */
 #define KIN_MODULE(m, at)                                                                        \
+    "lds  r24, %[base_" #m "]\n\t"                                                               \
+    "lds  r25, %[base_" #m "]+1\n\t"                                                             \
+    "lds  r26, %[base_" #m "]+2\n\t"                                                             \
     ".if %[sign_" #m "] > 0\n\t"                                                                 \
-    "movw r24, r18\n\t"                                                                          \
-    "mov  r26, r20\n\t"                                                                          \
-    "subi r24, lo8(-(%[base_" #m "]))\n\t"                                                       \
-    "sbci r25, hi8(-(%[base_" #m "]))\n\t"                                                       \
-    "sbci r26, hlo8(-(%[base_" #m "]))\n\t"                                                      \
+    "add  r24, r18\n\t"                                                                          \
+    "adc  r25, r19\n\t"                                                                          \
+    "adc  r26, r20\n\t"                                                                          \
     ".else\n\t"                                                                                  \
-    "ldi  r24, lo8(%[base_" #m "])\n\t"                                                          \
-    "ldi  r25, hi8(%[base_" #m "])\n\t"                                                          \
-    "ldi  r26, hlo8(%[base_" #m "])\n\t"                                                         \
     "sub  r24, r18\n\t"                                                                          \
     "sbc  r25, r19\n\t"                                                                          \
     "sbc  r26, r20\n\t"                                                                          \
@@ -144,7 +174,7 @@ void kin_crab(int32_t phi_cdeg, kin_cmd_t *out)
     "std  Y+" #at ", r18\n\t"                                                                    \
     "std  Y+" #at "+1, r19\n\t"
 
-void kin_lookup(int32_t kappa_q32, kin_cmd_t *out)
+void kin_lookup_fast(int32_t kappa_q32, kin_cmd_t *out)
 {
     /* The arguments stay where the ABI put them (kappa in r25..r22, out in r21:r20); Y (the only
      * call-saved pair used, for the stores) is saved by the compiler. */
@@ -236,18 +266,25 @@ void kin_lookup(int32_t kappa_q32, kin_cmd_t *out)
         : [kmax] "i"(KIN_KAPPA_MAX_Q32), [kmax1] "i"(KIN_KAPPA_MAX_Q32 + 1), [shift] "i"(KIN_POS_SHIFT),
           [row] "i"(KIN_NODE_BYTES), [nodes] "i"(kin_nodes), [ocr_min] "i"(KIN_OCR_MIN),
           [ocr_max] "i"(KIN_OCR_MAX),
-          [base_FL] "i"(KIN_BASE_Q8_FL), [sign_FL] "i"(KIN_SIGN_FL), [clo_FL] "i"(KIN_CLAMP_LO_FL),
-          [chi_FL] "i"(KIN_CLAMP_HI_FL),
-          [base_FR] "i"(KIN_BASE_Q8_FR), [sign_FR] "i"(KIN_SIGN_FR), [clo_FR] "i"(KIN_CLAMP_LO_FR),
-          [chi_FR] "i"(KIN_CLAMP_HI_FR),
-          [base_RL] "i"(KIN_BASE_Q8_RL), [sign_RL] "i"(KIN_SIGN_RL), [clo_RL] "i"(KIN_CLAMP_LO_RL),
-          [chi_RL] "i"(KIN_CLAMP_HI_RL),
-          [base_RR] "i"(KIN_BASE_Q8_RR), [sign_RR] "i"(KIN_SIGN_RR), [clo_RR] "i"(KIN_CLAMP_LO_RR),
-          [chi_RR] "i"(KIN_CLAMP_HI_RR)
+          [base_FL] "i"(&kin_modules.base_q8[KIN_FL]), [sign_FL] "i"(KIN_SIGN_FL),
+          [clo_FL] "i"(KIN_CLAMP_LO_FL), [chi_FL] "i"(KIN_CLAMP_HI_FL),
+          [base_FR] "i"(&kin_modules.base_q8[KIN_FR]), [sign_FR] "i"(KIN_SIGN_FR),
+          [clo_FR] "i"(KIN_CLAMP_LO_FR), [chi_FR] "i"(KIN_CLAMP_HI_FR),
+          [base_RL] "i"(&kin_modules.base_q8[KIN_RL]), [sign_RL] "i"(KIN_SIGN_RL),
+          [clo_RL] "i"(KIN_CLAMP_LO_RL), [chi_RL] "i"(KIN_CLAMP_HI_RL),
+          [base_RR] "i"(&kin_modules.base_q8[KIN_RR]), [sign_RR] "i"(KIN_SIGN_RR),
+          [clo_RR] "i"(KIN_CLAMP_LO_RR), [chi_RR] "i"(KIN_CLAMP_HI_RR)
         : "r0", "r18", "r19", "r26", "r27", "r28", "r29", "r30", "r31", "memory");
 }
 
-#else /* the reference C: the host tests run it on every input against omnigen.tables */
+#else /* the host: the portable C is the lookup (the tests run it on every input against omnigen.kin) */
+
+void kin_lookup_fast(int32_t kappa_q32, kin_cmd_t *out)
+{
+    kin_lookup_portable(kappa_q32, out);
+}
+
+#endif
 
 #define KIN_INLINE __attribute__((always_inline)) static inline
 
@@ -279,9 +316,10 @@ KIN_INLINE uint16_t ratio_at(const uint8_t *p, uint16_t f)
     return (uint16_t)(a + mul_round16(rd_s16(p + 2), f));
 }
 
-/* BASE + SIGN*x lies within [0, 2^24) (omnigen checks), so bits 8..23 are the rounded OCR. The
- * clamp is the last step: whatever the input, the pulse (OCR + 1 ticks) stays within the limits
- * (a comparison the table cannot need is constant-folded away, as the assembly leaves it out). */
+/* BASE + SIGN*x lies within [0, 2^24) for every accepted trim and either mounting (omnigen
+ * checks), so bits 8..23 are the rounded OCR. The clamp is the last step: whatever the input, the
+ * pulse (OCR + 1 ticks) stays within the limits (a comparison the table cannot need for any trim
+ * is constant-folded away, as the assembly leaves it out). */
 KIN_INLINE uint16_t servo_ocr(int32_t q8, int clamp_lo, int clamp_hi)
 {
     const uint16_t ocr = (uint16_t)((uint32_t)q8 >> 8);
@@ -292,9 +330,11 @@ KIN_INLINE uint16_t servo_ocr(int32_t q8, int clamp_lo, int clamp_hi)
     return ocr;
 }
 
-#define KIN_SERVO(m, x) servo_ocr(KIN_BASE_Q8_##m + KIN_SIGN_##m * (x), KIN_CLAMP_LO_##m, KIN_CLAMP_HI_##m)
+#define KIN_SERVO(m, x)                                                                                 \
+    servo_ocr(kin_modules.base_q8[KIN_##m] + ((kin_modules.reversed >> KIN_##m) & 1 ? -KIN_MIRROR_##m : KIN_MIRROR_##m) * (x), \
+              KIN_CLAMP_LO_##m, KIN_CLAMP_HI_##m)
 
-void kin_lookup(int32_t kappa_q32, kin_cmd_t *out)
+void kin_lookup_portable(int32_t kappa_q32, kin_cmd_t *out)
 {
     uint32_t u = (uint32_t)kappa_q32;
     const uint8_t neg = kappa_q32 < 0;
@@ -323,5 +363,3 @@ void kin_lookup(int32_t kappa_q32, kin_cmd_t *out)
     out->ratio_q14[KIN_LEFT] = neg ? r_outer : r_inner;
     out->ratio_q14[KIN_RIGHT] = neg ? r_inner : r_outer;
 }
-
-#endif

@@ -82,7 +82,8 @@ static const line_keyword_t KEYWORDS[] CORE_CONST_DATA = {
     {"version", LINE_CMD_VERSION, 0}, {"telemetry", LINE_CMD_TELEMETRY, 1},
     {"load", LINE_CMD_LOAD, 3},     {"data", LINE_CMD_DATA, 3},
     {"crab", LINE_CMD_CRAB, 2},     {"sync", LINE_CMD_SYNC, 1},
-    {"forget", LINE_CMD_FORGET, 0},
+    {"forget", LINE_CMD_FORGET, 0}, {"set", LINE_CMD_SET, 2},
+    {"get", LINE_CMD_GET, 1},       {"defaults", LINE_CMD_DEFAULTS, 0},
 };
 static const char INF_WORD[] CORE_CONST_DATA = "inf";
 static const char STOP_WORD[] CORE_CONST_DATA = "stop";
@@ -224,6 +225,8 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
     out->offset = 0;
     out->size = 0;
     out->crc = 0;
+    out->setting = 0;
+    out->value = 0;
     if (code != LINE_OK)
         return code;
 
@@ -289,6 +292,16 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
         }
         out->phi_cdeg = phi;
         out->speed_mm_s = speed;
+    } else if (out->kind == LINE_CMD_SET || out->kind == LINE_CMD_GET) {
+        uint16_t id = 0;
+        int32_t value = 0;
+        if (!parse_uint(tok[1], tlen[1], 0xffu, &id)
+            || (out->kind == LINE_CMD_SET && !parse_int(tok[2], tlen[2], &value))) {
+            out->kind = LINE_CMD_EMPTY;
+            return LINE_ERR_BAD_NUMBER;
+        }
+        out->setting = (uint8_t)id;
+        out->value = value;
     } else if (out->kind == LINE_CMD_SYNC) {
         if (!parse_uint(tok[1], tlen[1], 0xffffu, &out->offset)) {
             out->kind = LINE_CMD_EMPTY;

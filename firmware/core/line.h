@@ -32,12 +32,15 @@ typedef enum {
     LINE_ERR_WHEEL_SPEED = 22,
     LINE_ERR_PERIOD = 23,
     LINE_ERR_CRAB_ANGLE = 24,
+    LINE_ERR_SETTING_RANGE = 25,
+    LINE_ERR_SETTING_UNKNOWN = 26,
     /* state */
     LINE_ERR_NOT_RUNNING = 30,
     LINE_ERR_NOT_PAUSED = 31,
     LINE_ERR_UPLOAD_BUSY = 32,
     LINE_ERR_RUN_ACTIVE = 33,
     LINE_ERR_SCHED_CHECKING = 34,
+    LINE_ERR_LOW_BATTERY = 35,
     /* schedule */
     LINE_ERR_SCHED_VERSION = 40,
     LINE_ERR_SCHED_SIZE = 41,
@@ -65,7 +68,10 @@ typedef enum {
     LINE_CMD_DATA, /* upload chunk: offset, bytes (hex), CRC of offset and bytes */
     LINE_CMD_CRAB, /* crab PHI V: all wheels at PHI (0.01 deg), V mm/s */
     LINE_CMD_SYNC, /* sync N: answered `sync N`, then ok (the host matches replies to requests) */
-    LINE_CMD_FORGET /* drop the stored schedule: `run` takes the built-in one */
+    LINE_CMD_FORGET, /* drop the stored schedule: `run` takes the built-in one */
+    LINE_CMD_SET,    /* set N V: setting N (settings_table.h) to V, in firmware units */
+    LINE_CMD_GET,    /* get N: answered `val N V`, then ok */
+    LINE_CMD_DEFAULTS /* every setting back to the robot file's value */
 } line_cmd_kind_t;
 
 /* Most bytes one `data` line carries (2 hex digits each; the line stays within 64 chars). */
@@ -84,6 +90,8 @@ typedef struct {
     uint16_t offset;    /* data: where data[0] goes in the image; sync: the token */
     uint16_t size;      /* load: image bytes */
     uint16_t crc;       /* load: CRC-16 of the whole image; data: of offset (LE) + data (checked) */
+    uint8_t setting;    /* set, get: the setting's id */
+    int32_t value;      /* set: its new value */
     uint8_t data[LINE_DATA_MAX];
 } line_cmd_t;
 

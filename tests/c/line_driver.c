@@ -1,7 +1,7 @@
 /* Host driver of firmware/core/line.c (tests/test_line.py, tests/test_soak.py), built with the
  * sanitizers: stdin is fed to the parser byte by byte; argv[1] (optional) lists byte offsets,
  * comma-separated, before which bytes were "lost" (line_mark_overrun). One output line per reply:
- *   code kind straight radius kappa speed period phi offset */
+ *   code kind straight radius kappa speed period phi offset setting value */
 #include "io.h"
 #include "line.h"
 
@@ -26,9 +26,9 @@ int main(int argc, char **argv)
         if (line_feed(&b, in[i])) {
             line_cmd_t c;
             const unsigned code = line_parse(&b, &c);
-            printf("%u %u %u %ld %ld %ld %u %ld %u\n", code, (unsigned)c.kind, (unsigned)c.straight,
+            printf("%u %u %u %ld %ld %ld %u %ld %u %u %ld\n", code, (unsigned)c.kind, (unsigned)c.straight,
                    (long)c.radius_mm, (long)c.kappa_q32, (long)c.speed_mm_s, (unsigned)c.period_ms,
-                   (long)c.phi_cdeg, (unsigned)c.offset);
+                   (long)c.phi_cdeg, (unsigned)c.offset, (unsigned)c.setting, (long)c.value);
         }
     }
     return 0;

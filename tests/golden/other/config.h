@@ -10,8 +10,8 @@
 /* SHA-256 of the robot file tests/robots/other.toml: 0edb633b702ba92e183a7b0ee953a6bebae784fee80988f2adda9117bd65b4c2 */
 #define CONFIG_ROBOT_SHA256_PREFIX "0edb633b702ba92e"
 /* The plan hash (omnigen.identity): the robot parameters schedules are planned for; `version`
- * reports it as id=B1A5F220C83F588C, and a schedule planned for others is refused. */
-#define CONFIG_PLAN_HASH { 177U, 165U, 242U, 32U, 200U, 63U, 88U, 140U }
+ * reports it as id=6AD24E6D806352C6, and a schedule planned for others is refused. */
+#define CONFIG_PLAN_HASH { 106U, 210U, 78U, 109U, 128U, 99U, 82U, 198U }
 
 /* ---- clock, tick, servo frame ---- */
 #define CONFIG_F_CPU_HZ 16000000UL     /* mcu.f_cpu_hz */
@@ -67,6 +67,9 @@
 /* ir.clear_ms = 500: continuous clear ticks before going on (at least one) */
 #define CONFIG_IR_CLEAR_TICKS 25U
 #define CONFIG_IR_ON_CLEAR_RESUME 1 /* ir.on_clear = "resume" */
+
+/* ---- battery ([battery]: settings_table.h SETTINGS_BATTERY) ---- */
+#define CONFIG_BATTERY_ADC_CHANNEL 0 /* battery.pin: none */
 
 _Static_assert(CONFIG_SERVO_OCR_MIN <= CONFIG_SERVO_OCR_MAX && CONFIG_SERVO_OCR_MAX < CONFIG_SERVO_TOP,
                "servo clamp inside the frame");

@@ -10,9 +10,9 @@ _Static_assert(SCHEDULE_IMAGE_BYTES == SCHED_HEADER_BYTES + SCHEDULE_SEGMENTS * 
                "schedule image size disagrees with core/sched.h: Regenerate");
 
 const uint8_t schedule_image[SCHEDULE_IMAGE_BYTES] CORE_CONST_DATA = {
-    /* header: format 2, 77 segments, 1144 bytes, length 23411.812 mm, plan id B1A5F220C83F588C */
+    /* header: format 2, 77 segments, 1144 bytes, length 23411.812 mm, plan id 6AD24E6D806352C6 */
     79U, 83U, 2U, 64U, 14U, 0U, 77U, 0U, 120U, 4U, 123U, 20U, 208U, 115U, 91U, 0U,
-    56U, 38U, 0U, 0U, 120U, 0U, 200U, 0U, 177U, 165U, 242U, 32U, 200U, 63U, 88U, 140U,
+    56U, 38U, 0U, 0U, 120U, 0U, 200U, 0U, 106U, 210U, 78U, 109U, 128U, 99U, 82U, 198U,
     111U, 116U, 104U, 101U, 114U, 45U, 116U, 101U, 115U, 116U, 0U, 0U, 0U, 0U, 0U, 0U,
     0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U,
     /* 0: s 0.000..258.000 mm (unit 1/16 mm), kappa 3.564729e-03 -> 3.564729e-03 /mm, 120.00 mm/s */
@@ -170,7 +170,7 @@ const uint8_t schedule_image[SCHEDULE_IMAGE_BYTES] CORE_CONST_DATA = {
     /* 76: s 23376.000..23411.812 mm (unit 1/256 mm), kappa 6.584811e-04 -> 6.579868e-04 /mm, 20.00 mm/s */
     0U, 0U, 208U, 35U, 102U, 6U, 123U, 39U, 43U, 0U, 190U, 196U, 255U, 255U,
     /* CRC-16 */
-    200U, 106U
+    190U, 81U
 };
 
 _Static_assert(sizeof(schedule_image) == SCHEDULE_IMAGE_BYTES, "schedule image size");

@@ -39,36 +39,54 @@
 /* OCR range whose pulses stay within the pulse limits. */
 #define KIN_OCR_MIN 2099U
 #define KIN_OCR_MAX 3979U
-/* Per module: straight-ahead OCR in 1/256 tick (+128: the rounding half), the sign applied to its
- * side's column (mirror symmetry times reversal), and whether the clamp to KIN_OCR_MIN/MAX can
- * change its output at all (1) or no node lies beyond that limit (0: kin.c leaves the test out). */
+/* Per module, what kin_set_module computes its calibration from at run time (the settings:
+ * trim, reversal): BASE = KIN_CENTER_Q8 + trim + KIN_STRAIGHT_Q8 (minus it when reversed), the
+ * straight-ahead OCR in 1/256 tick (+128: the rounding half), and SIGN = KIN_MIRROR times the
+ * reversal, applied to its side's column. Trims are accepted within ±KIN_TRIM_MAX_Q8. The robot
+ * file's trim, reversal, BASE and SIGN are the defaults (kin_lookup's fast path has these signs
+ * built in); CLAMP: whether the clamp to KIN_OCR_MIN/MAX can change the output for any accepted
+ * trim and either mounting (1), or no node lies beyond that limit (0: kin.c leaves the test out). */
+#define KIN_CENTER_Q8 778112L
+#define KIN_TRIM_MAX_Q8 25600
+#define KIN_STRAIGHT_Q8_FL 51200L
+#define KIN_MIRROR_FL (1)
+#define KIN_TRIM_Q8_FL 3840
+#define KIN_REVERSED_FL 0
 #define KIN_BASE_Q8_FL 833152L
 #define KIN_SIGN_FL (1)
 #define KIN_CLAMP_LO_FL 0
 #define KIN_CLAMP_HI_FL 0
+#define KIN_STRAIGHT_Q8_FR -51200L
+#define KIN_MIRROR_FR (-1)
+#define KIN_TRIM_Q8_FR -6272
+#define KIN_REVERSED_FR 1
 #define KIN_BASE_Q8_FR 823040L
 #define KIN_SIGN_FR (1)
 #define KIN_CLAMP_LO_FR 0
 #define KIN_CLAMP_HI_FR 0
+#define KIN_STRAIGHT_Q8_RL -51200L
+#define KIN_MIRROR_RL (-1)
+#define KIN_TRIM_Q8_RL 0
+#define KIN_REVERSED_RL 1
 #define KIN_BASE_Q8_RL 829312L
 #define KIN_SIGN_RL (1)
 #define KIN_CLAMP_LO_RL 0
 #define KIN_CLAMP_HI_RL 0
+#define KIN_STRAIGHT_Q8_RR 51200L
+#define KIN_MIRROR_RR (1)
+#define KIN_TRIM_Q8_RR 1690
+#define KIN_REVERSED_RR 0
 #define KIN_BASE_Q8_RR 831002L
 #define KIN_SIGN_RR (1)
 #define KIN_CLAMP_LO_RR 0
 #define KIN_CLAMP_HI_RR 0
 
 /* Crab (kin_crab): every wheel parallel at phi (0.01 deg); |phi| <= KIN_CRAB_MAX_CDEG (the servo and
- * pulse limits after trim); x = phi * KIN_CRAB_MUL >> KIN_CRAB_SHIFT in 1/256 tick, each module's
- * OCR from KIN_BASE_Q8 + KIN_CRAB_SIGN (its reversal) * x, clamped. */
+ * pulse limits for any accepted trim); x = phi * KIN_CRAB_MUL >> KIN_CRAB_SHIFT in 1/256 tick, each
+ * module's OCR from its BASE plus x (minus x when reversed), clamped. */
 #define KIN_CRAB_MAX_CDEG 3000
 #define KIN_CRAB_MUL 26214
 #define KIN_CRAB_SHIFT 9
-#define KIN_CRAB_SIGN_FL (1)
-#define KIN_CRAB_SIGN_FR (-1)
-#define KIN_CRAB_SIGN_RL (-1)
-#define KIN_CRAB_SIGN_RR (1)
 
 /* One row per node (PROGMEM on the AVR), little-endian, read in this order: for each column its
  * value at the node and its step to the next node (0 in the last row, which is never a segment's

@@ -10,8 +10,8 @@
 /* SHA-256 of the robot file robots/zheng2013.toml: 8ad97d803451e6dc9ff36b729a2c3877a612b3d88b26896e7ac6eda1088f48ff */
 #define CONFIG_ROBOT_SHA256_PREFIX "8ad97d803451e6dc"
 /* The plan hash (omnigen.identity): the robot parameters schedules are planned for; `version`
- * reports it as id=DDD84CC5E399F710, and a schedule planned for others is refused. */
-#define CONFIG_PLAN_HASH { 221U, 216U, 76U, 197U, 227U, 153U, 247U, 16U }
+ * reports it as id=F0CC8DA3C6697DFE, and a schedule planned for others is refused. */
+#define CONFIG_PLAN_HASH { 240U, 204U, 141U, 163U, 198U, 105U, 125U, 254U }
 
 /* ---- clock, tick, servo frame ---- */
 #define CONFIG_F_CPU_HZ 16000000UL     /* mcu.f_cpu_hz */
@@ -67,6 +67,9 @@
 /* ir.clear_ms = 500: continuous clear ticks before going on (at least one) */
 #define CONFIG_IR_CLEAR_TICKS 25U
 #define CONFIG_IR_ON_CLEAR_RESUME 1 /* ir.on_clear = "resume" */
+
+/* ---- battery ([battery]: settings_table.h SETTINGS_BATTERY) ---- */
+#define CONFIG_BATTERY_ADC_CHANNEL 0 /* battery.pin: none */
 
 _Static_assert(CONFIG_SERVO_OCR_MIN <= CONFIG_SERVO_OCR_MAX && CONFIG_SERVO_OCR_MAX < CONFIG_SERVO_TOP,
                "servo clamp inside the frame");

@@ -10,9 +10,9 @@ _Static_assert(SCHEDULE_IMAGE_BYTES == SCHED_HEADER_BYTES + SCHEDULE_SEGMENTS * 
                "schedule image size disagrees with core/sched.h: Regenerate");
 
 const uint8_t schedule_image[SCHEDULE_IMAGE_BYTES] CORE_CONST_DATA = {
-    /* header: format 2, 69 segments, 1032 bytes, length 20503.625 mm, plan id DDD84CC5E399F710 */
+    /* header: format 2, 69 segments, 1032 bytes, length 20503.625 mm, plan id F0CC8DA3C6697DFE */
     79U, 83U, 2U, 64U, 14U, 0U, 69U, 0U, 8U, 4U, 123U, 20U, 160U, 23U, 80U, 0U,
-    121U, 33U, 0U, 0U, 120U, 0U, 200U, 0U, 221U, 216U, 76U, 197U, 227U, 153U, 247U, 16U,
+    121U, 33U, 0U, 0U, 120U, 0U, 200U, 0U, 240U, 204U, 141U, 163U, 198U, 105U, 125U, 254U,
     122U, 104U, 101U, 110U, 103U, 50U, 48U, 49U, 51U, 0U, 0U, 0U, 0U, 0U, 0U, 0U,
     0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U, 0U,
     /* 0: s 0.000..1057.000 mm (unit 1/16 mm), kappa 3.055501e-03 -> 3.055501e-03 /mm, 120.00 mm/s */
@@ -154,7 +154,7 @@ const uint8_t schedule_image[SCHEDULE_IMAGE_BYTES] CORE_CONST_DATA = {
     /* 68: s 20468.000..20503.625 mm (unit 1/256 mm), kappa 7.685737e-04 -> 7.683707e-04 /mm, 20.00 mm/s */
     0U, 0U, 160U, 35U, 102U, 6U, 135U, 94U, 50U, 0U, 141U, 231U, 255U, 255U,
     /* CRC-16 */
-    44U, 84U
+    251U, 89U
 };
 
 _Static_assert(sizeof(schedule_image) == SCHEDULE_IMAGE_BYTES, "schedule image size");

@@ -1,0 +1,201 @@
+/* The settings; see settings.h and docs/bringup.md. */
+#include "settings.h"
+
+#include <avr/pgmspace.h>
+
+#include "battery.h"
+#include "bytes.h"
+#include "control.h"
+#include "hw.h"
+#include "ir.h"
+#include "kin.h"
+#include "line.h"
+#include "motor.h"
+#include "store.h"
+
+enum {
+    RECORD_MAGIC = 'S',
+    RECORD_HEADER = 8, /* magic, format, seq, count, the plan hash's first four bytes */
+    RECORD_USED = RECORD_HEADER + 2 * SETTINGS_COUNT + 2
+};
+_Static_assert((int)RECORD_USED <= (int)STORE_SETTINGS_BYTES, "one copy holds every setting and its CRC");
+
+static int16_t value[SETTINGS_COUNT];
+static uint8_t state;                       /* settings_state_t */
+static uint8_t active_copy, seq;            /* the copy in force and its sequence number */
+static uint8_t dirty, writing;
+static uint8_t rec[STORE_SETTINGS_BYTES];   /* the copy being written */
+static const uint8_t plan_hash[SCHED_PLAN_HASH_BYTES] PROGMEM = CONFIG_PLAN_HASH;
+
+static settings_range_t range_of(uint8_t id)
+{
+    settings_range_t r;
+    memcpy_P(&r, &settings_ranges[id], sizeof r);
+    return r;
+}
+
+/* Push one setting to what it sets (none of this runs in the tick: divisions are fine). */
+static void apply(uint8_t id)
+{
+    const int16_t v = value[id];
+    if (id <= SETTING_MODULES_RR_REVERSED) {
+        const uint8_t m = (uint8_t)(id & 3u);
+        kin_set_module(m, value[SETTING_MODULES_FL_TRIM_US + m], (uint8_t)value[SETTING_MODULES_FL_REVERSED + m]);
+        control_servo_changed();
+    } else if (id <= SETTING_MODULES_RR_MOTOR_REVERSED) {
+        uint8_t mask = 0;
+        for (uint8_t m = 0; m < 4; m++)
+            if (value[SETTING_MODULES_FL_MOTOR_REVERSED + m])
+                mask |= (uint8_t)(1u << m);
+        motor_set_inverted(mask);
+    } else if (id == SETTING_MOTOR_LEFT_GAIN || id == SETTING_MOTOR_RIGHT_GAIN) {
+        motor_set_gain(id == SETTING_MOTOR_LEFT_GAIN ? MOTOR_LEFT : MOTOR_RIGHT, (uint16_t)v);
+    } else if (id <= SETTING_DRIVE_DRIVE_TIMEOUT_MS) {
+        control_set_drive((uint16_t)value[SETTING_DRIVE_MAX_SPEED_MM_S], (uint16_t)value[SETTING_DRIVE_ACCEL_MM_S2],
+                          (uint16_t)value[SETTING_DRIVE_DRIVE_TIMEOUT_MS]);
+    } else if (id == SETTING_IR_ACTIVE_LOW) {
+        ir_set_active_low((uint8_t)v);
+    } else if (id <= SETTING_IR_ON_CLEAR) {
+        control_set_obstacle((uint16_t)value[SETTING_IR_CLEAR_MS], (uint8_t)value[SETTING_IR_ON_CLEAR]);
+    } else {
+        battery_configure((uint8_t)value[SETTING_BATTERY_COMPENSATE], (uint16_t)value[SETTING_BATTERY_DIVIDER],
+                          (uint16_t)value[SETTING_BATTERY_NOMINAL_V], (uint16_t)value[SETTING_BATTERY_CUTOFF_V]);
+    }
+}
+
+static void apply_all(void)
+{
+    for (uint8_t id = 0; id < SETTINGS_COUNT; id++)
+        apply(id);
+}
+
+static uint8_t in_range(uint8_t id, int32_t v)
+{
+    const settings_range_t r = range_of(id);
+    return r.lo <= r.hi && v >= r.lo && v <= r.hi;
+}
+
+/* A stored copy: 1 if it is this build's and whole (its values into `out`), 2 if it is whole but
+ * another format's or robot's, 0 if it is damaged or empty. */
+static uint8_t read_copy(uint8_t copy, uint8_t *r, int16_t *out)
+{
+    store_settings_read(copy, r);
+    if (r[0] != RECORD_MAGIC || r[3] > (STORE_SETTINGS_BYTES - RECORD_HEADER - 2) / 2)
+        return 0;
+    const uint8_t used = (uint8_t)(RECORD_HEADER + 2u * r[3]);
+    if (crc16(r, used) != rd16(&r[used]))
+        return 0;
+    if (r[1] != SETTINGS_FORMAT || r[3] != SETTINGS_COUNT)
+        return 2;
+    for (uint8_t i = 0; i < 4; i++)
+        if (r[4 + i] != pgm_read_byte(&plan_hash[i]))
+            return 2;
+    for (uint8_t id = 0; id < SETTINGS_COUNT; id++) {
+        const int16_t v = (int16_t)rd16(&r[RECORD_HEADER + 2u * id]);
+        if (!in_range(id, v) && range_of(id).lo <= range_of(id).hi)
+            return 2;
+        out[id] = v;
+    }
+    return 1;
+}
+
+static void load_defaults(void)
+{
+    for (uint8_t id = 0; id < SETTINGS_COUNT; id++)
+        value[id] = range_of(id).def;
+}
+
+void settings_init(void)
+{
+    int16_t found[2][SETTINGS_COUNT]; /* once, at boot: on the stack */
+    uint8_t seqs[2], ok[2];
+    load_defaults();
+    for (uint8_t c = 0; c < 2; c++) {
+        ok[c] = read_copy(c, rec, found[c]);
+        seqs[c] = rec[2];
+    }
+    const uint8_t good0 = ok[0] == 1, good1 = ok[1] == 1;
+    if (good0 || good1) {
+        /* both whole: the newer (sequence numbers compared as serial numbers) */
+        const uint8_t c = good0 && good1 ? (int8_t)(seqs[1] - seqs[0]) > 0 : good1;
+        active_copy = c;
+        seq = seqs[c];
+        for (uint8_t id = 0; id < SETTINGS_COUNT; id++)
+            value[id] = found[c][id];
+        state = SETTINGS_EEPROM;
+    } else {
+        active_copy = 1; /* the first write goes to copy 0 */
+        state = ok[0] == 2 || ok[1] == 2 ? SETTINGS_FOREIGN : SETTINGS_DEFAULT;
+    }
+    apply_all();
+}
+
+uint8_t settings_set(uint8_t id, int32_t v)
+{
+    if (id >= SETTINGS_COUNT || range_of(id).lo > range_of(id).hi)
+        return LINE_ERR_SETTING_UNKNOWN;
+    if (!in_range(id, v))
+        return LINE_ERR_SETTING_RANGE;
+    if (value[id] != v) {
+        value[id] = (int16_t)v;
+        apply(id);
+        dirty = 1;
+        state = SETTINGS_WRITING;
+    }
+    return LINE_OK;
+}
+
+uint8_t settings_get(uint8_t id, int16_t *v)
+{
+    if (id >= SETTINGS_COUNT || range_of(id).lo > range_of(id).hi)
+        return LINE_ERR_SETTING_UNKNOWN;
+    *v = value[id];
+    return LINE_OK;
+}
+
+void settings_defaults(void)
+{
+    load_defaults();
+    apply_all();
+    dirty = 1;
+    state = SETTINGS_WRITING;
+}
+
+uint8_t settings_state(void)
+{
+    return state;
+}
+
+const uint8_t *settings_pending(uint8_t *copy)
+{
+    if (!dirty || writing)
+        return 0;
+    *copy = (uint8_t)(active_copy ^ 1u);
+    rec[0] = RECORD_MAGIC;
+    rec[1] = SETTINGS_FORMAT;
+    rec[2] = (uint8_t)(seq + 1u);
+    rec[3] = SETTINGS_COUNT;
+    for (uint8_t i = 0; i < 4; i++)
+        rec[4 + i] = pgm_read_byte(&plan_hash[i]);
+    for (uint8_t id = 0; id < SETTINGS_COUNT; id++)
+        wr16(&rec[RECORD_HEADER + 2u * id], (uint16_t)value[id]);
+    wr16(&rec[RECORD_USED - 2], crc16(rec, RECORD_USED - 2));
+    for (uint8_t i = RECORD_USED; i < STORE_SETTINGS_BYTES; i++)
+        rec[i] = 0xff;
+    dirty = 0;
+    writing = 1;
+    return rec;
+}
+
+void settings_written(uint8_t ok)
+{
+    writing = 0;
+    if (ok) {
+        active_copy ^= 1u;
+        seq = rec[2];
+    } else {
+        dirty = 1; /* try again */
+    }
+    if (!dirty)
+        state = SETTINGS_EEPROM;
+}

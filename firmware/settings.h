@@ -1,0 +1,37 @@
+/* The settings (docs/bringup.md): what a person tunes on a real robot — servo trims and
+ * reversals, motor gains and directions, drive limits, the IR sensors, the battery — changed
+ * over the line (`set N V`, `get N`, `defaults`) without a rebuild, applied at once and kept in
+ * EEPROM. The ids, ranges and defaults (the robot file's values) are the generated
+ * settings_table.h (omnigen.settings). The EEPROM holds two copies (store.c); the newer valid one
+ * is in force after a reset, so a reset at any byte of a write leaves the old set or the new. */
+#ifndef SETTINGS_H
+#define SETTINGS_H
+
+#include <stdint.h>
+
+#include "settings_table.h"
+
+/* Where the values in force came from, as the status line names them (omnigen.protocol). */
+typedef enum {
+    SETTINGS_EEPROM = 0,  /* a stored copy, and nothing changed since */
+    SETTINGS_DEFAULT,     /* none stored (or a damaged one): the robot file's */
+    SETTINGS_FOREIGN,     /* a copy of another format or robot found: the robot file's in force */
+    SETTINGS_WRITING      /* changed: to be written (deferred while a stored schedule runs) */
+} settings_state_t;
+
+/* Read the stored copies and apply the values (before the first tick). */
+void settings_init(void);
+/* LINE_OK, LINE_ERR_SETTING_RANGE (outside settings_ranges) or LINE_ERR_SETTING_UNKNOWN (no such
+ * id in this build); a refusal changes nothing. Applied at once, written later (store.c). */
+uint8_t settings_set(uint8_t id, int32_t value);
+/* LINE_OK with *value, or LINE_ERR_SETTING_UNKNOWN. */
+uint8_t settings_get(uint8_t id, int16_t *value);
+/* Every setting back to the robot file's value (applied at once, written later). */
+void settings_defaults(void);
+uint8_t settings_state(void);
+/* store.c: a copy is due (64 bytes at *rec, for `copy`), or 0. */
+const uint8_t *settings_pending(uint8_t *copy);
+/* store.c: the pending copy was written and read back (ok) or not. */
+void settings_written(uint8_t ok);
+
+#endif
