@@ -222,6 +222,7 @@ class Trajectory:
     cusps: int                   # stops between legs (the start from rest is not one)
     length_mm: float             # driven: sum of the legs' lengths
     time_s: float                # drive ramps at cusps + servo swing time (see leg_time_s)
+    s_mm: np.ndarray | None = None  # the schedule's arc length at each sample (constant over a swing)
 
     @property
     def end_pose(self) -> tuple[float, float, float]:
@@ -287,7 +288,7 @@ def _arc_samples(robot, leg: Leg, pose):
     ax, ay = chassis_path(h, kr_step, kr_nodes, v0, lim)
     th = th_r0 + np.concatenate([[0.0], np.cumsum(kr_step * h)]) - (math.pi if leg.reverse else 0.0)
     servo = kinematics.inverse(robot.geometry, k_nodes).servo_deg
-    return ax, ay, th, servo
+    return ax, ay, th, servo, s
 
 
 def _crab_samples(robot, leg: Leg, pose):
@@ -295,7 +296,7 @@ def _crab_samples(robot, leg: Leg, pose):
     x = pose[0] + np.array([0.0, leg.length_mm * math.cos(d)])
     y = pose[1] + np.array([0.0, leg.length_mm * math.sin(d)])
     servo = np.repeat(crab_servo_deg(robot, leg.phi_deg)[:, None], 2, axis=1)
-    return x, y, np.full(2, pose[2]), servo
+    return x, y, np.full(2, pose[2]), servo, np.array([0.0, leg.length_mm])
 
 
 def simulate(robot, legs, pose0=(0.0, 0.0, 0.0), servo0=None) -> Trajectory:
@@ -307,6 +308,7 @@ def simulate(robot, legs, pose0=(0.0, 0.0, 0.0), servo0=None) -> Trajectory:
     pose = tuple(float(v) for v in pose0)
     xs, ys, ths, sv, idx = [np.array([pose[0]])], [np.array([pose[1]])], [np.array([pose[2]])], \
         [servo[:, None]], [np.array([0])]
+    ss, s_done = [np.zeros(1)], 0.0
     ends = []
     cusps = 0
     time_s = 0.0
@@ -327,11 +329,14 @@ def simulate(robot, legs, pose0=(0.0, 0.0, 0.0), servo0=None) -> Trajectory:
             if len(sw.t_s) > 1:
                 xs.append(sw.x_mm[1:]); ys.append(sw.y_mm[1:]); ths.append(sw.theta_rad[1:])
                 sv.append(sw.servo_deg[:, 1:]); idx.append(np.full(len(sw.t_s) - 1, i))
+                ss.append(np.full(len(sw.t_s) - 1, s_done))
                 pose = (float(sw.x_mm[-1]), float(sw.y_mm[-1]), float(sw.theta_rad[-1]))
             servo = target
-        x, y, th, s = (_crab_samples if leg.kind == "crab" else _arc_samples)(robot, leg, pose)
+        x, y, th, s, along = (_crab_samples if leg.kind == "crab" else _arc_samples)(robot, leg, pose)
         xs.append(x[1:]); ys.append(y[1:]); ths.append(th[1:]); sv.append(s[:, 1:])
         idx.append(np.full(len(x) - 1, i))
+        ss.append(s_done + along[1:])
+        s_done += leg.length_mm
         pose = (float(x[-1]), float(y[-1]), float(th[-1]))
         servo = s[:, -1]
         ends.append(pose)
@@ -342,4 +347,4 @@ def simulate(robot, legs, pose0=(0.0, 0.0, 0.0), servo0=None) -> Trajectory:
         time_s += run_time_s(run_mm, run_speed, accel)
     return Trajectory(np.concatenate(xs), np.concatenate(ys), np.concatenate(ths), np.concatenate(sv, axis=1),
                       np.concatenate(idx), tuple(ends), legs, cusps, float(sum(lg.length_mm for lg in legs)),
-                      float(time_s))
+                      float(time_s), np.concatenate(ss))
