@@ -618,16 +618,19 @@ def plan(room, robot, strategy: str = "best") -> CoveragePlan:
     `best` the plan with the highest coverage among those without collision, ties within
     BEST_TIE_PCT points going to the shortest time."""
     if strategy == "best":
-        candidates = []
+        candidates, why = [], []
         for name in STRATEGIES:
             try:
                 candidates.append(plan(room, robot, name))
-            except UserError:
-                continue        # a strategy that cannot plan this room takes no part
-        candidates = [p for p in candidates if _valid(p)]
-        if not candidates:
-            raise UserError(f"{room.name}: no strategy found a plan without collision")
-        return _pick(candidates)
+            except UserError as e:      # a strategy that cannot plan this room takes no part
+                why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
+                why[-1] = f"{name}: {why[-1]}"
+        valid = [p for p in candidates if _valid(p)]
+        if not valid:
+            why += [f"{p.strategy}: collides ({p.coverage.collision_mm2:.0f} mm² outside the free area)"
+                    for p in candidates]
+            raise UserError(f"{room.name}: no strategy plans this room without collision ({'; '.join(why)})")
+        return _pick(valid)
     if strategy == "spiral":
         return plan_spiral(room, robot)
     if strategy not in ("rows", "crab-rows"):

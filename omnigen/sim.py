@@ -177,22 +177,36 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
                      float(cmds.t_s[-1] + FRAME_S), trace, finished)
 
 
-def model_commands(robot, sched, table=None, ir_by_tick=None):
+def model_commands(robot, sched, table=None, ir_by_tick=None, tail_frames: int = 0):
     """(FrameCommands from the run's start, kappa per frame) from the bit-exact twin;
-    ir_by_tick(j) gives the IR bits its tick j sees (default: none)."""
+    ir_by_tick(j) gives the IR bits its tick j sees (default: none). `tail_frames` more frames
+    after the run's end hold its last one (servos as the end left them, motors off), as the
+    firmware's idle frames do."""
     from .control_model import RunModel
     table = table or tables.tables_for(robot)
     fr = RunModel(robot, table, sched.image).frames(ir_by_tick)
     start = _run_start(robot, fr.counts)
-    n = fr.servo_ocr.shape[1]
-    cmds = FrameCommands(np.arange(n) * FRAME_S, fr.servo_ocr, fr.counts,
-                         np.repeat(fr.forward[None, :], 4, axis=0))
+    ocr, counts, fwd = fr.servo_ocr, fr.counts, fr.forward
+    if tail_frames:
+        ocr = np.concatenate([ocr, np.repeat(ocr[:, -1:], tail_frames, axis=1)], axis=1)
+        counts = np.concatenate([counts, np.zeros((2, tail_frames), dtype=counts.dtype)], axis=1)
+        fwd = np.concatenate([fwd, np.repeat(fwd[-1:], tail_frames)])
+    n = ocr.shape[1]
+    cmds = FrameCommands(np.arange(n) * FRAME_S, ocr, counts, np.repeat(fwd[None, :], 4, axis=0))
     return _from(cmds, start), fr.kappa_q32[start:]
 
 
+def _comparison(sched):
+    """How a schedule's driven path is measured, and how long after its end: a schedule may
+    bring its own (a room's coverage schedule: by arc length, with the swept area, and the
+    servos' straightening at the end: omnigen.cover_schedule)."""
+    return getattr(sched, "compare_driven", _compare), getattr(sched, "tail_frames", 0)
+
+
 def run_model(robot, sched, servo_model) -> SimResult:
-    cmds, kappa = model_commands(robot, sched)
-    return _compare(robot, sched, cmds, kappa, servo_model, "model", [])
+    compare, tail = _comparison(sched)
+    cmds, kappa = model_commands(robot, sched, tail_frames=tail)
+    return compare(robot, sched, cmds, kappa, servo_model, "model", [])
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None) -> SimResult:
@@ -221,8 +235,9 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     frames = len(cmds.t_s) - start
     finished = len(model.t_s) <= frames
     n = min(len(model.t_s), frames)
-    fw = _from(cmds, start, start + n)
-    res = _compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
+    compare, tail = _comparison(sched)
+    fw = _from(cmds, start, start + min(n + tail, frames) if finished else start + n)
+    res = compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
     return replace(res, twin=_from(model, 0, n))
 
 
