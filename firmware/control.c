@@ -46,6 +46,7 @@ static uint16_t clear_ticks;    /* consecutive clear samples of the sensors that
 static uint8_t hold_facing;
 /* run */
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
+static uint8_t run_stopped;     /* the run stopped by itself this tick (a cusp's settle, the end) */
 static sched_t sched;
 static sched_check_t builtin_check;
 
@@ -301,10 +302,16 @@ static void tick_drive(void)
     st.speed_q16 = ramp(st.speed_q16, target_q16);
 }
 
+/* A run stops by itself at a cusp and at its end: the tick that reached the segment's end
+ * staged that last (cut) step for the frame now starting, so the motors stop at the next frame,
+ * not at once (control_tick); stops for a command or an obstacle stay immediate. */
 static void tick_run(void)
 {
-    if (sched.state == SCHED_END) { /* the last step has been driven */
-        halt(CONTROL_DONE);
+    if (sched.state == SCHED_END) { /* the last step drives this frame */
+        st.mode = CONTROL_DONE;
+        st.speed_q16 = 0;
+        target_q16 = 0;
+        run_stopped = 1;
         st.steer = CONTROL_STEER_ARC;
         st.steer_value = 0;
         return;
@@ -321,6 +328,7 @@ static void tick_run(void)
     st.steer_value = out.a;
     st.speed_q16 = out.flags & SCHED_FLAG_REVERSE ? -(int32_t)out.ds_q16 : (int32_t)out.ds_q16;
     st.s_q8 = sched_position_q8(&sched);
+    run_stopped = out.ds_q16 == 0; /* settling at a cusp */
 }
 
 void control_tick(uint8_t elapsed)
@@ -333,6 +341,7 @@ void control_tick(uint8_t elapsed)
     if (estop_seq != estop_seen) /* the realtime stop byte arrived since the last tick */
         control_stop();
     obstacle_track();
+    run_stopped = 0;
     if (st.mode == CONTROL_DRIVE)
         tick_drive();
     else if (st.mode == CONTROL_RUN)
@@ -353,7 +362,10 @@ void control_tick(uint8_t elapsed)
     }
     servo_stage(cmd.servo_ocr);
     if (st.speed_q16 == 0) {
-        motor_off(); /* at once: stopping never waits for the frame */
+        if (run_stopped)
+            motor_off_at_frame(); /* the run's last step drives out its frame (tick_run) */
+        else
+            motor_off(); /* at once: a command or an obstacle never waits for the frame */
     } else {
         _Static_assert((int)KIN_LEFT == (int)MOTOR_LEFT && (int)KIN_RIGHT == (int)MOTOR_RIGHT, "side order");
         motor_stage(st.speed_q16 > 0, abs_u32(st.speed_q16), cmd.ratio_q14);

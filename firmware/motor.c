@@ -51,6 +51,19 @@ void motor_off(void)
     counts[0] = counts[1] = 0;
 }
 
+void motor_off_at_frame(void)
+{
+    dither_q16[0] = dither_q16[1] = 0;
+    counts[0] = counts[1] = 0;
+    uint8_t sreg = SREG;
+    cli();
+    next.ocr[MOTOR_LEFT] = next.ocr[MOTOR_RIGHT] = 0; /* the direction stays as staged last */
+    next.tccr[MOTOR_LEFT] = (uint8_t)BOARD_MOTOR_LEFT_MODE;
+    next.tccr[MOTOR_RIGHT] = (uint8_t)BOARD_MOTOR_RIGHT_MODE;
+    next.pending = 1;
+    SREG = sreg;
+}
+
 /* Whole counts (0..256) for this tick; the remainder goes to the next (first-order error
  * diffusion: over n ticks the counts sum to the requested duty within one count). */
 __attribute__((always_inline)) static inline uint16_t dither(uint8_t side, uint32_t duty_q16)

@@ -4,7 +4,8 @@
  * motor calibration (wheel speed = full_duty_speed × (OCR + 1)/256), error-diffused across
  * ticks so that the average duty is the requested one, not just the nearest 1/256.
  * A new duty is staged by the tick and latched at the start of the next servo frame together
- * with the servo commands; stopping is immediate. */
+ * with the servo commands; stopping is immediate, or at the next frame where a run stops by
+ * itself. */
 #ifndef MOTOR_H
 #define MOTOR_H
 
@@ -20,6 +21,10 @@ void motor_off(void);
 /* Stage the next frame's drive: chassis step (mm per tick · 2^16) and the wheel/chassis
  * speed ratio of each side (Q14), in one direction. */
 void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2]);
+/* Both motors off at the start of the next frame: the step staged for this one still drives
+ * (a run's end or a cusp stops there, its last step cut to the segment's end); the dither
+ * restarts from zero. */
+void motor_off_at_frame(void);
 /* From the frame interrupt: apply what was staged. */
 void motor_latch(void);
 /* Duty counts (of 256, 0 = off) each side got at the last motor_stage / motor_off. */

@@ -9,7 +9,8 @@ does with the pins of the compiled ELF; tests require both to agree frame by fra
 
 Frame convention (as the firmware): tick j runs at the start of frame j and stages the servo
 OCRs and motor counts that frame j+1 carries; a tick that stops the motors does so at once,
-in frame j.
+in frame j — unless the run stopped by itself (a cusp's settle, the end): then frame j still
+carries the last step tick j-1 staged, and the motors stop at frame j+1.
 """
 from __future__ import annotations
 
@@ -106,11 +107,11 @@ class RunModel:
         out: list[_Tick] = []
         for j in range(max_ticks):
             ir = ir_by_tick(j) if ir_by_tick else 0
-            halt, held = False, False
+            halt, held, by_itself = False, False, False
             if obstacle:                    # obstacle_track
                 clear = 0 if ir & hold_facing else clear + 1
             if ex.state == sched.END:
-                halt, steer, value, speed = True, STEER_ARC, 0, 0
+                halt, steer, value, speed, by_itself = True, STEER_ARC, 0, 0, True
             else:
                 if ex.state == sched.DRIVE:  # obstacle_holds
                     facing = IR_REAR if ex.seg.flags & sched.FLAG_REVERSE else IR_FRONT
@@ -130,13 +131,16 @@ class RunModel:
                     steer = STEER_CRAB if o.flags & sched.KIND_MASK == sched.KIND_CRAB else STEER_ARC
                     value = o.a
                     speed = -o.ds_q16 if o.flags & sched.FLAG_REVERSE else o.ds_q16
+                    by_itself = o.ds_q16 == 0        # settling at a cusp
             if cmd_key != (steer, value):
                 cmd, cmd_key = self._servo(steer, value), (steer, value)
             if speed == 0:
                 counts, dither = (0, 0), [0, 0]
             else:
                 counts = self._duty(abs(speed), cmd[1], dither)
-            out.append(_Tick(steer, value, cmd[0], counts, speed >= 0, speed == 0, ex.position_q8(), held))
+            # a stop of the run's own (a cusp, the end) lets the frame carry the last step
+            out.append(_Tick(steer, value, cmd[0], counts, speed >= 0, speed == 0 and not by_itself,
+                             ex.position_q8(), held))
             if halt:
                 break
         return out
