@@ -16,16 +16,24 @@ leg has one wheel heading, either may run backwards. So legs are encoded directl
   schedule does) in a segment of its own at the lower speed; then the replay's wheel check of
   every tick (schedule._wheel_over) lowers a segment by 3 % where a wheel is over, as for
   fitted schedules;
-- **positions**: segment boundaries are the plan's cumulative lengths rounded to 1/256 mm, so
-  rounding never accumulates along the schedule; a segment longer than a fine one holds is
-  coarse (1/16 mm, slopes below the coarse limit), its remainder going into a fine one.
+- **positions**: segment boundaries are cumulative lengths rounded to 1/256 mm, so rounding
+  never accumulates along the schedule; a segment longer than a fine one holds is coarse
+  (1/16 mm, slopes below the coarse limit), its remainder going into the next one;
+- **what the servo pulses realize**: every servo command is a whole 0.5 µs tick (0.045°), so
+  the four wheels of a straight or a crab are a few hundredths of a degree from parallel and
+  from the value commanded. Planned with the firmware's own OCRs (realized_servo_deg) and the
+  forward model: a crab's value is chosen among its neighbours for its travel direction (the
+  swing's yaw included) and for a yaw that returns when the servos straighten, the errors left
+  diffused over the crabs (_crab_values); a straight or a crab leg is made longer by its
+  steering's scrub (steering_speed_factor: 99.93 % straight ahead), the schedule's s mapped back
+  onto the plan's (CoverSchedule.plan_s_mm).
 
 The spiral strategy is a path, not legs: it goes through `schedule.schedule_for` (the track
 planner and the fitter) like any other path.
 
 Replay (`replay_legs`): the bit-exact executor (omnigen.sched) stepped tick by tick, each tick
 driven as the legs' motion model drives an arc (the chassis sliding sideways with the swing
-offset) or a crab, and at every cusp — and at the start, from straight ahead, and at the end,
+offset) or a crab (at the direction and scrub its OCRs give), and at every cusp — and at the start, from straight ahead, and at the end,
 where the firmware steers straight again — the servos' swing (`legs.swing`), which yaws the
 chassis into a crab and back. Deviation is measured by arc length s (paths.distance_along): a
 point at s is compared with the plan within MATCH_WINDOW_MM of s only, so a path that retraces
@@ -46,12 +54,13 @@ from .sim import SimResult
 from .schedule import (MATCH_WINDOW_MM, TICK_HZ, braking_mm, check_speed, creep_speed_mm_s, step_q12_floor,
                        table_ratio)
 
+LANE_STRAIGHT_MM = 100.0        # crab_lane_change: straight ahead before and after the crab
 SETTLE_MARGIN_TICKS = 1         # on top of dead time + swing: real servos slow down into their target
 MIN_PIECE_MM = 1.0              # a braking split closer than this to a leg's start takes the whole leg
 SPEED_PASSES = 6
 FINE_MAX_U = sched.MAX_SEGMENT_U                 # 1/256 mm units
 COARSE_RATIO = 1 << (sched.COARSE_SHIFT - sched.FINE_SHIFT)   # fine units per coarse unit (16)
-CRAB_SEARCH_CDEG = 8            # crab values tried either side of the nearest (crab_value_cdeg)
+CRAB_SEARCH_CDEG = 8            # crab values tried either side of the nearest (crab_candidates)
 SWEEP_MM = 10.0                 # a driven path's samples for the sweep: this far apart,
 SWEEP_DEG = 1.0                 # ... or this much servo motion or heading change
 
@@ -288,7 +297,7 @@ def steering_speed_factor(robot, table, kind: int, value: int) -> float:
     (unequal wheel speeds, the tables' domain) are taken at 1."""
     if kind == sched.KIND_ARC and value != 0:
         return 1.0
-    key = (_robot_key(robot), kind, int(value))
+    key = (L._robot_key(robot), kind, int(value))
     if key not in _FACTORS:
         deg = realized_servo_deg(robot, table, kind, value)[:, None]
         vx, vy, _, _ = kinematics.forward_batch(robot.geometry, deg, np.zeros_like(deg), np.ones_like(deg))
@@ -298,9 +307,6 @@ def steering_speed_factor(robot, table, kind: int, value: int) -> float:
 
 _FACTORS: dict = {}
 
-
-def _robot_key(robot):
-    return (robot.sha256, robot.geometry, robot.servo, tuple(robot.modules.items()))
 
 
 def _crab_values(robot, table, legs) -> dict:
@@ -663,10 +669,28 @@ def legs_schedule_for(robot, legs, pose0=(0.0, 0.0, 0.0), room=None, name: str =
     if room is None:
         x0, y0, x1, y1 = footprint.trajectory_sweep(robot, with_end_swing(robot, traj)).bounds
         box = shapely.box(x0 - 1, y0 - 1, x1 + 1, y1 + 1)
-        room = Room(f"{name} (its own bounding box)", box, (), box)
+        room = Room("the box around its sweep", box, (), box)
     cover = coverage.CoveragePlan(name, tuple(pose0), tuple(legs), traj,
                                   coverage=coverage.evaluate(room, robot, traj))
     return _legs_schedule(robot, room, cover, check_speed(robot, speed_mm_s), table)
+
+
+def crab_lane_change(robot, offset_mm: float, length_mm: float, straight_mm: float = LANE_STRAIGHT_MM):
+    """A lane change by crabbing: straight ahead, a crab that moves offset_mm sideways (> 0: to the
+    left) over length_mm along the heading, straight ahead again. The swing into the crab yaws the
+    chassis (legs.crab_yaw_rad), so the crab's angle is the one whose travel, yaw included, is
+    atan(offset / length) (legs.crab_phi_for_travel_deg); the swing out turns the yaw back."""
+    travel = math.degrees(math.atan2(offset_mm, length_mm))
+    lo, hi = L.crab_travel_range_deg(robot)
+    if not lo <= travel <= hi:
+        raise UserError(f"lane change: {offset_mm:g} mm over {length_mm:g} mm needs a crab travelling at "
+                        f"{travel:.2f}° (got more than the robot's {lo:.2f}..{hi:.2f}°; expected a longer lane "
+                        "change)")
+    phi = L.crab_phi_for_travel_deg(robot, travel)
+    legs = [L.crab(math.hypot(offset_mm, length_mm), phi)]
+    if straight_mm > 0:
+        legs = [L.arc(straight_mm)] + legs + [L.arc(straight_mm)]
+    return legs
 
 
 def _legs_schedule(robot, room, cover, speed: float, table) -> CoverSchedule:

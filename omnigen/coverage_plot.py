@@ -53,7 +53,7 @@ def _room_axes(ax, room, cov, paths, title: str) -> None:
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=6, fontsize=7, frameon=False)
+    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7, frameon=False)
 
 
 def _png(fig) -> bytes:
@@ -151,7 +151,6 @@ def schedule_png(cs) -> bytes:
 def run_png(cs, result) -> bytes:
     """`omnigen sim --room… --plot`: the room with what the driven run swept and missed, the
     planned and the driven path; below, the deviation from the plan along s and the heading."""
-    import numpy as np
     room, d = cs.room, result.driven
     c = d.coverage
     rep = result.report()
@@ -160,12 +159,13 @@ def run_png(cs, result) -> bytes:
     p = result.path
     _room_axes(ax, room, c, [(p.x_mm, p.y_mm, {"color": "tab:red", "lw": 0.6}, f"driven ({result.source})"),
                              (ref.x_mm, ref.y_mm, {"color": "#08306b", "lw": 1.6, "alpha": 0.3}, "planned")],
-               f"{cs.cover.strategy} in {room.name}, driven by the {result.source} in simavr: "
+               f"{cs.cover.strategy} in {room.name}, driven by "
+               f"{'the firmware in simavr' if result.source == 'firmware' else 'the firmware twin'}: "
                f"{c.coverage_pct:.2f} % covered, collision {c.collision_mm2:.0f} mm²\n"
                f"deviation from the plan (by arc length) max {rep['max_deviation_mm']:.3f} mm, RMS "
                f"{rep['rms_deviation_mm']:.3f} mm; {rep['duration_s']:.0f} s, {cs.cusps} cusps")
     axd.plot(d.s_mm / 1000, result.deviation_mm, color="tab:red", lw=0.6, label="deviation from the plan (mm)")
-    axd.set_xlabel("s along the schedule (m)")
+    axd.set_xlabel("s along the plan (m)")
     axd.set_ylabel("deviation (mm)")
     axd.grid(alpha=0.3)
     ax2 = axd.twinx()

@@ -1,12 +1,18 @@
 """Coverage plans as schedules: legs -> format-2 segments -> the twin and the firmware."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
+import shapely
 
-from omnigen import cover_schedule as CS, drive_model as dm, legs as L, sched as S, sim
+from conftest import assert_one_error_line, run_omnigen
+from ctest import build_host, run as run_c
+from omnigen import board, cover_schedule as CS, drive_model as dm, generate, legs as L, room as R, sched as S
+from omnigen import schedule, sim, store, tables
+from omnigen.errors import UserError
 from omnigen.robot import load
 
 ROBOT = load("robots/zheng2013.toml")
@@ -54,3 +60,221 @@ def test_every_run_drives_its_last_step(three_runs):
     assert len(got) == len(want) == 3
     for g, w in zip(got, want):
         assert abs(g - w) <= COUNT_MM, (got, want)
+
+
+# ---- legs -> image -> the twin ----------------------------------------------------------------------
+TABLE = tables.tables_for(ROBOT)
+EMPTY = R.rectangle(3000, 2000)
+WITH_TABLE = R.rectangle(4000, 3000, [shapely.box(1600, 1200, 2400, 1800)])
+
+
+@pytest.fixture(scope="module")
+def crab_rows():
+    return CS.cover_schedule_for(ROBOT, EMPTY, "crab-rows", table=TABLE)
+
+
+def _ratio_at(k):
+    return schedule.table_ratio(TABLE, k)
+
+
+def _runs(segments):
+    out = [[]]
+    for g in segments:
+        out[-1].append(g)
+        if g.cusp:
+            out.append([])
+    return out
+
+
+def test_a_room_plan_encodes_checks_and_replays(crab_rows):
+    cs = crab_rows
+    lim = board.sched_limits(ROBOT, TABLE)
+    assert S.segments(cs.image) == list(cs.segments)
+    assert S.check(cs.image, lim, _ratio_at) == S.STATUS_OK          # what the firmware checks
+    # a cusp where the plan stops, none elsewhere; kind and direction change only there
+    assert cs.cusps == cs.cover.cusps == 28
+    runs = _runs(cs.segments)
+    assert len(runs) == len(CS.runs_of(ROBOT, cs.cover.legs)) == 29
+    for run, legs_idx in zip(runs, CS.runs_of(ROBOT, cs.cover.legs)):
+        leg = cs.cover.legs[legs_idx[0]]
+        assert {(g.kind, g.reverse) for g in run} == {(S.KIND_CRAB if leg.kind == "crab" else S.KIND_ARC,
+                                                      leg.reverse)}
+        # the run's length: the plan's, longer by its steering's scrub (0.07 % straight ahead)
+        plan_mm = sum(cs.cover.legs[i].length_mm for i in legs_idx)
+        got = sum(g.length_mm for g in run)
+        assert plan_mm <= got <= plan_mm / 0.999 + 0.01
+        # from rest to rest: the last segment at creep speed
+        assert run[-1].step_q12 == schedule.step_q12_floor(schedule.creep_speed_mm_s(ROBOT, 120.0))
+    # every cusp's settle covers the dead time and the swing to the next run's steering
+    for a, b in zip(cs.segments, cs.segments[1:]):
+        if a.cusp:
+            end = a.a if a.kind == S.KIND_CRAB else S.sched_value_at(S.sched_decode(a.pack()), a.length_q16)
+            swing = np.max(np.abs(CS.servo_of_value(ROBOT, a.kind, end) - CS.servo_of_value(ROBOT, b.kind, b.a)))
+            need_s = ROBOT.servo.dead_time_ms / 1000 + swing / ROBOT.servo.slew_deg_per_s
+            assert a.settle >= math.ceil(need_s * 50 - 1e-9) + 1
+    # no tick commands a wheel beyond its limit (the firmware's arithmetic, its lead)
+    assert schedule._wheel_over(ROBOT, TABLE, cs.image) == []
+    # the bit-exact replay, swings included, against the plan by arc length
+    rep = cs.report()
+    print("3 x 2 m crab rows:", json.dumps(rep))
+    assert rep["max_deviation_mm"] <= 0.3
+    assert rep["coverage_pct"] >= 95 and rep["collision_mm2"] == 0
+    assert rep["bytes"] == len(cs.image) <= store.AREA_BYTES
+
+
+def test_the_c_executor_steps_a_room_schedule_as_the_twin(crab_rows, tmp_path):
+    gen = tmp_path / "gen"
+    generate.write_generated(tables.render_tables(ROBOT, TABLE, "robots/zheng2013.toml"), gen)
+    driver = build_host("sched_driver", tmp_path, core=("sched.c", "kin.c", "bytes.c"), gen=gen,
+                        gen_sources=("tables.c",))
+    f = tmp_path / "room.bin"
+    f.write_bytes(crab_rows.image)
+    cfg = board.config_context(ROBOT, "test", TABLE)
+    settle, lead = cfg["settle_ticks"], cfg["lead_q8"]
+    ex = S.Sched(crab_rows.image)
+    ex.start(settle)
+    want = []
+    while True:
+        state, o = ex.tick(lead)
+        want.append(f"t {state} {o.ds_q16} {o.a} {o.flags} {ex.position_q8()} {ex.step_q16} {ex.index}")
+        if state == S.END:
+            break
+    assert run_c(driver, [f], [f"start {settle}", f"run {lead} 1"]) == want
+    assert sum(1 for line in want if line.split()[1] == str(S.SETTLE)) > 28      # the cusps' settles ran
+
+
+@pytest.mark.parametrize("strategy, bound_mm", [("rows", 1.0), ("spiral", 0.05)])
+def test_other_strategies_encode_and_replay(strategy, bound_mm):
+    cs = CS.cover_schedule_for(ROBOT, EMPTY, strategy, table=TABLE)
+    rep = cs.report()
+    print(f"3 x 2 m {strategy}:", json.dumps(rep))
+    assert S.check(cs.image, board.sched_limits(ROBOT, TABLE), _ratio_at) == S.STATUS_OK
+    assert rep["strategy"] == strategy and rep["collision_mm2"] == 0
+    assert rep["max_deviation_mm"] <= bound_mm
+    assert rep["planner"] == ("track" if strategy == "spiral" else "legs")
+    assert rep["cusps"] == 0
+
+
+def test_the_table_room_fits_the_eeprom():
+    # The 4 m x 3 m room with a table: its best plan's image against the EEPROM's schedule area.
+    cs = CS.cover_schedule_for(ROBOT, WITH_TABLE, "best", table=TABLE)
+    rep = cs.report()
+    print("4 x 3 m with a table:", json.dumps(rep))
+    assert rep["coverage_pct"] >= 90 and rep["collision_mm2"] == 0
+    assert rep["bytes"] <= store.AREA_BYTES
+    assert rep["max_deviation_mm"] <= 0.5
+
+
+def test_a_crab_lane_change_plan():
+    legs = CS.crab_lane_change(ROBOT, 300.0, 1300.0)
+    cs = CS.legs_schedule_for(ROBOT, legs, name="lane change", table=TABLE)
+    ref = cs.reference
+    # the swing into the crab yaws the chassis; the crab's travel, yaw included, makes the offset
+    assert (ref.x_mm[-1], ref.y_mm[-1]) == pytest.approx((1500.0, 300.0), abs=1e-3)
+    assert ref.theta_rad[-1] == pytest.approx(0.0, abs=1e-9)
+    yaw = L.crab_yaw_rad(ROBOT, legs[1].phi_deg)
+    assert np.min(ref.theta_rad) == pytest.approx(yaw, abs=1e-6)
+    assert cs.report()["max_deviation_mm"] <= 0.2
+    with pytest.raises(UserError, match="crab travelling at"):
+        CS.crab_lane_change(ROBOT, 300.0, 1000.0)
+
+
+# ---- the command line --------------------------------------------------------------------------------
+def test_schedule_room_json_and_files(tmp_path):
+    proc = run_omnigen("schedule", "--room-mm", "3000x2000", "--coverage", "crab-rows", "--json",
+                       "--out", tmp_path / "out", "--plot", tmp_path / "out" / "room.png", check=True)
+    rep = json.loads(proc.stdout)
+    assert set(rep) == {"planner", "segments", "bytes", "length_mm", "duration_s", "max_deviation_mm",
+                        "rms_deviation_mm", "infeasible_mm", "departure_mm", "strategy", "coverage_pct",
+                        "collision_mm2", "cusps"}
+    assert rep["strategy"] == "crab-rows" and rep["collision_mm2"] == 0 and rep["cusps"] == 28
+    image = (tmp_path / "out" / "schedule.bin").read_bytes()
+    assert len(image) == rep["bytes"]
+    assert (tmp_path / "out" / "room.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "legs encoded exactly" in (tmp_path / "out" / "schedule.h").read_text()
+
+
+def test_schedule_room_geojson_text_report(tmp_path):
+    room = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "geometry": {"type": "Polygon",
+                                         "coordinates": [[[0, 0], [2500, 0], [2500, 1800], [0, 1800]]]}},
+        {"type": "Feature", "geometry": {"type": "Polygon",
+                                         "coordinates": [[[1000, 700], [1500, 700], [1500, 1100], [1000, 1100]]]}}]}
+    f = tmp_path / "room.geojson"
+    f.write_text(json.dumps(room))
+    proc = run_omnigen("schedule", "--room", f, check=True)
+    out = proc.stdout
+    assert "room: room.geojson, free area 4.300 m², 1 obstacle(s)" in out
+    assert "collision 0 mm²" in out and "fits the EEPROM's 3840-byte schedule area" in out
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--room-mm", "3000by2000"], ["--room-mm", "not a room size"]),
+    (["--room-mm", "3x2"], ["--room-mm", "looks like metres"]),
+    (["--room-mm", "0x2000"], ["--room-mm", "not a positive size"]),
+    (["--room", "missing.geojson"], ["missing.geojson", "not found"]),
+    (["--room-mm", "300x300"], ["300 x 300 mm", "no strategy plans this room", "does not fit"]),
+    (["--room-mm", "600x400", "--coverage", "crab-rows"], ["--coverage crab-rows", "touches a wall"]),
+    (["--room-mm", "3000x2000", "--circle-mm", "500"], ["--circle-mm", "conflicts with --room-mm"]),
+    (["--room-mm", "3000x2000", "--room", "x.geojson"], ["--room", "conflicts with --room-mm"]),
+    (["--room-mm", "3000x2000", "--planner", "clamp"], ["--planner", "does not apply to a room"]),
+    (["--coverage", "rows"], ["--coverage", "only applies to a room"]),
+    (["--room-mm", "3000x2000", "--coverage", "zigzag"], ["--coverage", "invalid choice"]),
+])
+def test_room_options_bad_input_is_one_line(args, fragments, tmp_path):
+    proc = run_omnigen("schedule", *args, "--out", tmp_path / "out", cwd=tmp_path)
+    assert_one_error_line(proc, *fragments)
+    assert not (tmp_path / "out").exists()
+
+
+def test_room_geojson_bad_input_is_one_line(tmp_path):
+    bad = tmp_path / "bad.geojson"
+    bad.write_text('{"type": "Polygon", "coordinates": [[[0, 0], [3000, 0], [0, 2000], [3000, 2000]]]}')
+    assert_one_error_line(run_omnigen("schedule", "--room", bad), "bad.geojson", "not a simple polygon")
+    bad.write_text('{"type": "Polygon"')
+    assert_one_error_line(run_omnigen("schedule", "--room", bad), "bad.geojson", "not JSON")
+
+
+# ---- driven by the firmware in simavr -----------------------------------------------------------------
+@pytest.mark.simavr
+def test_a_crab_lane_change_driven_by_the_firmware():
+    legs = CS.crab_lane_change(ROBOT, 300.0, 1300.0)
+    cs = CS.legs_schedule_for(ROBOT, legs, name="lane change", table=TABLE)
+    elf = sim.firmware_for(ROBOT, cs, "robots/zheng2013.toml")
+    res = sim.run_firmware(ROBOT, cs, elf, SLEW)
+    p = res.path
+    heading = np.degrees(p.theta_rad)
+    end = (p.x_mm[-1], p.y_mm[-1])
+    print(f"crab lane change 300 mm over 1300 mm (phi {legs[1].phi_deg:.2f} deg): end ({end[0]:.3f}, "
+          f"{end[1]:.3f}) mm, heading at the end {heading[-1]:+.4f} deg, during the crab "
+          f"{heading.min():+.3f} deg, max deviation {res.report()['max_deviation_mm']:.3f} mm")
+    assert abs(heading[-1] - heading[0]) <= 0.5
+    assert math.hypot(end[0] - 1500.0, end[1] - 300.0) <= 2.0
+    # the heading during the manoeuvre is the swing's yaw (legs.crab_yaw_rad), and returns
+    assert heading.min() == pytest.approx(math.degrees(L.crab_yaw_rad(ROBOT, legs[1].phi_deg)), abs=0.1)
+    assert res.report()["max_deviation_mm"] <= 2.0
+    np.testing.assert_array_equal(res.commands.servo_ocr[:, :res.twin.servo_ocr.shape[1]], res.twin.servo_ocr)
+
+
+@pytest.mark.simavr
+def test_the_best_plan_of_an_empty_room_driven_by_the_firmware(tmp_path):
+    proc = run_omnigen("sim", "--room-mm", "3000x2000", "--json", "--plot", tmp_path / "run.png", check=True)
+    rep = json.loads(proc.stdout)
+    print("3 x 2 m best, firmware in simavr:", json.dumps(rep))
+    assert rep["strategy"] == "crab-rows" and rep["finished"]
+    assert rep["coverage_pct"] >= 95
+    assert rep["collision_mm2"] == 0
+    assert rep["max_deviation_mm"] <= 2.0
+    assert (tmp_path / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.simavr
+def test_firmware_and_twin_drive_a_room_alike(crab_rows):
+    elf = sim.firmware_for(ROBOT, crab_rows, "robots/zheng2013.toml")
+    fw = sim.run_firmware(ROBOT, crab_rows, elf, SLEW)
+    n = fw.twin.servo_ocr.shape[1]
+    np.testing.assert_array_equal(fw.commands.servo_ocr[:, :n], fw.twin.servo_ocr)
+    np.testing.assert_array_equal(fw.commands.counts[:, :n], fw.twin.counts)
+    on = fw.twin.counts[np.array(sim.SIDE_OF_MODULE)] > 0
+    np.testing.assert_array_equal(fw.commands.forward[:, :n][on], fw.twin.forward[on])
+    assert fw.report()["max_servo_error_ticks"] <= 0.5

@@ -16,8 +16,10 @@ from dataclasses import replace
 from ..errors import UserError
 from ..generate import source_name_for
 
-# The path sources, by argparse dest (one per run; the spiral by default).
+# The path sources, by argparse dest (one per run; the spiral by default). A room is a source too:
+# its coverage plan is the path (omnigen.cover_schedule).
 SOURCES = ("spiral", "circle_mm", "line_mm", "figure8_mm", "lane_change_mm", "y", "x", "r", "csv")
+ROOM_SOURCES = ("room_mm", "room")
 
 
 def register(sub) -> None:
@@ -72,6 +74,14 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
                    help="waypoints x_mm,y_mm joined by a cubic smoothing spline (default: none)")
     g.add_argument("--smoothing-mm", type=finite_float, metavar="MM",
                    help="CSV: allowed RMS distance from the waypoints (default 0: through every one)")
+    g.add_argument("--room-mm", metavar="WxH",
+                   help="cover a W x H mm rectangular room, corners (0, 0) and (W, H) (default: none)")
+    g.add_argument("--room", metavar="FILE",
+                   help="cover a room: a GeoJSON polygon in mm, its holes (or further polygons) furniture "
+                        "(default: none)")
+    g.add_argument("--coverage", choices=("spiral", "rows", "crab-rows", "best"),
+                   help="with a room: the coverage strategy; best: the highest coverage without collision "
+                        "(default best)")
     g.add_argument("--planner", choices=("track", "clamp"), default="track",
                    help="track (the default): a curvature-limited follower that rejoins the ideal path; "
                         "clamp: the paper's rule (radius_min / straight), open loop")
@@ -174,13 +184,57 @@ def schedule_options(args) -> dict:
             "tolerance_mm": DEFAULT_TOLERANCE_MM if args.tolerance_mm is None else args.tolerance_mm}
 
 
+def room_from_args(args):
+    """The room of --room-mm or --room (None without either); a room is the only path source."""
+    from ..cli import given, option_name
+    from ..room import load_room, parse_room_mm
+    rooms = [d for d in ROOM_SOURCES if _given(args, d)]
+    if not rooms:
+        if _given(args, "coverage"):
+            raise UserError(f"{option_name(args, 'coverage')}: only applies to a room (got it without one; "
+                            "expected --room-mm WxH or --room FILE)")
+        return None
+    src = option_name(args, rooms[0])
+    others = [d for d in (*ROOM_SOURCES, *SOURCES, "spacing_mm", "turns", "length_mm", "x_range", "t_range",
+                          "theta_range", "smoothing_mm") if d != rooms[0] and _given(args, d)]
+    if others:
+        raise UserError(f"{option_name(args, others[0])}: conflicts with {src} (got a room and another path "
+                        "option; expected one path source)")
+    if given(args, "planner"):
+        raise UserError(f"{option_name(args, 'planner')}: does not apply to a room (got it with {src}; a room's "
+                        "spiral is planned with track, its rows are legs)")
+    if rooms[0] == "room_mm":
+        return parse_room_mm(args.room_mm, src)
+    return load_room(args.room)
+
+
 def schedule_from_args(args, robot):
-    """path_from_args + schedule_for: what `generate` and `sim` call."""
+    """path_from_args + schedule_for, or a room's coverage schedule: what `generate` and `sim` call."""
     from ..cli import options_for
     from ..schedule import schedule_for
+    room = room_from_args(args)
+    if room is not None:
+        return cover_schedule_from_args(args, robot, room)
     path = path_from_args(args, robot)
     with options_for(args, planner="planner", speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
         return schedule_for(robot, path, **schedule_options(args))
+
+
+def cover_schedule_from_args(args, robot, room):
+    """The room's coverage plan (--coverage, default best) as a schedule; a plan that would
+    touch a wall or an obstacle is refused."""
+    from ..cli import options_for
+    from ..cover_schedule import cover_schedule_for
+    strategy = args.coverage or "best"
+    with options_for(args, speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
+        cs = cover_schedule_for(robot, room, strategy, args.speed_mm_s, args.tolerance_mm)
+    c = cs.cover.coverage
+    if c.collision_mm2 > 1e-6 or c.clearance_violation_mm2 > 1e-6:
+        raise UserError(f"--coverage {strategy}: the plan for {room.name} touches a wall or an obstacle (got "
+                        f"{c.collision_mm2:.0f} mm² of the footprint outside the free area, "
+                        f"{c.clearance_violation_mm2:.0f} mm² within the clearance; expected none: try "
+                        "--coverage best)")
+    return cs
 
 
 # ---- plot ---------------------------------------------------------------------------------------
@@ -293,22 +347,45 @@ def _peak_and_limit(stretch) -> str:
     return f"peak {stretch.peak * 1e6:.4g} /m², limit {stretch.limit * 1e6:.4g} /m²"
 
 
+def _room_report(cs, written) -> str:
+    """The text report of a room's coverage schedule."""
+    from ..store import AREA_BYTES
+    r, c, room = cs.report(), cs.cover.coverage, cs.room
+    fits = (f"fits the EEPROM's {AREA_BYTES}-byte schedule area" if r["bytes"] <= AREA_BYTES else
+            f"more than the EEPROM's {AREA_BYTES}-byte schedule area: build it in (omnigen generate)")
+    how = ("replay (bit-exact, the cusps' swings included)" if cs.base is None else "replay (bit-exact)")
+    lines = [f"room: {room.name}, free area {c.free_mm2 / 1e6:.3f} m²" +
+             (f", {len(room.obstacles)} obstacle(s)" if room.obstacles else ""),
+             f"strategy {r['strategy']}: {cs.path.description}",
+             f"plan: covers {r['coverage_pct']:.2f} % ({c.covered_mm2 / 1e6:.3f} m²), missed "
+             f"{c.missed.area / 1e6:.3f} m², collision {r['collision_mm2']:.0f} mm², closest to a wall or "
+             f"obstacle {c.min_clearance_mm:.1f} mm",
+             f"schedule: {r['segments']} segments, {r['bytes']} bytes ({fits}), {r['length_mm'] / 1000:.2f} m, "
+             f"{r['duration_s']:.1f} s at up to {cs.speed_mm_s:g} mm/s, {r['cusps']} cusps",
+             f"{how}: max deviation {r['max_deviation_mm']:.4f} mm, RMS {r['rms_deviation_mm']:.4f} mm from the plan, "
+             "by arc length"]
+    return "\n".join(lines + [f"wrote {p}" for p in written])
+
+
 def run(args) -> int:
     from ..cli import check_out_dir, check_out_file, load_robot, print_json, write_outputs
+    from ..coverage_plot import schedule_png
+    from ..cover_schedule import CoverSchedule
     from ..schedule import render_schedule
 
     out = check_out_dir(args, "out")                    # before any work: a bad name costs nothing
     plot = check_out_file(args, "plot", ".png", created=out)
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
+    room = isinstance(sched, CoverSchedule)
     outputs = []
     if out is not None:
         outputs.append(("out", out, render_schedule(sched, source_name_for(args.robot)), True))
     if plot is not None:
-        outputs.append(("plot", plot.parent, {plot.name: plot_png(sched)}, False))
+        outputs.append(("plot", plot.parent, {plot.name: schedule_png(sched) if room else plot_png(sched)}, False))
     written = write_outputs(args, outputs) if outputs else []
     if args.json:
         print_json(sched.report())
     else:
-        print(_text_report(sched, written))
+        print(_room_report(sched, written) if room else _text_report(sched, written))
     return 0

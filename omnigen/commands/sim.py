@@ -1,6 +1,6 @@
 """`omnigen sim`: the compiled firmware in simavr (or its bit-exact twin), driven path vs ideal.
 
-    omnigen sim [--robot FILE] [--firmware ELF | --model | --pty] [path options]
+    omnigen sim [--robot FILE] [--firmware ELF | --model | --pty] [path options | --room-mm WxH | --room FILE]
                 [--servo-model robot|ideal] [--slew-deg-s V] [--dead-time-ms T]
                 [--presteer-ms T] [--scenario FILE] [--plot FILE.png] [--json]
 
@@ -101,11 +101,15 @@ def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
 
 JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops",
              "duration_s", "finished")
+# with a room: what the driven run covered (deviation by arc length)
+ROOM_KEYS = ("strategy", "coverage_pct", "collision_mm2", "cusps")
 
 
 def run(args) -> int:
     from .. import sim
     from ..cli import check_out_file, load_robot, print_json, write_outputs
+    from ..cover_schedule import CoverSchedule
+    from ..coverage_plot import run_png
     from ..generate import source_name_for
     from .schedule import schedule_from_args
     plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
@@ -125,6 +129,10 @@ def run(args) -> int:
     servo_model = servo_model_from_args(args, robot)
     ir = read_scenario(args.scenario, robot) if args.scenario else []
     sched = schedule_from_args(args, robot)
+    room = isinstance(sched, CoverSchedule)
+    if room and args.scenario:
+        raise UserError(f"--scenario: not with a room (got it with {sched.path.option}; expected a path: the "
+                        "coverage of a run held by obstacles is not measured)")
     if args.firmware:
         elf = Path(args.firmware)
     elif not args.model:
@@ -134,16 +142,25 @@ def run(args) -> int:
     result = sim.run_model(robot, sched, servo_model) if args.model else \
         sim.run_firmware(robot, sched, elf, servo_model, ir)
     if plot is not None:
-        write_outputs(args, [("plot", plot.parent, {plot.name: sim.plot_png([result], sched)}, False)])
+        png = run_png(sched, result) if room else sim.plot_png([result], sched)
+        write_outputs(args, [("plot", plot.parent, {plot.name: png}, False)])
     rep = result.report()
     if args.json:
-        print_json({k: rep[k] for k in JSON_KEYS})
+        print_json({k: rep[k] for k in JSON_KEYS + (ROOM_KEYS if room else ())})
         return 0
     print(f"{result.source} run of {sched.path.description} ({sched.plan.planner} planner), "
           f"{rep['duration_s']:.1f} s")
+    how = "by arc length" if room else "nearest point"
     print(f"  deviation from the planned path: max {rep['max_deviation_mm']:.3f} mm at "
-          f"{tuple(rep['worst_point_mm'])}, RMS {rep['rms_deviation_mm']:.3f} mm")
-    print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
+          f"{tuple(rep['worst_point_mm'])}, RMS {rep['rms_deviation_mm']:.3f} mm ({how})")
+    if room:
+        c = result.driven.coverage
+        print(f"  covered (the driven path's sweep): {rep['coverage_pct']:.2f} % of {c.free_mm2 / 1e6:.3f} m², "
+              f"missed {c.missed.area / 1e6:.3f} m², collision {rep['collision_mm2']:.0f} mm², closest to a wall "
+              f"or obstacle {c.min_clearance_mm:.1f} mm; {rep['cusps']} cusps")
+        print(f"  the plan covers {sched.cover.coverage.coverage_pct:.2f} %")
+    else:
+        print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
     print(f"  servo pulse error:               max {rep['max_servo_error_ticks']:.3f} ticks")
     print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
     for stop in rep["stops"]:
