@@ -54,7 +54,7 @@ test-quick: setup
 figures: setup
 	$(PY) tools/kinematics_figure.py robots/zheng2013.toml docs/figures/kinematics.png
 	$(OMNIGEN) sim --plot docs/figures/sim_spiral.png
-	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures
+	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures docs/coverage.md
 
 clean:
 	rm -rf $(BUILD)
