@@ -278,3 +278,21 @@ def test_firmware_and_twin_drive_a_room_alike(crab_rows):
     on = fw.twin.counts[np.array(sim.SIDE_OF_MODULE)] > 0
     np.testing.assert_array_equal(fw.commands.forward[:, :n][on], fw.twin.forward[on])
     assert fw.report()["max_servo_error_ticks"] <= 0.5
+
+
+@pytest.mark.simavr
+def test_the_table_room_runs_from_the_eeprom(tmp_path):
+    # The 4 m x 3 m room's schedule stored in the EEPROM (as an upload leaves it) of a firmware
+    # whose built-in schedule is something else: checked after reset, run, driven as planned.
+    cs = CS.cover_schedule_for(ROBOT, WITH_TABLE, "best", table=TABLE)
+    other = CS.legs_schedule_for(ROBOT, CS.crab_lane_change(ROBOT, 300.0, 1300.0), table=TABLE)
+    elf = sim.firmware_for(ROBOT, other, "robots/zheng2013.toml")
+    ee = tmp_path / "ee.bin"
+    ee.write_bytes(store.eeprom_image(cs.image))
+    res = sim.run_firmware(ROBOT, cs, elf, SLEW, uart_extra=[(sim.RUN_AT_S + 0.1, b"?\n")], eeprom=ee)
+    status = next(line for line in res.trace.lines() if line.startswith("status"))
+    assert "src=stored" in status and "sst=ok" in status and f"scrc={cs.crc:04X}" in status
+    rep = res.report()
+    print("4 x 3 m with a table, from the EEPROM, firmware in simavr:", json.dumps(rep))
+    assert rep["finished"] and rep["coverage_pct"] >= 90 and rep["collision_mm2"] == 0
+    assert rep["max_deviation_mm"] <= 2.0
