@@ -9,7 +9,9 @@ once when the speed is 0). `omnigen sim --model` drives the same physics with it
 
 Frame convention (as the firmware): tick j runs at the start of frame j and stages the servo
 OCRs and motor counts frame j+1 carries; a tick that stops the motors does so at once, in
-frame j. Idle frames before `run` are not modelled (servos straight, motors off).
+frame j — unless the run stopped by itself (a cusp's settle, the end): then frame j still
+carries the last step tick j-1 staged, and the motors stop at frame j+1 (motor_off_at_frame).
+Idle frames before `run` are not modelled (servos straight, motors off).
 """
 from __future__ import annotations
 
@@ -52,7 +54,7 @@ class Tick:
     ocr: tuple            # servo OCRs for the next frame
     counts: tuple         # motor counts for the next frame; (0, 0) when stopped
     forward: bool
-    stopped: bool         # motor_off in this tick (this frame)
+    stopped: bool         # motor_off in this tick: this frame carries no step
     s_q8: int
     obstacle: bool
 
@@ -115,10 +117,12 @@ class Control:
         return False
 
     def tick_run(self) -> bool:
-        """Returns whether the motors are held by an obstacle in this tick."""
+        """Returns whether the motors are held by an obstacle in this tick; sets run_stopped when
+        the run stopped by itself (its end, a cusp's settle)."""
         ex = self.sched
         if ex.state == sched.END:
-            self.halt(CONTROL_DONE)
+            self.mode, self.speed_q16 = CONTROL_DONE, 0
+            self.run_stopped = True
             self.steer, self.steer_value = CONTROL_STEER_ARC, 0
             return False
         if ex.state == sched.DRIVE and self.obstacle_holds(
@@ -131,11 +135,13 @@ class Control:
         self.steer_value = out.a
         self.speed_q16 = -out.ds_q16 if out.flags & sched.FLAG_REVERSE else out.ds_q16
         self.s_q8 = ex.position_q8()
+        self.run_stopped = out.ds_q16 == 0           # settling at a cusp
         return False
 
     def control_tick(self, ir: int = 0) -> Tick:
         self.ir = ir
         self.obstacle_track()
+        self.run_stopped = False
         held = self.tick_run() if self.mode == CONTROL_RUN else False
         if self.cmd_key != (self.steer, self.steer_value):
             lookup = kin.kin_crab if self.steer == CONTROL_STEER_CRAB else kin.kin_lookup
@@ -147,8 +153,9 @@ class Control:
             counts = (0, 0)
         else:
             counts = self.motor.motor_stage(abs(self.speed_q16), self.cmd[1])
+        # a stop of the run's own (a cusp, the end) lets this frame carry the last step
         return Tick(self.steer, self.steer_value, self.cmd[0], counts, self.speed_q16 >= 0,
-                    self.speed_q16 == 0, self.s_q8, held)
+                    self.speed_q16 == 0 and not self.run_stopped, self.s_q8, held)
 
 
 def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**6,

@@ -31,9 +31,10 @@ import numpy as np
 import shapely
 
 from . import footprint as fp
-from . import kinematics
+from . import kinematics, paths, planner
 from . import legs as L
 from .errors import UserError
+from .paths import Path
 
 CLEARANCE_MM = 5.0          # planned distance of the footprint from walls and obstacles
 BEST_TIE_PCT = 0.5
@@ -376,7 +377,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
     b = _Builder(robot, (first.x_lo_mm, first.y_mm, 0.0))
     pose0 = b.pose
     remaining = list(plans)
-    at_hi = False
+
     while remaining:
         # the next cell: the one whose nearer end row is closest (up or down), either x end,
         # reachable through a corridor that spans both rows
@@ -403,7 +404,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
         x0 = r0.x_hi_mm if start_hi else r0.x_lo_mm
         if b.legs or abs(b.pose[0] - x0) > 0.05 or abs(b.pose[1] - r0.y_mm) > 0.05:
             _transit_crab(b, corridor, r0.y_mm, x0, travel)
-        at_hi = _cover_cell_crab(b, order, start_hi, bd, travel)
+        _cover_cell_crab(b, order, start_hi, bd, travel)
     return _finish_legs("crab-rows", room, robot, b.legs, pose0, angle)
 
 
@@ -452,7 +453,6 @@ def _plan_trajectory(robot, plan, every: int):
 
 
 def _truncate_path(path, n: int):
-    from .paths import Path
     return Path(path.description + f", first {path.s_mm[n - 1]:.0f} mm", path.option, path.s_mm[:n],
                 path.x_mm[:n], path.y_mm[:n], path.heading_rad[:n], path.kappa_per_mm[:n])
 
@@ -460,7 +460,6 @@ def _truncate_path(path, n: int):
 def plan_spiral(room, robot, spacing_mm: float | None = None, clearance_mm: float = CLEARANCE_MM) -> CoveragePlan:
     """The paper's Archimedean spiral from the free area's most inner point, through the track
     planner, truncated before the footprint (buffered by the clearance) leaves the free area."""
-    from . import paths, planner
     spacing = spacing_mm or kinematics.width_over_wheels_mm(robot.geometry)
     cx, cy, inradius = spiral_start(room)
     # one turn past the nearest wall is enough: the truncation stops before it
@@ -532,7 +531,7 @@ def plan_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0) 
     x0, y0, x1, y1 = cs[0].bounds
     if not cs[0].equals(shapely.box(x0, y0, x1, y1)):
         raise UserError(f"{room.name}: rows: only rectangular rooms are planned with U-turns (use crab-rows)")
-    a, b = bd.half_length_mm, bd.half_width_mm
+    b = bd.half_width_mm
     along, across, qb = _quarter_shift(robot)
     # a turn reaches qb[2] along from its start; it bulges outwards by `out` (steering left
     # slides the chassis right, and the footprint is wider at radius_min), so the lap keeps
@@ -618,16 +617,19 @@ def plan(room, robot, strategy: str = "best") -> CoveragePlan:
     `best` the plan with the highest coverage among those without collision, ties within
     BEST_TIE_PCT points going to the shortest time."""
     if strategy == "best":
-        candidates = []
+        candidates, why = [], []
         for name in STRATEGIES:
             try:
                 candidates.append(plan(room, robot, name))
-            except UserError:
-                continue        # a strategy that cannot plan this room takes no part
-        candidates = [p for p in candidates if _valid(p)]
-        if not candidates:
-            raise UserError(f"{room.name}: no strategy found a plan without collision")
-        return _pick(candidates)
+            except UserError as e:      # a strategy that cannot plan this room takes no part
+                why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
+                why[-1] = f"{name}: {why[-1]}"
+        valid = [p for p in candidates if _valid(p)]
+        if not valid:
+            why += [f"{p.strategy}: collides ({p.coverage.collision_mm2:.0f} mm² outside the free area)"
+                    for p in candidates]
+            raise UserError(f"{room.name}: no strategy plans this room without collision ({'; '.join(why)})")
+        return _pick(valid)
     if strategy == "spiral":
         return plan_spiral(room, robot)
     if strategy not in ("rows", "crab-rows"):

@@ -23,11 +23,11 @@ from . import board, identity, kinematics, sched
 from .codegen import render
 from .errors import ParamError, UserError
 from .fit import fit
+from .kin import kin_lookup
 from .paths import Path, distance_along, spiral
 from .planner import PLANNERS, Plan
 from .planner import plan as make_plan
 from .sched import COARSE_SHIFT, Segment
-from .kin import kin_lookup
 from .tables import tables_for
 from .target import TICK_HZ
 
@@ -391,7 +391,8 @@ def render_schedule(sch: Schedule, source_name: str | None = None) -> dict[str, 
         source=source_name or robot.path, robot=robot, format_version=sched.FORMAT_VERSION,
         path_description=sch.path.description, planner=pl.planner,
         speed=_fmt(sch.speed_mm_s, "g"), accel=_fmt(robot.drive.accel_mm_s2, "g"),
-        creep=_fmt(creep_speed_mm_s(robot, sch.speed_mm_s), "g"), tolerance=_fmt(sch.tolerance_mm, "g"),
+        creep=_fmt(creep_speed_mm_s(robot, sch.speed_mm_s), "g"), tolerance=("none (legs encoded exactly)" if sch.tolerance_mm is None
+                                                                 else _fmt(sch.tolerance_mm, "g") + " mm"),
         radius_min=_fmt(1.0 / pl.limits.kappa_max_per_mm, ".3f"), slew=_fmt(robot.servo.slew_deg_per_s, "g"),
         wheel_limit=_fmt(min(robot.motor.max_wheel_speed_mm_s, robot.motor.full_duty_speed_mm_s), "g"),
         tick_hz=TICK_HZ, max_dev=_fmt(report["max_deviation_mm"], ".4f"),

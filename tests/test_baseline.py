@@ -2,11 +2,12 @@
 what the float model computes (to float32 precision) and builds for the AVR."""
 from __future__ import annotations
 
+import ctest
 import numpy as np
 import pytest
 
-import ctest
-from omnigen import baseline, kinematics as k
+from omnigen import baseline
+from omnigen import kinematics as k
 from omnigen.codegen import write_files
 from omnigen.robot import load
 

@@ -10,8 +10,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
+
 from omnigen import codegen, kinematics, paths, schedule
 from omnigen.errors import ParamError, UserError
 from omnigen.robot import load

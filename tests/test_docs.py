@@ -9,8 +9,8 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import REPO, assert_one_error_line
+
 from omnigen import bench, robot_doc
 from omnigen.errors import UserError
 from omnigen.robot import REQUIRED, SCHEMA, Key

@@ -11,16 +11,28 @@ import subprocess
 import sys
 from pathlib import Path
 
+import ctest
 import numpy as np
 import pytest
-
-import ctest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 
-from omnigen import board, generate, harness, identity, kin, kinematics, protocol, schedule, settings, store, tables
+from omnigen import (
+    board,
+    generate,
+    harness,
+    identity,
+    kin,
+    kinematics,
+    protocol,
+    schedule,
+    settings,
+    store,
+    tables,
+    target,
+)
 from omnigen import robot as robot_mod
 from omnigen import sched as sched_mod
-from omnigen import target, toolchain as build
+from omnigen import toolchain as build
 
 F_CPU = 16_000_000
 CYCLES_PER_TICK = 8              # servo timer: prescaler 8, 0.5 µs

@@ -9,7 +9,6 @@ import importlib.util
 import re
 
 import pytest
-
 from conftest import REPO
 
 _spec = importlib.util.spec_from_file_location("golden", REPO / "tools" / "golden.py")

@@ -6,10 +6,11 @@ from __future__ import annotations
 
 import re
 
-import pytest
-from hypothesis import given, settings, strategies as st
-
 import ctest
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from omnigen import protocol
 
 REPO, CORE = ctest.REPO, ctest.CORE

@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import serial
-
 from conftest import REPO, assert_one_error_line, run_omnigen
-from omnigen import board, drive_model, harness, identity, link, paths, protocol, sched as S, schedule, sim, store, target
+
+from omnigen import board, drive_model, harness, identity, link, paths, protocol, schedule, sim, store, target
+from omnigen import sched as S
 from omnigen.robot import load, parse
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import DEFAULT_ROBOT
+
 from omnigen import harness, latency, link, paths, protocol, sched, schedule, sim, tables, target
 from omnigen.robot import load
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from conftest import assert_one_error_line, run_omnigen
+
 from omnigen.errors import UserError
 from omnigen.robot import load, parse
 

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnigen import generate, harness, kin, protocol, robot as robot_mod, settings, store, tables, toolchain
+from omnigen import generate, harness, kin, protocol, settings, store, tables, toolchain
+from omnigen import robot as robot_mod
 from omnigen.chassis import MODULES
 
 REPO = Path(__file__).resolve().parents[1]

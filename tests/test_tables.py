@@ -11,9 +11,9 @@ import sys
 import venv
 from pathlib import Path
 
+import ctest
 import numpy as np
 import pytest
-import ctest
 from conftest import REPO, assert_one_error_line, run_omnigen
 
 from omnigen import kin, kinematics, tables
