@@ -49,7 +49,10 @@ BENCH_KEYS = (("kin_cycles_min", int), ("kin_cycles_max", int), ("tick_cycles_mi
 TARGETS = (("kin_cycles_max", "<=", 400, "cycles"), ("tick_cycles_max", "<=", 1000, "cycles"),
            ("speedup_worst", ">=", 30, "x"), ("flash_bytes", "<=", target.FLASH_BUDGET_BYTES, "B"),
            ("ram_bytes", "<=", target.RAM_BUDGET_BYTES, "B"), ("generate_s_median", "<=", 2.0, "s"))
-WINDOWS = {"window_empty": None, "window_nop": "bench_nop", "window_kin": "kin_lookup",
+# kin_lookup is an inline dispatch (core/kin.h): the fast path, or the portable one after a run-time
+# reversal; its window holds that test (a load, a test, a branch) and the two calls.
+KIN_DISPATCH = ("kin_lookup_fast", "kin_lookup_portable")
+WINDOWS = {"window_empty": None, "window_nop": "bench_nop", "window_kin": KIN_DISPATCH,
            "window_float": "float_kin_lookup", "window_tick": "sched_tick"}
 
 
@@ -188,9 +191,21 @@ def check_windows(bench_elf: Path, windows: dict | None = None) -> tuple[list[st
     funcs = disassembly(bench_elf)
     set_seq, clear_seq = probe_instructions(bench_elf)
     for name, callee in (WINDOWS if windows is None else windows).items():
+        got = funcs.get(name, [])
+        if isinstance(callee, tuple):       # a dispatch: only its test, its branches and the calls
+            inner = got[len(set_seq):len(got) - len(clear_seq) - 1]
+            calls = sorted(i for i in inner if i.startswith("call "))
+            rest = [i for i in inner if not i.startswith("call ")]
+            if got[:len(set_seq)] == set_seq and got[len(got) - len(clear_seq) - 1:] == clear_seq + ["ret"] \
+                    and calls == sorted(f"call <{c}>" for c in callee) \
+                    and all(i.split()[0] in ("lds", "and", "tst", "breq", "brne", "rjmp") for i in rest) \
+                    and len(rest) <= 4:
+                continue
+            want = set_seq + ["lds", "and", "breq", *(f"call <{c}>" for c in callee), "rjmp"] + clear_seq + ["ret"]
+            raise UserError(f"{bench_elf}: {name} is not a clean window (got {got}; expected about {want}: "
+                            "the compiler moved code between the probe edges)")
         middle = [] if callee is None else [f"call <{callee}>"]
         want = set_seq + middle + clear_seq + ["ret"]
-        got = funcs.get(name, [])
         if got != want:
             raise UserError(f"{bench_elf}: {name} is not a clean window (got {got}; expected {want}: "
                             "the compiler moved code between the probe edges)")

@@ -80,7 +80,9 @@ def test_bench_elf_builds_with_clean_windows(reduced):
     set_seq, clear_seq = bench.check_windows(reduced.elf)
     assert set_seq == ["sbi 0x12, 7"] and clear_seq == ["cbi 0x12, 7"]      # PD7 = PORTD bit 7
     funcs = bench.disassembly(reduced.elf)
-    assert funcs["window_kin"] == ["sbi 0x12, 7", "call <kin_lookup>", "cbi 0x12, 7", "ret"]
+    kin = funcs["window_kin"]
+    assert kin[0] == "sbi 0x12, 7" and kin[-2:] == ["cbi 0x12, 7", "ret"]
+    assert sorted(i for i in kin if i.startswith("call")) == ["call <kin_lookup_fast>", "call <kin_lookup_portable>"]
 
 
 @pytest.mark.avr

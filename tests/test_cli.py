@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import math
 import os
 import subprocess
 import sys
@@ -308,16 +310,21 @@ def test_a_closed_stdout_is_exit_141_and_silent():
 
 
 # ---- angles: pulses and limits -----------------------------------------------------------------
-def test_angles_marks_a_pulse_beyond_the_limit(tmp_path):
+def test_pulse_limits_bound_radius_min_and_angles_prints_pulses(tmp_path):
+    """pulse_max 1800 µs: FL would need 1897 µs at R = 330 mm; radius_min grows until every pulse,
+    with any trim the firmware accepts (servo.trim_range_us), stays within the limits, so 330 mm
+    is refused quoting it, and every accepted command fits (no limit mark)."""
     robot = _robot(tmp_path, "pulse_max_us = 2000.0", "pulse_max_us = 1800.0")
-    out = run_omnigen("angles", "--robot", robot, "--radius-mm", "330", "--radius-mm", "500", check=True).stdout
-    lines = out.splitlines()
-    fl_330 = next(line for line in lines if line.strip().startswith("FL") and "1897.43" in line)
-    assert fl_330.endswith("!")
-    assert "  ! FL: pulse 1897.43 µs beyond servo.pulse_max_us 1800 µs" in out
-    assert sum(line.endswith(" !") for line in lines) == 1       # at R = 500 mm every pulse fits
-    rep = json.loads(run_omnigen("angles", "--robot", robot, "--radius-mm", "330", "--json", check=True).stdout)
-    assert rep["results"][0]["modules"]["FL"]["pulse_us"] == pytest.approx(1897.43, abs=0.01)
+    proc = run_omnigen("angles", "--robot", robot, "--radius-mm", "330")
+    assert proc.returncode == 2 and "radius_min_mm = " in proc.stderr and proc.stderr.count("\n") == 1
+    rmin = float(re.search(r"radius_min_mm = ([0-9.]+)", proc.stderr).group(1))
+    assert rmin > 400
+    out = run_omnigen("angles", "--robot", robot, "--radius-mm", str(math.ceil(rmin)), check=True).stdout
+    assert not any(line.endswith(" !") for line in out.splitlines())
+    rep = json.loads(run_omnigen("angles", "--robot", robot, "--radius-mm", str(math.ceil(rmin)), "--json",
+                                 check=True).stdout)
+    fl = rep["results"][0]["modules"]["FL"]["pulse_us"]
+    assert fl <= 1800 - 50 + 1e-6 and fl > 1800 - 50 - 2        # at radius_min: the limit less the trim range
 
 
 # ---- the robot file -------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ def fuzzers(tmp_path_factory):
     if not shutil.which("clang"):
         pytest.fail("clang is required for the fuzz targets (apt-get install clang libclang-rt-14-dev)")
     out = tmp_path_factory.mktemp("fuzz")
-    proc = subprocess.run(["make", "--no-print-directory", "-f", "tests/fuzz/fuzz.mk", f"BUILD={out}",
+    proc = subprocess.run(["make", "--no-print-directory", f"BUILD={out}",
                            "fuzz-build"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return out
