@@ -51,15 +51,22 @@ static int32_t drive_accel_q16 = CONFIG_ACCEL_STEP_Q16;
 static uint16_t drive_timeout_ticks = CONFIG_DRIVE_TIMEOUT_TICKS;
 static uint16_t ir_clear_ticks = CONFIG_IR_CLEAR_TICKS;
 static uint8_t on_clear_resume = CONFIG_IR_ON_CLEAR_RESUME;
-/* the servo commands of the last (steer, value): a pure function of them and the calibration */
-static kin_cmd_t cmd;
-static int32_t cmd_value;
-static uint8_t cmd_steer = 0xff;
+/* The servo commands of the last (steer, value), a pure function of them and the calibration,
+ * and those of the (steer, value) the next tick is expected to have (prepared between ticks). */
+static kin_cmd_t cmd, cmd_ahead;
+static int32_t cmd_value, ahead_value;
+static uint8_t cmd_steer = 0xff, ahead_steer = 0xff;
 /* run */
 static uint8_t sched_valid;     /* a run was started: pause/resume apply */
 static uint8_t run_stored;      /* ... from the stored schedule (its reads are EEPROM reads) */
 static uint8_t run_stopped;     /* the run stopped by itself this tick (a cusp's settle, the end) */
-static sched_t sched;
+/* The run's schedule state, and a copy the time between ticks has already stepped one tick on
+ * (ahead_ok): the tick takes it when nothing touched the state meanwhile (a hold, a start), the
+ * same result it would compute, computed earlier. */
+static sched_t sched_buf[2];
+static sched_t *sched = &sched_buf[0], *sched_ahead = &sched_buf[1];
+static sched_out_t ahead_out;
+static uint8_t ahead_ok;
 static sched_check_t builtin_check;
 
 static uint8_t read_builtin(uint16_t offset)
@@ -124,7 +131,7 @@ void control_set_obstacle(uint16_t clear_ms, uint8_t resume)
 
 void control_servo_changed(void)
 {
-    cmd_steer = 0xff; /* the next tick looks the servo commands up again */
+    cmd_steer = ahead_steer = 0xff; /* the next tick looks the servo commands up again */
 }
 
 uint8_t control_reads_stored(void)
@@ -142,13 +149,67 @@ const control_state_t *control_state(void)
     return &st;
 }
 
+static int32_t ramp(int32_t speed, int32_t target);
+
+static uint8_t steer_of(uint8_t flags)
+{
+    return (flags & SCHED_KIND_MASK) == SCHED_KIND_CRAB ? CONTROL_STEER_CRAB : CONTROL_STEER_ARC;
+}
+
+static int32_t speed_of(const sched_out_t *out)
+{
+    return out->flags & SCHED_FLAG_REVERSE ? -(int32_t)out->ds_q16 : (int32_t)out->ds_q16;
+}
+
+/* The next tick's work, as far as it is known now (no obstacle, no command in between): the
+ * schedule stepped on a copy, the servo commands and the motor duty it will need. Each is a
+ * cache the tick compares against its own inputs, so a tick's result never depends on it. */
+static uint8_t prepare(void)
+{
+    if (st.mode == CONTROL_RUN && !ahead_ok && sched->state != SCHED_END) {
+        sched_copy(sched_ahead, sched);
+        (void)sched_tick(sched_ahead, CONFIG_LEAD_Q8, &ahead_out);
+        ahead_ok = 1;
+        return 1;
+    }
+    uint8_t steer = st.steer;
+    int32_t value = st.steer_value, speed = st.speed_q16;
+    if (st.mode == CONTROL_RUN && ahead_ok) {
+        steer = steer_of(ahead_out.flags);
+        value = ahead_out.a;
+        speed = speed_of(&ahead_out);
+    } else if (st.mode == CONTROL_DRIVE && !live_settle) {
+        steer = live_steer;
+        value = live_value;
+        speed = ramp(st.speed_q16, target_q16);
+    } else {
+        return 0;
+    }
+    const kin_cmd_t *c = &cmd;
+    if (steer != cmd_steer || value != cmd_value) {
+        if (steer != ahead_steer || value != ahead_value) {
+            if (steer == CONTROL_STEER_CRAB)
+                kin_crab(value, &cmd_ahead);
+            else
+                kin_lookup(value, &cmd_ahead);
+            ahead_steer = steer;
+            ahead_value = value;
+            return 1;
+        }
+        c = &cmd_ahead;
+    }
+    return speed != 0 && motor_prepare(abs_u32(speed), c->ratio_q14);
+}
+
 uint8_t control_idle(void)
 {
     if (builtin_check.status == SCHED_PENDING) {
         (void)sched_check_step(&builtin_check, &control_limits, read_builtin, BUILTIN_CHECK_BYTES);
         return 1;
     }
-    return (st.mode == CONTROL_RUN || st.mode == CONTROL_PAUSE) && sched_prefetch(&sched);
+    if ((st.mode == CONTROL_RUN || st.mode == CONTROL_PAUSE) && sched_prefetch(sched))
+        return 1;
+    return prepare();
 }
 
 /* Motors off at once, no ramp: a command or an obstacle must not coast on under power. The
@@ -249,8 +310,9 @@ uint8_t control_run(void)
         source = read_builtin;
     }
     run_stored = source != read_builtin;
-    sched_open(&sched, source);
-    sched_start(&sched, CONFIG_SETTLE_TICKS);
+    sched_open(sched, source);
+    sched_start(sched, CONFIG_SETTLE_TICKS);
+    ahead_ok = 0;
     sched_valid = 1;
     motor_off();
     st.speed_q16 = 0;
@@ -264,7 +326,8 @@ uint8_t control_pause(void)
     if (st.mode != CONTROL_RUN)
         return LINE_ERR_NOT_RUNNING;
     halt(CONTROL_PAUSE);
-    sched_hold(&sched);
+    sched_hold(sched);
+    ahead_ok = 0;
     return LINE_OK;
 }
 
@@ -357,7 +420,7 @@ static void tick_drive(void)
  * not at once (control_tick); stops for a command or an obstacle stay immediate. */
 static void tick_run(void)
 {
-    if (sched.state == SCHED_END) { /* the last step drives this frame */
+    if (sched->state == SCHED_END) { /* the last step drives this frame */
         st.mode = CONTROL_DONE;
         st.speed_q16 = 0;
         target_q16 = 0;
@@ -366,18 +429,27 @@ static void tick_run(void)
         st.steer_value = 0;
         return;
     }
-    if (sched.state == SCHED_DRIVE
-        && obstacle_holds(sched.seg.flags & SCHED_FLAG_REVERSE ? IR_REAR : IR_FRONT)) {
-        sched_hold(&sched);
+    if (sched->state == SCHED_DRIVE
+        && obstacle_holds(sched_flags(sched) & SCHED_FLAG_REVERSE ? IR_REAR : IR_FRONT)) {
+        sched_hold(sched);
+        ahead_ok = 0;
         st.speed_q16 = 0; /* motors off in this tick (control_tick) */
         return;
     }
     sched_out_t out;
-    (void)sched_tick(&sched, CONFIG_LEAD_Q8, &out);
-    st.steer = (out.flags & SCHED_KIND_MASK) == SCHED_KIND_CRAB ? CONTROL_STEER_CRAB : CONTROL_STEER_ARC;
+    if (ahead_ok) { /* stepped between ticks already: take that state */
+        sched_t *const was = sched;
+        sched = sched_ahead;
+        sched_ahead = was;
+        out = ahead_out;
+        ahead_ok = 0;
+    } else {
+        (void)sched_tick(sched, CONFIG_LEAD_Q8, &out);
+    }
+    st.steer = steer_of(out.flags);
     st.steer_value = out.a;
-    st.speed_q16 = out.flags & SCHED_FLAG_REVERSE ? -(int32_t)out.ds_q16 : (int32_t)out.ds_q16;
-    st.s_q8 = sched_position_q8(&sched);
+    st.speed_q16 = speed_of(&out);
+    st.s_q8 = sched_position_q8(sched);
     run_stopped = out.ds_q16 == 0; /* settling at a cusp */
 }
 
@@ -403,7 +475,9 @@ void control_tick(uint8_t elapsed)
     /* The servo commands are a pure function of (steer, value) and the calibration: while they
      * hold (a drive, straight stretches, idle) the last result stands. */
     if (cmd_steer != st.steer || cmd_value != st.steer_value) {
-        if (st.steer == CONTROL_STEER_CRAB)
+        if (ahead_steer == st.steer && ahead_value == st.steer_value) /* prepared between ticks */
+            cmd = cmd_ahead;
+        else if (st.steer == CONTROL_STEER_CRAB)
             kin_crab(st.steer_value, &cmd);
         else
             kin_lookup(st.steer_value, &cmd);

@@ -111,33 +111,58 @@ void motor_set_inverted(uint8_t mask)
     inverted = mask;
 }
 
-void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2])
+/* The duty of each side (counts of 256 · 2^16, before the dither) for a chassis step and the
+ * sides' speed ratios: the step's duty at ratio 1 and each side's factor, then per side the ratio
+ * (config.h: CONFIG_MOTOR_DUTY_*). Never beyond the robot's limits, whatever was asked (a
+ * schedule is checked against them when it is stored, and this holds even if it were not): the
+ * chassis speed here, each side's wheel speed below (the limit is the model's wheel speed: the
+ * factor scales it as it scales the duty, so the wheel itself never goes faster). */
+static void duties(uint32_t step_q16, const uint16_t ratio_q14[2], uint32_t duty[2])
 {
-    /* The chassis step's duty at ratio 1 and each side's factor, then per side the ratio: two
-     * multiplies a tick (config.h: CONFIG_MOTOR_DUTY_*). */
-    /* Never beyond the robot's limits, whatever was asked (a schedule is checked against them
-     * when it is stored, and this holds even if it were not): the chassis speed here, each
-     * side's wheel speed below (the limit is the model's wheel speed: the factor scales it as it
-     * scales the duty, so the wheel itself never goes faster). */
     if (step_q16 > CONFIG_MAX_STEP_Q16)
         step_q16 = CONFIG_MAX_STEP_Q16;
-    /* A function of the step and the factors alone, which hold for long stretches: recomputed
-     * when one changes. */
-    static uint32_t unit_step_q16, unit[2]; /* 0 -> 0 */
-    static uint8_t unit_gen;
-    if (step_q16 != unit_step_q16 || unit_gen != factor_gen) {
-        unit_step_q16 = step_q16;
-        unit_gen = factor_gen;
-        const uint32_t u = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
-        unit[MOTOR_LEFT] = fixmul_u32_u16_shr16(u << 2, factor_q14[MOTOR_LEFT]);
-        unit[MOTOR_RIGHT] = fixmul_u32_u16_shr16(u << 2, factor_q14[MOTOR_RIGHT]);
+    const uint32_t u = fixmul_u32_u16_shr16(step_q16 << CONFIG_MOTOR_DUTY_PRESHIFT, CONFIG_MOTOR_DUTY_MUL);
+    for (uint8_t s = 0; s < 2; s++) {
+        const uint32_t d = fixmul_u32_u16_shr16(fixmul_u32_u16_shr16(u << 2, factor_q14[s]), ratio_q14[s]);
+        duty[s] = d > cap_q16[s] ? cap_q16[s] : d;
     }
-    uint32_t duty_left = fixmul_u32_u16_shr16(unit[MOTOR_LEFT], ratio_q14[MOTOR_LEFT]);
-    uint32_t duty_right = fixmul_u32_u16_shr16(unit[MOTOR_RIGHT], ratio_q14[MOTOR_RIGHT]);
-    if (duty_left > cap_q16[MOTOR_LEFT])
-        duty_left = cap_q16[MOTOR_LEFT];
-    if (duty_right > cap_q16[MOTOR_RIGHT])
-        duty_right = cap_q16[MOTOR_RIGHT];
+}
+
+/* The duties of the step and ratios the next tick is expected to stage, worked out between ticks
+ * (a cache: motor_stage compares its own inputs with them). */
+static struct {
+    uint32_t step_q16;
+    uint16_t ratio_q14[2];
+    uint8_t gen;
+    uint8_t ok;
+    uint32_t duty[2];
+} ahead;
+
+uint8_t motor_prepare(uint32_t step_q16, const uint16_t ratio_q14[2])
+{
+    if (ahead.ok && ahead.step_q16 == step_q16 && ahead.ratio_q14[0] == ratio_q14[0]
+        && ahead.ratio_q14[1] == ratio_q14[1] && ahead.gen == factor_gen)
+        return 0;
+    duties(step_q16, ratio_q14, ahead.duty);
+    ahead.step_q16 = step_q16;
+    ahead.ratio_q14[0] = ratio_q14[0];
+    ahead.ratio_q14[1] = ratio_q14[1];
+    ahead.gen = factor_gen;
+    ahead.ok = 1;
+    return 1;
+}
+
+void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2])
+{
+    uint32_t duty[2];
+    if (ahead.ok && ahead.step_q16 == step_q16 && ahead.ratio_q14[0] == ratio_q14[0]
+        && ahead.ratio_q14[1] == ratio_q14[1] && ahead.gen == factor_gen) {
+        duty[0] = ahead.duty[0];
+        duty[1] = ahead.duty[1];
+    } else {
+        duties(step_q16, ratio_q14, duty);
+    }
+    const uint32_t duty_left = duty[MOTOR_LEFT], duty_right = duty[MOTOR_RIGHT];
     const uint16_t n_left = dither(MOTOR_LEFT, duty_left);
     const uint16_t n_right = dither(MOTOR_RIGHT, duty_right);
     counts[MOTOR_LEFT] = n_left;

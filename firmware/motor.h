@@ -21,6 +21,9 @@ void motor_off(void);
 /* Stage the next frame's drive: chassis step (mm per tick · 2^16) and the wheel/chassis
  * speed ratio of each side (Q14), in one direction. */
 void motor_stage(uint8_t forward, uint32_t step_q16, const uint16_t ratio_q14[2]);
+/* Between ticks: work out the duties of the step and ratios the next motor_stage is expected to
+ * get (it then only compares and dithers); 1 if it did work. */
+uint8_t motor_prepare(uint32_t step_q16, const uint16_t ratio_q14[2]);
 /* Calibration, outside the tick (settings.c, battery.c): a side's gain (its speed over the
  * model's at one duty, Q2.14), the battery's duty scale (nominal / measured voltage, Q2.14) and
  * which modules' direction pins are inverted (bit m). */

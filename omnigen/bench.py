@@ -134,7 +134,7 @@ def build_bench(robot, table, source_name: str, out_dir: Path, sweep: int = SWEE
     files.update(baseline.render_baseline(robot, source_name))
     files.update(render_inputs(robot, table, values, provenance, source_name))
     gen = out_dir / "gen"
-    write_files(gen, files)
+    write_files(gen, files, parents=True)
     fw = firmware_dir()
     includes = [f"-I{gen}", f"-I{fw}", f"-I{fw / 'core'}", f"-I{bench_dir()}"]
     sources = [fw / "core" / "kin.c", fw / "core" / "sched.c", fw / "core" / "bytes.c", gen / "tables.c", gen / "schedule.c",

@@ -16,16 +16,29 @@ void sched_decode(struct sched_seg *g, const uint8_t b[SCHED_SEGMENT_BYTES])
     g->b = (int32_t)rd32(b + SCHED_AT_SEG_B);
 }
 
+/* d >> 8 or d >> 12 as 16 bits: byte moves and a 4-bit shift of 16 bits, not a 32-bit shift
+ * loop (what avr-gcc makes of a shift by 12 at -Os). */
+static inline uint16_t seg_units(uint8_t flags, uint32_t d)
+{
+    _Static_assert(SCHED_FINE_SHIFT == 8 && SCHED_COARSE_SHIFT == 12, "unit shifts");
+    const uint16_t fine = (uint16_t)(d >> 8);
+    if (!(flags & SCHED_FLAG_COARSE))
+        return fine;
+    return (uint16_t)((uint16_t)(fine >> 4) | (uint16_t)((uint16_t)(uint8_t)(d >> 24) << 12));
+}
+
 int32_t sched_value_at(const struct sched_seg *g, uint32_t d)
 {
     if ((g->flags & SCHED_KIND_MASK) != SCHED_KIND_ARC)
         return g->a;
-    const uint16_t u = (uint16_t)(d >> (g->flags & SCHED_FLAG_COARSE ? SCHED_COARSE_SHIFT : SCHED_FINE_SHIFT));
-    /* a + floor(b * u / 2^16) as hi*u + floor(lo*u / 2^16), b = hi*2^16 + lo: both products fit
-     * 32 bits; the sum wraps like the int32 it ends in (the check keeps the result in range). */
-    const int32_t hi = (int32_t)(g->b >> 16) * (int32_t)u;
-    const uint32_t lo = ((uint32_t)g->b & 0xFFFFu) * u >> 16;
-    return (int32_t)((uint32_t)g->a + (uint32_t)hi + lo);
+    const uint16_t u = seg_units(g->flags, d);
+    /* a + floor(b * u / 2^16) for a signed b: the tick's one multiply on b's two's complement
+     * (floor(b_u * u / 2^16)), less 2^16 * u when b < 0 (b_u = b + 2^32); the sum wraps like
+     * the int32 it ends in (the check keeps the result in range). */
+    uint32_t v = (uint32_t)g->a + fixmul_u32_u16_shr16((uint32_t)g->b, u);
+    if (g->b < 0)
+        v -= (uint32_t)u << 16;
+    return (int32_t)v;
 }
 
 static uint32_t abs32(int32_t v)
@@ -182,8 +195,12 @@ void sched_start(sched_t *s, uint8_t settle_ticks)
 {
     s->index = 0;
     s->pos_q16 = s->lead_q16 = s->step_q16 = s->done_q8 = 0;
+    s->lead_d_q16 = s->lead_step_q16 = 0; /* fixmul(0, lead) = 0: consistent */
+    s->lead_of_q8 = 0;
     s->nxt_ready = 0;
-    read_segment(s, 0, &s->seg);
+    s->seg = &s->buf[0];
+    s->nxt = &s->buf[1];
+    read_segment(s, 0, s->seg);
     s->settle = settle_ticks;
     s->state = settle_ticks ? SCHED_SETTLE : SCHED_DRIVE;
 }
@@ -192,18 +209,21 @@ uint8_t sched_prefetch(sched_t *s)
 {
     if (s->nxt_ready || s->state == SCHED_END || (uint16_t)(s->index + 1u) >= s->count)
         return 0;
-    read_segment(s, (uint16_t)(s->index + 1u), &s->nxt);
+    read_segment(s, (uint16_t)(s->index + 1u), s->nxt);
     s->nxt_ready = 1;
     return 1;
 }
 
-/* Leave the current segment for the next one (decoded ahead by sched_prefetch, or now). */
+/* Leave the current segment for the next one (decoded ahead by sched_prefetch between ticks,
+ * or now): the two buffers swap, nothing is copied. */
 static void enter_next(sched_t *s)
 {
-    s->done_q8 += s->seg.len_q16 >> 8; /* lengths are whole 1/256 mm */
+    s->done_q8 += s->seg->len_q16 >> 8; /* lengths are whole 1/256 mm */
     if (!s->nxt_ready)
-        read_segment(s, (uint16_t)(s->index + 1u), &s->nxt);
+        read_segment(s, (uint16_t)(s->index + 1u), s->nxt);
+    struct sched_seg *const was = s->seg;
     s->seg = s->nxt;
+    s->nxt = was;
     s->nxt_ready = 0;
     s->index++;
 }
@@ -211,39 +231,41 @@ static void enter_next(sched_t *s)
 /* The segment chain ends with the current segment: a cusp or the last one. */
 static uint8_t chain_ends(const sched_t *s)
 {
-    return (s->seg.flags & SCHED_FLAG_CUSP) || (uint16_t)(s->index + 1u) >= s->count;
+    return (s->seg->flags & SCHED_FLAG_CUSP) || (uint16_t)(s->index + 1u) >= s->count;
 }
 
 static int32_t lead_value(sched_t *s, uint32_t at)
 {
-    if (at < s->seg.len_q16)
-        return sched_value_at(&s->seg, at);
+    if (at < s->seg->len_q16)
+        return sched_value_at(s->seg, at);
     if (chain_ends(s))
-        return sched_value_at(&s->seg, s->seg.len_q16);
+        return sched_value_at(s->seg, s->seg->len_q16);
     (void)sched_prefetch(s);
-    uint32_t d = at - s->seg.len_q16;
-    if (d > s->nxt.len_q16)
-        d = s->nxt.len_q16; /* held at the next segment's end */
-    return sched_value_at(&s->nxt, d);
+    uint32_t d = at - s->seg->len_q16;
+    if (d > s->nxt->len_q16)
+        d = s->nxt->len_q16; /* held at the next segment's end */
+    return sched_value_at(s->nxt, d);
 }
 
-uint8_t sched_tick(sched_t *s, uint16_t lead_q8, sched_out_t *out)
+/* Every tick but the common one (below): settling, the end, and a step or a lead position that
+ * reaches the segment's end. */
+static uint8_t sched_tick_full(sched_t *s, uint16_t lead_q8, sched_out_t *out)
 {
     out->ds_q16 = 0;
-    out->flags = s->seg.flags;
+    out->flags = s->seg->flags;
     if (s->state == SCHED_END) {
-        out->a = sched_value_at(&s->seg, s->seg.len_q16);
+        out->a = sched_value_at(s->seg, s->seg->len_q16);
         return SCHED_END;
     }
     if (s->state == SCHED_SETTLE) { /* steer first, then drive: a wheel swinging as it rolls slips */
-        out->a = sched_value_at(&s->seg, 0);
+        out->a = sched_value_at(s->seg, 0);
         if (--s->settle == 0)
             s->state = SCHED_DRIVE;
         return s->state;
     }
     /* the speed: toward the segment's by the image's acceleration */
     uint32_t step = s->step_q16;
-    const uint32_t target = s->seg.step_q16, accel = s->accel_q16;
+    const uint32_t target = s->seg->step_q16, accel = s->accel_q16;
     if (step < target)
         step = target - step > accel ? step + accel : target;
     else
@@ -257,25 +279,25 @@ uint8_t sched_tick(sched_t *s, uint16_t lead_q8, sched_out_t *out)
     out->a = lead_value(s, at);
     /* the advance: within the segment, or on across its end (several short ones if need be);
      * a cusp or the last segment stops it at the end exactly */
-    if (step < s->seg.len_q16 - s->pos_q16) {
+    if (step < s->seg->len_q16 - s->pos_q16) {
         s->pos_q16 += step;
         out->ds_q16 = step;
         return SCHED_DRIVE;
     }
     uint32_t left = step;
     for (;;) {
-        const uint32_t room = s->seg.len_q16 - s->pos_q16;
+        const uint32_t room = s->seg->len_q16 - s->pos_q16;
         if (left < room) {
             s->pos_q16 += left;
             break;
         }
         if (chain_ends(s)) {
             out->ds_q16 = step - left + room;
-            s->pos_q16 = s->seg.len_q16;
+            s->pos_q16 = s->seg->len_q16;
             if ((uint16_t)(s->index + 1u) >= s->count) {
                 s->state = SCHED_END;
             } else { /* a cusp: stop, steer to the next segment, then go on from rest */
-                const uint8_t settle = s->seg.settle;
+                const uint8_t settle = s->seg->settle;
                 enter_next(s);
                 s->pos_q16 = s->lead_q16 = s->step_q16 = 0;
                 s->settle = settle;
@@ -284,10 +306,54 @@ uint8_t sched_tick(sched_t *s, uint16_t lead_q8, sched_out_t *out)
             return s->state;
         }
         left -= room;
-        s->lead_q16 = s->lead_q16 > s->seg.len_q16 ? s->lead_q16 - s->seg.len_q16 : 0;
+        s->lead_q16 = s->lead_q16 > s->seg->len_q16 ? s->lead_q16 - s->seg->len_q16 : 0;
         enter_next(s);
         s->pos_q16 = 0;
     }
     out->ds_q16 = step;
     return SCHED_DRIVE;
+}
+
+/* The common tick: driving, the step and its lead position both inside the current segment. The
+ * same arithmetic as sched_tick_full, on locals: the ramp, the lead distance (recomputed only when
+ * the step changed: it is a function of it), the value, the advance. */
+uint8_t sched_tick(sched_t *s, uint16_t lead_q8, sched_out_t *out)
+{
+    if (s->state != SCHED_DRIVE)
+        return sched_tick_full(s, lead_q8, out);
+    const struct sched_seg *const g = s->seg;
+    uint32_t step = s->step_q16;
+    const uint32_t target = g->step_q16;
+    if (step != target) {
+        const uint32_t accel = s->accel_q16;
+        if (step < target)
+            step = target - step > accel ? step + accel : target;
+        else
+            step = step - target > accel ? step - accel : target;
+    }
+    if (step != s->lead_step_q16 || lead_q8 != s->lead_of_q8) {
+        s->lead_step_q16 = step;
+        s->lead_of_q8 = lead_q8;
+        s->lead_d_q16 = fixmul_u32_u16_shr16(step << 8, lead_q8);
+    }
+    const uint32_t pos = s->pos_q16, len = g->len_q16;
+    uint32_t at = pos + s->lead_d_q16;
+    if (at < s->lead_q16)
+        at = s->lead_q16;
+    if (at >= len || step >= len - pos)
+        return sched_tick_full(s, lead_q8, out); /* it reaches the segment's end: the full tick */
+    s->step_q16 = step;
+    s->lead_q16 = at;
+    s->pos_q16 = pos + step;
+    out->ds_q16 = step;
+    out->flags = g->flags;
+    out->a = sched_value_at(g, at);
+    return SCHED_DRIVE;
+}
+
+void sched_copy(sched_t *dst, const sched_t *src)
+{
+    *dst = *src;
+    dst->seg = &dst->buf[src->seg == &src->buf[0] ? 0 : 1];
+    dst->nxt = &dst->buf[src->nxt == &src->buf[0] ? 0 : 1];
 }

@@ -144,10 +144,13 @@ typedef struct sched {
     uint32_t lead_q16;  /* the lead position, from the current segment's start; never moves back */
     uint32_t step_q16;  /* the speed now */
     uint32_t done_q8;   /* length of the segments before the current one, mm * 2^8 */
-    struct sched_seg seg, nxt;
-    uint8_t nxt_ready;  /* nxt holds segment index + 1 */
+    uint32_t lead_d_q16, lead_step_q16; /* the lead distance and the step it is of (a cache) */
+    uint16_t lead_of_q8;
+    struct sched_seg *seg, *nxt; /* the current segment and the next, two buffers swapped on entry */
+    uint8_t nxt_ready;  /* *nxt holds segment index + 1 */
     uint8_t settle;     /* ticks left in SCHED_SETTLE */
     uint8_t state;      /* sched_state_t */
+    struct sched_seg buf[2];
 } sched_t;
 
 /* An image that passed the check: its count and acceleration; then sched_start. */
@@ -164,9 +167,17 @@ static inline void sched_hold(sched_t *s)
 {
     s->step_q16 = 0;
 }
+/* dst becomes src, its segment buffers its own (the control tick prepares the next tick on a copy
+ * between ticks, and takes it when nothing changed meanwhile). */
+void sched_copy(sched_t *dst, const sched_t *src);
 /* Decode the next segment ahead of the tick (the idle time between ticks); 1 if it read one.
  * Results never depend on it, only the time a tick takes. */
 uint8_t sched_prefetch(sched_t *s);
+/* The current segment's flags: its kind, REVERSE. */
+static inline uint8_t sched_flags(const sched_t *s)
+{
+    return s->seg->flags;
+}
 /* Position along the whole schedule, mm * 2^8. */
 static inline uint32_t sched_position_q8(const sched_t *s)
 {
