@@ -55,7 +55,8 @@ static void usage(FILE *out)
           "  --eeprom FILE       raw EEPROM image: loaded if present, saved at exit\n"
           "  --reset-at T        reset the MCU (reset pin) at T seconds; repeatable\n"
           "  --trace FILE        JSON-lines trace, default stdout ('-')\n"
-          "  --pty               bridge USART0 to a new pty (path printed first), paced\n",
+          "  --pty               bridge USART0 to a new pty (path printed first), paced\n"
+          "  --isr-trace         an 'isr' event per interrupt: vector, first and last cycle\n",
           out);
 }
 
@@ -69,6 +70,27 @@ static void die_usage(const char *fmt, ...)
     fputc('\n', stderr);
     va_end(ap);
     exit(2);
+}
+
+/* Interrupt handlers as they run: simavr keeps the vectors being served on a stack (entered
+ * when it vectors, left at reti). One event per handler, from the cycle of the instruction before
+ * the vectoring to the cycle after its reti: what a timed window may subtract. */
+static void isr_watch(uint64_t before)
+{
+    static uint8_t depth;
+    static uint8_t vector[8];
+    static uint64_t start[8];
+    const uint8_t now = H.avr->interrupts.running_ptr;
+    while (depth < now && depth < 8) {
+        vector[depth] = H.avr->interrupts.running[depth]->vector;
+        start[depth] = before;
+        depth++;
+    }
+    while (depth > now) {
+        depth--;
+        trace_printf("{\"t\":%llu,\"ev\":\"isr\",\"v\":%u,\"end\":%llu}\n",
+                     (unsigned long long)start[depth], (unsigned)vector[depth], (unsigned long long)H.avr->cycle);
+    }
 }
 
 static double parse_number(const char *opt, const char *s, double min)
@@ -285,7 +307,7 @@ struct cli {
 
 static void parse_args(int argc, char **argv, struct cli *cli)
 {
-    enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT };
+    enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT, OPT_ISR_TRACE };
     static const int role_opt[ROLE_COUNT] = {'S', 'M', 'D', 'I', 'P'};
     static const struct option opts[] = {
         {"elf", required_argument, 0, 'e'},
@@ -305,6 +327,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         {"reset-at", required_argument, 0, OPT_RESET_AT},
         {"trace", required_argument, 0, 'o'},
         {"pty", no_argument, 0, 'p'},
+        {"isr-trace", no_argument, 0, OPT_ISR_TRACE},
         {"help", no_argument, 0, 'h'},
         {0, 0, 0, 0},
     };
@@ -345,6 +368,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
             break;
         case 'o': cli->trace_path = optarg; break;
         case 'p': H.pty_mode = 1; break;
+        case OPT_ISR_TRACE: H.isr_trace = 1; break;
         case 'h': usage(stdout); exit(0);
         case '?':
             if (!optopt)
@@ -484,7 +508,10 @@ int main(int argc, char **argv)
             reason = "signal";
             break;
         }
+        const uint64_t before = H.avr->cycle;
         state = avr_run(H.avr);
+        if (H.isr_trace)
+            isr_watch(before);
         if (state == cpu_Done || state == cpu_Crashed) {
             reason = "core";
             break;

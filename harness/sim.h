@@ -102,6 +102,7 @@ struct harness {
     int reset_happened;        /* set by the reset hook, cleared by the run loop */
     int in_reset;              /* outputs are being released by a reset */
     unsigned log_events, log_dropped;
+    int isr_trace;             /* --isr-trace: an event per interrupt handler run */
 };
 
 extern struct harness H;

@@ -73,6 +73,7 @@ class Trace:
     uart_rx: list[tuple[int, bytes]] = field(default_factory=list)            # (t, bytes handed to the UART)
     pwm: list[tuple[int, int, int]] = field(default_factory=list)             # (t, motor ch, on): COM writes
     resets: list[tuple[int, str]] = field(default_factory=list)
+    isr: list[tuple[int, int, int]] = field(default_factory=list)               # (first cycle, cycle after, vector)
     end: dict = field(default_factory=dict)
 
     def lines(self) -> list[str]:
@@ -109,6 +110,8 @@ def parse_trace(text: str) -> Trace:
             tr.uart_rx.append((e["t"], e["text"].encode("latin-1")))
         elif ev == "pwm":
             tr.pwm.append((e["t"], e["ch"], e["on"]))
+        elif ev == "isr":
+            tr.isr.append((e["t"], e["end"], e["v"]))
         elif ev == "reset":
             tr.resets.append((e["t"], e["cause"]))
         elif ev == "end":
@@ -121,7 +124,7 @@ def parse_trace(text: str) -> Trace:
 def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, bytes]] = (),
         ir: list[tuple[float, int, int]] = (), eeprom: str | Path | None = None,
         reset_at: list[float] = (), probe: list[str] = (), build_dir: str | Path = "build",
-        timeout_s: float = 1800) -> Trace:
+        timeout_s: float = 1800, isr: bool = False) -> Trace:
     """Run `elf` for `time_s` simulated seconds; returns the parsed trace."""
     binary = harness_binary(build_dir)
     with tempfile.TemporaryDirectory(prefix="omnigen-sim-") as tmp:
@@ -142,6 +145,8 @@ def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, b
             args += ["--reset-at", repr(float(t))]
         if probe:
             args += ["--probe", ",".join(probe)]
+        if isr:
+            args += ["--isr-trace"]
         proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
         if proc.returncode != 0:
             raise UserError(f"simulator harness failed on {elf} (got: {proc.stderr.strip()}; "

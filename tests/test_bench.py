@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line
 
-from omnigen import __version__, bench, generate, harness, results, tables, toolchain
+from omnigen import __version__, bench, generate, harness, results, schedule, tables, tickcases, toolchain
 from omnigen import robot as robot_mod
 from omnigen.errors import UserError
 
@@ -117,7 +117,7 @@ def test_reduced_run_is_exact_and_repeatable(reduced, table):
     assert report["float_vs_fixed_max_ticks"] <= 1
     assert report["float_max_error_ticks"] <= 0.5 + 0.02
     # The schedule phase stepped the whole default schedule once.
-    duration = bench._define(reduced.elf.parent / "gen" / "schedule.h", "SCHEDULE_DURATION_TICKS")
+    duration = schedule.schedule_for(ROBOT, schedule.default_path(ROBOT)).replay.ticks
     assert a.sched_tick_cycles.size == duration
 
 
@@ -133,13 +133,20 @@ def test_probe_windows_pairs_edges_and_refuses_a_lone_edge():
 
 # ---- the control tick on the shipped firmware -----------------------------------------------------
 @pytest.mark.simavr
-def test_tick_run_covers_the_whole_schedule(tmp_path):
+def test_tick_cases_time_every_tick_and_take_interrupts_out(tmp_path):
     generate.write_generated(generate.generated_files(ROBOT, SOURCE), tmp_path / "gen")
     elf = toolchain.compile_firmware(tmp_path / "gen", tmp_path)
-    run = bench.run_ticks(elf, tmp_path / "gen", ROBOT, SBI_CYCLES)
-    assert run.cycles.size == run.duration_ticks + 1
-    assert "mode=done" in run.status
-    assert run.cycles.min() > run.idle_cycles > 0
+    cases = {c.name: c for c in tickcases.cases(ROBOT)}
+    assert list(cases) == [c for c in bench.TICK_CASES if c != "battery"]
+    spiral = tickcases.measure(cases["spiral"], elf, ROBOT, SBI_CYCLES, tmp_path)
+    # the whole run (the settle, every planned step, the tick that ends it) and the idle ones after
+    assert spiral.own_cycles.size > 8000 and spiral.isr_in_ticks == 0
+    busy = tickcases.measure(cases["drive_telemetry"], elf, ROBOT, SBI_CYCLES, tmp_path)
+    assert busy.isr_in_ticks > 0 and np.all(busy.with_isr_cycles >= busy.own_cycles)
+    assert busy.with_isr_cycles.max() > busy.own_cycles.max()
+    assert busy.isr_frame_max_cycles > 0
+    report = busy.report()
+    assert report["max"] == int(busy.own_cycles.max()) and report["ticks"] == busy.own_cycles.size
 
 
 # ---- bench.json -------------------------------------------------------------------------------------
@@ -149,8 +156,9 @@ def _synthetic():
                        kin_out=np.zeros((3, 6), int), float_out=np.zeros((3, 6), int),
                        sched_tick_cycles=np.array([100, 900]),
                        f_cpu_hz=16_000_000, sim_wall_s=0.1)
-    ticks = bench.TickRun(cycles=np.array([700, 950, 800]), idle_cycles=200, first_tick=5,
-                          duration_ticks=2, status="status mode=done", sim_s=1.0, sim_wall_s=0.1)
+    ticks = {name: tickcases.CaseResult(name, f"the {name} case", np.array([700, 950 - k, 800]),
+                                        np.array([700, 990 - k, 800]), 1, 400 + k, 0.00125)
+             for k, name in enumerate(bench.TICK_CASES)}
     sizes = {"flash_bytes": 9000, "ram_bytes": 500, "table_bytes": 324, "schedule_bytes": 800,
              "text_bytes": 8996, "data_bytes": 4, "bss_bytes": 495, "noinit_bytes": 1}
     return kin, ticks, sizes
@@ -160,13 +168,15 @@ def test_bench_json_has_exactly_the_contract():
     kin, ticks, sizes = _synthetic()
     data = bench.bench_json(kin, ticks, sizes)
     assert list(data) == ["kin_cycles_min", "kin_cycles_max", "tick_cycles_min", "tick_cycles_max",
+                          *(f"tick_cycles_max_{c}" for c in bench.TICK_CASES), "isr_frame_cycles_max",
                           "float_kin_cycles_min", "float_kin_cycles_max", "speedup_worst", "flash_bytes",
                           "ram_bytes", "table_bytes", "schedule_bytes", "f_cpu_hz"]
     assert all(type(v) is int for k, v in data.items() if k != "speedup_worst")
     assert type(data["speedup_worst"]) is float
     assert data["kin_cycles_max"] == 310 and data["float_kin_cycles_min"] == 2800
     assert data["speedup_worst"] == round(16000 / 310, 2)
-    assert data["tick_cycles_max"] == 950
+    assert data["tick_cycles_max"] == 950 and data["tick_cycles_max_battery"] == 945
+    assert data["isr_frame_cycles_max"] == 405
     json.loads(json.dumps(data, allow_nan=False))
 
 
@@ -194,6 +204,7 @@ def test_targets_are_marked():
 
 # ---- results.md -----------------------------------------------------------------------------------
 BENCH = {"kin_cycles_min": 487, "kin_cycles_max": 507, "tick_cycles_min": 794, "tick_cycles_max": 3218,
+         **{f"tick_cycles_max_{c}": 3218 - k for k, c in enumerate(bench.TICK_CASES)}, "isr_frame_cycles_max": 7160,
          "float_kin_cycles_min": 2827, "float_kin_cycles_max": 19367, "speedup_worst": 38.2,
          "flash_bytes": 10468, "ram_bytes": 562, "table_bytes": 324, "schedule_bytes": 818,
          "f_cpu_hz": 16000000}
@@ -232,9 +243,11 @@ def test_results_show_the_details_and_a_missing_sim(tmp_path):
                "kin_equals_model": 1112, "float_max_error_ticks": 0.4997, "fixed_max_error_ticks": 0.5402,
                "float_vs_fixed_max_ticks": 1, "float_vs_fixed_differ": 60, "sched_tick_cycles_min": 98,
                "sched_tick_cycles_max": 973, "sched_tick_cycles_mean": 104.6, "sched_steps": 8577,
-               "tick_count": 8578, "tick_cycles_mean": 1538.4, "tick_cycles_p99": 2328,
-               "tick_worst_index": 620, "tick_idle_cycles": 212, "schedule_duration_ticks": 8577,
-               "spiral_sim_s": 172.55, "spiral_sim_wall_s": 0.586, "generate_command": "omnigen generate --out DIR",
+               "tick_count": 8578,
+               "tick_cases": {"spiral": {"description": "the built-in spiral", "ticks": 8578, "min": 257, "mean": 808.6,
+                                         "p99": 817, "max": 817, "max_with_isr": 817, "isr_in_ticks": 0,
+                                         "isr_frame_max_cycles": 177, "isr_frame_max_pct": 0.055}},
+               "generate_command": "omnigen generate --out DIR",
                "generate_s": [1.9, 2.0, 2.1], "generate_s_median": 2.0,
                "generate_phases_s": {"imports": 0.9, "tables": 0.8, "schedule": 0.3, "render": 0.05},
                "generate_load_avg": 0.5, "cpu_count": 2}
@@ -244,7 +257,8 @@ def test_results_show_the_details_and_a_missing_sim(tmp_path):
     text = page[tmp_path / "results.md"]
     assert "not measured (`omnigen sim` not available)" in text
     assert "| `generate_s_median` | 2 s | <= 2 s | met |" in text
-    assert "| `sched_tick` (per tick of the spiral, reading every segment in the tick) | 98 | 973 |" in text
+    assert "| `sched_tick` alone (bench ELF: each tick of the spiral reading its segments itself) | 98 | 973 |" in text
+    assert "| `spiral`: the built-in spiral | 8578 | 257 | 808.6 | 817 | **817** | 817 | 177 cycles (0.055 %) |" in text
     assert "![spiral: ideal path, schedule and curvature](fig/spiral.png)" in text
 
 
