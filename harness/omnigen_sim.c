@@ -52,6 +52,7 @@ static void usage(FILE *out)
           "  --ir-scenario FILE  lines 't_s sensor level'\n"
           "  --ir-idle 0|1       IR input level when not driven by the scenario, default 1\n"
           "  --uart-script FILE  lines 't_s<TAB>text' (C escapes: \\n \\r \\t \\0 \\\\ \\xNN)\n"
+          "  --adc-script FILE   lines 't_s channel millivolts' (ADC0..7, linear between lines)\n"
           "  --eeprom FILE       raw EEPROM image: loaded if present, saved at exit\n"
           "  --reset-at T        reset the MCU (reset pin) at T seconds; repeatable\n"
           "  --trace FILE        JSON-lines trace, default stdout ('-')\n"
@@ -279,13 +280,15 @@ struct cli {
     const char *trace_path;
     const char *ir_scenario_path;
     const char *uart_script_path;
+    const char *adc_script_path;
     double *reset_at_s;
     int n_resets;
 };
 
 static void parse_args(int argc, char **argv, struct cli *cli)
 {
-    enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT };
+    enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT,
+           OPT_ADC_SCRIPT };
     static const int role_opt[ROLE_COUNT] = {'S', 'M', 'D', 'I', 'P'};
     static const struct option opts[] = {
         {"elf", required_argument, 0, 'e'},
@@ -301,6 +304,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         {"ir-scenario", required_argument, 0, OPT_IR_SCENARIO},
         {"ir-idle", required_argument, 0, OPT_IR_IDLE},
         {"uart-script", required_argument, 0, OPT_UART_SCRIPT},
+        {"adc-script", required_argument, 0, OPT_ADC_SCRIPT},
         {"eeprom", required_argument, 0, 'E'},
         {"reset-at", required_argument, 0, OPT_RESET_AT},
         {"trace", required_argument, 0, 'o'},
@@ -339,6 +343,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
             H.ir_idle_level = optarg[0] - '0';
             break;
         case OPT_UART_SCRIPT: cli->uart_script_path = optarg; break;
+        case OPT_ADC_SCRIPT: cli->adc_script_path = optarg; break;
         case 'E': H.eeprom_path = optarg; break;
         case OPT_RESET_AT:
             cli->reset_at_s[cli->n_resets++] = parse_number("reset-at", optarg, 0);
@@ -400,8 +405,9 @@ static void write_start_event(void)
             trace_printf("%s\"%s\"", i ? "," : "", H.groups[r].pins[i].name);
         trace_printf("]");
     }
-    trace_printf(",\"ir_idle\":%d,\"frame_cycles\":%u,\"pty\":%s}\n", H.ir_idle_level,
-                 H.frame_cycles_nominal, H.pty_mode ? "true" : "false");
+    trace_printf(",\"ir_idle\":%d,\"frame_cycles\":%u,\"avcc_mv\":%u,\"aref_mv\":%u,\"pty\":%s}\n",
+                 H.ir_idle_level, H.frame_cycles_nominal, H.avr->avcc, H.avr->aref,
+                 H.pty_mode ? "true" : "false");
 }
 
 /* Sleep (while listening to the pty) until wall time catches up with simulated time. The
@@ -447,6 +453,10 @@ int main(int argc, char **argv)
     if (cli.ir_scenario_path && script_load_ir(cli.ir_scenario_path, err, sizeof err) != 0)
         die_usage("%s", err);
     if (cli.uart_script_path && script_load_uart(cli.uart_script_path, err, sizeof err) != 0)
+        die_usage("%s", err);
+    if (cli.adc_script_path && script_load_adc(cli.adc_script_path, err, sizeof err) != 0)
+        die_usage("%s", err);
+    if (adc_attach(err, sizeof err) != 0)
         die_usage("%s", err);
     for (int i = 0; i < cli.n_resets; i++)
         events_add((struct event){.kind = EV_RESET,

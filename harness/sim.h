@@ -83,6 +83,7 @@ struct harness {
 
     struct pin_group groups[ROLE_COUNT];
     int ir_idle_level;
+    int adc_scripted;          /* some ADC channel has a voltage script */
 
     struct event *events;
     size_t n_events, next_event;
@@ -131,6 +132,11 @@ size_t uart_pending_bytes(void);
 void uart_finish(void);
 int pty_open(char *err, size_t err_len);
 void pty_poll(int timeout_ms);
+
+/* adc.c: analog inputs */
+#define ADC_SUPPLY_MV 5000     /* AVCC and AREF (and VCC) */
+int script_load_adc(const char *path, char *err, size_t err_len);
+int adc_attach(char *err, size_t err_len);
 
 /* script.c: input files */
 int script_load_ir(const char *path, char *err, size_t err_len);

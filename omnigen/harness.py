@@ -72,6 +72,7 @@ class Trace:
     uart_tx: list[tuple[int, str]] = field(default_factory=list)              # (t, line)
     uart_rx: list[tuple[int, bytes]] = field(default_factory=list)            # (t, bytes handed to the UART)
     pwm: list[tuple[int, int, int]] = field(default_factory=list)             # (t, motor ch, on): COM writes
+    adc: list[tuple[int, int, float, int]] = field(default_factory=list)      # (t, ch, mV, code): a new code sampled
     resets: list[tuple[int, str]] = field(default_factory=list)
     end: dict = field(default_factory=dict)
 
@@ -109,6 +110,8 @@ def parse_trace(text: str) -> Trace:
             tr.uart_rx.append((e["t"], e["text"].encode("latin-1")))
         elif ev == "pwm":
             tr.pwm.append((e["t"], e["ch"], e["on"]))
+        elif ev == "adc":
+            tr.adc.append((e["t"], e["ch"], e["mv"], e["code"]))
         elif ev == "reset":
             tr.resets.append((e["t"], e["cause"]))
         elif ev == "end":
@@ -120,9 +123,10 @@ def parse_trace(text: str) -> Trace:
 
 def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, bytes]] = (),
         ir: list[tuple[float, int, int]] = (), eeprom: str | Path | None = None,
-        reset_at: list[float] = (), probe: list[str] = (), build_dir: str | Path = "build",
-        timeout_s: float = 1800) -> Trace:
-    """Run `elf` for `time_s` simulated seconds; returns the parsed trace."""
+        reset_at: list[float] = (), probe: list[str] = (), adc: list[tuple[float, int, float]] = (),
+        build_dir: str | Path = "build", timeout_s: float = 1800) -> Trace:
+    """Run `elf` for `time_s` simulated seconds; returns the parsed trace. `adc`: the analog
+    inputs as (t_s, channel 0..7, millivolts), linear between a channel's points."""
     binary = harness_binary(build_dir)
     with tempfile.TemporaryDirectory(prefix="omnigen-sim-") as tmp:
         tmpd = Path(tmp)
@@ -136,6 +140,9 @@ def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, b
         if ir:
             (tmpd / "ir.txt").write_text("".join(f"{t!r} {ch} {lv}\n" for t, ch, lv in ir))
             args += ["--ir-scenario", str(tmpd / "ir.txt")]
+        if adc:
+            (tmpd / "adc.txt").write_text("".join(f"{float(t)!r} {int(ch)} {float(mv)!r}\n" for t, ch, mv in adc))
+            args += ["--adc-script", str(tmpd / "adc.txt")]
         if eeprom is not None:
             args += ["--eeprom", str(eeprom)]
         for t in reset_at:

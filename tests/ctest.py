@@ -69,11 +69,12 @@ def build_avr(name: str, out_dir: Path, core: tuple[str, ...] = (), gen: Path | 
                                  _includes(gen, includes), defines)
 
 
-def run_avr(elf: Path, time_s: float = 30.0, timeout: float = 600) -> list[str]:
+def run_avr(elf: Path, time_s: float = 30.0, timeout: float = 600, harness_args=()) -> list[str]:
     """Run a test program's ELF in simavr until it ends (io_end: sleep with interrupts off),
-    at most `time_s` simulated seconds; the lines it sent on USART0."""
+    at most `time_s` simulated seconds; the lines it sent on USART0. `harness_args`: more
+    options of the harness (an input script)."""
     proc = subprocess.run([str(harness.harness_binary(REPO / "build")), "--elf", str(elf),
-                           "--time-s", repr(float(time_s)), *_NO_PINS],
+                           "--time-s", repr(float(time_s)), *_NO_PINS, *map(str, harness_args)],
                           capture_output=True, text=True, timeout=timeout)
     if proc.returncode != 0:
         raise AssertionError(f"the harness failed on {Path(elf).name}: {proc.stderr[-2000:]}")

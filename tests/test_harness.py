@@ -1,7 +1,8 @@
 """The simulator harness (build/harness/omnigen-sim) against its fixture firmware.
 
 The fixture (tests/c/harness_fixture.c) drives every output by a fixed rule, so each
-expected edge below is derived from that rule, not from an earlier run. Every test needs
+expected edge below is derived from that rule, not from an earlier run; the analog inputs are
+tested with tests/c/adc_avr.c, whose codes are checked against the scripted voltages. Every test needs
 the harness binary, which links libsimavr, so all are marked simavr; the whole module
 simulates about 8 s of firmware time in about 2.5 s.
 """
@@ -13,6 +14,9 @@ import time
 from pathlib import Path
 
 import pytest
+
+import ctest
+from omnigen import harness
 
 pytestmark = pytest.mark.simavr
 
@@ -284,6 +288,77 @@ def test_jump_to_address_zero_is_reported(built, tmp_path):
     assert events[-1]["jump0_count"] > 100
 
 
+# ---- analog inputs --------------------------------------------------------------------------
+
+ADC_SCRIPT = """\
+# t_s  channel  mV
+0      0      1000
+0.30   ADC0   1000
+0.60   0      4000     # a ramp from 0.3 s to 0.6 s
+0.60   0      2500     # then a step (the later line of the same time holds)
+0      PF3    4990     # near full scale: simavr alone would read two codes low
+0.90   3      4990
+1.00   3      6000     # above AVCC: clipped to 1023
+"""
+
+
+def adc_script_mv(ch: int, t_s: float) -> float:
+    """ADC_SCRIPT's voltage of channel ch at t_s, computed here from its points."""
+    if ch == 0:
+        return 1000.0 if t_s < 0.3 else 1000 + 3000 * (t_s - 0.3) / 0.3 if t_s < 0.6 else 2500.0
+    if ch == 3:
+        return 4990.0 if t_s < 0.9 else 4990 + 1010 * min(t_s - 0.9, 0.1) / 0.1
+    return 0.0                                        # not scripted: grounded
+
+
+def adc_lines(lines):
+    """tests/c/adc_avr.c's lines as (t_s at the conversion's start, channel, reference mV, code)."""
+    assert lines[-1] == "."
+    out = []
+    for line in lines[:-1]:
+        at, ch, ref, code = line.split()
+        out.append((int(at, 16) * 1024 / F_CPU_HZ, int(ch), 5000 if ref == "A" else 2560, int(code, 16)))
+    return out
+
+
+def check_adc_codes(samples):
+    for t_s, ch, vref, code in samples:
+        mv = adc_script_mv(ch, t_s)
+        expected = min(1023, round(mv / vref * 1024))
+        assert abs(code - expected) <= 1, (t_s, ch, vref, mv, code, expected)
+    # a constant input away from the ramps: the datasheet's floor(Vin * 1024 / Vref) exactly
+    exact = {(3, 5000): 1021, (0, 2560): 400}
+    for t_s, ch, vref, code in samples:
+        if t_s < 0.28 and (ch, vref) in exact:
+            assert code == exact[ch, vref]
+
+
+def test_adc_script_reaches_the_conversions(built, tmp_path):
+    elf = ctest.build_avr("adc_avr", tmp_path)
+    script = tmp_path / "adc.txt"
+    script.write_text(ADC_SCRIPT)
+    samples = adc_lines(ctest.run_avr(elf, 2.0, harness_args=["--adc-script", script]))
+    assert len(samples) == 374
+    check_adc_codes(samples)
+    assert {code for _, ch, _, code in samples if ch == 5} == {0}
+    ramp = [code for t_s, ch, vref, code in samples if ch == 0 and vref == 5000 and 0.3 < t_s < 0.6]
+    assert ramp == sorted(ramp) and ramp[0] < 300 and ramp[-1] > 700
+    assert max(code for _, ch, _, code in samples if ch == 3) == 1023
+
+
+def test_adc_from_python_and_its_trace(built, tmp_path):
+    elf = ctest.build_avr("adc_avr", tmp_path)
+    points = [(0.0, 0, 1000.0), (0.3, 0, 1000.0), (0.6, 0, 4000.0), (0.6, 0, 2500.0),
+              (0.0, 3, 4990.0), (0.9, 3, 4990.0), (1.0, 3, 6000.0)]
+    tr = harness.run(elf, 2.0, adc=points)
+    assert tr.end["state"] == "done"
+    check_adc_codes(adc_lines(tr.lines()))
+    # the trace has each new code sampled on a channel, with the voltage that gave it
+    assert tr.adc[0][1:] == (0, 1000.0, 204)
+    for t, ch, mv, code in tr.adc:
+        assert mv == pytest.approx(adc_script_mv(ch, t / F_CPU_HZ), abs=1e-3)
+
+
 # ---- errors -------------------------------------------------------------------------------
 
 
@@ -316,6 +391,14 @@ def test_jump_to_address_zero_is_reported(built, tmp_path):
         (["ELF", "--time-s", "1", "--uart-script", "nope.txt"], {}, "nope.txt: No such file"),
         (["ELF", "--time-s", "1", "--eeprom", "ee.bin"], {"ee.bin": "short"},
          "ee.bin: 5 bytes, expected a raw 4096-byte EEPROM image"),
+        (["ELF", "--time-s", "1", "--adc-script", "a.txt"], {"a.txt": "0 0 1000\n0.1 8 5\n"},
+         "a.txt:2: unknown channel '8'"),
+        (["ELF", "--time-s", "1", "--adc-script", "a.txt"], {"a.txt": "0 PF1 -3\n"},
+         "a.txt:1: bad voltage '-3'"),
+        (["ELF", "--time-s", "1", "--adc-script", "a.txt"], {"a.txt": "0 PF1\n"},
+         "a.txt:1: expected 't_s channel millivolts'"),
+        (["ELF", "--time-s", "1", "--adc-script", "a.txt"], {"a.txt": "later ADC1 7\n"},
+         "a.txt:1: bad time 'later'"),
     ],
 )
 def test_bad_arguments_exit_2_with_one_error_line(built, tmp_path, args, files, message):
