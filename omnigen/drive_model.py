@@ -1,11 +1,13 @@
 """From what the firmware commands to where the robot goes.
 
 The simulator reads servo pulses and motor duties off the compiled firmware's pins; this module
-turns those per-frame commands into a chassis path: a servo model (dead time, then a
-slew-limited move towards the commanded angle), a motor model (wheel speed proportional to
-duty, open loop), and the forward kinematics (weighted least squares, residual = slip),
-integrated into a pose. The bit-exact model executor feeds the same function, so firmware and
-model runs are compared through identical physics.
+turns those per-frame commands into a chassis path: the pulses decoded with the robot file's
+calibration and then put where the true robot's servos really point (omnigen.true_robot:
+horn offsets, reversed servos), a servo model (dead time, then a slew-limited move towards
+that angle), a motor model (wheel speed proportional to duty, open loop, times the true
+robot's gain of its side and battery factor), and the forward kinematics (weighted least
+squares, residual = slip), integrated into a pose. The bit-exact model executor feeds the same
+functions, so firmware and model runs are compared through identical physics.
 """
 from __future__ import annotations
 
@@ -13,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import kinematics
+from . import kinematics, true_robot
+from .chassis import BY_NAME, MODULES, SIDES
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,30 @@ def servo_response(frame_t_s, cmd_deg, model: ServoModel, t_s):
             angle[:, k] = angle[:, k - 1] + np.clip(target[:, k] - angle[:, k - 1], -step, step)
     rate = np.gradient(angle, t_s, axis=1) if len(t_s) > 1 else np.zeros_like(angle)
     return angle, rate
+
+
+def servo_physical_deg(robot, true: true_robot.TrueRobot, pulse_us) -> np.ndarray:
+    """Where the servos really point (4, F) for pulses (4, F): the angle the firmware meant (the
+    robot file's calibration), mirrored about servo zero where the true robot's servo is wired
+    reversed, plus its horn offset."""
+    pulse = np.asarray(pulse_us, dtype=float)
+    meant = np.stack([kinematics.servo_deg_from_pulse_us(robot, m, pulse[i]) for i, m in enumerate(MODULES)])
+    sign = np.array([-1.0 if true.servo_reversed[m] else 1.0 for m in MODULES])[:, None]
+    offset = np.array([true.servo_offset_deg[m] for m in MODULES])[:, None]
+    return sign * meant + offset
+
+
+def wheel_speed_mm_s(robot, true: true_robot.TrueRobot, counts, forward, t_s) -> np.ndarray:
+    """Signed wheel speeds (4, F) for each side's duty counts of 256 (2, F) and the direction
+    pins (4, F) at simulated times t_s (F,): the robot file's full-duty speed, times the true
+    robot's gain of the module's side, its battery's V(t) / nominal, reversed where its motor is."""
+    side = np.array([SIDES.index(BY_NAME[m].side) for m in MODULES])
+    gain = np.array([true.motor_gain[s] for s in SIDES])[side, None]
+    sign = np.where(np.asarray(forward, dtype=bool), 1.0, -1.0)
+    sign = sign * np.array([-1.0 if true.motor_reversed[m] else 1.0 for m in MODULES])[:, None]
+    duty = np.asarray(counts, dtype=float)[side] / 256.0
+    battery = true_robot.speed_factor(robot, true, t_s)[None, :]
+    return robot.motor.full_duty_speed_mm_s * duty * sign * gain * battery
 
 
 def integrate_pose(t_s, vx, vy, omega, pose0=(0.0, 0.0, 0.0)):

@@ -62,6 +62,11 @@ def _escape(data: bytes) -> str:
     return "".join(out)
 
 
+def adc_script(points) -> str:
+    """The --adc-script text of analog inputs [(t_s, channel 0..7, millivolts)]."""
+    return "".join(f"{float(t)!r} {int(ch)} {float(mv)!r}\n" for t, ch, mv in points)
+
+
 @dataclass
 class Trace:
     freq_hz: int
@@ -141,7 +146,7 @@ def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, b
             (tmpd / "ir.txt").write_text("".join(f"{t!r} {ch} {lv}\n" for t, ch, lv in ir))
             args += ["--ir-scenario", str(tmpd / "ir.txt")]
         if adc:
-            (tmpd / "adc.txt").write_text("".join(f"{float(t)!r} {int(ch)} {float(mv)!r}\n" for t, ch, mv in adc))
+            (tmpd / "adc.txt").write_text(adc_script(adc))
             args += ["--adc-script", str(tmpd / "adc.txt")]
         if eeprom is not None:
             args += ["--eeprom", str(eeprom)]

@@ -18,9 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import drive_model, harness, kinematics, tables
+from . import drive_model, harness, tables, true_robot
 from .board import firmware_config
-from .chassis import MODULES
 from .control import run_frames
 from .errors import UserError
 from .generate import generated_files, write_generated
@@ -59,9 +58,17 @@ class SimResult:
     trace: harness.Trace | None = None
     finished: bool = True                  # the schedule ran to its end within the simulated time
     twin: "FrameCommands | None" = None    # firmware runs: the bit-exact twin's frames, same sensor samples
+    # With a true robot: at each sample, its pose's distance from the pose the same commands
+    # drive on the robot file's robot (None without a true robot)
+    drift_mm: np.ndarray | None = None
 
     def report(self) -> dict:
         worst = int(np.argmax(self.deviation_mm))
+        drift = {} if self.drift_mm is None else {
+            "max_drift_mm": round(float(self.drift_mm.max()), 4),
+            "end_drift_mm": round(float(self.drift_mm[-1]), 4),
+            "driven_mm": round(float(np.sum(np.hypot(np.diff(self.path.x_mm), np.diff(self.path.y_mm)))), 1),
+        }
         return {
             "max_deviation_mm": round(float(self.deviation_mm.max()), 4),
             "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm**2))), 4),
@@ -73,6 +80,7 @@ class SimResult:
             # beyond the contract, for the human report
             "worst_point_mm": [round(float(self.path.x_mm[worst]), 1), round(float(self.path.y_mm[worst]), 1)],
             "departure_mm": round(self.departure_mm, 3),
+            **drift,
         }
 
 
@@ -151,19 +159,19 @@ def _from(cmds: FrameCommands, start: int, stop: int | None = None) -> FrameComm
 
 
 # ---- the physics and the comparison ----------------------------------------------------------------
-def drive_commands(robot, cmds: FrameCommands, servo_model, pose0) -> drive_model.DrivenPath:
-    pulse_us = (cmds.servo_ocr + 1) * 0.5
-    servo_deg = np.stack([kinematics.servo_deg_from_pulse_us(robot, m, pulse_us[i])
-                          for i, m in enumerate(MODULES)])
-    side = np.array(SIDE_OF_MODULE)
-    wheel = robot.motor.full_duty_speed_mm_s * cmds.counts[side] / 256.0 * np.where(cmds.forward, 1.0, -1.0)
+def drive_commands(robot, cmds: FrameCommands, servo_model, pose0, true=true_robot.IDEAL,
+                   t0_s: float = 0.0) -> drive_model.DrivenPath:
+    """The chassis path of the commands, on the true robot; t0_s = the simulated time of the
+    run's first frame (the battery's clock)."""
+    servo_deg = drive_model.servo_physical_deg(robot, true, (cmds.servo_ocr + 1) * 0.5)
+    wheel = drive_model.wheel_speed_mm_s(robot, true, cmds.counts, cmds.forward, t0_s + cmds.t_s)
     return drive_model.drive(robot, cmds.t_s, servo_deg, wheel, servo_model, pose0=pose0)
 
 
 def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None,
-             finished=True) -> SimResult:
+             finished=True, true=true_robot.IDEAL, t0_s: float = 0.0) -> SimResult:
     plan = sched.plan
-    path = drive_commands(robot, cmds, servo_model, sched.path.pose0)
+    path = drive_commands(robot, cmds, servo_model, sched.path.pose0, true, t0_s)
     # The planned chassis path from where the run starts, servos straight at pose0, through the
     # slide of the first steering (planner.chassis_path) to the first node, to where the end's
     # straightening of the servos slides it back by the swing offset.
@@ -175,8 +183,12 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     dep = distance_to_polyline(path.x_mm, path.y_mm, plan.ideal.x_mm, plan.ideal.y_mm)
     ideal, _ = tables.ideal_ocr(robot, kappa_q32)
     err = np.abs(cmds.servo_ocr[:, :len(kappa_q32)] - ideal)
+    drift = None
+    if not true.ideal:
+        calibrated = drive_commands(robot, cmds, servo_model, sched.path.pose0)
+        drift = np.hypot(path.x_mm - calibrated.x_mm, path.y_mm - calibrated.y_mm)
     return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,
-                     float(cmds.t_s[-1] + FRAME_S), trace, finished)
+                     float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift)
 
 
 def model_commands(robot, sched, table=None, ir_by_tick=None):
@@ -191,20 +203,27 @@ def model_commands(robot, sched, table=None, ir_by_tick=None):
     return _from(cmds, start), fr.kappa_q32[start:]
 
 
-def run_model(robot, sched, servo_model) -> SimResult:
+def run_model(robot, sched, servo_model, true=true_robot.IDEAL) -> SimResult:
+    """The twin's commands through the physics, on the true robot `true`. On the battery's clock
+    the twin's run starts at the first tick after `run` arrives, RUN_AT_S + a frame (the
+    firmware's starts there too, give or take the phase of its frames)."""
     cmds, kappa = model_commands(robot, sched)
-    return _compare(robot, sched, cmds, kappa, servo_model, "model", [])
+    return _compare(robot, sched, cmds, kappa, servo_model, "model", [], true=true,
+                    t0_s=RUN_AT_S + FRAME_S)
 
 
-def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None) -> SimResult:
+def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,
+                 true=true_robot.IDEAL) -> SimResult:
     """Run the ELF: `run` at RUN_AT_S, IR events [(t_s, sensor, level)], until the schedule's
     duration plus a margin (obstacle holds extend it). `sched` is the schedule the firmware
-    runs: its built-in one, or the one stored in the `eeprom` image file."""
+    runs: its built-in one, or the one stored in the `eeprom` image file (which the harness
+    saves back at the end: pass a copy to keep the file). `true`: the true robot the pins
+    drive; its battery reaches the firmware's ADC pin."""
     hold_s = sum(max(0.0, robot.ir.clear_ms / 1000 + 0.5) for _, _, lv in ir_events
                  if lv == (0 if robot.ir.active_low else 1))
     time_s = RUN_AT_S + sched.duration_s + MARGIN_S + hold_s + (max((t for t, _, _ in ir_events), default=0))
     tr = harness.run(elf, time_s, robot=robot, uart=[(RUN_AT_S, b"run\n"), *uart_extra], ir=list(ir_events),
-                     eeprom=eeprom)
+                     eeprom=eeprom, adc=true_robot.adc_points(robot, true))
     if tr.resets:
         raise UserError(f"sim: the firmware reset during the run (got {tr.resets[0][1]} at "
                         f"{tr.resets[0][0] / F_CPU_HZ:.3f} s; expected none)")
@@ -223,7 +242,8 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     finished = len(model.t_s) <= frames
     n = min(len(model.t_s), frames)
     fw = _from(cmds, start, start + n)
-    res = _compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
+    res = _compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished,
+                   true=true, t0_s=float(t0[start] / tr.freq_hz))
     return replace(res, twin=_from(model, 0, n))
 
 

@@ -2,28 +2,34 @@
 
     omnigen sim [--robot FILE] [--firmware ELF | --model | --pty] [path options]
                 [--servo-model robot|ideal] [--slew-deg-s V] [--dead-time-ms T]
-                [--presteer-ms T] [--scenario FILE] [--plot FILE.png] [--json]
+                [--presteer-ms T] [--scenario FILE] [--true-robot FILE] [--eeprom FILE]
+                [--plot FILE.png] [--json]
 
 Default firmware: the one for the requested robot and path, generated and built into
 build/sim/<key>/ when missing. `--pty` starts the harness on a pseudo-terminal of its own and
-prints its path alone on the first line, for pyserial and for people.
+prints its path alone on the first line, for pyserial and for people. `--true-robot` drives a
+robot that differs from its file (omnigen.true_robot); `--eeprom` starts the firmware with an
+EEPROM image, which a run reads and leaves unchanged and `--pty` saves at exit.
 """
 from __future__ import annotations
 
 import math
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .. import plotting, sim
+from .. import plotting, sim, store, true_robot
 from ..chassis import MODULES
 from ..drive_model import ServoModel
 from ..errors import UserError
 from ..generate import source_name_for
-from ..harness import harness_binary, pin_args
+from ..harness import adc_script, harness_binary, pin_args
+from ..sched import image_crc
 from .args import add_robot_arg, check_out_file, finite_float, load_robot, print_json, write_outputs
 from .schedule import add_path_args, schedule_from_args
 
@@ -40,8 +46,12 @@ def register(sub) -> None:
     p.add_argument("--pty", action="store_true",
                    help="run the firmware on a pseudo-terminal, paced to real time, until killed (default: off)")
     p.add_argument("--eeprom", metavar="FILE",
-                   help="--pty: the simulated EEPROM image, loaded if it exists, saved at exit "
-                        "(default: a blank EEPROM, not saved)")
+                   help="the simulated EEPROM image (4096 bytes): a run reads it and leaves it unchanged; "
+                        "--pty loads it if it exists and saves it at exit (default: a blank EEPROM)")
+    p.add_argument("--true-robot", metavar="FILE",
+                   help="the robot the simulator drives differs from the robot file as FILE says: servo "
+                        "offsets and reversal, motor gains, a battery profile on the ADC (docs/sim.md; "
+                        "default: exactly the robot file)")
     add_path_args(p)
     p.add_argument("--servo-model", choices=("robot", "ideal"), default="robot",
                    help="robot (the default): the robot file's slew rate and dead time; ideal: instant servos")
@@ -106,15 +116,17 @@ def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
 
 JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops",
              "duration_s", "finished")
+DRIFT_KEYS = ("max_drift_mm", "end_drift_mm", "driven_mm")      # with --true-robot
 
 
 def run(args) -> int:
     plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
-    if args.eeprom and not args.pty:
-        raise UserError("--eeprom: only with --pty (got it without; expected --pty --eeprom FILE)")
+    if args.eeprom and args.model:
+        raise UserError("--eeprom: needs the firmware (got --model; the twin reads no EEPROM)")
     if args.eeprom and not Path(args.eeprom).parent.is_dir():
         raise UserError(f"--eeprom: the directory {str(Path(args.eeprom).parent)!r} does not exist (got "
                         f"{args.eeprom!r}; expected FILE in an existing directory)")
+    eeprom = read_eeprom(args.eeprom) if args.eeprom and not args.pty else None
     if args.model and args.pty:
         raise UserError("--pty: needs the firmware (got --model; the twin has no serial port)")
     if args.model and args.scenario:
@@ -123,30 +135,52 @@ def run(args) -> int:
         raise UserError(f"--firmware: not found (got {args.firmware!r}; expected an ELF built by "
                         "`make` or `omnigen build`)")
     robot = sim.with_presteer(load_robot(args), args.presteer_ms)
+    true = true_robot.load(args.true_robot) if args.true_robot else true_robot.IDEAL
+    adc = true_robot.adc_points(robot, true)          # checks the battery against the wiring
     servo_model = servo_model_from_args(args, robot)
     ir = read_scenario(args.scenario, robot) if args.scenario else []
     sched = schedule_from_args(args, robot)
+    if eeprom is not None:
+        check_stored_schedule(args.eeprom, eeprom, sched)
     if args.firmware:
         elf = Path(args.firmware)
     elif not args.model:
         elf = sim.firmware_for(robot, sched, source_name_for(args.robot))
     if args.pty:
-        return _pty(robot, elf, args.eeprom)
-    result = sim.run_model(robot, sched, servo_model) if args.model else \
-        sim.run_firmware(robot, sched, elf, servo_model, ir)
+        return _pty(robot, elf, args.eeprom, adc)
+    if args.model:
+        result = sim.run_model(robot, sched, servo_model, true)
+    else:
+        with tempfile.TemporaryDirectory(prefix="omnigen-ee-") as tmp:
+            copy = None
+            if eeprom is not None:           # the harness saves its EEPROM at exit: a copy keeps the file
+                copy = Path(tmp) / "eeprom.bin"
+                shutil.copyfile(args.eeprom, copy)
+            result = sim.run_firmware(robot, sched, elf, servo_model, ir, eeprom=copy, true=true)
     if plot is not None:
         write_outputs(args, [("plot", plot.parent, {plot.name: plotting.sim_png([result], sched)}, False)])
     rep = result.report()
     if args.json:
-        print_json({k: rep[k] for k in JSON_KEYS})
+        out = {k: rep[k] for k in JSON_KEYS}
+        if args.true_robot:
+            out.update(true_robot=args.true_robot, **{k: rep[k] for k in DRIFT_KEYS if k in rep})
+        print_json(out)
         return 0
     print(f"{result.source} run of {sched.path.description} ({sched.plan.planner} planner), "
           f"{rep['duration_s']:.1f} s")
+    if args.true_robot:
+        print(f"  true robot: {args.true_robot} ({true_robot.describe(true)})")
+    if eeprom is not None:
+        what = "its stored schedule" if store.stored_image(eeprom) is not None else "no stored schedule"
+        print(f"  EEPROM: {args.eeprom} ({what}; read, left unchanged)")
     print(f"  deviation from the planned path: max {rep['max_deviation_mm']:.3f} mm at "
           f"{tuple(rep['worst_point_mm'])}, RMS {rep['rms_deviation_mm']:.3f} mm")
     print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
     print(f"  servo pulse error:               max {rep['max_servo_error_ticks']:.3f} ticks")
     print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
+    if "max_drift_mm" in rep:
+        print(f"  drift from the robot file's robot: max {rep['max_drift_mm']:.1f} mm, at the end "
+              f"{rep['end_drift_mm']:.1f} mm; driven {rep['driven_mm']:.0f} of {sched.plan.length_mm:.0f} mm")
     for stop in rep["stops"]:
         cleared = "never cleared" if stop["cleared_t_s"] is None else f"cleared at {stop['cleared_t_s']:.3f} s"
         print(f"  obstacle at {stop['t_s']:.3f} s: motors off after {stop['latency_ms']:.2f} ms; {cleared}")
@@ -162,15 +196,46 @@ def run(args) -> int:
     return 0
 
 
-def _pty(robot, elf, eeprom=None) -> int:
+def read_eeprom(path: str) -> bytes:
+    """The EEPROM image a run starts with: an existing file of the chip's size."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise UserError(f"--eeprom: not found (got {path!r}; expected an EEPROM image, e.g. saved by "
+                        "`omnigen sim --pty --eeprom FILE`)") from None
+    except OSError as e:
+        raise UserError(f"--eeprom: cannot read {path} (got {e.strerror}; expected a readable file)") from None
+    if len(data) != store.EEPROM_BYTES:
+        raise UserError(f"--eeprom: not an EEPROM image (got {path!r}, {len(data)} bytes; expected a raw "
+                        f"{store.EEPROM_BYTES}-byte image)")
+    return data
+
+
+def check_stored_schedule(path: str, eeprom: bytes, sched) -> None:
+    """A stored schedule is what the firmware runs: the path options must be the ones it was
+    made with, so that the run is measured against its plan."""
+    stored = store.stored_image(eeprom)
+    if stored is not None and stored != sched.image:
+        raise UserError(f"--eeprom: {path} holds a stored schedule other than the path options' (got image CRC "
+                        f"0x{image_crc(stored):04x}, the path's is 0x{image_crc(sched.image):04x}; "
+                        "expected the path options the stored schedule was made with: the firmware runs it)")
+
+
+def _pty(robot, elf, eeprom=None, adc=()) -> int:
     """Hand over to the harness in pty mode: it prints the pty's path on its first line. A
-    SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too."""
+    SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too. `adc`:
+    the battery's points at its ADC pin (t_s, channel, mV), the harness's clock."""
     cmd = [str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)]
     if eeprom:
         cmd += ["--eeprom", str(eeprom)]
-    sys.stdout.flush()
-    proc = subprocess.Popen(cmd)
-    forward = lambda signum, frame: proc.send_signal(signum)  # noqa: E731
-    signal.signal(signal.SIGTERM, forward)
-    signal.signal(signal.SIGINT, forward)
-    return proc.wait()
+    with tempfile.TemporaryDirectory(prefix="omnigen-pty-") as tmp:
+        if adc:
+            script = Path(tmp) / "adc.txt"
+            script.write_text(adc_script(adc))
+            cmd += ["--adc-script", str(script)]
+        sys.stdout.flush()
+        proc = subprocess.Popen(cmd)
+        forward = lambda signum, frame: proc.send_signal(signum)  # noqa: E731
+        signal.signal(signal.SIGTERM, forward)
+        signal.signal(signal.SIGINT, forward)
+        return proc.wait()
