@@ -18,6 +18,8 @@ import numpy as np
 from . import kinematics, true_robot
 from .chassis import BY_NAME, MODULES, SIDES
 
+ARRIVAL_TOLERANCE_S = 1e-9     # a command's arrival and a sample time that coincide (servo_response)
+
 
 @dataclass(frozen=True)
 class ServoModel:
@@ -52,7 +54,11 @@ def servo_response(frame_t_s, cmd_deg, model: ServoModel, t_s):
     """
     cmd = np.asarray(cmd_deg, dtype=float)
     frame_t = np.asarray(frame_t_s, dtype=float)
-    idx = np.clip(np.searchsorted(frame_t + model.dead_time_s, t_s, side="right") - 1, 0, len(frame_t) - 1)
+    # A sample at a command's arrival sees it. Arrivals fall on sample times by construction
+    # (dead time 20 ms, frames cut into substeps), so compare within a nanosecond: the frame
+    # times read off the trace and the twin's differ in their last bits.
+    arrival = frame_t + model.dead_time_s - ARRIVAL_TOLERANCE_S
+    idx = np.clip(np.searchsorted(arrival, t_s, side="right") - 1, 0, len(frame_t) - 1)
     target = cmd[:, idx]
     if np.isinf(model.slew_deg_per_s):
         # An ideal servo jumps; the rate below spreads each jump over the sample steps around
