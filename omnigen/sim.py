@@ -58,8 +58,8 @@ class SimResult:
     trace: harness.Trace | None = None
     finished: bool = True                  # the schedule ran to its end within the simulated time
     twin: "FrameCommands | None" = None    # firmware runs: the bit-exact twin's frames, same sensor samples
-    # With a true robot: at each sample, its pose's distance from the pose the same commands
-    # drive on the robot file's robot (None without a true robot)
+    # With a true-robot file: at each sample, its pose's distance from the pose the same
+    # commands drive on the robot file's robot (None without one)
     drift_mm: np.ndarray | None = None
 
     def report(self) -> dict:
@@ -184,7 +184,7 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     ideal, _ = tables.ideal_ocr(robot, kappa_q32)
     err = np.abs(cmds.servo_ocr[:, :len(kappa_q32)] - ideal)
     drift = None
-    if not true.ideal:
+    if true.path is not None:                # a true-robot file was given, even an ideal one
         calibrated = drive_commands(robot, cmds, servo_model, sched.path.pose0)
         drift = np.hypot(path.x_mm - calibrated.x_mm, path.y_mm - calibrated.y_mm)
     return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,

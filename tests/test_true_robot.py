@@ -1,0 +1,328 @@
+"""The true robot (omnigen/true_robot.py): its file, the drive model applying it, the battery on
+the ADC, and omnigen sim with --true-robot and --eeprom."""
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+import ctest
+from conftest import REPO, assert_one_error_line, run_omnigen
+from omnigen import drive_model, harness, kinematics, paths, schedule, sim, store, true_robot
+from omnigen.chassis import MODULES
+from omnigen.errors import UserError
+from omnigen.robot import load
+
+ROBOT = load("robots/zheng2013.toml")
+SLEW = drive_model.ServoModel.from_robot(ROBOT)
+# trims of +3/-2/+4/-1 degrees and side gains of 0.94/1.03: an uncalibrated robot
+UNCALIBRATED = """\
+[servo_offset_deg]
+FL = 3.0
+FR = -2.0
+RL = 4.0
+RR = -1.0
+
+[motor_gain]
+left = 0.94
+right = 1.03
+"""
+GAINS = "[motor_gain]\nleft = 0.94\nright = 1.03\n"
+FL_OFFSET = "[servo_offset_deg]\nFL = 3.0\n"
+
+
+def true_from(text: str) -> true_robot.TrueRobot:
+    return true_robot.parse(text, "true.toml")
+
+
+# ---- the file ----------------------------------------------------------------------------------
+BAD_FILES = [
+    ("[servo_trim]\nFL = 1\n", ("servo_trim: unknown section", "[servo_offset_deg]")),
+    ("[servo_offset_deg]\nXX = 1\n", ("servo_offset_deg.XX: unknown key", "FL, FR, RL, RR")),
+    ('[servo_offset_deg]\nFL = "3"\n', ("servo_offset_deg.FL: wrong type", "a number")),
+    ("[servo_offset_deg]\nFL = 90\n", ("servo_offset_deg.FL: out of range", "<= 45")),
+    ("[servo_offset_deg]\nFL = nan\n", ("servo_offset_deg.FL: out of range",)),
+    ("[servo_reversed]\nRL = 1\n", ("servo_reversed.RL: wrong type", "true or false")),
+    ("[motor_reversed]\nFR = \"yes\"\n", ("motor_reversed.FR: wrong type",)),
+    ("[motor_gain]\nleft = 0\n", ("motor_gain.left: out of range", "> 0")),
+    ("[motor_gain]\ncenter = 1\n", ("motor_gain.center: unknown key", "left, right")),
+    ("motor_gain = 3\n", ("motor_gain: wrong type", "a table [motor_gain]")),
+    ("[battery]\ndivider = 3\n", ("battery.voltage_v: missing key", "[[0, 12.6], [170, 10.5]]")),
+    ("[battery]\nvoltage_v = [12.6]\n", ("battery.voltage_v: wrong shape", "[t_s, V] pairs")),
+    ("[battery]\nvoltage_v = [[0, 12.6], [0, 11]]\n", ("battery.voltage_v[1][0]: not after", "> 0 s")),
+    ("[battery]\nvoltage_v = [[0, 0]]\n", ("battery.voltage_v[0][1]: out of range", "> 0")),
+    ("[battery]\nvoltage_v = [[0, 12]]\nadc_channel = 9\n", ("battery.adc_channel", "0..7")),
+    ("[battery]\nvoltage_v = [[0, 12]]\ndivider = 0.5\n", ("battery.divider: out of range", ">= 1")),
+    ("[motor_gain\n", ("(file): not valid TOML",)),
+]
+
+
+@pytest.mark.parametrize("text, fragments", BAD_FILES)
+def test_bad_file_is_one_error(text, fragments):
+    with pytest.raises(UserError) as e:
+        true_from(text)
+    message = str(e.value)
+    assert "\n" not in message and message.startswith("true.toml: "), message
+    for f in fragments:
+        assert f in message, (f, message)
+    assert "(got " in message and "expected " in message
+
+
+@pytest.mark.parametrize("text, fragments", [
+    (BAD_FILES[3][0], ("true.toml", "servo_offset_deg.FL", "90")),
+    # the pin voltage is checked against the wiring: 16 V / 3 is beyond AREF
+    ("[battery]\nvoltage_v = [[0, 12.6], [10, 16]]\n", ("true.toml", "battery.voltage_v", "<= 15 V", "AREF")),
+])
+def test_bad_file_on_the_command_line(tmp_path, text, fragments):
+    (tmp_path / "true.toml").write_text(text)
+    proc = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "true.toml")
+    assert_one_error_line(proc, *fragments)
+    assert proc.stdout == ""
+
+
+def test_missing_file_is_one_error_line(tmp_path):
+    proc = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "nope.toml")
+    assert_one_error_line(proc, "nope.toml", "not found", "true-robot TOML file")
+
+
+def test_omitted_sections_are_ideal():
+    assert true_from("").ideal and true_robot.IDEAL.ideal
+    t = true_from("[servo_reversed]\nRL = true\n")
+    assert not t.ideal
+    assert t.servo_offset_deg == {m: 0.0 for m in MODULES}
+    assert t.servo_reversed == {"FL": False, "FR": False, "RL": True, "RR": False}
+    assert t.motor_gain == {"left": 1.0, "right": 1.0} and t.battery is None
+    # ideal: no battery to feed while the robot file has none
+    assert true_robot.adc_points(ROBOT, t) == []
+
+
+def test_the_example_in_docs_sim_md_loads():
+    text = (REPO / "docs" / "sim.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    t = true_from(block)
+    assert t.servo_offset_deg["FL"] == 3.0 and t.servo_reversed["RL"] is True
+    assert t.motor_gain == {"left": 0.94, "right": 1.03}
+    assert t.battery.voltage_at([0, 85, 170, 200]).tolist() == pytest.approx([12.6, 11.55, 10.5, 10.5])
+
+
+def test_battery_wiring_without_robot_battery_keys():
+    # robot files without [battery]: channel and divider from the true-robot file, 12 V nominal
+    t = true_from("[battery]\nvoltage_v = [[0, 12.6], [100, 10.5]]\nadc_channel = 2\ndivider = 4\n")
+    assert not hasattr(ROBOT, "battery") or ROBOT.battery is None
+    assert true_robot.adc_points(ROBOT, t) == [(0.0, 2, 3150.0), (100.0, 2, 2625.0)]
+    assert true_robot.speed_factor(ROBOT, t, [0, 50]) == pytest.approx([12.6 / 12.0, 11.55 / 12.0])
+    default = true_from("[battery]\nvoltage_v = [[0, 12.0]]\n")
+    assert true_robot.adc_points(ROBOT, default) == [(0.0, 0, 4000.0)]
+
+
+# ---- the drive model ---------------------------------------------------------------------------
+def test_physical_servo_angle_offset_and_reversal():
+    meant = np.array([[10.0, -5.0], [20.0, 0.0], [-7.0, 3.0], [0.0, 36.0]])
+    pulse = np.stack([kinematics.servo_pulse_us(ROBOT, m, meant[i]) for i, m in enumerate(MODULES)])
+    ideal = drive_model.servo_physical_deg(ROBOT, true_robot.IDEAL, pulse)
+    np.testing.assert_allclose(ideal, meant, atol=1e-9)
+    t = true_from("[servo_offset_deg]\nFL = 3\nRL = -1.5\n[servo_reversed]\nRL = true\n")
+    got = drive_model.servo_physical_deg(ROBOT, t, pulse)
+    np.testing.assert_allclose(got[0], meant[0] + 3, atol=1e-9)
+    np.testing.assert_allclose(got[2], -meant[2] - 1.5, atol=1e-9)     # mirrored about servo zero
+    np.testing.assert_allclose(got[[1, 3]], meant[[1, 3]], atol=1e-9)
+
+
+def test_wheel_speed_gain_battery_and_reversal():
+    counts = np.array([[128, 256], [64, 0]])
+    forward = np.array([[True, False]] * 4)
+    full = ROBOT.motor.full_duty_speed_mm_s
+    ideal = drive_model.wheel_speed_mm_s(ROBOT, true_robot.IDEAL, counts, forward, [0.0, 1.0])
+    np.testing.assert_allclose(ideal, [[full / 2, -full], [full / 4, 0], [full / 2, -full], [full / 4, 0]])
+    t = true_from("[motor_gain]\nleft = 0.9\nright = 1.1\n[motor_reversed]\nRR = true\n"
+                  "[battery]\nvoltage_v = [[0, 12.0], [10, 10.0]]\n")
+    got = drive_model.wheel_speed_mm_s(ROBOT, t, counts, forward, [0.0, 5.0])
+    battery = np.array([1.0, 11.0 / 12.0])
+    np.testing.assert_allclose(got, ideal * np.array([0.9, 1.1, 0.9, -1.1])[:, None] * battery[None, :])
+
+
+@pytest.fixture(scope="module")
+def line_sched():
+    return schedule.schedule_for(ROBOT, paths.line(1000.0))
+
+
+def test_fl_offset_turns_the_driven_path(line_sched):
+    straight = sim.run_model(ROBOT, line_sched, SLEW)
+    off = sim.run_model(ROBOT, line_sched, SLEW, true_from(FL_OFFSET))
+    heading = [math.degrees(r.path.theta_rad[-1]) for r in (straight, off)]
+    lateral = [float(np.max(np.abs(r.path.y_mm))) for r in (straight, off)]
+    rep = off.report()
+    print(f"\n1 m line, FL +3°: heading {heading[1]:.2f}° (without {heading[0]:.1e}°), lateral {lateral[1]:.1f} mm "
+          f"(without {lateral[0]:.1e} mm), driven {rep['driven_mm']:.0f} mm, end drift {rep['end_drift_mm']:.0f} mm")
+    assert abs(heading[0]) < 1e-6 and lateral[0] < 1e-6
+    assert heading[1] > 0.5 and lateral[1] > 2.0
+    assert straight.drift_mm is None and rep["max_drift_mm"] > 100.0
+
+
+def test_battery_voltage_scales_the_distance(line_sched):
+    ideal = sim.run_model(ROBOT, line_sched, SLEW)
+    charged = sim.run_model(ROBOT, line_sched, SLEW, true_from("[battery]\nvoltage_v = [[0, 12.6]]\n"))
+    # every wheel 12.6 / 12 as fast: the same straight line, 5 % longer
+    assert charged.path.x_mm[-1] == pytest.approx(ideal.path.x_mm[-1] * 12.6 / 12.0, rel=1e-9)
+    assert np.max(np.abs(charged.path.y_mm)) < 1e-6
+
+
+def test_uncalibrated_spiral_in_the_model():
+    sched = schedule.schedule_for(ROBOT, schedule.default_path(ROBOT))
+    half_spacing_mm = kinematics.width_over_wheels_mm(ROBOT.geometry) / 2
+    reps = {}
+    for name, text in (("gains 0.94/1.03", GAINS), ("trims +3/-2/+4/-1° and gains", UNCALIBRATED)):
+        res = sim.run_model(ROBOT, sched, SLEW, true_from(text))
+        dev = res.deviation_mm
+        thirds = [float(dev[i * len(dev) // 3:(i + 1) * len(dev) // 3].max()) for i in range(3)]
+        reps[name] = rep = res.report()
+        print(f"\nspiral, model, {name}: max deviation {rep['max_deviation_mm']:.1f} mm (by thirds "
+              f"{', '.join(f'{d:.1f}' for d in thirds)}), max drift {rep['max_drift_mm']:.0f} mm, "
+              f"driven {rep['driven_mm']:.0f} of {sched.plan.length_mm:.0f} mm")
+        if name.startswith("gains"):
+            assert thirds[2] > 1.5 * thirds[0]            # it grows with the distance driven
+            assert 20.0 < rep["max_deviation_mm"] < half_spacing_mm
+    # the nearest-point deviation from a spiral cannot exceed about half its spacing: the drift
+    # (time-aligned, against the calibrated robot) is the figure that keeps growing
+    un = reps["trims +3/-2/+4/-1° and gains"]
+    assert un["max_deviation_mm"] <= half_spacing_mm + 1.0
+    assert un["max_drift_mm"] > 10 * un["max_deviation_mm"]
+
+
+# ---- the EEPROM option's checks -----------------------------------------------------------------
+def test_eeprom_for_a_run_is_checked(tmp_path):
+    proc = run_omnigen("sim", "--line-mm", "300", "--eeprom", tmp_path / "none.bin")
+    assert_one_error_line(proc, "--eeprom", "not found", "none.bin")
+    (tmp_path / "short.bin").write_bytes(b"\xff" * 100)
+    proc = run_omnigen("sim", "--line-mm", "300", "--eeprom", tmp_path / "short.bin")
+    assert_one_error_line(proc, "--eeprom", "100 bytes", "4096")
+    proc = run_omnigen("sim", "--model", "--line-mm", "300", "--eeprom", tmp_path / "short.bin")
+    assert_one_error_line(proc, "--eeprom", "--model")
+
+
+def test_eeprom_with_another_stored_schedule_is_refused(tmp_path):
+    other = schedule.schedule_for(ROBOT, paths.line(200.0))
+    ee = tmp_path / "ee.bin"
+    ee.write_bytes(store.eeprom_image(other.image))
+    proc = run_omnigen("sim", "--line-mm", "300", "--eeprom", ee)
+    assert_one_error_line(proc, "--eeprom", "ee.bin", "stored schedule", "path options")
+
+
+# ---- in simavr ---------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def lane():
+    sched = schedule.schedule_for(ROBOT, paths.lane_change(300.0, 1500.0))
+    return sched, sim.firmware_for(ROBOT, sched, "robots/zheng2013.toml")
+
+
+BATTERY = "[battery]\nvoltage_v = [[0, 12.6], [14, 11.9]]\n"
+
+
+@pytest.mark.simavr
+def test_firmware_and_model_agree_on_a_true_robot(lane):
+    sched, elf = lane
+    t = true_from(UNCALIBRATED + BATTERY)
+    fw = sim.run_firmware(ROBOT, sched, elf, SLEW, true=t)
+    mo = sim.run_model(ROBOT, sched, SLEW, t)
+    np.testing.assert_array_equal(fw.commands.servo_ocr, mo.commands.servo_ocr)
+    gap = np.hypot(fw.path.x_mm - mo.path.x_mm, fw.path.y_mm - mo.path.y_mm)
+    f, m = fw.report(), mo.report()
+    print(f"\nlane change, uncalibrated: firmware max deviation {f['max_deviation_mm']:.2f} mm, drift "
+          f"{f['max_drift_mm']:.1f} mm; model {m['max_deviation_mm']:.2f} mm, {m['max_drift_mm']:.1f} mm; "
+          f"gap {gap.max():.3f} mm")
+    assert gap.max() <= 0.1
+    ideal = sim.run_firmware(ROBOT, sched, elf, SLEW).report()
+    assert f["max_deviation_mm"] > ideal["max_deviation_mm"] + 1.0
+
+
+def _codes_match_the_battery(samples, t, channel):
+    seen = 0
+    for t_s, ch, vref, code in samples:
+        if ch == channel:
+            mv = float(t.battery.voltage_at(t_s)) / 3.0 * 1000
+            assert abs(code - round(mv / vref * 1024)) <= 1, (t_s, mv, code)
+            seen += 1
+    return seen
+
+
+@pytest.mark.simavr
+def test_battery_profile_reaches_the_adc(tmp_path):
+    # channel 3 of tests/c/adc_avr.c: the pack from 12.6 V down to 9 V over its 1.2 s, divider 3
+    t = true_from("[battery]\nvoltage_v = [[0, 12.6], [1.2, 9.0]]\nadc_channel = 3\n")
+    elf = ctest.build_avr("adc_avr", tmp_path)
+    tr = harness.run(elf, 2.0, adc=true_robot.adc_points(ROBOT, t))
+    lines = tr.lines()
+    assert lines[-1] == "." and tr.end["state"] == "done"
+    samples = [(int(a, 16) * 1024 / 16e6, int(c), 5000 if r == "A" else 2560, int(v, 16))
+               for a, c, r, v in (line.split() for line in lines[:-1])]
+    # 374 conversions, every fourth (from the second) on channel 3
+    assert len(samples) == 374
+    assert _codes_match_the_battery(samples, t, 3) == sum(1 for k in range(374) if k % 4 == 1)
+    codes = [code for _, ch, _, code in samples if ch == 3]
+    assert codes == sorted(codes, reverse=True) and codes[0] - codes[-1] > 200     # 4.2 V to 3.0 V
+
+
+@pytest.mark.simavr
+def test_pty_feeds_the_battery_to_the_adc(tmp_path):
+    elf = ctest.build_avr("adc_avr", tmp_path, defines=("ADC_ON_REQUEST",))
+    (tmp_path / "true.toml").write_text("[battery]\nvoltage_v = [[0, 12.0], [600, 12.0]]\n")
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--firmware", str(elf),
+                             "--true-robot", str(tmp_path / "true.toml")], stdout=subprocess.PIPE, text=True)
+    try:
+        port_name = proc.stdout.readline().strip()
+        with serial.Serial(port_name, 38400, timeout=3) as port:
+            port.reset_input_buffer()
+            port.write(b"0")
+            line = port.readline().decode()
+        _, ch, ref, code = line.split()
+        assert (ch, ref) == ("0", "A")
+        assert int(code, 16) == math.floor(4000 * 1024 / 5000)       # 12 V / 3 = 4 V: 819
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+@pytest.mark.simavr
+def test_eeprom_for_a_run_is_read_and_left_unchanged(lane, tmp_path):
+    sched, _ = lane
+    # a firmware whose built-in schedule is another path: it drives the lane change only if it
+    # read the lane change from the EEPROM image
+    line = schedule.schedule_for(ROBOT, paths.line(300.0))
+    line_elf = sim.firmware_for(ROBOT, line, "robots/zheng2013.toml")
+    ee = tmp_path / "ee.bin"
+    image = store.eeprom_image(sched.image)
+    ee.write_bytes(image)
+    mtime = ee.stat().st_mtime_ns
+    proc = run_omnigen("sim", "--firmware", line_elf, "--lane-change", "300", "--length", "1500",
+                       "--eeprom", ee, "--json", check=True)
+    rep = json.loads(proc.stdout)
+    print(f"\nlane change from the EEPROM image: {rep}")
+    assert rep["duration_s"] == pytest.approx(sim.model_commands(ROBOT, sched)[0].t_s[-1] + sim.FRAME_S, abs=0.05)
+    assert rep["max_deviation_mm"] <= 5.0 and rep["max_servo_error_ticks"] <= 1.0
+    assert ee.read_bytes() == image and ee.stat().st_mtime_ns == mtime
+    text = run_omnigen("sim", "--firmware", line_elf, "--lane-change", "300", "--length", "1500",
+                       "--eeprom", ee, check=True).stdout
+    assert f"EEPROM: {ee} (its stored schedule; read, left unchanged)" in text
+
+
+def test_report_names_the_true_robot(tmp_path):
+    (tmp_path / "empty.toml").write_text("# the robot file's robot\n")
+    out = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "empty.toml", "--json",
+                      check=True).stdout
+    rep = json.loads(out)
+    assert list(rep) == ["max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s",
+                         "stops", "duration_s", "finished", "true_robot", "max_drift_mm", "end_drift_mm",
+                         "driven_mm"]
+    assert rep["true_robot"] == str(tmp_path / "empty.toml") and rep["max_drift_mm"] == 0.0
+    (tmp_path / "un.toml").write_text(UNCALIBRATED)
+    text = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "un.toml", check=True).stdout
+    assert (f"true robot: {tmp_path / 'un.toml'} (servo offsets FL +3° FR -2° RL +4° RR -1°, "
+            "motor gain left 0.94 right 1.03)") in text
+    assert "drift from the robot file's robot: max " in text and "deviation from the planned path" in text
