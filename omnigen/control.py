@@ -9,7 +9,9 @@ once when the speed is 0). `omnigen sim --model` drives the same physics with it
 
 Frame convention (as the firmware): tick j runs at the start of frame j and stages the servo
 OCRs and motor counts frame j+1 carries; a tick that stops the motors does so at once, in
-frame j. Idle frames before `run` are not modelled (servos straight, motors off).
+frame j — unless the run stopped by itself (a cusp's settle, the end): then frame j still
+carries the last step tick j-1 staged, and the motors stop at frame j+1 (motor_off_at_frame).
+Idle frames before `run` are not modelled (servos straight, motors off).
 """
 from __future__ import annotations
 
@@ -18,8 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kin, sched
+from . import settings as settings_mod
 from .board import firmware_config
-from .motor import Motor
+from .chassis import MODULES
+from .motor import MOTOR_LEFT, MOTOR_RIGHT, Motor
 
 IR_FRONT, IR_REAR = 0b0011, 0b1100      # FL|FR, RL|RR (firmware/ir.h)
 CONTROL_STEER_ARC, CONTROL_STEER_CRAB = 0, 1
@@ -50,7 +54,7 @@ class Tick:
     ocr: tuple            # servo OCRs for the next frame
     counts: tuple         # motor counts for the next frame; (0, 0) when stopped
     forward: bool
-    stopped: bool         # motor_off in this tick (this frame)
+    stopped: bool         # motor_off in this tick: this frame carries no step
     s_q8: int
     obstacle: bool
 
@@ -58,15 +62,28 @@ class Tick:
 class Control:
     """control.c's run-mode state: `control_run()`, then `control_tick(ir)` per tick."""
 
-    def __init__(self, robot, table, image: bytes):
+    def __init__(self, robot, table, image: bytes, values: list[int] | None = None):
+        """`values`: the settings in force, by id (firmware units); default: the robot file's."""
         cfg = firmware_config(robot, table)
         self.table = table
         self.image = image
         self.motor = Motor.from_config(cfg)
-        self.ir_clear_ticks = cfg.ir_clear_ticks
-        self.on_clear_resume = cfg.on_clear == "resume"
         self.lead_q8 = cfg.lead_q8
         self.settle_ticks = cfg.settle_ticks
+        self.settings_apply(values or [s.default for s in settings_mod.specs(robot)])
+
+    def settings_apply(self, values: list[int]) -> None:
+        """settings.c apply() for every setting the run uses: the servo calibration, the motor
+        gains, the obstacle hold (the directions and the live drive's limits do not change a run's
+        frames; the battery's scale has no twin: --model runs without one)."""
+        ids = {s.key: i for i, s in enumerate(settings_mod.SCHEMA)}
+        self.modules = kin.kin_modules(self.table, {m: values[ids[f"modules.{m}.trim_us"]] for m in MODULES},
+                                       {m: bool(values[ids[f"modules.{m}.reversed"]]) for m in MODULES})
+        self.motor.motor_set_gain(MOTOR_LEFT, values[ids["motor.left_gain"]])
+        self.motor.motor_set_gain(MOTOR_RIGHT, values[ids["motor.right_gain"]])
+        clear_ms = values[ids["ir.clear_ms"]]
+        self.ir_clear_ticks = max(1, (clear_ms + 19) // 20)
+        self.on_clear_resume = bool(values[ids["ir.on_clear"]])
 
     def control_run(self) -> None:
         self.sched = sched.Sched(self.image)
@@ -100,10 +117,12 @@ class Control:
         return False
 
     def tick_run(self) -> bool:
-        """Returns whether the motors are held by an obstacle in this tick."""
+        """Returns whether the motors are held by an obstacle in this tick; sets run_stopped when
+        the run stopped by itself (its end, a cusp's settle)."""
         ex = self.sched
         if ex.state == sched.END:
-            self.halt(CONTROL_DONE)
+            self.mode, self.speed_q16 = CONTROL_DONE, 0
+            self.run_stopped = True
             self.steer, self.steer_value = CONTROL_STEER_ARC, 0
             return False
         if ex.state == sched.DRIVE and self.obstacle_holds(
@@ -116,15 +135,17 @@ class Control:
         self.steer_value = out.a
         self.speed_q16 = -out.ds_q16 if out.flags & sched.FLAG_REVERSE else out.ds_q16
         self.s_q8 = ex.position_q8()
+        self.run_stopped = out.ds_q16 == 0           # settling at a cusp
         return False
 
     def control_tick(self, ir: int = 0) -> Tick:
         self.ir = ir
         self.obstacle_track()
+        self.run_stopped = False
         held = self.tick_run() if self.mode == CONTROL_RUN else False
         if self.cmd_key != (self.steer, self.steer_value):
             lookup = kin.kin_crab if self.steer == CONTROL_STEER_CRAB else kin.kin_lookup
-            ocr, ratio = lookup(self.table, [self.steer_value])
+            ocr, ratio = lookup(self.table, [self.steer_value], self.modules)
             self.cmd = (tuple(int(v) for v in ocr[:, 0]), tuple(int(v) for v in ratio[:, 0]))
             self.cmd_key = (self.steer, self.steer_value)
         if self.speed_q16 == 0:
@@ -132,14 +153,17 @@ class Control:
             counts = (0, 0)
         else:
             counts = self.motor.motor_stage(abs(self.speed_q16), self.cmd[1])
+        # a stop of the run's own (a cusp, the end) lets this frame carry the last step
         return Tick(self.steer, self.steer_value, self.cmd[0], counts, self.speed_q16 >= 0,
-                    self.speed_q16 == 0, self.s_q8, held)
+                    self.speed_q16 == 0 and not self.run_stopped, self.s_q8, held)
 
 
-def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**6) -> list[Tick]:
+def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**6,
+              values: list[int] | None = None) -> list[Tick]:
     """`run`, then ticks until the run halts (done or aborted), that tick included.
-    ir_by_tick(j) -> the active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR)."""
-    c = Control(robot, table, image)
+    ir_by_tick(j) -> the active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR); `values`: the
+    settings in force (default: the robot file's)."""
+    c = Control(robot, table, image, values)
     c.control_run()
     out = []
     for j in range(max_ticks):
@@ -149,11 +173,12 @@ def run_ticks(robot, table, image: bytes, ir_by_tick=None, max_ticks: int = 10**
     return out
 
 
-def run_frames(robot, table, image: bytes, ir_by_tick=None) -> Frames:
+def run_frames(robot, table, image: bytes, ir_by_tick=None, values: list[int] | None = None) -> Frames:
     """Frames 0 .. J+1 for ticks 0 .. J: frame j carries tick j-1's staging (frame 0 the
     straight-ahead idle state), with the motors off where tick j stopped them."""
-    ticks = run_ticks(robot, table, image, ir_by_tick)
-    straight = tuple(int(v) for v in kin.kin_lookup(table, [0])[0][:, 0])
+    c = Control(robot, table, image, values)
+    ticks = run_ticks(robot, table, image, ir_by_tick, values=values)
+    straight = tuple(int(v) for v in kin.kin_lookup(table, [0], c.modules)[0][:, 0])
     prev = [Tick(CONTROL_STEER_ARC, 0, straight, (0, 0), True, True, 0, False)] + ticks
     now = ticks + [Tick(CONTROL_STEER_ARC, 0, ticks[-1].ocr, (0, 0), True, True, ticks[-1].s_q8, False)]
     return Frames(

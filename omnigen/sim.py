@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,7 @@ import numpy as np
 from . import drive_model, harness, tables, true_robot
 from .board import firmware_config
 from .control import run_frames
-from .errors import UserError
+from .errors import ParamError, UserError
 from .generate import generated_files, write_generated
 from .paths import distance_to_polyline
 from .resources import firmware_dir
@@ -191,25 +192,44 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
                      float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift)
 
 
-def model_commands(robot, sched, table=None, ir_by_tick=None):
+def model_commands(robot, sched, table=None, ir_by_tick=None, tail_frames: int = 0):
     """(FrameCommands from the run's start, kappa per frame) from the bit-exact twin;
-    ir_by_tick(j) gives the IR bits its tick j sees (default: none)."""
+    ir_by_tick(j) gives the IR bits its tick j sees (default: none). `tail_frames` more frames
+    after the run's end hold its last one (servos as the end left them, motors off), as the
+    firmware's idle frames do."""
     table = table or tables.tables_for(robot)
     fr = run_frames(robot, table, sched.image, ir_by_tick)
     start = _run_start(robot, fr.counts)
-    n = fr.servo_ocr.shape[1]
-    cmds = FrameCommands(np.arange(n) * FRAME_S, fr.servo_ocr, fr.counts,
-                         np.repeat(fr.forward[None, :], 4, axis=0))
+    ocr, counts, fwd = fr.servo_ocr, fr.counts, fr.forward
+    if tail_frames:
+        ocr = np.concatenate([ocr, np.repeat(ocr[:, -1:], tail_frames, axis=1)], axis=1)
+        counts = np.concatenate([counts, np.zeros((2, tail_frames), dtype=counts.dtype)], axis=1)
+        fwd = np.concatenate([fwd, np.repeat(fwd[-1:], tail_frames)])
+    n = ocr.shape[1]
+    cmds = FrameCommands(np.arange(n) * FRAME_S, ocr, counts, np.repeat(fwd[None, :], 4, axis=0))
     return _from(cmds, start), fr.kappa_q32[start:]
+
+
+def _comparison(sched, true=true_robot.IDEAL, t0_s: float = 0.0):
+    """How a schedule's driven path is measured, and how long after its end: a schedule may
+    bring its own (a room's coverage schedule: by arc length, with the swept area, and the
+    servos' straightening at the end: omnigen.cover_schedule). Those do not drive a true robot."""
+    own, tail = getattr(sched, "compare_driven", None), getattr(sched, "tail_frames", 0)
+    if own is None:
+        return partial(_compare, true=true, t0_s=t0_s), tail
+    if true.path is not None:
+        raise ParamError("true", "not with a schedule that measures its own run (got a true robot for "
+                         f"{type(sched).__name__}; expected a path's schedule)")
+    return own, tail
 
 
 def run_model(robot, sched, servo_model, true=true_robot.IDEAL) -> SimResult:
     """The twin's commands through the physics, on the true robot `true`. On the battery's clock
     the twin's run starts at the first tick after `run` arrives, RUN_AT_S + a frame (the
     firmware's starts there too, give or take the phase of its frames)."""
-    cmds, kappa = model_commands(robot, sched)
-    return _compare(robot, sched, cmds, kappa, servo_model, "model", [], true=true,
-                    t0_s=RUN_AT_S + FRAME_S)
+    compare, tail = _comparison(sched, true, RUN_AT_S + FRAME_S)
+    cmds, kappa = model_commands(robot, sched, tail_frames=tail)
+    return compare(robot, sched, cmds, kappa, servo_model, "model", [])
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,
@@ -241,9 +261,9 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     frames = len(cmds.t_s) - start
     finished = len(model.t_s) <= frames
     n = min(len(model.t_s), frames)
-    fw = _from(cmds, start, start + n)
-    res = _compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished,
-                   true=true, t0_s=float(t0[start] / tr.freq_hz))
+    compare, tail = _comparison(sched, true, float(t0[start] / tr.freq_hz))
+    fw = _from(cmds, start, start + min(n + tail, frames) if finished else start + n)
+    res = compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
     return replace(res, twin=_from(model, 0, n))
 
 

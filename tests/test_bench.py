@@ -8,14 +8,14 @@ import json
 import subprocess
 import sys
 
+import ctest
 import numpy as np
 import pytest
-
-from omnigen import __version__, bench, generate, harness, results, robot as robot_mod, tables, toolchain
-from omnigen.errors import UserError
-
-import ctest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line
+
+from omnigen import __version__, bench, generate, harness, results, tables, toolchain
+from omnigen import robot as robot_mod
+from omnigen.errors import UserError
 
 ROBOT = robot_mod.load(DEFAULT_ROBOT)
 SOURCE = "robots/zheng2013.toml"

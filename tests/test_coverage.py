@@ -9,7 +9,11 @@ import numpy as np
 import pytest
 import shapely
 
-from omnigen import coverage as C, drive_model as dm, kinematics as k, legs as L, room as R
+from omnigen import coverage as C
+from omnigen import drive_model as dm
+from omnigen import kinematics as k
+from omnigen import legs as L
+from omnigen import room as R
 from omnigen.errors import UserError
 from omnigen.robot import load
 

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from omnigen import drive_model as dm, kinematics as k
+from omnigen import drive_model as dm
+from omnigen import kinematics as k
 from omnigen.robot import load
 
 ROBOT = load("robots/zheng2013.toml")

@@ -9,7 +9,6 @@ import shutil
 import subprocess
 
 import pytest
-
 from conftest import REPO
 
 SMOKE_S = 20                 # per target: CI's smoke of docs/link.md, both well under a minute

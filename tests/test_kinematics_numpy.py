@@ -8,11 +8,10 @@ import subprocess
 
 import numpy as np
 import pytest
+from conftest import REPO
 
 from omnigen import kinematics
 from omnigen.robot import load
-
-from conftest import REPO
 
 OTHER = REPO / "tests" / "robots" / "other.toml"
 

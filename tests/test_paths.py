@@ -7,9 +7,10 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
 from conftest import assert_one_error_line, run_omnigen
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from omnigen import paths
 from omnigen.errors import ParamError, UserError
 

@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 import shapely
 
-from omnigen import footprint as fp, kinematics as k, legs as L, room as R
+from omnigen import footprint as fp
+from omnigen import kinematics as k
+from omnigen import legs as L
+from omnigen import room as R
 from omnigen.errors import UserError
 from omnigen.robot import load, parse
 
@@ -56,12 +59,12 @@ def test_crab_range_paper_robot_is_24():
 
 
 def test_crab_range_follows_pulse_limits_and_trim(paper_robot_text):
-    # a +300 µs trim on FL: its pulse at straight ahead is 1500 + 133.3 + 300 = 1933.3 µs, so
-    # pulse_max (2000 µs) leaves 66.7 µs = 6° of +phi
-    text = paper_robot_text.replace("[modules.FL]\ntrim_us = 0.0", "[modules.FL]\ntrim_us = 300.0")
-    robot = parse(text, "trimmed.toml")
+    # pulse_max 1800 µs with trims up to ±50 µs accepted at run time: FL (straight at +12°,
+    # 1633.3 µs) may go to 1800 - 50 µs, 10.5° of +phi; -phi stays bound by max_deg (FR, RL)
+    text = paper_robot_text.replace("pulse_max_us = 2000.0", "pulse_max_us = 1800.0")
+    robot = parse(text, "narrow-pulses.toml")
     lo, hi = L.crab_range_deg(robot)
-    assert hi == pytest.approx((2000 - 1500 - 12 * robot.servo.us_per_deg - 300) / robot.servo.us_per_deg)
+    assert hi == pytest.approx((1800 - 50 - 1500) / robot.servo.us_per_deg - 12.0)
     assert lo == pytest.approx(-24.0)
     # a smaller servo range narrows it on both sides: max_deg - 12°
     robot = parse(paper_robot_text.replace("max_deg = 36.0", "max_deg = 30.0"), "narrow.toml")

@@ -7,9 +7,10 @@ from __future__ import annotations
 import random
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
 from ctest import build_host, execute
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from omnigen import protocol
 
 STOP, CANCEL = protocol.STOP_BYTE, protocol.CANCEL_BYTE

@@ -8,12 +8,13 @@ import re
 import struct
 import subprocess
 
+import ctest
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
-import ctest
 from conftest import DEFAULT_ROBOT, run_omnigen
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from omnigen import __version__, identity, kinematics, paths, planner, sched
 from omnigen import schedule as S
 from omnigen.codegen import write_files

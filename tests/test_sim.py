@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 import serial
-
 from conftest import assert_one_error_line, run_omnigen
+
 from omnigen import drive_model, harness, kinematics, paths, schedule, sim, tables
 from omnigen.robot import load
 

@@ -13,12 +13,13 @@ import random
 import struct
 import time
 
+import ctest
 import numpy as np
 import pytest
-
-import ctest
 from conftest import REPO
-from omnigen import board, harness, link, protocol, sched as S, schedule, sim
+
+from omnigen import board, harness, link, protocol, schedule, sim
+from omnigen import sched as S
 from omnigen.robot import load
 
 pytestmark = pytest.mark.simavr

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import REPO
 
 from omnigen import tables
 from omnigen.robot import load
-
-from conftest import REPO
 
 OTHER = REPO / "tests" / "robots" / "other.toml"
 

@@ -1,6 +1,6 @@
 """`omnigen sim`: the compiled firmware in simavr (or its bit-exact twin), driven path vs ideal.
 
-    omnigen sim [--robot FILE] [--firmware ELF | --model | --pty] [path options]
+    omnigen sim [--robot FILE] [--firmware ELF | --model | --pty] [path options | --room-mm WxH | --room FILE]
                 [--servo-model robot|ideal] [--slew-deg-s V] [--dead-time-ms T]
                 [--presteer-ms T] [--scenario FILE] [--true-robot FILE] [--eeprom FILE]
                 [--plot FILE.png] [--json]
@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import plotting, sim, store, true_robot
 from ..chassis import MODULES
+from ..cover_schedule import CoverSchedule
 from ..drive_model import ServoModel
 from ..errors import UserError
 from ..generate import source_name_for
@@ -117,6 +118,8 @@ def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
 JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops",
              "duration_s", "finished")
 DRIFT_KEYS = ("max_drift_mm", "end_drift_mm", "driven_mm")      # with --true-robot
+# with a room: what the driven run covered (deviation by arc length)
+ROOM_KEYS = ("strategy", "coverage_pct", "collision_mm2", "cusps")
 
 
 def run(args) -> int:
@@ -140,6 +143,13 @@ def run(args) -> int:
     servo_model = servo_model_from_args(args, robot)
     ir = read_scenario(args.scenario, robot) if args.scenario else []
     sched = schedule_from_args(args, robot)
+    room = isinstance(sched, CoverSchedule)
+    if room and args.scenario:
+        raise UserError(f"--scenario: not with a room (got it with {sched.path.option}; expected a path: the "
+                        "coverage of a run held by obstacles is not measured)")
+    if room and args.true_robot and not args.pty:
+        raise UserError(f"--true-robot: not with a room yet (got it with {sched.path.option}; expected a path: "
+                        "a room's run is measured by its coverage schedule, which drives the robot file's robot)")
     if eeprom is not None:
         check_stored_schedule(args.eeprom, eeprom, sched)
     if args.firmware:
@@ -158,10 +168,11 @@ def run(args) -> int:
                 shutil.copyfile(args.eeprom, copy)
             result = sim.run_firmware(robot, sched, elf, servo_model, ir, eeprom=copy, true=true)
     if plot is not None:
-        write_outputs(args, [("plot", plot.parent, {plot.name: plotting.sim_png([result], sched)}, False)])
+        png = plotting.room_run_png(sched, result) if room else plotting.sim_png([result], sched)
+        write_outputs(args, [("plot", plot.parent, {plot.name: png}, False)])
     rep = result.report()
     if args.json:
-        out = {k: rep[k] for k in JSON_KEYS}
+        out = {k: rep[k] for k in JSON_KEYS + (ROOM_KEYS if room else ())}
         if args.true_robot:
             out.update(true_robot=args.true_robot, **{k: rep[k] for k in DRIFT_KEYS if k in rep})
         print_json(out)
@@ -173,9 +184,17 @@ def run(args) -> int:
     if eeprom is not None:
         what = "its stored schedule" if store.stored_image(eeprom) is not None else "no stored schedule"
         print(f"  EEPROM: {args.eeprom} ({what}; read, left unchanged)")
+    how = "by arc length" if room else "nearest point"
     print(f"  deviation from the planned path: max {rep['max_deviation_mm']:.3f} mm at "
-          f"{tuple(rep['worst_point_mm'])}, RMS {rep['rms_deviation_mm']:.3f} mm")
-    print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
+          f"{tuple(rep['worst_point_mm'])}, RMS {rep['rms_deviation_mm']:.3f} mm ({how})")
+    if room:
+        c = result.driven.coverage
+        print(f"  covered (the driven path's sweep): {rep['coverage_pct']:.2f} % of {c.free_mm2 / 1e6:.3f} m², "
+              f"missed {c.missed.area / 1e6:.3f} m², collision {rep['collision_mm2']:.0f} mm², closest to a wall "
+              f"or obstacle {c.min_clearance_mm:.1f} mm; {rep['cusps']} cusps")
+        print(f"  the plan covers {sched.cover.coverage.coverage_pct:.2f} %")
+    else:
+        print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
     print(f"  servo pulse error:               max {rep['max_servo_error_ticks']:.3f} ticks")
     print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
     if "max_drift_mm" in rep:
