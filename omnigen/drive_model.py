@@ -89,11 +89,13 @@ def servo_physical_deg(robot, true: true_robot.TrueRobot, pulse_us) -> np.ndarra
 def wheel_speed_mm_s(robot, true: true_robot.TrueRobot, counts, forward, t_s) -> np.ndarray:
     """Signed wheel speeds (4, F) for each side's duty counts of 256 (2, F) and the direction
     pins (4, F) at simulated times t_s (F,): the robot file's full-duty speed, times the true
-    robot's gain of the module's side, its battery's V(t) / nominal, reversed where its motor is."""
+    robot's gain of the module's side and its battery's V(t) / nominal; a wheel turns forward
+    for a high pin unless its motor is wired reversed, as the robot file says
+    (modules.M.motor_reversed, which the firmware inverts the pin for) or the true robot does."""
     side = np.array([SIDES.index(BY_NAME[m].side) for m in MODULES])
     gain = np.array([true.motor_gain[s] for s in SIDES])[side, None]
-    sign = np.where(np.asarray(forward, dtype=bool), 1.0, -1.0)
-    sign = sign * np.array([-1.0 if true.motor_reversed[m] else 1.0 for m in MODULES])[:, None]
+    wired = np.array([robot.modules[m].motor_reversed != true.motor_reversed[m] for m in MODULES])
+    sign = np.where(np.asarray(forward, dtype=bool), 1.0, -1.0) * np.where(wired, -1.0, 1.0)[:, None]
     duty = np.asarray(counts, dtype=float)[side] / 256.0
     battery = true_robot.speed_factor(robot, true, t_s)[None, :]
     return robot.motor.full_duty_speed_mm_s * duty * sign * gain * battery

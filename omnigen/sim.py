@@ -21,6 +21,7 @@ import numpy as np
 
 from . import drive_model, harness, tables, true_robot
 from .board import firmware_config
+from .chassis import MODULES
 from .control import run_frames
 from .errors import ParamError, UserError
 from .generate import generated_files, write_generated
@@ -59,8 +60,8 @@ class SimResult:
     trace: harness.Trace | None = None
     finished: bool = True                  # the schedule ran to its end within the simulated time
     twin: "FrameCommands | None" = None    # firmware runs: the bit-exact twin's frames, same sensor samples
-    # With a true-robot file: at each sample, its pose's distance from the pose the same
-    # commands drive on the robot file's robot (None without one)
+    # With a true-robot file: at each sample, its pose's distance from the pose the robot
+    # file's robot drives with the twin's commands (None without one)
     drift_mm: np.ndarray | None = None
 
     def report(self) -> dict:
@@ -170,7 +171,9 @@ def drive_commands(robot, cmds: FrameCommands, servo_model, pose0, true=true_rob
 
 
 def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None,
-             finished=True, true=true_robot.IDEAL, t0_s: float = 0.0) -> SimResult:
+             finished=True, true=true_robot.IDEAL, t0_s: float = 0.0, reference=None) -> SimResult:
+    """`reference`: the twin's commands for the same frames, the drift's reference (default:
+    cmds, the twin's own in a model run)."""
     plan = sched.plan
     path = drive_commands(robot, cmds, servo_model, sched.path.pose0, true, t0_s)
     # The planned chassis path from where the run starts, servos straight at pose0, through the
@@ -186,7 +189,10 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     err = np.abs(cmds.servo_ocr[:, :len(kappa_q32)] - ideal)
     drift = None
     if true.path is not None:                # a true-robot file was given, even an ideal one
-        calibrated = drive_commands(robot, cmds, servo_model, sched.path.pose0)
+        # where the robot file's robot is at each sample, running what the plan's twin commands:
+        # corrections the firmware makes (EEPROM settings, the battery scale) count as such
+        calibrated = drive_commands(robot, cmds if reference is None else reference, servo_model,
+                                    sched.path.pose0)
         drift = np.hypot(path.x_mm - calibrated.x_mm, path.y_mm - calibrated.y_mm)
     return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,
                      float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift)
@@ -206,17 +212,20 @@ def model_commands(robot, sched, table=None, ir_by_tick=None, tail_frames: int =
         counts = np.concatenate([counts, np.zeros((2, tail_frames), dtype=counts.dtype)], axis=1)
         fwd = np.concatenate([fwd, np.repeat(fwd[-1:], tail_frames)])
     n = ocr.shape[1]
-    cmds = FrameCommands(np.arange(n) * FRAME_S, ocr, counts, np.repeat(fwd[None, :], 4, axis=0))
+    # the direction pins: the twin's direction, inverted where the robot file's motor is wired
+    # reversed (the firmware's default motor_reversed settings)
+    inverted = np.array([robot.modules[m].motor_reversed for m in MODULES])[:, None]
+    cmds = FrameCommands(np.arange(n) * FRAME_S, ocr, counts, np.repeat(fwd[None, :], 4, axis=0) != inverted)
     return _from(cmds, start), fr.kappa_q32[start:]
 
 
-def _comparison(sched, true=true_robot.IDEAL, t0_s: float = 0.0):
+def _comparison(sched, true=true_robot.IDEAL, t0_s: float = 0.0, reference=None):
     """How a schedule's driven path is measured, and how long after its end: a schedule may
     bring its own (a room's coverage schedule: by arc length, with the swept area, and the
     servos' straightening at the end: omnigen.cover_schedule). Those do not drive a true robot."""
     own, tail = getattr(sched, "compare_driven", None), getattr(sched, "tail_frames", 0)
     if own is None:
-        return partial(_compare, true=true, t0_s=t0_s), tail
+        return partial(_compare, true=true, t0_s=t0_s, reference=reference), tail
     if true.path is not None:
         raise ParamError("true", "not with a schedule that measures its own run (got a true robot for "
                          f"{type(sched).__name__}; expected a path's schedule)")
@@ -261,7 +270,7 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     frames = len(cmds.t_s) - start
     finished = len(model.t_s) <= frames
     n = min(len(model.t_s), frames)
-    compare, tail = _comparison(sched, true, float(t0[start] / tr.freq_hz))
+    compare, tail = _comparison(sched, true, float(t0[start] / tr.freq_hz), _from(model, 0, n))
     fw = _from(cmds, start, start + min(n + tail, frames) if finished else start + n)
     res = compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
     return replace(res, twin=_from(model, 0, n))

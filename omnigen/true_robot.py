@@ -24,14 +24,7 @@ from .errors import UserError
 OFFSET_MAX_DEG = 45.0        # beyond this a horn is mounted wrong, not off: catches units mistakes
 GAIN_RANGE = (0.0, 2.0)      # exclusive, inclusive
 BATTERY_MAX_V = 60.0
-ADC_CHANNELS = 8             # ADC0..ADC7 = PF0..PF7
 ADC_REF_MV = 5000.0          # the harness's AVCC and AREF (docs/harness.md)
-
-# While robot files have no [battery] (pin, divider, nominal_v), the battery's wiring comes from
-# here and the true-robot file: see battery_sense().
-FALLBACK_NOMINAL_V = 12.0
-FALLBACK_ADC_CHANNEL = 0
-FALLBACK_DIVIDER = 3.0
 
 
 @dataclass(frozen=True)
@@ -40,8 +33,6 @@ class Battery:
     point and after the last; t = simulated seconds from power-on (the harness's clock)."""
     t_s: tuple[float, ...]
     voltage_v: tuple[float, ...]
-    adc_channel: int | None = None   # wiring given here (robot files without [battery] only)
-    divider: float | None = None     # V_battery / V_pin
 
     def voltage_at(self, t_s) -> np.ndarray:
         return np.interp(np.asarray(t_s, dtype=float), self.t_s, self.voltage_v)
@@ -97,7 +88,7 @@ def _table(path, name, data, keys) -> dict:
 def _battery(path, data) -> Battery | None:
     if "battery" not in data:
         return None
-    b = _table(path, "battery", data, ("voltage_v", "adc_channel", "divider"))
+    b = _table(path, "battery", data, ("voltage_v",))
     if "voltage_v" not in b:
         raise UserError(f"{path}: battery.voltage_v: missing key (got nothing; expected the pack's voltage "
                         "over time, e.g. voltage_v = [[0, 12.6], [170, 10.5]])")
@@ -112,12 +103,7 @@ def _battery(path, data) -> Battery | None:
         if t[i] <= t[i - 1]:
             _fail(path, f"battery.voltage_v[{i}][0]", "not after the point before", points[i][0],
                   f"> {t[i - 1]:g} s: the times rise")
-    channel = b.get("adc_channel")
-    if channel is not None and (isinstance(channel, bool) or not isinstance(channel, int)
-                                or not 0 <= channel < ADC_CHANNELS):
-        _fail(path, "battery.adc_channel", "not an ADC channel", channel, f"0..{ADC_CHANNELS - 1} (PF0..PF7)")
-    divider = _number(path, "battery.divider", b["divider"], 1.0, 100.0) if "divider" in b else None
-    return Battery(tuple(t), tuple(v), channel, divider)
+    return Battery(tuple(t), tuple(v))
 
 
 def parse(text: str, path: str = "<true robot>") -> TrueRobot:
@@ -160,58 +146,35 @@ def load(path: str | Path) -> TrueRobot:
 
 
 # ---- the battery: the robot's sense wiring, the ADC feed, the motors' speed factor ----------------
-@dataclass(frozen=True)
-class BatterySense:
-    adc_channel: int          # ADC0..ADC7 = PF0..PF7
-    divider: float            # V_battery / V_pin
-    nominal_v: float          # the voltage at which motor.full_duty_speed_mm_s holds
-
-
-def _adc_channel_of(pin) -> int:
-    """A robot file's battery pin (a Pin of port F, or its name "PF3") as its ADC channel."""
-    name = pin if isinstance(pin, str) else pin.name
-    return int(name[2])
-
-
-def battery_sense(robot, true: TrueRobot) -> BatterySense | None:
-    """How the battery reaches the ADC, and its nominal voltage; None when neither the robot
-    file nor the true robot has a battery (nothing to feed, the motors at their nominal speed).
-
-    The robot file's [battery] (pin, divider, nominal_v) owns the wiring. A robot without it
-    (robot files before that section) takes the true-robot file's battery.adc_channel and
-    battery.divider (defaults FALLBACK_ADC_CHANNEL, FALLBACK_DIVIDER) and FALLBACK_NOMINAL_V.
-    """
-    wired = getattr(robot, "battery", None)
-    if wired is not None:
-        b = true.battery
-        for key in ("adc_channel", "divider"):
-            if b is not None and getattr(b, key) is not None:
-                _fail(true.path, f"battery.{key}", "the robot file states the wiring", getattr(b, key),
-                      f"no battery.{key} here: {robot.path} has [battery] (pin, divider)")
-        sense = BatterySense(_adc_channel_of(wired.pin), float(wired.divider), float(wired.nominal_v))
-    elif true.battery is not None:
-        b = true.battery
-        sense = BatterySense(FALLBACK_ADC_CHANNEL if b.adc_channel is None else b.adc_channel,
-                             FALLBACK_DIVIDER if b.divider is None else b.divider, FALLBACK_NOMINAL_V)
-    else:
-        return None
-    if true.battery is not None and max(true.battery.voltage_v) / sense.divider * 1000 > ADC_REF_MV:
-        v = max(true.battery.voltage_v)
+def _battery_of(robot, true: TrueRobot):
+    """The robot file's [battery] (pin, divider, nominal_v), which a true battery needs: the
+    nominal voltage is where the motor model holds, the pin and divider where the firmware reads
+    the pack. None when neither has a battery."""
+    wired = robot.battery
+    if true.battery is None:
+        return wired
+    if wired is None:
+        raise UserError(f"{true.path}: battery: the robot file has no [battery] (got a battery profile for "
+                        f"{robot.path}; expected a robot file with [battery]: its nominal_v is the voltage the "
+                        "motor model holds at, pin and divider where the firmware reads the pack; "
+                        "compensate = false for a robot that does not scale its duty)")
+    v = max(true.battery.voltage_v)
+    if v / wired.divider * 1000 > ADC_REF_MV:
         _fail(true.path, "battery.voltage_v", "above the ADC's range at the pin", v,
-              f"<= {ADC_REF_MV / 1000 * sense.divider:g} V: {v:g} V / divider {sense.divider:g} "
-              f"must stay within AREF = {ADC_REF_MV / 1000:g} V")
-    return sense
+              f"<= {ADC_REF_MV / 1000 * wired.divider:g} V: {v:g} V / battery.divider {wired.divider:g} of "
+              f"{robot.path} must stay within AREF = {ADC_REF_MV / 1000:g} V")
+    return wired
 
 
 def adc_points(robot, true: TrueRobot) -> list[tuple[float, int, float]]:
     """The battery's voltage at its ADC pin as harness points (t_s, channel, mV): the true
     profile, or the nominal voltage held when only the robot file has a battery; [] if none."""
-    sense = battery_sense(robot, true)
-    if sense is None:
+    wired = _battery_of(robot, true)
+    if wired is None:
         return []
     if true.battery is None:
-        return [(0.0, sense.adc_channel, sense.nominal_v / sense.divider * 1000)]
-    return [(t, sense.adc_channel, v / sense.divider * 1000)
+        return [(0.0, wired.adc_channel, wired.nominal_v / wired.divider * 1000)]
+    return [(t, wired.adc_channel, v / wired.divider * 1000)
             for t, v in zip(true.battery.t_s, true.battery.voltage_v)]
 
 
@@ -221,7 +184,7 @@ def speed_factor(robot, true: TrueRobot, t_s) -> np.ndarray:
     t = np.asarray(t_s, dtype=float)
     if true.battery is None:
         return np.ones_like(t)
-    return true.battery.voltage_at(t) / battery_sense(robot, true).nominal_v
+    return true.battery.voltage_at(t) / _battery_of(robot, true).nominal_v
 
 
 def describe(true: TrueRobot) -> str:

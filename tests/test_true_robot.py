@@ -15,12 +15,20 @@ import serial
 
 import ctest
 from conftest import REPO, assert_one_error_line, run_omnigen
-from omnigen import drive_model, harness, kinematics, paths, schedule, sim, store, true_robot
+from omnigen import drive_model, harness, kinematics, paths, protocol, schedule, sim, store, true_robot
 from omnigen.chassis import MODULES
 from omnigen.errors import UserError
-from omnigen.robot import load
+from omnigen.robot import load, parse
 
 ROBOT = load("robots/zheng2013.toml")
+ROBOT_TEXT = (REPO / "robots" / "zheng2013.toml").read_text()
+# the paper robot with a battery divider on PF3 (ADC3), the firmware compensating
+BATTERY_SECTION = '[battery]\npin = "PF3"\ndivider = 3.0\nnominal_v = 12.0\ncutoff_v = 9.0\n'
+BATTERY_ROBOT = parse(ROBOT_TEXT + "\n" + BATTERY_SECTION, "battery.toml")
+# ... and one whose FR motor is wired reversed, which the firmware inverts its pin for
+FR_REVERSED_ROBOT = parse(ROBOT_TEXT.replace("[modules.FR]\ntrim_us = 0.0\nreversed = false\n",
+                                             "[modules.FR]\ntrim_us = 0.0\nreversed = false\nmotor_reversed = true\n"),
+                          "fr-reversed.toml")
 SLEW = drive_model.ServoModel.from_robot(ROBOT)
 # trims of +3/-2/+4/-1 degrees and side gains of 0.94/1.03: an uncalibrated robot
 UNCALIBRATED = """\
@@ -54,12 +62,11 @@ BAD_FILES = [
     ("[motor_gain]\nleft = 0\n", ("motor_gain.left: out of range", "> 0")),
     ("[motor_gain]\ncenter = 1\n", ("motor_gain.center: unknown key", "left, right")),
     ("motor_gain = 3\n", ("motor_gain: wrong type", "a table [motor_gain]")),
-    ("[battery]\ndivider = 3\n", ("battery.voltage_v: missing key", "[[0, 12.6], [170, 10.5]]")),
+    ("[battery]\n", ("battery.voltage_v: missing key", "[[0, 12.6], [170, 10.5]]")),
     ("[battery]\nvoltage_v = [12.6]\n", ("battery.voltage_v: wrong shape", "[t_s, V] pairs")),
     ("[battery]\nvoltage_v = [[0, 12.6], [0, 11]]\n", ("battery.voltage_v[1][0]: not after", "> 0 s")),
     ("[battery]\nvoltage_v = [[0, 0]]\n", ("battery.voltage_v[0][1]: out of range", "> 0")),
-    ("[battery]\nvoltage_v = [[0, 12]]\nadc_channel = 9\n", ("battery.adc_channel", "0..7")),
-    ("[battery]\nvoltage_v = [[0, 12]]\ndivider = 0.5\n", ("battery.divider: out of range", ">= 1")),
+    ("[battery]\nvoltage_v = [[0, 12]]\ndivider = 3\n", ("battery.divider: unknown key", "voltage_v")),
     ("[motor_gain\n", ("(file): not valid TOML",)),
 ]
 
@@ -75,14 +82,20 @@ def test_bad_file_is_one_error(text, fragments):
     assert "(got " in message and "expected " in message
 
 
-@pytest.mark.parametrize("text, fragments", [
-    (BAD_FILES[3][0], ("true.toml", "servo_offset_deg.FL", "90")),
+@pytest.mark.parametrize("text, robot_extra, fragments", [
+    (BAD_FILES[3][0], "", ("true.toml", "servo_offset_deg.FL", "90")),
+    # a battery needs the robot file's [battery]: its nominal voltage, its pin and divider
+    ("[battery]\nvoltage_v = [[0, 12.6]]\n", "", ("true.toml: battery: the robot file has no [battery]",
+                                                   "nominal_v", "compensate = false")),
     # the pin voltage is checked against the wiring: 16 V / 3 is beyond AREF
-    ("[battery]\nvoltage_v = [[0, 12.6], [10, 16]]\n", ("true.toml", "battery.voltage_v", "<= 15 V", "AREF")),
+    ("[battery]\nvoltage_v = [[0, 12.6], [10, 16]]\n", BATTERY_SECTION,
+     ("true.toml", "battery.voltage_v", "<= 15 V", "battery.divider 3 of", "AREF")),
 ])
-def test_bad_file_on_the_command_line(tmp_path, text, fragments):
+def test_bad_file_on_the_command_line(tmp_path, text, robot_extra, fragments):
     (tmp_path / "true.toml").write_text(text)
-    proc = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "true.toml")
+    (tmp_path / "robot.toml").write_text(ROBOT_TEXT + "\n" + robot_extra)
+    proc = run_omnigen("sim", "--model", "--robot", tmp_path / "robot.toml", "--line-mm", "300",
+                       "--true-robot", tmp_path / "true.toml")
     assert_one_error_line(proc, *fragments)
     assert proc.stdout == ""
 
@@ -112,14 +125,19 @@ def test_the_example_in_docs_sim_md_loads():
     assert t.battery.voltage_at([0, 85, 170, 200]).tolist() == pytest.approx([12.6, 11.55, 10.5, 10.5])
 
 
-def test_battery_wiring_without_robot_battery_keys():
-    # robot files without [battery]: channel and divider from the true-robot file, 12 V nominal
-    t = true_from("[battery]\nvoltage_v = [[0, 12.6], [100, 10.5]]\nadc_channel = 2\ndivider = 4\n")
-    assert not hasattr(ROBOT, "battery") or ROBOT.battery is None
-    assert true_robot.adc_points(ROBOT, t) == [(0.0, 2, 3150.0), (100.0, 2, 2625.0)]
-    assert true_robot.speed_factor(ROBOT, t, [0, 50]) == pytest.approx([12.6 / 12.0, 11.55 / 12.0])
-    default = true_from("[battery]\nvoltage_v = [[0, 12.0]]\n")
-    assert true_robot.adc_points(ROBOT, default) == [(0.0, 0, 4000.0)]
+def test_battery_on_the_robot_files_wiring():
+    # the robot file's [battery]: the pin's channel, V / divider in mV, V / nominal_v
+    robot = parse(ROBOT_TEXT + '\n[battery]\npin = "PF2"\ndivider = 4.0\nnominal_v = 12.0\n', "b.toml")
+    t = true_from("[battery]\nvoltage_v = [[0, 12.6], [100, 10.5]]\n")
+    assert true_robot.adc_points(robot, t) == [(0.0, 2, 3150.0), (100.0, 2, 2625.0)]
+    assert true_robot.speed_factor(robot, t, [0, 50]) == pytest.approx([12.6 / 12.0, 11.55 / 12.0])
+    # no true battery: the pack at its nominal voltage, so the firmware sees a healthy one
+    assert true_robot.adc_points(robot, true_robot.IDEAL) == [(0.0, 2, 3000.0)]
+    assert true_robot.speed_factor(robot, true_robot.IDEAL, [0, 50]).tolist() == [1.0, 1.0]
+    # no [battery] in the robot file: nothing to feed, and a true battery is refused
+    assert ROBOT.battery is None and true_robot.adc_points(ROBOT, true_robot.IDEAL) == []
+    with pytest.raises(UserError, match=r"true.toml: battery: the robot file has no \[battery\]"):
+        true_robot.adc_points(ROBOT, t)
 
 
 # ---- the drive model ---------------------------------------------------------------------------
@@ -143,9 +161,16 @@ def test_wheel_speed_gain_battery_and_reversal():
     np.testing.assert_allclose(ideal, [[full / 2, -full], [full / 4, 0], [full / 2, -full], [full / 4, 0]])
     t = true_from("[motor_gain]\nleft = 0.9\nright = 1.1\n[motor_reversed]\nRR = true\n"
                   "[battery]\nvoltage_v = [[0, 12.0], [10, 10.0]]\n")
-    got = drive_model.wheel_speed_mm_s(ROBOT, t, counts, forward, [0.0, 5.0])
+    got = drive_model.wheel_speed_mm_s(BATTERY_ROBOT, t, counts, forward, [0.0, 5.0])
     battery = np.array([1.0, 11.0 / 12.0])
     np.testing.assert_allclose(got, ideal * np.array([0.9, 1.1, 0.9, -1.1])[:, None] * battery[None, :])
+    # a motor the robot file says is wired reversed turns against its pin (the firmware inverts
+    # the pin for it); the true robot reversing it as well puts it back
+    np.testing.assert_allclose(drive_model.wheel_speed_mm_s(FR_REVERSED_ROBOT, true_robot.IDEAL, counts, forward,
+                                                            [0.0, 1.0]), ideal * np.array([1, -1, 1, 1])[:, None])
+    back = true_from("[motor_reversed]\nFR = true\n")
+    np.testing.assert_allclose(drive_model.wheel_speed_mm_s(FR_REVERSED_ROBOT, back, counts, forward, [0.0, 1.0]),
+                               ideal)
 
 
 @pytest.fixture(scope="module")
@@ -167,11 +192,20 @@ def test_fl_offset_turns_the_driven_path(line_sched):
 
 
 def test_battery_voltage_scales_the_distance(line_sched):
-    ideal = sim.run_model(ROBOT, line_sched, SLEW)
-    charged = sim.run_model(ROBOT, line_sched, SLEW, true_from("[battery]\nvoltage_v = [[0, 12.6]]\n"))
+    # the twin has no battery compensation: a model run drives its duty at 12.6 V
+    ideal = sim.run_model(BATTERY_ROBOT, line_sched, SLEW)
+    charged = sim.run_model(BATTERY_ROBOT, line_sched, SLEW, true_from("[battery]\nvoltage_v = [[0, 12.6]]\n"))
     # every wheel 12.6 / 12 as fast: the same straight line, 5 % longer
     assert charged.path.x_mm[-1] == pytest.approx(ideal.path.x_mm[-1] * 12.6 / 12.0, rel=1e-9)
     assert np.max(np.abs(charged.path.y_mm)) < 1e-6
+
+
+def test_a_reversed_motor_in_the_robot_file_drives_as_the_default_robot(line_sched):
+    # the twin's pins are inverted as the firmware's are, and the drive model turns the wheel back
+    default = sim.run_model(ROBOT, line_sched, SLEW)
+    rev = sim.run_model(FR_REVERSED_ROBOT, line_sched, SLEW)
+    assert not rev.commands.forward[1].any() and rev.commands.forward[[0, 2, 3]].all()
+    np.testing.assert_array_equal(rev.path.x_mm, default.path.x_mm)
 
 
 def test_uncalibrated_spiral_in_the_model():
@@ -222,13 +256,10 @@ def lane():
     return sched, sim.firmware_for(ROBOT, sched, "robots/zheng2013.toml")
 
 
-BATTERY = "[battery]\nvoltage_v = [[0, 12.6], [14, 11.9]]\n"
-
-
 @pytest.mark.simavr
 def test_firmware_and_model_agree_on_a_true_robot(lane):
     sched, elf = lane
-    t = true_from(UNCALIBRATED + BATTERY)
+    t = true_from(UNCALIBRATED)
     fw = sim.run_firmware(ROBOT, sched, elf, SLEW, true=t)
     mo = sim.run_model(ROBOT, sched, SLEW, t)
     np.testing.assert_array_equal(fw.commands.servo_ocr, mo.commands.servo_ocr)
@@ -236,10 +267,46 @@ def test_firmware_and_model_agree_on_a_true_robot(lane):
     f, m = fw.report(), mo.report()
     print(f"\nlane change, uncalibrated: firmware max deviation {f['max_deviation_mm']:.2f} mm, drift "
           f"{f['max_drift_mm']:.1f} mm; model {m['max_deviation_mm']:.2f} mm, {m['max_drift_mm']:.1f} mm; "
-          f"gap {gap.max():.3f} mm")
-    assert gap.max() <= 0.1
+          f"gap {gap.max():.2e} mm")
+    assert gap.max() <= 1e-6
     ideal = sim.run_firmware(ROBOT, sched, elf, SLEW).report()
     assert f["max_deviation_mm"] > ideal["max_deviation_mm"] + 1.0
+
+
+@pytest.mark.simavr
+def test_a_reversed_motor_in_the_robot_file_in_the_firmware(lane):
+    # the firmware inverts FR's direction pin; the drive model turns the wheel back: the path
+    # is the default robot's, firmware and model alike
+    sched, _ = lane
+    elf = sim.firmware_for(FR_REVERSED_ROBOT, sched, "fr-reversed.toml")
+    fw = sim.run_firmware(FR_REVERSED_ROBOT, sched, elf, SLEW)
+    on = fw.commands.counts[np.array(sim.SIDE_OF_MODULE)] > 0
+    assert not fw.commands.forward[1][on[1]].any() and fw.commands.forward[0][on[0]].all()
+    mo = sim.run_model(FR_REVERSED_ROBOT, sched, SLEW)
+    gap = np.hypot(fw.path.x_mm - mo.path.x_mm, fw.path.y_mm - mo.path.y_mm)
+    assert gap.max() <= 1e-6
+    assert fw.report()["max_deviation_mm"] == pytest.approx(sim.run_model(ROBOT, sched, SLEW).report()
+                                                            ["max_deviation_mm"], abs=1e-6)
+
+
+@pytest.mark.simavr
+def test_the_firmware_compensates_the_simulated_battery(lane):
+    # a charged pack, 12.6 V on a 12 V robot: the firmware reads it on ADC3 and scales its duty
+    # by 12 / 12.6, so the wheels turn as at 12 V; the twin has no battery scale
+    sched, _ = lane
+    elf = sim.firmware_for(BATTERY_ROBOT, sched, "battery.toml")
+    t = true_from("[battery]\nvoltage_v = [[0, 12.6]]\n")
+    fw = sim.run_firmware(BATTERY_ROBOT, sched, elf, SLEW, uart_extra=[(sim.RUN_AT_S + 2.0, b"?\n")], true=t)
+    mo = sim.run_model(BATTERY_ROBOT, sched, SLEW, t)
+    status = protocol.parse_status(next(line for line in fw.trace.lines() if line.startswith("status")))
+    f, m = fw.report(), mo.report()
+    print(f"\nlane change at 12.6 V: firmware reads {status['bat']} mV; firmware max deviation "
+          f"{f['max_deviation_mm']:.2f} mm, drift {f['max_drift_mm']:.2f} mm; uncompensated (model) "
+          f"{m['max_deviation_mm']:.1f} mm, {m['max_drift_mm']:.1f} mm")
+    assert abs(status["bat"] - 12600) <= 12600 * 3 / 1024 * 1.5      # 1.5 LSB of the divided pin
+    assert m["max_drift_mm"] > 50.0                                  # 5 % too fast over 1.5 m
+    assert f["max_drift_mm"] < m["max_drift_mm"] / 10
+    assert f["max_deviation_mm"] <= 1.0
 
 
 def _codes_match_the_battery(samples, t, channel):
@@ -254,10 +321,11 @@ def _codes_match_the_battery(samples, t, channel):
 
 @pytest.mark.simavr
 def test_battery_profile_reaches_the_adc(tmp_path):
-    # channel 3 of tests/c/adc_avr.c: the pack from 12.6 V down to 9 V over its 1.2 s, divider 3
-    t = true_from("[battery]\nvoltage_v = [[0, 12.6], [1.2, 9.0]]\nadc_channel = 3\n")
+    # channel 3 of tests/c/adc_avr.c, BATTERY_ROBOT's PF3: the pack from 12.6 V down to 9 V over
+    # the program's 1.2 s, divider 3
+    t = true_from("[battery]\nvoltage_v = [[0, 12.6], [1.2, 9.0]]\n")
     elf = ctest.build_avr("adc_avr", tmp_path)
-    tr = harness.run(elf, 2.0, adc=true_robot.adc_points(ROBOT, t))
+    tr = harness.run(elf, 2.0, adc=true_robot.adc_points(BATTERY_ROBOT, t))
     lines = tr.lines()
     assert lines[-1] == "." and tr.end["state"] == "done"
     samples = [(int(a, 16) * 1024 / 16e6, int(c), 5000 if r == "A" else 2560, int(v, 16))
@@ -272,17 +340,19 @@ def test_battery_profile_reaches_the_adc(tmp_path):
 @pytest.mark.simavr
 def test_pty_feeds_the_battery_to_the_adc(tmp_path):
     elf = ctest.build_avr("adc_avr", tmp_path, defines=("ADC_ON_REQUEST",))
+    (tmp_path / "robot.toml").write_text(ROBOT_TEXT + "\n" + BATTERY_SECTION)
     (tmp_path / "true.toml").write_text("[battery]\nvoltage_v = [[0, 12.0], [600, 12.0]]\n")
     proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--firmware", str(elf),
-                             "--true-robot", str(tmp_path / "true.toml")], stdout=subprocess.PIPE, text=True)
+                             "--robot", str(tmp_path / "robot.toml"), "--true-robot", str(tmp_path / "true.toml")],
+                            stdout=subprocess.PIPE, text=True)
     try:
         port_name = proc.stdout.readline().strip()
         with serial.Serial(port_name, 38400, timeout=3) as port:
             port.reset_input_buffer()
-            port.write(b"0")
+            port.write(b"3")
             line = port.readline().decode()
         _, ch, ref, code = line.split()
-        assert (ch, ref) == ("0", "A")
+        assert (ch, ref) == ("3", "A")
         assert int(code, 16) == math.floor(4000 * 1024 / 5000)       # 12 V / 3 = 4 V: 819
     finally:
         proc.terminate()
