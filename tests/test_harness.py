@@ -13,9 +13,9 @@ import subprocess
 import time
 from pathlib import Path
 
+import ctest
 import pytest
 
-import ctest
 from omnigen import harness
 
 pytestmark = pytest.mark.simavr

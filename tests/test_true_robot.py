@@ -7,14 +7,13 @@ import math
 import re
 import subprocess
 import sys
-from pathlib import Path
 
+import ctest
 import numpy as np
 import pytest
 import serial
-
-import ctest
 from conftest import REPO, assert_one_error_line, run_omnigen
+
 from omnigen import drive_model, harness, kinematics, paths, protocol, schedule, sim, store, true_robot
 from omnigen.chassis import MODULES
 from omnigen.errors import UserError
@@ -118,7 +117,7 @@ def test_omitted_sections_are_ideal():
 
 def test_the_example_in_docs_sim_md_loads():
     text = (REPO / "docs" / "sim.md").read_text()
-    block = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    block = re.search(r"```toml\n(.*?)```", text, re.DOTALL).group(1)
     t = true_from(block)
     assert t.servo_offset_deg["FL"] == 3.0 and t.servo_reversed["RL"] is True
     assert t.motor_gain == {"left": 0.94, "right": 1.03}
