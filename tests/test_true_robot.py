@@ -395,3 +395,9 @@ def test_report_names_the_true_robot(tmp_path):
     assert (f"true robot: {tmp_path / 'un.toml'} (servo offsets FL +3° FR -2° RL +4° RR -1°, "
             "motor gain left 0.94 right 1.03)") in text
     assert "drift from the robot file's robot: max " in text and "deviation from the planned path" in text
+
+
+def test_a_room_with_a_true_robot_is_refused(tmp_path):
+    (tmp_path / "un.toml").write_text(UNCALIBRATED)
+    proc = run_omnigen("sim", "--model", "--room-mm", "3000x2000", "--true-robot", tmp_path / "un.toml")
+    assert_one_error_line(proc, "--true-robot", "not with a room")
