@@ -38,6 +38,7 @@ class Case:
     from_s: float = 0.0                      # ticks timed from here ...
     to_s: float | None = None                # ... to here (default: the end)
     expect: tuple = ()                       # status fields the final `?` must show: (key, value)
+    bat_mv: tuple | None = None              # ... and the battery voltage it must report: (lo, hi)
 
 
 @dataclass
@@ -110,7 +111,8 @@ def cases(robot, battery_robot=None) -> list[Case]:
         div = battery_robot.battery.divider
         sag = [(0.0, ch, round(12600 / div))] + [(0.5 + 0.1 * k, ch, round((12600 - 50 * k) / div)) for k in range(40)]
         out.append(Case("battery", "battery compensation on, the pack sagging 12.6 -> 10.6 V during a `drive`",
-                        5.0, tuple(_drives(0.1, 5.0, turns[:3])), adc=tuple(sag), from_s=0.3))
+                        5.0, tuple(_drives(0.1, 5.0, turns[:3])), adc=tuple(sag), from_s=0.3,
+                        expect=(("mode", "drive"),), bat_mv=(10400, 10800)))
     return out
 
 
@@ -126,6 +128,8 @@ def measure(case: Case, elf: Path, robot, calibration_cycles: int, build_dir: Pa
     last = [line for _, line in tr.uart_tx if line.startswith("status")]
     got = protocol.parse_status(last[-1]) if last else {}
     wrong = [(k, v, got.get(k)) for k, v in case.expect if got.get(k) != v]
+    if case.bat_mv and not case.bat_mv[0] <= got.get("bat", 0) <= case.bat_mv[1]:
+        wrong.append(("bat", case.bat_mv, got.get("bat")))
     if not last or wrong:
         raise UserError(f"{elf}: the {case.name} case did not do what it says (got {wrong or 'no status'}; "
                         f"expected {dict(case.expect)} at its end)")
