@@ -1,10 +1,19 @@
 """The fit: a planned curvature profile -> segments whose curvature is linear in s.
 
-Greedy: each segment as long as its pose stays within the position tolerance of the planned
-path and its curvature within the curvature tolerance (half a servo PWM tick), its two end
-values chosen so it ends on the planned path's heading and lateral position (so errors never
-accumulate). docs/schedule.md, "Fit". Returns quantised pieces (length, unit, kappa0, slope);
-the schedule (omnigen.schedule) gives them their speed and flags.
+The binding constraint is the curvature tolerance: at every plan node the segment's curvature
+stays within half a servo PWM tick of the planned one (so the servo commands the tables derive
+are the plan's). For a segment that starts at a given curvature (the previous one's end: no
+step at the joint) that is a cone of slopes narrowing node by node; the segment runs to the
+last node where the cone is not empty, so its length is found in one pass, not by trial. Inside
+the cone, the slope is the one that closes the pose: the end's lateral offset plus its heading
+error over a look-ahead distance, measured where the end is on the planned path, so pose errors
+never accumulate. The position tolerance is checked along each segment and shortens it (by
+bisection) where it binds. Curvature steps of the plan are joints: the segment before ends on
+the old value, the next one starts on the new one. docs/schedule.md, "Fit".
+
+Returns quantised pieces (length, unit, kappa0, slope); the schedule (omnigen.schedule) gives
+them their speed and flags, replays them and refits where the replay strays (`fit(..., pose0,
+kappa0)` continues a fit from any node).
 """
 from __future__ import annotations
 
@@ -13,10 +22,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .planner import Plan
+from typing import TYPE_CHECKING
+
 from .sched import COARSE_SHIFT, FINE_SHIFT, MAX_SEGMENT_U
 
-JOINT_STEP_PER_MM = 2.0**-26        # curvature step at a joint small enough to ignore (64 LSB)
+if TYPE_CHECKING:
+    from .planner import Plan
+
+# the largest slope each unit holds: slope (kappa_q32 per unit * 2^16) within int32
+# a joint may step by this share of the curvature tolerance when that closes the pose (a tick
+# straddling it turns at most that step times half a tick's travel into heading)
+JOINT_STEP_SHARE = 0.5
+# a segment may leave this share of the position tolerance unclosed at its end, as lateral
+# offset and as heading error over CARRY_LOOK_MM
+CARRY_SHARE = 0.125
+CARRY_LOOK_MM = 100.0
+_SLOPE_MAX = {shift: 2.0**31 / 2**16 / 2**32 / (2.0**(shift - 16)) for shift in (FINE_SHIFT, COARSE_SHIFT)}
 
 
 @dataclass(frozen=True)
@@ -37,18 +58,19 @@ class Piece:
     def length_mm(self) -> float:
         return (self.length_u << self.shift) / 65536
 
+    @property
+    def kappa_start(self) -> float:
+        """The line's value at the start (kappa0 is stored half a unit of slope on)."""
+        return (self.kappa0_q32 - self.slope / 131072) / 2**32
 
-@dataclass
-class _Fit:
-    segments: list
-    nodes: list             # plan node index of each segment boundary (len = segments + 1)
+    @property
+    def kappa_end(self) -> float:
+        return self.kappa_start + self.slope * self.length_u / 65536 / 2**32
 
 
 def _chord(step, dth):
     """Chord of an arc of length `step` turning by dth: step * sin(dth/2)/(dth/2)."""
-    half = dth * 0.5
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(half == 0.0, step, step * np.sin(half) / half)
+    return step * np.sinc(dth / (2 * np.pi))
 
 
 def _arc(pose, ka, kb, length, u):
@@ -60,155 +82,200 @@ def _arc(pose, ka, kb, length, u):
     th[0] = pose[2]
     np.cumsum(dth, out=th[1:])
     th[1:] += pose[2]
-    mid = th[:-1] + dth * 0.5
     chord = _chord(du, dth)
-    cx, cy = chord * np.cos(mid), chord * np.sin(mid)
+    mid = th[:-1] + dth * 0.5
     x = np.empty(len(u))
     y = np.empty(len(u))
     x[0], y[0] = pose[0], pose[1]
-    np.cumsum(cx, out=x[1:])
-    np.cumsum(cy, out=y[1:])
+    np.cumsum(chord * np.cos(mid), out=x[1:])
+    np.cumsum(chord * np.sin(mid), out=y[1:])
     x[1:] += pose[0]
     y[1:] += pose[1]
-    return x, y, th, cx, cy, um
-
-
-def _ls_line(u, k, length):
-    """End values (at 0 and length) of the least-squares line through (u, k), trapezoid
-    weights (the integral over the segment)."""
-    if len(u) == 2:
-        return float(k[0]), float(k[1])
-    w = np.empty(len(u))
-    du = np.diff(u)
-    w[0], w[-1] = du[0] / 2, du[-1] / 2
-    w[1:-1] = (du[:-1] + du[1:]) / 2
-    f = u / length
-    s0, s1, s2 = w.sum(), w @ f, w @ (f * f)
-    b0, b1 = w @ k, w @ (k * f)
-    det = s0 * s2 - s1 * s1
-    c0 = (s2 * b0 - s1 * b1) / det           # k ~ c0 + c1 * f
-    c1 = (s0 * b1 - s1 * b0) / det
-    return float(c0), float(c0 + c1)
+    return x, y, th
 
 
 class _Fitter:
-    """Greedy: each segment as long as its pose stays within tol of the planned path (and its
-    curvature within half a servo PWM tick of the planned one), with its two end curvatures
-    chosen so the segment ends on the planned path's heading and lateral position (so errors
-    never accumulate from segment to segment)."""
-
-    def __init__(self, plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float):
-        self.plan = plan
+    def __init__(self, plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float,
+                 joint_step_share: float = None, rate_max_per_mm2=None, quantise: bool = True):
         self.s, self.k = plan.s_mm, plan.kappa_per_mm
         self.x, self.y, self.th = plan.x_mm, plan.y_mm, plan.heading_rad
         self.cos_th, self.sin_th = np.cos(self.th), np.sin(self.th)
-        self.tol, self.kappa_tol = tol_mm, kappa_tol
-        self.kappa_max = kappa_max_per_mm      # no end beyond the tables' range (the firmware refuses it)
-        # what a segment may leave unclosed at its end: the next ones take it back
-        self.carry = min(tol_mm / 16, 0.005)
-        self.carry_rad = self.carry / 200.0
+        self.tol = tol_mm
+        self.kappa_tol = np.broadcast_to(np.asarray(kappa_tol, dtype=float), self.s.shape)
+        self.kappa_max = kappa_max_per_mm   # no end beyond the tables' range (the firmware refuses it)
+        self.joint_step_share = JOINT_STEP_SHARE if joint_step_share is None else joint_step_share
+        self.rate_max = None if rate_max_per_mm2 is None else \
+            np.broadcast_to(np.asarray(rate_max_per_mm2, dtype=float), self.s.shape)
+        self.quantise = quantise
         self.q16 = np.round(self.s * 65536).astype(np.int64)   # exact: the grid is 1/16 mm
-        self.breaks = np.asarray(sorted(set(breaks)), dtype=np.int64)
-        self.jumps = set(jumps)
-        self.prev_end = None        # the committed previous segment's end curvature (float)
-        self.continued = False      # whether the last accepted solve continued it
+        self.breaks = np.asarray(sorted(set(int(b) for b in breaks)), dtype=np.int64)
+        self.jumps = set(int(b) for b in jumps)
+        self.over_tolerance = []      # (node, lateral mm) where no length kept the pose within tol
 
-    def _check(self, pose, i, j, length, u, ka, kb):
-        """(within tolerances, lateral error at the end, heading error at the end); the
-        curvature first (cheap), then the pose."""
+    # ---- one segment -------------------------------------------------------------------------
+    def _target(self, i, j):
+        """The planned curvature the segment from node i must follow at nodes i+1..j: a segment
+        that ends at a step ends on the old value (the plan holds it up to the step)."""
+        kt = self.k[i + 1:j + 1]
+        if j in self.jumps:
+            kt = kt.copy()
+            kt[-1] = self.k[j - 1]
+        return kt
+
+    def _cone(self, i, ka, limit, widen=0.0):
+        """Per end node i+1..limit: the slopes (lo, hi) for which the line from ka at node i stays
+        within the curvature tolerance at every node up to it (empty once lo > hi)."""
+        u = self.s[i + 1:limit + 1] - self.s[i]
+        kt = self._target(i, limit)
+        tl = self.kappa_tol[i + 1:limit + 1] + widen
+        lo = np.maximum.accumulate((kt - tl - ka) / u)
+        hi = np.minimum.accumulate((kt + tl - ka) / u)
+        # the end within the tables' range; beyond a fine segment's length, a coarse slope
+        lo = np.maximum(lo, (-self.kappa_max - ka) / u)
+        hi = np.minimum(hi, (self.kappa_max - ka) / u)
+        if self.rate_max is not None:        # the slope within the rate limit at every node so far
+            rmax = np.minimum.accumulate(self.rate_max[i + 1:limit + 1])
+            lo, hi = np.maximum(lo, -rmax), np.minimum(hi, rmax)
+        length_q16 = self.q16[i + 1:limit + 1] - self.q16[i]
+        coarse = length_q16 > (MAX_SEGMENT_U << FINE_SHIFT)
+        smax = np.where(coarse, _SLOPE_MAX[COARSE_SHIFT], _SLOPE_MAX[FINE_SHIFT]) * (1 - 1e-9)
+        return u, np.maximum(lo, -smax), np.minimum(hi, smax)
+
+    def _lateral(self, i, j, x, y):
         sl = slice(i, j + 1)
-        kerr = np.abs(ka + (kb - ka) * u / length - self.k[sl])
-        if j in self.jumps:
-            kerr[-1] = 0.0          # node j carries the curvature after the jump
-        if np.any(kerr > self.kappa_tol[sl]):
-            return False, math.inf, math.inf
-        x, y, th, *_ = _arc(pose, ka, kb, length, u)
-        lat = (y - self.y[sl]) * self.cos_th[sl] - (x - self.x[sl]) * self.sin_th[sl]
-        xt, yt, tt = self._plan_at(j, x[-1], y[-1])
-        lat_end = float((x[-1] - xt) * -math.sin(tt) + (y[-1] - yt) * math.cos(tt))
-        th_end = float(th[-1] - tt)
-        # an error inherited beyond the tolerance may remain while it is taken back
-        ok = np.max(np.abs(lat)) <= max(self.tol, abs(float(lat[0])) * (1 + 1e-9))
-        return bool(ok), lat_end, th_end
+        return (y - self.y[sl]) * self.cos_th[sl] - (x - self.x[sl]) * self.sin_th[sl]
 
-    def _solve(self, pose, i, j):
-        """(ka, kb, ok) for the segment from node i (at `pose`) to node j.
+    def _end_error(self, j, x, y, th):
+        """(lateral, heading) error of an end pose from the planned path where it is."""
+        xt, yt, tt = self._plan_at(j, x, y)
+        return (x - xt) * -math.sin(tt) + (y - yt) * math.cos(tt), th - tt
 
-        The least-squares line through the planned curvature leaves the curvature error
-        orthogonal to 1 and u, which (to first order) means no heading and no lateral error
-        at the segment's end: the fit closes by itself. Newton on the two end conditions
-        (heading, lateral offset) removes what is left, including errors inherited from the
-        previous segment. When that correction would cost more than the curvature tolerance
-        (a short segment after an inherited error), take part of it, as long as what is handed
-        on stays within `carry`.
-        """
-        length = (self.q16[j] - self.q16[i]) / 65536
+    def _closing_line(self, pose, i, j, ka0, free):
+        """(ka, kb, max lateral error, within the curvature tolerance) of the segment i..j that
+        ends on the planned path's heading and lateral position, its start within `free` of
+        ka0 (a small step at the joint). The end's errors are linear in (ka, kb) to far below
+        the tolerances here: three evaluations give them."""
         u = self.s[i:j + 1] - self.s[i]
-        k = self.k[i:j + 1]
-        if j in self.jumps:
-            k = k.copy()
-            k[-1] = 2 * k[-2] - k[-3] if len(k) >= 3 else k[-2]   # the curvature before the jump
-        ka_ls, kb_ls = _ls_line(u, k, length)
-        ka, kb = ka_ls, kb_ls
-        # Newton on a sub-grid of at most ~128 steps (the curvature is linear: the heading is
-        # exact on any grid, the positions to well below a nanometre here)
-        stride = max(1, (len(u) - 1) // 128)
-        uc = u[::stride] if (len(u) - 1) % stride == 0 else np.append(u[::stride], u[-1])
-        converged = False
-        for _ in range(6):
-            x, y, th, cx, cy, um = _arc(pose, ka, kb, length, uc)
-            # close onto the planned path where the end actually is, not onto node j: a lateral
-            # excursion on a curve shifts the along-track position (d along/ds = kappa *
-            # lateral), and node j's heading would leave that shift as a heading error
-            xt, yt, tt = self._plan_at(j, x[-1], y[-1])
-            c, s = math.cos(tt), math.sin(tt)
-            r1 = th[-1] - tt
-            r2 = -(x[-1] - xt) * s + (y[-1] - yt) * c
-            if abs(r1) < 1e-12 and abs(r2) < 1e-9:
-                converged = True
-                break
-            wb = um * um / (2 * length)
-            wa = um - wb
-            perp = cy * s + cx * c            # d(end)/d(heading at um), on the normal...
-            tang = -cy * c + cx * s           # ...and on the tangent (moves the target heading)
-            kt = self.k[j - 1 if j in self.jumps else j]
-            half = length / 2
-            j11, j12 = half - kt * float(tang @ wa), half - kt * float(tang @ wb)
-            j21, j22 = float(perp @ wa), float(perp @ wb)
-            det = j11 * j22 - j12 * j21
-            if det == 0:
-                break
-            ka -= (j22 * r1 - j12 * r2) / det
-            kb -= (-j21 * r1 + j11 * r2) / det
-        # Candidates, best first: continuing the previous segment's end curvature with the end
-        # chosen to close the heading (no curvature step at the joint, which a tick straddling
-        # it would sample on the wrong side); the plain line when what it leaves is
-        # negligible (a constant curvature stays exactly itself); the full correction; part of it.
-        cands = []
-        joint = self.prev_end is not None and i not in self.jumps
-        if joint and abs(ka_ls - self.prev_end) > JOINT_STEP_PER_MM:
-            x, y, th, *_ = _arc(pose, self.prev_end, kb_ls, length, uc)
-            tt = self._plan_at(j, x[-1], y[-1])[2]
-            kc = 2 * (tt - pose[2]) / length - self.prev_end
-            cands.append(((self.prev_end, kc), 1.0))
-        cands.append(((ka_ls, kb_ls), 0.1))
-        if converged:
-            cands.append(((ka, kb), None))
-        for alpha in (0.5, 0.25, 0.0):
-            cands.append(((ka_ls + alpha * (ka - ka_ls), kb_ls + alpha * (kb - kb_ls)), 1.0))
-        for cand, carry in cands:
-            if self._encoding(i, j, *cand) is None or max(abs(cand[0]), abs(cand[1])) > self.kappa_max:
-                continue
-            ok, lat_end, th_end = self._check(pose, i, j, length, u, *cand)
-            if ok and (carry is None or (abs(lat_end) <= carry * self.carry
-                                         and abs(th_end) <= carry * self.carry_rad)):
-                self.continued = not joint or abs(cand[0] - self.prev_end) <= JOINT_STEP_PER_MM
-                return cand[0], cand[1], True
-        return ka_ls, kb_ls, False
+        length = u[-1]
+        kt = self._target(i, j)
+        kb0 = float(kt[-1])
+        d = 1e-7
+        res = []
+        for ka, kb in ((ka0, kb0), (ka0 + d, kb0), (ka0, kb0 + d)):
+            x, y, th = _arc(pose, ka, kb, length, u)
+            lat_end, th_end = self._end_error(j, x[-1], y[-1], th[-1])
+            res.append((np.array([lat_end, th_end * length]), self._lateral(i, j, x, y)))
+        (r0, l0), (ra, la), (rb, lb) = res
+        jac = np.column_stack([(ra - r0) / d, (rb - r0) / d])
+        try:
+            da, db = np.linalg.solve(jac, -r0)
+        except np.linalg.LinAlgError:
+            da, db = 0.0, 0.0
+        if abs(da) > free:
+            # the step it would take at the joint is too large: start at the nearest allowed
+            # value and close lateral + length * heading with the end alone
+            da = math.copysign(free, da)
+            g = np.array([1.0, 1.0])          # lateral + (length * heading), per unit of each
+            db = -float(g @ (r0 + jac[:, 0] * da)) / float(g @ jac[:, 1]) if g @ jac[:, 1] != 0 else 0.0
+        ka, kb = ka0 + da, kb0 + db
+        lat = l0 + (la - l0) * (da / d) + (lb - l0) * (db / d)
+        left = r0 + jac @ np.array([da, db])     # what it leaves at the end: lateral, length * heading
+        line = ka + (kb - ka) * u[1:] / length
+        inside = bool(np.all(np.abs(line - kt) <= self.kappa_tol[i + 1:j + 1])) and \
+            max(abs(ka), abs(kb)) <= self.kappa_max and self._encodable(i, j, ka, kb)
+        if self.rate_max is not None:
+            inside = inside and abs(kb - ka) / length <= float(np.min(self.rate_max[i:j + 1]))
+        # what is left at the end is taken back by the next segments: only a little of it
+        closed = abs(left[0]) <= self.tol * CARRY_SHARE and abs(left[1]) / length * CARRY_LOOK_MM <= self.tol * CARRY_SHARE
+        return ka, kb, float(np.max(np.abs(lat))), inside and closed
+
+    def _encodable(self, i, j, ka, kb):
+        if not self.quantise:
+            return True
+        q = int(self.q16[j] - self.q16[i])
+        shift = COARSE_SHIFT if (q >> FINE_SHIFT) > MAX_SEGMENT_U else FINE_SHIFT
+        return abs(kb - ka) / (q / 65536) <= _SLOPE_MAX[shift] * (1 - 1e-9)
+
+    def _segment(self, pose, i, ka, limit, free):
+        """(j, ka, kb) of the longest segment from node i (at pose, curvature ka up to a step of
+        `free`) that closes the pose within both tolerances, at most to `limit`."""
+        # no line from within `free` of ka stays in the band beyond the end of the cone of the
+        # band widened by `free`
+        u, lo, hi = self._cone(i, ka, limit, widen=free)
+        ok = lo <= hi
+        m = len(ok) if ok.all() else int(np.argmin(ok))
+        if m == 0:          # no slope reaches node i+1 in tolerance (ka off the band): straight to it
+            return i + 1, ka, float(self._target(i, i + 1)[0])
+        lat0 = abs(self._lateral(i, i, np.array([pose[0]]), np.array([pose[1]]))[0])
+        bound = max(self.tol, lat0 * (1 + 1e-9))
+        tried = {}
+
+        def attempt(j):
+            if j not in tried:
+                a, b, err, inside = self._closing_line(pose, i, j, ka, free)
+                tried[j] = (a, b, err, inside and err <= bound)
+            return tried[j][3]
+
+        j = i + m
+        if attempt(j):
+            return j, tried[j][0], tried[j][1]
+        good, bad = i, j
+        while bad - good > 1:
+            mid = (good + bad) // 2
+            if attempt(mid):
+                good = mid
+            else:
+                bad = mid
+        if good > i:
+            return good, tried[good][0], tried[good][1]
+        # no length closes the pose within both tolerances (an error inherited beyond what one
+        # segment takes back): the line from ka that comes closest to closing it within the
+        # curvature tolerance, the longest that keeps the pose (the schedule's replay check
+        # tightens the tolerances where that is not enough)
+        u0, lo0, hi0 = self._cone(i, ka, limit)
+        ok0 = lo0 <= hi0
+        m0 = max(1, len(ok0) if ok0.all() else int(np.argmin(ok0)))
+        best = None
+        for jj in sorted({i + max(1, m0 >> k) for k in range(12)}, reverse=True):
+            a, b, err = self._clipped_line(pose, i, jj, ka, float(lo0[jj - i - 1]), float(hi0[jj - i - 1]))
+            if err <= bound:
+                return jj, a, b
+            if best is None or err < best[3]:
+                best = (jj, a, b, err)
+        self.over_tolerance.append((i, best[3]))
+        return best[:3]
+
+    def _clipped_line(self, pose, i, j, ka, lo, hi):
+        """(ka, kb, max lateral error) of the line from ka to node j whose slope in [lo, hi]
+        comes closest to closing lateral + length * heading at the end."""
+        u = self.s[i:j + 1] - self.s[i]
+        length = u[-1]
+        res = []
+        for sigma in (lo, hi):
+            x, y, th = _arc(pose, ka, ka + sigma * length, length, u)
+            lat_end, th_end = self._end_error(j, x[-1], y[-1], th[-1])
+            res.append((lat_end + length * th_end, self._lateral(i, j, x, y)))
+        (f0, l0), (f1, l1) = res
+        t = 0.5 if f0 == f1 else min(1.0, max(0.0, f0 / (f0 - f1)))
+        sigma = lo + t * (hi - lo)
+        return ka, ka + sigma * length, float(np.max(np.abs(l0 + t * (l1 - l0))))
+
+    # ---- quantisation --------------------------------------------------------------------------
+    def _quantise(self, i, j, ka, kb, trim_q16: int = 0) -> Piece:
+        q = int(self.q16[j] - self.q16[i]) - trim_q16
+        coarse = (q >> FINE_SHIFT) > MAX_SEGMENT_U
+        shift = COARSE_SHIFT if coarse else FINE_SHIFT
+        length_u = q >> shift
+        slope = int(round((kb - ka) * 2**32 / length_u * 65536))
+        slope = max(-(1 << 31), min((1 << 31) - 1, slope))
+        # the executor evaluates kappa at u = floor(position in units): store the line's value
+        # half a unit on, so that staircase is centred on the line instead of lagging it
+        k0 = int(round(ka * 2**32 + slope / 131072))
+        return Piece(i, j, length_u, coarse, k0, slope)
 
     def _plan_at(self, j, x, y):
         """The planned pose nearest (x, y) around node j: node j's osculating arc moved along
-        by the projection's offset (a few mm at most; the curvature's change over that is
+        by the projection's offset (a few micrometres; the curvature's change over that is
         negligible)."""
         k = self.k[j - 1 if j in self.jumps else j]
         c, s = math.cos(self.th[j]), math.sin(self.th[j])
@@ -219,122 +286,70 @@ class _Fitter:
         mid = self.th[j] + turn / 2
         return self.x[j] + chord * math.cos(mid), self.y[j] + chord * math.sin(mid), self.th[j] + turn
 
-    def _encoding(self, i, j, ka, kb):
-        """(coarse, length_u, slope) holding this segment: fine when it fits (finer curvature
-        steps), else coarse; None when neither holds its length and slope."""
-        q = int(self.q16[j] - self.q16[i])
-        for coarse, shift in ((False, FINE_SHIFT), (True, COARSE_SHIFT)):
-            length_u = q >> shift
-            if length_u > MAX_SEGMENT_U:
-                continue
-            slope = int(round((kb - ka) * 2**32 / length_u * 65536))
-            if -(1 << 31) <= slope < (1 << 31):
-                return coarse, length_u, slope
-        return None
-
-    def _quantise(self, i, j, ka, kb) -> Piece:
-        enc = self._encoding(i, j, ka, kb)
-        if enc is None:     # the one-node fallback with a slope beyond the format: clip it
-            length_u = int(self.q16[j] - self.q16[i]) >> FINE_SHIFT
-            slope = int(round((kb - ka) * 2**32 / length_u * 65536))
-            enc = False, length_u, max(-(1 << 31), min((1 << 31) - 1, slope))
-        coarse, length_u, slope = enc
-        # the executor evaluates kappa at u = floor(position in units): store the line's value
-        # half a unit on, so that staircase is centred on the line instead of lagging it
-        k0 = int(round(ka * 2**32 + slope / 131072))
-        return Piece(i, j, length_u, coarse, k0, slope)
-
-    def _commit(self, pose, i, j, seg: Piece):
-        ka = (seg.kappa0_q32 - seg.slope / 131072) / 2**32
-        kb = ka + seg.slope * seg.length_u / 65536 / 2**32
-        x, y, th, *_ = _arc(pose, ka, kb, seg.length_mm, self.s[i:j + 1] - self.s[i])
-        return (float(x[-1]), float(y[-1]), float(th[-1]))
-
-    def _longest(self, pose, i, limit, guess):
-        """(j, (ka, kb)) for the longest segment from node i that fits, ending at or before
-        `limit`; (i + 1, None) when none does. Gallops up from the previous segment's length,
-        then bisects. When that first try fails, the fitting lengths may lie below it (more
-        curvature change than one line holds) or above it (an inherited error needs room to be
-        taken back): scan 1, 2, 4, ... nodes and bisect above the longest that fits."""
-        tried = {}
-
-        def fits(j):
-            if j not in tried:
-                ka, kb, ok = self._solve(pose, i, j)
-                tried[j] = (ka, kb) if ok else None
-            return tried[j] is not None
-
-        ok_j, bad_j = None, None
-        j = min(limit, i + guess)
-        if fits(j):
-            ok_j = j
-            while ok_j < limit:
-                j = min(limit, i + 2 * (ok_j - i))
-                if not fits(j):
-                    bad_j = j
-                    break
-                ok_j = j
-        else:
-            ends, n = [], 1
-            while i + n < limit:
-                ends.append(i + n)
-                n *= 2
-            ends.append(limit)
-            good = [e for e in ends if fits(e)]
-            if not good:
-                return i + 1, None
-            ok_j = max(good)
-            above = [e for e in tried if e > ok_j and tried[e] is None]
-            bad_j = min(above) if above else None
-        while bad_j is not None and bad_j - ok_j > 1:
-            j = (ok_j + bad_j) // 2
-            if fits(j):
-                ok_j = j
-            else:
-                bad_j = j
-        # a curvature step at the joint costs more (ticks straddling it) than a slightly
-        # shorter segment that continues the previous one: take that when there is one
-        self._solve(pose, i, ok_j)
-        if not self.continued and self.prev_end is not None:
-            for frac in (0.9, 0.75, 0.6):
-                j = i + max(1, int((ok_j - i) * frac))
-                ka, kb, ok = self._solve(pose, i, j)
-                if ok and self.continued:
-                    return j, (ka, kb)
-                if j == i + 1:
-                    break
-        return ok_j, tried[ok_j]
-
-    def run(self) -> _Fit:
+    # ---- the whole plan -----------------------------------------------------------------------
+    def run(self, start: int = 0, pose=None, kappa_start: float | None = None) -> list:
+        """Pieces (quantised) or, without quantisation, lines (i, j, ka, kb) in float."""
         n = len(self.s)
         max_q16 = MAX_SEGMENT_U << COARSE_SHIFT
-        pose = self.plan.x_mm[0], self.plan.y_mm[0], self.plan.heading_rad[0]
-        segments, nodes = [], [0]
-        i, guess = 0, 16
+        if pose is None:
+            pose = (float(self.x[start]), float(self.y[start]), float(self.th[start]))
+        pieces = []
+        i = start
+        first = kappa_start is None
+        ka = self.k[i] if first else kappa_start
         while i < n - 1:
             nb = int(self.breaks[np.searchsorted(self.breaks, i, side="right")]) \
                 if len(self.breaks) and self.breaks[-1] > i else n - 1
             limit = min(nb, n - 1, int(np.searchsorted(self.q16, self.q16[i] + max_q16, side="right")) - 1)
-            lo, best = self._longest(pose, i, limit, guess)
-            if best is None:
-                # not even one node step fits (an undetected curvature step, or an unreachable
-                # slope): take the planned curvature over one node step
-                lo = i + 1
-                best = (self.k[i], self.k[i] if lo in self.jumps else self.k[lo])
-            seg = self._quantise(i, lo, *best)
-            pose = self._commit(pose, i, lo, seg)
-            self.prev_end = (seg.kappa0_q32 - seg.slope / 131072 + seg.slope * seg.length_u / 65536) / 2**32
-            segments.append(seg)
-            nodes.append(lo)
-            guess = max(1, lo - i)
-            i = lo
-        return _Fit(segments, nodes)
+            free = self.kappa_tol[i] * (1.0 if first else self.joint_step_share)
+            j, ka, kb = self._segment(pose, i, ka, limit, free)
+            if self.quantise:
+                seg = self._quantise(i, j, ka, kb)
+                ka, kb = seg.kappa_start, seg.kappa_end
+                pieces.append(seg)
+            else:
+                pieces.append((i, j, ka, kb))
+            u = self.s[i:j + 1] - self.s[i]
+            x, y, th = _arc(pose, ka, kb, u[-1], u)
+            if self.quantise and j == n - 1:
+                # the run stops at the schedule's end: there, where the planned path ends (the
+                # lateral offsets on a curve leave a little along the path)
+                c, s_ = math.cos(self.th[j]), math.sin(self.th[j])
+                along = (x[-1] - self.x[j]) * c + (y[-1] - self.y[j]) * s_
+                seg = self._quantise(i, j, ka, kb, int(round(along * 65536)))
+                pieces[-1] = seg
+            pose = float(x[-1]), float(y[-1]), float(th[-1])
+            # the next one continues this one's end (no step at the joint), or starts on the
+            # new value after a step of the plan
+            first = j in self.jumps
+            ka = self.k[j] if first else kb
+            i = j
+        return pieces
 
 
+def fit(plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float,
+        start: int = 0, pose=None, kappa_start: float | None = None) -> list[Piece]:
+    """The pieces of the plan from node `start` (default: the whole plan, from its first pose):
+    position tolerance tol_mm, curvature tolerance kappa_tol (per node), no end curvature beyond
+    kappa_max_per_mm, breaking at the plan nodes `breaks` and holding the curvature steps at
+    `jumps`. `pose` and `kappa_start` continue a fit from a piece that ends at `start`."""
+    return _Fitter(plan, tol_mm, kappa_tol, breaks, jumps, kappa_max_per_mm).run(start, pose, kappa_start)
 
 
-def fit(plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float) -> list[Piece]:
-    """The pieces of the plan: position tolerance tol_mm, curvature tolerance kappa_tol (per
-    node), no end curvature beyond kappa_max_per_mm, breaking at the plan nodes `breaks` and
-    holding the curvature steps at `jumps`."""
-    return _Fitter(plan, tol_mm, kappa_tol, breaks, jumps, kappa_max_per_mm).run().segments
+def n_min(plan: Plan, kappa_tol, breaks) -> float:
+    """The fewest segments any fit within the curvature tolerance needs, about: on a curve
+    with curvature acceleration kappa'' a line stays within kappa_tol of it for
+    sqrt(8 kappa_tol / |kappa''|) (interpolating it), so N_min = integral of
+    sqrt(|kappa''| / (8 kappa_tol)) ds, plus one segment per forced break (a curvature step,
+    the start of the slow end) and the first one. kappa'' from the second differences of the
+    planned curvature at its nodes, the steps' own nodes left out."""
+    s, k = plan.s_mm, plan.kappa_per_mm
+    if len(s) < 3:
+        return 1.0 + len(set(breaks))
+    h0, h1 = s[1:-1] - s[:-2], s[2:] - s[1:-1]
+    d2 = 2 * ((k[2:] - k[1:-1]) / h1 - (k[1:-1] - k[:-2]) / h0) / (h0 + h1)
+    tol = np.broadcast_to(np.asarray(kappa_tol, dtype=float), s.shape)[1:-1]
+    dens = np.sqrt(np.abs(d2) / (8 * tol))
+    for b in plan.jumps:                   # node b-1 and b straddle the step: not curvature acceleration
+        dens[max(0, b - 2):b + 1] = 0.0
+    return float(np.sum(dens * (h0 + h1) / 2)) + len(set(int(b) for b in breaks)) + 1.0

@@ -24,10 +24,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kinematics
-from .paths import Path, distance_to_polyline, integrate_arcs
+from .paths import Path, distance_along, distance_to_polyline, integrate_arcs
 
 PLANNERS = ("track", "clamp")
 REJOIN_MM = 1.0             # "rejoined": the planned path within this of the ideal, for good
+# The track plan is the follower's curvature made linear in pieces (so the fit holds it in as
+# few segments as it has pieces): the chassis centre within SIMPLIFY_MM of the follower's, half
+# of it for the arc point's path, half for the curvature (what it slides the chassis by, through
+# the modules' swing).
+SIMPLIFY_MM = 0.25
+SIMPLIFY_WINDOW_MM = 20.0
+SIMPLIFY_ROUNDS = 12       # knots added this often at most (else the follower's profile as it is)
+LP_STRIDE = 4              # ...checked at every few nodes (and exactly at all of them after)
+FOLLOW_RATE_SHARE = 0.9     # the follower's rate limit: this share of the slew limit, so the
+#                             pieces have room to follow it   # ...measured against the follower's path this far along either way
 
 
 @dataclass(frozen=True)
@@ -295,7 +305,7 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
         window_end[span] = np.maximum(window_end[span], stop)
     # rate limit per step as a function of the current curvature (fine table, linear lookup)
     rate_grid = np.linspace(-kmax, kmax, 2001)
-    rate_step = (limits.rate_per_mm2(rate_grid) * h).tolist()
+    rate_step = (limits.rate_per_mm2(rate_grid) * h * FOLLOW_RATE_SHARE).tolist()
     rate_scale = (len(rate_grid) - 1) / (2 * kmax)
 
     def ref(sr):
@@ -388,7 +398,169 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
         refs.append(sr)
     else:
         s = np.arange(len(kappas)) * h
-    return _finish("track", path, limits, s, np.array(kappas), np.array(refs))
+    raw = np.array(kappas)
+    kappa = simplify(path, limits, s, raw)
+    s, kappa, refs = _end_where(path, limits, s, raw, kappa, np.array(refs), unit_mm)
+    return _finish("track", path, limits, s, kappa, refs)
+
+
+def _end_where(path: Path, limits: Limits, s, raw, kappa, refs, unit_mm):
+    """The simplified profile's end moved (on the unit grid) to where the follower's chassis
+    path ends: its small lateral offsets on curves leave a little along the path."""
+    if kappa is raw or len(s) < 3:
+        return s, kappa, refs
+    h = np.diff(s)
+    ax, ay = chassis_path(h, (raw[:-1] + raw[1:]) / 2, raw, path.pose0, limits)
+    bx, by = chassis_path(h, (kappa[:-1] + kappa[1:]) / 2, kappa, path.pose0, limits)
+    tx, ty = ax[-1] - ax[-2], ay[-1] - ay[-2]
+    along = ((bx[-1] - ax[-1]) * tx + (by[-1] - ay[-1]) * ty) / math.hypot(tx, ty)
+    end = s[-1] - along
+    if unit_mm:
+        end = round(end / unit_mm) * unit_mm
+    keep = int(np.searchsorted(s, end - 1e-9))        # nodes strictly before the new end
+    keep = max(keep, 2)
+    s2 = np.append(s[:keep], end)
+    k2 = np.append(kappa[:keep], np.interp(end, s, kappa))
+    r2 = np.append(refs[:keep], refs[-1])
+    return s2, k2, r2
+
+
+def _knots_dp(s: np.ndarray, kappa: np.ndarray, band: float, offset_mm: float) -> list[int]:
+    """Nodes where a line between neighbouring ones strays from kappa by more than `band`, or
+    by more than turns it offset_mm off over the line's length L (a deviation d bends a piece
+    by about d L^2 / 8), the ends included: Douglas-Peucker on kappa(s)."""
+    knots = {0, len(s) - 1}
+    stack = [(0, len(s) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        line = kappa[a] + (kappa[b] - kappa[a]) * (s[a:b + 1] - s[a]) / (s[b] - s[a])
+        dev = np.abs(kappa[a:b + 1] - line)
+        m = int(np.argmax(dev))
+        if dev[m] > min(band, 8 * offset_mm / (s[b] - s[a]) ** 2):
+            knots.add(a + m)
+            stack += [(a, a + m), (a + m, b)]
+    return sorted(knots)
+
+
+def _hat_basis(s: np.ndarray, knots: list[int]) -> np.ndarray:
+    """(nodes, knots) values of the piecewise-linear hat functions on the knots."""
+    kn = np.asarray(knots)
+    basis = np.zeros((len(s), len(kn)))
+    for n in range(len(kn)):
+        basis[kn[n], n] = 1.0
+        if n > 0:
+            a, b = kn[n - 1], kn[n]
+            basis[a:b, n] = (s[a:b] - s[a]) / (s[b] - s[a])
+        if n + 1 < len(kn):
+            a, b = kn[n], kn[n + 1]
+            basis[a + 1:b + 1, n] = (s[b] - s[a + 1:b + 1]) / (s[b] - s[a])
+    return basis
+
+
+def simplify(path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    """The follower's curvature profile made linear in pieces (continuous), so the fit holds it
+    in one segment per piece: the chassis centre within SIMPLIFY_MM of where the follower's
+    profile takes it, every piece's slope within the rate limit. Knots: where a line strays
+    from the profile by what would slide the chassis by SIMPLIFY_MM (Douglas-Peucker); their
+    values: linear least squares on the chassis centre's lateral offset (the profile's small
+    changes, linearised: the arc point's offset from the heading change, plus the swing's
+    slide), the rates bounded; then the exact check, and knots added where it fails.
+    Returns the new curvature at the nodes."""
+    if len(jump_nodes(kappa, limits)) or len(s) < 4:
+        return kappa
+    h = np.diff(s)
+    th = path.pose0[2] + np.concatenate([[0.0], np.cumsum((kappa[:-1] + kappa[1:]) / 2 * h)])
+    ax, ay = chassis_path(h, (kappa[:-1] + kappa[1:]) / 2, kappa, path.pose0, limits)
+    swing = limits.swing_offset_mm(kappa)
+    slide = np.interp(kappa, limits.grid_kappa, np.gradient(limits.grid_swing_mm, limits.grid_kappa))
+    ux, uy = np.cos(th), np.sin(th)
+    vx, vy = ax + uy * swing, ay - ux * swing           # the arc point V = A - n(theta) Y
+    tx, ty = np.gradient(ax), np.gradient(ay)           # the chassis centre's own direction
+    norm = np.hypot(tx, ty)
+    tx, ty = tx / norm, ty / norm
+    nx, ny = -ty, tx
+    # the follower's chassis path, continued straight at both ends: a piece's end a little
+    # further along is no miss
+    reach = 2 * SIMPLIFY_WINDOW_MM
+    ex = np.concatenate([[ax[0] - reach * tx[0]], ax, [ax[-1] + reach * tx[-1]]])
+    ey = np.concatenate([[ay[0] - reach * ty[0]], ay, [ay[-1] + reach * ty[-1]]])
+    es = np.concatenate([[s[0] - reach], s, [s[-1] + reach]])
+    w = np.zeros(len(s))                     # trapezoid weights of the nodes
+    w[:-1] += h / 2
+    w[1:] += h / 2
+    band = SIMPLIFY_MM / max(float(np.max(np.abs(slide))), 1e-9)
+    rate = limits.rate_per_mm2(kappa)
+    kmax = limits.kappa_max_per_mm
+    knots = _knots_dp(s, kappa, band, SIMPLIFY_MM / 2)
+    # A's offset across its path at node m from small curvature changes dk at the nodes
+    # (linearised): the heading change turns V about each earlier node, V's speed factor
+    # 1 + kappa Y changes, and A = V + n Y moves with Y(kappa) and with n's turn
+    cw = lambda v: np.cumsum(w[:, None] * v, axis=0)    # noqa: E731
+    speed = swing + kappa * slide                       # d(kappa Y)/dkappa
+    n_dot_n = (nx * -uy + ny * ux)[:, None]
+    n_dot_u = (nx * ux + ny * uy)[:, None]
+
+    def across(cols):
+        turn = ((tx * vx + ty * vy)[:, None] * cw(cols) - tx[:, None] * cw(cols * vx[:, None])
+                - ty[:, None] * cw(cols * vy[:, None]))
+        along = nx[:, None] * cw(cols * (speed * ux)[:, None]) + ny[:, None] * cw(cols * (speed * uy)[:, None])
+        return turn + along + n_dot_n * slide[:, None] * cols - n_dot_u * swing[:, None] * cw(cols)
+
+    for _ in range(SIMPLIFY_ROUNDS):
+        basis = _hat_basis(s, knots)
+        lin = across(np.column_stack([basis, kappa]))
+        g, base = lin[:, :-1], lin[:, -1]
+        kn = np.asarray(knots)
+        n_k = len(kn)
+        steps = np.array([float(np.min(rate[kn[n]:kn[n + 1] + 1])) * (s[kn[n + 1]] - s[kn[n]])
+                          for n in range(n_k - 1)])
+        near = (kn[:, None] + np.arange(-LP_STRIDE, LP_STRIDE + 1)[None, :]).ravel()
+        rows = np.unique(np.clip(np.concatenate([np.arange(0, len(s), LP_STRIDE), near]), 0, len(s) - 1))
+        rest = np.zeros(len(s))          # what the linearisation misses, from the last solution
+        best = None
+        for _ in range(3):
+            values = _minimax_knots(g[rows], base[rows] - rest[rows], steps, kmax)
+            if values is None:
+                break
+            out = basis @ values
+            bx, by = chassis_path(h, (out[:-1] + out[1:]) / 2, out, path.pose0, limits)
+            miss = distance_along(bx, by, s, ex, ey, es, SIMPLIFY_WINDOW_MM)
+            if best is None or miss.max() < best[1].max():
+                best = (out, miss)
+            if miss.max() <= SIMPLIFY_MM:
+                return out
+            rest = ((bx - ax) * nx + (by - ay) * ny) - (g @ values - base)
+        if best is None:
+            return kappa
+        # knots in the middle of every piece where the exact check failed, and of its
+        # neighbours (the offset there may come from before)
+        far = np.flatnonzero(best[1] > SIMPLIFY_MM)
+        where = np.unique(np.clip(np.searchsorted(kn, far, side="right") - 1, 0, n_k - 2))
+        where = np.unique(np.clip(np.concatenate([where - 1, where, where + 1]), 0, n_k - 2))
+        new = {int((kn[p] + kn[p + 1]) // 2) for p in where} - set(knots)
+        if not new:
+            return kappa
+        knots = sorted(set(knots) | new)
+    return kappa
+
+
+def _minimax_knots(g: np.ndarray, target: np.ndarray, steps: np.ndarray, kmax: float):
+    """The knot values c minimising max |g c - target| with |c| <= kmax and |c[n+1] - c[n]| <=
+    steps[n] (a linear programme), or None."""
+    from scipy.optimize import linprog
+    rows, n_k = g.shape
+    ones = np.ones((rows, 1))
+    diff = np.zeros((n_k - 1, n_k + 1))
+    diff[np.arange(n_k - 1), np.arange(n_k - 1)] = -1.0
+    diff[np.arange(n_k - 1), np.arange(1, n_k)] = 1.0
+    a_ub = np.vstack([np.hstack([g, -ones]), np.hstack([-g, -ones]), diff, -diff])
+    b_ub = np.concatenate([target, -target, steps, steps])
+    cost = np.zeros(n_k + 1)
+    cost[-1] = 1.0
+    sol = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=[(-kmax, kmax)] * n_k + [(0, None)], method="highs")
+    return sol.x[:-1] if sol.status == 0 else None
 
 
 def plan(path: Path, robot, planner: str = "track", speed_mm_s: float | None = None,

@@ -49,7 +49,11 @@ def test_spiral_replay_within_tolerance_with_either_planner(spiral_schedules):
         r = sched.report()
         assert r["max_deviation_mm"] <= sched.tolerance_mm
         assert 0 < r["rms_deviation_mm"] <= r["max_deviation_mm"]
-        assert r["length_mm"] == pytest.approx(sched.plan.length_mm, abs=S.GRID_MM)
+        # the last segment ends where the replay reaches the planned path's end: the fit's
+        # small lateral offsets on the curves leave a fraction of a millimetre along it
+        assert r["length_mm"] == pytest.approx(sched.plan.length_mm, abs=0.5)
+        end = np.hypot(sched.replay.x_mm[-1] - sched.plan.x_mm[-1], sched.replay.y_mm[-1] - sched.plan.y_mm[-1])
+        assert end <= sched.tolerance_mm
 
 
 def test_track_rejoins_the_spiral_and_clamp_does_not(spiral_schedules):
@@ -61,7 +65,8 @@ def test_track_rejoins_the_spiral_and_clamp_does_not(spiral_schedules):
     assert rj.at_mm is not None and rj.after_mm < 1000
     i = int(np.searchsorted(track.s_mm, rj.at_mm))
     assert np.max(track.distance_to_ideal_mm[i:]) < planner.REJOIN_MM
-    assert np.max(track.distance_to_ideal_mm[-len(track.s_mm) // 2:]) < 0.1
+    # the plan is the follower's curvature linear in pieces, within SIMPLIFY_MM of its path
+    assert np.max(track.distance_to_ideal_mm[-len(track.s_mm) // 2:]) < planner.SIMPLIFY_MM + 0.05
     assert clamp.rejoins[0].at_mm is None
     assert clamp.departure_mm > 300 and track.departure_mm < 0.3 * clamp.departure_mm
 
