@@ -37,6 +37,7 @@ JOINT_STEP_SHARE = 0.5
 # offset and as heading error over CARRY_LOOK_MM
 CARRY_SHARE = 0.125
 CARRY_LOOK_MM = 100.0
+KINK_SNAP_SHARE = 0.25      # a segment that could run past the plan's last kink by this share ends on it
 _SLOPE_MAX = {shift: 2.0**31 / 2**16 / 2**32 / (2.0**(shift - 16)) for shift in (FINE_SHIFT, COARSE_SHIFT)}
 
 
@@ -100,7 +101,7 @@ class _Fitter:
         self.s, self.k = plan.s_mm, plan.kappa_per_mm
         self.x, self.y, self.th = plan.x_mm, plan.y_mm, plan.heading_rad
         self.cos_th, self.sin_th = np.cos(self.th), np.sin(self.th)
-        self.tol = tol_mm
+        self.tol_nodes = np.broadcast_to(np.asarray(tol_mm, dtype=float), self.s.shape)
         self.kappa_tol = np.broadcast_to(np.asarray(kappa_tol, dtype=float), self.s.shape)
         self.kappa_max = kappa_max_per_mm   # no end beyond the tables' range (the firmware refuses it)
         self.joint_step_share = JOINT_STEP_SHARE if joint_step_share is None else joint_step_share
@@ -111,6 +112,9 @@ class _Fitter:
         self.breaks = np.asarray(sorted(set(int(b) for b in breaks)), dtype=np.int64)
         self.jumps = set(int(b) for b in jumps)
         self.over_tolerance = []      # (node, lateral mm) where no length kept the pose within tol
+        # where the plan's curvature changes slope (a plan linear in pieces has few)
+        d2 = np.abs(np.diff(self.k, 2))
+        self.kinks = np.flatnonzero(d2 > 1e-3 * np.minimum(self.kappa_tol[1:-1], 1.0)) + 1
 
     # ---- one segment -------------------------------------------------------------------------
     def _target(self, i, j):
@@ -150,7 +154,7 @@ class _Fitter:
         xt, yt, tt = self._plan_at(j, x, y)
         return (x - xt) * -math.sin(tt) + (y - yt) * math.cos(tt), th - tt
 
-    def _closing_line(self, pose, i, j, ka0, free):
+    def _closing_line(self, pose, i, j, ka0, free, inherited=(0.0, 0.0)):
         """(ka, kb, max lateral error, within the curvature tolerance) of the segment i..j that
         ends on the planned path's heading and lateral position, its start within `free` of
         ka0 (a small step at the joint). The end's errors are linear in (ka, kb) to far below
@@ -186,7 +190,10 @@ class _Fitter:
         if self.rate_max is not None:
             inside = inside and abs(kb - ka) / length <= float(np.min(self.rate_max[i:j + 1]))
         # what is left at the end is taken back by the next segments: only a little of it
-        closed = abs(left[0]) <= self.tol * CARRY_SHARE and abs(left[1]) / length * CARRY_LOOK_MM <= self.tol * CARRY_SHARE
+        # (or no more than it inherited)
+        carry = float(np.min(self.tol_nodes[i:j + 1])) * CARRY_SHARE
+        closed = abs(left[0]) <= max(carry, abs(inherited[0])) and \
+            abs(left[1]) / length * CARRY_LOOK_MM <= max(carry, abs(inherited[1]) * CARRY_LOOK_MM)
         return ka, kb, float(np.max(np.abs(lat))), inside and closed
 
     def _encodable(self, i, j, ka, kb):
@@ -206,17 +213,23 @@ class _Fitter:
         m = len(ok) if ok.all() else int(np.argmin(ok))
         if m == 0:          # no slope reaches node i+1 in tolerance (ka off the band): straight to it
             return i + 1, ka, float(self._target(i, i + 1)[0])
-        lat0 = abs(self._lateral(i, i, np.array([pose[0]]), np.array([pose[1]]))[0])
-        bound = max(self.tol, lat0 * (1 + 1e-9))
+        lat0, th0 = self._end_error(i, *pose)
+        bound = max(float(np.min(self.tol_nodes[i:i + m + 1])), abs(lat0) * (1 + 1e-9))
         tried = {}
 
         def attempt(j):
             if j not in tried:
-                a, b, err, inside = self._closing_line(pose, i, j, ka, free)
+                a, b, err, inside = self._closing_line(pose, i, j, ka, free, (lat0, th0))
                 tried[j] = (a, b, err, inside and err <= bound)
             return tried[j][3]
 
         j = i + m
+        # a segment that could run a little past a kink of the plan ends on it: the next one
+        # then starts on the plan's own line
+        kinks = self.kinks[(self.kinks > i) & (self.kinks < j)]
+        if len(kinks) and j < limit and (j - kinks[-1]) <= KINK_SNAP_SHARE * (kinks[-1] - i) \
+                and attempt(int(kinks[-1])):
+            return int(kinks[-1]), tried[int(kinks[-1])][0], tried[int(kinks[-1])][1]
         if attempt(j):
             return j, tried[j][0], tried[j][1]
         good, bad = i, j
@@ -330,26 +343,43 @@ class _Fitter:
 def fit(plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float,
         start: int = 0, pose=None, kappa_start: float | None = None) -> list[Piece]:
     """The pieces of the plan from node `start` (default: the whole plan, from its first pose):
-    position tolerance tol_mm, curvature tolerance kappa_tol (per node), no end curvature beyond
+    position tolerance tol_mm and curvature tolerance kappa_tol (each a number or one per node), no end curvature beyond
     kappa_max_per_mm, breaking at the plan nodes `breaks` and holding the curvature steps at
     `jumps`. `pose` and `kappa_start` continue a fit from a piece that ends at `start`."""
     return _Fitter(plan, tol_mm, kappa_tol, breaks, jumps, kappa_max_per_mm).run(start, pose, kappa_start)
 
 
-def n_min(plan: Plan, kappa_tol, breaks) -> float:
-    """The fewest segments any fit within the curvature tolerance needs, about: on a curve
-    with curvature acceleration kappa'' a line stays within kappa_tol of it for
-    sqrt(8 kappa_tol / |kappa''|) (interpolating it), so N_min = integral of
-    sqrt(|kappa''| / (8 kappa_tol)) ds, plus one segment per forced break (a curvature step,
-    the start of the slow end) and the first one. kappa'' from the second differences of the
-    planned curvature at its nodes, the steps' own nodes left out."""
+def n_min(plan: Plan, kappa_tol, breaks, samples: int = 33) -> int:
+    """A lower bound on the segments of any fit of the plan within the curvature tolerance:
+    the fewest lines, each within kappa_tol of the planned curvature at every node it covers,
+    joined at nodes, breaking at `breaks` (the curvature steps, the start of the slow end).
+    Greedy farthest reach is optimal for such a cover (a line that fits also fits any part of
+    its nodes); each line's reach is the best over `samples` start values across the band (so
+    the count is exact up to that sampling). For a smooth curvature a line spans about
+    sqrt(16 kappa_tol / |kappa''|), so this is about integral sqrt(|kappa''| / (16 kappa_tol)) ds
+    (interpolating lines, which fit through the planned values at the joints, span
+    sqrt(8 kappa_tol / |kappa''|): 1.41 times as many) plus one per break."""
     s, k = plan.s_mm, plan.kappa_per_mm
-    if len(s) < 3:
-        return 1.0 + len(set(breaks))
-    h0, h1 = s[1:-1] - s[:-2], s[2:] - s[1:-1]
-    d2 = 2 * ((k[2:] - k[1:-1]) / h1 - (k[1:-1] - k[:-2]) / h0) / (h0 + h1)
-    tol = np.broadcast_to(np.asarray(kappa_tol, dtype=float), s.shape)[1:-1]
-    dens = np.sqrt(np.abs(d2) / (8 * tol))
-    for b in plan.jumps:                   # node b-1 and b straddle the step: not curvature acceleration
-        dens[max(0, b - 2):b + 1] = 0.0
-    return float(np.sum(dens * (h0 + h1) / 2)) + len(set(int(b) for b in breaks)) + 1.0
+    tol = np.broadcast_to(np.asarray(kappa_tol, dtype=float), s.shape)
+    jumps = set(int(b) for b in plan.jumps)
+    stops = sorted(set(int(b) for b in breaks) | {len(s) - 1})
+    count, i = 0, 0
+    for stop in stops:
+        while i < stop:
+            u = s[i + 1:stop + 1] - s[i]
+            kt = k[i + 1:stop + 1]
+            if stop in jumps:
+                kt = kt.copy()
+                kt[-1] = k[stop - 1]
+            tl = tol[i + 1:stop + 1]
+            best = 1
+            for a in k[i] + tol[i] * np.linspace(-1.0, 1.0, samples):
+                lo = np.maximum.accumulate((kt - tl - a) / u)
+                hi = np.minimum.accumulate((kt + tl - a) / u)
+                ok = lo <= hi
+                best = max(best, len(ok) if ok.all() else int(np.argmin(ok)))
+                if best == len(ok):
+                    break
+            i += best
+            count += 1
+    return count

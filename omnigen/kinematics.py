@@ -300,9 +300,51 @@ def _radius_min_cached(geometry, max_deg: float) -> float:
     return 1.0 / k
 
 
+def servo_range_deg(robot, module: str) -> tuple[float, float]:
+    """The servo angles (lo, hi) a module reaches: within ±servo.max_deg and with its pulse
+    (calibration, reversal and trim applied) within servo.pulse_min_us..pulse_max_us, which
+    the firmware clamps to."""
+    sv = robot.servo
+    a, b = sorted(float(servo_deg_from_pulse_us(robot, module, p)) for p in (sv.pulse_min_us, sv.pulse_max_us))
+    return max(-sv.max_deg, a), min(sv.max_deg, b)
+
+
+@lru_cache(maxsize=64)
+def _radius_min_ranges(geometry, ranges: tuple) -> float:
+    """Smallest |R|, either way, with every module's servo within its range (lo, hi)."""
+    from scipy.optimize import brentq
+    lo = np.array([r[0] for r in ranges])[:, None]
+    hi = np.array([r[1] for r in ranges])[:, None]
+    out = np.inf
+    grid = np.geomspace(1e-6, 1.0 / (geometry.pivot_distance_mm * 0.05), 4000)
+    for sign in (1.0, -1.0):
+        with np.errstate(invalid="ignore"):
+            servo = inverse(geometry, sign * grid).servo_deg
+            outside = np.any((servo < lo) | (servo > hi) | ~np.isfinite(servo), axis=0)
+        if not outside.any():
+            continue
+        i = int(np.argmax(outside))
+        prev = 0.0 if i == 0 else float(grid[i - 1])
+
+        def miss(q):
+            sv = inverse(geometry, [sign * q]).servo_deg[:, 0]
+            return float(np.max(np.maximum(sv - hi[:, 0], lo[:, 0] - sv)))
+        k = brentq(miss, prev, float(grid[i]), xtol=1e-16, rtol=4 * np.finfo(float).eps)
+        out = min(out, 1.0 / k)
+    if not math.isfinite(out):
+        raise ValueError("no servo limit reached")
+    return out
+
+
 def radius_min_mm(robot) -> float:
-    """Smallest |R| with every servo within ±max_deg (the same for both signs by symmetry)."""
-    return _radius_min_cached(robot.geometry, robot.servo.max_deg)
+    """Smallest |R| with every servo within ±max_deg (the same for both signs by symmetry) and,
+    where the pulse limits are tighter than that, within what they allow (servo_range_deg;
+    then either way, the tighter side)."""
+    rmin = _radius_min_cached(robot.geometry, robot.servo.max_deg)
+    ranges = tuple(servo_range_deg(robot, m) for m in MODULES)
+    if all(lo <= -robot.servo.max_deg and hi >= robot.servo.max_deg for lo, hi in ranges):
+        return rmin
+    return max(rmin, _radius_min_ranges(robot.geometry, ranges))
 
 
 def half_tick_deg(robot) -> float:

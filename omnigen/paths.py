@@ -477,14 +477,16 @@ def integrate_arcs(step_mm, kappa_nodes, pose0, per_step=None):
 def distance_to_polyline(px, py, path_x, path_y, tree=None):
     """Nearest-point distance from each point (px, py) to the polyline through path_x, path_y.
 
-    The two nearest vertices (k-d tree) and their adjacent segments are checked exactly.
+    The eight nearest vertices (k-d tree) and their adjacent segments are checked exactly: a
+    long segment (a slide sideways, where the chassis path starts) can be nearest while its
+    ends are not, when the path comes back near itself.
     """
     from scipy.spatial import cKDTree
 
     px, py = np.atleast_1d(np.asarray(px, float)), np.atleast_1d(np.asarray(py, float))
     verts = np.column_stack([path_x, path_y])
     tree = tree or cKDTree(verts)
-    k = min(2, len(verts))
+    k = min(8, len(verts))
     _, idx = tree.query(np.column_stack([px, py]), k=k)
     idx = np.atleast_2d(idx.T).T if k > 1 else idx[:, None]
     best = np.full(px.shape, np.inf)

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import board, identity, kinematics, sched
 from .errors import ParamError, UserError
-from .fit import fit
+from .fit import fit, n_min
 from .paths import Path, distance_along
 from .planner import PLANNERS, Plan, plan as make_plan
 from .sched import COARSE_SHIFT, Segment
@@ -36,6 +36,8 @@ SPEED_PASSES = 6                    # the wheel check of the replay, then lower 
 LEAD_MID_Q8 = 128                   # the replay reads the curvature at the middle of each tick's step
 LOOK_AHEAD_STEPS = 3                # a speed must suit the lead position and one late tick beyond its segment
 MATCH_WINDOW_MM = 50.0              # deviation: the planned path within this of the replay's s
+REFIT_PASSES = 4                    # where the replay strays beyond the tolerance: refit, this often at most
+REFIT_WINDOW_MM = 100.0             # ...with the tolerances halved this far either side of it
 
 
 def speed_to_step_q12(speed_mm_s: float) -> int:
@@ -172,6 +174,8 @@ class Schedule:
     replay: Replay = field(repr=False)
     deviation_mm: np.ndarray = field(repr=False)
     segment_s_mm: np.ndarray = field(repr=False)    # segment boundaries along the schedule
+    n_min: int = 0              # fit.n_min: the fewest segments any fit within the curvature tolerance has
+    refits: int = 0             # how often the check sent the fit back (tolerances halved where it strayed)
 
     @property
     def length_mm(self) -> float:
@@ -192,7 +196,7 @@ class Schedule:
                 "max_deviation_mm": round(float(np.max(self.deviation_mm)), 4),
                 "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm ** 2))), 4),
                 "infeasible_mm": round(self.plan.infeasible_mm, 3),
-                "departure_mm": round(self.plan.departure_mm, 3)}
+                "departure_mm": round(self.plan.departure_mm, 3), "n_min": self.n_min}
 
 
 def check_speed(robot, speed_mm_s: float | None) -> float:
@@ -306,7 +310,7 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     speed = check_speed(robot, speed_mm_s)
     table = table or tables_for(robot)
     pl = make_plan(path, robot, planner, speed, unit_mm=GRID_MM)
-    kappa_tol = pl.limits.kappa_tol_per_mm(pl.kappa_per_mm)
+    kappa_tol = kappa_tol_plan = pl.limits.kappa_tol_per_mm(pl.kappa_per_mm)
     s = pl.s_mm
     cap = desaturated_speed_mm_s(robot, pl.kappa_per_mm, speed)
     creep = creep_speed_mm_s(robot, speed)
@@ -314,13 +318,53 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     stop_at = pl.length_mm - braking_mm(speed, creep, robot.drive.accel_mm_s2)
     stop_node = int(np.clip(np.searchsorted(s, max(stop_at, pl.length_mm / 2)), 1, len(s) - 1))
     jumps = pl.jumps.tolist()
-    pieces = [within_table(p, int(table.kappa_max_q32))
-              for p in fit(pl, FIT_SHARE * tolerance_mm, kappa_tol, [stop_node] + jumps, jumps,
-                           int(table.kappa_max_q32) / 2**32)]
+    breaks = [stop_node] + jumps
+    tol_nodes = np.full(len(s), FIT_SHARE * tolerance_mm)
+    kappa_tol = np.array(kappa_tol)
+    # The check: the replay of what was fitted, against the plan. Where it strays beyond the
+    # tolerance (the 50 Hz ticks straddling joints, the quantisation), the fit is repeated with
+    # its tolerances halved around there; a remaining excess with the track planner is a bug.
+    # The clamp planner's curvature steps cannot be sampled at 50 Hz: its figure is reported.
+    refits = 0
+    while True:
+        pieces = [within_table(p, int(table.kappa_max_q32))
+                  for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, int(table.kappa_max_q32) / 2**32)]
+        segments, image = _speed_profile(robot, table, pl, pieces, cap, creep, path)
+        rep = replay(image, path.pose0)
+        dev = replay_deviation_mm(rep, pl)
+        over = dev > tolerance_mm
+        if not over.any() or planner != "track":
+            break
+        at = deviation_s_mm(rep)[over]
+        if refits == REFIT_PASSES:
+            worst = int(np.argmax(dev))
+            raise UserError(f"{path.option}: the schedule strays {dev[worst]:.4f} mm from the plan at s = "
+                            f"{deviation_s_mm(rep)[worst]:.1f} mm, beyond --tolerance-mm {tolerance_mm:g}, after "
+                            f"{REFIT_PASSES} refits (expected it within: a bug to report)")
+        near = np.zeros(len(s), dtype=bool)
+        for a in np.unique(np.round(at / REFIT_WINDOW_MM)):
+            near |= np.abs(s - a * REFIT_WINDOW_MM) <= 1.5 * REFIT_WINDOW_MM
+        tol_nodes = np.where(near, tol_nodes / 2, tol_nodes)
+        kappa_tol = np.where(near, kappa_tol / 2, kappa_tol)
+        refits += 1
+    image = _encode(robot, segments, rep.ticks, path)
+    boundaries = np.concatenate([[0], np.cumsum([seg.length_q16 for seg in segments])]) / 65536
+    return Schedule(robot, path, pl, speed, tolerance_mm, tuple(segments), image, rep, dev, boundaries,
+                    n_min(pl, kappa_tol_plan, breaks), refits)
+
+
+def deviation_s_mm(rep: Replay) -> np.ndarray:
+    """Where along the schedule each of replay_deviation_mm's points is (tick boundaries, then
+    tick middles)."""
+    s = rep.s_q16 / 65536.0
+    return np.concatenate([s, s[:-1] + rep.ds_q16 / 65536.0 / 2])
+
+
+def _speed_profile(robot, table, pl: Plan, pieces, cap, creep, path: Path):
+    """(segments, image): each piece's speed (_targets), then every tick's wheel speed in the
+    firmware's arithmetic at the curvature the firmware commands (its lead): where a wheel is
+    over its limit, that segment and the one before it slow down, and again."""
     steps = _targets(robot, table, pl, pieces, cap, creep)
-    # The replay, and every tick's wheel speed in the firmware's arithmetic at the curvature the
-    # firmware commands (its lead): where a wheel is over its limit, that segment and the one
-    # before it slow down, and again.
     for _ in range(SPEED_PASSES):
         segments = [Segment(p.length_u, st, p.kappa0_q32, p.slope, coarse=p.coarse) for p, st in zip(pieces, steps)]
         image = _encode(robot, segments, 0, path)
@@ -334,11 +378,7 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     else:
         raise UserError(f"{path.option}: no speed profile keeps every wheel within motor.max_wheel_speed_mm_s "
                         f"after {SPEED_PASSES} passes (expected a path the robot can drive: a bug to report)")
-    rep = replay(image, path.pose0)
-    image = _encode(robot, segments, rep.ticks, path)
-    dev = replay_deviation_mm(rep, pl)
-    boundaries = np.concatenate([[0], np.cumsum([seg.length_q16 for seg in segments])]) / 65536
-    return Schedule(robot, path, pl, speed, tolerance_mm, tuple(segments), image, rep, dev, boundaries)
+    return segments, image
 
 
 def _encode(robot, segments, ticks: int, path: Path) -> bytes:
