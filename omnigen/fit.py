@@ -37,7 +37,6 @@ JOINT_STEP_SHARE = 0.5
 # offset and as heading error over CARRY_LOOK_MM
 CARRY_SHARE = 0.125
 CARRY_LOOK_MM = 100.0
-KINK_SNAP_SHARE = 0.25      # a segment that could run past the plan's last kink by this share ends on it
 _SLOPE_MAX = {shift: 2.0**31 / 2**16 / 2**32 / (2.0**(shift - 16)) for shift in (FINE_SHIFT, COARSE_SHIFT)}
 
 
@@ -97,7 +96,8 @@ def _arc(pose, ka, kb, length, u):
 
 class _Fitter:
     def __init__(self, plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float,
-                 joint_step_share: float = None, rate_max_per_mm2=None, quantise: bool = True):
+                 joint_step_share: float = None, rate_max_per_mm2=None, quantise: bool = True,
+                 ticks_mm=None):
         self.s, self.k = plan.s_mm, plan.kappa_per_mm
         self.x, self.y, self.th = plan.x_mm, plan.y_mm, plan.heading_rad
         self.cos_th, self.sin_th = np.cos(self.th), np.sin(self.th)
@@ -108,13 +108,19 @@ class _Fitter:
         self.rate_max = None if rate_max_per_mm2 is None else \
             np.broadcast_to(np.asarray(rate_max_per_mm2, dtype=float), self.s.shape)
         self.quantise = quantise
+        self.jumps = set(int(b) for b in jumps)
+        self.ticks = None
+        self.done_starts, self.done_ends = [], []     # the committed segments: start (mm), end value
+        if ticks_mm is not None and len(ticks_mm) > 1:
+            self._set_ticks(np.asarray(ticks_mm, dtype=float))
         self.q16 = np.round(self.s * 65536).astype(np.int64)   # exact: the grid is 1/16 mm
         self.breaks = np.asarray(sorted(set(int(b) for b in breaks)), dtype=np.int64)
-        self.jumps = set(int(b) for b in jumps)
         self.over_tolerance = []      # (node, lateral mm) where no length kept the pose within tol
-        # where the plan's curvature changes slope (a plan linear in pieces has few)
+        # where the plan's curvature changes slope at one node, not at its neighbours (a plan
+        # linear in pieces has a few; a smooth one none)
         d2 = np.abs(np.diff(self.k, 2))
-        self.kinks = np.flatnonzero(d2 > 1e-3 * np.minimum(self.kappa_tol[1:-1], 1.0)) + 1
+        near = np.maximum(np.concatenate([[0.0], d2[:-1]]), np.concatenate([d2[1:], [0.0]]))
+        self.kinks = np.flatnonzero((d2 > 1e-3 * self.kappa_tol[1:-1]) & (d2 > 10 * near)) + 1
 
     # ---- one segment -------------------------------------------------------------------------
     def _target(self, i, j):
@@ -154,6 +160,78 @@ class _Fitter:
         xt, yt, tt = self._plan_at(j, x, y)
         return (x - xt) * -math.sin(tt) + (y - yt) * math.cos(tt), th - tt
 
+    # ---- the executor's ticks -----------------------------------------------------------------
+    def _set_ticks(self, ticks):
+        """The tick grid of a previous replay (its boundaries along the schedule): from here on
+        a segment is driven as the executor drives it, a tick at a time, each at the curvature
+        at its middle (the replay's lead), so a tick straddling a joint is what it is."""
+        self.ticks = ticks
+        self.mids = (ticks[:-1] + ticks[1:]) / 2
+        self.tick_of_node = np.searchsorted(self.mids, self.s, side="left")   # first tick driven from it
+        # the planned pose at every tick boundary and middle
+        pts = np.concatenate([ticks, self.mids])
+        n = np.clip(np.searchsorted(self.s, pts, side="right") - 1, 0, len(self.s) - 2)
+        d = pts - self.s[n]
+        h = self.s[n + 1] - self.s[n]
+        k0 = self.k[n]
+        k1 = np.where(np.isin(n + 1, list(self.jumps)), self.k[n], self.k[n + 1])
+        kd = k0 + (k1 - k0) * (d / 2) / h                     # mean curvature over [s_n, pts]
+        dth = kd * d
+        ch = d * np.sinc(dth / (2 * np.pi))
+        mid = self.th[n] + dth / 2
+        self.tick_plan = (self.x[n] + ch * np.cos(mid), self.y[n] + ch * np.sin(mid), self.th[n] + dth)
+
+    def _start_pose(self, i):
+        """The planned pose a fit from node i starts at: the node, or the boundary of the first
+        tick driven from it."""
+        if self.ticks is None:
+            return float(self.x[i]), float(self.y[i]), float(self.th[i])
+        t = int(self.tick_of_node[i])
+        px, py, pt = self.tick_plan
+        return float(px[t]), float(py[t]), float(pt[t])
+
+    def _drive(self, pose, i, j, ka, kb):
+        """(lateral errors along, (lateral, heading) error at the end, end pose) of the segment
+        i..j with curvature ka..kb, from `pose`: at the nodes in continuous curvature, or, with
+        a tick grid, tick by tick as the executor drives it (boundaries and middles)."""
+        length = self.s[j] - self.s[i]
+        if self.ticks is None:
+            u = self.s[i:j + 1] - self.s[i]
+            x, y, th = _arc(pose, ka, kb, length, u)
+            end = self._end_error(j, x[-1], y[-1], th[-1])
+            return self._lateral(i, j, x, y), end, (float(x[-1]), float(y[-1]), float(th[-1]))
+        a, b = int(self.tick_of_node[i]), int(self.tick_of_node[j])
+        if b <= a:              # no tick's middle falls in it: it steers nothing
+            px, py, pt = self.tick_plan
+            c, s_ = math.cos(pt[a]), math.sin(pt[a])
+            lat = (pose[1] - py[a]) * c - (pose[0] - px[a]) * s_
+            return np.array([lat]), (lat, pose[2] - pt[a]), pose
+        ds = self.ticks[a + 1:b + 1] - self.ticks[a:b]
+        k = ka + (kb - ka) * (self.mids[a:b] - self.s[i]) / length
+        # the executor reads the curvature one segment ahead of the tick's start at most: a
+        # tick that starts before the previous segment gets the previous one's end value
+        if len(self.done_starts) >= 1:
+            c = np.searchsorted(self.done_starts, self.ticks[a:b], side="right") - 1
+            early = c < len(self.done_starts) - 1
+            if early.any():
+                k = np.where(early, np.asarray(self.done_ends)[np.minimum(c + 1, len(self.done_ends) - 1)], k)
+        dth = k * ds
+        th = pose[2] + np.concatenate([[0.0], np.cumsum(dth)])
+        ch = ds * np.sinc(dth / (2 * np.pi))
+        x = pose[0] + np.concatenate([[0.0], np.cumsum(ch * np.cos(th[:-1] + dth / 2))])
+        y = pose[1] + np.concatenate([[0.0], np.cumsum(ch * np.sin(th[:-1] + dth / 2))])
+        hch = ds / 2 * np.sinc(dth / 2 / (2 * np.pi))
+        mx = x[:-1] + hch * np.cos(th[:-1] + dth / 4)
+        my = y[:-1] + hch * np.sin(th[:-1] + dth / 4)
+        px, py, pt = self.tick_plan
+        nt = len(self.ticks)
+        bx, by, bt = px[a:b + 1], py[a:b + 1], pt[a:b + 1]
+        qx, qy, qt = px[nt + a:nt + b], py[nt + a:nt + b], pt[nt + a:nt + b]
+        lat_b = (y - by) * np.cos(bt) - (x - bx) * np.sin(bt)
+        lat_m = (my - qy) * np.cos(qt) - (mx - qx) * np.sin(qt)
+        end = (float(lat_b[-1]), float(th[-1] - bt[-1]))
+        return np.concatenate([lat_b, lat_m]), end, (float(x[-1]), float(y[-1]), float(th[-1]))
+
     def _closing_line(self, pose, i, j, ka0, free, inherited=(0.0, 0.0)):
         """(ka, kb, max lateral error, within the curvature tolerance) of the segment i..j that
         ends on the planned path's heading and lateral position, its start within `free` of
@@ -166,9 +244,8 @@ class _Fitter:
         d = 1e-7
         res = []
         for ka, kb in ((ka0, kb0), (ka0 + d, kb0), (ka0, kb0 + d)):
-            x, y, th = _arc(pose, ka, kb, length, u)
-            lat_end, th_end = self._end_error(j, x[-1], y[-1], th[-1])
-            res.append((np.array([lat_end, th_end * length]), self._lateral(i, j, x, y)))
+            lat, (lat_end, th_end), _ = self._drive(pose, i, j, ka, kb)
+            res.append((np.array([lat_end, th_end * length]), lat))
         (r0, l0), (ra, la), (rb, lb) = res
         jac = np.column_stack([(ra - r0) / d, (rb - r0) / d])
         try:
@@ -213,7 +290,13 @@ class _Fitter:
         m = len(ok) if ok.all() else int(np.argmin(ok))
         if m == 0:          # no slope reaches node i+1 in tolerance (ka off the band): straight to it
             return i + 1, ka, float(self._target(i, i + 1)[0])
-        lat0, th0 = self._end_error(i, *pose)
+        if self.ticks is None:
+            lat0, th0 = self._end_error(i, *pose)
+        else:
+            px, py, pt = self.tick_plan
+            a = int(self.tick_of_node[i])
+            lat0 = (pose[1] - py[a]) * math.cos(pt[a]) - (pose[0] - px[a]) * math.sin(pt[a])
+            th0 = pose[2] - pt[a]
         bound = max(float(np.min(self.tol_nodes[i:i + m + 1])), abs(lat0) * (1 + 1e-9))
         tried = {}
 
@@ -224,11 +307,10 @@ class _Fitter:
             return tried[j][3]
 
         j = i + m
-        # a segment that could run a little past a kink of the plan ends on it: the next one
-        # then starts on the plan's own line
+        # a segment that could run past a kink of the plan ends on it: the next one then starts
+        # on the plan's own line (a plan linear in pieces is fitted piece by piece)
         kinks = self.kinks[(self.kinks > i) & (self.kinks < j)]
-        if len(kinks) and j < limit and (j - kinks[-1]) <= KINK_SNAP_SHARE * (kinks[-1] - i) \
-                and attempt(int(kinks[-1])):
+        if len(kinks) and attempt(int(kinks[-1])):
             return int(kinks[-1]), tried[int(kinks[-1])][0], tried[int(kinks[-1])][1]
         if attempt(j):
             return j, tried[j][0], tried[j][1]
@@ -265,9 +347,8 @@ class _Fitter:
         length = u[-1]
         res = []
         for sigma in (lo, hi):
-            x, y, th = _arc(pose, ka, ka + sigma * length, length, u)
-            lat_end, th_end = self._end_error(j, x[-1], y[-1], th[-1])
-            res.append((lat_end + length * th_end, self._lateral(i, j, x, y)))
+            lat, (lat_end, th_end), _ = self._drive(pose, i, j, ka, ka + sigma * length)
+            res.append((lat_end + length * th_end, lat))
         (f0, l0), (f1, l1) = res
         t = 0.5 if f0 == f1 else min(1.0, max(0.0, f0 / (f0 - f1)))
         sigma = lo + t * (hi - lo)
@@ -305,7 +386,7 @@ class _Fitter:
         n = len(self.s)
         max_q16 = MAX_SEGMENT_U << COARSE_SHIFT
         if pose is None:
-            pose = (float(self.x[start]), float(self.y[start]), float(self.th[start]))
+            pose = self._start_pose(start)
         pieces = []
         i = start
         first = kappa_start is None
@@ -314,7 +395,10 @@ class _Fitter:
             nb = int(self.breaks[np.searchsorted(self.breaks, i, side="right")]) \
                 if len(self.breaks) and self.breaks[-1] > i else n - 1
             limit = min(nb, n - 1, int(np.searchsorted(self.q16, self.q16[i] + max_q16, side="right")) - 1)
-            free = self.kappa_tol[i] * (1.0 if first else self.joint_step_share)
+            # a step at the joint: a share of the tolerance, more when the previous segment
+            # ended off the plan (so the next can start back on it)
+            free = self.kappa_tol[i] if first else \
+                self.kappa_tol[i] * self.joint_step_share + (abs(ka - self.k[i]) if self.joint_step_share else 0.0)
             j, ka, kb = self._segment(pose, i, ka, limit, free)
             if self.quantise:
                 seg = self._quantise(i, j, ka, kb)
@@ -324,14 +408,23 @@ class _Fitter:
                 pieces.append((i, j, ka, kb))
             u = self.s[i:j + 1] - self.s[i]
             x, y, th = _arc(pose, ka, kb, u[-1], u)
+            _, _, tick_pose = self._drive(pose, i, j, ka, kb)
+            self.done_starts.append(float(self.s[i]))
+            self.done_ends.append(kb)
             if self.quantise and j == n - 1:
                 # the run stops at the schedule's end: there, where the planned path ends (the
                 # lateral offsets on a curve leave a little along the path)
-                c, s_ = math.cos(self.th[j]), math.sin(self.th[j])
-                along = (x[-1] - self.x[j]) * c + (y[-1] - self.y[j]) * s_
+                if self.ticks is None:
+                    c, s_ = math.cos(self.th[j]), math.sin(self.th[j])
+                    along = (x[-1] - self.x[j]) * c + (y[-1] - self.y[j]) * s_
+                else:           # at the last tick's end, where the previous run ended
+                    px, py, pt = self.tick_plan
+                    e = len(self.ticks) - 1
+                    along = (tick_pose[0] - px[e]) * math.cos(pt[e]) + (tick_pose[1] - py[e]) * math.sin(pt[e]) \
+                        + self.s[j] - self.ticks[-1]
                 seg = self._quantise(i, j, ka, kb, int(round(along * 65536)))
                 pieces[-1] = seg
-            pose = float(x[-1]), float(y[-1]), float(th[-1])
+            pose = tick_pose
             # the next one continues this one's end (no step at the joint), or starts on the
             # new value after a step of the plan
             first = j in self.jumps
@@ -341,12 +434,15 @@ class _Fitter:
 
 
 def fit(plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float,
-        start: int = 0, pose=None, kappa_start: float | None = None) -> list[Piece]:
+        start: int = 0, pose=None, kappa_start: float | None = None, ticks_mm=None) -> list[Piece]:
     """The pieces of the plan from node `start` (default: the whole plan, from its first pose):
     position tolerance tol_mm and curvature tolerance kappa_tol (each a number or one per node), no end curvature beyond
     kappa_max_per_mm, breaking at the plan nodes `breaks` and holding the curvature steps at
-    `jumps`. `pose` and `kappa_start` continue a fit from a piece that ends at `start`."""
-    return _Fitter(plan, tol_mm, kappa_tol, breaks, jumps, kappa_max_per_mm).run(start, pose, kappa_start)
+    `jumps`. `pose` and `kappa_start` continue a fit from a piece that ends at `start`;
+    `ticks_mm`, a previous replay's tick boundaries, drives each segment tick by tick as the
+    executor will (then the last piece keeps its length: the run's end is the ticks')."""
+    return _Fitter(plan, tol_mm, kappa_tol, breaks, jumps, kappa_max_per_mm,
+                   ticks_mm=ticks_mm).run(start, pose, kappa_start)
 
 
 def n_min(plan: Plan, kappa_tol, breaks, samples: int = 33) -> int:

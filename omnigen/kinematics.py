@@ -179,6 +179,12 @@ def contact_xy_mm(geometry, module: str, servo_deg: float) -> tuple[float, float
     return cx + geometry.link_mm * math.cos(t), cy + geometry.link_mm * math.sin(t)
 
 
+def wheelbase_mm(geometry) -> float:
+    """Front to rear contact points at straight ahead."""
+    dx, _ = contact_xy_mm(geometry, "FL", straight_servo_deg(geometry))
+    return 2.0 * abs(dx)
+
+
 def width_over_wheels_mm(geometry) -> float:
     """Track at straight ahead (contact points) plus one wheel width: the swept width."""
     _, dy = contact_xy_mm(geometry, "FL", straight_servo_deg(geometry))
@@ -337,10 +343,16 @@ def _radius_min_ranges(geometry, ranges: tuple) -> float:
 
 
 def radius_min_mm(robot) -> float:
-    """Smallest |R| with every servo within ±max_deg (the same for both signs by symmetry) and,
-    where the pulse limits are tighter than that, within what they allow (servo_range_deg;
-    then either way, the tighter side)."""
-    rmin = _radius_min_cached(robot.geometry, robot.servo.max_deg)
+    """Smallest |R| with every servo within ±max_deg (the same for both signs by symmetry)."""
+    return _radius_min_cached(robot.geometry, robot.servo.max_deg)
+
+
+def radius_reached_mm(robot) -> float:
+    """Smallest |R| the servos reach as the firmware drives them: radius_min_mm, or, where
+    the pulse limits (which the firmware clamps to) are tighter than ±max_deg, the radius at
+    which a module's servo reaches what they allow (servo_range_deg; either way, the tighter
+    side). The planners keep to it."""
+    rmin = radius_min_mm(robot)
     ranges = tuple(servo_range_deg(robot, m) for m in MODULES)
     if all(lo <= -robot.servo.max_deg and hi >= robot.servo.max_deg for lo, hi in ranges):
         return rmin

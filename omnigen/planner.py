@@ -55,7 +55,8 @@ class Limits:
     @classmethod
     def from_robot(cls, robot, speed_mm_s: float) -> "Limits":
         # the tables' range exactly (kin_lookup saturates there, the firmware refuses beyond it)
-        kmax = math.floor(2.0**32 / kinematics.radius_min_mm(robot)) / 2.0**32
+        # (and within what the pulse limits let the servos reach)
+        kmax = math.floor(2.0**32 / kinematics.radius_reached_mm(robot)) / 2.0**32
         grid = np.linspace(-kmax, kmax, 401)
         servo = kinematics.inverse(robot.geometry, grid).servo_deg
         slope = np.max(np.abs(np.gradient(servo, grid, axis=1)), axis=0)

@@ -189,6 +189,14 @@ class Schedule:
     def crc(self) -> int:
         return sched.image_crc(self.image)
 
+    def departure_at(self) -> tuple[float, float, float, float]:
+        """(mm, s_mm, x_mm, y_mm): the plan's largest distance from the ideal path, where along
+        the plan it is and where the chassis centre is then."""
+        pl = self.plan
+        i = int(np.argmax(pl.distance_to_ideal_mm))
+        return (float(pl.distance_to_ideal_mm[i]), float(pl.s_mm[i]), float(pl.chassis_x_mm[i]),
+                float(pl.chassis_y_mm[i]))
+
     def report(self) -> dict:
         """The `--json` contract of `omnigen schedule`."""
         return {"planner": self.plan.planner, "segments": len(self.segments), "bytes": len(self.image),
@@ -196,7 +204,9 @@ class Schedule:
                 "max_deviation_mm": round(float(np.max(self.deviation_mm)), 4),
                 "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm ** 2))), 4),
                 "infeasible_mm": round(self.plan.infeasible_mm, 3),
-                "departure_mm": round(self.plan.departure_mm, 3), "n_min": self.n_min}
+                "departure_mm": round(self.plan.departure_mm, 3),
+                "departure_at_mm": [round(v, 1) for v in self.departure_at()[1:]],
+                "n_min": self.n_min, "refits": self.refits}
 
 
 def check_speed(robot, speed_mm_s: float | None) -> float:
@@ -322,30 +332,42 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     tol_nodes = np.full(len(s), FIT_SHARE * tolerance_mm)
     kappa_tol = np.array(kappa_tol)
     # The check: the replay of what was fitted, against the plan. Where it strays beyond the
-    # tolerance (the 50 Hz ticks straddling joints, the quantisation), the fit is repeated with
-    # its tolerances halved around there; a remaining excess with the track planner is a bug.
-    # The clamp planner's curvature steps cannot be sampled at 50 Hz: its figure is reported.
+    # tolerance, the fit is repeated segment by segment the way that replay's ticks drove it (a
+    # tick straddling a joint is then what it is), and then, again, with its tolerances halved
+    # around where it strayed. A remaining excess with the track planner is a bug. The clamp
+    # planner's curvature steps cannot be sampled at 50 Hz: with steps, or when the fit tick
+    # by tick does not bring it within the tolerance either, the first fit is kept and its
+    # figure reported.
     refits = 0
+    ticks = first = None
     while True:
         pieces = [within_table(p, int(table.kappa_max_q32))
-                  for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, int(table.kappa_max_q32) / 2**32)]
+                  for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, int(table.kappa_max_q32) / 2**32,
+                               ticks_mm=ticks)]
         segments, image = _speed_profile(robot, table, pl, pieces, cap, creep, path)
         rep = replay(image, path.pose0)
         dev = replay_deviation_mm(rep, pl)
         over = dev > tolerance_mm
-        if not over.any() or planner != "track":
+        if first is None:
+            first = (segments, image, rep, dev, refits)
+        if not over.any():
             break
-        at = deviation_s_mm(rep)[over]
+        if planner != "track" and (refits == 1 or len(jumps)):
+            # not within it tick by tick either: the first fit, and its figure, reported
+            segments, image, rep, dev, refits = first
+            break
         if refits == REFIT_PASSES:
             worst = int(np.argmax(dev))
             raise UserError(f"{path.option}: the schedule strays {dev[worst]:.4f} mm from the plan at s = "
                             f"{deviation_s_mm(rep)[worst]:.1f} mm, beyond --tolerance-mm {tolerance_mm:g}, after "
                             f"{REFIT_PASSES} refits (expected it within: a bug to report)")
-        near = np.zeros(len(s), dtype=bool)
-        for a in np.unique(np.round(at / REFIT_WINDOW_MM)):
-            near |= np.abs(s - a * REFIT_WINDOW_MM) <= 1.5 * REFIT_WINDOW_MM
-        tol_nodes = np.where(near, tol_nodes / 2, tol_nodes)
-        kappa_tol = np.where(near, kappa_tol / 2, kappa_tol)
+        if ticks is not None:           # tick by tick was not enough: tighter where it strayed
+            near = np.zeros(len(s), dtype=bool)
+            for a in np.unique(np.round(deviation_s_mm(rep)[over] / REFIT_WINDOW_MM)):
+                near |= np.abs(s - a * REFIT_WINDOW_MM) <= 1.5 * REFIT_WINDOW_MM
+            tol_nodes = np.where(near, tol_nodes / 2, tol_nodes)
+            kappa_tol = np.where(near, kappa_tol / 2, kappa_tol)
+        ticks = rep.s_q16 / 65536.0
         refits += 1
     image = _encode(robot, segments, rep.ticks, path)
     boundaries = np.concatenate([[0], np.cumsum([seg.length_q16 for seg in segments])]) / 65536
@@ -379,6 +401,63 @@ def _speed_profile(robot, table, pl: Plan, pieces, cap, creep, path: Path):
         raise UserError(f"{path.option}: no speed profile keeps every wheel within motor.max_wheel_speed_mm_s "
                         f"after {SPEED_PASSES} passes (expected a path the robot can drive: a bug to report)")
     return segments, image
+
+
+# ---- what the schedule asks of the robot and the chip ----------------------------------------------
+FOLLOW_MM = 1.0                     # a plan further than this from the path somewhere is worth a warning
+
+
+def departure_note(sch: Schedule) -> str | None:
+    """One sentence when the plan strays more than FOLLOW_MM from the path: where and by how
+    much, and why (an infeasible stretch, else the modules' swing)."""
+    mm, s, x, y = sch.departure_at()
+    if mm <= FOLLOW_MM:
+        return None
+    pl = sch.plan
+    at = float(pl.ideal_s_mm[min(int(np.searchsorted(pl.s_mm, s)), len(pl.s_mm) - 1)])
+    approach = 0.5 / pl.limits.kappa_max_per_mm          # the follower's approach distance
+    cause = None
+    for rj in pl.rejoins:                                  # a stretch, up to where it is rejoined
+        st = rj.stretch
+        end = math.inf if rj.after_mm is None else st.start_mm + st.length_mm + rj.after_mm
+        if st.start_mm - approach <= at <= end:
+            cause = st
+    if cause is not None:
+        why = ("curvature beyond 1/radius_min (radius " f"{1 / cause.limit:.1f} mm)" if cause.kind == "curvature"
+               else "a curvature change faster than the servos' slew") + \
+            f" from s = {cause.start_mm:.0f} mm of the path for {cause.length_mm:.0f} mm"
+    else:
+        why = "the steering's slide of the chassis (the modules' swing) where the curvature changes"
+    return (f"the robot cannot follow this path within {FOLLOW_MM:g} mm: the plan is {mm:.1f} mm off it at "
+            f"s = {s:.0f} mm (x {x:.1f}, y {y:.1f} mm), from {why}")
+
+
+def scale_note(robot, path: Path) -> str | None:
+    """One sentence when the path is shorter than the robot (a path in metres looks like that)."""
+    wheelbase = kinematics.wheelbase_mm(robot.geometry)
+    if path.length_mm >= wheelbase:
+        return None
+    return (f"the path is {path.length_mm:.1f} mm long, shorter than the robot (wheelbase {wheelbase:.1f} mm): "
+            "lengths are in mm (a path in metres?)")
+
+
+def size_notes(image: bytes) -> tuple[list[str], str | None]:
+    """(warnings, error) for where the image fits: the EEPROM's schedule area (an upload),
+    the project's flash budget, the chip's flash beside a firmware at its budget (built in)."""
+    from . import store, toolchain
+    n = len(image)
+    warn = []
+    if n > store.AREA_BYTES:
+        warn.append(f"the schedule image is {n} B, over the EEPROM schedule area ({store.AREA_BYTES} B): it can "
+                    "be built in (omnigen generate), not uploaded")
+    room = toolchain.FLASH_CHIP - toolchain.FLASH_BUDGET
+    if n > room:
+        return warn, (f"the schedule image is {n} B, over the {room} B of flash the chip ({toolchain.FLASH_CHIP} B) "
+                      f"leaves beside the firmware's {toolchain.FLASH_BUDGET} B budget")
+    if n > toolchain.FLASH_BUDGET:
+        warn.append(f"the schedule image is {n} B, over the project's flash budget ({toolchain.FLASH_BUDGET} B; "
+                    "docs/performance.md)")
+    return warn, None
 
 
 def _encode(robot, segments, ticks: int, path: Path) -> bytes:

@@ -169,7 +169,8 @@ def test_render_is_deterministic_and_holds_the_image(spiral_schedules):
 
 # ---- the command --------------------------------------------------------------------------------------
 CONTRACT = {"planner": str, "segments": int, "bytes": int, "length_mm": float, "duration_s": float,
-            "max_deviation_mm": float, "rms_deviation_mm": float, "infeasible_mm": float, "departure_mm": float}
+            "max_deviation_mm": float, "rms_deviation_mm": float, "infeasible_mm": float, "departure_mm": float,
+            "departure_at_mm": list, "n_min": int, "refits": int}
 
 
 def test_done_when_spiral_json_with_either_planner():
@@ -177,6 +178,10 @@ def test_done_when_spiral_json_with_either_planner():
     for name in ("track", "clamp"):
         proc = run_omnigen("schedule", "--spiral", "--turns", "5", "--planner", name, "--json", check=True)
         r = json.loads(proc.stdout)
+        # the infeasible centre is one warning line on stderr, the JSON keeps its figures
+        (line,) = proc.stderr.splitlines()
+        assert line.startswith("warning: --spiral: the robot cannot follow this path within 1 mm")
+        assert len(r["departure_at_mm"]) == 3 and 0 < r["n_min"] <= r["segments"]
         assert set(r) == set(CONTRACT) and all(isinstance(r[k], t) or (t is float and isinstance(r[k], int))
                                                for k, t in CONTRACT.items())
         assert r["planner"] == name and r["max_deviation_mm"] <= 1.0

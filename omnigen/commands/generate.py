@@ -22,10 +22,11 @@ def register(sub) -> None:
 def run(args) -> int:
     from ..cli import check_out_dir, load_robot, options_for
     from ..generate import generated_files, source_name_for, write_generated
-    from .schedule import schedule_from_args
+    from .schedule import check_image_size, schedule_from_args
     out = check_out_dir(args, "out")        # before any work
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
+    check_image_size(sched)
     files = generated_files(robot, source_name_for(args.robot), sched)
     with options_for(args, out_dir="out"):
         written = write_generated(files, out)

@@ -80,6 +80,9 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--tolerance-mm", type=finite_float, default=None, metavar="T",
                    help="largest distance of the replayed schedule from the planned path "
                         f"(default {DEFAULT_TOLERANCE_MM:g} mm)")
+    g.add_argument("--max-departure-mm", type=finite_float, default=None, metavar="D",
+                   help="refuse a plan further than D mm from the path anywhere (default: none; a plan more "
+                        "than 1 mm off is a warning)")
 
 
 def _given(args, dest: str) -> bool:
@@ -175,12 +178,44 @@ def schedule_options(args) -> dict:
 
 
 def schedule_from_args(args, robot):
-    """path_from_args + schedule_for: what `generate` and `sim` call."""
+    """path_from_args + schedule_for: what `schedule`, `generate` and `sim` call. A path
+    shorter than the robot, or a plan more than 1 mm off the path, is one warning line on
+    stderr; a plan further off than --max-departure-mm an error."""
+    import sys
+
     from ..cli import options_for
-    from ..schedule import schedule_for
+    from ..schedule import departure_note, scale_note, schedule_for
+    limit = getattr(args, "max_departure_mm", None)
+    if limit is not None and not limit >= 0:
+        raise UserError(f"--max-departure-mm: not a distance (got {limit:g}; expected >= 0 mm)")
     path = path_from_args(args, robot)
     with options_for(args, planner="planner", speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
-        return schedule_for(robot, path, **schedule_options(args))
+        sched = schedule_for(robot, path, **schedule_options(args))
+    note = scale_note(robot, path)
+    if note:
+        print(f"warning: {path.option}: {note}", file=sys.stderr)
+    mm, s, x, y = sched.departure_at()
+    if limit is not None and mm > limit:
+        raise UserError(f"--max-departure-mm: the plan is {mm:.1f} mm off the path at s = {s:.0f} mm "
+                        f"(x {x:.1f}, y {y:.1f} mm) (got --max-departure-mm {limit:g}; expected a path the robot "
+                        f"follows within it, or a larger --max-departure-mm)")
+    note = departure_note(sched)
+    if note:
+        print(f"warning: {path.option}: {note}", file=sys.stderr)
+    return sched
+
+
+def check_image_size(sched) -> None:
+    """The image against the EEPROM area and the flash: warning lines on stderr, or UserError."""
+    import sys
+
+    from ..schedule import size_notes
+    warnings, error = size_notes(sched.image)
+    if error:
+        raise UserError(f"{sched.path.option}: {error} (expected a shorter or simpler path, or a larger "
+                        "--tolerance-mm)")
+    for w in warnings:
+        print(f"warning: {sched.path.option}: {w}", file=sys.stderr)
 
 
 # ---- plot ---------------------------------------------------------------------------------------
@@ -265,6 +300,7 @@ def plot_png(sched) -> bytes:
 
 # ---- the command --------------------------------------------------------------------------------
 def _text_report(sched, written) -> str:
+    from ..schedule import TICK_HZ
     r = sched.report()
     pl = sched.plan
     lines = [f"path: {sched.path.description} ({sched.path.length_mm:.1f} mm)",
@@ -272,7 +308,14 @@ def _text_report(sched, written) -> str:
              f"{r['duration_s']:.2f} s at up to {sched.speed_mm_s:g} mm/s",
              f"replay (bit-exact): max deviation {r['max_deviation_mm']:.4f} mm, RMS {r['rms_deviation_mm']:.4f} mm "
              f"from the planned path",
-             f"departure from the ideal path: {r['departure_mm']:.1f} mm; infeasible: {r['infeasible_mm']:.1f} mm"]
+             f"departure from the ideal path: {r['departure_mm']:.1f} mm; infeasible: {r['infeasible_mm']:.1f} mm",
+             f"fit: {r['segments']} segments; n_min {r['n_min']} (the fewest any fit within the curvature tolerance "
+             f"of half a servo PWM tick has)" + (f"; refitted {r['refits']} times where the replay strayed"
+                                                  if r["refits"] else "")]
+    if pl.planner == "clamp" and r["max_deviation_mm"] > sched.tolerance_mm:
+        lines.append(f"  the clamp planner's curvature steps cannot be sampled at {TICK_HZ} Hz: its replay is "
+                     f"{r['max_deviation_mm']:.3f} mm from its plan, beyond --tolerance-mm {sched.tolerance_mm:g} "
+                     "(reported, not bounded; the track planner's is within it)")
     for rj in pl.rejoins:
         st = rj.stretch
         where = f"{st.kind} at {st.start_mm:.1f} mm for {st.length_mm:.1f} mm ({_peak_and_limit(st)})"
@@ -301,6 +344,7 @@ def run(args) -> int:
     plot = check_out_file(args, "plot", ".png", created=out)
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
+    check_image_size(sched)
     outputs = []
     if out is not None:
         outputs.append(("out", out, render_schedule(sched, source_name_for(args.robot)), True))
