@@ -29,15 +29,18 @@ from .paths import Path, distance_along, distance_to_polyline, integrate_arcs
 PLANNERS = ("track", "clamp")
 REJOIN_MM = 1.0             # "rejoined": the planned path within this of the ideal, for good
 # The track plan is the follower's curvature made linear in pieces (so the fit holds it in as
-# few segments as it has pieces): the chassis centre within SIMPLIFY_MM of the follower's, half
-# of it for the arc point's path, half for the curvature (what it slides the chassis by, through
-# the modules' swing).
+# few segments as it has pieces): the chassis centre within SIMPLIFY_MM of where the follower's
+# curvature takes it (measured against the follower's path within SIMPLIFY_WINDOW_MM along it),
+# knots added SIMPLIFY_ROUNDS times at most, the offsets checked at every LP_STRIDE-th node
+# in the linear programme (and at all of them after).
 SIMPLIFY_MM = 0.25
 SIMPLIFY_WINDOW_MM = 20.0
-SIMPLIFY_ROUNDS = 12       # knots added this often at most (else the follower's profile as it is)
-LP_STRIDE = 4              # ...checked at every few nodes (and exactly at all of them after)
-FOLLOW_RATE_SHARE = 0.9     # the follower's rate limit: this share of the slew limit, so the
-#                             pieces have room to follow it   # ...measured against the follower's path this far along either way
+SIMPLIFY_ROUNDS = 12
+LP_STRIDE = 4
+# The follower changes curvature at up to this share of the servos' slew limit: the pieces have
+# room to follow it, and the servos, commanded once a 20 ms frame, to follow those (the
+# chassis' slide through the modules' swing depends on how fast the curvature changes).
+FOLLOW_RATE_SHARE = 0.5
 
 
 @dataclass(frozen=True)

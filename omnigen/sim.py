@@ -149,19 +149,21 @@ def _from(cmds: FrameCommands, start: int, stop: int | None = None) -> FrameComm
 
 
 # ---- the physics and the comparison ----------------------------------------------------------------
-def drive_commands(robot, cmds: FrameCommands, servo_model, pose0) -> drive_model.DrivenPath:
-    pulse_us = (cmds.servo_ocr + 1) * 0.5
-    servo_deg = np.stack([kinematics.servo_deg_from_pulse_us(robot, m, pulse_us[i])
-                          for i, m in enumerate(kinematics.MODULES)])
+def drive_commands(robot, cmds: FrameCommands, servo_model, pose0, servo_deg=None) -> drive_model.DrivenPath:
+    """The driven path for the frames' commands (servo_deg: angles instead of the pulses')."""
+    if servo_deg is None:
+        pulse_us = (cmds.servo_ocr + 1) * 0.5
+        servo_deg = np.stack([kinematics.servo_deg_from_pulse_us(robot, m, pulse_us[i])
+                              for i, m in enumerate(kinematics.MODULES)])
     side = np.array(SIDE_OF_MODULE)
     wheel = robot.motor.full_duty_speed_mm_s * cmds.counts[side] / 256.0 * np.where(cmds.forward, 1.0, -1.0)
     return drive_model.drive(robot, cmds.t_s, servo_deg, wheel, servo_model, pose0=pose0)
 
 
 def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None,
-             finished=True) -> SimResult:
+             finished=True, servo_deg=None) -> SimResult:
     plan = sched.plan
-    path = drive_commands(robot, cmds, servo_model, sched.path.pose0)
+    path = drive_commands(robot, cmds, servo_model, sched.path.pose0, servo_deg)
     # The planned chassis path from where the run starts, servos straight at pose0, through the
     # slide of the first steering (planner.chassis_path) to the first node, to where the end's
     # straightening of the servos slides it back by the swing offset.
@@ -190,9 +192,18 @@ def model_commands(robot, sched, table=None, ir_by_tick=None):
     return _from(cmds, start), fr.kappa_q32[start:]
 
 
-def run_model(robot, sched, servo_model) -> SimResult:
+def run_model(robot, sched, servo_model, exact_servos: bool = False) -> SimResult:
+    """The bit-exact twin's frames through the physics. exact_servos: each frame's servos at
+    the float model's angles for the curvature it commanded, not at its pulses' (what the
+    servo PWM resolution and the tables' rounding cost, measured apart)."""
     cmds, kappa = model_commands(robot, sched)
-    return _compare(robot, sched, cmds, kappa, servo_model, "model", [])
+    servo_deg = None
+    if exact_servos:
+        n = cmds.servo_ocr.shape[1]
+        k = np.zeros(n)
+        k[:min(n, len(kappa))] = np.asarray(kappa[:n], dtype=float) / 2**32
+        servo_deg = kinematics.inverse(robot.geometry, k).servo_deg
+    return _compare(robot, sched, cmds, kappa, servo_model, "model", [], servo_deg=servo_deg)
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None) -> SimResult:
