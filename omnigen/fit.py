@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 JOINT_STEP_SHARE = 0.5
 # a segment may leave this share of the position tolerance unclosed at its end, as lateral
 # offset and as heading error over CARRY_LOOK_MM
-CARRY_SHARE = 0.125
+CARRY_SHARE = 0.05
 CARRY_LOOK_MM = 100.0
 _SLOPE_MAX = {shift: 2.0**31 / 2**16 / 2**32 / (2.0**(shift - 16)) for shift in (FINE_SHIFT, COARSE_SHIFT)}
 
@@ -324,9 +324,11 @@ class _Fitter:
         if good > i:
             return good, tried[good][0], tried[good][1]
         # no length closes the pose within both tolerances (an error inherited beyond what one
-        # segment takes back): the line from ka that comes closest to closing it within the
-        # curvature tolerance, the longest that keeps the pose (the schedule's replay check
-        # tightens the tolerances where that is not enough)
+        # segment takes back): the line that comes closest to closing it within the curvature
+        # tolerance, from the start value nearest the plan's the joint's step allows (so the
+        # line can run on), the longest that keeps the pose; what is left the next segments
+        # take back (the schedule's replay check tightens the tolerances where that fails)
+        ka = ka + max(-free, min(free, float(self.k[i]) - ka))
         u0, lo0, hi0 = self._cone(i, ka, limit)
         ok0 = lo0 <= hi0
         m0 = max(1, len(ok0) if ok0.all() else int(np.argmin(ok0)))
@@ -342,13 +344,13 @@ class _Fitter:
 
     def _clipped_line(self, pose, i, j, ka, lo, hi):
         """(ka, kb, max lateral error) of the line from ka to node j whose slope in [lo, hi]
-        comes closest to closing lateral + length * heading at the end."""
+        comes closest to closing lateral + max(length, CARRY_LOOK_MM) * heading at the end."""
         u = self.s[i:j + 1] - self.s[i]
         length = u[-1]
         res = []
         for sigma in (lo, hi):
             lat, (lat_end, th_end), _ = self._drive(pose, i, j, ka, ka + sigma * length)
-            res.append((lat_end + length * th_end, lat))
+            res.append((lat_end + max(length, CARRY_LOOK_MM) * th_end, lat))
         (f0, l0), (f1, l1) = res
         t = 0.5 if f0 == f1 else min(1.0, max(0.0, f0 / (f0 - f1)))
         sigma = lo + t * (hi - lo)

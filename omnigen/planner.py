@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kinematics
+from .protocol import TICK_HZ
 from .paths import Path, distance_along, distance_to_polyline, integrate_arcs
 
 PLANNERS = ("track", "clamp")
@@ -37,10 +38,11 @@ SIMPLIFY_MM = 0.25
 SIMPLIFY_WINDOW_MM = 20.0
 SIMPLIFY_ROUNDS = 12
 LP_STRIDE = 4
-# The follower changes curvature at up to this share of the servos' slew limit: the pieces have
-# room to follow it, and the servos, commanded once a 20 ms frame, to follow those (the
-# chassis' slide through the modules' swing depends on how fast the curvature changes).
-FOLLOW_RATE_SHARE = 0.5
+# The follower changes curvature at up to this share of the rate limit (Limits.rate_per_mm2:
+# the servos' slew, and the modules' swing per frame), so the pieces have room to follow it.
+FOLLOW_RATE_SHARE = 0.9
+CURVATURE_MARGIN = 2.0      # the plan's curvature limit: this many curvature tolerances inside the tables'
+SWING_FRAME_MM = 1.0        # the chassis' slide (the modules' swing) per 20 ms frame, at most
 
 
 @dataclass(frozen=True)
@@ -57,9 +59,13 @@ class Limits:
 
     @classmethod
     def from_robot(cls, robot, speed_mm_s: float) -> "Limits":
-        # the tables' range exactly (kin_lookup saturates there, the firmware refuses beyond it)
-        # (and within what the pulse limits let the servos reach)
-        kmax = math.floor(2.0**32 / kinematics.radius_reached_mm(robot)) / 2.0**32
+        # within the tables' range (kin_lookup saturates there, the firmware refuses beyond it)
+        # and what the pulse limits let the servos reach, by CURVATURE_MARGIN curvature
+        # tolerances: the fit may need to steer a little tighter than the plan to close its pose
+        top = math.floor(2.0**32 / kinematics.radius_reached_mm(robot)) / 2.0**32
+        near = kinematics.inverse(robot.geometry, [top * (1 - 1e-6), top]).servo_deg
+        dservo = float(np.max(np.abs(near[:, 1] - near[:, 0]))) / (top * 1e-6)      # deg*mm there
+        kmax = top - CURVATURE_MARGIN * kinematics.half_tick_deg(robot) / dservo
         grid = np.linspace(-kmax, kmax, 401)
         servo = kinematics.inverse(robot.geometry, grid).servo_deg
         slope = np.max(np.abs(np.gradient(servo, grid, axis=1)), axis=0)
@@ -77,24 +83,34 @@ class Limits:
                          self.grid_kappa, self.grid_dservo_dkappa)
 
     def rate_per_mm2(self, kappa):
-        """Largest |dkappa/ds| the servos follow at the planned speed, at curvature kappa."""
-        return self.slew_deg_per_s / (self.speed_mm_s * self._dservo_dkappa(kappa))
+        """Largest |dkappa/ds| the servos follow at the planned speed, at curvature kappa: their
+        slew rate, and the modules' swing: commanded once a frame, a curvature change slides
+        the chassis sideways by |dY/dkappa| times it, and no more than SWING_FRAME_MM a frame."""
+        slew = self.slew_deg_per_s / (self.speed_mm_s * self._dservo_dkappa(kappa))
+        k = np.clip(kappa, -self.kappa_max_per_mm, self.kappa_max_per_mm)
+        slide = np.interp(k, self.grid_kappa, np.abs(np.gradient(self.grid_swing_mm, self.grid_kappa)))
+        frame_mm = self.speed_mm_s / TICK_HZ
+        return np.minimum(slew, SWING_FRAME_MM / (np.maximum(slide, 1e-9) * frame_mm))
 
     def kappa_tol_per_mm(self, kappa):
         """The curvature change that moves the most sensitive servo by half a PWM tick."""
         return self.half_tick_deg / self._dservo_dkappa(kappa)
 
 
-def jump_nodes(kappa: np.ndarray, limits: Limits) -> np.ndarray:
+def jump_nodes(kappa: np.ndarray, limits: Limits, s_mm: np.ndarray | None = None) -> np.ndarray:
     """Nodes b where the curvature steps between b-1 and b: an isolated change of more than a
-    servo tick (not a steep ramp, whose neighbouring changes are alike). The planned path
-    holds the old curvature up to b and switches there."""
+    servo tick (not a steep ramp, whose neighbouring changes are alike) and, given the nodes'
+    positions, more than the rate limit allows over the step (a follower's fastest change is
+    no step). The planned path holds the old curvature up to b and switches there."""
     dk = np.abs(np.diff(kappa))
     if len(dk) < 3:
         return np.zeros(0, dtype=np.int64)
     neighbours = np.maximum(np.concatenate(([0.0], dk[:-1])), np.concatenate((dk[1:], [0.0])))
     tol = limits.kappa_tol_per_mm(kappa[1:])
-    return np.flatnonzero((dk > 2 * tol) & (dk > 4 * neighbours)) + 1
+    step = dk > 2 * tol
+    if s_mm is not None:
+        step &= dk > 1.5 * limits.rate_per_mm2(kappa[1:]) * np.diff(s_mm)
+    return np.flatnonzero(step & (dk > 4 * neighbours)) + 1
 
 
 @dataclass(frozen=True)
@@ -181,7 +197,7 @@ def infeasible_stretches(path: Path, limits: Limits) -> tuple[Stretch, ...]:
 
 def _finish(planner: str, path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray,
             ideal_s: np.ndarray) -> Plan:
-    jumps = jump_nodes(kappa, limits)
+    jumps = jump_nodes(kappa, limits, s)
     per_step = (kappa[:-1] + kappa[1:]) / 2         # linear between nodes...
     per_step[jumps - 1] = kappa[jumps - 1]          # ...except into a jump: held, then switched
     x, y, th = integrate_arcs(np.diff(s), kappa, path.pose0, per_step=per_step)
@@ -361,6 +377,7 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
         want = max(-lim, min(lim, ff + (cmd - kap) * h / (2 * ramp)))
         rate += max(-lim * h / ramp, min(lim * h / ramp, want - rate))
         new = max(-kmax, min(kmax, kap + rate))
+        rate = new - kap                # held at the limit, the rate is what it moved (no wind-up)
         dth = (kap + new) * 0.5 * h
         # (x, y) is the arc point V: it moves (1 + κ·Y) per mm of the chassis centre's arc
         hv = h * (1.0 + (kap + new) * 0.5 * swing((kap + new) * 0.5))
@@ -472,7 +489,7 @@ def simplify(path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray) -> np
     changes, linearised: the arc point's offset from the heading change, plus the swing's
     slide), the rates bounded; then the exact check, and knots added where it fails.
     Returns the new curvature at the nodes."""
-    if len(jump_nodes(kappa, limits)) or len(s) < 4:
+    if len(jump_nodes(kappa, limits, s)) or len(s) < 4:
         return kappa
     h = np.diff(s)
     th = path.pose0[2] + np.concatenate([[0.0], np.cumsum((kappa[:-1] + kappa[1:]) / 2 * h)])

@@ -36,6 +36,7 @@ SPEED_PASSES = 6                    # the wheel check of the replay, then lower 
 LEAD_MID_Q8 = 128                   # the replay reads the curvature at the middle of each tick's step
 LOOK_AHEAD_STEPS = 3                # a speed must suit the lead position and one late tick beyond its segment
 MATCH_WINDOW_MM = 50.0              # deviation: the planned path within this of the replay's s
+STOP_SNAP_MM = 50.0                 # the slow end may start this much earlier, at a kink of the plan
 REFIT_PASSES = 4                    # where the replay strays beyond the tolerance: refit, this often at most
 REFIT_WINDOW_MM = 100.0             # ...with the tolerances halved this far either side of it
 
@@ -327,6 +328,13 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     # the last piece, at creep speed, starts where the ramp down from cruise must begin
     stop_at = pl.length_mm - braking_mm(speed, creep, robot.drive.accel_mm_s2)
     stop_node = int(np.clip(np.searchsorted(s, max(stop_at, pl.length_mm / 2)), 1, len(s) - 1))
+    # ...or a little before, at a kink of the plan (slowing down earlier is safe; a break there
+    # costs no segment)
+    d2 = np.abs(np.diff(pl.kappa_per_mm, 2))
+    kinks = np.flatnonzero(d2 > 1e-3 * np.asarray(kappa_tol)[1:-1]) + 1
+    kinks = kinks[(kinks <= stop_node) & (s[kinks] >= s[stop_node] - STOP_SNAP_MM) & (s[kinks] >= pl.length_mm / 2)]
+    if len(kinks):
+        stop_node = int(kinks[-1])
     jumps = pl.jumps.tolist()
     breaks = [stop_node] + jumps
     tol_nodes = np.full(len(s), FIT_SHARE * tolerance_mm)
