@@ -13,7 +13,7 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean figures
+.PHONY: all setup system-packages test test-quick clean figures docs-schedule
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -55,6 +55,10 @@ figures: setup
 	$(PY) tools/kinematics_figure.py robots/zheng2013.toml docs/figures/kinematics.png
 	$(OMNIGEN) sim --plot docs/figures/sim_spiral.png
 	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures
+
+# The generated schedule matrix of docs/schedule.md (between its markers): robots x path kinds.
+docs-schedule: setup
+	$(PY) tools/schedule_matrix.py docs/schedule.md
 
 clean:
 	rm -rf $(BUILD)

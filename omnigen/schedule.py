@@ -337,7 +337,9 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
         stop_node = int(kinks[-1])
     jumps = pl.jumps.tolist()
     breaks = [stop_node] + jumps
-    tol_nodes = np.full(len(s), FIT_SHARE * tolerance_mm)
+    # the curvature tolerance binds the segments' lengths, not this: a looser --tolerance-mm
+    # buys no fewer segments, so the fit keeps the replay as close as the tightest allows
+    tol_nodes = np.full(len(s), FIT_SHARE * MIN_TOLERANCE_MM)
     kappa_tol = np.array(kappa_tol)
     # The check: the replay of what was fitted, against the plan. Where it strays beyond the
     # tolerance, the fit is repeated segment by segment the way that replay's ticks drove it (a

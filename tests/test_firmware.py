@@ -250,7 +250,11 @@ def test_make_firmware_in_a_scratch_build_dir(tmp_path):
                            f"OMNIGEN={Path(sys.executable).parent / 'omnigen'}"],
                           cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "warning" not in proc.stderr.lower()
+    # no compiler warning; the one line omnigen generate prints is the default spiral's
+    # infeasible centre (docs/schedule.md, Output)
+    other = [line for line in proc.stderr.splitlines()
+             if "warning" in line.lower() and not line.startswith("warning: --spiral: the robot cannot follow")]
+    assert not other, proc.stderr
     assert (tmp_path / "omnigen.elf").exists() and (tmp_path / "omnigen.hex").exists()
     assert re.search(r"flash\s+\d+ B .* ok", proc.stdout) and re.search(r"RAM\s+\d+ B .* ok", proc.stdout)
     assert "stack" in proc.stdout and "float  none linked" in proc.stdout

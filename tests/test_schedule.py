@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from conftest import DEFAULT_ROBOT, REPO, run_omnigen
+from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 from omnigen import __version__, identity, kinematics, paths, planner, sched, toolchain
 from omnigen import schedule as S
 from omnigen.codegen import write_files
@@ -223,3 +223,152 @@ def test_the_generated_version_guard_fires(spiral_schedules, tmp_path):
     proc = subprocess.run([toolchain.HOST_CC, *toolchain.HOST_CFLAGS, f"-I{CORE}", f"-I{tmp_path}", "-c",
                            str(tmp_path / "schedule.c"), "-o", str(tmp_path / "s.o")], capture_output=True, text=True)
     assert proc.returncode != 0 and "Regenerate" in proc.stderr
+
+
+# ---- the fit's size and its check ----------------------------------------------------------------
+def test_figure8_600_is_compact_and_within_its_tolerance(robot):
+    circle = S.schedule_for(robot, paths.circle(600))
+    eight = S.schedule_for(robot, paths.figure8(600))
+    assert len(eight.segments) <= 2 * len(circle.segments) + 20          # was 982 against 34
+    for sch in (circle, eight):
+        assert sch.report()["max_deviation_mm"] <= sch.tolerance_mm
+        assert sch.n_min <= len(sch.segments) <= 1.5 * sch.n_min
+        assert np.sum(np.diff(sch.segment_s_mm) < 2.0) <= 0.1 * len(sch.segments)
+
+
+def test_a_looser_tolerance_buys_no_worse_fit(robot):
+    # the curvature tolerance binds the segments' lengths: --tolerance-mm 0.5 changes nothing
+    a = S.schedule_for(robot, paths.figure8(600))
+    b = S.schedule_for(robot, paths.figure8(600), tolerance_mm=0.5)
+    assert a.segments == b.segments
+
+
+def test_n_min_on_a_parabola_of_curvature_and_as_a_bound():
+    from types import SimpleNamespace
+    from omnigen import fit
+    s = np.arange(0, 2001, 1.0)
+    c = 2e-9                                    # kappa'' (1/mm^3)
+    k = 1e-3 + c * (s - 1000) ** 2 / 2
+    tol = 3e-6
+    plan = SimpleNamespace(s_mm=s, kappa_per_mm=k, jumps=np.zeros(0, dtype=np.int64))
+    n = fit.n_min(plan, tol, [])
+    # a line within +-tol of a parabola spans sqrt(16 tol / c)
+    assert n == pytest.approx(2000 / math.sqrt(16 * tol / c), rel=0.1, abs=1)
+    # a break costs one more
+    assert fit.n_min(plan, tol, [1000]) in (n, n + 1)
+
+
+def test_refit_where_the_replay_strays(robot, monkeypatch):
+    real = S.replay_deviation_mm
+    calls = []
+
+    def once_too_far(rep, plan):
+        dev = real(rep, plan)
+        calls.append(1)
+        if len(calls) == 1:
+            dev = dev.copy()
+            dev[len(dev) // 3] = 1.0               # as if the replay strayed there
+        return dev
+    monkeypatch.setattr(S, "replay_deviation_mm", once_too_far)
+    sch = S.schedule_for(robot, paths.lane_change(300, 1500))
+    assert sch.refits == 1 and len(calls) == 2 and sch.report()["max_deviation_mm"] <= sch.tolerance_mm
+
+
+def test_a_replay_that_stays_beyond_the_tolerance_is_a_bug(robot, monkeypatch):
+    real = S.replay_deviation_mm
+    monkeypatch.setattr(S, "replay_deviation_mm", lambda rep, plan: real(rep, plan) + 1.0)
+    with pytest.raises(S.UserError, match="a bug to report"):
+        S.schedule_for(robot, paths.lane_change(300, 1500))
+    # the clamp planner's figure is reported instead
+    sch = S.schedule_for(robot, paths.lane_change(300, 1500), "clamp")
+    assert sch.report()["max_deviation_mm"] > 1.0
+
+
+def test_the_fit_drives_ticks_as_the_executor_does(robot):
+    """Given a replay's ticks, the fitter's pose at the end of each segment's last tick is the
+    replay's (every segment at one speed, so the tick grid does not depend on the segments)."""
+    from omnigen import fit as F
+    from omnigen.tables import tables_for
+    table = tables_for(robot)
+    path = paths.figure8(1000)
+    pl = S.make_plan(path, robot, "track", robot.drive.max_speed_mm_s, unit_mm=S.GRID_MM)
+    tol = pl.limits.kappa_tol_per_mm(pl.kappa_per_mm)
+    step = S.speed_to_step_q12(robot.drive.max_speed_mm_s)
+
+    def replay_of(pieces):
+        segs = [sched.Segment(p.length_u, step, p.kappa0_q32, p.slope, coarse=p.coarse) for p in pieces]
+        return S.replay(S._encode(robot, segs, 0, path), path.pose0)
+
+    kmax = int(table.kappa_max_q32) / 2**32
+    grid = replay_of(F._Fitter(pl, 0.025, tol, [], pl.jumps.tolist(), kmax).run()).s_q16 / 65536.0
+    f = F._Fitter(pl, 0.025, tol, [], pl.jumps.tolist(), kmax, ticks_mm=grid)
+    pieces = f.run()
+    rep = replay_of(pieces)
+    n = min(len(grid), len(rep.s_q16)) - 2          # the last piece's trim moves the very end
+    assert np.array_equal(rep.s_q16[:n] / 65536.0, grid[:n])
+    replayed = F._Fitter(pl, 0.025, tol, [], pl.jumps.tolist(), kmax, ticks_mm=grid)
+    pose, worst = replayed._start_pose(0), 0.0
+    for p in pieces[:-1]:
+        _, _, pose = replayed._drive(pose, p.i, p.j, p.kappa_start, p.kappa_end)
+        replayed.done_starts.append(float(pl.s_mm[p.i]))
+        replayed.done_ends.append(p.kappa_end)
+        t = int(replayed.tick_of_node[p.j])
+        worst = max(worst, math.hypot(rep.x_mm[t] - pose[0], rep.y_mm[t] - pose[1]))
+    # what is left is the executor's staircase of whole units against the model's line, over
+    # 12.6 m: micrometres, a tenth of the tolerance at most
+    assert worst < 0.005
+    assert np.max(S.replay_deviation_mm(rep, pl)) <= 0.05
+
+
+def test_radius_reached_within_tight_pulse_limits():
+    tight = load(REPO / "tests" / "robots" / "tight-pulses.toml")
+    r = kinematics.radius_reached_mm(tight)
+    assert r > kinematics.radius_min_mm(tight)
+    servo = kinematics.inverse(tight.geometry, [1 / r, -1 / r]).servo_deg
+    assert np.max(np.abs(servo)) == pytest.approx(31.5, abs=1e-6)
+    plan = planner.plan(paths.circle(500), tight)
+    assert np.max(np.abs(plan.kappa_per_mm)) < 1 / r
+
+
+def test_size_notes():
+    from omnigen import store, toolchain
+    assert S.size_notes(bytes(store.AREA_BYTES)) == ([], None)
+    warn, err = S.size_notes(bytes(store.AREA_BYTES + 1))
+    assert err is None and len(warn) == 1 and "EEPROM schedule area" in warn[0]
+    warn, err = S.size_notes(bytes(toolchain.FLASH_BUDGET + 1))
+    assert err is None and len(warn) == 2 and "flash budget" in warn[1]
+    warn, err = S.size_notes(bytes(toolchain.FLASH_CHIP - toolchain.FLASH_BUDGET + 1))
+    assert err is not None and "flash" in err
+
+
+# ---- warnings and the departure limit -----------------------------------------------------------------
+def test_a_path_beyond_the_robot_is_one_warning_and_an_error_with_a_limit(tmp_path):
+    proc = run_omnigen("schedule", "--circle-mm", "100", "--json", check=True)
+    (line,) = proc.stderr.splitlines()
+    assert line.startswith("warning: --circle-mm: the robot cannot follow this path within 1 mm: the plan is ")
+    assert "radius_min" in line and "s = " in line and "(x " in line
+    assert json.loads(proc.stdout)["departure_mm"] > 400
+    out = tmp_path / "gen"
+    for cmd in (["schedule", "--out", out], ["generate", "--out", out], ["sim", "--model"]):
+        proc = run_omnigen(*cmd, "--circle-mm", "100", "--max-departure-mm", "5")
+        assert_one_error_line(proc, "--max-departure-mm", "off the path at s = ")
+        assert not out.exists()
+    assert_one_error_line(run_omnigen("schedule", "--max-departure-mm", "-1"), "--max-departure-mm")
+    # within the limit: no error (the warning stays)
+    proc = run_omnigen("schedule", "--circle-mm", "100", "--max-departure-mm", "1000", "--json", check=True)
+    assert len(proc.stderr.splitlines()) == 1
+
+
+def test_a_path_in_metres_warns(tmp_path):
+    csv = tmp_path / "metres.csv"
+    csv.write_text("0,0\n1.0,0.2\n2.0,0.9\n2.5,2.0\n")
+    proc = run_omnigen("schedule", "--csv", csv, "--json", check=True)
+    lines = proc.stderr.splitlines()
+    assert any(line.startswith("warning: --csv: the path is ") and "shorter than the robot" in line
+               and "metres" in line for line in lines)
+    assert all(line.startswith("warning: ") for line in lines) and len(lines) <= 2
+
+
+def test_a_feasible_lane_change_gives_no_warning_about_its_scale():
+    proc = run_omnigen("schedule", "--lane-change-mm", "300", "--length-mm", "1500", "--json", check=True)
+    assert "shorter than the robot" not in proc.stderr
