@@ -269,8 +269,8 @@ class _Fitter:
         # what is left at the end is taken back by the next segments: only a little of it
         # (or no more than it inherited)
         carry = float(np.min(self.tol_nodes[i:j + 1])) * CARRY_SHARE
-        closed = abs(left[0]) <= max(carry, abs(inherited[0])) and \
-            abs(left[1]) / length * CARRY_LOOK_MM <= max(carry, abs(inherited[1]) * CARRY_LOOK_MM)
+        closed = abs(left[0]) <= max(carry, 0.5 * abs(inherited[0])) and \
+            abs(left[1]) / length * CARRY_LOOK_MM <= max(carry, 0.5 * abs(inherited[1]) * CARRY_LOOK_MM)
         return ka, kb, float(np.max(np.abs(lat))), inside and closed
 
     def _encodable(self, i, j, ka, kb):

@@ -345,11 +345,10 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     # tolerance, the fit is repeated segment by segment the way that replay's ticks drove it (a
     # tick straddling a joint is then what it is), and then, again, with its tolerances halved
     # around where it strayed. A remaining excess with the track planner is a bug. The clamp
-    # planner's curvature steps cannot be sampled at 50 Hz: with steps, or when the fit tick
-    # by tick does not bring it within the tolerance either, the first fit is kept and its
-    # figure reported.
+    # planner's curvature steps cannot be sampled at 50 Hz: with steps its first fit is kept,
+    # else its closest, and the figure reported.
     refits = 0
-    ticks = first = None
+    ticks = first = best = None
     while True:
         pieces = [within_table(p, int(table.kappa_max_q32))
                   for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, int(table.kappa_max_q32) / 2**32,
@@ -360,11 +359,16 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
         over = dev > tolerance_mm
         if first is None:
             first = (segments, image, rep, dev, refits)
+        if best is None or dev.max() < best[3].max():
+            best = (segments, image, rep, dev, refits)
         if not over.any():
             break
-        if planner != "track" and (refits == 1 or len(jumps)):
-            # not within it tick by tick either: the first fit, and its figure, reported
+        if planner != "track" and len(jumps):
+            # steps: the first fit, and its figure, reported
             segments, image, rep, dev, refits = first
+            break
+        if planner != "track" and refits == REFIT_PASSES:
+            segments, image, rep, dev, refits = best          # its closest, reported
             break
         if refits == REFIT_PASSES:
             worst = int(np.argmax(dev))
