@@ -59,13 +59,8 @@ def test_matrix_case(robot_name, kind, csvs):
     # no cloud of millimetre segments: never more than three under 2 mm in a row
     short = np.convolve((lengths < 2.0).astype(int), np.ones(4, dtype=int), mode="valid")
     assert short.size == 0 or short.max() < 4
-    if kind in PWM_LIMITED:
-        assert row.sim_mm <= PWM_LIMITED_MAX_MM
-        robot = load(REPO / M.ROBOTS[robot_name])
-        exact = sim.run_model(robot, sch, drive_model.ServoModel.from_robot(robot), exact_servos=True)
-        assert float(exact.deviation_mm.max()) <= M.SIM_MAX_MM
-    else:
-        assert row.sim_mm <= M.SIM_MAX_MM
+    assert row.sim_exact_mm <= M.SIM_MAX_MM                            # the plan is one the servos follow
+    assert row.sim_mm <= (PWM_LIMITED_MAX_MM if kind in PWM_LIMITED else M.SIM_MAX_MM)
 
 
 @pytest.mark.matrix

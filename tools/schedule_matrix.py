@@ -75,6 +75,7 @@ class Row:
     departure_mm: float
     refits: int
     sim_mm: float | None
+    sim_exact_mm: float | None      # the same with the servos at exact angles (their resolution apart)
     seconds: float
 
 
@@ -90,24 +91,25 @@ def measure(robot_name: str, kind: str, csvs: dict[str, str], sim: bool = True) 
                                           *args_for(kind, csvs)])
     sch = schedule_from_args(args, robot)
     r = sch.report()
-    dev = None
+    dev = exact = None
     if sim:
-        res = sim_mod.run_model(robot, sch, drive_model.ServoModel.from_robot(robot))
-        dev = float(res.deviation_mm.max())
+        servo = drive_model.ServoModel.from_robot(robot)
+        dev = float(sim_mod.run_model(robot, sch, servo).deviation_mm.max())
+        exact = float(sim_mod.run_model(robot, sch, servo, exact_servos=True).deviation_mm.max())
     row = Row(robot_name, kind, args_for(kind, {"two": "two.csv", "many": "many.csv"}), r["segments"],
               r["n_min"], r["bytes"], r["length_mm"], r["max_deviation_mm"], sch.tolerance_mm,
-              r["departure_mm"], sch.refits, dev, time.perf_counter() - t0)
+              r["departure_mm"], sch.refits, dev, exact, time.perf_counter() - t0)
     return row, sch
 
 
 def table(rows: list[Row]) -> str:
     head = ("| robot | path | segments | n_min | ratio | bytes | deviation / tolerance | refits | "
-            "departure mm | sim --model mm |\n|---|---|---|---|---|---|---|---|---|---|")
+            "departure mm | sim --model mm | exact servos mm |\n|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         lines.append(f"| {r.robot} | {r.kind} | {r.segments} | {r.n_min} | {r.segments / r.n_min:.2f} | {r.bytes} | "
                      f"{r.max_deviation_mm / r.tolerance_mm:.2f} | {r.refits} | {r.departure_mm:.1f} | "
-                     + ("-" if r.sim_mm is None else f"{r.sim_mm:.2f}") + " |")
+                     + ("-" if r.sim_mm is None else f"{r.sim_mm:.2f} | {r.sim_exact_mm:.2f}") + " |")
     return "\n".join(lines)
 
 
