@@ -13,7 +13,7 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean figures docs docs-robot golden
+.PHONY: all setup system-packages test test-quick clean figures docs docs-robot golden docs-schedule
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -67,6 +67,10 @@ docs-robot:
 # them in the same commit as any change of the generated code.
 golden: setup
 	$(PY) tools/golden.py
+
+# The generated schedule matrix of docs/schedule.md (between its markers): robots x path kinds.
+docs-schedule: setup
+	$(PY) tools/schedule_matrix.py docs/schedule.md
 
 clean:
 	rm -rf $(BUILD)

@@ -602,9 +602,9 @@ class CoverSchedule:
         return settle_ticks(self.robot, self.cover.trajectory.end_servo_deg, L.straight_servo_deg(self.robot)) + 2
 
     def compare_driven(self, robot, sched_, cmds, kappa_q32, servo_model, source, stops, trace=None,
-                       finished=True):
+                       finished=True, servo_deg=None):
         """omnigen.sim's comparison for this schedule (sim._comparison): compare_driven below."""
-        return compare_driven(robot, self, cmds, servo_model, source, stops, trace, finished)
+        return compare_driven(robot, self, cmds, servo_model, source, stops, trace, finished, servo_deg)
 
     def report(self) -> dict:
         """`omnigen schedule --json` with a room: the schedule's keys, and the plan's coverage."""
@@ -786,10 +786,11 @@ class CoverSimResult(SimResult):
         return rep
 
 
-def compare_driven(robot, csched: CoverSchedule, cmds, servo_model, source, stops, trace=None, finished=True):
+def compare_driven(robot, csched: CoverSchedule, cmds, servo_model, source, stops, trace=None, finished=True,
+                   servo_deg=None):
     """The driven path (sim.drive_commands from the run's start pose) against the plan by arc
     length, its swept area in the room, and the servo pulses against the float model."""
-    path = sim.drive_commands(robot, cmds, servo_model, csched.pose0)
+    path = sim.drive_commands(robot, cmds, servo_model, csched.pose0, servo_deg=servo_deg)
     s, fr = driven_s_mm(robot, csched, path)
     s = csched.plan_s_mm(s)
     ref = csched.reference

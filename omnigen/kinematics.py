@@ -180,6 +180,12 @@ def contact_xy_mm(geometry, module: str, servo_deg: float) -> tuple[float, float
     return cx + geometry.link_mm * math.cos(t), cy + geometry.link_mm * math.sin(t)
 
 
+def wheelbase_mm(geometry) -> float:
+    """Front to rear contact points at straight ahead."""
+    dx, _ = contact_xy_mm(geometry, "FL", straight_servo_deg(geometry))
+    return 2.0 * abs(dx)
+
+
 def width_over_wheels_mm(geometry) -> float:
     """Track at straight ahead (contact points) plus one wheel width: the swept width."""
     _, dy = contact_xy_mm(geometry, "FL", straight_servo_deg(geometry))

@@ -19,10 +19,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import board, identity, kinematics, sched
+from . import board, identity, kinematics, sched, store, target
 from .codegen import render
 from .errors import ParamError, UserError
-from .fit import fit
+from .fit import fit, n_min
 from .kin import kin_lookup
 from .paths import Path, distance_along, spiral
 from .planner import PLANNERS, Plan
@@ -40,6 +40,9 @@ SPEED_PASSES = 6                    # the wheel check of the replay, then lower 
 LEAD_MID_Q8 = 128                   # the replay reads the curvature at the middle of each tick's step
 LOOK_AHEAD_STEPS = 3                # a speed must suit the lead position and one late tick beyond its segment
 MATCH_WINDOW_MM = 50.0              # deviation: the planned path within this of the replay's s
+STOP_SNAP_MM = 50.0                 # the slow end may start this much earlier, at a kink of the plan
+REFIT_PASSES = 4                    # where the replay strays beyond the tolerance: refit, this often at most
+REFIT_WINDOW_MM = 100.0             # ...with the tolerances halved this far either side of it
 
 
 def speed_to_step_q12(speed_mm_s: float) -> int:
@@ -176,6 +179,8 @@ class Schedule:
     replay: Replay = field(repr=False)
     deviation_mm: np.ndarray = field(repr=False)
     segment_s_mm: np.ndarray = field(repr=False)    # segment boundaries along the schedule
+    n_min: int = 0              # fit.n_min: the fewest segments any fit within the curvature tolerance has
+    refits: int = 0             # how often the check sent the fit back (tolerances halved where it strayed)
 
     @property
     def length_mm(self) -> float:
@@ -189,6 +194,14 @@ class Schedule:
     def crc(self) -> int:
         return sched.image_crc(self.image)
 
+    def departure_at(self) -> tuple[float, float, float, float]:
+        """(mm, s_mm, x_mm, y_mm): the plan's largest distance from the ideal path, where along
+        the plan it is and where the chassis centre is then."""
+        pl = self.plan
+        i = int(np.argmax(pl.distance_to_ideal_mm))
+        return (float(pl.distance_to_ideal_mm[i]), float(pl.s_mm[i]), float(pl.chassis_x_mm[i]),
+                float(pl.chassis_y_mm[i]))
+
     def report(self) -> dict:
         """The `--json` contract of `omnigen schedule`."""
         return {"planner": self.plan.planner, "segments": len(self.segments), "bytes": len(self.image),
@@ -196,7 +209,9 @@ class Schedule:
                 "max_deviation_mm": round(float(np.max(self.deviation_mm)), 4),
                 "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm ** 2))), 4),
                 "infeasible_mm": round(self.plan.infeasible_mm, 3),
-                "departure_mm": round(self.plan.departure_mm, 3)}
+                "departure_mm": round(self.plan.departure_mm, 3),
+                "departure_at_mm": [round(v, 1) for v in self.departure_at()[1:]],
+                "n_min": self.n_min, "refits": self.refits}
 
 
 def check_speed(robot, speed_mm_s: float | None) -> float:
@@ -307,21 +322,86 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     speed = check_speed(robot, speed_mm_s)
     table = table or tables_for(robot)
     pl = make_plan(path, robot, planner, speed, unit_mm=GRID_MM)
-    kappa_tol = pl.limits.kappa_tol_per_mm(pl.kappa_per_mm)
+    kappa_tol = kappa_tol_plan = pl.limits.kappa_tol_per_mm(pl.kappa_per_mm)
     s = pl.s_mm
     cap = desaturated_speed_mm_s(robot, pl.kappa_per_mm, speed)
     creep = creep_speed_mm_s(robot, speed)
     # the last piece, at creep speed, starts where the ramp down from cruise must begin
     stop_at = pl.length_mm - braking_mm(speed, creep, robot.drive.accel_mm_s2)
     stop_node = int(np.clip(np.searchsorted(s, max(stop_at, pl.length_mm / 2)), 1, len(s) - 1))
+    # ...or a little before, at a kink of the plan (slowing down earlier is safe; a break there
+    # costs no segment)
+    d2 = np.abs(np.diff(pl.kappa_per_mm, 2))
+    kinks = np.flatnonzero(d2 > 1e-3 * np.asarray(kappa_tol)[1:-1]) + 1
+    kinks = kinks[(kinks <= stop_node) & (s[kinks] >= s[stop_node] - STOP_SNAP_MM) & (s[kinks] >= pl.length_mm / 2)]
+    if len(kinks):
+        stop_node = int(kinks[-1])
     jumps = pl.jumps.tolist()
-    pieces = [within_table(p, int(table.kappa_max_q32))
-              for p in fit(pl, FIT_SHARE * tolerance_mm, kappa_tol, [stop_node] + jumps, jumps,
-                           int(table.kappa_max_q32) / 2**32)]
+    breaks = [stop_node] + jumps
+    # the curvature tolerance binds the segments' lengths, not this: a looser --tolerance-mm
+    # buys no fewer segments, so the fit keeps the replay as close as the tightest allows
+    tol_nodes = np.full(len(s), FIT_SHARE * MIN_TOLERANCE_MM)
+    kappa_tol = np.array(kappa_tol)
+    # The check: the replay of what was fitted, against the plan. Where it strays beyond the
+    # tolerance, the fit is repeated segment by segment the way that replay's ticks drove it (a
+    # tick straddling a joint is then what it is), and then, again, with its tolerances halved
+    # around where it strayed. A remaining excess with the track planner is a bug. The clamp
+    # planner's curvature steps cannot be sampled at 50 Hz: with steps its first fit is kept,
+    # else its closest, and the figure reported.
+    refits = 0
+    ticks = first = best = None
+    while True:
+        pieces = [within_table(p, int(table.kappa_max_q32))
+                  for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, int(table.kappa_max_q32) / 2**32,
+                               ticks_mm=ticks)]
+        segments, image = _speed_profile(robot, table, pl, pieces, cap, creep, path)
+        rep = replay(image, path.pose0)
+        dev = replay_deviation_mm(rep, pl)
+        over = dev > tolerance_mm
+        if first is None:
+            first = (segments, image, rep, dev, refits)
+        if best is None or dev.max() < best[3].max():
+            best = (segments, image, rep, dev, refits)
+        if not over.any():
+            break
+        if planner != "track" and len(jumps):
+            # steps: the first fit, and its figure, reported
+            segments, image, rep, dev, refits = first
+            break
+        if planner != "track" and refits == REFIT_PASSES:
+            segments, image, rep, dev, refits = best          # its closest, reported
+            break
+        if refits == REFIT_PASSES:
+            worst = int(np.argmax(dev))
+            raise UserError(f"{path.option}: the schedule strays {dev[worst]:.4f} mm from the plan at s = "
+                            f"{deviation_s_mm(rep)[worst]:.1f} mm, beyond --tolerance-mm {tolerance_mm:g}, after "
+                            f"{REFIT_PASSES} refits (expected it within: a bug to report)")
+        if ticks is not None:           # tick by tick was not enough: tighter where it strayed
+            near = np.zeros(len(s), dtype=bool)
+            for a in np.unique(np.round(deviation_s_mm(rep)[over] / REFIT_WINDOW_MM)):
+                near |= np.abs(s - a * REFIT_WINDOW_MM) <= 1.5 * REFIT_WINDOW_MM
+            tol_nodes = np.where(near, tol_nodes / 2, tol_nodes)
+            kappa_tol = np.where(near, kappa_tol / 2, kappa_tol)
+        ticks = rep.s_q16 / 65536.0
+        refits += 1
+    image = _encode(robot, segments, rep.ticks, path)
+    boundaries = np.concatenate([[0], np.cumsum([seg.length_q16 for seg in segments])]) / 65536
+    return Schedule(robot, path, pl, speed, tolerance_mm, tuple(segments), image, rep, dev, boundaries,
+                    n_min(pl, kappa_tol_plan, breaks), refits)
+
+
+def deviation_s_mm(rep: Replay) -> np.ndarray:
+    """Where along the schedule each of replay_deviation_mm's points is (tick boundaries, then
+    tick middles)."""
+    s = rep.s_q16 / 65536.0
+    return np.concatenate([s, s[:-1] + rep.ds_q16 / 65536.0 / 2])
+
+
+def _speed_profile(robot, table, pl: Plan, pieces, cap, creep, path: Path):
+    """(segments, image): each piece's speed (_targets), then every tick's wheel speed in the
+    firmware's arithmetic at the curvature the firmware commands (its lead): where a wheel is
+    over its limit, that segment and the one before it slow down, and again."""
     steps = _targets(robot, table, pl, pieces, cap, creep)
-    # The replay, and every tick's wheel speed in the firmware's arithmetic at the curvature the
-    # firmware commands (its lead): where a wheel is over its limit, that segment and the one
-    # before it slow down, and again.
     for _ in range(SPEED_PASSES):
         segments = [Segment(p.length_u, st, p.kappa0_q32, p.slope, coarse=p.coarse) for p, st in zip(pieces, steps)]
         image = _encode(robot, segments, 0, path)
@@ -335,11 +415,63 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     else:
         raise UserError(f"{path.option}: no speed profile keeps every wheel within motor.max_wheel_speed_mm_s "
                         f"after {SPEED_PASSES} passes (expected a path the robot can drive: a bug to report)")
-    rep = replay(image, path.pose0)
-    image = _encode(robot, segments, rep.ticks, path)
-    dev = replay_deviation_mm(rep, pl)
-    boundaries = np.concatenate([[0], np.cumsum([seg.length_q16 for seg in segments])]) / 65536
-    return Schedule(robot, path, pl, speed, tolerance_mm, tuple(segments), image, rep, dev, boundaries)
+    return segments, image
+
+
+# ---- what the schedule asks of the robot and the chip ----------------------------------------------
+FOLLOW_MM = 1.0                     # a plan further than this from the path somewhere is worth a warning
+
+
+def departure_note(sch: Schedule) -> str | None:
+    """One sentence when the plan strays more than FOLLOW_MM from the path: where and by how
+    much, and why (an infeasible stretch, else the modules' swing)."""
+    mm, s, x, y = sch.departure_at()
+    if mm <= FOLLOW_MM:
+        return None
+    pl = sch.plan
+    at = float(pl.ideal_s_mm[min(int(np.searchsorted(pl.s_mm, s)), len(pl.s_mm) - 1)])
+    approach = 0.5 / pl.limits.kappa_max_per_mm          # the follower's approach distance
+    cause = None
+    for rj in pl.rejoins:                                  # a stretch, up to where it is rejoined
+        st = rj.stretch
+        end = math.inf if rj.after_mm is None else st.start_mm + st.length_mm + rj.after_mm
+        if st.start_mm - approach <= at <= end:
+            cause = st
+    if cause is not None:
+        why = ("curvature beyond 1/radius_min (radius " f"{1 / cause.limit:.1f} mm)" if cause.kind == "curvature"
+               else "a curvature change faster than the servos' slew") + \
+            f" from s = {cause.start_mm:.0f} mm of the path for {cause.length_mm:.0f} mm"
+    else:
+        why = "the steering's slide of the chassis (the modules' swing) where the curvature changes"
+    return (f"the robot cannot follow this path within {FOLLOW_MM:g} mm: the plan is {mm:.1f} mm off it at "
+            f"s = {s:.0f} mm (x {x:.1f}, y {y:.1f} mm), from {why}")
+
+
+def scale_note(robot, path: Path) -> str | None:
+    """One sentence when the path is shorter than the robot (a path in metres looks like that)."""
+    wheelbase = kinematics.wheelbase_mm(robot.geometry)
+    if path.length_mm >= wheelbase:
+        return None
+    return (f"the path is {path.length_mm:.1f} mm long, shorter than the robot (wheelbase {wheelbase:.1f} mm): "
+            "lengths are in mm (a path in metres?)")
+
+
+def size_notes(image: bytes) -> tuple[list[str], str | None]:
+    """(warnings, error) for where the image fits: the EEPROM's schedule area (an upload),
+    the project's flash budget, the chip's flash beside a firmware at its budget (built in)."""
+    n = len(image)
+    warn = []
+    if n > store.AREA_BYTES:
+        warn.append(f"the schedule image is {n} B, over the EEPROM schedule area ({store.AREA_BYTES} B): it can "
+                    "be built in (omnigen generate), not uploaded")
+    room = target.FLASH_CHIP_BYTES - target.FLASH_BUDGET_BYTES
+    if n > room:
+        return warn, (f"the schedule image is {n} B, over the {room} B of flash the chip ({target.FLASH_CHIP_BYTES} B) "
+                      f"leaves beside the firmware's {target.FLASH_BUDGET_BYTES} B budget")
+    if n > target.FLASH_BUDGET_BYTES:
+        warn.append(f"the schedule image is {n} B, over the project's flash budget ({target.FLASH_BUDGET_BYTES} B; "
+                    "docs/performance.md)")
+    return warn, None
 
 
 def _encode(robot, segments, ticks: int, path: Path) -> bytes:

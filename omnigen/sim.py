@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import drive_model, harness, tables, true_robot
+from . import drive_model, harness, kinematics, tables, true_robot
 from .board import firmware_config
 from .chassis import MODULES
 from .control import run_frames
@@ -162,20 +162,22 @@ def _from(cmds: FrameCommands, start: int, stop: int | None = None) -> FrameComm
 
 # ---- the physics and the comparison ----------------------------------------------------------------
 def drive_commands(robot, cmds: FrameCommands, servo_model, pose0, true=true_robot.IDEAL,
-                   t0_s: float = 0.0) -> drive_model.DrivenPath:
+                   t0_s: float = 0.0, servo_deg=None) -> drive_model.DrivenPath:
     """The chassis path of the commands, on the true robot; t0_s = the simulated time of the
-    run's first frame (the battery's clock)."""
-    servo_deg = drive_model.servo_physical_deg(robot, true, (cmds.servo_ocr + 1) * 0.5)
+    run's first frame (the battery's clock); servo_deg: these angles instead of the pulses'."""
+    if servo_deg is None:
+        servo_deg = drive_model.servo_physical_deg(robot, true, (cmds.servo_ocr + 1) * 0.5)
     wheel = drive_model.wheel_speed_mm_s(robot, true, cmds.counts, cmds.forward, t0_s + cmds.t_s)
     return drive_model.drive(robot, cmds.t_s, servo_deg, wheel, servo_model, pose0=pose0)
 
 
 def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=None,
-             finished=True, true=true_robot.IDEAL, t0_s: float = 0.0, reference=None) -> SimResult:
+             finished=True, true=true_robot.IDEAL, t0_s: float = 0.0, reference=None,
+             servo_deg=None) -> SimResult:
     """`reference`: the twin's commands for the same frames, the drift's reference (default:
-    cmds, the twin's own in a model run)."""
+    cmds, the twin's own in a model run). `servo_deg`: see drive_commands."""
     plan = sched.plan
-    path = drive_commands(robot, cmds, servo_model, sched.path.pose0, true, t0_s)
+    path = drive_commands(robot, cmds, servo_model, sched.path.pose0, true, t0_s, servo_deg)
     # The planned chassis path from where the run starts, servos straight at pose0, through the
     # slide of the first steering (planner.chassis_path) to the first node, to where the end's
     # straightening of the servos slides it back by the swing offset.
@@ -232,13 +234,21 @@ def _comparison(sched, true=true_robot.IDEAL, t0_s: float = 0.0, reference=None)
     return own, tail
 
 
-def run_model(robot, sched, servo_model, true=true_robot.IDEAL) -> SimResult:
+def run_model(robot, sched, servo_model, true=true_robot.IDEAL, exact_servos: bool = False) -> SimResult:
     """The twin's commands through the physics, on the true robot `true`. On the battery's clock
     the twin's run starts at the first tick after `run` arrives, RUN_AT_S + a frame (the
-    firmware's starts there too, give or take the phase of its frames)."""
+    firmware's starts there too, give or take the phase of its frames). exact_servos: each
+    frame's servos at the float model's angles for the curvature it commanded, not at its
+    pulses' (what the servo PWM resolution and the tables' rounding cost, measured apart)."""
     compare, tail = _comparison(sched, true, RUN_AT_S + FRAME_S)
     cmds, kappa = model_commands(robot, sched, tail_frames=tail)
-    return compare(robot, sched, cmds, kappa, servo_model, "model", [])
+    if not exact_servos:
+        return compare(robot, sched, cmds, kappa, servo_model, "model", [])
+    n = cmds.servo_ocr.shape[1]
+    k = np.asarray(kappa[:n], dtype=float) / 2**32
+    k = np.pad(k, (0, n - len(k)), mode="edge")           # the tail holds the last frame's
+    servo_deg = kinematics.inverse(robot.geometry, k).servo_deg
+    return compare(robot, sched, cmds, kappa, servo_model, "model", [], servo_deg=servo_deg)
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,

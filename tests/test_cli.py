@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import math
 import os
+import re
 import subprocess
 import sys
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from ..generate import generated_files, inputs_record, is_current, source_name_for, write_generated
 from .args import add_robot_arg, check_out_dir, load_robot, options_for
-from .schedule import add_path_args, path_options, schedule_from_args
+from .schedule import add_path_args, check_image_size, path_options, schedule_from_args
 
 
 def register(sub) -> None:
@@ -35,6 +35,7 @@ def run(args) -> int:
         print(f"{out}: up to date for {source}")
         return 0
     sched = schedule_from_args(args, robot)
+    check_image_size(sched)
     files = generated_files(robot, source, sched)
     with options_for(args, out_dir="out"):
         written = write_generated(files, out, inputs)

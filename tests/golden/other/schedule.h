@@ -5,14 +5,14 @@
  *
  * Inputs: Archimedean spiral, spacing 304.113 mm, 5 turns;
  * planner track, cruise 120 mm/s, ramps at 200 mm/s^2 (from rest, and down to 20 mm/s at the end),
- * fit tolerance 0.05 mm; radius_min 280.526 mm, servo slew 300 deg/s,
+ * fit tolerance 0.05 mm; radius_min 280.879 mm, servo slew 300 deg/s,
  * wheel limit 200 mm/s; control tick 50 Hz.
  *
  * Measured (bit-exact replay of sched.c, curvature read mid-tick, exact arc per tick, vs the
- * planned path in float): max deviation 0.0318 mm, RMS 0.0158 mm.
- * 77 segments, 1144 bytes, 23411.812 mm, 195.68 s (9784 ticks).
- * Departure from the ideal path 151.3 mm; infeasible 907.5 mm:
- *   curvature at 0.0 mm for 907.5 mm (peak 0.04132, limit 0.003565); back within 1 mm of the ideal path 1251 mm after it
+ * planned path in float): max deviation 0.0430 mm, RMS 0.0185 mm.
+ * 44 segments, 682 bytes, 23412.828 mm, 196.30 s (9815 ticks).
+ * Departure from the ideal path 151.4 mm; infeasible 909.5 mm:
+ *   curvature at 0.0 mm for 909.5 mm (peak 0.04132, limit 0.00356); back within 1 mm of the ideal path 1244 mm after it
  */
 #ifndef OMNIGEN_SCHEDULE_H
 #define OMNIGEN_SCHEDULE_H
@@ -29,11 +29,11 @@
 
 /* The control tick the speeds are per (step_q16 = mm per tick * 2^16). */
 #define SCHEDULE_TICK_HZ 50
-#define SCHEDULE_SEGMENTS 77
-#define SCHEDULE_IMAGE_BYTES 1144
-#define SCHEDULE_CRC16 20926U
+#define SCHEDULE_SEGMENTS 44
+#define SCHEDULE_IMAGE_BYTES 682
+#define SCHEDULE_CRC16 13958U
 /* Ticks the bit-exact replay takes at the planned speeds (no obstacle holds, no settle). */
-#define SCHEDULE_DURATION_TICKS 9784UL
+#define SCHEDULE_DURATION_TICKS 9815UL
 
 /* The schedule image, byte for byte what `schedule.bin` holds: checked between ticks after reset. */
 extern const uint8_t schedule_image[SCHEDULE_IMAGE_BYTES] CORE_CONST_DATA;

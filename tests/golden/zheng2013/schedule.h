@@ -5,14 +5,14 @@
  *
  * Inputs: Archimedean spiral, spacing 260.510 mm, 5 turns;
  * planner track, cruise 120 mm/s, ramps at 200 mm/s^2 (from rest, and down to 20 mm/s at the end),
- * fit tolerance 0.05 mm; radius_min 327.279 mm, servo slew 300 deg/s,
+ * fit tolerance 0.05 mm; radius_min 327.805 mm, servo slew 300 deg/s,
  * wheel limit 200 mm/s; control tick 50 Hz.
  *
  * Measured (bit-exact replay of sched.c, curvature read mid-tick, exact arc per tick, vs the
- * planned path in float): max deviation 0.0288 mm, RMS 0.0142 mm.
- * 69 segments, 1032 bytes, 20503.625 mm, 171.38 s (8569 ticks).
- * Departure from the ideal path 129.5 mm; infeasible 1379.5 mm:
- *   curvature at 0.0 mm for 1379.5 mm (peak 0.04824, limit 0.003056); back within 1 mm of the ideal path 691 mm after it
+ * planned path in float): max deviation 0.0308 mm, RMS 0.0124 mm.
+ * 43 segments, 668 bytes, 20506.234 mm, 172.46 s (8623 ticks).
+ * Departure from the ideal path 129.6 mm; infeasible 1383.5 mm:
+ *   curvature at 0.0 mm for 1383.5 mm (peak 0.04824, limit 0.003051); back within 1 mm of the ideal path 695 mm after it
  */
 #ifndef OMNIGEN_SCHEDULE_H
 #define OMNIGEN_SCHEDULE_H
@@ -29,11 +29,11 @@
 
 /* The control tick the speeds are per (step_q16 = mm per tick * 2^16). */
 #define SCHEDULE_TICK_HZ 50
-#define SCHEDULE_SEGMENTS 69
-#define SCHEDULE_IMAGE_BYTES 1032
-#define SCHEDULE_CRC16 23035U
+#define SCHEDULE_SEGMENTS 43
+#define SCHEDULE_IMAGE_BYTES 668
+#define SCHEDULE_CRC16 11172U
 /* Ticks the bit-exact replay takes at the planned speeds (no obstacle holds, no settle). */
-#define SCHEDULE_DURATION_TICKS 8569UL
+#define SCHEDULE_DURATION_TICKS 8623UL
 
 /* The schedule image, byte for byte what `schedule.bin` holds: checked between ticks after reset. */
 extern const uint8_t schedule_image[SCHEDULE_IMAGE_BYTES] CORE_CONST_DATA;
