@@ -13,12 +13,12 @@ import re
 import sys
 
 from . import __version__
-from .commands import angles, build, dev, flash, generate, link, schedule, sim, tables
+from .commands import angles, build, calibrate, config, dev, flash, generate, link, schedule, sim, tables
 from .errors import UserError
 
 # Subcommand modules, in the order `omnigen --help` lists them: each has `register(subparsers)`
 # adding its parser with `func=`.
-COMMANDS = (angles, tables, schedule, generate, build, flash, sim, link, dev)
+COMMANDS = (angles, tables, schedule, generate, build, flash, sim, link, config, calibrate, dev)
 
 # ---- the parser ---------------------------------------------------------------------------------
 _ARGUMENT_PREFIX = re.compile(r"^argument (\S+): ")

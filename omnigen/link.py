@@ -30,6 +30,9 @@ CHUNK_BYTES = protocol.DATA_MAX_BYTES
 REPLY_TIMEOUT_S = 1.0
 CHUNK_TIMEOUT_S = 2.0        # a chunk is answered once the EEPROM queue has room (<= ~0.3 s)
 RETRIES = 3
+# After a `set`: the firmware writes its 64-byte settings copy between ticks (8.5 ms a byte on
+# silicon, ~0.6 s with the read-back); a stored schedule's run defers it to the run's end.
+SETTINGS_WRITE_S = 3.0
 EEPROM_BYTE_S = 0.0085       # ATmega128 EEPROM write time per byte (datasheet, typical)
 LINE_KIND = range(10, 20)    # errors of a malformed line: nothing was executed, safe to send again
 
@@ -247,6 +250,63 @@ class Link:
                 return time.monotonic(), got
             self.noise.append(got)
         return None
+
+    # -- settings (omnigen.settings: the ids, ranges and conversions) --
+    def get_setting(self, spec) -> int | None:
+        """`get N` for a settings.Spec: the value in force in firmware units, None when this
+        firmware has no such setting (error 26)."""
+        r = self.request(f"get {spec.id}")
+        if r.code == 26:
+            return None
+        if not r.ok:
+            raise LinkError(f"{spec.setting.key}: `get {spec.id}` refused by the robot: {protocol.describe(r.reply)}")
+        for line in r.lines:
+            try:
+                n, v = protocol.parse_val(line)
+            except ValueError:
+                continue
+            if n == spec.id:
+                return v
+        raise LinkError(f"{self.where}: `get {spec.id}`: no `val {spec.id} V` line in the answer (got "
+                        f"{r.lines!r}; check the baud rate and the cable)")
+
+    def settings(self, specs) -> dict[int, int | None]:
+        """Every setting of `specs` the firmware has, by id (None: not in this firmware)."""
+        return {sp.id: self.get_setting(sp) for sp in specs if sp.available}
+
+    def set_setting(self, spec, value: int) -> None:
+        """`set N V`: applied at once, written to EEPROM later (wait_settings_stored)."""
+        r = self.request(f"set {spec.id} {int(value)}")
+        if r.ok:
+            return
+        key = spec.setting.key
+        if r.code == 25:
+            raise LinkError(f"{key}: the robot refuses {int(value)} {spec.setting.fw_unit} (error 25: outside what "
+                            "its firmware accepts; it was built from another robot file: pass that one as --robot)")
+        if r.code == 26:
+            raise LinkError(f"{key}: the robot's firmware has no such setting (error 26: fixed at build; "
+                            "regenerate and reflash: omnigen flash)")
+        raise LinkError(f"{key}: `set {spec.id} {int(value)}` refused by the robot: {protocol.describe(r.reply)}")
+
+    def reset_settings(self) -> None:
+        """`defaults`: every setting back to the values the firmware was built with."""
+        self.command("defaults")
+
+    def wait_settings_stored(self, timeout_s: float = SETTINGS_WRITE_S) -> dict:
+        """The status once the settings are no longer being written (`stg` other than `wr`): with
+        a change, `stg=ee`. A robot still writing after `timeout_s` is a LinkError saying why."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = self.status()
+            if st["stg"] != "wr":
+                return st
+            if time.monotonic() > deadline:
+                why = (" (a stored schedule runs: the EEPROM is written after it; stop it with `omnigen stop`)"
+                       if st["mode"] in ("run", "pause", "abort") else "")
+                raise LinkError(f"{self.where}: the robot did not store its settings within {timeout_s:g} s "
+                                f"(still stg=wr{why}; the new values are in force until the next reset, "
+                                "run the command again to store them)")
+            time.sleep(0.05)
 
     # -- upload --
     def upload(self, image: bytes, progress=None, name: str = "schedule", replace: bool = False) -> dict:

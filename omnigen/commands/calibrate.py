@@ -1,0 +1,658 @@
+"""`omnigen calibrate servos|motors`: guided calibration over the serial link (docs/bringup.md).
+
+    omnigen calibrate servos --port P [--robot FILE]              a terminal UI: jog each trim, save
+    omnigen calibrate servos --port P --set FL=+3.5 [--set ...]   the same, for scripts
+    omnigen calibrate motors --port P --free-mm F [run options]   three runs, measured with a tape
+    omnigen calibrate motors --port P --run straight|left|right --free-mm F    one run, for scripts
+    omnigen calibrate motors --port P --measured-mm S,L,R [--commanded-mm S,L,R]   gains from measures
+
+The servos hold straight ahead (`drive inf 0`, then idle) while a trim moves its pulse at once.
+The motor runs refuse to start unless each fits the free distance stated (`--free-mm`); any
+exit during a run stops the robot. The maths: omnigen.calibration.
+"""
+from __future__ import annotations
+
+import argparse
+import curses
+import math
+import time
+from dataclasses import dataclass
+
+from .. import board, calibration, kin, settings, tables
+from ..chassis import MODULES
+from ..errors import ParamError, UserError
+from ..link import LinkError
+from .args import finite_float, print_json
+from .config import Robot, apply, change_lines, connect, robot_file
+from .link import _port_args
+
+TRIM_STEP_US = 0.5           # one servo tick: the smallest step the pulse shows
+TRIM_BIG_STEP_US = 5.0
+POLL_S = 0.5                 # the servo UI's status refresh
+SETTLE_S = 0.6               # the servos swing to a run's steering before it moves
+RUNS = ("straight", "left", "right")
+STATUS_LINE_CHARS = 160      # a status line's length, about: its time on the wire
+MODULE_NAMES = {"FL": "front left", "FR": "front right", "RL": "rear left", "RR": "rear right"}
+
+
+def register(sub) -> None:
+    p = sub.add_parser("calibrate", help="guided calibration: servo trims (a terminal UI) and motor gains "
+                                         "(runs measured with a tape)")
+    what = p.add_subparsers(dest="what", metavar="servos|motors", parser_class=type(p))
+    what.required = True
+
+    s = what.add_parser("servos", help="jog each module's trim while every wheel holds straight ahead")
+    _port_args(s)
+    s.add_argument("--set", action="append", default=[], metavar="MODULE=TRIM",
+                   help="set a trim without the UI, e.g. FL=+3.5 (µs; repeat for more modules)")
+    s.set_defaults(func=cmd_servos)
+
+    m = what.add_parser("motors", help="the motor gains from a straight run and a left and a right circle")
+    _port_args(m)
+    m.add_argument("--free-mm", type=finite_float, metavar="F",
+                   help="the floor is clear for F mm beyond the robot's outline, ahead, behind and to both "
+                        "sides: a run that needs more is refused before anything moves (required to drive)")
+    m.add_argument("--speed-mm-s", type=finite_float, default=None, metavar="V",
+                   help="the runs' speed (default: 100 mm/s, at most the robot's drive.max_speed_mm_s)")
+    m.add_argument("--distance-mm", type=finite_float, default=1000.0, metavar="D",
+                   help="the straight run's commanded distance (default 1000 mm)")
+    m.add_argument("--radius-mm", type=finite_float, default=None, metavar="R",
+                   help="the circles' radius (default: 500 mm, at least 1.5 x the robot's radius_min)")
+    m.add_argument("--turn-deg", type=finite_float, default=calibration.FULL_TURN_DEG, metavar="DEG",
+                   help=f"how far each circle turns: 360 (the default: measure the gap at the start) or "
+                        f"{calibration.TURN_MIN_DEG:g}..{calibration.TURN_MAX_DEG:g} (measure the chord)")
+    m.add_argument("--run", choices=RUNS, metavar="RUN",
+                   help="drive this one run (straight, left or right), print its commanded distance, and quit")
+    m.add_argument("--measured-mm", metavar="S,L,R",
+                   help="no run: the gains from these measures of the straight, the left and the right run "
+                        "(mm, as the prompts ask them: the straight distance; each circle's gap, or chord when "
+                        "--turn-deg is not 360), set at once")
+    m.add_argument("--commanded-mm", metavar="S,L,R",
+                   help="with --measured-mm: the runs' commanded distances as `--run` printed them "
+                        "(default: the plan's for these options)")
+    m.add_argument("--yes", action="store_true", help="set the gains without asking (default: ask)")
+    m.add_argument("--json", action="store_true", help="print the result as JSON (with --run or --measured-mm)")
+    m.set_defaults(func=cmd_motors)
+    for leaf in (s, m):     # `omnigen calibrate servos ... --debug` as for every other command
+        leaf.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                          help="show a traceback on errors (default: off)")
+
+
+# ---- shared: the robot standing still, straight ahead ---------------------------------------------------------
+def hold_straight(link) -> dict:
+    """A run or drive in progress is stopped; the servos are commanded straight ahead (`drive
+    inf 0`: the robot goes idle at the deadman with them straight, as after a reset)."""
+    st = link.status()
+    if st["mode"] not in ("idle", "done"):
+        stop(link)
+    link.command("drive inf 0")
+    return link.status()
+
+
+def stop(link) -> None:
+    """The realtime stop byte (motors off in the receive interrupt), then `stop` for its reply."""
+    link.stop_now()
+    link.command("stop")
+
+
+def safe_stop(link) -> None:
+    """On the way out, whatever went wrong: stop the robot if the link still works."""
+    try:
+        stop(link)
+    except (LinkError, OSError):
+        pass
+
+
+# ---- servos --------------------------------------------------------------------------------------------
+@dataclass
+class Trims:
+    """The trims in force (firmware units) and what they make of the straight-ahead pulses."""
+    rb: object
+    table: object
+    q8: dict                 # module -> trim, 1/256 tick
+    reversed: dict           # module -> bool (the robot's setting)
+
+    def spec(self, m: str):
+        return self.rb.spec(f"modules.{m}.trim_us")
+
+    def pulse_us(self, m: str) -> float:
+        mods = kin.kin_modules(self.table, dict(self.q8), dict(self.reversed))
+        ocr, _ = kin.kin_lookup(self.table, [0], mods)
+        return (int(ocr[MODULES.index(m), 0]) + 1) * tables.TICK_US
+
+    def us(self, m: str) -> float:
+        return self.spec(m).setting.from_fw(self.q8[m])
+
+    def set(self, m: str, q8: int) -> None:
+        sp = self.spec(m)
+        q8 = min(max(q8, sp.lo), sp.hi)
+        if q8 != self.q8[m]:
+            self.rb.link.set_setting(sp, q8)
+            self.q8[m] = q8
+
+
+def read_trims(rb, table) -> Trims:
+    return Trims(rb, table, {m: rb.get(f"modules.{m}.trim_us") for m in MODULES},
+                 {m: bool(rb.get(f"modules.{m}.reversed")) for m in MODULES})
+
+
+def fmt_trim(us: float) -> str:
+    return f"{us:+.1f} µs" if abs(us * 2 - round(us * 2)) < 1e-9 else f"{us:+.3f} µs"
+
+
+def parse_set(texts, rb) -> list[tuple[str, settings.Spec, int]]:
+    out, seen = [], set()
+    for text in texts:
+        m, eq, value = text.partition("=")
+        m = m.strip().upper()
+        if not eq or m not in MODULES:
+            raise UserError(f"--set: not MODULE=TRIM (got {text!r}; expected e.g. FL=+3.5, a module of "
+                            f"{', '.join(MODULES)} and a trim in µs)")
+        if m in seen:
+            raise UserError(f"--set: {m} given twice (got {text!r}; expected each module once)")
+        seen.add(m)
+        spec = rb.spec(f"modules.{m}.trim_us")
+        try:
+            out.append((m, spec, settings.parse_value(spec, value)))
+        except UserError as e:
+            raise UserError(f"--set {text}: {e}") from None
+    return out
+
+
+def cmd_servos(args) -> int:
+    robot, path = robot_file(args)
+    if args.set:        # checked before the port opens: a bad value sends nothing
+        parse_set(args.set, Robot(None, robot, path, settings.specs(robot)))
+    table = tables.tables_for(robot)
+    with connect(args, robot, path) as rb:
+        if args.set:
+            changes = parse_set(args.set, rb)
+            trims = read_trims(rb, table)
+            before = {m: trims.pulse_us(m) for m, _, _ in changes}
+            old = dict(trims.q8)
+            done = apply(rb, [(spec, v) for _, spec, v in changes])
+            for m, _, v in changes:
+                trims.q8[m] = v
+            for (m, spec, v), (_, o, _) in zip(changes, done):
+                was = spec.setting.from_fw(old[m])
+                print(f"{m}  trim {fmt_trim(was)} -> {fmt_trim(spec.setting.from_fw(v))}, straight-ahead pulse "
+                      f"{before[m]:.1f} -> {trims.pulse_us(m):.1f} µs" + ("  (unchanged)" if o == v else ""))
+            if any(o != v for _, o, v in done):
+                print("stored in the robot's EEPROM (stg=ee)")
+            return 0
+        hold_straight(rb.link)
+        trims = read_trims(rb, table)
+        ui = ServoUI(rb, trims)
+        try:
+            code = curses.wrapper(ui.run)
+        except KeyboardInterrupt:
+            ui.restore()
+            print("interrupted: trims restored to " + ui.summary(ui.saved))
+            return 130
+        print(ui.outcome)
+        return code
+
+
+class ServoUI:
+    """The curses screen of `calibrate servos`: a table of modules, the selected one jogged."""
+
+    def __init__(self, rb, trims: Trims):
+        self.rb, self.trims = rb, trims
+        self.start = dict(trims.q8)
+        self.saved = dict(trims.q8)
+        self.sel = 0
+        self.msg = "every wheel holds straight ahead: jog a trim until its wheel points straight ahead"
+        self.st = rb.link.status()
+        self.outcome = ""
+
+    def summary(self, q8: dict) -> str:
+        return ", ".join(f"{m} {fmt_trim(self.trims.spec(m).setting.from_fw(q8[m]))}" for m in MODULES)
+
+    def restore(self) -> None:
+        for m in MODULES:
+            self.trims.set(m, self.saved[m])
+        self.rb.link.wait_settings_stored()
+
+    def save(self) -> None:
+        st = self.rb.link.wait_settings_stored()
+        self.saved = dict(self.trims.q8)
+        self.st = st
+        self.msg = f"saved: {self.summary(self.saved)} (stored in EEPROM, stg={st['stg']})"
+
+    def draw(self, scr) -> None:
+        scr.erase()
+        v = self.rb.link.version
+        head = f"omnigen calibrate servos: {v['robot']} on {self.rb.link.port_name}"
+        scr.addstr(0, 0, head[:curses.COLS - 1])
+        scr.addstr(1, 0, f"mode {self.st['mode']}, settings stg={self.st['stg']}"[:curses.COLS - 1])
+        scr.addstr(3, 0, "   module        trim         straight-ahead pulse")
+        for i, m in enumerate(MODULES):
+            mark = ">" if i == self.sel else " "
+            changed = "*" if self.trims.q8[m] != self.saved[m] else " "
+            line = (f" {mark} {m} {MODULE_NAMES[m]:<11} {fmt_trim(self.trims.us(m)):>10}{changed}  "
+                    f"{self.trims.pulse_us(m):7.1f} µs")
+            scr.addstr(4 + i, 0, line[:curses.COLS - 1], curses.A_REVERSE if i == self.sel else curses.A_NORMAL)
+        keys = ("up/down or 1-4: module   left/right: trim -/+0.5 µs   PgDn/PgUp: -/+5 µs   "
+                "0: trim 0   s: save   q: quit")
+        scr.addstr(9, 0, keys[:curses.COLS - 1])
+        scr.addstr(11, 0, self.msg[:curses.COLS - 1])
+        scr.refresh()
+
+    def ask(self, scr, question: str, keys: str) -> str:
+        self.msg = question
+        self.draw(scr)
+        scr.timeout(-1)
+        while True:
+            ch = scr.getch()
+            if ch >= 0 and chr(ch).lower() in keys:
+                scr.timeout(int(POLL_S * 1000))
+                return chr(ch).lower()
+
+    def jog(self, m: str, delta_us: float) -> None:
+        sp = self.trims.spec(m)
+        want = self.trims.q8[m] + tables.trim_q8(delta_us)
+        self.trims.set(m, want)
+        if want != self.trims.q8[m]:
+            self.msg = (f"{m} is at the trim limit {describe(sp)}: the horn is further off; move it one "
+                        "spline on the servo and start again")
+        else:
+            self.msg = f"{m} trim {fmt_trim(self.trims.us(m))}: straight-ahead pulse {self.trims.pulse_us(m):.1f} µs"
+
+    def run(self, scr) -> int:
+        curses.curs_set(0)
+        scr.keypad(True)
+        scr.timeout(int(POLL_S * 1000))
+        last = time.monotonic()
+        while True:
+            self.draw(scr)
+            ch = scr.getch()
+            if time.monotonic() - last >= POLL_S:
+                self.st = self.rb.link.status()
+                last = time.monotonic()
+            if ch < 0:
+                continue
+            m = MODULES[self.sel]
+            if ch in (curses.KEY_UP, ord("k")):
+                self.sel = (self.sel - 1) % len(MODULES)
+            elif ch in (curses.KEY_DOWN, ord("j")):
+                self.sel = (self.sel + 1) % len(MODULES)
+            elif ord("1") <= ch <= ord("4"):
+                self.sel = ch - ord("1")
+            elif ch in (curses.KEY_LEFT, ord("-")):
+                self.jog(m, -TRIM_STEP_US)
+            elif ch in (curses.KEY_RIGHT, ord("+")):
+                self.jog(m, TRIM_STEP_US)
+            elif ch == curses.KEY_NPAGE:
+                self.jog(m, -TRIM_BIG_STEP_US)
+            elif ch == curses.KEY_PPAGE:
+                self.jog(m, TRIM_BIG_STEP_US)
+            elif ch == ord("0"):
+                self.trims.set(m, 0)
+                self.msg = f"{m} trim 0"
+            elif ch == ord("s"):
+                self.save()
+            elif ch in (ord("q"), 27):
+                if self.trims.q8 != self.saved:
+                    answer = self.ask(scr, "unsaved trims: save them? y: save, n: restore "
+                                      f"{self.summary(self.saved)}, c: go on", "ync")
+                    if answer == "c":
+                        self.msg = "go on"
+                        continue
+                    if answer == "y":
+                        self.save()
+                    else:
+                        self.restore()
+                        self.outcome = f"not saved: trims restored to {self.summary(self.saved)}"
+                        return 0
+                self.outcome = (f"trims {self.summary(self.saved)} (stored in EEPROM)" if self.saved != self.start
+                                else f"trims unchanged: {self.summary(self.saved)}")
+                return 0
+
+
+def describe(spec) -> str:
+    return settings.describe_range(spec)
+
+
+# ---- motors ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PlannedRun:
+    name: str                # straight, left, right
+    radius_mm: float         # inf straight
+    speed_mm_s: int
+    drive_ticks: int
+    commanded_mm: float      # the plan's
+    space_mm: float          # the room it needs beyond the outline
+
+    @property
+    def drive_word(self) -> str:
+        return "inf" if math.isinf(self.radius_mm) else str(int(self.radius_mm))
+
+    def line(self, speed: int | None = None) -> str:
+        return f"drive {self.drive_word} {self.speed_mm_s if speed is None else speed}"
+
+
+@dataclass
+class MotorSetup:
+    rb: object
+    table: object
+    speed_mm_s: int
+    radius_mm: int
+    turn_deg: float
+    accel_mm_s2: int
+    timeout_ms: int
+    runs: dict               # name -> PlannedRun
+
+    @property
+    def refresh_s(self) -> float:
+        return min(0.25, self.timeout_ms / 1000 / 4)
+
+
+def _three(text: str, option: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+        if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+            raise ValueError
+    except ValueError:
+        raise UserError(f"{option}: not three numbers (got {text!r}; expected S,L,R in mm: the straight, the left "
+                        "and the right run, e.g. 1012,15,-12)") from None
+    return vals
+
+
+def _check_options(args) -> None:
+    if args.turn_deg != calibration.FULL_TURN_DEG and not (
+            calibration.TURN_MIN_DEG <= args.turn_deg <= calibration.TURN_MAX_DEG):
+        raise UserError(f"--turn-deg: out of range (got {args.turn_deg:g}; expected 360, or "
+                        f"{calibration.TURN_MIN_DEG:g}..{calibration.TURN_MAX_DEG:g} for a chord)")
+    if not args.distance_mm >= 100:
+        raise UserError(f"--distance-mm: too short (got {args.distance_mm:g}; expected at least 100 mm)")
+    if args.speed_mm_s is not None and not args.speed_mm_s >= 10:
+        raise UserError(f"--speed-mm-s: too slow (got {args.speed_mm_s:g}; expected at least 10 mm/s)")
+    if args.free_mm is not None and not args.free_mm > 0:
+        raise UserError(f"--free-mm: not positive (got {args.free_mm:g}; expected the clear distance in mm)")
+    if args.commanded_mm and not args.measured_mm:
+        raise UserError("--commanded-mm: only with --measured-mm (got it alone)")
+    if args.measured_mm and args.run:
+        raise UserError("--measured-mm: not with --run (got both; expected --run to drive, --measured-mm to compute)")
+    if not args.measured_mm and args.free_mm is None:
+        raise UserError("--free-mm: required to drive (got nothing; expected the clear distance around the robot "
+                        "in mm, e.g. --free-mm 1500)")
+
+
+def plan_runs(rb, table, args) -> MotorSetup:
+    """The three runs for these options and the robot's settings, checked against its limits
+    and (when driving) the free distance stated — before anything moves."""
+    robot = rb.robot
+    max_speed = rb.get("drive.max_speed_mm_s")
+    accel = rb.get("drive.accel_mm_s2")
+    timeout_ms = rb.get("drive.drive_timeout_ms")
+    if timeout_ms < 200:
+        raise UserError(f"drive.drive_timeout_ms: {timeout_ms} ms on the robot, too short for the runs' refreshes "
+                        "over the link (expected at least 200: omnigen config drive.drive_timeout_ms=1000)")
+    speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(100, max_speed)
+    if speed > max_speed:
+        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed}; expected at most "
+                        f"{max_speed} mm/s)")
+    rmin = table.radius_min_mm
+    radius = args.radius_mm if args.radius_mm is not None else max(500.0, math.ceil(1.5 * rmin))
+    radius = int(round(abs(radius)))
+    if calibration.kappa_q32(radius) > table.kappa_max_q32:
+        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius}; expected at least "
+                        f"{math.ceil(rmin)} mm)")
+    step, a = calibration.step_q16(speed), calibration.accel_q16(accel)
+    wheel_max = board.max_wheel_step_q16(robot)
+    runs = {}
+    for name, r in (("straight", math.inf), ("left", radius), ("right", -radius)):
+        k = calibration.kappa_q32(r)
+        if not calibration.wheel_ok(table, wheel_max, k, speed):
+            raise UserError(f"--speed-mm-s: the outer wheels would exceed motor.max_wheel_speed_mm_s on the "
+                            f"{radius} mm circle (got {speed}; expected a slower speed or a larger --radius-mm)")
+        want = args.distance_mm if name == "straight" else radius * math.radians(args.turn_deg)
+        n = calibration.plan_ticks(step, a, want)
+        mm = calibration.commanded_mm(calibration.run_speeds(step, a, n))
+        runs[name] = PlannedRun(name, r, speed, n, mm, calibration.space_needed_mm(robot, r, mm))
+    return MotorSetup(rb, table, speed, radius, args.turn_deg, accel, timeout_ms, runs)
+
+
+def check_room(setup: MotorSetup, free_mm: float, names) -> None:
+    for name in names:
+        run = setup.runs[name]
+        if run.space_mm > free_mm:
+            raise UserError(f"--free-mm: the {name} run needs {math.ceil(run.space_mm)} mm of clear floor beyond the "
+                            f"robot's outline (got {free_mm:g}; expected more room, or a shorter --distance-mm / "
+                            f"smaller --radius-mm / --turn-deg; it allows {calibration.RUN_MARGIN:g} x the "
+                            "commanded distance for gains that far off): nothing moved")
+
+
+@dataclass(frozen=True)
+class DrivenRun:
+    planned: PlannedRun
+    commanded_mm: float      # reconstructed from the firmware's ramp and the status samples
+    spread_mm: float         # 0 when the samples pin the ticks down
+    drive_ticks: int
+    kappa_q32: int
+
+
+def drive_run(setup: MotorSetup, run: PlannedRun, progress=None) -> DrivenRun:
+    """Drive one run: pre-steer, `drive R V` refreshed inside the deadman, `drive R 0` after the
+    planned ticks, the status polled all along; the commanded distance from those samples. The
+    robot is stopped on any way out."""
+    link = setup.rb.link
+    step, a = calibration.step_q16(run.speed_mm_s), calibration.accel_q16(setup.accel_mm_s2)
+    speeds = calibration.run_speeds(step, a, run.drive_ticks)
+    ramp_v = [calibration.status_v(s) for s in speeds]
+    try:
+        hold_straight(link)
+        link.command(run.line(0))           # the servos swing to the run's steering first
+        time.sleep(SETTLE_S)
+        st = link.status()
+        kappa = st["k"]
+        samples = [(st["t"], st["v"])]
+        link.command(run.line())
+        sent = time.monotonic()
+        st = link.status()
+        samples.append((st["t"], st["v"]))
+        start_window = range(samples[0][0] + 1, st["t"] + 2)
+        t_start = st["t"] + 1                # refined from the first sample on the ramp
+        last_refresh = sent
+        while True:
+            now = time.monotonic()
+            if now - last_refresh >= setup.refresh_s:
+                link.command(run.line())
+                last_refresh = now
+            st = link.status()
+            t_now, host_now = st["t"], time.monotonic()
+            samples.append((t_now, st["v"]))
+            _check_moving(st, run)
+            if 0 < st["v"] < ramp_v[min(len(ramp_v) - 1, run.drive_ticks - 1)] and st["v"] in ramp_v[:run.drive_ticks]:
+                t_start = t_now - ramp_v.index(st["v"])
+            if progress:
+                progress(min(1.0, max(0.0, (t_now - t_start) / max(1, run.drive_ticks))))
+            # the status line left the robot STATUS_LINE_CHARS before its end arrived here, its
+            # tick half a tick before that on average: `drive R 0` should arrive mid-way
+            # between the planned last tick and the one after
+            lag = STATUS_LINE_CHARS * 10 / link.baud * calibration.TICK_HZ + 0.5
+            wait_ticks = t_start + run.drive_ticks - 1 - t_now - lag
+            if wait_ticks <= 5:
+                time.sleep(max(0.0, wait_ticks / calibration.TICK_HZ - (time.monotonic() - host_now)))
+                break
+        samples_before = samples[-1][0]
+        link.command(run.line(0))
+        st = link.status()
+        samples.append((st["t"], st["v"]))
+        stop_window = range(samples_before + 1, st["t"] + 2)
+        while st["v"] != 0:
+            st = link.status()
+            samples.append((st["t"], st["v"]))
+            _check_moving(st, run, stopping=True)
+        for _ in range(2):
+            st = link.status()
+            samples.append((st["t"], st["v"]))
+    finally:
+        safe_stop(link)
+    found = calibration.reconstruct(samples, step, a, start_window, stop_window)
+    if not found:
+        raise LinkError(f"the {run.name} run: its status samples fit no run of the firmware's ramp at "
+                        f"drive.accel_mm_s2 = {setup.accel_mm_s2} (was a setting changed during it? run it again)")
+    mm = [f.commanded_mm for f in found]
+    mid = (min(mm) + max(mm)) / 2
+    return DrivenRun(run, mid, (max(mm) - min(mm)) / 2, found[0].drive_ticks, kappa)
+
+
+def _check_moving(st: dict, run: PlannedRun, stopping: bool = False) -> None:
+    if st["obst"]:
+        raise LinkError(f"the {run.name} run: an obstacle in front of an IR sensor stopped it (clear the way and "
+                        "run it again)")
+    if st["mode"] == "lowbat":
+        raise LinkError(f"the {run.name} run: the battery is low (mode lowbat): charge it and run it again")
+    if st["mode"] != "drive" and not stopping:
+        raise LinkError(f"the {run.name} run: the robot left drive mode (mode {st['mode']}: the deadman, "
+                        "drive.drive_timeout_ms, ran out between refreshes; run it again)")
+
+
+def solve_gains(setup: MotorSetup, measured, commanded, source: str) -> tuple[calibration.Solution, dict]:
+    """The side factors and the new gains (by setting key, firmware units) from the three
+    measures (as the prompts ask them) and commanded distances; `source` names the measures in
+    errors (--measured-mm, or the answers)."""
+    r = setup.radius_mm
+    arcs = [measured[0]]
+    for name, radius, m in (("left", r, measured[1]), ("right", -r, measured[2])):
+        try:
+            arcs.append(calibration.arc_mm(radius, m, setup.turn_deg))
+        except ParamError as e:
+            raise e.renamed({"measured_mm": f"{source} ({name} circle)"}) from None
+    f = [m / c for m, c in zip(arcs, commanded)]
+    weights = [calibration.side_weights(setup.rb.robot, setup.table, calibration.kappa_q32(run.radius_mm))
+               for run in setup.runs.values()]
+    try:
+        sol = calibration.solve(*f, *weights)
+    except ParamError as e:
+        raise e.renamed({"measured_mm": source, "radius_mm": "--radius-mm"}) from None
+    gains = {}
+    for side, e in (("left", sol.e_left), ("right", sol.e_right)):
+        spec = setup.rb.spec(f"motor.{side}_gain")
+        old = setup.rb.get(spec.setting.key)
+        new = spec.setting.to_fw(spec.setting.from_fw(old) * e)
+        if not spec.lo <= new <= spec.hi:
+            raise UserError(f"{spec.setting.key}: the measures give {spec.setting.from_fw(new):.4f}, outside what the "
+                            f"firmware accepts ({describe(spec)}; check the measures and the run's marks)")
+        gains[spec.setting.key] = new
+    return sol, gains
+
+
+def _result_lines(setup, sol, gains, commanded, measured) -> list[str]:
+    out = []
+    for name, c, m in zip(RUNS, commanded, measured):
+        what = "measured" if name == "straight" or setup.turn_deg != 360 else "gap"
+        out.append(f"  {name:<8} commanded {c:8.1f} mm, {what} {m:g} mm")
+    out.append(f"  left side runs {sol.e_left:.4f} x, right side {sol.e_right:.4f} x what is commanded; the circles "
+               f"ran {sol.scrub:.4f} x what those predict (1: no loss on curves)")
+    return out
+
+
+def cmd_motors(args) -> int:
+    _check_options(args)
+    measured = _three(args.measured_mm, "--measured-mm") if args.measured_mm else None
+    given_cmd = _three(args.commanded_mm, "--commanded-mm") if args.commanded_mm else None
+    if given_cmd and not all(c > 0 for c in given_cmd):
+        raise UserError(f"--commanded-mm: not positive (got {args.commanded_mm!r}; expected what --run printed)")
+    robot, path = robot_file(args)
+    table = tables.tables_for(robot)
+    with connect(args, robot, path) as rb:
+        setup = plan_runs(rb, table, args)
+        if measured is not None:
+            commanded = given_cmd or tuple(setup.runs[n].commanded_mm for n in RUNS)
+            sol, gains = solve_gains(setup, measured, commanded, "--measured-mm")
+            return _set_gains(setup, sol, gains, commanded, measured, args, ask=False)
+        check_room(setup, args.free_mm, [args.run] if args.run else RUNS)
+        if args.run:
+            done = drive_run(setup, setup.runs[args.run])
+            if args.json:
+                print_json({"run": args.run, "commanded_mm": round(done.commanded_mm, 3),
+                            "spread_mm": round(done.spread_mm, 3), "planned_mm": round(done.planned.commanded_mm, 3),
+                            "drive_ticks": done.drive_ticks, "kappa_q32": done.kappa_q32,
+                            "speed_mm_s": setup.speed_mm_s, "radius_mm": setup.radius_mm, "turn_deg": setup.turn_deg})
+            else:
+                print(f"{args.run} run: commanded {done.commanded_mm:.1f} mm{_spread(done)} (planned "
+                      f"{done.planned.commanded_mm:.1f} mm); measure it as `calibrate motors` asks, then pass "
+                      "--measured-mm and --commanded-mm")
+            return 0
+        return _guided(setup, args)
+
+
+def _spread(done: DrivenRun) -> str:
+    return f" ± {done.spread_mm:.1f}" if done.spread_mm else ""
+
+
+def _prompt(text: str) -> str:
+    try:
+        return input(text)
+    except EOFError:
+        raise UserError("calibrate motors: the terminal closed before the answer (expected a number; for scripts "
+                        "use --run and --measured-mm)") from None
+
+
+def _ask_mm(text: str) -> float:
+    while True:
+        answer = _prompt(text).strip()
+        try:
+            value = float(answer)
+            if math.isfinite(value):
+                return value
+        except ValueError:
+            pass
+        print(f"  not a number of mm (got {answer!r}); again")
+
+
+def _guided(setup: MotorSetup, args) -> int:
+    rb = setup.rb
+    print(f"calibrate motors: {rb.link.version['robot']} on {rb.link.port_name}; three runs at "
+          f"{setup.speed_mm_s} mm/s (drive.accel_mm_s2 = {setup.accel_mm_s2} mm/s²):")
+    for run in setup.runs.values():
+        print(f"  {run.name:<8} {run.line()}: commands {run.commanded_mm:.0f} mm, needs {math.ceil(run.space_mm)} "
+              f"mm of the {args.free_mm:g} mm free")
+    print("Ctrl-C stops the robot at any time.")
+    measured, commanded = [], []
+    for run in setup.runs.values():
+        if run.name == "straight":
+            how = ("Put a mark on the floor under a point of the robot (its front edge's middle, say).")
+            ask = "  distance from the start mark to the point's end position, mm: "
+        else:
+            turn = "full circle" if setup.turn_deg == 360 else f"{setup.turn_deg:g}° turn"
+            how = (f"{run.name} circle: a {turn} of radius {setup.radius_mm} mm. Mark the floor under the chassis "
+                   "centre A (midway between the four steering axes).")
+            ask = ("  gap from the start mark to A's end position, mm (+ past the start, - short of it): "
+                   if setup.turn_deg == 360 else "  distance from the start mark to A's end position (the chord), mm: ")
+        print(f"\n{how}")
+        answer = _prompt("  Enter: drive, q: quit ").strip().lower()
+        if answer == "q":
+            print("quit: nothing changed")
+            return 0
+        done = drive_run(setup, run)
+        print(f"  commanded {done.commanded_mm:.1f} mm{_spread(done)}")
+        commanded.append(done.commanded_mm)
+        measured.append(_ask_mm(ask))
+    sol, gains = solve_gains(setup, measured, commanded, "the measured distances")
+    return _set_gains(setup, sol, gains, commanded, measured, args, ask=not args.yes)
+
+
+def _set_gains(setup, sol, gains, commanded, measured, args, ask: bool) -> int:
+    rb = setup.rb
+    changes = [(rb.spec(k), v) for k, v in gains.items()]
+    lines = _result_lines(setup, sol, gains, commanded, measured)
+    if args.json:
+        done = apply(rb, changes)
+        print_json({"e_left": sol.e_left, "e_right": sol.e_right, "scrub": sol.scrub,
+                    "commanded_mm": list(commanded), "measured_mm": list(measured),
+                    "gains": {sp.setting.key: {"old": sp.setting.from_fw(old), "new": sp.setting.from_fw(new),
+                                               "new_fw": new} for sp, old, new in done}})
+        return 0
+    print("\n".join(lines))
+    if ask:
+        proposal = ", ".join(f"{k} = {settings.shown(rb.spec(k), v)}" for k, v in gains.items())
+        if _prompt(f"set {proposal}? [y/N] ").strip().lower() not in ("y", "yes"):
+            print("not set: nothing changed")
+            return 0
+    print("\n".join(change_lines(apply(rb, changes))))
+    print("stored in the robot's EEPROM (stg=ee); save them into the robot file with omnigen config --save-robot FILE")
+    return 0

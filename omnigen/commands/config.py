@@ -1,0 +1,296 @@
+"""`omnigen config`: the robot's settings over the serial link, kept in its EEPROM (docs/bringup.md).
+
+    omnigen config --port P [--robot FILE] [--json]          every setting: the robot's value, the file's
+    omnigen config --port P [--robot FILE] KEY=VALUE ...     set them; returns once they are stored
+    omnigen config --port P --reset                          back to the firmware's built-in defaults
+    omnigen config --port P --save-robot FILE                the robot's values into the robot file
+
+The ids, ranges and conversions are omnigen.settings' for the robot file (`--robot`, default the
+paper robot's), which must describe the firmware the robot runs. Every KEY=VALUE is checked before
+anything is sent: one bad one changes nothing. The other bring-up commands (calibrate, check,
+teleop) open the robot through `connect` here.
+"""
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from pathlib import Path
+
+from .. import identity, robot_edit, settings
+from ..codegen import write_targets
+from ..errors import ParamError, UserError
+from ..link import Link, LinkError, check_identity
+from ..protocol import DEFAULT_BAUD
+from ..resources import default_robot
+from ..robot import load
+from .args import print_json
+from .link import _port_args
+
+FIXED_AT_BUILD = "fixed at build, not a setting"
+
+
+@dataclass
+class Robot:
+    """An open link to a robot whose firmware was built from `robot` (its file), and the
+    settings table of that file."""
+    link: Link
+    robot: object
+    file: str
+    specs: tuple
+
+    @property
+    def by_key(self) -> dict:
+        return {sp.setting.key: sp for sp in self.specs}
+
+    def spec(self, key: str) -> settings.Spec:
+        return self.by_key[key]
+
+    def values(self) -> dict[int, int]:
+        """The value in force of every setting the firmware has, by id."""
+        got = self.link.settings(self.specs)
+        missing = [self.specs[i].setting.key for i, v in got.items() if v is None]
+        if missing:
+            raise LinkError(f"{self.link.where}: the robot's firmware has no {missing[0]} (error 26), which "
+                            f"--robot {self.file} has: it was built from another robot file (pass that one "
+                            "as --robot, or flash the firmware of this one: omnigen flash)")
+        return got
+
+    def get(self, key: str) -> int:
+        v = self.link.get_setting(self.spec(key))
+        if v is None:
+            raise LinkError(f"{key}: the robot's firmware has no such setting (error 26: fixed at build; "
+                            "regenerate and reflash: omnigen flash)")
+        return v
+
+    def close(self) -> None:
+        self.link.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def robot_file(args):
+    """(the robot, its path as shown) of --robot, else the paper robot's."""
+    path = args.robot or str(default_robot())
+    return load(path), path
+
+
+def connect(args, robot=None, path: str | None = None) -> Robot:
+    """The link to the robot, checked to run firmware built for the robot file (an error
+    otherwise: the settings' ids and ranges would not be its)."""
+    if robot is None:
+        robot, path = robot_file(args)
+    specs = settings.specs(robot)
+    baud = args.baud if args.baud is not None else robot.mcu.baud
+    if baud <= 0:
+        raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. {DEFAULT_BAUD})")
+    if not args.timeout_s > 0:
+        raise UserError(f"--timeout-s: not positive (got {args.timeout_s:g}; expected e.g. 1)")
+    link = Link(args.port, baud, args.timeout_s)
+    why = check_identity(link.version, robot)
+    if why:
+        link.close()
+        given = "" if args.robot else " (the default)"
+        raise UserError(f"--robot {path}{given}: {why} (pass the robot file the firmware was built from as "
+                        f"--robot FILE, or flash this one's: omnigen flash --robot {path})")
+    if int(link.version.get("set", -1)) != settings.SETTINGS_FORMAT:
+        link.close()
+        raise UserError(f"{link.where}: the firmware's settings are format {link.version.get('set')}, this omnigen's "
+                        f"{settings.SETTINGS_FORMAT} (flash the firmware built by this omnigen: omnigen flash)")
+    return Robot(link, robot, path, specs)
+
+
+# ---- KEY=VALUE ---------------------------------------------------------------------------------------
+def parse_assignment(text: str, specs) -> tuple[settings.Spec, int]:
+    """`KEY=VALUE` -> (its spec, the firmware value), checked against the firmware's range; a
+    key that is not a setting says why (fixed at build, or unknown with the closest setting)."""
+    key, eq, value = text.partition("=")
+    key = key.strip()
+    if not eq or not key:
+        raise UserError(f"{text}: not KEY=VALUE (got {text!r}; expected e.g. modules.FL.trim_us=3.5)")
+    by_key = {sp.setting.key: sp for sp in specs}
+    if key not in by_key:
+        if robot_edit.schema_key(key) is not None:
+            raise UserError(f"{key}: {FIXED_AT_BUILD} (got {text!r}; expected a setting `omnigen config` lists: "
+                            "change it in the robot file, regenerate and reflash: omnigen flash)")
+        close = difflib.get_close_matches(key, list(by_key), n=1, cutoff=0.6)
+        hint = f"did you mean {close[0]}?" if close else "`omnigen config --port P` lists them"
+        raise UserError(f"{key}: no such setting (got {text!r}; expected a setting's key: {hint})")
+    spec = by_key[key]
+    return spec, settings.parse_value(spec, value)
+
+
+def parse_assignments(texts, specs) -> list[tuple[settings.Spec, int]]:
+    out, seen = [], {}
+    for text in texts:
+        spec, value = parse_assignment(text, specs)
+        if spec.setting.key in seen:
+            raise UserError(f"{spec.setting.key}: given twice (got {seen[spec.setting.key]!r} and {text!r}; "
+                            "expected each setting once)")
+        seen[spec.setting.key] = text
+        out.append((spec, value))
+    return out
+
+
+def apply(rb: Robot, changes, before: dict[int, int] | None = None) -> list[tuple[settings.Spec, int, int]]:
+    """Set each (spec, value) the robot does not already have, then wait until it has stored
+    them (stg=ee). Returns (spec, old, new) for every one given."""
+    before = before if before is not None else {sp.id: rb.get(sp.setting.key) for sp, _ in changes}
+    done = []
+    for spec, value in changes:
+        if before[spec.id] != value:
+            rb.link.set_setting(spec, value)
+        done.append((spec, before[spec.id], value))
+    if any(old != new for _, old, new in done):
+        st = rb.link.wait_settings_stored()
+        if st["stg"] != "ee":
+            raise LinkError(f"{rb.link.where}: after the change the robot reports stg={st['stg']} (expected ee: "
+                            "stored in EEPROM)")
+    return done
+
+
+def unit_of(spec) -> str:
+    return f" {spec.setting.unit}" if spec.setting.unit else ""
+
+
+def change_lines(done) -> list[str]:
+    width = max((len(sp.setting.key) for sp, _, _ in done), default=0)
+    out = []
+    for spec, old, new in done:
+        if old == new:
+            out.append(f"{spec.setting.key:<{width}}  {settings.shown(spec, new)}{unit_of(spec)} (unchanged)")
+        else:
+            out.append(f"{spec.setting.key:<{width}}  {settings.shown(spec, old)} -> "
+                       f"{settings.shown(spec, new)}{unit_of(spec)}")
+    return out
+
+
+# ---- the command ---------------------------------------------------------------------------------------
+def register(sub) -> None:
+    p = sub.add_parser("config", help="the robot's settings (trims, reversals, gains, limits, IR): list, set, "
+                                      "reset, save into the robot file")
+    _port_args(p)
+    p.add_argument("assignments", nargs="*", metavar="KEY=VALUE",
+                   help="set these settings (robot-file units, e.g. modules.FL.trim_us=3.5), stored in the "
+                        "robot's EEPROM (default: only list them)")
+    p.add_argument("--reset", action="store_true",
+                   help="every setting back to the firmware's built-in defaults (its robot file's), first")
+    p.add_argument("--save-robot", metavar="FILE",
+                   help="write the robot's values into this robot TOML, keeping its comments and layout, last")
+    p.add_argument("--json", action="store_true", help="print the settings as JSON (default: a table)")
+    p.set_defaults(func=cmd_config)
+
+
+def _check_save_target(path_text: str):
+    """--save-robot FILE: an existing, readable robot file (checked before the port opens)."""
+    path = Path(path_text)
+    if not path.is_file():
+        raise UserError(f"--save-robot: not a file (got {path_text!r}; expected the robot TOML to update, e.g. "
+                        "the --robot file)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise UserError(f"--save-robot: cannot read {path_text!r} (got {e.strerror}; expected a readable robot "
+                        "TOML)") from None
+    return load(path_text), text
+
+
+def _listing(rb: Robot, values: dict[int, int], st: dict) -> list[str]:
+    rows = [("key", "robot", Path(rb.file).name, "accepted")]
+    marks = []
+    for spec in rb.specs:
+        if not spec.available:
+            continue
+        v = values[spec.id]
+        rows.append((spec.setting.key, settings.shown(spec, v) + unit_of(spec),
+                     settings.shown(spec, spec.default) + unit_of(spec), settings.describe_range(spec)))
+        marks.append("*" if v != spec.default else " ")
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    where = {"ee": "stored in its EEPROM", "def": "the built-in defaults, nothing stored",
+             "old": "the built-in defaults (the EEPROM holds another firmware's settings, ignored)",
+             "wr": "being written"}[st["stg"]]
+    v = rb.link.version
+    out = [f"robot {v['robot']} (firmware {v['fw']}) on {rb.link.port_name}: settings {where} (stg={st['stg']})"]
+    for i, r in enumerate(rows):
+        mark = "" if i == 0 else marks[i - 1]
+        out.append(f"{mark or ' '} {r[0]:<{widths[0]}}  {r[1]:<{widths[1]}}  {r[2]:<{widths[2]}}  {r[3]}".rstrip())
+    if any(m == "*" for m in marks):
+        out.append(f"* the robot's value differs from {rb.file}'s (save it there: omnigen config --save-robot "
+                   f"{rb.file})")
+    return out
+
+
+def _json(rb: Robot, values: dict[int, int], st: dict) -> dict:
+    rows = []
+    for spec in rb.specs:
+        if not spec.available:
+            continue
+        rows.append({"id": spec.id, "key": spec.setting.key, "unit": spec.setting.unit,
+                     "robot": robot_edit.file_value(spec, values[spec.id]),
+                     "file": robot_edit.file_value(spec, spec.default),
+                     "robot_fw": values[spec.id], "fw_unit": spec.setting.fw_unit,
+                     "fw_range": [spec.lo, spec.hi], "accepted": settings.describe_range(spec)})
+    return {"robot": rb.link.version["robot"], "file": rb.file, "stg": st["stg"], "settings": rows}
+
+
+def cmd_config(args) -> int:
+    robot, path = robot_file(args)
+    specs = settings.specs(robot)
+    changes = parse_assignments(args.assignments, specs)          # nothing sent before all are good
+    save = _check_save_target(args.save_robot) if args.save_robot else None
+    if save is not None and (identity.plan_id(save[0]), save[0].name) != (identity.plan_id(robot), robot.name):
+        raise UserError(f"--save-robot: {args.save_robot} describes {save[0].name!r} (plan id "
+                        f"{identity.plan_id(save[0])}), --robot {path} {robot.name!r} (plan id {identity.plan_id(robot)}) "
+                        "(expected the robot file the firmware was built from, or a copy of it)")
+    out: list[str] = []
+    with connect(args, robot, path) as rb:
+        if args.reset:
+            rb.link.reset_settings()
+            st = rb.link.wait_settings_stored()
+            if st["stg"] != "ee":
+                raise LinkError(f"{rb.link.where}: after `defaults` the robot reports stg={st['stg']} (expected ee)")
+            out.append(f"every setting back to the firmware's built-in defaults ({path}'s when it was built); stored")
+        values = rb.values()
+        if changes:
+            done = apply(rb, changes, values)
+            out += change_lines(done)
+            values = rb.values()
+            if any(old != new for _, old, new in done):
+                out.append("stored in the robot's EEPROM (stg=ee)")
+        st = rb.link.status()
+        if save is not None:
+            save_path = args.save_robot
+            try:
+                text, written = robot_edit.save_settings(save[1], save_path, values)
+            except UserError as e:
+                raise UserError(f"--save-robot: {e}") from None
+            if written:
+                try:
+                    write_targets({Path(save_path): text})
+                except ParamError as e:
+                    raise UserError(f"--save-robot: {e.message}") from None
+                out.append(f"saved into {save_path}: " + ", ".join(f"{k} = {_toml(v)}" for k, v in written.items()))
+                planned = [k for k in written if k in ("drive.max_speed_mm_s", "drive.accel_mm_s2")]
+                if planned:
+                    out.append(f"note: {', '.join(planned)} are part of the plan id: schedules planned with "
+                               f"{save_path} now need the firmware built from it (omnigen flash --robot {save_path})")
+            else:
+                out.append(f"{save_path} already holds the robot's values: unchanged")
+        if args.json:
+            print_json(_json(rb, values, st))
+            return 0
+        if not out:
+            out = _listing(rb, values, st)
+    print("\n".join(out))
+    return 0
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return f"{value:g}" if isinstance(value, float) else str(value)
