@@ -9,7 +9,7 @@ OMNIGEN    := $(VENV)/bin/omnigen
 PYTEST_ARGS ?=
 
 # Debian packages the targets need (apt-get, via sudo when not root).
-APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc make clang libclang-rt-14-dev
+APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc make clang libclang-rt-14-dev tmux
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all

@@ -1,0 +1,210 @@
+"""`omnigen teleop`: drive the robot from the keyboard (docs/bringup.md#drive-it-from-the-keyboard).
+
+    omnigen teleop --port P [--robot FILE] [--speed-step-mm-s V] [--turn-steps N]
+
+Up/down change the speed in steps (through zero into reverse), left/right the curvature on a
+ladder of N steps each way up to the tables' tightest radius; every change is sent at once and
+the command is refreshed inside the deadman. Space stops (the realtime stop byte), q stops and
+quits. The status line shows live. Any way out (q, Ctrl-C, the terminal closing, an error)
+stops the robot.
+"""
+from __future__ import annotations
+
+import curses
+import math
+import signal
+import time
+
+from .. import board, calibration, tables
+from ..errors import UserError
+from ..link import LinkError
+from .args import finite_float
+from .calibrate import safe_stop, stop
+from .config import connect, robot_file
+from .link import _port_args, format_status
+
+STATUS_S = 0.3               # how often the status line is read
+
+
+def register(sub) -> None:
+    p = sub.add_parser("teleop", help="drive from the keyboard: arrows change speed and curvature, space stops, "
+                                      "q stops and quits")
+    _port_args(p)
+    p.add_argument("--speed-step-mm-s", type=finite_float, default=None, metavar="V",
+                   help="speed change per key press (default: a sixth of drive.max_speed_mm_s)")
+    p.add_argument("--turn-steps", type=int, default=5, metavar="N",
+                   help="curvature steps each way up to the tightest radius (default 5)")
+    p.set_defaults(func=cmd_teleop)
+
+
+class Hangup(Exception):
+    """The terminal closed (SIGHUP) or the process was asked to end (SIGTERM)."""
+
+
+def _hangup(signum, frame):
+    raise Hangup(signal.Signals(signum).name)
+
+
+def radius_ladder(table, steps: int) -> list[float]:
+    """The radii of curvature steps -steps..steps (index `steps` straight): κ = k/steps · κ_max,
+    each rounded to a whole mm the firmware's κ = round(2³²/R) keeps within the tables."""
+    out = []
+    r_min = 2**32 / table.kappa_max_q32
+    for k in range(-steps, steps + 1):
+        if k == 0:
+            out.append(math.inf)
+            continue
+        r = math.ceil(r_min * steps / abs(k))
+        while calibration.kappa_q32(r) > table.kappa_max_q32:
+            r += 1
+        out.append(float(r if k > 0 else -r))
+    return out
+
+
+class Teleop:
+    def __init__(self, rb, table, speed_step: int, steps: int):
+        self.rb, self.link, self.table = rb, rb.link, table
+        self.max_speed = rb.get("drive.max_speed_mm_s")
+        timeout_ms = rb.get("drive.drive_timeout_ms")
+        self.refresh_s = min(0.25, timeout_ms / 1000 / 4)
+        self.wheel_max = board.max_wheel_step_q16(rb.robot)
+        self.radii = radius_ladder(table, steps)
+        self.turn = steps               # index into radii: straight
+        self.steps = steps
+        self.speed_step = speed_step
+        self.speed = 0
+        self.sent = None                # the drive line in force
+        self.last_sent = 0.0
+        self.st = self.link.status()
+        self.last_status = time.monotonic()
+        self.msg = ""
+
+    @property
+    def radius(self) -> float:
+        return self.radii[self.turn]
+
+    def limited(self, speed: int) -> int:
+        """The speed within drive.max_speed_mm_s and, on this arc, the wheel limit."""
+        speed = max(-self.max_speed, min(self.max_speed, speed))
+        k = calibration.kappa_q32(self.radius)
+        while speed and not calibration.wheel_ok(self.table, self.wheel_max, k, abs(speed)):
+            speed -= 1 if speed > 0 else -1
+        return speed
+
+    def line(self) -> str:
+        r = "inf" if math.isinf(self.radius) else str(int(self.radius))
+        return f"drive {r} {self.speed}"
+
+    def send(self) -> None:
+        """The drive in force, sent again (refresh) or new; at speed 0 the robot is stopped."""
+        if self.speed == 0:
+            if self.sent is not None:
+                self.halt()
+            return
+        r = self.link.request(self.line())
+        if not r.ok:
+            self.msg = f"refused: `{self.line()}`: {r.reply}"
+            self.speed = 0
+            self.halt()
+            return
+        self.sent, self.last_sent = self.line(), time.monotonic()
+
+    def halt(self) -> None:
+        stop(self.link)
+        self.sent = None
+
+    def key(self, ch: int) -> bool:
+        """Act on one key; False to quit."""
+        if ch in (ord("q"), ord("Q")):
+            return False
+        if ch == ord(" "):
+            self.speed = 0
+            self.halt()
+            self.msg = "stopped (space)"
+            return True
+        if ch == curses.KEY_UP:
+            want = self.speed + self.speed_step
+        elif ch == curses.KEY_DOWN:
+            want = self.speed - self.speed_step
+        elif ch in (curses.KEY_LEFT, curses.KEY_RIGHT):
+            self.turn = max(0, min(len(self.radii) - 1, self.turn + (1 if ch == curses.KEY_LEFT else -1)))
+            want = self.speed
+        else:
+            return True
+        self.speed = self.limited(want)
+        self.msg = "" if self.speed == max(-self.max_speed, min(self.max_speed, want)) else \
+            f"speed held at {self.speed} mm/s: the limits of this arc"
+        self.send()
+        return True
+
+    def draw(self, scr) -> None:
+        scr.erase()
+        v = self.link.version
+        r = self.radius
+        turn = "straight" if math.isinf(r) else f"R = {abs(r):.0f} mm {'left' if r > 0 else 'right'}"
+        rows = [f"omnigen teleop: {v['robot']} on {self.link.port_name}",
+                "",
+                f"speed  {self.speed:+5d} mm/s   (up/down: {self.speed_step:+d}; at most {self.max_speed})",
+                f"turn   {turn:<18} (left/right; {self.turn - self.steps:+d} of ±{self.steps}, tightest "
+                f"{abs(self.radii[-1]):.0f} mm)",
+                f"sent   {self.sent or '(stopped)'}",
+                "",
+                *format_status(self.st)[:5],
+                "",
+                "space: stop   q: stop and quit",
+                self.msg]
+        for i, row in enumerate(rows):
+            if i < curses.LINES - 1:
+                scr.addstr(i, 0, row[:curses.COLS - 1])
+        scr.refresh()
+
+    def run(self, scr) -> int:
+        curses.curs_set(0)
+        scr.keypad(True)
+        scr.timeout(50)
+        while True:
+            self.draw(scr)
+            ch = scr.getch()
+            if ch >= 0 and not self.key(ch):
+                return 0
+            now = time.monotonic()
+            if self.sent is not None and now - self.last_sent >= self.refresh_s:
+                self.send()
+            if now - self.last_status >= STATUS_S:
+                self.st = self.link.status()
+                self.last_status = now
+                if self.sent is not None and self.st["mode"] != "drive":
+                    self.msg = f"the robot stopped by itself (mode {self.st['mode']}" + \
+                               (", an obstacle" if self.st["obst"] else "") + ")"
+                    self.speed, self.sent = 0, None
+
+
+def cmd_teleop(args) -> int:
+    if not 1 <= args.turn_steps <= 20:
+        raise UserError(f"--turn-steps: out of range (got {args.turn_steps}; expected 1..20)")
+    robot, path = robot_file(args)
+    table = tables.tables_for(robot)
+    with connect(args, robot, path) as rb:
+        max_speed = rb.get("drive.max_speed_mm_s")
+        step = args.speed_step_mm_s if args.speed_step_mm_s is not None else max(1, round(max_speed / 6))
+        if not 1 <= step <= max_speed:
+            raise UserError(f"--speed-step-mm-s: out of range (got {step:g}; expected 1..{max_speed} mm/s, the "
+                            "robot's drive.max_speed_mm_s)")
+        old = {s: signal.signal(s, _hangup) for s in (signal.SIGHUP, signal.SIGTERM)}
+        ui = None
+        try:
+            ui = Teleop(rb, table, int(round(step)), args.turn_steps)
+            curses.wrapper(ui.run)
+        except KeyboardInterrupt:
+            print("stopped the robot (Ctrl-C)")
+            return 130
+        except Hangup as e:
+            return 129 if str(e) == "SIGHUP" else 143
+        except LinkError:
+            raise
+        finally:
+            safe_stop(rb.link)          # whatever ended it
+            for s, h in old.items():
+                signal.signal(s, h)
+    print("stopped the robot (q)")
+    return 0

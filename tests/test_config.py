@@ -1,0 +1,233 @@
+"""`omnigen config` (omnigen/commands/config.py), the link's settings calls (omnigen/link.py) and
+the robot-file editing under --save-robot (omnigen/robot_edit.py): against the compiled firmware
+in simavr on a pseudo-terminal, as a person runs it; bad input is refused before anything is
+sent."""
+from __future__ import annotations
+
+import difflib
+import json
+import shutil
+
+import pytest
+from conftest import REPO, assert_one_error_line, run_omnigen
+from test_link import harness_pty
+
+from omnigen import link, paths, robot_edit, schedule, settings, sim
+from omnigen.robot import load, parse
+
+ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
+ROBOT = load(ROBOT_FILE)
+SPECS = settings.specs(ROBOT)
+ID = {s.setting.key: s.id for s in SPECS}
+
+
+def omnigen(*args, timeout=120):
+    return run_omnigen(*args, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def elf():
+    return sim.firmware_for(ROBOT, schedule.schedule_for(ROBOT, paths.line(150.0)), str(ROBOT_FILE))
+
+
+@pytest.fixture
+def robot(elf, tmp_path):
+    """A fresh simulated robot (blank EEPROM) on a pty; `.restart()` resets it keeping the EEPROM."""
+    class Robot:
+        def __init__(self):
+            self.eeprom = tmp_path / "eeprom.bin"
+            self.sim = harness_pty(elf, self.eeprom)
+
+        @property
+        def port(self):
+            return self.sim.port
+
+        def restart(self):
+            self.sim.close()
+            self.sim = harness_pty(elf, self.eeprom)
+
+        def values(self):
+            with link.Link(self.port) as ln:
+                return {s.setting.key: ln.get_setting(s) for s in SPECS if s.available}, ln.status()
+
+    r = Robot()
+    yield r
+    r.sim.close()
+
+
+# ---- refused before anything is sent (no robot needed: the port does not even exist) -----------------------
+@pytest.mark.parametrize("assignment,fragments", [
+    ("modules.FL.trim_us=99", ("modules.FL.trim_us", "'99'", "-50 .. 50 µs")),
+    ("geometry.link_mm=80", ("geometry.link_mm", "fixed at build", "omnigen flash")),
+    ("pins.servo_FL=PB6", ("pins.servo_FL", "fixed at build")),
+    ("modules.FL.trim=1", ("modules.FL.trim", "did you mean modules.FL.trim_us?")),
+    ("battery.nominal_v=12", ("battery.nominal_v", "[battery]")),
+    ("ir.on_clear=later", ("ir.on_clear", "resume or abort")),
+    ("motor.left_gain=2.5", ("motor.left_gain", "0.5 .. 1.98999")),
+    ("drive.max_speed_mm_s", ("KEY=VALUE",)),
+])
+def test_bad_assignments_are_refused_before_the_port_opens(assignment, fragments):
+    proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "modules.FR.trim_us=1", assignment)
+    assert_one_error_line(proc, *fragments)
+    assert "no such port" not in proc.stderr
+
+
+def test_a_setting_given_twice_is_refused():
+    proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "ir.clear_ms=100", "ir.clear_ms=200")
+    assert_one_error_line(proc, "ir.clear_ms", "given twice")
+
+
+# ---- --save-robot: the robot file as a person wrote it ---------------------------------------------------
+def _values(**changes):
+    values = {s.id: s.default for s in SPECS if s.available}
+    for key, fw in changes.items():
+        values[ID[key.replace("__", ".")]] = fw
+    return values
+
+
+def _diff(old, new):
+    """(lines removed, lines added) from old to new, in order."""
+    diff = list(difflib.unified_diff(old, new, lineterm="", n=0))[2:]
+    return ([d[1:] for d in diff if d.startswith("-")], [d[1:] for d in diff if d.startswith("+")])
+
+
+def test_save_changes_only_the_lines_of_changed_values_and_keeps_comments():
+    text = ROBOT_FILE.read_text()
+    values = _values(modules__FL__trim_us=1792, motor__left_gain=15401, ir__on_clear=0, drive__max_speed_mm_s=100,
+                     modules__RR__motor_reversed=1)
+    out, written = robot_edit.save_settings(text, "z.toml", values)
+    assert written == {"modules.FL.trim_us": 3.5, "modules.RR.motor_reversed": True, "motor.left_gain": 0.940002,
+                       "drive.max_speed_mm_s": 100.0, "ir.on_clear": "abort"}
+    old, new = text.splitlines(), out.splitlines()
+    removed, added = _diff(old, new)
+    assert removed == ["trim_us = 0.0", "max_speed_mm_s = 120.0          # chassis speed at A (paper: 12 cm/s)",
+                       'on_clear = "resume"             # or "abort"']
+    # the comments stay in their column; keys the file lacked join their tables
+    assert added == ["trim_us = 3.5", "motor_reversed = true", "left_gain = 0.940002",
+                     "max_speed_mm_s = 100.0          # chassis speed at A (paper: 12 cm/s)",
+                     'on_clear = "abort"              # or "abort"']
+    assert new.index("motor_reversed = true") < new.index("[motor]")
+    assert new[new.index("[modules.FL]") + 1] == "trim_us = 3.5"
+    saved = settings.specs(parse(out, "z.toml"))
+    assert {s.id: s.default for s in saved if s.available} == values
+    # nothing to change: the text as it was
+    assert robot_edit.save_settings(text, "z.toml", _values()) == (text, {})
+
+
+def test_save_into_a_file_that_lacks_the_tables_creates_them():
+    text = (REPO / "tests" / "robots" / "other.toml").read_text()
+    other = parse(text, "other.toml")
+    values = {s.id: s.default for s in settings.specs(other) if s.available}
+    values[ID["modules.RL.trim_us"]] = -256
+    values[ID["ir.clear_ms"]] = other.ir.clear_ms + 20
+    out, written = robot_edit.save_settings(text, "other.toml", values)
+    assert set(written) == {"modules.RL.trim_us", "ir.clear_ms"}
+    assert {s.id: s.default for s in settings.specs(parse(out, "other.toml")) if s.available} == values
+    minimal = 'name = "m"\n[geometry]\npivot_distance_mm = 92.0\npivot_angle_deg = 49.0\nlink_mm = 75.0\n' \
+              'link_wheel_angle_deg = 53.0\n[servo]\nmax_deg = 36.0\n'
+    m = parse(minimal, "m.toml")
+    values = {s.id: s.default for s in settings.specs(m) if s.available}
+    values[ID["modules.RR.trim_us"]] = 512
+    values[ID["ir.active_low"]] = 0
+    out, _ = robot_edit.save_settings(minimal, "m.toml", values)
+    assert out.startswith(minimal)
+    assert out[len(minimal):] == "\n[modules.RR]\ntrim_us = 1.0\n\n[ir]\nactive_low = false\n"
+    assert "battery" not in out           # [battery] keys only where the file has [battery]
+
+
+# ---- on the simulated robot -----------------------------------------------------------------------------
+@pytest.mark.simavr
+def test_set_persists_across_a_reset_and_lists_beside_the_file(robot):
+    proc = omnigen("config", "--port", robot.port, "modules.FL.trim_us=+3.5", "ir.on_clear=abort",
+                   "motor.right_gain=1.02", "drive.drive_timeout_ms=500")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines() == [
+        "modules.FL.trim_us      0 -> 3.5 µs",
+        "ir.on_clear             resume -> abort",
+        "motor.right_gain        1 -> 1.02002",
+        "drive.drive_timeout_ms  1000 -> 500 ms",
+        "stored in the robot's EEPROM (stg=ee)"]
+    values, st = robot.values()
+    assert st["stg"] == "ee"
+    assert values["modules.FL.trim_us"] == 1792 and values["ir.on_clear"] == 0
+    assert values["motor.right_gain"] == round(1.02 * 2**14) and values["drive.drive_timeout_ms"] == 500
+    robot.restart()                                   # a reset: the stored copy is in force
+    values, st = robot.values()
+    assert st["stg"] == "ee" and st["t"] < 200
+    assert values["modules.FL.trim_us"] == 1792 and values["drive.drive_timeout_ms"] == 500
+    proc = omnigen("config", "--port", robot.port)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert "stored in its EEPROM (stg=ee)" in lines[0]
+    row = next(line for line in lines if "modules.FL.trim_us" in line)
+    assert row.split() == ["*", "modules.FL.trim_us", "3.5", "µs", "0", "µs", "-50", "..", "50", "µs"]
+    row = next(line for line in lines if "modules.FR.trim_us" in line)
+    assert row.split()[0] == "modules.FR.trim_us"
+    assert not any(line.split()[0].startswith("battery.") for line in lines[2:] if line.strip())
+    data = json.loads(omnigen("config", "--port", robot.port, "--json").stdout)
+    rows = {r["key"]: r for r in data["settings"]}
+    assert data["stg"] == "ee" and len(rows) == sum(s.available for s in SPECS)
+    assert rows["modules.FL.trim_us"]["robot"] == 3.5 and rows["modules.FL.trim_us"]["file"] == 0.0
+    assert rows["ir.on_clear"]["robot"] == "abort" and rows["modules.FL.trim_us"]["robot_fw"] == 1792
+
+
+@pytest.mark.simavr
+def test_one_bad_value_changes_nothing_on_the_robot(robot):
+    before, st0 = robot.values()
+    proc = omnigen("config", "--port", robot.port, "modules.FR.trim_us=2", "modules.FL.trim_us=99")
+    assert_one_error_line(proc, "modules.FL.trim_us", "-50 .. 50 µs")
+    after, st = robot.values()
+    assert after == before and st["stg"] == "def" and st["ref"] == st0["ref"]
+
+
+@pytest.mark.simavr
+def test_reset_and_save_robot(robot, tmp_path):
+    assert omnigen("config", "--port", robot.port, "modules.RL.trim_us=-2.5", "ir.clear_ms=300").returncode == 0
+    saved = tmp_path / "robot.toml"
+    shutil.copy(ROBOT_FILE, saved)
+    proc = omnigen("config", "--port", robot.port, "--robot", saved, "--save-robot", saved)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"saved into {saved}: modules.RL.trim_us = -2.5, ir.clear_ms = 300"
+    new = load(saved)
+    assert new.modules["RL"].trim_us == -2.5 and new.ir.clear_ms == 300
+    removed, added = _diff(ROBOT_FILE.read_text().splitlines(), saved.read_text().splitlines())
+    assert len(removed) == 2 and added == ["trim_us = -2.5", "clear_ms = 300                  # a sensor must read clear this long before "
+                                      "the run goes on"]
+    # the saved file describes the same firmware: listed with it, nothing differs
+    listing = omnigen("config", "--port", robot.port, "--robot", saved).stdout
+    assert "*" not in listing and "-2.5 µs    -2.5 µs" in listing
+    # --reset: the built-in defaults again, stored
+    proc = omnigen("config", "--port", robot.port, "--reset")
+    assert proc.returncode == 0, proc.stderr
+    values, st = robot.values()
+    assert st["stg"] == "ee" and values == {s.setting.key: s.default for s in SPECS if s.available}
+
+
+@pytest.mark.simavr
+def test_another_robots_file_is_refused(robot, tmp_path):
+    proc = omnigen("config", "--port", robot.port, "--robot", REPO / "tests" / "robots" / "other.toml",
+                   "ir.clear_ms=100")
+    assert_one_error_line(proc, "--robot", "other.toml", "omnigen flash")
+    values, _ = robot.values()
+    assert values["ir.clear_ms"] == 500
+    other = tmp_path / "other.toml"
+    shutil.copy(REPO / "tests" / "robots" / "other.toml", other)
+    proc = omnigen("config", "--port", robot.port, "--save-robot", other)
+    assert_one_error_line(proc, "--save-robot", "plan id")
+    assert other.read_text() == (REPO / "tests" / "robots" / "other.toml").read_text()
+
+
+@pytest.mark.simavr
+def test_link_settings_calls(robot):
+    with link.Link(robot.port) as ln:
+        spec = SPECS[ID["modules.RR.trim_us"]]
+        assert ln.get_setting(spec) == 0
+        ln.set_setting(spec, -512)
+        assert ln.status()["stg"] == "wr"
+        assert ln.wait_settings_stored()["stg"] == "ee"
+        assert ln.settings(SPECS)[spec.id] == -512
+        assert ln.get_setting(SPECS[ID["battery.nominal_v"]]) is None     # error 26: not in this firmware
+        with pytest.raises(link.LinkError, match="modules.RR.trim_us: the robot refuses 25601"):
+            ln.set_setting(spec, 25601)
+        ln.reset_settings()
+        assert ln.wait_settings_stored()["stg"] == "ee" and ln.get_setting(spec) == 0
