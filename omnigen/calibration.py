@@ -82,8 +82,11 @@ def run_speeds(step: int, accel: int, drive_ticks: int) -> list[int]:
 
 
 def commanded_mm(speeds) -> float:
-    """The distance the chassis centre is commanded over these ticks."""
-    return sum(speeds) / Q16
+    """The distance the motors are commanded over these ticks: each tick's step drives the frame
+    after it, but the tick that reaches 0 switches the motors off at once, in the frame that
+    carries the last step (control_tick's motor_off): that one is never driven."""
+    last = next((s for s in reversed(speeds) if s), 0)
+    return (sum(speeds) - last) / Q16
 
 
 def plan_ticks(step: int, accel: int, distance_mm: float) -> int:
