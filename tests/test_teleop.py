@@ -1,0 +1,122 @@
+"""`omnigen teleop` (omnigen/commands/teleop.py) in a real terminal (tests/tmux.py) against the
+compiled firmware in simavr on a pty: the arrows drive within the robot's limits, space stops,
+and every way out — q, Ctrl-C, the terminal closing — stops the robot. The deadman is set to
+30 s first, so a robot found stopped right after was stopped by teleop, not by its deadman."""
+from __future__ import annotations
+
+import math
+import re
+import time
+
+import pytest
+from conftest import REPO, run_omnigen
+from test_link import harness_pty
+from tmux import Terminal
+
+from omnigen import calibration, link, paths, schedule, sim, tables
+from omnigen.commands.teleop import radius_ladder
+from omnigen.robot import load
+
+ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
+ROBOT = load(ROBOT_FILE)
+
+
+def test_the_curvature_ladder_stays_within_the_tables():
+    table = tables.tables_for(ROBOT)
+    radii = radius_ladder(table, 5)
+    assert len(radii) == 11 and math.isinf(radii[5])
+    kappas = [calibration.kappa_q32(r) for r in radii]
+    assert kappas == sorted(kappas) and kappas[5] == 0
+    assert all(abs(k) <= table.kappa_max_q32 for k in kappas)
+    assert kappas[-1] > 0.99 * table.kappa_max_q32 and kappas[0] == -kappas[-1]
+    assert radii[6] == math.ceil(5 * 2**32 / table.kappa_max_q32)
+
+
+@pytest.fixture(scope="module")
+def elf():
+    return sim.firmware_for(ROBOT, schedule.schedule_for(ROBOT, paths.line(150.0)), str(ROBOT_FILE))
+
+
+@pytest.fixture
+def port(elf, tmp_path):
+    s = harness_pty(elf, tmp_path / "eeprom.bin")
+    proc = run_omnigen("config", "--port", s.port, "drive.drive_timeout_ms=30000")
+    assert proc.returncode == 0, proc.stderr
+    yield s.port
+    s.close()
+
+
+def status(port: str) -> dict:
+    """The robot's status once teleop has let the port go (it is opened exclusively)."""
+    end = time.monotonic() + 5
+    while True:
+        try:
+            with link.Link(port) as ln:
+                return ln.status()
+        except link.LinkError:
+            if time.monotonic() > end:
+                raise
+            time.sleep(0.1)
+
+
+def driving(term: Terminal, line: str) -> str:
+    term.wait_for(f"sent   {line}", history=False)
+    return term.wait_for("mode        drive", history=False)
+
+
+@pytest.mark.simavr
+def test_arrows_drive_space_stops_q_quits(port):
+    with Terminal("teleop", "--port", port, width=100, height=30) as term:
+        term.wait_for("space: stop   q: stop and quit")
+        term.keys("Up", "Up")
+        screen = driving(term, "drive inf 40")
+        assert "speed    +40 mm/s" in screen
+        term.keys("Left")
+        screen = driving(term, "drive 1637 40")
+        assert re.search(r"steering\s+R = 1637 mm", term.wait_for("R = 1637 mm (", history=False))
+        for _ in range(6):                       # past the end of the ladder: it stays at the tightest
+            term.keys("Left")
+        term.wait_for("sent   drive 328 40", history=False)
+        for _ in range(8):                       # past drive.max_speed_mm_s: held at 120
+            term.keys("Up")
+        screen = term.wait_for("sent   drive 328 120", history=False)
+        assert "speed   +120 mm/s" in screen
+        term.wait_for("speed       119 mm/s", history=False)     # the status line: the ramp reached it
+        term.keys("Space")
+        term.wait_for("sent   (stopped)", history=False)
+        term.wait_for("mode        idle", history=False)
+        term.keys("Down")                        # through zero into reverse
+        driving(term, "drive 328 -20")
+        term.keys("q")
+        assert term.exit_status() == 0
+        assert "stopped the robot (q)" in term.screen()
+    st = status(port)
+    assert st["mode"] == "idle" and st["v"] == 0
+
+
+@pytest.mark.simavr
+def test_ctrl_c_stops_the_robot(port):
+    with Terminal("teleop", "--port", port, width=100, height=30) as term:
+        term.wait_for("space: stop   q: stop and quit")
+        term.keys("Up", "Up", "Up")
+        driving(term, "drive inf 60")
+        term.keys("C-c")
+        assert term.exit_status() == 130
+        assert "stopped the robot (Ctrl-C)" in term.screen()
+    st = status(port)
+    assert st["mode"] == "idle" and st["v"] == 0
+
+
+@pytest.mark.simavr
+def test_closing_the_terminal_stops_the_robot(port):
+    term = Terminal("teleop", "--port", port, width=100, height=30)
+    try:
+        term.wait_for("space: stop   q: stop and quit")
+        term.keys("Up", "Up", "Right")
+        driving(term, "drive -1637 40")
+    finally:
+        term.close()                             # SIGHUP, as a closed terminal window sends
+    t0 = time.monotonic()
+    st = status(port)
+    assert st["mode"] == "idle" and st["v"] == 0
+    assert time.monotonic() - t0 < 5             # the deadman (30 s) did not do it
