@@ -13,7 +13,7 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean figures docs docs-robot golden
+.PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup golden
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -57,11 +57,15 @@ figures: setup
 	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures docs/coverage.md
 
 # Generated parts of docs/ (a test fails when one is stale): the robot keys from
-# omnigen.robot.SCHEMA, the protocol tables from omnigen/protocol.py (firmware/firmware.mk).
-docs: docs-robot docs-protocol
+# omnigen.robot.SCHEMA, the protocol tables from omnigen/protocol.py (firmware/firmware.mk), the
+# settings table of docs/bringup.md from omnigen/settings.py.
+docs: docs-robot docs-protocol docs-bringup
 
 docs-robot:
 	$(OMNIGEN) regen robot-docs
+
+docs-bringup:
+	$(OMNIGEN) regen bringup-docs
 
 # Golden files of the generated C (tests/golden/, compared by tests/test_golden.py): regenerate
 # them in the same commit as any change of the generated code.

@@ -12,7 +12,7 @@ import pytest
 from conftest import REPO, assert_one_error_line, run_omnigen
 from test_link import harness_pty
 
-from omnigen import link, paths, robot_edit, schedule, settings, sim
+from omnigen import bringup_doc, link, paths, robot_edit, schedule, settings, sim
 from omnigen.robot import load, parse
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
@@ -231,3 +231,21 @@ def test_link_settings_calls(robot):
             ln.set_setting(spec, 25601)
         ln.reset_settings()
         assert ln.wait_settings_stored()["stg"] == "ee" and ln.get_setting(spec) == 0
+
+
+# ---- docs/bringup.md ---------------------------------------------------------------------------------------
+def test_bringup_md_settings_table_is_generated(tmp_path):
+    page = REPO / "docs" / "bringup.md"
+    copy = tmp_path / "bringup.md"
+    copy.write_text(page.read_text(encoding="utf-8"), encoding="utf-8")
+    assert bringup_doc.write_docs(copy) is False, "docs/bringup.md is stale: run make docs-bringup"
+    table = page.read_text(encoding="utf-8").split(bringup_doc.BEGIN)[1].split(bringup_doc.END)[0]
+    assert all(f"`{s.setting.key}`" in table for s in SPECS)
+
+
+def test_bringup_md_markers_missing_is_one_error_line(tmp_path):
+    page = tmp_path / "bringup.md"
+    page.write_text("# Bring-up\n" + bringup_doc.BEGIN + "\n", encoding="utf-8")
+    proc = omnigen("regen", "bringup-docs", "--path", page)
+    assert_one_error_line(proc, str(page), "markers")
+    assert page.read_text(encoding="utf-8") == "# Bring-up\n" + bringup_doc.BEGIN + "\n"

@@ -73,9 +73,16 @@ class Robot:
 
 
 def robot_file(args):
-    """(the robot, its path as shown) of --robot, else the paper robot's."""
-    path = args.robot or str(default_robot())
-    return load(path), path
+    """(the robot, its path as shown) of --robot, else the paper robot's (relative to the working
+    directory when it is below it)."""
+    if args.robot:
+        return load(args.robot), args.robot
+    path = default_robot()
+    try:
+        shown = str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        shown = str(path)
+    return load(path), shown
 
 
 def connect(args, robot=None, path: str | None = None) -> Robot:

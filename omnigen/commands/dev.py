@@ -2,7 +2,7 @@
 
     omnigen bench [--robot FILE] [--firmware ELF] [--gen DIR] [--build DIR] [--out FILE.json]
     omnigen results [--robot FILE] [--bench FILE.json] [--out FILE.md] [--figures DIR]
-    omnigen regen protocol-docs|robot-docs|kinematics-numpy
+    omnigen regen protocol-docs|robot-docs|bringup-docs|kinematics-numpy
 
 `bench` measures (docs/benchmark.md) and writes build/ only; `results` writes docs/results.md and
 its figures from what `bench` wrote; `regen` rewrites a generated part of the tree.
@@ -11,13 +11,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .. import bench, kinematics, protocol, results, robot_doc
+from .. import bench, bringup_doc, kinematics, protocol, results, robot_doc
 from ..errors import UserError
 from .args import add_robot_arg
 
 REGEN = {
     "protocol-docs": ("docs/protocol.md", lambda path: protocol.write_docs(path)),
     "robot-docs": ("docs/robot.md", lambda path: robot_doc.write_docs(path)),
+    "bringup-docs": ("docs/bringup.md", lambda path: bringup_doc.write_docs(path)),
     "kinematics-numpy": ("omnigen/_kinematics_numpy.py", lambda path: kinematics.write_numpy_source(path)),
 }
 
