@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import time
 
 import numpy as np
 import pytest
@@ -305,3 +306,26 @@ def test_guided_motor_calibration_in_a_terminal(robot, table):
     # the tool used the exact commanded distances, the screen shows them to 0.1 mm
     assert abs(robot.get("motor.left_gain") - round(sol.e_left * 2**14)) <= 8
     assert abs(robot.get("motor.right_gain") - round(sol.e_right * 2**14)) <= 8
+
+
+@pytest.mark.simavr
+def test_closing_the_terminal_mid_run_stops_the_robot(robot):
+    """The deadman set to 30 s: the robot found idle right after was stopped by the tool."""
+    assert omnigen("config", "--port", robot.port, "drive.drive_timeout_ms=30000").returncode == 0
+    term = Terminal("calibrate", "motors", "--port", robot.port, "--free-mm", "2000", "--run", "straight")
+    try:
+        time.sleep(4)                             # started, ramped up, driving
+    finally:
+        term.close()                              # SIGHUP
+    end = time.monotonic() + 5
+    while True:
+        try:
+            with link.Link(robot.port) as ln:
+                st = ln.status()
+            break
+        except link.LinkError:
+            assert time.monotonic() < end
+            time.sleep(0.1)
+    assert st["mode"] == "idle" and st["v"] == 0
+    _, cmds = sim.frames_from_trace(robot.trace())
+    assert cmds.counts[0].max() > 0               # it did drive before

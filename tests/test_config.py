@@ -191,8 +191,8 @@ def test_reset_and_save_robot(robot, tmp_path):
     new = load(saved)
     assert new.modules["RL"].trim_us == -2.5 and new.ir.clear_ms == 300
     removed, added = _diff(ROBOT_FILE.read_text().splitlines(), saved.read_text().splitlines())
-    assert len(removed) == 2 and added == ["trim_us = -2.5", "clear_ms = 300                  # a sensor must read clear this long before "
-                                      "the run goes on"]
+    assert len(removed) == 2 and added == [
+        "trim_us = -2.5", "clear_ms = 300                  # a sensor must read clear this long before the run goes on"]
     # the saved file describes the same firmware: listed with it, nothing differs
     listing = omnigen("config", "--port", robot.port, "--robot", saved).stdout
     assert "*" not in listing and "-2.5 µs    -2.5 µs" in listing

@@ -13,8 +13,10 @@ exit during a run stops the robot. The maths: omnigen.calibration.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import curses
 import math
+import signal
 import time
 from dataclasses import dataclass
 
@@ -76,6 +78,32 @@ def register(sub) -> None:
     for leaf in (s, m):     # `omnigen calibrate servos ... --debug` as for every other command
         leaf.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                           help="show a traceback on errors (default: off)")
+
+
+# ---- shared: signals ------------------------------------------------------------------------------------------
+class Hangup(Exception):
+    """The terminal closed (SIGHUP) or the process was asked to end (SIGTERM): raised where the
+    program is, so that its clean-up (stopping the robot) runs as for Ctrl-C."""
+
+    @property
+    def status(self) -> int:
+        return 128 + int(self.args[0])
+
+
+def _raise_hangup(signum, frame):
+    raise Hangup(signum)
+
+
+@contextlib.contextmanager
+def hangup_raises():
+    """SIGHUP and SIGTERM raise Hangup inside (their default would end the process at once,
+    leaving the robot driving until its deadman)."""
+    old = {s: signal.signal(s, _raise_hangup) for s in (signal.SIGHUP, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 # ---- shared: the robot standing still, straight ahead ---------------------------------------------------------
@@ -184,11 +212,12 @@ def cmd_servos(args) -> int:
         trims = read_trims(rb, table)
         ui = ServoUI(rb, trims)
         try:
-            code = curses.wrapper(ui.run)
-        except KeyboardInterrupt:
+            with hangup_raises():
+                code = curses.wrapper(ui.run)
+        except (KeyboardInterrupt, Hangup) as e:
             ui.restore()
             print("interrupted: trims restored to " + ui.summary(ui.saved))
-            return 130
+            return e.status if isinstance(e, Hangup) else 130
         print(ui.outcome)
         return code
 
@@ -558,26 +587,41 @@ def cmd_motors(args) -> int:
         raise UserError(f"--commanded-mm: not positive (got {args.commanded_mm!r}; expected what --run printed)")
     robot, path = robot_file(args)
     table = tables.tables_for(robot)
-    with connect(args, robot, path) as rb:
-        setup = plan_runs(rb, table, args)
-        if measured is not None:
-            commanded = given_cmd or tuple(setup.runs[n].commanded_mm for n in RUNS)
-            sol, gains = solve_gains(setup, measured, commanded, "--measured-mm")
-            return _set_gains(setup, sol, gains, commanded, measured, args, ask=False)
-        check_room(setup, args.free_mm, [args.run] if args.run else RUNS)
-        if args.run:
-            done = drive_run(setup, setup.runs[args.run])
-            if args.json:
-                print_json({"run": args.run, "commanded_mm": round(done.commanded_mm, 3),
-                            "spread_mm": round(done.spread_mm, 3), "planned_mm": round(done.planned.commanded_mm, 3),
-                            "drive_ticks": done.drive_ticks, "kappa_q32": done.kappa_q32,
-                            "speed_mm_s": setup.speed_mm_s, "radius_mm": setup.radius_mm, "turn_deg": setup.turn_deg})
-            else:
-                print(f"{args.run} run: commanded {done.commanded_mm:.1f} mm{_spread(done)} (planned "
-                      f"{done.planned.commanded_mm:.1f} mm); measure it as `calibrate motors` asks, then pass "
-                      "--measured-mm and --commanded-mm")
-            return 0
-        return _guided(setup, args)
+    with connect(args, robot, path) as rb, hangup_raises():
+        try:
+            return _motors(rb, table, args, measured, given_cmd)
+        except KeyboardInterrupt:
+            safe_stop(rb.link)
+            print("\ninterrupted: the robot is stopped; nothing set")
+            return 130
+        except Hangup as e:
+            safe_stop(rb.link)
+            return e.status
+
+
+def _motors(rb, table, args, measured, given_cmd) -> int:
+    """The motors subcommand once the robot is open."""
+    setup = plan_runs(rb, table, args)
+    if measured is not None:
+        commanded = given_cmd or tuple(setup.runs[n].commanded_mm for n in RUNS)
+        sol, gains = solve_gains(setup, measured, commanded, "--measured-mm")
+        return _set_gains(setup, sol, gains, commanded, measured, args, ask=False)
+    check_room(setup, args.free_mm, [args.run] if args.run else RUNS)
+    if args.run:
+        done = drive_run(setup, setup.runs[args.run])
+        if args.json:
+            print_json({"run": args.run, "commanded_mm": round(done.commanded_mm, 3),
+                        "spread_mm": round(done.spread_mm, 3), "planned_mm": round(done.planned.commanded_mm, 3),
+                        "drive_ticks": done.drive_ticks, "kappa_q32": done.kappa_q32,
+                        "speed_mm_s": setup.speed_mm_s, "radius_mm": setup.radius_mm, "turn_deg": setup.turn_deg})
+        else:
+            print(f"{args.run} run: commanded {done.commanded_mm:.1f} mm{_spread(done)} (planned "
+                  f"{done.planned.commanded_mm:.1f} mm); measure it as `calibrate motors` asks, then pass "
+                  "--measured-mm and --commanded-mm")
+        return 0
+    return _guided(setup, args)
+
+
 
 
 def _spread(done: DrivenRun) -> str:

@@ -20,7 +20,7 @@ import tty
 from .. import kinematics, settings
 from ..chassis import BY_NAME, MODULES
 from ..errors import UserError
-from .calibrate import MODULE_NAMES, hold_straight, safe_stop
+from .calibrate import MODULE_NAMES, Hangup, hangup_raises, hold_straight, safe_stop
 from .config import apply, connect, robot_file
 from .link import _port_args
 
@@ -292,13 +292,17 @@ def cmd_check(args) -> int:
         c.say(f"omnigen check: the wiring of {rb.link.version['robot']} on {rb.link.port_name}, as {path} says. "
               "Answer each question; Ctrl-C stops the robot and quits.")
         try:
-            for step in STEPS:
-                if step in steps:
-                    getattr(c, step)()
+            with hangup_raises():
+                for step in STEPS:
+                    if step in steps:
+                        getattr(c, step)()
         except KeyboardInterrupt:
             safe_stop(rb.link)
             c.say("\ninterrupted: the robot is stopped")
             return 130
+        except Hangup as e:
+            safe_stop(rb.link)
+            return e.status
         finally:
             safe_stop(rb.link)
         c.say("\nDone.")

@@ -250,8 +250,9 @@ def cmd_config(args) -> int:
     save = _check_save_target(args.save_robot) if args.save_robot else None
     if save is not None and (identity.plan_id(save[0]), save[0].name) != (identity.plan_id(robot), robot.name):
         raise UserError(f"--save-robot: {args.save_robot} describes {save[0].name!r} (plan id "
-                        f"{identity.plan_id(save[0])}), --robot {path} {robot.name!r} (plan id {identity.plan_id(robot)}) "
-                        "(expected the robot file the firmware was built from, or a copy of it)")
+                        f"{identity.plan_id(save[0])}), --robot {path} {robot.name!r} (plan id "
+                        f"{identity.plan_id(robot)}) (expected the robot file the firmware was built from, or a "
+                        "copy of it)")
     out: list[str] = []
     with connect(args, robot, path) as rb:
         if args.reset:

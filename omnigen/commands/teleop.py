@@ -12,14 +12,12 @@ from __future__ import annotations
 
 import curses
 import math
-import signal
 import time
 
 from .. import board, calibration, tables
 from ..errors import UserError
-from ..link import LinkError
 from .args import finite_float
-from .calibrate import safe_stop, stop
+from .calibrate import Hangup, hangup_raises, safe_stop, stop
 from .config import connect, robot_file
 from .link import _port_args, format_status
 
@@ -35,14 +33,6 @@ def register(sub) -> None:
     p.add_argument("--turn-steps", type=int, default=5, metavar="N",
                    help="curvature steps each way up to the tightest radius (default 5)")
     p.set_defaults(func=cmd_teleop)
-
-
-class Hangup(Exception):
-    """The terminal closed (SIGHUP) or the process was asked to end (SIGTERM)."""
-
-
-def _hangup(signum, frame):
-    raise Hangup(signal.Signals(signum).name)
 
 
 def radius_ladder(table, steps: int) -> list[float]:
@@ -190,21 +180,17 @@ def cmd_teleop(args) -> int:
         if not 1 <= step <= max_speed:
             raise UserError(f"--speed-step-mm-s: out of range (got {step:g}; expected 1..{max_speed} mm/s, the "
                             "robot's drive.max_speed_mm_s)")
-        old = {s: signal.signal(s, _hangup) for s in (signal.SIGHUP, signal.SIGTERM)}
-        ui = None
         try:
-            ui = Teleop(rb, table, int(round(step)), args.turn_steps)
-            curses.wrapper(ui.run)
+            with hangup_raises():
+                curses.wrapper(Teleop(rb, table, int(round(step)), args.turn_steps).run)
         except KeyboardInterrupt:
+            safe_stop(rb.link)
             print("stopped the robot (Ctrl-C)")
             return 130
         except Hangup as e:
-            return 129 if str(e) == "SIGHUP" else 143
-        except LinkError:
-            raise
+            safe_stop(rb.link)
+            return e.status
         finally:
-            safe_stop(rb.link)          # whatever ended it
-            for s, h in old.items():
-                signal.signal(s, h)
+            safe_stop(rb.link)          # whatever ended it: an error too
     print("stopped the robot (q)")
     return 0
