@@ -202,7 +202,10 @@ def _check_save_target(path_text: str):
     except OSError as e:
         raise UserError(f"--save-robot: cannot read {path_text!r} (got {e.strerror}; expected a readable robot "
                         "TOML)") from None
-    return load(path_text), text
+    try:
+        return load(path_text), text
+    except UserError as e:
+        raise UserError(f"--save-robot: {e}") from None
 
 
 def _listing(rb: Robot, values: dict[int, int], st: dict) -> list[str]:
