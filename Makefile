@@ -64,8 +64,9 @@ docs: docs-robot docs-protocol docs-bringup docs-schedule
 docs-robot:
 	$(OMNIGEN) regen robot-docs
 
-docs-bringup:
+docs-bringup: setup
 	$(OMNIGEN) regen bringup-docs
+	$(PY) tools/calibration_measurement.py docs/bringup.md docs/figures
 
 # Golden files of the generated C (tests/golden/, compared by tests/test_golden.py): regenerate
 # them in the same commit as any change of the generated code.

@@ -1,5 +1,5 @@
 """Every figure omnigen draws, as PNG bytes: a schedule against its path, a simulated run, the
-tables' accuracy, the kinematics at one radius, a room's coverage (its plan, its schedule, a run
+tables' accuracy, the kinematics at one radius, a calibration's runs, a room's coverage (its plan, its schedule, a run
 of it). matplotlib loads only when a figure is drawn (it takes longer to import than the rest of
 omnigen together)."""
 from __future__ import annotations
@@ -154,6 +154,32 @@ def sim_png(results, sched) -> bytes:
     for ax in (ax_servo, ax_speed):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.005, 0.5), frameon=False)
+    fig.tight_layout()
+    return _png(fig, bbox_inches="tight")
+
+
+# ---- calibration ----------------------------------------------------------------------------------------------
+def calibration_png(sched, paths: dict, dev_mm: dict) -> bytes:
+    """The spiral driven by an uncalibrated robot before and after calibration (a), and with a
+    sagging battery with and without compensation (b), over the planned chassis path. `paths`:
+    run name -> (x_mm, y_mm); `dev_mm`: run name -> max deviation from the plan."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 6.5))
+    plan = sched.plan
+    panels = (("(a) servo horns and motor sides off", ("before", "after", "exact")),
+              ("(b) the battery sagging", ("battery, uncompensated", "battery, compensated")))
+    styles = ("r-", "g--", "m:")
+    for ax, (title, names) in zip(axes, panels):
+        ax.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b-", lw=3, alpha=0.25, label="planned")
+        for name, style in zip(names, styles):
+            x, y = paths[name]
+            ax.plot(x, y, style, lw=0.9, label=f"{name} (max dev {dev_mm[name]:.2f} mm)")
+        ax.set_title(title)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x, mm")
+        ax.set_ylabel("y, mm")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=2, frameon=False)
     fig.tight_layout()
     return _png(fig, bbox_inches="tight")
 

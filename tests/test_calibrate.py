@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from test_link import harness_pty
 from tmux import Terminal
 
-from omnigen import board, harness, kin, link, paths, schedule, settings, sim, tables
+from omnigen import board, harness, kin, kinematics, link, paths, schedule, settings, sim, tables
 from omnigen import calibration as C
 from omnigen.chassis import MODULES
 from omnigen.robot import load
@@ -245,6 +245,28 @@ def test_servo_trims_from_a_script(robot, table):
 
 
 @pytest.mark.simavr
+def test_servo_trims_from_measured_angles(robot, table):
+    """The trim that turns a wheel measured d degrees off straight ahead back: -d x us_per_deg,
+    plus the output pulse's rounding of the straight-ahead pulse meant (whole ticks at the pins),
+    to 1/512 µs: the wheel straight for the exact horn offset, not for its rounding."""
+    us = ROBOT.servo.us_per_deg
+    straight = kinematics.inverse(ROBOT.geometry, [0.0]).servo_deg[:, 0]
+    meant = {m: ROBOT.servo.center_pulse_us + straight[i] * us for i, m in enumerate(MODULES)}
+    out = {m: (int(kin.kin_lookup(table, [0])[0][i, 0]) + 1) * tables.TICK_US for i, m in enumerate(MODULES)}
+    proc = omnigen("calibrate", "servos", "--port", robot.port, "--measured-deg", "FL=+3.015", "--measured-deg",
+                   "RL=-1.2")
+    assert proc.returncode == 0, proc.stderr
+    for m, deg in (("FL", 3.015), ("RL", -1.2)):
+        want = -deg * us + (out[m] - meant[m])
+        assert abs(robot.get(f"modules.{m}.trim_us") / 512 - want) <= 1 / 1024, m
+    assert robot.get("modules.FR.trim_us") == 0
+    for bad, fragments in ((["--measured-deg", "FL=abc"], ("--measured-deg FL=abc", "degrees within ±45")),
+                           (["--measured-deg", "XX=1"], ("--measured-deg", "MODULE=DEG")),
+                           (["--measured-deg", "FL=1", "--set", "FR=1"], ("--measured-deg", "not with --set"))):
+        assert_one_error_line(omnigen("calibrate", "servos", "--port", robot.port, *bad), *fragments)
+
+
+@pytest.mark.simavr
 def test_the_servo_ui_jogs_saves_and_restores(robot):
     with Terminal("calibrate", "servos", "--port", robot.port) as term:
         term.wait_for("every wheel holds straight ahead")
@@ -288,6 +310,9 @@ def test_guided_motor_calibration_in_a_terminal(robot, table):
         for n, (wl, wr) in enumerate(w):
             term.wait_count("Enter: drive, q: quit", n + 1)
             term.keys("Enter")
+            if n:                                   # a circle: the wheels steer, then the mark
+                term.wait_count("mark the floor under A, then Enter: drive", n)
+                term.keys("Enter")
             screen = term.wait_count("  commanded ", n + 1, timeout_s=30)
             c = float(re.findall(r"  commanded ([0-9.]+) mm", screen)[n])
             travelled = c * (wl * e_left + wr * e_right)

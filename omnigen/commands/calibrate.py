@@ -20,7 +20,7 @@ import signal
 import time
 from dataclasses import dataclass
 
-from .. import board, calibration, kin, settings, tables
+from .. import board, calibration, kin, kinematics, settings, tables
 from ..chassis import MODULES
 from ..errors import ParamError, UserError
 from ..link import LinkError
@@ -47,6 +47,10 @@ def register(sub) -> None:
     _port_args(s)
     s.add_argument("--set", action="append", default=[], metavar="MODULE=TRIM",
                    help="set a trim without the UI, e.g. FL=+3.5 (µs; repeat for more modules)")
+    s.add_argument("--measured-deg", action="append", default=[], metavar="MODULE=DEG",
+                   help="without the UI: how far the wheel points off straight ahead while the robot holds it "
+                        "straight, measured (degrees, + to the left, e.g. FL=+3.0); the trim that cancels it is "
+                        "set, to the firmware's 1/512 µs (repeat for more modules)")
     s.set_defaults(func=cmd_servos)
 
     m = what.add_parser("motors", help="the motor gains from a straight run and a left and a right circle")
@@ -64,7 +68,8 @@ def register(sub) -> None:
                    help=f"how far each circle turns: 360 (the default: measure the gap at the start) or "
                         f"{calibration.TURN_MIN_DEG:g}..{calibration.TURN_MAX_DEG:g} (measure the chord)")
     m.add_argument("--run", choices=RUNS, metavar="RUN",
-                   help="drive this one run (straight, left or right), print its commanded distance, and quit")
+                   help="drive this one run (straight, left or right), print its commanded distance, and quit; "
+                        f"the wheels steer {SETTLE_S:g} s before it rolls: measure a circle from where A is then")
     m.add_argument("--measured-mm", metavar="S,L,R",
                    help="no run: the gains from these measures of the straight, the left and the right run "
                         "(mm, as the prompts ask them: the straight distance; each circle's gap, or chord when "
@@ -151,6 +156,18 @@ class Trims:
     def us(self, m: str) -> float:
         return self.spec(m).setting.from_fw(self.q8[m])
 
+    def trim_for_measured_us(self, m: str, off_deg: float) -> float:
+        """The trim that turns the wheel back by `off_deg`. The wheel sits at the output pulse,
+        whole PWM ticks; the angle measured therefore holds the output's rounding of the
+        straight-ahead pulse the trim means (exact to 1/256 tick), which is taken out, so that
+        the trim set is the horn's offset itself, finer than a tick."""
+        robot = self.rb.robot
+        i = MODULES.index(m)
+        sign = -1.0 if self.reversed[m] else 1.0
+        straight_deg = float(kinematics.inverse(robot.geometry, [0.0]).servo_deg[i, 0])
+        meant_us = robot.servo.center_pulse_us + sign * straight_deg * robot.servo.us_per_deg + self.us(m)
+        return self.us(m) - sign * off_deg * robot.servo.us_per_deg + (self.pulse_us(m) - meant_us)
+
     def set(self, m: str, q8: int) -> None:
         sp = self.spec(m)
         q8 = min(max(q8, sp.lo), sp.hi)
@@ -168,17 +185,39 @@ def fmt_trim(us: float) -> str:
     return f"{us:+.1f} µs" if abs(us * 2 - round(us * 2)) < 1e-9 else f"{us:+.3f} µs"
 
 
-def parse_set(texts, rb) -> list[tuple[str, settings.Spec, int]]:
+def _module_values(option: str, texts, what: str, example: str) -> list[tuple[str, str, str]]:
+    """(module, value text, the argument) of MODULE=VALUE arguments, each module once."""
     out, seen = [], set()
     for text in texts:
         m, eq, value = text.partition("=")
         m = m.strip().upper()
         if not eq or m not in MODULES:
-            raise UserError(f"--set: not MODULE=TRIM (got {text!r}; expected e.g. FL=+3.5, a module of "
-                            f"{', '.join(MODULES)} and a trim in µs)")
+            raise UserError(f"{option}: not MODULE={what} (got {text!r}; expected e.g. {example}, a module of "
+                            f"{', '.join(MODULES)} and {'a trim in µs' if what == 'TRIM' else 'an angle in degrees'})")
         if m in seen:
-            raise UserError(f"--set: {m} given twice (got {text!r}; expected each module once)")
+            raise UserError(f"{option}: {m} given twice (got {text!r}; expected each module once)")
         seen.add(m)
+        out.append((m, value, text))
+    return out
+
+
+def parse_measured(texts) -> list[tuple[str, float]]:
+    out = []
+    for m, value, text in _module_values("--measured-deg", texts, "DEG", "FL=+3.0"):
+        try:
+            deg = float(value)
+        except ValueError:
+            deg = math.nan
+        if not math.isfinite(deg) or abs(deg) > 45.0:
+            raise UserError(f"--measured-deg {text}: not an angle off straight ahead (got {value!r}; expected "
+                            "degrees within ±45)")
+        out.append((m, deg))
+    return out
+
+
+def parse_set(texts, rb) -> list[tuple[str, settings.Spec, int]]:
+    out = []
+    for m, value, text in _module_values("--set", texts, "TRIM", "FL=+3.5"):
         spec = rb.spec(f"modules.{m}.trim_us")
         try:
             out.append((m, spec, settings.parse_value(spec, value)))
@@ -189,10 +228,17 @@ def parse_set(texts, rb) -> list[tuple[str, settings.Spec, int]]:
 
 def cmd_servos(args) -> int:
     robot, path = robot_file(args)
+    if args.set and args.measured_deg:
+        raise UserError(f"--measured-deg: not with --set (got --set {args.set[0]}; expected one of the two)")
     if args.set:        # checked before the port opens: a bad value sends nothing
         parse_set(args.set, Robot(None, robot, path, settings.specs(robot)))
+    measured = parse_measured(args.measured_deg)
     table = tables.tables_for(robot)
     with connect(args, robot, path) as rb:
+        if measured:
+            hold_straight(rb.link)
+            trims = read_trims(rb, table)
+            args.set = [f"{m}={trims.trim_for_measured_us(m, deg):+.6f}" for m, deg in measured]
         if args.set:
             changes = parse_set(args.set, rb)
             trims = read_trims(rb, table)
@@ -462,10 +508,13 @@ class DrivenRun:
     kappa_q32: int
 
 
-def drive_run(setup: MotorSetup, run: PlannedRun, progress=None) -> DrivenRun:
+def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None) -> DrivenRun:
     """Drive one run: pre-steer, `drive R V` refreshed inside the deadman, `drive R 0` after the
     planned ticks, the status polled all along; the commanded distance from those samples. The
-    robot is stopped on any way out."""
+    robot is stopped on any way out. `steered()` is called once the wheels have steered, before
+    anything rolls (the servos hold meanwhile): the person marks the start there, since
+    steering an offset module slides the chassis sideways (10 mm at R = 500 mm for the paper
+    robot), and a circle ends with the wheels as steered, so the slide is in neither mark."""
     link = setup.rb.link
     step, a = calibration.step_q16(run.speed_mm_s), calibration.accel_q16(setup.accel_mm_s2)
     speeds = calibration.run_speeds(step, a, run.drive_ticks)
@@ -474,6 +523,8 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None) -> DrivenRun:
         hold_straight(link)
         link.command(run.line(0))           # the servos swing to the run's steering first
         time.sleep(SETTLE_S)
+        if steered:
+            steered()
         st = link.status()
         kappa = st["k"]
         samples = [(st["t"], st["v"])]
@@ -663,8 +714,8 @@ def _guided(setup: MotorSetup, args) -> int:
             ask = "  distance from the start mark to the point's end position, mm: "
         else:
             turn = "full circle" if setup.turn_deg == 360 else f"{setup.turn_deg:g}° turn"
-            how = (f"{run.name} circle: a {turn} of radius {setup.radius_mm} mm. Mark the floor under the chassis "
-                   "centre A (midway between the four steering axes).")
+            how = (f"{run.name} circle: a {turn} of radius {setup.radius_mm} mm. The wheels steer first; then "
+                   "mark the floor under the chassis centre A (midway between the four steering axes).")
             ask = ("  gap from the start mark to A's end position, mm (+ past the start, - short of it): "
                    if setup.turn_deg == 360 else "  distance from the start mark to A's end position (the chord), mm: ")
         print(f"\n{how}")
@@ -672,7 +723,9 @@ def _guided(setup: MotorSetup, args) -> int:
         if answer == "q":
             print("quit: nothing changed")
             return 0
-        done = drive_run(setup, run)
+        steered = None if run.name == "straight" else (
+            lambda: _prompt("  the wheels have steered: mark the floor under A, then Enter: drive "))
+        done = drive_run(setup, run, steered=steered)
         print(f"  commanded {done.commanded_mm:.1f} mm{_spread(done)}")
         commanded.append(done.commanded_mm)
         measured.append(_ask_mm(ask))
