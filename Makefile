@@ -7,6 +7,8 @@ VENV       := .venv
 PY         := $(VENV)/bin/python
 OMNIGEN    := $(VENV)/bin/omnigen
 PYTEST_ARGS ?=
+# The suite's workers (pytest-xdist): a test file stays on one worker, its fixtures built once.
+PYTEST_WORKERS ?= auto
 
 # Debian packages the targets need (apt-get, via sudo when not root).
 APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc make clang libclang-rt-14-dev tmux
@@ -44,11 +46,11 @@ $(VENV)/.installed: pyproject.toml setup.py
 
 # ---- tests --------------------------------------------------------------------------------
 test: setup
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 # Inner loop: everything but the simavr runs.
 test-quick: setup
-	$(PY) -m pytest -q -m 'not simavr' $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile -m 'not simavr' $(PYTEST_ARGS)
 
 # Committed figures: regenerated only by this target.
 figures: setup

@@ -8,6 +8,7 @@ trace into arrays.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import tempfile
 from dataclasses import dataclass, field
@@ -32,11 +33,13 @@ def harness_binary(build_dir: str | Path = "build") -> Path:
     if out.exists() and out.stat().st_mtime >= newest:
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run(["gcc", *CFLAGS, "-o", str(out), *map(str, sources), *LDLIBS],
+    tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")     # renamed into place: parallel builds
+    proc = subprocess.run(["gcc", *CFLAGS, "-o", str(tmp), *map(str, sources), *LDLIBS],
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise UserError(f"building the simulator harness failed (got: {proc.stderr.strip().splitlines()[-1:]}; "
                         "expected gcc and libsimavr-dev installed: apt-get install gcc libsimavr-dev)")
+    os.replace(tmp, out)
     return out
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import shutil
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -100,8 +102,18 @@ def firmware_for(robot, sched, source_name: str, build_root: str | Path = "build
     out = Path(build_root) / h.hexdigest()[:16]
     elf = out / "omnigen.elf"
     if not elf.exists():
-        write_generated(files, out / "gen")
-        compile_firmware(out / "gen", out)
+        # built aside and renamed into place: a build of the same key running beside this one
+        # (the test suite's workers) never sees a half-written directory
+        tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        write_generated(files, tmp / "gen")
+        compile_firmware(tmp / "gen", tmp)
+        if out.exists() and not elf.exists():
+            shutil.rmtree(out, ignore_errors=True)          # left by a build that was killed
+        try:
+            tmp.rename(out)
+        except OSError:                                     # the other build won: the same files
+            shutil.rmtree(tmp, ignore_errors=True)
     return elf
 
 

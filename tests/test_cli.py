@@ -178,6 +178,23 @@ def test_servo_limit_below_straight_ahead_blames_servo_max_deg(tmp_path):
     assert "link_wheel_angle_deg:" not in proc.stderr
 
 
+def test_angles_for_a_crab_heading_and_its_range():
+    out = json.loads(run_omnigen("angles", "--crab-deg", "24", "--crab-deg", "-10", "--json", check=True).stdout)
+    assert out["crab_range_deg"] == pytest.approx(24.0) and out["results"] == []
+    crab = {c["crab_deg"]: c for c in out["crab"]}
+    # every wheel at phi: each servo its straight-ahead angle (+-12 deg) plus phi, one speed
+    assert {m: v["servo_deg"] for m, v in crab[24.0]["modules"].items()} == \
+        pytest.approx({"FL": 36.0, "FR": 12.0, "RL": 12.0, "RR": 36.0})
+    assert all(v["heading_deg"] == -10.0 and v["speed_ratio"] == 1.0 for v in crab[-10.0]["modules"].values())
+    # the swing into a crab yaws the chassis about -0.394 x phi
+    assert crab[24.0]["swing_yaw_deg"] == pytest.approx(-0.394 * 24, abs=0.1)
+    text = run_omnigen("angles", "--crab-deg", "10", "--radius-mm", "500", check=True).stdout
+    assert "crab_range_deg ±24.00" in text.splitlines()[0]
+    assert "crab +10° (the swing into it yaws the chassis -3.94°" in text and "R = 500 mm" in text
+    assert_one_error_line(run_omnigen("angles", "--crab-deg", "24.5"), "--crab-deg", "24.5", "±24.00°")
+    assert_one_error_line(run_omnigen("angles"), "angles: nothing to compute", "--crab-deg")
+
+
 def test_low_pulse_limit_blames_the_limit_not_the_trim(tmp_path):
     robot = _robot(tmp_path, "pulse_max_us = 2000.0", "pulse_max_us = 1600.0")
     proc = run_omnigen("angles", "--robot", robot, "--radius-mm", "500")
