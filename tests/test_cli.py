@@ -276,7 +276,7 @@ def test_negative_values_parse_as_values():
     (["schedule", "--speed-mm-s", "1e999"], ["--speed-mm-s", "too large"]),
     (["schedule", "--line", "inf"], ["--line", "not finite"]),
     (["tables", "--radius-min-mm", "-inf"], ["--radius-min-mm", "not finite"]),
-    (["angles"], ["the following arguments are required: --radius-mm"]),
+    (["angles"], ["angles: nothing to compute", "--radius-mm", "--crab-deg"]),
 ])
 def test_numbers_that_are_not_numbers(args, fragments):
     assert_one_error_line(run_omnigen(*args), *fragments)

@@ -110,7 +110,8 @@ max_deg = 36.0
 def test_angles_json_contract():
     proc = run_omnigen("angles", "--radius", "500", "--radius", "-800", "--radius", "inf", "--json", check=True)
     out = json.loads(proc.stdout)
-    assert set(out) == {"robot", "radius_min_mm", "radius_straight_mm", "results"}
+    assert set(out) == {"robot", "radius_min_mm", "radius_straight_mm", "crab_range_deg", "results", "crab"}
+    assert out["crab"] == []
     assert out["robot"] == "zheng2013"
     assert [r["radius_mm"] for r in out["results"]] == [500.0, -800.0, None]
     for res in out["results"]:

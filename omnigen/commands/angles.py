@@ -19,7 +19,7 @@ def register(sub) -> None:
                         "repeatable (no default: at least one --radius-mm or --crab-deg)")
     p.add_argument("--crab-deg", type=finite_float, action="append", default=[], metavar="PHI",
                    help="crab: every wheel at heading PHI degrees (> 0 to the left), the chassis translating "
-                        "that way; repeatable, within the robot's crab range (the summary shows it)")
+                        "that way; repeatable, within the robot's crab range (the summary shows it; default: none)")
     p.add_argument("--json", action="store_true", help="print the JSON contract (default: a text table)")
     p.set_defaults(func=run)
 
