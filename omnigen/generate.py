@@ -25,10 +25,11 @@ INPUTS_FORMAT = 1
 def generated_files(robot, source_name: str, sched=None) -> dict[str, str | bytes]:
     """tables.h/.c, schedule.h/.c/.bin, board.h, config.h, settings_table.h/.c. `sched` (a schedule.Schedule)
     replaces the default run (the paper's spiral, 5 turns, at the robot's max speed)."""
-    table = tables.tables_for(robot)
-    files = dict(tables.render_tables(robot, table, source_name))
     if sched is None:
         sched = schedule.schedule_for(robot, schedule.default_path(robot))
+    # the tables of this robot are those the schedule was replayed through (built once)
+    table = getattr(sched, "table", None) or tables.tables_for(robot)
+    files = dict(tables.render_tables(robot, table, source_name))
     files.update(schedule.render_schedule(sched, source_name))
     # The table's straight-ahead OCRs go into config.h, so they equal kin_lookup(0).
     files.update(board.render_board(robot, source_name, table))

@@ -181,6 +181,7 @@ class Schedule:
     segment_s_mm: np.ndarray = field(repr=False)    # segment boundaries along the schedule
     n_min: int = 0              # fit.n_min: the fewest segments any fit within the curvature tolerance has
     refits: int = 0             # how often the check sent the fit back (tolerances halved where it strayed)
+    table: object = field(default=None, repr=False, compare=False)   # the tables it was replayed through
 
     @property
     def length_mm(self) -> float:
@@ -387,7 +388,7 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     image = _encode(robot, segments, rep.ticks, path)
     boundaries = np.concatenate([[0], np.cumsum([seg.length_q16 for seg in segments])]) / 65536
     return Schedule(robot, path, pl, speed, tolerance_mm, tuple(segments), image, rep, dev, boundaries,
-                    n_min(pl, kappa_tol_plan, breaks), refits)
+                    n_min(pl, kappa_tol_plan, breaks), refits, table)
 
 
 def deviation_s_mm(rep: Replay) -> np.ndarray:
