@@ -264,7 +264,7 @@ path, {sched.plan.length_mm / 1000:.1f} m in {sched.duration_s:.0f} s) driven by
   crabbing, so the nearest-point deviation saturates near half the spiral's spacing while the
   drift keeps growing.
 - Reproduce: `make docs-bringup` (`python tools/calibration_measurement.py docs/bringup.md
-  docs/figures`, {m.seconds:.0f} s here; the pty sessions are paced to real time); the targets are
+  docs/figures`, about two minutes: the pty sessions are paced to real time); the targets are
   held by tests/test_calibration_measurement.py.
 
 ![the spiral before and after calibration](figures/{FIGURE})
