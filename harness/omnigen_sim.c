@@ -57,6 +57,8 @@ static void usage(FILE *out)
           "  --reset-at T        reset the MCU (reset pin) at T seconds; repeatable\n"
           "  --trace FILE        JSON-lines trace, default stdout ('-')\n"
           "  --pty               bridge USART0 to a new pty (path printed first), paced\n"
+          "  --baud N            pty: the firmware's line rate; input from a client that set\n"
+          "                      another rate on the pty is dropped, with a warning\n"
           "  --isr-trace         an 'isr' event per interrupt: vector, first and last cycle\n",
           out);
 }
@@ -310,7 +312,7 @@ struct cli {
 static void parse_args(int argc, char **argv, struct cli *cli)
 {
     enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT,
-           OPT_ADC_SCRIPT, OPT_ISR_TRACE };
+           OPT_ADC_SCRIPT, OPT_ISR_TRACE, OPT_BAUD };
     static const int role_opt[ROLE_COUNT] = {'S', 'M', 'D', 'I', 'P'};
     static const struct option opts[] = {
         {"elf", required_argument, 0, 'e'},
@@ -332,6 +334,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         {"trace", required_argument, 0, 'o'},
         {"pty", no_argument, 0, 'p'},
         {"isr-trace", no_argument, 0, OPT_ISR_TRACE},
+        {"baud", required_argument, 0, OPT_BAUD},
         {"help", no_argument, 0, 'h'},
         {0, 0, 0, 0},
     };
@@ -374,6 +377,13 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         case 'o': cli->trace_path = optarg; break;
         case 'p': H.pty_mode = 1; break;
         case OPT_ISR_TRACE: H.isr_trace = 1; break;
+        case OPT_BAUD: {
+            double baud = parse_number("baud", optarg, 1);
+            if (baud > UINT32_MAX)
+                die_usage("bad value '%s' for --baud", optarg);
+            H.baud = (uint32_t)baud;
+            break;
+        }
         case 'h': usage(stdout); exit(0);
         case '?':
             if (!optopt)

@@ -91,6 +91,7 @@ struct harness {
     const char *eeprom_path;
     int pty_mode;
     int pty_master_fd;
+    uint32_t baud;             /* --baud: the firmware's line rate (0: any client rate) */
 
     FILE *trace;
 
@@ -133,6 +134,9 @@ size_t uart_pending_bytes(void);
 void uart_finish(void);
 int pty_open(char *err, size_t err_len);
 void pty_poll(int timeout_ms);
+/* The line rate a client set on the pty (termios2: any rate, not only the Bnnn ones); 0 when
+ * it cannot be read. In pty_baud.c: <asm/termbits.h> cannot share a unit with <termios.h>. */
+uint32_t pty_client_baud(int slave_fd);
 
 /* adc.c: analog inputs */
 #define ADC_SUPPLY_MV 5000     /* AVCC and AREF (and VCC) */

@@ -35,6 +35,7 @@ static struct {
     size_t tx_len;
     uint64_t tx_first_cycle;
     uint64_t pty_dropped_bytes;
+    uint32_t pty_refused_baud; /* the client rate last refused (warned once per rate) */
     int pty_slave_fd;
 } U;
 
@@ -215,6 +216,17 @@ void pty_poll(int timeout_ms)
         return;
     uint8_t buf[PTY_READ_CHUNK];
     ssize_t n = read(H.pty_master_fd, buf, sizeof buf);
-    if (n > 0)
-        uart_queue(buf, (size_t)n, "pty");
+    if (n <= 0)
+        return;
+    uint32_t client = H.baud ? pty_client_baud(U.pty_slave_fd) : 0;
+    if (client && client != H.baud) {
+        /* a UART at another rate would read garbage: refuse the bytes, say why (once per rate) */
+        if (client != U.pty_refused_baud)
+            fprintf(stderr, "omnigen-sim: the pty is set to %u bit/s, the firmware's line to %u: input "
+                            "dropped (open it at the robot's mcu.baud, %u)\n",
+                    (unsigned)client, (unsigned)H.baud, (unsigned)H.baud);
+        U.pty_refused_baud = client;
+        return;
+    }
+    uart_queue(buf, (size_t)n, "pty");
 }

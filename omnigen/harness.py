@@ -44,14 +44,16 @@ def harness_binary(build_dir: str | Path = "build") -> Path:
 
 
 def pin_args(robot) -> list[str]:
-    """The harness's pin lists from the robot's wiring (module order FL, FR, RL, RR)."""
+    """The harness's pin lists from the robot's wiring (module order FL, FR, RL, RR), and its
+    line rate (on a pty, input at another rate is refused)."""
     p = robot.pins
     mods = MODULES
     return ["--servo", ",".join(p.servo[m].name for m in mods),
             "--motor", f"{p.motor_left.name},{p.motor_right.name}",
             "--dir", ",".join(p.dir[m].name for m in mods),
             "--ir", ",".join(p.ir[m].name for m in mods),
-            "--ir-idle", "1" if robot.ir.active_low else "0"]
+            "--ir-idle", "1" if robot.ir.active_low else "0",
+            "--baud", str(robot.mcu.baud)]
 
 
 def _escape(data: bytes) -> str:

@@ -192,6 +192,26 @@ def test_silent_port_is_one_clear_line():
 
 
 @pytest.mark.simavr
+def test_the_pty_refuses_a_client_at_another_baud():
+    """`omnigen sim --pty` runs the firmware's USART at the robot's mcu.baud (38400): a client
+    that opens the pty at 9600 gets nothing through and the simulator says why; at 38400 it
+    talks."""
+    s = PtySim([sys.executable, "-m", "omnigen.cli", "sim", "--robot", str(ROBOT_FILE), *BUILTIN_PATH, "--pty"])
+    try:
+        with serial.Serial(s.port, 9600, timeout=1.5) as wrong:
+            wrong.write(b"version\n")
+            assert wrong.read(64) == b""
+        with serial.Serial(s.port, ROBOT.mcu.baud, timeout=3) as right:
+            right.write(b"\x18version\n")
+            assert right.readline().startswith(b"version ")
+    finally:
+        s.close()
+    err = s.proc.stderr.read()
+    assert "the pty is set to 9600 bit/s, the firmware's line to 38400: input dropped" in err, err
+    assert err.count("input dropped") == 1
+
+
+@pytest.mark.simavr
 def test_busy_port_is_one_clear_line(robot_pty):
     with serial.Serial(robot_pty, 38400, exclusive=True):
         proc = omnigen("status", "--port", robot_pty)
