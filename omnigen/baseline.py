@@ -11,10 +11,6 @@ from __future__ import annotations
 
 import math
 
-import sympy as sp
-from sympy.codegen.ast import float32, real
-from sympy.printing.c import C99CodePrinter
-
 from . import kinematics, target
 from .chassis import MODULES
 from .codegen import render
@@ -23,21 +19,25 @@ from .tables import ocr_limits
 TICK_US = target.SERVO_TICK_US
 
 
-class _FloatPrinter(C99CodePrinter):
-    """C99 printer for single-precision math (sinf, atan2f, sqrtf; float literals)."""
+def _float_printer():
+    """C99 printer for single-precision math (sinf, atan2f, sqrtf; float literals). sympy loads
+    here, not with the module: every omnigen command imports this one through the CLI."""
+    from sympy.codegen.ast import float32, real
+    from sympy.printing.c import C99CodePrinter
 
-    def __init__(self):
-        super().__init__({"type_aliases": {real: float32}})
+    class FloatPrinter(C99CodePrinter):
+        def _print_Pow(self, expr):
+            # x**2 as a multiply: avr-libc's powf would be a strawman.
+            if expr.exp == 2:
+                return f"({self._print(expr.base)}*{self._print(expr.base)})"
+            return super()._print_Pow(expr)
 
-    def _print_Pow(self, expr):
-        # x**2 as a multiply: avr-libc's powf would be a strawman.
-        if expr.exp == 2:
-            return f"({self._print(expr.base)}*{self._print(expr.base)})"
-        return super()._print_Pow(expr)
+    return FloatPrinter({"type_aliases": {real: float32}})
 
 
 def _expressions(geometry):
     """The four model expressions with the robot's constants folded in: functions of r = |R|."""
+    import sympy as sp
     subs = {kinematics.L: sp.Float(geometry.pivot_distance_mm, 17),
             kinematics.alpha: sp.Float(math.radians(geometry.pivot_angle_deg), 17),
             kinematics.l: sp.Float(geometry.link_mm, 17),
@@ -51,8 +51,9 @@ def _expressions(geometry):
 
 def render_baseline(robot, source_name: str) -> dict[str, str]:
     """{"float_kin.c": C source} for `robot`: float_kin_lookup(kappa_q32, &cmd)."""
+    import sympy as sp
     names, exprs = _expressions(robot.geometry)
-    printer = _FloatPrinter()
+    printer = _float_printer()
     temps, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("t"))
     body = [f"const float {sym} = {printer.doprint(val)};" for sym, val in temps]
     body += [f"const float {n} = {printer.doprint(e)};" for n, e in zip(names, reduced)]
