@@ -10,8 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import settings
-from .errors import UserError
+from . import doc_sections, settings
 from .resources import default_robot
 from .robot import load
 
@@ -21,20 +20,10 @@ END = "<!-- END GENERATED: settings -->"
 
 def render(text: str, path: str) -> str:
     """The page with its settings table regenerated."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise UserError(f"{path}: the settings table's markers are missing or out of order (got {text.count(BEGIN)} "
-                        f"BEGIN and {text.count(END)} END; expected one `{BEGIN}` then one `{END}`)")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return f"{head}{BEGIN}\n{settings.markdown_table(load(default_robot()))}{END}{tail}"
+    return doc_sections.replace_section(text, BEGIN, END, settings.markdown_table(load(default_robot())),
+                                        f"{path}: the settings table")
 
 
 def write_docs(path: str | Path) -> bool:
     """Regenerate the table of `path` in place; True if the file changed."""
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    new = render(text, str(path))
-    if new == text:
-        return False
-    p.write_text(new, encoding="utf-8")
-    return True
+    return doc_sections.rewrite(path, lambda text: render(text, str(path)))

@@ -15,11 +15,10 @@ timer's compare-output bits (the harness's `pwm` trace event).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from . import board, harness, identity, link, protocol, sched
+from . import board, doc_sections, harness, identity, link, protocol, sched
 from .errors import UserError
 
 STATES = ("drive", "run", "upload_receive", "upload_wait", "upload_save")
@@ -160,14 +159,5 @@ def markdown(report_: dict) -> str:
 
 def write_docs(path, report_: dict) -> bool:
     """Replace the generated stop-latency block of a page; True if it changed."""
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:
-        raise UserError(f"{p}: markers {BEGIN!r} … {END!r} not found")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    new = head + BEGIN + "\n" + markdown(report_) + END + tail
-    if new != text:
-        p.write_text(new, encoding="utf-8")
-        return True
-    return False
+    return doc_sections.rewrite(path, lambda text: doc_sections.replace_section(text, BEGIN, END,
+                                                                                markdown(report_), str(path)))

@@ -11,6 +11,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import doc_sections
+
 LINE_MAX_CHARS = 64          # longer lines (terminator excluded) are rejected whole
 DATA_MAX_BYTES = 16          # bytes one `data` line carries (core/line.h LINE_DATA_MAX)
 DEFAULT_BAUD = 38400
@@ -284,14 +286,5 @@ def _markdown_tables() -> str:
 
 def write_docs(path: str | Path) -> bool:
     """Replace the generated part of docs/protocol.md; True if the file changed."""
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:
-        raise ValueError(f"{p}: markers {BEGIN!r} … {END!r} not found")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    new = head + BEGIN + "\n" + _markdown_tables() + END + tail
-    if new != text:
-        p.write_text(new, encoding="utf-8")
-        return True
-    return False
+    return doc_sections.rewrite(path, lambda text: doc_sections.replace_section(text, BEGIN, END,
+                                                                                _markdown_tables(), str(path)))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from . import doc_sections
 from .errors import UserError
 from .robot import REQUIRED, SCHEMA, Key
 
@@ -97,22 +98,10 @@ def render(text: str, path: str = "docs/robot.md", schema: dict = SCHEMA) -> str
                         f"{', '.join(f'[{p}]' for p in generated)})")
     for part, table in generated.items():
         begin, end = _BEGIN.format(part), _END.format(part)
-        if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
-            raise UserError(f"{path}: [{part}]: no single pair of markers for its table (got "
-                            f"{text.count(begin)} BEGIN, {text.count(end)} END; expected the lines "
-                            f"{begin!r} and {end!r} where the table goes)")
-        head, rest = text.split(begin, 1)
-        _, tail = rest.split(end, 1)
-        text = head + begin + "\n" + table + end + tail
+        text = doc_sections.replace_section(text, begin, end, table, f"{path}: [{part}]")
     return text
 
 
 def write_docs(path: str | Path) -> bool:
     """Regenerate the tables of `path` in place; True if the file changed."""
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    new = render(text, str(path))
-    if new == text:
-        return False
-    p.write_text(new, encoding="utf-8")
-    return True
+    return doc_sections.rewrite(path, lambda text: render(text, str(path)))

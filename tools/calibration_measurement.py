@@ -35,7 +35,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from omnigen import drive_model, harness, kinematics, plotting, schedule, sim, true_robot  # noqa: E402
+from omnigen import doc_sections, drive_model, harness, kinematics, plotting, schedule, sim, true_robot  # noqa: E402
 from omnigen.chassis import MODULES  # noqa: E402
 from omnigen.robot import load, parse  # noqa: E402
 
@@ -242,8 +242,7 @@ def section(m: Measurement, sched) -> str:
         (f"battery {BATTERY_V[0]} → {BATTERY_V[1]} V, compensated", "battery, compensated"),
     ]
     table = "\n".join(f"| {label} | {m.dev_mm[k]:.2f} | {m.drift_mm[k]:.1f} |" for label, k in rows)
-    return f"""{BEGIN}
-
+    return f"""
 The true robot: servo horns {', '.join(f'{k} {v:+g}°' for k, v in OFFSETS_DEG.items())}, motor sides
 left {GAINS['left']} and right {GAINS['right']} of the model's speed. The paper's spiral (the default
 path, {sched.plan.length_mm / 1000:.1f} m in {sched.duration_s:.0f} s) driven by the compiled firmware in simavr:
@@ -269,18 +268,14 @@ path, {sched.plan.length_mm / 1000:.1f} m in {sched.duration_s:.0f} s) driven by
 
 ![the spiral before and after calibration](figures/{FIGURE})
 
-{END}"""
+"""
 
 
 def main(doc: str, fig_dir: str) -> None:
     import tempfile
     with tempfile.TemporaryDirectory() as tmp:
         m, sched = measure(Path(tmp))
-    text = Path(doc).read_text(encoding="utf-8")
-    if text.count(BEGIN) != 1 or text.count(END) != 1:
-        raise SystemExit(f"{doc}: the markers {BEGIN!r} ... {END!r} are missing or doubled")
-    a, b = text.index(BEGIN), text.index(END) + len(END)
-    Path(doc).write_text(text[:a] + section(m, sched) + text[b:], encoding="utf-8")
+    doc_sections.rewrite(doc, lambda text: doc_sections.replace_section(text, BEGIN, END, section(m, sched), doc))
     Path(fig_dir, FIGURE).write_bytes(plotting.calibration_png(sched, m.paths, m.dev_mm))
 
 
