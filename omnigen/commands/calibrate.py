@@ -136,6 +136,26 @@ def safe_stop(link) -> None:
         pass
 
 
+def run_stopping(link, body, interrupted: str = "", say=print, stop_after: bool = True):
+    """body()'s value, the robot stopped if Ctrl-C, SIGHUP or SIGTERM cut it short (`interrupted`
+    said for Ctrl-C) and, with stop_after, on any way out of it (an error too). Cut short: the
+    exit status, 130 for Ctrl-C, 128 + the signal for a hangup."""
+    try:
+        with hangup_raises():
+            return body()
+    except KeyboardInterrupt:
+        safe_stop(link)
+        if interrupted:
+            say(interrupted)
+        return 130
+    except Hangup as e:
+        safe_stop(link)
+        return e.status
+    finally:
+        if stop_after:
+            safe_stop(link)
+
+
 # ---- servos --------------------------------------------------------------------------------------------
 @dataclass
 class Trims:
@@ -638,16 +658,10 @@ def cmd_motors(args) -> int:
         raise UserError(f"--commanded-mm: not positive (got {args.commanded_mm!r}; expected what --run printed)")
     robot, path = robot_file(args)
     table = tables.tables_for(robot)
-    with connect(args, robot, path) as rb, hangup_raises():
-        try:
-            return _motors(rb, table, args, measured, given_cmd)
-        except KeyboardInterrupt:
-            safe_stop(rb.link)
-            print("\ninterrupted: the robot is stopped; nothing set")
-            return 130
-        except Hangup as e:
-            safe_stop(rb.link)
-            return e.status
+    with connect(args, robot, path) as rb:
+        # each run stops the robot at its own end: nothing more to send after one that ended well
+        return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),
+                            "\ninterrupted: the robot is stopped; nothing set", stop_after=False)
 
 
 def _motors(rb, table, args, measured, given_cmd) -> int:

@@ -20,7 +20,7 @@ import tty
 from .. import kinematics, settings
 from ..chassis import BY_NAME, MODULES
 from ..errors import UserError
-from .calibrate import MODULE_NAMES, Hangup, hangup_raises, hold_straight, safe_stop
+from .calibrate import MODULE_NAMES, hold_straight, run_stopping, safe_stop
 from .config import apply, connect, robot_file
 from .link import _port_args
 
@@ -291,20 +291,14 @@ def cmd_check(args) -> int:
         c = Check(rb)
         c.say(f"omnigen check: the wiring of {rb.link.version['robot']} on {rb.link.port_name}, as {path} says. "
               "Answer each question; Ctrl-C stops the robot and quits.")
-        try:
-            with hangup_raises():
-                for step in STEPS:
-                    if step in steps:
-                        getattr(c, step)()
-        except KeyboardInterrupt:
-            safe_stop(rb.link)
-            c.say("\ninterrupted: the robot is stopped")
-            return 130
-        except Hangup as e:
-            safe_stop(rb.link)
-            return e.status
-        finally:
-            safe_stop(rb.link)
+        def walk():
+            for step in STEPS:
+                if step in steps:
+                    getattr(c, step)()
+
+        code = run_stopping(rb.link, walk, "\ninterrupted: the robot is stopped", c.say)
+        if code is not None:
+            return code
         c.say("\nDone.")
         if c.set:
             c.say("Set (stored in the robot): " + "; ".join(c.set))

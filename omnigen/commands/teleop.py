@@ -17,7 +17,7 @@ import time
 from .. import board, calibration, tables
 from ..errors import UserError
 from .args import finite_float
-from .calibrate import Hangup, hangup_raises, safe_stop, stop
+from .calibrate import run_stopping, stop
 from .config import connect, robot_file
 from .link import _port_args, format_status
 
@@ -180,17 +180,9 @@ def cmd_teleop(args) -> int:
         if not 1 <= step <= max_speed:
             raise UserError(f"--speed-step-mm-s: out of range (got {step:g}; expected 1..{max_speed} mm/s, the "
                             "robot's drive.max_speed_mm_s)")
-        try:
-            with hangup_raises():
-                curses.wrapper(Teleop(rb, table, int(round(step)), args.turn_steps).run)
-        except KeyboardInterrupt:
-            safe_stop(rb.link)
-            print("stopped the robot (Ctrl-C)")
-            return 130
-        except Hangup as e:
-            safe_stop(rb.link)
-            return e.status
-        finally:
-            safe_stop(rb.link)          # whatever ended it: an error too
+        code = run_stopping(rb.link, lambda: curses.wrapper(Teleop(rb, table, int(round(step)), args.turn_steps).run),
+                            "stopped the robot (Ctrl-C)")
+        if code:                        # cut short (the UI's own end, q, is 0)
+            return code
     print("stopped the robot (q)")
     return 0
