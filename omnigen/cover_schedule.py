@@ -552,7 +552,7 @@ class LegsPlan:
 
 
 @dataclass(frozen=True)
-class CoverSchedule:
+class CoverSchedule(S.ScheduleFigures):
     """A room's coverage plan as a schedule: what render_schedule, `omnigen sim` and the
     reports need. `base` is the spiral's schedule.Schedule (None for legs)."""
     robot: object
@@ -576,17 +576,6 @@ class CoverSchedule:
         longer in the schedule by its scrub: steering_speed_factor)."""
         return np.asarray(s_mm, dtype=float) if self.s_map is None else np.interp(s_mm, *self.s_map)
 
-    @property
-    def length_mm(self) -> float:
-        return sum(seg.length_q16 for seg in self.segments) / 65536
-
-    @property
-    def duration_s(self) -> float:
-        return self.replay.ticks / TICK_HZ
-
-    @property
-    def crc(self) -> int:
-        return sched.image_crc(self.image)
 
     @property
     def cusps(self) -> int:

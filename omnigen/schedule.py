@@ -167,8 +167,28 @@ def braking_mm(from_mm_s: float, to_mm_s: float, accel_mm_s2: float) -> float:
 
 
 # ---- the whole pipeline --------------------------------------------------------------------------------
+class ScheduleFigures:
+    """What every schedule's segments, replay and image give: a path's Schedule and a room's
+    CoverSchedule alike."""
+    segments: tuple
+    image: bytes
+    replay: object
+
+    @property
+    def length_mm(self) -> float:
+        return sum(seg.length_q16 for seg in self.segments) / 65536
+
+    @property
+    def duration_s(self) -> float:
+        return self.replay.ticks / TICK_HZ
+
+    @property
+    def crc(self) -> int:
+        return sched.image_crc(self.image)
+
+
 @dataclass(frozen=True)
-class Schedule:
+class Schedule(ScheduleFigures):
     robot: object
     path: Path
     plan: Plan
@@ -183,17 +203,6 @@ class Schedule:
     refits: int = 0             # how often the check sent the fit back (tolerances halved where it strayed)
     table: object = field(default=None, repr=False, compare=False)   # the tables it was replayed through
 
-    @property
-    def length_mm(self) -> float:
-        return sum(seg.length_q16 for seg in self.segments) / 65536
-
-    @property
-    def duration_s(self) -> float:
-        return self.replay.ticks / TICK_HZ
-
-    @property
-    def crc(self) -> int:
-        return sched.image_crc(self.image)
 
     def departure_at(self) -> tuple[float, float, float, float]:
         """(mm, s_mm, x_mm, y_mm): the plan's largest distance from the ideal path, where along
