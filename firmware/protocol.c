@@ -2,8 +2,10 @@
  *
  * Every line gets exactly one reply, in order. A parsed command is executed as soon as what it
  * needs is there (room in the TX ring for a command that prints a line, room in the EEPROM
- * queue for a `data` chunk); its reply waits in a short queue of owed replies, so `stop` and
- * `pause` act at once (even behind a command that waits), and only their replies wait. */
+ * queue for a `data` chunk); its reply waits in a short queue of owed replies, so `pause` acts
+ * at once (even behind a command that waits), and only its reply waits. A `stop` line never
+ * gets here: the receive interrupt acts on it as on the stop byte (core/rx.h), whatever is
+ * queued before it, and its `ok` is owed after the replies of the lines already executed. */
 #include "protocol.h"
 
 #include <avr/pgmspace.h>
@@ -34,6 +36,7 @@ static uint8_t line_ready;  /* a complete line waits in rx_line */
 static line_cmd_t held_cmd; /* parsed, waiting for what it needs; static: a `data` chunk may wait here */
 static uint8_t held;
 static uint8_t owed[OWED_MAX], owed_n;
+static uint16_t stop_oks; /* `ok`s of `stop` lines the interrupt acted on, after owed[] */
 static uint8_t reset_cause;
 static uint16_t bad_lines, refused;
 static uint16_t telemetry_ticks, telemetry_count;
@@ -143,6 +146,11 @@ static void flush_owed(void)
         owed_n--;
         for (uint8_t i = 0; i < owed_n; i++)
             owed[i] = owed[i + 1];
+    }
+    /* No line is taken while these are owed (protocol_poll), so they stay in order. */
+    while (!owed_n && stop_oks && uart_tx_free() >= PROTOCOL_SHORT_REPLY) {
+        reply(LINE_OK);
+        stop_oks--;
     }
 }
 
@@ -324,7 +332,8 @@ static uint8_t execute(const line_cmd_t *cmd)
 }
 
 /* A realtime stop: everything received before it is gone (the partial line, a complete one
- * not yet parsed, the command waiting); replies owed for commands already executed stay. */
+ * not yet parsed, the command waiting, a `data` chunk waiting for EEPROM room among them);
+ * replies owed for commands already executed stay, and each `stop` line is owed one `ok`. */
 static void flush(void)
 {
     line_init(&rx_line);
@@ -337,13 +346,16 @@ static void flush(void)
         owed_n = j;
         held = 0;
     }
+    const uint8_t lines = uart_rx_stop_lines();
+    stop_oks = (uint16_t)(stop_oks + lines > 0xffffu ? 0xffffu : stop_oks + lines);
     control_stop();
 }
 
-/* Received bytes into the line buffer, up to the end of one line. */
+/* Received bytes into the line buffer, up to the end of one line; a stop behind a complete line
+ * is taken first, so nothing received before it runs. */
 static void take_bytes(void)
 {
-    while (!line_ready) {
+    while (!line_ready || uart_rx_flush_pending()) {
         uint8_t byte = 0;
         const uint8_t got = uart_rx_pop(&byte);
         if (got == RX_NONE)
@@ -372,8 +384,8 @@ static uint8_t parse_line(line_cmd_t *cmd)
 
 uint8_t protocol_poll(void)
 {
-    flush_owed();
     take_bytes();
+    flush_owed();
     if (held) {
         if (can_execute(&held_cmd)) {
             const uint8_t code = execute(&held_cmd);
@@ -393,7 +405,7 @@ uint8_t protocol_poll(void)
         }
         return 0;
     }
-    if (!line_ready || owed_n >= OWED_MAX)
+    if (!line_ready || owed_n >= OWED_MAX || stop_oks)
         return 0;
     uint8_t code = parse_line(&held_cmd);
     if (code == LINE_OK) {
@@ -413,11 +425,13 @@ uint8_t protocol_poll(void)
 
 uint8_t protocol_has_work(void)
 {
-    if (owed_n && owed[0] != OWED_HELD && uart_tx_free() >= PROTOCOL_SHORT_REPLY)
+    if (uart_rx_flush_pending())
+        return 1;
+    if (((owed_n && owed[0] != OWED_HELD) || (!owed_n && stop_oks)) && uart_tx_free() >= PROTOCOL_SHORT_REPLY)
         return 1;
     if (held) /* the EEPROM interrupt or the TX interrupt that makes room also wakes the loop */
         return can_execute(&held_cmd) || (line_ready && line_is_urgent(&rx_line));
-    return line_ready ? owed_n < OWED_MAX : uart_rx_pending();
+    return line_ready ? owed_n < OWED_MAX && !stop_oks : uart_rx_pending();
 }
 
 void protocol_tick(void)
@@ -431,7 +445,7 @@ void protocol_tick(void)
     telemetry_count = 0;
     /* Whole lines or none, and none while a reply is owed: a period shorter than the link can
      * carry drops telemetry lines, never delays replies. */
-    if (held || owed_n || uart_tx_free() < PROTOCOL_LINE_CHARS)
+    if (held || owed_n || stop_oks || uart_tx_free() < PROTOCOL_LINE_CHARS)
         return;
     out_t o = {.n = 0};
     status_line(&o, PSTR("tlm"));

@@ -29,7 +29,8 @@ ISR(USART0_RX_vect)
     uint8_t byte = UDR0;
     if (status & (1U << FE0)) /* a garbled byte: NUL makes its line a bad-byte error */
         byte = 0;
-    /* DOR: the hardware dropped bytes before this one. The stop byte acts here, at once. */
+    /* DOR: the hardware dropped bytes before this one. The stop byte and a `stop` line act
+     * here, at once. */
     if (rx_push(&rx, byte, (uint8_t)(status & (1U << DOR0))))
         control_estop_isr();
 }
@@ -42,6 +43,16 @@ uint8_t uart_rx_pop(uint8_t *byte)
 uint8_t uart_rx_pending(void)
 {
     return rx_pending(&rx);
+}
+
+uint8_t uart_rx_flush_pending(void)
+{
+    return rx_flush_pending(&rx);
+}
+
+uint8_t uart_rx_stop_lines(void)
+{
+    return rx_stop_lines(&rx);
 }
 
 uint16_t uart_rx_lost(void)

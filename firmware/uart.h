@@ -1,5 +1,5 @@
 /* USART0 (PE0 RXD0, PE1 TXD0), 8N1 at CONFIG_BAUD. RX by interrupt into the ring of core/rx.h
- * (loss marks, the realtime stop byte acted on in the interrupt); TX through a ring emptied by
+ * (loss marks, the realtime stop byte and `stop` lines acted on in the interrupt); TX through a ring emptied by
  * the data-register-empty interrupt: writers never wait, so the control tick is never blocked
  * by the link. */
 #ifndef UART_H
@@ -16,6 +16,10 @@ void uart_init(void);
  * realtime stop (everything received before it is gone), RX_NONE. */
 uint8_t uart_rx_pop(uint8_t *byte);
 uint8_t uart_rx_pending(void);
+/* A realtime stop (the byte or a `stop` line) waits for uart_rx_pop: nothing before it runs. */
+uint8_t uart_rx_flush_pending(void);
+/* After RX_FLUSH: `stop` lines the stops ended (each owed one `ok`). */
+uint8_t uart_rx_stop_lines(void);
 /* Bytes dropped since reset (saturates). */
 uint16_t uart_rx_lost(void);
 /* Free space in the TX ring. */

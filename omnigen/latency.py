@@ -118,6 +118,61 @@ def measure_case(robot, elf, state: str, kind: str, image: bytes) -> Case:
     return Case(state, kind, tuple(out))
 
 
+# `stop` at the end of one write of several lines (a terminal paste, a host that does not wait
+# for replies), behind a live `drive`: (line, count, telemetry period ms or 0).
+BURSTS = (("?", 3, 0), ("?", 3, 20), ("?", 6, 0), ("?", 6, 20), ("?", 25, 0), ("?", 25, 20),
+          ("version", 4, 0), ("version", 4, 20), ("get 0", 12, 0), ("get 0", 12, 20))
+BURST_PHASES = 5             # bursts per case, 3.1 ms apart in phase
+
+
+@dataclass(frozen=True)
+class Burst:
+    line: str
+    count: int
+    telemetry_ms: int
+    latencies_s: tuple       # per burst: PWM off after the stop line's last byte
+    replies: tuple           # per burst: the lines sent after it began (telemetry apart)
+
+
+def measure_burst(robot, elf, line: str, count: int, telemetry_ms: int) -> Burst:
+    """`drive inf 100` refreshed inside its deadman, then BURST_PHASES times one write of
+    `count` × `line` and `stop`; the PWM off after the stop line's last byte, and the replies to
+    each burst (the lines the stop dropped get none, the stop one `ok`)."""
+    burst = (line + "\n").encode() * count + b"stop\n"
+    events = [(0.05, f"telemetry {telemetry_ms}\n".encode())]
+    pushes, t = [], 0.3
+    for k in range(BURST_PHASES):
+        events += [(t, b"drive inf 100\n"), (t + 0.3, b"drive inf 100\n")]
+        t_burst = t + 0.5 + k * 0.0031
+        events.append((t_burst, burst))
+        pushes.append(t_burst)
+        t += 1.2
+    tr = harness.run(elf, t, robot=robot, uart=events)
+    if tr.resets:
+        raise UserError(f"{elf}: the firmware reset during the stop-burst run ({tr.resets[0]})")
+    starts = [at for at, data in tr.uart_rx if data == burst]
+    if len(starts) != BURST_PHASES:
+        raise UserError(f"{elf}: {len(starts)} bursts reached the UART (expected {BURST_PHASES})")
+    off = np.array(sorted(at for at, _, on in tr.pwm if not on), dtype=np.int64)
+    on = np.array(sorted(at for at, _, on_ in tr.pwm if on_), dtype=np.int64)
+    cpb = byte_cycles(robot)
+    lat, replies = [], []
+    timed = [(at, text) for at, text in tr.uart_tx if not text.startswith("tlm")]
+    for i, at in enumerate(starts):
+        t_last = at + len(burst) * cpb
+        running = on[on <= t_last]
+        last_off = off[off <= t_last]
+        if not len(running) or (len(last_off) and last_off[-1] > running[-1]):
+            raise UserError(f"{elf}: the motors were not running when the stop behind {count} × {line!r} arrived")
+        after = off[off >= t_last]
+        if not len(after):
+            raise UserError(f"{elf}: the motors never stopped after the stop behind {count} × {line!r}")
+        lat.append((after[0] - t_last) / tr.freq_hz)
+        end = at + int(0.4 * tr.freq_hz)          # before the next drive refresh
+        replies.append(tuple(text for t_tx, text in timed if at <= t_tx < end))
+    return Burst(line, count, telemetry_ms, tuple(lat), tuple(replies))
+
+
 def measure(robot, elf, table) -> list[Case]:
     image = _upload_image(robot, table)
     return [measure_case(robot, elf, state, kind, image) for state in STATES for kind in ("line", "byte")]

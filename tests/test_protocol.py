@@ -105,3 +105,43 @@ def test_a_stray_stop_byte_during_an_upload_stops_but_keeps_the_upload(elf, tabl
     tr = harness.run(elf, t + 1.7, robot=ROBOT, uart=events, eeprom=tmp_path / "ee.bin")
     st = status_lines(tr)[-1]
     assert (st["mode"], st["up"], st["src"], st["scrc"]) == ("idle", "done", "stored", sched.image_crc(image))
+
+
+@pytest.mark.parametrize("line,count", [("?", 3), ("?", 6), ("?", 25), ("version", 4), ("get 0", 12)])
+def test_a_stop_line_behind_a_burst_acts_at_once(elf, line, count):
+    """`stop` at the end of one write of `count` lines behind a live drive, with and without
+    telemetry every tick: PWM off within 2 ms of its last byte at every phase; the lines the stop
+    dropped get no reply, those executed before it keep theirs, and the stop gets one `ok`, last."""
+    for telemetry_ms in (0, 20):
+        b = latency.measure_burst(ROBOT, elf, line, count, telemetry_ms)
+        print(f"\nstop behind {count} × {line!r}, telemetry {telemetry_ms} ms: "
+              f"{max(b.latencies_s) * 1e3:.3f} ms worst of {len(b.latencies_s)}")
+        assert len(b.latencies_s) == latency.BURST_PHASES
+        assert max(b.latencies_s) <= latency.TARGET_LINE_MS / 1e3
+        assert min(b.latencies_s) > 0
+        word = {"?": "status", "version": "version", "get 0": "val"}[line]
+        for got in b.replies:
+            # each line executed before the stop: its report and `ok`; the stop: one `ok`, last
+            reports = [r for r in got if r.startswith(word + " ")]
+            assert got[-1] == "ok" and set(got) - set(reports) == {"ok"}, got
+            assert got.count("ok") == len(reports) + 1 and len(reports) < count, got
+
+
+def test_the_stop_byte_drops_a_waiting_chunk_and_the_lines_behind_it(elf, table):
+    """`load` and chunks in one write (the last chunk waits for EEPROM room), `drive inf 100`
+    behind them, then the stop byte: neither the waiting chunk nor the drive runs or is
+    answered; the lines executed before keep their `ok`s; the upload has only their bytes."""
+    image = latency._upload_image(ROBOT, table)
+    chunks = [line for _, line in link.data_lines(image)]
+    burst = "".join(line + "\n" for line in [link.load_line(image), *chunks[:3], "drive inf 100"]).encode()
+    cpb = latency.byte_cycles(ROBOT) / target.F_CPU_HZ
+    t0 = 0.3
+    tr = harness.run(elf, 1.5, robot=ROBOT, uart=[(t0, burst), (t0 + len(burst) * cpb + 0.0005, bytes([protocol.STOP_BYTE])),
+                                                (1.2, b"?\n")])
+    got = replies(tr)
+    st = status_lines(tr)[-1]
+    executed = got[:-1]                                  # the last `ok` is the `?`'s
+    assert set(executed) == {"ok"} and 1 <= len(executed) <= 3, got   # load + at most 2 chunks
+    assert st["mode"] == "idle" and st["up"] == "recv"
+    assert st["upn"] == 16 * (len(executed) - 1), (st["upn"], got)
+    assert not [t for t, _, on in tr.pwm if on], "the drive behind the stop byte ran"

@@ -93,3 +93,35 @@ def test_random_binary_floods(driver):
     for _ in range(40):
         wire = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 4000)))
         feed(driver, rng.randint(1, 64), rng.randint(1, 64), rng.randrange(256), wire)
+
+
+@pytest.fixture(scope="module")
+def matcher(tmp_path_factory):
+    return build_host("stopmatch_driver", tmp_path_factory.mktemp("stop"), core=("rx.c", "line.c", "bytes.c"),
+                      sanitize=True)
+
+
+def test_the_interrupts_stop_matcher_agrees_with_the_parser(matcher):
+    """Every line of up to 6 bytes over the bytes that matter, `stop` padded past the length
+    limit, and 2·10^6 random bytes with hardware losses: the interrupt's matcher fires exactly on
+    the lines line_parse() takes as `stop` (the driver aborts on the first disagreement)."""
+    out = {}
+    for seed in (1, 7):
+        for line in execute(matcher, (seed, 1_000_000), timeout=120).stdout.decode().splitlines():
+            part, _, n_lines, _, n_stops = line.split()
+            out[part] = (int(n_lines), int(n_stops))
+            assert int(n_lines) > 1000 and int(n_stops) > 0, line
+    # 14^0 + ... + 14^6 lines; `stop` padded: every (lead, trail) fitting 64 characters, twice
+    assert out["exhaustive"][0] == sum(14 ** k for k in range(7))
+    assert out["padded"][1] == 2 * sum(1 for lead in range(72) for trail in range(80 - 4 - lead) if lead + 4 + trail <= 64)
+
+
+def test_a_stop_line_drops_what_came_before_it_and_is_answered_once(driver):
+    """Behind lines the loop has not taken (it takes nothing until the end): only the stop's `ok`,
+    then what follows; a half line before it is dropped too; two stop lines, two `ok`s."""
+    wire = b"drive inf 100\n?\nversion\n  StOp \r\n?\n"
+    assert [r[:2] for r in feed(driver, 64, 1, 0, wire)] == [(0, 2), (0, 6)]
+    assert [r[:2] for r in feed(driver, 64, 1, 0, b"drive inf" + b"stop\n")] == [(15, 0)]   # one line: `drive` short of an argument
+    assert [r[:2] for r in feed(driver, 64, 1, 0, b"drive inf\x18stop\nstop\n")] == [(0, 2), (0, 2)]
+    # a loss inside the stop line (pattern 0x8a: before wire byte 2) makes it no stop (error:12)
+    assert [r[:2] for r in feed(driver, 1, 64, 0x8a, b"\nstop\n")][-1] == (12, 0)

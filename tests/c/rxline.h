@@ -10,7 +10,11 @@
  *   - when any byte of it was lost on the way (or the newline before it, which merged two lines),
  *     its reply is a line-kind error (10..19): it executes nothing, whatever the bytes say;
  *   - otherwise its reply and command are those of the same line parsed whole;
- * and the realtime stop drops every byte that came before it and was not yet taken. */
+ * and the realtime stop drops every byte that came before it and was not yet taken. The
+ * interrupt's `stop`-line matcher fires exactly on the wire's lines (from a newline, cancel or
+ * stop, no hardware loss in them) that line_parse() parses as `stop`: every one it fires on is
+ * checked against the parser, and a `stop` line that reaches the parser whole means it missed
+ * one. Each stop line is answered (code 0, kind stop) where the consumer takes its flush. */
 #ifndef TESTS_RXLINE_H
 #define TESTS_RXLINE_H
 
@@ -33,7 +37,9 @@ typedef struct {
     uint8_t dropped[RXLINE_MAX];  /* input byte i never reached the ring, or a loss came before it */
     size_t start;                 /* input index where the line being parsed began: after the last
                                      newline, cancel or stop the parser took */
-    size_t last_stop;             /* input index of the last stop byte pushed */
+    size_t last_stop;             /* input index of the last stop byte or stop line pushed */
+    size_t wire_start;            /* input index where the wire's current line began */
+    int wire_hw_lost;             /* a hardware loss since wire_start */
     size_t replies;
     rxline_reply_fn reply;
     const uint8_t *wire;
@@ -69,6 +75,14 @@ static void rxline_take(rxline_t *s, unsigned budget)
         if (got == RX_FLUSH) {
             line_init(&s->line);
             s->start = s->last_stop + 1;
+            for (uint8_t k = rx_stop_lines(&s->ring); k; k--) {
+                line_cmd_t stop;
+                memset(&stop, 0, sizeof stop);
+                stop.kind = LINE_CMD_STOP;
+                s->replies++;
+                if (s->reply)
+                    s->reply(LINE_OK, &stop, 0);
+            }
             continue;
         }
         if (got == RX_LOST) {
@@ -92,6 +106,8 @@ static void rxline_take(rxline_t *s, unsigned budget)
         } else {
             line_cmd_t want;
             if (rxline_reference(s, s->start, at, &want) != code || want.kind != cmd.kind)
+                abort();
+            if (cmd.kind == LINE_CMD_STOP) /* whole from the wire's line start: the matcher missed it */
                 abort();
         }
         s->replies++;
@@ -131,8 +147,24 @@ static size_t rxline_run(rxline_t *s, const uint8_t *data, size_t size, rxline_r
         }
         if (hw_lost && (byte == RX_STOP_BYTE || full)) /* the loss sits before this byte */
             pending = byte != RX_STOP_BYTE;
-        if (rx_push(&s->ring, byte, hw_lost) != (byte == RX_STOP_BYTE))
+        if (hw_lost)
+            s->wire_hw_lost = 1;
+        const uint8_t pushed = rx_push(&s->ring, byte, hw_lost);
+        if (byte == RX_STOP_BYTE ? pushed != RX_PUSH_STOP_BYTE : pushed == RX_PUSH_STOP_BYTE)
             abort();
+        if (pushed == RX_PUSH_STOP_LINE) {
+            line_cmd_t want;
+            if (byte != '\n' || s->wire_hw_lost || rxline_reference(s, s->wire_start, i, &want) != LINE_OK
+                || want.kind != LINE_CMD_STOP)
+                abort(); /* the matcher fired on a line the parser does not take as `stop` */
+            s->dropped[i] = 0;
+            pending = 0;
+            s->last_stop = i;
+        }
+        if (byte == '\n' || byte == LINE_CANCEL_BYTE || byte == RX_STOP_BYTE) {
+            s->wire_start = i + 1;
+            s->wire_hw_lost = 0;
+        }
         if ((i + 1) % pace == 0)
             rxline_take(s, budget);
     }
