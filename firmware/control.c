@@ -15,6 +15,7 @@
 #include "schedule.h"
 #include "servo.h"
 #include "store.h"
+#include "swing.h"
 #include "tables.h"
 #include "upload.h"
 
@@ -41,7 +42,18 @@ static uint8_t live_steer;
 static int32_t live_value;      /* kappa_q32 or phi_cdeg */
 static int32_t target_q16;      /* requested chassis step, signed */
 static uint16_t deadman_ticks;  /* ticks left before it stops by itself */
-static uint8_t live_settle;     /* ticks left with the motors off after a switch arc <-> crab */
+/* The servos' swing (core/swing.h, the one rule; twin: omnigen.control.swing_ticks): the servo
+ * target the tick staged last, and the ticks left before the servos have reached it. Counted
+ * down every tick whatever the mode; a live drive keeps its motors off while it lasts. */
+static const swing_params_t swing = {
+    .full_ticks = CONFIG_SETTLE_TICKS,
+    .free_cdeg = CONFIG_SWING_FREE_CDEG,
+    .dead_q16 = CONFIG_SWING_DEAD_Q16,
+    .q16_per_cdeg = CONFIG_SWING_Q16_PER_CDEG,
+};
+static uint8_t swing_steer;
+static int32_t swing_value;
+static uint8_t swing_left;
 /* obstacle hold */
 static uint16_t clear_ticks;    /* consecutive clear samples of the sensors that held */
 static uint8_t hold_facing;
@@ -104,6 +116,10 @@ void control_init(void)
 {
     st.mode = CONTROL_IDLE;
     motor_off();
+    /* after a reset the servos may be anywhere: the whole range before a drive moves */
+    swing_steer = CONTROL_STEER_ARC;
+    swing_value = 0;
+    swing_left = CONFIG_SETTLE_TICKS;
     /* straight ahead with the calibration in force (settings_init ran): from the first frame on */
     kin_lookup(0, &cmd);
     cmd_steer = CONTROL_STEER_ARC;
@@ -178,7 +194,7 @@ static uint8_t prepare(void)
         steer = steer_of(ahead_out.flags);
         value = ahead_out.a;
         speed = speed_of(&ahead_out);
-    } else if (st.mode == CONTROL_DRIVE && !live_settle) {
+    } else if (st.mode == CONTROL_DRIVE && !swing_left) {
         steer = live_steer;
         value = live_value;
         speed = ramp(st.speed_q16, target_q16);
@@ -229,15 +245,12 @@ static uint32_t step_of(uint32_t speed_mm_s)
 }
 
 /* A live command: `steer`, `value`, the chassis step signed. A switch between arc and crab
- * stops the motors while the servos swing (as a cusp does). */
+ * stops the motors at once; the tick keeps them off while the servos swing (the swing rule). */
 static void live(uint8_t steer, int32_t value, int32_t target)
 {
     if (st.steer != steer) { /* the servos swing from one kind of steering to the other */
         st.speed_q16 = 0;
         motor_off();
-        live_settle = CONFIG_SETTLE_TICKS;
-    } else if (st.mode != CONTROL_DRIVE) {
-        live_settle = 0;
     }
     st.mode = CONTROL_DRIVE;
     live_steer = steer;
@@ -403,11 +416,6 @@ static void tick_drive(void)
     deadman_ticks--;
     st.steer = live_steer;
     st.steer_value = live_value;
-    if (live_settle) {
-        live_settle--;
-        st.speed_q16 = 0;
-        return;
-    }
     if (obstacle_holds(facing_of(st.speed_q16 != 0 ? st.speed_q16 : target_q16))) {
         st.speed_q16 = 0; /* motors off in this tick, not at the next frame (control_tick) */
         return;
@@ -471,6 +479,22 @@ void control_tick(uint8_t elapsed)
         tick_drive();
     else if (st.mode == CONTROL_RUN)
         tick_run();
+
+    /* The swing rule: a new servo target needs the time its swing takes (core/swing.h), on top
+     * of what is left of the last one. A run settles by its own schedule (its start settles the
+     * whole range; its cusps as planned); a live drive waits here. */
+    if (st.steer != swing_steer || st.steer_value != swing_value) {
+        const uint8_t need = swing_ticks(&swing, swing_steer, swing_value, st.steer, st.steer_value);
+        if (need > swing_left)
+            swing_left = need;
+        swing_steer = st.steer;
+        swing_value = st.steer_value;
+    }
+    if (swing_left) {
+        swing_left--;
+        if (st.mode == CONTROL_DRIVE)
+            st.speed_q16 = 0;
+    }
 
     /* The servo commands are a pure function of (steer, value) and the calibration: while they
      * hold (a drive, straight stretches, idle) the last result stands. */

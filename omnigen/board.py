@@ -188,6 +188,9 @@ class FirmwareConfig:
     presteer_ms: float
     lead_q8: int                # the lead position: half a step (the frame's middle) + the pre-steer
     settle_ticks: int           # `run`: steer before the motors go (dead time + the whole range)
+    swing_free_cdeg: int        # a crab change the servos turn within one tick (no settle)
+    swing_dead_q16: int         # the servo's dead time, ticks·2^16, rounded up
+    swing_q16_per_cdeg: int     # its slew, ticks·2^16 per 0.01 deg, rounded up
     drive_timeout_ms: float
     drive_timeout_ticks: int
     ir_active_low: bool
@@ -239,6 +242,9 @@ def firmware_config(robot, table=None) -> FirmwareConfig:
         accel_mm_s2=robot.drive.accel_mm_s2, accel_step_q16=accel_step_q16(robot),
         presteer_ms=sv.presteer_ms, lead_q8=round((0.5 + sv.presteer_ms / 1000 * TICK_HZ) * 256),
         settle_ticks=math.ceil((sv.dead_time_ms / 1000 + 2 * sv.max_deg / sv.slew_deg_per_s) * TICK_HZ),
+        swing_free_cdeg=min(0xFFFF, math.floor(sv.slew_deg_per_s / TICK_HZ * 100)),
+        swing_dead_q16=math.ceil(sv.dead_time_ms / 1000 * TICK_HZ * Q16),
+        swing_q16_per_cdeg=math.ceil(Q16 * TICK_HZ / (100 * sv.slew_deg_per_s)),
         drive_timeout_ms=robot.drive.drive_timeout_ms,
         drive_timeout_ticks=max(1, math.ceil(robot.drive.drive_timeout_ms * TICK_HZ / 1000)),
         ir_active_low=robot.ir.active_low, clear_ms=robot.ir.clear_ms,

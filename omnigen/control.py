@@ -12,6 +12,11 @@ OCRs and motor counts frame j+1 carries; a tick that stops the motors does so at
 frame j — unless the run stopped by itself (a cusp's settle, the end): then frame j still
 carries the last step tick j-1 staged, and the motors stop at frame j+1 (motor_off_at_frame).
 Idle frames before `run` are not modelled (servos straight, motors off).
+
+The servos' swing (firmware/core/swing.h, `swing_ticks` here): every change of the staged servo
+target needs the time its swing takes, counted down every tick whatever the mode; a live drive
+keeps its motors off while it lasts, a run settles by its own schedule. The twin keeps the same
+count (`Control.swing_left`), so a run's frames are as before.
 """
 from __future__ import annotations
 
@@ -59,6 +64,23 @@ class Tick:
     obstacle: bool
 
 
+def swing_ticks(cfg, steer_from: int, value_from: int, steer_to: int, value_to: int) -> int:
+    """core/swing.c: ticks the motors stay off after the servo target changes (cfg: the
+    FirmwareConfig's settle_ticks and swing_*). A switch of steering kind: the whole range; a crab
+    change beyond one tick's slew: dead time + change / slew, rounded up, at most the whole
+    range; anything else (arc to arc, a small crab change): none."""
+    if steer_from != steer_to:
+        return cfg.settle_ticks
+    if steer_to != CONTROL_STEER_CRAB:
+        return 0
+    d = abs(value_to - value_from)
+    if d <= cfg.swing_free_cdeg:
+        return 0
+    if d > 0x7FFF:
+        return cfg.settle_ticks
+    return min(cfg.settle_ticks, (cfg.swing_dead_q16 + d * cfg.swing_q16_per_cdeg + 0xFFFF) >> 16)
+
+
 class Control:
     """control.c's run-mode state: `control_run()`, then `control_tick(ir)` per tick."""
 
@@ -70,6 +92,9 @@ class Control:
         self.motor = Motor.from_config(cfg)
         self.lead_q8 = cfg.lead_q8
         self.settle_ticks = cfg.settle_ticks
+        self.cfg = cfg
+        # the swing after a reset (control_init): servos anywhere, the whole range
+        self.swing_steer, self.swing_value, self.swing_left = CONTROL_STEER_ARC, 0, cfg.settle_ticks
         self.settings_apply(values or [s.default for s in settings_mod.specs(robot)])
 
     def settings_apply(self, values: list[int]) -> None:
@@ -138,11 +163,22 @@ class Control:
         self.run_stopped = out.ds_q16 == 0           # settling at a cusp
         return False
 
+    def swing_tick(self) -> None:
+        """control_tick's swing rule: the larger of what is left and what the new target needs,
+        then one tick less (a live drive's motors held meanwhile: no live drive in the twin)."""
+        if (self.steer, self.steer_value) != (self.swing_steer, self.swing_value):
+            need = swing_ticks(self.cfg, self.swing_steer, self.swing_value, self.steer, self.steer_value)
+            self.swing_left = max(self.swing_left, need)
+            self.swing_steer, self.swing_value = self.steer, self.steer_value
+        if self.swing_left:
+            self.swing_left -= 1
+
     def control_tick(self, ir: int = 0) -> Tick:
         self.ir = ir
         self.obstacle_track()
         self.run_stopped = False
         held = self.tick_run() if self.mode == CONTROL_RUN else False
+        self.swing_tick()
         if self.cmd_key != (self.steer, self.steer_value):
             lookup = kin.kin_crab if self.steer == CONTROL_STEER_CRAB else kin.kin_lookup
             ocr, ratio = lookup(self.table, [self.steer_value], self.modules)

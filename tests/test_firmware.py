@@ -439,13 +439,14 @@ def test_reset_state_is_straight_and_stopped(fw):
 def test_drive_500_matches_the_float_model(fw, radius):
     speed = 100
     cmd = b"drive %d %d\n" % (radius, speed)
-    tr = sim(fw, 1.7, uart=[(0.05, cmd), (0.6, cmd), (1.1, cmd)])
+    # from 0.3 s: after the reset's settle (the servos may be anywhere: the whole range)
+    tr = sim(fw, 2.0, uart=[(0.3, cmd), (0.85, cmd), (1.4, cmd)])
     assert [l for _, l in replies(tr)] == ["ok", "ok", "ok"]
     kappa_q32 = round(2**32 / radius)
     want = fw.expected_ocr(kappa_q32)
     floats = fw.float_pulse_us(1.0 / radius)
     for ch in range(4):
-        w = pulses_between(tr, ch, 0.2, 1.6)
+        w = pulses_between(tr, ch, 0.45, 1.9)
         assert np.all(w == (want[ch] + 1) * CYCLES_PER_TICK), (ch, np.unique(w))
         assert abs(w[0] / 16 - floats[ch]) <= 0.5, (ch, w[0] / 16, floats[ch])
     print(f"\nR = {radius} mm: pulses {[(int(v) + 1) / 2 for v in want]} µs, float {np.round(floats, 3).tolist()} µs")
@@ -455,7 +456,7 @@ def test_drive_500_matches_the_float_model(fw, radius):
     counts = []
     for side in (0, 1):
         m = tr.motor[side]
-        sel = (m["t"] >= 0.62 * F_CPU) & (m["t"] < 1.62 * F_CPU)
+        sel = (m["t"] >= 0.87 * F_CPU) & (m["t"] < 1.87 * F_CPU)
         c = np.round(m["pulse_duty"][sel] * 256)
         assert len(c) == 50 and np.all(c == np.round(c))
         want_counts = speed * ratio[side] / 540.0 * 256

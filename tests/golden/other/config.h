@@ -59,6 +59,11 @@
 /* `run` first steers the servos to the start's curvature, motors off, for this many ticks:
  * servo.dead_time_ms + 2·servo.max_deg / servo.slew_deg_per_s, rounded up */
 #define CONFIG_SETTLE_TICKS 15U
+/* The servos' swing (core/swing.h): a crab change up to one tick's slew needs no settle; a
+ * larger one servo.dead_time_ms + change / servo.slew_deg_per_s, in ticks·2^16 (rounded up) */
+#define CONFIG_SWING_FREE_CDEG 600U
+#define CONFIG_SWING_DEAD_Q16 65536UL
+#define CONFIG_SWING_Q16_PER_CDEG 110U
 /* drive.drive_timeout_ms = 1000: deadman, in ticks (rounded up) */
 #define CONFIG_DRIVE_TIMEOUT_TICKS 50U
 
@@ -78,5 +83,6 @@ _Static_assert(((unsigned long long)CONFIG_MOTOR_FULL_STEP_Q16 << CONFIG_MOTOR_D
 _Static_assert((unsigned long long)CONFIG_MAX_SPEED_MM_S << 15 < (1ULL << 32),
                "`drive` speed conversion fits 32 bits");
 _Static_assert(CONFIG_ACCEL_STEP_Q16 > 0, "a ramp that moves");
+_Static_assert(CONFIG_SWING_DEAD_Q16 < (1UL << 24), "swing: d·Q16_PER_CDEG + DEAD fits 32 bits (core/swing.c)");
 
 #endif
