@@ -129,6 +129,8 @@ void control_init(void)
     sched_check_begin(&builtin_check, SCHEDULE_IMAGE_BYTES);
 }
 
+static uint32_t step_of(uint32_t speed_mm_s);
+
 void control_set_drive(uint16_t max_speed_mm_s, uint16_t accel_mm_s2, uint16_t timeout_ms)
 {
     drive_max_mm_s = max_speed_mm_s;
@@ -136,6 +138,15 @@ void control_set_drive(uint16_t max_speed_mm_s, uint16_t accel_mm_s2, uint16_t t
     const uint32_t a = ((uint32_t)accel_mm_s2 * 65536u + 1250u) / 2500u;
     drive_accel_q16 = a ? (int32_t)a : 1;
     drive_timeout_ticks = (uint16_t)((timeout_ms + 19u) / 20u);
+    /* What runs obeys at once: a live drive or crab faster than the new limit slows to it (the
+     * ramp's deceleration from the next tick on), and a shorter deadman cuts the time left. */
+    const int32_t max_step = (int32_t)step_of(max_speed_mm_s);
+    if (target_q16 > max_step)
+        target_q16 = max_step;
+    else if (target_q16 < -max_step)
+        target_q16 = -max_step;
+    if (deadman_ticks > drive_timeout_ticks)
+        deadman_ticks = drive_timeout_ticks;
 }
 
 void control_set_obstacle(uint16_t clear_ms, uint8_t resume)
@@ -148,6 +159,11 @@ void control_set_obstacle(uint16_t clear_ms, uint8_t resume)
 void control_servo_changed(void)
 {
     cmd_steer = ahead_steer = 0xff; /* the next tick looks the servo commands up again */
+}
+
+uint8_t control_run_active(void)
+{
+    return st.mode == CONTROL_RUN || st.mode == CONTROL_PAUSE || st.mode == CONTROL_ABORT;
 }
 
 uint8_t control_reads_stored(void)

@@ -60,11 +60,14 @@ uint8_t control_run(void);
 uint8_t control_pause(void);
 uint8_t control_resume(void);
 /* The settings' part (settings.c, outside the tick): the live drive's speed limit (whole mm/s,
- * at most the robot file's), acceleration and deadman; the obstacle hold's clear time and what
+ * at most the robot file's: a live drive faster slows to it), acceleration and deadman (a
+ * shorter one cuts the time left); the obstacle hold's clear time and what
  * follows it (1 resume, 0 abort); the servo calibration changed (look the commands up again). */
 void control_set_drive(uint16_t max_speed_mm_s, uint16_t accel_mm_s2, uint16_t timeout_ms);
 void control_set_obstacle(uint16_t clear_ms, uint8_t resume);
 void control_servo_changed(void);
+/* A run (stored or built-in) is in progress, paused or aborted by an obstacle. */
+uint8_t control_run_active(void);
 /* A run of the stored schedule is in progress, paused or held: the EEPROM is being read. */
 uint8_t control_reads_stored(void);
 /* The built-in schedule's check: SCHED_PENDING while it runs (control_idle), then its verdict. */

@@ -96,7 +96,7 @@ static void refactor(void)
 
 void motor_set_gain(uint8_t side, uint16_t gain_q14)
 {
-    inv_gain_q14[side] = (uint16_t)((1UL << 28) / gain_q14); /* gains within 0.5 .. 1.99: 1/g < 2 */
+    inv_gain_q14[side] = (uint16_t)((1UL << 28) / gain_q14); /* gains within 0.75 .. 1.25 (settings): 1/g <= 4/3 */
     refactor();
 }
 

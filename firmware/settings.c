@@ -136,6 +136,10 @@ uint8_t settings_set(uint8_t id, int32_t v)
         return LINE_ERR_SETTING_UNKNOWN;
     if (!in_range(id, v))
         return LINE_ERR_SETTING_RANGE;
+    /* A run's speeds are its plan's, checked against the robot file's limits when it was
+     * stored: the live limit cannot change under it (docs/protocol.md). */
+    if (id == SETTING_DRIVE_MAX_SPEED_MM_S && value[id] != v && control_run_active())
+        return LINE_ERR_RUN_ACTIVE;
     if (value[id] != v) {
         value[id] = (int16_t)v;
         apply(id);

@@ -64,7 +64,8 @@ CODES = (
     Code(32, "UPLOAD_BUSY", "state", "`run` while an upload is being received or saved (status `up=recv` or "
          "`save`) or settings are being written (`stg=wr`, well under a second), or `load` while one is being "
          "saved: wait for `up=done`/`fail` and `stg=ee` (a reception abandoned by its host times out after 5 s)"),
-    Code(33, "RUN_ACTIVE", "state", "`load` or `forget` while a run is in progress, paused or aborted: `stop` first"),
+    Code(33, "RUN_ACTIVE", "state", "`load`, `forget` or a `set` of drive.max_speed_mm_s to another value while a run is "
+         "in progress, paused or aborted: `stop` first"),
     Code(34, "SCHED_CHECKING", "state", "`run` while the schedule it would start is still being checked (a "
          "fraction of a second after reset, status `sst=checking`): send it again"),
     Code(35, "LOW_BATTERY", "state", "`drive`, `crab`, `run` or `resume` while the battery is below "

@@ -57,8 +57,10 @@ def _f(default=REQUIRED, lo=None, hi=None, lo_open=False, unit="", doc=""):
 NAME_RULE = "1-32 letters, digits, '_', '.', '-'"
 # A trim is stored in 1/256 of a 0.5 µs tick as an int16 in the firmware: at most ±64 µs.
 TRIM_RANGE_MAX_US = 60.0
-# A side's gain: the firmware divides the duty by it, as a Q2.14 factor (up to 4).
-GAIN_MIN, GAIN_MAX = 0.5, 1.99
+# A side's gain: the firmware divides the duty by it (a Q2.14 factor), and the duty cap with it,
+# so the wheel's true speed stays within motor.max_wheel_speed_mm_s. Calibration, trusted within
+# what a real motor of a side needs (±25 %): the cap is never more than 4/3 of the model's.
+GAIN_MIN, GAIN_MAX = 0.75, 1.25
 BATTERY_DIVIDER_MAX = 6.0           # 30 V onto the 5 V ADC input
 # The longest pulse the 20 ms servo frame allows (omnigen.target).
 PULSE_MAX_FRAME_US = target.PULSE_MAX_US

@@ -20,6 +20,7 @@ from .bytes import crc16
 from .chassis import MODULES
 from .codegen import render
 from .errors import UserError
+from .robot import GAIN_MAX, GAIN_MIN
 
 SETTINGS_FORMAT = 1          # the ids, their meaning and the EEPROM record's layout
 RECORD_BYTES = 64            # one copy in EEPROM (store.h STORE_SETTINGS_BYTES)
@@ -74,8 +75,8 @@ def _reversed(m: str) -> Setting:
 
 
 def _gain(side: str) -> Setting:
-    lo = math.ceil(0.5 * 2**GAIN_FRAC_BITS)
-    hi = math.floor(1.99 * 2**GAIN_FRAC_BITS)
+    lo = math.ceil(GAIN_MIN * 2**GAIN_FRAC_BITS)
+    hi = math.floor(GAIN_MAX * 2**GAIN_FRAC_BITS)
     return Setting(f"motor.{side}_gain", "", f"the {side} motors' speed over the model's at one duty",
                    lambda g: round(float(g) * 2**GAIN_FRAC_BITS), lambda n: n / 2**GAIN_FRAC_BITS,
                    "Q2.14", lambda robot: (lo, hi))

@@ -219,7 +219,7 @@ def test_measured_distances_set_the_gains(robot, table):
     # measures that would need gains the firmware does not take, or a gap longer than the
     # radius: refused, the gains as they were
     proc = omnigen("calibrate", "motors", "--port", robot.port, "--measured-mm", "100,0,0")
-    assert_one_error_line(proc, "motor.left_gain: the measures give 0.0", "0.5 .. 1.98999")
+    assert_one_error_line(proc, "motor.left_gain: the measures give 0.0", "0.75 .. 1.25")
     proc = omnigen("calibrate", "motors", "--port", robot.port, "--measured-mm", "1000,900,-12")
     assert_one_error_line(proc, "--measured-mm (left circle)", "gap of 900 mm")
     assert robot.get("motor.left_gain") == round(out["e_left"] * 2**14)

@@ -63,7 +63,7 @@ def robot(elf, tmp_path):
     ("modules.FL.trim=1", ("modules.FL.trim", "did you mean modules.FL.trim_us?")),
     ("battery.nominal_v=12", ("battery.nominal_v", "[battery]")),
     ("ir.on_clear=later", ("ir.on_clear", "resume or abort")),
-    ("motor.left_gain=2.5", ("motor.left_gain", "0.5 .. 1.98999")),
+    ("motor.left_gain=2.5", ("motor.left_gain", "0.75 .. 1.25")),
     ("drive.max_speed_mm_s", ("KEY=VALUE",)),
 ])
 def test_bad_assignments_are_refused_before_the_port_opens(assignment, fragments):

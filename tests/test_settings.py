@@ -44,7 +44,7 @@ def test_values_convert_to_firmware_units(key, text, fw):
 
 @pytest.mark.parametrize("key,text,fragment", [
     ("modules.FL.trim_us", "51", "-50 .. 50 µs"), ("drive.max_speed_mm_s", "121", "1 .. 120 mm/s"),
-    ("motor.left_gain", "2.5", "0.5 .. 1.98999"), ("modules.FL.reversed", "maybe", "true or false"),
+    ("motor.left_gain", "2.5", "0.75 .. 1.25"), ("modules.FL.reversed", "maybe", "true or false"),
     ("modules.FL.trim_us", "nan", "-50 .. 50"), ("battery.nominal_v", "12", "[battery]"),
 ])
 def test_values_outside_the_firmware_range_are_refused(key, text, fragment):
@@ -178,8 +178,9 @@ def test_reversal_gain_direction_and_limits_apply_at_once(fw, table):
         t = m["t"] / tr.freq_hz
         return np.nanmean(m["pulse_duty"][(t > t0) & (t < t1)])
 
-    assert duty(0, 1.1, 1.4) / duty(0, 0.7, 0.9) == pytest.approx(1 / 0.8, rel=0.01)
-    assert duty(1, 1.1, 1.4) == pytest.approx(duty(1, 0.7, 0.9), rel=0.01)
+    # (the ramp starts after the reset's settle: steady from 0.8 s)
+    assert duty(0, 1.1, 1.4) / duty(0, 0.8, 0.9) == pytest.approx(1 / 0.8, rel=0.01)
+    assert duty(1, 1.1, 1.4) == pytest.approx(duty(1, 0.8, 0.9), rel=0.01)
     # FL's motor reversed: its direction pin low while the others drive forward
     last = [d[-1][1] for d in tr.dir]
     assert last == [0, 1, 1, 1]
@@ -205,3 +206,84 @@ def test_a_change_during_a_stored_run_waits_for_its_end(fw, tmp_path):
     first, last = status(tr)
     assert first["mode"] == "run" and first["src"] == "stored" and first["stg"] == "wr"
     assert last["mode"] == "done" and last["stg"] == "ee"
+
+
+# ---- settings reach what runs -------------------------------------------------------------------
+def _duty_counts(tr, side, t0_s, t1_s):
+    m = tr.motor[side]
+    t = m["t"] / tr.freq_hz
+    return np.round(m["pulse_duty"][(t >= t0_s) & (t < t1_s)] * 256)
+
+
+def _counts_of(speed_mm_s):
+    return speed_mm_s / ROBOT.motor.full_duty_speed_mm_s * 256
+
+
+@pytest.mark.simavr
+def test_a_lower_speed_limit_slows_a_live_drive_and_crab_at_once(fw):
+    """`drive inf 120` (or `crab 1000 120`), then `set drive.max_speed_mm_s 10`: the next tick
+    decelerates at the drive's ramp, down to 10 mm/s, and it stays there (it drove 120 until
+    the deadman before)."""
+    sid = ID["drive.max_speed_mm_s"]
+    accel = ROBOT.drive.accel_mm_s2
+    for cmd in (b"drive inf 120\n", b"crab 1000 120\n"):
+        t_set = 1.5           # the crab's settle (a switch) and both ramps are over by then
+        tid = ID["drive.drive_timeout_ms"]
+        tr = sim(fw, 2.7, [(0.05, f"set {tid} 5000\n".encode()), (0.3, cmd), (t_set, f"set {sid} 10\n".encode()),
+                           (1.7, cmd)])
+        got = replies(tr)
+        assert got[:4] == ["ok", "ok", "ok", "error:21"], got      # 120 is above the limit now
+        for side in (0, 1):
+            before = _duty_counts(tr, side, t_set - 0.2, t_set)
+            assert abs(before.mean() - _counts_of(120)) <= 1.0, (cmd, before)
+            # the tick after the set decelerates: the frame after it (two frames at most after
+            # the set) carries less, then a step of the normal ramp per tick
+            early = _duty_counts(tr, side, t_set + 0.041, t_set + 0.1)
+            assert early.max() < before.min(), (cmd, early, before)
+            ramp_s = (120 - 10) / accel
+            late = _duty_counts(tr, side, t_set + ramp_s + 0.06, 2.65)
+            assert len(late) and abs(late.mean() - _counts_of(10)) <= 1.0, (cmd, late)
+            # never faster than the ramp allows: 120 mm/s - accel · t
+            mid = _duty_counts(tr, side, t_set + 0.1, t_set + 0.2)
+            assert mid.min() >= _counts_of(120 - accel * 0.24) - 1.5, (cmd, mid)
+
+
+@pytest.mark.simavr
+def test_a_shorter_deadman_cuts_the_time_left_at_once(fw):
+    tid = ID["drive.drive_timeout_ms"]
+    t_set = 1.0
+    tr = sim(fw, 1.6, [(0.05, f"set {tid} 30000\n".encode()), (0.3, b"drive inf 120\n"),
+                       (t_set, f"set {tid} 20\n".encode()), (1.4, b"?\n")])
+    off = [t / tr.freq_hz for t, _, on in tr.pwm if not on and t > 0.5 * tr.freq_hz]
+    assert off and t_set < off[0] <= t_set + 0.05, off[:1]      # not 30 s later
+    assert status(tr)[0]["mode"] == "idle"
+
+
+@pytest.mark.simavr
+def test_motor_gains_are_limited_to_25_percent_and_cap_the_duty(fw):
+    """Gains outside 0.75 .. 1.25 are refused; at the weakest in-range gain the duty cap is 4/3 of
+    the model's at motor.max_wheel_speed_mm_s (the wheel's true speed stays at the limit), never
+    double."""
+    gid = ID["motor.left_gain"]
+    lo, hi = settings.specs(ROBOT)[gid].lo, settings.specs(ROBOT)[gid].hi
+    assert (lo, hi) == (round(0.75 * 2**14), round(1.25 * 2**14))
+    tr = sim(fw, 2.0, [(0.05, f"set {gid} {2**13}\n".encode()), (0.1, f"set {gid} {lo - 1}\n".encode()),
+                       (0.15, f"set {gid} {hi + 1}\n".encode()), (0.2, f"set {gid} {lo}\n".encode()),
+                       (0.3, b"drive inf 120\n"), (0.8, b"drive inf 120\n"), (1.3, b"drive inf 120\n")])
+    assert replies(tr)[:4] == ["error:25", "error:25", "error:25", "ok"]
+    left = _duty_counts(tr, 0, 1.0, 1.8)
+    assert abs(left.mean() - _counts_of(120) / 0.75) <= 1.0
+    cap = _counts_of(ROBOT.motor.max_wheel_speed_mm_s)
+    assert left.max() <= cap / 0.75 + 1
+
+
+@pytest.mark.simavr
+def test_the_speed_limit_cannot_change_under_a_run(fw):
+    """During a run (and while it is paused) `set drive.max_speed_mm_s` to another value is
+    refused with error:33; the same value, and other settings, are taken; after `stop` it is."""
+    sid = ID["drive.max_speed_mm_s"]
+    cur = settings.specs(ROBOT)[sid].default
+    tr = sim(fw, 2.0, [(0.3, b"run\n"), (0.6, f"set {sid} 10\n".encode()), (0.65, f"set {sid} {cur}\n".encode()),
+                       (0.7, b"pause\n"), (0.75, f"set {sid} 10\n".encode()), (0.8, b"stop\n"),
+                       (0.85, f"set {sid} 10\n".encode()), (0.9, f"get {sid}\n".encode())])
+    assert replies(tr) == ["ok", "error:33", "ok", "ok", "error:33", "ok", "ok", f"val {sid} 10", "ok"]

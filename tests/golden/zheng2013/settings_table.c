@@ -17,8 +17,8 @@ const settings_range_t settings_ranges[SETTINGS_COUNT] CORE_CONST_DATA = {
     { 0, 1, 0 }, /* modules.FR.motor_reversed */
     { 0, 1, 0 }, /* modules.RL.motor_reversed */
     { 0, 1, 0 }, /* modules.RR.motor_reversed */
-    { 8192, 32604, 16384 }, /* motor.left_gain */
-    { 8192, 32604, 16384 }, /* motor.right_gain */
+    { 12288, 20480, 16384 }, /* motor.left_gain */
+    { 12288, 20480, 16384 }, /* motor.right_gain */
     { 1, 120, 120 }, /* drive.max_speed_mm_s */
     { 1, 200, 200 }, /* drive.accel_mm_s2 */
     { 20, 30000, 1000 }, /* drive.drive_timeout_ms */
