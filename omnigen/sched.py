@@ -163,6 +163,7 @@ def check(image: bytes, lim: Limits, ratio_at) -> int:
         return STATUS_SIZE
     count = (size - HEADER_BYTES - CRC_BYTES) // SEGMENT_BYTES
     expect = {0: MAGIC[0], 1: MAGIC[1], 2: FORMAT_VERSION, 3: HEADER_BYTES, 4: SEGMENT_BYTES, 5: 0}
+    accel_over = False              # reported after the plan hash: foreign comes first
     for at in range(HEADER_BYTES):
         b = image[at]
         if at in expect and b != expect[at]:
@@ -171,10 +172,12 @@ def check(image: bytes, lim: Limits, ratio_at) -> int:
             return STATUS_SIZE
         if at == 9 and image[8] | b << 8 != size:
             return STATUS_SIZE
-        if at == 11 and not 0 < (image[10] | b << 8) <= lim.accel_max_q16:
-            return STATUS_LIMITS
+        if at == 11:
+            accel_over = not 0 < (image[10] | b << 8) <= lim.accel_max_q16
         if 24 <= at < 32 and b != lim.plan_hash[at - 24]:
             return STATUS_FOREIGN
+        if at == 31 and accel_over:
+            return STATUS_LIMITS
     prev = 0
     for i in range(count):
         at = HEADER_BYTES + i * SEGMENT_BYTES

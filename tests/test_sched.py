@@ -182,6 +182,20 @@ def test_check_equals_python_on_random_and_corrupt_images(driver, lim, table, tm
     assert seen >= {S.STATUS_OK, S.STATUS_VERSION, S.STATUS_SIZE, S.STATUS_CRC, S.STATUS_FOREIGN, S.STATUS_LIMITS}
 
 
+def test_an_image_for_a_faster_robot_is_foreign_before_it_is_beyond_the_limits(driver, lim, table, tmp_path):
+    """An image planned for other robot parameters whose acceleration is also above this robot's
+    (the acceleration comes first in the header): foreign (44), in C and in Python; with this
+    robot's plan hash, the same acceleration is the limits (45)."""
+    segs = [S.Segment(100, 1000)]
+    for plan_hash, want in ((bytes(8), S.STATUS_FOREIGN), (None, S.STATUS_LIMITS)):
+        image = image_of(segs, lim, lim.accel_max_q16 + 1, plan_hash)
+        assert S.check(image, lim, ratio_at(table)) == want
+        f = tmp_path / "img.bin"
+        f.write_bytes(image)
+        got = run(driver, [f], [limits_line(lim), "check 1", "check 100000", "feed"])
+        assert {line.split()[1] for line in got} == {str(want)}, got
+
+
 def test_a_kind_or_direction_change_without_a_cusp_is_refused(lim, table):
     arc = S.Segment(100, 1000)
     for other in (S.Segment(100, 1000, reverse=True), S.Segment(100, 1000, 500, kind=S.KIND_CRAB)):

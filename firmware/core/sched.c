@@ -97,8 +97,10 @@ void sched_check_begin(sched_check_t *c, uint16_t size_bytes)
 }
 
 /* Header byte `at` (0..63): SCHED_OK, or why it is wrong. The 16-bit fields are checked at their
- * high byte (buf[0] holds the low one). */
-static uint8_t header_byte(const sched_check_t *c, const sched_limits_t *lim, uint16_t at, uint8_t byte)
+ * high byte (buf[0] holds the low one). An image planned for other robot parameters is foreign
+ * before anything else it says is beyond this robot's limits: a limit found before the plan hash
+ * (the acceleration) is held in prev_flags (unused until the segments) and reported after it. */
+static uint8_t header_byte(sched_check_t *c, const sched_limits_t *lim, uint16_t at, uint8_t byte)
 {
     const uint16_t word = (uint16_t)(c->buf[0] | (uint16_t)byte << 8);
     switch (at) {
@@ -110,10 +112,18 @@ static uint8_t header_byte(const sched_check_t *c, const sched_limits_t *lim, ui
     case SCHED_AT_RESERVED: return byte == 0 ? SCHED_OK : SCHED_ERR_VERSION;
     case SCHED_AT_COUNT + 1: return word == c->count ? SCHED_OK : SCHED_ERR_SIZE;
     case SCHED_AT_IMAGE_BYTES + 1: return word == c->size ? SCHED_OK : SCHED_ERR_SIZE;
-    case SCHED_AT_ACCEL + 1: return word != 0 && word <= lim->accel_max_q16 ? SCHED_OK : SCHED_ERR_LIMITS;
+    case SCHED_AT_ACCEL + 1:
+        c->prev_flags = word != 0 && word <= lim->accel_max_q16 ? 0 : 1;
+        return SCHED_OK;
     default:
-        if (at >= SCHED_AT_PLAN_HASH && at < SCHED_AT_PLAN_HASH + SCHED_PLAN_HASH_BYTES)
-            return byte == lim->plan_hash[at - SCHED_AT_PLAN_HASH] ? SCHED_OK : SCHED_ERR_FOREIGN;
+        if (at >= SCHED_AT_PLAN_HASH && at < SCHED_AT_PLAN_HASH + SCHED_PLAN_HASH_BYTES) {
+            if (byte != lim->plan_hash[at - SCHED_AT_PLAN_HASH])
+                return SCHED_ERR_FOREIGN;
+            if (at == SCHED_AT_PLAN_HASH + SCHED_PLAN_HASH_BYTES - 1 && c->prev_flags) {
+                c->prev_flags = 0;
+                return SCHED_ERR_LIMITS;
+            }
+        }
         return SCHED_OK;
     }
 }

@@ -109,7 +109,7 @@ typedef struct {
     uint16_t crc;
     uint8_t buf[SCHED_SEGMENT_BYTES];
     uint8_t seg_byte;   /* bytes of the current segment in buf */
-    uint8_t prev_flags; /* the previous segment's */
+    uint8_t prev_flags; /* the previous segment's (in the header: a limit seen before the plan hash) */
     uint8_t status;     /* sched_status_t */
 } sched_check_t;
 
