@@ -321,6 +321,10 @@ static uint8_t execute(const line_cmd_t *cmd)
     case LINE_CMD_DEFAULTS:
         settings_defaults();
         return LINE_OK;
+    case LINE_CMD_STAGE:
+        return settings_stage(cmd->setting, cmd->value);
+    case LINE_CMD_COMMIT:
+        return settings_commit();
     case LINE_CMD_TELEMETRY:
         /* ms -> whole ticks, rounded up; a period restarts from now */
         telemetry_ticks = (uint16_t)((cmd->period_ms + (1000u / CONFIG_TICK_HZ) - 1u) / (1000u / CONFIG_TICK_HZ));

@@ -25,6 +25,10 @@ static uint8_t state;                       /* settings_state_t */
 static uint8_t active_copy, seq;            /* the copy in force and its sequence number */
 static uint8_t dirty, writing;
 static uint8_t rec[STORE_SETTINGS_BYTES];   /* the copy being written */
+/* `stage`d values, applied by `commit` */
+static int16_t staged[SETTINGS_COUNT];
+static uint32_t staged_mask;                /* bit id: staged[id] is to be applied */
+_Static_assert(SETTINGS_COUNT <= 32, "one bit per setting");
 static const uint8_t plan_hash[SCHED_PLAN_HASH_BYTES] PROGMEM = CONFIG_PLAN_HASH;
 
 static settings_range_t range_of(uint8_t id)
@@ -130,7 +134,8 @@ void settings_init(void)
     apply_all();
 }
 
-uint8_t settings_set(uint8_t id, int32_t v)
+/* What `set` and `stage` refuse (nothing changes): LINE_OK if neither does. */
+static uint8_t refusal(uint8_t id, int32_t v)
 {
     if (id >= SETTINGS_COUNT || range_of(id).lo > range_of(id).hi)
         return LINE_ERR_SETTING_UNKNOWN;
@@ -140,6 +145,41 @@ uint8_t settings_set(uint8_t id, int32_t v)
      * stored: the live limit cannot change under it (docs/protocol.md). */
     if (id == SETTING_DRIVE_MAX_SPEED_MM_S && value[id] != v && control_run_active())
         return LINE_ERR_RUN_ACTIVE;
+    return LINE_OK;
+}
+
+uint8_t settings_stage(uint8_t id, int32_t v)
+{
+    const uint8_t code = refusal(id, v);
+    if (code != LINE_OK)
+        return code;
+    staged[id] = (int16_t)v;
+    staged_mask |= (uint32_t)1u << id;
+    return LINE_OK;
+}
+
+uint8_t settings_commit(void)
+{
+    for (uint8_t id = 0; id < SETTINGS_COUNT; id++) /* all or nothing: check first */
+        if ((staged_mask >> id) & 1u && refusal(id, staged[id]) != LINE_OK)
+            return LINE_ERR_RUN_ACTIVE; /* the only refusal that can appear after `stage` */
+    for (uint8_t id = 0; id < SETTINGS_COUNT; id++) {
+        if (!((staged_mask >> id) & 1u) || value[id] == staged[id])
+            continue;
+        value[id] = staged[id];
+        apply(id);
+        dirty = 1; /* one copy with all of them: the write starts after this call */
+        state = SETTINGS_WRITING;
+    }
+    staged_mask = 0;
+    return LINE_OK;
+}
+
+uint8_t settings_set(uint8_t id, int32_t v)
+{
+    const uint8_t code = refusal(id, v);
+    if (code != LINE_OK)
+        return code;
     if (value[id] != v) {
         value[id] = (int16_t)v;
         apply(id);

@@ -24,6 +24,12 @@ void settings_init(void);
 /* LINE_OK, LINE_ERR_SETTING_RANGE (outside settings_ranges) or LINE_ERR_SETTING_UNKNOWN (no such
  * id in this build); a refusal changes nothing. Applied at once, written later (store.c). */
 uint8_t settings_set(uint8_t id, int32_t value);
+/* `stage N V`: checked as `set` is, kept aside (not applied) until settings_commit. */
+uint8_t settings_stage(uint8_t id, int32_t value);
+/* `commit`: every staged value applied at once and written as one EEPROM copy, so a reset or
+ * power loss at any moment leaves all of them old or all new. LINE_OK, or LINE_ERR_RUN_ACTIVE
+ * (drive.max_speed_mm_s staged while a run lasts: nothing changes, the staged values stay). */
+uint8_t settings_commit(void);
 /* LINE_OK with *value, or LINE_ERR_SETTING_UNKNOWN. */
 uint8_t settings_get(uint8_t id, int16_t *value);
 /* Every setting back to the robot file's value (applied at once, written later). */

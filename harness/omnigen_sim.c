@@ -217,6 +217,7 @@ static void harness_reset_hook(avr_io_t *io)
     pins_release_outputs();
     pins_after_reset();
     uart_after_reset();
+    eeprom_time_after_reset();
     events_arm(); /* avr_reset() emptied the cycle timer pool */
 }
 
@@ -500,6 +501,8 @@ int main(int argc, char **argv)
         events_add((struct event){.kind = EV_WAKE, .cycle = H.end_cycle}); /* stop on time */
     events_sort();
     eeprom_load();
+    if (is_atmega128)
+        eeprom_time_attach(H.avr);
 
     /* In pty mode stdout carries the pty path alone; the trace needs --trace there. */
     if (H.pty_mode && strcmp(cli.trace_path, "-") == 0)
@@ -556,6 +559,7 @@ int main(int argc, char **argv)
 
     pins_finish(end_cycle);
     uart_finish();
+    eeprom_time_finish(end_cycle); /* the end of the run is a power cut */
     int rc = eeprom_save() != 0 ? 1 : 0;
     double sim_s = (double)end_cycle / H.freq_hz;
     trace_printf("{\"t\":%llu,\"ev\":\"end\",\"reason\":\"%s\",\"state\":\"%s\",\"pc\":%u,"

@@ -145,6 +145,11 @@ int adc_attach(char *err, size_t err_len);
 
 /* script.c: input files */
 int script_load_ir(const char *path, char *err, size_t err_len);
+
+/* eeprom_time.c: a byte being written is durable only after its write time */
+void eeprom_time_attach(avr_t *avr);
+void eeprom_time_after_reset(void);
+void eeprom_time_finish(uint64_t end_cycle);
 int script_load_uart(const char *path, char *err, size_t err_len);
 void events_add(struct event ev);
 void events_sort(void);

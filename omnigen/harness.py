@@ -84,6 +84,7 @@ class Trace:
     pwm: list[tuple[int, int, int]] = field(default_factory=list)             # (t, motor ch, on): COM writes
     adc: list[tuple[int, int, float, int]] = field(default_factory=list)      # (t, ch, mV, code): a new code sampled
     resets: list[tuple[int, str]] = field(default_factory=list)
+    eeprom_torn: list[tuple[int, int]] = field(default_factory=list)          # (t, address) left erased
     isr: list[tuple[int, int, int]] = field(default_factory=list)               # (first cycle, cycle after, vector)
     end: dict = field(default_factory=dict)
 
@@ -127,6 +128,8 @@ def parse_trace(text: str) -> Trace:
             tr.adc.append((e["t"], e["ch"], e["mv"], e["code"]))
         elif ev == "reset":
             tr.resets.append((e["t"], e["cause"]))
+        elif ev == "eeprom_torn":
+            tr.eeprom_torn.append((e["t"], e["addr"]))
         elif ev == "end":
             tr.end = e
     tr.servo = [(np.array(t, dtype=np.int64), np.array(w, dtype=np.int64)) for t, w in servo]

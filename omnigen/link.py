@@ -276,17 +276,32 @@ class Link:
 
     def set_setting(self, spec, value: int) -> None:
         """`set N V`: applied at once, written to EEPROM later (wait_settings_stored)."""
-        r = self.request(f"set {spec.id} {int(value)}")
+        self._setting_reply(spec, value, self.request(f"set {spec.id} {int(value)}"), "set")
+
+    def commit_settings(self, changes) -> None:
+        """`stage N V` for each (spec, value), then `commit`: applied together and written as one
+        EEPROM copy, so a reset or power loss leaves all of them old or all new."""
+        for spec, value in changes:
+            self._setting_reply(spec, value, self.request(f"stage {spec.id} {int(value)}"), "stage")
+        r = self.request("commit")
+        if not r.ok:
+            raise LinkError(f"{self.where}: `commit` refused by the robot: {protocol.describe(r.reply)}"
+                            + (" (a run is in progress: stop it first)" if r.code == 33 else ""))
+
+    def _setting_reply(self, spec, value: int, r, verb: str) -> None:
         if r.ok:
             return
         key = spec.setting.key
+        if r.code == 13:
+            raise LinkError(f"{key}: the robot's firmware has no `{verb}` (error 13: an older firmware; "
+                            "reflash it: omnigen flash)")
         if r.code == 25:
             raise LinkError(f"{key}: the robot refuses {int(value)} {spec.setting.fw_unit} (error 25: outside what "
                             "its firmware accepts; it was built from another robot file: pass that one as --robot)")
         if r.code == 26:
             raise LinkError(f"{key}: the robot's firmware has no such setting (error 26: fixed at build; "
                             "regenerate and reflash: omnigen flash)")
-        raise LinkError(f"{key}: `set {spec.id} {int(value)}` refused by the robot: {protocol.describe(r.reply)}")
+        raise LinkError(f"{key}: `{verb} {spec.id} {int(value)}` refused by the robot: {protocol.describe(r.reply)}")
 
     def reset_settings(self) -> None:
         """`defaults`: every setting back to the values the firmware was built with."""

@@ -135,6 +135,13 @@ COMMANDS = (
             "nothing else uses it (status `stg=wr` until then)"),
     Command("get N", "val line, then ok", "answers `val N V`: setting N's value in force"),
     Command("defaults", "ok", "every setting back to the robot file's value (applied and written as `set`)"),
+    Command("stage N V", "ok",
+            "setting N to V at the next `commit`, checked now as `set` checks it (nothing applied yet); "
+            "staged values are lost at a reset"),
+    Command("commit", "ok",
+            "every staged setting applied at once and written to EEPROM as one copy: after a reset or power "
+            "loss at any moment all of them are old or all new (`omnigen config` uses it); refused with "
+            "error:33 when drive.max_speed_mm_s is staged while a run lasts (nothing changes)"),
 )
 # Bytes outside the lines (docs/protocol.md, "Realtime bytes").
 STOP_BYTE = 0x03             # core/rx.h RX_STOP_BYTE: the receive interrupt stops the motors

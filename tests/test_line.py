@@ -17,7 +17,7 @@ REPO, CORE = ctest.REPO, ctest.CORE
 
 KIND = {"empty": 0, "drive": 1, "stop": 2, "run": 3, "pause": 4, "resume": 5, "status": 6,
         "version": 7, "telemetry": 8, "load": 9, "data": 10, "crab": 11, "sync": 12, "forget": 13,
-        "set": 14, "get": 15, "defaults": 16}
+        "set": 14, "get": 15, "defaults": 16, "stage": 17, "commit": 18}
 CODE = {c.name: c.number for c in protocol.CODES}
 
 
@@ -58,7 +58,7 @@ def test_parser_builds_with_strict_host_warnings(driver):
     (b"stop", "stop"), (b"run", "run"), (b"pause", "pause"), (b"resume", "resume"),
     (b"?", "status"), (b"version", "version"), (b"STOP", "stop"), (b"Version", "version"),
     (b"  run \t", "run"), (b"", "empty"), (b"   \t ", "empty"), (b"forget", "forget"),
-    (b"defaults", "defaults"),
+    (b"defaults", "defaults"), (b"commit", "commit"), (b" Commit ", "commit"),
 ])
 def test_commands_without_arguments(driver, text, kind):
     for end in (b"\n", b"\r\n"):
@@ -67,7 +67,8 @@ def test_commands_without_arguments(driver, text, kind):
 
 @pytest.mark.parametrize("text,kind,setting,value", [
     (b"set 0 -25600", "set", 0, -25600), (b"SET 23 10500", "set", 23, 10500), (b"set 255 2147483647", "set", 255, 2147483647),
-    (b"get 7", "get", 7, 0), (b"get 0", "get", 0, 0),
+    (b"get 7", "get", 7, 0), (b"get 0", "get", 0, 0), (b"stage 3 -7", "stage", 3, -7),
+    (b"STAGE 255 2147483647", "stage", 255, 2147483647),
 ])
 def test_set_and_get(driver, text, kind, setting, value):
     assert one(driver, text + b"\n") == (0, KIND[kind], 0, 0, 0, 0, 0, 0, 0, setting, value)
@@ -76,7 +77,8 @@ def test_set_and_get(driver, text, kind, setting, value):
 @pytest.mark.parametrize("text,code", [
     (b"set 256 1", "BAD_NUMBER"), (b"set -1 1", "BAD_NUMBER"), (b"set 1 x", "BAD_NUMBER"), (b"set 1", "MISSING_ARGUMENT"),
     (b"get", "MISSING_ARGUMENT"), (b"get 1 2", "EXTRA_ARGUMENT"), (b"defaults 1", "EXTRA_ARGUMENT"),
-    (b"set 1 2147483648", "BAD_NUMBER"),
+    (b"set 1 2147483648", "BAD_NUMBER"), (b"stage 1", "MISSING_ARGUMENT"), (b"stage 256 1", "BAD_NUMBER"),
+    (b"stage 1 2 3", "EXTRA_ARGUMENT"), (b"commit 1", "EXTRA_ARGUMENT"),
 ])
 def test_set_and_get_refused(driver, text, code):
     assert one(driver, text + b"\n") == (CODE[code], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)

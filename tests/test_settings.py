@@ -287,3 +287,76 @@ def test_the_speed_limit_cannot_change_under_a_run(fw):
                        (0.7, b"pause\n"), (0.75, f"set {sid} 10\n".encode()), (0.8, b"stop\n"),
                        (0.85, f"set {sid} 10\n".encode()), (0.9, f"get {sid}\n".encode())])
     assert replies(tr) == ["ok", "error:33", "ok", "ok", "error:33", "ok", "ok", f"val {sid} 10", "ok"]
+
+
+# ---- one commit, one EEPROM write ----------------------------------------------------------------
+COMMIT_KEYS = ("modules.FL.trim_us", "modules.FR.trim_us", "modules.RL.trim_us")
+
+
+def _commit_lines(values) -> bytes:
+    return b"".join(f"stage {ID[k]} {v}\n".encode() for k, v in zip(COMMIT_KEYS, values)) + b"commit\n"
+
+
+def _get_lines() -> bytes:
+    return b"".join(f"get {ID[k]}\n".encode() for k in COMMIT_KEYS)
+
+
+def _triples(tr) -> list[tuple]:
+    vals = [protocol.parse_val(line) for line in replies(tr) if line.startswith("val ")]
+    assert len(vals) % 3 == 0, vals
+    return [tuple(v for _, v in vals[i:i + 3]) for i in range(0, len(vals), 3)]
+
+
+@pytest.mark.simavr
+def test_stage_and_commit_apply_together_and_are_checked_first(fw):
+    """`stage` checks as `set` does but applies nothing; `commit` applies every staged value at
+    once (one write: stg=wr, then ee)."""
+    fl = ID["modules.FL.trim_us"]
+    tr = sim(fw, 1.2, [(0.05, f"stage {fl} 512\n".encode()), (0.1, f"get {fl}\n".encode()),
+                       (0.15, f"stage {fl} 99999\n".encode()), (0.2, b"stage 99 1\n"), (0.25, b"commit\n"),
+                       (0.3, f"get {fl}\n".encode()), (1.1, b"?\n")])
+    got = replies(tr)
+    assert got[:2] == ["ok", f"val {fl} 0"], got                       # staged, not applied
+    assert got[3:7] == ["error:25", "error:26", "ok", f"val {fl} 512"], got
+    assert status(tr)[-1]["stg"] == "ee"
+
+
+@pytest.mark.simavr
+def test_a_commit_is_all_old_or_all_new_over_100_resets(fw, tmp_path):
+    """Three keys staged and committed, the MCU reset at a random cycle of the commit's EEPROM
+    write (the harness keeps a byte being written torn: erased), 100 times in one run: after each
+    reset the three values are all those before the commit or all the new ones, and both happen.
+    A power cut (the run's end) at random cycles of the commit: the same."""
+    import random
+    rng = random.Random(20)
+    t_trim = settings.specs(ROBOT)[ID[COMMIT_KEYS[0]]].hi
+    period, n = 0.5, 100
+    uart, resets, planned = [(0.05, _get_lines())], [], []
+    for k in range(n):
+        t = 0.2 + k * period
+        new = tuple((k * 3 + j) * 37 % t_trim for j in range(3))
+        uart.append((t, _commit_lines(new)))
+        resets.append(t + 0.005 + rng.uniform(0.0, 0.24))        # the write lasts ~64 · 3.4 ms
+        uart.append((t + 0.4, _get_lines()))
+        planned.append(new)
+    ee = tmp_path / "ee.bin"
+    tr = sim(fw, 0.2 + n * period, uart, eeprom=ee, reset_at=resets)
+    triples = _triples(tr)
+    assert len(triples) == n + 1 and len(tr.resets) == n
+    before, kept_old, took_new = triples[0], 0, 0
+    for k, got in enumerate(triples[1:]):
+        assert got in (before, planned[k]), (k, before, planned[k], got)
+        kept_old += got == before
+        took_new += got == planned[k]
+        before = got
+    print(f"\n{n} resets in a commit: {kept_old} all old, {took_new} all new, {len(tr.eeprom_torn)} torn bytes")
+    assert kept_old > 0 and took_new > 0 and len(tr.eeprom_torn) > 0
+    # power cuts: the run ends inside the write; the next run finds all old or all new
+    for k in range(10):
+        old = _triples(sim(fw, 0.1, [(0.02, _get_lines())], eeprom=ee))[0]
+        new = tuple((k * 5 + j) * 41 % t_trim for j in range(3))
+        if new == old:
+            continue
+        sim(fw, 0.1 + rng.uniform(0.0, 0.24), [(0.05, _commit_lines(new))], eeprom=ee)
+        got = _triples(sim(fw, 0.1, [(0.02, _get_lines())], eeprom=ee))[0]
+        assert got in (old, new), (k, old, new, got)

@@ -84,6 +84,7 @@ static const line_keyword_t KEYWORDS[] CORE_CONST_DATA = {
     {"crab", LINE_CMD_CRAB, 2},     {"sync", LINE_CMD_SYNC, 1},
     {"forget", LINE_CMD_FORGET, 0}, {"set", LINE_CMD_SET, 2},
     {"get", LINE_CMD_GET, 1},       {"defaults", LINE_CMD_DEFAULTS, 0},
+    {"stage", LINE_CMD_STAGE, 2},   {"commit", LINE_CMD_COMMIT, 0},
 };
 static const char INF_WORD[] CORE_CONST_DATA = "inf";
 static const char STOP_WORD[] CORE_CONST_DATA = "stop";
@@ -292,11 +293,11 @@ uint8_t line_parse(line_buf_t *b, line_cmd_t *out)
         }
         out->phi_cdeg = phi;
         out->speed_mm_s = speed;
-    } else if (out->kind == LINE_CMD_SET || out->kind == LINE_CMD_GET) {
+    } else if (out->kind == LINE_CMD_SET || out->kind == LINE_CMD_GET || out->kind == LINE_CMD_STAGE) {
         uint16_t id = 0;
         int32_t value = 0;
         if (!parse_uint(tok[1], tlen[1], 0xffu, &id)
-            || (out->kind == LINE_CMD_SET && !parse_int(tok[2], tlen[2], &value))) {
+            || (out->kind != LINE_CMD_GET && !parse_int(tok[2], tlen[2], &value))) {
             out->kind = LINE_CMD_EMPTY;
             return LINE_ERR_BAD_NUMBER;
         }

@@ -71,7 +71,9 @@ typedef enum {
     LINE_CMD_FORGET, /* drop the stored schedule: `run` takes the built-in one */
     LINE_CMD_SET,    /* set N V: setting N (settings_table.h) to V, in firmware units */
     LINE_CMD_GET,    /* get N: answered `val N V`, then ok */
-    LINE_CMD_DEFAULTS /* every setting back to the robot file's value */
+    LINE_CMD_DEFAULTS, /* every setting back to the robot file's value */
+    LINE_CMD_STAGE,    /* stage N V: setting N to V at the next `commit` (checked now) */
+    LINE_CMD_COMMIT    /* the staged settings applied together: one EEPROM write */
 } line_cmd_kind_t;
 
 /* Most bytes one `data` line carries (2 hex digits each; the line stays within 64 chars). */
@@ -90,8 +92,8 @@ typedef struct {
     uint16_t offset;    /* data: where data[0] goes in the image; sync: the token */
     uint16_t size;      /* load: image bytes */
     uint16_t crc;       /* load: CRC-16 of the whole image; data: of offset (LE) + data (checked) */
-    uint8_t setting;    /* set, get: the setting's id */
-    int32_t value;      /* set: its new value */
+    uint8_t setting;    /* set, get, stage: the setting's id */
+    int32_t value;      /* set, stage: its new value */
     uint8_t data[LINE_DATA_MAX];
 } line_cmd_t;
 

@@ -143,14 +143,14 @@ def parse_assignments(texts, specs) -> list[tuple[settings.Spec, int]]:
 
 
 def apply(rb: Robot, changes, before: dict[int, int] | None = None) -> list[tuple[settings.Spec, int, int]]:
-    """Set each (spec, value) the robot does not already have, then wait until it has stored
-    them (stg=ee). Returns (spec, old, new) for every one given."""
+    """Stage each (spec, value) the robot does not already have and commit them together (one
+    EEPROM write: after a reset or power loss all are old or all new), then wait until it has
+    stored them (stg=ee). Returns (spec, old, new) for every one given."""
     before = before if before is not None else {sp.id: rb.get(sp.setting.key) for sp, _ in changes}
-    done = []
-    for spec, value in changes:
-        if before[spec.id] != value:
-            rb.link.set_setting(spec, value)
-        done.append((spec, before[spec.id], value))
+    done = [(spec, before[spec.id], value) for spec, value in changes]
+    changed = [(spec, value) for spec, old, value in done if old != value]
+    if changed:
+        rb.link.commit_settings(changed)
     if any(old != new for _, old, new in done):
         st = rb.link.wait_settings_stored()
         if st["stg"] != "ee":

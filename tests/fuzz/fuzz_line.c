@@ -18,7 +18,7 @@ static int known_code(uint8_t c)
 static void check_reply(uint8_t code, const line_cmd_t *c, int lost)
 {
     (void)lost;
-    if (!known_code(code) || (code != LINE_OK && c->kind != LINE_CMD_EMPTY) || c->kind > LINE_CMD_FORGET)
+    if (!known_code(code) || (code != LINE_OK && c->kind != LINE_CMD_EMPTY) || c->kind > LINE_CMD_COMMIT)
         abort();
     if (c->kind == LINE_CMD_DRIVE && !c->straight && (c->radius_mm >= -2 && c->radius_mm <= 2))
         abort();
