@@ -173,9 +173,15 @@ def measure_burst(robot, elf, line: str, count: int, telemetry_ms: int) -> Burst
     return Burst(line, count, telemetry_ms, tuple(lat), tuple(replies))
 
 
-def measure(robot, elf, table) -> list[Case]:
+def measure(robot, elf, table) -> list:
+    """Every state × kind Case, then every Burst."""
     image = _upload_image(robot, table)
-    return [measure_case(robot, elf, state, kind, image) for state in STATES for kind in ("line", "byte")]
+    cases = [measure_case(robot, elf, state, kind, image) for state in STATES for kind in ("line", "byte")]
+    return cases + [measure_burst(robot, elf, line, count, tlm) for line, count, tlm in BURSTS]
+
+
+def burst_key(line: str, count: int, telemetry_ms: int) -> str:
+    return f"stop_burst_ms_max_{line.replace(' ', '_').replace('?', 'status')}_{count}_tlm{telemetry_ms}"
 
 
 def report(cases: list[Case]) -> dict:
@@ -183,6 +189,9 @@ def report(cases: list[Case]) -> dict:
     out = {}
     for c in cases:
         worst = max(c.latencies_s)
+        if isinstance(c, Burst):
+            out[burst_key(c.line, c.count, c.telemetry_ms)] = round(worst * 1e3, 4)
+            continue
         if c.kind == "line":
             out[f"stop_line_ms_max_{c.state}"] = round(worst * 1e3, 4)
         else:
@@ -206,9 +215,18 @@ def markdown(report_: dict) -> str:
         line, byte = report_.get(f"stop_line_ms_max_{st}"), report_.get(f"stop_byte_us_max_{st}")
         rows.append(f"| {STATE_TEXT[st]} | {'not measured' if line is None else f'{line:.3f} ms'} | "
                     f"{'not measured' if byte is None else f'{byte:.1f} µs'} |")
+    for line, count, tlm in BURSTS:
+        if tlm:
+            continue
+        quiet, busy = report_.get(burst_key(line, count, 0)), report_.get(burst_key(line, count, 20))
+        rows.append(f"| a live `drive`, the `stop` behind a burst of {count} × `{line}` in one write "
+                    f"(without / with telemetry) | "
+                    f"{'not measured' if quiet is None else f'{quiet:.3f} ms'} / "
+                    f"{'not measured' if busy is None else f'{busy:.3f} ms'} | — |")
     rows.append("")
-    rows.append(f"Worst of {PHASES} stops per case, spread over three frames; targets ≤ {TARGET_LINE_MS:g} ms "
-                f"and ≤ {TARGET_BYTE_US:g} µs (`make bench`, simavr; docs/benchmark.md).")
+    rows.append(f"Worst of {PHASES} stops per case, spread over three frames ({BURST_PHASES} per burst case); "
+                f"targets ≤ {TARGET_LINE_MS:g} ms and ≤ {TARGET_BYTE_US:g} µs (`make bench`, simavr; "
+                "docs/benchmark.md).")
     return "\n".join(rows) + "\n"
 
 
