@@ -499,7 +499,8 @@ void control_tick(uint8_t elapsed)
     /* The swing rule: a new servo target needs the time its swing takes (core/swing.h), on top
      * of what is left of the last one. A run settles by its own schedule (its start settles the
      * whole range; its cusps as planned); a live drive waits here. */
-    if (st.steer != swing_steer || st.steer_value != swing_value) {
+    /* (arc to arc needs none: not even looked at, so a run's curvature changes cost nothing) */
+    if (st.steer != swing_steer || (st.steer == CONTROL_STEER_CRAB && st.steer_value != swing_value)) {
         const uint8_t need = swing_ticks(&swing, swing_steer, swing_value, st.steer, st.steer_value);
         if (need > swing_left)
             swing_left = need;

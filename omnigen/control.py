@@ -164,9 +164,10 @@ class Control:
         return False
 
     def swing_tick(self) -> None:
-        """control_tick's swing rule: the larger of what is left and what the new target needs,
-        then one tick less (a live drive's motors held meanwhile: no live drive in the twin)."""
-        if (self.steer, self.steer_value) != (self.swing_steer, self.swing_value):
+        """control_tick's swing rule: the larger of what is left and what the new target needs
+        (arc to arc needs none and is not looked at), then one tick less (a live drive's motors
+        held meanwhile: no live drive in the twin)."""
+        if self.steer != self.swing_steer or (self.steer == CONTROL_STEER_CRAB and self.steer_value != self.swing_value):
             need = swing_ticks(self.cfg, self.swing_steer, self.swing_value, self.steer, self.steer_value)
             self.swing_left = max(self.swing_left, need)
             self.swing_steer, self.swing_value = self.steer, self.steer_value
