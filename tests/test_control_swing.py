@@ -108,3 +108,28 @@ def test_a_reset_settles_before_the_first_drive(elf):
     tr = harness.run(elf, 1.0, robot=ROBOT, uart=[(0.05, b"drive inf 100\n")])
     on = sorted(t for t, _, o in tr.pwm if o)
     assert on and on[0] / tr.freq_hz >= CFG.settle_ticks * TICK_S
+
+
+@pytest.mark.simavr
+def test_a_large_crab_change_waits_for_its_swing_and_a_small_one_does_not(elf):
+    """`crab 0 100` driving, then `crab 2400 100` (24°): the motors go off at the next tick and
+    on again after the swing's ticks (dead time + 24° / slew), however a stop and a new crab
+    come between; a change within one tick's slew keeps them on."""
+    need = control.swing_ticks(CFG, 1, 0, 1, 2400)
+    assert 1 < need < CFG.settle_ticks
+    t_change = 1.5
+    tr = harness.run(elf, 2.4, robot=ROBOT, uart=[(0.3, b"crab 0 100\n"), (0.9, b"crab 0 100\n"),
+                                                  (t_change, b"crab 2400 100\n"), (t_change + 0.025, b"stop\n"),
+                                                  (t_change + 0.045, b"crab 2400 100\n")])
+    on = sorted(t for t, _, o in tr.pwm if o)
+    swing = _first_swing(tr, t_change)
+    restart = [t for t in on if t > t_change * target.F_CPU_HZ]
+    assert restart
+    waited_s = (restart[0] - swing) / tr.freq_hz
+    print(f"\ncrab 0 -> 2400 with a stop between: motors on {waited_s * 1e3:.1f} ms after the swing began "
+          f"({need} ticks needed)")
+    assert waited_s >= need * TICK_S - 0.001
+    small = CFG.swing_free_cdeg
+    tr = harness.run(elf, 2.2, robot=ROBOT, uart=[(0.3, b"crab 0 100\n"), (0.9, b"crab 0 100\n"),
+                                                  (t_change, f"crab {small} 100\n".encode())])
+    assert not [t for t, _, o in tr.pwm if not o and t > t_change * target.F_CPU_HZ], "a small change stopped"
