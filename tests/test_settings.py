@@ -44,7 +44,7 @@ def test_values_convert_to_firmware_units(key, text, fw):
 
 @pytest.mark.parametrize("key,text,fragment", [
     ("modules.FL.trim_us", "51", "-50 .. 50 µs"), ("drive.max_speed_mm_s", "121", "1 .. 120 mm/s"),
-    ("motor.left_gain", "2.5", "0.5 .. 1.98999"), ("modules.FL.reversed", "maybe", "true or false"),
+    ("motor.left_gain", "2.5", "0.75 .. 1.25"), ("modules.FL.reversed", "maybe", "true or false"),
     ("modules.FL.trim_us", "nan", "-50 .. 50"), ("battery.nominal_v", "12", "[battery]"),
 ])
 def test_values_outside_the_firmware_range_are_refused(key, text, fragment):
@@ -178,8 +178,9 @@ def test_reversal_gain_direction_and_limits_apply_at_once(fw, table):
         t = m["t"] / tr.freq_hz
         return np.nanmean(m["pulse_duty"][(t > t0) & (t < t1)])
 
-    assert duty(0, 1.1, 1.4) / duty(0, 0.7, 0.9) == pytest.approx(1 / 0.8, rel=0.01)
-    assert duty(1, 1.1, 1.4) == pytest.approx(duty(1, 0.7, 0.9), rel=0.01)
+    # (the ramp starts after the reset's settle: steady from 0.8 s)
+    assert duty(0, 1.1, 1.4) / duty(0, 0.8, 0.9) == pytest.approx(1 / 0.8, rel=0.01)
+    assert duty(1, 1.1, 1.4) == pytest.approx(duty(1, 0.8, 0.9), rel=0.01)
     # FL's motor reversed: its direction pin low while the others drive forward
     last = [d[-1][1] for d in tr.dir]
     assert last == [0, 1, 1, 1]
@@ -205,3 +206,157 @@ def test_a_change_during_a_stored_run_waits_for_its_end(fw, tmp_path):
     first, last = status(tr)
     assert first["mode"] == "run" and first["src"] == "stored" and first["stg"] == "wr"
     assert last["mode"] == "done" and last["stg"] == "ee"
+
+
+# ---- settings reach what runs -------------------------------------------------------------------
+def _duty_counts(tr, side, t0_s, t1_s):
+    m = tr.motor[side]
+    t = m["t"] / tr.freq_hz
+    return np.round(m["pulse_duty"][(t >= t0_s) & (t < t1_s)] * 256)
+
+
+def _counts_of(speed_mm_s):
+    return speed_mm_s / ROBOT.motor.full_duty_speed_mm_s * 256
+
+
+@pytest.mark.simavr
+def test_a_lower_speed_limit_slows_a_live_drive_and_crab_at_once(fw):
+    """`drive inf 120` (or `crab 1000 120`), then `set drive.max_speed_mm_s 10`: the next tick
+    decelerates at the drive's ramp, down to 10 mm/s, and it stays there (it drove 120 until
+    the deadman before)."""
+    sid = ID["drive.max_speed_mm_s"]
+    accel = ROBOT.drive.accel_mm_s2
+    for cmd in (b"drive inf 120\n", b"crab 1000 120\n"):
+        t_set = 1.5           # the crab's settle (a switch) and both ramps are over by then
+        tid = ID["drive.drive_timeout_ms"]
+        tr = sim(fw, 2.7, [(0.05, f"set {tid} 5000\n".encode()), (0.3, cmd), (t_set, f"set {sid} 10\n".encode()),
+                           (1.7, cmd)])
+        got = replies(tr)
+        assert got[:4] == ["ok", "ok", "ok", "error:21"], got      # 120 is above the limit now
+        for side in (0, 1):
+            before = _duty_counts(tr, side, t_set - 0.2, t_set)
+            assert abs(before.mean() - _counts_of(120)) <= 1.0, (cmd, before)
+            # the tick after the set decelerates: the frame after it (two frames at most after
+            # the set) carries less, then a step of the normal ramp per tick
+            early = _duty_counts(tr, side, t_set + 0.041, t_set + 0.1)
+            assert early.max() < before.min(), (cmd, early, before)
+            ramp_s = (120 - 10) / accel
+            late = _duty_counts(tr, side, t_set + ramp_s + 0.06, 2.65)
+            assert len(late) and abs(late.mean() - _counts_of(10)) <= 1.0, (cmd, late)
+            # never faster than the ramp allows: 120 mm/s - accel · t
+            mid = _duty_counts(tr, side, t_set + 0.1, t_set + 0.2)
+            assert mid.min() >= _counts_of(120 - accel * 0.24) - 1.5, (cmd, mid)
+
+
+@pytest.mark.simavr
+def test_a_shorter_deadman_cuts_the_time_left_at_once(fw):
+    tid = ID["drive.drive_timeout_ms"]
+    t_set = 1.0
+    tr = sim(fw, 1.6, [(0.05, f"set {tid} 30000\n".encode()), (0.3, b"drive inf 120\n"),
+                       (t_set, f"set {tid} 20\n".encode()), (1.4, b"?\n")])
+    off = [t / tr.freq_hz for t, _, on in tr.pwm if not on and t > 0.5 * tr.freq_hz]
+    assert off and t_set < off[0] <= t_set + 0.05, off[:1]      # not 30 s later
+    assert status(tr)[0]["mode"] == "idle"
+
+
+@pytest.mark.simavr
+def test_motor_gains_are_limited_to_25_percent_and_cap_the_duty(fw):
+    """Gains outside 0.75 .. 1.25 are refused; at the weakest in-range gain the duty cap is 4/3 of
+    the model's at motor.max_wheel_speed_mm_s (the wheel's true speed stays at the limit), never
+    double."""
+    gid = ID["motor.left_gain"]
+    lo, hi = settings.specs(ROBOT)[gid].lo, settings.specs(ROBOT)[gid].hi
+    assert (lo, hi) == (round(0.75 * 2**14), round(1.25 * 2**14))
+    tr = sim(fw, 2.0, [(0.05, f"set {gid} {2**13}\n".encode()), (0.1, f"set {gid} {lo - 1}\n".encode()),
+                       (0.15, f"set {gid} {hi + 1}\n".encode()), (0.2, f"set {gid} {lo}\n".encode()),
+                       (0.3, b"drive inf 120\n"), (0.8, b"drive inf 120\n"), (1.3, b"drive inf 120\n")])
+    assert replies(tr)[:4] == ["error:25", "error:25", "error:25", "ok"]
+    left = _duty_counts(tr, 0, 1.0, 1.8)
+    assert abs(left.mean() - _counts_of(120) / 0.75) <= 1.0
+    cap = _counts_of(ROBOT.motor.max_wheel_speed_mm_s)
+    assert left.max() <= cap / 0.75 + 1
+
+
+@pytest.mark.simavr
+def test_the_speed_limit_cannot_change_under_a_run(fw):
+    """During a run (and while it is paused) `set drive.max_speed_mm_s` to another value is
+    refused with error:33; the same value, and other settings, are taken; after `stop` it is."""
+    sid = ID["drive.max_speed_mm_s"]
+    cur = settings.specs(ROBOT)[sid].default
+    tr = sim(fw, 2.0, [(0.3, b"run\n"), (0.6, f"set {sid} 10\n".encode()), (0.65, f"set {sid} {cur}\n".encode()),
+                       (0.7, b"pause\n"), (0.75, f"set {sid} 10\n".encode()), (0.8, b"stop\n"),
+                       (0.85, f"set {sid} 10\n".encode()), (0.9, f"get {sid}\n".encode())])
+    assert replies(tr) == ["ok", "error:33", "ok", "ok", "error:33", "ok", "ok", f"val {sid} 10", "ok"]
+
+
+# ---- one commit, one EEPROM write ----------------------------------------------------------------
+COMMIT_KEYS = ("modules.FL.trim_us", "modules.FR.trim_us", "modules.RL.trim_us")
+
+
+def _commit_lines(values) -> bytes:
+    return b"".join(f"stage {ID[k]} {v}\n".encode() for k, v in zip(COMMIT_KEYS, values)) + b"commit\n"
+
+
+def _get_lines() -> bytes:
+    return b"".join(f"get {ID[k]}\n".encode() for k in COMMIT_KEYS)
+
+
+def _triples(tr) -> list[tuple]:
+    vals = [protocol.parse_val(line) for line in replies(tr) if line.startswith("val ")]
+    assert len(vals) % 3 == 0, vals
+    return [tuple(v for _, v in vals[i:i + 3]) for i in range(0, len(vals), 3)]
+
+
+@pytest.mark.simavr
+def test_stage_and_commit_apply_together_and_are_checked_first(fw):
+    """`stage` checks as `set` does but applies nothing; `commit` applies every staged value at
+    once (one write: stg=wr, then ee)."""
+    fl = ID["modules.FL.trim_us"]
+    tr = sim(fw, 1.2, [(0.05, f"stage {fl} 512\n".encode()), (0.1, f"get {fl}\n".encode()),
+                       (0.15, f"stage {fl} 99999\n".encode()), (0.2, b"stage 99 1\n"), (0.25, b"commit\n"),
+                       (0.3, f"get {fl}\n".encode()), (1.1, b"?\n")])
+    got = replies(tr)
+    assert got[:2] == ["ok", f"val {fl} 0"], got                       # staged, not applied
+    assert got[3:7] == ["error:25", "error:26", "ok", f"val {fl} 512"], got
+    assert status(tr)[-1]["stg"] == "ee"
+
+
+@pytest.mark.simavr
+def test_a_commit_is_all_old_or_all_new_over_100_resets(fw, tmp_path):
+    """Three keys staged and committed, the MCU reset at a random cycle of the commit's EEPROM
+    write (the harness keeps a byte being written torn: erased), 100 times in one run: after each
+    reset the three values are all those before the commit or all the new ones, and both happen.
+    A power cut (the run's end) at random cycles of the commit: the same."""
+    import random
+    rng = random.Random(20)
+    t_trim = settings.specs(ROBOT)[ID[COMMIT_KEYS[0]]].hi
+    period, n = 0.5, 100
+    uart, resets, planned = [(0.05, _get_lines())], [], []
+    for k in range(n):
+        t = 0.2 + k * period
+        new = tuple((k * 3 + j) * 37 % t_trim for j in range(3))
+        uart.append((t, _commit_lines(new)))
+        resets.append(t + 0.005 + rng.uniform(0.0, 0.24))        # the write lasts ~64 · 3.4 ms
+        uart.append((t + 0.4, _get_lines()))
+        planned.append(new)
+    ee = tmp_path / "ee.bin"
+    tr = sim(fw, 0.2 + n * period, uart, eeprom=ee, reset_at=resets)
+    triples = _triples(tr)
+    assert len(triples) == n + 1 and len(tr.resets) == n
+    before, kept_old, took_new = triples[0], 0, 0
+    for k, got in enumerate(triples[1:]):
+        assert got in (before, planned[k]), (k, before, planned[k], got)
+        kept_old += got == before
+        took_new += got == planned[k]
+        before = got
+    print(f"\n{n} resets in a commit: {kept_old} all old, {took_new} all new, {len(tr.eeprom_torn)} torn bytes")
+    assert kept_old > 0 and took_new > 0 and len(tr.eeprom_torn) > 0
+    # power cuts: the run ends inside the write; the next run finds all old or all new
+    for k in range(10):
+        old = _triples(sim(fw, 0.1, [(0.02, _get_lines())], eeprom=ee))[0]
+        new = tuple((k * 5 + j) * 41 % t_trim for j in range(3))
+        if new == old:
+            continue
+        sim(fw, 0.1 + rng.uniform(0.0, 0.24), [(0.05, _commit_lines(new))], eeprom=ee)
+        got = _triples(sim(fw, 0.1, [(0.02, _get_lines())], eeprom=ee))[0]
+        assert got in (old, new), (k, old, new, got)
