@@ -373,6 +373,21 @@ def radius_min_mm(robot) -> float:
     return _radius_min_windows(robot.geometry, servo_windows(robot))
 
 
+def radius_min_cause(robot) -> str:
+    """What sets radius_min, in the robot file's keys: the servo's mechanical limit, or the
+    pulse window (the pulse limits less the trim range, at us_per_deg) when it is narrower."""
+    sv = robot.servo
+    try:
+        mechanical = _radius_min_cached(robot.geometry, sv.max_deg)
+    except ValueError:          # the mechanical limit is never reached: the window is all there is
+        mechanical = 0.0
+    if radius_min_mm(robot) <= mechanical * (1 + 1e-9):
+        return f"the servo's mechanical limit ±{sv.max_deg:g}° (servo.max_deg)"
+    return (f"the pulse window: servo.pulse_min_us {sv.pulse_min_us:g} .. servo.pulse_max_us "
+            f"{sv.pulse_max_us:g} µs less servo.trim_range_us ±{sv.trim_range_us:g} µs, at servo.us_per_deg "
+            f"{sv.us_per_deg:g} µs/°")
+
+
 def reversible(robot, module: str) -> bool:
     """Whether the module's servo may be reversed (or un-reversed) at run time: every angle a
     command gives it (any curvature up to 1/radius_min either way, any crab angle in range) also

@@ -82,8 +82,9 @@ class Table:
     robot_name: str
     robot_sha256: str
     us_per_deg: float
-    radius_min_mm: float             # the table's tightest radius (>= the geometric minimum)
-    radius_min_geometric_mm: float
+    radius_min_mm: float             # the table's tightest radius (>= the robot's minimum)
+    radius_min_geometric_mm: float   # the robot's minimum: geometry and servo windows
+    radius_min_cause: str            # what sets that minimum (kinematics.radius_min_cause)
     layout: Layout
     servo_q8: np.ndarray = field(repr=False)   # (nodes, 2) int64: FL inner, outer; 1/256 tick
     ratio_q14: np.ndarray = field(repr=False)  # (nodes, 2) int64: inner, outer
@@ -372,21 +373,25 @@ class _Evaluator:
 
 
 def check_radius_min(robot, radius_min_mm: float | None) -> float:
-    """The table's radius_min: the geometric one by default; a smaller one is refused."""
-    geometric = kinematics.radius_min_mm(robot)
+    """The table's radius_min: the robot's minimum by default; a smaller one is refused."""
+    least = kinematics.radius_min_mm(robot)
     if radius_min_mm is None:
-        return geometric
+        return least
     if not math.isfinite(radius_min_mm) or radius_min_mm <= 0:
         raise ParamError("radius_min_mm", f"not a positive radius (got {radius_min_mm:g}; expected "
-                         f"a radius in mm >= the geometric minimum {geometric:.2f})", radius_min_mm)
-    if radius_min_mm < geometric * (1 - 1e-12):
+                         f"a radius in mm >= the robot's minimum {least:.2f})", radius_min_mm)
+    if radius_min_mm < least * (1 - 1e-12):
         st = kinematics.inverse(robot.geometry, [1.0 / radius_min_mm])
-        i = int(np.argmax(np.abs(st.servo_deg[:, 0])))
+        windows = kinematics.servo_windows(robot)
+        out = [max(w[0] - a, a - w[1]) for a, w in zip(st.servo_deg[:, 0], windows)]
+        i = int(np.argmax(out))
+        lo, hi = windows[i]
         raise ParamError(
             "radius_min_mm", f"{radius_min_mm:g} mm needs servo {MODULES[i]} at "
-            f"{st.servo_deg[i, 0]:+.3f}°, beyond ±{robot.servo.max_deg:g}° (got {radius_min_mm:g}; "
-            f"expected >= the geometric minimum {geometric:.2f} mm for robot {robot.name})", radius_min_mm)
-    return max(radius_min_mm, geometric)
+            f"{st.servo_deg[i, 0]:+.3f}°, outside its {lo:+.3f} .. {hi:+.3f}° (got {radius_min_mm:g}; "
+            f"expected >= the robot's minimum {least:.2f} mm, set by {kinematics.radius_min_cause(robot)}, "
+            f"for robot {robot.name})", radius_min_mm)
+    return max(radius_min_mm, least)
 
 
 def _nonuniform_estimate(robot, kappa_max_q32: int, budget_ticks: float) -> int | None:
@@ -498,6 +503,7 @@ def tables_for(robot, radius_min_mm: float | None = None,
     return Table(
         robot_name=robot.name, robot_sha256=robot.sha256, us_per_deg=robot.servo.us_per_deg,
         radius_min_mm=2.0**32 / kappa_max, radius_min_geometric_mm=kinematics.radius_min_mm(robot),
+        radius_min_cause=kinematics.radius_min_cause(robot),
         layout=layout, servo_q8=servo, ratio_q14=ratio, base_q8=dict(ev.base_q8),
         sign=dict(ev.sign), ocr_min=ev.ocr_min, ocr_max=ev.ocr_max, straight_ocr=dict(ev.straight),
         clamp_lo=clamp_lo, clamp_hi=clamp_hi,
@@ -539,6 +545,7 @@ def render_tables(robot, table: Table, source_name: str | None = None) -> dict[s
                spacing_per_mm=f"{lay.node_spacing_per_mm:.6e}",
                radius_min=f"{table.radius_min_mm:.3f}",
                radius_min_geometric=f"{table.radius_min_geometric_mm:.3f}",
+               radius_min_cause=table.radius_min_cause,
                max_error=f"{table.max_error_ticks:.4f}", max_error_deg=f"{table.max_error_deg:.4f}",
                mean_error=f"{table.mean_error_ticks:.4f}", target=f"{table.max_error_target_ticks:g}",
                ratio_error=f"{table.ratio_max_error_lsb:.3f}",

@@ -262,8 +262,12 @@ def test_servo_trims_from_measured_angles(robot, table):
     assert robot.get("modules.FR.trim_us") == 0
     for bad, fragments in ((["--measured-deg", "FL=abc"], ("--measured-deg FL=abc", "degrees within ±45")),
                            (["--measured-deg", "XX=1"], ("--measured-deg", "MODULE=DEG")),
-                           (["--measured-deg", "FL=1", "--set", "FR=1"], ("--measured-deg", "not with --set"))):
-        assert_one_error_line(omnigen("calibrate", "servos", "--port", robot.port, *bad), *fragments)
+                           (["--measured-deg", "FL=1", "--set", "FR=1"], ("--measured-deg", "not with --set")),
+                           (["--measured-deg", "FL=10"], ("--measured-deg FL=10", "-50 .. 50 µs", "horn"))):
+        proc = omnigen("calibrate", "servos", "--port", robot.port, *bad)
+        assert_one_error_line(proc, *fragments)
+        assert "--set" not in proc.stderr or "not with --set" in proc.stderr     # the option typed, not another
+    assert abs(robot.get("modules.FL.trim_us") / 512 - (-3.015 * us + out["FL"] - meant["FL"])) <= 1 / 1024
 
 
 @pytest.mark.simavr

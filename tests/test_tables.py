@@ -386,6 +386,24 @@ def test_cli_radius_min_below_the_geometric_minimum(tmp_path):
     assert not out.exists()
 
 
+def test_radius_min_names_what_limits_it(tmp_path):
+    """A steep us_per_deg narrows the servo's window below its mechanical limit: radius_min and
+    a refusal below it name the pulse window, not the geometry."""
+    text = (REPO / "robots" / "zheng2013.toml").read_text()
+    steep = tmp_path / "steep.toml"
+    steep.write_text(re.sub(r"(?m)^us_per_deg = .*$", "us_per_deg = 30", text))
+    proc = run_omnigen("tables", "--robot", steep, "--out", tmp_path / "gen", check=True)
+    head = proc.stdout.splitlines()[0]
+    assert "set by the pulse window" in head and "servo.us_per_deg 30" in head and "geometric" not in head
+    assert "set by the pulse window" in (tmp_path / "gen" / "tables.h").read_text()
+    proc = run_omnigen("tables", "--robot", steep, "--out", tmp_path / "gen2", "--radius-min", "1000")
+    assert_one_error_line(proc, "--radius-min", "1000", "outside its -15.000 .. +15.000°", "pulse window",
+                          "servo.pulse_max_us 2000")
+    assert not (tmp_path / "gen2").exists()
+    proc = run_omnigen("tables", "--out", tmp_path / "gen3", check=True)
+    assert "set by the servo's mechanical limit ±36° (servo.max_deg)" in proc.stdout.splitlines()[0]
+
+
 def test_cli_radius_min_above_is_allowed(tmp_path):
     proc = run_omnigen("tables", "--out", tmp_path, "--radius-min", "500", "--json", check=True)
     report = json.loads(proc.stdout)

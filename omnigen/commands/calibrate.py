@@ -246,6 +246,23 @@ def parse_set(texts, rb) -> list[tuple[str, settings.Spec, int]]:
     return out
 
 
+def measured_changes(rb, trims: Trims, measured, texts) -> list[tuple[str, settings.Spec, int]]:
+    """The trims that cancel the measured angles, each checked against the firmware's range;
+    a refusal names the --measured-deg argument as typed and the trim it would need."""
+    out = []
+    for (m, deg), text in zip(measured, texts):
+        spec = rb.spec(f"modules.{m}.trim_us")
+        need_us = trims.trim_for_measured_us(m, deg)
+        value = spec.setting.to_fw(need_us)
+        if not spec.lo <= value <= spec.hi:
+            raise UserError(f"--measured-deg {text}: cancelling {deg:+g}° needs a trim of {fmt_trim(need_us)} "
+                            f"(now {fmt_trim(trims.us(m))}), outside what the firmware accepts (expected "
+                            f"{settings.describe_range(spec)}: re-seat the servo horn one spline nearer "
+                            "straight ahead, then measure again)")
+        out.append((m, spec, value))
+    return out
+
+
 def cmd_servos(args) -> int:
     robot, path = robot_file(args)
     if args.set and args.measured_deg:
@@ -258,9 +275,10 @@ def cmd_servos(args) -> int:
         if measured:
             hold_straight(rb.link)
             trims = read_trims(rb, table)
-            args.set = [f"{m}={trims.trim_for_measured_us(m, deg):+.6f}" for m, deg in measured]
-        if args.set:
+            changes = measured_changes(rb, trims, measured, args.measured_deg)
+        elif args.set:
             changes = parse_set(args.set, rb)
+        if measured or args.set:
             trims = read_trims(rb, table)
             before = {m: trims.pulse_us(m) for m, _, _ in changes}
             old = dict(trims.q8)

@@ -11,7 +11,8 @@ def register(sub) -> None:
     p = sub.add_parser("tables", help="fixed-point curvature -> servo lookup tables, rendered to C")
     add_robot_arg(p)
     p.add_argument("--radius-min-mm", "--radius-min", type=finite_float, default=None, metavar="MM",
-                   help="tightest radius the tables cover (default: the robot's geometric minimum; "
+                   help="tightest radius the tables cover (default: the robot's minimum, set by its "
+                        "geometry, the servo's mechanical limit and the pulse window; "
                         "a larger one is allowed)")
     p.add_argument("--max-error-ticks", type=finite_float, default=None, metavar="E",
                    help="largest error allowed against the float model, in 0.5 µs servo PWM ticks "
@@ -29,7 +30,8 @@ def text_report(robot, table, written) -> str:
     kappa_max_per_m = table.kappa_max_q32 / 2**32 * 1000
     lines = [
         f"robot {robot.name}: radius_min {table.radius_min_mm:.2f} mm "
-        f"(geometric minimum {table.radius_min_geometric_mm:.2f} mm), |curvature| <= {kappa_max_per_m:.4f} /m",
+        f"(the robot's minimum {table.radius_min_geometric_mm:.2f} mm, set by {table.radius_min_cause}), "
+        f"|curvature| <= {kappa_max_per_m:.4f} /m",
         f"nodes {table.nodes}, uniform spacing {lay.node_spacing_per_mm * 1000:.4g} /m of curvature "
         f"(a power of two in the firmware's fixed point: the index is a shift, no multiply)",
         f"  alternatives meeting the same target: any uniform spacing {_n(table.uniform_any_nodes)} "

@@ -10,7 +10,7 @@
  * FR: trim -12.25 us, reversed yes, straight ahead OCR 3215.
  * RL: trim 0.0 us, reversed yes, straight ahead OCR 3239.
  * RR: trim 3.3 us, reversed no, straight ahead OCR 3246.
- * radius_min 280.526 mm (geometric minimum 280.526 mm).
+ * radius_min 280.526 mm (the robot's minimum 280.526 mm, set by the servo's mechanical limit ±40° (servo.max_deg)).
  *
  * Measured (bit-exact model of kin.c vs the float model, 200117 curvature samples incl.
  * every node and node midpoint, both signs): max error 0.5644 ticks = 0.0282 deg

@@ -10,7 +10,7 @@
  * FR: trim 0.0 us, reversed no, straight ahead OCR 2732.
  * RL: trim 0.0 us, reversed no, straight ahead OCR 2732.
  * RR: trim 0.0 us, reversed no, straight ahead OCR 3266.
- * radius_min 327.279 mm (geometric minimum 327.279 mm).
+ * radius_min 327.279 mm (the robot's minimum 327.279 mm, set by the servo's mechanical limit ±36° (servo.max_deg)).
  *
  * Measured (bit-exact model of kin.c vs the float model, 200101 curvature samples incl.
  * every node and node midpoint, both signs): max error 0.5402 ticks = 0.0243 deg
