@@ -128,7 +128,7 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
                                        "(OCR + 1)/256 while the output is on), at `battery.nominal_v`"),
         "max_wheel_speed_mm_s": _f(200.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
                                    doc="per-wheel limit: desaturation scales the chassis speed to keep "
-                                       "every wheel under it"),
+                                       "every wheel under it; at most `full_duty_speed_mm_s`"),
         "left_gain": _f(1.0, lo=GAIN_MIN, hi=GAIN_MAX, unit="×",
                         doc="the left motors' speed over `full_duty_speed_mm_s`'s at the same duty "
                             "(`omnigen calibrate motors` measures it)"),
@@ -407,6 +407,16 @@ def _check_trims(path: str, servo: dict, modules: dict) -> None:
                             f"within ±{servo['trim_range_us']:g} µs, or a larger servo.trim_range_us)")
 
 
+def _check_motor(path: str, motor: dict) -> None:
+    # A wheel cannot go faster than full duty drives it: a limit above that would let the
+    # planner ask for speeds the motors never reach.
+    if motor["max_wheel_speed_mm_s"] > motor["full_duty_speed_mm_s"]:
+        raise UserError(f"{path}: motor.max_wheel_speed_mm_s: above motor.full_duty_speed_mm_s, the wheel speed "
+                        f"at full duty (got {motor['max_wheel_speed_mm_s']:g}; expected <= "
+                        f"{motor['full_duty_speed_mm_s']:g} mm/s: lower max_wheel_speed_mm_s, or measure "
+                        "full_duty_speed_mm_s again)")
+
+
 def parse(text: str, path: str = "<robot>") -> Robot:
     """Parse and validate robot TOML text. Raises UserError with one line."""
     try:
@@ -422,6 +432,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         raise UserError(f"{path}: servo.pulse_max_us: longer than the servo frame allows "
                         f"(got {servo['pulse_max_us']!r}; expected <= {PULSE_MAX_FRAME_US})")
     _check_trims(path, servo, d["modules"])
+    _check_motor(path, d["motor"])
     robot = Robot(
         name=d["name"],
         path=path,

@@ -238,6 +238,7 @@ def test_status_decodes_named_fields(robot_pty):
 def test_drive_stop_and_refusals(robot_pty):
     proc = omnigen("drive", "--port", robot_pty, "--radius", "500", "--speed", "80")
     assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("drive on radius 500 mm at 80 mm/s (sent `drive 500 80`)"), proc.stdout
     st = status_of(robot_pty)
     assert st["mode"] == "drive" and st["k"] == round(2**32 / 500) and st["v"] > 0
     assert omnigen("stop", "--port", robot_pty).returncode == 0
@@ -252,6 +253,11 @@ def test_drive_stop_and_refusals(robot_pty):
     assert_one_error_line(proc, "drive 100 80", "error 20", "radius_min")
     proc = omnigen("drive", "--port", robot_pty, "--radius=-inf", "--speed", "9000")
     assert_one_error_line(proc, "error 21")
+    proc = omnigen("drive", "--port", robot_pty, "--crab-deg", "20", "--speed-mm-s", "100")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("crab +20° at 100 mm/s (sent `crab 2000 100`)"), proc.stdout   # as typed
+    assert status_of(robot_pty)["phi"] == 2000
+    assert omnigen("stop", "--port", robot_pty).returncode == 0
 
 
 @pytest.mark.simavr

@@ -58,6 +58,9 @@ BAD = [
      ["modules.FR.trim_us", "beyond servo.trim_range_us", "within ±50 µs"]),
     # a trim range the pulse limits cannot give straight ahead
     ("pulse_min_us = 1000.0", "pulse_min_us = 1340.0", ["servo.trim_range_us", "FR", "trim_range_us < 26.7 µs"]),
+    # a wheel limit full duty cannot reach
+    ("max_wheel_speed_mm_s = 200.0", "max_wheel_speed_mm_s = 600.0",
+     ["motor.max_wheel_speed_mm_s", "above motor.full_duty_speed_mm_s", "got 600", "<= 540 mm/s"]),
     ('name = "zheng2013"', "name = 'x y'", ["name", "plain name"]),
     ("[geometry]", "[geometry\n", ["not valid TOML"]),
 ]

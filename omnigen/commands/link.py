@@ -163,15 +163,26 @@ def drive_line(radius_mm: float | None, crab_deg: float | None, speed_mm_s: floa
     return f"drive {int(round(radius_mm))} {speed}"
 
 
+def drive_said(radius_mm: float | None, crab_deg: float | None, speed_mm_s: float, line: str) -> str:
+    """The drive as the person asked for it, in the options' units, then the line sent."""
+    if crab_deg is not None:
+        what = f"crab {crab_deg:+g}° at {speed_mm_s:g} mm/s"
+    elif math.isinf(radius_mm):
+        what = f"drive straight at {speed_mm_s:g} mm/s"
+    else:
+        what = f"drive on radius {radius_mm:g} mm at {speed_mm_s:g} mm/s"
+    return f"{what} (sent `{line}`)"
+
+
 def cmd_drive(args) -> int:
     line = drive_line(args.radius, args.crab_deg, args.speed)
     if args.duration is not None and not (0 < args.duration <= 3600):
         raise UserError(f"--duration-s: out of range (got {args.duration:g}; expected 0 < S <= 3600 s)")
-    what = line.split(" ", 1)[1]
+    said = drive_said(args.radius, args.crab_deg, args.speed, line)
     with _open(args) as link:
         link.command(line)
         if args.duration is None:
-            print(f"{line.split()[0]} {what} (the robot's deadman stops it unless refreshed)")
+            print(f"{said}: the robot's deadman stops it unless refreshed")
             return 0
         end = time.monotonic() + args.duration
         try:
@@ -181,7 +192,7 @@ def cmd_drive(args) -> int:
                     link.command(line)
         finally:
             _stop(link)
-        print(f"{line.split()[0]} {what} for {args.duration:g} s, then stopped")
+        print(f"{said} for {args.duration:g} s, then stopped")
     return 0
 
 
