@@ -447,14 +447,24 @@ def departure_note(sch: Schedule) -> str | None:
         end = math.inf if rj.after_mm is None else st.start_mm + st.length_mm + rj.after_mm
         if st.start_mm - approach <= at <= end:
             cause = st
-    if cause is not None:
-        why = ("curvature beyond 1/radius_min (radius " f"{1 / cause.limit:.1f} mm)" if cause.kind == "curvature"
-               else "a curvature change faster than the servos' slew") + \
-            f" from s = {cause.start_mm:.0f} mm of the path for {cause.length_mm:.0f} mm"
+    if cause is not None and cause.kind == "curvature":
+        radius = 1 / cause.limit
+        why = (f"curvature beyond 1/radius_min (radius {radius:.1f} mm) from s = {cause.start_mm:.0f} mm of the "
+               f"path for {cause.length_mm:.0f} mm")
+        if cause.start_mm == 0 and sch.path.description.startswith("Archimedean spiral"):
+            fix = ("a spiral's centre is always tighter than the robot turns: the plan cuts it and rejoins the "
+                   "spiral after it, nothing to change unless the centre itself must be driven")
+        else:
+            fix = f"to follow it, keep the path's radius >= {radius:.1f} mm there"
+    elif cause is not None:
+        why = (f"a curvature change faster than the servos' slew from s = {cause.start_mm:.0f} mm of the path for "
+               f"{cause.length_mm:.0f} mm")
+        fix = "to follow it, a lower --speed-mm-s, or a faster servo.slew_deg_per_s if the servos have it"
     else:
         why = "the steering's slide of the chassis (the modules' swing) where the curvature changes"
+        fix = "a gentler curvature change there follows it closer"
     return (f"the robot cannot follow this path within {FOLLOW_MM:g} mm: the plan is {mm:.1f} mm off it at "
-            f"s = {s:.0f} mm (x {x:.1f}, y {y:.1f} mm), from {why}")
+            f"s = {s:.0f} mm (x {x:.1f}, y {y:.1f} mm), from {why}: {fix}")
 
 
 def scale_note(robot, path: Path) -> str | None:

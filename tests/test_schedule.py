@@ -181,6 +181,7 @@ def test_done_when_spiral_json_with_either_planner():
         # the infeasible centre is one warning line on stderr, the JSON keeps its figures
         (line,) = proc.stderr.splitlines()
         assert line.startswith("warning: --spiral: the robot cannot follow this path within 1 mm")
+        assert line.endswith("nothing to change unless the centre itself must be driven")   # not a fault
         assert len(r["departure_at_mm"]) == 3 and 0 < r["n_min"] <= r["segments"]
         assert set(r) == set(CONTRACT) and all(isinstance(r[k], t) or (t is float and isinstance(r[k], int))
                                                for k, t in CONTRACT.items())
@@ -347,6 +348,7 @@ def test_a_path_beyond_the_robot_is_one_warning_and_an_error_with_a_limit(tmp_pa
     (line,) = proc.stderr.splitlines()
     assert line.startswith("warning: --circle-mm: the robot cannot follow this path within 1 mm: the plan is ")
     assert "radius_min" in line and "s = " in line and "(x " in line
+    assert line.endswith("to follow it, keep the path's radius >= 327.8 mm there")      # what to change
     assert json.loads(proc.stdout)["departure_mm"] > 400
     out = tmp_path / "gen"
     for cmd in (["schedule", "--out", out], ["generate", "--out", out], ["sim", "--model"]):
