@@ -327,13 +327,18 @@ def _room_axes(ax, room, cov, paths, title: str) -> None:
     ax.plot(x[-1], y[-1], "rs", ms=6, label="end")
     x0, y0, x1, y1 = room.outline.bounds
     ax.set_aspect("equal")
+    ax.set_anchor("S")          # any height the aspect leaves over goes above, where the crop takes it
     pad = 0.03 * max(x1 - x0, y1 - y0)
     ax.set_xlim(x0 - pad, x1 + pad)
     ax.set_ylim(y0 - pad, y1 + pad)
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7, frameon=False)
+    # Below the map, not beside it: beside, it narrows the map, whose fixed aspect then leaves
+    # the height given to it empty.
+    # The gap to the axes is in font sizes, so it clears the x labels whatever the map's height.
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), borderaxespad=4.5, ncol=3, fontsize=7,
+              frameon=False)
 
 
 def _room_png(fig) -> bytes:
@@ -351,12 +356,15 @@ def _figure(room, rows: int = 1):
     import matplotlib.pyplot as plt
     x0, y0, x1, y1 = room.outline.bounds
     w = 8.0
-    h_map = w * (y1 - y0) / (x1 - x0) + 1.2
+    # The map's own height at the axes' width (the figure less the y labels); its title, x labels
+    # and legend below it go in the layout's spacing, not in the map's share of the height.
+    h_axes = (w - 1.1) * (y1 - y0) / (x1 - x0)
+    h_map = h_axes + 1.9
     if rows == 1:
         fig, ax = plt.subplots(figsize=(w, h_map))
         return fig, [ax]
-    fig, axes = plt.subplots(rows, 1, figsize=(w, h_map + 2.2 * (rows - 1)),
-                             gridspec_kw={"height_ratios": [h_map] + [2.2] * (rows - 1)})
+    fig, axes = plt.subplots(rows, 1, figsize=(w, h_map + 3.0 * (rows - 1)),
+                             gridspec_kw={"height_ratios": [h_axes] + [2.2] * (rows - 1)})
     return fig, list(axes)
 
 

@@ -197,6 +197,22 @@ def test_schedule_room_json_and_files(tmp_path):
     assert len(image) == rep["bytes"]
     assert (tmp_path / "out" / "room.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "legs encoded exactly" in (tmp_path / "out" / "schedule.h").read_text()
+    assert _widest_blank_band(tmp_path / "out" / "room.png") < 0.08      # no empty half page between panels
+    run_omnigen("schedule", "--room-mm", "1500x4000", "--coverage", "crab-rows", "--json", "--plot",
+                tmp_path / "tall.png", check=True)
+    assert _widest_blank_band(tmp_path / "tall.png") < 0.08              # nor for a tall room
+
+
+def _widest_blank_band(png) -> float:
+    """The tallest run of wholly white pixel rows inside the image, as a fraction of its height."""
+    import matplotlib.image as mpimg
+    img = mpimg.imread(png)[..., :3]
+    blank = np.all(img > 0.99, axis=(1, 2))
+    widest = run = 0
+    for b in blank:
+        run = run + 1 if b else 0
+        widest = max(widest, run)
+    return widest / img.shape[0]
 
 
 def test_schedule_room_geojson_text_report(tmp_path):
