@@ -6,7 +6,9 @@
 #   make flash           build (when stale) and program the flash through `omnigen flash`, which
 #                        names the robot it flashes: PROGRAMMER ?= usbasp, PORT ?= usb (avrdude
 #                        -c/-P), AVRDUDE_EXTRA for more options (e.g. -B10 for a slow chip clock)
-#   make fuses           program the fuses (omnigen.target.FUSES; docs/firmware.md#fuses)
+#   make fuses           program the fuses (omnigen.target.FUSES, or LFUSE/HFUSE/EFUSE) and verify
+#                        them (docs/firmware.md#fuses)
+#   make fuses-read      read the fuses and say what they set
 #   make docs-protocol   rewrite the generated table in docs/protocol.md from omnigen/protocol.py
 #
 # The compile flags are omnigen.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
@@ -27,7 +29,7 @@ FW_SRC     := $(wildcard firmware/*.c firmware/core/*.c)
 FW_OBJS    := $(patsubst firmware/%.c,$(FW_OBJ)/%.o,$(FW_SRC))
 FW_STAMP   := $(FW_GEN)/.generated
 
-.PHONY: firmware size flash fuses docs-protocol FORCE
+.PHONY: firmware size flash fuses fuses-read docs-protocol FORCE
 
 define _fw_size
 	@avr-size -C --mcu=atmega128 $(FW_ELF)
@@ -76,10 +78,26 @@ _flash_args    = --robot $(ROBOT) --out $(BUILD) --programmer $(PROGRAMMER) --po
 flash: $(FW_HEX)
 	$(OMNIGEN) flash $(_flash_args) --hex $(FW_HEX)
 
-# The fuse values are omnigen.target.FUSES (docs/firmware.md#fuses); FUSES_EXTRA e.g.
-# "--hfuse 0xC9" (EESAVE off).
+# The fuse values default to omnigen.target.FUSES (docs/firmware.md#fuses); LFUSE, HFUSE and
+# EFUSE are `omnigen flash --lfuse/--hfuse/--efuse` (e.g. HFUSE=0xC9: EESAVE off), checked
+# against the robot's clock (FORCE_FUSES=1: --force-fuses) and verified after writing. The
+# old names are refused rather than ignored.
+LFUSE ?=
+HFUSE ?=
+EFUSE ?=
+FORCE_FUSES ?=
+_fuse_args = $(if $(LFUSE),--lfuse $(LFUSE)) $(if $(HFUSE),--hfuse $(HFUSE)) $(if $(EFUSE),--efuse $(EFUSE)) \
+             $(if $(FORCE_FUSES),--force-fuses)
+_old_fuse_vars = $(strip $(if $(FUSE_LFUSE),FUSE_LFUSE) $(if $(FUSE_HFUSE),FUSE_HFUSE) \
+                 $(if $(FUSE_EFUSE),FUSE_EFUSE) $(if $(FUSES_EXTRA),FUSES_EXTRA))
+
 fuses: | setup
-	$(OMNIGEN) flash $(_flash_args) --fuses $(FUSES_EXTRA)
+	@$(if $(_old_fuse_vars),echo "error: $(_old_fuse_vars): not a fuse variable (got $(_old_fuse_vars); expected LFUSE, HFUSE, EFUSE, e.g. make fuses HFUSE=0xC9)" >&2; exit 2)
+	$(OMNIGEN) flash $(_flash_args) --fuses $(_fuse_args)
+
+# Read the fuses back and say what they set (and whether they suit the robot's clock).
+fuses-read: | setup
+	$(OMNIGEN) flash $(_flash_args) --read-fuses
 
 docs-protocol:
 	$(OMNIGEN) regen protocol-docs

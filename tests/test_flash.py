@@ -101,3 +101,64 @@ def test_omnigen_flash_builds_from_the_package(tmp_path, fake_avrdude):
     assert record["robot"] == OTHER and record["path_options"]["circle_mm"] == 600.0
     assert f"flash:w:{tmp_path}/b/omnigen.hex:i" in log.read_text().split()
     assert os.path.getsize(tmp_path / "b/omnigen.hex") > 1000
+
+
+# ---- fuses: one set of names, checked against the clock, verified -----------------------------------------
+def test_every_low_fuse_is_judged_against_the_crystal():
+    """All 256 low fuses with the default high fuse: a 16 MHz crystal wants CKSEL 1010..1111 with
+    a crystal's start-up (CKSEL0 1, SUT not 00), or an external clock (CKSEL 0000); nothing else.
+    And without CKOPT no crystal passes at 16 MHz, while 8 MHz passes with CKSEL 111x."""
+    from omnigen import fuses
+    for lfuse in range(256):
+        cksel, sut = lfuse & 0x0F, (lfuse >> 4) & 3
+        ok = cksel == 0 or (cksel >= 0b1010 and cksel & 1 and sut != 0)
+        assert (not fuses.problems(16_000_000, {"lfuse": lfuse, "hfuse": 0xC1, "efuse": 0xFF})) == ok, hex(lfuse)
+        no_ckopt = {"lfuse": lfuse, "hfuse": 0xD1, "efuse": 0xFF}
+        assert (not fuses.problems(16_000_000, no_ckopt)) == (cksel == 0), hex(lfuse)
+        assert (not fuses.problems(8_000_000, no_ckopt)) == (cksel == 0 or (cksel >> 1 == 0b111 and ok)), hex(lfuse)
+    assert fuses.problems(16_000_000, {"lfuse": 0x3F, "hfuse": 0xE1, "efuse": 0xFF})       # SPIEN off
+    assert fuses.problems(16_000_000, {"lfuse": 0x3F, "hfuse": 0xC1, "efuse": 0xFD})       # M103C on
+
+
+def test_a_low_fuse_for_another_clock_is_refused(tmp_path, fake_avrdude):
+    exe, log = fake_avrdude
+    rc = _omnigen("flash", "--fuses", "--lfuse", "0xE1", "--avrdude", str(exe))
+    assert rc.returncode == 2 and rc.stderr.count("\n") == 1, rc.stderr
+    assert "lfuse 0xE1 selects the internal RC oscillator at 1 MHz" in rc.stderr and "--force-fuses" in rc.stderr
+    assert not log.exists()                                                   # nothing written
+    ck = _omnigen("flash", "--fuses", "--hfuse", "0xD9", "--avrdude", str(exe))
+    assert ck.returncode == 2 and "CKOPT unprogrammed" in ck.stderr and "hfuse 0xC9" in ck.stderr
+    forced = _omnigen("flash", "--fuses", "--lfuse", "0xE1", "--force-fuses", "--avrdude", str(exe))
+    assert forced.returncode == 0 and forced.stderr.startswith("warning: --force-fuses: lfuse 0xE1")
+    argv = log.read_text().split()
+    assert "lfuse:w:0xE1:m" in argv and "lfuse:v:0xE1:m" in argv                 # written, then verified
+
+
+def test_make_fuses_takes_the_same_names_and_refuses_the_old_ones(tmp_path, fake_avrdude):
+    exe, log = fake_avrdude
+    ok = _make(tmp_path / "build", "fuses", AVRDUDE=str(exe), HFUSE="0xC9")
+    assert ok.returncode == 0, ok.stderr
+    argv = log.read_text().split()
+    for op in ("lfuse:w:0x3F:m", "hfuse:w:0xC9:m", "efuse:w:0xFF:m", "hfuse:v:0xC9:m"):
+        assert op in argv, (op, argv)
+    log.unlink()
+    old = _make(tmp_path / "build", "fuses", AVRDUDE=str(exe), FUSE_HFUSE="0xC9")
+    assert old.returncode != 0 and "error: FUSE_HFUSE: not a fuse variable" in old.stderr
+    assert "HFUSE=0xC9" in old.stderr and not log.exists()
+    bad = _make(tmp_path / "build", "fuses", AVRDUDE=str(exe), LFUSE="0xE1")
+    assert bad.returncode != 0 and "lfuse 0xE1" in bad.stderr and not log.exists()
+
+
+def test_read_fuses_says_what_they_set(tmp_path):
+    exe = tmp_path / "avrdude"
+    exe.write_text("#!/bin/sh\nprintf '0x3f\\n0xd9\\n0xff\\n'\n")            # CKOPT unprogrammed
+    exe.chmod(0o755)
+    proc = _make(tmp_path / "build", "fuses-read", AVRDUDE=str(exe))
+    assert proc.returncode == 0, proc.stderr
+    assert "lfuse 0x3F: a crystal, low swing (CKOPT unprogrammed): 3 .. 8 MHz" in proc.stdout
+    assert "EESAVE off" in proc.stdout and "M103C off" in proc.stdout
+    assert "warning: hfuse 0xD9 leaves CKOPT unprogrammed" in proc.stderr
+    exe.write_text("#!/bin/sh\nprintf '0x3f\\n0xc1\\n0xff\\n'\n")
+    proc = _omnigen("flash", "--read-fuses", "--avrdude", str(exe))
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    assert "start-up 16K CK + 65 ms" in proc.stdout and "they suit mcu.f_cpu_hz 16000000" in proc.stdout

@@ -3,21 +3,26 @@ installed package as from a clone (what `make flash` calls), naming the robot it
 
     omnigen flash [--robot FILE] [path options] [--out DIR] [--hex FILE.hex]
                   [--programmer P] [--port PORT] [--avrdude-options "..."] [--avrdude PATH]
-                  [--fuses [--lfuse X --hfuse X --efuse X]] [--dry-run]
+                  [--fuses [--lfuse X --hfuse X --efuse X] [--force-fuses]] [--read-fuses] [--dry-run]
 
 Without --hex it builds first, as `omnigen build` does (DIR, default build), regenerating only
 when the robot file, the path options or the generator changed. With --hex (make's own build)
 it checks that the generated directory beside it (DIR/gen) was generated from this robot file:
 a stale build for another robot is refused. avrdude runs with `-p m128` and never `-F`, so a
-chip whose signature is not an ATmega128's stops it. --fuses writes the fuses instead.
+chip whose signature is not an ATmega128's stops it. --fuses writes the fuses instead, once
+they are checked against the robot's mcu.f_cpu_hz (omnigen.fuses; --force-fuses writes them
+anyway), and reads them back to verify; --read-fuses reads them and says what they set.
 """
 from __future__ import annotations
 
+import re
 import shlex
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
+from .. import fuses as fuse_bits
 from .. import target, toolchain
 from ..errors import UserError
 from ..generate import generated_files, inputs_record, is_current, recorded_inputs, source_name_for, write_generated
@@ -48,6 +53,10 @@ def register(sub) -> None:
     for name, value in target.FUSES.items():
         p.add_argument(f"--{name}", type=lambda s, n=name: _fuse(n, s), default=value, metavar="0xNN",
                        help=f"with --fuses: the {name} value (default 0x{value:02X})")
+    p.add_argument("--force-fuses", action="store_true",
+                   help="with --fuses: write fuses that do not suit mcu.f_cpu_hz (default: refuse them)")
+    p.add_argument("--read-fuses", action="store_true",
+                   help="read the fuses, say what they set and whether they suit the robot (default: no)")
     p.add_argument("--dry-run", action="store_true", help="print the avrdude command, do not run it (default: run)")
     p.set_defaults(func=run)
 
@@ -96,24 +105,66 @@ def _hex_for(args, robot, source: str) -> Path:
     return elf.with_suffix(".hex")
 
 
+def _fuse_cmd(args, robot) -> tuple[list[str], str]:
+    """Write the fuses, checked against the robot's clock, then verify them."""
+    fuses = {name: getattr(args, name) for name in target.FUSES}
+    probs = fuse_bits.problems(robot.mcu.f_cpu_hz, fuses)
+    given = ", ".join(f"{n} 0x{v:02X}" for n, v in fuses.items())
+    if probs and not args.force_fuses:
+        raise UserError(f"--fuses: {'; '.join(probs)} (got {given} for {robot.path}, mcu.f_cpu_hz "
+                        f"{robot.mcu.f_cpu_hz}; expected fuses for that clock, or --force-fuses to write them anyway)")
+    for p in probs:
+        print(f"warning: --force-fuses: {p}", file=sys.stderr)
+    ops = [f"{n}:w:0x{v:02X}:m" for n, v in fuses.items()] + [f"{n}:v:0x{v:02X}:m" for n, v in fuses.items()]
+    return avrdude_command(args, *ops), "fuses " + ", ".join(f"{n}=0x{v:02X}" for n, v in fuses.items()) + \
+        " (then read back to verify)"
+
+
+def _read_fuses(args, robot, cmd: list[str]) -> int:
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, text=True)
+    if proc.returncode != 0:
+        raise UserError(f"{cmd[0]}: failed with the ATmega128 through --programmer {args.programmer} --port "
+                        f"{args.port} (its own message is above): {AVRDUDE_FAILED}")
+    values = [int(v, 16) for v in re.findall(r"0x([0-9a-fA-F]{1,2})\b", proc.stdout)]
+    if len(values) != len(target.FUSES):
+        raise UserError(f"{cmd[0]}: no fuse values in its answer (got {proc.stdout.strip()!r}; expected "
+                        f"{len(target.FUSES)} values like 0x3F)")
+    fuses = dict(zip(target.FUSES, values))
+    print("\n".join(fuse_bits.describe(fuses)))
+    probs = fuse_bits.problems(robot.mcu.f_cpu_hz, fuses)
+    for p in probs:
+        print(f"warning: {p} (mcu.f_cpu_hz {robot.mcu.f_cpu_hz} in {robot.path}; `make fuses` writes the "
+              "right ones)", file=sys.stderr)
+    if not probs:
+        print(f"they suit mcu.f_cpu_hz {robot.mcu.f_cpu_hz} from a crystal")
+    return 0
+
+
 def run(args) -> int:
     robot = load_robot(args)
     source = source_name_for(args.robot)
-    if args.fuses:
-        fuses = {name: getattr(args, name) for name in target.FUSES}
-        cmd = avrdude_command(args, *(f"{n}:w:0x{v:02X}:m" for n, v in fuses.items()))
-        what = "fuses " + ", ".join(f"{n}=0x{v:02X}" for n, v in fuses.items())
+    if args.fuses and args.read_fuses:
+        raise UserError("--read-fuses: not with --fuses (got both; expected --fuses to write, --read-fuses to read; "
+                        "--fuses verifies what it wrote)")
+    if args.read_fuses:
+        cmd = avrdude_command(args, *(f"{n}:r:-:h" for n in target.FUSES))
+        what = None
+    elif args.fuses:
+        cmd, what = _fuse_cmd(args, robot)
     else:
         hex_path = _hex_for(args, robot, source)
         cmd = avrdude_command(args, f"flash:w:{hex_path}:i")
         what = f"{hex_path}: robot {robot.name} from {source} (sha256 {robot.sha256[:16]}…)"
-    print(f"flashing {what}")
+    if what:
+        print(f"flashing {what}")
     if args.dry_run:
         print(shlex.join(cmd))
         return 0
     if not shutil.which(cmd[0]):
         raise UserError(f"--avrdude: {cmd[0]} not found (got no {cmd[0]} on PATH; expected avrdude: sudo "
                         "apt-get install avrdude, or make setup)")
+    if args.read_fuses:
+        return _read_fuses(args, robot, cmd)
     if subprocess.run(cmd).returncode != 0:
         raise UserError(f"{cmd[0]}: failed with the ATmega128 through --programmer {args.programmer} --port "
                         f"{args.port} (its own message is above): {AVRDUDE_FAILED}")
