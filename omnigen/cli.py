@@ -12,7 +12,7 @@ import os
 import re
 import sys
 
-from . import __version__
+from . import __version__, defaults
 from .commands import angles, build, calibrate, check, config, dev, flash, generate, link, schedule, sim, tables, teleop
 from .errors import UserError
 
@@ -108,12 +108,14 @@ def build_parser() -> argparse.ArgumentParser:
                      "tables, schedules and AVR firmware, proven against the model in simavr.")
     parser.add_argument("--version", action="version", version=f"omnigen {__version__}")
     parser.add_argument("--debug", action="store_true", help="show a traceback on errors (default: off)")
+    defaults.add_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for command in COMMANDS:
         command.register(sub)
     for p in sub.choices.values():      # `omnigen CMD ... --debug` works as well
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show a traceback on errors (default: off)")
+        defaults.add_options(p, default=argparse.SUPPRESS)
     return parser
 
 
@@ -126,6 +128,7 @@ def main(argv=None) -> int:
         if not getattr(args, "func", None):
             parser.print_help()
             return 2
+        defaults.apply(args)        # --robot and --port from OMNIGEN_* or omnigen.toml when not typed
         status = args.func(args) or 0
         sys.stdout.flush()          # a closed pipe shows here, not at the interpreter's exit
         return status

@@ -48,7 +48,8 @@ def finite_float(text: str) -> float:
 
 def add_robot_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default=None, metavar="FILE",
-                   help="robot description TOML (default: the paper robot, robots/zheng2013.toml)")
+                   help="robot description TOML (default: OMNIGEN_ROBOT, else robot in omnigen.toml here or "
+                        "above, else the paper robot, robots/zheng2013.toml)")
 
 
 def load_robot(args):

@@ -34,12 +34,15 @@ CSV_UNITS = {"t": "ticks", "s": "mm", "k": "kappa_q32", "phi": "cdeg", "v": "mm_
 
 
 def _port_args(p) -> None:
-    p.add_argument("--port", required=True, metavar="PORT",
-                   help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints)")
+    p.add_argument("--port", default=None, metavar="PORT",
+                   help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints; default: "
+                        "OMNIGEN_PORT, else port in omnigen.toml here or above)")
+    p.set_defaults(needs_port=True)
     p.add_argument("--baud", type=int, default=None, metavar="BAUD",
                    help=f"line rate (default: the --robot file's mcu.baud, else {DEFAULT_BAUD})")
     p.add_argument("--robot", metavar="FILE", default=None,
-                   help="the robot file: its mcu.baud, and a check that the firmware was built for it")
+                   help="the robot file: its mcu.baud, and a check that the firmware was built for it "
+                        "(default: OMNIGEN_ROBOT, else robot in omnigen.toml here or above, else none)")
     p.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
                    help="how long to wait for each reply (default 1 s)")
 
