@@ -13,12 +13,14 @@ import re
 import sys
 
 from . import __version__, defaults
-from .commands import angles, build, calibrate, check, config, dev, flash, generate, link, schedule, sim, tables, teleop
+from .commands import (angles, build, calibrate, check, completion, config, dev, flash, generate, link, schedule, sim,
+                       tables, teleop)
 from .errors import UserError
 
 # Subcommand modules, in the order `omnigen --help` lists them: each has `register(subparsers)`
 # adding its parser with `func=`.
-COMMANDS = (angles, tables, schedule, generate, build, flash, sim, link, config, check, calibrate, teleop, dev)
+COMMANDS = (angles, tables, schedule, generate, build, flash, sim, link, config, check, calibrate, teleop, dev,
+            completion)
 
 # ---- the parser ---------------------------------------------------------------------------------
 _ARGUMENT_PREFIX = re.compile(r"^argument (\S+): ")
