@@ -12,7 +12,7 @@ import os
 import re
 import sys
 
-from . import __version__, defaults
+from . import __version__, defaults, progress
 from .commands import (angles, build, calibrate, check, completion, config, dev, flash, generate, link, schedule, sim,
                        tables, teleop)
 from .errors import UserError
@@ -131,6 +131,7 @@ def main(argv=None) -> int:
             parser.print_help()
             return 2
         defaults.apply(args)        # --robot and --port from OMNIGEN_* or omnigen.toml when not typed
+        progress.configure(json=getattr(args, "json", False))       # no bars under --json
         status = args.func(args) or 0
         sys.stdout.flush()          # a closed pipe shows here, not at the interpreter's exit
         return status

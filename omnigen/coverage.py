@@ -31,7 +31,7 @@ import numpy as np
 import shapely
 
 from . import footprint as fp
-from . import kinematics, paths, planner
+from . import kinematics, paths, planner, progress
 from . import legs as L
 from .errors import UserError
 from .paths import Path
@@ -618,12 +618,15 @@ def plan(room, robot, strategy: str = "best") -> CoveragePlan:
     BEST_TIE_PCT points going to the shortest time."""
     if strategy == "best":
         candidates, why = [], []
-        for name in STRATEGIES:
-            try:
-                candidates.append(plan(room, robot, name))
-            except UserError as e:      # a strategy that cannot plan this room takes no part
-                why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
-                why[-1] = f"{name}: {why[-1]}"
+        with progress.bar("planning the room", total=len(STRATEGIES), unit="strategy") as bar:
+            for name in STRATEGIES:
+                bar.describe(f"planning the room: {name}")
+                try:
+                    candidates.append(plan(room, robot, name))
+                except UserError as e:      # a strategy that cannot plan this room takes no part
+                    why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
+                    why[-1] = f"{name}: {why[-1]}"
+                bar.update()
         valid = [p for p in candidates if _valid(p)]
         if not valid:
             why += [f"{p.strategy}: collides ({p.coverage.collision_mm2:.0f} mm² outside the free area)"

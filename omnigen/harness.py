@@ -16,9 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from . import progress
 from .chassis import MODULES
 from .errors import UserError
 from .resources import harness_dir
+from .target import F_CPU_HZ
 
 CFLAGS = ["-O2", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-I/usr/include/simavr"]
 LDLIBS = ["-lsimavr", "-lpthread", "-lutil", "-lm"]
@@ -134,6 +136,43 @@ def parse_trace(text: str) -> Trace:
     return tr
 
 
+def _simulated_s(trace: Path, freq_hz: float) -> float:
+    """The simulated time the trace has reached: its last complete line's cycle count."""
+    try:
+        with open(trace, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().split(b"\n")[:-1]
+    except OSError:
+        return 0.0
+    for line in reversed(lines):
+        if line.startswith(b'{"t":'):
+            digits = line[5:].split(b",", 1)[0]
+            if digits.isdigit():
+                return int(digits) / freq_hz
+    return 0.0
+
+
+def _run_with_bar(args: list[str], trace: Path, time_s: float, timeout_s: float) -> subprocess.CompletedProcess:
+    """subprocess.run, with a bar of the simulated seconds the trace has reached (its buffer
+    is written in pieces, so the bar moves in steps)."""
+    import time
+    with progress.bar("simavr", total=round(time_s, 1), unit="s") as b, \
+            subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                out, err = proc.communicate(timeout=0.25)
+                break
+            except subprocess.TimeoutExpired:
+                if time.monotonic() > deadline:
+                    proc.kill()
+                    raise
+                b.set(round(min(time_s, _simulated_s(trace, F_CPU_HZ)), 1))
+        b.set(round(time_s, 1))
+    return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+
 def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, bytes]] = (),
         ir: list[tuple[float, int, int]] = (), eeprom: str | Path | None = None,
         reset_at: list[float] = (), probe: list[str] = (), adc: list[tuple[float, int, float]] = (),
@@ -165,7 +204,10 @@ def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, b
             args += ["--probe", ",".join(probe)]
         if isr:
             args += ["--isr-trace"]
-        proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
+        if progress.shown():
+            proc = _run_with_bar(args, tmpd / "trace.jsonl", time_s, timeout_s)
+        else:
+            proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
         if proc.returncode != 0:
             raise UserError(f"simulator harness failed on {elf} (got: {proc.stderr.strip()}; "
                             "expected an ATmega128 ELF built by omnigen)")

@@ -22,7 +22,7 @@ from omnigen import cover_schedule as CS
 from omnigen import coverage as C
 from omnigen import drive_model as dm
 from omnigen import legs as L
-from omnigen import plotting, sim, store, tables, toolchain
+from omnigen import plotting, progress, sim, store, tables, toolchain
 from omnigen import room as R
 from omnigen.errors import UserError
 from omnigen.robot import load
@@ -49,6 +49,11 @@ def _why(e: UserError) -> str:
 
 
 def main(robot_path: str, out_dir: str, doc: str) -> None:
+    with progress.bar("coverage figures", total=len(ROOMS) * len(C.STRATEGIES), unit="plan") as bar:
+        _figures(robot_path, out_dir, doc, bar)
+
+
+def _figures(robot_path: str, out_dir: str, doc: str, bar) -> None:
     robot = load(robot_path)
     table = tables.tables_for(robot)
     servo = dm.ServoModel.from_robot(robot)
@@ -62,6 +67,7 @@ def main(robot_path: str, out_dir: str, doc: str) -> None:
     for key, room in ROOMS.items():
         best = None
         for strategy in C.STRATEGIES:
+            bar.update()
             t0 = time.perf_counter()
             try:
                 p = C.plan(room, robot, strategy)
@@ -91,8 +97,8 @@ def main(robot_path: str, out_dir: str, doc: str) -> None:
                           f"{size.flash - sched_b} + {sched_b} B |")
             if strategy == "crab-rows":
                 (out / f"coverage_{key}_{strategy}_driven.png").write_bytes(plotting.room_run_png(cs, res))
-            print(f"{room.name}, {strategy}: plan {r['coverage_pct']:.2f} %, driven {rep['coverage_pct']:.2f} %, "
-                  f"deviation {rep['max_deviation_mm']:.3f} mm", file=sys.stderr)
+            progress.say(f"{room.name}, {strategy}: plan {r['coverage_pct']:.2f} %, driven {rep['coverage_pct']:.2f} %, "
+                         f"deviation {rep['max_deviation_mm']:.3f} mm")
         if best is not None:
             s = best.summary()
             plans.append(f"| {room.name} | best = {best.strategy} | {s['coverage_pct']:.1f} % | "

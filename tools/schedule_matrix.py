@@ -121,9 +121,15 @@ END = "<!-- end schedule-matrix -->"
 def main(doc: str) -> None:
     import tempfile
     sys.path.insert(0, str(REPO))
+    from omnigen import progress
     with tempfile.TemporaryDirectory() as tmp:
         csvs = write_csvs(Path(tmp))
-        rows = [measure(rb, kind, csvs)[0] for rb in ROBOTS for kind in PATHS]
+        with progress.bar("schedule matrix", total=len(ROBOTS) * len(PATHS), unit="schedule") as bar:
+            rows = []
+            for rb in ROBOTS:
+                for kind in PATHS:
+                    rows.append(measure(rb, kind, csvs)[0])
+                    bar.update()
     paths_md = "\n".join(f"- {kind}: `{' '.join(args_for(kind, {'two': 'two.csv', 'many': 'many.csv'}))}`"
                          for kind in PATHS)
     body = (f"{BEGIN}\n\n{table(rows)}\n\nPaths (`two.csv`: {CSV_TWO.strip().replace(chr(10), '; ')}; "

@@ -24,6 +24,7 @@ from .. import board, calibration, kin, kinematics, settings, tables
 from ..chassis import MODULES
 from ..errors import ParamError, UserError
 from ..link import LinkError
+from ..progress import bar as progress_bar
 from .args import finite_float, print_json
 from .config import Robot, apply, change_lines, connect, robot_file
 from .link import _port_args
@@ -691,7 +692,8 @@ def _motors(rb, table, args, measured, given_cmd) -> int:
         return _set_gains(setup, sol, gains, commanded, measured, args, ask=False)
     check_room(setup, args.free_mm, [args.run] if args.run else RUNS)
     if args.run:
-        done = drive_run(setup, setup.runs[args.run])
+        with progress_bar(f"{args.run} run", total=100, unit="%") as bar:
+            done = drive_run(setup, setup.runs[args.run], progress=lambda f: bar.set(round(f * 100)))
         if args.json:
             print_json({"run": args.run, "commanded_mm": round(done.commanded_mm, 3),
                         "spread_mm": round(done.spread_mm, 3), "planned_mm": round(done.planned.commanded_mm, 3),
@@ -757,7 +759,8 @@ def _guided(setup: MotorSetup, args) -> int:
             return 0
         steered = None if run.name == "straight" else (
             lambda: _prompt("  the wheels have steered: mark the floor under A, then Enter: drive "))
-        done = drive_run(setup, run, steered=steered)
+        with progress_bar(f"  {run.name} run", total=100, unit="%") as bar:
+            done = drive_run(setup, run, steered=steered, progress=lambda f: bar.set(round(f * 100)))
         print(f"  commanded {done.commanded_mm:.1f} mm{_spread(done)}")
         commanded.append(done.commanded_mm)
         measured.append(_ask_mm(ask))

@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from .. import protocol
+from .. import progress, protocol
 from ..chassis import MODULES
 from ..errors import UserError
 from ..link import Link, LinkError, check_identity, check_upload_image, crc16
@@ -307,26 +307,6 @@ def cmd_monitor(args) -> int:
 
 
 # ---- upload ------------------------------------------------------------------------------------------
-class _Bar:
-    """A one-line progress bar on stderr when it is a terminal (else the summary only)."""
-
-    def __init__(self, name: str):
-        self.name, self.t0, self.tty = name, time.monotonic(), sys.stderr.isatty()
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.tty:
-            return
-        width = 30
-        fill = int(width * done / total)
-        sys.stderr.write(f"\rupload {self.name} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} B "
-                         f"{time.monotonic() - self.t0:5.1f} s")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            sys.stderr.write("\n")
-
-
 def cmd_upload(args) -> int:
     path = Path(args.schedule)
     try:
@@ -335,13 +315,10 @@ def cmd_upload(args) -> int:
         raise UserError(f"{args.schedule}: cannot read (got {e.strerror}; expected the schedule.bin that "
                         "`omnigen schedule --out DIR` wrote)") from None
     check_upload_image(image, args.schedule)            # before the port: a bad file sends nothing
-    with _open(args, strict=True) as link:
-        bar = _Bar(path.name)
+    with _open(args, strict=True) as link, progress.bar(f"upload {path.name}", total=len(image), unit="B") as bar:
         t0 = time.monotonic()
-        try:
-            st = link.upload(image, progress=bar, name=args.schedule, replace=args.replace)
-        finally:
-            bar.close()
+        st = link.upload(image, progress=lambda done, total: bar.set(done), name=args.schedule,
+                         replace=args.replace)
         print(f"stored {path.name}: {len(image)} bytes (CRC {crc16(image):04X}) in "
               f"{time.monotonic() - t0:.1f} s; in force: src={st['src']} scrc={st['scrc']:04X}")
     return 0
