@@ -233,6 +233,70 @@ def test_link_settings_calls(robot):
         assert ln.wait_settings_stored()["stg"] == "ee" and ln.get_setting(spec) == 0
 
 
+# ---- backups: --dump, --load, --diff -------------------------------------------------------------------------
+@pytest.mark.simavr
+def test_dump_then_load_round_trips_through_the_eeprom(robot, tmp_path):
+    tuned = ["modules.FL.trim_us=+3.5", "modules.RR.reversed=true", "motor.left_gain=0.94", "ir.on_clear=abort",
+             "drive.max_speed_mm_s=90", "ir.clear_ms=250"]
+    assert omnigen("config", "--port", robot.port, *tuned).returncode == 0
+    backup = tmp_path / "backup.toml"
+    proc = omnigen("config", "--port", robot.port, "--dump", backup)
+    assert proc.returncode == 0, proc.stderr
+    assert f"into {backup} (settings format {settings.SETTINGS_FORMAT}" in proc.stdout
+    text = backup.read_text()
+    assert f"settings_format = {settings.SETTINGS_FORMAT}" in text and 'robot = "zheng2013"' in text
+    assert '"modules.FL.trim_us" = 3.5' in text and '"ir.on_clear" = "abort"' in text    # by name, not id
+    tuned_values, _ = robot.values()
+    # the robot's EEPROM back to the defaults: the diff against the backup lists what it lost
+    assert omnigen("config", "--port", robot.port, "--reset").returncode == 0
+    proc = omnigen("config", "--port", robot.port, "--diff", backup)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[-1] == "6 settings differ"
+    assert any(line.split()[:3] == ["modules.FL.trim_us", "0", "µs"] for line in proc.stdout.splitlines())
+    # --load: stored, and in force after a reset (read from the EEPROM, not from memory)
+    proc = omnigen("config", "--port", robot.port, "--load", backup)
+    assert proc.returncode == 0, proc.stderr
+    assert "stored in the robot's EEPROM (stg=ee)" in proc.stdout
+    robot.restart()
+    values, st = robot.values()
+    assert st["stg"] == "ee" and values == tuned_values
+    proc = omnigen("config", "--port", robot.port, "--diff", backup)
+    assert proc.stdout.strip() == f"the robot's settings equal the backup {backup}'s"
+    # --diff alone: against the robot file
+    proc = omnigen("config", "--port", robot.port, "--diff")
+    lines = proc.stdout.splitlines()
+    assert lines[-1] == "6 settings differ" and lines[0].split()[-1].endswith("zheng2013.toml")
+    doc = json.loads(omnigen("config", "--port", robot.port, "--diff", "--json").stdout)
+    assert {r["key"] for r in doc["differences"]} == {t.split("=")[0] for t in tuned}
+
+
+@pytest.mark.parametrize("text, fragments", [
+    ("[omnigen_settings]\nsettings_format = 99\nrobot = \"zheng2013\"\n[settings]\n", ["settings format 99", "this omnigen's"]),
+    ("[settings]\n\"ir.clear_ms\" = 1\n", ["not a settings backup"]),
+    (f"[omnigen_settings]\nsettings_format = {settings.SETTINGS_FORMAT}\nrobot = \"zheng2013\"\n[settings]\n"
+     "\"ir.clear_ms\" = 99999\n", ["ir.clear_ms", "outside what the firmware accepts"]),
+    (f"[omnigen_settings]\nsettings_format = {settings.SETTINGS_FORMAT}\nrobot = \"zheng2013\"\n[settings]\n"
+     "\"geometry.link_mm\" = 80\n", ["geometry.link_mm", "no such setting"]),
+    (f"[omnigen_settings]\nsettings_format = {settings.SETTINGS_FORMAT}\nrobot = \"other\"\n[settings]\n",
+     ["backup of robot 'other'"]),
+])
+def test_a_bad_backup_is_refused_before_the_port_opens(tmp_path, text, fragments):
+    backup = tmp_path / "bad.toml"
+    backup.write_text(text)
+    proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "--load", backup)
+    assert_one_error_line(proc, "--load", *fragments)
+    assert "no such port" not in proc.stderr
+
+
+def test_load_is_alone_and_dump_is_checked_before_the_port_opens(tmp_path):
+    proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "--load", tmp_path / "x.toml", "ir.clear_ms=1")
+    assert_one_error_line(proc, "--load", "not with KEY=VALUE")
+    proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "--dump", tmp_path / "no" / "x.toml")
+    assert_one_error_line(proc, "--dump", "does not exist")
+    proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "--load", tmp_path / "missing.toml")
+    assert_one_error_line(proc, "--load", "not found")
+
+
 # ---- docs/bringup.md ---------------------------------------------------------------------------------------
 def test_bringup_md_settings_table_is_generated(tmp_path):
     page = REPO / "docs" / "bringup.md"

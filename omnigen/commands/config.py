@@ -4,6 +4,9 @@
     omnigen config --port P [--robot FILE] KEY=VALUE ...     set them; returns once they are stored
     omnigen config --port P --reset                          back to the firmware's built-in defaults
     omnigen config --port P --save-robot FILE                the robot's values into the robot file
+    omnigen config --port P --dump FILE.toml                 a backup: every setting by name
+    omnigen config --port P --load FILE.toml                 a backup back into the robot
+    omnigen config --port P --diff [FILE]                    what differs from the robot file or a backup
 
 The ids, ranges and conversions are omnigen.settings' for the robot file (`--robot`, default the
 paper robot's), which must describe the firmware the robot runs. Every KEY=VALUE is checked before
@@ -23,7 +26,7 @@ from ..link import Link, LinkError, check_identity
 from ..protocol import DEFAULT_BAUD
 from ..resources import default_robot
 from ..robot import load
-from .args import print_json
+from .args import check_out_file, print_json
 from .link import _port_args
 
 FIXED_AT_BUILD = "fixed at build, not a setting"
@@ -187,8 +190,120 @@ def register(sub) -> None:
                    help="every setting back to the firmware's built-in defaults (its robot file's), first")
     p.add_argument("--save-robot", metavar="FILE",
                    help="write the robot's values into this robot TOML, keeping its comments and layout, last")
+    p.add_argument("--dump", metavar="FILE.toml",
+                   help="write every setting's value, by name with the settings format, into FILE.toml (a backup "
+                        "`--load` restores; default: none)")
+    p.add_argument("--load", metavar="FILE.toml",
+                   help="set the settings of a --dump file, all checked before any is sent (default: none)")
+    p.add_argument("--diff", nargs="?", const="", default=None, metavar="FILE",
+                   help="list only the settings whose value differs from the robot file's (default), or from "
+                        "FILE: a --dump backup or another robot file")
     p.add_argument("--json", action="store_true", help="print the settings as JSON (default: a table)")
     p.set_defaults(func=cmd_config)
+
+
+# ---- backups: --dump / --load / --diff ----------------------------------------------------------------------
+DUMP_TABLE = "omnigen_settings"
+
+
+def dump_text(rb: Robot, values: dict[int, int]) -> str:
+    """The backup: a TOML file keyed by setting name, with the settings format and whose robot."""
+    v = rb.link.version
+    lines = [f"# omnigen config --dump: the settings of robot {v['robot']} on {rb.link.port_name}; restore them "
+             "with omnigen config --load FILE", f"[{DUMP_TABLE}]",
+             f"settings_format = {settings.SETTINGS_FORMAT}", f'robot = "{v["robot"]}"', f'plan_id = "{v["id"]}"',
+             f'firmware = "{v["fw"]}"', "", "[settings]"]
+    for spec in rb.specs:
+        if spec.available:
+            lines.append(f'"{spec.setting.key}" = {_toml(robot_edit.file_value(spec, values[spec.id]))}')
+    return "\n".join(lines) + "\n"
+
+
+def read_dump(path_text: str, option: str) -> dict:
+    """A --dump file: {"robot", "settings_format", "settings": {key: value}}, or UserError naming it."""
+    import tomllib
+    try:
+        data = tomllib.loads(Path(path_text).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{option}: not found (got {path_text!r}; expected a file `omnigen config --dump` "
+                        "wrote)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{option}: cannot read {path_text!r} ({e}; expected a settings backup)") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{option}: {path_text}: not valid TOML (got {e}; expected a file `omnigen config "
+                        "--dump` wrote)") from None
+    head, values = data.get(DUMP_TABLE), data.get("settings")
+    if not isinstance(head, dict) or not isinstance(values, dict):
+        raise UserError(f"{option}: {path_text}: not a settings backup (got no [{DUMP_TABLE}] and [settings] "
+                        "tables; expected a file `omnigen config --dump` wrote)")
+    fmt = head.get("settings_format")
+    if fmt != settings.SETTINGS_FORMAT:
+        raise UserError(f"{option}: {path_text}: settings format {fmt!r}, this omnigen's is "
+                        f"{settings.SETTINGS_FORMAT} (got a backup of other settings; expected one made by "
+                        "`omnigen config --dump` of this version, or set the values by hand: omnigen config KEY=VALUE)")
+    return {"robot": head.get("robot"), "settings": values}
+
+
+def _text_of(value) -> str:
+    return _toml(value).strip('"')
+
+
+def dump_changes(dump: dict, path_text: str, specs, robot_name: str) -> list[tuple[settings.Spec, int]]:
+    """The backup's values as (spec, firmware value), every one checked, before any is sent."""
+    if dump["robot"] != robot_name:
+        raise UserError(f"--load: {path_text} is a backup of robot {dump['robot']!r}, the robot is {robot_name!r} "
+                        "(got another robot's settings; expected a backup of this one)")
+    by_key = {sp.setting.key: sp for sp in specs}
+    out = []
+    for key, value in dump["settings"].items():
+        if key not in by_key:
+            raise UserError(f"--load: {path_text}: {key}: no such setting (got {key!r}; expected the settings "
+                            "`omnigen config` lists)")
+        try:
+            out.append((by_key[key], settings.parse_value(by_key[key], _text_of(value))))
+        except UserError as e:
+            raise UserError(f"--load: {path_text}: {e}") from None
+    return out
+
+
+def diff_reference(path_text: str, robot, specs) -> tuple[str, dict[str, int]]:
+    """(what it is, {key: firmware value}) to compare the robot's values with: the robot file's
+    (path ""), a --dump backup, or another robot file."""
+    if path_text == "":
+        return robot.path, {sp.setting.key: sp.default for sp in specs if sp.available}
+    text = Path(path_text).read_text(encoding="utf-8") if Path(path_text).is_file() else ""
+    if f"[{DUMP_TABLE}]" in text:
+        dump = read_dump(path_text, "--diff")
+        by_key = {sp.setting.key: sp for sp in specs}
+        out = {}
+        for key, value in dump["settings"].items():
+            if key in by_key:
+                try:
+                    out[key] = settings.parse_value(by_key[key], _text_of(value))
+                except UserError as e:
+                    raise UserError(f"--diff: {path_text}: {e}") from None
+        return f"the backup {path_text}", out
+    try:
+        other = load(path_text)
+    except UserError as e:
+        raise UserError(f"--diff: {e}") from None
+    return path_text, {sp.setting.key: sp.default for sp in settings.specs(other) if sp.available}
+
+
+def diff_lines(rb: Robot, values: dict[int, int], what: str, ref: dict[str, int]) -> list[str]:
+    rows = []
+    for spec in rb.specs:
+        key = spec.setting.key
+        if spec.available and key in ref and ref[key] != values[spec.id]:
+            rows.append((key, settings.shown(spec, values[spec.id]) + unit_of(spec),
+                         settings.shown(spec, ref[key]) + unit_of(spec)))
+    if not rows:
+        return [f"the robot's settings equal {what}'s"]
+    widths = [max(len(r[i]) for r in rows + [("key", "robot", "")]) for i in range(2)]
+    out = [f"{'key':<{widths[0]}}  {'robot':<{widths[1]}}  {what}"]
+    out += [f"{k:<{widths[0]}}  {a:<{widths[1]}}  {b}" for k, a, b in rows]
+    out.append(f"{len(rows)} setting{'s' if len(rows) != 1 else ''} differ{'s' if len(rows) == 1 else ''}")
+    return out
 
 
 def _check_save_target(path_text: str):
@@ -250,6 +365,14 @@ def cmd_config(args) -> int:
     robot, path = robot_file(args)
     specs = settings.specs(robot)
     changes = parse_assignments(args.assignments, specs)          # nothing sent before all are good
+    if args.load and (changes or args.reset):
+        raise UserError(f"--load: not with {'--reset' if args.reset else 'KEY=VALUE'} (got both; expected the "
+                        "backup alone: it sets every setting it holds)")
+    if args.load:           # checked before the port opens: a bad backup sends nothing
+        changes = dump_changes(read_dump(args.load, "--load"), args.load, specs, robot.name)
+    if args.dump:
+        check_out_file(args, "dump", ".toml")
+    ref = diff_reference(args.diff, robot, specs) if args.diff is not None else None
     save = _check_save_target(args.save_robot) if args.save_robot else None
     if save is not None and (identity.plan_id(save[0]), save[0].name) != (identity.plan_id(robot), robot.name):
         raise UserError(f"--save-robot: {args.save_robot} describes {save[0].name!r} (plan id "
@@ -265,6 +388,8 @@ def cmd_config(args) -> int:
                 raise LinkError(f"{rb.link.where}: after `defaults` the robot reports stg={st['stg']} (expected ee)")
             out.append(f"every setting back to the firmware's built-in defaults ({path}'s when it was built); stored")
         values = rb.values()
+        if args.load:
+            out.append(f"loading {args.load} ({len(changes)} settings)")
         if changes:
             done = apply(rb, changes, values)
             out += change_lines(done)
@@ -290,6 +415,19 @@ def cmd_config(args) -> int:
                                f"{save_path} now need the firmware built from it (omnigen flash --robot {save_path})")
             else:
                 out.append(f"{save_path} already holds the robot's values: unchanged")
+        if args.dump:
+            write_targets({Path(args.dump): dump_text(rb, values)})
+            out.append(f"dumped {sum(sp.available for sp in rb.specs)} settings into {args.dump} (settings format "
+                       f"{settings.SETTINGS_FORMAT}; restore: omnigen config --load {args.dump})")
+        if ref is not None:
+            if args.json:
+                doc = _json(rb, values, st)
+                doc["differences"] = [r for r in doc["settings"]
+                                      if r["key"] in ref[1] and ref[1][r["key"]] != r["robot_fw"]]
+                doc["against"] = ref[0]
+                print_json(doc)
+                return 0
+            out += diff_lines(rb, values, *ref)
         if args.json:
             print_json(_json(rb, values, st))
             return 0
