@@ -162,3 +162,71 @@ def test_read_fuses_says_what_they_set(tmp_path):
     proc = _omnigen("flash", "--read-fuses", "--avrdude", str(exe))
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
     assert "start-up 16K CK + 65 ms" in proc.stdout and "they suit mcu.f_cpu_hz 16000000" in proc.stdout
+
+
+# ---- flashing over settings and a schedule the new firmware will not take --------------------------------
+@pytest.mark.simavr
+def test_flash_reads_the_robot_first_and_warns_of_settings_it_will_not_take(tmp_path, fake_avrdude):
+    from test_link import harness_pty
+
+    from omnigen import paths, schedule, sim
+    from omnigen.robot import load
+    exe, log = fake_avrdude
+    paper = load(ROOT / DEFAULT)
+    elf = sim.firmware_for(paper, schedule.schedule_for(paper, paths.line(150.0)), DEFAULT)
+    robot = harness_pty(elf, tmp_path / "eeprom.bin")
+    try:
+        assert _omnigen("config", "--port", robot.port, "ir.clear_ms=300").returncode == 0       # stg=ee
+        gen = tmp_path / "up"
+        assert _omnigen("schedule", "--line-mm", "300", "--out", str(gen)).returncode == 0
+        assert _omnigen("upload", "--port", robot.port, str(gen / "schedule.bin")).returncode == 0
+        # the same robot file: the firmware flashed takes both, nothing to say
+        hex_path = _generated_hex(tmp_path / "same", DEFAULT)
+        same = _omnigen("flash", "--hex", str(hex_path), "--out", str(hex_path.parent), "--serial-port", robot.port,
+                        "--avrdude", str(exe))
+        assert same.returncode == 0 and same.stderr == "", same.stderr
+        # faster drive limits: another plan id, so the stored settings and schedule are not taken
+        faster = tmp_path / "faster.toml"
+        faster.write_text((ROOT / DEFAULT).read_text().replace("max_speed_mm_s = 120.0", "max_speed_mm_s = 150.0"))
+        hex_path = _generated_hex(tmp_path / "faster", faster)
+        args = ["flash", "--robot", str(faster), "--hex", str(hex_path), "--out", str(hex_path.parent),
+                "--serial-port", robot.port, "--avrdude", str(exe)]
+        warned = _omnigen(*args)
+        assert warned.returncode == 0, warned.stderr
+        lines = warned.stderr.splitlines()
+        assert len(lines) == 2 and all(line.startswith("warning: the robot's") for line in lines), lines
+        assert "settings of format 1" in lines[0] and "built-in defaults" in lines[0] and "--reset-settings" in lines[0]
+        assert "omnigen config --dump" in lines[0]
+        assert "stored schedule" in lines[1] and "omnigen upload" in lines[1]
+        assert "eeprom:" not in log.read_text()                               # kept: the EEPROM untouched
+        reset = _omnigen(*args, "--reset-settings")
+        assert reset.returncode == 0 and "erases them with the flash" in reset.stderr
+        argv = log.read_text().split()
+        op = next(a for a in argv if a.startswith("eeprom:w:"))
+        assert op == f"eeprom:w:{hex_path.parent / 'erase_settings.hex'}:i"
+        assert _hex_bytes(hex_path.parent / "erase_settings.hex") == {a: 0xFF for a in range(0x80)}
+    finally:
+        robot.close()
+    both = _omnigen("flash", "--fuses", "--reset-settings", "--dry-run")
+    assert both.returncode == 2 and "only when flashing the firmware" in both.stderr
+
+
+def _generated_hex(out: Path, robot) -> Path:
+    """A build directory whose gen/ was generated for `robot`, and a HEX beside it (avrdude is a
+    stand-in: its content does not matter)."""
+    out.mkdir()
+    assert _omnigen("generate", "--robot", str(robot), "--out", str(out / "gen")).returncode == 0
+    (out / "omnigen.hex").write_text(":00000001FF\n")
+    return out / "omnigen.hex"
+
+
+def _hex_bytes(path: Path) -> dict[int, int]:
+    """The bytes of an Intel HEX file by address, each record's checksum checked."""
+    out = {}
+    for line in path.read_text().split():
+        rec = bytes.fromhex(line[1:])
+        assert sum(rec) & 0xFF == 0, line
+        n, addr, kind = rec[0], rec[1] << 8 | rec[2], rec[3]
+        if kind == 0:
+            out.update({addr + i: b for i, b in enumerate(rec[4:4 + n])})
+    return out

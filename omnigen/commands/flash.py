@@ -57,6 +57,16 @@ def register(sub) -> None:
                    help="with --fuses: write fuses that do not suit mcu.f_cpu_hz (default: refuse them)")
     p.add_argument("--read-fuses", action="store_true",
                    help="read the fuses, say what they set and whether they suit the robot (default: no)")
+    p.add_argument("--serial-port", default=None, metavar="PORT",
+                   help="the robot's serial link, to read its firmware's version first and warn when the "
+                        "EEPROM's settings or schedule would not suit the firmware flashed (default: OMNIGEN_PORT, "
+                        "else port in omnigen.toml, else not read)")
+    keep = p.add_mutually_exclusive_group()
+    keep.add_argument("--keep-settings", action="store_true",
+                      help="leave the settings in EEPROM as they are (the default; EESAVE keeps them)")
+    keep.add_argument("--reset-settings", action="store_true",
+                      help="erase the settings' EEPROM copies with the flash: the firmware starts from its "
+                           "robot file's values (default: keep them)")
     p.add_argument("--dry-run", action="store_true", help="print the avrdude command, do not run it (default: run)")
     p.set_defaults(func=run)
 
@@ -140,9 +150,69 @@ def _read_fuses(args, robot, cmd: list[str]) -> int:
     return 0
 
 
+SETTINGS_HEX = "erase_settings.hex"
+
+
+def _erase_settings_hex(path: Path) -> Path:
+    """An Intel HEX of 0xFF over both settings copies (EEPROM 0x000..0x07F, omnigen.store), and
+    nothing else: the stored schedule and its pointers stay."""
+    from .. import store
+    end = max(store.SETTINGS_COPIES) + store.SETTINGS_BYTES
+    if min(store.SETTINGS_COPIES) != 0:
+        raise AssertionError("the settings copies are expected at the EEPROM's start")
+    lines = []
+    for addr in range(0, end, 16):
+        data = [0xFF] * min(16, end - addr)
+        rec = [len(data), addr >> 8, addr & 0xFF, 0, *data]
+        lines.append(":" + "".join(f"{b:02X}" for b in rec) + f"{(-sum(rec)) & 0xFF:02X}")
+    lines.append(":00000001FF")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def eeprom_notes(args, robot) -> list[str]:
+    """Warnings when what the robot's EEPROM holds (read over its serial link, when a port is
+    known) will not be taken by the firmware about to be flashed: the settings (their format,
+    the EEPROM layout, the plan id their record carries) and the stored schedule."""
+    from .. import identity, sched, settings, store
+    from ..defaults import resolve
+    from ..link import Link, LinkError
+    port, source = resolve("port", args.serial_port)
+    if port is None:
+        return []
+    try:
+        with Link(port, robot.mcu.baud, 1.0) as link:
+            v, st = link.version, link.status()
+    except (LinkError, UserError, OSError) as e:
+        return [f"--serial-port {port} ({source}): the robot's version not read ({e}): the EEPROM's settings "
+                "and schedule are not checked against the firmware flashed"]
+    new_id = identity.plan_id(robot)
+    old = (int(v.get("set", -1)), int(v.get("ee", -1)), str(v.get("id", "")).upper())
+    new = (settings.SETTINGS_FORMAT, store.LAYOUT_VERSION, new_id)
+    notes = []
+    if st.get("stg") == "ee" and old != new:
+        what = ("--reset-settings erases them with the flash" if args.reset_settings else
+                "kept in EEPROM (--keep-settings), ignored by it; --reset-settings erases them"
+                if args.keep_settings else
+                "they stay in EEPROM, ignored by it (--keep-settings says so, --reset-settings erases them)")
+        notes.append(f"the robot's EEPROM holds settings of format {old[0]}, layout {old[1]}, plan id {old[2]}; the "
+                     f"firmware flashed reads format {new[0]}, layout {new[1]}, plan id {new[2]}: it will start from "
+                     f"its built-in defaults, {what} (back them up first: omnigen config --dump FILE.toml)")
+    if st.get("src") == "stored" and (int(v.get("sched", -1)), old[1], old[2]) != \
+            (sched.FORMAT_VERSION, new[1], new[2]):
+        notes.append(f"the robot's stored schedule is format {v.get('sched')} for plan id {old[2]}; the firmware "
+                     f"flashed takes format {sched.FORMAT_VERSION} for plan id {new[2]}: it will run its built-in "
+                     "schedule until one is uploaded again (omnigen upload)")
+    return notes
+
+
 def run(args) -> int:
     robot = load_robot(args)
     source = source_name_for(args.robot)
+    if (args.keep_settings or args.reset_settings) and (args.fuses or args.read_fuses):
+        raise UserError(f"--{'keep' if args.keep_settings else 'reset'}-settings: only when flashing the firmware "
+                        "(got it with --fuses or --read-fuses)")
     if args.fuses and args.read_fuses:
         raise UserError("--read-fuses: not with --fuses (got both; expected --fuses to write, --read-fuses to read; "
                         "--fuses verifies what it wrote)")
@@ -153,8 +223,14 @@ def run(args) -> int:
         cmd, what = _fuse_cmd(args, robot)
     else:
         hex_path = _hex_for(args, robot, source)
-        cmd = avrdude_command(args, f"flash:w:{hex_path}:i")
-        what = f"{hex_path}: robot {robot.name} from {source} (sha256 {robot.sha256[:16]}…)"
+        ops = [f"flash:w:{hex_path}:i"]
+        if args.reset_settings:
+            ops.append(f"eeprom:w:{_erase_settings_hex(Path(args.out) / SETTINGS_HEX)}:i")
+        cmd = avrdude_command(args, *ops)
+        what = f"{hex_path}: robot {robot.name} from {source} (sha256 {robot.sha256[:16]}…)" + \
+            (", the settings in EEPROM erased" if args.reset_settings else "")
+        for note in eeprom_notes(args, robot):
+            print(f"warning: {note}", file=sys.stderr)
     if what:
         print(f"flashing {what}")
     if args.dry_run:
