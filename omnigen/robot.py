@@ -48,6 +48,11 @@ class Key:
     unit: str = ""                   # "" for none (flags, names, pins)
     doc: str = ""                    # one line: what the key means
     allowed: str = ""                # the docs' "allowed" when a check elsewhere decides it
+    form: str = ""                   # one of two alternative sets of keys ("paper", "bench"): see GEOMETRY_FORMS
+
+
+def _form(form: str, lo=None, hi=None, lo_open=False, unit="", doc="") -> Key:
+    return Key(float, None, lo, hi, lo_open, unit=unit, doc=doc, form=form)
 
 
 def _f(default=REQUIRED, lo=None, hi=None, lo_open=False, unit="", doc=""):
@@ -62,6 +67,12 @@ GAIN_MIN, GAIN_MAX = 0.5, 1.99
 BATTERY_DIVIDER_MAX = 6.0           # 30 V onto the 5 V ADC input
 # The longest pulse the 20 ms servo frame allows (omnigen.target).
 PULSE_MAX_FRAME_US = target.PULSE_MAX_US
+PIVOT_DISTANCE_MAX_MM = 2000.0
+# The robot file's two ways of giving the steering geometry: the paper's (the pivot's distance
+# and angle from the chassis centre, the link and its angle to the wheel plane) or the bench's
+# (wheelbase and track between the steering axes, the caster link and its angle). One per file.
+GEOMETRY_FORMS = {"paper": ("pivot_distance_mm", "pivot_angle_deg", "link_mm", "link_wheel_angle_deg"),
+                  "bench": ("wheelbase_mm", "track_mm", "caster_mm", "caster_angle_deg")}
 _SERVO_ALLOWED = "a 16-bit timer output: " + ", ".join(f"{p} (OC{c})" for p, c in SERVO_PINS.items())
 _MOTOR_ALLOWED = ", ".join(f"{p} (OC{c})" for p, c in MOTOR_PINS.items()) + ", one each"
 _GPIO_ALLOWED = "any free pin"
@@ -75,12 +86,21 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
     "name": Key(str, REQUIRED, allowed=NAME_RULE,
                 doc="the robot's name; the firmware's `version` reports it"),
     "geometry": {
-        "pivot_distance_mm": _f(lo=0, lo_open=True, hi=2000, unit="mm",
-                                doc="AC: chassis centre A to the servo axis C"),
-        "pivot_angle_deg": _f(lo=0, lo_open=True, hi=90, unit="°", doc="∠BAC: AC from the lateral axis"),
-        "link_mm": _f(lo=0, lo_open=True, hi=2000, unit="mm",
-                      doc="CD: servo axis C to the wheel contact point D"),
-        "link_wheel_angle_deg": _f(lo=0, hi=90, unit="°", doc="∠CDF: the link to the wheel plane"),
+        "pivot_distance_mm": _form("paper", lo=0, lo_open=True, hi=PIVOT_DISTANCE_MAX_MM, unit="mm",
+                                   doc="AC: chassis centre A to the servo axis C"),
+        "pivot_angle_deg": _form("paper", lo=0, lo_open=True, hi=90, unit="°", doc="∠BAC: AC from the lateral axis"),
+        "link_mm": _form("paper", lo=0, lo_open=True, hi=2000, unit="mm",
+                         doc="CD: servo axis C to the wheel contact point D"),
+        "link_wheel_angle_deg": _form("paper", lo=0, hi=90, unit="°", doc="∠CDF: the link to the wheel plane"),
+        "wheelbase_mm": _form("bench", lo=0, lo_open=True, hi=2 * PIVOT_DISTANCE_MAX_MM, unit="mm",
+                              doc="front to rear steering axis (C), measured along the chassis"),
+        "track_mm": _form("bench", lo=0, hi=2 * PIVOT_DISTANCE_MAX_MM, unit="mm",
+                          doc="left to right steering axis (C), measured across the chassis"),
+        "caster_mm": _form("bench", lo=0, lo_open=True, hi=2000, unit="mm",
+                           doc="the caster link: steering axis C to the wheel's contact point D (= link_mm)"),
+        "caster_angle_deg": _form("bench", lo=0, hi=90, unit="°",
+                                  doc="with the wheels straight ahead, the link C→D from the chassis's long "
+                                      "axis, pointing away from the centre and outward (= link_wheel_angle_deg)"),
         "wheel_radius_mm": _f(30.0, lo=0, lo_open=True, hi=1000, unit="mm",
                               doc="only draws the wheels in docs/figures/kinematics.png: the model, the "
                                   "tables and the firmware steer the contact point D, and "
@@ -343,6 +363,8 @@ def _walk(path: str, prefix: str, schema: dict, data: dict) -> dict:
             out[key] = _walk(path, dotted + ".", spec, sub)
         elif key in data:
             out[key] = _check_value(path, dotted, spec, data[key])
+        elif spec.form:             # one of two forms: which must be there is _geometry_form's to say
+            out[key] = None
         elif spec.default is REQUIRED:
             raise UserError(f"{path}: {dotted}: missing key (got nothing; expected {_describe(spec.type)})")
         else:
@@ -407,6 +429,57 @@ def _check_trims(path: str, servo: dict, modules: dict) -> None:
                             f"within ±{servo['trim_range_us']:g} µs, or a larger servo.trim_range_us)")
 
 
+def paper_from_bench(wheelbase_mm: float, track_mm: float, caster_mm: float, caster_angle_deg: float) -> dict:
+    """The paper's geometry keys from the bench's: the steering axes sit at (±wheelbase/2,
+    ±track/2) from the chassis centre A, so AC = ½·hypot(wheelbase, track) and ∠BAC, AC from the
+    lateral axis, = atan(wheelbase / track); with the wheels straight ahead the wheel plane is
+    the forward axis, so the link's angle from it is ∠CDF."""
+    return {"pivot_distance_mm": 0.5 * math.hypot(wheelbase_mm, track_mm),
+            "pivot_angle_deg": math.degrees(math.atan2(wheelbase_mm, track_mm)),
+            "link_mm": caster_mm, "link_wheel_angle_deg": caster_angle_deg}
+
+
+def bench_from_paper(pivot_distance_mm: float, pivot_angle_deg: float, link_mm: float,
+                     link_wheel_angle_deg: float) -> dict:
+    """The bench's geometry keys from the paper's (the inverse of paper_from_bench)."""
+    a = math.radians(pivot_angle_deg)
+    return {"wheelbase_mm": 2.0 * pivot_distance_mm * math.sin(a), "track_mm": 2.0 * pivot_distance_mm * math.cos(a),
+            "caster_mm": link_mm, "caster_angle_deg": link_wheel_angle_deg}
+
+
+def bench_geometry(geometry) -> dict:
+    """A loaded robot's geometry in the bench's keys."""
+    return bench_from_paper(geometry.pivot_distance_mm, geometry.pivot_angle_deg, geometry.link_mm,
+                            geometry.link_wheel_angle_deg)
+
+
+def _geometry_form(path: str, geometry: dict) -> dict:
+    """The geometry in the paper's keys, from whichever form the file gives (one only; the one
+    place the bench form is converted)."""
+    given = {form: [k for k in keys if geometry[k] is not None] for form, keys in GEOMETRY_FORMS.items()}
+    paper, bench = GEOMETRY_FORMS["paper"], GEOMETRY_FORMS["bench"]
+    if given["paper"] and given["bench"]:
+        raise UserError(f"{path}: geometry.{given['bench'][0]}: not with geometry.{given['paper'][0]} (got both "
+                        f"forms of the geometry; expected one per file: the paper's {', '.join(paper)} or the "
+                        f"bench's {', '.join(bench)})")
+    form = "bench" if given["bench"] else "paper"
+    for key in GEOMETRY_FORMS[form]:
+        if geometry[key] is None:
+            other = f"; or the {'paper' if form == 'bench' else 'bench'}'s " + ", ".join(
+                GEOMETRY_FORMS["paper" if form == "bench" else "bench"]) if not given[form] else ""
+            raise UserError(f"{path}: geometry.{key}: missing key (got nothing; expected a number: the {form} "
+                            f"form needs {', '.join(GEOMETRY_FORMS[form])}{other})")
+    out = {k: v for k, v in geometry.items() if k not in bench}
+    if form == "bench":
+        out.update(paper_from_bench(*(geometry[k] for k in bench)))
+        if out["pivot_distance_mm"] > PIVOT_DISTANCE_MAX_MM:
+            raise UserError(f"{path}: geometry.wheelbase_mm: with track_mm, the steering axes lie "
+                            f"{out['pivot_distance_mm']:.1f} mm from the chassis centre (got wheelbase_mm "
+                            f"{geometry['wheelbase_mm']:g}, track_mm {geometry['track_mm']:g}; expected at most "
+                            f"{PIVOT_DISTANCE_MAX_MM:g} mm, hypot(wheelbase, track) <= {2 * PIVOT_DISTANCE_MAX_MM:g})")
+    return out
+
+
 def _check_motor(path: str, motor: dict) -> None:
     # A wheel cannot go faster than full duty drives it: a limit above that would let the
     # planner ask for speeds the motors never reach.
@@ -437,7 +510,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         name=d["name"],
         path=path,
         sha256=hashlib.sha256(text.encode()).hexdigest(),
-        geometry=Geometry(**d["geometry"]),
+        geometry=Geometry(**_geometry_form(path, d["geometry"])),
         servo=Servo(**servo),
         modules={m: Module(**d["modules"][m]) for m in MODULES},
         motor=Motor(**d["motor"]),

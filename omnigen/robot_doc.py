@@ -65,7 +65,8 @@ def _cell(text: str) -> str:
 def _table(keys: dict[str, Key]) -> str:
     out = ["| key | type | unit | default | allowed | meaning |", "|---|---|---|---|---|---|"]
     for name, key in keys.items():
-        default = "**required**" if key.default is REQUIRED else f"`{_toml(key.default)}`"
+        default = (f"**{key.form} form**" if key.form else
+                   "**required**" if key.default is REQUIRED else f"`{_toml(key.default)}`")
         kind = "pin" if key.pin else _TYPES[key.type]
         out.append(f"| `{name}` | {kind} | {key.unit or '—'} | {default} | {_cell(_allowed(key))} "
                    f"| {_cell(key.doc)} |")

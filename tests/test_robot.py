@@ -2,12 +2,17 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 
 import pytest
+from hypothesis import example, given
+from hypothesis import settings as hsettings
+from hypothesis import strategies as st
 from conftest import assert_one_error_line, run_omnigen
 
 from omnigen.errors import UserError
-from omnigen.robot import load, parse
+from omnigen.robot import bench_from_paper, load, paper_from_bench, parse
 
 
 def test_default_robot_loads():
@@ -61,6 +66,9 @@ BAD = [
     # a wheel limit full duty cannot reach
     ("max_wheel_speed_mm_s = 200.0", "max_wheel_speed_mm_s = 600.0",
      ["motor.max_wheel_speed_mm_s", "above motor.full_duty_speed_mm_s", "got 600", "<= 540 mm/s"]),
+    # the bench form beside the paper's: one form per file
+    ("link_mm = 75.0", "link_mm = 75.0\nwheelbase_mm = 140.0", ["geometry.wheelbase_mm: not with geometry.pivot_distance_mm",
+                                                          "one per file", "track_mm, caster_mm, caster_angle_deg"]),
     ('name = "zheng2013"', "name = 'x y'", ["name", "plain name"]),
     ("[geometry]", "[geometry\n", ["not valid TOML"]),
 ]
@@ -113,7 +121,11 @@ max_deg = 36.0
 def test_angles_json_contract():
     proc = run_omnigen("angles", "--radius", "500", "--radius", "-800", "--radius", "inf", "--json", check=True)
     out = json.loads(proc.stdout)
-    assert set(out) == {"robot", "radius_min_mm", "radius_straight_mm", "crab_range_deg", "results", "crab"}
+    assert set(out) == {"robot", "geometry", "radius_min_mm", "radius_straight_mm", "crab_range_deg", "results",
+                        "crab"}
+    assert out["geometry"]["paper"] == {"pivot_distance_mm": 92.0, "pivot_angle_deg": 49.0, "link_mm": 75.0,
+                                        "link_wheel_angle_deg": 53.0}
+    assert out["geometry"]["bench"]["wheelbase_mm"] == pytest.approx(2 * 92 * math.sin(math.radians(49)))
     assert out["crab"] == []
     assert out["robot"] == "zheng2013"
     assert [r["radius_mm"] for r in out["results"]] == [500.0, -800.0, None]
@@ -143,3 +155,84 @@ def test_angles_human_table():
     out = run_omnigen("angles", "--radius", "500", check=True).stdout
     assert "radius_min_mm 327.28" in out
     assert "FL" in out and "+26.795" in out
+
+
+# ---- the geometry in bench terms ---------------------------------------------------------------------------
+BENCH = {"wheelbase_mm": 2 * 92 * math.sin(math.radians(49)), "track_mm": 2 * 92 * math.cos(math.radians(49)),
+         "caster_mm": 75.0, "caster_angle_deg": 53.0}
+
+
+def _bench_text(paper_robot_text, keys: dict) -> str:
+    text = paper_robot_text
+    for key in ("pivot_distance_mm", "pivot_angle_deg", "link_mm", "link_wheel_angle_deg"):
+        text = re.sub(rf"(?m)^{key} = .*\n", "", text)
+    bench = "".join(f"{k} = {v!r}\n" for k, v in keys.items())
+    return text.replace("[geometry]\n", "[geometry]\n" + bench, 1)
+
+
+def test_the_bench_form_describes_the_same_robot(paper_robot_text, tmp_path):
+    paper = parse(paper_robot_text, "paper.toml")
+    bench = parse(_bench_text(paper_robot_text, BENCH), "bench.toml")
+    for key in ("pivot_distance_mm", "pivot_angle_deg", "link_mm", "link_wheel_angle_deg"):
+        assert getattr(bench.geometry, key) == pytest.approx(getattr(paper.geometry, key), rel=1e-12), key
+    path = tmp_path / "bench.toml"
+    path.write_text(_bench_text(paper_robot_text, BENCH))
+    a = json.loads(run_omnigen("angles", "--radius-mm", "500", "--json", check=True).stdout)
+    b = json.loads(run_omnigen("angles", "--robot", path, "--radius-mm", "500", "--json", check=True).stdout)
+    assert b["results"][0]["modules"]["FL"]["servo_deg"] == pytest.approx(a["results"][0]["modules"]["FL"]["servo_deg"])
+    assert b["geometry"]["bench"] == pytest.approx(BENCH) and b["geometry"]["paper"] == pytest.approx(a["geometry"]["paper"])
+    text = run_omnigen("angles", "--robot", path, "--radius-mm", "500", check=True).stdout
+    assert "geometry, paper form: pivot_distance_mm 92," in text and "geometry, bench form: wheelbase_mm 138.867" in text
+
+
+@pytest.mark.parametrize("drop, fragments", [
+    ("caster_mm", ["geometry.caster_mm: missing key", "the bench form needs wheelbase_mm"]),
+    ("track_mm", ["geometry.track_mm: missing key"]),
+])
+def test_an_incomplete_bench_form_names_the_missing_key(paper_robot_text, drop, fragments):
+    keys = {k: v for k, v in BENCH.items() if k != drop}
+    with pytest.raises(UserError) as e:
+        parse(_bench_text(paper_robot_text, keys), "bench.toml")
+    for f in fragments:
+        assert f in str(e.value), (f, str(e.value))
+
+
+def test_neither_form_names_both(paper_robot_text):
+    with pytest.raises(UserError) as e:
+        parse(_bench_text(paper_robot_text, {}), "none.toml")
+    msg = str(e.value)
+    assert "geometry.pivot_distance_mm: missing key" in msg and "or the bench's wheelbase_mm" in msg
+
+
+def test_steering_axes_too_far_out_are_refused(paper_robot_text):
+    with pytest.raises(UserError) as e:
+        parse(_bench_text(paper_robot_text, {**BENCH, "wheelbase_mm": 3500.0, "track_mm": 3000.0}), "far.toml")
+    assert "geometry.wheelbase_mm" in str(e.value) and "at most 2000 mm" in str(e.value)
+
+
+@example(pivot_distance_mm=2000.0, pivot_angle_deg=90.0, link_mm=2000.0, link_wheel_angle_deg=0.0)
+@example(pivot_distance_mm=1e-3, pivot_angle_deg=1e-6, link_mm=1e-3, link_wheel_angle_deg=90.0)
+@given(pivot_distance_mm=st.floats(1e-3, 2000.0), pivot_angle_deg=st.floats(1e-6, 90.0),
+       link_mm=st.floats(1e-3, 2000.0), link_wheel_angle_deg=st.floats(0.0, 90.0))
+@hsettings(max_examples=300, deadline=None)
+def test_paper_to_bench_to_paper_round_trips(pivot_distance_mm, pivot_angle_deg, link_mm, link_wheel_angle_deg):
+    paper = dict(pivot_distance_mm=pivot_distance_mm, pivot_angle_deg=pivot_angle_deg, link_mm=link_mm,
+                 link_wheel_angle_deg=link_wheel_angle_deg)
+    bench = bench_from_paper(**paper)
+    assert 0 < bench["wheelbase_mm"] <= 4000 * (1 + 1e-12) and 0 <= bench["track_mm"] <= 4000 * (1 + 1e-12)
+    back = paper_from_bench(**bench)
+    assert back["pivot_distance_mm"] == pytest.approx(pivot_distance_mm, rel=1e-12)
+    assert back["pivot_angle_deg"] == pytest.approx(pivot_angle_deg, rel=1e-9, abs=1e-12)
+    assert back["link_mm"] == link_mm and back["link_wheel_angle_deg"] == link_wheel_angle_deg
+
+
+@given(wheelbase_mm=st.floats(1e-3, 2800.0), track_mm=st.floats(0.0, 2800.0), caster_mm=st.floats(1e-3, 2000.0),
+       caster_angle_deg=st.floats(0.0, 90.0))
+@hsettings(max_examples=300, deadline=None)
+def test_bench_to_paper_to_bench_round_trips(wheelbase_mm, track_mm, caster_mm, caster_angle_deg):
+    paper = paper_from_bench(wheelbase_mm, track_mm, caster_mm, caster_angle_deg)
+    assert 0 < paper["pivot_distance_mm"] <= 2000 and 0 < paper["pivot_angle_deg"] <= 90     # the paper's ranges
+    back = bench_from_paper(**paper)
+    assert back["wheelbase_mm"] == pytest.approx(wheelbase_mm, rel=1e-9)
+    assert back["track_mm"] == pytest.approx(track_mm, rel=1e-9, abs=1e-9 * wheelbase_mm)
+    assert (back["caster_mm"], back["caster_angle_deg"]) == (caster_mm, caster_angle_deg)

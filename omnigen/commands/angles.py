@@ -7,6 +7,7 @@ import math
 from .. import kinematics, legs
 from ..chassis import MODULES
 from ..errors import UserError
+from ..robot import GEOMETRY_FORMS, bench_geometry
 from .args import add_robot_arg, finite_float, load_robot, options_for, print_json, radius_arg
 
 
@@ -62,7 +63,10 @@ def angles_report(robot, radii_mm, crabs_deg=()) -> dict:
                             "pulse_us": float(kinematics.servo_pulse_us(robot, m, st.servo_deg[i, j]))}
                         for i, m in enumerate(MODULES)},
         })
+    g = robot.geometry
     return {"robot": robot.name,
+            "geometry": {"paper": {k: float(getattr(g, k)) for k in GEOMETRY_FORMS["paper"]},
+                         "bench": bench_geometry(g)},
             "radius_min_mm": kinematics.radius_min_mm(robot),
             "radius_straight_mm": kinematics.radius_straight_mm(robot),
             "crab_range_deg": crab_range,
@@ -102,6 +106,10 @@ def run(args) -> int:
         return 0
     print(f"robot {report['robot']}: radius_min_mm {report['radius_min_mm']:.2f}, "
           f"radius_straight_mm {report['radius_straight_mm']:.0f}, crab_range_deg ±{report['crab_range_deg']:.2f}")
+    for form, keys in report["geometry"].items():
+        print(f"  geometry, {form} form: " + ", ".join(f"{k} {v:.6g}" for k, v in keys.items())
+              + (" (between the steering axes)" if form == "bench" else ""))
+    print(f"  radius_min set by {kinematics.radius_min_cause(robot)}")
     shown = [(res, _radius_title(res["radius_mm"])) for res in report["results"]]
     shown += [(res, f"crab {res['crab_deg']:+g}° (the swing into it yaws the chassis {res['swing_yaw_deg']:+.2f}°; "
                     "the swing back returns it)") for res in report["crab"]]
