@@ -303,6 +303,12 @@ def test_monitor_logs_rows_and_ctrl_c_stops_first(robot_pty, tmp_path):
     modes = [r["mode"] for r in rows]
     assert set(modes) <= {"run", "done"} and modes[-1] == "done"
     assert float(rows[-1]["s"]) == pytest.approx(150.0, abs=0.1)
+    # where the robot is, dead-reckoned from the samples: along +x, by what it ran after the first one
+    pose = re.findall(r"x +([-+][\d.]+) y +([-+][\d.]+) mm hdg +([-+][\d.]+)°", out)
+    assert pose, out
+    x, y, hdg = map(float, pose[-1])
+    ran = 150.0 - float(rows[0]["s"])
+    assert x == pytest.approx(ran, abs=3.0) and y == 0.0 and hdg == 0.0, (pose[-1], ran)
     assert status_of(robot_pty)["mode"] == "done"          # --no-stop: left as it was
     out, _ = monitor_until_ctrl_c(robot_pty, 2.0)
     assert "stopped the robot" in out and "done" in out

@@ -14,7 +14,7 @@ from test_link import harness_pty
 from tmux import Terminal
 
 from omnigen import calibration, link, paths, schedule, sim, tables
-from omnigen.commands.teleop import radius_ladder
+from omnigen.commands.teleop import crab_ladder, radius_ladder
 from omnigen.robot import load
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
@@ -120,3 +120,47 @@ def test_closing_the_terminal_stops_the_robot(port):
     st = status(port)
     assert st["mode"] == "idle" and st["v"] == 0
     assert time.monotonic() - t0 < 5             # the deadman (30 s) did not do it
+
+
+def test_the_crab_ladder_stays_within_the_crab_range():
+    table = tables.tables_for(ROBOT)
+    crabs = crab_ladder(table, 5)
+    assert len(crabs) == 11 and crabs[5] == 0 and crabs == sorted(crabs)
+    assert crabs[-1] == table.crab.max_cdeg and crabs[0] == -crabs[-1]
+
+
+def _pose(screen: str) -> tuple[float, float, float]:
+    m = re.search(r"pose\s+x\s+([-+]?[\d.]+) mm\s+y\s+([-+]?[\d.]+) mm\s+heading\s+([-+]?[\d.]+)°", screen)
+    assert m, screen
+    return tuple(float(g) for g in m.groups())
+
+
+@pytest.mark.simavr
+def test_the_pose_follows_the_drive_and_a_d_crab(port):
+    with Terminal("teleop", "--port", port, width=110, height=30) as term:
+        term.wait_for("space: stop   q: stop and quit")
+        assert _pose(term.screen()) == (0.0, 0.0, 0.0)
+        term.keys("Up", "Up", "Up")
+        driving(term, "drive inf 60")
+        time.sleep(1.5)
+        x, y, heading = _pose(term.screen())
+        assert x > 40 and y == 0.0 and heading == 0.0                 # straight ahead: along +x
+        term.keys("a")                                                 # crab to the left
+        term.wait_for("sent   crab 480 60", history=False)
+        term.wait_for("steering    crab 4.80°", history=False)
+        term.wait_for("crab   4.80° left", history=False)
+        end = time.monotonic() + 15
+        while _pose(term.screen())[1] < 5.0:                           # y grows: translating left
+            assert time.monotonic() < end, term.screen()
+            time.sleep(0.2)
+        x2, y2, heading2 = _pose(term.screen())
+        assert x2 > x and heading2 == 0.0                              # a crab does not turn the chassis
+        assert math.degrees(math.atan2(y2 - 0.0, x2 - x)) < 4.8 + 0.5  # no steeper than the crab angle
+        term.keys("d", "d")                                            # through no crab to the right
+        term.wait_for("sent   crab -480 60", history=False)
+        term.keys("Left")                                              # an arrow leaves the crab
+        term.wait_for("sent   drive inf 60", history=False)
+        term.keys("q")
+        assert term.exit_status() == 0
+    st = status(port)
+    assert st["mode"] == "idle" and st["v"] == 0

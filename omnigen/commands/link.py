@@ -24,6 +24,7 @@ from .. import progress, protocol
 from ..chassis import MODULES
 from ..errors import UserError
 from ..link import Link, LinkError, check_identity, check_upload_image, crc16
+from ..pose import DeadReckoning
 from ..protocol import DEFAULT_BAUD
 from ..robot import load
 from .args import finite_float, print_json, radius_arg
@@ -221,10 +222,12 @@ def cmd_run(args) -> int:
 
 
 # ---- monitor -----------------------------------------------------------------------------------------
-def monitor_line(st: dict) -> str:
+def monitor_line(st: dict, pose=None) -> str:
+    """One telemetry sample; with `pose` (omnigen.pose, dead-reckoned) where the robot is."""
     steer = f"phi {st['phi'] / 100:6.2f}°" if st["phi"] else f"k {st['k'] / 2**32 * 1000:8.4f}/m"
+    where = f"  x {pose.x_mm:+8.1f} y {pose.y_mm:+8.1f} mm hdg {pose.heading_deg:+6.1f}°" if pose else ""
     return (f"t {st['t'] / 50:8.2f} s  {st['mode']:<5}  s {st['s']:8.1f} mm  {steer}  "
-            f"v {st['v']:>4} mm/s  ir {st['ir']}{' OBST' if st['obst'] else '     '}  "
+            f"v {st['v']:>4} mm/s{where}  ir {st['ir']}{' OBST' if st['obst'] else '     '}  "
             f"bad {st['bad']} ref {st['ref']} ovr {st['ovr']} late {st['late']}  {st['src']}")
 
 
@@ -250,6 +253,7 @@ def cmd_monitor(args) -> int:
     tty = sys.stdout.isatty()
     rows = 0
     log_file = _open_log(log_path) if log_path else None       # before the port: nothing sent yet
+    reckoning = DeadReckoning()
     with _open(args) as link:
         writer = csv.writer(log_file) if log_file else None
         t0 = time.monotonic()
@@ -273,7 +277,7 @@ def cmd_monitor(args) -> int:
                                      *(f"{st[f]:04X}" if f in hex_fields else st[f] for f in fields)])
                     log_file.flush()
                     rows += 1
-                text = monitor_line(st)
+                text = monitor_line(st, reckoning.update(st))
                 sys.stdout.write("\r\x1b[2K" + text if tty else text + "\n")
                 sys.stdout.flush()
         except KeyboardInterrupt:

@@ -3,10 +3,12 @@
     omnigen teleop --port P [--robot FILE] [--speed-step-mm-s V] [--turn-steps N]
 
 Up/down change the speed in steps (through zero into reverse), left/right the curvature on a
-ladder of N steps each way up to the tables' tightest radius; every change is sent at once and
-the command is refreshed inside the deadman. Space stops (the realtime stop byte), q stops and
-quits. The status line shows live. Any way out (q, Ctrl-C, the terminal closing, an error)
-stops the robot.
+ladder of N steps each way up to the tables' tightest radius, a/d the crab angle (every wheel
+parallel, the chassis translating; four-wheel steering) on a ladder of N steps each way up to
+the crab range; every change is sent at once and the command is refreshed inside the deadman.
+Space stops (the realtime stop byte), q stops and quits. The status line and where the robot
+is (x, y, heading dead-reckoned from the status, omnigen.pose) show live. Any way out (q,
+Ctrl-C, the terminal closing, an error) stops the robot.
 """
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import time
 
 from .. import board, calibration, tables
 from ..errors import UserError
+from ..pose import DeadReckoning
 from .args import finite_float
 from .calibrate import run_stopping, stop
 from .config import connect, robot_file
@@ -25,13 +28,14 @@ STATUS_S = 0.3               # how often the status line is read
 
 
 def register(sub) -> None:
-    p = sub.add_parser("teleop", help="drive from the keyboard: arrows change speed and curvature, space stops, "
-                                      "q stops and quits")
+    p = sub.add_parser("teleop", help="drive from the keyboard: arrows change speed and curvature, a/d crab, "
+                                      "space stops, q stops and quits")
     _port_args(p)
     p.add_argument("--speed-step-mm-s", type=finite_float, default=None, metavar="V",
                    help="speed change per key press (default: a sixth of drive.max_speed_mm_s)")
     p.add_argument("--turn-steps", type=int, default=5, metavar="N",
-                   help="curvature steps each way up to the tightest radius (default 5)")
+                   help="curvature (and crab) steps each way up to the tightest radius (and the crab range; "
+                        "default 5)")
     p.set_defaults(func=cmd_teleop)
 
 
@@ -51,6 +55,13 @@ def radius_ladder(table, steps: int) -> list[float]:
     return out
 
 
+def crab_ladder(table, steps: int) -> list[int]:
+    """The crab angles of steps -steps..steps (index `steps`: no crab), in 0.01°, within the
+    firmware's crab range."""
+    top = int(table.crab.max_cdeg)
+    return [int(math.copysign(math.floor(abs(k) * top / steps), k)) for k in range(-steps, steps + 1)]
+
+
 class Teleop:
     def __init__(self, rb, table, speed_step: int, steps: int):
         self.rb, self.link, self.table = rb, rb.link, table
@@ -60,12 +71,16 @@ class Teleop:
         self.wheel_max = board.max_wheel_step_q16(rb.robot)
         self.radii = radius_ladder(table, steps)
         self.turn = steps               # index into radii: straight
+        self.crabs = crab_ladder(table, steps)
+        self.crab = steps               # index into crabs: no crab
+        self.reckoning = DeadReckoning()
         self.steps = steps
         self.speed_step = speed_step
         self.speed = 0
         self.sent = None                # the drive line in force
         self.last_sent = 0.0
         self.st = self.link.status()
+        self.reckoning.update(self.st)
         self.last_status = time.monotonic()
         self.msg = ""
 
@@ -73,15 +88,21 @@ class Teleop:
     def radius(self) -> float:
         return self.radii[self.turn]
 
+    @property
+    def crab_cdeg(self) -> int:
+        return self.crabs[self.crab]
+
     def limited(self, speed: int) -> int:
         """The speed within drive.max_speed_mm_s and, on this arc, the wheel limit."""
         speed = max(-self.max_speed, min(self.max_speed, speed))
-        k = calibration.kappa_q32(self.radius)
+        k = 0 if self.crab_cdeg else calibration.kappa_q32(self.radius)     # crabbing: every wheel at V
         while speed and not calibration.wheel_ok(self.table, self.wheel_max, k, abs(speed)):
             speed -= 1 if speed > 0 else -1
         return speed
 
     def line(self) -> str:
+        if self.crab_cdeg:
+            return f"crab {self.crab_cdeg} {self.speed}"
         r = "inf" if math.isinf(self.radius) else str(int(self.radius))
         return f"drive {r} {self.speed}"
 
@@ -117,7 +138,14 @@ class Teleop:
         elif ch == curses.KEY_DOWN:
             want = self.speed - self.speed_step
         elif ch in (curses.KEY_LEFT, curses.KEY_RIGHT):
-            self.turn = max(0, min(len(self.radii) - 1, self.turn + (1 if ch == curses.KEY_LEFT else -1)))
+            if self.crab_cdeg:          # out of the crab, back onto the arcs from straight
+                self.crab = self.steps
+            else:
+                self.turn = max(0, min(len(self.radii) - 1, self.turn + (1 if ch == curses.KEY_LEFT else -1)))
+            want = self.speed
+        elif ch in (ord("a"), ord("A"), ord("d"), ord("D")):
+            self.turn = self.steps      # a crab steers every wheel parallel: no arc
+            self.crab = max(0, min(len(self.crabs) - 1, self.crab + (1 if ch in (ord("a"), ord("A")) else -1)))
             want = self.speed
         else:
             return True
@@ -132,12 +160,17 @@ class Teleop:
         v = self.link.version
         r = self.radius
         turn = "straight" if math.isinf(r) else f"R = {abs(r):.0f} mm {'left' if r > 0 else 'right'}"
+        crab = "none" if not self.crab_cdeg else \
+            f"{abs(self.crab_cdeg) / 100:.2f}° {'left' if self.crab_cdeg > 0 else 'right'}"
         rows = [f"omnigen teleop: {v['robot']} on {self.link.port_name}",
                 "",
                 f"speed  {self.speed:+5d} mm/s   (up/down: {self.speed_step:+d}; at most {self.max_speed})",
                 f"turn   {turn:<18} (left/right; {self.turn - self.steps:+d} of ±{self.steps}, tightest "
                 f"{abs(self.radii[-1]):.0f} mm)",
+                f"crab   {crab:<18} (a/d; {self.crab - self.steps:+d} of ±{self.steps}, widest "
+                f"{abs(self.crabs[-1]) / 100:.2f}°)",
                 f"sent   {self.sent or '(stopped)'}",
+                f"pose   {self.reckoning.pose.text()}   (dead-reckoned from the status)",
                 "",
                 *format_status(self.st)[:5],
                 "",
@@ -162,6 +195,7 @@ class Teleop:
                 self.send()
             if now - self.last_status >= STATUS_S:
                 self.st = self.link.status()
+                self.reckoning.update(self.st)
                 self.last_status = now
                 if self.sent is not None and self.st["mode"] != "drive":
                     self.msg = f"the robot stopped by itself (mode {self.st['mode']}" + \
