@@ -79,8 +79,14 @@ def resolve(key: str, typed: str | None) -> tuple[str | None, str]:
 
 
 def add_options(parser, default=False) -> None:
+    """--verbose on `parser` and on the subcommands below it (calibrate servos, …)."""
+    import argparse
     parser.add_argument("--verbose", action="store_true", default=default,
                         help="say which robot file and port were used, and where from (default: off)")
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                add_options(child, default=argparse.SUPPRESS)
 
 
 def apply(args) -> None:

@@ -60,6 +60,8 @@ def test_precedence_option_then_environment_then_file(project, capsys, monkeypat
     assert code == 0 and json.loads(out)["robot"] == "zheng2013" and "(from --robot)" in err
     code, _, err = _run(capsys, "stop", "--verbose", "--timeout-s", "0.2")
     assert "port: /dev/omnigen-test-env (from OMNIGEN_PORT)" in err
+    code, _, err = _run(capsys, "calibrate", "servos", "--verbose", "--timeout-s", "0.2")     # a nested command
+    assert "port: /dev/omnigen-test-env (from OMNIGEN_PORT)" in err and f"robot: {other} (from OMNIGEN_ROBOT)" in err
     code, _, err = _run(capsys, "stop", "--verbose", "--port", "/dev/omnigen-test-opt", "--timeout-s", "0.2")
     assert "port: /dev/omnigen-test-opt (from --port)" in err and "error: --port /dev/omnigen-test-opt" in err
 
