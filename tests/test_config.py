@@ -271,7 +271,8 @@ def test_dump_then_load_round_trips_through_the_eeprom(robot, tmp_path):
 
 
 @pytest.mark.parametrize("text, fragments", [
-    ("[omnigen_settings]\nsettings_format = 99\nrobot = \"zheng2013\"\n[settings]\n", ["settings format 99", "this omnigen's"]),
+    ("[omnigen_settings]\nsettings_format = 99\nrobot = \"zheng2013\"\n[settings]\n",
+     ["settings format 99", "this omnigen's"]),
     ("[settings]\n\"ir.clear_ms\" = 1\n", ["not a settings backup"]),
     (f"[omnigen_settings]\nsettings_format = {settings.SETTINGS_FORMAT}\nrobot = \"zheng2013\"\n[settings]\n"
      "\"ir.clear_ms\" = 99999\n", ["ir.clear_ms", "outside what the firmware accepts"]),

@@ -67,8 +67,9 @@ BAD = [
     ("max_wheel_speed_mm_s = 200.0", "max_wheel_speed_mm_s = 600.0",
      ["motor.max_wheel_speed_mm_s", "above motor.full_duty_speed_mm_s", "got 600", "<= 540 mm/s"]),
     # the bench form beside the paper's: one form per file
-    ("link_mm = 75.0", "link_mm = 75.0\nwheelbase_mm = 140.0", ["geometry.wheelbase_mm: not with geometry.pivot_distance_mm",
-                                                          "one per file", "track_mm, caster_mm, caster_angle_deg"]),
+    ("link_mm = 75.0", "link_mm = 75.0\nwheelbase_mm = 140.0",
+     ["geometry.wheelbase_mm: not with geometry.pivot_distance_mm", "one per file",
+      "track_mm, caster_mm, caster_angle_deg"]),
     ('name = "zheng2013"', "name = 'x y'", ["name", "plain name"]),
     ("[geometry]", "[geometry\n", ["not valid TOML"]),
 ]
@@ -180,9 +181,11 @@ def test_the_bench_form_describes_the_same_robot(paper_robot_text, tmp_path):
     a = json.loads(run_omnigen("angles", "--radius-mm", "500", "--json", check=True).stdout)
     b = json.loads(run_omnigen("angles", "--robot", path, "--radius-mm", "500", "--json", check=True).stdout)
     assert b["results"][0]["modules"]["FL"]["servo_deg"] == pytest.approx(a["results"][0]["modules"]["FL"]["servo_deg"])
-    assert b["geometry"]["bench"] == pytest.approx(BENCH) and b["geometry"]["paper"] == pytest.approx(a["geometry"]["paper"])
+    assert b["geometry"]["bench"] == pytest.approx(BENCH)
+    assert b["geometry"]["paper"] == pytest.approx(a["geometry"]["paper"])
     text = run_omnigen("angles", "--robot", path, "--radius-mm", "500", check=True).stdout
-    assert "geometry, paper form: pivot_distance_mm 92," in text and "geometry, bench form: wheelbase_mm 138.867" in text
+    assert "geometry, paper form: pivot_distance_mm 92," in text
+    assert "geometry, bench form: wheelbase_mm 138.867" in text
 
 
 @pytest.mark.parametrize("drop, fragments", [
