@@ -12,13 +12,15 @@ import os
 import re
 import sys
 
-from . import __version__
-from .commands import angles, build, calibrate, check, config, dev, flash, generate, link, schedule, sim, tables, teleop
+from . import __version__, defaults, progress
+from .commands import (angles, build, calibrate, check, completion, config, dev, flash, generate, link, schedule, sim,
+                       tables, teleop)
 from .errors import UserError
 
 # Subcommand modules, in the order `omnigen --help` lists them: each has `register(subparsers)`
 # adding its parser with `func=`.
-COMMANDS = (angles, tables, schedule, generate, build, flash, sim, link, config, check, calibrate, teleop, dev)
+COMMANDS = (angles, tables, schedule, generate, build, flash, sim, link, config, check, calibrate, teleop, dev,
+            completion)
 
 # ---- the parser ---------------------------------------------------------------------------------
 _ARGUMENT_PREFIX = re.compile(r"^argument (\S+): ")
@@ -108,12 +110,14 @@ def build_parser() -> argparse.ArgumentParser:
                      "tables, schedules and AVR firmware, proven against the model in simavr.")
     parser.add_argument("--version", action="version", version=f"omnigen {__version__}")
     parser.add_argument("--debug", action="store_true", help="show a traceback on errors (default: off)")
+    defaults.add_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for command in COMMANDS:
         command.register(sub)
     for p in sub.choices.values():      # `omnigen CMD ... --debug` works as well
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show a traceback on errors (default: off)")
+        defaults.add_options(p, default=argparse.SUPPRESS)
     return parser
 
 
@@ -126,6 +130,8 @@ def main(argv=None) -> int:
         if not getattr(args, "func", None):
             parser.print_help()
             return 2
+        defaults.apply(args)        # --robot and --port from OMNIGEN_* or omnigen.toml when not typed
+        progress.configure(json=getattr(args, "json", False))       # no bars under --json
         status = args.func(args) or 0
         sys.stdout.flush()          # a closed pipe shows here, not at the interpreter's exit
         return status

@@ -238,6 +238,7 @@ def test_status_decodes_named_fields(robot_pty):
 def test_drive_stop_and_refusals(robot_pty):
     proc = omnigen("drive", "--port", robot_pty, "--radius", "500", "--speed", "80")
     assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("drive on radius 500 mm at 80 mm/s (sent `drive 500 80`)"), proc.stdout
     st = status_of(robot_pty)
     assert st["mode"] == "drive" and st["k"] == round(2**32 / 500) and st["v"] > 0
     assert omnigen("stop", "--port", robot_pty).returncode == 0
@@ -252,6 +253,11 @@ def test_drive_stop_and_refusals(robot_pty):
     assert_one_error_line(proc, "drive 100 80", "error 20", "radius_min")
     proc = omnigen("drive", "--port", robot_pty, "--radius=-inf", "--speed", "9000")
     assert_one_error_line(proc, "error 21")
+    proc = omnigen("drive", "--port", robot_pty, "--crab-deg", "20", "--speed-mm-s", "100")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("crab +20° at 100 mm/s (sent `crab 2000 100`)"), proc.stdout   # as typed
+    assert status_of(robot_pty)["phi"] == 2000
+    assert omnigen("stop", "--port", robot_pty).returncode == 0
 
 
 @pytest.mark.simavr
@@ -297,6 +303,12 @@ def test_monitor_logs_rows_and_ctrl_c_stops_first(robot_pty, tmp_path):
     modes = [r["mode"] for r in rows]
     assert set(modes) <= {"run", "done"} and modes[-1] == "done"
     assert float(rows[-1]["s"]) == pytest.approx(150.0, abs=0.1)
+    # where the robot is, dead-reckoned from the samples: along +x, by what it ran after the first one
+    pose = re.findall(r"x +([-+][\d.]+) y +([-+][\d.]+) mm hdg +([-+][\d.]+)°", out)
+    assert pose, out
+    x, y, hdg = map(float, pose[-1])
+    ran = 150.0 - float(rows[0]["s"])
+    assert x == pytest.approx(ran, abs=3.0) and y == 0.0 and hdg == 0.0, (pose[-1], ran)
     assert status_of(robot_pty)["mode"] == "done"          # --no-stop: left as it was
     out, _ = monitor_until_ctrl_c(robot_pty, 2.0)
     assert "stopped the robot" in out and "done" in out

@@ -24,6 +24,7 @@ from .. import board, calibration, kin, kinematics, settings, tables
 from ..chassis import MODULES
 from ..errors import ParamError, UserError
 from ..link import LinkError
+from ..progress import bar as progress_bar
 from .args import finite_float, print_json
 from .config import Robot, apply, change_lines, connect, robot_file
 from .link import _port_args
@@ -246,6 +247,23 @@ def parse_set(texts, rb) -> list[tuple[str, settings.Spec, int]]:
     return out
 
 
+def measured_changes(rb, trims: Trims, measured, texts) -> list[tuple[str, settings.Spec, int]]:
+    """The trims that cancel the measured angles, each checked against the firmware's range;
+    a refusal names the --measured-deg argument as typed and the trim it would need."""
+    out = []
+    for (m, deg), text in zip(measured, texts):
+        spec = rb.spec(f"modules.{m}.trim_us")
+        need_us = trims.trim_for_measured_us(m, deg)
+        value = spec.setting.to_fw(need_us)
+        if not spec.lo <= value <= spec.hi:
+            raise UserError(f"--measured-deg {text}: cancelling {deg:+g}° needs a trim of {fmt_trim(need_us)} "
+                            f"(now {fmt_trim(trims.us(m))}), outside what the firmware accepts (expected "
+                            f"{settings.describe_range(spec)}: re-seat the servo horn one spline nearer "
+                            "straight ahead, then measure again)")
+        out.append((m, spec, value))
+    return out
+
+
 def cmd_servos(args) -> int:
     robot, path = robot_file(args)
     if args.set and args.measured_deg:
@@ -258,9 +276,10 @@ def cmd_servos(args) -> int:
         if measured:
             hold_straight(rb.link)
             trims = read_trims(rb, table)
-            args.set = [f"{m}={trims.trim_for_measured_us(m, deg):+.6f}" for m, deg in measured]
-        if args.set:
+            changes = measured_changes(rb, trims, measured, args.measured_deg)
+        elif args.set:
             changes = parse_set(args.set, rb)
+        if measured or args.set:
             trims = read_trims(rb, table)
             before = {m: trims.pulse_us(m) for m, _, _ in changes}
             old = dict(trims.q8)
@@ -673,7 +692,8 @@ def _motors(rb, table, args, measured, given_cmd) -> int:
         return _set_gains(setup, sol, gains, commanded, measured, args, ask=False)
     check_room(setup, args.free_mm, [args.run] if args.run else RUNS)
     if args.run:
-        done = drive_run(setup, setup.runs[args.run])
+        with progress_bar(f"{args.run} run", total=100, unit="%") as bar:
+            done = drive_run(setup, setup.runs[args.run], progress=lambda f: bar.set(round(f * 100)))
         if args.json:
             print_json({"run": args.run, "commanded_mm": round(done.commanded_mm, 3),
                         "spread_mm": round(done.spread_mm, 3), "planned_mm": round(done.planned.commanded_mm, 3),
@@ -739,7 +759,8 @@ def _guided(setup: MotorSetup, args) -> int:
             return 0
         steered = None if run.name == "straight" else (
             lambda: _prompt("  the wheels have steered: mark the floor under A, then Enter: drive "))
-        done = drive_run(setup, run, steered=steered)
+        with progress_bar(f"  {run.name} run", total=100, unit="%") as bar:
+            done = drive_run(setup, run, steered=steered, progress=lambda f: bar.set(round(f * 100)))
         print(f"  commanded {done.commanded_mm:.1f} mm{_spread(done)}")
         commanded.append(done.commanded_mm)
         measured.append(_ask_mm(ask))

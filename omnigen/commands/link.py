@@ -20,10 +20,11 @@ import sys
 import time
 from pathlib import Path
 
-from .. import protocol
+from .. import progress, protocol
 from ..chassis import MODULES
 from ..errors import UserError
 from ..link import Link, LinkError, check_identity, check_upload_image, crc16
+from ..pose import DeadReckoning
 from ..protocol import DEFAULT_BAUD
 from ..robot import load
 from .args import finite_float, print_json, radius_arg
@@ -34,12 +35,15 @@ CSV_UNITS = {"t": "ticks", "s": "mm", "k": "kappa_q32", "phi": "cdeg", "v": "mm_
 
 
 def _port_args(p) -> None:
-    p.add_argument("--port", required=True, metavar="PORT",
-                   help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints)")
+    p.add_argument("--port", default=None, metavar="PORT",
+                   help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints; default: "
+                        "OMNIGEN_PORT, else port in omnigen.toml here or above)")
+    p.set_defaults(needs_port=True)
     p.add_argument("--baud", type=int, default=None, metavar="BAUD",
                    help=f"line rate (default: the --robot file's mcu.baud, else {DEFAULT_BAUD})")
     p.add_argument("--robot", metavar="FILE", default=None,
-                   help="the robot file: its mcu.baud, and a check that the firmware was built for it")
+                   help="the robot file: its mcu.baud, and a check that the firmware was built for it "
+                        "(default: OMNIGEN_ROBOT, else robot in omnigen.toml here or above, else none)")
     p.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
                    help="how long to wait for each reply (default 1 s)")
 
@@ -163,15 +167,26 @@ def drive_line(radius_mm: float | None, crab_deg: float | None, speed_mm_s: floa
     return f"drive {int(round(radius_mm))} {speed}"
 
 
+def drive_said(radius_mm: float | None, crab_deg: float | None, speed_mm_s: float, line: str) -> str:
+    """The drive as the person asked for it, in the options' units, then the line sent."""
+    if crab_deg is not None:
+        what = f"crab {crab_deg:+g}° at {speed_mm_s:g} mm/s"
+    elif math.isinf(radius_mm):
+        what = f"drive straight at {speed_mm_s:g} mm/s"
+    else:
+        what = f"drive on radius {radius_mm:g} mm at {speed_mm_s:g} mm/s"
+    return f"{what} (sent `{line}`)"
+
+
 def cmd_drive(args) -> int:
     line = drive_line(args.radius, args.crab_deg, args.speed)
     if args.duration is not None and not (0 < args.duration <= 3600):
         raise UserError(f"--duration-s: out of range (got {args.duration:g}; expected 0 < S <= 3600 s)")
-    what = line.split(" ", 1)[1]
+    said = drive_said(args.radius, args.crab_deg, args.speed, line)
     with _open(args) as link:
         link.command(line)
         if args.duration is None:
-            print(f"{line.split()[0]} {what} (the robot's deadman stops it unless refreshed)")
+            print(f"{said}: the robot's deadman stops it unless refreshed")
             return 0
         end = time.monotonic() + args.duration
         try:
@@ -181,7 +196,7 @@ def cmd_drive(args) -> int:
                     link.command(line)
         finally:
             _stop(link)
-        print(f"{line.split()[0]} {what} for {args.duration:g} s, then stopped")
+        print(f"{said} for {args.duration:g} s, then stopped")
     return 0
 
 
@@ -207,10 +222,12 @@ def cmd_run(args) -> int:
 
 
 # ---- monitor -----------------------------------------------------------------------------------------
-def monitor_line(st: dict) -> str:
+def monitor_line(st: dict, pose=None) -> str:
+    """One telemetry sample; with `pose` (omnigen.pose, dead-reckoned) where the robot is."""
     steer = f"phi {st['phi'] / 100:6.2f}°" if st["phi"] else f"k {st['k'] / 2**32 * 1000:8.4f}/m"
+    where = f"  x {pose.x_mm:+8.1f} y {pose.y_mm:+8.1f} mm hdg {pose.heading_deg:+6.1f}°" if pose else ""
     return (f"t {st['t'] / 50:8.2f} s  {st['mode']:<5}  s {st['s']:8.1f} mm  {steer}  "
-            f"v {st['v']:>4} mm/s  ir {st['ir']}{' OBST' if st['obst'] else '     '}  "
+            f"v {st['v']:>4} mm/s{where}  ir {st['ir']}{' OBST' if st['obst'] else '     '}  "
             f"bad {st['bad']} ref {st['ref']} ovr {st['ovr']} late {st['late']}  {st['src']}")
 
 
@@ -236,6 +253,7 @@ def cmd_monitor(args) -> int:
     tty = sys.stdout.isatty()
     rows = 0
     log_file = _open_log(log_path) if log_path else None       # before the port: nothing sent yet
+    reckoning = DeadReckoning()
     with _open(args) as link:
         writer = csv.writer(log_file) if log_file else None
         t0 = time.monotonic()
@@ -259,7 +277,7 @@ def cmd_monitor(args) -> int:
                                      *(f"{st[f]:04X}" if f in hex_fields else st[f] for f in fields)])
                     log_file.flush()
                     rows += 1
-                text = monitor_line(st)
+                text = monitor_line(st, reckoning.update(st))
                 sys.stdout.write("\r\x1b[2K" + text if tty else text + "\n")
                 sys.stdout.flush()
         except KeyboardInterrupt:
@@ -293,26 +311,6 @@ def cmd_monitor(args) -> int:
 
 
 # ---- upload ------------------------------------------------------------------------------------------
-class _Bar:
-    """A one-line progress bar on stderr when it is a terminal (else the summary only)."""
-
-    def __init__(self, name: str):
-        self.name, self.t0, self.tty = name, time.monotonic(), sys.stderr.isatty()
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.tty:
-            return
-        width = 30
-        fill = int(width * done / total)
-        sys.stderr.write(f"\rupload {self.name} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} B "
-                         f"{time.monotonic() - self.t0:5.1f} s")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            sys.stderr.write("\n")
-
-
 def cmd_upload(args) -> int:
     path = Path(args.schedule)
     try:
@@ -321,13 +319,10 @@ def cmd_upload(args) -> int:
         raise UserError(f"{args.schedule}: cannot read (got {e.strerror}; expected the schedule.bin that "
                         "`omnigen schedule --out DIR` wrote)") from None
     check_upload_image(image, args.schedule)            # before the port: a bad file sends nothing
-    with _open(args, strict=True) as link:
-        bar = _Bar(path.name)
+    with _open(args, strict=True) as link, progress.bar(f"upload {path.name}", total=len(image), unit="B") as bar:
         t0 = time.monotonic()
-        try:
-            st = link.upload(image, progress=bar, name=args.schedule, replace=args.replace)
-        finally:
-            bar.close()
+        st = link.upload(image, progress=lambda done, total: bar.set(done), name=args.schedule,
+                         replace=args.replace)
         print(f"stored {path.name}: {len(image)} bytes (CRC {crc16(image):04X}) in "
               f"{time.monotonic() - t0:.1f} s; in force: src={st['src']} scrc={st['scrc']:04X}")
     return 0
