@@ -4,7 +4,7 @@ Every source ends as a `Path`: uniform arc-length samples s_mm (spacing <= 1 mm)
 exact position, heading and signed curvature of the curve at each sample (kappa > 0 turns
 left). Curves given by a parameter t go through one sampler: derivatives
 x', y', x'', y'' (closed forms, sympy, or the smoothing spline), a fine t grid for the arc
-length (cumulative Simpson), then the curve evaluated again at the t of each uniform s.
+length (cumulative Simpson, `cumulative_simpson`), then the curve evaluated again at the t of each uniform s.
 
 Sources: Archimedean spiral (the paper's coverage run), circle, line, figure eight, lane
 change, sympy expressions y = f(x), parametric (x(t), y(t)), polar r(theta), and CSV
@@ -123,8 +123,6 @@ def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, param, tnam
                     description: str) -> Path:
     """Sample a parametric curve uniformly in arc length from t0 to t1 (t0 < t1). `param`
     (a name or a tuple of names) is what errors about the whole curve blame."""
-    from scipy.integrate import cumulative_simpson
-
     n_fine = 40_001
     for _ in range(2):                  # a second pass when the curve turns out longer
         t = np.linspace(t0, t1, n_fine)
@@ -139,7 +137,7 @@ def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, param, tnam
                              f"samples; expected a regular curve: (dx/d{tname}, dy/d{tname}) continuous and != 0)")
         _check_continuous(t, (_evaluate(curve.x, t, param, tname), _evaluate(curve.y, t, param, tname)),
                           (dx, dy), param, tname)
-        s_fine = cumulative_simpson(speed, x=t, initial=0.0)
+        s_fine = cumulative_simpson(speed, t)
         length = float(s_fine[-1])
         _check_length(length, param)
         needed = FINE_PER_SAMPLE * sample_count(length)
@@ -169,6 +167,31 @@ def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, param, tnam
     if not np.all(np.isfinite(kappa)):
         raise ParamError(param, "curvature is not finite (got NaN or inf; expected a regular curve)")
     return Path(description, _names(param), s, x, y, heading, kappa)
+
+
+def cumulative_simpson(f: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The integral of f over t from t[0] to each t[i] (Simpson's rule over every pair of
+    intervals, each interval's share taken from the parabola through the three points that
+    begin it, the last one's from the three that end it) -- the value scipy.integrate's
+    cumulative_simpson(f, x=t, initial=0) gives, to the last bit, without importing
+    scipy.integrate (which costs more than generating a schedule's path)."""
+    h = np.diff(t)
+
+    def first_of_three(y, dx):
+        # over [t0, t1] of the parabola through (t0, y0), (t1, y1), (t2, y2); dx: the widths
+        a, b = dx[:-1], dx[1:]
+        ab = a + b
+        r, q = a / ab, a / b
+        rq = r * q
+        return a / 6 * ((3 - r) * y[:-2] + (3 + rq + r) * y[1:-1] + -rq * y[2:])
+
+    forward = first_of_three(f, h)
+    backward = np.flip(first_of_three(np.flip(f), np.flip(h)))
+    parts = np.empty(len(h))
+    parts[:-1:2] = forward[::2]
+    parts[1::2] = backward[::2]
+    parts[-1] = backward[-1]
+    return np.concatenate([[0.0], np.cumsum(parts) + 0.0])
 
 
 def _names(param) -> str:

@@ -1,16 +1,30 @@
-"""Shared test helpers: run the CLI as a user would (a subprocess of the venv's omnigen); the
-markers' one rule (a simavr test needs avr-gcc too). The tests' C programs: tests/ctest.py."""
+"""Shared test helpers: run the CLI as a user would (`run_omnigen`: in this process, its
+output, exit status and error lines as a subprocess would give them; `run_omnigen_process`: a
+real subprocess of the venv's python, for what only a process shows); the markers' one rule (a
+simavr test needs avr-gcc too); no test leaves a process behind (tests/procs.py). The tests'
+C programs: tests/ctest.py."""
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
+import procs
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_ROBOT = REPO / "robots" / "zheng2013.toml"
+# `omnigen generate`'s cache: the suite's own (shared by its workers; writes are atomic), never
+# the user's
+os.environ.setdefault("OMNIGEN_CACHE_DIR", str(REPO / "build" / "test-cache" / "generate"))
+
+
+def pytest_configure(config):
+    procs.adopt_orphans()
 
 
 def pytest_collection_modifyitems(items):
@@ -20,13 +34,59 @@ def pytest_collection_modifyitems(items):
             item.add_marker(pytest.mark.avr)
 
 
-def run_omnigen(*args, cwd=None, timeout=300, check=False):
+def run_omnigen_process(*args, cwd=None, timeout=300, check=False):
     """Run `omnigen ARGS...` in a subprocess; returns CompletedProcess with text output."""
     proc = subprocess.run([sys.executable, "-m", "omnigen.cli", *map(str, args)], cwd=cwd or REPO,
                           capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, "PYTHONPATH": str(REPO)})
     if check and proc.returncode != 0:
         raise AssertionError(f"omnigen {' '.join(map(str, args))} failed:\n{proc.stderr}")
+    return proc
+
+
+def _capture() -> io.TextIOWrapper:
+    # a text stream over bytes, as a pipe's: a command may write to .buffer
+    return io.TextIOWrapper(io.BytesIO(), encoding="utf-8", errors="strict", newline="\n", write_through=True)
+
+
+def run_omnigen(*args, cwd=None, timeout=300, check=False):
+    """`omnigen ARGS...` run in this process (omnigen.cli.main, with cwd, stdout and stderr its
+    own), returned as run_omnigen_process would: a CompletedProcess with the text output, the
+    exit status (SystemExit's too) and, for an exception nothing caught, its traceback on stderr
+    and status 1, as the interpreter gives them. `timeout` is the subprocess variant's only."""
+    from omnigen import cli
+    argv = [*map(str, args)]
+    out, err = _capture(), _capture()
+    old_cwd = os.getcwd()
+    os.chdir(cwd or REPO)
+    # a subprocess's output is a pipe: argparse wraps its help at COLUMNS, else at 80
+    set_width = "COLUMNS" not in os.environ
+    if set_width:
+        os.environ["COLUMNS"] = "80"
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                status = cli.main(argv)
+            except SystemExit as e:
+                code = e.code
+                if code is None or isinstance(code, int):
+                    status = code or 0
+                else:                   # sys.exit("message"): the message on stderr, status 1
+                    print(code, file=sys.stderr)
+                    status = 1
+            except Exception:           # noqa: BLE001 - what the interpreter would print
+                traceback.print_exc()
+                status = 1
+            sys.stdout.flush()
+            sys.stderr.flush()
+    finally:
+        os.chdir(old_cwd)
+        if set_width:
+            del os.environ["COLUMNS"]
+    text = lambda s: s.buffer.getvalue().decode("utf-8")   # noqa: E731
+    proc = subprocess.CompletedProcess([sys.executable, "-m", "omnigen.cli", *argv], status, text(out), text(err))
+    if check and proc.returncode != 0:
+        raise AssertionError(f"omnigen {' '.join(argv)} failed:\n{proc.stderr}")
     return proc
 
 
@@ -44,3 +104,24 @@ def assert_one_error_line(proc, *fragments):
 @pytest.fixture
 def paper_robot_text():
     return DEFAULT_ROBOT.read_text()
+
+
+# ---- no test leaves a process behind (tests/procs.py) ----------------------------------------------
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    item._procs_before = procs.descendants()
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_call(item):
+    item._procs_setup = procs.descendants()
+
+
+@pytest.hookimpl(tryfirst=True, specname="pytest_runtest_teardown")
+def pytest_runtest_teardown_first(item, nextitem):
+    item._procs_called = procs.descendants()
+
+
+@pytest.hookimpl(trylast=True, specname="pytest_runtest_teardown")
+def pytest_runtest_teardown_last(item, nextitem):
+    procs.check_item(item, nextitem)

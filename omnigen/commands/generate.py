@@ -7,9 +7,17 @@ inputs.json, the record of what they came from. Only files whose content changes
 rewritten. `--if-changed` (what `make` calls on every run) does nothing when DIR's record
 equals this run's inputs: the same robot file content, path options and generator. Default
 path: the paper's spiral, 5 turns, at the robot's max speed.
+
+A run's result is cached (omnigen.gencache: under ~/.cache/omnigen/generate or
+$OMNIGEN_CACHE_DIR, keyed on all of its inputs and the generator's own sources): the same
+inputs again write the same bytes and print the same lines without planning anything.
 """
 from __future__ import annotations
 
+import contextlib
+import sys
+
+from .. import gencache
 from ..generate import generated_files, inputs_record, is_current, source_name_for, write_generated
 from .args import add_robot_arg, check_out_dir, load_robot, options_for
 from .schedule import add_path_args, check_image_size, path_options, schedule_from_args
@@ -34,13 +42,31 @@ def run(args) -> int:
     if args.if_changed and is_current(out, inputs):
         print(f"{out}: up to date for {source}")
         return 0
-    sched = schedule_from_args(args, robot)
-    check_image_size(sched)
-    files = generated_files(robot, source, sched)
+    key = gencache.key_for(inputs, {"csv": getattr(args, "csv", None), "room": getattr(args, "room", None)})
+    entry = gencache.load(key)
+    if entry is None:
+        entry = _compute(args, robot, source)
+        gencache.store(key, entry)
+    else:
+        for line in entry.stderr:           # the warnings the run that computed it printed
+            print(line, file=sys.stderr)
     with options_for(args, out_dir="out"):
-        written = write_generated(files, out, inputs)
-    rep = sched.report()
+        written = write_generated(entry.files, out, inputs)
     print(f"generated {len(written)} files in {out}: {', '.join(p.name for p in written)}")
-    print(f"  schedule: {rep['segments']} segments, {rep['bytes']} bytes, {rep['length_mm']:.0f} mm, "
-          f"{rep['duration_s']:.1f} s, max deviation {rep['max_deviation_mm']:.3f} mm ({rep['planner']})")
+    for line in entry.summary:
+        print(line)
     return 0
+
+
+def _compute(args, robot, source: str) -> gencache.Entry:
+    """Plan, fit and render: the files and what the run says about them (its warnings shown
+    as they come, and kept for the cache)."""
+    tee = gencache.Tee(sys.stderr)
+    with contextlib.redirect_stderr(tee):
+        sched = schedule_from_args(args, robot)
+        check_image_size(sched)
+        files = generated_files(robot, source, sched)
+    rep = sched.report()
+    summary = [f"  schedule: {rep['segments']} segments, {rep['bytes']} bytes, {rep['length_mm']:.0f} mm, "
+               f"{rep['duration_s']:.1f} s, max deviation {rep['max_deviation_mm']:.3f} mm ({rep['planner']})"]
+    return gencache.Entry(files, tee.lines(), summary)
