@@ -12,6 +12,9 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#ifdef __linux__
+#include <sys/prctl.h>
+#endif
 #include <time.h>
 #include <unistd.h>
 
@@ -469,6 +472,16 @@ int main(int argc, char **argv)
     struct sigaction sa = {.sa_handler = on_signal};
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGINT, &sa, NULL);
+#ifdef __linux__
+    /* A pty session ends with whoever started it: its parent dying is a SIGTERM (EEPROM saved,
+     * then exit), never a simulator left running for nobody. */
+    if (H.pty_mode) {
+        pid_t parent = getppid();
+        prctl(PR_SET_PDEATHSIG, SIGTERM);
+        if (getppid() != parent)
+            stop_requested = 1;
+    }
+#endif
 
     trace_logger_install(); /* stderr only until the trace is open */
 

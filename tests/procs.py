@@ -87,11 +87,15 @@ def _kill(procs: dict) -> None:
             os.kill(pid, signal.SIGKILL)
         except OSError:
             pass
-    for pid, _ in procs:
-        try:
-            os.waitpid(pid, os.WNOHANG)        # ours (adopted, or our child): reap it
-        except OSError:
-            pass
+    deadline = time.monotonic() + 1.0
+    for pid, _ in procs:                        # ours (adopted, or our child): reap it
+        while True:
+            try:
+                if os.waitpid(pid, os.WNOHANG)[0] or time.monotonic() > deadline:
+                    break
+            except OSError:                     # not our child: its own parent reaps it
+                break
+            time.sleep(0.01)
 
 
 def check_item(item, nextitem) -> None:

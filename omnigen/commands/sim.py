@@ -253,8 +253,22 @@ def _pty(robot, elf, eeprom=None, adc=()) -> int:
             script.write_text(adc_script(adc))
             cmd += ["--adc-script", str(script)]
         sys.stdout.flush()
-        proc = subprocess.Popen(cmd)
-        forward = lambda signum, frame: proc.send_signal(signum)  # noqa: E731
-        signal.signal(signal.SIGTERM, forward)
-        signal.signal(signal.SIGINT, forward)
-        return proc.wait()
+        proc = None
+        caught = []
+
+        def forward(signum, frame):
+            if proc is None:            # before the harness started: passed on once it has
+                caught.append(signum)
+            else:
+                proc.send_signal(signum)
+        # the handlers first: a SIGTERM right after the harness started would otherwise end
+        # this process by default and leave the harness running, orphaned
+        old = {s: signal.signal(s, forward) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            proc = subprocess.Popen(cmd)
+            for signum in caught:
+                proc.send_signal(signum)
+            return proc.wait()
+        finally:
+            for s, handler in old.items():
+                signal.signal(s, handler)
