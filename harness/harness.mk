@@ -15,10 +15,14 @@ HARNESS_AVR_CC  ?= avr-gcc
 harness: $(HARNESS_BIN) $(HARNESS_FIXTURE)
 harness-fixture: $(HARNESS_FIXTURE)
 
+# Built aside and renamed into place: another build of the same file beside this one (the
+# suite's workers, omnigen.harness.harness_binary) never runs or overwrites a half-written one.
 $(HARNESS_BIN): $(HARNESS_SRC) $(HARNESS_HDR) harness/harness.mk
 	@mkdir -p $(@D)
-	$(HARNESS_CC) $(HARNESS_CFLAGS) -I/usr/include/simavr -o $@ $(HARNESS_SRC) $(HARNESS_LDLIBS)
+	$(HARNESS_CC) $(HARNESS_CFLAGS) -I/usr/include/simavr -o $@.tmp$$$$ $(HARNESS_SRC) $(HARNESS_LDLIBS) \
+	  && mv -f $@.tmp$$$$ $@
 
 $(HARNESS_FIXTURE): tests/c/harness_fixture.c harness/harness.mk
 	@mkdir -p $(@D)
-	$(HARNESS_AVR_CC) -mmcu=atmega128 -DF_CPU=16000000UL -Os -Wall -Wextra -Werror -o $@ $<
+	$(HARNESS_AVR_CC) -mmcu=atmega128 -DF_CPU=16000000UL -Os -Wall -Wextra -Werror -o $@.tmp$$$$ $< \
+	  && mv -f $@.tmp$$$$ $@

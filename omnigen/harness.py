@@ -7,6 +7,7 @@ trace into arrays.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import subprocess
@@ -30,17 +31,29 @@ def harness_binary(build_dir: str | Path = "build") -> Path:
     sources = sorted(harness_dir().glob("*.c"))
     headers = sorted(harness_dir().glob("*.h"))
     newest = max(p.stat().st_mtime for p in sources + headers)
-    if out.exists() and out.stat().st_mtime >= newest:
+    if _current(out, newest):
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")     # renamed into place: parallel builds
-    proc = subprocess.run(["gcc", *CFLAGS, "-o", str(tmp), *map(str, sources), *LDLIBS],
-                          capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise UserError(f"building the simulator harness failed (got: {proc.stderr.strip().splitlines()[-1:]}; "
-                        "expected gcc and libsimavr-dev installed: apt-get install gcc libsimavr-dev)")
-    os.replace(tmp, out)
+    # one build at a time (parallel test workers, two commands at once): the others wait for it
+    with open(out.parent / ".omnigen-sim.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if _current(out, newest):
+            return out
+        tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")     # renamed into place: make's build too
+        proc = subprocess.run(["gcc", *CFLAGS, "-o", str(tmp), *map(str, sources), *LDLIBS],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise UserError(f"building the simulator harness failed (got: {proc.stderr.strip().splitlines()[-1:]}; "
+                            "expected gcc and libsimavr-dev installed: apt-get install gcc libsimavr-dev)")
+        os.replace(tmp, out)
     return out
+
+
+def _current(out: Path, newest_source: float) -> bool:
+    try:
+        return out.stat().st_mtime >= newest_source
+    except OSError:
+        return False
 
 
 def pin_args(robot) -> list[str]:

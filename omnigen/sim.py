@@ -15,6 +15,7 @@ import hashlib
 import math
 import os
 import shutil
+import threading
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -104,7 +105,7 @@ def firmware_for(robot, sched, source_name: str, build_root: str | Path = "build
     if not elf.exists():
         # built aside and renamed into place: a build of the same key running beside this one
         # (the test suite's workers) never sees a half-written directory
-        tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")
+        tmp = out.with_name(f"{out.name}.tmp{os.getpid()}-{threading.get_ident()}")
         shutil.rmtree(tmp, ignore_errors=True)
         write_generated(files, tmp / "gen")
         compile_firmware(tmp / "gen", tmp)

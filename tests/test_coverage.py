@@ -190,9 +190,10 @@ def test_sixty_metre_path_evaluates_in_seconds():
     legs = [L.arc(2000), L.arc(30, 0, 1 / 400), L.arc(math.pi * 400 - 30, 1 / 400), L.arc(30, 1 / 400, 0)] * 24
     tr = L.simulate(ROBOT, legs, (500.0, 500.0, 0.0))
     assert tr.length_mm > 60_000
-    t0 = time.perf_counter()
+    # this process's CPU time: other work on the machine slows the wall clock, not the evaluation
+    t0 = time.process_time()
     C.evaluate(R.rectangle(4000, 3000), ROBOT, tr)
-    assert time.perf_counter() - t0 < 5.0
+    assert time.process_time() - t0 < 5.0
 
 
 # ---- strategies ------------------------------------------------------------------------------------------

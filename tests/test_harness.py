@@ -433,6 +433,22 @@ def read_until(port, wanted, timeout_s=5.0):
     raise AssertionError(f"no {wanted!r} within {timeout_s} s, got {seen!r}")
 
 
+def sim_time_reaches(trace, time_s, timeout_s=30.0):
+    """Wait until the pty run's trace (flushed as it goes) holds an event at time_s simulated."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for line in reversed(trace.read_text().splitlines()):
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue                    # the line being written
+            if event.get("t", 0) >= time_s * F_CPU_HZ:
+                return
+            break
+        time.sleep(0.05)
+    raise AssertionError(f"the pty run did not reach {time_s} s simulated within {timeout_s} s")
+
+
 def test_pty_mode_with_pyserial(built, tmp_path):
     serial = pytest.importorskip("serial")
     trace = tmp_path / "pty.jsonl"
@@ -446,7 +462,7 @@ def test_pty_mode_with_pyserial(built, tmp_path):
             read_until(port, b"echo:hello pty")
             port.write(b"!ew 1 66\n")
             read_until(port, b"ew:ok")
-        time.sleep(0.3)  # long enough to see the pacing
+        sim_time_reaches(trace, 0.3)  # it runs on while idle (a busy machine may hold it back)
     finally:
         other.terminate()
         proc.send_signal(signal.SIGTERM)

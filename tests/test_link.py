@@ -12,6 +12,7 @@ import signal
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -267,15 +268,30 @@ def test_run_reports_the_builtin_schedule(robot_pty, builtin_sched):
     omnigen("stop", "--port", robot_pty)
 
 
-def monitor_until_ctrl_c(port: str, seconds: float, *args) -> tuple[str, str]:
+def monitor_until_ctrl_c(port: str, ready, *args, timeout_s: float = 60.0) -> tuple[str, str]:
+    """`omnigen monitor` in a process of its own, Ctrl-C (SIGINT) once `ready(rows printed so
+    far)` holds: a condition, not a fixed time (a busy machine starts the process later)."""
     mon = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "monitor", "--port", port, *map(str, args)],
                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                            env={**os.environ, "PYTHONPATH": str(REPO)})
-    time.sleep(seconds)
-    mon.send_signal(signal.SIGINT)
-    out, err = mon.communicate(timeout=20)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(mon.stdout), daemon=True)
+    reader.start()
+    deadline = time.monotonic() + timeout_s
+    try:
+        while not ready(list(lines)):
+            assert mon.poll() is None and time.monotonic() < deadline, (lines, mon.poll())
+            time.sleep(0.05)
+        mon.send_signal(signal.SIGINT)
+        mon.wait(timeout=20)
+    finally:
+        if mon.poll() is None:
+            mon.kill()
+            mon.wait()
+    reader.join(timeout=20)
+    err = mon.stderr.read()
     assert mon.returncode == 0, err
-    return out, err
+    return "".join(lines), err
 
 
 @pytest.mark.simavr
@@ -283,7 +299,9 @@ def test_monitor_logs_rows_and_ctrl_c_stops_first(robot_pty, tmp_path):
     # The built-in run (a 150 mm line, 1.8 s) ends in mode `done`; only a `stop` makes it idle.
     log = tmp_path / "tlm.csv"
     assert omnigen("run", "--port", robot_pty).returncode == 0
-    out, _ = monitor_until_ctrl_c(robot_pty, 4.0, "--log", log, "--period-ms", 100, "--no-stop")
+    # 20 rows at 100 ms, and the run ended (1.8 s)
+    out, _ = monitor_until_ctrl_c(robot_pty, lambda rows: len(rows) >= 20 and "done" in rows[-1],
+                                  "--log", log, "--period-ms", 100, "--no-stop")
     assert "stopped the robot" not in out
     with open(log, newline="") as f:
         rows = list(csv.DictReader(f))
@@ -298,7 +316,7 @@ def test_monitor_logs_rows_and_ctrl_c_stops_first(robot_pty, tmp_path):
     assert set(modes) <= {"run", "done"} and modes[-1] == "done"
     assert float(rows[-1]["s"]) == pytest.approx(150.0, abs=0.1)
     assert status_of(robot_pty)["mode"] == "done"          # --no-stop: left as it was
-    out, _ = monitor_until_ctrl_c(robot_pty, 2.0)
+    out, _ = monitor_until_ctrl_c(robot_pty, lambda rows: len(rows) >= 2)
     assert "stopped the robot" in out and "done" in out
     st = status_of(robot_pty)
     assert st["mode"] == "idle"                             # Ctrl-C sent `stop`
@@ -382,11 +400,18 @@ def raw(ser: serial.Serial, line: str, timeout_s: float = 2.0) -> str:
     raise AssertionError(f"no reply to {line!r}")
 
 
-def raw_status(ser) -> dict:
+def raw_status(ser, timeout_s: float = 5.0) -> dict:
+    """The status line and its `ok`: read until both came (a busy machine may hold the
+    simulator back beyond one read's timeout)."""
     ser.write(b"?\n")
-    line = ser.readline().decode("latin-1").strip()
-    assert ser.readline().strip() == b"ok"
-    return protocol.parse_status(line)
+    deadline = time.monotonic() + timeout_s
+    lines = []
+    while time.monotonic() < deadline and not (lines and lines[-1] == "ok"):
+        got = ser.readline().decode("latin-1").strip()
+        if got:
+            lines.append(got)
+    assert len(lines) == 2 and lines[1] == "ok", lines
+    return protocol.parse_status(lines[0])
 
 
 def wait_upload(ser, timeout_s=5.0) -> dict:

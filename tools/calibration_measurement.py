@@ -27,6 +27,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -203,18 +204,25 @@ def measure(work: Path) -> tuple[Measurement, schedule.Schedule]:
     elf = sim.firmware_for(robot, sched, str(ROBOT_FILE))
     eeprom = work / "eeprom.bin"
     eeprom.unlink(missing_ok=True)               # a blank EEPROM: the robot as flashed
-    trims, residual, measured, commanded, gains = calibrate(robot, true, elf, eeprom, work)
-
-    runs = {"before": spiral_run(robot, robot, true, None, work, "before"),
-            "after": spiral_run(robot, robot, true, eeprom, work, "after"),
-            "exact": spiral_run(robot, exact_robot(text), true, None, work, "exact")}
     battery_robot = parse(text + "\n" + BATTERY_SECTION, "battery.toml")
     end_s = sim.RUN_AT_S + sched.duration_s
     sag = true_robot.parse(f"[battery]\nvoltage_v = [[0, {BATTERY_V[0]}], [{end_s:.1f}, {BATTERY_V[1]}]]\n",
                            "sag.toml")
     uncompensated = parse(text + "\n" + BATTERY_SECTION + "compensate = false\n", "battery-off.toml")
-    runs["battery, uncompensated"] = spiral_run(battery_robot, uncompensated, sag, None, work, "battery-off")
-    runs["battery, compensated"] = spiral_run(battery_robot, battery_robot, sag, None, work, "battery")
+    # The runs that need no calibration, unpaced, while the paced pty sessions of the calibration
+    # wait on the wall clock (one at a time: the pty's pacing keeps a core of its own)
+    independent = {"before": (robot, robot, true, "before"), "exact": (robot, exact_robot(text), true, "exact"),
+                   "battery, uncompensated": (battery_robot, uncompensated, sag, "battery-off"),
+                   "battery, compensated": (battery_robot, battery_robot, sag, "battery")}
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = {k: pool.submit(spiral_run, phys, rob, tr, None, work, name)
+                   for k, (phys, rob, tr, name) in independent.items()}
+        trims, residual, measured, commanded, gains = calibrate(robot, true, elf, eeprom, work)
+        after = spiral_run(robot, robot, true, eeprom, work, "after")
+        done = {k: f.result() for k, f in pending.items()}
+    runs = {"before": done["before"], "after": after, "exact": done["exact"],
+            "battery, uncompensated": done["battery, uncompensated"],
+            "battery, compensated": done["battery, compensated"]}
     reports = {k: r.report() for k, r in runs.items()}
     us = robot.servo.us_per_deg
     return Measurement(
