@@ -5,13 +5,11 @@ here times anything against a target: `make bench` prints those."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import ctest
 import numpy as np
 import pytest
-from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line
+from conftest import DEFAULT_ROBOT, assert_one_error_line, run_omnigen
 
 from omnigen import __version__, bench, generate, harness, results, schedule, tables, tickcases, toolchain
 from omnigen import robot as robot_mod
@@ -37,7 +35,7 @@ def reduced(table, tmp_path_factory):
 
 
 def _run(cmd, **kw):
-    return subprocess.run([sys.executable, "-m", "omnigen.cli", *cmd], cwd=REPO, capture_output=True, text=True, **kw)
+    return run_omnigen(*cmd, **kw)
 
 
 # ---- inputs ----------------------------------------------------------------------------------------

@@ -3,13 +3,10 @@ benchmark's targets are the ones omnigen.bench checks, no file cites outside mat
 link to a docs section (a page and its #anchor) finds its heading."""
 from __future__ import annotations
 
-import os
 import re
-import subprocess
-import sys
 
 import pytest
-from conftest import REPO, assert_one_error_line
+from conftest import REPO, assert_one_error_line, run_omnigen
 
 from omnigen import bench, robot_doc
 from omnigen.errors import UserError
@@ -83,8 +80,7 @@ def test_stray_or_missing_markers_are_one_error_line(tmp_path):
                               r"<!-- END GENERATED: \[mcu\] -->\n", "", text, flags=re.S), encoding="utf-8")
     for path, fragments in ((stray, ["[sensors]", "does not have"]), (missing, ["[mcu]", "0 BEGIN"])):
         before = path.read_text(encoding="utf-8")
-        proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "regen", "robot-docs", "--path", str(path)], cwd=REPO,
-                              capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+        proc = run_omnigen("regen", "robot-docs", "--path", path)
         assert_one_error_line(proc, str(path), *fragments)
         assert path.read_text(encoding="utf-8") == before
 

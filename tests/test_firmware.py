@@ -286,8 +286,7 @@ def _make(*args, **kw):
 
 
 def _omnigen(*args):
-    return subprocess.run([sys.executable, "-m", "omnigen.cli", *args], cwd=REPO, capture_output=True,
-                          text=True, timeout=300)
+    return run_omnigen(*args)
 
 
 @pytest.mark.parametrize("programmer,port", [("usbasp", "usb"), ("avrisp2", "/dev/ttyACM0")])

@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_omnigen
 
 ROOT = Path(__file__).resolve().parents[1]
 OTHER = "tests/robots/other.toml"
@@ -23,7 +23,7 @@ def _make(build: Path, *targets: str, **var: str) -> subprocess.CompletedProcess
 
 
 def _omnigen(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "omnigen.cli", *args], cwd=ROOT, capture_output=True, text=True)
+    return run_omnigen(*args, cwd=ROOT)
 
 
 @pytest.fixture
