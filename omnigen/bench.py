@@ -47,10 +47,25 @@ BENCH_KEYS = (("kin_cycles_min", int), ("kin_cycles_max", int), ("tick_cycles_mi
               ("isr_frame_cycles_max", int), ("float_kin_cycles_min", int), ("float_kin_cycles_max", int),
               ("speedup_worst", float), ("flash_bytes", int), ("ram_bytes", int),
               ("table_bytes", int), ("schedule_bytes", int), ("f_cpu_hz", int))
-# (bench.json key or details key, comparison, limit, unit): the targets of docs/benchmark.md#targets.
+CLI_RUNS = 5
+# The start-up figures (details' cli_start_s): `omnigen --help` to its exit, each link command
+# to its first byte on the port (PORT: a pty nobody answers; the command is killed then).
+PORT = "{port}"
+CLI_COMMANDS = (("help", ["--help"]), ("status", ["status", "--port", PORT]),
+                ("drive", ["drive", "--port", PORT, "--radius-mm", "inf", "--speed-mm-s", "0"]),
+                ("stop", ["stop", "--port", PORT]), ("run", ["run", "--port", PORT]),
+                ("monitor", ["monitor", "--port", PORT]), ("config", ["config", "--port", PORT]))
+CLI_FIRST_BYTE_TIMEOUT_S = 30.0
+# The suite's own record of its last whole run (tests/conftest.py writes it into build/).
+SUITE_FILE = "test-suite.json"
+# (bench.json key or details key -- a dotted one inside a details dict --, comparison, limit,
+# unit): the targets of docs/benchmark.md#targets.
 TARGETS = (("kin_cycles_max", "<=", 400, "cycles"), ("tick_cycles_max", "<=", 1000, "cycles"),
            ("speedup_worst", ">=", 30, "x"), ("flash_bytes", "<=", target.FLASH_BUDGET_BYTES, "B"),
-           ("ram_bytes", "<=", target.RAM_BUDGET_BYTES, "B"), ("generate_s_median", "<=", 2.0, "s"))
+           ("ram_bytes", "<=", target.RAM_BUDGET_BYTES, "B"), ("generate_s_median", "<=", 1.0, "s"),
+           ("generate_cold_s_median", "<=", 2.0, "s"), ("cli_start_s.help", "<=", 0.25, "s"),
+           *((f"cli_start_s.{c}", "<=", 0.25, "s") for c in ("status", "drive", "stop", "run", "monitor")),
+           ("cli_start_s.config", "<=", 0.5, "s"), ("test_suite_s", "<=", 360.0, "s"))
 # kin_lookup is an inline dispatch (core/kin.h): the fast path, or the portable one after a run-time
 # reversal; its window holds that test (a load, a test, a branch) and the two calls.
 KIN_DISPATCH = ("kin_lookup_fast", "kin_lookup_portable")
@@ -359,25 +374,95 @@ def check_firmware_robot(gen_dir: Path, robot) -> None:
 # ---- host-side generation time ------------------------------------------------------------------
 def generate_command(robot_arg: str | None, out: Path) -> list[str]:
     """`omnigen generate` into out/gen."""
-    exe = Path(sys.executable).with_name("omnigen")
-    base = [str(exe)] if exe.exists() else [sys.executable, "-m", "omnigen.cli"]
     robot = ["--robot", robot_arg] if robot_arg else []
-    return [*base, "generate", *robot, "--out", str(out / "gen")]
+    return [*omnigen_command(), "generate", *robot, "--out", str(out / "gen")]
 
 
-def time_generate(robot_arg: str | None, runs: int = GENERATE_RUNS) -> tuple[list[float], list[str]]:
-    """Wall-clock seconds of each run (a fresh process and output directory each time).
-    Other work on the machine slows it: details_json records the load average beside it."""
+def time_generate(robot_arg: str | None, runs: int = GENERATE_RUNS,
+                  cold: bool = False) -> tuple[list[float], list[str]]:
+    """Wall-clock seconds of each run (a fresh process and output directory each time), with
+    the generation cache (omnigen.gencache) of a temporary directory: warm (one untimed run
+    fills it first) or `cold` (empty for every run). Other work on the machine slows it:
+    details_json records the load average beside it."""
     times, cmd = [], []
-    for i in range(runs):
-        with tempfile.TemporaryDirectory(prefix="omnigen-gen-") as tmp:
-            cmd = generate_command(robot_arg, Path(tmp))
-            t0 = time.perf_counter()
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            times.append(time.perf_counter() - t0)
-            if proc.returncode != 0:
-                raise UserError(f"{' '.join(cmd[1:3])}: failed (got `{proc.stderr.strip()}`; expected exit 0)")
+    with tempfile.TemporaryDirectory(prefix="omnigen-gencache-") as cache:
+        if not cold:
+            with tempfile.TemporaryDirectory(prefix="omnigen-gen-") as tmp:
+                _generate(generate_command(robot_arg, Path(tmp)), Path(cache) / "warm")
+        for i in range(runs):
+            with tempfile.TemporaryDirectory(prefix="omnigen-gen-") as tmp:
+                cmd = generate_command(robot_arg, Path(tmp))
+                run_cache = Path(cache) / (f"cold{i}" if cold else "warm")
+                times.append(_generate(cmd, run_cache))
     return times, [Path(cmd[0]).name, *cmd[1:-2], "--out", "DIR"]
+
+
+def _generate(cmd: list[str], cache: Path) -> float:
+    from .gencache import CACHE_ENV
+    env = {**os.environ, CACHE_ENV: str(cache)}
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    took = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise UserError(f"{' '.join(cmd[1:3])}: failed (got `{proc.stderr.strip()}`; expected exit 0)")
+    return took
+
+
+def omnigen_command() -> list[str]:
+    """The venv's `omnigen` script when there is one (what a user starts), else python -m."""
+    exe = Path(sys.executable).with_name("omnigen")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "omnigen.cli"]
+
+
+def time_cli_start(runs: int = CLI_RUNS) -> dict[str, float]:
+    """Median seconds over `runs` fresh processes of each of CLI_COMMANDS: from starting the
+    process to --help's exit, or to a link command's first byte on the port (a new pty, which
+    nothing answers; the command is killed once the byte came)."""
+    out = {}
+    for name, args in CLI_COMMANDS:
+        times = [_start_time(args) for _ in range(runs)]
+        out[name] = round(statistics.median(times), 3)
+    return out
+
+
+def _start_time(args: list[str]) -> float:
+    import select
+    if PORT not in args:
+        t0 = time.perf_counter()
+        proc = subprocess.run([*omnigen_command(), *args], capture_output=True, text=True)
+        took = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise UserError(f"omnigen {' '.join(args)}: failed (got `{proc.stderr.strip()}`; expected exit 0)")
+        return took
+    master, slave = os.openpty()
+    try:
+        port = os.ttyname(slave)
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([*omnigen_command(), *(port if a == PORT else a for a in args)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+        try:
+            ready, _, _ = select.select([master], [], [], CLI_FIRST_BYTE_TIMEOUT_S)
+            took = time.perf_counter() - t0
+        finally:
+            proc.kill()
+            _, err = proc.communicate()
+        if not ready:
+            raise UserError(f"omnigen {args[0]}: wrote nothing to the port in {CLI_FIRST_BYTE_TIMEOUT_S:g} s "
+                            f"(got `{err.decode(errors='replace').strip()}`; expected its first line)")
+        return took
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def suite_seconds(build_dir: Path) -> float | None:
+    """The wall time of the suite's last whole run (build/test-suite.json), or None."""
+    try:
+        record = json.loads((Path(build_dir) / SUITE_FILE).read_text(encoding="utf-8"))
+        seconds = record["seconds"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return round(float(seconds), 1) if isinstance(seconds, (int, float)) and math.isfinite(seconds) else None
 
 
 # Where generation's time goes, in one fresh process: what `omnigen generate` does, phase by phase.
@@ -444,7 +529,8 @@ def _at(values, cycles, pick) -> int:
 
 def details_json(kin: KinRun, ticks: dict, sizes: dict, outputs: dict, table,
                  generate_s: list[float], generate_cmd: list[str], tick_probe: list[str],
-                 generate_phases_s: dict) -> dict:
+                 generate_phases_s: dict, generate_cold_s: list[float] | None = None,
+                 cli_start_s: dict | None = None, test_suite_s: float | None = None) -> dict:
     inside = np.abs(kin.values) <= table.kappa_max_q32
     return {
         "inputs": int(kin.values.size), "inputs_in_table": int(np.count_nonzero(inside)),
@@ -472,6 +558,10 @@ def details_json(kin: KinRun, ticks: dict, sizes: dict, outputs: dict, table,
         "generate_s_median": round(statistics.median(generate_s), 3),
         "generate_phases_s": generate_phases_s,
         "generate_load_avg": round(os.getloadavg()[0], 2), "cpu_count": os.cpu_count() or 1,
+        **({"generate_cold_s": [round(t, 3) for t in generate_cold_s],
+            "generate_cold_s_median": round(statistics.median(generate_cold_s), 3)} if generate_cold_s else {}),
+        **({"cli_start_s": cli_start_s} if cli_start_s else {}),
+        **({"test_suite_s": test_suite_s} if test_suite_s is not None else {}),
     }
 
 
@@ -479,7 +569,7 @@ def target_rows(bench: dict, details: dict | None) -> list[tuple[str, str, str, 
     """(quantity, measured, target, met/missed) for each of TARGETS."""
     rows = []
     for key, op, limit, unit in TARGETS:
-        value = bench.get(key, (details or {}).get(key))
+        value = bench.get(key, _dotted(details or {}, key))
         if value is None:
             rows.append((key, "not measured", f"{op} {limit:g} {unit}", "not measured"))
             continue
@@ -487,6 +577,13 @@ def target_rows(bench: dict, details: dict | None) -> list[tuple[str, str, str, 
         shown = f"{value:g} {unit}" if isinstance(value, float) else f"{value} {unit}"
         rows.append((key, shown, f"{op} {limit:g} {unit}", "met" if ok else "MISSED"))
     return rows
+
+
+def _dotted(details: dict, key: str):
+    value = details
+    for part in key.split("."):
+        value = value.get(part) if isinstance(value, dict) else None
+    return value
 
 
 def human_table(bench: dict, details: dict) -> str:
@@ -515,6 +612,13 @@ def human_table(bench: dict, details: dict) -> str:
         f"({', '.join(f'{t:.2f}' for t in d['generate_s'])}) `{d['generate_command']}`; one run's "
         f"phases: {', '.join(f'{k} {v:.2f} s' for k, v in d['generate_phases_s'].items())}; "
         f"load average {d['generate_load_avg']:g} on {d['cpu_count']} CPUs",
+        *([f"  generate (cold)   median {d['generate_cold_s_median']:.3f} s of {len(d['generate_cold_s'])} runs, "
+           "an empty cache each"] if "generate_cold_s" in d else []),
+        *([f"  start-up          {', '.join(f'{k} {v:.3f} s' for k, v in d['cli_start_s'].items())} (median of "
+           f"{CLI_RUNS} processes: --help to its exit, a link command to its first byte on the port)"]
+          if "cli_start_s" in d else []),
+        f"  test suite        " + (f"{d['test_suite_s']:g} s (build/{SUITE_FILE}: its last whole run)"
+                                   if "test_suite_s" in d else f"not measured (no build/{SUITE_FILE}: run make test)"),
         "",
         f"  {'target':<18} {'measured':>14}  {'target':>12}  result",
     ]
@@ -572,8 +676,11 @@ def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
     sizes = firmware_sizes(fw_elf, gen_dir, table, len(schedule.default_files(robot, source)["schedule.bin"]))
     stops = latency.report(latency.measure(robot, fw_elf, table))
     gen_s, gen_cmd = time_generate(robot_arg, generate_runs)
+    gen_cold_s, _ = time_generate(robot_arg, generate_runs, cold=True)
     phases = generate_phases(robot_arg)
+    cli_s = time_cli_start()
     data = bench_json(kin, ticks, sizes)
-    details = details_json(kin, ticks, sizes, outputs, table, gen_s, gen_cmd, set_seq + clear_seq, phases)
+    details = details_json(kin, ticks, sizes, outputs, table, gen_s, gen_cmd, set_seq + clear_seq, phases,
+                           gen_cold_s, cli_s, suite_seconds(build_dir))
     details["stop_latency"] = stops
     return data, details

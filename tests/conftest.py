@@ -7,10 +7,14 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import os
 import subprocess
 import sys
+import tempfile
+import time
 import traceback
+from datetime import datetime, timezone
 from pathlib import Path
 
 import procs
@@ -25,6 +29,37 @@ os.environ.setdefault("OMNIGEN_CACHE_DIR", str(REPO / "build" / "test-cache" / "
 
 def pytest_configure(config):
     procs.adopt_orphans()
+    config.stash[_SUITE_T0] = time.monotonic()
+
+
+# ---- the suite's wall time, for `make bench` (omnigen.bench.suite_seconds) ---------------------------
+_SUITE_T0 = pytest.StashKey[float]()
+SUITE_RECORD = REPO / "build" / "test-suite.json"
+
+
+def _whole_suite(config) -> bool:
+    """Run as `make test` runs it: every test of the testpaths, none left out."""
+    o = config.option
+    return (config.args_source == pytest.Config.ArgsSource.TESTPATHS and not o.keyword and not o.markexpr
+            and not getattr(o, "lf", False) and not getattr(o, "deselect", None) and not o.maxfail
+            and not o.collectonly)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The controller (not an xdist worker) of a whole run records its wall time in build/."""
+    config = session.config
+    if hasattr(config, "workerinput") or not _whole_suite(config) or _SUITE_T0 not in config.stash:
+        return
+    record = {"seconds": round(time.monotonic() - config.stash[_SUITE_T0], 1), "tests": session.testscollected,
+              "failed": session.testsfailed, "exit_status": int(exitstatus),
+              "workers": getattr(config.option, "numprocesses", None) or 0, "cpu_count": os.cpu_count() or 1,
+              "finished": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
+    SUITE_RECORD.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=SUITE_RECORD.parent, prefix=".test-suite-", suffix=".json")
+    with os.fdopen(fd, "w") as f:
+        json.dump(record, f)
+        f.write("\n")
+    os.replace(tmp, SUITE_RECORD)
 
 
 def pytest_collection_modifyitems(items):

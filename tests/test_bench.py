@@ -193,11 +193,31 @@ def test_bench_json_check_refuses_anything_else(mutate, fragment):
 
 def test_targets_are_marked():
     data = bench.bench_json(*_synthetic())
-    rows = {name: verdict for name, _, _, verdict in bench.target_rows(data, {"generate_s_median": 2.5})}
+    details = {"generate_s_median": 2.5, "generate_cold_s_median": 1.5, "test_suite_s": 361.0,
+               "cli_start_s": {"help": 0.1, "status": 0.25, "drive": 0.3, "stop": 0.2, "run": 0.2, "monitor": 0.2,
+                               "config": 0.5}}
+    rows = {name: verdict for name, _, _, verdict in bench.target_rows(data, details)}
     assert rows == {"kin_cycles_max": "met", "tick_cycles_max": "met", "speedup_worst": "met",
-                    "flash_bytes": "met", "ram_bytes": "met", "generate_s_median": "MISSED"}
+                    "flash_bytes": "met", "ram_bytes": "met", "generate_s_median": "MISSED",
+                    "generate_cold_s_median": "met", "cli_start_s.help": "met", "cli_start_s.status": "met",
+                    "cli_start_s.drive": "MISSED", "cli_start_s.stop": "met", "cli_start_s.run": "met",
+                    "cli_start_s.monitor": "met", "cli_start_s.config": "met", "test_suite_s": "MISSED"}
     rows = {name: verdict for name, _, _, verdict in bench.target_rows(data, None)}
-    assert rows["generate_s_median"] == "not measured"
+    assert rows["generate_s_median"] == rows["cli_start_s.help"] == rows["test_suite_s"] == "not measured"
+
+
+def test_the_suite_time_is_read_from_its_record(tmp_path):
+    assert bench.suite_seconds(tmp_path) is None
+    (tmp_path / bench.SUITE_FILE).write_text('{"seconds": 351.27, "tests": 830}')
+    assert bench.suite_seconds(tmp_path) == 351.3
+    (tmp_path / bench.SUITE_FILE).write_text('{"seconds": "soon"}')
+    assert bench.suite_seconds(tmp_path) is None
+
+
+def test_start_up_is_timed_to_the_first_byte_on_the_port():
+    times = bench.time_cli_start(runs=1)
+    assert list(times) == [name for name, _ in bench.CLI_COMMANDS]
+    assert all(0 < t < bench.CLI_FIRST_BYTE_TIMEOUT_S for t in times.values()), times
 
 
 # ---- results.md -----------------------------------------------------------------------------------
@@ -226,6 +246,7 @@ def test_results_render_deterministically_from_a_bench_json(tmp_path):
     assert "radius_min **327.3 mm**" in text
     assert "![spiral: ideal path, schedule and curvature](figures/spiral.png)" in text
     assert "no bench-details.json" in text.lower()
+    assert "| `test_suite_s` | not measured |" in text
     for name in (results.SPIRAL_PNG, results.ACCURACY_PNG):
         png = a[tmp_path / "docs/figures" / name]
         assert png[:8] == b"\x89PNG\r\n\x1a\n"
@@ -248,13 +269,23 @@ def test_results_show_the_details_and_a_missing_sim(tmp_path):
                "generate_command": "omnigen generate --out DIR",
                "generate_s": [1.9, 2.0, 2.1], "generate_s_median": 2.0,
                "generate_phases_s": {"imports": 0.9, "tables": 0.8, "schedule": 0.3, "render": 0.05},
-               "generate_load_avg": 0.5, "cpu_count": 2}
+               "generate_load_avg": 0.5, "cpu_count": 2,
+               "generate_cold_s": [1.8, 1.9, 2.2], "generate_cold_s_median": 1.9,
+               "cli_start_s": {"help": 0.12, "status": 0.3, "drive": 0.2, "stop": 0.2, "run": 0.2, "monitor": 0.2,
+                               "config": 0.45},
+               "test_suite_s": 350.5}
     (tmp_path / "bench-details.json").write_text(json.dumps(details))
     page = results.build_page(tmp_path / "bench.json", None, tmp_path / "results.md", tmp_path / "fig",
                               sim={"ideal": None, "robot": None})
     text = page[tmp_path / "results.md"]
     assert "not measured (`omnigen sim` not available)" in text
-    assert "| `generate_s_median` | 2 s | <= 2 s | met |" in text
+    assert "| `generate_s_median` | 2 s | <= 1 s | MISSED |" in text
+    assert "| `generate_cold_s_median` | 1.9 s | <= 2 s | met |" in text
+    assert "| `cli_start_s.help` | 0.12 s | <= 0.25 s | met |" in text
+    assert "| `cli_start_s.status` | 0.3 s | <= 0.25 s | MISSED |" in text
+    assert "| `cli_start_s.config` | 0.45 s | <= 0.5 s | met |" in text
+    assert "| `test_suite_s` | 350.5 s | <= 360 s | met |" in text
+    assert "`--help` 0.12 s, `status` 0.3 s" in text and "**350.5 s**" in text
     assert "| `sched_tick` alone (bench ELF: each tick of the spiral reading its segments itself) | 98 | 973 |" in text
     assert "| `spiral`: the built-in spiral | 8578 | 257 | 808.6 | 817 | **817** | 817 | 177 cycles (0.055 %) |" in text
     assert "![spiral: ideal path, schedule and curvature](fig/spiral.png)" in text

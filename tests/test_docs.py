@@ -88,7 +88,7 @@ def test_stray_or_missing_markers_are_one_error_line(tmp_path):
 def test_benchmark_md_states_the_targets_bench_checks():
     text = (REPO / "docs" / "benchmark.md").read_text(encoding="utf-8")
     section = text.split("\n## Targets\n", 1)[1].split("\n## ", 1)[0]
-    rows = re.findall(r"^\| `(\w+)` \| ([≤≥]) ([\d,.]+)", section, re.M)
+    rows = re.findall(r"^\| `([\w.]+)` \| ([≤≥]) ([\d,.]+)", section, re.M)
     stated = [(name, {"≤": "<=", "≥": ">="}[op], float(limit.replace(",", ""))) for name, op, limit in rows]
     assert stated == [(name, op, float(limit)) for name, op, limit, _ in bench.TARGETS]
 
