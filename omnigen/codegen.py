@@ -14,8 +14,6 @@ import os
 import tempfile
 from pathlib import Path
 
-import jinja2
-
 from . import __version__
 from .errors import ParamError
 from .resources import templates_dir
@@ -74,6 +72,7 @@ def c_comment(text: str) -> str:
 
 
 def environment() -> jinja2.Environment:
+    import jinja2      # the renderers' alone: a command that only writes files never loads it
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(templates_dir())),
         undefined=jinja2.StrictUndefined,

@@ -14,7 +14,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from . import __version__, board, schedule, settings, tables
+from . import __version__
 from .codegen import write_files
 from .resources import default_robot, templates_dir
 
@@ -25,6 +25,7 @@ INPUTS_FORMAT = 1
 def generated_files(robot, source_name: str, sched=None) -> dict[str, str | bytes]:
     """tables.h/.c, schedule.h/.c/.bin, board.h, config.h, settings_table.h/.c. `sched` (a schedule.Schedule)
     replaces the default run (the paper's spiral, 5 turns, at the robot's max speed)."""
+    from . import board, schedule, settings, tables      # numpy: only when generating
     if sched is None:
         sched = schedule.schedule_for(robot, schedule.default_path(robot))
     # the tables of this robot are those the schedule was replayed through (built once)

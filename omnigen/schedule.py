@@ -21,6 +21,7 @@ import numpy as np
 
 from . import board, identity, kinematics, sched, store, target
 from .codegen import render
+from .defaults import DEFAULT_TOLERANCE_MM
 from .errors import ParamError, UserError
 from .fit import fit, n_min
 from .kin import kin_lookup
@@ -32,7 +33,6 @@ from .tables import tables_for
 from .target import TICK_HZ
 
 GRID_MM = 2.0 ** (COARSE_SHIFT - 16)    # plan nodes (segment boundaries) sit on a 1/16 mm grid
-DEFAULT_TOLERANCE_MM = 0.05         # replay: distance from the planned path
 MIN_TOLERANCE_MM = 0.05             # the per-tick sampling alone reaches ~0.03 mm (docs/schedule.md)
 FIT_SHARE = 0.5                     # of it for the segments' shape; the rest for per-tick sampling
 CREEP_S = 0.1                       # the speed a run ends at: what the acceleration takes away in 0.1 s

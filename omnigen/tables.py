@@ -29,6 +29,7 @@ import numpy as np
 from . import kin, kinematics, target
 from .chassis import LAYOUT, MODULES
 from .codegen import render
+from .defaults import DEFAULT_MAX_ERROR_TICKS  # noqa: F401 - the help states it
 from .errors import ParamError, UserError
 
 FORMAT_VERSION = 2
@@ -42,7 +43,6 @@ SERVO_ENTRY_LIMIT = 2**23  # servo values are int24 in flash
 SAMPLES_PER_SIGN = 100_001 # uniform |κ| sweep, each sign, plus every node and midpoint
 QUICK_STRIDE = 16          # candidates are first screened on every 16th sweep sample (and nodes, midpoints)
 KAPPA_Q32_LIMIT = 2**31 - 1  # docs/fixedpoint.md: |κ| ≤ 0.5 /mm
-DEFAULT_MAX_ERROR_TICKS = 0.6
 ROUNDING_FLOOR_TICKS = 0.5
 # Which FL column (0 inner, 1 outer) each module reads for κ >= 0, and its mirror sign
 # (FR(κ) = -FL(-κ), RL(κ) = -FL(κ), RR(κ) = FL(-κ)). For κ < 0 the columns swap.

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-from .. import kinematics, legs
 from ..chassis import MODULES
 from ..errors import UserError
 from .args import add_robot_arg, finite_float, load_robot, options_for, print_json, radius_arg
@@ -28,6 +27,7 @@ def crab_report(robot, phi_deg: float) -> dict:
     """One crab heading: each module's servo angle and pulse (every wheel at phi, one speed), and
     the yaw the swing into it from straight ahead gives the chassis (the offset modules' contact
     points swing about their servo axes), which the swing back to straight ahead returns."""
+    from .. import kinematics, legs      # numpy: the command's, not the parser's
     servo = kinematics.crab_servo_deg(robot.geometry, [phi_deg])[:, 0]
     straight = kinematics.straight_servo_by_module_deg(robot.geometry)
     yaw = legs.swing(robot, straight, servo).theta_rad[-1]
@@ -45,6 +45,7 @@ def check_crab(robot, phi_deg: float, crab_range_deg: float) -> None:
 
 
 def angles_report(robot, radii_mm, crabs_deg=()) -> dict:
+    from .. import kinematics
     crab_range = kinematics.crab_range_deg(robot)
     for phi in crabs_deg:
         check_crab(robot, phi, crab_range)

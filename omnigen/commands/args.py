@@ -13,7 +13,6 @@ from pathlib import Path
 from ..codegen import write_targets
 from ..errors import ParamError, UserError
 from ..resources import default_robot
-from ..robot import load
 
 # The words that mean infinity where a radius is asked for (straight ahead); any other
 # spelling that overflows to infinity (1e400) is refused, not read as straight.
@@ -52,6 +51,7 @@ def add_robot_arg(p: argparse.ArgumentParser) -> None:
 
 
 def load_robot(args):
+    from ..robot import load       # numpy's import with it: only for the commands that read a robot
     return load(args.robot or default_robot())
 
 

@@ -15,20 +15,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from .. import kinematics, paths, plotting
-from ..cover_schedule import CoverSchedule, cover_schedule_for
+from ..defaults import DEFAULT_TOLERANCE_MM
 from ..errors import UserError
-from ..generate import source_name_for
-from ..room import load_room, parse_room_mm
-from ..schedule import (
-    DEFAULT_TOLERANCE_MM,
-    departure_note,
-    render_schedule,
-    scale_note,
-    schedule_for,
-    size_notes,
-)
-from ..store import AREA_BYTES
 from ..target import TICK_HZ
 from .args import (
     add_robot_arg,
@@ -158,6 +146,7 @@ _SOURCE_PARAMS = {
 def path_from_args(args, robot):
     """The Path the options describe (UserError naming the option as typed on bad input)."""
 
+    from .. import kinematics, paths      # numpy and scipy: the commands', not the parser's
     opt = lambda dest: option_name(args, dest)      # noqa: E731
     given = {dest for dest in SOURCES if _given(args, dest)}
     if "x" in given:
@@ -227,6 +216,7 @@ def schedule_options(args) -> dict:
 
 def room_from_args(args):
     """The room of --room-mm or --room (None without either); a room is the only path source."""
+    from ..room import load_room, parse_room_mm
     rooms = [d for d in ROOM_SOURCES if _given(args, d)]
     if not rooms:
         if _given(args, "coverage"):
@@ -251,6 +241,7 @@ def schedule_from_args(args, robot):
     """path_from_args + schedule_for, or a room's coverage schedule: what `schedule`, `generate`
     and `sim` call. A path shorter than the robot, or a plan more than 1 mm off the path, is one
     warning line on stderr; a plan further off than --max-departure-mm an error."""
+    from ..schedule import departure_note, scale_note, schedule_for
     room = room_from_args(args)
     if room is not None:
         return cover_schedule_from_args(args, robot, room)
@@ -276,6 +267,7 @@ def schedule_from_args(args, robot):
 
 def check_image_size(sched) -> None:
     """The image against the EEPROM area and the flash: warning lines on stderr, or UserError."""
+    from ..schedule import size_notes
     warnings, error = size_notes(sched.image)
     if error:
         raise UserError(f"{sched.path.option}: {error} (expected a shorter or simpler path, or a larger "
@@ -287,6 +279,7 @@ def check_image_size(sched) -> None:
 def cover_schedule_from_args(args, robot, room):
     """The room's coverage plan (--coverage, default best) as a schedule; a plan that would
     touch a wall or an obstacle is refused."""
+    from ..cover_schedule import cover_schedule_for
     strategy = args.coverage or "best"
     with options_for(args, speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
         cs = cover_schedule_for(robot, room, strategy, args.speed_mm_s, args.tolerance_mm)
@@ -337,6 +330,7 @@ def _peak_and_limit(stretch) -> str:
 
 def _room_report(cs, written) -> str:
     """The text report of a room's coverage schedule."""
+    from ..store import AREA_BYTES
     r, c, room = cs.report(), cs.cover.coverage, cs.room
     fits = (f"fits the EEPROM's {AREA_BYTES}-byte schedule area" if r["bytes"] <= AREA_BYTES else
             f"more than the EEPROM's {AREA_BYTES}-byte schedule area: build it in (omnigen generate)")
@@ -356,6 +350,10 @@ def _room_report(cs, written) -> str:
 
 def run(args) -> int:
 
+    from .. import plotting
+    from ..cover_schedule import CoverSchedule
+    from ..generate import source_name_for
+    from ..schedule import render_schedule
     out = check_out_dir(args, "out")                    # before any work: a bad name costs nothing
     plot = check_out_file(args, "plot", ".png", created=out)
     robot = load_robot(args)

@@ -1,9 +1,7 @@
 """`omnigen tables`: the fixed-point curvature -> servo tables as C (tables.h, tables.c)."""
 from __future__ import annotations
 
-from .. import tables
-from ..generate import source_name_for
-from ..tables import DEFAULT_MAX_ERROR_TICKS
+from ..defaults import DEFAULT_MAX_ERROR_TICKS
 from .args import add_robot_arg, check_out_dir, finite_float, load_robot, options_for, print_json, write_outputs
 
 
@@ -24,6 +22,7 @@ def register(sub) -> None:
 
 
 def text_report(robot, table, written) -> str:
+    from .. import tables
     lay = table.layout
     worst = table.worst_radius_mm
     kappa_max_per_m = table.kappa_max_q32 / 2**32 * 1000
@@ -53,6 +52,8 @@ def _n(value) -> str:
 
 
 def run(args) -> int:
+    from .. import tables
+    from ..generate import source_name_for
     if args.out is None and not args.json:
         args.out = "build/gen"          # the text report writes the firmware's tables by default
     out = check_out_dir(args, "out")
