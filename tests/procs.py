@@ -98,6 +98,14 @@ def _kill(procs: dict) -> None:
             time.sleep(0.01)
 
 
+def reap(pid: int) -> None:
+    """Collect an adopted process that ended (a zombie of this process otherwise)."""
+    try:
+        os.waitpid(pid, os.WNOHANG)
+    except OSError:
+        pass
+
+
 def check_item(item, nextitem) -> None:
     """After item's teardown: the processes started by its call (or teardown) are gone, and,
     at the end of its file, those its file's fixtures started."""

@@ -336,13 +336,28 @@ def test_guided_motor_calibration_in_a_terminal(robot, table):
     assert abs(robot.get("motor.right_gain") - round(sol.e_right * 2**14)) <= 8
 
 
+def _wait_until_driving(trace_path, timeout_s: float = 60.0) -> None:
+    """Until the pins' trace (flushed as the pty run goes) shows a motor's duty above 0."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        for line in trace_path.read_text().splitlines():
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue                          # the line being written
+            if event.get("ev") == "motor" and event.get("duty", 0) > 0:
+                return
+        time.sleep(0.1)
+    raise AssertionError(f"the robot did not drive within {timeout_s} s")
+
+
 @pytest.mark.simavr
 def test_closing_the_terminal_mid_run_stops_the_robot(robot):
     """The deadman set to 30 s: the robot found idle right after was stopped by the tool."""
     assert omnigen("config", "--port", robot.port, "drive.drive_timeout_ms=30000").returncode == 0
     term = Terminal("calibrate", "motors", "--port", robot.port, "--free-mm", "2000", "--run", "straight")
     try:
-        time.sleep(4)                             # started, ramped up, driving
+        _wait_until_driving(robot.trace_path)     # started and driving (however long the start takes)
     finally:
         term.close()                              # SIGHUP
     end = time.monotonic() + 5

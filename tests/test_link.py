@@ -414,6 +414,17 @@ def raw_status(ser, timeout_s: float = 5.0) -> dict:
     return protocol.parse_status(lines[0])
 
 
+def checked_status(ser, timeout_s=10.0) -> dict:
+    """The status once the stored schedule's check after the reset is over (`sst` no longer
+    `checking`: a fraction of a second simulated, however long the wall clock takes)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = raw_status(ser)
+        if st["sst"] != "checking" or time.monotonic() > deadline:
+            return st
+        time.sleep(0.05)
+
+
 def wait_upload(ser, timeout_s=5.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -434,8 +445,7 @@ def test_corrupted_chunk_and_wrong_version_keep_the_old_schedule(elf, images, tm
     try:
         with serial.Serial(robot.port, 38400, timeout=0.5) as ser:
             raw(ser, "")
-            time.sleep(0.3)                                     # the check of A after the reset
-            st = raw_status(ser)
+            st = checked_status(ser)                            # the check of A after the reset
             assert (st["src"], st["sst"], st["scrc"], st["up"]) == ("stored", "ok", image_crc(a), "idle")
             chunks = link.data_lines(b)
             # 1. a chunk garbled on the wire (its line CRC wrong), never resent

@@ -5,8 +5,10 @@ import json
 import math
 import subprocess
 import sys
+import time
 
 import numpy as np
+import procs
 import pytest
 import serial
 from conftest import assert_one_error_line, run_omnigen
@@ -165,6 +167,29 @@ def test_pty_status_with_pyserial(lane):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+@pytest.mark.parametrize("how", ["kill", "terminate"])
+def test_the_pty_harness_never_outlives_omnigen_sim(lane, how):
+    """SIGKILL of `omnigen sim --pty` (nothing can pass it on): the harness stops with its
+    parent; SIGTERM the moment the port is printed: passed on, both exit."""
+    _, elf = lane
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--firmware", str(elf)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().startswith("/dev/")
+        (harness,) = procs.descendants(proc.pid)                  # (pid, start time)
+        getattr(proc, how)()
+        proc.wait(timeout=10)
+        end = time.monotonic() + 10
+        while harness in procs.descendants():                     # adopted by this process, then gone
+            assert time.monotonic() < end, "the harness is still running"
+            time.sleep(0.05)
+        procs.reap(harness[0])
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_sim_json_contract_and_bad_scenario(tmp_path, lane):
