@@ -620,10 +620,10 @@ def human_table(bench: dict, details: dict) -> str:
         f"  test suite        " + (f"{d['test_suite_s']:g} s (build/{SUITE_FILE}: its last whole run)"
                                    if "test_suite_s" in d else f"not measured (no build/{SUITE_FILE}: run make test)"),
         "",
-        f"  {'target':<18} {'measured':>14}  {'target':>12}  result",
+        f"  {'target':<24} {'measured':>14}  {'target':>12}  result",
     ]
     for name, shown, want, verdict in target_rows(bench, details):
-        lines.append(f"  {name:<18} {shown:>14}  {want:>12}  {verdict}")
+        lines.append(f"  {name:<24} {shown:>14}  {want:>12}  {verdict}")
     return "\n".join(lines)
 
 
