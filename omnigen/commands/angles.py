@@ -6,7 +6,6 @@ import math
 
 from ..chassis import MODULES
 from ..errors import UserError
-from ..robot import GEOMETRY_FORMS, bench_geometry
 from .args import add_robot_arg, finite_float, load_robot, options_for, print_json, radius_arg
 
 
@@ -47,6 +46,7 @@ def check_crab(robot, phi_deg: float, crab_range_deg: float) -> None:
 
 def angles_report(robot, radii_mm, crabs_deg=()) -> dict:
     from .. import kinematics
+    from ..robot import GEOMETRY_FORMS, bench_geometry
     crab_range = kinematics.crab_range_deg(robot)
     for phi in crabs_deg:
         check_crab(robot, phi, crab_range)
@@ -110,6 +110,7 @@ def run(args) -> int:
     for form, keys in report["geometry"].items():
         print(f"  geometry, {form} form: " + ", ".join(f"{k} {v:.6g}" for k, v in keys.items())
               + (" (between the steering axes)" if form == "bench" else ""))
+    from .. import kinematics
     print(f"  radius_min set by {kinematics.radius_min_cause(robot)}")
     shown = [(res, _radius_title(res["radius_mm"])) for res in report["results"]]
     shown += [(res, f"crab {res['crab_deg']:+g}° (the swing into it yaws the chassis {res['swing_yaw_deg']:+.2f}°; "
