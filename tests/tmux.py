@@ -3,6 +3,7 @@ a fixed size on a server of the tests' own (`-L`), keys go in with send-keys, th
 back with capture-pane. The program's exit status is printed after it as `EXIT=N`."""
 from __future__ import annotations
 
+import os
 import shlex
 import subprocess
 import sys
@@ -11,7 +12,9 @@ import uuid
 
 from conftest import REPO
 
-SOCKET = "omnigen-tests"
+# A server per test process: pytest-xdist workers must not share one, or one worker's
+# leftover-process check sees (and kills) the windows of the other's tests.
+SOCKET = f"omnigen-tests-{os.getpid()}"
 
 
 def tmux(*args, check=True) -> subprocess.CompletedProcess:
