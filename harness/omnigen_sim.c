@@ -59,7 +59,8 @@ static void usage(FILE *out)
           "  --pty               bridge USART0 to a new pty (path printed first), paced\n"
           "  --baud N            pty: the firmware's line rate; input from a client that set\n"
           "                      another rate on the pty is dropped, with a warning\n"
-          "  --isr-trace         an 'isr' event per interrupt: vector, first and last cycle\n",
+          "  --isr-trace         an 'isr' event per interrupt: vector, first and last cycle\n"
+          "  --control           take commands on stdin, answer on stdout (docs/harness.md)\n",
           out);
 }
 
@@ -218,6 +219,8 @@ static void harness_reset_hook(avr_io_t *io)
     pins_after_reset();
     uart_after_reset();
     events_arm(); /* avr_reset() emptied the cycle timer pool */
+    if (H.control)
+        control_note(NOTE_RESET);
 }
 
 static avr_io_t harness_io = {.kind = "omnigen-harness", .reset = harness_reset_hook};
@@ -225,11 +228,21 @@ static avr_io_t harness_io = {.kind = "omnigen-harness", .reset = harness_reset_
 static void scripted_reset(void)
 {
     H.reset_pending = 0;
-    H.reset_cause = "script";
+    harness_reset("script", 0);
+}
+
+/* A reset from outside the core: the reset pin (EXTRF), or a power cut and its return (PORF;
+ * SRAM does not keep its contents without supply). */
+void harness_reset(const char *cause, int power)
+{
+    H.reset_cause = cause;
     avr_reset(H.avr);
     disable_level_int_polling();
+    if (power)
+        memset(H.avr->data + H.avr->ioend + 1, 0, H.avr->ramend - H.avr->ioend);
     if (is_atmega128)
-        H.avr->data[M128_MCUCSR] |= 1 << M128_EXTRF;
+        H.avr->data[M128_MCUCSR] = power ? 1 << M128_PORF
+                                         : H.avr->data[M128_MCUCSR] | 1 << M128_EXTRF;
 }
 
 /* ---- EEPROM ------------------------------------------------------------------------------ */
@@ -241,6 +254,8 @@ static uint8_t *eeprom_bytes(uint32_t *size)
     *size = H.avr->e2end + 1;
     return desc.ee;
 }
+
+uint8_t *harness_eeprom(uint32_t *size) { return eeprom_bytes(size); }
 
 static void eeprom_load(void)
 {
@@ -312,7 +327,7 @@ struct cli {
 static void parse_args(int argc, char **argv, struct cli *cli)
 {
     enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT,
-           OPT_ADC_SCRIPT, OPT_ISR_TRACE, OPT_BAUD };
+           OPT_ADC_SCRIPT, OPT_ISR_TRACE, OPT_BAUD, OPT_CONTROL };
     static const int role_opt[ROLE_COUNT] = {'S', 'M', 'D', 'I', 'P'};
     static const struct option opts[] = {
         {"elf", required_argument, 0, 'e'},
@@ -335,6 +350,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         {"pty", no_argument, 0, 'p'},
         {"isr-trace", no_argument, 0, OPT_ISR_TRACE},
         {"baud", required_argument, 0, OPT_BAUD},
+        {"control", no_argument, 0, OPT_CONTROL},
         {"help", no_argument, 0, 'h'},
         {0, 0, 0, 0},
     };
@@ -377,6 +393,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         case 'o': cli->trace_path = optarg; break;
         case 'p': H.pty_mode = 1; break;
         case OPT_ISR_TRACE: H.isr_trace = 1; break;
+        case OPT_CONTROL: H.control = 1; break;
         case OPT_BAUD: {
             double baud = parse_number("baud", optarg, 1);
             if (baud > UINT32_MAX)
@@ -402,8 +419,8 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         die_usage("unexpected argument '%s'", argv[optind]);
     if (!H.elf_path)
         die_usage("--elf FILE is required");
-    if (H.time_s < 0 && !H.pty_mode)
-        die_usage("--time-s T is required (or --pty to run until killed)");
+    if (H.time_s < 0 && !H.pty_mode && !H.control)
+        die_usage("--time-s T is required (or --pty to run until killed, --control to be driven)");
     char err[256];
     for (int r = 0; r < ROLE_COUNT; r++)
         if (pins_parse_list((enum pin_role)r, pins[r], err, sizeof err) != 0)
@@ -457,7 +474,34 @@ static void pace(double wall_start_s)
     double sim_s = (double)H.avr->cycle / H.freq_hz;
     double ahead_s = sim_s - (now_s - wall_start_s);
     int timeout_ms = ahead_s > 0.001 ? (int)(ahead_s * 1000) : 0;
+    if (H.control)
+        control_poll(); /* commands act at once: the run is not theirs to step */
     pty_poll(timeout_ms);
+}
+
+/* One avr_run() and what the run loop does after it: the interrupt trace, jump-to-0 events,
+ * the level-interrupt fix after a watchdog reset, a scripted reset that fell due. */
+static unsigned long jump0_count;
+
+int harness_step(void)
+{
+    const uint64_t before = H.avr->cycle;
+    int state = avr_run(H.avr);
+    if (H.isr_trace)
+        isr_watch(before);
+    if (state == cpu_Done || state == cpu_Crashed)
+        return state;
+    /* A jump to address 0 that was no reset: avr-libc's handler for an interrupt
+     * without an ISR does this, and so does a return through a smashed stack. */
+    if (H.avr->pc == 0 && !H.reset_happened && jump0_count++ < MAX_JUMP0_EVENTS)
+        trace_printf("{\"t\":%llu,\"ev\":\"reset\",\"cause\":\"jump0\"}\n",
+                     (unsigned long long)H.avr->cycle);
+    if (H.reset_happened) /* by the watchdog, inside avr_run() */
+        disable_level_int_polling();
+    H.reset_happened = 0;
+    if (H.reset_pending)
+        scripted_reset();
+    return state;
 }
 
 int main(int argc, char **argv)
@@ -501,10 +545,14 @@ int main(int argc, char **argv)
     events_sort();
     eeprom_load();
 
-    /* In pty mode stdout carries the pty path alone; the trace needs --trace there. */
-    if (H.pty_mode && strcmp(cli.trace_path, "-") == 0)
+    /* In pty mode stdout carries the pty path alone; the trace needs --trace there. Under
+     * --control stdout is the channel's: the trace is read with `events` (and copied to
+     * --trace FILE when given). */
+    if ((H.pty_mode || H.control) && strcmp(cli.trace_path, "-") == 0)
         cli.trace_path = NULL;
-    if (cli.trace_path)
+    if (H.control)
+        control_open(cli.trace_path);
+    else if (cli.trace_path)
         trace_open(cli.trace_path);
 
     /* Registered last, so simavr calls it first on every reset. */
@@ -516,39 +564,33 @@ int main(int argc, char **argv)
         return 1;
     }
     write_start_event();
+    if (H.control)
+        control_hello();
 
     const uint64_t pace_cycles = (uint64_t)H.freq_hz * PACE_INTERVAL_US / 1000000;
     uint64_t next_pace_cycle = pace_cycles;
     const char *reason = "time";
-    unsigned long jump0_count = 0;
     double wall_start_s = monotonic_s();
     int state = cpu_Running;
-    while (H.avr->cycle < H.end_cycle) {
-        if (stop_requested) {
-            reason = "signal";
-            break;
-        }
-        const uint64_t before = H.avr->cycle;
-        state = avr_run(H.avr);
-        if (H.isr_trace)
-            isr_watch(before);
-        if (state == cpu_Done || state == cpu_Crashed) {
-            reason = "core";
-            break;
-        }
-        /* A jump to address 0 that was no reset: avr-libc's handler for an interrupt
-         * without an ISR does this, and so does a return through a smashed stack. */
-        if (H.avr->pc == 0 && !H.reset_happened && jump0_count++ < MAX_JUMP0_EVENTS)
-            trace_printf("{\"t\":%llu,\"ev\":\"reset\",\"cause\":\"jump0\"}\n",
-                         (unsigned long long)H.avr->cycle);
-        if (H.reset_happened) /* by the watchdog, inside avr_run() */
-            disable_level_int_polling();
-        H.reset_happened = 0;
-        if (H.reset_pending)
-            scripted_reset();
-        if (H.pty_mode && H.avr->cycle >= next_pace_cycle) {
-            next_pace_cycle = H.avr->cycle + pace_cycles;
-            pace(wall_start_s);
+    if (H.control && !H.pty_mode) {
+        /* Driven: the run advances only as the commands say (harness/control.c). */
+        reason = control_serve();
+        state = H.avr->state;
+    } else {
+        while (H.avr->cycle < H.end_cycle) {
+            if (stop_requested || H.quit_requested) {
+                reason = H.quit_requested ? "quit" : "signal";
+                break;
+            }
+            state = harness_step();
+            if (state == cpu_Done || state == cpu_Crashed) {
+                reason = "core";
+                break;
+            }
+            if (H.pty_mode && H.avr->cycle >= next_pace_cycle) {
+                next_pace_cycle = H.avr->cycle + pace_cycles;
+                pace(wall_start_s);
+            }
         }
     }
     double wall_s = monotonic_s() - wall_start_s;
@@ -564,6 +606,7 @@ int main(int argc, char **argv)
                  (unsigned long long)end_cycle, reason, state_name(state),
                  (unsigned)H.avr->pc, sim_s, wall_s, wall_s > 0 ? sim_s / wall_s : 0.0,
                  uart_pending_bytes(), H.log_dropped, jump0_count);
+    control_finish();
     trace_close();
     return rc;
 }

@@ -275,9 +275,12 @@ static void com_write_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     struct watched_pin *pin = src->pin;
     /* A motor's PWM switched on or off: the cycle of the instruction that wrote the COM bits
      * (stop latencies are measured from it). */
-    if (pin->role == ROLE_MOTOR && was != now)
+    if (pin->role == ROLE_MOTOR && was != now) {
         trace_printf("{\"t\":%llu,\"ev\":\"pwm\",\"ch\":%d,\"on\":%d}\n",
                      (unsigned long long)H.avr->cycle, pin->ch, now);
+        if (H.control)
+            control_note(NOTE_PWM);
+    }
     if (!was || now || pin_owned_by_timer(pin))
         return;
     avr_ioport_state_t state;
@@ -414,6 +417,9 @@ void pins_after_reset(void)
         ir_apply(pin);
     }
 }
+
+/* A motor output's compare output is connected (its PWM drives the pin). */
+int pins_pwm_on(const struct watched_pin *pin) { return pin_owned_by_timer(pin); }
 
 void pins_finish(uint64_t end_cycle)
 {

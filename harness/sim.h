@@ -105,6 +105,9 @@ struct harness {
     int in_reset;              /* outputs are being released by a reset */
     unsigned log_events, log_dropped;
     int isr_trace;             /* --isr-trace: an event per interrupt handler run */
+
+    int control;               /* --control: commands on stdin (control.c) */
+    volatile int quit_requested; /* `quit` while running paced */
 };
 
 extern struct harness H;
@@ -123,6 +126,7 @@ void pins_after_reset(void);
 void pins_release_outputs(void);
 void pins_finish(uint64_t end_cycle);
 void ir_drive(int ch, int level);
+int pins_pwm_on(const struct watched_pin *pin);
 int ir_lookup(const char *token); /* index or pin name -> channel, -1 if unknown */
 const char *role_name(enum pin_role role);
 
@@ -148,5 +152,20 @@ int script_load_ir(const char *path, char *err, size_t err_len);
 int script_load_uart(const char *path, char *err, size_t err_len);
 void events_add(struct event ev);
 void events_sort(void);
+
+/* omnigen_sim.c: the run loop's parts the control channel drives */
+int harness_step(void);                           /* one avr_run() and its bookkeeping */
+void harness_reset(const char *cause, int power); /* reset pin (power 0) or power cut (1) */
+uint8_t *harness_eeprom(uint32_t *size);          /* simavr's EEPROM bytes, NULL if none */
+
+/* control.c: the control channel (docs/harness.md#control-channel) */
+void control_open(const char *trace_copy_path); /* the trace goes to the channel's buffer */
+void control_hello(void);
+const char *control_serve(void);                /* driven run: returns the end reason */
+void control_poll(void);                        /* paced run: commands that arrived */
+void control_finish(void);
+void control_note_tx_byte(uint8_t byte);        /* uart.c: every byte the firmware sent */
+void control_note(int what);                    /* an event a `run ... until` may wait for */
+enum { NOTE_TX_LINE = 1, NOTE_PWM = 2, NOTE_RESET = 4 };
 
 #endif

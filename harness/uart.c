@@ -46,6 +46,8 @@ static void emit_tx_line(int partial)
     trace_json_bytes(U.tx_line, U.tx_len);
     trace_printf(partial ? ",\"partial\":true}\n" : "}\n");
     U.tx_len = 0;
+    if (H.control)
+        control_note(NOTE_TX_LINE);
 }
 
 static void uart_output_hook(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -53,6 +55,8 @@ static void uart_output_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     (void)irq;
     (void)param;
     uint8_t byte = (uint8_t)value;
+    if (H.control)
+        control_note_tx_byte(byte);
     if (H.pty_mode && H.pty_master_fd >= 0) {
         /* Nobody reading the pty must not stall the simulation: drop when full. */
         if (write(H.pty_master_fd, &byte, 1) != 1)

@@ -170,3 +170,154 @@ def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, b
             raise UserError(f"simulator harness failed on {elf} (got: {proc.stderr.strip()}; "
                             "expected an ATmega128 ELF built by omnigen)")
         return parse_trace((tmpd / "trace.jsonl").read_text(encoding="utf-8"))
+
+
+# ---- the control channel ------------------------------------------------------------------------
+class ControlError(UserError):
+    """The harness refused a control command, or went away."""
+
+
+class Control:
+    """A harness run driven through its control channel (`omnigen-sim --control`,
+    docs/harness.md#control-channel): one command line out, one JSON reply line back.
+
+    Without `pty` the run is driven: simulated time moves only inside `run_to`, so every input
+    lands at an exact cycle (run to it, then act). With `pty=True` the run is paced to real time
+    behind a pseudo-terminal (`self.pty`) and commands act at the cycle they arrive."""
+
+    def __init__(self, elf: str | Path, *, robot=None, eeprom: str | Path | None = None,
+                 pty: bool = False, trace: str | Path | None = None, build_dir: str | Path = "build",
+                 args: list[str] = ()):
+        binary = harness_binary(build_dir)
+        cmd = [str(binary), "--elf", str(elf), "--control"]
+        if robot is not None:
+            cmd += pin_args(robot)
+        if eeprom is not None:
+            cmd += ["--eeprom", str(eeprom)]
+        if pty:
+            cmd += ["--pty"]
+        if trace is not None:
+            cmd += ["--trace", str(trace)]
+        cmd += list(args)
+        self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True, bufsize=1)
+        self.pty = self._proc.stdout.readline().strip() if pty else None
+        hello = self._read()
+        self.freq_hz: int = hello["freq_hz"]
+        self.cycle: int = hello["cycle"]
+        self._tx_seen = 0
+        self._tx_partial = b""
+
+    # -- plumbing
+    def _read(self) -> dict:
+        line = self._proc.stdout.readline()
+        if not line:
+            err = self._proc.stderr.read().strip() if self._proc.poll() is not None else ""
+            raise ControlError(f"the simulator harness ended (got: {err or 'no reply'}; "
+                               "expected a reply on its control channel)")
+        reply = json.loads(line)
+        if not reply.get("ok"):
+            raise ControlError(f"harness control: {reply.get('error')}")
+        return reply
+
+    def command(self, line: str) -> dict:
+        """Send one command line; its reply (an `ok: false` reply raises ControlError)."""
+        try:
+            self._proc.stdin.write(line + "\n")
+            self._proc.stdin.flush()
+        except (BrokenPipeError, OSError) as e:
+            raise ControlError(f"the simulator harness went away ({e})") from None
+        reply = self._read()
+        if "cycle" in reply and "stop" in reply:
+            self.cycle = reply["cycle"]
+        return reply
+
+    def close(self) -> None:
+        if self._proc.poll() is None:
+            try:
+                self.command("quit")
+            except ControlError:
+                pass
+            try:
+                self._proc.stdin.close()
+            except OSError:
+                pass
+            try:
+                self._proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        for f in (self._proc.stdout, self._proc.stderr):
+            f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- time
+    def cycles(self, seconds: float) -> int:
+        return round(seconds * self.freq_hz)
+
+    def run_to(self, cycle: int, until: tuple[str, ...] = ()) -> dict:
+        """Run to `cycle`, or until one of `until` ("tx" a line sent, "pwm" a motor output switched,
+        "reset") happens first; the reply says which (`stop`)."""
+        line = f"run {int(cycle)}" + (f" until {','.join(until)}" if until else "")
+        return self.command(line)
+
+    def run_for(self, seconds: float, until: tuple[str, ...] = ()) -> dict:
+        return self.run_to(self.cycle + self.cycles(seconds), until)
+
+    # -- inputs
+    def uart(self, data: bytes) -> None:
+        """Queue bytes into USART0 now; they reach the firmware at the line rate."""
+        if data:
+            self.command(f"uart {data.hex()}")
+
+    def reset(self) -> None:
+        """The reset pin (MCUCSR EXTRF); EEPROM and outputs as a scripted reset leaves them."""
+        self.command("reset")
+
+    def power(self) -> None:
+        """A power cut and its return: SRAM cleared, MCUCSR PORF, EEPROM kept."""
+        self.command("power")
+
+    def ir(self, sensor: int | str, level: int) -> None:
+        self.command(f"ir {sensor} {int(level)}")
+
+    def pin(self, name: str, level: int) -> None:
+        self.command(f"pin {name} {int(level)}")
+
+    def eeprom_write(self, addr: int, data: bytes) -> None:
+        self.command(f"ee_write {addr} {data.hex()}")
+
+    # -- state
+    def state(self) -> dict:
+        st = self.command("state")
+        self.cycle = st["cycle"]
+        return st
+
+    def motors_on(self) -> bool:
+        """Some motor output has its PWM connected."""
+        return any(m["pwm"] for m in self.state()["motor"])
+
+    def events(self) -> list[dict]:
+        """The trace events since the last call (docs/harness.md#trace-format)."""
+        return self.command("events")["events"]
+
+    def tx(self, start: int = 0) -> bytes:
+        """The firmware's UART output from byte `start` on."""
+        return bytes.fromhex(self.command(f"tx {int(start)}")["hex"])
+
+    def lines(self) -> list[str]:
+        """Whole output lines (CR LF stripped) sent since the last call."""
+        data = self.tx(self._tx_seen)
+        self._tx_seen += len(data)
+        data = self._tx_partial + data
+        *done, self._tx_partial = data.split(b"\n")
+        return [d.rstrip(b"\r").decode("latin-1") for d in done]
+
+    def eeprom(self, addr: int = 0, length: int | None = None) -> bytes:
+        line = f"ee {addr}" + (f" {length}" if length is not None else "")
+        return bytes.fromhex(self.command(line)["hex"])
