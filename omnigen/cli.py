@@ -12,13 +12,37 @@ import os
 import re
 import sys
 
+import importlib
+
 from . import __version__
-from .commands import angles, build, calibrate, check, config, dev, flash, generate, link, schedule, sim, tables, teleop
 from .errors import UserError
 
-# Subcommand modules, in the order `omnigen --help` lists them: each has `register(subparsers)`
-# adding its parser with `func=`.
-COMMANDS = (angles, tables, schedule, generate, build, flash, sim, link, config, check, calibrate, teleop, dev)
+# Subcommand modules (omnigen/commands/), in the order `omnigen --help` lists them: each has
+# `register(subparsers)` adding its parsers with `func=`. Imported only when needed: a command
+# named on the command line loads its own module alone (`omnigen stop` must not wait for numpy);
+# --help, no command or an unknown one loads them all. tests/test_cli.py checks SUBCOMMANDS
+# against what the modules register.
+COMMANDS = ("angles", "tables", "schedule", "generate", "build", "flash", "sim", "link", "config", "check",
+            "calibrate", "teleop", "dev")
+SUBCOMMANDS = {"angles": "angles", "tables": "tables", "schedule": "schedule", "generate": "generate",
+               "build": "build", "size": "build", "firmware-flags": "build", "flash": "flash", "sim": "sim",
+               "status": "link", "drive": "link", "stop": "link", "run": "link", "monitor": "link",
+               "upload": "link", "config": "config", "check": "check", "calibrate": "calibrate",
+               "teleop": "teleop", "bench": "dev", "results": "dev", "regen": "dev"}
+
+
+def command_module(name: str):
+    return importlib.import_module(f".commands.{name}", __package__)
+
+
+def _named_command(argv) -> str | None:
+    """The subcommand the arguments name (the first word that is not an option), if known."""
+    for token in argv:
+        if token == "--":
+            return None
+        if not token.startswith("-"):
+            return token if token in SUBCOMMANDS else None
+    return None
 
 # ---- the parser ---------------------------------------------------------------------------------
 _ARGUMENT_PREFIX = re.compile(r"^argument (\S+): ")
@@ -103,14 +127,15 @@ class _Parser(argparse.ArgumentParser):
         raise UserError(f"{self.prog}: {message}")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser; `only`: the one subcommand to set up (its module alone is imported)."""
     parser = _Parser(prog="omnigen", description="A four-wheel-steering robot's float model -> fixed-point "
                      "tables, schedules and AVR firmware, proven against the model in simavr.")
     parser.add_argument("--version", action="version", version=f"omnigen {__version__}")
     parser.add_argument("--debug", action="store_true", help="show a traceback on errors (default: off)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for command in COMMANDS:
-        command.register(sub)
+    for name in ((SUBCOMMANDS[only],) if only else COMMANDS):
+        command_module(name).register(sub)
     for p in sub.choices.values():      # `omnigen CMD ... --debug` works as well
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show a traceback on errors (default: off)")
@@ -121,7 +146,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
     try:
-        parser = build_parser()
+        parser = build_parser(only=_named_command(argv))
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
             parser.print_help()

@@ -207,6 +207,7 @@ class Control:
         self.cycle: int = hello["cycle"]
         self._tx_seen = 0
         self._tx_partial = b""
+        self._tx_lines: list[str] = []
 
     # -- plumbing
     def _read(self) -> dict:
@@ -276,12 +277,18 @@ class Control:
             self.command(f"uart {data.hex()}")
 
     def reset(self) -> None:
-        """The reset pin (MCUCSR EXTRF); EEPROM and outputs as a scripted reset leaves them."""
+        """The reset pin (MCUCSR EXTRF); EEPROM and outputs as a scripted reset leaves them. A line
+        the firmware was sending ends there (`lines()` drops it, as the trace marks it partial)."""
+        self._take_tx()
         self.command("reset")
+        self._tx_partial = b""
 
     def power(self) -> None:
-        """A power cut and its return: SRAM cleared, MCUCSR PORF, EEPROM kept."""
+        """A power cut and its return: SRAM cleared, MCUCSR PORF, EEPROM kept (a line being sent
+        ends, as with `reset`)."""
+        self._take_tx()
         self.command("power")
+        self._tx_partial = b""
 
     def ir(self, sensor: int | str, level: int) -> None:
         self.command(f"ir {sensor} {int(level)}")
@@ -310,13 +317,18 @@ class Control:
         """The firmware's UART output from byte `start` on."""
         return bytes.fromhex(self.command(f"tx {int(start)}")["hex"])
 
-    def lines(self) -> list[str]:
-        """Whole output lines (CR LF stripped) sent since the last call."""
+    def _take_tx(self) -> None:
         data = self.tx(self._tx_seen)
         self._tx_seen += len(data)
         data = self._tx_partial + data
         *done, self._tx_partial = data.split(b"\n")
-        return [d.rstrip(b"\r").decode("latin-1") for d in done]
+        self._tx_lines += [d.rstrip(b"\r").decode("latin-1") for d in done]
+
+    def lines(self) -> list[str]:
+        """Whole output lines (CR LF stripped) sent since the last call."""
+        self._take_tx()
+        out, self._tx_lines = self._tx_lines, []
+        return out
 
     def eeprom(self, addr: int = 0, length: int | None = None) -> bytes:
         line = f"ee {addr}" + (f" {length}" if length is not None else "")

@@ -17,6 +17,7 @@ import collections
 import errno
 import random
 import struct
+import termios
 import time
 from dataclasses import dataclass
 
@@ -78,7 +79,10 @@ def _is_reply(line: str) -> bool:
 class Link:
     """An open serial link to the robot, synchronised on open."""
 
-    def __init__(self, port: str, baud: int = protocol.DEFAULT_BAUD, timeout_s: float = REPLY_TIMEOUT_S):
+    def __init__(self, port: str, baud: int = protocol.DEFAULT_BAUD, timeout_s: float = REPLY_TIMEOUT_S,
+                 first: bytes = b""):
+        """`first`: bytes written as soon as the port is open, before the link synchronises (the
+        stop byte of `omnigen stop`: the motors go off before any reply is awaited)."""
         self.port_name, self.baud, self.timeout_s = port, baud, timeout_s
         self.telemetry: collections.deque = collections.deque(maxlen=10000)
         self.noise: list[str] = []
@@ -102,6 +106,8 @@ class Link:
             raise LinkError(f"{where}: cannot open the port (got {text}; check the port name and the "
                             "adapter)") from None
         try:
+            if first:
+                self.write_raw(first)
             self.sync()
             self.version = self._version()
         except BaseException:
@@ -136,7 +142,7 @@ class Link:
         except serial.SerialTimeoutException:
             raise LinkError(f"{self.where}: writing timed out (check the cable and that the robot is "
                             "powered)") from None
-        except (serial.SerialException, OSError) as e:
+        except (serial.SerialException, OSError, termios.error) as e:     # tcdrain of a port gone
             raise self._lost("writing", e) from None
 
     def _write(self, line: str) -> None:
@@ -154,7 +160,7 @@ class Link:
                 return None
             try:
                 self._buf += self.ser.read(max(1, self.ser.in_waiting))
-            except (serial.SerialException, OSError, TypeError) as e:
+            except (serial.SerialException, OSError, TypeError, termios.error) as e:
                 raise self._lost("reading", e) from None
 
     def _silent(self, what: str, timeout_s: float) -> LinkError:

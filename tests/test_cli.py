@@ -374,3 +374,34 @@ def test_an_obstacle_that_never_clears_is_a_report_not_a_traceback(tmp_path):
     scenario.write_text("1.0 FL 0\n2.0 FL 1\n")
     rep = json.loads(run_omnigen("sim", "--line-mm", "500", "--scenario", scenario, "--json", check=True).stdout)
     assert rep["finished"] is True and rep["stops"][0]["cleared_t_s"] == 2.0
+
+
+# ---- start-up: the link commands load neither numpy nor the other commands ---------------------------
+def test_subcommand_table_matches_what_the_modules_register():
+    import argparse
+
+    from omnigen import cli
+    sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    registered = {name: p.get_default("func").__module__.rsplit(".", 1)[-1]
+                  for name, p in sub.choices.items() if p.get_default("func")}
+    assert {n: m for n, m in cli.SUBCOMMANDS.items() if n in registered} == registered
+    assert set(cli.SUBCOMMANDS) == set(sub.choices)
+
+
+@pytest.mark.parametrize("command", ["stop", "status", "drive", "run", "monitor", "upload"])
+def test_link_commands_start_without_numpy(command):
+    """`omnigen stop` must write its first byte fast: its parser and its command's imports leave
+    numpy (and every other command module) out. Checked in a fresh interpreter."""
+    code = ("import sys; from omnigen import cli; cli.build_parser(only=%r); "
+            "import omnigen.link, omnigen.protocol; "
+            "bad = [m for m in sys.modules if m == 'numpy' or (m.startswith('omnigen.commands.') "
+            "and m not in ('omnigen.commands.link', 'omnigen.commands.args'))]; print(bad)") % command
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]"
+
+
+def test_import_of_the_cli_loads_no_command():
+    code = "import sys, omnigen.cli; print([m for m in sys.modules if m == 'numpy' or m.startswith('omnigen.commands.')])"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert proc.stdout.strip() == "[]", proc.stderr

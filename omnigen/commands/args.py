@@ -10,10 +10,8 @@ import os
 import tempfile
 from pathlib import Path
 
-from ..codegen import write_targets
 from ..errors import ParamError, UserError
 from ..resources import default_robot
-from ..robot import load
 
 # The words that mean infinity where a radius is asked for (straight ahead); any other
 # spelling that overflows to infinity (1e400) is refused, not read as straight.
@@ -52,6 +50,7 @@ def add_robot_arg(p: argparse.ArgumentParser) -> None:
 
 
 def load_robot(args):
+    from ..robot import load        # here, not at the top: the link commands must start fast
     return load(args.robot or default_robot())
 
 
@@ -160,6 +159,7 @@ def write_outputs(args, outputs) -> list[Path]:
             targets[directory / name] = content
             owner[directory / name] = owner[directory] = dest
     try:
+        from ..codegen import write_targets
         return write_targets(targets, make_dirs=tuple(make_dirs))
     except ParamError as e:
         failed = Path(e.value) if e.value is not None else None

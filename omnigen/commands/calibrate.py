@@ -77,6 +77,10 @@ def register(sub) -> None:
     m.add_argument("--commanded-mm", metavar="S,L,R",
                    help="with --measured-mm: the runs' commanded distances as `--run` printed them "
                         "(default: the plan's for these options)")
+    m.add_argument("--max-run-s", type=finite_float, default=None, metavar="S",
+                   help="wall-clock limit of one run: past it the robot is stopped and the run refused (a robot "
+                        f"whose status tick does not advance); default: twice the run's planned time plus "
+                        f"{RUN_MARGIN_S:g} s")
     m.add_argument("--yes", action="store_true", help="set the gains without asking (default: ask)")
     m.add_argument("--json", action="store_true", help="print the result as JSON (with --run or --measured-mm)")
     m.set_defaults(func=cmd_motors)
@@ -528,7 +532,20 @@ class DrivenRun:
     kappa_q32: int
 
 
-def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None) -> DrivenRun:
+RUN_MARGIN_S = 10.0          # --max-run-s default: 2 x the planned run + this (settle, ramps, the link)
+
+
+def run_limit_s(run: PlannedRun, max_run_s: float | None = None) -> float:
+    """The wall-clock limit of one run (--max-run-s, else twice its planned time plus a margin)."""
+    if max_run_s is not None:
+        if not (math.isfinite(max_run_s) and max_run_s > 0):
+            raise UserError(f"--max-run-s: not positive (got {max_run_s:g}; expected seconds, e.g. 60)")
+        return max_run_s
+    return 2 * (SETTLE_S + run.drive_ticks / calibration.TICK_HZ) + RUN_MARGIN_S
+
+
+def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
+              max_run_s: float | None = None) -> DrivenRun:
     """Drive one run: pre-steer, `drive R V` refreshed inside the deadman, `drive R 0` after the
     planned ticks, the status polled all along; the commanded distance from those samples. The
     robot is stopped on any way out. `steered()` is called once the wheels have steered, before
@@ -539,6 +556,14 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None) -
     step, a = calibration.step_q16(run.speed_mm_s), calibration.accel_q16(setup.accel_mm_s2)
     speeds = calibration.run_speeds(step, a, run.drive_ticks)
     ramp_v = [calibration.status_v(s) for s in speeds]
+    limit_s = run_limit_s(run, max_run_s)
+    give_up = time.monotonic() + limit_s
+
+    def in_time() -> None:
+        if time.monotonic() > give_up:
+            raise LinkError(f"the {run.name} run: not done after {limit_s:g} s of wall-clock time (the robot's "
+                            "status tick or speed did not move as planned): stopped; check the robot, or raise "
+                            "--max-run-s")
     try:
         hold_straight(link)
         link.command(run.line(0))           # the servos swing to the run's steering first
@@ -556,6 +581,7 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None) -
         t_start = st["t"] + 1                # refined from the first sample on the ramp
         last_refresh = sent
         while True:
+            in_time()
             now = time.monotonic()
             if now - last_refresh >= setup.refresh_s:
                 link.command(run.line())
@@ -582,6 +608,7 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None) -
         samples.append((st["t"], st["v"]))
         stop_window = range(samples_before + 1, st["t"] + 2)
         while st["v"] != 0:
+            in_time()
             st = link.status()
             samples.append((st["t"], st["v"]))
             _check_moving(st, run, stopping=True)
@@ -673,7 +700,7 @@ def _motors(rb, table, args, measured, given_cmd) -> int:
         return _set_gains(setup, sol, gains, commanded, measured, args, ask=False)
     check_room(setup, args.free_mm, [args.run] if args.run else RUNS)
     if args.run:
-        done = drive_run(setup, setup.runs[args.run])
+        done = drive_run(setup, setup.runs[args.run], max_run_s=args.max_run_s)
         if args.json:
             print_json({"run": args.run, "commanded_mm": round(done.commanded_mm, 3),
                         "spread_mm": round(done.spread_mm, 3), "planned_mm": round(done.planned.commanded_mm, 3),
@@ -739,7 +766,7 @@ def _guided(setup: MotorSetup, args) -> int:
             return 0
         steered = None if run.name == "straight" else (
             lambda: _prompt("  the wheels have steered: mark the floor under A, then Enter: drive "))
-        done = drive_run(setup, run, steered=steered)
+        done = drive_run(setup, run, steered=steered, max_run_s=args.max_run_s)
         print(f"  commanded {done.commanded_mm:.1f} mm{_spread(done)}")
         commanded.append(done.commanded_mm)
         measured.append(_ask_mm(ask))

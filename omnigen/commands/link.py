@@ -25,7 +25,6 @@ from ..chassis import MODULES
 from ..errors import UserError
 from ..link import Link, LinkError, check_identity, check_upload_image, crc16
 from ..protocol import DEFAULT_BAUD
-from ..robot import load
 from .args import finite_float, print_json, radius_arg
 
 DRIVE_REFRESH_S = 0.25       # well inside the firmware's deadman (drive.drive_timeout_ms, >= 100 ms)
@@ -60,8 +59,8 @@ def register(sub) -> None:
     p.add_argument("--speed-mm-s", "--speed", type=finite_float, dest="speed", required=True, metavar="V",
                    help="speed at the chassis centre, mm/s (< 0 reverses)")
     p.add_argument("--duration-s", "--duration", type=finite_float, dest="duration", metavar="S",
-                   help="keep driving for S seconds, then stop (default: one command, which the "
-                        "robot's deadman ends after drive.drive_timeout_ms)")
+                   help="keep driving for S seconds (at most 3600: the command's wall-clock limit), then stop "
+                        "(default: one command, which the robot's deadman ends after drive.drive_timeout_ms)")
     p.set_defaults(func=cmd_drive)
 
     p = sub.add_parser("stop", help="stop the robot (motors off at once)")
@@ -94,10 +93,11 @@ def register(sub) -> None:
 def _robot(args):
     if not args.robot:
         return None
+    from ..robot import load        # here: the robot model pulls numpy in, `stop` must start fast
     return load(args.robot)
 
 
-def _open(args, strict: bool = False):
+def _open(args, strict: bool = False, first: bytes = b""):
     """The link; with --robot, the baud from the file and the firmware's identity checked (a
     warning, or an error when `strict`)."""
     robot = _robot(args)
@@ -106,7 +106,7 @@ def _open(args, strict: bool = False):
         raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. 38400)")
     if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
         raise UserError(f"--timeout-s: not positive (got {args.timeout_s:g}; expected e.g. 1)")
-    link = Link(args.port, baud, args.timeout_s)
+    link = Link(args.port, baud, args.timeout_s, first=first)
     if robot is not None:
         why = check_identity(link.version, robot)
         if why and strict:
@@ -192,7 +192,8 @@ def _stop(link) -> None:
 
 
 def cmd_stop(args) -> int:
-    with _open(args) as link:
+    # the stop byte first, before the sync: the motors are off before any reply is awaited
+    with _open(args, first=bytes([protocol.STOP_BYTE])) as link:
         _stop(link)
         print("stopped")
     return 0

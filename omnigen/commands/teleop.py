@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import curses
 import math
+import sys
 import time
 
 from .. import board, calibration, tables
@@ -169,7 +170,27 @@ class Teleop:
                     self.speed, self.sent = 0, None
 
 
+def _needs_a_terminal() -> None:
+    """Before the port is opened: curses needs a terminal on stdin and stdout (and a TERM it knows)."""
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise UserError("teleop: needs a terminal (got stdin or stdout redirected or not a tty; expected "
+                        "to run in a terminal: for scripts use `omnigen drive` and `omnigen stop`)")
+    try:
+        curses.setupterm()
+    except curses.error as e:
+        raise UserError(f"teleop: the terminal is unusable for it (got {e}; expected TERM naming a known "
+                        "terminal, e.g. TERM=xterm-256color)") from None
+
+
+def _ui(teleop) -> int:
+    try:
+        return curses.wrapper(teleop.run)
+    except curses.error as e:           # the terminal failed under it: the robot is stopped on the way out
+        raise UserError(f"teleop: the terminal failed (got {e}; expected a terminal of at least 40x10)") from None
+
+
 def cmd_teleop(args) -> int:
+    _needs_a_terminal()
     if not 1 <= args.turn_steps <= 20:
         raise UserError(f"--turn-steps: out of range (got {args.turn_steps}; expected 1..20)")
     robot, path = robot_file(args)
@@ -180,7 +201,7 @@ def cmd_teleop(args) -> int:
         if not 1 <= step <= max_speed:
             raise UserError(f"--speed-step-mm-s: out of range (got {step:g}; expected 1..{max_speed} mm/s, the "
                             "robot's drive.max_speed_mm_s)")
-        code = run_stopping(rb.link, lambda: curses.wrapper(Teleop(rb, table, int(round(step)), args.turn_steps).run),
+        code = run_stopping(rb.link, lambda: _ui(Teleop(rb, table, int(round(step)), args.turn_steps)),
                             "stopped the robot (Ctrl-C)")
         if code:                        # cut short (the UI's own end, q, is 0)
             return code

@@ -1,0 +1,125 @@
+"""The host tools when the serial port fails under them (omnigen/link.py): a pseudo-terminal whose far
+end vanishes mid-command (the simulated robot's harness killed, as a USB adapter pulled out) is one
+`error:` line and exit 2 for every link command, never a traceback; `omnigen stop` writes its stop
+byte before it waits for anything; `teleop` without a terminal is one error line."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import serial
+from conftest import REPO, assert_one_error_line
+
+from omnigen import harness, paths, protocol, schedule, sim
+from omnigen.robot import load
+
+ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
+ROBOT = load(ROBOT_FILE)
+
+
+@pytest.fixture(scope="module")
+def elf():
+    return sim.firmware_for(ROBOT, schedule.schedule_for(ROBOT, paths.line(150.0)), str(ROBOT_FILE))
+
+
+class Robot:
+    """The firmware behind a pty (the harness directly: it can be killed like a pulled adapter)."""
+
+    def __init__(self, elf, trace=None):
+        args = [str(harness.harness_binary()), "--elf", str(elf), "--pty", *harness.pin_args(ROBOT)]
+        if trace:
+            args += ["--trace", str(trace)]
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        self.port = self.proc.stdout.readline().strip()
+
+    def vanish(self):
+        self.proc.send_signal(signal.SIGKILL)           # the master end closes with the process
+        self.proc.wait(timeout=10)
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(timeout=10)
+        self.proc.stdout.close()
+
+
+def omnigen_bg(*args):
+    return subprocess.Popen([sys.executable, "-m", "omnigen.cli", *map(str, args)], cwd=REPO,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+
+
+@pytest.mark.simavr
+@pytest.mark.parametrize("argv", [
+    ("drive", "--radius-mm", "inf", "--speed-mm-s", "50", "--duration-s", "20"),
+    ("monitor", "--duration-s", "20", "--no-stop"),
+])
+def test_port_vanishing_mid_command_is_one_error_line(elf, argv):
+    robot = Robot(elf)
+    try:
+        proc = omnigen_bg(argv[0], "--port", robot.port, *argv[1:])
+        time.sleep(2.5)                                  # connected and driving / monitoring
+        assert proc.poll() is None, proc.communicate()
+        robot.vanish()
+        out, err = proc.communicate(timeout=30)
+    finally:
+        robot.close()
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    assert_one_error_line(done, "the port went away")
+
+
+@pytest.mark.simavr
+def test_termios_error_of_a_vanished_pty_is_a_link_error(elf):
+    """pyserial's flush() is tcdrain(): on a pty whose master is gone it raises termios.error,
+    which is no OSError: the link turns it into its one error too."""
+    from omnigen import link
+    robot = Robot(elf)
+    try:
+        ln = link.Link(robot.port)
+        robot.vanish()
+        with pytest.raises(link.LinkError, match="went away"):
+            for _ in range(5):
+                ln.command("?")
+        ln.close()
+    finally:
+        robot.close()
+
+
+@pytest.mark.simavr
+def test_stop_writes_the_stop_byte_before_anything_else(elf, tmp_path):
+    trace = tmp_path / "t.jsonl"
+    robot = Robot(elf, trace)
+    try:
+        with serial.Serial(robot.port, ROBOT.mcu.baud, timeout=2) as port:
+            time.sleep(0.3)
+            port.write(b"drive inf 100\n")
+            assert port.readline().rstrip() == b"ok"
+        proc = omnigen_bg("stop", "--port", robot.port)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        assert out.strip() == "stopped"
+    finally:
+        robot.close()
+    tr = harness.parse_trace(trace.read_text())
+    rx = b"".join(data for _, data in tr.uart_rx)
+    assert rx.startswith(b"drive inf 100\n" + bytes([protocol.STOP_BYTE, protocol.CANCEL_BYTE]) + b"sync ")
+
+
+def test_teleop_without_a_terminal_is_one_error_line():
+    proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "teleop", "--port", "/dev/null"], cwd=REPO,
+                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert_one_error_line(proc, "needs a terminal")
+
+
+def test_calibrate_motors_help_states_the_wall_clock_limit():
+    proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "calibrate", "motors", "--help"], cwd=REPO,
+                          capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert "--max-run-s" in proc.stdout and "wall-clock limit" in " ".join(proc.stdout.split())
+    proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "drive", "--help"], cwd=REPO,
+                          capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert "wall-clock limit" in " ".join(proc.stdout.split())
