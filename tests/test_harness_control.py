@@ -188,3 +188,45 @@ def test_paced_pty_mode_takes_commands_as_they_arrive(fixture_elf):
             c.reset()
             assert port.readline() == b"boot:mcucsr=02 ee0=FF\r\n"
         assert c.state()["cycle"] > 0
+
+
+def test_sim_pty_control_takes_commands_on_stdin():
+    """`omnigen sim --pty --control`: the harness's commands on stdin while a client uses the pty
+    (an obstacle poked, a reset), one JSON reply each on stdout."""
+    import os
+    import sys
+
+    from conftest import REPO
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--control", "--line", "150"],
+                            cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, bufsize=1, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        port_name = proc.stdout.readline().strip()
+        assert port_name.startswith("/dev/"), proc.stderr.read() if proc.poll() is not None else port_name
+        assert json.loads(proc.stdout.readline())["hello"] == "omnigen-sim control"
+        with serial.Serial(port_name, 38400, timeout=2) as port:
+            time.sleep(0.5)
+            proc.stdin.write("ir 0 0\n")
+            proc.stdin.flush()
+            assert json.loads(proc.stdout.readline())["ok"]
+            time.sleep(0.1)
+            port.reset_input_buffer()
+            port.write(b"?\n")
+            status = port.readline().decode()
+            assert " ir=1000 " in status, status              # FL sees the obstacle
+            proc.stdin.write("state\n")
+            proc.stdin.flush()
+            assert json.loads(proc.stdout.readline())["ir"] == [0, 1, 1, 1]
+        proc.stdin.write("quit\n")
+        proc.stdin.flush()
+        assert json.loads(proc.stdout.readline())["ok"]
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_sim_control_needs_pty():
+    from conftest import assert_one_error_line, run_omnigen
+    assert_one_error_line(run_omnigen("sim", "--control", "--line", "150"), "--control", "--pty")

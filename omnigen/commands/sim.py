@@ -46,6 +46,10 @@ def register(sub) -> None:
                      help="the bit-exact Python twin of the firmware, no simavr (default: the firmware in simavr)")
     p.add_argument("--pty", action="store_true",
                    help="run the firmware on a pseudo-terminal, paced to real time, until killed (default: off)")
+    p.add_argument("--control", action="store_true",
+                   help="with --pty: take harness commands on stdin while it runs, one JSON reply each on "
+                        "stdout (`ir 0 0` an obstacle at FL, `reset`, `power`, `state`, `quit`: "
+                        "docs/harness.md#control-channel; default: off, stdin unused)")
     p.add_argument("--eeprom", metavar="FILE",
                    help="the simulated EEPROM image (4096 bytes): a run reads it and leaves it unchanged; "
                         "--pty loads it if it exists and saves it at exit (default: a blank EEPROM)")
@@ -130,6 +134,8 @@ def run(args) -> int:
         raise UserError(f"--eeprom: the directory {str(Path(args.eeprom).parent)!r} does not exist (got "
                         f"{args.eeprom!r}; expected FILE in an existing directory)")
     eeprom = read_eeprom(args.eeprom) if args.eeprom and not args.pty else None
+    if args.control and not args.pty:
+        raise UserError("--control: only with --pty (got --control alone; expected `omnigen sim --pty --control`)")
     if args.model and args.pty:
         raise UserError("--pty: needs the firmware (got --model; the twin has no serial port)")
     if args.model and args.scenario:
@@ -157,7 +163,7 @@ def run(args) -> int:
     elif not args.model:
         elf = sim.firmware_for(robot, sched, source_name_for(args.robot))
     if args.pty:
-        return _pty(robot, elf, args.eeprom, adc)
+        return _pty(robot, elf, args.eeprom, adc, control=args.control)
     if args.model:
         result = sim.run_model(robot, sched, servo_model, true)
     else:
@@ -240,11 +246,14 @@ def check_stored_schedule(path: str, eeprom: bytes, sched) -> None:
                         "expected the path options the stored schedule was made with: the firmware runs it)")
 
 
-def _pty(robot, elf, eeprom=None, adc=()) -> int:
+def _pty(robot, elf, eeprom=None, adc=(), control: bool = False) -> int:
     """Hand over to the harness in pty mode: it prints the pty's path on its first line. A
     SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too. `adc`:
-    the battery's points at its ADC pin (t_s, channel, mV), the harness's clock."""
+    the battery's points at its ADC pin (t_s, channel, mV), the harness's clock. `control`: the
+    harness reads control commands on this process's stdin (EOF ends the run)."""
     cmd = [str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)]
+    if control:
+        cmd += ["--control"]
     if eeprom:
         cmd += ["--eeprom", str(eeprom)]
     with tempfile.TemporaryDirectory(prefix="omnigen-pty-") as tmp:
