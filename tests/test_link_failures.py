@@ -4,6 +4,7 @@ end vanishes mid-command (the simulated robot's harness killed, as a USB adapter
 byte before it waits for anything; `teleop` without a terminal is one error line."""
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -53,16 +54,31 @@ def omnigen_bg(*args):
                             env={**os.environ, "PYTHONPATH": str(REPO)})
 
 
+def wait_for_input(trace, marker: str, timeout_s: float = 60.0) -> None:
+    """Until the robot has received `marker` (the harness flushes its trace every 0.2 s; a line
+    being written may be incomplete, so only whole lines are read)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        text = trace.read_text(encoding="latin-1") if trace.exists() else ""
+        for line in text.split("\n")[:-1]:
+            if '"ev":"uart_rx"' in line and marker in json.loads(line)["text"]:
+                return
+        time.sleep(0.1)
+    raise AssertionError(f"the robot never received {marker!r}")
+
+
 @pytest.mark.simavr
-@pytest.mark.parametrize("argv", [
-    ("drive", "--radius-mm", "inf", "--speed-mm-s", "50", "--duration-s", "20"),
-    ("monitor", "--duration-s", "20", "--no-stop"),
+@pytest.mark.parametrize("argv, marker", [
+    (("drive", "--radius-mm", "inf", "--speed-mm-s", "50", "--duration-s", "20"), "drive inf 50"),
+    (("monitor", "--duration-s", "20", "--no-stop"), "telemetry"),
 ])
-def test_port_vanishing_mid_command_is_one_error_line(elf, argv):
-    robot = Robot(elf)
+def test_port_vanishing_mid_command_is_one_error_line(elf, tmp_path, argv, marker):
+    trace = tmp_path / "t.jsonl"
+    robot = Robot(elf, trace)
     try:
         proc = omnigen_bg(argv[0], "--port", robot.port, *argv[1:])
-        time.sleep(2.5)                                  # connected and driving / monitoring
+        wait_for_input(trace, marker)                    # connected and driving / monitoring
+        time.sleep(0.5)
         assert proc.poll() is None, proc.communicate()
         robot.vanish()
         out, err = proc.communicate(timeout=30)
