@@ -139,3 +139,29 @@ def test_calibrate_motors_help_states_the_wall_clock_limit():
     proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "drive", "--help"], cwd=REPO,
                           capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert "wall-clock limit" in " ".join(proc.stdout.split())
+
+
+@pytest.mark.simavr
+def test_upload_of_a_schedule_for_a_faster_robot_is_foreign_first(elf, tmp_path):
+    """The image of a robot with other parameters (faster: its segments are beyond this firmware's
+    limits too) is refused as foreign, the check docs/protocol.md puts first, before any byte of
+    it is sent; the robot's upload state stays idle."""
+    fast = tmp_path / "fast.toml"
+    fast.write_text(ROBOT_FILE.read_text().replace("max_speed_mm_s = 120.0", "max_speed_mm_s = 180.0"))
+    out = tmp_path / "sched"
+    made = subprocess.run([sys.executable, "-m", "omnigen.cli", "schedule", "--robot", fast, "--line", "300",
+                           "--out", out], cwd=REPO, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert made.returncode == 0, made.stderr
+    robot = Robot(elf)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "upload", "--port", robot.port,
+                               out / "schedule.bin"], cwd=REPO, capture_output=True, text=True, timeout=120,
+                              env={**os.environ, "PYTHONPATH": str(REPO)})
+        assert_one_error_line(proc, "planned for robot", "plan it with that robot's file")
+        from omnigen import link
+        with link.Link(robot.port) as ln:
+            st = ln.status()
+        assert st["up"] == "idle" and st["upn"] == 0
+    finally:
+        robot.close()
