@@ -120,3 +120,19 @@ def test_closing_the_terminal_stops_the_robot(port):
     st = status(port)
     assert st["mode"] == "idle" and st["v"] == 0
     assert time.monotonic() - t0 < 5             # the deadman (30 s) did not do it
+
+
+@pytest.mark.simavr
+def test_a_drive_nobody_steers_stops_after_idle_stop_s(port):
+    with Terminal("teleop", "--port", port, "--idle-stop-s", "1.5", width=100, height=30) as term:
+        term.wait_for("space: stop   q: stop and quit")
+        term.keys("Up", "Up")
+        driving(term, "drive inf 40")
+        term.wait_for("stopped: no key for 1.5 s (--idle-stop-s)", history=False)
+        term.wait_for("mode        idle", history=False)
+        term.keys("Up")                          # a key drives again, from standstill
+        driving(term, "drive inf 20")
+        term.keys("q")
+        assert term.exit_status() == 0
+    st = status(port)
+    assert st["mode"] == "idle" and st["v"] == 0

@@ -23,6 +23,7 @@ from .config import connect, robot_file
 from .link import _port_args, format_status
 
 STATUS_S = 0.3               # how often the status line is read
+IDLE_STOP_S = 60.0           # --idle-stop-s default: a person who walked away stops the robot
 
 
 def register(sub) -> None:
@@ -33,6 +34,9 @@ def register(sub) -> None:
                    help="speed change per key press (default: a sixth of drive.max_speed_mm_s)")
     p.add_argument("--turn-steps", type=int, default=5, metavar="N",
                    help="curvature steps each way up to the tightest radius (default 5)")
+    p.add_argument("--idle-stop-s", type=finite_float, default=IDLE_STOP_S, metavar="S",
+                   help=f"the wall-clock limit of a drive nobody steers: the robot stops when no key was pressed "
+                        f"for S seconds (default {IDLE_STOP_S:g}; the UI stays, a key drives again)")
     p.set_defaults(func=cmd_teleop)
 
 
@@ -53,8 +57,10 @@ def radius_ladder(table, steps: int) -> list[float]:
 
 
 class Teleop:
-    def __init__(self, rb, table, speed_step: int, steps: int):
+    def __init__(self, rb, table, speed_step: int, steps: int, idle_stop_s: float = IDLE_STOP_S):
         self.rb, self.link, self.table = rb, rb.link, table
+        self.idle_stop_s = idle_stop_s
+        self.last_key = time.monotonic()
         self.max_speed = rb.get("drive.max_speed_mm_s")
         timeout_ms = rb.get("drive.drive_timeout_ms")
         self.refresh_s = min(0.25, timeout_ms / 1000 / 4)
@@ -156,9 +162,15 @@ class Teleop:
         while True:
             self.draw(scr)
             ch = scr.getch()
-            if ch >= 0 and not self.key(ch):
-                return 0
+            if ch >= 0:
+                self.last_key = time.monotonic()
+                if not self.key(ch):
+                    return 0
             now = time.monotonic()
+            if self.sent is not None and now - self.last_key >= self.idle_stop_s:
+                self.speed = 0
+                self.halt()
+                self.msg = f"stopped: no key for {self.idle_stop_s:g} s (--idle-stop-s)"
             if self.sent is not None and now - self.last_sent >= self.refresh_s:
                 self.send()
             if now - self.last_status >= STATUS_S:
@@ -191,6 +203,8 @@ def _ui(teleop) -> int:
 
 def cmd_teleop(args) -> int:
     _needs_a_terminal()
+    if not (math.isfinite(args.idle_stop_s) and 0 < args.idle_stop_s <= 3600):
+        raise UserError(f"--idle-stop-s: out of range (got {args.idle_stop_s:g}; expected 0 < S <= 3600)")
     if not 1 <= args.turn_steps <= 20:
         raise UserError(f"--turn-steps: out of range (got {args.turn_steps}; expected 1..20)")
     robot, path = robot_file(args)
@@ -201,7 +215,8 @@ def cmd_teleop(args) -> int:
         if not 1 <= step <= max_speed:
             raise UserError(f"--speed-step-mm-s: out of range (got {step:g}; expected 1..{max_speed} mm/s, the "
                             "robot's drive.max_speed_mm_s)")
-        code = run_stopping(rb.link, lambda: _ui(Teleop(rb, table, int(round(step)), args.turn_steps)),
+        code = run_stopping(rb.link, lambda: _ui(Teleop(rb, table, int(round(step)), args.turn_steps,
+                                                             args.idle_stop_s)),
                             "stopped the robot (Ctrl-C)")
         if code:                        # cut short (the UI's own end, q, is 0)
             return code
