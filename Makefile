@@ -48,6 +48,15 @@ $(VENV)/.installed: pyproject.toml setup.py
 test: setup
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
+# The model-checked link (tests/test_link_model.py) at length: MODEL_EXAMPLES examples of up to
+# MODEL_STEPS steps against the compiled firmware in simavr; MODEL_SEED=N for a random run (the
+# suite's is derandomized), MODEL_CONTRACT=flag,... to check one firmware fix at a time.
+MODEL_EXAMPLES ?= 2000
+MODEL_STEPS ?= 15
+.PHONY: model-check
+model-check: setup
+	MODEL_EXAMPLES=$(MODEL_EXAMPLES) MODEL_STEPS=$(MODEL_STEPS) $(PY) -m pytest -q -p no:xdist -s tests/test_link_model.py
+
 # Inner loop: everything but the simavr runs.
 test-quick: setup
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile -m 'not simavr' $(PYTEST_ARGS)
