@@ -164,3 +164,19 @@ def test_the_pose_follows_the_drive_and_a_d_crab(port):
         assert term.exit_status() == 0
     st = status(port)
     assert st["mode"] == "idle" and st["v"] == 0
+
+
+@pytest.mark.simavr
+def test_a_drive_nobody_steers_stops_after_idle_stop_s(port):
+    with Terminal("teleop", "--port", port, "--idle-stop-s", "1.5", width=100, height=30) as term:
+        term.wait_for("space: stop   q: stop and quit")
+        term.keys("Up", "Up")
+        driving(term, "drive inf 40")
+        term.wait_for("stopped: no key for 1.5 s (--idle-stop-s)", history=False)
+        term.wait_for("mode        idle", history=False)
+        term.keys("Up")                          # a key drives again, from standstill
+        driving(term, "drive inf 20")
+        term.keys("q")
+        assert term.exit_status() == 0
+    st = status(port)
+    assert st["mode"] == "idle" and st["v"] == 0

@@ -10,7 +10,6 @@ import os
 import tempfile
 from pathlib import Path
 
-from ..codegen import write_targets
 from ..errors import ParamError, UserError
 from ..resources import default_robot
 
@@ -161,6 +160,7 @@ def write_outputs(args, outputs) -> list[Path]:
             targets[directory / name] = content
             owner[directory / name] = owner[directory] = dest
     try:
+        from ..codegen import write_targets
         return write_targets(targets, make_dirs=tuple(make_dirs))
     except ParamError as e:
         failed = Path(e.value) if e.value is not None else None

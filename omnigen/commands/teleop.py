@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import curses
 import math
+import sys
 import time
 
 from .. import board, calibration, tables
@@ -25,6 +26,7 @@ from .config import connect, robot_file
 from .link import _port_args, format_status
 
 STATUS_S = 0.3               # how often the status line is read
+IDLE_STOP_S = 60.0           # --idle-stop-s default: a person who walked away stops the robot
 
 
 def register(sub) -> None:
@@ -36,6 +38,9 @@ def register(sub) -> None:
     p.add_argument("--turn-steps", type=int, default=5, metavar="N",
                    help="curvature (and crab) steps each way up to the tightest radius (and the crab range; "
                         "default 5)")
+    p.add_argument("--idle-stop-s", type=finite_float, default=IDLE_STOP_S, metavar="S",
+                   help=f"the wall-clock limit of a drive nobody steers: the robot stops when no key was pressed "
+                        f"for S seconds (default {IDLE_STOP_S:g}; the UI stays, a key drives again)")
     p.set_defaults(func=cmd_teleop)
 
 
@@ -63,8 +68,10 @@ def crab_ladder(table, steps: int) -> list[int]:
 
 
 class Teleop:
-    def __init__(self, rb, table, speed_step: int, steps: int):
+    def __init__(self, rb, table, speed_step: int, steps: int, idle_stop_s: float = IDLE_STOP_S):
         self.rb, self.link, self.table = rb, rb.link, table
+        self.idle_stop_s = idle_stop_s
+        self.last_key = time.monotonic()
         self.max_speed = rb.get("drive.max_speed_mm_s")
         timeout_ms = rb.get("drive.drive_timeout_ms")
         self.refresh_s = min(0.25, timeout_ms / 1000 / 4)
@@ -188,9 +195,15 @@ class Teleop:
         while True:
             self.draw(scr)
             ch = scr.getch()
-            if ch >= 0 and not self.key(ch):
-                return 0
+            if ch >= 0:
+                self.last_key = time.monotonic()
+                if not self.key(ch):
+                    return 0
             now = time.monotonic()
+            if self.sent is not None and now - self.last_key >= self.idle_stop_s:
+                self.speed = 0
+                self.halt()
+                self.msg = f"stopped: no key for {self.idle_stop_s:g} s (--idle-stop-s)"
             if self.sent is not None and now - self.last_sent >= self.refresh_s:
                 self.send()
             if now - self.last_status >= STATUS_S:
@@ -203,7 +216,29 @@ class Teleop:
                     self.speed, self.sent = 0, None
 
 
+def _needs_a_terminal() -> None:
+    """Before the port is opened: curses needs a terminal on stdin and stdout (and a TERM it knows)."""
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise UserError("teleop: needs a terminal (got stdin or stdout redirected or not a tty; expected "
+                        "to run in a terminal: for scripts use `omnigen drive` and `omnigen stop`)")
+    try:
+        curses.setupterm()
+    except curses.error as e:
+        raise UserError(f"teleop: the terminal is unusable for it (got {e}; expected TERM naming a known "
+                        "terminal, e.g. TERM=xterm-256color)") from None
+
+
+def _ui(teleop) -> int:
+    try:
+        return curses.wrapper(teleop.run)
+    except curses.error as e:           # the terminal failed under it: the robot is stopped on the way out
+        raise UserError(f"teleop: the terminal failed (got {e}; expected a terminal of at least 40x10)") from None
+
+
 def cmd_teleop(args) -> int:
+    _needs_a_terminal()
+    if not (math.isfinite(args.idle_stop_s) and 0 < args.idle_stop_s <= 3600):
+        raise UserError(f"--idle-stop-s: out of range (got {args.idle_stop_s:g}; expected 0 < S <= 3600)")
     if not 1 <= args.turn_steps <= 20:
         raise UserError(f"--turn-steps: out of range (got {args.turn_steps}; expected 1..20)")
     robot, path = robot_file(args)
@@ -214,7 +249,8 @@ def cmd_teleop(args) -> int:
         if not 1 <= step <= max_speed:
             raise UserError(f"--speed-step-mm-s: out of range (got {step:g}; expected 1..{max_speed} mm/s, the "
                             "robot's drive.max_speed_mm_s)")
-        code = run_stopping(rb.link, lambda: curses.wrapper(Teleop(rb, table, int(round(step)), args.turn_steps).run),
+        code = run_stopping(rb.link, lambda: _ui(Teleop(rb, table, int(round(step)), args.turn_steps,
+                                                             args.idle_stop_s)),
                             "stopped the robot (Ctrl-C)")
         if code:                        # cut short (the UI's own end, q, is 0)
             return code
