@@ -18,7 +18,7 @@ kappa0)` continues a fit from any node).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -36,6 +36,14 @@ JOINT_STEP_SHARE = 0.5
 # offset and as heading error over CARRY_LOOK_MM
 CARRY_SHARE = 0.05
 CARRY_LOOK_MM = 100.0
+# The executor reads a segment's curvature at the unit its tick's lead falls in: a tick grid
+# commensurate with the unit (a speed of whole units per tick) reads every unit at the same
+# phase, so the staircase can sit up to half a unit's increment off the line for the whole
+# segment, turning the run by up to its curvature change times half a unit. A coarse segment
+# (1/16 mm units) changes its curvature by at most this much, so that stays below
+# COARSE_BIAS_RAD; a longer change is fine segments (1/256 mm: 16 times less).
+COARSE_BIAS_RAD = 2e-6
+COARSE_DKAPPA_MAX = 2 * COARSE_BIAS_RAD / 2.0 ** (COARSE_SHIFT - 16)
 _SLOPE_MAX = {shift: 2.0**31 / 2**16 / 2**32 / (2.0**(shift - 16)) for shift in (FINE_SHIFT, COARSE_SHIFT)}
 
 
@@ -48,6 +56,9 @@ class Piece:
     coarse: bool
     kappa0_q32: int
     slope: int
+    # (lateral mm, heading rad) the fit expects off the plan at its end: the schedule's check
+    # compares the replay with it to find where the model and the executor part
+    end_error: tuple = field(default=(0.0, 0.0), compare=False)
 
     @property
     def shift(self) -> int:
@@ -147,7 +158,8 @@ class _Fitter:
             lo, hi = np.maximum(lo, -rmax), np.minimum(hi, rmax)
         length_q16 = self.q16[i + 1:limit + 1] - self.q16[i]
         coarse = length_q16 > (MAX_SEGMENT_U << FINE_SHIFT)
-        smax = np.where(coarse, _SLOPE_MAX[COARSE_SHIFT], _SLOPE_MAX[FINE_SHIFT]) * (1 - 1e-9)
+        smax = np.where(coarse, np.minimum(_SLOPE_MAX[COARSE_SHIFT], COARSE_DKAPPA_MAX / u),
+                        _SLOPE_MAX[FINE_SHIFT]) * (1 - 1e-9)
         return u, np.maximum(lo, -smax), np.minimum(hi, smax)
 
     def _lateral(self, i, j, x, y):
@@ -165,6 +177,8 @@ class _Fitter:
         a segment is driven as the executor drives it, a tick at a time, each at the curvature
         at its middle (the replay's lead), so a tick straddling a joint is what it is."""
         self.ticks = ticks
+        self.ticks_q16 = np.round(ticks * 65536).astype(np.int64)
+        self.ds_q16 = np.diff(self.ticks_q16)
         self.mids = (ticks[:-1] + ticks[1:]) / 2
         self.tick_of_node = np.searchsorted(self.mids, self.s, side="left")   # first tick driven from it
         # the planned pose at every tick boundary and middle
@@ -179,6 +193,19 @@ class _Fitter:
         ch = d * np.sinc(dth / (2 * np.pi))
         mid = self.th[n] + dth / 2
         self.tick_plan = (self.x[n] + ch * np.cos(mid), self.y[n] + ch * np.sin(mid), self.th[n] + dth)
+        self.tick_kappa = (k0 + (k1 - k0) * d / h)[:len(ticks)]           # at the boundaries
+
+    def _tick_error(self, t, x, y, th):
+        """(lateral, heading) error of a pose from the planned path near tick boundary t: the
+        heading against the plan's where the pose is along it (the plan's at the boundary turned
+        by its curvature over the pose's offset along), not at the boundary's own distance (the
+        run drifts along the path by hundredths of a mm over metres, and on a curve the plan's
+        heading a drift away is another: closing that would steer the run off the path)."""
+        px, py, pt = self.tick_plan
+        c, s_ = math.cos(pt[t]), math.sin(pt[t])
+        dx, dy = x - px[t], y - py[t]
+        along = dx * c + dy * s_
+        return dy * c - dx * s_, th - pt[t] - float(self.tick_kappa[t]) * along
 
     def _start_pose(self, i):
         """The planned pose a fit from node i starts at: the node, or the boundary of the first
@@ -189,10 +216,14 @@ class _Fitter:
         px, py, pt = self.tick_plan
         return float(px[t]), float(py[t]), float(pt[t])
 
-    def _drive(self, pose, i, j, ka, kb):
+    def _drive(self, pose, i, j, ka, kb, piece: Piece | None = None):
         """(lateral errors along, (lateral, heading) error at the end, end pose) of the segment
         i..j with curvature ka..kb, from `pose`: at the nodes in continuous curvature, or, with
-        a tick grid, tick by tick as the executor drives it (boundaries and middles)."""
+        a tick grid, tick by tick as the executor drives it (boundaries and middles). With the
+        quantised `piece`, each tick at the very value the executor reads: the value at the
+        unit its lead falls in (a grid commensurate with the unit reads every unit at the same
+        phase, so the staircase does not average out: a few hundred LSB over a long coarse
+        segment turn the run by 1e-5 rad, which only the following segments can take back)."""
         length = self.s[j] - self.s[i]
         if self.ticks is None:
             u = self.s[i:j + 1] - self.s[i]
@@ -202,11 +233,17 @@ class _Fitter:
         a, b = int(self.tick_of_node[i]), int(self.tick_of_node[j])
         if b <= a:              # no tick's middle falls in it: it steers nothing
             px, py, pt = self.tick_plan
-            c, s_ = math.cos(pt[a]), math.sin(pt[a])
-            lat = (pose[1] - py[a]) * c - (pose[0] - px[a]) * s_
-            return np.array([lat]), (lat, pose[2] - pt[a]), pose
+            lat, dth = self._tick_error(a, *pose)
+            return np.array([lat]), (lat, dth), pose
         ds = self.ticks[a + 1:b + 1] - self.ticks[a:b]
-        k = ka + (kb - ka) * (self.mids[a:b] - self.s[i]) / length
+        if piece is None:
+            k = ka + (kb - ka) * (self.mids[a:b] - self.s[i]) / length
+        else:
+            # the executor's lead: the tick's start plus half its step, in the segment's units
+            at = self.ticks_q16[a:b] + (self.ds_q16[a:b] >> 1) - self.q16[i]
+            u = (np.maximum(at, 0) >> piece.shift) & 0xFFFF
+            value = piece.kappa0_q32 + (piece.slope >> 16) * u + (((piece.slope & 0xFFFF) * u) >> 16)
+            k = value / 2.0**32
         # the executor reads the curvature one segment ahead of the tick's start at most: a
         # tick that starts before the previous segment gets the previous one's end value
         if len(self.done_starts) >= 1:
@@ -228,7 +265,7 @@ class _Fitter:
         qx, qy, qt = px[nt + a:nt + b], py[nt + a:nt + b], pt[nt + a:nt + b]
         lat_b = (y - by) * np.cos(bt) - (x - bx) * np.sin(bt)
         lat_m = (my - qy) * np.cos(qt) - (mx - qx) * np.sin(qt)
-        end = (float(lat_b[-1]), float(th[-1] - bt[-1]))
+        end = self._tick_error(b, x[-1], y[-1], th[-1])
         return np.concatenate([lat_b, lat_m]), end, (float(x[-1]), float(y[-1]), float(th[-1]))
 
     def _closing_line(self, pose, i, j, ka0, free, inherited=(0.0, 0.0)):
@@ -277,6 +314,8 @@ class _Fitter:
             return True
         q = int(self.q16[j] - self.q16[i])
         shift = COARSE_SHIFT if (q >> FINE_SHIFT) > MAX_SEGMENT_U else FINE_SHIFT
+        if shift == COARSE_SHIFT and abs(kb - ka) > COARSE_DKAPPA_MAX * (1 - 1e-9):
+            return False
         return abs(kb - ka) / (q / 65536) <= _SLOPE_MAX[shift] * (1 - 1e-9)
 
     def _segment(self, pose, i, ka, limit, free):
@@ -292,10 +331,7 @@ class _Fitter:
         if self.ticks is None:
             lat0, th0 = self._end_error(i, *pose)
         else:
-            px, py, pt = self.tick_plan
-            a = int(self.tick_of_node[i])
-            lat0 = (pose[1] - py[a]) * math.cos(pt[a]) - (pose[0] - px[a]) * math.sin(pt[a])
-            th0 = pose[2] - pt[a]
+            lat0, th0 = self._tick_error(int(self.tick_of_node[i]), *pose)
         bound = max(float(np.min(self.tol_nodes[i:i + m + 1])), abs(lat0) * (1 + 1e-9))
         tried = {}
 
@@ -409,7 +445,7 @@ class _Fitter:
                 pieces.append((i, j, ka, kb))
             u = self.s[i:j + 1] - self.s[i]
             x, y, th = _arc(pose, ka, kb, u[-1], u)
-            _, _, tick_pose = self._drive(pose, i, j, ka, kb)
+            _, end_error, tick_pose = self._drive(pose, i, j, ka, kb, pieces[-1] if self.quantise else None)
             self.done_starts.append(float(self.s[i]))
             self.done_ends.append(kb)
             if self.quantise and j == n - 1:
@@ -418,13 +454,19 @@ class _Fitter:
                 if self.ticks is None:
                     c, s_ = math.cos(self.th[j]), math.sin(self.th[j])
                     along = (x[-1] - self.x[j]) * c + (y[-1] - self.y[j]) * s_
-                else:           # at the last tick's end, where the previous run ended
+                else:
+                    # driven tick by tick, the segment ended at the tick boundary b (where the
+                    # previous run ended, maybe a little past the plan's end): how far the pose
+                    # there is ahead of the plan at the same distance is what the end is moved
+                    # back by (not the ticks' own overrun: that is the previous fit's, and adding
+                    # it fed each refit on its predecessor's)
                     px, py, pt = self.tick_plan
-                    e = len(self.ticks) - 1
-                    along = (tick_pose[0] - px[e]) * math.cos(pt[e]) + (tick_pose[1] - py[e]) * math.sin(pt[e]) \
-                        + self.s[j] - self.ticks[-1]
+                    e = int(self.tick_of_node[j])
+                    along = (tick_pose[0] - px[e]) * math.cos(pt[e]) + (tick_pose[1] - py[e]) * math.sin(pt[e])
                 seg = self._quantise(i, j, ka, kb, int(round(along * 65536)))
                 pieces[-1] = seg
+            if self.quantise:
+                pieces[-1] = replace(pieces[-1], end_error=(float(end_error[0]), float(end_error[1])))
             pose = tick_pose
             # the next one continues this one's end (no step at the joint), or starts on the
             # new value after a step of the plan
@@ -435,15 +477,19 @@ class _Fitter:
 
 
 def fit(plan: Plan, tol_mm: float, kappa_tol, breaks, jumps, kappa_max_per_mm: float,
-        start: int = 0, pose=None, kappa_start: float | None = None, ticks_mm=None) -> list[Piece]:
+        start: int = 0, pose=None, kappa_start: float | None = None, ticks_mm=None,
+        before: list[Piece] = ()) -> list[Piece]:
     """The pieces of the plan from node `start` (default: the whole plan, from its first pose):
     position tolerance tol_mm and curvature tolerance kappa_tol (each a number or one per node), no end curvature beyond
     kappa_max_per_mm, breaking at the plan nodes `breaks` and holding the curvature steps at
     `jumps`. `pose` and `kappa_start` continue a fit from a piece that ends at `start`;
     `ticks_mm`, a previous replay's tick boundaries, drives each segment tick by tick as the
-    executor will (then the last piece keeps its length: the run's end is the ticks')."""
-    return _Fitter(plan, tol_mm, kappa_tol, breaks, jumps, kappa_max_per_mm,
-                   ticks_mm=ticks_mm).run(start, pose, kappa_start)
+    executor will (then the last piece keeps its length: the run's end is the ticks');
+    `before`, the pieces a continued fit follows (the executor's look-ahead reads into them)."""
+    f = _Fitter(plan, tol_mm, kappa_tol, breaks, jumps, kappa_max_per_mm, ticks_mm=ticks_mm)
+    f.done_starts = [float(plan.s_mm[p.i]) for p in before]
+    f.done_ends = [p.kappa_end for p in before]
+    return f.run(start, pose, kappa_start)
 
 
 def n_min(plan: Plan, kappa_tol, breaks, samples: int = 33) -> int:
@@ -480,3 +526,19 @@ def n_min(plan: Plan, kappa_tol, breaks, samples: int = 33) -> int:
             i += best
             count += 1
     return count
+
+
+def tick_errors(plan: Plan, ticks_mm, x_mm, y_mm, heading_rad) -> tuple[np.ndarray, np.ndarray]:
+    """(lateral mm, heading rad) of poses at tick boundaries `ticks_mm` off the plan, as the
+    fit measures them (the heading against the plan's where the pose is along it)."""
+    f = _Fitter(plan, 1.0, 1.0, [], plan.jumps, 1.0, ticks_mm=ticks_mm)
+    px, py, pt = (a[:len(f.ticks)] for a in f.tick_plan)
+    c, s_ = np.cos(pt), np.sin(pt)
+    dx, dy = np.asarray(x_mm) - px, np.asarray(y_mm) - py
+    return dy * c - dx * s_, np.asarray(heading_rad) - pt - f.tick_kappa * (dx * c + dy * s_)
+
+
+def start_tick(plan: Plan, ticks_mm, node: int) -> int:
+    """The tick boundary a fit continued from `node` starts at (the first tick driven from it)."""
+    ticks = np.asarray(ticks_mm, dtype=float)
+    return int(np.searchsorted((ticks[:-1] + ticks[1:]) / 2, plan.s_mm[node], side="left"))

@@ -22,7 +22,7 @@ import numpy as np
 from . import board, identity, kinematics, sched, store, target
 from .codegen import render
 from .errors import ParamError, UserError
-from .fit import fit, n_min
+from .fit import CARRY_LOOK_MM, fit, n_min, start_tick, tick_errors
 from .kin import kin_lookup
 from .paths import Path, distance_along, spiral
 from .planner import PLANNERS, Plan
@@ -36,13 +36,15 @@ DEFAULT_TOLERANCE_MM = 0.05         # replay: distance from the planned path
 MIN_TOLERANCE_MM = 0.05             # the per-tick sampling alone reaches ~0.03 mm (docs/schedule.md)
 FIT_SHARE = 0.5                     # of it for the segments' shape; the rest for per-tick sampling
 CREEP_S = 0.1                       # the speed a run ends at: what the acceleration takes away in 0.1 s
-SPEED_PASSES = 6                    # the wheel check of the replay, then lower what it found, this often at most
+SPEED_PASSES = 6                    # the wheel check of the replay: lower what it found by 3 %, this often, then faster
 LEAD_MID_Q8 = 128                   # the replay reads the curvature at the middle of each tick's step
 LOOK_AHEAD_STEPS = 3                # a speed must suit the lead position and one late tick beyond its segment
 MATCH_WINDOW_MM = 50.0              # deviation: the planned path within this of the replay's s
 STOP_SNAP_MM = 50.0                 # the slow end may start this much earlier, at a kink of the plan
-REFIT_PASSES = 4                    # where the replay strays beyond the tolerance: refit, this often at most
+REFIT_PASSES = 10                   # where the replay strays beyond the tolerance: refit, this often at most
+PARTED_MM = 0.002                   # the replay this much further off than the fit expected: refit from there
 REFIT_WINDOW_MM = 100.0             # ...with the tolerances halved this far either side of it
+END_PASSES = 3                      # the run's end moved onto the plan's end, this often at most
 
 
 def speed_to_step_q12(speed_mm_s: float) -> int:
@@ -359,18 +361,28 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     # planner's curvature steps cannot be sampled at 50 Hz: with steps its first fit is kept,
     # else its closest, and the figure reported.
     refits = 0
-    ticks = first = best = None
+    ticks = first = best = restart = None
+    repaired_to = -1
+    kappa_max = int(table.kappa_max_q32)
     while True:
-        pieces = [within_table(p, int(table.kappa_max_q32))
-                  for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, int(table.kappa_max_q32) / 2**32,
-                               ticks_mm=ticks)]
+        if restart is None:
+            pieces = [within_table(p, kappa_max)
+                      for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, kappa_max / 2**32, ticks_mm=ticks)]
+        else:
+            node, pose, k0, prefix = restart
+            pieces = prefix + [within_table(p, kappa_max)
+                               for p in fit(pl, tol_nodes, kappa_tol, breaks, jumps, kappa_max / 2**32, start=node,
+                                            pose=pose, kappa_start=k0, ticks_mm=ticks, before=prefix)]
         segments, image = _speed_profile(robot, table, pl, pieces, cap, creep, path)
         rep = replay(image, path.pose0)
+        pieces, segments, image, rep = _end_on_plan(robot, table, pl, pieces, segments, image, rep, cap, creep, path)
         dev = replay_deviation_mm(rep, pl)
         over = dev > tolerance_mm
+        # the run ends where the plan ends: a miss there (short of it) counts as straying there
+        over[len(rep.s_q16) - 1] |= end_miss_mm(rep, pl) > tolerance_mm
         if first is None:
             first = (segments, image, rep, dev, refits)
-        if best is None or dev.max() < best[3].max():
+        if best is None or max(dev.max(), end_miss_mm(rep, pl)) < max(best[3].max(), end_miss_mm(best[2], pl)):
             best = (segments, image, rep, dev, refits)
         if not over.any():
             break
@@ -382,22 +394,88 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
             segments, image, rep, dev, refits = best          # its closest, reported
             break
         if refits == REFIT_PASSES:
+            # no input reaches this (the property tests, tests/test_schedule_inputs.py, hold it)
             worst = int(np.argmax(dev))
-            raise UserError(f"{path.option}: the schedule strays {dev[worst]:.4f} mm from the plan at s = "
-                            f"{deviation_s_mm(rep)[worst]:.1f} mm, beyond --tolerance-mm {tolerance_mm:g}, after "
-                            f"{REFIT_PASSES} refits (expected it within: a bug to report)")
-        if ticks is not None:           # tick by tick was not enough: tighter where it strayed
+            raise AssertionError(f"{path.option}: the schedule strays {dev[worst]:.4f} mm from the plan at s = "
+                                 f"{deviation_s_mm(rep)[worst]:.1f} mm (its end {end_miss_mm(rep, pl):.4f} mm from "
+                                 f"the plan's), beyond --tolerance-mm {tolerance_mm:g}, after {REFIT_PASSES} refits "
+                                 "(expected it within: a bug to report)")
+        restart = None
+        ticks_now = rep.s_q16 / 65536.0
+        if ticks is not None:
+            # where the replay first parts from what the fit expected (a grid the fit drove
+            # differs from the run's, or the fit's model of a segment from the executor's):
+            # the fit goes on from there, from the replay's own pose, on its ticks; what was
+            # before stays as it is, and with it its ticks
+            idx = _first_parted(pl, pieces, rep, ticks_now)
+            if idx is not None and pieces[idx].i > repaired_to:
+                p0 = pieces[idx]
+                repaired_to = p0.i
+                t0 = start_tick(pl, ticks_now, p0.i)
+                pose = (float(rep.x_mm[t0]), float(rep.y_mm[t0]), float(rep.heading_rad[t0]))
+                k0 = None if idx == 0 or p0.i in pl.jumps else pieces[idx - 1].kappa_end
+                restart = (p0.i, None if idx == 0 else pose, k0, pieces[:idx])
+        if ticks is not None and restart is None:   # tick by tick was not enough: tighter where it strayed
             near = np.zeros(len(s), dtype=bool)
             for a in np.unique(np.round(deviation_s_mm(rep)[over] / REFIT_WINDOW_MM)):
                 near |= np.abs(s - a * REFIT_WINDOW_MM) <= 1.5 * REFIT_WINDOW_MM
             tol_nodes = np.where(near, tol_nodes / 2, tol_nodes)
             kappa_tol = np.where(near, kappa_tol / 2, kappa_tol)
-        ticks = rep.s_q16 / 65536.0
+        ticks = ticks_now
         refits += 1
     image = _encode(robot, segments, rep.ticks, path)
     boundaries = np.concatenate([[0], np.cumsum([seg.length_q16 for seg in segments])]) / 65536
     return Schedule(robot, path, pl, speed, tolerance_mm, tuple(segments), image, rep, dev, boundaries,
                     n_min(pl, kappa_tol_plan, breaks), refits, table)
+
+
+def _first_parted(pl: Plan, pieces, rep: Replay, ticks_mm) -> int | None:
+    """The first piece at whose end the replay is off the plan by more than the fit expected
+    (lateral plus heading over CARRY_LOOK_MM, beyond PARTED_MM), or None."""
+    lat, head = tick_errors(pl, ticks_mm, rep.x_mm, rep.y_mm, rep.heading_rad)
+    for n, p in enumerate(pieces[:-1]):
+        t = start_tick(pl, ticks_mm, p.j)
+        if t >= len(lat):
+            return None
+        e_lat, e_head = p.end_error
+        if abs(lat[t] - e_lat) + abs(head[t] - e_head) * CARRY_LOOK_MM > PARTED_MM:
+            return n
+    return None
+
+
+def end_overrun_mm(rep: Replay, pl: Plan) -> float:
+    """How far the replay's last pose is past the plan's end, along the plan's last heading
+    (< 0: short of it)."""
+    th = float(pl.heading_rad[-1])
+    return float((rep.x_mm[-1] - pl.x_mm[-1]) * math.cos(th) + (rep.y_mm[-1] - pl.y_mm[-1]) * math.sin(th))
+
+
+def end_miss_mm(rep: Replay, pl: Plan) -> float:
+    """Distance from the replay's last pose to the plan's end."""
+    return float(math.hypot(rep.x_mm[-1] - pl.x_mm[-1], rep.y_mm[-1] - pl.y_mm[-1]))
+
+
+def _end_on_plan(robot, table, pl: Plan, pieces, segments, image, rep, cap, creep, path: Path):
+    """The run ends where the plan ends: the fit places the end from its model of the ticks;
+    what the replay then shows past (or short of) it comes off (or onto) the last segment's
+    length, a unit at a time, measured again, END_PASSES times at most. The last segment runs
+    at creep speed and ends exactly on its length (the executor clips the last tick), so
+    moving its end moves the run's end by as much along the path; the speeds stay."""
+    for _ in range(END_PASSES):
+        along = end_overrun_mm(rep, pl)
+        last = pieces[-1]
+        unit_mm = 2.0 ** (last.shift - 16)
+        du = int(round(along / unit_mm))
+        if du == 0 or not 0 < last.length_u - du <= sched.MAX_SEGMENT_U:
+            break
+        moved = within_table(replace(last, length_u=last.length_u - du), int(table.kappa_max_q32))
+        trial = pieces[:-1] + [moved]
+        segs, img = _speed_profile(robot, table, pl, trial, cap, creep, path)
+        r = replay(img, path.pose0)
+        if abs(end_overrun_mm(r, pl)) >= abs(along):
+            break
+        pieces, segments, image, rep = trial, segs, img, r
+    return pieces, segments, image, rep
 
 
 def deviation_s_mm(rep: Replay) -> np.ndarray:
@@ -412,20 +490,26 @@ def _speed_profile(robot, table, pl: Plan, pieces, cap, creep, path: Path):
     firmware's arithmetic at the curvature the firmware commands (its lead): where a wheel is
     over its limit, that segment and the one before it slow down, and again."""
     steps = _targets(robot, table, pl, pieces, cap, creep)
-    for _ in range(SPEED_PASSES):
+    n = 0
+    while True:
         segments = [Segment(p.length_u, st, p.kappa0_q32, p.slope, coarse=p.coarse) for p, st in zip(pieces, steps)]
         image = _encode(robot, segments, 0, path)
         over = _wheel_over(robot, table, image)
         if not over:
-            break
-        for n in over:
-            for k in (n - 1, n):
+            return segments, image
+        if all(steps[k] == 1 for m in over for k in (m - 1, m) if 0 <= k < len(steps)):
+            # the slowest step the format has is still too fast for a wheel there
+            raise UserError(f"{path.option}: even at the format's slowest speed ({TICK_HZ / 4096:.4f} mm/s) a wheel "
+                            f"exceeds motor.max_wheel_speed_mm_s ({robot.motor.max_wheel_speed_mm_s:g}) on segment "
+                            f"{over[0]} (expected a larger motor.max_wheel_speed_mm_s in {robot.path})")
+        # a little at first (the first passes settle the lead's look into the next segment),
+        # then by a quarter a pass: a bounded number of passes reaches the slowest step
+        num, den = (97, 100) if n < SPEED_PASSES else (3, 4)
+        n += 1
+        for m in over:
+            for k in (m - 1, m):
                 if 0 <= k < len(steps):
-                    steps[k] = max(1, steps[k] * 97 // 100)
-    else:
-        raise UserError(f"{path.option}: no speed profile keeps every wheel within motor.max_wheel_speed_mm_s "
-                        f"after {SPEED_PASSES} passes (expected a path the robot can drive: a bug to report)")
-    return segments, image
+                    steps[k] = max(1, steps[k] * num // den)
 
 
 # ---- what the schedule asks of the robot and the chip ----------------------------------------------

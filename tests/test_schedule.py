@@ -276,7 +276,7 @@ def test_refit_where_the_replay_strays(robot, monkeypatch):
 def test_a_replay_that_stays_beyond_the_tolerance_is_a_bug(robot, monkeypatch):
     real = S.replay_deviation_mm
     monkeypatch.setattr(S, "replay_deviation_mm", lambda rep, plan: real(rep, plan) + 1.0)
-    with pytest.raises(S.UserError, match="a bug to report"):
+    with pytest.raises(AssertionError, match="a bug to report"):
         S.schedule_for(robot, paths.lane_change(300, 1500))
     # the clamp planner's figure is reported instead
     sch = S.schedule_for(robot, paths.lane_change(300, 1500), "clamp")

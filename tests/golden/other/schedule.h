@@ -9,8 +9,8 @@
  * wheel limit 200 mm/s; control tick 50 Hz.
  *
  * Measured (bit-exact replay of sched.c, curvature read mid-tick, exact arc per tick, vs the
- * planned path in float): max deviation 0.0430 mm, RMS 0.0185 mm.
- * 44 segments, 682 bytes, 23412.828 mm, 196.30 s (9815 ticks).
+ * planned path in float): max deviation 0.0457 mm, RMS 0.0181 mm.
+ * 50 segments, 766 bytes, 23412.816 mm, 196.32 s (9816 ticks).
  * Departure from the ideal path 151.4 mm; infeasible 909.5 mm:
  *   curvature at 0.0 mm for 909.5 mm (peak 0.04132, limit 0.00356); back within 1 mm of the ideal path 1244 mm after it
  */
@@ -29,11 +29,11 @@
 
 /* The control tick the speeds are per (step_q16 = mm per tick * 2^16). */
 #define SCHEDULE_TICK_HZ 50
-#define SCHEDULE_SEGMENTS 44
-#define SCHEDULE_IMAGE_BYTES 682
-#define SCHEDULE_CRC16 13958U
+#define SCHEDULE_SEGMENTS 50
+#define SCHEDULE_IMAGE_BYTES 766
+#define SCHEDULE_CRC16 3451U
 /* Ticks the bit-exact replay takes at the planned speeds (no obstacle holds, no settle). */
-#define SCHEDULE_DURATION_TICKS 9815UL
+#define SCHEDULE_DURATION_TICKS 9816UL
 
 /* The schedule image, byte for byte what `schedule.bin` holds: checked between ticks after reset. */
 extern const uint8_t schedule_image[SCHEDULE_IMAGE_BYTES] CORE_CONST_DATA;

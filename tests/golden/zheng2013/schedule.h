@@ -9,8 +9,8 @@
  * wheel limit 200 mm/s; control tick 50 Hz.
  *
  * Measured (bit-exact replay of sched.c, curvature read mid-tick, exact arc per tick, vs the
- * planned path in float): max deviation 0.0308 mm, RMS 0.0124 mm.
- * 43 segments, 668 bytes, 20506.234 mm, 172.46 s (8623 ticks).
+ * planned path in float): max deviation 0.0318 mm, RMS 0.0093 mm.
+ * 53 segments, 808 bytes, 20506.082 mm, 172.46 s (8623 ticks).
  * Departure from the ideal path 129.6 mm; infeasible 1383.5 mm:
  *   curvature at 0.0 mm for 1383.5 mm (peak 0.04824, limit 0.003051); back within 1 mm of the ideal path 695 mm after it
  */
@@ -29,9 +29,9 @@
 
 /* The control tick the speeds are per (step_q16 = mm per tick * 2^16). */
 #define SCHEDULE_TICK_HZ 50
-#define SCHEDULE_SEGMENTS 43
-#define SCHEDULE_IMAGE_BYTES 668
-#define SCHEDULE_CRC16 11172U
+#define SCHEDULE_SEGMENTS 53
+#define SCHEDULE_IMAGE_BYTES 808
+#define SCHEDULE_CRC16 6688U
 /* Ticks the bit-exact replay takes at the planned speeds (no obstacle holds, no settle). */
 #define SCHEDULE_DURATION_TICKS 8623UL
 
