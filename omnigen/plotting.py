@@ -51,7 +51,8 @@ def schedule_png(sched) -> bytes:
     kinds = ((over_k, "tab:red", "infeasible: curvature beyond 1/radius_min"),
              (over_rate, "tab:orange", "infeasible: curvature rate beyond the servo slew"))
     for mask, colour, label in kinds:
-        for n, (a, b) in enumerate(planner._runs(mask)):
+        for n, (a, stop) in enumerate(planner._runs(mask)):
+            b = min(int(stop), len(path.s_mm) - 1)      # _runs' stop is exclusive: one on, to join, at most the end
             ax.plot(path.x_mm[a:b + 1], path.y_mm[a:b + 1], color=colour, lw=3.0, alpha=0.6,
                     label=label if n == 0 else None)
             if path.s_mm[b] - path.s_mm[a] < 0.01 * path.length_mm:    # too short to see: ringed
