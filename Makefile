@@ -15,7 +15,7 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup golden docs-schedule
+.PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup golden docs-schedule explore
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -51,6 +51,13 @@ test: setup
 # Inner loop: everything but the simavr runs.
 test-quick: setup
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile -m 'not simavr' $(PYTEST_ARGS)
+
+# The property tests over the input space (tests/test_schedule_inputs.py) with many examples:
+# EXPLORE_EXAMPLES of the per-run seed (printed; OMNIGEN_SEED=N repeats a run).
+EXPLORE_EXAMPLES ?= 2000
+explore: setup
+	OMNIGEN_EXPLORE=$(EXPLORE_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_schedule_inputs.py \
+	  -k this_run --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # Committed figures: regenerated only by this target.
 figures: setup

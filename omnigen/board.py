@@ -202,6 +202,9 @@ class FirmwareConfig:
         return self.sha256[:16]
 
 
+SETTLE_TICKS_MAX = 255                  # CONFIG_SETTLE_TICKS is a uint8_t
+
+
 def firmware_config(robot, table=None) -> FirmwareConfig:
     """The firmware's constants for `robot`. `table` (omnigen.tables.Table) supplies the
     straight-ahead OCRs, so they equal the generated tables' kin_lookup(0) by construction."""
@@ -211,6 +214,13 @@ def firmware_config(robot, table=None) -> FirmwareConfig:
                         f"{robot.mcu.f_cpu_hz} Hz (got {robot.mcu.baud}; expected a rate within "
                         f"±{protocol.UART_MAX_ERROR_PCT} %, e.g. 38400 or 250000)")
     _check_firmware_range(robot, "drive.max_speed_mm_s", robot.drive.max_speed_mm_s, DRIVE_SPEED_MAX_MM_S, "mm/s")
+    sv = robot.servo
+    settle_s = sv.dead_time_ms / 1000 + 2 * sv.max_deg / sv.slew_deg_per_s
+    if not settle_s * TICK_HZ <= SETTLE_TICKS_MAX:
+        # the settle before a run is a uint8 count of ticks
+        raise UserError(f"{robot.path}: servo.slew_deg_per_s: the servos take {settle_s:.4g} s to settle over their "
+                        f"range (dead time plus 2 x max_deg at the slew; got {sv.slew_deg_per_s:g} °/s; expected a "
+                        f"settle within the firmware's {SETTLE_TICKS_MAX / TICK_HZ:g} s)")
     ocr_lo, ocr_hi = servo_ocr_limits(robot)
     straight, origin = straight_ocrs(robot, table)
     st = kinematics.inverse(robot.geometry, [0.0])

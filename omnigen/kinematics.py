@@ -402,6 +402,11 @@ def radius_straight_mm(robot) -> float:
     zero = inverse(g, [0.0]).servo_deg[:, 0]
     miss = lambda k: float(np.max(np.abs(inverse(g, [k]).servo_deg[:, 0] - zero))) - half_tick_deg(robot)  # noqa: E731
     k_hi = 1.0 / radius_min_mm(robot)
+    if miss(k_hi) <= 0:
+        # even the tightest turn moves no servo half a PWM tick: the pulses cannot steer it
+        raise UserError(f"{robot.path}: servo.us_per_deg: the servos' whole turning range is below half a PWM "
+                        f"tick (got {robot.servo.us_per_deg:g} µs/° over servo.max_deg {robot.servo.max_deg:g}; "
+                        "expected a servo window wider than 0.25 µs of pulse)")
     from scipy.optimize import brentq
     return 1.0 / brentq(miss, 1e-12, k_hi, xtol=1e-18, rtol=4 * np.finfo(float).eps)
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import csv
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 
 import numpy as np
@@ -45,6 +45,9 @@ class Path:
     y_mm: np.ndarray
     heading_rad: np.ndarray     # unwrapped tangent direction
     kappa_per_mm: np.ndarray    # signed curvature, > 0 turns left
+    # the points a user gave (CSV waypoints, (N, 2) mm), drawn on plots and measured against
+    # the plan; None for a path given by a formula
+    waypoints_mm: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def length_mm(self) -> float:
@@ -445,9 +448,10 @@ def waypoints(csv_file: str, smoothing_mm: float = 0.0) -> Path:
     curve = ParametricCurve(der(0, 0), der(0, 1), der(1, 0), der(1, 1), der(2, 0), der(2, 1))
     name = FsPath(csv_file).name
     kind = {1: "straight segment", 2: "quadratic spline", 3: "cubic spline"}[degree]
-    return from_parametric(curve, 0.0, float(chord[-1]), param="csv_file", tname="chord length",
+    path = from_parametric(curve, 0.0, float(chord[-1]), param="csv_file", tname="chord length",
                            description=f"{len(pts)} waypoints from {name}, {kind}, smoothing "
                                        f"{smoothing_mm:g} mm")
+    return replace(path, waypoints_mm=pts)
 
 
 # ---- shared geometry ---------------------------------------------------------------------------------

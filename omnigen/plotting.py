@@ -35,6 +35,13 @@ def _png(fig, **savefig) -> bytes:
 
 
 # ---- a schedule ---------------------------------------------------------------------------------------
+def _waypoints(ax, path) -> None:
+    """The waypoints a user gave, on any plot of their path."""
+    w = getattr(path, "waypoints_mm", None)
+    if w is not None:
+        ax.plot(w[:, 0], w[:, 1], "D", ms=4, mfc="none", mec="tab:purple", mew=1.0, label="waypoints")
+
+
 def schedule_png(sched) -> bytes:
     """The analogue of the paper's Fig. 7: ideal vs scheduled path, infeasible stretches marked,
     and curvature along the path below. Legends sit below their axes, off the data, and name
@@ -60,6 +67,7 @@ def schedule_png(sched) -> bytes:
                 ax.plot(path.x_mm[m], path.y_mm[m], "o", ms=9, mfc="none", mec=colour, mew=1.5)
     ax.plot(rep.x_mm, rep.y_mm, color="tab:blue", lw=1.0, label=f"scheduled ({pl.planner}), bit-exact replay")
     ax.plot(rep.x_mm[0], rep.y_mm[0], "ko", ms=4, label="start")
+    _waypoints(ax, path)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
@@ -67,7 +75,8 @@ def schedule_png(sched) -> bytes:
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2, fontsize=8, frameon=False)
     ax.set_title(f"{path.description}\nplanner {pl.planner}: departure {rpt['departure_mm']:.1f} mm, "
                  f"deviation max {rpt['max_deviation_mm']:.3f} mm (RMS {rpt['rms_deviation_mm']:.3f}); "
-                 f"{rpt['segments']} segments, {rpt['bytes']} bytes", fontsize=9)
+                 f"{rpt['segments']} segments, {rpt['bytes']} bytes"
+                 + (f"\n{sched.waypoint_note()}" if sched.waypoint_note() else ""), fontsize=9)
 
     kmax = pl.limits.kappa_max_per_mm
     ideal_k = np.interp(pl.ideal_s_mm, path.s_mm, path.kappa_per_mm)
@@ -128,6 +137,7 @@ def sim_png(results, sched) -> bytes:
     plan, ideal = sched.plan, sched.plan.ideal
     ax_ideal.plot(ideal.x_mm, ideal.y_mm, "k-", lw=1, label="ideal path")
     ax_ideal.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b--", lw=1, label=f"planned ({plan.planner})")
+    _waypoints(ax_ideal, ideal)
     ax_ideal.set_title("(a) ideal and planned path")
     ax_driven.plot(plan.chassis_x_mm, plan.chassis_y_mm, "b-", lw=2.5, alpha=0.25, label="planned")
     for res, style in zip(results, ("r-", "g--", "m:")):

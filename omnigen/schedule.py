@@ -44,6 +44,7 @@ STOP_SNAP_MM = 50.0                 # the slow end may start this much earlier, 
 REFIT_PASSES = 10                   # where the replay strays beyond the tolerance: refit, this often at most
 PARTED_MM = 0.002                   # the replay this much further off than the fit expected: refit from there
 REFIT_WINDOW_MM = 100.0             # ...with the tolerances halved this far either side of it
+MAX_RUN_S = 3600.0                  # the longest run a schedule may describe (an hour)
 END_PASSES = 3                      # the run's end moved onto the plan's end, this often at most
 
 
@@ -214,8 +215,30 @@ class Schedule(ScheduleFigures):
         return (float(pl.distance_to_ideal_mm[i]), float(pl.s_mm[i]), float(pl.chassis_x_mm[i]),
                 float(pl.chassis_y_mm[i]))
 
+    def waypoint_departures_mm(self) -> np.ndarray | None:
+        """Per waypoint the user gave: its distance from the planned path of the chassis
+        centre (None for a path without waypoints)."""
+        w = self.path.waypoints_mm
+        if w is None:
+            return None
+        from .paths import distance_to_polyline
+        return np.asarray(distance_to_polyline(w[:, 0], w[:, 1], self.plan.chassis_x_mm, self.plan.chassis_y_mm))
+
+    def waypoint_note(self) -> str | None:
+        """One phrase when a waypoint is more than FOLLOW_MM off the plan."""
+        d = self.waypoint_departures_mm()
+        if d is None or not (d > FOLLOW_MM).any():
+            return None
+        i = int(np.argmax(d))
+        return (f"{int(np.sum(d > FOLLOW_MM))} of {len(d)} waypoints more than {FOLLOW_MM:g} mm off the plan "
+                f"(waypoint {i + 1} by {d[i]:.1f} mm)")
+
     def report(self) -> dict:
         """The `--json` contract of `omnigen schedule`."""
+        d = self.waypoint_departures_mm()
+        extra = {} if d is None else {
+            "waypoint_departure_mm": round(float(np.max(d)), 3),
+            "waypoints_off": [int(i) + 1 for i in np.flatnonzero(d > FOLLOW_MM)]}
         return {"planner": self.plan.planner, "segments": len(self.segments), "bytes": len(self.image),
                 "length_mm": round(self.length_mm, 3), "duration_s": round(self.duration_s, 3),
                 "max_deviation_mm": round(float(np.max(self.deviation_mm)), 4),
@@ -223,7 +246,7 @@ class Schedule(ScheduleFigures):
                 "infeasible_mm": round(self.plan.infeasible_mm, 3),
                 "departure_mm": round(self.plan.departure_mm, 3),
                 "departure_at_mm": [round(v, 1) for v in self.departure_at()[1:]],
-                "n_min": self.n_min, "refits": self.refits}
+                "n_min": self.n_min, "refits": self.refits, **extra}
 
 
 def check_speed(robot, speed_mm_s: float | None) -> float:
@@ -348,6 +371,7 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
     kinks = kinks[(kinks <= stop_node) & (s[kinks] >= s[stop_node] - STOP_SNAP_MM) & (s[kinks] >= pl.length_mm / 2)]
     if len(kinks):
         stop_node = int(kinks[-1])
+    _check_duration(robot, pl, cap, creep, speed, path)
     jumps = pl.jumps.tolist()
     breaks = [stop_node] + jumps
     # the curvature tolerance binds the segments' lengths, not this: a looser --tolerance-mm
@@ -476,6 +500,27 @@ def _end_on_plan(robot, table, pl: Plan, pieces, segments, image, rep, cap, cree
             break
         pieces, segments, image, rep = trial, segs, img, r
     return pieces, segments, image, rep
+
+
+def run_estimate_s(robot, pl: Plan, cap, creep_mm_s: float, speed_mm_s: float) -> float:
+    """About how long the run takes: the speed envelope (ramps up from rest and down to creep
+    at the robot's acceleration, the wheels' caps), never below the format's slowest step."""
+    s = pl.s_mm
+    a = robot.drive.accel_mm_s2
+    env = envelope_mm_s(s, np.minimum(cap, speed_mm_s), creep_mm_s, a)
+    v = np.maximum(np.minimum(env, np.sqrt(2 * a * s) + creep_mm_s), TICK_HZ / 4096)
+    return float(np.sum(np.diff(s) / ((v[:-1] + v[1:]) / 2)))
+
+
+def _check_duration(robot, pl: Plan, cap, creep_mm_s: float, speed_mm_s: float, path: Path) -> None:
+    """A run longer than MAX_RUN_S is refused before any fit: its replay alone would take
+    minutes, and no robot runs a schedule for hours."""
+    t = run_estimate_s(robot, pl, cap, creep_mm_s, speed_mm_s)
+    if t > MAX_RUN_S:
+        raise UserError(f"{path.option}: the run would take about {t:.0f} s at these speeds ({pl.length_mm:.0f} mm at "
+                        f"up to {speed_mm_s:g} mm/s, drive.accel_mm_s2 {robot.drive.accel_mm_s2:g}), beyond the "
+                        f"{MAX_RUN_S:g} s a schedule may last (expected a shorter path, or a higher speed or "
+                        "acceleration)")
 
 
 def deviation_s_mm(rep: Replay) -> np.ndarray:

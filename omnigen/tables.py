@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kin, kinematics, target
+from . import kin, kinematics, sched, target
 from .chassis import LAYOUT, MODULES
 from .codegen import render
 from .errors import ParamError, UserError
@@ -371,9 +371,42 @@ class _Evaluator:
                 "ratio_max": float(np.max(np.abs(rat - ideal_r))), "samples": int(kq.size)}
 
 
+# The tightest turn a robot may have at most: beyond it the tables' curvature range is a few
+# LSB of kappa_q32 (a km's radius is 4295), and the robot steers nothing worth a schedule.
+RADIUS_MIN_MAX_MM = 1e6
+
+
+def steering_radius_min_mm(robot) -> float:
+    """kinematics.radius_min_mm, or one line naming the robot file when its geometry and servo
+    window leave no turning range the tables and the schedule format can hold."""
+    g, sv = robot.geometry, robot.servo
+    values = (f"pivot_distance_mm {g.pivot_distance_mm:g}, pivot_angle_deg {g.pivot_angle_deg:g}, link_mm "
+              f"{g.link_mm:g}, servo.max_deg {sv.max_deg:g}")
+    try:
+        with np.errstate(all="ignore"):
+            r = float(kinematics.radius_min_mm(robot))
+    except (ValueError, ZeroDivisionError, FloatingPointError, OverflowError):
+        r = math.nan
+    if not math.isfinite(r) or r > RADIUS_MIN_MAX_MM:
+        raise UserError(f"{robot.path}: servo.max_deg: leaves the robot no turning range (got {values}: "
+                        + ("no curvature found" if not math.isfinite(r) else f"radius_min {r:.4g} mm")
+                        + f"; expected a geometry and servo window whose tightest turn is <= {RADIUS_MIN_MAX_MM:g} mm)")
+    with np.errstate(all="ignore"):
+        st = kinematics.inverse(g, [0.0, 1.0 / r]).servo_deg
+    swing_us = float(np.max(np.abs(st[:, 1] - st[:, 0]))) * sv.us_per_deg
+    if not swing_us >= 2 * TICK_US:
+        raise UserError(f"{robot.path}: servo.max_deg: the servos' whole turning range is {swing_us:.3g} µs of pulse "
+                        f"(got {values}, us_per_deg {sv.us_per_deg:g}; expected at least two PWM ticks, "
+                        f"{2 * TICK_US:g} µs)")
+    if 1.0 / r > sched.KAPPA_LIMIT_Q32 / 2**32:
+        raise UserError(f"{robot.path}: geometry.pivot_distance_mm: a turn tighter than the schedule format's "
+                        f"(got {values}: radius_min {r:.4g} mm; expected >= {2**32 / sched.KAPPA_LIMIT_Q32:g} mm)")
+    return r
+
+
 def check_radius_min(robot, radius_min_mm: float | None) -> float:
     """The table's radius_min: the geometric one by default; a smaller one is refused."""
-    geometric = kinematics.radius_min_mm(robot)
+    geometric = steering_radius_min_mm(robot)
     if radius_min_mm is None:
         return geometric
     if not math.isfinite(radius_min_mm) or radius_min_mm <= 0:
