@@ -455,6 +455,15 @@ def waypoints(csv_file: str, smoothing_mm: float = 0.0) -> Path:
 
 
 # ---- shared geometry ---------------------------------------------------------------------------------
+def reverse(path: Path) -> Path:
+    """The same curve driven the other way, from its end to its start (forwards, the heading
+    turned by 180°, the curvature's sign flipped)."""
+    s = path.length_mm - path.s_mm[::-1]
+    w = None if path.waypoints_mm is None else path.waypoints_mm[::-1].copy()
+    return Path(path.description + ", reversed", path.option, s, path.x_mm[::-1].copy(), path.y_mm[::-1].copy(),
+                path.heading_rad[::-1] + math.pi, -path.kappa_per_mm[::-1], w)
+
+
 def integrate_arcs(step_mm, kappa_nodes, pose0, per_step=None):
     """Poses after each step of an arc-length grid, each step an exact arc.
 

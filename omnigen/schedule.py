@@ -686,3 +686,47 @@ def default_path(robot) -> Path:
 def default_files(robot, source_name: str | None = None) -> dict[str, str | bytes]:
     """The default schedule's files (spiral, 5 turns, track planner, the robot's max speed)."""
     return render_schedule(schedule_for(robot, default_path(robot)), source_name)
+
+
+# ---- the planned poses, exported ------------------------------------------------------------------------
+EXPORT_STEP_MM = 10.0
+EXPORT_COLUMNS = ("s_mm", "x_mm", "y_mm", "heading_deg", "kappa_per_mm", "speed_mm_s", "t_s")
+
+
+def export_poses(sch: Schedule, step_mm: float = EXPORT_STEP_MM) -> dict[str, np.ndarray]:
+    """The planned poses every step_mm along the plan (and at its end): the chassis centre's
+    position, the heading, the planned curvature, and the speed and time of the replay there
+    (the schedule's s is the plan's to a fraction of a mm)."""
+    pl, rep = sch.plan, sch.replay
+    s = np.arange(0.0, pl.length_mm, step_mm)
+    s = np.append(s, pl.length_mm) if len(s) == 0 or s[-1] < pl.length_mm else s
+    s_rep = rep.s_q16 / 65536.0
+    t_rep = np.arange(len(s_rep)) / TICK_HZ
+    speed_tick = np.concatenate([rep.ds_q16 / 65536.0 * TICK_HZ, [0.0]])    # per tick boundary: the next tick's
+    at = np.clip(np.searchsorted(s_rep, s, side="right") - 1, 0, len(s_rep) - 1)
+    return {"s_mm": s,
+            "x_mm": np.interp(s, pl.s_mm, pl.chassis_x_mm), "y_mm": np.interp(s, pl.s_mm, pl.chassis_y_mm),
+            "heading_deg": np.degrees(np.interp(s, pl.s_mm, pl.heading_rad)),
+            "kappa_per_mm": np.interp(s, pl.s_mm, pl.kappa_per_mm),
+            "speed_mm_s": speed_tick[at], "t_s": np.interp(s, s_rep, t_rep)}
+
+
+def export_text(sch: Schedule, suffix: str) -> str:
+    """export_poses as CSV (a header of EXPORT_COLUMNS) or GeoJSON (a FeatureCollection: the
+    path as a LineString, each pose a Point with the rest as properties; coordinates in mm)."""
+    import json
+    cols = export_poses(sch)
+    rows = list(zip(*(cols[c] for c in EXPORT_COLUMNS)))
+    if suffix == ".csv":
+        lines = [",".join(EXPORT_COLUMNS)]
+        lines += [",".join(f"{v:.6g}" if c in ("kappa_per_mm",) else f"{v:.3f}" for c, v in zip(EXPORT_COLUMNS, r))
+                  for r in rows]
+        return "\n".join(lines) + "\n"
+    line = {"type": "Feature", "geometry": {"type": "LineString",
+                                            "coordinates": [[round(r[1], 3), round(r[2], 3)] for r in rows]},
+            "properties": {"name": sch.path.description, "units": "mm", "step_mm": EXPORT_STEP_MM}}
+    points = [{"type": "Feature", "geometry": {"type": "Point", "coordinates": [round(r[1], 3), round(r[2], 3)]},
+               "properties": {c: (float(f"{v:.6g}") if c == "kappa_per_mm" else round(float(v), 3))
+                              for c, v in zip(EXPORT_COLUMNS, r) if c not in ("x_mm", "y_mm")}}
+              for r in rows]
+    return json.dumps({"type": "FeatureCollection", "features": [line, *points]}, allow_nan=False) + "\n"

@@ -23,6 +23,7 @@ from ..room import load_room, parse_room_mm
 from ..schedule import (
     DEFAULT_TOLERANCE_MM,
     departure_note,
+    export_text,
     render_schedule,
     scale_note,
     schedule_for,
@@ -60,6 +61,9 @@ def register(sub) -> None:
                         "default: write nothing)")
     p.add_argument("--plot", metavar="FILE.png",
                    help="plot ideal vs scheduled path and curvature along it, as PNG (default: no plot)")
+    p.add_argument("--export", metavar="FILE.csv|FILE.geojson",
+                   help="write the planned poses every 10 mm (s_mm, x_mm, y_mm, heading_deg, kappa_per_mm, "
+                        "speed_mm_s, t_s) as CSV or GeoJSON in mm (default: none)")
     p.add_argument("--json", action="store_true", help="print the JSON report only (default: a text report)")
     p.set_defaults(func=run)
 
@@ -110,6 +114,8 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
     add("--coverage", choices=("spiral", "rows", "crab-rows", "best"),
                    help="with a room: the coverage strategy; best: the highest coverage without collision "
                         "(default best)")
+    add("--reverse", action="store_true",
+        help="drive the path the other way, from its end to its start (default: from its start)")
     add("--planner", choices=("track", "clamp"), default="track",
                    help="track (the default): a curvature-limited follower that rejoins the ideal path; "
                         "clamp: the paper's rule (radius_min / straight), open loop")
@@ -216,6 +222,8 @@ def path_from_args(args, robot):
             path = paths.polar(args.r, need("theta_range"))
         else:
             path = paths.waypoints(args.csv, args.smoothing_mm if args.smoothing_mm is not None else 0.0)
+    if getattr(args, "reverse", False):
+        path = paths.reverse(path)
     return replace(path, option=src)       # later messages (the schedule's) name the option
 
 
@@ -235,7 +243,7 @@ def room_from_args(args):
         return None
     src = option_name(args, rooms[0])
     others = [d for d in (*ROOM_SOURCES, *SOURCES, "spacing_mm", "turns", "length_mm", "x_range", "t_range",
-                          "theta_range", "smoothing_mm") if d != rooms[0] and _given(args, d)]
+                          "theta_range", "smoothing_mm", "reverse") if d != rooms[0] and _given(args, d)]
     if others:
         raise UserError(f"{option_name(args, others[0])}: conflicts with {src} (got a room and another path "
                         "option; expected one path source)")
@@ -354,10 +362,23 @@ def _room_report(cs, written) -> str:
     return "\n".join(lines + [f"wrote {p}" for p in written])
 
 
+def _check_export(args, out):
+    """--export FILE.csv or FILE.geojson, checked as any output file before the work."""
+    value = getattr(args, "export", None)
+    if value is None:
+        return None
+    suffix = Path(value).suffix.lower()
+    if suffix not in (".csv", ".geojson"):
+        raise UserError(f"{option_name(args, 'export')}: not a CSV or GeoJSON file name (got {value!r}; expected "
+                        "FILE.csv or FILE.geojson)")
+    return check_out_file(args, "export", suffix, created=out)
+
+
 def run(args) -> int:
 
     out = check_out_dir(args, "out")                    # before any work: a bad name costs nothing
     plot = check_out_file(args, "plot", ".png", created=out)
+    export = _check_export(args, out)
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
     room = isinstance(sched, CoverSchedule)
@@ -367,6 +388,11 @@ def run(args) -> int:
         outputs.append(("out", out, render_schedule(sched, source_name_for(args.robot)), True))
     if plot is not None:
         outputs.append(("plot", plot.parent, {plot.name: plotting.room_schedule_png(sched) if room else plotting.schedule_png(sched)}, False))
+    if export is not None:
+        if room:
+            raise UserError(f"{option_name(args, 'export')}: does not apply to a room (got it with a room; expected "
+                            "a path source)")
+        outputs.append(("export", export.parent, {export.name: export_text(sched, export.suffix.lower())}, False))
     written = write_outputs(args, outputs) if outputs else []
     if args.json:
         print_json(sched.report())

@@ -1,0 +1,69 @@
+"""Waypoints as a user means them: drawn and measured, any user path reversed, the plan
+exported (CSV / GeoJSON in mm)."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from omnigen import paths, resources, robot as robot_mod, schedule as S
+
+from conftest import assert_one_error_line, run_omnigen
+
+PATHS = Path(__file__).parent / "paths"
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return robot_mod.load(resources.default_robot())
+
+
+def test_a_waypoint_off_the_plan_is_reported(robot):
+    sch = S.schedule_for(robot, paths.waypoints(str(PATHS / "hairpin.csv")))
+    r = sch.report()
+    d = sch.waypoint_departures_mm()
+    assert len(d) == 9 and r["waypoint_departure_mm"] == pytest.approx(float(d.max()), abs=1e-3)
+    assert r["waypoints_off"] == [i + 1 for i in range(9) if d[i] > 1.0] and r["waypoints_off"]
+    assert "waypoints more than 1 mm off the plan" in sch.waypoint_note()
+    # a path without waypoints has no such keys
+    assert "waypoints_off" not in S.schedule_for(robot, paths.line(500.0)).report()
+
+
+def test_reverse_drives_the_curve_from_its_end(robot):
+    fwd = paths.explicit("100*sin(x/200)", "0:1000")
+    back = paths.reverse(fwd)
+    assert back.pose0[:2] == pytest.approx((fwd.x_mm[-1], fwd.y_mm[-1]))
+    assert np.allclose(back.kappa_per_mm, -fwd.kappa_per_mm[::-1])
+    assert back.length_mm == pytest.approx(fwd.length_mm) and back.s_mm[0] == 0
+    sch = S.schedule_for(robot, back)
+    assert float(np.max(sch.deviation_mm)) <= sch.tolerance_mm
+    assert np.hypot(sch.replay.x_mm[-1] - fwd.x_mm[0], sch.replay.y_mm[-1] - fwd.y_mm[0]) < 20.0
+
+
+def test_reverse_does_not_apply_to_a_room():
+    assert_one_error_line(run_omnigen("schedule", "--room-mm", "2000x1500", "--reverse"), "--reverse", "room")
+
+
+def test_export_csv_and_geojson(tmp_path):
+    c, g = tmp_path / "p.csv", tmp_path / "p.geojson"
+    run_omnigen("schedule", "--lane-change-mm", "300", "--length-mm", "1500", "--export", c, check=True)
+    run_omnigen("schedule", "--lane-change-mm", "300", "--length-mm", "1500", "--export", g, check=True)
+    rows = list(csv.DictReader(c.open()))
+    assert list(rows[0]) == list(S.EXPORT_COLUMNS)
+    s = np.array([float(r["s_mm"]) for r in rows])
+    assert np.allclose(np.diff(s)[:-1], 10.0) and s[-1] > 1500
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert np.all(np.diff(t) > 0) and max(float(r["speed_mm_s"]) for r in rows) <= 120.0 + 1e-6
+    doc = json.loads(g.read_text())
+    line, *points = doc["features"]
+    assert line["geometry"]["type"] == "LineString" and len(points) == len(rows)
+    assert points[5]["properties"]["s_mm"] == pytest.approx(50.0)
+
+
+def test_export_names_a_bad_file_and_writes_nothing(tmp_path):
+    proc = run_omnigen("schedule", "--line-mm", "500", "--export", tmp_path / "p.txt", "--out", tmp_path / "o")
+    assert_one_error_line(proc, "--export", "FILE.csv or FILE.geojson")
+    assert not (tmp_path / "o").exists()
