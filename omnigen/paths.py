@@ -455,6 +455,55 @@ def waypoints(csv_file: str, smoothing_mm: float = 0.0) -> Path:
 
 
 # ---- shared geometry ---------------------------------------------------------------------------------
+def fillet_waypoints(csv_file: str, radius_mm: float) -> Path:
+    """CSV waypoints joined as a polyline whose corners are circular arcs of radius_mm, each
+    tangent to both legs (a corner's arc starts radius * tan(turn / 2) before the waypoint):
+    straight legs, no overshoot between sparse points. The path passes within
+    radius * (1 / cos(turn / 2) - 1) of each inner waypoint and through the first and last."""
+    if not (math.isfinite(radius_mm) and radius_mm > 0):
+        raise ParamError("radius_mm", f"not a positive radius (got {radius_mm!r}; expected > 0 mm)", radius_mm)
+    pts = read_waypoints(csv_file)
+    legs = np.diff(pts, axis=0)
+    length = np.hypot(legs[:, 0], legs[:, 1])
+    heading = np.arctan2(legs[:, 1], legs[:, 0])
+    turn = (np.diff(heading) + math.pi) % (2 * math.pi) - math.pi        # signed, > 0 turns left
+    if np.any(np.abs(np.abs(turn) - math.pi) < 1e-9):
+        i = int(np.argmax(np.abs(np.abs(turn) - math.pi) < 1e-9)) + 1
+        raise ParamError("csv_file", f"{csv_file}: waypoint {i + 1} turns back on its leg (got a 180° corner; "
+                         "expected a corner a fillet can round)")
+    cut = radius_mm * np.tan(np.abs(turn) / 2)                            # tangent length either side
+    room = np.concatenate([[0.0], cut]) + np.concatenate([cut, [0.0]])    # per leg: both ends' cuts
+    if np.any(room > length * (1 + 1e-9)):
+        i = int(np.argmax(room > length * (1 + 1e-9)))
+        raise ParamError("radius_mm", f"the fillets at leg {i + 1} (waypoints {i + 1}-{i + 2}, {length[i]:.1f} mm) need "
+                         f"{room[i]:.1f} mm of it (got {radius_mm:g}; expected a radius whose fillets fit the "
+                         "legs, or waypoints further apart)", radius_mm)
+    # curvature along the path: straight, arc, straight, ... (piecewise constant)
+    pieces = []
+    for i in range(len(length)):
+        pieces.append((length[i] - room[i], 0.0))
+        if i < len(turn):
+            pieces.append((radius_mm * abs(turn[i]), math.copysign(1.0 / radius_mm, turn[i])))
+    pieces = [(a, k) for a, k in pieces if a > 0]
+    ends = np.cumsum([a for a, _ in pieces])
+    total = float(ends[-1])
+    _check_length(total, "csv_file")
+    n = sample_count(total)
+    s = np.linspace(0.0, total, n)
+    # the curvature's exact integral: each step turns by what the pieces it spans turn
+    knots = np.concatenate([[0.0], ends])
+    turned = np.concatenate([[0.0], np.cumsum([a * k for a, k in pieces])])
+    heading_at = np.interp(s, knots, turned)
+    per_step = np.diff(heading_at) / np.diff(s)
+    idx = np.clip(np.searchsorted(ends, s, side="right"), 0, len(pieces) - 1)
+    kappa = np.array([pieces[j][1] for j in idx])
+    x, y, th = integrate_arcs(np.diff(s), kappa, (float(pts[0, 0]), float(pts[0, 1]), float(heading[0])),
+                              per_step=per_step)
+    name = FsPath(csv_file).name
+    return Path(f"{len(pts)} waypoints from {name}, fillets of radius {radius_mm:g} mm", "csv_file", s, x, y, th,
+                kappa, pts)
+
+
 def reverse(path: Path) -> Path:
     """The same curve driven the other way, from its end to its start (forwards, the heading
     turned by 180°, the curvature's sign flipped)."""

@@ -210,7 +210,14 @@ def waypoints(draw, scale: float) -> list[tuple[float, float]]:
 
 @st.composite
 def path_args(draw) -> tuple[list[str], list | None]:
-    """(argv of the path options, CSV waypoints or None): the argv names the CSV as {csv}."""
+    """(argv of the path options, CSV waypoints or None): the argv names the CSV as {csv};
+    any of them driven the other way now and then (--reverse)."""
+    argv, pts = draw(_path_args())
+    return (argv + ["--reverse"] if draw(st.integers(0, 4)) == 0 else argv), pts
+
+
+@st.composite
+def _path_args(draw) -> tuple[list[str], list | None]:
     scale = draw(scales)
     kind = draw(st.sampled_from(("spiral", "circle", "line", "figure8", "lane", "y", "parametric", "polar",
                                  "ellipse", "csv")))
@@ -241,6 +248,12 @@ def path_args(draw) -> tuple[list[str], list | None]:
         return ["--x", f"{a!r}*cos(t)", "--y", f"{b!r}*sin(t)", "--t-range", "0:2*pi"], None
     pts = draw(waypoints(scale))
     args = ["--csv", "{csv}"]
-    if draw(st.integers(0, 3)) == 0:
+    corners = draw(st.sampled_from(("default", "spline", "fillet")))
+    if corners != "default":
+        args += ["--corners", corners]
+    if corners == "fillet":
+        if draw(st.booleans()):
+            args += ["--corner-radius-mm", _f(draw(st.floats(50, 3000)) * max(scale, 0.1))]
+    elif draw(st.integers(0, 3)) == 0:
         args += ["--smoothing-mm", _f(draw(st.floats(0, 20)) * scale)]
     return args, pts

@@ -67,3 +67,28 @@ def test_export_names_a_bad_file_and_writes_nothing(tmp_path):
     proc = run_omnigen("schedule", "--line-mm", "500", "--export", tmp_path / "p.txt", "--out", tmp_path / "o")
     assert_one_error_line(proc, "--export", "FILE.csv or FILE.geojson")
     assert not (tmp_path / "o").exists()
+
+
+def test_fillets_keep_the_legs_straight_and_inside():
+    f = str(PATHS / "rectangle.csv")
+    fil = paths.fillet_waypoints(f, 400.0)
+    spl = paths.waypoints(f)
+    # the fillet path ends on the last waypoint, never leaves the polyline's box; the spline bulges
+    assert np.hypot(fil.x_mm[-1] - 0.0, fil.y_mm[-1] - 200.0) < 0.01
+    assert fil.x_mm.min() > -1e-3 and fil.x_mm.max() < 1500 + 1e-3 and fil.y_mm.max() < 1000 + 1e-3
+    assert spl.x_mm.max() > 1500 + 20 or spl.y_mm.max() > 1000 + 20 or spl.x_mm.min() < -20
+    # straight legs and arcs of exactly 1/R between them
+    assert set(np.round(np.unique(np.abs(fil.kappa_per_mm)) * 400, 9)) == {0.0, 1.0}
+    assert np.all(np.abs(np.diff(fil.heading_rad)) < 1.0 / 400 * fil.spacing_mm * (1 + 1e-9))
+
+
+def test_corner_radius_checked_against_radius_min_and_the_legs(tmp_path):
+    f = PATHS / "rectangle.csv"
+    assert_one_error_line(run_omnigen("schedule", "--csv", f, "--corners", "fillet", "--corner-radius-mm", "100"),
+                          "--corner-radius-mm", "radius_min 327.28")
+    assert_one_error_line(run_omnigen("schedule", "--csv", f, "--corners", "fillet", "--corner-radius-mm", "700"),
+                          "--corner-radius-mm", "leg 2")
+    assert_one_error_line(run_omnigen("schedule", "--line-mm", "500", "--corners", "fillet"), "--corners", "--csv")
+    proc = run_omnigen("schedule", "--csv", f, "--corners", "fillet", "--json", check=True)
+    r = json.loads(proc.stdout)
+    assert r["max_deviation_mm"] <= 0.05 and r["waypoints_off"]        # the corners are cut by the fillets

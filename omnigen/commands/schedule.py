@@ -106,6 +106,12 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
                    help="waypoints x_mm,y_mm joined by a cubic smoothing spline (default: none)")
     add("--smoothing-mm", type=finite_float, metavar="MM",
                    help="CSV: allowed RMS distance from the waypoints (default 0: through every one)")
+    add("--corners", choices=("spline", "fillet"),
+        help="CSV: spline (the default) joins the waypoints by a smooth spline; fillet: straight legs, "
+             "each corner a circular arc of --corner-radius-mm")
+    add("--corner-radius-mm", type=finite_float, metavar="R",
+        help="CSV with --corners fillet: the corners' radius, at least the robot's radius_min (default: "
+             "radius_min + 1 %%, rounded up to the mm)")
     add("--room-mm", metavar="WxH",
                    help="cover a W x H mm rectangular room, corners (0, 0) and (W, H) (default: none)")
     add("--room", metavar="FILE",
@@ -194,6 +200,11 @@ def path_from_args(args, robot):
         stray("theta_range", "--r")
     if source != "csv":
         stray("smoothing_mm", "--csv")
+        stray("corners", "--csv")
+    if getattr(args, "corners", None) != "fillet":
+        stray("corner_radius_mm", "--csv --corners fillet")
+    if getattr(args, "corners", None) == "fillet":
+        stray("smoothing_mm", "--corners spline")
 
     def need(dest: str):
         value = getattr(args, dest)
@@ -220,11 +231,33 @@ def path_from_args(args, robot):
             path = paths.parametric(args.x, need("y"), need("t_range"))
         elif source == "r":
             path = paths.polar(args.r, need("theta_range"))
+        elif getattr(args, "corners", None) == "fillet":
+            path = _fillet_path(args, robot)
         else:
             path = paths.waypoints(args.csv, args.smoothing_mm if args.smoothing_mm is not None else 0.0)
     if getattr(args, "reverse", False):
         path = paths.reverse(path)
     return replace(path, option=src)       # later messages (the schedule's) name the option
+
+
+# the default fillet: 1 % wider than radius_min (the planner keeps its curvature a few servo
+# ticks inside 1/radius_min), rounded up to the mm
+FILLET_MARGIN = 1.01
+
+
+def _fillet_path(args, robot):
+    """--csv FILE --corners fillet [--corner-radius-mm R]: R at least radius_min (the robot
+    cannot turn tighter; a fillet it cannot follow would be a departure, not a corner)."""
+    import math
+
+    from ..tables import steering_radius_min_mm
+    rmin = steering_radius_min_mm(robot)
+    radius = args.corner_radius_mm if args.corner_radius_mm is not None else float(math.ceil(rmin * FILLET_MARGIN))
+    if radius < rmin * (1 - 1e-12):
+        raise UserError(f"{option_name(args, 'corner_radius_mm')}: tighter than the robot can turn (got {radius:g}; "
+                        f"expected >= radius_min {rmin:.2f} mm for robot {robot.name})")
+    with options_for(args, radius_mm="corner_radius_mm", csv_file="csv"):
+        return paths.fillet_waypoints(args.csv, radius)
 
 
 def schedule_options(args) -> dict:
@@ -243,7 +276,7 @@ def room_from_args(args):
         return None
     src = option_name(args, rooms[0])
     others = [d for d in (*ROOM_SOURCES, *SOURCES, "spacing_mm", "turns", "length_mm", "x_range", "t_range",
-                          "theta_range", "smoothing_mm", "reverse") if d != rooms[0] and _given(args, d)]
+                          "theta_range", "smoothing_mm", "reverse", "corners", "corner_radius_mm") if d != rooms[0] and _given(args, d)]
     if others:
         raise UserError(f"{option_name(args, others[0])}: conflicts with {src} (got a room and another path "
                         "option; expected one path source)")
