@@ -39,6 +39,11 @@ MARGIN_S = 1.0                 # simulated beyond the schedule's duration
 SIDE_OF_MODULE = (0, 1, 0, 1)  # FL, FR, RL, RR -> left, right motor
 
 
+COMPLETE_MM = 20.0          # a run this near the plan's length completed it...
+COMPLETE_SHARE = 0.1        # ...or this share of it
+MATCH_MM = 50.0             # the driven part: the plan up to its length (and the share) and this beyond
+
+
 @dataclass(frozen=True)
 class FrameCommands:
     """What the pins carry, frame by frame from the run's start (the idle frame before the
@@ -66,14 +71,38 @@ class SimResult:
     # file's robot drives with the twin's commands (None without one)
     drift_mm: np.ndarray | None = None
 
+    planned_mm: float = 0.0                # the schedule's length
+    ir_abort: bool = False                 # the robot file's on_clear is "abort"
+
+    @property
+    def driven_mm(self) -> float:
+        return float(np.sum(np.hypot(np.diff(self.path.x_mm), np.diff(self.path.y_mm))))
+
+    def completion(self) -> tuple[bool, str | None]:
+        """(completed, why not): the run drove the plan's length (within COMPLETE_MM, or
+        COMPLETE_SHARE of it: a true robot's wheels drive a few % more or less), else
+        "obstacle" (held by one to the end of the simulation), "aborted" (an obstacle cleared
+        with on_clear = abort ends the run), "timeout" (the simulation ended first), or
+        "stopped" (it ended short for none of those)."""
+        short = self.planned_mm - self.driven_mm > max(COMPLETE_MM, COMPLETE_SHARE * self.planned_mm)
+        if self.finished and not (self.planned_mm and short):
+            return True, None
+        if any(s.get("cleared_t_s") is None for s in self.stops):
+            return False, "obstacle"
+        if self.stops and self.ir_abort:
+            return False, "aborted"
+        return False, "timeout" if not self.finished else "stopped"
+
     def report(self) -> dict:
         worst = int(np.argmax(self.deviation_mm))
         drift = {} if self.drift_mm is None else {
             "max_drift_mm": round(float(self.drift_mm.max()), 4),
             "end_drift_mm": round(float(self.drift_mm[-1]), 4),
-            "driven_mm": round(float(np.sum(np.hypot(np.diff(self.path.x_mm), np.diff(self.path.y_mm)))), 1),
         }
+        completed, reason = self.completion()
         return {
+            "completed": completed, "reason": reason,
+            "driven_mm": round(self.driven_mm, 1), "planned_mm": round(self.planned_mm, 1),
             "max_deviation_mm": round(float(self.deviation_mm.max()), 4),
             "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm**2))), 4),
             "max_servo_error_ticks": round(float(np.max(self.servo_error_ticks)), 4),
@@ -197,6 +226,12 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     th, back = plan.heading_rad[-1], float(plan.limits.swing_offset_mm(plan.kappa_per_mm[-1]))
     ref_x = np.concatenate([[x0], plan.chassis_x_mm, [plan.chassis_x_mm[-1] + np.sin(th) * back]])
     ref_y = np.concatenate([[y0], plan.chassis_y_mm, [plan.chassis_y_mm[-1] - np.cos(th) * back]])
+    # over the driven part only: the plan up to where the run got (a run stopped short is
+    # not measured against the rest, nor its end against the plan's end)
+    driven = float(np.sum(np.hypot(np.diff(path.x_mm), np.diff(path.y_mm))))
+    upto = int(np.searchsorted(plan.s_mm, driven * (1 + COMPLETE_SHARE) + MATCH_MM))
+    if upto < len(plan.s_mm):
+        ref_x, ref_y = ref_x[:upto + 2], ref_y[:upto + 2]
     dev = distance_to_polyline(path.x_mm, path.y_mm, ref_x, ref_y)
     dep = distance_to_polyline(path.x_mm, path.y_mm, plan.ideal.x_mm, plan.ideal.y_mm)
     ideal, _ = tables.ideal_ocr(robot, kappa_q32)
@@ -209,7 +244,8 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
                                     sched.path.pose0)
         drift = np.hypot(path.x_mm - calibrated.x_mm, path.y_mm - calibrated.y_mm)
     return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,
-                     float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift)
+                     float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift,
+                     planned_mm=float(sched.length_mm), ir_abort=robot.ir.on_clear == "abort")
 
 
 def model_commands(robot, sched, table=None, ir_by_tick=None, tail_frames: int = 0):

@@ -222,11 +222,15 @@ def test_uncalibrated_spiral_in_the_model():
         if name.startswith("gains"):
             assert thirds[2] > 1.5 * thirds[0]            # it grows with the distance driven
             assert 20.0 < rep["max_deviation_mm"] < half_spacing_mm
-    # the nearest-point deviation from a spiral cannot exceed about half its spacing: the drift
+    # the uncalibrated robot drives a small part of the plan's length in the plan's time: the run
+    # did not complete, and its deviation is over the driven part only (not the nearest point of
+    # the whole spiral, which no pose can be more than half a spacing from); the drift
     # (time-aligned, against the calibrated robot) is the figure that keeps growing
     un = reps["trims +3/-2/+4/-1° and gains"]
-    assert un["max_deviation_mm"] <= half_spacing_mm + 1.0
-    assert un["max_drift_mm"] > 10 * un["max_deviation_mm"]
+    assert (un["completed"], un["reason"]) == (False, "stopped")
+    assert un["driven_mm"] < 0.5 * un["planned_mm"] and un["max_deviation_mm"] > half_spacing_mm
+    assert un["max_drift_mm"] > 4 * un["max_deviation_mm"]
+    assert reps["gains 0.94/1.03"]["completed"]
 
 
 # ---- the EEPROM option's checks -----------------------------------------------------------------
@@ -386,9 +390,9 @@ def test_report_names_the_true_robot(tmp_path):
     out = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "empty.toml", "--json",
                       check=True).stdout
     rep = json.loads(out)
-    assert list(rep) == ["max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s",
-                         "stops", "duration_s", "finished", "true_robot", "max_drift_mm", "end_drift_mm",
-                         "driven_mm"]
+    assert list(rep) == ["completed", "reason", "driven_mm", "planned_mm", "max_deviation_mm", "rms_deviation_mm",
+                         "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished", "true_robot",
+                         "max_drift_mm", "end_drift_mm"]
     assert rep["true_robot"] == str(tmp_path / "empty.toml") and rep["max_drift_mm"] == 0.0
     (tmp_path / "un.toml").write_text(UNCALIBRATED)
     text = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "un.toml", check=True).stdout

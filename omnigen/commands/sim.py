@@ -115,9 +115,9 @@ def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
     return events
 
 
-JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops",
-             "duration_s", "finished")
-DRIFT_KEYS = ("max_drift_mm", "end_drift_mm", "driven_mm")      # with --true-robot
+JSON_KEYS = ("completed", "reason", "driven_mm", "planned_mm", "max_deviation_mm", "rms_deviation_mm",
+             "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished")
+DRIFT_KEYS = ("max_drift_mm", "end_drift_mm")      # with --true-robot
 # with a room: what the driven run covered (deviation by arc length)
 ROOM_KEYS = ("strategy", "coverage_pct", "collision_mm2", "cusps")
 
@@ -185,7 +185,11 @@ def run(args) -> int:
         what = "its stored schedule" if store.stored_image(eeprom) is not None else "no stored schedule"
         print(f"  EEPROM: {args.eeprom} ({what}; read, left unchanged)")
     how = "by arc length" if room else "nearest point"
-    print(f"  deviation from the planned path: max {rep['max_deviation_mm']:.3f} mm at "
+    if not rep["completed"]:
+        print(f"  NOT COMPLETED ({rep['reason']}): driven {rep['driven_mm']:.0f} of {rep['planned_mm']:.0f} mm; the "
+              "figures below are over the driven part only")
+    print(f"  deviation from the planned path{'' if rep['completed'] else ' (driven part)'}: "
+          f"max {rep['max_deviation_mm']:.3f} mm at "
           f"{tuple(rep['worst_point_mm'])}, RMS {rep['rms_deviation_mm']:.3f} mm ({how})")
     if room:
         c = result.driven.coverage
@@ -199,7 +203,7 @@ def run(args) -> int:
     print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
     if "max_drift_mm" in rep:
         print(f"  drift from the robot file's robot: max {rep['max_drift_mm']:.1f} mm, at the end "
-              f"{rep['end_drift_mm']:.1f} mm; driven {rep['driven_mm']:.0f} of {sched.plan.length_mm:.0f} mm")
+              f"{rep['end_drift_mm']:.1f} mm; driven {rep['driven_mm']:.0f} of {rep['planned_mm']:.0f} mm")
     for stop in rep["stops"]:
         cleared = "never cleared" if stop["cleared_t_s"] is None else f"cleared at {stop['cleared_t_s']:.3f} s"
         print(f"  obstacle at {stop['t_s']:.3f} s: motors off after {stop['latency_ms']:.2f} ms; {cleared}")
