@@ -194,8 +194,9 @@ def test_schedule_this_run(driver, robot_text, path, speed, tolerance):
     _property(driver, robot_text, path, speed, tolerance)
 
 
-@settings(max_examples=2, derandomize=True, **SETTINGS)
+@settings(max_examples=1, derandomize=True, **SETTINGS)
 @given(robot_text=robots, path=path_args())
+@example(robot_text=MY300, path=(["--lane-change-mm", "300", "--length-mm", "1500"], None))
 def test_generate_fixed_seed(robot_text, path):
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

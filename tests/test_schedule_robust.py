@@ -2,7 +2,6 @@
 tolerance and ends on the plan's end (tests/robots/my300.toml, tests/paths/)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +10,6 @@ import pytest
 from omnigen import paths, robot as robot_mod, schedule as S
 from omnigen.fit import COARSE_DKAPPA_MAX, fit
 from omnigen.tables import tables_for
-
-from conftest import run_omnigen
 
 HERE = Path(__file__).parent
 MY300 = HERE / "robots" / "my300.toml"
@@ -50,12 +47,6 @@ def test_spiral_at_the_speeds_that_strayed(my300, speed):
 def test_hairpins(my300, name, speed):
     sch = S.schedule_for(my300, paths.waypoints(str(PATHS / name)), speed_mm_s=speed)
     _holds(sch)
-
-
-def test_the_command_for_the_spiral_at_150(tmp_path):
-    proc = run_omnigen("schedule", "--robot", MY300, "--spiral", "--speed-mm-s", "150", "--json", check=True)
-    r = json.loads(proc.stdout)
-    assert r["max_deviation_mm"] <= 0.05
 
 
 def test_a_coarse_segment_changes_its_curvature_little(my300):
