@@ -25,10 +25,13 @@ ARRIVAL_TOLERANCE_S = 1e-9     # a command's arrival and a sample time that coin
 class ServoModel:
     slew_deg_per_s: float      # inf = ideal servo
     dead_time_s: float
+    # a command within this of where the servo stopped does not move it (0: none)
+    deadband_deg: float = 0.0
 
     @classmethod
     def from_robot(cls, robot) -> "ServoModel":
-        return cls(robot.servo.slew_deg_per_s, robot.servo.dead_time_ms / 1000.0)
+        return cls(robot.servo.slew_deg_per_s, robot.servo.dead_time_ms / 1000.0,
+                   robot.servo.deadband_us / robot.servo.us_per_deg)
 
     @classmethod
     def ideal(cls) -> "ServoModel":
@@ -60,6 +63,15 @@ def servo_response(frame_t_s, cmd_deg, model: ServoModel, t_s):
     arrival = frame_t + model.dead_time_s - ARRIVAL_TOLERANCE_S
     idx = np.clip(np.searchsorted(arrival, t_s, side="right") - 1, 0, len(frame_t) - 1)
     target = cmd[:, idx]
+    if model.deadband_deg > 0:
+        # the servo holds where it stopped until a command leaves the band around it, then
+        # goes all the way to it (the slew below limits how fast)
+        held = np.empty_like(target)
+        held[:, 0] = target[:, 0]
+        for k in range(1, target.shape[1]):
+            moved = np.abs(target[:, k] - held[:, k - 1]) > model.deadband_deg
+            held[:, k] = np.where(moved, target[:, k], held[:, k - 1])
+        target = held
     if np.isinf(model.slew_deg_per_s):
         # An ideal servo jumps; the rate below spreads each jump over the sample steps around
         # it, so the contact point's swing still moves the chassis by the right amount.

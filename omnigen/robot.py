@@ -109,6 +109,9 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
         "presteer_ms": _f(20.0, lo=0, hi=1000, unit="ms",
                           doc="the firmware commands the curvature this far ahead, for the servos' lag "
                               "(docs/sim.md)"),
+        "deadband_us": _f(0.0, lo=0, hi=100, unit="µs",
+                          doc="the simulator's servo model: a pulse change smaller than this from where the "
+                              "servo stopped does not move it (0: none; hobby servos have 1-8 µs, docs/sim.md)"),
         "trim_range_us": _f(50.0, lo=0, hi=TRIM_RANGE_MAX_US, unit="µs",
                             doc="the firmware accepts trims up to this either way at run time (`omnigen "
                                 "config`); radius_min keeps every pulse within the limits for any of them"),
@@ -206,6 +209,7 @@ class Servo:
     dead_time_ms: float
     presteer_ms: float
     trim_range_us: float = 50.0
+    deadband_us: float = 0.0
 
 
 @dataclass(frozen=True)

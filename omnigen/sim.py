@@ -73,6 +73,7 @@ class SimResult:
 
     planned_mm: float = 0.0                # the schedule's length
     ir_abort: bool = False                 # the robot file's on_clear is "abort"
+    deadband_residual_mm: float = 0.0      # driven path with the servo deadband vs without, max
 
     @property
     def driven_mm(self) -> float:
@@ -105,6 +106,7 @@ class SimResult:
             "driven_mm": round(self.driven_mm, 1), "planned_mm": round(self.planned_mm, 1),
             "max_deviation_mm": round(float(self.deviation_mm.max()), 4),
             "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm**2))), 4),
+            "deadband_residual_mm": round(self.deadband_residual_mm, 4),
             "max_servo_error_ticks": round(float(np.max(self.servo_error_ticks)), 4),
             "max_slip_mm_s": round(float(np.max(self.path.slip_mm_s)), 4),
             "stops": self.stops,
@@ -219,6 +221,12 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     cmds, the twin's own in a model run). `servo_deg`: see drive_commands."""
     plan = sched.plan
     path = drive_commands(robot, cmds, servo_model, sched.path.pose0, true, t0_s, servo_deg)
+    # what the servos' deadband alone costs, open loop: the same commands without it
+    residual = 0.0
+    if servo_model.deadband_deg > 0:
+        free = drive_commands(robot, cmds, replace(servo_model, deadband_deg=0.0), sched.path.pose0, true, t0_s,
+                              servo_deg)
+        residual = float(np.max(np.hypot(path.x_mm - free.x_mm, path.y_mm - free.y_mm)))
     # The planned chassis path from where the run starts, servos straight at pose0, through the
     # slide of the first steering (planner.chassis_path) to the first node, to where the end's
     # straightening of the servos slides it back by the swing offset.
@@ -245,7 +253,8 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
         drift = np.hypot(path.x_mm - calibrated.x_mm, path.y_mm - calibrated.y_mm)
     return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,
                      float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift,
-                     planned_mm=float(sched.length_mm), ir_abort=robot.ir.on_clear == "abort")
+                     planned_mm=float(sched.length_mm), ir_abort=robot.ir.on_clear == "abort",
+                     deadband_residual_mm=residual)
 
 
 def model_commands(robot, sched, table=None, ir_by_tick=None, tail_frames: int = 0):

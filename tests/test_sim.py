@@ -172,7 +172,7 @@ def test_sim_json_contract_and_bad_scenario(tmp_path, lane):
     out = run_omnigen("sim", "--model", "--lane-change", "300", "--length", "1500", "--json", check=True).stdout
     rep = json.loads(out)
     assert list(rep) == ["completed", "reason", "driven_mm", "planned_mm", "max_deviation_mm", "rms_deviation_mm",
-                         "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished"]
+                         "deadband_residual_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished"]
     assert rep["finished"] is True and rep["completed"] is True and rep["reason"] is None
     assert abs(rep["driven_mm"] - rep["planned_mm"]) < 20
     bad = tmp_path / "bad.txt"

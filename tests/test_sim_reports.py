@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from conftest import DEFAULT_ROBOT, run_omnigen
@@ -21,3 +22,27 @@ def test_an_aborted_run_is_not_completed(tmp_path):
     assert rep["driven_mm"] < 0.5 * rep["planned_mm"] and rep["planned_mm"] == pytest.approx(500, abs=1)
     text = run_omnigen("sim", "--robot", robot, "--line-mm", "500", "--scenario", scenario, check=True).stdout
     assert "NOT COMPLETED (aborted)" in text and "deviation from the planned path (driven part)" in text
+
+
+def test_the_servo_deadband_holds_a_servo_until_a_command_leaves_it():
+    from omnigen import drive_model as dm
+    t = np.arange(0, 1.0, 0.02)
+    cmd = np.tile(np.linspace(0.0, 1.0, len(t)), (4, 1))         # a slow ramp, 0.02° a frame
+    model = dm.ServoModel(float("inf"), 0.0, deadband_deg=0.25)
+    angle, _ = dm.servo_response(t, cmd, model, t)
+    steps = np.unique(np.round(angle[0], 9))
+    # it moves in jumps just over the band, and ends within the band of the last command
+    assert len(steps) < len(t) / 5 and np.all(np.diff(steps) > 0.25)
+    assert abs(angle[0, -1] - 1.0) <= 0.25
+    free, _ = dm.servo_response(t, cmd, dm.ServoModel(float("inf"), 0.0), t)
+    np.testing.assert_allclose(free, cmd)
+
+
+def test_sim_reports_the_deadbands_open_loop_residual(tmp_path):
+    robot = tmp_path / "db.toml"
+    robot.write_text(DEFAULT_ROBOT.read_text().replace("dead_time_ms = 20.0", "dead_time_ms = 20.0\ndeadband_us = 2.0"))
+    rep = json.loads(run_omnigen("sim", "--model", "--robot", robot, "--figure8-mm", "600", "--json",
+                                 check=True).stdout)
+    plain = json.loads(run_omnigen("sim", "--model", "--figure8-mm", "600", "--json", check=True).stdout)
+    assert plain["deadband_residual_mm"] == 0.0 and rep["deadband_residual_mm"] > 1.0
+    assert rep["max_deviation_mm"] > plain["max_deviation_mm"]

@@ -391,7 +391,7 @@ def test_report_names_the_true_robot(tmp_path):
                       check=True).stdout
     rep = json.loads(out)
     assert list(rep) == ["completed", "reason", "driven_mm", "planned_mm", "max_deviation_mm", "rms_deviation_mm",
-                         "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished", "true_robot",
+                         "deadband_residual_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished", "true_robot",
                          "max_drift_mm", "end_drift_mm"]
     assert rep["true_robot"] == str(tmp_path / "empty.toml") and rep["max_drift_mm"] == 0.0
     (tmp_path / "un.toml").write_text(UNCALIBRATED)

@@ -81,11 +81,11 @@ def servo_model_from_args(args, robot):
     if args.slew_deg_s is not None:
         if args.slew_deg_s <= 0:
             raise UserError(f"--slew-deg-s: not positive (got {args.slew_deg_s:g}; expected > 0 deg/s)")
-        model = ServoModel(args.slew_deg_s, model.dead_time_s)
+        model = ServoModel(args.slew_deg_s, model.dead_time_s, model.deadband_deg)
     if args.dead_time_ms is not None:
         if not 0 <= args.dead_time_ms <= 1000:
             raise UserError(f"--dead-time-ms: out of range (got {args.dead_time_ms:g}; expected 0..1000 ms)")
-        model = ServoModel(model.slew_deg_per_s, args.dead_time_ms / 1000)
+        model = ServoModel(model.slew_deg_per_s, args.dead_time_ms / 1000, model.deadband_deg)
     return model
 
 
@@ -116,7 +116,7 @@ def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
 
 
 JSON_KEYS = ("completed", "reason", "driven_mm", "planned_mm", "max_deviation_mm", "rms_deviation_mm",
-             "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished")
+             "deadband_residual_mm", "max_servo_error_ticks", "max_slip_mm_s", "stops", "duration_s", "finished")
 DRIFT_KEYS = ("max_drift_mm", "end_drift_mm")      # with --true-robot
 # with a room: what the driven run covered (deviation by arc length)
 ROOM_KEYS = ("strategy", "coverage_pct", "collision_mm2", "cusps")
@@ -199,6 +199,8 @@ def run(args) -> int:
         print(f"  the plan covers {sched.cover.coverage.coverage_pct:.2f} %")
     else:
         print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
+    print(f"  servo deadband ({robot.servo.deadband_us:g} µs), open loop: the driven path {rep['deadband_residual_mm']:.3f} mm "
+          "from the same run without it at most (heading feedback, not open loop, takes that back)")
     print(f"  servo pulse error:               max {rep['max_servo_error_ticks']:.3f} ticks")
     print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
     if "max_drift_mm" in rep:
