@@ -300,12 +300,18 @@ def run_model(robot, sched, servo_model, true=true_robot.IDEAL, exact_servos: bo
     compare, tail = _comparison(sched, true, RUN_AT_S + FRAME_S)
     cmds, kappa = model_commands(robot, sched, tail_frames=tail)
     if not exact_servos:
-        return compare(robot, sched, cmds, kappa, servo_model, "model", [])
+        return _planned(compare(robot, sched, cmds, kappa, servo_model, "model", []), sched)
     n = cmds.servo_ocr.shape[1]
     k = np.asarray(kappa[:n], dtype=float) / 2**32
     k = np.pad(k, (0, n - len(k)), mode="edge")           # the tail holds the last frame's
     servo_deg = kinematics.inverse(robot.geometry, k).servo_deg
-    return compare(robot, sched, cmds, kappa, servo_model, "model", [], servo_deg=servo_deg)
+    return _planned(compare(robot, sched, cmds, kappa, servo_model, "model", [], servo_deg=servo_deg), sched)
+
+
+def _planned(res: SimResult, sched) -> SimResult:
+    """A result whose comparison was a schedule's own (a room's) still knows the planned length."""
+    return res if res.planned_mm else replace(res, planned_mm=float(sched.length_mm),
+                                              ir_abort=res.ir_abort)
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,
@@ -339,8 +345,8 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     n = min(len(model.t_s), frames)
     compare, tail = _comparison(sched, true, float(t0[start] / tr.freq_hz), _from(model, 0, n))
     fw = _from(cmds, start, start + min(n + tail, frames) if finished else start + n)
-    res = compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
-    return replace(res, twin=_from(model, 0, n))
+    res = _planned(compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished), sched)
+    return replace(res, twin=_from(model, 0, n), ir_abort=robot.ir.on_clear == "abort")
 
 
 def _ir_sampler(robot, ir_events, tick_t_s):

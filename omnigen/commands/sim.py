@@ -199,8 +199,10 @@ def run(args) -> int:
         print(f"  the plan covers {sched.cover.coverage.coverage_pct:.2f} %")
     else:
         print(f"  departure from the ideal path:   max {rep['departure_mm']:.1f} mm")
-    print(f"  servo deadband ({robot.servo.deadband_us:g} µs), open loop: the driven path {rep['deadband_residual_mm']:.3f} mm "
-          "from the same run without it at most (heading feedback, not open loop, takes that back)")
+    if robot.servo.deadband_us > 0:
+        print(f"  servo deadband ({robot.servo.deadband_us:g} µs), open loop: the driven path "
+              f"{rep['deadband_residual_mm']:.3f} mm from the same run without it at most (heading feedback, "
+              "not open loop, takes that back)")
     print(f"  servo pulse error:               max {rep['max_servo_error_ticks']:.3f} ticks")
     print(f"  slip (forward-model residual):   max {rep['max_slip_mm_s']:.2f} mm/s")
     if "max_drift_mm" in rep:
