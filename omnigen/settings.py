@@ -250,3 +250,31 @@ def markdown_table(robot) -> str:
         rng = describe_range(spec) if spec.available else "with `[battery]` only"
         rows.append(f"| {spec.id} | `{s.key}` | {rng} | {s.fw_unit} | {s.doc} |")
     return "\n".join(rows) + "\n"
+
+
+def in_force(robot, eeprom: bytes) -> dict | None:
+    """{robot-file key: value} of the settings copy the firmware takes from an EEPROM image (the
+    newer valid one, store.c's rule), or None when neither copy is valid for this robot."""
+    from . import store
+    copies = [read_record(robot, eeprom[a:a + store.SETTINGS_BYTES]) for a in store.SETTINGS_COPIES]
+    valid = [c for c in copies if c is not None]
+    if not valid:
+        return None
+    if len(valid) == 2:
+        newer = copies[1] if (copies[1][0] - copies[0][0]) % 256 in store.SEQ_AHEAD else copies[0]
+    else:
+        newer = valid[0]
+    return {s.key: s.from_fw(v) for s, v in zip(SCHEMA, newer[1])}
+
+
+def robot_in_force(robot, eeprom: bytes | None):
+    """The robot file's robot with the servo trims and reversals an EEPROM image's settings put
+    in force (the robot itself without a valid copy)."""
+    from dataclasses import replace
+    values = in_force(robot, eeprom) if eeprom is not None else None
+    if values is None:
+        return robot
+    modules = {m: replace(mod, trim_us=float(values[f"modules.{m}.trim_us"]),
+                          reversed=bool(values[f"modules.{m}.reversed"]))
+               for m, mod in robot.modules.items()}
+    return replace(robot, modules=modules)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import drive_model, harness, kinematics, tables, true_robot
+from . import drive_model, harness, kinematics, settings, tables, true_robot
 from .board import firmware_config
 from .chassis import MODULES
 from .control import run_frames
@@ -324,6 +324,7 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     hold_s = sum(max(0.0, robot.ir.clear_ms / 1000 + 0.5) for _, _, lv in ir_events
                  if lv == (0 if robot.ir.active_low else 1))
     time_s = RUN_AT_S + sched.duration_s + MARGIN_S + hold_s + (max((t for t, _, _ in ir_events), default=0))
+    ee_bytes = Path(eeprom).read_bytes() if eeprom is not None else None
     tr = harness.run(elf, time_s, robot=robot, uart=[(RUN_AT_S, b"run\n"), *uart_extra], ir=list(ir_events),
                      eeprom=eeprom, adc=true_robot.adc_points(robot, true))
     if tr.resets:
@@ -346,6 +347,11 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     compare, tail = _comparison(sched, true, float(t0[start] / tr.freq_hz), _from(model, 0, n))
     fw = _from(cmds, start, start + min(n + tail, frames) if finished else start + n)
     res = _planned(compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished), sched)
+    if ee_bytes is not None:
+        # the pulses against the trims in force: the EEPROM's settings, not the robot file's
+        pulses_robot = settings.robot_in_force(robot, ee_bytes)
+        ideal, _ = tables.ideal_ocr(pulses_robot, kappa[:n])
+        res = replace(res, servo_error_ticks=np.abs(fw.servo_ocr[:, :len(kappa[:n])] - ideal))
     return replace(res, twin=_from(model, 0, n), ir_abort=robot.ir.on_clear == "abort")
 
 

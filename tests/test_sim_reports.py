@@ -46,3 +46,25 @@ def test_sim_reports_the_deadbands_open_loop_residual(tmp_path):
     plain = json.loads(run_omnigen("sim", "--model", "--figure8-mm", "600", "--json", check=True).stdout)
     assert plain["deadband_residual_mm"] == 0.0 and rep["deadband_residual_mm"] > 1.0
     assert rep["max_deviation_mm"] > plain["max_deviation_mm"]
+
+
+@pytest.mark.simavr
+def test_the_pulse_comparison_uses_the_eeproms_trims(tmp_path):
+    """A run with trims set in the EEPROM (as `omnigen config` leaves them): the pulses are
+    compared with the trims in force, not the robot file's."""
+    from omnigen import resources, settings, store
+    from omnigen.robot import load
+    robot = load(resources.default_robot())
+    specs = settings.specs(robot)
+    values = [sp.default for sp in specs]
+    fl = next(i for i, sp in enumerate(specs) if sp.setting.key == "modules.FL.trim_us")
+    values[fl] = specs[fl].setting.to_fw(10.0)                    # +10 µs: 20 ticks
+    ee = bytearray(b"\xff" * store.EEPROM_BYTES)
+    ee[:store.SETTINGS_BYTES] = settings.record(robot, values, 1)[:store.SETTINGS_BYTES]
+    image = tmp_path / "ee.bin"
+    image.write_bytes(bytes(ee))
+    assert settings.robot_in_force(robot, bytes(ee)).modules["FL"].trim_us == pytest.approx(10.0)
+    rep = json.loads(run_omnigen("sim", "--line-mm", "300", "--eeprom", image, "--json", check=True).stdout)
+    assert rep["max_servo_error_ticks"] < 1.0       # the robot file's trims would leave 20 ticks
+    # (no horn offset here takes the trim back: the modules fight, the run ends short, and says so)
+    assert (rep["completed"], rep["reason"]) == (False, "stopped")
