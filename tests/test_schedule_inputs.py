@@ -5,7 +5,8 @@ schedule that succeeds runs tick for tick the same in the C executor (tests/c/sc
 as in its Python twin; `generate` holds the same contract.
 
 A bounded number of examples runs here: a fixed seed, and a seed that changes per run (printed
-in the header line; OMNIGEN_SEED=N repeats one). `make explore` runs thousands
+before the tests and in the test's id, `test_schedule_this_run[seed=N]`; OMNIGEN_SEED=N repeats
+one). `make explore` runs thousands
 (OMNIGEN_EXPLORE=N examples of the per-run test). A failure found stays below as an @example.
 """
 from __future__ import annotations
@@ -187,10 +188,11 @@ def test_schedule_fixed_seed(driver, robot_text, path, speed, tolerance):
     _property(driver, robot_text, path, speed, tolerance)
 
 
+@pytest.mark.parametrize("run_seed", [RUN_SEED], ids=lambda s: f"seed={s}")   # the seed in the test's id
 @seed(RUN_SEED)
 @settings(max_examples=THIS_RUN, **SETTINGS)
 @given(robot_text=robots, path=path_args(), speed=speeds, tolerance=tolerances)
-def test_schedule_this_run(driver, robot_text, path, speed, tolerance):
+def test_schedule_this_run(driver, run_seed, robot_text, path, speed, tolerance):
     _property(driver, robot_text, path, speed, tolerance)
 
 
