@@ -33,7 +33,10 @@ from strategies import path_args, robots
 HERE = Path(__file__).parent
 MY300 = (HERE / "robots" / "my300.toml").read_text()
 PAPER = Path(default_robot()).read_text()
-RUN_SEED = int(os.environ.get("OMNIGEN_SEED") or random.SystemRandom().randrange(1 << 32))
+# one seed per run: xdist's workers each import this module, and share the run's uid
+_RUN_UID = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+RUN_SEED = int(os.environ.get("OMNIGEN_SEED") or (int(_RUN_UID[:8], 16) if _RUN_UID else
+                                                   random.SystemRandom().randrange(1 << 32)))
 EXPLORE = int(os.environ.get("OMNIGEN_EXPLORE") or 0)
 # the paths' length: what `make test` can replay in its budget; explore goes further
 MAX_PATH_MM = 200_000.0 if EXPLORE else 25_000.0
@@ -213,24 +216,34 @@ def test_generate_fixed_seed(robot_text, path):
 
 
 def test_the_strategies_reach_the_schema():
-    """Robots drawn load often enough, and reach far into a wide key's range."""
+    """Robots drawn load often enough, and the ones drawn anywhere reach far into a wide key's
+    range (both ends)."""
     from omnigen.errors import UserError
     from omnigen.robot import parse
-    examples = []
+    from strategies import robot_tables, robot_text
 
-    @settings(max_examples=150, derandomize=True, **SETTINGS)
-    @given(robots)
-    def collect(text):
-        examples.append(text)
-    collect()
-    values = []
-    for text in examples:
-        try:
-            values.append(parse(text).drive.accel_mm_s2)
-        except UserError:
-            continue
-    assert len(values) >= len(examples) // 4, (len(values), len(examples))
-    assert min(values) < 1.0 and max(values) > 10_000
+    def draw(strategy, n):
+        out = []
+
+        @settings(max_examples=n, derandomize=True, **SETTINGS)
+        @given(strategy)
+        def collect(text):
+            out.append(text)
+        collect()
+        return out
+
+    def accels(texts):
+        values = []
+        for text in texts:
+            try:
+                values.append(parse(text).drive.accel_mm_s2)
+            except UserError:
+                continue
+        return values
+    mixed = draw(robots, 120)
+    assert len(accels(mixed)) >= len(mixed) // 4
+    anywhere = accels(draw(robot_tables().map(robot_text), 200))
+    assert min(anywhere) < 1.0 and max(anywhere) > 10_000
 
 
 @pytest.mark.avr
