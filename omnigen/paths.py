@@ -20,7 +20,7 @@ from __future__ import annotations
 import csv
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 
 import numpy as np
@@ -45,6 +45,9 @@ class Path:
     y_mm: np.ndarray
     heading_rad: np.ndarray     # unwrapped tangent direction
     kappa_per_mm: np.ndarray    # signed curvature, > 0 turns left
+    # the points a user gave (CSV waypoints, (N, 2) mm), drawn on plots and measured against
+    # the plan; None for a path given by a formula
+    waypoints_mm: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def length_mm(self) -> float:
@@ -468,12 +471,71 @@ def waypoints(csv_file: str, smoothing_mm: float = 0.0) -> Path:
     curve = ParametricCurve(der(0, 0), der(0, 1), der(1, 0), der(1, 1), der(2, 0), der(2, 1))
     name = FsPath(csv_file).name
     kind = {1: "straight segment", 2: "quadratic spline", 3: "cubic spline"}[degree]
-    return from_parametric(curve, 0.0, float(chord[-1]), param="csv_file", tname="chord length",
+    path = from_parametric(curve, 0.0, float(chord[-1]), param="csv_file", tname="chord length",
                            description=f"{len(pts)} waypoints from {name}, {kind}, smoothing "
                                        f"{smoothing_mm:g} mm")
+    return replace(path, waypoints_mm=pts)
 
 
 # ---- shared geometry ---------------------------------------------------------------------------------
+def fillet_waypoints(csv_file: str, radius_mm: float) -> Path:
+    """CSV waypoints joined as a polyline whose corners are circular arcs of radius_mm, each
+    tangent to both legs (a corner's arc starts radius * tan(turn / 2) before the waypoint):
+    straight legs, no overshoot between sparse points. The path passes within
+    radius * (1 / cos(turn / 2) - 1) of each inner waypoint and through the first and last."""
+    if not (math.isfinite(radius_mm) and radius_mm > 0):
+        raise ParamError("radius_mm", f"not a positive radius (got {radius_mm!r}; expected > 0 mm)", radius_mm)
+    pts = read_waypoints(csv_file)
+    legs = np.diff(pts, axis=0)
+    length = np.hypot(legs[:, 0], legs[:, 1])
+    heading = np.arctan2(legs[:, 1], legs[:, 0])
+    turn = (np.diff(heading) + math.pi) % (2 * math.pi) - math.pi        # signed, > 0 turns left
+    if np.any(np.abs(np.abs(turn) - math.pi) < 1e-9):
+        i = int(np.argmax(np.abs(np.abs(turn) - math.pi) < 1e-9)) + 1
+        raise ParamError("csv_file", f"{csv_file}: waypoint {i + 1} turns back on its leg (got a 180° corner; "
+                         "expected a corner a fillet can round)")
+    cut = radius_mm * np.tan(np.abs(turn) / 2)                            # tangent length either side
+    room = np.concatenate([[0.0], cut]) + np.concatenate([cut, [0.0]])    # per leg: both ends' cuts
+    if np.any(room > length * (1 + 1e-9)):
+        i = int(np.argmax(room > length * (1 + 1e-9)))
+        raise ParamError("radius_mm", f"the fillets at leg {i + 1} (waypoints {i + 1}-{i + 2}, {length[i]:.1f} mm) need "
+                         f"{room[i]:.1f} mm of it (got {radius_mm:g}; expected a radius whose fillets fit the "
+                         "legs, or waypoints further apart)", radius_mm)
+    # curvature along the path: straight, arc, straight, ... (piecewise constant)
+    pieces = []
+    for i in range(len(length)):
+        pieces.append((length[i] - room[i], 0.0))
+        if i < len(turn):
+            pieces.append((radius_mm * abs(turn[i]), math.copysign(1.0 / radius_mm, turn[i])))
+    pieces = [(a, k) for a, k in pieces if a > 0]
+    ends = np.cumsum([a for a, _ in pieces])
+    total = float(ends[-1])
+    _check_length(total, "csv_file")
+    n = sample_count(total)
+    s = np.linspace(0.0, total, n)
+    # the curvature's exact integral: each step turns by what the pieces it spans turn
+    knots = np.concatenate([[0.0], ends])
+    turned = np.concatenate([[0.0], np.cumsum([a * k for a, k in pieces])])
+    heading_at = np.interp(s, knots, turned)
+    per_step = np.diff(heading_at) / np.diff(s)
+    idx = np.clip(np.searchsorted(ends, s, side="right"), 0, len(pieces) - 1)
+    kappa = np.array([pieces[j][1] for j in idx])
+    x, y, th = integrate_arcs(np.diff(s), kappa, (float(pts[0, 0]), float(pts[0, 1]), float(heading[0])),
+                              per_step=per_step)
+    name = FsPath(csv_file).name
+    return Path(f"{len(pts)} waypoints from {name}, fillets of radius {radius_mm:g} mm", "csv_file", s, x, y, th,
+                kappa, pts)
+
+
+def reverse(path: Path) -> Path:
+    """The same curve driven the other way, from its end to its start (forwards, the heading
+    turned by 180°, the curvature's sign flipped)."""
+    s = path.length_mm - path.s_mm[::-1]
+    w = None if path.waypoints_mm is None else path.waypoints_mm[::-1].copy()
+    return Path(path.description + ", reversed", path.option, s, path.x_mm[::-1].copy(), path.y_mm[::-1].copy(),
+                path.heading_rad[::-1] + math.pi, -path.kappa_per_mm[::-1], w)
+
+
 def integrate_arcs(step_mm, kappa_nodes, pose0, per_step=None):
     """Poses after each step of an arc-length grid, each step an exact arc.
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import drive_model, harness, kinematics, tables, true_robot
+from . import drive_model, harness, kinematics, settings, tables, true_robot
 from .board import firmware_config
 from .chassis import MODULES
 from .control import run_frames
@@ -38,6 +38,11 @@ CYCLES_PER_TICK = 8            # servo timer: prescaler 8
 RUN_AT_S = 0.5                 # `run` goes over the UART here (after boot and its checks)
 MARGIN_S = 1.0                 # simulated beyond the schedule's duration
 SIDE_OF_MODULE = (0, 1, 0, 1)  # FL, FR, RL, RR -> left, right motor
+
+
+COMPLETE_MM = 20.0          # a run this near the plan's length completed it...
+COMPLETE_SHARE = 0.1        # ...or this share of it
+MATCH_MM = 50.0             # the driven part: the plan up to its length (and the share) and this beyond
 
 
 @dataclass(frozen=True)
@@ -67,16 +72,42 @@ class SimResult:
     # file's robot drives with the twin's commands (None without one)
     drift_mm: np.ndarray | None = None
 
+    planned_mm: float = 0.0                # the schedule's length
+    ir_abort: bool = False                 # the robot file's on_clear is "abort"
+    deadband_residual_mm: float = 0.0      # driven path with the servo deadband vs without, max
+
+    @property
+    def driven_mm(self) -> float:
+        return float(np.sum(np.hypot(np.diff(self.path.x_mm), np.diff(self.path.y_mm))))
+
+    def completion(self) -> tuple[bool, str | None]:
+        """(completed, why not): the run drove the plan's length (within COMPLETE_MM, or
+        COMPLETE_SHARE of it: a true robot's wheels drive a few % more or less), else
+        "obstacle" (held by one to the end of the simulation), "aborted" (an obstacle cleared
+        with on_clear = abort ends the run), "timeout" (the simulation ended first), or
+        "stopped" (it ended short for none of those)."""
+        short = self.planned_mm - self.driven_mm > max(COMPLETE_MM, COMPLETE_SHARE * self.planned_mm)
+        if self.finished and not (self.planned_mm and short):
+            return True, None
+        if any(s.get("cleared_t_s") is None for s in self.stops):
+            return False, "obstacle"
+        if self.stops and self.ir_abort:
+            return False, "aborted"
+        return False, "timeout" if not self.finished else "stopped"
+
     def report(self) -> dict:
         worst = int(np.argmax(self.deviation_mm))
         drift = {} if self.drift_mm is None else {
             "max_drift_mm": round(float(self.drift_mm.max()), 4),
             "end_drift_mm": round(float(self.drift_mm[-1]), 4),
-            "driven_mm": round(float(np.sum(np.hypot(np.diff(self.path.x_mm), np.diff(self.path.y_mm)))), 1),
         }
+        completed, reason = self.completion()
         return {
+            "completed": completed, "reason": reason,
+            "driven_mm": round(self.driven_mm, 1), "planned_mm": round(self.planned_mm, 1),
             "max_deviation_mm": round(float(self.deviation_mm.max()), 4),
             "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm**2))), 4),
+            "deadband_residual_mm": round(self.deadband_residual_mm, 4),
             "max_servo_error_ticks": round(float(np.max(self.servo_error_ticks)), 4),
             "max_slip_mm_s": round(float(np.max(self.path.slip_mm_s)), 4),
             "stops": self.stops,
@@ -191,6 +222,12 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     cmds, the twin's own in a model run). `servo_deg`: see drive_commands."""
     plan = sched.plan
     path = drive_commands(robot, cmds, servo_model, sched.path.pose0, true, t0_s, servo_deg)
+    # what the servos' deadband alone costs, open loop: the same commands without it
+    residual = 0.0
+    if servo_model.deadband_deg > 0:
+        free = drive_commands(robot, cmds, replace(servo_model, deadband_deg=0.0), sched.path.pose0, true, t0_s,
+                              servo_deg)
+        residual = float(np.max(np.hypot(path.x_mm - free.x_mm, path.y_mm - free.y_mm)))
     # The planned chassis path from where the run starts, servos straight at pose0, through the
     # slide of the first steering (planner.chassis_path) to the first node, to where the end's
     # straightening of the servos slides it back by the swing offset.
@@ -198,6 +235,12 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
     th, back = plan.heading_rad[-1], float(plan.limits.swing_offset_mm(plan.kappa_per_mm[-1]))
     ref_x = np.concatenate([[x0], plan.chassis_x_mm, [plan.chassis_x_mm[-1] + np.sin(th) * back]])
     ref_y = np.concatenate([[y0], plan.chassis_y_mm, [plan.chassis_y_mm[-1] - np.cos(th) * back]])
+    # over the driven part only: the plan up to where the run got (a run stopped short is
+    # not measured against the rest, nor its end against the plan's end)
+    driven = float(np.sum(np.hypot(np.diff(path.x_mm), np.diff(path.y_mm))))
+    upto = int(np.searchsorted(plan.s_mm, driven * (1 + COMPLETE_SHARE) + MATCH_MM))
+    if upto < len(plan.s_mm):
+        ref_x, ref_y = ref_x[:upto + 2], ref_y[:upto + 2]
     dev = distance_to_polyline(path.x_mm, path.y_mm, ref_x, ref_y)
     dep = distance_to_polyline(path.x_mm, path.y_mm, plan.ideal.x_mm, plan.ideal.y_mm)
     ideal, _ = tables.ideal_ocr(robot, kappa_q32)
@@ -210,7 +253,9 @@ def _compare(robot, sched, cmds, kappa_q32, servo_model, source, stops, trace=No
                                     sched.path.pose0)
         drift = np.hypot(path.x_mm - calibrated.x_mm, path.y_mm - calibrated.y_mm)
     return SimResult(source, cmds, path, dev, float(dep.max()), err, stops,
-                     float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift)
+                     float(cmds.t_s[-1] + FRAME_S), trace, finished, drift_mm=drift,
+                     planned_mm=float(sched.length_mm), ir_abort=robot.ir.on_clear == "abort",
+                     deadband_residual_mm=residual)
 
 
 def model_commands(robot, sched, table=None, ir_by_tick=None, tail_frames: int = 0):
@@ -256,12 +301,18 @@ def run_model(robot, sched, servo_model, true=true_robot.IDEAL, exact_servos: bo
     compare, tail = _comparison(sched, true, RUN_AT_S + FRAME_S)
     cmds, kappa = model_commands(robot, sched, tail_frames=tail)
     if not exact_servos:
-        return compare(robot, sched, cmds, kappa, servo_model, "model", [])
+        return _planned(compare(robot, sched, cmds, kappa, servo_model, "model", []), sched)
     n = cmds.servo_ocr.shape[1]
     k = np.asarray(kappa[:n], dtype=float) / 2**32
     k = np.pad(k, (0, n - len(k)), mode="edge")           # the tail holds the last frame's
     servo_deg = kinematics.inverse(robot.geometry, k).servo_deg
-    return compare(robot, sched, cmds, kappa, servo_model, "model", [], servo_deg=servo_deg)
+    return _planned(compare(robot, sched, cmds, kappa, servo_model, "model", [], servo_deg=servo_deg), sched)
+
+
+def _planned(res: SimResult, sched) -> SimResult:
+    """A result whose comparison was a schedule's own (a room's) still knows the planned length."""
+    return res if res.planned_mm else replace(res, planned_mm=float(sched.length_mm),
+                                              ir_abort=res.ir_abort)
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,
@@ -274,6 +325,7 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     hold_s = sum(max(0.0, robot.ir.clear_ms / 1000 + 0.5) for _, _, lv in ir_events
                  if lv == (0 if robot.ir.active_low else 1))
     time_s = RUN_AT_S + sched.duration_s + MARGIN_S + hold_s + (max((t for t, _, _ in ir_events), default=0))
+    ee_bytes = Path(eeprom).read_bytes() if eeprom is not None else None
     tr = harness.run(elf, time_s, robot=robot, uart=[(RUN_AT_S, b"run\n"), *uart_extra], ir=list(ir_events),
                      eeprom=eeprom, adc=true_robot.adc_points(robot, true))
     if tr.resets:
@@ -295,8 +347,13 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     n = min(len(model.t_s), frames)
     compare, tail = _comparison(sched, true, float(t0[start] / tr.freq_hz), _from(model, 0, n))
     fw = _from(cmds, start, start + min(n + tail, frames) if finished else start + n)
-    res = compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished)
-    return replace(res, twin=_from(model, 0, n))
+    res = _planned(compare(robot, sched, fw, kappa[:n], servo_model, "firmware", stops, tr, finished), sched)
+    if ee_bytes is not None:
+        # the pulses against the trims in force: the EEPROM's settings, not the robot file's
+        pulses_robot = settings.robot_in_force(robot, ee_bytes)
+        ideal, _ = tables.ideal_ocr(pulses_robot, kappa[:n])
+        res = replace(res, servo_error_ticks=np.abs(fw.servo_ocr[:, :len(kappa[:n])] - ideal))
+    return replace(res, twin=_from(model, 0, n), ir_abort=robot.ir.on_clear == "abort")
 
 
 def _ir_sampler(robot, ir_events, tick_t_s):

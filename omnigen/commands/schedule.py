@@ -48,6 +48,9 @@ def register(sub) -> None:
                         "default: write nothing)")
     p.add_argument("--plot", metavar="FILE.png",
                    help="plot ideal vs scheduled path and curvature along it, as PNG (default: no plot)")
+    p.add_argument("--export", metavar="FILE.csv|FILE.geojson",
+                   help="write the planned poses every 10 mm (s_mm, x_mm, y_mm, heading_deg, kappa_per_mm, "
+                        "speed_mm_s, t_s) as CSV or GeoJSON in mm (default: none)")
     p.add_argument("--json", action="store_true", help="print the JSON report only (default: a text report)")
     p.set_defaults(func=run)
 
@@ -90,6 +93,12 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
                    help="waypoints x_mm,y_mm joined by a cubic smoothing spline (default: none)")
     add("--smoothing-mm", type=finite_float, metavar="MM",
                    help="CSV: allowed RMS distance from the waypoints (default 0: through every one)")
+    add("--corners", choices=("spline", "fillet"),
+        help="CSV: spline (the default) joins the waypoints by a smooth spline; fillet: straight legs, "
+             "each corner a circular arc of --corner-radius-mm")
+    add("--corner-radius-mm", type=finite_float, metavar="R",
+        help="CSV with --corners fillet: the corners' radius, at least the robot's radius_min (default: "
+             "radius_min + 1 %%, rounded up to the mm)")
     add("--room-mm", metavar="WxH",
                    help="cover a W x H mm rectangular room, corners (0, 0) and (W, H) (default: none)")
     add("--room", metavar="FILE",
@@ -98,6 +107,8 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
     add("--coverage", choices=("spiral", "rows", "crab-rows", "best"),
                    help="with a room: the coverage strategy; best: the highest coverage without collision "
                         "(default best)")
+    add("--reverse", action="store_true",
+        help="drive the path the other way, from its end to its start (default: from its start)")
     add("--planner", choices=("track", "clamp"), default="track",
                    help="track (the default): a curvature-limited follower that rejoins the ideal path; "
                         "clamp: the paper's rule (radius_min / straight), open loop")
@@ -177,6 +188,11 @@ def path_from_args(args, robot):
         stray("theta_range", "--r")
     if source != "csv":
         stray("smoothing_mm", "--csv")
+        stray("corners", "--csv")
+    if getattr(args, "corners", None) != "fillet":
+        stray("corner_radius_mm", "--csv --corners fillet")
+    if getattr(args, "corners", None) == "fillet":
+        stray("smoothing_mm", "--corners spline")
 
     def need(dest: str):
         value = getattr(args, dest)
@@ -203,9 +219,34 @@ def path_from_args(args, robot):
             path = paths.parametric(args.x, need("y"), need("t_range"))
         elif source == "r":
             path = paths.polar(args.r, need("theta_range"))
+        elif getattr(args, "corners", None) == "fillet":
+            path = _fillet_path(args, robot)
         else:
             path = paths.waypoints(args.csv, args.smoothing_mm if args.smoothing_mm is not None else 0.0)
+    if getattr(args, "reverse", False):
+        path = paths.reverse(path)
     return replace(path, option=src)       # later messages (the schedule's) name the option
+
+
+# the default fillet: 1 % wider than radius_min (the planner keeps its curvature a few servo
+# ticks inside 1/radius_min), rounded up to the mm
+FILLET_MARGIN = 1.01
+
+
+def _fillet_path(args, robot):
+    """--csv FILE --corners fillet [--corner-radius-mm R]: R at least radius_min (the robot
+    cannot turn tighter; a fillet it cannot follow would be a departure, not a corner)."""
+    import math
+
+    from .. import paths
+    from ..tables import steering_radius_min_mm
+    rmin = steering_radius_min_mm(robot)
+    radius = args.corner_radius_mm if args.corner_radius_mm is not None else float(math.ceil(rmin * FILLET_MARGIN))
+    if radius < rmin * (1 - 1e-12):
+        raise UserError(f"{option_name(args, 'corner_radius_mm')}: tighter than the robot can turn (got {radius:g}; "
+                        f"expected >= radius_min {rmin:.2f} mm for robot {robot.name})")
+    with options_for(args, radius_mm="corner_radius_mm", csv_file="csv"):
+        return paths.fillet_waypoints(args.csv, radius)
 
 
 def schedule_options(args) -> dict:
@@ -225,7 +266,7 @@ def room_from_args(args):
         return None
     src = option_name(args, rooms[0])
     others = [d for d in (*ROOM_SOURCES, *SOURCES, "spacing_mm", "turns", "length_mm", "x_range", "t_range",
-                          "theta_range", "smoothing_mm") if d != rooms[0] and _given(args, d)]
+                          "theta_range", "smoothing_mm", "reverse", "corners", "corner_radius_mm") if d != rooms[0] and _given(args, d)]
     if others:
         raise UserError(f"{option_name(args, others[0])}: conflicts with {src} (got a room and another path "
                         "option; expected one path source)")
@@ -348,14 +389,27 @@ def _room_report(cs, written) -> str:
     return "\n".join(lines + [f"wrote {p}" for p in written])
 
 
+def _check_export(args, out):
+    """--export FILE.csv or FILE.geojson, checked as any output file before the work."""
+    value = getattr(args, "export", None)
+    if value is None:
+        return None
+    suffix = Path(value).suffix.lower()
+    if suffix not in (".csv", ".geojson"):
+        raise UserError(f"{option_name(args, 'export')}: not a CSV or GeoJSON file name (got {value!r}; expected "
+                        "FILE.csv or FILE.geojson)")
+    return check_out_file(args, "export", suffix, created=out)
+
+
 def run(args) -> int:
 
     from .. import plotting
     from ..cover_schedule import CoverSchedule
     from ..generate import source_name_for
-    from ..schedule import render_schedule
+    from ..schedule import export_text, render_schedule
     out = check_out_dir(args, "out")                    # before any work: a bad name costs nothing
     plot = check_out_file(args, "plot", ".png", created=out)
+    export = _check_export(args, out)
     robot = load_robot(args)
     sched = schedule_from_args(args, robot)
     room = isinstance(sched, CoverSchedule)
@@ -365,6 +419,11 @@ def run(args) -> int:
         outputs.append(("out", out, render_schedule(sched, source_name_for(args.robot)), True))
     if plot is not None:
         outputs.append(("plot", plot.parent, {plot.name: plotting.room_schedule_png(sched) if room else plotting.schedule_png(sched)}, False))
+    if export is not None:
+        if room:
+            raise UserError(f"{option_name(args, 'export')}: does not apply to a room (got it with a room; expected "
+                            "a path source)")
+        outputs.append(("export", export.parent, {export.name: export_text(sched, export.suffix.lower())}, False))
     written = write_outputs(args, outputs) if outputs else []
     if args.json:
         print_json(sched.report())

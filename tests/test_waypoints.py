@@ -1,0 +1,94 @@
+"""Waypoints as a user means them: drawn and measured, any user path reversed, the plan
+exported (CSV / GeoJSON in mm)."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from omnigen import paths, resources, robot as robot_mod, schedule as S
+
+from conftest import assert_one_error_line, run_omnigen
+
+PATHS = Path(__file__).parent / "paths"
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return robot_mod.load(resources.default_robot())
+
+
+def test_a_waypoint_off_the_plan_is_reported(robot):
+    sch = S.schedule_for(robot, paths.waypoints(str(PATHS / "hairpin.csv")))
+    r = sch.report()
+    d = sch.waypoint_departures_mm()
+    assert len(d) == 9 and r["waypoint_departure_mm"] == pytest.approx(float(d.max()), abs=1e-3)
+    assert r["waypoints_off"] == [i + 1 for i in range(9) if d[i] > 1.0] and r["waypoints_off"]
+    assert "waypoints more than 1 mm off the plan" in sch.waypoint_note()
+    # a path without waypoints has no such keys
+    assert "waypoints_off" not in S.schedule_for(robot, paths.line(500.0)).report()
+
+
+def test_reverse_drives_the_curve_from_its_end(robot):
+    fwd = paths.explicit("100*sin(x/200)", "0:1000")
+    back = paths.reverse(fwd)
+    assert back.pose0[:2] == pytest.approx((fwd.x_mm[-1], fwd.y_mm[-1]))
+    assert np.allclose(back.kappa_per_mm, -fwd.kappa_per_mm[::-1])
+    assert back.length_mm == pytest.approx(fwd.length_mm) and back.s_mm[0] == 0
+    sch = S.schedule_for(robot, back)
+    assert float(np.max(sch.deviation_mm)) <= sch.tolerance_mm
+    assert np.hypot(sch.replay.x_mm[-1] - fwd.x_mm[0], sch.replay.y_mm[-1] - fwd.y_mm[0]) < 20.0
+
+
+def test_reverse_does_not_apply_to_a_room():
+    assert_one_error_line(run_omnigen("schedule", "--room-mm", "2000x1500", "--reverse"), "--reverse", "room")
+
+
+def test_export_csv_and_geojson(tmp_path):
+    c, g = tmp_path / "p.csv", tmp_path / "p.geojson"
+    run_omnigen("schedule", "--lane-change-mm", "300", "--length-mm", "1500", "--export", c, check=True)
+    run_omnigen("schedule", "--lane-change-mm", "300", "--length-mm", "1500", "--export", g, check=True)
+    rows = list(csv.DictReader(c.open()))
+    assert list(rows[0]) == list(S.EXPORT_COLUMNS)
+    s = np.array([float(r["s_mm"]) for r in rows])
+    assert np.allclose(np.diff(s)[:-1], 10.0) and s[-1] > 1500
+    t = np.array([float(r["t_s"]) for r in rows])
+    assert np.all(np.diff(t) > 0) and max(float(r["speed_mm_s"]) for r in rows) <= 120.0 + 1e-6
+    doc = json.loads(g.read_text())
+    line, *points = doc["features"]
+    assert line["geometry"]["type"] == "LineString" and len(points) == len(rows)
+    assert points[5]["properties"]["s_mm"] == pytest.approx(50.0)
+
+
+def test_export_names_a_bad_file_and_writes_nothing(tmp_path):
+    proc = run_omnigen("schedule", "--line-mm", "500", "--export", tmp_path / "p.txt", "--out", tmp_path / "o")
+    assert_one_error_line(proc, "--export", "FILE.csv or FILE.geojson")
+    assert not (tmp_path / "o").exists()
+
+
+def test_fillets_keep_the_legs_straight_and_inside():
+    f = str(PATHS / "rectangle.csv")
+    fil = paths.fillet_waypoints(f, 400.0)
+    spl = paths.waypoints(f)
+    # the fillet path ends on the last waypoint, never leaves the polyline's box; the spline bulges
+    assert np.hypot(fil.x_mm[-1] - 0.0, fil.y_mm[-1] - 200.0) < 0.01
+    assert fil.x_mm.min() > -1e-3 and fil.x_mm.max() < 1500 + 1e-3 and fil.y_mm.max() < 1000 + 1e-3
+    assert spl.x_mm.max() > 1500 + 20 or spl.y_mm.max() > 1000 + 20 or spl.x_mm.min() < -20
+    # straight legs and arcs of exactly 1/R between them
+    assert set(np.round(np.unique(np.abs(fil.kappa_per_mm)) * 400, 9)) == {0.0, 1.0}
+    assert np.all(np.abs(np.diff(fil.heading_rad)) < 1.0 / 400 * fil.spacing_mm * (1 + 1e-9))
+
+
+def test_corner_radius_checked_against_radius_min_and_the_legs(tmp_path):
+    f = PATHS / "rectangle.csv"
+    assert_one_error_line(run_omnigen("schedule", "--csv", f, "--corners", "fillet", "--corner-radius-mm", "100"),
+                          "--corner-radius-mm", "radius_min 327.28")
+    assert_one_error_line(run_omnigen("schedule", "--csv", f, "--corners", "fillet", "--corner-radius-mm", "700"),
+                          "--corner-radius-mm", "leg 2")
+    assert_one_error_line(run_omnigen("schedule", "--line-mm", "500", "--corners", "fillet"), "--corners", "--csv")
+    proc = run_omnigen("schedule", "--csv", f, "--corners", "fillet", "--json", check=True)
+    r = json.loads(proc.stdout)
+    assert r["max_deviation_mm"] <= 0.05 and r["waypoints_off"]        # the corners are cut by the fillets
