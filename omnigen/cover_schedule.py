@@ -604,7 +604,8 @@ class CoverSchedule(S.ScheduleFigures):
                 "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm ** 2))), 4),
                 "infeasible_mm": round(self.plan.infeasible_mm, 3), "departure_mm": round(self.plan.departure_mm, 3),
                 "strategy": self.cover.strategy, "coverage_pct": round(c.coverage_pct, 2),
-                "collision_mm2": round(c.collision_mm2, 3), "cusps": self.cusps}
+                "collision_mm2": round(c.collision_mm2, 3), "cusps": self.cusps,
+                **(self.cover.reach.summary(c.swept) if self.cover.reach is not None else {})}
 
 
 def reference_of_plan(robot, cover) -> L.Trajectory:
@@ -772,6 +773,9 @@ class CoverSimResult(SimResult):
         c = self.driven.coverage
         rep.update(strategy=self.schedule.cover.strategy, coverage_pct=round(c.coverage_pct, 2),
                    collision_mm2=round(c.collision_mm2, 3), cusps=self.schedule.cusps)
+        reach = self.schedule.cover.reach
+        if reach is not None:       # the driven sweep against the plan's reachable floor
+            rep.update(reach.summary(c.swept))
         return rep
 
 

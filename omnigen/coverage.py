@@ -31,7 +31,7 @@ import numpy as np
 import shapely
 
 from . import footprint as fp
-from . import kinematics, paths, planner
+from . import cspace, kinematics, paths, planner
 from . import legs as L
 from .errors import UserError
 from .paths import Path
@@ -89,6 +89,7 @@ class CoveragePlan:
     path: object = None               # spiral: the ideal paths.Path for the track planner
     plan: object = None               # spiral: the planner.Plan of that path
     coverage: Coverage | None = None
+    reach: "Reach | None" = None     # the floor this strategy's footprint can touch, and the rest
 
     @property
     def length_mm(self) -> float:
@@ -107,7 +108,8 @@ class CoveragePlan:
         return {"strategy": self.strategy, "coverage_pct": round(c.coverage_pct, 2),
                 "collision_mm2": round(c.collision_mm2, 3), "clearance_violation_mm2": round(c.clearance_violation_mm2, 3),
                 "min_clearance_mm": round(c.min_clearance_mm, 2), "length_mm": round(self.length_mm, 1),
-                "time_s": round(self.time_s, 1), "cusps": self.cusps, "legs": len(self.legs)}
+                "time_s": round(self.time_s, 1), "cusps": self.cusps, "legs": len(self.legs),
+                **(self.reach.summary(c.swept) if self.reach is not None else {})}
 
 
 def _rotate_room_geoms(room, angle: float):
@@ -147,61 +149,106 @@ def body(robot, crab_travel_deg: float = CRAB_TRAVEL_DEG) -> Body:
     return Body(a, b, bx, by, 2 * b)
 
 
+# ---- where the robot can be: rows' region, transits' region, the reachable floor ---------------------
+@dataclass(frozen=True)
+class Space:
+    """The plan frame's regions for one row direction (cspace.py): `rows` where the centre may
+    drive a row (the straight footprint with the clearance, and across the rows the swings'
+    bulge), `transit` where it may also swing into a crab and crab (the bulge along the rows
+    too); the component the plan starts in (`rows_main`, `transit_main`); and the floor."""
+    rows: shapely.Geometry
+    transit: shapely.Geometry
+    rows_main: shapely.Geometry
+    transit_main: shapely.Geometry
+    reachable: shapely.Geometry     # free floor the footprint touches from rows_main
+    narrow: shapely.Geometry        # free floor no position of the footprint touches
+    cut_off: shapely.Geometry       # touched from other components, not from the start's
+
+
+GRID_MM = 1e-4
+
+
+def space(free, bd: Body, clearance_mm: float = CLEARANCE_MM) -> Space:
+    hx = bd.half_length_mm + clearance_mm + MARGIN_MM
+    hy = bd.half_width_mm + clearance_mm + bd.crab_bulge_y_mm + MARGIN_MM
+    # on a 1e-4 mm grid, so that the cells' cuts and the regions' edges agree exactly
+    rows = cspace.parts(shapely.set_precision(cspace.erode_box(free, hx, hy), GRID_MM))
+    rows = shapely.MultiPolygon(rows)
+    transit = cspace.erode_box(rows, bd.crab_bulge_x_mm + MARGIN_MM, 0.0) if not rows.is_empty else rows
+    transit = shapely.MultiPolygon(cspace.parts(shapely.set_precision(transit, GRID_MM)))
+    comps = []
+    for t in cspace.parts(transit):
+        r = shapely.union_all([p for p in cspace.parts(rows) if p.intersects(t)])
+        comps.append((float(r.area), t, r))
+    empty = shapely.Polygon()
+    touched_all = cspace.dilate_box(rows, bd.half_length_mm, bd.half_width_mm).intersection(free)
+    if not comps:
+        return Space(rows, transit, empty, empty, empty, free.difference(touched_all), touched_all)
+    _, t_main, r_main = max(comps, key=lambda c: c[0])
+    # what the straight footprint touches along the rows, and the crabs' (inside the box with the
+    # swings' bulges) from where they may crab
+    reach = shapely.union(cspace.dilate_box(r_main, bd.half_length_mm, bd.half_width_mm),
+                          cspace.dilate_box(t_main, bd.half_length_mm + bd.crab_bulge_x_mm,
+                                            bd.half_width_mm + bd.crab_bulge_y_mm)).intersection(free)
+    touched_all = shapely.union(touched_all, cspace.dilate_box(
+        transit, bd.half_length_mm + bd.crab_bulge_x_mm, bd.half_width_mm + bd.crab_bulge_y_mm).intersection(free))
+    return Space(rows, transit, r_main, t_main, reach, free.difference(touched_all), touched_all.difference(reach))
+
+
+@dataclass(frozen=True)
+class Reach:
+    """The free floor a strategy's footprint can touch at the headings it drives, from its
+    start, and the rest with its reason (world frame)."""
+    free_mm2: float
+    reachable: shapely.Geometry = field(repr=False)
+    narrow: shapely.Geometry = field(repr=False)
+    cut_off: shapely.Geometry = field(repr=False)
+    at_walls: shapely.Geometry = field(repr=False)
+
+    @property
+    def reachable_pct(self) -> float:
+        return 100.0 * self.reachable.area / self.free_mm2
+
+    def of_reachable_pct(self, swept) -> float:
+        """How much of the reachable floor a swept area covers."""
+        area = self.reachable.area
+        return 100.0 * swept.intersection(self.reachable).area / area if area > 0 else 0.0
+
+    def summary(self, swept) -> dict:
+        return {"reachable_pct": round(self.reachable_pct, 2),
+                "coverage_of_reachable_pct": round(self.of_reachable_pct(swept), 2),
+                "unreachable_mm2": round(self.free_mm2 - float(self.reachable.area), 0),
+                "unreachable": self.unreachable()}
+
+    def unreachable(self, min_mm2: float = 100.0) -> list[dict]:
+        """The unreachable floor, part by part, largest first, with its reason."""
+        out = []
+        for geom, reason in ((self.at_walls, f"within {EDGE_MM:g} mm of a wall or furniture (the clearance and "
+                                              "the crab's swing)"),
+                             (self.narrow.difference(self.at_walls), "narrower than the footprint (with the clearance)"),
+                             (self.cut_off, "cut off from the start (the way there is narrower than the footprint)")):
+            for p in cspace.parts(geom):
+                if p.area >= min_mm2:
+                    x0, y0, x1, y1 = p.bounds
+                    out.append({"reason": reason, "area_mm2": round(float(p.area), 0),
+                                "bounds_mm": [round(x0, 1), round(y0, 1), round(x1, 1), round(y1, 1)]})
+        return sorted(out, key=lambda d: -d["area_mm2"])
+
+
+EDGE_MM = 12.0      # the strip along walls and furniture the clearance and the swings' margins keep
+
+
+def reach_of(room, robot, angle: float = 0.0, sp: Space | None = None) -> Reach:
+    """The reachable floor for rows along the x axis turned by `angle` (rad) (from `sp`, the
+    plan frame's Space, when the planner has it)."""
+    from shapely import affinity
+    sp = sp or space(_rotate_room_geoms(room, angle), body(robot))
+    back = [affinity.rotate(g, angle, origin=(0, 0), use_radians=True) for g in (sp.reachable, sp.narrow, sp.cut_off)]
+    walls = back[1].intersection(room.free.difference(room.free.buffer(-EDGE_MM, quad_segs=2)))
+    return Reach(float(room.free.area), *back, walls)
+
+
 # ---- cells --------------------------------------------------------------------------------------------
-def _band_intervals(free, y0: float, y1: float):
-    """x-intervals where the whole band y0..y1 is free (sorted (lo, hi) pairs)."""
-    x0, _, x1, _ = free.bounds
-    band = shapely.box(x0 - 1, y0, x1 + 1, y1)
-    blocked = band.difference(free)
-    out = []
-    lo = x0 - 1
-    if blocked.is_empty:
-        return [(x0 - 1, x1 + 1)]
-    parts = sorted((g.bounds[0], g.bounds[2]) for g in getattr(blocked, "geoms", [blocked]) if g.area > 1e-9)
-    merged = []
-    for a, b in parts:
-        if merged and a <= merged[-1][1]:
-            merged[-1] = (merged[-1][0], max(merged[-1][1], b))
-        else:
-            merged.append((a, b))
-    for a, b in merged:
-        if a > lo:
-            out.append((lo, a))
-        lo = max(lo, b)
-    if lo < x1 + 1:
-        out.append((lo, x1 + 1))
-    return [(a, b) for a, b in out if b - a > 1e-6]
-
-
-def cells(free):
-    """Boustrophedon cell decomposition for rows along x: the free area cut by horizontal lines
-    through the obstacles' and walls' vertices; slabs whose cross-sections continue one another
-    (same interval count, overlapping) merge into one cell. Returns shapely Polygons."""
-    ys = sorted({round(y, 6) for ring in _rings(free) for _, y in ring.coords})
-    slabs = []
-    for y0, y1 in zip(ys[:-1], ys[1:]):
-        if y1 - y0 < 1e-6:
-            continue
-        piece = free.intersection(shapely.box(free.bounds[0] - 1, y0, free.bounds[2] + 1, y1))
-        parts = [g for g in getattr(piece, "geoms", [piece]) if g.geom_type == "Polygon" and g.area > 1e-6]
-        slabs.append(sorted(parts, key=lambda g: g.bounds[0]))
-    out, open_cells = [], []
-    for parts in slabs:
-        new_open = []
-        for p in parts:
-            touching = [c for c in open_cells if c.intersection(p).length > 1e-6]
-            if len(touching) == 1 and len(parts) == len(open_cells):
-                merged = shapely.union(touching[0], p)
-                new_open.append(merged)
-                open_cells.remove(touching[0])
-            else:
-                new_open.append(p)
-        out.extend(open_cells)
-        open_cells = new_open
-    out.extend(open_cells)
-    return [shapely.normalize(c) for c in out]
-
-
 def _rings(geom):
     polys = getattr(geom, "geoms", [geom])
     for p in polys:
@@ -209,67 +256,166 @@ def _rings(geom):
         yield from p.interiors
 
 
+def _hline(geom, y: float):
+    x0, _, x1, _ = geom.bounds
+    return shapely.LineString([(x0 - 1, y), (x1 + 1, y)])
+
+
+def _pieces_1d(geom) -> list[tuple[float, float]]:
+    out = []
+    for g in getattr(geom, "geoms", [geom]):
+        if g.is_empty:
+            continue
+        x0, _, x1, _ = g.bounds
+        out.append((x0, x1))
+    merged = []
+    for a, b in sorted(out):        # an edge along the line comes in pieces, vertex to vertex
+        if merged and a <= merged[-1][1] + 1e-6:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+        else:
+            merged.append((a, b))
+    return merged
+
+
+CUT_BAND_MM = 1e-3
+
+
+def cells(free):
+    """Boustrophedon cell decomposition for rows along x: the area cut by horizontal lines
+    through its vertices; a slab's piece joins the cell below it when it is the only piece that
+    touches that cell and continues its cross-section whole (same width at the cut: a wall or
+    an obstacle edge along the cut starts a new cell). Cells are monotone in y: every
+    horizontal line meets a cell in one interval. Returns shapely Polygons."""
+    ys = sorted({round(y, 6) for ring in _rings(free) for _, y in ring.coords})
+    x0, _, x1, _ = free.bounds
+    out, open_cells = [], []        # open: (cell, its pieces' top width at the cut)
+    for y0, y1 in zip(ys[:-1], ys[1:]):
+        if y1 - y0 < 1e-6:
+            continue
+        piece = free.intersection(shapely.box(x0 - 1, y0, x1 + 1, y1))
+        parts = sorted(cspace.parts(piece), key=lambda g: g.bounds[0])
+        touching = {}
+        for i, p in enumerate(parts):
+            for j, c in enumerate(open_cells):
+                if c.intersection(p).length > 1e-6:
+                    touching.setdefault(i, []).append(j)
+        count = {}
+        for js in touching.values():
+            for j in js:
+                count[j] = count.get(j, 0) + 1
+        new_open, used = [], set()
+        for i, p in enumerate(parts):
+            js = touching.get(i, [])
+            if len(js) == 1 and count[js[0]] == 1:
+                c = open_cells[js[0]]
+                shared = c.intersection(p).length
+                # the widths just below and just above the cut (a band, not the line: the cut
+                # and an edge along it may differ by rounding)
+                w_c = c.intersection(shapely.box(x0 - 1, y0 - CUT_BAND_MM, x1 + 1, y0)).area / CUT_BAND_MM
+                w_p = p.intersection(shapely.box(x0 - 1, y0, x1 + 1, y0 + CUT_BAND_MM)).area / CUT_BAND_MM
+                if abs(shared - w_c) < 0.05 and abs(shared - w_p) < 0.05:
+                    new_open.append(shapely.union(c, p))
+                    used.add(js[0])
+                    continue
+            new_open.append(p)
+        out.extend(c for j, c in enumerate(open_cells) if j not in used)
+        open_cells = new_open
+    out.extend(open_cells)
+    return [shapely.normalize(c) for c in out]
+
+
 @dataclass(frozen=True)
 class Row:
     y_mm: float
     x_lo_mm: float      # chassis centre range along the row
     x_hi_mm: float
+    t_lo_mm: float      # where the row may be left or entered by a crab (its ends less the swing's bulge)
+    t_hi_mm: float
 
 
-def cell_rows(free, cell, bd: Body, spacing_max_mm: float, clearance_mm: float = CLEARANCE_MM):
-    """Rows covering a cell: the first row's band against the cell's bottom (the wall's or the
-    obstacle's clearance, else just below the cell), the last against its top, evenly spaced
-    in between at no more than spacing_max_mm. Each row's x range is the free interval of its
-    band (with the swing bulges and the clearance) that spans the cell."""
-    cx0, cy0, cx1, cy1 = cell.bounds
-    half = bd.half_width_mm + clearance_mm + bd.crab_bulge_y_mm + MARGIN_MM
+ROW_OVERLAP_MM = 2.0        # a cell's rows overlap the stripe of the cell beyond a shared cut
 
-    def interval(y):
-        for lo, hi in _band_intervals(free, y - half, y + half):
-            if lo <= cx0 + 1e-6 and hi >= cx1 - 1e-6:
-                return lo, hi
+
+def _row_at(cell, transit, y: float):
+    ivs = _pieces_1d(cell.intersection(_hline(cell, y)))
+    if not ivs:
         return None
+    lo, hi = max(ivs, key=lambda iv: iv[1] - iv[0])
+    tivs = [(max(a, lo), min(b, hi)) for a, b in _pieces_1d(transit.intersection(_hline(cell, y)))
+            if b >= lo - 1e-6 and a <= hi + 1e-6]
+    tivs = [(a, b) for a, b in tivs if b >= a]
+    if not tivs:
+        return None
+    tlo, thi = max(tivs, key=lambda iv: iv[1] - iv[0])
+    return Row(y, lo, hi, tlo, thi)
 
-    grid = np.arange(cy0 - bd.half_width_mm, cy1 + bd.half_width_mm + 1.0, 1.0)
-    ok = [y for y in grid if interval(y) is not None]
-    if not ok:
-        return []
-    # against a neighbouring cell, overlap the band that cell's rows leave (its clearance and
-    # the swings' bulge); against a wall or an obstacle the feasibility limit decides
-    overlap = clearance_mm + bd.crab_bulge_y_mm + 2 * MARGIN_MM + 2.0
-    y_first = max(min(ok), cy0 - overlap + bd.half_width_mm)
-    y_last = min(max(ok), cy1 + overlap - bd.half_width_mm)
+
+def cell_rows(cell, transit, neighbours, half_cover_mm: float, spacing_max_mm: float):
+    """Rows covering a cell of the rows' region (centre positions): the first at the cell's
+    bottom if a wall or an obstacle bounds it there, else (a cut shared with other cells) a
+    stripe's half width less ROW_OVERLAP_MM above it; the last likewise at the top; evenly
+    spaced in between at no more than spacing_max_mm."""
+    _, cy0, _, cy1 = cell.bounds
+
+    def shared(y):
+        edge = cell.boundary.intersection(_hline(cell, y))
+        if edge.length <= 1e-6:
+            return False
+        common = sum(edge.intersection(n.boundary).length for n in neighbours)
+        return common >= edge.length - 1e-3
+
+    y_first = cy0 + half_cover_mm - ROW_OVERLAP_MM if shared(cy0) else cy0
+    y_last = cy1 - half_cover_mm + ROW_OVERLAP_MM if shared(cy1) else cy1
     if y_last < y_first:
-        y_first = y_last = (min(max(ok), y_first) + max(min(ok), y_last)) / 2
+        y_first = y_last = (cy0 + cy1) / 2
+    # the rows at the ends must have somewhere to crab from: move them inwards until they do
+    y_first, y_last = min(max(y_first, cy0), cy1), max(min(y_last, cy1), cy0)
+    while y_first <= y_last and _row_at(cell, transit, y_first) is None:
+        y_first += 1.0
+    while y_last >= y_first and _row_at(cell, transit, y_last) is None:
+        y_last -= 1.0
+    if y_last < y_first:
+        return []
     n = max(1, math.ceil((y_last - y_first) / spacing_max_mm - 1e-9) + 1)
-    rows = []
-    for y in np.linspace(y_first, y_last, n):
-        iv = interval(float(y))
-        if iv is None:
-            continue
-        lo = iv[0] + bd.half_length_mm + clearance_mm + MARGIN_MM
-        hi = iv[1] - bd.half_length_mm - clearance_mm - MARGIN_MM
-        if hi > lo:
-            rows.append(Row(float(y), lo, hi))
-    return rows
+    rows = [_row_at(cell, transit, float(y)) for y in np.linspace(y_first, y_last, n)]
+    return [r for r in rows if r is not None]
 
 
 # ---- crab-rows ------------------------------------------------------------------------------------------
+class _NoTransit(Exception):
+    pass
+
+
 class _Builder:
-    """Appends legs and tracks the pose they reach (the motion model, closed loop)."""
+    """Appends legs and tracks the pose they reach (the motion model, closed loop); straights
+    in one direction in a row become one leg."""
 
     def __init__(self, robot, pose0):
         self.robot = robot
         self.legs: list = []
         self.pose = tuple(pose0)
         self.servo = L.straight_servo_deg(robot)
+        self._before: list = []
 
     def add(self, leg):
         if leg.length_mm < 0.05:
             return
+        last = self.legs[-1] if self.legs else None
+        if (last is not None and last.kind == "arc" and last.straight and leg.kind == "arc" and leg.straight
+                and last.reverse == leg.reverse):
+            self.legs.pop()
+            self.pose, self.servo = self._before.pop()
+            leg = L.arc(last.length_mm + leg.length_mm, reverse=leg.reverse)
         tr = L.simulate(self.robot, [leg], self.pose, self.servo)
+        self._before.append((self.pose, self.servo))
         self.legs.append(leg)
         self.pose, self.servo = tr.end_pose, tr.end_servo_deg
+
+    def snapshot(self):
+        return list(self.legs), self.pose, self.servo, list(self._before)
+
+    def restore(self, state):
+        self.legs, self.pose, self.servo, self._before = list(state[0]), state[1], state[2], list(state[3])
 
     def pose_after_swing(self, servo_target):
         """Where the swing to servo_target leaves the chassis (the crab's yaw returns, ...)."""
@@ -295,123 +441,176 @@ class _Builder:
             self.add(L.crab(length, phi, reverse))
 
 
-def _cover_cell_crab(b: _Builder, rows, start_hi: bool, bd: Body, travel_rad: float):
-    """Rows of one cell from rows[0] (robot at its x_hi if start_hi else its x_lo, heading 0)."""
+ZIG_SAFETY_MM = 1.0         # kept from the transit region's edge by a zig-zag (the crab's rounding)
+MAX_ZIGS = 400
+
+
+def _room_beside(inside, a, q, side: float, w_max: float) -> float:
+    """How far (<= w_max) the segment a-q may be shifted along x to `side` with the
+    parallelogram it sweeps inside the transit region."""
+    def fits(w):
+        poly = shapely.Polygon([a, q, (q[0] + side * w, q[1]), (a[0] + side * w, a[1])])
+        return bool(inside.covers(poly)) if w > 1e-9 else bool(inside.covers(shapely.LineString([a, q])))
+    if w_max <= 0 or not fits(0.0):
+        return 0.0
+    if fits(w_max):
+        return w_max
+    lo, hi = 0.0, w_max
+    for _ in range(14):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+    return lo
+
+
+def _drive_segment(b: _Builder, q, inside, travel_rad: float):
+    """From the current pose to q through the transit region, heading unchanged: a straight if
+    level, a crab if no steeper than the crab's travel, else crab zig-zags across the segment
+    (as wide as the region lets them), then straight along to q."""
+    x, y = b.pose[0], b.pose[1]
+    dx, dy = q[0] - x, q[1] - y
+    tan = math.tan(travel_rad)
+    if abs(dy) < 0.05 or abs(dy) <= abs(dx) * tan + 1e-9:
+        if not inside.covers(shapely.LineString([(x, y), q])):
+            raise _NoTransit(f"({x:.0f}, {y:.0f}) to ({q[0]:.0f}, {q[1]:.0f}) mm is not free")
+    if abs(dy) < 0.05:
+        b.straight_to_x(q[0])
+        return
+    if abs(dy) <= abs(dx) * tan + 1e-9:
+        t = math.copysign(math.atan2(abs(dy), abs(dx)), dy)
+        b.crab_to_y(q[1], dx < 0, -t if dx < 0 else t)
+        b.straight_to_x(q[0])
+        return
+    k, sgn = dx / dy, math.copysign(1.0, dy)
+    a = (x, y)
+    need_r, need_l = abs(dy) * (1 / tan - k * sgn), abs(dy) * (1 / tan + k * sgn)
+    wr = max(0.0, _room_beside(inside, a, q, 1.0, need_r + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
+    wl = max(0.0, _room_beside(inside, a, q, -1.0, need_l + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
+    if wr + wl < 1.0:
+        raise _NoTransit(f"no room to crab from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, {q[1]:.0f}) mm")
+    right = wr / need_r >= wl / need_l
+    for _ in range(MAX_ZIGS):
+        remaining = abs(q[1] - b.pose[1])
+        if remaining < 0.05:
+            break
+        u = b.pose[0] - (a[0] + k * (b.pose[1] - a[1]))
+        rate = (1 / tan - k * sgn) if right else (1 / tan + k * sgn)
+        s = min(remaining, max(0.0, (wr - u) if right else (u + wl)) / rate)
+        if s < 0.05:
+            right = not right
+            continue
+        b.crab_to_y(b.pose[1] + sgn * s, not right, sgn * travel_rad if right else -sgn * travel_rad)
+        right = not right
+    else:
+        raise _NoTransit(f"more than {MAX_ZIGS} crab zig-zags from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, "
+                         f"{q[1]:.0f}) mm")
+    b.straight_to_x(q[0])
+
+
+def _drive_to(b: _Builder, q, sp: Space, inside, travel_rad: float, roadmap=None, ends=None):
+    """To q: straight through the transit region if that works, else along its shortest path
+    (a roadmap's between two of its points, `ends`, or one made for the occasion)."""
+    try:
+        return _drive_segment(b, q, inside, travel_rad)
+    except _NoTransit:
+        pass
+    if roadmap is not None and ends is not None:
+        pts = roadmap.path(*ends)
+    else:
+        rm = cspace.Roadmap(sp.transit_main, [b.pose[:2], q], _transit_cost(travel_rad))
+        if not math.isfinite(rm.cost(0, 1)):
+            raise _NoTransit(f"({q[0]:.0f}, {q[1]:.0f}) mm is not connected to ({b.pose[0]:.0f}, {b.pose[1]:.0f}) mm")
+        pts = rm.path(0, 1)
+    for p in pts[1:]:
+        _drive_segment(b, tuple(p), inside, travel_rad)
+
+
+def _transit_cost(travel_rad: float):
+    s = math.sin(travel_rad)
+    return lambda dx, dy: np.maximum(np.hypot(dx, dy), np.abs(dy) / s)
+
+
+def _cover_cell(b: _Builder, rows, start_hi: bool, sp: Space, inside, travel_rad: float) -> bool:
+    """Rows of one cell from rows[0]'s end (its x_hi if start_hi, else x_lo): each driven to the
+    other end, backed off to where a crab may start, shifted to the next row's end on the same
+    side (zig-zag crabs), which re-covers forwards to the row's end. Returns the side it ends."""
     at_hi = start_hi
     for i, row in enumerate(rows):
-        # drive the row to its other end
+        b.straight_to_x(row.x_hi_mm if at_hi else row.x_lo_mm)
         at_hi = not at_hi
         b.straight_to_x(row.x_hi_mm if at_hi else row.x_lo_mm)
         if i + 1 == len(rows):
             break
         nxt = rows[i + 1]
-        up = nxt.y_mm > row.y_mm
-        # back off so the swing into the crab keeps its clearance, then shift diagonally away
-        back = bd.crab_bulge_x_mm + MARGIN_MM
-        b.straight_to_x(b.pose[0] - back if at_hi else b.pose[0] + back)
-        sign = 1.0 if up else -1.0
-        if at_hi:   # moving back (-x): reverse crab, travel pi - sign*travel
-            b.crab_to_y(nxt.y_mm, True, -sign * travel_rad)
-        else:
-            b.crab_to_y(nxt.y_mm, False, sign * travel_rad)
-        # re-cover: back to the wall end of the new row (closes the shift's triangle)
-        b.straight_to_x(nxt.x_hi_mm if at_hi else nxt.x_lo_mm)
+        b.straight_to_x(row.t_hi_mm if at_hi else row.t_lo_mm)
+        _drive_to(b, (nxt.t_hi_mm if at_hi else nxt.t_lo_mm, nxt.y_mm), sp, inside, travel_rad)
     return at_hi
-
-
-def _corridor(free, y_from: float, y_to: float, x_at: float, bd: Body, clearance_mm: float = CLEARANCE_MM):
-    """The chassis x range (lo, hi) inside the free interval, around x_at, that spans the whole
-    band between two rows (with the swings' bulges): where a transit may zig-zag. None if
-    x_at is in no such interval."""
-    half = bd.half_width_mm + clearance_mm + bd.crab_bulge_y_mm + MARGIN_MM
-    ivs = _band_intervals(free, min(y_from, y_to) - half, max(y_from, y_to) + half)
-    iv = next(((lo, hi) for lo, hi in ivs if lo <= x_at <= hi), None)
-    if iv is None:
-        return None
-    margin = bd.half_length_mm + clearance_mm + bd.crab_bulge_x_mm + 2 * MARGIN_MM
-    lo, hi = iv[0] + margin, iv[1] - margin
-    return (lo, hi) if hi > lo else None
-
-
-def _transit_crab(b: _Builder, corridor, target_y: float, target_x: float, travel_rad: float):
-    """From the current pose (heading 0) to (target_x, target_y) by straight legs and crab
-    zig-zags inside the corridor (_corridor), which holds both ends."""
-    lo, hi = corridor
-    if abs(target_y - b.pose[1]) < 0.05:
-        b.straight_to_x(target_x)
-        return
-    # start the zig-zag at the corridor's end nearer to the robot
-    b.straight_to_x(min(max(b.pose[0], lo), hi))
-    b.straight_to_x(lo if b.pose[0] - lo < hi - b.pose[0] else hi)
-    tan = math.tan(travel_rad)
-    for _ in range(200):
-        dy = target_y - b.pose[1]
-        if abs(dy) < 0.05:
-            break
-        at_hi = b.pose[0] > (lo + hi) / 2
-        step = math.copysign(min(abs(dy), (hi - lo) * tan), dy)
-        sign = 1.0 if step > 0 else -1.0
-        if at_hi:
-            b.crab_to_y(b.pose[1] + step, True, -sign * travel_rad)
-        else:
-            b.crab_to_y(b.pose[1] + step, False, sign * travel_rad)
-    b.straight_to_x(target_x)
 
 
 def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0,
                    travel_deg: float = CRAB_TRAVEL_DEG) -> CoveragePlan:
-    """Crab rows along the x axis turned by `angle` (rad): cells, rows, shifts, transits."""
+    """Crab rows along the x axis turned by `angle` (rad): the region the robot can reach from
+    its start, its cells, their rows, the shifts between rows and the transits between cells."""
     bd = body(robot, travel_deg)
     spacing = spacing_mm or (bd.width_mm - 10.0)
     free = _rotate_room_geoms(room, angle)
-    cs = cells(free)
-    plans = [(c, cell_rows(free, c, bd, spacing)) for c in cs]
-    plans = [(c, r) for c, r in plans if r]
-    if not plans:
+    sp = space(free, bd)
+    if sp.transit_main.is_empty:
         raise UserError(f"{room.name}: the robot does not fit in the room (footprint {2 * bd.half_length_mm:.0f} x "
-                        f"{bd.width_mm:.0f} mm plus {CLEARANCE_MM:g} mm clearance)")
+                        f"{bd.width_mm:.0f} mm plus {CLEARANCE_MM:g} mm clearance and the crab's swing)")
     travel = math.radians(travel_deg)
-    # order: cells by their lowest row; each cell upwards; the first starts at its lowest row's x_lo
-    plans.sort(key=lambda cr: (cr[1][0].y_mm, cr[1][0].x_lo_mm))
-    first = plans[0][1][0]
+    cs = cells(sp.rows_main)
+    plans = []
+    for i, c in enumerate(cs):
+        neighbours = [n for j, n in enumerate(cs) if j != i and n.intersects(c)]
+        rows = cell_rows(c, sp.transit_main, neighbours, bd.half_width_mm, spacing)
+        if rows:
+            plans.append(rows)
+    if not plans:
+        raise UserError(f"{room.name}: crab-rows: no row fits in the room")
+    # every cell is entered at an end of its first or last row and left at an end of the other
+    points, entry = [], {}
+    for ci, rows in enumerate(plans):
+        for which, row in (("first", rows[0]), ("last", rows[-1])):
+            for hi in (False, True):
+                entry[(ci, which, hi)] = len(points)
+                points.append((row.t_hi_mm if hi else row.t_lo_mm, row.y_mm))
+    rm = cspace.Roadmap(sp.transit_main, points, _transit_cost(travel))
+    inside = rm.inside
+    # start: the lowest cell's first row, at its lower-x end
+    ci0 = min(range(len(plans)), key=lambda ci: (plans[ci][0].y_mm, plans[ci][0].x_lo_mm))
+    first = plans[ci0][0]
     b = _Builder(robot, (first.x_lo_mm, first.y_mm, 0.0))
     pose0 = b.pose
-    remaining = list(plans)
-
-    while remaining:
-        # the next cell: the one whose nearer end row is closest (up or down), either x end,
-        # reachable through a corridor that spans both rows
-        best = None
-        for idx, (c, rows) in enumerate(remaining):
-            for order in (rows, rows[::-1]):
-                for start_hi in (False, True):
-                    r0 = order[0]
-                    x = r0.x_hi_mm if start_hi else r0.x_lo_mm
-                    d = abs(r0.y_mm - b.pose[1]) * 4 + abs(x - b.pose[0])
-                    if best is not None and d >= best[0]:
-                        continue
-                    corridor = _corridor(free, b.pose[1], r0.y_mm, x, bd)
-                    if corridor is None or not corridor[0] - 20 <= b.pose[0] <= corridor[1] + 20:
-                        continue
-                    best = (d, idx, order, start_hi, corridor)
-        if best is None:
-            raise UserError(f"{room.name}: crab-rows: no straight corridor to the next cell from "
-                            f"({b.pose[0]:.0f}, {b.pose[1]:.0f}) mm (the cells left cannot be reached "
-                            "without turning)")
-        _, idx, order, start_hi, corridor = best
-        remaining.pop(idx)
-        r0 = order[0]
-        x0 = r0.x_hi_mm if start_hi else r0.x_lo_mm
-        if b.legs or abs(b.pose[0] - x0) > 0.05 or abs(b.pose[1] - r0.y_mm) > 0.05:
-            _transit_crab(b, corridor, r0.y_mm, x0, travel)
-        _cover_cell_crab(b, order, start_hi, bd, travel)
-    return _finish_legs("crab-rows", room, robot, b.legs, pose0, angle)
+    remaining = set(range(len(plans)))
+    cur, choice, skipped = None, (ci0, "first", False), []
+    while choice is not None:
+        ci, which, start_hi = choice
+        remaining.discard(ci)
+        rows = plans[ci] if which == "first" else plans[ci][::-1]
+        state = b.snapshot()
+        try:
+            if cur is not None:
+                _drive_to(b, points[entry[choice]], sp, inside, travel, rm, (cur, entry[choice]))
+            end_hi = _cover_cell(b, rows, start_hi, sp, inside, travel)
+        except _NoTransit:          # its floor stays missed
+            b.restore(state)
+            skipped.append(ci)
+        else:
+            last = rows[-1]
+            b.straight_to_x(last.t_hi_mm if end_hi else last.t_lo_mm)
+            cur = entry[(ci, "last" if which == "first" else "first", end_hi)]
+        options = [(rm.cost(cur, entry[(cj, w, hi)]), cj, w, hi) for cj in remaining
+                   for w in ("first", "last") for hi in (False, True)]
+        options = [o for o in options if math.isfinite(o[0])]
+        choice = min(options)[1:] if options else None
+    return _finish_legs("crab-rows", room, robot, b.legs, pose0, angle, reach_of(room, robot, angle, sp))
 
 
-def _finish_legs(name, room, robot, legs, pose0_plan, angle):
+def _finish_legs(name, room, robot, legs, pose0_plan, angle, reach=None):
     pose0 = _to_world(pose0_plan, angle)
     traj = L.simulate(robot, legs, pose0)
-    return CoveragePlan(name, pose0, tuple(legs), traj, coverage=evaluate(room, robot, traj))
+    return CoveragePlan(name, pose0, tuple(legs), traj, coverage=evaluate(room, robot, traj),
+                        reach=reach if reach is not None else reach_of(room, robot, angle))
 
 
 # ---- spiral ---------------------------------------------------------------------------------------------
@@ -494,7 +693,8 @@ def plan_spiral(room, robot, spacing_mm: float | None = None, clearance_mm: floa
         ideal = _truncate_path(ideal, n)
     else:
         raise UserError(f"{room.name}: spiral: could not truncate the spiral inside the room")
-    return CoveragePlan("spiral", ideal.pose0, (), traj, ideal, pl, evaluate(room, robot, traj))
+    return CoveragePlan("spiral", ideal.pose0, (), traj, ideal, pl, evaluate(room, robot, traj),
+                        reach_of(room, robot, 0.0))
 
 
 # ---- rows: boustrophedon with U-turns ---------------------------------------------------------------------

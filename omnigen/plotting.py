@@ -308,11 +308,20 @@ def _fill(ax, geom, **kw):
         ax.add_patch(PathPatch(MPath(verts, codes), **kw))
 
 
-def _room_axes(ax, room, cov, paths, title: str) -> None:
-    """The room map: swept (blue), missed (orange), collision (red), obstacles, walls, and the
-    paths [(x, y, style, label)], the first one's start and end marked."""
+def _room_axes(ax, room, cov, paths, title: str, reach=None) -> None:
+    """The room map: swept (blue), missed (orange), collision (red), the floor the strategy
+    cannot reach (hatched: too narrow grey, cut off purple), obstacles, walls, and the paths
+    [(x, y, style, label)], the first one's start and end marked."""
     _fill(ax, cov.swept.intersection(room.free), facecolor="#9ecae1", edgecolor="none", label="swept")
     _fill(ax, cov.missed, facecolor="#fdae6b", edgecolor="#e6550d", lw=0.4, label="missed")
+    if reach is not None:
+        narrow = reach.narrow.difference(reach.at_walls)
+        if narrow.area > 100:
+            _fill(ax, narrow, facecolor="none", edgecolor="0.3", hatch="////", lw=0.4,
+                  label="unreachable: narrower than the footprint")
+        if reach.cut_off.area > 100:
+            _fill(ax, reach.cut_off, facecolor="none", edgecolor="#6a51a3", hatch="\\\\", lw=0.4,
+                  label="unreachable: cut off from the start")
     outside = cov.swept.difference(room.free)
     if not outside.is_empty and outside.area > 1e-3:
         _fill(ax, outside, facecolor="#de2d26", edgecolor="#a50f15", lw=0.6, label="collision")
@@ -369,7 +378,7 @@ def coverage_plan_png(room, plan, title: str | None = None) -> bytes:
     _room_axes(ax, room, c, [(t.x_mm, t.y_mm, {"color": "#08306b", "lw": 0.6}, "path of A")],
                title or (f"{plan.strategy} in {room.name}: {c.coverage_pct:.1f} % covered, "
                          f"collision {c.collision_mm2:.0f} mm², {plan.length_mm / 1000:.1f} m, "
-                         f"{plan.time_s:.0f} s, {plan.cusps} cusps"))
+                         f"{plan.time_s:.0f} s, {plan.cusps} cusps"), plan.reach)
     return _room_png(fig)
 
 
@@ -406,7 +415,9 @@ def room_schedule_png(cs) -> bytes:
     _room_axes(ax, room, c, paths,
                f"{cs.cover.strategy} in {room.name}: {c.coverage_pct:.2f} % covered, collision "
                f"{c.collision_mm2:.0f} mm², missed {c.missed.area / 1e6:.3f} m²\n{r['segments']} segments, "
-               f"{r['bytes']} bytes, {r['length_mm'] / 1000:.1f} m, {r['duration_s']:.0f} s, {r['cusps']} cusps")
+               f"{r['bytes']} bytes, {r['length_mm'] / 1000:.1f} m, {r['duration_s']:.0f} s, {r['cusps']} cusps"
+               + (f"; reachable {r['reachable_pct']:.1f} %, {r['coverage_of_reachable_pct']:.1f} % of it covered"
+                  if "reachable_pct" in r else ""), cs.cover.reach)
     flags = np.asarray(rep.flags)
     crab = (flags & sched_format.KIND_MASK) == sched_format.KIND_CRAB
     back = np.where(flags & sched_format.FLAG_REVERSE, -1.0, 1.0)
@@ -434,7 +445,9 @@ def room_run_png(cs, result) -> bytes:
                f"{'the firmware in simavr' if result.source == 'firmware' else 'the firmware twin'}: "
                f"{c.coverage_pct:.2f} % covered, collision {c.collision_mm2:.0f} mm²\n"
                f"deviation from the plan (by arc length) max {rep['max_deviation_mm']:.3f} mm, RMS "
-               f"{rep['rms_deviation_mm']:.3f} mm; {rep['duration_s']:.0f} s, {cs.cusps} cusps")
+               f"{rep['rms_deviation_mm']:.3f} mm; {rep['duration_s']:.0f} s, {cs.cusps} cusps"
+               + (f"; {rep['coverage_of_reachable_pct']:.1f} % of the reachable floor" if "reachable_pct" in rep
+                  else ""), cs.cover.reach)
     axd.plot(d.s_mm / 1000, result.deviation_mm, color="tab:red", lw=0.6, label="deviation from the plan (mm)")
     axd.set_xlabel("s along the plan (m)")
     axd.set_ylabel("deviation (mm)")

@@ -269,3 +269,63 @@ def test_best_meets_the_targets(plans):
 def test_unknown_strategy():
     with pytest.raises(UserError, match="--strategy: unknown strategy"):
         C.plan(EMPTY, ROBOT, "zigzag")
+
+
+# ---- rooms of any shape: cells, transits, the reachable floor ---------------------------------------------
+ROOMS = "tests/rooms"
+
+
+def test_box_erosion_and_dilation_are_exact():
+    from omnigen import cspace
+    # an L: the centre of a 200 x 100 box keeps 100 / 50 mm from every wall
+    ell = shapely.Polygon([(0, 0), (3000, 0), (3000, 1500), (1500, 1500), (1500, 3000), (0, 3000)])
+    er = cspace.erode_box(ell, 100, 50)
+    want = shapely.Polygon([(100, 50), (2900, 50), (2900, 1450), (1400, 1450), (1400, 2950), (100, 2950)])
+    assert er.symmetric_difference(want).area < 1e-6
+    # a pillar narrower than the box still keeps the box off it (not just its corners)
+    room = shapely.box(0, 0, 2000, 2000).difference(shapely.box(990, 990, 1010, 1010))
+    er = cspace.erode_box(room, 100, 50)
+    assert not er.contains(shapely.Point(1000, 1000 - 50 - 10 + 1))
+    assert er.contains(shapely.Point(1000, 1000 - 50 - 10 - 1))
+    assert cspace.dilate_box(er, 100, 50).symmetric_difference(room).area < 1e-3
+
+
+def test_cells_split_where_a_wall_runs_along_the_cut():
+    ell = shapely.Polygon([(0, 0), (3000, 0), (3000, 1500), (1500, 1500), (1500, 3000), (0, 3000)])
+    cs = C.cells(ell)
+    assert sorted(round(c.area) for c in cs) == [1500 * 1500, 3000 * 1500]
+    # slanted walls continue a cell: a triangle is one cell, monotone in y
+    assert len(C.cells(shapely.Polygon([(0, 0), (3000, 0), (1000, 2500)]))) == 1
+    # an obstacle splits the floor beside it into cells on either side
+    assert len(C.cells(shapely.box(0, 0, 4000, 3000).difference(shapely.box(1600, 1200, 2400, 1800)))) == 4
+
+
+@pytest.mark.parametrize("name", ["l_empty", "l_sofa_pillar"])
+def test_l_rooms_are_covered_by_best(name):
+    room = R.load_room(f"{ROOMS}/{name}.geojson")
+    t0 = time.perf_counter()
+    best = C.plan(room, ROBOT, "best")
+    assert time.perf_counter() - t0 < 20.0
+    _check_valid(best, room)
+    s = best.summary()
+    assert best.strategy == "crab-rows"
+    assert s["coverage_of_reachable_pct"] >= 97.0
+    assert s["reachable_pct"] >= 98.0 and s["coverage_pct"] <= s["reachable_pct"] + 0.05
+    # what is left unreachable is the strip the clearance keeps along the walls and furniture
+    assert {u["reason"].split(" (")[0] for u in s["unreachable"]} <= {f"within {C.EDGE_MM:g} mm of a wall or furniture"}
+
+
+def test_a_part_behind_a_passage_narrower_than_the_robot_is_cut_off():
+    room = R.load_room(f"{ROOMS}/two_rooms_narrow_gap.geojson")
+    p = C.plan(room, ROBOT, "crab-rows")
+    _check_valid(p, room)
+    s = p.summary()
+    assert s["coverage_of_reachable_pct"] >= 97.0
+    assert 50.0 < s["reachable_pct"] < 56.0
+    reasons = {u["reason"]: u for u in s["unreachable"]}
+    cut = reasons["cut off from the start (the way there is narrower than the footprint)"]
+    assert cut["area_mm2"] > 3.2e6 and cut["bounds_mm"][0] > 2300     # the far room
+    narrow = reasons["narrower than the footprint (with the clearance)"]
+    assert 1990 < narrow["bounds_mm"][0] and narrow["bounds_mm"][2] < 2310     # the passage
+    # nothing of the far room is swept
+    assert p.coverage.swept.intersection(shapely.box(2300, 0, 4000, 2000)).area == 0.0

@@ -335,6 +335,21 @@ def _peak_and_limit(stretch) -> str:
     return f"peak {stretch.peak * 1e6:.4g} /m², limit {stretch.limit * 1e6:.4g} /m²"
 
 
+def _reach_lines(r) -> list[str]:
+    """What the strategy can reach, and where it cannot and why (largest parts first)."""
+    if "reachable_pct" not in r:
+        return []
+    lines = [f"reachable: {r['reachable_pct']:.2f} % of the free floor, the plan covers "
+             f"{r['coverage_of_reachable_pct']:.2f} % of it"]
+    for u in r["unreachable"][:5]:
+        b = u["bounds_mm"]
+        lines.append(f"  not reachable: {u['area_mm2'] / 1e6:.4f} m² in ({b[0]:.0f}, {b[1]:.0f})-({b[2]:.0f}, "
+                     f"{b[3]:.0f}) mm: {u['reason']}")
+    if len(r["unreachable"]) > 5:
+        lines.append(f"  ... and {len(r['unreachable']) - 5} smaller parts")
+    return lines
+
+
 def _room_report(cs, written) -> str:
     """The text report of a room's coverage schedule."""
     r, c, room = cs.report(), cs.cover.coverage, cs.room
@@ -347,6 +362,7 @@ def _room_report(cs, written) -> str:
              f"plan: covers {r['coverage_pct']:.2f} % ({c.covered_mm2 / 1e6:.3f} m²), missed "
              f"{c.missed.area / 1e6:.3f} m², collision {r['collision_mm2']:.0f} mm², closest to a wall or "
              f"obstacle {c.min_clearance_mm:.1f} mm",
+             *_reach_lines(r),
              f"schedule: {r['segments']} segments, {r['bytes']} bytes ({fits}), {r['length_mm'] / 1000:.2f} m, "
              f"{r['duration_s']:.1f} s at up to {cs.speed_mm_s:g} mm/s, {r['cusps']} cusps",
              f"{how}: max deviation {r['max_deviation_mm']:.4f} mm, RMS {r['rms_deviation_mm']:.4f} mm from the plan, "

@@ -119,7 +119,8 @@ JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "m
              "duration_s", "finished")
 DRIFT_KEYS = ("max_drift_mm", "end_drift_mm", "driven_mm")      # with --true-robot
 # with a room: what the driven run covered (deviation by arc length)
-ROOM_KEYS = ("strategy", "coverage_pct", "collision_mm2", "cusps")
+ROOM_KEYS = ("strategy", "coverage_pct", "collision_mm2", "cusps", "reachable_pct", "coverage_of_reachable_pct",
+             "unreachable_mm2", "unreachable")
 
 
 def run(args) -> int:
@@ -172,7 +173,7 @@ def run(args) -> int:
         write_outputs(args, [("plot", plot.parent, {plot.name: png}, False)])
     rep = result.report()
     if args.json:
-        out = {k: rep[k] for k in JSON_KEYS + (ROOM_KEYS if room else ())}
+        out = {k: rep[k] for k in JSON_KEYS + (ROOM_KEYS if room else ()) if k in rep}
         if args.true_robot:
             out.update(true_robot=args.true_robot, **{k: rep[k] for k in DRIFT_KEYS if k in rep})
         print_json(out)
