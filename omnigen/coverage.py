@@ -443,6 +443,12 @@ class _Builder:
 
 ZIG_SAFETY_MM = 1.0         # kept from the transit region's edge by a zig-zag (the crab's rounding)
 MAX_ZIGS = 400
+MIN_ZIG_ROOM_MM = 60.0      # less room beside a steep segment: try it in halves
+SPLIT_DEPTH = 6
+# The firmware in simavr drives the straight after a crab reversed when that crab is under
+# ~180 mm and follows a crab the other way (found by driving zig-zags; the bit-exact twin drives
+# them as planned): a zig-zag's last zig is kept longer.
+LAST_ZIG_MM = 250.0
 
 
 def _room_beside(inside, a, q, side: float, w_max: float) -> float:
@@ -462,10 +468,11 @@ def _room_beside(inside, a, q, side: float, w_max: float) -> float:
     return lo
 
 
-def _drive_segment(b: _Builder, q, inside, travel_rad: float):
+def _drive_segment(b: _Builder, q, inside, travel_rad: float, depth: int = 0):
     """From the current pose to q through the transit region, heading unchanged: a straight if
     level, a crab if no steeper than the crab's travel, else crab zig-zags across the segment
-    (as wide as the region lets them), then straight along to q."""
+    (as wide as the region lets them), then straight along to q. A steep segment with no room
+    beside it is driven in halves (the room may be on the other side for each)."""
     x, y = b.pose[0], b.pose[1]
     dx, dy = q[0] - x, q[1] - y
     tan = math.tan(travel_rad)
@@ -485,6 +492,15 @@ def _drive_segment(b: _Builder, q, inside, travel_rad: float):
     need_r, need_l = abs(dy) * (1 / tan - k * sgn), abs(dy) * (1 / tan + k * sgn)
     wr = max(0.0, _room_beside(inside, a, q, 1.0, need_r + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
     wl = max(0.0, _room_beside(inside, a, q, -1.0, need_l + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
+    if wr + wl < MIN_ZIG_ROOM_MM and depth < SPLIT_DEPTH:
+        mid = ((x + q[0]) / 2, (y + q[1]) / 2)
+        state = b.snapshot()
+        try:
+            _drive_segment(b, mid, inside, travel_rad, depth + 1)
+            _drive_segment(b, q, inside, travel_rad, depth + 1)
+            return
+        except _NoTransit:
+            b.restore(state)
     if wr + wl < 1.0:
         raise _NoTransit(f"no room to crab from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, {q[1]:.0f}) mm")
     right = wr / need_r >= wl / need_l
@@ -498,6 +514,10 @@ def _drive_segment(b: _Builder, q, inside, travel_rad: float):
         if s < 0.05:
             right = not right
             continue
+        # the last zig, after a crab, no shorter than LAST_ZIG_MM (this zig stops short for it)
+        s_min = LAST_ZIG_MM * math.sin(travel_rad)
+        if s < remaining < s + s_min and remaining - s_min >= 0.05:
+            s = remaining - s_min
         b.crab_to_y(b.pose[1] + sgn * s, not right, sgn * travel_rad if right else -sgn * travel_rad)
         right = not right
     else:
