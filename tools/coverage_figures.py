@@ -7,6 +7,11 @@ robot file's servo model; and a crab lane change. The tables go between the mark
 docs/coverage.md (never edited by hand). Run by `make figures`:
 
     python tools/coverage_figures.py robots/zheng2013.toml docs/figures docs/coverage.md
+
+and the benchmark over the room corpus (tests/rooms/*.geojson): `best` on every room, planned
+and driven by the firmware in simavr, against the floor it can reach and the path length's
+lower bound (free area / the stripe's width). `--corpus-only` regenerates only that table
+(`--no-drive` leaves the driven columns empty: a quick look, not for committing).
 """
 from __future__ import annotations
 
@@ -48,8 +53,53 @@ def _why(e: UserError) -> str:
     return str(e).split(": ", 1)[-1].split(" (")[0]
 
 
-def main(robot_path: str, out_dir: str, doc: str) -> None:
+CORPUS = Path(__file__).resolve().parent.parent / "tests" / "rooms"
+
+
+def corpus_table(robot, robot_path: str, table, servo, drive: bool = True) -> str:
+    """`best` on every room of the corpus: planned (its time), against the reachable floor and
+    the length's lower bound, and driven by the firmware in simavr."""
+    rows = ["| room | free area | best | coverage | reachable | of the reachable | collision | min clearance | "
+            "length / lower bound | plan time | driven: of the reachable | driven collision | deviation max | "
+            "image |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    width = C.body(robot).width_mm
+    for f in sorted(CORPUS.glob("*.geojson")):
+        room = R.load_room(f)
+        t0 = time.perf_counter()
+        try:
+            p = C.plan(room, robot, "best")
+        except UserError as e:
+            rows.append(f"| {f.stem} | {room.free_area_mm2 / 1e6:.2f} m² | not planned: {_why(e)} |" + " |" * 11)
+            continue
+        dt = time.perf_counter() - t0
+        s = p.summary()
+        bound = room.free_area_mm2 / width
+        driven = ["", "", "", ""]
+        if drive:
+            cs = CS.cover_schedule_for(robot, room, "best", table=table)
+            res = sim.run_firmware(robot, cs, sim.firmware_for(robot, cs, robot_path), servo)
+            rep = res.report()
+            driven = [f"{rep['coverage_of_reachable_pct']:.2f} %", f"{rep['collision_mm2']:.0f} mm²",
+                      f"{rep['max_deviation_mm']:.2f} mm", f"{len(cs.image)} B"]
+            print(f"{f.stem}: plan {s['coverage_of_reachable_pct']:.2f} %, driven "
+                  f"{rep['coverage_of_reachable_pct']:.2f} % of the reachable floor", file=sys.stderr)
+        rows.append(f"| {f.stem} | {room.free_area_mm2 / 1e6:.2f} m² | {p.strategy} | {s['coverage_pct']:.2f} % | "
+                    f"{s['reachable_pct']:.2f} % | {s['coverage_of_reachable_pct']:.2f} % | "
+                    f"{s['collision_mm2']:.0f} mm² | {s['min_clearance_mm']:.1f} mm | "
+                    f"{p.length_mm / bound:.2f} ({p.length_mm / 1000:.1f} / {bound / 1000:.1f} m) | {dt:.1f} s | "
+                    + " | ".join(driven) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def main(robot_path: str, out_dir: str, doc: str, corpus_only: bool = False, drive: bool = True) -> None:
     robot = load(robot_path)
+    if corpus_only:
+        table, servo = tables.tables_for(robot), dm.ServoModel.from_robot(robot)
+        text = _marked(Path(doc).read_text(encoding="utf-8"), "corpus", corpus_table(robot, robot_path, table, servo,
+                                                                                    drive))
+        Path(doc).write_text(text, encoding="utf-8")
+        return
     table = tables.tables_for(robot)
     servo = dm.ServoModel.from_robot(robot)
     out = Path(out_dir)
@@ -104,6 +154,7 @@ def main(robot_path: str, out_dir: str, doc: str) -> None:
     text = _marked(text, "plans", "\n".join(plans) + "\n")
     text = _marked(text, "driven", "\n".join(driven) + "\n")
     text = _marked(text, "lane change", lane)
+    text = _marked(text, "corpus", corpus_table(robot, robot_path, table, servo))
     Path(doc).write_text(text, encoding="utf-8")
 
 
@@ -140,6 +191,9 @@ def lane_change(robot, robot_path, table, servo, out: Path) -> str:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 4:
-        raise SystemExit("usage: python tools/coverage_figures.py ROBOT.toml FIGURES_DIR docs/coverage.md")
-    main(*sys.argv[1:4])
+    flags = {a for a in sys.argv[1:] if a.startswith("--")}
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    if len(args) != 3 or flags - {"--corpus-only", "--no-drive"}:
+        raise SystemExit("usage: python tools/coverage_figures.py ROBOT.toml FIGURES_DIR docs/coverage.md "
+                         "[--corpus-only [--no-drive]]")
+    main(*args, corpus_only="--corpus-only" in flags, drive="--no-drive" not in flags)
