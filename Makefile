@@ -15,7 +15,8 @@ APT_PACKAGES := gcc-avr avr-libc binutils-avr avrdude simavr libsimavr-dev gcc m
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
-.PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup golden docs-schedule
+.PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup golden docs-schedule \
+        explore-rooms
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -51,6 +52,14 @@ test: setup
 # Inner loop: everything but the simavr runs.
 test-quick: setup
 	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile -m 'not simavr' $(PYTEST_ARGS)
+
+# Random rooms through the loader and the planner (tests/test_rooms_random.py), fresh examples
+# each run: ROOMS_EXAMPLES orthogonal rooms with furniture and as many general polygons with a
+# hole (300 rooms by default; about an hour on one core).
+ROOMS_EXAMPLES ?= 150
+explore-rooms: setup
+	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_rooms_random.py \
+	  --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # Committed figures: regenerated only by this target.
 figures: setup

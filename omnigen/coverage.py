@@ -333,7 +333,8 @@ class Row:
     t_hi_mm: float
 
 
-ROW_OVERLAP_MM = 2.0        # a cell's rows overlap the stripe of the cell beyond a shared cut
+ROW_OVERLAP_MM = 2.0
+MIN_ROW_MM = 100.0          # a cell's end rows where a crab can start (a wedge's tip is left)        # a cell's rows overlap the stripe of the cell beyond a shared cut
 
 
 def _row_at(cell, transit, y: float):
@@ -370,9 +371,13 @@ def cell_rows(cell, transit, neighbours, half_cover_mm: float, spacing_max_mm: f
         y_first = y_last = (cy0 + cy1) / 2
     # the rows at the ends must have somewhere to crab from: move them inwards until they do
     y_first, y_last = min(max(y_first, cy0), cy1), max(min(y_last, cy1), cy0)
-    while y_first <= y_last and _row_at(cell, transit, y_first) is None:
+    # (and past a wedge's tip, where rows are too short to crab into or out of)
+    def usable(y):
+        r = _row_at(cell, transit, y)
+        return r is not None and (r.t_hi_mm - r.t_lo_mm >= MIN_ROW_MM or cell.bounds[2] - cell.bounds[0] < MIN_ROW_MM)
+    while y_first <= y_last and not usable(y_first):
         y_first += 1.0
-    while y_last >= y_first and _row_at(cell, transit, y_last) is None:
+    while y_last >= y_first and not usable(y_last):
         y_last -= 1.0
     if y_last < y_first:
         return []
@@ -549,10 +554,12 @@ def _transit_cost(travel_rad: float):
     return lambda dx, dy: np.maximum(np.hypot(dx, dy), np.abs(dy) / s)
 
 
-def _cover_cell(b: _Builder, rows, start_hi: bool, sp: Space, inside, travel_rad: float) -> bool:
+def _cover_cell(b: _Builder, rows, start_hi: bool, sp: Space, inside, travel_rad: float):
     """Rows of one cell from rows[0]'s end (its x_hi if start_hi, else x_lo): each driven to the
     other end, backed off to where a crab may start, shifted to the next row's end on the same
-    side (zig-zag crabs), which re-covers forwards to the row's end. Returns the side it ends."""
+    side (zig-zag crabs), which re-covers forwards to the row's end; if there is no way there,
+    back along the row and shifted on the other side. Returns the side it ends on and the rows
+    driven (fewer than all: no shift to the next row on either side)."""
     at_hi = start_hi
     for i, row in enumerate(rows):
         b.straight_to_x(row.x_hi_mm if at_hi else row.x_lo_mm)
@@ -561,9 +568,19 @@ def _cover_cell(b: _Builder, rows, start_hi: bool, sp: Space, inside, travel_rad
         if i + 1 == len(rows):
             break
         nxt = rows[i + 1]
-        b.straight_to_x(row.t_hi_mm if at_hi else row.t_lo_mm)
-        _drive_to(b, (nxt.t_hi_mm if at_hi else nxt.t_lo_mm, nxt.y_mm), sp, inside, travel_rad)
-    return at_hi
+        state = b.snapshot()
+        for side in (at_hi, not at_hi):
+            try:
+                b.straight_to_x(row.t_hi_mm if side else row.t_lo_mm)
+                _drive_to(b, (nxt.t_hi_mm if side else nxt.t_lo_mm, nxt.y_mm), sp, inside, travel_rad)
+            except _NoTransit:
+                b.restore(state)
+                continue
+            at_hi = side
+            break
+        else:
+            return at_hi, i + 1
+    return at_hi, len(rows)
 
 
 def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0,
@@ -596,14 +613,18 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
                 points.append((row.t_hi_mm if hi else row.t_lo_mm, row.y_mm))
     rm = cspace.Roadmap(sp.transit_main, points, _transit_cost(travel))
     inside = rm.inside
-    # start: the lowest cell's first row, at its lower-x end
-    ci0 = min(range(len(plans)), key=lambda ci: (plans[ci][0].y_mm, plans[ci][0].x_lo_mm))
-    first = plans[ci0][0]
-    b = _Builder(robot, (first.x_lo_mm, first.y_mm, 0.0))
-    pose0 = b.pose
+    # start: the lowest cell's first row, at its lower-x end (the next cell if that one fails)
+    starts = sorted(range(len(plans)), key=lambda ci: (plans[ci][0].y_mm, plans[ci][0].x_lo_mm))
     remaining = set(range(len(plans)))
-    cur, choice, skipped = None, (ci0, "first", False), []
-    while choice is not None:
+    cur, choice, b, pose0 = None, None, None, None
+    while True:
+        if cur is None:             # nothing driven yet: start afresh in the next cell
+            todo = [ci for ci in starts if ci in remaining]
+            if not todo:
+                break
+            first = plans[todo[0]][0]
+            b = _Builder(robot, (first.x_lo_mm, first.y_mm, 0.0))
+            pose0, choice = b.pose, (todo[0], "first", False)
         ci, which, start_hi = choice
         remaining.discard(ci)
         rows = plans[ci] if which == "first" else plans[ci][::-1]
@@ -611,18 +632,36 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
         try:
             if cur is not None:
                 _drive_to(b, points[entry[choice]], sp, inside, travel, rm, (cur, entry[choice]))
-            end_hi = _cover_cell(b, rows, start_hi, sp, inside, travel)
+            end_hi, done = _cover_cell(b, rows, start_hi, sp, inside, travel)
         except _NoTransit:          # its floor stays missed
             b.restore(state)
-            skipped.append(ci)
+            if cur is None:
+                continue
         else:
-            last = rows[-1]
+            last = rows[done - 1]
             b.straight_to_x(last.t_hi_mm if end_hi else last.t_lo_mm)
-            cur = entry[(ci, "last" if which == "first" else "first", end_hi)]
+            if done == len(rows):
+                cur = entry[(ci, "last" if which == "first" else "first", end_hi)]
+            else:               # the rest of the cell is a cell of its own, entered from elsewhere
+                rest = sorted(rows[done:], key=lambda r: r.y_mm)
+                plans.append(rest)
+                cj = len(plans) - 1
+                remaining.add(cj)
+                for w, row in (("first", rest[0]), ("last", rest[-1])):
+                    for hi in (False, True):
+                        entry[(cj, w, hi)] = len(points)
+                        points.append((row.t_hi_mm if hi else row.t_lo_mm, row.y_mm))
+                cur = len(points)
+                points.append((last.t_hi_mm if end_hi else last.t_lo_mm, last.y_mm))
+                rm = cspace.Roadmap(sp.transit_main, points, _transit_cost(travel))
         options = [(rm.cost(cur, entry[(cj, w, hi)]), cj, w, hi) for cj in remaining
                    for w in ("first", "last") for hi in (False, True)]
         options = [o for o in options if math.isfinite(o[0])]
-        choice = min(options)[1:] if options else None
+        if not options:
+            break
+        choice = min(options)[1:]
+    if b is None or not b.legs and cur is None:
+        raise UserError(f"{room.name}: crab-rows: no row can be driven (the robot cannot crab between them)")
     return _finish_legs("crab-rows", room, robot, b.legs, pose0, angle, reach_of(room, robot, angle, sp))
 
 
