@@ -605,7 +605,8 @@ class CoverSchedule(S.ScheduleFigures):
                 "infeasible_mm": round(self.plan.infeasible_mm, 3), "departure_mm": round(self.plan.departure_mm, 3),
                 "strategy": self.cover.strategy, "coverage_pct": round(c.coverage_pct, 2),
                 "collision_mm2": round(c.collision_mm2, 3), "cusps": self.cusps,
-                **(self.cover.reach.summary(c.swept) if self.cover.reach is not None else {})}
+                **({"hull_coverage_pct": round(c.hull_coverage_pct, 2)} if c.hull_coverage_pct is not None else {}),
+                **(self.cover.reach.summary(c.covering) if self.cover.reach is not None else {})}
 
 
 def reference_of_plan(robot, cover) -> L.Trajectory:
@@ -773,9 +774,11 @@ class CoverSimResult(SimResult):
         c = self.driven.coverage
         rep.update(strategy=self.schedule.cover.strategy, coverage_pct=round(c.coverage_pct, 2),
                    collision_mm2=round(c.collision_mm2, 3), cusps=self.schedule.cusps)
+        if c.hull_coverage_pct is not None:
+            rep.update(hull_coverage_pct=round(c.hull_coverage_pct, 2))
         reach = self.schedule.cover.reach
         if reach is not None:       # the driven sweep against the plan's reachable floor
-            rep.update(reach.summary(c.swept))
+            rep.update(reach.summary(c.covering))
         return rep
 
 
@@ -795,7 +798,8 @@ def compare_driven(robot, csched: CoverSchedule, cmds, servo_model, source, stop
         departure = float(dev.max())
     idx = thin(path.x_mm, path.y_mm, path.theta_rad, path.servo_deg, np.any(path.wheel_speed_mm_s != 0, axis=0))
     swept = footprint.swept_area(robot, path.x_mm[idx], path.y_mm[idx], path.theta_rad[idx], path.servo_deg[:, idx])
-    cov = coverage.evaluate_swept(csched.room, swept)
+    cov = coverage.evaluate_swept(csched.room, swept, cleaned=footprint.stripe_sweep(
+        robot, path.x_mm[idx], path.y_mm[idx], path.theta_rad[idx]))
     err = _servo_error_ticks(robot, cmds, fr)
     return CoverSimResult(source, cmds, path, dev, departure, err, stops, float(cmds.t_s[-1] + sim.FRAME_S),
                           trace, finished, driven=DrivenCoverage(s, cov, np.degrees(path.theta_rad)),

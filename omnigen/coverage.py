@@ -54,15 +54,24 @@ class Coverage:
     min_clearance_mm: float          # smallest distance of the swept area from walls/obstacles
     swept: shapely.Geometry = field(repr=False)
     missed: shapely.Geometry = field(repr=False)
+    # with [cleaning]: coverage_pct, covered_mm2 and missed are the cleaning stripe's, this the hull's
+    hull_coverage_pct: float | None = None
+    cleaned: shapely.Geometry | None = field(default=None, repr=False)
+
+    @property
+    def covering(self):
+        """What counts as covered: the stripe's sweep with [cleaning], else the hull's."""
+        return self.cleaned if self.cleaned is not None else self.swept
 
 
 def evaluate(room, robot, traj, clearance_mm: float = CLEARANCE_MM) -> Coverage:
     """Coverage metrics of a trajectory (legs.Trajectory) in a room."""
     swept = fp.trajectory_sweep(robot, traj)
-    return evaluate_swept(room, swept, clearance_mm)
+    return evaluate_swept(room, swept, clearance_mm, fp.stripe_sweep(robot, traj.x_mm, traj.y_mm, traj.theta_rad))
 
 
-def evaluate_swept(room, swept, clearance_mm: float = CLEARANCE_MM) -> Coverage:
+def evaluate_swept(room, swept, clearance_mm: float = CLEARANCE_MM, cleaned=None) -> Coverage:
+    """Coverage metrics of a swept area (the hull's); `cleaned`: the cleaning stripe's sweep."""
     free = room.free
     covered = swept.intersection(free)
     outside = swept.difference(free)
@@ -75,8 +84,13 @@ def evaluate_swept(room, swept, clearance_mm: float = CLEARANCE_MM) -> Coverage:
         min_clear = 0.0
     else:       # inside the free area: from the swept area's boundary to the free area's
         min_clear = float(shapely.distance(swept.boundary, free.boundary))
-    return Coverage(100.0 * covered.area / free.area, float(covered.area), float(free.area), collision,
-                    violation, min_clear, swept, free.difference(swept))
+    hull_pct = 100.0 * covered.area / free.area
+    if cleaned is None:
+        return Coverage(hull_pct, float(covered.area), float(free.area), collision, violation, min_clear, swept,
+                        free.difference(swept))
+    clean = cleaned.intersection(free)
+    return Coverage(100.0 * clean.area / free.area, float(clean.area), float(free.area), collision, violation,
+                    min_clear, swept, free.difference(cleaned), hull_pct, cleaned)
 
 
 # ---- plans ------------------------------------------------------------------------------------------
@@ -109,7 +123,8 @@ class CoveragePlan:
                 "collision_mm2": round(c.collision_mm2, 3), "clearance_violation_mm2": round(c.clearance_violation_mm2, 3),
                 "min_clearance_mm": round(c.min_clearance_mm, 2), "length_mm": round(self.length_mm, 1),
                 "time_s": round(self.time_s, 1), "cusps": self.cusps, "legs": len(self.legs),
-                **(self.reach.summary(c.swept) if self.reach is not None else {})}
+                **({"hull_coverage_pct": round(c.hull_coverage_pct, 2)} if c.hull_coverage_pct is not None else {}),
+                **(self.reach.summary(c.covering) if self.reach is not None else {})}
 
 
 def _rotate_room_geoms(room, angle: float):
@@ -149,6 +164,21 @@ def body(robot, crab_travel_deg: float = CRAB_TRAVEL_DEG) -> Body:
     return Body(a, b, bx, by, 2 * b)
 
 
+def stripe(robot, bd: Body) -> tuple[float, float]:
+    """(width, offset along the chassis) of what is cleaned: [cleaning]'s stripe, else the
+    hull (its width, centred). UserError if the stripe does not lie within the hull."""
+    c = robot.cleaning
+    if c is None:
+        return bd.width_mm, 0.0
+    if c.width_mm > bd.width_mm + 1e-9:
+        raise UserError(f"{robot.path}: cleaning.width_mm: wider than the wheels' hull (got {c.width_mm:g}; "
+                        f"expected at most {bd.width_mm:.1f} mm)")
+    if abs(c.offset_mm) > bd.half_length_mm:
+        raise UserError(f"{robot.path}: cleaning.offset_mm: outside the wheels' hull (got {c.offset_mm:g}; "
+                        f"expected within ±{bd.half_length_mm:.1f} mm)")
+    return c.width_mm, c.offset_mm
+
+
 # ---- where the robot can be: rows' region, transits' region, the reachable floor ---------------------
 @dataclass(frozen=True)
 class Space:
@@ -166,9 +196,21 @@ class Space:
 
 
 GRID_MM = 1e-4
+EDGE_MM = 12.0      # the strip along walls and furniture the clearance and the swings' margins keep
 
 
-def space(free, bd: Body, clearance_mm: float = CLEARANCE_MM) -> Space:
+def _touch(geom, bd: Body, stripe_wo, bulge: bool):
+    """The floor touched from centre positions `geom`: the hull's box (with the swings' bulge if
+    `bulge`), or with [cleaning] the stripe (width, offset)."""
+    if stripe_wo is not None:
+        from shapely import affinity
+        return affinity.translate(cspace.dilate_box(geom, 0.0, stripe_wo[0] / 2), stripe_wo[1], 0.0)
+    if bulge:
+        return cspace.dilate_box(geom, bd.half_length_mm + bd.crab_bulge_x_mm, bd.half_width_mm + bd.crab_bulge_y_mm)
+    return cspace.dilate_box(geom, bd.half_length_mm, bd.half_width_mm)
+
+
+def space(free, bd: Body, clearance_mm: float = CLEARANCE_MM, stripe_wo=None) -> Space:
     hx = bd.half_length_mm + clearance_mm + MARGIN_MM
     hy = bd.half_width_mm + clearance_mm + bd.crab_bulge_y_mm + MARGIN_MM
     # on a 1e-4 mm grid, so that the cells' cuts and the regions' edges agree exactly
@@ -181,17 +223,14 @@ def space(free, bd: Body, clearance_mm: float = CLEARANCE_MM) -> Space:
         r = shapely.union_all([p for p in cspace.parts(rows) if p.intersects(t)])
         comps.append((float(r.area), t, r))
     empty = shapely.Polygon()
-    touched_all = cspace.dilate_box(rows, bd.half_length_mm, bd.half_width_mm).intersection(free)
+    touched_all = _touch(rows, bd, stripe_wo, False).intersection(free)
     if not comps:
         return Space(rows, transit, empty, empty, empty, free.difference(touched_all), touched_all)
     _, t_main, r_main = max(comps, key=lambda c: c[0])
     # what the straight footprint touches along the rows, and the crabs' (inside the box with the
     # swings' bulges) from where they may crab
-    reach = shapely.union(cspace.dilate_box(r_main, bd.half_length_mm, bd.half_width_mm),
-                          cspace.dilate_box(t_main, bd.half_length_mm + bd.crab_bulge_x_mm,
-                                            bd.half_width_mm + bd.crab_bulge_y_mm)).intersection(free)
-    touched_all = shapely.union(touched_all, cspace.dilate_box(
-        transit, bd.half_length_mm + bd.crab_bulge_x_mm, bd.half_width_mm + bd.crab_bulge_y_mm).intersection(free))
+    reach = shapely.union(_touch(r_main, bd, stripe_wo, False), _touch(t_main, bd, stripe_wo, True)).intersection(free)
+    touched_all = shapely.union(touched_all, _touch(transit, bd, stripe_wo, True).intersection(free))
     return Space(rows, transit, r_main, t_main, reach, free.difference(touched_all), touched_all.difference(reach))
 
 
@@ -204,6 +243,7 @@ class Reach:
     narrow: shapely.Geometry = field(repr=False)
     cut_off: shapely.Geometry = field(repr=False)
     at_walls: shapely.Geometry = field(repr=False)
+    edge_mm: float = EDGE_MM
 
     @property
     def reachable_pct(self) -> float:
@@ -223,8 +263,9 @@ class Reach:
     def unreachable(self, min_mm2: float = 100.0) -> list[dict]:
         """The unreachable floor, part by part, largest first, with its reason."""
         out = []
-        for geom, reason in ((self.at_walls, f"within {EDGE_MM:g} mm of a wall or furniture (the clearance and "
-                                              "the crab's swing)"),
+        walls = (f"within {self.edge_mm:.0f} mm of a wall or furniture (the clearance and the crab's swing"
+                 + (", and where the cleaning stripe sits on the chassis)" if self.edge_mm > EDGE_MM else ")"))
+        for geom, reason in ((self.at_walls, walls),
                              (self.narrow.difference(self.at_walls), "narrower than the footprint (with the clearance)"),
                              (self.cut_off, "cut off from the start (the way there is narrower than the footprint)")):
             for p in cspace.parts(geom):
@@ -235,17 +276,23 @@ class Reach:
         return sorted(out, key=lambda d: -d["area_mm2"])
 
 
-EDGE_MM = 12.0      # the strip along walls and furniture the clearance and the swings' margins keep
-
-
 def reach_of(room, robot, angle: float = 0.0, sp: Space | None = None) -> Reach:
     """The reachable floor for rows along the x axis turned by `angle` (rad) (from `sp`, the
     plan frame's Space, when the planner has it)."""
     from shapely import affinity
-    sp = sp or space(_rotate_room_geoms(room, angle), body(robot))
+    bd = body(robot)
+    sp = sp or space(_rotate_room_geoms(room, angle), bd, stripe_wo=_stripe_wo(robot, bd))
     back = [affinity.rotate(g, angle, origin=(0, 0), use_radians=True) for g in (sp.reachable, sp.narrow, sp.cut_off)]
-    walls = back[1].intersection(room.free.difference(room.free.buffer(-EDGE_MM, quad_segs=2)))
-    return Reach(float(room.free.area), *back, walls)
+    width, offset = stripe(robot, bd)
+    # with [cleaning] the stripe stays back from the walls by where it sits on the chassis
+    edge = EDGE_MM if robot.cleaning is None else \
+        EDGE_MM + max(bd.half_width_mm - width / 2, bd.half_length_mm + abs(offset))
+    walls = back[1].intersection(room.free.difference(room.free.buffer(-edge, quad_segs=2)))
+    return Reach(float(room.free.area), *back, walls, edge)
+
+
+def _stripe_wo(robot, bd):
+    return stripe(robot, bd) if robot.cleaning is not None else None
 
 
 # ---- cells --------------------------------------------------------------------------------------------
@@ -588,9 +635,10 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
     """Crab rows along the x axis turned by `angle` (rad): the region the robot can reach from
     its start, its cells, their rows, the shifts between rows and the transits between cells."""
     bd = body(robot, travel_deg)
-    spacing = spacing_mm or (bd.width_mm - 10.0)
+    width, _ = stripe(robot, bd)
+    spacing = spacing_mm or (width - 10.0)
     free = _rotate_room_geoms(room, angle)
-    sp = space(free, bd)
+    sp = space(free, bd, stripe_wo=_stripe_wo(robot, bd))
     if sp.transit_main.is_empty:
         raise UserError(f"{room.name}: the robot does not fit in the room (footprint {2 * bd.half_length_mm:.0f} x "
                         f"{bd.width_mm:.0f} mm plus {CLEARANCE_MM:g} mm clearance and the crab's swing)")
@@ -599,7 +647,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
     plans = []
     for i, c in enumerate(cs):
         neighbours = [n for j, n in enumerate(cs) if j != i and n.intersects(c)]
-        rows = cell_rows(c, sp.transit_main, neighbours, bd.half_width_mm, spacing)
+        rows = cell_rows(c, sp.transit_main, neighbours, width / 2, spacing)
         if rows:
             plans.append(rows)
     if not plans:
@@ -718,7 +766,8 @@ def _truncate_path(path, n: int):
 def plan_spiral(room, robot, spacing_mm: float | None = None, clearance_mm: float = CLEARANCE_MM) -> CoveragePlan:
     """The paper's Archimedean spiral from the free area's most inner point, through the track
     planner, truncated before the footprint (buffered by the clearance) leaves the free area."""
-    spacing = spacing_mm or kinematics.width_over_wheels_mm(robot.geometry)
+    spacing = spacing_mm or (robot.cleaning.width_mm if robot.cleaning is not None
+                             else kinematics.width_over_wheels_mm(robot.geometry))
     cx, cy, inradius = spiral_start(room)
     # one turn past the nearest wall is enough: the truncation stops before it
     turns = inradius / spacing + 1.0
@@ -799,7 +848,7 @@ def plan_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0) 
     turn_reach = qb[2]
     row_lo, row_hi = x0 + c + turn_reach, x1 - c - turn_reach
     ya, yb = y0 + c + b + out, y1 - c - b - out
-    spacing = spacing_mm or (bd.width_mm - 10.0)
+    spacing = spacing_mm or (stripe(robot, bd)[0] - 10.0)
     n = max(2, math.ceil((yb - ya) / spacing - 1e-9) + 1)
     ys = np.linspace(ya, yb, n)
     step = ys[1] - ys[0]
@@ -875,6 +924,7 @@ def plan(room, robot, strategy: str = "best") -> CoveragePlan:
     """One strategy's plan (rows and crab-rows: the better of the two row directions), or for
     `best` the plan with the highest coverage among those without collision, ties within
     BEST_TIE_PCT points going to the shortest time."""
+    stripe(robot, body(robot))          # a [cleaning] stripe outside the hull: the robot file's error
     if strategy == "best":
         candidates, why = [], []
         for name in STRATEGIES:

@@ -88,3 +88,20 @@ def swept_area(robot, x, y, theta, servo_deg, grid_size: float | None = None):
 def trajectory_sweep(robot, traj, grid_size: float | None = None):
     """The swept area of a legs.Trajectory."""
     return swept_area(robot, traj.x_mm, traj.y_mm, traj.theta_rad, traj.servo_deg, grid_size)
+
+
+def stripe_sweep(robot, x, y, theta):
+    """The floor the cleaning stripe (robot.cleaning: a segment of width_mm across the chassis at
+    offset_mm along it) sweeps along pose samples: the union of the hulls of its consecutive
+    positions (None without [cleaning])."""
+    c = robot.cleaning
+    if c is None:
+        return None
+    seg = np.array([[[c.offset_mm, -c.width_mm / 2], [c.offset_mm, c.width_mm / 2]]])
+    x, y, th = (np.atleast_1d(np.asarray(v, float)) for v in (x, y, theta))
+    pts = _to_world(np.repeat(seg, len(x), axis=0), x, y, th)          # (n, 2, 2)
+    if len(x) == 1:
+        return shapely.LineString(pts[0])
+    quad = np.concatenate([pts[:-1], pts[1:]], axis=1)                  # (n-1, 4, 2)
+    hulls = shapely.convex_hull(shapely.multipoints(quad))
+    return shapely.union_all(hulls)

@@ -166,6 +166,14 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
                        doc="below this (filtered) the robot stops and refuses to move (mode lowbat)"),
         "compensate": Key(bool, True, doc="scale the motor duty by nominal / measured voltage"),
     }),
+    "cleaning": Optional({
+        "width_mm": _f(lo=0, lo_open=True, hi=2000, unit="mm",
+                       doc="width of the stripe the brush or suction mouth cleans, across the chassis "
+                           "(at most the width over the wheels); without [cleaning]: the wheels' hull"),
+        "offset_mm": _f(0.0, lo=-1000, hi=1000, unit="mm",
+                        doc="the stripe's centre line from A along the chassis x axis (> 0: ahead; within "
+                            "the hull's length)"),
+    }),
     "pins": {
         **{f"servo_{m}": _pin_key(d, f"module {m}'s servo", _SERVO_ALLOWED)
            for m, d in zip(MODULES, ("PB5", "PB6", "PE3", "PE4"))},
@@ -221,6 +229,12 @@ class Motor:
     max_wheel_speed_mm_s: float
     left_gain: float = 1.0
     right_gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class Cleaning:
+    width_mm: float
+    offset_mm: float
 
 
 @dataclass(frozen=True)
@@ -290,6 +304,7 @@ class Robot:
     pins: Pins = None
     mcu: MCU = None
     battery: Battery | None = None     # no [battery]: no voltage measured, no compensation
+    cleaning: Cleaning | None = None   # no [cleaning]: the wheels' hull is what is cleaned
 
 
 def _describe(t) -> str:
@@ -435,6 +450,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         pins=_check_pins(path, d["pins"]),
         mcu=MCU(**d["mcu"]),
         battery=_check_battery(path, d["battery"], d["pins"]),
+        cleaning=Cleaning(**d["cleaning"]) if d["cleaning"] is not None else None,
     )
     if not re.fullmatch(r"[A-Za-z0-9_.-]{1,32}", robot.name):
         raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; expected {NAME_RULE})")

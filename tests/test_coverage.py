@@ -329,3 +329,50 @@ def test_a_part_behind_a_passage_narrower_than_the_robot_is_cut_off():
     assert 1990 < narrow["bounds_mm"][0] and narrow["bounds_mm"][2] < 2310     # the passage
     # nothing of the far room is swept
     assert p.coverage.swept.intersection(shapely.box(2300, 0, 4000, 2000)).area == 0.0
+
+
+# ---- a cleaning stripe narrower than the chassis ----------------------------------------------------------
+def _cleaning_robot(tmp_path, width, offset=0.0):
+    text = open("robots/zheng2013.toml").read() + f"\n[cleaning]\nwidth_mm = {width}\noffset_mm = {offset}\n"
+    p = tmp_path / "cleaner.toml"
+    p.write_text(text)
+    return load(p)
+
+
+def test_a_cleaning_stripe_is_planned_to_and_measured(tmp_path):
+    robot = _cleaning_robot(tmp_path, 200.0, 60.0)
+    assert robot.cleaning.width_mm == 200.0 and robot.cleaning.offset_mm == 60.0
+    room = R.load_room(f"{ROOMS}/l_empty.geojson")
+    p = C.plan(room, robot, "crab-rows")
+    c = p.coverage
+    assert c.collision_mm2 == 0.0 and c.clearance_violation_mm2 == 0.0
+    # the stripe's figure is the coverage, the hull's beside it; the hull covers more
+    assert c.hull_coverage_pct > c.coverage_pct > 80.0
+    assert c.cleaned is not None and c.cleaned.area < c.swept.area
+    # rows spaced to the stripe: a narrower stripe, more rows, a longer plan than the hull's
+    hull = C.plan(room, ROBOT, "crab-rows")
+    assert p.length_mm > 1.15 * hull.length_mm
+    s = p.summary()
+    assert s["hull_coverage_pct"] == round(c.hull_coverage_pct, 2)
+    assert s["coverage_of_reachable_pct"] >= 97.0
+    # the stripe cannot reach as close to the walls as the hull: the reason says so
+    assert any("cleaning stripe" in u["reason"] for u in s["unreachable"])
+    assert "hull_coverage_pct" not in hull.summary()
+
+
+@pytest.mark.parametrize("width, offset, fragment", [(300.0, 0.0, "cleaning.width_mm: wider than the wheels' hull"),
+                                                     (200.0, 200.0, "cleaning.offset_mm: outside the wheels' hull")])
+def test_a_stripe_outside_the_hull_is_the_robot_files_error(tmp_path, width, offset, fragment):
+    robot = _cleaning_robot(tmp_path, width, offset)
+    with pytest.raises(UserError, match=fragment):
+        C.plan(R.rectangle(3000, 2000), robot, "best")
+
+
+def test_cleaning_keys_are_checked(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text(open("robots/zheng2013.toml").read() + "\n[cleaning]\noffset_mm = 10\n")
+    with pytest.raises(UserError, match="cleaning.width_mm"):
+        load(p)
+    p.write_text(open("robots/zheng2013.toml").read() + "\n[cleaning]\nwidth_mm = -5\n")
+    with pytest.raises(UserError, match="cleaning.width_mm"):
+        load(p)

@@ -119,7 +119,7 @@ JSON_KEYS = ("max_deviation_mm", "rms_deviation_mm", "max_servo_error_ticks", "m
              "duration_s", "finished")
 DRIFT_KEYS = ("max_drift_mm", "end_drift_mm", "driven_mm")      # with --true-robot
 # with a room: what the driven run covered (deviation by arc length)
-ROOM_KEYS = ("strategy", "coverage_pct", "collision_mm2", "cusps", "reachable_pct", "coverage_of_reachable_pct",
+ROOM_KEYS = ("strategy", "coverage_pct", "hull_coverage_pct", "collision_mm2", "cusps", "reachable_pct", "coverage_of_reachable_pct",
              "unreachable_mm2", "unreachable")
 
 
