@@ -5,7 +5,11 @@ obstacles: the polygon's interior rings (furniture standing inside it) and any f
 Polygon features of a FeatureCollection. The free area is what the robot may cover.
 
 GeoJSON accepted: a Polygon geometry, a Feature holding one, or a FeatureCollection whose
-first Polygon feature is the room and whose other Polygon features are obstacles.
+first Polygon feature is the room and whose other Polygon features are obstacles. A floor of
+several rooms is a FeatureCollection of Polygon features with the property "kind": "room"
+that share walls, LineString features with "kind": "door" on the shared walls where a door
+opens, and Polygon features of any other kind (furniture); the shared walls are thin obstacles
+(WALL_MM) but where a door is.
 Coordinates are millimetres in a plane (x, y); rings closed or not. Bad input is one
 UserError line naming the file and what is wrong.
 """
@@ -25,6 +29,8 @@ from .errors import UserError
 
 MIN_SIDE_MM = 100.0         # a room whose larger side is below this is taken for metres
 MAX_SIDE_MM = 1_000_000.0   # 1 km: beyond it, not a room in mm
+WALL_MM = 1.0               # a wall two rooms share, as an obstacle: this thick, centred on it
+ON_WALL_MM = 1.0            # a door this close to a shared wall lies on it
 
 
 @dataclass(frozen=True)
@@ -95,7 +101,7 @@ def parse_room_mm(text: str, option: str = "--room-mm") -> Room:
 
 
 # ---- GeoJSON -------------------------------------------------------------------------------------
-def _ring(where: str, what: str, coords) -> list[tuple[float, float]]:
+def _ring(where: str, what: str, coords, closed: bool = True) -> list[tuple[float, float]]:
     if not isinstance(coords, list):
         raise UserError(f"{where}: {what}: not a list of positions (got {type(coords).__name__}; expected "
                         "[[x, y], ...] in mm)")
@@ -109,6 +115,11 @@ def _ring(where: str, what: str, coords) -> list[tuple[float, float]]:
         if not (math.isfinite(x) and math.isfinite(y)):
             raise UserError(f"{where}: {what}, position {j + 1}: not finite (got {p!r}; expected finite mm)")
         pts.append((x, y))
+    if not closed:
+        if len(set(pts)) < 2:
+            raise UserError(f"{where}: {what}: fewer than 2 distinct positions (got {len(set(pts))}; expected "
+                            "[[x, y], [x, y]] in mm)")
+        return pts
     if len(pts) > 1 and pts[0] == pts[-1]:
         pts = pts[:-1]
     if len(set(pts)) < 3:
@@ -163,6 +174,8 @@ def room_from_geojson(data, where: str) -> Room:
         if not isinstance(feats, list) or not feats:
             raise UserError(f"{where}: FeatureCollection has no features (got {feats!r}; expected the room "
                             "Polygon first, then obstacles)")
+        if any(isinstance(f, dict) and _kind(f) == "room" for f in feats):
+            return _floor(feats, where)
         polys = []
         for i, f in enumerate(feats, start=1):
             if not isinstance(f, dict) or f.get("type") != "Feature":
@@ -184,6 +197,79 @@ def room_from_geojson(data, where: str) -> Room:
                         "expected millimetres of a room)")
     # an obstacle feature against a wall is clipped to the room (_make)
     return _make(Path(where).name, room, [Polygon(o.exterior) for o in obstacles], where)
+
+
+def _kind(feature) -> str | None:
+    props = feature.get("properties")
+    return props.get("kind") if isinstance(props, dict) else None
+
+
+def _check_size(where: str, poly) -> None:
+    x0, y0, x1, y1 = poly.bounds
+    side = max(x1 - x0, y1 - y0)
+    if side < MIN_SIDE_MM:
+        raise UserError(f"{where}: the room is {x1 - x0:g} x {y1 - y0:g} units: that looks like metres (got "
+                        f"coordinates up to {side:g}; expected millimetres, e.g. {(x1 - x0) * 1000:g} x "
+                        f"{(y1 - y0) * 1000:g})")
+    if side > MAX_SIDE_MM:
+        raise UserError(f"{where}: the room is {side / 1e6:g} km across (got coordinates up to {side:g}; "
+                        "expected millimetres of a room)")
+
+
+def _floor(feats, where: str) -> Room:
+    """Several rooms ("kind": "room") sharing walls, doors ("kind": "door" LineStrings) on them,
+    furniture (other Polygons): one floor."""
+    rooms, doors, furniture = [], [], []
+    for i, f in enumerate(feats, start=1):
+        if not isinstance(f, dict) or f.get("type") != "Feature":
+            raise UserError(f"{where}: feature {i}: not a Feature (got {f!r:.60}; expected "
+                            '{"type": "Feature", "geometry": {...}})')
+        k, geom = _kind(f), f.get("geometry")
+        if k == "door":
+            if not isinstance(geom, dict) or geom.get("type") != "LineString":
+                got = geom.get("type") if isinstance(geom, dict) else type(geom).__name__
+                raise UserError(f"{where}: feature {i} (door): not a LineString (got {got!r}; expected the door's "
+                                "opening as a LineString on a wall two rooms share)")
+            pts = _ring(where, f"feature {i} (door)", geom.get("coordinates"), closed=False)
+            line = shapely.LineString(pts)
+            if line.length <= 0:
+                raise UserError(f"{where}: feature {i} (door): has no length (got {pts!r}; expected a door's width)")
+            doors.append((i, line))
+        elif k == "room":
+            rooms.append((i, _polygon(where, f"feature {i} (room)", geom)))
+        else:
+            furniture.append(_polygon(where, f"feature {i} (obstacle)", geom))
+    for a in range(len(rooms)):
+        for b in range(a + 1, len(rooms)):
+            (i, p), (j, q) = rooms[a], rooms[b]
+            if p.intersection(q).area > 1e-6:
+                raise UserError(f"{where}: features {i} and {j} (rooms) overlap (got {p.intersection(q).area / 1e6:.3g} "
+                                "m² in both; expected rooms that meet only at their walls)")
+    floor = shapely.union_all([Polygon(p.exterior) for _, p in rooms])
+    if floor.geom_type != "Polygon":
+        raise UserError(f"{where}: the rooms do not make one floor (got {len(getattr(floor, 'geoms', [floor]))} "
+                        "separate parts; expected rooms that share walls)")
+    _check_size(where, floor)
+    shared = shapely.union_all([p.boundary.intersection(q.boundary) for a, (_, p) in enumerate(rooms)
+                                for (_, q) in rooms[a + 1:]])
+    shared = shapely.union_all([g for g in getattr(shared, "geoms", [shared]) if g.length > 0]) \
+        if not shared.is_empty else shared
+    for i, line in doors:
+        if shared.is_empty or line.difference(shared.buffer(ON_WALL_MM, cap_style="flat")).length > 1e-6:
+            raise UserError(f"{where}: feature {i} (door): not on a wall two rooms share (got a door from "
+                            f"{_fmt_pt(line.coords[0])} to {_fmt_pt(line.coords[-1])}; expected it along a wall "
+                            "where two room polygons meet)")
+    walls = shared.difference(shapely.union_all([d.buffer(ON_WALL_MM, cap_style="flat") for _, d in doors])) \
+        if doors else shared
+    wall = walls.buffer(WALL_MM / 2, cap_style="flat") if not walls.is_empty else None
+    holes = [Polygon(r) for _, p in rooms for r in p.interiors]
+    obstacles = holes + [Polygon(o.exterior) for o in furniture] + ([wall] if wall is not None else [])
+    name = Path(where).name
+    return _make(name, Polygon(floor.exterior, [r for r in floor.interiors]), obstacles, where)
+
+
+def _fmt_pt(p) -> str:
+    return f"({p[0]:g}, {p[1]:g}) mm"
 
 
 def load_room(path: str | Path) -> Room:

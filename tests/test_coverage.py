@@ -376,3 +376,31 @@ def test_cleaning_keys_are_checked(tmp_path):
     p.write_text(open("robots/zheng2013.toml").read() + "\n[cleaning]\nwidth_mm = -5\n")
     with pytest.raises(UserError, match="cleaning.width_mm"):
         load(p)
+
+
+def test_a_floor_of_two_rooms_is_one_plan_through_the_door():
+    room = R.load_room(f"{ROOMS}/two_rooms_door_floor.geojson")
+    p = C.plan(room, ROBOT, "best")
+    _check_valid(p, room)
+    s = p.summary()
+    assert s["coverage_of_reachable_pct"] >= 97.0 and s["reachable_pct"] >= 98.0
+    # both rooms are covered, and the path goes through the door (x = 3000, y 900..1700)
+    for box in (shapely.box(0, 0, 3000, 3000), shapely.box(3000, 0, 5500, 2500)):
+        assert p.coverage.swept.intersection(box).area > 0.97 * box.intersection(room.free).area
+    xs, ys = p.trajectory.x_mm, p.trajectory.y_mm
+    crossing = np.nonzero(np.diff(np.sign(xs - 3000.0)))[0]
+    assert len(crossing) and all(900 < ys[i] < 1700 for i in crossing)
+
+
+def test_a_door_narrower_than_the_robot_cuts_the_room_behind_it_off(tmp_path):
+    import json
+    data = json.load(open(f"{ROOMS}/two_rooms_door_floor.geojson"))
+    door = next(f for f in data["features"] if f["properties"]["kind"] == "door")
+    door["geometry"]["coordinates"] = [[3000, 900], [3000, 1150]]       # 250 mm: narrower than 260.5 mm
+    path = tmp_path / "narrow_door.geojson"
+    path.write_text(json.dumps(data))
+    room = R.load_room(path)
+    p = C.plan(room, ROBOT, "crab-rows")
+    _check_valid(p, room)
+    cut = [u for u in p.summary()["unreachable"] if u["reason"].startswith("cut off")]
+    assert cut and cut[0]["area_mm2"] > 0.9 * 2500 * 2500 and cut[0]["bounds_mm"][0] >= 3000

@@ -174,3 +174,46 @@ def test_geojson_bad_input_is_one_clear_line(tmp_path, content, fragment):
 def test_missing_room_file(tmp_path):
     with pytest.raises(UserError, match="not found"):
         R.load_room(tmp_path / "nope.geojson")
+
+
+# ---- a floor of several rooms -------------------------------------------------------------------------
+def _floor(tmp_path, features):
+    p = tmp_path / "floor.geojson"
+    p.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    return p
+
+
+def _room(x0, y0, x1, y1):
+    return {"type": "Feature", "properties": {"kind": "room"},
+            "geometry": {"type": "Polygon", "coordinates": [[[x0, y0], [x1, y0], [x1, y1], [x0, y1]]]}}
+
+
+def _door(a, b):
+    return {"type": "Feature", "properties": {"kind": "door"}, "geometry": {"type": "LineString", "coordinates": [a, b]}}
+
+
+def test_rooms_sharing_a_wall_with_a_door_are_one_floor(tmp_path):
+    room = R.load_room(_floor(tmp_path, [_room(0, 0, 3000, 3000), _room(3000, 0, 5500, 2500),
+                                         _door([3000, 900], [3000, 1700])]))
+    assert room.outline.area == pytest.approx(3000 * 3000 + 2500 * 2500)
+    # the shared wall is an obstacle but for the door: free beside the door, blocked beside the wall
+    assert room.free.contains(shapely.Point(3000, 1300))
+    assert not room.free.contains(shapely.Point(3000, 500)) and not room.free.contains(shapely.Point(3000, 2000))
+    assert room.free.area == pytest.approx(room.outline.area - (2500 - 800) * R.WALL_MM, rel=1e-3)
+
+
+@pytest.mark.parametrize("features, fragment", [
+    ([_room(0, 0, 3000, 3000), _room(3000, 0, 5500, 2500), _door([1000, 0], [1800, 0])],
+     "feature 3 (door): not on a wall two rooms share"),
+    ([_room(0, 0, 3000, 3000), _room(2000, 0, 5500, 2500)], "features 1 and 2 (rooms) overlap"),
+    ([_room(0, 0, 3000, 3000), _room(4000, 0, 5500, 2500)], "the rooms do not make one floor"),
+    ([_room(0, 0, 3000, 3000), {"type": "Feature", "properties": {"kind": "door"},
+                                "geometry": {"type": "Polygon", "coordinates": [[[0, 0], [1, 0], [1, 1]]]}}],
+     "feature 2 (door): not a LineString"),
+    ([_room(0, 0, 3000, 3000), _door([3000, 900], [3000, 900])], "feature 2 (door): fewer than 2 distinct"),
+    ([_room(0, 0, 3, 3), _room(3, 0, 5, 2)], "looks like metres"),
+])
+def test_floor_bad_input_is_one_clear_line(tmp_path, features, fragment):
+    with pytest.raises(UserError) as e:
+        R.load_room(_floor(tmp_path, features))
+    assert fragment in str(e.value) and "\n" not in str(e.value) and str(e.value).startswith(str(tmp_path))
