@@ -679,6 +679,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
         state = b.snapshot()
         try:
             if cur is not None:
+                b.straight_to_x(points[cur][0])         # back off the last row's end to where it crabs
                 _drive_to(b, points[entry[choice]], sp, inside, travel, rm, (cur, entry[choice]))
             end_hi, done = _cover_cell(b, rows, start_hi, sp, inside, travel)
         except _NoTransit:          # its floor stays missed
@@ -687,7 +688,6 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
                 continue
         else:
             last = rows[done - 1]
-            b.straight_to_x(last.t_hi_mm if end_hi else last.t_lo_mm)
             if done == len(rows):
                 cur = entry[(ci, "last" if which == "first" else "first", end_hi)]
             else:               # the rest of the cell is a cell of its own, entered from elsewhere

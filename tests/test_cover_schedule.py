@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -191,8 +192,12 @@ def test_schedule_room_json_and_files(tmp_path):
     rep = json.loads(proc.stdout)
     assert set(rep) == {"planner", "segments", "bytes", "length_mm", "duration_s", "max_deviation_mm",
                         "rms_deviation_mm", "infeasible_mm", "departure_mm", "strategy", "coverage_pct",
-                        "collision_mm2", "cusps"}
+                        "collision_mm2", "cusps", "reachable_pct", "coverage_of_reachable_pct", "unreachable_mm2",
+                        "unreachable"}
     assert rep["strategy"] == "crab-rows" and rep["collision_mm2"] == 0 and rep["cusps"] == 28
+    # the reachable floor: all but the strip the clearance keeps along the walls
+    assert rep["coverage_pct"] <= rep["reachable_pct"] < 100.0 and rep["coverage_of_reachable_pct"] >= 99.0
+    assert [u["reason"].split(" (")[0] for u in rep["unreachable"]] == ["within 12 mm of a wall or furniture"]
     image = (tmp_path / "out" / "schedule.bin").read_bytes()
     assert len(image) == rep["bytes"]
     assert (tmp_path / "out" / "room.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -219,7 +224,8 @@ def test_schedule_room_geojson_text_report(tmp_path):
     (["--room-mm", "0x2000"], ["--room-mm", "not a positive size"]),
     (["--room", "missing.geojson"], ["missing.geojson", "not found"]),
     (["--room-mm", "300x300"], ["300 x 300 mm", "no strategy plans this room", "does not fit"]),
-    (["--room-mm", "600x400", "--coverage", "crab-rows"], ["--coverage crab-rows", "touches a wall"]),
+    (["--room", os.path.abspath("tests/rooms/l_empty.geojson"), "--coverage", "rows"],
+     ["l_empty.geojson", "rows: only rooms without obstacles and of one cell"]),
     (["--room-mm", "3000x2000", "--circle-mm", "500"], ["--circle-mm", "conflicts with --room-mm"]),
     (["--room-mm", "3000x2000", "--room", "x.geojson"], ["--room", "conflicts with --room-mm"]),
     (["--room-mm", "3000x2000", "--planner", "clamp"], ["--planner", "does not apply to a room"]),

@@ -404,3 +404,11 @@ def test_a_door_narrower_than_the_robot_cuts_the_room_behind_it_off(tmp_path):
     _check_valid(p, room)
     cut = [u for u in p.summary()["unreachable"] if u["reason"].startswith("cut off")]
     assert cut and cut[0]["area_mm2"] > 0.9 * 2500 * 2500 and cut[0]["bounds_mm"][0] >= 3000
+
+
+def test_a_room_shorter_than_a_diagonal_shift_zig_zags_its_shifts():
+    # 600 x 400 mm: a 14° shift between the rows outruns the 300 mm rows, so it zig-zags
+    room = R.rectangle(600, 400)
+    p = C.plan(room, ROBOT, "crab-rows")
+    _check_valid(p, room)
+    assert p.summary()["coverage_of_reachable_pct"] >= 97.0
