@@ -497,9 +497,9 @@ ZIG_SAFETY_MM = 1.0         # kept from the transit region's edge by a zig-zag (
 MAX_ZIGS = 400
 MIN_ZIG_ROOM_MM = 60.0      # less room beside a steep segment: try it in halves
 SPLIT_DEPTH = 6
-# The firmware in simavr drives the straight after a crab reversed when that crab is under
-# ~180 mm and follows a crab the other way (found by driving zig-zags; the bit-exact twin drives
-# them as planned): a zig-zag's last zig is kept longer.
+# Driven in simavr, a crab under ~180 mm after a long crab the other way, then a straight, leaves
+# the RR servo's pulse at its old width for the rest of the run (the bit-exact twin and the other
+# three servos change as planned; not understood yet): a zig-zag's last zig is kept longer.
 LAST_ZIG_MM = 250.0
 
 
