@@ -60,19 +60,19 @@ def corpus_table(robot, robot_path: str, table, servo, drive: bool = True) -> st
     """`best` on every room of the corpus: planned (its time), against the reachable floor and
     the length's lower bound, and driven by the firmware in simavr."""
     rows = ["| room | free area | best | coverage | reachable | of the reachable | collision | min clearance | "
-            "length / lower bound | plan time | driven: of the reachable | driven collision | deviation max | "
+            "length / lower bound | plan time (CPU) | driven: of the reachable | driven collision | deviation max | "
             "image |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     width = C.body(robot).width_mm
     for f in sorted(CORPUS.glob("*.geojson")):
         room = R.load_room(f)
-        t0 = time.perf_counter()
+        t0 = time.process_time()        # CPU time: the machine may be shared
         try:
             p = C.plan(room, robot, "best")
         except UserError as e:
             rows.append(f"| {f.stem} | {room.free_area_mm2 / 1e6:.2f} m² | not planned: {_why(e)} |" + " |" * 11)
             continue
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0
         s = p.summary()
         bound = room.free_area_mm2 / width
         driven = ["", "", "", ""]
