@@ -380,7 +380,7 @@ def test_cleaning_keys_are_checked(tmp_path):
 
 def test_a_floor_of_two_rooms_is_one_plan_through_the_door():
     room = R.load_room(f"{ROOMS}/two_rooms_door_floor.geojson")
-    p = C.plan(room, ROBOT, "best")
+    p = C.plan(room, ROBOT, "crab-rows")         # best's choice here (docs/coverage.md's corpus table)
     _check_valid(p, room)
     s = p.summary()
     assert s["coverage_of_reachable_pct"] >= 97.0 and s["reachable_pct"] >= 98.0

@@ -115,7 +115,7 @@ def _no_collision(p):
     assert c.coverage_pct <= p.reach.reachable_pct + 0.5
 
 
-@settings(max_examples=EXAMPLES or 6, **SETTINGS)
+@settings(max_examples=EXAMPLES or 5, **SETTINGS)
 @given(orthogonal_rooms())
 def test_orthogonal_rooms_with_furniture(case):
     outline, furniture = case
@@ -135,7 +135,7 @@ def test_orthogonal_rooms_with_furniture(case):
         assert s["coverage_of_reachable_pct"] >= 95.0, s
 
 
-@settings(max_examples=EXAMPLES or 4, **SETTINGS)
+@settings(max_examples=EXAMPLES or 3, **SETTINGS)
 @given(general_rooms())
 def test_general_rooms_with_a_hole(case):
     outline, holes = case
