@@ -270,3 +270,146 @@ def test_best_meets_the_targets(plans):
 def test_unknown_strategy():
     with pytest.raises(UserError, match="--strategy: unknown strategy"):
         C.plan(EMPTY, ROBOT, "zigzag")
+
+
+# ---- rooms of any shape: cells, transits, the reachable floor ---------------------------------------------
+ROOMS = "tests/rooms"
+
+
+def test_box_erosion_and_dilation_are_exact():
+    from omnigen import cspace
+    # an L: the centre of a 200 x 100 box keeps 100 / 50 mm from every wall
+    ell = shapely.Polygon([(0, 0), (3000, 0), (3000, 1500), (1500, 1500), (1500, 3000), (0, 3000)])
+    er = cspace.erode_box(ell, 100, 50)
+    want = shapely.Polygon([(100, 50), (2900, 50), (2900, 1450), (1400, 1450), (1400, 2950), (100, 2950)])
+    assert er.symmetric_difference(want).area < 1e-6
+    # a pillar narrower than the box still keeps the box off it (not just its corners)
+    room = shapely.box(0, 0, 2000, 2000).difference(shapely.box(990, 990, 1010, 1010))
+    er = cspace.erode_box(room, 100, 50)
+    assert not er.contains(shapely.Point(1000, 1000 - 50 - 10 + 1))
+    assert er.contains(shapely.Point(1000, 1000 - 50 - 10 - 1))
+    assert cspace.dilate_box(er, 100, 50).symmetric_difference(room).area < 1e-3
+
+
+def test_cells_split_where_a_wall_runs_along_the_cut():
+    ell = shapely.Polygon([(0, 0), (3000, 0), (3000, 1500), (1500, 1500), (1500, 3000), (0, 3000)])
+    cs = C.cells(ell)
+    assert sorted(round(c.area) for c in cs) == [1500 * 1500, 3000 * 1500]
+    # slanted walls continue a cell: a triangle is one cell, monotone in y
+    assert len(C.cells(shapely.Polygon([(0, 0), (3000, 0), (1000, 2500)]))) == 1
+    # an obstacle splits the floor beside it into cells on either side
+    assert len(C.cells(shapely.box(0, 0, 4000, 3000).difference(shapely.box(1600, 1200, 2400, 1800)))) == 4
+
+
+@pytest.mark.parametrize("name", ["l_empty", "l_sofa_pillar"])
+def test_l_rooms_are_covered_by_best(name):
+    room = R.load_room(f"{ROOMS}/{name}.geojson")
+    t0 = time.perf_counter()
+    best = C.plan(room, ROBOT, "best")
+    assert time.perf_counter() - t0 < 20.0
+    _check_valid(best, room)
+    s = best.summary()
+    assert best.strategy == "crab-rows"
+    assert s["coverage_of_reachable_pct"] >= 97.0
+    assert s["reachable_pct"] >= 98.0 and s["coverage_pct"] <= s["reachable_pct"] + 0.05
+    # what is left unreachable is the strip the clearance keeps along the walls and furniture
+    assert {u["reason"].split(" (")[0] for u in s["unreachable"]} <= {f"within {C.EDGE_MM:g} mm of a wall or furniture"}
+
+
+def test_a_part_behind_a_passage_narrower_than_the_robot_is_cut_off():
+    room = R.load_room(f"{ROOMS}/two_rooms_narrow_gap.geojson")
+    p = C.plan(room, ROBOT, "crab-rows")
+    _check_valid(p, room)
+    s = p.summary()
+    assert s["coverage_of_reachable_pct"] >= 97.0
+    assert 50.0 < s["reachable_pct"] < 56.0
+    reasons = {u["reason"]: u for u in s["unreachable"]}
+    cut = reasons["cut off from the start (the way there is narrower than the footprint)"]
+    assert cut["area_mm2"] > 3.2e6 and cut["bounds_mm"][0] > 2300     # the far room
+    narrow = reasons["narrower than the footprint (with the clearance)"]
+    assert 1990 < narrow["bounds_mm"][0] and narrow["bounds_mm"][2] < 2310     # the passage
+    # nothing of the far room is swept
+    assert p.coverage.swept.intersection(shapely.box(2300, 0, 4000, 2000)).area == 0.0
+
+
+# ---- a cleaning stripe narrower than the chassis ----------------------------------------------------------
+def _cleaning_robot(tmp_path, width, offset=0.0):
+    text = open("robots/zheng2013.toml").read() + f"\n[cleaning]\nwidth_mm = {width}\noffset_mm = {offset}\n"
+    p = tmp_path / "cleaner.toml"
+    p.write_text(text)
+    return load(p)
+
+
+def test_a_cleaning_stripe_is_planned_to_and_measured(tmp_path):
+    robot = _cleaning_robot(tmp_path, 200.0, 60.0)
+    assert robot.cleaning.width_mm == 200.0 and robot.cleaning.offset_mm == 60.0
+    room = R.load_room(f"{ROOMS}/l_empty.geojson")
+    p = C.plan(room, robot, "crab-rows")
+    c = p.coverage
+    assert c.collision_mm2 == 0.0 and c.clearance_violation_mm2 == 0.0
+    # the stripe's figure is the coverage, the hull's beside it; the hull covers more
+    assert c.hull_coverage_pct > c.coverage_pct > 80.0
+    assert c.cleaned is not None and c.cleaned.area < c.swept.area
+    # rows spaced to the stripe: a narrower stripe, more rows, a longer plan than the hull's
+    hull = C.plan(room, ROBOT, "crab-rows")
+    assert p.length_mm > 1.15 * hull.length_mm
+    s = p.summary()
+    assert s["hull_coverage_pct"] == round(c.hull_coverage_pct, 2)
+    assert s["coverage_of_reachable_pct"] >= 97.0
+    # the stripe cannot reach as close to the walls as the hull: the reason says so
+    assert any("cleaning stripe" in u["reason"] for u in s["unreachable"])
+    assert "hull_coverage_pct" not in hull.summary()
+
+
+@pytest.mark.parametrize("width, offset, fragment", [(300.0, 0.0, "cleaning.width_mm: wider than the wheels' hull"),
+                                                     (200.0, 200.0, "cleaning.offset_mm: outside the wheels' hull")])
+def test_a_stripe_outside_the_hull_is_the_robot_files_error(tmp_path, width, offset, fragment):
+    robot = _cleaning_robot(tmp_path, width, offset)
+    with pytest.raises(UserError, match=fragment):
+        C.plan(R.rectangle(3000, 2000), robot, "best")
+
+
+def test_cleaning_keys_are_checked(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text(open("robots/zheng2013.toml").read() + "\n[cleaning]\noffset_mm = 10\n")
+    with pytest.raises(UserError, match="cleaning.width_mm"):
+        load(p)
+    p.write_text(open("robots/zheng2013.toml").read() + "\n[cleaning]\nwidth_mm = -5\n")
+    with pytest.raises(UserError, match="cleaning.width_mm"):
+        load(p)
+
+
+def test_a_floor_of_two_rooms_is_one_plan_through_the_door():
+    room = R.load_room(f"{ROOMS}/two_rooms_door_floor.geojson")
+    p = C.plan(room, ROBOT, "crab-rows")         # best's choice here (docs/coverage.md's corpus table)
+    _check_valid(p, room)
+    s = p.summary()
+    assert s["coverage_of_reachable_pct"] >= 97.0 and s["reachable_pct"] >= 98.0
+    # both rooms are covered, and the path goes through the door (x = 3000, y 900..1700)
+    for box in (shapely.box(0, 0, 3000, 3000), shapely.box(3000, 0, 5500, 2500)):
+        assert p.coverage.swept.intersection(box).area > 0.97 * box.intersection(room.free).area
+    xs, ys = p.trajectory.x_mm, p.trajectory.y_mm
+    crossing = np.nonzero(np.diff(np.sign(xs - 3000.0)))[0]
+    assert len(crossing) and all(900 < ys[i] < 1700 for i in crossing)
+
+
+def test_a_door_narrower_than_the_robot_cuts_the_room_behind_it_off(tmp_path):
+    import json
+    data = json.load(open(f"{ROOMS}/two_rooms_door_floor.geojson"))
+    door = next(f for f in data["features"] if f["properties"]["kind"] == "door")
+    door["geometry"]["coordinates"] = [[3000, 900], [3000, 1150]]       # 250 mm: narrower than 260.5 mm
+    path = tmp_path / "narrow_door.geojson"
+    path.write_text(json.dumps(data))
+    room = R.load_room(path)
+    p = C.plan(room, ROBOT, "crab-rows")
+    _check_valid(p, room)
+    cut = [u for u in p.summary()["unreachable"] if u["reason"].startswith("cut off")]
+    assert cut and cut[0]["area_mm2"] > 0.9 * 2500 * 2500 and cut[0]["bounds_mm"][0] >= 3000
+
+
+def test_a_room_shorter_than_a_diagonal_shift_zig_zags_its_shifts():
+    # 600 x 400 mm: a 14° shift between the rows outruns the 300 mm rows, so it zig-zags
+    room = R.rectangle(600, 400)
+    p = C.plan(room, ROBOT, "crab-rows")
+    _check_valid(p, room)
+    assert p.summary()["coverage_of_reachable_pct"] >= 97.0
