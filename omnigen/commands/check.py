@@ -36,7 +36,11 @@ IR_POLL_S = 0.15
 
 
 def register(sub) -> None:
-    p = sub.add_parser("check", help="the wiring check: servos, their directions, motors, IR sensors, one by one")
+    p = sub.add_parser("check", help="the wiring check: servos, their directions, motors, IR sensors, one by one",
+                       description="The wiring check, actuator by actuator. Its wall-clock limit is built in: "
+                                   f"a motor turns {MOTOR_TURN_S:g} s at a time at {MOTOR_SPEED_MM_S} mm/s at most, "
+                                   "and the motors are stopped before every question, so nothing moves while "
+                                   "it waits for an answer.")
     _port_args(p)
     p.add_argument("--only", default=",".join(STEPS), metavar="STEPS",
                    help=f"the steps to run, comma-separated (default: all of {','.join(STEPS)})")
