@@ -291,6 +291,35 @@ static void com_write_hook(struct avr_irq_t *irq, uint32_t value, void *param)
     pin_edge(pin, level, H.avr->cycle, 0);
 }
 
+/*
+ * A 16-bit OCR is written high byte first (to TEMP on silicon), then low byte, which moves
+ * both into the register at once. simavr stores the high byte straight into the register and
+ * re-times the compare only when the low-byte write changes the 16-bit value; by then the high
+ * byte is already the new one, so a new value with the old low byte (3266 -> 3778, both 0xC2)
+ * is never applied, until another write to the same timer re-times it. The wrapper hands
+ * simavr an old low byte that always differs, so every write takes effect as on silicon.
+ */
+static void ocr_low_write(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    struct oc_source *src = param;
+    avr->data[addr] = (uint8_t)~v;
+    src->ocr_write(avr, addr, v, src->ocr_write_param);
+}
+
+static void wrap_ocr_write(struct oc_source *src)
+{
+    avr_io_addr_t addr = src->timer->comp[src->comp].r_ocr;
+    if (!src->timer->comp[src->comp].r_ocrh || !addr)
+        return; /* 8-bit: one write, nothing to lose */
+    int io = AVR_DATA_TO_IO(addr);
+    if (!H.avr->io[io].w.c || H.avr->io[io].w.c == ocr_low_write)
+        return;
+    src->ocr_write = H.avr->io[io].w.c;
+    src->ocr_write_param = H.avr->io[io].w.param;
+    H.avr->io[io].w.c = ocr_low_write;
+    H.avr->io[io].w.param = src;
+}
+
 static int attach_oc_sources(struct watched_pin *pin)
 {
     for (avr_io_t *io = H.avr->io_port; io; io = io->next) {
@@ -312,6 +341,7 @@ static int attach_oc_sources(struct watched_pin *pin)
             src->comp = comp;
             src->pin = pin;
             avr_irq_register_notify(&timer->io.irq[TIMER_IRQ_OUT_COMP + comp], oc_irq_hook, src);
+            wrap_ocr_write(src);
             avr_irq_t *com_irq = avr_iomem_getirq(H.avr, timer->comp[comp].com.reg, NULL,
                                                   AVR_IOMEM_IRQ_ALL);
             avr_irq_register_notify(com_irq, com_write_hook, src);

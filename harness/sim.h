@@ -25,6 +25,9 @@ struct oc_source {
     int comp;               /* AVR_TIMER_COMPA.. */
     int connected;          /* COM bits non-zero at the last look */
     struct watched_pin *pin;
+    /* a 16-bit OCR's low-byte write: simavr's handler, which pins.c wraps (ocr_low_write) */
+    avr_io_write_t ocr_write;
+    void *ocr_write_param;
 };
 
 struct watched_pin {

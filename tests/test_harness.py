@@ -34,7 +34,11 @@ UART_BYTE_CYCLES = 4576  # simavr at UBRR 25: 16 * 26 cycles per bit, 11 bits pe
 
 
 def servo_ocr(ch, n):
-    """OCR of servo channel ch in frame n of its timer (SERVO_OCR in the fixture)."""
+    """OCR of servo channel ch in frame n of its timer (SERVO_OCR in the fixture): frames 16..31
+    of every 32 alternate by 256, the same low byte (a 16-bit OCR write that changes only its
+    high byte must take effect)."""
+    if n & 16:
+        return 2000 + 250 * ch + 256 * (n & 1)
     return 2000 + 250 * ch + 37 * (n % 16)
 
 
@@ -81,10 +85,10 @@ def tx_lines(events):
 @pytest.mark.parametrize("mode", ["busy", "sleep"])
 def test_servo_pulses_are_ocr_plus_one_ticks_frame_by_frame(built, tmp_path, mode):
     uart = [(0.0, "!sleep\\n")] if mode == "sleep" else None
-    events = run_harness(tmp_path, 0.25, uart=uart)
+    events = run_harness(tmp_path, 0.7, uart=uart)
     for ch in range(4):
         pulses = of(events, "servo", ch=ch)
-        assert len(pulses) >= 12
+        assert len(pulses) >= 34   # both halves of the rule, and back
         # The OCR changes every frame; each pulse must be the one its frame asked for.
         assert [p["width_cycles"] for p in pulses] == [
             servo_width_cycles(ch, n) for n in range(len(pulses))]

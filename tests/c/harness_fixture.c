@@ -4,6 +4,7 @@
  *
  *   servos  OC1A PB5, OC1B PB6, OC3A PE3, OC3B PE4: fast PWM mode 14, ICR = 39999,
  *           prescaler 8 (50 Hz, 0.5 us ticks); frame n of a timer uses OCR = SERVO_OCR(ch, n)
+ *           (frames 16..31 of every 32 change only the OCR's high byte)
  *           (written in that timer's overflow ISR, i.e. at the start of frame n).
  *   motors  OC0 PB4 (OCR0 = 63), OC2 PB7 (OCR2 = 191): 8-bit fast PWM, prescaler 8.
  *   dir     PC0..PC3 = low nibble of the Timer1 frame counter.
@@ -35,7 +36,9 @@
 #include <string.h>
 #include <util/delay_basic.h>
 
-#define SERVO_OCR(ch, n) (2000u + 250u * (ch) + 37u * ((n) % 16u))
+/* Frames 0..15 step the low byte; frames 16..31 flip only the high byte (+256 on odd frames),
+ * which a simulator that re-times a compare on a low-byte change alone would miss. */
+#define SERVO_OCR(ch, n) (2000u + 250u * (ch) + (((n) & 16u) ? 256u * ((n) & 1u) : 37u * ((n) % 16u)))
 #define MOTOR_LEFT_OCR 63
 #define MOTOR_RIGHT_OCR 191
 #define PROBE_LOOP_COUNT 1000 /* 4 cycles per count */
