@@ -186,15 +186,7 @@ def room_from_geojson(data, where: str) -> Room:
         raise UserError(f"{where}: not a GeoJSON polygon (got type {kind!r}; expected Polygon, Feature or "
                         "FeatureCollection)")
     room, obstacles = polys[0], polys[1:]
-    x0, y0, x1, y1 = room.bounds
-    side = max(x1 - x0, y1 - y0)
-    if side < MIN_SIDE_MM:
-        raise UserError(f"{where}: the room is {x1 - x0:g} x {y1 - y0:g} units: that looks like metres (got "
-                        f"coordinates up to {side:g}; expected millimetres, e.g. {(x1 - x0) * 1000:g} x "
-                        f"{(y1 - y0) * 1000:g})")
-    if side > MAX_SIDE_MM:
-        raise UserError(f"{where}: the room is {side / 1e6:g} km across (got coordinates up to {side:g}; "
-                        "expected millimetres of a room)")
+    _check_size(where, room)
     # an obstacle feature against a wall is clipped to the room (_make)
     return _make(Path(where).name, room, [Polygon(o.exterior) for o in obstacles], where)
 
