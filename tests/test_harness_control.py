@@ -107,6 +107,9 @@ def test_eeprom_read_and_write(ctl):
 def test_reset_and_power_cut_as_the_firmware_sees_them(ctl):
     ctl.run_to(1_600_000)
     ask(ctl, "!ew 0 7")
+    # the firmware's write is durable once its write time (3.4 ms from EEWE) is over; the reply
+    # is out ~2 ms after EEWE, so wait out the rest before the reset (a reset inside it: below)
+    ctl.run_for(0.004)
     ctl.lines()
     ctl.reset()
     ctl.run_for(0.05)
@@ -118,6 +121,18 @@ def test_reset_and_power_cut_as_the_firmware_sees_them(ctl):
     assert causes == ["control", "power"]
     r = ctl.run_for(0.05, until=("reset",))
     assert r["stop"] == "cycle"
+
+
+def test_a_reset_inside_the_firmwares_eeprom_write_leaves_the_byte_erased(ctl):
+    ctl.run_to(1_600_000)
+    ask(ctl, "!ew 0 7")                    # answered while the byte is still being written
+    assert ctl.eeprom(0, 1) == b"\x07"     # simavr stored it at once ...
+    ctl.events()
+    ctl.reset()
+    ctl.run_for(0.05)
+    assert ctl.lines() == ["boot:mcucsr=02 ee0=FF"]          # ... a reset inside the 3.4 ms tears it
+    torn = [e for e in ctl.events() if e["ev"] == "eeprom_torn"]
+    assert [(e["addr"], e["by"]) for e in torn] == [(0, "reset")]
 
 
 def test_until_reset_catches_the_watchdog(ctl):
