@@ -164,10 +164,12 @@ class Servo:
         self.cmds: list[tuple[int, float]] = []       # (effective cycle, width) not yet applied
         self.target: float | None = None
         self._goal: float | None = None               # the command the servo follows now
+        self.commanded_at = -1                        # the cycle of the last pulse
 
     def command(self, t: int, width_us: float) -> None:
         self.cmds.append((t + DEAD_CYCLES, width_us))
         self.target = width_us
+        self.commanded_at = t
 
     def _move(self, until: int, goal: float | None) -> None:
         if goal is not None and until > self.t:
@@ -530,6 +532,8 @@ class LinkMachine(RuleBasedStateMachine):
                 self.servos[e["ch"]].command(t, e["width_cycles"] / 16)
                 if any(self.motors):
                     self._check_settle(t)
+                else:
+                    self._discharge(t)
             elif ev == "pwm":
                 was = any(self.motors)
                 self.motors[e["ch"]] = e["on"]
@@ -575,6 +579,16 @@ class LinkMachine(RuleBasedStateMachine):
                                [(s.lo, s.hi, s.target) for s in self.servos])
         # settled after the new targets can have shown: the settle is done
         self.m.obligations = [o for o in self.m.obligations if o + SETTLE_GRACE + DEAD_CYCLES > t]
+
+    def _discharge(self, t: int) -> None:
+        """A settle is owed until the servos have reached the targets its switch, crab change or
+        reset gave them, motors on or not: once they have, a later change of curvature is one
+        more arc-to-arc change (no settle), as it is on any other way to a standstill."""
+        done = [o for o in self.m.obligations if o + SETTLE_GRACE + DEAD_CYCLES <= t]
+        if not done or any(s.commanded_at < o + SETTLE_GRACE for s in self.servos for o in done):
+            return                               # the new targets have not shown in every pulse yet
+        if all(s.settled(t) for s in self.servos):
+            self.m.obligations = [o for o in self.m.obligations if o not in done]
 
     def _check_wheel(self, e: dict) -> None:
         duty = e["pulse_cycles"] / e["period_cycles"]
@@ -628,7 +642,9 @@ class LinkMachine(RuleBasedStateMachine):
             m.obligations.append(cycle)
         else:
             m.obligations = []
-        m.steer = None if not CONTRACT["settle_any_sequence"] else ("reset",)
+        # the firmware stages straight ahead from the first frame after a reset: the reset's
+        # settle (owed above) is the swing from wherever the servos were to that
+        m.steer = None if not CONTRACT["settle_any_sequence"] else ("arc", "inf")
         m.settings = {k: set(v) for k, v in m.possible.items()}
         m.scrc_possible = set(m.scrc_possible)
         self.run(BOOT_S)
@@ -860,9 +876,16 @@ REGRESSIONS = {
                                ("few_lines", dict(items=[_d("drive inf 0")], tail=b"", delay=0.0005))],
     # gain_range: a gain of 0.5 is accepted today (it doubles the duty cap)
     "gain_half": [("set_on_a_quiet_link_value", dict(key="motor.left_gain", value=8192, delay=0.001))],
-    # settle_any_sequence: after a reset the motors start while the servos still swing
+    # settle_any_sequence: after a reset the motors start while the servos still swing; model:
+    # the reset's settle is the swing to the straight pose the firmware boots with, so a drive
+    # on an arc after it is arc to arc (no settle)
     "reset_then_arc": [("cut", dict(kind="reset", delay_us=0)),
                        ("few_lines", dict(items=[_d("drive 500 30")], tail=b"", delay=0.1))],
+    # model: a switch's settle is over once the servos reached its targets (here with the motors
+    # never on: speed 0); the change of curvature after it is arc to arc (no settle)
+    "switch_settled_then_arc": [("few_lines", dict(items=[_d("crab 0 30")], tail=b"", delay=0.4)),
+                                ("few_lines", dict(items=[_d("drive 500 0")], tail=b"", delay=0.4)),
+                                ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4))],
     # stop_line_anywhere: `stop` behind 2 `?` with telemetry every tick acts after ~11 ms
     "stop_behind_two_status": [("drive_then_stop_behind_a_paste", dict(n=2, what=b"?", telemetry=20, delay=0.02))],
     # live_settings: a deadman lowered to 20 ms leaves a running drive on for its old 1 s
