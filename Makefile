@@ -90,12 +90,3 @@ docs-schedule: setup
 
 clean:
 	rm -rf $(BUILD)
-
-# The model-checked link (tests/test_link_model.py) at length: MODEL_EXAMPLES examples of up to
-# MODEL_STEPS steps against the compiled firmware in simavr; MODEL_SEED for a random (not the
-# suite's derandomized) run, MODEL_CONTRACT=flag,... to check one firmware fix at a time.
-MODEL_EXAMPLES ?= 2000
-MODEL_STEPS ?= 15
-.PHONY: model-check
-model-check: setup
-	MODEL_EXAMPLES=$(MODEL_EXAMPLES) MODEL_STEPS=$(MODEL_STEPS) $(PY) -m pytest -q -p no:xdist -s tests/test_link_model.py
