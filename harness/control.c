@@ -409,6 +409,7 @@ static void cmd_ee_write(char **arg, int n)
         return;
     }
     memcpy(ee + addr, bytes, len);
+    eeprom_time_poked((uint32_t)addr, (uint32_t)len);
     free(bytes);
     reply("\"written\":%zu", len);
 }

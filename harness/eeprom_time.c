@@ -84,6 +84,13 @@ void eeprom_time_after_reset(void)
         ee_interrupt(ee_avr->cycle, "reset");
 }
 
+void eeprom_time_poked(uint32_t addr, uint32_t len)
+{
+    /* a poke from outside is not a firmware write: it lands after the one in flight */
+    if (ee_pending.active && ee_pending.addr >= addr && ee_pending.addr - addr < len)
+        ee_pending.active = 0;
+}
+
 void eeprom_time_finish(uint64_t end_cycle)
 {
     if (ee_avr)

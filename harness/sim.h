@@ -154,6 +154,8 @@ int script_load_ir(const char *path, char *err, size_t err_len);
 void eeprom_time_attach(avr_t *avr);
 void eeprom_time_after_reset(void);
 void eeprom_time_finish(uint64_t end_cycle);
+/* bytes the control channel wrote over: a write in flight there no longer tears them */
+void eeprom_time_poked(uint32_t addr, uint32_t len);
 int script_load_uart(const char *path, char *err, size_t err_len);
 void events_add(struct event ev);
 void events_sort(void);

@@ -135,6 +135,16 @@ def test_a_reset_inside_the_firmwares_eeprom_write_leaves_the_byte_erased(ctl):
     assert [(e["addr"], e["by"]) for e in torn] == [(0, "reset")]
 
 
+def test_a_poke_over_a_byte_being_written_is_not_torn(ctl):
+    ctl.run_to(1_600_000)
+    ask(ctl, "!ew 0 7")                    # still being written ...
+    ctl.eeprom_write(0, b"\x09")           # ... when the control channel writes over it
+    ctl.reset()
+    ctl.run_for(0.05)
+    assert ctl.lines() == ["boot:mcucsr=02 ee0=09"]          # the poke is not a firmware write
+    assert [e for e in ctl.events() if e["ev"] == "eeprom_torn"] == []
+
+
 def test_until_reset_catches_the_watchdog(ctl):
     ctl.run_to(1_600_000)
     ctl.uart(b"!wdt\n")
