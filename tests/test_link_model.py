@@ -491,6 +491,9 @@ class LinkMachine(RuleBasedStateMachine):
 
     def _stop_effects(self, at: int) -> None:
         self.m.stopped_since_motion = True
+        if CONTRACT["stop_drops_queued"] and CONTRACT["stop_line_anywhere"]:
+            # a line not run when the stop acts never runs: a settle it may owe is owed by then
+            self.m.obligations = [min(o, at + STOP_BOUND) for o in self.m.obligations]
         if not CONTRACT["settle_any_sequence"]:
             self.m.obligations = []              # today a stop can end a settle (lines before it)
         for e in self.m.pending:
@@ -639,6 +642,7 @@ class LinkMachine(RuleBasedStateMachine):
         m.stopped_since_motion = True
         m.partial = False
         if CONTRACT["settle_any_sequence"]:
+            m.obligations = [min(o, cycle) for o in m.obligations]   # lines not run are lost
             m.obligations.append(cycle)
         else:
             m.obligations = []
@@ -883,6 +887,13 @@ REGRESSIONS = {
                        ("few_lines", dict(items=[_d("drive 500 30")], tail=b"", delay=0.1))],
     # model: a switch's settle is over once the servos reached its targets (here with the motors
     # never on: speed 0); the change of curvature after it is arc to arc (no settle)
+    # model: a switch line still queued when a stop came was dropped: its settle, if it ran at
+    # all, was owed from before the stop (not from the bound on when a queued line runs)
+    "dropped_crab_then_arc": [("stop_byte_behind_queued_lines", dict(gap_us=0, kind="byte", n=0)),
+                              ("stop_in_a_paste", dict(after=[], before=[L["?"]] * 5 + [_d("crab 0 0")],
+                                                       delay=0.4, tail=b"")),
+                              ("drive_then_stop_behind_a_paste", dict(delay=0.0005, n=0, telemetry=0, what=b"?")),
+                              ("few_lines", dict(items=[_d("drive 500 30")], tail=b"", delay=0.1))],
     "switch_settled_then_arc": [("few_lines", dict(items=[_d("crab 0 30")], tail=b"", delay=0.4)),
                                 ("few_lines", dict(items=[_d("drive 500 0")], tail=b"", delay=0.4)),
                                 ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4))],
