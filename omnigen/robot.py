@@ -17,7 +17,6 @@ from typing import Any
 from . import target
 from .chassis import MODULES
 from .errors import UserError
-from .kinematics import check_straight_ahead
 
 REQUIRED = object()
 
@@ -544,6 +543,7 @@ def parse(text: str, path: str = "<robot>") -> Robot:
     )
     if not re.fullmatch(r"[A-Za-z0-9_.-]{1,32}", robot.name):
         raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; expected {NAME_RULE})")
+    from .kinematics import check_straight_ahead  # numpy: not at import (omnigen config's start)
     check_straight_ahead(robot)
     return robot
 

@@ -15,12 +15,13 @@ import math
 from dataclasses import dataclass
 from typing import Callable
 
-from . import identity, kinematics, tables
+from . import identity
 from .bytes import crc16
 from .chassis import MODULES
 from .codegen import render
 from .errors import UserError
 from .robot import GAIN_MAX, GAIN_MIN
+from .target import SERVO_TICK_US
 
 SETTINGS_FORMAT = 1          # the ids, their meaning and the EEPROM record's layout
 RECORD_BYTES = 64            # one copy in EEPROM (store.h STORE_SETTINGS_BYTES)
@@ -59,16 +60,22 @@ def _bool(key: str, doc: str, fixed=None) -> Setting:
 
 
 def _trim(m: str) -> Setting:
+    # the firmware's trim unit, 1/256 servo tick: computed here so that listing the settings
+    # loads no numpy (omnigen.tables does)
+    def q8(us: float) -> int:
+        return round(us / SERVO_TICK_US * 256)
+
     def rng(robot):
-        t = tables.trim_q8(robot.servo.trim_range_us)
+        t = q8(robot.servo.trim_range_us)
         return -t, t
     return Setting(f"modules.{m}.trim_us", "µs", f"module {m}'s servo trim: moves its pulse at once",
-                   lambda us: tables.trim_q8(float(us)), lambda q8: q8 * tables.TICK_US / 256,
+                   lambda us: q8(float(us)), lambda q8_: q8_ * SERVO_TICK_US / 256,
                    "1/256 tick (1/512 µs)", rng)
 
 
 def _reversed(m: str) -> Setting:
     def fixed(robot):
+        from . import kinematics  # numpy: only when the range is asked
         # a mounting whose pulses would leave the limits somewhere is not offered
         return None if kinematics.reversible(robot, m) else robot.modules[m].reversed
     return _bool(f"modules.{m}.reversed", f"module {m}'s servo mounted the other way", fixed)
