@@ -21,15 +21,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
-from .. import plotting, sim, store, true_robot
+from .. import store
 from ..chassis import MODULES
-from ..cover_schedule import CoverSchedule
-from ..drive_model import ServoModel
 from ..errors import UserError
 from ..generate import source_name_for
-from ..harness import adc_script, harness_binary, pin_args
 from ..sched import image_crc
 from .args import add_robot_arg, check_out_file, finite_float, load_robot, print_json, write_outputs
 from .schedule import add_path_args, schedule_from_args
@@ -77,6 +72,7 @@ def register(sub) -> None:
 
 
 def servo_model_from_args(args, robot):
+    from ..drive_model import ServoModel  # numpy: at run time only (the parser loads none)
     if args.servo_model == "ideal":
         if args.slew_deg_s is not None or args.dead_time_ms is not None:
             raise UserError("--slew-deg-s/--dead-time-ms: only with --servo-model robot (got --servo-model ideal)")
@@ -128,6 +124,10 @@ ROOM_KEYS = ("strategy", "coverage_pct", "hull_coverage_pct", "collision_mm2", "
 
 
 def run(args) -> int:
+    import numpy as np
+
+    from .. import plotting, sim, true_robot
+    from ..cover_schedule import CoverSchedule
     plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
     if args.eeprom and args.model:
         raise UserError("--eeprom: needs the firmware (got --model; the twin reads no EEPROM)")
@@ -260,6 +260,7 @@ def _pty(robot, elf, eeprom=None, adc=(), control: bool = False) -> int:
     SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too. `adc`:
     the battery's points at its ADC pin (t_s, channel, mV), the harness's clock. `control`: the
     harness reads control commands on this process's stdin (EOF ends the run)."""
+    from ..harness import adc_script, harness_binary, pin_args
     cmd = [str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)]
     if control:
         cmd += ["--control"]
