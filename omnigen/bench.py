@@ -37,7 +37,7 @@ INPUTS_FORMAT = 1
 CALIBRATIONS = 16           # firmware/bench/bench_kin.c: BENCH_CALIBRATIONS
 SWEEP_INPUTS = 1001         # uniform over [-kappa_max, +kappa_max]: 0 and both ends included
 REDUCED_SWEEP_INPUTS = 51   # the tests' quick run
-GENERATE_RUNS = 5
+from .generator_defaults import GENERATE_RUNS  # noqa: E402,F401 (`omnigen bench --help` states it)
 # build/bench.json's contract (docs/benchmark.md#files): these keys, in this order, these types.
 # The tick's figures are its own work over every case of omnigen.tickcases (interrupt handlers
 # inside a tick taken out), and each case's worst; the worst frame's interrupt load beside them.

@@ -25,6 +25,8 @@ from . import footprint, kin, kinematics
 from .chassis import LAYOUT
 from .errors import ParamError
 from .fixmul import fixmul_u32_u16_shr16
+# the turn bounds live with the defaults the parser states (no numpy there)
+from .generator_defaults import FULL_TURN_DEG, TURN_MAX_DEG, TURN_MIN_DEG  # noqa: F401
 from .target import TICK_HZ
 
 Q16 = 1 << 16
@@ -32,8 +34,6 @@ RATIO_ONE_Q14 = 1 << 14
 # A run may go this much farther than commanded when the gains are that far off: the room
 # check (`space_needed_mm`) allows for it.
 RUN_MARGIN = 1.25
-# Circles shorter than this (degrees) measure little; a full circle (360) is measured at the gap.
-TURN_MIN_DEG, TURN_MAX_DEG, FULL_TURN_DEG = 20.0, 135.0, 360.0
 
 
 # ---- twins of the live drive: firmware/core/line.c line_kappa_q32, control.c step_of, ramp ----------

@@ -20,9 +20,10 @@ import signal
 import time
 from dataclasses import dataclass
 
-from .. import board, calibration, kin, kinematics, settings, tables
+from .. import settings
 from ..chassis import MODULES
 from ..errors import ParamError, UserError
+from ..generator_defaults import FULL_TURN_DEG, TURN_MAX_DEG, TURN_MIN_DEG
 from ..link import LinkError
 from ..progress import bar as progress_bar
 from .args import finite_float, print_json
@@ -65,9 +66,9 @@ def register(sub) -> None:
                    help="the straight run's commanded distance (default 1000 mm)")
     m.add_argument("--radius-mm", type=finite_float, default=None, metavar="R",
                    help="the circles' radius (default: 500 mm, at least 1.5 x the robot's radius_min)")
-    m.add_argument("--turn-deg", type=finite_float, default=calibration.FULL_TURN_DEG, metavar="DEG",
+    m.add_argument("--turn-deg", type=finite_float, default=FULL_TURN_DEG, metavar="DEG",
                    help=f"how far each circle turns: 360 (the default: measure the gap at the start) or "
-                        f"{calibration.TURN_MIN_DEG:g}..{calibration.TURN_MAX_DEG:g} (measure the chord)")
+                        f"{TURN_MIN_DEG:g}..{TURN_MAX_DEG:g} (measure the chord)")
     m.add_argument("--run", choices=RUNS, metavar="RUN",
                    help="drive this one run (straight, left or right), print its commanded distance, and quit; "
                         f"the wheels steer {SETTLE_S:g} s before it rolls: measure a circle from where A is then")
@@ -174,6 +175,7 @@ class Trims:
         return self.rb.spec(f"modules.{m}.trim_us")
 
     def pulse_us(self, m: str) -> float:
+        from .. import kin, tables
         mods = kin.kin_modules(self.table, dict(self.q8), dict(self.reversed))
         ocr, _ = kin.kin_lookup(self.table, [0], mods)
         return (int(ocr[MODULES.index(m), 0]) + 1) * tables.TICK_US
@@ -186,6 +188,7 @@ class Trims:
         whole PWM ticks; the angle measured therefore holds the output's rounding of the
         straight-ahead pulse the trim means (exact to 1/256 tick), which is taken out, so that
         the trim set is the horn's offset itself, finer than a tick."""
+        from .. import kinematics
         robot = self.rb.robot
         i = MODULES.index(m)
         sign = -1.0 if self.reversed[m] else 1.0
@@ -269,6 +272,7 @@ def measured_changes(rb, trims: Trims, measured, texts) -> list[tuple[str, setti
 
 
 def cmd_servos(args) -> int:
+    from .. import tables
     robot, path = robot_file(args)
     if args.set and args.measured_deg:
         raise UserError(f"--measured-deg: not with --set (got --set {args.set[0]}; expected one of the two)")
@@ -367,6 +371,7 @@ class ServoUI:
                 return chr(ch).lower()
 
     def jog(self, m: str, delta_us: float) -> None:
+        from .. import tables
         sp = self.trims.spec(m)
         want = self.trims.q8[m] + tables.trim_q8(delta_us)
         self.trims.set(m, want)
@@ -478,10 +483,10 @@ def _three(text: str, option: str) -> tuple[float, float, float]:
 
 
 def _check_options(args) -> None:
-    if args.turn_deg != calibration.FULL_TURN_DEG and not (
-            calibration.TURN_MIN_DEG <= args.turn_deg <= calibration.TURN_MAX_DEG):
+    if args.turn_deg != FULL_TURN_DEG and not (
+            TURN_MIN_DEG <= args.turn_deg <= TURN_MAX_DEG):
         raise UserError(f"--turn-deg: out of range (got {args.turn_deg:g}; expected 360, or "
-                        f"{calibration.TURN_MIN_DEG:g}..{calibration.TURN_MAX_DEG:g} for a chord)")
+                        f"{TURN_MIN_DEG:g}..{TURN_MAX_DEG:g} for a chord)")
     if not args.distance_mm >= 100:
         raise UserError(f"--distance-mm: too short (got {args.distance_mm:g}; expected at least 100 mm)")
     if args.speed_mm_s is not None and not args.speed_mm_s >= 10:
@@ -500,6 +505,7 @@ def _check_options(args) -> None:
 def plan_runs(rb, table, args) -> MotorSetup:
     """The three runs for these options and the robot's settings, checked against its limits
     and (when driving) the free distance stated — before anything moves."""
+    from .. import board, calibration
     robot = rb.robot
     max_speed = rb.get("drive.max_speed_mm_s")
     accel = rb.get("drive.accel_mm_s2")
@@ -533,6 +539,7 @@ def plan_runs(rb, table, args) -> MotorSetup:
 
 
 def check_room(setup: MotorSetup, free_mm: float, names) -> None:
+    from .. import calibration
     for name in names:
         run = setup.runs[name]
         if run.space_mm > free_mm:
@@ -556,6 +563,7 @@ RUN_MARGIN_S = 10.0          # --max-run-s default: 2 x the planned run + this (
 
 def run_limit_s(run: PlannedRun, max_run_s: float | None = None) -> float:
     """The wall-clock limit of one run (--max-run-s, else twice its planned time plus a margin)."""
+    from .. import calibration
     if max_run_s is not None:
         if not (math.isfinite(max_run_s) and max_run_s > 0):
             raise UserError(f"--max-run-s: not positive (got {max_run_s:g}; expected seconds, e.g. 60)")
@@ -571,6 +579,7 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
     anything rolls (the servos hold meanwhile): the person marks the start there, since
     steering an offset module slides the chassis sideways (10 mm at R = 500 mm for the paper
     robot), and a circle ends with the wheels as steered, so the slide is in neither mark."""
+    from .. import calibration
     link = setup.rb.link
     step, a = calibration.step_q16(run.speed_mm_s), calibration.accel_q16(setup.accel_mm_s2)
     speeds = calibration.run_speeds(step, a, run.drive_ticks)
@@ -660,6 +669,7 @@ def solve_gains(setup: MotorSetup, measured, commanded, source: str) -> tuple[ca
     """The side factors and the new gains (by setting key, firmware units) from the three
     measures (as the prompts ask them) and commanded distances; `source` names the measures in
     errors (--measured-mm, or the answers)."""
+    from .. import calibration
     r = setup.radius_mm
     arcs = [measured[0]]
     for name, radius, m in (("left", r, measured[1]), ("right", -r, measured[2])):
@@ -697,6 +707,7 @@ def _result_lines(setup, sol, gains, commanded, measured) -> list[str]:
 
 
 def cmd_motors(args) -> int:
+    from .. import tables
     _check_options(args)
     measured = _three(args.measured_mm, "--measured-mm") if args.measured_mm else None
     given_cmd = _three(args.commanded_mm, "--commanded-mm") if args.commanded_mm else None

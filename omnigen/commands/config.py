@@ -88,12 +88,11 @@ def robot_file(args):
     return load(path), shown
 
 
-def connect(args, robot=None, path: str | None = None) -> Robot:
+def connect(args, robot=None, path: str | None = None, specs=None) -> Robot:
     """The link to the robot, checked to run firmware built for the robot file (an error
     otherwise: the settings' ids and ranges would not be its)."""
     if robot is None:
         robot, path = robot_file(args)
-    specs = settings.specs(robot)
     baud = args.baud if args.baud is not None else robot.mcu.baud
     if baud <= 0:
         raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. {DEFAULT_BAUD})")
@@ -110,6 +109,13 @@ def connect(args, robot=None, path: str | None = None) -> Robot:
         link.close()
         raise UserError(f"{link.where}: the firmware's settings are format {link.version.get('set')}, this omnigen's "
                         f"{settings.SETTINGS_FORMAT} (flash the firmware built by this omnigen: omnigen flash)")
+    # The ranges (root finding: scipy.optimize, half a second to import) are worked out once
+    # the port is open and the firmware known, so the robot sees the command line at once.
+    try:
+        specs = settings.specs(robot) if specs is None else specs
+    except BaseException:
+        link.close()
+        raise
     return Robot(link, robot, path, specs)
 
 
@@ -363,8 +369,11 @@ def _json(rb: Robot, values: dict[int, int], st: dict) -> dict:
 
 def cmd_config(args) -> int:
     robot, path = robot_file(args)
-    specs = settings.specs(robot)
-    changes = parse_assignments(args.assignments, specs)          # nothing sent before all are good
+    # Input to check against the ranges is checked before the port opens (nothing is sent before
+    # all of it is good); with none, the ranges are worked out once the port is open.
+    checks = bool(args.assignments or args.load or args.diff is not None)
+    specs = settings.specs(robot) if checks else None
+    changes = parse_assignments(args.assignments, specs) if checks else []
     if args.load and (changes or args.reset):
         raise UserError(f"--load: not with {'--reset' if args.reset else 'KEY=VALUE'} (got both; expected the "
                         "backup alone: it sets every setting it holds)")
@@ -380,7 +389,7 @@ def cmd_config(args) -> int:
                         f"{identity.plan_id(robot)}) (expected the robot file the firmware was built from, or a "
                         "copy of it)")
     out: list[str] = []
-    with connect(args, robot, path) as rb:
+    with connect(args, robot, path, specs) as rb:
         if args.reset:
             rb.link.reset_settings()
             st = rb.link.wait_settings_stored()

@@ -11,20 +11,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .. import bench, bringup_doc, kinematics, protocol, results, robot_doc
 from ..errors import UserError
+from ..generator_defaults import GENERATE_RUNS
 from .args import add_robot_arg
 
 REGEN = {
-    "protocol-docs": ("docs/protocol.md", lambda path: protocol.write_docs(path)),
-    "robot-docs": ("docs/robot.md", lambda path: robot_doc.write_docs(path)),
-    "bringup-docs": ("docs/bringup.md", lambda path: bringup_doc.write_docs(path)),
-    "kinematics-numpy": ("omnigen/_kinematics_numpy.py", lambda path: kinematics.write_numpy_source(path)),
+    # (default path, the module and function that write it): imported when run, the parser loads none
+    "protocol-docs": ("docs/protocol.md", "protocol", "write_docs"),
+    "robot-docs": ("docs/robot.md", "robot_doc", "write_docs"),
+    "bringup-docs": ("docs/bringup.md", "bringup_doc", "write_docs"),
+    "kinematics-numpy": ("omnigen/_kinematics_numpy.py", "kinematics", "write_numpy_source"),
 }
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", description=bench.__doc__.splitlines()[0])
+    p = sub.add_parser("bench", description="measure the firmware and the generator (docs/benchmark.md); writes build/ only")
     add_robot_arg(p)
     p.add_argument("--firmware", default="build/omnigen.elf", metavar="ELF",
                    help="the firmware to time (default: build/omnigen.elf, from make firmware)")
@@ -34,11 +35,11 @@ def register(sub) -> None:
                    help="where the bench ELF and the harness are built (default: build)")
     p.add_argument("--out", default="build/bench.json", metavar="FILE.json",
                    help="bench.json to write; bench-details.json goes beside it (default: build/bench.json)")
-    p.add_argument("--generate-runs", type=int, default=bench.GENERATE_RUNS, metavar="N",
-                   help=f"timed runs of omnigen generate (default {bench.GENERATE_RUNS}; the median is reported)")
+    p.add_argument("--generate-runs", type=int, default=GENERATE_RUNS, metavar="N",
+                   help=f"timed runs of omnigen generate (default {GENERATE_RUNS}; the median is reported)")
     p.set_defaults(func=run_bench)
 
-    p = sub.add_parser("results", description=results.__doc__.splitlines()[0])
+    p = sub.add_parser("results", description="write docs/results.md and its figures from what `omnigen bench` wrote")
     add_robot_arg(p)
     p.add_argument("--bench", default="build/bench.json", metavar="FILE.json",
                    help="bench.json from `make bench`, bench-details.json beside it (default: build/bench.json)")
@@ -56,6 +57,8 @@ def register(sub) -> None:
 
 
 def run_bench(args) -> int:
+    from .. import bench
+
     if args.generate_runs < 1:
         raise UserError(f"--generate-runs: too few (got {args.generate_runs}; expected at least 1)")
     out = Path(args.out)
@@ -70,6 +73,8 @@ def run_bench(args) -> int:
 
 
 def run_results(args) -> int:
+    from .. import results
+
     out = Path(args.out)
     if out.suffix != ".md":
         raise UserError(f"--out: not a .md file name (got {args.out!r}; expected e.g. docs/results.md)")
@@ -79,7 +84,10 @@ def run_results(args) -> int:
 
 
 def run_regen(args) -> int:
-    default, write = REGEN[args.what]
+    import importlib
+
+    default, module, function = REGEN[args.what]
+    write = getattr(importlib.import_module(f"..{module}", __package__), function)
     path = Path(args.path or default)
     try:
         changed = write(path)

@@ -17,7 +17,6 @@ import math
 import sys
 import time
 
-from .. import board, calibration, tables
 from ..errors import UserError
 from ..pose import DeadReckoning
 from .args import finite_float
@@ -47,6 +46,7 @@ def register(sub) -> None:
 def radius_ladder(table, steps: int) -> list[float]:
     """The radii of curvature steps -steps..steps (index `steps` straight): κ = k/steps · κ_max,
     each rounded to a whole mm the firmware's κ = round(2³²/R) keeps within the tables."""
+    from .. import calibration
     out = []
     r_min = 2**32 / table.kappa_max_q32
     for k in range(-steps, steps + 1):
@@ -69,6 +69,7 @@ def crab_ladder(table, steps: int) -> list[int]:
 
 class Teleop:
     def __init__(self, rb, table, speed_step: int, steps: int, idle_stop_s: float = IDLE_STOP_S):
+        from .. import board
         self.rb, self.link, self.table = rb, rb.link, table
         self.idle_stop_s = idle_stop_s
         self.last_key = time.monotonic()
@@ -101,6 +102,7 @@ class Teleop:
 
     def limited(self, speed: int) -> int:
         """The speed within drive.max_speed_mm_s and, on this arc, the wheel limit."""
+        from .. import calibration
         speed = max(-self.max_speed, min(self.max_speed, speed))
         k = 0 if self.crab_cdeg else calibration.kappa_q32(self.radius)     # crabbing: every wheel at V
         while speed and not calibration.wheel_ok(self.table, self.wheel_max, k, abs(speed)):
@@ -236,6 +238,7 @@ def _ui(teleop) -> int:
 
 
 def cmd_teleop(args) -> int:
+    from .. import tables
     _needs_a_terminal()
     if not (math.isfinite(args.idle_stop_s) and 0 < args.idle_stop_s <= 3600):
         raise UserError(f"--idle-stop-s: out of range (got {args.idle_stop_s:g}; expected 0 < S <= 3600)")
