@@ -405,3 +405,36 @@ def test_import_of_the_cli_loads_no_command():
     code = "import sys, omnigen.cli; print([m for m in sys.modules if m == 'numpy' or m.startswith('omnigen.commands.')])"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert proc.stdout.strip() == "[]", proc.stderr
+
+
+HEAVY = ("numpy", "scipy", "matplotlib", "shapely", "jinja2")
+
+
+def _heavy_loaded(code: str) -> list[str]:
+    """The heavy libraries loaded once `code` ran, in a fresh interpreter."""
+    code += f"\nimport sys; print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return eval(proc.stdout.strip().splitlines()[-1])
+
+
+def test_full_parser_loads_no_heavy_library():
+    """`omnigen --help` builds every command's parser: no numerical or template library for it."""
+    assert _heavy_loaded("from omnigen import cli; cli.build_parser()") == []
+
+
+def test_config_help_loads_no_heavy_library():
+    code = ("import contextlib, io\nfrom omnigen import cli\nout = io.StringIO()\n"
+            "with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):\n"
+            "    cli.main(['config', '--help'])\nassert 'usage: omnigen config' in out.getvalue(), out.getvalue()")
+    assert _heavy_loaded(code) == []
+
+
+def test_config_opens_the_port_before_the_ranges():
+    """With nothing to check, `omnigen config` opens the port before working out the settings'
+    ranges (scipy.optimize): a port that does not open fails before scipy is loaded."""
+    code = ("import contextlib, io\nfrom omnigen import cli\nerr = io.StringIO()\n"
+            "with contextlib.redirect_stderr(err), contextlib.suppress(SystemExit):\n"
+            "    cli.main(['config', '--port', '/nonexistent/tty'])\n"
+            "assert 'error:' in err.getvalue() and '/nonexistent/tty' in err.getvalue(), err.getvalue()")
+    assert not [m for m in _heavy_loaded(code) if m.split(".")[0] != "numpy"]
