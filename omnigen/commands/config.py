@@ -19,7 +19,7 @@ import difflib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .. import identity, robot_edit, settings
+from .. import identity, settings  # robot_edit (tomlkit): imported where it edits or reads keys
 from ..codegen import write_targets
 from ..errors import ParamError, UserError
 from ..link import Link, LinkError, check_identity
@@ -123,6 +123,7 @@ def connect(args, robot=None, path: str | None = None, specs=None) -> Robot:
 def parse_assignment(text: str, specs) -> tuple[settings.Spec, int]:
     """`KEY=VALUE` -> (its spec, the firmware value), checked against the firmware's range; a
     key that is not a setting says why (fixed at build, or unknown with the closest setting)."""
+    from .. import robot_edit
     key, eq, value = text.partition("=")
     key = key.strip()
     if not eq or not key:
@@ -214,6 +215,7 @@ DUMP_TABLE = "omnigen_settings"
 
 def dump_text(rb: Robot, values: dict[int, int]) -> str:
     """The backup: a TOML file keyed by setting name, with the settings format and whose robot."""
+    from .. import robot_edit
     v = rb.link.version
     lines = [f"# omnigen config --dump: the settings of robot {v['robot']} on {rb.link.port_name}; restore them "
              "with omnigen config --load FILE", f"[{DUMP_TABLE}]",
@@ -355,6 +357,7 @@ def _listing(rb: Robot, values: dict[int, int], st: dict) -> list[str]:
 
 
 def _json(rb: Robot, values: dict[int, int], st: dict) -> dict:
+    from .. import robot_edit
     rows = []
     for spec in rb.specs:
         if not spec.available:
@@ -368,6 +371,7 @@ def _json(rb: Robot, values: dict[int, int], st: dict) -> dict:
 
 
 def cmd_config(args) -> int:
+    from .. import robot_edit
     robot, path = robot_file(args)
     # Input to check against the ranges is checked before the port opens (nothing is sent before
     # all of it is good); with none, the ranges are worked out once the port is open.
