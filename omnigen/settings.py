@@ -21,7 +21,7 @@ from .chassis import MODULES
 from .codegen import render
 from .errors import UserError
 from .robot import GAIN_MAX, GAIN_MIN
-from .target import SERVO_TICK_US
+from .target import SERVO_TICK_US, trim_q8
 
 SETTINGS_FORMAT = 1          # the ids, their meaning and the EEPROM record's layout
 RECORD_BYTES = 64            # one copy in EEPROM (store.h STORE_SETTINGS_BYTES)
@@ -60,10 +60,7 @@ def _bool(key: str, doc: str, fixed=None) -> Setting:
 
 
 def _trim(m: str) -> Setting:
-    # the firmware's trim unit, 1/256 servo tick: computed here so that listing the settings
-    # loads no numpy (omnigen.tables does)
-    def q8(us: float) -> int:
-        return round(us / SERVO_TICK_US * 256)
+    q8 = trim_q8         # the firmware's trim unit (omnigen.target: no numpy to list settings)
 
     def rng(robot):
         t = q8(robot.servo.trim_range_us)

@@ -238,9 +238,7 @@ def straight_q8(robot, module: str) -> int:
     return round(s0 * robot.servo.us_per_deg / TICK_US * 256)
 
 
-def trim_q8(trim_us: float) -> int:
-    """A trim as the firmware holds it: 1/256 tick (1/512 µs)."""
-    return round(trim_us / TICK_US * 256)
+trim_q8 = target.trim_q8     # the firmware's trim unit, owned by target
 
 
 def module_base(center: int, straight: int, trim: int, reversed_: bool, mirror: int) -> tuple[int, int]:

@@ -38,3 +38,8 @@ RAM_BUDGET_BYTES = 1536
 #               which changes the memory map and removes Timer3, USART1 and the extended I/O
 #               this firmware uses; WDTON off (the firmware enables the watchdog itself)
 FUSES = {"lfuse": 0x3F, "hfuse": 0xC1, "efuse": 0xFF}
+
+
+def trim_q8(trim_us: float) -> int:
+    """A servo trim as the firmware holds it: 1/256 of a servo tick (1/512 µs)."""
+    return round(trim_us / SERVO_TICK_US * 256)
