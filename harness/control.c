@@ -179,18 +179,6 @@ static uint8_t *parse_hex(const char *s, size_t *len)
 
 /* ---- commands ---------------------------------------------------------------------------- */
 
-static const char *core_state_name(int state)
-{
-    switch (state) {
-    case cpu_Running: return "running";
-    case cpu_Sleeping: return "sleeping";
-    case cpu_Done: return "done";
-    case cpu_Crashed: return "crashed";
-    case cpu_Stopped: return "stopped";
-    default: return "other";
-    }
-}
-
 static int core_ended(void) { return H.avr->state == cpu_Done || H.avr->state == cpu_Crashed; }
 
 /* run CYCLE|+N [until tx,pwm,reset] */
@@ -244,7 +232,7 @@ static void cmd_run(char **arg, int n)
     if (core_ended())
         stop = "core";
     reply("\"cycle\":%llu,\"stop\":\"%s\",\"core\":\"%s\"", (unsigned long long)H.avr->cycle,
-          stop, core_state_name(H.avr->state));
+          stop, sim_state_name(H.avr->state));
 }
 
 static void cmd_uart(char **arg, int n)
@@ -312,7 +300,7 @@ static void put_levels(const char *name, enum pin_role role)
 static void cmd_state(void)
 {
     printf("{\"ok\":true,\"cycle\":%llu,\"freq_hz\":%u,\"core\":\"%s\",\"pc\":%u,\"motor\":[",
-           (unsigned long long)H.avr->cycle, H.freq_hz, core_state_name(H.avr->state),
+           (unsigned long long)H.avr->cycle, H.freq_hz, sim_state_name(H.avr->state),
            (unsigned)H.avr->pc);
     struct pin_group *m = &H.groups[ROLE_MOTOR];
     for (int i = 0; i < m->count; i++)

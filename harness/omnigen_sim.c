@@ -306,7 +306,7 @@ static int eeprom_save(void)
 
 /* ---- run ----------------------------------------------------------------------------------- */
 
-static const char *state_name(int state)
+const char *sim_state_name(int state)
 {
     switch (state) {
     case cpu_Running: return "running";
@@ -620,7 +620,7 @@ int main(int argc, char **argv)
     trace_printf("{\"t\":%llu,\"ev\":\"end\",\"reason\":\"%s\",\"state\":\"%s\",\"pc\":%u,"
                  "\"sim_s\":%.6f,\"wall_s\":%.6f,\"speed\":%.3f,\"uart_rx_pending\":%zu,"
                  "\"log_dropped\":%u,\"jump0_count\":%lu}\n",
-                 (unsigned long long)end_cycle, reason, state_name(state),
+                 (unsigned long long)end_cycle, reason, sim_state_name(state),
                  (unsigned)H.avr->pc, sim_s, wall_s, wall_s > 0 ? sim_s / wall_s : 0.0,
                  uart_pending_bytes(), H.log_dropped, jump0_count);
     control_finish();

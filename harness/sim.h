@@ -115,6 +115,9 @@ struct harness {
 
 extern struct harness H;
 
+/* simavr's core state by name (running, sleeping, done, crashed, stopped, other). */
+const char *sim_state_name(int state);
+
 /* trace.c: JSON lines */
 void trace_open(const char *path);
 void trace_close(void);
