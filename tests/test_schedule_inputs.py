@@ -25,10 +25,10 @@ from hypothesis import HealthCheck, assume, event, example, given, seed, setting
 from hypothesis import strategies as st
 
 from omnigen import cli, generate, tables
-from omnigen import sched as S
 from omnigen.resources import default_robot
 from omnigen.robot import load
 from strategies import path_args, robots
+from test_sched import python_ticks        # the executor twin's tick trace, as the C prints it
 
 HERE = Path(__file__).parent
 MY300 = (HERE / "robots" / "my300.toml").read_text()
@@ -81,15 +81,6 @@ def one_error_line(status: int, err: str) -> None:
     assert "Traceback" not in err and "bug to report" not in err, err
 
 
-def python_ticks(image: bytes, lead_q8: int) -> list[str]:
-    ex = S.Sched(image)
-    ex.start(0)
-    out = []
-    while True:
-        state, o = ex.tick(lead_q8)
-        out.append(f"t {state} {o.ds_q16} {o.a} {o.flags} {ex.position_q8()} {ex.step_q16} {ex.index}")
-        if state == S.END:
-            return out
 
 
 def _setup(work: Path, robot_text: str, path, speed, tolerance):
@@ -137,7 +128,7 @@ def check_schedule(driver, robot_text: str, path, speed, tolerance) -> None:
         image = (work / "out" / "schedule.bin").read_bytes()
         # the firmware's twin agrees with the C on it
         (work / "s.bin").write_bytes(image)
-        assert run(driver, [work / "s.bin"], ["start 0", "run 128 1"]) == python_ticks(image, 128)
+        assert run(driver, [work / "s.bin"], ["start 0", "run 128 1"]) == python_ticks(image, 0, 128)
 
 
 speeds = st.one_of(st.none(), st.none(), st.floats(1.0, 400.0), st.floats(0.01, 1.0))
