@@ -60,6 +60,8 @@ static void usage(FILE *out)
           "  --reset-at T        reset the MCU (reset pin) at T seconds; repeatable\n"
           "  --trace FILE        JSON-lines trace, default stdout ('-')\n"
           "  --pty               bridge USART0 to a new pty (path printed first), paced\n"
+          "  --pace X            pty: simulated seconds per wall second, default 1 (a client\n"
+          "                      that times against the simulated clock can run faster)\n"
           "  --baud N            pty: the firmware's line rate; input from a client that set\n"
           "                      another rate on the pty is dropped, with a warning\n"
           "  --isr-trace         an 'isr' event per interrupt: vector, first and last cycle\n"
@@ -331,7 +333,7 @@ struct cli {
 static void parse_args(int argc, char **argv, struct cli *cli)
 {
     enum { OPT_FRAME_US = 256, OPT_IR_SCENARIO, OPT_IR_IDLE, OPT_UART_SCRIPT, OPT_RESET_AT,
-           OPT_ADC_SCRIPT, OPT_ISR_TRACE, OPT_BAUD, OPT_CONTROL };
+           OPT_ADC_SCRIPT, OPT_ISR_TRACE, OPT_BAUD, OPT_CONTROL, OPT_PACE };
     static const int role_opt[ROLE_COUNT] = {'S', 'M', 'D', 'I', 'P'};
     static const struct option opts[] = {
         {"elf", required_argument, 0, 'e'},
@@ -354,6 +356,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
         {"pty", no_argument, 0, 'p'},
         {"isr-trace", no_argument, 0, OPT_ISR_TRACE},
         {"baud", required_argument, 0, OPT_BAUD},
+        {"pace", required_argument, 0, OPT_PACE},
         {"control", no_argument, 0, OPT_CONTROL},
         {"help", no_argument, 0, 'h'},
         {0, 0, 0, 0},
@@ -364,6 +367,7 @@ static void parse_args(int argc, char **argv, struct cli *cli)
     H.mcu = "atmega128";
     H.freq_hz = 16000000;
     H.time_s = -1;
+    H.pace = 1.0;
     H.ir_idle_level = 1;
     cli->trace_path = "-";
     cli->reset_at_s = calloc((size_t)argc, sizeof *cli->reset_at_s);
@@ -403,6 +407,13 @@ static void parse_args(int argc, char **argv, struct cli *cli)
             if (baud > UINT32_MAX)
                 die_usage("bad value '%s' for --baud", optarg);
             H.baud = (uint32_t)baud;
+            break;
+        }
+        case OPT_PACE: {
+            double pace = parse_number("pace", optarg, 0);
+            if (!(pace > 0 && pace <= 1000))
+                die_usage("bad value '%s' for --pace (0 < X <= 1000)", optarg);
+            H.pace = pace;
             break;
         }
         case 'h': usage(stdout); exit(0);
@@ -476,7 +487,7 @@ static void pace(double wall_start_s)
         last_flush_s = now_s;
     }
     double sim_s = (double)H.avr->cycle / H.freq_hz;
-    double ahead_s = sim_s - (now_s - wall_start_s);
+    double ahead_s = (sim_s - (now_s - wall_start_s) * H.pace) / H.pace;
     int timeout_ms = ahead_s > 0.001 ? (int)(ahead_s * 1000) : 0;
     if (H.control)
         control_poll(); /* commands act at once: the run is not theirs to step */

@@ -94,6 +94,7 @@ struct harness {
     const char *eeprom_path;
     int pty_mode;
     int pty_master_fd;
+    double pace;               /* --pace: simulated seconds per wall second (pty mode) */
     uint32_t baud;             /* --baud: the firmware's line rate (0: any client rate) */
 
     FILE *trace;

@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -108,7 +109,11 @@ class Trace:
 
 
 def parse_trace(text: str) -> Trace:
-    events = [json.loads(line) for line in text.splitlines() if line.strip()]
+    return trace_of_events([json.loads(line) for line in text.splitlines() if line.strip()])
+
+
+def trace_of_events(events: list[dict]) -> Trace:
+    """A Trace from the trace's events (the `start` event first), as a file or `events` gives them."""
     start = events[0]
     tr = Trace(freq_hz=start["freq_hz"])
     n_servo, n_motor, n_dir = len(start["servo"]), len(start["motor"]), len(start["dir"])
@@ -261,8 +266,11 @@ class Control:
                                       stderr=subprocess.PIPE, text=True, bufsize=1)
         self.pty = self._proc.stdout.readline().strip() if pty else None
         hello = self._read()
+        self.hello: dict = hello
         self.freq_hz: int = hello["freq_hz"]
         self.cycle: int = hello["cycle"]
+        self._log: list[dict] = []       # every trace event drained so far, for trace()
+        self._unread = 0                 # where events() goes on in _log
         self._tx_seen = 0
         self._tx_partial = b""
         self._tx_lines: list[str] = []
@@ -278,6 +286,18 @@ class Control:
         if not reply.get("ok"):
             raise ControlError(f"harness control: {reply.get('error')}")
         return reply
+
+    def raw(self, line: str) -> str:
+        """Send one command line; its reply line as the harness wrote it (refusals too)."""
+        try:
+            self._proc.stdin.write(line + "\n")
+            self._proc.stdin.flush()
+        except (BrokenPipeError, OSError) as e:
+            raise ControlError(f"the simulator harness went away ({e})") from None
+        reply = self._proc.stdout.readline()
+        if not reply:
+            raise ControlError("the simulator harness ended (expected a reply on its control channel)")
+        return reply.rstrip("\n")
 
     def command(self, line: str) -> dict:
         """Send one command line; its reply (an `ok: false` reply raises ControlError)."""
@@ -308,6 +328,11 @@ class Control:
                 self._proc.wait()
         for f in (self._proc.stdout, self._proc.stderr):
             f.close()
+
+    @property
+    def exit_status(self) -> int | None:
+        """The harness's exit status once it ended (None while it runs)."""
+        return self._proc.poll()
 
     def __enter__(self):
         return self
@@ -369,7 +394,18 @@ class Control:
 
     def events(self) -> list[dict]:
         """The trace events since the last call (docs/harness.md#trace-format)."""
-        return self.command("events")["events"]
+        self._drain()
+        out, self._unread = self._log[self._unread:], len(self._log)
+        return out
+
+    def _drain(self) -> None:
+        self._log += self.command("events")["events"]
+
+    def trace(self) -> Trace:
+        """The whole run's trace so far, from its `start` event (events() still returns what it
+        has not returned yet)."""
+        self._drain()
+        return trace_of_events(self._log)
 
     def tx(self, start: int = 0) -> bytes:
         """The firmware's UART output from byte `start` on."""
@@ -388,6 +424,34 @@ class Control:
         out, self._tx_lines = self._tx_lines, []
         return out
 
+    def seconds(self) -> float:
+        """The simulated time now (a `state` round trip)."""
+        return self.state()["cycle"] / self.freq_hz
+
+    def clock(self) -> "SimClock":
+        """This run's simulated time as a host clock (omnigen.link.robot_clock): a client that
+        times the robot by it can pace the run faster than real time (`args=["--pace", "4"]`)."""
+        return SimClock(self)
+
     def eeprom(self, addr: int = 0, length: int | None = None) -> bytes:
         line = f"ee {addr}" + (f" {length}" if length is not None else "")
         return bytes.fromhex(self.command(line)["hex"])
+
+
+class SimClock:
+    """A host clock (monotonic(), sleep(seconds)) that reads the simulated time of a run behind a
+    pty (Control(pty=True)): waits last simulated seconds however fast the run is paced, and
+    however slowly a loaded machine runs it."""
+
+    POLL_S = 0.002
+
+    def __init__(self, control: Control):
+        self.control = control
+
+    def monotonic(self) -> float:
+        return self.control.seconds()
+
+    def sleep(self, seconds: float) -> None:
+        end = self.monotonic() + seconds
+        while self.monotonic() < end:
+            time.sleep(self.POLL_S)

@@ -14,6 +14,7 @@ the flow control.
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import random
 import struct
@@ -36,6 +37,36 @@ RETRIES = 3
 SETTINGS_WRITE_S = 3.0
 EEPROM_BYTE_S = 0.0085       # ATmega128 EEPROM write time per byte (datasheet, typical)
 LINE_KIND = range(10, 20)    # errors of a malformed line: nothing was executed, safe to send again
+
+
+class WallClock:
+    """The clock the host times the robot's own time by (a settle wait, refreshes inside the
+    deadman, when to stop a run): wall time, which a real robot keeps."""
+
+    @staticmethod
+    def monotonic() -> float:
+        return time.monotonic()
+
+    @staticmethod
+    def sleep(seconds: float) -> None:
+        time.sleep(seconds)
+
+
+# What a link opened now times the robot by (the last one pushed). A client of a simulated robot
+# paced faster than real time (`omnigen-sim --pty --pace X`) pushes the simulated clock
+# (`robot_clock`); reply timeouts stay in wall time whatever it is.
+_ROBOT_CLOCKS: list = [WallClock()]
+
+
+@contextlib.contextmanager
+def robot_clock(clock):
+    """`with robot_clock(clock):` the links opened inside time the robot by `clock`
+    (monotonic(), sleep(seconds)), e.g. omnigen.harness.Control.clock()."""
+    _ROBOT_CLOCKS.append(clock)
+    try:
+        yield clock
+    finally:
+        _ROBOT_CLOCKS.remove(clock)
 
 
 def load_line(image: bytes, version: int | None = None) -> str:
@@ -84,6 +115,7 @@ class Link:
         """`first`: bytes written as soon as the port is open, before the link synchronises (the
         stop byte of `omnigen stop`: the motors go off before any reply is awaited)."""
         self.port_name, self.baud, self.timeout_s = port, baud, timeout_s
+        self.clock = _ROBOT_CLOCKS[-1]
         self.telemetry: collections.deque = collections.deque(maxlen=10000)
         self.noise: list[str] = []
         self._buf = bytearray()

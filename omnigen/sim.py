@@ -186,6 +186,27 @@ def frames_from_trace(tr: harness.Trace) -> tuple[np.ndarray, FrameCommands]:
     return t0, FrameCommands(t0 / tr.freq_hz, ocr, counts, forward)
 
 
+def true_path(robot, tr: harness.Trace, true=true_robot.IDEAL) -> drive_model.DrivenPath | None:
+    """Where the true robot went over a whole session from power-on (point A at the origin,
+    heading +x): the pins' frames through the drive model of `true`; None before the first
+    servo frame."""
+    if not len(tr.servo) or not len(tr.servo[0][0]):
+        return None
+    _, cmds = frames_from_trace(tr)
+    return drive_commands(robot, cmds, drive_model.ServoModel.from_robot(robot), (0.0, 0.0, 0.0), true)
+
+
+def true_pose(robot, tr: harness.Trace, true=true_robot.IDEAL) -> dict:
+    """The true robot's pose at the session's last frame (true_path): x, y of point A in mm,
+    heading in degrees (counter-clockwise from +x, unwrapped: turns count), its simulated time."""
+    p = true_path(robot, tr, true)
+    if p is None:
+        return {"x_mm": 0.0, "y_mm": 0.0, "heading_deg": 0.0, "t_s": 0.0}
+    heading = float(np.degrees(np.unwrap(p.theta_rad)[-1]))
+    return {"x_mm": round(float(p.x_mm[-1]), 3), "y_mm": round(float(p.y_mm[-1]), 3),
+            "heading_deg": round(heading, 4), "t_s": round(float(p.t_s[-1]), 4)}
+
+
 def _run_start(robot, counts: np.ndarray) -> int:
     """The frame of the run's first tick, servos still straight (the plan's chassis path starts
     there too): the settle frames (servos steering, motors off) come before the first frame

@@ -215,6 +215,33 @@ def test_paced_pty_mode_takes_commands_as_they_arrive(fixture_elf):
         assert c.state()["cycle"] > 0
 
 
+def test_pace_runs_the_pty_faster_and_the_sim_clock_follows_it(fixture_elf):
+    """--pace 4: the pty run goes at most 4 simulated seconds a wall second (it is held back to
+    that, never ahead; a loaded machine may run it slower); the client's clock reads simulated
+    time, so its sleep lasts simulated seconds whatever the pace."""
+    from omnigen.link import WallClock, robot_clock
+    with harness.Control(fixture_elf, pty=True, args=["--pace", "4"]) as c:
+        clock = c.clock()
+        wall0, sim0 = time.monotonic(), clock.monotonic()
+        clock.sleep(1.0)
+        wall, sim = time.monotonic() - wall0, clock.monotonic() - sim0
+        assert sim >= 1.0
+        assert sim <= 4 * wall + 0.01, (sim, wall)
+        from omnigen import link
+        with robot_clock(clock):
+            assert link._ROBOT_CLOCKS[-1] is clock          # what a link opened here times by
+        assert isinstance(link._ROBOT_CLOCKS[-1], WallClock)
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "fast", "2000"])
+def test_a_bad_pace_is_one_error_line(fixture_elf, value):
+    proc = subprocess.run([str(harness.harness_binary()), "--elf", fixture_elf, "--pty", "--pace", value],
+                          capture_output=True, text=True, timeout=20)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip().splitlines() == [f"omnigen-sim: error: bad value '{value}' for --pace"
+                                                 + (" (0 < X <= 1000)" if value in ("0", "2000") else "")]
+
+
 def test_sim_pty_control_takes_commands_on_stdin():
     """`omnigen sim --pty --control`: the harness's commands on stdin while a client uses the pty
     (an obstacle poked, a reset), one JSON reply each on stdout."""

@@ -405,3 +405,44 @@ def test_a_room_with_a_true_robot_is_refused(tmp_path):
     (tmp_path / "un.toml").write_text(UNCALIBRATED)
     proc = run_omnigen("sim", "--model", "--room-mm", "3000x2000", "--true-robot", tmp_path / "un.toml")
     assert_one_error_line(proc, "--true-robot", "not with a room")
+
+
+@pytest.mark.simavr
+def test_sim_pty_pose_reads_the_tape_for_a_motor_run(tmp_path):
+    """`sim --pty --control`'s `pose`: a calibration step against the true pose instead of an
+    invented tape reading. The true robot's motors run at 0.94 of the model's speed on both
+    sides; `omnigen calibrate motors --run straight` drives the firmware on the pty, and `pose`
+    then reads 0.94 of the commanded distance, heading unchanged, as a tape would."""
+    (tmp_path / "true.toml").write_text("[motor_gain]\nleft = 0.94\nright = 0.94\n")
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--control", "--line", "150",
+                             "--true-robot", str(tmp_path / "true.toml")],
+                            cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, bufsize=1)
+
+    def ask(line: str) -> dict:
+        proc.stdin.write(line + "\n")
+        proc.stdin.flush()
+        return json.loads(proc.stdout.readline())
+    try:
+        port_name = proc.stdout.readline().strip()
+        assert port_name.startswith("/dev/"), proc.stderr.read() if proc.poll() is not None else port_name
+        assert json.loads(proc.stdout.readline())["paced"] is True
+        start = ask("pose")
+        assert (start["x_mm"], start["y_mm"], start["heading_deg"]) == (0.0, 0.0, 0.0)
+        run = run_omnigen("calibrate", "motors", "--run", "straight", "--free-mm", "1000", "--distance-mm", "200",
+                          "--json", "--port", port_name, check=True)
+        commanded = json.loads(run.stdout)["commanded_mm"]
+        end = ask("pose")
+        assert end["t_s"] > start["t_s"] and end["cycle"] > start["cycle"]
+        measured = math.hypot(end["x_mm"], end["y_mm"])
+        assert measured / commanded == pytest.approx(0.94, abs=0.003), (measured, commanded)
+        assert abs(end["heading_deg"]) < 0.01 and abs(end["y_mm"]) < 0.5
+        assert ask("pose now") == {"ok": False, "error": "pose: takes no argument"}
+        events = ask("events")["events"]             # `pose` read the trace; `events` still gives it all
+        assert events[0]["ev"] == "start" and any(e["ev"] == "servo" for e in events)
+        assert ask("quit")["ok"]
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

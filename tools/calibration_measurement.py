@@ -3,8 +3,8 @@ and after `omnigen calibrate` calibrated it, and with its battery sagging.
 
 The true robot (omnigen.true_robot) has servo horns off by +3/-2/+4/-1 degrees and motor sides
 at 0.94/1.03 of the model's speed. A script calibrates it as a person would, against the
-compiled firmware on a pty (the harness, paced to real time, with an EEPROM file and a trace of
-the pins): it reads each wheel's angle at straight ahead from the simulator (the drive model of
+compiled firmware on a pty (the harness at PACE x real time, the commands timing the robot by
+its simulated clock, with an EEPROM file and a trace of the pins): it reads each wheel's angle at straight ahead from the simulator (the drive model of
 the true robot at the pulses the pins carry) and sets the trims (`omnigen calibrate servos
 --set`), then drives the three motor runs (`omnigen calibrate motors --run ...`), answers the
 tape-measure questions from the true pose the trace gives, and sets the gains (`--measured-mm
@@ -19,15 +19,15 @@ tests/test_calibration_measurement.py runs `measure` and holds its targets (TARG
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
-import os
+import multiprocessing
 import shutil
-import signal
-import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,30 +77,42 @@ class Measurement:
 
 
 # ---- the robot on a pty ---------------------------------------------------------------------------
+# The pty sessions run at PACE x real time: the commands time the robot (settle waits, refreshes
+# inside the deadman, a run's stop) by its simulated clock, read over the harness's control
+# channel, so a faster pace, or a loaded machine running it slower, changes no timing the
+# firmware sees. What the pace shortens is how late, in wall time, the host may be with a drive
+# refresh (every 0.25 s): the first session sets the deadman to DEADMAN_MS, so that at this pace
+# it allows 0.69 s of wall time, as the robot file's 1 s does at real time (the deadman bounds
+# `drive` lines only; the spiral's stored run does not see it).
+PACE = 4.0
+DEADMAN_MS = 3000
+
+
 class PtyRobot:
     """The firmware on a pty with an EEPROM file, for one session; `close()` returns its trace."""
 
     def __init__(self, elf: Path, eeprom: Path, trace: Path, robot):
         self.trace_path = trace
-        argv = [str(harness.harness_binary()), "--elf", str(elf), "--pty", "--eeprom", str(eeprom),
-                "--trace", str(trace), *harness.pin_args(robot)]
-        self.proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     start_new_session=True)
-        self.port = self.proc.stdout.readline().strip()
-        if not self.port.startswith("/dev/"):
-            raise RuntimeError(f"the harness gave no pty: {self.proc.stderr.read()}")
+        self.control = harness.Control(elf, robot=robot, eeprom=eeprom, pty=True, trace=trace,
+                                       build_dir=REPO / "build", args=["--pace", f"{PACE:g}"])
+        self.port = self.control.pty
+        if not (self.port or "").startswith("/dev/"):
+            self.control.close()
+            raise RuntimeError(f"the harness gave no pty (got {self.port!r})")
 
     def omnigen(self, *args: str) -> str:
-        proc = subprocess.run([sys.executable, "-m", "omnigen.cli", *args, "--port", self.port], cwd=REPO,
-                              capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONPATH": str(REPO)})
-        if proc.returncode != 0:
-            raise RuntimeError(f"omnigen {' '.join(args)}: {proc.stderr.strip()}")
-        return proc.stdout
+        """`omnigen ARGS --port PTY` in this process, timing the robot by its simulated clock."""
+        from omnigen import cli
+        from omnigen.link import robot_clock
+        out, err = io.StringIO(), io.StringIO()
+        with robot_clock(self.control.clock()), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            status = cli.main([*args, "--port", self.port])
+        if status != 0:
+            raise RuntimeError(f"omnigen {' '.join(args)}: {err.getvalue().strip()}")
+        return out.getvalue()
 
     def close(self) -> harness.Trace:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)     # the harness saves its EEPROM and trace, then exits
-        self.proc.wait(timeout=20)
+        self.control.close()            # `quit`: the harness saves its EEPROM and trace, then exits
         return harness.parse_trace(self.trace_path.read_text())
 
 
@@ -112,12 +124,6 @@ def session(elf, eeprom, work: Path, robot, *commands) -> tuple[list[str], harne
     finally:
         tr = rb.close()
     return out, tr
-
-
-def true_path(robot, true, tr: harness.Trace) -> drive_model.DrivenPath:
-    """Where the true robot went over the whole session, from power-on."""
-    _, cmds = sim.frames_from_trace(tr)
-    return sim.drive_commands(robot, cmds, drive_model.ServoModel.from_robot(robot), (0.0, 0.0, 0.0), true)
 
 
 SUBSTEPS = 10        # drive_model.drive's samples per frame
@@ -138,7 +144,7 @@ def tape_reading_mm(robot, true, tr: harness.Trace, run: str) -> float:
     end position (+ past the start along the circle's way)."""
     _, cmds = sim.frames_from_trace(tr)
     mark = int(np.flatnonzero(cmds.counts.sum(axis=0) > 0)[0])
-    p = true_path(robot, true, tr)
+    p = sim.true_path(robot, tr, true)     # what `omnigen sim --pty --control` answers `pose` from
     i = mark * SUBSTEPS
     dx, dy = p.x_mm[-1] - p.x_mm[i], p.y_mm[-1] - p.y_mm[i]
     if run == "straight":
@@ -149,7 +155,7 @@ def tape_reading_mm(robot, true, tr: harness.Trace, run: str) -> float:
 
 def calibrate(robot, true, elf: Path, eeprom: Path, work: Path):
     """Servo trims, then motor gains; every step one command of a person's session."""
-    _, tr = session(elf, eeprom, work, robot, ("config",))
+    _, tr = session(elf, eeprom, work, robot, ("config", f"drive.drive_timeout_ms={DEADMAN_MS}"))
     seen = wheel_off_straight_deg(robot, true, tr)
     measured_deg = [a for i, m in enumerate(MODULES) for a in ("--measured-deg", f"{m}={seen[i]:+.4f}")]
     (out,), tr = session(elf, eeprom, work, robot, ("calibrate", "servos", *measured_deg))
@@ -210,11 +216,13 @@ def measure(work: Path) -> tuple[Measurement, schedule.Schedule]:
                            "sag.toml")
     uncompensated = parse(text + "\n" + BATTERY_SECTION + "compensate = false\n", "battery-off.toml")
     # The runs that need no calibration, unpaced, while the paced pty sessions of the calibration
-    # wait on the wall clock (one at a time: the pty's pacing keeps a core of its own)
+    # wait on the clock (one at a time: the pty's pacing keeps a core of its own)
     independent = {"before": (robot, robot, true, "before"), "exact": (robot, exact_robot(text), true, "exact"),
                    "battery, uncompensated": (battery_robot, uncompensated, sag, "battery-off"),
                    "battery, compensated": (battery_robot, battery_robot, sag, "battery")}
-    with ThreadPoolExecutor(max_workers=1) as pool:
+    # in a process of their own: the commands of the calibration run in this one, and a thread
+    # beside them would make them late (the interpreter's lock) by a multiple of the pace
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
         pending = {k: pool.submit(spiral_run, phys, rob, tr, None, work, name)
                    for k, (phys, rob, tr, name) in independent.items()}
         trims, residual, measured, commanded, gains = calibrate(robot, true, elf, eeprom, work)
@@ -271,8 +279,9 @@ path, {sched.plan.length_mm / 1000:.1f} m in {sched.duration_s:.0f} s) driven by
   crabbing, so the nearest-point deviation saturates near half the spiral's spacing while the
   drift keeps growing.
 - Reproduce: `make docs-bringup` (`python tools/calibration_measurement.py docs/bringup.md
-  docs/figures`, about two minutes: the pty sessions are paced to real time); the targets are
-  held by tests/test_calibration_measurement.py.
+  docs/figures`, under a minute: the pty sessions run at {PACE:g} × real time, the commands
+  timing the robot by its simulated clock); the targets are held by
+  tests/test_calibration_measurement.py.
 
 ![the spiral before and after calibration](figures/{FIGURE})
 

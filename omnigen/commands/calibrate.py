@@ -581,6 +581,7 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
     robot), and a circle ends with the wheels as steered, so the slide is in neither mark."""
     from .. import calibration
     link = setup.rb.link
+    clock = link.clock                       # the robot's time: settle, refreshes, the stop
     step, a = calibration.step_q16(run.speed_mm_s), calibration.accel_q16(setup.accel_mm_s2)
     speeds = calibration.run_speeds(step, a, run.drive_ticks)
     ramp_v = [calibration.status_v(s) for s in speeds]
@@ -595,14 +596,14 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
     try:
         hold_straight(link)
         link.command(run.line(0))           # the servos swing to the run's steering first
-        time.sleep(SETTLE_S)
+        clock.sleep(SETTLE_S)
         if steered:
             steered()
         st = link.status()
         kappa = st["k"]
         samples = [(st["t"], st["v"])]
         link.command(run.line())
-        sent = time.monotonic()
+        sent = clock.monotonic()
         st = link.status()
         samples.append((st["t"], st["v"]))
         start_window = range(samples[0][0] + 1, st["t"] + 2)
@@ -610,12 +611,12 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
         last_refresh = sent
         while True:
             in_time()
-            now = time.monotonic()
+            now = clock.monotonic()
             if now - last_refresh >= setup.refresh_s:
                 link.command(run.line())
                 last_refresh = now
             st = link.status()
-            t_now, host_now = st["t"], time.monotonic()
+            t_now, host_now = st["t"], clock.monotonic()
             samples.append((t_now, st["v"]))
             _check_moving(st, run)
             if 0 < st["v"] < ramp_v[min(len(ramp_v) - 1, run.drive_ticks - 1)] and st["v"] in ramp_v[:run.drive_ticks]:
@@ -628,7 +629,7 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
             lag = STATUS_LINE_CHARS * 10 / link.baud * calibration.TICK_HZ + 0.5
             wait_ticks = t_start + run.drive_ticks - 1 - t_now - lag
             if wait_ticks <= 5:
-                time.sleep(max(0.0, wait_ticks / calibration.TICK_HZ - (time.monotonic() - host_now)))
+                clock.sleep(max(0.0, wait_ticks / calibration.TICK_HZ - (clock.monotonic() - host_now)))
                 break
         samples_before = samples[-1][0]
         link.command(run.line(0))

@@ -13,6 +13,7 @@ EEPROM image, which a run reads and leaves unchanged and `--pty` saves at exit.
 """
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import signal
@@ -44,7 +45,8 @@ def register(sub) -> None:
     p.add_argument("--control", action="store_true",
                    help="with --pty: take harness commands on stdin while it runs, one JSON reply each on "
                         "stdout (`ir 0 0` an obstacle at FL, `reset`, `power`, `state`, `quit`: "
-                        "docs/harness.md#control-channel; default: off, stdin unused)")
+                        "docs/harness.md#control-channel; `pose`: the true robot's x, y and heading so far, "
+                        "docs/sim.md; default: off, stdin unused)")
     p.add_argument("--eeprom", metavar="FILE",
                    help="the simulated EEPROM image (4096 bytes): a run reads it and leaves it unchanged; "
                         "--pty loads it if it exists and saves it at exit (default: a blank EEPROM)")
@@ -164,7 +166,9 @@ def run(args) -> int:
     elif not args.model:
         elf = sim.firmware_for(robot, sched, source_name_for(args.robot))
     if args.pty:
-        return _pty(robot, elf, args.eeprom, adc, control=args.control)
+        if args.control:
+            return _pty_control(robot, elf, args.eeprom, adc, true)
+        return _pty(robot, elf, args.eeprom, adc)
     if args.model:
         result = sim.run_model(robot, sched, servo_model, true)
     else:
@@ -255,15 +259,64 @@ def check_stored_schedule(path: str, eeprom: bytes, sched) -> None:
                         "expected the path options the stored schedule was made with: the firmware runs it)")
 
 
-def _pty(robot, elf, eeprom=None, adc=(), control: bool = False) -> int:
+def _pty_control(robot, elf, eeprom, adc, true) -> int:
+    """`sim --pty --control`: the harness's control commands on this process's stdin, one JSON
+    reply line each on stdout (EOF or `quit` ends the run), and one of its own: `pose`, the true
+    robot's pose so far (the pins' record through the drive model of `true`), as a tape and a
+    protractor would read it at the bench. SIGTERM and Ctrl-C end the run as `quit` does (the
+    EEPROM saved)."""
+    from .. import sim
+    from ..harness import Control, ControlError, adc_script
+
+    def ended(signum, frame):
+        raise SystemExit(0)
+    old = signal.signal(signal.SIGTERM, ended)      # before the harness: never left running
+    try:
+        with tempfile.TemporaryDirectory(prefix="omnigen-pty-") as tmp:
+            extra = []
+            if adc:
+                script = Path(tmp) / "adc.txt"
+                script.write_text(adc_script(adc))
+                extra = ["--adc-script", str(script)]
+            ctl = Control(elf, robot=robot, eeprom=eeprom, pty=True, args=extra)
+            try:
+                print(ctl.pty)
+                print(json.dumps(ctl.hello), flush=True)
+                for raw in sys.stdin:
+                    line = raw.strip()
+                    if not line:
+                        continue
+                    word = line.split()[0]
+                    try:
+                        if word == "pose" and line == "pose":
+                            reply = json.dumps({"ok": True, "cycle": ctl.state()["cycle"],
+                                                **sim.true_pose(robot, ctl.trace(), true)})
+                        elif word == "pose":
+                            reply = json.dumps({"ok": False, "error": "pose: takes no argument"})
+                        elif word == "events" and line == "events":
+                            reply = json.dumps({"ok": True, "events": ctl.events()})
+                        else:
+                            reply = ctl.raw(line)
+                    except ControlError as e:
+                        raise UserError(f"sim --pty --control: {e}") from None
+                    print(reply, flush=True)
+                    if word == "quit":
+                        break
+            except KeyboardInterrupt:
+                pass
+            finally:
+                ctl.close()
+            return ctl.exit_status or 0
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _pty(robot, elf, eeprom=None, adc=()) -> int:
     """Hand over to the harness in pty mode: it prints the pty's path on its first line. A
     SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too. `adc`:
-    the battery's points at its ADC pin (t_s, channel, mV), the harness's clock. `control`: the
-    harness reads control commands on this process's stdin (EOF ends the run)."""
+    the battery's points at its ADC pin (t_s, channel, mV), the harness's clock."""
     from ..harness import adc_script, harness_binary, pin_args
     cmd = [str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)]
-    if control:
-        cmd += ["--control"]
     if eeprom:
         cmd += ["--eeprom", str(eeprom)]
     with tempfile.TemporaryDirectory(prefix="omnigen-pty-") as tmp:
