@@ -27,7 +27,11 @@ DEFAULT_ROBOT = REPO / "robots" / "zheng2013.toml"
 os.environ.setdefault("OMNIGEN_CACHE_DIR", str(REPO / "build" / "test-cache" / "generate"))
 
 
+_CONFIG: list = [None]          # this process's pytest config, for the report hooks
+
+
 def pytest_configure(config):
+    _CONFIG[0] = config
     procs.adopt_orphans()
     config.stash[_SUITE_T0] = time.monotonic()
 
@@ -45,6 +49,23 @@ def _whole_suite(config) -> bool:
             and not o.collectonly)
 
 
+_DURATIONS = pytest.StashKey[dict]()
+
+
+def pytest_runtest_logreport(report):
+    """Each test's setup, call and teardown time, by file and by xdist worker: where a whole run's
+    wall time went (recorded beside it)."""
+    config = _CONFIG[0]
+    if config is None or hasattr(config, "workerinput"):
+        return
+    d = config.stash.setdefault(_DURATIONS, {"files": {}, "workers": {}})
+    file = report.nodeid.split("::", 1)[0]
+    worker = getattr(report, "worker_id", None) or "main"
+    key = (file, worker)
+    d["files"][key] = d["files"].get(key, 0.0) + report.duration
+    d["workers"][worker] = d["workers"].get(worker, 0.0) + report.duration
+
+
 def pytest_sessionfinish(session, exitstatus):
     """The controller (not an xdist worker) of a whole run records its wall time in build/."""
     config = session.config
@@ -54,6 +75,11 @@ def pytest_sessionfinish(session, exitstatus):
               "failed": session.testsfailed, "exit_status": int(exitstatus),
               "workers": getattr(config.option, "numprocesses", None) or 0, "cpu_count": os.cpu_count() or 1,
               "finished": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
+    d = config.stash.get(_DURATIONS, {"files": {}, "workers": {}})
+    # the test time each worker ran, and the slowest files (a file runs on one worker: --dist loadfile)
+    record["worker_s"] = {w: round(t, 1) for w, t in sorted(d["workers"].items())}
+    record["slowest_files"] = [[f, w, round(t, 1)] for (f, w), t in
+                               sorted(d["files"].items(), key=lambda kv: -kv[1])[:20]]
     SUITE_RECORD.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=SUITE_RECORD.parent, prefix=".test-suite-", suffix=".json")
     with os.fdopen(fd, "w") as f:
