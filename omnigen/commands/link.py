@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -24,7 +25,7 @@ from .. import progress, protocol
 from ..chassis import MODULES
 from ..errors import UserError
 from ..link import Link, LinkError, check_identity, check_upload_image, crc16
-from ..pose import DeadReckoning
+from ..pose import DeadReckoning, plot_lines
 from ..protocol import DEFAULT_BAUD
 from .args import finite_float, print_json, radius_arg
 
@@ -83,6 +84,9 @@ def register(sub) -> None:
                    help="telemetry period (default 100 ms; whole 20 ms ticks)")
     p.add_argument("--duration-s", "--duration", type=finite_float, dest="duration", metavar="S",
                    help="quit after S seconds (default: until Ctrl-C)")
+    p.add_argument("--plot", action="store_true",
+                   help="in a terminal: a live plot of the dead-reckoned path (x, y, heading) above the "
+                        "telemetry line, redrawn 5 times a second (default: the line alone)")
     p.set_defaults(func=cmd_monitor)
 
     p = sub.add_parser("upload", help="store a schedule (omnigen schedule --out) in the robot's EEPROM")
@@ -232,6 +236,31 @@ def monitor_line(st: dict, pose=None) -> str:
             f"bad {st['bad']} ref {st['ref']} ovr {st['ovr']} late {st['late']}  {st['src']}")
 
 
+class PosePlot:
+    """monitor --plot: the dead-reckoned trail (omnigen.pose.plot_lines) over the telemetry line,
+    the whole terminal redrawn at most every REDRAW_S (the samples come every 100 ms)."""
+
+    REDRAW_S = 0.2
+    MIN_STEP_MM = 2.0            # a trail point per this much travel: a long session stays cheap
+
+    def __init__(self):
+        self.trail: list[tuple[float, float]] = []
+        self._drawn = -math.inf
+
+    def show(self, pose, text: str) -> None:
+        last = self.trail[-1] if self.trail else (0.0, 0.0)
+        if math.hypot(pose.x_mm - last[0], pose.y_mm - last[1]) >= self.MIN_STEP_MM:
+            self.trail.append((pose.x_mm, pose.y_mm))
+        now = time.monotonic()
+        if now - self._drawn < self.REDRAW_S:
+            return
+        self._drawn = now
+        size = shutil.get_terminal_size()
+        lines = plot_lines(self.trail, pose, size.columns, max(2, size.lines - 3))
+        sys.stdout.write("\x1b[H\x1b[J" + "\n".join(lines) + "\n" + pose.text() + "\n" + text[:size.columns])
+        sys.stdout.flush()
+
+
 def _open_log(path: Path):
     try:
         f = open(path, "w", newline="", encoding="utf-8")
@@ -249,12 +278,16 @@ def cmd_monitor(args) -> int:
     if log_path is not None and not log_path.parent.is_dir():
         raise UserError(f"--log: directory {str(log_path.parent)!r} does not exist (got {args.log!r}; "
                         "expected a path in an existing directory)")
+    tty = sys.stdout.isatty()
+    if args.plot and not tty:
+        raise UserError("--plot: needs a terminal (got standard output redirected; expected `omnigen monitor "
+                        "--plot` in a terminal, or --log FILE.csv to record the telemetry)")
     fields = [name for name, _, _ in protocol.STATUS_FIELDS]
     hex_fields = {name for name, kind, _ in protocol.STATUS_FIELDS if kind == "hex"}
-    tty = sys.stdout.isatty()
     rows = 0
     log_file = _open_log(log_path) if log_path else None       # before the port: nothing sent yet
     reckoning = DeadReckoning()
+    plot = PosePlot() if args.plot else None
     with _open(args) as link:
         writer = csv.writer(log_file) if log_file else None
         t0 = time.monotonic()
@@ -279,8 +312,11 @@ def cmd_monitor(args) -> int:
                     log_file.flush()
                     rows += 1
                 text = monitor_line(st, reckoning.update(st))
-                sys.stdout.write("\r\x1b[2K" + text if tty else text + "\n")
-                sys.stdout.flush()
+                if plot is not None:
+                    plot.show(reckoning.pose, text)
+                else:
+                    sys.stdout.write("\r\x1b[2K" + text if tty else text + "\n")
+                    sys.stdout.flush()
         except KeyboardInterrupt:
             interrupted = True
         except OSError as e:            # the log file (a full disk)
