@@ -661,15 +661,17 @@ def test_a_half_typed_line_never_runs_on_connect(robot_pty):
 
 @pytest.mark.simavr
 def test_a_port_that_vanishes_is_one_clear_line(elf, tmp_path):
-    for command in (("monitor",), ("upload", tmp_path / "a.bin"), ("drive", "--radius-mm", "inf", "--speed-mm-s",
-                                                                  "50", "--duration-s", "20")):
+    from test_link_failures import wait_for_input
+    for command, marker in ((("monitor",), "telemetry"), (("upload", tmp_path / "a.bin"), "data "),
+                            (("drive", "--radius-mm", "inf", "--speed-mm-s", "50", "--duration-s", "20"), "drive inf 50")):
         if command[0] == "upload":
             (tmp_path / "a.bin").write_bytes(_filler_image(store.AREA_BYTES))
-        robot = harness_pty(elf, tmp_path / "ee.bin")
+        trace = tmp_path / f"{command[0]}.jsonl"
+        robot = harness_pty(elf, tmp_path / "ee.bin", trace)
         cli = subprocess.Popen([sys.executable, "-m", "omnigen.cli", command[0], "--port", robot.port, *map(str, command[1:])],
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                env={**os.environ, "PYTHONPATH": str(REPO)})
-        time.sleep(2.5)
+        wait_for_input(trace, marker)                   # connected and in the middle of the command
         assert cli.poll() is None, cli.communicate()
         robot.close()                                        # the robot goes away mid-command
         out, err = cli.communicate(timeout=30)
