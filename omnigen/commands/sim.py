@@ -146,6 +146,11 @@ def run(args) -> int:
     if args.firmware and not Path(args.firmware).is_file():
         raise UserError(f"--firmware: not found (got {args.firmware!r}; expected an ELF built by "
                         "`make` or `omnigen build`)")
+    from .schedule import ROOM_SOURCES, _given, option_name
+    rooms = [d for d in ROOM_SOURCES if _given(args, d)]
+    if rooms and args.true_robot and not args.pty:       # before the room is planned: seconds of work
+        raise UserError(f"--true-robot: not with a room yet (got it with {option_name(args, rooms[0])}; expected a "
+                        "path: a room's run is measured by its coverage schedule, which drives the robot file's robot)")
     robot = sim.with_presteer(load_robot(args), args.presteer_ms)
     true = true_robot.load(args.true_robot) if args.true_robot else true_robot.IDEAL
     adc = true_robot.adc_points(robot, true)          # checks the battery against the wiring
@@ -156,9 +161,6 @@ def run(args) -> int:
     if room and args.scenario:
         raise UserError(f"--scenario: not with a room (got it with {sched.path.option}; expected a path: the "
                         "coverage of a run held by obstacles is not measured)")
-    if room and args.true_robot and not args.pty:
-        raise UserError(f"--true-robot: not with a room yet (got it with {sched.path.option}; expected a path: "
-                        "a room's run is measured by its coverage schedule, which drives the robot file's robot)")
     if eeprom is not None:
         check_stored_schedule(args.eeprom, eeprom, sched)
     if args.firmware:
