@@ -32,13 +32,18 @@ def adopt_orphans() -> None:
 
 
 def _stat(pid: str) -> tuple[int, str, int] | None:
-    """(parent pid, state, start time) of a process, or None (gone, or not readable)."""
+    """(parent pid, state, start time) of a process, or None (gone, or not readable). Read with
+    os.read: every test scans /proc four times, and this is most of its cost."""
     try:
-        text = Path(f"/proc/{pid}/stat").read_text()
+        fd = os.open(f"/proc/{pid}/stat", os.O_RDONLY)
+        try:
+            data = os.read(fd, 4096)
+        finally:
+            os.close(fd)
     except OSError:
         return None
-    fields = text[text.rindex(")") + 2:].split()     # after the command name, which may hold anything
-    return int(fields[1]), fields[0], int(fields[19])
+    fields = data[data.rindex(b")") + 2:].split(None, 20)   # after the command name, which may hold anything
+    return int(fields[1]), fields[0].decode(), int(fields[19])
 
 
 def _cmdline(pid: int) -> str:
