@@ -438,6 +438,7 @@ def test_sim_pty_pose_reads_the_tape_for_a_motor_run(tmp_path):
         assert measured / commanded == pytest.approx(0.94, abs=0.003), (measured, commanded)
         assert abs(end["heading_deg"]) < 0.01 and abs(end["y_mm"]) < 0.5
         assert ask("pose now") == {"ok": False, "error": "pose: takes no argument"}
+        assert ask("pause")["error"].endswith(", quit, pose)")         # the commands it takes, pose too
         events = ask("events")["events"]             # `pose` read the trace; `events` still gives it all
         assert events[0]["ev"] == "start" and any(e["ev"] == "servo" for e in events)
         assert ask("quit")["ok"]

@@ -299,6 +299,8 @@ def _pty_control(robot, elf, eeprom, adc, true) -> int:
                             reply = json.dumps({"ok": True, "events": ctl.events()})
                         else:
                             reply = ctl.raw(line)
+                            if '"unknown command' in reply:          # the harness's list, and this one
+                                reply = reply.replace(', quit)', ', quit, pose)')
                     except ControlError as e:
                         raise UserError(f"sim --pty --control: {e}") from None
                     print(reply, flush=True)
