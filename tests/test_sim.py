@@ -150,6 +150,13 @@ def test_garbage_on_the_uart_mid_run_leaves_the_pulses_alone(lane):
     np.testing.assert_array_equal(clean.commands.servo_ocr, noisy.commands.servo_ocr)
 
 
+def test_pty_with_a_firmware_still_checks_a_path_option_typed(lane):
+    """`sim --pty --firmware ELF` plans no path (the firmware holds its schedule), but a path option
+    typed with it is checked as ever, before any harness starts."""
+    _, elf = lane
+    assert_one_error_line(run_omnigen("sim", "--pty", "--firmware", elf, "--line-mm", "-5"), "--line-mm", "-5")
+
+
 def test_pty_status_with_pyserial(lane):
     _, elf = lane
     proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--firmware", str(elf)],

@@ -156,6 +156,12 @@ def run(args) -> int:
     adc = true_robot.adc_points(robot, true)          # checks the battery against the wiring
     servo_model = servo_model_from_args(args, robot)
     ir = read_scenario(args.scenario, robot) if args.scenario else []
+    if args.pty and args.firmware and not _path_typed(args):
+        # the firmware holds its schedule and a pty run measures nothing: no path to plan (the
+        # default spiral took seconds before the pty came up)
+        if args.control:
+            return _pty_control(robot, Path(args.firmware), args.eeprom, adc, true)
+        return _pty(robot, Path(args.firmware), args.eeprom, adc)
     sched = schedule_from_args(args, robot)
     room = isinstance(sched, CoverSchedule)
     if room and args.scenario:
@@ -234,6 +240,16 @@ def run(args) -> int:
     if plot is not None:
         print(f"  plot: {plot}")
     return 0
+
+
+def _path_typed(args) -> bool:
+    """Some path option typed (its checks then run, as without --firmware)."""
+    import argparse
+
+    from .args import given
+    p = argparse.ArgumentParser(add_help=False)
+    add_path_args(p)
+    return any(given(args, a.dest) for a in p._actions)
 
 
 def read_eeprom(path: str) -> bytes:
