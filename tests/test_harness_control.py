@@ -216,17 +216,21 @@ def test_paced_pty_mode_takes_commands_as_they_arrive(fixture_elf):
 
 
 def test_pace_runs_the_pty_faster_and_the_sim_clock_follows_it(fixture_elf):
-    """--pace 4: the pty run goes at most 4 simulated seconds a wall second (it is held back to
-    that, never ahead; a loaded machine may run it slower); the client's clock reads simulated
-    time, so its sleep lasts simulated seconds whatever the pace."""
+    """--pace 4: the pty run goes at most 4 simulated seconds a wall second from its start (held
+    back to that, never ahead; a loaded machine may run it slower); the client's clock reads
+    simulated time, so its sleep lasts simulated seconds whatever the pace."""
     from omnigen.link import WallClock, robot_clock
+    started = time.monotonic()                # before the harness: its pace counts from later
     with harness.Control(fixture_elf, pty=True, args=["--pace", "4"]) as c:
         clock = c.clock()
-        wall0, sim0 = time.monotonic(), clock.monotonic()
+        sim0 = clock.monotonic()
         clock.sleep(1.0)
-        wall, sim = time.monotonic() - wall0, clock.monotonic() - sim0
-        assert sim >= 1.0
-        assert sim <= 4 * wall + 0.01, (sim, wall)
+        sim = clock.monotonic()
+        wall = time.monotonic() - started
+        assert sim - sim0 >= 1.0
+        # never ahead of the pace (a run held up by a loaded machine catches up, up to it);
+        # the pace is checked every simulated millisecond
+        assert sim <= 4 * wall + 0.002, (sim, wall)
         from omnigen import link
         with robot_clock(clock):
             assert link._ROBOT_CLOCKS[-1] is clock          # what a link opened here times by
