@@ -28,7 +28,11 @@ all: setup
 	$(MAKE) --no-print-directory firmware
 
 # ---- set-up -------------------------------------------------------------------------------
+# Python writes no bytecode caches where PYTHONDONTWRITEBYTECODE is set: every start would
+# compile omnigen's own modules again (`omnigen --help` 0.41-0.49 s instead of 0.28 s, measured
+# under load). They are written here; a module edited since is compiled in memory, as before.
 setup: system-packages $(VENV)/.installed
+	@$(PY) -m compileall -q omnigen >/dev/null
 
 system-packages:
 	@missing=""; for p in $(APT_PACKAGES); do \
