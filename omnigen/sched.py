@@ -1,4 +1,4 @@
-"""Schedule format 2 and its executor: the Python twin of firmware/core/sched.c.
+"""Schedule formats 2 and 3 and the executor: the Python twin of firmware/core/sched.c.
 
 Bit-exact with the C, function for function (same names, same integer arithmetic), so a
 schedule can be stepped on the host exactly as the firmware steps it. The format
@@ -9,6 +9,10 @@ schedule can be stepped on the host exactly as the firmware steps it. The format
 - segments, SEGMENT_BYTES each: flags (kind ARC or CRAB, REVERSE, COARSE, CUSP), settle ticks,
   length, speed (the step it ramps to), a (ARC: kappa0_q32; CRAB: phi in 0.01 deg), b (ARC slope);
 - CRC-16/CCITT-FALSE of everything before it.
+
+Format 3 adds the REPEAT record (kind 2): the P segments before it (its period, ending with a
+cusp) driven K more times. An image without one is written as format 2, byte for byte what it
+was before the record existed; the firmware reads both.
 """
 from __future__ import annotations
 
@@ -18,7 +22,8 @@ from dataclasses import dataclass
 from .bytes import crc16
 from .fixmul import fixmul_u32_u16_shr16
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3                         # the newest format: what the firmware reports
+FORMAT_PLAIN = 2                           # an image without REPEAT records
 MAGIC = b"OS"
 HEADER = struct.Struct("<2sBBBBHHHIIHH8s32s")
 HEADER_BYTES = HEADER.size                 # 64
@@ -30,7 +35,8 @@ MAX_IMAGE_BYTES = 0xFFFF
 PLAN_HASH_BYTES = 8
 NAME_BYTES = 32
 
-KIND_MASK, KIND_ARC, KIND_CRAB = 0x03, 0x00, 0x01
+KIND_MASK, KIND_ARC, KIND_CRAB, KIND_REPEAT = 0x03, 0x00, 0x01, 0x02
+NO_REPEAT = 0xFFFF
 FLAG_REVERSE, FLAG_COARSE, FLAG_CUSP = 0x04, 0x08, 0x10
 FLAGS_KNOWN = 0x1F
 FINE_SHIFT, COARSE_SHIFT = 8, 12           # length units: 1/256 mm, 1/16 mm
@@ -88,11 +94,46 @@ class Segment:
     def pack(self) -> bytes:
         return SEGMENT.pack(self.flags, self.settle, self.length_u, self.step_q12, self.a, self.b)
 
+    @property
+    def is_repeat(self) -> bool:
+        return self.kind == KIND_REPEAT
+
+    @property
+    def period(self) -> int:
+        """REPEAT: the records it drives again."""
+        return self.length_u
+
+    @property
+    def passes(self) -> int:
+        """REPEAT: how many more times."""
+        return self.step_q12
+
     @classmethod
     def unpack(cls, raw: bytes) -> "Segment":
         flags, settle, length_u, step, a, b = SEGMENT.unpack(raw)
         return cls(length_u, step, a, b, flags & KIND_MASK, bool(flags & FLAG_REVERSE),
                    bool(flags & FLAG_COARSE), bool(flags & FLAG_CUSP), settle)
+
+
+def repeat(period: int, passes: int) -> Segment:
+    """The REPEAT record: the `period` records before it driven `passes` more times."""
+    return Segment(period, passes, 0, 0, KIND_REPEAT)
+
+
+def expand(records) -> list[Segment]:
+    """The segments a sequence of records drives, in order (the REPEATs' passes written out)."""
+    out: list[Segment] = []
+    since = 0                       # segments since the last REPEAT
+    for r in records:
+        if r.is_repeat:
+            if not 0 < r.period <= since:
+                raise FormatRangeError(f"a REPEAT of {r.period} records where {since} segments precede it")
+            out.extend(out[-r.period:] * r.passes)
+            since = 0
+        else:
+            out.append(r)
+            since += 1
+    return out
 
 
 @dataclass
@@ -162,11 +203,11 @@ def check(image: bytes, lim: Limits, ratio_at) -> int:
     if size < MIN_BYTES or size > MAX_IMAGE_BYTES or (size - HEADER_BYTES - CRC_BYTES) % SEGMENT_BYTES:
         return STATUS_SIZE
     count = (size - HEADER_BYTES - CRC_BYTES) // SEGMENT_BYTES
-    expect = {0: MAGIC[0], 1: MAGIC[1], 2: FORMAT_VERSION, 3: HEADER_BYTES, 4: SEGMENT_BYTES, 5: 0}
+    expect = {0: MAGIC[0], 1: MAGIC[1], 3: HEADER_BYTES, 4: SEGMENT_BYTES, 5: 0}
     accel_over = False              # reported after the plan hash: foreign comes first
     for at in range(HEADER_BYTES):
         b = image[at]
-        if at in expect and b != expect[at]:
+        if at in expect and b != expect[at] or at == 2 and b not in (FORMAT_PLAIN, FORMAT_VERSION):
             return STATUS_VERSION
         if at == 7 and image[6] | b << 8 != count:
             return STATUS_SIZE
@@ -178,10 +219,18 @@ def check(image: bytes, lim: Limits, ratio_at) -> int:
             return STATUS_FOREIGN
         if at == 31 and accel_over:
             return STATUS_LIMITS
-    prev = 0
+    prev, plain = 0, 0
     for i in range(count):
         at = HEADER_BYTES + i * SEGMENT_BYTES
         g = sched_decode(image[at:at + SEGMENT_BYTES])
+        if g.flags & KIND_MASK == KIND_REPEAT:
+            period, passes = struct.unpack_from("<HH", image, at + 2)
+            if (image[2] != FORMAT_VERSION or g.flags != KIND_REPEAT or g.settle or g.a or g.b or not period
+                    or not passes or period > plain or not prev & FLAG_CUSP):
+                return STATUS_LIMITS
+            plain = 0
+            continue
+        plain += 1
         if not sched_segment_ok(g, lim, ratio_at):
             return STATUS_LIMITS
         mode = g.flags & (KIND_MASK | FLAG_REVERSE)
@@ -217,21 +266,28 @@ def encode(segments, accel_q16: int, ticks: int, max_speed_mm_s: float, max_whee
     segments = list(segments)
     if not segments:
         raise FormatRangeError("no segments")
+    driven = expand(segments)
+    compact = len(driven) != len(segments) or any(r.is_repeat for r in segments)
     size = HEADER_BYTES + SEGMENT_BYTES * len(segments) + CRC_BYTES
     if size > MAX_IMAGE_BYTES:
         raise FormatRangeError(f"{len(segments)} segments make a {size}-byte image (the format holds "
                                f"<= {MAX_IMAGE_BYTES} bytes)")
-    length_q8 = sum(seg.length_q16 >> 8 for seg in segments)
+    length_q8 = sum(seg.length_q16 >> 8 for seg in driven)
     if length_q8 > U32:
         raise FormatRangeError(f"length {length_q8 / 256:.0f} mm beyond the format's {U32 / 256:.0f} mm")
     if not 0 < accel_q16 <= 0xFFFF:
         raise FormatRangeError(f"acceleration step {accel_q16} outside 1..65535")
     name_b = name.encode("ascii")[:NAME_BYTES]
-    body = bytearray(HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_BYTES, SEGMENT_BYTES, 0, len(segments), size,
+    body = bytearray(HEADER.pack(MAGIC, FORMAT_VERSION if compact else FORMAT_PLAIN, HEADER_BYTES, SEGMENT_BYTES, 0, len(segments), size,
                                  accel_q16, length_q8, min(ticks, U32), min(int(round(max_speed_mm_s)), 0xFFFF),
                                  min(int(round(max_wheel_mm_s)), 0xFFFF), bytes(plan_hash),
                                  name_b.ljust(NAME_BYTES, b"\0")))
-    for seg in segments:
+    for i, seg in enumerate(segments):
+        if seg.is_repeat:
+            if not 1 <= seg.passes <= 0xFFFF or not segments[i - 1].cusp:
+                raise FormatRangeError(f"a REPEAT of {seg.passes} passes after a segment with no cusp")
+            body += seg.pack()
+            continue
         if not 1 <= seg.length_u <= MAX_SEGMENT_U:
             raise FormatRangeError(f"segment length {seg.length_u} units out of 1..{MAX_SEGMENT_U}")
         if not 1 <= seg.step_q12 <= STEP_Q12_MAX:
@@ -262,7 +318,7 @@ def check_format(image: bytes) -> int:
     size = len(image)
     if size < MIN_BYTES or size > MAX_IMAGE_BYTES or (size - HEADER_BYTES - CRC_BYTES) % SEGMENT_BYTES:
         return STATUS_SIZE if size < 6 or image[:2] == MAGIC else STATUS_VERSION
-    if image[:2] != MAGIC or image[2] != FORMAT_VERSION or image[3] != HEADER_BYTES or image[4] != SEGMENT_BYTES:
+    if image[:2] != MAGIC or image[2] not in (FORMAT_PLAIN, FORMAT_VERSION) or image[3] != HEADER_BYTES or image[4] != SEGMENT_BYTES:
         return STATUS_VERSION
     h = header(image)
     if h.count != (size - HEADER_BYTES - CRC_BYTES) // SEGMENT_BYTES or h.image_bytes != size:
@@ -273,6 +329,7 @@ def check_format(image: bytes) -> int:
 
 
 def segments(image: bytes) -> list[Segment]:
+    """The image's records (a REPEAT among them in format 3; expand() gives what is driven)."""
     count = header(image).count
     return [Segment.unpack(image[HEADER_BYTES + i * SEGMENT_BYTES:HEADER_BYTES + (i + 1) * SEGMENT_BYTES])
             for i in range(count)]
@@ -300,15 +357,45 @@ class Sched:
         self.accel_q16 = header(self.image).accel_q16
         self.start(0)
 
-    def _read_segment(self, i: int) -> Seg:
-        at = HEADER_BYTES + i * SEGMENT_BYTES
-        return sched_decode(self.image[at:at + SEGMENT_BYTES])
+    def _record_at(self, rec: int) -> int:
+        return HEADER_BYTES + rec * SEGMENT_BYTES
+
+    def _resolve(self) -> None:
+        """cursor_resolve: the cursor onto the next segment's record (past or back over REPEATs)."""
+        while self.rec < self.count and self.image[self._record_at(self.rec)] & KIND_MASK == KIND_REPEAT:
+            period, passes = struct.unpack_from("<HH", self.image, self._record_at(self.rec) + 2)
+            if self.rep_at != self.rec:
+                self.rep_at, self.rep_left = self.rec, passes
+            if self.rep_left:
+                self.rep_left -= 1
+                self.rec = (self.rec - period) & 0xFFFF
+            else:
+                self.rep_at = NO_REPEAT
+                self.rec += 1
+
+    def _read_next(self) -> Seg:
+        at = self._record_at(self.rec)
+        g = sched_decode(self.image[at:at + SEGMENT_BYTES])
+        self.rec += 1
+        self._resolve()
+        return g
+
+    def has_next(self) -> bool:
+        return self.nxt is not None or self.rec < self.count
+
+    def prefetch(self) -> int:
+        """sched_prefetch: 1 if it decoded the next segment."""
+        if self.nxt is not None or self.state == END or self.rec >= self.count:
+            return 0
+        self.nxt = self._read_next()
+        return 1
 
     def start(self, settle_ticks: int) -> None:
         self.index = 0
         self.pos_q16 = self.lead_q16 = self.step_q16 = self.done_q8 = 0
-        self.seg = self._read_segment(0)
         self.nxt = None
+        self.rec, self.rep_at, self.rep_left = 0, NO_REPEAT, 0
+        self.seg = self._read_next()
         self.settle = settle_ticks
         self.state = SETTLE if settle_ticks else DRIVE
 
@@ -320,12 +407,12 @@ class Sched:
 
     def _enter_next(self) -> None:
         self.done_q8 += self.seg.len_q16 >> 8
-        self.seg = self.nxt if self.nxt is not None else self._read_segment(self.index + 1)
+        self.seg = self.nxt if self.nxt is not None else self._read_next()
         self.nxt = None
-        self.index += 1
+        self.index = (self.index + 1) & 0xFFFF
 
     def _chain_ends(self) -> bool:
-        return bool(self.seg.flags & FLAG_CUSP) or self.index + 1 >= self.count
+        return bool(self.seg.flags & FLAG_CUSP) or not self.has_next()
 
     def _lead_value(self, at: int) -> int:
         if at < self.seg.len_q16:
@@ -333,7 +420,7 @@ class Sched:
         if self._chain_ends():
             return sched_value_at(self.seg, self.seg.len_q16)
         if self.nxt is None:
-            self.nxt = self._read_segment(self.index + 1)
+            self.nxt = self._read_next()
         return sched_value_at(self.nxt, min(at - self.seg.len_q16, self.nxt.len_q16))
 
     def tick(self, lead_q8: int) -> tuple[int, Out]:
@@ -371,7 +458,7 @@ class Sched:
             if self._chain_ends():
                 out.ds_q16 = step - left + room
                 self.pos_q16 = self.seg.len_q16
-                if self.index + 1 >= self.count:
+                if not self.has_next():
                     self.state = END
                 else:
                     settle = self.seg.settle

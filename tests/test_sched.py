@@ -96,9 +96,12 @@ def test_crc16_is_ccitt_false():
 
 
 def test_header_and_segment_layouts_are_the_c_ones():
-    h = (S.FORMAT_VERSION, S.HEADER_BYTES, S.SEGMENT_BYTES, S.FLAG_REVERSE, S.FLAG_COARSE, S.FLAG_CUSP)
+    h = (S.FORMAT_PLAIN, S.FORMAT_VERSION, S.HEADER_BYTES, S.SEGMENT_BYTES, S.FLAG_REVERSE, S.FLAG_COARSE,
+         S.FLAG_CUSP, S.KIND_REPEAT)
     text = (DEFAULT_ROBOT.parent.parent / "firmware" / "core" / "sched.h").read_text()
-    assert h == (2, 64, 14, 0x04, 0x08, 0x10)
+    assert h == (2, 3, 64, 14, 0x04, 0x08, 0x10, 0x02)
+    assert "#define SCHED_FORMAT_VERSION 3" in text and "#define SCHED_FORMAT_PLAIN 2" in text
+    assert "SCHED_KIND_REPEAT = 0x02" in text
     for name, value in (("SCHED_HEADER_BYTES", 64), ("SCHED_SEGMENT_BYTES", 14), ("SCHED_FLAG_CUSP", 0x10),
                         ("SCHED_AT_PLAN_HASH", 24), ("SCHED_AT_NAME", 32), ("SCHED_AT_ACCEL", 10)):
         assert f"{name} = {value}" in text or f"{name} = 0x{value:02X}" in text, name
@@ -253,9 +256,7 @@ def test_commands_with_holds_equal_python(driver, lim, tmp_path):
                 ex.hold()
             elif r < 0.2:
                 commands.append("prefetch")
-                want.append(f"p {int(ex.nxt is None and ex.state != S.END and ex.index + 1 < ex.count)}")
-                if ex.nxt is None and ex.state != S.END and ex.index + 1 < ex.count:
-                    ex.nxt = ex._read_segment(ex.index + 1)
+                want.append(f"p {ex.prefetch()}")
             else:
                 lead = rng.choice([64, 128, 700])
                 commands.append(f"tick {lead}")

@@ -1,4 +1,4 @@
-/* Schedules, format 2; see sched.h and docs/schedule.md. Integer only, no division in the tick. */
+/* Schedules, formats 2 and 3; see sched.h and docs/schedule.md. Integer only, no division in the tick. */
 #include "sched.h"
 
 #include "bytes.h"
@@ -88,6 +88,8 @@ void sched_check_begin(sched_check_t *c, uint16_t size_bytes)
     c->prev_flags = 0;
     c->seg_byte = 0;
     c->count = 0;
+    c->version = 0;
+    c->plain = 0;
     c->status = SCHED_PENDING;
     if (size_bytes < SCHED_MIN_BYTES
         || (uint16_t)(size_bytes - SCHED_HEADER_BYTES - SCHED_CRC_BYTES) % SCHED_SEGMENT_BYTES != 0u)
@@ -106,7 +108,9 @@ static uint8_t header_byte(sched_check_t *c, const sched_limits_t *lim, uint16_t
     switch (at) {
     case SCHED_AT_MAGIC: return byte == (uint8_t)SCHED_MAGIC0 ? SCHED_OK : SCHED_ERR_VERSION;
     case SCHED_AT_MAGIC + 1: return byte == (uint8_t)SCHED_MAGIC1 ? SCHED_OK : SCHED_ERR_VERSION;
-    case SCHED_AT_VERSION: return byte == SCHED_FORMAT_VERSION ? SCHED_OK : SCHED_ERR_VERSION;
+    case SCHED_AT_VERSION:
+        c->version = byte;
+        return byte == SCHED_FORMAT_PLAIN || byte == SCHED_FORMAT_VERSION ? SCHED_OK : SCHED_ERR_VERSION;
     case SCHED_AT_HEADER_BYTES: return byte == SCHED_HEADER_BYTES ? SCHED_OK : SCHED_ERR_VERSION;
     case SCHED_AT_SEGMENT_BYTES: return byte == SCHED_SEGMENT_BYTES ? SCHED_OK : SCHED_ERR_VERSION;
     case SCHED_AT_RESERVED: return byte == 0 ? SCHED_OK : SCHED_ERR_VERSION;
@@ -133,6 +137,18 @@ static uint8_t segment_done(sched_check_t *c, const sched_limits_t *lim, uint8_t
 {
     struct sched_seg g;
     sched_decode(&g, c->buf);
+    if ((g.flags & SCHED_KIND_MASK) == SCHED_KIND_REPEAT) {
+        /* the period: segments since the last REPEAT, ending where the motors have stopped (so the
+         * pass after it may start with any kind); prev_flags stays the period's last, which is
+         * what the record after this one follows */
+        const uint16_t period = rd16(c->buf + SCHED_AT_SEG_LENGTH), passes = rd16(c->buf + SCHED_AT_SEG_STEP);
+        if (c->version != SCHED_FORMAT_VERSION || g.flags != SCHED_KIND_REPEAT || g.settle != 0 || g.a != 0
+            || g.b != 0 || period == 0 || passes == 0 || period > c->plain || !(c->prev_flags & SCHED_FLAG_CUSP))
+            return SCHED_ERR_LIMITS;
+        c->plain = 0;
+        return SCHED_OK;
+    }
+    c->plain++;
     if (!sched_segment_ok(&g, lim))
         return SCHED_ERR_LIMITS;
     /* kind and direction change only where the motors have stopped */
@@ -184,13 +200,53 @@ uint8_t sched_check_step(sched_check_t *c, const sched_limits_t *lim, sched_read
 }
 
 /* ---- the executor ---------------------------------------------------------------------------- */
-static void read_segment(const sched_t *s, uint16_t i, struct sched_seg *g)
+static uint16_t record_at(uint16_t rec)
+{
+    return (uint16_t)(SCHED_HEADER_BYTES + rec * SCHED_SEGMENT_BYTES);
+}
+
+static uint16_t read16(const sched_t *s, uint16_t at)
+{
+    return (uint16_t)(s->read(at) | (uint16_t)s->read((uint16_t)(at + 1u)) << 8);
+}
+
+/* s->rec onto the next segment's record: a REPEAT record sends it back over its period while
+ * passes are left, then on past it. At most two turns: a REPEAT never follows a REPEAT, and a
+ * period starts at a segment (the check). */
+static void cursor_resolve(sched_t *s)
+{
+    while (s->rec < s->count && (s->read(record_at(s->rec)) & SCHED_KIND_MASK) == SCHED_KIND_REPEAT) {
+        const uint16_t at = record_at(s->rec);
+        if (s->rep_at != s->rec) { /* arrived at it from its period's first pass */
+            s->rep_at = s->rec;
+            s->rep_left = read16(s, (uint16_t)(at + SCHED_AT_SEG_STEP));
+        }
+        if (s->rep_left) {
+            s->rep_left--;
+            s->rec = (uint16_t)(s->rec - read16(s, (uint16_t)(at + SCHED_AT_SEG_LENGTH)));
+        } else {
+            s->rep_at = SCHED_NO_REPEAT;
+            s->rec++;
+        }
+    }
+}
+
+/* The segment at the cursor, and the cursor on to the one after it. */
+static void read_next(sched_t *s, struct sched_seg *g)
 {
     uint8_t b[SCHED_SEGMENT_BYTES];
-    const uint16_t at = (uint16_t)(SCHED_HEADER_BYTES + i * SCHED_SEGMENT_BYTES);
+    const uint16_t at = record_at(s->rec);
     for (uint8_t k = 0; k < SCHED_SEGMENT_BYTES; k++)
         b[k] = s->read((uint16_t)(at + k));
     sched_decode(g, b);
+    s->rec++;
+    cursor_resolve(s);
+}
+
+/* A segment follows the current one (decoded already, or at the cursor). */
+static uint8_t has_next(const sched_t *s)
+{
+    return s->nxt_ready || s->rec < s->count;
 }
 
 void sched_open(sched_t *s, sched_read_fn read)
@@ -210,16 +266,19 @@ void sched_start(sched_t *s, uint8_t settle_ticks)
     s->nxt_ready = 0;
     s->seg = &s->buf[0];
     s->nxt = &s->buf[1];
-    read_segment(s, 0, s->seg);
+    s->rec = 0;
+    s->rep_at = SCHED_NO_REPEAT;
+    s->rep_left = 0;
+    read_next(s, s->seg);
     s->settle = settle_ticks;
     s->state = settle_ticks ? SCHED_SETTLE : SCHED_DRIVE;
 }
 
 uint8_t sched_prefetch(sched_t *s)
 {
-    if (s->nxt_ready || s->state == SCHED_END || (uint16_t)(s->index + 1u) >= s->count)
+    if (s->nxt_ready || s->state == SCHED_END || s->rec >= s->count)
         return 0;
-    read_segment(s, (uint16_t)(s->index + 1u), s->nxt);
+    read_next(s, s->nxt);
     s->nxt_ready = 1;
     return 1;
 }
@@ -230,7 +289,7 @@ static void enter_next(sched_t *s)
 {
     s->done_q8 += s->seg->len_q16 >> 8; /* lengths are whole 1/256 mm */
     if (!s->nxt_ready)
-        read_segment(s, (uint16_t)(s->index + 1u), s->nxt);
+        read_next(s, s->nxt);
     struct sched_seg *const was = s->seg;
     s->seg = s->nxt;
     s->nxt = was;
@@ -241,7 +300,7 @@ static void enter_next(sched_t *s)
 /* The segment chain ends with the current segment: a cusp or the last one. */
 static uint8_t chain_ends(const sched_t *s)
 {
-    return (s->seg->flags & SCHED_FLAG_CUSP) || (uint16_t)(s->index + 1u) >= s->count;
+    return (s->seg->flags & SCHED_FLAG_CUSP) || !has_next(s);
 }
 
 static int32_t lead_value(sched_t *s, uint32_t at)
@@ -304,7 +363,7 @@ static uint8_t sched_tick_full(sched_t *s, uint16_t lead_q8, sched_out_t *out)
         if (chain_ends(s)) {
             out->ds_q16 = step - left + room;
             s->pos_q16 = s->seg->len_q16;
-            if ((uint16_t)(s->index + 1u) >= s->count) {
+            if (!has_next(s)) {
                 s->state = SCHED_END;
             } else { /* a cusp: stop, steer to the next segment, then go on from rest */
                 const uint8_t settle = s->seg->settle;

@@ -1,5 +1,7 @@
-/* Schedules, format 2: the image (header, segments, CRC), its check against this firmware's
- * identity and limits, and the executor that steps a run through it tick by tick.
+/* Schedules, formats 2 and 3: the image (header, segments, CRC), its check against this
+ * firmware's identity and limits, and the executor that steps a run through it tick by tick.
+ * Format 3 is format 2 plus the REPEAT record (a cell's rows as one record: its period of
+ * segments driven again and again); an image without one is written as format 2.
  * Hardware-free (bytes come through a read function: PROGMEM or an EEPROM slot), integer only,
  * no division in the tick. Format and semantics: docs/schedule.md. The Python twin is
  * omnigen/sched.py, bit-exact with this code. */
@@ -8,14 +10,15 @@
 
 #include <stdint.h>
 
-#define SCHED_FORMAT_VERSION 2
+#define SCHED_FORMAT_VERSION 3 /* the newest format read; the version reply says it */
+#define SCHED_FORMAT_PLAIN 2   /* also read: no REPEAT record */
 #define SCHED_MAGIC0 'O'
 #define SCHED_MAGIC1 'S'
 
 /* Header (little-endian), SCHED_HEADER_BYTES: */
 enum {
     SCHED_AT_MAGIC = 0,         /* 'O' 'S' */
-    SCHED_AT_VERSION = 2,       /* u8 SCHED_FORMAT_VERSION */
+    SCHED_AT_VERSION = 2,       /* u8 SCHED_FORMAT_PLAIN, or SCHED_FORMAT_VERSION with REPEAT records */
     SCHED_AT_HEADER_BYTES = 3,  /* u8 SCHED_HEADER_BYTES */
     SCHED_AT_SEGMENT_BYTES = 4, /* u8 SCHED_SEGMENT_BYTES */
     SCHED_AT_RESERVED = 5,      /* u8 0 */
@@ -37,7 +40,12 @@ enum { SCHED_PLAN_HASH_BYTES = 8, SCHED_NAME_BYTES = 32 };
  *          REVERSE (motors backwards), COARSE (length unit 1/16 mm, else 1/256 mm),
  *          CUSP (stop at its end, wait `settle` ticks for the servos, go on from rest).
  *   step_q12: the speed the segment ramps to (mm per tick * 2^12, 1..32767).
- *   ARC curvature u units into the segment: a + floor(b * u / 2^16). */
+ *   ARC curvature u units into the segment: a + floor(b * u / 2^16).
+ * REPEAT record (format 3): flags = SCHED_KIND_REPEAT and nothing else, settle 0, length_u = the
+ *   period P (the P records before it, none of them a REPEAT, the last one a CUSP), step_q12 = K,
+ *   a = b = 0: the executor drives the period K more times, then goes on after the record. The
+ *   segments it drives are the period's own, each checked where it stands: a REPEAT adds no
+ *   motion the check has not seen, and a cusp before every pass keeps the kind rule. */
 enum {
     SCHED_AT_SEG_FLAGS = 0,
     SCHED_AT_SEG_SETTLE = 1,
@@ -52,18 +60,20 @@ enum {
     SCHED_KIND_MASK = 0x03,
     SCHED_KIND_ARC = 0x00,
     SCHED_KIND_CRAB = 0x01,
+    SCHED_KIND_REPEAT = 0x02, /* format 3: not a segment, a record of the sequence */
     SCHED_FLAG_REVERSE = 0x04,
     SCHED_FLAG_COARSE = 0x08,
     SCHED_FLAG_CUSP = 0x10,
     SCHED_FLAGS_KNOWN = 0x1F
 };
 enum { SCHED_FINE_SHIFT = 8, SCHED_COARSE_SHIFT = 12 };
+enum { SCHED_NO_REPEAT = 0xFFFF }; /* no record has this index */
 /* Smallest image: header, one segment, CRC. */
 enum { SCHED_MIN_BYTES = SCHED_HEADER_BYTES + SCHED_SEGMENT_BYTES + SCHED_CRC_BYTES };
 
 typedef enum {
     SCHED_OK = 0,
-    SCHED_ERR_VERSION, /* not format 2 (magic, version, header or segment size) */
+    SCHED_ERR_VERSION, /* not format 2 or 3 (magic, version, header or segment size) */
     SCHED_ERR_SIZE,    /* header sizes disagree with the image size */
     SCHED_ERR_CRC,     /* image CRC mismatch */
     SCHED_ERR_FOREIGN, /* planned for other robot parameters (the plan hash differs) */
@@ -111,12 +121,15 @@ typedef struct {
     uint8_t seg_byte;   /* bytes of the current segment in buf */
     uint8_t prev_flags; /* the previous segment's (in the header: a limit seen before the plan hash) */
     uint8_t status;     /* sched_status_t */
+    uint8_t version;    /* the image's */
+    uint16_t plain;     /* segments since the last REPEAT record (or the start) */
 } sched_check_t;
 
 void sched_check_begin(sched_check_t *c, uint16_t size_bytes);
 /* The next byte of the image: header fields (version, sizes, plan hash, acceleration) as they
  * come, every segment against `lim` and its predecessor (a kind or direction change only after a
- * cusp), the CRC at the end. Returns SCHED_PENDING until the last byte, then the verdict (kept in
+ * cusp; a REPEAT record's period within the segments since the last one, ending with a cusp,
+ * only in format 3), the CRC at the end. Returns SCHED_PENDING until the last byte, then the verdict (kept in
  * c->status); the first problem stays the verdict. */
 uint8_t sched_check_feed(sched_check_t *c, const sched_limits_t *lim, uint8_t byte);
 /* Up to `budget` more bytes through `read` (offsets from c->at). */
@@ -137,8 +150,11 @@ typedef struct {
 
 typedef struct sched {
     sched_read_fn read;
-    uint16_t count;
-    uint16_t index;     /* the current segment */
+    uint16_t count;     /* records in the image */
+    uint16_t index;     /* the current segment, counted as driven (REPEAT passes included), mod 2^16 */
+    uint16_t rec;       /* the record of the segment after the current one (or the one after *nxt) */
+    uint16_t rep_at;    /* the REPEAT record being driven (SCHED_NO_REPEAT: none) */
+    uint16_t rep_left;  /* its passes still to come */
     uint32_t accel_q16; /* the image's: step change per tick */
     uint32_t pos_q16;   /* into the current segment */
     uint32_t lead_q16;  /* the lead position, from the current segment's start; never moves back */

@@ -10,7 +10,8 @@
  *   hold                  sched_hold
  *   prefetch              "p 0|1"
  *   run LEAD_Q8 PREFETCH  tick until SCHED_END, PREFETCH prefetch calls before each tick: one
- *                         "t ..." line per tick */
+ *                         "t ..." line per tick
+ *   runn LEAD_Q8 PREFETCH N   the same, at most N ticks */
 #include "io.h"
 #include "sched.h"
 
@@ -79,9 +80,10 @@ int main(int argc, char **argv)
             sched_hold(&s);
         } else if (strcmp(w, "prefetch") == 0) {
             printf("p %u\n", sched_prefetch(&s));
-        } else if (strcmp(w, "run") == 0) {
+        } else if (strcmp(w, "run") == 0 || strcmp(w, "runn") == 0) {
             const uint16_t lead = (uint16_t)io_ulong();
             const unsigned long prefetch = io_ulong();
+            unsigned long left = w[3] == 'n' ? io_ulong() : 0xFFFFFFFFul;
             uint8_t st;
             do {
                 for (unsigned long k = 0; k < prefetch; k++)
@@ -89,7 +91,7 @@ int main(int argc, char **argv)
                 sched_out_t o;
                 st = sched_tick(&s, lead, &o);
                 print_tick(&s, st, &o);
-            } while (st != SCHED_END);
+            } while (st != SCHED_END && --left);
         } else {
             return 3;
         }
