@@ -16,6 +16,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
 .PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup golden docs-schedule \
+        large-floor \
         explore explore-rooms
 
 # Rule fragments owned by their subsystems.
@@ -76,6 +77,13 @@ ROOMS_EXAMPLES ?= 150
 explore-rooms: setup
 	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_rooms_random.py \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
+
+# A floor bigger than the EEPROM's schedule area (tests/rooms_large/floor_10x8.geojson): planned
+# as a compact image, uploaded with `omnigen upload` to the firmware in simavr, driven from the
+# EEPROM to its end with no host; the figures go into docs/coverage.md. About 10 min on one core.
+large-floor: setup
+	$(PY) tools/large_floor.py robots/zheng2013.toml tests/rooms_large/floor_10x8.geojson docs/coverage.md \
+	  --json build/large_floor.json
 
 # Committed figures: regenerated only by this target.
 figures: setup

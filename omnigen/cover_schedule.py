@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import board, coverage, footprint, identity, kinematics, sched, sim
+from . import board, coverage, footprint, identity, kinematics, progress, sched, sim
 from . import legs as L
 from . import schedule as S
 from .control import CONTROL_STEER_CRAB as STEER_CRAB
@@ -395,6 +395,63 @@ def _segments(robot, table, legs, pieces):
     return segs, starts, sched_starts
 
 
+# ---- compact images: a cell's alike rows as one REPEAT record ------------------------------------------
+COMPACT_MAX_PERIOD = 40         # segments a REPEAT's period may span (a row pair is 14 for crab rows)
+COMPACT_LENGTH_TOL_U = 16       # 1/256 mm: how far a repeated segment's length may be from the period's
+# A crab's value may differ by this much from the period's: the quantisation's error diffusion
+# (_crab_values) alternates neighbouring values, which a REPEAT cannot; its passes drive the
+# period's value, and the replay says what that costs (one quantum: 1.2 mm in a 4 x 3 m room).
+COMPACT_CRAB_TOL_CDEG = 4
+COMPACT_MAX_DEVIATION_MM = 3.0  # a compact image's replay further from the plan: the plain image
+
+
+def _alike(a: sched.Segment, b: sched.Segment, tol_u: int, crab_tol_cdeg: int = 0) -> bool:
+    """b may be driven as a: the same record but for a length within tol_u fine units (and a
+    crab's value within crab_tol_cdeg)."""
+    if (a.kind, a.reverse, a.coarse, a.cusp, a.settle, a.step_q12, a.b) != \
+            (b.kind, b.reverse, b.coarse, b.cusp, b.settle, b.step_q12, b.b):
+        return False
+    if a.a != b.a and not (a.kind == sched.KIND_CRAB and abs(a.a - b.a) <= crab_tol_cdeg):
+        return False
+    return abs(a.length_u - b.length_u) * (COARSE_RATIO if a.coarse else 1) <= tol_u
+
+
+def compact_records(segments, tol_u: int = COMPACT_LENGTH_TOL_U, max_period: int = COMPACT_MAX_PERIOD,
+                    crab_tol_cdeg: int = 0):
+    """Records for a sequence of segments: where a period of segments ending with a cusp comes
+    again (K more times) with every record alike (_alike: the same kind, speed, steering, cusp
+    and settle; lengths within tol_u), the period once — each length the mean of its passes,
+    so the rows' ends do not creep — and a REPEAT record. Greedy, left to right, the period that
+    saves most records at each place. Everything else stays as it is; with no repeat at all the
+    result is `segments` itself."""
+    segs = list(segments)
+    out: list[sched.Segment] = []
+    i, n = 0, len(segs)
+    while i < n:
+        best = (0, 0, 0)                    # (records saved, period, passes)
+        for p in range(1, min(max_period, (n - i) // 2) + 1):
+            if not segs[i + p - 1].cusp:
+                continue
+            k = 0
+            while i + (k + 2) * p <= n and all(_alike(segs[i + j], segs[i + (k + 1) * p + j], tol_u,
+                                                      crab_tol_cdeg) for j in range(p)):
+                k += 1
+            if k and k * p - 1 > best[0]:
+                best = (k * p - 1, p, min(k, 0xFFFF))
+        saved, p, k = best
+        if saved <= 0:
+            out.append(segs[i])
+            i += 1
+            continue
+        for j in range(p):
+            g = segs[i + j]
+            mean = round(sum(segs[i + m * p + j].length_u for m in range(k + 1)) / (k + 1))
+            out.append(sched.Segment(mean, g.step_q12, g.a, g.b, g.kind, g.reverse, g.coarse, g.cusp, g.settle))
+        out.append(sched.repeat(p, k))
+        i += (k + 1) * p
+    return out if len(out) < len(segs) else segs
+
+
 def _encode_image(robot, segments, ticks: int) -> bytes:
     try:
         return sched.encode(segments, board.accel_step_q16(robot), ticks, robot.drive.max_speed_mm_s,
@@ -570,6 +627,16 @@ class CoverSchedule(S.ScheduleFigures):
     reference: L.Trajectory = field(repr=False)   # the planned chassis path by s (swings included)
     base: object = None
     s_map: tuple | None = field(default=None, repr=False)   # legs' ends along (the schedule, the plan)
+    records: tuple | None = field(default=None, repr=False)  # the image's records (REPEATs); None: `segments`
+
+    @property
+    def image_records(self) -> tuple:
+        """What the image holds: `segments`, or fewer records with REPEATs among them."""
+        return self.records if self.records is not None else self.segments
+
+    @property
+    def repeats(self) -> int:
+        return sum(1 for r in self.image_records if r.is_repeat)
 
     def plan_s_mm(self, s_mm):
         """Positions along the schedule as positions along the plan (a straight or a crab leg is
@@ -599,6 +666,7 @@ class CoverSchedule(S.ScheduleFigures):
         """`omnigen schedule --json` with a room: the schedule's keys, and the plan's coverage."""
         c = self.cover.coverage
         return {"planner": self.plan.planner, "segments": len(self.segments), "bytes": len(self.image),
+                "records": len(self.image_records), "repeats": self.repeats,
                 "length_mm": round(self.length_mm, 3), "duration_s": round(self.duration_s, 3),
                 "max_deviation_mm": round(float(np.max(self.deviation_mm)), 4),
                 "rms_deviation_mm": round(float(np.sqrt(np.mean(self.deviation_mm ** 2))), 4),
@@ -629,8 +697,10 @@ def reference_of_plan(robot, cover) -> L.Trajectory:
 
 
 def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | None = None,
-                       tolerance_mm: float | None = None, table=None) -> CoverSchedule:
-    """Plan a room's coverage (coverage.plan) and make it a schedule. UserError on bad input."""
+                       tolerance_mm: float | None = None, table=None, compact: bool = True,
+                       crab_tol_cdeg: int | None = None) -> CoverSchedule:
+    """Plan a room's coverage (coverage.plan) and make it a schedule. UserError on bad input.
+    compact: alike rows as REPEAT records (compact_records)."""
     if strategy not in (*coverage.STRATEGIES, "best"):
         raise UserError(f"--coverage: unknown strategy (got {strategy!r}; expected one of "
                         f"{', '.join(coverage.STRATEGIES)}, best)")
@@ -646,7 +716,7 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
                                                            cover.path.pose0, cover.path.length_mm),
                              base.plan, speed, base.tolerance_mm, base.segments, base.image, base.replay,
                              base.deviation_mm, base.segment_s_mm, ref, base)
-    return _legs_schedule(robot, room, cover, speed, table)
+    return _legs_schedule(robot, room, cover, speed, table, compact, crab_tol_cdeg)
 
 
 def legs_schedule_for(robot, legs, pose0=(0.0, 0.0, 0.0), room=None, name: str = "legs",
@@ -683,10 +753,18 @@ def crab_lane_change(robot, offset_mm: float, length_mm: float, straight_mm: flo
     return legs
 
 
-def _legs_schedule(robot, room, cover, speed: float, table) -> CoverSchedule:
+def _legs_schedule(robot, room, cover, speed: float, table, compact: bool = True,
+                   crab_tol_cdeg: int = None) -> CoverSchedule:
     """Encode a legs plan, check every tick's wheel speeds, replay it, measure the deviation."""
     what = f"{cover.strategy} coverage of {room.name}"
+    crab_tol_cdeg = COMPACT_CRAB_TOL_CDEG if crab_tol_cdeg is None else crab_tol_cdeg
+    with progress.bar("encoding the plan", total=4, unit="step") as bar:
+        return _legs_schedule_steps(robot, room, cover, speed, table, compact, crab_tol_cdeg, what, bar)
+
+
+def _legs_schedule_steps(robot, room, cover, speed, table, compact, crab_tol_cdeg, what, bar) -> CoverSchedule:
     segments, plan_ends, sched_ends = encode_legs(robot, table, cover.legs, speed)
+    bar.update(1)
     for _ in range(SPEED_PASSES):
         image = _encode_image(robot, segments, 0)
         over = S._wheel_over(robot, table, image)
@@ -699,19 +777,39 @@ def _legs_schedule(robot, room, cover, speed: float, table) -> CoverSchedule:
     else:
         raise UserError(f"{what}: no speed profile keeps every wheel within motor.max_wheel_speed_mm_s "
                         f"after {SPEED_PASSES} passes (expected legs the robot can drive: a bug to report)")
-    rep = replay_legs(robot, table, image, cover.pose0)
-    image = _encode_image(robot, segments, rep.ticks)
     ref = reference_of_plan(robot, cover)
-    t = rep.trajectory
     s_map = (sched_ends, plan_ends)
-    dev = distance_along(t.x_mm, t.y_mm, np.interp(t.s_mm, *s_map), ref.x_mm, ref.y_mm, ref.s_mm, MATCH_WINDOW_MM)
+
+    def replayed(image):
+        rep = replay_legs(robot, table, image, cover.pose0)
+        t = rep.trajectory
+        return rep, distance_along(t.x_mm, t.y_mm, np.interp(t.s_mm, *s_map), ref.x_mm, ref.y_mm, ref.s_mm,
+                                   MATCH_WINDOW_MM)
+
+    bar.update(1)
+    records, rep = segments, None
+    found = compact_records(segments, crab_tol_cdeg=crab_tol_cdeg) if compact else segments
+    if found is not segments:
+        cimage = _encode_image(robot, found, 0)
+        # the mean lengths may not put a wheel over, nor the REPEATed crab values stray
+        if not S._wheel_over(robot, table, cimage):
+            rep, dev = replayed(cimage)
+            if float(np.max(dev)) <= COMPACT_MAX_DEVIATION_MM:
+                records, segments = found, sched.expand(found)
+            else:
+                rep = None
+    bar.update(1)
+    if rep is None:
+        rep, dev = replayed(image)
+    bar.update(1)
+    image = _encode_image(robot, records, rep.ticks)
     bounds = np.concatenate([[0], np.cumsum([g.length_q16 for g in segments])]) / 65536
     path = RoomPath(f"{what}: {len(cover.legs)} legs, {cover.cusps} cusps, from ({cover.pose0[0]:.1f}, "
                     f"{cover.pose0[1]:.1f}) mm heading {math.degrees(cover.pose0[2]):.1f} deg",
                     "--room", cover.pose0, cover.length_mm)
     plan = LegsPlan("legs", L.limits_for(robot), cover.length_mm)
     return CoverSchedule(robot, room, cover, path, plan, speed, None, tuple(segments), image, rep, dev, bounds, ref,
-                         s_map=s_map)
+                         s_map=s_map, records=tuple(records))
 
 
 # ---- a driven run: by arc length, and its swept area ---------------------------------------------------

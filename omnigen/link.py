@@ -400,9 +400,12 @@ def check_upload_image(image: bytes, name: str, version: dict | None = None) -> 
                         "(expected a shorter path, or a larger --tolerance-mm for fewer segments)")
     if version is None:
         return
-    if int(version.get("sched", -1)) != sched.FORMAT_VERSION:
-        raise UserError(f"{name}: schedule format {sched.FORMAT_VERSION}, the robot's firmware reads format "
-                        f"{version.get('sched')} (build and flash the firmware with this omnigen)")
+    # the firmware reads formats 2 up to the one it reports; format 3 only adds the REPEAT record
+    fw_format = int(version.get("sched", -1))
+    if not sched.FORMAT_PLAIN <= image[2] <= fw_format:
+        raise UserError(f"{name}: schedule format {image[2]}, the robot's firmware reads formats "
+                        f"{sched.FORMAT_PLAIN}..{version.get('sched')} (build and flash the firmware with this "
+                        "omnigen)")
     h = sched.header(image)
     if h.plan_hash.hex().upper() != str(version.get("id", "")).upper():
         raise UserError(f"{name}: planned for robot {h.name!r} (plan id {h.plan_hash.hex().upper()}), but the "

@@ -659,17 +659,28 @@ def render_schedule(sch: Schedule, source_name: str | None = None) -> dict[str, 
                           "peak": st.peak, "limit": st.limit, "rejoin": note})
     segs = []
     at = sched.HEADER_BYTES
-    for i, seg in enumerate(sch.segments):
+    n = 0                               # the segment driven next (a REPEAT's passes counted)
+    for i, seg in enumerate(getattr(sch, "image_records", sch.segments)):
+        if seg.is_repeat:
+            end = n + seg.period * seg.passes
+            segs.append({"i": i, "repeat": True, "period": seg.period, "passes": seg.passes,
+                         "s0": _fmt(sch.segment_s_mm[n], ".3f"), "s1": _fmt(sch.segment_s_mm[end], ".3f"),
+                         "bytes": list(image[at:at + sched.SEGMENT_BYTES])})
+            n = end
+            at += sched.SEGMENT_BYTES
+            continue
+        i_s, n = n, n + 1
         g = sched.sched_decode(seg.pack())
         desc = (f"kappa {seg.a / 2**32:.6e} -> {sched.sched_value_at(g, g.len_q16) / 2**32:.6e} /mm"
                 if seg.kind == sched.KIND_ARC else f"crab {seg.a / 100:.2f} deg")
-        segs.append({"i": i, "s0": _fmt(sch.segment_s_mm[i], ".3f"), "s1": _fmt(sch.segment_s_mm[i + 1], ".3f"),
+        segs.append({"i": i, "s0": _fmt(sch.segment_s_mm[i_s], ".3f"), "s1": _fmt(sch.segment_s_mm[i_s + 1], ".3f"),
                      "what": desc + (", reverse" if seg.reverse else "") + (f", cusp ({seg.settle} ticks)" if seg.cusp else ""),
                      "speed": _fmt(seg.step_q12 / 4096 * TICK_HZ, ".2f"), "unit": "1/16" if seg.coarse else "1/256",
                      "bytes": list(image[at:at + sched.SEGMENT_BYTES])})
         at += sched.SEGMENT_BYTES
     ctx = dict(
         source=source_name or robot.path, robot=robot, format_version=sched.FORMAT_VERSION,
+        image_format=image[2],
         path_description=sch.path.description, planner=pl.planner,
         speed=_fmt(sch.speed_mm_s, "g"), accel=_fmt(robot.drive.accel_mm_s2, "g"),
         creep=_fmt(creep_speed_mm_s(robot, sch.speed_mm_s), "g"), tolerance=("none (legs encoded exactly)" if sch.tolerance_mm is None

@@ -95,7 +95,7 @@ def _runs(segments):
 def test_a_room_plan_encodes_checks_and_replays(crab_rows):
     cs = crab_rows
     lim = board.sched_limits(ROBOT, TABLE)
-    assert S.segments(cs.image) == list(cs.segments)
+    assert S.segments(cs.image) == list(cs.image_records) and S.expand(S.segments(cs.image)) == list(cs.segments)
     assert S.check(cs.image, lim, _ratio_at) == S.STATUS_OK          # what the firmware checks
     # a cusp where the plan stops, none elsewhere; kind and direction change only there
     assert cs.cusps == cs.cover.cusps == 28
@@ -193,8 +193,11 @@ def test_schedule_room_json_and_files(tmp_path):
     assert set(rep) == {"planner", "segments", "bytes", "length_mm", "duration_s", "max_deviation_mm",
                         "rms_deviation_mm", "infeasible_mm", "departure_mm", "strategy", "coverage_pct",
                         "collision_mm2", "cusps", "reachable_pct", "coverage_of_reachable_pct", "unreachable_mm2",
-                        "unreachable"}
+                        "unreachable", "records", "repeats"}
     assert rep["strategy"] == "crab-rows" and rep["collision_mm2"] == 0 and rep["cusps"] == 28
+    # the image's records: the segments, fewer where alike rows are REPEAT records
+    assert rep["records"] < rep["segments"] if rep["repeats"] else rep["records"] == rep["segments"]
+    assert rep["bytes"] == 66 + 14 * rep["records"]
     # the reachable floor: all but the strip the clearance keeps along the walls
     assert rep["coverage_pct"] <= rep["reachable_pct"] < 100.0 and rep["coverage_of_reachable_pct"] >= 99.0
     assert [u["reason"].split(" (")[0] for u in rep["unreachable"]] == ["within 12 mm of a wall or furniture"]

@@ -162,7 +162,7 @@ def test_the_pointer_in_force_is_the_newest_valid_copy(images):
 def test_upload_lines_carry_checkable_crcs(images):
     _, a, _ = images["A"]
     head = link.load_line(a).split()
-    assert head[:3] == ["load", str(S.FORMAT_VERSION), str(len(a))] and int(head[3], 16) == link.crc16(a)
+    assert head[:3] == ["load", str(S.FORMAT_PLAIN), str(len(a))] and int(head[3], 16) == link.crc16(a)
     lines = link.data_lines(a)
     assert len(lines) == -(-len(a) // protocol.DATA_MAX_BYTES)
     assert all(len(line) <= protocol.LINE_MAX_CHARS for _, line in lines)

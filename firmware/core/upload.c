@@ -30,7 +30,7 @@ uint8_t upload_code(uint8_t sched_status)
 
 uint8_t upload_begin(upload_t *u, const line_cmd_t *cmd, uint16_t capacity)
 {
-    if (cmd->version != SCHED_FORMAT_VERSION)
+    if (cmd->version != SCHED_FORMAT_VERSION && cmd->version != SCHED_FORMAT_PLAIN)
         return LINE_ERR_SCHED_VERSION;
     sched_check_t check;
     sched_check_begin(&check, cmd->size);

@@ -199,8 +199,8 @@ def eeprom_notes(args, robot) -> list[str]:
         notes.append(f"the robot's EEPROM holds settings of format {old[0]}, layout {old[1]}, plan id {old[2]}; the "
                      f"firmware flashed reads format {new[0]}, layout {new[1]}, plan id {new[2]}: it will start from "
                      f"its built-in defaults, {what} (back them up first: omnigen config --dump FILE.toml)")
-    if st.get("src") == "stored" and (int(v.get("sched", -1)), old[1], old[2]) != \
-            (sched.FORMAT_VERSION, new[1], new[2]):
+    if st.get("src") == "stored" and (not sched.FORMAT_PLAIN <= int(v.get("sched", -1)) <= sched.FORMAT_VERSION
+                                      or (old[1], old[2]) != (new[1], new[2])):
         notes.append(f"the robot's stored schedule is format {v.get('sched')} for plan id {old[2]}; the firmware "
                      f"flashed takes format {sched.FORMAT_VERSION} for plan id {new[2]}: it will run its built-in "
                      "schedule until one is uploaded again (omnigen upload)")
