@@ -300,6 +300,8 @@ def test_the_best_plan_of_an_empty_room_driven_by_the_firmware(tmp_path):
 
 @pytest.mark.simavr
 def test_firmware_and_twin_drive_a_room_alike(crab_rows):
+    # its rows are REPEAT records (format 3): the firmware expands them as the twin does
+    assert crab_rows.repeats and crab_rows.image[2] == S.FORMAT_VERSION
     elf = sim.firmware_for(ROBOT, crab_rows, "robots/zheng2013.toml")
     fw = sim.run_firmware(ROBOT, crab_rows, elf, SLEW)
     n = fw.twin.servo_ocr.shape[1]
@@ -315,6 +317,7 @@ def test_the_table_room_runs_from_the_eeprom(tmp_path):
     # The 4 m x 3 m room's schedule stored in the EEPROM (as an upload leaves it) of a firmware
     # whose built-in schedule is something else: checked after reset, run, driven as planned.
     cs = CS.cover_schedule_for(ROBOT, WITH_TABLE, "best", table=TABLE)
+    assert cs.repeats                   # a compact image, read from the EEPROM
     other = CS.legs_schedule_for(ROBOT, CS.crab_lane_change(ROBOT, 300.0, 1300.0), table=TABLE)
     elf = sim.firmware_for(ROBOT, other, "robots/zheng2013.toml")
     ee = tmp_path / "ee.bin"
@@ -326,3 +329,42 @@ def test_the_table_room_runs_from_the_eeprom(tmp_path):
     print("4 x 3 m with a table, from the EEPROM, firmware in simavr:", json.dumps(rep))
     assert rep["finished"] and rep["coverage_pct"] >= 90 and rep["collision_mm2"] == 0
     assert rep["max_deviation_mm"] <= 2.0
+
+
+# ---- compact images: alike rows as REPEAT records ---------------------------------------------------------
+def _row_pair(length_u: int, crab: int, jitter: int = 0):
+    """A crab-rows row pair as the encoder writes it: the row, its brake, the back-off, the shift,
+    the re-cover, and back."""
+    def pair(sign, rev):
+        return [S.Segment(length_u, 9830, reverse=rev, coarse=True),
+                S.Segment(9334 - jitter, 1638, reverse=rev, cusp=True, settle=2),
+                S.Segment(1212, 1638, reverse=not rev, cusp=True, settle=6),
+                S.Segment(15779, 9830, sign * crab, kind=S.KIND_CRAB, reverse=not rev, coarse=True),
+                S.Segment(9327, 1638, sign * crab, kind=S.KIND_CRAB, reverse=not rev, cusp=True, settle=6)]
+    return pair(-1, False) + pair(1, True)
+
+
+def test_alike_rows_become_one_period_and_a_repeat():
+    rows = [g for k in range(6) for g in _row_pair(50000, 2313, jitter=(-1) ** k * 3)]
+    lead = [S.Segment(800, 4000, cusp=True, settle=3)]
+    records = CS.compact_records(lead + rows + lead)
+    assert [r.is_repeat for r in records].count(True) == 1
+    rep = next(r for r in records if r.is_repeat)
+    assert (rep.period, rep.passes) == (10, 5) and len(records) == 1 + 10 + 1 + 1
+    driven = S.expand(records)
+    assert len(driven) == len(lead + rows + lead)
+    # the period holds the passes' mean lengths: the rows' ends do not creep
+    assert sum(g.length_q16 for g in driven) == sum(g.length_q16 for g in lead + rows + lead)
+    assert all(CS._alike(a, b, CS.COMPACT_LENGTH_TOL_U) for a, b in zip(driven, lead + rows + lead))
+
+
+def test_rows_that_differ_stay_plain():
+    longer = [g for k in range(4) for g in _row_pair(50000 + 2 * k, 2313)]        # 1/8 mm longer each time
+    assert CS.compact_records(longer) == longer
+    other_crab = _row_pair(50000, 2313) + _row_pair(50000, 2313 + CS.COMPACT_CRAB_TOL_CDEG + 1)
+    assert CS.compact_records(other_crab, crab_tol_cdeg=CS.COMPACT_CRAB_TOL_CDEG) == other_crab
+    near_crab = _row_pair(50000, 2313) + _row_pair(50000, 2309)
+    assert len(CS.compact_records(near_crab, crab_tol_cdeg=4)) == 11
+    # no cusp at the period's end: no REPEAT (the check would refuse it)
+    no_cusp = [S.Segment(100, 1000)] * 8
+    assert CS.compact_records(no_cusp) == no_cusp
