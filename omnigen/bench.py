@@ -41,7 +41,8 @@ from .generator_defaults import GENERATE_RUNS  # noqa: E402,F401 (`omnigen bench
 # build/bench.json's contract (docs/benchmark.md#files): these keys, in this order, these types.
 # The tick's figures are its own work over every case of omnigen.tickcases (interrupt handlers
 # inside a tick taken out), and each case's worst; the worst frame's interrupt load beside them.
-TICK_CASES = ("spiral", "cusps_crab", "drive_telemetry", "drive_upload", "settings_change", "battery")
+TICK_CASES = ("spiral", "cusps_crab", "compact_rows", "drive_telemetry", "drive_upload", "settings_change",
+              "battery")
 BENCH_KEYS = (("kin_cycles_min", int), ("kin_cycles_max", int), ("tick_cycles_min", int),
               ("tick_cycles_max", int), *((f"tick_cycles_max_{c}", int) for c in TICK_CASES),
               ("isr_frame_cycles_max", int), ("float_kin_cycles_min", int), ("float_kin_cycles_max", int),

@@ -3,7 +3,8 @@ firmware run in simavr through scripted cases, each tick timed on the probe pin,
 interrupt handlers that fall inside a timed tick taken out of it (the harness traces every
 handler: `--isr-trace`).
 
-Cases: the built-in spiral; a stored schedule with cusps and a crab (a crab lane change); a live
+Cases: the built-in spiral; a stored schedule with cusps and a crab (a crab lane change); the
+same as a compact image (a REPEAT record, format 3); a live
 `drive` with telemetry every tick (more than the line carries); a `drive` while a schedule is
 uploaded and saved; settings changed during a `drive`; battery compensation on (a robot with
 [battery], its voltage sagging on the ADC pin). A tick's own work is its probe window less the
@@ -17,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import board, harness, link, protocol, schedule, store
-from .cover_schedule import crab_lane_change, legs_schedule_for
+from . import board, harness, link, protocol, sched, schedule, store
+from .cover_schedule import _encode_image, crab_lane_change, legs_schedule_for
 from .errors import UserError
 from .target import F_CPU_HZ, TICK_HZ
 
@@ -79,6 +80,14 @@ def cases(robot, battery_robot=None) -> list[Case]:
     spiral_s = RUN_AT_S + (settle + default.replay.ticks + 20) / TICK_HZ
     lane = legs_schedule_for(robot, crab_lane_change(robot, 300.0, 1300.0), name="crab lane change")
     lane_s = RUN_AT_S + (lane.replay.ticks + 40 * settle) / TICK_HZ
+    # a compact image: the lane change as a period (ending at a cusp) and a REPEAT of 3 more
+    # passes, so the executor resolves the REPEAT at a segment's end in the tick
+    period = list(lane.image_records)
+    last = period[-1]
+    period[-1] = sched.Segment(last.length_u, last.step_q12, last.a, last.b, last.kind, last.reverse, last.coarse,
+                               True, settle)
+    rows = _encode_image(robot, period + [sched.repeat(len(period), 3)], 0)
+    rows_s = RUN_AT_S + 4 * (lane.replay.ticks + 40 * settle) / TICK_HZ
     turns = [b"drive 500 100\n", b"drive -400 100\n", b"drive 800 120\n", b"drive inf 120\n",
              b"crab 1500 80\n", b"crab -2000 80\n", b"drive 350 100\n"]
     upload = default.image                                  # the spiral's image, uploaded
@@ -96,6 +105,9 @@ def cases(robot, battery_robot=None) -> list[Case]:
              from_s=RUN_AT_S + 0.02, expect=(("mode", "done"), ("src", "builtin"))),
         Case("cusps_crab", "a stored schedule with cusps and a crab: the crab lane change", lane_s,
              ((RUN_AT_S, b"run\n"),), eeprom=store.eeprom_image(lane.image), from_s=RUN_AT_S + 0.02,
+             expect=(("mode", "done"), ("src", "stored"))),
+        Case("compact_rows", "a stored compact schedule: the lane change and a REPEAT of it (format 3)", rows_s,
+             ((RUN_AT_S, b"run\n"),), eeprom=store.eeprom_image(rows), from_s=RUN_AT_S + 0.02,
              expect=(("mode", "done"), ("src", "stored"))),
         Case("drive_telemetry", "`drive` and `crab` with telemetry every tick (more than the line carries)",
              6.0, ((0.05, b"telemetry 20\n"), *_drives(0.1, 6.0, turns)), from_s=0.2),

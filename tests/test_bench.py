@@ -173,8 +173,9 @@ def test_bench_json_has_exactly_the_contract():
     assert type(data["speedup_worst"]) is float
     assert data["kin_cycles_max"] == 310 and data["float_kin_cycles_min"] == 2800
     assert data["speedup_worst"] == round(16000 / 310, 2)
-    assert data["tick_cycles_max"] == 950 and data["tick_cycles_max_battery"] == 945
-    assert data["isr_frame_cycles_max"] == 405
+    assert data["tick_cycles_max"] == 950
+    assert data["tick_cycles_max_battery"] == 950 - bench.TICK_CASES.index("battery")
+    assert data["isr_frame_cycles_max"] == 400 + len(bench.TICK_CASES) - 1
     json.loads(json.dumps(data, allow_nan=False))
 
 
