@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import board, coverage, footprint, identity, kinematics, progress, sched, sim
+from . import board, coverage, footprint, identity, kinematics, progress, sched, sim, store
 from . import legs as L
 from . import schedule as S
 from .control import CONTROL_STEER_CRAB as STEER_CRAB
@@ -697,10 +697,11 @@ def reference_of_plan(robot, cover) -> L.Trajectory:
 
 
 def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | None = None,
-                       tolerance_mm: float | None = None, table=None, compact: bool = True,
+                       tolerance_mm: float | None = None, table=None, compact: str = "auto",
                        crab_tol_cdeg: int | None = None) -> CoverSchedule:
     """Plan a room's coverage (coverage.plan) and make it a schedule. UserError on bad input.
-    compact: alike rows as REPEAT records (compact_records)."""
+    compact: alike rows as REPEAT records (compact_records): "auto" when the plain image does
+    not fit the EEPROM's schedule area, "always", "never"."""
     if strategy not in (*coverage.STRATEGIES, "best"):
         raise UserError(f"--coverage: unknown strategy (got {strategy!r}; expected one of "
                         f"{', '.join(coverage.STRATEGIES)}, best)")
@@ -753,10 +754,17 @@ def crab_lane_change(robot, offset_mm: float, length_mm: float, straight_mm: flo
     return legs
 
 
-def _legs_schedule(robot, room, cover, speed: float, table, compact: bool = True,
-                   crab_tol_cdeg: int = None) -> CoverSchedule:
-    """Encode a legs plan, check every tick's wheel speeds, replay it, measure the deviation."""
+COMPACT_CHOICES = ("auto", "always", "never")
+
+
+def _legs_schedule(robot, room, cover, speed: float, table, compact: str = "auto",
+                   crab_tol_cdeg: int | None = None) -> CoverSchedule:
+    """Encode a legs plan, check every tick's wheel speeds, replay it, measure the deviation.
+    compact: "auto" (REPEAT records only when the plain image is larger than the EEPROM's
+    schedule area), "always" (wherever rows are alike), "never"."""
     what = f"{cover.strategy} coverage of {room.name}"
+    if compact not in COMPACT_CHOICES:
+        raise UserError(f"--compact: unknown choice (got {compact!r}; expected one of {', '.join(COMPACT_CHOICES)})")
     crab_tol_cdeg = COMPACT_CRAB_TOL_CDEG if crab_tol_cdeg is None else crab_tol_cdeg
     with progress.bar("encoding the plan", total=4, unit="step") as bar:
         return _legs_schedule_steps(robot, room, cover, speed, table, compact, crab_tol_cdeg, what, bar)
@@ -788,7 +796,8 @@ def _legs_schedule_steps(robot, room, cover, speed, table, compact, crab_tol_cde
 
     bar.update(1)
     records, rep = segments, None
-    found = compact_records(segments, crab_tol_cdeg=crab_tol_cdeg) if compact else segments
+    wanted = compact == "always" or compact == "auto" and len(image) > store.AREA_BYTES
+    found = compact_records(segments, crab_tol_cdeg=crab_tol_cdeg) if wanted else segments
     if found is not segments:
         cimage = _encode_image(robot, found, 0)
         # the mean lengths may not put a wheel over, nor the REPEATed crab values stray

@@ -79,6 +79,12 @@ def crab_rows():
     return CS.cover_schedule_for(ROBOT, EMPTY, "crab-rows", table=TABLE)
 
 
+@pytest.fixture(scope="module")
+def crab_rows_compact():
+    """The same plan as a compact image (it fits the EEPROM written out: "auto" would not)."""
+    return CS.cover_schedule_for(ROBOT, EMPTY, "crab-rows", table=TABLE, compact="always")
+
+
 def _ratio_at(k):
     return schedule.table_ratio(TABLE, k)
 
@@ -128,16 +134,19 @@ def test_a_room_plan_encodes_checks_and_replays(crab_rows):
     assert rep["bytes"] == len(cs.image) <= store.AREA_BYTES
 
 
-def test_the_c_executor_steps_a_room_schedule_as_the_twin(crab_rows, tmp_path):
+@pytest.mark.parametrize("which", ["plain", "compact"])
+def test_the_c_executor_steps_a_room_schedule_as_the_twin(which, crab_rows, crab_rows_compact, tmp_path):
+    cs = crab_rows if which == "plain" else crab_rows_compact
+    assert (cs.repeats > 0, cs.image[2]) == ((False, S.FORMAT_PLAIN) if which == "plain" else (True, S.FORMAT_VERSION))
     gen = tmp_path / "gen"
     generate.write_generated(tables.render_tables(ROBOT, TABLE, "robots/zheng2013.toml"), gen)
     driver = build_host("sched_driver", tmp_path, core=("sched.c", "kin.c", "bytes.c"), gen=gen,
                         gen_sources=("tables.c",))
     f = tmp_path / "room.bin"
-    f.write_bytes(crab_rows.image)
+    f.write_bytes(cs.image)
     cfg = board.firmware_config(ROBOT, TABLE)
     settle, lead = cfg.settle_ticks, cfg.lead_q8
-    ex = S.Sched(crab_rows.image)
+    ex = S.Sched(cs.image)
     ex.start(settle)
     want = []
     while True:
@@ -300,8 +309,6 @@ def test_the_best_plan_of_an_empty_room_driven_by_the_firmware(tmp_path):
 
 @pytest.mark.simavr
 def test_firmware_and_twin_drive_a_room_alike(crab_rows):
-    # its rows are REPEAT records (format 3): the firmware expands them as the twin does
-    assert crab_rows.repeats and crab_rows.image[2] == S.FORMAT_VERSION
     elf = sim.firmware_for(ROBOT, crab_rows, "robots/zheng2013.toml")
     fw = sim.run_firmware(ROBOT, crab_rows, elf, SLEW)
     n = fw.twin.servo_ocr.shape[1]
@@ -317,7 +324,6 @@ def test_the_table_room_runs_from_the_eeprom(tmp_path):
     # The 4 m x 3 m room's schedule stored in the EEPROM (as an upload leaves it) of a firmware
     # whose built-in schedule is something else: checked after reset, run, driven as planned.
     cs = CS.cover_schedule_for(ROBOT, WITH_TABLE, "best", table=TABLE)
-    assert cs.repeats                   # a compact image, read from the EEPROM
     other = CS.legs_schedule_for(ROBOT, CS.crab_lane_change(ROBOT, 300.0, 1300.0), table=TABLE)
     elf = sim.firmware_for(ROBOT, other, "robots/zheng2013.toml")
     ee = tmp_path / "ee.bin"
@@ -368,3 +374,35 @@ def test_rows_that_differ_stay_plain():
     # no cusp at the period's end: no REPEAT (the check would refuse it)
     no_cusp = [S.Segment(100, 1000)] * 8
     assert CS.compact_records(no_cusp) == no_cusp
+
+
+def test_a_compact_room_image_is_the_plan_within_its_bound(crab_rows, crab_rows_compact):
+    plain, cs = crab_rows.report(), crab_rows_compact.report()
+    assert cs["records"] < plain["records"] == plain["segments"] == cs["segments"]
+    assert cs["bytes"] < plain["bytes"] and cs["repeats"] >= 1
+    assert cs["cusps"] == plain["cusps"] and cs["length_mm"] == pytest.approx(plain["length_mm"], abs=0.5)
+    assert cs["max_deviation_mm"] <= CS.COMPACT_MAX_DEVIATION_MM
+    lim = board.sched_limits(ROBOT, TABLE)
+    assert S.check(crab_rows_compact.image, lim, _ratio_at) == S.STATUS_OK
+    assert S.expand(S.segments(crab_rows_compact.image)) == list(crab_rows_compact.segments)
+
+
+@pytest.mark.simavr
+def test_a_compact_room_image_runs_from_the_eeprom_as_the_twin(crab_rows_compact, tmp_path):
+    """Format 3 stored in the EEPROM of a firmware whose built-in schedule is something else:
+    checked after reset, run, every frame the twin's."""
+    cs = crab_rows_compact
+    other = CS.legs_schedule_for(ROBOT, CS.crab_lane_change(ROBOT, 300.0, 1300.0), table=TABLE)
+    elf = sim.firmware_for(ROBOT, other, "robots/zheng2013.toml")
+    ee = tmp_path / "ee.bin"
+    ee.write_bytes(store.eeprom_image(cs.image))
+    fw = sim.run_firmware(ROBOT, cs, elf, SLEW, uart_extra=[(sim.RUN_AT_S + 0.1, b"?\n")], eeprom=ee)
+    status = next(line for line in fw.trace.lines() if line.startswith("status"))
+    assert "src=stored" in status and "sst=ok" in status and f"scrc={cs.crc:04X}" in status
+    n = fw.twin.servo_ocr.shape[1]
+    np.testing.assert_array_equal(fw.commands.servo_ocr[:, :n], fw.twin.servo_ocr)
+    np.testing.assert_array_equal(fw.commands.counts[:, :n], fw.twin.counts)
+    rep = fw.report()
+    print("3 x 2 m crab rows, compact, from the EEPROM, firmware in simavr:", json.dumps(rep))
+    assert rep["finished"] and rep["coverage_pct"] >= 95 and rep["collision_mm2"] == 0
+    assert rep["max_deviation_mm"] <= CS.COMPACT_MAX_DEVIATION_MM

@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
@@ -77,7 +79,7 @@ def main() -> int:
     floor = R.load_room(args.floor)
     table = tables_for(robot)
     t0 = time.process_time()
-    cs = CS.cover_schedule_for(robot, floor, "best", table=table)
+    cs = CS.cover_schedule_for(robot, floor, "best", table=table)          # compact: auto
     plan_cpu_s = time.process_time() - t0
     if len(cs.image) > store.AREA_BYTES:
         raise SystemExit(f"error: {args.floor}: the compact image is {len(cs.image)} B, the EEPROM's schedule "
@@ -101,6 +103,9 @@ def main() -> int:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     rep, planned = res.report(), cs.report()
+    n = res.twin.servo_ocr.shape[1]            # the firmware's frames against the twin's, frame by frame
+    differ = int(np.sum(np.any(res.commands.servo_ocr[:, :n] != res.twin.servo_ocr, axis=0)
+                        | np.any(res.commands.counts[:, :n] != res.twin.counts, axis=0)))
     fig = {
         "floor": Path(args.floor).name, "strategy": cs.cover.strategy,
         "free_area_m2": round(floor.free_area_mm2 / 1e6, 2),
@@ -112,6 +117,7 @@ def main() -> int:
         "planned_coverage_of_reachable_pct": planned.get("coverage_of_reachable_pct"),
         "planned_max_deviation_mm": planned["max_deviation_mm"],
         "completed": rep.get("completed"), "reason": rep.get("reason"),
+        "frames": n, "frames_differing_from_twin": differ,
         "driven_coverage_pct": rep["coverage_pct"],
         "driven_coverage_of_reachable_pct": rep.get("coverage_of_reachable_pct"),
         "driven_collision_mm2": rep["collision_mm2"], "driven_max_deviation_mm": rep["max_deviation_mm"],
@@ -128,7 +134,9 @@ def main() -> int:
             f"replay {fig['planned_max_deviation_mm']} mm from the plan at most |\n"
             f"| uploaded | `omnigen upload` to simavr on a pty in {fig['upload_s']} s, the EEPROM saved and read "
             "back |\n"
-            f"| driven from the EEPROM, no host | completed: {fig['completed']} ({fig['reason']}); "
+            f"| driven from the EEPROM, no host | "
+            f"{'to its end' if fig['completed'] else 'NOT COMPLETED (' + str(fig['reason']) + ')'}; "
+            f"{fig['frames']} frames, {fig['frames_differing_from_twin']} of them differing from the twin's; "
             f"{fig['driven_coverage_pct']} % of the floor, {fig['driven_coverage_of_reachable_pct']} % of the "
             f"reachable floor; collision {fig['driven_collision_mm2']} mm²; deviation max "
             f"{fig['driven_max_deviation_mm']} mm |\n"
@@ -137,7 +145,7 @@ def main() -> int:
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(fig, indent=1) + "\n")
     print(json.dumps(fig, indent=1))
-    return 0 if fig["completed"] and fig["driven_collision_mm2"] == 0 else 1
+    return 0 if fig["completed"] and fig["driven_collision_mm2"] == 0 and not differ else 1
 
 
 if __name__ == "__main__":

@@ -107,9 +107,10 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
     add("--coverage", choices=("spiral", "rows", "crab-rows", "best"),
                    help="with a room: the coverage strategy; best: the highest coverage without collision "
                         "(default best)")
-    add("--no-compact", action="store_true",
-        help="with a room: every segment written out (format 2, which any firmware reads); default: a "
-             "cell's alike rows as REPEAT records (format 3), where the replay stays within 3 mm of the plan")
+    add("--compact", choices=("auto", "always", "never"),
+        help="with a room: a cell's alike rows as REPEAT records (schedule format 3) where the replay stays "
+             "within 3 mm of the plan; auto (the default): only when every segment written out (format 2) "
+             "would not fit the EEPROM's schedule area")
     add("--reverse", action="store_true",
         help="drive the path the other way, from its end to its start (default: from its start)")
     add("--planner", choices=("track", "clamp"), default="track",
@@ -327,7 +328,7 @@ def cover_schedule_from_args(args, robot, room):
     strategy = args.coverage or "best"
     with options_for(args, speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
         cs = cover_schedule_for(robot, room, strategy, args.speed_mm_s, args.tolerance_mm,
-                                compact=not getattr(args, "no_compact", False))
+                                compact=getattr(args, "compact", None) or "auto")
     c = cs.cover.coverage
     if c.collision_mm2 > 1e-6 or c.clearance_violation_mm2 > 1e-6:
         raise UserError(f"--coverage {strategy}: the plan for {room.name} touches a wall or an obstacle (got "
