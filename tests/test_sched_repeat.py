@@ -12,9 +12,10 @@ import pytest
 from ctest import run
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from test_sched import driver, image_of, limits_line, lim, python_ticks, ratio_at, table  # noqa: F401
+from test_sched import ROBOT, driver, image_of, limits_line, lim, python_ticks, ratio_at, table  # noqa: F401
 
 from omnigen import sched as S
+from omnigen.control import run_frames
 from omnigen.bytes import crc16
 
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -171,7 +172,8 @@ def test_random_repeat_bytes_never_pass_a_value_beyond_the_limits(seed, records,
 
 def drive_records(seed, records, where, version, driver, lim, table, tmp_path):  # noqa: F811
     """The image of random segments with `records` inserted: C and Python verdicts alike; when it
-    passes, both runs alike and within the limits. Returns the verdict."""
+    passes, both runs alike and within the limits, and (short ones) every servo pulse the control
+    tick's twin commands within the servo's pulse window. Returns the verdict."""
     rng = random.Random(seed)
     plain, prev = [], None
     for i in range(rng.randint(2, 8)):
@@ -201,6 +203,9 @@ def drive_records(seed, records, where, version, driver, lim, table, tmp_path): 
         assert kind in (S.KIND_ARC, S.KIND_CRAB)
         assert abs(o.a) <= (lim.kappa_max_q32 if kind == S.KIND_ARC else lim.crab_max_cdeg)
         assert o.ds_q16 <= lim.max_step_q16
+    if len(S.expand(S.segments(image))) <= 60:    # a whole run through the control tick's twin
+        pulse_us = (run_frames(ROBOT, table, image).servo_ocr + 1) * 0.5
+        assert ROBOT.servo.pulse_min_us <= pulse_us.min() and pulse_us.max() <= ROBOT.servo.pulse_max_us
     return want
 
 
