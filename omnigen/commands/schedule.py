@@ -403,7 +403,9 @@ def _room_report(cs, written) -> str:
              f"{c.missed.area / 1e6:.3f} m², collision {r['collision_mm2']:.0f} mm², closest to a wall or "
              f"obstacle {c.min_clearance_mm:.1f} mm",
              *_reach_lines(r),
-             f"schedule: {r['segments']} segments, {r['bytes']} bytes ({fits}), {r['length_mm'] / 1000:.2f} m, "
+             f"schedule: {r['segments']} segments" +
+             (f" in {r['records']} records ({r['repeats']} REPEAT, format 3)" if r.get("repeats") else "") +
+             f", {r['bytes']} bytes ({fits}), {r['length_mm'] / 1000:.2f} m, "
              f"{r['duration_s']:.1f} s at up to {cs.speed_mm_s:g} mm/s, {r['cusps']} cusps",
              f"{how}: max deviation {r['max_deviation_mm']:.4f} mm, RMS {r['rms_deviation_mm']:.4f} mm from the plan, "
              "by arc length"]
