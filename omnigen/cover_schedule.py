@@ -28,6 +28,11 @@ leg has one wheel heading, either may run backwards. So legs are encoded directl
   steering's scrub (steering_speed_factor: 99.93 % straight ahead), the schedule's s mapped back
   onto the plan's (CoverSchedule.plan_s_mm).
 
+- **compact images**: when every segment written out would not fit the EEPROM's schedule area
+  (or always, on request), a cell's alike row pairs become one period and a REPEAT record
+  (compact_records; schedule format 3), kept when no wheel goes over and the replay stays
+  within COMPACT_MAX_DEVIATION_MM of the plan.
+
 The spiral strategy is a path, not legs: it goes through `schedule.schedule_for` (the track
 planner and the fitter) like any other path.
 
