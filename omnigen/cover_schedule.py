@@ -30,8 +30,8 @@ leg has one wheel heading, either may run backwards. So legs are encoded directl
 
 - **compact images**: when every segment written out would not fit the EEPROM's schedule area
   (or always, on request), a cell's alike row pairs become one period and a REPEAT record
-  (compact_records; schedule format 3), kept when no wheel goes over and the replay stays
-  within COMPACT_MAX_DEVIATION_MM of the plan.
+  (compact_records; schedule format 3), kept when no wheel goes over and its replay is at most
+  COMPACT_EXTRA_DEVIATION_MM further from the plan than the plain image's.
 
 The spiral strategy is a path, not legs: it goes through `schedule.schedule_for` (the track
 planner and the fitter) like any other path.
@@ -407,7 +407,8 @@ COMPACT_LENGTH_TOL_U = 16       # 1/256 mm: how far a repeated segment's length 
 # (_crab_values) alternates neighbouring values, which a REPEAT cannot; its passes drive the
 # period's value, and the replay says what that costs (one quantum: 1.2 mm in a 4 x 3 m room).
 COMPACT_CRAB_TOL_CDEG = 4
-COMPACT_MAX_DEVIATION_MM = 3.0  # a compact image's replay further from the plan: the plain image
+COMPACT_EXTRA_DEVIATION_MM = 2.0   # a compact image's replay further from the plan than the plain
+                                   # one's by more than this: the plain image
 
 
 def _alike(a: sched.Segment, b: sched.Segment, tol_u: int, crab_tol_cdeg: int = 0) -> bool:
@@ -800,21 +801,18 @@ def _legs_schedule_steps(robot, room, cover, speed, table, compact, crab_tol_cde
                                    MATCH_WINDOW_MM)
 
     bar.update(1)
-    records, rep = segments, None
+    records = segments
+    rep, dev = replayed(image)
+    bar.update(1)
     wanted = compact == "always" or compact == "auto" and len(image) > store.AREA_BYTES
     found = compact_records(segments, crab_tol_cdeg=crab_tol_cdeg) if wanted else segments
     if found is not segments:
         cimage = _encode_image(robot, found, 0)
         # the mean lengths may not put a wheel over, nor the REPEATed crab values stray
         if not S._wheel_over(robot, table, cimage):
-            rep, dev = replayed(cimage)
-            if float(np.max(dev)) <= COMPACT_MAX_DEVIATION_MM:
-                records, segments = found, sched.expand(found)
-            else:
-                rep = None
-    bar.update(1)
-    if rep is None:
-        rep, dev = replayed(image)
+            crep, cdev = replayed(cimage)
+            if float(np.max(cdev)) <= float(np.max(dev)) + COMPACT_EXTRA_DEVIATION_MM:
+                records, segments, image, rep, dev = found, sched.expand(found), cimage, crep, cdev
     bar.update(1)
     image = _encode_image(robot, records, rep.ticks)
     bounds = np.concatenate([[0], np.cumsum([g.length_q16 for g in segments])]) / 65536

@@ -381,14 +381,14 @@ def test_a_compact_room_image_is_the_plan_within_its_bound(crab_rows, crab_rows_
     assert cs["records"] < plain["records"] == plain["segments"] == cs["segments"]
     assert cs["bytes"] < plain["bytes"] and cs["repeats"] >= 1
     assert cs["cusps"] == plain["cusps"] and cs["length_mm"] == pytest.approx(plain["length_mm"], abs=0.5)
-    assert cs["max_deviation_mm"] <= CS.COMPACT_MAX_DEVIATION_MM
+    assert cs["max_deviation_mm"] <= plain["max_deviation_mm"] + CS.COMPACT_EXTRA_DEVIATION_MM
     lim = board.sched_limits(ROBOT, TABLE)
     assert S.check(crab_rows_compact.image, lim, _ratio_at) == S.STATUS_OK
     assert S.expand(S.segments(crab_rows_compact.image)) == list(crab_rows_compact.segments)
 
 
 @pytest.mark.simavr
-def test_a_compact_room_image_runs_from_the_eeprom_as_the_twin(crab_rows_compact, tmp_path):
+def test_a_compact_room_image_runs_from_the_eeprom_as_the_twin(crab_rows, crab_rows_compact, tmp_path):
     """Format 3 stored in the EEPROM of a firmware whose built-in schedule is something else:
     checked after reset, run, every frame the twin's."""
     cs = crab_rows_compact
@@ -405,4 +405,4 @@ def test_a_compact_room_image_runs_from_the_eeprom_as_the_twin(crab_rows_compact
     rep = fw.report()
     print("3 x 2 m crab rows, compact, from the EEPROM, firmware in simavr:", json.dumps(rep))
     assert rep["finished"] and rep["coverage_pct"] >= 95 and rep["collision_mm2"] == 0
-    assert rep["max_deviation_mm"] <= CS.COMPACT_MAX_DEVIATION_MM
+    assert rep["max_deviation_mm"] <= crab_rows.report()["max_deviation_mm"] + CS.COMPACT_EXTRA_DEVIATION_MM

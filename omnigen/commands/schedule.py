@@ -109,8 +109,8 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
                         "(default best)")
     add("--compact", choices=("auto", "always", "never"),
         help="with a room: a cell's alike rows as REPEAT records (schedule format 3) where the replay stays "
-             "within 3 mm of the plan; auto (the default): only when every segment written out (format 2) "
-             "would not fit the EEPROM's schedule area")
+             "within 2 mm of the plain image's distance from the plan; auto (the default): only when every "
+             "segment written out (format 2) would not fit the EEPROM's schedule area")
     add("--reverse", action="store_true",
         help="drive the path the other way, from its end to its start (default: from its start)")
     add("--planner", choices=("track", "clamp"), default="track",
