@@ -218,3 +218,18 @@ def test_valid_random_repeats_are_driven(driver, lim, table, tmp_path):  # noqa:
             rec = struct.pack("<BBHH", S.KIND_REPEAT, 0, 1 + seed % 2, passes) + bytes(8)
             verdicts.append(drive_records(seed, [rec], [10**6, 0, 0], 3, driver, lim, table, tmp_path))
     assert S.STATUS_OK in verdicts and S.STATUS_LIMITS in verdicts
+
+
+def test_upload_sends_format_3_only_to_a_firmware_that_reads_it(lim):
+    """omnigen upload's check before it sends anything: a format-3 image to a firmware that
+    reports sched=2 is one error naming both formats; a format-2 image goes to either."""
+    from omnigen import link
+    from omnigen.errors import UserError
+    plain = image_of([S.Segment(500, 3000, cusp=True, settle=3), S.Segment(400, 2000)], lim)
+    compact = image_of([S.Segment(500, 3000, cusp=True, settle=3), S.repeat(1, 2)], lim)
+    ident = {"id": lim.plan_hash.hex().upper()}
+    for fw in (2, 3):
+        link.check_upload_image(plain, "plain.bin", {**ident, "sched": fw})
+    link.check_upload_image(compact, "compact.bin", {**ident, "sched": 3})
+    with pytest.raises(UserError, match=r"compact.bin: schedule format 3, the robot's firmware reads formats 2\.\.2"):
+        link.check_upload_image(compact, "compact.bin", {**ident, "sched": 2})
