@@ -143,6 +143,7 @@ def main() -> int:
             f"| times | plan and encode {fig['plan_cpu_s']} s CPU; simavr {fig['simavr_s']} s |\n")
     doc_sections.rewrite(args.doc, lambda text: doc_sections.replace_section(text, BEGIN, END, body, args.doc))
     if args.json_out:
+        Path(args.json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json_out).write_text(json.dumps(fig, indent=1) + "\n")
     print(json.dumps(fig, indent=1))
     return 0 if fig["completed"] and fig["driven_collision_mm2"] == 0 and not differ else 1
