@@ -79,6 +79,12 @@ def crab_rows():
     return CS.cover_schedule_for(ROBOT, EMPTY, "crab-rows", table=TABLE)
 
 
+@pytest.fixture(scope="module")
+def crab_rows_compact():
+    """The same plan as a compact image (it fits the EEPROM written out: "auto" would not)."""
+    return CS.cover_schedule_for(ROBOT, EMPTY, "crab-rows", table=TABLE, compact="always")
+
+
 def _ratio_at(k):
     return schedule.table_ratio(TABLE, k)
 
@@ -95,7 +101,7 @@ def _runs(segments):
 def test_a_room_plan_encodes_checks_and_replays(crab_rows):
     cs = crab_rows
     lim = board.sched_limits(ROBOT, TABLE)
-    assert S.segments(cs.image) == list(cs.segments)
+    assert S.segments(cs.image) == list(cs.image_records) and S.expand(S.segments(cs.image)) == list(cs.segments)
     assert S.check(cs.image, lim, _ratio_at) == S.STATUS_OK          # what the firmware checks
     # a cusp where the plan stops, none elsewhere; kind and direction change only there
     assert cs.cusps == cs.cover.cusps == 28
@@ -128,16 +134,19 @@ def test_a_room_plan_encodes_checks_and_replays(crab_rows):
     assert rep["bytes"] == len(cs.image) <= store.AREA_BYTES
 
 
-def test_the_c_executor_steps_a_room_schedule_as_the_twin(crab_rows, tmp_path):
+@pytest.mark.parametrize("which", ["plain", "compact"])
+def test_the_c_executor_steps_a_room_schedule_as_the_twin(which, crab_rows, crab_rows_compact, tmp_path):
+    cs = crab_rows if which == "plain" else crab_rows_compact
+    assert (cs.repeats > 0, cs.image[2]) == ((False, S.FORMAT_PLAIN) if which == "plain" else (True, S.FORMAT_VERSION))
     gen = tmp_path / "gen"
     generate.write_generated(tables.render_tables(ROBOT, TABLE, "robots/zheng2013.toml"), gen)
     driver = build_host("sched_driver", tmp_path, core=("sched.c", "kin.c", "bytes.c"), gen=gen,
                         gen_sources=("tables.c",))
     f = tmp_path / "room.bin"
-    f.write_bytes(crab_rows.image)
+    f.write_bytes(cs.image)
     cfg = board.firmware_config(ROBOT, TABLE)
     settle, lead = cfg.settle_ticks, cfg.lead_q8
-    ex = S.Sched(crab_rows.image)
+    ex = S.Sched(cs.image)
     ex.start(settle)
     want = []
     while True:
@@ -193,8 +202,11 @@ def test_schedule_room_json_and_files(tmp_path):
     assert set(rep) == {"planner", "segments", "bytes", "length_mm", "duration_s", "max_deviation_mm",
                         "rms_deviation_mm", "infeasible_mm", "departure_mm", "strategy", "coverage_pct",
                         "collision_mm2", "cusps", "reachable_pct", "coverage_of_reachable_pct", "unreachable_mm2",
-                        "unreachable"}
+                        "unreachable", "records", "repeats"}
     assert rep["strategy"] == "crab-rows" and rep["collision_mm2"] == 0 and rep["cusps"] == 28
+    # the image's records: the segments, fewer where alike rows are REPEAT records
+    assert rep["records"] < rep["segments"] if rep["repeats"] else rep["records"] == rep["segments"]
+    assert rep["bytes"] == 66 + 14 * rep["records"]
     # the reachable floor: all but the strip the clearance keeps along the walls
     assert rep["coverage_pct"] <= rep["reachable_pct"] < 100.0 and rep["coverage_of_reachable_pct"] >= 99.0
     assert [u["reason"].split(" (")[0] for u in rep["unreachable"]] == ["within 12 mm of a wall or furniture"]
@@ -323,3 +335,74 @@ def test_the_table_room_runs_from_the_eeprom(tmp_path):
     print("4 x 3 m with a table, from the EEPROM, firmware in simavr:", json.dumps(rep))
     assert rep["finished"] and rep["coverage_pct"] >= 90 and rep["collision_mm2"] == 0
     assert rep["max_deviation_mm"] <= 2.0
+
+
+# ---- compact images: alike rows as REPEAT records ---------------------------------------------------------
+def _row_pair(length_u: int, crab: int, jitter: int = 0):
+    """A crab-rows row pair as the encoder writes it: the row, its brake, the back-off, the shift,
+    the re-cover, and back."""
+    def pair(sign, rev):
+        return [S.Segment(length_u, 9830, reverse=rev, coarse=True),
+                S.Segment(9334 - jitter, 1638, reverse=rev, cusp=True, settle=2),
+                S.Segment(1212, 1638, reverse=not rev, cusp=True, settle=6),
+                S.Segment(15779, 9830, sign * crab, kind=S.KIND_CRAB, reverse=not rev, coarse=True),
+                S.Segment(9327, 1638, sign * crab, kind=S.KIND_CRAB, reverse=not rev, cusp=True, settle=6)]
+    return pair(-1, False) + pair(1, True)
+
+
+def test_alike_rows_become_one_period_and_a_repeat():
+    rows = [g for k in range(6) for g in _row_pair(50000, 2313, jitter=(-1) ** k * 3)]
+    lead = [S.Segment(800, 4000, cusp=True, settle=3)]
+    records = CS.compact_records(lead + rows + lead)
+    assert [r.is_repeat for r in records].count(True) == 1
+    rep = next(r for r in records if r.is_repeat)
+    assert (rep.period, rep.passes) == (10, 5) and len(records) == 1 + 10 + 1 + 1
+    driven = S.expand(records)
+    assert len(driven) == len(lead + rows + lead)
+    # the period holds the passes' mean lengths: the rows' ends do not creep
+    assert sum(g.length_q16 for g in driven) == sum(g.length_q16 for g in lead + rows + lead)
+    assert all(CS._alike(a, b, CS.COMPACT_LENGTH_TOL_U) for a, b in zip(driven, lead + rows + lead))
+
+
+def test_rows_that_differ_stay_plain():
+    longer = [g for k in range(4) for g in _row_pair(50000 + 2 * k, 2313)]        # 1/8 mm longer each time
+    assert CS.compact_records(longer) == longer
+    other_crab = _row_pair(50000, 2313) + _row_pair(50000, 2313 + CS.COMPACT_CRAB_TOL_CDEG + 1)
+    assert CS.compact_records(other_crab, crab_tol_cdeg=CS.COMPACT_CRAB_TOL_CDEG) == other_crab
+    near_crab = _row_pair(50000, 2313) + _row_pair(50000, 2309)
+    assert len(CS.compact_records(near_crab, crab_tol_cdeg=4)) == 11
+    # no cusp at the period's end: no REPEAT (the check would refuse it)
+    no_cusp = [S.Segment(100, 1000)] * 8
+    assert CS.compact_records(no_cusp) == no_cusp
+
+
+def test_a_compact_room_image_is_the_plan_within_its_bound(crab_rows, crab_rows_compact):
+    plain, cs = crab_rows.report(), crab_rows_compact.report()
+    assert cs["records"] < plain["records"] == plain["segments"] == cs["segments"]
+    assert cs["bytes"] < plain["bytes"] and cs["repeats"] >= 1
+    assert cs["cusps"] == plain["cusps"] and cs["length_mm"] == pytest.approx(plain["length_mm"], abs=0.5)
+    assert cs["max_deviation_mm"] <= plain["max_deviation_mm"] + CS.COMPACT_EXTRA_DEVIATION_MM
+    lim = board.sched_limits(ROBOT, TABLE)
+    assert S.check(crab_rows_compact.image, lim, _ratio_at) == S.STATUS_OK
+    assert S.expand(S.segments(crab_rows_compact.image)) == list(crab_rows_compact.segments)
+
+
+@pytest.mark.simavr
+def test_a_compact_room_image_runs_from_the_eeprom_as_the_twin(crab_rows, crab_rows_compact, tmp_path):
+    """Format 3 stored in the EEPROM of a firmware whose built-in schedule is something else:
+    checked after reset, run, every frame the twin's."""
+    cs = crab_rows_compact
+    other = CS.legs_schedule_for(ROBOT, CS.crab_lane_change(ROBOT, 300.0, 1300.0), table=TABLE)
+    elf = sim.firmware_for(ROBOT, other, "robots/zheng2013.toml")
+    ee = tmp_path / "ee.bin"
+    ee.write_bytes(store.eeprom_image(cs.image))
+    fw = sim.run_firmware(ROBOT, cs, elf, SLEW, uart_extra=[(sim.RUN_AT_S + 0.1, b"?\n")], eeprom=ee)
+    status = next(line for line in fw.trace.lines() if line.startswith("status"))
+    assert "src=stored" in status and "sst=ok" in status and f"scrc={cs.crc:04X}" in status
+    n = fw.twin.servo_ocr.shape[1]
+    np.testing.assert_array_equal(fw.commands.servo_ocr[:, :n], fw.twin.servo_ocr)
+    np.testing.assert_array_equal(fw.commands.counts[:, :n], fw.twin.counts)
+    rep = fw.report()
+    print("3 x 2 m crab rows, compact, from the EEPROM, firmware in simavr:", json.dumps(rep))
+    assert rep["finished"] and rep["coverage_pct"] >= 95 and rep["collision_mm2"] == 0
+    assert rep["max_deviation_mm"] <= crab_rows.report()["max_deviation_mm"] + CS.COMPACT_EXTRA_DEVIATION_MM

@@ -107,6 +107,10 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
     add("--coverage", choices=("spiral", "rows", "crab-rows", "best"),
                    help="with a room: the coverage strategy; best: the highest coverage without collision "
                         "(default best)")
+    add("--compact", choices=("auto", "always", "never"),
+        help="with a room: a cell's alike rows as REPEAT records (schedule format 3) where the replay stays "
+             "within 2 mm of the plain image's distance from the plan; auto (the default): only when every "
+             "segment written out (format 2) would not fit the EEPROM's schedule area")
     add("--reverse", action="store_true",
         help="drive the path the other way, from its end to its start (default: from its start)")
     add("--planner", choices=("track", "clamp"), default="track",
@@ -323,7 +327,8 @@ def cover_schedule_from_args(args, robot, room):
     from ..cover_schedule import cover_schedule_for
     strategy = args.coverage or "best"
     with options_for(args, speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
-        cs = cover_schedule_for(robot, room, strategy, args.speed_mm_s, args.tolerance_mm)
+        cs = cover_schedule_for(robot, room, strategy, args.speed_mm_s, args.tolerance_mm,
+                                compact=getattr(args, "compact", None) or "auto")
     c = cs.cover.coverage
     if c.collision_mm2 > 1e-6 or c.clearance_violation_mm2 > 1e-6:
         raise UserError(f"--coverage {strategy}: the plan for {room.name} touches a wall or an obstacle (got "
@@ -398,7 +403,9 @@ def _room_report(cs, written) -> str:
              f"{c.missed.area / 1e6:.3f} m², collision {r['collision_mm2']:.0f} mm², closest to a wall or "
              f"obstacle {c.min_clearance_mm:.1f} mm",
              *_reach_lines(r),
-             f"schedule: {r['segments']} segments, {r['bytes']} bytes ({fits}), {r['length_mm'] / 1000:.2f} m, "
+             f"schedule: {r['segments']} segments" +
+             (f" in {r['records']} records ({r['repeats']} REPEAT, format 3)" if r.get("repeats") else "") +
+             f", {r['bytes']} bytes ({fits}), {r['length_mm'] / 1000:.2f} m, "
              f"{r['duration_s']:.1f} s at up to {cs.speed_mm_s:g} mm/s, {r['cusps']} cusps",
              f"{how}: max deviation {r['max_deviation_mm']:.4f} mm, RMS {r['rms_deviation_mm']:.4f} mm from the plan, "
              "by arc length"]
