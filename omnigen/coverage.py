@@ -17,9 +17,9 @@ the track planner):
   skip-row order so that every U-turn spans at least 2·radius_min, after a headland lap along
   the walls;
 - `crab-rows`: rows driven alternately forwards and backwards, shifted sideways by crabbing
-  (no turns); after each shift a short re-cover drives back to the wall and closes the triangle
-  the diagonal shift leaves. The free area is split into cells (boustrophedon cell
-  decomposition), joined by crab zig-zag transits;
+  (no turns): a crab away from the wall and one back to it, ending at the next row's end. The
+  free area is split into cells (boustrophedon cell decomposition), joined by crab zig-zag
+  transits; a narrow cell is one zig-zag across it;
 - `best`: the highest coverage, ties within BEST_TIE_PCT points going to the shortest time.
 """
 from __future__ import annotations
@@ -381,6 +381,10 @@ class Row:
 
 
 ROW_OVERLAP_MM = 2.0
+# A cell no taller than this gets one row, not two: a sliver between two vertices' cuts
+# (a wall and a piece of furniture's edge a few mm apart) would else be driven twice over
+# its whole length for the few mm beside the shorter edge.
+SLIVER_MM = 40.0
 MIN_ROW_MM = 100.0          # a cell's end rows where a crab can start (a wedge's tip is left)        # a cell's rows overlap the stripe of the cell beyond a shared cut
 
 
@@ -405,12 +409,15 @@ def cell_rows(cell, transit, neighbours, half_cover_mm: float, spacing_max_mm: f
     spaced in between at no more than spacing_max_mm."""
     _, cy0, _, cy1 = cell.bounds
 
-    def shared(y):
+    def bounded_mm(y):      # the length of the cell's edge at y that is a wall or an obstacle
         edge = cell.boundary.intersection(_hline(cell, y))
         if edge.length <= 1e-6:
-            return False
-        common = sum(edge.intersection(n.boundary).length for n in neighbours)
-        return common >= edge.length - 1e-3
+            return 0.0
+        return max(0.0, edge.length - sum(edge.intersection(n.boundary).length for n in neighbours))
+
+    def shared(y):
+        edge = cell.boundary.intersection(_hline(cell, y))
+        return edge.length > 1e-6 and bounded_mm(y) <= 1e-3
 
     y_first = cy0 + half_cover_mm - ROW_OVERLAP_MM if shared(cy0) else cy0
     y_last = cy1 - half_cover_mm + ROW_OVERLAP_MM if shared(cy1) else cy1
@@ -428,6 +435,8 @@ def cell_rows(cell, transit, neighbours, half_cover_mm: float, spacing_max_mm: f
         y_last -= 1.0
     if y_last < y_first:
         return []
+    if y_last - y_first <= SLIVER_MM:     # one row, on the side whose wall is the longer
+        y_first = y_last = y_first if bounded_mm(cy0) >= bounded_mm(cy1) else y_last
     n = max(1, math.ceil((y_last - y_first) / spacing_max_mm - 1e-9) + 1)
     rows = [_row_at(cell, transit, float(y)) for y in np.linspace(y_first, y_last, n)]
     return [r for r in rows if r is not None]
@@ -442,8 +451,9 @@ class _Builder:
     """Appends legs and tracks the pose they reach (the motion model, closed loop); straights
     in one direction in a row become one leg."""
 
-    def __init__(self, robot, pose0):
+    def __init__(self, robot, pose0, pairs: bool = False):
         self.robot = robot
+        self.pairs = pairs          # steep segments as out-and-back crab pairs (_zig_pairs)
         self.legs: list = []
         self.pose = tuple(pose0)
         self.servo = L.straight_servo_deg(robot)
@@ -495,12 +505,12 @@ class _Builder:
 
 ZIG_SAFETY_MM = 1.0         # kept from the transit region's edge by a zig-zag (the crab's rounding)
 MAX_ZIGS = 400
-MIN_ZIG_ROOM_MM = 60.0      # less room beside a steep segment: try it in halves
-SPLIT_DEPTH = 6
 # Driven in simavr, a crab under ~180 mm after a long crab the other way, then a straight, leaves
 # the RR servo's pulse at its old width for the rest of the run (the bit-exact twin and the other
 # three servos change as planned; not understood yet): a zig-zag's last zig is kept longer.
 LAST_ZIG_MM = 250.0
+MIN_ZIG_ROOM_MM = 60.0      # less room beside a steep segment: try it in halves
+SPLIT_DEPTH = 6
 
 
 def _room_beside(inside, a, q, side: float, w_max: float) -> float:
@@ -520,7 +530,44 @@ def _room_beside(inside, a, q, side: float, w_max: float) -> float:
     return lo
 
 
-def _drive_segment(b: _Builder, q, inside, travel_rad: float, depth: int = 0):
+def _zig_pairs(b: _Builder, q, a, k: float, sgn: float, tan: float, wr: float, wl: float, travel_rad: float):
+    # Out-and-back zig-zags on one side of the segment, each pair ending on it: the crabs'
+    # length is |dy| / sin(travel) whatever their number, and ending on the segment leaves no
+    # straight to drive back along it (a single zig to the far side needs one as long as it).
+    dy = q[1] - a[1]
+    r_r, r_l = 1 / tan - k * sgn, 1 / tan + k * sgn         # offset per unit of y, zigging right / left
+    reach1 = abs(dy) * r_r * r_l / (r_r + r_l)              # one pair's excursion
+    pairs = {side: math.ceil(reach1 / w - 1e-9) for side, w in ((True, wr), (False, wl)) if w >= 1.0}
+    right = min(pairs, key=lambda side: (pairs[side], not side))
+    w_side = wr if right else wl
+    r_out, r_back = (r_r, r_l) if right else (r_l, r_r)
+    n_pairs = pairs[right]
+    if n_pairs > MAX_ZIGS:
+        raise _NoTransit(f"more than {MAX_ZIGS} crab zig-zags from ({a[0]:.0f}, {a[1]:.0f}) to ({q[0]:.0f}, "
+                         f"{q[1]:.0f}) mm")
+    side = 1.0 if right else -1.0
+    for done in range(n_pairs + 2):
+        remaining = abs(q[1] - b.pose[1])
+        if remaining < 0.05:
+            break
+        left_pairs = max(1, n_pairs - done)
+        span = remaining / left_pairs
+        u = side * (b.pose[0] - (a[0] + k * (b.pose[1] - a[1])))      # offset towards the side
+        excursion = min(w_side, span * r_out * r_back / (r_out + r_back))
+        s_out = min(remaining, max(0.0, (excursion - u) / r_out))
+        if s_out >= 0.05:
+            b.crab_to_y(b.pose[1] + sgn * s_out, not right, sgn * travel_rad if right else -sgn * travel_rad)
+        remaining = abs(q[1] - b.pose[1])
+        if remaining < 0.05:
+            break
+        u = side * (b.pose[0] - (a[0] + k * (b.pose[1] - a[1])))
+        s_back = min(remaining, max(0.0, u / r_back))
+        if s_back >= 0.05:
+            b.crab_to_y(b.pose[1] + sgn * s_back, right, -sgn * travel_rad if right else sgn * travel_rad)
+
+
+def _drive_segment(b: _Builder, q, inside, travel_rad: float, depth: int = 0,
+                   max_side_mm: float = math.inf):
     """From the current pose to q through the transit region, heading unchanged: a straight if
     level, a crab if no steeper than the crab's travel, else crab zig-zags across the segment
     (as wide as the region lets them), then straight along to q. A steep segment with no room
@@ -542,39 +589,44 @@ def _drive_segment(b: _Builder, q, inside, travel_rad: float, depth: int = 0):
     k, sgn = dx / dy, math.copysign(1.0, dy)
     a = (x, y)
     need_r, need_l = abs(dy) * (1 / tan - k * sgn), abs(dy) * (1 / tan + k * sgn)
-    wr = max(0.0, _room_beside(inside, a, q, 1.0, need_r + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
-    wl = max(0.0, _room_beside(inside, a, q, -1.0, need_l + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
+    wr = max(0.0, _room_beside(inside, a, q, 1.0, min(need_r, max_side_mm) + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
+    wl = max(0.0, _room_beside(inside, a, q, -1.0, min(need_l, max_side_mm) + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
     if wr + wl < MIN_ZIG_ROOM_MM and depth < SPLIT_DEPTH:
         mid = ((x + q[0]) / 2, (y + q[1]) / 2)
         state = b.snapshot()
         try:
-            _drive_segment(b, mid, inside, travel_rad, depth + 1)
-            _drive_segment(b, q, inside, travel_rad, depth + 1)
+            _drive_segment(b, mid, inside, travel_rad, depth + 1, max_side_mm)
+            _drive_segment(b, q, inside, travel_rad, depth + 1, max_side_mm)
             return
         except _NoTransit:
             b.restore(state)
     if wr + wl < 1.0:
         raise _NoTransit(f"no room to crab from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, {q[1]:.0f}) mm")
-    right = wr / need_r >= wl / need_l
-    for _ in range(MAX_ZIGS):
-        remaining = abs(q[1] - b.pose[1])
-        if remaining < 0.05:
-            break
-        u = b.pose[0] - (a[0] + k * (b.pose[1] - a[1]))
-        rate = (1 / tan - k * sgn) if right else (1 / tan + k * sgn)
-        s = min(remaining, max(0.0, (wr - u) if right else (u + wl)) / rate)
-        if s < 0.05:
-            right = not right
-            continue
-        # the last zig, after a crab, no shorter than LAST_ZIG_MM (this zig stops short for it)
-        s_min = LAST_ZIG_MM * math.sin(travel_rad)
-        if s < remaining < s + s_min and remaining - s_min >= 0.05:
-            s = remaining - s_min
-        b.crab_to_y(b.pose[1] + sgn * s, not right, sgn * travel_rad if right else -sgn * travel_rad)
-        right = not right
+    if b.pairs:
+        _zig_pairs(b, q, a, k, sgn, tan, wr, wl, travel_rad)
     else:
-        raise _NoTransit(f"more than {MAX_ZIGS} crab zig-zags from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, "
-                         f"{q[1]:.0f}) mm")
+        right = wr / need_r >= wl / need_l
+        for _ in range(MAX_ZIGS):
+            remaining = abs(q[1] - b.pose[1])
+            if remaining < 0.05:
+                break
+            u = b.pose[0] - (a[0] + k * (b.pose[1] - a[1]))
+            rate = (1 / tan - k * sgn) if right else (1 / tan + k * sgn)
+            s = min(remaining, max(0.0, (wr - u) if right else (u + wl)) / rate)
+            if s < 0.05:
+                right = not right
+                continue
+            # the last zig, after a crab, no shorter than LAST_ZIG_MM (this zig stops short for it)
+            s_min = LAST_ZIG_MM * math.sin(travel_rad)
+            if s < remaining < s + s_min and remaining - s_min >= 0.05:
+                s = remaining - s_min
+            b.crab_to_y(b.pose[1] + sgn * s, not right, sgn * travel_rad if right else -sgn * travel_rad)
+            right = not right
+        else:
+            raise _NoTransit(f"more than {MAX_ZIGS} crab zig-zags from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, "
+                             f"{q[1]:.0f}) mm")
+    if abs(q[1] - b.pose[1]) >= 0.05:
+        raise _NoTransit(f"the crab zig-zags from ({x:.0f}, {y:.0f}) fall short of ({q[0]:.0f}, {q[1]:.0f}) mm")
     b.straight_to_x(q[0])
 
 
@@ -604,10 +656,16 @@ def _transit_cost(travel_rad: float):
 def _cover_cell(b: _Builder, rows, start_hi: bool, sp: Space, inside, travel_rad: float):
     """Rows of one cell from rows[0]'s end (its x_hi if start_hi, else x_lo): each driven to the
     other end, backed off to where a crab may start, shifted to the next row's end on the same
-    side (zig-zag crabs), which re-covers forwards to the row's end; if there is no way there,
+    side (zig-zag crabs ending there), driven on to the row's end; if there is no way there,
     back along the row and shifted on the other side. Returns the side it ends on and the rows
     driven (fewer than all: no shift to the next row on either side)."""
     at_hi = start_hi
+    if len(rows) >= 3 and _narrow(rows):
+        state = b.snapshot()
+        try:
+            return _cover_narrow_cell(b, rows, start_hi, inside, travel_rad)
+        except _NoTransit:
+            b.restore(state)
     for i, row in enumerate(rows):
         b.straight_to_x(row.x_hi_mm if at_hi else row.x_lo_mm)
         at_hi = not at_hi
@@ -630,8 +688,45 @@ def _cover_cell(b: _Builder, rows, start_hi: bool, sp: Space, inside, travel_rad
     return at_hi, len(rows)
 
 
+# A cell whose rows are no longer than this (where a crab may start) is covered by one crab
+# zig-zag from its first row to its last across its whole width, not row by row: the shifts
+# between short rows are such zig-zags anyway, and at this width the zig-zag's vertices on
+# each side (2 * width * tan(travel) apart, 239 mm at 14°) are closer than the footprint is
+# wide (260.5 mm), so it leaves nothing between them.
+NARROW_CELL_MM = 480.0
+# Steep segments (a shift between rows, a transit's steep part) as out-and-back crab pairs that
+# end on the segment (_zig_pairs), not zigs to the far side and a straight back: 1,000 mm less
+# a shift. Off by default: the encoder's crab values then leave up to 0.86 mm between the
+# bit-exact replay and the plan of the 4 x 3 m room (0.5 mm with single zigs; docs/coverage.md).
+SHIFT_PAIRS = False
+NARROW_CELL_EVEN_MM = 10.0  # its rows' ends within this of each other (a rectangle, not a wedge)
+
+
+def _narrow(rows) -> bool:
+    los, his = [r.t_lo_mm for r in rows], [r.t_hi_mm for r in rows]
+    return (max(his) - min(los) <= NARROW_CELL_MM and max(los) - min(los) <= NARROW_CELL_EVEN_MM
+            and max(his) - min(his) <= NARROW_CELL_EVEN_MM)
+
+
+def _cover_narrow_cell(b: _Builder, rows, start_hi: bool, inside, travel_rad: float):
+    """A narrow cell: its first row, one zig-zag across the cell to its last row's end on the
+    same side, its last row. Returns the side it ends on and the rows covered."""
+    first, last = rows[0], rows[-1]
+    b.straight_to_x(first.x_hi_mm if start_hi else first.x_lo_mm)
+    at_hi = not start_hi
+    b.straight_to_x(first.x_hi_mm if at_hi else first.x_lo_mm)
+    b.straight_to_x(first.t_hi_mm if at_hi else first.t_lo_mm)
+    width = min(r.t_hi_mm for r in rows) - max(r.t_lo_mm for r in rows)
+    _drive_segment(b, (last.t_hi_mm if at_hi else last.t_lo_mm, last.y_mm), inside, travel_rad,
+                   max_side_mm=width)
+    b.straight_to_x(last.x_hi_mm if at_hi else last.x_lo_mm)
+    at_hi = not at_hi
+    b.straight_to_x(last.x_hi_mm if at_hi else last.x_lo_mm)
+    return at_hi, len(rows)
+
+
 def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0,
-                   travel_deg: float = CRAB_TRAVEL_DEG) -> CoveragePlan:
+                   travel_deg: float = CRAB_TRAVEL_DEG, shift_pairs: bool = SHIFT_PAIRS) -> CoveragePlan:
     """Crab rows along the x axis turned by `angle` (rad): the region the robot can reach from
     its start, its cells, their rows, the shifts between rows and the transits between cells."""
     bd = body(robot, travel_deg)
@@ -671,7 +766,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
             if not todo:
                 break
             first = plans[todo[0]][0]
-            b = _Builder(robot, (first.x_lo_mm, first.y_mm, 0.0))
+            b = _Builder(robot, (first.x_lo_mm, first.y_mm, 0.0), shift_pairs)
             pose0, choice = b.pose, (todo[0], "first", False)
         ci, which, start_hi = choice
         remaining.discard(ci)

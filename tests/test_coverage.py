@@ -413,3 +413,51 @@ def test_a_room_shorter_than_a_diagonal_shift_zig_zags_its_shifts():
     p = C.plan(room, ROBOT, "crab-rows")
     _check_valid(p, room)
     assert p.summary()["coverage_of_reachable_pct"] >= 97.0
+
+
+def test_a_sliver_cell_gets_one_row_on_its_longer_wall():
+    # a 20 mm cell between a wall's cut (y = 140) and a piece of furniture's (y = 160) that
+    # ends at x = 2500: one row, along the wall, not two rows 20 mm apart over its width
+    sliver, above = shapely.box(0, 140, 3000, 160), shapely.box(0, 160, 2500, 460)
+    transit = shapely.box(5, 100, 2995, 500)
+    rows = C.cell_rows(sliver, transit, [above], 130.0, 250.5)
+    assert [r.y_mm for r in rows] == [140.0]
+    assert rows[0].x_lo_mm == 0.0 and rows[0].x_hi_mm == 3000.0
+    # a cell taller than SLIVER_MM keeps a row at each bounded side
+    tall = shapely.box(0, 140, 3000, 140 + C.SLIVER_MM + 20)
+    assert [r.y_mm for r in C.cell_rows(tall, transit, [], 130.0, 250.5)] == [140.0, 140.0 + C.SLIVER_MM + 20]
+
+
+def test_a_narrow_cell_is_one_zig_zag_across_it(monkeypatch):
+    # a 600 mm strip beside a cupboard: its cell's rows are ~300 mm long, each shift a crab
+    # pair longer than the row; one zig-zag across the strip covers it with less path
+    room = R.rectangle(3000, 2000, [shapely.box(600, 0, 3000, 1300)])
+    zig = C.plan_crab_rows(room, ROBOT)
+    monkeypatch.setattr(C, "NARROW_CELL_MM", 0.0)
+    by_rows = C.plan_crab_rows(room, ROBOT)
+    for p in (zig, by_rows):
+        _check_valid(p, room)
+    assert zig.length_mm < by_rows.length_mm - 1000.0
+    assert zig.summary()["coverage_of_reachable_pct"] >= 98.5
+    assert zig.summary()["coverage_of_reachable_pct"] >= by_rows.summary()["coverage_of_reachable_pct"] - 0.5
+
+
+def test_crab_pairs_leave_no_straight_back_after_a_shift():
+    plain = C.plan_crab_rows(EMPTY, ROBOT)
+    pairs = C.plan_crab_rows(EMPTY, ROBOT, shift_pairs=True)
+    _check_valid(pairs, EMPTY)
+    bound = EMPTY.free_area_mm2 / C.body(ROBOT).width_mm
+    # 7 shifts, each ~1,000 mm shorter: no straight back along the diagonal
+    assert pairs.length_mm < plain.length_mm - 7 * 900.0
+    assert pairs.length_mm <= 1.4 * bound
+    assert pairs.coverage.coverage_pct >= plain.coverage.coverage_pct - 0.05
+    # every shift: a crab out and a crab back in reverse at the mirrored angle, both as long
+    crabs = [lg for lg in pairs.legs if lg.kind == "crab"]
+    assert len(crabs) == 14
+    for out, back in zip(crabs[::2], crabs[1::2]):
+        assert out.reverse != back.reverse and out.phi_deg == pytest.approx(-back.phi_deg)
+        assert out.length_mm == pytest.approx(back.length_mm, abs=1.0)
+    # ... each climbing half the rows' spacing at the crab's travel angle
+    spacing = (np.max(pairs.trajectory.y_mm) - np.min(pairs.trajectory.y_mm)) / 7
+    for lg in crabs:
+        assert 2 * lg.length_mm * math.sin(math.radians(C.CRAB_TRAVEL_DEG)) == pytest.approx(spacing, rel=0.01)
