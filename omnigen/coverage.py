@@ -505,9 +505,9 @@ class _Builder:
 
 ZIG_SAFETY_MM = 1.0         # kept from the transit region's edge by a zig-zag (the crab's rounding)
 MAX_ZIGS = 400
-# Driven in simavr, a crab under ~180 mm after a long crab the other way, then a straight, leaves
-# the RR servo's pulse at its old width for the rest of the run (the bit-exact twin and the other
-# three servos change as planned; not understood yet): a zig-zag's last zig is kept longer.
+# A zig-zag's last zig is kept this long: it dodged simavr dropping an OCR write (a new value
+# with the old low byte, since corrected in the harness) before that cause was known; kept so
+# that today's plans stay as they were measured.
 LAST_ZIG_MM = 250.0
 MIN_ZIG_ROOM_MM = 60.0      # less room beside a steep segment: try it in halves
 SPLIT_DEPTH = 6
