@@ -16,7 +16,7 @@ from pathlib import Path
 
 from . import __version__
 from .codegen import write_files
-from .resources import default_robot, templates_dir
+from .resources import default_robot, package_dir, templates_dir
 
 INPUTS_FILE = "inputs.json"
 INPUTS_FORMAT = 1
@@ -67,7 +67,7 @@ def _differs(path: Path, content: str | bytes) -> bool:
 
 def generator_sha256() -> str:
     """Of omnigen's own sources and templates: a new generator regenerates."""
-    package = Path(__file__).resolve().parent
+    package = package_dir()
     sources = sorted(p for p in package.rglob("*.py") if "_data" not in p.relative_to(package).parts)
     h = hashlib.sha256()
     for path in [*sources, *sorted(templates_dir().glob("*.j2"))]:

@@ -9,6 +9,11 @@ from pathlib import Path
 _PACKAGE = Path(__file__).resolve().parent
 
 
+def package_dir() -> Path:
+    """omnigen's own package directory (its sources), wherever the module asking lives."""
+    return _PACKAGE
+
+
 def data_root() -> Path:
     bundled = _PACKAGE / "_data"
     if (bundled / "templates").is_dir():

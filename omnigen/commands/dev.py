@@ -16,11 +16,11 @@ from ..generator_defaults import GENERATE_RUNS
 from .args import add_robot_arg
 
 REGEN = {
-    # (default path, the module and function that write it): imported when run, the parser loads none
-    "protocol-docs": ("docs/protocol.md", "protocol", "write_docs"),
-    "robot-docs": ("docs/robot.md", "robot_doc", "write_docs"),
-    "bringup-docs": ("docs/bringup.md", "bringup_doc", "write_docs"),
-    "kinematics-numpy": ("omnigen/_kinematics_numpy.py", "kinematics", "write_numpy_source"),
+    # (default path, the module (full name) and function that write it): imported when run, the parser loads none
+    "protocol-docs": ("docs/protocol.md", "omnigen.protocol", "write_docs"),
+    "robot-docs": ("docs/robot.md", "omnigen.robot_doc", "write_docs"),
+    "bringup-docs": ("docs/bringup.md", "omnigen.bringup_doc", "write_docs"),
+    "kinematics-numpy": ("omnigen/_kinematics_numpy.py", "omnigen.kinematics", "write_numpy_source"),
 }
 
 
@@ -87,7 +87,7 @@ def run_regen(args) -> int:
     import importlib
 
     default, module, function = REGEN[args.what]
-    write = getattr(importlib.import_module(f"..{module}", __package__), function)
+    write = getattr(importlib.import_module(module), function)
     path = Path(args.path or default)
     try:
         changed = write(path)
