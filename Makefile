@@ -84,8 +84,8 @@ figures: setup
 	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures docs/coverage.md
 
 # Generated parts of docs/ (a test fails when one is stale): the robot keys from
-# omnigen.robot.SCHEMA, the protocol tables from omnigen/protocol.py (firmware/firmware.mk), the
-# settings table of docs/bringup.md from omnigen/settings.py.
+# omnigen.model.robot.SCHEMA, the protocol tables from omnigen/link/protocol.py (firmware/firmware.mk), the
+# settings table of docs/bringup.md from omnigen/twin/settings.py.
 docs: docs-robot docs-protocol docs-bringup docs-schedule
 
 docs-robot:

@@ -42,7 +42,7 @@ static uint8_t live_steer;
 static int32_t live_value;      /* kappa_q32 or phi_cdeg */
 static int32_t target_q16;      /* requested chassis step, signed */
 static uint16_t deadman_ticks;  /* ticks left before it stops by itself */
-/* The servos' swing (core/swing.h, the one rule; twin: omnigen.control.swing_ticks): the servo
+/* The servos' swing (core/swing.h, the one rule; twin: omnigen.twin.control.swing_ticks): the servo
  * target the tick staged last, and the ticks left before the servos have reached it. Counted
  * down every tick whatever the mode; a live drive keeps its motors off while it lasts. */
 static const swing_params_t swing = {

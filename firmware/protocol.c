@@ -1,4 +1,4 @@
-/* The line protocol; see protocol.h and docs/protocol.md (codes in omnigen/protocol.py).
+/* The line protocol; see protocol.h and docs/protocol.md (codes in omnigen/link/protocol.py).
  *
  * Every line gets exactly one reply, in order. A parsed command is executed as soon as what it
  * needs is there (room in the TX ring for a command that prints a line, room in the EEPROM
@@ -166,7 +166,7 @@ static void settle_held(uint8_t code)
 }
 
 /* ---- status and version lines ------------------------------------------------------------------ */
-/* `status ...` / `tlm ...`: the fields of omnigen.protocol.STATUS_FIELDS, in that order. */
+/* `status ...` / `tlm ...`: the fields of omnigen.link.protocol.STATUS_FIELDS, in that order. */
 static void status_line(out_t *o, const char *prefix_P)
 {
     const control_state_t *c = control_state();

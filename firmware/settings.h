@@ -2,7 +2,7 @@
  * reversals, motor gains and directions, drive limits, the IR sensors, the battery — changed
  * over the line (`set N V`, `get N`, `defaults`) without a rebuild, applied at once and kept in
  * EEPROM. The ids, ranges and defaults (the robot file's values) are the generated
- * settings_table.h (omnigen.settings). The EEPROM holds two copies (store.c); the newer valid one
+ * settings_table.h (omnigen.twin.settings). The EEPROM holds two copies (store.c); the newer valid one
  * is in force after a reset, so a reset at any byte of a write leaves the old set or the new. */
 #ifndef SETTINGS_H
 #define SETTINGS_H
@@ -11,7 +11,7 @@
 
 #include "settings_table.h"
 
-/* Where the values in force came from, as the status line names them (omnigen.protocol). */
+/* Where the values in force came from, as the status line names them (omnigen.link.protocol). */
 typedef enum {
     SETTINGS_EEPROM = 0,  /* a stored copy, and nothing changed since */
     SETTINGS_DEFAULT,     /* none stored (or a damaged one): the robot file's */

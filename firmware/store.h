@@ -15,7 +15,7 @@
 #include "line.h"
 #include "sched.h"
 
-/* EEPROM layout 2 (ATmega128: 4096 bytes). omnigen/store.py mirrors it; a test compares. */
+/* EEPROM layout 2 (ATmega128: 4096 bytes). omnigen/twin/store.py mirrors it; a test compares. */
 enum {
     STORE_EEPROM_BYTES = 4096,
     STORE_LAYOUT_VERSION = 2,
@@ -34,7 +34,7 @@ _Static_assert(STORE_SETTINGS1 >= STORE_SETTINGS0 + STORE_SETTINGS_BYTES
                    && STORE_AREA >= STORE_POINTER1 + STORE_POINTER_BYTES,
                "EEPROM layout");
 
-/* Upload progress, as the status line names it (omnigen.protocol.UPLOAD_STATES). */
+/* Upload progress, as the status line names it (omnigen.link.protocol.UPLOAD_STATES). */
 typedef enum {
     STORE_UP_IDLE = 0, /* no upload since reset */
     STORE_UP_RECV,     /* receiving chunks */
@@ -43,7 +43,7 @@ typedef enum {
     STORE_UP_FAIL      /* the last upload was abandoned; the previous schedule stands */
 } store_up_t;
 
-/* The stored schedule, as the status line names it (omnigen.protocol.STORED_STATES). */
+/* The stored schedule, as the status line names it (omnigen.link.protocol.STORED_STATES). */
 typedef enum {
     STORE_SCHED_NONE = 0, /* none stored (or forgotten) */
     STORE_SCHED_CHECKING, /* being checked after a reset */

@@ -16,7 +16,7 @@ harness: $(HARNESS_BIN) $(HARNESS_FIXTURE)
 harness-fixture: $(HARNESS_FIXTURE)
 
 # Built aside and renamed into place: another build of the same file beside this one (the
-# suite's workers, omnigen.harness.harness_binary) never runs or overwrites a half-written one.
+# suite's workers, omnigen.run.harness.harness_binary) never runs or overwrites a half-written one.
 $(HARNESS_BIN): $(HARNESS_SRC) $(HARNESS_HDR) harness/harness.mk
 	@mkdir -p $(@D)
 	$(HARNESS_CC) $(HARNESS_CFLAGS) -I/usr/include/simavr -o $@.tmp$$$$ $(HARNESS_SRC) $(HARNESS_LDLIBS) \

@@ -32,7 +32,7 @@ def pytest_configure(config):
     config.stash[_SUITE_T0] = time.monotonic()
 
 
-# ---- the suite's wall time, for `make bench` (omnigen.bench.suite_seconds) ---------------------------
+# ---- the suite's wall time, for `make bench` (omnigen.dev.bench.suite_seconds) ---------------------------
 _SUITE_T0 = pytest.StashKey[float]()
 SUITE_RECORD = REPO / "build" / "test-suite.json"
 

@@ -1,6 +1,6 @@
 """The tests' C programs (tests/c/): the one place that compiles and runs them.
 
-- On the host: gcc with omnigen.toolchain's HOST_CFLAGS (plus HOST_SANITIZE_CFLAGS for the
+- On the host: gcc with omnigen.run.toolchain's HOST_CFLAGS (plus HOST_SANITIZE_CFLAGS for the
   drivers that feed the core garbage), run with arguments and stdin, stdout back.
 - On the AVR: avr-gcc with the firmware's FW_CFLAGS (toolchain.compile_avr), run in simavr under
   the harness (build/harness/omnigen-sim, docs/harness.md) until the program ends
@@ -14,7 +14,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from omnigen import harness, toolchain
+from omnigen.run import harness, toolchain
 
 REPO = Path(__file__).resolve().parent.parent
 CORE = REPO / "firmware" / "core"

@@ -1,5 +1,5 @@
 """Hypothesis strategies over the whole input space of `schedule`/`generate`: robot files drawn
-from omnigen.robot.SCHEMA (every key within the range the loader accepts, often at its ends)
+from omnigen.model.robot.SCHEMA (every key within the range the loader accepts, often at its ends)
 and paths of every kind the CLI takes, as the argv a user types.
 
 The ranges come from the schema itself (Key.lo/hi/lo_open/choices): a key added there is drawn
@@ -14,8 +14,8 @@ import math
 
 from hypothesis import strategies as st
 
-from omnigen.chassis import MODULES
-from omnigen.robot import SCHEMA, Key, Optional
+from omnigen.model.chassis import MODULES
+from omnigen.model.robot import SCHEMA, Key, Optional
 
 # ---- numbers within a key's range ---------------------------------------------------------------------
 

@@ -6,10 +6,10 @@ import ctest
 import numpy as np
 import pytest
 
-from omnigen import baseline
-from omnigen import kinematics as k
-from omnigen.codegen import write_files
-from omnigen.robot import load
+from omnigen.dev import baseline
+from omnigen.model import kinematics as k
+from omnigen.gen.codegen import write_files
+from omnigen.model.robot import load
 
 ROBOT = load("robots/zheng2013.toml")
 

@@ -11,8 +11,12 @@ import numpy as np
 import pytest
 from conftest import DEFAULT_ROBOT, assert_one_error_line, run_omnigen
 
-from omnigen import __version__, bench, generate, harness, results, schedule, tables, tickcases, toolchain
-from omnigen import robot as robot_mod
+from omnigen import __version__
+from omnigen.dev import bench, results, tickcases
+from omnigen.gen import generate
+from omnigen.run import harness, toolchain
+from omnigen.plan import schedule, tables
+from omnigen.model import robot as robot_mod
 from omnigen.errors import UserError
 
 ROBOT = robot_mod.load(DEFAULT_ROBOT)

@@ -1,5 +1,5 @@
 """`omnigen calibrate servos|motors` (omnigen/commands/calibrate.py) and the motor calibration's
-maths (omnigen/calibration.py): the twins of the live drive's arithmetic, the reconstruction of
+maths (omnigen/model/calibration.py): the twins of the live drive's arithmetic, the reconstruction of
 a run from its status samples, the side weights and the solution; then the commands against the
 compiled firmware in simavr on a pty — the interactive forms in a real terminal (tests/tmux.py),
 the script forms as subprocesses — checked against what the pins did (the harness trace)."""
@@ -19,10 +19,15 @@ from hypothesis import strategies as st
 from test_link import harness_pty
 from tmux import Terminal
 
-from omnigen import board, harness, kin, kinematics, link, paths, schedule, settings, sim, tables
-from omnigen import calibration as C
-from omnigen.chassis import MODULES
-from omnigen.robot import load
+from omnigen.gen import board
+from omnigen.run import harness, sim
+from omnigen.twin import kin, settings
+from omnigen.model import kinematics
+from omnigen.link import session as link
+from omnigen.plan import paths, schedule, tables
+from omnigen.model import calibration as C
+from omnigen.model.chassis import MODULES
+from omnigen.model.robot import load
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 ROBOT = load(ROBOT_FILE)

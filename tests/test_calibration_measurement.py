@@ -11,7 +11,7 @@ import sys
 import pytest
 from conftest import REPO
 
-from omnigen import plotting
+from omnigen.gen import plotting
 
 _spec = importlib.util.spec_from_file_location("calibration_measurement", REPO / "tools" / "calibration_measurement.py")
 M = importlib.util.module_from_spec(_spec)

@@ -10,9 +10,12 @@ from conftest import REPO
 from test_link import PtySim
 from tmux import Terminal
 
-from omnigen import harness, link, paths, schedule, settings, sim
-from omnigen.chassis import MODULES
-from omnigen.robot import load
+from omnigen.run import harness, sim
+from omnigen.link import session as link
+from omnigen.plan import paths, schedule
+from omnigen.twin import settings
+from omnigen.model.chassis import MODULES
+from omnigen.model.robot import load
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 ROBOT = load(ROBOT_FILE)

@@ -14,9 +14,11 @@ import sys
 import pytest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 
-from omnigen import codegen, kinematics, paths, schedule
+from omnigen.gen import codegen
+from omnigen.model import kinematics
+from omnigen.plan import paths, schedule
 from omnigen.errors import ParamError, UserError
-from omnigen.robot import load
+from omnigen.model.robot import load
 
 
 def _robot(tmp_path, old, new, name="robot.toml"):
@@ -393,7 +395,7 @@ def test_link_commands_start_without_numpy(command):
     """`omnigen stop` must write its first byte fast: its parser and its command's imports leave
     numpy (and every other command module) out. Checked in a fresh interpreter."""
     code = ("import sys; from omnigen import cli; cli.build_parser(only=%r); "
-            "import omnigen.link, omnigen.protocol; "
+            "import omnigen.link.session, omnigen.link.protocol; "
             "bad = [m for m in sys.modules if m == 'numpy' or (m.startswith('omnigen.commands.') "
             "and m not in ('omnigen.commands.link', 'omnigen.commands.args'))]; print(bad)") % command
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)

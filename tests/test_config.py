@@ -1,5 +1,5 @@
-"""`omnigen config` (omnigen/commands/config.py), the link's settings calls (omnigen/link.py) and
-the robot-file editing under --save-robot (omnigen/robot_edit.py): against the compiled firmware
+"""`omnigen config` (omnigen/commands/config.py), the link's settings calls (omnigen/link/session.py) and
+the robot-file editing under --save-robot (omnigen/model/robot_edit.py): against the compiled firmware
 in simavr on a pseudo-terminal, as a person runs it; bad input is refused before anything is
 sent."""
 from __future__ import annotations
@@ -12,8 +12,13 @@ import pytest
 from conftest import REPO, assert_one_error_line, run_omnigen
 from test_link import harness_pty
 
-from omnigen import bringup_doc, link, paths, robot_edit, schedule, settings, sim
-from omnigen.robot import load, parse
+from omnigen.dev import bringup_doc
+from omnigen.link import session as link
+from omnigen.plan import paths, schedule
+from omnigen.model import robot_edit
+from omnigen.twin import settings
+from omnigen.run import sim
+from omnigen.model.robot import load, parse
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 ROBOT = load(ROBOT_FILE)

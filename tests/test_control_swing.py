@@ -1,7 +1,7 @@
 """The servos' swing (firmware/core/swing.h): the motors stay off after a switch between arc and
 crab steering, a large crab change or a reset until the servos had the time their swing needs,
 whatever comes between (stop, the stop byte, a new drive or crab). The rule is stated once in
-the C and once in its twin (omnigen.control.swing_ticks), checked bit for bit on the host, and
+the C and once in its twin (omnigen.twin.control.swing_ticks), checked bit for bit on the host, and
 the issue's sequences run on the compiled firmware in simavr."""
 from __future__ import annotations
 
@@ -12,8 +12,13 @@ from ctest import build_host, execute
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omnigen import board, control, harness, paths, protocol, schedule, sim, target
-from omnigen.robot import load
+from omnigen.gen import board
+from omnigen.twin import control
+from omnigen.run import harness, sim
+from omnigen.plan import paths, schedule
+from omnigen.link import protocol
+from omnigen import target
+from omnigen.model.robot import load
 
 ROBOT = load(DEFAULT_ROBOT)
 CFG = board.firmware_config(ROBOT)

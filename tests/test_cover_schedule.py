@@ -12,14 +12,17 @@ from conftest import assert_one_error_line, run_omnigen
 from ctest import build_host
 from ctest import run as run_c
 
-from omnigen import board, generate, schedule, sim, store, tables
-from omnigen import cover_schedule as CS
-from omnigen import drive_model as dm
-from omnigen import legs as L
-from omnigen import room as R
-from omnigen import sched as S
+from omnigen.gen import board, generate
+from omnigen.plan import schedule, tables
+from omnigen.run import sim
+from omnigen.twin import store
+from omnigen.plan import cover_schedule as CS
+from omnigen.model import drive_model as dm
+from omnigen.plan import legs as L
+from omnigen.plan import room as R
+from omnigen.twin import sched as S
 from omnigen.errors import UserError
-from omnigen.robot import load
+from omnigen.model.robot import load
 
 ROBOT = load("robots/zheng2013.toml")
 SLEW = dm.ServoModel.from_robot(ROBOT)

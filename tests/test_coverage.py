@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import shapely
 
-from omnigen import coverage as C
-from omnigen import drive_model as dm
-from omnigen import kinematics as k
-from omnigen import legs as L
-from omnigen import room as R
+from omnigen.plan import coverage as C
+from omnigen.model import drive_model as dm
+from omnigen.model import kinematics as k
+from omnigen.plan import legs as L
+from omnigen.plan import room as R
 from omnigen.errors import UserError
-from omnigen.robot import load
+from omnigen.model.robot import load
 
 ROBOT = load("robots/zheng2013.toml")
 FRAME_S = 0.02
@@ -277,7 +277,7 @@ ROOMS = "tests/rooms"
 
 
 def test_box_erosion_and_dilation_are_exact():
-    from omnigen import cspace
+    from omnigen.plan import cspace
     # an L: the centre of a 200 x 100 box keeps 100 / 50 mm from every wall
     ell = shapely.Polygon([(0, 0), (3000, 0), (3000, 1500), (1500, 1500), (1500, 3000), (0, 3000)])
     er = cspace.erode_box(ell, 100, 50)

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from omnigen import drive_model as dm
-from omnigen import kinematics as k
-from omnigen.robot import load
+from omnigen.model import drive_model as dm
+from omnigen.model import kinematics as k
+from omnigen.model.robot import load
 
 ROBOT = load("robots/zheng2013.toml")
 

@@ -16,23 +16,16 @@ import numpy as np
 import pytest
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 
-from omnigen import (
-    board,
-    generate,
-    harness,
-    identity,
-    kin,
-    kinematics,
-    protocol,
-    schedule,
-    settings,
-    store,
-    tables,
-    target,
-)
-from omnigen import robot as robot_mod
-from omnigen import sched as sched_mod
-from omnigen import toolchain as build
+from omnigen.gen import board, generate
+from omnigen.run import harness
+from omnigen.model import identity, kinematics
+from omnigen.twin import kin, settings, store
+from omnigen.link import protocol
+from omnigen.plan import schedule, tables
+from omnigen import target
+from omnigen.model import robot as robot_mod
+from omnigen.twin import sched as sched_mod
+from omnigen.run import toolchain as build
 
 F_CPU = 16_000_000
 CYCLES_PER_TICK = 8              # servo timer: prescaler 8, 0.5 µs
@@ -96,14 +89,14 @@ def fw(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fw_short(tmp_path_factory):
     """The default robot with a short schedule (a 150 mm line), to see a run end."""
-    from omnigen import paths
+    from omnigen.plan import paths
     return Firmware(tmp_path_factory.mktemp("fw_short"), DEFAULT_ROBOT, paths.line(150.0))
 
 
 @pytest.fixture(scope="module")
 def fw_hooks(tmp_path_factory):
     """The default robot built with the test hook `hang` (FW_TEST_HOOKS)."""
-    from omnigen import paths
+    from omnigen.plan import paths
     return Firmware(tmp_path_factory.mktemp("fw_hooks"), DEFAULT_ROBOT, paths.line(150.0),
                     extra_cflags=("-DFW_TEST_HOOKS",))
 

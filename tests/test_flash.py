@@ -50,7 +50,7 @@ def test_make_rebuilds_for_the_robot_asked_for_and_flashes_it(tmp_path, fake_avr
     assert record["robot"] == DEFAULT
     assert (build / "omnigen.elf").stat().st_mtime_ns > elf_time
     config = (build / "gen/config.h").read_text()
-    from omnigen.robot import load
+    from omnigen.model.robot import load
     assert load(ROOT / DEFAULT).sha256[:16] in config
     # once more: nothing to do, nothing rebuilt
     elf_time = (build / "omnigen.elf").stat().st_mtime_ns
@@ -108,7 +108,7 @@ def test_every_low_fuse_is_judged_against_the_crystal():
     """All 256 low fuses with the default high fuse: a 16 MHz crystal wants CKSEL 1010..1111 with
     a crystal's start-up (CKSEL0 1, SUT not 00), or an external clock (CKSEL 0000); nothing else.
     And without CKOPT no crystal passes at 16 MHz, while 8 MHz passes with CKSEL 111x."""
-    from omnigen import fuses
+    from omnigen.run import fuses
     for lfuse in range(256):
         cksel, sut = lfuse & 0x0F, (lfuse >> 4) & 3
         ok = cksel == 0 or (cksel >= 0b1010 and cksel & 1 and sut != 0)
@@ -169,8 +169,9 @@ def test_read_fuses_says_what_they_set(tmp_path):
 def test_flash_reads_the_robot_first_and_warns_of_settings_it_will_not_take(tmp_path, fake_avrdude):
     from test_link import harness_pty
 
-    from omnigen import paths, schedule, sim
-    from omnigen.robot import load
+    from omnigen.plan import paths, schedule
+    from omnigen.run import sim
+    from omnigen.model.robot import load
     exe, log = fake_avrdude
     paper = load(ROOT / DEFAULT)
     elf = sim.firmware_for(paper, schedule.schedule_for(paper, paths.line(150.0)), DEFAULT)

@@ -1,4 +1,4 @@
-"""`omnigen generate`'s cache (omnigen.gencache): a second run with the same inputs writes the
+"""`omnigen generate`'s cache (omnigen.gen.gencache): a second run with the same inputs writes the
 same bytes and prints the same lines as the run that computed them; any changed input (the
 robot file's content, a path option, a CSV's content, the generator's own sources) is another
 entry; a broken entry is recomputed. The path sampler's own Simpson rule equals scipy's."""
@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from conftest import DEFAULT_ROBOT, run_omnigen
 
-from omnigen import gencache, generate, paths
+from omnigen.gen import gencache, generate
+from omnigen.plan import paths
 
 
 @pytest.fixture
@@ -92,5 +93,5 @@ def test_simpson_equals_scipys():
 
 
 def _robot():
-    from omnigen.robot import load
+    from omnigen.model.robot import load
     return load(DEFAULT_ROBOT)

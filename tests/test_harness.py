@@ -16,7 +16,7 @@ from pathlib import Path
 import ctest
 import pytest
 
-from omnigen import harness
+from omnigen.run import harness
 
 pytestmark = pytest.mark.simavr
 

@@ -1,4 +1,4 @@
-"""omnigen.harness, the Python side of the simulator: script writing and trace parsing, against
+"""omnigen.run.harness, the Python side of the simulator: script writing and trace parsing, against
 the harness's own fixture firmware (whose outputs follow rules the harness tests document)."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from omnigen import harness
+from omnigen.run import harness
 
 pytestmark = pytest.mark.simavr
 

@@ -1,5 +1,5 @@
 """The harness's control channel (`omnigen-sim --control`, docs/harness.md#control-channel) and its
-Python client, omnigen.harness.Control, against the harness's fixture firmware: time moves only
+Python client, omnigen.run.harness.Control, against the harness's fixture firmware: time moves only
 inside `run`, inputs land at the cycle the client ran to, state/EEPROM/output read back, resets and
 power cuts as the firmware sees them, refused commands name what was wrong."""
 from __future__ import annotations
@@ -11,7 +11,7 @@ import time
 import pytest
 import serial
 
-from omnigen import harness
+from omnigen.run import harness
 
 pytestmark = pytest.mark.simavr
 

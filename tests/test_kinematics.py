@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omnigen import kinematics as k
-from omnigen.robot import load
+from omnigen.model import kinematics as k
+from omnigen.model.robot import load
 
 ROBOT = load("robots/zheng2013.toml")
 G = ROBOT.geometry
@@ -168,7 +168,7 @@ def test_swing_offset_is_what_the_forward_model_integrates():
     # Steer from straight to a 400 mm left turn with the wheels not driven: integrating the
     # forward model over the servo motion slides the chassis sideways by swing_offset_mm, with
     # no forward motion and no rotation (mirror symmetry), whatever the steering rate.
-    from omnigen import drive_model as dm
+    from omnigen.model import drive_model as dm
     kmax = 1 / k.radius_min_mm(ROBOT)
     for duration_s in (0.1, 1.0):
         t = np.linspace(0, duration_s, 2001)

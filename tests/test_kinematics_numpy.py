@@ -1,4 +1,4 @@
-"""The float model's fast paths compute what the slow ones compute: omnigen/_kinematics_numpy.py
+"""The float model's fast paths compute what the slow ones compute: omnigen/model/_kinematics_numpy.py
 is sympy's lambdify of the model's expressions, exactly; radius_min's vectorised scan finds the
 bracket the one-point-at-a-time scan found; importing the model does not import sympy. The
 tables' screened node search: tests/test_tables_search.py."""
@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from omnigen import kinematics
-from omnigen.robot import load
+from omnigen.model import kinematics
+from omnigen.model.robot import load
 
 OTHER = REPO / "tests" / "robots" / "other.toml"
 
 
 # ---- the float model's generated numpy code --------------------------------------------------------
 def test_generated_closed_form_is_lambdify_of_the_expressions():
-    text = (REPO / "omnigen" / "_kinematics_numpy.py").read_text()
+    text = (REPO / "omnigen" / "model" / "_kinematics_numpy.py").read_text()
     assert text == kinematics.numpy_source(), "regenerate: omnigen regen kinematics-numpy"
 
 
@@ -36,7 +36,7 @@ def test_generated_closed_form_gives_lambdify_s_numbers():
 
 
 def test_importing_the_model_does_not_import_sympy():
-    code = "import sys, omnigen.kinematics, omnigen.tables; print('sympy' in sys.modules)"
+    code = "import sys, omnigen.model.kinematics, omnigen.plan.tables; print('sympy' in sys.modules)"
     out = subprocess.run([".venv/bin/python", "-c", code], cwd=REPO, capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "False"

@@ -1,6 +1,6 @@
 """The firmware's line parser (firmware/core/line.c) on the host: every command, every error
 path, over-long lines, binary garbage, partial lines — exactly one reply per line, never a crash
-(built with AddressSanitizer and UBSan). Also: its reply codes equal omnigen.protocol's table,
+(built with AddressSanitizer and UBSan). Also: its reply codes equal omnigen.link.protocol's table,
 and docs/protocol.md's generated part is current."""
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omnigen import protocol
+from omnigen.link import protocol
 
 REPO, CORE = ctest.REPO, ctest.CORE
 

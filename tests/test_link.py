@@ -1,4 +1,4 @@
-"""The host link (omnigen/link.py, omnigen/commands/link.py) against the compiled firmware in
+"""The host link (omnigen/link/session.py, omnigen/commands/link.py) against the compiled firmware in
 simavr through a pseudo-terminal with pyserial — the code path of a real port — and the EEPROM
 schedule slots (firmware/store.c): upload then run drives what the uploaded schedule says; a
 corrupted chunk, a wrong version, a reset mid-upload (or at any moment of the save) leave the
@@ -21,9 +21,15 @@ import pytest
 import serial
 from conftest import REPO, assert_one_error_line, run_omnigen
 
-from omnigen import board, drive_model, harness, identity, link, paths, protocol, schedule, sim, store, target
-from omnigen import sched as S
-from omnigen.robot import load, parse
+from omnigen.gen import board
+from omnigen.model import drive_model, identity
+from omnigen.run import harness, sim
+from omnigen.link import session as link, protocol
+from omnigen.plan import paths, schedule
+from omnigen.twin import store
+from omnigen import target
+from omnigen.twin import sched as S
+from omnigen.model.robot import load, parse
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 ROBOT = load(ROBOT_FILE)

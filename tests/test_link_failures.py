@@ -1,4 +1,4 @@
-"""The host tools when the serial port fails under them (omnigen/link.py): a pseudo-terminal whose far
+"""The host tools when the serial port fails under them (omnigen/link/session.py): a pseudo-terminal whose far
 end vanishes mid-command (the simulated robot's harness killed, as a USB adapter pulled out) is one
 `error:` line and exit 2 for every link command, never a traceback; `omnigen stop` writes its stop
 byte before it waits for anything; `teleop` without a terminal is one error line."""
@@ -15,8 +15,10 @@ import pytest
 import serial
 from conftest import REPO, assert_one_error_line
 
-from omnigen import harness, paths, protocol, schedule, sim
-from omnigen.robot import load
+from omnigen.run import harness, sim
+from omnigen.plan import paths, schedule
+from omnigen.link import protocol
+from omnigen.model.robot import load
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 ROBOT = load(ROBOT_FILE)
@@ -92,7 +94,7 @@ def test_port_vanishing_mid_command_is_one_error_line(elf, tmp_path, argv, marke
 def test_termios_error_of_a_vanished_pty_is_a_link_error(elf):
     """pyserial's flush() is tcdrain(): on a pty whose master is gone it raises termios.error,
     which is no OSError: the link turns it into its one error too."""
-    from omnigen import link
+    from omnigen.link import session as link
     robot = Robot(elf)
     try:
         ln = link.Link(robot.port)
@@ -159,7 +161,7 @@ def test_upload_of_a_schedule_for_a_faster_robot_is_foreign_first(elf, tmp_path)
                                out / "schedule.bin"], cwd=REPO, capture_output=True, text=True, timeout=120,
                               env={**os.environ, "PYTHONPATH": str(REPO)})
         assert_one_error_line(proc, "planned for robot", "plan it with that robot's file")
-        from omnigen import link
+        from omnigen.link import session as link
         with link.Link(robot.port) as ln:
             st = ln.status()
         assert st["up"] == "idle" and st["upn"] == 0

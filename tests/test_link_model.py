@@ -1,5 +1,5 @@
 """A model-checked link: hypothesis drives the compiled firmware in simavr through the harness's
-control channel (omnigen.harness.Control) with random interleavings of lines (valid, invalid,
+control channel (omnigen.run.harness.Control) with random interleavings of lines (valid, invalid,
 partial, bursts of 1-40), stop bytes, cancel bytes, resets and power cuts at random cycles, `set`,
 uploads and runs, and after every step checks what the pins and the UART did against a small
 model of the link's contract (docs/protocol.md):
@@ -30,9 +30,12 @@ from hypothesis import HealthCheck, settings, strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
 from conftest import REPO
-from omnigen import drive_model, harness, link, paths, protocol, schedule, sim
-from omnigen import settings as S
-from omnigen.robot import load
+from omnigen.model import drive_model
+from omnigen.run import harness, sim
+from omnigen.link import session as link, protocol
+from omnigen.plan import paths, schedule
+from omnigen.twin import settings as S
+from omnigen.model.robot import load
 
 pytestmark = pytest.mark.simavr
 

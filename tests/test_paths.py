@@ -11,7 +11,7 @@ from conftest import assert_one_error_line, run_omnigen
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omnigen import paths
+from omnigen.plan import paths
 from omnigen.errors import ParamError, UserError
 
 

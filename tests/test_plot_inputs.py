@@ -7,7 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnigen import paths, planner, plotting, resources, robot as robot_mod, schedule as S
+from omnigen.plan import paths, planner, schedule as S
+from omnigen.gen import plotting
+from omnigen import resources
+from omnigen.model import robot as robot_mod
 
 from conftest import run_omnigen
 

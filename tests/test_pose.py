@@ -1,4 +1,4 @@
-"""The dead-reckoned pose (omnigen/pose.py) from status samples: exact on arcs at a steady
+"""The dead-reckoned pose (omnigen/link/pose.py) from status samples: exact on arcs at a steady
 speed, whatever the sampling; crabs translate without turning; a firmware reset keeps it."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import example, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from omnigen.pose import DeadReckoning, Pose
+from omnigen.link.pose import DeadReckoning, Pose
 
 
 def _status(t, v, radius_mm=math.inf, phi_cdeg=0):

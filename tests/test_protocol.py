@@ -7,8 +7,13 @@ import numpy as np
 import pytest
 from conftest import DEFAULT_ROBOT
 
-from omnigen import harness, latency, link, paths, protocol, sched, schedule, sim, tables, target
-from omnigen.robot import load
+from omnigen.run import harness, sim
+from omnigen.dev import latency
+from omnigen.link import session as link, protocol
+from omnigen.plan import paths, schedule, tables
+from omnigen.twin import sched
+from omnigen import target
+from omnigen.model.robot import load
 
 pytestmark = pytest.mark.simavr
 

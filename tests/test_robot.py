@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from conftest import assert_one_error_line, run_omnigen
 
 from omnigen.errors import UserError
-from omnigen.robot import bench_from_paper, load, paper_from_bench, parse
+from omnigen.model.robot import bench_from_paper, load, paper_from_bench, parse
 
 
 def test_default_robot_loads():

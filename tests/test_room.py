@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import shapely
 
-from omnigen import footprint as fp
-from omnigen import kinematics as k
-from omnigen import legs as L
-from omnigen import room as R
+from omnigen.model import footprint as fp
+from omnigen.model import kinematics as k
+from omnigen.plan import legs as L
+from omnigen.plan import room as R
 from omnigen.errors import UserError
-from omnigen.robot import load, parse
+from omnigen.model.robot import load, parse
 
 ROBOT = load("robots/zheng2013.toml")
 

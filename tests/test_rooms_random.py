@@ -14,10 +14,10 @@ import shapely
 from hypothesis import HealthCheck, Phase, event, given, note, settings
 from hypothesis import strategies as st
 
-from omnigen import coverage as C
-from omnigen import room as R
+from omnigen.plan import coverage as C
+from omnigen.plan import room as R
 from omnigen.errors import UserError
-from omnigen.robot import load
+from omnigen.model.robot import load
 
 ROBOT = load("robots/zheng2013.toml")
 EXAMPLES = int(os.environ.get("ROOMS_EXAMPLES", "0"))

@@ -11,7 +11,7 @@ from ctest import build_host, execute
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from omnigen import protocol
+from omnigen.link import protocol
 
 STOP, CANCEL = protocol.STOP_BYTE, protocol.CANCEL_BYTE
 

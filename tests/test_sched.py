@@ -1,4 +1,4 @@
-"""Schedule format 2 and its executor: omnigen/sched.py against firmware/core/sched.c, bit for bit
+"""Schedule format 2 and its executor: omnigen/twin/sched.py against firmware/core/sched.c, bit for bit
 (the host driver tests/c/sched_driver.c), on random images with every segment kind, direction
 and cusp, under every check budget and every amount of read-ahead."""
 from __future__ import annotations
@@ -10,9 +10,11 @@ import pytest
 from conftest import DEFAULT_ROBOT
 from ctest import build_host, run
 
-from omnigen import board, generate, kin, tables
-from omnigen import sched as S
-from omnigen.robot import load
+from omnigen.gen import board, generate
+from omnigen.twin import kin
+from omnigen.plan import tables
+from omnigen.twin import sched as S
+from omnigen.model.robot import load
 
 ROBOT = load(DEFAULT_ROBOT)
 

@@ -15,10 +15,13 @@ from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from omnigen import __version__, identity, kinematics, paths, planner, sched, store, target
-from omnigen import schedule as S
-from omnigen.codegen import write_files
-from omnigen.robot import load, parse
+from omnigen import __version__, target
+from omnigen.model import identity, kinematics
+from omnigen.plan import paths, planner
+from omnigen.twin import sched, store
+from omnigen.plan import schedule as S
+from omnigen.gen.codegen import write_files
+from omnigen.model.robot import load, parse
 
 
 @pytest.fixture(scope="module")
@@ -245,7 +248,7 @@ def test_a_looser_tolerance_buys_no_worse_fit(robot):
 def test_n_min_on_a_parabola_of_curvature_and_as_a_bound():
     from types import SimpleNamespace
 
-    from omnigen import fit
+    from omnigen.plan import fit
     s = np.arange(0, 2001, 1.0)
     c = 2e-9                                    # kappa'' (1/mm^3)
     k = 1e-3 + c * (s - 1000) ** 2 / 2
@@ -287,8 +290,8 @@ def test_a_replay_that_stays_beyond_the_tolerance_is_a_bug(robot, monkeypatch):
 def test_the_fit_drives_ticks_as_the_executor_does(robot):
     """Given a replay's ticks, the fitter's pose at the end of each segment's last tick is the
     replay's (every segment at one speed, so the tick grid does not depend on the segments)."""
-    from omnigen import fit as F
-    from omnigen.tables import tables_for
+    from omnigen.plan import fit as F
+    from omnigen.plan.tables import tables_for
     table = tables_for(robot)
     path = paths.figure8(1000)
     pl = S.make_plan(path, robot, "track", robot.drive.max_speed_mm_s, unit_mm=S.GRID_MM)

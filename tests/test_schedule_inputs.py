@@ -24,9 +24,11 @@ from ctest import build_host, run
 from hypothesis import HealthCheck, assume, event, example, given, seed, settings
 from hypothesis import strategies as st
 
-from omnigen import cli, generate, tables
+from omnigen import cli
+from omnigen.gen import generate
+from omnigen.plan import tables
 from omnigen.resources import default_robot
-from omnigen.robot import load
+from omnigen.model.robot import load
 from strategies import path_args, robots
 from test_sched import python_ticks        # the executor twin's tick trace, as the C prints it
 
@@ -210,7 +212,7 @@ def test_the_strategies_reach_the_schema():
     """Robots drawn load often enough, and the ones drawn anywhere reach far into a wide key's
     range (both ends)."""
     from omnigen.errors import UserError
-    from omnigen.robot import parse
+    from omnigen.model.robot import parse
     from strategies import robot_tables, robot_text
 
     def draw(strategy, n):

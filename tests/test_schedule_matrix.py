@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from omnigen import drive_model, sim
-from omnigen.robot import load
+from omnigen.model import drive_model
+from omnigen.run import sim
+from omnigen.model.robot import load
 
 _spec = importlib.util.spec_from_file_location("schedule_matrix", REPO / "tools" / "schedule_matrix.py")
 M = importlib.util.module_from_spec(_spec)
@@ -76,7 +77,7 @@ def test_matrix_figure8_within_twice_its_circle(robot_name, csvs):
 
 @pytest.mark.matrix
 def test_figure8_600_within_twice_the_circle_600():
-    from omnigen import paths, schedule
+    from omnigen.plan import paths, schedule
     robot = load(REPO / "robots" / "zheng2013.toml")
     eight = schedule.schedule_for(robot, paths.figure8(600))
     circle = schedule.schedule_for(robot, paths.circle(600))

@@ -7,9 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnigen import paths, robot as robot_mod, schedule as S
-from omnigen.fit import COARSE_DKAPPA_MAX, fit
-from omnigen.tables import tables_for
+from omnigen.plan import paths, schedule as S
+from omnigen.model import robot as robot_mod
+from omnigen.plan.fit import COARSE_DKAPPA_MAX, fit
+from omnigen.plan.tables import tables_for
 
 HERE = Path(__file__).parent
 MY300 = HERE / "robots" / "my300.toml"

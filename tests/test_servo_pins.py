@@ -10,11 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from omnigen import cover_schedule as CS
-from omnigen import drive_model as dm
-from omnigen import legs as L
-from omnigen import sim, tables
-from omnigen.robot import load
+from omnigen.plan import cover_schedule as CS
+from omnigen.model import drive_model as dm
+from omnigen.plan import legs as L
+from omnigen.run import sim
+from omnigen.plan import tables
+from omnigen.model.robot import load
 
 pytestmark = pytest.mark.simavr
 

@@ -1,4 +1,4 @@
-"""The settings (firmware/settings.c, omnigen.settings; docs/bringup.md): `set`, `get` and
+"""The settings (firmware/settings.c, omnigen.twin.settings; docs/bringup.md): `set`, `get` and
 `defaults` over the line, applied at once (the servo pulses, the motor duty and directions, the
 drive limits, the IR polarity as the pins show them in simavr), kept in EEPROM across resets, a
 reset in the middle of a write leaving the old set or the new one, deferred while a stored
@@ -10,9 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnigen import generate, harness, kin, protocol, settings, store, tables, toolchain
-from omnigen import robot as robot_mod
-from omnigen.chassis import MODULES
+from omnigen.gen import generate
+from omnigen.run import harness, toolchain
+from omnigen.twin import kin, settings, store
+from omnigen.link import protocol
+from omnigen.plan import tables
+from omnigen.model import robot as robot_mod
+from omnigen.model.chassis import MODULES
 
 REPO = Path(__file__).resolve().parents[1]
 ROBOT = robot_mod.load(REPO / "robots" / "zheng2013.toml")
@@ -198,7 +202,7 @@ def test_ir_polarity_and_clear_time(fw):
 def test_a_change_during_a_stored_run_waits_for_its_end(fw, tmp_path):
     """A stored schedule's run reads the EEPROM: the new value applies at once, its write waits
     until the run is over (`stg=wr` meanwhile)."""
-    from omnigen import paths, schedule
+    from omnigen.plan import paths, schedule
     sched = schedule.schedule_for(ROBOT, paths.line(120.0))
     ee = tmp_path / "ee.bin"
     ee.write_bytes(store.eeprom_image(sched.image, start=0, copy=0, seq=1))

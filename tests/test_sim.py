@@ -13,8 +13,10 @@ import pytest
 import serial
 from conftest import assert_one_error_line, run_omnigen
 
-from omnigen import drive_model, harness, kinematics, paths, schedule, sim, tables
-from omnigen.robot import load
+from omnigen.model import drive_model, kinematics
+from omnigen.run import harness, sim
+from omnigen.plan import paths, schedule, tables
+from omnigen.model.robot import load
 
 pytestmark = pytest.mark.simavr
 

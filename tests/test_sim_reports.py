@@ -25,7 +25,7 @@ def test_an_aborted_run_is_not_completed(tmp_path):
 
 
 def test_the_servo_deadband_holds_a_servo_until_a_command_leaves_it():
-    from omnigen import drive_model as dm
+    from omnigen.model import drive_model as dm
     t = np.arange(0, 1.0, 0.02)
     cmd = np.tile(np.linspace(0.0, 1.0, len(t)), (4, 1))         # a slow ramp, 0.02° a frame
     model = dm.ServoModel(float("inf"), 0.0, deadband_deg=0.25)
@@ -52,8 +52,9 @@ def test_sim_reports_the_deadbands_open_loop_residual(tmp_path):
 def test_the_pulse_comparison_uses_the_eeproms_trims(tmp_path):
     """A run with trims set in the EEPROM (as `omnigen config` leaves them): the pulses are
     compared with the trims in force, not the robot file's."""
-    from omnigen import resources, settings, store
-    from omnigen.robot import load
+    from omnigen import resources
+    from omnigen.twin import settings, store
+    from omnigen.model.robot import load
     robot = load(resources.default_robot())
     specs = settings.specs(robot)
     values = [sp.default for sp in specs]

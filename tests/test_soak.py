@@ -18,9 +18,12 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from omnigen import board, harness, link, protocol, schedule, sim
-from omnigen import sched as S
-from omnigen.robot import load
+from omnigen.gen import board
+from omnigen.run import harness, sim
+from omnigen.link import session as link, protocol
+from omnigen.plan import schedule
+from omnigen.twin import sched as S
+from omnigen.model.robot import load
 
 pytestmark = pytest.mark.simavr
 

@@ -1,4 +1,4 @@
-"""Fixed-point tables (omnigen.tables, firmware/core/kin.c): the C against the Python model on
+"""Fixed-point tables (omnigen.plan.tables, firmware/core/kin.c): the C against the Python model on
 every input, both against the float model, the CLI, the AVR build, simavr, and the wheel."""
 from __future__ import annotations
 
@@ -16,10 +16,12 @@ import numpy as np
 import pytest
 from conftest import REPO, assert_one_error_line, run_omnigen
 
-from omnigen import kin, kinematics, tables
-from omnigen.codegen import write_files
-from omnigen.kinematics import MODULES
-from omnigen.robot import load, parse
+from omnigen.twin import kin
+from omnigen.model import kinematics
+from omnigen.plan import tables
+from omnigen.gen.codegen import write_files
+from omnigen.model.kinematics import MODULES
+from omnigen.model.robot import load, parse
 
 CORE = REPO / "firmware" / "core"
 OTHER = REPO / "tests" / "robots" / "other.toml"

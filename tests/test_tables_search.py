@@ -1,4 +1,4 @@
-"""The tables' screened node search (omnigen.tables): it chooses what measuring every candidate
+"""The tables' screened node search (omnigen.plan.tables): it chooses what measuring every candidate
 chooses, its screen is a lower bound of the full measurement, and when no table meets the bound
 the error names the best full measurement."""
 from __future__ import annotations
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from omnigen import tables
-from omnigen.robot import load
+from omnigen.plan import tables
+from omnigen.model.robot import load
 
 OTHER = REPO / "tests" / "robots" / "other.toml"
 

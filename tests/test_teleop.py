@@ -13,9 +13,12 @@ from conftest import REPO, run_omnigen
 from test_link import harness_pty
 from tmux import Terminal
 
-from omnigen import calibration, link, paths, schedule, sim, tables
+from omnigen.model import calibration
+from omnigen.link import session as link
+from omnigen.plan import paths, schedule, tables
+from omnigen.run import sim
 from omnigen.commands.teleop import crab_ladder, radius_ladder
-from omnigen.robot import load
+from omnigen.model.robot import load
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 ROBOT = load(ROBOT_FILE)

@@ -1,4 +1,4 @@
-"""The true robot (omnigen/true_robot.py): its file, the drive model applying it, the battery on
+"""The true robot (omnigen/model/true_robot.py): its file, the drive model applying it, the battery on
 the ADC, and omnigen sim with --true-robot and --eeprom."""
 from __future__ import annotations
 
@@ -14,10 +14,14 @@ import pytest
 import serial
 from conftest import REPO, assert_one_error_line, run_omnigen
 
-from omnigen import drive_model, harness, kinematics, paths, protocol, schedule, sim, store, true_robot
-from omnigen.chassis import MODULES
+from omnigen.model import drive_model, kinematics, true_robot
+from omnigen.run import harness, sim
+from omnigen.plan import paths, schedule
+from omnigen.link import protocol
+from omnigen.twin import store
+from omnigen.model.chassis import MODULES
 from omnigen.errors import UserError
-from omnigen.robot import load, parse
+from omnigen.model.robot import load, parse
 
 ROBOT = load("robots/zheng2013.toml")
 ROBOT_TEXT = (REPO / "robots" / "zheng2013.toml").read_text()

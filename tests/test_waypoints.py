@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnigen import paths, resources, robot as robot_mod, schedule as S
+from omnigen.plan import paths, schedule as S
+from omnigen import resources
+from omnigen.model import robot as robot_mod
 
 from conftest import assert_one_error_line, run_omnigen
 

@@ -1,7 +1,7 @@
 """Calibration, measured: the paper's spiral on a simulated robot that is not calibrated, before
 and after `omnigen calibrate` calibrated it, and with its battery sagging.
 
-The true robot (omnigen.true_robot) has servo horns off by +3/-2/+4/-1 degrees and motor sides
+The true robot (omnigen.model.true_robot) has servo horns off by +3/-2/+4/-1 degrees and motor sides
 at 0.94/1.03 of the model's speed. A script calibrates it as a person would, against the
 compiled firmware on a pty (the harness, paced to real time, with an EEPROM file and a trace of
 the pins): it reads each wheel's angle at straight ahead from the simulator (the drive model of
@@ -36,9 +36,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from omnigen import doc_sections, drive_model, harness, kinematics, plotting, schedule, sim, true_robot  # noqa: E402
-from omnigen.chassis import MODULES  # noqa: E402
-from omnigen.robot import load, parse  # noqa: E402
+from omnigen.gen import doc_sections, plotting  # noqa: E402
+from omnigen.model import drive_model, kinematics, true_robot
+from omnigen.run import harness, sim
+from omnigen.plan import schedule
+from omnigen.model.chassis import MODULES  # noqa: E402
+from omnigen.model.robot import load, parse  # noqa: E402
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 OFFSETS_DEG = {"FL": 3.0, "FR": -2.0, "RL": 4.0, "RR": -1.0}

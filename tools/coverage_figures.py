@@ -1,8 +1,8 @@
 """docs/coverage.md's measured tables and docs/figures/coverage_*.png, regenerated.
 
 Every strategy on the two rooms the project measures itself on — an empty 3 m x 2 m room and a
-4 m x 3 m room with a 0.8 m x 0.6 m table away from the walls — planned (omnigen.coverage),
-made a schedule (omnigen.cover_schedule) and driven by the compiled firmware in simavr with the
+4 m x 3 m room with a 0.8 m x 0.6 m table away from the walls — planned (omnigen.plan.coverage),
+made a schedule (omnigen.plan.cover_schedule) and driven by the compiled firmware in simavr with the
 robot file's servo model; and a crab lane change. The tables go between the markers in
 docs/coverage.md (never edited by hand). Run by `make figures`:
 
@@ -23,14 +23,18 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from omnigen import cover_schedule as CS
-from omnigen import coverage as C
-from omnigen import drive_model as dm
-from omnigen import legs as L
-from omnigen import plotting, progress, sim, store, tables, toolchain
-from omnigen import room as R
+from omnigen.plan import cover_schedule as CS
+from omnigen.plan import coverage as C
+from omnigen.model import drive_model as dm
+from omnigen.plan import legs as L
+from omnigen.gen import plotting
+from omnigen import progress
+from omnigen.run import sim, toolchain
+from omnigen.twin import store
+from omnigen.plan import tables
+from omnigen.plan import room as R
 from omnigen.errors import UserError
-from omnigen.robot import load
+from omnigen.model.robot import load
 
 ROOMS = {
     "empty": R.rectangle(3000, 2000, name="3 m x 2 m, empty"),

@@ -85,7 +85,7 @@ def diff_head(golden: str, name: str, want: bytes, got: bytes, lines: int = 40) 
 
 
 def main() -> int:
-    from omnigen.codegen import write_files  # all files of a directory or none
+    from omnigen.gen.codegen import write_files  # all files of a directory or none
     for name, robot in GOLDEN.items():
         with tempfile.TemporaryDirectory(prefix="omnigen-golden-") as tmp:
             files = generate(robot, Path(tmp))

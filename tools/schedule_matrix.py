@@ -81,10 +81,11 @@ class Row:
 
 def measure(robot_name: str, kind: str, csvs: dict[str, str], sim: bool = True) -> tuple[Row, object]:
     """One case through the library the commands call: (Row, the Schedule)."""
-    from omnigen import cli, drive_model
-    from omnigen import sim as sim_mod
+    from omnigen import cli
+    from omnigen.model import drive_model
+    from omnigen.run import sim as sim_mod
     from omnigen.commands.schedule import schedule_from_args
-    from omnigen.robot import load
+    from omnigen.model.robot import load
 
     t0 = time.perf_counter()
     robot = load(REPO / ROBOTS[robot_name])

@@ -7,7 +7,7 @@
 
 #include "kin.h"
 
-/* The on-MCU float baseline (generated float_kin.c, omnigen/baseline.py): same contract as
+/* The on-MCU float baseline (generated float_kin.c, omnigen/dev/baseline.py): same contract as
  * kin_lookup, computed with avr-libc float math from the float model's expressions. */
 void float_kin_lookup(int32_t kappa_q32, kin_cmd_t *out);
 

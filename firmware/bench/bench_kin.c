@@ -2,7 +2,7 @@
  * curvatures between edges of the tick probe pin, which the simulator harness stamps with the
  * exact cycle of the instruction that wrote it.
  *
- * Sequence of probe pulses (omnigen/bench.py parses it in this order):
+ * Sequence of probe pulses (omnigen/dev/bench.py parses it in this order):
  *   BENCH_CALIBRATIONS empty windows (probe set, probe cleared: the instrumentation alone),
  *   BENCH_CALIBRATIONS windows around an empty call (the call and return alone),
  *   then per input: one window around kin_lookup, one around float_kin_lookup,
@@ -28,7 +28,7 @@
 #include "tables.h"
 
 #if !defined(BENCH_INPUTS_FORMAT) || BENCH_INPUTS_FORMAT != 1
-#error Regenerate bench_inputs.h with this omnigen (python -m omnigen.bench): bench_kin.c reads format 1
+#error Regenerate bench_inputs.h with this omnigen (python -m omnigen.dev.bench): bench_kin.c reads format 1
 #endif
 #if BENCH_INPUTS_KAPPA_MAX_Q32 != KIN_KAPPA_MAX_Q32
 #error Regenerate bench_inputs.h: it was chosen for other tables (KIN_KAPPA_MAX_Q32 differs)
@@ -43,7 +43,7 @@
 
 /* One function per window, never inlined or specialised: the arguments arrive in the registers
  * the callee takes them in, so a window holds the probe writes and the call, nothing else
- * (omnigen/bench.py checks the disassembly). */
+ * (omnigen/dev/bench.py checks the disassembly). */
 #define WINDOW __attribute__((noinline, noclone))
 
 static WINDOW void window_empty(void)

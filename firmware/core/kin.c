@@ -1,6 +1,6 @@
 /* Curvature -> servo OCRs and wheel speed ratios by linear interpolation in the generated
  * tables (tables.h/.c from `omnigen tables`). Integer only, no division, no 32x32 multiply;
- * omnigen/tables.py holds the bit-exact Python model, and the tests compare it with the C below
+ * omnigen/plan/tables.py holds the bit-exact Python model, and the tests compare it with the C below
  * on every input (host) and with the AVR assembly on a sweep under simavr. Format: docs/tables.md.
  *
  * The arithmetic, per column c of the node row i = u >> (16 + KIN_POS_SHIFT) (value a, step d):
@@ -277,7 +277,7 @@ void kin_lookup_fast(int32_t kappa_q32, kin_cmd_t *out)
         : "r0", "r18", "r19", "r26", "r27", "r28", "r29", "r30", "r31", "memory");
 }
 
-#else /* the host: the portable C is the lookup (the tests run it on every input against omnigen.kin) */
+#else /* the host: the portable C is the lookup (the tests run it on every input against omnigen.twin.kin) */
 
 void kin_lookup_fast(int32_t kappa_q32, kin_cmd_t *out)
 {

@@ -1,6 +1,6 @@
 /* Curvature -> servo commands and wheel speed ratios, from the generated tables.
  * Hardware-free: integer only, no division, builds on the host (tests compare it bit for bit
- * with omnigen.tables' Python model). Formats: docs/fixedpoint.md, docs/tables.md. */
+ * with omnigen.plan.tables' Python model). Formats: docs/fixedpoint.md, docs/tables.md. */
 #ifndef CORE_KIN_H
 #define CORE_KIN_H
 

@@ -1,7 +1,7 @@
 /* Line protocol parser: bytes -> lines -> one parsed command or one reply code per line.
  * Hardware-free (no <avr/...>), builds on the host where tests/test_line.py drives it with
  * every command, every error path and random garbage. The reply-code numbers are the table in
- * omnigen/protocol.py (docs/protocol.md); the test checks that both say the same. */
+ * omnigen/link/protocol.py (docs/protocol.md); the test checks that both say the same. */
 #ifndef CORE_LINE_H
 #define CORE_LINE_H
 
@@ -13,7 +13,7 @@ enum { LINE_MAX_CHARS = 64 }; /* longer lines (terminator excluded) are rejected
  * (core/rx.h), so connecting never stops a run. */
 enum { LINE_CANCEL_BYTE = 0x18 };
 
-/* Reply codes: 0 = ok, else error:N. The tens digit is the kind (omnigen/protocol.py). */
+/* Reply codes: 0 = ok, else error:N. The tens digit is the kind (omnigen/link/protocol.py). */
 typedef enum {
     LINE_OK = 0,
     /* line: malformed, nothing executed */

@@ -2,7 +2,7 @@
  * identity and limits, and the executor that steps a run through it tick by tick.
  * Hardware-free (bytes come through a read function: PROGMEM or an EEPROM slot), integer only,
  * no division in the tick. Format and semantics: docs/schedule.md. The Python twin is
- * omnigen/sched.py, bit-exact with this code. */
+ * omnigen/twin/sched.py, bit-exact with this code. */
 #ifndef CORE_SCHED_H
 #define CORE_SCHED_H
 

@@ -1,7 +1,7 @@
 /* The servos' swing: how long the motors stay off after the servo targets change, so no wheel
  * is driven while its servo still turns it (a wheel swinging as it rolls slips and scrubs).
  * One rule, hardware-free so the host checks it bit for bit against its Python twin
- * (omnigen.control.swing_ticks):
+ * (omnigen.twin.control.swing_ticks):
  *   - a switch between arc and crab steering (or a reset: the servos' start is unknown): the
  *     whole range, the ticks a `run` settles at its start (dead time + 2·max_deg / slew);
  *   - a crab angle change beyond what the servos turn in one tick: the dead time plus the

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ..chassis import MODULES
+from ..model.chassis import MODULES
 from ..errors import UserError
 from .args import add_robot_arg, finite_float, load_robot, options_for, print_json, radius_arg
 
@@ -27,7 +27,8 @@ def crab_report(robot, phi_deg: float) -> dict:
     """One crab heading: each module's servo angle and pulse (every wheel at phi, one speed), and
     the yaw the swing into it from straight ahead gives the chassis (the offset modules' contact
     points swing about their servo axes), which the swing back to straight ahead returns."""
-    from .. import kinematics, legs      # numpy: the command's, not the parser's
+    from ..model import kinematics      # numpy: the command's, not the parser's
+    from ..plan import legs
     servo = kinematics.crab_servo_deg(robot.geometry, [phi_deg])[:, 0]
     straight = kinematics.straight_servo_by_module_deg(robot.geometry)
     yaw = legs.swing(robot, straight, servo).theta_rad[-1]
@@ -45,8 +46,8 @@ def check_crab(robot, phi_deg: float, crab_range_deg: float) -> None:
 
 
 def angles_report(robot, radii_mm, crabs_deg=()) -> dict:
-    from .. import kinematics
-    from ..robot import GEOMETRY_FORMS, bench_geometry
+    from ..model import kinematics
+    from ..model.robot import GEOMETRY_FORMS, bench_geometry
     crab_range = kinematics.crab_range_deg(robot)
     for phi in crabs_deg:
         check_crab(robot, phi, crab_range)
@@ -110,7 +111,7 @@ def run(args) -> int:
     for form, keys in report["geometry"].items():
         print(f"  geometry, {form} form: " + ", ".join(f"{k} {v:.6g}" for k, v in keys.items())
               + (" (between the steering axes)" if form == "bench" else ""))
-    from .. import kinematics
+    from ..model import kinematics
     print(f"  radius_min set by {kinematics.radius_min_cause(robot)}")
     shown = [(res, _radius_title(res["radius_mm"])) for res in report["results"]]
     shown += [(res, f"crab {res['crab_deg']:+g}° (the swing into it yaws the chassis {res['swing_yaw_deg']:+.2f}°; "

@@ -51,7 +51,7 @@ def add_robot_arg(p: argparse.ArgumentParser) -> None:
 
 
 def load_robot(args):
-    from ..robot import load       # numpy's import with it: only for the commands that read a robot
+    from ..model.robot import load       # numpy's import with it: only for the commands that read a robot
     return load(args.robot or default_robot())
 
 
@@ -160,7 +160,7 @@ def write_outputs(args, outputs) -> list[Path]:
             targets[directory / name] = content
             owner[directory / name] = owner[directory] = dest
     try:
-        from ..codegen import write_targets
+        from ..gen.codegen import write_targets
         return write_targets(targets, make_dirs=tuple(make_dirs))
     except ParamError as e:
         failed = Path(e.value) if e.value is not None else None

@@ -1,5 +1,5 @@
 """`omnigen build`: generate the robot's headers and compile the firmware ELF, from an installed
-package (no clone, no make), with the flags of omnigen.toolchain (which firmware/firmware.mk
+package (no clone, no make), with the flags of omnigen.run.toolchain (which firmware/firmware.mk
 uses too).
 
     omnigen build [--robot FILE] [--out DIR]
@@ -13,8 +13,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .. import toolchain
-from ..generate import generated_files, inputs_record, source_name_for, write_generated
+from ..run import toolchain
+from ..gen.generate import generated_files, inputs_record, source_name_for, write_generated
 from .args import add_robot_arg, check_out_dir, load_robot, options_for
 
 

@@ -8,7 +8,7 @@
 
 The servos hold straight ahead (`drive inf 0`, then idle) while a trim moves its pulse at once.
 The motor runs refuse to start unless each fits the free distance stated (`--free-mm`); any
-exit during a run stops the robot. The maths: omnigen.calibration.
+exit during a run stops the robot. The maths: omnigen.model.calibration.
 """
 from __future__ import annotations
 
@@ -20,11 +20,11 @@ import signal
 import time
 from dataclasses import dataclass
 
-from .. import settings
-from ..chassis import MODULES
+from ..twin import settings
+from ..model.chassis import MODULES
 from ..errors import ParamError, UserError
 from ..generator_defaults import FULL_TURN_DEG, TURN_MAX_DEG, TURN_MIN_DEG
-from ..link import LinkError
+from ..link.session import LinkError
 from ..progress import bar as progress_bar
 from .args import finite_float, print_json
 from .config import Robot, apply, change_lines, connect, robot_file
@@ -175,7 +175,8 @@ class Trims:
         return self.rb.spec(f"modules.{m}.trim_us")
 
     def pulse_us(self, m: str) -> float:
-        from .. import kin, tables
+        from ..twin import kin
+        from ..plan import tables
         mods = kin.kin_modules(self.table, dict(self.q8), dict(self.reversed))
         ocr, _ = kin.kin_lookup(self.table, [0], mods)
         return (int(ocr[MODULES.index(m), 0]) + 1) * tables.TICK_US
@@ -188,7 +189,7 @@ class Trims:
         whole PWM ticks; the angle measured therefore holds the output's rounding of the
         straight-ahead pulse the trim means (exact to 1/256 tick), which is taken out, so that
         the trim set is the horn's offset itself, finer than a tick."""
-        from .. import kinematics
+        from ..model import kinematics
         robot = self.rb.robot
         i = MODULES.index(m)
         sign = -1.0 if self.reversed[m] else 1.0
@@ -272,7 +273,7 @@ def measured_changes(rb, trims: Trims, measured, texts) -> list[tuple[str, setti
 
 
 def cmd_servos(args) -> int:
-    from .. import tables
+    from ..plan import tables
     robot, path = robot_file(args)
     if args.set and args.measured_deg:
         raise UserError(f"--measured-deg: not with --set (got --set {args.set[0]}; expected one of the two)")
@@ -371,7 +372,7 @@ class ServoUI:
                 return chr(ch).lower()
 
     def jog(self, m: str, delta_us: float) -> None:
-        from .. import tables
+        from ..plan import tables
         sp = self.trims.spec(m)
         want = self.trims.q8[m] + tables.trim_q8(delta_us)
         self.trims.set(m, want)
@@ -505,7 +506,8 @@ def _check_options(args) -> None:
 def plan_runs(rb, table, args) -> MotorSetup:
     """The three runs for these options and the robot's settings, checked against its limits
     and (when driving) the free distance stated — before anything moves."""
-    from .. import board, calibration
+    from ..gen import board
+    from ..model import calibration
     robot = rb.robot
     max_speed = rb.get("drive.max_speed_mm_s")
     accel = rb.get("drive.accel_mm_s2")
@@ -539,7 +541,7 @@ def plan_runs(rb, table, args) -> MotorSetup:
 
 
 def check_room(setup: MotorSetup, free_mm: float, names) -> None:
-    from .. import calibration
+    from ..model import calibration
     for name in names:
         run = setup.runs[name]
         if run.space_mm > free_mm:
@@ -563,7 +565,7 @@ RUN_MARGIN_S = 10.0          # --max-run-s default: 2 x the planned run + this (
 
 def run_limit_s(run: PlannedRun, max_run_s: float | None = None) -> float:
     """The wall-clock limit of one run (--max-run-s, else twice its planned time plus a margin)."""
-    from .. import calibration
+    from ..model import calibration
     if max_run_s is not None:
         if not (math.isfinite(max_run_s) and max_run_s > 0):
             raise UserError(f"--max-run-s: not positive (got {max_run_s:g}; expected seconds, e.g. 60)")
@@ -579,7 +581,7 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
     anything rolls (the servos hold meanwhile): the person marks the start there, since
     steering an offset module slides the chassis sideways (10 mm at R = 500 mm for the paper
     robot), and a circle ends with the wheels as steered, so the slide is in neither mark."""
-    from .. import calibration
+    from ..model import calibration
     link = setup.rb.link
     step, a = calibration.step_q16(run.speed_mm_s), calibration.accel_q16(setup.accel_mm_s2)
     speeds = calibration.run_speeds(step, a, run.drive_ticks)
@@ -669,7 +671,7 @@ def solve_gains(setup: MotorSetup, measured, commanded, source: str) -> tuple[ca
     """The side factors and the new gains (by setting key, firmware units) from the three
     measures (as the prompts ask them) and commanded distances; `source` names the measures in
     errors (--measured-mm, or the answers)."""
-    from .. import calibration
+    from ..model import calibration
     r = setup.radius_mm
     arcs = [measured[0]]
     for name, radius, m in (("left", r, measured[1]), ("right", -r, measured[2])):
@@ -707,7 +709,7 @@ def _result_lines(setup, sol, gains, commanded, measured) -> list[str]:
 
 
 def cmd_motors(args) -> int:
-    from .. import tables
+    from ..plan import tables
     _check_options(args)
     measured = _three(args.measured_mm, "--measured-mm") if args.measured_mm else None
     given_cmd = _three(args.commanded_mm, "--commanded-mm") if args.commanded_mm else None

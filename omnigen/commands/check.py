@@ -17,8 +17,8 @@ import termios
 import time
 import tty
 
-from .. import settings
-from ..chassis import BY_NAME, MODULES
+from ..twin import settings
+from ..model.chassis import BY_NAME, MODULES
 from ..errors import UserError
 from .calibrate import MODULE_NAMES, hold_straight, run_stopping, safe_stop
 from .config import apply, connect, robot_file
@@ -163,7 +163,7 @@ class Check:
         self.link.wait_settings_stored()
 
     def directions(self) -> None:
-        from .. import kinematics
+        from ..model import kinematics
         phi = min(CRAB_DEG, 0.6 * kinematics.crab_range_deg(self.robot))
         self.say(f"\nServo directions: every wheel turns {phi:.0f}° counter-clockwise (seen from above): each "
                  "should point to the front-left.")

@@ -8,7 +8,7 @@
     omnigen config --port P --load FILE.toml                 a backup back into the robot
     omnigen config --port P --diff [FILE]                    what differs from the robot file or a backup
 
-The ids, ranges and conversions are omnigen.settings' for the robot file (`--robot`, default the
+The ids, ranges and conversions are omnigen.twin.settings' for the robot file (`--robot`, default the
 paper robot's), which must describe the firmware the robot runs. Every KEY=VALUE is checked before
 anything is sent: one bad one changes nothing. The other bring-up commands (calibrate, check,
 teleop) open the robot through `connect` here.
@@ -19,13 +19,14 @@ import difflib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .. import identity, settings  # robot_edit (tomlkit): imported where it edits or reads keys
-from ..codegen import write_targets
+from ..model import identity  # robot_edit (tomlkit): imported where it edits or reads keys
+from ..twin import settings
+from ..gen.codegen import write_targets
 from ..errors import ParamError, UserError
-from ..link import Link, LinkError, check_identity
-from ..protocol import DEFAULT_BAUD
+from ..link.session import Link, LinkError, check_identity
+from ..link.protocol import DEFAULT_BAUD
 from ..resources import default_robot
-from ..robot import load
+from ..model.robot import load
 from .args import check_out_file, print_json
 from .link import _port_args
 
@@ -123,7 +124,7 @@ def connect(args, robot=None, path: str | None = None, specs=None) -> Robot:
 def parse_assignment(text: str, specs) -> tuple[settings.Spec, int]:
     """`KEY=VALUE` -> (its spec, the firmware value), checked against the firmware's range; a
     key that is not a setting says why (fixed at build, or unknown with the closest setting)."""
-    from .. import robot_edit
+    from ..model import robot_edit
     key, eq, value = text.partition("=")
     key = key.strip()
     if not eq or not key:
@@ -215,7 +216,7 @@ DUMP_TABLE = "omnigen_settings"
 
 def dump_text(rb: Robot, values: dict[int, int]) -> str:
     """The backup: a TOML file keyed by setting name, with the settings format and whose robot."""
-    from .. import robot_edit
+    from ..model import robot_edit
     v = rb.link.version
     lines = [f"# omnigen config --dump: the settings of robot {v['robot']} on {rb.link.port_name}; restore them "
              "with omnigen config --load FILE", f"[{DUMP_TABLE}]",
@@ -357,7 +358,7 @@ def _listing(rb: Robot, values: dict[int, int], st: dict) -> list[str]:
 
 
 def _json(rb: Robot, values: dict[int, int], st: dict) -> dict:
-    from .. import robot_edit
+    from ..model import robot_edit
     rows = []
     for spec in rb.specs:
         if not spec.available:
@@ -371,7 +372,7 @@ def _json(rb: Robot, values: dict[int, int], st: dict) -> dict:
 
 
 def cmd_config(args) -> int:
-    from .. import robot_edit
+    from ..model import robot_edit
     robot, path = robot_file(args)
     # Input to check against the ranges is checked before the port opens (nothing is sent before
     # all of it is good); with none, the ranges are worked out once the port is open.

@@ -17,10 +17,10 @@ from .args import add_robot_arg
 
 REGEN = {
     # (default path, the module (full name) and function that write it): imported when run, the parser loads none
-    "protocol-docs": ("docs/protocol.md", "omnigen.protocol", "write_docs"),
-    "robot-docs": ("docs/robot.md", "omnigen.robot_doc", "write_docs"),
-    "bringup-docs": ("docs/bringup.md", "omnigen.bringup_doc", "write_docs"),
-    "kinematics-numpy": ("omnigen/_kinematics_numpy.py", "omnigen.kinematics", "write_numpy_source"),
+    "protocol-docs": ("docs/protocol.md", "omnigen.link.protocol", "write_docs"),
+    "robot-docs": ("docs/robot.md", "omnigen.dev.robot_doc", "write_docs"),
+    "bringup-docs": ("docs/bringup.md", "omnigen.dev.bringup_doc", "write_docs"),
+    "kinematics-numpy": ("omnigen/model/_kinematics_numpy.py", "omnigen.model.kinematics", "write_numpy_source"),
 }
 
 
@@ -57,7 +57,7 @@ def register(sub) -> None:
 
 
 def run_bench(args) -> int:
-    from .. import bench
+    from ..dev import bench
 
     if args.generate_runs < 1:
         raise UserError(f"--generate-runs: too few (got {args.generate_runs}; expected at least 1)")
@@ -73,7 +73,7 @@ def run_bench(args) -> int:
 
 
 def run_results(args) -> int:
-    from .. import results
+    from ..dev import results
 
     out = Path(args.out)
     if out.suffix != ".md":

@@ -10,7 +10,7 @@ when the robot file, the path options or the generator changed. With --hex (make
 it checks that the generated directory beside it (DIR/gen) was generated from this robot file:
 a stale build for another robot is refused. avrdude runs with `-p m128` and never `-F`, so a
 chip whose signature is not an ATmega128's stops it. --fuses writes the fuses instead, once
-they are checked against the robot's mcu.f_cpu_hz (omnigen.fuses; --force-fuses writes them
+they are checked against the robot's mcu.f_cpu_hz (omnigen.run.fuses; --force-fuses writes them
 anyway), and reads them back to verify; --read-fuses reads them and says what they set.
 """
 from __future__ import annotations
@@ -22,10 +22,18 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .. import fuses as fuse_bits
-from .. import target, toolchain
+from ..run import fuses as fuse_bits
+from .. import target
+from ..run import toolchain
 from ..errors import UserError
-from ..generate import generated_files, inputs_record, is_current, recorded_inputs, source_name_for, write_generated
+from ..gen.generate import (
+    generated_files,
+    inputs_record,
+    is_current,
+    recorded_inputs,
+    source_name_for,
+    write_generated,
+)
 from .args import add_robot_arg, check_out_dir, load_robot, options_for
 from .build import report_footprint
 from .schedule import add_path_args, path_options, schedule_from_args
@@ -154,9 +162,9 @@ SETTINGS_HEX = "erase_settings.hex"
 
 
 def _erase_settings_hex(path: Path) -> Path:
-    """An Intel HEX of 0xFF over both settings copies (EEPROM 0x000..0x07F, omnigen.store), and
+    """An Intel HEX of 0xFF over both settings copies (EEPROM 0x000..0x07F, omnigen.twin.store), and
     nothing else: the stored schedule and its pointers stay."""
-    from .. import store
+    from ..twin import store
     end = max(store.SETTINGS_COPIES) + store.SETTINGS_BYTES
     if min(store.SETTINGS_COPIES) != 0:
         raise AssertionError("the settings copies are expected at the EEPROM's start")
@@ -175,9 +183,10 @@ def eeprom_notes(args, robot) -> list[str]:
     """Warnings when what the robot's EEPROM holds (read over its serial link, when a port is
     known) will not be taken by the firmware about to be flashed: the settings (their format,
     the EEPROM layout, the plan id their record carries) and the stored schedule."""
-    from .. import identity, sched, settings, store
+    from ..model import identity
+    from ..twin import sched, settings, store
     from ..defaults import resolve
-    from ..link import Link, LinkError
+    from ..link.session import Link, LinkError
     port, source = resolve("port", args.serial_port)
     if port is None:
         return []

@@ -8,7 +8,7 @@ rewritten. `--if-changed` (what `make` calls on every run) does nothing when DIR
 equals this run's inputs: the same robot file content, path options and generator. Default
 path: the paper's spiral, 5 turns, at the robot's max speed.
 
-A run's result is cached (omnigen.gencache: under ~/.cache/omnigen/generate or
+A run's result is cached (omnigen.gen.gencache: under ~/.cache/omnigen/generate or
 $OMNIGEN_CACHE_DIR, keyed on all of its inputs and the generator's own sources): the same
 inputs again write the same bytes and print the same lines without planning anything.
 """
@@ -17,8 +17,8 @@ from __future__ import annotations
 import contextlib
 import sys
 
-from .. import gencache
-from ..generate import generated_files, inputs_record, is_current, source_name_for, write_generated
+from ..gen import gencache
+from ..gen.generate import generated_files, inputs_record, is_current, source_name_for, write_generated
 from .args import add_robot_arg, check_out_dir, load_robot, options_for
 from .schedule import add_path_args, check_image_size, path_options, schedule_from_args
 

@@ -20,12 +20,13 @@ import sys
 import time
 from pathlib import Path
 
-from .. import progress, protocol
-from ..chassis import MODULES
+from .. import progress
+from ..link import protocol
+from ..model.chassis import MODULES
 from ..errors import UserError
-from ..link import Link, LinkError, check_identity, check_upload_image, crc16
-from ..pose import DeadReckoning
-from ..protocol import DEFAULT_BAUD
+from ..link.session import Link, LinkError, check_identity, check_upload_image, crc16
+from ..link.pose import DeadReckoning
+from ..link.protocol import DEFAULT_BAUD
 from .args import finite_float, print_json, radius_arg
 
 DRIVE_REFRESH_S = 0.25       # well inside the firmware's deadman (drive.drive_timeout_ms, >= 100 ms)
@@ -97,7 +98,7 @@ def register(sub) -> None:
 def _robot(args):
     if not args.robot:
         return None
-    from ..robot import load        # here: the robot model pulls numpy in, `stop` must start fast
+    from ..model.robot import load        # here: the robot model pulls numpy in, `stop` must start fast
     return load(args.robot)
 
 
@@ -224,7 +225,7 @@ def cmd_run(args) -> int:
 
 # ---- monitor -----------------------------------------------------------------------------------------
 def monitor_line(st: dict, pose=None) -> str:
-    """One telemetry sample; with `pose` (omnigen.pose, dead-reckoned) where the robot is."""
+    """One telemetry sample; with `pose` (omnigen.link.pose, dead-reckoned) where the robot is."""
     steer = f"phi {st['phi'] / 100:6.2f}°" if st["phi"] else f"k {st['k'] / 2**32 * 1000:8.4f}/m"
     where = f"  x {pose.x_mm:+8.1f} y {pose.y_mm:+8.1f} mm hdg {pose.heading_deg:+6.1f}°" if pose else ""
     return (f"t {st['t'] / 50:8.2f} s  {st['mode']:<5}  s {st['s']:8.1f} mm  {steer}  "

@@ -32,7 +32,7 @@ from .args import (
 )
 
 # The path sources, by argparse dest (one per run; the spiral by default). A room is a source too:
-# its coverage plan is the path (omnigen.cover_schedule).
+# its coverage plan is the path (omnigen.plan.cover_schedule).
 SOURCES = ("spiral", "circle_mm", "line_mm", "figure8_mm", "lane_change_mm", "y", "x", "r", "csv")
 ROOM_SOURCES = ("room_mm", "room")
 
@@ -157,7 +157,8 @@ _SOURCE_PARAMS = {
 def path_from_args(args, robot):
     """The Path the options describe (UserError naming the option as typed on bad input)."""
 
-    from .. import kinematics, paths      # numpy and scipy: the commands', not the parser's
+    from ..model import kinematics      # numpy and scipy: the commands', not the parser's
+    from ..plan import paths
     opt = lambda dest: option_name(args, dest)      # noqa: E731
     given = {dest for dest in SOURCES if _given(args, dest)}
     if "x" in given:
@@ -238,8 +239,8 @@ def _fillet_path(args, robot):
     cannot turn tighter; a fillet it cannot follow would be a departure, not a corner)."""
     import math
 
-    from .. import paths
-    from ..tables import steering_radius_min_mm
+    from ..plan import paths
+    from ..plan.tables import steering_radius_min_mm
     rmin = steering_radius_min_mm(robot)
     radius = args.corner_radius_mm if args.corner_radius_mm is not None else float(math.ceil(rmin * FILLET_MARGIN))
     if radius < rmin * (1 - 1e-12):
@@ -257,7 +258,7 @@ def schedule_options(args) -> dict:
 
 def room_from_args(args):
     """The room of --room-mm or --room (None without either); a room is the only path source."""
-    from ..room import load_room, parse_room_mm
+    from ..plan.room import load_room, parse_room_mm
     rooms = [d for d in ROOM_SOURCES if _given(args, d)]
     if not rooms:
         if _given(args, "coverage"):
@@ -282,7 +283,7 @@ def schedule_from_args(args, robot):
     """path_from_args + schedule_for, or a room's coverage schedule: what `schedule`, `generate`
     and `sim` call. A path shorter than the robot, or a plan more than 1 mm off the path, is one
     warning line on stderr; a plan further off than --max-departure-mm an error."""
-    from ..schedule import departure_note, scale_note, schedule_for
+    from ..plan.schedule import departure_note, scale_note, schedule_for
     room = room_from_args(args)
     if room is not None:
         return cover_schedule_from_args(args, robot, room)
@@ -308,7 +309,7 @@ def schedule_from_args(args, robot):
 
 def check_image_size(sched) -> None:
     """The image against the EEPROM area and the flash: warning lines on stderr, or UserError."""
-    from ..schedule import size_notes
+    from ..plan.schedule import size_notes
     warnings, error = size_notes(sched.image)
     if error:
         raise UserError(f"{sched.path.option}: {error} (expected a shorter or simpler path, or a larger "
@@ -320,7 +321,7 @@ def check_image_size(sched) -> None:
 def cover_schedule_from_args(args, robot, room):
     """The room's coverage plan (--coverage, default best) as a schedule; a plan that would
     touch a wall or an obstacle is refused."""
-    from ..cover_schedule import cover_schedule_for
+    from ..plan.cover_schedule import cover_schedule_for
     strategy = args.coverage or "best"
     with options_for(args, speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
         cs = cover_schedule_for(robot, room, strategy, args.speed_mm_s, args.tolerance_mm)
@@ -386,7 +387,7 @@ def _reach_lines(r) -> list[str]:
 
 def _room_report(cs, written) -> str:
     """The text report of a room's coverage schedule."""
-    from ..store import AREA_BYTES
+    from ..twin.store import AREA_BYTES
     r, c, room = cs.report(), cs.cover.coverage, cs.room
     fits = (f"fits the EEPROM's {AREA_BYTES}-byte schedule area" if r["bytes"] <= AREA_BYTES else
             f"more than the EEPROM's {AREA_BYTES}-byte schedule area: build it in (omnigen generate)")
@@ -419,10 +420,10 @@ def _check_export(args, out):
 
 def run(args) -> int:
 
-    from .. import plotting
-    from ..cover_schedule import CoverSchedule
-    from ..generate import source_name_for
-    from ..schedule import export_text, render_schedule
+    from ..gen import plotting
+    from ..plan.cover_schedule import CoverSchedule
+    from ..gen.generate import source_name_for
+    from ..plan.schedule import export_text, render_schedule
     out = check_out_dir(args, "out")                    # before any work: a bad name costs nothing
     plot = check_out_file(args, "plot", ".png", created=out)
     export = _check_export(args, out)

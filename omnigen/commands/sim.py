@@ -8,7 +8,7 @@
 Default firmware: the one for the requested robot and path, generated and built into
 build/sim/<key>/ when missing. `--pty` starts the harness on a pseudo-terminal of its own and
 prints its path alone on the first line, for pyserial and for people. `--true-robot` drives a
-robot that differs from its file (omnigen.true_robot); `--eeprom` starts the firmware with an
+robot that differs from its file (omnigen.model.true_robot); `--eeprom` starts the firmware with an
 EEPROM image, which a run reads and leaves unchanged and `--pty` saves at exit.
 """
 from __future__ import annotations
@@ -21,11 +21,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .. import store
-from ..chassis import MODULES
+from ..twin import store
+from ..model.chassis import MODULES
 from ..errors import UserError
-from ..generate import source_name_for
-from ..sched import image_crc
+from ..gen.generate import source_name_for
+from ..twin.sched import image_crc
 from .args import add_robot_arg, check_out_file, finite_float, load_robot, print_json, write_outputs
 from .schedule import add_path_args, schedule_from_args
 
@@ -72,7 +72,7 @@ def register(sub) -> None:
 
 
 def servo_model_from_args(args, robot):
-    from ..drive_model import ServoModel  # numpy: at run time only (the parser loads none)
+    from ..model.drive_model import ServoModel  # numpy: at run time only (the parser loads none)
     if args.servo_model == "ideal":
         if args.slew_deg_s is not None or args.dead_time_ms is not None:
             raise UserError("--slew-deg-s/--dead-time-ms: only with --servo-model robot (got --servo-model ideal)")
@@ -126,8 +126,10 @@ ROOM_KEYS = ("strategy", "coverage_pct", "hull_coverage_pct", "collision_mm2", "
 def run(args) -> int:
     import numpy as np
 
-    from .. import plotting, sim, true_robot
-    from ..cover_schedule import CoverSchedule
+    from ..gen import plotting
+    from ..run import sim
+    from ..model import true_robot
+    from ..plan.cover_schedule import CoverSchedule
     plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
     if args.eeprom and args.model:
         raise UserError("--eeprom: needs the firmware (got --model; the twin reads no EEPROM)")
@@ -260,7 +262,7 @@ def _pty(robot, elf, eeprom=None, adc=(), control: bool = False) -> int:
     SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too. `adc`:
     the battery's points at its ADC pin (t_s, channel, mV), the harness's clock. `control`: the
     harness reads control commands on this process's stdin (EOF ends the run)."""
-    from ..harness import adc_script, harness_binary, pin_args
+    from ..run.harness import adc_script, harness_binary, pin_args
     cmd = [str(harness_binary()), "--elf", str(elf), "--pty", *pin_args(robot)]
     if control:
         cmd += ["--control"]

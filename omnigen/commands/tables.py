@@ -23,7 +23,7 @@ def register(sub) -> None:
 
 
 def text_report(robot, table, written) -> str:
-    from .. import tables
+    from ..plan import tables
     lay = table.layout
     worst = table.worst_radius_mm
     kappa_max_per_m = table.kappa_max_q32 / 2**32 * 1000
@@ -54,8 +54,8 @@ def _n(value) -> str:
 
 
 def run(args) -> int:
-    from .. import tables
-    from ..generate import source_name_for
+    from ..plan import tables
+    from ..gen.generate import source_name_for
     if args.out is None and not args.json:
         args.out = "build/gen"          # the text report writes the firmware's tables by default
     out = check_out_dir(args, "out")

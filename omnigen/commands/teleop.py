@@ -7,7 +7,7 @@ ladder of N steps each way up to the tables' tightest radius, a/d the crab angle
 parallel, the chassis translating; four-wheel steering) on a ladder of N steps each way up to
 the crab range; every change is sent at once and the command is refreshed inside the deadman.
 Space stops (the realtime stop byte), q stops and quits. The status line and where the robot
-is (x, y, heading dead-reckoned from the status, omnigen.pose) show live. Any way out (q,
+is (x, y, heading dead-reckoned from the status, omnigen.link.pose) show live. Any way out (q,
 Ctrl-C, the terminal closing, an error) stops the robot.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import sys
 import time
 
 from ..errors import UserError
-from ..pose import DeadReckoning
+from ..link.pose import DeadReckoning
 from .args import finite_float
 from .calibrate import run_stopping, stop
 from .config import connect, robot_file
@@ -46,7 +46,7 @@ def register(sub) -> None:
 def radius_ladder(table, steps: int) -> list[float]:
     """The radii of curvature steps -steps..steps (index `steps` straight): κ = k/steps · κ_max,
     each rounded to a whole mm the firmware's κ = round(2³²/R) keeps within the tables."""
-    from .. import calibration
+    from ..model import calibration
     out = []
     r_min = 2**32 / table.kappa_max_q32
     for k in range(-steps, steps + 1):
@@ -69,7 +69,7 @@ def crab_ladder(table, steps: int) -> list[int]:
 
 class Teleop:
     def __init__(self, rb, table, speed_step: int, steps: int, idle_stop_s: float = IDLE_STOP_S):
-        from .. import board
+        from ..gen import board
         self.rb, self.link, self.table = rb, rb.link, table
         self.idle_stop_s = idle_stop_s
         self.last_key = time.monotonic()
@@ -102,7 +102,7 @@ class Teleop:
 
     def limited(self, speed: int) -> int:
         """The speed within drive.max_speed_mm_s and, on this arc, the wheel limit."""
-        from .. import calibration
+        from ..model import calibration
         speed = max(-self.max_speed, min(self.max_speed, speed))
         k = 0 if self.crab_cdeg else calibration.kappa_q32(self.radius)     # crabbing: every wheel at V
         while speed and not calibration.wheel_ok(self.table, self.wheel_max, k, abs(speed)):
@@ -238,7 +238,7 @@ def _ui(teleop) -> int:
 
 
 def cmd_teleop(args) -> int:
-    from .. import tables
+    from ..plan import tables
     _needs_a_terminal()
     if not (math.isfinite(args.idle_stop_s) and 0 < args.idle_stop_s <= 3600):
         raise UserError(f"--idle-stop-s: out of range (got {args.idle_stop_s:g}; expected 0 < S <= 3600)")

@@ -1,5 +1,5 @@
 /* An ATmega128 program whose window_kin is not a clean probe window (tests/test_bench.py): the
- * argument's load lands between the probe's edges, which omnigen.bench.check_windows must catch.
+ * argument's load lands between the probe's edges, which omnigen.dev.bench.check_windows must catch.
  * window_empty is clean. Built, never run. */
 #include <avr/io.h>
 #include <stdint.h>

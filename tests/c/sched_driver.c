@@ -1,5 +1,5 @@
 /* Host driver of firmware/core/sched.c (tests/test_sched.py): the check and the executor, command
- * by command, printing what the Python twin (omnigen/sched.py) must print too.
+ * by command, printing what the Python twin (omnigen/twin/sched.py) must print too.
  *
  *   sched_driver IMAGE < commands
  *   limits HASH16 MAX_STEP MAX_WHEEL KAPPA_MAX CRAB_MAX ACCEL_MAX   the sched_limits_t

@@ -1,0 +1,298 @@
+"""The firmware's line protocol on USART0: the one table of reply codes, commands and fields.
+
+The firmware sends numbers only (`ok`, `error:N`); the text for each code lives here and in
+docs/protocol.md (written by `write_docs`, between markers, by `make docs-protocol`), not in
+flash. firmware/core/line.h spells the same numbers as C enums; tests/test_line.py checks
+that the two agree. Host tools decode replies, status and telemetry lines with this module.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..gen import doc_sections
+
+LINE_MAX_CHARS = 64          # longer lines (terminator excluded) are rejected whole
+DATA_MAX_BYTES = 16          # bytes one `data` line carries (core/line.h LINE_DATA_MAX)
+DEFAULT_BAUD = 38400
+UART_MAX_ERROR_PCT = 0.5     # the largest baud-rate error the generator accepts (docs/protocol.md)
+
+
+@dataclass(frozen=True)
+class Code:
+    number: int
+    name: str                # the C enum is LINE_ERR_<name>
+    kind: str
+    text: str
+
+
+# Grouped by kind: the tens digit is the kind.
+KINDS = {
+    1: ("line", "the line itself is malformed: nothing was executed; counted in `bad`"),
+    2: ("range", "a well-formed command with a value the robot refuses: nothing changed; counted in `ref`"),
+    3: ("state", "a well-formed command that makes no sense in the current mode: nothing changed; counted in `ref`"),
+    4: ("schedule", "a schedule failed its check (when `run` opened the built-in one, or during an upload): "
+                    "the schedule in force is unchanged; counted in `ref`"),
+}
+
+CODES = (
+    Code(10, "TOO_LONG", "line", f"line longer than {LINE_MAX_CHARS} characters (terminator excluded)"),
+    Code(11, "BAD_BYTE", "line", "a byte that is not printable ASCII, tab or the CR of a CR LF"),
+    Code(12, "OVERRUN", "line", "bytes of this line were lost: the receive buffer overflowed"),
+    Code(13, "UNKNOWN_COMMAND", "line", "unknown command word"),
+    Code(14, "BAD_NUMBER", "line", "an argument is not a decimal integer in range (radius also: inf, -inf)"),
+    Code(15, "MISSING_ARGUMENT", "line", "too few arguments"),
+    Code(16, "EXTRA_ARGUMENT", "line", "too many arguments"),
+    Code(17, "CHUNK_CRC", "line", "a `data` line whose CRC does not match its offset and bytes (garbled on the "
+         "way: send it again)"),
+    Code(18, "BAD_HEX", "line", f"`data` bytes not 2 to {2 * DATA_MAX_BYTES} hex digits (an even number), or a "
+         "CRC not exactly 4 hex digits"),
+    Code(20, "RADIUS", "range", "|R| below the table's radius_min (|κ| above KIN_KAPPA_MAX_Q32), or |R| <= 2 mm"),
+    Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s (the setting, at most the robot file's)"),
+    Code(22, "WHEEL_SPEED", "range", "a wheel would exceed motor.max_wheel_speed_mm_s on this arc"),
+    Code(23, "PERIOD", "range", "telemetry period above 60000 ms"),
+    Code(24, "CRAB_ANGLE", "range", "|PHI| beyond the crab range (the servo and pulse limits: `omnigen angles` "
+         "prints it)"),
+    Code(25, "SETTING_RANGE", "range", "`set N V`: V outside what this firmware accepts for setting N "
+         "(docs/bringup.md lists the ranges; `omnigen config` converts and checks them)"),
+    Code(26, "SETTING_UNKNOWN", "range", "`set`/`get` of no setting of this firmware: geometry, pins and the "
+         "clock are fixed at build, and `battery.*` needs [battery] in the robot file (regenerate and reflash: "
+         "`omnigen flash`)"),
+    Code(30, "NOT_RUNNING", "state", "`pause` while no schedule run is in progress"),
+    Code(31, "NOT_PAUSED", "state", "`resume` while the run is neither paused nor aborted by an obstacle"),
+    Code(32, "UPLOAD_BUSY", "state", "`run` while an upload is being received or saved (status `up=recv` or "
+         "`save`) or settings are being written (`stg=wr`, well under a second), or `load` while one is being "
+         "saved: wait for `up=done`/`fail` and `stg=ee` (a reception abandoned by its host times out after 5 s)"),
+    Code(33, "RUN_ACTIVE", "state", "`load`, `forget` or a `set` of drive.max_speed_mm_s to another value while a run is "
+         "in progress, paused or aborted: `stop` first"),
+    Code(34, "SCHED_CHECKING", "state", "`run` while the schedule it would start is still being checked (a "
+         "fraction of a second after reset, status `sst=checking`): send it again"),
+    Code(35, "LOW_BATTERY", "state", "`drive`, `crab`, `run` or `resume` while the battery is below "
+         "battery.cutoff_v (status `mode=lowbat`, `bat=` the voltage): charge it"),
+    Code(40, "SCHED_VERSION", "schedule", "schedule format version differs from the firmware's (`load` V, or "
+         "the image's own header: the upload is abandoned)"),
+    Code(41, "SCHED_SIZE", "schedule", "schedule header sizes disagree with the image size (`load` N: not "
+         "header + whole segments + CRC, or larger than the EEPROM's schedule area; or the image's own header)"),
+    Code(42, "SCHED_CRC", "schedule", "schedule CRC mismatch (an upload: the bytes received do not match the "
+         "`load` CRC, or the image's own CRC; the upload is abandoned)"),
+    Code(43, "UPLOAD_SEQUENCE", "schedule", "`data` with no upload being received, at an offset other than the "
+         "next one, or past the announced length: nothing changed"),
+    Code(44, "SCHED_FOREIGN", "schedule", "the schedule was planned for other robot parameters (its plan hash is "
+         "not this firmware's `id`): plan it with this robot's file"),
+    Code(45, "SCHED_LIMITS", "schedule", "a segment beyond this firmware's limits (speed, wheel speed, "
+         "curvature, crab angle, acceleration) or an impossible sequence (a change of direction or of "
+         "steering kind without a stop)"),
+    Code(46, "NO_ROOM", "schedule", "`load`: the image does not fit beside the schedule in force (the "
+         "EEPROM keeps that one until the new one is checked): `forget` first, then the new one goes in alone"),
+)
+BY_NUMBER = {c.number: c for c in CODES}
+
+
+@dataclass(frozen=True)
+class Command:
+    syntax: str
+    reply: str
+    text: str
+
+
+COMMANDS = (
+    Command("drive R V", "ok",
+            "drive on an arc of signed radius R mm (R > 0 turns left; `inf` or `-inf` = straight) "
+            "at V mm/s at the chassis centre (V < 0 reverses); integers. Refused, not clamped: "
+            "|R| below radius_min, |V| above max_speed_mm_s, or a wheel above its limit. "
+            "Deadman: the drive stops drive.drive_timeout_ms after the last accepted `drive`. "
+            "Replaces a schedule run."),
+    Command("crab PHI V", "ok",
+            "drive with every wheel parallel at PHI (integer, 0.01 deg, > 0 counter-clockwise: the chassis "
+            "translates that way) at V mm/s; refused beyond the crab range, |V| above max_speed_mm_s or a "
+            "wheel above its limit; a switch between `drive` and `crab` stops the motors while the servos "
+            "swing. Same deadman as `drive`"),
+    Command("stop", "ok", "motors off at once (PWM outputs disconnected), servos hold; mode idle"),
+    Command("run", "ok", "run the stored schedule from its start when one is stored (status `src=stored`), "
+            "else the built-in one; refused unless its check passed (status `sst=ok`)"),
+    Command("pause", "ok", "stop the run where it is (motors off, servos hold); `resume` goes on"),
+    Command("resume", "ok", "go on with a paused run, or with a run an obstacle aborted"),
+    Command("?", "status line, then ok", "one status line (fields below)"),
+    Command("version", "version line, then ok",
+            "firmware version, table/schedule/config format versions, robot name, robot file hash"),
+    Command("telemetry N", "ok",
+            "send a `tlm` line (the status fields) every N ms, rounded up to whole 20 ms ticks; "
+            "0 = off (the default after reset); N <= 60000"),
+    Command("sync N", "sync line, then ok",
+            "answers `sync N` (N = 0..65535): a host matches replies to its requests by it"),
+    Command("load V N CRC", "ok",
+            "start a schedule upload (docs/link.md): format version V, N image bytes (decimal), CRC-16/CCITT-"
+            "FALSE of the whole image (4 hex digits); it goes into EEPROM the schedule in force does not use"),
+    Command("data OFF HEX CRC", "ok (once queued)",
+            f"one chunk of an upload: offset OFF (decimal, in order from 0), up to {DATA_MAX_BYTES} bytes as hex, "
+            "CRC-16 of the offset (2 bytes, little-endian) and the bytes; after the last one the firmware "
+            "reads the slot back, checks it and switches the pointer (`up=save`, then `done`)"),
+    Command("forget", "ok", "drop the stored schedule (`run` then starts the built-in one)"),
+    Command("set N V", "ok",
+            "setting N (docs/bringup.md: trims, reversals, motor gains and directions, drive limits, IR, "
+            "battery) to V, an integer in the firmware's unit; applied at once, written to EEPROM when "
+            "nothing else uses it (status `stg=wr` until then)"),
+    Command("get N", "val line, then ok", "answers `val N V`: setting N's value in force"),
+    Command("defaults", "ok", "every setting back to the robot file's value (applied and written as `set`)"),
+    Command("stage N V", "ok",
+            "setting N to V at the next `commit`, checked now as `set` checks it (nothing applied yet); "
+            "staged values are lost at a reset"),
+    Command("commit", "ok",
+            "every staged setting applied at once and written to EEPROM as one copy: after a reset or power "
+            "loss at any moment all of them are old or all new (`omnigen config` uses it); refused with "
+            "error:33 when drive.max_speed_mm_s is staged while a run lasts (nothing changes)"),
+)
+# Bytes outside the lines (docs/protocol.md, "Realtime bytes").
+STOP_BYTE = 0x03             # core/rx.h RX_STOP_BYTE: the receive interrupt stops the motors
+CANCEL_BYTE = 0x18           # core/line.h LINE_CANCEL_BYTE: voids the partial line, silently
+
+# Status (`?`) and telemetry lines: `status` or `tlm`, then space-separated key=value fields.
+MODES = ("idle", "drive", "run", "pause", "done", "abort", "lowbat")
+SETTINGS_STATES = ("ee", "def", "old", "wr")              # firmware/settings.h settings_state_t
+SOURCES = ("builtin", "stored")
+UPLOAD_STATES = ("idle", "recv", "save", "done", "fail")    # firmware/store.h store_up_t
+CHECK_STATES = ("ok", "version", "size", "crc", "foreign", "limits", "checking")  # sched_status_t
+RESET_CAUSES = {0x01: "por", 0x02: "ext", 0x04: "bor", 0x08: "wdt", 0x10: "jtag"}
+STATUS_FIELDS = (
+    ("t", "int", "control ticks since reset (50 Hz)"),
+    ("mode", "str", "one of " + ", ".join(MODES)),
+    ("s", "float", "schedule position, mm along the whole schedule (one decimal, truncated)"),
+    ("k", "int", "commanded curvature κ·2³² (1/mm); 0 = straight (and while crabbing)"),
+    ("phi", "int", "commanded crab angle, 0.01 deg (0 unless crabbing)"),
+    ("v", "int", "commanded chassis speed, mm/s (after the acceleration ramp; < 0 reverse)"),
+    ("ir", "bits", "IR sensors FL FR RL RR, 1 = obstacle seen this tick"),
+    ("obst", "int", "1 while the motors are held off by an obstacle"),
+    ("bad", "int", "lines answered with a `line` kind error (10-19)"),
+    ("ref", "int", "well-formed commands refused (errors 20-49)"),
+    ("ovr", "int", "receive-buffer overruns (bytes lost)"),
+    ("late", "int", "servo frames the control tick missed"),
+    ("rst", "str", "reset cause from MCUCSR: " + ", ".join(RESET_CAUSES.values())
+     + " joined by '+', or none"),
+    ("src", "str", "the schedule `run` starts: stored (uploaded) or builtin"),
+    ("sst", "str", "its check: ok, checking (after a reset), or why it failed: " + ", ".join(CHECK_STATES[1:6])),
+    ("scrc", "hex", "that schedule image's own CRC-16 (its last two bytes), 4 hex digits"),
+    ("ee", "str", "ok, or old: the EEPROM holds an older firmware's layout (ignored: upload again)"),
+    ("up", "str", "upload: idle (none since reset), recv (receiving), save (writing, reading back, "
+     "switching), done (in force), fail (abandoned: the previous schedule stands)"),
+    ("upn", "int", "bytes of the current or last upload received"),
+    ("stg", "str", "the settings in force: ee (as stored in EEPROM), def (the robot file's: none stored), "
+     "old (a copy of another firmware's format or robot found: the robot file's in force), wr (changed, "
+     "being written)"),
+    ("bat", "int", "battery voltage, mV, filtered (0 without [battery])"),
+)
+VERSION_FIELDS = (
+    ("fw", "str", "omnigen version the firmware was generated and built with"),
+    ("tables", "int", "TABLES_FORMAT_VERSION"),
+    ("sched", "int", "SCHED_FORMAT_VERSION"),
+    ("config", "int", "CONFIG_FORMAT_VERSION (board and config headers)"),
+    ("ee", "int", "STORE_LAYOUT_VERSION: the EEPROM layout"),
+    ("set", "int", "SETTINGS_FORMAT: the settings' ids and their record (omnigen.twin.settings)"),
+    ("robot", "str", "robot name from the robot file"),
+    ("sha", "str", "first 16 hex digits of the robot file's SHA-256"),
+    ("id", "str", "the plan hash: the robot parameters its schedules must be planned for (omnigen.model.identity)"),
+)
+
+
+def describe(reply: str) -> str:
+    """Human text for one reply line: `ok`, `error:N` or anything else as it is."""
+    m = re.fullmatch(r"error:(\d+)", reply.strip())
+    if not m:
+        return reply.strip()
+    code = BY_NUMBER.get(int(m.group(1)))
+    return f"error {m.group(1)} ({code.kind}): {code.text}" if code else f"error {m.group(1)}: unknown code"
+
+
+_VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,10}(\.[0-9]{1,3})?"),
+          "hex": re.compile(r"[0-9A-Fa-f]{4}"), "bits": re.compile(r"[01]{4}"),
+          "str": re.compile(r"[A-Za-z0-9_.+-]{1,40}")}
+# The values a field of kind "str" may take, where the firmware has a fixed set.
+_CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES,
+            "stg": SETTINGS_STATES}
+
+
+def parse_fields(line: str, prefix: str) -> dict:
+    """`prefix k=v k=v …` -> dict with the documented types; ValueError if it is not exactly one
+    (every field once, each value of its type, nothing else)."""
+    words = line.strip().split(" ")
+    if not words or words[0] != prefix:
+        raise ValueError(f"not a {prefix} line: {line!r}")
+    status = prefix in ("status", "tlm")
+    fields = STATUS_FIELDS if status else VERSION_FIELDS
+    choices = _CHOICES if status else {}
+    types = {name: t for name, t, _ in fields}
+    out = {}
+    for word in words[1:]:
+        key, sep, value = word.partition("=")
+        if not sep or key not in types or key in out:
+            raise ValueError(f"unexpected field {word!r} in {line!r}")
+        t = types[key]
+        if not _VALUE[t].fullmatch(value) or (key in choices and value not in choices[key]):
+            raise ValueError(f"field {key}: {value!r} is not a {t} value it can have, in {line!r}")
+        if status and key == "rst" and not (value == "none" or set(value.split("+")) <= set(RESET_CAUSES.values())):
+            raise ValueError(f"field rst: {value!r} in {line!r}")
+        out[key] = int(value) if t == "int" else float(value) if t == "float" else \
+            int(value, 16) if t == "hex" else value
+    missing = set(types) - set(out)
+    if missing:
+        raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
+    return out
+
+
+def parse_val(line: str) -> tuple[int, int]:
+    """`val N V` -> (N, V); ValueError if it is not one."""
+    m = re.fullmatch(r"val (\d{1,3}) (-?\d{1,6})", line.strip())
+    if not m:
+        raise ValueError(f"not a val line: {line!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def parse_status(line: str) -> dict:
+    return parse_fields(line, "tlm" if line.startswith("tlm") else "status")
+
+
+def uart_divisor(f_cpu_hz: int, baud: int) -> tuple[int, bool, float]:
+    """(UBRR, U2X, error %) with the smaller error; normal speed (U2X = 0) on a tie."""
+    best = None
+    for u2x, div in ((False, 16), (True, 8)):
+        ubrr = round(f_cpu_hz / (div * baud)) - 1
+        if not 0 <= ubrr <= 4095:
+            continue
+        err = (f_cpu_hz / (div * (ubrr + 1)) / baud - 1.0) * 100.0
+        if best is None or abs(err) < abs(best[2]) - 1e-12:
+            best = (ubrr, u2x, err)
+    if best is None:
+        raise ValueError(f"baud {baud} not reachable from {f_cpu_hz} Hz")
+    return best
+
+
+# ---- docs/protocol.md --------------------------------------------------------------------------
+BEGIN = "<!-- BEGIN GENERATED by omnigen.link.protocol.write_docs: do not edit -->"
+END = "<!-- END GENERATED -->"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _markdown_tables() -> str:
+    out = ["### Commands", "", "| command | reply | what it does |", "|---|---|---|"]
+    out += [f"| `{c.syntax}` | {c.reply} | {_cell(c.text)} |" for c in COMMANDS]
+    out += ["", "### Error codes", "", "| code | kind | name | meaning |", "|---|---|---|---|"]
+    out += [f"| `error:{c.number}` | {c.kind} | `LINE_ERR_{c.name}` | {_cell(c.text)} |" for c in CODES]
+    out += ["", "Kinds (the tens digit):", ""]
+    out += [f"- **{name}** ({d}x): {text}" for d, (name, text) in KINDS.items()]
+    out += ["", "### Status and telemetry fields", "",
+            "`?` answers `status` then these fields, then `ok`; telemetry lines are the same with "
+            "`tlm` in place of `status`.", "", "| field | type | meaning |", "|---|---|---|"]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in STATUS_FIELDS]
+    out += ["", "### Version fields", "", "`version` answers `version` then these fields, then `ok`.",
+            "", "| field | type | meaning |", "|---|---|---|"]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in VERSION_FIELDS]
+    return "\n".join(out) + "\n"
+
+
+def write_docs(path: str | Path) -> bool:
+    """Replace the generated part of docs/protocol.md; True if the file changed."""
+    return doc_sections.rewrite(path, lambda text: doc_sections.replace_section(text, BEGIN, END,
+                                                                                _markdown_tables(), str(path)))

@@ -1,0 +1,560 @@
+"""Load and validate a robot description (TOML) into a frozen dataclass tree.
+
+Every error names the file and the dotted key: `FILE: KEY: what is wrong (got X; expected Y)`.
+The schema below is the single source of the keys, their types, ranges, defaults, units and
+docs; the tables in docs/robot.md are generated from it (omnigen.dev.robot_doc, `make docs-robot`).
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .. import target
+from .chassis import MODULES
+from ..errors import UserError
+
+REQUIRED = object()
+
+
+class Optional(dict):
+    """A table of the schema the file may leave out altogether (the robot has no such part):
+    its keys are checked and defaulted only when the table is there."""
+
+# The ATmega128's output-compare pins: which timer channel drives each.
+SERVO_PINS = {"PB5": "1A", "PB6": "1B", "PB7": "1C", "PE3": "3A", "PE4": "3B", "PE5": "3C"}
+MOTOR_PINS = {"PB4": "0", "PB7": "2"}
+UART0_PINS = ("PE0", "PE1")
+PORT_WIDTH = {"A": 8, "B": 8, "C": 8, "D": 8, "E": 8, "F": 8, "G": 5}
+_PIN_RE = re.compile(r"^P([A-G])([0-7])$")
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of the schema: its type, default (REQUIRED if none) and allowed range, and for
+    docs/robot.md (omnigen.dev.robot_doc) its unit and a line of doc."""
+    type: type
+    default: Any = REQUIRED
+    lo: float | None = None          # inclusive lower bound
+    hi: float | None = None          # inclusive upper bound
+    lo_open: bool = False            # lower bound exclusive
+    choices: tuple | None = None
+    pin: bool = False
+    unit: str = ""                   # "" for none (flags, names, pins)
+    doc: str = ""                    # one line: what the key means
+    allowed: str = ""                # the docs' "allowed" when a check elsewhere decides it
+    form: str = ""                   # one of two alternative sets of keys ("paper", "bench"): see GEOMETRY_FORMS
+
+
+def _form(form: str, lo=None, hi=None, lo_open=False, unit="", doc="") -> Key:
+    return Key(float, None, lo, hi, lo_open, unit=unit, doc=doc, form=form)
+
+
+def _f(default=REQUIRED, lo=None, hi=None, lo_open=False, unit="", doc=""):
+    return Key(float, default, lo, hi, lo_open, unit=unit, doc=doc)
+
+
+NAME_RULE = "1-32 letters, digits, '_', '.', '-'"
+# A trim is stored in 1/256 of a 0.5 µs tick as an int16 in the firmware: at most ±64 µs.
+TRIM_RANGE_MAX_US = 60.0
+# A side's gain: the firmware divides the duty by it (a Q2.14 factor), and the duty cap with it,
+# so the wheel's true speed stays within motor.max_wheel_speed_mm_s. Calibration, trusted within
+# what a real motor of a side needs (±25 %): the cap is never more than 4/3 of the model's.
+GAIN_MIN, GAIN_MAX = 0.75, 1.25
+BATTERY_DIVIDER_MAX = 6.0           # 30 V onto the 5 V ADC input
+# The longest pulse the 20 ms servo frame allows (omnigen.target).
+PULSE_MAX_FRAME_US = target.PULSE_MAX_US
+PIVOT_DISTANCE_MAX_MM = 2000.0
+# The robot file's two ways of giving the steering geometry: the paper's (the pivot's distance
+# and angle from the chassis centre, the link and its angle to the wheel plane) or the bench's
+# (wheelbase and track between the steering axes, the caster link and its angle). One per file.
+GEOMETRY_FORMS = {"paper": ("pivot_distance_mm", "pivot_angle_deg", "link_mm", "link_wheel_angle_deg"),
+                  "bench": ("wheelbase_mm", "track_mm", "caster_mm", "caster_angle_deg")}
+_SERVO_ALLOWED = "a 16-bit timer output: " + ", ".join(f"{p} (OC{c})" for p, c in SERVO_PINS.items())
+_MOTOR_ALLOWED = ", ".join(f"{p} (OC{c})" for p, c in MOTOR_PINS.items()) + ", one each"
+_GPIO_ALLOWED = "any free pin"
+
+
+def _pin_key(default: str, doc: str, allowed: str = _GPIO_ALLOWED) -> Key:
+    return Key(str, default, pin=True, doc=doc, allowed=allowed)
+
+
+SCHEMA: dict[str, dict[str, Key] | Key] = {
+    "name": Key(str, REQUIRED, allowed=NAME_RULE,
+                doc="the robot's name; the firmware's `version` reports it"),
+    "geometry": {
+        "pivot_distance_mm": _form("paper", lo=0, lo_open=True, hi=PIVOT_DISTANCE_MAX_MM, unit="mm",
+                                   doc="AC: chassis centre A to the servo axis C"),
+        "pivot_angle_deg": _form("paper", lo=0, lo_open=True, hi=90, unit="°", doc="∠BAC: AC from the lateral axis"),
+        "link_mm": _form("paper", lo=0, lo_open=True, hi=2000, unit="mm",
+                         doc="CD: servo axis C to the wheel contact point D"),
+        "link_wheel_angle_deg": _form("paper", lo=0, hi=90, unit="°", doc="∠CDF: the link to the wheel plane"),
+        "wheelbase_mm": _form("bench", lo=0, lo_open=True, hi=2 * PIVOT_DISTANCE_MAX_MM, unit="mm",
+                              doc="front to rear steering axis (C), measured along the chassis"),
+        "track_mm": _form("bench", lo=0, hi=2 * PIVOT_DISTANCE_MAX_MM, unit="mm",
+                          doc="left to right steering axis (C), measured across the chassis"),
+        "caster_mm": _form("bench", lo=0, lo_open=True, hi=2000, unit="mm",
+                           doc="the caster link: steering axis C to the wheel's contact point D (= link_mm)"),
+        "caster_angle_deg": _form("bench", lo=0, hi=90, unit="°",
+                                  doc="with the wheels straight ahead, the link C→D from the chassis's long "
+                                      "axis, pointing away from the centre and outward (= link_wheel_angle_deg)"),
+        "wheel_radius_mm": _f(30.0, lo=0, lo_open=True, hi=1000, unit="mm",
+                              doc="only draws the wheels in docs/figures/kinematics.png: the model, the "
+                                  "tables and the firmware steer the contact point D, and "
+                                  "`motor.full_duty_speed_mm_s` is already a wheel speed"),
+        "wheel_width_mm": _f(20.0, lo=0, hi=1000, unit="mm",
+                             doc="only for the width over the wheels (the spiral's spacing)"),
+    },
+    "servo": {
+        "max_deg": _f(lo=0, lo_open=True, hi=90, unit="°",
+                      doc="mechanical limit either way from servo zero (the radial direction AC), "
+                          "not from straight ahead"),
+        "center_pulse_us": _f(1500.0, lo=500, hi=2500, unit="µs", doc="pulse at servo zero"),
+        "us_per_deg": _f(2000.0 / 180.0, lo=0, lo_open=True, hi=100, unit="µs/°",
+                         doc="calibration slope (default 2000/180): pulse = center + angle·slope, "
+                             "then reversal and trim"),
+        "pulse_min_us": _f(1000.0, lo=100, hi=20000, unit="µs",
+                           doc="the firmware's hard clamp, after trim; straight ahead must lie within"),
+        "pulse_max_us": _f(2000.0, lo=100, hi=20000, unit="µs",
+                           doc=f"the clamp's other end: above `pulse_min_us`, at most "
+                               f"{PULSE_MAX_FRAME_US} (the 20 ms frame)"),
+        "slew_deg_per_s": _f(300.0, lo=0, lo_open=True, hi=100000, unit="°/s",
+                             doc="servo slew rate: the simulator's servo model, the planner's κ-rate "
+                                 "limit, the settle before a run moves"),
+        "dead_time_ms": _f(20.0, lo=0, hi=1000, unit="ms",
+                           doc="servo dead time: the simulator's servo model, the settle before a run moves"),
+        "presteer_ms": _f(20.0, lo=0, hi=1000, unit="ms",
+                          doc="the firmware commands the curvature this far ahead, for the servos' lag "
+                              "(docs/sim.md)"),
+        "deadband_us": _f(0.0, lo=0, hi=100, unit="µs",
+                          doc="the simulator's servo model: a pulse change smaller than this from where the "
+                              "servo stopped does not move it (0: none; hobby servos have 1-8 µs, docs/sim.md)"),
+        "trim_range_us": _f(50.0, lo=0, hi=TRIM_RANGE_MAX_US, unit="µs",
+                            doc="the firmware accepts trims up to this either way at run time (`omnigen "
+                                "config`); radius_min keeps every pulse within the limits for any of them"),
+    },
+    "modules": {m: {"trim_us": _f(0.0, lo=-TRIM_RANGE_MAX_US, hi=TRIM_RANGE_MAX_US, unit="µs",
+                                  doc="added to the module's pulse after the lookup (at most "
+                                      "`servo.trim_range_us` either way)"),
+                    "reversed": Key(bool, False,
+                                    doc="servo mounted the other way: its angle is negated about servo zero"),
+                    "motor_reversed": Key(bool, False,
+                                          doc="the module's motor is wired the other way: its direction "
+                                              "pin is inverted")}
+                for m in MODULES},
+    "motor": {
+        "full_duty_speed_mm_s": _f(540.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
+                                   doc="wheel speed at duty 256/256 (linear through zero; duty = "
+                                       "(OCR + 1)/256 while the output is on), at `battery.nominal_v`"),
+        "max_wheel_speed_mm_s": _f(200.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
+                                   doc="per-wheel limit: desaturation scales the chassis speed to keep "
+                                       "every wheel under it; at most `full_duty_speed_mm_s`"),
+        "left_gain": _f(1.0, lo=GAIN_MIN, hi=GAIN_MAX, unit="×",
+                        doc="the left motors' speed over `full_duty_speed_mm_s`'s at the same duty "
+                            "(`omnigen calibrate motors` measures it)"),
+        "right_gain": _f(1.0, lo=GAIN_MIN, hi=GAIN_MAX, unit="×", doc="the same for the right motors"),
+    },
+    "drive": {
+        "max_speed_mm_s": _f(120.0, lo=0, lo_open=True, hi=100000, unit="mm/s",
+                             doc="chassis speed at A (the paper's 12 cm/s)"),
+        "accel_mm_s2": _f(200.0, lo=0, lo_open=True, hi=100000, unit="mm/s²",
+                          doc="acceleration limit: the schedule's ramps, the firmware's ramp"),
+        "drive_timeout_ms": Key(int, 1000, 20, 60000, unit="ms",
+                                doc="deadman: a `drive` lasts this long after its last line"),
+        "radius_straight_mm": _f(0.0, lo=0, hi=1e9, unit="mm",
+                                 doc="above this |R| a command is straight; 0 = derived from the servo "
+                                     "resolution (docs/kinematics.md#radius_straight)"),
+    },
+    "ir": {
+        "active_low": Key(bool, True, doc="sensor output low = obstacle (TCRT5000/FC-51 style; pull-ups on)"),
+        "clear_ms": Key(int, 500, 0, 60000, unit="ms",
+                        doc="the sensors that stopped the robot must read clear this long before it "
+                            "goes on"),
+        "on_clear": Key(str, "resume", choices=("resume", "abort"),
+                        doc="after the obstacle clears the drive or run goes on (`resume`) or ends "
+                            "(`abort`)"),
+    },
+    "battery": Optional({
+        "pin": _pin_key("PF0", "the ADC input of the battery divider (PF0..PF7 = ADC0..ADC7)",
+                        "PF0 .. PF7"),
+        "divider": _f(3.0, lo=1.0, hi=BATTERY_DIVIDER_MAX, unit="×",
+                      doc="battery voltage over the voltage at the pin (the ADC reads against 5 V)"),
+        "nominal_v": _f(12.0, lo=1.0, hi=30.0, unit="V",
+                        doc="the voltage at which `motor.full_duty_speed_mm_s` holds: the duty is scaled "
+                            "by nominal / measured"),
+        "cutoff_v": _f(10.5, lo=0.0, hi=30.0, unit="V",
+                       doc="below this (filtered) the robot stops and refuses to move (mode lowbat)"),
+        "compensate": Key(bool, True, doc="scale the motor duty by nominal / measured voltage"),
+    }),
+    "cleaning": Optional({
+        "width_mm": _f(lo=0, lo_open=True, hi=2000, unit="mm",
+                       doc="width of the stripe the brush or suction mouth cleans, across the chassis "
+                           "(at most the width over the wheels); without [cleaning]: the wheels' hull"),
+        "offset_mm": _f(0.0, lo=-1000, hi=1000, unit="mm",
+                        doc="the stripe's centre line from A along the chassis x axis (> 0: ahead; within "
+                            "the hull's length)"),
+    }),
+    "pins": {
+        **{f"servo_{m}": _pin_key(d, f"module {m}'s servo", _SERVO_ALLOWED)
+           for m, d in zip(MODULES, ("PB5", "PB6", "PE3", "PE4"))},
+        "motor_left": _pin_key("PB4", "PWM of the left motors (FL and RL)", _MOTOR_ALLOWED),
+        "motor_right": _pin_key("PB7", "PWM of the right motors (FR and RR)", _MOTOR_ALLOWED),
+        **{f"dir_{m}": _pin_key(f"PC{i}", f"module {m}'s motor direction: high = forward")
+           for i, m in enumerate(MODULES)},
+        **{f"ir_{m}": _pin_key(f"PA{i}", f"module {m}'s IR obstacle sensor (input, pull-up)")
+           for i, m in enumerate(MODULES)},
+    },
+    "mcu": {
+        "f_cpu_hz": Key(int, 16000000, choices=(16000000,), unit="Hz",
+                        doc="the clock: the timer and baud constants assume 16 MHz"),
+        "baud": Key(int, 38400, choices=(9600, 19200, 38400, 76800, 250000, 500000), unit="bit/s",
+                    doc="USART0's line rate: each choice within 0.2 % at 16 MHz (115200 would be 2.1 % off)"),
+    },
+}
+
+
+@dataclass(frozen=True)
+class Geometry:
+    pivot_distance_mm: float
+    pivot_angle_deg: float
+    link_mm: float
+    link_wheel_angle_deg: float
+    wheel_radius_mm: float
+    wheel_width_mm: float
+
+
+@dataclass(frozen=True)
+class Servo:
+    max_deg: float
+    center_pulse_us: float
+    us_per_deg: float
+    pulse_min_us: float
+    pulse_max_us: float
+    slew_deg_per_s: float
+    dead_time_ms: float
+    presteer_ms: float
+    trim_range_us: float = 50.0
+    deadband_us: float = 0.0
+
+
+@dataclass(frozen=True)
+class Module:
+    trim_us: float
+    reversed: bool
+    motor_reversed: bool = False
+
+
+@dataclass(frozen=True)
+class Motor:
+    full_duty_speed_mm_s: float
+    max_wheel_speed_mm_s: float
+    left_gain: float = 1.0
+    right_gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class Cleaning:
+    width_mm: float
+    offset_mm: float
+
+
+@dataclass(frozen=True)
+class Battery:
+    pin: "Pin"
+    divider: float
+    nominal_v: float
+    cutoff_v: float
+    compensate: bool
+
+    @property
+    def adc_channel(self) -> int:
+        return self.pin.bit
+
+
+@dataclass(frozen=True)
+class Drive:
+    max_speed_mm_s: float
+    accel_mm_s2: float
+    drive_timeout_ms: int
+    radius_straight_mm: float
+
+
+@dataclass(frozen=True)
+class IR:
+    active_low: bool
+    clear_ms: int
+    on_clear: str
+
+
+@dataclass(frozen=True)
+class Pin:
+    port: str      # "A".."G"
+    bit: int
+
+    @property
+    def name(self) -> str:
+        return f"P{self.port}{self.bit}"
+
+
+@dataclass(frozen=True)
+class Pins:
+    servo: dict[str, Pin]     # by module
+    motor_left: Pin
+    motor_right: Pin
+    dir: dict[str, Pin]
+    ir: dict[str, Pin]
+
+
+@dataclass(frozen=True)
+class MCU:
+    f_cpu_hz: int
+    baud: int
+
+
+@dataclass(frozen=True)
+class Robot:
+    name: str
+    path: str                  # as given, for messages and banners
+    sha256: str                # of the file's bytes: the firmware reports it
+    geometry: Geometry
+    servo: Servo
+    modules: dict[str, Module] = field(hash=False)
+    motor: Motor = None
+    drive: Drive = None
+    ir: IR = None
+    pins: Pins = None
+    mcu: MCU = None
+    battery: Battery | None = None     # no [battery]: no voltage measured, no compensation
+    cleaning: Cleaning | None = None   # no [cleaning]: the wheels' hull is what is cleaned
+
+
+def _describe(t) -> str:
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}[t]
+
+
+def _check_value(path: str, key: str, spec: Key, value: Any) -> Any:
+    def fail(what: str, expected: str):
+        raise UserError(f"{path}: {key}: {what} (got {value!r}; expected {expected})")
+
+    if spec.type is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail("wrong type", _describe(float))
+        value = float(value)
+        if not math.isfinite(value):
+            fail("not a finite number", "a finite number")
+    elif spec.type is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            fail("wrong type", _describe(int))
+    elif not isinstance(value, spec.type):
+        fail("wrong type", _describe(spec.type))
+    if spec.choices is not None and value not in spec.choices:
+        fail("not allowed", "one of " + ", ".join(map(str, spec.choices)))
+    if spec.lo is not None and (value < spec.lo or (spec.lo_open and value == spec.lo)):
+        fail("out of range", f"{'>' if spec.lo_open else '>='} {spec.lo:g}"
+             + (f" and <= {spec.hi:g}" if spec.hi is not None else ""))
+    if spec.hi is not None and value > spec.hi:
+        fail("out of range", f"<= {spec.hi:g}")
+    if spec.pin:
+        m = _PIN_RE.match(value)
+        if not m or int(m.group(2)) >= PORT_WIDTH[m.group(1)]:
+            fail("not an ATmega128 pin", "a pin name like PB5")
+    return value
+
+
+def _walk(path: str, prefix: str, schema: dict, data: dict) -> dict:
+    """Check `data` against `schema`, fill defaults, return a plain nested dict."""
+    out: dict[str, Any] = {}
+    for key in data:
+        if key not in schema:
+            known = ", ".join(schema)
+            raise UserError(f"{path}: {prefix}{key}: unknown key (got {key!r}; expected one of {known})")
+    for key, spec in schema.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(spec, Optional) and key not in data:
+            out[key] = None
+        elif isinstance(spec, dict):
+            sub = data.get(key, {})
+            if not isinstance(sub, dict):
+                raise UserError(f"{path}: {dotted}: wrong type (got {sub!r}; expected a table [{dotted}])")
+            out[key] = _walk(path, dotted + ".", spec, sub)
+        elif key in data:
+            out[key] = _check_value(path, dotted, spec, data[key])
+        elif spec.form:             # one of two forms: which must be there is _geometry_form's to say
+            out[key] = None
+        elif spec.default is REQUIRED:
+            raise UserError(f"{path}: {dotted}: missing key (got nothing; expected {_describe(spec.type)})")
+        else:
+            out[key] = spec.default
+    return out
+
+
+def _pin(name: str) -> Pin:
+    m = _PIN_RE.match(name)
+    return Pin(m.group(1), int(m.group(2)))
+
+
+def _check_pins(path: str, pins: dict) -> Pins:
+    for m in MODULES:
+        key = f"servo_{m}"
+        if pins[key] not in SERVO_PINS:
+            raise UserError(f"{path}: pins.{key}: not a 16-bit timer output (got {pins[key]!r}; "
+                            f"expected one of {', '.join(SERVO_PINS)})")
+    for key in ("motor_left", "motor_right"):
+        if pins[key] not in MOTOR_PINS:
+            raise UserError(f"{path}: pins.{key}: not an 8-bit timer output (got {pins[key]!r}; "
+                            "expected PB4 (OC0) or PB7 (OC2))")
+    if pins["motor_left"] == pins["motor_right"]:
+        raise UserError(f"{path}: pins.motor_right: same pin as motor_left (got {pins['motor_right']!r}; "
+                        "expected the other of PB4, PB7)")
+    seen: dict[str, str] = {}
+    for key, name in pins.items():
+        if name in UART0_PINS:
+            raise UserError(f"{path}: pins.{key}: reserved for USART0 (got {name!r}; expected a pin other than PE0, PE1)")
+        if name in seen:
+            raise UserError(f"{path}: pins.{key}: already used by pins.{seen[name]} (got {name!r}; expected a free pin)")
+        seen[name] = key
+    return Pins(
+        servo={m: _pin(pins[f"servo_{m}"]) for m in MODULES},
+        motor_left=_pin(pins["motor_left"]),
+        motor_right=_pin(pins["motor_right"]),
+        dir={m: _pin(pins[f"dir_{m}"]) for m in MODULES},
+        ir={m: _pin(pins[f"ir_{m}"]) for m in MODULES},
+    )
+
+
+def _check_battery(path: str, battery: dict | None, pins: dict) -> Battery | None:
+    if battery is None:
+        return None
+    pin = battery["pin"]
+    if not pin.startswith("PF"):
+        raise UserError(f"{path}: battery.pin: not an ADC input (got {pin!r}; expected one of PF0..PF7)")
+    if pin in pins.values():
+        used = next(k for k, v in pins.items() if v == pin)
+        raise UserError(f"{path}: battery.pin: already used by pins.{used} (got {pin!r}; expected a free PF pin)")
+    if battery["cutoff_v"] >= battery["nominal_v"]:
+        raise UserError(f"{path}: battery.cutoff_v: not below nominal_v (got {battery['cutoff_v']:g}; "
+                        f"expected < {battery['nominal_v']:g} V)")
+    return Battery(**{**battery, "pin": _pin(pin)})
+
+
+def _check_trims(path: str, servo: dict, modules: dict) -> None:
+    for m in MODULES:
+        trim = modules[m]["trim_us"]
+        if abs(trim) > servo["trim_range_us"]:
+            raise UserError(f"{path}: modules.{m}.trim_us: beyond servo.trim_range_us (got {trim:g}; expected "
+                            f"within ±{servo['trim_range_us']:g} µs, or a larger servo.trim_range_us)")
+
+
+def paper_from_bench(wheelbase_mm: float, track_mm: float, caster_mm: float, caster_angle_deg: float) -> dict:
+    """The paper's geometry keys from the bench's: the steering axes sit at (±wheelbase/2,
+    ±track/2) from the chassis centre A, so AC = ½·hypot(wheelbase, track) and ∠BAC, AC from the
+    lateral axis, = atan(wheelbase / track); with the wheels straight ahead the wheel plane is
+    the forward axis, so the link's angle from it is ∠CDF."""
+    return {"pivot_distance_mm": 0.5 * math.hypot(wheelbase_mm, track_mm),
+            "pivot_angle_deg": math.degrees(math.atan2(wheelbase_mm, track_mm)),
+            "link_mm": caster_mm, "link_wheel_angle_deg": caster_angle_deg}
+
+
+def bench_from_paper(pivot_distance_mm: float, pivot_angle_deg: float, link_mm: float,
+                     link_wheel_angle_deg: float) -> dict:
+    """The bench's geometry keys from the paper's (the inverse of paper_from_bench)."""
+    a = math.radians(pivot_angle_deg)
+    return {"wheelbase_mm": 2.0 * pivot_distance_mm * math.sin(a), "track_mm": 2.0 * pivot_distance_mm * math.cos(a),
+            "caster_mm": link_mm, "caster_angle_deg": link_wheel_angle_deg}
+
+
+def bench_geometry(geometry) -> dict:
+    """A loaded robot's geometry in the bench's keys."""
+    return bench_from_paper(geometry.pivot_distance_mm, geometry.pivot_angle_deg, geometry.link_mm,
+                            geometry.link_wheel_angle_deg)
+
+
+def _geometry_form(path: str, geometry: dict) -> dict:
+    """The geometry in the paper's keys, from whichever form the file gives (one only; the one
+    place the bench form is converted)."""
+    given = {form: [k for k in keys if geometry[k] is not None] for form, keys in GEOMETRY_FORMS.items()}
+    paper, bench = GEOMETRY_FORMS["paper"], GEOMETRY_FORMS["bench"]
+    if given["paper"] and given["bench"]:
+        raise UserError(f"{path}: geometry.{given['bench'][0]}: not with geometry.{given['paper'][0]} (got both "
+                        f"forms of the geometry; expected one per file: the paper's {', '.join(paper)} or the "
+                        f"bench's {', '.join(bench)})")
+    form = "bench" if given["bench"] else "paper"
+    for key in GEOMETRY_FORMS[form]:
+        if geometry[key] is None:
+            other = f"; or the {'paper' if form == 'bench' else 'bench'}'s " + ", ".join(
+                GEOMETRY_FORMS["paper" if form == "bench" else "bench"]) if not given[form] else ""
+            raise UserError(f"{path}: geometry.{key}: missing key (got nothing; expected a number: the {form} "
+                            f"form needs {', '.join(GEOMETRY_FORMS[form])}{other})")
+    out = {k: v for k, v in geometry.items() if k not in bench}
+    if form == "bench":
+        out.update(paper_from_bench(*(geometry[k] for k in bench)))
+        if out["pivot_distance_mm"] > PIVOT_DISTANCE_MAX_MM:
+            raise UserError(f"{path}: geometry.wheelbase_mm: with track_mm, the steering axes lie "
+                            f"{out['pivot_distance_mm']:.1f} mm from the chassis centre (got wheelbase_mm "
+                            f"{geometry['wheelbase_mm']:g}, track_mm {geometry['track_mm']:g}; expected at most "
+                            f"{PIVOT_DISTANCE_MAX_MM:g} mm, hypot(wheelbase, track) <= {2 * PIVOT_DISTANCE_MAX_MM:g})")
+    return out
+
+
+def _check_motor(path: str, motor: dict) -> None:
+    # A wheel cannot go faster than full duty drives it: a limit above that would let the
+    # planner ask for speeds the motors never reach.
+    if motor["max_wheel_speed_mm_s"] > motor["full_duty_speed_mm_s"]:
+        raise UserError(f"{path}: motor.max_wheel_speed_mm_s: above motor.full_duty_speed_mm_s, the wheel speed "
+                        f"at full duty (got {motor['max_wheel_speed_mm_s']:g}; expected <= "
+                        f"{motor['full_duty_speed_mm_s']:g} mm/s: lower max_wheel_speed_mm_s, or measure "
+                        "full_duty_speed_mm_s again)")
+
+
+def parse(text: str, path: str = "<robot>") -> Robot:
+    """Parse and validate robot TOML text. Raises UserError with one line."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected TOML as in docs/robot.md)") from None
+    d = _walk(path, "", SCHEMA, data)
+    servo = d["servo"]
+    if servo["pulse_min_us"] >= servo["pulse_max_us"]:
+        raise UserError(f"{path}: servo.pulse_max_us: not above pulse_min_us "
+                        f"(got {servo['pulse_max_us']!r}; expected > {servo['pulse_min_us']!r})")
+    if servo["pulse_max_us"] > PULSE_MAX_FRAME_US:
+        raise UserError(f"{path}: servo.pulse_max_us: longer than the servo frame allows "
+                        f"(got {servo['pulse_max_us']!r}; expected <= {PULSE_MAX_FRAME_US})")
+    _check_trims(path, servo, d["modules"])
+    _check_motor(path, d["motor"])
+    robot = Robot(
+        name=d["name"],
+        path=path,
+        sha256=hashlib.sha256(text.encode()).hexdigest(),
+        geometry=Geometry(**_geometry_form(path, d["geometry"])),
+        servo=Servo(**servo),
+        modules={m: Module(**d["modules"][m]) for m in MODULES},
+        motor=Motor(**d["motor"]),
+        drive=Drive(**d["drive"]),
+        ir=IR(**d["ir"]),
+        pins=_check_pins(path, d["pins"]),
+        mcu=MCU(**d["mcu"]),
+        battery=_check_battery(path, d["battery"], d["pins"]),
+        cleaning=Cleaning(**d["cleaning"]) if d["cleaning"] is not None else None,
+    )
+    if not re.fullmatch(r"[A-Za-z0-9_.-]{1,32}", robot.name):
+        raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; expected {NAME_RULE})")
+    from .kinematics import check_straight_ahead  # numpy: not at import (omnigen config's start)
+    check_straight_ahead(robot)
+    return robot
+
+
+def load(path: str | Path) -> Robot:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected a robot TOML file, "
+                        "e.g. robots/zheng2013.toml)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
+    return parse(text, str(path))

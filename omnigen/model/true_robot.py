@@ -1,0 +1,209 @@
+"""The true robot: how the simulated robot differs from its robot file (docs/sim.md).
+
+The robot file is what the firmware is built for; a true-robot file (TOML) says how the
+physical robot the simulator drives differs from it: servo horns off by a few degrees, a servo
+or a motor wired reversed, motors faster or slower than the model per side, a battery voltage
+over time. Only the drive model applies it (omnigen.model.drive_model); the firmware never sees it,
+except the battery voltage on its ADC pin through the harness. Omitted sections are ideal: the
+robot file as it is.
+
+Every error names the file and the dotted key: `FILE: KEY: what is wrong (got X; expected Y)`.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .chassis import MODULES, SIDES
+from ..errors import UserError
+
+OFFSET_MAX_DEG = 45.0        # beyond this a horn is mounted wrong, not off: catches units mistakes
+GAIN_RANGE = (0.0, 2.0)      # exclusive, inclusive
+BATTERY_MAX_V = 60.0
+ADC_REF_MV = 5000.0          # the harness's AVCC and AREF (docs/harness.md)
+
+
+@dataclass(frozen=True)
+class Battery:
+    """The pack's voltage over time: piecewise linear through (t_s, V), held before the first
+    point and after the last; t = simulated seconds from power-on (the harness's clock)."""
+    t_s: tuple[float, ...]
+    voltage_v: tuple[float, ...]
+
+    def voltage_at(self, t_s) -> np.ndarray:
+        return np.interp(np.asarray(t_s, dtype=float), self.t_s, self.voltage_v)
+
+
+@dataclass(frozen=True)
+class TrueRobot:
+    path: str | None                                  # None: the ideal robot
+    servo_offset_deg: dict[str, float] = field(hash=False)   # physical = commanded + offset
+    servo_reversed: dict[str, bool] = field(hash=False)      # physical mirrors the commanded
+    motor_gain: dict[str, float] = field(hash=False)         # by side: actual / modelled speed
+    motor_reversed: dict[str, bool] = field(hash=False)      # the wheel turns against its dir pin
+    battery: Battery | None = None
+
+    @property
+    def ideal(self) -> bool:
+        """Nothing differs from the robot file (an empty file is ideal too)."""
+        return replace(self, path=None) == IDEAL
+
+
+IDEAL = TrueRobot(None, {m: 0.0 for m in MODULES}, {m: False for m in MODULES},
+                  {s: 1.0 for s in SIDES}, {m: False for m in MODULES})
+
+
+def _fail(path, key, what, value, expected):
+    raise UserError(f"{path}: {key}: {what} (got {value!r}; expected {expected})")
+
+
+def _number(path, key, value, lo, hi, lo_open=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(path, key, "wrong type", value, "a number")
+    if not math.isfinite(value) or value < lo or (lo_open and value == lo) or value > hi:
+        _fail(path, key, "out of range", value, f"{'>' if lo_open else '>='} {lo:g} and <= {hi:g}")
+    return float(value)
+
+
+def _flag(path, key, value) -> bool:
+    if not isinstance(value, bool):
+        _fail(path, key, "wrong type", value, "true or false")
+    return value
+
+
+def _table(path, name, data, keys) -> dict:
+    table = data.get(name, {})
+    if not isinstance(table, dict):
+        _fail(path, name, "wrong type", table, f"a table [{name}]")
+    for key in table:
+        if key not in keys:
+            _fail(path, f"{name}.{key}", "unknown key", key, "one of " + ", ".join(keys))
+    return table
+
+
+def _battery(path, data) -> Battery | None:
+    if "battery" not in data:
+        return None
+    b = _table(path, "battery", data, ("voltage_v",))
+    if "voltage_v" not in b:
+        raise UserError(f"{path}: battery.voltage_v: missing key (got nothing; expected the pack's voltage "
+                        "over time, e.g. voltage_v = [[0, 12.6], [170, 10.5]])")
+    points = b["voltage_v"]
+    shape = "a list of [t_s, V] pairs, times rising, e.g. [[0, 12.6], [170, 10.5]]"
+    if not isinstance(points, list) or not points or not all(isinstance(p, list) and len(p) == 2 for p in points):
+        _fail(path, "battery.voltage_v", "wrong shape", points, shape)
+    t = [_number(path, f"battery.voltage_v[{i}][0]", p[0], 0.0, 1e6) for i, p in enumerate(points)]
+    v = [_number(path, f"battery.voltage_v[{i}][1]", p[1], 0.0, BATTERY_MAX_V, lo_open=True)
+         for i, p in enumerate(points)]
+    for i in range(1, len(t)):
+        if t[i] <= t[i - 1]:
+            _fail(path, f"battery.voltage_v[{i}][0]", "not after the point before", points[i][0],
+                  f"> {t[i - 1]:g} s: the times rise")
+    return Battery(tuple(t), tuple(v))
+
+
+def parse(text: str, path: str = "<true robot>") -> TrueRobot:
+    """Parse and validate a true-robot TOML text. Raises UserError with one line."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected TOML as in docs/sim.md)") from None
+    sections = ("servo_offset_deg", "servo_reversed", "motor_gain", "motor_reversed", "battery")
+    for key in data:
+        if key not in sections:
+            _fail(path, key, "unknown section", key, "one of " + ", ".join(f"[{s}]" for s in sections))
+    offset = _table(path, "servo_offset_deg", data, MODULES)
+    servo_rev = _table(path, "servo_reversed", data, MODULES)
+    gain = _table(path, "motor_gain", data, SIDES)
+    motor_rev = _table(path, "motor_reversed", data, MODULES)
+    return TrueRobot(
+        path=path,
+        servo_offset_deg={m: _number(path, f"servo_offset_deg.{m}", offset[m], -OFFSET_MAX_DEG, OFFSET_MAX_DEG)
+                          if m in offset else 0.0 for m in MODULES},
+        servo_reversed={m: _flag(path, f"servo_reversed.{m}", servo_rev[m]) if m in servo_rev else False
+                        for m in MODULES},
+        motor_gain={s: _number(path, f"motor_gain.{s}", gain[s], *GAIN_RANGE, lo_open=True) if s in gain else 1.0
+                    for s in SIDES},
+        motor_reversed={m: _flag(path, f"motor_reversed.{m}", motor_rev[m]) if m in motor_rev else False
+                        for m in MODULES},
+        battery=_battery(path, data),
+    )
+
+
+def load(path: str | Path) -> TrueRobot:
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected a true-robot TOML file "
+                        "as in docs/sim.md)") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
+    return parse(text, str(path))
+
+
+# ---- the battery: the robot's sense wiring, the ADC feed, the motors' speed factor ----------------
+def _battery_of(robot, true: TrueRobot):
+    """The robot file's [battery] (pin, divider, nominal_v), which a true battery needs: the
+    nominal voltage is where the motor model holds, the pin and divider where the firmware reads
+    the pack. None when neither has a battery."""
+    wired = robot.battery
+    if true.battery is None:
+        return wired
+    if wired is None:
+        raise UserError(f"{true.path}: battery: the robot file has no [battery] (got a battery profile for "
+                        f"{robot.path}; expected a robot file with [battery]: its nominal_v is the voltage the "
+                        "motor model holds at, pin and divider where the firmware reads the pack; "
+                        "compensate = false for a robot that does not scale its duty)")
+    v = max(true.battery.voltage_v)
+    if v / wired.divider * 1000 > ADC_REF_MV:
+        _fail(true.path, "battery.voltage_v", "above the ADC's range at the pin", v,
+              f"<= {ADC_REF_MV / 1000 * wired.divider:g} V: {v:g} V / battery.divider {wired.divider:g} of "
+              f"{robot.path} must stay within AREF = {ADC_REF_MV / 1000:g} V")
+    return wired
+
+
+def adc_points(robot, true: TrueRobot) -> list[tuple[float, int, float]]:
+    """The battery's voltage at its ADC pin as harness points (t_s, channel, mV): the true
+    profile, or the nominal voltage held when only the robot file has a battery; [] if none."""
+    wired = _battery_of(robot, true)
+    if wired is None:
+        return []
+    if true.battery is None:
+        return [(0.0, wired.adc_channel, wired.nominal_v / wired.divider * 1000)]
+    return [(t, wired.adc_channel, v / wired.divider * 1000)
+            for t, v in zip(true.battery.t_s, true.battery.voltage_v)]
+
+
+def speed_factor(robot, true: TrueRobot, t_s) -> np.ndarray:
+    """The motors' speed at the battery's voltage over their speed at its nominal one:
+    V(t) / nominal_v at simulated times t_s (1 without a true battery)."""
+    t = np.asarray(t_s, dtype=float)
+    if true.battery is None:
+        return np.ones_like(t)
+    return true.battery.voltage_at(t) / _battery_of(robot, true).nominal_v
+
+
+def describe(true: TrueRobot) -> str:
+    """One line of what differs from the robot file, for the text report."""
+    if true.ideal:
+        return "as the robot file"
+    parts = []
+    off = [f"{m} {v:+g}°" for m, v in true.servo_offset_deg.items() if v]
+    if off:
+        parts.append("servo offsets " + " ".join(off))
+    rev = [m for m, r in true.servo_reversed.items() if r]
+    if rev:
+        parts.append("servo reversed " + " ".join(rev))
+    if any(g != 1.0 for g in true.motor_gain.values()):
+        parts.append("motor gain " + " ".join(f"{s} {g:g}" for s, g in true.motor_gain.items()))
+    mrev = [m for m, r in true.motor_reversed.items() if r]
+    if mrev:
+        parts.append("motor reversed " + " ".join(mrev))
+    if true.battery is not None:
+        v = true.battery.voltage_v
+        parts.append(f"battery {v[0]:g} V" + (f" to {v[-1]:g} V" if len(v) > 1 else ""))
+    return ", ".join(parts) if parts else "as the robot file"

@@ -1,0 +1,968 @@
+"""Coverage of a room: metrics of a trajectory, and the strategies that plan one.
+
+Metrics (`evaluate`): the swept area of the footprint along the trajectory (footprint.py, the
+cusps' swings included) against the room's free area: coverage_pct = swept ∩ free / free;
+collision_mm2 = swept outside the free area (must be 0); the planned clearance: the swept area
+buffered by CLEARANCE_MM must stay inside the free area (clearance_violation_mm2 = 0); the
+missed area, a polygon.
+
+Strategies, each a `CoveragePlan` (legs and a start pose, or for the spiral an ideal Path for
+the track planner):
+
+- `spiral`: the paper's Archimedean spiral (paths.spiral, spacing = the width over the
+  wheels) from the point of the free area farthest from walls and obstacles, through the track
+  planner, truncated before the footprint would come within the clearance;
+- `rows`: boustrophedon rows along the room's long side, joined by U-turns no tighter than
+  radius_min (curvature-continuous: clothoid-like ramps of curvature), rows taken in a
+  skip-row order so that every U-turn spans at least 2·radius_min, after a headland lap along
+  the walls;
+- `crab-rows`: rows driven alternately forwards and backwards, shifted sideways by crabbing
+  (no turns); after each shift a short re-cover drives back to the wall and closes the triangle
+  the diagonal shift leaves. The free area is split into cells (boustrophedon cell
+  decomposition), joined by crab zig-zag transits;
+- `best`: the highest coverage, ties within BEST_TIE_PCT points going to the shortest time.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from ..model import footprint as fp
+from . import cspace, paths, planner
+from ..model import kinematics
+from .. import progress
+from . import legs as L
+from ..errors import UserError
+from .paths import Path
+
+CLEARANCE_MM = 5.0          # planned distance of the footprint from walls and obstacles
+BEST_TIE_PCT = 0.5
+STRATEGIES = ("spiral", "rows", "crab-rows")
+CRAB_TRAVEL_DEG = 14.0      # the crab shifts' travel angle from the rows (the range is ±14.5°)
+MARGIN_MM = 0.5             # kept on top of the clearance where the swing bulges are computed
+
+
+# ---- metrics -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Coverage:
+    coverage_pct: float
+    covered_mm2: float
+    free_mm2: float
+    collision_mm2: float             # swept area outside the free area
+    clearance_violation_mm2: float   # swept area buffered by the clearance, outside the free area
+    min_clearance_mm: float          # smallest distance of the swept area from walls/obstacles
+    swept: shapely.Geometry = field(repr=False)
+    missed: shapely.Geometry = field(repr=False)
+    # with [cleaning]: coverage_pct, covered_mm2 and missed are the cleaning stripe's, this the hull's
+    hull_coverage_pct: float | None = None
+    cleaned: shapely.Geometry | None = field(default=None, repr=False)
+
+    @property
+    def covering(self):
+        """What counts as covered: the stripe's sweep with [cleaning], else the hull's."""
+        return self.cleaned if self.cleaned is not None else self.swept
+
+
+def evaluate(room, robot, traj, clearance_mm: float = CLEARANCE_MM) -> Coverage:
+    """Coverage metrics of a trajectory (legs.Trajectory) in a room."""
+    swept = fp.trajectory_sweep(robot, traj)
+    return evaluate_swept(room, swept, clearance_mm, fp.stripe_sweep(robot, traj.x_mm, traj.y_mm, traj.theta_rad))
+
+
+def evaluate_swept(room, swept, clearance_mm: float = CLEARANCE_MM, cleaned=None) -> Coverage:
+    """Coverage metrics of a swept area (the hull's); `cleaned`: the cleaning stripe's sweep."""
+    free = room.free
+    covered = swept.intersection(free)
+    outside = swept.difference(free)
+    collision = float(outside.area)
+    buffered = swept.buffer(clearance_mm, quad_segs=4)
+    violation = float(buffered.difference(free).area)
+    if swept.is_empty:
+        min_clear = math.inf
+    elif collision > 1e-6:
+        min_clear = 0.0
+    else:       # inside the free area: from the swept area's boundary to the free area's
+        min_clear = float(shapely.distance(swept.boundary, free.boundary))
+    hull_pct = 100.0 * covered.area / free.area
+    if cleaned is None:
+        return Coverage(hull_pct, float(covered.area), float(free.area), collision, violation, min_clear, swept,
+                        free.difference(swept))
+    clean = cleaned.intersection(free)
+    return Coverage(100.0 * clean.area / free.area, float(clean.area), float(free.area), collision, violation,
+                    min_clear, swept, free.difference(cleaned), hull_pct, cleaned)
+
+
+# ---- plans ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CoveragePlan:
+    strategy: str
+    pose0: tuple                      # start pose (x_mm, y_mm, theta_rad) of the chassis centre A
+    legs: tuple                       # legs.Leg sequence (empty for the spiral)
+    trajectory: L.Trajectory
+    path: object = None               # spiral: the ideal paths.Path for the track planner
+    plan: object = None               # spiral: the planner.Plan of that path
+    coverage: Coverage | None = None
+    reach: "Reach | None" = None     # the floor this strategy's footprint can touch, and the rest
+
+    @property
+    def length_mm(self) -> float:
+        return self.trajectory.length_mm
+
+    @property
+    def time_s(self) -> float:
+        return self.trajectory.time_s
+
+    @property
+    def cusps(self) -> int:
+        return self.trajectory.cusps
+
+    def summary(self) -> dict:
+        c = self.coverage
+        return {"strategy": self.strategy, "coverage_pct": round(c.coverage_pct, 2),
+                "collision_mm2": round(c.collision_mm2, 3), "clearance_violation_mm2": round(c.clearance_violation_mm2, 3),
+                "min_clearance_mm": round(c.min_clearance_mm, 2), "length_mm": round(self.length_mm, 1),
+                "time_s": round(self.time_s, 1), "cusps": self.cusps, "legs": len(self.legs),
+                **({"hull_coverage_pct": round(c.hull_coverage_pct, 2)} if c.hull_coverage_pct is not None else {}),
+                **(self.reach.summary(c.covering) if self.reach is not None else {})}
+
+
+def _rotate_room_geoms(room, angle: float):
+    """The room's free area turned by -angle (the plan's frame: rows along x)."""
+    from shapely import affinity
+    return affinity.rotate(room.free, -angle, origin=(0, 0), use_radians=True)
+
+
+def _to_world(pose, angle: float):
+    c, s = math.cos(angle), math.sin(angle)
+    x, y, th = pose
+    return (c * x - s * y, s * x + c * y, th + angle)
+
+
+# ---- geometry of the robot for the planners ----------------------------------------------------------
+@dataclass(frozen=True)
+class Body:
+    """Half-extents of the straight footprint and the bulges of the swings the planners use."""
+    half_length_mm: float
+    half_width_mm: float
+    crab_bulge_x_mm: float      # how far the swing into the shift crab reaches past the straight box
+    crab_bulge_y_mm: float
+    width_mm: float
+
+
+def body(robot, crab_travel_deg: float = CRAB_TRAVEL_DEG) -> Body:
+    s0 = L.straight_servo_deg(robot)
+    box = fp.footprint(robot, s0).bounds
+    a, b = box[2], box[3]
+    bx = by = 0.0
+    for travel in (crab_travel_deg, -crab_travel_deg):
+        phi = L.crab_phi_for_travel_deg(robot, travel)
+        sw = L.swing(robot, s0, s0 + phi)
+        bb = fp.swept_area(robot, sw.x_mm, sw.y_mm, sw.theta_rad, sw.servo_deg).bounds
+        bx = max(bx, bb[2] - a, -bb[0] - a)
+        by = max(by, bb[3] - b, -bb[1] - b)
+    return Body(a, b, bx, by, 2 * b)
+
+
+def stripe(robot, bd: Body) -> tuple[float, float]:
+    """(width, offset along the chassis) of what is cleaned: [cleaning]'s stripe, else the
+    hull (its width, centred). UserError if the stripe does not lie within the hull."""
+    c = robot.cleaning
+    if c is None:
+        return bd.width_mm, 0.0
+    if c.width_mm > bd.width_mm + 1e-9:
+        raise UserError(f"{robot.path}: cleaning.width_mm: wider than the wheels' hull (got {c.width_mm:g}; "
+                        f"expected at most {bd.width_mm:.1f} mm)")
+    if abs(c.offset_mm) > bd.half_length_mm:
+        raise UserError(f"{robot.path}: cleaning.offset_mm: outside the wheels' hull (got {c.offset_mm:g}; "
+                        f"expected within ±{bd.half_length_mm:.1f} mm)")
+    return c.width_mm, c.offset_mm
+
+
+# ---- where the robot can be: rows' region, transits' region, the reachable floor ---------------------
+@dataclass(frozen=True)
+class Space:
+    """The plan frame's regions for one row direction (cspace.py): `rows` where the centre may
+    drive a row (the straight footprint with the clearance, and across the rows the swings'
+    bulge), `transit` where it may also swing into a crab and crab (the bulge along the rows
+    too); the component the plan starts in (`rows_main`, `transit_main`); and the floor."""
+    rows: shapely.Geometry
+    transit: shapely.Geometry
+    rows_main: shapely.Geometry
+    transit_main: shapely.Geometry
+    reachable: shapely.Geometry     # free floor the footprint touches from rows_main
+    narrow: shapely.Geometry        # free floor no position of the footprint touches
+    cut_off: shapely.Geometry       # touched from other components, not from the start's
+
+
+GRID_MM = 1e-4
+EDGE_MM = 12.0      # the strip along walls and furniture the clearance and the swings' margins keep
+
+
+def _touch(geom, bd: Body, stripe_wo, bulge: bool):
+    """The floor touched from centre positions `geom`: the hull's box (with the swings' bulge if
+    `bulge`), or with [cleaning] the stripe (width, offset)."""
+    if stripe_wo is not None:
+        from shapely import affinity
+        return affinity.translate(cspace.dilate_box(geom, 0.0, stripe_wo[0] / 2), stripe_wo[1], 0.0)
+    if bulge:
+        return cspace.dilate_box(geom, bd.half_length_mm + bd.crab_bulge_x_mm, bd.half_width_mm + bd.crab_bulge_y_mm)
+    return cspace.dilate_box(geom, bd.half_length_mm, bd.half_width_mm)
+
+
+def space(free, bd: Body, clearance_mm: float = CLEARANCE_MM, stripe_wo=None) -> Space:
+    hx = bd.half_length_mm + clearance_mm + MARGIN_MM
+    hy = bd.half_width_mm + clearance_mm + bd.crab_bulge_y_mm + MARGIN_MM
+    # on a 1e-4 mm grid, so that the cells' cuts and the regions' edges agree exactly
+    rows = cspace.parts(shapely.set_precision(cspace.erode_box(free, hx, hy), GRID_MM))
+    rows = shapely.MultiPolygon(rows)
+    transit = cspace.erode_box(rows, bd.crab_bulge_x_mm + MARGIN_MM, 0.0) if not rows.is_empty else rows
+    transit = shapely.MultiPolygon(cspace.parts(shapely.set_precision(transit, GRID_MM)))
+    comps = []
+    for t in cspace.parts(transit):
+        r = shapely.union_all([p for p in cspace.parts(rows) if p.intersects(t)])
+        comps.append((float(r.area), t, r))
+    empty = shapely.Polygon()
+    touched_all = _touch(rows, bd, stripe_wo, False).intersection(free)
+    if not comps:
+        return Space(rows, transit, empty, empty, empty, free.difference(touched_all), touched_all)
+    _, t_main, r_main = max(comps, key=lambda c: c[0])
+    # what the straight footprint touches along the rows, and the crabs' (inside the box with the
+    # swings' bulges) from where they may crab
+    reach = shapely.union(_touch(r_main, bd, stripe_wo, False), _touch(t_main, bd, stripe_wo, True)).intersection(free)
+    touched_all = shapely.union(touched_all, _touch(transit, bd, stripe_wo, True).intersection(free))
+    return Space(rows, transit, r_main, t_main, reach, free.difference(touched_all), touched_all.difference(reach))
+
+
+@dataclass(frozen=True)
+class Reach:
+    """The free floor a strategy's footprint can touch at the headings it drives, from its
+    start, and the rest with its reason (world frame)."""
+    free_mm2: float
+    reachable: shapely.Geometry = field(repr=False)
+    narrow: shapely.Geometry = field(repr=False)
+    cut_off: shapely.Geometry = field(repr=False)
+    at_walls: shapely.Geometry = field(repr=False)
+    edge_mm: float = EDGE_MM
+
+    @property
+    def reachable_pct(self) -> float:
+        return 100.0 * self.reachable.area / self.free_mm2
+
+    def of_reachable_pct(self, swept) -> float:
+        """How much of the reachable floor a swept area covers."""
+        area = self.reachable.area
+        return 100.0 * swept.intersection(self.reachable).area / area if area > 0 else 0.0
+
+    def summary(self, swept) -> dict:
+        return {"reachable_pct": round(self.reachable_pct, 2),
+                "coverage_of_reachable_pct": round(self.of_reachable_pct(swept), 2),
+                "unreachable_mm2": round(self.free_mm2 - float(self.reachable.area), 0),
+                "unreachable": self.unreachable()}
+
+    def unreachable(self, min_mm2: float = 100.0) -> list[dict]:
+        """The unreachable floor, part by part, largest first, with its reason."""
+        out = []
+        walls = (f"within {self.edge_mm:.0f} mm of a wall or furniture (the clearance and the crab's swing"
+                 + (", and where the cleaning stripe sits on the chassis)" if self.edge_mm > EDGE_MM else ")"))
+        for geom, reason in ((self.at_walls, walls),
+                             (self.narrow.difference(self.at_walls), "narrower than the footprint (with the clearance)"),
+                             (self.cut_off, "cut off from the start (the way there is narrower than the footprint)")):
+            for p in cspace.parts(geom):
+                if p.area >= min_mm2:
+                    x0, y0, x1, y1 = p.bounds
+                    out.append({"reason": reason, "area_mm2": round(float(p.area), 0),
+                                "bounds_mm": [round(x0, 1), round(y0, 1), round(x1, 1), round(y1, 1)]})
+        return sorted(out, key=lambda d: -d["area_mm2"])
+
+
+def reach_of(room, robot, angle: float = 0.0, sp: Space | None = None) -> Reach:
+    """The reachable floor for rows along the x axis turned by `angle` (rad) (from `sp`, the
+    plan frame's Space, when the planner has it)."""
+    from shapely import affinity
+    bd = body(robot)
+    sp = sp or space(_rotate_room_geoms(room, angle), bd, stripe_wo=_stripe_wo(robot, bd))
+    back = [affinity.rotate(g, angle, origin=(0, 0), use_radians=True) for g in (sp.reachable, sp.narrow, sp.cut_off)]
+    width, offset = stripe(robot, bd)
+    # with [cleaning] the stripe stays back from the walls by where it sits on the chassis
+    edge = EDGE_MM if robot.cleaning is None else \
+        EDGE_MM + max(bd.half_width_mm - width / 2, bd.half_length_mm + abs(offset))
+    walls = back[1].intersection(room.free.difference(room.free.buffer(-edge, quad_segs=2)))
+    return Reach(float(room.free.area), *back, walls, edge)
+
+
+def _stripe_wo(robot, bd):
+    return stripe(robot, bd) if robot.cleaning is not None else None
+
+
+# ---- cells --------------------------------------------------------------------------------------------
+def _rings(geom):
+    polys = getattr(geom, "geoms", [geom])
+    for p in polys:
+        yield p.exterior
+        yield from p.interiors
+
+
+def _hline(geom, y: float):
+    x0, _, x1, _ = geom.bounds
+    return shapely.LineString([(x0 - 1, y), (x1 + 1, y)])
+
+
+def _pieces_1d(geom) -> list[tuple[float, float]]:
+    out = []
+    for g in getattr(geom, "geoms", [geom]):
+        if g.is_empty:
+            continue
+        x0, _, x1, _ = g.bounds
+        out.append((x0, x1))
+    merged = []
+    for a, b in sorted(out):        # an edge along the line comes in pieces, vertex to vertex
+        if merged and a <= merged[-1][1] + 1e-6:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+        else:
+            merged.append((a, b))
+    return merged
+
+
+CUT_BAND_MM = 1e-3
+
+
+def cells(free):
+    """Boustrophedon cell decomposition for rows along x: the area cut by horizontal lines
+    through its vertices; a slab's piece joins the cell below it when it is the only piece that
+    touches that cell and continues its cross-section whole (same width at the cut: a wall or
+    an obstacle edge along the cut starts a new cell). Cells are monotone in y: every
+    horizontal line meets a cell in one interval. Returns shapely Polygons."""
+    ys = sorted({round(y, 6) for ring in _rings(free) for _, y in ring.coords})
+    x0, _, x1, _ = free.bounds
+    out, open_cells = [], []        # open: (cell, its pieces' top width at the cut)
+    for y0, y1 in zip(ys[:-1], ys[1:]):
+        if y1 - y0 < 1e-6:
+            continue
+        piece = free.intersection(shapely.box(x0 - 1, y0, x1 + 1, y1))
+        parts = sorted(cspace.parts(piece), key=lambda g: g.bounds[0])
+        touching = {}
+        for i, p in enumerate(parts):
+            for j, c in enumerate(open_cells):
+                if c.intersection(p).length > 1e-6:
+                    touching.setdefault(i, []).append(j)
+        count = {}
+        for js in touching.values():
+            for j in js:
+                count[j] = count.get(j, 0) + 1
+        new_open, used = [], set()
+        for i, p in enumerate(parts):
+            js = touching.get(i, [])
+            if len(js) == 1 and count[js[0]] == 1:
+                c = open_cells[js[0]]
+                shared = c.intersection(p).length
+                # the widths just below and just above the cut (a band, not the line: the cut
+                # and an edge along it may differ by rounding)
+                w_c = c.intersection(shapely.box(x0 - 1, y0 - CUT_BAND_MM, x1 + 1, y0)).area / CUT_BAND_MM
+                w_p = p.intersection(shapely.box(x0 - 1, y0, x1 + 1, y0 + CUT_BAND_MM)).area / CUT_BAND_MM
+                if abs(shared - w_c) < 0.05 and abs(shared - w_p) < 0.05:
+                    new_open.append(shapely.union(c, p))
+                    used.add(js[0])
+                    continue
+            new_open.append(p)
+        out.extend(c for j, c in enumerate(open_cells) if j not in used)
+        open_cells = new_open
+    out.extend(open_cells)
+    return [shapely.normalize(c) for c in out]
+
+
+@dataclass(frozen=True)
+class Row:
+    y_mm: float
+    x_lo_mm: float      # chassis centre range along the row
+    x_hi_mm: float
+    t_lo_mm: float      # where the row may be left or entered by a crab (its ends less the swing's bulge)
+    t_hi_mm: float
+
+
+ROW_OVERLAP_MM = 2.0
+MIN_ROW_MM = 100.0          # a cell's end rows where a crab can start (a wedge's tip is left)        # a cell's rows overlap the stripe of the cell beyond a shared cut
+
+
+def _row_at(cell, transit, y: float):
+    ivs = _pieces_1d(cell.intersection(_hline(cell, y)))
+    if not ivs:
+        return None
+    lo, hi = max(ivs, key=lambda iv: iv[1] - iv[0])
+    tivs = [(max(a, lo), min(b, hi)) for a, b in _pieces_1d(transit.intersection(_hline(cell, y)))
+            if b >= lo - 1e-6 and a <= hi + 1e-6]
+    tivs = [(a, b) for a, b in tivs if b >= a]
+    if not tivs:
+        return None
+    tlo, thi = max(tivs, key=lambda iv: iv[1] - iv[0])
+    return Row(y, lo, hi, tlo, thi)
+
+
+def cell_rows(cell, transit, neighbours, half_cover_mm: float, spacing_max_mm: float):
+    """Rows covering a cell of the rows' region (centre positions): the first at the cell's
+    bottom if a wall or an obstacle bounds it there, else (a cut shared with other cells) a
+    stripe's half width less ROW_OVERLAP_MM above it; the last likewise at the top; evenly
+    spaced in between at no more than spacing_max_mm."""
+    _, cy0, _, cy1 = cell.bounds
+
+    def shared(y):
+        edge = cell.boundary.intersection(_hline(cell, y))
+        if edge.length <= 1e-6:
+            return False
+        common = sum(edge.intersection(n.boundary).length for n in neighbours)
+        return common >= edge.length - 1e-3
+
+    y_first = cy0 + half_cover_mm - ROW_OVERLAP_MM if shared(cy0) else cy0
+    y_last = cy1 - half_cover_mm + ROW_OVERLAP_MM if shared(cy1) else cy1
+    if y_last < y_first:
+        y_first = y_last = (cy0 + cy1) / 2
+    # the rows at the ends must have somewhere to crab from: move them inwards until they do
+    y_first, y_last = min(max(y_first, cy0), cy1), max(min(y_last, cy1), cy0)
+    # (and past a wedge's tip, where rows are too short to crab into or out of)
+    def usable(y):
+        r = _row_at(cell, transit, y)
+        return r is not None and (r.t_hi_mm - r.t_lo_mm >= MIN_ROW_MM or cell.bounds[2] - cell.bounds[0] < MIN_ROW_MM)
+    while y_first <= y_last and not usable(y_first):
+        y_first += 1.0
+    while y_last >= y_first and not usable(y_last):
+        y_last -= 1.0
+    if y_last < y_first:
+        return []
+    n = max(1, math.ceil((y_last - y_first) / spacing_max_mm - 1e-9) + 1)
+    rows = [_row_at(cell, transit, float(y)) for y in np.linspace(y_first, y_last, n)]
+    return [r for r in rows if r is not None]
+
+
+# ---- crab-rows ------------------------------------------------------------------------------------------
+class _NoTransit(Exception):
+    pass
+
+
+class _Builder:
+    """Appends legs and tracks the pose they reach (the motion model, closed loop); straights
+    in one direction in a row become one leg."""
+
+    def __init__(self, robot, pose0):
+        self.robot = robot
+        self.legs: list = []
+        self.pose = tuple(pose0)
+        self.servo = L.straight_servo_deg(robot)
+        self._before: list = []
+
+    def add(self, leg):
+        if leg.length_mm < 0.05:
+            return
+        last = self.legs[-1] if self.legs else None
+        if (last is not None and last.kind == "arc" and last.straight and leg.kind == "arc" and leg.straight
+                and last.reverse == leg.reverse):
+            self.legs.pop()
+            self.pose, self.servo = self._before.pop()
+            leg = L.arc(last.length_mm + leg.length_mm, reverse=leg.reverse)
+        tr = L.simulate(self.robot, [leg], self.pose, self.servo)
+        self._before.append((self.pose, self.servo))
+        self.legs.append(leg)
+        self.pose, self.servo = tr.end_pose, tr.end_servo_deg
+
+    def snapshot(self):
+        return list(self.legs), self.pose, self.servo, list(self._before)
+
+    def restore(self, state):
+        self.legs, self.pose, self.servo, self._before = list(state[0]), state[1], state[2], list(state[3])
+
+    def pose_after_swing(self, servo_target):
+        """Where the swing to servo_target leaves the chassis (the crab's yaw returns, ...)."""
+        sw = L.swing(self.robot, self.servo, servo_target, self.pose)
+        return float(sw.x_mm[-1]), float(sw.y_mm[-1]), float(sw.theta_rad[-1])
+
+    def straight_to_x(self, x_target: float):
+        """Straight along the heading (≈ 0 in the plan's frame, once steered straight) to x_target."""
+        x, _, th = self.pose_after_swing(L.straight_servo_deg(self.robot))
+        dx = x_target - x
+        if abs(dx) >= 0.05:
+            self.add(L.arc(abs(dx) / max(math.cos(th), 0.5), reverse=dx < 0))
+
+    def crab_to_y(self, y_target: float, reverse: bool, travel_rad: float):
+        """A crab shift from straight ahead, moving at travel_rad from the heading (+pi if
+        reverse), ending at y_target."""
+        phi = L.crab_phi_for_travel_deg(self.robot, math.degrees(travel_rad))
+        _, y, th = self.pose_after_swing(L.crab_servo_deg(self.robot, phi))
+        direction = th + math.radians(phi) + (math.pi if reverse else 0.0)
+        dy = y_target - y
+        length = dy / math.sin(direction)
+        if length > 0.05:
+            self.add(L.crab(length, phi, reverse))
+
+
+ZIG_SAFETY_MM = 1.0         # kept from the transit region's edge by a zig-zag (the crab's rounding)
+MAX_ZIGS = 400
+MIN_ZIG_ROOM_MM = 60.0      # less room beside a steep segment: try it in halves
+SPLIT_DEPTH = 6
+# Driven in simavr, a crab under ~180 mm after a long crab the other way, then a straight, leaves
+# the RR servo's pulse at its old width for the rest of the run (the bit-exact twin and the other
+# three servos change as planned; not understood yet): a zig-zag's last zig is kept longer.
+LAST_ZIG_MM = 250.0
+
+
+def _room_beside(inside, a, q, side: float, w_max: float) -> float:
+    """How far (<= w_max) the segment a-q may be shifted along x to `side` with the
+    parallelogram it sweeps inside the transit region."""
+    def fits(w):
+        poly = shapely.Polygon([a, q, (q[0] + side * w, q[1]), (a[0] + side * w, a[1])])
+        return bool(inside.covers(poly)) if w > 1e-9 else bool(inside.covers(shapely.LineString([a, q])))
+    if w_max <= 0 or not fits(0.0):
+        return 0.0
+    if fits(w_max):
+        return w_max
+    lo, hi = 0.0, w_max
+    for _ in range(14):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+    return lo
+
+
+def _drive_segment(b: _Builder, q, inside, travel_rad: float, depth: int = 0):
+    """From the current pose to q through the transit region, heading unchanged: a straight if
+    level, a crab if no steeper than the crab's travel, else crab zig-zags across the segment
+    (as wide as the region lets them), then straight along to q. A steep segment with no room
+    beside it is driven in halves (the room may be on the other side for each)."""
+    x, y = b.pose[0], b.pose[1]
+    dx, dy = q[0] - x, q[1] - y
+    tan = math.tan(travel_rad)
+    if abs(dy) < 0.05 or abs(dy) <= abs(dx) * tan + 1e-9:
+        if not inside.covers(shapely.LineString([(x, y), q])):
+            raise _NoTransit(f"({x:.0f}, {y:.0f}) to ({q[0]:.0f}, {q[1]:.0f}) mm is not free")
+    if abs(dy) < 0.05:
+        b.straight_to_x(q[0])
+        return
+    if abs(dy) <= abs(dx) * tan + 1e-9:
+        t = math.copysign(math.atan2(abs(dy), abs(dx)), dy)
+        b.crab_to_y(q[1], dx < 0, -t if dx < 0 else t)
+        b.straight_to_x(q[0])
+        return
+    k, sgn = dx / dy, math.copysign(1.0, dy)
+    a = (x, y)
+    need_r, need_l = abs(dy) * (1 / tan - k * sgn), abs(dy) * (1 / tan + k * sgn)
+    wr = max(0.0, _room_beside(inside, a, q, 1.0, need_r + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
+    wl = max(0.0, _room_beside(inside, a, q, -1.0, need_l + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
+    if wr + wl < MIN_ZIG_ROOM_MM and depth < SPLIT_DEPTH:
+        mid = ((x + q[0]) / 2, (y + q[1]) / 2)
+        state = b.snapshot()
+        try:
+            _drive_segment(b, mid, inside, travel_rad, depth + 1)
+            _drive_segment(b, q, inside, travel_rad, depth + 1)
+            return
+        except _NoTransit:
+            b.restore(state)
+    if wr + wl < 1.0:
+        raise _NoTransit(f"no room to crab from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, {q[1]:.0f}) mm")
+    right = wr / need_r >= wl / need_l
+    for _ in range(MAX_ZIGS):
+        remaining = abs(q[1] - b.pose[1])
+        if remaining < 0.05:
+            break
+        u = b.pose[0] - (a[0] + k * (b.pose[1] - a[1]))
+        rate = (1 / tan - k * sgn) if right else (1 / tan + k * sgn)
+        s = min(remaining, max(0.0, (wr - u) if right else (u + wl)) / rate)
+        if s < 0.05:
+            right = not right
+            continue
+        # the last zig, after a crab, no shorter than LAST_ZIG_MM (this zig stops short for it)
+        s_min = LAST_ZIG_MM * math.sin(travel_rad)
+        if s < remaining < s + s_min and remaining - s_min >= 0.05:
+            s = remaining - s_min
+        b.crab_to_y(b.pose[1] + sgn * s, not right, sgn * travel_rad if right else -sgn * travel_rad)
+        right = not right
+    else:
+        raise _NoTransit(f"more than {MAX_ZIGS} crab zig-zags from ({x:.0f}, {y:.0f}) to ({q[0]:.0f}, "
+                         f"{q[1]:.0f}) mm")
+    b.straight_to_x(q[0])
+
+
+def _drive_to(b: _Builder, q, sp: Space, inside, travel_rad: float, roadmap=None, ends=None):
+    """To q: straight through the transit region if that works, else along its shortest path
+    (a roadmap's between two of its points, `ends`, or one made for the occasion)."""
+    try:
+        return _drive_segment(b, q, inside, travel_rad)
+    except _NoTransit:
+        pass
+    if roadmap is not None and ends is not None:
+        pts = roadmap.path(*ends)
+    else:
+        rm = cspace.Roadmap(sp.transit_main, [b.pose[:2], q], _transit_cost(travel_rad))
+        if not math.isfinite(rm.cost(0, 1)):
+            raise _NoTransit(f"({q[0]:.0f}, {q[1]:.0f}) mm is not connected to ({b.pose[0]:.0f}, {b.pose[1]:.0f}) mm")
+        pts = rm.path(0, 1)
+    for p in pts[1:]:
+        _drive_segment(b, tuple(p), inside, travel_rad)
+
+
+def _transit_cost(travel_rad: float):
+    s = math.sin(travel_rad)
+    return lambda dx, dy: np.maximum(np.hypot(dx, dy), np.abs(dy) / s)
+
+
+def _cover_cell(b: _Builder, rows, start_hi: bool, sp: Space, inside, travel_rad: float):
+    """Rows of one cell from rows[0]'s end (its x_hi if start_hi, else x_lo): each driven to the
+    other end, backed off to where a crab may start, shifted to the next row's end on the same
+    side (zig-zag crabs), which re-covers forwards to the row's end; if there is no way there,
+    back along the row and shifted on the other side. Returns the side it ends on and the rows
+    driven (fewer than all: no shift to the next row on either side)."""
+    at_hi = start_hi
+    for i, row in enumerate(rows):
+        b.straight_to_x(row.x_hi_mm if at_hi else row.x_lo_mm)
+        at_hi = not at_hi
+        b.straight_to_x(row.x_hi_mm if at_hi else row.x_lo_mm)
+        if i + 1 == len(rows):
+            break
+        nxt = rows[i + 1]
+        state = b.snapshot()
+        for side in (at_hi, not at_hi):
+            try:
+                b.straight_to_x(row.t_hi_mm if side else row.t_lo_mm)
+                _drive_to(b, (nxt.t_hi_mm if side else nxt.t_lo_mm, nxt.y_mm), sp, inside, travel_rad)
+            except _NoTransit:
+                b.restore(state)
+                continue
+            at_hi = side
+            break
+        else:
+            return at_hi, i + 1
+    return at_hi, len(rows)
+
+
+def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0,
+                   travel_deg: float = CRAB_TRAVEL_DEG) -> CoveragePlan:
+    """Crab rows along the x axis turned by `angle` (rad): the region the robot can reach from
+    its start, its cells, their rows, the shifts between rows and the transits between cells."""
+    bd = body(robot, travel_deg)
+    width, _ = stripe(robot, bd)
+    spacing = spacing_mm or (width - 10.0)
+    free = _rotate_room_geoms(room, angle)
+    sp = space(free, bd, stripe_wo=_stripe_wo(robot, bd))
+    if sp.transit_main.is_empty:
+        raise UserError(f"{room.name}: the robot does not fit in the room (footprint {2 * bd.half_length_mm:.0f} x "
+                        f"{bd.width_mm:.0f} mm plus {CLEARANCE_MM:g} mm clearance and the crab's swing)")
+    travel = math.radians(travel_deg)
+    cs = cells(sp.rows_main)
+    plans = []
+    for i, c in enumerate(cs):
+        neighbours = [n for j, n in enumerate(cs) if j != i and n.intersects(c)]
+        rows = cell_rows(c, sp.transit_main, neighbours, width / 2, spacing)
+        if rows:
+            plans.append(rows)
+    if not plans:
+        raise UserError(f"{room.name}: crab-rows: no row fits in the room")
+    # every cell is entered at an end of its first or last row and left at an end of the other
+    points, entry = [], {}
+    for ci, rows in enumerate(plans):
+        for which, row in (("first", rows[0]), ("last", rows[-1])):
+            for hi in (False, True):
+                entry[(ci, which, hi)] = len(points)
+                points.append((row.t_hi_mm if hi else row.t_lo_mm, row.y_mm))
+    rm = cspace.Roadmap(sp.transit_main, points, _transit_cost(travel))
+    inside = rm.inside
+    # start: the lowest cell's first row, at its lower-x end (the next cell if that one fails)
+    starts = sorted(range(len(plans)), key=lambda ci: (plans[ci][0].y_mm, plans[ci][0].x_lo_mm))
+    remaining = set(range(len(plans)))
+    cur, choice, b, pose0 = None, None, None, None
+    while True:
+        if cur is None:             # nothing driven yet: start afresh in the next cell
+            todo = [ci for ci in starts if ci in remaining]
+            if not todo:
+                break
+            first = plans[todo[0]][0]
+            b = _Builder(robot, (first.x_lo_mm, first.y_mm, 0.0))
+            pose0, choice = b.pose, (todo[0], "first", False)
+        ci, which, start_hi = choice
+        remaining.discard(ci)
+        rows = plans[ci] if which == "first" else plans[ci][::-1]
+        state = b.snapshot()
+        try:
+            if cur is not None:
+                b.straight_to_x(points[cur][0])         # back off the last row's end to where it crabs
+                _drive_to(b, points[entry[choice]], sp, inside, travel, rm, (cur, entry[choice]))
+            end_hi, done = _cover_cell(b, rows, start_hi, sp, inside, travel)
+        except _NoTransit:          # its floor stays missed
+            b.restore(state)
+            if cur is None:
+                continue
+        else:
+            last = rows[done - 1]
+            if done == len(rows):
+                cur = entry[(ci, "last" if which == "first" else "first", end_hi)]
+            else:               # the rest of the cell is a cell of its own, entered from elsewhere
+                rest = sorted(rows[done:], key=lambda r: r.y_mm)
+                plans.append(rest)
+                cj = len(plans) - 1
+                remaining.add(cj)
+                for w, row in (("first", rest[0]), ("last", rest[-1])):
+                    for hi in (False, True):
+                        entry[(cj, w, hi)] = len(points)
+                        points.append((row.t_hi_mm if hi else row.t_lo_mm, row.y_mm))
+                cur = len(points)
+                points.append((last.t_hi_mm if end_hi else last.t_lo_mm, last.y_mm))
+                rm = cspace.Roadmap(sp.transit_main, points, _transit_cost(travel))
+        options = [(rm.cost(cur, entry[(cj, w, hi)]), cj, w, hi) for cj in remaining
+                   for w in ("first", "last") for hi in (False, True)]
+        options = [o for o in options if math.isfinite(o[0])]
+        if not options:
+            break
+        choice = min(options)[1:]
+    if b is None or not b.legs and cur is None:
+        raise UserError(f"{room.name}: crab-rows: no row can be driven (the robot cannot crab between them)")
+    return _finish_legs("crab-rows", room, robot, b.legs, pose0, angle, reach_of(room, robot, angle, sp))
+
+
+def _finish_legs(name, room, robot, legs, pose0_plan, angle, reach=None):
+    pose0 = _to_world(pose0_plan, angle)
+    traj = L.simulate(robot, legs, pose0)
+    return CoveragePlan(name, pose0, tuple(legs), traj, coverage=evaluate(room, robot, traj),
+                        reach=reach if reach is not None else reach_of(room, robot, angle))
+
+
+# ---- spiral ---------------------------------------------------------------------------------------------
+SPIRAL_SAMPLE_MM = 10.0     # the plan's 1 mm nodes, thinned for the sweep (<= 1.8° of heading apart)
+
+
+def spiral_start(room):
+    """The point of the free area farthest from walls and obstacles (pole of inaccessibility)."""
+    from shapely.ops import polylabel
+    free = room.free
+    poly = max(getattr(free, "geoms", [free]), key=lambda g: g.area)
+    p = polylabel(poly, tolerance=1.0)
+    d = float(poly.boundary.distance(p))
+    # a tie (a rectangle's whole mid-line is as far from the walls) goes to the centroid
+    centre = poly.centroid
+    if poly.contains(centre) and float(poly.boundary.distance(centre)) >= d - 1.0:
+        p, d = centre, float(poly.boundary.distance(centre))
+    return float(p.x), float(p.y), d
+
+
+def _plan_trajectory(robot, plan, every: int):
+    """A legs.Trajectory for a planner.Plan: the servos swing from straight ahead to the first
+    curvature at the start (as `run` does), then follow the planned curvature."""
+    idx = np.unique(np.concatenate([np.arange(0, len(plan.s_mm), every), [len(plan.s_mm) - 1]]))
+    k = plan.kappa_per_mm[idx]
+    servo = kinematics.inverse(robot.geometry, k).servo_deg
+    x0, y0, th0 = plan.ideal.pose0
+    s0 = L.straight_servo_deg(robot)
+    sw = L.swing(robot, s0, servo[:, 0], (x0, y0, th0))
+    xs = np.concatenate([sw.x_mm, plan.chassis_x_mm[idx]])
+    ys = np.concatenate([sw.y_mm, plan.chassis_y_mm[idx]])
+    th = np.concatenate([sw.theta_rad, plan.heading_rad[idx]])
+    sv = np.concatenate([sw.servo_deg, servo], axis=1)
+    ratio = float(np.max(kinematics.inverse(robot.geometry, k).speed_ratio))
+    wheel_max = min(robot.motor.max_wheel_speed_mm_s, robot.motor.full_duty_speed_mm_s)
+    v = min(robot.drive.max_speed_mm_s, wheel_max / ratio)
+    time_s = L.swing_time_s(robot, s0, servo[:, 0]) + L.run_time_s(plan.length_mm, v, robot.drive.accel_mm_s2)
+    return L.Trajectory(xs, ys, th, sv, np.zeros(len(xs), dtype=int), (), (), 0, plan.length_mm, time_s)
+
+
+def _truncate_path(path, n: int):
+    return Path(path.description + f", first {path.s_mm[n - 1]:.0f} mm", path.option, path.s_mm[:n],
+                path.x_mm[:n], path.y_mm[:n], path.heading_rad[:n], path.kappa_per_mm[:n])
+
+
+def plan_spiral(room, robot, spacing_mm: float | None = None, clearance_mm: float = CLEARANCE_MM) -> CoveragePlan:
+    """The paper's Archimedean spiral from the free area's most inner point, through the track
+    planner, truncated before the footprint (buffered by the clearance) leaves the free area."""
+    spacing = spacing_mm or (robot.cleaning.width_mm if robot.cleaning is not None
+                             else kinematics.width_over_wheels_mm(robot.geometry))
+    cx, cy, inradius = spiral_start(room)
+    # one turn past the nearest wall is enough: the truncation stops before it
+    turns = inradius / spacing + 1.0
+    while paths.spiral_arc_length_mm(spacing, 2 * math.pi * turns) > paths.MAX_LENGTH_MM:
+        turns *= 0.95
+    base = paths.spiral(spacing, turns)
+    ideal = paths.Path(f"{base.description}, centred at ({cx:.0f}, {cy:.0f}) mm", base.option, base.s_mm,
+                       base.x_mm + cx, base.y_mm + cy, base.heading_rad, base.kappa_per_mm)
+    free = room.free
+    shapely.prepare(free)
+    every = max(1, int(round(SPIRAL_SAMPLE_MM / ideal.spacing_mm)))
+    for _ in range(6):
+        pl = planner.plan(ideal, robot, "track")
+        traj = _plan_trajectory(robot, pl, every)
+        pieces = fp.sweep_pieces(robot, traj.x_mm, traj.y_mm, traj.theta_rad, traj.servo_deg)
+        ok = shapely.contains(free, shapely.buffer(pieces, clearance_mm, quad_segs=4))
+        if ok.all():
+            break
+        bad = int(np.argmin(ok))
+        if bad == 0:
+            raise UserError(f"{room.name}: spiral: the robot does not fit at the spiral's start ({cx:.0f}, "
+                            f"{cy:.0f}) mm")
+        # the plan node of the last good sample, back to the ideal path's s there (less a step)
+        n_swing = len(traj.x_mm) - len(np.unique(np.concatenate([np.arange(0, len(pl.s_mm), every),
+                                                                 [len(pl.s_mm) - 1]])))
+        node = max(0, (bad - n_swing)) * every
+        s_cut = float(pl.ideal_s_mm[min(node, len(pl.ideal_s_mm) - 1)]) - 2 * SPIRAL_SAMPLE_MM
+        n = int(np.searchsorted(ideal.s_mm, s_cut))
+        if n < 3:
+            raise UserError(f"{room.name}: spiral: the room is too small for the spiral's first turn")
+        ideal = _truncate_path(ideal, n)
+    else:
+        raise UserError(f"{room.name}: spiral: could not truncate the spiral inside the room")
+    return CoveragePlan("spiral", ideal.pose0, (), traj, ideal, pl, evaluate(room, robot, traj),
+                        reach_of(room, robot, 0.0))
+
+
+# ---- rows: boustrophedon with U-turns ---------------------------------------------------------------------
+RAMP_MM = 30.0              # curvature ramps into and out of the turns (within the servo slew limit)
+
+
+def _quarter_legs(robot, sign: float):
+    """A curvature-continuous quarter turn (sign +1 left): ramp, arc at radius_min, ramp."""
+    k = sign * 0.999 / kinematics.radius_min_mm(robot)
+    arc_len = (math.pi / 2 - abs(k) * RAMP_MM) / abs(k)
+    return [L.arc(RAMP_MM, 0.0, k), L.arc(arc_len, k), L.arc(RAMP_MM, k, 0.0)]
+
+
+def _quarter_shift(robot):
+    """(along, across) displacement of a left quarter turn from heading 0, and the sweep's
+    reach beyond the turn's end line across and its start line along."""
+    tr = L.simulate(robot, _quarter_legs(robot, 1.0))
+    x, y, _ = tr.end_pose
+    bb = fp.trajectory_sweep(robot, tr).bounds
+    return x, y, bb
+
+
+def plan_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0) -> CoveragePlan:
+    """Boustrophedon rows along x (turned by `angle`) in a room that is one cell: a headland
+    lap along the walls, then the inner rows in a skip-row order joined by U-turns of
+    radius_min (two quarter turns and a straight between them)."""
+    bd = body(robot)
+    c = CLEARANCE_MM + MARGIN_MM
+    free = _rotate_room_geoms(room, angle)
+    cs = cells(free)
+    if len(cs) != 1 or len(room.obstacles):
+        raise UserError(f"{room.name}: rows: only rooms without obstacles and of one cell are planned with "
+                        "U-turns (use crab-rows, which splits the room into cells)")
+    x0, y0, x1, y1 = cs[0].bounds
+    if not cs[0].equals(shapely.box(x0, y0, x1, y1)):
+        raise UserError(f"{room.name}: rows: only rectangular rooms are planned with U-turns (use crab-rows)")
+    b = bd.half_width_mm
+    along, across, qb = _quarter_shift(robot)
+    # a turn reaches qb[2] along from its start; it bulges outwards by `out` (steering left
+    # slides the chassis right, and the footprint is wider at radius_min), so the lap keeps
+    # that much more from the walls
+    out = max(0.0, -qb[1] - b)
+    turn_reach = qb[2]
+    row_lo, row_hi = x0 + c + turn_reach, x1 - c - turn_reach
+    ya, yb = y0 + c + b + out, y1 - c - b - out
+    spacing = spacing_mm or (stripe(robot, bd)[0] - 10.0)
+    n = max(2, math.ceil((yb - ya) / spacing - 1e-9) + 1)
+    ys = np.linspace(ya, yb, n)
+    step = ys[1] - ys[0]
+    skip = math.ceil((2 * across) / step - 1e-9)
+    if row_hi <= row_lo or n - 2 < 1:
+        raise UserError(f"{room.name}: rows: the room is too small for U-turns of radius_min")
+    # the lap: bottom from (row_hi, ya) to the right wall, up, left along the top, down, back
+    xl, xr = x0 + c + b + out, x1 - c - b - out        # the lap's sides, heading along y
+    lap_start = (row_hi, ya, 0.0)
+    bl = _Builder(robot, lap_start)
+    # bottom side to the right corner, quarter turn, right side, ...
+    sides = [(xr - along, 0), (yb - along, 1), (xl + along, 2), (ya + along, 3)]
+    for target, side in sides:
+        dist = abs(target - bl.pose[side % 2])
+        if dist > 0.05:
+            bl.add(L.arc(dist))
+        for leg in _quarter_legs(robot, 1.0):
+            bl.add(leg)
+    # back along the bottom to the lap's start
+    dist = lap_start[0] - bl.pose[0]
+    if dist > 0.05:
+        bl.add(L.arc(dist))
+    # inner rows in a skip order: |row change| >= skip, visiting 1 .. n-2 once
+    order = _skip_order(n, skip)
+    if order is None:
+        raise UserError(f"{room.name}: rows: no skip-row order with U-turns of radius_min for {n} rows")
+    heading_pos = True      # at row 0's x_hi end, heading +x
+    for j in order:
+        dy = ys[j] - bl.pose[1]
+        sgn = (1.0 if dy > 0 else -1.0) * (1.0 if heading_pos else -1.0)
+        for leg in _quarter_legs(robot, sgn):
+            bl.add(leg)
+        conn = abs(ys[j] - bl.pose[1]) - across
+        if conn > 0.05:
+            bl.add(L.arc(conn))
+        for leg in _quarter_legs(robot, sgn):
+            bl.add(leg)
+        heading_pos = not heading_pos
+        bl.add(L.arc(abs((row_hi if heading_pos else row_lo) - bl.pose[0])))
+    return _finish_legs("rows", room, robot, bl.legs, lap_start, angle)
+
+
+def _skip_order(n: int, skip: int):
+    """An order of rows 1..n-2, starting from row 0, each step changing the row by >= skip
+    (depth-first, nearest first)."""
+    todo = set(range(1, n - 1))
+    order: list[int] = []
+
+    def dfs(cur):
+        if not todo:
+            return True
+        for j in sorted(todo, key=lambda r: (abs(r - cur), r)):
+            if abs(j - cur) >= skip:
+                todo.remove(j)
+                order.append(j)
+                if dfs(j):
+                    return True
+                order.pop()
+                todo.add(j)
+        return False
+    return order if dfs(0) else None
+
+
+# ---- choosing ---------------------------------------------------------------------------------------------
+ROW_ANGLES = (0.0, math.pi / 2)     # rows along the room's x axis, or along its y axis
+
+
+def _valid(p: CoveragePlan) -> bool:
+    return p.coverage.collision_mm2 <= 1e-6 and p.coverage.clearance_violation_mm2 <= 1e-6
+
+
+def plan(room, robot, strategy: str = "best") -> CoveragePlan:
+    """One strategy's plan (rows and crab-rows: the better of the two row directions), or for
+    `best` the plan with the highest coverage among those without collision, ties within
+    BEST_TIE_PCT points going to the shortest time."""
+    stripe(robot, body(robot))          # a [cleaning] stripe outside the hull: the robot file's error
+    if strategy == "best":
+        candidates, why = [], []
+        with progress.bar("planning the room", total=len(STRATEGIES), unit="strategy") as bar:
+            for name in STRATEGIES:
+                bar.describe(f"planning the room: {name}")
+                try:
+                    candidates.append(plan(room, robot, name))
+                except UserError as e:      # a strategy that cannot plan this room takes no part
+                    why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
+                    why[-1] = f"{name}: {why[-1]}"
+                bar.update()
+        valid = [p for p in candidates if _valid(p)]
+        if not valid:
+            why += [f"{p.strategy}: collides ({p.coverage.collision_mm2:.0f} mm² outside the free area)"
+                    for p in candidates]
+            raise UserError(f"{room.name}: no strategy plans this room without collision ({'; '.join(why)})")
+        return _pick(valid)
+    if strategy == "spiral":
+        return plan_spiral(room, robot)
+    if strategy not in ("rows", "crab-rows"):
+        raise UserError(f"--strategy: unknown strategy (got {strategy!r}; expected one of "
+                        f"{', '.join(STRATEGIES)}, best)")
+    fn = plan_rows if strategy == "rows" else plan_crab_rows
+    out, err = [], None
+    for angle in ROW_ANGLES:
+        try:
+            out.append(fn(room, robot, angle=angle))
+        except UserError as e:
+            err = err or e
+    if not out:
+        raise err
+    valid = [p for p in out if _valid(p)]
+    return _pick(valid or out)
+
+
+def _pick(plans):
+    top = max(p.coverage.coverage_pct for p in plans)
+    near = [p for p in plans if p.coverage.coverage_pct >= top - BEST_TIE_PCT]
+    return min(near, key=lambda p: p.time_s)

@@ -1,0 +1,1 @@
+"""The toolchain and the simulator: compile and fuse the firmware, run it in simavr."""

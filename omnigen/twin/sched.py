@@ -1,0 +1,388 @@
+"""Schedule format 2 and its executor: the Python twin of firmware/core/sched.c.
+
+Bit-exact with the C, function for function (same names, same integer arithmetic), so a
+schedule can be stepped on the host exactly as the firmware steps it. The format
+(docs/schedule.md):
+
+- header, HEADER_BYTES: magic "OS", version, sizes, the planned acceleration, length, duration,
+  the limits it was planned for, the plan hash of the robot parameters and the robot's name;
+- segments, SEGMENT_BYTES each: flags (kind ARC or CRAB, REVERSE, COARSE, CUSP), settle ticks,
+  length, speed (the step it ramps to), a (ARC: kappa0_q32; CRAB: phi in 0.01 deg), b (ARC slope);
+- CRC-16/CCITT-FALSE of everything before it.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from .bytes import crc16
+from .fixmul import fixmul_u32_u16_shr16
+
+FORMAT_VERSION = 2
+MAGIC = b"OS"
+HEADER = struct.Struct("<2sBBBBHHHIIHH8s32s")
+HEADER_BYTES = HEADER.size                 # 64
+SEGMENT = struct.Struct("<BBHHii")
+SEGMENT_BYTES = SEGMENT.size               # 14
+CRC_BYTES = 2
+MIN_BYTES = HEADER_BYTES + SEGMENT_BYTES + CRC_BYTES
+MAX_IMAGE_BYTES = 0xFFFF
+PLAN_HASH_BYTES = 8
+NAME_BYTES = 32
+
+KIND_MASK, KIND_ARC, KIND_CRAB = 0x03, 0x00, 0x01
+FLAG_REVERSE, FLAG_COARSE, FLAG_CUSP = 0x04, 0x08, 0x10
+FLAGS_KNOWN = 0x1F
+FINE_SHIFT, COARSE_SHIFT = 8, 12           # length units: 1/256 mm, 1/16 mm
+MAX_SEGMENT_U = 0xFFFF
+STEP_Q12_MAX = 0x7FFF                      # 8 mm per tick
+KAPPA_LIMIT_Q32 = 1 << 30                  # the format's |kappa|: 0.25 /mm
+
+# sched_status_t
+(STATUS_OK, STATUS_VERSION, STATUS_SIZE, STATUS_CRC, STATUS_FOREIGN, STATUS_LIMITS,
+ STATUS_PENDING) = range(7)
+STATUS_NAMES = ("SCHED_OK", "SCHED_ERR_VERSION", "SCHED_ERR_SIZE", "SCHED_ERR_CRC",
+                "SCHED_ERR_FOREIGN", "SCHED_ERR_LIMITS", "SCHED_PENDING")
+# sched_state_t
+SETTLE, DRIVE, END = range(3)
+
+U32 = 0xFFFFFFFF
+
+
+def _s32(v: int) -> int:
+    v &= U32
+    return v - (1 << 32) if v & 0x80000000 else v
+
+
+# ---- segments ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Segment:
+    """One segment record as the generator writes it."""
+    length_u: int               # 1..65535 units (1/256 mm, or 1/16 mm when coarse)
+    step_q12: int               # the speed it ramps to: mm per tick * 2^12 (1..32767)
+    a: int = 0                  # ARC: kappa0_q32; CRAB: phi in 0.01 deg
+    b: int = 0                  # ARC: slope (kappa_q32 per unit * 2^16)
+    kind: int = KIND_ARC
+    reverse: bool = False
+    coarse: bool = False
+    cusp: bool = False          # stop at its end, settle, go on from rest
+    settle: int = 0             # ticks of steering at the cusp
+
+    @property
+    def flags(self) -> int:
+        return (self.kind | (FLAG_REVERSE if self.reverse else 0) | (FLAG_COARSE if self.coarse else 0)
+                | (FLAG_CUSP if self.cusp else 0))
+
+    @property
+    def shift(self) -> int:
+        return COARSE_SHIFT if self.coarse else FINE_SHIFT
+
+    @property
+    def length_q16(self) -> int:
+        return self.length_u << self.shift
+
+    @property
+    def length_mm(self) -> float:
+        return self.length_q16 / 65536
+
+    def pack(self) -> bytes:
+        return SEGMENT.pack(self.flags, self.settle, self.length_u, self.step_q12, self.a, self.b)
+
+    @classmethod
+    def unpack(cls, raw: bytes) -> "Segment":
+        flags, settle, length_u, step, a, b = SEGMENT.unpack(raw)
+        return cls(length_u, step, a, b, flags & KIND_MASK, bool(flags & FLAG_REVERSE),
+                   bool(flags & FLAG_COARSE), bool(flags & FLAG_CUSP), settle)
+
+
+@dataclass
+class Seg:
+    """struct sched_seg: a segment decoded."""
+    len_q16: int
+    step_q16: int
+    a: int
+    b: int
+    flags: int
+    settle: int
+
+
+def sched_decode(raw: bytes) -> Seg:
+    flags, settle, length_u, step_q12, a, b = SEGMENT.unpack(raw)
+    shift = COARSE_SHIFT if flags & FLAG_COARSE else FINE_SHIFT
+    return Seg(length_u << shift, step_q12 << 4, a, b, flags, settle)
+
+
+def sched_value_at(g: Seg, d: int) -> int:
+    """ARC curvature (1/mm * 2^32) or CRAB angle at d (mm * 2^16) into the segment."""
+    if g.flags & KIND_MASK != KIND_ARC:
+        return g.a
+    u = (d >> (COARSE_SHIFT if g.flags & FLAG_COARSE else FINE_SHIFT)) & 0xFFFF
+    hi = (g.b >> 16) * u
+    lo = ((g.b & 0xFFFF) * u) >> 16
+    return _s32(g.a + hi + lo)
+
+
+# ---- limits and the check ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Limits:
+    """sched_limits_t: what the firmware allows whatever an image says."""
+    plan_hash: bytes
+    max_step_q16: int
+    max_wheel_step_q16: int
+    kappa_max_q32: int
+    crab_max_cdeg: int
+    accel_max_q16: int
+
+
+def wheel_step_q16(step_q16: int, ratios_q14) -> int:
+    """The faster side's wheel step for a chassis step, as the firmware computes it."""
+    return fixmul_u32_u16_shr16(step_q16 << 2, max(ratios_q14))
+
+
+def sched_segment_ok(g: Seg, lim: Limits, ratio_at) -> bool:
+    """ratio_at(kappa_q32) -> the two sides' speed ratios Q14 (kin_lookup's, omnigen.twin.kin)."""
+    if (g.flags & ~FLAGS_KNOWN & 0xFF or g.len_q16 == 0 or g.step_q16 == 0 or g.step_q16 > lim.max_step_q16
+            or (g.flags & FLAG_CUSP and g.settle == 0)):
+        return False
+    kind = g.flags & KIND_MASK
+    if kind == KIND_ARC:
+        end = sched_value_at(g, g.len_q16)
+        if abs(g.a) > lim.kappa_max_q32 or abs(end) > lim.kappa_max_q32:
+            return False
+        return all(wheel_step_q16(g.step_q16, ratio_at(k)) <= lim.max_wheel_step_q16 for k in (g.a, end))
+    if kind == KIND_CRAB:
+        return g.b == 0 and abs(g.a) <= lim.crab_max_cdeg and g.step_q16 <= lim.max_wheel_step_q16
+    return False
+
+
+def check(image: bytes, lim: Limits, ratio_at) -> int:
+    """sched_check_begin + sched_check_step to the end: the status the firmware reaches (the
+    first problem in byte order)."""
+    size = len(image)
+    if size < MIN_BYTES or size > MAX_IMAGE_BYTES or (size - HEADER_BYTES - CRC_BYTES) % SEGMENT_BYTES:
+        return STATUS_SIZE
+    count = (size - HEADER_BYTES - CRC_BYTES) // SEGMENT_BYTES
+    expect = {0: MAGIC[0], 1: MAGIC[1], 2: FORMAT_VERSION, 3: HEADER_BYTES, 4: SEGMENT_BYTES, 5: 0}
+    accel_over = False              # reported after the plan hash: foreign comes first
+    for at in range(HEADER_BYTES):
+        b = image[at]
+        if at in expect and b != expect[at]:
+            return STATUS_VERSION
+        if at == 7 and image[6] | b << 8 != count:
+            return STATUS_SIZE
+        if at == 9 and image[8] | b << 8 != size:
+            return STATUS_SIZE
+        if at == 11:
+            accel_over = not 0 < (image[10] | b << 8) <= lim.accel_max_q16
+        if 24 <= at < 32 and b != lim.plan_hash[at - 24]:
+            return STATUS_FOREIGN
+        if at == 31 and accel_over:
+            return STATUS_LIMITS
+    prev = 0
+    for i in range(count):
+        at = HEADER_BYTES + i * SEGMENT_BYTES
+        g = sched_decode(image[at:at + SEGMENT_BYTES])
+        if not sched_segment_ok(g, lim, ratio_at):
+            return STATUS_LIMITS
+        mode = g.flags & (KIND_MASK | FLAG_REVERSE)
+        if i > 0 and not prev & FLAG_CUSP and mode != prev & (KIND_MASK | FLAG_REVERSE):
+            return STATUS_LIMITS
+        prev = g.flags
+    if crc16(image[:-CRC_BYTES]) != struct.unpack_from("<H", image, size - CRC_BYTES)[0]:
+        return STATUS_CRC
+    return STATUS_OK
+
+
+# ---- the image --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Header:
+    accel_q16: int
+    length_q8: int
+    ticks: int
+    max_speed_mm_s: int
+    max_wheel_mm_s: int
+    plan_hash: bytes
+    name: str
+    count: int = 0
+    image_bytes: int = 0
+
+
+class FormatRangeError(ValueError):
+    """A schedule the format cannot hold."""
+
+
+def encode(segments, accel_q16: int, ticks: int, max_speed_mm_s: float, max_wheel_mm_s: float,
+           plan_hash: bytes, name: str) -> bytes:
+    """Header, segments, CRC. Raises FormatRangeError for what the format cannot hold."""
+    segments = list(segments)
+    if not segments:
+        raise FormatRangeError("no segments")
+    size = HEADER_BYTES + SEGMENT_BYTES * len(segments) + CRC_BYTES
+    if size > MAX_IMAGE_BYTES:
+        raise FormatRangeError(f"{len(segments)} segments make a {size}-byte image (the format holds "
+                               f"<= {MAX_IMAGE_BYTES} bytes)")
+    length_q8 = sum(seg.length_q16 >> 8 for seg in segments)
+    if length_q8 > U32:
+        raise FormatRangeError(f"length {length_q8 / 256:.0f} mm beyond the format's {U32 / 256:.0f} mm")
+    if not 0 < accel_q16 <= 0xFFFF:
+        raise FormatRangeError(f"acceleration step {accel_q16} outside 1..65535")
+    name_b = name.encode("ascii")[:NAME_BYTES]
+    body = bytearray(HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_BYTES, SEGMENT_BYTES, 0, len(segments), size,
+                                 accel_q16, length_q8, min(ticks, U32), min(int(round(max_speed_mm_s)), 0xFFFF),
+                                 min(int(round(max_wheel_mm_s)), 0xFFFF), bytes(plan_hash),
+                                 name_b.ljust(NAME_BYTES, b"\0")))
+    for seg in segments:
+        if not 1 <= seg.length_u <= MAX_SEGMENT_U:
+            raise FormatRangeError(f"segment length {seg.length_u} units out of 1..{MAX_SEGMENT_U}")
+        if not 1 <= seg.step_q12 <= STEP_Q12_MAX:
+            raise FormatRangeError(f"speed {seg.step_q12 / 4096 * 50:.1f} mm/s out of the format's "
+                                   f"{50 / 4096:.4f}..{STEP_Q12_MAX / 4096 * 50:.1f} mm/s")
+        if not -(1 << 31) <= seg.b < (1 << 31) or not -(1 << 31) <= seg.a < (1 << 31):
+            raise FormatRangeError("a segment field does not fit int32")
+        if seg.kind == KIND_ARC:
+            end = sched_value_at(sched_decode(seg.pack()), seg.length_q16)
+            for k in (seg.a, end):
+                if abs(k) > KAPPA_LIMIT_Q32:
+                    raise FormatRangeError(f"curvature {k / 2**32:.4g} /mm beyond the format's "
+                                           f"±{KAPPA_LIMIT_Q32 / 2**32:g} /mm")
+        body += seg.pack()
+    body += struct.pack("<H", crc16(body))
+    return bytes(body)
+
+
+def header(image: bytes) -> Header:
+    (_, _, _, _, _, count, size, accel, length_q8, ticks, vmax, wmax, plan_hash,
+     name) = HEADER.unpack_from(image, 0)
+    return Header(accel, length_q8, ticks, vmax, wmax, bytes(plan_hash),
+                  name.rstrip(b"\0").decode("ascii", "replace"), count, size)
+
+
+def check_format(image: bytes) -> int:
+    """What needs no robot: the version, the sizes and the CRC (STATUS_OK or the first failure)."""
+    size = len(image)
+    if size < MIN_BYTES or size > MAX_IMAGE_BYTES or (size - HEADER_BYTES - CRC_BYTES) % SEGMENT_BYTES:
+        return STATUS_SIZE if size < 6 or image[:2] == MAGIC else STATUS_VERSION
+    if image[:2] != MAGIC or image[2] != FORMAT_VERSION or image[3] != HEADER_BYTES or image[4] != SEGMENT_BYTES:
+        return STATUS_VERSION
+    h = header(image)
+    if h.count != (size - HEADER_BYTES - CRC_BYTES) // SEGMENT_BYTES or h.image_bytes != size:
+        return STATUS_SIZE
+    if crc16(image[:-CRC_BYTES]) != struct.unpack_from("<H", image, size - CRC_BYTES)[0]:
+        return STATUS_CRC
+    return STATUS_OK
+
+
+def segments(image: bytes) -> list[Segment]:
+    count = header(image).count
+    return [Segment.unpack(image[HEADER_BYTES + i * SEGMENT_BYTES:HEADER_BYTES + (i + 1) * SEGMENT_BYTES])
+            for i in range(count)]
+
+
+def image_crc(image: bytes) -> int:
+    return struct.unpack_from("<H", image, len(image) - CRC_BYTES)[0]
+
+
+# ---- the executor ------------------------------------------------------------------------------------
+@dataclass
+class Out:
+    """sched_out_t"""
+    ds_q16: int = 0
+    a: int = 0
+    flags: int = 0
+
+
+class Sched:
+    """sched_t and its functions, over an image already checked."""
+
+    def __init__(self, image: bytes):
+        self.image = bytes(image)
+        self.count = header(self.image).count
+        self.accel_q16 = header(self.image).accel_q16
+        self.start(0)
+
+    def _read_segment(self, i: int) -> Seg:
+        at = HEADER_BYTES + i * SEGMENT_BYTES
+        return sched_decode(self.image[at:at + SEGMENT_BYTES])
+
+    def start(self, settle_ticks: int) -> None:
+        self.index = 0
+        self.pos_q16 = self.lead_q16 = self.step_q16 = self.done_q8 = 0
+        self.seg = self._read_segment(0)
+        self.nxt = None
+        self.settle = settle_ticks
+        self.state = SETTLE if settle_ticks else DRIVE
+
+    def hold(self) -> None:
+        self.step_q16 = 0
+
+    def position_q8(self) -> int:
+        return (self.done_q8 + (self.pos_q16 >> 8)) & U32
+
+    def _enter_next(self) -> None:
+        self.done_q8 += self.seg.len_q16 >> 8
+        self.seg = self.nxt if self.nxt is not None else self._read_segment(self.index + 1)
+        self.nxt = None
+        self.index += 1
+
+    def _chain_ends(self) -> bool:
+        return bool(self.seg.flags & FLAG_CUSP) or self.index + 1 >= self.count
+
+    def _lead_value(self, at: int) -> int:
+        if at < self.seg.len_q16:
+            return sched_value_at(self.seg, at)
+        if self._chain_ends():
+            return sched_value_at(self.seg, self.seg.len_q16)
+        if self.nxt is None:
+            self.nxt = self._read_segment(self.index + 1)
+        return sched_value_at(self.nxt, min(at - self.seg.len_q16, self.nxt.len_q16))
+
+    def tick(self, lead_q8: int) -> tuple[int, Out]:
+        """sched_tick: (state, out)."""
+        out = Out(0, 0, self.seg.flags)
+        if self.state == END:
+            out.a = sched_value_at(self.seg, self.seg.len_q16)
+            return END, out
+        if self.state == SETTLE:
+            out.a = sched_value_at(self.seg, 0)
+            self.settle -= 1
+            if self.settle == 0:
+                self.state = DRIVE
+            return self.state, out
+        step, target, accel = self.step_q16, self.seg.step_q16, self.accel_q16
+        if step < target:
+            step = step + accel if target - step > accel else target
+        else:
+            step = step - accel if step - target > accel else target
+        self.step_q16 = step
+        at = self.pos_q16 + fixmul_u32_u16_shr16(step << 8, lead_q8)
+        at = max(at, self.lead_q16)
+        self.lead_q16 = at
+        out.a = self._lead_value(at)
+        if step < self.seg.len_q16 - self.pos_q16:
+            self.pos_q16 += step
+            out.ds_q16 = step
+            return DRIVE, out
+        left = step
+        while True:
+            room = self.seg.len_q16 - self.pos_q16
+            if left < room:
+                self.pos_q16 += left
+                break
+            if self._chain_ends():
+                out.ds_q16 = step - left + room
+                self.pos_q16 = self.seg.len_q16
+                if self.index + 1 >= self.count:
+                    self.state = END
+                else:
+                    settle = self.seg.settle
+                    self._enter_next()
+                    self.pos_q16 = self.lead_q16 = self.step_q16 = 0
+                    self.settle = settle
+                    self.state = SETTLE
+                return self.state, out
+            left -= room
+            self.lead_q16 = self.lead_q16 - self.seg.len_q16 if self.lead_q16 > self.seg.len_q16 else 0
+            self._enter_next()
+            self.pos_q16 = 0
+        out.ds_q16 = step
+        return DRIVE, out

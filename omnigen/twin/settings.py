@@ -1,0 +1,285 @@
+"""The settings: what a person tunes on a real robot, changed over the serial line and kept in
+EEPROM without a rebuild (docs/bringup.md). One schema, `SCHEMA`, is the single list of them: each
+is a robot-file key, its unit and doc, how its value maps to the firmware's integer (`to_fw`,
+`from_fw`) and the range the firmware accepts (a function of the robot: a trim within
+`servo.trim_range_us`, a speed no faster than the robot file's). From it come the Python
+validation (`omnigen config`), docs/bringup.md's table and the firmware's range table
+(settings_table.h/.c, rendered by `render_settings`).
+
+Everything else (geometry, pins, the clock, the servo's scale and limits) is fixed at build:
+the firmware has no setting for it and refuses the id (error 26); the host says to rebuild.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from ..model import identity
+from .bytes import crc16
+from ..model.chassis import MODULES
+from ..gen.codegen import render
+from ..errors import UserError
+from ..model.robot import GAIN_MAX, GAIN_MIN
+from ..target import SERVO_TICK_US, trim_q8
+
+SETTINGS_FORMAT = 1          # the ids, their meaning and the EEPROM record's layout
+RECORD_BYTES = 64            # one copy in EEPROM (store.h STORE_SETTINGS_BYTES)
+RECORD_MAGIC = ord("S")
+RECORD_HEADER = 8            # magic, format, seq, count, plan hash prefix [4]
+INT16 = (-32768, 32767)
+ADC_FULL_MV = 5000           # the ADC's reference (AVCC) and its 10-bit range
+ADC_COUNTS = 1024
+DIVIDER_FRAC_BITS = 12       # battery.divider in Q4.12
+GAIN_FRAC_BITS = 14          # a motor side's gain in Q2.14
+
+
+@dataclass(frozen=True)
+class Setting:
+    key: str                                  # the robot file's dotted key
+    unit: str                                 # of the robot-file value
+    doc: str
+    to_fw: Callable[[object], int]            # robot-file value -> the firmware's integer
+    from_fw: Callable[[int], object]          # and back
+    fw_unit: str                              # what the integer counts
+    fw_range: Callable[[object], tuple[int, int]]   # robot -> (lo, hi), inclusive
+    needs_battery: bool = False
+
+    @property
+    def name(self) -> str:
+        """The C enum's name: SETTING_MODULES_FL_TRIM_US."""
+        return "SETTING_" + self.key.upper().replace(".", "_")
+
+
+def _bool(key: str, doc: str, fixed=None) -> Setting:
+    """A flag; `fixed(robot)` -> the only value the firmware may take, or None."""
+    def rng(robot):
+        only = fixed(robot) if fixed else None
+        return (0, 1) if only is None else (int(only), int(only))
+    return Setting(key, "", doc, lambda v: int(bool(v)), lambda n: bool(n), "0/1", rng)
+
+
+def _trim(m: str) -> Setting:
+    q8 = trim_q8         # the firmware's trim unit (omnigen.target: no numpy to list settings)
+
+    def rng(robot):
+        t = q8(robot.servo.trim_range_us)
+        return -t, t
+    return Setting(f"modules.{m}.trim_us", "µs", f"module {m}'s servo trim: moves its pulse at once",
+                   lambda us: q8(float(us)), lambda q8_: q8_ * SERVO_TICK_US / 256,
+                   "1/256 tick (1/512 µs)", rng)
+
+
+def _reversed(m: str) -> Setting:
+    def fixed(robot):
+        from ..model import kinematics  # numpy: only when the range is asked
+        # a mounting whose pulses would leave the limits somewhere is not offered
+        return None if kinematics.reversible(robot, m) else robot.modules[m].reversed
+    return _bool(f"modules.{m}.reversed", f"module {m}'s servo mounted the other way", fixed)
+
+
+def _gain(side: str) -> Setting:
+    lo = math.ceil(GAIN_MIN * 2**GAIN_FRAC_BITS)
+    hi = math.floor(GAIN_MAX * 2**GAIN_FRAC_BITS)
+    return Setting(f"motor.{side}_gain", "", f"the {side} motors' speed over the model's at one duty",
+                   lambda g: round(float(g) * 2**GAIN_FRAC_BITS), lambda n: n / 2**GAIN_FRAC_BITS,
+                   "Q2.14", lambda robot: (lo, hi))
+
+
+def _int(key: str, unit: str, doc: str, rng, scale: float = 1.0) -> Setting:
+    return Setting(key, unit, doc, lambda v: round(float(v) * scale), lambda n: n / scale if scale != 1 else n,
+                   unit if scale == 1 else f"{unit}/{scale:g}", rng)
+
+
+def _volts(key: str, doc: str, rng) -> Setting:
+    return Setting(key, "V", doc, lambda v: round(float(v) * 1000), lambda mv: mv / 1000, "mV", rng,
+                   needs_battery=True)
+
+
+SCHEMA: tuple[Setting, ...] = (
+    *(_trim(m) for m in MODULES),
+    *(_reversed(m) for m in MODULES),
+    *(_bool(f"modules.{m}.motor_reversed", f"module {m}'s motor wired the other way (its direction pin "
+            "inverted)") for m in MODULES),
+    _gain("left"), _gain("right"),
+    _int("drive.max_speed_mm_s", "mm/s", "`drive` and `crab` refuse faster (planned schedules keep their "
+         "planned speeds, checked against the robot file's)",
+         lambda r: (1, math.floor(r.drive.max_speed_mm_s + 1e-9))),
+    _int("drive.accel_mm_s2", "mm/s²", "the ramp of `drive` and `crab` (planned schedules keep their planned "
+         "ramps)", lambda r: (1, min(INT16[1], math.floor(r.drive.accel_mm_s2 + 1e-9)))),
+    _int("drive.drive_timeout_ms", "ms", "deadman: a `drive` lasts this long after its last line",
+         lambda r: (20, 30000)),
+    _bool("ir.active_low", "sensor output low = obstacle"),
+    _int("ir.clear_ms", "ms", "continuous clear before the robot goes on", lambda r: (0, 30000)),
+    Setting("ir.on_clear", "", "after an obstacle clears: go on (`resume`) or end (`abort`)",
+            lambda v: 1 if v == "resume" else 0, lambda n: "resume" if n else "abort", "0 abort / 1 resume",
+            lambda r: (0, 1)),
+    Setting("battery.compensate", "", "scale the motor duty by nominal / measured voltage",
+            lambda v: int(bool(v)), lambda n: bool(n), "0/1", lambda r: (0, 1), needs_battery=True),
+    Setting("battery.divider", "", "battery voltage over the pin's", lambda d: round(float(d) * 2**DIVIDER_FRAC_BITS),
+            lambda n: n / 2**DIVIDER_FRAC_BITS, "Q4.12",
+            lambda r: (2**DIVIDER_FRAC_BITS, round(6.0 * 2**DIVIDER_FRAC_BITS)), needs_battery=True),
+    _volts("battery.nominal_v", "the voltage of `motor.full_duty_speed_mm_s`", lambda r: (1000, 30000)),
+    _volts("battery.cutoff_v", "below it the robot stops (mode lowbat)", lambda r: (0, 30000)),
+)
+BY_KEY = {s.key: s for s in SCHEMA}
+assert len(SCHEMA) <= (RECORD_BYTES - RECORD_HEADER - 2) // 2
+
+
+def robot_value(robot, key: str):
+    """The robot file's value of a setting's key (None: the robot has no such part)."""
+    section, *rest = key.split(".")
+    obj = getattr(robot, section)
+    if obj is None:
+        return None
+    for part in rest:
+        obj = obj[part] if isinstance(obj, dict) else getattr(obj, part)
+    return obj
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One setting of one robot's firmware: its id, range and default, in firmware units."""
+    id: int
+    setting: Setting
+    lo: int
+    hi: int
+    default: int
+    available: bool          # False: not in this build (no [battery])
+
+
+def specs(robot) -> tuple[Spec, ...]:
+    """The firmware's settings table for `robot`: every setting of SCHEMA, by id."""
+    out = []
+    for i, s in enumerate(SCHEMA):
+        value = robot_value(robot, s.key)
+        available = value is not None
+        lo, hi = s.fw_range(robot) if available else (0, 0)
+        default = s.to_fw(value) if available else 0
+        if not (INT16[0] <= lo <= default <= hi <= INT16[1]):
+            raise UserError(f"{robot.path}: {s.key}: outside what the firmware accepts (got {value!r} = {default} "
+                            f"{s.fw_unit}; expected {s.from_fw(lo)} .. {s.from_fw(hi)} {s.unit})".rstrip())
+        out.append(Spec(i, s, lo, hi, default, available))
+    return tuple(out)
+
+
+def parse_value(spec: Spec, text: str) -> int:
+    """A value as a person types it (`omnigen config KEY=VALUE`) -> the firmware's integer,
+    checked against the firmware's range (UserError naming the key and the range)."""
+    s = spec.setting
+    if not spec.available:
+        raise UserError(f"{s.key}: not in this firmware (got {text!r}; expected a robot file with "
+                        f"[{s.key.split('.')[0]}]: add it, regenerate and reflash)")
+    low = text.strip().lower()
+    try:
+        if s.fw_unit == "0/1" or s.key == "ir.on_clear":
+            words = {"true": 1, "false": 0, "1": 1, "0": 0, "yes": 1, "no": 0, "on": 1, "off": 0}
+            if s.key == "ir.on_clear":
+                words = {"resume": 1, "abort": 0}
+            value = words[low]
+        else:
+            number = float(low)
+            if not math.isfinite(number):
+                raise ValueError
+            value = s.to_fw(number)
+    except (KeyError, ValueError):
+        raise UserError(f"{s.key}: not a value of it (got {text!r}; expected {describe_range(spec)})") from None
+    if not spec.lo <= value <= spec.hi:
+        raise UserError(f"{s.key}: outside what the firmware accepts (got {text!r}; expected {describe_range(spec)})")
+    return value
+
+
+def shown(spec: Spec, fw: int) -> str:
+    """A firmware value as the robot file writes it."""
+    v = spec.setting.from_fw(fw)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return v
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def describe_range(spec: Spec) -> str:
+    s = spec.setting
+    if spec.lo == spec.hi:
+        return f"{shown(spec, spec.lo)} only (this robot's pulse limits allow no other)"
+    if s.key == "ir.on_clear":
+        return "resume or abort"
+    if s.fw_unit == "0/1":
+        return "true or false"
+    return f"{shown(spec, spec.lo)} .. {shown(spec, spec.hi)}{(' ' + s.unit) if s.unit else ''}"
+
+
+# ---- the EEPROM record (store.c settings copies) ----------------------------------------------------
+def record(robot, values: list[int], seq: int) -> bytes:
+    """One settings copy as store.c writes it: 'S', format, seq, count, the plan hash's first
+    four bytes (a record of another robot's firmware is not taken), int16 values, CRC-16."""
+    head = bytes([RECORD_MAGIC, SETTINGS_FORMAT, seq & 0xFF, len(values)]) + identity.plan_hash(robot)[:4]
+    body = head + b"".join(int(v).to_bytes(2, "little", signed=True) for v in values)
+    rec = body + crc16(body).to_bytes(2, "little")
+    return rec + b"\xff" * (RECORD_BYTES - len(rec))
+
+
+def read_record(robot, rec: bytes) -> tuple[int, list[int]] | None:
+    """(seq, values) of a valid copy for this robot's firmware, else None."""
+    n = len(SCHEMA)
+    end = RECORD_HEADER + 2 * n
+    if len(rec) < end + 2 or rec[0] != RECORD_MAGIC or rec[1] != SETTINGS_FORMAT or rec[3] != n:
+        return None
+    if rec[4:8] != identity.plan_hash(robot)[:4] or int.from_bytes(rec[end:end + 2], "little") != crc16(rec[:end]):
+        return None
+    values = [int.from_bytes(rec[RECORD_HEADER + 2 * i:RECORD_HEADER + 2 * i + 2], "little", signed=True)
+              for i in range(n)]
+    if any(not sp.lo <= v <= sp.hi for sp, v in zip(specs(robot), values)):
+        return None
+    return rec[2], values
+
+
+# ---- the firmware's table ---------------------------------------------------------------------------
+def render_settings(robot, source_name: str) -> dict[str, str]:
+    """{"settings_table.h", "settings_table.c"}: ids, ranges and defaults in PROGMEM."""
+    sp = specs(robot)
+    ctx = dict(source=source_name, robot=robot, specs=sp, format_version=SETTINGS_FORMAT,
+               record_bytes=RECORD_BYTES, record_header=RECORD_HEADER, battery=robot.battery is not None)
+    return {"settings_table.h": render("settings_table.h.j2", **ctx),
+            "settings_table.c": render("settings_table.c.j2", **ctx)}
+
+
+def markdown_table(robot) -> str:
+    """docs/bringup.md's settings table (the paper robot's ranges)."""
+    rows = ["| id | key | accepted (this robot) | firmware unit | meaning |", "|---|---|---|---|---|"]
+    for spec in specs(robot):
+        s = spec.setting
+        rng = describe_range(spec) if spec.available else "with `[battery]` only"
+        rows.append(f"| {spec.id} | `{s.key}` | {rng} | {s.fw_unit} | {s.doc} |")
+    return "\n".join(rows) + "\n"
+
+
+def in_force(robot, eeprom: bytes) -> dict | None:
+    """{robot-file key: value} of the settings copy the firmware takes from an EEPROM image (the
+    newer valid one, store.c's rule), or None when neither copy is valid for this robot."""
+    from . import store
+    copies = [read_record(robot, eeprom[a:a + store.SETTINGS_BYTES]) for a in store.SETTINGS_COPIES]
+    valid = [c for c in copies if c is not None]
+    if not valid:
+        return None
+    if len(valid) == 2:
+        newer = copies[1] if (copies[1][0] - copies[0][0]) % 256 in store.SEQ_AHEAD else copies[0]
+    else:
+        newer = valid[0]
+    return {s.key: s.from_fw(v) for s, v in zip(SCHEMA, newer[1])}
+
+
+def robot_in_force(robot, eeprom: bytes | None):
+    """The robot file's robot with the servo trims and reversals an EEPROM image's settings put
+    in force (the robot itself without a valid copy)."""
+    from dataclasses import replace
+    values = in_force(robot, eeprom) if eeprom is not None else None
+    if values is None:
+        return robot
+    modules = {m: replace(mod, trim_us=float(values[f"modules.{m}.trim_us"]),
+                          reversed=bool(values[f"modules.{m}.reversed"]))
+               for m, mod in robot.modules.items()}
+    return replace(robot, modules=modules)
