@@ -280,7 +280,8 @@ def cmd_servos(args) -> int:
     if args.set:        # checked before the port opens: a bad value sends nothing
         parse_set(args.set, Robot(None, robot, path, settings.specs(robot)))
     measured = parse_measured(args.measured_deg)
-    table = tables.tables_for(robot)
+    from ..plan.compiled import compiled
+    table = compiled(robot).table
     with connect(args, robot, path) as rb:
         if measured:
             hold_straight(rb.link)
@@ -716,7 +717,8 @@ def cmd_motors(args) -> int:
     if given_cmd and not all(c > 0 for c in given_cmd):
         raise UserError(f"--commanded-mm: not positive (got {args.commanded_mm!r}; expected what --run printed)")
     robot, path = robot_file(args)
-    table = tables.tables_for(robot)
+    from ..plan.compiled import compiled
+    table = compiled(robot).table
     with connect(args, robot, path) as rb:
         # each run stops the robot at its own end: nothing more to send after one that ended well
         return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),

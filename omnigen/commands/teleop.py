@@ -245,7 +245,8 @@ def cmd_teleop(args) -> int:
     if not 1 <= args.turn_steps <= 20:
         raise UserError(f"--turn-steps: out of range (got {args.turn_steps}; expected 1..20)")
     robot, path = robot_file(args)
-    table = tables.tables_for(robot)
+    from ..plan.compiled import compiled
+    table = compiled(robot).table
     with connect(args, robot, path) as rb:
         max_speed = rb.get("drive.max_speed_mm_s")
         step = args.speed_step_mm_s if args.speed_step_mm_s is not None else max(1, round(max_speed / 6))

@@ -669,7 +669,8 @@ def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
             raise UserError(f"--gen: {gen_dir / name} not found (got no generated headers; expected the "
                             "directory the firmware was built from, e.g. build/gen)")
     check_firmware_robot(gen_dir, robot)
-    table = tables.tables_for(robot)
+    from ..plan.compiled import compiled
+    table = compiled(robot).table
     bench = build_bench(robot, table, source, build_dir / "bench")
     set_seq, clear_seq = check_windows(bench.elf)
     check_tick_probe(fw_elf, set_seq, clear_seq)

@@ -148,7 +148,8 @@ def build_page(bench_path: Path, robot_arg: str | None, out: Path, figures_dir: 
     if not template_path().is_file():
         raise UserError(f"{template_path()}: not found (got an omnigen without its repository; "
                         "expected `make results` in a clone)")
-    table = tables.tables_for(robot)
+    from ..plan.compiled import compiled
+    table = compiled(robot).table
     sched = schedule.schedule_for(robot, schedule.default_path(robot))
     if sim is None:
         sim = {m: sim_max_deviation_mm(robot, source, m) for m in SERVO_MODELS}

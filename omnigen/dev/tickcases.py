@@ -21,6 +21,7 @@ from ..gen import board
 from ..run import harness
 from ..link import session as link, protocol
 from ..plan import schedule
+from ..plan.compiled import compiled
 from ..twin import store
 from ..plan.cover_schedule import crab_lane_change, legs_schedule_for
 from ..errors import UserError
@@ -79,7 +80,7 @@ def cases(robot, battery_robot=None) -> list[Case]:
     """The cases for `robot` (the paper robot's firmware); `battery_robot`: the same with
     [battery], for the battery case (its own firmware)."""
     default = schedule.schedule_for(robot, schedule.default_path(robot))
-    settle = board.firmware_config(robot).settle_ticks
+    settle = compiled(robot).config.settle_ticks
     spiral_s = RUN_AT_S + (settle + default.replay.ticks + 20) / TICK_HZ
     lane = legs_schedule_for(robot, crab_lane_change(robot, 300.0, 1300.0), name="crab lane change")
     lane_s = RUN_AT_S + (lane.replay.ticks + 40 * settle) / TICK_HZ

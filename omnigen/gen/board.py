@@ -15,6 +15,7 @@ from .codegen import render
 from ..errors import UserError
 from ..model.robot import MOTOR_PINS, SERVO_PINS, UART0_PINS
 from ..twin.sched import Limits
+from ..plan.compiled import compiled
 from ..plan.tables import ocr_limits as servo_ocr_limits  # the one definition of the hard clamp
 from ..target import SERVO_TICKS_PER_US, SERVO_TOP, TICK_HZ
 
@@ -273,5 +274,5 @@ def render_board(robot, source_name: str, table=None) -> dict[str, str]:
     return {
         "board.h": render("board.h.j2", **board_context(robot, source_name)),
         "config.h": render("config.h.j2", source=source_name, format_version=CONFIG_FORMAT_VERSION,
-                           cfg=firmware_config(robot, table)),
+                           cfg=compiled(robot, table).config),
     }

@@ -28,10 +28,11 @@ def generated_files(robot, source_name: str, sched=None) -> dict[str, str | byte
     from . import board      # numpy: only when generating
     from ..plan import schedule, tables
     from ..twin import settings
+    from ..plan.compiled import compiled
     if sched is None:
         sched = schedule.schedule_for(robot, schedule.default_path(robot))
     # the tables of this robot are those the schedule was replayed through (built once)
-    table = getattr(sched, "table", None) or tables.tables_for(robot)
+    table = compiled(robot, getattr(sched, "table", None)).table
     files = dict(tables.render_tables(robot, table, source_name))
     files.update(schedule.render_schedule(sched, source_name))
     # The table's straight-ahead OCRs go into config.h, so they equal kin_lookup(0).

@@ -62,7 +62,8 @@ from .planner import chassis_path
 from .room import Room
 from .schedule import MATCH_WINDOW_MM, TICK_HZ, braking_mm, check_speed, creep_speed_mm_s, step_q12_floor, table_ratio
 from ..run.sim import FRAME_S, SimResult
-from .tables import TICK_US, ideal_ocr, tables_for
+from .compiled import compiled
+from .tables import TICK_US, ideal_ocr
 
 LANE_STRAIGHT_MM = 100.0        # crab_lane_change: straight ahead before and after the crab
 SETTLE_MARGIN_TICKS = 1         # on top of dead time + swing: real servos slow down into their target
@@ -639,7 +640,7 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
         raise UserError(f"--coverage: unknown strategy (got {strategy!r}; expected one of "
                         f"{', '.join(coverage.STRATEGIES)}, best)")
     speed = check_speed(robot, speed_mm_s)
-    table = table or tables_for(robot)
+    table = compiled(robot, table).table
     cover = coverage.plan(room, robot, strategy)
     what = f"{cover.strategy} coverage of {room.name}"
     if not cover.legs:                                  # the spiral: a path through the track planner
@@ -658,7 +659,7 @@ def legs_schedule_for(robot, legs, pose0=(0.0, 0.0, 0.0), room=None, name: str =
     """A schedule for hand-made legs (a crab lane change, tests): evaluated in `room` when given,
     else in the box around the plan's sweep."""
     import shapely
-    table = table or tables_for(robot)
+    table = compiled(robot, table).table
     traj = L.simulate(robot, legs, pose0)
     if room is None:
         x0, y0, x1, y1 = footprint.trajectory_sweep(robot, with_end_swing(robot, traj)).bounds
@@ -744,7 +745,7 @@ def thin(x, y, theta, servo, moving=None, step_mm: float = SWEEP_MM, step_deg: f
 def driven_s_mm(robot, csched, path, table=None) -> tuple[np.ndarray, object]:
     """The schedule position at each drive-model sample, from the twin's ticks (frame j carries
     tick j-1's step: linear within it), and the twin's frames."""
-    fr = run_frames(robot, table or tables_for(robot), csched.image)
+    fr = run_frames(robot, compiled(robot, table).table, csched.image)
     end = np.concatenate([[0.0], fr.s_q8[:-1] / 256.0])     # s at the end of frame j
     start = np.concatenate([[0.0], end[:-1]])
     j = np.clip(np.floor(path.t_s / FRAME_S + 1e-9).astype(int), 0, len(end) - 1)

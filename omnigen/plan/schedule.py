@@ -32,7 +32,7 @@ from .paths import Path, distance_along, spiral
 from .planner import PLANNERS, Plan
 from .planner import plan as make_plan
 from ..twin.sched import COARSE_SHIFT, Segment
-from .tables import tables_for
+from .compiled import compiled
 from ..target import TICK_HZ
 
 GRID_MM = 2.0 ** (COARSE_SHIFT - 16)    # plan nodes (segment boundaries) sit on a 1/16 mm grid
@@ -324,7 +324,7 @@ def within_table(p, kappa_max_q32: int):
 def _wheel_over(robot, table, image: bytes) -> list[int]:
     """Segments in which some tick of the firmware's run (its lead, omnigen.twin.control's duty path)
     commands a wheel step beyond motor.max_wheel_speed_mm_s."""
-    cfg_lead = board.firmware_config(robot, table).lead_q8
+    cfg_lead = compiled(robot, table).config.lead_q8
     ex = sched.Sched(image)
     ex.start(0)
     ks, ds, idx = [], [], []
@@ -358,7 +358,7 @@ def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | 
         raise ParamError("tolerance_mm", f"out of range (got {tolerance_mm!r}; expected {MIN_TOLERANCE_MM:g}..100 mm: "
                          "below that the 50 Hz tick's own sampling error dominates)", tolerance_mm)
     speed = check_speed(robot, speed_mm_s)
-    table = table or tables_for(robot)
+    table = compiled(robot, table).table
     pl = make_plan(path, robot, planner, speed, unit_mm=GRID_MM)
     kappa_tol = kappa_tol_plan = pl.limits.kappa_tol_per_mm(pl.kappa_per_mm)
     s = pl.s_mm

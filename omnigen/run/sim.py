@@ -26,7 +26,7 @@ from ..model import drive_model, kinematics, true_robot
 from . import harness
 from ..twin import settings
 from ..plan import tables
-from ..gen.board import firmware_config
+from ..plan.compiled import compiled
 from ..model.chassis import MODULES
 from ..twin.control import run_frames
 from ..errors import ParamError, UserError
@@ -193,7 +193,7 @@ def _run_start(robot, counts: np.ndarray) -> int:
     """The frame of the run's first tick, servos still straight (the plan's chassis path starts
     there too): the settle frames (servos steering, motors off) come before the first frame
     with motor PWM, and that tick's frame before them."""
-    settle = firmware_config(robot).settle_ticks
+    settle = compiled(robot).config.settle_ticks
     on = np.flatnonzero(counts.sum(axis=0) > 0)
     if not len(on) or on[0] < settle + 1:
         raise UserError("sim: the run did not start as `run` starts it (got motor PWM too early or "
@@ -266,7 +266,7 @@ def model_commands(robot, sched, table=None, ir_by_tick=None, tail_frames: int =
     ir_by_tick(j) gives the IR bits its tick j sees (default: none). `tail_frames` more frames
     after the run's end hold its last one (servos as the end left them, motors off), as the
     firmware's idle frames do."""
-    table = table or tables.tables_for(robot)
+    table = compiled(robot, table).table
     fr = run_frames(robot, table, sched.image, ir_by_tick)
     start = _run_start(robot, fr.counts)
     ocr, counts, fwd = fr.servo_ocr, fr.counts, fr.forward

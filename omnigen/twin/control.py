@@ -26,7 +26,7 @@ import numpy as np
 
 from . import kin, sched
 from . import settings as settings_mod
-from ..gen.board import firmware_config
+from ..plan.compiled import compiled
 from ..model.chassis import MODULES
 from .motor import MOTOR_LEFT, MOTOR_RIGHT, Motor
 
@@ -86,7 +86,7 @@ class Control:
 
     def __init__(self, robot, table, image: bytes, values: list[int] | None = None):
         """`values`: the settings in force, by id (firmware units); default: the robot file's."""
-        cfg = firmware_config(robot, table)
+        cfg = compiled(robot, table).config
         self.table = table
         self.image = image
         self.motor = Motor.from_config(cfg)

@@ -1,0 +1,79 @@
+"""The compiled robot (omnigen/plan/compiled.py): a robot's tables, firmware constants and plan
+identity built once, and every stage of a run reading that one object."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+from conftest import DEFAULT_ROBOT
+
+from omnigen.gen import board
+from omnigen.model import identity
+from omnigen.model.robot import load
+from omnigen.plan import compiled as compiled_mod
+from omnigen.plan import schedule, tables
+from omnigen.plan.compiled import CompiledRobot, compiled
+from omnigen.twin.control import Control
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load(DEFAULT_ROBOT)
+
+
+@pytest.fixture
+def counted(monkeypatch):
+    """{name: calls} of the two costly builds, counted wherever they are called from."""
+    calls = {"tables_for": 0, "firmware_config": 0}
+    real_tables, real_config = tables.tables_for, board.firmware_config
+
+    def tables_for(*a, **k):
+        calls["tables_for"] += 1
+        return real_tables(*a, **k)
+
+    def firmware_config(*a, **k):
+        calls["firmware_config"] += 1
+        return real_config(*a, **k)
+
+    monkeypatch.setattr(tables, "tables_for", tables_for)
+    monkeypatch.setattr(board, "firmware_config", firmware_config)
+    monkeypatch.setattr(compiled_mod, "_BUILT", type(compiled_mod._BUILT)())
+    return calls
+
+
+def test_one_robot_compiles_once_and_its_parts_equal_the_direct_builds(robot, counted):
+    c = compiled(robot)
+    assert compiled(robot) is c and compiled(c) is c
+    assert c.config is c.config
+    assert counted == {"tables_for": 1, "firmware_config": 1}
+    direct = tables.tables_for(robot)
+    assert (c.table.layout, c.table.servo_q8.tolist(), c.table.ratio_q14.tolist()) == \
+        (direct.layout, direct.servo_q8.tolist(), direct.ratio_q14.tolist())
+    assert c.config == board.firmware_config(robot, direct)
+    assert (c.plan_hash, c.plan_id) == (identity.plan_hash(robot), identity.plan_id(robot))
+
+
+def test_a_schedule_and_the_control_twin_of_it_build_nothing_again(robot, counted):
+    sched = schedule.schedule_for(robot, schedule.default_path(robot))
+    Control(robot, sched.table, sched.image)
+    assert sched.table is compiled(robot).table
+    assert counted == {"tables_for": 1, "firmware_config": 1}
+
+
+def test_another_table_or_robot_is_its_own_compiled_robot(robot, counted):
+    kept = compiled(robot)
+    other_table = tables.tables_for(robot, radius_min_mm=2 * tables.check_radius_min(robot, None))
+    c = compiled(robot, other_table)
+    assert c.table is other_table and c is not kept and compiled(robot) is kept
+    edited = replace(robot, name="edited")                  # same sha256, another object
+    assert compiled(edited) is not kept and compiled(edited).robot is edited
+
+
+def test_the_kept_robots_are_bounded(robot, counted, monkeypatch):
+    table = compiled(robot).table
+    monkeypatch.setattr(tables, "tables_for", lambda r: table)      # the search is not what is tested
+    robots = [replace(robot, name=f"r{i}") for i in range(compiled_mod.KEEP + 3)]
+    built = [compiled(r) for r in robots]
+    assert len(compiled_mod._BUILT) == compiled_mod.KEEP
+    assert compiled(robots[-1]) is built[-1]                         # the newest are kept
+    assert compiled(robots[0]) is not built[0]                       # the oldest was let go
