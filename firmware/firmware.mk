@@ -9,7 +9,8 @@
 #   make fuses           program the fuses (omnigen.target.FUSES, or LFUSE/HFUSE/EFUSE) and verify
 #                        them (docs/firmware.md#fuses)
 #   make fuses-read      read the fuses and say what they set
-#   make docs-protocol   rewrite the generated table in docs/protocol.md from omnigen/link/protocol.py
+#   make docs-protocol   rewrite the generated table in docs/protocol.md and core/reply_codes.h from
+#                        omnigen/link/protocol.py
 #
 # The compile flags are omnigen.run.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
 # the bench and the tests use too: defined once. BUILD, ROBOT and OMNIGEN are the top Makefile's.
@@ -101,3 +102,4 @@ fuses-read: | setup
 
 docs-protocol:
 	$(OMNIGEN) regen protocol-docs
+	$(OMNIGEN) regen reply-codes

@@ -244,12 +244,11 @@ def test_kappa_edge_radii(driver):
             assert one(driver, b"drive %d 1\n" % s)[4] == kappa_q32(s)
 
 
-def test_reply_codes_match_the_python_table():
-    header = (CORE / "line.h").read_text()
-    enum = {m.group(1): int(m.group(2)) for m in re.finditer(r"LINE_ERR_(\w+) = (\d+)", header)}
-    assert enum == {c.name: c.number for c in protocol.CODES}
-    assert int(re.search(r"LINE_MAX_CHARS = (\d+)", header).group(1)) == protocol.LINE_MAX_CHARS
-    assert int(re.search(r"LINE_FIRST_REFUSAL = (\d+)", header).group(1)) == 20
+def test_the_reply_codes_header_is_generated_from_the_python_table(tmp_path):
+    copy = tmp_path / "reply_codes.h"
+    copy.write_text((CORE / "reply_codes.h").read_text(encoding="utf-8"), encoding="utf-8")
+    assert protocol.write_reply_codes(copy) is False, "firmware/core/reply_codes.h is stale: run make docs-protocol"
+    assert protocol.write_reply_codes(tmp_path / "new.h") is True
     for c in protocol.CODES:                                   # kind = tens digit
         assert protocol.KINDS[c.number // 10][0] == c.kind
 

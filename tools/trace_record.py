@@ -86,8 +86,9 @@ def main(argv: list[str]) -> int:
     problems = compare(before, after)
     for p in problems:
         print(p)
-    n = len(list(before.glob("*.jsonl")))
-    print(f"{n} traces: {'identical' if not problems else f'{len(problems)} differ'}")
+    common = {p.name for p in before.glob("*.jsonl")} & {p.name for p in after.glob("*.jsonl")}
+    differ = sum(1 for p in problems if not p.startswith("only in "))
+    print(f"{len(common)} traces in both: {differ} differ; {len(problems) - differ} in one only")
     return 1 if problems else 0
 
 

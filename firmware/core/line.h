@@ -1,58 +1,18 @@
 /* Line protocol parser: bytes -> lines -> one parsed command or one reply code per line.
  * Hardware-free (no <avr/...>), builds on the host where tests/test_line.py drives it with
- * every command, every error path and random garbage. The reply-code numbers are the table in
- * omnigen/link/protocol.py (docs/protocol.md); the test checks that both say the same. */
+ * every command, every error path and random garbage. The reply codes are generated from
+ * the table in omnigen/link/protocol.py (reply_codes.h, make docs-protocol; docs/protocol.md). */
 #ifndef CORE_LINE_H
 #define CORE_LINE_H
 
 #include <stdint.h>
 
-enum { LINE_MAX_CHARS = 64 }; /* longer lines (terminator excluded) are rejected whole */
+#include "reply_codes.h" /* LINE_MAX_CHARS, the reply codes: generated from omnigen/link/protocol.py */
+
 /* CAN (Ctrl-X): voids the partial line, silently (no reply). The host tools send it on connect,
  * so whatever half line a terminal left in the buffer never runs. Not the realtime stop byte
  * (core/rx.h), so connecting never stops a run. */
 enum { LINE_CANCEL_BYTE = 0x18 };
-
-/* Reply codes: 0 = ok, else error:N. The tens digit is the kind (omnigen/link/protocol.py). */
-typedef enum {
-    LINE_OK = 0,
-    /* line: malformed, nothing executed */
-    LINE_ERR_TOO_LONG = 10,
-    LINE_ERR_BAD_BYTE = 11,
-    LINE_ERR_OVERRUN = 12,
-    LINE_ERR_UNKNOWN_COMMAND = 13,
-    LINE_ERR_BAD_NUMBER = 14,
-    LINE_ERR_MISSING_ARGUMENT = 15,
-    LINE_ERR_EXTRA_ARGUMENT = 16,
-    LINE_ERR_CHUNK_CRC = 17,
-    LINE_ERR_BAD_HEX = 18,
-    /* range: refused, nothing changed */
-    LINE_ERR_RADIUS = 20,
-    LINE_ERR_SPEED = 21,
-    LINE_ERR_WHEEL_SPEED = 22,
-    LINE_ERR_PERIOD = 23,
-    LINE_ERR_CRAB_ANGLE = 24,
-    LINE_ERR_SETTING_RANGE = 25,
-    LINE_ERR_SETTING_UNKNOWN = 26,
-    /* state */
-    LINE_ERR_NOT_RUNNING = 30,
-    LINE_ERR_NOT_PAUSED = 31,
-    LINE_ERR_UPLOAD_BUSY = 32,
-    LINE_ERR_RUN_ACTIVE = 33,
-    LINE_ERR_SCHED_CHECKING = 34,
-    LINE_ERR_LOW_BATTERY = 35,
-    /* schedule */
-    LINE_ERR_SCHED_VERSION = 40,
-    LINE_ERR_SCHED_SIZE = 41,
-    LINE_ERR_SCHED_CRC = 42,
-    LINE_ERR_UPLOAD_SEQUENCE = 43,
-    LINE_ERR_SCHED_FOREIGN = 44,
-    LINE_ERR_SCHED_LIMITS = 45,
-    LINE_ERR_NO_ROOM = 46
-} line_reply_t;
-
-/* Reply codes below this one are malformed lines (the `bad` counter). */
-enum { LINE_FIRST_REFUSAL = 20 };
 
 typedef enum {
     LINE_CMD_EMPTY = 0, /* blank line: answered ok, does nothing */

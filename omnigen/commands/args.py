@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 from ..errors import ParamError, UserError
+from ..link.protocol import DEFAULT_BAUD
 from ..resources import default_robot
 
 # The words that mean infinity where a radius is asked for (straight ahead); any other
@@ -167,3 +168,18 @@ def write_outputs(args, outputs) -> list[Path]:
         dest = next((owner[p] for p in (failed, *(failed.parents if failed else ())) if p in owner),
                     outputs[0][0])
         raise e.renamed({"out_dir": option_name(args, dest)}) from e
+
+
+def add_port_args(p) -> None:
+    """--port, --baud, --robot and --timeout-s of every command that talks to a robot."""
+    p.add_argument("--port", default=None, metavar="PORT",
+                   help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints; default: "
+                        "OMNIGEN_PORT, else port in omnigen.toml here or above)")
+    p.set_defaults(needs_port=True)
+    p.add_argument("--baud", type=int, default=None, metavar="BAUD",
+                   help=f"line rate (default: the --robot file's mcu.baud, else {DEFAULT_BAUD})")
+    p.add_argument("--robot", metavar="FILE", default=None,
+                   help="the robot file: its mcu.baud, and a check that the firmware was built for it "
+                        "(default: OMNIGEN_ROBOT, else robot in omnigen.toml here or above, else none)")
+    p.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
+                   help="how long to wait for each reply (default 1 s)")

@@ -13,10 +13,8 @@ exit during a run stops the robot. The maths: omnigen.model.calibration.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import curses
 import math
-import signal
 import time
 from dataclasses import dataclass
 
@@ -24,11 +22,10 @@ from ..twin import settings
 from ..model.chassis import MODULES
 from ..errors import ParamError, UserError
 from ..generator_defaults import FULL_TURN_DEG, TURN_MAX_DEG, TURN_MIN_DEG
-from ..link.session import LinkError
+from ..link.session import Hangup, hangup_raises, run_stopping, safe_stop
 from ..progress import bar as progress_bar
-from .args import finite_float, print_json
+from .args import add_port_args, finite_float, print_json
 from .config import Robot, apply, change_lines, connect, robot_file
-from .link import _port_args
 
 TRIM_STEP_US = 0.5           # one servo tick: the smallest step the pulse shows
 TRIM_BIG_STEP_US = 5.0
@@ -46,7 +43,7 @@ def register(sub) -> None:
     what.required = True
 
     s = what.add_parser("servos", help="jog each module's trim while every wheel holds straight ahead")
-    _port_args(s)
+    add_port_args(s)
     s.add_argument("--set", action="append", default=[], metavar="MODULE=TRIM",
                    help="set a trim without the UI, e.g. FL=+3.5 (µs; repeat for more modules)")
     s.add_argument("--measured-deg", action="append", default=[], metavar="MODULE=DEG",
@@ -56,7 +53,7 @@ def register(sub) -> None:
     s.set_defaults(func=cmd_servos)
 
     m = what.add_parser("motors", help="the motor gains from a straight run and a left and a right circle")
-    _port_args(m)
+    add_port_args(m)
     m.add_argument("--free-mm", type=finite_float, metavar="F",
                    help="the floor is clear for F mm beyond the robot's outline, ahead, behind and to both "
                         "sides: a run that needs more is refused before anything moves (required to drive)")
@@ -91,75 +88,15 @@ def register(sub) -> None:
                           help="show a traceback on errors (default: off)")
 
 
-# ---- shared: signals ------------------------------------------------------------------------------------------
-class Hangup(Exception):
-    """The terminal closed (SIGHUP) or the process was asked to end (SIGTERM): raised where the
-    program is, so that its clean-up (stopping the robot) runs as for Ctrl-C."""
-
-    @property
-    def status(self) -> int:
-        return 128 + int(self.args[0])
-
-
-def _raise_hangup(signum, frame):
-    raise Hangup(signum)
-
-
-@contextlib.contextmanager
-def hangup_raises():
-    """SIGHUP and SIGTERM raise Hangup inside (their default would end the process at once,
-    leaving the robot driving until its deadman)."""
-    old = {s: signal.signal(s, _raise_hangup) for s in (signal.SIGHUP, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 # ---- shared: the robot standing still, straight ahead ---------------------------------------------------------
 def hold_straight(link) -> dict:
     """A run or drive in progress is stopped; the servos are commanded straight ahead (`drive
     inf 0`: the robot goes idle at the deadman with them straight, as after a reset)."""
     st = link.status()
     if st["mode"] not in ("idle", "done"):
-        stop(link)
+        link.stop()
     link.command("drive inf 0")
     return link.status()
-
-
-def stop(link) -> None:
-    """The realtime stop byte (motors off in the receive interrupt), then `stop` for its reply."""
-    link.stop_now()
-    link.command("stop")
-
-
-def safe_stop(link) -> None:
-    """On the way out, whatever went wrong: stop the robot if the link still works."""
-    try:
-        stop(link)
-    except (LinkError, OSError):
-        pass
-
-
-def run_stopping(link, body, interrupted: str = "", say=print, stop_after: bool = True):
-    """body()'s value, the robot stopped if Ctrl-C, SIGHUP or SIGTERM cut it short (`interrupted`
-    said for Ctrl-C) and, with stop_after, on any way out of it (an error too). Cut short: the
-    exit status, 130 for Ctrl-C, 128 + the signal for a hangup."""
-    try:
-        with hangup_raises():
-            return body()
-    except KeyboardInterrupt:
-        safe_stop(link)
-        if interrupted:
-            say(interrupted)
-        return 130
-    except Hangup as e:
-        safe_stop(link)
-        return e.status
-    finally:
-        if stop_after:
-            safe_stop(link)
 
 
 # ---- servos --------------------------------------------------------------------------------------------

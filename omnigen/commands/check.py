@@ -20,9 +20,10 @@ import tty
 from ..twin import settings
 from ..model.chassis import BY_NAME, MODULES
 from ..errors import UserError
-from .calibrate import MODULE_NAMES, hold_straight, run_stopping, safe_stop
+from ..link.session import run_stopping, safe_stop
+from .args import add_port_args
+from .calibrate import MODULE_NAMES, hold_straight
 from .config import apply, connect, robot_file
-from .link import _port_args
 
 STEPS = ("servos", "directions", "motors", "ir")
 SWEEP_US = 40.0              # a servo's swing either way (~3.6° at 11.1 µs/°), within the trim range
@@ -41,7 +42,7 @@ def register(sub) -> None:
                                    f"a motor turns {MOTOR_TURN_S:g} s at a time at {MOTOR_SPEED_MM_S} mm/s at most, "
                                    "and the motors are stopped before every question, so nothing moves while "
                                    "it waits for an answer.")
-    _port_args(p)
+    add_port_args(p)
     p.add_argument("--only", default=",".join(STEPS), metavar="STEPS",
                    help=f"the steps to run, comma-separated (default: all of {','.join(STEPS)})")
     p.set_defaults(func=cmd_check)

@@ -27,8 +27,7 @@ from ..link.session import Link, LinkError, check_identity
 from ..link.protocol import DEFAULT_BAUD
 from ..resources import default_robot
 from ..model.robot import load
-from .args import check_out_file, print_json
-from .link import _port_args
+from .args import add_port_args, check_out_file, print_json
 
 FIXED_AT_BUILD = "fixed at build, not a setting"
 
@@ -190,7 +189,7 @@ def change_lines(done) -> list[str]:
 def register(sub) -> None:
     p = sub.add_parser("config", help="the robot's settings (trims, reversals, gains, limits, IR): list, set, "
                                       "reset, save into the robot file")
-    _port_args(p)
+    add_port_args(p)
     p.add_argument("assignments", nargs="*", metavar="KEY=VALUE",
                    help="set these settings (robot-file units, e.g. modules.FL.trim_us=3.5), stored in the "
                         "robot's EEPROM (default: only list them)")

@@ -27,35 +27,21 @@ from ..errors import UserError
 from ..link.session import Link, LinkError, check_identity, check_upload_image, crc16
 from ..link.pose import DeadReckoning
 from ..link.protocol import DEFAULT_BAUD
-from .args import finite_float, print_json, radius_arg
+from .args import add_port_args, finite_float, print_json, radius_arg
 
 DRIVE_REFRESH_S = 0.25       # well inside the firmware's deadman (drive.drive_timeout_ms, >= 100 ms)
 # The monitor's CSV columns: the status fields with their units.
 CSV_UNITS = {"t": "ticks", "s": "mm", "k": "kappa_q32", "phi": "cdeg", "v": "mm_s"}
 
 
-def _port_args(p) -> None:
-    p.add_argument("--port", default=None, metavar="PORT",
-                   help="serial port of the robot (/dev/ttyUSB0; the path `omnigen sim --pty` prints; default: "
-                        "OMNIGEN_PORT, else port in omnigen.toml here or above)")
-    p.set_defaults(needs_port=True)
-    p.add_argument("--baud", type=int, default=None, metavar="BAUD",
-                   help=f"line rate (default: the --robot file's mcu.baud, else {DEFAULT_BAUD})")
-    p.add_argument("--robot", metavar="FILE", default=None,
-                   help="the robot file: its mcu.baud, and a check that the firmware was built for it "
-                        "(default: OMNIGEN_ROBOT, else robot in omnigen.toml here or above, else none)")
-    p.add_argument("--timeout-s", type=float, default=1.0, metavar="S",
-                   help="how long to wait for each reply (default 1 s)")
-
-
 def register(sub) -> None:
     p = sub.add_parser("status", help="query the robot's status over the serial link")
-    _port_args(p)
+    add_port_args(p)
     p.add_argument("--json", action="store_true", help="print the decoded fields as JSON")
     p.set_defaults(func=cmd_status)
 
     p = sub.add_parser("drive", help="drive on an arc, or crab, over the serial link")
-    _port_args(p)
+    add_port_args(p)
     how = p.add_mutually_exclusive_group(required=True)
     how.add_argument("--radius-mm", "--radius", type=radius_arg, dest="radius", metavar="R",
                      help="signed radius in mm (> 0 turns left; inf = straight)")
@@ -69,15 +55,15 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_drive)
 
     p = sub.add_parser("stop", help="stop the robot (motors off at once)")
-    _port_args(p)
+    add_port_args(p)
     p.set_defaults(func=cmd_stop)
 
     p = sub.add_parser("run", help="run the stored schedule (else the built-in one) from its start")
-    _port_args(p)
+    add_port_args(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("monitor", help="live telemetry; Ctrl-C stops the robot, then quits")
-    _port_args(p)
+    add_port_args(p)
     p.add_argument("--log", metavar="FILE.csv", help="also write every telemetry line to a CSV file")
     p.add_argument("--no-stop", action="store_true", help="Ctrl-C leaves the robot as it is")
     p.add_argument("--period-ms", type=int, default=100, metavar="N",
@@ -87,7 +73,7 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_monitor)
 
     p = sub.add_parser("upload", help="store a schedule (omnigen schedule --out) in the robot's EEPROM")
-    _port_args(p)
+    add_port_args(p)
     p.add_argument("schedule", metavar="SCHEDULE.bin", help="the image `omnigen schedule --out DIR` wrote")
     p.add_argument("--replace", action="store_true",
                    help="when it does not fit beside the schedule in force, drop that one first (a failed "
@@ -196,21 +182,15 @@ def cmd_drive(args) -> int:
                 if time.monotonic() < end:
                     link.command(line)
         finally:
-            _stop(link)
+            link.stop()
         print(f"{said} for {args.duration:g} s, then stopped")
     return 0
-
-
-def _stop(link) -> None:
-    """The realtime stop byte (motors off in the receive interrupt), then `stop` for its reply."""
-    link.stop_now()
-    link.command("stop")
 
 
 def cmd_stop(args) -> int:
     # the stop byte first, before the sync: the motors are off before any reply is awaited
     with _open(args, first=bytes([protocol.STOP_BYTE])) as link:
-        _stop(link)
+        link.stop()
         print("stopped")
     return 0
 
@@ -298,7 +278,7 @@ def cmd_monitor(args) -> int:
                 sys.stdout.write("\n")
             try:
                 if interrupted and not args.no_stop:
-                    _stop(link)
+                    link.stop()
                 link.command("telemetry 0")
             except LinkError:
                 if failure is None and not interrupted:

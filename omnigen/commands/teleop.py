@@ -19,10 +19,10 @@ import time
 
 from ..errors import UserError
 from ..link.pose import DeadReckoning
-from .args import finite_float
-from .calibrate import run_stopping, stop
+from .args import add_port_args, finite_float
+from ..link.session import run_stopping
 from .config import connect, robot_file
-from .link import _port_args, format_status
+from .link import format_status
 
 STATUS_S = 0.3               # how often the status line is read
 IDLE_STOP_S = 60.0           # --idle-stop-s default: a person who walked away stops the robot
@@ -31,7 +31,7 @@ IDLE_STOP_S = 60.0           # --idle-stop-s default: a person who walked away s
 def register(sub) -> None:
     p = sub.add_parser("teleop", help="drive from the keyboard: arrows change speed and curvature, a/d crab, "
                                       "space stops, q stops and quits")
-    _port_args(p)
+    add_port_args(p)
     p.add_argument("--speed-step-mm-s", type=finite_float, default=None, metavar="V",
                    help="speed change per key press (default: a sixth of drive.max_speed_mm_s)")
     p.add_argument("--turn-steps", type=int, default=5, metavar="N",
@@ -130,7 +130,7 @@ class Teleop:
         self.sent, self.last_sent = self.line(), time.monotonic()
 
     def halt(self) -> None:
-        stop(self.link)
+        self.link.stop()
         self.sent = None
 
     def key(self, ch: int) -> bool:

@@ -14,8 +14,10 @@ the flow control.
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import random
+import signal
 import struct
 import termios
 import time
@@ -230,6 +232,12 @@ class Link:
             raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(r.reply)}")
         return r
 
+    def stop(self) -> None:
+        """The one stop of every command: the realtime stop byte (motors off in the receive
+        interrupt), then `stop` for its reply."""
+        self.stop_now()
+        self.command("stop")
+
     def stop_now(self) -> None:
         """The realtime stop byte: motors off in the receive interrupt, lines not yet executed
         dropped (so the link synchronises again before the next request)."""
@@ -419,3 +427,57 @@ def check_identity(version: dict, robot) -> str | None:
         return None
     return (f"the robot runs firmware for {version.get('robot')!r} (plan id {version.get('id')}), the robot "
             f"file {robot.path} describes {robot.name!r} (plan id {want})")
+
+
+# ---- a session cut short: signals, the stop on the way out ------------------------------------------------------------------------------------------
+class Hangup(Exception):
+    """The terminal closed (SIGHUP) or the process was asked to end (SIGTERM): raised where the
+    program is, so that its clean-up (stopping the robot) runs as for Ctrl-C."""
+
+    @property
+    def status(self) -> int:
+        return 128 + int(self.args[0])
+
+
+def _raise_hangup(signum, frame):
+    raise Hangup(signum)
+
+
+@contextlib.contextmanager
+def hangup_raises():
+    """SIGHUP and SIGTERM raise Hangup inside (their default would end the process at once,
+    leaving the robot driving until its deadman)."""
+    old = {s: signal.signal(s, _raise_hangup) for s in (signal.SIGHUP, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def safe_stop(link) -> None:
+    """On the way out, whatever went wrong: stop the robot if the link still works."""
+    try:
+        link.stop()
+    except (LinkError, OSError):
+        pass
+
+
+def run_stopping(link, body, interrupted: str = "", say=print, stop_after: bool = True):
+    """body()'s value, the robot stopped if Ctrl-C, SIGHUP or SIGTERM cut it short (`interrupted`
+    said for Ctrl-C) and, with stop_after, on any way out of it (an error too). Cut short: the
+    exit status, 130 for Ctrl-C, 128 + the signal for a hangup."""
+    try:
+        with hangup_raises():
+            return body()
+    except KeyboardInterrupt:
+        safe_stop(link)
+        if interrupted:
+            say(interrupted)
+        return 130
+    except Hangup as e:
+        safe_stop(link)
+        return e.status
+    finally:
+        if stop_after:
+            safe_stop(link)
