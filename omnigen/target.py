@@ -16,6 +16,7 @@ SERVO_TICKS_PER_US = F_CPU_HZ // SERVO_PRESCALER // 1_000_000
 FRAME_US = 20_000                   # the servo frame, and the control tick
 SERVO_TOP = int(FRAME_US / SERVO_TICK_US) - 1           # ICR1/ICR3 = 39,999
 TICK_HZ = 1_000_000 // FRAME_US     # 50 control ticks a second
+FRAME_S = FRAME_US / 1e6           # the same frame in seconds
 CYCLES_PER_TICK = F_CPU_HZ // TICK_HZ                   # 320,000 CPU cycles a frame
 PULSE_MAX_US = 19_000               # a pulse leaves at least 1 ms of low time in the frame
 

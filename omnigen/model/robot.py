@@ -510,12 +510,28 @@ def _check_motor(path: str, motor: dict) -> None:
                         "full_duty_speed_mm_s again)")
 
 
+def read_toml_file(path: str | Path, expected: str) -> str:
+    """The text of a TOML file the user named: the one loader of the robot file and the true
+    robot. `expected`: what the error line says the file should be."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected {expected})") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
+
+
+def parse_toml(text: str, path: str, doc: str) -> dict:
+    """TOML text as a dict; `doc`: the page that describes the file, for the error line."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected TOML as in {doc})") from None
+
+
 def parse(text: str, path: str = "<robot>") -> Robot:
     """Parse and validate robot TOML text. Raises UserError with one line."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected TOML as in docs/robot.md)") from None
+    data = parse_toml(text, path, "docs/robot.md")
     d = _walk(path, "", SCHEMA, data)
     servo = d["servo"]
     if servo["pulse_min_us"] >= servo["pulse_max_us"]:
@@ -549,12 +565,4 @@ def parse(text: str, path: str = "<robot>") -> Robot:
 
 
 def load(path: str | Path) -> Robot:
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected a robot TOML file, "
-                        "e.g. robots/zheng2013.toml)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
-    return parse(text, str(path))
+    return parse(read_toml_file(path, "a robot TOML file, e.g. robots/zheng2013.toml"), str(path))

@@ -12,13 +12,13 @@ Every error names the file and the dotted key: `FILE: KEY: what is wrong (got X;
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .chassis import MODULES, SIDES
+from .robot import parse_toml, read_toml_file
 from ..errors import UserError
 
 OFFSET_MAX_DEG = 45.0        # beyond this a horn is mounted wrong, not off: catches units mistakes
@@ -108,10 +108,7 @@ def _battery(path, data) -> Battery | None:
 
 def parse(text: str, path: str = "<true robot>") -> TrueRobot:
     """Parse and validate a true-robot TOML text. Raises UserError with one line."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected TOML as in docs/sim.md)") from None
+    data = parse_toml(text, path, "docs/sim.md")
     sections = ("servo_offset_deg", "servo_reversed", "motor_gain", "motor_reversed", "battery")
     for key in data:
         if key not in sections:
@@ -135,14 +132,7 @@ def parse(text: str, path: str = "<true robot>") -> TrueRobot:
 
 
 def load(path: str | Path) -> TrueRobot:
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected a true-robot TOML file "
-                        "as in docs/sim.md)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
-    return parse(text, str(path))
+    return parse(read_toml_file(path, "a true-robot TOML file as in docs/sim.md"), str(path))
 
 
 # ---- the battery: the robot's sense wiring, the ADC feed, the motors' speed factor ----------------

@@ -33,11 +33,9 @@ from ..errors import ParamError, UserError
 from ..gen.generate import generated_files, write_generated
 from ..plan.paths import distance_to_polyline
 from ..resources import firmware_dir
-from ..target import F_CPU_HZ
+from ..target import F_CPU_HZ, FRAME_S, SERVO_PRESCALER  # noqa: F401 - FRAME_S: sim.FRAME_S for callers
 from .toolchain import compile_firmware
 
-FRAME_S = 0.02
-CYCLES_PER_TICK = 8            # servo timer: prescaler 8
 RUN_AT_S = 0.5                 # `run` goes over the UART here (after boot and its checks)
 MARGIN_S = 1.0                 # simulated beyond the schedule's duration
 SIDE_OF_MODULE = (0, 1, 0, 1)  # FL, FR, RL, RR -> left, right motor
@@ -167,8 +165,8 @@ def frames_from_trace(tr: harness.Trace) -> tuple[np.ndarray, FrameCommands]:
     n = len(t0)
     ocr = np.zeros((4, n), dtype=np.int64)
     for ch, (t, width) in enumerate(tr.servo):
-        idx = np.clip(np.searchsorted(t0, t + CYCLES_PER_TICK * 4, side="right") - 1, 0, n - 1)
-        ocr[ch, idx] = width // CYCLES_PER_TICK - 1
+        idx = np.clip(np.searchsorted(t0, t + SERVO_PRESCALER * 4, side="right") - 1, 0, n - 1)
+        ocr[ch, idx] = width // SERVO_PRESCALER - 1   # CPU cycles per servo timer tick
     counts = np.zeros((2, n), dtype=np.int64)
     for side, m in enumerate(tr.motor):
         idx = np.searchsorted(t0, m["t"])
