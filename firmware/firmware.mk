@@ -33,7 +33,7 @@ FW_STAMP   := $(FW_GEN)/.generated
 .PHONY: firmware size flash fuses fuses-read docs-protocol FORCE
 
 define _fw_size
-	@avr-size -C --mcu=atmega128 $(FW_ELF)
+	@avr-size -C --mcu=$(shell $(OMNIGEN) firmware-flags mcu) $(FW_ELF)
 	@$(OMNIGEN) size $(FW_ELF) $(FW_OBJ)
 endef
 

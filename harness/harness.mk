@@ -1,15 +1,20 @@
 # Simulator harness (docs/harness.md): included by the top Makefile, or on its own:
 #   make -f harness/harness.mk            # harness and its test fixture
-# libsimavr has no usable pkg-config file (missing libelf.pc), hence the explicit flags.
+# The flags are omnigen.run.toolchain's (`omnigen firmware-flags harness-cflags` ...), the ones
+# omnigen.run.harness builds with too: defined once.
+
+OMNIGEN ?= .venv/bin/omnigen
 
 HARNESS_BIN     := build/harness/omnigen-sim
 HARNESS_FIXTURE := build/harness/fixture.elf
 HARNESS_SRC     := $(wildcard harness/*.c)
 HARNESS_HDR     := $(wildcard harness/*.h)
-HARNESS_CC      ?= gcc
-HARNESS_CFLAGS  ?= -O2 -g -std=gnu11 -Wall -Wextra -Werror
-HARNESS_LDLIBS  := -lsimavr -lpthread -lutil -lm
-HARNESS_AVR_CC  ?= avr-gcc
+# Asked once, when first used.
+HARNESS_CC      = $(eval HARNESS_CC := $(shell $(OMNIGEN) firmware-flags harness-cc))$(HARNESS_CC)
+HARNESS_CFLAGS  = $(eval HARNESS_CFLAGS := $(shell $(OMNIGEN) firmware-flags harness-cflags))$(HARNESS_CFLAGS)
+HARNESS_LDLIBS  = $(eval HARNESS_LDLIBS := $(shell $(OMNIGEN) firmware-flags harness-ldlibs))$(HARNESS_LDLIBS)
+HARNESS_AVR_CC  = $(eval HARNESS_AVR_CC := $(shell $(OMNIGEN) firmware-flags cc))$(HARNESS_AVR_CC)
+FIXTURE_CFLAGS  = $(eval FIXTURE_CFLAGS := $(shell $(OMNIGEN) firmware-flags fixture-cflags))$(FIXTURE_CFLAGS)
 
 .PHONY: harness harness-fixture
 harness: $(HARNESS_BIN) $(HARNESS_FIXTURE)
@@ -19,10 +24,10 @@ harness-fixture: $(HARNESS_FIXTURE)
 # suite's workers, omnigen.run.harness.harness_binary) never runs or overwrites a half-written one.
 $(HARNESS_BIN): $(HARNESS_SRC) $(HARNESS_HDR) harness/harness.mk
 	@mkdir -p $(@D)
-	$(HARNESS_CC) $(HARNESS_CFLAGS) -I/usr/include/simavr -o $@.tmp$$$$ $(HARNESS_SRC) $(HARNESS_LDLIBS) \
+	$(HARNESS_CC) $(HARNESS_CFLAGS) -o $@.tmp$$$$ $(HARNESS_SRC) $(HARNESS_LDLIBS) \
 	  && mv -f $@.tmp$$$$ $@
 
 $(HARNESS_FIXTURE): tests/c/harness_fixture.c harness/harness.mk
 	@mkdir -p $(@D)
-	$(HARNESS_AVR_CC) -mmcu=atmega128 -DF_CPU=16000000UL -Os -Wall -Wextra -Werror -o $@.tmp$$$$ $< \
+	$(HARNESS_AVR_CC) $(FIXTURE_CFLAGS) -o $@.tmp$$$$ $< \
 	  && mv -f $@.tmp$$$$ $@

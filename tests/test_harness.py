@@ -53,6 +53,21 @@ def built():
     return HARNESS
 
 
+def test_harness_mk_builds_with_the_flags_of_the_toolchain():
+    """harness.mk and omnigen.run.harness compile the harness with one set of flags: make asks
+    `omnigen firmware-flags` for them, and its dry run shows exactly those."""
+    from omnigen.run import toolchain
+    mk = (ROOT / "harness" / "harness.mk").read_text()
+    for which in ("harness-cc", "harness-cflags", "harness-ldlibs", "fixture-cflags"):
+        assert f"firmware-flags {which}" in mk
+    assert "-mmcu" not in mk and "-lsimavr" not in mk
+    dry = subprocess.run(["make", "-n", "-B", "-f", "harness/harness.mk", "harness"], cwd=ROOT, check=True,
+                         capture_output=True, text=True).stdout
+    assert " ".join([toolchain.HARNESS_CC, *toolchain.HARNESS_CFLAGS]) in dry
+    assert " ".join(toolchain.HARNESS_LDLIBS) in dry
+    assert " ".join(toolchain.FIXTURE_CFLAGS) in dry
+
+
 def run_harness(tmp_path, time_s, *args, uart=None, ir=None):
     """Run the harness on the fixture; uart = [(t_s, text)], ir = ["t_s sensor level"]."""
     cmd = [str(HARNESS), "--elf", str(FIXTURE), "--time-s", str(time_s)]

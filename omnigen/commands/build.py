@@ -31,7 +31,8 @@ def register(sub) -> None:
     p.add_argument("objdir", metavar="OBJDIR")
     p.set_defaults(func=run_size)
     p = sub.add_parser("firmware-flags")
-    p.add_argument("which", choices=("cc", "cflags", "ldflags", "hexflags"))
+    p.add_argument("which", choices=("cc", "cflags", "ldflags", "hexflags", "harness-cc", "harness-cflags",
+                                     "harness-ldlibs", "fixture-cflags", "mcu"))
     p.set_defaults(func=run_flags)
 
 
@@ -60,5 +61,8 @@ def run_size(args) -> int:
 
 def run_flags(args) -> int:
     print({"cc": toolchain.FW_CC, "cflags": " ".join(toolchain.FW_CFLAGS),
-           "ldflags": " ".join(toolchain.FW_LDFLAGS), "hexflags": " ".join(toolchain.HEX_FLAGS)}[args.which])
+           "ldflags": " ".join(toolchain.FW_LDFLAGS), "hexflags": " ".join(toolchain.HEX_FLAGS),
+           "harness-cc": toolchain.HARNESS_CC, "harness-cflags": " ".join(toolchain.HARNESS_CFLAGS),
+           "harness-ldlibs": " ".join(toolchain.HARNESS_LDLIBS),
+           "fixture-cflags": " ".join(toolchain.FIXTURE_CFLAGS), "mcu": toolchain.target.MCU}[args.which])
     return 0

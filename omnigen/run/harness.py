@@ -22,9 +22,8 @@ from ..model.chassis import MODULES
 from ..errors import UserError
 from ..resources import harness_dir
 from ..target import F_CPU_HZ
+from .toolchain import HARNESS_CC, HARNESS_CFLAGS, HARNESS_LDLIBS
 
-CFLAGS = ["-O2", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-I/usr/include/simavr"]
-LDLIBS = ["-lsimavr", "-lpthread", "-lutil", "-lm"]
 
 
 def harness_binary(build_dir: str | Path = "build") -> Path:
@@ -42,7 +41,7 @@ def harness_binary(build_dir: str | Path = "build") -> Path:
         if _current(out, newest):
             return out
         tmp = out.with_name(f"{out.name}.tmp{os.getpid()}")     # renamed into place: make's build too
-        proc = subprocess.run(["gcc", *CFLAGS, "-o", str(tmp), *map(str, sources), *LDLIBS],
+        proc = subprocess.run([HARNESS_CC, *HARNESS_CFLAGS, "-o", str(tmp), *map(str, sources), *HARNESS_LDLIBS],
                               capture_output=True, text=True)
         if proc.returncode != 0:
             raise UserError(f"building the simulator harness failed (got: {proc.stderr.strip().splitlines()[-1:]}; "

@@ -29,6 +29,12 @@ HOST_CFLAGS = ("-std=c11", "-O2", "-Wall", "-Wextra", "-Wpedantic", "-Wconversio
 # gcc's -Wconversion misfires on ASan-instrumented code (core/bytes.c's CRC shift), so it is off
 # here; the same sources' build without the sanitizers keeps it.
 HOST_SANITIZE_CFLAGS = ("-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-Wno-conversion")
+# The simulator harness (harness/, host gcc against libsimavr, which has no usable pkg-config
+# file) and its AVR test fixture: harness/harness.mk asks `omnigen firmware-flags` too.
+HARNESS_CC = "gcc"
+HARNESS_CFLAGS = ("-O2", "-g", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-I/usr/include/simavr")
+HARNESS_LDLIBS = ("-lsimavr", "-lpthread", "-lutil", "-lm")
+FIXTURE_CFLAGS = (f"-mmcu={target.MCU}", f"-DF_CPU={target.F_CPU_HZ}UL", "-Os", "-Wall", "-Wextra", "-Werror")
 SCHEDULE_SYMBOL = "schedule_image"
 # avr-libc / libgcc soft-float entry points: none may be linked (no floating point anywhere).
 FLOAT_SYMBOLS = ("__addsf3", "__subsf3", "__mulsf3", "__divsf3", "__fixsfsi", "__fixunssfsi",
