@@ -10,7 +10,7 @@
 #                        them (docs/firmware.md#fuses)
 #   make fuses-read      read the fuses and say what they set
 #   make docs-protocol   rewrite the generated table in docs/protocol.md and core/reply_codes.h from
-#                        omnigen/link/protocol.py
+#                        omnigen/link/protocol.py, and store_layout.h from omnigen/twin/store.py
 #
 # The compile flags are omnigen.run.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
 # the bench and the tests use too: defined once. BUILD, ROBOT and OMNIGEN are the top Makefile's.
@@ -103,3 +103,4 @@ fuses-read: | setup
 docs-protocol:
 	$(OMNIGEN) regen protocol-docs
 	$(OMNIGEN) regen reply-codes
+	$(OMNIGEN) regen eeprom-layout

@@ -15,24 +15,7 @@
 #include "line.h"
 #include "sched.h"
 
-/* EEPROM layout 2 (ATmega128: 4096 bytes). omnigen/twin/store.py mirrors it; a test compares. */
-enum {
-    STORE_EEPROM_BYTES = 4096,
-    STORE_LAYOUT_VERSION = 2,
-    STORE_SETTINGS0 = 0x000,  /* settings, two copies (store_settings_*) */
-    STORE_SETTINGS1 = 0x040,
-    STORE_SETTINGS_BYTES = 64,
-    STORE_POINTER0 = 0x080,   /* the schedule pointer, two copies */
-    STORE_POINTER1 = 0x090,
-    STORE_POINTER_BYTES = 16, /* 'O' 'P' version seq start:u16 bytes:u16 image_crc:u16 0[4] crc:u16 */
-    STORE_AREA = 0x100,       /* the schedule area */
-    STORE_AREA_BYTES = STORE_EEPROM_BYTES - STORE_AREA
-};
-_Static_assert(STORE_SETTINGS1 >= STORE_SETTINGS0 + STORE_SETTINGS_BYTES
-                   && STORE_POINTER0 >= STORE_SETTINGS1 + STORE_SETTINGS_BYTES
-                   && STORE_POINTER1 >= STORE_POINTER0 + STORE_POINTER_BYTES
-                   && STORE_AREA >= STORE_POINTER1 + STORE_POINTER_BYTES,
-               "EEPROM layout");
+#include "store_layout.h" /* the layout: generated from omnigen/twin/store.py */
 
 /* Upload progress, as the status line names it (omnigen.link.protocol.UPLOAD_STATES). */
 typedef enum {

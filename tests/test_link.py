@@ -123,16 +123,12 @@ def harness_pty(elf, eeprom: Path, trace: Path | None = None) -> PtySim:
 
 
 # ---- the EEPROM layout (no simulator) --------------------------------------------------------------
-def test_eeprom_layout_matches_store_h():
-    text = (REPO / "firmware" / "store.h").read_text()
-    enum = {m.group(1): m.group(2) for m in re.finditer(r"STORE_(\w+) = ([^,\n]+)", text)}
-    assert int(enum["EEPROM_BYTES"]) == store.EEPROM_BYTES
-    assert int(enum["LAYOUT_VERSION"]) == store.LAYOUT_VERSION
-    assert int(enum["POINTER_BYTES"]) == store.POINTER.size
-    assert (int(enum["POINTER0"], 16), int(enum["POINTER1"], 16)) == store.POINTER_COPIES
-    assert (int(enum["SETTINGS0"], 16), int(enum["SETTINGS1"], 16)) == store.SETTINGS_COPIES
-    assert int(enum["SETTINGS_BYTES"]) == store.SETTINGS_BYTES
-    assert int(enum["AREA"], 16) == store.AREA and store.AREA + store.AREA_BYTES == store.EEPROM_BYTES
+def test_the_eeprom_layout_header_is_generated_from_store_py(tmp_path):
+    copy = tmp_path / "store_layout.h"
+    copy.write_text((REPO / "firmware" / "store_layout.h").read_text(encoding="utf-8"), encoding="utf-8")
+    assert store.write_layout_header(copy) is False, "firmware/store_layout.h is stale: run make docs-protocol"
+    assert '#include "store_layout.h"' in (REPO / "firmware" / "store.h").read_text()
+    assert store.AREA + store.AREA_BYTES == store.EEPROM_BYTES
     assert int(re.search(r"LINE_DATA_MAX = (\d+)", (REPO / "firmware/core/line.h").read_text()).group(1)) \
         == protocol.DATA_MAX_BYTES == link.CHUNK_BYTES
     c = (REPO / "firmware/protocol.c").read_text()
