@@ -9,9 +9,10 @@
 #   make fuses           program the fuses (omnigen.target.FUSES, or LFUSE/HFUSE/EFUSE) and verify
 #                        them (docs/firmware.md#fuses)
 #   make fuses-read      read the fuses and say what they set
-#   make docs-protocol   rewrite the generated table in docs/protocol.md from omnigen/protocol.py
+#   make docs-protocol   rewrite the generated table in docs/protocol.md and core/reply_codes.h from
+#                        omnigen/link/protocol.py, and store_layout.h from omnigen/twin/store.py
 #
-# The compile flags are omnigen.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
+# The compile flags are omnigen.run.toolchain's (`omnigen firmware-flags`), the ones `omnigen build`,
 # the bench and the tests use too: defined once. BUILD, ROBOT and OMNIGEN are the top Makefile's.
 
 FW_GEN     := $(BUILD)/gen
@@ -32,7 +33,7 @@ FW_STAMP   := $(FW_GEN)/.generated
 .PHONY: firmware size flash fuses fuses-read docs-protocol FORCE
 
 define _fw_size
-	@avr-size -C --mcu=atmega128 $(FW_ELF)
+	@avr-size -C --mcu=$(shell $(OMNIGEN) firmware-flags mcu) $(FW_ELF)
 	@$(OMNIGEN) size $(FW_ELF) $(FW_OBJ)
 endef
 
@@ -101,3 +102,5 @@ fuses-read: | setup
 
 docs-protocol:
 	$(OMNIGEN) regen protocol-docs
+	$(OMNIGEN) regen reply-codes
+	$(OMNIGEN) regen eeprom-layout

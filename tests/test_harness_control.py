@@ -1,5 +1,5 @@
 """The harness's control channel (`omnigen-sim --control`, docs/harness.md#control-channel) and its
-Python client, omnigen.harness.Control, against the harness's fixture firmware: time moves only
+Python client, omnigen.run.harness.Control, against the harness's fixture firmware: time moves only
 inside `run`, inputs land at the cycle the client ran to, state/EEPROM/output read back, resets and
 power cuts as the firmware sees them, refused commands name what was wrong."""
 from __future__ import annotations
@@ -11,7 +11,7 @@ import time
 import pytest
 import serial
 
-from omnigen import harness
+from omnigen.run import harness
 
 pytestmark = pytest.mark.simavr
 
@@ -219,7 +219,7 @@ def test_pace_runs_the_pty_faster_and_the_sim_clock_follows_it(fixture_elf):
     """--pace 4: the pty run goes at most 4 simulated seconds a wall second from its start (held
     back to that, never ahead; a loaded machine may run it slower); the client's clock reads
     simulated time, so its sleep lasts simulated seconds whatever the pace."""
-    from omnigen.link import WallClock, robot_clock
+    from omnigen.link.session import WallClock, robot_clock
     started = time.monotonic()                # before the harness: its pace counts from later
     with harness.Control(fixture_elf, pty=True, args=["--pace", "4"]) as c:
         clock = c.clock()
@@ -231,7 +231,7 @@ def test_pace_runs_the_pty_faster_and_the_sim_clock_follows_it(fixture_elf):
         # never ahead of the pace (a run held up by a loaded machine catches up, up to it);
         # the pace is checked every simulated millisecond
         assert sim <= 4 * wall + 0.002, (sim, wall)
-        from omnigen import link
+        from omnigen.link import session as link
         with robot_clock(clock):
             assert link._ROBOT_CLOCKS[-1] is clock          # what a link opened here times by
         assert isinstance(link._ROBOT_CLOCKS[-1], WallClock)

@@ -1,4 +1,4 @@
-"""The dead-reckoned pose (omnigen/pose.py) from status samples: exact on arcs at a steady
+"""The dead-reckoned pose (omnigen/link/pose.py) from status samples: exact on arcs at a steady
 speed, whatever the sampling; crabs translate without turning; a firmware reset keeps it."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import example, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from omnigen.pose import DeadReckoning, Pose
+from omnigen.link.pose import DeadReckoning, Pose
 
 
 def _status(t, v, radius_mm=math.inf, phi_cdeg=0):
@@ -67,7 +67,7 @@ def test_a_reset_keeps_the_pose_and_a_pose_prints():
 
 
 # ---- monitor --plot: the path in the terminal -------------------------------------------------------
-from omnigen.pose import ARROWS, CELL_ASPECT, plot_lines  # noqa: E402
+from omnigen.link.pose import ARROWS, CELL_ASPECT, plot_lines  # noqa: E402
 
 
 def _cell(lines, ch):

@@ -1,5 +1,5 @@
 """The REPEAT record (format 3): a period of segments driven again and again. The C executor
-(firmware/core/sched.c through tests/c/sched_driver.c) against its twin (omnigen/sched.py) bit for
+(firmware/core/sched.c through tests/c/sched_driver.c) against its twin (omnigen/twin/sched.py) bit for
 bit on random compact images, both against the same segments written out (format 2), and random
 REPEAT records' bytes: checked alike in C and Python, and what passes never drives a value past
 the limits the check enforces for every segment."""
@@ -14,9 +14,9 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from test_sched import ROBOT, driver, image_of, limits_line, lim, python_ticks, ratio_at, table  # noqa: F401
 
-from omnigen import sched as S
-from omnigen.control import run_frames
-from omnigen.bytes import crc16
+from omnigen.twin import sched as S
+from omnigen.twin.control import run_frames
+from omnigen.twin.bytes import crc16
 
 SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 MAX_TICKS = 6000            # a run stepped this far at most (a drawn REPEAT may hold 65535 passes)
@@ -223,7 +223,7 @@ def test_valid_random_repeats_are_driven(driver, lim, table, tmp_path):  # noqa:
 def test_upload_sends_format_3_only_to_a_firmware_that_reads_it(lim):
     """omnigen upload's check before it sends anything: a format-3 image to a firmware that
     reports sched=2 is one error naming both formats; a format-2 image goes to either."""
-    from omnigen import link
+    from omnigen.link import session as link
     from omnigen.errors import UserError
     plain = image_of([S.Segment(500, 3000, cusp=True, settle=3), S.Segment(400, 2000)], lim)
     compact = image_of([S.Segment(500, 3000, cusp=True, settle=3), S.repeat(1, 2)], lim)

@@ -8,27 +8,24 @@
 
 The servos hold straight ahead (`drive inf 0`, then idle) while a trim moves its pulse at once.
 The motor runs refuse to start unless each fits the free distance stated (`--free-mm`); any
-exit during a run stops the robot. The maths: omnigen.calibration.
+exit during a run stops the robot. The maths: omnigen.model.calibration.
 """
 from __future__ import annotations
 
 import argparse
-import contextlib
 import curses
 import math
-import signal
 import time
 from dataclasses import dataclass
 
-from .. import settings
-from ..chassis import MODULES
+from ..twin import settings
+from ..model.chassis import MODULES
 from ..errors import ParamError, UserError
 from ..generator_defaults import FULL_TURN_DEG, TURN_MAX_DEG, TURN_MIN_DEG
-from ..link import LinkError
+from ..link.session import Hangup, hangup_raises, run_stopping, safe_stop
 from ..progress import bar as progress_bar
-from .args import finite_float, print_json
+from .args import add_port_args, finite_float, print_json
 from .config import Robot, apply, change_lines, connect, robot_file
-from .link import _port_args
 
 TRIM_STEP_US = 0.5           # one servo tick: the smallest step the pulse shows
 TRIM_BIG_STEP_US = 5.0
@@ -46,7 +43,7 @@ def register(sub) -> None:
     what.required = True
 
     s = what.add_parser("servos", help="jog each module's trim while every wheel holds straight ahead")
-    _port_args(s)
+    add_port_args(s)
     s.add_argument("--set", action="append", default=[], metavar="MODULE=TRIM",
                    help="set a trim without the UI, e.g. FL=+3.5 (µs; repeat for more modules)")
     s.add_argument("--measured-deg", action="append", default=[], metavar="MODULE=DEG",
@@ -56,7 +53,7 @@ def register(sub) -> None:
     s.set_defaults(func=cmd_servos)
 
     m = what.add_parser("motors", help="the motor gains from a straight run and a left and a right circle")
-    _port_args(m)
+    add_port_args(m)
     m.add_argument("--free-mm", type=finite_float, metavar="F",
                    help="the floor is clear for F mm beyond the robot's outline, ahead, behind and to both "
                         "sides: a run that needs more is refused before anything moves (required to drive)")
@@ -91,75 +88,15 @@ def register(sub) -> None:
                           help="show a traceback on errors (default: off)")
 
 
-# ---- shared: signals ------------------------------------------------------------------------------------------
-class Hangup(Exception):
-    """The terminal closed (SIGHUP) or the process was asked to end (SIGTERM): raised where the
-    program is, so that its clean-up (stopping the robot) runs as for Ctrl-C."""
-
-    @property
-    def status(self) -> int:
-        return 128 + int(self.args[0])
-
-
-def _raise_hangup(signum, frame):
-    raise Hangup(signum)
-
-
-@contextlib.contextmanager
-def hangup_raises():
-    """SIGHUP and SIGTERM raise Hangup inside (their default would end the process at once,
-    leaving the robot driving until its deadman)."""
-    old = {s: signal.signal(s, _raise_hangup) for s in (signal.SIGHUP, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 # ---- shared: the robot standing still, straight ahead ---------------------------------------------------------
 def hold_straight(link) -> dict:
     """A run or drive in progress is stopped; the servos are commanded straight ahead (`drive
     inf 0`: the robot goes idle at the deadman with them straight, as after a reset)."""
     st = link.status()
     if st["mode"] not in ("idle", "done"):
-        stop(link)
+        link.stop()
     link.command("drive inf 0")
     return link.status()
-
-
-def stop(link) -> None:
-    """The realtime stop byte (motors off in the receive interrupt), then `stop` for its reply."""
-    link.stop_now()
-    link.command("stop")
-
-
-def safe_stop(link) -> None:
-    """On the way out, whatever went wrong: stop the robot if the link still works."""
-    try:
-        stop(link)
-    except (LinkError, OSError):
-        pass
-
-
-def run_stopping(link, body, interrupted: str = "", say=print, stop_after: bool = True):
-    """body()'s value, the robot stopped if Ctrl-C, SIGHUP or SIGTERM cut it short (`interrupted`
-    said for Ctrl-C) and, with stop_after, on any way out of it (an error too). Cut short: the
-    exit status, 130 for Ctrl-C, 128 + the signal for a hangup."""
-    try:
-        with hangup_raises():
-            return body()
-    except KeyboardInterrupt:
-        safe_stop(link)
-        if interrupted:
-            say(interrupted)
-        return 130
-    except Hangup as e:
-        safe_stop(link)
-        return e.status
-    finally:
-        if stop_after:
-            safe_stop(link)
 
 
 # ---- servos --------------------------------------------------------------------------------------------
@@ -175,7 +112,8 @@ class Trims:
         return self.rb.spec(f"modules.{m}.trim_us")
 
     def pulse_us(self, m: str) -> float:
-        from .. import kin, tables
+        from ..twin import kin
+        from ..plan import tables
         mods = kin.kin_modules(self.table, dict(self.q8), dict(self.reversed))
         ocr, _ = kin.kin_lookup(self.table, [0], mods)
         return (int(ocr[MODULES.index(m), 0]) + 1) * tables.TICK_US
@@ -188,7 +126,7 @@ class Trims:
         whole PWM ticks; the angle measured therefore holds the output's rounding of the
         straight-ahead pulse the trim means (exact to 1/256 tick), which is taken out, so that
         the trim set is the horn's offset itself, finer than a tick."""
-        from .. import kinematics
+        from ..model import kinematics
         robot = self.rb.robot
         i = MODULES.index(m)
         sign = -1.0 if self.reversed[m] else 1.0
@@ -272,14 +210,15 @@ def measured_changes(rb, trims: Trims, measured, texts) -> list[tuple[str, setti
 
 
 def cmd_servos(args) -> int:
-    from .. import tables
+    from ..plan import tables
     robot, path = robot_file(args)
     if args.set and args.measured_deg:
         raise UserError(f"--measured-deg: not with --set (got --set {args.set[0]}; expected one of the two)")
     if args.set:        # checked before the port opens: a bad value sends nothing
         parse_set(args.set, Robot(None, robot, path, settings.specs(robot)))
     measured = parse_measured(args.measured_deg)
-    table = tables.tables_for(robot)
+    from ..plan.compiled import compiled
+    table = compiled(robot).table
     with connect(args, robot, path) as rb:
         if measured:
             hold_straight(rb.link)
@@ -371,7 +310,7 @@ class ServoUI:
                 return chr(ch).lower()
 
     def jog(self, m: str, delta_us: float) -> None:
-        from .. import tables
+        from ..plan import tables
         sp = self.trims.spec(m)
         want = self.trims.q8[m] + tables.trim_q8(delta_us)
         self.trims.set(m, want)
@@ -505,7 +444,8 @@ def _check_options(args) -> None:
 def plan_runs(rb, table, args) -> MotorSetup:
     """The three runs for these options and the robot's settings, checked against its limits
     and (when driving) the free distance stated — before anything moves."""
-    from .. import board, calibration
+    from ..gen import board
+    from ..model import calibration
     robot = rb.robot
     max_speed = rb.get("drive.max_speed_mm_s")
     accel = rb.get("drive.accel_mm_s2")
@@ -539,7 +479,7 @@ def plan_runs(rb, table, args) -> MotorSetup:
 
 
 def check_room(setup: MotorSetup, free_mm: float, names) -> None:
-    from .. import calibration
+    from ..model import calibration
     for name in names:
         run = setup.runs[name]
         if run.space_mm > free_mm:
@@ -563,7 +503,7 @@ RUN_MARGIN_S = 10.0          # --max-run-s default: 2 x the planned run + this (
 
 def run_limit_s(run: PlannedRun, max_run_s: float | None = None) -> float:
     """The wall-clock limit of one run (--max-run-s, else twice its planned time plus a margin)."""
-    from .. import calibration
+    from ..model import calibration
     if max_run_s is not None:
         if not (math.isfinite(max_run_s) and max_run_s > 0):
             raise UserError(f"--max-run-s: not positive (got {max_run_s:g}; expected seconds, e.g. 60)")
@@ -579,7 +519,7 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
     anything rolls (the servos hold meanwhile): the person marks the start there, since
     steering an offset module slides the chassis sideways (10 mm at R = 500 mm for the paper
     robot), and a circle ends with the wheels as steered, so the slide is in neither mark."""
-    from .. import calibration
+    from ..model import calibration
     link = setup.rb.link
     clock = link.clock                       # the robot's time: settle, refreshes, the stop
     step, a = calibration.step_q16(run.speed_mm_s), calibration.accel_q16(setup.accel_mm_s2)
@@ -670,7 +610,7 @@ def solve_gains(setup: MotorSetup, measured, commanded, source: str) -> tuple[ca
     """The side factors and the new gains (by setting key, firmware units) from the three
     measures (as the prompts ask them) and commanded distances; `source` names the measures in
     errors (--measured-mm, or the answers)."""
-    from .. import calibration
+    from ..model import calibration
     r = setup.radius_mm
     arcs = [measured[0]]
     for name, radius, m in (("left", r, measured[1]), ("right", -r, measured[2])):
@@ -708,14 +648,15 @@ def _result_lines(setup, sol, gains, commanded, measured) -> list[str]:
 
 
 def cmd_motors(args) -> int:
-    from .. import tables
+    from ..plan import tables
     _check_options(args)
     measured = _three(args.measured_mm, "--measured-mm") if args.measured_mm else None
     given_cmd = _three(args.commanded_mm, "--commanded-mm") if args.commanded_mm else None
     if given_cmd and not all(c > 0 for c in given_cmd):
         raise UserError(f"--commanded-mm: not positive (got {args.commanded_mm!r}; expected what --run printed)")
     robot, path = robot_file(args)
-    table = tables.tables_for(robot)
+    from ..plan.compiled import compiled
+    table = compiled(robot).table
     with connect(args, robot, path) as rb:
         # each run stops the robot at its own end: nothing more to send after one that ended well
         return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),

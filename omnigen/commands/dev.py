@@ -16,11 +16,13 @@ from ..generator_defaults import GENERATE_RUNS
 from .args import add_robot_arg
 
 REGEN = {
-    # (default path, the module and function that write it): imported when run, the parser loads none
-    "protocol-docs": ("docs/protocol.md", "protocol", "write_docs"),
-    "robot-docs": ("docs/robot.md", "robot_doc", "write_docs"),
-    "bringup-docs": ("docs/bringup.md", "bringup_doc", "write_docs"),
-    "kinematics-numpy": ("omnigen/_kinematics_numpy.py", "kinematics", "write_numpy_source"),
+    # (default path, the module (full name) and function that write it): imported when run, the parser loads none
+    "protocol-docs": ("docs/protocol.md", "omnigen.link.protocol", "write_docs"),
+    "reply-codes": ("firmware/core/reply_codes.h", "omnigen.link.protocol", "write_reply_codes"),
+    "eeprom-layout": ("firmware/store_layout.h", "omnigen.twin.store", "write_layout_header"),
+    "robot-docs": ("docs/robot.md", "omnigen.dev.robot_doc", "write_docs"),
+    "bringup-docs": ("docs/bringup.md", "omnigen.dev.bringup_doc", "write_docs"),
+    "kinematics-numpy": ("omnigen/model/_kinematics_numpy.py", "omnigen.model.kinematics", "write_numpy_source"),
 }
 
 
@@ -57,7 +59,7 @@ def register(sub) -> None:
 
 
 def run_bench(args) -> int:
-    from .. import bench
+    from ..dev import bench
 
     if args.generate_runs < 1:
         raise UserError(f"--generate-runs: too few (got {args.generate_runs}; expected at least 1)")
@@ -73,7 +75,7 @@ def run_bench(args) -> int:
 
 
 def run_results(args) -> int:
-    from .. import results
+    from ..dev import results
 
     out = Path(args.out)
     if out.suffix != ".md":
@@ -87,7 +89,7 @@ def run_regen(args) -> int:
     import importlib
 
     default, module, function = REGEN[args.what]
-    write = getattr(importlib.import_module(f"..{module}", __package__), function)
+    write = getattr(importlib.import_module(module), function)
     path = Path(args.path or default)
     try:
         changed = write(path)
