@@ -70,8 +70,8 @@ CODES = (
          "fraction of a second after reset, status `sst=checking`): send it again"),
     Code(35, "LOW_BATTERY", "state", "`drive`, `crab`, `run` or `resume` while the battery is below "
          "battery.cutoff_v (status `mode=lowbat`, `bat=` the voltage): charge it"),
-    Code(40, "SCHED_VERSION", "schedule", "schedule format version differs from the firmware's (`load` V, or "
-         "the image's own header: the upload is abandoned)"),
+    Code(40, "SCHED_VERSION", "schedule", "schedule format version not one the firmware reads (2 or 3: `load` V, "
+         "or the image's own header: the upload is abandoned)"),
     Code(41, "SCHED_SIZE", "schedule", "schedule header sizes disagree with the image size (`load` N: not "
          "header + whole segments + CRC, or larger than the EEPROM's schedule area; or the image's own header)"),
     Code(42, "SCHED_CRC", "schedule", "schedule CRC mismatch (an upload: the bytes received do not match the "
