@@ -18,6 +18,7 @@ unusable CSV. `Path.option` names the parameters that defined a path, for later 
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import re
 from dataclasses import dataclass, field, replace
@@ -588,16 +589,18 @@ def distance_to_polyline(px, py, path_x, path_y, tree=None):
     return best
 
 
-def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: int = 4096):
-    """Distance from each point (px, py), which is at ps along its own path, to the polyline
-    (path_x, path_y) with arc lengths path_s, looking only at the polyline within window_mm of
-    ps: a path that retraces itself (a cusp, a row driven back) is never matched to the other
-    pass, and an along-track offset below the window costs nothing."""
-    px, py, ps = (np.atleast_1d(np.asarray(a, float)) for a in (px, py, ps))
-    vx, vy, vs = (np.asarray(a, float) for a in (path_x, path_y, path_s))
+def _segment_distance(qx, qy, ax, ay, bx, by):
+    """Distance from (qx, qy) to the segment a-b, element by element (one formula, so the
+    pruned and the exhaustive search give the same bits)."""
+    dx, dy = bx - ax, by - ay
+    ll = dx * dx + dy * dy
+    u = np.clip(((qx - ax) * dx + (qy - ay) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+    return np.hypot(qx - ax - u * dx, qy - ay - u * dy)
+
+
+def _distance_along_all(px, py, vx, vy, lo, hi, chunk: int):
+    """The minimum over every segment lo..hi-1 of each point (the exhaustive search)."""
     n = len(vx)
-    lo = np.clip(np.searchsorted(vs, ps - window_mm, side="left") - 1, 0, n - 2)
-    hi = np.clip(np.searchsorted(vs, ps + window_mm, side="right"), 1, n - 1)
     out = np.empty(px.shape)
     for c0 in range(0, len(px), chunk):
         sl = slice(c0, c0 + chunk)
@@ -606,11 +609,64 @@ def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: 
         idx = l[:, None] + np.arange(max(width, 1))[None, :]
         valid = idx < h[:, None]
         a = np.minimum(idx, n - 2)
-        ax, ay = vx[a], vy[a]
-        dx, dy = vx[a + 1] - ax, vy[a + 1] - ay
-        qx, qy = px[sl, None], py[sl, None]
-        ll = dx * dx + dy * dy
-        u = np.clip(((qx - ax) * dx + (qy - ay) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
-        d = np.hypot(qx - ax - u * dx, qy - ay - u * dy)
+        d = _segment_distance(px[sl, None], py[sl, None], vx[a], vy[a], vx[a + 1], vy[a + 1])
         out[sl] = np.min(np.where(valid, d, np.inf), axis=1)
+    return out
+
+
+def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: int = 4096):
+    """Distance from each point (px, py), which is at ps along its own path, to the polyline
+    (path_x, path_y) with arc lengths path_s, looking only at the polyline within window_mm of
+    ps: a path that retraces itself (a cusp, a row driven back) is never matched to the other
+    pass, and an along-track offset below the window costs nothing.
+
+    Exact, but pruned: the segment at ps bounds each point's distance (d0), and only segments
+    with a sample point within d0 + half the samples' spacing can be nearer (a k-d tree of
+    points along every segment finds them). Points with a large d0, where that ball would hold
+    much of the window, take the exhaustive search. Both take the minimum of the same formula
+    over a set holding the nearest segment, so the result is the same to the bit.
+    """
+    px, py, ps = (np.atleast_1d(np.asarray(a, float)) for a in (px, py, ps))
+    vx, vy, vs = (np.asarray(a, float) for a in (path_x, path_y, path_s))
+    n = len(vx)
+    lo = np.clip(np.searchsorted(vs, ps - window_mm, side="left") - 1, 0, n - 2)
+    hi = np.clip(np.searchsorted(vs, ps + window_mm, side="right"), 1, n - 1)
+    if len(px) == 0 or n < 2 or len(px) * (n - 1) <= 65536:
+        return _distance_along_all(px, py, vx, vy, lo, hi, chunk)
+    # the bound: the segment at ps (clipped to the window), and its neighbours within it
+    j0 = np.clip(np.searchsorted(vs, ps, side="right") - 1, lo, hi - 1)
+    out = np.full(px.shape, np.inf)
+    for off in (-1, 0, 1):
+        j = np.clip(j0 + off, lo, hi - 1)
+        out = np.minimum(out, _segment_distance(px, py, vx[j], vy[j], vx[j + 1], vy[j + 1]))
+    # sample points along each segment, no point of a segment farther than `half` from one
+    seg_len = np.hypot(np.diff(vx), np.diff(vy))
+    half = max(float(np.median(seg_len)) / 2, float(np.sum(seg_len)) / (8 * (n - 1)), 1e-12)
+    per = np.maximum(1, np.ceil(seg_len / (2 * half)).astype(np.int64))
+    if not (np.all(np.isfinite(out)) and max(np.max(np.abs(vx)), np.max(np.abs(vy)), np.max(np.abs(px)),
+                                             np.max(np.abs(py))) < 1e100) or int(per.sum()) > 8 * n:
+        return _distance_along_all(px, py, vx, vy, lo, hi, chunk)
+    seg = np.repeat(np.arange(n - 1), per)
+    first = np.concatenate([[0], np.cumsum(per)[:-1]])
+    t = (np.arange(len(seg)) - first[seg] + 0.5) / per[seg]
+    sx = vx[seg] + t * (vx[seg + 1] - vx[seg])
+    sy = vy[seg] + t * (vy[seg + 1] - vy[seg])
+    far = out > window_mm / 8
+    near = np.flatnonzero(~far)
+    if len(near):
+        from scipy.spatial import cKDTree
+        radius = (out[near] + half) * (1 + 1e-9) + 1e-9       # a margin for rounding
+        hits = cKDTree(np.column_stack([sx, sy])).query_ball_point(
+            np.column_stack([px[near], py[near]]), radius, return_sorted=False)
+        counts = np.fromiter(map(len, hits), np.int64, len(hits))
+        if counts.sum():
+            cand = seg[np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(counts.sum()))]
+            who = np.repeat(near, counts)
+            keep = (cand >= lo[who]) & (cand < hi[who])
+            cand, who = cand[keep], who[keep]
+            d = _segment_distance(px[who], py[who], vx[cand], vy[cand], vx[cand + 1], vy[cand + 1])
+            np.minimum.at(out, who, d)
+    if far.any():
+        f = np.flatnonzero(far)
+        out[f] = _distance_along_all(px[f], py[f], vx, vy, lo[f], hi[f], chunk)
     return out

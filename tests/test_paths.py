@@ -121,6 +121,28 @@ def test_distance_to_polyline_matches_brute_force(points, n, seed):
         assert got[k] <= want + 1e-9 or got[k] <= np.min(np.hypot(vx - px[k], vy - py[k])) + 1e-9
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 1500), st.integers(1, 3000), st.sampled_from([0.05, 0.5, 2.0]),
+       st.sampled_from([1e-7, 0.01, 1.0, 30.0, 300.0]), st.sampled_from([1.0, 20.0, 50.0]),
+       st.integers(0, 2**31))
+def test_distance_along_pruned_equals_exhaustive(n, m, wiggle, noise, window, seed):
+    """The pruned search gives the exhaustive search's bits: sparse and dense sampling, long
+    segments among short ones, paths that come back over themselves, points near and far."""
+    rng = np.random.default_rng(seed)
+    th = np.cumsum(rng.normal(0, wiggle, n))
+    step = rng.exponential(1.0, n) * (rng.random(n) < 0.9) + (rng.random(n) < 0.02) * 40
+    x = np.concatenate([[0], np.cumsum(step[1:] * np.cos(th[1:]))])
+    y = np.concatenate([[0], np.cumsum(step[1:] * np.sin(th[1:]))])
+    s = np.concatenate([[0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    ps = rng.uniform(-10, s[-1] + 10, m)
+    px = np.interp(ps, s, x) + rng.normal(0, noise, m)
+    py = np.interp(ps, s, y) + rng.normal(0, noise, m)
+    lo = np.clip(np.searchsorted(s, ps - window, side="left") - 1, 0, n - 2)
+    hi = np.clip(np.searchsorted(s, ps + window, side="right"), 1, n - 1)
+    want = paths._distance_along_all(px, py, x, y, lo, hi, 4096)
+    assert np.array_equal(paths.distance_along(px, py, ps, x, y, s, window), want)
+
+
 # ---- bad input: library level ---------------------------------------------------------------------
 @pytest.mark.parametrize("call, fragment", [
     (lambda: paths.explicit("x +", "0:100"), "cannot parse"),
