@@ -63,6 +63,11 @@ def test_matrix_case(robot_name, kind, csvs):
     assert row.sim_exact_mm <= M.SIM_MAX_MM                            # the plan is one the servos follow
     one_curvature_for_metres = kind in PWM_LIMITED or row.departure_mm > 1.0
     assert row.sim_mm <= (PWM_LIMITED_MAX_MM if one_curvature_for_metres else M.SIM_MAX_MM)
+    # with the servo deadband (reported, not bounded: open loop cannot remove it): the banded run
+    # is within its residual of the run without it, and a path that never steers has none
+    assert 0.0 <= row.deadband_residual_mm and row.sim_deadband_mm <= row.sim_mm + row.deadband_residual_mm + 1e-6
+    if kind == "CSV, 2 waypoints":
+        assert row.deadband_residual_mm == 0.0
 
 
 @pytest.mark.matrix

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -47,6 +47,10 @@ PATHS = {
 FIGURE8_VS_CIRCLE = (2.0, 20)
 N_MIN_RATIO = 1.5
 SIM_MAX_MM = 2.0
+# The servo deadband of the "deadband" columns: digital servos of the CDS5401's class are rated
+# 1-3 µs (analog hobby servos 4-8 µs); 2 µs is the middle of the digital range. The robot files
+# keep servo.deadband_us = 0 (an ideal servo), so the other columns show the plan and the pulses.
+DEADBAND_US = 2.0
 
 
 def write_csvs(directory: Path) -> dict[str, str]:
@@ -76,6 +80,8 @@ class Row:
     refits: int
     sim_mm: float | None
     sim_exact_mm: float | None      # the same with the servos at exact angles (their resolution apart)
+    sim_deadband_mm: float | None   # the same as sim_mm with a DEADBAND_US servo deadband
+    deadband_residual_mm: float | None   # that run's largest distance from the run without it
     seconds: float
 
 
@@ -92,25 +98,30 @@ def measure(robot_name: str, kind: str, csvs: dict[str, str], sim: bool = True) 
                                           *args_for(kind, csvs)])
     sch = schedule_from_args(args, robot)
     r = sch.report()
-    dev = exact = None
+    dev = exact = band = residual = None
     if sim:
         servo = drive_model.ServoModel.from_robot(robot)
         dev = float(sim_mod.run_model(robot, sch, servo).deviation_mm.max())
         exact = float(sim_mod.run_model(robot, sch, servo, exact_servos=True).deviation_mm.max())
+        banded = sim_mod.run_model(robot, sch, replace(servo, deadband_deg=DEADBAND_US / robot.servo.us_per_deg))
+        band, residual = float(banded.deviation_mm.max()), banded.deadband_residual_mm
     row = Row(robot_name, kind, args_for(kind, {"two": "two.csv", "many": "many.csv"}), r["segments"],
               r["n_min"], r["bytes"], r["length_mm"], r["max_deviation_mm"], sch.tolerance_mm,
-              r["departure_mm"], sch.refits, dev, exact, time.perf_counter() - t0)
+              r["departure_mm"], sch.refits, dev, exact, band, residual, time.perf_counter() - t0)
     return row, sch
 
 
 def table(rows: list[Row]) -> str:
     head = ("| robot | path | segments | n_min | ratio | bytes | deviation / tolerance | refits | "
-            "departure mm | sim --model mm | exact servos mm |\n|---|---|---|---|---|---|---|---|---|---|---|")
+            f"departure mm | sim --model mm | exact servos mm | deadband {DEADBAND_US:g} µs: sim --model mm | "
+            "deadband residual mm |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         lines.append(f"| {r.robot} | {r.kind} | {r.segments} | {r.n_min} | {r.segments / r.n_min:.2f} | {r.bytes} | "
                      f"{r.max_deviation_mm / r.tolerance_mm:.2f} | {r.refits} | {r.departure_mm:.1f} | "
-                     + ("-" if r.sim_mm is None else f"{r.sim_mm:.2f} | {r.sim_exact_mm:.2f}") + " |")
+                     + ("- | - | - | -" if r.sim_mm is None else
+                        f"{r.sim_mm:.2f} | {r.sim_exact_mm:.2f} | {r.sim_deadband_mm:.2f} | "
+                        f"{r.deadband_residual_mm:.2f}") + " |")
     return "\n".join(lines)
 
 
