@@ -88,25 +88,33 @@ def servo_response(frame_t_s, cmd_deg, model: ServoModel, t_s):
 
 
 def servo_physical_deg(robot, true: true_robot.TrueRobot, pulse_us) -> np.ndarray:
-    """Where the servos really point (4, F) for pulses (4, F): the angle the firmware meant (the
-    robot file's calibration), mirrored about servo zero where the true robot's servo is wired
-    reversed, plus its horn offset."""
+    """Where the servos really point (4, F) for pulses (4, F). The true robot's horn offset is
+    absolute, its angle at the untrimmed centre pulse: s * (pulse - centre) / µs-per-° + offset
+    (s = -1 for a servo mounted the other way). A servo it says nothing of points as the robot
+    file's calibration says (its trim, its mounting): the angle the firmware meant."""
     pulse = np.asarray(pulse_us, dtype=float)
-    meant = np.stack([kinematics.servo_deg_from_pulse_us(robot, m, pulse[i]) for i, m in enumerate(MODULES)])
-    sign = np.array([-1.0 if true.servo_reversed[m] else 1.0 for m in MODULES])[:, None]
-    offset = np.array([true.servo_offset_deg[m] for m in MODULES])[:, None]
-    return sign * meant + offset
+    centre, per_deg = robot.servo.center_pulse_us, robot.servo.us_per_deg
+    out = []
+    for i, m in enumerate(MODULES):
+        sign = -1.0 if true_robot.servo_reversed(robot, true, m) else 1.0
+        offset = true.servo_offset_deg[m]
+        if offset is None:        # the robot file's trim centres it (the same sum as its inverse)
+            out.append(sign * (pulse[i] - robot.modules[m].trim_us - centre) / per_deg)
+        else:
+            out.append(sign * (pulse[i] - centre) / per_deg + offset)
+    return np.stack(out)
 
 
 def wheel_speed_mm_s(robot, true: true_robot.TrueRobot, counts, forward, t_s) -> np.ndarray:
     """Signed wheel speeds (4, F) for each side's duty counts of 256 (2, F) and the direction
-    pins (4, F) at simulated times t_s (F,): the robot file's full-duty speed, times the true
-    robot's gain of the module's side and its battery's V(t) / nominal; a wheel turns forward
-    for a high pin unless its motor is wired reversed, as the robot file says
-    (modules.M.motor_reversed, which the firmware inverts the pin for) or the true robot does."""
+    pins (4, F) at simulated times t_s (F,): the robot file's full-duty speed, times the physical
+    gain of the module's side (the true robot's, else the robot file's motor.SIDE_gain) and the
+    battery's V(t) / nominal; a wheel turns forward for a high pin unless its motor is mounted
+    the other way (the true robot's motor_reversed, else the robot file's, which the firmware
+    inverts the pin for)."""
     side = np.array([SIDES.index(BY_NAME[m].side) for m in MODULES])
-    gain = np.array([true.motor_gain[s] for s in SIDES])[side, None]
-    wired = np.array([robot.modules[m].motor_reversed != true.motor_reversed[m] for m in MODULES])
+    gain = np.array([true_robot.motor_gain(robot, true, s) for s in SIDES])[side, None]
+    wired = np.array([true_robot.motor_reversed(robot, true, m) for m in MODULES])
     sign = np.where(np.asarray(forward, dtype=bool), 1.0, -1.0) * np.where(wired, -1.0, 1.0)[:, None]
     duty = np.asarray(counts, dtype=float)[side] / 256.0
     battery = true_robot.speed_factor(robot, true, t_s)[None, :]

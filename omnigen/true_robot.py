@@ -1,11 +1,14 @@
-"""The true robot: how the simulated robot differs from its robot file (docs/sim.md).
+"""The true robot: the physical robot the simulator drives (docs/sim.md).
 
-The robot file is what the firmware is built for; a true-robot file (TOML) says how the
-physical robot the simulator drives differs from it: servo horns off by a few degrees, a servo
-or a motor wired reversed, motors faster or slower than the model per side, a battery voltage
-over time. Only the drive model applies it (omnigen.drive_model); the firmware never sees it,
-except the battery voltage on its ADC pin through the harness. Omitted sections are ideal: the
-robot file as it is.
+The robot file is what the firmware is built for and believes; a true-robot file (TOML) states
+what the physical robot is, in absolute terms: where each servo horn points at the nominal
+centre pulse, which servos and motors are mounted the other way, each side's motor speed over
+the motor model's, a battery voltage over time. Absolute, so that calibrating the robot file
+(`omnigen config --save-robot` writing trims, gains, mountings) never changes the physical
+robot: a calibrated file drives it as planned, not corrected twice. Only the drive model applies
+it (omnigen.drive_model); the firmware never sees it, except the battery voltage on its ADC pin
+through the harness. A key left out is as the robot file states it (its trim, its mounting, its
+gain), so an empty file is the robot file's robot. New sections (disturbances) extend the file.
 
 Every error names the file and the dotted key: `FILE: KEY: what is wrong (got X; expected Y)`.
 """
@@ -40,21 +43,40 @@ class Battery:
 
 @dataclass(frozen=True)
 class TrueRobot:
-    path: str | None                                  # None: the ideal robot
-    servo_offset_deg: dict[str, float] = field(hash=False)   # physical = commanded + offset
-    servo_reversed: dict[str, bool] = field(hash=False)      # physical mirrors the commanded
-    motor_gain: dict[str, float] = field(hash=False)         # by side: actual / modelled speed
-    motor_reversed: dict[str, bool] = field(hash=False)      # the wheel turns against its dir pin
+    """What the file states; None: as the robot file states it (the resolving functions below
+    take the robot file)."""
+    path: str | None                                  # None: no file, the robot file's robot
+    # the horn's angle at servo.center_pulse_us, untrimmed: physical = s * (pulse - centre) / µs-per-° + offset
+    servo_offset_deg: dict[str, float | None] = field(hash=False)
+    servo_reversed: dict[str, bool | None] = field(hash=False)   # s = -1: turns against the pulse
+    motor_gain: dict[str, float | None] = field(hash=False)      # by side: actual / the motor model's speed
+    motor_reversed: dict[str, bool | None] = field(hash=False)   # the wheel turns against a high dir pin
     battery: Battery | None = None
 
     @property
     def ideal(self) -> bool:
-        """Nothing differs from the robot file (an empty file is ideal too)."""
+        """States nothing: the robot file's robot (an empty file too)."""
         return replace(self, path=None) == IDEAL
 
 
-IDEAL = TrueRobot(None, {m: 0.0 for m in MODULES}, {m: False for m in MODULES},
-                  {s: 1.0 for s in SIDES}, {m: False for m in MODULES})
+IDEAL = TrueRobot(None, {m: None for m in MODULES}, {m: None for m in MODULES},
+                  {s: None for s in SIDES}, {m: None for m in MODULES})
+
+
+# ---- the physical robot: what the file states, else the robot file's ------------------------------
+def servo_reversed(robot, true: TrueRobot, module: str) -> bool:
+    stated = true.servo_reversed[module]
+    return robot.modules[module].reversed if stated is None else stated
+
+
+def motor_reversed(robot, true: TrueRobot, module: str) -> bool:
+    stated = true.motor_reversed[module]
+    return robot.modules[module].motor_reversed if stated is None else stated
+
+
+def motor_gain(robot, true: TrueRobot, side: str) -> float:
+    stated = true.motor_gain[side]
+    return getattr(robot.motor, f"{side}_gain") if stated is None else stated
 
 
 def _fail(path, key, what, value, expected):
@@ -123,12 +145,12 @@ def parse(text: str, path: str = "<true robot>") -> TrueRobot:
     return TrueRobot(
         path=path,
         servo_offset_deg={m: _number(path, f"servo_offset_deg.{m}", offset[m], -OFFSET_MAX_DEG, OFFSET_MAX_DEG)
-                          if m in offset else 0.0 for m in MODULES},
-        servo_reversed={m: _flag(path, f"servo_reversed.{m}", servo_rev[m]) if m in servo_rev else False
+                          if m in offset else None for m in MODULES},
+        servo_reversed={m: _flag(path, f"servo_reversed.{m}", servo_rev[m]) if m in servo_rev else None
                         for m in MODULES},
-        motor_gain={s: _number(path, f"motor_gain.{s}", gain[s], *GAIN_RANGE, lo_open=True) if s in gain else 1.0
+        motor_gain={s: _number(path, f"motor_gain.{s}", gain[s], *GAIN_RANGE, lo_open=True) if s in gain else None
                     for s in SIDES},
-        motor_reversed={m: _flag(path, f"motor_reversed.{m}", motor_rev[m]) if m in motor_rev else False
+        motor_reversed={m: _flag(path, f"motor_reversed.{m}", motor_rev[m]) if m in motor_rev else None
                         for m in MODULES},
         battery=_battery(path, data),
     )
@@ -188,21 +210,20 @@ def speed_factor(robot, true: TrueRobot, t_s) -> np.ndarray:
 
 
 def describe(true: TrueRobot) -> str:
-    """One line of what differs from the robot file, for the text report."""
+    """One line of what the file states (the rest is the robot file's), for the text report."""
     if true.ideal:
         return "as the robot file"
     parts = []
-    off = [f"{m} {v:+g}°" for m, v in true.servo_offset_deg.items() if v]
+    off = [f"{m} {v:+g}°" for m, v in true.servo_offset_deg.items() if v is not None]
     if off:
         parts.append("servo offsets " + " ".join(off))
-    rev = [m for m, r in true.servo_reversed.items() if r]
-    if rev:
-        parts.append("servo reversed " + " ".join(rev))
-    if any(g != 1.0 for g in true.motor_gain.values()):
-        parts.append("motor gain " + " ".join(f"{s} {g:g}" for s, g in true.motor_gain.items()))
-    mrev = [m for m, r in true.motor_reversed.items() if r]
-    if mrev:
-        parts.append("motor reversed " + " ".join(mrev))
+    for name, table in (("servo reversed", true.servo_reversed), ("motor reversed", true.motor_reversed)):
+        stated = [f"{m}{'' if r else ' no'}" for m, r in table.items() if r is not None]
+        if stated:
+            parts.append(f"{name} " + ", ".join(stated))
+    gains = [f"{s} {g:g}" for s, g in true.motor_gain.items() if g is not None]
+    if gains:
+        parts.append("motor gain " + " ".join(gains))
     if true.battery is not None:
         v = true.battery.voltage_v
         parts.append(f"battery {v[0]:g} V" + (f" to {v[-1]:g} V" if len(v) > 1 else ""))

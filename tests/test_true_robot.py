@@ -7,6 +7,7 @@ import math
 import re
 import subprocess
 import sys
+from dataclasses import replace
 
 import ctest
 import numpy as np
@@ -43,6 +44,11 @@ right = 1.03
 """
 GAINS = "[motor_gain]\nleft = 0.94\nright = 1.03\n"
 FL_OFFSET = "[servo_offset_deg]\nFL = 3.0\n"
+
+
+# a robot file with trims and two servos mounted reversed, and one with calibrated motor gains
+OTHER = load(REPO / "tests" / "robots" / "other.toml")
+GAINED = parse(ROBOT_TEXT.replace("[motor]\n", "[motor]\nleft_gain = 0.94\nright_gain = 1.03\n"), "gained.toml")
 
 
 def true_from(text: str) -> true_robot.TrueRobot:
@@ -108,9 +114,13 @@ def test_omitted_sections_are_ideal():
     assert true_from("").ideal and true_robot.IDEAL.ideal
     t = true_from("[servo_reversed]\nRL = true\n")
     assert not t.ideal
-    assert t.servo_offset_deg == {m: 0.0 for m in MODULES}
-    assert t.servo_reversed == {"FL": False, "FR": False, "RL": True, "RR": False}
-    assert t.motor_gain == {"left": 1.0, "right": 1.0} and t.battery is None
+    # what the file leaves out is as the robot file states it
+    assert t.servo_offset_deg == {m: None for m in MODULES}
+    assert t.servo_reversed == {"FL": None, "FR": None, "RL": True, "RR": None}
+    assert t.motor_gain == {"left": None, "right": None} and t.battery is None
+    assert [true_robot.servo_reversed(OTHER, t, m) for m in MODULES] == [
+        OTHER.modules["FL"].reversed, OTHER.modules["FR"].reversed, True, OTHER.modules["RR"].reversed]
+    assert [true_robot.motor_gain(GAINED, t, side) for side in ("left", "right")] == [0.94, 1.03]
     # ideal: no battery to feed while the robot file has none
     assert true_robot.adc_points(ROBOT, t) == []
 
@@ -152,6 +162,27 @@ def test_physical_servo_angle_offset_and_reversal():
     np.testing.assert_allclose(got[[1, 3]], meant[[1, 3]], atol=1e-9)
 
 
+def test_servo_offsets_are_absolute_trims_correct_them():
+    """The horn offset is the angle at the untrimmed centre pulse, whatever the robot file's
+    trims: a file whose trims correct the offsets drives the servos where it means them; one
+    that says nothing of a servo gets the robot file's calibration (its trim, its mounting)."""
+    meant = np.array([[10.0, -5.0], [20.0, 0.0], [-7.0, 3.0], [0.0, 30.0]])
+    pulse = np.stack([kinematics.servo_pulse_us(OTHER, m, meant[i]) for i, m in enumerate(MODULES)])
+    np.testing.assert_array_equal(drive_model.servo_physical_deg(OTHER, true_robot.IDEAL, pulse),
+                                  np.stack([kinematics.servo_deg_from_pulse_us(OTHER, m, pulse[i])
+                                            for i, m in enumerate(MODULES)]))
+    # the offsets OTHER's trims correct, stated: the same angles
+    sign = {m: -1.0 if OTHER.modules[m].reversed else 1.0 for m in MODULES}
+    stated = {m: -sign[m] * OTHER.modules[m].trim_us / OTHER.servo.us_per_deg for m in MODULES}
+    t = true_from("[servo_offset_deg]\n" + "".join(f"{m} = {v!r}\n" for m, v in stated.items()))
+    np.testing.assert_allclose(drive_model.servo_physical_deg(OTHER, t, pulse), meant, atol=1e-9)
+    # the same true robot on the untrimmed file's pulses: off by exactly those offsets
+    bare = replace(OTHER, modules={m: replace(OTHER.modules[m], trim_us=0.0) for m in MODULES})
+    raw = np.stack([kinematics.servo_pulse_us(bare, m, meant[i]) for i, m in enumerate(MODULES)])
+    np.testing.assert_allclose(drive_model.servo_physical_deg(bare, t, raw),
+                               meant + np.array([stated[m] for m in MODULES])[:, None], atol=1e-9)
+
+
 def test_wheel_speed_gain_battery_and_reversal():
     counts = np.array([[128, 256], [64, 0]])
     forward = np.array([[True, False]] * 4)
@@ -167,9 +198,18 @@ def test_wheel_speed_gain_battery_and_reversal():
     # the pin for it); the true robot reversing it as well puts it back
     np.testing.assert_allclose(drive_model.wheel_speed_mm_s(FR_REVERSED_ROBOT, true_robot.IDEAL, counts, forward,
                                                             [0.0, 1.0]), ideal * np.array([1, -1, 1, 1])[:, None])
-    back = true_from("[motor_reversed]\nFR = true\n")
-    np.testing.assert_allclose(drive_model.wheel_speed_mm_s(FR_REVERSED_ROBOT, back, counts, forward, [0.0, 1.0]),
+    # absolute: the true robot's FR wired forward, though the robot file says reversed, turns
+    # with its (inverted) pin; saying it is reversed, as the file does, changes nothing
+    fwd = true_from("[motor_reversed]\nFR = false\n")
+    np.testing.assert_allclose(drive_model.wheel_speed_mm_s(FR_REVERSED_ROBOT, fwd, counts, forward, [0.0, 1.0]),
                                ideal)
+    same = true_from("[motor_reversed]\nFR = true\n")
+    np.testing.assert_array_equal(drive_model.wheel_speed_mm_s(FR_REVERSED_ROBOT, same, counts, forward, [0.0, 1.0]),
+                                  drive_model.wheel_speed_mm_s(FR_REVERSED_ROBOT, true_robot.IDEAL, counts, forward,
+                                                               [0.0, 1.0]))
+    # a gain left out is the robot file's (which its firmware divides the duty by)
+    np.testing.assert_array_equal(drive_model.wheel_speed_mm_s(GAINED, true_robot.IDEAL, counts, forward, [0.0, 1.0]),
+                                  ideal * np.array([0.94, 1.03, 0.94, 1.03])[:, None])
 
 
 @pytest.fixture(scope="module")
@@ -405,3 +445,43 @@ def test_a_room_with_a_true_robot_is_refused(tmp_path):
     (tmp_path / "un.toml").write_text(UNCALIBRATED)
     proc = run_omnigen("sim", "--model", "--room-mm", "3000x2000", "--true-robot", tmp_path / "un.toml")
     assert_one_error_line(proc, "--true-robot", "not with a room")
+
+
+def test_a_saved_calibrated_robot_is_not_corrected_twice(tmp_path):
+    """The uncalibrated robot calibrated: the trims and gains that correct it saved into the
+    robot file by the code of `config --save-robot`, then driven with the same true-robot file.
+    The true robot is absolute, so the saved file drives it as planned (as the robot file's
+    robot drives without one); the file before calibration does not."""
+    from omnigen import robot_edit, settings
+    t = true_from(UNCALIBRATED)
+    values = {}
+    for sp in settings.specs(ROBOT):
+        table, name = sp.setting.key.rsplit(".", 1)
+        if name == "trim_us":        # the pulse that points the horn straight
+            values[sp.id] = sp.setting.to_fw(-t.servo_offset_deg[table.split(".")[1]] * ROBOT.servo.us_per_deg)
+        elif name in ("left_gain", "right_gain"):
+            values[sp.id] = sp.setting.to_fw(t.motor_gain[name.split("_")[0]])
+        else:
+            values[sp.id] = sp.default
+    text, written = robot_edit.save_settings(ROBOT_TEXT, "saved.toml", values)
+    assert {k for k in written} == {f"modules.{m}.trim_us" for m in MODULES} | {"motor.left_gain", "motor.right_gain"}
+    (tmp_path / "saved.toml").write_text(text)
+    (tmp_path / "true.toml").write_text(UNCALIBRATED)
+    saved = parse(text, "saved.toml")
+    path = paths.lane_change(300.0, 1500.0)
+    plain = sim.run_model(ROBOT, schedule.schedule_for(ROBOT, path), SLEW).report()
+    calibrated = sim.run_model(saved, schedule.schedule_for(saved, path), SLEW, t).report()
+    uncalibrated = sim.run_model(ROBOT, schedule.schedule_for(ROBOT, path), SLEW, t).report()
+    print(f"\nlane change: robot file's robot {plain['max_deviation_mm']:.3f} mm; saved calibration on the true "
+          f"robot {calibrated['max_deviation_mm']:.3f} mm, drift {calibrated['max_drift_mm']:.3f} mm; before "
+          f"calibration {uncalibrated['max_deviation_mm']:.1f} mm, drift {uncalibrated['max_drift_mm']:.0f} mm")
+    assert calibrated["completed"] and calibrated["driven_mm"] == pytest.approx(plain["driven_mm"], abs=1.0)
+    assert calibrated["max_deviation_mm"] <= plain["max_deviation_mm"] + 0.1
+    assert calibrated["max_drift_mm"] <= 0.5
+    assert uncalibrated["max_deviation_mm"] > plain["max_deviation_mm"] + 5.0
+    assert uncalibrated["max_drift_mm"] > 100.0
+    # the same through the command line, as a user runs it after --save-robot
+    out = json.loads(run_omnigen("sim", "--model", "--robot", tmp_path / "saved.toml", "--lane-change-mm", "300",
+                                 "--length-mm", "1500", "--true-robot", tmp_path / "true.toml", "--json",
+                                 check=True).stdout)
+    assert out["max_deviation_mm"] == pytest.approx(calibrated["max_deviation_mm"], abs=1e-3)
