@@ -479,11 +479,16 @@ def waypoints(csv_file: str, smoothing_mm: float = 0.0) -> Path:
 
 
 # ---- shared geometry ---------------------------------------------------------------------------------
-def fillet_waypoints(csv_file: str, radius_mm: float) -> Path:
-    """CSV waypoints joined as a polyline whose corners are circular arcs of radius_mm, each
-    tangent to both legs (a corner's arc starts radius * tan(turn / 2) before the waypoint):
-    straight legs, no overshoot between sparse points. The path passes within
-    radius * (1 / cos(turn / 2) - 1) of each inner waypoint and through the first and last."""
+def fillet_waypoints(csv_file: str, radius_mm: float, clothoid: bool = False) -> Path:
+    """CSV waypoints joined as a polyline whose corners are rounded, tangent to both legs:
+    straight legs, no overshoot between sparse points, through the first and last waypoint.
+
+    Circular (the default): each corner an arc of radius_mm, starting radius * tan(turn / 2)
+    before the waypoint; the curvature steps from 0 to 1/radius_mm there. clothoid: each corner
+    two mirrored clothoids (curvature linear in arc length, 0 on the legs, 1/radius_mm at the
+    corner's middle), so the curvature is continuous; each turns half the corner over
+    radius * turn, which takes more of the legs than the arc, and the curvature reaches
+    1/radius_mm only at one point."""
     if not (math.isfinite(radius_mm) and radius_mm > 0):
         raise ParamError("radius_mm", f"not a positive radius (got {radius_mm!r}; expected > 0 mm)", radius_mm)
     pts = read_waypoints(csv_file)
@@ -494,37 +499,58 @@ def fillet_waypoints(csv_file: str, radius_mm: float) -> Path:
     if np.any(np.abs(np.abs(turn) - math.pi) < 1e-9):
         i = int(np.argmax(np.abs(np.abs(turn) - math.pi) < 1e-9)) + 1
         raise ParamError("csv_file", f"{csv_file}: waypoint {i + 1} turns back on its leg (got a 180° corner; "
-                         "expected a corner a fillet can round)")
-    cut = radius_mm * np.tan(np.abs(turn) / 2)                            # tangent length either side
+                         f"expected a corner a {'clothoid' if clothoid else 'fillet'} can round)")
+    if clothoid:
+        from scipy.special import fresnel
+        # a clothoid of length L from curvature 0 to 1/R: its end at a * (C(L/a), S(L/a)),
+        # a = sqrt(pi R L); L = R |turn| turns it by |turn| / 2. The corner's mirror line goes
+        # through the waypoint, normal to the end's heading: the tangent length X + Y tan(turn/2).
+        ramp = radius_mm * np.abs(turn)
+        a = np.sqrt(math.pi * radius_mm * np.maximum(ramp, 1e-300))
+        fs, fc = fresnel(ramp / a)
+        cut = np.where(ramp > 0, a * fc + a * fs * np.tan(np.abs(turn) / 2), 0.0)
+    else:
+        cut = radius_mm * np.tan(np.abs(turn) / 2)                        # tangent length either side
     room = np.concatenate([[0.0], cut]) + np.concatenate([cut, [0.0]])    # per leg: both ends' cuts
     if np.any(room > length * (1 + 1e-9)):
         i = int(np.argmax(room > length * (1 + 1e-9)))
-        raise ParamError("radius_mm", f"the fillets at leg {i + 1} (waypoints {i + 1}-{i + 2}, {length[i]:.1f} mm) need "
-                         f"{room[i]:.1f} mm of it (got {radius_mm:g}; expected a radius whose fillets fit the "
-                         "legs, or waypoints further apart)", radius_mm)
-    # curvature along the path: straight, arc, straight, ... (piecewise constant)
+        raise ParamError("radius_mm", f"the {'clothoid corners' if clothoid else 'fillets'} at leg {i + 1} "
+                         f"(waypoints {i + 1}-{i + 2}, {length[i]:.1f} mm) need {room[i]:.1f} mm of it (got "
+                         f"{radius_mm:g}; expected a radius whose corners fit the legs, or waypoints further apart)",
+                         radius_mm)
+    # curvature along the path, (length, curvature at its start, at its end): linear in each piece
     pieces = []
     for i in range(len(length)):
-        pieces.append((length[i] - room[i], 0.0))
+        pieces.append((max(length[i] - room[i], 0.0), 0.0, 0.0))
         if i < len(turn):
-            pieces.append((radius_mm * abs(turn[i]), math.copysign(1.0 / radius_mm, turn[i])))
-    pieces = [(a, k) for a, k in pieces if a > 0]
-    ends = np.cumsum([a for a, _ in pieces])
+            k = math.copysign(1.0 / radius_mm, turn[i])
+            if clothoid:
+                pieces += [(radius_mm * abs(turn[i]), 0.0, k), (radius_mm * abs(turn[i]), k, 0.0)]
+            else:
+                pieces.append((radius_mm * abs(turn[i]), k, k))
+    pieces = [p for p in pieces if p[0] > 0]
+    lengths = np.array([p[0] for p in pieces])
+    k0, k1 = np.array([p[1] for p in pieces]), np.array([p[2] for p in pieces])
+    ends = np.cumsum(lengths)
     total = float(ends[-1])
     _check_length(total, "csv_file")
     n = sample_count(total)
     s = np.linspace(0.0, total, n)
-    # the curvature's exact integral: each step turns by what the pieces it spans turn
-    knots = np.concatenate([[0.0], ends])
-    turned = np.concatenate([[0.0], np.cumsum([a * k for a, k in pieces])])
-    heading_at = np.interp(s, knots, turned)
-    per_step = np.diff(heading_at) / np.diff(s)
+    # the curvature's exact integral: a piece turns by its mean curvature times its length
+    starts = ends - lengths
+    turned = np.concatenate([[0.0], np.cumsum(lengths * (k0 + k1) / 2)])
     idx = np.clip(np.searchsorted(ends, s, side="right"), 0, len(pieces) - 1)
-    kappa = np.array([pieces[j][1] for j in idx])
+    u = np.clip(s - starts[idx], 0.0, lengths[idx])
+    slope = (k1 - k0)[idx] / lengths[idx]
+    heading_at = turned[idx] + k0[idx] * u + slope * u * u / 2
+    heading_at[-1] = turned[-1]
+    per_step = np.diff(heading_at) / np.diff(s)
+    kappa = k0[idx] + slope * u
     x, y, th = integrate_arcs(np.diff(s), kappa, (float(pts[0, 0]), float(pts[0, 1]), float(heading[0])),
                               per_step=per_step)
     name = FsPath(csv_file).name
-    return Path(f"{len(pts)} waypoints from {name}, fillets of radius {radius_mm:g} mm", "csv_file", s, x, y, th,
+    kind = "clothoid corners" if clothoid else "fillets"
+    return Path(f"{len(pts)} waypoints from {name}, {kind} of radius {radius_mm:g} mm", "csv_file", s, x, y, th,
                 kappa, pts)
 
 

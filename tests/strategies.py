@@ -248,10 +248,10 @@ def _path_args(draw) -> tuple[list[str], list | None]:
         return ["--x", f"{a!r}*cos(t)", "--y", f"{b!r}*sin(t)", "--t-range", "0:2*pi"], None
     pts = draw(waypoints(scale))
     args = ["--csv", "{csv}"]
-    corners = draw(st.sampled_from(("default", "spline", "fillet")))
+    corners = draw(st.sampled_from(("default", "spline", "fillet", "clothoid")))
     if corners != "default":
         args += ["--corners", corners]
-    if corners == "fillet":
+    if corners in ("fillet", "clothoid"):
         if draw(st.booleans()):
             args += ["--corner-radius-mm", _f(draw(st.floats(50, 3000)) * max(scale, 0.1))]
     elif draw(st.integers(0, 3)) == 0:

@@ -3,13 +3,17 @@ exported (CSV / GeoJSON in mm)."""
 from __future__ import annotations
 
 import csv
+import math
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from omnigen import paths, resources, robot as robot_mod, schedule as S
+from omnigen.errors import ParamError
 
 from conftest import assert_one_error_line, run_omnigen
 
@@ -92,3 +96,77 @@ def test_corner_radius_checked_against_radius_min_and_the_legs(tmp_path):
     proc = run_omnigen("schedule", "--csv", f, "--corners", "fillet", "--json", check=True)
     r = json.loads(proc.stdout)
     assert r["max_deviation_mm"] <= 0.05 and r["waypoints_off"]        # the corners are cut by the fillets
+
+
+def _corner_checks(path, pts, radius_mm):
+    """A rounded polyline: from the first waypoint to the last, curvature within 1/R, the legs
+    straight (samples of zero curvature on the polyline)."""
+    # a step across a corner's end is an arc of the step's mean curvature: up to about h^2 / 8R
+    # off at each of the corner's ends (the heading stays exact)
+    corners = max(len(pts) - 2, 0)
+    tol = 1e-3 + 1e-7 * path.length_mm + corners * path.spacing_mm ** 2 / (2 * radius_mm)
+    assert np.hypot(path.x_mm[0] - pts[0, 0], path.y_mm[0] - pts[0, 1]) <= tol
+    assert np.hypot(path.x_mm[-1] - pts[-1, 0], path.y_mm[-1] - pts[-1, 1]) <= tol
+    assert np.max(np.abs(path.kappa_per_mm)) <= (1 + 1e-9) / radius_mm
+    straight = path.kappa_per_mm == 0
+    if straight.any():
+        assert paths.distance_to_polyline(path.x_mm[straight], path.y_mm[straight], pts[:, 0], pts[:, 1]).max() <= tol
+
+
+def test_clothoid_corners_are_curvature_continuous():
+    f = str(PATHS / "rectangle.csv")
+    clo = paths.fillet_waypoints(f, 250.0, clothoid=True)
+    fil = paths.fillet_waypoints(f, 250.0)
+    pts = paths.read_waypoints(f)
+    _corner_checks(clo, pts, 250.0)
+    assert clo.x_mm.min() > -1e-3 and clo.x_mm.max() < 1500 + 1e-3 and clo.y_mm.max() < 1000 + 1e-3
+    # the curvature ramps at 1/(R^2 |turn|) (90° corners) instead of stepping by 1/R as a fillet's does
+    ramp = 1.0 / (250.0**2 * np.pi / 2)
+    assert np.max(np.abs(np.diff(clo.kappa_per_mm))) <= ramp * clo.spacing_mm * (1 + 1e-6)
+    assert np.max(np.abs(np.diff(fil.kappa_per_mm))) == pytest.approx(1 / 250)
+    assert np.max(np.abs(clo.kappa_per_mm)) == pytest.approx(1 / 250, rel=1e-3)     # reached at each middle
+    assert "clothoid corners of radius 250 mm" in clo.description
+
+
+def test_clothoid_radius_checked_against_radius_min_and_the_legs(tmp_path):
+    f = PATHS / "rectangle.csv"
+    assert_one_error_line(run_omnigen("schedule", "--csv", f, "--corners", "clothoid", "--corner-radius-mm", "100"),
+                          "--corner-radius-mm", "radius_min 327.28")
+    # a clothoid corner takes more of its legs than the arc: 500 mm fits as a fillet, not as clothoids
+    paths.fillet_waypoints(str(f), 500.0)
+    assert_one_error_line(run_omnigen("schedule", "--csv", f, "--corners", "clothoid", "--corner-radius-mm", "500"),
+                          "--corner-radius-mm", "clothoid corners at leg")
+    # the default radius (radius_min + 1 %) needs legs of 1238 mm here: a larger rectangle
+    big = tmp_path / "big.csv"
+    big.write_text("x_mm,y_mm\n0,0\n3000,0\n3000,2000\n0,2000\n0,400\n")
+    proc = run_omnigen("schedule", "--csv", big, "--corners", "clothoid", "--json", check=True)
+    r = json.loads(proc.stdout)
+    assert r["max_deviation_mm"] <= 0.05 and r["waypoints_off"] == [2, 3, 4]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(20, 2000), st.floats(-2.6, 2.6)), min_size=1, max_size=15),
+       st.floats(1.0, 3000.0), st.booleans())
+def test_rounded_corners_over_any_polyline(tmp_path_factory, legs, radius_mm, clothoid):
+    """Any polyline, either corner: a path through the first and last waypoint, the legs
+    straight, the curvature within 1/R (continuous for clothoids), or a ParamError naming the
+    radius (corners that do not fit their legs)."""
+    heading, pts = 0.0, [(0.0, 0.0)]
+    for step, turn in legs:
+        heading += turn
+        pts.append((round(pts[-1][0] + step * math.cos(heading), 3), round(pts[-1][1] + step * math.sin(heading), 3)))
+    f = tmp_path_factory.mktemp("corners") / "w.csv"
+    f.write_text("x_mm,y_mm\n" + "".join(f"{x!r},{y!r}\n" for x, y in pts))
+    try:
+        path = paths.fillet_waypoints(str(f), radius_mm, clothoid=clothoid)
+    except ParamError as e:
+        assert e.params == ("radius_mm",) and "need" in e.message
+        return
+    arr = np.array(pts)
+    _corner_checks(path, arr, radius_mm)
+    if clothoid:
+        d = np.diff(arr, axis=0)                 # the turns of the rounded waypoints
+        turns = np.abs((np.diff(np.arctan2(d[:, 1], d[:, 0])) + np.pi) % (2 * np.pi) - np.pi)
+        if len(turns) and turns.max() > 0:
+            ramp = 1.0 / (radius_mm**2 * turns[turns > 0].min())
+            assert np.max(np.abs(np.diff(path.kappa_per_mm))) <= ramp * path.spacing_mm * (1 + 1e-6)

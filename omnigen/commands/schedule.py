@@ -93,11 +93,13 @@ def add_path_args(parser: argparse.ArgumentParser) -> None:
                    help="waypoints x_mm,y_mm joined by a cubic smoothing spline (default: none)")
     add("--smoothing-mm", type=finite_float, metavar="MM",
                    help="CSV: allowed RMS distance from the waypoints (default 0: through every one)")
-    add("--corners", choices=("spline", "fillet"),
+    add("--corners", choices=("spline", "fillet", "clothoid"),
         help="CSV: spline (the default) joins the waypoints by a smooth spline; fillet: straight legs, "
-             "each corner a circular arc of --corner-radius-mm")
+             "each corner a circular arc of --corner-radius-mm; clothoid: straight legs, each corner two "
+             "clothoids reaching 1/R at its middle (the curvature continuous)")
     add("--corner-radius-mm", type=finite_float, metavar="R",
-        help="CSV with --corners fillet: the corners' radius, at least the robot's radius_min (default: "
+        help="CSV with --corners fillet or clothoid: the corners' radius, at least the robot's radius_min "
+             "(default: "
              "radius_min + 1 %%, rounded up to the mm)")
     add("--room-mm", metavar="WxH",
                    help="cover a W x H mm rectangular room, corners (0, 0) and (W, H) (default: none)")
@@ -189,9 +191,9 @@ def path_from_args(args, robot):
     if source != "csv":
         stray("smoothing_mm", "--csv")
         stray("corners", "--csv")
-    if getattr(args, "corners", None) != "fillet":
-        stray("corner_radius_mm", "--csv --corners fillet")
-    if getattr(args, "corners", None) == "fillet":
+    if getattr(args, "corners", None) not in ("fillet", "clothoid"):
+        stray("corner_radius_mm", "--csv --corners fillet|clothoid")
+    if getattr(args, "corners", None) in ("fillet", "clothoid"):
         stray("smoothing_mm", "--corners spline")
 
     def need(dest: str):
@@ -219,7 +221,7 @@ def path_from_args(args, robot):
             path = paths.parametric(args.x, need("y"), need("t_range"))
         elif source == "r":
             path = paths.polar(args.r, need("theta_range"))
-        elif getattr(args, "corners", None) == "fillet":
+        elif getattr(args, "corners", None) in ("fillet", "clothoid"):
             path = _fillet_path(args, robot)
         else:
             path = paths.waypoints(args.csv, args.smoothing_mm if args.smoothing_mm is not None else 0.0)
@@ -234,8 +236,8 @@ FILLET_MARGIN = 1.01
 
 
 def _fillet_path(args, robot):
-    """--csv FILE --corners fillet [--corner-radius-mm R]: R at least radius_min (the robot
-    cannot turn tighter; a fillet it cannot follow would be a departure, not a corner)."""
+    """--csv FILE --corners fillet|clothoid [--corner-radius-mm R]: R at least radius_min (the
+    robot cannot turn tighter; a corner it cannot follow would be a departure, not a corner)."""
     import math
 
     from .. import paths
@@ -246,7 +248,7 @@ def _fillet_path(args, robot):
         raise UserError(f"{option_name(args, 'corner_radius_mm')}: tighter than the robot can turn (got {radius:g}; "
                         f"expected >= radius_min {rmin:.2f} mm for robot {robot.name})")
     with options_for(args, radius_mm="corner_radius_mm", csv_file="csv"):
-        return paths.fillet_waypoints(args.csv, radius)
+        return paths.fillet_waypoints(args.csv, radius, clothoid=args.corners == "clothoid")
 
 
 def schedule_options(args) -> dict:
