@@ -63,9 +63,11 @@ from .tables import TICK_US, ideal_ocr, tables_for
 LANE_STRAIGHT_MM = 100.0        # crab_lane_change: straight ahead before and after the crab
 SETTLE_MARGIN_TICKS = 1         # on top of dead time + swing: real servos slow down into their target
 MIN_PIECE_MM = 1.0              # a braking split closer than this to a leg's start takes the whole leg
-SPEED_PASSES = 6
 FINE_MAX_U = sched.MAX_SEGMENT_U                 # 1/256 mm units
 COARSE_RATIO = 1 << (sched.COARSE_SHIFT - sched.FINE_SHIFT)   # fine units per coarse unit (16)
+# an arc segment's slope field: 2^-48 /mm per 1/256 mm, below 2^31, so a ramp below 2^-9 /mm²
+# (a millionth inside it: the ends' curvature is rounded before the slope is taken)
+ARC_SLOPE_MAX_PER_MM2 = 2.0**-9 * (1 - 1e-6)
 CRAB_SEARCH_CDEG = 8            # crab values tried either side of the nearest (crab_candidates)
 SWEEP_MM = 10.0                 # a driven path's samples for the sweep: this far apart,
 SWEEP_DEG = 1.0                 # ... or this much servo motion or heading change
@@ -169,6 +171,13 @@ def _arc_segments(leg, span_mm, b0: int, b1: int, step: int, reverse: bool, kapp
     """Segments for the part [b0, b1) (1/256 mm, along the schedule) of an arc leg that spans
     span_mm = (start, length) of the schedule: fine when they fit, else coarse with a fine
     remainder; the curvature linear as the leg's."""
+    ramp = (leg.kappa1_per_mm - leg.kappa0_per_mm) / leg.length_mm if leg.length_mm > 0 else 0.0
+    if abs(ramp) >= ARC_SLOPE_MAX_PER_MM2:
+        raise UserError(f"coverage: a leg's curvature ramp of {abs(ramp):.3g} /mm² is beyond the schedule format's "
+                        f"{ARC_SLOPE_MAX_PER_MM2:.3g} /mm² (a slope of 2^31 in 2^-48 /mm per 1/256 mm) (expected "
+                        f"a ramp over a longer leg: {abs(leg.kappa1_per_mm - leg.kappa0_per_mm):.3g} /mm over at least "
+                        f"{abs(leg.kappa1_per_mm - leg.kappa0_per_mm) / ARC_SLOPE_MAX_PER_MM2:.1f} mm)")
+
     def kappa_at(b):
         u = min(max((b / 256 - span_mm[0]) / span_mm[1], 0.0), 1.0)
         return leg.kappa0_per_mm + (leg.kappa1_per_mm - leg.kappa0_per_mm) * u
@@ -260,9 +269,8 @@ def _chunks(b0: int, b1: int, make, may_shorten: bool):
     k = math.ceil(n / FINE_MAX_U)
     cuts = [b0 + n * j // k for j in range(k + 1)]
     out = [make(a, b, False) for a, b in zip(cuts[:-1], cuts[1:])]
-    if any(c is None for c in out):
-        raise UserError("coverage: a leg's curvature slope is beyond the schedule format (expected legs "
-                        "within the servo slew limit: a bug to report)")
+    # fine segments hold any ramp below ARC_SLOPE_MAX_PER_MM2, which _arc_segments checks first
+    assert all(c is not None for c in out), "a fine segment's slope beyond the format below its limit"
     return out, b1
 
 
@@ -687,18 +695,29 @@ def _legs_schedule(robot, room, cover, speed: float, table) -> CoverSchedule:
     """Encode a legs plan, check every tick's wheel speeds, replay it, measure the deviation."""
     what = f"{cover.strategy} coverage of {room.name}"
     segments, plan_ends, sched_ends = encode_legs(robot, table, cover.legs, speed)
-    for _ in range(SPEED_PASSES):
+    # Slow the segments whose ticks (their own, or the next one's through the lead) command a
+    # wheel over its limit, by what the worst tick needs and at least 3 %: every pass lowers a
+    # step or ends, so this ends; at the slowest step the format holds it is the motor's limit.
+    while True:
         image = _encode_image(robot, segments, 0)
-        over = S._wheel_over(robot, table, image)
+        worst: dict[int, float] = {}
+        over = S._wheel_over(robot, table, image, worst)
         if not over:
             break
-        slower = {k for n in over for k in (n - 1, n) if 0 <= k < len(segments)}
-        segments = [sched.Segment(g.length_u, max(1, g.step_q12 * 97 // 100), g.a, g.b, g.kind, g.reverse,
-                                  g.coarse, g.cusp, g.settle) if i in slower else g
+        factor: dict[int, float] = {}
+        for n in over:
+            for k in (n - 1, n):
+                if 0 <= k < len(segments):
+                    factor[k] = max(factor.get(k, 1.0), worst[n])
+        if all(segments[k].step_q12 <= 1 for k in factor):
+            top = max(worst.values())
+            raise UserError(f"{what}: a wheel would turn {top:.2f} x motor.max_wheel_speed_mm_s "
+                            f"({robot.motor.max_wheel_speed_mm_s:g} mm/s) even at the slowest speed a schedule "
+                            f"holds (got --speed-mm-s {speed:g}; expected a robot whose wheel limit allows "
+                            "its turns at creep speed)")
+        segments = [sched.Segment(g.length_u, max(1, min(g.step_q12 * 97 // 100, int(g.step_q12 / factor[i]))),
+                                  g.a, g.b, g.kind, g.reverse, g.coarse, g.cusp, g.settle) if i in factor else g
                     for i, g in enumerate(segments)]
-    else:
-        raise UserError(f"{what}: no speed profile keeps every wheel within motor.max_wheel_speed_mm_s "
-                        f"after {SPEED_PASSES} passes (expected legs the robot can drive: a bug to report)")
     rep = replay_legs(robot, table, image, cover.pose0)
     image = _encode_image(robot, segments, rep.ticks)
     ref = reference_of_plan(robot, cover)

@@ -813,6 +813,10 @@ def _quarter_legs(robot, sign: float):
     """A curvature-continuous quarter turn (sign +1 left): ramp, arc at radius_min, ramp."""
     k = sign * 0.999 / kinematics.radius_min_mm(robot)
     arc_len = (math.pi / 2 - abs(k) * RAMP_MM) / abs(k)
+    if arc_len <= 0:         # the two ramps alone turn a quarter or more
+        raise UserError(f"{robot.path}: rows: radius_min {kinematics.radius_min_mm(robot):.1f} mm is too tight for "
+                        f"the turns' {RAMP_MM:g} mm curvature ramps (expected radius_min above "
+                        f"{RAMP_MM * 2 / math.pi * 0.999:.1f} mm for rows; a spiral covers the room without them)")
     return [L.arc(RAMP_MM, 0.0, k), L.arc(arc_len, k), L.arc(RAMP_MM, k, 0.0)]
 
 

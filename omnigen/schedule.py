@@ -318,9 +318,10 @@ def within_table(p, kappa_max_q32: int):
         slope += -1 if slope > 0 else 1
 
 
-def _wheel_over(robot, table, image: bytes) -> list[int]:
+def _wheel_over(robot, table, image: bytes, worst: dict | None = None) -> list[int]:
     """Segments in which some tick of the firmware's run (its lead, omnigen.control's duty path)
-    commands a wheel step beyond motor.max_wheel_speed_mm_s."""
+    commands a wheel step beyond motor.max_wheel_speed_mm_s; `worst`, when given, gets each of
+    them's largest wheel step over the limit's."""
     cfg_lead = board.firmware_config(robot, table).lead_q8
     ex = sched.Sched(image)
     ex.start(0)
@@ -336,7 +337,11 @@ def _wheel_over(robot, table, image: bytes) -> list[int]:
             break
     _, ratio = kin_lookup(table, ks)
     wheel = (np.asarray(ds, dtype=np.int64) << 2) * np.max(ratio, axis=0) >> 16
-    bad = np.flatnonzero(wheel > board.max_wheel_step_q16(robot))
+    limit = board.max_wheel_step_q16(robot)
+    bad = np.flatnonzero(wheel > limit)
+    if worst is not None:
+        for i in bad:
+            worst[idx[i]] = max(worst.get(idx[i], 0.0), float(wheel[i]) / limit)
     return sorted({idx[i] for i in bad})
 
 

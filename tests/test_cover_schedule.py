@@ -323,3 +323,47 @@ def test_the_table_room_runs_from_the_eeprom(tmp_path):
     print("4 x 3 m with a table, from the EEPROM, firmware in simavr:", json.dumps(rep))
     assert rep["finished"] and rep["coverage_pct"] >= 90 and rep["collision_mm2"] == 0
     assert rep["max_deviation_mm"] <= 2.0
+
+
+def test_a_curvature_ramp_beyond_the_format_is_one_error_naming_it():
+    # 0.003 /mm over 1 mm is beyond the arc slope's 2^-9 /mm²; over 2 mm it is within
+    with pytest.raises(UserError, match=r"curvature ramp of 0.003 /mm² is beyond the schedule format's 0.00195 "
+                                        r"/mm².*over at least 1.5 mm"):
+        CS.legs_schedule_for(ROBOT, [L.arc(1.0, 0.0, 0.003)])
+    ok = CS.legs_schedule_for(ROBOT, [L.arc(2.0, 0.0, 0.003), L.arc(100.0, 0.003)])
+    assert float(ok.deviation_mm.max()) < 1.0
+
+
+def test_a_wheel_limit_no_speed_meets_is_one_error_naming_it():
+    """The speed passes end: at the slowest step the format holds a wheel still beyond
+    motor.max_wheel_speed_mm_s is the motor's limit, said in one line (it was `a bug to
+    report`); a limit the passes can meet is met."""
+    text = open("robots/zheng2013.toml").read()
+    assert "max_wheel_speed_mm_s = 200.0" in text
+    from omnigen.kinematics import radius_min_mm
+    from omnigen.robot import parse
+    for v, fails in ((0.01, True), (0.1, False)):
+        robot = parse(text.replace("max_wheel_speed_mm_s = 200.0", f"max_wheel_speed_mm_s = {v}"), "slow.toml")
+        k = 0.999 / radius_min_mm(robot)
+        legs = [L.arc(30, 0, k), L.arc(300, k), L.arc(30, k, 0)]
+        if fails:
+            with pytest.raises(UserError, match=r"a wheel would turn 1.69 x motor.max_wheel_speed_mm_s \(0.01 mm/s\) "
+                                                r"even at the slowest speed"):
+                CS.legs_schedule_for(robot, legs)
+        else:
+            cs = CS.legs_schedule_for(robot, legs)
+            assert not schedule._wheel_over(robot, tables.tables_for(robot), cs.image)
+
+
+def test_rows_refuse_a_radius_min_tighter_than_their_ramps():
+    from omnigen import coverage
+    from omnigen.robot import parse
+    text = open("robots/zheng2013.toml").read()
+    # a pivot 5 mm from the centre turns very tight
+    tight = parse(text.replace("pivot_distance_mm = 92.0", "pivot_distance_mm = 5.0")
+                  .replace("link_mm = 75.0", "link_mm = 4.0"), "tight.toml")
+    from omnigen.kinematics import radius_min_mm
+    if radius_min_mm(tight) * math.pi / 2 > coverage.RAMP_MM * 0.999:
+        pytest.fail(f"the test robot is not tight enough (radius_min {radius_min_mm(tight):.1f} mm)")
+    with pytest.raises(UserError, match=r"tight.toml: rows: radius_min .* too tight for the turns' 30 mm curvature"):
+        coverage._quarter_legs(tight, 1.0)
