@@ -65,8 +65,9 @@ test-quick: setup
 # The property tests over the input space (tests/test_schedule_inputs.py) with many examples:
 # EXPLORE_EXAMPLES of the per-run seed (printed; OMNIGEN_SEED=N repeats a run).
 EXPLORE_EXAMPLES ?= 2000
+# EXPLORE_LOG=FILE logs one line per example (how far a background run got).
 explore: setup
-	OMNIGEN_EXPLORE=$(EXPLORE_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_schedule_inputs.py \
+	OMNIGEN_EXPLORE=$(EXPLORE_EXAMPLES) OMNIGEN_EXPLORE_LOG=$(EXPLORE_LOG) $(PY) -m pytest -q -p no:xdist tests/test_schedule_inputs.py \
 	  -k this_run --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # Random rooms through the loader and the planner (tests/test_rooms_random.py), fresh examples

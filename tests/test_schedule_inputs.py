@@ -7,7 +7,8 @@ as in its Python twin; `generate` holds the same contract.
 A bounded number of examples runs here: a fixed seed, and a seed that changes per run (printed
 before the tests and in the test's id, `test_schedule_this_run[seed=N]`; OMNIGEN_SEED=N repeats
 one). `make explore` runs thousands
-(OMNIGEN_EXPLORE=N examples of the per-run test). A failure found stays below as an @example.
+(OMNIGEN_EXPLORE=N examples of the per-run test; OMNIGEN_EXPLORE_LOG=FILE logs each one). A failure
+found stays below as an @example.
 """
 from __future__ import annotations
 
@@ -135,8 +136,29 @@ speeds = st.one_of(st.none(), st.none(), st.floats(1.0, 400.0), st.floats(0.01, 
 tolerances = st.one_of(st.none(), st.floats(0.05, 2.0), st.sampled_from([0.05, 100.0]))
 
 
+# OMNIGEN_EXPLORE_LOG=FILE: one line per example run (count, seconds since the first, outcome),
+# so a long background run shows how far it got before hypothesis prints its statistics
+_LOG = os.environ.get("OMNIGEN_EXPLORE_LOG")
+_LOG_STATE = {"n": 0, "t0": None}
+
+
 def _property(driver, robot_text, path, speed, tolerance):
-    check_schedule(driver, robot_text, path, speed, tolerance)
+    if not _LOG:
+        check_schedule(driver, robot_text, path, speed, tolerance)
+        return
+    import time
+    _LOG_STATE["t0"] = _LOG_STATE["t0"] or time.monotonic()
+    outcome = "failed"
+    try:
+        check_schedule(driver, robot_text, path, speed, tolerance)
+        outcome = "passed"
+    except BaseException as e:       # hypothesis's own (an unmet assume) included: named, re-raised
+        outcome = type(e).__name__
+        raise
+    finally:
+        _LOG_STATE["n"] += 1
+        with open(_LOG, "a") as f:
+            f.write(f"{_LOG_STATE['n']} {time.monotonic() - _LOG_STATE['t0']:.1f}s {outcome} {path[0][:2]}\n")
 
 
 def _found(geometry: str, servo: str) -> str:
