@@ -45,6 +45,7 @@ REFIT_PASSES = 10                   # where the replay strays beyond the toleran
 PARTED_MM = 0.002                   # the replay this much further off than the fit expected: refit from there
 REFIT_WINDOW_MM = 100.0             # ...with the tolerances halved this far either side of it
 MAX_RUN_S = 3600.0                  # the longest run a schedule may describe (an hour)
+BRAKING_LOOP_TICKS = 100_000        # braking_mm steps tick by tick up to this many ticks
 END_PASSES = 3                      # the run's end moved onto the plan's end, this often at most
 
 
@@ -163,6 +164,12 @@ def braking_mm(from_mm_s: float, to_mm_s: float, accel_mm_s2: float) -> float:
     speed takes effect at the first tick inside its segment."""
     dv = accel_mm_s2 / TICK_HZ
     v, d = from_mm_s, from_mm_s / TICK_HZ
+    ticks = (from_mm_s - to_mm_s) / dv
+    if ticks > BRAKING_LOOP_TICKS:
+        # the same sum in closed form (a tiny drive.accel_mm_s2 makes the loop run for ages):
+        # k-1 ticks at from - i dv, i = 1..k-1, then one at to_mm_s
+        k = math.ceil(ticks)
+        return d + ((k - 1) * from_mm_s - dv * k * (k - 1) / 2 + to_mm_s) / TICK_HZ
     while v > to_mm_s:
         v = max(to_mm_s, v - dv)
         d += v / TICK_HZ
@@ -543,6 +550,14 @@ def _speed_profile(robot, table, pl: Plan, pieces, cap, creep, path: Path):
     n = 0
     while True:
         segments = [Segment(p.length_u, st, p.kappa0_q32, p.slope, coarse=p.coarse) for p, st in zip(pieces, steps)]
+        # slowed for the wheels, the run may outgrow MAX_RUN_S (each segment at its step, the
+        # ramps left out: at least this long); checked before its ticks are stepped through
+        least_s = sum(g.length_q16 / 65536 / (g.step_q12 / 4096) for g in segments) / TICK_HZ
+        if n and least_s > MAX_RUN_S:
+            raise UserError(f"{path.option}: keeping every wheel within motor.max_wheel_speed_mm_s "
+                            f"({robot.motor.max_wheel_speed_mm_s:g} mm/s) slows the run to over {least_s:.0f} s, "
+                            f"beyond the {MAX_RUN_S:g} s a schedule may last (expected a larger "
+                            f"motor.max_wheel_speed_mm_s in {robot.path}, or a shorter path)")
         image = _encode(robot, segments, 0, path)
         over = _wheel_over(robot, table, image)
         if not over:

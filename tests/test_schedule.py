@@ -374,3 +374,17 @@ def test_a_path_in_metres_warns(tmp_path):
 def test_a_feasible_lane_change_gives_no_warning_about_its_scale():
     proc = run_omnigen("schedule", "--lane-change-mm", "300", "--length-mm", "1500", "--json", check=True)
     assert "shorter than the robot" not in proc.stderr
+
+
+def test_braking_distance_in_closed_form_is_the_ticks_sum(monkeypatch):
+    """A ramp of more than BRAKING_LOOP_TICKS ticks is summed in closed form (a tiny
+    drive.accel_mm_s2 made the loop run for 10^13 ticks): the same distance to within one
+    tick at the final speed."""
+    for accel in (0.02, 0.1, 1.0):
+        monkeypatch.setattr(S, "BRAKING_LOOP_TICKS", 10**9)
+        ticks = S.braking_mm(120.0, 5.0, accel)
+        monkeypatch.setattr(S, "BRAKING_LOOP_TICKS", 0)
+        closed = S.braking_mm(120.0, 5.0, accel)
+        assert abs(ticks - closed) <= 5.0 / S.TICK_HZ + 1e-9 * ticks
+    monkeypatch.undo()
+    assert S.braking_mm(120.0, 5.0, 1e-9) == pytest.approx((120.0**2 - 5.0**2) / 2e-9, rel=1e-6)

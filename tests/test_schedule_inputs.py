@@ -187,6 +187,9 @@ FOUND = [
            "max_deg = 1e-09\ncenter_pulse_us = 500.0\npulse_min_us = 100.0\npulse_max_us = 551.0"),
     # the firmware's settle ticks: an overflow (a slew near zero)
     MY300.replace("pulse_max_us = 2100.0", "pulse_max_us = 2100.0\nslew_deg_per_s = 1e-300"),
+    # the braking distance: a tick-by-tick loop of 10^13 ticks (drive.accel_mm_s2 = 1e-9), before
+    # the run's duration was checked
+    MY300.replace("[drive]\n", "[drive]\naccel_mm_s2 = 1e-09\n"),
 ]
 
 
@@ -200,6 +203,7 @@ FOUND = [
 @example(robot_text=FOUND[3], path=SPIRAL, speed=None, tolerance=None)
 @example(robot_text=FOUND[4], path=SPIRAL, speed=None, tolerance=None)
 @example(robot_text=FOUND[5], path=SPIRAL, speed=None, tolerance=None)
+@example(robot_text=FOUND[6], path=(["--line-mm", "500"], None), speed=None, tolerance=None)
 def test_schedule_fixed_seed(driver, robot_text, path, speed, tolerance):
     _property(driver, robot_text, path, speed, tolerance)
 
