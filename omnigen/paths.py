@@ -615,6 +615,9 @@ def distance_to_polyline(px, py, path_x, path_y, tree=None):
     return best
 
 
+PRUNE_MAX_HITS = 256       # distance_along: more samples in a point's ball take the exhaustive search
+
+
 def _segment_distance(qx, qy, ax, ay, bx, by):
     """Distance from (qx, qy) to the segment a-b, element by element (one formula, so the
     pruned and the exhaustive search give the same bits)."""
@@ -681,13 +684,21 @@ def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: 
     near = np.flatnonzero(~far)
     if len(near):
         from scipy.spatial import cKDTree
-        radius = (out[near] + half) * (1 + 1e-9) + 1e-9       # a margin for rounding
-        hits = cKDTree(np.column_stack([sx, sy])).query_ball_point(
-            np.column_stack([px[near], py[near]]), radius, return_sorted=False)
-        counts = np.fromiter(map(len, hits), np.int64, len(hits))
-        if counts.sum():
-            cand = seg[np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(counts.sum()))]
-            who = np.repeat(near, counts)
+        tree = cKDTree(np.column_stack([sx, sy]))
+        radius = (out + half) * (1 + 1e-9) + 1e-9       # a margin for rounding
+        # a ball holding many samples (a path coiled within it) is the exhaustive search's:
+        # the lists of hits would take the memory
+        counts = tree.query_ball_point(np.column_stack([px[near], py[near]]), radius[near], return_length=True)
+        far[near[counts > PRUNE_MAX_HITS]] = True
+        near = near[counts <= PRUNE_MAX_HITS]
+        for c0 in range(0, len(near), chunk):
+            part = near[c0:c0 + chunk]
+            hits = tree.query_ball_point(np.column_stack([px[part], py[part]]), radius[part], return_sorted=False)
+            n_hits = np.fromiter(map(len, hits), np.int64, len(hits))
+            if not n_hits.sum():
+                continue
+            cand = seg[np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(n_hits.sum()))]
+            who = np.repeat(part, n_hits)
             keep = (cand >= lo[who]) & (cand < hi[who])
             cand, who = cand[keep], who[keep]
             d = _segment_distance(px[who], py[who], vx[cand], vy[cand], vx[cand + 1], vy[cand + 1])

@@ -221,3 +221,18 @@ def test_cli_bad_input_one_error_line_nothing_written(tmp_path, args, fragments)
     proc = run_omnigen("schedule", *args, "--out", out, *extra)
     assert_one_error_line(proc, *fragments)
     assert not out.exists() and not plot.exists()
+
+
+def test_distance_along_on_a_coiled_path_keeps_to_the_exhaustive_search():
+    """A path coiled within a point's ball (a 0.06 mm circle sampled 3000 times, all of it within
+    the window of every point): the pruned search's lists of hits would hold every sample for
+    every point (the explore run found 24 GB), so those points take the exhaustive search."""
+    n, m = 3000, 5000
+    s = np.linspace(0.0, 0.4, n)
+    x, y = 0.06 * np.sin(s / 0.06), 0.06 * (1 - np.cos(s / 0.06))
+    ps = np.linspace(0.0, 0.4, m)
+    px, py = np.interp(ps, s, x) + 1e-4, np.interp(ps, s, y)
+    lo = np.clip(np.searchsorted(s, ps - 50.0, side="left") - 1, 0, n - 2)
+    hi = np.clip(np.searchsorted(s, ps + 50.0, side="right"), 1, n - 1)
+    assert np.array_equal(paths.distance_along(px, py, ps, x, y, s, 50.0),
+                          paths._distance_along_all(px, py, x, y, lo, hi, 4096))
