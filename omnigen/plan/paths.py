@@ -18,6 +18,7 @@ unusable CSV. `Path.option` names the parameters that defined a path, for later 
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import re
 from dataclasses import dataclass, field, replace
@@ -478,11 +479,16 @@ def waypoints(csv_file: str, smoothing_mm: float = 0.0) -> Path:
 
 
 # ---- shared geometry ---------------------------------------------------------------------------------
-def fillet_waypoints(csv_file: str, radius_mm: float) -> Path:
-    """CSV waypoints joined as a polyline whose corners are circular arcs of radius_mm, each
-    tangent to both legs (a corner's arc starts radius * tan(turn / 2) before the waypoint):
-    straight legs, no overshoot between sparse points. The path passes within
-    radius * (1 / cos(turn / 2) - 1) of each inner waypoint and through the first and last."""
+def fillet_waypoints(csv_file: str, radius_mm: float, clothoid: bool = False) -> Path:
+    """CSV waypoints joined as a polyline whose corners are rounded, tangent to both legs:
+    straight legs, no overshoot between sparse points, through the first and last waypoint.
+
+    Circular (the default): each corner an arc of radius_mm, starting radius * tan(turn / 2)
+    before the waypoint; the curvature steps from 0 to 1/radius_mm there. clothoid: each corner
+    two mirrored clothoids (curvature linear in arc length, 0 on the legs, 1/radius_mm at the
+    corner's middle), so the curvature is continuous; each turns half the corner over
+    radius * turn, which takes more of the legs than the arc, and the curvature reaches
+    1/radius_mm only at one point."""
     if not (math.isfinite(radius_mm) and radius_mm > 0):
         raise ParamError("radius_mm", f"not a positive radius (got {radius_mm!r}; expected > 0 mm)", radius_mm)
     pts = read_waypoints(csv_file)
@@ -493,37 +499,58 @@ def fillet_waypoints(csv_file: str, radius_mm: float) -> Path:
     if np.any(np.abs(np.abs(turn) - math.pi) < 1e-9):
         i = int(np.argmax(np.abs(np.abs(turn) - math.pi) < 1e-9)) + 1
         raise ParamError("csv_file", f"{csv_file}: waypoint {i + 1} turns back on its leg (got a 180° corner; "
-                         "expected a corner a fillet can round)")
-    cut = radius_mm * np.tan(np.abs(turn) / 2)                            # tangent length either side
+                         f"expected a corner a {'clothoid' if clothoid else 'fillet'} can round)")
+    if clothoid:
+        from scipy.special import fresnel
+        # a clothoid of length L from curvature 0 to 1/R: its end at a * (C(L/a), S(L/a)),
+        # a = sqrt(pi R L); L = R |turn| turns it by |turn| / 2. The corner's mirror line goes
+        # through the waypoint, normal to the end's heading: the tangent length X + Y tan(turn/2).
+        ramp = radius_mm * np.abs(turn)
+        a = np.sqrt(math.pi * radius_mm * np.maximum(ramp, 1e-300))
+        fs, fc = fresnel(ramp / a)
+        cut = np.where(ramp > 0, a * fc + a * fs * np.tan(np.abs(turn) / 2), 0.0)
+    else:
+        cut = radius_mm * np.tan(np.abs(turn) / 2)                        # tangent length either side
     room = np.concatenate([[0.0], cut]) + np.concatenate([cut, [0.0]])    # per leg: both ends' cuts
     if np.any(room > length * (1 + 1e-9)):
         i = int(np.argmax(room > length * (1 + 1e-9)))
-        raise ParamError("radius_mm", f"the fillets at leg {i + 1} (waypoints {i + 1}-{i + 2}, {length[i]:.1f} mm) need "
-                         f"{room[i]:.1f} mm of it (got {radius_mm:g}; expected a radius whose fillets fit the "
-                         "legs, or waypoints further apart)", radius_mm)
-    # curvature along the path: straight, arc, straight, ... (piecewise constant)
+        raise ParamError("radius_mm", f"the {'clothoid corners' if clothoid else 'fillets'} at leg {i + 1} "
+                         f"(waypoints {i + 1}-{i + 2}, {length[i]:.1f} mm) need {room[i]:.1f} mm of it (got "
+                         f"{radius_mm:g}; expected a radius whose corners fit the legs, or waypoints further apart)",
+                         radius_mm)
+    # curvature along the path, (length, curvature at its start, at its end): linear in each piece
     pieces = []
     for i in range(len(length)):
-        pieces.append((length[i] - room[i], 0.0))
+        pieces.append((max(length[i] - room[i], 0.0), 0.0, 0.0))
         if i < len(turn):
-            pieces.append((radius_mm * abs(turn[i]), math.copysign(1.0 / radius_mm, turn[i])))
-    pieces = [(a, k) for a, k in pieces if a > 0]
-    ends = np.cumsum([a for a, _ in pieces])
+            k = math.copysign(1.0 / radius_mm, turn[i])
+            if clothoid:
+                pieces += [(radius_mm * abs(turn[i]), 0.0, k), (radius_mm * abs(turn[i]), k, 0.0)]
+            else:
+                pieces.append((radius_mm * abs(turn[i]), k, k))
+    pieces = [p for p in pieces if p[0] > 0]
+    lengths = np.array([p[0] for p in pieces])
+    k0, k1 = np.array([p[1] for p in pieces]), np.array([p[2] for p in pieces])
+    ends = np.cumsum(lengths)
     total = float(ends[-1])
     _check_length(total, "csv_file")
     n = sample_count(total)
     s = np.linspace(0.0, total, n)
-    # the curvature's exact integral: each step turns by what the pieces it spans turn
-    knots = np.concatenate([[0.0], ends])
-    turned = np.concatenate([[0.0], np.cumsum([a * k for a, k in pieces])])
-    heading_at = np.interp(s, knots, turned)
-    per_step = np.diff(heading_at) / np.diff(s)
+    # the curvature's exact integral: a piece turns by its mean curvature times its length
+    starts = ends - lengths
+    turned = np.concatenate([[0.0], np.cumsum(lengths * (k0 + k1) / 2)])
     idx = np.clip(np.searchsorted(ends, s, side="right"), 0, len(pieces) - 1)
-    kappa = np.array([pieces[j][1] for j in idx])
+    u = np.clip(s - starts[idx], 0.0, lengths[idx])
+    slope = (k1 - k0)[idx] / lengths[idx]
+    heading_at = turned[idx] + k0[idx] * u + slope * u * u / 2
+    heading_at[-1] = turned[-1]
+    per_step = np.diff(heading_at) / np.diff(s)
+    kappa = k0[idx] + slope * u
     x, y, th = integrate_arcs(np.diff(s), kappa, (float(pts[0, 0]), float(pts[0, 1]), float(heading[0])),
                               per_step=per_step)
     name = FsPath(csv_file).name
-    return Path(f"{len(pts)} waypoints from {name}, fillets of radius {radius_mm:g} mm", "csv_file", s, x, y, th,
+    kind = "clothoid corners" if clothoid else "fillets"
+    return Path(f"{len(pts)} waypoints from {name}, {kind} of radius {radius_mm:g} mm", "csv_file", s, x, y, th,
                 kappa, pts)
 
 
@@ -588,16 +615,21 @@ def distance_to_polyline(px, py, path_x, path_y, tree=None):
     return best
 
 
-def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: int = 4096):
-    """Distance from each point (px, py), which is at ps along its own path, to the polyline
-    (path_x, path_y) with arc lengths path_s, looking only at the polyline within window_mm of
-    ps: a path that retraces itself (a cusp, a row driven back) is never matched to the other
-    pass, and an along-track offset below the window costs nothing."""
-    px, py, ps = (np.atleast_1d(np.asarray(a, float)) for a in (px, py, ps))
-    vx, vy, vs = (np.asarray(a, float) for a in (path_x, path_y, path_s))
+PRUNE_MAX_HITS = 256       # distance_along: more samples in a point's ball take the exhaustive search
+
+
+def _segment_distance(qx, qy, ax, ay, bx, by):
+    """Distance from (qx, qy) to the segment a-b, element by element (one formula, so the
+    pruned and the exhaustive search give the same bits)."""
+    dx, dy = bx - ax, by - ay
+    ll = dx * dx + dy * dy
+    u = np.clip(((qx - ax) * dx + (qy - ay) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+    return np.hypot(qx - ax - u * dx, qy - ay - u * dy)
+
+
+def _distance_along_all(px, py, vx, vy, lo, hi, chunk: int):
+    """The minimum over every segment lo..hi-1 of each point (the exhaustive search)."""
     n = len(vx)
-    lo = np.clip(np.searchsorted(vs, ps - window_mm, side="left") - 1, 0, n - 2)
-    hi = np.clip(np.searchsorted(vs, ps + window_mm, side="right"), 1, n - 1)
     out = np.empty(px.shape)
     for c0 in range(0, len(px), chunk):
         sl = slice(c0, c0 + chunk)
@@ -606,11 +638,72 @@ def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: 
         idx = l[:, None] + np.arange(max(width, 1))[None, :]
         valid = idx < h[:, None]
         a = np.minimum(idx, n - 2)
-        ax, ay = vx[a], vy[a]
-        dx, dy = vx[a + 1] - ax, vy[a + 1] - ay
-        qx, qy = px[sl, None], py[sl, None]
-        ll = dx * dx + dy * dy
-        u = np.clip(((qx - ax) * dx + (qy - ay) * dy) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
-        d = np.hypot(qx - ax - u * dx, qy - ay - u * dy)
+        d = _segment_distance(px[sl, None], py[sl, None], vx[a], vy[a], vx[a + 1], vy[a + 1])
         out[sl] = np.min(np.where(valid, d, np.inf), axis=1)
+    return out
+
+
+def distance_along(px, py, ps, path_x, path_y, path_s, window_mm: float, chunk: int = 4096):
+    """Distance from each point (px, py), which is at ps along its own path, to the polyline
+    (path_x, path_y) with arc lengths path_s, looking only at the polyline within window_mm of
+    ps: a path that retraces itself (a cusp, a row driven back) is never matched to the other
+    pass, and an along-track offset below the window costs nothing.
+
+    Exact, but pruned: the segment at ps bounds each point's distance (d0), and only segments
+    with a sample point within d0 + half the samples' spacing can be nearer (a k-d tree of
+    points along every segment finds them). Points with a large d0, where that ball would hold
+    much of the window, take the exhaustive search. Both take the minimum of the same formula
+    over a set holding the nearest segment, so the result is the same to the bit.
+    """
+    px, py, ps = (np.atleast_1d(np.asarray(a, float)) for a in (px, py, ps))
+    vx, vy, vs = (np.asarray(a, float) for a in (path_x, path_y, path_s))
+    n = len(vx)
+    lo = np.clip(np.searchsorted(vs, ps - window_mm, side="left") - 1, 0, n - 2)
+    hi = np.clip(np.searchsorted(vs, ps + window_mm, side="right"), 1, n - 1)
+    if len(px) == 0 or n < 2 or len(px) * (n - 1) <= 65536:
+        return _distance_along_all(px, py, vx, vy, lo, hi, chunk)
+    # the bound: the segment at ps (clipped to the window), and its neighbours within it
+    j0 = np.clip(np.searchsorted(vs, ps, side="right") - 1, lo, hi - 1)
+    out = np.full(px.shape, np.inf)
+    for off in (-1, 0, 1):
+        j = np.clip(j0 + off, lo, hi - 1)
+        out = np.minimum(out, _segment_distance(px, py, vx[j], vy[j], vx[j + 1], vy[j + 1]))
+    # sample points along each segment, no point of a segment farther than `half` from one
+    seg_len = np.hypot(np.diff(vx), np.diff(vy))
+    half = max(float(np.median(seg_len)) / 2, float(np.sum(seg_len)) / (8 * (n - 1)), 1e-12)
+    per = np.maximum(1, np.ceil(seg_len / (2 * half)).astype(np.int64))
+    if not (np.all(np.isfinite(out)) and max(np.max(np.abs(vx)), np.max(np.abs(vy)), np.max(np.abs(px)),
+                                             np.max(np.abs(py))) < 1e100) or int(per.sum()) > 8 * n:
+        return _distance_along_all(px, py, vx, vy, lo, hi, chunk)
+    seg = np.repeat(np.arange(n - 1), per)
+    first = np.concatenate([[0], np.cumsum(per)[:-1]])
+    t = (np.arange(len(seg)) - first[seg] + 0.5) / per[seg]
+    sx = vx[seg] + t * (vx[seg + 1] - vx[seg])
+    sy = vy[seg] + t * (vy[seg + 1] - vy[seg])
+    far = out > window_mm / 8
+    near = np.flatnonzero(~far)
+    if len(near):
+        from scipy.spatial import cKDTree
+        tree = cKDTree(np.column_stack([sx, sy]))
+        radius = (out + half) * (1 + 1e-9) + 1e-9       # a margin for rounding
+        # a ball holding many samples (a path coiled within it) is the exhaustive search's:
+        # the lists of hits would take the memory
+        counts = tree.query_ball_point(np.column_stack([px[near], py[near]]), radius[near], return_length=True)
+        far[near[counts > PRUNE_MAX_HITS]] = True
+        near = near[counts <= PRUNE_MAX_HITS]
+        for c0 in range(0, len(near), chunk):
+            part = near[c0:c0 + chunk]
+            hits = tree.query_ball_point(np.column_stack([px[part], py[part]]), radius[part], return_sorted=False)
+            n_hits = np.fromiter(map(len, hits), np.int64, len(hits))
+            if not n_hits.sum():
+                continue
+            cand = seg[np.fromiter(itertools.chain.from_iterable(hits), np.int64, int(n_hits.sum()))]
+            who = np.repeat(part, n_hits)
+            keep = (cand >= lo[who]) & (cand < hi[who])
+            cand, who = cand[keep], who[keep]
+            d = _segment_distance(px[who], py[who], vx[cand], vy[cand], vx[cand + 1], vy[cand + 1])
+            np.minimum.at(out, who, d)
+    if far.any():
+        f = np.flatnonzero(far)
+        out[f] = _distance_along_all(px[f], py[f], vx, vy, lo[f], hi[f], chunk)
     return out
