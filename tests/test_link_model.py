@@ -9,7 +9,8 @@ model of the link's contract (docs/protocol.md):
 - deadman: a live drive's motors off once its timeout has passed since its last line;
 - settle: motors never on while a servo still swings to a new target after a switch between
   drive and crab, a large crab-angle change or a reset (a servo model at the robot's slew rate
-  and dead time, fed the pulse widths the firmware really sends);
+  and dead time, fed the pulse widths the firmware really sends), checked in every steering state
+  the firmware can be in (a line's steering lands only at a tick after it ran);
 - wheels: no wheel above the limits in force (max_wheel_speed_mm_s, the live max speed, the
   command's speed);
 - replies: every line answered exactly once, in order, with the reply its command gets, unless a
@@ -30,7 +31,7 @@ from hypothesis import HealthCheck, settings, strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
 
 from conftest import REPO
-from omnigen import drive_model, harness, link, paths, protocol, schedule, sim
+from omnigen import drive_model, harness, kin, link, paths, protocol, schedule, sim, tables
 from omnigen import settings as S
 from omnigen.robot import load
 
@@ -71,6 +72,7 @@ SERVO_TOL_US = 22.0                  # ~2 deg: a servo closer than this to its t
 SETTLE_GRACE = 2 * TICK              # a new target shows in the pulses within a frame or two
 REPLY_BYTES = 400                    # the longest reply (a status line and `ok`) and a telemetry line
 SPEED_TOL = 2 * ROBOT.motor.full_duty_speed_mm_s / 256 + 1.0   # two PWM steps, and rounding
+MAX_WORLDS = 64                      # the steering states the settle check tracks at once
 SLEW_US_PER_CYCLE = ROBOT.servo.slew_deg_per_s * ROBOT.servo.us_per_deg / FREQ_HZ
 DEAD_CYCLES = round(ROBOT.servo.dead_time_ms * MS)
 
@@ -193,6 +195,24 @@ class Servo:
 
 
 # ---- the machine ----------------------------------------------------------------------------------
+_TABLE = []
+_WIDTHS: dict = {}
+
+
+def widths_of(steer) -> tuple[int, ...]:
+    """The pulse widths (cycles, per channel) a steering gives with the robot file's calibration:
+    the kinematics' twin (omnigen.kin), so the pulses can tell which line reached the servos."""
+    if steer not in _WIDTHS:
+        if not _TABLE:
+            _TABLE.append(tables.tables_for(ROBOT))
+        if steer[0] == "crab":
+            ocr, _ = kin.kin_crab(_TABLE[0], [steer[1]])
+        else:
+            ocr, _ = kin.kin_lookup(_TABLE[0], [0 if steer[1] in ("inf", "-inf") else round(2**32 / int(steer[1]))])
+        _WIDTHS[steer] = tuple(round((int(o) + 1) * tables.TICK_US * MS / 1000) for o in ocr[:, 0])
+    return _WIDTHS[steer]
+
+
 def steering_of(text: str):
     w = text.split()
     if w[0] == "drive":
@@ -213,8 +233,13 @@ class Model:
     possible: dict = field(default_factory=lambda: {k: {v} for k, v in DEFAULTS.items()})
     scrc: int | None = None                                    # the schedule in force (its CRC)
     scrc_possible: set = field(default_factory=set)
-    steer: tuple | None = None                                 # the last motion's steering
-    obligations: list[int] = field(default_factory=list)       # cycles a settle was owed from
+    # What the firmware's steering in force can be, and the settles owed in each case: a set of
+    # (steering at the servos or None = unknown, cycles a settle was owed from). A motion line's
+    # steering reaches the servos at the first tick after it runs, unless a stop, another motion
+    # line or a reset comes first; until that is decided the line is in flight (`flight`), and a
+    # check fails only where every possible state owes a settle.
+    worlds: set = field(default_factory=lambda: {(None, ())})
+    flight: tuple | None = None        # (its arrival, latest run, its steering, may be refused)
     live_max: list[tuple[int, int]] = field(default_factory=list)     # (arrival, max speed)
     deadman: list[tuple[int, int]] = field(default_factory=list)      # (arrival, timeout ms)
     exec_by: dict = field(default_factory=dict)                # a motion line's arrival -> executed by
@@ -458,23 +483,14 @@ class LinkMachine(RuleBasedStateMachine):
             m.exec_by[at] = at + backlog
             if w[0] in ("drive", "crab"):
                 m.deadman.append((at, max(m.settings["drive.drive_timeout_ms"])))
-            steer = steering_of(text) if w[0] != "resume" else m.steer
-            if steer != m.steer and m.steer is not None and w[0] != "resume":
-                # a switch of steering kind, or (with the settle rule) a new crab angle
-                if CONTRACT["settle_any_sequence"]:
-                    if steer[0] != m.steer[0] or steer[0] == "crab":
-                        m.obligations.append(at + backlog)   # once it has run
-                elif steer[0] != m.steer[0] and not m.stopped_since_motion:
-                    # today a stop between the two lines can leave the firmware's kind unchanged
-                    m.obligations.append(at + backlog)
-            if not CONTRACT["settle_any_sequence"] and w[0] in ("drive", "crab") and (
-                    m.steer is None or steer[0] == m.steer[0]):
-                m.obligations = []                     # today: a live line of the
-                # firmware's current kind ends a settle when it starts a drive (not in one)
-            # today's firmware takes the steering kind from the last tick it drove: a run stopped
-            # before its first tick leaves the kind of the drive before it
-            if w[0] != "resume" and (w[0] != "run" or CONTRACT["settle_any_sequence"]):
-                m.steer = steer
+            # `resume` goes on with the run: the schedules here are straight lines
+            steer = steering_of(text) if w[0] != "resume" else ("arc", "inf")
+            refusable = e.terms != frozenset({"ok"})
+            if CONTRACT["settle_any_sequence"]:
+                self._land(at)                   # this line comes before the one in flight ticked?
+                m.flight = (at, at + backlog, steer, refusable)
+            else:
+                self._legacy_motion(w[0], steer)
             m.stopped_since_motion = False
             return
         if w[0] == "set":
@@ -489,13 +505,74 @@ class LinkMachine(RuleBasedStateMachine):
                 if key == "drive.drive_timeout_ms":
                     m.deadman.append((at, -v))          # a shorter one cuts the time left (V2)
 
+    # -- the steering in force
+    @staticmethod
+    def _switches(was, steer) -> bool:
+        """Does going from steering `was` to `steer` owe a settle (a switch of kind, or a new crab
+        angle: the crab angles drawn here are all beyond the settle threshold)? Unknown: no."""
+        return was is not None and (was[0] != steer[0] or (steer[0] == "crab" and was != steer))
+
+    def _apply(self, steer, owed_from: int) -> set:
+        return {(steer, obs + (owed_from,) if self._switches(was, steer) else obs) for was, obs in self.m.worlds}
+
+    def _land(self, t: int, interrupted: bool = True) -> None:
+        """Decide the line in flight at cycle t: a stop, a motion line or a reset arriving then
+        (`interrupted`), or only time passing. It reached the servos if a tick came after it ran
+        and before t; past its last possible tick it surely did (unless it may have been refused)."""
+        m = self.m
+        if m.flight is None:
+            return
+        at, ran_by, steer, refusable = m.flight
+        surely_ticked = t > ran_by + TICK + STOP_BOUND
+        if not interrupted and not surely_ticked:
+            return
+        m.flight = None
+        landed = self._apply(steer, min(ran_by, t))
+        m.worlds = landed if surely_ticked and not refusable else m.worlds | landed
+        if len(m.worlds) > MAX_WORLDS:          # (not seen in practice) know less, never more
+            STATS["worlds_forgotten"] = STATS.get("worlds_forgotten", 0) + 1
+            m.worlds = {(None, ())}
+
+    def _land_by_pulse(self, t: int, ch: int, width_cycles: int) -> None:
+        """A servo's pulse changed at t to the width the line in flight asks for, and to none a
+        steering already in force can give: that line ran, and a tick staged it, before t."""
+        m = self.m
+        if m.flight is None or t <= m.flight[0]:
+            return
+        steer = m.flight[2]
+        if widths_of(steer)[ch] != width_cycles:
+            return
+        if any(was is not None and widths_of(was)[ch] == width_cycles for was, _ in m.worlds):
+            return                               # as well a steering landed earlier, shown late
+        m.flight = None
+        m.worlds = self._apply(steer, t - STOP_BOUND)   # owed now: its switch stopped the motors
+        STATS["landed_by_pulse"] = STATS.get("landed_by_pulse", 0) + 1
+
+    def _map_obligations(self, f) -> None:
+        self.m.worlds = {(was, tuple(f(obs))) for was, obs in self.m.worlds}
+
+    def _legacy_motion(self, cmd: str, steer) -> None:
+        """The settle as the firmware before the settle rule kept it (settle_any_sequence off)."""
+        m = self.m
+        (was, obs), = m.worlds
+        obs = list(obs)
+        at = m.motion[-1][0]
+        if cmd != "resume" and was is not None and was[0] != steer[0] and not m.stopped_since_motion:
+            obs.append(m.exec_by[at])            # a stop between the two can leave the kind unchanged
+        if cmd in ("drive", "crab") and (was is None or steer[0] == was[0]):
+            obs = []                             # a live line of the current kind ended a settle
+        if cmd in ("drive", "crab"):             # a run stopped before its first tick: the kind before
+            was = steer
+        m.worlds = {(was, tuple(obs))}
+
     def _stop_effects(self, at: int) -> None:
         self.m.stopped_since_motion = True
+        self._land(at)
         if CONTRACT["stop_drops_queued"] and CONTRACT["stop_line_anywhere"]:
             # a line not run when the stop acts never runs: a settle it may owe is owed by then
-            self.m.obligations = [min(o, at + STOP_BOUND) for o in self.m.obligations]
+            self._map_obligations(lambda obs: [min(o, at + STOP_BOUND) for o in obs])
         if not CONTRACT["settle_any_sequence"]:
-            self.m.obligations = []              # today a stop can end a settle (lines before it)
+            self._map_obligations(lambda obs: [])   # today a stop can end a settle (lines before it)
         for e in self.m.pending:
             e.maybe = True                               # a stop drops lines not yet executed
 
@@ -532,6 +609,8 @@ class LinkMachine(RuleBasedStateMachine):
             t = e["t"]
             ev = e["ev"]
             if ev == "servo":
+                if e["width_cycles"] / 16 != self.servos[e["ch"]].target:
+                    self._land_by_pulse(t, e["ch"], e["width_cycles"])
                 self.servos[e["ch"]].command(t, e["width_cycles"] / 16)
                 if any(self.motors):
                     self._check_settle(t)
@@ -554,6 +633,8 @@ class LinkMachine(RuleBasedStateMachine):
                 self.on_since = None
             elif ev == "motor" and "period_cycles" in e:
                 self._check_wheel(e)
+                if any(self.motors):             # each frame a wheel turns: no servo may swing
+                    self._check_settle(t)
         if any(self.motors) and self.on_since is not None:
             self._check_on_interval(self.on_since, self.c.cycle)
 
@@ -574,24 +655,29 @@ class LinkMachine(RuleBasedStateMachine):
             assert not self._forbidden_from(probe), ("motors on past a stop or the deadman", on, off)
 
     def _check_settle(self, t: int) -> None:
-        owed = [o for o in self.m.obligations if o + STOP_BOUND <= t]
-        if not owed:
-            return
+        self._land(t, interrupted=False)
+        if not all(any(o + STOP_BOUND <= t for o in obs) for _, obs in self.m.worlds):
+            return                               # some state the firmware can be in owes none
         unsettled = [ch for ch, s in enumerate(self.servos) if not s.settled(t)]
         assert not unsettled, ("motors on while servos swing", t, unsettled,
-                               [(s.lo, s.hi, s.target) for s in self.servos])
+                               [(s.lo, s.hi, s.target) for s in self.servos], sorted(self.m.worlds, key=str))
         # settled after the new targets can have shown: the settle is done
-        self.m.obligations = [o for o in self.m.obligations if o + SETTLE_GRACE + DEAD_CYCLES > t]
+        self._map_obligations(lambda obs: [o for o in obs if o + SETTLE_GRACE + DEAD_CYCLES > t])
 
     def _discharge(self, t: int) -> None:
         """A settle is owed until the servos have reached the targets its switch, crab change or
         reset gave them, motors on or not: once they have, a later change of curvature is one
         more arc-to-arc change (no settle), as it is on any other way to a standstill."""
-        done = [o for o in self.m.obligations if o + SETTLE_GRACE + DEAD_CYCLES <= t]
-        if not done or any(s.commanded_at < o + SETTLE_GRACE for s in self.servos for o in done):
-            return                               # the new targets have not shown in every pulse yet
-        if all(s.settled(t) for s in self.servos):
-            self.m.obligations = [o for o in self.m.obligations if o not in done]
+        self._land(t, interrupted=False)
+        if not all(s.settled(t) for s in self.servos):
+            return
+
+        def discharged(obs):
+            done = [o for o in obs if o + SETTLE_GRACE + DEAD_CYCLES <= t]
+            if not done or any(s.commanded_at < o + SETTLE_GRACE for s in self.servos for o in done):
+                return obs                       # the new targets have not shown in every pulse yet
+            return [o for o in obs if o not in done]
+        self._map_obligations(discharged)
 
     def _check_wheel(self, e: dict) -> None:
         duty = e["pulse_cycles"] / e["period_cycles"]
@@ -641,14 +727,14 @@ class LinkMachine(RuleBasedStateMachine):
         m.stops.append(cycle)
         m.stopped_since_motion = True
         m.partial = False
-        if CONTRACT["settle_any_sequence"]:
-            m.obligations = [min(o, cycle) for o in m.obligations]   # lines not run are lost
-            m.obligations.append(cycle)
-        else:
-            m.obligations = []
         # the firmware stages straight ahead from the first frame after a reset: the reset's
-        # settle (owed above) is the swing from wherever the servos were to that
-        m.steer = None if not CONTRACT["settle_any_sequence"] else ("arc", "inf")
+        # settle is the swing from wherever the servos were to that
+        if CONTRACT["settle_any_sequence"]:
+            self._land(cycle)
+            m.worlds = {(("arc", "inf"), tuple(sorted({min(o, cycle) for o in obs} | {cycle})))  # lines not
+                        for _, obs in m.worlds}                                              # run are lost
+        else:
+            m.worlds = {(None, ())}
         m.settings = {k: set(v) for k, v in m.possible.items()}
         m.scrc_possible = set(m.scrc_possible)
         self.run(BOOT_S)
@@ -897,6 +983,21 @@ REGRESSIONS = {
     "switch_settled_then_arc": [("few_lines", dict(items=[_d("crab 0 30")], tail=b"", delay=0.4)),
                                 ("few_lines", dict(items=[_d("drive 500 0")], tail=b"", delay=0.4)),
                                 ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4))],
+    # model: `crab 0 0` answered, then a stop before the next tick: the crab never reached the
+    # servos, so the arc after it is arc to arc (no settle); as one burst, and line by line
+    "crab_answered_stop_before_its_tick": [
+        ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4)),
+        ("few_lines", dict(items=[_d("crab 0 0")], tail=b"", delay=0.002)),
+        ("few_lines", dict(items=[L["stop"]], tail=b"", delay=0.002)),
+        ("few_lines", dict(items=[_d("drive 500 30")], tail=b"", delay=0.4))],
+    "crab_stop_arc_in_one_burst": [
+        ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4)),
+        ("few_lines", dict(items=[_d("crab 0 0"), L["stop"], _d("drive 500 30")], tail=b"", delay=0.4))],
+    # a switch on its own, the motors on after it: the pulses show when it reached the servos
+    # (a firmware that let the motors run through the swing fails here)
+    "arc_to_crab_on_a_quiet_link": [("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4)),
+                                    ("few_lines", dict(items=[_d("crab 2400 100")], tail=b"", delay=0.4)),
+                                    ("few_lines", dict(items=[_d("drive -1000 100")], tail=b"", delay=0.4))],
     # stop_line_anywhere: `stop` behind 2 `?` with telemetry every tick acts after ~11 ms
     "stop_behind_two_status": [("drive_then_stop_behind_a_paste", dict(n=2, what=b"?", telemetry=20, delay=0.02))],
     # live_settings: a deadman lowered to 20 ms leaves a running drive on for its old 1 s
