@@ -72,7 +72,7 @@ SERVO_TOL_US = 22.0                  # ~2 deg: a servo closer than this to its t
 SETTLE_GRACE = 2 * TICK              # a new target shows in the pulses within a frame or two
 REPLY_BYTES = 400                    # the longest reply (a status line and `ok`) and a telemetry line
 SPEED_TOL = 2 * ROBOT.motor.full_duty_speed_mm_s / 256 + 1.0   # two PWM steps, and rounding
-MAX_WORLDS = 64                      # the steering states the settle check tracks at once
+RUN_S = 10                           # longer than a run of the schedules here, its settle included
 SLEW_US_PER_CYCLE = ROBOT.servo.slew_deg_per_s * ROBOT.servo.us_per_deg / FREQ_HZ
 DEAD_CYCLES = round(ROBOT.servo.dead_time_ms * MS)
 
@@ -233,17 +233,19 @@ class Model:
     possible: dict = field(default_factory=lambda: {k: {v} for k, v in DEFAULTS.items()})
     scrc: int | None = None                                    # the schedule in force (its CRC)
     scrc_possible: set = field(default_factory=set)
-    # What the firmware's steering in force can be, and the settles owed in each case: a set of
-    # (steering at the servos or None = unknown, cycles a settle was owed from). A motion line's
-    # steering reaches the servos at the first tick after it runs, unless a stop, another motion
-    # line or a reset comes first; until that is decided the line is in flight (`flight`), and a
-    # check fails only where every possible state owes a settle.
-    worlds: set = field(default_factory=lambda: {(None, ())})
+    # What the firmware's steering in force can be, and the settle owed in each case: steering at
+    # the servos (None = unknown) -> None or (owed from, ends no earlier than a settle owed from):
+    # the span of the settles owed. A motion line's steering reaches the servos at the first tick
+    # after it runs, unless a stop, another motion line or a reset comes first; until that is
+    # decided the line is in flight (`flight`), and a check fails only where every possible state
+    # owes a settle.
+    worlds: dict = field(default_factory=lambda: {None: None})
     flight: tuple | None = None        # (its arrival, latest run, its steering, may be refused)
     live_max: list[tuple[int, int]] = field(default_factory=list)     # (arrival, max speed)
     deadman: list[tuple[int, int]] = field(default_factory=list)      # (arrival, timeout ms)
     exec_by: dict = field(default_factory=dict)                # a motion line's arrival -> executed by
     stopped_since_motion: bool = False
+    staged: dict = field(default_factory=dict)                 # `stage`d, not yet committed (key -> value)
 
 
 # ---- the rules' lines ----------------------------------------------------------------------------
@@ -419,7 +421,10 @@ class LinkMachine(RuleBasedStateMachine):
         if w[0] == "set":
             key = next(k for k, n in KEYS.items() if n == int(w[1]))
             lo, hi = fw_range(key)
-            return Expect(text, None, ok if lo <= int(w[2]) <= hi else frozenset({"error:25"}))
+            terms = ok if lo <= int(w[2]) <= hi else frozenset({"error:25"})
+            if key == "drive.max_speed_mm_s" and self._run_may_last():
+                terms |= {"error:33"}            # refused while a run lasts (docs/protocol.md)
+            return Expect(text, None, terms)
         if w[0] == "run":
             return Expect(text, None, frozenset({"ok", "error:32", "error:34"}))
         if w[0] == "pause":
@@ -429,6 +434,12 @@ class LinkMachine(RuleBasedStateMachine):
         if w[0] in ("load", "data"):           # any upload reply: the upload's checks decide
             return Expect(text, None, frozenset({"ok"} | {f"error:{n}" for n in (17, 32, 33, *range(40, 47))}))
         raise AssertionError(text)
+
+    def _run_may_last(self) -> bool:
+        """A `run` or `resume` sent in the last RUN_S may still be running (the schedules here
+        are short straight lines)."""
+        return any(text.split()[0] in ("run", "resume") and a > self.c.cycle - RUN_S * FREQ_HZ
+                   for a, text in self.m.motion)
 
     def _note_stop_line(self, text: str, last_byte: int) -> None:
         if text == "stop":
@@ -498,12 +509,18 @@ class LinkMachine(RuleBasedStateMachine):
             lo, hi = fw_range(key)
             v = int(w[2])
             if lo <= v <= hi:
-                m.settings[key] = m.settings[key] | {v}
-                m.possible[key].add(v)
-                if key == "drive.max_speed_mm_s":
-                    m.live_max.append((at, v))
-                if key == "drive.drive_timeout_ms":
-                    m.deadman.append((at, -v))          # a shorter one cuts the time left (V2)
+                self._set_effects(key, v, at, {v})
+
+    def _set_effects(self, key: str, v: int, at: int, stored) -> None:
+        """A setting changed in force at cycle `at` (maybe: the values stay possible ones), to be
+        stored as one of `stored`."""
+        m = self.m
+        m.settings[key] = m.settings[key] | {v}
+        m.possible[key] |= stored
+        if key == "drive.max_speed_mm_s":
+            m.live_max.append((at, v))
+        if key == "drive.drive_timeout_ms":
+            m.deadman.append((at, -v))          # a shorter one cuts the time left (V2)
 
     # -- the steering in force
     @staticmethod
@@ -512,8 +529,28 @@ class LinkMachine(RuleBasedStateMachine):
         angle: the crab angles drawn here are all beyond the settle threshold)? Unknown: no."""
         return was is not None and (was[0] != steer[0] or (steer[0] == "crab" and was != steer))
 
-    def _apply(self, steer, owed_from: int) -> set:
-        return {(steer, obs + (owed_from,) if self._switches(was, steer) else obs) for was, obs in self.m.worlds}
+    @staticmethod
+    def _owe(span, o: int):
+        """One more settle owed from o: owed once the latest is (with one span for all of them,
+        a state owes no more than it does), over once the earliest is."""
+        return (o, o) if span is None else (max(span[0], o), min(span[1], o))
+
+    @staticmethod
+    def _merge(worlds: dict, steer, span) -> None:
+        """Add a state; two with one steering become one that owes only what both owe (a check
+        fails only if every state owes, so knowing less never fails a correct firmware)."""
+        if steer not in worlds:
+            worlds[steer] = span
+        elif worlds[steer] is None or span is None:
+            worlds[steer] = None
+        else:
+            worlds[steer] = (max(worlds[steer][0], span[0]), min(worlds[steer][1], span[1]))
+
+    def _apply(self, steer, owed_from: int, worlds: dict | None = None) -> dict:
+        out: dict = dict(worlds or {})
+        for was, span in self.m.worlds.items():
+            self._merge(out, steer, self._owe(span, owed_from) if self._switches(was, steer) else span)
+        return out
 
     def _land(self, t: int, interrupted: bool = True) -> None:
         """Decide the line in flight at cycle t: a stop, a motion line or a reset arriving then
@@ -527,11 +564,7 @@ class LinkMachine(RuleBasedStateMachine):
         if not interrupted and not surely_ticked:
             return
         m.flight = None
-        landed = self._apply(steer, min(ran_by, t))
-        m.worlds = landed if surely_ticked and not refusable else m.worlds | landed
-        if len(m.worlds) > MAX_WORLDS:          # (not seen in practice) know less, never more
-            STATS["worlds_forgotten"] = STATS.get("worlds_forgotten", 0) + 1
-            m.worlds = {(None, ())}
+        m.worlds = self._apply(steer, min(ran_by, t), None if surely_ticked and not refusable else m.worlds)
 
     def _land_by_pulse(self, t: int, ch: int, width_cycles: int) -> None:
         """A servo's pulse changed at t to the width the line in flight asks for, and to none a
@@ -542,37 +575,40 @@ class LinkMachine(RuleBasedStateMachine):
         steer = m.flight[2]
         if widths_of(steer)[ch] != width_cycles:
             return
-        if any(was is not None and widths_of(was)[ch] == width_cycles for was, _ in m.worlds):
+        if any(was is not None and widths_of(was)[ch] == width_cycles for was in m.worlds):
             return                               # as well a steering landed earlier, shown late
         m.flight = None
         m.worlds = self._apply(steer, t - STOP_BOUND)   # owed now: its switch stopped the motors
         STATS["landed_by_pulse"] = STATS.get("landed_by_pulse", 0) + 1
 
     def _map_obligations(self, f) -> None:
-        self.m.worlds = {(was, tuple(f(obs))) for was, obs in self.m.worlds}
+        """Each state's span of owed settles through f (None stays None)."""
+        out: dict = {}
+        for was, span in self.m.worlds.items():
+            self._merge(out, was, None if span is None else f(span))
+        self.m.worlds = out
 
     def _legacy_motion(self, cmd: str, steer) -> None:
         """The settle as the firmware before the settle rule kept it (settle_any_sequence off)."""
         m = self.m
-        (was, obs), = m.worlds
-        obs = list(obs)
+        (was, span), = m.worlds.items()
         at = m.motion[-1][0]
         if cmd != "resume" and was is not None and was[0] != steer[0] and not m.stopped_since_motion:
-            obs.append(m.exec_by[at])            # a stop between the two can leave the kind unchanged
+            span = self._owe(span, m.exec_by[at])   # a stop between the two can leave the kind as it was
         if cmd in ("drive", "crab") and (was is None or steer[0] == was[0]):
-            obs = []                             # a live line of the current kind ended a settle
+            span = None                          # a live line of the current kind ended a settle
         if cmd in ("drive", "crab"):             # a run stopped before its first tick: the kind before
             was = steer
-        m.worlds = {(was, tuple(obs))}
+        m.worlds = {was: span}
 
     def _stop_effects(self, at: int) -> None:
         self.m.stopped_since_motion = True
         self._land(at)
         if CONTRACT["stop_drops_queued"] and CONTRACT["stop_line_anywhere"]:
             # a line not run when the stop acts never runs: a settle it may owe is owed by then
-            self._map_obligations(lambda obs: [min(o, at + STOP_BOUND) for o in obs])
+            self._map_obligations(lambda span: (min(span[0], at + STOP_BOUND), min(span[1], at + STOP_BOUND)))
         if not CONTRACT["settle_any_sequence"]:
-            self._map_obligations(lambda obs: [])   # today a stop can end a settle (lines before it)
+            self._map_obligations(lambda span: None)   # today a stop can end a settle (lines before it)
         for e in self.m.pending:
             e.maybe = True                               # a stop drops lines not yet executed
 
@@ -656,13 +692,13 @@ class LinkMachine(RuleBasedStateMachine):
 
     def _check_settle(self, t: int) -> None:
         self._land(t, interrupted=False)
-        if not all(any(o + STOP_BOUND <= t for o in obs) for _, obs in self.m.worlds):
+        if not all(span is not None and span[0] + STOP_BOUND <= t for span in self.m.worlds.values()):
             return                               # some state the firmware can be in owes none
         unsettled = [ch for ch, s in enumerate(self.servos) if not s.settled(t)]
         assert not unsettled, ("motors on while servos swing", t, unsettled,
-                               [(s.lo, s.hi, s.target) for s in self.servos], sorted(self.m.worlds, key=str))
+                               [(s.lo, s.hi, s.target) for s in self.servos], sorted(self.m.worlds.items(), key=str))
         # settled after the new targets can have shown: the settle is done
-        self._map_obligations(lambda obs: [o for o in obs if o + SETTLE_GRACE + DEAD_CYCLES > t])
+        self._map_obligations(lambda span: span if span[1] + SETTLE_GRACE + DEAD_CYCLES > t else None)
 
     def _discharge(self, t: int) -> None:
         """A settle is owed until the servos have reached the targets its switch, crab change or
@@ -672,11 +708,12 @@ class LinkMachine(RuleBasedStateMachine):
         if not all(s.settled(t) for s in self.servos):
             return
 
-        def discharged(obs):
-            done = [o for o in obs if o + SETTLE_GRACE + DEAD_CYCLES <= t]
-            if not done or any(s.commanded_at < o + SETTLE_GRACE for s in self.servos for o in done):
-                return obs                       # the new targets have not shown in every pulse yet
-            return [o for o in obs if o not in done]
+        def discharged(span):
+            if span[1] + SETTLE_GRACE + DEAD_CYCLES > t:
+                return span
+            if any(s.commanded_at < span[1] + SETTLE_GRACE for s in self.servos):
+                return span                      # the new targets have not shown in every pulse yet
+            return None
         self._map_obligations(discharged)
 
     def _check_wheel(self, e: dict) -> None:
@@ -731,11 +768,14 @@ class LinkMachine(RuleBasedStateMachine):
         # settle is the swing from wherever the servos were to that
         if CONTRACT["settle_any_sequence"]:
             self._land(cycle)
-            m.worlds = {(("arc", "inf"), tuple(sorted({min(o, cycle) for o in obs} | {cycle})))  # lines not
-                        for _, obs in m.worlds}                                              # run are lost
+            worlds: dict = {}
+            for span in m.worlds.values():       # settles of lines not run are lost
+                self._merge(worlds, ("arc", "inf"), (cycle, cycle if span is None else min(span[1], cycle)))
+            m.worlds = worlds
         else:
-            m.worlds = {(None, ())}
+            m.worlds = {None: None}
         m.settings = {k: set(v) for k, v in m.possible.items()}
+        m.staged = {}                             # staged values are lost at a reset
         m.scrc_possible = set(m.scrc_possible)
         self.run(BOOT_S)
         # the lines sent before the reset: whatever happened to them, resynchronise
@@ -907,6 +947,88 @@ class LinkMachine(RuleBasedStateMachine):
         self.m.scrc = new_crc
         self.m.scrc_possible = {new_crc}
 
+    def _settings_at_rest(self) -> dict:
+        """Quiesce until the settings are stored (stg not wr); the values in force, by key."""
+        for _ in range(40):
+            self.quiesce()
+            if self.status()["stg"] != "wr":
+                break
+            self.run(0.05)
+        self.quiesce()
+        return {k: next(iter(self.m.settings[k])) for k in KEYS}
+
+    @rule(data=st.data(), cut=st.sampled_from([None, None, "between", "commit"]),
+          kind=st.sampled_from(["reset", "power"]), cut_us=st.integers(0, 300_000))
+    @counted
+    def config_commit(self, data, cut, kind, cut_us):
+        """`omnigen config KEY=V ...` as the host sends it: `stage` lines, each after its reply,
+        then `commit`, maybe cut by a reset or power loss between the stages or at a random cycle
+        of the commit (its EEPROM write among them). After a cut, the keys are all old or all new."""
+        keys = data.draw(st.lists(st.sampled_from(sorted(KEYS)), min_size=1, max_size=len(KEYS), unique=True))
+        old = self._settings_at_rest()
+        new = {}
+        for key in keys:
+            lo, hi = fw_range(key)
+            new[key] = data.draw(st.sampled_from(sorted({lo, hi, (lo + hi) // 2, DEFAULTS[key]} - {old[key]})))
+        cut_between = data.draw(st.integers(0, len(keys) - 1)) if cut == "between" else None
+        self.config_commit_values(new, cut, kind, cut_us, cut_between)
+
+    def config_commit_values(self, new: dict, cut, kind: str, cut_us: int, cut_between: int | None = None):
+        keys = list(new)
+        old = self._settings_at_rest()
+        stored_old = {k: set(self.m.possible[k]) for k in KEYS}
+        m = self.m
+        for i, key in enumerate(keys):
+            if i == cut_between:
+                return self._cut_now(kind, cut_us)       # the staged values die with the reset
+            r = self.ask(f"stage {KEYS[key]} {new[key]}")
+            if r[-1] == "error:33":                 # the max speed while a run lasts
+                assert key == "drive.max_speed_mm_s", (key, r)
+                del new[key]
+                continue
+            assert r == ["ok"], (key, new[key], r)
+            m.staged[key] = new[key]
+        staged = dict(m.staged)
+        after = {**old, **staged}
+        if cut == "commit":
+            arrivals = self.send(b"commit\n")
+            for key, v in staged.items():        # it may run before the cut: new in force, maybe
+                self._set_effects(key, v, arrivals[-1], {v})
+            self.m.pending.append(Expect("commit", None, frozenset({"ok", "error:33"}), maybe=True))
+            self._cut_now(kind, cut_us)
+            got = self._settings_at_rest()
+            assert all(got[k] == old[k] for k in KEYS) or got == after, (
+                "a commit cut short: neither all old nor all new", kind, cut_us, old, after, got)
+            if got == after:
+                STATS["commit_cut_new"] = STATS.get("commit_cut_new", 0) + 1
+            else:
+                STATS["commit_cut_old"] = STATS.get("commit_cut_old", 0) + 1
+            return
+        r = self.ask("commit")
+        if r == ["error:33"]:                        # nothing changes; the staged values stay
+            assert "drive.max_speed_mm_s" in staged, (staged, r)
+            return
+        assert r == ["ok"], r
+        m.staged = {}
+        at = self.c.cycle
+        for key, v in staged.items():
+            self._set_effects(key, v, at, {v})
+            m.settings[key] = {v}
+        for key in KEYS:
+            m.possible[key] = stored_old[key] | ({staged[key]} if key in staged else set())
+
+    def _cut_now(self, kind: str, delay_us: int) -> None:
+        self.c.run_to(self.c.cycle + delay_us * 16)
+        self._collect()
+        while self.c.state()["rx_pending"]:       # as `cut`: the line has arrived whole
+            self.c.run_to(self.c.cycle + BYTE_CYCLES)
+        self._collect()
+        self.wire_free = self.c.cycle
+        getattr(self.c, kind)()
+        cycle = self.c.cycle
+        self._collect()
+        self._after_reset(cycle)
+
     @invariant()
     def persisted(self):
         """The settings in force are ones the model allows (read at every quiesce)."""
@@ -998,6 +1120,19 @@ REGRESSIONS = {
     "arc_to_crab_on_a_quiet_link": [("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4)),
                                     ("few_lines", dict(items=[_d("crab 2400 100")], tail=b"", delay=0.4)),
                                     ("few_lines", dict(items=[_d("drive -1000 100")], tail=b"", delay=0.4))],
+    # one `omnigen config` of every key, cut between its stages, right after its commit arrived,
+    # and inside the commit's EEPROM write: all old or all new each time
+    "commit_cut_between_stages": [("config_commit_values", dict(
+        new={"motor.left_gain": 13000, "drive.max_speed_mm_s": 60, "drive.drive_timeout_ms": 20},
+        cut="between", kind="reset", cut_us=500, cut_between=2))],
+    "commit_cut_at_once": [("config_commit_values", dict(
+        new={"motor.right_gain": 19000, "drive.drive_timeout_ms": 300}, cut="commit", kind="power", cut_us=0))],
+    "commit_cut_in_its_write": [
+        ("config_commit_values", dict(new={"motor.left_gain": 13000, "motor.right_gain": 19000,
+                                           "drive.max_speed_mm_s": 60}, cut="commit", kind="reset",
+                                      cut_us=120_000)),
+        ("config_commit_values", dict(new={"drive.max_speed_mm_s": 90, "drive.drive_timeout_ms": 300},
+                                      cut=None, kind="reset", cut_us=0))],
     # stop_line_anywhere: `stop` behind 2 `?` with telemetry every tick acts after ~11 ms
     "stop_behind_two_status": [("drive_then_stop_behind_a_paste", dict(n=2, what=b"?", telemetry=20, delay=0.02))],
     # live_settings: a deadman lowered to 20 ms leaves a running drive on for its old 1 s
