@@ -168,7 +168,7 @@ uint8_t control_run_active(void)
 
 uint8_t control_reads_stored(void)
 {
-    return run_stored && (st.mode == CONTROL_RUN || st.mode == CONTROL_PAUSE || st.mode == CONTROL_ABORT);
+    return run_stored && control_run_active();
 }
 
 uint8_t control_builtin_status(void)
