@@ -958,12 +958,14 @@ class LinkMachine(RuleBasedStateMachine):
         return {k: next(iter(self.m.settings[k])) for k in KEYS}
 
     @rule(data=st.data(), cut=st.sampled_from([None, None, "between", "commit"]),
-          kind=st.sampled_from(["reset", "power"]), cut_us=st.integers(0, 300_000))
+          kind=st.sampled_from(["reset", "power"]), cut_us=st.integers(0, 450_000))
     @counted
     def config_commit(self, data, cut, kind, cut_us):
         """`omnigen config KEY=V ...` as the host sends it: `stage` lines, each after its reply,
         then `commit`, maybe cut by a reset or power loss between the stages or at a random cycle
-        of the commit (its EEPROM write among them). After a cut, the keys are all old or all new."""
+        of the commit: its EEPROM write (one copy of every setting) takes ~300 ms, so a cut up to
+        450 ms after it lands before, inside or after the write. After a cut, the keys are all
+        old or all new."""
         keys = data.draw(st.lists(st.sampled_from(sorted(KEYS)), min_size=1, max_size=len(KEYS), unique=True))
         old = self._settings_at_rest()
         new = {}
@@ -1004,16 +1006,17 @@ class LinkMachine(RuleBasedStateMachine):
             else:
                 STATS["commit_cut_old"] = STATS.get("commit_cut_old", 0) + 1
             return
+        # in force from when it runs, which the pulses of the frame around it may or may not show
+        # yet: old and new are possible until the next quiesce reads them back
+        arrival = max(self.c.cycle, self.wire_free) + len(b"commit\n") * BYTE_CYCLES
+        for key, v in staged.items():
+            self._set_effects(key, v, arrival, {v})
         r = self.ask("commit")
         if r == ["error:33"]:                        # nothing changes; the staged values stay
             assert "drive.max_speed_mm_s" in staged, (staged, r)
             return
         assert r == ["ok"], r
         m.staged = {}
-        at = self.c.cycle
-        for key, v in staged.items():
-            self._set_effects(key, v, at, {v})
-            m.settings[key] = {v}
         for key in KEYS:
             m.possible[key] = stored_old[key] | ({staged[key]} if key in staged else set())
 
@@ -1131,8 +1134,18 @@ REGRESSIONS = {
         ("config_commit_values", dict(new={"motor.left_gain": 13000, "motor.right_gain": 19000,
                                            "drive.max_speed_mm_s": 60}, cut="commit", kind="reset",
                                       cut_us=120_000)),
+        ("config_commit_values", dict(new={"motor.left_gain": 16384, "drive.drive_timeout_ms": 1000},
+                                      cut="commit", kind="power", cut_us=420_000)),
         ("config_commit_values", dict(new={"drive.max_speed_mm_s": 90, "drive.drive_timeout_ms": 300},
                                       cut=None, kind="reset", cut_us=0))],
+    # model: a commit while a drive runs: the frame around it was driven at the old gain, so old
+    # and new are possible until read back (it had taken the new gain as certain at the reply)
+    "commit_while_driving": [
+        ("few_lines", dict(items=[_d("drive inf 30")], tail=b"", delay=0.0005)),
+        ("set_on_a_quiet_link_value", dict(key="drive.drive_timeout_ms", value=19, delay=0.001)),
+        ("config_commit_values", dict(new={"drive.drive_timeout_ms": 20, "drive.max_speed_mm_s": 1,
+                                           "motor.left_gain": 20480}, cut=None, kind="reset", cut_us=0)),
+        ("stop_line_on_a_quiet_link", dict())],
     # stop_line_anywhere: `stop` behind 2 `?` with telemetry every tick acts after ~11 ms
     "stop_behind_two_status": [("drive_then_stop_behind_a_paste", dict(n=2, what=b"?", telemetry=20, delay=0.02))],
     # live_settings: a deadman lowered to 20 ms leaves a running drive on for its old 1 s
