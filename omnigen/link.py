@@ -88,6 +88,7 @@ class Link:
         self.noise: list[str] = []
         self._buf = bytearray()
         self._in_step = False
+        self.stop_on_error = True       # an exception out of `with Link(...)` stops the motors
         where = self.where
         try:
             self.ser = serial.Serial(port, baud, timeout=0.05, write_timeout=2.0, exclusive=True)
@@ -128,8 +129,19 @@ class Link:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None and self.stop_on_error:
+            self.stop_on_the_way_out()
         self.close()
+
+    def stop_on_the_way_out(self) -> None:
+        """Whatever went wrong, the motors stopped if the port still takes bytes: the stop byte
+        (it has no reply, so nothing is left unread for the port's next user, and a robot that
+        stopped answering cannot hold the exit up)."""
+        try:
+            self.write_raw(bytes([protocol.STOP_BYTE]))
+        except LinkError:       # the port is gone: nothing can reach the robot
+            pass
 
     def _lost(self, what: str, e: Exception) -> LinkError:
         return LinkError(f"{self.where}: the port went away while {what} (got {e}; check the cable and "

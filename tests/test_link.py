@@ -240,7 +240,11 @@ def test_drive_stop_and_refusals(robot_pty):
     proc = omnigen("drive", "--port", robot_pty, "--radius", "500", "--speed", "80")
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("drive on radius 500 mm at 80 mm/s (sent `drive 500 80`)"), proc.stdout
-    st = status_of(robot_pty)
+    # moving once the servos had their settle (the whole range's, 260 ms, when the robot has
+    # just booted): a condition, not a fixed time
+    deadline = time.monotonic() + 2.0
+    while (st := status_of(robot_pty))["v"] == 0 and st["mode"] == "drive" and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert st["mode"] == "drive" and st["k"] == round(2**32 / 500) and st["v"] > 0
     assert omnigen("stop", "--port", robot_pty).returncode == 0
     st = status_of(robot_pty)

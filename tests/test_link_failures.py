@@ -165,3 +165,59 @@ def test_upload_of_a_schedule_for_a_faster_robot_is_foreign_first(elf, tmp_path)
         assert st["up"] == "idle" and st["upn"] == 0
     finally:
         robot.close()
+
+
+# ---- an error on a link that still works: the motors stopped -------------------------------------------
+TIMEOUT_ID = next(i for i, s in enumerate(__import__("omnigen.settings", fromlist=["SCHEMA"]).SCHEMA)
+                  if s.key == "drive.drive_timeout_ms")
+
+
+@pytest.fixture(scope="module")
+def long_run_image():
+    return schedule.schedule_for(ROBOT, paths.line(3000.0)).image
+
+
+@pytest.mark.simavr
+@pytest.mark.parametrize("moving, argv, fragments", [
+    # drive refused (radius, speed, crab angle), with and without --duration-s
+    ("drive", ("drive", "--radius-mm", "100", "--speed-mm-s", "80"), ("drive 100 80", "error 20")),
+    ("drive", ("drive", "--radius-mm", "inf", "--speed-mm-s", "9000", "--duration-s", "5"), ("error 21",)),
+    ("drive", ("drive", "--crab-deg", "85", "--speed-mm-s", "50"), ("crab 8500 50",)),
+    # a setting refused while a run lasts (error 33)
+    ("run", ("config", "--robot", ROBOT_FILE, "drive.max_speed_mm_s=50"), ("run is in progress",)),
+    # an upload refused: the image planned for another robot (checked before any chunk is sent)
+    ("drive", ("upload", "UPLOAD"), ("planned for robot",)),
+], ids=["drive-radius", "drive-speed-duration", "drive-crab", "config-during-run", "upload-foreign"])
+def test_an_error_on_a_working_link_leaves_the_motors_stopped(elf, tmp_path, long_run_image, moving, argv,
+                                                              fragments):
+    """Whatever the tool and whatever it was refused, the robot is left stopped (the stop byte and a
+    `stop` line on the way out of the error) when the port still works, not driving on until its
+    deadman: here a drive with a 30 s deadman, or a 3 m run."""
+    from conftest import run_omnigen
+
+    from omnigen import link
+    if argv[-1] == "UPLOAD":
+        fast = tmp_path / "fast.toml"
+        fast.write_text(ROBOT_FILE.read_text().replace("max_speed_mm_s = 120.0", "max_speed_mm_s = 180.0"))
+        made = run_omnigen("schedule", "--robot", fast, "--line", "300", "--out", tmp_path / "sched")
+        assert made.returncode == 0, made.stderr
+        argv = (*argv[:-1], tmp_path / "sched" / "schedule.bin")
+    robot = Robot(elf)
+    try:
+        with link.Link(robot.port) as ln:
+            if moving == "drive":
+                ln.command(f"set {TIMEOUT_ID} 30000")
+                ln.command("drive inf 60")
+            else:
+                ln.upload(long_run_image)
+                ln.command("run")
+            time.sleep(0.5)
+            st = ln.status()
+        assert st["mode"] == moving and st["v"] > 0, st
+        proc = run_omnigen(argv[0], "--port", robot.port, *argv[1:])
+        assert_one_error_line(proc, *fragments)
+        with link.Link(robot.port) as ln:
+            st = ln.status()
+        assert st["mode"] == "idle" and st["v"] == 0, st
+    finally:
+        robot.close()

@@ -72,7 +72,7 @@ class Robot:
         return self
 
     def __exit__(self, *exc):
-        self.close()
+        self.link.__exit__(*exc)        # an error on the way out stops the motors (Link)
 
 
 def robot_file(args):

@@ -78,7 +78,7 @@ def register(sub) -> None:
     p = sub.add_parser("monitor", help="live telemetry; Ctrl-C stops the robot, then quits")
     _port_args(p)
     p.add_argument("--log", metavar="FILE.csv", help="also write every telemetry line to a CSV file")
-    p.add_argument("--no-stop", action="store_true", help="Ctrl-C leaves the robot as it is")
+    p.add_argument("--no-stop", action="store_true", help="Ctrl-C or an error leaves the robot as it is (default: stopped)")
     p.add_argument("--period-ms", type=int, default=100, metavar="N",
                    help="telemetry period (default 100 ms; whole 20 ms ticks)")
     p.add_argument("--duration-s", "--duration", type=finite_float, dest="duration", metavar="S",
@@ -256,6 +256,7 @@ def cmd_monitor(args) -> int:
     log_file = _open_log(log_path) if log_path else None       # before the port: nothing sent yet
     reckoning = DeadReckoning()
     with _open(args) as link:
+        link.stop_on_error = not args.no_stop    # --no-stop: no way out touches the motors
         writer = csv.writer(log_file) if log_file else None
         t0 = time.monotonic()
         end = t0 + args.duration if args.duration is not None else math.inf
