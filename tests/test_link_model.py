@@ -244,6 +244,7 @@ class Model:
     live_max: list[tuple[int, int]] = field(default_factory=list)     # (arrival, max speed)
     deadman: list[tuple[int, int]] = field(default_factory=list)      # (arrival, timeout ms)
     exec_by: dict = field(default_factory=dict)                # a motion line's arrival -> executed by
+    refusable: set = field(default_factory=set)                # arrivals of motion lines maybe refused
     stopped_since_motion: bool = False
     staged: dict = field(default_factory=dict)                 # `stage`d, not yet committed (key -> value)
 
@@ -497,6 +498,8 @@ class LinkMachine(RuleBasedStateMachine):
             # `resume` goes on with the run: the schedules here are straight lines
             steer = steering_of(text) if w[0] != "resume" else ("arc", "inf")
             refusable = e.terms != frozenset({"ok"})
+            if refusable:
+                m.refusable.add(at)
             if CONTRACT["settle_any_sequence"]:
                 self._land(at)                   # this line comes before the one in flight ticked?
                 m.flight = (at, at + backlog, steer, refusable)
@@ -629,7 +632,9 @@ class LinkMachine(RuleBasedStateMachine):
         # the deadman of a live drive
         if last_motion is not None:
             line = next(text for a, text in reversed(m.motion) if a == last_motion)
-            if line.split()[0] in ("drive", "crab"):
+            # (a line that may have been refused leaves whatever ran before it going: no deadman
+            # of its own is then certain)
+            if line.split()[0] in ("drive", "crab") and last_motion not in m.refusable:
                 timeout = next(v for a, v in reversed(m.deadman) if a <= last_motion and v > 0)
                 deadline = m.exec_by[last_motion] + timeout * MS + 2 * TICK + STOP_BOUND
                 if CONTRACT["live_settings"]:
@@ -958,13 +963,14 @@ class LinkMachine(RuleBasedStateMachine):
         return {k: next(iter(self.m.settings[k])) for k in KEYS}
 
     @rule(data=st.data(), cut=st.sampled_from([None, None, "between", "commit"]),
-          kind=st.sampled_from(["reset", "power"]), cut_us=st.integers(0, 450_000))
+          kind=st.sampled_from(["reset", "power"]),
+          cut_us=st.builds(lambda a, b: a + b, st.sampled_from(range(0, 450_000, 15_000)), st.integers(0, 14_999)))
     @counted
     def config_commit(self, data, cut, kind, cut_us):
         """`omnigen config KEY=V ...` as the host sends it: `stage` lines, each after its reply,
         then `commit`, maybe cut by a reset or power loss between the stages or at a random cycle
         of the commit: its EEPROM write (one copy of every setting) takes ~300 ms, so a cut up to
-        450 ms after it lands before, inside or after the write. After a cut, the keys are all
+        450 ms after it (drawn evenly over that span) lands before, inside or after the write. After a cut, the keys are all
         old or all new."""
         keys = data.draw(st.lists(st.sampled_from(sorted(KEYS)), min_size=1, max_size=len(KEYS), unique=True))
         old = self._settings_at_rest()
@@ -1145,6 +1151,14 @@ REGRESSIONS = {
         ("set_on_a_quiet_link_value", dict(key="drive.drive_timeout_ms", value=19, delay=0.001)),
         ("config_commit_values", dict(new={"drive.drive_timeout_ms": 20, "drive.max_speed_mm_s": 1,
                                            "motor.left_gain": 20480}, cut=None, kind="reset", cut_us=0)),
+        ("stop_line_on_a_quiet_link", dict())],
+    # model: a `drive` that the max speed in force may refuse does not end the run before it: its
+    # deadman is not certain (the run went on, rightly, past the drive's would-be deadman)
+    "refusable_drive_after_a_run": [
+        ("config_commit_values", dict(new={"drive.drive_timeout_ms": 20}, cut=None, kind="reset", cut_us=0)),
+        ("set_while_driving", dict(crab=False, key="drive.max_speed_mm_s")),
+        ("lines", dict(items=[L["?"]] * 6 + [L["run"], _d("telemetry 20"), ("ok", b"version"), _d("drive inf 30")],
+                       tail=b"drive in", delay=0.0005)),
         ("stop_line_on_a_quiet_link", dict())],
     # stop_line_anywhere: `stop` behind 2 `?` with telemetry every tick acts after ~11 ms
     "stop_behind_two_status": [("drive_then_stop_behind_a_paste", dict(n=2, what=b"?", telemetry=20, delay=0.02))],
