@@ -736,6 +736,8 @@ class LinkMachine(RuleBasedStateMachine):
         if not recent:
             return
         a_last, text = recent[-1]
+        if a_last in self.m.refusable:
+            return                               # maybe refused: what ran before it may go on
         w = text.split()
         if w[0] == "crab" or (w[0] == "drive" and w[1] in ("inf", "-inf")):
             ramp = round(ROBOT.drive.max_speed_mm_s / ROBOT.drive.accel_mm_s2 * FREQ_HZ) + 2 * TICK
@@ -1160,6 +1162,11 @@ REGRESSIONS = {
         ("lines", dict(items=[L["?"]] * 6 + [L["run"], _d("telemetry 20"), ("ok", b"version"), _d("drive inf 30")],
                        tail=b"drive in", delay=0.0005)),
         ("stop_line_on_a_quiet_link", dict())],
+    # model: likewise its speed bound: the run before a maybe-refused `drive inf 30` goes on faster
+    "refusable_drive_speed_after_a_run": [
+        ("set_while_driving", dict(crab=False, key="drive.max_speed_mm_s")),
+        ("few_lines", dict(items=[L["run"], _d("drive inf 30")], tail=b"", delay=0.0005)),
+        ("set_while_driving", dict(crab=False, key="drive.max_speed_mm_s"))],
     # stop_line_anywhere: `stop` behind 2 `?` with telemetry every tick acts after ~11 ms
     "stop_behind_two_status": [("drive_then_stop_behind_a_paste", dict(n=2, what=b"?", telemetry=20, delay=0.02))],
     # live_settings: a deadman lowered to 20 ms leaves a running drive on for its old 1 s
