@@ -9,7 +9,8 @@ model of the link's contract (docs/protocol.md):
 - deadman: a live drive's motors off once its timeout has passed since its last line;
 - settle: motors never on while a servo still swings to a new target after a switch between
   drive and crab, a large crab-angle change or a reset (a servo model at the robot's slew rate
-  and dead time, fed the pulse widths the firmware really sends);
+  and dead time, fed the pulse widths the firmware really sends), checked in every steering state
+  the firmware can be in (a line's steering lands only at a tick after it ran);
 - wheels: no wheel above the limits in force (max_wheel_speed_mm_s, the live max speed, the
   command's speed);
 - replies: every line answered exactly once, in order, with the reply its command gets, unless a
@@ -32,8 +33,9 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, pr
 from conftest import REPO
 from omnigen.model import drive_model
 from omnigen.run import harness, sim
+from omnigen.twin import kin
 from omnigen.link import session as link, protocol
-from omnigen.plan import paths, schedule
+from omnigen.plan import paths, schedule, tables
 from omnigen.twin import settings as S
 from omnigen.model.robot import load
 
@@ -74,6 +76,7 @@ SERVO_TOL_US = 22.0                  # ~2 deg: a servo closer than this to its t
 SETTLE_GRACE = 2 * TICK              # a new target shows in the pulses within a frame or two
 REPLY_BYTES = 400                    # the longest reply (a status line and `ok`) and a telemetry line
 SPEED_TOL = 2 * ROBOT.motor.full_duty_speed_mm_s / 256 + 1.0   # two PWM steps, and rounding
+RUN_S = 10                           # longer than a run of the schedules here, its settle included
 SLEW_US_PER_CYCLE = ROBOT.servo.slew_deg_per_s * ROBOT.servo.us_per_deg / FREQ_HZ
 DEAD_CYCLES = round(ROBOT.servo.dead_time_ms * MS)
 
@@ -196,6 +199,24 @@ class Servo:
 
 
 # ---- the machine ----------------------------------------------------------------------------------
+_TABLE = []
+_WIDTHS: dict = {}
+
+
+def widths_of(steer) -> tuple[int, ...]:
+    """The pulse widths (cycles, per channel) a steering gives with the robot file's calibration:
+    the kinematics' twin (omnigen.twin.kin), so the pulses can tell which line reached the servos."""
+    if steer not in _WIDTHS:
+        if not _TABLE:
+            _TABLE.append(tables.tables_for(ROBOT))
+        if steer[0] == "crab":
+            ocr, _ = kin.kin_crab(_TABLE[0], [steer[1]])
+        else:
+            ocr, _ = kin.kin_lookup(_TABLE[0], [0 if steer[1] in ("inf", "-inf") else round(2**32 / int(steer[1]))])
+        _WIDTHS[steer] = tuple(round((int(o) + 1) * tables.TICK_US * MS / 1000) for o in ocr[:, 0])
+    return _WIDTHS[steer]
+
+
 def steering_of(text: str):
     w = text.split()
     if w[0] == "drive":
@@ -216,12 +237,20 @@ class Model:
     possible: dict = field(default_factory=lambda: {k: {v} for k, v in DEFAULTS.items()})
     scrc: int | None = None                                    # the schedule in force (its CRC)
     scrc_possible: set = field(default_factory=set)
-    steer: tuple | None = None                                 # the last motion's steering
-    obligations: list[int] = field(default_factory=list)       # cycles a settle was owed from
+    # What the firmware's steering in force can be, and the settle owed in each case: steering at
+    # the servos (None = unknown) -> None or (owed from, ends no earlier than a settle owed from):
+    # the span of the settles owed. A motion line's steering reaches the servos at the first tick
+    # after it runs, unless a stop, another motion line or a reset comes first; until that is
+    # decided the line is in flight (`flight`), and a check fails only where every possible state
+    # owes a settle.
+    worlds: dict = field(default_factory=lambda: {None: None})
+    flight: tuple | None = None        # (its arrival, latest run, its steering, may be refused)
     live_max: list[tuple[int, int]] = field(default_factory=list)     # (arrival, max speed)
     deadman: list[tuple[int, int]] = field(default_factory=list)      # (arrival, timeout ms)
     exec_by: dict = field(default_factory=dict)                # a motion line's arrival -> executed by
+    refusable: set = field(default_factory=set)                # arrivals of motion lines maybe refused
     stopped_since_motion: bool = False
+    staged: dict = field(default_factory=dict)                 # `stage`d, not yet committed (key -> value)
 
 
 # ---- the rules' lines ----------------------------------------------------------------------------
@@ -397,7 +426,10 @@ class LinkMachine(RuleBasedStateMachine):
         if w[0] == "set":
             key = next(k for k, n in KEYS.items() if n == int(w[1]))
             lo, hi = fw_range(key)
-            return Expect(text, None, ok if lo <= int(w[2]) <= hi else frozenset({"error:25"}))
+            terms = ok if lo <= int(w[2]) <= hi else frozenset({"error:25"})
+            if key == "drive.max_speed_mm_s" and self._run_may_last():
+                terms |= {"error:33"}            # refused while a run lasts (docs/protocol.md)
+            return Expect(text, None, terms)
         if w[0] == "run":
             return Expect(text, None, frozenset({"ok", "error:32", "error:34"}))
         if w[0] == "pause":
@@ -407,6 +439,12 @@ class LinkMachine(RuleBasedStateMachine):
         if w[0] in ("load", "data"):           # any upload reply: the upload's checks decide
             return Expect(text, None, frozenset({"ok"} | {f"error:{n}" for n in (17, 32, 33, *range(40, 47))}))
         raise AssertionError(text)
+
+    def _run_may_last(self) -> bool:
+        """A `run` or `resume` sent in the last RUN_S may still be running (the schedules here
+        are short straight lines)."""
+        return any(text.split()[0] in ("run", "resume") and a > self.c.cycle - RUN_S * FREQ_HZ
+                   for a, text in self.m.motion)
 
     def _note_stop_line(self, text: str, last_byte: int) -> None:
         if text == "stop":
@@ -461,23 +499,16 @@ class LinkMachine(RuleBasedStateMachine):
             m.exec_by[at] = at + backlog
             if w[0] in ("drive", "crab"):
                 m.deadman.append((at, max(m.settings["drive.drive_timeout_ms"])))
-            steer = steering_of(text) if w[0] != "resume" else m.steer
-            if steer != m.steer and m.steer is not None and w[0] != "resume":
-                # a switch of steering kind, or (with the settle rule) a new crab angle
-                if CONTRACT["settle_any_sequence"]:
-                    if steer[0] != m.steer[0] or steer[0] == "crab":
-                        m.obligations.append(at + backlog)   # once it has run
-                elif steer[0] != m.steer[0] and not m.stopped_since_motion:
-                    # today a stop between the two lines can leave the firmware's kind unchanged
-                    m.obligations.append(at + backlog)
-            if not CONTRACT["settle_any_sequence"] and w[0] in ("drive", "crab") and (
-                    m.steer is None or steer[0] == m.steer[0]):
-                m.obligations = []                     # today: a live line of the
-                # firmware's current kind ends a settle when it starts a drive (not in one)
-            # today's firmware takes the steering kind from the last tick it drove: a run stopped
-            # before its first tick leaves the kind of the drive before it
-            if w[0] != "resume" and (w[0] != "run" or CONTRACT["settle_any_sequence"]):
-                m.steer = steer
+            # `resume` goes on with the run: the schedules here are straight lines
+            steer = steering_of(text) if w[0] != "resume" else ("arc", "inf")
+            refusable = e.terms != frozenset({"ok"})
+            if refusable:
+                m.refusable.add(at)
+            if CONTRACT["settle_any_sequence"]:
+                self._land(at)                   # this line comes before the one in flight ticked?
+                m.flight = (at, at + backlog, steer, refusable)
+            else:
+                self._legacy_motion(w[0], steer)
             m.stopped_since_motion = False
             return
         if w[0] == "set":
@@ -485,20 +516,106 @@ class LinkMachine(RuleBasedStateMachine):
             lo, hi = fw_range(key)
             v = int(w[2])
             if lo <= v <= hi:
-                m.settings[key] = m.settings[key] | {v}
-                m.possible[key].add(v)
-                if key == "drive.max_speed_mm_s":
-                    m.live_max.append((at, v))
-                if key == "drive.drive_timeout_ms":
-                    m.deadman.append((at, -v))          # a shorter one cuts the time left (V2)
+                self._set_effects(key, v, at, {v})
+
+    def _set_effects(self, key: str, v: int, at: int, stored) -> None:
+        """A setting changed in force at cycle `at` (maybe: the values stay possible ones), to be
+        stored as one of `stored`."""
+        m = self.m
+        m.settings[key] = m.settings[key] | {v}
+        m.possible[key] |= stored
+        if key == "drive.max_speed_mm_s":
+            m.live_max.append((at, v))
+        if key == "drive.drive_timeout_ms":
+            m.deadman.append((at, -v))          # a shorter one cuts the time left (V2)
+
+    # -- the steering in force
+    @staticmethod
+    def _switches(was, steer) -> bool:
+        """Does going from steering `was` to `steer` owe a settle (a switch of kind, or a new crab
+        angle: the crab angles drawn here are all beyond the settle threshold)? Unknown: no."""
+        return was is not None and (was[0] != steer[0] or (steer[0] == "crab" and was != steer))
+
+    @staticmethod
+    def _owe(span, o: int):
+        """One more settle owed from o: owed once the latest is (with one span for all of them,
+        a state owes no more than it does), over once the earliest is."""
+        return (o, o) if span is None else (max(span[0], o), min(span[1], o))
+
+    @staticmethod
+    def _merge(worlds: dict, steer, span) -> None:
+        """Add a state; two with one steering become one that owes only what both owe (a check
+        fails only if every state owes, so knowing less never fails a correct firmware)."""
+        if steer not in worlds:
+            worlds[steer] = span
+        elif worlds[steer] is None or span is None:
+            worlds[steer] = None
+        else:
+            worlds[steer] = (max(worlds[steer][0], span[0]), min(worlds[steer][1], span[1]))
+
+    def _apply(self, steer, owed_from: int, worlds: dict | None = None) -> dict:
+        out: dict = dict(worlds or {})
+        for was, span in self.m.worlds.items():
+            self._merge(out, steer, self._owe(span, owed_from) if self._switches(was, steer) else span)
+        return out
+
+    def _land(self, t: int, interrupted: bool = True) -> None:
+        """Decide the line in flight at cycle t: a stop, a motion line or a reset arriving then
+        (`interrupted`), or only time passing. It reached the servos if a tick came after it ran
+        and before t; past its last possible tick it surely did (unless it may have been refused)."""
+        m = self.m
+        if m.flight is None:
+            return
+        at, ran_by, steer, refusable = m.flight
+        surely_ticked = t > ran_by + TICK + STOP_BOUND
+        if not interrupted and not surely_ticked:
+            return
+        m.flight = None
+        m.worlds = self._apply(steer, min(ran_by, t), None if surely_ticked and not refusable else m.worlds)
+
+    def _land_by_pulse(self, t: int, ch: int, width_cycles: int) -> None:
+        """A servo's pulse changed at t to the width the line in flight asks for, and to none a
+        steering already in force can give: that line ran, and a tick staged it, before t."""
+        m = self.m
+        if m.flight is None or t <= m.flight[0]:
+            return
+        steer = m.flight[2]
+        if widths_of(steer)[ch] != width_cycles:
+            return
+        if any(was is not None and widths_of(was)[ch] == width_cycles for was in m.worlds):
+            return                               # as well a steering landed earlier, shown late
+        m.flight = None
+        m.worlds = self._apply(steer, t - STOP_BOUND)   # owed now: its switch stopped the motors
+        STATS["landed_by_pulse"] = STATS.get("landed_by_pulse", 0) + 1
+
+    def _map_obligations(self, f) -> None:
+        """Each state's span of owed settles through f (None stays None)."""
+        out: dict = {}
+        for was, span in self.m.worlds.items():
+            self._merge(out, was, None if span is None else f(span))
+        self.m.worlds = out
+
+    def _legacy_motion(self, cmd: str, steer) -> None:
+        """The settle as the firmware before the settle rule kept it (settle_any_sequence off)."""
+        m = self.m
+        (was, span), = m.worlds.items()
+        at = m.motion[-1][0]
+        if cmd != "resume" and was is not None and was[0] != steer[0] and not m.stopped_since_motion:
+            span = self._owe(span, m.exec_by[at])   # a stop between the two can leave the kind as it was
+        if cmd in ("drive", "crab") and (was is None or steer[0] == was[0]):
+            span = None                          # a live line of the current kind ended a settle
+        if cmd in ("drive", "crab"):             # a run stopped before its first tick: the kind before
+            was = steer
+        m.worlds = {was: span}
 
     def _stop_effects(self, at: int) -> None:
         self.m.stopped_since_motion = True
+        self._land(at)
         if CONTRACT["stop_drops_queued"] and CONTRACT["stop_line_anywhere"]:
             # a line not run when the stop acts never runs: a settle it may owe is owed by then
-            self.m.obligations = [min(o, at + STOP_BOUND) for o in self.m.obligations]
+            self._map_obligations(lambda span: (min(span[0], at + STOP_BOUND), min(span[1], at + STOP_BOUND)))
         if not CONTRACT["settle_any_sequence"]:
-            self.m.obligations = []              # today a stop can end a settle (lines before it)
+            self._map_obligations(lambda span: None)   # today a stop can end a settle (lines before it)
         for e in self.m.pending:
             e.maybe = True                               # a stop drops lines not yet executed
 
@@ -519,7 +636,9 @@ class LinkMachine(RuleBasedStateMachine):
         # the deadman of a live drive
         if last_motion is not None:
             line = next(text for a, text in reversed(m.motion) if a == last_motion)
-            if line.split()[0] in ("drive", "crab"):
+            # (a line that may have been refused leaves whatever ran before it going: no deadman
+            # of its own is then certain)
+            if line.split()[0] in ("drive", "crab") and last_motion not in m.refusable:
                 timeout = next(v for a, v in reversed(m.deadman) if a <= last_motion and v > 0)
                 deadline = m.exec_by[last_motion] + timeout * MS + 2 * TICK + STOP_BOUND
                 if CONTRACT["live_settings"]:
@@ -535,6 +654,8 @@ class LinkMachine(RuleBasedStateMachine):
             t = e["t"]
             ev = e["ev"]
             if ev == "servo":
+                if e["width_cycles"] / 16 != self.servos[e["ch"]].target:
+                    self._land_by_pulse(t, e["ch"], e["width_cycles"])
                 self.servos[e["ch"]].command(t, e["width_cycles"] / 16)
                 if any(self.motors):
                     self._check_settle(t)
@@ -557,6 +678,8 @@ class LinkMachine(RuleBasedStateMachine):
                 self.on_since = None
             elif ev == "motor" and "period_cycles" in e:
                 self._check_wheel(e)
+                if any(self.motors):             # each frame a wheel turns: no servo may swing
+                    self._check_settle(t)
         if any(self.motors) and self.on_since is not None:
             self._check_on_interval(self.on_since, self.c.cycle)
 
@@ -577,24 +700,30 @@ class LinkMachine(RuleBasedStateMachine):
             assert not self._forbidden_from(probe), ("motors on past a stop or the deadman", on, off)
 
     def _check_settle(self, t: int) -> None:
-        owed = [o for o in self.m.obligations if o + STOP_BOUND <= t]
-        if not owed:
-            return
+        self._land(t, interrupted=False)
+        if not all(span is not None and span[0] + STOP_BOUND <= t for span in self.m.worlds.values()):
+            return                               # some state the firmware can be in owes none
         unsettled = [ch for ch, s in enumerate(self.servos) if not s.settled(t)]
         assert not unsettled, ("motors on while servos swing", t, unsettled,
-                               [(s.lo, s.hi, s.target) for s in self.servos])
+                               [(s.lo, s.hi, s.target) for s in self.servos], sorted(self.m.worlds.items(), key=str))
         # settled after the new targets can have shown: the settle is done
-        self.m.obligations = [o for o in self.m.obligations if o + SETTLE_GRACE + DEAD_CYCLES > t]
+        self._map_obligations(lambda span: span if span[1] + SETTLE_GRACE + DEAD_CYCLES > t else None)
 
     def _discharge(self, t: int) -> None:
         """A settle is owed until the servos have reached the targets its switch, crab change or
         reset gave them, motors on or not: once they have, a later change of curvature is one
         more arc-to-arc change (no settle), as it is on any other way to a standstill."""
-        done = [o for o in self.m.obligations if o + SETTLE_GRACE + DEAD_CYCLES <= t]
-        if not done or any(s.commanded_at < o + SETTLE_GRACE for s in self.servos for o in done):
-            return                               # the new targets have not shown in every pulse yet
-        if all(s.settled(t) for s in self.servos):
-            self.m.obligations = [o for o in self.m.obligations if o not in done]
+        self._land(t, interrupted=False)
+        if not all(s.settled(t) for s in self.servos):
+            return
+
+        def discharged(span):
+            if span[1] + SETTLE_GRACE + DEAD_CYCLES > t:
+                return span
+            if any(s.commanded_at < span[1] + SETTLE_GRACE for s in self.servos):
+                return span                      # the new targets have not shown in every pulse yet
+            return None
+        self._map_obligations(discharged)
 
     def _check_wheel(self, e: dict) -> None:
         duty = e["pulse_cycles"] / e["period_cycles"]
@@ -611,6 +740,8 @@ class LinkMachine(RuleBasedStateMachine):
         if not recent:
             return
         a_last, text = recent[-1]
+        if a_last in self.m.refusable:
+            return                               # maybe refused: what ran before it may go on
         w = text.split()
         if w[0] == "crab" or (w[0] == "drive" and w[1] in ("inf", "-inf")):
             ramp = round(ROBOT.drive.max_speed_mm_s / ROBOT.drive.accel_mm_s2 * FREQ_HZ) + 2 * TICK
@@ -644,15 +775,18 @@ class LinkMachine(RuleBasedStateMachine):
         m.stops.append(cycle)
         m.stopped_since_motion = True
         m.partial = False
-        if CONTRACT["settle_any_sequence"]:
-            m.obligations = [min(o, cycle) for o in m.obligations]   # lines not run are lost
-            m.obligations.append(cycle)
-        else:
-            m.obligations = []
         # the firmware stages straight ahead from the first frame after a reset: the reset's
-        # settle (owed above) is the swing from wherever the servos were to that
-        m.steer = None if not CONTRACT["settle_any_sequence"] else ("arc", "inf")
+        # settle is the swing from wherever the servos were to that
+        if CONTRACT["settle_any_sequence"]:
+            self._land(cycle)
+            worlds: dict = {}
+            for span in m.worlds.values():       # settles of lines not run are lost
+                self._merge(worlds, ("arc", "inf"), (cycle, cycle if span is None else min(span[1], cycle)))
+            m.worlds = worlds
+        else:
+            m.worlds = {None: None}
         m.settings = {k: set(v) for k, v in m.possible.items()}
+        m.staged = {}                             # staged values are lost at a reset
         m.scrc_possible = set(m.scrc_possible)
         self.run(BOOT_S)
         # the lines sent before the reset: whatever happened to them, resynchronise
@@ -824,6 +958,92 @@ class LinkMachine(RuleBasedStateMachine):
         self.m.scrc = new_crc
         self.m.scrc_possible = {new_crc}
 
+    def _settings_at_rest(self) -> dict:
+        """Quiesce until the settings are stored (stg not wr); the values in force, by key."""
+        for _ in range(40):
+            self.quiesce()
+            if self.status()["stg"] != "wr":
+                break
+            self.run(0.05)
+        self.quiesce()
+        return {k: next(iter(self.m.settings[k])) for k in KEYS}
+
+    @rule(data=st.data(), cut=st.sampled_from([None, None, "between", "commit"]),
+          kind=st.sampled_from(["reset", "power"]),
+          cut_us=st.builds(lambda a, b: a + b, st.sampled_from(range(0, 450_000, 15_000)), st.integers(0, 14_999)))
+    @counted
+    def config_commit(self, data, cut, kind, cut_us):
+        """`omnigen config KEY=V ...` as the host sends it: `stage` lines, each after its reply,
+        then `commit`, maybe cut by a reset or power loss between the stages or at a random cycle
+        of the commit: its EEPROM write (one copy of every setting) takes ~300 ms, so a cut up to
+        450 ms after it (drawn evenly over that span) lands before, inside or after the write. After a cut, the keys are all
+        old or all new."""
+        keys = data.draw(st.lists(st.sampled_from(sorted(KEYS)), min_size=1, max_size=len(KEYS), unique=True))
+        old = self._settings_at_rest()
+        new = {}
+        for key in keys:
+            lo, hi = fw_range(key)
+            new[key] = data.draw(st.sampled_from(sorted({lo, hi, (lo + hi) // 2, DEFAULTS[key]} - {old[key]})))
+        cut_between = data.draw(st.integers(0, len(keys) - 1)) if cut == "between" else None
+        self.config_commit_values(new, cut, kind, cut_us, cut_between)
+
+    def config_commit_values(self, new: dict, cut, kind: str, cut_us: int, cut_between: int | None = None):
+        keys = list(new)
+        old = self._settings_at_rest()
+        stored_old = {k: set(self.m.possible[k]) for k in KEYS}
+        m = self.m
+        for i, key in enumerate(keys):
+            if i == cut_between:
+                return self._cut_now(kind, cut_us)       # the staged values die with the reset
+            r = self.ask(f"stage {KEYS[key]} {new[key]}")
+            if r[-1] == "error:33":                 # the max speed while a run lasts
+                assert key == "drive.max_speed_mm_s", (key, r)
+                del new[key]
+                continue
+            assert r == ["ok"], (key, new[key], r)
+            m.staged[key] = new[key]
+        staged = dict(m.staged)
+        after = {**old, **staged}
+        if cut == "commit":
+            arrivals = self.send(b"commit\n")
+            for key, v in staged.items():        # it may run before the cut: new in force, maybe
+                self._set_effects(key, v, arrivals[-1], {v})
+            self.m.pending.append(Expect("commit", None, frozenset({"ok", "error:33"}), maybe=True))
+            self._cut_now(kind, cut_us)
+            got = self._settings_at_rest()
+            assert all(got[k] == old[k] for k in KEYS) or got == after, (
+                "a commit cut short: neither all old nor all new", kind, cut_us, old, after, got)
+            if got == after:
+                STATS["commit_cut_new"] = STATS.get("commit_cut_new", 0) + 1
+            else:
+                STATS["commit_cut_old"] = STATS.get("commit_cut_old", 0) + 1
+            return
+        # in force from when it runs, which the pulses of the frame around it may or may not show
+        # yet: old and new are possible until the next quiesce reads them back
+        arrival = max(self.c.cycle, self.wire_free) + len(b"commit\n") * BYTE_CYCLES
+        for key, v in staged.items():
+            self._set_effects(key, v, arrival, {v})
+        r = self.ask("commit")
+        if r == ["error:33"]:                        # nothing changes; the staged values stay
+            assert "drive.max_speed_mm_s" in staged, (staged, r)
+            return
+        assert r == ["ok"], r
+        m.staged = {}
+        for key in KEYS:
+            m.possible[key] = stored_old[key] | ({staged[key]} if key in staged else set())
+
+    def _cut_now(self, kind: str, delay_us: int) -> None:
+        self.c.run_to(self.c.cycle + delay_us * 16)
+        self._collect()
+        while self.c.state()["rx_pending"]:       # as `cut`: the line has arrived whole
+            self.c.run_to(self.c.cycle + BYTE_CYCLES)
+        self._collect()
+        self.wire_free = self.c.cycle
+        getattr(self.c, kind)()
+        cycle = self.c.cycle
+        self._collect()
+        self._after_reset(cycle)
+
     @invariant()
     def persisted(self):
         """The settings in force are ones the model allows (read at every quiesce)."""
@@ -900,6 +1120,57 @@ REGRESSIONS = {
     "switch_settled_then_arc": [("few_lines", dict(items=[_d("crab 0 30")], tail=b"", delay=0.4)),
                                 ("few_lines", dict(items=[_d("drive 500 0")], tail=b"", delay=0.4)),
                                 ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4))],
+    # model: `crab 0 0` answered, then a stop before the next tick: the crab never reached the
+    # servos, so the arc after it is arc to arc (no settle); as one burst, and line by line
+    "crab_answered_stop_before_its_tick": [
+        ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4)),
+        ("few_lines", dict(items=[_d("crab 0 0")], tail=b"", delay=0.002)),
+        ("few_lines", dict(items=[L["stop"]], tail=b"", delay=0.002)),
+        ("few_lines", dict(items=[_d("drive 500 30")], tail=b"", delay=0.4))],
+    "crab_stop_arc_in_one_burst": [
+        ("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4)),
+        ("few_lines", dict(items=[_d("crab 0 0"), L["stop"], _d("drive 500 30")], tail=b"", delay=0.4))],
+    # a switch on its own, the motors on after it: the pulses show when it reached the servos
+    # (a firmware that let the motors run through the swing fails here)
+    "arc_to_crab_on_a_quiet_link": [("few_lines", dict(items=[_d("drive inf 100")], tail=b"", delay=0.4)),
+                                    ("few_lines", dict(items=[_d("crab 2400 100")], tail=b"", delay=0.4)),
+                                    ("few_lines", dict(items=[_d("drive -1000 100")], tail=b"", delay=0.4))],
+    # one `omnigen config` of every key, cut between its stages, right after its commit arrived,
+    # and inside the commit's EEPROM write: all old or all new each time
+    "commit_cut_between_stages": [("config_commit_values", dict(
+        new={"motor.left_gain": 13000, "drive.max_speed_mm_s": 60, "drive.drive_timeout_ms": 20},
+        cut="between", kind="reset", cut_us=500, cut_between=2))],
+    "commit_cut_at_once": [("config_commit_values", dict(
+        new={"motor.right_gain": 19000, "drive.drive_timeout_ms": 300}, cut="commit", kind="power", cut_us=0))],
+    "commit_cut_in_its_write": [
+        ("config_commit_values", dict(new={"motor.left_gain": 13000, "motor.right_gain": 19000,
+                                           "drive.max_speed_mm_s": 60}, cut="commit", kind="reset",
+                                      cut_us=120_000)),
+        ("config_commit_values", dict(new={"motor.left_gain": 16384, "drive.drive_timeout_ms": 1000},
+                                      cut="commit", kind="power", cut_us=420_000)),
+        ("config_commit_values", dict(new={"drive.max_speed_mm_s": 90, "drive.drive_timeout_ms": 300},
+                                      cut=None, kind="reset", cut_us=0))],
+    # model: a commit while a drive runs: the frame around it was driven at the old gain, so old
+    # and new are possible until read back (it had taken the new gain as certain at the reply)
+    "commit_while_driving": [
+        ("few_lines", dict(items=[_d("drive inf 30")], tail=b"", delay=0.0005)),
+        ("set_on_a_quiet_link_value", dict(key="drive.drive_timeout_ms", value=19, delay=0.001)),
+        ("config_commit_values", dict(new={"drive.drive_timeout_ms": 20, "drive.max_speed_mm_s": 1,
+                                           "motor.left_gain": 20480}, cut=None, kind="reset", cut_us=0)),
+        ("stop_line_on_a_quiet_link", dict())],
+    # model: a `drive` that the max speed in force may refuse does not end the run before it: its
+    # deadman is not certain (the run went on, rightly, past the drive's would-be deadman)
+    "refusable_drive_after_a_run": [
+        ("config_commit_values", dict(new={"drive.drive_timeout_ms": 20}, cut=None, kind="reset", cut_us=0)),
+        ("set_while_driving", dict(crab=False, key="drive.max_speed_mm_s")),
+        ("lines", dict(items=[L["?"]] * 6 + [L["run"], _d("telemetry 20"), ("ok", b"version"), _d("drive inf 30")],
+                       tail=b"drive in", delay=0.0005)),
+        ("stop_line_on_a_quiet_link", dict())],
+    # model: likewise its speed bound: the run before a maybe-refused `drive inf 30` goes on faster
+    "refusable_drive_speed_after_a_run": [
+        ("set_while_driving", dict(crab=False, key="drive.max_speed_mm_s")),
+        ("few_lines", dict(items=[L["run"], _d("drive inf 30")], tail=b"", delay=0.0005)),
+        ("set_while_driving", dict(crab=False, key="drive.max_speed_mm_s"))],
     # stop_line_anywhere: `stop` behind 2 `?` with telemetry every tick acts after ~11 ms
     "stop_behind_two_status": [("drive_then_stop_behind_a_paste", dict(n=2, what=b"?", telemetry=20, delay=0.02))],
     # live_settings: a deadman lowered to 20 ms leaves a running drive on for its old 1 s
