@@ -192,6 +192,57 @@ FOUND = [
     # the braking distance: a tick-by-tick loop of 10^13 ticks (drive.accel_mm_s2 = 1e-9), before
     # the run's duration was checked
     MY300.replace("[drive]\n", "[drive]\naccel_mm_s2 = 1e-09\n"),
+    # the curvature simplification: a dense 214,549 x 18,152 basis (29 GiB) for a 214 m rose on a
+    # robot whose pivot sits at the centre; the profile is now kept unsimplified beyond a size
+    (
+        'name = "7WA"\n'
+        '[geometry]\n'
+        'pivot_distance_mm = 1.643168272768651e-25\n'
+        'pivot_angle_deg = 28.15822147576569\n'
+        'link_mm = 0.3049426536156351\n'
+        'link_wheel_angle_deg = 61.79943069171897\n'
+        'wheel_radius_mm = 32.43748931867705\n'
+        '[servo]\n'
+        'max_deg = 1.0\n'
+        'center_pulse_us = 500.0005\n'
+        'pulse_min_us = 227.32497390617226\n'
+        'pulse_max_us = 10100.547089258609\n'
+        'us_per_deg = 16.988268498778595\n'
+        'dead_time_ms = 0\n'
+        'deadband_us = 0.0\n'
+        'trim_range_us = 45.721141811249005\n'
+        '[modules.FL]\n'
+        'trim_us = -45.721096090107196\n'
+        'motor_reversed = false\n'
+        '[modules.FR]\n'
+        'trim_us = -45.721141811249005\n'
+        'reversed = false\n'
+        '[modules.RL]\n'
+        'trim_us = 16.656742897236896\n'
+        'reversed = true\n'
+        'motor_reversed = true\n'
+        '[modules.RR]\n'
+        'trim_us = 16.490978936627705\n'
+        'motor_reversed = false\n'
+        '[motor]\n'
+        'left_gain = 0.9369609632828512\n'
+        '[drive]\n'
+        'max_speed_mm_s = 64694.85278927879\n'
+        'accel_mm_s2 = 1808.0424144560632\n'
+        'drive_timeout_ms = 174\n'
+        'radius_straight_mm = 1.0\n'
+        '[ir]\n'
+        'active_low = false\n'
+        'on_clear = "abort"\n'
+        '[mcu]\n'
+        'baud = 500000\n'
+        '[battery]\n'
+        'pin = "PF3"\n'
+        'divider = 5.999994\n'
+        'nominal_v = 12.0\n'
+        'cutoff_v = 2.9710124918323144\n'
+        'compensate = false\n'
+    ),
 ]
 
 
@@ -206,6 +257,8 @@ FOUND = [
 @example(robot_text=FOUND[4], path=SPIRAL, speed=None, tolerance=None)
 @example(robot_text=FOUND[5], path=SPIRAL, speed=None, tolerance=None)
 @example(robot_text=FOUND[6], path=(["--line-mm", "500"], None), speed=None, tolerance=None)
+@example(robot_text=FOUND[7], path=(["--r", "13140.406689286556*cos(2*theta)", "--theta-range", "0:pi"], None),
+         speed=55.09718526458322, tolerance=1.064366608160461)
 def test_schedule_fixed_seed(driver, robot_text, path, speed, tolerance):
     _property(driver, robot_text, path, speed, tolerance)
 

@@ -38,6 +38,10 @@ SIMPLIFY_MM = 0.25
 SIMPLIFY_WINDOW_MM = 20.0
 SIMPLIFY_ROUNDS = 12
 LP_STRIDE = 4
+# The linearised fit holds dense (nodes x knots) matrices, several at once: beyond this many
+# cells (128 MiB each) the profile is kept as it is rather than simplified, so a long path on a
+# tight robot costs memory in proportion to its length, not its square.
+SIMPLIFY_MAX_CELLS = 16_000_000
 # The follower changes curvature at up to this share of the rate limit (Limits.rate_per_mm2:
 # the servos' slew, and the modules' swing per frame), so the pieces have room to follow it.
 FOLLOW_RATE_SHARE = 0.9
@@ -530,6 +534,8 @@ def simplify(path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray) -> np
         return turn + along + n_dot_n * slide[:, None] * cols - n_dot_u * swing[:, None] * cw(cols)
 
     for _ in range(SIMPLIFY_ROUNDS):
+        if len(s) * (len(knots) + 1) > SIMPLIFY_MAX_CELLS:
+            return kappa
         basis = _hat_basis(s, knots)
         lin = across(np.column_stack([basis, kappa]))
         g, base = lin[:, :-1], lin[:, -1]
