@@ -904,16 +904,7 @@ class LinkMachine(RuleBasedStateMachine):
     @counted
     def cut(self, kind, delay_us):
         """A reset or a power cut at a random cycle of whatever is going on."""
-        self.c.run_to(self.c.cycle + delay_us * 16)
-        self._collect()
-        while self.c.state()["rx_pending"]:       # bytes on the wire when it happens are lost
-            self.c.run_to(self.c.cycle + BYTE_CYCLES)
-        self._collect()
-        self.wire_free = self.c.cycle
-        getattr(self.c, kind)()
-        cycle = self.c.cycle
-        self._collect()
-        self._after_reset(cycle)
+        self._cut_now(kind, delay_us)
 
     @rule(cut_after=st.one_of(st.none(), st.integers(0, 12)), cut_us=st.integers(0, 300_000))
     @counted
@@ -1033,9 +1024,11 @@ class LinkMachine(RuleBasedStateMachine):
             m.possible[key] = stored_old[key] | ({staged[key]} if key in staged else set())
 
     def _cut_now(self, kind: str, delay_us: int) -> None:
+        """A reset or power cut (`kind`) delay_us from now, once the bytes already on the wire
+        have arrived."""
         self.c.run_to(self.c.cycle + delay_us * 16)
         self._collect()
-        while self.c.state()["rx_pending"]:       # as `cut`: the line has arrived whole
+        while self.c.state()["rx_pending"]:
             self.c.run_to(self.c.cycle + BYTE_CYCLES)
         self._collect()
         self.wire_free = self.c.cycle

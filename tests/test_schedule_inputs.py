@@ -192,6 +192,8 @@ FOUND = [
     # the braking distance: a tick-by-tick loop of 10^13 ticks (drive.accel_mm_s2 = 1e-9), before
     # the run's duration was checked
     MY300.replace("[drive]\n", "[drive]\naccel_mm_s2 = 1e-09\n"),
+    # the braking distance again: the smallest accel_mm_s2 (5e-324) underflows its step per tick to 0
+    MY300.replace("[drive]\n", "[drive]\naccel_mm_s2 = 5e-324\n"),
     # the curvature simplification: a dense 214,549 x 18,152 basis (29 GiB) for a 214 m rose on a
     # robot whose pivot sits at the centre; the profile is now kept unsimplified beyond a size
     (
@@ -257,7 +259,9 @@ FOUND = [
 @example(robot_text=FOUND[4], path=SPIRAL, speed=None, tolerance=None)
 @example(robot_text=FOUND[5], path=SPIRAL, speed=None, tolerance=None)
 @example(robot_text=FOUND[6], path=(["--line-mm", "500"], None), speed=None, tolerance=None)
-@example(robot_text=FOUND[7], path=(["--r", "13140.406689286556*cos(2*theta)", "--theta-range", "0:pi"], None),
+@example(robot_text=FOUND[7], path=(["--spiral", "--spacing-mm", "0.1", "--turns", "0.3", "--reverse"], None),
+         speed=None, tolerance=None)
+@example(robot_text=FOUND[8], path=(["--r", "13140.406689286556*cos(2*theta)", "--theta-range", "0:pi"], None),
          speed=55.09718526458322, tolerance=1.064366608160461)
 def test_schedule_fixed_seed(driver, robot_text, path, speed, tolerance):
     _property(driver, robot_text, path, speed, tolerance)
