@@ -918,14 +918,7 @@ class LinkMachine(RuleBasedStateMachine):
         self.m.scrc_possible.add(new_crc)
         for i, text in enumerate(lines):
             if cut_after is not None and i == cut_after:
-                self.c.run_to(self.c.cycle + cut_us * 16)
-                self._collect()
-                self.wire_free = self.c.cycle
-                self.c.power()
-                cycle = self.c.cycle
-                self._collect()
-                self._after_reset(cycle)
-                return
+                return self._cut_now("power", cut_us)      # every line so far answered: none in flight
             r = self.ask(text, max_s=2.0)
             if r[-1] != "ok":
                 assert r[-1] in ("error:33", "error:46", "error:32"), (text, r)
@@ -936,14 +929,7 @@ class LinkMachine(RuleBasedStateMachine):
             if stat["up"] in ("done", "fail"):
                 break
             if cut_after is not None and cut_after >= len(lines):
-                self.c.run_to(self.c.cycle + cut_us * 16)
-                self._collect()
-                self.wire_free = self.c.cycle
-                self.c.power()
-                cycle = self.c.cycle
-                self._collect()
-                self._after_reset(cycle)
-                return
+                return self._cut_now("power", cut_us)
             self.run(0.05)
         assert stat["up"] == "done" and stat["scrc"] == new_crc, stat
         self.m.scrc = new_crc
