@@ -167,9 +167,9 @@ def braking_mm(from_mm_s: float, to_mm_s: float, accel_mm_s2: float) -> float:
     speed takes effect at the first tick inside its segment."""
     dv = accel_mm_s2 / TICK_HZ
     v, d = from_mm_s, from_mm_s / TICK_HZ
-    if from_mm_s > to_mm_s and dv == 0.0:
-        return math.inf         # an accel_mm_s2 so small its step per tick underflows: never
-    ticks = (from_mm_s - to_mm_s) / dv if from_mm_s > to_mm_s else 0.0
+    if dv == 0.0:               # an accel_mm_s2 so small its step per tick underflows: it never slows
+        return math.inf if from_mm_s > to_mm_s else d
+    ticks = (from_mm_s - to_mm_s) / dv
     if ticks > BRAKING_LOOP_TICKS:
         # the same sum in closed form (a tiny drive.accel_mm_s2 makes the loop run for ages):
         # k-1 ticks at from - i dv, i = 1..k-1, then one at to_mm_s
