@@ -73,6 +73,8 @@ def test_room_planning_shows_a_bar_in_a_terminal_and_none_with_json(tmp_path):
 
 
 def test_the_simulator_shows_its_simulated_seconds(tmp_path):
-    with Terminal("sim", "--line-mm", "12000") as term:
+    # long enough to be on screen for seconds on a quiet machine: simavr runs this firmware's
+    # idle loop at ~75x real time, so a 12 m line (100 s simulated) was over before a poll saw it
+    with Terminal("sim", "--line-mm", "36000") as term:
         assert _seen_while_running(term, "simavr", 120)
         assert term.exit_status(120) == 0
