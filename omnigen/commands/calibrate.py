@@ -1,10 +1,11 @@
-"""`omnigen calibrate servos|motors`: guided calibration over the serial link (docs/bringup.md).
+"""`omnigen calibrate servos|motors|gyro`: guided calibration over the serial link (docs/bringup.md).
 
     omnigen calibrate servos --port P [--robot FILE]              a terminal UI: jog each trim, save
     omnigen calibrate servos --port P --set FL=+3.5 [--set ...]   the same, for scripts
     omnigen calibrate motors --port P --free-mm F [run options]   three runs, measured with a tape
     omnigen calibrate motors --port P --run straight|left|right --free-mm F    one run, for scripts
     omnigen calibrate motors --port P --measured-mm S,L,R [--commanded-mm S,L,R]   gains from measures
+    omnigen calibrate gyro --port P [--bias-only] [--angle-deg A] [--yes]   bias at rest; scale from a turn by hand
 
 The servos hold straight ahead (`drive inf 0`, then idle) while a trim moves its pulse at once.
 The motor runs refuse to start unless each fits the free distance stated (`--free-mm`); any
@@ -32,13 +33,20 @@ TRIM_BIG_STEP_US = 5.0
 POLL_S = 0.5                 # the servo UI's status refresh
 SETTLE_S = 0.6               # the servos swing to a run's steering before it moves
 RUNS = ("straight", "left", "right")
+GYRO_STILL_S = 2.0           # the rate watched at rest: ~100 reads at the 50 Hz tick
+GYRO_STILL_SD_DEG_S = 0.5    # an MPU-6050 at rest spreads ~0.03 °/s (sd); a hand on the robot far more
+GYRO_TURN_DEG = 360.0        # a full turn back to a floor mark: the easiest angle to make exact
+GYRO_ANGLE_MIN_DEG = 90.0    # a hand's 1° on a quarter turn is 1.1 %: any less says little of the scale
+GYRO_ANGLE_MAX_DEG = 1080.0  # three turns; the heading's 32 bits hold ±1,280° at the 250 °/s range
+GYRO_REST_DEG_S = 2.0        # after the turn: slower than this is at rest (a hand lets go at ~0)
+GYRO_POLL_S = 0.02
 STATUS_LINE_CHARS = 160      # a status line's length, about: its time on the wire
 
 
 def register(sub) -> None:
     p = sub.add_parser("calibrate", help="guided calibration: servo trims (a terminal UI) and motor gains "
                                          "(runs measured with a tape)")
-    what = p.add_subparsers(dest="what", metavar="servos|motors", parser_class=type(p))
+    what = p.add_subparsers(dest="what", metavar="servos|motors|gyro", parser_class=type(p))
     what.required = True
 
     s = what.add_parser("servos", help="jog each module's trim while every wheel holds straight ahead")
@@ -82,7 +90,20 @@ def register(sub) -> None:
     m.add_argument("--yes", action="store_true", help="set the gains without asking (default: ask)")
     m.add_argument("--json", action="store_true", help="print the result as JSON (with --run or --measured-mm)")
     m.set_defaults(func=cmd_motors)
-    for leaf in (s, m):     # `omnigen calibrate servos ... --debug` as for every other command
+
+    g = what.add_parser("gyro", help="the gyro (with [imu]): its bias at rest, and its scale from a turn by hand "
+                                     "by a measured angle (sets imu.gyro_scale_ppm)")
+    add_port_args(g)
+    g.add_argument("--still-s", type=finite_float, default=GYRO_STILL_S, metavar="S",
+                   help=f"how long the robot is watched at rest for the rate's spread (default {GYRO_STILL_S:g} s)")
+    g.add_argument("--bias-only", action="store_true", help="report the bias at rest and quit (no turn, nothing set)")
+    g.add_argument("--angle-deg", type=finite_float, default=None, metavar="A",
+                   help="the angle the robot is turned by hand, counter-clockwise seen from above positive "
+                        f"(default: asked after the turn, {GYRO_TURN_DEG:g} offered); "
+                        f"{GYRO_ANGLE_MIN_DEG:g}..{GYRO_ANGLE_MAX_DEG:g} degrees either way")
+    g.add_argument("--yes", action="store_true", help="set imu.gyro_scale_ppm without asking (default: ask)")
+    g.set_defaults(func=cmd_gyro)
+    for leaf in (s, m, g):     # `omnigen calibrate servos ... --debug` as for every other command
         leaf.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                           help="show a traceback on errors (default: off)")
 
@@ -758,3 +779,181 @@ def _set_gains(setup, sol, gains, commanded, measured, args, ask: bool) -> int:
     print("\n".join(change_lines(apply(rb, changes))))
     print("stored in the robot's EEPROM (stg=ee); save them into the robot file with omnigen config --save-robot FILE")
     return 0
+
+
+# ---- gyro ----------------------------------------------------------------------------------------------
+def _gyro_working(rb):
+    """The gyro's state once it works (its bring-up retried once a second meanwhile); an error
+    naming why if it does not."""
+    from ..link import bringup
+    g = bringup.gyro(rb)
+    end = time.monotonic() + 3 * bringup.GYRO_RETRY_S
+    while not g.ready and time.monotonic() < end:
+        time.sleep(0.1)
+        g = bringup.gyro(rb)
+    if not g.ready:
+        raise UserError(f"calibrate gyro: the gyro failed: {g.fault(rb.robot)}")
+    return g
+
+
+def _bias_known(rb, g):
+    """The gyro's state once the firmware knows its bias: the first 512 good reads after boot,
+    10.24 s at the tick, taken with the robot at rest."""
+    from ..link import bringup
+    if g.bias_ready:
+        return g
+    left_s = max(0, bringup.GYRO_BIAS_READS - g.reads_ok) / 50
+    print(f"the firmware is still taking the bias at rest (for {left_s:.1f} s more): keep the robot still", flush=True)
+    end = time.monotonic() + left_s + 5.0
+    while not g.bias_ready:
+        if time.monotonic() > end or not g.ready:
+            raise UserError("calibrate gyro: the bias did not become known (expected after 512 good reads at boot: "
+                            f"{g.reads_ok} so far, {g.reads_failed} failed; "
+                            + (g.fault(rb.robot) if not g.ready else "the reads stopped") + ")")
+        time.sleep(0.2)
+        g = bringup.gyro(rb)
+    return g
+
+
+def _at_rest(rb, still_s: float):
+    """The yaw rate over `still_s` at rest, one value per good read: (state, rates °/s)."""
+    from ..link import bringup
+    g = bringup.gyro(rb)
+    rates, seen = [], g.reads_ok
+    end = time.monotonic() + still_s
+    while time.monotonic() < end or len(rates) < 2:
+        time.sleep(GYRO_POLL_S)
+        g = bringup.gyro(rb)
+        if not g.ready:
+            raise UserError(f"calibrate gyro: the gyro failed while at rest: {g.fault(rb.robot)}")
+        if g.reads_ok != seen:
+            seen = g.reads_ok
+            rates.append(g.deg_s(g.raw))
+        if time.monotonic() > end + 5.0:
+            raise UserError("calibrate gyro: the gyro's reads stopped (expected one a tick; the firmware reports "
+                            f"{g.reads_ok} good, {g.reads_failed} failed)")
+    return g, rates
+
+
+def bias_report(g, rates) -> tuple[list[str], str | None]:
+    """Lines on the bias and the rate at rest; the reason the robot is not still (or None)."""
+    import statistics
+    mean = statistics.fmean(rates)
+    sd = statistics.pstdev(rates)
+    lines = [f"bias {g.bias_deg_s:+.4f} °/s: the firmware's, from its first 512 reads after boot "
+             f"({g.bias_q8} in LSB/256, {g.lsb_per_deg_s:g} LSB per °/s)",
+             f"at rest now: {mean:+.4f} °/s, spread {sd:.4f} °/s (sd), {min(rates):+.4f} .. {max(rates):+.4f} over "
+             f"{len(rates)} reads"]
+    if sd > GYRO_STILL_SD_DEG_S:
+        return lines, (f"the rate spreads {sd:.2f} °/s (sd) over {len(rates)} reads, more than the "
+                       f"{GYRO_STILL_SD_DEG_S:g} °/s of a gyro at rest: the robot is moving (keep it still, nothing "
+                       "touching it, and run again)")
+    off = mean - g.bias_deg_s
+    if abs(off) > max(3 * sd, 0.05):
+        lines.append(f"the rate at rest is {off:+.3f} °/s off the bias: the robot moved in its first 10 s after "
+                     "power-on, or the gyro has warmed since (a heading drifts that much; reset the robot with it "
+                     "still to take the bias again)")
+    return lines, None
+
+
+def cmd_gyro(args) -> int:
+    if not args.still_s > 0:
+        raise UserError(f"--still-s: not positive (got {args.still_s:g}; expected e.g. {GYRO_STILL_S:g})")
+    if args.angle_deg is not None and not GYRO_ANGLE_MIN_DEG <= abs(args.angle_deg) <= GYRO_ANGLE_MAX_DEG:
+        raise UserError(f"--angle-deg: outside what a turn by hand measures well (got {args.angle_deg:g}; expected "
+                        f"{GYRO_ANGLE_MIN_DEG:g}..{GYRO_ANGLE_MAX_DEG:g} degrees either way, e.g. "
+                        f"{GYRO_TURN_DEG:g})")
+    if args.bias_only and (args.angle_deg is not None or args.yes):
+        raise UserError(f"--bias-only: sets nothing (got {'--angle-deg' if args.angle_deg is not None else '--yes'} "
+                        "with it; expected one or the other)")
+    robot, path = robot_file(args)
+    if robot.imu is None:
+        raise UserError(f"--robot {path}: no [imu] table: the robot has no gyro to calibrate (expected a robot file "
+                        "with [imu], its firmware built and flashed: docs/robot.md)")
+    with connect(args, robot, path) as rb:
+        return run_stopping(rb.link, lambda: _gyro(rb, args), "\ninterrupted: the robot is stopped; nothing set")
+
+
+def _gyro(rb, args) -> int:
+    from ..link import bringup
+    from ..twin import gyro_scale
+    hold_straight(rb.link)           # nothing moves: the robot is turned by hand only
+    print(f"calibrate gyro: {rb.link.version['robot']} on {rb.link.port_name}, keep the robot still")
+    g = _bias_known(rb, _gyro_working(rb))
+    g, rates = _at_rest(rb, args.still_s)
+    lines, moving = bias_report(g, rates)
+    print("\n".join(lines))
+    if moving:
+        raise UserError(f"calibrate gyro: {moving}")
+    if args.bias_only:
+        return 0
+    spec = rb.spec("imu.gyro_scale_ppm")
+    ppm_now = rb.get(spec.setting.key)
+    print(f"\nScale (imu.gyro_scale_ppm {ppm_now} now): put a mark on the floor against the robot (a tape along "
+          "one side), then turn the robot by hand counter-clockwise, seen from above, by an angle you measure "
+          "against it (a full turn back to the mark is the easiest), and let go.")
+    if not _prompt_gyro("  at the mark and still? Enter: start, q: quit ", quit_ok=True):
+        print("quit: nothing changed")
+        return 0
+    start = bringup.gyro(rb)
+    _prompt_gyro("  turn it now; back at rest at the mark: Enter ")
+    time.sleep(3 * GYRO_POLL_S)      # the heading is one read late
+    end = bringup.gyro(rb)
+    if not end.ready or end.reads_failed != start.reads_failed:
+        raise UserError("calibrate gyro: the gyro failed during the turn (reads failed: "
+                        f"{end.reads_failed - start.reads_failed}; {end.fault(rb.robot) or 'it works again now'}): "
+                        "nothing set; run again")
+    if abs(end.rate_deg_s) > GYRO_REST_DEG_S:
+        raise UserError(f"calibrate gyro: the robot was still turning at {end.rate_deg_s:+.1f} °/s at Enter "
+                        "(expected it at rest at the mark): nothing set; run again")
+    read = end.turned_deg(start)
+    print(f"  the gyro read {read:+.2f}°")
+    angle = args.angle_deg if args.angle_deg is not None else _ask_angle()
+    if abs(read) < 0.5 * GYRO_ANGLE_MIN_DEG:
+        raise UserError(f"calibrate gyro: the gyro read only {read:+.1f}° for the {angle:+g}° turn (expected about "
+                        "as much: imu.yaw_axis does not point up through the chassis, or the robot did not turn; "
+                        "omnigen check tells which)")
+    if (read > 0) != (angle > 0):
+        raise UserError(f"calibrate gyro: the gyro read {read:+.1f}° for a {angle:+g}° turn: the other way "
+                        "(expected the same sign: imu.yaw_sign is the other way, or the turn was not "
+                        "counter-clockwise; omnigen check tells which)")
+    new = round(gyro_scale.ppm_for(angle, read, ppm_now))
+    print(f"  the gyro reads {read / angle:.5f} x the turn (with {ppm_now} ppm in force): "
+          f"imu.gyro_scale_ppm {new:+d} (1° in the angle measured is {1e6 / abs(angle):.0f} ppm)")
+    if not spec.lo <= new <= spec.hi:
+        raise UserError(f"imu.gyro_scale_ppm: the turn gives {new:+d} ppm, outside what the firmware accepts "
+                        f"({describe(spec)}: the part's tolerance; check the angle, and imu.full_scale_deg_s "
+                        "against the part)")
+    if not args.yes and _prompt_gyro(f"set imu.gyro_scale_ppm = {new}? [y/N] ").strip().lower() not in ("y", "yes"):
+        print("not set: nothing changed")
+        return 0
+    done = apply(rb, [(spec, new)])
+    print("\n".join(change_lines(done)))
+    if any(old != value for _, old, value in done):
+        print("stored in the robot's EEPROM (stg=ee); save it into the robot file with omnigen config "
+              "--save-robot FILE")
+    return 0
+
+
+def _prompt_gyro(text: str, quit_ok: bool = False):
+    try:
+        answer = input(text)
+    except EOFError:
+        raise UserError("calibrate gyro: the terminal closed before the answer (expected Enter; a script passes "
+                        "--angle-deg and --yes and sends Enter at the mark and after the turn)") from None
+    if quit_ok:
+        return answer.strip().lower() != "q"
+    return answer
+
+
+def _ask_angle() -> float:
+    while True:
+        answer = _prompt_gyro(f"  the angle it turned, degrees, counter-clockwise + [{GYRO_TURN_DEG:g}]: ").strip()
+        try:
+            value = float(answer) if answer else GYRO_TURN_DEG
+        except ValueError:
+            value = math.nan
+        if math.isfinite(value) and GYRO_ANGLE_MIN_DEG <= abs(value) <= GYRO_ANGLE_MAX_DEG:
+            return value
+        print(f"  not an angle of {GYRO_ANGLE_MIN_DEG:g}..{GYRO_ANGLE_MAX_DEG:g} degrees either way (got {answer!r}); "
+              "again")

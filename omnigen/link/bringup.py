@@ -174,3 +174,114 @@ def format_status(st: dict, version: dict | None = None) -> list[str]:
             f"late frames {st['late']}",
             f"since reset {st['t']} ticks ({st['t'] / 50:.1f} s), reset cause {st['rst']}"]
     return out
+
+
+# ---- the sensors, as the version line reports them (docs/sensors.md) ---------------------------------
+IMU_READY, IMU_FAULT, IMU_BAD_ID = 1, 2, 4        # firmware/imu.h's flags
+WHO_AM_I = 0x68
+GYRO_RETRY_S = 1.0               # imu.c: a failed bring-up is retried after 50 ticks
+GYRO_BIAS_READS = 512            # core/gyro.h: the good reads at rest after boot the bias takes
+
+
+@dataclass(frozen=True)
+class Gyro:
+    """The version line's ` imu=` field of a build with [imu], and the robot file's scale."""
+    who: int
+    flags: int
+    raw: int                  # the last good sample of the yaw axis, LSB
+    reads_ok: int             # saturates at 65535
+    reads_failed: int
+    bus_resets: int
+    bias_ready: bool
+    bias_q8: int              # LSB/256
+    heading: int              # LSB·tick/256, scaled by imu.gyro_scale_ppm, as int32
+    lsb_per_deg_s: float
+
+    @property
+    def ready(self) -> bool:
+        return bool(self.flags & IMU_READY)
+
+    def deg_s(self, lsb: float) -> float:
+        return lsb / self.lsb_per_deg_s
+
+    @property
+    def bias_deg_s(self) -> float:
+        return self.bias_q8 / 256 / self.lsb_per_deg_s
+
+    @property
+    def rate_deg_s(self) -> float:
+        """The last sample less the bias: the robot's turn rate about the gyro's axis."""
+        return (self.raw - self.bias_q8 / 256) / self.lsb_per_deg_s
+
+    def heading_deg(self, heading: int | None = None) -> float:
+        from ..target import TICK_HZ
+        return (self.heading if heading is None else heading) / 256 / TICK_HZ / self.lsb_per_deg_s
+
+    def turned_deg(self, since: "Gyro") -> float:
+        """The heading's change from `since` (the 32-bit sum's wrap taken out)."""
+        d = (self.heading - since.heading) & 0xFFFFFFFF
+        return self.heading_deg(d - (1 << 32) if d & 0x80000000 else d)
+
+    def fault(self, robot) -> str | None:
+        """Why the gyro is not working, in words a person acts on; None when it is."""
+        if self.ready:
+            return None
+        sda, scl = _twi_pins(robot)
+        addr = f"imu.address = 0x{robot.imu.address:02x}"
+        if self.bus_resets:
+            return (f"the TWI bus is stuck ({self.bus_resets} bus resets: SDA or SCL held low): check the gyro's "
+                    f"SDA to {sda} and SCL to {scl}, their pull-ups and the gyro's 3.3 V supply (docs/wiring.md)")
+        if self.flags & IMU_BAD_ID:
+            return (f"the device at {addr} answers WHO_AM_I 0x{self.who:02x}, not the MPU-6050's 0x{WHO_AM_I:02x}: "
+                    "another part answers there (set imu.address to the gyro's, or replace the part)")
+        return (f"no gyro answers at {addr} (absent): check its 3.3 V supply, SDA to {sda}, SCL to {scl} and its "
+                "AD0 pin (low: 0x68, high: 0x69)")
+
+
+def _twi_pins(robot) -> tuple[str, str]:
+    """(SDA, SCL) of the robot's part."""
+    pins = {signal: pin for pin, signal in robot.sensor_pins().items()}
+    return pins["imu SDA"], pins["imu SCL"]
+
+
+def version_now(link) -> dict:
+    """A fresh version line's fields (the sensors' state is on it)."""
+    r = link.command("version")
+    from .protocol import parse_fields
+    for line in r.lines:
+        if line.startswith("version "):
+            try:
+                return parse_fields(line, "version")
+            except ValueError as e:
+                raise LinkError(f"{link.where}: `version`: a garbled answer ({e})") from None
+    raise LinkError(f"{link.where}: `version`: no version line in the answer (got {r.lines!r})")
+
+
+def gyro(rb: Robot) -> Gyro:
+    """The gyro's state now (an error if the robot file or the firmware has none)."""
+    if rb.robot.imu is None:
+        raise UserError(f"--robot {rb.file}: no [imu] table: the robot has no gyro (add [imu], regenerate and "
+                        "reflash: omnigen flash)")
+    v = version_now(rb.link)
+    if "imu" not in v:
+        raise LinkError(f"{rb.link.where}: the firmware reports no gyro (no imu= on its version line), which "
+                        f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
+    f = v["imu"].split(",")
+    if len(f) != 9:
+        raise LinkError(f"{rb.link.where}: `version`: imu={v['imu']} has {len(f)} values (expected 9: a firmware "
+                        "of another omnigen; flash this one's)")
+    who, flags = int(f[0], 16), int(f[1], 16)
+    n = [int(x) for x in f[2:]]
+    return Gyro(who, flags, n[0], n[1], n[2], n[3], bool(n[4]), n[5], n[6], rb.robot.imu.lsb_per_deg_s)
+
+
+def encoder_counts(rb: Robot) -> tuple[int, int]:
+    """The (left, right) encoder counts now."""
+    if rb.robot.encoders is None:
+        raise UserError(f"--robot {rb.file}: no [encoders] table: the robot has no wheel encoders")
+    v = version_now(rb.link)
+    if "enc" not in v:
+        raise LinkError(f"{rb.link.where}: the firmware reports no encoders (no enc= on its version line), which "
+                        f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
+    left, right = (int(x) for x in v["enc"].split(","))
+    return left, right
