@@ -1,15 +1,19 @@
 """`omnigen check`: the wiring check of a freshly built robot (docs/bringup.md#check-the-wiring).
 
-    omnigen check --port P [--robot FILE] [--only servos,directions,motors,ir]
+    omnigen check --port P [--robot FILE] [--only servos,directions,motors,ir,gyro,encoders]
 
 Each servo swings a few degrees alone (its trim moved and put back), then all four turn to a
 crab angle; the motors turn forward, then back, slowly; the IR sensors show live. The person
 answers y/n for each; a wrong answer names what to change: a setting (`reversed`,
 `motor_reversed`, `ir.active_low`), which the tool offers to set, or a `[pins]` key or a wire,
 which needs a rebuild (`omnigen flash`). Any exit stops the robot and puts the trims back.
+With `[imu]` and `[encoders]` in the robot file: the gyro works and knows its bias, a turn to
+the left by hand reads positive, and a push forward by hand counts up on both encoders; else the
+robot-file key to change (`imu.yaw_sign`, `imu.yaw_axis`, `encoders.*_reversed`) or the wire.
 """
 from __future__ import annotations
 
+import math
 import os
 import select
 import sys
@@ -24,7 +28,8 @@ from ..link.session import run_stopping, safe_stop
 from ..link.bringup import apply, hold_straight
 from .args import add_port_args, connect, robot_file
 
-STEPS = ("servos", "directions", "motors", "ir")
+STEPS = ("servos", "directions", "motors", "ir", "gyro", "encoders")
+SENSOR_TABLE = {"gyro": "imu", "encoders": "encoders"}   # the steps of a robot file with that table only
 SWEEP_US = 40.0              # a servo's swing either way (~3.6° at 11.1 µs/°), within the trim range
 SWEEP_HOLD_S = 0.35
 SWEEPS = 2
@@ -33,6 +38,8 @@ MOTOR_SPEED_MM_S = 40
 MOTOR_TURN_S = 0.8
 REFRESH_S = 0.2
 IR_POLL_S = 0.15
+GYRO_TURN_SEEN_DEG = 30.0    # of the quarter turn asked: less is an axis that does not point up
+ENCODER_SEEN_COUNTS = 10     # of a 10 cm push (~75 counts on the reference robot): less did not count
 
 
 def register(sub) -> None:
@@ -42,8 +49,9 @@ def register(sub) -> None:
                                    "and the motors are stopped before every question, so nothing moves while "
                                    "it waits for an answer.")
     add_port_args(p)
-    p.add_argument("--only", default=",".join(STEPS), metavar="STEPS",
-                   help=f"the steps to run, comma-separated (default: all of {','.join(STEPS)})")
+    p.add_argument("--only", default=None, metavar="STEPS",
+                   help=f"the steps to run, comma-separated (default: all of {','.join(STEPS)} the robot "
+                        "file has: gyro with [imu], encoders with [encoders])")
     p.set_defaults(func=cmd_check)
 
 
@@ -105,9 +113,10 @@ class Check:
         self.advice.append(text)
         self.say(f"  {text}")
 
-    def rebuild(self, text: str) -> None:
-        """Advice whose fix may be a `[pins]` key: that one needs the firmware built again."""
-        self.note(text + " (a changed [pins] key: regenerate and reflash, omnigen flash)")
+    def rebuild(self, text: str, table: str = "pins") -> None:
+        """Advice whose fix may be a `[pins]` key (or another robot-file key, not a setting): that
+        one needs the firmware built again."""
+        self.note(text + f" (a changed [{table}] key: regenerate and reflash, omnigen flash)")
 
     # -- the robot --
     def drive_for(self, line: str, seconds: float) -> None:
@@ -282,16 +291,94 @@ class Check:
                 termios.tcsetattr(fd, termios.TCSADRAIN, old)
 
 
+    # -- the sensors (robot files with [imu], [encoders]) --
+    def gyro(self) -> None:
+        from ..link import bringup
+        imu = self.robot.imu
+        self.say(f"\nGyro: at imu.address 0x{imu.address:02x}, axis {imu.yaw_axis}, sign {imu.yaw_sign:+d}. "
+                 "Keep the robot still until asked to turn it.")
+        g = bringup.gyro(self.rb)
+        end = time.monotonic() + 3 * bringup.GYRO_RETRY_S      # a failed bring-up is retried once a second
+        while not g.ready and time.monotonic() < end:
+            time.sleep(0.1)
+            g = bringup.gyro(self.rb)
+        if not g.ready:
+            self.note(f"gyro: {g.fault(self.robot)}")
+            return
+        self.say(f"  present: WHO_AM_I 0x{g.who:02x}, {g.reads_ok} good reads, {g.reads_failed} failed")
+        if not g.bias_ready:
+            left_s = max(0, bringup.GYRO_BIAS_READS - g.reads_ok) / 50
+            self.say(f"  the firmware takes the bias at rest for {left_s:.1f} s more: keep the robot still")
+            end = time.monotonic() + left_s + 5.0
+            while not g.bias_ready and g.ready and time.monotonic() < end:
+                time.sleep(0.2)
+                g = bringup.gyro(self.rb)
+            if not g.bias_ready:
+                self.note("gyro: its bias did not become known (the first 512 good reads after boot): "
+                          + (g.fault(self.robot) if not g.ready else "its reads stopped; reset the robot"))
+                return
+        self.say(f"  bias known: {g.bias_deg_s:+.3f} °/s")
+        start = bringup.gyro(self.rb)
+        self.ask("  now turn the robot by hand to the left (counter-clockwise seen from above), about a quarter "
+                 "turn, and let go; done?", "y")
+        time.sleep(0.1)                          # the heading is one read (a tick) late
+        end = bringup.gyro(self.rb)
+        turned = end.turned_deg(start)
+        if not end.ready:
+            self.note(f"gyro: it failed during the turn: {end.fault(self.robot)}")
+        elif turned >= GYRO_TURN_SEEN_DEG:
+            self.say(f"  the gyro read {turned:+.0f}°: its sign and axis are right")
+        elif turned <= -GYRO_TURN_SEEN_DEG:
+            self.rebuild(f"the gyro read the left turn as {turned:+.0f}°: its sign is the other way: set "
+                         f"imu.yaw_sign = {-imu.yaw_sign} in the robot file", "imu")
+        else:
+            others = " or ".join(a for a in ("x", "y", "z") if a != imu.yaw_axis)
+            self.rebuild(f"the gyro read only {turned:+.1f}° for a quarter turn: imu.yaw_axis = \"{imu.yaw_axis}\" "
+                         f"does not point up through the chassis: set imu.yaw_axis to the one that does ({others}: "
+                         "how the board is mounted)", "imu")
+
+    def encoders(self) -> None:
+        from ..link import bringup
+        enc = self.robot.encoders
+        per_mm = enc.counts_per_rev / (2 * math.pi * self.robot.geometry.wheel_radius_mm)
+        hold_straight(self.link)                # the wheels straight ahead, the motors off
+        self.say("\nEncoders: the wheels point straight ahead and the motors are off; the robot on the floor.")
+        self.ask("  ready, the robot at rest?", "y")
+        before = bringup.encoder_counts(self.rb)
+        self.ask("  now push the robot forward by hand about 10 cm; done?", "y")
+        after = bringup.encoder_counts(self.rb)
+        for side, b, a in zip(("left", "right"), before, after):
+            d = a - b
+            e = getattr(enc, side)
+            if d >= ENCODER_SEEN_COUNTS:
+                self.say(f"  {side}: {d:+d} counts ({d / per_mm:.0f} mm): forward counts up")
+            elif d <= -ENCODER_SEEN_COUNTS:
+                self.rebuild(f"the {side} encoder counted {d:+d} for the push forward: set encoders.{side}_reversed "
+                             f"= {'false' if e.reversed else 'true'} in the robot file", "encoders")
+            else:
+                self.rebuild(f"the {side} encoder counted {d:+d} for the push forward: check its supply and its "
+                             f"channel A wire to encoders.{side}_a = {e.a.name} (the one that counts) and B to "
+                             f"encoders.{side}_b = {e.b.name}", "encoders")
+
+
 def show_ir(bits: str) -> str:
     return " ".join(f"{m}{'*' if b == '1' else '-'}" for m, b in zip(MODULES, bits))
 
 
 def cmd_check(args) -> int:
-    steps = [s.strip() for s in args.only.split(",") if s.strip()]
-    bad = [s for s in steps if s not in STEPS]
-    if bad or not steps:
-        raise UserError(f"--only: not a step (got {args.only!r}; expected some of {','.join(STEPS)})")
     robot, path = robot_file(args)
+    has = [s for s in STEPS if s not in SENSOR_TABLE or getattr(robot, SENSOR_TABLE[s]) is not None]
+    if args.only is None:
+        steps = has
+    else:
+        steps = [s.strip() for s in args.only.split(",") if s.strip()]
+        bad = [s for s in steps if s not in STEPS]
+        if bad or not steps:
+            raise UserError(f"--only: not a step (got {args.only!r}; expected some of {','.join(has)})")
+        lacks = [s for s in steps if s not in has]
+        if lacks:
+            raise UserError(f"--only: {lacks[0]}: the robot file {path} has no [{SENSOR_TABLE[lacks[0]]}] (got "
+                            f"{args.only!r}; expected some of {','.join(has)})")
     with connect(args, robot, path) as rb:
         c = Check(rb)
         c.say(f"omnigen check: the wiring of {rb.link.version['robot']} on {rb.link.port_name}, as {path} says. "
