@@ -104,3 +104,25 @@ def test_the_version_line_of_a_sensors_build_parses():
             protocol.parse_fields(bad, "version")
     with pytest.raises(ValueError):               # a status line has no such field
         protocol.parse_fields("status enc=1,2", "status")
+
+
+@given(read_deg=st.floats(45, 1080), sign=st.sampled_from((1, -1)), err=st.floats(-0.029, 0.029),
+       ppm_now=ppm_st)
+@hsettings(max_examples=300)
+@example(read_deg=1080.0, sign=-1, err=0.029, ppm_now=-30000)
+@example(read_deg=45.0, sign=1, err=-0.029, ppm_now=30000)
+def test_the_ppm_calibrate_sets_makes_the_firmware_read_the_angle(read_deg, sign, err, ppm_now):
+    """`calibrate gyro`'s arithmetic end to end: the firmware read a turn as `read_deg` with
+    ppm_now in force, the true angle is err off it; the ppm it sets (relative to the one in force)
+    makes the firmware's own read of the same integrated sum the true angle, to the ppm's rounding."""
+    units = 256 * 50 * 131                         # LSB·tick/256 per degree at ±250 °/s
+    k_now = gyro_scale.scale_q20(ppm_now)
+    raw = round(sign * read_deg * units / (1 + k_now / 2**20))
+    read = gyro_scale.scaled(raw, k_now) / units
+    angle = read * (1 + err)
+    new = round(gyro_scale.ppm_for(angle, read, ppm_now))
+    if abs(new) > GYRO_SCALE_PPM_MAX:            # the command refuses it (tests/test_calibrate_gyro.py)
+        return
+    got = gyro_scale.scaled(raw, gyro_scale.scale_q20(new)) / units
+    # the ppm's rounding (0.5 ppm), k's (0.48 ppm) and k_now's in the raw sum (0.48 ppm), plus a unit
+    assert got == pytest.approx(angle, abs=abs(angle) * 1.5e-6 + 2 / units)
