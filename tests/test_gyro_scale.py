@@ -126,3 +126,17 @@ def test_the_ppm_calibrate_sets_makes_the_firmware_read_the_angle(read_deg, sign
     got = gyro_scale.scaled(raw, gyro_scale.scale_q20(new)) / units
     # the ppm's rounding (0.5 ppm), k's (0.48 ppm) and k_now's in the raw sum (0.48 ppm), plus a unit
     assert got == pytest.approx(angle, abs=abs(angle) * 1.5e-6 + 2 / units)
+
+
+def test_config_save_robot_writes_the_scale_into_the_imu_table():
+    from omnigen.model import robot_edit
+    sensors = robot_mod.load(SENSORS)
+    specs = settings.specs(sensors)
+    values = {sp.id: sp.default for sp in specs if sp.available}
+    spec = next(sp for sp in specs if sp.setting.key == "imu.gyro_scale_ppm")
+    values[spec.id] = 20119
+    text, written = robot_edit.save_settings(SENSORS.read_text(), str(SENSORS), values)
+    assert written == {"imu.gyro_scale_ppm": 20119}
+    imu = text[text.index("[imu]"):text.index("[encoders]")]
+    assert "gyro_scale_ppm = 20119" in imu and "yaw_sign = 1" in imu
+    assert robot_mod.parse(text, "r.toml").imu.gyro_scale_ppm == 20119
