@@ -140,3 +140,45 @@ def test_config_save_robot_writes_the_scale_into_the_imu_table():
     imu = text[text.index("[imu]"):text.index("[encoders]")]
     assert "gyro_scale_ppm = 20119" in imu and "yaw_sign = 1" in imu
     assert robot_mod.parse(text, "r.toml").imu.gyro_scale_ppm == 20119
+
+
+# ---- what a person types: every input refused with one line or taken ------------------------------
+@given(text=st.text(max_size=12) | st.floats(allow_nan=True, allow_infinity=True).map(repr))
+@hsettings(max_examples=150)
+@example(text="")                 # Enter alone: the full turn offered
+@example(text="-90")
+@example(text="1e3")
+@example(text="inf")
+def test_the_angle_typed_is_taken_in_range_or_asked_again(text):
+    from omnigen.commands import calibrate
+    answers = iter([text, "360"])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("builtins.input", lambda prompt="": next(answers))
+        got = calibrate._ask_angle()
+    try:
+        value = float(text.strip()) if text.strip() else calibrate.GYRO_TURN_DEG
+    except ValueError:
+        value = None
+    ok = value is not None and calibrate.GYRO_ANGLE_MIN_DEG <= abs(value) <= calibrate.GYRO_ANGLE_MAX_DEG
+    assert got == (value if ok else 360.0)
+
+
+@given(steps=st.lists(st.sampled_from(("servos", "directions", "motors", "ir", "gyro", "encoders", "x", "", " ir")),
+                      max_size=4),
+       robot=st.sampled_from(("zheng2013.toml", "zheng2013_sensors.toml")))
+@hsettings(max_examples=40, deadline=None)
+@example(steps=["gyro"], robot="zheng2013.toml")
+@example(steps=[""], robot="zheng2013_sensors.toml")
+def test_check_only_takes_the_steps_the_robot_file_has(steps, robot):
+    """--only is checked before the port opens: a step that is not one, or a sensor step the robot
+    file has no table for, is one error line; anything else gets as far as the port."""
+    from conftest import assert_one_error_line, run_omnigen
+    proc = run_omnigen("check", "--port", "/nonexistent", "--robot", REPO / "robots" / robot, "--only", ",".join(steps))
+    names = [s.strip() for s in steps if s.strip()]
+    sensors = robot == "zheng2013_sensors.toml"
+    if not names or any(n == "x" for n in names):
+        assert_one_error_line(proc, "--only: not a step")
+    elif not sensors and any(n in ("gyro", "encoders") for n in names):
+        assert_one_error_line(proc, "--only:", "has no [")
+    else:
+        assert_one_error_line(proc, "/nonexistent", "no such port")
