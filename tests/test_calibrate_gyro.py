@@ -193,7 +193,7 @@ def test_a_gyro_that_failed_is_one_error_line(elf, tmp_path, imu, why):
 
 
 def test_options_checked_before_the_port_opens():
-    for args, what in ((("--angle-deg", "45"), "--angle-deg: outside"), (("--still-s", "0"), "--still-s"),
+    for args, what in ((("--angle-deg", "45"), "--angle-deg: outside"), (("--still-s", "0"), "--still-s: outside 0..60 s"),
                        (("--bias-only", "--yes"), "--bias-only: sets nothing")):
         p = omnigen("calibrate", "gyro", "--port", "/nonexistent", "--robot", ROBOT_FILE, *args)
         out, err = p.communicate(timeout=60)

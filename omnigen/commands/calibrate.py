@@ -25,6 +25,7 @@ from ..errors import ParamError, UserError
 from ..generator_defaults import FULL_TURN_DEG, TURN_MAX_DEG, TURN_MIN_DEG
 from ..link.session import Hangup, LinkError, hangup_raises, run_stopping, safe_stop
 from ..progress import bar as progress_bar
+from ..target import TICK_HZ
 from ..link.bringup import Robot, apply, change_lines, hold_straight
 from .args import add_port_args, connect, finite_float, print_json, robot_file
 
@@ -34,6 +35,7 @@ POLL_S = 0.5                 # the servo UI's status refresh
 SETTLE_S = 0.6               # the servos swing to a run's steering before it moves
 RUNS = ("straight", "left", "right")
 GYRO_STILL_S = 2.0           # the rate watched at rest: ~100 reads at the 50 Hz tick
+GYRO_STILL_MAX_S = 60.0
 GYRO_STILL_SD_DEG_S = 0.5    # an MPU-6050 at rest spreads ~0.03 °/s (sd); a hand on the robot far more
 GYRO_TURN_DEG = 360.0        # a full turn back to a floor mark: the easiest angle to make exact
 GYRO_ANGLE_MIN_DEG = 90.0    # a hand's 1° on a quarter turn is 1.1 %: any less says little of the scale
@@ -802,7 +804,7 @@ def _bias_known(rb, g):
     from ..link import bringup
     if g.bias_ready:
         return g
-    left_s = max(0, bringup.GYRO_BIAS_READS - g.reads_ok) / 50
+    left_s = max(0, bringup.GYRO_BIAS_READS - g.reads_ok) / TICK_HZ
     print(f"the firmware is still taking the bias at rest (for {left_s:.1f} s more): keep the robot still", flush=True)
     end = time.monotonic() + left_s + 5.0
     while not g.bias_ready:
@@ -857,8 +859,9 @@ def bias_report(g, rates) -> tuple[list[str], str | None]:
 
 
 def cmd_gyro(args) -> int:
-    if not args.still_s > 0:
-        raise UserError(f"--still-s: not positive (got {args.still_s:g}; expected e.g. {GYRO_STILL_S:g})")
+    if not 0 < args.still_s <= GYRO_STILL_MAX_S:
+        raise UserError(f"--still-s: outside 0..{GYRO_STILL_MAX_S:g} s (got {args.still_s:g}; expected e.g. "
+                        f"{GYRO_STILL_S:g})")
     if args.angle_deg is not None and not GYRO_ANGLE_MIN_DEG <= abs(args.angle_deg) <= GYRO_ANGLE_MAX_DEG:
         raise UserError(f"--angle-deg: outside what a turn by hand measures well (got {args.angle_deg:g}; expected "
                         f"{GYRO_ANGLE_MIN_DEG:g}..{GYRO_ANGLE_MAX_DEG:g} degrees either way, e.g. "

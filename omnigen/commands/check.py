@@ -26,6 +26,7 @@ from ..model.chassis import BY_NAME, MODULE_NAMES, MODULES
 from ..errors import UserError
 from ..link.session import run_stopping, safe_stop
 from ..link.bringup import apply, hold_straight
+from ..target import TICK_HZ
 from .args import add_port_args, connect, robot_file
 
 STEPS = ("servos", "directions", "motors", "ir", "gyro", "encoders")
@@ -39,7 +40,7 @@ MOTOR_TURN_S = 0.8
 REFRESH_S = 0.2
 IR_POLL_S = 0.15
 GYRO_TURN_SEEN_DEG = 30.0    # of the quarter turn asked: less is an axis that does not point up
-ENCODER_SEEN_COUNTS = 10     # of a 10 cm push (~75 counts on the reference robot): less did not count
+ENCODER_SEEN_COUNTS = 10     # of a 10 cm push (~750 counts on the reference robot): less did not count
 
 
 def register(sub) -> None:
@@ -290,7 +291,6 @@ class Check:
             if interactive:
                 termios.tcsetattr(fd, termios.TCSADRAIN, old)
 
-
     # -- the sensors (robot files with [imu], [encoders]) --
     def gyro(self) -> None:
         from ..link import bringup
@@ -307,7 +307,7 @@ class Check:
             return
         self.say(f"  present: WHO_AM_I 0x{g.who:02x}, {g.reads_ok} good reads, {g.reads_failed} failed")
         if not g.bias_ready:
-            left_s = max(0, bringup.GYRO_BIAS_READS - g.reads_ok) / 50
+            left_s = max(0, bringup.GYRO_BIAS_READS - g.reads_ok) / TICK_HZ
             self.say(f"  the firmware takes the bias at rest for {left_s:.1f} s more: keep the robot still")
             end = time.monotonic() + left_s + 5.0
             while not g.bias_ready and g.ready and time.monotonic() < end:
