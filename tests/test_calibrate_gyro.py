@@ -167,6 +167,24 @@ def test_the_script_form_and_what_it_refuses(elf, tmp_path):
         c.command(f"gyro {REST_DPS!r}")
         assert_one_error_line(subprocess.CompletedProcess(p.args, p.returncode, out, err),
                               "still turning at +25.0 °/s", "nothing set")
+        # q at the mark, and n to the proposal: nothing set either way
+        p, seen = omnigen(*base, "--angle-deg", "90"), []
+        until(p, "Enter: start, q: quit", seen)
+        out, err = p.communicate("q\n", timeout=60)
+        assert p.returncode == 0 and "quit: nothing changed" in out, err
+        p, seen = omnigen(*base, "--angle-deg", "90"), []
+        until(p, "Enter: start, q: quit", seen)
+        p.stdin.write("\n")
+        p.stdin.flush()
+        until(p, "back at rest at the mark: Enter", seen)
+        turn(c, 45.0, 2.0)
+        p.stdin.write("\n")
+        p.stdin.flush()
+        until(p, "? [y/N]", seen)
+        out, err = p.communicate("n\n", timeout=60)
+        assert p.returncode == 0 and "not set: nothing changed" in out, err
+        read = float(re.search(r"the gyro read \+(\d+\.\d\d)°", "".join(seen)).group(1))
+        assert 45.0 * 2.0 - 2 <= read <= 45.0 * 3.0         # 2 s at the rate, and the host's latency
         # a hand on the robot while it is watched at rest
         p = omnigen(*base[:-1], "2", "--bias-only")
         for k in range(12):
