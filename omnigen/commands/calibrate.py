@@ -789,7 +789,7 @@ def _gyro_working(rb):
     naming why if it does not."""
     from ..link import bringup
     g = bringup.gyro(rb)
-    end = time.monotonic() + 3 * bringup.GYRO_RETRY_S
+    end = time.monotonic() + 1.5 * bringup.GYRO_RETRY_S
     while not g.ready and time.monotonic() < end:
         time.sleep(0.1)
         g = bringup.gyro(rb)

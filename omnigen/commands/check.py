@@ -298,7 +298,7 @@ class Check:
         self.say(f"\nGyro: at imu.address 0x{imu.address:02x}, axis {imu.yaw_axis}, sign {imu.yaw_sign:+d}. "
                  "Keep the robot still until asked to turn it.")
         g = bringup.gyro(self.rb)
-        end = time.monotonic() + 3 * bringup.GYRO_RETRY_S      # a failed bring-up is retried once a second
+        end = time.monotonic() + 1.5 * bringup.GYRO_RETRY_S      # a failed bring-up is retried once a second
         while not g.ready and time.monotonic() < end:
             time.sleep(0.1)
             g = bringup.gyro(self.rb)
