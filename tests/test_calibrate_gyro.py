@@ -114,12 +114,16 @@ def test_a_turn_by_hand_sets_the_scale_and_the_firmware_reads_the_heading_with_i
         with link.Link(c.pty, ROBOT.mcu.baud) as ln:
             assert ln.get_setting(SPEC) == want
         scaled = imu_fields(c.pty)[8]
-        with link.Link(c.pty, ROBOT.mcu.baud) as ln:        # the factor off again: the raw sum
-            ln.set_setting(SPEC, 0)
-        raw = imu_fields(c.pty)[8]
+        ends = {}
+        for ppm in (SPEC.hi, SPEC.lo, -1, 0):                 # 0 last: the raw sum
+            with link.Link(c.pty, ROBOT.mcu.baud) as ln:
+                ln.set_setting(SPEC, ppm)
+            ends[ppm] = imu_fields(c.pty)[8]
+        raw = ends[0]
     # at rest the heading holds exactly (the bias is the rate's register value): the firmware reads
     # the same sum through the new factor as its twin does, and it reads the measured angle
     assert scaled == gyro_scale.scaled(raw, gyro_scale.scale_q20(want))
+    assert all(h == gyro_scale.scaled(raw, gyro_scale.scale_q20(ppm)) for ppm, h in ends.items())
     assert raw / 256 / 50 / LSB == pytest.approx(read, abs=0.005)
     assert scaled / 256 / 50 / LSB == pytest.approx(measured, abs=0.06)
 
