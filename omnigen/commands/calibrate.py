@@ -46,8 +46,8 @@ STATUS_LINE_CHARS = 160      # a status line's length, about: its time on the wi
 
 
 def register(sub) -> None:
-    p = sub.add_parser("calibrate", help="guided calibration: servo trims (a terminal UI) and motor gains "
-                                         "(runs measured with a tape)")
+    p = sub.add_parser("calibrate", help="guided calibration: servo trims (a terminal UI), motor gains "
+                                         "(runs measured with a tape), the gyro (its bias, a turn by hand)")
     what = p.add_subparsers(dest="what", metavar="servos|motors|gyro", parser_class=type(p))
     what.required = True
 
