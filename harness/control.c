@@ -309,6 +309,18 @@ static void cmd_gyro(char **arg, int n)
     reply("\"cycle\":%llu", (unsigned long long)H.avr->cycle);
 }
 
+/* quad PA PB EDGES CYCLES: an encoder's edges spread over the next CYCLES (quad.c). */
+static void cmd_quad(char **arg, int n)
+{
+    char err[320];
+    long long pending;
+    if (quad_command(arg, n, &pending, err, sizeof err) != 0) {
+        reply_error("%s", err);
+        return;
+    }
+    reply("\"cycle\":%llu,\"pending\":%lld", (unsigned long long)H.avr->cycle, pending);
+}
+
 static void put_levels(const char *name, enum pin_role role)
 {
     struct pin_group *g = &H.groups[role];
@@ -458,6 +470,8 @@ static int execute(char *line)
         cmd_pin(rest, nrest);
     else if (strcmp(cmd, "gyro") == 0)
         cmd_gyro(rest, nrest);
+    else if (strcmp(cmd, "quad") == 0)
+        cmd_quad(rest, nrest);
     else if (strcmp(cmd, "state") == 0)
         cmd_state();
     else if (strcmp(cmd, "events") == 0)
@@ -472,7 +486,7 @@ static int execute(char *line)
         reply("\"cycle\":%llu", (unsigned long long)H.avr->cycle);
         return 1;
     } else
-        reply_error("unknown command '%s' (run, uart, reset, power, ir, pin, gyro, state, events, tx, "
+        reply_error("unknown command '%s' (run, uart, reset, power, ir, pin, gyro, quad, state, events, tx, "
                     "ee, ee_write, quit)",
                     cmd);
     return 0;

@@ -251,6 +251,7 @@ static void harness_reset_hook(avr_io_t *io)
     uart_after_reset();
     eeprom_time_after_reset();
     events_arm(); /* avr_reset() emptied the cycle timer pool */
+    quad_after_reset();
     if (H.control)
         control_note(NOTE_RESET);
 }

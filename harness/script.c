@@ -123,7 +123,7 @@ int script_load_ir(const char *path, char *err, size_t err_len)
 }
 
 /* The role of a pin the harness already watches (servo, motor, dir, ir, probe), or NULL. */
-static const char *watched_role(char port, int bit)
+const char *watched_role(char port, int bit)
 {
     for (int r = 0; r < ROLE_COUNT; r++)
         for (int i = 0; i < H.groups[r].count; i++)

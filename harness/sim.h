@@ -162,6 +162,14 @@ int adc_attach(char *err, size_t err_len);
 /* script.c: input files */
 int script_load_ir(const char *path, char *err, size_t err_len);
 int script_load_pins(const char *path, char *err, size_t err_len);
+/* The role of a pin the harness already watches (servo, motor, dir, ir, probe), or NULL. */
+const char *watched_role(char port, int bit);
+
+/* quad.c: quadrature edges delivered from outside (the control channel's `quad`) */
+/* quad PA PB EDGES CYCLES: 0 and *pending (the pair's signed edges still to come), or -1 and
+ * a message in err. */
+int quad_command(char **arg, int n, long long *pending, char *err, size_t err_len);
+void quad_after_reset(void);            /* avr_reset() emptied the cycle timer pool */
 
 /* eeprom_time.c: a byte being written is durable only after its write time */
 void eeprom_time_attach(avr_t *avr, uint16_t eecr);
