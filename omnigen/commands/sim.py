@@ -131,7 +131,7 @@ def run(args) -> int:
     import numpy as np
 
     from ..gen import plotting
-    from ..run import sim
+    from ..run import cosim, sim
     from ..model import true_robot
     from ..plan.cover_schedule import CoverSchedule
     plot = check_out_file(args, "plot", ".png")        # before any work: a bad name costs nothing
@@ -154,6 +154,8 @@ def run(args) -> int:
     true = true_robot.load(args.true_robot) if args.true_robot else true_robot.IDEAL
     adc = true_robot.adc_points(robot, true)          # checks the battery against the wiring
     servo_model = servo_model_from_args(args, robot)
+    # a true robot beside a firmware that reads sensors: the physics steps with the run
+    cosimulated = bool(args.true_robot) and not args.model and cosim.sensed(robot)
     ir = read_scenario(args.scenario, robot) if args.scenario else []
     if args.pty and args.firmware and not _path_typed(args):
         # the firmware holds its schedule and a pty run measures nothing: no path to plan (the
@@ -184,7 +186,8 @@ def run(args) -> int:
             if eeprom is not None:           # the harness saves its EEPROM at exit: a copy keeps the file
                 copy = Path(tmp) / "eeprom.bin"
                 shutil.copyfile(args.eeprom, copy)
-            result = sim.run_firmware(robot, sched, elf, servo_model, ir, eeprom=copy, true=true)
+            run_firmware = cosim.run_firmware if cosimulated else sim.run_firmware
+            result = run_firmware(robot, sched, elf, servo_model, ir, eeprom=copy, true=true)
     if plot is not None:
         png = plotting.room_run_png(sched, result) if room else plotting.sim_png([result], sched)
         write_outputs(args, [("plot", plot.parent, {plot.name: png}, False)])
@@ -193,12 +196,17 @@ def run(args) -> int:
         out = {k: rep[k] for k in JSON_KEYS + (ROOM_KEYS if room else ()) if k in rep}
         if args.true_robot:
             out.update(true_robot=args.true_robot, **{k: rep[k] for k in DRIFT_KEYS + END_KEYS if k in rep})
+        if cosimulated:
+            out["co_simulated"] = True
         print_json(out)
         return 0
     print(f"{result.source} run of {sched.path.description} ({sched.plan.planner} planner), "
           f"{rep['duration_s']:.1f} s")
     if args.true_robot:
         print(f"  true robot: {args.true_robot} ({true_robot.describe(true)})")
+    if cosimulated:
+        print(f"  co-simulated: the firmware's {cosim.describe_sensors(robot)} read the true robot's motion "
+              f"frame by frame (one frame late); `run` at {cosim.run_at_s(robot):g} s")
     if eeprom is not None:
         what = "its stored schedule" if store.stored_image(eeprom) is not None else "no stored schedule"
         print(f"  EEPROM: {args.eeprom} ({what}; read, left unchanged)")

@@ -322,6 +322,33 @@ class Control:
             self.cycle = reply["cycle"]
         return reply
 
+    def batch(self, lines: list[str]) -> list[dict]:
+        """Send several command lines at once, then read their replies (one each, in order): no
+        round trip per command. A refused one raises ControlError once all replies are read. An
+        `events` line's events count as returned by events() (and stay in trace())."""
+        try:
+            self._proc.stdin.write("".join(line + "\n" for line in lines))
+            self._proc.stdin.flush()
+        except (BrokenPipeError, OSError) as e:
+            raise ControlError(f"the simulator harness went away ({e})") from None
+        replies, refused = [], None
+        for _ in lines:
+            line = self._proc.stdout.readline()
+            if not line:
+                raise ControlError("the simulator harness ended (expected a reply on its control channel)")
+            reply = json.loads(line)
+            if not reply.get("ok"):
+                refused = refused or ControlError(f"harness control: {reply.get('error')}")
+            if "cycle" in reply and "stop" in reply:
+                self.cycle = reply["cycle"]
+            if "events" in reply:
+                self._log += reply["events"]
+                self._unread = len(self._log)
+            replies.append(reply)
+        if refused is not None:
+            raise refused
+        return replies
+
     def close(self) -> None:
         if self._proc.poll() is None:
             try:

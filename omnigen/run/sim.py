@@ -270,12 +270,41 @@ def end_error(path: drive_model.DrivenPath, x_mm: float, y_mm: float, theta_rad:
     return float(math.hypot(path.x_mm[-1] - x_mm, path.y_mm[-1] - y_mm)), math.degrees(dth)
 
 
+@dataclass(frozen=True)
+class CoSimulated:
+    """A true robot whose path was stepped beside the firmware (omnigen.run.cosim): `driven`, the
+    Physics path from power-on (times from power-on), with `servo_model`. drive_commands returns
+    its part over the commands' frames instead of driving them again; asked for anything else
+    (another servo model, exact servo angles) it drives `true` after the run, as without it.
+    Every other attribute is the true robot's."""
+    true: true_robot.TrueRobot
+    driven: drive_model.DrivenPath
+    servo_model: drive_model.ServoModel
+
+    def __getattr__(self, name):
+        return getattr(self.true, name)
+
+    def over(self, cmds: FrameCommands, t0_s: float) -> drive_model.DrivenPath:
+        """The samples from the commands' first frame (at t0_s) to the end of their last, timed
+        from t0_s as drive_commands' paths are."""
+        p = self.driven
+        eps = 1e-9
+        k = (p.t_s >= t0_s - eps) & (p.t_s <= t0_s + float(cmds.t_s[-1]) + FRAME_S + eps)
+        return drive_model.DrivenPath(p.t_s[k] - t0_s, p.x_mm[k], p.y_mm[k], p.theta_rad[k], p.servo_deg[:, k],
+                                      p.wheel_speed_mm_s[:, k], p.slip_mm_s[k])
+
+
 def drive_commands(robot, cmds: FrameCommands, servo_model, pose0, true=true_robot.IDEAL,
                    t0_s: float = 0.0, servo_deg=None) -> drive_model.DrivenPath:
     """The chassis path of the commands, on the true robot; t0_s = the simulated time of the
     run's first frame (the battery's clock); servo_deg: these angles instead of the pulses'.
     A true robot with disturbances (a floor, slip, yaw) goes through the disturbed forward model
-    (omnigen.model.physics), stepped frame by frame; one without, through the planner's."""
+    (omnigen.model.physics), stepped frame by frame; one without, through the planner's. A
+    CoSimulated one has its path already (the pose0 it started from is its own)."""
+    if isinstance(true, CoSimulated):
+        if servo_deg is None and servo_model == true.servo_model:
+            return true.over(cmds, t0_s)
+        true = true.true
     if true.disturbed:
         if servo_deg is not None:
             raise ParamError("true", "exact servo angles are not modelled with disturbances (got a true robot "
@@ -390,18 +419,24 @@ def _planned(res: SimResult, sched) -> SimResult:
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,
-                 true=true_robot.IDEAL) -> SimResult:
-    """Run the ELF: `run` at RUN_AT_S, IR events [(t_s, sensor, level)], until the schedule's
+                 true=true_robot.IDEAL, run_at_s: float = RUN_AT_S, runner=None) -> SimResult:
+    """Run the ELF: `run` at run_at_s, IR events [(t_s, sensor, level)], until the schedule's
     duration plus a margin (obstacle holds extend it). `sched` is the schedule the firmware
     runs: its built-in one, or the one stored in the `eeprom` image file (which the harness
     saves back at the end: pass a copy to keep the file). `true`: the true robot the pins
-    drive; its battery reaches the firmware's ADC pin."""
+    drive; its battery reaches the firmware's ADC pin. `runner(elf, time_s, uart, ir, eeprom,
+    adc)` -> (trace, the true robot to compare with): another way to run it (omnigen.run.cosim's
+    co-simulation); default harness.run, then the pins driven through `true` afterwards."""
     hold_s = sum(max(0.0, robot.ir.clear_ms / 1000 + 0.5) for _, _, lv in ir_events
                  if lv == (0 if robot.ir.active_low else 1))
-    time_s = RUN_AT_S + sched.duration_s + MARGIN_S + hold_s + (max((t for t, _, _ in ir_events), default=0))
+    time_s = run_at_s + sched.duration_s + MARGIN_S + hold_s + (max((t for t, _, _ in ir_events), default=0))
     ee_bytes = Path(eeprom).read_bytes() if eeprom is not None else None
-    tr = harness.run(elf, time_s, robot=robot, uart=[(RUN_AT_S, b"run\n"), *uart_extra], ir=list(ir_events),
-                     eeprom=eeprom, adc=true_robot.adc_points(robot, true))
+    uart = [(run_at_s, b"run\n"), *uart_extra]
+    adc = true_robot.adc_points(robot, true)
+    if runner is None:
+        tr = harness.run(elf, time_s, robot=robot, uart=uart, ir=list(ir_events), eeprom=eeprom, adc=adc)
+    else:
+        tr, true = runner(elf, time_s, uart, list(ir_events), eeprom, adc)
     if tr.resets:
         raise UserError(f"sim: the firmware reset during the run (got {tr.resets[0][1]} at "
                         f"{tr.resets[0][0] / F_CPU_HZ:.3f} s; expected none)")
