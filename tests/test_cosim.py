@@ -6,19 +6,28 @@ heading from its ` imu=` field (docs/sensors.md), so what is checked is what the
 """
 from __future__ import annotations
 
+import json
+import math
 import re
+import time
 
+import numpy as np
 import pytest
-from conftest import REPO
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+from conftest import REPO, run_omnigen
 
+from omnigen.errors import UserError
+from omnigen.model import drive_model, physics, true_robot
 from omnigen.model import robot as robot_mod
-from omnigen.run import harness, sim
+from omnigen.run import cosim, harness, sim
 
 pytestmark = pytest.mark.simavr
 
 SENSORS_ROBOT = REPO / "robots" / "zheng2013_sensors.toml"
 PAIRS = {"left": ("PE5", "PC4"), "right": ("PE6", "PC5")}      # (A, B) in SENSORS_ROBOT
 VERSION_ENC = re.compile(r" enc=(-?\d+),(-?\d+)(?: |$)")
+VERSION_IMU = re.compile(r" imu=([0-9A-Fa-f]+(?:,-?\d+|,[0-9A-Fa-f]+)*)")
 FRAME_CYCLES = 320_000
 
 
@@ -103,3 +112,213 @@ def test_quad_refusals_name_the_problem(fw_sensors, sensors_robot, line, fragmen
         c.command("quad PE5 PC4 1 100")
         with pytest.raises(harness.ControlError, match="already belongs to the pair PE5 PC4"):
             c.command("quad PE5 PC5 1 100")
+
+
+# ---- the co-simulation --------------------------------------------------------------------------
+
+YAW_TRUE = """seed = 7
+[yaw]
+rate_deg_s = 0.05
+[gyro]
+bias_deg_s = 0.5
+noise_deg_s = 0.05
+"""
+T_A, T_B = 11.5, 24.0          # version lines: at rest after the gyro's bias, at rest after the drives
+
+
+def drives(t0: float, t1: float, line: str, every_s: float = 0.5):
+    """A drive refreshed inside its deadman from t0 to t1 (it stops 1 s after the last)."""
+    return [(t0 + k * every_s, line.encode() + b"\n") for k in range(int((t1 - t0) / every_s) + 1)]
+
+
+def version_fields(line: str) -> dict:
+    enc = VERSION_ENC.search(line)
+    imu = re.search(r" imu=(\S+)", line)
+    out = {}
+    if enc:
+        out["enc"] = (int(enc[1]), int(enc[2]))
+    if imu:
+        f = imu[1].split(",")
+        out.update(ready=int(f[6]), bias_q8=int(f[7]), heading=int(f[8]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def turn_run(sensors_robot, fw_sensors):
+    """At rest through the gyro's bias, a left arc (R 500 mm, 100 mm/s, ~8 s: ~90 degrees), a
+    reverse arc the other way (~4 s), at rest again; the version line before and after."""
+    true = true_robot.parse(YAW_TRUE, "yaw.toml")
+    uart = ([(T_A, b"version\n")] + drives(12.0, 19.5, "drive 500 100") + drives(21.0, 22.0, "drive -800 -100")
+            + [(T_B, b"version\n")])
+    t = time.perf_counter()
+    res = cosim.run(sensors_robot, fw_sensors, true, time_s=T_B + 0.3, uart=uart)
+    return res, true, time.perf_counter() - t
+
+
+def _versions(res):
+    lines = [version_fields(line) for line in res.lines if line.startswith("version ")]
+    assert len(lines) == 2, res.lines
+    return lines
+
+
+def _heading_deg(path, t_s: float) -> float:
+    return math.degrees(float(np.interp(t_s, path.t_s, np.unwrap(path.theta_rad))))
+
+
+# The firmware's heading against the true one, over a run that starts and ends at rest: at most
+# this far apart (measured 0.02 degrees; the gyro's 1/131 deg/s LSB, its noise's share in the
+# 512-read bias, the frames' rounding). The floor's yaw turns the robot at rest too, so the bias
+# the firmware takes at boot holds it: what the firmware's heading sees is the true turn less
+# yaw x time (docs/sim.md).
+HEADING_BOUND_DEG = 0.1
+
+
+def test_the_firmwares_heading_follows_the_true_one(turn_run, sensors_robot):
+    res, true, _ = turn_run
+    a, b = _versions(res)
+    assert a["ready"] == b["ready"] == 1
+    lsb = sensors_robot.imu.lsb_per_deg_s
+    fw_deg = (b["heading"] - a["heading"]) / 256 / 50 / lsb
+    path = res.path
+    true_deg = _heading_deg(path, T_B) - _heading_deg(path, T_A)
+    yaw = true.disturbance.yaw_deg_s
+    assert true_deg > 45                                           # the test turned the robot
+    assert abs(fw_deg - (true_deg - yaw * (T_B - T_A))) < HEADING_BOUND_DEG, (fw_deg, true_deg)
+    # and the bias it holds is the gyro's bias plus the floor's yaw (at rest both read alike)
+    bias_deg_s = a["bias_q8"] / 256 / lsb
+    assert abs(bias_deg_s - (true.disturbance.gyro_bias_deg_s + yaw)) < 0.01
+
+
+def test_the_firmwares_counts_are_the_physics_counts(turn_run):
+    res, _, _ = turn_run
+    a, b = _versions(res)
+    last = res.poses[-1].encoder_counts
+    assert b["enc"] == (last[0], last[1])                          # FL's and FR's: one encoder a side
+    assert res.edges.sum(axis=0).tolist() == list(b["enc"])
+    # both signs: forward on the arc, then back
+    assert res.edges.min() < 0 < res.edges.max()
+    assert a["enc"] == (0, 0)                                      # nothing before the drive
+
+
+def test_the_lockstep_path_is_the_post_hoc_path_of_its_pins(turn_run, sensors_robot):
+    """Physics stepped during the run gives what it gives stepping the run's trace afterwards."""
+    res, true, _ = turn_run
+    t0, cmds = sim.frames_from_trace(res.trace)
+    ptrue = true_robot.parse(YAW_TRUE + "[encoders]\ncounts_per_rev = 1410\n", "yaw.toml")
+    path, poses = physics.drive(sensors_robot, cmds.t_s, cmds.servo_ocr, cmds.counts, cmds.forward,
+                                drive_model.ServoModel.from_robot(sensors_robot), ptrue)
+    # to rounding: physics.drive's frame is the frames' median length (float seconds), cosim's 20 ms
+    assert np.max(np.abs(path.x_mm - res.path.x_mm)) < 1e-6 and np.max(np.abs(path.y_mm - res.path.y_mm)) < 1e-6
+    assert np.max(np.abs(path.theta_rad - res.path.theta_rad)) < 1e-9
+    assert [p.encoder_counts for p in poses] == [p.encoder_counts for p in res.poses]
+    assert np.allclose([p.gyro_deg_s for p in poses], [p.gyro_deg_s for p in res.poses], rtol=0, atol=1e-9)
+
+
+def test_without_sensors_sim_true_robot_is_the_post_hoc_run(tmp_path):
+    """A robot without [imu]/[encoders] is not co-simulated: the report is sim.run_firmware's."""
+    (tmp_path / "yaw.toml").write_text(YAW_TRUE)
+    out = json.loads(run_omnigen("sim", "--line-mm", "300", "--true-robot", tmp_path / "yaw.toml", "--json",
+                                 check=True).stdout)
+    assert "co_simulated" not in out
+    robot = robot_mod.load(REPO / "robots" / "zheng2013.toml")
+    from omnigen.plan import schedule
+    sched = schedule.schedule_for(robot, _line(300), "track")
+    elf = sim.firmware_for(robot, sched, "zheng2013.toml")
+    rep = sim.run_firmware(robot, sched, elf, drive_model.ServoModel.from_robot(robot),
+                           true=true_robot.load(tmp_path / "yaw.toml")).report()
+    for key in ("driven_mm", "max_deviation_mm", "end_offset_mm", "end_heading_deg", "max_drift_mm"):
+        assert out[key] == rep[key], key
+    assert not cosim.sensed(robot)
+
+
+def _line(length_mm):
+    from omnigen.plan import paths
+    return paths.line(length_mm)
+
+
+def test_sim_true_robot_on_a_sensor_robot_is_co_simulated(tmp_path):
+    (tmp_path / "yaw.toml").write_text(YAW_TRUE)
+    args = ("sim", "--robot", SENSORS_ROBOT, "--line-mm", "300", "--true-robot", tmp_path / "yaw.toml")
+    out = json.loads(run_omnigen(*args, "--json", check=True).stdout)
+    assert out["co_simulated"] is True and out["completed"] is True
+    text = run_omnigen(*args, check=True).stdout
+    assert "co-simulated: the firmware's gyro and wheel encoders read the true robot's motion" in text
+
+
+@st.composite
+def disturbance_files(draw):
+    """A true-robot file with a random choice of the floor's and the sensors' sections."""
+    out = [f"seed = {draw(st.integers(0, 2**32 - 1))}"]
+    if draw(st.booleans()):
+        out += ["[contact]", f"rolling_weight = {draw(st.floats(0.2, 5.0))!r}",
+                f"side_slip_weight = {draw(st.floats(1.0, 200.0))!r}"]
+        if draw(st.booleans()):
+            out += ['tyre = "dynamic"', f"stiffness_n = {draw(st.floats(2.0, 200.0))!r}"]
+    if draw(st.booleans()):
+        out += ["[wheel_slip]", f"fraction = {draw(st.floats(0.0, 0.1))!r}",
+                f"correlation_s = {draw(st.floats(0.01, 1.0))!r}"]
+    if draw(st.booleans()):
+        out += ["[yaw]", f"rate_deg_s = {draw(st.floats(-2.0, 2.0))!r}"]
+    if draw(st.booleans()):
+        out += ["[gyro]", f"bias_deg_s = {draw(st.floats(-5.0, 5.0))!r}",
+                f"noise_deg_s = {draw(st.floats(0.0, 1.0))!r}", f"scale_error = {draw(st.floats(-0.1, 0.1))!r}"]
+    if draw(st.booleans()):
+        out += ["[encoders]", f"counts_per_rev = {draw(st.integers(1, 20000))}"]
+    if draw(st.booleans()):
+        out += ["[motor_gain]", f"left = {draw(st.floats(0.8, 1.2))!r}"]
+    return "\n".join(out) + "\n"
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@example(text="seed = 1\n[encoders]\ncounts_per_rev = 20000\n")        # too fine for the firmware: one error
+@example(text='seed = 2\n[contact]\ntyre = "dynamic"\n[wheel_slip]\nfraction = 0.1\n[yaw]\nrate_deg_s = -2.0\n')
+@given(text=disturbance_files())
+def test_random_disturbances_keep_the_counts_exact(fw_sensors, sensors_robot, text):
+    true = true_robot.parse(text, "random.toml")
+    uart = drives(0.5, 1.5, "drive 400 120") + [(3.2, b"version\n")]
+    try:
+        res = cosim.run(sensors_robot, fw_sensors, true, time_s=3.4, uart=uart)
+    except UserError as e:                 # an encoder too fine for the firmware to count
+        cpr = cosim.counts_per_rev(sensors_robot, true)
+        assert f"got {cpr} counts/rev" in str(e) and "\n" not in str(e)
+        # 80 counts a frame is 4000 a second: a wheel at no more than the robot's 200 mm/s (30 mm
+        # radius) turns that many only with this many counts a turn
+        assert cpr > 4000 * 2 * math.pi * 30 / 200
+        return
+    (version,) = [version_fields(line) for line in res.lines if line.startswith("version ")]
+    last = res.poses[-1].encoder_counts
+    assert version["enc"] == (last[0], last[1])
+    assert res.edges.sum(axis=0).tolist() == list(version["enc"])
+    assert abs(last[0]) > 0                # the drive moved the wheels
+
+
+def test_a_co_simulated_room_run_and_its_wall_time(sensors_robot, capsys):
+    """The 3 x 2 m room on the yawing floor, co-simulated and post hoc (the same firmware, `run` at
+    0.5 s): the wall times printed (`pytest -s`; docs/sim.md has the figure)."""
+    from omnigen.plan import room as room_mod
+    from omnigen.plan.cover_schedule import cover_schedule_for
+    sched = cover_schedule_for(sensors_robot, room_mod.rectangle(3000, 2000))
+    elf = sim.firmware_for(sensors_robot, sched, SENSORS_ROBOT.name)
+    true = true_robot.parse(YAW_TRUE, "yaw.toml")
+    model = drive_model.ServoModel.from_robot(sensors_robot)
+    t = time.perf_counter()
+    plain = sim.run_firmware(sensors_robot, sched, elf, model, true=true)
+    t_plain = time.perf_counter() - t
+    t = time.perf_counter()
+    co = cosim.run_firmware(sensors_robot, sched, elf, model, true=true)
+    t_co = time.perf_counter() - t
+    with capsys.disabled():
+        print(f"\n3 x 2 m room, {co.duration_s:.0f} s: post hoc {t_plain:.2f} s wall, co-simulated {t_co:.2f} s "
+              f"({t_co / t_plain:.2f}x; {cosim.RUN_AT_IMU_S - sim.RUN_AT_S:g} s more booting)")
+    # the floor turned the robot at rest before `run` (about point A): the run starts that far off
+    # the plan's heading, where the plan starts
+    t_frames, cmds = sim.frames_from_trace(co.trace)
+    first, start = t_frames[0] / 16e6, t_frames[sim._run_start(sensors_robot, cmds.counts)] / 16e6
+    x0, y0, th0 = sched.path.pose0
+    yaw = math.radians(true.disturbance.yaw_deg_s)
+    assert co.path.t_s[0] == 0.0
+    assert (co.path.x_mm[0], co.path.y_mm[0]) == pytest.approx((x0, y0), abs=1e-9)
+    assert co.path.theta_rad[0] == pytest.approx(th0 + yaw * (start - first), abs=1e-9)
+    rep, rep_plain = co.report(), plain.report()
+    assert rep["completed"] and rep_plain["completed"]
+    assert abs(rep["coverage_pct"] - rep_plain["coverage_pct"]) < 3.0     # the same open-loop firmware
