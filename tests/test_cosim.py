@@ -1,4 +1,4 @@
-"""Co-simulated physics (omnigen.run.cosim, docs/sim.md#co-simulation) and the harness's `quad`
+"""Co-simulated physics (omnigen.run.cosim, docs/sim.md#co-simulation-the-sensors-in-the-loop) and the harness's `quad`
 command that feeds the encoders (docs/harness.md#control-channel), in simavr.
 
 The encoders' counts are read from the firmware's own version line (` enc=L,R`), the gyro's
@@ -166,7 +166,7 @@ def _heading_deg(path, t_s: float) -> float:
 
 
 # The firmware's heading against the true one, over a run that starts and ends at rest: at most
-# this far apart (measured 0.02 degrees; the gyro's 1/131 deg/s LSB, its noise's share in the
+# this far apart (measured 0.010 degrees; the gyro's 1/131 deg/s LSB, its noise's share in the
 # 512-read bias, the frames' rounding). The floor's yaw turns the robot at rest too, so the bias
 # the firmware takes at boot holds it: what the firmware's heading sees is the true turn less
 # yaw x time (docs/sim.md).
