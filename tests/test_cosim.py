@@ -271,6 +271,7 @@ def disturbance_files(draw):
 
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @example(text="seed = 1\n[encoders]\ncounts_per_rev = 20000\n")        # too fine for the firmware: one error
+@example(text="seed = 0\n[encoders]\ncounts_per_rev = 1\n")            # so coarse the inner wheel counts none
 @example(text='seed = 2\n[contact]\ntyre = "dynamic"\n[wheel_slip]\nfraction = 0.1\n[yaw]\nrate_deg_s = -2.0\n')
 @given(text=disturbance_files())
 def test_random_disturbances_keep_the_counts_exact(fw_sensors, sensors_robot, text):
@@ -289,7 +290,7 @@ def test_random_disturbances_keep_the_counts_exact(fw_sensors, sensors_robot, te
     last = res.poses[-1].encoder_counts
     assert version["enc"] == (last[0], last[1])
     assert res.edges.sum(axis=0).tolist() == list(version["enc"])
-    assert abs(last[0]) > 0                # the drive moved the wheels
+    assert abs(res.poses[-1].wheel_turn_mm[0]) > 50                 # the drive turned the wheels
 
 
 def test_a_co_simulated_room_run_and_its_wall_time(sensors_robot, capsys):

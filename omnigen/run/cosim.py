@@ -172,6 +172,95 @@ def _gyro_command(robot, rate_deg_s: float) -> str:
     return "gyro " + " ".join(repr(float(x)) for x in v)
 
 
+class Lockstep:
+    """The physics beside a run, fed the run's trace events as they come (`feed`): each frame
+    that closes steps Physics(robot, true), and `feed` returns the control commands that set the
+    sensors from its Pose (`gyro`, `quad`), to send at once. Shared by the driven run (`run`)
+    and a paced one (`Paced`)."""
+
+    def __init__(self, robot, true=true_robot.IDEAL, servo_model: drive_model.ServoModel | None = None,
+                 pose0=(0.0, 0.0, 0.0)):
+        self.robot = robot
+        self.cpr = counts_per_rev(robot, true)
+        # the physics counts with the encoders' resolution (its Pose.encoder_counts)
+        ptrue = true if self.cpr is None else replace(
+            true, disturbance=replace(true.disturbance, encoder_counts_per_rev=self.cpr))
+        self.physics = physics.Physics(robot, ptrue, drive_model.ServoModel.from_robot(robot)
+                                       if servo_model is None else servo_model, pose0)
+        self.frames: _Frames | None = None
+        self.poses, self.starts, self.edges, self.stepped = [], [], [], []
+        self._sent = [0, 0]
+
+    @property
+    def next_start(self) -> int | None:
+        """The start (cycle) of the next frame to step, once its servo pulse is seen."""
+        j = len(self.poses)
+        return self.frames.starts[j] if self.frames is not None and j < len(self.frames.starts) else None
+
+    def feed(self, events: list[dict]) -> list[str]:
+        if self.frames is None:
+            start = events[0]
+            self.frames = _Frames(len(start["servo"]), len(start["motor"]), len(start["dir"]))
+        self.frames.add(events)
+        out = []
+        while self.frames.closed(len(self.poses)):
+            out += self._step(*self.frames.take(len(self.poses)))
+        return out
+
+    def _step(self, t0, ocr, counts, forward) -> list[str]:
+        robot, enc = self.robot, self.robot.encoders
+        pose = self.physics.step(ocr, counts, forward, t0 / F_CPU_HZ)
+        self.poses.append(pose)
+        self.starts.append(t0)
+        self.stepped.append((ocr, counts, forward))
+        out, new = [], [0, 0]
+        if robot.imu is not None:
+            out.append(_gyro_command(robot, pose.gyro_deg_s))
+        if enc is not None:
+            for k, (side, wheel) in enumerate(SENSOR_SIDES):
+                n = pose.encoder_counts[wheel] - self._sent[k]
+                if n == 0:
+                    continue
+                if abs(n) * MIN_EDGE_CYCLES > FRAME_CYCLES:
+                    raise UserError(
+                        f"cosim: the {side} encoder turns {abs(n)} counts in a 20 ms frame (got {self.cpr} "
+                        f"counts/rev; expected at most {FRAME_CYCLES // MIN_EDGE_CYCLES} a frame, what the "
+                        "firmware's encoder interrupt can count behind its tick: fewer counts_per_rev in "
+                        "[encoders] of the true-robot or robot file)")
+                e = getattr(enc, side)
+                # the pins' sense: a reversed encoder turns the other way for the same wheel
+                out.append(f"quad {e.a.name} {e.b.name} {-n if e.reversed else n} {FRAME_CYCLES}")
+                self._sent[k] += n
+                new[k] = n
+        self.edges.append(new)
+        return out
+
+    def finish(self, tr: harness.Trace) -> None:
+        """The frames the run ended in (not closed yet, no sensor to feed any more) stepped as
+        sim.frames_from_trace reads them; the stepped ones must be what it reads (the lockstep
+        reading is the post-hoc one)."""
+        if not len(tr.servo) or not len(tr.servo[0][0]):
+            return
+        t0s, cmds = sim.frames_from_trace(tr)
+        f = len(self.poses)
+        same = f <= len(t0s) and all(
+            self.starts[k] == t0s[k] and np.array_equal(ocr, cmds.servo_ocr[:, k])
+            and np.array_equal(counts, cmds.counts[:, k]) and np.array_equal(fwd, cmds.forward[:, k])
+            for k, (ocr, counts, fwd) in enumerate(self.stepped))
+        if not same:
+            raise RuntimeError("cosim: the frames read during the run differ from the trace's")
+        for k in range(f, len(cmds.t_s)):
+            self.poses.append(self.physics.step(cmds.servo_ocr[:, k], cmds.counts[:, k], cmds.forward[:, k],
+                                                cmds.t_s[k]))
+            self.starts.append(int(t0s[k]))
+            self.edges.append([0, 0])
+
+
+def harness_args(robot) -> list[str]:
+    """The harness options the robot's sensors need besides its pins: its gyro on the bus."""
+    return ["--imu", f"{robot.imu.address:#04x}"] if robot.imu is not None else []
+
+
 def run(robot, elf, true=true_robot.IDEAL, *, time_s: float, uart=(), ir=(), adc=(), eeprom=None,
         servo_model: drive_model.ServoModel | None = None, pose0=(0.0, 0.0, 0.0), build_dir="build",
         on_frame=None) -> CosimResult:
@@ -180,92 +269,40 @@ def run(robot, elf, true=true_robot.IDEAL, *, time_s: float, uart=(), ir=(), adc
     read the physics. uart: [(t_s, bytes)], ir: [(t_s, sensor, level)], adc: [(t_s, channel, mV)]
     as harness.run takes them; eeprom: an image file the harness loads (and saves at the end);
     pose0: the true robot's pose at power-on. on_frame(control, pose): called after each
-    frame's sensors are set (a client's hook, e.g. to send a command at a frame)."""
-    cpr = counts_per_rev(robot, true)
-    # the physics counts with the encoders' resolution (its Pose.encoder_counts)
-    ptrue = true if cpr is None else replace(true, disturbance=replace(true.disturbance, encoder_counts_per_rev=cpr))
-    phys = physics.Physics(robot, ptrue, drive_model.ServoModel.from_robot(robot) if servo_model is None
-                           else servo_model, pose0)
-    enc = robot.encoders
-    args = ["--imu", f"{robot.imu.address:#04x}"] if robot.imu is not None else []
+    frame's sensors are set (a client's hook, e.g. to send UART bytes at a frame; it must not
+    run the harness or drain its events)."""
+    ls = Lockstep(robot, true, servo_model, pose0)
     end_cycle = round(time_s * F_CPU_HZ)
-    poses, starts, edges, stepped = [], [], [], []
-    sent = [0, 0]
     with tempfile.TemporaryDirectory(prefix="omnigen-cosim-") as tmp:
-        args += _script_args(Path(tmp), uart, ir, adc)
+        args = harness_args(robot) + _script_args(Path(tmp), uart, ir, adc)
         with harness.Control(elf, robot=robot, eeprom=eeprom, build_dir=build_dir, args=args) as c:
-            first = c.events()
-            log: list[dict] = list(first)
-            start = first[0]
-            frames = _Frames(len(start["servo"]), len(start["motor"]), len(start["dir"]))
-            frames.add(first)
-            j = 0                                          # the next frame to step
-            pending: list[str] = []                        # the sensors' commands, sent with the next run
+            log: list[dict] = c.events()
+            pending = ls.feed(log)                         # the sensors' commands, sent with the next run
             while c.cycle < end_cycle:
-                if j < len(frames.starts):                 # just past the next frame's start
-                    target = frames.starts[j] + FRAME_CYCLES + 1
-                    if target <= c.cycle:                  # late: look again a little later
-                        target = c.cycle + FRAME_CYCLES // 20
-                else:
-                    target = c.cycle + FRAME_CYCLES
+                nxt = ls.next_start
+                target = nxt + FRAME_CYCLES + 1 if nxt is not None else c.cycle + FRAME_CYCLES
+                if target <= c.cycle:                      # late: look again a little later
+                    target = c.cycle + FRAME_CYCLES // 20
                 *_, r, ev = c.batch(pending + [f"run {min(target, end_cycle)}", "events"])
-                pending = []
                 log += ev["events"]
-                frames.add(ev["events"])
-                while frames.closed(j):
-                    t0, ocr, counts, forward = frames.take(j)
-                    pose = phys.step(ocr, counts, forward, t0 / F_CPU_HZ)
-                    poses.append(pose)
-                    starts.append(t0)
-                    stepped.append((ocr, counts, forward))
-                    j += 1
-                    new = [0, 0]
-                    if robot.imu is not None:
-                        pending.append(_gyro_command(robot, pose.gyro_deg_s))
-                    if enc is not None:
-                        for k, (side, wheel) in enumerate(SENSOR_SIDES):
-                            n = pose.encoder_counts[wheel] - sent[k]
-                            if n == 0:
-                                continue
-                            if abs(n) * MIN_EDGE_CYCLES > FRAME_CYCLES:
-                                raise UserError(
-                                    f"cosim: the {side} encoder turns {abs(n)} counts in a 20 ms frame (got "
-                                    f"{cpr} counts/rev; expected at most {FRAME_CYCLES // MIN_EDGE_CYCLES} a frame, "
-                                    "what the firmware's encoder interrupt can count behind its tick: fewer "
-                                    "counts_per_rev in [encoders] of the true-robot or robot file)")
-                            e = getattr(enc, side)
-                            # the pins' sense: a reversed encoder turns the other way for the same wheel
-                            pending.append(f"quad {e.a.name} {e.b.name} {-n if e.reversed else n} {FRAME_CYCLES}")
-                            sent[k] += n
-                            new[k] = n
-                    edges.append(new)
-                    if on_frame is not None:
-                        if pending:
-                            c.batch(pending)
-                            pending = []
+                if on_frame is None:
+                    pending = ls.feed(ev["events"])
+                else:                                      # frame by frame, the hook after each
+                    pending = []
+                    n = len(ls.poses)
+                    cmds = ls.feed(ev["events"])
+                    for pose in ls.poses[n:]:
+                        if cmds:
+                            c.batch(cmds)
+                            cmds = []
                         on_frame(c, pose)
                 if r.get("stop") == "core":
                     break
             lines = c.lines()
     tr = harness.trace_of_events(log)
-    # The frames the run ended in (not closed yet, no sensor to feed any more) are stepped as
-    # sim.frames_from_trace reads them; the stepped ones must be what it reads (the lockstep
-    # reading is the post-hoc one).
-    if len(tr.servo) and len(tr.servo[0][0]):
-        t0s, cmds = sim.frames_from_trace(tr)
-        f = len(poses)
-        same = f <= len(t0s) and all(
-            starts[k] == t0s[k] and np.array_equal(ocr, cmds.servo_ocr[:, k])
-            and np.array_equal(counts, cmds.counts[:, k]) and np.array_equal(fwd, cmds.forward[:, k])
-            for k, (ocr, counts, fwd) in enumerate(stepped))
-        if not same:
-            raise RuntimeError("cosim: the frames read during the run differ from the trace's")
-        for k in range(f, len(cmds.t_s)):
-            poses.append(phys.step(cmds.servo_ocr[:, k], cmds.counts[:, k], cmds.forward[:, k], cmds.t_s[k]))
-            starts.append(int(t0s[k]))
-            edges.append([0, 0])
-    return CosimResult(tr, phys, poses, np.array(starts, dtype=float) / F_CPU_HZ,
-                       np.array(edges, dtype=np.int64).reshape(-1, 2), lines, cpr)
+    ls.finish(tr)
+    return CosimResult(tr, ls.physics, ls.poses, np.array(ls.starts, dtype=float) / F_CPU_HZ,
+                       np.array(ls.edges, dtype=np.int64).reshape(-1, 2), lines, ls.cpr)
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,
