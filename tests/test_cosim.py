@@ -139,7 +139,7 @@ def version_fields(line: str) -> dict:
         out["enc"] = (int(enc[1]), int(enc[2]))
     if imu:
         f = imu[1].split(",")
-        out.update(ready=int(f[6]), bias_q8=int(f[7]), heading=int(f[8]))
+        out.update(gz=int(f[2]), ready=int(f[6]), bias_q8=int(f[7]), heading=int(f[8]))
     return out
 
 
@@ -283,8 +283,9 @@ def test_random_disturbances_keep_the_counts_exact(fw_sensors, sensors_robot, te
         cpr = cosim.counts_per_rev(sensors_robot, true)
         assert f"got {cpr} counts/rev" in str(e) and "\n" not in str(e)
         # 80 counts a frame is 4000 a second: a wheel at no more than the robot's 200 mm/s (30 mm
-        # radius) turns that many only with this many counts a turn
-        assert cpr > 4000 * 2 * math.pi * 30 / 200
+        # radius) times the true side gain turns that many only with this many counts a turn
+        gain = max(true_robot.motor_gain(sensors_robot, true, s) for s in ("left", "right"))
+        assert cpr > 4000 * 2 * math.pi * 30 / (200 * gain)
         return
     (version,) = [version_fields(line) for line in res.lines if line.startswith("version ")]
     last = res.poses[-1].encoder_counts
@@ -323,3 +324,67 @@ def test_a_co_simulated_room_run_and_its_wall_time(sensors_robot, capsys):
     rep, rep_plain = co.report(), plain.report()
     assert rep["completed"] and rep_plain["completed"]
     assert abs(rep["coverage_pct"] - rep_plain["coverage_pct"]) < 3.0     # the same open-loop firmware
+
+
+def test_a_paced_run_feeds_the_sensors_too(fw_sensors, sensors_robot):
+    """`omnigen sim --pty --true-robot` on a sensor robot: cosim.Paced steps the physics from the
+    events of a run paced to real time (here 4x) and feeds the sensors; once the robot has
+    stopped, the firmware's counts are the physics' (best effort in time, exact in count)."""
+    true = true_robot.parse("seed = 3\n[wheel_slip]\nfraction = 0.02\n[gyro]\nbias_deg_s = 0.5\n", "slip.toml")
+    args = cosim.harness_args(sensors_robot) + ["--pace", "4"]
+    with harness.Control(fw_sensors, robot=sensors_robot, pty=True, args=args) as c:
+        paced = cosim.Paced(c, sensors_robot, true)
+
+        def poll_for(seconds):
+            end = c.seconds() + seconds
+            while c.seconds() < end:
+                paced.poll()
+                time.sleep(0.002)
+        poll_for(0.3)
+        for _ in range(4):
+            c.uart(b"drive 500 100\n")
+            poll_for(0.4)
+        poll_for(1.5)                       # the deadman stopped it; the last edges are out
+        c.lines()
+        c.uart(b"version\n")
+        found = []
+        for _ in range(100):
+            poll_for(0.02)
+            found += [version_fields(line) for line in c.lines() if line.startswith("version ")]
+            if found:
+                break
+        assert found, "no version line"
+        last = paced.lockstep.poses[-1]
+        assert found[0]["enc"] == last.encoder_counts[:2] and last.encoder_counts[0] > 100
+        # the gyro reads the physics: at rest, the bias (0.5 deg/s: 65.5 LSB at 131 a deg/s, rounded away)
+        assert last.gyro_deg_s == pytest.approx(0.5) and found[0]["gz"] == 66
+
+
+def test_sim_pty_true_robot_feeds_the_sensors(fw_sensors, tmp_path):
+    """`omnigen sim --pty --true-robot` on a sensor robot: the pty's path alone, and the encoders
+    turn with the physics while a client drives over the pty; SIGTERM ends it (status 0)."""
+    import subprocess
+    import sys
+    import serial
+    (tmp_path / "t.toml").write_text("seed = 1\n")
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--firmware", str(fw_sensors),
+                             "--robot", str(SENSORS_ROBOT), "--true-robot", str(tmp_path / "t.toml")],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        port_name = proc.stdout.readline().strip()
+        assert port_name.startswith("/dev/")
+        with serial.Serial(port_name, 38400, timeout=3) as port:
+            for _ in range(3):
+                port.write(b"drive inf 100\n")
+                time.sleep(0.3)
+            time.sleep(1.5)                 # the deadman stops it, the last edges go out
+            port.reset_input_buffer()
+            port.write(b"version\n")
+            lines = [port.readline().decode("latin-1") for _ in range(2)]
+        (line,) = [s for s in lines if s.startswith("version ")]
+        left, right = version_fields(line)["enc"]
+        # about 1 s at 100 mm/s: 100 mm of a 188.5 mm wheel turn at 1410 counts
+        assert 300 < left == right < 1400
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0

@@ -8,7 +8,8 @@
 Default firmware: the one for the requested robot and path, generated and built into
 build/sim/<key>/ when missing. `--pty` starts the harness on a pseudo-terminal of its own and
 prints its path alone on the first line, for pyserial and for people. `--true-robot` drives a
-robot that differs from its file (omnigen.model.true_robot); `--eeprom` starts the firmware with an
+robot that differs from its file (omnigen.model.true_robot), co-simulated on a robot with sensors
+(omnigen.run.cosim); `--eeprom` starts the firmware with an
 EEPROM image, which a run reads and leaves unchanged and `--pty` saves at exit.
 """
 from __future__ import annotations
@@ -20,6 +21,8 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 from ..twin import store
@@ -54,7 +57,8 @@ def register(sub) -> None:
                    help="the robot the simulator drives differs from the robot file as FILE says: servo "
                         "offsets and reversal, motor gains, a battery profile on the ADC, the floor's "
                         "disturbances (contact, wheel slip, yaw) and the sensors' errors (docs/sim.md; "
-                        "default: exactly the robot file)")
+                        "default: exactly the robot file); on a robot with [imu] or [encoders] the run is "
+                        "co-simulated, its sensors reading the true robot's motion (--pty too)")
     add_path_args(p)
     p.add_argument("--servo-model", choices=("robot", "ideal"), default="robot",
                    help="robot (the default): the robot file's slew rate and dead time; ideal: instant servos")
@@ -155,13 +159,13 @@ def run(args) -> int:
     adc = true_robot.adc_points(robot, true)          # checks the battery against the wiring
     servo_model = servo_model_from_args(args, robot)
     # a true robot beside a firmware that reads sensors: the physics steps with the run
-    cosimulated = bool(args.true_robot) and not args.model and cosim.sensed(robot)
+    cosimulated = bool(args.true_robot) and not args.model and cosim.sensed(robot)   # --pty too
     ir = read_scenario(args.scenario, robot) if args.scenario else []
     if args.pty and args.firmware and not _path_typed(args):
         # the firmware holds its schedule and a pty run measures nothing: no path to plan (the
         # default spiral took seconds before the pty came up)
-        if args.control:
-            return _pty_control(robot, Path(args.firmware), args.eeprom, adc, true)
+        if args.control or cosimulated:
+            return _pty_control(robot, Path(args.firmware), args.eeprom, adc, true, cosimulated, args.control)
         return _pty(robot, Path(args.firmware), args.eeprom, adc)
     sched = schedule_from_args(args, robot)
     room = isinstance(sched, CoverSchedule)
@@ -175,8 +179,8 @@ def run(args) -> int:
     elif not args.model:
         elf = sim.firmware_for(robot, sched, source_name_for(args.robot))
     if args.pty:
-        if args.control:
-            return _pty_control(robot, elf, args.eeprom, adc, true)
+        if args.control or cosimulated:
+            return _pty_control(robot, elf, args.eeprom, adc, true, cosimulated, args.control)
         return _pty(robot, elf, args.eeprom, adc)
     if args.model:
         result = sim.run_model(robot, sched, servo_model, true)
@@ -282,13 +286,18 @@ def check_stored_schedule(path: str, eeprom: bytes, sched) -> None:
                         "expected the path options the stored schedule was made with: the firmware runs it)")
 
 
-def _pty_control(robot, elf, eeprom, adc, true) -> int:
+FEED_POLL_S = 0.005     # a paced co-simulation polls the run's events this often (wall time)
+
+
+def _pty_control(robot, elf, eeprom, adc, true, feed: bool = False, serve: bool = True) -> int:
     """`sim --pty --control`: the harness's control commands on this process's stdin, one JSON
     reply line each on stdout (EOF or `quit` ends the run), and one of its own: `pose`, the true
     robot's pose so far (the pins' record through the drive model of `true`), as a tape and a
     protractor would read it at the bench. SIGTERM and Ctrl-C end the run as `quit` does (the
-    EEPROM saved)."""
-    from ..run import sim
+    EEPROM saved). feed: the robot's sensors read `true` as the session goes (omnigen.run.cosim's
+    Paced, from a thread); serve False (`--pty --true-robot` without --control): no stdin, only
+    the pty's path printed, the run goes on until SIGTERM or Ctrl-C."""
+    from ..run import cosim, sim
     from ..run.harness import Control, ControlError, adc_script
 
     def ended(signum, frame):
@@ -296,15 +305,24 @@ def _pty_control(robot, elf, eeprom, adc, true) -> int:
     old = signal.signal(signal.SIGTERM, ended)      # before the harness: never left running
     try:
         with tempfile.TemporaryDirectory(prefix="omnigen-pty-") as tmp:
-            extra = []
+            extra = cosim.harness_args(robot)
             if adc:
                 script = Path(tmp) / "adc.txt"
                 script.write_text(adc_script(adc))
-                extra = ["--adc-script", str(script)]
+                extra += ["--adc-script", str(script)]
+            paced = None
             ctl = Control(elf, robot=robot, eeprom=eeprom, pty=True, args=extra)
-            tracker = sim.TruePose(robot, true)
+            lock, stop = threading.Lock(), threading.Event()
             try:
-                print(ctl.pty)
+                if feed:
+                    paced = cosim.Paced(ctl, robot, true)
+                    feeder = threading.Thread(target=_feed, args=(paced, lock, stop), daemon=True)
+                    feeder.start()
+                tracker = sim.TruePose(robot, true)
+                print(ctl.pty, flush=True)
+                if not serve:
+                    while True:
+                        time.sleep(3600)
                 print(json.dumps(ctl.hello), flush=True)
                 for raw in sys.stdin:
                     line = raw.strip()
@@ -312,17 +330,18 @@ def _pty_control(robot, elf, eeprom, adc, true) -> int:
                         continue
                     word = line.split()[0]
                     try:
-                        if word == "pose" and line == "pose":
-                            reply = json.dumps({"ok": True, "cycle": ctl.state()["cycle"],
-                                                **tracker.pose(ctl.trace())})
-                        elif word == "pose":
-                            reply = json.dumps({"ok": False, "error": "pose: takes no argument"})
-                        elif word == "events" and line == "events":
-                            reply = json.dumps({"ok": True, "events": ctl.events()})
-                        else:
-                            reply = ctl.raw(line)
-                            if '"unknown command' in reply:          # the harness's list, and this one
-                                reply = reply.replace(', quit)', ', quit, pose)')
+                        with lock:
+                            if word == "pose" and line == "pose":
+                                reply = json.dumps({"ok": True, "cycle": ctl.state()["cycle"],
+                                                    **tracker.pose(ctl.trace())})
+                            elif word == "pose":
+                                reply = json.dumps({"ok": False, "error": "pose: takes no argument"})
+                            elif word == "events" and line == "events":
+                                reply = json.dumps({"ok": True, "events": ctl.events()})
+                            else:
+                                reply = ctl.raw(line)
+                                if '"unknown command' in reply:          # the harness's list, and this one
+                                    reply = reply.replace(', quit)', ', quit, pose)')
                     except ControlError as e:
                         raise UserError(f"sim --pty --control: {e}") from None
                     print(reply, flush=True)
@@ -331,18 +350,39 @@ def _pty_control(robot, elf, eeprom, adc, true) -> int:
             except KeyboardInterrupt:
                 pass
             finally:
-                ctl.close()
+                stop.set()
+                with lock:
+                    ctl.close()
             return ctl.exit_status or 0
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+def _feed(paced, lock, stop) -> None:
+    """The paced co-simulation's loop (a thread): poll until stopped or the harness has gone. An
+    error (an encoder the firmware cannot count) is one line on stderr and the sensors freeze."""
+    from ..run.harness import ControlError
+    while not stop.wait(FEED_POLL_S):
+        with lock:
+            if stop.is_set():
+                return
+            try:
+                paced.poll()
+            except ControlError:
+                return
+            except UserError as e:
+                print(f"error: {e}", file=sys.stderr, flush=True)
+                return
 
 
 def _pty(robot, elf, eeprom=None, adc=()) -> int:
     """Hand over to the harness in pty mode: it prints the pty's path on its first line. A
     SIGTERM or Ctrl-C here is passed on, so the harness saves its EEPROM and exits too. `adc`:
     the battery's points at its ADC pin (t_s, channel, mV), the harness's clock."""
+    from ..run.cosim import harness_args
     from ..run.harness import adc_script, harness_binary, part_args, pin_args
-    cmd = [str(harness_binary()), "--elf", str(elf), *part_args(elf), "--pty", *pin_args(robot)]
+    cmd = [str(harness_binary()), "--elf", str(elf), *part_args(elf), "--pty", *pin_args(robot),
+           *harness_args(robot)]
     if eeprom:
         cmd += ["--eeprom", str(eeprom)]
     with tempfile.TemporaryDirectory(prefix="omnigen-pty-") as tmp:

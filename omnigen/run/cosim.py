@@ -78,6 +78,25 @@ def counts_per_rev(robot, true) -> int | None:
     return robot.encoders.counts_per_rev if stated is None else stated
 
 
+def max_counts_per_frame(robot, true, cpr: int) -> float:
+    """The most encoder counts a frame can bring: a wheel at the robot file's per-wheel limit
+    (motor.max_wheel_speed_mm_s, which the firmware's drive and schedules keep), times the true
+    side gain over the one the firmware divides by, and the battery above its nominal voltage."""
+    gain = max(true_robot.motor_gain(robot, true, s) / getattr(robot.motor, f"{s}_gain") for s in ("left", "right"))
+    battery = 1.0
+    if true.battery is not None and robot.battery is not None:
+        battery = max(1.0, max(true.battery.voltage_v) / robot.battery.nominal_v)
+    speed = robot.motor.max_wheel_speed_mm_s * gain * battery
+    return speed * FRAME_S * cpr / (2 * math.pi * robot.geometry.wheel_radius_mm)
+
+
+def _too_fine(side: str, counts: float, cpr: int) -> UserError:
+    return UserError(
+        f"cosim: the {side} encoder can turn {counts:.0f} counts in a 20 ms frame (got {cpr} counts/rev; expected "
+        f"at most {FRAME_CYCLES // MIN_EDGE_CYCLES} a frame, what the firmware's encoder interrupt can count "
+        "behind its tick: fewer counts_per_rev in [encoders] of the true-robot or robot file)")
+
+
 @dataclass
 class CosimResult:
     trace: harness.Trace
@@ -185,6 +204,10 @@ class Lockstep:
         # the physics counts with the encoders' resolution (its Pose.encoder_counts)
         ptrue = true if self.cpr is None else replace(
             true, disturbance=replace(true.disturbance, encoder_counts_per_rev=self.cpr))
+        if self.cpr is not None:                 # before any run: no half-done session
+            most = max_counts_per_frame(robot, true, self.cpr)
+            if most * MIN_EDGE_CYCLES > FRAME_CYCLES:
+                raise _too_fine("left or right", most, self.cpr)
         self.physics = physics.Physics(robot, ptrue, drive_model.ServoModel.from_robot(robot)
                                        if servo_model is None else servo_model, pose0)
         self.frames: _Frames | None = None
@@ -221,12 +244,8 @@ class Lockstep:
                 n = pose.encoder_counts[wheel] - self._sent[k]
                 if n == 0:
                     continue
-                if abs(n) * MIN_EDGE_CYCLES > FRAME_CYCLES:
-                    raise UserError(
-                        f"cosim: the {side} encoder turns {abs(n)} counts in a 20 ms frame (got {self.cpr} "
-                        f"counts/rev; expected at most {FRAME_CYCLES // MIN_EDGE_CYCLES} a frame, what the "
-                        "firmware's encoder interrupt can count behind its tick: fewer counts_per_rev in "
-                        "[encoders] of the true-robot or robot file)")
+                if abs(n) * MIN_EDGE_CYCLES > FRAME_CYCLES:      # beyond what __init__ checked
+                    raise _too_fine(side, abs(n), self.cpr)
                 e = getattr(enc, side)
                 # the pins' sense: a reversed encoder turns the other way for the same wheel
                 out.append(f"quad {e.a.name} {e.b.name} {-n if e.reversed else n} {FRAME_CYCLES}")
@@ -254,6 +273,34 @@ class Lockstep:
                                                 cmds.t_s[k]))
             self.starts.append(int(t0s[k]))
             self.edges.append([0, 0])
+
+
+class Paced:
+    """The sensors of a paced run (harness.Control(pty=True), `omnigen sim --pty`), fed from its
+    events: each poll() fetches what the run wrote since the last, steps the frames that closed
+    and sends their sensors' commands. Best effort: a paced run goes on while the host polls, and
+    the harness acts on a command at the simulated millisecond it reads it, so a frame's
+    readings reach the firmware later than in a driven run (by the host's polling interval and
+    its load) and a frame's edges may still be pending when the next frame's come (they are
+    added, so the counts stay exact). Not thread-safe: one caller at a time with the Control."""
+
+    def __init__(self, control: harness.Control, robot, true=true_robot.IDEAL,
+                 servo_model: drive_model.ServoModel | None = None, pose0=(0.0, 0.0, 0.0)):
+        self.control = control
+        self.lockstep = Lockstep(robot, true, servo_model, pose0)
+        self._seen = 0
+
+    def poll(self) -> int:
+        """Steps the frames that closed; returns how many."""
+        new = self.control.events_from(self._seen)
+        self._seen += len(new)
+        if not new:
+            return 0
+        n = len(self.lockstep.poses)
+        cmds = self.lockstep.feed(new)
+        if cmds:
+            self.control.batch(cmds)
+        return len(self.lockstep.poses) - n
 
 
 def harness_args(robot) -> list[str]:

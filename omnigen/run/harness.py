@@ -439,6 +439,12 @@ class Control:
     def _drain(self) -> None:
         self._log += self.command("events")["events"]
 
+    def events_from(self, index: int) -> list[dict]:
+        """The run's trace events from the index-th on (the `start` event is the 0th), new ones
+        fetched first; events() still returns each once."""
+        self._drain()
+        return self._log[index:]
+
     def trace(self) -> Trace:
         """The whole run's trace so far, from its `start` event (events() still returns what it
         has not returned yet)."""
