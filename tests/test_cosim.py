@@ -388,3 +388,19 @@ def test_sim_pty_true_robot_feeds_the_sensors(fw_sensors, tmp_path):
     finally:
         proc.terminate()
         assert proc.wait(timeout=10) == 0
+
+
+def test_a_reset_mid_run_ends_in_a_result_not_a_crash(fw_sensors, sensors_robot):
+    """A reset (here the reset pin, from on_frame) cuts a frame short: the lockstep goes on from
+    the firmware's next frame and the trace records the reset (sim.run_firmware then refuses the
+    run in one line, as without co-simulation)."""
+    seen = []
+
+    def reset_once(c, pose):
+        seen.append(pose.t_s)
+        if len(seen) == 40:
+            c.reset()
+    res = cosim.run(sensors_robot, fw_sensors, true_robot.IDEAL, time_s=2.0,
+                    uart=drives(0.3, 0.6, "drive inf 100"), on_frame=reset_once)
+    assert [cause for _, cause in res.trace.resets] == ["control"]
+    assert len(res.poses) > 60 and np.all(np.diff(res.frame_t_s) > 0)

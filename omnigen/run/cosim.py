@@ -266,7 +266,7 @@ class Lockstep:
             self.starts[k] == t0s[k] and np.array_equal(ocr, cmds.servo_ocr[:, k])
             and np.array_equal(counts, cmds.counts[:, k]) and np.array_equal(fwd, cmds.forward[:, k])
             for k, (ocr, counts, fwd) in enumerate(self.stepped))
-        if not same:
+        if not same and not tr.resets:       # across a reset frames end early (sim refuses such runs)
             raise RuntimeError("cosim: the frames read during the run differ from the trace's")
         for k in range(f, len(cmds.t_s)):
             self.poses.append(self.physics.step(cmds.servo_ocr[:, k], cmds.counts[:, k], cmds.forward[:, k],

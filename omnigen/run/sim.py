@@ -282,6 +282,8 @@ class CoSimulated:
     servo_model: drive_model.ServoModel
 
     def __getattr__(self, name):
+        if name.startswith("__") or name == "true":     # copy/pickle probes; `true` before it is set
+            raise AttributeError(name)
         return getattr(self.true, name)
 
     def over(self, cmds: FrameCommands, t0_s: float) -> drive_model.DrivenPath:
