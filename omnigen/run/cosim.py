@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import UserError
 from ..model import drive_model, physics, true_robot
+from ..plan.compiled import CompiledRobot
 from ..target import F_CPU_HZ, FRAME_S, SERVO_PRESCALER
 from . import harness, sim
 
@@ -53,25 +54,34 @@ DIR_READ_CYCLES = F_CPU_HZ // 1000          # sim.frames_from_trace reads the di
 SENSOR_SIDES = (("left", 0), ("right", 1))  # each side's encoder turns with its front wheel (FL, FR)
 
 
+def robot_of(robot):
+    """The Robot of a robot or a compiled robot (every function here takes either)."""
+    return robot.robot if isinstance(robot, CompiledRobot) else robot
+
+
 def sensed(robot) -> bool:
     """The robot has a sensor the firmware reads (a gyro or wheel encoders): co-simulate it."""
+    robot = robot_of(robot)
     return robot.imu is not None or robot.encoders is not None
 
 
 def describe_sensors(robot) -> str:
     """What the firmware reads, for the text report: "gyro", "wheel encoders" or both."""
+    robot = robot_of(robot)
     return " and ".join(n for n, on in (("gyro", robot.imu is not None), ("wheel encoders", robot.encoders is not None))
                         if on)
 
 
 def run_at_s(robot) -> float:
     """When `omnigen sim` sends `run`: after the gyro's bias at rest if the robot has one."""
+    robot = robot_of(robot)
     return RUN_AT_IMU_S if robot.imu is not None else sim.RUN_AT_S
 
 
 def counts_per_rev(robot, true) -> int | None:
     """The encoders' resolution the physics counts with: the true-robot file's [encoders] if it
     states one (the physical encoder), else the robot file's; None without encoders."""
+    robot = robot_of(robot)
     if robot.encoders is None:
         return None
     stated = true.disturbance.encoder_counts_per_rev
@@ -120,7 +130,6 @@ class _Frames:
         self.pulses = [[] for _ in range(n_servo)]          # (t, width) not yet assigned
         self.motor = [dict() for _ in range(n_motor)]       # frame start -> (duty, pulse_duty, cycles)
         self.dir = [[] for _ in range(n_dir)]               # (t, level), the latest kept
-        self.n_done = 0
 
     def add(self, events: list[dict]) -> None:
         for e in events:
@@ -199,7 +208,7 @@ class Lockstep:
 
     def __init__(self, robot, true=true_robot.IDEAL, servo_model: drive_model.ServoModel | None = None,
                  pose0=(0.0, 0.0, 0.0)):
-        self.robot = robot
+        self.robot = robot = robot_of(robot)
         self.cpr = counts_per_rev(robot, true)
         # the physics counts with the encoders' resolution (its Pose.encoder_counts)
         ptrue = true if self.cpr is None else replace(
@@ -305,6 +314,7 @@ class Paced:
 
 def harness_args(robot) -> list[str]:
     """The harness options the robot's sensors need besides its pins: its gyro on the bus."""
+    robot = robot_of(robot)
     return ["--imu", f"{robot.imu.address:#04x}"] if robot.imu is not None else []
 
 
@@ -318,6 +328,7 @@ def run(robot, elf, true=true_robot.IDEAL, *, time_s: float, uart=(), ir=(), adc
     pose0: the true robot's pose at power-on. on_frame(control, pose): called after each
     frame's sensors are set (a client's hook, e.g. to send UART bytes at a frame; it must not
     run the harness or drain its events)."""
+    robot = robot_of(robot)
     ls = Lockstep(robot, true, servo_model, pose0)
     end_cycle = round(time_s * F_CPU_HZ)
     with tempfile.TemporaryDirectory(prefix="omnigen-cosim-") as tmp:
@@ -358,6 +369,7 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
     sensors read it; `run` goes out at run_at_s(robot) (after the gyro's bias at rest). The
     result's path is the co-simulated one from the run's start (its pose at power-on the
     schedule's start pose), compared with the plan as sim compares any run."""
+    robot = robot_of(robot)
     def runner(elf_, time_s, uart, ir, eeprom_, adc):
         res = run(robot, elf_, true, time_s=time_s, uart=uart, ir=ir, adc=adc, eeprom=eeprom_,
                   servo_model=servo_model, pose0=sched.path.pose0)
