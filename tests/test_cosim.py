@@ -236,13 +236,17 @@ def _line(length_mm):
     return paths.line(length_mm)
 
 
-def test_sim_true_robot_on_a_sensor_robot_is_co_simulated(tmp_path):
+def test_sim_on_a_sensor_robot_is_co_simulated(tmp_path):
+    """With a true robot or without (the robot file's robot then moves the sensors)."""
     (tmp_path / "yaw.toml").write_text(YAW_TRUE)
-    args = ("sim", "--robot", SENSORS_ROBOT, "--line-mm", "300", "--true-robot", tmp_path / "yaw.toml")
-    out = json.loads(run_omnigen(*args, "--json", check=True).stdout)
-    assert out["co_simulated"] is True and out["completed"] is True
-    text = run_omnigen(*args, check=True).stdout
-    assert "co-simulated: the firmware's gyro and wheel encoders read the true robot's motion" in text
+    args = ("sim", "--robot", SENSORS_ROBOT, "--line-mm", "300")
+    out = json.loads(run_omnigen(*args, "--true-robot", tmp_path / "yaw.toml", "--json", check=True).stdout)
+    assert out["co_simulated"] is True and out["completed"] is True and out["true_robot"]
+    text = run_omnigen(*args, "--true-robot", tmp_path / "yaw.toml", check=True).stdout
+    assert "co-simulated: the firmware's gyro and wheel encoders read the simulated robot's motion" in text
+    plain = json.loads(run_omnigen(*args, "--json", check=True).stdout)
+    assert plain["co_simulated"] is True and plain["completed"] is True and "true_robot" not in plain
+    assert plain["max_deviation_mm"] < out["max_deviation_mm"]        # no yawing floor
 
 
 @st.composite

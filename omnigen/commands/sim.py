@@ -8,7 +8,7 @@
 Default firmware: the one for the requested robot and path, generated and built into
 build/sim/<key>/ when missing. `--pty` starts the harness on a pseudo-terminal of its own and
 prints its path alone on the first line, for pyserial and for people. `--true-robot` drives a
-robot that differs from its file (omnigen.model.true_robot), co-simulated on a robot with sensors
+robot that differs from its file (omnigen.model.true_robot); a robot with sensors is co-simulated
 (omnigen.run.cosim); `--eeprom` starts the firmware with an
 EEPROM image, which a run reads and leaves unchanged and `--pty` saves at exit.
 """
@@ -57,8 +57,8 @@ def register(sub) -> None:
                    help="the robot the simulator drives differs from the robot file as FILE says: servo "
                         "offsets and reversal, motor gains, a battery profile on the ADC, the floor's "
                         "disturbances (contact, wheel slip, yaw) and the sensors' errors (docs/sim.md; "
-                        "default: exactly the robot file); on a robot with [imu] or [encoders] the run is "
-                        "co-simulated, its sensors reading the true robot's motion (--pty too)")
+                        "default: exactly the robot file); a robot with [imu] or [encoders] is always "
+                        "co-simulated, its sensors reading the (true) robot's motion (--pty too)")
     add_path_args(p)
     p.add_argument("--servo-model", choices=("robot", "ideal"), default="robot",
                    help="robot (the default): the robot file's slew rate and dead time; ideal: instant servos")
@@ -158,8 +158,8 @@ def run(args) -> int:
     true = true_robot.load(args.true_robot) if args.true_robot else true_robot.IDEAL
     adc = true_robot.adc_points(robot, true)          # checks the battery against the wiring
     servo_model = servo_model_from_args(args, robot)
-    # a true robot beside a firmware that reads sensors: the physics steps with the run
-    cosimulated = bool(args.true_robot) and not args.model and cosim.sensed(robot)   # --pty too
+    # a firmware that reads sensors: the (true) robot's physics steps with the run, --pty too
+    cosimulated = not args.model and cosim.sensed(robot)
     ir = read_scenario(args.scenario, robot) if args.scenario else []
     if args.pty and args.firmware and not _path_typed(args):
         # the firmware holds its schedule and a pty run measures nothing: no path to plan (the
@@ -209,8 +209,8 @@ def run(args) -> int:
     if args.true_robot:
         print(f"  true robot: {args.true_robot} ({true_robot.describe(true)})")
     if cosimulated:
-        print(f"  co-simulated: the firmware's {cosim.describe_sensors(robot)} read the true robot's motion "
-              f"frame by frame (one frame late); `run` at {cosim.run_at_s(robot):g} s")
+        print(f"  co-simulated: the firmware's {cosim.describe_sensors(robot)} read the simulated robot's "
+              f"motion frame by frame (one frame late); `run` at {cosim.run_at_s(robot):g} s")
     if eeprom is not None:
         what = "its stored schedule" if store.stored_image(eeprom) is not None else "no stored schedule"
         print(f"  EEPROM: {args.eeprom} ({what}; read, left unchanged)")
