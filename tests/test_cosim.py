@@ -95,6 +95,24 @@ def test_quad_edges_survive_a_reset(fw_sensors, sensors_robot):
         assert enc_counts(c) == (left + 8, 0)
 
 
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@example(cmds=[("left", 80, 320_000, 0), ("left", -80, 320_000, 0), ("right", 1, 4000, 7)])
+@given(cmds=st.lists(st.tuples(st.sampled_from(["left", "right"]), st.integers(-80, 80),
+                               st.integers(4000, 400_000), st.integers(0, 50_000)), min_size=1, max_size=8))
+def test_quad_walks_are_counted_exactly(fw_sensors, sensors_robot, cmds):
+    """Random `quad` commands, each at least 4,000 cycles an edge (what cosim sends at most), run
+    to their end (plus a random gap) before the next: the firmware's counts are their sums."""
+    with harness.Control(fw_sensors, robot=sensors_robot) as c:
+        c.run_for(0.3)
+        total = {"left": 0, "right": 0}
+        for side, edges, cycles, gap in cmds:
+            cycles = max(cycles, 4000 * abs(edges))
+            c.command(f"quad {' '.join(PAIRS[side])} {edges} {cycles}")
+            total[side] += edges
+            c.run_to(c.cycle + cycles + gap)
+        assert enc_counts(c) == (total["left"], total["right"])
+
+
 @pytest.mark.parametrize("line, fragment", [
     ("quad PE5 PC4 3", "expected 'quad PA PB EDGES CYCLES'"),
     ("quad PE5 PE5 3 100", "one pin"),
