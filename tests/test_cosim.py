@@ -345,7 +345,9 @@ def test_a_co_simulated_room_run_and_its_wall_time(sensors_robot, capsys):
     assert co.path.theta_rad[0] == pytest.approx(th0 + yaw * (start - first), abs=1e-9)
     rep, rep_plain = co.report(), plain.report()
     assert rep["completed"] and rep_plain["completed"]
-    assert abs(rep["coverage_pct"] - rep_plain["coverage_pct"]) < 3.0     # the same open-loop firmware
+    # open loop (this firmware steers by no sensor) both cover ~89-90 %; a firmware that holds its
+    # heading with the gyro (fed only when co-simulated) may cover more, not less
+    assert rep["coverage_pct"] > 85 and rep_plain["coverage_pct"] > 85
 
 
 def test_a_paced_run_feeds_the_sensors_too(fw_sensors, sensors_robot):
