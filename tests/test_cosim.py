@@ -207,6 +207,30 @@ def test_the_firmwares_heading_follows_the_true_one(turn_run, sensors_robot):
     assert abs(bias_deg_s - (true.disturbance.gyro_bias_deg_s + yaw)) < 0.01
 
 
+def test_a_floor_that_yaws_only_a_rolling_robot_leaves_the_heading_to_the_gyro(sensors_robot, fw_sensors):
+    """[yaw] at_rest = false: no turn at rest, so the bias the firmware takes is the gyro's own and
+    its heading is the true turn (no yaw x time term), within the same bound."""
+    true = true_robot.parse(YAW_TRUE.replace("rate_deg_s = 0.05", "rate_deg_s = 0.05\nat_rest = false"), "y.toml")
+    assert not true.disturbance.yaw_at_rest and "yaw +0.05°/s while driven" in true_robot.describe(true)
+    uart = [(T_A, b"version\n")] + drives(12.0, 19.5, "drive 500 100") + [(T_B, b"version\n")]
+    res = cosim.run(sensors_robot, fw_sensors, true, time_s=T_B + 0.3, uart=uart)
+    a, b = _versions(res)
+    lsb = sensors_robot.imu.lsb_per_deg_s
+    path = res.path
+    assert _heading_deg(path, T_A) == 0.0                          # the floor did not turn it at rest
+    true_deg = _heading_deg(path, T_B) - _heading_deg(path, T_A)
+    assert true_deg > 45
+    assert abs((b["heading"] - a["heading"]) / 256 / 50 / lsb - true_deg) < HEADING_BOUND_DEG
+    assert abs(a["bias_q8"] / 256 / lsb - true.disturbance.gyro_bias_deg_s) < 0.01
+
+
+def test_yaw_at_rest_is_a_flag_and_off_without_a_yaw():
+    with pytest.raises(UserError, match=r"t.toml: yaw.at_rest: wrong type \(got 'no'; expected true or false\)"):
+        true_robot.parse('[yaw]\nat_rest = "no"\n', "t.toml")
+    # without a yaw the flag moves nothing: the planner's robot, post hoc
+    assert not true_robot.parse("[yaw]\nat_rest = false\n", "t.toml").disturbed
+
+
 def test_the_firmwares_counts_are_the_physics_counts(turn_run):
     res, _, _ = turn_run
     a, b = _versions(res)

@@ -12,7 +12,7 @@ readings out) and carry the disturbances of a true-robot file's [contact], [whee
   and an inertia;
 - each wheel's random slip: its ground speed is its motor's times (1 + n), n an
   Ornstein-Uhlenbeck process of the stated rms and correlation time;
-- a steady yaw the floor adds to the chassis' rate;
+- a steady yaw the floor adds to the chassis' rate (at rest too, or only while a wheel is driven);
 - the sensors: a gyro reading (1 + scale error) x the chassis' yaw rate + bias + white noise,
   and each wheel's encoder counting its turns (the motor's rotation, which slip does not see).
 
@@ -131,7 +131,7 @@ class Physics:
         mid = angle - rate * h / 2             # the servos' angle at each step's middle
         ground = wheel[:, None] * (1.0 + noise)
         twist, slip = self._twists(mid, rate, ground, h)
-        x, y, th = self._advance(twist, h)
+        x, y, th = self._advance(twist, h, np.any(ground != 0, axis=0))
         for k, t in enumerate(grid):
             self.t_s = t
             self._samples.append((t, x[k], y[k], th[k], angle[:, k], wheel, float(slip[k])))
@@ -187,10 +187,12 @@ class Physics:
         held = eq + inv_sqrt * (vec @ (mean_f * dev))
         return held, float(np.sqrt(np.mean((rows @ held - b) ** 2)))
 
-    def _advance(self, twist, h):
-        """Point A's poses after each step of its held twist, the floor's yaw added: exact arcs.
-        Returns the steps' end poses (x, y, θ arrays)."""
-        w = twist[2] + math.radians(self.d.yaw_deg_s)
+    def _advance(self, twist, h, driven):
+        """Point A's poses after each step of its held twist, the floor's yaw added (in the steps
+        a wheel is `driven`, if it does not act at rest): exact arcs. Returns the steps' end poses
+        (x, y, θ arrays)."""
+        yaw = math.radians(self.d.yaw_deg_s)
+        w = twist[2] + (yaw if self.d.yaw_at_rest else yaw * driven)
         t = np.concatenate([[0.0], np.cumsum(h)])
         # the arcs in the frame turned by the heading travelled so far, then by pose0's heading
         x, y, th = drive_model.integrate_pose(t, twist[0], twist[1], w, (0.0, 0.0, self._acc[2]))

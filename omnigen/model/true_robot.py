@@ -64,6 +64,7 @@ class Disturbance:
     slip_fraction: float = 0.0           # rms of each wheel's random slip, a fraction of its speed
     slip_correlation_s: float = 0.1      # its correlation time (an Ornstein-Uhlenbeck process)
     yaw_deg_s: float = 0.0               # a steady yaw the floor adds (counter-clockwise > 0)
+    yaw_at_rest: bool = True             # ... at rest too (False: only while a wheel is driven)
     gyro_bias_deg_s: float = 0.0         # the gyro's reading at rest
     gyro_noise_deg_s: float = 0.0        # rms of its white noise, per sample
     gyro_scale_error: float = 0.0        # reading = (1 + this) x rate + bias + noise
@@ -74,7 +75,8 @@ class Disturbance:
     def ideal(self) -> bool:
         """Moves the robot exactly as the planner's model does (the sensors do not count)."""
         return replace(self, gyro_bias_deg_s=0.0, gyro_noise_deg_s=0.0, gyro_scale_error=0.0,
-                       encoder_counts_per_rev=None, seed=0) == Disturbance()
+                       encoder_counts_per_rev=None, seed=0,
+                       yaw_at_rest=self.yaw_at_rest or not self.yaw_deg_s) == Disturbance()
 
 
 NO_DISTURBANCE = Disturbance()
@@ -196,7 +198,8 @@ _DISTURBANCE_KEYS = {
         "fraction": ("slip_fraction", lambda p, k, v: _number(p, k, v, 0.0, 0.5)),
         "correlation_s": ("slip_correlation_s", lambda p, k, v: _number(p, k, v, 1e-3, 1e3)),
     },
-    "yaw": {"rate_deg_s": ("yaw_deg_s", lambda p, k, v: _number(p, k, v, -90.0, 90.0))},
+    "yaw": {"rate_deg_s": ("yaw_deg_s", lambda p, k, v: _number(p, k, v, -90.0, 90.0)),
+            "at_rest": ("yaw_at_rest", _flag)},
     "gyro": {
         "bias_deg_s": ("gyro_bias_deg_s", lambda p, k, v: _number(p, k, v, -250.0, 250.0)),
         "noise_deg_s": ("gyro_noise_deg_s", lambda p, k, v: _number(p, k, v, 0.0, 50.0)),
@@ -321,7 +324,7 @@ def describe(true: TrueRobot) -> str:
     if d.slip_fraction:
         parts.append(f"wheel slip {d.slip_fraction * 100:g} % rms ({d.slip_correlation_s * 1000:g} ms)")
     if d.yaw_deg_s:
-        parts.append(f"yaw {d.yaw_deg_s:+g}°/s")
+        parts.append(f"yaw {d.yaw_deg_s:+g}°/s" + ("" if d.yaw_at_rest else " while driven"))
     if (d.gyro_bias_deg_s, d.gyro_noise_deg_s, d.gyro_scale_error) != (0.0, 0.0, 0.0):
         parts.append(f"gyro bias {d.gyro_bias_deg_s:+g}°/s, noise {d.gyro_noise_deg_s:g}°/s rms, "
                      f"scale {d.gyro_scale_error:+g}")
