@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import progress
 from ..errors import UserError
 from ..model import drive_model, physics, true_robot
 from ..plan.compiled import CompiledRobot
@@ -333,7 +334,8 @@ def run(robot, elf, true=true_robot.IDEAL, *, time_s: float, uart=(), ir=(), adc
     end_cycle = round(time_s * F_CPU_HZ)
     with tempfile.TemporaryDirectory(prefix="omnigen-cosim-") as tmp:
         args = harness_args(robot) + _script_args(Path(tmp), uart, ir, adc)
-        with harness.Control(elf, robot=robot, eeprom=eeprom, build_dir=build_dir, args=args) as c:
+        with harness.Control(elf, robot=robot, eeprom=eeprom, build_dir=build_dir, args=args) as c, \
+                progress.bar("simavr, co-simulated", total=round(time_s, 1), unit="s") as bar:
             log: list[dict] = c.events()
             pending = ls.feed(log)                         # the sensors' commands, sent with the next run
             while c.cycle < end_cycle:
@@ -342,6 +344,7 @@ def run(robot, elf, true=true_robot.IDEAL, *, time_s: float, uart=(), ir=(), adc
                 if target <= c.cycle:                      # late: look again a little later
                     target = c.cycle + FRAME_CYCLES // 20
                 *_, r, ev = c.batch(pending + [f"run {min(target, end_cycle)}", "events"])
+                bar.set(round(c.cycle / F_CPU_HZ, 1))
                 log += ev["events"]
                 if on_frame is None:
                     pending = ls.feed(ev["events"])
