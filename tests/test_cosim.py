@@ -452,3 +452,42 @@ def test_a_reset_mid_run_ends_in_a_result_not_a_crash(fw_sensors, sensors_robot)
                     uart=drives(0.3, 0.6, "drive inf 100"), on_frame=reset_once)
     assert [cause for _, cause in res.trace.resets] == ["control"]
     assert len(res.poses) > 60 and np.all(np.diff(res.frame_t_s) > 0)
+
+
+def test_sim_pty_control_feeds_the_sensors_beside_its_commands(fw_sensors, tmp_path):
+    """With --control the feeding thread and the command loop share the harness: `uart` drives,
+    `pose` answers, `quit` ends it (status 0), and the encoders counted the drive."""
+    import subprocess
+    import sys
+    (tmp_path / "t.toml").write_text("seed = 1\n")
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--control", "--firmware",
+                             str(fw_sensors), "--robot", str(SENSORS_ROBOT), "--true-robot", str(tmp_path / "t.toml")],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+
+    def cmd(line):
+        proc.stdin.write(line + "\n")
+        proc.stdin.flush()
+        return json.loads(proc.stdout.readline())
+    try:
+        assert proc.stdout.readline().startswith("/dev/")
+        assert json.loads(proc.stdout.readline())["hello"] == "omnigen-sim control"
+        for _ in range(3):
+            assert cmd("uart " + b"drive inf 100\n".hex())["ok"]
+            time.sleep(0.3)
+        time.sleep(1.5)
+        pose = cmd("pose")
+        assert pose["ok"] and pose["x_mm"] > 30
+        sent = cmd("tx")["total"]
+        cmd("uart " + b"version\n".hex())
+        time.sleep(0.3)
+        out = bytes.fromhex(cmd(f"tx {sent}")["hex"]).decode("latin-1")
+        (line,) = [s for s in out.splitlines() if s.startswith("version ")]
+        left, right = version_fields(line)["enc"]
+        # the counts the physics turned for the distance `pose` reports: 1410 a 188.5 mm turn
+        assert left == right == pytest.approx(pose["x_mm"] * 1410 / (2 * math.pi * 30), abs=2)
+        assert cmd("quit")["ok"]
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
