@@ -177,6 +177,13 @@ uint8_t control_builtin_status(void)
     return builtin_check.status;
 }
 
+#ifdef OMNIGEN_IMU
+uint8_t control_still(void)
+{
+    return st.speed_q16 == 0 && swing_left == 0;
+}
+#endif
+
 const control_state_t *control_state(void)
 {
     return &st;

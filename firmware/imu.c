@@ -4,6 +4,7 @@
 #ifdef OMNIGEN_IMU
 #include "imu.h"
 
+#include "control.h"
 #include "gyro.h"
 #include "twi.h"
 
@@ -38,6 +39,11 @@ static int16_t gyro_z;
 static uint16_t reads_ok, reads_failed;
 static gyro_est_t est; /* the bias from the first good samples at boot, then the heading */
 static uint8_t fresh;  /* gyro_z is a good read the estimate has not taken yet */
+/* The stop the bias is refined at: ticks still in a row, and the steering they were still at (a
+ * new servo target, even arc to arc, starts the count again). */
+static uint8_t still_ticks;
+static uint8_t still_steer;
+static int32_t still_value;
 
 void imu_init(void)
 {
@@ -73,11 +79,30 @@ static void start_read(uint8_t reg, uint8_t n)
     pending = reg == REG_WHO_AM_I ? P_ID : P_GYRO;
 }
 
+/* Right after the tick: is the chassis at a stop? The read taken now left the bus after the
+ * last tick, so the settle covers that lag, the motors' coast and a servo's last movement. */
+static uint8_t at_stop(void)
+{
+    const control_state_t *c = control_state();
+    if (!control_still() || c->steer != still_steer || c->steer_value != still_value) {
+        still_ticks = 0;
+        still_steer = c->steer;
+        still_value = c->steer_value;
+        return 0;
+    }
+    if (still_ticks < GYRO_REST_SETTLE_TICKS)
+        still_ticks++;
+    return still_ticks == GYRO_REST_SETTLE_TICKS;
+}
+
 void imu_start(void)
 {
+    const uint8_t stop = at_stop();
     if (fresh) { /* here, not in the tick: its 32-bit sums cost the tick ~40 cycles */
         fresh = 0;
         gyro_est_step(&est, gyro_z, IMU_YAW_SIGN);
+        if (stop) /* the crab switch yaws the chassis while the servos swing: never those */
+            gyro_est_rest(&est, gyro_z);
     }
     if (pending == P_CONFIG) {
         /* set up here, not in the tick: four struct writes would take a run's tick past its

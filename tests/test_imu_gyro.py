@@ -33,16 +33,20 @@ def driver(tmp_path_factory):
     return ctest.build_host("gyro_driver", tmp_path_factory.mktemp("gyro"))
 
 
-def _c(driver, sign, samples):
-    out = ctest.run(driver, commands=[str(sign), *map(str, samples)])
+def _c(driver, sign, samples, rest=()):
+    """Each sample's row (n, bias, heading, rest_acc); `rest`: the indices taken at a stop."""
+    rest = set(rest)
+    out = ctest.run(driver, commands=[str(sign), *(f"{s} r" if i in rest else str(s) for i, s in enumerate(samples))])
     return [tuple(map(int, line.split())) for line in out]
 
 
-def _twin(sign, samples):
-    g, rows = gyro.GyroEst(), []
-    for raw in samples:
+def _twin(sign, samples, rest=()):
+    g, rows, rest = gyro.GyroEst(), [], set(rest)
+    for i, raw in enumerate(samples):
         g.step(raw, sign)
-        rows.append((g.n, g.bias_q8, g.heading))
+        if i in rest:
+            g.rest(raw)
+        rows.append((g.n, g.bias_q8, g.heading, g.rest_acc))
     return rows
 
 
@@ -61,9 +65,54 @@ def test_the_c_and_its_twin_agree_bit_for_bit(driver, sign, rest, moving):
     assert _c(driver, sign, samples) == _twin(sign, samples)
 
 
+@settings(max_examples=40, deadline=None)
+@given(sign=st.sampled_from((1, -1)), boot=int16,
+       after=st.lists(st.tuples(int16, st.booleans()), max_size=400),
+       early_rest=st.lists(st.integers(0, gyro.BIAS_SAMPLES - 1), max_size=20))
+@example(sign=1, boot=-32768, after=[(32767, True)] * 400, early_rest=[])       # the widest swing of the mean
+@example(sign=-1, boot=32767, after=[(-32768, True)] * 400, early_rest=[0, 511])
+@example(sign=1, boot=-1, after=[(-1, True), (0, True), (-2, False), (1, True)], early_rest=[])
+def test_at_stops_the_c_and_its_twin_agree_bit_for_bit(driver, sign, boot, after, early_rest):
+    """Stop samples anywhere, even before the boot bias is known (they change nothing then)."""
+    samples = [boot] * gyro.BIAS_SAMPLES + [raw for raw, _ in after]
+    rest = set(early_rest) | {gyro.BIAS_SAMPLES + i for i, (_, r) in enumerate(after) if r}
+    rows = _c(driver, sign, samples, rest)
+    assert rows == _twin(sign, samples, rest)
+    assert rows[gyro.BIAS_SAMPLES - 1][1] == boot * 256      # early stop samples did not touch the boot mean
+
+
+@settings(max_examples=60, deadline=None)
+@given(boot=int16, stop=int16, noise=st.lists(st.integers(-3, 3), max_size=60))
+@example(boot=-32768, stop=32767, noise=[])
+@example(boot=32767, stop=-32768, noise=[])
+@example(boot=0, stop=-1, noise=[])
+def test_at_a_stop_the_bias_goes_to_the_stop_samples_exactly_and_never_past_them(boot, stop, noise):
+    """A constant rate at a stop: the bias moves monotonically to it and ends exactly on it (the
+    accumulator's fraction bits leave no rounding offset) within 64·(ln(2^24) + 1) samples;
+    noisy samples keep it within their range."""
+    g = gyro.GyroEst()
+    for _ in range(gyro.BIAS_SAMPLES):
+        g.step(boot, 1)
+    bias = [g.bias_q8]
+    for _ in range(64 * 18):
+        g.step(stop, 1)
+        g.rest(stop)
+        bias.append(g.bias_q8)
+    assert bias[-1] == stop * 256
+    steps = [b - a for a, b in zip(bias, bias[1:])]
+    assert all(d >= 0 for d in steps) if stop >= boot else all(d <= 0 for d in steps)
+    lo, hi = min(boot, stop) * 256, max(boot, stop) * 256
+    assert all(lo <= b <= hi for b in bias)
+    for d in noise:
+        raw = max(-32768, min(32767, stop + d))
+        g.step(raw, 1)
+        g.rest(raw)
+        assert min(stop * 256, (stop - 3) * 256) <= g.bias_q8 <= max(stop * 256, (stop + 3) * 256)
+
+
 def test_the_bias_is_the_floor_of_the_q8_mean_and_the_heading_starts_after_it():
     rows = _twin(1, [3] * 511 + [4] + [10] * 50)
-    n, bias, heading = rows[gyro.BIAS_SAMPLES - 1]
+    n, bias, heading, _ = rows[gyro.BIAS_SAMPLES - 1]
     assert (n, bias, heading) == (512, (3 * 511 + 4) * 256 // 512, 0)
     assert rows[-1][2] == 50 * (10 * 256 - bias)
     assert all(r[2] == 0 for r in rows[:gyro.BIAS_SAMPLES])
@@ -76,7 +125,8 @@ def _est(lines):
 @pytest.mark.parametrize("rest_dps, turn_dps", [(0.5, 10.5), (-2.0, -32.0)])
 def test_in_simavr_the_bias_at_rest_then_the_heading_of_a_turn(fw_imu, rest_dps, turn_dps):  # noqa: F811
     """A constant rate at boot: after 512 good reads the bias is that rate's register value exactly
-    (the mean of equal samples, no rounding); then a turn at another rate integrates, a tick at a
+    (the mean of equal samples, no rounding); then a turn at another rate, driving (not at a stop,
+    where the bias would take it), integrates, a tick at a
     time, to (turn − rest)·256 per read: the heading is whole reads of it, as many as the reads
     taken at the turn's rate, within one tick of its 1 s."""
     rest, turn = raw_lsb(rest_dps), raw_lsb(turn_dps)
@@ -85,6 +135,8 @@ def test_in_simavr_the_bias_at_rest_then_the_heading_of_a_turn(fw_imu, rest_dps,
         c.uart(b"version\n")
         c.run_for(0.6)
         c.uart(b"version\n")
+        c.run_for(0.05)
+        c.uart(b"drive 500 100\n")   # moving: a rate change at a stop would go into the bias instead
         c.run_for(0.05)
         c.command(f"gyro {turn_dps!r}")
         c.run_for(1.0)
@@ -118,6 +170,8 @@ def test_a_robot_file_with_yaw_sign_minus_one_turns_the_heading_over(tmp_path):
     raw = int(math.floor(4.0 * lsb + 0.5))
     with harness.Control(elf, args=["--imu", f"0x{robot.imu.address:02x}", "--gyro-dps", "0"]) as c:
         c.run_for(10.5)
+        c.uart(b"drive 500 100\n")   # moving (see above)
+        c.run_for(0.05)
         c.command("gyro 0 0 4.0")
         c.run_for(0.5)
         c.uart(b"version\n")
@@ -125,3 +179,58 @@ def test_a_robot_file_with_yaw_sign_minus_one_turns_the_heading_over(tmp_path):
         (_, ready, bias, heading), = _est(c.lines())
     reads = -heading // (raw * 256)
     assert (ready, bias) == (1, 0) and heading == -reads * raw * 256 and abs(reads - TICK_HZ // 2) <= 1
+
+
+def test_in_simavr_the_bias_follows_the_rate_at_a_stop_but_not_while_moving_or_swinging(fw_imu):  # noqa: F811
+    """The harness's rate is changed (and put back) while `drive inf 100` moves the robot and
+    while a `crab` switch swings the servos (the motors off meanwhile): the bias stays exactly the
+    boot rate's. Changed at a stop, the bias follows it as the twin's exponential mean does, one
+    refinement per read."""
+    rest_dps, other_dps = 0.5, 3.0
+    rest, other = raw_lsb(rest_dps), raw_lsb(other_dps)
+    config = (fw_imu.parent / "gen" / "config.h").read_text()
+    swing_ticks = int(re.search(r"#define CONFIG_SETTLE_TICKS (\d+)U", config).group(1))
+    assert swing_ticks - gyro.REST_SETTLE_TICKS >= 3      # the window the crab below uses
+    with harness.Control(fw_imu, args=["--imu", "0x68", "--gyro-dps", repr(rest_dps)]) as c:
+        c.run_for(10.6)
+        c.uart(b"version\n")
+        c.run_for(0.05)
+        c.uart(b"drive inf 100\n")                # moving: the motors on
+        c.run_for(0.3)
+        c.command(f"gyro {other_dps!r}")
+        c.run_for(0.5)
+        c.command(f"gyro {rest_dps!r}")
+        c.run_for(0.05)
+        c.uart(b"stop\n")
+        c.run_for(0.5)
+        c.uart(b"version\n")
+        c.run_for(0.05)
+        # arc to crab: the servos swing the whole range, 13 ticks, longer than the settle after a
+        # new servo target (10): the rate changes in the swing's last ticks, when only the swing
+        # keeps the samples out
+        c.uart(b"crab 2000 0\n")
+        c.run_for(0.25)
+        c.command(f"gyro {other_dps!r}")
+        c.run_for(0.15)
+        c.command(f"gyro {rest_dps!r}")
+        c.run_for(1.0)
+        c.uart(b"version\n")
+        c.run_for(0.05)
+        c.command(f"gyro {other_dps!r}")          # at a stop, still for long
+        c.run_for(3.0)
+        c.uart(b"version\n")
+        c.run_for(0.05)
+        est = _est(c.lines())
+    (_, ready0, bias0, _), (_, _, bias1, _), (_, _, bias2, _), (ok3, ready3, bias3, _) = est
+    assert (ready0, bias0) == (1, rest * 256)
+    assert bias1 == bias0                         # nothing taken while driving
+    assert bias2 == bias0                         # nothing taken while the servos swung
+    # at the stop: the twin's mean after n reads at the other rate, n = the reads of those 3 s
+    g = gyro.GyroEst(n=gyro.BIAS_SAMPLES, bias_q8=bias0, rest_acc=bias0 << gyro.REST_LOG2)
+    means = []
+    for _ in range(3 * TICK_HZ + 5):
+        g.rest(other)
+        means.append(g.bias_q8)
+    n = means.index(bias3) + 1
+    assert ready3 == 1 and abs(n - 3 * TICK_HZ) <= 2, (n, bias3)
+    assert bias0 < bias3 < other * 256

@@ -1,11 +1,14 @@
 """Twin of firmware/core/gyro.h: the gyro's bias at rest (Q8 mean of the first samples) and the
-heading integrated from (sample·256 − bias)·yaw_sign, modulo 2^32 and read as int32."""
+heading integrated from (sample·256 − bias)·yaw_sign, modulo 2^32 and read as int32; at stops the
+bias refined as an exponential mean (weight 2^-REST_LOG2) of the samples."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 BIAS_SAMPLES_LOG2 = 9
 BIAS_SAMPLES = 1 << BIAS_SAMPLES_LOG2
+REST_LOG2 = 6
+REST_SETTLE_TICKS = 10
 
 
 @dataclass
@@ -14,6 +17,7 @@ class GyroEst:
     n: int = 0
     bias_q8: int = 0
     heading_u32: int = 0
+    rest_acc: int = 0
 
     @property
     def ready(self) -> bool:
@@ -31,9 +35,17 @@ class GyroEst:
             self.n += 1
             if self.n == BIAS_SAMPLES:
                 self.bias_q8 = self.sum >> (BIAS_SAMPLES_LOG2 - 8)
+                self.rest_acc = self.bias_q8 << REST_LOG2
             return
         d = raw * 256 - self.bias_q8
         self.heading_u32 = (self.heading_u32 + (-d if yaw_sign < 0 else d)) & 0xFFFFFFFF
+
+    def rest(self, raw: int) -> None:
+        """A sample at a stop (after step took it): the bias moves 2^-REST_LOG2 of the way to it."""
+        if self.n < BIAS_SAMPLES:
+            return
+        self.rest_acc += raw * 256 - (self.rest_acc >> REST_LOG2)
+        self.bias_q8 = self.rest_acc >> REST_LOG2
 
 
 def heading_deg(heading: int, lsb_per_dps: float, tick_hz: float) -> float:

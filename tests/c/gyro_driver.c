@@ -1,5 +1,6 @@
-/* Host driver for firmware/core/gyro.h: "SIGN" then one sample a line on stdin; after each,
- * "n bias_q8 heading" (the heading read as int32). */
+/* Host driver for firmware/core/gyro.h: "SIGN" on the first line, then one sample a line, "RAW"
+ * (moving: gyro_est_step) or "RAW r" (at a stop: gyro_est_step then gyro_est_rest); after each,
+ * "n bias_q8 heading rest_acc" (the heading read as int32). */
 #include <stdio.h>
 #include <stdlib.h>
 
@@ -8,13 +9,19 @@
 int main(void)
 {
     int sign, raw;
+    char line[64], rest;
     gyro_est_t g;
     gyro_est_reset(&g);
-    if (scanf("%d", &sign) != 1)
+    if (!fgets(line, sizeof line, stdin) || sscanf(line, "%d", &sign) != 1)
         return 2;
-    while (scanf("%d", &raw) == 1) {
+    while (fgets(line, sizeof line, stdin)) {
+        const int got = sscanf(line, "%d %c", &raw, &rest);
+        if (got < 1)
+            return 2;
         gyro_est_step(&g, (int16_t)raw, (int8_t)sign);
-        printf("%u %ld %ld\n", (unsigned)g.n, (long)g.bias_q8, (long)(int32_t)g.heading);
+        if (got == 2 && rest == 'r')
+            gyro_est_rest(&g, (int16_t)raw);
+        printf("%u %ld %ld %ld\n", (unsigned)g.n, (long)g.bias_q8, (long)(int32_t)g.heading, (long)g.rest_acc);
     }
     return 0;
 }
