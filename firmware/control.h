@@ -69,11 +69,9 @@ uint8_t control_reads_stored(void);
 /* The built-in schedule's check: SCHED_PENDING while it runs (control_idle), then its verdict. */
 uint8_t control_builtin_status(void);
 
-#ifdef OMNIGEN_IMU
 /* Nothing moves the chassis now: no motor step staged and no servo swing left (the gyro's
- * bias at stops, imu.c; it adds its own settle). */
+ * bias at stops, imu.c, adds its own settle). Defined in a build with the gyro only. */
 uint8_t control_still(void);
-#endif
 
 /* The realtime stop (the UART receive interrupt calls it): motors off now, and a latch the
  * tick obeys, so no frame staged before it re-enables them. */

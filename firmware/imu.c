@@ -4,7 +4,6 @@
 #ifdef OMNIGEN_IMU
 #include "imu.h"
 
-#include "control.h"
 #include "gyro.h"
 #include "twi.h"
 
@@ -81,13 +80,12 @@ static void start_read(uint8_t reg, uint8_t n)
 
 /* Right after the tick: is the chassis at a stop? The read taken now left the bus after the
  * last tick, so the settle covers that lag, the motors' coast and a servo's last movement. */
-static uint8_t at_stop(void)
+static uint8_t at_stop(uint8_t still, uint8_t steer, int32_t steer_value)
 {
-    const control_state_t *c = control_state();
-    if (!control_still() || c->steer != still_steer || c->steer_value != still_value) {
+    if (!still || steer != still_steer || steer_value != still_value) {
         still_ticks = 0;
-        still_steer = c->steer;
-        still_value = c->steer_value;
+        still_steer = steer;
+        still_value = steer_value;
         return 0;
     }
     if (still_ticks < GYRO_REST_SETTLE_TICKS)
@@ -95,9 +93,9 @@ static uint8_t at_stop(void)
     return still_ticks == GYRO_REST_SETTLE_TICKS;
 }
 
-void imu_start(void)
+void imu_start(uint8_t still, uint8_t steer, int32_t steer_value)
 {
-    const uint8_t stop = at_stop();
+    const uint8_t stop = at_stop(still, steer, steer_value);
     if (fresh) { /* here, not in the tick: its 32-bit sums cost the tick ~40 cycles */
         fresh = 0;
         gyro_est_step(&est, gyro_z, IMU_YAW_SIGN);

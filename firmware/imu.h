@@ -30,8 +30,11 @@ enum {
 void imu_init(void);
 /* Once per control tick: takes the read the last tick asked for and decides the next one ... */
 void imu_tick(void);
-/* ... which this queues on the bus, called right after the tick (main loop). */
-void imu_start(void);
+/* ... which this queues on the bus, called right after the tick (main loop). It also takes the
+ * last read into the bias and heading (core/gyro.h): into the bias too at a stop, told by the
+ * control tick's state: `still` (control_still: no motor step, no servo swing) and the servo
+ * target (control_state's steer and steer_value; any change of it starts the settle again). */
+void imu_start(uint8_t still, uint8_t steer, int32_t steer_value);
 uint8_t imu_flags(void);
 uint8_t imu_who_am_i(void);
 int16_t imu_gyro_z_raw(void); /* the last good Z sample, LSB as GYRO_CONFIG sets */

@@ -10,6 +10,7 @@
 #include "hw.h"
 #ifdef OMNIGEN_ENCODERS
 #include "encoders.h"
+#include "pose.h"
 #endif
 #ifdef OMNIGEN_IMU
 #include "imu.h"
@@ -63,6 +64,7 @@ int main(void)
     control_init();
 #ifdef OMNIGEN_ENCODERS
     encoders_init(); /* counting from boot: the INTs are enabled by the sei below */
+    pose_init();
 #endif
 #ifdef OMNIGEN_IMU
     imu_init(); /* the bus only: the device is configured from the first tick on */
@@ -76,7 +78,14 @@ int main(void)
         if (frames != frames_seen) {
             control_tick((uint8_t)(frames - frames_seen));
 #ifdef OMNIGEN_IMU
-            imu_start(); /* the read the tick asked for: its TWI interrupts run after the tick */
+            {
+                /* the read the tick asked for: its TWI interrupts run after the tick */
+                const control_state_t *c = control_state();
+                imu_start(control_still(), c->steer, c->steer_value);
+            }
+#endif
+#ifdef OMNIGEN_ENCODERS
+            pose_update(); /* after the gyro's estimate has taken its read */
 #endif
             frames_seen = frames;
             protocol_tick();

@@ -17,6 +17,7 @@
 #include "hw.h"
 #ifdef OMNIGEN_ENCODERS
 #include "encoders.h"
+#include "pose.h"
 #endif
 #ifdef OMNIGEN_IMU
 #include "imu.h"
@@ -48,6 +49,12 @@ static uint16_t stop_oks; /* `ok`s of `stop` lines the interrupt acted on, after
 static uint8_t reset_cause;
 static uint16_t bad_lines, refused;
 static uint16_t telemetry_ticks, telemetry_count;
+#ifdef OMNIGEN_ENCODERS
+/* The pose line goes out at the telemetry period too, as soon as the TX ring has room for it
+ * after the tlm line (the two do not fit the ring at once). */
+enum { POSE_LINE_CHARS = 96 }; /* "pose t= x= y= th= l= r= hs=" at their widest: 84 */
+static uint8_t pose_due;
+#endif
 
 /* The status line's names (status_names.h, generated from omnigen.link.protocol) */
 static const char MODE_NAMES[][STATUS_MODE_CHARS] PROGMEM = STATUS_MODE_NAMES;
@@ -55,6 +62,9 @@ static const char SETTINGS_NAMES[][STATUS_SETTINGS_CHARS] PROGMEM = STATUS_SETTI
 static const char RESET_NAMES[][STATUS_RESET_CHARS] PROGMEM = STATUS_RESET_NAMES;
 static const char UPLOAD_NAMES[][STATUS_UPLOAD_CHARS] PROGMEM = STATUS_UPLOAD_NAMES;
 static const char CHECK_NAMES[][STATUS_CHECK_CHARS] PROGMEM = STATUS_CHECK_NAMES;
+#ifdef OMNIGEN_ENCODERS
+static const char HEADING_NAMES[][STATUS_HEADING_CHARS] PROGMEM = STATUS_HEADING_NAMES;
+#endif
 
 void protocol_init(uint8_t cause)
 {
@@ -233,6 +243,29 @@ static void status_line(out_t *o, const char *prefix_P)
     put_P(o, PSTR("\n"));
 }
 
+#ifdef OMNIGEN_ENCODERS
+/* `pose ...`: the fields of omnigen.link.protocol.POSE_FIELDS, in that order. */
+static void pose_line(out_t *o)
+{
+    pose_report_t p;
+    pose_read(&p);
+    field_u32(o, PSTR("pose t="), p.ticks);
+    put_P(o, PSTR(" x="));
+    put_i32(o, p.x_mm);
+    put_P(o, PSTR(" y="));
+    put_i32(o, p.y_mm);
+    put_P(o, PSTR(" th="));
+    put_i32(o, p.th_cdeg);
+    put_P(o, PSTR(" l="));
+    put_i32(o, p.left);
+    put_P(o, PSTR(" r="));
+    put_i32(o, p.right);
+    put_P(o, PSTR(" hs="));
+    put_P(o, HEADING_NAMES[p.source]);
+    put_P(o, PSTR("\n"));
+}
+#endif
+
 static void version_line(out_t *o)
 {
     static const uint8_t plan_hash[SCHED_PLAN_HASH_BYTES] PROGMEM = CONFIG_PLAN_HASH;
@@ -368,6 +401,9 @@ static uint8_t execute(const line_cmd_t *cmd)
         /* ms -> whole ticks, rounded up; a period restarts from now */
         telemetry_ticks = (uint16_t)((cmd->period_ms + (1000u / CONFIG_TICK_HZ) - 1u) / (1000u / CONFIG_TICK_HZ));
         telemetry_count = 0;
+#ifdef OMNIGEN_ENCODERS
+        pose_due = 0;
+#endif
         return LINE_OK;
     default: /* blank line */
         return LINE_OK;
@@ -483,9 +519,20 @@ void protocol_tick(void)
     /* Lines first: a `stop` that has arrived never waits behind a telemetry line's formatting. */
     for (uint8_t i = 0; i < OWED_MAX && protocol_poll(); i++) {
     }
+#ifdef OMNIGEN_ENCODERS
+    if (pose_due && !held && !owed_n && !stop_oks && uart_tx_free() >= POSE_LINE_CHARS) {
+        out_t o = {.n = 0};
+        pose_line(&o);
+        send(&o);
+        pose_due = 0;
+    }
+#endif
     if (telemetry_ticks == 0 || ++telemetry_count < telemetry_ticks)
         return;
     telemetry_count = 0;
+#ifdef OMNIGEN_ENCODERS
+    pose_due = 1; /* a pose line not yet sent is dropped for this one */
+#endif
     /* Whole lines or none, and none while a reply is owed: a period shorter than the link can
      * carry drops telemetry lines, never delays replies. */
     if (held || owed_n || stop_oks || uart_tx_free() < PROTOCOL_LINE_CHARS)

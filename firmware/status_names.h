@@ -25,4 +25,8 @@
 #define STATUS_CHECK_CHARS 9
 #define STATUS_CHECK_NAMES {"ok", "version", "size", "crc", "foreign", "limits", "checking"}
 
+/* POSE_SRC_* (pose.h): the pose line's hs */
+#define STATUS_HEADING_CHARS 5
+#define STATUS_HEADING_NAMES {"enc", "gyro"}
+
 #endif

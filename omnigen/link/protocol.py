@@ -117,7 +117,8 @@ COMMANDS = (
     Command("version", "version line, then ok",
             "firmware version, table/schedule/config format versions, robot name, robot file hash"),
     Command("telemetry N", "ok",
-            "send a `tlm` line (the status fields) every N ms, rounded up to whole 20 ms ticks; "
+            "send a `tlm` line (the status fields) every N ms, rounded up to whole 20 ms ticks, and in a "
+            "firmware with wheel encoders a `pose` line (its fields below) once the TX ring has room after it; "
             "0 = off (the default after reset); N <= 60000"),
     Command("sync N", "sync line, then ok",
             "answers `sync N` (N = 0..65535): a host matches replies to its requests by it"),
@@ -200,6 +201,18 @@ STATUS_FIELDS = (
      "being written)"),
     ("bat", "int", "battery voltage, mV, filtered (0 without [battery])"),
 )
+# The pose line (firmware/pose.c), at the telemetry period in a firmware built with [encoders].
+HEADING_SOURCES = ("enc", "gyro")                           # firmware/pose.h POSE_SRC_*
+POSE_FIELDS = (
+    ("t", "int", "control ticks at the pose's last step (the `t` of the status fields)"),
+    ("x", "int", "position, mm, along the heading the pose started at (a run's start: the plan's origin)"),
+    ("y", "int", "position, mm, to the left of that heading"),
+    ("th", "int", "heading, 0.01 deg, counter-clockwise from the start, -18000..18000"),
+    ("l", "int", "left encoder count the last step took (+ forward, x2 decoding)"),
+    ("r", "int", "right encoder count the last step took"),
+    ("hs", "str", "where the last step's heading came from: gyro (its bias known, reading) or enc "
+     "(the encoders' difference)"),
+)
 VERSION_FIELDS = (
     ("fw", "str", "omnigen version the firmware was generated and built with"),
     ("tables", "int", "TABLES_FORMAT_VERSION"),
@@ -228,6 +241,7 @@ _VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,1
 # The values a field of kind "str" may take, where the firmware has a fixed set.
 _CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES,
             "stg": SETTINGS_STATES}
+_POSE_CHOICES = {"hs": HEADING_SOURCES}
 
 
 def parse_fields(line: str, prefix: str) -> dict:
@@ -237,8 +251,8 @@ def parse_fields(line: str, prefix: str) -> dict:
     if not words or words[0] != prefix:
         raise ValueError(f"not a {prefix} line: {line!r}")
     status = prefix in ("status", "tlm")
-    fields = STATUS_FIELDS if status else VERSION_FIELDS
-    choices = _CHOICES if status else {}
+    fields = STATUS_FIELDS if status else POSE_FIELDS if prefix == "pose" else VERSION_FIELDS
+    choices = _CHOICES if status else _POSE_CHOICES if prefix == "pose" else {}
     types = {name: t for name, t, _ in fields}
     out = {}
     for word in words[1:]:
@@ -268,6 +282,11 @@ def parse_val(line: str) -> tuple[int, int]:
 
 def parse_status(line: str) -> dict:
     return parse_fields(line, "tlm" if line.startswith("tlm") else "status")
+
+
+def parse_pose(line: str) -> dict:
+    """`pose t=… x=… y=… th=… l=… r=… hs=…` -> dict; ValueError if it is not exactly one."""
+    return parse_fields(line, "pose")
 
 
 def uart_divisor(f_cpu_hz: int, baud: int) -> tuple[int, bool, float]:
@@ -305,6 +324,11 @@ def _markdown_tables() -> str:
             "`?` answers `status` then these fields, then `ok`; telemetry lines are the same with "
             "`tlm` in place of `status`.", "", "| field | type | meaning |", "|---|---|---|"]
     out += [f"| `{n}` | {t} | {text} |" for n, t, text in STATUS_FIELDS]
+    out += ["", "### Pose fields", "",
+            "A firmware built with wheel encoders sends a `pose` line at the telemetry period too, after "
+            "the `tlm` line once the TX ring has room: `pose` then these fields.", "",
+            "| field | type | meaning |", "|---|---|---|"]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in POSE_FIELDS]
     out += ["", "### Version fields", "", "`version` answers `version` then these fields, then `ok`.",
             "", "| field | type | meaning |", "|---|---|---|"]
     out += [f"| `{n}` | {t} | {text} |" for n, t, text in VERSION_FIELDS]
@@ -345,6 +369,7 @@ _STATUS_NAME_TABLES = (
     ("RESET", tuple(RESET_CAUSES.values()), "MCUCSR bit i (the reset cause): rst"),
     ("UPLOAD", UPLOAD_STATES, "store_up_t (store.h): up"),
     ("CHECK", CHECK_STATES, "sched_status_t (core/sched.h): sst"),
+    ("HEADING", HEADING_SOURCES, "POSE_SRC_* (pose.h): the pose line's hs"),
 )
 assert tuple(RESET_CAUSES) == tuple(1 << i for i in range(len(RESET_CAUSES))), "one MCUCSR bit per cause, in order"
 

@@ -1,0 +1,172 @@
+"""The pose estimate in the firmware (firmware/pose.c, built with [encoders]) in simavr: encoder
+edges from the harness's control channel (`pin PXn 0|1`), the gyro's rate from `gyro Z`, the
+`pose` telemetry line read with omnigen.link.protocol.parse_pose and compared with the twin
+(omnigen.twin.odom) and the robot file's constants."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+from conftest import REPO
+
+from omnigen.gen import generate
+from omnigen.link import protocol
+from omnigen.model import robot as robot_mod
+from omnigen.run import harness
+from omnigen.run import toolchain as build
+from omnigen.twin import odom
+
+pytestmark = pytest.mark.simavr
+
+SENSORS_ROBOT = REPO / "robots" / "zheng2013_sensors.toml"
+PINS = {"left": ("PE5", "PC4"), "right": ("PE6", "PC5")}   # (A, B) in SENSORS_ROBOT
+GRAY = [(0, 0), (1, 0), (1, 1), (0, 1)]                    # (A, B), forward: A leads B
+TICK_HZ = 50
+
+
+@pytest.fixture(scope="module")
+def fw(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fw_odom")
+    robot = robot_mod.load(SENSORS_ROBOT)
+    generate.write_generated(generate.generated_files(robot, SENSORS_ROBOT.name, None), out / "gen",
+                             generate.inputs_record(robot, SENSORS_ROBOT.name))
+    elf = build.compile_firmware(out / "gen", out)
+    config = (out / "gen" / "config.h").read_text()
+    consts = {k: int(re.search(rf"#define {k} (\d+)U", config).group(1))
+              for k in ("ENC_MM_Q24_PER_COUNT", "ENC_BAM_PER_DCOUNT")}
+    return elf, robot, consts
+
+
+class Walker:
+    """Both sides' quadrature positions, stepped through the control channel's `pin` command."""
+
+    def __init__(self, c):
+        self.c, self.pos = c, {"left": 0, "right": 0}
+
+    def step(self, side: str, d: int) -> None:
+        old = GRAY[self.pos[side] % 4]
+        self.pos[side] += d
+        new = GRAY[self.pos[side] % 4]
+        a, b = PINS[side]
+        pin, level = (a, new[0]) if new[0] != old[0] else (b, new[1])
+        self.c.command(f"pin {pin} {level}")
+
+    def walk(self, left: int, right: int, n: int, dt_s: float) -> None:
+        """n steps of each side's direction (+1, -1 or 0), one every dt_s."""
+        for _ in range(n):
+            if left:
+                self.step("left", left)
+            if right:
+                self.step("right", right)
+            self.c.run_for(dt_s)
+
+
+def counts(steps: int) -> int:
+    """x2 decoding: a count per edge of A, every other quadrature step (tests/test_encoders.py)."""
+    return -((-steps) // 2)
+
+
+def poses(c) -> list[dict]:
+    return [protocol.parse_pose(line) for line in c.lines() if line.startswith("pose ")]
+
+
+def _start(fw, *args):
+    elf, _, _ = fw
+    c = harness.Control(elf, args=["--imu", "0x68", "--gyro-dps", "0", *args])
+    c.uart(b"telemetry 100\n")
+    c.run_for(0.1)
+    return c
+
+
+def test_straight_then_turning_on_the_encoders_alone(fw):
+    """Before the gyro's bias is known the heading is the encoders': 300 steps forward on both
+    sides go straight along x by the counts' mm; then the sides in opposite directions turn the
+    heading by the difference's angle (the distance, their sum, stays)."""
+    _, _, k = fw
+    with _start(fw) as c:
+        w = Walker(c)
+        w.walk(1, 1, 300, 0.002)
+        c.run_for(0.3)
+        p1 = poses(c)[-1]
+        w.walk(-1, 1, 120, 0.002)
+        c.run_for(0.3)
+        p2 = poses(c)[-1]
+    gain = odom.gain_q24(k["ENC_MM_Q24_PER_COUNT"], 1 << 14, 1 << 14)
+    n = counts(300)
+    assert (p1["l"], p1["r"], p1["hs"]) == (n, n, "enc")
+    assert abs(p1["x"] - 2 * n * gain / 2**24) <= 1 and p1["y"] == 0 and p1["th"] == 0
+    assert abs(p1["x"] - 2 * n * 2 * math.pi * 30.0 / 1410 / 2) <= 1          # 150 counts a side, 20.05 mm
+    left, right = counts(300) - counts(120), counts(420)
+    assert (p2["l"], p2["r"]) == (left, right)
+    th = odom.cdeg(odom.encoder_dth(left - n, right - n, k["ENC_BAM_PER_DCOUNT"]))
+    assert p2["th"] == th and th > 0                                      # counter-clockwise
+    assert abs(p2["x"] - p1["x"]) <= 1 and abs(p2["y"]) <= 1              # turned on the spot
+
+
+def test_the_gyro_turns_the_heading_once_its_bias_is_known(fw):
+    """After the boot bias, the heading is the gyro's (hs=gyro): 1 s at 30 °/s while driving is
+    30° within a read; the encoders' difference no longer turns it."""
+    with _start(fw) as c:
+        c.run_for(10.5)
+        c.uart(b"drive inf 100\n")             # moving: not a stop, the rate is no bias
+        c.run_for(0.05)
+        c.command("gyro 30")
+        c.run_for(1.0)
+        c.command("gyro 0")
+        c.run_for(0.1)
+        c.uart(b"stop\n")
+        w = Walker(c)
+        w.walk(-1, 1, 40, 0.002)               # a difference the gyro does not see
+        c.run_for(0.3)
+        p = poses(c)[-1]
+    assert p["hs"] == "gyro"
+    assert abs(p["th"] - 3000) <= 30 / TICK_HZ * 100 + 2, p                 # one read of 30 °/s
+
+
+def test_a_crab_moves_the_pose_at_the_crab_angle(fw):
+    """`crab 2000 0` sets the wheels parallel at 20°: the same forward steps then move the pose at
+    20° off its heading, which stays."""
+    _, _, k = fw
+    with _start(fw) as c:
+        c.uart(b"crab 2000 0\n")
+        c.run_for(0.5)                         # the swing, and the lag of the pose's steering
+        w = Walker(c)
+        w.walk(1, 1, 400, 0.002)
+        c.run_for(0.3)
+        p = poses(c)[-1]
+    n = counts(400)
+    assert p["th"] == 0 and (p["l"], p["r"]) == (n, n)
+    dist = math.hypot(p["x"], p["y"])
+    assert abs(math.degrees(math.atan2(p["y"], p["x"])) - 20.0) < 0.5
+    assert abs(dist - 2 * n * k["ENC_MM_Q24_PER_COUNT"] / 2**24 / 2) <= 1.5
+
+
+def test_a_run_starts_the_pose_at_its_origin(fw):
+    with _start(fw) as c:
+        w = Walker(c)
+        w.walk(1, 1, 100, 0.002)
+        w.walk(1, 0, 30, 0.002)
+        c.run_for(0.3)
+        before = poses(c)[-1]
+        c.uart(b"run\n")
+        c.run_for(0.5)
+        after = poses(c)[-1]
+    assert before["x"] > 5 and before["th"] != 0
+    assert (after["x"], after["y"], after["th"]) == (0, 0, 0) and after["l"] == before["l"]
+
+
+def test_the_pose_line_comes_at_the_telemetry_period_after_the_tlm_line(fw):
+    with _start(fw) as c:
+        c.run_for(1.0)
+        c.uart(b"telemetry 0\n")
+        c.run_for(0.3)
+        lines = c.lines()
+    tlm = [i for i, line in enumerate(lines) if line.startswith("tlm ")]
+    pose = [i for i, line in enumerate(lines) if line.startswith("pose ")]
+    assert 9 <= len(pose) <= 11 and abs(len(pose) - len(tlm)) <= 1
+    assert all(tlm[j] < pose[j] for j in range(min(len(tlm), len(pose))))
+    ticks = [protocol.parse_pose(lines[i])["t"] for i in pose]
+    assert all(b - a == 5 for a, b in zip(ticks, ticks[1:]))              # 100 ms = 5 ticks
+    assert all(len(line) < 96 for line in lines if line.startswith("pose "))
