@@ -207,7 +207,9 @@ def test_targets_are_marked():
                     "flash_bytes": "met", "ram_bytes": "met", "generate_s_median": "MISSED",
                     "generate_cold_s_median": "met", "cli_start_s.help": "met", "cli_start_s.status": "met",
                     "cli_start_s.drive": "MISSED", "cli_start_s.stop": "met", "cli_start_s.run": "met",
-                    "cli_start_s.monitor": "met", "cli_start_s.config": "met", "test_suite_s": "MISSED"}
+                    "cli_start_s.monitor": "met", "cli_start_s.config": "met", "test_suite_s": "MISSED",
+                    "sensors.tick_cycles_max": "not measured", "sensors.flash_bytes": "not measured",
+                    "sensors.ram_bytes": "not measured"}
     rows = {name: verdict for name, _, _, verdict in bench.target_rows(data, None)}
     assert rows["generate_s_median"] == rows["cli_start_s.help"] == rows["test_suite_s"] == "not measured"
 

@@ -74,6 +74,18 @@ TARGETS = (("kin_cycles_max", "<=", 400, "cycles"), ("tick_cycles_max", "<=", 10
            ("generate_cold_s_median", "<=", 2.0, "s"), ("cli_start_s.help", "<=", 0.25, "s"),
            *((f"cli_start_s.{c}", "<=", 0.25, "s") for c in ("status", "drive", "stop", "run", "monitor")),
            ("cli_start_s.config", "<=", 0.5, "s"), ("test_suite_s", "<=", 360.0, "s"))
+# The sensors' build (docs/benchmark.md, "With the sensors"): the robot with a gyro and wheel
+# encoders, the harness's MPU-6050 answering and both encoders stepping, through these cases.
+SENSOR_CASES = ("spiral", "cusps_crab", "compact_rows", "drive_telemetry", "drive_upload", "settings_change")
+SENSORS_REFERENCE = "zheng2013_sensors.toml"   # robots/: whose [imu] and [encoders] a robot without them gets
+# A quadrature step a side every 547.3 µs (1410 counts a revolution at ~115 mm/s): no whole
+# number of them a frame, so the edges sweep every phase of the tick rather than a lattice.
+ENCODER_STEP_S = 547.3e-6
+# avr-libc's vector numbers of the sensors' handlers: TWI, and INTn's n + 1 on both parts.
+TWI_VECTOR = {"atmega128": 33, "atmega2560": 39}
+TARGETS += (("sensors.tick_cycles_max", "<=", 1000, "cycles"),
+            ("sensors.flash_bytes", "<=", target.flash_budget_bytes(sensors=True), "B"),
+            ("sensors.ram_bytes", "<=", target.RAM_BUDGET_BYTES, "B"))
 # kin_lookup is an inline dispatch (core/kin.h): the fast path, or the portable one after a run-time
 # reversal; its window holds that test (a load, a test, a branch) and the two calls.
 KIN_DISPATCH = ("kin_lookup_fast", "kin_lookup_portable")
@@ -625,6 +637,7 @@ def human_table(bench: dict, details: dict) -> str:
         *(f"    {name:<17} {c['min']:6d} .. {c['max']:6d} cycles (mean {c['mean']:g}, p99 {c['p99']}; "
           f"{c['max_with_isr']} with interrupts; {c['ticks']} ticks): {c['description']}"
           for name, c in d['tick_cases'].items()),
+        *_sensor_lines(d.get("sensors")),
         f"  speedup (worst)   {bench['speedup_worst']:g}x",
         f"  flash {bench['flash_bytes']} B, RAM {bench['ram_bytes']} B, tables {bench['table_bytes']} B, "
         f"schedule {bench['schedule_bytes']} B",
@@ -647,6 +660,18 @@ def human_table(bench: dict, details: dict) -> str:
     for name, shown, want, verdict in target_rows(bench, details):
         lines.append(f"  {name:<24} {shown:>14}  {want:>12}  {verdict}")
     return "\n".join(lines)
+
+
+def _sensor_lines(sens: dict | None) -> list[str]:
+    if not sens:
+        return ["  with the sensors  not measured (the robot's pins leave no room for [imu] and [encoders])"]
+    twi, enc = sens["twi_isr_cycles"], sens["encoder_isr_cycles"]
+    per_case = ", ".join(f"{name} {c['max']}" for name, c in sens["tick_cases"].items())
+    return [f"  with the sensors  control tick max {sens['tick_cycles_max']} cycles ({per_case}; "
+            f"gyro read every tick, encoders stepping every {sens['encoder_step_us']:g} µs a side); "
+            f"TWI interrupt {twi['min']}..{twi['max']} cycles ({twi['count']}), encoder interrupt "
+            f"{enc['min']}..{enc['max']} cycles ({enc['count']}), taken out of the tick; flash "
+            f"{sens['flash_bytes']} B of {sens['flash_budget_bytes']} B, RAM {sens['ram_bytes']} B: {sens['robot']}"]
 
 
 def write_bench(out: Path, data: dict, details: dict) -> list[Path]:
@@ -705,6 +730,83 @@ def measure_part(robot, source: str, part_name: str, calibration_cycles: int, bu
             "tick_cycles_max": max(ticks.values()), "tick_cycles_max_cases": ticks}
 
 
+def sensors_variant(robot):
+    """The robot with [imu] and [encoders]: itself when it has both, else its file with the
+    reference robot's missing tables appended; None when its pins leave no room for them."""
+    if robot.imu is not None and robot.encoders is not None:
+        return robot
+    text = Path(robot.path).read_text(encoding="utf-8")
+    ref = (Path(default_robot()).parent / SENSORS_REFERENCE).read_text(encoding="utf-8")
+    for name, present in (("imu", robot.imu), ("encoders", robot.encoders)):
+        if present is None:
+            block = re.search(rf"^\[{name}\]\n.*?(?=^\[|\Z)", ref, re.M | re.S).group(0)
+            text += "\n" + block
+    try:
+        return robot_mod.parse(text, f"{robot.path} (with [imu] and [encoders])")
+    except UserError:
+        return None
+
+
+def encoder_script(robot, time_s: float, step_s: float = ENCODER_STEP_S) -> str:
+    """A pin script (docs/harness.md) stepping both encoders forward every step_s from 0.05 s on,
+    the right side 0.37 of a step behind the left."""
+    gray = ((0, 0), (1, 0), (1, 1), (0, 1))
+    out = []
+    for side, offset in (("left", 0.0), ("right", 0.37 * step_s)):
+        enc = getattr(robot.encoders, side)
+        t, pos = 0.05 + offset, 0
+        while t < time_s:
+            old, new = gray[pos % 4], gray[(pos + 1) % 4]
+            pin, level = (enc.a.name, new[0]) if new[0] != old[0] else (enc.b.name, new[1])
+            out.append((t, f"{t!r} {pin} {level}\n"))
+            pos, t = pos + 1, t + step_s
+    return "".join(line for _, line in sorted(out))
+
+
+def measure_sensors(robot, source: str, calibration_cycles: int, build_dir: Path,
+                    case_names: tuple[str, ...] = SENSOR_CASES) -> dict | None:
+    """The sensors' build of the robot (sensors_variant): flash, RAM, the control tick over
+    case_names with the gyro read every tick and the encoders stepping, and the TWI and encoder
+    interrupts' own cycles (apart from the tick: those inside its window are taken out of it, as
+    every interrupt is). None when the robot cannot have the sensors."""
+    variant = sensors_variant(robot)
+    if variant is None:
+        return None
+    out = build_dir / "bench-sensors"
+    generate.write_generated(generate.generated_files(variant, source), out / "gen",
+                             generate.inputs_record(variant, source))
+    elf = toolchain.compile_firmware(out / "gen", out)
+    sizes_ = firmware_sizes(elf, out / "gen", compiled(variant).table, len(schedule.default_schedule(variant).image))
+    part = mcu.part_of(variant)
+    enc_vectors = {variant.encoders.left.int_n + 1, variant.encoders.right.int_n + 1}
+    twi = TWI_VECTOR[part.name]
+    cases = {}
+    twi_cycles, enc_cycles = [], []
+    for case in tickcases.cases(variant):
+        if case.name not in case_names:
+            continue
+        pins = out / f"pins-{case.name}.txt"
+        pins.write_text(encoder_script(variant, case.time_s), encoding="ascii")
+        extra = ("--imu", f"0x{variant.imu.address:02x}", "--gyro-dps", "0", "--pin-script", str(pins))
+        r = tickcases.measure(case, elf, variant, calibration_cycles, build_dir, extra=extra)
+        cases[case.name] = r.report()
+        twi_cycles += r.isr_cycles_by_vector.get(twi, [])
+        for v in enc_vectors:
+            enc_cycles += r.isr_cycles_by_vector.get(v, [])
+    if not twi_cycles or not enc_cycles:
+        raise UserError(f"{elf}: the sensors' cases ran no {'TWI' if not twi_cycles else 'encoder'} interrupt "
+                        "(expected the gyro read every tick and the encoders stepping)")
+
+    def spread(c):
+        return {"count": len(c), "min": int(min(c)), "median": int(statistics.median(c)), "max": int(max(c))}
+    return {"robot": variant.path if variant is robot else f"{source} with the reference [imu] and [encoders]",
+            "flash_bytes": sizes_["flash_bytes"], "ram_bytes": sizes_["ram_bytes"],
+            "flash_budget_bytes": target.flash_budget_bytes(sensors=True),
+            "tick_cycles_max": max(c["max"] for c in cases.values()), "tick_cases": cases,
+            "encoder_step_us": round(ENCODER_STEP_S * 1e6, 1),
+            "twi_isr_cycles": spread(twi_cycles), "encoder_isr_cycles": spread(enc_cycles)}
+
+
 def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
             generate_runs: int = GENERATE_RUNS) -> tuple[dict, dict]:
     robot = robot_mod.load(robot_arg or default_robot())
@@ -748,4 +850,7 @@ def run_all(robot_arg: str | None, fw_elf: Path, gen_dir: Path, build_dir: Path,
     for name in mcu.names():
         if name != own.name:
             details["parts"][name] = measure_part(robot, source, name, kin.calibration_cycles, build_dir)
+    sensors = measure_sensors(robot, source, kin.calibration_cycles, build_dir)
+    if sensors is not None:
+        details["sensors"] = sensors
     return data, details

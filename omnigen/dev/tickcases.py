@@ -56,6 +56,7 @@ class CaseResult:
     isr_in_ticks: int                              # handler runs inside timed ticks
     isr_frame_max_cycles: int                      # the worst frame's interrupt load
     isr_frame_max_share: float                     # ... of the 20 ms frame
+    isr_cycles_by_vector: dict = field(default_factory=dict, repr=False)   # vector -> each run's cycles
 
     def report(self) -> dict:
         c = self.own_cycles
@@ -133,15 +134,17 @@ def cases(robot, battery_robot=None) -> list[Case]:
     return out
 
 
-def measure(case: Case, elf: Path, robot, calibration_cycles: int, build_dir: Path | str = "build") -> CaseResult:
+def measure(case: Case, elf: Path, robot, calibration_cycles: int, build_dir: Path | str = "build",
+            extra: tuple[str, ...] = ()) -> CaseResult:
     """Run the case; every tick from case.from_s on timed, interrupts inside it taken out; a final
-    `?` must show case.expect (the case did what it says)."""
+    `?` must show case.expect (the case did what it says). `extra`: more harness options (the
+    sensors' inputs)."""
     pin = board.probe_pin(robot)["pin"]
     uart = [*case.uart, (case.time_s - 0.1, b"?\n")]
     with _eeprom_file(case, build_dir) as eeprom:
         kwargs = {"adc": list(case.adc)} if case.adc else {}
         tr = harness.run(elf, case.time_s, robot=robot, uart=uart, eeprom=eeprom, probe=[pin],
-                         build_dir=build_dir, isr=True, **kwargs)
+                         build_dir=build_dir, isr=True, extra=extra, **kwargs)
     last = [line for _, line in tr.uart_tx if line.startswith("status")]
     got = protocol.parse_status(last[-1]) if last else {}
     wrong = [(k, v, got.get(k)) for k, v in case.expect if got.get(k) != v]
@@ -183,8 +186,12 @@ def measure(case: Case, elf: Path, robot, calibration_cycles: int, build_dir: Pa
         ok = (which >= 0) & (which < frames.size - 1)
         np.add.at(load, which[ok], (isr[:, 1] - isr[:, 0])[ok])
     frame_cycles = F_CPU_HZ // TICK_HZ
+    by_vector: dict = {}
+    for s, e, v in tr.isr:
+        if lo <= s <= hi:
+            by_vector.setdefault(v, []).append(e - s)
     return CaseResult(case.name, case.description, widths - overlap, widths, inside, int(load.max()),
-                      float(load.max()) / frame_cycles)
+                      float(load.max()) / frame_cycles, by_vector)
 
 
 class _eeprom_file:

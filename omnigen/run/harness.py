@@ -208,10 +208,11 @@ def _run_with_bar(args: list[str], trace: Path, time_s: float, timeout_s: float)
 def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, bytes]] = (),
         ir: list[tuple[float, int, int]] = (), eeprom: str | Path | None = None,
         reset_at: list[float] = (), probe: list[str] = (), adc: list[tuple[float, int, float]] = (),
-        build_dir: str | Path = "build", timeout_s: float = 1800, isr: bool = False) -> Trace:
+        build_dir: str | Path = "build", timeout_s: float = 1800, isr: bool = False,
+        extra: tuple[str, ...] = ()) -> Trace:
     """Run `elf` for `time_s` simulated seconds; returns the parsed trace. `adc`: the analog
     inputs as (t_s, channel 0..7, millivolts), linear between a channel's points; `isr`: trace
-    every interrupt handler (Trace.isr)."""
+    every interrupt handler (Trace.isr); `extra`: more harness options (the gyro, a pin script)."""
     binary = harness_binary(build_dir)
     with tempfile.TemporaryDirectory(prefix="omnigen-sim-") as tmp:
         tmpd = Path(tmp)
@@ -236,6 +237,7 @@ def run(elf: str | Path, time_s: float, *, robot=None, uart: list[tuple[float, b
             args += ["--probe", ",".join(probe)]
         if isr:
             args += ["--isr-trace"]
+        args += list(extra)
         if progress.shown():
             proc = _run_with_bar(args, tmpd / "trace.jsonl", time_s, timeout_s)
         else:
