@@ -17,7 +17,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .DEFAULT_GOAL := all
 .PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup docs-link docs-schedule-format golden docs-schedule \
         large-floor \
-        explore explore-rooms
+        explore explore-rooms explore-odom
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -81,6 +81,13 @@ explore: setup
 ROOMS_EXAMPLES ?= 150
 explore-rooms: setup
 	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_rooms_random.py \
+	  --hypothesis-show-statistics $(PYTEST_ARGS)
+
+# The pose estimate in simavr against its twin (tests/test_odom_sim.py), ODOM_EXAMPLES random
+# walks at random steerings (a second or so each).
+ODOM_EXAMPLES ?= 300
+explore-odom: setup
+	ODOM_EXAMPLES=$(ODOM_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_odom_sim.py -k bit_for_bit \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # A floor bigger than the EEPROM's schedule area (tests/rooms_large/floor_10x8.geojson): planned

@@ -6,17 +6,22 @@ edges from the harness's control channel (`pin PXn 0|1`), the gyro's rate from `
 from __future__ import annotations
 
 import math
+import os
 import re
 
+import numpy as np
 import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 from conftest import REPO
 
 from omnigen.gen import generate
 from omnigen.link import protocol
 from omnigen.model import robot as robot_mod
+from omnigen.plan.compiled import compiled
 from omnigen.run import harness
 from omnigen.run import toolchain as build
-from omnigen.twin import odom
+from omnigen.twin import kin, odom
 
 pytestmark = pytest.mark.simavr
 
@@ -24,6 +29,8 @@ SENSORS_ROBOT = REPO / "robots" / "zheng2013_sensors.toml"
 PINS = {"left": ("PE5", "PC4"), "right": ("PE6", "PC5")}   # (A, B) in SENSORS_ROBOT
 GRAY = [(0, 0), (1, 0), (1, 1), (0, 1)]                    # (A, B), forward: A leads B
 TICK_HZ = 50
+# Walks of the bit-exact test: a few in the suite, many with `make explore-odom`.
+EXAMPLES = int(os.environ.get("ODOM_EXAMPLES", "12"))
 
 
 @pytest.fixture(scope="module")
@@ -170,3 +177,76 @@ def test_the_pose_line_comes_at_the_telemetry_period_after_the_tlm_line(fw):
     ticks = [protocol.parse_pose(lines[i])["t"] for i in pose]
     assert all(b - a == 5 for a, b in zip(ticks, ticks[1:]))              # 100 ms = 5 ticks
     assert all(len(line) < 96 for line in lines if line.startswith("pose "))
+
+
+class CountingWalker(Walker):
+    """A Walker that places its edges at exact cycles and keeps each side's count as x2 decoding
+    takes it (a count on each edge of A, + forward)."""
+
+    def __init__(self, c):
+        super().__init__(c)
+        self.count = {"left": 0, "right": 0}
+
+    def step(self, side: str, d: int) -> None:
+        old = GRAY[self.pos[side] % 4]
+        super().step(side, d)
+        if GRAY[self.pos[side] % 4][0] != old[0]:
+            self.count[side] += d
+
+
+per_tick = st.lists(st.tuples(st.integers(-5, 5), st.integers(-5, 5)), min_size=1, max_size=60)
+steering = st.one_of(st.just(("arc", "inf")), st.tuples(st.just("arc"), st.sampled_from([-1, 1]).flatmap(
+    lambda s: st.integers(400, 20000).map(lambda r: str(s * r)))), st.tuples(st.just("crab"), st.integers(-2400, 2400)))
+
+
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(steer=steering, ticks=per_tick)
+@example(steer=("arc", "inf"), ticks=[(5, 5)] * 40 + [(-5, 5)] * 20)
+@example(steer=("crab", -2400), ticks=[(5, 5), (0, 0), (-3, 2), (5, -5)] * 10)
+@example(steer=("arc", "-400"), ticks=[(4, 5)] * 60)
+def test_any_walk_at_any_steering_is_the_twins_pose_bit_for_bit(fw, steer, ticks):
+    """Each tick's steps placed mid-frame, so each pose step takes one tick's counts: after any
+    walk at any steering (an arc's side ratios from the kinematic tables' twin, a crab's angle),
+    the firmware's pose line is the twin's pose, to the mm and the 0.01°."""
+    _, robot, k = fw
+    table = compiled(robot).table
+    with harness.Control(fw[0], args=["--imu", "0x68", "--gyro-dps", "0", "--probe", "PD7"]) as c:
+        c.uart(b"telemetry 100\n")
+        c.run_for(0.1)
+        kind, value = steer
+        c.uart(f"{'drive' if kind == 'arc' else 'crab'} {value} 0\n?\n".encode())
+        c.run_for(0.6)                          # the swing, and the pose's two ticks of lag
+        status = protocol.parse_status([line for line in c.lines() if line.startswith("status")][-1])
+        ticks_at = [t for t, pin, level in c.trace().probe if level == 1]   # each tick's start
+        frame = c.freq_hz // TICK_HZ
+        start = int(ticks_at[-1]) + frame
+        w = CountingWalker(c)
+        steps = []
+        for i, (dl, dr) in enumerate(ticks):
+            at = start + i * frame + frame // 3         # between two pose steps, before the next
+            before = dict(w.count)
+            for j in range(max(abs(dl), abs(dr))):
+                for side, d in (("left", dl), ("right", dr)):
+                    if j < abs(d):
+                        # a sleeping MCU's run goes up to ~2,000 cycles past its target (simavr
+                        # jumps to the next timer event): each edge from where the run stopped,
+                        # so no two land on one cycle and each interrupt runs before the next
+                        at = c.run_to(at)["cycle"] + 2500
+                        w.step(side, 1 if d > 0 else -1)
+            steps.append((w.count["left"] - before["left"], w.count["right"] - before["right"]))
+        c.run_for(0.3)
+        p = poses(c)[-1]
+    if kind == "arc":
+        assert status["phi"] == 0
+        _, ratio = kin.kin_lookup(table, np.array([status["k"]]))
+        gain = odom.gain_q24(k["ENC_MM_Q24_PER_COUNT"], int(ratio[0, 0]), int(ratio[1, 0]))
+        direction = 0
+    else:
+        assert status["phi"] == value
+        gain = odom.gain_q24(k["ENC_MM_Q24_PER_COUNT"], 1 << 14, 1 << 14)
+        direction = odom.crab_dir(value)
+    twin = odom.Pose()
+    for dl, dr in steps:
+        twin.step(dl + dr, gain, odom.encoder_dth(dl, dr, k["ENC_BAM_PER_DCOUNT"]), direction)
+    assert (p["l"], p["r"], p["hs"]) == (w.count["left"], w.count["right"], "enc")
+    assert (p["x"], p["y"], p["th"]) == (twin.x_mm, twin.y_mm, twin.th_cdeg), (p, steps)
