@@ -114,7 +114,9 @@ def test_straight_then_turning_on_the_encoders_alone(fw):
 
 def test_the_gyro_turns_the_heading_once_its_bias_is_known(fw):
     """After the boot bias, the heading is the gyro's (hs=gyro): 1 s at 30 °/s while driving is
-    30° within a read; the encoders' difference no longer turns it."""
+    30° within a read, and exactly the twin's turn of the gyro heading the version line reports
+    (n reads of one rate, a step each); the encoders' difference no longer turns it."""
+    _, robot, _ = fw
     with _start(fw) as c:
         c.run_for(10.5)
         c.uart(b"drive inf 100\n")             # moving: not a stop, the rate is no bias
@@ -128,8 +130,17 @@ def test_the_gyro_turns_the_heading_once_its_bias_is_known(fw):
         w.walk(-1, 1, 40, 0.002)               # a difference the gyro does not see
         c.run_for(0.3)
         p = poses(c)[-1]
+        c.uart(b"version\n")
+        c.run_for(0.2)                         # behind the telemetry lines on the link
+        version = [line for line in c.lines() if line.startswith("version ")][-1]
     assert p["hs"] == "gyro"
     assert abs(p["th"] - 3000) <= 30 / TICK_HZ * 100 + 2, p                 # one read of 30 °/s
+    ready, bias, heading = map(int, re.search(r" imu=[^ ]*,([01]),(-?\d+),(-?\d+)$", version).groups())
+    raw = math.floor(30 * robot.imu.lsb_per_deg_s + 0.5)
+    assert (ready, bias) == (1, 0) and heading % (raw * 256) == 0
+    reads = heading // (raw * 256)
+    per_read = odom.gyro_dth(raw * 256, odom.gyro_bam_q16(robot.imu.fs_sel, TICK_HZ))
+    assert p["th"] == odom.cdeg(reads * per_read % 2**32)
 
 
 def test_a_crab_moves_the_pose_at_the_crab_angle(fw):
