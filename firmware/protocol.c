@@ -280,7 +280,7 @@ static void version_line(out_t *o)
         put_hex8(o, pgm_read_byte(&plan_hash[i]));
 #ifdef OMNIGEN_ENCODERS
     {
-        /* the wheel counts (left, right), until a pose line reports them */
+        /* the wheel counts (left, right) now; the pose line has those of its last step */
         int32_t left, right;
         encoders_read(&left, &right);
         put_P(o, PSTR(" enc="));
