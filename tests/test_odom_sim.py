@@ -261,3 +261,28 @@ def test_any_walk_at_any_steering_is_the_twins_pose_bit_for_bit(fw, steer, ticks
         twin.step(dl + dr, gain, odom.encoder_dth(dl, dr, k["ENC_BAM_PER_DCOUNT"]), direction)
     assert (p["l"], p["r"], p["hs"]) == (w.count["left"], w.count["right"], "enc")
     assert (p["x"], p["y"], p["th"]) == (twin.x_mm, twin.y_mm, twin.th_cdeg), (p, steps)
+
+
+def test_a_robot_with_encoders_and_no_gyro_keeps_the_encoders_heading(tmp_path):
+    """[encoders] without [imu]: the pose builds on its own, its heading always the encoders'."""
+    text = SENSORS_ROBOT.read_text()
+    imu = re.search(r"^\[imu\]\n.*?(?=^\[)", text, re.M | re.S).group(0)
+    path = tmp_path / "enc_only.toml"
+    path.write_text(text.replace(imu, ""))
+    robot = robot_mod.load(path)
+    assert robot.imu is None and robot.encoders is not None
+    generate.write_generated(generate.generated_files(robot, path.name, None), tmp_path / "gen",
+                             generate.inputs_record(robot, path.name))
+    elf = build.compile_firmware(tmp_path / "gen", tmp_path)
+    config = (tmp_path / "gen" / "config.h").read_text()
+    bam = int(re.search(r"#define ENC_BAM_PER_DCOUNT (\d+)U", config).group(1))
+    assert "OMNIGEN_IMU" not in config
+    with harness.Control(elf) as c:
+        c.uart(b"telemetry 100\n")
+        c.run_for(10.8)                        # past where a gyro's bias would be known
+        w = Walker(c)
+        w.walk(-1, 1, 60, 0.002)
+        c.run_for(0.3)
+        p = poses(c)[-1]
+    assert (p["l"], p["r"], p["hs"]) == (-30, 30, "enc")
+    assert p["th"] == odom.cdeg(odom.encoder_dth(-30, 30, bam)) > 0
