@@ -16,6 +16,7 @@ import ctest
 from conftest import REPO
 
 from omnigen.gen import board
+from omnigen.link import protocol
 from omnigen.model import kinematics
 from omnigen.model import robot as robot_mod
 from omnigen.twin import odom
@@ -152,3 +153,35 @@ def test_too_few_counts_a_revolution_is_one_error_line(tmp_path):
     assert len(lines) == 1 and lines[0].startswith("error: ") and "encoders.counts_per_rev: 2" in lines[0], lines
     assert "at least 3" in lines[0] and "Traceback" not in proc.stderr
     assert not (tmp_path / "gen" / "config.h").exists()
+
+
+# ---- the lines (omnigen.link.protocol) ---------------------------------------------------------------
+POSE = "pose t=1234 x=-20 y=315 th=-17999 l=-2147483648 r=2147483647 hs=gyro"
+VERSION = ("version fw=0.1.0 tables=2 sched=3 config=2 ee=2 set=1 robot=zheng2013_sensors "
+           "sha=69ad670937c9e865 id=F0CC8DA3C6697DFE")
+
+
+def test_a_pose_line_parses_to_its_fields():
+    assert protocol.parse_pose(POSE) == {"t": 1234, "x": -20, "y": 315, "th": -17999, "l": -2**31, "r": 2**31 - 1,
+                                         "hs": "gyro"}
+    assert [n for n, _, _ in protocol.POSE_FIELDS] == ["t", "x", "y", "th", "l", "r", "hs"]
+
+
+@pytest.mark.parametrize("line", [POSE.replace(" hs=gyro", ""), POSE.replace("hs=gyro", "hs=imu"),
+                                  POSE + " z=1", POSE.replace("x=-20", "x=1.5"), POSE.replace("pose", "tlm", 1),
+                                  POSE.replace(" y=315", " y=315 y=316")])
+def test_anything_else_is_not_a_pose_line(line):
+    with pytest.raises(ValueError):
+        protocol.parse_pose(line)
+
+
+def test_a_version_line_takes_the_sensor_fields_only_as_the_firmware_sends_them():
+    plain = protocol.parse_fields(VERSION, "version")
+    assert "enc" not in plain and "imu" not in plain
+    both = protocol.parse_fields(VERSION + " enc=-5,12 imu=68,01,655,574,0,0,1,-33,8216320", "version")
+    assert both["enc"] == (-5, 12) and both["imu"] == (0x68, 0x01, 655, 574, 0, 0, 1, -33, 8216320)
+    for bad in (" enc=5", " enc=5,6,7", " imu=68,01,655", " imu=zz,01,1,1,1,1,1,1,1"):
+        with pytest.raises(ValueError):
+            protocol.parse_fields(VERSION + bad, "version")
+    with pytest.raises(ValueError):
+        protocol.parse_fields(VERSION.replace(" robot=zheng2013_sensors", ""), "version")

@@ -286,3 +286,31 @@ def test_a_robot_with_encoders_and_no_gyro_keeps_the_encoders_heading(tmp_path):
         p = poses(c)[-1]
     assert (p["l"], p["r"], p["hs"]) == (-30, 30, "enc")
     assert p["th"] == odom.cdeg(odom.encoder_dth(-30, 30, bam)) > 0
+
+
+def test_the_host_link_queues_pose_lines_apart_from_replies_and_telemetry(fw):
+    """Over a pty (the harness's `--pty`), omnigen.link.session keeps the `pose` lines out of the
+    replies and of the `tlm` queue: in `Link.poses`, each one parse_pose reads."""
+    import subprocess
+    from omnigen.link import session
+    elf, _, _ = fw
+    proc = subprocess.Popen([str(harness.harness_binary(REPO / "build")), "--elf", str(elf), *harness.part_args(elf),
+                             "--pty", "--imu", "0x68", "--gyro-dps", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        port = proc.stdout.readline().strip()
+        assert port.startswith("/dev/"), proc.stderr.read() if proc.poll() is not None else port
+        with session.Link(port) as link:
+            link.command("telemetry 40")
+            tlm = [link.read_telemetry(2.0) for _ in range(6)]
+            statuses = [link.status() for _ in range(3)]
+            r = link.command("version")
+            link.command("telemetry 0")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert all(t is not None and t[1].startswith("tlm ") for t in tlm)
+    assert all(s["mode"] == "idle" for s in statuses)
+    assert [line for line in r.lines if not line.startswith("version ")] == []
+    assert len(link.poses) >= 3
+    assert all(protocol.parse_pose(line)["hs"] == "enc" for _, line in link.poses)

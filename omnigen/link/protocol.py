@@ -223,7 +223,13 @@ VERSION_FIELDS = (
     ("robot", "str", "robot name from the robot file"),
     ("sha", "str", "first 16 hex digits of the robot file's SHA-256"),
     ("id", "str", "the plan hash: the robot parameters its schedules must be planned for (omnigen.model.identity)"),
+    ("enc", "ints", "only in a firmware built with wheel encoders: the left and right counts now, `LEFT,RIGHT`"),
+    ("imu", "imu", "only in a firmware built with the gyro: `WHO,FLAGS,GZ,OK,FAILED,RESETS,READY,BIAS,HEADING` "
+     "(docs/sensors.md): WHO_AM_I and the flags in hex, the last Z read, the good and failed reads, the "
+     "bus resets, 1 once the bias is known, the bias in LSB/256, the heading in LSB·tick/256"),
 )
+# The version fields a build has only with the matching robot-file section.
+OPTIONAL_VERSION_FIELDS = ("enc", "imu")
 
 
 def describe(reply: str) -> str:
@@ -237,7 +243,8 @@ def describe(reply: str) -> str:
 
 _VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,10}(\.[0-9]{1,3})?"),
           "hex": re.compile(r"[0-9A-Fa-f]{4}"), "bits": re.compile(r"[01]{4}"),
-          "str": re.compile(r"[A-Za-z0-9_.+-]{1,40}")}
+          "str": re.compile(r"[A-Za-z0-9_.+-]{1,40}"), "ints": re.compile(r"-?[0-9]{1,10},-?[0-9]{1,10}"),
+          "imu": re.compile(r"[0-9A-F]{2},[0-9A-F]{2}(,-?[0-9]{1,10}){7}")}
 # The values a field of kind "str" may take, where the firmware has a fixed set.
 _CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES,
             "stg": SETTINGS_STATES}
@@ -246,7 +253,8 @@ _POSE_CHOICES = {"hs": HEADING_SOURCES}
 
 def parse_fields(line: str, prefix: str) -> dict:
     """`prefix k=v k=v …` -> dict with the documented types; ValueError if it is not exactly one
-    (every field once, each value of its type, nothing else)."""
+    (every field once, each value of its type, nothing else; a version line's sensor fields only
+    when the build has the sensor: OPTIONAL_VERSION_FIELDS)."""
     words = line.strip().split(" ")
     if not words or words[0] != prefix:
         raise ValueError(f"not a {prefix} line: {line!r}")
@@ -265,11 +273,17 @@ def parse_fields(line: str, prefix: str) -> dict:
         if status and key == "rst" and not (value == "none" or set(value.split("+")) <= set(RESET_CAUSES.values())):
             raise ValueError(f"field rst: {value!r} in {line!r}")
         out[key] = int(value) if t == "int" else float(value) if t == "float" else \
-            int(value, 16) if t == "hex" else value
-    missing = set(types) - set(out)
+            int(value, 16) if t == "hex" else _numbers(value, t) if t in ("ints", "imu") else value
+    missing = set(types) - set(out) - (set(OPTIONAL_VERSION_FIELDS) if prefix == "version" else set())
     if missing:
         raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
     return out
+
+
+def _numbers(value: str, kind: str) -> tuple[int, ...]:
+    """A comma list of integers; the gyro's first two (WHO_AM_I, the flags) are hex."""
+    words = value.split(",")
+    return tuple(int(w, 16) if kind == "imu" and i < 2 else int(w) for i, w in enumerate(words))
 
 
 def parse_val(line: str) -> tuple[int, int]:

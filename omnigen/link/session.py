@@ -2,8 +2,8 @@
 telemetry and schedule upload (docs/link.md, docs/protocol.md).
 
 Every line sent gets exactly one reply, `ok` or `error:N` (after its `status`/`version`/`sync`
-line when it has one); `tlm` telemetry lines may arrive between them at any time and are queued
-apart. Connecting sends the cancel byte (the firmware drops whatever half line it holds, silently:
+line when it has one); `tlm` telemetry lines (and a sensors build's `pose` lines) may arrive
+between them at any time and are queued apart (`telemetry`, `poses`). Connecting sends the cancel byte (the firmware drops whatever half line it holds, silently:
 a line half typed in a terminal never runs) and `sync N` with a fresh N, reading until that N comes
 back: every reply after it belongs to the request it follows. After a reply that did not come in
 time the link synchronises again the same way before the next request, so replies never go out
@@ -155,6 +155,7 @@ class Link:
         self.port_name, self.baud, self.timeout_s = port, baud, timeout_s
         self.clock = _ROBOT_CLOCKS[-1]
         self.telemetry: collections.deque = collections.deque(maxlen=10000)
+        self.poses: collections.deque = collections.deque(maxlen=10000)   # `pose` lines (host time, text)
         self.noise: list[str] = []
         self._buf = bytearray()
         self._in_step = False
@@ -268,6 +269,8 @@ class Link:
                     return
                 elif line.startswith("tlm "):
                     self.telemetry.append((time.monotonic(), line))
+                elif line.startswith("pose "):
+                    self.poses.append((time.monotonic(), line))
                 elif not _is_reply(line) and not line.startswith("sync "):
                     self.noise.append(line)
         raise self._silent("sync", attempts * self.timeout_s)
@@ -296,6 +299,8 @@ class Link:
         while (got := self._readline(deadline)) is not None:
             if got.startswith("tlm "):
                 self.telemetry.append((time.monotonic(), got))
+            elif got.startswith("pose "):
+                self.poses.append((time.monotonic(), got))
             elif _is_reply(got):
                 return Reply(lines, got)
             else:
@@ -342,7 +347,10 @@ class Link:
         while (got := self._readline(deadline)) is not None:
             if got.startswith("tlm "):
                 return time.monotonic(), got
-            self.noise.append(got)
+            if got.startswith("pose "):
+                self.poses.append((time.monotonic(), got))
+            else:
+                self.noise.append(got)
         return None
 
     # -- settings (omnigen.twin.settings: the ids, ranges and conversions) --
