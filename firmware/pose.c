@@ -32,6 +32,7 @@ static uint32_t gain_q24[LAG + 1], dir_bam[LAG + 1]; /* [0] the oldest, [LAG] th
 static uint8_t seen_steer = 0xff;
 static int32_t seen_value;
 static uint8_t seen_mode;
+static uint32_t seen_s_q8; /* a run's position: it only goes back when a `run` starts it again */
 #ifdef OMNIGEN_IMU
 static int32_t last_heading;
 static uint8_t gyro_was_ok;
@@ -80,12 +81,14 @@ void pose_update(void)
     last_heading = h;
     gyro_was_ok = ok;
 #endif
-    /* a run's start is the plan's origin */
-    if (c->mode == CONTROL_RUN && seen_mode != CONTROL_RUN && seen_mode != CONTROL_PAUSE && seen_mode != CONTROL_ABORT)
+    /* a run's start (a `run` in any mode, a running one's too) is the plan's origin */
+    const uint8_t resumed = seen_mode == CONTROL_RUN || seen_mode == CONTROL_PAUSE || seen_mode == CONTROL_ABORT;
+    if (c->mode == CONTROL_RUN && (!resumed || c->s_q8 < seen_s_q8))
         odom_reset(&pose);
     else
         odom_step(&pose, (int32_t)((uint32_t)dl + (uint32_t)dr), gain_q24[0], dth, dir_bam[0]);
     seen_mode = c->mode;
+    seen_s_q8 = c->s_q8;
     for (uint8_t i = 0; i < LAG; i++) {
         gain_q24[i] = gain_q24[i + 1];
         dir_bam[i] = dir_bam[i + 1];

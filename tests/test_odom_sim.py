@@ -162,6 +162,8 @@ def test_a_crab_moves_the_pose_at_the_crab_angle(fw):
 
 
 def test_a_run_starts_the_pose_at_its_origin(fw):
+    """`run` restarts the pose at (0, 0, 0), from idle and during a run; `pause` and `resume`
+    keep it."""
     with _start(fw) as c:
         w = Walker(c)
         w.walk(1, 1, 100, 0.002)
@@ -171,8 +173,21 @@ def test_a_run_starts_the_pose_at_its_origin(fw):
         c.uart(b"run\n")
         c.run_for(0.5)
         after = poses(c)[-1]
+        w.walk(1, 1, 40, 0.002)
+        c.uart(b"pause\n")
+        c.run_for(0.2)
+        w.walk(1, 1, 40, 0.002)
+        c.uart(b"resume\n")
+        c.run_for(0.3)
+        resumed = poses(c)[-1]
+        c.uart(b"run\n")
+        c.run_for(0.3)
+        again = poses(c)[-1]
     assert before["x"] > 5 and before["th"] != 0
     assert (after["x"], after["y"], after["th"]) == (0, 0, 0) and after["l"] == before["l"]
+    # both walks (40 counts a side, 5.3 mm at the run's steering) through the pause
+    assert resumed["l"] == after["l"] + 40 and abs(math.hypot(resumed["x"], resumed["y"]) - 80 * 0.0668) <= 1
+    assert (again["x"], again["y"], again["th"]) == (0, 0, 0)
 
 
 def test_the_pose_line_comes_at_the_telemetry_period_after_the_tlm_line(fw):
