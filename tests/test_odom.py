@@ -185,3 +185,40 @@ def test_a_version_line_takes_the_sensor_fields_only_as_the_firmware_sends_them(
             protocol.parse_fields(VERSION + bad, "version")
     with pytest.raises(ValueError):
         protocol.parse_fields(VERSION.replace(" robot=zheng2013_sensors", ""), "version")
+
+
+# ---- firmware/pose.c's twin ---------------------------------------------------------------------------
+def _estimator(gyro=True):
+    mm_q24 = odom.mm_q24_per_count(30.0, 1410)
+    return odom.PoseEstimator(mm_q24, 379_800, lambda kappa: (1 << 14, 1 << 14), odom.gyro_bam_q16(0, 50) if gyro else None)
+
+
+def test_the_estimator_takes_a_new_steering_two_steps_late():
+    e = _estimator()
+    e.update(odom.STEER_CRAB, 9000, 1, 0, 0, 0)          # staged now: drives the frame after next
+    e.update(odom.STEER_CRAB, 9000, 1, 0, 100, 100)      # counts of the frame before: straight
+    assert e.pose.y_q16 == 0 and e.pose.x_q16 > 0
+    x = e.pose.x_q16
+    e.update(odom.STEER_CRAB, 9000, 1, 0, 200, 200)      # the crab's frame: along +y
+    assert abs(odom._i32(e.pose.x_q16 - x)) < 2**16 // 100           # across: x moves < 0.01 mm
+    assert odom.mm(e.pose.y_q16) == round(200 * odom.mm_q24_per_count(30.0, 1410) / 2**25)
+
+
+def test_the_estimator_turns_by_the_gyro_only_with_both_ends_good_and_restarts_at_a_run():
+    e = _estimator()
+    e.update(0, 0, 0, 0, 0, 0, gyro_heading=0, gyro_ok=False)
+    e.update(0, 0, 0, 0, -50, 50, gyro_heading=1000, gyro_ok=True)   # first good: the encoders'
+    assert e.source == "enc" and e.pose.th == odom.encoder_dth(-50, 50, 379_800) % 2**32
+    th = e.pose.th
+    e.update(0, 0, 0, 0, -50, 50, gyro_heading=1000 + 2**20, gyro_ok=True)
+    assert e.source == "gyro" and e.pose.th == (th + odom.gyro_dth(2**20, odom.gyro_bam_q16(0, 50))) % 2**32
+    e.update(0, 0, odom.MODE_RUN, 0, 0, 50, gyro_heading=1000 + 2**20, gyro_ok=True)
+    assert (e.pose.x_q16, e.pose.y_q16, e.pose.th) == (0, 0, 0)
+    e.update(0, 0, odom.MODE_PAUSE, 256, 100, 150, gyro_heading=1000 + 2**20, gyro_ok=True)
+    e.update(0, 0, odom.MODE_RUN, 256, 200, 250, gyro_heading=1000 + 2**20, gyro_ok=True)   # resume: kept
+    assert e.pose.x_q16 != 0
+    e.update(0, 0, odom.MODE_RUN, 0, 200, 250, gyro_heading=1000 + 2**20, gyro_ok=True)     # `run` again
+    assert (e.pose.x_q16, e.pose.y_q16, e.pose.th) == (0, 0, 0)
+    plain = _estimator(gyro=False)
+    plain.update(0, 0, 0, 0, -5, 5, gyro_heading=123, gyro_ok=True)
+    assert plain.source == "enc"

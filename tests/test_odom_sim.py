@@ -262,20 +262,28 @@ def test_any_walk_at_any_steering_is_the_twins_pose_bit_for_bit(fw, steer, ticks
             steps.append((w.count["left"] - before["left"], w.count["right"] - before["right"]))
         c.run_for(0.3)
         p = poses(c)[-1]
+    # pose.c's twin, stepped as the firmware is: the steering staged from the start (straight),
+    # then the command's (the drive's deadman ends it in mode idle), a tick's counts a step
     if kind == "arc":
         assert status["phi"] == 0
-        _, ratio = kin.kin_lookup(table, np.array([status["k"]]))
-        gain = odom.gain_q24(k["ENC_MM_Q24_PER_COUNT"], int(ratio[0, 0]), int(ratio[1, 0]))
-        direction = 0
+        state = (odom.STEER_ARC, status["k"])
     else:
         assert status["phi"] == value
-        gain = odom.gain_q24(k["ENC_MM_Q24_PER_COUNT"], 1 << 14, 1 << 14)
-        direction = odom.crab_dir(value)
-    twin = odom.Pose()
+        state = (odom.STEER_CRAB, value)
+
+    def ratios(kappa_q32):
+        _, ratio = kin.kin_lookup(table, np.array([kappa_q32]))
+        return int(ratio[0, 0]), int(ratio[1, 0])
+    twin = odom.PoseEstimator(k["ENC_MM_Q24_PER_COUNT"], k["ENC_BAM_PER_DCOUNT"], ratios,
+                              odom.gyro_bam_q16(robot.imu.fs_sel, TICK_HZ))
+    for _ in range(odom.LAG + 1):
+        twin.update(*state, 0, 0, 0, 0)
+    left = right = 0
     for dl, dr in steps:
-        twin.step(dl + dr, gain, odom.encoder_dth(dl, dr, k["ENC_BAM_PER_DCOUNT"]), direction)
-    assert (p["l"], p["r"], p["hs"]) == (w.count["left"], w.count["right"], "enc")
-    assert (p["x"], p["y"], p["th"]) == (twin.x_mm, twin.y_mm, twin.th_cdeg), (p, steps)
+        left, right = left + dl, right + dr
+        twin.update(*state, 0, 0, left, right)
+    assert (p["l"], p["r"], p["hs"]) == (w.count["left"], w.count["right"], twin.source) == (left, right, "enc")
+    assert (p["x"], p["y"], p["th"]) == (twin.pose.x_mm, twin.pose.y_mm, twin.pose.th_cdeg), (p, steps)
 
 
 def test_a_robot_with_encoders_and_no_gyro_keeps_the_encoders_heading(tmp_path):

@@ -124,3 +124,56 @@ def gyro_bam_q16(fs_sel: int, tick_hz: int) -> int:
     (a turn is 360 · 256 · tick_hz · LSB-per-°/s units), rounded."""
     den = 92160 * tick_hz * LSB_X10[fs_sel]
     return (10 * (1 << 48) + den // 2) // den
+
+
+# ---- firmware/pose.c: what the firmware does with the arithmetic once a tick ------------------------
+LAG = 2                              # the counts of a step were driven by the steering two ticks older
+STEER_ARC, STEER_CRAB = 0, 1          # control.h CONTROL_STEER_*
+MODE_RUN, MODE_PAUSE, MODE_ABORT = 2, 3, 5   # control.h control_mode_t
+RATIO_ONE_Q14 = 1 << 14
+
+
+class PoseEstimator:
+    """Twin of firmware/pose.c's pose_update: the steering's gain and direction looked up when it
+    changes and used LAG steps later, the heading from the gyro while it was good at both ends of
+    the step (else the encoders' difference), the pose restarted when a run starts.
+
+    `ratios(kappa_q32) -> (left_q14, right_q14)`: the kinematic tables' side ratios of an arc
+    (omnigen.twin.kin.kin_lookup with the firmware's calibration); a crab's are 1 and 1.
+    `gyro_bam`: gyro_bam_q16 of the build's full scale, or None for a build without the gyro."""
+
+    def __init__(self, mm_q24_per_count: int, bam_per_dcount: int, ratios, gyro_bam: int | None = None):
+        self.mm_q24, self.bam_per_dcount, self.ratios, self.gyro_bam = mm_q24_per_count, bam_per_dcount, ratios, gyro_bam
+        self.pose = Pose()
+        straight = gain_q24(mm_q24_per_count, RATIO_ONE_Q14, RATIO_ONE_Q14)
+        self.gain, self.dir = [straight] * (LAG + 1), [0] * (LAG + 1)
+        self.seen_steer, self.seen_value, self.seen_mode, self.seen_s = None, 0, 0, 0
+        self.left = self.right = 0
+        self.last_heading, self.gyro_was_ok = 0, False
+        self.source = "enc"
+
+    def update(self, steer: int, steer_value: int, mode: int, s_q8: int, left: int, right: int,
+               gyro_heading: int = 0, gyro_ok: bool = False) -> None:
+        """One call after a tick: the control state it staged, the counts now, the gyro's
+        heading (core/gyro.h units, as imu_heading reads it) and whether it is good (bias known,
+        no fault)."""
+        if (steer, steer_value) != (self.seen_steer, self.seen_value):
+            rl, rr = (RATIO_ONE_Q14, RATIO_ONE_Q14) if steer == STEER_CRAB else self.ratios(steer_value)
+            self.seen_steer, self.seen_value = steer, steer_value
+            self.gain[LAG] = gain_q24(self.mm_q24, rl, rr)
+            self.dir[LAG] = crab_dir(steer_value) if steer == STEER_CRAB else 0
+        dl, dr = _i32(left - self.left), _i32(right - self.right)
+        dth, self.source = encoder_dth(dl, dr, self.bam_per_dcount), "enc"
+        if self.gyro_bam is not None:
+            ok = bool(gyro_ok)
+            if ok and self.gyro_was_ok:
+                dth, self.source = gyro_dth(_i32(gyro_heading - self.last_heading), self.gyro_bam), "gyro"
+            self.last_heading, self.gyro_was_ok = gyro_heading, ok
+        resumed = self.seen_mode in (MODE_RUN, MODE_PAUSE, MODE_ABORT)
+        if mode == MODE_RUN and (not resumed or s_q8 < self.seen_s):
+            self.pose = Pose()
+        else:
+            self.pose.step(_i32(dl + dr), self.gain[0], dth, self.dir[0])
+        self.seen_mode, self.seen_s = mode, s_q8
+        self.gain[:LAG], self.dir[:LAG] = self.gain[1:], self.dir[1:]
+        self.left, self.right = left, right
