@@ -52,7 +52,8 @@ static uint16_t telemetry_ticks, telemetry_count;
 #ifdef OMNIGEN_ENCODERS
 /* The pose line goes out at the telemetry period too, as soon as the TX ring has room for it
  * after the tlm line (the two do not fit the ring at once). */
-enum { POSE_LINE_CHARS = 96 }; /* "pose t= x= y= th= l= r= hs=" at their widest: 84 */
+enum { POSE_LINE_CHARS = 96 }; /* "pose t= x= y= th= l= r= hs=" at their widest: 82 with the newline */
+_Static_assert((int)POSE_LINE_CHARS <= (int)PROTOCOL_LINE_CHARS, "a pose line fits the line buffer");
 static uint8_t pose_due;
 #endif
 
