@@ -39,6 +39,11 @@ static int16_t gyro_z;
 static uint16_t reads_ok, reads_failed;
 static gyro_est_t est; /* the bias from the first good samples at boot, then the heading */
 static uint8_t fresh;  /* gyro_z is a good read the estimate has not taken yet */
+/* The stop the bias is refined at: ticks still in a row, and the steering they were still at (a
+ * new servo target, even arc to arc, starts the count again). */
+static uint8_t still_ticks;
+static uint8_t still_steer;
+static int32_t still_value;
 
 void imu_init(void)
 {
@@ -74,11 +79,29 @@ static void start_read(uint8_t reg, uint8_t n)
     pending = reg == REG_WHO_AM_I ? P_ID : P_GYRO;
 }
 
-void imu_start(void)
+/* Right after the tick: is the chassis at a stop? The read taken now left the bus after the
+ * last tick, so the settle covers that lag, the motors' coast and a servo's last movement. */
+static uint8_t at_stop(uint8_t still, uint8_t steer, int32_t steer_value)
 {
+    if (!still || steer != still_steer || steer_value != still_value) {
+        still_ticks = 0;
+        still_steer = steer;
+        still_value = steer_value;
+        return 0;
+    }
+    if (still_ticks < GYRO_REST_SETTLE_TICKS)
+        still_ticks++;
+    return still_ticks == GYRO_REST_SETTLE_TICKS;
+}
+
+void imu_start(uint8_t still, uint8_t steer, int32_t steer_value)
+{
+    const uint8_t stop = at_stop(still, steer, steer_value);
     if (fresh) { /* here, not in the tick: its 32-bit sums cost the tick ~40 cycles */
         fresh = 0;
         gyro_est_step(&est, gyro_z, IMU_YAW_SIGN);
+        if (stop) /* the crab switch yaws the chassis while the servos swing: never those */
+            gyro_est_rest(&est, gyro_z);
     }
     if (pending == P_CONFIG) {
         /* set up here, not in the tick: four struct writes would take a run's tick past its
@@ -167,7 +190,8 @@ int32_t imu_bias_q8(void) { return est.bias_q8; }
 /* imu.gyro_scale_ppm (a setting), as core/gyro_scale.h's Q20 factor: applied where the heading
  * is read, so the integration (and the tick) never pays for it. */
 static int32_t scale_q20;
+static gyro_unwrap_t unwrap;
 
 void imu_set_scale_ppm(int16_t ppm) { scale_q20 = gyro_scale_q20(ppm); }
-int32_t imu_heading(void) { return gyro_scaled(est.heading, scale_q20); }
+int32_t imu_heading(void) { return gyro_scaled(&unwrap, est.heading, scale_q20); }
 #endif

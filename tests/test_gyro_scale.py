@@ -31,9 +31,15 @@ def driver(tmp_path_factory):
 @example(rows=[(0, 123456), (1, -1), (-1, -1), (-1, 1), (GYRO_SCALE_PPM_MAX, 2**31 - 1),
                (-GYRO_SCALE_PPM_MAX, -2**31), (GYRO_SCALE_PPM_MAX, -2**31), (-30000, 2**31 - 1)])
 @example(rows=[(p, 1 << 20) for p in (-32768, 32767, 15625, -15625, 1, -1, 2, 3)])   # int16 ends, ties
+@example(rows=[(30000, 2**31 - 2**28 * k) for k in range(0, 40)])       # turning through the wrap
 def test_the_c_and_its_twin_agree_bit_for_bit(driver, rows):
     out = ctest.run(driver, commands=[f"{p} {h}" for p, h in rows])
-    twin = [(gyro_scale.scale_q20(p), gyro_scale.scaled(h, gyro_scale.scale_q20(p))) for p, h in rows]
+    twin, last, unwrapped = [], 0, 0
+    for p, h in rows:           # successive reads: the correction is of the heading unwrapped
+        d = (h - last) & 0xFFFFFFFF
+        unwrapped += d - (1 << 32) if d & 0x80000000 else d
+        last = h
+        twin.append((gyro_scale.scale_q20(p), gyro_scale.scaled(unwrapped, gyro_scale.scale_q20(p))))
     assert [tuple(map(int, line.split())) for line in out] == twin
 
 
@@ -46,6 +52,18 @@ def test_the_read_heading_is_the_scaled_one_to_a_step_of_the_factor(ppm, heading
     exact = heading * (1 + ppm / 1e6)
     # the factor's rounding (< 0.48 ppm) and the floor of the correction (< 1 unit)
     assert abs(got - exact) <= abs(heading) * 0.48e-6 + 1
+
+
+def test_the_scaled_heading_does_not_jump_where_the_raw_one_wraps(driver):
+    """A robot turning one way for turns on end: the raw heading wraps at ±2^31; the scaled one
+    moves on by the scaled step, wrapping with it, never by the correction of a whole 2^31."""
+    step = 3 << 26
+    raws = [((i * step + 2**31) % 2**32) - 2**31 for i in range(1, 200)]
+    out = [int(line.split()[1]) for line in ctest.run(driver, commands=[f"30000 {h}" for h in raws])]
+    k = gyro_scale.scale_q20(30000)
+    for a, b in zip(out, out[1:]):
+        d = (b - a) % 2**32
+        assert abs(d - step * (1 + k / 2**20)) <= 1
 
 
 def test_ppm_for_undoes_the_scale_in_force():
@@ -92,12 +110,12 @@ def test_the_robot_file_key_is_checked(tmp_path):
 
 def test_the_version_line_of_a_sensors_build_parses():
     """A build with [imu] and [encoders] adds ` enc=` and ` imu=` to the version line: the host
-    takes them (as text, omnigen.link.bringup reads them) and still wants every other field."""
+    takes them (as numbers) and still wants every other field."""
     from omnigen.link import protocol
     line = ("version fw=0.1.0 tables=2 sched=3 config=2 ee=2 set=1 robot=zheng2013_sensors "
             "sha=69ad670937c9e865 id=F0CC8DA3C6697DFE enc=-12,7 imu=68,01,-655,574,0,0,1,-3,8216320")
     got = protocol.parse_fields(line, "version")
-    assert got["enc"] == "-12,7" and got["imu"] == "68,01,-655,574,0,0,1,-3,8216320"
+    assert got["enc"] == (-12, 7) and got["imu"] == (0x68, 0x01, -655, 574, 0, 0, 1, -3, 8216320)
     assert "imu" not in protocol.parse_fields(line.split(" enc=")[0], "version")
     for bad in (line.replace("id=F0CC8DA3C6697DFE ", ""), line + " imu=1", line.replace("enc=-12,7", "enc=a b")):
         with pytest.raises(ValueError):

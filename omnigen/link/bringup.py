@@ -266,12 +266,7 @@ def gyro(rb: Robot) -> Gyro:
     if "imu" not in v:
         raise LinkError(f"{rb.link.where}: the firmware reports no gyro (no imu= on its version line), which "
                         f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
-    f = v["imu"].split(",")
-    if len(f) != 9:
-        raise LinkError(f"{rb.link.where}: `version`: imu={v['imu']} has {len(f)} values (expected 9: a firmware "
-                        "of another omnigen; flash this one's)")
-    who, flags = int(f[0], 16), int(f[1], 16)
-    n = [int(x) for x in f[2:]]
+    who, flags, *n = v["imu"]          # nine numbers: the version line's parser checks the count
     return Gyro(who, flags, n[0], n[1], n[2], n[3], bool(n[4]), n[5], n[6], rb.robot.imu.lsb_per_deg_s)
 
 
@@ -283,5 +278,5 @@ def encoder_counts(rb: Robot) -> tuple[int, int]:
     if "enc" not in v:
         raise LinkError(f"{rb.link.where}: the firmware reports no encoders (no enc= on its version line), which "
                         f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
-    left, right = (int(x) for x in v["enc"].split(","))
+    left, right = v["enc"]
     return left, right

@@ -1,5 +1,5 @@
 """Twin of firmware/core/gyro_scale.h: the gyro's scale correction (imu.gyro_scale_ppm) as the
-firmware applies it when the heading is read, heading + floor(heading · k / 2^20) with
+firmware applies it when the heading is read, heading + floor(unwrapped · k / 2^20) with
 k = ppm · 2^20 / 10^6 rounded half away from zero, modulo 2^32 and read as int32."""
 from __future__ import annotations
 
@@ -14,7 +14,9 @@ def scale_q20(ppm: int) -> int:
 
 
 def scaled(heading: int, k: int) -> int:
-    """The heading (LSB·tick/256, as int32) read with the correction k."""
+    """The heading read with the correction k: `heading` is the raw heading unwrapped (LSB·tick/256,
+    the total since boot, any size: the firmware sums its reads' differences), the result is the
+    firmware's int32."""
     v = (heading + ((heading * k) >> Q)) & 0xFFFFFFFF
     return v - (1 << 32) if v & 0x80000000 else v
 
