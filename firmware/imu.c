@@ -37,6 +37,10 @@ static uint8_t buf[2];
 static uint8_t flags, who, wait_ticks;
 static int16_t gyro_z;
 static uint16_t reads_ok, reads_failed;
+/* The band around the bias a sample at a stop must fall in to refine it: 1 °/s, in LSB/256
+ * (131 LSB per °/s at FS_SEL 0, halved per step). */
+#define IMU_REST_BAND_Q8 ((int32_t)(131 >> IMU_FS_SEL) * 256)
+
 static gyro_est_t est; /* the bias from the first good samples at boot, then the heading */
 static uint8_t fresh;  /* gyro_z is a good read the estimate has not taken yet */
 /* The stop the bias is refined at: ticks still in a row, and the steering they were still at (a
@@ -101,7 +105,7 @@ void imu_start(uint8_t still, uint8_t steer, int32_t steer_value)
         fresh = 0;
         gyro_est_step(&est, gyro_z, IMU_YAW_SIGN);
         if (stop) /* the crab switch yaws the chassis while the servos swing: never those */
-            gyro_est_rest(&est, gyro_z);
+            gyro_est_rest(&est, gyro_z, IMU_REST_BAND_Q8);
     }
     if (pending == P_CONFIG) {
         /* set up here, not in the tick: four struct writes would take a run's tick past its

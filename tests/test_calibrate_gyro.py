@@ -141,14 +141,14 @@ def test_the_script_form_and_what_it_refuses(elf, tmp_path):
         assert p.returncode == 0, err
         assert f"bias {round(REST_DPS * LSB) / LSB:+.4f} °/s" in out and "Scale" not in out
         assert "off the bias" not in out
-        # the rate at rest has moved off the bias the firmware took at boot: said, not refused
-        c.command(f"gyro {REST_DPS + 0.2!r}")
+        # the rate at rest is further off the bias than a stop refines it (1 °/s): said, not refused
+        c.command(f"gyro {REST_DPS + 1.5!r}")
         p = omnigen(*base, "--bias-only")
         out, err = p.communicate(timeout=60)
         c.command(f"gyro {REST_DPS!r}")
         assert p.returncode == 0, err
-        step = (round((REST_DPS + 0.2) * LSB) - round(REST_DPS * LSB)) / LSB      # whole LSB: 27 of 131
-        assert f"the rate at rest is {step:+.3f} °/s off the bias: the robot moved in its first 10 s" in out
+        step = (round((REST_DPS + 1.5) * LSB) - round(REST_DPS * LSB)) / LSB      # whole LSB: 197 of 131
+        assert f"the rate at rest is {step:+.3f} °/s off the bias: the robot turns slowly" in out
         # a clockwise turn for a counter-clockwise angle: the sign is the other way
         p, seen = omnigen(*base, "--angle-deg", "180", "--yes"), []
         until(p, "Enter: start, q: quit", seen)

@@ -24,6 +24,8 @@ from omnigen.run import toolchain as build
 from omnigen.twin import gyro
 
 TICK_HZ = 50
+FS_SEL = robot_mod.load(REPO / "robots" / "zheng2013_sensors.toml").imu.fs_sel
+ANY = 2**31 - 1                   # a rest band that takes every sample
 LSB_PER_DPS = 65.5
 VERSION_EST = re.compile(r" imu=[0-9A-F]{2},[0-9A-F]{2},-?\d+,(\d+),\d+,\d+,([01]),(-?\d+),(-?\d+)$")
 
@@ -45,7 +47,7 @@ def _twin(sign, samples, rest=()):
     for i, raw in enumerate(samples):
         g.step(raw, sign)
         if i in rest:
-            g.rest(raw)
+            g.rest(raw, ANY)
         rows.append((g.n, g.bias_q8, g.heading, g.rest_acc))
     return rows
 
@@ -96,7 +98,7 @@ def test_at_a_stop_the_bias_goes_to_the_stop_samples_exactly_and_never_past_them
     bias = [g.bias_q8]
     for _ in range(64 * 18):
         g.step(stop, 1)
-        g.rest(stop)
+        g.rest(stop, ANY)
         bias.append(g.bias_q8)
     assert bias[-1] == stop * 256
     steps = [b - a for a, b in zip(bias, bias[1:])]
@@ -106,8 +108,30 @@ def test_at_a_stop_the_bias_goes_to_the_stop_samples_exactly_and_never_past_them
     for d in noise:
         raw = max(-32768, min(32767, stop + d))
         g.step(raw, 1)
-        g.rest(raw)
+        g.rest(raw, ANY)
         assert min(stop * 256, (stop - 3) * 256) <= g.bias_q8 <= max(stop * 256, (stop + 3) * 256)
+
+
+@settings(max_examples=60, deadline=None)
+@given(boot=st.integers(-300, 300), samples=st.lists(st.integers(-600, 600), min_size=1, max_size=80))
+@example(boot=65, samples=[65 + 131, 65 + 132, 65 - 131, 65 - 132])        # the band's edges, both sides
+def test_a_stop_takes_only_samples_within_the_band_and_the_c_agrees(driver, boot, samples):
+    """At a stop only a sample within 1 °/s of the bias refines it: one turned by hand is a turn,
+    not a bias (it goes into the heading). The C, given the band on its first line, agrees."""
+    band = gyro.rest_band_q8(FS_SEL)
+    seq = [boot] * gyro.BIAS_SAMPLES + samples
+    rest = range(gyro.BIAS_SAMPLES, len(seq))
+    out = ctest.run(driver, commands=[f"1 {band}", *(f"{s} r" if i in rest else str(s) for i, s in enumerate(seq))])
+    g, rows = gyro.GyroEst(), []
+    for i, raw in enumerate(seq):
+        before = g.bias_q8
+        g.step(raw, 1)
+        if i in rest:
+            g.rest(raw, band)
+            if abs(raw * 256 - before) > band:
+                assert g.bias_q8 == before
+        rows.append((g.n, g.bias_q8, g.heading, g.rest_acc))
+    assert [tuple(map(int, line.split())) for line in out] == rows
 
 
 def test_the_bias_is_the_floor_of_the_q8_mean_and_the_heading_starts_after_it():
@@ -186,7 +210,7 @@ def test_in_simavr_the_bias_follows_the_rate_at_a_stop_but_not_while_moving_or_s
     while a `crab` switch swings the servos (the motors off meanwhile): the bias stays exactly the
     boot rate's. Changed at a stop, the bias follows it as the twin's exponential mean does, one
     refinement per read."""
-    rest_dps, other_dps = 0.5, 3.0
+    rest_dps, other_dps = 0.5, 1.2               # a drift within the 1 °/s band a stop takes
     rest, other = raw_lsb(rest_dps), raw_lsb(other_dps)
     config = (fw_imu.parent / "gen" / "config.h").read_text()
     swing_ticks = int(re.search(r"#define CONFIG_SETTLE_TICKS (\d+)U", config).group(1))
@@ -229,7 +253,7 @@ def test_in_simavr_the_bias_follows_the_rate_at_a_stop_but_not_while_moving_or_s
     g = gyro.GyroEst(n=gyro.BIAS_SAMPLES, bias_q8=bias0, rest_acc=bias0 << gyro.REST_LOG2)
     means = []
     for _ in range(3 * TICK_HZ + 5):
-        g.rest(other)
+        g.rest(other, gyro.rest_band_q8(FS_SEL))
         means.append(g.bias_q8)
     n = means.index(bias3) + 1
     assert ready3 == 1 and abs(n - 3 * TICK_HZ) <= 2, (n, bias3)

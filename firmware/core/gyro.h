@@ -69,10 +69,16 @@ static inline void gyro_est_step(gyro_est_t *g, int16_t raw, int8_t yaw_sign)
 /* A sample taken at a stop, after gyro_est_step took it into the heading: the bias moves
  * 2^-GYRO_REST_LOG2 of the way to it (acc += raw·256 − acc/2^LOG2, floored). For a constant
  * sample the accumulator approaches raw·256·2^LOG2 monotonically, never past it, and the bias
- * becomes raw·256 exactly: no rounding offset is left. Nothing before the boot bias is known. */
-static inline void gyro_est_rest(gyro_est_t *g, int16_t raw)
+ * becomes raw·256 exactly: no rounding offset is left. Nothing before the boot bias is known.
+ * Only a sample within band_q8 (LSB/256) of the bias counts: a robot at rest reads its bias and
+ * the noise, while one turned by hand at a stop (a bring-up check, a bump) turns, and a bias
+ * drifts far slower than anyone turns a robot. */
+static inline void gyro_est_rest(gyro_est_t *g, int16_t raw, int32_t band_q8)
 {
     if (g->n < GYRO_BIAS_SAMPLES)
+        return;
+    const int32_t off = (int32_t)raw * 256 - g->bias_q8;
+    if (off > band_q8 || off < -band_q8)
         return;
     /* |raw·256| < 2^23, |acc >> LOG2| <= 2^23: the sum stays between acc and raw·256·2^LOG2 */
     g->rest_acc += (int32_t)raw * 256 - (g->rest_acc >> GYRO_REST_LOG2);

@@ -842,7 +842,7 @@ def bias_report(g, rates) -> tuple[list[str], str | None]:
     import statistics
     mean = statistics.fmean(rates)
     sd = statistics.pstdev(rates)
-    lines = [f"bias {g.bias_deg_s:+.4f} °/s: the firmware's, from its first 512 reads after boot "
+    lines = [f"bias {g.bias_deg_s:+.4f} °/s: the firmware's, from its first 512 reads after boot, refined at stops "
              f"({g.bias_q8} in LSB/256, {g.lsb_per_deg_s:g} LSB per °/s)",
              f"at rest now: {mean:+.4f} °/s, spread {sd:.4f} °/s (sd), {min(rates):+.4f} .. {max(rates):+.4f} over "
              f"{len(rates)} reads"]
@@ -852,9 +852,9 @@ def bias_report(g, rates) -> tuple[list[str], str | None]:
                        "touching it, and run again)")
     off = mean - g.bias_deg_s
     if abs(off) > max(3 * sd, 0.05):
-        lines.append(f"the rate at rest is {off:+.3f} °/s off the bias: the robot moved in its first 10 s after "
-                     "power-on, or the gyro has warmed since (a heading drifts that much; reset the robot with it "
-                     "still to take the bias again)")
+        lines.append(f"the rate at rest is {off:+.3f} °/s off the bias: the robot turns slowly, or it is just "
+                     "stopped (a stop refines the bias within 1 °/s of it in about 2 s; a rate further off is "
+                     "never taken as bias: reset the robot with it still to take the bias again)")
     return lines, None
 
 

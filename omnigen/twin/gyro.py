@@ -40,12 +40,18 @@ class GyroEst:
         d = raw * 256 - self.bias_q8
         self.heading_u32 = (self.heading_u32 + (-d if yaw_sign < 0 else d)) & 0xFFFFFFFF
 
-    def rest(self, raw: int) -> None:
-        """A sample at a stop (after step took it): the bias moves 2^-REST_LOG2 of the way to it."""
-        if self.n < BIAS_SAMPLES:
+    def rest(self, raw: int, band_q8: int) -> None:
+        """A sample at a stop (after step took it): the bias moves 2^-REST_LOG2 of the way to it,
+        if it is within band_q8 (LSB/256) of the bias (firmware/imu.c: 1 °/s)."""
+        if self.n < BIAS_SAMPLES or abs(raw * 256 - self.bias_q8) > band_q8:
             return
         self.rest_acc += raw * 256 - (self.rest_acc >> REST_LOG2)
         self.bias_q8 = self.rest_acc >> REST_LOG2
+
+
+def rest_band_q8(fs_sel: int) -> int:
+    """firmware/imu.c's IMU_REST_BAND_Q8: 1 °/s in LSB/256 at the robot file's full scale."""
+    return (131 >> fs_sel) * 256
 
 
 def heading_deg(heading: int, lsb_per_dps: float, tick_hz: float) -> float:
