@@ -8,6 +8,7 @@
 #include "hw.h"
 #include "ir.h"
 #ifdef OMNIGEN_IMU
+#include "heading.h"
 #include "imu.h"
 #endif
 #include "kin.h"
@@ -81,6 +82,85 @@ static sched_t *sched = &sched_buf[0], *sched_ahead = &sched_buf[1];
 static sched_out_t ahead_out;
 static uint8_t ahead_ok;
 static sched_check_t builtin_check;
+
+#ifdef OMNIGEN_IMU
+/* The heading hold (core/heading.h, docs/control.md#closed-loop-heading-hold). A test build's
+ * -DOMNIGEN_IMU without [imu] takes imu.h's default scale (±500 °/s); config.h states them for
+ * a robot file's [imu] (omnigen.plan.firmware_config). */
+#ifndef HEADING_YAW_MUL
+#define HEADING_YAW_MUL 12009195L
+#define HEADING_GAIN_MUL 117191L
+#define HEADING_DKAPPA_MAX_Q32 2147484L
+#define HEADING_PHI_MUL 512281L
+#define HEADING_DPHI_MAX_CDEG 500
+#define HEADING_DPHI_STEP_CDEG CONFIG_SWING_FREE_CDEG
+#endif
+/* |planned kappa · step| · yaw_mul stays within int64 (heading_yaw) */
+_Static_assert((((int64_t)KIN_KAPPA_MAX_Q32 * (int64_t)CONFIG_MAX_STEP_Q16) >> 16) < INT64_MAX / HEADING_YAW_MUL,
+               "the planned yaw's product fits int64");
+_Static_assert(HEADING_DKAPPA_MAX_Q32 < KIN_KAPPA_MAX_Q32, "a correction within the tables' range");
+static const heading_params_t heading_params = {
+    .yaw_mul = HEADING_YAW_MUL,
+    .gain_mul = HEADING_GAIN_MUL,
+    .dkappa_max_q32 = HEADING_DKAPPA_MAX_Q32,
+    .phi_mul = HEADING_PHI_MUL,
+    .dphi_max_cdeg = HEADING_DPHI_MAX_CDEG,
+    .dphi_step_cdeg = HEADING_DPHI_STEP_CDEG,
+};
+static heading_t hdg;
+static uint8_t loop_enabled = 1; /* the setting: 0 = open loop */
+static uint8_t loop_closed;      /* the last control_heading held the heading */
+/* What the next tick adds to its planned curvature / crab angle (set between ticks), and what
+ * the last one added to st.steer_value (so the plan's value is known again after it). */
+static int32_t corr_arc, corr_crab, corr_used;
+
+__attribute__((always_inline)) static inline int32_t corr_of(uint8_t steer)
+{
+    return steer == CONTROL_STEER_CRAB ? corr_crab : corr_arc;
+}
+
+/* In the tick: the planned steering just set in st, corrected. */
+__attribute__((always_inline)) static inline void correct(void)
+{
+    corr_used = corr_of(st.steer);
+    st.steer_value += corr_used;
+}
+
+uint8_t control_loop_closed(void)
+{
+    return loop_closed;
+}
+
+void control_set_loop(uint8_t closed)
+{
+    loop_enabled = closed;
+}
+
+void control_heading(void)
+{
+    const uint32_t measured = (uint32_t)imu_heading();
+    const uint8_t f = imu_flags();
+    const uint8_t moving = st.mode == CONTROL_DRIVE || st.mode == CONTROL_RUN || st.mode == CONTROL_PAUSE
+                           || st.mode == CONTROL_ABORT;
+    /* open loop: no gyro (not up, failed, no bias yet), the setting, or nothing to hold */
+    if (!loop_enabled || !imu_bias_ready() || !(f & IMU_READY) || (f & IMU_FAULT) || !moving) {
+        heading_reset(&hdg, measured);
+        loop_closed = 0;
+    } else {
+        heading_step(&hdg, &heading_params, measured, st.steer, st.steer_value - corr_used, st.speed_q16);
+        loop_closed = 1;
+    }
+    corr_arc = hdg.dkappa_q32;
+    corr_crab = hdg.dphi_cdeg;
+}
+#define CORR_OF(steer) corr_of(steer)
+#define CORRECT() correct()
+#define CORR_NONE() (corr_used = 0)
+#else
+#define CORR_OF(steer) 0
+#define CORRECT() ((void)0)
+#define CORR_NONE() ((void)0)
+#endif
 
 static uint8_t read_builtin(uint16_t offset)
 {
@@ -209,11 +289,11 @@ static uint8_t prepare(void)
     int32_t value = st.steer_value, speed = st.speed_q16;
     if (st.mode == CONTROL_RUN && ahead_ok) {
         steer = steer_of(ahead_out.flags);
-        value = ahead_out.a;
+        value = ahead_out.a + CORR_OF(steer);
         speed = speed_of(&ahead_out);
     } else if (st.mode == CONTROL_DRIVE && !swing_left) {
         steer = live_steer;
-        value = live_value;
+        value = live_value + CORR_OF(steer);
         speed = ramp(st.speed_q16, target_q16);
     } else {
         return 0;
@@ -434,6 +514,7 @@ static void tick_drive(void)
     deadman_ticks--;
     st.steer = live_steer;
     st.steer_value = live_value;
+    CORRECT();
     if (obstacle_holds(facing_of(st.speed_q16 != 0 ? st.speed_q16 : target_q16))) {
         st.speed_q16 = 0; /* motors off in this tick, not at the next frame (control_tick) */
         return;
@@ -453,6 +534,7 @@ static void tick_run(void)
         run_stopped = 1;
         st.steer = CONTROL_STEER_ARC;
         st.steer_value = 0;
+        CORR_NONE();
         return;
     }
     if (sched->state == SCHED_DRIVE
@@ -474,6 +556,7 @@ static void tick_run(void)
     }
     st.steer = steer_of(out.flags);
     st.steer_value = out.a;
+    CORRECT();
     st.speed_q16 = speed_of(&out);
     st.s_q8 = sched_position_q8(sched);
     run_stopped = out.ds_q16 == 0; /* settling at a cusp */
@@ -502,6 +585,14 @@ void control_tick(uint8_t elapsed)
      * of what is left of the last one. A run settles by its own schedule (its start settles the
      * whole range; its cusps as planned); a live drive waits here. */
     /* (arc to arc needs none: not even looked at, so a run's curvature changes cost nothing) */
+#ifdef OMNIGEN_IMU
+    /* The heading hold moves a crab by at most CONFIG_SWING_FREE_CDEG a tick, which needs no swing
+     * (the rule's own answer): taken here without the call, so the tick stays in budget. */
+    if (st.steer == CONTROL_STEER_CRAB && swing_steer == CONTROL_STEER_CRAB
+        && abs_u32(st.steer_value - swing_value) <= CONFIG_SWING_FREE_CDEG)
+        swing_value = st.steer_value;
+    else
+#endif
     if (st.steer != swing_steer || (st.steer == CONTROL_STEER_CRAB && st.steer_value != swing_value)) {
         const uint8_t need = swing_ticks(&swing, swing_steer, swing_value, st.steer, st.steer_value);
         if (need > swing_left)

@@ -69,6 +69,14 @@ uint8_t control_reads_stored(void);
 /* The built-in schedule's check: SCHED_PENDING while it runs (control_idle), then its verdict. */
 uint8_t control_builtin_status(void);
 
+/* The heading hold (OMNIGEN_IMU only; docs/control.md#closed-loop-heading-hold): run once after
+ * each tick (main loop, after imu_start), it sets the corrections the next tick adds to its
+ * curvature or crab angle from the gyro's heading; the setting turns it off (0: open loop); and
+ * whether it held the heading after the last tick (1) or the robot ran open loop (0). */
+void control_heading(void);
+void control_set_loop(uint8_t closed);
+uint8_t control_loop_closed(void);
+
 /* The realtime stop (the UART receive interrupt calls it): motors off now, and a latch the
  * tick obeys, so no frame staged before it re-enables them. */
 void control_estop_isr(void);

@@ -77,6 +77,7 @@ int main(void)
             control_tick((uint8_t)(frames - frames_seen));
 #ifdef OMNIGEN_IMU
             imu_start(); /* the read the tick asked for: its TWI interrupts run after the tick */
+            control_heading(); /* the next tick's corrections, from the heading imu_start updated */
 #endif
             frames_seen = frames;
             protocol_tick();

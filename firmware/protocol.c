@@ -31,7 +31,8 @@
 #include "tables.h"
 #include "uart.h"
 
-/* The longest line sent: a status line with every field at its widest is ~215 characters. */
+/* The longest line sent: a status line with every field at its widest is ~215 characters (~220
+ * with a gyro's cl= field). */
 enum { PROTOCOL_LINE_CHARS = 224 };
 /* A command that prints a line runs only when this much TX room is free: its line and "ok\n". */
 enum { PROTOCOL_MAX_REPLY = PROTOCOL_LINE_CHARS + 3 };
@@ -230,6 +231,9 @@ static void status_line(out_t *o, const char *prefix_P)
     put_P(o, PSTR(" stg="));
     put_P(o, SETTINGS_NAMES[settings_state()]);
     field_u32(o, PSTR(" bat="), battery_mv());
+#ifdef OMNIGEN_IMU
+    field_u32(o, PSTR(" cl="), control_loop_closed()); /* omnigen.link.protocol.SENSOR_STATUS_FIELDS */
+#endif
     put_P(o, PSTR("\n"));
 }
 

@@ -200,6 +200,11 @@ STATUS_FIELDS = (
      "being written)"),
     ("bat", "int", "battery voltage, mV, filtered (0 without [battery])"),
 )
+# A firmware with a gyro ([imu]) adds these at the status line's end; one without sends none.
+SENSOR_STATUS_FIELDS = (
+    ("cl", "int", "1 while the heading hold closes the loop on the gyro, 0 open loop (off, no gyro, its "
+     "fault, the bias not known yet, or nothing moving)"),
+)
 VERSION_FIELDS = (
     ("fw", "str", "omnigen version the firmware was generated and built with"),
     ("tables", "int", "TABLES_FORMAT_VERSION"),
@@ -239,7 +244,8 @@ def parse_fields(line: str, prefix: str) -> dict:
     status = prefix in ("status", "tlm")
     fields = STATUS_FIELDS if status else VERSION_FIELDS
     choices = _CHOICES if status else {}
-    types = {name: t for name, t, _ in fields}
+    optional = {name: t for name, t, _ in SENSOR_STATUS_FIELDS} if status else {}
+    types = {name: t for name, t, _ in fields} | optional
     out = {}
     for word in words[1:]:
         key, sep, value = word.partition("=")
@@ -252,7 +258,7 @@ def parse_fields(line: str, prefix: str) -> dict:
             raise ValueError(f"field rst: {value!r} in {line!r}")
         out[key] = int(value) if t == "int" else float(value) if t == "float" else \
             int(value, 16) if t == "hex" else value
-    missing = set(types) - set(out)
+    missing = set(types) - set(optional) - set(out)
     if missing:
         raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
     return out

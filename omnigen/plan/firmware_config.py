@@ -14,6 +14,7 @@ from ..link import protocol
 from ..model import identity, kinematics
 from ..model.chassis import MODULES
 from ..target import SERVO_TICKS_PER_US, SERVO_TOP, TICK_HZ
+from ..twin import heading as heading_twin
 from ..twin.sched import Limits
 from .tables import ocr_limits as servo_ocr_limits  # the one definition of the hard clamp
 
@@ -155,11 +156,24 @@ class FirmwareConfig:
     on_clear: str
     battery_pin: str = ""       # "" without [battery]
     battery_adc_channel: int = 0
+    # The heading hold (core/heading.h, docs/control.md), for the robot file's gyro scale (the
+    # part's default, ±500 °/s, without [imu]: a test build's -DOMNIGEN_IMU takes those)
+    heading_lsb_per_deg_s: float = 65.5
+    heading_hold_mm: float = 0.0        # an arc's heading error decays by e over this distance
+    heading: heading_twin.Params | None = None
 
     @property
     def sha256_prefix(self) -> str:
         return self.sha256[:16]
 
+
+# The heading hold's constants (docs/control.md#closed-loop-heading-hold): a heading error decays
+# by e over HEADING_HOLD_MM driven (tau = 0.5 s at 100 mm/s); the arc correction stays within a
+# 2 m radius, the crab's within 5 deg.
+HEADING_HOLD_MM = 50.0
+HEADING_DKAPPA_MAX_PER_MM = 1 / 2000
+HEADING_DPHI_MAX_CDEG = 500
+IMU_DEFAULT_LSB_PER_DEG_S = 65.5        # imu.h's IMU_FS_SEL 1
 
 SETTLE_TICKS_MAX = 255                  # CONFIG_SETTLE_TICKS is a uint8_t
 
@@ -190,6 +204,7 @@ def firmware_config(robot, table=None) -> FirmwareConfig:
     full_step = round(robot.motor.full_duty_speed_mm_s / TICK_HZ * Q16)
     preshift, mul, mul_err = _motor_duty_scale(full_step)
     sv = robot.servo
+    lsb = robot.imu.lsb_per_deg_s if robot.imu else IMU_DEFAULT_LSB_PER_DEG_S
     return FirmwareConfig(
         robot_name=robot.name, sha256=robot.sha256,
         plan_hash=tuple(identity.plan_hash(robot)), plan_id=identity.plan_id(robot),
@@ -217,4 +232,7 @@ def firmware_config(robot, table=None) -> FirmwareConfig:
         ir_clear_ticks=max(1, math.ceil(robot.ir.clear_ms * TICK_HZ / 1000)), on_clear=robot.ir.on_clear,
         battery_pin=robot.battery.pin.name if robot.battery else "",
         battery_adc_channel=robot.battery.adc_channel if robot.battery else 0,
+        heading_lsb_per_deg_s=lsb, heading_hold_mm=HEADING_HOLD_MM,
+        heading=heading_twin.params(lsb, TICK_HZ, HEADING_HOLD_MM, HEADING_DKAPPA_MAX_PER_MM,
+                                    HEADING_DPHI_MAX_CDEG, min(0xFFFF, math.floor(sv.slew_deg_per_s / TICK_HZ * 100))),
     )

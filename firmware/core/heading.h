@@ -1,0 +1,106 @@
+/* The heading hold (docs/control.md#closed-loop-heading-hold): the planned heading integrated
+ * from what the tick commands, its error against the gyro's heading, and the bounded corrections
+ * the next tick adds to its curvature (arc) or its crab angle. Header-only and hardware-free:
+ * control.c includes it with OMNIGEN_IMU only (a build without a gyro compiles none of it) and
+ * the host tests compile it against its twin, omnigen/twin/heading.py, bit for bit.
+ *
+ * Units: a heading is the gyro's (core/gyro.h): LSB·tick/256, modulo 2^32, counter-clockwise
+ * positive; kappa_q32 and speed_q16 are the tick's (docs/fixedpoint.md), phi in 0.01 deg. Every
+ * product is int64 and every shift floors (avr-gcc, gcc and Python alike). It runs once a tick,
+ * after it (main loop, control_heading), so none of its 64-bit arithmetic is in the tick. */
+#ifndef CORE_HEADING_H
+#define CORE_HEADING_H
+
+#include <stdint.h>
+
+enum {
+    HEADING_ARC = 0, HEADING_CRAB = 1, /* = CONTROL_STEER_* */
+    /* The gyro's heading after tick k holds the motion of the frames staged up to tick k - 2
+     * (the read is started after tick k - 1 and measures the frame that tick's predecessor
+     * staged): the planned yaw joins the reference as late. */
+    HEADING_DELAY_TICKS = 2,
+    HEADING_YAW_SHIFT = 30,  /* yaw = ((kappa_q32·speed_q16 >> 16)·yaw_mul) >> 30 */
+    HEADING_GAIN_SHIFT = 16, /* d_kappa = (e·gain_mul) >> 16 */
+};
+
+typedef struct {
+    int32_t yaw_mul;        /* gyro units per radian / 4 (= 2^30 / 2^32), rounded */
+    int32_t gain_mul;       /* kappa_q32 per gyro unit of error · 2^16; 0 = no arc correction */
+    int32_t dkappa_max_q32; /* |arc correction| at most this */
+    int32_t phi_mul;        /* 0.01 deg per gyro unit · 2^32 */
+    int16_t dphi_max_cdeg;  /* |crab correction| at most this */
+    uint16_t dphi_step_cdeg;/* ... and it moves at most this a tick: no swing (core/swing.h) */
+} heading_params_t;
+
+typedef struct {
+    uint32_t ref;                          /* the planned heading, mod 2^32 */
+    int32_t due[HEADING_DELAY_TICKS];      /* planned yaw the gyro has not seen yet, newest first */
+    uint32_t crab_ref;                     /* the measured heading the crab started moving in */
+    int32_t crab_phi;                      /* ... for this planned angle */
+    uint8_t crab_moving;
+    int32_t dkappa_q32;                    /* what the next arc tick adds to its curvature */
+    int16_t dphi_cdeg;                     /* ... and the next crab tick to its angle */
+} heading_t;
+
+/* Open loop (and the start of a loop): the reference is what the gyro measures now. */
+static inline void heading_reset(heading_t *h, uint32_t measured)
+{
+    h->ref = measured;
+    for (uint8_t i = 0; i < HEADING_DELAY_TICKS; i++)
+        h->due[i] = 0;
+    h->crab_ref = measured;
+    h->crab_phi = 0;
+    h->crab_moving = 0;
+    h->dkappa_q32 = 0;
+    h->dphi_cdeg = 0;
+}
+
+/* The planned yaw of one tick of curvature kappa at the step speed (signed: reverse turns the
+ * other way), in gyro units. */
+static inline int32_t heading_yaw(const heading_params_t *p, int32_t kappa_q32, int32_t speed_q16)
+{
+    const int64_t rad_q32 = ((int64_t)kappa_q32 * speed_q16) >> 16;
+    return (int32_t)((rad_q32 * p->yaw_mul) >> HEADING_YAW_SHIFT);
+}
+
+static inline int32_t heading_clamp(int64_t v, int32_t max)
+{
+    return v > max ? max : v < -max ? -max : (int32_t)v;
+}
+
+/* After a tick: its planned steering (steer, value: kappa_q32 or phi_cdeg, before any
+ * correction) and staged speed, and the gyro's heading now. Sets the corrections for the next. */
+static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_t measured, uint8_t steer,
+                                int32_t value, int32_t speed_q16)
+{
+    h->ref += (uint32_t)h->due[HEADING_DELAY_TICKS - 1];
+    for (uint8_t i = HEADING_DELAY_TICKS - 1; i > 0; i--)
+        h->due[i] = h->due[i - 1];
+    h->due[0] = steer == HEADING_ARC ? heading_yaw(p, value, speed_q16) : 0; /* a crab does not turn */
+
+    /* Arc: d_kappa = -e / L (forward; reverse turns the other way), bounded. */
+    const int32_t e = (int32_t)(measured - h->ref);
+    const int32_t c = heading_clamp(((int64_t)e * p->gain_mul) >> HEADING_GAIN_SHIFT, p->dkappa_max_q32);
+    h->dkappa_q32 = speed_q16 > 0 ? -c : speed_q16 < 0 ? c : 0;
+
+    /* Crab: the wheels stay parallel and cannot turn the chassis, so hold the direction of travel
+     * instead: phi_plan - (heading change since this crab started moving). Until it moves (its
+     * swing, which yaws the chassis as planned) the reference follows the gyro. */
+    if (steer != HEADING_CRAB || value != h->crab_phi) {
+        h->crab_moving = 0;
+        h->crab_phi = steer == HEADING_CRAB ? value : 0;
+    }
+    if (!h->crab_moving) {
+        h->crab_ref = measured;
+        h->dphi_cdeg = 0;
+        h->crab_moving = steer == HEADING_CRAB && speed_q16 != 0;
+        return;
+    }
+    const int32_t turned = (int32_t)(measured - h->crab_ref);
+    const int32_t want = heading_clamp(-(((int64_t)turned * p->phi_mul) >> 32), p->dphi_max_cdeg);
+    const int32_t d = want - h->dphi_cdeg;
+    const int32_t step = p->dphi_step_cdeg;
+    h->dphi_cdeg = (int16_t)(h->dphi_cdeg + (d > step ? step : d < -step ? -step : d));
+}
+
+#endif
