@@ -15,10 +15,10 @@
 
 enum {
     HEADING_ARC = 0, HEADING_CRAB = 1, /* = CONTROL_STEER_* */
-    /* The gyro's heading after tick k holds the motion of the frames staged up to tick k - 2
-     * (the read is started after tick k - 1 and measures the frame that tick's predecessor
-     * staged): the planned yaw joins the reference as late. */
-    HEADING_DELAY_TICKS = 2,
+    /* The gyro's heading after tick k holds the reads up to tick k's; that read was started
+     * after tick k - 1, at the start of frame k - 1, so it measures frame k - 2, which tick k - 3
+     * staged: the planned yaw joins the reference as late. */
+    HEADING_DELAY_TICKS = 3,
     HEADING_YAW_SHIFT = 30,  /* yaw = ((kappa_q32·speed_q16 >> 16)·yaw_mul) >> 30 */
     HEADING_GAIN_SHIFT = 16, /* d_kappa = (e·gain_mul) >> 16 */
 };

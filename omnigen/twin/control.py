@@ -17,6 +17,11 @@ The servos' swing (firmware/core/swing.h, `swing_ticks` here): every change of t
 target needs the time its swing takes, counted down every tick whatever the mode; a live drive
 keeps its motors off while it lasts, a run settles by its own schedule. The twin keeps the same
 count (`Control.swing_left`), so a run's frames are as before.
+
+The heading hold (a firmware with a gyro, core/heading.h; `Control(..., heading=True)`): each
+tick adds the correction set after the last one to its planned curvature or crab angle, and
+`heading_after(measured)`, control_heading's twin, takes the gyro's heading after the tick
+(omnigen.twin.gyro's units) and sets the next tick's corrections (omnigen.twin.heading).
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import heading as heading_mod
 from . import kin, sched
 from . import settings as settings_mod
 from ..plan.compiled import compiled
@@ -85,9 +91,10 @@ def swing_ticks(cfg, steer_from: int, value_from: int, steer_to: int, value_to: 
 class Control:
     """control.c's run-mode state: `control_run()`, then `control_tick(ir)` per tick."""
 
-    def __init__(self, rb, image: bytes, values: list[int] | None = None):
+    def __init__(self, rb, image: bytes, values: list[int] | None = None, heading: bool = False):
         """`rb`: the compiled robot (omnigen.plan.compiled; a Robot is compiled); `values`: the
-        settings in force, by id (firmware units); default: the robot file's."""
+        settings in force, by id (firmware units); default: the robot file's. `heading`: the
+        firmware has a gyro and holds its heading (call heading_after after every tick)."""
         rb = compiled(rb)
         cfg = rb.config
         self.table = rb.table
@@ -98,6 +105,10 @@ class Control:
         self.cfg = cfg
         # the swing after a reset (control_init): servos anywhere, the whole range
         self.swing_steer, self.swing_value, self.swing_left = CONTROL_STEER_ARC, 0, cfg.settle_ticks
+        self.heading_params = cfg.heading if heading else None
+        self.heading = heading_mod.Heading()
+        self.corr_arc = self.corr_crab = self.corr_used = 0
+        self.loop_enabled, self.loop_closed = True, False
         self.settings_apply(values or [s.default for s in settings_mod.specs(rb.robot)])
 
     def settings_apply(self, values: list[int]) -> None:
@@ -153,6 +164,7 @@ class Control:
             self.mode, self.speed_q16 = CONTROL_DONE, 0
             self.run_stopped = True
             self.steer, self.steer_value = CONTROL_STEER_ARC, 0
+            self.corr_used = 0
             return False
         if ex.state == sched.DRIVE and self.obstacle_holds(
                 IR_REAR if ex.seg.flags & sched.FLAG_REVERSE else IR_FRONT):
@@ -162,10 +174,32 @@ class Control:
         _, out = ex.tick(self.lead_q8)
         self.steer = CONTROL_STEER_CRAB if out.flags & sched.KIND_MASK == sched.KIND_CRAB else CONTROL_STEER_ARC
         self.steer_value = out.a
+        self.correct()
         self.speed_q16 = -out.ds_q16 if out.flags & sched.FLAG_REVERSE else out.ds_q16
         self.s_q8 = ex.position_q8()
         self.run_stopped = out.ds_q16 == 0           # settling at a cusp
         return False
+
+    def correct(self) -> None:
+        """control.c correct(): the planned value just set, plus the correction for its kind."""
+        if self.heading_params is not None:
+            self.corr_used = self.corr_crab if self.steer == CONTROL_STEER_CRAB else self.corr_arc
+            self.steer_value += self.corr_used
+
+    def heading_after(self, measured: int, gyro_ok: bool = True) -> None:
+        """control_heading() after a tick: `measured` the gyro's heading (LSB·tick/256, any int:
+        taken mod 2^32); gyro_ok False for no bias yet or a fault (open loop)."""
+        if self.heading_params is None:
+            return
+        moving = self.mode in (CONTROL_RUN, CONTROL_ABORT)       # (no live drive, no pause here)
+        if not (self.loop_enabled and gyro_ok and moving):
+            self.heading.reset(measured)
+            self.loop_closed = False
+        else:
+            self.heading.step(self.heading_params, measured, self.steer, self.steer_value - self.corr_used,
+                              self.speed_q16)
+            self.loop_closed = True
+        self.corr_arc, self.corr_crab = self.heading.dkappa_q32, self.heading.dphi_cdeg
 
     def swing_tick(self) -> None:
         """control_tick's swing rule: the larger of what is left and what the new target needs

@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass, field
 
 ARC, CRAB = 0, 1
-DELAY_TICKS = 2
+DELAY_TICKS = 3
 YAW_SHIFT = 30
 GAIN_SHIFT = 16
 U32 = 0xFFFFFFFF
