@@ -5,6 +5,7 @@
 #include "imu.h"
 
 #include "gyro.h"
+#include "gyro_scale.h"
 #include "twi.h"
 
 enum {
@@ -162,5 +163,11 @@ uint16_t imu_reads_ok(void) { return reads_ok; }
 uint16_t imu_reads_failed(void) { return reads_failed; }
 uint8_t imu_bias_ready(void) { return gyro_est_ready(&est); }
 int32_t imu_bias_q8(void) { return est.bias_q8; }
-int32_t imu_heading(void) { return (int32_t)est.heading; }
+
+/* imu.gyro_scale_ppm (a setting), as core/gyro_scale.h's Q20 factor: applied where the heading
+ * is read, so the integration (and the tick) never pays for it. */
+static int32_t scale_q20;
+
+void imu_set_scale_ppm(int16_t ppm) { scale_q20 = gyro_scale_q20(ppm); }
+int32_t imu_heading(void) { return gyro_scaled(est.heading, scale_q20); }
 #endif

@@ -41,6 +41,8 @@ uint16_t imu_reads_failed(void);
  * in LSB/256; the heading from then on, in LSB·tick/256, counter-clockwise positive. */
 uint8_t imu_bias_ready(void);
 int32_t imu_bias_q8(void);
-int32_t imu_heading(void);
+int32_t imu_heading(void); /* scaled by imu.gyro_scale_ppm (imu_set_scale_ppm) */
+/* The setting imu.gyro_scale_ppm: the heading read × (1 + ppm / 10^6). Outside the tick. */
+void imu_set_scale_ppm(int16_t ppm);
 
 #endif

@@ -24,7 +24,9 @@ def test_the_tables_are_the_owners_facts():
     pointer = rows[:len(store.POINTER_FIELDS)]
     assert sum(int(r.split("|")[2]) for r in pointer) == store.POINTER.size
     copy_rows = rows[len(store.POINTER_FIELDS):]
-    assert int(copy_rows[-1].split("|")[1]) == settings.RECORD_HEADER + 2 * len(settings.SCHEMA)
+    # the record of a robot without the optional tables (theirs hold one value more each)
+    base = sum(s.section is None for s in settings.SCHEMA)
+    assert int(copy_rows[-1].split("|")[1]) == settings.RECORD_HEADER + 2 * base
     up = link_doc.upload_tables()
     for word in protocol.UPLOAD_STATES + protocol.CHECK_STATES:
         assert f"| `{word}` |" in up

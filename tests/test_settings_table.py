@@ -77,7 +77,8 @@ def test_the_order_of_the_list_changes_only_the_ids(order):
     # the calls read values by the id's name, never by a number
     body = source[source.index("void settings_apply"):]
     assert not re.search(r"v\[\d", body)
-    assert body.count("case SETTING_") == len(original)
+    # one case each of the robot's settings (a setting of a table it lacks has none)
+    assert body.count("case SETTING_") == len(settings.schema(rob)) == sum(s.section is None for s in original)
 
 
 

@@ -62,8 +62,12 @@ def eeprom_tables() -> str:
             "plan_hash": (f"{settings.RECORD_HASH_BYTES}s", "the plan hash's first bytes: another robot "
                           "firmware's copy is not taken")}
     fields = [(name, head[name][0], head[name][1]) for name, _ in settings.RECORD_FIELDS]
-    n = len(settings.SCHEMA)
-    fields += [("values", f"{2 * n}s", f"the {n} settings by id, i16 each in firmware units (docs/bringup.md)"),
+    # a build without the optional tables' settings (Setting.section): each adds one after these
+    n = sum(s.section is None for s in settings.SCHEMA)
+    extra = [s.key for s in settings.SCHEMA if s.section is not None]
+    more = f"; then {', '.join(f'`{k}`' for k in extra)} where the robot file has its table" if extra else ""
+    fields += [("values", f"{2 * n}s", f"the {n} settings by id, i16 each in firmware units (docs/bringup.md)"
+                f"{more}"),
                ("crc", "H", "CRC-16 of the bytes before it")]
     used = settings.RECORD_HEADER + 2 * n + 2
     rows += ["", f"A settings copy ({settings.RECORD_BYTES} bytes, little-endian; the {settings.RECORD_BYTES - used} "

@@ -216,6 +216,12 @@ VERSION_FIELDS = (
     ("sha", "str", "first 16 hex digits of the robot file's SHA-256"),
     ("id", "str", "the plan hash: the robot parameters its schedules must be planned for (omnigen.model.identity)"),
 )
+# Fields only a build with the robot file's sensors has, after the others (docs/sensors.md); their
+# comma-separated values are read by omnigen.link.bringup.
+VERSION_OPTIONAL_FIELDS = (
+    ("enc", "list", "with `[encoders]` only: the left and right counts, `LEFT,RIGHT`"),
+    ("imu", "list", "with `[imu]` only: `WHO,FLAGS,GZ,OK,FAILED,RESETS,READY,BIAS,HEADING` (docs/sensors.md)"),
+)
 
 
 def describe(reply: str) -> str:
@@ -229,7 +235,8 @@ def describe(reply: str) -> str:
 
 _VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,10}(\.[0-9]{1,3})?"),
           "hex": re.compile(r"[0-9A-Fa-f]{4}"), "bits": re.compile(r"[01]{4}"),
-          "str": re.compile(r"[A-Za-z0-9_.+-]{1,40}")}
+          "str": re.compile(r"[A-Za-z0-9_.+-]{1,40}"),
+          "list": re.compile(r"-?[0-9A-Fa-f]{1,11}(,-?[0-9A-Fa-f]{1,11}){0,15}")}
 # The values a field of kind "str" may take, where the firmware has a fixed set.
 _CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES,
             "stg": SETTINGS_STATES}
@@ -244,8 +251,12 @@ def parse_fields(line: str, prefix: str) -> dict:
     status = prefix in ("status", "tlm")
     fields = STATUS_FIELDS if status else VERSION_FIELDS
     choices = _CHOICES if status else {}
-    optional = {name: t for name, t, _ in SENSOR_STATUS_FIELDS} if status else {}
-    types = {name: t for name, t, _ in fields} | optional
+    types = {name: t for name, t, _ in fields}
+    required = set(types)
+    if prefix == "version":
+        types.update({name: t for name, t, _ in VERSION_OPTIONAL_FIELDS})
+    else:
+        types.update({name: t for name, t, _ in SENSOR_STATUS_FIELDS})
     out = {}
     for word in words[1:]:
         key, sep, value = word.partition("=")
@@ -258,7 +269,7 @@ def parse_fields(line: str, prefix: str) -> dict:
             raise ValueError(f"field rst: {value!r} in {line!r}")
         out[key] = int(value) if t == "int" else float(value) if t == "float" else \
             int(value, 16) if t == "hex" else value
-    missing = set(types) - set(optional) - set(out)
+    missing = required - set(out)
     if missing:
         raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
     return out
@@ -313,7 +324,7 @@ def _markdown_tables() -> str:
     out += [f"| `{n}` | {t} | {text} |" for n, t, text in STATUS_FIELDS]
     out += ["", "### Version fields", "", "`version` answers `version` then these fields, then `ok`.",
             "", "| field | type | meaning |", "|---|---|---|"]
-    out += [f"| `{n}` | {t} | {text} |" for n, t, text in VERSION_FIELDS]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in VERSION_FIELDS + VERSION_OPTIONAL_FIELDS]
     return "\n".join(out) + "\n"
 
 

@@ -101,6 +101,9 @@ _GPIO_ALLOWED = "any free pin of the part"
 IMU_ADDRESSES = (0x68, 0x69)
 IMU_RATES_HZ = (50, 100, 125, 200, 250, 500, 1000)
 IMU_FULL_SCALES_DEG_S = (250, 500, 1000, 2000)
+# The MPU-6050's sensitivity is within ±3 % of its nominal LSB per °/s (datasheet, 25 °C): a
+# correction beyond that is a wrong full scale or a bad measure, not the part's tolerance.
+GYRO_SCALE_PPM_MAX = 30000
 ENCODER_COUNTS_MAX = 65535          # a revolution's counts fit a 16-bit count
 
 
@@ -250,6 +253,9 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
         "yaw_sign": Key(int, 1, choices=(1, -1), unit="×",
                         doc="the robot's yaw rate, counter-clockwise seen from above, is this times the axis's "
                             "reading (-1: the board mounted upside down or the axis pointing down)"),
+        "gyro_scale_ppm": Key(int, 0, -GYRO_SCALE_PPM_MAX, GYRO_SCALE_PPM_MAX, unit="ppm",
+                              doc="the gyro's scale correction: the firmware reads the heading × (1 + this / "
+                                  "10⁶); a setting, measured by `omnigen calibrate gyro`"),
     }),
     "encoders": Optional({
         **{f"{side}_{ch}": Key(str, REQUIRED, pin=True, allowed=_ANY_EDGE_ALLOWED if ch == "a" else _GPIO_ALLOWED,
@@ -351,6 +357,7 @@ class IMU:
     full_scale_deg_s: int
     yaw_axis: str
     yaw_sign: int
+    gyro_scale_ppm: int = 0
 
     @property
     def smplrt_div(self) -> int:

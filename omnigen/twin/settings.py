@@ -23,7 +23,7 @@ from . import store
 from .bytes import crc16
 from ..model.chassis import MODULES
 from ..errors import UserError
-from ..model.robot import GAIN_MAX, GAIN_MIN
+from ..model.robot import GAIN_MAX, GAIN_MIN, GYRO_SCALE_PPM_MAX
 from ..target import SERVO_TICK_US, trim_q8
 
 SETTINGS_FORMAT = 1          # the ids, their meaning and the EEPROM record's layout
@@ -80,6 +80,10 @@ class Setting:
     fw_range: Callable[[object], tuple[int, int]]   # robot -> (lo, hi), inclusive
     apply: tuple[Call, ...] = ()              # what the firmware calls when it changes
     needs_battery: bool = False
+    # The robot-file table without which the firmware has no such setting at all (not even an
+    # id): "imu" for the gyro's. Such settings come last in SCHEMA, so a robot without the
+    # table has the ids, the table and the EEPROM record it had before they existed.
+    section: str | None = None
 
     @property
     def name(self) -> str:
@@ -172,10 +176,22 @@ SCHEMA: tuple[Setting, ...] = (
             lambda r: (2**DIVIDER_FRAC_BITS, round(6.0 * 2**DIVIDER_FRAC_BITS)), _BATTERY, needs_battery=True),
     _volts("battery.nominal_v", "the voltage of `motor.full_duty_speed_mm_s`", lambda r: (1000, 30000)),
     _volts("battery.cutoff_v", "below it the robot stops (mode lowbat)", lambda r: (0, 30000)),
+    # ---- only in a build with the table they name (Setting.section): after every other one ----
+    Setting("imu.gyro_scale_ppm", "ppm", "the gyro's scale correction: the heading is read × (1 + ppm / 10⁶)",
+            lambda v: round(float(v)), lambda n: n, "ppm", lambda r: (-GYRO_SCALE_PPM_MAX, GYRO_SCALE_PPM_MAX),
+            (Call("imu_set_scale_ppm", ("imu.gyro_scale_ppm",), "imu.h"),), section="imu"),
 )
 BY_KEY = {s.key: s for s in SCHEMA}
 assert len(SCHEMA) <= (RECORD_BYTES - RECORD_HEADER - 2) // 2
 assert all(s.apply for s in SCHEMA), "a setting the firmware applies to nothing"
+assert [s.section is None for s in SCHEMA] == sorted((s.section is None for s in SCHEMA), reverse=True), \
+    "a setting of one table only before one of every build: the ids of robots without it would move"
+
+
+def schema(robot) -> tuple[Setting, ...]:
+    """The settings of `robot`'s firmware, in id order: SCHEMA without those of a table the
+    robot file lacks (Setting.section)."""
+    return tuple(s for s in SCHEMA if s.section is None or getattr(robot, s.section, None) is not None)
 
 
 def robot_value(robot, key: str):
@@ -201,9 +217,9 @@ class Spec:
 
 
 def specs(robot) -> tuple[Spec, ...]:
-    """The firmware's settings table for `robot`: every setting of SCHEMA, by id."""
+    """The firmware's settings table for `robot`: every setting of its schema, by id."""
     out = []
-    for i, s in enumerate(SCHEMA):
+    for i, s in enumerate(schema(robot)):
         value = robot_value(robot, s.key)
         available = value is not None
         lo, hi = s.fw_range(robot) if available else (0, 0)
@@ -279,7 +295,7 @@ def record(robot, values: list[int], seq: int) -> bytes:
 
 def read_record(robot, rec: bytes) -> tuple[int, list[int]] | None:
     """(seq, values) of a valid copy for this robot's firmware, else None."""
-    n = len(SCHEMA)
+    n = len(schema(robot))
     end = RECORD_HEADER + 2 * n
     at = RECORD_AT
     if (len(rec) < end + 2 or rec[at["magic"]] != RECORD_MAGIC or rec[at["format"]] != SETTINGS_FORMAT
@@ -297,24 +313,29 @@ def read_record(robot, rec: bytes) -> tuple[int, list[int]] | None:
 
 
 # ---- the firmware's table ---------------------------------------------------------------------------
-def apply_cases() -> list[tuple[list[Setting], list[str]]]:
+def _of(robot) -> tuple[Setting, ...]:
+    return SCHEMA if robot is None else schema(robot)
+
+
+def apply_cases(robot=None) -> list[tuple[list[Setting], list[str]]]:
     """The firmware's apply table as switch cases: [(the settings of one case, its C calls)], the
-    settings that make the same calls in one case, in the order of their first id."""
-    names = {s.key: s.name for s in SCHEMA}
+    settings that make the same calls in one case, in the order of their first id (robot None:
+    every setting of SCHEMA)."""
+    names = {s.key: s.name for s in _of(robot)}
     cases: dict[tuple[Call, ...], list[Setting]] = {}
-    for s in SCHEMA:
+    for s in _of(robot):
         cases.setdefault(s.apply, []).append(s)
     return [(group, [c.c(names) for c in calls]) for calls, group in cases.items()]
 
 
-def apply_headers() -> list[str]:
+def apply_headers(robot=None) -> list[str]:
     """The firmware headers that declare what the apply table calls."""
-    return sorted({c.header for s in SCHEMA for c in s.apply if c.header})
+    return sorted({c.header for s in _of(robot) for c in s.apply if c.header})
 
 
-def apply_prototypes() -> list[str]:
+def apply_prototypes(robot=None) -> list[str]:
     """The setters settings_table.h declares itself (Call.header None), once each."""
-    return list(dict.fromkeys(c.prototype() for s in SCHEMA for c in s.apply if c.header is None))
+    return list(dict.fromkeys(c.prototype() for s in _of(robot) for c in s.apply if c.header is None))
 
 
 def settings_context(robot, source_name: str) -> dict:
@@ -324,19 +345,25 @@ def settings_context(robot, source_name: str) -> dict:
     ctx = dict(source=source_name, robot=robot, specs=sp, format_version=SETTINGS_FORMAT,
                record_bytes=RECORD_BYTES, record_header=RECORD_HEADER, record_magic=RECORD_MAGIC,
                record_at=RECORD_AT, record_hash_bytes=RECORD_HASH_BYTES,
-               apply_cases=apply_cases(), apply_headers=apply_headers(), apply_prototypes=apply_prototypes(),
+               apply_cases=apply_cases(robot), apply_headers=apply_headers(robot),
+               apply_prototypes=apply_prototypes(robot),
                battery=robot.battery is not None)
     return ctx
 
 
 
 def markdown_table(robot) -> str:
-    """docs/bringup.md's settings table (the paper robot's ranges)."""
+    """docs/bringup.md's settings table (the paper robot's ranges); a setting of a table the robot
+    lacks (Setting.section) with the id it has in a build with every such table."""
     rows = ["| id | key | accepted (this robot) | firmware unit | meaning |", "|---|---|---|---|---|"]
     for spec in specs(robot):
         s = spec.setting
         rng = describe_range(spec) if spec.available else "with `[battery]` only"
         rows.append(f"| {spec.id} | `{s.key}` | {rng} | {s.fw_unit} | {s.doc} |")
+    mine = schema(robot)
+    for i, s in enumerate(SCHEMA):
+        if s not in mine:
+            rows.append(f"| {i} | `{s.key}` | with `[{s.section}]` only | {s.fw_unit} | {s.doc} |")
     return "\n".join(rows) + "\n"
 
 
@@ -351,7 +378,7 @@ def in_force(robot, eeprom: bytes) -> dict | None:
         newer = copies[1] if (copies[1][0] - copies[0][0]) % 256 in store.SEQ_AHEAD else copies[0]
     else:
         newer = valid[0]
-    return {s.key: s.from_fw(v) for s, v in zip(SCHEMA, newer[1])}
+    return {s.key: s.from_fw(v) for s, v in zip(schema(robot), newer[1])}
 
 
 def robot_in_force(robot, eeprom: bytes | None):
