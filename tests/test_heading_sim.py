@@ -7,22 +7,25 @@ tick with the loop closed stays within its 1,000 cycles."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from conftest import DEFAULT_ROBOT
-from test_imu import F_CPU, fw_imu, raw_lsb  # noqa: F401 (fw_imu: the module's fixture)
+from conftest import DEFAULT_ROBOT, REPO
+from test_imu import F_CPU, build_imu, fw_imu, raw_lsb  # noqa: F401 (fw_imu: the module's fixture)
 
 from omnigen.link import protocol
 from omnigen.model import robot as robot_mod
 from omnigen.plan.compiled import compiled
 from omnigen.run import harness
+from omnigen.twin import settings
 
 pytestmark = pytest.mark.simavr
 
 P = compiled(robot_mod.load(DEFAULT_ROBOT)).config.heading
 BIAS_S = 10.6           # bring-up and 512 reads at rest (docs/sensors.md)
-LSB_PER_DPS = 65.5
+SENSORS_ROBOT = REPO / "robots" / "zheng2013_sensors.toml"
 
 
 def _drive(c, line: str, seconds: float, every_s: float = 0.2) -> list[dict]:
@@ -117,3 +120,36 @@ def test_tick_cycles_with_the_loop_closed(fw_imu):  # noqa: F811
     assert any(st["k"] != 0 and st["k"] != round(2**32 / 500) for st in statuses)
     assert all(mx <= 1000 for _, mx in report.values()), report
     assert ticks[s > 0.02].max() <= 1000
+
+
+@pytest.fixture(scope="module")
+def fw_sensors(tmp_path_factory):
+    """robots/zheng2013_sensors.toml: [imu] (±250 °/s, its own constants in config.h) and its settings."""
+    return build_imu(tmp_path_factory.mktemp("fw_sensors"), SENSORS_ROBOT)
+
+
+def test_the_setting_opens_and_closes_the_loop(fw_sensors):
+    """imu.closed_loop = 0 (`set N 0`): open loop at once, the plan's curvature; 1 again: the loop
+    starts from the heading then (no step), the correction growing as before. The robot file's
+    gyro scale sets the constants (config.h), so the growth is its LSB's."""
+    robot = robot_mod.load(SENSORS_ROBOT)
+    p = compiled(robot).config.heading
+    sid = next(s.id for s in settings.specs(robot) if s.setting.key == "imu.closed_loop")
+    raw = math.floor(0.5 * robot.imu.lsb_per_deg_s + 0.5)
+    per_tick = (256 * raw * p.gain_mul) >> 16
+    with harness.Control(fw_sensors, args=["--imu", f"0x{robot.imu.address:02x}", "--gyro-dps", "0"]) as c:
+        c.run_for(BIAS_S)
+        c.command("gyro 0.5")
+        closed = _drive(c, "drive inf 100", 1.0)
+        c.uart(f"set {sid} 0\n".encode())
+        c.run_for(0.05)
+        opened = _drive(c, "drive inf 100", 1.0)
+        c.uart(f"set {sid} 1\n".encode())
+        c.run_for(0.05)
+        again = _drive(c, "drive inf 100", 1.0)
+    assert all(s["cl"] == 1 for s in closed[1:]) and closed[-1]["k"] < 0
+    grow = [a["k"] - b["k"] for a, b in zip(closed[1:], closed[2:])]
+    assert all(abs(g - 10 * per_tick) <= 10 for g in grow), (grow, per_tick)
+    assert all((s["cl"], s["k"]) == (0, 0) for s in opened)
+    assert again[0]["k"] > closed[-1]["k"] and all(s["cl"] == 1 for s in again)
+    assert all(abs(a["k"] - b["k"] - 10 * per_tick) <= 10 for a, b in zip(again[1:], again[2:]))

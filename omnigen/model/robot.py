@@ -256,6 +256,9 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
         "gyro_scale_ppm": Key(int, 0, -GYRO_SCALE_PPM_MAX, GYRO_SCALE_PPM_MAX, unit="ppm",
                               doc="the gyro's scale correction: the firmware reads the heading × (1 + this / "
                                   "10⁶); a setting, measured by `omnigen calibrate gyro`"),
+        "closed_loop": Key(bool, True, doc="the heading hold: the firmware corrects its curvature and crab angle "
+                                           "by the gyro's heading (false: open loop, as without a gyro); a "
+                                           "setting (docs/control.md)"),
     }),
     "encoders": Optional({
         **{f"{side}_{ch}": Key(str, REQUIRED, pin=True, allowed=_ANY_EDGE_ALLOWED if ch == "a" else _GPIO_ALLOWED,
@@ -358,6 +361,7 @@ class IMU:
     yaw_axis: str
     yaw_sign: int
     gyro_scale_ppm: int = 0
+    closed_loop: bool = True
 
     @property
     def smplrt_div(self) -> int:

@@ -124,6 +124,9 @@ class Control:
         tick_ms = 1000 // TICK_HZ              # control.c control_set_obstacle: whole ticks, rounded up
         self.ir_clear_ticks = max(1, (clear_ms + tick_ms - 1) // tick_ms)
         self.on_clear_resume = bool(values[ids["ir.on_clear"]])
+        # imu.closed_loop: only in a firmware with a gyro (a robot without [imu] has no such id)
+        loop = ids["imu.closed_loop"]
+        self.loop_enabled = bool(values[loop]) if loop < len(values) else True
 
     def control_run(self) -> None:
         self.sched = sched.Sched(self.image)

@@ -180,6 +180,9 @@ SCHEMA: tuple[Setting, ...] = (
     Setting("imu.gyro_scale_ppm", "ppm", "the gyro's scale correction: the heading is read × (1 + ppm / 10⁶)",
             lambda v: round(float(v)), lambda n: n, "ppm", lambda r: (-GYRO_SCALE_PPM_MAX, GYRO_SCALE_PPM_MAX),
             (Call("imu_set_scale_ppm", ("imu.gyro_scale_ppm",), "imu.h"),), section="imu"),
+    Setting("imu.closed_loop", "", "the heading hold on the gyro (false: open loop)", lambda v: int(bool(v)),
+            lambda n: bool(n), "0/1", lambda r: (0, 1), (Call("control_set_loop", ("imu.closed_loop",)),),
+            section="imu"),
 )
 BY_KEY = {s.key: s for s in SCHEMA}
 assert len(SCHEMA) <= (RECORD_BYTES - RECORD_HEADER - 2) // 2
