@@ -18,8 +18,10 @@ from test_imu import F_CPU, build_imu, fw_imu, raw_lsb  # noqa: F401 (fw_imu: th
 from omnigen.link import protocol
 from omnigen.model import robot as robot_mod
 from omnigen.plan.compiled import compiled
-from omnigen.run import harness
-from omnigen.twin import settings
+from omnigen.model.chassis import MODULES
+from omnigen.plan import schedule
+from omnigen.run import harness, sim
+from omnigen.twin import control, settings
 
 pytestmark = pytest.mark.simavr
 
@@ -153,3 +155,46 @@ def test_the_setting_opens_and_closes_the_loop(fw_sensors):
     assert all((s["cl"], s["k"]) == (0, 0) for s in opened)
     assert again[0]["k"] > closed[-1]["k"] and all(s["cl"] == 1 for s in again)
     assert all(abs(a["k"] - b["k"] - 10 * per_tick) <= 10 for a, b in zip(again[1:], again[2:]))
+
+
+def test_the_firmwares_closed_loop_run_is_its_twins_frame_for_frame(fw_imu):  # noqa: F811
+    """The built-in schedule run with the loop closed against a constant measured rate: the
+    compiled firmware's servo pulses and motor duty, frame by frame, are the control twin's with
+    its heading hold (omnigen.twin.control, heading_by_tick) fed the heading the firmware
+    integrates: one read a tick of 256·raw from the rate's first read on (the bias at rest 0)."""
+    robot = robot_mod.load(DEFAULT_ROBOT)
+    rb = compiled(robot)
+    raw = raw_lsb(0.5)
+    with harness.Control(fw_imu, args=["--imu", "0x68", "--gyro-dps", "0"]) as c:
+        c.run_for(BIAS_S)
+        c.command("gyro 0.5")
+        c.run_for(0.5)
+        c.uart(b"?\nversion\n")
+        c.run_for(0.1)
+        c.uart(b"run\n?\n")
+        c.run_for(8.0)
+        lines = c.lines()
+        tr = c.trace()
+    (t1, tr_run), versions = [protocol.parse_status(t)["t"] for t in lines if t.startswith("status ")], \
+        [t for t in lines if t.startswith("version ")]
+    heading1 = int(versions[0].rsplit(",", 1)[1])
+    assert heading1 % (256 * raw) == 0
+    n1 = heading1 // (256 * raw)                   # reads at the rate taken by tick t1
+    first = tr_run + 1                             # the run's first tick
+
+    def heading_by_tick(j):
+        return (n1 + first + j - t1) * 256 * raw
+    twin = control.run_frames(rb, schedule.default_schedule(robot).image, heading_by_tick=heading_by_tick)
+    _, fw = sim.frames_from_trace(tr)
+    start = sim._run_start(robot, fw.counts)
+    n = min(len(twin.counts[0]), fw.servo_ocr.shape[1] - start) - 1
+    assert n >= 300
+    inverted = np.array([robot.modules[m].motor_reversed for m in MODULES])[:, None]
+    assert np.array_equal(fw.servo_ocr[:, start:start + n], twin.servo_ocr[:, :n])
+    assert np.array_equal(fw.counts[:, start:start + n], twin.counts[:, :n])
+    driven = twin.counts[:, :n].sum(axis=0) > 0          # the direction pins matter while a motor runs
+    pins = np.repeat(twin.forward[None, :n], 4, axis=0) != inverted
+    assert np.array_equal(fw.forward[:, start:start + n][:, driven], pins[:, driven])
+    # and the loop did correct: the twin's commanded curvature is not the plan's
+    plain = control.run_frames(rb, schedule.default_schedule(robot).image)
+    assert not np.array_equal(plain.servo_ocr[:, :n], twin.servo_ocr[:, :n])

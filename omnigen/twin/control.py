@@ -237,26 +237,34 @@ class Control:
 
 
 def run_ticks(rb, image: bytes, ir_by_tick=None, max_ticks: int = 10**6,
-              values: list[int] | None = None) -> list[Tick]:
+              values: list[int] | None = None, heading_by_tick=None) -> list[Tick]:
     """`run`, then ticks until the run halts (done or aborted), that tick included.
     ir_by_tick(j) -> the active IR bits at tick j (bit 0 FL, 1 FR, 2 RL, 3 RR); `values`: the
-    settings in force (default: the robot file's)."""
-    c = Control(rb, image, values)
+    settings in force (default: the robot file's); heading_by_tick(j) -> the gyro's heading
+    after tick j (a firmware with a gyro: the heading hold runs; None: no gyro); j = -1: after
+    the idle tick before the run's first, which starts the reference there."""
+    c = Control(rb, image, values, heading=heading_by_tick is not None)
+    if heading_by_tick is not None:
+        c.mode = CONTROL_DONE                  # idle before `run`: open loop, the reference follows
+        c.heading_after(heading_by_tick(-1))
     c.control_run()
     out = []
     for j in range(max_ticks):
         out.append(c.control_tick(ir_by_tick(j) if ir_by_tick else 0))
+        if heading_by_tick is not None:
+            c.heading_after(heading_by_tick(j))
         if c.mode != CONTROL_RUN:
             break
     return out
 
 
-def run_frames(rb, image: bytes, ir_by_tick=None, values: list[int] | None = None) -> Frames:
+def run_frames(rb, image: bytes, ir_by_tick=None, values: list[int] | None = None,
+               heading_by_tick=None) -> Frames:
     """Frames 0 .. J+1 for ticks 0 .. J: frame j carries tick j-1's staging (frame 0 the
     straight-ahead idle state), with the motors off where tick j stopped them."""
     rb = compiled(rb)
     c = Control(rb, image, values)
-    ticks = run_ticks(rb, image, ir_by_tick, values=values)
+    ticks = run_ticks(rb, image, ir_by_tick, values=values, heading_by_tick=heading_by_tick)
     straight = tuple(int(v) for v in kin.kin_lookup(rb.table, [0], c.modules)[0][:, 0])
     prev = [Tick(CONTROL_STEER_ARC, 0, straight, (0, 0), True, True, 0, False)] + ticks
     now = ticks + [Tick(CONTROL_STEER_ARC, 0, ticks[-1].ocr, (0, 0), True, True, ticks[-1].s_q8, False)]
