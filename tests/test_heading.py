@@ -44,7 +44,7 @@ def _twin(p: heading.Params, m0: int, ops):
         else:
             _, m, steer, value, speed = op
             h.step(p, m, steer, value, speed)
-        rows.append((h.ref, h.crab_ref, h.crab_phi, int(h.crab_moving), h.dkappa_q32, h.dphi_cdeg))
+        rows.append((h.ref, h.crab_ref, h.crab_phi, h.crab_moved, h.dkappa_q32, h.dphi_cdeg))
     return rows
 
 
@@ -63,8 +63,8 @@ ops = st.lists(st.one_of(step_op, st.tuples(st.just("R"), U32)), max_size=120)
 @given(p=params, m0=U32, ops=ops)
 @example(p=DEFAULT, m0=0, ops=[("S", 2**32 - 1, 0, KAPPA_MAX, 1 << 20)] * 5)     # the largest planned yaw
 @example(p=DEFAULT, m0=2**31, ops=[("S", 0, 0, 0, 131072)] * 4)                  # an error of -2^31: clamped
-@example(p=DEFAULT, m0=0, ops=[("S", 0, 1, 1000, 0), ("S", 0, 1, 1000, 5), ("S", 2**31, 1, 1000, 5),
-                                 ("S", 2**31, 1, 1000, 5)])                        # a crab turned half the range
+@example(p=DEFAULT, m0=0, ops=[("S", 0, 1, 1000, 0)] + [("S", 0, 1, 1000, 5)] * 4
+         + [("S", 2**31, 1, 1000, 5)] * 2)                                            # a crab turned half the range
 @example(p=DEFAULT, m0=0, ops=[("S", 5, 0, -KAPPA_MAX, -(1 << 20)), ("S", 7, 0, 3, -1), ("S", 9, 0, 3, -1)])
 def test_the_c_and_its_twin_agree_bit_for_bit(driver, p, m0, ops):
     assert _c(driver, p, m0, ops) == _twin(p, m0, ops)

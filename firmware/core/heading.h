@@ -19,6 +19,9 @@ enum {
      * after tick k - 1, at the start of frame k - 1, so it measures frame k - 2, which tick k - 3
      * staged: the planned yaw joins the reference as late. */
     HEADING_DELAY_TICKS = 3,
+    /* A crab's direction is taken once it has moved this many ticks: the gyro has seen its
+     * swing's yaw by then (the motors go as the swing ends, and the gyro is that late). */
+    HEADING_CRAB_SETTLE_TICKS = HEADING_DELAY_TICKS + 1,
     HEADING_YAW_SHIFT = 30,  /* yaw = ((kappa_q32·speed_q16 >> 16)·yaw_mul) >> 30 */
     HEADING_GAIN_SHIFT = 16, /* d_kappa = (e·gain_mul) >> 16 */
 };
@@ -35,9 +38,9 @@ typedef struct {
 typedef struct {
     uint32_t ref;                          /* the planned heading, mod 2^32 */
     int32_t due[HEADING_DELAY_TICKS];      /* planned yaw the gyro has not seen yet, newest first */
-    uint32_t crab_ref;                     /* the measured heading the crab started moving in */
+    uint32_t crab_ref;                     /* the measured heading the crab settled in */
     int32_t crab_phi;                      /* ... for this planned angle */
-    uint8_t crab_moving;
+    uint8_t crab_moved;                    /* its ticks under way, up to HEADING_CRAB_SETTLE_TICKS */
     int32_t dkappa_q32;                    /* what the next arc tick adds to its curvature */
     int16_t dphi_cdeg;                     /* ... and the next crab tick to its angle */
 } heading_t;
@@ -50,7 +53,7 @@ static inline void heading_reset(heading_t *h, uint32_t measured)
         h->due[i] = 0;
     h->crab_ref = measured;
     h->crab_phi = 0;
-    h->crab_moving = 0;
+    h->crab_moved = 0;
     h->dkappa_q32 = 0;
     h->dphi_cdeg = 0;
 }
@@ -84,16 +87,18 @@ static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_
     h->dkappa_q32 = speed_q16 > 0 ? -c : speed_q16 < 0 ? c : 0;
 
     /* Crab: the wheels stay parallel and cannot turn the chassis, so hold the direction of travel
-     * instead: phi_plan - (heading change since this crab started moving). Until it moves (its
-     * swing, which yaws the chassis as planned) the reference follows the gyro. */
+     * instead: phi_plan - (heading change since this crab settled). Until it has moved
+     * HEADING_CRAB_SETTLE_TICKS (its swing yaws the chassis as planned, and the gyro shows it
+     * late) the reference follows the gyro. */
     if (steer != HEADING_CRAB || value != h->crab_phi) {
-        h->crab_moving = 0;
+        h->crab_moved = 0;
         h->crab_phi = steer == HEADING_CRAB ? value : 0;
     }
-    if (!h->crab_moving) {
+    if (h->crab_moved < HEADING_CRAB_SETTLE_TICKS) {
         h->crab_ref = measured;
         h->dphi_cdeg = 0;
-        h->crab_moving = steer == HEADING_CRAB && speed_q16 != 0;
+        if (steer == HEADING_CRAB && speed_q16 != 0)
+            h->crab_moved++;
         return;
     }
     const int32_t turned = (int32_t)(measured - h->crab_ref);

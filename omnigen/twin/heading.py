@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 ARC, CRAB = 0, 1
 DELAY_TICKS = 3
+CRAB_SETTLE_TICKS = DELAY_TICKS + 1
 YAW_SHIFT = 30
 GAIN_SHIFT = 16
 U32 = 0xFFFFFFFF
@@ -59,14 +60,14 @@ class Heading:
     due: list = field(default_factory=lambda: [0] * DELAY_TICKS)
     crab_ref: int = 0
     crab_phi: int = 0
-    crab_moving: bool = False
+    crab_moved: int = 0
     dkappa_q32: int = 0
     dphi_cdeg: int = 0
 
     def reset(self, measured: int) -> None:
         m = measured & U32
         self.ref, self.due, self.crab_ref = m, [0] * DELAY_TICKS, m
-        self.crab_phi, self.crab_moving, self.dkappa_q32, self.dphi_cdeg = 0, False, 0, 0
+        self.crab_phi, self.crab_moved, self.dkappa_q32, self.dphi_cdeg = 0, 0, 0, 0
 
     def step(self, p: Params, measured: int, steer: int, value: int, speed_q16: int) -> None:
         measured &= U32
@@ -76,11 +77,12 @@ class Heading:
         c = _clamp((e * p.gain_mul) >> GAIN_SHIFT, p.dkappa_max_q32)
         self.dkappa_q32 = -c if speed_q16 > 0 else c if speed_q16 < 0 else 0
         if steer != CRAB or value != self.crab_phi:
-            self.crab_moving = False
+            self.crab_moved = 0
             self.crab_phi = value if steer == CRAB else 0
-        if not self.crab_moving:
+        if self.crab_moved < CRAB_SETTLE_TICKS:
             self.crab_ref, self.dphi_cdeg = measured, 0
-            self.crab_moving = steer == CRAB and speed_q16 != 0
+            if steer == CRAB and speed_q16 != 0:
+                self.crab_moved += 1
             return
         turned = _s32(measured - self.crab_ref)
         want = _clamp(-((turned * p.phi_mul) >> 32), p.dphi_max_cdeg)

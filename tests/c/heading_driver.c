@@ -1,7 +1,7 @@
 /* Host driver for firmware/core/heading.h (tests/test_heading.py): the first stdin line
  * "YAW_MUL GAIN_MUL DKAPPA_MAX PHI_MUL DPHI_MAX DPHI_STEP MEASURED0", then per line
  * "R MEASURED" (a reset) or "S MEASURED STEER VALUE SPEED_Q16" (a step); after each, one line
- * "ref crab_ref crab_phi crab_moving dkappa_q32 dphi_cdeg" (the headings as uint32). */
+ * "ref crab_ref crab_phi crab_moved dkappa_q32 dphi_cdeg" (the headings as uint32). */
 #include <stdio.h>
 
 #include "heading.h"
@@ -31,7 +31,7 @@ int main(void)
             heading_step(&h, &p, (uint32_t)m, (uint8_t)steer, (int32_t)value, (int32_t)speed);
         }
         printf("%lu %lu %ld %u %ld %d\n", (unsigned long)h.ref, (unsigned long)h.crab_ref, (long)h.crab_phi,
-               (unsigned)h.crab_moving, (long)h.dkappa_q32, (int)h.dphi_cdeg);
+               (unsigned)h.crab_moved, (long)h.dkappa_q32, (int)h.dphi_cdeg);
     }
     return 0;
 }
