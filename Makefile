@@ -59,7 +59,7 @@ test: setup
 # suite's is derandomized), MODEL_CONTRACT=flag,... to check one firmware fix at a time.
 MODEL_EXAMPLES ?= 2000
 MODEL_STEPS ?= 15
-.PHONY: model-check control-figures
+.PHONY: model-check control-figures control-figures-closed
 model-check: setup
 	MODEL_EXAMPLES=$(MODEL_EXAMPLES) MODEL_STEPS=$(MODEL_STEPS) $(PY) -m pytest -q -p no:xdist -s tests/test_link_model.py
 
@@ -101,6 +101,10 @@ figures: setup
 # About 5 min (3 min of CPU), so not part of `figures`.
 control-figures: setup
 	$(PY) tools/control_figures.py robots/zheng2013.toml docs/control.md
+
+# The same scenarios closed loop: the control twin's heading hold on the physics (tools/closed_loop_figures.py).
+control-figures-closed: setup
+	$(PY) tools/closed_loop_figures.py robots/zheng2013.toml docs/control.md
 
 # Generated parts of docs/ (a test fails when one is stale): the robot keys from
 # omnigen.model.robot.SCHEMA, the protocol tables from omnigen/link/protocol.py (firmware/firmware.mk), the

@@ -94,7 +94,9 @@ static sched_check_t builtin_check;
 #define HEADING_PHI_MUL 512281L
 #define HEADING_DPHI_MAX_CDEG 500
 #define HEADING_DPHI_STEP_CDEG CONFIG_SWING_FREE_CDEG
+#define HEADING_KAPPA_LAG 1 /* the paper robot's 20 ms pre-steer */
 #endif
+_Static_assert(HEADING_KAPPA_LAG <= HEADING_KAPPA_LAG_MAX, "the pre-steer's ticks fit the curvature's history");
 /* |planned kappa · step| · yaw_mul stays within int64 (heading_yaw) */
 _Static_assert((((int64_t)KIN_KAPPA_MAX_Q32 * (int64_t)CONFIG_MAX_STEP_Q16) >> 16) < INT64_MAX / HEADING_YAW_MUL,
                "the planned yaw's product fits int64");
@@ -106,6 +108,7 @@ static const heading_params_t heading_params = {
     .phi_mul = HEADING_PHI_MUL,
     .dphi_max_cdeg = HEADING_DPHI_MAX_CDEG,
     .dphi_step_cdeg = HEADING_DPHI_STEP_CDEG,
+    .kappa_lag = HEADING_KAPPA_LAG,
 };
 static heading_t hdg;
 static uint8_t loop_enabled = 1; /* the setting: 0 = open loop */

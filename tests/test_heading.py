@@ -30,7 +30,8 @@ def driver(tmp_path_factory):
 
 
 def _c(driver, p: heading.Params, m0: int, ops):
-    head = f"{p.yaw_mul} {p.gain_mul} {p.dkappa_max_q32} {p.phi_mul} {p.dphi_max_cdeg} {p.dphi_step_cdeg} {m0}"
+    head = (f"{p.yaw_mul} {p.gain_mul} {p.dkappa_max_q32} {p.phi_mul} {p.dphi_max_cdeg} {p.dphi_step_cdeg} "
+            f"{p.kappa_lag} {m0}")
     lines = [head] + [" ".join(map(str, ("R", op[1]) if op[0] == "R" else op)) for op in ops]
     return [tuple(map(int, line.split())) for line in ctest.run(driver, commands=lines)]
 
@@ -52,7 +53,8 @@ DEFAULT = compiled(robot_mod.load(DEFAULT_ROBOT)).config.heading
 KAPPA_MAX = 13123279      # the default tables' KIN_KAPPA_MAX_Q32: |planned kappa| within it
 params = st.builds(heading.Params, yaw_mul=st.integers(1, (1 << 24) - 1), gain_mul=st.integers(0, (1 << 24) - 1),
                    dkappa_max_q32=st.integers(0, KAPPA_MAX), phi_mul=st.integers(0, (1 << 24) - 1),
-                   dphi_max_cdeg=st.integers(0, 2400), dphi_step_cdeg=st.integers(0, 0xFFFF))
+                   dphi_max_cdeg=st.integers(0, 2400), dphi_step_cdeg=st.integers(0, 0xFFFF),
+                   kappa_lag=st.integers(0, heading.KAPPA_LAG_MAX))
 step_op = st.tuples(st.just("S"), U32, st.sampled_from((0, 1)),
                     st.one_of(st.integers(-KAPPA_MAX, KAPPA_MAX), st.integers(-2400, 2400), st.just(0)),
                     st.one_of(st.integers(-(1 << 20), 1 << 20), st.just(0)))
@@ -94,12 +96,13 @@ def test_the_firmwares_fallback_constants_are_the_generators_for_the_default_gyr
     """control.c's constants for a -DOMNIGEN_IMU build without [imu] (imu.h's ±500 °/s) are what
     the generator computes for that scale; a robot file's [imu] states its own in config.h."""
     text = (REPO / "firmware" / "control.c").read_text()
-    fallback = dict(re.findall(r"#define HEADING_(\w+) (\w+?)L?\n", text))
+    fallback = dict(re.findall(r"#define HEADING_(\w+) (\w+?)L?[ \n]", text))
     p = DEFAULT
     assert {k: fallback[k] for k in ("YAW_MUL", "GAIN_MUL", "DKAPPA_MAX_Q32", "PHI_MUL", "DPHI_MAX_CDEG")} == {
         "YAW_MUL": str(p.yaw_mul), "GAIN_MUL": str(p.gain_mul), "DKAPPA_MAX_Q32": str(p.dkappa_max_q32),
         "PHI_MUL": str(p.phi_mul), "DPHI_MAX_CDEG": str(p.dphi_max_cdeg)}
     assert fallback["DPHI_STEP_CDEG"] == "CONFIG_SWING_FREE_CDEG"
+    assert fallback["KAPPA_LAG"] == str(p.kappa_lag) == "1"
 
 
 def test_the_status_line_parses_with_and_without_the_loop_field():

@@ -19,9 +19,14 @@ enum {
      * after tick k - 1, at the start of frame k - 1, so it measures frame k - 2, which tick k - 3
      * staged: the planned yaw joins the reference as late. */
     HEADING_DELAY_TICKS = 3,
-    /* A crab's direction is taken once it has moved this many ticks: the gyro has seen its
-     * swing's yaw by then (the motors go as the swing ends, and the gyro is that late). */
-    HEADING_CRAB_SETTLE_TICKS = HEADING_DELAY_TICKS + 1,
+    /* A crab's direction counts once it has gone this many ticks at its angle: its swing yaws the
+     * chassis as planned while the motors wait, the motors go as the swing ends, and the gyro
+     * shows the swing's last ticks that late. */
+    HEADING_SETTLE_TICKS = HEADING_DELAY_TICKS + 1,
+    /* The curvature a tick commands leads the robot by the servos' pre-steer (the schedule looks
+     * it up that far ahead, so the servos, that late, have it on time): its yaw is driven
+     * kappa_lag ticks later, at most this many. */
+    HEADING_KAPPA_LAG_MAX = 4,
     HEADING_YAW_SHIFT = 30,  /* yaw = ((kappa_q32·speed_q16 >> 16)·yaw_mul) >> 30 */
     HEADING_GAIN_SHIFT = 16, /* d_kappa = (e·gain_mul) >> 16 */
 };
@@ -33,14 +38,16 @@ typedef struct {
     int32_t phi_mul;        /* 0.01 deg per gyro unit · 2^32 */
     int16_t dphi_max_cdeg;  /* |crab correction| at most this */
     uint16_t dphi_step_cdeg;/* ... and it moves at most this a tick: no swing (core/swing.h) */
+    uint8_t kappa_lag;      /* the pre-steer in whole ticks, <= HEADING_KAPPA_LAG_MAX */
 } heading_params_t;
 
 typedef struct {
     uint32_t ref;                          /* the planned heading, mod 2^32 */
     int32_t due[HEADING_DELAY_TICKS];      /* planned yaw the gyro has not seen yet, newest first */
+    int32_t kappa[HEADING_KAPPA_LAG_MAX];  /* the last ticks' planned curvature, newest first */
     uint32_t crab_ref;                     /* the measured heading the crab settled in */
     int32_t crab_phi;                      /* ... for this planned angle */
-    uint8_t crab_moved;                    /* its ticks under way, up to HEADING_CRAB_SETTLE_TICKS */
+    uint8_t crab_moved;                    /* its ticks under way, up to HEADING_SETTLE_TICKS */
     int32_t dkappa_q32;                    /* what the next arc tick adds to its curvature */
     int16_t dphi_cdeg;                     /* ... and the next crab tick to its angle */
 } heading_t;
@@ -51,6 +58,8 @@ static inline void heading_reset(heading_t *h, uint32_t measured)
     h->ref = measured;
     for (uint8_t i = 0; i < HEADING_DELAY_TICKS; i++)
         h->due[i] = 0;
+    for (uint8_t i = 0; i < HEADING_KAPPA_LAG_MAX; i++)
+        h->kappa[i] = 0;
     h->crab_ref = measured;
     h->crab_phi = 0;
     h->crab_moved = 0;
@@ -79,7 +88,16 @@ static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_
     h->ref += (uint32_t)h->due[HEADING_DELAY_TICKS - 1];
     for (uint8_t i = HEADING_DELAY_TICKS - 1; i > 0; i--)
         h->due[i] = h->due[i - 1];
-    h->due[0] = steer == HEADING_ARC ? heading_yaw(p, value, speed_q16) : 0; /* a crab does not turn */
+    /* this tick's step at the curvature commanded kappa_lag ticks ago; a crab does not turn */
+    const int32_t kappa_now = steer == HEADING_ARC ? value : 0;
+    int32_t kappa = kappa_now;
+    if (p->kappa_lag) {
+        kappa = h->kappa[p->kappa_lag - 1];
+        for (uint8_t i = HEADING_KAPPA_LAG_MAX - 1; i > 0; i--)
+            h->kappa[i] = h->kappa[i - 1];
+        h->kappa[0] = kappa_now;
+    }
+    h->due[0] = steer == HEADING_ARC ? heading_yaw(p, kappa, speed_q16) : 0;
 
     /* Arc: d_kappa = -e / L (forward; reverse turns the other way), bounded. */
     const int32_t e = (int32_t)(measured - h->ref);
@@ -88,13 +106,13 @@ static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_
 
     /* Crab: the wheels stay parallel and cannot turn the chassis, so hold the direction of travel
      * instead: phi_plan - (heading change since this crab settled). Until it has moved
-     * HEADING_CRAB_SETTLE_TICKS (its swing yaws the chassis as planned, and the gyro shows it
-     * late) the reference follows the gyro. */
+     * HEADING_SETTLE_TICKS since its angle was new the reference follows the gyro (a stop with
+     * the same angle keeps it). */
     if (steer != HEADING_CRAB || value != h->crab_phi) {
         h->crab_moved = 0;
         h->crab_phi = steer == HEADING_CRAB ? value : 0;
     }
-    if (h->crab_moved < HEADING_CRAB_SETTLE_TICKS) {
+    if (h->crab_moved < HEADING_SETTLE_TICKS) {
         h->crab_ref = measured;
         h->dphi_cdeg = 0;
         if (steer == HEADING_CRAB && speed_q16 != 0)

@@ -202,8 +202,8 @@ STATUS_FIELDS = (
 )
 # A firmware with a gyro ([imu]) adds these at the status line's end; one without sends none.
 SENSOR_STATUS_FIELDS = (
-    ("cl", "int", "1 while the heading hold closes the loop on the gyro, 0 open loop (off, no gyro, its "
-     "fault, the bias not known yet, or nothing moving)"),
+    ("cl", "int", "with `[imu]` only: 1 while the heading hold closes the loop on the gyro, 0 open loop "
+     "(`imu.closed_loop` off, the gyro failed, its bias not known yet, or nothing moving; docs/control.md)"),
 )
 VERSION_FIELDS = (
     ("fw", "str", "omnigen version the firmware was generated and built with"),
@@ -321,7 +321,7 @@ def _markdown_tables() -> str:
     out += ["", "### Status and telemetry fields", "",
             "`?` answers `status` then these fields, then `ok`; telemetry lines are the same with "
             "`tlm` in place of `status`.", "", "| field | type | meaning |", "|---|---|---|"]
-    out += [f"| `{n}` | {t} | {text} |" for n, t, text in STATUS_FIELDS]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in STATUS_FIELDS + SENSOR_STATUS_FIELDS]
     out += ["", "### Version fields", "", "`version` answers `version` then these fields, then `ok`.",
             "", "| field | type | meaning |", "|---|---|---|"]
     out += [f"| `{n}` | {t} | {text} |" for n, t, text in VERSION_FIELDS + VERSION_OPTIONAL_FIELDS]

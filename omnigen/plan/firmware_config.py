@@ -234,5 +234,6 @@ def firmware_config(robot, table=None) -> FirmwareConfig:
         battery_adc_channel=robot.battery.adc_channel if robot.battery else 0,
         heading_lsb_per_deg_s=lsb, heading_hold_mm=HEADING_HOLD_MM,
         heading=heading_twin.params(lsb, TICK_HZ, HEADING_HOLD_MM, HEADING_DKAPPA_MAX_PER_MM,
-                                    HEADING_DPHI_MAX_CDEG, min(0xFFFF, math.floor(sv.slew_deg_per_s / TICK_HZ * 100))),
+                                    HEADING_DPHI_MAX_CDEG, min(0xFFFF, math.floor(sv.slew_deg_per_s / TICK_HZ * 100)),
+                                    sv.presteer_ms),
     )

@@ -1,5 +1,5 @@
 /* Host driver for firmware/core/heading.h (tests/test_heading.py): the first stdin line
- * "YAW_MUL GAIN_MUL DKAPPA_MAX PHI_MUL DPHI_MAX DPHI_STEP MEASURED0", then per line
+ * "YAW_MUL GAIN_MUL DKAPPA_MAX PHI_MUL DPHI_MAX DPHI_STEP KAPPA_LAG MEASURED0", then per line
  * "R MEASURED" (a reset) or "S MEASURED STEER VALUE SPEED_Q16" (a step); after each, one line
  * "ref crab_ref crab_phi crab_moved dkappa_q32 dphi_cdeg" (the headings as uint32). */
 #include <stdio.h>
@@ -9,11 +9,13 @@
 int main(void)
 {
     long yaw_mul, gain_mul, dk_max, phi_mul, dphi_max, dphi_step;
+    unsigned lag;
     unsigned long m0;
-    if (scanf("%ld %ld %ld %ld %ld %ld %lu", &yaw_mul, &gain_mul, &dk_max, &phi_mul, &dphi_max, &dphi_step, &m0) != 7)
+    if (scanf("%ld %ld %ld %ld %ld %ld %u %lu", &yaw_mul, &gain_mul, &dk_max, &phi_mul, &dphi_max, &dphi_step, &lag,
+              &m0) != 8)
         return 2;
     const heading_params_t p = {(int32_t)yaw_mul, (int32_t)gain_mul, (int32_t)dk_max, (int32_t)phi_mul,
-                                (int16_t)dphi_max, (uint16_t)dphi_step};
+                                (int16_t)dphi_max, (uint16_t)dphi_step, (uint8_t)lag};
     heading_t h;
     heading_reset(&h, (uint32_t)m0);
     char op[2];
