@@ -68,3 +68,36 @@ def test_open_loop_the_frames_are_the_twins_as_the_simulator_takes_them(straight
     driven = loop.counts.sum(axis=0) > 0
     assert np.array_equal(loop.forward[:, driven], cmds.forward[:, driven])
     assert np.array_equal(loop.kappa_q32[:len(kappa)], kappa)
+
+
+def _closed_loop_figures():
+    import importlib.util
+    from conftest import REPO
+    spec = importlib.util.spec_from_file_location("closed_loop_figures", REPO / "tools" / "closed_loop_figures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_closed_loop_table_measures_the_straight_as_the_open_loop_one_and_writes_between_its_markers(
+        straight_10m, tmp_path):
+    """tools/closed_loop_figures.py's straight cell is the twin loop's path off its line at 10 m
+    (worst of the seeds); the markers it fills are in docs/control.md, and a page without them is
+    refused in one line, nothing written."""
+    from conftest import REPO
+    from omnigen.model import drive_model as dm
+    clf = _closed_loop_figures()
+    robot, sched = straight_10m
+    servo = dm.ServoModel.from_robot(robot)
+    cell, = clf._drive_cells(robot, servo, sched, [_yaw(0.05)])
+    assert cell == "+10.5 mm / +0.11°"
+    text = (REPO / "docs" / "control.md").read_text(encoding="utf-8")
+    assert text.count(clf.BEGIN) == 1 and text.count(clf.END) == 1
+    page = tmp_path / "page.md"
+    page.write_text("no markers\n")
+    with pytest.raises(SystemExit, match="markers not found"):
+        clf._write(str(page), ["| a | table |"])
+    assert page.read_text() == "no markers\n"
+    page.write_text(f"before\n{clf.BEGIN}\nold\n{clf.END}\nafter\n")
+    clf._write(str(page), ["| a | table |"])
+    assert page.read_text() == f"before\n{clf.BEGIN}\n| a | table |\n{clf.END}\nafter\n"

@@ -107,12 +107,17 @@ def main(robot_path: str, doc: str) -> None:
             "|---|---|---|---|---|---|---|---|---|---|"]
     body = [f"| {name.replace(' (read by no open-loop firmware)', '')} | " + " | ".join(cells[name]) + " |"
             for name, _ in rows]
+    _write(doc, head + body)
+
+
+def _write(doc: str, lines: list[str]) -> None:
+    """The table's lines between the page's markers (SystemExit, nothing written, without them)."""
     text = Path(doc).read_text(encoding="utf-8")
     if BEGIN not in text or END not in text:
         raise SystemExit(f"error: {doc}: markers not found (expected {BEGIN!r} ... {END!r})")
     before, rest = text.split(BEGIN, 1)
     _, after = rest.split(END, 1)
-    Path(doc).write_text(before + BEGIN + "\n" + "\n".join(head + body) + "\n" + END + after, encoding="utf-8")
+    Path(doc).write_text(before + BEGIN + "\n" + "\n".join(lines) + "\n" + END + after, encoding="utf-8")
 
 
 if __name__ == "__main__":
