@@ -83,6 +83,7 @@ int main(void)
                 const control_state_t *c = control_state();
                 imu_start(control_still(), c->steer, c->steer_value);
             }
+            control_heading(); /* the next tick's corrections, from the heading imu_start updated */
 #endif
 #ifdef OMNIGEN_ENCODERS
             pose_update(); /* after the gyro's estimate has taken its read */

@@ -213,6 +213,11 @@ POSE_FIELDS = (
     ("hs", "str", "where the last step's heading came from: gyro (its bias known, reading) or enc "
      "(the encoders' difference)"),
 )
+# A firmware with a gyro ([imu]) adds these at the status line's end; one without sends none.
+SENSOR_STATUS_FIELDS = (
+    ("cl", "int", "with `[imu]` only: 1 while the heading hold closes the loop on the gyro, 0 open loop "
+     "(`imu.closed_loop` off, the gyro failed, its bias not known yet, or nothing moving; docs/control.md)"),
+)
 VERSION_FIELDS = (
     ("fw", "str", "omnigen version the firmware was generated and built with"),
     ("tables", "int", "TABLES_FORMAT_VERSION"),
@@ -254,7 +259,7 @@ _POSE_CHOICES = {"hs": HEADING_SOURCES}
 def parse_fields(line: str, prefix: str) -> dict:
     """`prefix k=v k=v …` -> dict with the documented types; ValueError if it is not exactly one
     (every field once, each value of its type, nothing else; a version line's sensor fields only
-    when the build has the sensor: OPTIONAL_VERSION_FIELDS)."""
+    when the build has the sensor: OPTIONAL_VERSION_FIELDS, a status line's SENSOR_STATUS_FIELDS)."""
     words = line.strip().split(" ")
     if not words or words[0] != prefix:
         raise ValueError(f"not a {prefix} line: {line!r}")
@@ -262,6 +267,10 @@ def parse_fields(line: str, prefix: str) -> dict:
     fields = STATUS_FIELDS if status else POSE_FIELDS if prefix == "pose" else VERSION_FIELDS
     choices = _CHOICES if status else _POSE_CHOICES if prefix == "pose" else {}
     types = {name: t for name, t, _ in fields}
+    optional = set(OPTIONAL_VERSION_FIELDS) if prefix == "version" else set()
+    if status:
+        types.update({name: t for name, t, _ in SENSOR_STATUS_FIELDS})
+        optional = {name for name, _, _ in SENSOR_STATUS_FIELDS}
     out = {}
     for word in words[1:]:
         key, sep, value = word.partition("=")
@@ -274,7 +283,7 @@ def parse_fields(line: str, prefix: str) -> dict:
             raise ValueError(f"field rst: {value!r} in {line!r}")
         out[key] = int(value) if t == "int" else float(value) if t == "float" else \
             int(value, 16) if t == "hex" else _numbers(value, t) if t in ("ints", "imu") else value
-    missing = set(types) - set(out) - (set(OPTIONAL_VERSION_FIELDS) if prefix == "version" else set())
+    missing = set(types) - set(out) - optional
     if missing:
         raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
     return out
@@ -343,6 +352,7 @@ def _markdown_tables() -> str:
             "the `tlm` line once the TX ring has room: `pose` then these fields.", "",
             "| field | type | meaning |", "|---|---|---|"]
     out += [f"| `{n}` | {t} | {text} |" for n, t, text in POSE_FIELDS]
+    out += [f"| `{n}` | {t} | {text} |" for n, t, text in SENSOR_STATUS_FIELDS]
     out += ["", "### Version fields", "", "`version` answers `version` then these fields, then `ok`.",
             "", "| field | type | meaning |", "|---|---|---|"]
     out += [f"| `{n}` | {t} | {text} |" for n, t, text in VERSION_FIELDS]
