@@ -139,6 +139,12 @@ def robot_tables(draw, plausible: bool = False) -> dict:
             if keep_default():
                 continue
             t[k] = draw(st.booleans()) if spec.type is bool else value(spec)
+        if table == "motor":
+            # composed to load: a wheel's limit (drawn or its default) within what full duty drives it at
+            full = t.get("full_duty_speed_mm_s", SCHEMA["motor"]["full_duty_speed_mm_s"].default)
+            spec = SCHEMA["motor"]["max_wheel_speed_mm_s"]
+            if t.get("max_wheel_speed_mm_s", spec.default) > full and (spec.lo is None or spec.lo < full):
+                t["max_wheel_speed_mm_s"] = value(spec, "max_wheel_speed_mm_s", hi=full)
         out[table] = t
     if draw(st.booleans()):
         b = SCHEMA["battery"]

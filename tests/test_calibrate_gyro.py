@@ -191,9 +191,11 @@ def test_the_script_form_and_what_it_refuses(elf, tmp_path):
         assert 45.0 * 2.0 - 2 <= read <= 45.0 * 3.0         # 2 s at the rate, and the host's latency
         # a hand on the robot while it is watched at rest
         p = omnigen(*base[:-1], "2", "--bias-only")
-        for k in range(12):
+        k, end = 0, time.monotonic() + 60
+        while p.poll() is None and time.monotonic() < end:  # the hand stays on until it has been watched
             c.command(f"gyro {REST_DPS + (3 if k % 2 else -3)!r}")
             time.sleep(0.1)
+            k += 1
         out, err = p.communicate(timeout=60)
         c.command(f"gyro {REST_DPS!r}")
         assert_one_error_line(subprocess.CompletedProcess(p.args, p.returncode, out, err),
