@@ -907,17 +907,17 @@ def reference_of_plan(robot, cover) -> L.Trajectory:
 
 def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | None = None,
                        tolerance_mm: float | None = None, table=None, compact: str = "auto",
-                       crab_tol_cdeg: int | None = None) -> CoverSchedule:
+                       crab_tol_cdeg: int | None = None, cell_directions: str = "auto") -> CoverSchedule:
     """Plan a room's coverage (coverage.plan) and make it a schedule. UserError on bad input.
     compact: alike rows as REPEAT records (compact_records): "auto" when the plain image does
-    not fit the EEPROM's schedule area, "always", "never"."""
+    not fit the EEPROM's schedule area, "always", "never". cell_directions: coverage.plan's."""
     if strategy not in (*coverage.STRATEGIES, "best"):
         raise UserError(f"--coverage: unknown strategy (got {strategy!r}; expected one of "
                         f"{', '.join(coverage.STRATEGIES)}, best)")
     speed = check_speed(robot, speed_mm_s)
     rb = compiled(robot, table)
     table = rb.table
-    cover = coverage.plan(room, robot, strategy)
+    cover = coverage.plan(room, robot, strategy, cell_directions=cell_directions)
     what = f"{cover.strategy} coverage of {room.name}"
     if not cover.legs:                                  # the spiral: a path through the track planner
         base = S.schedule_for(robot, cover.path, "track", speed,
@@ -931,7 +931,7 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
     if compact != "never" and len(out.image) > store.AREA_BYTES and cover.strategy == "crab-rows":
         # an image that fits the EEPROM beats a slightly shorter plan's that does not: the cells
         # from the lowest cell's first row, not from the start chosen for their order
-        alt = coverage.plan(room, robot, strategy, order_start=False)
+        alt = coverage.plan(room, robot, strategy, order_start=False, cell_directions=cell_directions)
         if alt.strategy == "crab-rows" and alt.legs != cover.legs:
             alt_out = _legs_schedule(rb, room, alt, speed, compact, crab_tol_cdeg)
             if len(alt_out.image) <= store.AREA_BYTES:

@@ -25,7 +25,7 @@ the track planner):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import shapely
@@ -106,6 +106,7 @@ class CoveragePlan:
     plan: object = None               # spiral: the planner.Plan of that path
     coverage: Coverage | None = None
     reach: "Reach | None" = None     # the floor this strategy's footprint can touch, and the rest
+    directions: tuple = ()            # crab rows per part of the floor: each part's row direction (deg), in order
 
     @property
     def length_mm(self) -> float:
@@ -126,7 +127,8 @@ class CoveragePlan:
                 "min_clearance_mm": round(c.min_clearance_mm, 2), "length_mm": round(self.length_mm, 1),
                 "time_s": round(self.time_s, 1), "cusps": self.cusps, "legs": len(self.legs),
                 **({"hull_coverage_pct": round(c.hull_coverage_pct, 2)} if c.hull_coverage_pct is not None else {}),
-                **(self.reach.summary(c.covering) if self.reach is not None else {})}
+                **(self.reach.summary(c.covering) if self.reach is not None else {}),
+                **({"row_directions_deg": list(self.directions)} if self.directions else {})}
 
 
 def _rotate_room_geoms(room, angle: float):
@@ -750,6 +752,14 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
     its start, its cells, their rows, the shifts between rows and the transits between cells.
     order_start: start where the cells' greedy order costs least (_best_start), else in the
     lowest cell's first row."""
+    legs, pose0, sp, _ = _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start)
+    return _finish_legs("crab-rows", room, robot, legs, pose0, angle, reach_of(room, robot, angle, sp))
+
+
+def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None):
+    """plan_crab_rows' legs, start pose (plan frame), Space and the start's entry point (where
+    a crab may reach the first row, plan frame). near: a point (plan frame) the
+    robot comes from: the start's choice adds the way from there."""
     bd = body(robot, travel_deg)
     width, _ = stripe(robot, bd)
     spacing = spacing_mm or (width - 10.0)
@@ -780,7 +790,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
     # start: where the cells' greedy order costs the least transit (_best_start); the lowest
     # cell's first row at its lower-x end if that one fails, then the next cell
     starts = sorted(range(len(plans)), key=lambda ci: (plans[ci][0].y_mm, plans[ci][0].x_lo_mm))
-    start0 = _best_start(plans, entry, rm) if order_start else None
+    start0 = _best_start(plans, entry, rm, near) if order_start else None
     remaining = set(range(len(plans)))
     cur, choice, b, pose0 = None, None, None, None
     while True:
@@ -793,6 +803,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
             r0 = plans[choice[0]][0 if choice[1] == "first" else -1]
             b = _Builder(robot, (r0.x_hi_mm if choice[2] else r0.x_lo_mm, r0.y_mm, 0.0), shift_pairs)
             pose0 = b.pose
+            entry_pt = (r0.t_hi_mm if choice[2] else r0.t_lo_mm, r0.y_mm)
         ci, which, start_hi = choice
         remaining.discard(ci)
         rows = plans[ci] if which == "first" else plans[ci][::-1]
@@ -830,7 +841,7 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
         choice = min(options)[1:]
     if b is None or not b.legs and cur is None:
         raise UserError(f"{room.name}: crab-rows: no row can be driven (the robot cannot crab between them)")
-    return _finish_legs("crab-rows", room, robot, b.legs, pose0, angle, reach_of(room, robot, angle, sp))
+    return b.legs, pose0, sp, entry_pt
 
 
 def _cell_exit_hi(rows, start_hi: bool) -> bool:
@@ -841,10 +852,11 @@ def _cell_exit_hi(rows, start_hi: bool) -> bool:
     return start_hi != (len(rows) % 2 == 1)
 
 
-def _best_start(plans, entry, rm):
+def _best_start(plans, entry, rm, near=None):
     """The start (cell, "first" | "last", side) from which the greedy order of the cells — after
     a cell, the cheapest entry of those left — reaches the most cells with the least transit
-    cost (the roadmap's costs, as the planner's loop then takes them). None: no cells."""
+    cost (the roadmap's costs, as the planner's loop then takes them), the distance from `near`
+    (a point the robot comes from) added. None: no cells."""
     n = len(plans)
     if n == 0:
         return None
@@ -862,6 +874,8 @@ def _best_start(plans, entry, rm):
         left = np.ones(n, dtype=bool)
         left[o[0]] = False
         cur, total, reached = exit_of(o), 0.0, 1
+        if near is not None:
+            total += math.dist(near, rm.points[entry[o]])
         while left.any():
             c = np.where(left[cell_of], rm.dist[cur, idx], np.inf)
             k = int(np.argmin(c))
@@ -1120,6 +1134,320 @@ def _skip_order(n: int, skip: int):
     return order if dfs(0) else None
 
 
+# ---- crab rows with a row direction per part of the floor ------------------------------------------------
+# Crab rows keep the heading, so a room's rows run one way. A room whose arms run both ways (an L
+# with long thin arms) is shorter with each arm's rows along its length: the floor is split into
+# parts of one direction each, each part planned as crab rows of its own (the seams overlapping),
+# and the parts joined by transits that turn the chassis a quarter turn with arcs at radius_min,
+# cusps between them. An arc driven open loop turns the chassis a little more than planned, which
+# a gyro's heading hold corrects: by default only robots with [imu] plan this way.
+CELL_DIRECTIONS = ("auto", "per-cell", "room")
+SEAM_OVERLAP_MM = 30.0      # a part's floor reaches this far past its seam (the stripes overlap there)
+MIN_PART_MM = 600.0         # a cell narrower than this either way keeps the room's direction
+MIN_GAIN_MM = 1500.0        # a direction of its own must save this much of the estimated rows
+TURN_ESTIMATE_MM = 1500.0   # a turn's transit, in the estimate that decides whether a split pays
+TURN_STRAIGHT_MM = 10.0     # the turn ends with a straight: the servos straighten before any crab
+TURN_GRID_MM = 50.0         # where a turn may start: a grid of the transit region
+TURN_TRIES = 12
+TURN_HEADING_TOL_RAD = 1e-3
+
+
+def use_cell_directions(robot, cell_directions: str = "auto") -> bool:
+    """Whether crab rows choose a row direction per part of the floor: "per-cell", "room"
+    (one direction for the room), "auto" (per-cell for a robot with a heading sensor)."""
+    if cell_directions not in CELL_DIRECTIONS:
+        raise UserError(f"--cell-directions: unknown choice (got {cell_directions!r}; expected one of "
+                        f"{', '.join(CELL_DIRECTIONS)})")
+    return cell_directions == "per-cell" or (cell_directions == "auto" and getattr(robot, "imu", None) is not None)
+
+
+def _rotate(geom, angle: float):
+    from shapely import affinity
+    return affinity.rotate(geom, angle, origin=(0, 0), use_radians=True)
+
+
+def _rows_estimate_mm(poly, width: float, spacing: float, shift_mm: float) -> float:
+    """The rows and shifts crab rows spend on a cell (plan frame, rows along x)."""
+    x0, y0, x1, y1 = poly.bounds
+    h = y1 - y0
+    if h <= 1e-6:
+        return 0.0
+    n = max(1, math.ceil(max(0.0, h - width) / spacing - 1e-9) + 1)
+    return n * poly.area / h + (n - 1) * shift_mm
+
+
+def _floor_estimate_mm(geom_world, angle: float, width: float, spacing: float, shift_mm: float) -> float:
+    return sum(_rows_estimate_mm(c, width, spacing, shift_mm) for c in cells(_rotate(geom_world, -angle))
+               if c.area > 1.0)
+
+
+def direction_parts(room, robot, always: bool = False):
+    """The floor split into parts of one row direction each, [(polygon, angle)] (world frame),
+    where that is estimated to beat one direction for the room by more than its turns; None
+    where it does not (always: any split there is, for tests and measurements). The cells of
+    each direction's decomposition whose rows along it are estimated shorter by MIN_GAIN_MM than
+    along the other are that direction's; the rest of the floor the other's."""
+    bd = body(robot)
+    width, _ = stripe(robot, bd)
+    spacing = width - 10.0
+    shift = spacing / math.sin(math.radians(CRAB_TRAVEL_DEG))
+    free = room.free
+    single = min(_floor_estimate_mm(free, a, width, spacing, shift) for a in ROW_ANGLES)
+    best = None
+    for a, b in ((ROW_ANGLES[0], ROW_ANGLES[1]), (ROW_ANGLES[1], ROW_ANGLES[0])):
+        chosen = []
+        for c in cells(_rotate(free, -a)):
+            x0, y0, x1, y1 = c.bounds
+            if min(x1 - x0, y1 - y0) < MIN_PART_MM:
+                continue
+            cw = _rotate(c, a)
+            own = _rows_estimate_mm(c, width, spacing, shift)
+            if own < _floor_estimate_mm(cw, b, width, spacing, shift) - (0.0 if always else MIN_GAIN_MM):
+                chosen.append(cw)
+        if not chosen:
+            continue
+        part_a = shapely.union_all(chosen)
+        rest = free.difference(part_a)
+        if rest.area < 0.05 * free.area:
+            continue
+        pieces = [(p, a) for p in cspace.parts(part_a)] + [(p, b) for p in cspace.parts(rest) if p.area > 1.0]
+        est = (sum(_floor_estimate_mm(p, ang, width, spacing, shift) for p, ang in pieces)
+               + TURN_ESTIMATE_MM * (len(pieces) - 1))
+        if (always or est < single) and (best is None or est < best[0]):
+            best = (est, pieces)
+    if best is None:
+        return None
+    out = []
+    for p, ang in best[1]:      # each part reaches past its seams into its neighbours' floor
+        grown = shapely.buffer(p, SEAM_OVERLAP_MM, join_style="mitre").intersection(free)
+        grown = max(cspace.parts(grown), key=lambda g: g.area) if cspace.parts(grown) else p
+        out.append((shapely.set_precision(grown, GRID_MM), ang))
+    return out
+
+
+def _turn_variants(robot, sign: float):
+    """Quarter turns (sign +1: to the left) from rest to rest, straight ahead: a short straight,
+    arcs at radius_min forwards and backwards with cusps between them, a short straight;
+    each (legs, end pose from the origin at heading 0). The arcs' lengths are solved so that
+    the heading turns by exactly a quarter, the swings' yaw included."""
+    key = (L._robot_key(robot), sign)
+    if key in _TURNS:
+        return _TURNS[key]
+    k = 0.999 / kinematics.radius_min_mm(robot)
+    out = []
+    for pattern in (((False, 1.0),), ((True, 1.0),), ((False, 0.5), (True, 0.5)), ((True, 0.5), (False, 0.5)),
+                    ((False, 1 / 3), (True, 1 / 3), (False, 1 / 3)), ((True, 1 / 3), (False, 1 / 3), (True, 1 / 3))):
+        for end_reverse in (False, True):
+            scale = 1.0
+
+            def make(scale):
+                legs = [L.arc(frac * scale * (math.pi / 2) / k, (-sign if rev else sign) * k, reverse=rev)
+                        for rev, frac in pattern]
+                # straights before and after: the servos straighten before the arcs' steering
+                # (from a crab: its yaw returns first) and after it
+                return [L.arc(TURN_STRAIGHT_MM, reverse=pattern[0][0]), *legs,
+                        L.arc(TURN_STRAIGHT_MM, reverse=end_reverse)]
+            for _ in range(5):
+                legs = make(scale)
+                err = L.simulate(robot, legs).end_pose[2] - sign * math.pi / 2
+                scale -= sign * err / (math.pi / 2)
+            legs = make(scale)
+            out.append((legs, L.simulate(robot, legs).end_pose))
+    _TURNS[key] = out
+    return out
+
+
+_TURNS: dict = {}
+
+
+class _Chain:
+    """Legs in the world frame across parts of different row directions: the pose and servo
+    angles they reach, driven in the plan frame of the direction at hand."""
+
+    def __init__(self, robot, room, pose0):
+        self.robot, self.room = robot, room
+        self.legs: list = []
+        self.start = self.pose = tuple(pose0)
+        self.servo = L.straight_servo_deg(robot)
+        self.travel = math.radians(CRAB_TRAVEL_DEG)
+        self._spaces: dict = {}
+        forbid = shapely.buffer(room.blocked, CLEARANCE_MM + MARGIN_MM, quad_segs=4)
+        shapely.prepare(forbid)
+        self.forbid = forbid
+
+    def space(self, angle: float):
+        if angle not in self._spaces:
+            bd = body(self.robot)
+            sp = space(_rotate_room_geoms(self.room, angle), bd, stripe_wo=_stripe_wo(self.robot, bd))
+            inside = sp.transit_main.buffer(cspace.TOUCH_MM, quad_segs=1)
+            shapely.prepare(inside)
+            world = _rotate(sp.transit_main, angle)
+            shapely.prepare(world)
+            self._spaces[angle] = (sp, inside, world)
+        return self._spaces[angle]
+
+    def append(self, legs):
+        if not legs:
+            return
+        tr = L.simulate(self.robot, legs, self.pose, self.servo)
+        self.legs.extend(legs)
+        self.pose, self.servo = tr.end_pose, tr.end_servo_deg
+
+    def builder(self, angle: float):
+        x, y, th = self.pose
+        c, s = math.cos(-angle), math.sin(-angle)
+        b = _Builder(self.robot, (c * x - s * y, s * x + c * y, th - angle), SHIFT_PAIRS)
+        b.servo = self.servo
+        return b
+
+    def back_off(self, angle: float):
+        """From a row's end along the row to where a crab may start (the transit region), as a
+        cell's rows are left."""
+        sp, _, _ = self.space(angle)
+        b = self.builder(angle)
+        x, y = b.pose[0], b.pose[1]
+        ivs = _pieces_1d(sp.transit_main.intersection(_hline(sp.transit_main, y)))
+        if not ivs:
+            return
+        lo, hi = min(ivs, key=lambda iv: 0.0 if iv[0] <= x <= iv[1] else min(abs(x - iv[0]), abs(x - iv[1])))
+        xt = min(max(x, lo), hi)
+        if 1e-6 < abs(xt - x) <= 2 * body(self.robot).crab_bulge_x_mm + MARGIN_MM + 1.0:
+            b.straight_to_x(xt)
+            self.append(b.legs)
+
+    def drive(self, angle: float, target_world):
+        """Through the transit region at `angle` to a point (world). _NoTransit if no way."""
+        sp, inside, _ = self.space(angle)
+        c, s = math.cos(-angle), math.sin(-angle)
+        q = (c * target_world[0] - s * target_world[1], s * target_world[0] + c * target_world[1])
+        b = self.builder(angle)
+        _drive_to(b, q, sp, inside, self.travel)
+        self.append(b.legs)
+
+    def turn(self, angle_from: float, angle_to: float, target_world):
+        """A quarter turn from heading angle_from to angle_to, started where the way from here
+        to it and from its end to target_world is short, its sweep with the clearance inside the
+        free area; then on to target_world. _NoTransit if none is found."""
+        sign = 1.0 if math.remainder(angle_to - angle_from, 2 * math.pi) > 0 else -1.0
+        _, _, world_a = self.space(angle_from)
+        _, _, world_b = self.space(angle_to)
+        x0, y0, x1, y1 = world_a.bounds
+        gx, gy = np.meshgrid(np.arange(x0, x1, TURN_GRID_MM), np.arange(y0, y1, TURN_GRID_MM))
+        gx, gy = gx.ravel(), gy.ravel()
+        ok = shapely.contains_xy(world_a, gx, gy)
+        gx, gy = gx[ok], gy[ok]
+        c, s = math.cos(angle_from), math.sin(angle_from)
+        found = []
+        for vi, (legs, end) in enumerate(_turn_variants(self.robot, sign)):
+            dx, dy = c * end[0] - s * end[1], s * end[0] + c * end[1]
+            qx, qy = gx + dx, gy + dy
+            ok = shapely.contains_xy(world_b, qx, qy)
+            cost = (np.hypot(gx - self.pose[0], gy - self.pose[1]) + np.hypot(qx - target_world[0], qy - target_world[1])
+                    + sum(lg.length_mm for lg in legs))
+            for i in np.flatnonzero(ok):
+                found.append((float(cost[i]), vi, float(gx[i]), float(gy[i])))
+        found.sort()
+        from shapely import affinity
+        sweeps = {}
+        tried = 0
+        for cost, vi, px, py in found:
+            legs, _ = _turn_variants(self.robot, sign)[vi]
+            if vi not in sweeps:
+                tr = L.simulate(self.robot, legs, (0.0, 0.0, angle_from))
+                sweeps[vi] = fp.trajectory_sweep(self.robot, tr)
+            if self.forbid.intersects(affinity.translate(sweeps[vi], px, py)):
+                continue
+            state = (list(self.legs), self.pose, self.servo)
+            try:
+                self.drive(angle_from, (px, py))
+                tr = L.simulate(self.robot, legs, self.pose, self.servo)      # from where the drive ended
+                if self.forbid.intersects(fp.trajectory_sweep(self.robot, tr)):
+                    raise _NoTransit("the turn's sweep is not free")
+                if abs(math.remainder(tr.end_pose[2] - angle_to, 2 * math.pi)) > TURN_HEADING_TOL_RAD:
+                    raise _NoTransit("the turn does not end at the rows' heading")
+                self.legs.extend(legs)
+                self.pose, self.servo = tr.end_pose, tr.end_servo_deg
+                self.drive(angle_to, target_world)
+                return
+            except _NoTransit:
+                self.legs, self.pose, self.servo = state
+            tried += 1
+            if tried >= TURN_TRIES:
+                break
+        raise _NoTransit("no place to turn")
+
+
+def plan_cell_directions(room, robot, order_start: bool = True, always: bool = False) -> CoveragePlan | None:
+    """Crab rows with a row direction per part of the floor (direction_parts), the parts joined
+    by quarter turns; None if one direction for the room is estimated as short, or fewer than
+    two directions could be driven. A part that cannot be planned or reached is left out (its
+    floor counts as missed)."""
+    from .room import Room
+    parts = direction_parts(room, robot, always)
+    if parts is None:
+        return None
+    n = len(parts)
+    # first a part with the fewest neighbours (an arm's end), the largest of those; then the
+    # part nearest to where the last one ended
+    nb = [sum(1 for j in range(n) if j != i and parts[i][0].distance(parts[j][0]) < 1.0) for i in range(n)]
+    first = min(range(n), key=lambda i: (nb[i], -parts[i][0].area))
+    chain, angle, directions, remaining = None, None, [], set(range(n))
+    while remaining:
+        if chain is None:
+            order = [first] + sorted(remaining - {first}, key=lambda i: -parts[i][0].area)
+        else:
+            here = shapely.Point(chain.pose[:2])
+            order = sorted(remaining, key=lambda i: (parts[i][0].distance(here), i))
+        for i in order:
+            poly, ang = parts[i]
+            sub = Room(room.name, poly, (), poly)
+            near = None
+            if chain is not None:
+                c, s = math.cos(-ang), math.sin(-ang)
+                near = (c * chain.pose[0] - s * chain.pose[1], s * chain.pose[0] + c * chain.pose[1])
+            try:
+                legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, CRAB_TRAVEL_DEG, SHIFT_PAIRS,
+                                                           order_start, near)
+            except UserError:           # too small for the robot on its own: its floor stays missed
+                remaining.discard(i)
+                continue
+            pose0 = _to_world(pose0_plan, ang)
+            entry = _to_world((*entry_pt, 0.0), ang)[:2]
+            if chain is None:
+                chain = _Chain(robot, room, (*entry, ang))
+            else:
+                state = (list(chain.legs), chain.pose, chain.servo)
+                try:
+                    chain.back_off(angle)
+                    if ang == angle:
+                        chain.drive(ang, entry)
+                    else:
+                        chain.turn(angle, ang, entry)
+                except _NoTransit:
+                    chain.legs, chain.pose, chain.servo = state
+                    continue
+            b = chain.builder(ang)              # from the entry point along the row to its end
+            b.straight_to_x(pose0_plan[0])
+            chain.append(b.legs)
+            chain.append(list(legs))
+            angle = ang
+            directions.append(ang)
+            remaining.discard(i)
+            break
+        else:
+            break
+    if chain is None or len(set(directions)) < 2:
+        return None
+    reaches = [reach_of(room, robot, a, chain.space(a)[0]) for a in ROW_ANGLES]
+    reachable = shapely.union_all([r.reachable for r in reaches])
+    narrow = shapely.intersection_all([r.narrow for r in reaches])
+    cut_off = shapely.union_all([r.cut_off for r in reaches]).difference(reachable).difference(narrow)
+    walls = shapely.intersection_all([r.at_walls for r in reaches])
+    reach = Reach(reaches[0].free_mm2, reachable, narrow, cut_off, walls, reaches[0].edge_mm)
+    out = _finish_legs("crab-rows", room, robot, chain.legs, chain.start, 0.0, reach)
+    return replace(out, directions=tuple(round(math.degrees(a)) for a in directions))
+
+
 # ---- choosing ---------------------------------------------------------------------------------------------
 ROW_ANGLES = (0.0, math.pi / 2)     # rows along the room's x axis, or along its y axis
 
@@ -1128,10 +1456,13 @@ def _valid(p: CoveragePlan) -> bool:
     return p.coverage.collision_mm2 <= 1e-6 and p.coverage.clearance_violation_mm2 <= 1e-6
 
 
-def plan(room, robot, strategy: str = "best", order_start: bool = True) -> CoveragePlan:
-    """One strategy's plan (rows and crab-rows: the better of the two row directions), or for
-    `best` the plan with the highest coverage among those without collision, ties within
-    BEST_TIE_PCT points going to the shortest time. order_start: plan_crab_rows'."""
+def plan(room, robot, strategy: str = "best", order_start: bool = True,
+         cell_directions: str = "auto") -> CoveragePlan:
+    """One strategy's plan (rows and crab-rows: the better of the two row directions, and for
+    crab-rows with use_cell_directions a direction per part of the floor), or for `best` the
+    plan with the highest coverage among those without collision, ties within BEST_TIE_PCT
+    points going to the shortest time. order_start: plan_crab_rows'."""
+    per_cell = use_cell_directions(robot, cell_directions)
     stripe(robot, body(robot))          # a [cleaning] stripe outside the hull: the robot file's error
     if strategy == "best":
         candidates, why = [], []
@@ -1139,7 +1470,7 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True) -> Cover
             for name in STRATEGIES:
                 bar.describe(f"planning the room: {name}")
                 try:
-                    candidates.append(plan(room, robot, name, order_start))
+                    candidates.append(plan(room, robot, name, order_start, cell_directions))
                 except UserError as e:      # a strategy that cannot plan this room takes no part
                     why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
                     why[-1] = f"{name}: {why[-1]}"
@@ -1162,6 +1493,10 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True) -> Cover
             out.append(fn(room, robot, angle=angle, **({"order_start": order_start} if fn is plan_crab_rows else {})))
         except UserError as e:
             err = err or e
+    if per_cell and fn is plan_crab_rows:
+        mixed = plan_cell_directions(room, robot, order_start)
+        if mixed is not None:
+            out.append(mixed)
     if not out:
         raise err
     valid = [p for p in out if _valid(p)]

@@ -103,7 +103,8 @@ def cover_schedule_from(opts: Options, robot, room):
     strategy = opts.value("coverage") or "best"
     with opts.renaming(speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
         cs = cover_schedule_for(robot, room, strategy, opts.value("speed_mm_s"), opts.value("tolerance_mm"),
-                                compact=opts.value("compact") or "auto")
+                                compact=opts.value("compact") or "auto",
+                                cell_directions=opts.value("cell_directions") or "auto")
     c = cs.cover.coverage
     if c.collision_mm2 > 1e-6 or c.clearance_violation_mm2 > 1e-6:
         raise UserError(f"--coverage {strategy}: the plan for {room.name} touches a wall or an obstacle (got "

@@ -302,6 +302,10 @@ ROOM_OPTIONS = (
                            "replay stays within 2 mm of the plain image's distance from the plan; auto (the "
                            "default): only when every segment written out (format 2) would not fit the EEPROM's "
                            "schedule area", choices=("auto", "always", "never")),
+    Option(("--cell-directions",), "with a room: crab rows along one direction for the room (room), or along "
+                                   "each part of the floor's longer way, joined by quarter turns at radius_min "
+                                   "(per-cell); auto (the default): per-cell for a robot with [imu], whose "
+                                   "heading hold keeps the turns, else room", choices=("auto", "per-cell", "room")),
 )
 ROOM_SOURCES = ("room_mm", "room")
 ROOM_DOC = ("`--room-mm WxH` or `--room FILE` `[--coverage spiral\\|rows\\|crab-rows\\|best]`",
