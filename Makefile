@@ -80,7 +80,7 @@ explore: setup
 # hole (300 rooms by default; about an hour on one core).
 ROOMS_EXAMPLES ?= 150
 explore-rooms: setup
-	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_rooms_random.py \
+	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_rooms_random.py tests/test_cell_directions.py \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # A floor bigger than the EEPROM's schedule area (tests/rooms_large/floor_10x8.geojson): planned

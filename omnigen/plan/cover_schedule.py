@@ -883,7 +883,8 @@ class CoverSchedule(S.ScheduleFigures):
                 "strategy": self.cover.strategy, "coverage_pct": round(c.coverage_pct, 2),
                 "collision_mm2": round(c.collision_mm2, 3), "cusps": self.cusps,
                 **({"hull_coverage_pct": round(c.hull_coverage_pct, 2)} if c.hull_coverage_pct is not None else {}),
-                **(self.cover.reach.summary(c.covering) if self.cover.reach is not None else {})}
+                **(self.cover.reach.summary(c.covering) if self.cover.reach is not None else {}),
+                **({"row_directions_deg": list(self.cover.directions)} if self.cover.directions else {})}
 
 
 def reference_of_plan(robot, cover) -> L.Trajectory:

@@ -1,0 +1,198 @@
+"""Crab rows with a row direction per part of the floor (coverage.plan_cell_directions): an L
+room's two long arms each along its length, joined by a quarter turn of arcs the firmware
+drives; never a collision; without [imu] the plans are one direction per room as before."""
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+import shapely
+from hypothesis import HealthCheck, Phase, example, given, note, settings
+from hypothesis import strategies as st
+
+from omnigen.errors import UserError
+from omnigen.model import kinematics
+from omnigen.model.robot import load
+from omnigen.plan import cover_schedule as CS
+from omnigen.plan import coverage as C
+from omnigen.plan import legs as L
+from omnigen.plan import room as R
+from omnigen.plan.room import Room
+from omnigen.twin import store
+
+PAPER = load("robots/zheng2013.toml")
+SENSORS = load("robots/zheng2013_sensors.toml")         # has [imu]
+L_ROOM = "tests/rooms_cells/l_long_arms.geojson"        # 4 x 4 m less a 3 x 3 m corner: 1 m arms
+
+
+@pytest.fixture(scope="module")
+def l_room():
+    return R.load_room(L_ROOM)
+
+
+@pytest.fixture(scope="module")
+def l_plans(l_room):
+    return C.plan(l_room, SENSORS, "crab-rows"), C.plan(l_room, SENSORS, "crab-rows", cell_directions="room")
+
+
+def _check_valid(p, room):
+    c = p.coverage
+    assert c.collision_mm2 == 0.0 and c.clearance_violation_mm2 == 0.0
+    assert c.min_clearance_mm >= C.CLEARANCE_MM
+    assert c.coverage_pct <= p.reach.reachable_pct + 0.5
+    assert p.trajectory.end_pose is not None and room.free.area > 0
+
+
+def _turns(p):
+    """The legs that turn the chassis (arcs with curvature), with their signed heading change."""
+    out = []
+    for leg in p.legs:
+        if leg.kind == "arc" and not leg.straight:
+            turn = leg.kappa0_per_mm * leg.length_mm * (-1.0 if leg.reverse else 1.0)
+            out.append((leg, turn))
+    return out
+
+
+def test_an_l_room_gets_a_direction_per_arm(l_room, l_plans):
+    p, room_plan = l_plans
+    _check_valid(p, l_room)
+    assert set(p.directions) == {0, 90}
+    s = p.summary()
+    assert s["row_directions_deg"] == list(p.directions)
+    assert s["coverage_of_reachable_pct"] >= 97.0, s
+    # each arm's rows along its length: shorter than one direction for the room (39.4 m planned)
+    assert p.length_mm < room_plan.length_mm - 4000.0, (p.length_mm, room_plan.length_mm)
+    assert not room_plan.directions
+    bound = l_room.free_area_mm2 / C.body(SENSORS).width_mm
+    print(f"L with 1 m arms: per-cell {p.length_mm / bound:.3f} x the bound, one direction "
+          f"{room_plan.length_mm / bound:.3f} x; of the reachable {s['coverage_of_reachable_pct']} % "
+          f"against {room_plan.summary()['coverage_of_reachable_pct']} %")
+
+
+def test_the_turn_is_arcs_within_radius_min_summing_to_a_quarter(l_plans):
+    p, _ = l_plans
+    turns = _turns(p)
+    assert turns, "no arc turns the chassis"
+    kmax = 1.0 / kinematics.radius_min_mm(SENSORS)
+    assert all(abs(leg.kappa0_per_mm) <= kmax and leg.kappa0_per_mm == leg.kappa1_per_mm for leg, _ in turns)
+    # one quarter turn between the two parts (the swings' yaw makes up the rest)
+    assert sum(t for _, t in turns) == pytest.approx(math.pi / 2, abs=0.01)
+    # every arc is a run of its own (a cusp before and after it): the servos steer at rest
+    for i, leg in enumerate(p.legs):
+        if leg.kind == "arc" and not leg.straight:
+            assert L.is_cusp(SENSORS, p.legs[i - 1], leg) and L.is_cusp(SENSORS, leg, p.legs[i + 1])
+    # and the heading: the rows of the second part run at a quarter turn from the first's
+    tr = p.trajectory
+    assert math.degrees(tr.theta_rad[-1]) == pytest.approx(90.0, abs=0.01)
+
+
+def test_without_imu_the_plan_is_one_direction_per_room(l_room):
+    auto = C.plan(l_room, PAPER, "crab-rows")
+    room = C.plan(l_room, PAPER, "crab-rows", cell_directions="room")
+    assert auto.legs == room.legs and auto.pose0 == room.pose0 and not auto.directions
+    assert "row_directions_deg" not in auto.summary()
+    # the sensors' robot file differs only in its sensors: its one-direction plan is the same
+    assert C.plan(l_room, SENSORS, "crab-rows", cell_directions="room").legs == auto.legs
+    # asked for, a robot without a gyro plans per cell too
+    asked = C.plan(l_room, PAPER, "crab-rows", cell_directions="per-cell")
+    assert set(asked.directions) == {0, 90}
+
+
+def test_a_room_where_it_does_not_pay_keeps_one_direction():
+    # the corpus' L (1.5 m arms): one direction is as short, so auto plans as before
+    room = R.load_room("tests/rooms/l_empty.geojson")
+    assert C.direction_parts(room, SENSORS) is None
+    p = C.plan(room, SENSORS, "crab-rows")
+    assert not p.directions and p.legs == C.plan(room, PAPER, "crab-rows").legs
+
+
+def test_a_bad_choice_is_one_line():
+    with pytest.raises(UserError) as e:
+        C.use_cell_directions(SENSORS, "diagonal")
+    assert str(e.value).startswith("--cell-directions: unknown choice") and "\n" not in str(e.value)
+    room = R.parse_room_mm("3000x2000")
+    with pytest.raises(UserError, match="--cell-directions"):
+        C.plan(room, SENSORS, "best", cell_directions="diagonal")
+
+
+def test_the_per_cell_l_schedule_encodes_within_the_limits(l_room):
+    cs = CS.cover_schedule_for(SENSORS, l_room, "crab-rows")
+    assert set(cs.cover.directions) == {0, 90}
+    rep = cs.report()
+    print("L with 1 m arms, per-cell, schedule:", {k: rep[k] for k in ("bytes", "max_deviation_mm", "coverage_pct")})
+    assert rep["bytes"] == len(cs.image) <= store.AREA_BYTES          # fits the EEPROM's schedule area
+    # the bit-exact replay keeps to the plan: the turn's arcs at quantised steering (whole 0.5 µs
+    # pulse ticks) take it 0.55 mm off, the crab rows alone stay within 0.3 mm
+    assert rep["max_deviation_mm"] <= 1.0
+    assert rep["collision_mm2"] == 0
+
+
+# ---- random rooms with arms -----------------------------------------------------------------------------
+GRID = 100
+
+
+@st.composite
+def armed_rooms(draw):
+    """An L, T or U of arms 0.8-1.6 m wide and 2-4.5 m long (corners on a 10 cm grid), with
+    0-2 pieces of furniture (0.2-0.8 m) somewhere in it."""
+    kind = draw(st.sampled_from(["L", "T", "U"]))
+    w = draw(st.integers(8, 16)) * GRID
+    a = draw(st.integers(20, 45)) * GRID            # the base's length
+    b = draw(st.integers(20, 45)) * GRID            # the arms' length
+    base = shapely.box(0, 0, a, w)
+    if kind == "L":
+        arms = [shapely.box(0, 0, w, b)]
+    elif kind == "T":
+        x = draw(st.integers(0, (a - w) // GRID)) * GRID
+        arms = [shapely.box(x, 0, x + w, b)]
+    else:
+        arms = [shapely.box(0, 0, w, b), shapely.box(a - w, 0, a, b)]
+    outline = shapely.union_all([base, *arms])
+    furniture = []
+    x0, y0, x1, y1 = outline.bounds
+    for _ in range(draw(st.integers(0, 2))):
+        fw, fh = draw(st.integers(2, 8)) * GRID, draw(st.integers(2, 8)) * GRID
+        fx = draw(st.integers(int(x0) // GRID, int(x1 - fw) // GRID)) * GRID
+        fy = draw(st.integers(int(y0) // GRID, int(y1 - fh) // GRID)) * GRID
+        furniture.append(shapely.box(fx, fy, fx + fw, fy + fh))
+    return outline, furniture
+
+
+def _room(outline, furniture):
+    free = outline
+    for f in furniture:
+        free = free.difference(f)
+    free = max(getattr(free, "geoms", [free]), key=lambda g: g.area)
+    return Room("random arms", outline, tuple(f.intersection(outline) for f in furniture), free)
+
+
+EXAMPLES = int(os.environ.get("ROOMS_EXAMPLES", "0"))     # make explore-rooms: fresh rooms, more of them
+
+
+@settings(max_examples=EXAMPLES or 4, deadline=None, derandomize=EXAMPLES == 0,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+          **({} if EXAMPLES else {"phases": [Phase.explicit, Phase.generate]}))
+@given(armed_rooms())
+@example((shapely.Polygon([(0, 0), (4000, 0), (4000, 1000), (1000, 1000), (1000, 4000), (0, 4000)]),
+          [shapely.box(2000, 300, 2600, 700)]))
+def test_random_rooms_with_arms_never_collide(case):
+    outline, furniture = case
+    note(f"outline {outline.wkt}, furniture {[f.bounds for f in furniture]}")
+    room = _room(outline, furniture)
+    # any split there is, paying or not: the turns and the parts' seams are what is checked
+    try:
+        p = C.plan_cell_directions(room, SENSORS, always=True)
+    except UserError as e:
+        assert "\n" not in str(e)
+        return
+    if p is not None:
+        note(f"per-cell: {p.summary()}")
+        _check_valid(p, room)
+        assert len(set(p.directions)) == 2
+    try:
+        best = C.plan(room, SENSORS, "crab-rows")
+    except UserError as e:
+        assert "\n" not in str(e)
+        return
+    _check_valid(best, room)
