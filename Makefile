@@ -16,7 +16,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .DEFAULT_GOAL := all
 .PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup docs-link docs-schedule-format golden docs-schedule \
-        large-floor \
+        large-floor cell-directions \
         explore explore-rooms
 
 # Rule fragments owned by their subsystems.
@@ -89,6 +89,13 @@ explore-rooms: setup
 large-floor: setup
 	$(PY) tools/large_floor.py robots/zheng2013.toml tests/rooms_large/floor_10x8.geojson docs/coverage.md \
 	  --json build/large_floor.json
+
+# Crab rows with a row direction per part of the floor against one direction per room, with the
+# sensors' robot file (it has [imu]), on the corpus and the rooms with long arms; where the
+# per-cell plan is taken it is driven by the firmware in simavr. The table goes into
+# docs/coverage.md. About 2 min on one core.
+cell-directions: setup
+	$(PY) tools/cell_directions.py robots/zheng2013_sensors.toml docs/coverage.md --drive
 
 # Committed figures: regenerated only by this target.
 figures: setup

@@ -11,6 +11,7 @@ import shapely
 from hypothesis import HealthCheck, Phase, example, given, note, settings
 from hypothesis import strategies as st
 
+from conftest import assert_one_error_line, run_omnigen
 from omnigen.errors import UserError
 from omnigen.model import kinematics
 from omnigen.model.robot import load
@@ -100,11 +101,16 @@ def test_without_imu_the_plan_is_one_direction_per_room(l_room):
 
 
 def test_a_room_where_it_does_not_pay_keeps_one_direction():
-    # the corpus' L (1.5 m arms): one direction is as short, so auto plans as before
+    # the corpus' L (1.5 m arms): the split is planned, but one direction is quicker, so
+    # crab-rows plans as without [imu]
     room = R.load_room("tests/rooms/l_empty.geojson")
-    assert C.direction_parts(room, SENSORS) is None
+    split = C.plan_cell_directions(room, SENSORS)
+    one = C.plan(room, PAPER, "crab-rows")
+    assert split is not None and set(split.directions) == {0, 90} and split.time_s > one.time_s
     p = C.plan(room, SENSORS, "crab-rows")
-    assert not p.directions and p.legs == C.plan(room, PAPER, "crab-rows").legs
+    assert not p.directions and p.legs == one.legs
+    # a rectangle does not split at all
+    assert C.direction_parts(R.parse_room_mm("4000x3000"), SENSORS) is None
 
 
 def test_a_bad_choice_is_one_line():
@@ -126,6 +132,17 @@ def test_the_per_cell_l_schedule_encodes_within_the_limits(l_room):
     # pulse ticks) take it 0.55 mm off, the crab rows alone stay within 0.3 mm
     assert rep["max_deviation_mm"] <= 1.0
     assert rep["collision_mm2"] == 0
+
+
+def test_schedule_json_names_the_directions_and_the_option_chooses(tmp_path):
+    args = ("schedule", "--robot", "robots/zheng2013_sensors.toml", "--room", L_ROOM, "--coverage", "crab-rows",
+            "--json")
+    import json
+    auto = json.loads(run_omnigen(*args, check=True).stdout)
+    assert auto["row_directions_deg"] == [0, 90] and auto["collision_mm2"] == 0
+    room = json.loads(run_omnigen(*args, "--cell-directions", "room", check=True).stdout)
+    assert "row_directions_deg" not in room and room["length_mm"] > auto["length_mm"] + 4000.0
+    assert_one_error_line(run_omnigen(*args, "--cell-directions", "diagonal"), "--cell-directions", "diagonal")
 
 
 # ---- random rooms with arms -----------------------------------------------------------------------------
@@ -176,6 +193,10 @@ EXAMPLES = int(os.environ.get("ROOMS_EXAMPLES", "0"))     # make explore-rooms: 
 @given(armed_rooms())
 @example((shapely.Polygon([(0, 0), (4000, 0), (4000, 1000), (1000, 1000), (1000, 4000), (0, 4000)]),
           [shapely.box(2000, 300, 2600, 700)]))
+# found by explore-rooms: a U whose arms stand 100 mm apart; a transit's steep piece had room
+# beside it on both sides together but under 1 mm on either (a traceback in the crab pairs)
+@example((shapely.Polygon([(3300, 0), (0, 0), (0, 3400), (1600, 3400), (1600, 1600), (1700, 1600), (1700, 3400),
+                           (3300, 3400)]), []))
 def test_random_rooms_with_arms_never_collide(case):
     outline, furniture = case
     note(f"outline {outline.wkt}, furniture {[f.bounds for f in furniture]}")

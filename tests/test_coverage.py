@@ -493,7 +493,7 @@ def test_the_start_is_where_the_cells_greedy_order_costs_least(monkeypatch):
     # of every cell) drives less transit for the same floor
     room = R.load_room("tests/rooms/u_shape.geojson")
     p = C.plan(room, ROBOT, "crab-rows")
-    monkeypatch.setattr(C, "_best_start", lambda plans, entry, rm, near=None: None)
+    monkeypatch.setattr(C, "_best_start", lambda plans, entry, rm, near=None, toward=None: None)
     lowest = C.plan(room, ROBOT, "crab-rows")
     for q in (p, lowest):
         _check_valid(q, room)

@@ -553,6 +553,8 @@ def _zig_pairs(b: _Builder, q, a, k: float, sgn: float, tan: float, wr: float, w
     r_r, r_l = 1 / tan - k * sgn, 1 / tan + k * sgn         # offset per unit of y, zigging right / left
     reach1 = abs(dy) * r_r * r_l / (r_r + r_l)              # one pair's excursion
     pairs = {side: math.ceil(reach1 / w - 1e-9) for side, w in ((True, wr), (False, wl)) if w >= 1.0}
+    if not pairs:           # room beside it on both sides together, but less than 1 mm on either
+        raise _NoTransit(f"no room to crab from ({a[0]:.0f}, {a[1]:.0f}) to ({q[0]:.0f}, {q[1]:.0f}) mm")
     right = min(pairs, key=lambda side: (pairs[side], not side))
     w_side = wr if right else wl
     r_out, r_back = (r_r, r_l) if right else (r_l, r_r)
@@ -756,10 +758,10 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
     return _finish_legs("crab-rows", room, robot, legs, pose0, angle, reach_of(room, robot, angle, sp))
 
 
-def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None):
+def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None, toward=None):
     """plan_crab_rows' legs, start pose (plan frame), Space and the start's entry point (where
-    a crab may reach the first row, plan frame). near: a point (plan frame) the
-    robot comes from: the start's choice adds the way from there."""
+    a crab may reach the first row, plan frame). near: a point (plan frame) the robot comes
+    from, toward: one it goes on to: the start's choice adds the ways from and to them."""
     bd = body(robot, travel_deg)
     width, _ = stripe(robot, bd)
     spacing = spacing_mm or (width - 10.0)
@@ -790,7 +792,7 @@ def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_st
     # start: where the cells' greedy order costs the least transit (_best_start); the lowest
     # cell's first row at its lower-x end if that one fails, then the next cell
     starts = sorted(range(len(plans)), key=lambda ci: (plans[ci][0].y_mm, plans[ci][0].x_lo_mm))
-    start0 = _best_start(plans, entry, rm, near) if order_start else None
+    start0 = _best_start(plans, entry, rm, near, toward) if order_start else None
     remaining = set(range(len(plans)))
     cur, choice, b, pose0 = None, None, None, None
     while True:
@@ -852,11 +854,12 @@ def _cell_exit_hi(rows, start_hi: bool) -> bool:
     return start_hi != (len(rows) % 2 == 1)
 
 
-def _best_start(plans, entry, rm, near=None):
+def _best_start(plans, entry, rm, near=None, toward=None):
     """The start (cell, "first" | "last", side) from which the greedy order of the cells — after
     a cell, the cheapest entry of those left — reaches the most cells with the least transit
-    cost (the roadmap's costs, as the planner's loop then takes them), the distance from `near`
-    (a point the robot comes from) added. None: no cells."""
+    cost (the roadmap's costs, as the planner's loop then takes them), the distances from `near`
+    (a point the robot comes from) and from its end to `toward` (where it goes on to) added.
+    None: no cells."""
     n = len(plans)
     if n == 0:
         return None
@@ -885,6 +888,8 @@ def _best_start(plans, entry, rm, near=None):
             reached += 1
             left[opts[k][0]] = False
             cur = exit_of(opts[k])
+        if toward is not None:
+            total += math.dist(toward, rm.points[cur])
         key = (-reached, round(total, 3))
         if best_key is None or key < best_key:
             best_key, best = key, o
@@ -1144,8 +1149,9 @@ def _skip_order(n: int, skip: int):
 CELL_DIRECTIONS = ("auto", "per-cell", "room")
 SEAM_OVERLAP_MM = 30.0      # a part's floor reaches this far past its seam (the stripes overlap there)
 MIN_PART_MM = 600.0         # a cell narrower than this either way keeps the room's direction
-MIN_GAIN_MM = 1500.0        # a direction of its own must save this much of the estimated rows
+MIN_GAIN_MM = 500.0         # a cell takes the other direction where that saves this much (estimated)
 TURN_ESTIMATE_MM = 1500.0   # a turn's transit, in the estimate that decides whether a split pays
+SPLIT_SLACK = 0.06          # a split estimated at most this share longer is planned and compared
 TURN_STRAIGHT_MM = 10.0     # the turn ends with a straight: the servos straighten before any crab
 TURN_GRID_MM = 50.0         # where a turn may start: a grid of the transit region
 TURN_TRIES = 12
@@ -1213,7 +1219,7 @@ def direction_parts(room, robot, always: bool = False):
         pieces = [(p, a) for p in cspace.parts(part_a)] + [(p, b) for p in cspace.parts(rest) if p.area > 1.0]
         est = (sum(_floor_estimate_mm(p, ang, width, spacing, shift) for p, ang in pieces)
                + TURN_ESTIMATE_MM * (len(pieces) - 1))
-        if (always or est < single) and (best is None or est < best[0]):
+        if (always or est < single * (1.0 + SPLIT_SLACK)) and (best is None or est < best[0]):
             best = (est, pieces)
     if best is None:
         return None
@@ -1382,60 +1388,58 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
     by quarter turns; None if one direction for the room is estimated as short, or fewer than
     two directions could be driven. A part that cannot be planned or reached is left out (its
     floor counts as missed)."""
+    from shapely.ops import nearest_points
+
     from .room import Room
     parts = direction_parts(room, robot, always)
     if parts is None:
         return None
     n = len(parts)
     # first a part with the fewest neighbours (an arm's end), the largest of those; then the
-    # part nearest to where the last one ended
+    # part nearest to the last one
     nb = [sum(1 for j in range(n) if j != i and parts[i][0].distance(parts[j][0]) < 1.0) for i in range(n)]
-    first = min(range(n), key=lambda i: (nb[i], -parts[i][0].area))
-    chain, angle, directions, remaining = None, None, [], set(range(n))
-    while remaining:
+    order = [min(range(n), key=lambda i: (nb[i], -parts[i][0].area))]
+    while len(order) < n:
+        last = parts[order[-1]][0]
+        order.append(min((i for i in range(n) if i not in order), key=lambda i: (parts[i][0].distance(last), i)))
+    chain, angle, directions = None, None, []
+    for k, i in enumerate(order):
+        poly, ang = parts[i]
+        sub = Room(room.name, poly, (), poly)
+        c, s = math.cos(-ang), math.sin(-ang)
+
+        def plan_frame(pt):
+            return (c * pt[0] - s * pt[1], s * pt[0] + c * pt[1])
+        near = None if chain is None else plan_frame(chain.pose)
+        # it ends near the next part: the point of that part nearest to this one
+        toward = None
+        if k + 1 < n:
+            toward = plan_frame(nearest_points(poly, parts[order[k + 1]][0])[1].coords[0])
+        try:
+            legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, CRAB_TRAVEL_DEG, SHIFT_PAIRS,
+                                                       order_start, near, toward)
+        except UserError:               # too small for the robot on its own: its floor stays missed
+            continue
+        entry = _to_world((*entry_pt, 0.0), ang)[:2]
         if chain is None:
-            order = [first] + sorted(remaining - {first}, key=lambda i: -parts[i][0].area)
+            chain = _Chain(robot, room, (*entry, ang))
         else:
-            here = shapely.Point(chain.pose[:2])
-            order = sorted(remaining, key=lambda i: (parts[i][0].distance(here), i))
-        for i in order:
-            poly, ang = parts[i]
-            sub = Room(room.name, poly, (), poly)
-            near = None
-            if chain is not None:
-                c, s = math.cos(-ang), math.sin(-ang)
-                near = (c * chain.pose[0] - s * chain.pose[1], s * chain.pose[0] + c * chain.pose[1])
+            state = (list(chain.legs), chain.pose, chain.servo)
             try:
-                legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, CRAB_TRAVEL_DEG, SHIFT_PAIRS,
-                                                           order_start, near)
-            except UserError:           # too small for the robot on its own: its floor stays missed
-                remaining.discard(i)
+                chain.back_off(angle)
+                if ang == angle:
+                    chain.drive(ang, entry)
+                else:
+                    chain.turn(angle, ang, entry)
+            except _NoTransit:          # no way there: its floor stays missed
+                chain.legs, chain.pose, chain.servo = state
                 continue
-            pose0 = _to_world(pose0_plan, ang)
-            entry = _to_world((*entry_pt, 0.0), ang)[:2]
-            if chain is None:
-                chain = _Chain(robot, room, (*entry, ang))
-            else:
-                state = (list(chain.legs), chain.pose, chain.servo)
-                try:
-                    chain.back_off(angle)
-                    if ang == angle:
-                        chain.drive(ang, entry)
-                    else:
-                        chain.turn(angle, ang, entry)
-                except _NoTransit:
-                    chain.legs, chain.pose, chain.servo = state
-                    continue
-            b = chain.builder(ang)              # from the entry point along the row to its end
-            b.straight_to_x(pose0_plan[0])
-            chain.append(b.legs)
-            chain.append(list(legs))
-            angle = ang
-            directions.append(ang)
-            remaining.discard(i)
-            break
-        else:
-            break
+        b = chain.builder(ang)          # from the entry point along the row to its end
+        b.straight_to_x(pose0_plan[0])
+        chain.append(b.legs)
+        chain.append(list(legs))
+        angle = ang
+        directions.append(ang)
     if chain is None or len(set(directions)) < 2:
         return None
     reaches = [reach_of(room, robot, a, chain.space(a)[0]) for a in ROW_ANGLES]
