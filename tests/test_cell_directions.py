@@ -71,6 +71,19 @@ def test_an_l_room_gets_a_direction_per_arm(l_room, l_plans):
           f"against {room_plan.summary()['coverage_of_reachable_pct']} %")
 
 
+def test_the_parts_cover_the_floor_and_overlap_at_their_seams(l_room):
+    parts = C.direction_parts(l_room, SENSORS)
+    assert sorted(round(math.degrees(a)) for _, a in parts) == [0, 90]
+    union = shapely.union_all([p for p, _ in parts])
+    assert l_room.free.difference(union).area < 1.0 and union.difference(l_room.free).area < 1.0
+    # the arm along x is the 4 m one, the arm along y the 3 m one above it
+    by_angle = {round(math.degrees(a)): p for p, a in parts}
+    assert by_angle[0].bounds[2] == pytest.approx(4000.0) and by_angle[90].bounds[3] == pytest.approx(4000.0)
+    # they overlap along the 1 m seam, SEAM_OVERLAP_MM into each other
+    overlap = by_angle[0].intersection(by_angle[90]).area
+    assert overlap == pytest.approx(1000.0 * 2 * C.SEAM_OVERLAP_MM, rel=0.1)
+
+
 def test_the_turn_is_arcs_within_radius_min_summing_to_a_quarter(l_plans):
     p, _ = l_plans
     turns = _turns(p)
@@ -143,6 +156,22 @@ def test_schedule_json_names_the_directions_and_the_option_chooses(tmp_path):
     room = json.loads(run_omnigen(*args, "--cell-directions", "room", check=True).stdout)
     assert "row_directions_deg" not in room and room["length_mm"] > auto["length_mm"] + 4000.0
     assert_one_error_line(run_omnigen(*args, "--cell-directions", "diagonal"), "--cell-directions", "diagonal")
+
+
+@pytest.mark.simavr
+def test_the_per_cell_l_driven_by_the_sensors_firmware_open_loop(tmp_path):
+    # the sensors' firmware as it is (the gyro read, not steering): the turn driven open loop
+    import json
+    proc = run_omnigen("sim", "--robot", "robots/zheng2013_sensors.toml", "--room", L_ROOM, "--coverage",
+                       "crab-rows", "--json", check=True)
+    rep = json.loads(proc.stdout)
+    print("L with 1 m arms, per-cell, sensors firmware in simavr:",
+          {k: rep[k] for k in ("coverage_of_reachable_pct", "collision_mm2", "max_deviation_mm", "rms_deviation_mm")})
+    assert rep["finished"] and rep["strategy"] == "crab-rows"
+    assert rep["collision_mm2"] == 0 and rep["coverage_of_reachable_pct"] >= 97.0
+    # measured 2.08 mm: the open-loop turn's heading error carried along the next part's rows,
+    # within the 5 mm clearance the plan keeps
+    assert rep["max_deviation_mm"] <= 3.0
 
 
 # ---- random rooms with arms -----------------------------------------------------------------------------

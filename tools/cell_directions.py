@@ -6,7 +6,8 @@ crab rows in one direction for the room (`--cell-directions room`, the plan with
 the per-cell plan (coverage.plan_cell_directions) where the floor splits, the plan `crab-rows`
 then takes, and the length over the lower bound (free area / the stripe's width). With --drive,
 the rooms where the per-cell plan is taken are also driven by the firmware (the robot file's,
-open loop) in simavr. The table goes between its markers in docs/coverage.md. Run by
+open loop) in simavr. The table goes between its markers in docs/coverage.md, the L with long
+arms' per-cell plan (and with --drive its driven run) into docs/figures/. Run by
 `make cell-directions`:
 
     python tools/cell_directions.py robots/zheng2013_sensors.toml docs/coverage.md --drive
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 
 from omnigen import progress
+from omnigen.gen import plotting
 from omnigen.errors import UserError
 from omnigen.model import drive_model as dm
 from omnigen.model.robot import load
@@ -30,6 +32,7 @@ from omnigen.run import sim
 ROOT = Path(__file__).resolve().parent.parent
 ROOM_DIRS = (ROOT / "tests" / "rooms", ROOT / "tests" / "rooms_cells")
 NAME = "cell directions"
+FIGURE_ROOM = "l_long_arms"     # its plan and driven run as figures
 
 
 def _marked(text: str, body: str) -> str:
@@ -48,7 +51,7 @@ def _cells(p, bound) -> str:
             f"{s['coverage_of_reachable_pct']:.2f} %")
 
 
-def table(robot_path: str, drive: bool) -> str:
+def table(robot_path: str, drive: bool, figures: Path) -> str:
     robot = load(robot_path)
     if robot.imu is None:
         raise SystemExit(f"error: {robot_path}: no [imu] (expected a robot file with a heading sensor)")
@@ -83,11 +86,15 @@ def table(robot_path: str, drive: bool) -> str:
             taken = C.plan(room, robot, "crab-rows")
             per_cell = bool(taken.directions)
             s = mixed.summary()
+            if f.stem == FIGURE_ROOM:
+                (figures / f"coverage_cells_{f.stem}.png").write_bytes(plotting.coverage_plan_png(room, mixed))
             driven = ""
             if drive and per_cell:
                 cs = CS.cover_schedule_for(robot, room, "crab-rows", table=tab)
                 res = sim.run_firmware(robot, cs, sim.firmware_for(robot, cs, robot_path), servo)
                 rep = res.report()
+                if f.stem == FIGURE_ROOM:
+                    (figures / f"coverage_cells_{f.stem}_driven.png").write_bytes(plotting.room_run_png(cs, res))
                 driven = (f"{rep['coverage_of_reachable_pct']:.2f} %, {rep['collision_mm2']:.0f} mm², "
                           f"{rep['max_deviation_mm']:.2f} mm ({len(cs.image)} B)")
                 print(f"{f.stem}: driven {driven}", file=sys.stderr)
@@ -104,7 +111,9 @@ def main(argv) -> None:
     if len(args) != 2 or any(a not in ("--drive",) for a in argv if a.startswith("--")):
         raise SystemExit("usage: python tools/cell_directions.py ROBOT.toml docs/coverage.md [--drive]")
     robot_path, doc = args
-    body = table(robot_path, "--drive" in argv)
+    figures = Path(doc).parent / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    body = table(robot_path, "--drive" in argv, figures)
     Path(doc).write_text(_marked(Path(doc).read_text(encoding="utf-8"), body), encoding="utf-8")
 
 
