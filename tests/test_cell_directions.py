@@ -142,7 +142,7 @@ def test_the_per_cell_l_schedule_encodes_within_the_limits(l_room):
     print("L with 1 m arms, per-cell, schedule:", {k: rep[k] for k in ("bytes", "max_deviation_mm", "coverage_pct")})
     assert rep["bytes"] == len(cs.image) <= store.AREA_BYTES          # fits the EEPROM's schedule area
     # the bit-exact replay keeps to the plan: the turn's arcs at quantised steering (whole 0.5 µs
-    # pulse ticks) take it 0.55 mm off, the crab rows alone stay within 0.3 mm
+    # pulse ticks) take it 0.58 mm off, the crab rows alone stay within 0.3 mm
     assert rep["max_deviation_mm"] <= 1.0
     assert rep["collision_mm2"] == 0
 
@@ -169,7 +169,7 @@ def test_the_per_cell_l_driven_by_the_sensors_firmware_open_loop(tmp_path):
           {k: rep[k] for k in ("coverage_of_reachable_pct", "collision_mm2", "max_deviation_mm", "rms_deviation_mm")})
     assert rep["finished"] and rep["strategy"] == "crab-rows"
     assert rep["collision_mm2"] == 0 and rep["coverage_of_reachable_pct"] >= 97.0
-    # measured 2.08 mm: the open-loop turn's heading error carried along the next part's rows,
+    # measured 2.15 mm: the open-loop turn's heading error carried along the next part's rows,
     # within the 5 mm clearance the plan keeps
     assert rep["max_deviation_mm"] <= 3.0
 

@@ -1421,8 +1421,8 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
         except UserError:               # too small for the robot on its own: its floor stays missed
             continue
         entry = _to_world((*entry_pt, 0.0), ang)[:2]
-        if chain is None:
-            chain = _Chain(robot, room, (*entry, ang))
+        if chain is None:               # the plan starts where the first part's would
+            chain = _Chain(robot, room, _to_world(pose0_plan, ang))
         else:
             state = (list(chain.legs), chain.pose, chain.servo)
             try:
@@ -1434,9 +1434,9 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
             except _NoTransit:          # no way there: its floor stays missed
                 chain.legs, chain.pose, chain.servo = state
                 continue
-        b = chain.builder(ang)          # from the entry point along the row to its end
-        b.straight_to_x(pose0_plan[0])
-        chain.append(b.legs)
+            b = chain.builder(ang)      # from the entry point along the row to its end
+            b.straight_to_x(pose0_plan[0])
+            chain.append(b.legs)
         chain.append(list(legs))
         angle = ang
         directions.append(ang)
