@@ -156,6 +156,10 @@ def test_schedule_json_names_the_directions_and_the_option_chooses(tmp_path):
     room = json.loads(run_omnigen(*args, "--cell-directions", "room", check=True).stdout)
     assert "row_directions_deg" not in room and room["length_mm"] > auto["length_mm"] + 4000.0
     assert_one_error_line(run_omnigen(*args, "--cell-directions", "diagonal"), "--cell-directions", "diagonal")
+    # without a room it has nothing to choose for
+    assert_one_error_line(run_omnigen("schedule", "--spiral", "--cell-directions", "room", "--out", tmp_path / "s"),
+                          "--cell-directions", "only applies to a room")
+    assert not (tmp_path / "s").exists()
 
 
 @pytest.mark.simavr

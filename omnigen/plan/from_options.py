@@ -39,9 +39,10 @@ def room_from(opts: Options):
     from .room import load_room, parse_room_mm
     rooms = [d for d in ROOM_SOURCES if opts.given(d)]
     if not rooms:
-        if opts.given("coverage"):
-            raise UserError(f"{opts.name('coverage')}: only applies to a room (got it without one; "
-                            "expected --room-mm WxH or --room FILE)")
+        for dest in ("coverage", "cell_directions"):
+            if opts.given(dest):
+                raise UserError(f"{opts.name(dest)}: only applies to a room (got it without one; "
+                                "expected --room-mm WxH or --room FILE)")
         return None
     src = opts.name(rooms[0])
     others = [d for d in room_conflicts() if d != rooms[0] and opts.given(d)]
