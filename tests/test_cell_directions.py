@@ -141,6 +141,10 @@ def test_the_per_cell_l_schedule_encodes_within_the_limits(l_room):
     rep = cs.report()
     print("L with 1 m arms, per-cell, schedule:", {k: rep[k] for k in ("bytes", "max_deviation_mm", "coverage_pct")})
     assert rep["bytes"] == len(cs.image) <= store.AREA_BYTES          # fits the EEPROM's schedule area
+    from omnigen import mcu
+    from omnigen.plan.schedule import size_notes
+    warnings, error = size_notes(cs.image, mcu.part_of(SENSORS))       # and the flash, built in
+    assert error is None and warnings == []
     # the bit-exact replay keeps to the plan: the turn's arcs at quantised steering (whole 0.5 µs
     # pulse ticks) take it 0.58 mm off, the crab rows alone stay within 0.3 mm
     assert rep["max_deviation_mm"] <= 1.0
