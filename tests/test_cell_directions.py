@@ -126,6 +126,29 @@ def test_a_room_where_it_does_not_pay_keeps_one_direction():
     assert C.direction_parts(R.parse_room_mm("4000x3000"), SENSORS) is None
 
 
+def test_a_part_no_turn_reaches_is_said_and_one_direction_taken(monkeypatch):
+    # the U with long arms: every plan's second turn (into the far arm) made to find no place
+    room = R.load_room("tests/rooms_cells/u_long_arms.geojson")
+    turn, calls = C._Chain.turn, []
+
+    def failing_second(self, *a):
+        calls.append(a)
+        if len(calls) % 2 == 0:
+            raise C._NoTransit("no place to turn")
+        return turn(self, *a)
+    monkeypatch.setattr(C._Chain, "turn", failing_second)
+    p = C.plan_cell_directions(room, SENSORS)
+    assert p.directions == (90, 0)
+    _check_valid(p, room)
+    s = p.summary()
+    left = [u for u in s["unreachable"] if "per-cell plan could not" in u["reason"]]
+    assert len(left) == 1 and left[0]["area_mm2"] > 2.5e6          # the far arm, 1 x 3 m
+    assert s["coverage_of_reachable_pct"] >= 97.0 and s["reachable_pct"] < 80.0
+    # crab-rows then takes the one-direction plan, which covers the arm
+    best = C.plan(room, SENSORS, "crab-rows")
+    assert not best.directions and best.coverage.coverage_pct > p.coverage.coverage_pct + 20.0
+
+
 def test_a_bad_choice_is_one_line():
     with pytest.raises(UserError) as e:
         C.use_cell_directions(SENSORS, "diagonal")

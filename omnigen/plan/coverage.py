@@ -1402,7 +1402,7 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
     while len(order) < n:
         last = parts[order[-1]][0]
         order.append(min((i for i in range(n) if i not in order), key=lambda i: (parts[i][0].distance(last), i)))
-    chain, angle, directions = None, None, []
+    chain, angle, directions, left_out = None, None, [], []
     for k, i in enumerate(order):
         poly, ang = parts[i]
         sub = Room(room.name, poly, (), poly)
@@ -1419,6 +1419,7 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
             legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, CRAB_TRAVEL_DEG, SHIFT_PAIRS,
                                                        order_start, near, toward)
         except UserError:               # too small for the robot on its own: its floor stays missed
+            left_out.append(poly)
             continue
         entry = _to_world((*entry_pt, 0.0), ang)[:2]
         if chain is None:               # the plan starts where the first part's would
@@ -1433,6 +1434,7 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
                     chain.turn(angle, ang, entry)
             except _NoTransit:          # no way there: its floor stays missed
                 chain.legs, chain.pose, chain.servo = state
+                left_out.append(poly)
                 continue
             b = chain.builder(ang)      # from the entry point along the row to its end
             b.straight_to_x(pose0_plan[0])
@@ -1447,7 +1449,15 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
     narrow = shapely.intersection_all([r.narrow for r in reaches])
     cut_off = shapely.union_all([r.cut_off for r in reaches]).difference(reachable).difference(narrow)
     walls = shapely.intersection_all([r.at_walls for r in reaches])
-    reach = Reach(reaches[0].free_mm2, reachable, narrow, cut_off, walls, reaches[0].edge_mm)
+    beyond, why = shapely.Polygon(), ""
+    if left_out:            # said, as rows say what lies beyond their rectangle
+        planned = shapely.union_all([parts[i][0] for i in order if not any(parts[i][0] is p for p in left_out)])
+        beyond = shapely.union_all(left_out).difference(planned).intersection(reachable)
+        reachable = reachable.difference(beyond)
+        why = ("a part of the floor given a row direction of its own that the per-cell plan could not plan "
+               "(too small for the robot alone) or reach (no transit or turn there); --cell-directions room "
+               "plans the room in one direction")
+    reach = Reach(reaches[0].free_mm2, reachable, narrow, cut_off, walls, reaches[0].edge_mm, beyond, why)
     out = _finish_legs("crab-rows", room, robot, chain.legs, chain.start, 0.0, reach)
     return replace(out, directions=tuple(round(math.degrees(a)) for a in directions))
 
