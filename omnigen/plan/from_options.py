@@ -39,9 +39,10 @@ def room_from(opts: Options):
     from .room import load_room, parse_room_mm
     rooms = [d for d in ROOM_SOURCES if opts.given(d)]
     if not rooms:
-        if opts.given("coverage"):
-            raise UserError(f"{opts.name('coverage')}: only applies to a room (got it without one; "
-                            "expected --room-mm WxH or --room FILE)")
+        for dest in ("coverage", "cell_directions"):
+            if opts.given(dest):
+                raise UserError(f"{opts.name(dest)}: only applies to a room (got it without one; "
+                                "expected --room-mm WxH or --room FILE)")
         return None
     src = opts.name(rooms[0])
     others = [d for d in room_conflicts() if d != rooms[0] and opts.given(d)]
@@ -103,7 +104,8 @@ def cover_schedule_from(opts: Options, robot, room):
     strategy = opts.value("coverage") or "best"
     with opts.renaming(speed_mm_s="speed_mm_s", tolerance_mm="tolerance_mm"):
         cs = cover_schedule_for(robot, room, strategy, opts.value("speed_mm_s"), opts.value("tolerance_mm"),
-                                compact=opts.value("compact") or "auto")
+                                compact=opts.value("compact") or "auto",
+                                cell_directions=opts.value("cell_directions") or "auto")
     c = cs.cover.coverage
     if c.collision_mm2 > 1e-6 or c.clearance_violation_mm2 > 1e-6:
         raise UserError(f"--coverage {strategy}: the plan for {room.name} touches a wall or an obstacle (got "
