@@ -6,7 +6,8 @@ crab rows in one direction for the room (`--cell-directions room`, the plan with
 the per-cell plan (coverage.plan_cell_directions) where the floor splits, the plan `crab-rows`
 then takes, and the length over the lower bound (free area / the stripe's width). With --drive,
 the rooms where the per-cell plan is taken are also driven by the firmware (the robot file's,
-open loop) in simavr. The table goes between its markers in docs/coverage.md, the L with long
+its heading hold on the gyro) in simavr, co-simulated (omnigen.run.cosim: the gyro reads the
+motion). The table goes between its markers in docs/coverage.md, the L with long
 arms' per-cell plan (and with --drive its driven run) into docs/figures/. Run by
 `make cell-directions`:
 
@@ -27,7 +28,7 @@ from omnigen.plan import cover_schedule as CS
 from omnigen.plan import coverage as C
 from omnigen.plan import room as R
 from omnigen.plan import tables
-from omnigen.run import sim
+from omnigen.run import cosim, sim
 
 ROOT = Path(__file__).resolve().parent.parent
 ROOM_DIRS = (ROOT / "tests" / "rooms", ROOT / "tests" / "rooms_cells")
@@ -59,7 +60,7 @@ def table(robot_path: str, drive: bool, figures: Path) -> str:
     files = [f for d in ROOM_DIRS for f in sorted(d.glob("*.geojson"))]
     rows = ["| room | one direction: length / bound (length, time) | of the reachable | per cell: directions | "
             "length / bound (length, time) | of the reachable | collision | min clearance | plan time (CPU) | "
-            "`crab-rows` takes | driven (open loop): of the reachable, collision, deviation max |",
+            "`crab-rows` takes | driven (closed loop, co-simulated): of the reachable, collision, deviation max |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     servo = dm.ServoModel.from_robot(robot) if drive else None
     tab = tables.tables_for(robot) if drive else None
@@ -91,7 +92,7 @@ def table(robot_path: str, drive: bool, figures: Path) -> str:
             driven = ""
             if drive and per_cell:
                 cs = CS.cover_schedule_for(robot, room, "crab-rows", table=tab)
-                res = sim.run_firmware(robot, cs, sim.firmware_for(robot, cs, robot_path), servo)
+                res = cosim.run_firmware(robot, cs, sim.firmware_for(robot, cs, robot_path), servo)
                 rep = res.report()
                 if f.stem == FIGURE_ROOM:
                     (figures / f"coverage_cells_{f.stem}_driven.png").write_bytes(plotting.room_run_png(cs, res))
