@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, Phase, example, given, note, settings
 from hypothesis import strategies as st
 
 from conftest import assert_one_error_line, run_omnigen
+from test_rooms_random import furniture_in
 from omnigen.errors import UserError
 from omnigen.model import kinematics
 from omnigen.model.robot import load
@@ -226,14 +227,7 @@ def armed_rooms(draw):
     else:
         arms = [shapely.box(0, 0, w, b), shapely.box(a - w, 0, a, b)]
     outline = shapely.union_all([base, *arms])
-    furniture = []
-    x0, y0, x1, y1 = outline.bounds
-    for _ in range(draw(st.integers(0, 2))):
-        fw, fh = draw(st.integers(2, 8)) * GRID, draw(st.integers(2, 8)) * GRID
-        fx = draw(st.integers(int(x0) // GRID, int(x1 - fw) // GRID)) * GRID
-        fy = draw(st.integers(int(y0) // GRID, int(y1 - fh) // GRID)) * GRID
-        furniture.append(shapely.box(fx, fy, fx + fw, fy + fh))
-    return outline, furniture
+    return outline, furniture_in(draw, outline, 2, 8)
 
 
 def _room(outline, furniture):

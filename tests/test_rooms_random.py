@@ -59,14 +59,20 @@ def orthogonal_rooms(draw):
             x0 = y0 = 0
         rects.append(shapely.box(x0, y0, x0 + w, y0 + h))
     outline = shapely.union_all(rects)
+    return outline, furniture_in(draw, outline, 4, 12)
+
+
+def furniture_in(draw, outline, count_max: int, size_max: int) -> list:
+    """Up to count_max rectangles of 2..size_max grid steps a side on the grid, anywhere within
+    the outline's bounds (against a wall or free standing; the room clips them)."""
     furniture = []
     x0, y0, x1, y1 = outline.bounds
-    for i in range(draw(st.integers(0, 4))):
-        w, h = draw(st.integers(2, 12)) * GRID, draw(st.integers(2, 12)) * GRID
+    for _ in range(draw(st.integers(0, count_max))):
+        w, h = draw(st.integers(2, size_max)) * GRID, draw(st.integers(2, size_max)) * GRID
         fx = draw(st.integers(int(x0) // GRID, int(x1 - w) // GRID)) * GRID
         fy = draw(st.integers(int(y0) // GRID, int(y1 - h) // GRID)) * GRID
         furniture.append(shapely.box(fx, fy, fx + w, fy + h))
-    return outline, furniture
+    return furniture
 
 
 @st.composite
