@@ -96,6 +96,9 @@ static sched_check_t builtin_check;
 #define HEADING_DPHI_STEP_CDEG CONFIG_SWING_FREE_CDEG
 #define HEADING_KAPPA_LAG 1 /* the paper robot's 20 ms pre-steer */
 #endif
+#ifndef HEADING_CDEG_MUL
+#define HEADING_CDEG_MUL 2146304L /* imu.h's default scale: 8,384 gyro units per 0.01 deg */
+#endif
 _Static_assert(HEADING_KAPPA_LAG <= HEADING_KAPPA_LAG_MAX, "the pre-steer's ticks fit the curvature's history");
 /* |planned kappa · step| · yaw_mul stays within int64 (heading_yaw) */
 _Static_assert((((int64_t)KIN_KAPPA_MAX_Q32 * (int64_t)CONFIG_MAX_STEP_Q16) >> 16) < INT64_MAX / HEADING_YAW_MUL,
@@ -108,6 +111,7 @@ static const heading_params_t heading_params = {
     .phi_mul = HEADING_PHI_MUL,
     .dphi_max_cdeg = HEADING_DPHI_MAX_CDEG,
     .dphi_step_cdeg = HEADING_DPHI_STEP_CDEG,
+    .cdeg_mul = HEADING_CDEG_MUL,
     .kappa_lag = HEADING_KAPPA_LAG,
 };
 static heading_t hdg;
@@ -148,9 +152,21 @@ void control_heading(void)
     /* open loop: no gyro (not up, failed, no bias yet), the setting, or nothing to hold */
     if (!loop_enabled || !imu_bias_ready() || !(f & IMU_READY) || (f & IMU_FAULT) || !moving) {
         heading_reset(&hdg, measured);
+        if (control_run_active()) /* restarted mid-run: the schedule's start is not known */
+            hdg.anchored = 0;
         loop_closed = 0;
     } else {
-        heading_step(&hdg, &heading_params, measured, st.steer, st.steer_value - corr_used, st.speed_q16);
+        /* A run's crab segment may carry the plan's heading there (docs/schedule.md): the one this
+         * tick drove, if the segment the schedule stands in is still that crab (a cusp's tick has
+         * entered the next already). */
+        const int32_t planned = st.steer_value - corr_used;
+        const struct sched_seg *g = sched->seg;
+        const uint8_t has_plan = control_run_active() && st.steer == CONTROL_STEER_CRAB
+                                 && (g->flags & (SCHED_KIND_MASK | SCHED_FLAG_HEADING))
+                                        == (SCHED_KIND_CRAB | SCHED_FLAG_HEADING)
+                                 && g->a == planned;
+        heading_step(&hdg, &heading_params, measured, st.steer, planned, st.speed_q16, has_plan,
+                     has_plan ? g->b : 0);
         loop_closed = 1;
     }
     corr_arc = hdg.dkappa_q32;

@@ -31,8 +31,8 @@ def driver(tmp_path_factory):
 
 def _c(driver, p: heading.Params, m0: int, ops):
     head = (f"{p.yaw_mul} {p.gain_mul} {p.dkappa_max_q32} {p.phi_mul} {p.dphi_max_cdeg} {p.dphi_step_cdeg} "
-            f"{p.kappa_lag} {m0}")
-    lines = [head] + [" ".join(map(str, ("R", op[1]) if op[0] == "R" else op)) for op in ops]
+            f"{p.kappa_lag} {m0} {p.cdeg_mul}")
+    lines = [head] + [" ".join(map(str, op)) for op in ops]
     return [tuple(map(int, line.split())) for line in ctest.run(driver, commands=lines)]
 
 
@@ -42,10 +42,12 @@ def _twin(p: heading.Params, m0: int, ops):
     for op in ops:
         if op[0] == "R":
             h.reset(op[1])
+        elif op[0] == "U":
+            h.anchored = 0
         else:
-            _, m, steer, value, speed = op
-            h.step(p, m, steer, value, speed)
-        rows.append((h.ref, h.crab_ref, h.crab_phi, h.crab_moved, h.dkappa_q32, h.dphi_cdeg))
+            _, m, steer, value, speed, has_plan, plan = op
+            h.step(p, m, steer, value, speed, has_plan, plan)
+        rows.append((h.ref, h.crab_ref, h.crab_phi, h.crab_moved, h.dkappa_q32, h.dphi_cdeg, h.start, h.anchored))
     return rows
 
 
@@ -54,20 +56,30 @@ KAPPA_MAX = 13123279      # the default tables' KIN_KAPPA_MAX_Q32: |planned kapp
 params = st.builds(heading.Params, yaw_mul=st.integers(1, (1 << 24) - 1), gain_mul=st.integers(0, (1 << 24) - 1),
                    dkappa_max_q32=st.integers(0, KAPPA_MAX), phi_mul=st.integers(0, (1 << 24) - 1),
                    dphi_max_cdeg=st.integers(0, 2400), dphi_step_cdeg=st.integers(0, 0xFFFF),
-                   kappa_lag=st.integers(0, heading.KAPPA_LAG_MAX))
+                   kappa_lag=st.integers(0, heading.KAPPA_LAG_MAX), cdeg_mul=st.integers(0, (1 << 24) - 1))
+I32 = st.integers(-(1 << 31), (1 << 31) - 1)
 step_op = st.tuples(st.just("S"), U32, st.sampled_from((0, 1)),
                     st.one_of(st.integers(-KAPPA_MAX, KAPPA_MAX), st.integers(-2400, 2400), st.just(0)),
-                    st.one_of(st.integers(-(1 << 20), 1 << 20), st.just(0)))
-ops = st.lists(st.one_of(step_op, st.tuples(st.just("R"), U32)), max_size=120)
+                    st.one_of(st.integers(-(1 << 20), 1 << 20), st.just(0)),
+                    st.sampled_from((0, 1)), st.one_of(I32, st.integers(-36000, 36000), st.just(0)))
+ops = st.lists(st.one_of(step_op, st.tuples(st.just("R"), U32), st.tuples(st.just("U"))), max_size=120)
+
+
+def S(m, steer, value, speed, has_plan=0, plan=0):
+    return ("S", m, steer, value, speed, has_plan, plan)
 
 
 @settings(max_examples=60, deadline=None)
 @given(p=params, m0=U32, ops=ops)
-@example(p=DEFAULT, m0=0, ops=[("S", 2**32 - 1, 0, KAPPA_MAX, 1 << 20)] * 5)     # the largest planned yaw
-@example(p=DEFAULT, m0=2**31, ops=[("S", 0, 0, 0, 131072)] * 4)                  # an error of -2^31: clamped
-@example(p=DEFAULT, m0=0, ops=[("S", 0, 1, 1000, 0)] + [("S", 0, 1, 1000, 5)] * 4
-         + [("S", 2**31, 1, 1000, 5)] * 2)                                            # a crab turned half the range
-@example(p=DEFAULT, m0=0, ops=[("S", 5, 0, -KAPPA_MAX, -(1 << 20)), ("S", 7, 0, 3, -1), ("S", 9, 0, 3, -1)])
+@example(p=DEFAULT, m0=0, ops=[S(2**32 - 1, 0, KAPPA_MAX, 1 << 20)] * 5)     # the largest planned yaw
+@example(p=DEFAULT, m0=2**31, ops=[S(0, 0, 0, 131072)] * 4)                  # an error of -2^31: clamped
+@example(p=DEFAULT, m0=0, ops=[S(0, 1, 1000, 0)] + [S(0, 1, 1000, 5)] * 4
+         + [S(2**31, 1, 1000, 5)] * 2)                                            # a crab turned half the range
+@example(p=DEFAULT, m0=0, ops=[S(5, 0, -KAPPA_MAX, -(1 << 20)), S(7, 0, 3, -1), S(9, 0, 3, -1)])
+# the plan's heading: the largest planned heading, a crab 1.24 deg off its plan, and the start unknown
+@example(p=DEFAULT, m0=7, ops=[S(0, 1, 800, 5, 1, -(1 << 31))] * 6 + [S(0, 1, 800, 5, 1, (1 << 31) - 1)] * 2)
+@example(p=DEFAULT, m0=0, ops=[S(-911 * 8384, 1, 800, 5, 1, -911)] * 4 + [S(-1035 * 8384, 1, 800, 5, 1, -911)] * 40)
+@example(p=DEFAULT, m0=0, ops=[("U",)] + [S(-1035 * 8384, 1, 800, 5, 1, -911)] * 8)
 def test_the_c_and_its_twin_agree_bit_for_bit(driver, p, m0, ops):
     assert _c(driver, p, m0, ops) == _twin(p, m0, ops)
 
@@ -98,9 +110,9 @@ def test_the_firmwares_fallback_constants_are_the_generators_for_the_default_gyr
     text = (REPO / "firmware" / "control.c").read_text()
     fallback = dict(re.findall(r"#define HEADING_(\w+) (\w+?)L?[ \n]", text))
     p = DEFAULT
-    assert {k: fallback[k] for k in ("YAW_MUL", "GAIN_MUL", "DKAPPA_MAX_Q32", "PHI_MUL", "DPHI_MAX_CDEG")} == {
+    assert {k: fallback[k] for k in ("YAW_MUL", "GAIN_MUL", "DKAPPA_MAX_Q32", "PHI_MUL", "DPHI_MAX_CDEG", "CDEG_MUL")} == {
         "YAW_MUL": str(p.yaw_mul), "GAIN_MUL": str(p.gain_mul), "DKAPPA_MAX_Q32": str(p.dkappa_max_q32),
-        "PHI_MUL": str(p.phi_mul), "DPHI_MAX_CDEG": str(p.dphi_max_cdeg)}
+        "PHI_MUL": str(p.phi_mul), "DPHI_MAX_CDEG": str(p.dphi_max_cdeg), "CDEG_MUL": str(p.cdeg_mul)}
     assert fallback["DPHI_STEP_CDEG"] == "CONFIG_SWING_FREE_CDEG"
     assert fallback["KAPPA_LAG"] == str(p.kappa_lag) == "1"
 
@@ -112,3 +124,28 @@ def test_the_status_line_parses_with_and_without_the_loop_field():
     assert protocol.parse_status(base + " cl=1")["cl"] == 1
     with pytest.raises(ValueError):
         protocol.parse_status(base + " cl=1 cl=0")
+
+
+def test_a_crab_with_the_plans_heading_travels_in_the_plans_direction():
+    """The swing into a crab yawed 10.35 deg where the plan says 9.11 deg: with the plan's heading
+    the crab's angle turns by the difference (+1.24 deg, one rate-limited step a tick), without it
+    the crab keeps the heading it settled in (no correction); a loop restarted mid-run (start
+    unknown) falls back to the latter. The plan's heading in gyro units is cdeg · units per cdeg."""
+    p = DEFAULT
+    assert p.cdeg_mul == 8384 << heading.CDEG_SHIFT == 2146304    # 256·50·65.5 units per degree
+    measured = -1035 * 8384
+    for has_plan, anchored, want in ((1, 1, 124), (0, 1, 0), (1, 0, 0)):
+        h = heading.Heading()
+        h.reset(0)
+        h.anchored = anchored
+        for _ in range(40):
+            h.step(p, measured, heading.CRAB, 800, 5 << 12, has_plan, -911)
+        assert h.dphi_cdeg == want
+    h = heading.Heading()
+    h.reset(0)
+    steps = []
+    for _ in range(heading.SETTLE_TICKS + 3):
+        h.step(p, measured, heading.CRAB, 800, 5 << 12, 1, -911)
+        steps.append(h.dphi_cdeg)
+    assert steps[:heading.SETTLE_TICKS] == [0] * heading.SETTLE_TICKS    # the swing's yaw first
+    assert steps[heading.SETTLE_TICKS:] == [min(124, p.dphi_step_cdeg * k) for k in (1, 2, 3)]

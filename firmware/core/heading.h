@@ -29,6 +29,7 @@ enum {
     HEADING_KAPPA_LAG_MAX = 4,
     HEADING_YAW_SHIFT = 30,  /* yaw = ((kappa_q32·speed_q16 >> 16)·yaw_mul) >> 30 */
     HEADING_GAIN_SHIFT = 16, /* d_kappa = (e·gain_mul) >> 16 */
+    HEADING_CDEG_SHIFT = 8,  /* planned heading = (cdeg·cdeg_mul) >> 8, gyro units */
 };
 
 typedef struct {
@@ -38,6 +39,7 @@ typedef struct {
     int32_t phi_mul;        /* 0.01 deg per gyro unit · 2^32 */
     int16_t dphi_max_cdeg;  /* |crab correction| at most this */
     uint16_t dphi_step_cdeg;/* ... and it moves at most this a tick: no swing (core/swing.h) */
+    int32_t cdeg_mul;       /* gyro units per 0.01 deg · 2^8: a schedule's planned heading */
     uint8_t kappa_lag;      /* the pre-steer in whole ticks, <= HEADING_KAPPA_LAG_MAX */
 } heading_params_t;
 
@@ -50,11 +52,17 @@ typedef struct {
     uint8_t crab_moved;                    /* its ticks under way, up to HEADING_SETTLE_TICKS */
     int32_t dkappa_q32;                    /* what the next arc tick adds to its curvature */
     int16_t dphi_cdeg;                     /* ... and the next crab tick to its angle */
+    uint32_t start;                        /* the measured heading the schedule started at */
+    uint8_t anchored;                      /* ... known: the loop has run since then */
 } heading_t;
 
-/* Open loop (and the start of a loop): the reference is what the gyro measures now. */
+/* Open loop (and the start of a loop): the reference is what the gyro measures now, and so is
+ * the start a schedule's planned headings count from (the caller clears `anchored` where the
+ * loop restarts mid-run: that start is not the schedule's). */
 static inline void heading_reset(heading_t *h, uint32_t measured)
 {
+    h->start = measured;
+    h->anchored = 1;
     h->ref = measured;
     for (uint8_t i = 0; i < HEADING_DELAY_TICKS; i++)
         h->due[i] = 0;
@@ -81,9 +89,10 @@ static inline int32_t heading_clamp(int64_t v, int32_t max)
 }
 
 /* After a tick: its planned steering (steer, value: kappa_q32 or phi_cdeg, before any
- * correction) and staged speed, and the gyro's heading now. Sets the corrections for the next. */
+ * correction) and staged speed, the gyro's heading now, and for a crab the plan's heading there
+ * (0.01 deg from the schedule's start; has_plan 0: unknown). Sets the corrections for the next. */
 static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_t measured, uint8_t steer,
-                                int32_t value, int32_t speed_q16)
+                                int32_t value, int32_t speed_q16, uint8_t has_plan, int32_t plan_cdeg)
 {
     h->ref += (uint32_t)h->due[HEADING_DELAY_TICKS - 1];
     for (uint8_t i = HEADING_DELAY_TICKS - 1; i > 0; i--)
@@ -119,7 +128,12 @@ static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_
             h->crab_moved++;
         return;
     }
-    const int32_t turned = (int32_t)(measured - h->crab_ref);
+    /* With the plan's heading the reference is the plan's, so the crab goes in the plan's world
+     * direction whatever yaw its swing gave; without it, the heading the crab settled in. */
+    uint32_t ref = h->crab_ref;
+    if (has_plan && h->anchored)
+        ref = h->start + (uint32_t)(((int64_t)plan_cdeg * p->cdeg_mul) >> HEADING_CDEG_SHIFT);
+    const int32_t turned = (int32_t)(measured - ref);
     const int32_t want = heading_clamp(-(((int64_t)turned * p->phi_mul) >> 32), p->dphi_max_cdeg);
     const int32_t d = want - h->dphi_cdeg;
     const int32_t step = p->dphi_step_cdeg;

@@ -2,8 +2,22 @@
 #include "sched.h"
 
 #include "bytes.h"
+/* OMNIGEN_IMU (a firmware with a gyro reads a crab's heading): the robot's config.h in a
+ * firmware build; a host test of the core alone has none and passes -DOMNIGEN_IMU itself. */
+#if defined(__has_include)
+#if __has_include("config.h")
+#include "config.h"
+#endif
+#endif
 #include "fixmul.h"
 #include "kin.h"
+
+/* The flags a segment may carry: a crab's heading flag only where the heading hold reads it. */
+#ifdef OMNIGEN_IMU
+#define SCHED_FLAGS_READ (SCHED_FLAGS_KNOWN | SCHED_FLAG_HEADING)
+#else
+#define SCHED_FLAGS_READ SCHED_FLAGS_KNOWN
+#endif
 
 void sched_decode(struct sched_seg *g, const uint8_t b[SCHED_SEGMENT_BYTES])
 {
@@ -59,11 +73,15 @@ static uint32_t wheel_step_q16(uint32_t step_q16, int32_t kappa_q32)
 
 uint8_t sched_segment_ok(const struct sched_seg *g, const sched_limits_t *lim)
 {
-    if ((g->flags & (uint8_t)~SCHED_FLAGS_KNOWN) || g->len_q16 == 0 || g->step_q16 == 0
+    if ((g->flags & (uint8_t)~SCHED_FLAGS_READ) || g->len_q16 == 0 || g->step_q16 == 0
         || g->step_q16 > lim->max_step_q16 || ((g->flags & SCHED_FLAG_CUSP) && g->settle == 0))
         return 0;
     switch (g->flags & SCHED_KIND_MASK) {
     case SCHED_KIND_ARC: {
+#ifdef OMNIGEN_IMU
+        if (g->flags & SCHED_FLAG_HEADING)
+            return 0;
+#endif
         const int32_t end = sched_value_at(g, g->len_q16);
         if (abs32(g->a) > (uint32_t)lim->kappa_max_q32 || abs32(end) > (uint32_t)lim->kappa_max_q32)
             return 0;
@@ -73,6 +91,10 @@ uint8_t sched_segment_ok(const struct sched_seg *g, const sched_limits_t *lim)
                && wheel_step_q16(g->step_q16, end) <= lim->max_wheel_step_q16;
     }
     case SCHED_KIND_CRAB: /* all wheels at the chassis speed */
+#ifdef OMNIGEN_IMU
+        if (g->flags & SCHED_FLAG_HEADING) /* b: the plan's heading, any int32 */
+            return abs32(g->a) <= (uint32_t)lim->crab_max_cdeg && g->step_q16 <= lim->max_wheel_step_q16;
+#endif
         return g->b == 0 && abs32(g->a) <= (uint32_t)lim->crab_max_cdeg && g->step_q16 <= lim->max_wheel_step_q16;
     default:
         return 0;

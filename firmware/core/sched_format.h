@@ -29,12 +29,12 @@ enum { SCHED_PLAN_HASH_BYTES = 8, SCHED_NAME_BYTES = 32 };
 
 /* Segment record (SCHED_SEGMENT_BYTES; its meaning: core/sched.h): */
 enum {
-    SCHED_AT_SEG_FLAGS = 0, /* u8: flags: bits 0–1 kind (0 arc, 1 crab, 2 REPEAT), 0x04 reverse, 0x08 coarse unit, 0x10 cusp at its end; other bits 0 */
+    SCHED_AT_SEG_FLAGS = 0, /* u8: flags: bits 0–1 kind (0 arc, 1 crab, 2 REPEAT), 0x04 reverse, 0x08 coarse unit, 0x10 cusp at its end, 0x20 heading (crab only: `b` holds the plan's heading); other bits 0 */
     SCHED_AT_SEG_SETTLE = 1, /* u8: settle: ticks the servos get at the cusp (≥ 1 with a cusp) */
     SCHED_AT_SEG_LENGTH = 2, /* u16: `length_u`: length in the segment's unit (coarse 1/16 mm, else 1/256 mm); REPEAT: the period */
     SCHED_AT_SEG_STEP = 4, /* u16: `step_q12`: the speed it ramps to, mm per tick ·2¹²; REPEAT: the passes more */
     SCHED_AT_SEG_A = 6, /* i32: arc: `kappa0_q32`, κ·2³² at the start (+ half a unit of slope, below); crab: φ in 0.01° */
-    SCHED_AT_SEG_B = 10, /* i32: arc: `slope`, κ_q32 increment per unit ·2¹⁶; crab: 0 */
+    SCHED_AT_SEG_B = 10, /* i32: arc: `slope`, κ_q32 increment per unit ·2¹⁶; crab: with the heading flag the plan's chassis heading in 0.01° from the schedule's start (counter-clockwise, not wrapped), else 0 (unknown) */
     SCHED_SEGMENT_BYTES = 14,
     SCHED_CRC_BYTES = 2
 };
@@ -46,7 +46,8 @@ enum {
     SCHED_FLAG_REVERSE = 0x04,
     SCHED_FLAG_COARSE = 0x08,
     SCHED_FLAG_CUSP = 0x10,
-    SCHED_FLAGS_KNOWN = 0x1F
+    SCHED_FLAGS_KNOWN = 0x1F,
+    SCHED_FLAG_HEADING = 0x20
 };
 enum { SCHED_FINE_SHIFT = 8, SCHED_COARSE_SHIFT = 12 };
 enum { SCHED_NO_REPEAT = 0xFFFF }; /* no record has this index */

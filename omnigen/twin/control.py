@@ -197,10 +197,17 @@ class Control:
         moving = self.mode in (CONTROL_RUN, CONTROL_ABORT)       # (no live drive, no pause here)
         if not (self.loop_enabled and gyro_ok and moving):
             self.heading.reset(measured)
+            if self.mode in (CONTROL_RUN, CONTROL_ABORT):          # (no pause here)
+                self.heading.anchored = 0          # restarted mid-run: the start is not known
             self.loop_closed = False
         else:
-            self.heading.step(self.heading_params, measured, self.steer, self.steer_value - self.corr_used,
-                              self.speed_q16)
+            planned = self.steer_value - self.corr_used
+            g = self.sched.seg
+            has_plan = (self.steer == CONTROL_STEER_CRAB
+                        and g.flags & (sched.KIND_MASK | sched.FLAG_HEADING) == sched.KIND_CRAB | sched.FLAG_HEADING
+                        and g.a == planned)
+            self.heading.step(self.heading_params, measured, self.steer, planned, self.speed_q16,
+                              int(has_plan), g.b if has_plan else 0)
             self.loop_closed = True
         self.corr_arc, self.corr_crab = self.heading.dkappa_q32, self.heading.dphi_cdeg
 

@@ -11,6 +11,7 @@ DELAY_TICKS = 3
 SETTLE_TICKS = DELAY_TICKS + 1
 YAW_SHIFT = 30
 GAIN_SHIFT = 16
+CDEG_SHIFT = 8
 KAPPA_LAG_MAX = 4
 U32 = 0xFFFFFFFF
 
@@ -33,6 +34,7 @@ class Params:
     dphi_max_cdeg: int
     dphi_step_cdeg: int
     kappa_lag: int = 0
+    cdeg_mul: int = 0
 
 
 def units_per_rad(lsb_per_deg_s: float, tick_hz: int) -> float:
@@ -51,7 +53,8 @@ def params(lsb_per_deg_s: float, tick_hz: int, hold_mm: float, dkappa_max_per_mm
                   dkappa_max_q32=round(dkappa_max_per_mm * 2**32),
                   phi_mul=round(2**32 * 18000 / (math.pi * u)),
                   dphi_max_cdeg=dphi_max_cdeg, dphi_step_cdeg=min(0xFFFF, dphi_step_cdeg),
-                  kappa_lag=min(KAPPA_LAG_MAX, round(presteer_ms * tick_hz / 1000)))
+                  kappa_lag=min(KAPPA_LAG_MAX, round(presteer_ms * tick_hz / 1000)),
+                  cdeg_mul=round(u * math.pi / 18000 * 2**CDEG_SHIFT))
 
 
 def yaw(p: Params, kappa_q32: int, speed_q16: int) -> int:
@@ -68,14 +71,18 @@ class Heading:
     crab_moved: int = 0
     dkappa_q32: int = 0
     dphi_cdeg: int = 0
+    start: int = 0
+    anchored: int = 0
 
     def reset(self, measured: int) -> None:
         m = measured & U32
+        self.start, self.anchored = m, 1
         self.ref, self.due, self.crab_ref = m, [0] * DELAY_TICKS, m
         self.kappa = [0] * KAPPA_LAG_MAX
         self.crab_phi, self.crab_moved, self.dkappa_q32, self.dphi_cdeg = 0, 0, 0, 0
 
-    def step(self, p: Params, measured: int, steer: int, value: int, speed_q16: int) -> None:
+    def step(self, p: Params, measured: int, steer: int, value: int, speed_q16: int,
+             has_plan: int = 0, plan_cdeg: int = 0) -> None:
         measured &= U32
         self.ref = (self.ref + self.due[-1]) & U32
         kappa_now = value if steer == ARC else 0
@@ -95,7 +102,10 @@ class Heading:
             if steer == CRAB and speed_q16 != 0:
                 self.crab_moved += 1
             return
-        turned = _s32(measured - self.crab_ref)
+        ref = self.crab_ref
+        if has_plan and self.anchored:
+            ref = (self.start + ((plan_cdeg * p.cdeg_mul) >> CDEG_SHIFT)) & U32
+        turned = _s32(measured - ref)
         want = _clamp(-((turned * p.phi_mul) >> 32), p.dphi_max_cdeg)
         d = want - self.dphi_cdeg
         s = p.dphi_step_cdeg

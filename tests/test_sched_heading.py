@@ -1,0 +1,95 @@
+"""A crab segment's planned heading (the HEADING flag, `b` in 0.01 deg from the schedule's start):
+firmware/core/sched.c's check against its twin, bit for bit, built with a gyro (OMNIGEN_IMU:
+accepted on a crab, refused elsewhere) and without (refused: that firmware has no heading hold
+to read it); images without the flag check as before in both."""
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from conftest import DEFAULT_ROBOT
+from ctest import build_host, run
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+from omnigen.gen import board, generate
+from omnigen.gen import sources as gen_sources
+from omnigen.model.robot import load
+from omnigen.plan import tables
+from omnigen.twin import kin
+from omnigen.twin import sched as S
+
+ROBOT = load(DEFAULT_ROBOT)
+TABLE = tables.tables_for(ROBOT)
+LIM = board.sched_limits(ROBOT, TABLE)
+
+
+def ratio_at(k):
+    return tuple(int(r) for r in kin.kin_lookup(TABLE, [k])[1][:, 0])
+
+
+@pytest.fixture(scope="module")
+def drivers(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sched_heading")
+    generate.write_generated(gen_sources.render_tables(ROBOT, TABLE, "robots/zheng2013.toml"), d / "gen")
+    out = {}
+    for imu in (False, True):
+        sub = d / ("imu" if imu else "plain")
+        sub.mkdir()
+        out[imu] = build_host("sched_driver", sub, core=("sched.c", "kin.c", "bytes.c"), gen=d / "gen",
+                              gen_sources=("tables.c",), defines=("OMNIGEN_IMU",) if imu else ())
+    return out
+
+
+def limits_line(lim: S.Limits) -> str:
+    return (f"limits {lim.plan_hash.hex()} {lim.max_step_q16} {lim.max_wheel_step_q16} {lim.kappa_max_q32} "
+            f"{lim.crab_max_cdeg} {lim.accel_max_q16}")
+
+
+def image_of(segs) -> bytes:
+    return S.encode(segs, LIM.accel_max_q16, 0, 120, 200, LIM.plan_hash, "test")
+
+
+def _raw_flags(image: bytes, index: int, flags: int) -> bytes:
+    """The image with record `index`'s flags byte replaced (CRC recomputed): what encode refuses."""
+    b = bytearray(image[:-S.CRC_BYTES])
+    b[S.HEADER_BYTES + index * S.SEGMENT_BYTES] = flags
+    return bytes(b) + S.crc16(bytes(b)).to_bytes(2, "little")
+
+
+I32 = st.integers(-(1 << 31), (1 << 31) - 1)
+crab = st.builds(lambda phi, b, heading, n: S.Segment(n, 1000, phi, b if heading else 0, S.KIND_CRAB,
+                                                      heading=heading),
+                 st.integers(-LIM.crab_max_cdeg - 5, LIM.crab_max_cdeg + 5), I32, st.booleans(), st.integers(1, 4000))
+
+
+@settings(max_examples=40, deadline=None)
+@given(segs=st.lists(crab, min_size=1, max_size=6), stray=st.one_of(st.none(), st.integers(0, 5)),
+       extra=st.sampled_from((S.FLAG_HEADING, S.FLAG_HEADING | 0x40, 0x40, 0)))
+@example(segs=[S.Segment(400, 1000, 800, -911, S.KIND_CRAB, heading=True)], stray=None, extra=0)
+@example(segs=[S.Segment(400, 1000, 800, 0, S.KIND_CRAB)], stray=0, extra=S.FLAG_HEADING)   # on an arc
+@example(segs=[S.Segment(400, 1000, 800, 5, S.KIND_CRAB)], stray=None, extra=0)   # b without the flag
+def test_the_check_with_and_without_a_gyro_equals_its_twin(drivers, tmp_path_factory, segs, stray, extra):
+    # all one crab run (no kind change without a cusp): the same direction throughout
+    image = image_of(segs)
+    if stray is not None and stray < len(segs):      # a flag on an arc, or an unknown bit
+        image = _raw_flags(image, stray, (S.KIND_ARC if extra & S.FLAG_HEADING else S.KIND_CRAB) | extra)
+    f = tmp_path_factory.mktemp("img") / "img.bin"
+    f.write_bytes(image)
+    for imu, driver in drivers.items():
+        lim = dataclasses.replace(LIM, heading=imu)
+        want = S.check(image, lim, ratio_at)
+        got = run(driver, [f], [limits_line(lim), "check 100000"])
+        assert got[0].split()[1] == str(want), (imu, got)
+        flagged = any(image[S.HEADER_BYTES + i * S.SEGMENT_BYTES] & S.FLAG_HEADING for i in range(len(segs)))
+        if not flagged:             # without the flag both firmwares read the image alike
+            assert want == S.check(image, dataclasses.replace(LIM, heading=not imu), ratio_at)
+
+
+def test_a_heading_crab_is_read_by_a_gyro_firmware_only():
+    image = image_of([S.Segment(400, 1000, 800, -911, S.KIND_CRAB, heading=True)])
+    assert S.segments(image)[0].heading and S.segments(image)[0].b == -911
+    assert S.check(image, dataclasses.replace(LIM, heading=True), ratio_at) == S.STATUS_OK
+    assert S.check(image, LIM, ratio_at) == S.STATUS_LIMITS
+    with pytest.raises(S.FormatRangeError, match="heading flag"):
+        image_of([S.Segment(400, 1000, 0, 0, S.KIND_ARC, heading=True)])
