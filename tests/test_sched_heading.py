@@ -5,6 +5,7 @@ to read it); images without the flag check as before in both."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 from conftest import DEFAULT_ROBOT
@@ -93,3 +94,32 @@ def test_a_heading_crab_is_read_by_a_gyro_firmware_only():
     assert S.check(image, LIM, ratio_at) == S.STATUS_LIMITS
     with pytest.raises(S.FormatRangeError, match="heading flag"):
         image_of([S.Segment(400, 1000, 0, 0, S.KIND_ARC, heading=True)])
+
+
+def test_the_encoder_fills_each_crabs_plan_heading_for_a_gyro_robot_only():
+    """A crab lane change: by default (no [imu]) the image is the one without headings, byte for
+    byte; with them each crab carries the replay's heading after the swing into it — the swing's
+    planned yaw here, as legs' own model of the swing gives it — and nothing else changes."""
+    from omnigen.plan import cover_schedule as CS
+    from omnigen.plan import legs as L
+    legs = CS.crab_lane_change(ROBOT, 60.0, 300.0)
+    plain = CS.legs_schedule_for(ROBOT, legs, name="lane")
+    assert plain.image == CS.legs_schedule_for(ROBOT, legs, name="lane", plan_headings=False).image
+    assert not any(g.heading for g in S.segments(plain.image))
+    with_h = CS.legs_schedule_for(ROBOT, legs, name="lane", plan_headings=True)
+    recs = S.segments(with_h.image)
+    crabs = [g for g in recs if g.kind == S.KIND_CRAB]
+    assert crabs and all(g.heading for g in crabs) and not any(g.heading for g in recs if g.kind != S.KIND_CRAB)
+    crab = crabs[0]
+    yaw = L.swing(ROBOT, L.straight_servo_deg(ROBOT), CS.realized_servo_deg(compiled_robot(), S.KIND_CRAB, crab.a)
+                  ).theta_rad[-1]
+    assert all(abs(g.b - math.degrees(yaw) * 100) <= 1 for g in crabs)
+    stripped = [S.Segment(g.length_u, g.step_q12, g.a, 0, g.kind, g.reverse, g.coarse, g.cusp, g.settle) for g in recs]
+    assert stripped == S.segments(plain.image)
+    lim = dataclasses.replace(LIM, heading=True)
+    assert S.check(with_h.image, lim, ratio_at) == S.STATUS_OK
+
+
+def compiled_robot():
+    from omnigen.plan.compiled import compiled
+    return compiled(ROBOT, TABLE)

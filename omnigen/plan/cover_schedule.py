@@ -781,6 +781,52 @@ def replay_legs(rb, image: bytes, pose0, lead_q8: int = 128) -> LegsReplay:
     return LegsReplay(values, flags, ds, len(values), traj)
 
 
+def plan_headings_cdeg(records, image: bytes, rep: LegsReplay, pose0) -> dict[int, list[int]]:
+    """Per crab record of `image` (replayed: rep), the replay's chassis heading on each pass driven (0.01 deg from pose0's,
+    counter-clockwise, not wrapped): the plan's heading once the swing into the crab is over,
+    which is what the crab holds (its wheels are parallel and do not turn the chassis)."""
+    rec_of = []                     # the record of each segment driven, in order (REPEATs expanded)
+    since = []
+    for r, g in enumerate(records):
+        if g.is_repeat:
+            rec_of.extend(since[-g.period:] * g.passes)
+            since = []
+        else:
+            rec_of.append(r)
+            since.append(r)
+    ex = sched.Sched(image)
+    ex.start(0)
+    seg_at = []                     # per tick: the driven segment it started in
+    while True:
+        seg_at.append(ex.index)
+        state, _ = ex.tick(128)
+        if state == sched.END:
+            break
+    legs_of = np.asarray(rep.trajectory.leg)
+    last = {int(t): i for i, t in enumerate(legs_of)}     # a tick's last sample: after its swing
+    out: dict[int, list[int]] = {}
+    seen = set()
+    for t, (flags, ds) in enumerate(zip(rep.flags, rep.ds_q16)):
+        if flags & sched.KIND_MASK != sched.KIND_CRAB or ds <= 0 or t not in last:
+            continue
+        n = seg_at[t]
+        if n in seen:
+            continue
+        seen.add(n)
+        theta = float(rep.trajectory.theta_rad[last[t]]) - float(pose0[2])
+        out.setdefault(rec_of[n], []).append(int(round(math.degrees(theta) * 100)))
+    return out
+
+
+def with_plan_headings(records, image: bytes, rep: LegsReplay, pose0):
+    """The records with each crab's plan heading (HEADING flag, b in 0.01 deg from the start): a
+    record driven on several passes (a REPEAT) carries its first pass's, the passes a few
+    hundredths of a degree apart at most (the rows' ends are held where the plan has them)."""
+    headings = plan_headings_cdeg(records, image, rep, pose0)
+    return [sched.Segment(g.length_u, g.step_q12, g.a, headings[r][0], g.kind, g.reverse, g.coarse, g.cusp,
+                          g.settle, True) if r in headings else g for r, g in enumerate(records)]
+
+
 def with_end_swing(robot, traj: L.Trajectory) -> L.Trajectory:
     """A planned trajectory followed by the firmware's straightening of the servos at the end."""
     sw = L.swing(robot, traj.end_servo_deg, L.straight_servo_deg(robot), traj.end_pose)
@@ -907,7 +953,7 @@ def reference_of_plan(robot, cover) -> L.Trajectory:
 
 def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | None = None,
                        tolerance_mm: float | None = None, table=None, compact: str = "auto",
-                       crab_tol_cdeg: int | None = None) -> CoverSchedule:
+                       crab_tol_cdeg: int | None = None, plan_headings: bool | None = None) -> CoverSchedule:
     """Plan a room's coverage (coverage.plan) and make it a schedule. UserError on bad input.
     compact: alike rows as REPEAT records (compact_records): "auto" when the plain image does
     not fit the EEPROM's schedule area, "always", "never"."""
@@ -927,20 +973,21 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
                                                            cover.path.pose0, cover.path.length_mm),
                              base.plan, speed, base.tolerance_mm, base.segments, base.image, base.replay,
                              base.deviation_mm, base.segment_s_mm, ref, base)
-    out = _legs_schedule(rb, room, cover, speed, compact, crab_tol_cdeg)
+    out = _legs_schedule(rb, room, cover, speed, compact, crab_tol_cdeg, plan_headings)
     if compact != "never" and len(out.image) > store.AREA_BYTES and cover.strategy == "crab-rows":
         # an image that fits the EEPROM beats a slightly shorter plan's that does not: the cells
         # from the lowest cell's first row, not from the start chosen for their order
         alt = coverage.plan(room, robot, strategy, order_start=False)
         if alt.strategy == "crab-rows" and alt.legs != cover.legs:
-            alt_out = _legs_schedule(rb, room, alt, speed, compact, crab_tol_cdeg)
+            alt_out = _legs_schedule(rb, room, alt, speed, compact, crab_tol_cdeg, plan_headings)
             if len(alt_out.image) <= store.AREA_BYTES:
                 return alt_out
     return out
 
 
 def legs_schedule_for(robot, legs, pose0=(0.0, 0.0, 0.0), room=None, name: str = "legs",
-                      speed_mm_s: float | None = None, table=None) -> CoverSchedule:
+                      speed_mm_s: float | None = None, table=None,
+                      plan_headings: bool | None = None) -> CoverSchedule:
     """A schedule for hand-made legs (a crab lane change, tests): evaluated in `room` when given,
     else in the box around the plan's sweep."""
     import shapely
@@ -952,7 +999,7 @@ def legs_schedule_for(robot, legs, pose0=(0.0, 0.0, 0.0), room=None, name: str =
         room = Room("the box around its sweep", box, (), box)
     cover = coverage.CoveragePlan(name, tuple(pose0), tuple(legs), traj,
                                   coverage=coverage.evaluate(room, robot, traj))
-    return _legs_schedule(rb, room, cover, check_speed(robot, speed_mm_s))
+    return _legs_schedule(rb, room, cover, check_speed(robot, speed_mm_s), plan_headings=plan_headings)
 
 
 def crab_lane_change(robot, offset_mm: float, length_mm: float, straight_mm: float = LANE_STRAIGHT_MM):
@@ -977,19 +1024,22 @@ COMPACT_CHOICES = ("auto", "always", "never")
 
 
 def _legs_schedule(rb, room, cover, speed: float, compact: str = "auto",
-                   crab_tol_cdeg: int | None = None) -> CoverSchedule:
+                   crab_tol_cdeg: int | None = None, plan_headings: bool | None = None) -> CoverSchedule:
     """Encode a legs plan, check every tick's wheel speeds, replay it, measure the deviation.
     compact: "auto" (REPEAT records only when the plain image is larger than the EEPROM's
-    schedule area), "always" (wherever rows are alike), "never"."""
+    schedule area), "always" (wherever rows are alike), "never". plan_headings: each crab
+    carries the plan's heading (docs/schedule.md) — None: when the robot has a gyro ([imu]),
+    whose heading hold reads it (a firmware without one refuses the flag)."""
     what = f"{cover.strategy} coverage of {room.name}"
     if compact not in COMPACT_CHOICES:
         raise UserError(f"--compact: unknown choice (got {compact!r}; expected one of {', '.join(COMPACT_CHOICES)})")
     crab_tol_cdeg = COMPACT_CRAB_TOL_CDEG if crab_tol_cdeg is None else crab_tol_cdeg
     with progress.bar("encoding the plan", total=4, unit="step") as bar:
-        return _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, bar)
+        return _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, bar,
+                                    bool(rb.robot.imu) if plan_headings is None else plan_headings)
 
 
-def _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, bar) -> CoverSchedule:
+def _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, bar, plan_headings) -> CoverSchedule:
     robot = rb.robot
     segments, plan_ends, sched_ends = encode_legs(rb, cover.legs, speed)
     bar.update(1)
@@ -1039,6 +1089,9 @@ def _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, b
             if float(np.max(cdev)) <= float(np.max(dev)) + COMPACT_EXTRA_DEVIATION_MM:
                 records, segments, image, rep, dev = found, sched.expand(found), cimage, crep, cdev
     bar.update(1)
+    if plan_headings:               # a heading hold reads the plan's heading at each crab
+        records = with_plan_headings(records, image, rep, cover.pose0)
+        segments = sched.expand(records)
     image = _encode_image(robot, records, rep.ticks)
     bounds = np.concatenate([[0], np.cumsum([g.length_q16 for g in segments])]) / 65536
     path = RoomPath(f"{what}: {len(cover.legs)} legs, {cover.cusps} cusps, from ({cover.pose0[0]:.1f}, "

@@ -64,7 +64,8 @@ def max_wheel_step_q16(robot) -> int:
 def sched_limits(robot, table):
     """What the firmware lets any schedule do (firmware/run_limits.c run_limits), for the twin's check."""
     return Limits(identity.plan_hash(robot), max_step_q16(robot), max_wheel_step_q16(robot),
-                  int(table.kappa_max_q32), int(table.crab.max_cdeg), accel_step_q16(robot))
+                  int(table.kappa_max_q32), int(table.crab.max_cdeg), accel_step_q16(robot),
+                  heading=bool(robot.imu))
 
 
 def _motor_duty_scale(full_step_q16: int) -> tuple[int, int, float]:
