@@ -123,3 +123,35 @@ def test_the_encoder_fills_each_crabs_plan_heading_for_a_gyro_robot_only():
 def compiled_robot():
     from omnigen.plan.compiled import compiled
     return compiled(ROBOT, TABLE)
+
+
+def _crab_values(image: bytes, fault_at: int | None, rate_units: int = 256 * 98) -> list[int]:
+    """The control twin with its heading hold over `image`, the gyro turning steadily (the robot
+    does not); the gyro out at tick fault_at (open loop one tick, then closed again). The crab
+    ticks' commanded angles."""
+    from omnigen.twin import control
+    c = control.Control(ROBOT, image, heading=True)
+    c.mode = control.CONTROL_DONE
+    c.heading_after(0)
+    c.control_run()
+    out = []
+    for j in range(100000):
+        t = c.control_tick()
+        c.heading_after((j + 1) * rate_units, gyro_ok=j != fault_at)
+        if t.steer == control.CONTROL_STEER_CRAB:
+            out.append(t.value)
+        if c.mode != control.CONTROL_RUN:
+            return out
+    raise AssertionError("the run did not end")
+
+
+def test_a_loop_restarted_mid_run_falls_back_to_the_settled_reference():
+    """The start a plan heading counts from is known only while the loop has run since the
+    run's start: after a gyro fault mid-run the crab holds the heading it settled in, as an
+    image without headings does; without the fault the plan's heading moves the crab's angle."""
+    from omnigen.plan import cover_schedule as CS
+    legs = CS.crab_lane_change(ROBOT, 60.0, 300.0)
+    with_h = CS.legs_schedule_for(ROBOT, legs, name="lane", plan_headings=True).image
+    plain = CS.legs_schedule_for(ROBOT, legs, name="lane").image
+    assert _crab_values(with_h, 5) == _crab_values(plain, 5)
+    assert _crab_values(with_h, None) != _crab_values(plain, None)
