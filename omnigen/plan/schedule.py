@@ -717,7 +717,8 @@ def schedule_context(sch: Schedule, source_name: str | None = None) -> dict:
         i_s, n = n, n + 1
         g = sched.sched_decode(seg.pack())
         desc = (f"kappa {seg.a / 2**32:.6e} -> {sched.sched_value_at(g, g.len_q16) / 2**32:.6e} /mm"
-                if seg.kind == sched.KIND_ARC else f"crab {seg.a / 100:.2f} deg")
+                if seg.kind == sched.KIND_ARC else f"crab {seg.a / 100:.2f} deg"
+                + (f", plan heading {seg.b / 100:.2f} deg" if seg.heading else ""))
         segs.append({"i": i, "s0": _fmt(sch.segment_s_mm[i_s], ".3f"), "s1": _fmt(sch.segment_s_mm[i_s + 1], ".3f"),
                      "what": desc + (", reverse" if seg.reverse else "") + (f", cusp ({seg.settle} ticks)" if seg.cusp else ""),
                      "speed": _fmt(seg.step_q12 / 4096 * TICK_HZ, ".2f"), "unit": "1/16" if seg.coarse else "1/256",
