@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 from conftest import DEFAULT_ROBOT
 from ctest import build_host, run
@@ -155,3 +156,32 @@ def test_a_loop_restarted_mid_run_falls_back_to_the_settled_reference():
     plain = CS.legs_schedule_for(ROBOT, legs, name="lane").image
     assert _crab_values(with_h, 5) == _crab_values(plain, 5)
     assert _crab_values(with_h, None) != _crab_values(plain, None)
+
+
+@settings(max_examples=5, deadline=None)
+@given(ratio=st.floats(-0.24, 0.24).filter(lambda v: abs(v) > 0.02), length_mm=st.floats(250.0, 900.0),
+       straight_mm=st.sampled_from((0.0, 100.0)))
+@example(ratio=0.2, length_mm=300.0, straight_mm=100.0)
+@example(ratio=0.024, length_mm=250.0, straight_mm=0.0)       # the run's last tick is a crab's
+def test_every_crab_carries_the_heading_its_replay_has(ratio, length_mm, straight_mm):
+    """Over lane changes left and right, with or without the straights: each crab's b is the
+    replay's chassis heading on its driven ticks (to the 0.01 deg it is rounded to), the image
+    passes a gyro firmware's check, and its commands are those of the image without headings."""
+    from omnigen.plan import cover_schedule as CS
+    from omnigen.twin import control
+    legs = CS.crab_lane_change(ROBOT, ratio * length_mm, length_mm, straight_mm)   # within the crab range
+    cs = CS.legs_schedule_for(ROBOT, legs, name="lane", plan_headings=True)
+    rep, traj = cs.replay, cs.replay.trajectory
+    crab_ticks = [t for t, (f, ds) in enumerate(zip(rep.flags, rep.ds_q16)) if f & S.KIND_MASK == S.KIND_CRAB and ds > 0]
+    heads = {g.b for g in S.segments(cs.image) if g.kind == S.KIND_CRAB}
+    assert crab_ticks and all(g.heading for g in S.segments(cs.image) if g.kind == S.KIND_CRAB)
+    # a crab does not turn the chassis: every driven crab tick's sample has one heading, the b
+    legs_of = np.asarray(traj.leg)
+    for t in crab_ticks:
+        theta = math.degrees(float(rep.theta_after_rad[t]))
+        assert any(abs(b / 100 - theta) <= 0.005 + 1e-9 for b in heads)
+        assert math.degrees(float(traj.theta_rad[np.flatnonzero(legs_of == t)[0]])) == pytest.approx(theta, abs=1e-9) \
+            or t == crab_ticks[0]
+    assert S.check(cs.image, dataclasses.replace(LIM, heading=True), ratio_at) == S.STATUS_OK
+    assert control.run_frames(ROBOT, cs.image).servo_ocr.tolist() == \
+        control.run_frames(ROBOT, CS.legs_schedule_for(ROBOT, legs, name="lane").image).servo_ocr.tolist()

@@ -678,6 +678,7 @@ class LegsReplay:
     ds_q16: np.ndarray
     ticks: int                  # settle ticks included (the start's too)
     trajectory: L.Trajectory    # poses, servo angles and s of the replayed motion
+    theta_after_rad: np.ndarray | None = None   # per tick: the heading after it (NaN: not driven)
 
     @property
     def x_mm(self):
@@ -746,6 +747,7 @@ def replay_legs(rb, image: bytes, pose0, lead_q8: int = 128) -> LegsReplay:
     xs, ys, ths, svs, ss, seg_of = [[pose[0]]], [[pose[1]]], [[pose[2]]], [servo[:, None]], [[0.0]], [[0]]
     s_done = 0.0
     i0 = 0
+    theta_after = np.full(len(values), np.nan)
     for e in ends:
         drive = np.arange(i0, e + 1)
         drive = drive[ds[drive] > 0]            # not the settle ticks before it
@@ -761,6 +763,7 @@ def replay_legs(rb, image: bytes, pose0, lead_q8: int = 128) -> LegsReplay:
         h = ds[drive] / 65536.0
         x, y, th, sv = _drive_run(rb, kind, reverse, values[drive], h, start_value, pose)
         xs.append(x[1:]); ys.append(y[1:]); ths.append(th[1:]); svs.append(sv[:, 1:])
+        theta_after[drive] = th[1:]
         ss.append(s_done + np.cumsum(h)); seg_of.append(drive)
         s_done += float(np.sum(h))
         pose = (float(x[-1]), float(y[-1]), float(th[-1]))
@@ -778,7 +781,7 @@ def replay_legs(rb, image: bytes, pose0, lead_q8: int = 128) -> LegsReplay:
     traj = L.Trajectory(cat(xs), cat(ys), cat(ths), np.concatenate(svs, axis=1),
                         np.concatenate([np.asarray(p, dtype=int) for p in seg_of]), (), (), len(ends) - 1,
                         s_done, len(values) / TICK_HZ, cat(ss))
-    return LegsReplay(values, flags, ds, len(values), traj)
+    return LegsReplay(values, flags, ds, len(values), traj, theta_after)
 
 
 def plan_headings_cdeg(records, image: bytes, rep: LegsReplay, pose0) -> dict[int, list[int]]:
@@ -802,18 +805,16 @@ def plan_headings_cdeg(records, image: bytes, rep: LegsReplay, pose0) -> dict[in
         state, _ = ex.tick(128)
         if state == sched.END:
             break
-    legs_of = np.asarray(rep.trajectory.leg)
-    last = {int(t): i for i, t in enumerate(legs_of)}     # a tick's last sample: after its swing
     out: dict[int, list[int]] = {}
     seen = set()
     for t, (flags, ds) in enumerate(zip(rep.flags, rep.ds_q16)):
-        if flags & sched.KIND_MASK != sched.KIND_CRAB or ds <= 0 or t not in last:
+        if flags & sched.KIND_MASK != sched.KIND_CRAB or ds <= 0:
             continue
         n = seg_at[t]
         if n in seen:
             continue
         seen.add(n)
-        theta = float(rep.trajectory.theta_rad[last[t]]) - float(pose0[2])
+        theta = float(rep.theta_after_rad[t]) - float(pose0[2])
         out.setdefault(rec_of[n], []).append(int(round(math.degrees(theta) * 100)))
     return out
 
