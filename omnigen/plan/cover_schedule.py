@@ -821,8 +821,8 @@ def plan_headings_cdeg(records, image: bytes, rep: LegsReplay, pose0) -> dict[in
 
 def with_plan_headings(records, image: bytes, rep: LegsReplay, pose0):
     """The records with each crab's plan heading (HEADING flag, b in 0.01 deg from the start): a
-    record driven on several passes (a REPEAT) carries its first pass's, the passes a few
-    hundredths of a degree apart at most (the rows' ends are held where the plan has them)."""
+    record driven on several passes (a REPEAT) carries its first pass's (the rows' ends are held
+    where the plan has them, so the passes agree: to the 0.01 deg in the rooms measured)."""
     headings = plan_headings_cdeg(records, image, rep, pose0)
     return [sched.Segment(g.length_u, g.step_q12, g.a, headings[r][0], g.kind, g.reverse, g.coarse, g.cusp,
                           g.settle, True) if r in headings else g for r, g in enumerate(records)]
