@@ -959,7 +959,8 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
                        plan_headings: bool | None = None) -> CoverSchedule:
     """Plan a room's coverage (coverage.plan) and make it a schedule. UserError on bad input.
     compact: alike rows as REPEAT records (compact_records): "auto" when the plain image does
-    not fit the EEPROM's schedule area, "always", "never". cell_directions: coverage.plan's."""
+    not fit the EEPROM's schedule area, "always", "never". cell_directions: coverage.plan's.
+    plan_headings: each crab record carries the plan's heading (None: when the robot has [imu])."""
     if strategy not in (*coverage.STRATEGIES, "best"):
         raise UserError(f"--coverage: unknown strategy (got {strategy!r}; expected one of "
                         f"{', '.join(coverage.STRATEGIES)}, best)")
