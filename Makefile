@@ -103,15 +103,17 @@ figures: setup
 	$(OMNIGEN) sim --plot docs/figures/sim_spiral.png
 	$(PY) tools/coverage_figures.py robots/zheng2013.toml docs/figures docs/coverage.md
 
-# docs/control.md's open-loop table: the firmware in simavr on the rooms, the figure-8 and a 10 m
-# drive, each run's pins through every disturbance of a real floor (tools/control_figures.py).
-# About 5 min (3 min of CPU), so not part of `figures`.
+# docs/control.md's table, open and closed loop: the firmware in simavr on the rooms, the figure-8
+# and a 10 m live drive; open loop each run's pins through every disturbance of a real floor,
+# closed loop the sensors robot's firmware co-simulated on each (tools/control_figures.py).
+# About 12 min of CPU, so not part of `figures`; JOBS=2 runs two co-simulations at once.
 control-figures: setup
-	$(PY) tools/control_figures.py robots/zheng2013.toml docs/control.md
+	$(PY) tools/control_figures.py robots/zheng2013.toml robots/zheng2013_sensors.toml docs/control.md
 
-# The same scenarios closed loop: the control twin's heading hold on the physics (tools/closed_loop_figures.py).
+# The closed-loop rows' cross-check: the control twin's heading hold on the physics, no simavr
+# (tools/closed_loop_figures.py).
 control-figures-closed: setup
-	$(PY) tools/closed_loop_figures.py robots/zheng2013.toml docs/control.md
+	$(PY) tools/closed_loop_figures.py robots/zheng2013_sensors.toml docs/control.md
 
 # Generated parts of docs/ (a test fails when one is stale): the robot keys from
 # omnigen.model.robot.SCHEMA, the protocol tables from omnigen/link/protocol.py (firmware/firmware.mk), the

@@ -1,16 +1,18 @@
-"""docs/control.md's closed-loop table, regenerated: the heading hold under a real floor.
+"""docs/control.md's twin cross-check of the closed-loop rows: the heading hold under a real floor.
 
-The same scenarios and disturbances as the open-loop table (tools/control_figures.py: the two
-rooms, the figure-8 of `--figure8-mm 600`, 10 m straight at 100 mm/s), each run closed loop: the
-control twin with its heading hold (bit-exact with a gyro build's firmware: tests/test_heading_sim.py)
-steps the disturbed forward model a frame at a time (omnigen.run.twin_loop), its gyro reading the
-physics' rate, and the frames are measured as `omnigen sim --true-robot` measures a run. The
-straight is the schedule of what `drive inf 100` commands (the live drive's heading hold is the
-same law). The gyro is the paper robot's with imu.h's ±500 °/s scale. Closed loop the pins depend
-on the floor, so every disturbance (every seed) is its own run. The table goes between the
-markers in docs/control.md. Run by `make control-figures-closed` (about 6 min of CPU):
+The same scenarios and true robots as the co-simulated closed-loop rows of tools/control_figures.py
+(the two rooms, the figure-8 of `--figure8-mm 600` with its servo deadband, 10 m straight at
+100 mm/s; every row's gyro with its noise floor), each run closed loop with the control twin in
+place of the firmware: the twin with its heading hold (bit-exact with a gyro build's firmware:
+tests/test_heading_sim.py) steps the disturbed forward model a frame at a time
+(omnigen.run.twin_loop), its gyro reading the physics' rate, and the frames are measured as
+`omnigen sim --true-robot` measures a run. The straight is the schedule of what `drive inf 100`
+commands (the live drive's heading hold is the same law). Closed loop the pins depend on the
+floor, so every disturbance (every seed) is its own run. Fast (no simavr), so a cross-check of
+the co-simulation; the table goes between the markers in docs/control.md. Run by
+`make control-figures-closed` on the sensors robot (about 6 min of CPU):
 
-    python tools/closed_loop_figures.py robots/zheng2013.toml docs/control.md
+    python tools/closed_loop_figures.py robots/zheng2013_sensors.toml docs/control.md
 """
 from __future__ import annotations
 
@@ -85,7 +87,9 @@ def main(robot_path: str, doc: str) -> None:
     robot = load(robot_path)
     table = tables.tables_for(robot)
     servo = dm.ServoModel.from_robot(robot)
-    rows = [(name, [true_robot.parse(t, f"<{name}>") for t in texts]) for name, texts in CF.disturbances(robot)]
+    # the co-simulated table's true robots: its gyro's noise floor on every row
+    rows = [(name, [true_robot.parse(CF.with_gyro_noise(t), f"<{name}>") for t in texts])
+            for name, texts in CF.disturbances(robot)]
     cells = {name: [] for name, _ in rows}
     t0 = time.perf_counter()
     for room in CF.ROOMS.values():
@@ -95,14 +99,14 @@ def main(robot_path: str, doc: str) -> None:
         print(f"{room.name}: measured ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     sched = S.schedule_for(robot, figure8(CF.FIGURE8_MM), "track", table=table)
     for name, trues in rows:
-        cells[name] += _figure8_cells(robot, servo, sched, trues)
+        cells[name] += _figure8_cells(robot, CF.figure8_servo(robot), sched, trues)
     print(f"figure-8: measured ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     straight = S.schedule_for(robot, line(CF.DRIVE_MM), speed_mm_s=CF.DRIVE_SPEED_MM_S, table=table)
     for name, trues in rows:
         cells[name] += _drive_cells(robot, servo, straight, trues)
     print(f"straight: measured ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     head = ["| disturbance | 3 × 2 m: coverage | outside the floor | end off | 4 × 3 m + table: coverage | "
-            "outside / collision | end off | figure-8 600: deviation max | end off | "
+            f"outside / collision | end off | figure-8 600, deadband {CF.DEADBAND_US:g} µs: deviation max | end off | "
             f"10 m straight at {CF.DRIVE_SPEED_MM_S} mm/s: off its line / heading |",
             "|---|---|---|---|---|---|---|---|---|---|"]
     body = [f"| {name.replace(' (read by no open-loop firmware)', '')} | " + " | ".join(cells[name]) + " |"

@@ -1,0 +1,61 @@
+"""tools/control_figures.py's closed-loop rows (a smoke test of the tool, not its whole table): the
+live `drive inf 100`, re-sent every half deadman, co-simulated on the sensors robot drives the
+whole 10 m (a drive not re-sent stops at its deadman, 0.1 m); every closed-loop row's true robot
+has the gyro's noise floor unless it states its own gyro; the figure-8's servo has the deadband;
+the markers are checked before any run."""
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from conftest import REPO
+
+from omnigen.model import true_robot
+from omnigen.model.robot import load
+from omnigen.plan import paths, schedule
+from omnigen.run import sim
+
+SENSORS = REPO / "robots" / "zheng2013_sensors.toml"
+
+
+def _cf():
+    spec = importlib.util.spec_from_file_location("control_figures", REPO / "tools" / "control_figures.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_every_closed_loop_row_reads_a_noisy_gyro_and_the_figure8_servo_has_its_deadband():
+    cf = _cf()
+    robot = load(SENSORS)
+    rows = cf.disturbances(robot)
+    for name, texts in rows:
+        for text in texts:
+            tr = true_robot.parse(cf.with_gyro_noise(text), name)
+            assert tr.disturbance.gyro_noise_deg_s == pytest.approx(cf.GYRO_NOISE_DEG_S)
+    yaw = [t for name, t in rows if name.startswith("steady yaw")][0][0]
+    assert not true_robot.parse(yaw).disturbance.yaw_at_rest     # a floor turns a rolling robot only
+    servo = cf.figure8_servo(robot)
+    assert servo.deadband_deg * robot.servo.us_per_deg == pytest.approx(cf.DEADBAND_US)
+
+
+def test_the_tool_refuses_a_page_without_its_markers_before_any_run(tmp_path):
+    cf = _cf()
+    page = tmp_path / "page.md"
+    page.write_text("no markers\n")
+    with pytest.raises(SystemExit, match="markers not found"):
+        cf.main(str(REPO / "robots" / "zheng2013.toml"), str(SENSORS), str(page))
+    assert page.read_text() == "no markers\n"
+
+
+@pytest.mark.simavr
+def test_the_live_drive_re_sent_within_its_deadman_drives_10_m_co_simulated():
+    cf = _cf()
+    robot = load(SENSORS)
+    elf = str(sim.firmware_for(robot, schedule.schedule_for(robot, paths.line(500.0)), str(SENSORS)))
+    _, _, _, (off_mm, heading_deg, driven_mm) = cf._closed_job(
+        ("drive", 0, 0, str(SENSORS), elf, cf.with_gyro_noise("")))
+    assert driven_mm == pytest.approx(cf.DRIVE_MM, abs=50.0)
+    # undisturbed, only the gyro's noise (through the boot's bias estimate) moves it off its line
+    assert abs(off_mm) < 100.0 and abs(heading_deg) < 1.0
