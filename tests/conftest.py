@@ -94,6 +94,10 @@ def pytest_sessionfinish(session, exitstatus):
     record["worker_s"] = {w: round(t, 1) for w, t in sorted(d["workers"].items())}
     record["slowest_files"] = [[f, w, round(t, 1)] for (f, w), t in
                                sorted(d["files"].items(), key=lambda kv: -kv[1])[:20]]
+    file_s: dict = {}
+    for (f, _), t in d["files"].items():
+        file_s[f] = file_s.get(f, 0.0) + t
+    record["file_s"] = {f: round(t, 1) for f, t in sorted(file_s.items())}
     SUITE_RECORD.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=SUITE_RECORD.parent, prefix=".test-suite-", suffix=".json")
     with os.fdopen(fd, "w") as f:
@@ -103,10 +107,21 @@ def pytest_sessionfinish(session, exitstatus):
 
 
 def pytest_collection_modifyitems(items):
-    """A test that runs the simulator runs an AVR build: `simavr` implies `avr`."""
+    """A test that runs the simulator runs an AVR build: `simavr` implies `avr`. The files are
+    taken longest first by the last whole run's times (build/test-suite.json, when there is one):
+    `--dist loadfile` hands files to the workers in this order, and longest-first lets the two
+    workers end together (the last run: 367 s on one, 312 s on the other, in collection order).
+    A stable sort: each file's tests stay together and in their order; every worker reads the
+    same record, so all collect the same order."""
     for item in items:
         if item.get_closest_marker("simavr") and not item.get_closest_marker("avr"):
             item.add_marker(pytest.mark.avr)
+    try:
+        file_s = json.loads(SUITE_RECORD.read_text()).get("file_s", {})
+    except (OSError, ValueError):
+        file_s = {}
+    if file_s:
+        items.sort(key=lambda item: -file_s.get(item.nodeid.split("::", 1)[0], 0.0))
 
 
 def run_omnigen_process(*args, cwd=None, timeout=300, check=False):
