@@ -10,22 +10,20 @@ import numpy as np
 import pytest
 
 from conftest import DEFAULT_ROBOT
-from test_imu import raw_lsb
+from test_heading_sim import run_at_measured_rate
 
 from omnigen.gen import generate
-from omnigen.link import protocol
 from omnigen.model import robot as robot_mod
 from omnigen.model.chassis import MODULES
 from omnigen.plan import cover_schedule as CS
 from omnigen.plan.compiled import compiled
-from omnigen.run import harness, sim
+from omnigen.run import sim
 from omnigen.run import toolchain as build
 from omnigen.twin import control
 from omnigen.twin import sched as S
 
 pytestmark = pytest.mark.simavr
 
-BIAS_S = 10.6           # bring-up and 512 reads at rest (docs/sensors.md)
 
 
 def _cleared(image: bytes) -> bytes:
@@ -51,26 +49,7 @@ def test_a_crab_with_the_plans_heading_runs_as_its_twin_frame_for_frame(lane):
     rb = compiled(robot)
     crabs = [g for g in S.segments(cs.image) if g.kind == S.KIND_CRAB]
     assert crabs and all(g.heading and g.b < -500 for g in crabs)     # the swing's ~9 deg, clockwise
-    raw = raw_lsb(1.5)
-    with harness.Control(elf, args=["--imu", "0x68", "--gyro-dps", "0"]) as c:
-        c.run_for(BIAS_S)
-        c.command("gyro 1.5")
-        c.run_for(0.5)
-        c.uart(b"?\nversion\n")
-        c.run_for(0.1)
-        c.uart(b"run\n?\n")
-        c.run_for(cs.duration_s + 1.0)
-        lines = c.lines()
-        tr = c.trace()
-    (t1, tr_run), versions = [protocol.parse_status(t)["t"] for t in lines if t.startswith("status ")], \
-        [t for t in lines if t.startswith("version ")]
-    heading1 = int(versions[0].rsplit(",", 1)[1])
-    assert heading1 % (256 * raw) == 0
-    n1 = heading1 // (256 * raw)
-    first = tr_run + 1
-
-    def heading_by_tick(j):
-        return (n1 + first + j - t1) * 256 * raw
+    tr, heading_by_tick = run_at_measured_rate(elf, 1.5, cs.duration_s + 1.0)
     twin = control.run_frames(rb, cs.image, heading_by_tick=heading_by_tick)
     _, fw = sim.frames_from_trace(tr)
     start = sim._run_start(robot, fw.counts)

@@ -157,23 +157,20 @@ def test_the_setting_opens_and_closes_the_loop(fw_sensors):
     assert all(abs(a["k"] - b["k"] - 10 * per_tick) <= 10 for a, b in zip(again[1:], again[2:]))
 
 
-def test_the_firmwares_closed_loop_run_is_its_twins_frame_for_frame(fw_imu):  # noqa: F811
-    """The built-in schedule run with the loop closed against a constant measured rate: the
-    compiled firmware's servo pulses and motor duty, frame by frame, are the control twin's with
-    its heading hold (omnigen.twin.control, heading_by_tick) fed the heading the firmware
-    integrates: one read a tick of 256·raw from the rate's first read on (the bias at rest 0; the
-    rate, 1.5 °/s, is beyond the 1 °/s band a stop refines the bias in, so it stays 0)."""
-    robot = robot_mod.load(DEFAULT_ROBOT)
-    rb = compiled(robot)
-    raw = raw_lsb(1.5)
-    with harness.Control(fw_imu, args=["--imu", "0x68", "--gyro-dps", "0"]) as c:
+def run_at_measured_rate(elf, rate_dps: float, run_s: float):
+    """`run` (the firmware's schedule) with the gyro measuring a constant rate from after the bias
+    at rest (0) is known: the run's trace, and the heading the firmware integrates at each of the
+    run's ticks (one read a tick of 256·raw from the rate's first read on), for the control twin's
+    heading_by_tick. The rate must be beyond the 1 °/s band a stop refines the bias in."""
+    raw = raw_lsb(rate_dps)
+    with harness.Control(elf, args=["--imu", "0x68", "--gyro-dps", "0"]) as c:
         c.run_for(BIAS_S)
-        c.command("gyro 1.5")
+        c.command(f"gyro {rate_dps!r}")
         c.run_for(0.5)
         c.uart(b"?\nversion\n")
         c.run_for(0.1)
         c.uart(b"run\n?\n")
-        c.run_for(8.0)
+        c.run_for(run_s)
         lines = c.lines()
         tr = c.trace()
     (t1, tr_run), versions = [protocol.parse_status(t)["t"] for t in lines if t.startswith("status ")], \
@@ -185,6 +182,18 @@ def test_the_firmwares_closed_loop_run_is_its_twins_frame_for_frame(fw_imu):  # 
 
     def heading_by_tick(j):
         return (n1 + first + j - t1) * 256 * raw
+    return tr, heading_by_tick
+
+
+def test_the_firmwares_closed_loop_run_is_its_twins_frame_for_frame(fw_imu):  # noqa: F811
+    """The built-in schedule run with the loop closed against a constant measured rate: the
+    compiled firmware's servo pulses and motor duty, frame by frame, are the control twin's with
+    its heading hold (omnigen.twin.control, heading_by_tick) fed the heading the firmware
+    integrates: one read a tick of 256·raw from the rate's first read on (the bias at rest 0; the
+    rate, 1.5 °/s, is beyond the 1 °/s band a stop refines the bias in, so it stays 0)."""
+    robot = robot_mod.load(DEFAULT_ROBOT)
+    rb = compiled(robot)
+    tr, heading_by_tick = run_at_measured_rate(fw_imu, 1.5, 8.0)
     twin = control.run_frames(rb, schedule.default_schedule(robot).image, heading_by_tick=heading_by_tick)
     _, fw = sim.frames_from_trace(tr)
     start = sim._run_start(robot, fw.counts)
