@@ -610,19 +610,14 @@ void control_tick(uint8_t elapsed)
     /* The swing rule: a new servo target needs the time its swing takes (core/swing.h), on top
      * of what is left of the last one. A run settles by its own schedule (its start settles the
      * whole range; its cusps as planned); a live drive waits here. */
-    /* (arc to arc needs none: not even looked at, so a run's curvature changes cost nothing) */
-#ifdef OMNIGEN_IMU
-    /* The heading hold moves a crab by at most CONFIG_SWING_FREE_CDEG a tick, which needs no swing
-     * (the rule's own answer): taken here without the call, so the tick stays in budget. */
-    if (st.steer == CONTROL_STEER_CRAB && swing_steer == CONTROL_STEER_CRAB
-        && abs_u32(st.steer_value - swing_value) <= CONFIG_SWING_FREE_CDEG)
-        swing_value = st.steer_value;
-    else
-#endif
-    if (st.steer != swing_steer || (st.steer == CONTROL_STEER_CRAB && st.steer_value != swing_value)) {
-        const uint8_t need = swing_ticks(&swing, swing_steer, swing_value, st.steer, st.steer_value);
-        if (need > swing_left)
-            swing_left = need;
+    /* (arc to arc needs none: not even looked at, so a run's curvature changes cost nothing; nor
+     * does a crab change within a tick's turn, the heading hold's every tick: no call for it) */
+    if (st.steer != swing_steer || st.steer == CONTROL_STEER_CRAB) {
+        if (!swing_free(&swing, swing_steer, swing_value, st.steer, st.steer_value)) {
+            const uint8_t need = swing_ticks(&swing, swing_steer, swing_value, st.steer, st.steer_value);
+            if (need > swing_left)
+                swing_left = need;
+        }
         swing_steer = st.steer;
         swing_value = st.steer_value;
     }

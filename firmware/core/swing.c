@@ -6,14 +6,12 @@ uint8_t swing_ticks(const swing_params_t *p, uint8_t steer_from, int32_t value_f
 {
     if (steer_from != steer_to)
         return p->full_ticks;
-    if (steer_to != SWING_CRAB)
+    if (swing_free(p, steer_from, value_from, steer_to, value_to))
         return 0;
-    /* |to - from| without overflow; beyond 327 deg (no crab range is that wide) the whole range,
-     * so d·q16_per_cdeg + dead_q16 fits 32 bits (dead_q16 < 2^24) */
+    /* a crab change: beyond 327 deg (no crab range is that wide) the whole range, so
+     * d·q16_per_cdeg + dead_q16 fits 32 bits (dead_q16 < 2^24) */
     const uint32_t d = value_to > value_from ? (uint32_t)value_to - (uint32_t)value_from
                                              : (uint32_t)value_from - (uint32_t)value_to;
-    if (d <= p->free_cdeg)
-        return 0;
     if (d > 0x7fffu)
         return p->full_ticks;
     const uint32_t n = (p->dead_q16 + d * p->q16_per_cdeg + 0xffffu) >> 16;

@@ -24,6 +24,22 @@ typedef struct {
 
 enum { SWING_ARC = 0, SWING_CRAB = 1 }; /* = CONTROL_STEER_* */
 
+/* The rule's cheap answer: the change needs no swing (arc to arc, or a crab change the servos
+ * turn within one tick, as the heading hold's every tick is). Inline, so the tick pays no call
+ * for it; swing_ticks gives 0 for exactly these. */
+static inline uint8_t swing_free(const swing_params_t *p, uint8_t steer_from, int32_t value_from, uint8_t steer_to,
+                                 int32_t value_to)
+{
+    if (steer_from != steer_to)
+        return 0;
+    if (steer_to != SWING_CRAB)
+        return 1;
+    /* |to - from| without overflow */
+    const uint32_t d = value_to > value_from ? (uint32_t)value_to - (uint32_t)value_from
+                                             : (uint32_t)value_from - (uint32_t)value_to;
+    return d <= p->free_cdeg;
+}
+
 /* Ticks the motors stay off after the servo target (steer, value: kappa_q32 or phi_cdeg)
  * changes from `from` to `to`. */
 uint8_t swing_ticks(const swing_params_t *p, uint8_t steer_from, int32_t value_from, uint8_t steer_to,
