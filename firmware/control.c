@@ -84,20 +84,10 @@ static uint8_t ahead_ok;
 static sched_check_t builtin_check;
 
 #ifdef OMNIGEN_IMU
-/* The heading hold (core/heading.h, docs/control.md#closed-loop-heading-hold). A test build's
- * -DOMNIGEN_IMU without [imu] takes imu.h's default scale (±500 °/s); config.h states them for
- * a robot file's [imu] (omnigen.plan.firmware_config). */
+/* The heading hold (core/heading.h, docs/control.md#closed-loop-heading-hold): its constants come
+ * from config.h, which states them for the robot file's [imu] (omnigen.plan.firmware_config). */
 #ifndef HEADING_YAW_MUL
-#define HEADING_YAW_MUL 12009195L
-#define HEADING_GAIN_MUL 117191L
-#define HEADING_DKAPPA_MAX_Q32 2147484L
-#define HEADING_PHI_MUL 512281L
-#define HEADING_DPHI_MAX_CDEG 500
-#define HEADING_DPHI_STEP_CDEG CONFIG_SWING_FREE_CDEG
-#define HEADING_KAPPA_LAG 1 /* the paper robot's 20 ms pre-steer */
-#endif
-#ifndef HEADING_CDEG_MUL
-#define HEADING_CDEG_MUL 2146304L /* imu.h's default scale: 8,384 gyro units per 0.01 deg */
+#error "OMNIGEN_IMU without the robot file's [imu]: config.h states the heading hold's constants for its gyro"
 #endif
 _Static_assert(HEADING_KAPPA_LAG <= HEADING_KAPPA_LAG_MAX, "the pre-steer's ticks fit the curvature's history");
 /* |planned kappa · step| · yaw_mul stays within int64 (heading_yaw) */

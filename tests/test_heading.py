@@ -7,14 +7,13 @@ commanded curvature or crab angle going the other way, bounded; open loop withou
 from __future__ import annotations
 
 import math
-import re
 
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import ctest
-from conftest import DEFAULT_ROBOT, REPO
+from conftest import DEFAULT_ROBOT
 
 from omnigen.link import protocol
 from omnigen.model import robot as robot_mod
@@ -102,19 +101,6 @@ def test_the_constants_are_the_gyro_units_and_the_gain_is_one_error_over_the_hol
     assert -((round(one_deg) * p.phi_mul) >> 32) in (-99, -100)       # floored
     assert p.dkappa_max_q32 == round(2**32 / 2000) and p.dphi_max_cdeg == 500
     assert p.dphi_step_cdeg == cfg.swing_free_cdeg
-
-
-def test_the_firmwares_fallback_constants_are_the_generators_for_the_default_gyro():
-    """control.c's constants for a -DOMNIGEN_IMU build without [imu] (imu.h's ±500 °/s) are what
-    the generator computes for that scale; a robot file's [imu] states its own in config.h."""
-    text = (REPO / "firmware" / "control.c").read_text()
-    fallback = dict(re.findall(r"#define HEADING_(\w+) (\w+?)L?[ \n]", text))
-    p = DEFAULT
-    assert {k: fallback[k] for k in ("YAW_MUL", "GAIN_MUL", "DKAPPA_MAX_Q32", "PHI_MUL", "DPHI_MAX_CDEG", "CDEG_MUL")} == {
-        "YAW_MUL": str(p.yaw_mul), "GAIN_MUL": str(p.gain_mul), "DKAPPA_MAX_Q32": str(p.dkappa_max_q32),
-        "PHI_MUL": str(p.phi_mul), "DPHI_MAX_CDEG": str(p.dphi_max_cdeg), "CDEG_MUL": str(p.cdeg_mul)}
-    assert fallback["DPHI_STEP_CDEG"] == "CONFIG_SWING_FREE_CDEG"
-    assert fallback["KAPPA_LAG"] == str(p.kappa_lag) == "1"
 
 
 def test_the_status_line_parses_with_and_without_the_loop_field():

@@ -1,5 +1,5 @@
 """A schedule whose crab carries the plan's heading (docs/schedule.md, the HEADING flag) in simavr:
-the default robot built with a gyro (OMNIGEN_IMU) runs a crab lane change with the loop closed
+the default robot with a gyro ([imu] at the part's defaults) runs a crab lane change with the loop closed
 against a constant measured rate, and its servo pulses, motor duty and direction pins are, frame
 for frame, the control twin's with its heading hold (omnigen.twin.control) fed the heading the
 firmware integrates. The crab's reference is then the plan's heading from the run's start, not
@@ -11,9 +11,9 @@ import pytest
 
 from conftest import DEFAULT_ROBOT
 from test_heading_sim import run_at_measured_rate
+from test_imu import imu_robot
 
 from omnigen.gen import generate
-from omnigen.model import robot as robot_mod
 from omnigen.model.chassis import MODULES
 from omnigen.plan import cover_schedule as CS
 from omnigen.plan.compiled import compiled
@@ -36,12 +36,12 @@ def _cleared(image: bytes) -> bytes:
 
 @pytest.fixture(scope="module")
 def lane(tmp_path_factory):
-    robot = robot_mod.load(DEFAULT_ROBOT)
+    robot = imu_robot()
     cs = CS.legs_schedule_for(robot, CS.crab_lane_change(robot, 60.0, 300.0), name="lane", plan_headings=True)
     out = tmp_path_factory.mktemp("fw_lane")
     generate.write_generated(generate.generated_files(robot, DEFAULT_ROBOT.name, cs), out / "gen",
                              generate.inputs_record(robot, DEFAULT_ROBOT.name))
-    return robot, cs, build.compile_firmware(out / "gen", out, extra_cflags=("-DOMNIGEN_IMU",))
+    return robot, cs, build.compile_firmware(out / "gen", out)
 
 
 def test_a_crab_with_the_plans_heading_runs_as_its_twin_frame_for_frame(lane):

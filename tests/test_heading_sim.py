@@ -1,4 +1,4 @@
-"""The heading hold in simavr (firmware/control.c with OMNIGEN_IMU, core/heading.h) against the
+"""The heading hold in simavr (firmware/control.c with a gyro, core/heading.h) against the
 harness's MPU-6050: the gyro at rest for the bias, then a constant rate (`gyro Z` on the control
 channel). The robot does not move in the harness, so the rate is a yaw no correction ever
 cancels: the firmware's commanded curvature (or crab angle) turns the other way and grows to its
@@ -12,8 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from conftest import DEFAULT_ROBOT, REPO
-from test_imu import F_CPU, build_imu, fw_imu, raw_lsb  # noqa: F401 (fw_imu: the module's fixture)
+from conftest import REPO
+from test_imu import F_CPU, build_imu, fw_imu, imu_robot, raw_lsb  # noqa: F401 (fw_imu: the module's fixture)
 
 from omnigen.link import protocol
 from omnigen.model import robot as robot_mod
@@ -25,7 +25,7 @@ from omnigen.twin import control, settings
 
 pytestmark = pytest.mark.simavr
 
-P = compiled(robot_mod.load(DEFAULT_ROBOT)).config.heading
+P = compiled(imu_robot()).config.heading
 BIAS_S = 10.6           # bring-up and 512 reads at rest (docs/sensors.md)
 SENSORS_ROBOT = REPO / "robots" / "zheng2013_sensors.toml"
 
@@ -191,7 +191,7 @@ def test_the_firmwares_closed_loop_run_is_its_twins_frame_for_frame(fw_imu):  # 
     its heading hold (omnigen.twin.control, heading_by_tick) fed the heading the firmware
     integrates: one read a tick of 256·raw from the rate's first read on (the bias at rest 0; the
     rate, 1.5 °/s, is beyond the 1 °/s band a stop refines the bias in, so it stays 0)."""
-    robot = robot_mod.load(DEFAULT_ROBOT)
+    robot = imu_robot()
     rb = compiled(robot)
     tr, heading_by_tick = run_at_measured_rate(fw_imu, 1.5, 8.0)
     twin = control.run_frames(rb, schedule.default_schedule(robot).image, heading_by_tick=heading_by_tick)

@@ -1,9 +1,9 @@
-"""The TWI master and the gyro (firmware/twi.c, firmware/imu.c, built with OMNIGEN_IMU) against the
+"""The TWI master and the gyro (firmware/twi.c, firmware/imu.c, built with [imu]) against the
 harness's MPU-6050 (harness/mpu6050.c, `--imu`), in simavr.
 
 The firmware reports its gyro state on the version line (` imu=WHO,FLAGS,GZ,OK,FAILED,RESETS`); the
 harness's `imu` trace events are the register writes the part received. The build without
-OMNIGEN_IMU is the default one (its hex is byte-identical to a build without these files: see
+[imu] is the default one (its hex is byte-identical to a build without these files: see
 docs/sensors.md), so the rest of the suite covers it.
 """
 
@@ -43,16 +43,38 @@ def raw_lsb(rate_dps: float) -> int:
 VERSION_IMU = re.compile(r" imu=([0-9A-F]{2}),([0-9A-F]{2}),(-?\d+),(\d+),(\d+),(\d+),[01],-?\d+,-?\d+$")
 
 
-def build_imu(out: Path, robot_path: Path) -> Path:
+# A gyro at imu.h's defaults (the part's ±500 °/s, 100 Hz, address 0x68, z up): a robot file
+# without [imu] gains this table, so its config.h states the gyro and the heading hold's
+# constants for it as the generator computes them.
+IMU_TABLE = """
+[imu]
+address = 0x68
+sample_rate_hz = 100
+full_scale_deg_s = 500
+yaw_axis = "z"
+yaw_sign = 1
+"""
+
+
+def imu_robot(robot_path: Path = DEFAULT_ROBOT):
+    """The robot of `robot_path` with a gyro: its own [imu], else IMU_TABLE's."""
     robot = robot_mod.load(robot_path)
+    if robot.imu is not None:
+        return robot
+    return robot_mod.parse(robot_path.read_text(encoding="utf-8") + IMU_TABLE, str(robot_path))
+
+
+def build_imu(out: Path, robot_path: Path) -> Path:
+    """The firmware of imu_robot(robot_path), as `omnigen generate` and `make firmware` build it."""
+    robot = imu_robot(robot_path)
     generate.write_generated(generate.generated_files(robot, robot_path.name, None), out / "gen",
                              generate.inputs_record(robot, robot_path.name))
-    return build.compile_firmware(out / "gen", out, extra_cflags=("-DOMNIGEN_IMU",))
+    return build.compile_firmware(out / "gen", out)
 
 
 @pytest.fixture(scope="module")
 def fw_imu(tmp_path_factory):
-    """The default robot (ATmega128) built with OMNIGEN_IMU."""
+    """The default robot (ATmega128) with IMU_TABLE's gyro."""
     return build_imu(tmp_path_factory.mktemp("fw_imu"), DEFAULT_ROBOT)
 
 
