@@ -6,6 +6,7 @@
     omnigen calibrate motors --port P --run straight|left|right --free-mm F    one run, for scripts
     omnigen calibrate motors --port P --measured-mm S,L,R [--commanded-mm S,L,R]   gains from measures
     omnigen calibrate gyro --port P [--bias-only] [--angle-deg A] [--yes]   bias at rest; scale from a turn by hand
+    omnigen calibrate gyro --port P --turn --free-mm F [--turn-deg A] [--yes]   scale from two commanded circles
 
 The servos hold straight ahead (`drive inf 0`, then idle) while a trim moves its pulse at once.
 The motor runs refuse to start unless each fits the free distance stated (`--free-mm`); any
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import curses
 import math
+import sys
 import time
 from dataclasses import dataclass
 
@@ -27,6 +29,7 @@ from ..link.session import Hangup, LinkError, hangup_raises, run_stopping, safe_
 from ..progress import bar as progress_bar
 from ..target import TICK_HZ
 from ..link.bringup import Robot, apply, change_lines, hold_straight
+from ..model import gyro_turn
 from .args import add_port_args, connect, finite_float, print_json, robot_file
 
 TRIM_STEP_US = 0.5           # one servo tick: the smallest step the pulse shows
@@ -94,7 +97,8 @@ def register(sub) -> None:
     m.set_defaults(func=cmd_motors)
 
     g = what.add_parser("gyro", help="the gyro (with [imu]): its bias at rest, and its scale from a turn by hand "
-                                     "by a measured angle (sets imu.gyro_scale_ppm)")
+                                     "by a measured angle, or (--turn, with [encoders]) from two commanded circles "
+                                     "measured by the wheel encoders (sets imu.gyro_scale_ppm)")
     add_port_args(g)
     g.add_argument("--still-s", type=finite_float, default=GYRO_STILL_S, metavar="S",
                    help=f"how long the robot is watched at rest for the rate's spread (default {GYRO_STILL_S:g} s)")
@@ -103,7 +107,22 @@ def register(sub) -> None:
                    help="the angle the robot is turned by hand, counter-clockwise seen from above positive "
                         f"(default: asked after the turn, {GYRO_TURN_DEG:g} offered); "
                         f"{GYRO_ANGLE_MIN_DEG:g}..{GYRO_ANGLE_MAX_DEG:g} degrees either way")
-    g.add_argument("--yes", action="store_true", help="set imu.gyro_scale_ppm without asking (default: ask)")
+    g.add_argument("--turn", action="store_true",
+                   help="the scale from a commanded turn instead of one by hand: the robot drives a circle to the "
+                        "left and one to the right, measured by its wheel encoders (needs [encoders] and --free-mm)")
+    g.add_argument("--turn-deg", type=finite_float, default=None, metavar="A",
+                   help=f"with --turn: how far each circle turns (default {gyro_turn.TURN_DEG:g}; "
+                        f"{gyro_turn.TURN_MIN_DEG:g}..{gyro_turn.TURN_MAX_DEG:g})")
+    g.add_argument("--radius-mm", type=finite_float, default=None, metavar="R",
+                   help="with --turn: the circles' radius (default: the robot's radius_min, rounded up)")
+    g.add_argument("--speed-mm-s", type=finite_float, default=None, metavar="V",
+                   help="with --turn: the circles' speed (default: 100 mm/s, at most the robot's "
+                        "drive.max_speed_mm_s)")
+    g.add_argument("--free-mm", type=finite_float, default=None, metavar="F",
+                   help="with --turn: the floor is clear for F mm beyond the robot's outline all round: circles that "
+                        "need more are refused before anything moves (required with --turn)")
+    g.add_argument("--yes", action="store_true", help="set imu.gyro_scale_ppm without asking (default: ask; with "
+                                                      "--turn also drive without asking)")
     g.set_defaults(func=cmd_gyro)
     for leaf in (s, m, g):     # `omnigen calibrate servos ... --debug` as for every other command
         leaf.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
@@ -523,13 +542,14 @@ def run_limit_s(run: PlannedRun, max_run_s: float | None = None) -> float:
 
 
 def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
-              max_run_s: float | None = None) -> DrivenRun:
+              max_run_s: float | None = None, stopped=None) -> DrivenRun:
     """Drive one run: pre-steer, `drive R V` refreshed inside the deadman, `drive R 0` after the
     planned ticks, the status polled all along; the commanded distance from those samples. The
     robot is stopped on any way out. `steered()` is called once the wheels have steered, before
     anything rolls (the servos hold meanwhile): the person marks the start there, since
     steering an offset module slides the chassis sideways (10 mm at R = 500 mm for the paper
-    robot), and a circle ends with the wheels as steered, so the slide is in neither mark."""
+    robot), and a circle ends with the wheels as steered, so the slide is in neither mark.
+    `stopped()` is called once the robot is at rest again, its wheels still as steered."""
     from ..model import calibration
     link = setup.rb.link
     clock = link.clock                       # the robot's time: settle, refreshes, the stop
@@ -595,6 +615,8 @@ def drive_run(setup: MotorSetup, run: PlannedRun, progress=None, steered=None,
         for _ in range(2):
             st = link.status()
             samples.append((st["t"], st["v"]))
+        if stopped:
+            stopped()
     finally:
         safe_stop(link)
     found = calibration.reconstruct(samples, step, a, start_window, stop_window)
@@ -866,21 +888,52 @@ def cmd_gyro(args) -> int:
         raise UserError(f"--angle-deg: outside what a turn by hand measures well (got {args.angle_deg:g}; expected "
                         f"{GYRO_ANGLE_MIN_DEG:g}..{GYRO_ANGLE_MAX_DEG:g} degrees either way, e.g. "
                         f"{GYRO_TURN_DEG:g})")
-    if args.bias_only and (args.angle_deg is not None or args.yes):
-        raise UserError(f"--bias-only: sets nothing (got {'--angle-deg' if args.angle_deg is not None else '--yes'} "
-                        "with it; expected one or the other)")
+    if args.bias_only and (args.angle_deg is not None or args.yes or args.turn):
+        given_ = "--angle-deg" if args.angle_deg is not None else "--yes" if args.yes else "--turn"
+        raise UserError(f"--bias-only: sets nothing (got {given_} with it; expected one or the other)")
+    _check_turn_options(args)
     robot, path = robot_file(args)
     if robot.imu is None:
         raise UserError(f"--robot {path}: no [imu] table: the robot has no gyro to calibrate (expected a robot file "
                         "with [imu], its firmware built and flashed: docs/robot.md)")
+    if args.turn and robot.encoders is None:
+        raise UserError(f"--turn: --robot {path} has no [encoders] table: a commanded turn is measured by the wheel "
+                        "encoders (expected a robot file with [encoders], or the turn by hand: without --turn)")
     with connect(args, robot, path) as rb:
         return run_stopping(rb.link, lambda: _gyro(rb, args), "\ninterrupted: the robot is stopped; nothing set")
+
+
+def _check_turn_options(args) -> None:
+    """--turn's options, before the port opens."""
+    turn_only = [o for o, v in (("--turn-deg", args.turn_deg), ("--radius-mm", args.radius_mm),
+                                ("--speed-mm-s", args.speed_mm_s), ("--free-mm", args.free_mm)) if v is not None]
+    if not args.turn:
+        if turn_only:
+            raise UserError(f"{turn_only[0]}: only with --turn (got it without; expected --turn for a commanded turn)")
+        return
+    if args.angle_deg is not None:
+        raise UserError(f"--angle-deg: not with --turn (got --angle-deg {args.angle_deg:g}; expected --angle-deg for a "
+                        "turn by hand, --turn for a commanded one)")
+    if args.turn_deg is None:
+        args.turn_deg = gyro_turn.TURN_DEG
+    if not gyro_turn.TURN_MIN_DEG <= args.turn_deg <= gyro_turn.TURN_MAX_DEG:
+        raise UserError(f"--turn-deg: out of range (got {args.turn_deg:g}; expected {gyro_turn.TURN_MIN_DEG:g}.."
+                        f"{gyro_turn.TURN_MAX_DEG:g} degrees, e.g. {gyro_turn.TURN_DEG:g})")
+    if args.speed_mm_s is not None and not args.speed_mm_s >= 10:
+        raise UserError(f"--speed-mm-s: too slow (got {args.speed_mm_s:g}; expected at least 10 mm/s)")
+    if args.radius_mm is not None and not args.radius_mm > 0:
+        raise UserError(f"--radius-mm: not positive (got {args.radius_mm:g}; expected the circles' radius in mm)")
+    if args.free_mm is None:
+        raise UserError("--free-mm: required with --turn (got nothing; expected the clear distance around the robot "
+                        "in mm, e.g. --free-mm 1500)")
+    if not args.free_mm > 0:
+        raise UserError(f"--free-mm: not positive (got {args.free_mm:g}; expected the clear distance in mm)")
 
 
 def _gyro(rb, args) -> int:
     from ..link import bringup
     from ..twin import gyro_scale
-    hold_straight(rb.link)           # nothing moves: the robot is turned by hand only
+    hold_straight(rb.link)           # nothing moves yet (a turn by hand, or --turn's circles after the bias)
     print(f"calibrate gyro: {rb.link.version['robot']} on {rb.link.port_name}, keep the robot still")
     g = _bias_known(rb, _gyro_working(rb))
     g, rates = _at_rest(rb, args.still_s)
@@ -890,6 +943,8 @@ def _gyro(rb, args) -> int:
         raise UserError(f"calibrate gyro: {moving}")
     if args.bias_only:
         return 0
+    if args.turn:
+        return _gyro_turn(rb, args)
     spec = rb.spec("imu.gyro_scale_ppm")
     ppm_now = rb.get(spec.setting.key)
     print(f"\nScale (imu.gyro_scale_ppm {ppm_now} now): put a mark on the floor against the robot (a tape along "
@@ -960,3 +1015,178 @@ def _ask_angle() -> float:
             return value
         print(f"  not an angle of {GYRO_ANGLE_MIN_DEG:g}..{GYRO_ANGLE_MAX_DEG:g} degrees either way (got {answer!r}); "
               "again")
+
+
+# ---- gyro: the scale from a commanded turn (--turn; the maths: omnigen.model.gyro_turn) ----------------
+GYRO_TURN_REST_S = 0.3      # after the stop: the gyro's read is a tick late, the encoders' last edges in
+
+
+def check_circle(c, robot) -> None:
+    """One error line for a circle the encoders did not measure as a turn of the steering."""
+    enc = robot.encoders
+    for k, side in enumerate(("left", "right")):
+        want = c.commanded_mm[k] / gyro_turn.mm_per_count(robot)
+        got = c.counts[k]
+        if want and got / want < gyro_turn.SIDE_MIN_FRACTION:
+            how = "backwards" if got < 0 else f"only {got}"
+            raise UserError(f"calibrate gyro: the {side} encoder counted {how} in the {c.name} circle (expected about "
+                            f"{want:+.0f}: check its wiring, encoders.{side}_a = {getattr(enc, side).a.name!r} and "
+                            f"encoders.{side}_reversed; omnigen check tells which): nothing set")
+    off = c.angle.sides_off
+    if not abs(off) <= gyro_turn.SIDES_AGREE_MAX:
+        raise UserError(f"calibrate gyro: in the {c.name} circle the left side rolled {off * 100:+.1f} % off a turn of "
+                        "the steering with the right side's distance (expected within "
+                        f"{gyro_turn.SIDES_AGREE_MAX * 100:g} %): a wheel slipped or a side's motor gain is that far "
+                        "off (calibrate motors first, on a floor that grips): nothing set")
+    if abs(c.gyro_deg) < 0.5 * abs(c.angle.turn_deg):
+        raise UserError(f"calibrate gyro: the gyro read only {c.gyro_deg:+.1f}° for the {c.name} circle's "
+                        f"{c.angle.turn_deg:+.1f}° by the encoders (expected about as much: imu.yaw_axis does not "
+                        "point up through the chassis; omnigen check tells which): nothing set")
+    if (c.gyro_deg > 0) != (c.angle.turn_deg > 0):
+        raise UserError(f"calibrate gyro: the gyro read {c.gyro_deg:+.1f}° for the {c.name} circle's "
+                        f"{c.angle.turn_deg:+.1f}° by the encoders: the other way (expected the same sign: "
+                        "imu.yaw_sign is the other way; omnigen check tells which): nothing set")
+
+
+def plan_circles(rb, table, args):
+    """A left and a right circle of --turn-deg at --radius-mm (default the robot's radius_min,
+    rounded up) and --speed-mm-s, as calibrate motors plans its circles: checked against the
+    robot's limits and the free distance before anything moves."""
+    from ..gen import board
+    from ..model import calibration
+    robot = rb.robot
+    max_speed = rb.get("drive.max_speed_mm_s")
+    accel = rb.get("drive.accel_mm_s2")
+    timeout_ms = rb.get("drive.drive_timeout_ms")
+    if timeout_ms < 200:
+        raise UserError(f"drive.drive_timeout_ms: {timeout_ms} ms on the robot, too short for the circles' refreshes "
+                        "over the link (expected at least 200: omnigen config drive.drive_timeout_ms=1000)")
+    speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(100, max_speed)
+    if speed > max_speed:
+        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed}; expected at most "
+                        f"{max_speed} mm/s)")
+    radius = math.ceil(table.radius_min_mm) if args.radius_mm is None else int(round(abs(args.radius_mm)))
+    while args.radius_mm is None and calibration.kappa_q32(radius) > table.kappa_max_q32:
+        radius += 1
+    if calibration.kappa_q32(radius) > table.kappa_max_q32:
+        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius}; expected at least "
+                        f"{math.ceil(table.radius_min_mm)} mm)")
+    step, a = calibration.step_q16(speed), calibration.accel_q16(accel)
+    runs = {}
+    for name, r in (("left", radius), ("right", -radius)):
+        if not calibration.wheel_ok(table, board.max_wheel_step_q16(robot), calibration.kappa_q32(r), speed):
+            raise UserError(f"--speed-mm-s: the outer wheels would exceed motor.max_wheel_speed_mm_s on the "
+                            f"{radius} mm circle (got {speed}; expected a slower speed or a larger --radius-mm)")
+        n = calibration.plan_ticks(step, a, radius * math.radians(args.turn_deg))
+        mm = calibration.commanded_mm(calibration.run_speeds(step, a, n))
+        runs[name] = PlannedRun(name, r, speed, n, mm, calibration.space_needed_mm(robot, r, mm))
+    return MotorSetup(rb, table, speed, radius, args.turn_deg, accel, timeout_ms, runs)
+
+
+def drive_circle(setup, run, trims, progress=None):
+    """Drive one circle (calibrate motors' run: steer, roll, stop) and read the gyro and the
+    encoders once the wheels have steered and again once the robot is at rest."""
+    from ..link import bringup
+    from ..model import calibration
+    from ..twin import kin
+    rb = setup.rb
+    seen = {}
+
+    def read(when: str):
+        time.sleep(GYRO_TURN_REST_S)
+        seen[when] = bringup.sensors(rb)
+    done = drive_run(setup, run, progress=progress, steered=lambda: read("start"), stopped=lambda: read("end"))
+    (g0, e0), (g1, e1) = seen["start"], seen["end"]
+    if not g1.ready or g1.reads_failed != g0.reads_failed:
+        raise UserError(f"calibrate gyro: the gyro failed during the {run.name} circle (reads failed: "
+                        f"{g1.reads_failed - g0.reads_failed}; {g1.fault(rb.robot) or 'it works again now'}): "
+                        "nothing set; run again")
+    if abs(g1.rate_deg_s) > 2.0:
+        raise UserError(f"calibrate gyro: the robot still turned at {g1.rate_deg_s:+.1f} °/s after the {run.name} "
+                        "circle stopped (expected it at rest): nothing set; run again")
+    robot = rb.robot
+    deg = gyro_turn.steering_deg(robot, setup.table, done.kappa_q32, trims.q8, trims.reversed)
+    counts = (e1[0] - e0[0], e1[1] - e0[1])
+    cm = gyro_turn.mm_per_count(robot)
+    angle = gyro_turn.turn_angle(robot.geometry, deg, counts[0] * cm, counts[1] * cm, cm)
+    _, ratio = kin.kin_lookup(setup.table, [done.kappa_q32])
+    side_mm = tuple(done.commanded_mm * int(ratio[k, 0]) / calibration.RATIO_ONE_Q14 for k in (0, 1))
+    return gyro_turn.Circle(run.name, counts, g1.turned_deg(g0), side_mm, angle)
+
+
+def _ask_turn(text: str) -> str:
+    try:
+        return input(text)
+    except EOFError:
+        raise UserError("calibrate gyro: the terminal closed before the answer (expected Enter to drive, or y to "
+                        "set; a script passes --yes)") from None
+
+
+def _gyro_turn(rb, args, ask=_ask_turn) -> int:
+    """The scale from the circles; `ask(text)` asks the person (not called with --yes)."""
+    from ..plan.compiled import compiled
+    robot = rb.robot
+    table = compiled(robot).table
+    setup = plan_circles(rb, table, args)
+    for run in setup.runs.values():
+        if run.space_mm > args.free_mm:
+            raise UserError(f"--free-mm: the {run.name} circle needs {math.ceil(run.space_mm)} mm of clear floor "
+                            f"beyond the robot's outline (got {args.free_mm:g}; expected more room, or a smaller --radius-mm "
+                            "or --turn-deg): nothing moved")
+    spec = rb.spec("imu.gyro_scale_ppm")
+    ppm_now = rb.get(spec.setting.key)
+    print(f"\nScale (imu.gyro_scale_ppm {ppm_now} now) from a commanded turn: a {args.turn_deg:g}° circle to the "
+          f"left, then one to the right, of radius {setup.radius_mm} mm at {setup.speed_mm_s} mm/s "
+          f"(each needs {math.ceil(max(r.space_mm for r in setup.runs.values()))} mm of the {args.free_mm:g} mm "
+          "free), measured by the wheel encoders; the heading hold is off meanwhile. Ctrl-C stops the robot.")
+    if not args.yes and ask("  Enter: drive, q: quit ").strip().lower() == "q":
+        print("quit: nothing changed")
+        return 0
+    loop = rb.spec("imu.closed_loop")
+    loop_was = rb.get(loop.setting.key)
+    trims = read_trims(rb, table)
+    circles, ended = [], False
+    try:
+        if loop_was:
+            rb.link.set_setting(loop, 0)        # open loop: the circle's steering is the one commanded
+        for run in setup.runs.values():
+            with progress_bar(f"  {run.name} circle", total=100, unit="%") as bar:
+                c = drive_circle(setup, run, trims, progress=lambda f: bar.set(round(f * 100)))
+            circles.append(c)
+            print(f"  {run.name} circle: the encoders turned {c.angle.turn_deg:+.3f}° (left {c.counts[0]:+d}, right "
+                  f"{c.counts[1]:+d} counts; the sides agree with the steering to {c.angle.sides_off * 100:+.2f} %), "
+                  f"the gyro read {c.gyro_deg:+.3f}°")
+            check_circle(c, robot)
+        ended = True
+    finally:
+        if loop_was:
+            try:
+                rb.link.set_setting(loop, loop_was)
+                rb.link.wait_settings_stored()
+            except (LinkError, OSError):
+                if ended:
+                    raise
+                # already on the way out with the first error: say it, and that the loop stays off
+                print(f"calibrate gyro: imu.closed_loop could not be set back to {loop_was} (the link failed): "
+                      "set it with omnigen config imu.closed_loop=true", file=sys.stderr)
+    s = gyro_turn.scale_of(circles, ppm_now)
+    new = round(s.ppm)
+    cm = gyro_turn.mm_per_count(robot)
+    print(f"  the gyro reads {s.ratio:.5f} x the turn (left {s.ratios[0]:.5f}, right {s.ratios[1]:.5f}; with "
+          f"{ppm_now} ppm in force): imu.gyro_scale_ppm {new:+d} ± {math.ceil(s.accuracy_ppm)} ppm (the encoders' "
+          f"{robot.encoders.counts_per_rev} counts a wheel turn, {cm:.4f} mm a count: one count a side moves a "
+          f"circle's angle by up to {max(c.angle.resolution_deg for c in circles):.4f}°; slip both sides see alike "
+          "is in neither count)")
+    if not spec.lo <= new <= spec.hi:
+        raise UserError(f"imu.gyro_scale_ppm: the circles give {new:+d} ppm, outside what the firmware accepts "
+                        f"({describe(spec)}: the part's tolerance; check imu.full_scale_deg_s against the "
+                        "part, and the encoders' counts_per_rev against the wheel)")
+    if not args.yes and ask(f"set imu.gyro_scale_ppm = {new}? [y/N] ").strip().lower() not in ("y", "yes"):
+        print("not set: nothing changed")
+        return 0
+    done = apply(rb, [(spec, new)])
+    print("\n".join(change_lines(done)))
+    if any(old != value for _, old, value in done):
+        print("stored in the robot's EEPROM (stg=ee); save it into the robot file with omnigen config "
+              "--save-robot FILE")
+    return 0

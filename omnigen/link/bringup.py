@@ -262,7 +262,10 @@ def gyro(rb: Robot) -> Gyro:
     if rb.robot.imu is None:
         raise UserError(f"--robot {rb.file}: no [imu] table: the robot has no gyro (add [imu], regenerate and "
                         "reflash: omnigen flash)")
-    v = version_now(rb.link)
+    return _gyro_of(rb, version_now(rb.link))
+
+
+def _gyro_of(rb: Robot, v: dict) -> Gyro:
     if "imu" not in v:
         raise LinkError(f"{rb.link.where}: the firmware reports no gyro (no imu= on its version line), which "
                         f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
@@ -270,11 +273,24 @@ def gyro(rb: Robot) -> Gyro:
     return Gyro(who, flags, n[0], n[1], n[2], n[3], bool(n[4]), n[5], n[6], rb.robot.imu.lsb_per_deg_s)
 
 
+def sensors(rb: Robot) -> tuple[Gyro, tuple[int, int]]:
+    """The gyro's state and the (left, right) encoder counts, from one version line: the same
+    instant for both (a robot with [imu] and [encoders])."""
+    if rb.robot.imu is None or rb.robot.encoders is None:
+        raise UserError(f"--robot {rb.file}: no [{'imu' if rb.robot.imu is None else 'encoders'}] table: the "
+                        "robot needs a gyro and wheel encoders for this")
+    v = version_now(rb.link)
+    return _gyro_of(rb, v), _enc_of(rb, v)
+
+
 def encoder_counts(rb: Robot) -> tuple[int, int]:
     """The (left, right) encoder counts now."""
     if rb.robot.encoders is None:
         raise UserError(f"--robot {rb.file}: no [encoders] table: the robot has no wheel encoders")
-    v = version_now(rb.link)
+    return _enc_of(rb, version_now(rb.link))
+
+
+def _enc_of(rb: Robot, v: dict) -> tuple[int, int]:
     if "enc" not in v:
         raise LinkError(f"{rb.link.where}: the firmware reports no encoders (no enc= on its version line), which "
                         f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
