@@ -59,7 +59,7 @@ test: setup
 # suite's is derandomized), MODEL_CONTRACT=flag,... to check one firmware fix at a time.
 MODEL_EXAMPLES ?= 2000
 MODEL_STEPS ?= 15
-.PHONY: model-check control-figures control-figures-closed
+.PHONY: model-check control-figures control-figures-closed gyro-turn-floors
 model-check: setup
 	MODEL_EXAMPLES=$(MODEL_EXAMPLES) MODEL_STEPS=$(MODEL_STEPS) $(PY) -m pytest -q -p no:xdist -s tests/test_link_model.py
 
@@ -143,6 +143,11 @@ docs-robot:
 docs-bringup: setup
 	$(OMNIGEN) regen bringup-docs
 	$(PY) tools/calibration_measurement.py docs/bringup.md docs/figures
+
+# What the floor does to `calibrate gyro --turn`'s angle: its two circles co-simulated on each
+# floor of tools/gyro_turn_floors.py, the table in docs/bringup.md (~30 s).
+gyro-turn-floors: setup
+	$(PY) tools/gyro_turn_floors.py docs/bringup.md
 
 # Golden files of the generated C (tests/golden/, compared by tests/test_golden.py): regenerate
 # them in the same commit as any change of the generated code.
