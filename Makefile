@@ -59,7 +59,7 @@ test: setup
 # suite's is derandomized), MODEL_CONTRACT=flag,... to check one firmware fix at a time.
 MODEL_EXAMPLES ?= 2000
 MODEL_STEPS ?= 15
-.PHONY: model-check control-figures control-figures-closed gyro-turn-floors
+.PHONY: model-check control-figures control-figures-closed gyro-turn-floors explore-gyro-turn
 model-check: setup
 	MODEL_EXAMPLES=$(MODEL_EXAMPLES) MODEL_STEPS=$(MODEL_STEPS) $(PY) -m pytest -q -p no:xdist -s tests/test_link_model.py
 
@@ -89,6 +89,13 @@ ODOM_EXAMPLES ?= 300
 explore-odom: setup
 	ODOM_EXAMPLES=$(ODOM_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_odom_sim.py -k bit_for_bit \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
+
+# The maths of `calibrate gyro --turn` (tests/test_calibrate_turn.py) over GYRO_TURN_EXAMPLES random
+# radii, angles, side errors and gyro scales (the host only: about 2 s per thousand).
+GYRO_TURN_EXAMPLES ?= 5000
+explore-gyro-turn: setup
+	GYRO_TURN_EXAMPLES=$(GYRO_TURN_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_calibrate_turn.py \
+	  -k "side_distances or two_circles" --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # A floor bigger than the EEPROM's schedule area (tests/rooms_large/floor_10x8.geojson): planned
 # as a compact image, uploaded with `omnigen upload` to the firmware in simavr, driven from the

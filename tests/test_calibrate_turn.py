@@ -9,6 +9,7 @@ one within the accuracy the command states."""
 from __future__ import annotations
 
 import math
+import os
 import re
 import subprocess
 import sys
@@ -33,6 +34,7 @@ ROBOT = robot_mod.load(ROBOT_FILE)
 RADIUS_MIN = compiled(ROBOT).table.radius_min_mm
 COUNT_MM = GT.mm_per_count(ROBOT)
 SPECS = {sp.setting.key: sp for sp in fw_settings.specs(ROBOT)}
+EXAMPLES = int(os.environ.get("GYRO_TURN_EXAMPLES", "60"))      # make explore-gyro-turn for more
 
 
 def rigid(radius_mm: float, turn_deg: float) -> tuple[float, float, object]:
@@ -50,7 +52,7 @@ radius = st.one_of(st.floats(RADIUS_MIN, 1e5), st.floats(-1e5, -RADIUS_MIN))
 
 @example(radius_mm=RADIUS_MIN, turn_deg=360.0, off=0.0)
 @example(radius_mm=-1e5, turn_deg=90.0, off=-0.3)
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=EXAMPLES, deadline=None)
 @given(radius_mm=radius, turn_deg=st.floats(GT.TURN_MIN_DEG, GT.TURN_MAX_DEG), off=st.floats(-0.3, 0.3))
 def test_the_turn_from_the_side_distances_is_the_steerings(radius_mm, turn_deg, off):
     """Sides that roll as the steering turns give its angle back and agree (0); a side rolling a
@@ -75,7 +77,7 @@ def circle(name, turn_deg, gyro_deg, counts=None, sides_off=0.0, per_count=(0.00
 
 @example(left_deg=360.0, right_deg=360.0, gain=1.03, common_deg=0.0, ppm_now=0)
 @example(left_deg=90.0, right_deg=1080.0, gain=0.97, common_deg=-5.0, ppm_now=-30000)
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=EXAMPLES, deadline=None)
 @given(left_deg=st.floats(GT.TURN_MIN_DEG, GT.TURN_MAX_DEG), right_deg=st.floats(GT.TURN_MIN_DEG, GT.TURN_MAX_DEG),
        gain=st.floats(0.97, 1.03), common_deg=st.floats(-5.0, 5.0), ppm_now=st.integers(-30000, 30000))
 def test_the_scale_of_two_circles_takes_out_what_both_read_alike(left_deg, right_deg, gain, common_deg, ppm_now):
