@@ -158,7 +158,7 @@ class FirmwareConfig:
     battery_pin: str = ""       # "" without [battery]
     battery_adc_channel: int = 0
     # The heading hold (core/heading.h, docs/control.md), for the robot file's gyro scale (the
-    # part's default, ±500 °/s, without [imu]: a test build's -DOMNIGEN_IMU takes those)
+    # part's default, ±500 °/s, without [imu]: config.h states them only with [imu])
     heading_lsb_per_deg_s: float = 65.5
     heading_hold_mm: float = 0.0        # an arc's heading error decays by e over this distance
     heading: heading_twin.Params | None = None
