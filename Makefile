@@ -17,7 +17,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .DEFAULT_GOAL := all
 .PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup docs-link docs-schedule-format golden docs-schedule \
         large-floor cell-directions \
-        explore explore-rooms explore-odom
+        explore explore-rooms explore-odom explore-crab-margin
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -81,6 +81,13 @@ explore: setup
 ROOMS_EXAMPLES ?= 150
 explore-rooms: setup
 	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_rooms_random.py tests/test_cell_directions.py \
+	  --hypothesis-show-statistics $(PYTEST_ARGS)
+
+# The crab range a gyro robot's plans keep for the heading hold (tests/test_crab_margin.py),
+# CRAB_MARGIN_EXAMPLES fresh robot files drawn over the schema (a few minutes).
+CRAB_MARGIN_EXAMPLES ?= 1000
+explore-crab-margin: setup
+	CRAB_MARGIN_EXAMPLES=$(CRAB_MARGIN_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_crab_margin.py -k any_robots \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # The pose estimate in simavr against its twin (tests/test_odom_sim.py), ODOM_EXAMPLES random

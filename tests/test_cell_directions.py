@@ -3,6 +3,7 @@ room's two long arms each along its length, joined by a quarter turn of arcs the
 drives; never a collision; without [imu] the plans are one direction per room as before."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -107,8 +108,10 @@ def test_without_imu_the_plan_is_one_direction_per_room(l_room):
     room = C.plan(l_room, PAPER, "crab-rows", cell_directions="room")
     assert auto.legs == room.legs and auto.pose0 == room.pose0 and not auto.directions
     assert "row_directions_deg" not in auto.summary()
-    # the sensors' robot file differs only in its sensors: its one-direction plan is the same
-    assert C.plan(l_room, SENSORS, "crab-rows", cell_directions="room").legs == auto.legs
+    # the sensors' robot file differs only in its sensors: without its gyro its one-direction
+    # plan is the same (with it the crabs keep the heading hold's margin: tests/test_crab_margin.py)
+    no_gyro = dataclasses.replace(SENSORS, imu=None)
+    assert C.plan(l_room, no_gyro, "crab-rows", cell_directions="room").legs == auto.legs
     # asked for, a robot without a gyro plans per cell too
     asked = C.plan(l_room, PAPER, "crab-rows", cell_directions="per-cell")
     assert set(asked.directions) == {0, 90}
@@ -116,10 +119,10 @@ def test_without_imu_the_plan_is_one_direction_per_room(l_room):
 
 def test_a_room_where_it_does_not_pay_keeps_one_direction():
     # the corpus' L (1.5 m arms): the split is planned, but one direction is quicker, so
-    # crab-rows plans as without [imu]
+    # crab-rows plans one direction for the room, as it would without the per-cell choice
     room = R.load_room("tests/rooms/l_empty.geojson")
     split = C.plan_cell_directions(room, SENSORS)
-    one = C.plan(room, PAPER, "crab-rows")
+    one = C.plan(room, SENSORS, "crab-rows", cell_directions="room")
     assert split is not None and set(split.directions) == {0, 90} and split.time_s > one.time_s
     p = C.plan(room, SENSORS, "crab-rows")
     assert not p.directions and p.legs == one.legs
@@ -201,9 +204,11 @@ def test_the_per_cell_l_driven_by_the_sensors_firmware_open_loop(tmp_path):
           {k: rep[k] for k in ("coverage_of_reachable_pct", "collision_mm2", "max_deviation_mm", "rms_deviation_mm")})
     assert rep["finished"] and rep["strategy"] == "crab-rows"
     assert rep["collision_mm2"] == 0 and rep["coverage_of_reachable_pct"] >= 97.0
-    # measured 2.15 mm: the open-loop turn's heading error carried along the next part's rows,
-    # within the 5 mm clearance the plan keeps
-    assert rep["max_deviation_mm"] <= 3.0
+    # co-simulated with the heading hold (the sensors robot's `sim`): measured 2.88 mm with the
+    # crabs at ±23.12°, 3.39 mm with the hold's margin (±21.81°): the swing out of a crab pair
+    # into the short straight after it (+2.3 mm for a moment, both plans) on a lateral offset the
+    # quantised crab pairs leave (0.5 -> 1.1 mm); within the 5 mm clearance the plan keeps
+    assert rep["max_deviation_mm"] <= 3.5
 
 
 # ---- random rooms with arms -----------------------------------------------------------------------------

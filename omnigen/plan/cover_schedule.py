@@ -81,7 +81,7 @@ COARSE_RATIO = 1 << (sched.COARSE_SHIFT - sched.FINE_SHIFT)   # fine units per c
 # an arc segment's slope field: 2^-48 /mm per 1/256 mm, below 2^31, so a ramp below 2^-9 /mm²
 # (a millionth inside it: the ends' curvature is rounded before the slope is taken)
 ARC_SLOPE_MAX_PER_MM2 = 2.0**-9 * (1 - 1e-6)
-CRAB_SEARCH_CDEG = 8            # crab values tried either side of the nearest (crab_candidates)
+CRAB_SEARCH_CDEG = coverage.CRAB_SEARCH_CDEG   # crab values tried either side of the nearest (crab_candidates)
 SWEEP_MM = 10.0                 # a driven path's samples for the sweep: this far apart,
 SWEEP_DEG = 1.0                 # ... or this much servo motion or heading change
 

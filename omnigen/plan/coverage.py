@@ -42,6 +42,11 @@ CLEARANCE_MM = 5.0          # planned distance of the footprint from walls and o
 BEST_TIE_PCT = 0.5
 STRATEGIES = ("spiral", "rows", "crab-rows")
 CRAB_TRAVEL_DEG = 14.0      # the crab shifts' travel angle from the rows (the range is ±14.5°)
+# the crab values the schedule tries either side of a planned crab's (cover_schedule: making good
+# the servo ticks' rounding; a pair's search is narrower), so a crab may be commanded this much
+# farther out than planned
+CRAB_SEARCH_CDEG = 8
+ISOTROPIC_WEIGHTS = (1.0, 1.0)  # a wheel sliding across as easily as along: the softest contact there is
 MARGIN_MM = 0.5             # kept on top of the clearance where the swing bulges are computed
 
 
@@ -143,6 +148,68 @@ def _to_world(pose, angle: float):
     return (c * x - s * y, s * x + c * y, th + angle)
 
 
+# ---- the crab angle a plan may use -------------------------------------------------------------------
+_MARGINS: dict = {}
+
+
+def crab_margin_deg(robot) -> float:
+    """The crab range a plan keeps free at each end for the heading hold's crab correction: 0
+    without a gyro ([imu]); with one, what the correction needs on the softest floor.
+
+    The swing into a crab yaws the chassis; the planner predicts that yaw with its contact
+    model, and on a floor whose wheels slide across more easily it is larger (a monotonic
+    function of the side-slip weight; isotropic contact, weight 1, is the end: a wheel does not
+    slide across more easily than it rolls). A crab carrying the plan's heading turns its wheels
+    by the difference to travel in the planned direction, and turning them further yaws the
+    chassis further, so a crab planned at hi - M needs the correction M that solves
+    M = yaw_plan(hi - M) - yaw_floor(hi) when it reaches the range's end hi exactly (for the
+    paper robot 2.11°; the fixed point's iteration contracts by the yaw's slope, 0.4), plus
+    the schedule's search either side of a planned crab (CRAB_SEARCH_CDEG): 2.19°. Within the
+    correction's own bound (HEADING_DPHI_MAX_CDEG: more margin than it can use is none) and
+    half the crab range (a robot with a short range keeps crabs to plan with)."""
+    if robot.imu is None:
+        return 0.0
+    key = L._robot_key(robot)
+    if key not in _MARGINS:
+        from .firmware_config import HEADING_DPHI_MAX_CDEG
+        bound = HEADING_DPHI_MAX_CDEG / 100.0
+        lo, hi = L.crab_range_deg(robot)
+        need = 0.0
+        for end, sgn in ((hi, 1.0), (lo, -1.0)):
+            floor_yaw = math.degrees(L.crab_yaw_rad(robot, end, ISOTROPIC_WEIGHTS))
+
+            def short(m):   # the correction a crab planned at end - m needs past m (> 0: too little margin)
+                return sgn * (math.degrees(L.crab_yaw_rad(robot, end - sgn * m)) - floor_yaw) - m
+            # the fixed point exists where the yaw turns by less than the wheels do (on either
+            # floor): otherwise the correction's own yaw outruns it, and it runs to its bound
+            at = [end - sgn * bound * k / 5 for k in range(6)]
+            steep = any(abs(math.degrees(L.crab_yaw_rad(robot, a, w) - L.crab_yaw_rad(robot, b, w))) >= abs(a - b)
+                        for w in (ISOTROPIC_WEIGHTS, (kinematics.ROLLING_WEIGHT, kinematics.SLIDING_WEIGHT))
+                        for a, b in zip(at, at[1:]))
+            if steep or short(bound) > 0:
+                need = bound
+                continue
+            a, b = 0.0, bound           # short() falls with m (the yaw's slope is below 1): bisect
+            if short(a) > 0:
+                for _ in range(40):
+                    a, b = (a, (a + b) / 2) if short((a + b) / 2) <= 0 else ((a + b) / 2, b)
+                need = max(need, b)
+        _MARGINS[key] = max(0.0, min(bound, need + CRAB_SEARCH_CDEG / 100.0, hi / 2, -lo / 2))
+    return _MARGINS[key]
+
+
+def crab_travel_deg(robot) -> float:
+    """The crab shifts' travel angle from the rows for this robot: CRAB_TRAVEL_DEG, or less where
+    that would plan a crab within crab_margin_deg of the crab range's ends (a robot with a
+    gyro: 13.20° for the paper robot, its crabs at ±21.81°, not ±23.12°)."""
+    m = crab_margin_deg(robot)
+    if m == 0.0:
+        return CRAB_TRAVEL_DEG
+    lo, hi = L.crab_range_deg(robot)
+    reach = min(L.crab_travel_for_phi_deg(robot, hi - m), -L.crab_travel_for_phi_deg(robot, lo + m))
+    return min(CRAB_TRAVEL_DEG, reach)
+
+
 # ---- geometry of the robot for the planners ----------------------------------------------------------
 @dataclass(frozen=True)
 class Body:
@@ -154,12 +221,14 @@ class Body:
     width_mm: float
 
 
-def body(robot, crab_travel_deg: float = CRAB_TRAVEL_DEG) -> Body:
+def body(robot, travel_deg: float | None = None) -> Body:
+    """travel_deg: the crab shifts' travel angle (None: crab_travel_deg(robot))."""
+    travel_deg = crab_travel_deg(robot) if travel_deg is None else travel_deg
     s0 = L.straight_servo_deg(robot)
     box = fp.footprint(robot, s0).bounds
     a, b = box[2], box[3]
     bx = by = 0.0
-    for travel in (crab_travel_deg, -crab_travel_deg):
+    for travel in (travel_deg, -travel_deg):
         phi = L.crab_phi_for_travel_deg(robot, travel)
         sw = L.swing(robot, s0, s0 + phi)
         bb = fp.swept_area(robot, sw.x_mm, sw.y_mm, sw.theta_rad, sw.servo_deg).bounds
@@ -748,12 +817,13 @@ def _cover_narrow_cell(b: _Builder, rows, start_hi: bool, inside, travel_rad: fl
 
 
 def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0,
-                   travel_deg: float = CRAB_TRAVEL_DEG, shift_pairs: bool = SHIFT_PAIRS,
+                   travel_deg: float | None = None, shift_pairs: bool = SHIFT_PAIRS,
                    order_start: bool = True) -> CoveragePlan:
     """Crab rows along the x axis turned by `angle` (rad): the region the robot can reach from
     its start, its cells, their rows, the shifts between rows and the transits between cells.
     order_start: start where the cells' greedy order costs least (_best_start), else in the
-    lowest cell's first row."""
+    lowest cell's first row. travel_deg: the crab shifts' (None: crab_travel_deg(robot))."""
+    travel_deg = crab_travel_deg(robot) if travel_deg is None else travel_deg
     legs, pose0, sp, _ = _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start)
     return _finish_legs("crab-rows", room, robot, legs, pose0, angle, reach_of(room, robot, angle, sp))
 
@@ -1196,7 +1266,7 @@ def direction_parts(room, robot, always: bool = False):
     bd = body(robot)
     width, _ = stripe(robot, bd)
     spacing = width - 10.0
-    shift = spacing / math.sin(math.radians(CRAB_TRAVEL_DEG))
+    shift = spacing / math.sin(math.radians(crab_travel_deg(robot)))
     free = room.free
     single = min(_floor_estimate_mm(free, a, width, spacing, shift) for a in ROW_ANGLES)
     best = None
@@ -1275,7 +1345,7 @@ class _Chain:
         self.legs: list = []
         self.start = self.pose = tuple(pose0)
         self.servo = L.straight_servo_deg(robot)
-        self.travel = math.radians(CRAB_TRAVEL_DEG)
+        self.travel = math.radians(crab_travel_deg(robot))
         self._spaces: dict = {}
         forbid = shapely.buffer(room.blocked, CLEARANCE_MM + MARGIN_MM, quad_segs=4)
         shapely.prepare(forbid)
@@ -1416,7 +1486,7 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
         if k + 1 < n:
             toward = plan_frame(nearest_points(poly, parts[order[k + 1]][0])[1].coords[0])
         try:
-            legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, CRAB_TRAVEL_DEG, SHIFT_PAIRS,
+            legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, crab_travel_deg(robot), SHIFT_PAIRS,
                                                        order_start, near, toward)
         except UserError:               # too small for the robot on its own: its floor stays missed
             left_out.append(poly)

@@ -127,11 +127,13 @@ class Swing:
 
 
 def swing(robot, servo_from, servo_to, pose=(0.0, 0.0, 0.0), step_deg: float = SWING_STEP_DEG,
-          sample_deg: float = SWING_SAMPLE_DEG) -> Swing:
+          sample_deg: float = SWING_SAMPLE_DEG,
+          weights=(kinematics.ROLLING_WEIGHT, kinematics.SLIDING_WEIGHT)) -> Swing:
     """Integrate the forward model over a servo swing: every servo moves towards its target at
     servo.slew_deg_per_s (as drive_model.servo_response does), the wheel speeds are zero. The
     twist is evaluated at each step's middle with that step's (constant) servo rates; poses
-    are returned every sample_deg of the largest servo's motion (and at the end)."""
+    are returned every sample_deg of the largest servo's motion (and at the end). `weights`:
+    the contact model (rolling, side slip), the planner's unless given."""
     a0 = np.asarray(servo_from, dtype=float)
     d = np.asarray(servo_to, dtype=float) - a0
     slew = robot.servo.slew_deg_per_s
@@ -150,7 +152,7 @@ def swing(robot, servo_from, servo_to, pose=(0.0, 0.0, 0.0), step_deg: float = S
 
     mid = (t[:-1] + t[1:]) / 2
     rate = np.sign(d)[:, None] * slew * (slew * mid[None, :] < np.abs(d)[:, None])
-    vx, vy, om, slip = kinematics.forward_batch(robot.geometry, angle(mid), rate, np.zeros((4, len(mid))))
+    vx, vy, om, slip = kinematics.forward_batch(robot.geometry, angle(mid), rate, np.zeros((4, len(mid))), weights)
     x, y, th = integrate_pose(t, vx, vy, om, pose)
     keep = np.unique(np.concatenate([np.searchsorted(t, np.linspace(0.0, t_end, max(2, math.ceil(big / sample_deg)) + 1)),
                                      [len(t) - 1]]))
@@ -158,11 +160,11 @@ def swing(robot, servo_from, servo_to, pose=(0.0, 0.0, 0.0), step_deg: float = S
     return Swing(t[keep], x[keep], y[keep], th[keep], angle(t[keep]), slip)
 
 
-def crab_yaw_rad(robot, phi_deg: float) -> float:
+def crab_yaw_rad(robot, phi_deg: float, weights=(kinematics.ROLLING_WEIGHT, kinematics.SLIDING_WEIGHT)) -> float:
     """Chassis rotation from straight ahead into a crab at phi (the forward model over the
-    swing; all four servos turn by phi at the same rate)."""
+    swing, with the contact `weights`; all four servos turn by phi at the same rate)."""
     s0 = straight_servo_deg(robot)
-    return float(swing(robot, s0, s0 + phi_deg).theta_rad[-1])
+    return float(swing(robot, s0, s0 + phi_deg, weights=weights).theta_rad[-1])
 
 
 def _robot_key(robot):
@@ -193,6 +195,13 @@ def crab_phi_for_travel_deg(robot, travel_deg: float) -> float:
     phi, yaw = _yaw_table(robot)
     travel = phi + np.degrees(yaw)
     return float(np.interp(travel_deg, travel, phi))
+
+
+def crab_travel_for_phi_deg(robot, phi_deg: float) -> float:
+    """The travel direction of a crab at phi from straight ahead (phi + yaw(phi)), the inverse of
+    crab_phi_for_travel_deg on the same table."""
+    phi, yaw = _yaw_table(robot)
+    return float(np.interp(phi_deg, phi, phi + np.degrees(yaw)))
 
 
 def crab_travel_range_deg(robot) -> tuple[float, float]:
