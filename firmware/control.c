@@ -10,6 +10,9 @@
 #ifdef OMNIGEN_IMU
 #include "heading.h"
 #include "imu.h"
+#ifdef OMNIGEN_ENCODERS
+#include "track.h"
+#endif
 #endif
 #include "kin.h"
 #include "line.h"
@@ -115,6 +118,23 @@ static const heading_params_t heading_params = {
     .kappa_lag = HEADING_KAPPA_LAG,
 };
 static heading_t hdg;
+#ifdef OMNIGEN_ENCODERS
+/* The cross-track estimate (core/track.h, docs/control.md#cross-track): config.h's constants. */
+static const track_params_t track_params = {
+    .track_mul = TRACK_MUL,
+    .e_max = TRACK_E_MAX,
+    .approach_mul = TRACK_APPROACH_MUL,
+    .y_max_q16 = TRACK_Y_MAX_Q16,
+};
+_Static_assert((int64_t)(TRACK_E_MAX >> TRACK_E_SHIFT) * TRACK_MUL < (1LL << 31)
+               && (int64_t)(TRACK_Y_MAX_Q16 >> TRACK_Y_SHIFT) * TRACK_APPROACH_MUL < (1LL << 31),
+               "the cross-track products fit int32 (core/track.h)");
+_Static_assert(TRACK_DS_MAX_Q16 > CONFIG_MAX_STEP_Q16, "a tick's distance within the cross-track's clamp");
+static track_t trk;
+#define TRACK_APPROACH() track_approach(&trk, &track_params)
+#else
+#define TRACK_APPROACH() 0
+#endif
 static uint8_t loop_enabled = 1; /* the setting: 0 = open loop */
 static uint8_t loop_closed;      /* the last control_heading held the heading */
 /* What the next tick adds to its planned curvature / crab angle (set between ticks), and what
@@ -143,7 +163,7 @@ void control_set_loop(uint8_t closed)
     loop_enabled = closed;
 }
 
-void control_heading(void)
+void control_heading(int32_t ds_q16)
 {
     const uint32_t measured = (uint32_t)imu_heading();
     const uint8_t f = imu_flags();
@@ -152,6 +172,9 @@ void control_heading(void)
     /* open loop: no gyro (not up, failed, no bias yet), the setting, or nothing to hold */
     if (!loop_enabled || !imu_bias_ready() || !(f & IMU_READY) || (f & IMU_FAULT) || !moving) {
         heading_reset(&hdg, measured);
+#ifdef OMNIGEN_ENCODERS
+        track_reset(&trk);
+#endif
         if (control_run_active()) /* restarted mid-run: the schedule's start is not known */
             hdg.anchored = 0;
         loop_closed = 0;
@@ -166,7 +189,14 @@ void control_heading(void)
                                         == (SCHED_KIND_CRAB | SCHED_FLAG_HEADING)
                                  && g->a == planned;
         heading_step(&hdg, &heading_params, measured, st.steer, planned, st.speed_q16, has_plan,
-                     has_plan ? g->b : 0);
+                     has_plan ? g->b : 0, TRACK_APPROACH());
+#ifdef OMNIGEN_ENCODERS
+        /* the offset the error just corrected drove over the encoders' last step (the same frame:
+         * the heading read and the counts both lag two frames), for the next approach */
+        track_step(&trk, &track_params, st.steer == CONTROL_STEER_CRAB, (int32_t)(measured - hdg.ref), ds_q16);
+#else
+        (void)ds_q16;
+#endif
         loop_closed = 1;
     }
     corr_arc = hdg.dkappa_q32;

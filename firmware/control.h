@@ -75,8 +75,10 @@ uint8_t control_still(void);
 /* The heading hold (OMNIGEN_IMU only; docs/control.md#closed-loop-heading-hold): run once after
  * each tick (main loop, after imu_start), it sets the corrections the next tick adds to its
  * curvature or crab angle from the gyro's heading; the setting turns it off (0: open loop); and
- * whether it held the heading after the last tick (1) or the robot ran open loop (0). */
-void control_heading(void);
+ * whether it held the heading after the last tick (1) or the robot ran open loop (0). ds_q16:
+ * the encoders' distance of the pose estimate's last step (pose_ds_q16, mm·2^16) for the
+ * cross-track term (with OMNIGEN_ENCODERS; 0 and unused without). */
+void control_heading(int32_t ds_q16);
 void control_set_loop(uint8_t closed);
 uint8_t control_loop_closed(void);
 

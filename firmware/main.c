@@ -83,7 +83,13 @@ int main(void)
                 const control_state_t *c = control_state();
                 imu_start(control_still(), c->steer, c->steer_value);
             }
-            control_heading(); /* the next tick's corrections, from the heading imu_start updated */
+#ifdef OMNIGEN_ENCODERS
+            /* the next tick's corrections, from the heading imu_start updated and the distance of
+             * the pose's last step (the frame that heading was read in: docs/control.md) */
+            control_heading(pose_ds_q16());
+#else
+            control_heading(0); /* the next tick's corrections, from the heading imu_start updated */
+#endif
 #endif
 #ifdef OMNIGEN_ENCODERS
             pose_update(); /* after the gyro's estimate has taken its read */

@@ -28,6 +28,7 @@ static odom_pose_t pose;
 static uint32_t last_ticks;
 static int32_t last_left, last_right; /* the counts the last step took */
 static uint8_t last_source;
+static int32_t last_ds_q16; /* the last step's distance: the cross-track estimate's (control.c) */
 static uint32_t gain_q24[LAG + 1], dir_bam[LAG + 1]; /* [0] the oldest, [LAG] the staged one */
 static uint8_t seen_steer = 0xff;
 static int32_t seen_value;
@@ -83,10 +84,12 @@ void pose_update(void)
 #endif
     /* a run's start (a `run` in any mode, a running one's too) is the plan's origin */
     const uint8_t resumed = seen_mode == CONTROL_RUN || seen_mode == CONTROL_PAUSE || seen_mode == CONTROL_ABORT;
-    if (c->mode == CONTROL_RUN && (!resumed || c->s_q8 < seen_s_q8))
+    if (c->mode == CONTROL_RUN && (!resumed || c->s_q8 < seen_s_q8)) {
         odom_reset(&pose);
-    else
-        odom_step(&pose, (int32_t)((uint32_t)dl + (uint32_t)dr), gain_q24[0], dth, dir_bam[0]);
+        last_ds_q16 = 0;
+    } else {
+        last_ds_q16 = odom_step(&pose, (int32_t)((uint32_t)dl + (uint32_t)dr), gain_q24[0], dth, dir_bam[0]);
+    }
     seen_mode = c->mode;
     seen_s_q8 = c->s_q8;
     for (uint8_t i = 0; i < LAG; i++) {
@@ -97,6 +100,11 @@ void pose_update(void)
     last_left = left;
     last_right = right;
     last_source = source;
+}
+
+int32_t pose_ds_q16(void)
+{
+    return last_ds_q16;
 }
 
 void pose_read(pose_report_t *out)

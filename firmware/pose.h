@@ -21,5 +21,7 @@ void pose_init(void);
  * since the last call. A run's start restarts the pose at (0, 0, 0). */
 void pose_update(void);
 void pose_read(pose_report_t *out);
+/* The distance the last pose_update moved (mm·2^16, signed: reverse < 0; 0 at a run's start). */
+int32_t pose_ds_q16(void);
 
 #endif

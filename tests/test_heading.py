@@ -45,8 +45,8 @@ def _twin(p: heading.Params, m0: int, ops):
         elif op[0] == "U":
             h.anchored = 0
         else:
-            _, m, steer, value, speed, has_plan, plan = op
-            h.step(p, m, steer, value, speed, has_plan, plan)
+            _, m, steer, value, speed, has_plan, plan, approach = op
+            h.step(p, m, steer, value, speed, has_plan, plan, approach)
         rows.append((h.ref, h.crab_ref, h.crab_phi, h.crab_moved, h.dkappa_q32, h.dphi_cdeg, h.start, h.anchored))
     return rows
 
@@ -61,12 +61,13 @@ I32 = st.integers(-(1 << 31), (1 << 31) - 1)
 step_op = st.tuples(st.just("S"), U32, st.sampled_from((0, 1)),
                     st.one_of(st.integers(-KAPPA_MAX, KAPPA_MAX), st.integers(-2400, 2400), st.just(0)),
                     st.one_of(st.integers(-(1 << 20), 1 << 20), st.just(0)),
-                    st.sampled_from((0, 1)), st.one_of(I32, st.integers(-36000, 36000), st.just(0)))
+                    st.sampled_from((0, 1)), st.one_of(I32, st.integers(-36000, 36000), st.just(0)),
+                    st.one_of(st.integers(-(1 << 31) + 1, (1 << 31) - 1), st.integers(-(1 << 22), 1 << 22), st.just(0)))
 ops = st.lists(st.one_of(step_op, st.tuples(st.just("R"), U32), st.tuples(st.just("U"))), max_size=120)
 
 
-def S(m, steer, value, speed, has_plan=0, plan=0):
-    return ("S", m, steer, value, speed, has_plan, plan)
+def S(m, steer, value, speed, has_plan=0, plan=0, approach=0):
+    return ("S", m, steer, value, speed, has_plan, plan, approach)
 
 
 @settings(max_examples=60, deadline=None)
@@ -80,6 +81,9 @@ def S(m, steer, value, speed, has_plan=0, plan=0):
 @example(p=DEFAULT, m0=7, ops=[S(0, 1, 800, 5, 1, -(1 << 31))] * 6 + [S(0, 1, 800, 5, 1, (1 << 31) - 1)] * 2)
 @example(p=DEFAULT, m0=0, ops=[S(-911 * 8384, 1, 800, 5, 1, -911)] * 4 + [S(-1035 * 8384, 1, 800, 5, 1, -911)] * 40)
 @example(p=DEFAULT, m0=0, ops=[("U",)] + [S(-1035 * 8384, 1, 800, 5, 1, -911)] * 8)
+# a cross-track approach at both ends of int32 against the largest error, forward and reverse
+@example(p=DEFAULT, m0=2**31, ops=[S(0, 0, 0, 131072, 0, 0, (1 << 31) - 1), S(0, 0, 0, -131072, 0, 0, -(1 << 31) + 1),
+                                   S(0, 0, 0, -131072, 0, 0, (1 << 31) - 1), S(2**31 - 1, 0, 0, 5, 0, 0, -(1 << 31) + 1)])
 def test_the_c_and_its_twin_agree_bit_for_bit(driver, p, m0, ops):
     assert _c(driver, p, m0, ops) == _twin(p, m0, ops)
 

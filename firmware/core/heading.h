@@ -88,11 +88,25 @@ static inline int32_t heading_clamp(int64_t v, int32_t max)
     return v > max ? max : v < -max ? -max : (int32_t)v;
 }
 
+/* a + b, saturated at the ends of int32 */
+static inline int32_t heading_add_sat(int32_t a, int32_t b)
+{
+    if (b > 0 && a > INT32_MAX - b)
+        return INT32_MAX;
+    if (b < 0 && a < INT32_MIN - b)
+        return INT32_MIN;
+    return a + b;
+}
+
 /* After a tick: its planned steering (steer, value: kappa_q32 or phi_cdeg, before any
  * correction) and staged speed, the gyro's heading now, and for a crab the plan's heading there
- * (0.01 deg from the schedule's start; has_plan 0: unknown). Sets the corrections for the next. */
+ * (0.01 deg from the schedule's start; has_plan 0: unknown); `approach` the angle (gyro units,
+ * |approach| < 2^31) an arc aims off its reference to close a cross-track offset (core/track.h;
+ * 0 without one).
+ * Sets the corrections for the next. */
 static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_t measured, uint8_t steer,
-                                int32_t value, int32_t speed_q16, uint8_t has_plan, int32_t plan_cdeg)
+                                int32_t value, int32_t speed_q16, uint8_t has_plan, int32_t plan_cdeg,
+                                int32_t approach)
 {
     h->ref += (uint32_t)h->due[HEADING_DELAY_TICKS - 1];
     for (uint8_t i = HEADING_DELAY_TICKS - 1; i > 0; i--)
@@ -108,9 +122,11 @@ static inline void heading_step(heading_t *h, const heading_params_t *p, uint32_
     }
     h->due[0] = steer == HEADING_ARC ? heading_yaw(p, kappa, speed_q16) : 0;
 
-    /* Arc: d_kappa = -e / L (forward; reverse turns the other way), bounded. */
+    /* Arc: d_kappa = -(e + approach) / L (forward; reverse turns the other way, and its offset
+     * the same way: the approach's sign follows the motion's), bounded. */
     const int32_t e = (int32_t)(measured - h->ref);
-    const int32_t c = heading_clamp(((int64_t)e * p->gain_mul) >> HEADING_GAIN_SHIFT, p->dkappa_max_q32);
+    const int32_t ea = heading_add_sat(e, speed_q16 > 0 ? approach : speed_q16 < 0 ? -approach : 0);
+    const int32_t c = heading_clamp(((int64_t)ea * p->gain_mul) >> HEADING_GAIN_SHIFT, p->dkappa_max_q32);
     h->dkappa_q32 = speed_q16 > 0 ? -c : speed_q16 < 0 ? c : 0;
 
     /* Crab: the wheels stay parallel and cannot turn the chassis, so hold the direction of travel

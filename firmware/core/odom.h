@@ -95,14 +95,16 @@ static inline int32_t odom_encoder_dth(int32_t d_left, int32_t d_right, uint32_t
 }
 
 /* One step: d_sum the two sides' counts since the last step (left + right), gain_q24 from
- * odom_gain_q24, dth the heading's change, dir the direction of motion off the heading. */
-static inline void odom_step(odom_pose_t *p, int32_t d_sum, uint32_t gain_q24, int32_t dth, uint32_t dir)
+ * odom_gain_q24, dth the heading's change, dir the direction of motion off the heading. Returns
+ * the distance it moved, mm·2^16, signed (the cross-track estimate's, core/track.h). */
+static inline int32_t odom_step(odom_pose_t *p, int32_t d_sum, uint32_t gain_q24, int32_t dth, uint32_t dir)
 {
     const int32_t ds_q16 = (int32_t)(((int64_t)d_sum * (int64_t)gain_q24) >> 8);
     const uint32_t along = p->th + (uint32_t)(dth >> 1) + dir; /* the arc's chord */
     p->th += (uint32_t)dth;
     p->x_q16 += (uint32_t)(int32_t)(((int64_t)ds_q16 * odom_cos_q15(along)) >> 15);
     p->y_q16 += (uint32_t)(int32_t)(((int64_t)ds_q16 * odom_sin_q15(along)) >> 15);
+    return ds_q16;
 }
 
 /* Whole mm, rounded half up; the heading in 0.01°, rounded, in [-18000, 18000]. */

@@ -15,6 +15,7 @@ from ..model import identity, kinematics
 from ..model.chassis import MODULES
 from ..target import SERVO_TICKS_PER_US, SERVO_TOP, TICK_HZ
 from ..twin import heading as heading_twin
+from ..twin import track as track_twin
 from ..twin.sched import Limits
 from .tables import ocr_limits as servo_ocr_limits  # the one definition of the hard clamp
 
@@ -162,6 +163,10 @@ class FirmwareConfig:
     heading_lsb_per_deg_s: float = 65.5
     heading_hold_mm: float = 0.0        # an arc's heading error decays by e over this distance
     heading: heading_twin.Params | None = None
+    # The cross-track estimate (core/track.h, docs/control.md#cross-track): with [encoders] (the
+    # firmware builds it with a gyro too), for the same gyro scale; None without encoders
+    track_approach_mm: float = 0.0      # an offset's approach angle is offset / this, in rad
+    track: track_twin.Params | None = None
 
     @property
     def sha256_prefix(self) -> str:
@@ -175,6 +180,11 @@ HEADING_HOLD_MM = 50.0
 HEADING_DKAPPA_MAX_PER_MM = 1 / 2000
 HEADING_DPHI_MAX_CDEG = 500
 IMU_DEFAULT_LSB_PER_DEG_S = 65.5        # imu.h's IMU_FS_SEL 1
+# The cross-track term (docs/control.md#cross-track): the approach angle offset / D with D = 4 L
+# makes the offset's two poles one (critically damped, each decaying over 2 L = 100 mm); the
+# approach stays within what the arc bound turns at the hold's gain (L / 2000 mm = 1.43 deg).
+TRACK_APPROACH_MM = 4 * HEADING_HOLD_MM
+TRACK_APPROACH_MAX_RAD = HEADING_HOLD_MM * HEADING_DKAPPA_MAX_PER_MM
 
 SETTLE_TICKS_MAX = 255                  # CONFIG_SETTLE_TICKS is a uint8_t
 
@@ -237,4 +247,7 @@ def firmware_config(robot, table=None) -> FirmwareConfig:
         heading=heading_twin.params(lsb, TICK_HZ, HEADING_HOLD_MM, HEADING_DKAPPA_MAX_PER_MM,
                                     HEADING_DPHI_MAX_CDEG, min(0xFFFF, math.floor(sv.slew_deg_per_s / TICK_HZ * 100)),
                                     sv.presteer_ms),
+        track_approach_mm=TRACK_APPROACH_MM if robot.encoders else 0.0,
+        track=track_twin.params(heading_twin.units_per_rad(lsb, TICK_HZ), TRACK_APPROACH_MM, TRACK_APPROACH_MAX_RAD)
+        if robot.encoders else None,
     )

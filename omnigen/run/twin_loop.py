@@ -22,7 +22,7 @@ from ..model import drive_model, physics, true_robot
 from ..model.chassis import MODULES
 from ..plan.compiled import compiled
 from ..target import FRAME_S
-from ..twin import control, gyro, kin
+from ..twin import control, gyro, kin, odom
 
 REST_FRAMES = gyro.BIAS_SAMPLES + 4      # the bring-up's ticks, then the bias's reads
 GYRO_FULL = 32767
@@ -47,15 +47,17 @@ def raw_of(rate_deg_s: float, lsb_per_deg_s: float) -> int:
 
 
 def run(robot, image: bytes, true=true_robot.IDEAL, servo_model=None, heading: bool = True,
-        tail_frames: int = 0) -> Loop:
+        tail_frames: int = 0, track: bool = True) -> Loop:
     """`run` of the schedule image on the true robot, closed loop (heading) or open; then
-    `tail_frames` idle frames (servos held, motors off), as the firmware's after a run's end."""
+    `tail_frames` idle frames (servos held, motors off), as the firmware's after a run's end.
+    A robot with encoders closes the cross-track term too (the encoders' distance through the
+    pose estimate's twin), unless `track` is False: the heading hold alone, for comparison."""
     rb = compiled(robot)
     robot = rb.robot
     cfg = rb.config
     servo_model = drive_model.ServoModel.from_robot(robot) if servo_model is None else servo_model
     lsb, sign = cfg.heading_lsb_per_deg_s, (robot.imu.yaw_sign if robot.imu else 1)
-    c = control.Control(rb, image, heading=heading)
+    c = control.Control(rb, image, heading=heading, track=track)
     inverted = np.array([robot.modules[m].motor_reversed for m in MODULES])
     straight = tuple(int(v) for v in kin.kin_lookup(rb.table, [0], c.modules)[0][:, 0])
     still = replace(true, disturbance=replace(true.disturbance, yaw_deg_s=0.0))
@@ -63,9 +65,16 @@ def run(robot, image: bytes, true=true_robot.IDEAL, servo_model=None, heading: b
     est = gyro.GyroEst()
     for _ in range(REST_FRAMES):
         est.step(raw_of(rest.step(straight, (0, 0), ~inverted).gyro_deg_s, lsb), sign)
+    if robot.encoders is not None and true.disturbance.encoder_counts_per_rev is None:
+        # the encoders count as the robot file states (cosim does the same): the physics' counts
+        true = replace(true, disturbance=replace(true.disturbance, encoder_counts_per_rev=robot.encoders.counts_per_rev))
     phys = physics.Physics(robot, true, servo_model)
     c.mode = control.CONTROL_DONE              # idle before `run`: the reference follows the gyro
     c.heading_after(est.heading, est.ready)
+    pe = _pose_estimator(rb, c) if c.track_params is not None else None
+    if pe is not None:                         # the idle ticks before `run`: straight, at rest
+        for _ in range(odom.LAG + 1):
+            pe.update(control.CONTROL_STEER_ARC, 0, 0, 0, 0, 0)
     c.control_run()
     ocr, counts, fwd, value, steer = straight, (0, 0), True, 0, control.CONTROL_STEER_ARC
     out_ocr, out_counts, out_fwd, out_kappa, out_closed, poses, raws = [], [], [], [], [], [], []
@@ -86,7 +95,10 @@ def run(robot, image: bytes, true=true_robot.IDEAL, servo_model=None, heading: b
     while c.mode == control.CONTROL_RUN:
         t = c.control_tick()
         frame(ocr, (0, 0) if t.stopped else counts, fwd, value if steer == control.CONTROL_STEER_ARC else 0, False)
-        c.heading_after(est.heading, est.ready)
+        c.heading_after(est.heading, est.ready, pe.ds_q16 if pe is not None else 0)
+        if pe is not None:                     # pose_update after the tick: the counts of frame k - 1
+            left, right = _sides(poses[-2]) if len(poses) >= 2 else (0, 0)
+            pe.update(c.steer, c.steer_value, _POSE_MODE.get(c.mode, 0), c.s_q8, left, right)
         out_closed[-1] = c.loop_closed
         ocr, counts, fwd, value, steer = t.ocr, t.counts, t.forward, t.value, t.steer
     for _ in range(tail_frames + 1):           # the last tick's staging, then the idle frames
@@ -95,3 +107,24 @@ def run(robot, image: bytes, true=true_robot.IDEAL, servo_model=None, heading: b
     n = len(out_ocr)
     return Loop(np.arange(n) * FRAME_S, np.array(out_ocr).T, np.array(out_counts).T, np.array(out_fwd).T,
                 np.array(out_kappa, dtype=np.int64), np.array(out_closed), poses)
+
+
+# control.h's modes as pose.c compares them (a run, and the modes that resume one)
+_POSE_MODE = {control.CONTROL_RUN: odom.MODE_RUN, control.CONTROL_ABORT: odom.MODE_ABORT}
+_SIDE_WHEELS = (0, 1)                   # each side's encoder turns with its front wheel (FL, FR)
+
+
+def _sides(pose) -> tuple[int, int]:
+    return tuple(int(pose.encoder_counts[w]) for w in _SIDE_WHEELS)
+
+
+def _pose_estimator(rb, c: control.Control) -> odom.PoseEstimator:
+    """pose.c's twin for the distance the cross-track estimate takes (pose_ds_q16): the encoders'
+    counts through the steering's side ratios. Its heading is not used here (no encoder track)."""
+    robot = rb.robot
+
+    def ratios(kappa_q32):
+        _, ratio = kin.kin_lookup(rb.table, [kappa_q32], c.modules)
+        return int(ratio[0, 0]), int(ratio[1, 0])
+    return odom.PoseEstimator(odom.mm_q24_per_count(robot.geometry.wheel_radius_mm, robot.encoders.counts_per_rev),
+                              0, ratios)

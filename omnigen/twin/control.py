@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import heading as heading_mod
+from . import track as track_mod
 from . import kin, sched
 from . import settings as settings_mod
 from ..plan.compiled import compiled
@@ -91,10 +92,13 @@ def swing_ticks(cfg, steer_from: int, value_from: int, steer_to: int, value_to: 
 class Control:
     """control.c's run-mode state: `control_run()`, then `control_tick(ir)` per tick."""
 
-    def __init__(self, rb, image: bytes, values: list[int] | None = None, heading: bool = False):
+    def __init__(self, rb, image: bytes, values: list[int] | None = None, heading: bool = False,
+                 track: bool = True):
         """`rb`: the compiled robot (omnigen.plan.compiled; a Robot is compiled); `values`: the
         settings in force, by id (firmware units); default: the robot file's. `heading`: the
-        firmware has a gyro and holds its heading (call heading_after after every tick)."""
+        firmware has a gyro and holds its heading (call heading_after after every tick); with
+        encoders too it has the cross-track term, unless `track` is False (a measurement of the
+        heading hold alone: the firmware has no such switch)."""
         rb = compiled(rb)
         cfg = rb.config
         self.table = rb.table
@@ -107,6 +111,9 @@ class Control:
         self.swing_steer, self.swing_value, self.swing_left = CONTROL_STEER_ARC, 0, cfg.settle_ticks
         self.heading_params = cfg.heading if heading else None
         self.heading = heading_mod.Heading()
+        # the cross-track estimate: a firmware with the gyro and the encoders (core/track.h)
+        self.track_params = cfg.track if heading and track else None
+        self.track = track_mod.Track()
         self.corr_arc = self.corr_crab = self.corr_used = 0
         self.loop_enabled, self.loop_closed = True, False
         self.settings_apply(values or [s.default for s in settings_mod.specs(rb.robot)])
@@ -189,14 +196,17 @@ class Control:
             self.corr_used = self.corr_crab if self.steer == CONTROL_STEER_CRAB else self.corr_arc
             self.steer_value += self.corr_used
 
-    def heading_after(self, measured: int, gyro_ok: bool = True) -> None:
+    def heading_after(self, measured: int, gyro_ok: bool = True, ds_q16: int = 0) -> None:
         """control_heading() after a tick: `measured` the gyro's heading (LSB·tick/256, any int:
-        taken mod 2^32); gyro_ok False for no bias yet or a fault (open loop)."""
+        taken mod 2^32); gyro_ok False for no bias yet or a fault (open loop); `ds_q16` the
+        encoders' distance of the pose estimate's last step (pose_ds_q16, mm·2^16; a firmware
+        with encoders: omnigen.twin.odom.PoseEstimator.ds_q16 before this tick's update)."""
         if self.heading_params is None:
             return
         moving = self.mode in (CONTROL_RUN, CONTROL_ABORT)       # (no live drive, no pause here)
         if not (self.loop_enabled and gyro_ok and moving):
             self.heading.reset(measured)
+            self.track.reset()
             if self.mode in (CONTROL_RUN, CONTROL_ABORT):          # (no pause here)
                 self.heading.anchored = 0          # restarted mid-run: the start is not known
             self.loop_closed = False
@@ -206,8 +216,12 @@ class Control:
             has_plan = (self.steer == CONTROL_STEER_CRAB
                         and g.flags & (sched.KIND_MASK | sched.FLAG_HEADING) == sched.KIND_CRAB | sched.FLAG_HEADING
                         and g.a == planned)
+            tp = self.track_params
             self.heading.step(self.heading_params, measured, self.steer, planned, self.speed_q16,
-                              int(has_plan), g.b if has_plan else 0)
+                              int(has_plan), g.b if has_plan else 0, self.track.approach(tp) if tp else 0)
+            if tp is not None:
+                self.track.step(tp, int(self.steer == CONTROL_STEER_CRAB),
+                                heading_mod._s32(measured - self.heading.ref), ds_q16)
             self.loop_closed = True
         self.corr_arc, self.corr_crab = self.heading.dkappa_q32, self.heading.dphi_cdeg
 

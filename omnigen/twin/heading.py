@@ -82,7 +82,7 @@ class Heading:
         self.crab_phi, self.crab_moved, self.dkappa_q32, self.dphi_cdeg = 0, 0, 0, 0
 
     def step(self, p: Params, measured: int, steer: int, value: int, speed_q16: int,
-             has_plan: int = 0, plan_cdeg: int = 0) -> None:
+             has_plan: int = 0, plan_cdeg: int = 0, approach: int = 0) -> None:
         measured &= U32
         self.ref = (self.ref + self.due[-1]) & U32
         kappa_now = value if steer == ARC else 0
@@ -92,7 +92,8 @@ class Heading:
             self.kappa = [kappa_now] + self.kappa[:-1]
         self.due = [yaw(p, kappa, speed_q16) if steer == ARC else 0] + self.due[:-1]
         e = _s32(measured - self.ref)
-        c = _clamp((e * p.gain_mul) >> GAIN_SHIFT, p.dkappa_max_q32)
+        ea = max(-(1 << 31), min((1 << 31) - 1, e + (approach if speed_q16 > 0 else -approach if speed_q16 < 0 else 0)))
+        c = _clamp((ea * p.gain_mul) >> GAIN_SHIFT, p.dkappa_max_q32)
         self.dkappa_q32 = -c if speed_q16 > 0 else c if speed_q16 < 0 else 0
         if steer != CRAB or value != self.crab_phi:
             self.crab_moved = 0

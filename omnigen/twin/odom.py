@@ -72,12 +72,14 @@ class Pose:
     y_q16: int = 0
     th: int = 0
 
-    def step(self, d_sum: int, gain: int, dth: int, direction: int) -> None:
+    def step(self, d_sum: int, gain: int, dth: int, direction: int) -> int:
+        """Returns the distance moved, mm·2^16, signed."""
         ds_q16 = _i32((d_sum * gain) >> 8)
         along = _u32(self.th + _u32(dth >> 1) + direction)
         self.th = _u32(self.th + dth)
         self.x_q16 = _u32(self.x_q16 + _i32((ds_q16 * cos_q15(along)) >> 15))
         self.y_q16 = _u32(self.y_q16 + _i32((ds_q16 * sin_q15(along)) >> 15))
+        return ds_q16
 
     @property
     def x_mm(self) -> int:
@@ -151,6 +153,7 @@ class PoseEstimator:
         self.left = self.right = 0
         self.last_heading, self.gyro_was_ok = 0, False
         self.source = "enc"
+        self.ds_q16 = 0                  # the last step's distance (pose_ds_q16)
 
     def update(self, steer: int, steer_value: int, mode: int, s_q8: int, left: int, right: int,
                gyro_heading: int = 0, gyro_ok: bool = False) -> None:
@@ -171,9 +174,9 @@ class PoseEstimator:
             self.last_heading, self.gyro_was_ok = gyro_heading, ok
         resumed = self.seen_mode in (MODE_RUN, MODE_PAUSE, MODE_ABORT)
         if mode == MODE_RUN and (not resumed or s_q8 < self.seen_s):
-            self.pose = Pose()
+            self.pose, self.ds_q16 = Pose(), 0
         else:
-            self.pose.step(_i32(dl + dr), self.gain[0], dth, self.dir[0])
+            self.ds_q16 = self.pose.step(_i32(dl + dr), self.gain[0], dth, self.dir[0])
         self.seen_mode, self.seen_s = mode, s_q8
         self.gain[:LAG], self.dir[:LAG] = self.gain[1:], self.dir[1:]
         self.left, self.right = left, right
