@@ -222,3 +222,31 @@ def test_a_straight_under_a_steady_yaw_ends_nearer_its_line_with_the_cross_track
     assert with_track.x_mm == pytest.approx(10_000.0, abs=30)
     assert abs(with_track.y_mm) < 0.7 * abs(hold_only.y_mm)
     assert abs(with_track.y_mm) <= 10.0
+
+
+def test_the_control_twin_starts_the_offset_again_at_a_crab_and_when_the_loop_opens(sensors):
+    """A lane change (straight, crab, straight) through the control twin with the gyro turning
+    steadily and the encoders giving 2 mm a tick: the offset grows on the straights, is 0 on every
+    crab tick and after a tick open loop (a gyro fault), and the arc correction stays in its bound."""
+    from omnigen.plan import cover_schedule as CS
+    legs = CS.crab_lane_change(sensors.robot, 60.0, 300.0)
+    image = CS.legs_schedule_for(sensors.robot, legs, name="lane", plan_headings=True).image
+    c = control.Control(sensors, image, heading=True)
+    assert c.track_params == sensors.config.track
+    c.mode = control.CONTROL_DONE
+    c.heading_after(0)
+    c.control_run()
+    fault_at, ys, crab_ys, after_fault = 40, [], [], None
+    for j in range(100000):
+        t = c.control_tick()
+        c.heading_after((j + 1) * 3000, gyro_ok=j != fault_at, ds_q16=131072 if t.counts != (0, 0) else 0)
+        ys.append(c.track.y_q16)
+        if t.steer == control.CONTROL_STEER_CRAB:
+            crab_ys.append(c.track.y_q16)
+        if j == fault_at:
+            after_fault = c.track.y_q16
+        assert abs(c.corr_arc) <= sensors.config.heading.dkappa_max_q32
+        if c.mode != control.CONTROL_RUN:
+            break
+    assert crab_ys and all(y == 0 for y in crab_ys)
+    assert after_fault == 0 and max(ys) > 0
