@@ -36,7 +36,7 @@ def driver(tmp_path_factory):
 
 
 def _c(driver, sign, samples, rest=()):
-    """Each sample's row (n, bias, heading, rest_acc); `rest`: the indices taken at a stop."""
+    """Each sample's row (n, bias, heading, frac); `rest`: the indices taken at a stop."""
     rest = set(rest)
     out = ctest.run(driver, commands=[str(sign), *(f"{s} r" if i in rest else str(s) for i, s in enumerate(samples))])
     return [tuple(map(int, line.split())) for line in out]
@@ -48,7 +48,7 @@ def _twin(sign, samples, rest=()):
         g.step(raw, sign)
         if i in rest:
             g.rest(raw, ANY)
-        rows.append((g.n, g.bias_q8, g.heading, g.rest_acc))
+        rows.append((g.n, g.bias_q8, g.heading, g.frac))
     return rows
 
 
@@ -83,33 +83,73 @@ def test_at_stops_the_c_and_its_twin_agree_bit_for_bit(driver, sign, boot, after
     assert rows[gyro.BIAS_SAMPLES - 1][1] == boot * 256      # early stop samples did not touch the boot mean
 
 
-@settings(max_examples=60, deadline=None)
+# the rest samples that take the count from the boot's 512 to the weight's floor (8,192)
+TO_FLOOR = gyro.REST_N_MAX - gyro.BIAS_SAMPLES
+
+
+@settings(max_examples=30, deadline=None)
 @given(boot=int16, stop=int16, noise=st.lists(st.integers(-3, 3), max_size=60))
 @example(boot=-32768, stop=32767, noise=[])
 @example(boot=32767, stop=-32768, noise=[])
 @example(boot=0, stop=-1, noise=[])
-def test_at_a_stop_the_bias_goes_to_the_stop_samples_exactly_and_never_past_them(boot, stop, noise):
-    """A constant rate at a stop: the bias moves monotonically to it and ends exactly on it (the
-    accumulator's fraction bits leave no rounding offset) within 64·(ln(2^24) + 1) samples;
-    noisy samples keep it within their range."""
+def test_at_a_stop_the_bias_moves_to_the_stop_samples_monotonically_and_never_past_them(boot, stop, noise):
+    """A constant rate at a stop, through every halving of the weight to its floor: the bias moves
+    monotonically toward it, never past it, and the mean stays where a mean of all the samples
+    would be to within the weights' schedule (between the boot's and the stop's, nearer the one
+    with more samples); noisy samples keep it within their range."""
     g = gyro.GyroEst()
     for _ in range(gyro.BIAS_SAMPLES):
         g.step(boot, 1)
-    bias = [g.bias_q8]
-    for _ in range(64 * 18):
+    bias, means = [g.bias_q8], [g.mean_q8]
+    for _ in range(TO_FLOOR):
         g.step(stop, 1)
         g.rest(stop, ANY)
         bias.append(g.bias_q8)
-    assert bias[-1] == stop * 256
-    steps = [b - a for a, b in zip(bias, bias[1:])]
+        means.append(g.mean_q8)
+    assert g.n == gyro.REST_N_MAX and gyro.rest_log2(g.n) == gyro.REST_LOG2_MAX
+    steps = [b - a for a, b in zip(means, means[1:])]
     assert all(d >= 0 for d in steps) if stop >= boot else all(d <= 0 for d in steps)
     lo, hi = min(boot, stop) * 256, max(boot, stop) * 256
-    assert all(lo <= b <= hi for b in bias)
+    assert all(lo <= b <= hi for b in bias) and all(lo <= m <= hi for m in means)
+    # after 7,680 stop samples against the boot's 512: at least 85 % of the way to the stop
+    # (a mean of all of them: 93.75 %)
+    assert abs(means[-1] - stop * 256) <= 0.15 * abs(boot - stop) * 256 + 1
     for d in noise:
         raw = max(-32768, min(32767, stop + d))
         g.step(raw, 1)
         g.rest(raw, ANY)
-        assert min(stop * 256, (stop - 3) * 256) <= g.bias_q8 <= max(stop * 256, (stop + 3) * 256)
+        assert min(boot, stop - 3) * 256 <= g.bias_q8 <= max(boot, stop + 3) * 256
+
+
+def test_at_a_stop_the_c_and_its_twin_end_exactly_on_a_constant_rate(driver):
+    """At the floor the mean reaches a constant stop rate exactly (the fraction leaves no rounding
+    offset behind), in the C as in its twin, row for row, and stays there."""
+    boot, stop = -7, -5
+    samples = [boot] * gyro.BIAS_SAMPLES + [stop] * (TO_FLOOR + 2 ** gyro.REST_LOG2_MAX * 16)
+    rest = range(gyro.BIAS_SAMPLES, len(samples))
+    rows = _c(driver, 1, samples, rest)
+    assert rows == _twin(1, samples, rest)
+    exact = [i for i, (_, bias, _, frac) in enumerate(rows) if (bias, frac) == (stop * 256, 0)]
+    assert exact and exact == list(range(exact[0], len(rows)))            # reached, and kept
+    assert rows[-1][0] == gyro.REST_N_MAX
+
+
+def test_the_stop_weights_only_ever_improve_the_estimate():
+    """Every stop sample lowers the bias's variance (the schedule's, for white noise of variance 1:
+    the boot mean's 1/512 to start): never the step a fixed short mean makes, which replaces a
+    good estimate by a worse one. Up to the floor it stays within 20 % of a mean of all the
+    samples' 1/n, and beyond it approaches the floor's 2^-k/(2 − 2^-k)."""
+    v, n = 1 / gyro.BIAS_SAMPLES, gyro.BIAS_SAMPLES
+    for _ in range(TO_FLOOR + 4 * 2 ** gyro.REST_LOG2_MAX):
+        w = 2.0 ** -gyro.rest_log2(n)
+        after = (1 - w) ** 2 * v + w * w
+        assert after < v
+        v = after
+        n = min(n + 1, gyro.REST_N_MAX)
+        if n < gyro.REST_N_MAX:
+            assert v <= 1.2 / n
+    w = 2.0 ** -gyro.REST_LOG2_MAX
+    assert w / (2 - w) < v < 1.01 * w / (2 - w)
 
 
 @settings(max_examples=60, deadline=None)
@@ -130,7 +170,7 @@ def test_a_stop_takes_only_samples_within_the_band_and_the_c_agrees(driver, boot
             g.rest(raw, band)
             if abs(raw * 256 - before) > band:
                 assert g.bias_q8 == before
-        rows.append((g.n, g.bias_q8, g.heading, g.rest_acc))
+        rows.append((g.n, g.bias_q8, g.heading, g.frac))
     assert [tuple(map(int, line.split())) for line in out] == rows
 
 
@@ -208,8 +248,8 @@ def test_a_robot_file_with_yaw_sign_minus_one_turns_the_heading_over(tmp_path):
 def test_in_simavr_the_bias_follows_the_rate_at_a_stop_but_not_while_moving_or_swinging(fw_imu):  # noqa: F811
     """The harness's rate is changed (and put back) while `drive inf 100` moves the robot and
     while a `crab` switch swings the servos (the motors off meanwhile): the bias stays exactly the
-    boot rate's. Changed at a stop, the bias follows it as the twin's exponential mean does, one
-    refinement per read."""
+    boot rate's. Changed at a stop, the bias follows it as the twin's mean does, one refinement
+    per read, its weight set by the count of reads already in the bias."""
     rest_dps, other_dps = 0.5, 1.2               # a drift within the 1 °/s band a stop takes
     rest, other = raw_lsb(rest_dps), raw_lsb(other_dps)
     config = (fw_imu.parent / "gen" / "config.h").read_text()
@@ -249,12 +289,17 @@ def test_in_simavr_the_bias_follows_the_rate_at_a_stop_but_not_while_moving_or_s
     assert (ready0, bias0) == (1, rest * 256)
     assert bias1 == bias0                         # nothing taken while driving
     assert bias2 == bias0                         # nothing taken while the servos swung
-    # at the stop: the twin's mean after n reads at the other rate, n = the reads of those 3 s
-    g = gyro.GyroEst(n=gyro.BIAS_SAMPLES, bias_q8=bias0, rest_acc=bias0 << gyro.REST_LOG2)
-    means = []
-    for _ in range(3 * TICK_HZ + 5):
-        g.rest(other, gyro.rest_band_q8(FS_SEL))
-        means.append(g.bias_q8)
-    n = means.index(bias3) + 1
-    assert ready3 == 1 and abs(n - 3 * TICK_HZ) <= 2, (n, bias3)
-    assert bias0 < bias3 < other * 256
+    # at the stop: the twin's mean after m reads at the other rate, m = the reads of those 3 s,
+    # from the boot bias with the count n0 the stops before took it to (their reads were the
+    # boot rate's: the bias and its fraction stayed, the count grew)
+    band = gyro.rest_band_q8(FS_SEL)
+    found = []
+    for n0 in range(gyro.BIAS_SAMPLES, gyro.BIAS_SAMPLES + 4 * TICK_HZ):
+        g = gyro.GyroEst(n=n0, bias_q8=bias0, frac=0)
+        for m in range(1, 3 * TICK_HZ + 5):
+            g.rest(other, band)
+            if g.bias_q8 == bias3 and abs(m - 3 * TICK_HZ) <= 2:
+                found.append((n0, m))
+    assert ready3 == 1 and found, bias3
+    # a mean of all the reads in it: about 150 of n0 + 150 of the way, not the old 1/64 mean's 90 %
+    assert bias0 < bias3 < bias0 + (other * 256 - bias0) * 0.3
