@@ -59,7 +59,7 @@ test: setup
 # suite's is derandomized), MODEL_CONTRACT=flag,... to check one firmware fix at a time.
 MODEL_EXAMPLES ?= 2000
 MODEL_STEPS ?= 15
-.PHONY: model-check control-figures control-figures-closed
+.PHONY: model-check control-figures control-figures-closed gyro-bias-seeds
 model-check: setup
 	MODEL_EXAMPLES=$(MODEL_EXAMPLES) MODEL_STEPS=$(MODEL_STEPS) $(PY) -m pytest -q -p no:xdist -s tests/test_link_model.py
 
@@ -121,6 +121,13 @@ control-figures: setup
 # (tools/closed_loop_figures.py).
 control-figures-closed: setup
 	$(PY) tools/closed_loop_figures.py robots/zheng2013_sensors.toml docs/control.md
+
+# The gyro bias estimate over the noise's seeds: the rooms co-simulated closed loop with `run`
+# after REST_S more seconds at rest (tools/gyro_bias_seeds.py; docs/control.md). About 7 min.
+SEEDS ?= 0-4
+REST_S ?= 0,60
+gyro-bias-seeds: setup
+	$(PY) tools/gyro_bias_seeds.py --seeds $(SEEDS) --rest-s $(REST_S) --jobs $(or $(JOBS),2)
 
 # Generated parts of docs/ (a test fails when one is stale): the robot keys from
 # omnigen.model.robot.SCHEMA, the protocol tables from omnigen/link/protocol.py (firmware/firmware.mk), the

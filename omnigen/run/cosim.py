@@ -367,10 +367,10 @@ def run(robot, elf, true=true_robot.IDEAL, *, time_s: float, uart=(), ir=(), adc
 
 
 def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), eeprom=None,
-                 true=true_robot.IDEAL) -> sim.SimResult:
+                 true=true_robot.IDEAL, run_at: float | None = None) -> sim.SimResult:
     """sim.run_firmware co-simulated: the firmware runs beside Physics(robot, true) and its
-    sensors read it; `run` goes out at run_at_s(robot) (after the gyro's bias at rest). The
-    result's path is the co-simulated one from the run's start (its pose at power-on the
+    sensors read it; `run` goes out at run_at_s(robot) (after the gyro's bias at rest), or at
+    `run_at` seconds (a longer rest first: the bias takes every read at rest). The result's path is the co-simulated one from the run's start (its pose at power-on the
     schedule's start pose), compared with the plan as sim compares any run."""
     robot = robot_of(robot)
     def runner(elf_, time_s, uart, ir, eeprom_, adc):
@@ -378,4 +378,4 @@ def run_firmware(robot, sched, elf, servo_model, ir_events=(), uart_extra=(), ee
                   servo_model=servo_model, pose0=sched.path.pose0)
         return res.trace, sim.CoSimulated(true, res.path, servo_model)
     return sim.run_firmware(robot, sched, elf, servo_model, ir_events, uart_extra, eeprom, true,
-                            run_at_s=run_at_s(robot), runner=runner)
+                            run_at_s=run_at_s(robot) if run_at is None else run_at, runner=runner)
