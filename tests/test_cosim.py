@@ -184,7 +184,7 @@ def _heading_deg(path, t_s: float) -> float:
 
 
 # The firmware's heading against the true one, over a run that starts and ends at rest: at most
-# this far apart (measured 0.010 degrees; the gyro's 1/131 deg/s LSB, its noise's share in the
+# this far apart (measured 0.013 degrees; the gyro's 1/131 deg/s LSB, its noise's share in the
 # 512-read bias, the frames' rounding). The floor's yaw turns the robot at rest too, so the bias
 # the firmware takes at boot holds it: what the firmware's heading sees is the true turn less
 # yaw x time (docs/sim.md).
