@@ -47,6 +47,10 @@ HORN_RESIDUAL_DEG = {"FL": 0.5, "FR": -0.5, "RL": 0.3, "RR": -0.3}   # a calibra
 # The true robot's gyro: an MPU-6050's total rms noise at the 100 Hz filter (its datasheet's
 # 0.05 °/s); a noiseless one would round any residual rate under half an LSB to 0.
 GYRO_NOISE_DEG_S = 0.05
+# Closed loop the robot stands this long at rest after the boot's bias before `run` (or the first
+# `drive`): the firmware takes every read at rest into its bias, and a minute of them keeps the
+# noise's bias error to about 0.0009 °/s (docs/control.md, "the gyro's bias at rest").
+CLOSED_REST_S = 60.0
 # The figure-8's servo deadband: digital servos of the CDS5401's class are rated about 1-3 µs.
 DEADBAND_US = 2.0
 
@@ -155,14 +159,15 @@ def _closed_job(job) -> tuple:
     robot = _JOB.get("robot") or _JOB.setdefault("robot", load(sensors_path))
     tr = true_robot.parse(text, f"<row {i}>")
     if scenario == "drive":
-        t_end, uart = _drive_uart(robot, cosim.RUN_AT_IMU_S)
+        t_end, uart = _drive_uart(robot, cosim.RUN_AT_IMU_S + CLOSED_REST_S)
         res = cosim.run(robot, elf, tr, time_s=t_end, uart=uart)
         return scenario, i, j, _off_line(res.path)
     sched = _JOB.get(scenario)
     if sched is None:
         sched = _JOB[scenario] = _schedule(robot, scenario)
     servo = figure8_servo(robot) if scenario == "figure8" else dm.ServoModel.from_robot(robot)
-    return scenario, i, j, cosim.run_firmware(robot, sched, elf, servo, true=tr).report()
+    return scenario, i, j, cosim.run_firmware(robot, sched, elf, servo, true=tr,
+                                              run_at=cosim.RUN_AT_IMU_S + CLOSED_REST_S).report()
 
 
 def _schedule(robot, scenario: str):
