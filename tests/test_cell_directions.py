@@ -204,11 +204,11 @@ def test_the_per_cell_l_driven_by_the_sensors_firmware_open_loop(tmp_path):
           {k: rep[k] for k in ("coverage_of_reachable_pct", "collision_mm2", "max_deviation_mm", "rms_deviation_mm")})
     assert rep["finished"] and rep["strategy"] == "crab-rows"
     assert rep["collision_mm2"] == 0 and rep["coverage_of_reachable_pct"] >= 97.0
-    # co-simulated with the heading hold (the sensors robot's `sim`): measured 2.88 mm with the
-    # crabs at ±23.12°, 3.39 mm with the hold's margin (±21.81°): the swing out of a crab pair
-    # into the short straight after it (+2.3 mm for a moment, both plans) on a lateral offset the
-    # quantised crab pairs leave (0.5 -> 1.1 mm); within the 5 mm clearance the plan keeps
-    assert rep["max_deviation_mm"] <= 3.5
+    # co-simulated with the heading hold (the sensors robot's `sim`): measured 2.73 mm, the swing
+    # out of a crab pair into the short straight after it (+2.3 mm for a moment) on the lateral
+    # offset the turn leaves (3.39 mm when the turn was reached by millimetre zig-zags: Chain.turn
+    # also tries places on the robot's line); within the 5 mm clearance the plan keeps
+    assert rep["max_deviation_mm"] <= 3.0
 
 
 # ---- random rooms with arms -----------------------------------------------------------------------------

@@ -1409,16 +1409,25 @@ class _Chain:
         _, _, world_b = self.space(angle_to)
         x0, y0, x1, y1 = world_a.bounds
         gx, gy = np.meshgrid(np.arange(x0, x1, TURN_GRID_MM), np.arange(y0, y1, TURN_GRID_MM))
-        gx, gy = gx.ravel(), gy.ravel()
+        c, s = math.cos(angle_from), math.sin(angle_from)
+        # and places on the line the robot is on (along angle_from): reached by a straight, where
+        # one on the grid beside it may need many short zig-zags (their swings add up)
+        along = np.arange(-max(x1 - x0, y1 - y0), max(x1 - x0, y1 - y0), TURN_GRID_MM / 2)
+        gx = np.concatenate([gx.ravel(), self.pose[0] + c * along])
+        gy = np.concatenate([gy.ravel(), self.pose[1] + s * along])
         ok = shapely.contains_xy(world_a, gx, gy)
         gx, gy = gx[ok], gy[ok]
-        c, s = math.cos(angle_from), math.sin(angle_from)
+        way = _transit_cost(self.travel)
+        cb, sb = math.cos(angle_to), math.sin(angle_to)
         found = []
         for vi, (legs, end) in enumerate(_turn_variants(self.robot, sign)):
             dx, dy = c * end[0] - s * end[1], s * end[0] + c * end[1]
             qx, qy = gx + dx, gy + dy
             ok = shapely.contains_xy(world_b, qx, qy)
-            cost = (np.hypot(gx - self.pose[0], gy - self.pose[1]) + np.hypot(qx - target_world[0], qy - target_world[1])
+            # the ways' lengths as crab rows drive them: steeper than the crab's travel, longer
+            ax, ay = gx - self.pose[0], gy - self.pose[1]
+            bx, by = target_world[0] - qx, target_world[1] - qy
+            cost = (way(c * ax + s * ay, -s * ax + c * ay) + way(cb * bx + sb * by, -sb * bx + cb * by)
                     + sum(lg.length_mm for lg in legs))
             for i in np.flatnonzero(ok):
                 found.append((float(cost[i]), vi, float(gx[i]), float(gy[i])))
