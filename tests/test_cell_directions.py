@@ -153,6 +153,35 @@ def test_a_part_no_turn_reaches_is_said_and_one_direction_taken(monkeypatch):
     assert not best.directions and best.coverage.coverage_pct > p.coverage.coverage_pct + 20.0
 
 
+@pytest.mark.parametrize("name", ["l_long_arms", "u_long_arms", "t_long_stem"])
+def test_the_turns_are_reached_without_millimetre_zig_zags(name):
+    # a turn placed just beside the robot's line was reached by dozens of crab pairs a few
+    # millimetres long (57 crabs of 0.2 and 1.8 mm before the U's second turn), each a swing
+    # across the crab range: places on the line are tried too, so every crab here is a real one
+    p = C.plan_cell_directions(R.load_room(f"tests/rooms_cells/{name}.geojson"), SENSORS)
+    crabs = [lg.length_mm for lg in p.legs if lg.kind == "crab"]
+    assert len(p.directions) >= 2 and len(crabs) <= 30, len(crabs)
+    assert min(crabs) >= 10.0, sorted(crabs)[:5]
+
+
+def test_the_u_with_long_arms_driven_closed_loop_keeps_the_clearance():
+    # the control twin with its heading hold through the physics (omnigen.run.twin_loop): two
+    # turns, the rows after each carried by what it leaves; 6.32 mm with the millimetre
+    # zig-zags before the second turn, over the 5 mm clearance; measured 4.03 mm
+    from omnigen.model import drive_model, true_robot
+    from omnigen.run import sim, twin_loop
+    cs = CS.cover_schedule_for(SENSORS, R.load_room("tests/rooms_cells/u_long_arms.geojson"), "crab-rows")
+    assert cs.cover.directions == (90, 0, 90)
+    servo = drive_model.ServoModel.from_robot(SENSORS)
+    loop = twin_loop.run(SENSORS, cs.image, true_robot.IDEAL, servo, tail_frames=cs.tail_frames)
+    rep = CS.compare_driven(SENSORS, cs, sim.FrameCommands(loop.t_s, loop.servo_ocr, loop.counts, loop.forward),
+                            servo, "twin", [], true=true_robot.IDEAL).report()
+    print("U with long arms, per-cell, control twin closed loop:",
+          {k: rep[k] for k in ("coverage_of_reachable_pct", "collision_mm2", "max_deviation_mm")})
+    assert rep["collision_mm2"] == 0 and rep["coverage_of_reachable_pct"] >= 97.0
+    assert rep["max_deviation_mm"] <= 4.5 < C.CLEARANCE_MM
+
+
 def test_a_bad_choice_is_one_line():
     with pytest.raises(UserError) as e:
         C.use_cell_directions(SENSORS, "diagonal")
