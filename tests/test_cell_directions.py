@@ -167,7 +167,8 @@ def test_the_turns_are_reached_without_millimetre_zig_zags(name):
 def test_the_u_with_long_arms_driven_closed_loop_keeps_the_clearance():
     # the control twin with its heading hold through the physics (omnigen.run.twin_loop): two
     # turns, the rows after each carried by what it leaves; 6.32 mm with the millimetre
-    # zig-zags before the second turn, over the 5 mm clearance; measured 4.03 mm
+    # zig-zags before the second turn, over the 5 mm clearance, 4.03 mm without the settle's
+    # wait for the gyro after a swing into an arc run; measured 3.49 mm
     from omnigen.model import drive_model, true_robot
     from omnigen.run import sim, twin_loop
     cs = CS.cover_schedule_for(SENSORS, R.load_room("tests/rooms_cells/u_long_arms.geojson"), "crab-rows")
@@ -179,7 +180,7 @@ def test_the_u_with_long_arms_driven_closed_loop_keeps_the_clearance():
     print("U with long arms, per-cell, control twin closed loop:",
           {k: rep[k] for k in ("coverage_of_reachable_pct", "collision_mm2", "max_deviation_mm")})
     assert rep["collision_mm2"] == 0 and rep["coverage_of_reachable_pct"] >= 97.0
-    assert rep["max_deviation_mm"] <= 4.5 < C.CLEARANCE_MM
+    assert rep["max_deviation_mm"] <= 4.0 < C.CLEARANCE_MM
 
 
 def test_a_bad_choice_is_one_line():
@@ -233,11 +234,12 @@ def test_the_per_cell_l_driven_by_the_sensors_firmware_open_loop(tmp_path):
           {k: rep[k] for k in ("coverage_of_reachable_pct", "collision_mm2", "max_deviation_mm", "rms_deviation_mm")})
     assert rep["finished"] and rep["strategy"] == "crab-rows"
     assert rep["collision_mm2"] == 0 and rep["coverage_of_reachable_pct"] >= 97.0
-    # co-simulated with the heading hold (the sensors robot's `sim`): measured 2.73 mm, the swing
-    # out of a crab pair into the short straight after it (+2.3 mm for a moment) on the lateral
-    # offset the turn leaves (3.39 mm when the turn was reached by millimetre zig-zags: Chain.turn
-    # also tries places on the robot's line); within the 5 mm clearance the plan keeps
-    assert rep["max_deviation_mm"] <= 3.0
+    # co-simulated with the heading hold (the sensors robot's `sim`): measured 1.12 mm. 3.39 mm
+    # when the turn was reached by millimetre zig-zags (Chain.turn now also tries places on the
+    # robot's line), 2.73 mm while the arc law's first ticks out of each crab pair steered
+    # against the swing's yaw the gyro had not shown yet (+2.3 mm for a moment; the settle into
+    # an arc run now waits GYRO_LAG_TICKS for it); within the 5 mm clearance the plan keeps
+    assert rep["max_deviation_mm"] <= 1.5
 
 
 # ---- random rooms with arms -----------------------------------------------------------------------------

@@ -530,3 +530,24 @@ def test_rows_refuse_a_radius_min_tighter_than_their_ramps():
         pytest.fail(f"the test robot is not tight enough (radius_min {radius_min_mm(tight):.1f} mm)")
     with pytest.raises(UserError, match=r"tight.toml: rows: radius_min .* too tight for the turns' 30 mm curvature"):
         coverage._quarter_legs(tight, 1.0)
+
+
+def test_a_gyro_robot_settles_into_an_arc_run_until_the_gyro_shows_the_swing():
+    # the heading hold's arc law acts once the wheels roll, on a heading whose reads arrive
+    # GYRO_LAG_TICKS late: a cusp out of a crab into a straight waits for them; a cusp into a
+    # crab (the crab law settles on its own) and everything without [imu] stay as they were
+    import dataclasses
+    sensors = load("robots/zheng2013_sensors.toml")
+    legs = CS.crab_lane_change(sensors, 120.0, 700.0)
+    gyro = CS.legs_schedule_for(sensors, legs, plan_headings=False).segments
+    plain = CS.legs_schedule_for(dataclasses.replace(sensors, imu=None), legs, plan_headings=False).segments
+    assert len(gyro) == len(plain)
+    extra = []
+    for i, (g, p) in enumerate(zip(gyro, plain)):
+        assert dataclasses.replace(g, settle=p.settle) == p
+        if g.settle != p.settle:
+            extra.append(i)
+            assert g.cusp and g.kind == S.KIND_CRAB and gyro[i + 1].kind == S.KIND_ARC
+            assert g.settle == p.settle + CS.GYRO_LAG_TICKS == p.settle + 3
+    assert len(extra) == 1          # the crab's end; the straight into the crab keeps its settle
+    assert any(g.cusp and g.kind == S.KIND_ARC and gyro[i + 1].kind == S.KIND_CRAB for i, g in enumerate(gyro))

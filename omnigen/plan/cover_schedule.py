@@ -63,6 +63,7 @@ from . import legs as L
 from . import schedule as S
 from ..twin.control import CONTROL_STEER_CRAB as STEER_CRAB
 from ..twin.control import run_frames
+from ..twin import heading as heading_twin
 from ..errors import UserError
 from ..twin.kin import kin_crab, kin_lookup
 from .paths import distance_along, distance_to_polyline
@@ -75,6 +76,7 @@ from .tables import TICK_US, ideal_ocr
 
 LANE_STRAIGHT_MM = 100.0        # crab_lane_change: straight ahead before and after the crab
 SETTLE_MARGIN_TICKS = 1         # on top of dead time + swing: real servos slow down into their target
+GYRO_LAG_TICKS = heading_twin.DELAY_TICKS  # a tick's gyro read is in the heading this many ticks later
 MIN_PIECE_MM = 1.0              # a braking split closer than this to a leg's start takes the whole leg
 FINE_MAX_U = sched.MAX_SEGMENT_U                 # 1/256 mm units
 COARSE_RATIO = 1 << (sched.COARSE_SHIFT - sched.FINE_SHIFT)   # fine units per coarse unit (16)
@@ -591,7 +593,13 @@ def _segments(rb, legs, pieces):
         a, b = segs[i], segs[i + 1]
         end_value = a.a if a.kind == sched.KIND_CRAB else sched.sched_value_at(sched.sched_decode(a.pack()),
                                                                                   a.length_q16)
-        n = settle_ticks(robot, servo_of_value(robot, a.kind, end_value), servo_of_value(robot, b.kind, b.a))
+        servo_from, servo_to = servo_of_value(robot, a.kind, end_value), servo_of_value(robot, b.kind, b.a)
+        n = settle_ticks(robot, servo_from, servo_to)
+        if robot.imu is not None and b.kind == sched.KIND_ARC and np.max(np.abs(servo_to - servo_from)) > 0.01:
+            # the heading hold's arc law acts once the wheels roll, on a gyro heading that shows
+            # the swing's last ticks GYRO_LAG_TICKS late: the wheels wait for it, or the first
+            # ticks would steer against a yaw the swing has already given (a 2 mm jerk aside)
+            n = min(255, n + GYRO_LAG_TICKS)
         segs[i] = sched.Segment(a.length_u, a.step_q12, a.a, a.b, a.kind, a.reverse, a.coarse, True, n)
     return segs, starts, sched_starts
 
