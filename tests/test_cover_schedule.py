@@ -548,6 +548,6 @@ def test_a_gyro_robot_settles_into_an_arc_run_until_the_gyro_shows_the_swing():
         if g.settle != p.settle:
             extra.append(i)
             assert g.cusp and g.kind == S.KIND_CRAB and gyro[i + 1].kind == S.KIND_ARC
-            assert g.settle == p.settle + CS.GYRO_LAG_TICKS == p.settle + 3
+            assert g.settle == p.settle + CS.GYRO_LAG_TICKS == p.settle + 2
     assert len(extra) == 1          # the crab's end; the straight into the crab keeps its settle
     assert any(g.cusp and g.kind == S.KIND_ARC and gyro[i + 1].kind == S.KIND_CRAB for i, g in enumerate(gyro))

@@ -63,7 +63,6 @@ from . import legs as L
 from . import schedule as S
 from ..twin.control import CONTROL_STEER_CRAB as STEER_CRAB
 from ..twin.control import run_frames
-from ..twin import heading as heading_twin
 from ..errors import UserError
 from ..twin.kin import kin_crab, kin_lookup
 from .paths import distance_along, distance_to_polyline
@@ -76,7 +75,9 @@ from .tables import TICK_US, ideal_ocr
 
 LANE_STRAIGHT_MM = 100.0        # crab_lane_change: straight ahead before and after the crab
 SETTLE_MARGIN_TICKS = 1         # on top of dead time + swing: real servos slow down into their target
-GYRO_LAG_TICKS = heading_twin.DELAY_TICKS  # a tick's gyro read is in the heading this many ticks later
+# a frame's gyro read is in the firmware's heading after the tick two later (omnigen.run.twin_loop);
+# with [imu], a cusp into an arc run waits that long more (_segments)
+GYRO_LAG_TICKS = 2
 MIN_PIECE_MM = 1.0              # a braking split closer than this to a leg's start takes the whole leg
 FINE_MAX_U = sched.MAX_SEGMENT_U                 # 1/256 mm units
 COARSE_RATIO = 1 << (sched.COARSE_SHIFT - sched.FINE_SHIFT)   # fine units per coarse unit (16)
