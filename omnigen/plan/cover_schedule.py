@@ -75,6 +75,9 @@ from .tables import TICK_US, ideal_ocr
 
 LANE_STRAIGHT_MM = 100.0        # crab_lane_change: straight ahead before and after the crab
 SETTLE_MARGIN_TICKS = 1         # on top of dead time + swing: real servos slow down into their target
+# a frame's gyro read is in the firmware's heading after the tick two later (omnigen.run.twin_loop);
+# with [imu], a cusp into an arc run waits that long more (_segments)
+GYRO_LAG_TICKS = 2
 MIN_PIECE_MM = 1.0              # a braking split closer than this to a leg's start takes the whole leg
 FINE_MAX_U = sched.MAX_SEGMENT_U                 # 1/256 mm units
 COARSE_RATIO = 1 << (sched.COARSE_SHIFT - sched.FINE_SHIFT)   # fine units per coarse unit (16)
@@ -591,7 +594,13 @@ def _segments(rb, legs, pieces):
         a, b = segs[i], segs[i + 1]
         end_value = a.a if a.kind == sched.KIND_CRAB else sched.sched_value_at(sched.sched_decode(a.pack()),
                                                                                   a.length_q16)
-        n = settle_ticks(robot, servo_of_value(robot, a.kind, end_value), servo_of_value(robot, b.kind, b.a))
+        servo_from, servo_to = servo_of_value(robot, a.kind, end_value), servo_of_value(robot, b.kind, b.a)
+        n = settle_ticks(robot, servo_from, servo_to)
+        if robot.imu is not None and b.kind == sched.KIND_ARC and np.max(np.abs(servo_to - servo_from)) > 0.01:
+            # the heading hold's arc law acts once the wheels roll, on a gyro heading that shows
+            # the swing's last ticks GYRO_LAG_TICKS late: the wheels wait for it, or the first
+            # ticks would steer against a yaw the swing has already given (a 2 mm jerk aside)
+            n = min(255, n + GYRO_LAG_TICKS)
         segs[i] = sched.Segment(a.length_u, a.step_q12, a.a, a.b, a.kind, a.reverse, a.coarse, True, n)
     return segs, starts, sched_starts
 
