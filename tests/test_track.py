@@ -127,10 +127,12 @@ def test_config_h_states_the_constants_only_with_encoders(sensors, tmp_path):
 
 
 @given(e_deg=st.floats(-11.4, 11.4), mm=st.integers(1, 400))
+@example(e_deg=0.07, mm=98)     # the error's low E_SHIFT bits, dropped before the product, counted
 @settings(max_examples=60, deadline=None)
 def test_a_held_heading_error_moves_the_offset_by_the_distance_times_its_sine(e_deg, mm):
-    """2 mm a tick for mm/2 ticks at a heading error e: the offset is mm · sin e (the small angle
-    within 0.7 % up to 0.2 rad, and a rounding of at most half an LSB a step)."""
+    """1 mm a tick for mm ticks at a heading error e: the offset is mm · sin e (the small angle
+    within 0.7 % up to 0.2 rad, and a floor of under one LSB a step), of the error the step
+    multiplies: its low E_SHIFT bits are dropped first (0.8 % of a 0.07° error)."""
     p = SENSORS
     u = p.track_mul and 2**40 / p.track_mul
     e = round(math.radians(e_deg) * u)
@@ -138,7 +140,7 @@ def test_a_held_heading_error_moves_the_offset_by_the_distance_times_its_sine(e_
     ticks = mm
     for _ in range(ticks):
         t.step(p, 0, e, 131072 // 2)                   # 1 mm a tick
-    want = mm * math.sin(e / u)
+    want = mm * math.sin(((e >> track.E_SHIFT) << track.E_SHIFT) / u)
     assert t.y_q16 / 65536 == pytest.approx(want, rel=0.007, abs=ticks / 65536 + 1e-4)    # floored a step
 
 
