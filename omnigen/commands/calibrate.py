@@ -982,7 +982,12 @@ def _gyro(rb, args) -> int:
         raise UserError(f"imu.gyro_scale_ppm: the turn gives {new:+d} ppm, outside what the firmware accepts "
                         f"({describe(spec)}: the part's tolerance; check the angle, and imu.full_scale_deg_s "
                         "against the part)")
-    if not args.yes and _prompt_gyro(f"set imu.gyro_scale_ppm = {new}? [y/N] ").strip().lower() not in ("y", "yes"):
+    return _set_scale(rb, spec, new, args, _prompt_gyro)
+
+
+def _set_scale(rb, spec, new: int, args, ask) -> int:
+    """Both ways to the gyro's scale end alike: the user confirms (unless --yes), then it is set."""
+    if not args.yes and ask(f"set imu.gyro_scale_ppm = {new}? [y/N] ").strip().lower() not in ("y", "yes"):
         print("not set: nothing changed")
         return 0
     done = apply(rb, [(spec, new)])
@@ -1181,12 +1186,4 @@ def _gyro_turn(rb, args, ask=_ask_turn) -> int:
         raise UserError(f"imu.gyro_scale_ppm: the circles give {new:+d} ppm, outside what the firmware accepts "
                         f"({describe(spec)}: the part's tolerance; check imu.full_scale_deg_s against the "
                         "part, and the encoders' counts_per_rev against the wheel)")
-    if not args.yes and ask(f"set imu.gyro_scale_ppm = {new}? [y/N] ").strip().lower() not in ("y", "yes"):
-        print("not set: nothing changed")
-        return 0
-    done = apply(rb, [(spec, new)])
-    print("\n".join(change_lines(done)))
-    if any(old != value for _, old, value in done):
-        print("stored in the robot's EEPROM (stg=ee); save it into the robot file with omnigen config "
-              "--save-robot FILE")
-    return 0
+    return _set_scale(rb, spec, new, args, ask)

@@ -6,15 +6,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .heading import _clamp      # the twins' one saturating clamp
+
 DS_MAX_Q16 = 1 << 20
 E_SHIFT = 8
 Y_SHIFT = 8
 I32_MAX = (1 << 31) - 1
 PRODUCT_LIMIT = 1 << 31              # (e_max >> 8)·track_mul and (y_max >> 8)·approach_mul below this
-
-
-def _clamp(v: int, lim: int) -> int:
-    return lim if v > lim else -lim if v < -lim else v
 
 
 @dataclass(frozen=True)
