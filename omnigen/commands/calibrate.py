@@ -477,16 +477,7 @@ def plan_runs(rb, table, args) -> MotorSetup:
     from ..gen import board
     from ..model import calibration
     robot = rb.robot
-    max_speed = rb.get("drive.max_speed_mm_s")
-    accel = rb.get("drive.accel_mm_s2")
-    timeout_ms = rb.get("drive.drive_timeout_ms")
-    if timeout_ms < 200:
-        raise UserError(f"drive.drive_timeout_ms: {timeout_ms} ms on the robot, too short for the runs' refreshes "
-                        "over the link (expected at least 200: omnigen config drive.drive_timeout_ms=1000)")
-    speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(100, max_speed)
-    if speed > max_speed:
-        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed}; expected at most "
-                        f"{max_speed} mm/s)")
+    max_speed, accel, timeout_ms, speed = _drive_limits(rb, args, "runs")
     rmin = table.radius_min_mm
     radius = args.radius_mm if args.radius_mm is not None else max(500.0, math.ceil(1.5 * rmin))
     radius = int(round(abs(radius)))
@@ -998,6 +989,22 @@ def _set_scale(rb, spec, new: int, args, ask) -> int:
     return 0
 
 
+def _drive_limits(rb, args, what: str):
+    """(max speed, accel, deadman, the speed to drive at) for a calibration that drives, checked:
+    its `drive` lines are re-sent within the deadman, its speed within the robot's."""
+    max_speed = rb.get("drive.max_speed_mm_s")
+    accel = rb.get("drive.accel_mm_s2")
+    timeout_ms = rb.get("drive.drive_timeout_ms")
+    if timeout_ms < 200:
+        raise UserError(f"drive.drive_timeout_ms: {timeout_ms} ms on the robot, too short for the {what}' refreshes "
+                        "over the link (expected at least 200: omnigen config drive.drive_timeout_ms=1000)")
+    speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(100, max_speed)
+    if speed > max_speed:
+        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed}; expected at most "
+                        f"{max_speed} mm/s)")
+    return max_speed, accel, timeout_ms, speed
+
+
 def _prompt_gyro(text: str, quit_ok: bool = False):
     try:
         answer = input(text)
@@ -1060,16 +1067,7 @@ def plan_circles(rb, table, args):
     from ..gen import board
     from ..model import calibration
     robot = rb.robot
-    max_speed = rb.get("drive.max_speed_mm_s")
-    accel = rb.get("drive.accel_mm_s2")
-    timeout_ms = rb.get("drive.drive_timeout_ms")
-    if timeout_ms < 200:
-        raise UserError(f"drive.drive_timeout_ms: {timeout_ms} ms on the robot, too short for the circles' refreshes "
-                        "over the link (expected at least 200: omnigen config drive.drive_timeout_ms=1000)")
-    speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(100, max_speed)
-    if speed > max_speed:
-        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed}; expected at most "
-                        f"{max_speed} mm/s)")
+    max_speed, accel, timeout_ms, speed = _drive_limits(rb, args, "circles")
     radius = math.ceil(table.radius_min_mm) if args.radius_mm is None else int(round(abs(args.radius_mm)))
     while args.radius_mm is None and calibration.kappa_q32(radius) > table.kappa_max_q32:
         radius += 1
