@@ -227,3 +227,12 @@ def pytest_runtest_teardown_first(item, nextitem):
 @pytest.hookimpl(trylast=True, specname="pytest_runtest_teardown")
 def pytest_runtest_teardown_last(item, nextitem):
     procs.check_item(item, nextitem)
+
+
+def load_tool(name: str):
+    """A tools/ script as a module (the tools are scripts, not a package)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

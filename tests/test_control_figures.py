@@ -20,10 +20,8 @@ SENSORS = REPO / "robots" / "zheng2013_sensors.toml"
 
 
 def _cf():
-    spec = importlib.util.spec_from_file_location("control_figures", REPO / "tools" / "control_figures.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from conftest import load_tool
+    return load_tool("control_figures")
 
 
 def test_every_closed_loop_row_reads_a_noisy_gyro_and_the_figure8_servo_has_its_deadband():

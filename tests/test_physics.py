@@ -240,12 +240,8 @@ def test_sim_reports_a_disturbed_run(tmp_path):
 
 # ---- the figures' disturbances -------------------------------------------------------------------
 def _control_figures():
-    import importlib.util
-    from conftest import REPO
-    spec = importlib.util.spec_from_file_location("control_figures", REPO / "tools" / "control_figures.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from conftest import load_tool
+    return load_tool("control_figures")
 
 
 def test_the_figures_horn_residual_is_over_the_robot_files_trims():
