@@ -230,9 +230,12 @@ def pytest_runtest_teardown_last(item, nextitem):
 
 
 def load_tool(name: str):
-    """A tools/ script as a module (the tools are scripts, not a package)."""
+    """A tools/ script as a module (the tools are scripts, not a package), registered under its
+    name as an import would (a dataclass in it looks its module up)."""
     import importlib.util
+    import sys
     spec = importlib.util.spec_from_file_location(name, REPO / "tools" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod

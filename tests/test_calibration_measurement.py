@@ -5,18 +5,13 @@ regenerated with the exact true values; and the battery sagging with and without
 compensation."""
 from __future__ import annotations
 
-import importlib.util
-import sys
 
 import pytest
-from conftest import REPO
+from conftest import load_tool
 
 from omnigen.gen import plotting
 
-_spec = importlib.util.spec_from_file_location("calibration_measurement", REPO / "tools" / "calibration_measurement.py")
-M = importlib.util.module_from_spec(_spec)
-sys.modules["calibration_measurement"] = M         # its dataclass looks its module up
-_spec.loader.exec_module(M)
+M = load_tool("calibration_measurement")
 
 
 @pytest.mark.simavr

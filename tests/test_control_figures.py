@@ -5,12 +5,11 @@ has the gyro's noise floor unless it states its own gyro; the figure-8's servo h
 the markers are checked before any run."""
 from __future__ import annotations
 
-import importlib.util
-
 import pytest
 
 from conftest import REPO
 
+from omnigen.errors import UserError
 from omnigen.model import true_robot
 from omnigen.model.robot import load
 from omnigen.plan import paths, schedule
@@ -42,7 +41,7 @@ def test_the_tool_refuses_a_page_without_its_markers_before_any_run(tmp_path):
     cf = _cf()
     page = tmp_path / "page.md"
     page.write_text("no markers\n")
-    with pytest.raises(SystemExit, match="markers not found"):
+    with pytest.raises(UserError, match="markers"):
         cf.main(str(REPO / "robots" / "zheng2013.toml"), str(SENSORS), str(page))
     assert page.read_text() == "no markers\n"
 

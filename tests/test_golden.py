@@ -5,15 +5,12 @@ hides only those, never a change of the code. A change of the generated code reg
 golden files in the same commit: `make golden`."""
 from __future__ import annotations
 
-import importlib.util
 import re
 
 import pytest
-from conftest import REPO
+from conftest import load_tool
 
-_spec = importlib.util.spec_from_file_location("golden", REPO / "tools" / "golden.py")
-golden = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(golden)
+golden = load_tool("golden")
 
 # every file `omnigen generate` writes (the directory's .generated marker apart)
 FILES = ["board.h", "config.h", "cpu_map.h", "schedule.bin", "schedule.c", "schedule.h", "settings_table.c", "settings_table.h",

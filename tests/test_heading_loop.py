@@ -71,12 +71,8 @@ def test_open_loop_the_frames_are_the_twins_as_the_simulator_takes_them(straight
 
 
 def _closed_loop_figures():
-    import importlib.util
-    from conftest import REPO
-    spec = importlib.util.spec_from_file_location("closed_loop_figures", REPO / "tools" / "closed_loop_figures.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from conftest import load_tool
+    return load_tool("closed_loop_figures")
 
 
 def test_the_closed_loop_table_measures_the_straight_as_the_open_loop_one_and_writes_between_its_markers(
@@ -95,7 +91,8 @@ def test_the_closed_loop_table_measures_the_straight_as_the_open_loop_one_and_wr
     assert text.count(clf.BEGIN) == 1 and text.count(clf.END) == 1
     page = tmp_path / "page.md"
     page.write_text("no markers\n")
-    with pytest.raises(SystemExit, match="markers not found"):
+    from omnigen.errors import UserError
+    with pytest.raises(UserError, match="markers"):
         clf._write(str(page), ["| a | table |"])
     assert page.read_text() == "no markers\n"
     page.write_text(f"before\n{clf.BEGIN}\nold\n{clf.END}\nafter\n")

@@ -4,22 +4,17 @@ n_min, `sim --model` within 2 mm of the plan; per robot: a figure eight within 2
 + 20 segments. A sample runs through the firmware in simavr."""
 from __future__ import annotations
 
-import importlib.util
-import sys
 from functools import lru_cache
 
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, load_tool
 
 from omnigen.model import drive_model
 from omnigen.run import sim
 from omnigen.model.robot import load
 
-_spec = importlib.util.spec_from_file_location("schedule_matrix", REPO / "tools" / "schedule_matrix.py")
-M = importlib.util.module_from_spec(_spec)
-sys.modules["schedule_matrix"] = M         # its dataclass looks its module up
-_spec.loader.exec_module(M)
+M = load_tool("schedule_matrix")
 
 # The figure eights drive two 3.1 m loops at one curvature each: the servo pulses' 0.5 us
 # resolution (the tables' rounding, up to half a tick per servo) leaves the driven curvature

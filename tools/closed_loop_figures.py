@@ -26,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import control_figures as CF  # noqa: E402  (the scenarios and disturbances, one definition)
 
+from omnigen.gen import doc_sections  # noqa: E402
 from omnigen.model import drive_model as dm  # noqa: E402
 from omnigen.model import true_robot  # noqa: E402
 from omnigen.model.robot import load  # noqa: E402
@@ -115,13 +116,9 @@ def main(robot_path: str, doc: str) -> None:
 
 
 def _write(doc: str, lines: list[str]) -> None:
-    """The table's lines between the page's markers (SystemExit, nothing written, without them)."""
-    text = Path(doc).read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:
-        raise SystemExit(f"error: {doc}: markers not found (expected {BEGIN!r} ... {END!r})")
-    before, rest = text.split(BEGIN, 1)
-    _, after = rest.split(END, 1)
-    Path(doc).write_text(before + BEGIN + "\n" + "\n".join(lines) + "\n" + END + after, encoding="utf-8")
+    """The table's lines between the page's markers (UserError, nothing written, without them)."""
+    body = "\n".join(lines) + "\n"
+    doc_sections.rewrite(doc, lambda text: doc_sections.replace_section(text, BEGIN, END, body, doc))
 
 
 if __name__ == "__main__":

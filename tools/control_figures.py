@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import shapely
 
+from omnigen.gen import doc_sections
 from omnigen.model import drive_model as dm
 from omnigen.model import true_robot
 from omnigen.model.chassis import MODULES
@@ -207,9 +208,7 @@ def closed_loop_cells(sensors_path: str, rows: list[tuple[str, list[str]]], jobs
 
 
 def main(robot_path: str, sensors_path: str, doc: str, jobs: int = 1) -> None:
-    text = Path(doc).read_text(encoding="utf-8")
-    if BEGIN not in text or END not in text:             # before any run: nothing half-done
-        raise SystemExit(f"error: {doc}: markers not found (expected {BEGIN!r} ... {END!r})")
+    doc_sections.replace_section(Path(doc).read_text(encoding="utf-8"), BEGIN, END, "", doc)   # before any run
     robot = load(robot_path)
     table = tables.tables_for(robot)
     servo = dm.ServoModel.from_robot(robot)
@@ -245,12 +244,8 @@ def main(robot_path: str, sensors_path: str, doc: str, jobs: int = 1) -> None:
     for name, _ in rows:
         body.append(f"| {name} | open | " + " | ".join(cells[name]) + " |")
         body.append("| | **closed** | " + " | ".join(closed[name]) + " |")
-    text = Path(doc).read_text(encoding="utf-8")          # as it is now, after the runs
-    if BEGIN not in text or END not in text:
-        raise SystemExit(f"error: {doc}: markers not found (expected {BEGIN!r} ... {END!r})")
-    before, rest = text.split(BEGIN, 1)
-    _, after = rest.split(END, 1)
-    Path(doc).write_text(before + BEGIN + "\n" + "\n".join(head + body) + "\n" + END + after, encoding="utf-8")
+    table_md = "\n".join(head + body) + "\n"
+    doc_sections.rewrite(doc, lambda text: doc_sections.replace_section(text, BEGIN, END, table_md, doc))
 
 
 if __name__ == "__main__":
