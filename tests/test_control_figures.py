@@ -56,3 +56,18 @@ def test_the_live_drive_re_sent_within_its_deadman_drives_10_m_co_simulated():
     assert driven_mm == pytest.approx(cf.DRIVE_MM, abs=50.0)
     # undisturbed, only the gyro's noise (through the boot's bias estimate) moves it off its line
     assert abs(off_mm) < 100.0 and abs(heading_deg) < 1.0
+
+
+def test_each_room_cell_is_the_worst_seed_of_its_own_column():
+    """A row of several seeds shows, per column, that column's worst seed: the lowest coverage,
+    the most area outside the floor (with its depth), the end farthest off, the end heading
+    farthest off; a seed best in one column does not hide another's worst."""
+    cf = _cf()
+    a = dict(coverage_pct=99.1, collision_mm2=25_764.0, outside_depth_mm=13.3, end_offset_mm=5.0, end_heading_deg=-0.44)
+    b = dict(coverage_pct=98.6, collision_mm2=37_455.0, outside_depth_mm=22.0, end_offset_mm=15.0, end_heading_deg=0.18)
+    c = dict(coverage_pct=99.3, collision_mm2=0.0, outside_depth_mm=0.0, end_offset_mm=2.0, end_heading_deg=0.02)
+    assert cf._worst_room([a, b, c]) == ("98.6 %", "37,455 mm², 22 mm deep", "15 mm / -0.44°")
+    assert cf._worst_room([c]) == ("99.3 %", "0 mm²", "2 mm / +0.02°")
+    f8 = [dict(max_deviation_mm=3.0, end_offset_mm=9.0, end_heading_deg=0.1),
+          dict(max_deviation_mm=12.8, end_offset_mm=1.0, end_heading_deg=-0.3)]
+    assert cf._worst_figure8(f8) == ("12.8 mm", "9.0 mm / -0.30°")

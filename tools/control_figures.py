@@ -81,16 +81,40 @@ def disturbances(robot) -> list[tuple[str, list[str]]]:
     ]
 
 
+def outside_depth_mm(result) -> float:
+    """How far the run's sweep reaches past the free floor (0 inside it): the deepest vertex of
+    the swept area outside the floor, from the floor."""
+    c = result.driven.coverage
+    out = c.swept.difference(result.schedule.room.free)
+    if out.is_empty:
+        return 0.0
+    return float(shapely.distance(result.schedule.room.free, shapely.points(shapely.get_coordinates(out))).max())
+
+
+def _room_report(result) -> dict:
+    return {**result.report(), "outside_depth_mm": outside_depth_mm(result)}
+
+
+def _worst(reports, key: str):
+    """The report with the largest |key|: each column its own worst seed."""
+    return max(reports, key=lambda r: abs(r[key]))
+
+
 def _worst_room(reports) -> tuple[str, ...]:
-    """The room's cells of the worst report (lowest coverage, then most outside the floor)."""
-    r = min(reports, key=lambda r: (r["coverage_pct"], -r["collision_mm2"]))
-    return (f"{r['coverage_pct']:.1f} %", f"{r['collision_mm2']:,.0f} mm²",
-            f"{r['end_offset_mm']:.0f} mm / {r['end_heading_deg']:+.2f}°")
+    """The room's cells, each the worst over the seeds: the lowest coverage, the most area
+    outside the floor (and the deepest), the end farthest off and the end heading farthest off."""
+    cov = min(r["coverage_pct"] for r in reports)
+    out = _worst(reports, "collision_mm2")["collision_mm2"]
+    deep = max(r.get("outside_depth_mm", 0.0) for r in reports)
+    outside = f"{out:,.0f} mm²" + (f", {deep:.0f} mm deep" if out > 0 and deep > 0 else "")
+    return (f"{cov:.1f} %", outside, f"{_worst(reports, 'end_offset_mm')['end_offset_mm']:.0f} mm / "
+            f"{_worst(reports, 'end_heading_deg')['end_heading_deg']:+.2f}°")
 
 
 def _worst_figure8(reports) -> tuple[str, ...]:
-    r = max(reports, key=lambda r: r["max_deviation_mm"])
-    return (f"{r['max_deviation_mm']:.1f} mm", f"{r['end_offset_mm']:.1f} mm / {r['end_heading_deg']:+.2f}°")
+    return (f"{_worst(reports, 'max_deviation_mm')['max_deviation_mm']:.1f} mm",
+            f"{_worst(reports, 'end_offset_mm')['end_offset_mm']:.1f} mm / "
+            f"{_worst(reports, 'end_heading_deg')['end_heading_deg']:+.2f}°")
 
 
 def _off_line(p) -> tuple[float, float, float]:
@@ -109,7 +133,7 @@ def _worst_drive(measures) -> tuple[str, ...]:
 
 
 def _room_cells(robot, servo, cs, res, trues) -> tuple[str, ...]:
-    return _worst_room([CS.compare_driven(robot, cs, res.commands, servo, "firmware", [], true=tr).report()
+    return _worst_room([_room_report(CS.compare_driven(robot, cs, res.commands, servo, "firmware", [], true=tr))
                         for tr in trues])
 
 
@@ -167,8 +191,8 @@ def _closed_job(job) -> tuple:
     if sched is None:
         sched = _JOB[scenario] = _schedule(robot, scenario)
     servo = figure8_servo(robot) if scenario == "figure8" else dm.ServoModel.from_robot(robot)
-    return scenario, i, j, cosim.run_firmware(robot, sched, elf, servo, true=tr,
-                                              run_at=cosim.RUN_AT_IMU_S + CLOSED_REST_S).report()
+    res = cosim.run_firmware(robot, sched, elf, servo, true=tr, run_at=cosim.RUN_AT_IMU_S + CLOSED_REST_S)
+    return scenario, i, j, (_room_report(res) if scenario in ROOMS else res.report())
 
 
 def _schedule(robot, scenario: str):
