@@ -506,26 +506,50 @@ def n_min(plan: Plan, kappa_tol, breaks, samples: int = 33) -> int:
     tol = np.broadcast_to(np.asarray(kappa_tol, dtype=float), s.shape)
     jumps = set(int(b) for b in plan.jumps)
     stops = sorted(set(int(b) for b in breaks) | {len(s) - 1})
-    count, i = 0, 0
+    spread = np.linspace(-1.0, 1.0, samples)
+    count, i, window = 0, 0, N_MIN_WINDOW
     for stop in stops:
         while i < stop:
-            u = s[i + 1:stop + 1] - s[i]
-            kt = k[i + 1:stop + 1]
-            if stop in jumps:
-                kt = kt.copy()
-                kt[-1] = k[stop - 1]
-            tl = tol[i + 1:stop + 1]
-            best = 1
-            for a in k[i] + tol[i] * np.linspace(-1.0, 1.0, samples):
-                lo = np.maximum.accumulate((kt - tl - a) / u)
-                hi = np.minimum.accumulate((kt + tl - a) / u)
-                ok = lo <= hi
-                best = max(best, len(ok) if ok.all() else int(np.argmin(ok)))
-                if best == len(ok):
-                    break
+            best = _reach(s, k, tol, i, stop, stop in jumps, spread, window)
+            window = max(N_MIN_WINDOW, 2 * best)
             i += best
             count += 1
     return count
+
+
+# n_min's first look ahead (nodes); a line that reaches past it looks twice as far, and so on
+N_MIN_WINDOW = 256
+N_MIN_CELLS = 1 << 18      # at most this many (start value, node) pairs in one array
+
+
+def _reach(s, k, tol, i: int, stop: int, jump_at_stop: bool, spread, window: int) -> int:
+    """How many nodes after node i (up to `stop`) the best of the lines starting at k[i] +
+    tol[i] * spread stays within the band: all start values at once, over a window of nodes
+    that doubles until a line fails inside it (a running max/min over a prefix is the prefix
+    of the running max/min, so the count is that of the whole stretch)."""
+    starts = k[i] + tol[i] * spread
+    while True:
+        end = min(stop, i + window)
+        u = s[i + 1:end + 1] - s[i]
+        kt = k[i + 1:end + 1]
+        if jump_at_stop and end == stop:
+            kt = kt.copy()
+            kt[-1] = k[stop - 1]
+        tl = tol[i + 1:end + 1]
+        lo_k, hi_k = kt - tl, kt + tl
+        best = 1
+        rows = max(1, N_MIN_CELLS // len(u))       # start values at a time: bounded memory
+        for r in range(0, len(starts), rows):
+            a = starts[r:r + rows, None]
+            ok = np.maximum.accumulate((lo_k - a) / u, axis=1) <= np.minimum.accumulate((hi_k - a) / u, axis=1)
+            # per start value: the nodes before its first miss (all of them when it has none)
+            reach = np.where(ok.all(axis=1), len(u), np.argmin(ok, axis=1))
+            best = max(best, int(reach.max()))
+            if best == len(u):
+                break
+        if best < len(u) or end == stop:
+            return best
+        window *= 2
 
 
 def tick_errors(plan: Plan, ticks_mm, x_mm, y_mm, heading_rad) -> tuple[np.ndarray, np.ndarray]:

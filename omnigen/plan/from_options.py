@@ -36,7 +36,6 @@ def schedule_options(opts: Options) -> dict:
 
 def room_from(opts: Options):
     """The room of --room-mm or --room (None without either); a room is the only path source."""
-    from .room import load_room, parse_room_mm
     rooms = [d for d in ROOM_SOURCES if opts.given(d)]
     if not rooms:
         for dest in ("coverage", "cell_directions"):
@@ -52,6 +51,7 @@ def room_from(opts: Options):
     if opts.typed("planner"):
         raise UserError(f"{opts.name('planner')}: does not apply to a room (got it with {src}; a room's "
                         "spiral is planned with track, its rows are legs)")
+    from .room import load_room, parse_room_mm      # shapely: only for a room
     if rooms[0] == "room_mm":
         return parse_room_mm(opts.value("room_mm"), src)
     return load_room(opts.value("room"))
