@@ -2,6 +2,7 @@
 computations against the plain ones they replaced, to the bit."""
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -75,6 +76,38 @@ def test_n_min_counts_what_the_plain_search_counts(case, window, cells):
     plan, kappa_tol, breaks = case
     with mock.patch.object(fit, "N_MIN_WINDOW", window), mock.patch.object(fit, "N_MIN_CELLS", cells):
         assert fit.n_min(plan, kappa_tol, breaks) == _n_min_plain(plan, kappa_tol, breaks)
+
+
+# ---- the speed envelope ----------------------------------------------------------------------------
+def _envelope_plain(s_mm, cap_mm_s, end_mm_s, accel_mm_s2):
+    """schedule.envelope_mm_s as first written: the backward pass over numpy scalars."""
+    env = np.minimum(np.asarray(cap_mm_s, dtype=float).copy(), np.inf)
+    env[-1] = min(env[-1], end_mm_s)
+    ds = np.diff(np.asarray(s_mm, dtype=float))
+    for n in range(len(env) - 2, -1, -1):
+        env[n] = min(env[n], math.sqrt(env[n + 1] ** 2 + 2 * accel_mm_s2 * ds[n]))
+    return env
+
+
+@st.composite
+def _envelopes(draw):
+    """Node positions, a cap per node (some infinite), the end speed, the deceleration."""
+    n = draw(st.integers(1, 400))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    s = np.concatenate([[0.0], np.cumsum(rng.random(n - 1) * draw(st.floats(1e-6, 100.0)))])
+    cap = rng.random(n) * draw(st.floats(0.0, 1e4))
+    cap[rng.random(n) < draw(st.floats(0.0, 0.2))] = math.inf
+    return s, cap, draw(st.floats(0.0, 500.0)), draw(st.floats(0.0, 1e5))
+
+
+@given(case=_envelopes())
+@example(case=(np.array([0.0, 1.0, 2.0]), np.full(3, math.inf), 0.0, 0.0))
+@settings(max_examples=150, deadline=None)
+def test_the_envelope_is_the_plain_backward_pass(case):
+    from omnigen.plan import schedule
+    got = schedule.envelope_mm_s(*case)
+    want = _envelope_plain(*case)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
 
 
 # ---- what a cold generation loads --------------------------------------------------------------------

@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import inspect
 import math
-from dataclasses import dataclass
-from functools import lru_cache
+from dataclasses import dataclass, field
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -140,8 +140,18 @@ class ModuleStates:
     """Per-module arrays, shape (4, N) in MODULES order."""
     kappa_per_mm: np.ndarray
     servo_deg: np.ndarray
-    heading_deg: np.ndarray
     speed_ratio: np.ndarray
+    geometry: object = field(repr=False, compare=False)
+
+    @cached_property
+    def heading_deg(self) -> np.ndarray:
+        """Wheel plane: link direction (polar angle of C plus servo) turned by ∓∠CDF. Worked out
+        when asked for: the tables and the planner, which call inverse most, never do."""
+        a = 90.0 - self.geometry.pivot_angle_deg
+        g = self.geometry.link_wheel_angle_deg
+        return np.stack([
+            _wrap_heading(_pivot_polar_deg(a, m) + self.servo_deg[i] - SIDE_X[m] * SIDE_Y[m] * g)
+            for i, m in enumerate(MODULES)])
 
 
 def inverse(geometry, kappa_per_mm) -> ModuleStates:
@@ -153,13 +163,7 @@ def inverse(geometry, kappa_per_mm) -> ModuleStates:
     bd = np.stack([fl_bd, fr_bd, fl_bd, fr_bd])
     with np.errstate(invalid="ignore"):
         ratio = np.where(kappa == 0, 1.0, bd * np.abs(kappa))
-    # Wheel plane: link direction (polar angle of C plus servo) turned by ∓∠CDF.
-    a = 90.0 - geometry.pivot_angle_deg
-    g = geometry.link_wheel_angle_deg
-    heading = np.stack([
-        _wrap_heading(_pivot_polar_deg(a, m) + servo[i] - SIDE_X[m] * SIDE_Y[m] * g)
-        for i, m in enumerate(MODULES)])
-    return ModuleStates(kappa, servo, heading, ratio)
+    return ModuleStates(kappa, servo, ratio, geometry)
 
 
 def _pivot_polar_deg(a_deg: float, module: str) -> float:

@@ -528,10 +528,11 @@ def simplify(path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray) -> np
     n_dot_u = (nx * ux + ny * uy)[:, None]
 
     def across(cols):
-        turn = ((tx * vx + ty * vy)[:, None] * cw(cols) - tx[:, None] * cw(cols * vx[:, None])
+        summed = cw(cols)
+        turn = ((tx * vx + ty * vy)[:, None] * summed - tx[:, None] * cw(cols * vx[:, None])
                 - ty[:, None] * cw(cols * vy[:, None]))
         along = nx[:, None] * cw(cols * (speed * ux)[:, None]) + ny[:, None] * cw(cols * (speed * uy)[:, None])
-        return turn + along + n_dot_n * slide[:, None] * cols - n_dot_u * swing[:, None] * cw(cols)
+        return turn + along + n_dot_n * slide[:, None] * cols - n_dot_u * swing[:, None] * summed
 
     for _ in range(SIMPLIFY_ROUNDS):
         if len(s) * (len(knots) + 1) > SIMPLIFY_MAX_CELLS:

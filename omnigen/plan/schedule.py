@@ -155,10 +155,16 @@ def envelope_mm_s(s_mm, cap_mm_s, end_mm_s: float, accel_mm_s2: float) -> np.nda
     cap (and to end_mm_s at the end) at the given deceleration: a backward pass."""
     env = np.minimum(np.asarray(cap_mm_s, dtype=float).copy(), np.inf)
     env[-1] = min(env[-1], end_mm_s)
-    ds = np.diff(np.asarray(s_mm, dtype=float))
-    for n in range(len(env) - 2, -1, -1):
-        env[n] = min(env[n], math.sqrt(env[n + 1] ** 2 + 2 * accel_mm_s2 * ds[n]))
-    return env
+    # Python floats: the same IEEE operations as on numpy scalars (** 2 is pow() in both), at a
+    # fraction of the cost per node
+    two_a_ds = (2 * accel_mm_s2 * np.diff(np.asarray(s_mm, dtype=float))).tolist()
+    out = env.tolist()
+    v = out[-1]
+    sqrt = math.sqrt
+    for n in range(len(out) - 2, -1, -1):
+        v = min(out[n], sqrt(v ** 2 + two_a_ds[n]))
+        out[n] = v
+    return np.array(out)
 
 
 def braking_mm(from_mm_s: float, to_mm_s: float, accel_mm_s2: float) -> float:
