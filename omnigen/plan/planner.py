@@ -351,11 +351,20 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
     sw_grid, sw_mm = limits.grid_kappa.tolist(), limits.grid_swing_mm.tolist()
     sw_scale = (len(sw_grid) - 1) / (sw_grid[-1] - sw_grid[0])
 
+    sw0, sw_last = sw_grid[0], len(sw_grid) - 2
+
     def swing(k):
-        f = (k - sw_grid[0]) * sw_scale
-        j = max(0, min(int(f), len(sw_grid) - 2))
+        f = (k - sw0) * sw_scale
+        j = int(f)
+        j = 0 if j < 0 else (sw_last if j > sw_last else j)
         return sw_mm[j] + (f - j) * (sw_mm[j + 1] - sw_mm[j])
 
+    # The loop runs once per step of the plan (tens of thousands): the clamps are written out
+    # as what max(lo, min(hi, v)) returns (v when strictly inside, else the bound), and a value
+    # used twice is computed once -- the same operations on the same floats, so the same bits.
+    pi, two_pi = math.pi, 2 * math.pi
+    nkmax = -kmax
+    window_end = window_end.tolist()
     while len(kappas) < max_steps:
         xr, yr, thr, kr = ref(sr)
         c, s_ = cos(thr), sin(thr)
@@ -365,42 +374,59 @@ def track(path: Path, limits: Limits, step_mm: float | None = None, unit_mm: flo
         off = swing(kr)
         ex, ey = x - (xr + s_ * off), y - (yr - c * off)
         d = -ex * s_ + ey * c
-        e = _wrap(th - thr)
-        denom = max(1.0 - kr * d, 0.1)
+        e = (th - thr + pi) % two_pi - pi                       # _wrap
+        ce = cos(e)
+        denom = 1.0 - kr * d
+        if 0.1 > denom:                                         # max(1.0 - kr * d, 0.1)
+            denom = 0.1
         j = int(sr / hi)
-        cmd = kr * cos(e) / denom - gain * _wrap(e + atan(d / a))
-        cmd = max(-kmax, min(kmax, cmd))
+        cmd = kr * ce / denom - gain * ((e + atan(d / a) + pi) % two_pi - pi)
+        m = kmax if not cmd < kmax else cmd                     # max(-kmax, min(kmax, cmd))
+        cmd = m if m > nkmax else nkmax
         # smooth rate limit: the curvature heads for the command over 2*ramp mm, its rate
         # within the slew limit and changing by at most that limit per `ramp` mm (no kinks
         # for a 50 Hz executor to straddle; the approach over twice the jerk's length never
         # asks for more jerk than that, so it does not overshoot)
         lim = rate_step[int((kap + kmax) * rate_scale + 0.5)]          # per step
-        jr = min(j, n - 2)
+        jr = j if j < n - 2 else n - 2
         # the reference's own slope, where the robot can follow it
-        ff = 0.0 if infeasible_at[jr] else (K[jr + 1] - K[jr]) / hi * h * max(0.0, cos(e)) / denom
-        want = max(-lim, min(lim, ff + (cmd - kap) * h / (2 * ramp)))
-        rate += max(-lim * h / ramp, min(lim * h / ramp, want - rate))
-        new = max(-kmax, min(kmax, kap + rate))
+        ff = 0.0 if infeasible_at[jr] else (K[jr + 1] - K[jr]) / hi * h * (ce if ce > 0.0 else 0.0) / denom
+        v = ff + (cmd - kap) * h / (2 * ramp)
+        m = lim if not v < lim else v                           # max(-lim, min(lim, v))
+        want = m if m > -lim else -lim
+        step_lim = lim * h / ramp                               # -lim * h / ramp is its negative
+        v = want - rate
+        m = step_lim if not v < step_lim else v
+        rate += m if m > -step_lim else -step_lim
+        v = kap + rate
+        m = kmax if not v < kmax else v
+        new = m if m > nkmax else nkmax
         rate = new - kap                # held at the limit, the rate is what it moved (no wind-up)
-        dth = (kap + new) * 0.5 * h
+        mean = (kap + new) * 0.5
+        dth = mean * h
         # (x, y) is the arc point V: it moves (1 + κ·Y) per mm of the chassis centre's arc
-        hv = h * (1.0 + (kap + new) * 0.5 * swing((kap + new) * 0.5))
+        hv = h * (1.0 + mean * swing(mean))
         chord = hv if dth == 0.0 else 2.0 * sin(dth / 2) * hv / dth
-        x += chord * cos(th + dth / 2)
-        y += chord * sin(th + dth / 2)
+        mid = th + dth / 2
+        x += chord * cos(mid)
+        y += chord * sin(mid)
         th += dth
         kap = new
         # reference progress: inside (or just before) an infeasible stretch the robot cannot
         # follow the ideal path, so the reference is the nearest point up to just past the
         # stretch's end (window_end, reach); elsewhere the Frenet rate, then one Newton step on the projection.
-        j = min(int(sr / hi), n - 1)
-        w_end = min(window_end[j], j + reach)
+        if j > n - 1:
+            j = n - 1
+        w_end = window_end[j]
+        if w_end > j + reach:
+            w_end = j + reach
         if w_end > j:
             seg = slice(j, w_end + 1)
             near = j + int(np.argmin((path.x_mm[seg] - x) ** 2 + (path.y_mm[seg] - y) ** 2))
             sp = max(sr, _project(X, Y, TH, K, hi, near, x, y))      # continuous: no steps of hi
         else:
-            sp = sr + max(0.0, h * cos(e) / denom)
+            v = h * ce / denom
+            sp = sr + (v if v > 0.0 else 0.0)
             if sp < length:
                 xr, yr, thr, kr = ref(sp)
                 c, s_ = cos(thr), sin(thr)
