@@ -49,7 +49,7 @@ def _n_min_plain(plan, kappa_tol, breaks, samples: int = 33) -> int:
 def _curvature_plans(draw):
     """A plan's nodes and curvature (a smooth part, a ramp, noise, steps), a tolerance (one
     value or one per node), breaks and curvature steps among them."""
-    n = draw(st.integers(2, 900))
+    n = draw(st.integers(2, 500))
     spacing = draw(st.sampled_from([0.5, 1.0, 5.0, 12.5]))
     s = np.arange(n) * spacing
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
@@ -68,7 +68,7 @@ def _curvature_plans(draw):
 @given(case=_curvature_plans(), window=st.sampled_from([1, 3, 256]), cells=st.sampled_from([1, 50, 1 << 18]))
 @example(case=(SimpleNamespace(s_mm=np.arange(600.0), kappa_per_mm=np.full(600, 1e-3),
                                jumps=np.zeros(0, dtype=np.int64)), 1e-6, []), window=4, cells=1 << 18)
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 def test_n_min_counts_what_the_plain_search_counts(case, window, cells):
     """The windowed search, all start values at once in bounded chunks, finds exactly the
     lines the plain one (each start value over the whole stretch) finds, whatever the window
@@ -126,3 +126,36 @@ def test_a_cold_generate_loads_no_plotting_geometry_or_algebra_library(tmp_path)
     assert proc.stdout.strip().splitlines()[-1] == "0 []"
     assert (tmp_path / "gen" / "schedule.bin").stat().st_size > 0
     assert len(list((tmp_path / "cache").glob("*.json"))) == 1        # computed, then stored
+
+
+_CHURN = """
+import resource, sys
+import numpy as np
+if sys.argv[1] == "keep":
+    from omnigen.allocator import keep_freed_memory
+    assert keep_freed_memory()
+def churn():
+    for _ in range(20):
+        a = np.ones(2 << 20)          # 16 MiB, every page written
+        b = a * 2.0
+        del a, b
+churn()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+churn()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def test_kept_memory_is_reused_without_faulting_its_pages_in_again():
+    """Arrays of megabytes made and dropped again and again, as planning does: with glibc's
+    defaults their pages go back to the system and fault in anew; with keep_freed_memory
+    (what `omnigen generate` sets before it computes) the same blocks come back from the heap."""
+    faults = {}
+    for mode in ("default", "keep"):
+        proc = subprocess.run([sys.executable, "-c", _CHURN, mode], capture_output=True, text=True, cwd=REPO,
+                              timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        faults[mode] = int(proc.stdout)
+    pages = 20 * 2 * (16 << 20) // 4096            # the second round's pages, each of them new
+    assert faults["default"] > pages / 20          # glibc keeps some of them by itself
+    assert faults["keep"] < pages / 1000

@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import sys
 
+from ..allocator import keep_freed_memory
 from ..gen import gencache
 from ..gen.generate import generated_files, inputs_record, is_current, source_name_for, write_generated
 from .args import (add_path_args, add_robot_arg, check_image_size, check_out_dir, load_robot, options_for,
@@ -61,6 +62,7 @@ def run(args) -> int:
 def _compute(args, robot, source: str) -> gencache.Entry:
     """Plan, fit and render: the files and what the run says about them (its warnings shown
     as they come, and kept for the cache)."""
+    keep_freed_memory()         # the planning's large temporaries: omnigen/allocator.py
     tee = gencache.Tee(sys.stderr)
     with contextlib.redirect_stderr(tee):
         sched = schedule_from_args(args, robot)
