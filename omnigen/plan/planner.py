@@ -548,17 +548,41 @@ def simplify(path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray) -> np
     # A's offset across its path at node m from small curvature changes dk at the nodes
     # (linearised): the heading change turns V about each earlier node, V's speed factor
     # 1 + kappa Y changes, and A = V + n Y moves with Y(kappa) and with n's turn
-    cw = lambda v: np.cumsum(w[:, None] * v, axis=0)    # noqa: E731
+    wc = w[:, None]
     speed = swing + kappa * slide                       # d(kappa Y)/dkappa
     n_dot_n = (nx * -uy + ny * ux)[:, None]
     n_dot_u = (nx * ux + ny * uy)[:, None]
+    v_dot_t = (tx * vx + ty * vy)[:, None]
+    slide_n, swing_n = n_dot_n * slide[:, None], n_dot_u * swing[:, None]
+    by_vx, by_vy, by_ux, by_uy = vx[:, None], vy[:, None], (speed * ux)[:, None], (speed * uy)[:, None]
+
+    def cw(v):
+        """The weighted running sum down the nodes of a temporary v, in v's own buffer."""
+        v *= wc
+        return np.cumsum(v, axis=0, out=v)
 
     def across(cols):
-        summed = cw(cols)
-        turn = ((tx * vx + ty * vy)[:, None] * summed - tx[:, None] * cw(cols * vx[:, None])
-                - ty[:, None] * cw(cols * vy[:, None]))
-        along = nx[:, None] * cw(cols * (speed * ux)[:, None]) + ny[:, None] * cw(cols * (speed * uy)[:, None])
-        return turn + along + n_dot_n * slide[:, None] * cols - n_dot_u * swing[:, None] * summed
+        """turn + along + n.n slide cols - n.u swing cw(cols), with turn = (t.V) cw(cols) -
+        tx cw(cols vx) - ty cw(cols vy) and along = nx cw(cols speed ux) + ny cw(cols speed
+        uy): those operations in that order (a product's operands either way round give the
+        same bits), in place, so the nodes x knots matrices are a handful, not a score."""
+        summed = cw(cols.copy())
+        out = v_dot_t * summed
+        part = cw(cols * by_vx)
+        part *= tx[:, None]
+        out -= part
+        part = cw(cols * by_vy)
+        part *= ty[:, None]
+        out -= part
+        along = cw(cols * by_ux)
+        along *= nx[:, None]
+        part = cw(cols * by_uy)
+        part *= ny[:, None]
+        along += part
+        out += along
+        out += np.multiply(slide_n, cols, out=part)
+        out -= np.multiply(swing_n, summed, out=summed)
+        return out
 
     for _ in range(SIMPLIFY_ROUNDS):
         if len(s) * (len(knots) + 1) > SIMPLIFY_MAX_CELLS:
