@@ -501,7 +501,9 @@ from omnigen.model import kinematics
 from omnigen.plan import schedule, tables
 from omnigen.model.robot import load
 from omnigen.resources import default_robot
+from omnigen.allocator import keep_freed_memory
 t1 = time.perf_counter()
+keep_freed_memory()         # as omnigen generate does before it computes
 robot = load(sys.argv[1] if len(sys.argv) > 1 else default_robot())
 table = tables.tables_for(robot)
 t2 = time.perf_counter()
