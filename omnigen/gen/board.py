@@ -8,12 +8,11 @@ text}; writing is the caller's (codegen.write_files). Units and formats: docs/fi
 from __future__ import annotations
 
 from .. import mcu
-from ..model import kinematics
+from ..model import robot as robot_mod
 from ..model.chassis import MODULES
 from .codegen import render
 from ..errors import UserError
 from ..plan.compiled import compiled
-from ..twin import odom
 # the constants config.h renders are computed in plan.firmware_config (named here too, for callers)
 from ..plan.firmware_config import (  # noqa: F401
     DRIVE_SPEED_MAX_MM_S, Q16, SETTLE_TICKS_MAX, FirmwareConfig, ModuleConfig, accel_step_q16, firmware_config,
@@ -96,17 +95,9 @@ def _encoders_context(robot) -> dict | None:
     enc = robot.encoders
     if enc is None:
         return None
-    radius = robot.geometry.wheel_radius_mm
-    mm_q24 = odom.mm_q24_per_count(radius, enc.counts_per_rev)
-    if mm_q24 > odom.MM_Q24_PER_COUNT_MAX:
-        per_count = 2 * 3.141592653589793 * radius / enc.counts_per_rev
-        raise UserError(f"{robot.path}: encoders.counts_per_rev: {enc.counts_per_rev} counts a revolution of a "
-                        f"{radius:g} mm wheel are {per_count:.1f} mm a count; the odometry takes under 256 mm "
-                        f"(a counts_per_rev of at least {int(2 * 3.141592653589793 * radius / 256) + 1})")
-    track = 2.0 * abs(kinematics.contact_xy_mm(robot.geometry, "FL", kinematics.straight_servo_deg(robot.geometry))[1])
+    k = robot_mod.odometry_constants(robot)        # checked when the robot loaded
     return {"left": enc.left, "right": enc.right, "counts_per_rev": enc.counts_per_rev,
-            "mm_q24_per_count": mm_q24, "track_mm": track,
-            "bam_per_dcount": odom.bam_per_difference_count(radius, enc.counts_per_rev, track)}
+            "mm_q24_per_count": k.mm_q24_per_count, "track_mm": k.track_mm, "bam_per_dcount": k.bam_per_dcount}
 
 
 def render_cpu_map(part, source_name: str) -> str:

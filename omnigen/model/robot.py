@@ -475,14 +475,32 @@ def _describe(t) -> str:
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}[t]
 
 
+def got_text(value: Any) -> str:
+    """A value for an error line: an integer of hundreds of digits (TOML's are unbounded in
+    Python) shortened to its first digits and its length."""
+    text = repr(value)
+    if isinstance(value, int) and len(text) > 40:
+        return f"{text[:12]}... ({len(text.lstrip('-'))} digits)"
+    return text
+
+
+def _range_text(spec: Key) -> str:
+    lo = f"{'>' if spec.lo_open else '>='} {spec.lo:g}" if spec.lo is not None else ""
+    hi = f"<= {spec.hi:g}" if spec.hi is not None else ""
+    return " and ".join(t for t in (lo, hi) if t) or "a finite number"
+
+
 def _check_value(path: str, key: str, spec: Key, value: Any) -> Any:
     def fail(what: str, expected: str):
-        raise UserError(f"{path}: {key}: {what} (got {value!r}; expected {expected})")
+        raise UserError(f"{path}: {key}: {what} (got {got_text(value)}; expected {expected})")
 
     if spec.type is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             fail("wrong type", _describe(float))
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:           # an integer beyond any float: beyond every range too
+            fail("out of range", _range_text(spec))
         if not math.isfinite(value):
             fail("not a finite number", "a finite number")
     elif spec.type is int:
@@ -493,8 +511,7 @@ def _check_value(path: str, key: str, spec: Key, value: Any) -> Any:
     if spec.choices is not None and value not in spec.choices:
         fail("not allowed", "one of " + ", ".join(map(str, spec.choices)))
     if spec.lo is not None and (value < spec.lo or (spec.lo_open and value == spec.lo)):
-        fail("out of range", f"{'>' if spec.lo_open else '>='} {spec.lo:g}"
-             + (f" and <= {spec.hi:g}" if spec.hi is not None else ""))
+        fail("out of range", _range_text(spec))
     if spec.hi is not None and value > spec.hi:
         fail("out of range", f"<= {spec.hi:g}")
     return value                    # a pin is resolved against the part once it is known (_resolve_pins)
@@ -819,7 +836,55 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; expected {NAME_RULE})")
     from .kinematics import check_straight_ahead  # numpy: not at import (omnigen config's start)
     check_straight_ahead(robot)
+    if robot.encoders is not None:
+        odometry_constants(robot)
     return robot
+
+
+@dataclass(frozen=True)
+class OdometryConstants:
+    """What config.h's [encoders] block states for the pose estimate (docs/sensors.md)."""
+    mm_q24_per_count: int       # ENC_MM_Q24_PER_COUNT: a count's wheel travel, mm·2^24
+    track_mm: float             # the side wheels' contact points apart, straight ahead
+    bam_per_dcount: int         # ENC_BAM_PER_DCOUNT: a count of right-minus-left, 2^-32 turns
+
+
+def odometry_constants(robot: Robot) -> OdometryConstants:
+    """The encoders' constants for the firmware's odometry, both uint32s: a robot whose count
+    is too coarse for them (a count's travel 256 mm or more, or a count of difference between
+    the sides turning the heading a whole turn or more) is refused when the file loads, in one
+    line naming encoders.counts_per_rev, before anything is planned."""
+    from ..twin import odom
+    from . import kinematics
+    enc, radius = robot.encoders, robot.geometry.wheel_radius_mm
+    fl = kinematics.contact_xy_mm(robot.geometry, "FL", kinematics.straight_servo_deg(robot.geometry))
+    track = 2.0 * abs(fl[1])
+    per_count = 2 * math.pi * radius / enc.counts_per_rev
+    key = f"{robot.path}: encoders.counts_per_rev"
+    if track < 1e-3:
+        # the encoders' heading is the sides' difference over the track: none without one
+        raise UserError(f"{robot.path}: encoders: the side wheels' contact points are {track:.3g} mm apart straight ahead, so the "
+                        f"encoders cannot tell a turn (got a robot with [encoders] and no track; expected a "
+                        f"geometry whose wheels stand apart across the chassis, or no [encoders])")
+
+    def fits(cpr: int) -> bool:
+        return (odom.mm_q24_per_count(radius, cpr) <= odom.MM_Q24_PER_COUNT_MAX
+                and odom.bam_per_difference_count(radius, cpr, track) <= odom.MM_Q24_PER_COUNT_MAX)
+    if not fits(enc.counts_per_rev):
+        least = max(int(2 * math.pi * radius / 256) + 1, math.ceil(radius / track))
+        while least <= ENCODER_COUNTS_MAX and not fits(least):
+            least += 1
+        fix = (f"a counts_per_rev of at least {least}" if least <= ENCODER_COUNTS_MAX
+               else "a smaller geometry.wheel_radius_mm or wheels wider apart: no counts_per_rev up to "
+                    f"{ENCODER_COUNTS_MAX} fits")
+        why = ("the odometry takes under 256 mm" if odom.mm_q24_per_count(radius, enc.counts_per_rev)
+               > odom.MM_Q24_PER_COUNT_MAX else
+               f"one count of difference between the sides would turn the heading a whole turn or more on the "
+               f"{track:.1f} mm track")
+        raise UserError(f"{key}: {enc.counts_per_rev} counts a revolution of a {radius:g} mm wheel are "
+                        f"{per_count:.1f} mm a count; {why} ({fix})")
+    return OdometryConstants(odom.mm_q24_per_count(radius, enc.counts_per_rev), track,
+                             odom.bam_per_difference_count(radius, enc.counts_per_rev, track))
 
 
 def load(path: str | Path) -> Robot:

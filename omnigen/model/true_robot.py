@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .chassis import MODULES, SIDES
-from .robot import parse_toml, read_toml_file
+from .robot import got_text, parse_toml, read_toml_file
 from ..errors import UserError
 
 OFFSET_MAX_DEG = 45.0        # beyond this a horn is mounted wrong, not off: catches units mistakes
@@ -127,13 +127,15 @@ def motor_gain(robot, true: TrueRobot, side: str) -> float:
 
 
 def _fail(path, key, what, value, expected):
-    raise UserError(f"{path}: {key}: {what} (got {value!r}; expected {expected})")
+    raise UserError(f"{path}: {key}: {what} (got {got_text(value)}; expected {expected})")
 
 
 def _number(path, key, value, lo, hi, lo_open=False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         _fail(path, key, "wrong type", value, "a number")
-    if not math.isfinite(value) or value < lo or (lo_open and value == lo) or value > hi:
+    # compared as given: an integer too large for a float (TOML's are unbounded) is out of range too
+    if (isinstance(value, float) and not math.isfinite(value)) or value < lo or (lo_open and value == lo) \
+            or value > hi:
         _fail(path, key, "out of range", value, f"{'>' if lo_open else '>='} {lo:g} and <= {hi:g}")
     return float(value)
 
