@@ -166,11 +166,22 @@ def test_poles_jumps_and_corners_name_where(args, fragments):
 def test_speed_from_the_robot_file_blames_the_robot_key(tmp_path):
     robot = _robot(tmp_path, "max_speed_mm_s = 120.0", "max_speed_mm_s = 2000.0")
     proc = run_omnigen("schedule", "--robot", robot, "--line-mm", "300")
-    assert_one_error_line(proc, str(robot), "drive.max_speed_mm_s", "got 2000", "<= 400.0 mm/s")
+    assert_one_error_line(proc, str(robot), "drive.max_speed_mm_s", "got 2000", "<= 399.99 mm/s")
     assert "--speed-mm-s" not in proc.stderr
     # only the option the user gave is named
     proc = run_omnigen("schedule", "--robot", robot, "--line-mm", "300", "--speed-mm-s", "500")
-    assert_one_error_line(proc, "--speed-mm-s", "beyond the schedule format's speed range", "<= 400.0 mm/s")
+    assert_one_error_line(proc, "--speed-mm-s", "beyond the schedule format's speed range", "<= 399.99 mm/s")
+
+
+def test_the_format_speed_limit_stated_is_one_the_format_takes(tmp_path):
+    """400 mm/s is refused: the line said "expected <= 400.0 mm/s"; the limit it states is taken."""
+    too_fast = _robot(tmp_path, "max_speed_mm_s = 120.0", "max_speed_mm_s = 400.0")
+    fast = _robot(tmp_path, "max_wheel_speed_mm_s = 200.0", "max_wheel_speed_mm_s = 540.0", "fast.toml")
+    fast.write_text(fast.read_text().replace("max_speed_mm_s = 120.0", "max_speed_mm_s = 399.99"))
+    assert_one_error_line(run_omnigen("schedule", "--robot", too_fast, "--line-mm", "300"), "got 400;",
+                          "expected <= 399.99 mm/s")
+    proc = run_omnigen("schedule", "--robot", fast, "--line-mm", "3000")
+    assert proc.returncode == 0, proc.stderr
 
 
 def test_servo_limit_below_straight_ahead_blames_servo_max_deg(tmp_path):

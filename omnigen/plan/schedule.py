@@ -265,11 +265,13 @@ def check_speed(robot, speed_mm_s: float | None) -> float:
     """The cruise speed: `speed_mm_s` (ParamError on it when bad), or the robot's
     drive.max_speed_mm_s when None (an error then names the robot file and that key)."""
     top = robot.drive.max_speed_mm_s
-    format_max = sched.STEP_Q12_MAX / 4096 * TICK_HZ
+    # the fastest speed that rounds to a step within the format, rounded down for the message
+    # (399.99 mm/s: shown as 400.0 it read as if 400 were allowed)
+    format_max = math.floor((sched.STEP_Q12_MAX + 0.5) / 4096 * TICK_HZ * 100) / 100
     if speed_mm_s is None:
         if speed_to_step_q12(top) > sched.STEP_Q12_MAX:
             raise UserError(f"{robot.path}: drive.max_speed_mm_s: beyond the schedule format's speed range "
-                            f"(got {top:g}; expected <= {format_max:.1f} mm/s)")
+                            f"(got {top:g}; expected <= {format_max:.2f} mm/s)")
         return float(top)
     if not (math.isfinite(speed_mm_s) and speed_mm_s > 0):
         raise ParamError("speed_mm_s", f"not a positive speed (got {speed_mm_s!r}; expected > 0 mm/s)", speed_mm_s)
@@ -278,7 +280,7 @@ def check_speed(robot, speed_mm_s: float | None) -> float:
                          f"expected <= {top:g} mm/s for robot {robot.name})", speed_mm_s)
     if speed_to_step_q12(speed_mm_s) > sched.STEP_Q12_MAX:
         raise ParamError("speed_mm_s", f"beyond the schedule format's speed range (got {speed_mm_s:g}; "
-                         f"expected <= {format_max:.1f} mm/s)", speed_mm_s)
+                         f"expected <= {format_max:.2f} mm/s)", speed_mm_s)
     return float(speed_mm_s)
 
 
