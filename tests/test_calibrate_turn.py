@@ -122,8 +122,19 @@ def test_options_checked_before_the_port_opens(tmp_path):
                        (("--free-mm", "900", "--turn-deg", "45"), "--turn-deg: out of range (got 45; expected 90..1080"),
                        (("--free-mm", "900", "--angle-deg", "360"), "--angle-deg: not with"),
                        (("--free-mm", "900", "--speed-mm-s", "5"), "--speed-mm-s: too slow"),
-                       (("--free-mm", "900", "--bias-only"), "--bias-only: sets nothing (got --turn")):
+                       (("--free-mm", "900", "--bias-only"), "--bias-only: sets nothing (got --turn"),
+                       # the robot file's limits too: a radius below radius_min (0.4 rounds to 0 mm: a
+                       # ZeroDivisionError once), one whose circle cannot fit (kilometres: planned for as long)
+                       (("--free-mm", "900", "--radius-mm", "0.4"), "--radius-mm: below the robot's radius_min (got 0.4;"),
+                       (("--free-mm", "900", "--radius-mm", "100"), "expected at least 328 mm"),
+                       (("--free-mm", "900", "--radius-mm", "1e300"), "--radius-mm: a 360° circle of 1e+300 mm"),
+                       (("--free-mm", "900", "--radius-mm", "5000"), "beyond --free-mm 900")):
         assert_one_error_line(run_omnigen(*base, "--turn", *args), what)
+    # calibrate motors' circles the same way, before its port opens
+    for radius in ("0.4", "-100"):
+        assert_one_error_line(run_omnigen("calibrate", "motors", "--port", "/nonexistent", "--robot", ROBOT_FILE,
+                                          "--free-mm", "900", "--radius-mm", radius),
+                              f"--radius-mm: below the robot's radius_min (got {radius};")
     assert_one_error_line(run_omnigen(*base, "--free-mm", "900"), "--free-mm: only with --turn")
     assert_one_error_line(run_omnigen(*base[:-1], no_enc, "--turn", "--free-mm", "900"),
                           "--turn:", "no [encoders] table", "without --turn")

@@ -480,10 +480,7 @@ def plan_runs(rb, table, args) -> MotorSetup:
     max_speed, accel, timeout_ms, speed = _drive_limits(rb, args, "runs")
     rmin = table.radius_min_mm
     radius = args.radius_mm if args.radius_mm is not None else max(500.0, math.ceil(1.5 * rmin))
-    radius = int(round(abs(radius)))
-    if calibration.kappa_q32(radius) > table.kappa_max_q32:
-        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius}; expected at least "
-                        f"{math.ceil(rmin)} mm)")
+    radius = steerable_radius_mm(table, radius)
     step, a = calibration.step_q16(speed), calibration.accel_q16(accel)
     wheel_max = board.max_wheel_step_q16(robot)
     runs = {}
@@ -681,6 +678,8 @@ def cmd_motors(args) -> int:
     robot, path = robot_file(args)
     from ..plan.compiled import compiled
     table = compiled(robot).table
+    if args.radius_mm is not None:
+        steerable_radius_mm(table, args.radius_mm)      # before the port opens
     with connect(args, robot, path) as rb:
         # each run stops the robot at its own end: nothing more to send after one that ended well
         return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),
@@ -890,8 +889,27 @@ def cmd_gyro(args) -> int:
     if args.turn and robot.encoders is None:
         raise UserError(f"--turn: --robot {path} has no [encoders] table: a commanded turn is measured by the wheel "
                         "encoders (expected a robot file with [encoders], or the turn by hand: without --turn)")
+    if args.turn and args.radius_mm is not None:
+        _check_turn_radius(robot, args)
     with connect(args, robot, path) as rb:
         return run_stopping(rb.link, lambda: _gyro(rb, args), "\ninterrupted: the robot is stopped; nothing set")
+
+
+def _check_turn_radius(robot, args) -> None:
+    """--turn's --radius-mm against the robot file, before the port opens and the bias is taken:
+    one its tables steer, and one whose circle can fit --free-mm at all."""
+    from ..model import footprint, kinematics
+    from ..plan.compiled import compiled
+    circle_radius_mm(compiled(robot).table, args.radius_mm)
+    # A circle of 90° or more takes the chassis centre its radius sideways: the outline then lies
+    # at least the radius less its own size beyond where it started (a radius of kilometres
+    # would also take the planning of its ticks that long).
+    x0, y0, x1, y1 = footprint.footprint(robot, kinematics.inverse(robot.geometry, [0.0]).servo_deg[:, 0]).bounds
+    size = math.hypot(x1 - x0, y1 - y0)
+    if abs(args.radius_mm) - size > args.free_mm:
+        raise UserError(f"--radius-mm: a {args.turn_deg:g}° circle of {abs(args.radius_mm):g} mm takes the robot about "
+                        f"that far sideways, beyond --free-mm {args.free_mm:g} (expected a radius within the free "
+                        "distance, or more room)")
 
 
 def _check_turn_options(args) -> None:
@@ -1060,6 +1078,30 @@ def check_circle(c, robot) -> None:
                         "imu.yaw_sign is the other way; omnigen check tells which): nothing set")
 
 
+def steerable_radius_mm(table, radius_mm: float) -> int:
+    """A calibration circle's radius (--radius-mm, or a default) as the whole mm it drives,
+    checked: one the robot's tables steer (a radius that rounds to 0 mm is no circle at all).
+    The robot file decides it, so the commands check a given --radius-mm before the port opens."""
+    from ..model import calibration
+    radius = int(round(abs(radius_mm)))
+    if radius < 1 or calibration.kappa_q32(radius) > table.kappa_max_q32:
+        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius_mm:g}; expected at least "
+                        f"{math.ceil(table.radius_min_mm)} mm)")
+    return radius
+
+
+def circle_radius_mm(table, radius_mm: float | None) -> int:
+    """--turn's circles' radius: --radius-mm, else the robot's radius_min rounded up to one its
+    tables steer."""
+    from ..model import calibration
+    if radius_mm is not None:
+        return steerable_radius_mm(table, radius_mm)
+    radius = math.ceil(table.radius_min_mm)
+    while calibration.kappa_q32(radius) > table.kappa_max_q32:
+        radius += 1
+    return radius
+
+
 def plan_circles(rb, table, args):
     """A left and a right circle of --turn-deg at --radius-mm (default the robot's radius_min,
     rounded up) and --speed-mm-s, as calibrate motors plans its circles: checked against the
@@ -1068,12 +1110,7 @@ def plan_circles(rb, table, args):
     from ..model import calibration
     robot = rb.robot
     max_speed, accel, timeout_ms, speed = _drive_limits(rb, args, "circles")
-    radius = math.ceil(table.radius_min_mm) if args.radius_mm is None else int(round(abs(args.radius_mm)))
-    while args.radius_mm is None and calibration.kappa_q32(radius) > table.kappa_max_q32:
-        radius += 1
-    if calibration.kappa_q32(radius) > table.kappa_max_q32:
-        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius}; expected at least "
-                        f"{math.ceil(table.radius_min_mm)} mm)")
+    radius = circle_radius_mm(table, args.radius_mm)
     step, a = calibration.step_q16(speed), calibration.accel_q16(accel)
     runs = {}
     for name, r in (("left", radius), ("right", -radius)):
