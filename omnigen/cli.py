@@ -112,10 +112,20 @@ class _Parser(argparse.ArgumentParser):
         typed = self._typed_now
         names = {a.dest: a.option_strings[0] for a in self._actions if a.option_strings}
         ns, extra = super().parse_known_args(args, namespace)
+        if not hasattr(ns, "_prog"):        # the innermost (sub)command's, for parse_args' error
+            ns._prog = self.prog
         # a subcommand's parser ran inside: its names come on top of this parser's
         ns._options = {**names, **typed, **getattr(ns, "_options", {})}
         ns._typed = {*typed, *getattr(ns, "_typed", ())}
         return ns, extra
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:
+            # argparse's "omnigen: unrecognized arguments: X" names neither the command nor the fix
+            raise UserError(f"{extra[0]}: not an argument of `{ns._prog}` (got {' '.join(extra)!r}; expected only "
+                            f"what `{ns._prog} --help` shows)")
+        return ns
 
     def error(self, message):
         m = _ARGUMENT_PREFIX.match(message)

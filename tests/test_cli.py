@@ -269,6 +269,17 @@ def test_unknown_options_say_so_and_suggest(args, fragments):
     assert_one_error_line(run_omnigen(*args), *fragments)
 
 
+@pytest.mark.parametrize("args, fragments", [
+    (["calibrate", "gyro", "--port", "/nonexistent", "extra"],
+     ["error: extra: not an argument of `omnigen calibrate gyro` (got 'extra';", "`omnigen calibrate gyro --help`"]),
+    (["generate", "--line-mm", "300", "500", "600"], ["500: not an argument of `omnigen generate` (got '500 600';"]),
+    (["upload", "a.bin", "b.bin", "--port", "/nonexistent"], ["b.bin: not an argument of `omnigen upload`"]),
+])
+def test_a_stray_argument_names_its_command(args, fragments):
+    """argparse's own line was `omnigen: unrecognized arguments: extra`: no command, no fix."""
+    assert_one_error_line(run_omnigen(*args), *fragments)
+
+
 def test_negative_values_parse_as_values():
     def radii(*args):
         out = json.loads(run_omnigen("angles", *args, "--json", check=True).stdout)
