@@ -12,11 +12,14 @@
 #define ENC_VECT_(n) INT##n##_vect
 #define ENC_VECT(n) ENC_VECT_(n)
 
-/* INT0..3 take their sense bits in EICRA, INT4..7 in EICRB; ISCn1:0 = 01 is any edge (the pin
- * check in the robot model refuses INT0..3, which have no any-edge mode on the ATmega128). */
+/* INT0..3 take their sense bits in EICRA, INT4..7 in EICRB; ISCn1:0 = 01 is any edge. The
+ * ATmega128's INT0..3 have no such mode (01 is reserved there; the robot model refuses them on
+ * it), the ATmega2560's have (the model takes INT0..7 there). */
 #define ENC_ANY_EDGE_REG(n) (*((n) < 4 ? &EICRA : &EICRB))
 #define ENC_ANY_EDGE_BIT(n) (1u << (2 * ((n) & 3)))
-_Static_assert(ENC_LEFT_INT >= 4 && ENC_RIGHT_INT >= 4, "encoder A on an any-edge INT4..7");
+#if defined(__AVR_ATmega128__)
+_Static_assert(ENC_LEFT_INT >= 4 && ENC_RIGHT_INT >= 4, "encoder A on an any-edge INT4..7 (ATmega128)");
+#endif
 _Static_assert(ENC_LEFT_INT != ENC_RIGHT_INT, "one INT per side");
 
 /* 32 bits: at 1410 counts a revolution, 16 bits would wrap after ~23 revolutions (~4 m). */

@@ -61,9 +61,9 @@ def fw_enc_reversed(tmp_path_factory):
     return build_robot(tmp_path_factory.mktemp("fw_enc_rev"), text)
 
 
-def walk_lines(side: str, steps: list[int], t0_s: float, dt_s: float) -> list[tuple[float, str, int]]:
+def walk_lines(side: str, steps: list[int], t0_s: float, dt_s: float, pins=PINS) -> list[tuple[float, str, int]]:
     """Pin-script lines for a walk of +1/-1 quadrature steps on `side`, one every dt_s from t0_s."""
-    a_pin, b_pin = PINS[side]
+    a_pin, b_pin = pins[side]
     pos, out = 0, []
     for i, step in enumerate(steps):
         old, pos = GRAY[pos % 4], pos + step
@@ -127,6 +127,20 @@ def test_the_reversed_flag_flips_the_sign(fw_enc_reversed, tmp_path):
     lines = walk_lines("left", [1] * 12, 0.1, 0.002) + walk_lines("right", [-1] * 9, 0.1011, 0.002)
     _, counts = run(fw_enc_reversed, tmp_path, 0.3, lines, version_at=(0.25,))
     assert counts == [(-expected_counts(12), -expected_counts(-9))] == [(-6, 4)]
+
+
+def test_int0_to_int3_count_on_the_atmega2560(tmp_path_factory, tmp_path):
+    """The ATmega2560's INT0..3 sense any edge, and the robot model takes them there; the
+    firmware's check had refused them (a _Static_assert for the ATmega128's INT4..7): a Mega robot
+    with its encoders on D21 (INT0) and D18 (INT3) did not build. It counts as INT4..7 do."""
+    text = (REPO / "robots" / "mega2560.toml").read_text() + (
+        '\n[encoders]\nleft_a = "D21"\nleft_b = "PC7"\nright_a = "D18"\nright_b = "PC6"\ncounts_per_rev = 1410\n')
+    elf = build_robot(tmp_path_factory.mktemp("fw_enc_mega"), text)
+    pins = {"left": ("PD0", "PC7"), "right": ("PD3", "PC6")}
+    lines = (walk_lines("left", [1] * 12 + [-1] * 3, 0.1, 0.002, pins)
+             + walk_lines("right", [-1] * 9, 0.1011, 0.002, pins))
+    _, counts = run(elf, tmp_path, 0.3, lines, version_at=(0.05, 0.25))
+    assert counts == [(0, 0), (expected_counts(9), expected_counts(-9))] == [(0, 0), (5, -4)]
 
 
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
