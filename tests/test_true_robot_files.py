@@ -7,6 +7,7 @@ from __future__ import annotations
 import datetime
 import math
 import re
+from pathlib import Path
 
 import pytest
 import tomlkit
@@ -113,3 +114,18 @@ def test_an_integer_beyond_a_float_is_out_of_range(text, fragments):
         true_robot.parse(text, PATH)
     for f in fragments:
         assert f in str(e.value), str(e.value)
+
+
+def test_a_byte_order_mark_first_is_not_content(tmp_path):
+    """A file an editor saved with a UTF-8 byte-order mark was 'not valid TOML (Invalid statement
+    at line 1, column 1)': the robot file and the true-robot file alike. It loads as without."""
+    from omnigen.model import robot as robot_mod
+    from omnigen.resources import default_robot
+    true = tmp_path / "true.toml"
+    true.write_bytes(b"\xef\xbb\xbf[yaw]\nrate_deg_s = 1.5\n")
+    assert true_robot.load(true).disturbance.yaw_deg_s == 1.5
+    plain = Path(default_robot()).read_bytes()
+    robot = tmp_path / "robot.toml"
+    robot.write_bytes(b"\xef\xbb\xbf" + plain)
+    loaded, reference = robot_mod.load(robot), robot_mod.load(default_robot())
+    assert loaded.sha256 == reference.sha256 and loaded.geometry == reference.geometry

@@ -439,7 +439,7 @@ class MCU:
 class Robot:
     name: str
     path: str                  # as given, for messages and banners
-    sha256: str                # of the file's bytes: the firmware reports it
+    sha256: str                # of the file's text in UTF-8 (no byte-order mark): the firmware reports it
     geometry: Geometry
     servo: Servo
     modules: dict[str, Module] = field(hash=False)
@@ -784,7 +784,8 @@ def read_toml_file(path: str | Path, expected: str) -> str:
     """The text of a TOML file the user named: the one loader of the robot file and the true
     robot. `expected`: what the error line says the file should be."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        # utf-8-sig: a byte-order mark some editors put first is not TOML, and not the file's content
+        return Path(path).read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected {expected})") from None
     except (OSError, UnicodeDecodeError) as e:
