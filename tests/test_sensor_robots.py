@@ -113,6 +113,11 @@ def _track_robot(**geometry) -> str:
     return text
 
 
+# a millimetre robot whose pulse window sets radius_min 50.8 mm: no table within 0.6 ticks there
+TINY_TABLE = ('name = "tiny"\n[geometry]\npivot_distance_mm = 1.0\npivot_angle_deg = 1.0\nlink_mm = 1.0\n'
+              'link_wheel_angle_deg = 59.0\n[servo]\nmax_deg = 31.0\ncenter_pulse_us = 500.0\npulse_min_us = 160.125\n'
+              'pulse_max_us = 840.0\ntrim_range_us = 0.0\n')
+
 # `make explore-sensor-robots` runs more (SENSOR_ROBOT_EXAMPLES)
 EXAMPLES = int(os.environ.get("SENSOR_ROBOT_EXAMPLES") or 12)
 
@@ -128,6 +133,9 @@ EXAMPLES = int(os.environ.get("SENSOR_ROBOT_EXAMPLES") or 12)
 @example(text=SENSORS.replace("pivot_distance_mm = 92.0", "wheelbase_mm = 200.0")
          .replace("pivot_angle_deg = 49.0", "track_mm = 0").replace("link_mm = 75.0", "caster_mm = 75.0")
          .replace("link_wheel_angle_deg = 53.0", "caster_angle_deg = 0"), path=PATHS[0])
+# a table that cannot meet the generator's bound: "max_error_ticks: 0.6 not reached", a library
+# parameter nobody typed, instead of the robot file and what to change
+@example(text=TINY_TABLE + "[imu]\naddress = 104\nclosed_loop = false\n", path=PATHS[0])
 # an integer too large for a float (TOML's are unbounded): an OverflowError
 @example(text=SENSORS.replace("max_deg = 36.0", "max_deg = 1" + "0" * 400), path=PATHS[0])
 def test_generate_a_sensor_robot_or_one_error_line(text, path):
@@ -199,3 +207,16 @@ def test_an_integer_beyond_a_float_in_a_robot_file_is_out_of_range(tmp_path):
     status, err = omnigen("angles", "--robot", robot, "--radius-mm", "500")
     assert status == 2 and err == (f"error: {robot}: servo.max_deg: out of range (got -10000000000... (401 digits); "
                                    "expected > 0 and <= 90)\n"), err
+
+
+def test_a_table_the_generator_cannot_meet_names_the_robot_file(tmp_path):
+    robot = tmp_path / "tiny.toml"
+    robot.write_text(TINY_TABLE, encoding="utf-8")
+    status, err = omnigen("generate", "--robot", robot, "--line-mm", "600", "--out", tmp_path / "gen")
+    assert status == 2 and err.count("\n") == 1, err
+    assert err.startswith(f"error: {robot}: servo: no table of up to 256 nodes keeps within the generator's 0.6 "
+                          "ticks of the float model down to radius_min 50.82 mm, which the pulse window"), err
+    assert "got best 0.750 ticks with 2 nodes" in err and "omnigen tables --radius-min-mm R" in err
+    # the option named only when it was typed
+    status, err = omnigen("tables", "--robot", robot, "--max-error-ticks", "0.6")
+    assert status == 2 and err.startswith("error: --max-error-ticks: 0.6 not reached"), err

@@ -453,9 +453,12 @@ def _nonuniform_estimate(robot, kappa_max_q32: int, budget_ticks: float) -> int 
 
 
 def tables_for(robot, radius_min_mm: float | None = None,
-               max_error_ticks: float = DEFAULT_MAX_ERROR_TICKS) -> Table:
+               max_error_ticks: float | None = None) -> Table:
     """The fewest power-of-two-spaced nodes whose table, through the bit-exact model of kin.c,
-    stays within max_error_ticks of the float model on every sample (UserError if none)."""
+    stays within max_error_ticks (default DEFAULT_MAX_ERROR_TICKS) of the float model on every
+    sample (UserError if none)."""
+    given_bound = max_error_ticks is not None
+    max_error_ticks = DEFAULT_MAX_ERROR_TICKS if max_error_ticks is None else max_error_ticks
     rmin = check_radius_min(robot, radius_min_mm)
     if not math.isfinite(max_error_ticks) or max_error_ticks <= ROUNDING_FLOOR_TICKS:
         raise ParamError("max_error_ticks", f"{max_error_ticks:g} cannot be met: rounding to whole "
@@ -510,6 +513,14 @@ def tables_for(robot, radius_min_mm: float | None = None,
                         f"format (got {why}; expected servo steps under 128 ticks between nodes, speed "
                         f"ratios below 4 and pulses under 2^16 ticks: a larger radius_min, or see "
                         f"docs/tables.md)")
+    if chosen is None and not given_bound:
+        # nobody chose the bound: the robot file's turns are what the table cannot follow
+        raise UserError(f"{robot.path}: servo: no table of up to {MAX_NODES} nodes keeps within the generator's "
+                        f"{max_error_ticks:g} ticks of the float model down to radius_min {rmin:.4g} mm, which "
+                        f"{kinematics.radius_min_cause(robot)} sets (got best {best[3]['max']:.3f} ticks with "
+                        f"{best[0].nodes} nodes; expected a larger radius_min, from a smaller servo.max_deg or a "
+                        "narrower pulse window: `omnigen tables --radius-min-mm R` finds one the table meets, "
+                        "docs/tables.md)")
     if chosen is None:
         raise ParamError("max_error_ticks", f"{max_error_ticks:g} not reached with up to {MAX_NODES} "
                          f"nodes (got {max_error_ticks:g}; expected a bound the table can meet: best "
