@@ -17,7 +17,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .DEFAULT_GOAL := all
 .PHONY: all setup system-packages test test-quick clean figures docs docs-robot docs-bringup docs-link docs-schedule-format golden docs-schedule \
         large-floor cell-directions \
-        explore explore-rooms explore-odom explore-crab-margin
+        explore explore-rooms explore-odom explore-crab-margin explore-sensor-robots
 
 # Rule fragments owned by their subsystems.
 include firmware/firmware.mk harness/harness.mk bench/bench.mk tests/fuzz/fuzz.mk
@@ -96,6 +96,13 @@ ODOM_EXAMPLES ?= 300
 explore-odom: setup
 	ODOM_EXAMPLES=$(ODOM_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_odom_sim.py -k bit_for_bit \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
+
+# Robot files with [imu] and [encoders] anywhere in the schema through `omnigen generate`
+# (tests/test_sensor_robots.py), SENSOR_ROBOT_EXAMPLES fresh ones (a second or two each).
+SENSOR_ROBOT_EXAMPLES ?= 300
+explore-sensor-robots: setup
+	SENSOR_ROBOT_EXAMPLES=$(SENSOR_ROBOT_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_sensor_robots.py \
+	  -k generate_a_sensor --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # The maths of `calibrate gyro --turn` (tests/test_calibrate_turn.py) over GYRO_TURN_EXAMPLES random
 # radii, angles, side errors and gyro scales (the host only: about 2 s per thousand).
