@@ -37,9 +37,14 @@ def _toml(value) -> str:
     return repr(value)
 
 
+def _rarely(draw, n: int) -> bool:
+    """True about once in n draws (sampled, so that shrinking goes to False, the usual case)."""
+    return draw(st.sampled_from([False] * (n - 1) + [True]))
+
+
 def _mostly(draw, good, bad):
     """One of `good` (a value within the key's range, often an end) 29 times in 30, else one of `bad`."""
-    return draw(st.sampled_from(good)) if draw(st.integers(0, 29)) else draw(bad)
+    return draw(bad) if _rarely(draw, 30) else draw(st.sampled_from(good))
 
 
 @st.composite
@@ -65,7 +70,7 @@ def encoder_tables(draw) -> dict:
     b = draw(st.permutations(FREE))
     out = {"left_a": a[0], "left_b": b[0], "right_a": a[1], "right_b": b[1]}
     for key in list(out):
-        if draw(st.integers(0, 39)) == 0:
+        if _rarely(draw, 40):
             out[key] = draw(st.sampled_from(OTHERS + ANY_EDGE + FREE))
     cpr = SCHEMA["encoders"]["counts_per_rev"]
     out["counts_per_rev"] = draw(number(cpr)) if draw(st.booleans()) else \
@@ -73,7 +78,7 @@ def encoder_tables(draw) -> dict:
     for key in ("left_reversed", "right_reversed"):
         if draw(st.booleans()):
             out[key] = draw(st.booleans())
-    if draw(st.integers(0, 59)) == 0:
+    if _rarely(draw, 60):
         del out[draw(st.sampled_from(sorted(out)))]             # a required key left out
     return out
 
