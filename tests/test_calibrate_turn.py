@@ -125,7 +125,8 @@ def test_options_checked_before_the_port_opens(tmp_path):
                        (("--free-mm", "900", "--bias-only"), "--bias-only: sets nothing (got --turn"),
                        # the robot file's limits too: a radius below radius_min (0.4 rounds to 0 mm: a
                        # ZeroDivisionError once), one whose circle cannot fit (kilometres: planned for as long)
-                       (("--free-mm", "900", "--radius-mm", "0.4"), "--radius-mm: below the robot's radius_min (got 0.4;"),
+                       (("--free-mm", "900", "--radius-mm", "0.4"),
+                        "--radius-mm: below the robot's radius_min (got 0.4;"),
                        (("--free-mm", "900", "--radius-mm", "100"), "expected at least 328 mm"),
                        (("--free-mm", "900", "--radius-mm", "1e300"), "--radius-mm: a 360° circle of 1e+300 mm"),
                        (("--free-mm", "900", "--radius-mm", "5000"), "beyond --free-mm 900")):

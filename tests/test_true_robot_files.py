@@ -43,9 +43,10 @@ def true_robot_texts(draw) -> str:
     doc = tomlkit.document()
     if draw(st.booleans()):
         doc["seed"] = draw(st.integers(-1, 2**32) | VALUES)
-    unknown = st.sampled_from(["floor", "Gyro"])
-    for name in draw(st.lists(st.sampled_from(list(KEYS)) | unknown if draw(st.booleans()) else st.sampled_from(list(KEYS)),
-                              max_size=5, unique=True)):
+    sections = st.sampled_from(list(KEYS))
+    if draw(st.booleans()):
+        sections |= st.sampled_from(["floor", "Gyro"])                  # sections nobody defined
+    for name in draw(st.lists(sections, max_size=5, unique=True)):
         if draw(st.integers(0, 19)) == 0:
             doc[name] = draw(VALUES)                                    # a section that is no table
             continue

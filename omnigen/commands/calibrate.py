@@ -907,9 +907,9 @@ def _check_turn_radius(robot, args) -> None:
     x0, y0, x1, y1 = footprint.footprint(robot, kinematics.inverse(robot.geometry, [0.0]).servo_deg[:, 0]).bounds
     size = math.hypot(x1 - x0, y1 - y0)
     if abs(args.radius_mm) - size > args.free_mm:
-        raise UserError(f"--radius-mm: a {args.turn_deg:g}° circle of {abs(args.radius_mm):g} mm takes the robot about "
-                        f"that far sideways, beyond --free-mm {args.free_mm:g} (expected a radius within the free "
-                        "distance, or more room)")
+        raise UserError(f"--radius-mm: a {args.turn_deg:g}° circle of {abs(args.radius_mm):g} mm takes the robot "
+                        f"about that far sideways, beyond --free-mm {args.free_mm:g} (expected a radius within the "
+                        "free distance, or more room)")
 
 
 def _check_turn_options(args) -> None:

@@ -864,13 +864,14 @@ def odometry_constants(robot: Robot) -> OdometryConstants:
     key = f"{robot.path}: encoders.counts_per_rev"
     if track < 1e-3:
         # the encoders' heading is the sides' difference over the track: none without one
-        raise UserError(f"{robot.path}: encoders: the side wheels' contact points are {track:.3g} mm apart straight ahead, so the "
-                        f"encoders cannot tell a turn (got a robot with [encoders] and no track; expected a "
-                        f"geometry whose wheels stand apart across the chassis, or no [encoders])")
+        raise UserError(f"{robot.path}: encoders: the side wheels' contact points are {track:.3g} mm apart "
+                        "straight ahead, so the encoders cannot tell a turn (got a robot with [encoders] and no "
+                        "track; expected a geometry whose wheels stand apart across the chassis, or no [encoders])")
+    uint32_max = (1 << 32) - 1          # both constants are generated as uint32_t
 
     def fits(cpr: int) -> bool:
-        return (odom.mm_q24_per_count(radius, cpr) <= odom.MM_Q24_PER_COUNT_MAX
-                and odom.bam_per_difference_count(radius, cpr, track) <= odom.MM_Q24_PER_COUNT_MAX)
+        return (odom.mm_q24_per_count(radius, cpr) <= uint32_max
+                and odom.bam_per_difference_count(radius, cpr, track) <= uint32_max)
     if not fits(enc.counts_per_rev):
         least = max(int(2 * math.pi * radius / 256) + 1, math.ceil(radius / track))
         while least <= ENCODER_COUNTS_MAX and not fits(least):
@@ -878,8 +879,8 @@ def odometry_constants(robot: Robot) -> OdometryConstants:
         fix = (f"a counts_per_rev of at least {least}" if least <= ENCODER_COUNTS_MAX
                else "a smaller geometry.wheel_radius_mm or wheels wider apart: no counts_per_rev up to "
                     f"{ENCODER_COUNTS_MAX} fits")
-        why = ("the odometry takes under 256 mm" if odom.mm_q24_per_count(radius, enc.counts_per_rev)
-               > odom.MM_Q24_PER_COUNT_MAX else
+        why = ("the odometry takes under 256 mm" if odom.mm_q24_per_count(radius, enc.counts_per_rev) > uint32_max
+               else
                f"one count of difference between the sides would turn the heading a whole turn or more on the "
                f"{track:.1f} mm track")
         raise UserError(f"{key}: {enc.counts_per_rev} counts a revolution of a {radius:g} mm wheel are "
