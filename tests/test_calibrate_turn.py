@@ -132,10 +132,16 @@ def test_options_checked_before_the_port_opens(tmp_path):
                        (("--free-mm", "900", "--radius-mm", "5000"), "beyond --free-mm 900")):
         assert_one_error_line(run_omnigen(*base, "--turn", *args), what)
     # calibrate motors' circles the same way, before its port opens
+    motors = ("calibrate", "motors", "--port", "/nonexistent", "--robot", ROBOT_FILE, "--free-mm", "900")
     for radius in ("0.4", "-100"):
-        assert_one_error_line(run_omnigen("calibrate", "motors", "--port", "/nonexistent", "--robot", ROBOT_FILE,
-                                          "--free-mm", "900", "--radius-mm", radius),
+        assert_one_error_line(run_omnigen(*motors, "--radius-mm", radius),
                               f"--radius-mm: below the robot's radius_min (got {radius};")
+    assert_one_error_line(run_omnigen(*motors, "--radius-mm", "1e9"),
+                          "--radius-mm: a 360° circle of 1e+09 mm takes the robot 2e+09 mm sideways, beyond --free-mm 900")
+    assert_one_error_line(run_omnigen(*motors, "--radius-mm", "50000", "--turn-deg", "20"),
+                          "a 20° circle of 50000 mm takes the robot 3015 mm sideways")
+    # a circle that may fit gets as far as the port
+    assert_one_error_line(run_omnigen(*motors, "--radius-mm", "2000", "--turn-deg", "20"), "--port /nonexistent")
     assert_one_error_line(run_omnigen(*base, "--free-mm", "900"), "--free-mm: only with --turn")
     assert_one_error_line(run_omnigen(*base[:-1], no_enc, "--turn", "--free-mm", "900"),
                           "--turn:", "no [encoders] table", "without --turn")

@@ -679,7 +679,7 @@ def cmd_motors(args) -> int:
     from ..plan.compiled import compiled
     table = compiled(robot).table
     if args.radius_mm is not None:
-        steerable_radius_mm(table, args.radius_mm)      # before the port opens
+        check_circle_fits(robot, table, args.radius_mm, args.turn_deg, args.free_mm)     # before the port opens
     with connect(args, robot, path) as rb:
         # each run stops the robot at its own end: nothing more to send after one that ended well
         return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),
@@ -896,20 +896,27 @@ def cmd_gyro(args) -> int:
 
 
 def _check_turn_radius(robot, args) -> None:
-    """--turn's --radius-mm against the robot file, before the port opens and the bias is taken:
-    one its tables steer, and one whose circle can fit --free-mm at all."""
-    from ..model import footprint, kinematics
+    """--turn's --radius-mm against the robot file, before the port opens and the bias is taken."""
     from ..plan.compiled import compiled
-    circle_radius_mm(compiled(robot).table, args.radius_mm)
-    # A circle of 90° or more takes the chassis centre its radius sideways: the outline then lies
-    # at least the radius less its own size beyond where it started (a radius of kilometres
-    # would also take the planning of its ticks that long).
+    check_circle_fits(robot, compiled(robot).table, args.radius_mm, args.turn_deg, args.free_mm)
+
+
+def check_circle_fits(robot, table, radius_mm: float, turn_deg: float, free_mm: float | None) -> None:
+    """A calibration circle's --radius-mm before the port opens: one the tables steer, and (with
+    --free-mm) one whose circle can fit the free floor at all. A circle of turn θ takes the chassis
+    centre R·(1 − cos θ) sideways (2R from 180° on): the outline then lies at least that less its
+    own size beyond where it started. Checked before the run's ticks are planned, which for a
+    radius of kilometres would take that long."""
+    from ..model import footprint, kinematics
+    steerable_radius_mm(table, radius_mm)
+    if free_mm is None:
+        return
     x0, y0, x1, y1 = footprint.footprint(robot, kinematics.inverse(robot.geometry, [0.0]).servo_deg[:, 0]).bounds
-    size = math.hypot(x1 - x0, y1 - y0)
-    if abs(args.radius_mm) - size > args.free_mm:
-        raise UserError(f"--radius-mm: a {args.turn_deg:g}° circle of {abs(args.radius_mm):g} mm takes the robot "
-                        f"about that far sideways, beyond --free-mm {args.free_mm:g} (expected a radius within the "
-                        "free distance, or more room)")
+    aside_mm = abs(radius_mm) * (1 - math.cos(math.radians(min(abs(turn_deg), 180.0))))
+    if aside_mm - math.hypot(x1 - x0, y1 - y0) > free_mm:
+        aside = f"{aside_mm:.0f}" if aside_mm < 1e9 else f"{aside_mm:.3g}"
+        raise UserError(f"--radius-mm: a {turn_deg:g}° circle of {abs(radius_mm):g} mm takes the robot {aside} mm "
+                        f"sideways, beyond --free-mm {free_mm:g} (expected a smaller radius or more room)")
 
 
 def _check_turn_options(args) -> None:
