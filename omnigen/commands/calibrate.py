@@ -480,10 +480,7 @@ def plan_runs(rb, table, args) -> MotorSetup:
     max_speed, accel, timeout_ms, speed = _drive_limits(rb, args, "runs")
     rmin = table.radius_min_mm
     radius = args.radius_mm if args.radius_mm is not None else max(500.0, math.ceil(1.5 * rmin))
-    radius = int(round(abs(radius)))
-    if calibration.kappa_q32(radius) > table.kappa_max_q32:
-        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius}; expected at least "
-                        f"{math.ceil(rmin)} mm)")
+    radius = steerable_radius_mm(table, radius)
     step, a = calibration.step_q16(speed), calibration.accel_q16(accel)
     wheel_max = board.max_wheel_step_q16(robot)
     runs = {}
@@ -681,6 +678,8 @@ def cmd_motors(args) -> int:
     robot, path = robot_file(args)
     from ..plan.compiled import compiled
     table = compiled(robot).table
+    if args.radius_mm is not None:
+        check_circle_fits(robot, table, args.radius_mm, args.turn_deg, args.free_mm)     # before the port opens
     with connect(args, robot, path) as rb:
         # each run stops the robot at its own end: nothing more to send after one that ended well
         return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),
@@ -890,8 +889,34 @@ def cmd_gyro(args) -> int:
     if args.turn and robot.encoders is None:
         raise UserError(f"--turn: --robot {path} has no [encoders] table: a commanded turn is measured by the wheel "
                         "encoders (expected a robot file with [encoders], or the turn by hand: without --turn)")
+    if args.turn and args.radius_mm is not None:
+        _check_turn_radius(robot, args)
     with connect(args, robot, path) as rb:
         return run_stopping(rb.link, lambda: _gyro(rb, args), "\ninterrupted: the robot is stopped; nothing set")
+
+
+def _check_turn_radius(robot, args) -> None:
+    """--turn's --radius-mm against the robot file, before the port opens and the bias is taken."""
+    from ..plan.compiled import compiled
+    check_circle_fits(robot, compiled(robot).table, args.radius_mm, args.turn_deg, args.free_mm)
+
+
+def check_circle_fits(robot, table, radius_mm: float, turn_deg: float, free_mm: float | None) -> None:
+    """A calibration circle's --radius-mm before the port opens: one the tables steer, and (with
+    --free-mm) one whose circle can fit the free floor at all. A circle of turn θ takes the chassis
+    centre R·(1 − cos θ) sideways (2R from 180° on): the outline then lies at least that less its
+    own size beyond where it started. Checked before the run's ticks are planned, which for a
+    radius of kilometres would take that long."""
+    from ..model import footprint, kinematics
+    steerable_radius_mm(table, radius_mm)
+    if free_mm is None:
+        return
+    x0, y0, x1, y1 = footprint.footprint(robot, kinematics.inverse(robot.geometry, [0.0]).servo_deg[:, 0]).bounds
+    aside_mm = abs(radius_mm) * (1 - math.cos(math.radians(min(abs(turn_deg), 180.0))))
+    if aside_mm - math.hypot(x1 - x0, y1 - y0) > free_mm:
+        aside = f"{aside_mm:.0f}" if aside_mm < 1e9 else f"{aside_mm:.3g}"
+        raise UserError(f"--radius-mm: a {turn_deg:g}° circle of {abs(radius_mm):g} mm takes the robot {aside} mm "
+                        f"sideways, beyond --free-mm {free_mm:g} (expected a smaller radius or more room)")
 
 
 def _check_turn_options(args) -> None:
@@ -1060,6 +1085,30 @@ def check_circle(c, robot) -> None:
                         "imu.yaw_sign is the other way; omnigen check tells which): nothing set")
 
 
+def steerable_radius_mm(table, radius_mm: float) -> int:
+    """A calibration circle's radius (--radius-mm, or a default) as the whole mm it drives,
+    checked: one the robot's tables steer (a radius that rounds to 0 mm is no circle at all).
+    The robot file decides it, so the commands check a given --radius-mm before the port opens."""
+    from ..model import calibration
+    radius = int(round(abs(radius_mm)))
+    if radius < 1 or calibration.kappa_q32(radius) > table.kappa_max_q32:
+        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius_mm:g}; expected at least "
+                        f"{math.ceil(table.radius_min_mm)} mm)")
+    return radius
+
+
+def circle_radius_mm(table, radius_mm: float | None) -> int:
+    """--turn's circles' radius: --radius-mm, else the robot's radius_min rounded up to one its
+    tables steer."""
+    from ..model import calibration
+    if radius_mm is not None:
+        return steerable_radius_mm(table, radius_mm)
+    radius = math.ceil(table.radius_min_mm)
+    while calibration.kappa_q32(radius) > table.kappa_max_q32:
+        radius += 1
+    return radius
+
+
 def plan_circles(rb, table, args):
     """A left and a right circle of --turn-deg at --radius-mm (default the robot's radius_min,
     rounded up) and --speed-mm-s, as calibrate motors plans its circles: checked against the
@@ -1068,12 +1117,7 @@ def plan_circles(rb, table, args):
     from ..model import calibration
     robot = rb.robot
     max_speed, accel, timeout_ms, speed = _drive_limits(rb, args, "circles")
-    radius = math.ceil(table.radius_min_mm) if args.radius_mm is None else int(round(abs(args.radius_mm)))
-    while args.radius_mm is None and calibration.kappa_q32(radius) > table.kappa_max_q32:
-        radius += 1
-    if calibration.kappa_q32(radius) > table.kappa_max_q32:
-        raise UserError(f"--radius-mm: below the robot's radius_min (got {radius}; expected at least "
-                        f"{math.ceil(table.radius_min_mm)} mm)")
+    radius = circle_radius_mm(table, args.radius_mm)
     step, a = calibration.step_q16(speed), calibration.accel_q16(accel)
     runs = {}
     for name, r in (("left", radius), ("right", -radius)):
