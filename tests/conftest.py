@@ -239,3 +239,25 @@ def load_tool(name: str):
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def plans_once(monkeypatch, made=()):
+    """omnigen.plan.coverage.plan memoised for one test: the planner is deterministic, so a plan
+    asked for again (by `best`'s candidates, by cover_schedule_for's second try) is the one
+    already made, not made anew. `made`: (room, robot, strategy, plan) the test already has,
+    planned with the default order_start and cell_directions."""
+    from omnigen.plan import coverage
+    plan, memo = coverage.plan, {}
+
+    def key(room, robot, strategy, order_start, cell_directions):
+        return id(room), id(robot), strategy, order_start, cell_directions
+
+    for room, robot, strategy, p in made:
+        memo[key(room, robot, strategy, True, "auto")] = (room, robot, p)   # the objects kept: ids stay theirs
+
+    def once(room, robot, strategy="best", order_start=True, cell_directions="auto"):
+        k = key(room, robot, strategy, order_start, cell_directions)
+        if k not in memo:
+            memo[k] = (room, robot, plan(room, robot, strategy, order_start, cell_directions))
+        return memo[k][2]
+    monkeypatch.setattr(coverage, "plan", once)

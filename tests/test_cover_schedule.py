@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 import shapely
-from conftest import assert_one_error_line, run_omnigen
+from conftest import assert_one_error_line, plans_once, run_omnigen
 from ctest import build_host
 from ctest import run as run_c
 
@@ -88,6 +88,21 @@ def crab_rows():
 def crab_rows_compact():
     """The same plan as a compact image (it fits the EEPROM written out: "auto" would not)."""
     return CS.cover_schedule_for(ROBOT, EMPTY, "crab-rows", table=TABLE, compact="always")
+
+
+@pytest.fixture(scope="module")
+def table_room():
+    """The 4 x 3 m room with a table, its best plan as a schedule (planned once for the tests
+    that check it and drive it)."""
+    return CS.cover_schedule_for(ROBOT, WITH_TABLE, "best", table=TABLE)
+
+
+@pytest.fixture(scope="module")
+def lane_change():
+    """A crab lane change of 300 mm over 1300 mm: its legs and its schedule (also the built-in
+    schedule of the firmware the EEPROM tests store a room in)."""
+    legs = CS.crab_lane_change(ROBOT, 300.0, 1300.0)
+    return legs, CS.legs_schedule_for(ROBOT, legs, name="lane change", table=TABLE)
 
 
 def _ratio_at(k):
@@ -179,9 +194,9 @@ def test_other_strategies_encode_and_replay(strategy, bound_mm):
     assert rep["cusps"] == 0
 
 
-def test_the_table_room_fits_the_eeprom():
+def test_the_table_room_fits_the_eeprom(table_room):
     # The 4 m x 3 m room with a table: its best plan's image against the EEPROM's schedule area.
-    cs = CS.cover_schedule_for(ROBOT, WITH_TABLE, "best", table=TABLE)
+    cs = table_room
     rep = cs.report()
     print("4 x 3 m with a table:", json.dumps(rep))
     assert rep["coverage_pct"] >= 90 and rep["collision_mm2"] == 0
@@ -223,7 +238,9 @@ def test_crab_pairs_are_encoded_to_end_where_the_plan_does():
 def test_an_image_that_fits_the_eeprom_beats_a_shorter_plans(monkeypatch):
     # The U: the start chosen for the cells' order drives 2.2 m less, but its compact image is a
     # few bytes larger than the plan's from the lowest cell. With an area between the two, the
-    # schedule is the plan whose image fits.
+    # schedule is the plan whose image fits. Each plan made once: cover_schedule_for's tries
+    # below take the two made here (the planner is deterministic)
+    plans_once(monkeypatch)
     room = R.load_room("tests/rooms/u_shape.geojson")
     short = CS.cover_schedule_for(ROBOT, room, "crab-rows", table=TABLE, compact="always")
     from omnigen.plan import coverage as C
@@ -236,9 +253,8 @@ def test_an_image_that_fits_the_eeprom_beats_a_shorter_plans(monkeypatch):
     assert cs.report()["collision_mm2"] == 0
 
 
-def test_a_crab_lane_change_plan():
-    legs = CS.crab_lane_change(ROBOT, 300.0, 1300.0)
-    cs = CS.legs_schedule_for(ROBOT, legs, name="lane change", table=TABLE)
+def test_a_crab_lane_change_plan(lane_change):
+    legs, cs = lane_change
     ref = cs.reference
     # the swing into the crab yaws the chassis; the crab's travel, yaw included, makes the offset
     assert (ref.x_mm[-1], ref.y_mm[-1]) == pytest.approx((1500.0, 300.0), abs=1e-3)
@@ -332,9 +348,8 @@ def test_room_geojson_bad_input_is_one_line(tmp_path):
 
 # ---- driven by the firmware in simavr -----------------------------------------------------------------
 @pytest.mark.simavr
-def test_a_crab_lane_change_driven_by_the_firmware():
-    legs = CS.crab_lane_change(ROBOT, 300.0, 1300.0)
-    cs = CS.legs_schedule_for(ROBOT, legs, name="lane change", table=TABLE)
+def test_a_crab_lane_change_driven_by_the_firmware(lane_change):
+    legs, cs = lane_change
     elf = sim.firmware_for(ROBOT, cs, "robots/zheng2013.toml")
     res = sim.run_firmware(ROBOT, cs, elf, SLEW)
     p = res.path
@@ -376,11 +391,10 @@ def test_firmware_and_twin_drive_a_room_alike(crab_rows):
 
 
 @pytest.mark.simavr
-def test_the_table_room_runs_from_the_eeprom(tmp_path):
+def test_the_table_room_runs_from_the_eeprom(table_room, lane_change, tmp_path):
     # The 4 m x 3 m room's schedule stored in the EEPROM (as an upload leaves it) of a firmware
     # whose built-in schedule is something else: checked after reset, run, driven as planned.
-    cs = CS.cover_schedule_for(ROBOT, WITH_TABLE, "best", table=TABLE)
-    other = CS.legs_schedule_for(ROBOT, CS.crab_lane_change(ROBOT, 300.0, 1300.0), table=TABLE)
+    cs, (_, other) = table_room, lane_change
     elf = sim.firmware_for(ROBOT, other, "robots/zheng2013.toml")
     ee = tmp_path / "ee.bin"
     ee.write_bytes(store.eeprom_image(cs.image))
@@ -468,11 +482,10 @@ def test_a_compact_room_image_is_the_plan_within_its_bound(crab_rows, crab_rows_
 
 
 @pytest.mark.simavr
-def test_a_compact_room_image_runs_from_the_eeprom_as_the_twin(crab_rows, crab_rows_compact, tmp_path):
+def test_a_compact_room_image_runs_from_the_eeprom_as_the_twin(crab_rows, crab_rows_compact, lane_change, tmp_path):
     """Format 3 stored in the EEPROM of a firmware whose built-in schedule is something else:
     checked after reset, run, every frame the twin's."""
-    cs = crab_rows_compact
-    other = CS.legs_schedule_for(ROBOT, CS.crab_lane_change(ROBOT, 300.0, 1300.0), table=TABLE)
+    cs, (_, other) = crab_rows_compact, lane_change
     elf = sim.firmware_for(ROBOT, other, "robots/zheng2013.toml")
     ee = tmp_path / "ee.bin"
     ee.write_bytes(store.eeprom_image(cs.image))
