@@ -35,8 +35,17 @@ def l_room():
 
 
 @pytest.fixture(scope="module")
-def l_plans(l_room):
-    return C.plan(l_room, SENSORS, "crab-rows"), C.plan(l_room, SENSORS, "crab-rows", cell_directions="room")
+def l_schedule(l_room):
+    """The L's crab-rows plan (a direction per arm) as a schedule."""
+    return CS.cover_schedule_for(SENSORS, l_room, "crab-rows")
+
+
+@pytest.fixture(scope="module")
+def l_plans(l_room, l_schedule):
+    # the schedule's plan is coverage.plan's for the room (its image fits the EEPROM: no other
+    # plan was tried), not planned twice
+    assert len(l_schedule.image) <= store.AREA_BYTES
+    return l_schedule.cover, C.plan(l_room, SENSORS, "crab-rows", cell_directions="room")
 
 
 def _check_valid(p, room):
@@ -192,8 +201,8 @@ def test_a_bad_choice_is_one_line():
         C.plan(room, SENSORS, "best", cell_directions="diagonal")
 
 
-def test_the_per_cell_l_schedule_encodes_within_the_limits(l_room):
-    cs = CS.cover_schedule_for(SENSORS, l_room, "crab-rows")
+def test_the_per_cell_l_schedule_encodes_within_the_limits(l_schedule):
+    cs = l_schedule
     assert set(cs.cover.directions) == {0, 90}
     rep = cs.report()
     print("L with 1 m arms, per-cell, schedule:", {k: rep[k] for k in ("bytes", "max_deviation_mm", "coverage_pct")})
