@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 import shapely
+from conftest import plans_once
 
 from omnigen.plan import coverage as C
 from omnigen.model import drive_model as dm
@@ -240,9 +241,11 @@ def test_rows_uses_no_curvature_tighter_than_radius_min(plans):
         C.plan(TABLE, ROBOT, "rows")
 
 
-def test_rows_plan_the_largest_rectangle_of_an_l_and_say_what_they_leave():
+def test_rows_plan_the_largest_rectangle_of_an_l_and_say_what_they_leave(monkeypatch):
     # 4 x 3 m less a 2 x 1 m corner: U-turns need a rectangle, so rows cover the 4 x 2 m cell
-    # and report the arm above it as floor they do not plan in, with the reason
+    # and report the arm above it as floor they do not plan in, with the reason (best's rows
+    # candidate below is this plan, not made anew)
+    plans_once(monkeypatch)
     room = R.room_from_geojson({"type": "Polygon", "coordinates": [[[0, 0], [4000, 0], [4000, 2000], [2000, 2000],
                                                                      [2000, 3000], [0, 3000]]]}, "l.geojson")
     p = C.plan(room, ROBOT, "rows")
@@ -271,8 +274,11 @@ def test_spiral_is_truncated_inside(plans):
     assert C.spiral_start(EMPTY)[2] == pytest.approx(1000.0, abs=1.0)
 
 
-def test_best_meets_the_targets(plans):
-    # best on the empty 3 x 2 m room: >= 95 %, collision 0; on the room with the table: >= 90 %
+def test_best_meets_the_targets(plans, monkeypatch):
+    # best on the empty 3 x 2 m room: >= 95 %, collision 0; on the room with the table: >= 90 %;
+    # its candidates are the strategies' plans above (the planner is deterministic), not made anew
+    rooms = {EMPTY.name: EMPTY, TABLE.name: TABLE}
+    plans_once(monkeypatch, [(rooms[name], ROBOT, s, p) for (name, s), p in plans.items()])
     for room, target in ((EMPTY, 95.0), (TABLE, 90.0)):
         best = C.plan(room, ROBOT, "best")
         _check_valid(best, room)
