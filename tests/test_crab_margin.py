@@ -25,7 +25,7 @@ from omnigen.plan import room as R
 from omnigen.plan import tables
 from omnigen.plan.firmware_config import HEADING_DPHI_MAX_CDEG
 from omnigen.run import sim, twin_loop
-from omnigen.twin import control
+from omnigen.twin import control, store
 
 PAPER = load("robots/zheng2013.toml")
 SENSORS = load("robots/zheng2013_sensors.toml")         # has [imu]
@@ -153,11 +153,21 @@ def test_a_robot_without_a_gyro_plans_the_rooms_as_before():
         assert round(phi14, 6) in phis
 
 
-def test_a_gyro_robots_plans_keep_the_margin_and_the_clearance():
+@pytest.fixture(scope="module")
+def room_schedule():
+    """The 3 m x 2 m room's best plan for the sensors robot as a schedule, made once for the
+    plan's checks and the closed loop."""
+    cs = CS.cover_schedule_for(SENSORS, ROOM, "best", table=tables.tables_for(SENSORS))
+    # its plan is coverage.plan's for the room (the image fits the EEPROM: no other was tried)
+    assert len(cs.image) <= store.AREA_BYTES
+    return cs
+
+
+def test_a_gyro_robots_plans_keep_the_margin_and_the_clearance(room_schedule):
     m = C.crab_margin_deg(SENSORS)
     lo, hi = L.crab_range_deg(SENSORS)
     for room in (ROOM, TABLE_ROOM):
-        p = C.plan(room, SENSORS, "best")
+        p = room_schedule.cover if room is ROOM else C.plan(room, SENSORS, "best")
         c = p.coverage
         assert c.collision_mm2 == 0.0 and c.clearance_violation_mm2 == 0.0 and c.min_clearance_mm >= C.CLEARANCE_MM
         assert c.coverage_pct >= 98.5
@@ -166,11 +176,10 @@ def test_a_gyro_robots_plans_keep_the_margin_and_the_clearance():
 
 
 # ---- closed loop ----------------------------------------------------------------------------------------------
-def _closed_on_isotropic(monkeypatch):
+def _closed_on_isotropic(monkeypatch, cs):
     """The 3 m x 2 m room's schedule for the sensors robot, closed loop (the control twin with its
     heading hold, omnigen.run.twin_loop) on the isotropic contact: (report, the commanded crab
     values of the moving crab ticks, cdeg)."""
-    cs = CS.cover_schedule_for(SENSORS, ROOM, "best", table=tables.tables_for(SENSORS))
     crabs = []
     tick = control.Control.control_tick
 
@@ -188,8 +197,8 @@ def _closed_on_isotropic(monkeypatch):
     return CS.compare_driven(SENSORS, cs, cmds, servo, "twin", [], true=tr).report(), crabs
 
 
-def test_closed_loop_on_the_isotropic_contact_the_crab_correction_stays_in_range(monkeypatch):
-    rep, crabs = _closed_on_isotropic(monkeypatch)
+def test_closed_loop_on_the_isotropic_contact_the_crab_correction_stays_in_range(monkeypatch, room_schedule):
+    rep, crabs = _closed_on_isotropic(monkeypatch, room_schedule)
     print("3 x 2 m, isotropic contact, closed loop (twin):",
           {k: round(rep[k], 2) for k in ("coverage_pct", "collision_mm2", "end_offset_mm", "end_heading_deg")},
           f"crab commanded {min(crabs)}..{max(crabs)} cdeg")
