@@ -19,6 +19,27 @@ from omnigen.plan import paths
 from omnigen.plan.schedule import schedule_for
 from omnigen.run import sim, twin_loop
 
+@pytest.fixture(scope="module", autouse=True)
+def loops_once():
+    """twin_loop.run memoised for this module: it is deterministic, so a run asked for again (the
+    closed-loop table's cell below is the +0.05 °/s closed loop of the straight above) is the
+    one already made."""
+    from omnigen.model import drive_model as dm
+    run, made = twin_loop.run, []
+
+    def once(robot, image, true=true_robot.IDEAL, servo_model=None, heading=True, tail_frames=0, track=True):
+        key = (robot, image, true, servo_model or dm.ServoModel.from_robot(robot), heading, tail_frames, track)
+        for k, loop in made:
+            if k == key:
+                return loop
+        loop = run(robot, image, true, servo_model, heading, tail_frames, track)
+        made.append((key, loop))
+        return loop
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(twin_loop, "run", once)
+        yield
+
+
 @pytest.fixture(scope="module")
 def straight_10m():
     robot = robot_mod.load(DEFAULT_ROBOT)
