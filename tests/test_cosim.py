@@ -392,7 +392,16 @@ def test_a_paced_run_feeds_the_sensors_too(fw_sensors, sensors_robot):
         for _ in range(4):
             c.uart(b"drive 500 100\n")
             poll_for(0.4)
-        poll_for(1.5)                       # the deadman stopped it; the last edges are out
+        poll_for(1.5)                       # the deadman stops it
+        # stopped: the physics' counts stand still over 0.2 s (a loaded machine lags the pace, so
+        # the stop is awaited, not assumed at a fixed time); then the last edges are out
+        for _ in range(50):
+            before = paced.lockstep.poses[-1].encoder_counts[:2]
+            poll_for(0.2)
+            if paced.lockstep.poses[-1].encoder_counts[:2] == before:
+                break
+        else:
+            raise AssertionError("the physics never stopped after the deadman")
         c.lines()
         c.uart(b"version\n")
         found = []
