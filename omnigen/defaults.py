@@ -18,7 +18,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from .errors import UserError
+from .errors import UserError, toml_error
 
 FILE_NAME = "omnigen.toml"
 ENV = {"robot": "OMNIGEN_ROBOT", "port": "OMNIGEN_PORT"}
@@ -42,8 +42,8 @@ def read_file(path: Path) -> dict[str, str]:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as e:
         raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected e.g. robot = \"robots/mine.toml\", "
+    except ValueError as e:             # TOMLDecodeError, or an integer of too many digits
+        raise UserError(f"{path}: (file): not valid TOML (got {toml_error(e)}; expected e.g. robot = \"robots/mine.toml\", "
                         "port = \"/dev/ttyUSB0\")") from None
     out = {}
     for key, value in data.items():

@@ -26,3 +26,11 @@ class ParamError(UserError):
         """The same line, each parameter replaced by names[parameter] where it has one."""
         where = "/".join(dict.fromkeys(names.get(p, p) for p in self.params))
         return UserError(f"{where}: {self.message}")
+
+
+def toml_error(e: ValueError) -> str:
+    """What is wrong with TOML text tomllib refused, for an error line: its own message, or, for
+    an integer of more digits than Python converts (a plain ValueError), that."""
+    if type(e).__name__ == "TOMLDecodeError":
+        return str(e)
+    return "an integer of more than 4300 digits"

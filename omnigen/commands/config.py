@@ -21,7 +21,7 @@ from pathlib import Path
 from ..model import identity  # robot_edit (tomlkit): imported where it edits or reads keys
 from ..twin import settings
 from ..gen.codegen import write_targets
-from ..errors import ParamError, UserError
+from ..errors import ParamError, UserError, toml_error
 from ..link.bringup import Robot, apply, change_lines, unit_of
 from ..link.session import LinkError
 from ..model.robot import load
@@ -115,8 +115,8 @@ def read_dump(path_text: str, option: str) -> dict:
                         "wrote)") from None
     except (OSError, UnicodeDecodeError) as e:
         raise UserError(f"{option}: cannot read {path_text!r} ({e}; expected a settings backup)") from None
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{option}: {path_text}: not valid TOML (got {e}; expected a file `omnigen config "
+    except ValueError as e:             # TOMLDecodeError, or an integer of too many digits
+        raise UserError(f"{option}: {path_text}: not valid TOML (got {toml_error(e)}; expected a file `omnigen config "
                         "--dump` wrote)") from None
     head, values = data.get(DUMP_TABLE), data.get("settings")
     if not isinstance(head, dict) or not isinstance(values, dict):
@@ -128,10 +128,6 @@ def read_dump(path_text: str, option: str) -> dict:
                         f"{settings.SETTINGS_FORMAT} (got a backup of other settings; expected one made by "
                         "`omnigen config --dump` of this version, or set the values by hand: omnigen config KEY=VALUE)")
     return {"robot": head.get("robot"), "settings": values}
-
-
-def _text_of(value) -> str:
-    return _toml(value).strip('"')
 
 
 def dump_changes(dump: dict, path_text: str, specs, robot_name: str) -> list[tuple[settings.Spec, int]]:
@@ -146,7 +142,7 @@ def dump_changes(dump: dict, path_text: str, specs, robot_name: str) -> list[tup
             raise UserError(f"--load: {path_text}: {key}: no such setting (got {key!r}; expected the settings "
                             "`omnigen config` lists)")
         try:
-            out.append((by_key[key], settings.parse_value(by_key[key], _text_of(value))))
+            out.append((by_key[key], settings.parse_file_value(by_key[key], value)))
         except UserError as e:
             raise UserError(f"--load: {path_text}: {e}") from None
     return out
@@ -165,7 +161,7 @@ def diff_reference(path_text: str, robot, specs) -> tuple[str, dict[str, int]]:
         for key, value in dump["settings"].items():
             if key in by_key:
                 try:
-                    out[key] = settings.parse_value(by_key[key], _text_of(value))
+                    out[key] = settings.parse_file_value(by_key[key], value)
                 except UserError as e:
                     raise UserError(f"--diff: {path_text}: {e}") from None
         return f"the backup {path_text}", out

@@ -18,7 +18,7 @@ from typing import Any
 from .. import mcu, target
 from .boards import board_for, looks_like_board_pin
 from .chassis import MODULES
-from ..errors import UserError
+from ..errors import UserError, toml_error
 
 REQUIRED = object()
 
@@ -471,6 +471,17 @@ class Robot:
         return out
 
 
+def schema_key(key: str) -> Key | None:
+    """The schema's Key of a dotted key (`modules.FL.trim_us`), or None when the robot file has
+    no such key."""
+    node: Any = SCHEMA
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node if isinstance(node, Key) else None
+
+
 def _describe(t) -> str:
     return {float: "a number", int: "an integer", bool: "true or false", str: "a string"}[t]
 
@@ -478,7 +489,10 @@ def _describe(t) -> str:
 def got_text(value: Any) -> str:
     """A value for an error line: an integer of hundreds of digits (TOML's are unbounded in
     Python) shortened to its first digits and its length."""
-    text = repr(value)
+    try:
+        text = repr(value)
+    except ValueError:                  # more digits than Python converts to text
+        return f"{'-' if value < 0 else ''}an integer of {value.bit_length()} bits"
     if isinstance(value, int) and len(text) > 40:
         return f"{text[:12]}... ({len(text.lstrip('-'))} digits)"
     return text
@@ -796,8 +810,8 @@ def parse_toml(text: str, path: str, doc: str) -> dict:
     """TOML text as a dict; `doc`: the page that describes the file, for the error line."""
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{path}: (file): not valid TOML (got {e}; expected TOML as in {doc})") from None
+    except ValueError as e:             # TOMLDecodeError, or an integer of too many digits
+        raise UserError(f"{path}: (file): not valid TOML (got {toml_error(e)}; expected TOML as in {doc})") from None
 
 
 def parse(text: str, path: str = "<robot>") -> Robot:

@@ -14,15 +14,7 @@ from ..twin import settings
 from ..errors import UserError
 
 
-def schema_key(key: str):
-    """The robot schema's Key of a dotted key (`modules.FL.trim_us`), or None when the robot
-    file has no such key."""
-    node = robot_mod.SCHEMA
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node if isinstance(node, robot_mod.Key) else None
+schema_key = robot_mod.schema_key       # (config.py looks keys up here)
 
 
 def file_value(spec: settings.Spec, fw: int):

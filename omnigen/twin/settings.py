@@ -15,6 +15,7 @@ the firmware has no setting for it and refuses the id (error 26); the host says 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Callable
 
@@ -23,6 +24,7 @@ from . import store
 from .bytes import crc16
 from ..model.chassis import MODULES
 from ..errors import UserError
+from ..model import robot as robot_mod
 from ..model.robot import GAIN_MAX, GAIN_MIN, GYRO_SCALE_PPM_MAX
 from ..target import SERVO_TICK_US, trim_q8
 
@@ -234,30 +236,82 @@ def specs(robot) -> tuple[Spec, ...]:
     return tuple(out)
 
 
+# A number as a person types it: ASCII digits only (Python's float() and int() also take other
+# scripts' digits, "_" and "infinity", none of which a robot file's TOML does).
+_INTEGER_RE = re.compile(r"[+-]?[0-9]+")
+_NUMBER_RE = re.compile(r"[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?")
+_INTEGER_DIGITS_MAX = 12         # beyond every int16 range in any unit: refused as out of range
+_BOOL_WORDS = {"true": 1, "false": 0, "1": 1, "0": 0, "yes": 1, "no": 0, "on": 1, "off": 0}
+
+
+def file_type(setting: Setting) -> type:
+    """The robot file's type of a setting's key (int, float, bool or str, an enum of choices):
+    what a value of it must be, over the line as in the file."""
+    return robot_mod.schema_key(setting.key).type
+
+
+def _got(text: str) -> str:
+    return repr(text) if len(text) <= 40 else f"{text[:12]!r}... ({len(text)} characters)"
+
+
 def parse_value(spec: Spec, text: str) -> int:
-    """A value as a person types it (`omnigen config KEY=VALUE`) -> the firmware's integer,
-    checked against the firmware's range (UserError naming the key and the range)."""
+    """A value as a person types it (`omnigen config KEY=VALUE`, a --load backup, `check`'s and
+    `calibrate`'s values) -> the firmware's integer. The one rule for every setting: a value of
+    the robot file key's type (an integer key takes no fraction, as the file refuses 1.5 for it;
+    an enum one of its choices; a flag true/false, yes/no, on/off or 1/0), then within the
+    firmware's range. Else UserError naming the key, the value and what it takes."""
     s = spec.setting
     if not spec.available:
-        raise UserError(f"{s.key}: not in this firmware (got {text!r}; expected a robot file with "
+        raise UserError(f"{s.key}: not in this firmware (got {_got(text)}; expected a robot file with "
                         f"[{s.key.split('.')[0]}]: add it, regenerate and reflash)")
-    low = text.strip().lower()
-    try:
-        if s.fw_unit == "0/1" or s.key == "ir.on_clear":
-            words = {"true": 1, "false": 0, "1": 1, "0": 0, "yes": 1, "no": 0, "on": 1, "off": 0}
-            if s.key == "ir.on_clear":
-                words = {"resume": 1, "abort": 0}
-            value = words[low]
-        else:
-            number = float(low)
-            if not math.isfinite(number):
-                raise ValueError
-            value = s.to_fw(number)
-    except (KeyError, ValueError):
-        raise UserError(f"{s.key}: not a value of it (got {text!r}; expected {describe_range(spec)})") from None
+
+    def refuse(what: str):
+        raise UserError(f"{s.key}: {what} (got {_got(text)}; expected {kind}{describe_range(spec)})")
+
+    word = text.strip()
+    kind_of = file_type(s)
+    kind = {int: "an integer, ", float: "a number, "}.get(kind_of, "")
+    if kind_of is bool:
+        if word.lower() not in _BOOL_WORDS:
+            refuse("not a value of it")
+        value = _BOOL_WORDS[word.lower()]
+    elif kind_of is str:
+        if word.lower() not in robot_mod.schema_key(s.key).choices:
+            refuse("not allowed")
+        value = s.to_fw(word.lower())
+    else:
+        if kind_of is int and _NUMBER_RE.fullmatch(word) and not _INTEGER_RE.fullmatch(word):
+            refuse("wrong type")            # 1.5, 2.0, 1e3: the robot file refuses each for this key
+        if not _NUMBER_RE.fullmatch(word):
+            refuse("not a value of it")
+        if kind_of is int and len(word.lstrip("+-").lstrip("0")) > _INTEGER_DIGITS_MAX:
+            refuse("outside what the firmware accepts")
+        try:
+            value = s.to_fw(int(word) if kind_of is int else float(word))
+        except OverflowError:               # 1e308 µs: no firmware integer at all
+            refuse("outside what the firmware accepts")
     if not spec.lo <= value <= spec.hi:
-        raise UserError(f"{s.key}: outside what the firmware accepts (got {text!r}; expected {describe_range(spec)})")
+        refuse("outside what the firmware accepts")
     return value
+
+
+def parse_file_value(spec: Spec, value) -> int:
+    """A TOML value (a --load backup's) -> the firmware's integer: of the robot file key's TOML
+    type, as the file would take it (1.0 is no integer there), then as `parse_value`."""
+    kind_of = file_type(spec.setting)
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    ok = {bool: isinstance(value, bool), str: isinstance(value, str),
+          int: number and isinstance(value, int)}.get(kind_of, number)
+    if ok and kind_of is int and abs(value) >= 10**_INTEGER_DIGITS_MAX:     # str() of it may not even work
+        raise UserError(f"{spec.setting.key}: outside what the firmware accepts (got an integer of "
+                        f"{value.bit_length()} bits; expected an integer, {describe_range(spec)})")
+    text = ("true" if value else "false") if isinstance(value, bool) else str(value)
+    if not ok:
+        kind = {int: "an integer, ", float: "a number, "}.get(kind_of, "")
+        raise UserError(f"{spec.setting.key}: wrong type (got {_got(text)}; expected {kind}{describe_range(spec)})")
+    if kind_of is str and value not in robot_mod.schema_key(spec.setting.key).choices:
+        raise UserError(f"{spec.setting.key}: not allowed (got {_got(text)}; expected {describe_range(spec)})")
+    return parse_value(spec, text)
 
 
 def shown(spec: Spec, fw: int) -> str:
