@@ -99,8 +99,6 @@ def _open(args, strict: bool = False, first: bytes = b""):
     baud = args.baud if args.baud is not None else (robot.mcu.baud if robot else DEFAULT_BAUD)
     if baud <= 0:
         raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. 38400)")
-    if not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
-        raise UserError(f"--timeout-s: not positive (got {args.timeout_s:g}; expected e.g. 1)")
     link = open_link(args.port, baud, args.timeout_s, robot, first=first)
     if robot is not None:
         why = check_identity(link.version, robot)

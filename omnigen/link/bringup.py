@@ -83,8 +83,6 @@ def connect(port, baud: int | None, timeout_s: float, robot, path: str, robot_gi
     baud = baud if baud is not None else robot.mcu.baud
     if baud <= 0:
         raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. {DEFAULT_BAUD})")
-    if not timeout_s > 0:
-        raise UserError(f"--timeout-s: not positive (got {timeout_s:g}; expected e.g. 1)")
     link = open_link(port, baud, timeout_s, robot)
     why = check_identity(link.version, robot)
     if why:

@@ -14,6 +14,7 @@ the flow control.
 from __future__ import annotations
 
 import collections
+import math
 import contextlib
 import errno
 import os
@@ -509,11 +510,27 @@ def check_upload_image(image: bytes, name: str, version: dict | None = None) -> 
                         "it with that robot's file (`omnigen schedule --robot FILE`)")
 
 
+# --timeout-s, the wait for one reply: a robot answers within milliseconds (the longest, a chunk
+# behind the EEPROM queue, ~0.3 s), so a day is far beyond any reply; it keeps every deadline and
+# the port's read timeout a finite number the OS takes (1e300 s overflows select()).
+REPLY_TIMEOUT_MAX_S = 24 * 3600.0
+
+
+def check_timeout_s(timeout_s: float) -> None:
+    """--timeout-s, before the port opens: finite, positive, at most a day."""
+    if not (math.isfinite(timeout_s) and 0 < timeout_s <= REPLY_TIMEOUT_MAX_S):
+        what = ("not a number" if math.isnan(timeout_s) else "not positive" if timeout_s <= 0
+                else "not finite" if math.isinf(timeout_s) else "above a day")
+        raise UserError(f"--timeout-s: {what} (got {timeout_s:g}; expected the seconds to wait for each reply, "
+                        f"more than 0 and at most {REPLY_TIMEOUT_MAX_S:g} (a day), e.g. 1)")
+
+
 def open_link(port: str, baud: int, timeout_s: float, robot=None, first: bytes = b"") -> "Link":
     """The link to `robot` (a loaded robot file, or None when unknown). A board whose port's
     opening resets it (an Arduino Mega: open_port) is given its boot time when the open may have
     reset it, and the user is told on stderr, since a run in progress ended."""
     from ..model.boards import board_for
+    check_timeout_s(timeout_s)
     board = board_for(robot.mcu.part) if robot is not None else None
     resets = board is not None and board.resets_on_open
     try:
