@@ -19,7 +19,7 @@ from conftest import REPO, assert_one_error_line, run_omnigen
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from omnigen.commands.calibrate import check_circle
+from omnigen.commands.calibrate import curved_radius_max_mm, check_circle
 from omnigen.errors import UserError
 from omnigen.link import session as link
 from omnigen.model import gyro_turn as GT
@@ -128,7 +128,7 @@ def test_options_checked_before_the_port_opens(tmp_path):
                        (("--free-mm", "900", "--radius-mm", "0.4"),
                         "--radius-mm: below the robot's radius_min (got 0.4;"),
                        (("--free-mm", "900", "--radius-mm", "100"), "expected at least 328 mm"),
-                       (("--free-mm", "900", "--radius-mm", "1e300"), "--radius-mm: a 360° circle of 1e+300 mm"),
+                       (("--free-mm", "900", "--radius-mm", "800000"), "--radius-mm: a 360° circle of 800000 mm"),
                        (("--free-mm", "900", "--radius-mm", "5000"), "beyond --free-mm 900")):
         assert_one_error_line(run_omnigen(*base, "--turn", *args), what)
     # calibrate motors' circles the same way, before its port opens
@@ -136,12 +136,29 @@ def test_options_checked_before_the_port_opens(tmp_path):
     for radius in ("0.4", "-100"):
         assert_one_error_line(run_omnigen(*motors, "--radius-mm", radius),
                               f"--radius-mm: below the robot's radius_min (got {radius};")
-    assert_one_error_line(run_omnigen(*motors, "--radius-mm", "1e9"),
-                          "--radius-mm: a 360° circle of 1e+09 mm takes the robot 2e+09 mm sideways, beyond --free-mm 900")
+    assert_one_error_line(run_omnigen(*motors, "--radius-mm", "800000"),
+                          "--radius-mm: a 360° circle of 800000 mm takes the robot 1600000 mm sideways, beyond --free-mm 900")
     assert_one_error_line(run_omnigen(*motors, "--radius-mm", "50000", "--turn-deg", "20"),
                           "a 20° circle of 50000 mm takes the robot 3015 mm sideways")
     # a circle that may fit gets as far as the port
     assert_one_error_line(run_omnigen(*motors, "--radius-mm", "2000", "--turn-deg", "20"), "--port /nonexistent")
+    # a radius beyond the one the servos resolve drives straight, with room or without; a run of
+    # more than a day is a typo: both refused before the port opens (were planned tick by tick)
+    curved_max = curved_radius_max_mm(compiled(ROBOT).table)
+    measured = ("calibrate", "motors", "--port", "/nonexistent", "--robot", ROBOT_FILE, "--measured-mm", "1000,5,5")
+    huge_room = (*motors[:-1], "1e15")
+    for args in ((*measured, "--radius-mm", "1e12"), (*measured, "--radius-mm", str(curved_max + 1)),
+                 (*huge_room, "--radius-mm", "1e12"), (*huge_room, "--radius-mm", "-3e9"),
+                 (*base, "--turn", "--free-mm", "1e15", "--radius-mm", "1e12")):
+        assert_one_error_line(run_omnigen(*args), "--radius-mm: a circle the robot cannot steer",
+                              f"expected at most {curved_max} mm")
+    assert_one_error_line(run_omnigen(*measured, "--radius-mm", str(curved_max)), "--port /nonexistent")
+    assert_one_error_line(run_omnigen(*huge_room, "--distance-mm", "1e12"),
+                          "--distance-mm: the straight run of 1e+12 mm at 100 mm/s would last", "more than a day")
+    assert_one_error_line(run_omnigen(*huge_room, "--radius-mm", "800000", "--speed-mm-s", "50"),
+                          "--radius-mm: the left run", "more than a day")
+    assert_one_error_line(run_omnigen(*base, "--turn", "--free-mm", "1e15", "--radius-mm", "800000",
+                                      "--speed-mm-s", "10"), "--radius-mm: the left run", "more than a day")
     assert_one_error_line(run_omnigen(*base, "--free-mm", "900"), "--free-mm: only with --turn")
     assert_one_error_line(run_omnigen(*base[:-1], no_enc, "--turn", "--free-mm", "900"),
                           "--turn:", "no [encoders] table", "without --turn")
@@ -210,3 +227,31 @@ def test_the_circles_set_the_true_scale_within_the_stated_accuracy(elf, tmp_path
     finally:
         proc.terminate()
         assert proc.wait(timeout=10) == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(radius=st.one_of(st.integers(300, 3 * 10**6), st.floats(300, 1e13)))
+@example(radius=871632)
+@example(radius=871633)
+def test_a_circle_radius_is_taken_exactly_when_the_firmware_steers_it(radius):
+    """steerable_radius_mm takes a radius iff `drive R V`'s κ moves some servo off straight ahead
+    in the firmware's lookup (the twin) and is within radius_min."""
+    import numpy as np
+    from omnigen.commands.calibrate import steerable_radius_mm
+    from omnigen.model import calibration
+    from omnigen.twin import kin
+    table = compiled(ROBOT).table
+    r = int(round(radius))
+    try:
+        steerable_radius_mm(table, radius)
+        taken = True
+    except UserError as e:
+        assert "\n" not in str(e) and str(e).startswith("--radius-mm: ")
+        taken = False
+    if r > 2**31 - 1:
+        assert not taken
+        return
+    k = calibration.kappa_q32(r)
+    ocr = kin.kin_lookup(table, np.array([0, k, -k], dtype=np.int64))[0]
+    curved = bool(np.any(ocr[:, 1:] != ocr[:, :1]))
+    assert taken == (curved and k <= table.kappa_max_q32), (radius, k)

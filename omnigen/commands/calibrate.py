@@ -490,6 +490,7 @@ def plan_runs(rb, table, args) -> MotorSetup:
             raise UserError(f"--speed-mm-s: the outer wheels would exceed motor.max_wheel_speed_mm_s on the "
                             f"{radius} mm circle (got {speed}; expected a slower speed or a larger --radius-mm)")
         want = args.distance_mm if name == "straight" else radius * math.radians(args.turn_deg)
+        check_run_time(name, want, speed, "--distance-mm" if name == "straight" else "--radius-mm")
         n = calibration.plan_ticks(step, a, want)
         mm = calibration.commanded_mm(calibration.run_speeds(step, a, n))
         runs[name] = PlannedRun(name, r, speed, n, mm, calibration.space_needed_mm(robot, r, mm))
@@ -680,6 +681,10 @@ def cmd_motors(args) -> int:
     table = compiled(robot).table
     if args.radius_mm is not None:
         check_circle_fits(robot, table, args.radius_mm, args.turn_deg, args.free_mm)     # before the port opens
+    speed = guessed_speed_mm_s(robot, args)
+    check_run_time("straight", args.distance_mm, speed, "--distance-mm")
+    if args.radius_mm is not None:
+        check_run_time("left", abs(args.radius_mm) * math.radians(args.turn_deg), speed, "--radius-mm")
     with connect(args, robot, path) as rb:
         # each run stops the robot at its own end: nothing more to send after one that ended well
         return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),
@@ -899,6 +904,8 @@ def _check_turn_radius(robot, args) -> None:
     """--turn's --radius-mm against the robot file, before the port opens and the bias is taken."""
     from ..plan.compiled import compiled
     check_circle_fits(robot, compiled(robot).table, args.radius_mm, args.turn_deg, args.free_mm)
+    check_run_time("left", abs(args.radius_mm) * math.radians(args.turn_deg), guessed_speed_mm_s(robot, args),
+                   "--radius-mm")
 
 
 def check_circle_fits(robot, table, radius_mm: float, turn_deg: float, free_mm: float | None) -> None:
@@ -1085,16 +1092,65 @@ def check_circle(c, robot) -> None:
                         "imu.yaw_sign is the other way; omnigen check tells which): nothing set")
 
 
+INT32_MAX = 2**31 - 1        # `drive R V` takes R as an int32
+
+
+def curved_radius_max_mm(table) -> int:
+    """The largest whole-mm radius whose `drive R V` still steers a servo off straight ahead:
+    beyond it κ = round(2³²/R) is so small that the firmware's lookup (the twin kin_lookup)
+    gives every servo its straight-ahead pulse, so the robot drives straight, not a circle."""
+    import numpy as np
+    from ..model import calibration
+    from ..twin import kin
+    straight = kin.kin_lookup(table, np.array([0], dtype=np.int64))[0][:, :1]
+
+    def curved(q: int) -> bool:
+        return bool(np.any(kin.kin_lookup(table, np.array([q, -q], dtype=np.int64))[0] != straight))
+    lo, hi = 0, table.kappa_max_q32          # straight at 0, curved at the tightest turn
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if curved(mid) else (mid, hi)
+    lo_r, hi_r = 1, INT32_MAX + 1            # κ falls with R: the last R whose κ is still curved
+    while hi_r - lo_r > 1:
+        mid = (lo_r + hi_r) // 2
+        lo_r, hi_r = (mid, hi_r) if calibration.kappa_q32(mid) >= hi else (lo_r, mid)
+    return lo_r
+
+
 def steerable_radius_mm(table, radius_mm: float) -> int:
     """A calibration circle's radius (--radius-mm, or a default) as the whole mm it drives,
-    checked: one the robot's tables steer (a radius that rounds to 0 mm is no circle at all).
-    The robot file decides it, so the commands check a given --radius-mm before the port opens."""
+    checked: one the robot's tables steer (a radius that rounds to 0 mm is no circle at all, one
+    beyond `curved_radius_max_mm` drives straight). The robot file decides it, so the commands
+    check a given --radius-mm before the port opens."""
     from ..model import calibration
+    if abs(radius_mm) > INT32_MAX or round(abs(radius_mm)) > curved_radius_max_mm(table):
+        raise UserError(f"--radius-mm: a circle the robot cannot steer (got {radius_mm:g}; expected at most "
+                        f"{curved_radius_max_mm(table)} mm: beyond it every servo keeps its straight-ahead pulse "
+                        "and the robot drives straight)")
     radius = int(round(abs(radius_mm)))
     if radius < 1 or calibration.kappa_q32(radius) > table.kappa_max_q32:
         raise UserError(f"--radius-mm: below the robot's radius_min (got {radius_mm:g}; expected at least "
                         f"{math.ceil(table.radius_min_mm)} mm)")
     return radius
+
+
+RUN_S_MAX = 24 * 3600        # one calibration run of more than a day is a typo, not a calibration
+
+
+def check_run_time(name: str, length_mm: float, speed_mm_s: float, option: str) -> None:
+    """A run's commanded length at its speed within a day, before its ticks are planned (for a
+    run of kilometres that alone takes long) and before anything moves."""
+    hours = length_mm / max(1.0, speed_mm_s) / 3600
+    if hours * 3600 > RUN_S_MAX:
+        raise UserError(f"{option}: the {name} run of {length_mm:.4g} mm at {speed_mm_s:g} mm/s would last "
+                        f"{hours:.3g} h (got a run of more than a day; expected a shorter run, e.g. the "
+                        "defaults, or a faster --speed-mm-s)")
+
+
+def guessed_speed_mm_s(robot, args) -> float:
+    """The runs' speed as far as the robot file tells it, before the port opens: --speed-mm-s,
+    else the default (the robot's live drive.max_speed_mm_s may lower it: checked again then)."""
+    return round(args.speed_mm_s) if args.speed_mm_s is not None else min(100, math.floor(robot.drive.max_speed_mm_s))
 
 
 def circle_radius_mm(table, radius_mm: float | None) -> int:
@@ -1124,6 +1180,7 @@ def plan_circles(rb, table, args):
         if not calibration.wheel_ok(table, board.max_wheel_step_q16(robot), calibration.kappa_q32(r), speed):
             raise UserError(f"--speed-mm-s: the outer wheels would exceed motor.max_wheel_speed_mm_s on the "
                             f"{radius} mm circle (got {speed}; expected a slower speed or a larger --radius-mm)")
+        check_run_time(name, radius * math.radians(args.turn_deg), speed, "--radius-mm")
         n = calibration.plan_ticks(step, a, radius * math.radians(args.turn_deg))
         mm = calibration.commanded_mm(calibration.run_speeds(step, a, n))
         runs[name] = PlannedRun(name, r, speed, n, mm, calibration.space_needed_mm(robot, r, mm))
