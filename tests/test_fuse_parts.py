@@ -134,3 +134,58 @@ def test_fuses_for_another_clock_on_the_mega_are_one_error_line(tmp_path: Path):
     ok = run_omnigen("flash", "--robot", MEGA, "--fuses", "--programmer", "usbasp", "--avrdude", exe, cwd=REPO)
     assert ok.returncode == 0, ok.stderr
     assert "efuse:w:0xFC:m" in log.read_text() and "hfuse:v:0xD0:m" in log.read_text()
+
+
+# ---- fuses that take pins: JTAG on PF4..PF7, the clock out on the ATmega2560's PE7 ----------------------
+USED_PINS = st.dictionaries(st.sampled_from(["PF3", "PF4", "PF5", "PF6", "PF7", "PE6", "PE7", "PA0"]),
+                            st.just("a signal"), max_size=4)
+
+
+@hsettings(max_examples=300, deadline=None)
+@given(part=st.sampled_from(["atmega128", "atmega2560"]), lfuse=st.integers(0, 255), hfuse=st.integers(0, 255), used=USED_PINS)
+@example(part="atmega128", lfuse=0x3F, hfuse=0x99, used={"PF5": "battery divider"})   # a factory-fresh chip
+@example(part="atmega2560", lfuse=0xBF, hfuse=0xD0, used={"PE7": "IR FL"})
+def test_a_fuse_that_takes_a_used_pin_is_a_problem(part, lfuse, hfuse, used):
+    p = mcu.part(part)
+    fuses = {**p.fuses, "lfuse": lfuse, "hfuse": hfuse}
+    jtag = not hfuse & 0x40 and any(pin in used for pin in ("PF4", "PF5", "PF6", "PF7"))
+    ckout = part == "atmega2560" and not lfuse & 0x40 and "PE7" in used
+    found = F.pin_problems(fuses, p, used)
+    assert len(found) == jtag + ckout, found
+    for line in found:
+        assert "\n" not in line and "unprogram it, e.g." in line and "another pin" in line
+    # the fix it names takes the pins back
+    fixed = {**fuses, "hfuse": hfuse | 0x40, "lfuse": lfuse | (0x40 if part == "atmega2560" else 0)}
+    assert F.pin_problems(fixed, p, used) == []
+
+
+def test_the_shipped_fuses_leave_every_pin_to_the_firmware():
+    every = {f"P{port}{bit}": "a signal" for port in "ABCDEFG" for bit in range(8)}
+    for name in ["atmega128", "atmega2560"]:
+        assert F.pin_problems(mcu.part(name).fuses, mcu.part(name), every) == []
+
+
+def test_jtag_fuses_with_a_pin_on_pf4_to_pf7_are_refused(tmp_path: Path):
+    robot = tmp_path / "r.toml"
+    robot.write_text((REPO / "robots" / "zheng2013.toml").read_text() + '\n[battery]\npin = "PF5"\n')
+    log = tmp_path / "avrdude.log"
+    exe = tmp_path / "avrdude"
+    exe.write_text(f"#!/bin/sh\nprintf '%s\\n' \"$@\" > {log}\nprintf '0x3f\\n0x81\\n0xff\\n'\n")
+    exe.chmod(0o755)
+    base = ("flash", "--robot", robot, "--programmer", "usbasp", "--avrdude", exe)
+    proc = run_omnigen(*base, "--fuses", "--hfuse", "0x81", cwd=REPO)
+    assert proc.returncode == 2 and not log.exists()
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --fuses: hfuse 0x81 programs JTAGEN"), lines
+    assert "battery divider on PF5" in lines[0] and "hfuse 0xC1" in lines[0] and "--force-fuses" in lines[0]
+    forced = run_omnigen(*base, "--fuses", "--hfuse", "0x81", "--force-fuses", cwd=REPO)
+    assert forced.returncode == 0 and "warning: --force-fuses: hfuse 0x81 programs JTAGEN" in forced.stderr
+    assert "hfuse:w:0x81:m" in log.read_text()
+    read = run_omnigen(*base, "--read-fuses", cwd=REPO)
+    assert read.returncode == 0 and "warning: hfuse 0x81 programs JTAGEN" in read.stderr
+    assert "they suit" not in read.stdout
+    # the shipped fuses, and the same JTAG fuse on a robot that leaves PF4..PF7 alone, are written
+    assert run_omnigen(*base, "--fuses", cwd=REPO).returncode == 0
+    paper = run_omnigen("flash", "--robot", REPO / "robots" / "zheng2013.toml", "--programmer", "usbasp",
+                        "--avrdude", exe, "--fuses", "--hfuse", "0x81", cwd=REPO)
+    assert paper.returncode == 0, paper.stderr

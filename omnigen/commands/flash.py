@@ -224,9 +224,12 @@ def _hex_for(args, robot, source: str) -> Path:
 
 
 def _fuse_problems(robot, fuses: dict) -> list[str]:
-    """Why the fuses do not suit the robot: its part's fuse bits, checked against its clock
-    (omnigen.run.fuses)."""
-    return fuse_bits.problems(robot.mcu.f_cpu_hz, fuses, mcu.part_of(robot))
+    """Why the fuses do not suit the robot: its part's fuse bits, checked against its clock, and
+    against the pins it uses (JTAG on PF4..PF7, the clock out on PE7: omnigen.run.fuses)."""
+    from .wiring import rows
+    used = {r["pin"]: r["signal"] for r in rows(robot)}
+    part = mcu.part_of(robot)
+    return fuse_bits.problems(robot.mcu.f_cpu_hz, fuses, part) + fuse_bits.pin_problems(fuses, part, used)
 
 
 def _fuse_cmd(args, robot) -> tuple[list[str], str]:
@@ -243,7 +246,7 @@ def _fuse_cmd(args, robot) -> tuple[list[str], str]:
     given = ", ".join(f"{n} 0x{v:02X}" for n, v in fuses.items())
     if probs and not args.force_fuses:
         raise UserError(f"--fuses: {'; '.join(probs)} (got {given} for {robot.path}, mcu.f_cpu_hz "
-                        f"{robot.mcu.f_cpu_hz}; expected fuses for that clock, or --force-fuses to write them anyway)")
+                        f"{robot.mcu.f_cpu_hz}; expected fuses for that clock and those pins, or --force-fuses to write them anyway)")
     for p in probs:
         print(f"warning: --force-fuses: {p}", file=sys.stderr)
     ops = [f"{n}:w:0x{v:02X}:m" for n, v in fuses.items()] + [f"{n}:v:0x{v:02X}:m" for n, v in fuses.items()]

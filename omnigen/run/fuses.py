@@ -132,6 +132,33 @@ def _problems_m128(f_cpu_hz: int, fuses: dict) -> list[str]:
     return out
 
 
+# Fuses that take pins from the firmware while programmed: (field, its pins, what they become).
+# JTAGEN (both parts): PF4..PF7 are the JTAG port (TCK, TMS, TDO, TDI), their port and ADC
+# function overridden and pull-ups on; a chip fresh from the factory has it programmed (hfuse
+# 0x99), the shipped fuses do not. CKOUT (the ATmega2560's low fuse): PE7 drives the clock out.
+PIN_FUSES = (("JTAGEN", ("PF4", "PF5", "PF6", "PF7"), "the JTAG port (TCK, TMS, TDO, TDI)"),
+             ("CKOUT", ("PE7",), "the clock output CLKO"))
+
+
+def pin_problems(fuses: dict, part: mcu.Part, used: dict[str, str]) -> list[str]:
+    """Why the fuses take a pin the robot uses (`used`: {port pin: signal}): empty when none."""
+    out = []
+    for name, pins, what in PIN_FUSES:
+        try:
+            fuse, mask = field_of(part, name)
+        except KeyError:                   # the part has no such fuse
+            continue
+        taken = [f"{used[p]} on {p}" for p in pins if p in used]
+        if taken and not fuses[fuse] & mask:
+            out.append(f"{fuse} 0x{fuses[fuse]:02X} programs {name}: {pins[0]}..{pins[-1]} become {what}, "
+                       f"not {', '.join(taken)} (unprogram it, e.g. {fuse} 0x{fuses[fuse] | mask:02X}, or move "
+                       "the signal to another pin)" if len(pins) > 1 else
+                       f"{fuse} 0x{fuses[fuse]:02X} programs {name}: {pins[0]} becomes {what}, not "
+                       f"{', '.join(taken)} (unprogram it, e.g. {fuse} 0x{fuses[fuse] | mask:02X}, or move the "
+                       "signal to another pin)")
+    return out
+
+
 def describe(fuses: dict, part: mcu.Part | None = None) -> list[str]:
     """One line per fuse byte: what it sets on `part` (the default part when None)."""
     part = part or mcu.default()
