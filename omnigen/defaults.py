@@ -43,7 +43,8 @@ def read_file(path: Path) -> dict[str, str]:
     except (OSError, UnicodeDecodeError) as e:
         raise UserError(f"{path}: (file): cannot be read ({e}; expected a readable UTF-8 TOML file)") from None
     except ValueError as e:             # TOMLDecodeError, or an integer of too many digits
-        raise UserError(f"{path}: (file): not valid TOML (got {toml_error(e)}; expected e.g. robot = \"robots/mine.toml\", "
+        raise UserError(f"{path}: (file): not valid TOML (got {toml_error(e)}; expected e.g. "
+                        "robot = \"robots/mine.toml\", "
                         "port = \"/dev/ttyUSB0\")") from None
     out = {}
     for key, value in data.items():

@@ -137,7 +137,8 @@ def test_options_checked_before_the_port_opens(tmp_path):
         assert_one_error_line(run_omnigen(*motors, "--radius-mm", radius),
                               f"--radius-mm: below the robot's radius_min (got {radius};")
     assert_one_error_line(run_omnigen(*motors, "--radius-mm", "800000"),
-                          "--radius-mm: a 360° circle of 800000 mm takes the robot 1600000 mm sideways, beyond --free-mm 900")
+                          "--radius-mm: a 360° circle of 800000 mm takes the robot 1600000 mm sideways, "
+                          "beyond --free-mm 900")
     assert_one_error_line(run_omnigen(*motors, "--radius-mm", "50000", "--turn-deg", "20"),
                           "a 20° circle of 50000 mm takes the robot 3015 mm sideways")
     # a circle that may fit gets as far as the port

@@ -142,7 +142,8 @@ USED_PINS = st.dictionaries(st.sampled_from(["PF3", "PF4", "PF5", "PF6", "PF7", 
 
 
 @hsettings(max_examples=300, deadline=None)
-@given(part=st.sampled_from(["atmega128", "atmega2560"]), lfuse=st.integers(0, 255), hfuse=st.integers(0, 255), used=USED_PINS)
+@given(part=st.sampled_from(["atmega128", "atmega2560"]), lfuse=st.integers(0, 255), hfuse=st.integers(0, 255),
+       used=USED_PINS)
 @example(part="atmega128", lfuse=0x3F, hfuse=0x99, used={"PF5": "battery divider"})   # a factory-fresh chip
 @example(part="atmega2560", lfuse=0xBF, hfuse=0xD0, used={"PE7": "IR FL"})
 def test_a_fuse_that_takes_a_used_pin_is_a_problem(part, lfuse, hfuse, used):

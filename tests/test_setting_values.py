@@ -101,10 +101,6 @@ def test_a_backup_takes_exactly_what_the_robot_file_takes(spec, value):
     assert got == expected, (value, got, expected)
 
 
-def _text(draw_value) -> str:
-    return draw_value if isinstance(draw_value, str) else repr(draw_value)
-
-
 TYPED = st.one_of(st.integers(-10**6, 10**6).map(str), st.integers().map(str), st.floats().map(repr),
                   st.floats(-1e5, 1e5).map(repr), st.text(max_size=8),
                   st.sampled_from(["1.5", "2.0", "1e3", " 7 ", "+3", "-0", "yes", "off", "RESUME", "abort"]))

@@ -246,7 +246,8 @@ def _fuse_cmd(args, robot) -> tuple[list[str], str]:
     given = ", ".join(f"{n} 0x{v:02X}" for n, v in fuses.items())
     if probs and not args.force_fuses:
         raise UserError(f"--fuses: {'; '.join(probs)} (got {given} for {robot.path}, mcu.f_cpu_hz "
-                        f"{robot.mcu.f_cpu_hz}; expected fuses for that clock and those pins, or --force-fuses to write them anyway)")
+                        f"{robot.mcu.f_cpu_hz}; expected fuses for that clock and those pins, or --force-fuses to write "
+                        "them anyway)")
     for p in probs:
         print(f"warning: --force-fuses: {p}", file=sys.stderr)
     ops = [f"{n}:w:0x{v:02X}:m" for n, v in fuses.items()] + [f"{n}:v:0x{v:02X}:m" for n, v in fuses.items()]
