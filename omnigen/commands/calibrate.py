@@ -678,9 +678,10 @@ def cmd_motors(args) -> int:
         raise UserError(f"--commanded-mm: not positive (got {args.commanded_mm!r}; expected what --run printed)")
     robot, path = robot_file(args)
     from ..plan.compiled import compiled
-    table = compiled(robot).table
+    rbc = compiled(robot)
+    table = rbc.table
     if args.radius_mm is not None:
-        check_circle_fits(robot, table, args.radius_mm, args.turn_deg, args.free_mm)     # before the port opens
+        check_circle_fits(rbc, args.radius_mm, args.turn_deg, args.free_mm)     # before the port opens
     speed = guessed_speed_mm_s(robot, args)
     check_run_time("straight", args.distance_mm, speed, "--distance-mm")
     if args.radius_mm is not None:
@@ -903,19 +904,20 @@ def cmd_gyro(args) -> int:
 def _check_turn_radius(robot, args) -> None:
     """--turn's --radius-mm against the robot file, before the port opens and the bias is taken."""
     from ..plan.compiled import compiled
-    check_circle_fits(robot, compiled(robot).table, args.radius_mm, args.turn_deg, args.free_mm)
+    check_circle_fits(compiled(robot), args.radius_mm, args.turn_deg, args.free_mm)
     check_run_time("left", abs(args.radius_mm) * math.radians(args.turn_deg), guessed_speed_mm_s(robot, args),
                    "--radius-mm")
 
 
-def check_circle_fits(robot, table, radius_mm: float, turn_deg: float, free_mm: float | None) -> None:
+def check_circle_fits(rb, radius_mm: float, turn_deg: float, free_mm: float | None) -> None:
     """A calibration circle's --radius-mm before the port opens: one the tables steer, and (with
     --free-mm) one whose circle can fit the free floor at all. A circle of turn θ takes the chassis
     centre R·(1 − cos θ) sideways (2R from 180° on): the outline then lies at least that less its
     own size beyond where it started. Checked before the run's ticks are planned, which for a
-    radius of kilometres would take that long."""
+    radius of kilometres would take that long. `rb`: the compiled robot (plan.compiled)."""
     from ..model import footprint, kinematics
-    steerable_radius_mm(table, radius_mm)
+    robot = rb.robot
+    steerable_radius_mm(rb.table, radius_mm)
     if free_mm is None:
         return
     x0, y0, x1, y1 = footprint.footprint(robot, kinematics.inverse(robot.geometry, [0.0]).servo_deg[:, 0]).bounds
