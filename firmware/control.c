@@ -116,8 +116,8 @@ static const track_params_t track_params = {
     .approach_mul = TRACK_APPROACH_MUL,
     .y_max_q16 = TRACK_Y_MAX_Q16,
 };
-_Static_assert((int64_t)(TRACK_E_MAX >> TRACK_E_SHIFT) * TRACK_MUL < (1LL << 31)
-               && (int64_t)(TRACK_Y_MAX_Q16 >> TRACK_Y_SHIFT) * TRACK_APPROACH_MUL < (1LL << 31),
+_Static_assert((int64_t)((TRACK_E_MAX + 255) >> TRACK_E_SHIFT) * TRACK_MUL < (1LL << 31)
+               && (int64_t)((TRACK_Y_MAX_Q16 + 255) >> TRACK_Y_SHIFT) * TRACK_APPROACH_MUL < (1LL << 31),
                "the cross-track products fit int32 (core/track.h)");
 _Static_assert(TRACK_DS_MAX_Q16 > CONFIG_MAX_STEP_Q16, "a tick's distance within the cross-track's clamp");
 static track_t trk;

@@ -60,12 +60,13 @@ POS32 = st.integers(0, (1 << 31) - 1)
 
 @st.composite
 def params(draw):
-    """Any constants within the header's contract: (e_max >> 8)·track_mul < 2^31, (y_max >> 8)·
-    approach_mul < 2^31 (control.c asserts config.h's)."""
+    """Any constants within the header's contract: ((e_max + 255) >> 8)·track_mul < 2^31,
+    ((y_max + 255) >> 8)·approach_mul < 2^31 (control.c asserts config.h's): the shift floors, so
+    a negative error's product is one step larger than e_max >> 8's."""
     track_mul = draw(st.integers(0, (1 << 31) - 1))
-    e_max = draw(st.integers(0, min((1 << 31) - 1, (((track.PRODUCT_LIMIT - 1) // max(1, track_mul)) << 8) + 255)))
+    e_max = draw(st.integers(0, min((1 << 31) - 1, ((track.PRODUCT_LIMIT - 1) // max(1, track_mul)) << 8)))
     approach_mul = draw(st.integers(0, (1 << 31) - 1))
-    y_max = draw(st.integers(0, min((1 << 31) - 1, (((track.PRODUCT_LIMIT - 1) // max(1, approach_mul)) << 8) + 255)))
+    y_max = draw(st.integers(0, min((1 << 31) - 1, ((track.PRODUCT_LIMIT - 1) // max(1, approach_mul)) << 8)))
     return track.Params(track_mul, e_max, approach_mul, y_max)
 
 
@@ -85,6 +86,9 @@ def S(e, ds, crab=0):
 @example(p=track.Params(1 << 14, (1 << 25) - 1, 1 << 7, (1 << 31) - 1),
          ops=[S(2**31 - 1, 2**31 - 1)] * 4200)                                   # the offset saturates
 @example(p=SENSORS, ops=[S(-1, 1)] * 5 + [S(1, -1)] * 5)                          # rounding, both signs
+# the contract's edge, negative: -e_max >> 8 floors one step past e_max >> 8 (found: e_max 257
+# with this track_mul overflowed int32 before the contract counted it)
+@example(p=track.Params(1_073_741_825, 256, 1_073_741_825, 256), ops=[S(-256, 0), S(-256, -(1 << 20))] * 2)
 @example(p=SENSORS, ops=[S(10**6, 131072)] * 4 + [S(10**6, 131072, crab=1), S(0, 0), ("R",)])
 def test_the_c_and_its_twin_agree_bit_for_bit(driver, p, ops):
     assert _c(driver, p, ops) == _twin(p, ops)
@@ -107,8 +111,8 @@ def test_the_constants_are_the_gyro_units_and_the_approach_distance(sensors):
     t = track.Track(y_q16=1 << 30)
     dk = (t.approach(p) * cfg.heading.gain_mul) >> heading.GAIN_SHIFT
     assert dk == pytest.approx(cfg.heading.dkappa_max_q32, rel=1e-3)
-    assert (p.e_max >> 8) * p.track_mul < track.PRODUCT_LIMIT
-    assert (p.y_max_q16 >> 8) * p.approach_mul < track.PRODUCT_LIMIT
+    assert track.shifted_max(p.e_max) * p.track_mul < track.PRODUCT_LIMIT
+    assert track.shifted_max(p.y_max_q16) * p.approach_mul < track.PRODUCT_LIMIT
 
 
 def test_config_h_states_the_constants_only_with_encoders(sensors, tmp_path):

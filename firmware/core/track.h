@@ -20,9 +20,10 @@ enum {
     TRACK_Y_SHIFT = 8,         /* approach = ((y >> 8)·approach_mul) >> 8 */
 };
 
-/* The caller keeps (e_max >> 8)·track_mul < 2^31 (e_max under half a radian) and
- * (y_max_q16 >> 8)·approach_mul < 2^31, so the products fit int32 (control.c asserts config.h's);
- * only the distance's product is int64, its high word the result. */
+/* The caller keeps ((e_max + 255) >> 8)·track_mul < 2^31 (e_max under half a radian) and
+ * ((y_max_q16 + 255) >> 8)·approach_mul < 2^31, so the products fit int32 (control.c asserts
+ * config.h's): the shift floors, so −e_max >> 8 is −((e_max + 255) >> 8), one more than e_max >> 8
+ * in size. Only the distance's product is int64, its high word the result. */
 typedef struct {
     int32_t track_mul;    /* radians per 2^8 gyro units · 2^32 (= per unit · 2^40); 0 = no estimate */
     int32_t e_max;        /* |heading error| taken at most this (small angles: sin e ~ e) */

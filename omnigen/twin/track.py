@@ -12,7 +12,12 @@ DS_MAX_Q16 = 1 << 20
 E_SHIFT = 8
 Y_SHIFT = 8
 I32_MAX = (1 << 31) - 1
-PRODUCT_LIMIT = 1 << 31              # (e_max >> 8)·track_mul and (y_max >> 8)·approach_mul below this
+PRODUCT_LIMIT = 1 << 31              # shifted_max(e_max)·track_mul and shifted_max(y_max)·approach_mul below this
+
+
+def shifted_max(v_max: int) -> int:
+    """The largest |v >> 8| for v in [-v_max, v_max]: the shift floors, so it is -v_max's."""
+    return (v_max + 255) >> 8
 
 
 @dataclass(frozen=True)
