@@ -143,6 +143,8 @@ EXAMPLES = int(os.environ.get("SENSOR_ROBOT_EXAMPLES") or 12)
 @example(text=TINY_TABLE + "[imu]\naddress = 104\nclosed_loop = false\n", path=PATHS[0])
 # an integer too large for a float (TOML's are unbounded): an OverflowError
 @example(text=SENSORS.replace("max_deg = 36.0", "max_deg = 1" + "0" * 400), path=PATHS[0])
+# a speed within the schema (> 0) that rounds to a standstill: the planner divided by it
+@example(text=SENSORS.replace("max_speed_mm_s = 120.0", "max_speed_mm_s = 5e-324"), path=["--line-mm", "600"])
 def test_generate_a_sensor_robot_or_one_error_line(text, path):
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

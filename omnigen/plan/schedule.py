@@ -274,10 +274,15 @@ def check_speed(robot, speed_mm_s: float | None) -> float:
     # the fastest speed that rounds to a step within the format, rounded down for the message
     # (399.99 mm/s: shown as 400.0 it read as if 400 were allowed)
     format_max = math.floor((sched.STEP_Q12_MAX + 0.5) / 4096 * TICK_HZ * 100) / 100
+    # and the slowest that does not round to a standstill (a step of 0: nothing to plan)
+    format_min = math.ceil(0.5 / 4096 * TICK_HZ * 100) / 100
     if speed_mm_s is None:
         if speed_to_step_q12(top) > sched.STEP_Q12_MAX:
             raise UserError(f"{robot.path}: drive.max_speed_mm_s: beyond the schedule format's speed range "
                             f"(got {top:g}; expected <= {format_max:.2f} mm/s)")
+        if speed_to_step_q12(top) < 1:
+            raise UserError(f"{robot.path}: drive.max_speed_mm_s: below the schedule format's slowest speed "
+                            f"(got {top:g}; expected >= {format_min:.2f} mm/s)")
         return float(top)
     if not (math.isfinite(speed_mm_s) and speed_mm_s > 0):
         raise ParamError("speed_mm_s", f"not a positive speed (got {speed_mm_s!r}; expected > 0 mm/s)", speed_mm_s)
@@ -287,6 +292,9 @@ def check_speed(robot, speed_mm_s: float | None) -> float:
     if speed_to_step_q12(speed_mm_s) > sched.STEP_Q12_MAX:
         raise ParamError("speed_mm_s", f"beyond the schedule format's speed range (got {speed_mm_s:g}; "
                          f"expected <= {format_max:.2f} mm/s)", speed_mm_s)
+    if speed_to_step_q12(speed_mm_s) < 1:
+        raise ParamError("speed_mm_s", f"below the schedule format's slowest speed (got {speed_mm_s:g}; "
+                         f"expected >= {format_min:.2f} mm/s)", speed_mm_s)
     return float(speed_mm_s)
 
 
