@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from conftest import assert_one_error_line, robot_file_error as _error, run_omnigen
 
 from omnigen import mcu, target
-from omnigen.commands import wiring
+from omnigen.gen import wiring
 from omnigen.dev.bench import target_rows
 from omnigen.errors import UserError
 from omnigen.gen.board import probe_pin

@@ -226,7 +226,7 @@ def _hex_for(args, robot, source: str) -> Path:
 def _fuse_problems(robot, fuses: dict) -> list[str]:
     """Why the fuses do not suit the robot: its part's fuse bits, checked against its clock, and
     against the pins it uses (JTAG on PF4..PF7, the clock out on PE7: omnigen.run.fuses)."""
-    from .wiring import rows
+    from ..gen.wiring import rows
     used = {r["pin"]: r["signal"] for r in rows(robot)}
     part = mcu.part_of(robot)
     return fuse_bits.problems(robot.mcu.f_cpu_hz, fuses, part) + fuse_bits.pin_problems(fuses, part, used)
