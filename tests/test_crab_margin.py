@@ -115,10 +115,20 @@ EXAMPLES = int(os.environ.get("CRAB_MARGIN_EXAMPLES", "0"))   # make explore-cra
           **({} if EXAMPLES else {"phases": [Phase.explicit, Phase.generate]}))
 @given(robot_tables(plausible=True) | robot_tables(), st.sampled_from([True, True, True, False]))
 @example(NEAR_ONE_SLOPE, True)
+# robots the tables refuse (one line: no turning range) before any plan asks for a crab: the
+# margin's swing model was asked about them anyway and divided by a pivot at the centre
+@example({**NEAR_ONE_SLOPE, "geometry": {"pivot_distance_mm": 5e-324, "pivot_angle_deg": 1.0, "link_mm": 5e-324,
+                                         "link_wheel_angle_deg": 89.0},
+          "servo": {"max_deg": 1.0, "center_pulse_us": 500.0, "pulse_min_us": 100.0, "pulse_max_us": 551.0}}, True)
+@example({**NEAR_ONE_SLOPE, "geometry": {"pivot_distance_mm": 1e-100, "pivot_angle_deg": 1.0, "link_mm": 1.0,
+                                         "link_wheel_angle_deg": 89.0},
+          "servo": {"max_deg": 1.0, "center_pulse_us": 500.0, "pulse_min_us": 100.0, "pulse_max_us": 551.0}}, True)
 def test_any_robots_crabs_keep_the_margin_or_plan_as_before(tables_, with_imu):
     text = robot_text(tables_) + ("[imu]\n" if with_imu else "")
     try:
         robot = parse(text)
+        if with_imu:            # a plan is only made for a robot whose tables build
+            tables.tables_for(robot)
     except UserError as e:
         assert "\n" not in str(e)
         return
