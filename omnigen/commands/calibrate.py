@@ -240,7 +240,6 @@ def measured_changes(rb, trims: Trims, measured, texts) -> list[tuple[str, setti
 
 
 def cmd_servos(args) -> int:
-    from ..plan import tables
     robot, path = robot_file(args)
     if args.set and args.measured_deg:
         raise UserError(f"--measured-deg: not with --set (got --set {args.set[0]}; expected one of the two)")
@@ -670,7 +669,6 @@ def _result_lines(setup, sol, gains, commanded, measured) -> list[str]:
 
 
 def cmd_motors(args) -> int:
-    from ..plan import tables
     _check_options(args)
     measured = _three(args.measured_mm, "--measured-mm") if args.measured_mm else None
     given_cmd = _three(args.commanded_mm, "--commanded-mm") if args.commanded_mm else None
@@ -680,12 +678,9 @@ def cmd_motors(args) -> int:
     from ..plan.compiled import compiled
     rbc = compiled(robot)
     table = rbc.table
+    check_run_time("straight", args.distance_mm, guessed_speed_mm_s(robot, args), "--distance-mm")
     if args.radius_mm is not None:
-        check_circle_fits(rbc, args.radius_mm, args.turn_deg, args.free_mm)     # before the port opens
-    speed = guessed_speed_mm_s(robot, args)
-    check_run_time("straight", args.distance_mm, speed, "--distance-mm")
-    if args.radius_mm is not None:
-        check_run_time("left", abs(args.radius_mm) * math.radians(args.turn_deg), speed, "--radius-mm")
+        _check_circle(rbc, args)                    # before the port opens
     with connect(args, robot, path) as rb:
         # each run stops the robot at its own end: nothing more to send after one that ended well
         return run_stopping(rb.link, lambda: _motors(rb, table, args, measured, given_cmd),
@@ -896,16 +891,17 @@ def cmd_gyro(args) -> int:
         raise UserError(f"--turn: --robot {path} has no [encoders] table: a commanded turn is measured by the wheel "
                         "encoders (expected a robot file with [encoders], or the turn by hand: without --turn)")
     if args.turn and args.radius_mm is not None:
-        _check_turn_radius(robot, args)
+        from ..plan.compiled import compiled
+        _check_circle(compiled(robot), args)        # before the port opens and the bias is taken
     with connect(args, robot, path) as rb:
         return run_stopping(rb.link, lambda: _gyro(rb, args), "\ninterrupted: the robot is stopped; nothing set")
 
 
-def _check_turn_radius(robot, args) -> None:
-    """--turn's --radius-mm against the robot file, before the port opens and the bias is taken."""
-    from ..plan.compiled import compiled
-    check_circle_fits(compiled(robot), args.radius_mm, args.turn_deg, args.free_mm)
-    check_run_time("left", abs(args.radius_mm) * math.radians(args.turn_deg), guessed_speed_mm_s(robot, args),
+def _check_circle(rb, args) -> None:
+    """A given --radius-mm's circle against the robot file (`rb` compiled), before the port
+    opens: one the tables steer, that fits --free-mm, and that ends within a day."""
+    check_circle_fits(rb, args.radius_mm, args.turn_deg, args.free_mm)
+    check_run_time("left", abs(args.radius_mm) * math.radians(args.turn_deg), guessed_speed_mm_s(rb.robot, args),
                    "--radius-mm")
 
 
@@ -1032,7 +1028,7 @@ def _drive_limits(rb, args, what: str):
     if timeout_ms < 200:
         raise UserError(f"drive.drive_timeout_ms: {timeout_ms} ms on the robot, too short for the {what}' refreshes "
                         "over the link (expected at least 200: omnigen config drive.drive_timeout_ms=1000)")
-    speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(100, max_speed)
+    speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(RUN_SPEED_MM_S, max_speed)
     if speed > max_speed:
         raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed}; expected at most "
                         f"{max_speed} mm/s)")
@@ -1125,10 +1121,11 @@ def steerable_radius_mm(table, radius_mm: float) -> int:
     beyond `curved_radius_max_mm` drives straight). The robot file decides it, so the commands
     check a given --radius-mm before the port opens."""
     from ..model import calibration
-    if abs(radius_mm) > INT32_MAX or round(abs(radius_mm)) > curved_radius_max_mm(table):
+    r_max = curved_radius_max_mm(table)
+    if abs(radius_mm) > INT32_MAX or round(abs(radius_mm)) > r_max:
         raise UserError(f"--radius-mm: a circle the robot cannot steer (got {radius_mm:g}; expected at most "
-                        f"{curved_radius_max_mm(table)} mm: beyond it every servo keeps its straight-ahead pulse "
-                        "and the robot drives straight)")
+                        f"{r_max} mm: beyond it every servo keeps its straight-ahead pulse and the robot drives "
+                        "straight)")
     radius = int(round(abs(radius_mm)))
     if radius < 1 or calibration.kappa_q32(radius) > table.kappa_max_q32:
         raise UserError(f"--radius-mm: below the robot's radius_min (got {radius_mm:g}; expected at least "
@@ -1136,23 +1133,24 @@ def steerable_radius_mm(table, radius_mm: float) -> int:
     return radius
 
 
+RUN_SPEED_MM_S = 100        # the driving calibrations' speed unless --speed-mm-s (or the robot's limit)
 RUN_S_MAX = 24 * 3600        # one calibration run of more than a day is a typo, not a calibration
 
 
 def check_run_time(name: str, length_mm: float, speed_mm_s: float, option: str) -> None:
     """A run's commanded length at its speed within a day, before its ticks are planned (for a
     run of kilometres that alone takes long) and before anything moves."""
-    hours = length_mm / max(1.0, speed_mm_s) / 3600
-    if hours * 3600 > RUN_S_MAX:
+    seconds = length_mm / max(1.0, speed_mm_s)
+    if seconds > RUN_S_MAX:
         raise UserError(f"{option}: the {name} run of {length_mm:.4g} mm at {speed_mm_s:g} mm/s would last "
-                        f"{hours:.3g} h (got a run of more than a day; expected a shorter run, e.g. the "
+                        f"{seconds / 3600:.3g} h (got a run of more than a day; expected a shorter run, e.g. the "
                         "defaults, or a faster --speed-mm-s)")
 
 
 def guessed_speed_mm_s(robot, args) -> float:
     """The runs' speed as far as the robot file tells it, before the port opens: --speed-mm-s,
     else the default (the robot's live drive.max_speed_mm_s may lower it: checked again then)."""
-    return round(args.speed_mm_s) if args.speed_mm_s is not None else min(100, math.floor(robot.drive.max_speed_mm_s))
+    return round(args.speed_mm_s) if args.speed_mm_s is not None else min(RUN_SPEED_MM_S, math.floor(robot.drive.max_speed_mm_s))
 
 
 def circle_radius_mm(table, radius_mm: float | None) -> int:

@@ -150,12 +150,9 @@ def pin_problems(fuses: dict, part: mcu.Part, used: dict[str, str]) -> list[str]
             continue
         taken = [f"{used[p]} on {p}" for p in pins if p in used]
         if taken and not fuses[fuse] & mask:
-            out.append(f"{fuse} 0x{fuses[fuse]:02X} programs {name}: {pins[0]}..{pins[-1]} become {what}, "
-                       f"not {', '.join(taken)} (unprogram it, e.g. {fuse} 0x{fuses[fuse] | mask:02X}, or move "
-                       "the signal to another pin)" if len(pins) > 1 else
-                       f"{fuse} 0x{fuses[fuse]:02X} programs {name}: {pins[0]} becomes {what}, not "
-                       f"{', '.join(taken)} (unprogram it, e.g. {fuse} 0x{fuses[fuse] | mask:02X}, or move the "
-                       "signal to another pin)")
+            become = f"{pins[0]}..{pins[-1]} become" if len(pins) > 1 else f"{pins[0]} becomes"
+            out.append(f"{fuse} 0x{fuses[fuse]:02X} programs {name}: {become} {what}, not {', '.join(taken)} "
+                       f"(unprogram it, e.g. {fuse} 0x{fuses[fuse] | mask:02X}, or move the signal to another pin)")
     return out
 
 

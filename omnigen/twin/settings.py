@@ -254,6 +254,11 @@ def _got(text: str) -> str:
     return repr(text) if len(text) <= 40 else f"{text[:12]!r}... ({len(text)} characters)"
 
 
+def _kind(kind_of: type) -> str:
+    """What an error line says a number key takes, before its range."""
+    return {int: "an integer, ", float: "a number, "}.get(kind_of, "")
+
+
 def parse_value(spec: Spec, text: str) -> int:
     """A value as a person types it (`omnigen config KEY=VALUE`, a --load backup, `check`'s and
     `calibrate`'s values) -> the firmware's integer. The one rule for every setting: a value of
@@ -270,7 +275,7 @@ def parse_value(spec: Spec, text: str) -> int:
 
     word = text.strip()
     kind_of = file_type(s)
-    kind = {int: "an integer, ", float: "a number, "}.get(kind_of, "")
+    kind = _kind(kind_of)
     if kind_of is bool:
         if word.lower() not in _BOOL_WORDS:
             refuse("not a value of it")
@@ -307,8 +312,8 @@ def parse_file_value(spec: Spec, value) -> int:
                         f"{value.bit_length()} bits; expected an integer, {describe_range(spec)})")
     text = ("true" if value else "false") if isinstance(value, bool) else str(value)
     if not ok:
-        kind = {int: "an integer, ", float: "a number, "}.get(kind_of, "")
-        raise UserError(f"{spec.setting.key}: wrong type (got {_got(text)}; expected {kind}{describe_range(spec)})")
+        raise UserError(f"{spec.setting.key}: wrong type (got {_got(text)}; expected {_kind(kind_of)}"
+                        f"{describe_range(spec)})")
     if kind_of is str and value not in robot_mod.schema_key(spec.setting.key).choices:
         raise UserError(f"{spec.setting.key}: not allowed (got {_got(text)}; expected {describe_range(spec)})")
     return parse_value(spec, text)
