@@ -97,8 +97,6 @@ def _open(args, strict: bool = False, first: bytes = b""):
     warning, or an error when `strict`)."""
     robot = _robot(args)
     baud = args.baud if args.baud is not None else (robot.mcu.baud if robot else DEFAULT_BAUD)
-    if baud <= 0:
-        raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. 38400)")
     link = open_link(args.port, baud, args.timeout_s, robot, first=first)
     if robot is not None:
         why = check_identity(link.version, robot)
@@ -143,7 +141,23 @@ def drive_said(radius_mm: float | None, crab_deg: float | None, speed_mm_s: floa
     return f"{what} (sent `{line}`)"
 
 
+def check_line_numbers(radius_mm: float | None, crab_deg: float | None, speed_mm_s: float) -> None:
+    """The drive's numbers as the line carries them fit the firmware's (|n| <= 2^31 - 1): a larger
+    one would be refused as a malformed line, not as the radius, angle or speed it is."""
+    top = protocol.NUMBER_MAX + 0.5      # what rounds to NUMBER_MAX at most (the float product may be inf)
+    if abs(speed_mm_s) >= top:
+        raise UserError(f"--speed-mm-s: beyond the firmware's numbers (got {speed_mm_s:.10g}; expected |V| < "
+                        f"{top:.1f} mm/s, and the robot takes at most its drive.max_speed_mm_s)")
+    if crab_deg is not None and abs(crab_deg * 100) >= top:
+        raise UserError(f"--crab-deg: beyond the firmware's numbers (got {crab_deg:.10g}; expected |PHI| < "
+                        f"{top / 100:.3f}°, and the robot takes at most its crab range: omnigen angles prints it)")
+    if radius_mm is not None and math.isfinite(radius_mm) and abs(radius_mm) >= top:
+        raise UserError(f"--radius-mm: beyond the firmware's numbers (got {radius_mm:.10g}; expected |R| < "
+                        f"{top:.1f} mm, or inf for straight ahead)")
+
+
 def cmd_drive(args) -> int:
+    check_line_numbers(args.radius, args.crab_deg, args.speed)
     line = drive_line(args.radius, args.crab_deg, args.speed)
     if args.duration is not None and not (0 < args.duration <= 3600):
         raise UserError(f"--duration-s: out of range (got {args.duration:g}; expected 0 < S <= 3600 s)")

@@ -14,7 +14,6 @@ from pathlib import Path
 from ..errors import UserError
 from ..model.chassis import MODULES
 from ..resources import default_robot
-from .protocol import DEFAULT_BAUD
 from .session import Link, LinkError, check_identity, open_link
 
 
@@ -81,8 +80,6 @@ def connect(port, baud: int | None, timeout_s: float, robot, path: str, robot_gi
     otherwise: the settings' ids and ranges would not be its). `baud` None: the file's."""
     from ..twin import settings
     baud = baud if baud is not None else robot.mcu.baud
-    if baud <= 0:
-        raise UserError(f"--baud: not positive (got {baud}; expected the robot file's mcu.baud, e.g. {DEFAULT_BAUD})")
     link = open_link(port, baud, timeout_s, robot)
     why = check_identity(link.version, robot)
     if why:

@@ -16,6 +16,10 @@ from ..gen import doc_sections
 LINE_MAX_CHARS = 64          # longer lines (terminator excluded) are rejected whole
 DATA_MAX_BYTES = 16          # bytes one `data` line carries (LINE_DATA_MAX in core/reply_codes.h)
 DEFAULT_BAUD = 38400
+# The line rates the firmware runs at: the choices of a robot file's mcu.baud (omnigen.model.robot,
+# tests/test_link_wrong_device.py keeps the two equal), each within 0.2 % at 16 MHz.
+BAUD_RATES = (9600, 19200, 38400, 76800, 250000, 500000)
+NUMBER_MAX = 2**31 - 1       # |n| of a number on a line (docs/protocol.md: Framing)
 UART_MAX_ERROR_PCT = 0.5     # the largest baud-rate error the generator accepts (docs/protocol.md)
 
 

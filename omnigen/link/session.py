@@ -525,12 +525,23 @@ def check_timeout_s(timeout_s: float) -> None:
                         f"more than 0 and at most {REPLY_TIMEOUT_MAX_S:g} (a day), e.g. 1)")
 
 
+def check_baud(baud: int) -> None:
+    """--baud, before the port opens: one of the rates the firmware runs at (any other never
+    reaches it; a huge one the OS cannot even set)."""
+    if baud not in protocol.BAUD_RATES:
+        rates = ", ".join(map(str, protocol.BAUD_RATES))
+        what = "not positive" if baud <= 0 else "not a rate the omnigen firmware runs at"
+        raise UserError(f"--baud: {what} (got {baud}; expected the robot file's mcu.baud, one of {rates}; "
+                        f"default {protocol.DEFAULT_BAUD})")
+
+
 def open_link(port: str, baud: int, timeout_s: float, robot=None, first: bytes = b"") -> "Link":
     """The link to `robot` (a loaded robot file, or None when unknown). A board whose port's
     opening resets it (an Arduino Mega: open_port) is given its boot time when the open may have
     reset it, and the user is told on stderr, since a run in progress ended."""
     from ..model.boards import board_for
     check_timeout_s(timeout_s)
+    check_baud(baud)
     board = board_for(robot.mcu.part) if robot is not None else None
     resets = board is not None and board.resets_on_open
     try:
