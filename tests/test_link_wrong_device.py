@@ -59,3 +59,11 @@ def test_the_largest_numbers_the_line_carries_reach_the_port():
     assert_one_error_line(proc, "no such port")
     proc = run_omnigen("drive", "--port", NO_PORT, "--crab-deg", "21474836.47", "--speed-mm-s", "0")
     assert_one_error_line(proc, "no such port")
+
+
+def test_calibrate_servos_without_a_terminal_is_one_error_line_before_the_port_opens():
+    # was a curses traceback (cbreak() returned ERR) after the robot had been told to hold straight
+    proc = run_omnigen("calibrate", "servos", "--port", NO_PORT)
+    assert_one_error_line(proc, "calibrate servos: needs a terminal", "--set MODULE=TRIM", "--measured-deg")
+    proc = run_omnigen("calibrate", "servos", "--port", NO_PORT, "--set", "FL=1")
+    assert_one_error_line(proc, "no such port")          # no screen: no terminal needed

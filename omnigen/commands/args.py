@@ -190,6 +190,20 @@ def report_footprint(elf: Path, obj_dir: Path, robot=None) -> int:
 
 
 # ---- the bring-up commands' robot (omnigen.link.bringup) ----------------------------------------------
+def needs_a_terminal(command: str, instead: str) -> None:
+    """Before the port is opened: a curses screen needs a terminal on stdin and stdout (and a
+    TERM it knows). `instead`: what a script uses in its place."""
+    import curses
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):
+        raise UserError(f"{command}: needs a terminal (got stdin or stdout redirected or not a tty; expected "
+                        f"to run in a terminal: {instead})")
+    try:
+        curses.setupterm()
+    except curses.error as e:
+        raise UserError(f"{command}: the terminal is unusable for it (got {e}; expected TERM naming a known "
+                        "terminal, e.g. TERM=xterm-256color)") from None
+
+
 def robot_file(args):
     """(the robot, its path as shown) of --robot, else the paper robot's."""
     from ..link.bringup import robot_file as lookup

@@ -30,7 +30,7 @@ from ..progress import bar as progress_bar
 from ..target import TICK_HZ
 from ..link.bringup import Robot, apply, change_lines, hold_straight
 from ..model import gyro_turn
-from .args import add_port_args, connect, finite_float, print_json, robot_file
+from .args import add_port_args, connect, finite_float, needs_a_terminal, print_json, robot_file
 
 TRIM_STEP_US = 0.5           # one servo tick: the smallest step the pulse shows
 TRIM_BIG_STEP_US = 5.0
@@ -246,6 +246,8 @@ def cmd_servos(args) -> int:
     if args.set:        # checked before the port opens: a bad value sends nothing
         parse_set(args.set, Robot(None, robot, path, settings.specs(robot)))
     measured = parse_measured(args.measured_deg)
+    if not (measured or args.set):      # the jog screen: curses on a terminal, checked before the port opens
+        needs_a_terminal("calibrate servos", "for scripts use --set MODULE=TRIM or --measured-deg MODULE=DEG")
     from ..plan.compiled import compiled
     table = compiled(robot).table
     with connect(args, robot, path) as rb:
@@ -279,6 +281,10 @@ def cmd_servos(args) -> int:
             ui.restore()
             print("interrupted: trims restored to " + ui.summary(ui.saved))
             return e.status if isinstance(e, Hangup) else 130
+        except curses.error as e:       # the terminal failed under it: the trims as they were, motors off
+            ui.restore()
+            raise UserError(f"calibrate servos: the terminal failed (got {e}; expected a terminal of at least 12 "
+                            "lines): trims restored to " + ui.summary(ui.saved)) from None
         print(ui.outcome)
         return code
 

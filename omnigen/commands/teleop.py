@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import curses
 import math
-import sys
 import time
 
 from ..errors import UserError
 from ..link.pose import DeadReckoning
 from ..link.bringup import format_status
 from ..link.session import run_stopping
-from .args import add_port_args, connect, finite_float, robot_file
+from .args import add_port_args, connect, finite_float, needs_a_terminal, robot_file
 
 STATUS_S = 0.3               # how often the status line is read
 IDLE_STOP_S = 60.0           # --idle-stop-s default: a person who walked away stops the robot
@@ -217,18 +216,6 @@ class Teleop:
                     self.speed, self.sent = 0, None
 
 
-def _needs_a_terminal() -> None:
-    """Before the port is opened: curses needs a terminal on stdin and stdout (and a TERM it knows)."""
-    if not (sys.stdin.isatty() and sys.stdout.isatty()):
-        raise UserError("teleop: needs a terminal (got stdin or stdout redirected or not a tty; expected "
-                        "to run in a terminal: for scripts use `omnigen drive` and `omnigen stop`)")
-    try:
-        curses.setupterm()
-    except curses.error as e:
-        raise UserError(f"teleop: the terminal is unusable for it (got {e}; expected TERM naming a known "
-                        "terminal, e.g. TERM=xterm-256color)") from None
-
-
 def _ui(teleop) -> int:
     try:
         return curses.wrapper(teleop.run)
@@ -238,7 +225,7 @@ def _ui(teleop) -> int:
 
 def cmd_teleop(args) -> int:
     from ..plan import tables
-    _needs_a_terminal()
+    needs_a_terminal("teleop", "for scripts use `omnigen drive` and `omnigen stop`")
     if not (math.isfinite(args.idle_stop_s) and 0 < args.idle_stop_s <= 3600):
         raise UserError(f"--idle-stop-s: out of range (got {args.idle_stop_s:g}; expected 0 < S <= 3600)")
     if not 1 <= args.turn_steps <= 20:
