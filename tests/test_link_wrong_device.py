@@ -67,3 +67,20 @@ def test_calibrate_servos_without_a_terminal_is_one_error_line_before_the_port_o
     assert_one_error_line(proc, "calibrate servos: needs a terminal", "--set MODULE=TRIM", "--measured-deg")
     proc = run_omnigen("calibrate", "servos", "--port", NO_PORT, "--set", "FL=1")
     assert_one_error_line(proc, "no such port")          # no screen: no terminal needed
+
+
+@pytest.mark.parametrize("argv", [
+    ("angles", "--robot", "/dev/zero", "--radius-mm", "500"),
+    ("status", "--port", NO_PORT, "--robot", "/dev/urandom"),
+    ("upload", "--port", NO_PORT, "/dev/zero"),
+    ("config", "--port", NO_PORT, "--load", "/dev/zero"),
+    ("config", "--port", NO_PORT, "--diff", "/dev/zero"),
+    ("sim", "--eeprom", "/dev/zero"),
+], ids=lambda a: " ".join(a[:1] + a[-2:]))
+def test_an_input_that_never_ends_is_one_error_line_not_a_hang(argv):
+    # each read the device to its end, for ever
+    t0 = time.monotonic()
+    proc = run_omnigen(*argv)
+    assert_one_error_line(proc, "more than 16777216 bytes", "/dev/")
+    assert "no such port" not in proc.stderr and "Errno" not in proc.stderr
+    assert time.monotonic() - t0 < 10

@@ -18,6 +18,7 @@ from __future__ import annotations
 import difflib
 from pathlib import Path
 
+from .. import inputs
 from ..model import identity  # robot_edit (tomlkit): imported where it edits or reads keys
 from ..twin import settings
 from ..gen.codegen import write_targets
@@ -109,7 +110,7 @@ def read_dump(path_text: str, option: str) -> dict:
     """A --dump file: {"robot", "settings_format", "settings": {key: value}}, or UserError naming it."""
     import tomllib
     try:
-        data = tomllib.loads(Path(path_text).read_text(encoding="utf-8"))
+        data = tomllib.loads(inputs.read_text(path_text))
     except FileNotFoundError:
         raise UserError(f"{option}: not found (got {path_text!r}; expected a file `omnigen config --dump` "
                         "wrote)") from None
@@ -153,7 +154,7 @@ def diff_reference(path_text: str, robot, specs) -> tuple[str, dict[str, int]]:
     (path ""), a --dump backup, or another robot file."""
     if path_text == "":
         return robot.path, {sp.setting.key: sp.default for sp in specs if sp.available}
-    text = Path(path_text).read_text(encoding="utf-8") if Path(path_text).is_file() else ""
+    text = inputs.read_text(path_text) if Path(path_text).is_file() else ""
     if f"[{DUMP_TABLE}]" in text:
         dump = read_dump(path_text, "--diff")
         by_key = {sp.setting.key: sp for sp in specs}

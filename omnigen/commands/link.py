@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from .. import progress
+from .. import inputs, progress
 from ..link import protocol
 from ..errors import UserError
 from ..link.session import Link, LinkError, check_identity, check_upload_image, crc16, open_link
@@ -321,7 +321,7 @@ def cmd_monitor(args) -> int:
 def cmd_upload(args) -> int:
     path = Path(args.schedule)
     try:
-        image = path.read_bytes()
+        image = inputs.read_bytes(path)
     except OSError as e:
         raise UserError(f"{args.schedule}: cannot read (got {e.strerror}; expected the schedule.bin that "
                         "`omnigen schedule --out DIR` wrote)") from None

@@ -25,6 +25,7 @@ import threading
 import time
 from pathlib import Path
 
+from .. import inputs
 from ..twin import store
 from ..model.chassis import MODULES
 from ..errors import UserError
@@ -101,7 +102,7 @@ def read_scenario(path: str, robot) -> list[tuple[float, int, int]]:
     names = {p.name.lower(): i for i, p in enumerate(robot.pins.ir[m] for m in MODULES)}
     names.update({m.lower(): i for i, m in enumerate(MODULES)})
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = inputs.read_text(path)
     except OSError as e:
         raise UserError(f"--scenario: cannot read {path} (got {e.strerror}; expected a readable file)") from None
     events = []
@@ -264,7 +265,7 @@ def _path_typed(args) -> bool:
 def read_eeprom(path: str) -> bytes:
     """The EEPROM image a run starts with: an existing file of the chip's size."""
     try:
-        data = Path(path).read_bytes()
+        data = inputs.read_bytes(path)
     except FileNotFoundError:
         raise UserError(f"--eeprom: not found (got {path!r}; expected an EEPROM image, e.g. saved by "
                         "`omnigen sim --pty --eeprom FILE`)") from None

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .. import mcu, target
+from .. import inputs, mcu, target
 from .boards import board_for, looks_like_board_pin
 from .chassis import MODULES
 from ..errors import UserError, toml_error
@@ -799,7 +799,7 @@ def read_toml_file(path: str | Path, expected: str) -> str:
     robot. `expected`: what the error line says the file should be."""
     try:
         # utf-8-sig: a byte-order mark some editors put first is not TOML, and not the file's content
-        return Path(path).read_text(encoding="utf-8-sig")
+        return inputs.read_text(path, encoding="utf-8-sig")
     except FileNotFoundError:
         raise UserError(f"{path}: (file): not found (got {str(path)!r}; expected {expected})") from None
     except (OSError, UnicodeDecodeError) as e:
