@@ -18,7 +18,8 @@ NO_PORT = "/dev/omnigen-no-such-port"
 SENSORS = REPO / "robots" / "zheng2013_sensors.toml"
 # what each command needs besides --port to get as far as opening it
 EXTRA = {("drive",): ("--speed-mm-s", "10", "--radius-mm", "inf"), ("calibrate", "motors"): ("--free-mm", "900"),
-         ("calibrate", "gyro"): ("--robot", SENSORS)}
+         ("calibrate", "gyro"): ("--robot", SENSORS),
+         ("calibrate", "servos"): ("--set", "FL=1")}        # without it, the jog screen: a terminal first
 # checked before --timeout-s: upload reads its schedule file first, teleop wants a terminal; both
 # reach the same check in open_link
 EARLIER = {("upload",), ("teleop",)}

@@ -12,8 +12,9 @@ import time
 import tty
 
 import pytest
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 from conftest import REPO, assert_one_error_line, run_omnigen
-from test_link_timeout import COMMANDS, EARLIER, EXTRA, NO_PORT
+from test_link_timeout import COMMANDS, EARLIER, EXTRA, NO_PORT  # every command with --port
 
 from omnigen.link import protocol
 
@@ -84,3 +85,273 @@ def test_an_input_that_never_ends_is_one_error_line_not_a_hang(argv):
     assert_one_error_line(proc, "more than 16777216 bytes", "/dev/")
     assert "no such port" not in proc.stderr and "Errno" not in proc.stderr
     assert time.monotonic() - t0 < 10
+
+
+# ---- a wrong device on a pseudo-terminal ------------------------------------------------------------------
+VERSION = ("version fw=0.1.0 tables=3 sched=3 config=1 ee=1 set=1 robot=zheng2013 sha=8ad97d803451e6dc "
+           "id={id}")
+STATUS = ("status t=1 mode=idle s=0.0 k=0 phi=0 v=0 ir=0000 obst=0 bad=0 ref=0 ovr=0 late=0 rst=por src=builtin "
+          "sst=ok scrc=1234 ee=ok up=idle upn=0 stg=ee bat=0")
+
+
+class Device:
+    """The far end of a pty: answer(line) -> the bytes it sends back for each line the host
+    sends (None: nothing), `flood` bytes written whenever the port takes them, or the far end
+    closed after `hang_up_after` lines (an adapter pulled out)."""
+
+    def __init__(self, answer=None, flood: bytes = b"", hang_up_after: int | None = None):
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.port = os.ttyname(slave)
+        os.close(slave)              # the host opens it by name; the master keeps the pty alive
+        self.answer, self.flood, self.hang_up_after = answer, flood, hang_up_after
+        self.lines: list[bytes] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        buf = bytearray()
+        while not self._stop.is_set() and self.master >= 0:
+            r, w, _ = select.select([self.master], [self.master] if self.flood else [], [], 0.02)
+            try:
+                if r:
+                    buf += os.read(self.master, 4096)
+                if w:
+                    os.write(self.master, self.flood)
+            except OSError:         # the host's end closed: wait for the next open
+                time.sleep(0.01)
+                continue
+            while b"\n" in buf:
+                line, _, rest = bytes(buf).partition(b"\n")
+                buf[:] = rest
+                self.lines.append(line.lstrip(b"\x18\x03"))
+                if self.hang_up_after is not None and len(self.lines) >= self.hang_up_after:
+                    os.close(self.master)
+                    self.master = -1
+                    return
+                out = self.answer(self.lines[-1].decode("latin-1")) if self.answer else None
+                if out:
+                    try:
+                        os.write(self.master, out)
+                    except OSError:
+                        pass
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(5)
+        if self.master >= 0:
+            os.close(self.master)
+
+
+def omnigen_like(version=None, status=STATUS, val=None, other=b"ok\n"):
+    """Answers as the firmware does to sync, version, ? and get (val(spec) -> the value sent,
+    default the robot file's), `other` to the rest."""
+    from omnigen.model import identity
+    from omnigen.model.robot import load
+    from omnigen.twin import settings
+    robot = load(ROBOT_FILE)
+    version = version or VERSION.format(id=identity.plan_id(robot))
+    by_id = {sp.id: sp for sp in settings.specs(robot)}
+
+    def answer(line: str) -> bytes:
+        if line.startswith("sync "):
+            return f"{line}\nok\n".encode()
+        if line == "version":
+            return f"{version}\nok\n".encode()
+        if line == "?":
+            return f"{status}\nok\n".encode() if status is not None else b"ok\n"
+        if line.startswith("get "):
+            sp = by_id[int(line.split()[1])]
+            return f"val {sp.id} {val(sp) if val else sp.default}\nok\n".encode()
+        return other
+    return answer
+
+
+def against(device: Device, *argv, timeout_s: str = "0.2"):
+    """`omnigen ARGV --port (the device)`, in this process; the device closed after it."""
+    try:
+        t0 = time.monotonic()
+        proc = run_omnigen(*argv, "--port", device.port, "--timeout-s", timeout_s)
+        proc.elapsed_s = time.monotonic() - t0
+        return proc
+    finally:
+        device.close()
+
+
+@pytest.mark.parametrize("device, fragments", [
+    # (a) nothing at all
+    (lambda: Device(), ("no answer to `sync` within 0.4 s (got nothing",)),
+    # (b) binary garbage: one line, escaped; a NUL flood without a line end: counted, memory bounded
+    (lambda: Device(lambda line: bytes(b for b in range(256) if b != 10) + b"\n"),
+     ("got '\\x00\\x01\\x02", "(and 215 more)")),
+    (lambda: Device(flood=b"\0" * 4096), ("bytes without a line end, the last '\\x00\\x00",)),
+    # (c) an echo (a loopback, or a terminal with echo on)
+    (lambda: Device(lambda line: line.encode("latin-1") + b"\r\n"), ("got our own line 'sync ", "echoes")),
+    # (d) another firmware: its banner, an `ok` to anything, a refusal of `version`, no version line
+    (lambda: Device(lambda line: b"Grbl 1.1h ['$' for help]\r\nok\r\n"), ("got \"Grbl 1.1h ['$' for help]\"",)),
+    (lambda: Device(lambda line: b"ok\n"), ("bare ok/error replies", "never the `sync N` line", "not the omnigen firmware")),
+    (lambda: Device(lambda line: f"{line}\nok\n".encode() if line.startswith("sync ") else b"error:99\n"),
+     ("`version` answered 'error:99' (error 99: unknown code", "is this the omnigen firmware?")),
+    (lambda: Device(lambda line: f"{line}\nok\n".encode() if line.startswith("sync ") else b"hello\nok\n"),
+     ("`version`: no version line in the answer (got 'hello'",)),
+    # (d) well-formed but no omnigen firmware's: a negative count, a tick count beyond 32 bits, a
+    # missing field, an extra one, a 10 kB line
+    (lambda: Device(omnigen_like(status=STATUS.replace("bad=0", "bad=-5"))), ("field bad: '-5' is outside 0 .. 4294967295",)),
+    (lambda: Device(omnigen_like(status=STATUS.replace("t=1", "t=9999999999"))), ("field t: '9999999999' is outside",)),
+    (lambda: Device(omnigen_like(status=STATUS.replace(" bat=0", ""))), ("missing fields ['bat']",)),
+    (lambda: Device(omnigen_like(status=STATUS + " zz=1")), ("unexpected field 'zz=1'",)),
+    (lambda: Device(omnigen_like(status="status " + "x" * 10240)), ("expected `status t=...`",)),
+    (lambda: Device(omnigen_like(version=VERSION.format(id="F0CC8DA3C6697DFE").replace("tables=3", "tables=-3"))),
+     ("field tables: '-3' is outside 0 .. 4294967295",)),
+    # (e) the far end closing mid-reply
+    (lambda: Device(hang_up_after=1), ("the port went away",)),
+], ids=["silent", "binary", "nul-flood", "echo", "grbl", "ok-to-all", "version-refused", "no-version-line",
+        "negative-count", "huge-ticks", "missing-field", "extra-field", "10-kB-line", "negative-version", "hang-up"])
+def test_status_against_a_wrong_device_is_one_error_line_within_the_timeout(device, fragments):
+    proc = against(device(), "status")
+    assert_one_error_line(proc, *fragments)
+    assert len(proc.stderr) < 1000
+    assert proc.elapsed_s < 5
+
+
+def test_config_refuses_a_setting_no_firmware_of_the_robot_file_holds():
+    # the value was listed (a trim of 1953 µs), dumped into a backup --load then refused
+    big = Device(omnigen_like(val=lambda sp: 999999 if sp.setting.key == "ir.clear_ms" else sp.default))
+    proc = against(big, "config", "--robot", ROBOT_FILE)
+    assert_one_error_line(proc, "ir.clear_ms: the robot reports 999999 (ms: got 'val ", "expected 0 .. 30000",
+                          "omnigen flash")
+    proc = against(Device(omnigen_like()), "config", "--robot", ROBOT_FILE)
+    assert proc.returncode == 0, proc.stderr           # the same device with in-range values: listed
+
+
+def test_upload_to_a_device_that_says_ok_to_everything_says_so(tmp_path):
+    from omnigen.plan import paths, schedule
+    from omnigen.model.robot import load
+    (tmp_path / "s.bin").write_bytes(schedule.schedule_for(load(ROBOT_FILE), paths.line(150.0)).image)
+    proc = against(Device(omnigen_like()), "upload", tmp_path / "s.bin", "--robot", ROBOT_FILE)
+    assert_one_error_line(proc, "no upload since its reset (up=idle", "not the omnigen firmware")
+
+
+# ---- the reply parsing over any bytes: a property --------------------------------------------------------
+class ScriptedSerial:
+    """pyserial's Serial as the Link uses it, the far end a script: each line written gets the
+    next of `replies` ({N} the number in the line it answers, so a script can pass `sync N`)."""
+
+    fd = None
+
+    def __init__(self, replies):
+        self.replies, self.pending, self.partial = list(replies), bytearray(), bytearray()
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.pending)
+
+    def read(self, n: int) -> bytes:
+        if not self.pending:
+            time.sleep(0.0005)
+            return b""
+        out = bytes(self.pending[:n])
+        del self.pending[:n]
+        return out
+
+    def write(self, data: bytes) -> None:
+        for b in data:
+            if b != 10:
+                self.partial.append(b)
+                continue
+            line = bytes(self.partial).strip(b"\x18\x03")
+            self.partial.clear()
+            number = line.split(b" ")[-1] if b" " in line else b""
+            if self.replies:
+                self.pending += self.replies.pop(0).replace(b"{N}", number)
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+FIELDS = [name for name, _, _ in protocol.STATUS_FIELDS]
+VERSION_OK = VERSION.format(id="F0CC8DA3C6697DFE").encode() + b"\nok\n"
+
+
+@st.composite
+def status_replies(draw):
+    """A status line with one field's value (or the whole field) replaced, a field dropped or
+    added: well-formed-looking lines no omnigen firmware sends, and now and then the right one."""
+    words = STATUS.split(" ")
+    i = draw(st.integers(1, len(words) - 1))
+    value = draw(st.one_of(st.integers(-2**40, 2**40).map(str), st.floats(allow_nan=True).map(repr),
+                           st.text(st.characters(codec="latin-1", exclude_characters="\n"), max_size=12),
+                           st.sampled_from(["0", "-0", "4294967295", "4294967296", "-2147483649", "idle", "0000"])))
+    how = draw(st.sampled_from(["value", "word", "drop", "add", "keep"]))
+    key = words[i].split("=")[0]
+    if how == "value":
+        words[i] = f"{key}={value}"
+    elif how == "word":
+        words[i] = value
+    elif how == "drop":
+        del words[i]
+    elif how == "add":
+        words.insert(i, f"{draw(st.sampled_from(FIELDS))}={value}")
+    return " ".join(words).encode("latin-1") + b"\n" + draw(st.sampled_from([b"ok\n", b"", b"error:11\n"]))
+
+
+REPLY = st.one_of(
+    st.binary(max_size=300),
+    st.just(b"sync {N}\nok\n"), st.just(VERSION_OK), status_replies(),
+    st.sampled_from([b"ok\n", b"error:13\n", b"error:999999\n", b"\n", b"\r\n", b"sync {N}\n", b"{N}\nok\n",
+                     b"tlm " + STATUS[7:].encode() + b"\n", b"version\nok\n", b"x" * 5000, b"\x00" * 5000]))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(REPLY, max_size=6))
+@example([b"sync {N}\nok\n", VERSION_OK, STATUS.encode() + b"\nok\n"])                       # the firmware
+@example([b"sync {N}\nok\n", VERSION_OK, STATUS.replace("bad=0", "bad=-5").encode() + b"\nok\n"])
+@example([b"sync {N}\nok\n", VERSION_OK.replace(b"tables=3", b"tables=9999999999")])
+@example([b"sync {N}\nok\n", b"error:99\n"])
+@example([b"ok\n", b"ok\n"])
+def test_the_link_parses_any_reply_into_a_valid_status_or_one_error_line(replies):
+    from omnigen.link import session
+    timeout_s = 0.01
+    t0 = time.monotonic()
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(session, "open_port", lambda port, baud, boot_s=0.0: (ScriptedSerial(replies), False))
+            with session.Link("scripted", timeout_s=timeout_s) as ln:
+                got = ln.status()
+    except session.LinkError as e:
+        text = str(e)
+        assert "\n" not in text and len(text) < 1000 and text.isascii(), text
+        assert "no answer" in text or "garbled" in text or "`version`" in text or "status line" in text, text
+    else:
+        assert set(got) >= set(FIELDS) and got["mode"] in protocol.MODES
+        assert all(isinstance(got[k], int) and 0 <= got[k] < 2**32 for k in ("t", "bad", "ref", "ovr", "late", "upn"))
+        assert all(isinstance(got[k], int) and -2**31 <= got[k] < 2**31 for k in ("k", "phi", "v"))
+    # sync (two waits), version and `?` (one each, and a sync again after a silent one)
+    assert time.monotonic() - t0 < 6 * timeout_s + 1.0
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.text(st.characters(codec="latin-1"), max_size=400), st.sampled_from(["status", "tlm", "version", "pose"]))
+@example("status " + "t=1 " * 3000, "status")
+def test_parse_fields_takes_a_line_or_says_in_one_short_line_why_not(line, prefix):
+    try:
+        protocol.parse_fields(line, prefix)
+    except ValueError as e:
+        assert "\n" not in str(e) and len(str(e)) < 400 and str(e).isascii(), str(e)
+
+
+@pytest.mark.parametrize("port, fragments", [
+    ("", ("--port: empty (got ''",)),
+    (" ", ("--port: empty (got ' '",)),
+    (str(REPO / "docs"), ("a directory, not a serial port",)),
+    (str(REPO / "README.md"), ("a regular file, not a serial port",)),
+    ("/dev/null", ("not a serial port (got", "Inappropriate ioctl")),
+    (NO_PORT, ("no such port",)),
+])
+def test_a_port_that_is_no_serial_port_says_what_it_is(port, fragments):
+    proc = run_omnigen("status", "--port", port, "--timeout-s", "0.2")
+    assert_one_error_line(proc, *fragments, "expected" if port != NO_PORT else "ls /dev/ttyUSB*")

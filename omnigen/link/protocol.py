@@ -258,6 +258,20 @@ _VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,1
 _CHOICES = {"mode": MODES, "src": SOURCES, "sst": CHECK_STATES, "ee": ("ok", "old"), "up": UPLOAD_STATES,
             "stg": SETTINGS_STATES}
 _POSE_CHOICES = {"hs": HEADING_SOURCES}
+# The numbers the firmware prints (put_u32, put_i32 in firmware/protocol.c): an int field is an
+# int32 unless named here; a number outside its field's range is no omnigen firmware's line.
+_U32, _I32 = (0, 2**32 - 1), (-2**31, 2**31 - 1)
+_RANGES = {
+    "status": {"t": _U32, "s": (0, 2**24), "obst": (0, 1), "bad": _U32, "ref": _U32, "ovr": _U32, "late": _U32,
+               "upn": _U32, "bat": _U32, "cl": (0, 1)},
+    "pose": {"t": _U32, "th": (-18000, 18000)},
+    "version": {"tables": _U32, "sched": _U32, "config": _U32, "ee": _U32, "set": _U32},
+}
+
+
+def _quote(text: str, limit: int = 120) -> str:
+    """`text` for an error message: quoted, non-ASCII escaped, a line of a wrong device cut short."""
+    return ascii(text[:limit]) + (f" (and {len(text) - limit} more characters)" if len(text) > limit else "")
 
 
 def parse_fields(line: str, prefix: str) -> dict:
@@ -265,13 +279,15 @@ def parse_fields(line: str, prefix: str) -> dict:
     (every field once, each value of its type, nothing else; a version line's sensor fields only
     when the build has the sensor: OPTIONAL_VERSION_FIELDS, a status line's SENSOR_STATUS_FIELDS)."""
     words = line.strip().split(" ")
+    quoted = _quote(line)
     if not words or words[0] != prefix:
-        raise ValueError(f"not a {prefix} line: {line!r}")
+        raise ValueError(f"not a {prefix} line: {quoted}")
     status = prefix in ("status", "tlm")
     fields = STATUS_FIELDS if status else POSE_FIELDS if prefix == "pose" else VERSION_FIELDS
     choices = _CHOICES if status else _POSE_CHOICES if prefix == "pose" else {}
     types = {name: t for name, t, _ in fields}
     optional = set(OPTIONAL_VERSION_FIELDS) if prefix == "version" else set()
+    ranges = _RANGES["status" if status else prefix] if (status or prefix in _RANGES) else {}
     if status:
         types.update({name: t for name, t, _ in SENSOR_STATUS_FIELDS})
         optional = {name for name, _, _ in SENSOR_STATUS_FIELDS}
@@ -279,17 +295,21 @@ def parse_fields(line: str, prefix: str) -> dict:
     for word in words[1:]:
         key, sep, value = word.partition("=")
         if not sep or key not in types or key in out:
-            raise ValueError(f"unexpected field {word!r} in {line!r}")
+            raise ValueError(f"unexpected field {_quote(word)} in {quoted}")
         t = types[key]
         if not _VALUE[t].fullmatch(value) or (key in choices and value not in choices[key]):
-            raise ValueError(f"field {key}: {value!r} is not a {t} value it can have, in {line!r}")
+            raise ValueError(f"field {key}: {_quote(value)} is not a {t} value it can have, in {quoted}")
         if status and key == "rst" and not (value == "none" or set(value.split("+")) <= set(RESET_CAUSES.values())):
-            raise ValueError(f"field rst: {value!r} in {line!r}")
+            raise ValueError(f"field rst: {_quote(value)} in {quoted}")
         out[key] = int(value) if t == "int" else float(value) if t == "float" else \
             int(value, 16) if t == "hex" else _numbers(value, t) if t in ("ints", "imu") else value
+        lo, hi = ranges.get(key, _I32)
+        if t in ("int", "float") and not lo <= out[key] <= hi or \
+                t in ("ints", "imu") and not all(_I32[0] <= n <= _U32[1] for n in out[key]):
+            raise ValueError(f"field {key}: {_quote(value)} is outside {lo} .. {hi}, in {quoted}")
     missing = set(types) - set(out) - optional
     if missing:
-        raise ValueError(f"missing fields {sorted(missing)} in {line!r}")
+        raise ValueError(f"missing fields {sorted(missing)} in {quoted}")
     return out
 
 
@@ -301,9 +321,9 @@ def _numbers(value: str, kind: str) -> tuple[int, ...]:
 
 def parse_val(line: str) -> tuple[int, int]:
     """`val N V` -> (N, V); ValueError if it is not one."""
-    m = re.fullmatch(r"val (\d{1,3}) (-?\d{1,6})", line.strip())
+    m = re.fullmatch(r"val ([0-9]{1,3}) (-?[0-9]{1,6})", line.strip())
     if not m:
-        raise ValueError(f"not a val line: {line!r}")
+        raise ValueError(f"not a val line: {_quote(line)}")
     return int(m.group(1)), int(m.group(2))
 
 

@@ -43,6 +43,9 @@ RETRIES = 3
 SETTINGS_WRITE_S = 3.0
 EEPROM_BYTE_S = 0.0085       # ATmega128 EEPROM write time per byte (datasheet, typical)
 LINE_KIND = range(10, 20)    # errors of a malformed line: nothing was executed, safe to send again
+# The longest line the firmware sends is ~200 characters; bytes beyond this without a line end are
+# another device's (or noise), dropped so that a flood without newlines cannot fill the memory.
+PARTIAL_MAX_BYTES = 4096
 
 
 class WallClock:
@@ -113,6 +116,12 @@ def _is_reply(line: str) -> bool:
     return line == "ok" or (line.startswith("error:") and line[6:].isdigit() and len(line) <= 9)
 
 
+def shown(text: str, limit: int = 40) -> str:
+    """A line (or bytes as latin-1) for an error line: quoted, non-ASCII and control bytes escaped
+    (a wrong device's binary stays one readable line), cut at `limit` characters."""
+    return ascii(text[:limit]) + (f" (and {len(text) - limit} more)" if len(text) > limit else "")
+
+
 def open_port(port: str, baud: int, boot_s: float = 0.0) -> tuple[serial.Serial, bool]:
     """The robot's port, opened so as not to reset the board where the OS allows, and whether
     this open may have reset it anyway.
@@ -159,9 +168,18 @@ class Link:
         self.poses: collections.deque = collections.deque(maxlen=10000)   # `pose` lines (host time, text)
         self.noise: list[str] = []
         self._buf = bytearray()
+        self._dropped = 0               # bytes dropped from a line that never ended (PARTIAL_MAX_BYTES)
+        self._sent: list[str] = []      # the last lines written (is a wrong device echoing them?)
         self._in_step = False
         self.stop_on_error = True       # an exception out of `with Link(...)` stops the motors
         where = self.where
+        fix = ("expected the robot's serial port, e.g. /dev/ttyUSB0: ls /dev/ttyUSB* /dev/ttyACM*, or the path "
+               "`omnigen sim --pty` prints")
+        if not port.strip():
+            raise LinkError(f"--port: empty (got {port!r}; {fix})")
+        if os.path.isdir(port) or os.path.isfile(port):
+            what = "a directory" if os.path.isdir(port) else "a regular file"
+            raise LinkError(f"{where}: {what}, not a serial port ({fix})")
         try:
             self.ser, self.may_have_reset = open_port(port, baud, boot_s)
         except (serial.SerialException, OSError) as e:
@@ -176,6 +194,8 @@ class Link:
             if code == errno.EACCES or "Permission denied" in text:
                 raise LinkError(f"{where}: permission denied (add your user to the dialout group: "
                                 "sudo usermod -aG dialout $USER, then log in again)") from None
+            if code == errno.ENOTTY or "Inappropriate ioctl" in text:     # /dev/null, a disk: no line settings
+                raise LinkError(f"{where}: not a serial port (got {text}; {fix})") from None
             raise LinkError(f"{where}: cannot open the port (got {text}; check the port name and the "
                             "adapter)") from None
         try:
@@ -230,6 +250,7 @@ class Link:
             raise self._lost("writing", e) from None
 
     def _write(self, line: str) -> None:
+        self._sent = [*self._sent[-3:], line]
         self.write_raw(line.encode("ascii") + b"\n")
 
     def _readline(self, deadline: float) -> str | None:
@@ -246,16 +267,34 @@ class Link:
                 self._buf += self.ser.read(max(1, self.ser.in_waiting))
             except (serial.SerialException, OSError, TypeError, termios.error) as e:
                 raise self._lost("reading", e) from None
+            if len(self._buf) > PARTIAL_MAX_BYTES and b"\n" not in self._buf:
+                self._dropped += len(self._buf) - PARTIAL_MAX_BYTES // 2
+                del self._buf[:-(PARTIAL_MAX_BYTES // 2)]
 
-    def _silent(self, what: str, timeout_s: float) -> LinkError:
-        got = f"got garbled bytes {self.noise[-1][:40]!r}" if self.noise else "got nothing"
-        return LinkError(f"{self.where}: no answer to `{what}` within {timeout_s:g} s ({got}; check that "
-                         "the robot is powered and runs the omnigen firmware, that TX and RX are crossed, "
-                         "and that --baud equals mcu.baud of the robot file)")
+    def _heard(self, heard=()) -> str:
+        """What came instead of an answer (`heard`: the lines that did), for the error line: our
+        own lines echoed back, the last line (another device's, garbled bytes), bytes with no
+        line end, or nothing."""
+        own = {line.strip("\x18\x03") for line in heard} & set(self._sent)
+        if own:
+            return (f"got our own line {shown(sorted(own)[0])} back and no reply after it: the port echoes "
+                    "what it is sent (a loopback, TX wired to RX, or a terminal), not the omnigen firmware")
+        if heard:
+            return f"got {shown(heard[-1])}"
+        if self._buf or self._dropped:
+            return (f"got {len(self._buf) + self._dropped} bytes without a line end, the last "
+                    f"{shown(bytes(self._buf[-40:]).decode('latin-1'))}")
+        return "got nothing"
+
+    def _silent(self, what: str, timeout_s: float, heard=()) -> LinkError:
+        return LinkError(f"{self.where}: no answer to `{what}` within {timeout_s:g} s ({self._heard(heard)}; "
+                         "check that the robot is powered and runs the omnigen firmware, that TX and RX are "
+                         "crossed, and that --baud equals mcu.baud of the robot file)")
 
     def sync(self, attempts: int = 2) -> None:
         """Void any half line (the cancel byte), then `sync N` until N comes back and its `ok`:
         whatever came before (late replies, telemetry, noise) is dropped."""
+        heard, bare = [], 0
         for _ in range(attempts):
             token = random.randrange(65536)
             self.write_raw(bytes([protocol.CANCEL_BYTE]))
@@ -265,6 +304,7 @@ class Link:
             while (line := self._readline(deadline)) is not None:
                 if line == f"sync {token}":
                     echoed = True
+                    heard.append(line)
                 elif echoed and _is_reply(line):
                     self._in_step = True
                     return
@@ -272,12 +312,23 @@ class Link:
                     self.telemetry.append((time.monotonic(), line))
                 elif line.startswith("pose "):
                     self.poses.append((time.monotonic(), line))
-                elif not _is_reply(line) and not line.startswith("sync "):
+                elif _is_reply(line):
+                    bare += 1                       # a late reply, or a device that answers anything so
+                elif not line.startswith("sync "):
                     self.noise.append(line)
-        raise self._silent("sync", attempts * self.timeout_s)
+                    heard.append(line)
+        if bare and not heard:
+            raise LinkError(f"{self.where}: no answer to `sync` within {attempts * self.timeout_s:g} s (got {bare} "
+                            "bare ok/error replies and never the `sync N` line before them: not the omnigen "
+                            "firmware; check the port, and that the robot runs the omnigen firmware: omnigen flash)")
+        raise self._silent("sync", attempts * self.timeout_s, heard)
 
     def _version(self) -> dict:
-        r = self.command("version")
+        r = self.request("version")
+        if not r.ok:
+            raise LinkError(f"{self.where}: `version` answered {shown(r.reply)} ({protocol.describe(r.reply)}; "
+                            "expected a `version fw=...` line, then ok: is this the omnigen firmware? flash it: "
+                            "omnigen flash)")
         for line in r.lines:
             if line.startswith("version "):
                 try:
@@ -285,7 +336,8 @@ class Link:
                 except ValueError as e:
                     raise LinkError(f"{self.where}: `version`: a garbled answer ({e}; check the baud rate "
                                     "and the cable)") from None
-        raise LinkError(f"{self.where}: `version`: no version line in the answer (got {r.lines!r}; "
+        got = ", ".join(map(shown, r.lines[-3:])) or "only ok"
+        raise LinkError(f"{self.where}: `version`: no version line in the answer (got {got}; "
                         "expected `version fw=...`: is this the omnigen firmware?)")
 
     def request(self, line: str, timeout_s: float | None = None) -> Reply:
@@ -307,7 +359,7 @@ class Link:
             else:
                 lines.append(got)
         self._in_step = False
-        raise self._silent(line, timeout_s)
+        raise self._silent(line, timeout_s, lines)
 
     def command(self, line: str, timeout_s: float | None = None) -> Reply:
         """request(), and a refusal becomes a LinkError naming the code and its meaning."""
@@ -337,8 +389,9 @@ class Link:
                 except ValueError as e:
                     raise LinkError(f"{self.where}: `?`: a garbled status line ({e}; check the baud rate "
                                     "and the cable, and that host and firmware are of one omnigen)") from None
-        raise LinkError(f"{self.where}: `?`: no status line in the answer (got {r.lines!r}; expected "
-                        "`status t=...`)")
+        got = ", ".join(map(shown, r.lines[-3:])) or "only ok"
+        raise LinkError(f"{self.where}: `?`: no status line in the answer (got {got}; expected "
+                        "`status t=...`: is this the omnigen firmware?)")
 
     def read_telemetry(self, timeout_s: float) -> tuple[float, str] | None:
         """The next queued or arriving `tlm` line (host time, text), or None."""
@@ -369,9 +422,15 @@ class Link:
             except ValueError:
                 continue
             if n == spec.id:
+                if not spec.lo <= v <= spec.hi:
+                    # the firmware refuses such a value, and holds none: its ranges are this robot file's
+                    raise LinkError(f"{spec.setting.key}: the robot reports {v} ({spec.setting.fw_unit}: got "
+                                    f"{shown(line)}; expected {spec.lo} .. {spec.hi}, what a firmware built from "
+                                    "this robot file holds: check --port and --baud, or flash it: omnigen flash)")
                 return v
+        got = ", ".join(map(shown, r.lines[-3:])) or "only ok"
         raise LinkError(f"{self.where}: `get {spec.id}`: no `val {spec.id} V` line in the answer (got "
-                        f"{r.lines!r}; check the baud rate and the cable)")
+                        f"{got}; check the baud rate and the cable)")
 
     def settings(self, specs) -> dict[int, int | None]:
         """Every setting of `specs` the firmware has, by id (None: not in this firmware)."""
@@ -472,6 +531,10 @@ class Link:
                     raise LinkError(f"{name}: the robot reports src={st['src']} scrc={st['scrc']:04X} after "
                                     f"the upload (expected src=stored scrc={want:04X})")
                 return st
+            if want is not None and st["up"] == "idle":
+                raise LinkError(f"{name}: the robot reports no upload since its reset (up=idle; it reset during "
+                                "the upload, check its power, or the device on the port is not the omnigen "
+                                "firmware): upload again")
             if want is not None and st["up"] != "save":
                 raise LinkError(f"{name}: the robot abandoned the upload (up={st['up']}; the EEPROM "
                                 "read-back did not match: the previous schedule stays in force)")
