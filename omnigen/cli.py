@@ -87,13 +87,16 @@ class _Parser(argparse.ArgumentParser):
                 out.append(token)
                 i += 1
                 continue
-            name, eq, _ = token.partition("=")
+            name, eq, value = token.partition("=")
             action = known.get(name)
             if action is None:
                 raise UserError(self._unknown(name, known))
             typed[action.dest] = name
             out.append(token)
             i += 1
+            given = value if eq else args[i] if i < len(args) else None
+            if action.nargs in (None, "?") and given is not None and not given.strip():
+                raise UserError(self._empty(name, action, given))
             if action.nargs is None and not eq and i < len(args):       # it takes one value
                 nxt = args[i]
                 if nxt.startswith("-") and not nxt.startswith("--") and nxt.partition("=")[0] not in known:
@@ -101,6 +104,13 @@ class _Parser(argparse.ArgumentParser):
                     i += 1
         self._typed_now = typed
         return out
+
+    def _empty(self, name: str, action, given: str) -> str:
+        """An option given an empty (or blank) value: `--dump ""` from an unset shell variable
+        would otherwise mean the option's absence (nothing dumped, no robot checked)."""
+        what = action.metavar or action.dest.upper()
+        return (f"{name}: empty (got {given!r}; expected {what}: see `{self.prog} --help`, or leave the option out for "
+                "its default)")
 
     def _unknown(self, name: str, known) -> str:
         close = difflib.get_close_matches(name, [s for s in known if s.startswith("--")], n=1, cutoff=0.6)

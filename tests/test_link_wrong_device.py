@@ -355,3 +355,28 @@ def test_parse_fields_takes_a_line_or_says_in_one_short_line_why_not(line, prefi
 def test_a_port_that_is_no_serial_port_says_what_it_is(port, fragments):
     proc = run_omnigen("status", "--port", port, "--timeout-s", "0.2")
     assert_one_error_line(proc, *fragments, "expected" if port != NO_PORT else "ls /dev/ttyUSB*")
+
+
+@pytest.mark.parametrize("argv, option", [
+    (("config", "--port", NO_PORT, "--dump", ""), "--dump"),          # was: nothing dumped, exit 0
+    (("config", "--port", NO_PORT, "--save-robot", " "), "--save-robot"),
+    (("config", "--port", NO_PORT, "--load="), "--load"),
+    (("monitor", "--port", NO_PORT, "--log", ""), "--log"),           # was: no log, exit 0
+    (("status", "--port", NO_PORT, "--robot", ""), "--robot"),        # was: no identity check
+    (("status", "--port", ""), "--port"),
+    (("schedule", "--line-mm", ""), "--line-mm"),
+], ids=lambda v: v if isinstance(v, str) else " ".join(v[:1] + v[-2:]))
+def test_an_empty_option_value_is_one_error_line_not_the_option_left_out(argv, option):
+    proc = run_omnigen(*argv)
+    assert_one_error_line(proc, f"{option}: empty (got '", "leave the option out")
+    assert "no such port" not in proc.stderr
+
+
+def test_an_empty_schedule_path_is_named():
+    proc = run_omnigen("upload", "--port", NO_PORT, "")
+    assert_one_error_line(proc, "SCHEDULE.bin: empty (got ''")
+
+
+def test_diff_alone_still_means_the_robot_file():
+    proc = run_omnigen("config", "--port", NO_PORT, "--diff")
+    assert_one_error_line(proc, "no such port")

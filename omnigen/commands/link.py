@@ -319,6 +319,9 @@ def cmd_monitor(args) -> int:
 
 # ---- upload ------------------------------------------------------------------------------------------
 def cmd_upload(args) -> int:
+    if not args.schedule.strip():       # Path("") is the working directory
+        raise UserError(f"SCHEDULE.bin: empty (got {args.schedule!r}; expected the schedule.bin that `omnigen "
+                        "schedule --out DIR` wrote)")
     path = Path(args.schedule)
     try:
         image = inputs.read_bytes(path)
