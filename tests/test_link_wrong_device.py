@@ -380,3 +380,15 @@ def test_an_empty_schedule_path_is_named():
 def test_diff_alone_still_means_the_robot_file():
     proc = run_omnigen("config", "--port", NO_PORT, "--diff")
     assert_one_error_line(proc, "no such port")
+
+
+@pytest.mark.parametrize("flood, fragment", [
+    (b"", "got no tlm line"),
+    (b"tlm " + STATUS[7:].replace("mode=idle", "mode=warp").encode() + b"\n", "got 'tlm t=1 mode=warp"),
+], ids=["acknowledged-only", "garbled-telemetry"])
+def test_monitor_of_a_device_that_sends_no_valid_telemetry_ends_with_one_error_line(flood, fragment):
+    # it ran silently until Ctrl-C (or --duration-s) and then exited 0
+    device = Device(omnigen_like(), flood=flood)
+    proc = against(device, "monitor", "--period-ms", "20", "--duration-s", "60", "--no-stop")
+    assert_one_error_line(proc, "no valid telemetry for 2.3 s after `telemetry 20` was answered ok", fragment)
+    assert proc.elapsed_s < 10

@@ -24,7 +24,7 @@ from pathlib import Path
 from .. import inputs, progress
 from ..link import protocol
 from ..errors import UserError
-from ..link.session import Link, LinkError, check_identity, check_upload_image, crc16, open_link
+from ..link.session import Link, LinkError, check_identity, check_upload_image, crc16, open_link, shown
 from ..link.bringup import format_status
 from ..link.pose import DeadReckoning, plot_lines
 from ..link.protocol import DEFAULT_BAUD
@@ -267,7 +267,17 @@ def cmd_monitor(args) -> int:
             if writer:
                 writer.writerow(["host_s"] + [f"{f}_{CSV_UNITS[f]}" if f in CSV_UNITS else f for f in fields])
             link.command(f"telemetry {args.period_ms}")
+            # the firmware sends a line every period (nothing else is asked of it): this long with no
+            # valid one is a robot that reset (telemetry off) or a device that only acknowledges
+            silence_s = 5 * args.period_ms / 1000 + 2.0 + args.timeout_s
+            last_valid, garbled = time.monotonic(), None
             while time.monotonic() < end:
+                if time.monotonic() - last_valid > silence_s:
+                    raise LinkError(f"{link.where}: no valid telemetry for {silence_s:g} s after `telemetry "
+                                    f"{args.period_ms}` was answered ok (got "
+                                    f"{shown(garbled) if garbled else 'no tlm line'}; expected a `tlm t=...` line "
+                                    f"every {args.period_ms} ms: a robot that reset has its telemetry off, run "
+                                    "monitor again; else check --baud and that the robot runs the omnigen firmware)")
                 got = link.read_telemetry(min(0.5, max(0.01, end - time.monotonic())))
                 if got is None:
                     continue
@@ -275,7 +285,9 @@ def cmd_monitor(args) -> int:
                 try:
                     st = protocol.parse_status(line)
                 except ValueError:
+                    garbled = line
                     continue            # a line garbled on the wire: skip it
+                last_valid = time.monotonic()
                 if writer:
                     writer.writerow([f"{host_t - t0:.3f}",
                                      *(f"{st[f]:04X}" if f in hex_fields else st[f] for f in fields)])
