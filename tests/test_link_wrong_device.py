@@ -17,6 +17,8 @@ from conftest import REPO, assert_one_error_line, run_omnigen
 from test_link_timeout import COMMANDS, EARLIER, EXTRA, NO_PORT  # every command with --port
 
 from omnigen.link import protocol
+from omnigen.model.robot import load
+from omnigen.twin import settings as settings_table
 
 ROBOT_FILE = REPO / "robots" / "zheng2013.toml"
 
@@ -274,6 +276,7 @@ class ScriptedSerial:
 
 
 FIELDS = [name for name, _, _ in protocol.STATUS_FIELDS]
+TRIM = next(sp for sp in settings_table.specs(load(ROBOT_FILE)) if sp.setting.key == "modules.FL.trim_us")     # id 0
 VERSION_OK = VERSION.format(id="F0CC8DA3C6697DFE").encode() + b"\nok\n"
 
 
@@ -302,6 +305,7 @@ def status_replies(draw):
 REPLY = st.one_of(
     st.binary(max_size=300),
     st.just(b"sync {N}\nok\n"), st.just(VERSION_OK), status_replies(),
+    st.sampled_from([b"val 0 {N}\nok\n", b"val 0 25601\nok\n", b"val 0 -25600\nok\n", b"val 1 0\nok\n", b"error:26\n"]),
     st.sampled_from([b"ok\n", b"error:13\n", b"error:999999\n", b"\n", b"\r\n", b"sync {N}\n", b"{N}\nok\n",
                      b"tlm " + STATUS[7:].encode() + b"\n", b"version\nok\n", b"x" * 5000, b"\x00" * 5000]))
 
@@ -312,7 +316,9 @@ REPLY = st.one_of(
 @example([b"sync {N}\nok\n", VERSION_OK, STATUS.replace("bad=0", "bad=-5").encode() + b"\nok\n"])
 @example([b"sync {N}\nok\n", VERSION_OK.replace(b"tables=3", b"tables=9999999999")])
 @example([b"sync {N}\nok\n", b"error:99\n"])
+@example([b"sync {N}\nok\n", VERSION_OK, b"error:0\n"])         # `?` refused: no omnigen firmware does
 @example([b"ok\n", b"ok\n"])
+@example([b"sync {N}\nok\n", VERSION_OK, STATUS.encode() + b"\nok\n", b"val 0 999999\nok\n"])      # config listed it
 def test_the_link_parses_any_reply_into_a_valid_status_or_one_error_line(replies):
     from omnigen.link import session
     timeout_s = 0.01
@@ -322,16 +328,19 @@ def test_the_link_parses_any_reply_into_a_valid_status_or_one_error_line(replies
             mp.setattr(session, "open_port", lambda port, baud, boot_s=0.0: (ScriptedSerial(replies), False))
             with session.Link("scripted", timeout_s=timeout_s) as ln:
                 got = ln.status()
+                value = ln.get_setting(TRIM)
     except session.LinkError as e:
         text = str(e)
-        assert "\n" not in text and len(text) < 1000 and text.isascii(), text
-        assert "no answer" in text or "garbled" in text or "`version`" in text or "status line" in text, text
+        assert text.isprintable() and len(text) < 1000, text         # one line, a device's bytes escaped
+        assert any(w in text for w in ("no answer", "garbled", "`version`", "status line", "`?` answered", "`get 0`",
+                                       "modules.FL.trim_us")), text
     else:
         assert set(got) >= set(FIELDS) and got["mode"] in protocol.MODES
         assert all(isinstance(got[k], int) and 0 <= got[k] < 2**32 for k in ("t", "bad", "ref", "ovr", "late", "upn"))
         assert all(isinstance(got[k], int) and -2**31 <= got[k] < 2**31 for k in ("k", "phi", "v"))
-    # sync (two waits), version and `?` (one each, and a sync again after a silent one)
-    assert time.monotonic() - t0 < 6 * timeout_s + 1.0
+        assert value is None or TRIM.lo <= value <= TRIM.hi
+    # sync (two waits), then version, `?` and `get` (one each, and a sync again after a silent one)
+    assert time.monotonic() - t0 < 10 * timeout_s + 1.0
 
 
 @settings(max_examples=400, deadline=None)
@@ -341,7 +350,7 @@ def test_parse_fields_takes_a_line_or_says_in_one_short_line_why_not(line, prefi
     try:
         protocol.parse_fields(line, prefix)
     except ValueError as e:
-        assert "\n" not in str(e) and len(str(e)) < 400 and str(e).isascii(), str(e)
+        assert str(e).isprintable() and len(str(e)) < 400, str(e)
 
 
 @pytest.mark.parametrize("port, fragments", [
@@ -392,3 +401,10 @@ def test_monitor_of_a_device_that_sends_no_valid_telemetry_ends_with_one_error_l
     proc = against(device, "monitor", "--period-ms", "20", "--duration-s", "60", "--no-stop")
     assert_one_error_line(proc, "no valid telemetry for 2.3 s after `telemetry 20` was answered ok", fragment)
     assert proc.elapsed_s < 10
+
+
+def test_calibrate_motors_names_a_huge_speed_as_typed():
+    # the line quoted int(round(1e308)): 309 digits
+    proc = against(Device(omnigen_like()), "calibrate", "motors", "--robot", ROBOT_FILE, "--free-mm", "3000",
+                   "--speed-mm-s", "1e308")
+    assert_one_error_line(proc, "--speed-mm-s: above the robot's drive.max_speed_mm_s (got 1e+308; expected at most 120")

@@ -1036,8 +1036,8 @@ def _drive_limits(rb, args, what: str):
                         "over the link (expected at least 200: omnigen config drive.drive_timeout_ms=1000)")
     speed = int(round(args.speed_mm_s)) if args.speed_mm_s is not None else min(RUN_SPEED_MM_S, max_speed)
     if speed > max_speed:
-        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {speed}; expected at most "
-                        f"{max_speed} mm/s)")
+        raise UserError(f"--speed-mm-s: above the robot's drive.max_speed_mm_s (got {args.speed_mm_s:g}; expected at "
+                        f"most {max_speed} mm/s)")
     return max_speed, accel, timeout_ms, speed
 
 

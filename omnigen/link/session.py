@@ -365,7 +365,9 @@ class Link:
         """request(), and a refusal becomes a LinkError naming the code and its meaning."""
         r = self.request(line, timeout_s)
         if not r.ok:
-            raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(r.reply)}")
+            foreign = "" if r.code in protocol.BY_NUMBER else \
+                f" (no omnigen firmware sends that code: check {self.where}, and that the robot runs the omnigen firmware)"
+            raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(r.reply)}{foreign}")
         return r
 
     def stop(self) -> None:
@@ -381,7 +383,10 @@ class Link:
         self._in_step = False
 
     def status(self) -> dict:
-        r = self.command("?")
+        r = self.request("?")
+        if not r.ok:            # the firmware answers `?` whatever its state
+            raise LinkError(f"{self.where}: `?` answered {shown(r.reply)} ({protocol.describe(r.reply)}; expected a "
+                            "`status t=...` line, then ok: is this the omnigen firmware?)")
         for line in r.lines:
             if line.startswith("status "):
                 try:
