@@ -629,6 +629,10 @@ int main(int argc, char **argv)
     struct sigaction sa = {.sa_handler = on_signal};
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGINT, &sa, NULL);
+    /* The terminal of a pty session closing (SIGHUP to its whole process group) ends it as
+     * SIGTERM does, the EEPROM saved: by default SIGHUP killed the simulator before it saved. */
+    if (H.pty_mode)
+        sigaction(SIGHUP, &sa, NULL);
 #ifdef __linux__
     /* A pty session ends with whoever started it: its parent dying is a SIGTERM (EEPROM saved,
      * then exit), never a simulator left running for nobody. */

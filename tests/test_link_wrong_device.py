@@ -408,3 +408,33 @@ def test_calibrate_motors_names_a_huge_speed_as_typed():
     proc = against(Device(omnigen_like()), "calibrate", "motors", "--robot", ROBOT_FILE, "--free-mm", "3000",
                    "--speed-mm-s", "1e308")
     assert_one_error_line(proc, "--speed-mm-s: above the robot's drive.max_speed_mm_s (got 1e+308; expected at most 120")
+
+
+# ---- omnigen sim --pty when its terminal closes ----------------------------------------------------------
+@pytest.mark.simavr
+@pytest.mark.parametrize("extra", [(), ("--control",)], ids=["pty", "pty-control"])
+def test_sim_pty_whose_terminal_closes_saves_its_eeprom_and_exits_as_hung_up(tmp_path, extra):
+    """SIGHUP to the whole process group (the terminal closing): the simulator was killed by it
+    before it saved --eeprom (both ways a pty session runs: the harness alone, or under the
+    control channel); now it ends as for SIGTERM, the image saved, exit status 128 + 1."""
+    import signal
+    import subprocess
+    import sys
+    eeprom = tmp_path / "ee.bin"
+    proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--robot", ROBOT_FILE,
+                             "--line-mm", "150", "--eeprom", eeprom, *extra], cwd=REPO, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        port = proc.stdout.readline().strip()
+        assert port.startswith("/dev/"), proc.stderr.read() if proc.poll() is not None else port
+        time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGHUP)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(10)
+    assert proc.returncode == 128 + signal.SIGHUP, err
+    assert "Traceback" not in err and eeprom.stat().st_size == 4096
+    assert not os.path.exists(port)

@@ -302,8 +302,10 @@ def _pty_control(robot, elf, eeprom, adc, true, feed: bool = False, serve: bool 
     from ..run.harness import Control, ControlError, adc_script
 
     def ended(signum, frame):
-        raise SystemExit(0)
-    old = signal.signal(signal.SIGTERM, ended)      # before the harness: never left running
+        # SIGTERM ends the run as `quit` does; the terminal closing (SIGHUP) too, its status
+        # the shell's for a hangup
+        raise SystemExit(0 if signum == signal.SIGTERM else 128 + signum)
+    old = {s: signal.signal(s, ended) for s in (signal.SIGTERM, signal.SIGHUP)}   # before the harness
     try:
         with tempfile.TemporaryDirectory(prefix="omnigen-pty-") as tmp:
             extra = cosim.harness_args(robot)
@@ -356,7 +358,8 @@ def _pty_control(robot, elf, eeprom, adc, true, feed: bool = False, serve: bool 
                     ctl.close()
             return ctl.exit_status or 0
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for s, handler in old.items():
+            signal.signal(s, handler)
 
 
 def _feed(paced, lock, stop) -> None:
@@ -400,14 +403,18 @@ def _pty(robot, elf, eeprom=None, adc=()) -> int:
                 caught.append(signum)
             else:
                 proc.send_signal(signum)
+            hung_up.extend([signum] if signum == signal.SIGHUP else [])
         # the handlers first: a SIGTERM right after the harness started would otherwise end
-        # this process by default and leave the harness running, orphaned
-        old = {s: signal.signal(s, forward) for s in (signal.SIGTERM, signal.SIGINT)}
+        # this process by default and leave the harness running, orphaned. The terminal closing
+        # (SIGHUP) is passed on too: the harness saves its EEPROM as for SIGTERM
+        hung_up: list[int] = []
+        old = {s: signal.signal(s, forward) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)}
         try:
             proc = subprocess.Popen(cmd)
             for signum in caught:
                 proc.send_signal(signum)
-            return proc.wait()
+            status = proc.wait()
+            return 128 + signal.SIGHUP if hung_up and status == 0 else status
         finally:
             for s, handler in old.items():
                 signal.signal(s, handler)
