@@ -165,6 +165,21 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _run_command(args) -> int:
+    """args.func(args); a command that talks to a robot (--port) with SIGTERM and SIGHUP raised
+    where it is, as Ctrl-C is: its way out stops the robot (the link's stop byte) instead of the
+    default end of the process, which left a `drive --duration-s` or `monitor` driving on until
+    the deadman. Ended so, the exit status is 128 + the signal, as the shell reports it."""
+    if not getattr(args, "needs_port", False):
+        return args.func(args) or 0
+    from .link.session import Hangup, hangup_raises
+    try:
+        with hangup_raises():
+            return args.func(args) or 0
+    except Hangup as e:
+        return e.status
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     debug = "--debug" in argv
@@ -176,7 +191,7 @@ def main(argv=None) -> int:
             return 2
         defaults.apply(args)        # --robot and --port from OMNIGEN_* or omnigen.toml when not typed
         progress.configure(json=getattr(args, "json", False))       # no bars under --json
-        status = args.func(args) or 0
+        status = _run_command(args)
         sys.stdout.flush()          # a closed pipe shows here, not at the interpreter's exit
         return status
     except UserError as e:

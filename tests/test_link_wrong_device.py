@@ -108,6 +108,7 @@ class Device:
         os.close(slave)              # the host opens it by name; the master keeps the pty alive
         self.answer, self.flood, self.hang_up_after = answer, flood, hang_up_after
         self.lines: list[bytes] = []
+        self.raw = bytearray()          # every byte the host wrote
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -118,7 +119,9 @@ class Device:
             r, w, _ = select.select([self.master], [self.master] if self.flood else [], [], 0.02)
             try:
                 if r:
-                    buf += os.read(self.master, 4096)
+                    got = os.read(self.master, 4096)
+                    buf += got
+                    self.raw += got
                 if w:
                     os.write(self.master, self.flood)
             except OSError:         # the host's end closed: wait for the next open
@@ -438,3 +441,36 @@ def test_sim_pty_whose_terminal_closes_saves_its_eeprom_and_exits_as_hung_up(tmp
     assert proc.returncode == 128 + signal.SIGHUP, err
     assert "Traceback" not in err and eeprom.stat().st_size == 4096
     assert not os.path.exists(port)
+
+
+@pytest.mark.parametrize("argv, marker", [
+    (("drive", "--radius-mm", "inf", "--speed-mm-s", "10", "--duration-s", "60"), b"drive inf 10\n"),
+    (("monitor", "--duration-s", "60"), b"telemetry 100\n"),
+], ids=["drive-duration", "monitor"])
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP"])
+def test_a_link_command_ended_by_a_signal_stops_the_robot_on_its_way_out(argv, marker, signame):
+    """SIGTERM (a service manager, `kill`) or SIGHUP (the terminal closing) ended the process by
+    default: a `drive --duration-s` drove on until the robot's deadman, `monitor` left a drive
+    of before going. Now each is raised where the command is, as Ctrl-C is: the stop byte goes
+    out, the status is 128 + the signal."""
+    import signal
+    import subprocess
+    import sys
+    telemetry = b"tlm " + STATUS[7:].encode() + b"\n"
+    device = Device(omnigen_like(other=b"ok\n"), flood=telemetry if argv[0] == "monitor" else b"")
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "omnigen.cli", *argv, "--port", device.port], cwd=REPO,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "PYTHONPATH": str(REPO)})
+        end = time.monotonic() + 30
+        while marker not in device.raw and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.05)
+        assert marker in device.raw, proc.communicate(timeout=10)
+        sent = len(device.raw)
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=20)
+        time.sleep(0.2)
+    finally:
+        device.close()
+    assert proc.returncode == 128 + getattr(signal, signame), err
+    assert err == "" and bytes([protocol.STOP_BYTE]) in device.raw[sent:]
