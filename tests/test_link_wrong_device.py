@@ -474,3 +474,11 @@ def test_a_link_command_ended_by_a_signal_stops_the_robot_on_its_way_out(argv, m
         device.close()
     assert proc.returncode == 128 + getattr(signal, signame), err
     assert err == "" and bytes([protocol.STOP_BYTE]) in device.raw[sent:]
+
+
+@pytest.mark.parametrize("radius", ["1e308", "99999999999999999999", "4294967297"])
+def test_tables_for_a_radius_whose_curvature_rounds_to_zero_is_one_error_line(tmp_path, radius):
+    # was a ZeroDivisionError traceback in the layout (a curvature step of 0)
+    proc = run_omnigen("tables", "--radius-min-mm", radius, "--out", tmp_path / "t")
+    assert_one_error_line(proc, "--radius-min-mm:", "its curvature 2^32/R rounds to 0", "at most 4294967296 mm")
+    assert not (tmp_path / "t").exists()

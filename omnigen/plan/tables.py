@@ -469,6 +469,9 @@ def tables_for(robot, radius_min_mm: float | None = None,
     if kappa_max > KAPPA_Q32_LIMIT:
         raise ParamError("radius_min_mm", f"{rmin:g} mm is beyond the kappa_q32 range (got {rmin:g}; "
                          "expected >= 2 mm, docs/fixedpoint.md)", rmin)
+    if kappa_max < 1:       # no curvature step left to tabulate (the layout divides by it)
+        raise ParamError("radius_min_mm", f"{rmin:g} mm is beyond the kappa_q32 range: its curvature 2^32/R "
+                         f"rounds to 0 (got {rmin:g}; expected at most {2**32} mm, docs/fixedpoint.md)", rmin)
     ev = _Evaluator(robot, kappa_max)
 
     def candidate(layout, screen=True):
