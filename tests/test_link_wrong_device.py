@@ -482,3 +482,14 @@ def test_tables_for_a_radius_whose_curvature_rounds_to_zero_is_one_error_line(tm
     proc = run_omnigen("tables", "--radius-min-mm", radius, "--out", tmp_path / "t")
     assert_one_error_line(proc, "--radius-min-mm:", "its curvature 2^32/R rounds to 0", "at most 4294967296 mm")
     assert not (tmp_path / "t").exists()
+
+
+def test_monitor_says_the_first_refusal_not_the_one_on_its_way_out():
+    # `telemetry 100` refused, then `telemetry 0` on the way out refused too: the line named the second
+    proc = against(Device(omnigen_like(other=b"error:23\n")), "monitor", "--duration-s", "5")
+    assert_one_error_line(proc, "`telemetry 100`: refused by the robot: error 23 (range)")
+
+
+def test_a_refusal_with_a_code_no_firmware_has_says_so():
+    proc = against(Device(omnigen_like(other=b"error:77\n")), "config", "--robot", ROBOT_FILE, "modules.FL.trim_us=2")
+    assert_one_error_line(proc, "error 77: unknown code, no omnigen firmware sends it")

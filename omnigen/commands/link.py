@@ -262,7 +262,7 @@ def cmd_monitor(args) -> int:
         writer = csv.writer(log_file) if log_file else None
         t0 = time.monotonic()
         end = t0 + args.duration if args.duration is not None else math.inf
-        interrupted, failure = False, None
+        interrupted, failure, escaping = False, None, False
         try:
             if writer:
                 writer.writerow(["host_s"] + [f"{f}_{CSV_UNITS[f]}" if f in CSV_UNITS else f for f in fields])
@@ -304,6 +304,11 @@ def cmd_monitor(args) -> int:
         except OSError as e:            # the log file (a full disk)
             failure = UserError(f"--log: cannot write {str(log_path)!r} (got {e.strerror}; expected room on "
                                 "its disk): telemetry switched off")
+        except LinkError as e:          # the first error is the one said (`telemetry N` refused, ...)
+            failure = e
+        except BaseException:           # a signal's Hangup: on its way out, not masked below
+            escaping = True
+            raise
         finally:
             if log_file:
                 try:
@@ -318,7 +323,7 @@ def cmd_monitor(args) -> int:
                     link.stop()
                 link.command("telemetry 0")
             except LinkError:
-                if failure is None and not interrupted:
+                if failure is None and not interrupted and not escaping:
                     raise
         if failure:
             raise failure

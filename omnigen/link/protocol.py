@@ -247,7 +247,8 @@ def describe(reply: str) -> str:
     if not m:
         return reply.strip()
     code = BY_NUMBER.get(int(m.group(1)))
-    return f"error {m.group(1)} ({code.kind}): {code.text}" if code else f"error {m.group(1)}: unknown code"
+    return f"error {m.group(1)} ({code.kind}): {code.text}" if code else \
+        f"error {m.group(1)}: unknown code, no omnigen firmware sends it (is this the omnigen firmware?)"
 
 
 _VALUE = {"int": re.compile(r"-?[0-9]{1,10}"), "float": re.compile(r"-?[0-9]{1,10}(\.[0-9]{1,3})?"),

@@ -365,9 +365,7 @@ class Link:
         """request(), and a refusal becomes a LinkError naming the code and its meaning."""
         r = self.request(line, timeout_s)
         if not r.ok:
-            foreign = "" if r.code in protocol.BY_NUMBER else \
-                f" (no omnigen firmware sends that code: check {self.where}, and that the robot runs the omnigen firmware)"
-            raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(r.reply)}{foreign}")
+            raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(r.reply)}")
         return r
 
     def stop(self) -> None:
