@@ -493,3 +493,18 @@ def test_monitor_says_the_first_refusal_not_the_one_on_its_way_out():
 def test_a_refusal_with_a_code_no_firmware_has_says_so():
     proc = against(Device(omnigen_like(other=b"error:77\n")), "config", "--robot", ROBOT_FILE, "modules.FL.trim_us=2")
     assert_one_error_line(proc, "error 77: unknown code, no omnigen firmware sends it")
+
+
+def test_calibrate_servos_whose_terminal_fails_under_the_screen_is_one_error_line(monkeypatch):
+    # curses.error out of the screen (a terminal too small for it: addwstr() returned ERR) was a
+    # traceback; the screen itself is the terminal's, so its failure is played here
+    import curses
+    from omnigen.commands import calibrate
+
+    def small(ui):
+        raise curses.error("addwstr() returned ERR")
+    monkeypatch.setattr(calibrate, "needs_a_terminal", lambda command, instead: None)
+    monkeypatch.setattr(curses, "wrapper", small)
+    proc = against(Device(omnigen_like()), "calibrate", "servos", "--robot", ROBOT_FILE)
+    assert_one_error_line(proc, "calibrate servos: the terminal failed (got addwstr() returned ERR",
+                          "trims restored to FL +0.0 µs")
