@@ -508,3 +508,12 @@ def test_calibrate_servos_whose_terminal_fails_under_the_screen_is_one_error_lin
     proc = against(Device(omnigen_like()), "calibrate", "servos", "--robot", ROBOT_FILE)
     assert_one_error_line(proc, "calibrate servos: the terminal failed (got addwstr() returned ERR",
                           "trims restored to FL +0.0 µs")
+
+
+def test_a_true_robot_file_as_robot_and_a_robot_file_as_true_robot_say_which_is_which(tmp_path):
+    true = tmp_path / "true.toml"
+    true.write_text("[motor_gain]\nleft = 1.05\n")
+    proc = run_omnigen("status", "--port", NO_PORT, "--robot", true)
+    assert_one_error_line(proc, "motor_gain: unknown key", "this is a true-robot file, `omnigen sim --true-robot FILE`")
+    proc = run_omnigen("sim", "--model", "--line-mm", "100", "--true-robot", ROBOT_FILE)
+    assert_one_error_line(proc, "name: unknown section", "this is a robot file, --robot takes it")

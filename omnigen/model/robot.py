@@ -537,7 +537,10 @@ def _walk(path: str, prefix: str, schema: dict, data: dict) -> dict:
     for key in data:
         if key not in schema:
             known = ", ".join(schema)
-            raise UserError(f"{path}: {prefix}{key}: unknown key (got {key!r}; expected one of {known})")
+            from .true_robot import SECTIONS as TRUE_ROBOT_KEYS     # here: true_robot imports this module
+            hint = (": this is a true-robot file, `omnigen sim --true-robot FILE` takes it (docs/sim.md), "
+                    "--robot a robot file (docs/robot.md)") if not prefix and key in (*TRUE_ROBOT_KEYS, "seed") else ""
+            raise UserError(f"{path}: {prefix}{key}: unknown key (got {key!r}; expected one of {known}{hint})")
     for key, spec in schema.items():
         dotted = f"{prefix}{key}"
         if isinstance(spec, Optional) and key not in data:

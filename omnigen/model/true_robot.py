@@ -232,8 +232,11 @@ def parse(text: str, path: str = "<true robot>") -> TrueRobot:
     data = parse_toml(text, path, "docs/sim.md")
     for key in data:
         if key not in (*SECTIONS, "seed"):
+            robot_file = key in ("name", "geometry", "servo", "pins", "mcu")
             _fail(path, key, "unknown section", key,
-                  "one of " + ", ".join(f"[{s}]" for s in SECTIONS) + " or the key seed")
+                  "one of " + ", ".join(f"[{s}]" for s in SECTIONS) + " or the key seed" +
+                  (": this is a robot file, --robot takes it (docs/robot.md), --true-robot how the robot "
+                   "driven differs from it (docs/sim.md)" if robot_file else ""))
     offset = _table(path, "servo_offset_deg", data, MODULES)
     servo_rev = _table(path, "servo_reversed", data, MODULES)
     gain = _table(path, "motor_gain", data, SIDES)
