@@ -456,11 +456,10 @@ static int execute(char *line)
         cmd_run(rest, nrest);
     else if (strcmp(cmd, "uart") == 0)
         cmd_uart(rest, nrest);
+    else if (nrest && (strcmp(cmd, "reset") == 0 || strcmp(cmd, "power") == 0 || strcmp(cmd, "state") == 0 ||
+                       strcmp(cmd, "events") == 0 || strcmp(cmd, "quit") == 0))
+        reply_error("%s takes no arguments", cmd); /* `quit now` is not taken for a quit */
     else if (strcmp(cmd, "reset") == 0 || strcmp(cmd, "power") == 0) {
-        if (nrest) {
-            reply_error("%s takes no arguments", cmd);
-            return 0;
-        }
         int power = cmd[0] == 'p';
         harness_reset(power ? "power" : "control", power);
         reply("\"cycle\":%llu", (unsigned long long)H.avr->cycle);

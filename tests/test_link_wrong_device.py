@@ -517,3 +517,22 @@ def test_a_true_robot_file_as_robot_and_a_robot_file_as_true_robot_say_which_is_
     assert_one_error_line(proc, "motor_gain: unknown key", "this is a true-robot file, `omnigen sim --true-robot FILE`")
     proc = run_omnigen("sim", "--model", "--line-mm", "100", "--true-robot", ROBOT_FILE)
     assert_one_error_line(proc, "name: unknown section", "this is a robot file, --robot takes it")
+
+
+@pytest.mark.simavr
+def test_sim_pty_control_answers_a_line_of_binary_bytes_and_goes_on():
+    # `\x00\xff` on stdin was a UnicodeEncodeError traceback on the way to the harness
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-m", "omnigen.cli", "sim", "--pty", "--control", "--robot", ROBOT_FILE,
+                           "--line-mm", "150"], cwd=REPO, input=b"\x00\xff\nstate\x01\n\xc3\nquit now\nstate\nquit\n",
+                          capture_output=True, timeout=120, env={**os.environ, "PYTHONPATH": str(REPO)})
+    replies = proc.stdout.decode().splitlines()[2:]     # the pty's path, the hello
+    assert proc.returncode == 0 and b"Traceback" not in proc.stderr, proc.stderr
+    import json
+    errors = [json.loads(r).get("error", "") for r in replies[:3]]
+    assert [e.split(":")[0] for e in errors] == [r"not a command line (got '\x00\xff'", r"not a command line (got 'state\x01'",
+                                                 r"not a command line (got '\xc3'"], errors
+    # `quit now`, as `reset now` always was, is refused (it was taken for `quit`) and the run goes on
+    assert json.loads(replies[3]) == {"ok": False, "error": "quit takes no arguments"}
+    assert replies[4].startswith('{"ok":true,"cycle":') and len(replies) == 6

@@ -14,6 +14,7 @@ EEPROM image, which a run reads and leaves unchanged and `--pty` saves at exit.
 """
 from __future__ import annotations
 
+import io
 import json
 import math
 import shutil
@@ -327,14 +328,22 @@ def _pty_control(robot, elf, eeprom, adc, true, feed: bool = False, serve: bool 
                     while True:
                         time.sleep(3600)
                 print(json.dumps(ctl.hello), flush=True)
-                for raw in sys.stdin:
+                # bytes that are not UTF-8 kept as they came (a strict locale's decoder raised on them)
+                stdin = io.TextIOWrapper(sys.stdin.buffer, encoding="utf-8", errors="surrogateescape") \
+                    if hasattr(sys.stdin, "buffer") else sys.stdin
+                for raw in stdin:
                     line = raw.strip()
                     if not line:
                         continue
                     word = line.split()[0]
                     try:
                         with lock:
-                            if word == "pose" and line == "pose":
+                            if not line.replace("\t", " ").isprintable():   # NUL, control or undecodable bytes
+                                got = ascii(line.encode("utf-8", "surrogateescape"))[1:]
+                                reply = json.dumps({"ok": False, "error": f"not a command line (got {got}: "
+                                                    "control or undecodable bytes; expected printable text, e.g. "
+                                                    "state)"})
+                            elif word == "pose" and line == "pose":
                                 reply = json.dumps({"ok": True, "cycle": ctl.state()["cycle"],
                                                     **tracker.pose(ctl.trace())})
                             elif word == "pose":
@@ -348,7 +357,7 @@ def _pty_control(robot, elf, eeprom, adc, true, feed: bool = False, serve: bool 
                     except ControlError as e:
                         raise UserError(f"sim --pty --control: {e}") from None
                     print(reply, flush=True)
-                    if word == "quit":
+                    if line.split() == ["quit"]:    # `quit now` is refused, and the run goes on
                         break
             except KeyboardInterrupt:
                 pass
