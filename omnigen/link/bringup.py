@@ -14,7 +14,7 @@ from pathlib import Path
 from ..errors import UserError
 from ..model.chassis import MODULES
 from ..resources import default_robot
-from .session import Link, LinkError, check_identity, open_link
+from .session import Link, LinkError, check_identity, open_link, shown
 
 
 @dataclass
@@ -249,7 +249,8 @@ def version_now(link) -> dict:
                 return parse_fields(line, "version")
             except ValueError as e:
                 raise LinkError(f"{link.where}: `version`: a garbled answer ({e})") from None
-    raise LinkError(f"{link.where}: `version`: no version line in the answer (got {r.lines!r})")
+    got = ", ".join(map(shown, r.lines[-3:])) or "only ok"
+    raise LinkError(f"{link.where}: `version`: no version line in the answer (got {got}; expected `version fw=...`)")
 
 
 def gyro(rb: Robot) -> Gyro:
