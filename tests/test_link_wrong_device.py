@@ -536,3 +536,14 @@ def test_sim_pty_control_answers_a_line_of_binary_bytes_and_goes_on():
     # `quit now`, as `reset now` always was, is refused (it was taken for `quit`) and the run goes on
     assert json.loads(replies[3]) == {"ok": False, "error": "quit takes no arguments"}
     assert replies[4].startswith('{"ok":true,"cycle":') and len(replies) == 6
+
+
+def test_save_robot_into_a_read_only_robot_file_is_refused_before_the_port_opens(tmp_path):
+    # the save renames a new file over it, which the file's own mode does not stop: it was
+    # replaced (and made writable), for its owner and for root alike
+    robot = tmp_path / "r.toml"
+    robot.write_text(ROBOT_FILE.read_text())
+    robot.chmod(0o444)
+    proc = run_omnigen("config", "--port", NO_PORT, "--robot", robot, "--save-robot", robot)
+    assert_one_error_line(proc, "--save-robot: read-only", "mode 444", "chmod u+w")
+    assert robot.read_text() == ROBOT_FILE.read_text() and robot.stat().st_mode & 0o777 == 0o444

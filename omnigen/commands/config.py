@@ -195,6 +195,12 @@ def _check_save_target(path_text: str):
     if not path.is_file():
         raise UserError(f"--save-robot: not a file (got {path_text!r}; expected the robot TOML to update, e.g. "
                         "the --robot file)")
+    mode = path.stat().st_mode
+    if not mode & 0o222:
+        # the file is replaced by a rename, which its own write bits do not stop: its owner's
+        # chmod a-w (a robot file kept as shipped) is obeyed here, root's too
+        raise UserError(f"--save-robot: read-only (got {path_text!r}, mode {mode & 0o777:o}; expected a robot TOML "
+                        f"that may change: chmod u+w {path_text}, or save into a copy of it)")
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
