@@ -166,7 +166,7 @@ class Link:
         self.clock = _ROBOT_CLOCKS[-1]
         self.telemetry: collections.deque = collections.deque(maxlen=10000)
         self.poses: collections.deque = collections.deque(maxlen=10000)   # `pose` lines (host time, text)
-        self.noise: list[str] = []
+        self.noise: collections.deque = collections.deque(maxlen=1000)   # the last lines that were no reply
         self._buf = bytearray()
         self._dropped = 0               # bytes dropped from a line that never ended (PARTIAL_MAX_BYTES)
         self._sent: list[str] = []      # the last lines written (is a wrong device echoing them?)
