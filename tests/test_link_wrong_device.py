@@ -547,3 +547,17 @@ def test_save_robot_into_a_read_only_robot_file_is_refused_before_the_port_opens
     proc = run_omnigen("config", "--port", NO_PORT, "--robot", robot, "--save-robot", robot)
     assert_one_error_line(proc, "--save-robot: read-only", "mode 444", "chmod u+w")
     assert robot.read_text() == ROBOT_FILE.read_text() and robot.stat().st_mode & 0o777 == 0o444
+
+
+def test_drive_duration_whose_robot_falls_silent_names_the_drive_not_the_stop_after_it():
+    # the stop on the way out found no answer either, and its `sync` was the line said
+    answered = omnigen_like()
+    drives = []
+
+    def answer(line: str):
+        if line.startswith("drive"):
+            drives.append(line)
+        return answered(line) if len(drives) < 2 else None
+    proc = against(Device(answer), "drive", "--radius-mm", "inf", "--speed-mm-s", "10", "--duration-s", "5")
+    assert_one_error_line(proc, "no answer to `drive inf 10` within 0.2 s")
+    assert proc.elapsed_s < 4

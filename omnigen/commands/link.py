@@ -24,7 +24,8 @@ from pathlib import Path
 from .. import inputs, progress
 from ..link import protocol
 from ..errors import UserError
-from ..link.session import Link, LinkError, check_identity, check_upload_image, crc16, open_link, shown
+from ..link.session import (Link, LinkError, check_identity, check_upload_image, crc16, open_link, safe_stop,
+                            shown)
 from ..link.bringup import format_status
 from ..link.pose import DeadReckoning, plot_lines
 from ..link.protocol import DEFAULT_BAUD
@@ -173,8 +174,10 @@ def cmd_drive(args) -> int:
                 time.sleep(min(DRIVE_REFRESH_S, max(0.0, end - time.monotonic())))
                 if time.monotonic() < end:
                     link.command(line)
-        finally:
-            link.stop()
+        except BaseException:
+            safe_stop(link)     # stopped if the link still works; the error said is the first one
+            raise
+        link.stop()
         print(f"{said} for {args.duration:g} s, then stopped")
     return 0
 
