@@ -561,3 +561,17 @@ def test_drive_duration_whose_robot_falls_silent_names_the_drive_not_the_stop_af
     proc = against(Device(answer), "drive", "--radius-mm", "inf", "--speed-mm-s", "10", "--duration-s", "5")
     assert_one_error_line(proc, "no answer to `drive inf 10` within 0.2 s")
     assert proc.elapsed_s < 4
+
+
+def test_dump_never_overwrites_a_robot_file_but_refreshes_a_backup(tmp_path):
+    # `--dump FILE` onto the --robot file (or the --save-robot one) replaced the robot file with a
+    # settings backup, exit 0
+    robot = tmp_path / "r.toml"
+    robot.write_text(ROBOT_FILE.read_text())
+    proc = run_omnigen("config", "--port", NO_PORT, "--robot", robot, "--dump", robot)
+    assert_one_error_line(proc, f"--dump: {robot} exists and is a robot file", "a backup never overwrites")
+    assert robot.read_text() == ROBOT_FILE.read_text()
+    backup = tmp_path / "b.toml"
+    for _ in range(2):                  # a new file, then the backup it wrote, refreshed
+        proc = against(Device(omnigen_like()), "config", "--robot", robot, "--dump", backup)
+        assert proc.returncode == 0, proc.stderr

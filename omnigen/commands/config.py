@@ -189,6 +189,23 @@ def diff_lines(rb: Robot, values: dict[int, int], what: str, ref: dict[str, int]
     return out
 
 
+def _check_dump_target(path_text: str) -> None:
+    """--dump FILE: a new file, or an earlier backup it refreshes; never another file (`--dump` onto
+    the --robot or --save-robot file replaced the robot file with a backup, exit 0)."""
+    path = Path(path_text)
+    if not path.is_file():
+        return
+    try:
+        text = inputs.read_text(path)
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"--dump: {path_text} exists and cannot be read (got {e}; expected a new file or an "
+                        "earlier --dump backup to replace)") from None
+    if f"[{DUMP_TABLE}]" not in text:
+        what = "a robot file" if "[geometry]" in text else "not a settings backup"
+        raise UserError(f"--dump: {path_text} exists and is {what} (got no [{DUMP_TABLE}] in it; expected a new "
+                        "file or an earlier --dump backup to replace: a backup never overwrites another file)")
+
+
 def _check_save_target(path_text: str):
     """--save-robot FILE: an existing, readable robot file (checked before the port opens)."""
     path = Path(path_text)
@@ -266,6 +283,7 @@ def cmd_config(args) -> int:
         changes = dump_changes(read_dump(args.load, "--load"), args.load, specs, robot.name)
     if args.dump:
         check_out_file(args, "dump", ".toml")
+        _check_dump_target(args.dump)
     ref = diff_reference(args.diff, robot, specs) if args.diff is not None else None
     save = _check_save_target(args.save_robot) if args.save_robot else None
     if save is not None and (identity.plan_id(save[0]), save[0].name) != (identity.plan_id(robot), robot.name):
