@@ -165,6 +165,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(text: str) -> str:
+    r"""An error message as one line: a newline or control byte in what it quotes (a path typed
+    as $'a\nb', a port name from the environment) escaped as Python writes it (\n, \x01)."""
+    return text if text.isprintable() else "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
+
+
 def _run_command(args) -> int:
     """args.func(args); a command that talks to a robot (--port) with SIGTERM and SIGHUP raised
     where it is, as Ctrl-C is: its way out stops the robot (the link's stop byte) instead of the
@@ -197,7 +203,7 @@ def main(argv=None) -> int:
     except UserError as e:
         if debug:
             raise
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {one_line(str(e))}", file=sys.stderr)
         return 2
     except BrokenPipeError:
         # The reader went away (`omnigen angles ... | head -1`): what it read was right, the

@@ -575,3 +575,14 @@ def test_dump_never_overwrites_a_robot_file_but_refreshes_a_backup(tmp_path):
     for _ in range(2):                  # a new file, then the backup it wrote, refreshed
         proc = against(Device(omnigen_like()), "config", "--robot", robot, "--dump", backup)
         assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("argv, shown", [
+    (("status", "--port", "x\ny"), "--port x\\ny at 38400 baud: no such port"),
+    (("angles", "--robot", "r\n.toml", "--radius-mm", "500"), "r\\n.toml: (file): not found"),
+    (("status", "--port", "\x01\x1b[2J"), "--port \\x01\\x1b[2J at"),
+])
+def test_a_newline_or_control_byte_in_what_an_error_quotes_keeps_it_one_line(argv, shown):
+    # a path typed as $'a\nb' split the error into two lines (and an escape sequence reached the terminal)
+    proc = run_omnigen(*argv)
+    assert_one_error_line(proc, shown)
