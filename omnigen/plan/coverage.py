@@ -36,6 +36,7 @@ from ..model import kinematics
 from .. import progress
 from . import legs as L
 from ..errors import UserError
+from ..twin import sched as sched_format
 from .paths import Path
 
 CLEARANCE_MM = 5.0          # planned distance of the footprint from walls and obstacles
@@ -828,6 +829,12 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
     return _finish_legs("crab-rows", room, robot, legs, pose0, angle, reach_of(room, robot, angle, sp))
 
 
+# The longest plan a schedule holds: its total length field, in 1/256 mm, is 32 bits
+# (omnigen.twin.sched.encode). A floor needing more rows than that is refused before the rows are
+# planned, not minutes later when the image is encoded.
+MAX_PLAN_MM = sched_format.U32 / 256
+
+
 def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None, toward=None):
     """plan_crab_rows' legs, start pose (plan frame), Space and the start's entry point (where
     a crab may reach the first row, plan frame). near: a point (plan frame) the robot comes
@@ -839,7 +846,14 @@ def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_st
     sp = space(free, bd, stripe_wo=_stripe_wo(robot, bd))
     if sp.transit_main.is_empty:
         raise UserError(f"{room.name}: the robot does not fit in the room (footprint {2 * bd.half_length_mm:.0f} x "
-                        f"{bd.width_mm:.0f} mm plus {CLEARANCE_MM:g} mm clearance and the crab's swing)")
+                        f"{bd.width_mm:.0f} mm plus {CLEARANCE_MM:g} mm clearance and the crab's swing; expected "
+                        "free floor larger than that both ways)")
+    rows_mm = sp.rows_main.area / spacing      # the rows alone, transits and shifts not counted
+    if rows_mm > MAX_PLAN_MM:
+        raise UserError(f"{room.name}: crab-rows: the floor needs {rows_mm / 1e6:.1f} km of rows "
+                        f"({sp.rows_main.area / 1e6:.0f} m² at {spacing:.0f} mm spacing), beyond the schedule format's "
+                        f"{MAX_PLAN_MM / 1e6:.1f} km (expected at most about "
+                        f"{MAX_PLAN_MM * spacing / 1e6:.0f} m² of floor the robot can reach)")
     travel = math.radians(travel_deg)
     cs = cells(sp.rows_main)
     plans = []
@@ -1152,6 +1166,10 @@ def _rows_in_box(room, robot, bounds, spacing_mm):
     skip = math.ceil((2 * across) / step - 1e-9)
     if row_hi <= row_lo or n - 2 < 1:
         raise UserError(f"{room.name}: rows: the room is too small for U-turns of radius_min")
+    if n * (row_hi - row_lo) > MAX_PLAN_MM:
+        raise UserError(f"{room.name}: rows: {n} rows of {(row_hi - row_lo) / 1000:.1f} m are "
+                        f"{n * (row_hi - row_lo) / 1e6:.1f} km, beyond the schedule format's {MAX_PLAN_MM / 1e6:.1f} km "
+                        "(expected a smaller room)")
     # the lap: bottom from (row_hi, ya) to the right wall, up, left along the top, down, back
     xl, xr = x0 + c + b + out, x1 - c - b - out        # the lap's sides, heading along y
     lap_start = (row_hi, ya, 0.0)
@@ -1190,23 +1208,28 @@ def _rows_in_box(room, robot, bounds, spacing_mm):
 
 def _skip_order(n: int, skip: int):
     """An order of rows 1..n-2, starting from row 0, each step changing the row by >= skip
-    (depth-first, nearest first)."""
+    (depth-first, nearest first). An explicit stack, not recursion: a long room has thousands
+    of rows, deeper than Python's recursion limit."""
     todo = set(range(1, n - 1))
     order: list[int] = []
 
-    def dfs(cur):
-        if not todo:
-            return True
-        for j in sorted(todo, key=lambda r: (abs(r - cur), r)):
+    def tries(cur):         # the rows to try after `cur`, nearest first, as todo is on arrival
+        return cur, iter(sorted(todo, key=lambda r: (abs(r - cur), r)))
+    stack = [tries(0)]
+    while todo:
+        cur, rows = stack[-1]
+        for j in rows:
             if abs(j - cur) >= skip:
                 todo.remove(j)
                 order.append(j)
-                if dfs(j):
-                    return True
-                order.pop()
-                todo.add(j)
-        return False
-    return order if dfs(0) else None
+                stack.append(tries(j))
+                break
+        else:               # no row fits after cur: back to the row before it
+            stack.pop()
+            if not stack:
+                return None
+            todo.add(order.pop())
+    return order
 
 
 # ---- crab rows with a row direction per part of the floor ------------------------------------------------

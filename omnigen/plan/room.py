@@ -29,6 +29,10 @@ from ..errors import UserError
 
 MIN_SIDE_MM = 100.0         # a room whose larger side is below this is taken for metres
 MAX_SIDE_MM = 1_000_000.0   # 1 km: beyond it, not a room in mm
+# A position further than this from the origin: doubles there still resolve 1e-7 mm, but the
+# planners' geometry loses a room placed 1e13 mm out (one row planned); 1000 km is far beyond
+# any floor plan's origin, so such a file has its coordinates in other units or another origin.
+MAX_COORD_MM = 1e9
 WALL_MM = 1.0               # a wall two rooms share, as an obstacle: this thick, centred on it
 ON_WALL_MM = 1.0            # a door this close to a shared wall lies on it
 
@@ -109,11 +113,17 @@ def _ring(where: str, what: str, coords, closed: bool = True) -> list[tuple[floa
     for j, p in enumerate(coords):
         if (not isinstance(p, list) or len(p) < 2
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p[:2])):
-            raise UserError(f"{where}: {what}, position {j + 1}: not [x, y] numbers (got {p!r}; expected "
+            raise UserError(f"{where}: {what}, position {j + 1}: not [x, y] numbers (got {_short(p)}; expected "
                             "[x_mm, y_mm])")
-        x, y = float(p[0]), float(p[1])
+        try:
+            x, y = float(p[0]), float(p[1])
+        except OverflowError:       # an integer of 400 digits: JSON has no limit, doubles have
+            x = y = math.inf
         if not (math.isfinite(x) and math.isfinite(y)):
-            raise UserError(f"{where}: {what}, position {j + 1}: not finite (got {p!r}; expected finite mm)")
+            raise UserError(f"{where}: {what}, position {j + 1}: not finite (got {_short(p)}; expected finite mm)")
+        if max(abs(x), abs(y)) > MAX_COORD_MM:
+            raise UserError(f"{where}: {what}, position {j + 1}: more than 1000 km from the origin (got "
+                            f"{_short(p)}; expected mm of a floor plan whose origin is near the room)")
         pts.append((x, y))
     if not closed:
         if len(set(pts)) < 2:
@@ -128,13 +138,19 @@ def _ring(where: str, what: str, coords, closed: bool = True) -> list[tuple[floa
     return pts
 
 
+def _short(value, limit: int = 60) -> str:
+    """repr(value) cut to `limit` characters: an error line stays one readable line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _polygon(where: str, what: str, geometry) -> Polygon:
     if not isinstance(geometry, dict) or geometry.get("type") != "Polygon":
         got = geometry.get("type") if isinstance(geometry, dict) else type(geometry).__name__
-        raise UserError(f"{where}: {what}: not a Polygon (got {got!r}; expected a GeoJSON Polygon)")
+        raise UserError(f"{where}: {what}: not a Polygon (got {_short(got)}; expected a GeoJSON Polygon)")
     rings = geometry.get("coordinates")
     if not isinstance(rings, list) or not rings:
-        raise UserError(f"{where}: {what}: no coordinates (got {rings!r}; expected [[[x, y], ...]] in mm)")
+        raise UserError(f"{where}: {what}: no coordinates (got {_short(rings)}; expected [[[x, y], ...]] in mm)")
     shell = _ring(where, f"{what}, outer ring", rings[0])
     holes = [_ring(where, f"{what}, hole {i}", r) for i, r in enumerate(rings[1:], start=1)]
     poly = Polygon(shell)
@@ -172,7 +188,7 @@ def room_from_geojson(data, where: str) -> Room:
     elif kind == "FeatureCollection":
         feats = data.get("features")
         if not isinstance(feats, list) or not feats:
-            raise UserError(f"{where}: FeatureCollection has no features (got {feats!r}; expected the room "
+            raise UserError(f"{where}: FeatureCollection has no features (got {_short(feats)}; expected the room "
                             "Polygon first, then obstacles)")
         if any(isinstance(f, dict) and _kind(f) == "room" for f in feats):
             return _floor(feats, where)
@@ -181,9 +197,13 @@ def room_from_geojson(data, where: str) -> Room:
             if not isinstance(f, dict) or f.get("type") != "Feature":
                 raise UserError(f"{where}: feature {i}: not a Feature (got {f!r:.60}; expected "
                                 '{"type": "Feature", "geometry": {...}})')
+            if _kind(f) == "door":
+                raise UserError(f"{where}: feature {i} (door): a door without rooms (got no feature with "
+                                '"kind": "room"; expected the rooms it joins as Polygon features with "kind": '
+                                '"room")')
             polys.append(_polygon(where, "room" if i == 1 else f"feature {i} (obstacle)", f.get("geometry")))
     else:
-        raise UserError(f"{where}: not a GeoJSON polygon (got type {kind!r}; expected Polygon, Feature or "
+        raise UserError(f"{where}: not a GeoJSON polygon (got type {_short(kind)}; expected Polygon, Feature or "
                         "FeatureCollection)")
     room, obstacles = polys[0], polys[1:]
     _check_size(where, room)
@@ -192,8 +212,10 @@ def room_from_geojson(data, where: str) -> Room:
 
 
 def _kind(feature) -> str | None:
+    """A feature's "kind", as typed but for case and surrounding blanks ("Room", "door ")."""
     props = feature.get("properties")
-    return props.get("kind") if isinstance(props, dict) else None
+    kind = props.get("kind") if isinstance(props, dict) else None
+    return kind.strip().lower() if isinstance(kind, str) else None
 
 
 def _check_size(where: str, poly) -> None:
@@ -220,12 +242,12 @@ def _floor(feats, where: str) -> Room:
         if k == "door":
             if not isinstance(geom, dict) or geom.get("type") != "LineString":
                 got = geom.get("type") if isinstance(geom, dict) else type(geom).__name__
-                raise UserError(f"{where}: feature {i} (door): not a LineString (got {got!r}; expected the door's "
+                raise UserError(f"{where}: feature {i} (door): not a LineString (got {_short(got)}; expected the door's "
                                 "opening as a LineString on a wall two rooms share)")
             pts = _ring(where, f"feature {i} (door)", geom.get("coordinates"), closed=False)
             line = shapely.LineString(pts)
             if line.length <= 0:
-                raise UserError(f"{where}: feature {i} (door): has no length (got {pts!r}; expected a door's width)")
+                raise UserError(f"{where}: feature {i} (door): has no length (got {_short(pts)}; expected a door's width)")
             doors.append((i, line))
         elif k == "room":
             rooms.append((i, _polygon(where, f"feature {i} (room)", geom)))
@@ -268,7 +290,8 @@ def load_room(path: str | Path) -> Room:
     """Read a GeoJSON room file (mm)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        # utf-8-sig: a byte-order mark, as Windows editors write one, is not part of the JSON
+        text = p.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise UserError(f"{path}: not found (got {str(path)!r}; expected a GeoJSON room file in mm)") from None
     except (OSError, UnicodeDecodeError) as e:
@@ -278,4 +301,7 @@ def load_room(path: str | Path) -> Room:
     except json.JSONDecodeError as e:
         raise UserError(f"{path}: not JSON (line {e.lineno} column {e.colno}: {e.msg}; expected a GeoJSON "
                         "Polygon in mm)") from None
+    except RecursionError:
+        raise UserError(f"{path}: not GeoJSON (got arrays or objects nested too deep for a room; expected a "
+                        "GeoJSON Polygon in mm)") from None
     return room_from_geojson(data, str(path))
