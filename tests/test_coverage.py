@@ -389,7 +389,11 @@ def test_a_cleaning_stripe_is_planned_to_and_measured(tmp_path):
 
 
 @pytest.mark.parametrize("width, offset, fragment", [(300.0, 0.0, "cleaning.width_mm: wider than the wheels' hull"),
-                                                     (200.0, 200.0, "cleaning.offset_mm: outside the wheels' hull")])
+                                                     (200.0, 200.0, "cleaning.offset_mm: outside the wheels' hull"),
+                                                     # 1 mm: one row planned, 0.03 % cleaned, exit 0
+                                                     (1.0, 0.0, "cleaning.width_mm: narrower than the planners take"),
+                                                     # 20 mm: over five minutes of planning a 3 x 2 m room
+                                                     (49.9, 0.0, "expected at least 50 mm")])
 def test_a_stripe_outside_the_hull_is_the_robot_files_error(tmp_path, width, offset, fragment):
     robot = _cleaning_robot(tmp_path, width, offset)
     with pytest.raises(UserError, match=fragment):

@@ -238,12 +238,21 @@ def body(robot, travel_deg: float | None = None) -> Body:
     return Body(a, b, bx, by, 2 * b)
 
 
+# The narrowest cleaning stripe planned: rows are spaced 10 mm under its width, so at 10 mm or
+# less they did not advance (one row was planned, 0.03 % of a 3 x 2 m room cleaned), and a 20 mm
+# stripe took over five minutes for that room; at 50 mm it takes 7 s of CPU.
+MIN_STRIPE_MM = 50.0
+
+
 def stripe(robot, bd: Body) -> tuple[float, float]:
     """(width, offset along the chassis) of what is cleaned: [cleaning]'s stripe, else the
     hull (its width, centred). UserError if the stripe does not lie within the hull."""
     c = robot.cleaning
     if c is None:
         return bd.width_mm, 0.0
+    if c.width_mm < MIN_STRIPE_MM:
+        raise UserError(f"{robot.path}: cleaning.width_mm: narrower than the planners take (got {c.width_mm:g}; "
+                        f"expected at least {MIN_STRIPE_MM:g} mm, up to the wheels' hull {bd.width_mm:.1f} mm)")
     if c.width_mm > bd.width_mm + 1e-9:
         raise UserError(f"{robot.path}: cleaning.width_mm: wider than the wheels' hull (got {c.width_mm:g}; "
                         f"expected at most {bd.width_mm:.1f} mm)")
