@@ -21,6 +21,7 @@ import csv
 import itertools
 import math
 import re
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 
@@ -31,6 +32,9 @@ from ..errors import ParamError
 MAX_SPACING_MM = 1.0        # sample spacing ceiling: chord error kappa*h^2/8 < 1e-4 mm at R = 1 m
 MIN_SAMPLES = 2001          # short paths are sampled finer than 1 mm
 MAX_LENGTH_MM = 65_000.0    # the schedule's position is uint32 mm*2^16 (65.5 m); no longer paths
+# the shortest path planned: below ~0.1 mm no schedule step is left, and a circle of 1e-20 mm
+# radius sampled its 2001 points so close that the follower's window overflowed (a traceback)
+MIN_LENGTH_MM = 1.0
 FINE_PER_SAMPLE = 4         # t-grid points per output sample for the arc-length integral
 CUSP_TURN_RAD = 0.5         # heading change between adjacent fine t samples that means a cusp
 
@@ -71,6 +75,9 @@ def sample_count(length_mm: float) -> int:
 def _check_length(length_mm: float, param) -> None:
     if not math.isfinite(length_mm) or length_mm <= 0:
         raise ParamError(param, f"the path has no length (got {length_mm:g} mm; expected > 0)")
+    if length_mm < MIN_LENGTH_MM:
+        raise ParamError(param, f"the path is too short to schedule (got {length_mm:.3g} mm; expected at least "
+                         f"{MIN_LENGTH_MM:g} mm: lengths are in mm)")
     if length_mm > MAX_LENGTH_MM:
         raise ParamError(param, f"the path is {length_mm / 1000:.4g} m long, beyond the schedule "
                          f"format's range (got {length_mm:.6g} mm; expected <= {MAX_LENGTH_MM:.0f} mm)")
@@ -90,7 +97,17 @@ class ParametricCurve:
 
 def _evaluate(fn, t, param, tname: str):
     with np.errstate(all="ignore"):
-        v = np.asarray(fn(t), dtype=float)
+        try:
+            v = np.asarray(fn(t))
+        except Exception as e:     # noqa: BLE001 - a function numpy cannot evaluate, whatever it raises
+            raise ParamError(param, f"cannot evaluate the curve numerically ({type(e).__name__}: {str(e)[:60]}; "
+                             "expected elementary functions)") from None
+    if np.iscomplexobj(v):          # (-8)^(1/3), sqrt(-1): numpy's value is complex
+        off = np.broadcast_to(v.imag != 0, t.shape)
+        if off.any():
+            raise ParamError(param, f"not a real number at {tname} = {t[np.argmax(off)]:.6g} (got a complex "
+                             "value; expected a real curve over the whole range, e.g. -cbrt(8) for (-8)^(1/3))")
+        v = v.real
     v = np.broadcast_to(v, t.shape).astype(float)
     bad = ~np.isfinite(v)
     if bad.any():
@@ -109,13 +126,16 @@ def _check_continuous(t, values, derivatives, param, tname: str) -> None:
     speed = np.hypot(*derivatives)
     floor = 1e-3 * np.minimum(speed[:-1], speed[1:])     # rounding noise where a component is ~0
     bad = np.zeros(len(h), dtype=bool)
-    for v, d in zip(values, derivatives):
-        rate = np.diff(v) / h
-        a, b = d[:-1], d[1:]
-        one_sign = a * b > 0
-        backwards = one_sign & (rate * a < 0) & (np.abs(rate) > floor)
-        leap = one_sign & (np.abs(rate) > 4 * np.maximum(np.abs(a), np.abs(b)) + floor)
-        bad |= backwards | leap
+    # a curve of 1e300 mm overflows a product to inf, whose sign still holds: no warning line
+    # before the length's error
+    with np.errstate(over="ignore", invalid="ignore"):
+        for v, d in zip(values, derivatives):
+            rate = np.diff(v) / h
+            a, b = d[:-1], d[1:]
+            one_sign = a * b > 0
+            backwards = one_sign & (rate * a < 0) & (np.abs(rate) > floor)
+            leap = one_sign & (np.abs(rate) > 4 * np.maximum(np.abs(a), np.abs(b)) + floor)
+            bad |= backwards | leap
     if bad.any():
         i = int(np.argmax(bad))
         raise ParamError(param, f"not continuous near {tname} = {(t[i] + t[i + 1]) / 2:.6g} (got a pole or a "
@@ -298,6 +318,31 @@ def _namespace():
     return ns
 
 
+MAX_EXPRESSION_CHARS = 500
+
+
+def _check_powers(expr, text: str, param, expected: str) -> None:
+    """A power of numbers beyond a double's range, refused before sympy computes it exactly.
+    Inner powers first (post-order), so an outer one is only evaluated (mpmath, not exact) when
+    its parts are in range."""
+    import sympy as sp
+    for node in sp.postorder_traversal(expr):
+        if not (isinstance(node, sp.Pow) and node.base.is_number and node.exp.is_number):
+            continue
+        value = node.evalf(15)
+        if value == 0:
+            continue
+        try:
+            magnitude = abs(complex(value))
+        except OverflowError:
+            magnitude = math.inf
+        except (TypeError, ValueError):     # zoo, nan: the checks after parsing name them
+            continue
+        if not sys.float_info.min <= magnitude <= sys.float_info.max:     # 10^-10^10 too
+            raise ParamError(param, f"a number beyond a double's range in {text!r} (got {node}; expected "
+                             f"{expected} whose numbers stay within 2.2e-308..1.8e308)")
+
+
 def parse_expression(text: str, variable: str | None, param: str):
     """A sympy expression in `variable` (None: a constant), from a restricted namespace."""
     import sympy as sp
@@ -307,7 +352,10 @@ def parse_expression(text: str, variable: str | None, param: str):
     expected = f"an expression in {variable}" if variable else "a number (pi allowed)"
     if not isinstance(text, str) or not text.strip():
         raise ParamError(param, f"empty expression (got {text!r}; expected {expected})")
-    if len(text) > 500 or not _ALLOWED_CHARS.match(text) or _ATTRIBUTE.search(text):
+    if len(text) > MAX_EXPRESSION_CHARS:
+        raise ParamError(param, f"cannot parse {text[:40]!r}... (got {len(text)} characters; expected {expected} "
+                         f"of at most {MAX_EXPRESSION_CHARS}, e.g. 100*sin(x/200))")
+    if not _ALLOWED_CHARS.match(text) or _ATTRIBUTE.search(text):
         raise ParamError(param, f"cannot parse {text!r} (got characters outside numbers, names, "
                          f"+ - * / ^ ( ) and ','; expected {expected}, e.g. 100*sin(x/200))")
     local = _namespace()
@@ -316,8 +364,14 @@ def parse_expression(text: str, variable: str | None, param: str):
     glob = {"__builtins__": {}, "Integer": sp.Integer, "Float": sp.Float, "Rational": sp.Rational,
             "Symbol": sp.Symbol, "Function": sp.Function}
     try:
+        # unevaluated first: sympy evaluates 10^10^10 exactly, ten billion digits (it hung)
+        _check_powers(parse_expr(text, local_dict=local, evaluate=False,
+                                 global_dict={**glob, "Add": sp.Add, "Mul": sp.Mul, "Pow": sp.Pow},
+                                 transformations=standard_transformations + (convert_xor,)), text, param, expected)
         expr = parse_expr(text, local_dict=local, global_dict=glob,
                           transformations=standard_transformations + (convert_xor,))
+    except ParamError:
+        raise
     except Exception as e:      # sympy raises many kinds (SyntaxError, TokenError, TypeError, ...)
         raise ParamError(param, f"cannot parse {text!r} ({type(e).__name__}; expected {expected}, "
                          "e.g. 100*sin(x/200))") from None
@@ -333,7 +387,7 @@ def parse_expression(text: str, variable: str | None, param: str):
         raise ParamError(param, f"unknown symbol {unknown[0]!r} in {text!r} (expected {expected}; "
                          "constants: pi, e)")
     if expr.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
-        raise ParamError(param, f"not finite {text!r} (got {expr}; expected a finite {expected})")
+        raise ParamError(param, f"not finite {text!r} (got {expr}; expected {expected} with a finite value)")
     return expr
 
 
@@ -358,11 +412,17 @@ def parse_range(text: str, param: str) -> tuple[float, float]:
     return a, b
 
 
+def _dirac_delta(x, *order):
+    return np.zeros_like(np.asarray(x, dtype=float))
+
+
 def _lambdify(expr, variable: str, param):
     import sympy as sp
     sym = sp.Symbol(variable, real=True)
     try:
-        fn = sp.lambdify(sym, expr, modules="numpy")
+        # abs' second derivative is a DiracDelta at its kink, which numpy has no name for: 0 off
+        # the kink (a kink turning the tangent visibly is a corner, which from_parametric refuses)
+        fn = sp.lambdify(sym, expr, modules=[{"DiracDelta": _dirac_delta}, "numpy"])
     except Exception as e:
         raise ParamError(param, f"cannot evaluate {expr} numerically ({type(e).__name__}; expected "
                          "elementary functions)") from None
