@@ -138,3 +138,12 @@ def test_bad_room_file_with_outputs_leaves_nothing(tmp_path):
     proc = run_omnigen("schedule", "--room", path, "--json", "--out", out, "--plot", plot)
     assert_one_error_line(proc, str(path), "not finite")
     assert not out.exists() and not plot.exists()
+
+
+def test_a_room_smaller_than_the_robot_says_why_not_collision(tmp_path):
+    # "no strategy plans this room without collision", when none had planned anything to collide
+    path = _write(tmp_path, "closet.geojson", _poly([[0, 0], [250, 0], [250, 250], [0, 250]]))
+    proc = run_omnigen("schedule", "--room", path, "--json")
+    assert_one_error_line(proc, "closet.geojson: no strategy plans this room (spiral: ", "crab-rows: the robot does "
+                          "not fit in the room", "expected")
+    assert "collision" not in proc.stderr

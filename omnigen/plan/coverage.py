@@ -1604,7 +1604,9 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True,
         if not valid:
             why += [f"{p.strategy}: collides ({p.coverage.collision_mm2:.0f} mm² outside the free area)"
                     for p in candidates]
-            raise UserError(f"{room.name}: no strategy plans this room without collision ({'; '.join(why)})")
+            how = " without collision" if candidates else ""     # none planned at all: the reasons say why
+            raise UserError(f"{room.name}: no strategy plans this room{how} ({'; '.join(why)}; expected a room "
+                            "the robot fits in with room to turn or crab)")
         return _pick(valid)
     if strategy == "spiral":
         return plan_spiral(room, robot)
