@@ -79,8 +79,11 @@ explore: setup
 # each run: ROOMS_EXAMPLES orthogonal rooms with furniture and as many general polygons with a
 # hole (300 rooms by default; about an hour on one core).
 ROOMS_EXAMPLES ?= 150
+# ROOMS_STRUCTURE_EXAMPLES: random floor files through the loader (and a twentieth planned).
+ROOMS_STRUCTURE_EXAMPLES ?= 2000
 explore-rooms: setup
-	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) $(PY) -m pytest -q -p no:xdist tests/test_rooms_random.py tests/test_cell_directions.py \
+	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) ROOMS_STRUCTURE_EXAMPLES=$(ROOMS_STRUCTURE_EXAMPLES) $(PY) -m pytest -q -p no:xdist \
+	  tests/test_rooms_random.py tests/test_cell_directions.py tests/test_rooms_structure.py \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # The crab range a gyro robot's plans keep for the heading hold (tests/test_crab_margin.py),

@@ -3,8 +3,8 @@ stand apart, doors on a shared wall or off it, furniture across walls, each feat
 spoilt (no geometry, another type, a third coordinate, a ring unclosed or turned, a kind in
 capitals, a value that is not a number). The loader gives a Room or one error line naming the
 file; a room it accepts is planned without collision or refused in one line. Bounded counts:
-the loader's examples are fast, the plans a few (make explore-rooms runs test_rooms_random.py
-for the planners' breadth)."""
+the loader's examples are fast, the plans a few; `make explore-rooms` draws 2,000 fresh files
+(ROOMS_STRUCTURE_EXAMPLES) and plans a twentieth of them."""
 from __future__ import annotations
 
 import json
