@@ -31,6 +31,12 @@ from omnigen.plan import paths
     (("--y", "(-8)^(1/3)*x", "--x-range", "0:1000"), "--y: not a real number at x = 0"),
     # the error line echoed all 100,000 characters
     (("--y", "x" * 100_000, "--x-range", "0:100"), "(got 100000 characters;"),
+    # Python's conditional parsed: the curve was x, exit 0
+    (("--y", "x if x else 1", "--x-range", "0:10"), "--y: cannot parse 'x if x else 1' (got the Python word 'if'"),
+    (("--y", "x or 1", "--x-range", "0:10"), "(got the Python word 'or'"),
+    # a room's crab rows ignored the tolerance: 0 and -5 planned, exit 0
+    (("--room-mm", "3000x2000", "--coverage", "crab-rows", "--tolerance-mm", "0"), "--tolerance-mm: out of range"),
+    (("--room-mm", "3000x2000", "--tolerance-mm", "-5"), "--tolerance-mm: out of range (got -5.0"),
 ])
 def test_extreme_path_options_are_one_clear_line(args, fragment):
     proc = run_omnigen("schedule", *args, "--json")

@@ -974,6 +974,8 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
         raise UserError(f"--coverage: unknown strategy (got {strategy!r}; expected one of "
                         f"{', '.join(coverage.STRATEGIES)}, best)")
     speed = check_speed(robot, speed_mm_s)
+    if tolerance_mm is not None:    # legs are encoded exactly, but a bad value is still refused
+        S.check_tolerance(tolerance_mm)
     rb = compiled(robot, table)
     table = rb.table
     cover = coverage.plan(room, robot, strategy, cell_directions=cell_directions)

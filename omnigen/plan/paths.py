@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import keyword
 import math
 import re
 import sys
@@ -358,6 +359,11 @@ def parse_expression(text: str, variable: str | None, param: str):
     if not _ALLOWED_CHARS.match(text) or _ATTRIBUTE.search(text):
         raise ParamError(param, f"cannot parse {text!r} (got characters outside numbers, names, "
                          f"+ - * / ^ ( ) and ','; expected {expected}, e.g. 100*sin(x/200))")
+    # Python's own words parse: `x if x else 1` was the curve x, `x or 1` a Python truth value
+    words = [w for w in re.findall(r"[A-Za-z_][A-Za-z0-9_]*", text) if keyword.iskeyword(w)]
+    if words:
+        raise ParamError(param, f"cannot parse {text!r} (got the Python word {words[0]!r}; expected {expected} of "
+                         "numbers, names and + - * / ^ ( ), e.g. 100*sin(x/200))")
     local = _namespace()
     if variable:
         local[variable] = sp.Symbol(variable, real=True)

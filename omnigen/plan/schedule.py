@@ -379,15 +379,20 @@ def table_ratio(table, kappa_q32: int):
     return tuple(int(r) for r in kin_lookup(table, [kappa_q32])[1][:, 0])
 
 
+def check_tolerance(tolerance_mm: float) -> None:
+    """The replay's tolerance: MIN_TOLERANCE_MM..100 mm, else a ParamError naming it."""
+    if not (math.isfinite(tolerance_mm) and MIN_TOLERANCE_MM <= tolerance_mm <= 100):
+        raise ParamError("tolerance_mm", f"out of range (got {tolerance_mm!r}; expected {MIN_TOLERANCE_MM:g}..100 mm: "
+                         "below that the 50 Hz tick's own sampling error dominates)", tolerance_mm)
+
+
 def schedule_for(robot, path: Path, planner: str = "track", speed_mm_s: float | None = None,
                  tolerance_mm: float = DEFAULT_TOLERANCE_MM, table=None) -> Schedule:
     """Plan, fit, encode and replay a path for a robot. Raises UserError on bad input."""
     if planner not in PLANNERS:
         raise ParamError("planner", f"unknown planner (got {planner!r}; expected one of {', '.join(PLANNERS)})",
                          planner)
-    if not (math.isfinite(tolerance_mm) and MIN_TOLERANCE_MM <= tolerance_mm <= 100):
-        raise ParamError("tolerance_mm", f"out of range (got {tolerance_mm!r}; expected {MIN_TOLERANCE_MM:g}..100 mm: "
-                         "below that the 50 Hz tick's own sampling error dominates)", tolerance_mm)
+    check_tolerance(tolerance_mm)
     speed = check_speed(robot, speed_mm_s)
     rb = compiled(robot, table)
     table = rb.table
