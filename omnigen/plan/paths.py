@@ -101,7 +101,7 @@ def _evaluate(fn, t, param, tname: str):
         try:
             v = np.asarray(fn(t))
         except Exception as e:     # noqa: BLE001 - a function numpy cannot evaluate, whatever it raises
-            raise ParamError(param, f"cannot evaluate the curve numerically ({type(e).__name__}: {str(e)[:60]}; "
+            raise ParamError(param, f"cannot evaluate the curve numerically ({type(e).__name__}: {' '.join(str(e).split())[:60]}; "
                              "expected elementary functions)") from None
     if np.iscomplexobj(v):          # (-8)^(1/3), sqrt(-1): numpy's value is complex
         off = np.broadcast_to(v.imag != 0, t.shape)
