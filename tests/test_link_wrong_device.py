@@ -79,6 +79,8 @@ def test_calibrate_servos_without_a_terminal_is_one_error_line_before_the_port_o
     ("config", "--port", NO_PORT, "--load", "/dev/zero"),
     ("config", "--port", NO_PORT, "--diff", "/dev/zero"),
     ("sim", "--eeprom", "/dev/zero"),
+    ("schedule", "--room", "/dev/zero"),
+    ("schedule", "--csv", "/dev/zero"),
 ], ids=lambda a: " ".join(a[:1] + a[-2:]))
 def test_an_input_that_never_ends_is_one_error_line_not_a_hang(argv):
     # each read the device to its end, for ever

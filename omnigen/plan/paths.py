@@ -28,6 +28,7 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
+from .. import inputs
 from ..errors import ParamError
 
 MAX_SPACING_MM = 1.0        # sample spacing ceiling: chord error kappa*h^2/8 < 1e-4 mm at R = 1 m
@@ -477,7 +478,7 @@ def read_waypoints(csv_file: str) -> np.ndarray:
     """(x_mm, y_mm) rows; an optional header line; blank lines and '#' comments ignored."""
     p = "csv_file"
     try:
-        text = FsPath(csv_file).read_text(encoding="utf-8")
+        text = inputs.read_text(FsPath(csv_file))
     except FileNotFoundError:
         raise ParamError(p, f"file not found (got {csv_file!r}; expected a CSV of x_mm,y_mm rows)") from None
     except IsADirectoryError:

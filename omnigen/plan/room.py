@@ -25,6 +25,7 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.validation import explain_validity
 
+from .. import inputs
 from ..errors import UserError
 
 MIN_SIDE_MM = 100.0         # a room whose larger side is below this is taken for metres
@@ -291,7 +292,7 @@ def load_room(path: str | Path) -> Room:
     p = Path(path)
     try:
         # utf-8-sig: a byte-order mark, as Windows editors write one, is not part of the JSON
-        text = p.read_text(encoding="utf-8-sig")
+        text = inputs.read_text(p, encoding="utf-8-sig")
     except FileNotFoundError:
         raise UserError(f"{path}: not found (got {str(path)!r}; expected a GeoJSON room file in mm)") from None
     except (OSError, UnicodeDecodeError) as e:
