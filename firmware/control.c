@@ -308,6 +308,13 @@ const control_state_t *control_state(void)
     return &st;
 }
 
+#ifdef OMNIGEN_ENCODERS
+const uint16_t *control_ratio_q14(void)
+{
+    return cmd.ratio_q14;
+}
+#endif
+
 static int32_t ramp(int32_t speed, int32_t target);
 
 static uint8_t steer_of(uint8_t flags)

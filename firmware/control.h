@@ -44,6 +44,8 @@ uint8_t control_frames(void);
 /* Run once per frame; `frames` = frames started since the previous call (1 unless late). */
 void control_tick(uint8_t frames);
 const control_state_t *control_state(void);
+/* A firmware with encoders: the side speed ratios (Q14, KIN_LEFT/RIGHT) the last tick staged. */
+const uint16_t *control_ratio_q14(void);
 /* Work for the time between ticks (reading the schedule ahead, checking the built-in image);
  * returns nonzero while there is more of it, so the main loop sleeps only once it is done. */
 uint8_t control_idle(void);

@@ -12,6 +12,9 @@ static uint16_t counts[2];
  * voltage) and the duty no side exceeds once it is applied (the wheel-speed limit, factored). */
 static uint16_t inv_gain_q14[2] = {1u << 14, 1u << 14};
 static uint16_t battery_q14 = 1u << 14;
+#ifdef OMNIGEN_ENCODERS
+static uint16_t trim_q14[2] = {1u << 14, 1u << 14}; /* the wheel-speed loop's (speed.c), 0.9 .. 1.1 */
+#endif
 static uint16_t factor_q14[2] = {1u << 14, 1u << 14};
 static uint32_t cap_q16[2] = {CONFIG_MAX_WHEEL_DUTY_Q16, CONFIG_MAX_WHEEL_DUTY_Q16};
 static uint8_t factor_gen;    /* changes with every new factor: the tick's cache is stale */
@@ -88,6 +91,10 @@ static void refactor(void)
 {
     for (uint8_t s = 0; s < 2; s++) {
         uint32_t f = ((uint32_t)inv_gain_q14[s] * battery_q14) >> 14;
+#ifdef OMNIGEN_ENCODERS
+        /* the speed loop's trim, the third factor (speed.c): at most 1.1, so the product fits */
+        f = ((f > 0xffffu ? 0xffffu : f) * trim_q14[s]) >> 14;
+#endif
         factor_q14[s] = f > 0xffffu ? 0xffffu : (uint16_t)f;
         uint32_t cap = fixmul_u32_u16_shr16((uint32_t)CONFIG_MAX_WHEEL_DUTY_Q16 << 2, factor_q14[s]);
         cap_q16[s] = cap > (256UL << 16) ? 256UL << 16 : cap;
@@ -98,8 +105,23 @@ static void refactor(void)
 void motor_set_gain(uint8_t side, uint16_t gain_q14)
 {
     inv_gain_q14[side] = (uint16_t)((1UL << 28) / gain_q14); /* gains within 0.75 .. 1.25 (settings): 1/g <= 4/3 */
+#ifdef OMNIGEN_ENCODERS
+    trim_q14[side] = 1u << 14; /* a new gain: the trim measured against the old one starts again at 1 */
+#endif
     refactor();
 }
+
+#ifdef OMNIGEN_ENCODERS
+uint16_t *motor_trims_q14(void)
+{
+    return trim_q14;
+}
+
+void motor_trim_changed(void)
+{
+    refactor();
+}
+#endif
 
 void motor_set_battery(uint16_t scale_q14)
 {

@@ -30,6 +30,11 @@ uint8_t motor_prepare(uint32_t step_q16, const uint16_t ratio_q14[2]);
 void motor_set_gain(uint8_t side, uint16_t gain_q14);
 void motor_set_battery(uint16_t scale_q14);
 void motor_set_inverted(uint8_t mask);
+/* A firmware with encoders: the wheel-speed loop's trims (speed.c; Q2.14, the duty factor's third
+ * part, 1 at boot and on a side's new gain), and after it moved one: the duty factors again
+ * (between ticks; the tick's cached duties are stale). */
+uint16_t *motor_trims_q14(void);
+void motor_trim_changed(void);
 /* Both motors off at the start of the next frame: the step staged for this one still drives
  * (a run's end or a cusp stops there, its last step cut to the segment's end); the dither
  * restarts from zero. */

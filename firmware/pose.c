@@ -10,6 +10,7 @@
 #endif
 #include "kin.h"
 #include "odom.h"
+#include "speed.h"
 
 #ifdef OMNIGEN_IMU
 /* A binary angle per core/gyro.h heading unit (LSB·tick/256), Q16: a turn is 360 · 256 · tick rate
@@ -90,6 +91,7 @@ void pose_update(void)
     } else {
         last_ds_q16 = odom_step(&pose, (int32_t)((uint32_t)dl + (uint32_t)dr), gain_q24[0], dth, dir_bam[0]);
     }
+    speed_update(dl, dr); /* the same frame's counts for the wheel-speed loop */
     seen_mode = c->mode;
     seen_s_q8 = c->s_q8;
     for (uint8_t i = 0; i < LAG; i++) {

@@ -17,6 +17,7 @@
 #include "hw.h"
 #ifdef OMNIGEN_ENCODERS
 #include "encoders.h"
+#include "motor.h"
 #include "pose.h"
 #endif
 #ifdef OMNIGEN_IMU
@@ -292,6 +293,12 @@ static void version_line(out_t *o)
         put_i32(o, left);
         put_P(o, PSTR(","));
         put_i32(o, right);
+        /* the wheel-speed loop's trims (speed.c), Q2.14 */
+        const uint16_t *trim = motor_trims_q14();
+        put_P(o, PSTR(" trim="));
+        put_u32(o, trim[0]);
+        put_P(o, PSTR(","));
+        put_u32(o, trim[1]);
     }
 #endif
 #ifdef OMNIGEN_IMU

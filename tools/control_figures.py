@@ -78,6 +78,8 @@ def disturbances(robot) -> list[tuple[str, list[str]]]:
         ("horn offsets +0.5/−0.5/+0.3/−0.3° (FL/FR/RL/RR)", [horns]),
         ("dynamic tyre (20 N per unit slip along and across, 2 kg, 0.02 kg m²)", ['[contact]\ntyre = "dynamic"\n']),
         ("horn offsets as above, on the dynamic tyre", [horns + '[contact]\ntyre = "dynamic"\n']),
+        # a calibration's common-mode residual: every leg short by it, unless the encoders trim it
+        ("motor gain residual: both sides 1 % slow (`[motor_gain]` 0.99)", ["[motor_gain]\nleft = 0.99\nright = 0.99\n"]),
     ]
 
 

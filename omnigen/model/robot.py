@@ -271,6 +271,10 @@ SCHEMA: dict[str, dict[str, Key] | Key] = {
                                   "twice the encoder's lines times the gear ratio to the wheel"),
         "left_reversed": Key(bool, False, doc="the left encoder counts down when the wheel rolls forward"),
         "right_reversed": Key(bool, False, doc="the same for the right encoder"),
+        "speed_loop": Key(bool, True, doc="the wheel-speed loop: the firmware trims each side's duty (within "
+                                          "±10 %) until its encoder counts what the plan asks, taking out a "
+                                          "motor gain the file does not state (false: the duty as planned); a "
+                                          "setting (docs/control.md)"),
     }),
     "pins": {
         **{f"servo_{m}": _pin_key(d, f"module {m}'s servo", _SERVO_ALLOWED)
@@ -392,6 +396,7 @@ class Encoders:
     left: Encoder
     right: Encoder
     counts_per_rev: int
+    speed_loop: bool = True
 
 
 @dataclass(frozen=True)
@@ -722,7 +727,8 @@ def _check_encoders(enc: dict | None, part_name: str) -> Encoders | None:
     def side(s: str) -> Encoder:
         return Encoder(a=_pin(enc[f"{s}_a"]), b=_pin(enc[f"{s}_b"]), int_n=part.ext_int(enc[f"{s}_a"]).n,
                        reversed=enc[f"{s}_reversed"])
-    return Encoders(left=side("left"), right=side("right"), counts_per_rev=enc["counts_per_rev"])
+    return Encoders(left=side("left"), right=side("right"), counts_per_rev=enc["counts_per_rev"],
+                    speed_loop=enc["speed_loop"])
 
 
 def _check_trims(path: str, servo: dict, modules: dict) -> None:

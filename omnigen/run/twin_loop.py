@@ -47,17 +47,19 @@ def raw_of(rate_deg_s: float, lsb_per_deg_s: float) -> int:
 
 
 def run(robot, image: bytes, true=true_robot.IDEAL, servo_model=None, heading: bool = True,
-        tail_frames: int = 0, track: bool = True) -> Loop:
+        tail_frames: int = 0, track: bool = True, speed: bool = True) -> Loop:
     """`run` of the schedule image on the true robot, closed loop (heading) or open; then
     `tail_frames` idle frames (servos held, motors off), as the firmware's after a run's end.
     A robot with encoders closes the cross-track term too (the encoders' distance through the
-    pose estimate's twin), unless `track` is False: the heading hold alone, for comparison."""
+    pose estimate's twin), unless `track` is False: the heading hold alone, for comparison; and
+    its wheel-speed loop on the same counts (as the robot file's encoders.speed_loop says), unless
+    `speed` is False."""
     rb = compiled(robot)
     robot = rb.robot
     cfg = rb.config
     servo_model = drive_model.ServoModel.from_robot(robot) if servo_model is None else servo_model
     lsb, sign = cfg.heading_lsb_per_deg_s, (robot.imu.yaw_sign if robot.imu else 1)
-    c = control.Control(rb, image, heading=heading, track=track)
+    c = control.Control(rb, image, heading=heading, track=track, speed=speed)
     inverted = np.array([robot.modules[m].motor_reversed for m in MODULES])
     straight = tuple(int(v) for v in kin.kin_lookup(rb.table, [0], c.modules)[0][:, 0])
     still = replace(true, disturbance=replace(true.disturbance, yaw_deg_s=0.0))
@@ -92,13 +94,17 @@ def run(robot, image: bytes, true=true_robot.IDEAL, servo_model=None, heading: b
         if len(raws) >= 3:                     # frame j's read is in the heading after tick j + 2
             est.step(raws[-3], sign)
 
+    counted = (0, 0)                           # the counts the last pose_update took
     while c.mode == control.CONTROL_RUN:
         t = c.control_tick()
         frame(ocr, (0, 0) if t.stopped else counts, fwd, value if steer == control.CONTROL_STEER_ARC else 0, False)
         c.heading_after(est.heading, est.ready, pe.ds_q16 if pe is not None else 0)
-        if pe is not None:                     # pose_update after the tick: the counts of frame k - 1
-            left, right = _sides(poses[-2]) if len(poses) >= 2 else (0, 0)
+        # pose_update after the tick: the counts of frame k - 1
+        left, right = _sides(poses[-2]) if len(poses) >= 2 and robot.encoders is not None else (0, 0)
+        if pe is not None:
             pe.update(c.steer, c.steer_value, _POSE_MODE.get(c.mode, 0), c.s_q8, left, right)
+        c.speed_after(left - counted[0], right - counted[1])
+        counted = (left, right)
         out_closed[-1] = c.loop_closed
         ocr, counts, fwd, value, steer = t.ocr, t.counts, t.forward, t.value, t.steer
     for _ in range(tail_frames + 1):           # the last tick's staging, then the idle frames

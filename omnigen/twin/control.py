@@ -30,8 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import heading as heading_mod
+from . import speed as speed_mod
 from . import track as track_mod
-from . import kin, sched
+from . import kin, odom, sched
 from . import settings as settings_mod
 from ..plan.compiled import compiled
 from ..model.chassis import MODULES
@@ -93,17 +94,26 @@ class Control:
     """control.c's run-mode state: `control_run()`, then `control_tick(ir)` per tick."""
 
     def __init__(self, rb, image: bytes, values: list[int] | None = None, heading: bool = False,
-                 track: bool = True):
+                 track: bool = True, speed: bool = False):
         """`rb`: the compiled robot (omnigen.plan.compiled; a Robot is compiled); `values`: the
         settings in force, by id (firmware units); default: the robot file's. `heading`: the
         firmware has a gyro and holds its heading (call heading_after after every tick); with
         encoders too it has the cross-track term, unless `track` is False (a measurement of the
-        heading hold alone: the firmware has no such switch)."""
+        heading hold alone: the firmware has no such switch). `speed`: the firmware has encoders
+        and its wheel-speed loop (call speed_after after every tick; off by the setting
+        encoders.speed_loop as the firmware's)."""
         rb = compiled(rb)
         cfg = rb.config
         self.table = rb.table
+        self.robot = rb.robot
         self.image = image
         self.motor = Motor.from_config(cfg)
+        self.speed_params = None
+        if speed and rb.robot.encoders is not None:
+            self.speed_params = speed_mod.params(odom.mm_q24_per_count(rb.robot.geometry.wheel_radius_mm,
+                                                                       rb.robot.encoders.counts_per_rev))
+            self.speed = speed_mod.Speed()
+            self.motor.trim_q14 = [speed_mod.TRIM_ONE_Q14] * 2
         self.lead_q8 = cfg.lead_q8
         self.settle_ticks = cfg.settle_ticks
         self.cfg = cfg
@@ -134,6 +144,15 @@ class Control:
         # imu.closed_loop: only in a firmware with a gyro (a robot without [imu] has no such id)
         loop = ids["imu.closed_loop"]
         self.loop_enabled = bool(values[loop]) if loop < len(values) else True
+        # encoders.speed_loop (speed_set_enabled): off puts the trims back to 1
+        self.speed_enabled = True
+        if self.speed_params is not None:
+            spec = {s.setting.key: s.id for s in settings_mod.specs(self.robot)}
+            self.speed_enabled = bool(values[spec["encoders.speed_loop"]])
+            self.speed.restart()
+            if not self.speed_enabled:
+                self.motor.trim_q14 = [speed_mod.TRIM_ONE_Q14] * 2
+                self.motor.refactor()
 
     def control_run(self) -> None:
         self.sched = sched.Sched(self.image)
@@ -224,6 +243,16 @@ class Control:
                                 heading_mod._s32(measured - self.heading.ref), ds_q16)
             self.loop_closed = True
         self.corr_arc, self.corr_crab = self.heading.dkappa_q32, self.heading.dphi_cdeg
+
+    def speed_after(self, dl: int, dr: int) -> None:
+        """speed_update() after a tick (pose_update's): the counts of the frame two ticks older
+        than the step the tick staged (omnigen.twin.speed)."""
+        if self.speed_params is None:
+            return
+        driving = self.speed_enabled and self.mode == CONTROL_RUN        # (no live drive here)
+        ratio = self.cmd[1] if self.cmd is not None else (1 << 14, 1 << 14)
+        if self.speed.step(self.speed_params, self.motor.trim_q14, driving, self.speed_q16, ratio, dl, dr):
+            self.motor.refactor()
 
     def swing_tick(self) -> None:
         """control_tick's swing rule: the larger of what is left and what the new target needs

@@ -1,6 +1,6 @@
 """Twin of firmware/motor.c's arithmetic: a side's duty from the chassis step, its speed ratio
-and its factor (1 / the side's gain, times the battery's nominal / measured voltage), within the
-robot's limits, and the first-order error diffusion into whole counts of 256. The register
+and its factor (1 / the side's gain, times the battery's nominal / measured voltage, times the
+wheel-speed loop's trim in a firmware with encoders: omnigen.twin.speed), within the robot's limits, and the first-order error diffusion into whole counts of 256. The register
 staging and latching have no twin: they are timing, which simavr shows."""
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ class Motor:
     battery_q14: int = ONE_Q14
     factor_q14: list = field(default_factory=lambda: [ONE_Q14, ONE_Q14])
     cap_q16: list = None
+    trim_q14: list | None = None  # a firmware with encoders: the wheel-speed loop's trims (omnigen.twin.speed)
 
     def __post_init__(self):
         if self.cap_q16 is None:
@@ -36,12 +37,17 @@ class Motor:
 
     def refactor(self) -> None:
         for s in (MOTOR_LEFT, MOTOR_RIGHT):
-            self.factor_q14[s] = min((self.inv_gain_q14[s] * self.battery_q14) >> 14, 0xFFFF)
+            f = (self.inv_gain_q14[s] * self.battery_q14) >> 14
+            if self.trim_q14 is not None:
+                f = (min(f, 0xFFFF) * self.trim_q14[s]) >> 14
+            self.factor_q14[s] = min(f, 0xFFFF)
             self.cap_q16[s] = min(fixmul_u32_u16_shr16(self.max_wheel_duty_q16 << 2, self.factor_q14[s]),
                                   FULL_COUNTS << 16)
 
     def motor_set_gain(self, side: int, gain_q14: int) -> None:
         self.inv_gain_q14[side] = (1 << 28) // gain_q14
+        if self.trim_q14 is not None:
+            self.trim_q14[side] = ONE_Q14
         self.refactor()
 
     def motor_set_battery(self, scale_q14: int) -> None:

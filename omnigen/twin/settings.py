@@ -185,6 +185,9 @@ SCHEMA: tuple[Setting, ...] = (
     Setting("imu.closed_loop", "", "the heading hold on the gyro (false: open loop)", lambda v: int(bool(v)),
             lambda n: bool(n), "0/1", lambda r: (0, 1), (Call("control_set_loop", ("imu.closed_loop",)),),
             section="imu"),
+    Setting("encoders.speed_loop", "", "the wheel-speed loop on the encoders (false: the duty as planned)",
+            lambda v: int(bool(v)), lambda n: bool(n), "0/1", lambda r: (0, 1),
+            (Call("speed_set_enabled", ("encoders.speed_loop",), "speed.h"),), section="encoders"),
 )
 BY_KEY = {s.key: s for s in SCHEMA}
 assert len(SCHEMA) <= (RECORD_BYTES - RECORD_HEADER - 2) // 2
