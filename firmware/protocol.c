@@ -293,12 +293,12 @@ static void version_line(out_t *o)
         put_i32(o, left);
         put_P(o, PSTR(","));
         put_i32(o, right);
-        /* the wheel-speed loop's trims (speed.c), Q2.14 */
+        /* the wheel-speed loop's trims (speed.c) off 1, in 0.01 % (truncated): short, the line is long */
         const uint16_t *trim = motor_trims_q14();
         put_P(o, PSTR(" trim="));
-        put_u32(o, trim[0]);
+        put_i32(o, ((int32_t)trim[0] - (1L << 14)) * 10000 / (1L << 14));
         put_P(o, PSTR(","));
-        put_u32(o, trim[1]);
+        put_i32(o, ((int32_t)trim[1] - (1L << 14)) * 10000 / (1L << 14));
     }
 #endif
 #ifdef OMNIGEN_IMU

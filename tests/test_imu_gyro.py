@@ -239,7 +239,7 @@ def test_a_robot_file_with_yaw_sign_minus_one_turns_the_heading_over(tmp_path):
         c.command("gyro 0 0 4.0")
         c.run_for(0.5)
         c.uart(b"version\n")
-        c.run_for(0.05)
+        c.run_for(0.1)               # the whole line: ~170 characters at 38,400 baud with encoders
         (_, ready, bias, heading), = _est(c.lines())
     reads = -heading // (raw * 256)
     assert (ready, bias) == (1, 0) and heading == -reads * raw * 256 and abs(reads - TICK_HZ // 2) <= 1

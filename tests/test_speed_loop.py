@@ -171,14 +171,14 @@ def test_the_window_closes_untaken_on_anything_but_a_steady_drive():
     assert trim[0] > ONE and s.n == 0
 
 
-VERSION_TRIM = re.compile(r" trim=(\d+),(\d+)")
+VERSION_TRIM = re.compile(r" trim=(-?\d+),(-?\d+)")
 
 
 @pytest.mark.parametrize("gain", [0.99])
 def test_the_firmware_takes_out_a_motor_gain_on_a_straight(gain):
     """2 m at 100 mm/s on motors `gain` slow on both sides, the firmware co-simulated: the trims
-    the version line reports settle at 1 / gain and the run ends within 5 mm of the plan's end
-    (with the loop off, 1 % slow ends 21 mm short: docs/control.md)."""
+    the version line reports (off 1, in 0.01 %) settle at 1 / gain and the run ends within 5 mm of
+    the plan's end (with the loop off, 1 % slow ends 21 mm short: docs/control.md)."""
     sched = schedule_for(SENSORS, paths.line(2000.0), speed_mm_s=100.0)
     model = drive_model.ServoModel.from_robot(SENSORS)
     elf = sim.firmware_for(SENSORS, sched, SENSORS_ROBOT.name)
@@ -188,10 +188,11 @@ def test_the_firmware_takes_out_a_motor_gain_on_a_straight(gain):
     res = cosim.run_firmware(SENSORS, sched, elf, model, true=true, uart_extra=[(t, b"version\n") for t in asks])
     trims = [tuple(map(int, m.groups())) for line in res.trace.lines() if (m := VERSION_TRIM.search(line))]
     end_mm = float(res.path.x_mm[-1])
-    print(f"\n2 m at 100 mm/s, motors {gain} slow: trims {trims} (1/gain = {ONE / gain:.0f}), "
+    want_bp = (1 / gain - 1) * 10000
+    print(f"\n2 m at 100 mm/s, motors {gain} slow: trims {trims} (0.01 % off 1; 1/gain: {want_bp:+.0f}), "
           f"ends at x = {end_mm:.2f} mm")
     assert len(trims) == len(asks)
-    assert trims[0][0] > ONE and trims[0][1] > ONE                     # moving after 3 s
-    for left, right in trims[2:]:
-        assert abs(left - ONE / gain) < 0.003 * ONE and abs(right - ONE / gain) < 0.003 * ONE
+    assert trims[0][0] > 0 and trims[0][1] > 0                         # moving after 3 s
+    for left, right in trims[2:]:                                      # settled from 14 s on, within 0.3 %
+        assert abs(left - want_bp) < 30 and abs(right - want_bp) < 30
     assert end_mm == pytest.approx(2000.0, abs=5.0)

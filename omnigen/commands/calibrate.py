@@ -15,6 +15,7 @@ exit during a run stops the robot. The maths: omnigen.model.calibration.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import curses
 import math
 import sys
@@ -687,6 +688,31 @@ def cmd_motors(args) -> int:
                             "\ninterrupted: the robot is stopped; nothing set", stop_after=False)
 
 
+@contextlib.contextmanager
+def speed_loop_off(rb, what: str):
+    """A firmware with the wheel-speed loop on (encoders.speed_loop): off for a calibration's runs,
+    which measure the motors as they are (the loop would trim away what they measure), then back
+    on; a link that fails on the way out with an error of its own leaves it off, and says so."""
+    spec = rb.by_key.get("encoders.speed_loop")
+    was = rb.get(spec.setting.key) if spec is not None else 0
+    if was:
+        rb.link.set_setting(spec, 0)
+    ended = False
+    try:
+        yield
+        ended = True
+    finally:
+        if was:
+            try:
+                rb.link.set_setting(spec, was)
+                rb.link.wait_settings_stored()
+            except (LinkError, OSError):
+                if ended:
+                    raise
+                print(f"calibrate {what}: encoders.speed_loop could not be set back to {was} (the link failed): "
+                      "set it with omnigen config encoders.speed_loop=true", file=sys.stderr)
+
+
 def _motors(rb, table, args, measured, given_cmd) -> int:
     """The motors subcommand once the robot is open."""
     setup = plan_runs(rb, table, args)
@@ -696,7 +722,7 @@ def _motors(rb, table, args, measured, given_cmd) -> int:
         return _set_gains(setup, sol, gains, commanded, measured, args, ask=False)
     check_room(setup, args.free_mm, [args.run] if args.run else RUNS)
     if args.run:
-        with progress_bar(f"{args.run} run", total=100, unit="%") as bar:
+        with speed_loop_off(rb, "motors"), progress_bar(f"{args.run} run", total=100, unit="%") as bar:
             done = drive_run(setup, setup.runs[args.run], progress=lambda f: bar.set(round(f * 100)),
                              max_run_s=args.max_run_s)
         if args.json:
@@ -709,7 +735,8 @@ def _motors(rb, table, args, measured, given_cmd) -> int:
                   f"{done.planned.commanded_mm:.1f} mm); measure it as `calibrate motors` asks, then pass "
                   "--measured-mm and --commanded-mm")
         return 0
-    return _guided(setup, args)
+    with speed_loop_off(rb, "motors"):
+        return _guided(setup, args)
 
 
 
@@ -1253,14 +1280,15 @@ def _gyro_turn(rb, args, ask=_ask_turn) -> int:
     try:
         if loop_was:
             rb.link.set_setting(loop, 0)        # open loop: the circle's steering is the one commanded
-        for run in setup.runs.values():
-            with progress_bar(f"  {run.name} circle", total=100, unit="%") as bar:
-                c = drive_circle(setup, run, trims, progress=lambda f: bar.set(round(f * 100)))
-            circles.append(c)
-            print(f"  {run.name} circle: the encoders turned {c.angle.turn_deg:+.3f}° (left {c.counts[0]:+d}, right "
-                  f"{c.counts[1]:+d} counts; the sides agree with the steering to {c.angle.sides_off * 100:+.2f} %), "
-                  f"the gyro read {c.gyro_deg:+.3f}°")
-            check_circle(c, robot)
+        with speed_loop_off(rb, "gyro"):        # the motors as they are: their sides' check below
+            for run in setup.runs.values():
+                with progress_bar(f"  {run.name} circle", total=100, unit="%") as bar:
+                    c = drive_circle(setup, run, trims, progress=lambda f: bar.set(round(f * 100)))
+                circles.append(c)
+                print(f"  {run.name} circle: the encoders turned {c.angle.turn_deg:+.3f}° (left {c.counts[0]:+d}, "
+                      f"right {c.counts[1]:+d} counts; the sides agree with the steering to "
+                      f"{c.angle.sides_off * 100:+.2f} %), the gyro read {c.gyro_deg:+.3f}°")
+                check_circle(c, robot)
         ended = True
     finally:
         if loop_was:

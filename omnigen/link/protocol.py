@@ -229,8 +229,8 @@ VERSION_FIELDS = (
     ("sha", "str", "first 16 hex digits of the robot file's SHA-256"),
     ("id", "str", "the plan hash: the robot parameters its schedules must be planned for (omnigen.model.identity)"),
     ("enc", "ints", "only in a firmware built with wheel encoders: the left and right counts now, `LEFT,RIGHT`"),
-    ("trim", "ints", "only in a firmware built with wheel encoders: the wheel-speed loop's duty trims, `LEFT,RIGHT`, "
-     "Q2.14 (16384 = 1, within ±10 %; docs/control.md)"),
+    ("trim", "ints", "only in a firmware built with wheel encoders: the wheel-speed loop's duty trims off 1, "
+     "`LEFT,RIGHT`, in 0.01 % (truncated; 100 = +1.00 %, within ±1000; docs/control.md)"),
     ("imu", "imu", "only in a firmware built with the gyro: `WHO,FLAGS,GZ,OK,FAILED,RESETS,READY,BIAS,HEADING` "
      "(docs/sensors.md): WHO_AM_I and the flags in hex, the last Z read, the good and failed reads, the "
      "bus resets, 1 once the bias is known, the bias in LSB/256, the heading in LSB·tick/256"),
