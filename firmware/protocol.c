@@ -17,6 +17,7 @@
 #include "hw.h"
 #ifdef OMNIGEN_ENCODERS
 #include "encoders.h"
+#include "motor.h"
 #include "pose.h"
 #endif
 #ifdef OMNIGEN_IMU
@@ -292,6 +293,12 @@ static void version_line(out_t *o)
         put_i32(o, left);
         put_P(o, PSTR(","));
         put_i32(o, right);
+        /* the wheel-speed loop's trims (speed.c) off 1, in 0.01 % (truncated): short, the line is long */
+        const uint16_t *trim = motor_trims_q14();
+        put_P(o, PSTR(" trim="));
+        put_i32(o, ((int32_t)trim[0] - (1L << 14)) * 10000 / (1L << 14));
+        put_P(o, PSTR(","));
+        put_i32(o, ((int32_t)trim[1] - (1L << 14)) * 10000 / (1L << 14));
     }
 #endif
 #ifdef OMNIGEN_IMU
