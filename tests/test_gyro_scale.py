@@ -194,7 +194,9 @@ def test_check_only_takes_the_steps_the_robot_file_has(steps, robot):
     proc = run_omnigen("check", "--port", "/nonexistent", "--robot", REPO / "robots" / robot, "--only", ",".join(steps))
     names = [s.strip() for s in steps if s.strip()]
     sensors = robot == "zheng2013_sensors.toml"
-    if not names or any(n == "x" for n in names):
+    if not ",".join(steps).strip():                  # an empty value, as on every option
+        assert_one_error_line(proc, "--only: empty")
+    elif not names or any(n == "x" for n in names):
         assert_one_error_line(proc, "--only: not a step")
     elif not sensors and any(n in ("gyro", "encoders") for n in names):
         assert_one_error_line(proc, "--only:", "has no [")
