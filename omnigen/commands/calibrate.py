@@ -695,11 +695,11 @@ def cmd_motors(args) -> int:
 
 
 @contextlib.contextmanager
-def speed_loop_off(rb, what: str):
-    """A firmware with the wheel-speed loop on (encoders.speed_loop): off for a calibration's runs,
-    which measure the motors as they are (the loop would trim away what they measure), then back
-    on; a link that fails on the way out with an error of its own leaves it off, and says so."""
-    spec = rb.by_key.get("encoders.speed_loop")
+def setting_off(rb, key: str, what: str):
+    """A firmware's on/off setting `key` (a loop: imu.closed_loop, encoders.speed_loop) off for a
+    calibration's runs, then back on; a firmware without it is left as it is. A link that fails on
+    the way out with an error of its own leaves it off, and says so."""
+    spec = rb.by_key.get(key)
     was = rb.get(spec.setting.key) if spec is not None else 0
     if was:
         rb.link.set_setting(spec, 0)
@@ -715,8 +715,14 @@ def speed_loop_off(rb, what: str):
             except (LinkError, OSError):
                 if ended:
                     raise
-                print(f"calibrate {what}: encoders.speed_loop could not be set back to {was} (the link failed): "
-                      "set it with omnigen config encoders.speed_loop=true", file=sys.stderr)
+                print(f"calibrate {what}: {key} could not be set back to {was} (the link failed): "
+                      f"set it with omnigen config {key}=true", file=sys.stderr)
+
+
+def speed_loop_off(rb, what: str):
+    """The wheel-speed loop off: the motors measured as they are (the loop would trim away what a
+    calibration measures)."""
+    return setting_off(rb, "encoders.speed_loop", what)
 
 
 def _motors(rb, table, args, measured, given_cmd) -> int:
@@ -1279,34 +1285,19 @@ def _gyro_turn(rb, args, ask=_ask_turn) -> int:
     if not args.yes and ask("  Enter: drive, q: quit ").strip().lower() == "q":
         print("quit: nothing changed")
         return 0
-    loop = rb.spec("imu.closed_loop")
-    loop_was = rb.get(loop.setting.key)
     trims = read_trims(rb, table)
-    circles, ended = [], False
-    try:
-        if loop_was:
-            rb.link.set_setting(loop, 0)        # open loop: the circle's steering is the one commanded
-        with speed_loop_off(rb, "gyro"):        # the motors as they are: their sides' check below
-            for run in setup.runs.values():
-                with progress_bar(f"  {run.name} circle", total=100, unit="%") as bar:
-                    c = drive_circle(setup, run, trims, progress=lambda f: bar.set(round(f * 100)))
-                circles.append(c)
-                print(f"  {run.name} circle: the encoders turned {c.angle.turn_deg:+.3f}° (left {c.counts[0]:+d}, "
-                      f"right {c.counts[1]:+d} counts; the sides agree with the steering to "
-                      f"{c.angle.sides_off * 100:+.2f} %), the gyro read {c.gyro_deg:+.3f}°")
-                check_circle(c, robot)
-        ended = True
-    finally:
-        if loop_was:
-            try:
-                rb.link.set_setting(loop, loop_was)
-                rb.link.wait_settings_stored()
-            except (LinkError, OSError):
-                if ended:
-                    raise
-                # already on the way out with the first error: say it, and that the loop stays off
-                print(f"calibrate gyro: imu.closed_loop could not be set back to {loop_was} (the link failed): "
-                      "set it with omnigen config imu.closed_loop=true", file=sys.stderr)
+    circles = []
+    # open loop: the circle's steering is the one commanded; the motors as they are: their sides'
+    # check below
+    with setting_off(rb, "imu.closed_loop", "gyro"), speed_loop_off(rb, "gyro"):
+        for run in setup.runs.values():
+            with progress_bar(f"  {run.name} circle", total=100, unit="%") as bar:
+                c = drive_circle(setup, run, trims, progress=lambda f: bar.set(round(f * 100)))
+            circles.append(c)
+            print(f"  {run.name} circle: the encoders turned {c.angle.turn_deg:+.3f}° (left {c.counts[0]:+d}, "
+                  f"right {c.counts[1]:+d} counts; the sides agree with the steering to "
+                  f"{c.angle.sides_off * 100:+.2f} %), the gyro read {c.gyro_deg:+.3f}°")
+            check_circle(c, robot)
     s = gyro_turn.scale_of(circles, ppm_now)
     new = round(s.ppm)
     cm = gyro_turn.mm_per_count(robot)
