@@ -203,6 +203,34 @@ def robot_file_error(text: str, path: str = "r.toml") -> str:
     return msg
 
 
+def write_input(tmp_path, name: str, data) -> Path:
+    """An input file under tmp_path: bytes as they are, a str as UTF-8 text, anything else as JSON."""
+    p = tmp_path / name
+    if isinstance(data, bytes):
+        p.write_bytes(data)
+    else:
+        p.write_text(data if isinstance(data, str) else json.dumps(data), encoding="utf-8")
+    return p
+
+
+def geojson_polygon(*rings) -> dict:
+    """A GeoJSON Polygon of the rings (the first the outline, the rest holes), in mm."""
+    return {"type": "Polygon", "coordinates": [list(map(list, r)) for r in rings]}
+
+
+def room_file_error(tmp_path, content) -> str:
+    """The one-line UserError a room file of `content` gets from omnigen.plan.room.load_room: it
+    names the file and says what it expected."""
+    from omnigen.errors import UserError
+    from omnigen.plan.room import load_room
+    path = write_input(tmp_path, "bad.geojson", content)
+    with pytest.raises(UserError) as e:
+        load_room(path)
+    msg = str(e.value)
+    assert msg.startswith(str(path)) and "\n" not in msg and "expected" in msg, msg
+    return msg
+
+
 @pytest.fixture
 def paper_robot_text():
     return DEFAULT_ROBOT.read_text()

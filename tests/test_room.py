@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import shapely
 
+from conftest import geojson_polygon, room_file_error, write_input
 from omnigen.model import footprint as fp
 from omnigen.model import kinematics as k
 from omnigen.plan import legs as L
@@ -112,33 +113,23 @@ def test_room_mm_option():
             R.parse_room_mm(bad)
 
 
-def _write(tmp_path, name, data):
-    p = tmp_path / name
-    p.write_text(data if isinstance(data, str) else json.dumps(data))
-    return p
-
-
-def _poly(*rings):
-    return {"type": "Polygon", "coordinates": [list(map(list, r)) for r in rings]}
-
-
 SQUARE = [(0, 0), (4000, 0), (4000, 3000), (0, 3000), (0, 0)]
 TABLE = [(1600, 1200), (2400, 1200), (2400, 1800), (1600, 1800), (1600, 1200)]
 
 
 def test_geojson_polygon_with_hole_and_obstacle_features(tmp_path):
-    room = R.load_room(_write(tmp_path, "room.geojson", _poly(SQUARE, TABLE)))
+    room = R.load_room(write_input(tmp_path, "room.geojson", geojson_polygon(SQUARE, TABLE)))
     assert room.free_area_mm2 == pytest.approx(12e6 - 0.48e6)
     assert len(room.obstacles) == 1
     fc = {"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {}, "geometry": _poly(SQUARE)},
-        {"type": "Feature", "properties": {"name": "table"}, "geometry": _poly(TABLE)},
+        {"type": "Feature", "properties": {}, "geometry": geojson_polygon(SQUARE)},
+        {"type": "Feature", "properties": {"name": "table"}, "geometry": geojson_polygon(TABLE)},
         # a cupboard against the wall, partly outside: clipped to the room
-        {"type": "Feature", "properties": {}, "geometry": _poly([(3600, 2500), (4200, 2500), (4200, 3100),
+        {"type": "Feature", "properties": {}, "geometry": geojson_polygon([(3600, 2500), (4200, 2500), (4200, 3100),
                                                                  (3600, 3100)])}]}
-    room = R.load_room(_write(tmp_path, "fc.geojson", fc))
+    room = R.load_room(write_input(tmp_path, "fc.geojson", fc))
     assert room.free_area_mm2 == pytest.approx(12e6 - 0.48e6 - 400 * 500)
-    feature = R.load_room(_write(tmp_path, "f.geojson", {"type": "Feature", "geometry": _poly(SQUARE)}))
+    feature = R.load_room(write_input(tmp_path, "f.geojson", {"type": "Feature", "geometry": geojson_polygon(SQUARE)}))
     assert feature.free.equals(shapely.box(0, 0, 4000, 3000))
 
 
@@ -146,29 +137,25 @@ def test_geojson_polygon_with_hole_and_obstacle_features(tmp_path):
     ("{not json", "not JSON (line 1"),
     ({"type": "Point", "coordinates": [0, 0]}, "not a GeoJSON polygon (got type 'Point'"),
     ({"type": "Feature", "geometry": {"type": "MultiPolygon", "coordinates": []}}, "room: not a Polygon"),
-    (_poly([(0, 0), (4000, 3000), (4000, 0), (0, 3000)]), "not a simple polygon (Self-intersection"),
-    (_poly(SQUARE, [(5000, 100), (5500, 100), (5500, 500)]), "hole 1: not inside the outer ring"),
-    (_poly([(0, 0), (4, 0), (4, 3), (0, 3)]), "looks like metres"),
-    (_poly([(0, 0), (4000, 0), (8000, 0)]), "encloses no area"),
-    (_poly([(0, 0), (4000, 0)]), "fewer than 3 distinct corners"),
-    (_poly([(0, 0), (4000, "a"), (0, 3000)]), "not [x, y] numbers"),
+    (geojson_polygon([(0, 0), (4000, 3000), (4000, 0), (0, 3000)]), "not a simple polygon (Self-intersection"),
+    (geojson_polygon(SQUARE, [(5000, 100), (5500, 100), (5500, 500)]), "hole 1: not inside the outer ring"),
+    (geojson_polygon([(0, 0), (4, 0), (4, 3), (0, 3)]), "looks like metres"),
+    (geojson_polygon([(0, 0), (4000, 0), (8000, 0)]), "encloses no area"),
+    (geojson_polygon([(0, 0), (4000, 0)]), "fewer than 3 distinct corners"),
+    (geojson_polygon([(0, 0), (4000, "a"), (0, 3000)]), "not [x, y] numbers"),
     ({"type": "FeatureCollection", "features": []}, "has no features"),
     ({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "geometry": _poly(SQUARE)},
-        {"type": "Feature", "geometry": _poly([(0, 0), (4000, 0), (4000, 3000), (0, 3000)])}]},
+        {"type": "Feature", "geometry": geojson_polygon(SQUARE)},
+        {"type": "Feature", "geometry": geojson_polygon([(0, 0), (4000, 0), (4000, 3000), (0, 3000)])}]},
      "no free area"),
     ({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "geometry": _poly(SQUARE)},
-        {"type": "Feature", "geometry": _poly([(9000, 0), (9500, 0), (9500, 500)])}]},
+        {"type": "Feature", "geometry": geojson_polygon(SQUARE)},
+        {"type": "Feature", "geometry": geojson_polygon([(9000, 0), (9500, 0), (9500, 500)])}]},
      "obstacle 1 lies outside the room"),
 ])
 def test_geojson_bad_input_is_one_clear_line(tmp_path, content, fragment):
-    path = _write(tmp_path, "bad.geojson", content)
-    with pytest.raises(UserError) as e:
-        R.load_room(path)
-    msg = str(e.value)
+    msg = room_file_error(tmp_path, content)
     assert fragment in msg, msg
-    assert msg.startswith(str(path)) and "\n" not in msg and "expected" in msg
 
 
 def test_missing_room_file(tmp_path):

@@ -9,7 +9,7 @@ import json
 import pytest
 import shapely
 
-from conftest import assert_one_error_line, run_omnigen
+from conftest import assert_one_error_line, geojson_polygon, room_file_error, run_omnigen, write_input
 from omnigen.errors import UserError
 from omnigen.model.robot import load
 from omnigen.plan import coverage as C
@@ -19,21 +19,8 @@ ROBOT = load("robots/zheng2013.toml")
 SQUARE = [[0, 0], [4000, 0], [4000, 3000], [0, 3000], [0, 0]]
 
 
-def _write(tmp_path, name, data):
-    p = tmp_path / name
-    if isinstance(data, bytes):
-        p.write_bytes(data)
-    else:
-        p.write_text(data if isinstance(data, str) else json.dumps(data), encoding="utf-8")
-    return p
-
-
-def _poly(*rings):
-    return {"type": "Polygon", "coordinates": [list(map(list, r)) for r in rings]}
-
-
 def _shifted(dx, dy):
-    return _poly([[x + dx, y + dy] for x, y in SQUARE])
+    return geojson_polygon([[x + dx, y + dy] for x, y in SQUARE])
 
 
 def _feature(geometry, kind=None):
@@ -41,7 +28,7 @@ def _feature(geometry, kind=None):
 
 
 def _room(x0, y0, x1, y1, kind="room"):
-    return _feature(_poly([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), kind)
+    return _feature(geojson_polygon([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), kind)
 
 
 def _door(a, b, kind="door"):
@@ -53,33 +40,30 @@ def _door(a, b, kind="door"):
     ('{"type": "Polygon", "coordinates": [[[0, 0], [1' + "0" * 400 + ', 0], [0, 3000]]]}',
      "room, outer ring, position 2: not finite"),
     # 1e308: shapely's convex hull overflowed, a RuntimeWarning on stderr before the error line
-    (_poly([[0, 0], [1e308, 0], [1e308, 1e308], [0, 1e308]]), "position 2: more than 1000 km from the origin"),
+    (geojson_polygon([[0, 0], [1e308, 0], [1e308, 1e308], [0, 1e308]]), "position 2: more than 1000 km from the origin"),
     # 1e13 mm out: the planners lost the room (one row, 8.7 % covered, no error)
     (_shifted(1e13, 1e13), "position 1: more than 1000 km from the origin"),
     # nested deeper than json's recursion: RecursionError (a traceback)
     ("[" * 100000 + "]" * 100000, "nested too deep"),
     # a door in a file without rooms was "feature 2 (obstacle): not a Polygon"
-    ({"type": "FeatureCollection", "features": [_feature(_poly(SQUARE)), _door([0, 0], [1000, 0])]},
+    ({"type": "FeatureCollection", "features": [_feature(geojson_polygon(SQUARE)), _door([0, 0], [1000, 0])]},
      "feature 2 (door): a door without rooms"),
 ])
 def test_bad_room_files_are_one_clear_line(tmp_path, content, fragment):
-    path = _write(tmp_path, "bad.geojson", content)
-    with pytest.raises(UserError) as e:
-        R.load_room(path)
-    msg = str(e.value)
-    assert fragment in msg and msg.startswith(str(path)) and "\n" not in msg and "expected" in msg, msg
+    msg = room_file_error(tmp_path, content)
+    assert fragment in msg, msg
     assert len(msg) < 400, msg          # a value is quoted cut short, never a 400-digit number
 
 
 def test_a_room_1000_km_out_is_still_the_room(tmp_path):
     # the limit's other side: up to 1e9 mm from the origin the room is the room at the origin, moved
-    room = R.load_room(_write(tmp_path, "far.geojson", _shifted(1e9 - 4000, -1e9)))
+    room = R.load_room(write_input(tmp_path, "far.geojson", _shifted(1e9 - 4000, -1e9)))
     assert room.free.equals(shapely.box(1e9 - 4000, -1e9, 1e9, -1e9 + 3000))
 
 
 def test_a_byte_order_mark_is_not_part_of_the_json(tmp_path):
     # Windows editors save UTF-8 with a BOM: json.loads refused it ("Unexpected UTF-8 BOM")
-    path = _write(tmp_path, "bom.geojson", b"\xef\xbb\xbf" + json.dumps(_poly(SQUARE)).encode())
+    path = write_input(tmp_path, "bom.geojson", b"\xef\xbb\xbf" + json.dumps(geojson_polygon(SQUARE)).encode())
     assert R.load_room(path).free.equals(shapely.box(0, 0, 4000, 3000))
 
 
@@ -87,7 +71,7 @@ def test_kinds_are_read_whatever_their_case(tmp_path):
     # "Room"/"ROOM "/"Door": the second room was taken for furniture outside the first room
     fc = {"type": "FeatureCollection", "features": [
         _room(0, 0, 3000, 3000, "Room"), _room(3000, 0, 5000, 3000, "ROOM "), _door([3000, 1000], [3000, 2000], "Door")]}
-    room = R.load_room(_write(tmp_path, "caps.geojson", fc))
+    room = R.load_room(write_input(tmp_path, "caps.geojson", fc))
     assert room.outline.area == pytest.approx(5000 * 3000)
     assert room.free.contains(shapely.Point(3000, 1500)) and not room.free.contains(shapely.Point(3000, 500))
 
@@ -132,7 +116,7 @@ def test_a_floor_beyond_the_schedules_length_is_refused_before_planning(strategy
 
 
 def test_bad_room_file_with_outputs_leaves_nothing(tmp_path):
-    path = _write(tmp_path, "huge.geojson", '{"type": "Polygon", "coordinates": [[[0, 0], [1' + "0" * 400
+    path = write_input(tmp_path, "huge.geojson", '{"type": "Polygon", "coordinates": [[[0, 0], [1' + "0" * 400
                   + ', 0], [0, 3000]]]}')
     out, plot = tmp_path / "out", tmp_path / "plan.png"
     proc = run_omnigen("schedule", "--room", path, "--json", "--out", out, "--plot", plot)
@@ -142,7 +126,7 @@ def test_bad_room_file_with_outputs_leaves_nothing(tmp_path):
 
 def test_a_room_smaller_than_the_robot_says_why_not_collision(tmp_path):
     # "no strategy plans this room without collision", when none had planned anything to collide
-    path = _write(tmp_path, "closet.geojson", _poly([[0, 0], [250, 0], [250, 250], [0, 250]]))
+    path = write_input(tmp_path, "closet.geojson", geojson_polygon([[0, 0], [250, 0], [250, 250], [0, 250]]))
     proc = run_omnigen("schedule", "--room", path, "--json")
     assert_one_error_line(proc, "closet.geojson: no strategy plans this room (spiral: ", "crab-rows: the robot does "
                           "not fit in the room", "expected")
