@@ -75,9 +75,9 @@ def encoder_tables(draw) -> dict:
     cpr = SCHEMA["encoders"]["counts_per_rev"]
     out["counts_per_rev"] = draw(number(cpr)) if draw(st.booleans()) else \
         _mostly(draw, [2, 3, 7, 100, 1410, 65535], st.integers(-3, 70000) | st.just(2.5))
-    for key in ("left_reversed", "right_reversed"):
+    for key in ("left_reversed", "right_reversed", "speed_loop"):
         if draw(st.booleans()):
-            out[key] = draw(st.booleans())
+            out[key] = draw(st.booleans()) if not _rarely(draw, 40) else draw(st.sampled_from([1, "true", 0.5]))
     if _rarely(draw, 60):
         del out[draw(st.sampled_from(sorted(out)))]             # a required key left out
     return out

@@ -196,3 +196,21 @@ def test_the_firmware_takes_out_a_motor_gain_on_a_straight(gain):
     for left, right in trims[2:]:                                      # settled from 14 s on, within 0.3 %
         assert abs(left - want_bp) < 30 and abs(right - want_bp) < 30
     assert end_mm == pytest.approx(2000.0, abs=5.0)
+
+
+def test_a_robot_file_with_the_loop_off_builds_a_firmware_that_never_trims():
+    """`[encoders] speed_loop = false`: the same 2 m on motors 1 % slow, the trims stay at 1 and
+    the run ends short by the gain (about 20 mm), as an open speed loop does."""
+    text = SENSORS_ROBOT.read_text(encoding="utf-8").replace("[encoders]\n", "[encoders]\nspeed_loop = false\n", 1)
+    robot = robot_mod.parse(text, "off.toml")
+    assert robot.encoders.speed_loop is False
+    sched = schedule_for(robot, paths.line(2000.0), speed_mm_s=100.0)
+    elf = sim.firmware_for(robot, sched, SENSORS_ROBOT.name)
+    run_at = cosim.run_at_s(robot)
+    asks = [run_at + t for t in (8.0, 19.0)]
+    true = true_robot.parse("[motor_gain]\nleft = 0.99\nright = 0.99\n", "gain.toml")
+    res = cosim.run_firmware(robot, sched, elf, drive_model.ServoModel.from_robot(robot), true=true,
+                             uart_extra=[(t, b"version\n") for t in asks])
+    trims = [tuple(map(int, m.groups())) for line in res.trace.lines() if (m := VERSION_TRIM.search(line))]
+    assert trims == [(0, 0)] * len(asks)
+    assert 2000.0 - float(res.path.x_mm[-1]) > 10.0
