@@ -2,8 +2,10 @@
  * Quadrature edges from outside (the control channel's `quad`, docs/harness.md#control-channel):
  * a wheel encoder's two channels driven as the co-simulation's physics turns the wheel.
  *
- * `quad PA PB EDGES CYCLES` delivers |EDGES| edges of channel A spread evenly over the next
- * CYCLES cycles: edge k (1..n) at k * CYCLES / n. Half an edge's interval before each A edge,
+ * `quad PA PB EDGES CYCLES [GAP]` delivers |EDGES| edges of channel A spread evenly over the next
+ * CYCLES cycles: edge k (1..n) at k * CYCLES / n. With GAP, the span is stretched to at least GAP
+ * cycles an edge: a paced run's host, late, may send several frames' edges at once, and edges
+ * closer than the firmware's interrupt can count would be lost. Half an edge's interval before each A edge,
  * B is set so that, once A has toggled, A xor B is 1 for a positive EDGES and 0 for a negative
  * one: the Gray sequence of an encoder turning forward (00 -> 10 -> 11 -> 01) or back, which an
  * x2 decoder reading B in A's handler counts +1 or -1 per edge. The pins' levels are kept per
@@ -24,6 +26,7 @@
 
 #define MAX_QUAD_PAIRS 4
 #define MAX_QUAD_EDGES 1000000LL
+#define MAX_QUAD_GAP 1000000LL
 
 struct quad_pair {
     char a_port, b_port;
@@ -126,11 +129,11 @@ int quad_command(char **arg, int n, long long *pending, char *err, size_t err_le
 {
     char ap, bp;
     int ab, bb;
-    long long edges, cycles;
-    const char *usage = "expected 'quad PA PB EDGES CYCLES' (e.g. quad PE5 PC4 -12 320000: 12 edges "
-                        "backwards over the next 320000 cycles)";
-    if (n != 4 || parse_pin(arg[0], &ap, &ab) || parse_pin(arg[1], &bp, &bb) || parse_ll(arg[2], &edges) ||
-        parse_ll(arg[3], &cycles)) {
+    long long edges, cycles, gap = 0;
+    const char *usage = "expected 'quad PA PB EDGES CYCLES [GAP]' (e.g. quad PE5 PC4 -12 320000: 12 edges "
+                        "backwards over the next 320000 cycles; GAP: at least that many cycles an edge)";
+    if ((n != 4 && n != 5) || parse_pin(arg[0], &ap, &ab) || parse_pin(arg[1], &bp, &bb) ||
+        parse_ll(arg[2], &edges) || parse_ll(arg[3], &cycles) || (n == 5 && parse_ll(arg[4], &gap))) {
         snprintf(err, err_len, "quad: %s", usage);
         return -1;
     }
@@ -151,9 +154,9 @@ int quad_command(char **arg, int n, long long *pending, char *err, size_t err_le
             return -1;
         }
     }
-    if (edges < -MAX_QUAD_EDGES || edges > MAX_QUAD_EDGES || cycles < 1) {
-        snprintf(err, err_len, "quad: EDGES within +-%lld and CYCLES >= 1 (got %lld, %lld)", MAX_QUAD_EDGES,
-                 edges, cycles);
+    if (edges < -MAX_QUAD_EDGES || edges > MAX_QUAD_EDGES || cycles < 1 || gap < 0 || gap > MAX_QUAD_GAP) {
+        snprintf(err, err_len, "quad: EDGES within +-%lld, CYCLES >= 1 and GAP within 0..%lld (got %lld, %lld, %lld)",
+                 MAX_QUAD_EDGES, MAX_QUAD_GAP, edges, cycles, gap);
         return -1;
     }
     struct quad_pair *q = NULL;
@@ -173,6 +176,8 @@ int quad_command(char **arg, int n, long long *pending, char *err, size_t err_le
     }
     long long left = q ? (q->n - q->done) * q->sign : 0;
     long long total = left + edges, mag = total < 0 ? -total : total;
+    if (cycles < gap * mag)
+        cycles = gap * mag;
     if (mag && cycles < 2 * mag) {
         snprintf(err, err_len, "quad: %lld edges (%lld still pending) need at least %lld cycles (got %lld): "
                  "two cycles an edge, B's set-up and A's toggle", mag, left, 2 * mag, cycles);

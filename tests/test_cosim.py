@@ -95,6 +95,33 @@ def test_quad_edges_survive_a_reset(fw_sensors, sensors_robot):
         assert enc_counts(c) == (left + 8, 0)
 
 
+def test_quad_gap_keeps_a_late_hosts_burst_countable(fw_sensors, sensors_robot):
+    """A paced run's host, late, sends many frames' edges at one cycle: without GAP each side's
+    sum comes within one frame, closer than the firmware's encoder interrupts can count both
+    sides, and edges are lost; with the 4,000 cycles cosim.Paced sends, the span stretches and
+    every edge counts."""
+    burst = {"left": 60, "right": 100}                  # a frame's edges, 20 frames late
+
+    def send(gap):
+        for _ in range(20):
+            for side, n in burst.items():
+                c.command(f"quad {' '.join(PAIRS[side])} {n} {FRAME_CYCLES}{gap}")
+    with harness.Control(fw_sensors, robot=sensors_robot, args=cosim.harness_args(sensors_robot)) as c:
+        c.run_for(cosim.RUN_AT_IMU_S)
+        c.uart(b"drive 500 100\n")                      # the tick and the gyro's reads busy too
+        c.run_for(0.3)
+        send("")
+        c.run_for(0.05)
+        lost = enc_counts(c)
+        assert lost[0] < 1200 or lost[1] < 2000          # why GAP is there
+        send(f" {cosim.MIN_EDGE_CYCLES}")
+        last = [e for e in c.events() if e["ev"] == "quad"][-2:]
+        assert [(e["pending"] + e["edges"], e["cycles"]) for e in last] == [
+            (1200, 1200 * cosim.MIN_EDGE_CYCLES), (2000, 2000 * cosim.MIN_EDGE_CYCLES)]
+        c.run_for(2000 * cosim.MIN_EDGE_CYCLES / 16e6 + 0.01)
+        assert enc_counts(c) == (lost[0] + 1200, lost[1] + 2000)
+
+
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @example(cmds=[("left", 80, 320_000, 0), ("left", -80, 320_000, 0), ("right", 1, 4000, 7)])
 @given(cmds=st.lists(st.tuples(st.sampled_from(["left", "right"]), st.integers(-80, 80),
@@ -114,7 +141,9 @@ def test_quad_walks_are_counted_exactly(fw_sensors, sensors_robot, cmds):
 
 
 @pytest.mark.parametrize("line, fragment", [
-    ("quad PE5 PC4 3", "expected 'quad PA PB EDGES CYCLES'"),
+    ("quad PE5 PC4 3", "expected 'quad PA PB EDGES CYCLES [GAP]'"),
+    ("quad PE5 PC4 3 100 4000 1", "expected 'quad PA PB EDGES CYCLES [GAP]'"),
+    ("quad PE5 PC4 1 100 -5", "GAP within 0..1000000"),
     ("quad PE5 PE5 3 100", "one pin"),
     ("quad PB5 PC4 3 100", "--servo pin"),
     ("quad PE5 PC4 100 150", "at least 200 cycles"),
@@ -402,16 +431,23 @@ def test_a_paced_run_feeds_the_sensors_too(fw_sensors, sensors_robot):
                 break
         else:
             raise AssertionError("the physics never stopped after the deadman")
-        c.lines()
-        c.uart(b"version\n")
-        found = []
-        for _ in range(100):
-            poll_for(0.02)
-            found += [version_fields(line) for line in c.lines() if line.startswith("version ")]
-            if found:
-                break
-        assert found, "no version line"
+        # a late host's last edges may still be coming, stretched to 4,000 cycles an edge
+        # (cosim.Paced): ask again, up to a simulated second, until the counts agree
         last = paced.lockstep.poses[-1]
+        for _ in range(10):
+            c.lines()
+            c.uart(b"version\n")
+            found = []
+            for _ in range(100):
+                poll_for(0.02)
+                found += [version_fields(line) for line in c.lines() if line.startswith("version ")]
+                if found:
+                    break
+            assert found, "no version line"
+            if found[0]["enc"] == last.encoder_counts[:2]:
+                break
+            poll_for(0.1)
+        assert paced.lockstep.poses[-1].encoder_counts[:2] == last.encoder_counts[:2]    # still stopped
         assert found[0]["enc"] == last.encoder_counts[:2] and last.encoder_counts[0] > 100
         # the gyro reads the physics: at rest, the bias (0.5 deg/s: 65.5 LSB at 131 a deg/s, rounded away)
         assert last.gyro_deg_s == pytest.approx(0.5) and found[0]["gz"] == 66

@@ -208,7 +208,7 @@ class Lockstep:
     and a paced one (`Paced`)."""
 
     def __init__(self, robot, true=true_robot.IDEAL, servo_model: drive_model.ServoModel | None = None,
-                 pose0=(0.0, 0.0, 0.0)):
+                 pose0=(0.0, 0.0, 0.0), edge_gap_cycles: int | None = None):
         self.robot = robot = robot_of(robot)
         self.cpr = counts_per_rev(robot, true)
         # the physics counts with the encoders' resolution (its Pose.encoder_counts)
@@ -223,6 +223,9 @@ class Lockstep:
         self.frames: _Frames | None = None
         self.poses, self.starts, self.edges, self.stepped = [], [], [], []
         self._sent = [0, 0]
+        # `quad`'s GAP (Paced): the harness stretches a command's span to at least this many cycles
+        # an edge, so a late host's edges, several frames' at once, stay countable
+        self._quad_gap = "" if edge_gap_cycles is None else f" {edge_gap_cycles}"
 
     @property
     def next_start(self) -> int | None:
@@ -258,7 +261,7 @@ class Lockstep:
                     raise _too_fine(side, abs(n), self.cpr)
                 e = getattr(enc, side)
                 # the pins' sense: a reversed encoder turns the other way for the same wheel
-                out.append(f"quad {e.a.name} {e.b.name} {-n if e.reversed else n} {FRAME_CYCLES}")
+                out.append(f"quad {e.a.name} {e.b.name} {-n if e.reversed else n} {FRAME_CYCLES}{self._quad_gap}")
                 self._sent[k] += n
                 new[k] = n
         self.edges.append(new)
@@ -297,7 +300,8 @@ class Paced:
     def __init__(self, control: harness.Control, robot, true=true_robot.IDEAL,
                  servo_model: drive_model.ServoModel | None = None, pose0=(0.0, 0.0, 0.0)):
         self.control = control
-        self.lockstep = Lockstep(robot, true, servo_model, pose0)
+        # a late poll sends several frames' edges at once, on top of those still pending
+        self.lockstep = Lockstep(robot, true, servo_model, pose0, edge_gap_cycles=MIN_EDGE_CYCLES)
         self._seen = 0
 
     def poll(self) -> int:
