@@ -33,9 +33,17 @@
 #include "tables.h"
 #include "uart.h"
 
-/* The longest line sent: a status line with every field at its widest is ~215 characters (~220
- * with a gyro's cl= field). */
-enum { PROTOCOL_LINE_CHARS = 224 };
+/* The longest line sent, its newline included: a status line with every field at its widest is
+ * ~215 characters (~220 with a gyro's cl= field); a sensors build's version line can be longer
+ * (a long robot name with large counters) and is cut at a field (end_line). A test build may
+ * set a shorter one to reach the cut (FW_TEST_LINE_CHARS). */
+#ifdef FW_TEST_LINE_CHARS
+enum { PROTOCOL_LINE_CHARS = FW_TEST_LINE_CHARS };
+#else
+enum { PROTOCOL_LINE_CHARS = SENT_LINE_CHARS };
+#endif
+_Static_assert((int)PROTOCOL_LINE_CHARS >= 96 && (int)PROTOCOL_LINE_CHARS <= 255,
+               "a line's length is a uint8_t, and the cut mark and a field fit");
 /* A command that prints a line runs only when this much TX room is free: its line and "ok\n". */
 enum { PROTOCOL_MAX_REPLY = PROTOCOL_LINE_CHARS + 3 };
 enum { PROTOCOL_SHORT_REPLY = 10 }; /* "error:NN\n" */
@@ -76,23 +84,51 @@ void protocol_init(uint8_t cause)
     store_init(); /* the stored schedule's pointer; its image is checked between ticks */
 }
 
-/* A small appender over one reply line (never longer than PROTOCOL_LINE_CHARS). */
+/* A small appender over one reply line (never longer than PROTOCOL_LINE_CHARS, its newline
+ * included). What does not fit is dropped and the line marked cut; end_line() then ends it at
+ * its last whole field with " cut=1", so the host still reads one line of whole fields. */
 typedef struct {
     char buf[PROTOCOL_LINE_CHARS];
     uint8_t n;
+    uint8_t cut;
 } out_t;
+static const char CUT_MARK[] PROGMEM = " cut=1\n";
+
+static void put_c(out_t *o, char c)
+{
+    if (o->n < sizeof o->buf - 1u) /* the newline's place is kept */
+        o->buf[o->n++] = c;
+    else
+        o->cut = 1;
+}
 
 static void put_P(out_t *o, const char *flash)
 {
     char c;
-    while ((c = (char)pgm_read_byte(flash++)) != '\0' && o->n < sizeof o->buf)
-        o->buf[o->n++] = c;
+    while ((c = (char)pgm_read_byte(flash++)) != '\0')
+        put_c(o, c);
 }
 
 static void put_s(out_t *o, const char *s)
 {
-    while (*s && o->n < sizeof o->buf)
-        o->buf[o->n++] = *s++;
+    while (*s)
+        put_c(o, *s++);
+}
+
+static void end_line(out_t *o)
+{
+    if (o->cut) {
+        /* back to a field's end (a space) where the mark and the newline fit; the prefix's
+         * space is always one */
+        uint8_t n = (uint8_t)(sizeof o->buf - (sizeof CUT_MARK - 1u));
+        while (n > 0 && o->buf[n] != ' ')
+            n--;
+        o->n = n;
+        for (const char *m = CUT_MARK; pgm_read_byte(m) != '\0'; m++)
+            o->buf[o->n++] = (char)pgm_read_byte(m);
+        return;
+    }
+    o->buf[o->n++] = '\n';
 }
 
 static void put_u32(out_t *o, uint32_t v)
@@ -111,8 +147,7 @@ static void put_hex8(out_t *o, uint8_t v)
 {
     for (int8_t shift = 4; shift >= 0; shift -= 4) {
         const uint8_t d = (uint8_t)((v >> shift) & 0xfu);
-        if (o->n < sizeof o->buf)
-            o->buf[o->n++] = (char)(d < 10u ? (uint8_t)('0' + d) : (uint8_t)('A' - 10u + d));
+        put_c(o, (char)(d < 10u ? (uint8_t)('0' + d) : (uint8_t)('A' - 10u + d)));
     }
 }
 
@@ -142,7 +177,7 @@ static void reply(uint8_t code)
     out_t o = {.n = 0};
     put_P(&o, PSTR("error:"));
     put_u32(&o, code);
-    put_P(&o, PSTR("\n"));
+    end_line(&o);
     send(&o);
 }
 
@@ -246,7 +281,7 @@ static void status_line(out_t *o, const char *prefix_P)
 #ifdef OMNIGEN_IMU
     field_u32(o, PSTR(" cl="), control_loop_closed()); /* omnigen.link.protocol.SENSOR_STATUS_FIELDS */
 #endif
-    put_P(o, PSTR("\n"));
+    end_line(o);
 }
 
 #ifdef OMNIGEN_ENCODERS
@@ -268,7 +303,7 @@ static void pose_line(out_t *o)
     put_i32(o, p.right);
     put_P(o, PSTR(" hs="));
     put_P(o, HEADING_NAMES[p.source]);
-    put_P(o, PSTR("\n"));
+    end_line(o);
 }
 #endif
 
@@ -322,7 +357,7 @@ static void version_line(out_t *o)
     put_P(o, PSTR(","));
     put_i32(o, imu_heading());
 #endif
-    put_P(o, PSTR("\n"));
+    end_line(o);
 }
 
 /* ---- commands --------------------------------------------------------------------------------- */
@@ -378,7 +413,7 @@ static uint8_t execute(const line_cmd_t *cmd)
     case LINE_CMD_SYNC:
         put_P(&o, PSTR("sync "));
         put_u32(&o, cmd->offset);
-        put_P(&o, PSTR("\n"));
+        end_line(&o);
         send(&o);
         return LINE_OK;
     case LINE_CMD_LOAD:
@@ -398,7 +433,7 @@ static uint8_t execute(const line_cmd_t *cmd)
         put_u32(&o, cmd->setting);
         put_P(&o, PSTR(" "));
         put_i32(&o, v);
-        put_P(&o, PSTR("\n"));
+        end_line(&o);
         send(&o);
         return LINE_OK;
     }

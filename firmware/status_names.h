@@ -5,6 +5,9 @@
 /* The status line's names, indexed as the firmware counts the state (PROGMEM arrays in
  * protocol.c: `static const char X_NAMES[][STATUS_X_CHARS] PROGMEM = STATUS_X_NAMES;`). */
 
+/* The longest line sent, its newline included; a longer one ends at a field with cut=1. */
+#define SENT_LINE_CHARS 224
+
 /* control_mode_t (control.h): the mode field */
 #define STATUS_MODE_CHARS 7
 #define STATUS_MODE_NAMES {"idle", "drive", "run", "pause", "done", "abort", "lowbat"}

@@ -261,7 +261,17 @@ def gyro(rb: Robot) -> Gyro:
     return _gyro_of(rb, version_now(rb.link))
 
 
+def _cut_short(rb: Robot, v: dict, field: str) -> LinkError:
+    """The firmware cut its version line before `field` (too long a robot name for its counters)."""
+    return LinkError(f"{rb.link.where}: the firmware cut its version line (cut=1, longer than its line buffer) "
+                     f"before its {field}= field: robot name {v.get('robot', '?')!r} ({len(v.get('robot', ''))} "
+                     f"characters) with large counters; a name of at most 24 characters keeps the line whole "
+                     f"(change `name` in {rb.file}, regenerate and reflash: omnigen flash)")
+
+
 def _gyro_of(rb: Robot, v: dict) -> Gyro:
+    if "imu" not in v and "cut" in v:
+        raise _cut_short(rb, v, "imu")
     if "imu" not in v:
         raise LinkError(f"{rb.link.where}: the firmware reports no gyro (no imu= on its version line), which "
                         f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
@@ -287,6 +297,8 @@ def encoder_counts(rb: Robot) -> tuple[int, int]:
 
 
 def _enc_of(rb: Robot, v: dict) -> tuple[int, int]:
+    if "enc" not in v and "cut" in v:
+        raise _cut_short(rb, v, "enc")
     if "enc" not in v:
         raise LinkError(f"{rb.link.where}: the firmware reports no encoders (no enc= on its version line), which "
                         f"--robot {rb.file} has: flash the firmware built from it (omnigen flash)")
