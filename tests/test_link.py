@@ -282,15 +282,29 @@ def test_run_reports_the_builtin_schedule(robot_pty, builtin_sched):
     omnigen("stop", "--port", robot_pty)
 
 
+def _signal_masks(status_path: str) -> str:
+    """A process's pending, blocked, ignored and caught signal masks, from /proc."""
+    try:
+        with open(status_path) as f:
+            return " ".join(line.strip().replace(":\t", "=") for line in f
+                            if line.split(":")[0] in ("SigPnd", "ShdPnd", "SigBlk", "SigIgn", "SigCgt"))
+    except OSError as e:
+        return f"unreadable ({e})"
+
+
 def monitor_until_ctrl_c(port: str, ready, *args, timeout_s: float = 60.0) -> tuple[str, str]:
     """`omnigen monitor` in a process of its own, Ctrl-C (SIGINT) once `ready(rows printed so
     far)` holds: a condition, not a fixed time (a busy machine starts the process later)."""
     # -X faulthandler: a monitor that does not end after its Ctrl-C is sent SIGABRT, and the
     # traceback of every thread it prints says where it hung.
+    # Ctrl-C as a terminal's foreground job gets it: SIGINT at its default. A suite started in the
+    # background (`make test &`) runs with SIGINT ignored, which a child inherits and keeps, as
+    # POSIX has background jobs do; the monitor then, rightly, goes on.
     mon = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "omnigen.cli", "monitor", "--port", port,
                             *map(str, args)],
                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           env={**os.environ, "PYTHONPATH": str(REPO)})
+                           env={**os.environ, "PYTHONPATH": str(REPO)},
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(mon.stdout), daemon=True)
     reader.start()
@@ -303,9 +317,14 @@ def monitor_until_ctrl_c(port: str, ready, *args, timeout_s: float = 60.0) -> tu
         try:
             mon.wait(timeout=20)
         except subprocess.TimeoutExpired:
+            # the signal masks say whether the Ctrl-C was ignored, blocked or pending in it (and
+            # what this process, its parent, had: a child inherits SIG_IGN and the blocked mask)
+            masks = _signal_masks(f"/proc/{mon.pid}/status")
             mon.send_signal(signal.SIGABRT)
             mon.wait(timeout=10)
-            raise AssertionError(f"monitor still running 20 s after its Ctrl-C; where it was:\n"
+            raise AssertionError(f"monitor still running 20 s after its Ctrl-C; its signals: {masks}; this "
+                                 f"process's: {_signal_masks('/proc/self/status')}, SIGINT handler "
+                                 f"{signal.getsignal(signal.SIGINT)!r}; where it was:\n"
                                  f"{mon.stderr.read()}\nits output:\n{''.join(lines)}") from None
     finally:
         if mon.poll() is None:
