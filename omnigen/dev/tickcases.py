@@ -31,6 +31,7 @@ from ..target import F_CPU_HZ, TICK_HZ
 RUN_AT_S = 0.31              # `run` after the stored image's check (a fraction of a second)
 DRIVE_EVERY_S = 0.4          # inside the deadman
 CHUNK_EVERY_S = 0.07         # an upload chunk: 16 bytes, 54 ms of EEPROM writes in simavr
+FINAL_STATUS_BEFORE_END_S = 0.1  # measure's `?`, which checks what the case did
 
 
 @dataclass(frozen=True)
@@ -107,8 +108,11 @@ def cases(robot, battery_robot=None) -> list[Case]:
         if k % 3 == 0:
             settings.append((t + 0.05, b"set %d %d\n" % (12 + k % 2, 15000 + 37 * k)))  # gains
     out = [
+        # timed up to the final `?` (measure's check): its status line's transmit interrupts are
+        # not the run's, and where they fall among the idle ticks after it is the build's luck
         Case("spiral", "the built-in spiral, `run` to its end", spiral_s, ((RUN_AT_S, b"run\n"),),
-             from_s=RUN_AT_S + 0.02, expect=(("mode", "done"), ("src", "builtin"))),
+             from_s=RUN_AT_S + 0.02, to_s=spiral_s - FINAL_STATUS_BEFORE_END_S,
+             expect=(("mode", "done"), ("src", "builtin"))),
         Case("cusps_crab", "a stored schedule with cusps and a crab: the crab lane change", lane_s,
              ((RUN_AT_S, b"run\n"),), eeprom=store.eeprom_image(lane.image), from_s=RUN_AT_S + 0.02,
              expect=(("mode", "done"), ("src", "stored"))),
@@ -140,7 +144,7 @@ def measure(case: Case, elf: Path, robot, calibration_cycles: int, build_dir: Pa
     `?` must show case.expect (the case did what it says). `extra`: more harness options (the
     sensors' inputs)."""
     pin = board.probe_pin(robot)["pin"]
-    uart = [*case.uart, (case.time_s - 0.1, b"?\n")]
+    uart = [*case.uart, (case.time_s - FINAL_STATUS_BEFORE_END_S, b"?\n")]
     with _eeprom_file(case, build_dir) as eeprom:
         kwargs = {"adc": list(case.adc)} if case.adc else {}
         tr = harness.run(elf, case.time_s, robot=robot, uart=uart, eeprom=eeprom, probe=[pin],
