@@ -607,6 +607,11 @@ def _segments(rb, legs, pieces):
 
 # ---- compact images: a cell's alike rows as one REPEAT record ------------------------------------------
 COMPACT_MAX_PERIOD = 40         # segments a REPEAT's period may span (a row pair is 14 for crab rows)
+# ...or more where the rows are long: a row's run is a segment per 4.1 m (the format's longest)
+# and its creep end, so a pair of 60 m rows and their shifts is 44 segments; the period then
+# holds two of the longest runs and this many segments of each shift (the back-off, a crab
+# pair with their creep ends, the re-cover: 6, and slack).
+COMPACT_SHIFT_SEGMENTS = 8
 COMPACT_LENGTH_TOL_U = 16       # 1/256 mm: how far a repeated segment's length may be from the period's
 # A crab's value may differ by this much from the period's: the quantisation's error diffusion
 # (_crab_values) alternates neighbouring values, which a REPEAT cannot; its passes drive the
@@ -632,15 +637,28 @@ def _alike(a: sched.Segment, b: sched.Segment, tol_u: int, crab_tol_cdeg: int = 
     return abs(a.length_u - b.length_u) * (COARSE_RATIO if a.coarse else 1) <= tol_u
 
 
-def compact_records(segments, tol_u: int = COMPACT_LENGTH_TOL_U, max_period: int = COMPACT_MAX_PERIOD,
+def compact_period(segments) -> int:
+    """The longest period compact_records looks for in `segments`: COMPACT_MAX_PERIOD, or two
+    of their longest runs (cusp to cusp) and two shifts' COMPACT_SHIFT_SEGMENTS where that is
+    more (rows over about 45 m)."""
+    longest = run = 0
+    for g in segments:
+        run += 1
+        if g.cusp:
+            longest, run = max(longest, run), 0
+    return max(COMPACT_MAX_PERIOD, 2 * (max(longest, run) + COMPACT_SHIFT_SEGMENTS))
+
+
+def compact_records(segments, tol_u: int = COMPACT_LENGTH_TOL_U, max_period: int | None = None,
                     crab_tol_cdeg: int = 0):
     """Records for a sequence of segments: where a period of segments ending with a cusp comes
     again (K more times) with every record alike (_alike: the same kind, speed, steering, cusp
     and settle; lengths within tol_u), the period once — each length the mean of its passes,
     so the rows' ends do not creep — and a REPEAT record. Greedy, left to right, the period that
     saves most records at each place. Everything else stays as it is; with no repeat at all the
-    result is `segments` itself."""
+    result is `segments` itself. max_period: the longest period (None: compact_period's)."""
     segs = list(segments)
+    max_period = compact_period(segs) if max_period is None else max_period
     out: list[sched.Segment] = []
     i, n = 0, len(segs)
     while i < n:
@@ -978,7 +996,12 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
         S.check_tolerance(tolerance_mm)
     rb = compiled(robot, table)
     table = rb.table
-    cover = coverage.plan(room, robot, strategy, cell_directions=cell_directions)
+    if compact not in COMPACT_CHOICES:
+        raise UserError(f"--compact: unknown choice (got {compact!r}; expected one of {', '.join(COMPACT_CHOICES)})")
+    # written out only, a floor's rows may already be over the format's size: refused before planning
+    # the rest (compact images have no such bound: REPEAT records hold alike rows once)
+    size = {"plain_image_bytes": sched.MAX_IMAGE_BYTES} if compact == "never" else {}
+    cover = coverage.plan(room, robot, strategy, cell_directions=cell_directions, **size)
     what = f"{cover.strategy} coverage of {room.name}"
     if not cover.legs:                                  # the spiral: a path through the track planner
         base = S.schedule_for(robot, cover.path, "track", speed,
@@ -1039,30 +1062,65 @@ COMPACT_CHOICES = ("auto", "always", "never")
 
 
 def _legs_schedule(rb, room, cover, speed: float, compact: str = "auto",
-                   crab_tol_cdeg: int | None = None, plan_headings: bool | None = None) -> CoverSchedule:
+                   crab_tol_cdeg: int | None = None, plan_headings: bool | None = None,
+                   max_image_bytes: int = sched.MAX_IMAGE_BYTES) -> CoverSchedule:
     """Encode a legs plan, check every tick's wheel speeds, replay it, measure the deviation.
     compact: "auto" (REPEAT records only when the plain image is larger than the EEPROM's
     schedule area), "always" (wherever rows are alike), "never". plan_headings: each crab
     carries the plan's heading (docs/schedule.md) — None: when the robot has a gyro ([imu]),
-    whose heading hold reads it (a firmware without one refuses the flag)."""
+    whose heading hold reads it (a firmware without one refuses the flag). max_image_bytes: the
+    largest image the format holds (smaller in tests)."""
     what = f"{cover.strategy} coverage of {room.name}"
     if compact not in COMPACT_CHOICES:
         raise UserError(f"--compact: unknown choice (got {compact!r}; expected one of {', '.join(COMPACT_CHOICES)})")
     crab_tol_cdeg = COMPACT_CRAB_TOL_CDEG if crab_tol_cdeg is None else crab_tol_cdeg
     with progress.bar("encoding the plan", total=4, unit="step") as bar:
         return _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, bar,
-                                    bool(rb.robot.imu) if plan_headings is None else plan_headings)
+                                    bool(rb.robot.imu) if plan_headings is None else plan_headings,
+                                    max_image_bytes)
 
 
-def _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, bar, plan_headings) -> CoverSchedule:
+def image_bytes(records) -> int:
+    """The size of the image that holds `records`."""
+    return sched.HEADER_BYTES + sched.SEGMENT_BYTES * len(records) + sched.CRC_BYTES
+
+
+def _checked_records(segments, compact, crab_tol_cdeg, what, max_image_bytes):
+    """(records, exact): an image of `records` is what the wheel check and the replay run on.
+    The segments themselves when their image fits the format; over it, their exact repeats
+    (compact_records with no tolerance: each pass the same to the bit, so the firmware drives
+    the very same ticks); where even those do not fit, the compact records (exact False: the
+    passes drive means, and the replay says what that costs)."""
+    if image_bytes(segments) <= max_image_bytes:
+        return segments, True
+    if compact == "never":
+        raise UserError(f"{what}: the schedule image written out is {image_bytes(segments)} B ({len(segments)} "
+                        f"segments), over the format's {max_image_bytes} B (expected --compact auto or always, "
+                        "whose REPEAT records hold alike rows once, or a smaller floor)")
+    exact = compact_records(segments, tol_u=0)
+    if image_bytes(exact) <= max_image_bytes:
+        return exact, True
+    found = compact_records(segments, crab_tol_cdeg=crab_tol_cdeg)
+    if image_bytes(found) > max_image_bytes:
+        raise UserError(f"{what}: the schedule image is {image_bytes(found)} B even with its alike rows as REPEAT "
+                        f"records ({image_bytes(segments)} B written out), over the format's {max_image_bytes} B "
+                        "(expected a smaller floor, or one of fewer cells)")
+    return found, False
+
+
+def _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, bar, plan_headings,
+                         max_image_bytes=sched.MAX_IMAGE_BYTES) -> CoverSchedule:
     robot = rb.robot
     segments, plan_ends, sched_ends = encode_legs(rb, cover.legs, speed)
     bar.update(1)
     # Slow the segments whose ticks (their own, or the next one's through the lead) command a
     # wheel over its limit, by what the worst tick needs and at least 3 %: every pass lowers a
     # step or ends, so this ends; at the slowest step the format holds it is the motor's limit.
+    # The check runs on an image the format holds (_checked_records): its segment indices are
+    # those of `segments`, REPEATs expanded.
     while True:
-        image = _encode_image(robot, segments, 0)
+        checked, exact = _checked_records(segments, compact, crab_tol_cdeg, what, max_image_bytes)
+        image = _encode_image(robot, checked, 0)
         worst: dict[int, float] = {}
         over = S._wheel_over(rb, image, worst)
         if not over:
@@ -1091,18 +1149,26 @@ def _legs_schedule_steps(rb, room, cover, speed, compact, crab_tol_cdeg, what, b
                                    MATCH_WINDOW_MM)
 
     bar.update(1)
-    records = segments
+    records = checked
     rep, dev = replayed(image)
     bar.update(1)
-    wanted = compact == "always" or compact == "auto" and len(image) > store.AREA_BYTES
-    found = compact_records(segments, crab_tol_cdeg=crab_tol_cdeg) if wanted else segments
-    if found is not segments:
-        cimage = _encode_image(robot, found, 0)
-        # the mean lengths may not put a wheel over, nor the REPEATed crab values stray
-        if not S._wheel_over(rb, cimage):
-            crep, cdev = replayed(cimage)
-            if float(np.max(cdev)) <= float(np.max(dev)) + COMPACT_EXTRA_DEVIATION_MM:
-                records, segments, image, rep, dev = found, sched.expand(found), cimage, crep, cdev
+    if exact:
+        wanted = compact == "always" or compact == "auto" and image_bytes(segments) > store.AREA_BYTES
+        found = compact_records(segments, crab_tol_cdeg=crab_tol_cdeg) if wanted else segments
+        if found is not segments and found != checked:
+            cimage = _encode_image(robot, found, 0)
+            # the mean lengths may not put a wheel over, nor the REPEATed crab values stray
+            if not S._wheel_over(rb, cimage):
+                crep, cdev = replayed(cimage)
+                if float(np.max(cdev)) <= float(np.max(dev)) + COMPACT_EXTRA_DEVIATION_MM:
+                    records, segments, image, rep, dev = found, sched.expand(found), cimage, crep, cdev
+    else:       # no image drives the segments themselves: the compact one, if its replay keeps to the plan
+        if float(np.max(dev)) > COMPACT_EXTRA_DEVIATION_MM:
+            raise UserError(f"{what}: the schedule image written out is {image_bytes(segments)} B, over the "
+                            f"format's {max_image_bytes} B, and its compact image's replay strays "
+                            f"{float(np.max(dev)):.2f} mm from the plan (over {COMPACT_EXTRA_DEVIATION_MM:g} mm; "
+                            "expected a smaller floor)")
+        segments = sched.expand(records)
     bar.update(1)
     if plan_headings:               # a heading hold reads the plan's heading at each crab
         records = with_plan_headings(records, image, rep, cover.pose0)

@@ -828,13 +828,16 @@ def _cover_narrow_cell(b: _Builder, rows, start_hi: bool, inside, travel_rad: fl
 
 def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0,
                    travel_deg: float | None = None, shift_pairs: bool = SHIFT_PAIRS,
-                   order_start: bool = True) -> CoveragePlan:
+                   order_start: bool = True, plain_image_bytes: int | None = None) -> CoveragePlan:
     """Crab rows along the x axis turned by `angle` (rad): the region the robot can reach from
     its start, its cells, their rows, the shifts between rows and the transits between cells.
     order_start: start where the cells' greedy order costs least (_best_start), else in the
-    lowest cell's first row. travel_deg: the crab shifts' (None: crab_travel_deg(robot))."""
+    lowest cell's first row. travel_deg: the crab shifts' (None: crab_travel_deg(robot)).
+    plain_image_bytes: refuse, before the shifts and transits are planned, a floor whose rows
+    alone need a written-out schedule image larger than this (plain_image_lower_bound)."""
     travel_deg = crab_travel_deg(robot) if travel_deg is None else travel_deg
-    legs, pose0, sp, _ = _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start)
+    legs, pose0, sp, _ = _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start,
+                                    plain_image_bytes=plain_image_bytes)
     return _finish_legs("crab-rows", room, robot, legs, pose0, angle, reach_of(room, robot, angle, sp))
 
 
@@ -842,9 +845,44 @@ def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 
 # (omnigen.twin.sched.encode). A floor needing more rows than that is refused before the rows are
 # planned, not minutes later when the image is encoded.
 MAX_PLAN_MM = sched_format.U32 / 256
+# The longest segment a schedule holds (1/16 mm units, 16 bits): a row longer is several.
+MAX_SEGMENT_MM = sched_format.MAX_SEGMENT_U / 16
 
 
-def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None, toward=None):
+def _driven_rows(rows):
+    """The rows of a cell that are driven as rows: a narrow cell's first and last (its zig-zag
+    covers the rest), else all."""
+    return [rows[0], rows[-1]] if len(rows) >= 3 and _narrow(rows) else rows
+
+
+def plan_length_lower_bound(plans, travel_rad: float) -> float:
+    """The shortest crab rows over the cells' rows `plans` can be (mm): the rows driven, and
+    between two rows of a cell the crabbing that shifts by their offset at the crab's travel
+    angle at most (a crab pair or a zig-zag: |dy| / sin(travel)). Transits not counted; a bound
+    for the cells the transits reach (a cell no transit reaches is not driven)."""
+    total = 0.0
+    for rows in plans:
+        driven = _driven_rows(rows)
+        total += sum(r.x_hi_mm - r.x_lo_mm for r in driven)
+        total += abs(rows[-1].y_mm - rows[0].y_mm) / math.sin(travel_rad)
+    return total
+
+
+def plain_image_lower_bound(plans) -> int:
+    """The fewest bytes a written-out (format 2) schedule image of crab rows over the cells'
+    rows `plans` can have: every row driven is one run of at least length / MAX_SEGMENT_MM
+    segments, and each shift to the next row of a cell at least two more (the back-off to where
+    a crab may start, and a crab). A bound for the cells the transits reach, as above."""
+    n = 0
+    for rows in plans:
+        driven = _driven_rows(rows)
+        n += sum(max(1, math.ceil((r.x_hi_mm - r.x_lo_mm) / MAX_SEGMENT_MM)) for r in driven)
+        n += 2 * (len(driven) - 1)
+    return sched_format.HEADER_BYTES + sched_format.SEGMENT_BYTES * n + sched_format.CRC_BYTES
+
+
+def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None, toward=None,
+               plain_image_bytes=None):
     """plan_crab_rows' legs, start pose (plan frame), Space and the start's entry point (where
     a crab may reach the first row, plan frame). near: a point (plan frame) the robot comes
     from, toward: one it goes on to: the start's choice adds the ways from and to them."""
@@ -873,6 +911,15 @@ def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_st
             plans.append(rows)
     if not plans:
         raise UserError(f"{room.name}: crab-rows: no row fits in the room")
+    if (least_mm := plan_length_lower_bound(plans, math.radians(travel_deg))) > MAX_PLAN_MM:
+        raise UserError(f"{room.name}: crab-rows: the floor's {sum(len(r) for r in plans)} rows and the crab shifts "
+                        f"between them are at least {least_mm / 1e6:.2f} km, beyond the schedule format's "
+                        f"{MAX_PLAN_MM / 1e6:.1f} km (expected a smaller floor)")
+    if plain_image_bytes is not None and (least := plain_image_lower_bound(plans)) > plain_image_bytes:
+        raise UserError(f"{room.name}: crab-rows: the schedule image written out would be at least {least} B "
+                        f"({len(plans)} cells, {sum(len(r) for r in plans)} rows), over the format's "
+                        f"{plain_image_bytes} B (expected --compact auto or always, whose REPEAT records "
+                        "hold alike rows once, or a smaller floor)")
     # every cell is entered at an end of its first or last row and left at an end of the other
     points, entry = [], {}
     for ci, rows in enumerate(plans):
@@ -1582,11 +1629,11 @@ def _valid(p: CoveragePlan) -> bool:
 
 
 def plan(room, robot, strategy: str = "best", order_start: bool = True,
-         cell_directions: str = "auto") -> CoveragePlan:
+         cell_directions: str = "auto", plain_image_bytes: int | None = None) -> CoveragePlan:
     """One strategy's plan (rows and crab-rows: the better of the two row directions, and for
     crab-rows with use_cell_directions a direction per part of the floor), or for `best` the
     plan with the highest coverage among those without collision, ties within BEST_TIE_PCT
-    points going to the shortest time. order_start: plan_crab_rows'."""
+    points going to the shortest time. order_start, plain_image_bytes: plan_crab_rows'."""
     per_cell = use_cell_directions(robot, cell_directions)
     stripe(robot, body(robot))          # a [cleaning] stripe outside the hull: the robot file's error
     if strategy == "best":
@@ -1595,7 +1642,8 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True,
             for name in STRATEGIES:
                 bar.describe(f"planning the room: {name}")
                 try:
-                    candidates.append(plan(room, robot, name, order_start, cell_directions))
+                    size = {} if plain_image_bytes is None else {"plain_image_bytes": plain_image_bytes}
+                    candidates.append(plan(room, robot, name, order_start, cell_directions, **size))
                 except UserError as e:      # a strategy that cannot plan this room takes no part
                     why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
                     why[-1] = f"{name}: {why[-1]}"
@@ -1617,7 +1665,8 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True,
     out, err = [], None
     for angle in ROW_ANGLES:
         try:
-            out.append(fn(room, robot, angle=angle, **({"order_start": order_start} if fn is plan_crab_rows else {})))
+            out.append(fn(room, robot, angle=angle, **({"order_start": order_start, "plain_image_bytes": plain_image_bytes}
+                                                       if fn is plan_crab_rows else {})))
         except UserError as e:
             err = err or e
     if per_cell and fn is plan_crab_rows:
