@@ -143,6 +143,84 @@ def _rotate_room_geoms(room, angle: float):
     return affinity.rotate(room.free, -angle, origin=(0, 0), use_radians=True)
 
 
+# Walls and furniture of many short, nearly collinear edges (a round table's 128-gon) are planned
+# around as rings of fewer vertices within this tolerance: furniture grown by it, walls moved in
+# by it, so the planned floor lies within the exact one (evaluate checks the sweep, clearance and
+# collision against the exact polygons). Only corners where the outline turns by at most
+# SIMPLIFY_TURN_DEG go (a wall's 1 mm notch or a box's corners stay), and a ring that loses no
+# corner but collinear ones is kept exactly as it is.
+SIMPLIFY_MM = 1.0
+SIMPLIFY_TURN_DEG = 15.0
+
+
+def _thinned(pts: np.ndarray, tol: float, max_turn_rad: float) -> np.ndarray:
+    """The corners of a ring (unclosed, n x 2) left when runs of corners that turn by at most
+    max_turn_rad, each within tol of the chord that replaces them, are dropped."""
+    n = len(pts)
+    d_in, d_out = pts - np.roll(pts, 1, axis=0), np.roll(pts, -1, axis=0) - pts
+    turn = np.abs(np.arctan2(d_in[:, 0] * d_out[:, 1] - d_in[:, 1] * d_out[:, 0], np.sum(d_in * d_out, axis=1)))
+    sharp = np.flatnonzero(turn > max_turn_rad)
+    start = int(sharp[0]) if len(sharp) else 0
+    p = np.roll(pts, -start, axis=0)
+    t = np.roll(turn, -start)
+    p = np.concatenate([p, p[:1]])              # back to the start, which is kept
+    keep, i = [0], 0
+    while i < n:
+        j = i + 1
+        while j < n and t[j] <= max_turn_rad:
+            a, c = p[i], p[j + 1]
+            mid = p[i + 1:j + 1]
+            ab = c - a
+            length = math.hypot(*ab)
+            dist = np.abs(ab[0] * (mid[:, 1] - a[1]) - ab[1] * (mid[:, 0] - a[0])) / length if length > 0 else \
+                np.hypot(*(mid - a).T)
+            if np.max(dist) > tol:
+                break
+            j += 1
+        keep.append(j)
+        i = j
+    return p[keep[:-1]]
+
+
+def _simplified_ring(coords, tol: float, grow: float):
+    """A ring's polygon with its nearly collinear corners thinned within tol (_thinned) and moved
+    out by `grow` (in: < 0), so that it contains (grow > 0) or lies within (grow < 0) the ring's
+    polygon; None when thinning keeps every corner but collinear ones."""
+    ring = shapely.LinearRing(coords)
+    pts = np.asarray(ring.coords)[:-1, :2]
+    thin = _thinned(pts, tol, math.radians(SIMPLIFY_TURN_DEG))
+    if len(thin) >= len(shapely.simplify(ring, 0.0).coords) - 1 or len(thin) < 3:
+        return None
+    poly = shapely.Polygon(thin)
+    if not poly.is_valid or poly.area <= 0:
+        return None
+    return poly.buffer(grow, join_style="mitre", mitre_limit=2.0)
+
+
+def planning_free(free, tol: float = SIMPLIFY_MM):
+    """The free area the crab rows are planned in: `free` with every ring whose vertices thin
+    within tol (_simplified_ring) replaced by the thinned ring, moved by tol (plus a hundredth)
+    to the side that keeps the result within `free`. `free` itself when no ring thins."""
+    parts, changed = [], False
+    step = tol * 1.01
+    for poly in getattr(free, "geoms", [free]):
+        if poly.geom_type != "Polygon" or poly.is_empty:
+            continue
+        outer = _simplified_ring(poly.exterior.coords, tol, -step)
+        holes = [_simplified_ring(r.coords, tol, step) for r in poly.interiors]
+        if outer is None and all(h is None for h in holes):
+            parts.append(poly)
+            continue
+        changed = True
+        outer_poly = shapely.Polygon(poly.exterior.coords) if outer is None else outer
+        hole_polys = [shapely.Polygon(r.coords) if h is None else h for r, h in zip(poly.interiors, holes)]
+        keep = shapely.difference(outer_poly, shapely.union_all(hole_polys)) if hole_polys else outer_poly
+        parts.append(shapely.intersection(keep, poly))
+    if not changed:
+        return free
+    return shapely.union_all(parts) if parts else free
+
+
 def _to_world(pose, angle: float):
     c, s = math.cos(angle), math.sin(angle)
     x, y, th = pose
@@ -605,6 +683,7 @@ MAX_ZIGS = 400
 LAST_ZIG_MM = 250.0
 MIN_ZIG_ROOM_MM = 60.0      # less room beside a steep segment: try it in halves
 SPLIT_DEPTH = 6
+SINGLE_ZIG_MM = 1.0         # a side of a steep segment needing less room beside it: one crab there
 
 
 def _room_beside(inside, a, q, side: float, w_max: float) -> float:
@@ -660,6 +739,18 @@ def _zig_pairs(b: _Builder, q, a, k: float, sgn: float, tan: float, wr: float, w
         s_back = min(remaining, max(0.0, u / r_back))
         if s_back >= 0.05:
             b.crab_to_y(b.pose[1] + sgn * s_back, right, -sgn * travel_rad if right else sgn * travel_rad)
+    remaining = abs(q[1] - b.pose[1])
+    if remaining >= 0.05:
+        # a segment a little steeper than the crab travels: the crab out that would end the pair
+        # on it is under 0.05 mm of rise, not driven, and the pairs fell short. One crab out that
+        # long (or what the way back needs) and one back to q's y, ending beside the segment
+        # within the room there (the straight along to q follows)
+        u = side * (b.pose[0] - (a[0] + k * (b.pose[1] - a[1])))
+        s_out = min(remaining, max(0.05, (r_back * remaining - u) / (r_out + r_back)))
+        if u + r_out * s_out <= w_side:
+            b.crab_to_y(b.pose[1] + sgn * s_out, not right, sgn * travel_rad if right else -sgn * travel_rad)
+            if abs(q[1] - b.pose[1]) >= 0.05:
+                b.crab_to_y(q[1], right, -sgn * travel_rad if right else sgn * travel_rad)
 
 
 def _drive_segment(b: _Builder, q, inside, travel_rad: float, depth: int = 0,
@@ -687,7 +778,22 @@ def _drive_segment(b: _Builder, q, inside, travel_rad: float, depth: int = 0,
     need_r, need_l = abs(dy) * (1 / tan - k * sgn), abs(dy) * (1 / tan + k * sgn)
     wr = max(0.0, _room_beside(inside, a, q, 1.0, min(need_r, max_side_mm) + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
     wl = max(0.0, _room_beside(inside, a, q, -1.0, min(need_l, max_side_mm) + ZIG_SAFETY_MM) - ZIG_SAFETY_MM)
-    if wr + wl < MIN_ZIG_ROOM_MM and depth < SPLIT_DEPTH:
+    # nearly as shallow as the crab travels: one side needs under a millimetre, less than the
+    # pairs zig into (their crab out would be shorter than a leg and they fell short): one crab
+    # at the travel angle on that side to q's y, then straight along to q
+    single = [right for right, need, w in ((True, need_r, wr), (False, need_l, wl))
+              if need < SINGLE_ZIG_MM and w >= need - 1e-6]
+    if single:
+        right = single[0]
+        b.crab_to_y(q[1], not right, sgn * travel_rad if right else -sgn * travel_rad)
+        if abs(q[1] - b.pose[1]) >= 0.05:
+            raise _NoTransit(f"the crab from ({x:.0f}, {y:.0f}) falls short of ({q[0]:.0f}, {q[1]:.0f}) mm")
+        b.straight_to_x(q[0])
+        return
+    # (a short segment needs less room than that: with all it needs on one side, one pair does it,
+    # and its halves would need less still, down to SPLIT_DEPTH's 64 pieces)
+    whole = wr >= need_r - 1e-6 or wl >= need_l - 1e-6
+    if wr + wl < MIN_ZIG_ROOM_MM and not whole and depth < SPLIT_DEPTH:
         mid = ((x + q[0]) / 2, (y + q[1]) / 2)
         state = b.snapshot()
         try:
@@ -889,7 +995,7 @@ def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_st
     bd = body(robot, travel_deg)
     width, _ = stripe(robot, bd)
     spacing = spacing_mm or (width - 10.0)
-    free = _rotate_room_geoms(room, angle)
+    free = planning_free(_rotate_room_geoms(room, angle))
     sp = space(free, bd, stripe_wo=_stripe_wo(robot, bd))
     if sp.transit_main.is_empty:
         raise UserError(f"{room.name}: the robot does not fit in the room (footprint {2 * bd.half_length_mm:.0f} x "
