@@ -3,6 +3,9 @@ used, refused only when that does not fit, and early where the rows alone show i
 from __future__ import annotations
 
 import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from conftest import assert_one_error_line, run_omnigen
 
 from omnigen.errors import UserError
@@ -96,8 +99,12 @@ def test_the_rows_alone_refuse_a_floor_before_it_is_planned(planned, monkeypatch
     rb, _, speed = planned
     along_x = C.plan_crab_rows(EMPTY, ROBOT)
     plain = CS.image_bytes(CS.encode_legs(rb, along_x.legs, speed)[0])
-    # the bounds are bounds: at the plan's own size and length nothing is refused
-    assert C.plan_crab_rows(EMPTY, ROBOT, plain_image_bytes=plain).legs == along_x.legs
+    # the bounds are bounds: at the plan's own size and length nothing is refused (a rectangle's
+    # rows and shifts are exactly what the bound counts, their creep ends included)
+    split = CS.run_split_mm(rb, speed)
+    assert C.plan_crab_rows(EMPTY, ROBOT, plain_image_bytes=plain, run_split_mm=split).legs == along_x.legs
+    with pytest.raises(UserError, match=f"would be at least {plain} B"):
+        C.plan_crab_rows(EMPTY, ROBOT, plain_image_bytes=plain - 1, run_split_mm=split)
     with pytest.raises(UserError, match=r"crab-rows: the schedule image written out would be at least \d+ B.*"
                                         r"over the format's 300 B \(expected --compact auto"):
         C.plan_crab_rows(EMPTY, ROBOT, plain_image_bytes=300)
@@ -108,8 +115,31 @@ def test_the_rows_alone_refuse_a_floor_before_it_is_planned(planned, monkeypatch
         C.plan_crab_rows(EMPTY, ROBOT)
 
 
+def test_a_hall_written_out_over_the_format_is_refused_at_once():
+    # 60 x 60 m, --compact never: 240 rows of 15 segments and their creep ends, 239 shifts of 6
+    proc = run_omnigen("schedule", "--room-mm", "60000x60000", "--coverage", "crab-rows", "--compact", "never")
+    assert_one_error_line(proc, "60000 x 60000 mm", "at least 73902 B (1 cell, 240 rows)", "format's 65535 B",
+                          "--compact auto")
+
+
 def test_a_hall_too_long_for_the_format_is_refused_at_once():
     # 60 x 70 m: 280 rows of 59.5 m and their shifts, beyond the format's 16.8 km, in a second
     proc = run_omnigen("schedule", "--room-mm", "60000x70000", "--coverage", "crab-rows", "--json")
     assert_one_error_line(proc, "60000 x 70000 mm", "crab-rows", "km, beyond the schedule format's 16.8 km",
                           "expected a smaller floor")
+
+
+@settings(max_examples=4, deadline=None, derandomize=True)
+@given(w=st.integers(1500, 4000), h=st.integers(1200, 3000), bx=st.floats(0.1, 0.6), by=st.floats(0.1, 0.6),
+       bw=st.integers(300, 900), bh=st.integers(300, 900), angle=st.sampled_from(C.ROW_ANGLES))
+def test_the_image_bound_is_never_above_the_image(planned, w, h, bx, by, bw, bh, angle):
+    # a room with a table anywhere: the rows' bound is at most what the plan's image is (so
+    # --compact never refuses only floors whose image is over the format)
+    rb, _, speed = planned
+    room = R.rectangle(w, h, [shapely.box(bx * w, by * h, bx * w + bw, by * h + bh)])
+    try:
+        p = C.plan_crab_rows(room, ROBOT, angle=angle)
+    except UserError:
+        return                              # the robot does not fit: nothing to bound
+    plain = CS.image_bytes(CS.encode_legs(rb, p.legs, speed)[0])
+    C.plan_crab_rows(room, ROBOT, angle=angle, plain_image_bytes=plain, run_split_mm=CS.run_split_mm(rb, speed))

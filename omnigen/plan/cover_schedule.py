@@ -980,6 +980,18 @@ def reference_of_plan(robot, cover) -> L.Trajectory:
                         cover.time_s, s)
 
 
+def run_split_mm(rb, cruise_mm_s: float) -> float | None:
+    """The length above which a run of straights or crabs ends in a creep segment of its own
+    (speed_pieces: the ramp down from its cap, and MIN_PIECE_MM); None where a run's cap is the
+    creep speed itself (one segment whatever its length)."""
+    robot = rb.robot
+    creep_q12 = max(1, step_q12_floor(creep_speed_mm_s(robot, cruise_mm_s)))
+    caps = [leg_step_q12(rb, leg, cruise_mm_s) for leg in (L.arc(1000.0), L.crab(1000.0, L.crab_range_deg(robot)[1]))]
+    if min(caps) <= creep_q12:
+        return None
+    return braking_mm(_speed_mm_s(max(caps)), _speed_mm_s(creep_q12), robot.drive.accel_mm_s2) + MIN_PIECE_MM
+
+
 def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | None = None,
                        tolerance_mm: float | None = None, table=None, compact: str = "auto",
                        crab_tol_cdeg: int | None = None, cell_directions: str = "auto",
@@ -1000,7 +1012,8 @@ def cover_schedule_for(robot, room, strategy: str = "best", speed_mm_s: float | 
         raise UserError(f"--compact: unknown choice (got {compact!r}; expected one of {', '.join(COMPACT_CHOICES)})")
     # written out only, a floor's rows may already be over the format's size: refused before planning
     # the rest (compact images have no such bound: REPEAT records hold alike rows once)
-    size = {"plain_image_bytes": sched.MAX_IMAGE_BYTES} if compact == "never" else {}
+    size = {"plain_image_bytes": sched.MAX_IMAGE_BYTES, "run_split_mm": run_split_mm(rb, speed)} \
+        if compact == "never" else {}
     cover = coverage.plan(room, robot, strategy, cell_directions=cell_directions, **size)
     what = f"{cover.strategy} coverage of {room.name}"
     if not cover.legs:                                  # the spiral: a path through the track planner

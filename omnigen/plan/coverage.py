@@ -934,16 +934,18 @@ def _cover_narrow_cell(b: _Builder, rows, start_hi: bool, inside, travel_rad: fl
 
 def plan_crab_rows(room, robot, spacing_mm: float | None = None, angle: float = 0.0,
                    travel_deg: float | None = None, shift_pairs: bool = SHIFT_PAIRS,
-                   order_start: bool = True, plain_image_bytes: int | None = None) -> CoveragePlan:
+                   order_start: bool = True, plain_image_bytes: int | None = None,
+                   run_split_mm: float | None = None) -> CoveragePlan:
     """Crab rows along the x axis turned by `angle` (rad): the region the robot can reach from
     its start, its cells, their rows, the shifts between rows and the transits between cells.
     order_start: start where the cells' greedy order costs least (_best_start), else in the
     lowest cell's first row. travel_deg: the crab shifts' (None: crab_travel_deg(robot)).
     plain_image_bytes: refuse, before the shifts and transits are planned, a floor whose rows
-    alone need a written-out schedule image larger than this (plain_image_lower_bound)."""
+    alone need a written-out schedule image larger than this (plain_image_lower_bound, with
+    run_split_mm: the length above which a run ends in a creep segment of its own)."""
     travel_deg = crab_travel_deg(robot) if travel_deg is None else travel_deg
     legs, pose0, sp, _ = _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start,
-                                    plain_image_bytes=plain_image_bytes)
+                                    plain_image_bytes=plain_image_bytes, run_split_mm=run_split_mm)
     return _finish_legs("crab-rows", room, robot, legs, pose0, angle, reach_of(room, robot, angle, sp))
 
 
@@ -974,21 +976,34 @@ def plan_length_lower_bound(plans, travel_rad: float) -> float:
     return total
 
 
-def plain_image_lower_bound(plans) -> int:
+def plain_image_lower_bound(plans, travel_rad: float, split_mm: float | None = None) -> int:
     """The fewest bytes a written-out (format 2) schedule image of crab rows over the cells'
-    rows `plans` can have: every row driven is one run of at least length / MAX_SEGMENT_MM
-    segments, and each shift to the next row of a cell at least two more (the back-off to where
-    a crab may start, and a crab). A bound for the cells the transits reach, as above."""
+    rows `plans` can have. Every row driven is a run of at least length / MAX_SEGMENT_MM
+    segments, and one more, its creep end, where it is longer than split_mm (None: a run is
+    driven at one speed). Each shift to the next row of a normal cell is the straight back to
+    where a crab may start, the one on to the row's end, and its crabs: two runs (out and back)
+    where the next row's end is steeper than the crab travels from either end of this one, else
+    at least one, each its share of the rise over sin(travel) long; a narrow cell's zig-zag at
+    least one crab. A bound for the cells the transits reach, as above."""
+    def run(length_mm):
+        return max(1, math.ceil(length_mm / MAX_SEGMENT_MM)) + int(split_mm is not None and length_mm > split_mm)
     n = 0
     for rows in plans:
         driven = _driven_rows(rows)
-        n += sum(max(1, math.ceil((r.x_hi_mm - r.x_lo_mm) / MAX_SEGMENT_MM)) for r in driven)
-        n += 2 * (len(driven) - 1)
+        n += sum(run(r.x_hi_mm - r.x_lo_mm) for r in driven)
+        if len(driven) < len(rows):
+            n += 1
+            continue
+        for r0, r1 in zip(driven, driven[1:]):
+            dy = abs(r1.y_mm - r0.y_mm)
+            dx = min(abs(r1.t_lo_mm - r0.t_lo_mm), abs(r1.t_hi_mm - r0.t_hi_mm))
+            crabs = 2 if dy > dx * math.tan(travel_rad) else 1
+            n += 2 + crabs * run(dy / math.sin(travel_rad) / crabs)
     return sched_format.HEADER_BYTES + sched_format.SEGMENT_BYTES * n + sched_format.CRC_BYTES
 
 
 def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None, toward=None,
-               plain_image_bytes=None):
+               plain_image_bytes=None, run_split_mm=None):
     """plan_crab_rows' legs, start pose (plan frame), Space and the start's entry point (where
     a crab may reach the first row, plan frame). near: a point (plan frame) the robot comes
     from, toward: one it goes on to: the start's choice adds the ways from and to them."""
@@ -1021,9 +1036,10 @@ def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_st
         raise UserError(f"{room.name}: crab-rows: the floor's {sum(len(r) for r in plans)} rows and the crab shifts "
                         f"between them are at least {least_mm / 1e6:.2f} km, beyond the schedule format's "
                         f"{MAX_PLAN_MM / 1e6:.1f} km (expected a smaller floor)")
-    if plain_image_bytes is not None and (least := plain_image_lower_bound(plans)) > plain_image_bytes:
+    if plain_image_bytes is not None and \
+            (least := plain_image_lower_bound(plans, math.radians(travel_deg), run_split_mm)) > plain_image_bytes:
         raise UserError(f"{room.name}: crab-rows: the schedule image written out would be at least {least} B "
-                        f"({len(plans)} cells, {sum(len(r) for r in plans)} rows), over the format's "
+                        f"({len(plans)} cell{'s' * (len(plans) != 1)}, {sum(len(r) for r in plans)} rows), over the format's "
                         f"{plain_image_bytes} B (expected --compact auto or always, whose REPEAT records "
                         "hold alike rows once, or a smaller floor)")
     # every cell is entered at an end of its first or last row and left at an end of the other
@@ -1735,11 +1751,12 @@ def _valid(p: CoveragePlan) -> bool:
 
 
 def plan(room, robot, strategy: str = "best", order_start: bool = True,
-         cell_directions: str = "auto", plain_image_bytes: int | None = None) -> CoveragePlan:
+         cell_directions: str = "auto", plain_image_bytes: int | None = None,
+         run_split_mm: float | None = None) -> CoveragePlan:
     """One strategy's plan (rows and crab-rows: the better of the two row directions, and for
     crab-rows with use_cell_directions a direction per part of the floor), or for `best` the
     plan with the highest coverage among those without collision, ties within BEST_TIE_PCT
-    points going to the shortest time. order_start, plain_image_bytes: plan_crab_rows'."""
+    points going to the shortest time. order_start, plain_image_bytes, run_split_mm: plan_crab_rows'."""
     per_cell = use_cell_directions(robot, cell_directions)
     stripe(robot, body(robot))          # a [cleaning] stripe outside the hull: the robot file's error
     if strategy == "best":
@@ -1748,7 +1765,8 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True,
             for name in STRATEGIES:
                 bar.describe(f"planning the room: {name}")
                 try:
-                    size = {} if plain_image_bytes is None else {"plain_image_bytes": plain_image_bytes}
+                    size = {} if plain_image_bytes is None else {"plain_image_bytes": plain_image_bytes,
+                                                                 "run_split_mm": run_split_mm}
                     candidates.append(plan(room, robot, name, order_start, cell_directions, **size))
                 except UserError as e:      # a strategy that cannot plan this room takes no part
                     why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
@@ -1771,7 +1789,8 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True,
     out, err = [], None
     for angle in ROW_ANGLES:
         try:
-            out.append(fn(room, robot, angle=angle, **({"order_start": order_start, "plain_image_bytes": plain_image_bytes}
+            out.append(fn(room, robot, angle=angle, **({"order_start": order_start, "plain_image_bytes": plain_image_bytes,
+                                                        "run_split_mm": run_split_mm}
                                                        if fn is plan_crab_rows else {})))
         except UserError as e:
             err = err or e
