@@ -81,6 +81,9 @@ def test_calibrate_servos_without_a_terminal_is_one_error_line_before_the_port_o
     ("sim", "--eeprom", "/dev/zero"),
     ("schedule", "--room", "/dev/zero"),
     ("schedule", "--csv", "/dev/zero"),
+    # generate hashed the CSV for its inputs record before reading it (a hang)
+    ("generate", "--out", "build/never-written", "--csv", "/dev/zero"),
+    ("generate", "--out", "build/never-written", "--room", "/dev/zero"),
 ], ids=lambda a: " ".join(a[:1] + a[-2:]))
 def test_an_input_that_never_ends_is_one_error_line_not_a_hang(argv):
     # each read the device to its end, for ever
@@ -89,6 +92,7 @@ def test_an_input_that_never_ends_is_one_error_line_not_a_hang(argv):
     assert_one_error_line(proc, "more than 16777216 bytes", "/dev/")
     assert "no such port" not in proc.stderr and "Errno" not in proc.stderr
     assert time.monotonic() - t0 < 10
+    assert not (REPO / "build" / "never-written").exists()
 
 
 # ---- a wrong device on a pseudo-terminal ------------------------------------------------------------------

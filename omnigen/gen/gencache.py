@@ -23,6 +23,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import inputs
+
 CACHE_ENV = "OMNIGEN_CACHE_DIR"
 FORMAT = 1
 KEEP_ENTRIES = 32           # the newest entries kept; older ones are removed when one is stored
@@ -56,18 +58,18 @@ def _library_versions() -> dict[str, str]:
     return out
 
 
-def key_for(inputs: dict, files_named: dict[str, str | None]) -> str:
-    """The key of one run: `inputs` (its inputs_record) and the files its options name
+def key_for(record: dict, files_named: dict[str, str | None]) -> str:
+    """The key of one run: `record` (its inputs_record) and the files its options name
     ({option dest: path or None}), by content."""
     contents = {}
     for dest, path in sorted(files_named.items()):
         if path is None:
             continue
         try:
-            contents[dest] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-        except OSError:
+            contents[dest] = hashlib.sha256(inputs.read_bytes(path)).hexdigest()
+        except OSError:         # unreadable, or a device that never ends: the run names it
             contents[dest] = None
-    blob = json.dumps({"format": FORMAT, "inputs": inputs, "files": contents, "python": sys.version,
+    blob = json.dumps({"format": FORMAT, "inputs": record, "files": contents, "python": sys.version,
                        "libraries": _library_versions()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
 

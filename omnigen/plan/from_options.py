@@ -6,9 +6,9 @@ that follows them."""
 from __future__ import annotations
 
 import hashlib
-from pathlib import Path
 from typing import Callable
 
+from .. import inputs
 from ..errors import UserError
 from ..generator_defaults import DEFAULT_TOLERANCE_MM
 from ..options import Options
@@ -21,8 +21,8 @@ def recorded(opts: Options, dests) -> dict:
     given = {d: opts.value(d) for d in dests if opts.given(d)}
     if "csv" in given:
         try:
-            given["csv_sha256"] = hashlib.sha256(Path(given["csv"]).read_bytes()).hexdigest()
-        except OSError:
+            given["csv_sha256"] = hashlib.sha256(inputs.read_bytes(given["csv"])).hexdigest()
+        except OSError:         # a device that never ends too (inputs.TooLarge)
             pass                # path_from names the file and its problem
     return given
 
