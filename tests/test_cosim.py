@@ -123,20 +123,24 @@ def test_quad_gap_keeps_a_late_hosts_burst_countable(fw_sensors, sensors_robot):
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@example(cmds=[("left", 80, 320_000, 0), ("left", -80, 320_000, 0), ("right", 1, 4000, 7)])
+@example(cmds=[("left", 80, 320_000, 0, None), ("left", -80, 320_000, 0, None), ("right", 1, 4000, 7, None)])
 @given(cmds=st.lists(st.tuples(st.sampled_from(["left", "right"]), st.integers(-80, 80),
-                               st.integers(4000, 400_000), st.integers(0, 50_000)), min_size=1, max_size=8))
+                               st.integers(4000, 400_000), st.integers(0, 50_000),
+                               st.one_of(st.none(), st.integers(0, 20_000))), min_size=1, max_size=8))
 def test_quad_walks_are_counted_exactly(fw_sensors, sensors_robot, cmds):
-    """Random `quad` commands, each at least 4,000 cycles an edge (what cosim sends at most), run
-    to their end (plus a random gap) before the next: the firmware's counts are their sums."""
+    """Random `quad` commands, each at least 4,000 cycles an edge (what cosim sends at most), with
+    or without a GAP (which stretches the span to GAP cycles an edge where that is longer), run
+    to their end (plus a random wait) before the next: the firmware's counts are their sums."""
     with harness.Control(fw_sensors, robot=sensors_robot) as c:
         c.run_for(0.3)
         total = {"left": 0, "right": 0}
-        for side, edges, cycles, gap in cmds:
+        for side, edges, cycles, wait, gap in cmds:
             cycles = max(cycles, 4000 * abs(edges))
-            c.command(f"quad {' '.join(PAIRS[side])} {edges} {cycles}")
+            c.command(f"quad {' '.join(PAIRS[side])} {edges} {cycles}" + ("" if gap is None else f" {gap}"))
+            span = cycles if gap is None else max(cycles, gap * abs(edges))
+            assert [e for e in c.events() if e["ev"] == "quad"][-1]["cycles"] == span
             total[side] += edges
-            c.run_to(c.cycle + cycles + gap)
+            c.run_to(c.cycle + span + wait)
         assert enc_counts(c) == (total["left"], total["right"])
 
 
