@@ -124,6 +124,7 @@ def test_quad_gap_keeps_a_late_hosts_burst_countable(fw_sensors, sensors_robot):
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @example(cmds=[("left", 80, 320_000, 0, None), ("left", -80, 320_000, 0, None), ("right", 1, 4000, 7, None)])
+@example(cmds=[("right", 2, 4000, 0, None), ("right", 1, 4000, 0, 2001)])   # the last edge still due: GAP spans 2
 @given(cmds=st.lists(st.tuples(st.sampled_from(["left", "right"]), st.integers(-80, 80),
                                st.integers(4000, 400_000), st.integers(0, 50_000),
                                st.one_of(st.none(), st.integers(0, 20_000))), min_size=1, max_size=8))
@@ -137,8 +138,9 @@ def test_quad_walks_are_counted_exactly(fw_sensors, sensors_robot, cmds):
         for side, edges, cycles, wait, gap in cmds:
             cycles = max(cycles, 4000 * abs(edges))
             c.command(f"quad {' '.join(PAIRS[side])} {edges} {cycles}" + ("" if gap is None else f" {gap}"))
-            span = cycles if gap is None else max(cycles, gap * abs(edges))
-            assert [e for e in c.events() if e["ev"] == "quad"][-1]["cycles"] == span
+            ev = [e for e in c.events() if e["ev"] == "quad"][-1]     # an edge of the last may still be due
+            span = cycles if gap is None else max(cycles, gap * abs(ev["pending"] + edges))
+            assert ev["cycles"] == span
             total[side] += edges
             c.run_to(c.cycle + span + wait)
         assert enc_counts(c) == (total["left"], total["right"])
