@@ -47,6 +47,7 @@ def _named_command(argv) -> str | None:
 
 # ---- the parser ---------------------------------------------------------------------------------
 _ARGUMENT_PREFIX = re.compile(r"^argument (\S+): ")
+_UNKNOWN_COMMAND = re.compile(r"^argument COMMAND: invalid choice: '(.*)' \(choose from ")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -138,6 +139,16 @@ class _Parser(argparse.ArgumentParser):
         return ns
 
     def error(self, message):
+        unknown = _UNKNOWN_COMMAND.match(message)
+        if unknown:         # argparse lists every command here, the ones --help leaves out too
+            listed = [a.dest for act in self._actions if isinstance(act, argparse._SubParsersAction)
+                      for a in act._choices_actions]
+            word = unknown.group(1)
+            close = difflib.get_close_matches(word, listed, n=1, cutoff=0.6)
+            hint = ("; a crab is `omnigen drive --crab-deg PHI`" if word == "crab"      # the line protocol's word
+                    else f"; did you mean {close[0]}?" if close else "")
+            raise UserError(f"{word}: not a command of omnigen (got {word!r}; expected one of {', '.join(listed)}: "
+                            f"`omnigen --help` says what each does{hint})")
         m = _ARGUMENT_PREFIX.match(message)
         if m:       # `argument --radius-mm/--radius: ...` -> the spelling the user typed
             spellings = m.group(1).split("/")

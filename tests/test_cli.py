@@ -269,6 +269,20 @@ def test_unknown_options_say_so_and_suggest(args, fragments):
     assert_one_error_line(run_omnigen(*args), *fragments)
 
 
+@pytest.mark.parametrize("word, fragments", [
+    ("drvie", ["drvie: not a command of omnigen", "did you mean drive?"]),
+    ("crab", ["crab: not a command of omnigen", "`omnigen drive --crab-deg PHI`"]),
+    ("xyzzy", ["xyzzy: not a command of omnigen", "`omnigen --help`"]),
+])
+def test_an_unknown_command_lists_the_commands_help_lists(word, fragments):
+    """Only the commands `omnigen --help` lists: not the build's and the benchmark's own."""
+    proc = run_omnigen(word)
+    assert_one_error_line(proc, *fragments)
+    listed = proc.stderr.split("expected one of ", 1)[1].split(":", 1)[0].split(", ")
+    assert "drive" in listed and "completion" in listed
+    assert not {"size", "flash-tables", "firmware-flags", "bench", "results", "regen"} & set(listed)
+
+
 @pytest.mark.parametrize("args, fragments", [
     (["calibrate", "gyro", "--port", "/nonexistent", "extra"],
      ["error: extra: not an argument of `omnigen calibrate gyro` (got 'extra';", "`omnigen calibrate gyro --help`"]),

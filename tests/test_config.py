@@ -70,6 +70,7 @@ def robot(elf, tmp_path):
     ("ir.on_clear=later", ("ir.on_clear", "resume or abort")),
     ("motor.left_gain=2.5", ("motor.left_gain", "0.75 .. 1.25")),
     ("drive.max_speed_mm_s", ("KEY=VALUE",)),
+    ("list", ("list: not KEY=VALUE", "with no KEY=VALUE lists the settings")),    # as the help's "list" reads
 ])
 def test_bad_assignments_are_refused_before_the_port_opens(assignment, fragments):
     proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "modules.FR.trim_us=1", assignment)

@@ -16,8 +16,11 @@ import threading
 import time
 from pathlib import Path
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 import serial
 from conftest import REPO, assert_one_error_line, run_omnigen
 
@@ -26,6 +29,7 @@ from omnigen.model import drive_model, identity
 from omnigen.run import harness, sim
 from omnigen.link import session as link, protocol
 from omnigen.plan import paths, schedule
+from omnigen.plan.compiled import compiled
 from omnigen.twin import store
 from omnigen import target
 from omnigen.twin import sched as S
@@ -262,11 +266,29 @@ def test_drive_stop_and_refusals(robot_pty):
     assert_one_error_line(proc, "drive 100 80", "error 20", "radius_min")
     proc = omnigen("drive", "--port", robot_pty, "--radius=-inf", "--speed", "9000")
     assert_one_error_line(proc, "error 21")
+    # with the robot file, the refusal says the radius the robot takes
+    tightest = math.ceil(2**32 / compiled(ROBOT).table.kappa_max_q32)
+    proc = omnigen("drive", "--port", robot_pty, "--robot", ROBOT_FILE, "--radius=-300", "--speed", "80")
+    assert_one_error_line(proc, "drive -300 80", "error 20", f"expected |R| >= {tightest} mm")
     proc = omnigen("drive", "--port", robot_pty, "--crab-deg", "20", "--speed-mm-s", "100")
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith("crab +20° at 100 mm/s (sent `crab 2000 100`)"), proc.stdout   # as typed
     assert status_of(robot_pty)["phi"] == 2000
     assert omnigen("stop", "--port", robot_pty).returncode == 0
+
+
+@pytest.mark.simavr
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(radius_mm=st.integers(-400, 400) | st.integers(-2**31 + 1, 2**31 - 1))
+@example(radius_mm=0)
+def test_the_radius_the_refusal_names_is_the_one_the_robot_takes(robot_pty, radius_mm):
+    """`drive R V` is refused with error 20 exactly when |R| is under the bound the host names
+    (omnigen drive --robot: 2^32 / the table's KIN_KAPPA_MAX_Q32, rounded up)."""
+    tightest = math.ceil(2**32 / compiled(ROBOT).table.kappa_max_q32)
+    with link.Link(robot_pty) as ln:
+        r = ln.request(f"drive {radius_mm} 10")
+        ln.stop()
+    assert r.reply == ("ok" if abs(radius_mm) >= tightest else "error:20"), (radius_mm, tightest, r.reply)
 
 
 @pytest.mark.simavr

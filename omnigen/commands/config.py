@@ -39,7 +39,8 @@ def parse_assignment(text: str, specs) -> tuple[settings.Spec, int]:
     key, eq, value = text.partition("=")
     key = key.strip()
     if not eq or not key:
-        raise UserError(f"{text}: not KEY=VALUE (got {text!r}; expected e.g. modules.FL.trim_us=3.5)")
+        raise UserError(f"{text}: not KEY=VALUE (got {text!r}; expected e.g. modules.FL.trim_us=3.5: "
+                        "`omnigen config` with no KEY=VALUE lists the settings and their values)")
     by_key = {sp.setting.key: sp for sp in specs}
     if key not in by_key:
         if robot_edit.schema_key(key) is not None:

@@ -157,6 +157,18 @@ def check_line_numbers(radius_mm: float | None, crab_deg: float | None, speed_mm
                         f"{top:.1f} mm, or inf for straight ahead)")
 
 
+def drive_fix(reply: str, args) -> str:
+    """For a radius the robot refuses, with --robot: the radius it takes, from the file's table
+    (worked out only on this error path: the table takes about a second)."""
+    if reply != f"error:{protocol.BY_NAME['RADIUS'].number}" or not args.robot or args.radius is None:
+        return ""
+    from ..plan.compiled import compiled
+    robot = _robot(args)
+    tightest_mm = 2**32 / compiled(robot).table.kappa_max_q32
+    return (f" (got |R| {abs(args.radius):g} mm; expected |R| >= {math.ceil(tightest_mm)} mm, the tightest turn "
+            f"of {robot.name}'s table, or inf for straight ahead)")
+
+
 def cmd_drive(args) -> int:
     check_line_numbers(args.radius, args.crab_deg, args.speed)
     line = drive_line(args.radius, args.crab_deg, args.speed)
@@ -164,7 +176,10 @@ def cmd_drive(args) -> int:
         raise UserError(f"--duration-s: out of range (got {args.duration:g}; expected 0 < S <= 3600 s)")
     said = drive_said(args.radius, args.crab_deg, args.speed, line)
     with _open(args) as link:
-        link.command(line)
+        first = link.request(line)
+        if not first.ok:
+            raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(first.reply)}"
+                            f"{drive_fix(first.reply, args)}")
         if args.duration is None:
             print(f"{said}: the robot's deadman stops it unless refreshed")
             return 0

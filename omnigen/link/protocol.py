@@ -52,9 +52,12 @@ CODES = (
          "way: send it again)"),
     Code(18, "BAD_HEX", "line", f"`data` bytes not 2 to {2 * DATA_MAX_BYTES} hex digits (an even number), or a "
          "CRC not exactly 4 hex digits"),
-    Code(20, "RADIUS", "range", "|R| below the table's radius_min (|κ| above KIN_KAPPA_MAX_Q32), or |R| <= 2 mm"),
-    Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s (the setting, at most the robot file's)"),
-    Code(22, "WHEEL_SPEED", "range", "a wheel would exceed motor.max_wheel_speed_mm_s on this arc"),
+    Code(20, "RADIUS", "range", "|R| below the robot's radius_min, the tightest turn its table holds (`omnigen "
+         "angles` prints it), or |R| <= 2 mm"),
+    Code(21, "SPEED", "range", "|V| above drive.max_speed_mm_s (the setting, at most the robot file's: "
+         "`omnigen config` lists it)"),
+    Code(22, "WHEEL_SPEED", "range", "a wheel would exceed motor.max_wheel_speed_mm_s on this arc (a slower "
+         "speed or a wider radius; `omnigen angles` prints the wheels' speed ratios)"),
     Code(23, "PERIOD", "range", "telemetry period above 60000 ms"),
     Code(24, "CRAB_ANGLE", "range", "|PHI| beyond the crab range (the servo and pulse limits: `omnigen angles` "
          "prints it)"),
@@ -91,6 +94,7 @@ CODES = (
          "EEPROM keeps that one until the new one is checked): `forget` first, then the new one goes in alone"),
 )
 BY_NUMBER = {c.number: c for c in CODES}
+BY_NAME = {c.name: c for c in CODES}
 
 
 @dataclass(frozen=True)
