@@ -403,6 +403,7 @@ def test_upload_through_the_cli_then_run(robot_pty, images):
     proc = omnigen("upload", "--port", robot_pty, path)
     took = time.monotonic() - t0
     assert proc.returncode == 0, proc.stderr
+    assert f"(image CRC {image_crc(image):04X})" in proc.stdout        # one CRC, the one status shows
     assert f"in force: src=stored scrc={image_crc(image):04X}" in proc.stdout
     print(f"\nupload of {len(image)} bytes: {took:.1f} s wall\n$ omnigen upload --port PTY {path.name}\n{proc.stdout}")
     st = status_of(robot_pty)

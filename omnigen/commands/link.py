@@ -24,11 +24,12 @@ from pathlib import Path
 from .. import inputs, progress
 from ..link import protocol
 from ..errors import UserError
-from ..link.session import (Link, LinkError, check_identity, check_upload_image, crc16, open_link, safe_stop,
+from ..link.session import (Link, LinkError, check_identity, check_upload_image, open_link, safe_stop,
                             shown)
 from ..link.bringup import format_status
 from ..link.pose import DeadReckoning, plot_lines
 from ..link.protocol import DEFAULT_BAUD
+from ..twin.sched import image_crc
 from .args import add_port_args, finite_float, print_json, radius_arg
 
 DRIVE_REFRESH_S = 0.25       # well inside the firmware's deadman (drive.drive_timeout_ms, >= 100 ms)
@@ -368,6 +369,7 @@ def cmd_upload(args) -> int:
         t0 = time.monotonic()
         st = link.upload(image, progress=lambda done, total: bar.set(done), name=args.schedule,
                          replace=args.replace)
-        print(f"stored {path.name}: {len(image)} bytes (CRC {crc16(image):04X}) in "
+        # the image's own CRC: what status (scrc) and run show, not the transfer's CRC of the file
+        print(f"stored {path.name}: {len(image)} bytes (image CRC {image_crc(image):04X}) in "
               f"{time.monotonic() - t0:.1f} s; in force: src={st['src']} scrc={st['scrc']:04X}")
     return 0
