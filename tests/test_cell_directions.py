@@ -53,6 +53,7 @@ def _check_valid(p, room):
     assert c.collision_mm2 == 0.0 and c.clearance_violation_mm2 == 0.0
     assert c.min_clearance_mm >= C.CLEARANCE_MM
     assert c.coverage_pct <= p.reach.reachable_pct + 0.5
+    assert p.reach.beyond.intersection(c.covering).area < 1e-3      # what it sweeps is not "left out"
     assert p.trajectory.end_pose is not None and room.free.area > 0
 
 
@@ -298,6 +299,12 @@ EXAMPLES = int(os.environ.get("ROOMS_EXAMPLES", "0"))     # make explore-rooms: 
 # beside it on both sides together but under 1 mm on either (a traceback in the crab pairs)
 @example((shapely.Polygon([(3300, 0), (0, 0), (0, 3400), (1600, 3400), (1600, 1600), (1700, 1600), (1700, 3400),
                            (3300, 3400)]), []))
+# found by explore-rooms: a part left out of the per-part plan (a strip beside two pieces of
+# furniture) was reported unreachable in full, though the next part's rows swept most of it:
+# coverage 97.71 % of the floor, "reachable" 97.06 %
+@example((shapely.Polygon([(2000, 0), (1100, 0), (900, 0), (0, 0), (0, 1100), (0, 3400), (900, 3400), (1100, 3400),
+                           (2000, 3400), (2000, 1100)]),
+          [shapely.box(700, 0, 1300, 800), shapely.box(800, 800, 1600, 1000)]))
 def test_random_rooms_with_arms_never_collide(case):
     outline, furniture = case
     note(f"outline {outline.wkt}, furniture {[f.bounds for f in furniture]}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,6 +240,18 @@ def test_rows_uses_no_curvature_tighter_than_radius_min(plans):
     # beside the table the room's rectangles are too shallow for a skip-row order of U-turns
     with pytest.raises(UserError, match="rows: no rectangular cell of the room fits U-turns of radius_min"):
         C.plan(TABLE, ROBOT, "rows")
+
+
+def test_floor_a_strategy_leaves_out_but_sweeps_counts_as_reached():
+    """rows' floor beyond their rectangle is reported unreachable only where the plan does not
+    sweep it, and a plan never covers more than its reachable floor (tests/test_cell_directions.py
+    holds the same for a per-part plan's left-out parts, which the next part's rows may sweep)."""
+    room = R.load_room(Path(__file__).parent / "rooms" / "t_shape.geojson")
+    p = C.plan(room, ROBOT, "rows")
+    assert not p.reach.beyond.is_empty
+    assert p.reach.beyond.intersection(p.coverage.covering).area < 1e-3
+    assert p.coverage.coverage_pct <= p.reach.reachable_pct + 0.5
+    assert p.reach.reachable.area + p.reach.beyond.area <= room.free.area + 1e-3
 
 
 def test_rows_plan_the_largest_rectangle_of_an_l_and_say_what_they_leave(monkeypatch):

@@ -1161,8 +1161,21 @@ def _best_start(plans, entry, rm, near=None, toward=None):
 def _finish_legs(name, room, robot, legs, pose0_plan, angle, reach=None):
     pose0 = _to_world(pose0_plan, angle)
     traj = L.simulate(robot, legs, pose0)
-    return CoveragePlan(name, pose0, tuple(legs), traj, coverage=evaluate(room, robot, traj),
-                        reach=reach if reach is not None else reach_of(room, robot, angle))
+    coverage = evaluate(room, robot, traj)
+    reach = reach if reach is not None else reach_of(room, robot, angle)
+    return CoveragePlan(name, pose0, tuple(legs), traj, coverage=coverage, reach=_beyond_unswept(reach, coverage))
+
+
+def _beyond_unswept(reach: Reach, coverage: Coverage) -> Reach:
+    """`reach` with the floor a strategy leaves out (`beyond`: rows' outside their rectangle, a
+    per-part plan's parts it could not plan or reach) less what the plan sweeps all the same (a
+    lap, a turn, the next part's rows): floor the stripe touched is reachable."""
+    if reach.beyond.is_empty:
+        return reach
+    touched = reach.beyond.intersection(coverage.covering)
+    if touched.is_empty:
+        return reach
+    return replace(reach, reachable=reach.reachable.union(touched), beyond=reach.beyond.difference(touched))
 
 
 # ---- spiral ---------------------------------------------------------------------------------------------
