@@ -9,7 +9,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from conftest import run_omnigen
+from conftest import run_omnigen, run_omnigen_process
 from hypothesis import HealthCheck, example, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
@@ -148,6 +148,17 @@ def test_a_board_that_does_not_answer_is_one_line_saying_what_to_check(tmp_path,
     for f in fragments:
         assert f in line, (f, line)
     assert proc.stderr.startswith(said)                  # avrdude's own lines, passed through first
+
+
+@pytest.mark.parametrize("programmer", [None, "arduino"])
+def test_the_real_avrdude_on_a_port_that_is_not_there_ends_in_one_line(tmp_path, programmer):
+    """avrdude 7.1 itself (no stand-in): after `cannot open port` it goes on with -c wiring and
+    never ends; flash stops it a few seconds after it said so."""
+    extra = ["--programmer", programmer] if programmer else []
+    proc = run_omnigen_process("flash", *_hex(tmp_path, MEGA), "--port", "/dev/omnigen-no-such-port", *extra,
+                               cwd=ROOT, timeout=60)
+    line = _one_error(proc)
+    assert f"could not open --port /dev/omnigen-no-such-port for -c {programmer or 'wiring'}" in line, line
 
 
 def test_an_isp_programmer_that_finds_no_chip_is_one_line(tmp_path):

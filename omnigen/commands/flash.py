@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import os
 import re
+import select
 import shlex
 import shutil
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 from .. import mcu
@@ -62,6 +64,9 @@ NO_ANSWER = ("not in sync", "timeout communicating with programmer", "programmer
              "target doesn't answer", "device signature = 0x000000", "device signature = 0xffffff")
 NO_PORT = ("can't open device", "ser_open()", "cannot open port", "could not find usb device",
            "no such file or directory", "permission denied", "device or resource busy")
+# How long avrdude may go on once it said it could not open the port: 7.1 with -c wiring never
+# ends by itself then (it retries on the port it has not got), so it is stopped.
+NO_PORT_EXIT_S = 3.0
 
 
 def register(sub) -> None:
@@ -168,10 +173,22 @@ def run_avrdude(args, robot, cmd: list[str], capture_stdout: bool = False) -> st
     if reader:
         reader.start()                      # both pipes drained: neither can fill and stall avrdude
     seen = bytearray()
-    while chunk := os.read(proc.stderr.fileno(), 4096):
+    gave_up_at = None
+    while True:
+        if gave_up_at is not None and time.monotonic() - gave_up_at >= NO_PORT_EXIT_S:
+            proc.kill()         # avrdude 7.1 -c wiring goes on after a port it could not open, for ever
+            break
+        ready, _, _ = select.select([proc.stderr], [], [], NO_PORT_EXIT_S / 10)
+        if not ready:
+            continue
+        chunk = os.read(proc.stderr.fileno(), 4096)
+        if not chunk:
+            break
         seen += chunk
         sys.stderr.buffer.write(chunk)       # progress bars and avrdude's own lines, as they come
         sys.stderr.flush()
+        if gave_up_at is None and any(s in seen.decode(errors="replace").lower() for s in NO_PORT):
+            gave_up_at = time.monotonic()
     if reader:
         reader.join()
     out = b"".join(got).decode(errors="replace")
