@@ -83,7 +83,7 @@ ROOMS_EXAMPLES ?= 150
 ROOMS_STRUCTURE_EXAMPLES ?= 2000
 explore-rooms: setup
 	ROOMS_EXAMPLES=$(ROOMS_EXAMPLES) ROOMS_STRUCTURE_EXAMPLES=$(ROOMS_STRUCTURE_EXAMPLES) $(PY) -m pytest -q -p no:xdist \
-	  tests/test_rooms_random.py tests/test_cell_directions.py tests/test_rooms_structure.py \
+	  tests/test_rooms_random.py tests/test_cell_directions.py tests/test_rooms_structure.py tests/test_cover_schedule_size.py \
 	  --hypothesis-show-statistics $(PYTEST_ARGS)
 
 # The crab range a gyro robot's plans keep for the heading hold (tests/test_crab_margin.py),

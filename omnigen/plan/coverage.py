@@ -963,6 +963,15 @@ def _driven_rows(rows):
     return [rows[0], rows[-1]] if len(rows) >= 3 and _narrow(rows) else rows
 
 
+class FormatLimit(UserError):
+    """A strategy's refusal of a floor whose plan is longer than a schedule holds (MAX_PLAN_MM),
+    known before it is planned in full: least_mm is how long the plan would be at least."""
+
+    def __init__(self, message: str, least_mm: float):
+        super().__init__(message)
+        self.least_mm = least_mm
+
+
 def plan_length_lower_bound(plans, travel_rad: float) -> float:
     """The shortest crab rows over the cells' rows `plans` can be (mm): the rows driven, and
     between two rows of a cell the crabbing that shifts by their offset at the crab's travel
@@ -976,17 +985,59 @@ def plan_length_lower_bound(plans, travel_rad: float) -> float:
     return total
 
 
-def plain_image_lower_bound(plans, travel_rad: float, split_mm: float | None = None) -> int:
-    """The fewest bytes a written-out (format 2) schedule image of crab rows over the cells'
-    rows `plans` can have. Every row driven is a run of at least length / MAX_SEGMENT_MM
-    segments, and one more, its creep end, where it is longer than split_mm (None: a run is
-    driven at one speed). Each shift to the next row of a normal cell is the straight back to
-    where a crab may start, the one on to the row's end, and its crabs: two runs (out and back)
-    where the next row's end is steeper than the crab travels from either end of this one, else
-    at least one, each its share of the rise over sin(travel) long; a narrow cell's zig-zag at
-    least one crab. A bound for the cells the transits reach, as above."""
+# A transit between two cells whose rows lie at least this far apart across the rows has a crab
+# of its own: it leaves a row's end steered straight, a swing from there into a crab only yaws the
+# chassis, and anything rising over 0.05 mm is driven as crabs (_drive_segment)
+TRANSIT_RISE_MM = 1.0
+
+
+def transit_segments_lower_bound(plans, travel_rad: float) -> int:
+    """The fewest schedule segments the transits between the cells `plans` take. Every cell is
+    entered and left at its rows, so the transits join every cell into one walk, whose cost is
+    at least the minimum spanning tree's over the cells (any edge weight). Between two cells
+    whose rows' spans across the rows are dy >= TRANSIT_RISE_MM apart, a transit is at least the
+    straight back off the row's end to where a crab may start (a run of its own: the row drove
+    the other way), its crabs (dy / sin(travel) of crabbing at least, in segments of
+    MAX_SEGMENT_MM at most) and the straight from where the crab ends to the next row's end (the
+    row drives the other way from there): none of them shares a segment with a row or a shift.
+    Cells whose rows' spans overlap count nothing (a transit between them may be a straight)."""
+    n = len(plans)
+    if n < 2:
+        return 0
+    lo = np.array([min(r.y_mm for r in rows) for rows in plans])
+    hi = np.array([max(r.y_mm for r in rows) for rows in plans])
+    gap = np.maximum(0.0, np.maximum(lo[:, None] - hi[None, :], lo[None, :] - hi[:, None]))
+    crab_segs = np.ceil(gap / math.sin(travel_rad) / MAX_SEGMENT_MM - 1e-9)
+    w = np.where(gap >= TRANSIT_RISE_MM, 2 + np.maximum(1, crab_segs), 0).astype(np.int64)
+    # Prim's minimum spanning tree on the complete graph of the cells
+    best = w[0].copy()
+    done = np.zeros(n, dtype=bool)
+    done[0] = True
+    total = 0
+    for _ in range(n - 1):
+        k = int(np.argmin(np.where(done, np.iinfo(np.int64).max, best)))
+        total += int(best[k])
+        done[k] = True
+        best = np.minimum(best, w[k])
+    return total
+
+
+def plain_segments_lower_bound(plans, travel_rad: float, split_mm: float | None = None) -> int:
+    """The fewest segments a written-out (format 2) schedule of crab rows over the cells' rows
+    `plans` can have. Every row driven is a run of at least length / MAX_SEGMENT_MM segments;
+    one longer than split_mm (None: a run is driven at one speed) ends in a creep segment shorter
+    than that, the rest at least (length - split_mm) / MAX_SEGMENT_MM segments. Each shift to the next row of a normal cell is the straight back to where a crab may
+    start, the one on to the row's end, and its crabs: two runs (out and back) where the next
+    row's end is steeper than the crab travels from either end of this one, else at least one,
+    each its share of the rise over sin(travel) long; a narrow cell's zig-zag at least one crab.
+    The transits between cells: transit_segments_lower_bound. A bound for the cells the transits
+    reach, as above."""
     def run(length_mm):
-        return max(1, math.ceil(length_mm / MAX_SEGMENT_MM)) + int(split_mm is not None and length_mm > split_mm)
+        # the creep end (under split_mm) is one segment of its own, the rest in the longest
+        # segments: a 4.1 m row ending in a creep is two, not three
+        if split_mm is not None and length_mm > split_mm:
+            return max(1, math.ceil((length_mm - split_mm) / MAX_SEGMENT_MM)) + 1
+        return max(1, math.ceil(length_mm / MAX_SEGMENT_MM))
     n = 0
     for rows in plans:
         driven = _driven_rows(rows)
@@ -999,14 +1050,19 @@ def plain_image_lower_bound(plans, travel_rad: float, split_mm: float | None = N
             dx = min(abs(r1.t_lo_mm - r0.t_lo_mm), abs(r1.t_hi_mm - r0.t_hi_mm))
             crabs = 2 if dy > dx * math.tan(travel_rad) else 1
             n += 2 + crabs * run(dy / math.sin(travel_rad) / crabs)
+    return n + transit_segments_lower_bound(plans, travel_rad)
+
+
+def plain_image_lower_bound(plans, travel_rad: float, split_mm: float | None = None) -> int:
+    """The fewest bytes a written-out (format 2) schedule image of crab rows over the cells'
+    rows `plans` can have: plain_segments_lower_bound's segments, the header and the CRC."""
+    n = plain_segments_lower_bound(plans, travel_rad, split_mm)
     return sched_format.HEADER_BYTES + sched_format.SEGMENT_BYTES * n + sched_format.CRC_BYTES
 
 
-def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None, toward=None,
-               plain_image_bytes=None, run_split_mm=None):
-    """plan_crab_rows' legs, start pose (plan frame), Space and the start's entry point (where
-    a crab may reach the first row, plan frame). near: a point (plan frame) the robot comes
-    from, toward: one it goes on to: the start's choice adds the ways from and to them."""
+def _crab_rows_cells(room, robot, spacing_mm, angle, travel_deg):
+    """The first half of crab rows: (Space, the cells' rows), refused where the robot does not
+    fit, the rows alone are beyond the format's length, or no row fits."""
     bd = body(robot, travel_deg)
     width, _ = stripe(robot, bd)
     spacing = spacing_mm or (width - 10.0)
@@ -1018,11 +1074,10 @@ def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_st
                         "free floor larger than that both ways)")
     rows_mm = sp.rows_main.area / spacing      # the rows alone, transits and shifts not counted
     if rows_mm > MAX_PLAN_MM:
-        raise UserError(f"{room.name}: crab-rows: the floor needs {rows_mm / 1e6:.1f} km of rows "
-                        f"({sp.rows_main.area / 1e6:.0f} m² at {spacing:.0f} mm spacing), beyond the schedule format's "
-                        f"{MAX_PLAN_MM / 1e6:.1f} km (expected at most about "
-                        f"{MAX_PLAN_MM * spacing / 1e6:.0f} m² of floor the robot can reach)")
-    travel = math.radians(travel_deg)
+        raise FormatLimit(f"{room.name}: crab-rows: the floor needs {rows_mm / 1e6:.1f} km of rows "
+                          f"({sp.rows_main.area / 1e6:.0f} m² at {spacing:.0f} mm spacing), beyond the schedule "
+                          f"format's {MAX_PLAN_MM / 1e6:.1f} km (expected at most about "
+                          f"{MAX_PLAN_MM * spacing / 1e6:.0f} m² of floor the robot can reach)", rows_mm)
     cs = cells(sp.rows_main)
     plans = []
     for i, c in enumerate(cs):
@@ -1032,16 +1087,37 @@ def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_st
             plans.append(rows)
     if not plans:
         raise UserError(f"{room.name}: crab-rows: no row fits in the room")
-    if (least_mm := plan_length_lower_bound(plans, math.radians(travel_deg))) > MAX_PLAN_MM:
-        raise UserError(f"{room.name}: crab-rows: the floor's {sum(len(r) for r in plans)} rows and the crab shifts "
-                        f"between them are at least {least_mm / 1e6:.2f} km, beyond the schedule format's "
-                        f"{MAX_PLAN_MM / 1e6:.1f} km (expected a smaller floor)")
+    return sp, plans
+
+
+def _check_crab_rows_bounds(name, plans, travel_rad, plain_image_bytes=None, run_split_mm=None):
+    """Refuse, before the shifts and transits are planned, cells' rows whose crab rows would be
+    beyond the format's length (FormatLimit) or, given plain_image_bytes, whose written-out image
+    would be larger than that."""
+    if (least_mm := plan_length_lower_bound(plans, travel_rad)) > MAX_PLAN_MM:
+        raise FormatLimit(f"{name}: crab-rows: the floor's {sum(len(r) for r in plans)} rows and the crab shifts "
+                          f"between them are at least {least_mm / 1e6:.2f} km, beyond the schedule format's "
+                          f"{MAX_PLAN_MM / 1e6:.1f} km (expected a smaller floor)", least_mm)
     if plain_image_bytes is not None and \
-            (least := plain_image_lower_bound(plans, math.radians(travel_deg), run_split_mm)) > plain_image_bytes:
-        raise UserError(f"{room.name}: crab-rows: the schedule image written out would be at least {least} B "
+            (least := plain_image_lower_bound(plans, travel_rad, run_split_mm)) > plain_image_bytes:
+        raise UserError(f"{name}: crab-rows: the schedule image written out would be at least {least} B "
                         f"({len(plans)} cell{'s' * (len(plans) != 1)}, {sum(len(r) for r in plans)} rows), over the format's "
                         f"{plain_image_bytes} B (expected --compact auto or always, whose REPEAT records "
                         "hold alike rows once, or a smaller floor)")
+
+
+def _crab_rows(room, robot, spacing_mm, angle, travel_deg, shift_pairs, order_start, near=None, toward=None,
+               plain_image_bytes=None, run_split_mm=None, cells_pre=None):
+    """plan_crab_rows' legs, start pose (plan frame), Space and the start's entry point (where
+    a crab may reach the first row, plan frame). near: a point (plan frame) the robot comes
+    from, toward: one it goes on to: the start's choice adds the ways from and to them.
+    cells_pre: _crab_rows_cells' (Space, rows) for these arguments, already checked."""
+    travel = math.radians(travel_deg)
+    if cells_pre is None:
+        sp, plans = _crab_rows_cells(room, robot, spacing_mm, angle, travel_deg)
+        _check_crab_rows_bounds(room.name, plans, travel, plain_image_bytes, run_split_mm)
+    else:
+        sp, plans = cells_pre[0], list(cells_pre[1])
     # every cell is entered at an end of its first or last row and left at an end of the other
     points, entry = [], {}
     for ci, rows in enumerate(plans):
@@ -1345,9 +1421,9 @@ def _rows_in_box(room, robot, bounds, spacing_mm):
     if row_hi <= row_lo or n - 2 < 1:
         raise UserError(f"{room.name}: rows: the room is too small for U-turns of radius_min")
     if n * (row_hi - row_lo) > MAX_PLAN_MM:
-        raise UserError(f"{room.name}: rows: {n} rows of {(row_hi - row_lo) / 1000:.1f} m are "
-                        f"{n * (row_hi - row_lo) / 1e6:.1f} km, beyond the schedule format's {MAX_PLAN_MM / 1e6:.1f} km "
-                        "(expected a smaller room)")
+        raise FormatLimit(f"{room.name}: rows: {n} rows of {(row_hi - row_lo) / 1000:.1f} m are "
+                          f"{n * (row_hi - row_lo) / 1e6:.1f} km, beyond the schedule format's "
+                          f"{MAX_PLAN_MM / 1e6:.1f} km (expected a smaller room)", n * (row_hi - row_lo))
     # the lap: bottom from (row_hi, ya) to the right wall, up, left along the top, down, back
     xl, xr = x0 + c + b + out, x1 - c - b - out        # the lap's sides, heading along y
     lap_start = (row_hi, ya, 0.0)
@@ -1381,6 +1457,12 @@ def _rows_in_box(room, robot, bounds, spacing_mm):
             bl.add(leg)
         heading_pos = not heading_pos
         bl.add(L.arc(abs((row_hi if heading_pos else row_lo) - bl.pose[0])))
+    # the lap and the U-turns on top of the rows may still be more than a schedule holds: said
+    # now, before the plan is simulated and swept
+    if (total_mm := sum(leg.length_mm for leg in bl.legs)) > MAX_PLAN_MM:
+        raise FormatLimit(f"{room.name}: rows: the lap, {n - 2} rows of {(row_hi - row_lo) / 1000:.1f} m and "
+                          f"their U-turns are {total_mm / 1e6:.2f} km, beyond the schedule format's "
+                          f"{MAX_PLAN_MM / 1e6:.1f} km (expected a smaller room)", total_mm)
     return bl.legs, lap_start
 
 
@@ -1663,11 +1745,37 @@ class _Chain:
         raise _NoTransit("no place to turn")
 
 
-def plan_cell_directions(room, robot, order_start: bool = True, always: bool = False) -> CoveragePlan | None:
+def parts_lower_bounds(room, robot, parts, run_split_mm: float | None = None):
+    """The parts' cells and rows ({part index: (Space, rows)}, the parts too small for the robot
+    left out) and what a per-cell plan over them is at least: its length (mm: each part's
+    plan_length_lower_bound, summed) and its written-out image (bytes: each part's
+    plain_segments_lower_bound, summed, one header and CRC). A per-cell plan drives every
+    part's legs whole, and the ways and turns between parts come on top. FormatLimit where one
+    part alone is beyond the format's length."""
+    from .room import Room
+    travel_deg = crab_travel_deg(robot)
+    pre, least_mm, least_segs = {}, 0.0, 0
+    for i, (poly, ang) in enumerate(parts):
+        try:
+            pre[i] = _crab_rows_cells(Room(room.name, poly, (), poly), robot, None, ang, travel_deg)
+        except FormatLimit:
+            raise
+        except UserError:               # too small for the robot on its own: its floor stays missed
+            continue
+        least_mm += plan_length_lower_bound(pre[i][1], math.radians(travel_deg))
+        least_segs += plain_segments_lower_bound(pre[i][1], math.radians(travel_deg), run_split_mm)
+    return pre, least_mm, sched_format.HEADER_BYTES + sched_format.SEGMENT_BYTES * least_segs + sched_format.CRC_BYTES
+
+
+def plan_cell_directions(room, robot, order_start: bool = True, always: bool = False,
+                         plain_image_bytes: int | None = None, run_split_mm: float | None = None) -> CoveragePlan | None:
     """Crab rows with a row direction per part of the floor (direction_parts), the parts joined
     by quarter turns; None if one direction for the room is estimated as short, or fewer than
     two directions could be driven. A part that cannot be planned or reached is left out (its
-    floor counts as missed)."""
+    floor counts as missed). None too, before any part is planned, where the parts' rows and
+    shifts together (each part's plan_length_lower_bound, summed) are beyond the format's length
+    or, given plain_image_bytes, their written-out images' segments (plain_segments_lower_bound,
+    summed) need a larger image: the per-cell plan drives every part's legs whole."""
     from shapely.ops import nearest_points
 
     from .room import Room
@@ -1682,6 +1790,13 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
     while len(order) < n:
         last = parts[order[-1]][0]
         order.append(min((i for i in range(n) if i not in order), key=lambda i: (parts[i][0].distance(last), i)))
+    travel_deg = crab_travel_deg(robot)
+    try:
+        pre, least_mm, least_bytes = parts_lower_bounds(room, robot, parts, run_split_mm)
+    except FormatLimit:                 # one part alone is more than a schedule holds
+        return None
+    if least_mm > MAX_PLAN_MM or plain_image_bytes is not None and least_bytes > plain_image_bytes:
+        return None
     chain, angle, directions, left_out = None, None, [], []
     for k, i in enumerate(order):
         poly, ang = parts[i]
@@ -1696,8 +1811,10 @@ def plan_cell_directions(room, robot, order_start: bool = True, always: bool = F
         if k + 1 < n:
             toward = plan_frame(nearest_points(poly, parts[order[k + 1]][0])[1].coords[0])
         try:
-            legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, crab_travel_deg(robot), SHIFT_PAIRS,
-                                                       order_start, near, toward)
+            if i not in pre:
+                raise UserError("too small for the robot")
+            legs, pose0_plan, _, entry_pt = _crab_rows(sub, robot, None, ang, travel_deg, SHIFT_PAIRS,
+                                                       order_start, near, toward, cells_pre=pre[i])
         except UserError:               # too small for the robot on its own: its floor stays missed
             left_out.append(poly)
             continue
@@ -1760,18 +1877,25 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True,
     per_cell = use_cell_directions(robot, cell_directions)
     stripe(robot, body(robot))          # a [cleaning] stripe outside the hull: the robot file's error
     if strategy == "best":
-        candidates, why = [], []
+        planned, errors = {}, {}
+        size = {} if plain_image_bytes is None else {"plain_image_bytes": plain_image_bytes,
+                                                     "run_split_mm": run_split_mm}
         with progress.bar("planning the room", total=len(STRATEGIES), unit="strategy") as bar:
-            for name in STRATEGIES:
+            # the strategies that refuse a floor too long for a schedule early go first: where
+            # they both do and the spiral cannot reach a wall, no strategy covers the floor
+            for name in sorted(STRATEGIES, key=lambda n: n == "spiral"):
+                if name == "spiral" and isinstance(errors.get("crab-rows"), FormatLimit) and "rows" in errors \
+                        and (cut := _spiral_cut_short(room, robot)) is not None:
+                    raise _too_long_for_every_strategy(room, errors, cut)
                 bar.describe(f"planning the room: {name}")
                 try:
-                    size = {} if plain_image_bytes is None else {"plain_image_bytes": plain_image_bytes,
-                                                                 "run_split_mm": run_split_mm}
-                    candidates.append(plan(room, robot, name, order_start, cell_directions, **size))
+                    planned[name] = plan(room, robot, name, order_start, cell_directions, **size)
                 except UserError as e:      # a strategy that cannot plan this room takes no part
-                    why.append(str(e).removeprefix(f"{room.name}: ").removeprefix(f"{name}: "))
-                    why[-1] = f"{name}: {why[-1]}"
+                    errors[name] = e
                 bar.update()
+        candidates = [planned[n] for n in STRATEGIES if n in planned]
+        why = [f"{n}: " + str(errors[n]).removeprefix(f"{room.name}: ").removeprefix(f"{n}: ")
+               for n in STRATEGIES if n in errors]
         valid = [p for p in candidates if _valid(p)]
         if not valid:
             why += [f"{p.strategy}: collides ({p.coverage.collision_mm2:.0f} mm² outside the free area)"
@@ -1786,22 +1910,55 @@ def plan(room, robot, strategy: str = "best", order_start: bool = True,
         raise UserError(f"--strategy: unknown strategy (got {strategy!r}; expected one of "
                         f"{', '.join(STRATEGIES)}, best)")
     fn = plan_rows if strategy == "rows" else plan_crab_rows
-    out, err = [], None
+    out, errs = [], []
     for angle in ROW_ANGLES:
         try:
             out.append(fn(room, robot, angle=angle, **({"order_start": order_start, "plain_image_bytes": plain_image_bytes,
                                                         "run_split_mm": run_split_mm}
                                                        if fn is plan_crab_rows else {})))
         except UserError as e:
-            err = err or e
+            errs.append(e)
     if per_cell and fn is plan_crab_rows:
-        mixed = plan_cell_directions(room, robot, order_start)
+        mixed = plan_cell_directions(room, robot, order_start, plain_image_bytes=plain_image_bytes,
+                                     run_split_mm=run_split_mm)
         if mixed is not None:
             out.append(mixed)
     if not out:
-        raise err
+        # too long both ways: the direction that needs the least says what the floor needs
+        if all(isinstance(e, FormatLimit) for e in errs):
+            raise min(errs, key=lambda e: e.least_mm)
+        raise errs[0]
     valid = [p for p in out if _valid(p)]
     return _pick(valid or out)
+
+
+def _spiral_cut_short(room, robot) -> float | None:
+    """Where the spiral (plan_spiral) ends at the longest path a schedule holds before it reaches
+    a wall or furniture: the radius it reaches (mm) — it covers no more than that disc — else None."""
+    spacing = (robot.cleaning.width_mm if robot.cleaning is not None
+               else kinematics.width_over_wheels_mm(robot.geometry))
+    _, _, inradius = spiral_start(room)
+    if paths.spiral_arc_length_mm(spacing, 2 * math.pi * (inradius / spacing + 1.0)) <= paths.MAX_LENGTH_MM:
+        return None
+    # the spiral's radius grows by `spacing` a turn: its arc length to radius r is about pi r^2 / spacing
+    return math.sqrt(paths.MAX_LENGTH_MM * spacing / math.pi)
+
+
+def _too_long_for_every_strategy(room, errors, spiral_radius_mm: float) -> UserError:
+    """best's one line for a floor no strategy covers within a schedule: crab-rows (and rows)
+    need more than the format's length, the spiral ends long before the walls."""
+    crab = errors["crab-rows"]
+    rows = errors["rows"]
+    rows_why = (f"rows at least {rows.least_mm / 1e6:.2f} km" if isinstance(rows, FormatLimit)
+                else "rows cannot plan it either")
+    disc_m2 = math.pi * spiral_radius_mm ** 2 / 1e6
+    area_m2 = room.free_area_mm2 / 1e6
+    return UserError(f"{room.name}: no strategy covers the floor ({area_m2:.0f} m²) within the schedule format's "
+                     f"{MAX_PLAN_MM / 1e6:.1f} km: crab-rows needs at least {crab.least_mm / 1e6:.2f} km, "
+                     f"{rows_why}, and the spiral ends at the path's {paths.MAX_LENGTH_MM / 1000:.0f} m, "
+                     f"{disc_m2:.0f} m² about its start (expected a floor of at most about "
+                     f"{area_m2 * MAX_PLAN_MM / crab.least_mm:.0f} m², or its parts "
+                     "planned one at a time)")
 
 
 def _pick(plans):
