@@ -130,7 +130,7 @@ def test_a_hall_written_out_over_the_format_is_refused_at_once():
 
 
 def test_a_hall_too_long_for_the_format_is_refused_at_once():
-    # 60 x 70 m: 240 rows of 69.5 m and their shifts, beyond the format's 16.8 km, in a second
+    # 60 x 70 m: 240 rows along its 70 m side and their shifts, beyond the format's 16.8 km, in a second
     proc = run_omnigen("schedule", "--room-mm", "60000x70000", "--coverage", "crab-rows", "--json")
     assert_one_error_line(proc, "60000 x 70000 mm", "crab-rows", "km, beyond the schedule format's 16.8 km",
                           "expected a smaller floor")
@@ -172,8 +172,8 @@ def test_the_transits_bound_is_a_spanning_tree_of_the_cells():
 
 
 def test_a_floor_over_only_for_its_transits_is_refused_early(planned):
-    # a 3 x 2 m room with a table: five cells, the transits between them some segments of the
-    # image; an image limit between the rows' bound and the bound with transits is refused early,
+    # a 3 x 2 m room with a table: cells below, beside and above it, the transits between them
+    # some segments of the image; an image limit between the rows' bound and the bound with transits is refused early,
     # and the plan's real image is over that limit too
     rb, _, speed = planned
     room = R.rectangle(3000, 2000, [shapely.box(1200, 700, 1800, 1300)])
@@ -223,7 +223,8 @@ def sensors_compiled():
 @given(case=armed_rooms())
 # found by this test: an L whose 4.1 m rows end in creep segments; the bound counted each as
 # three segments (4.1 m over the longest segment, and its creep end), the encoder wrote two
-@example(case=(shapely.Polygon([(2000, 800), (2000, 0), (0, 0), (0, 4400), (800, 4400), (800, 800)]), []))
+@example(case=(shapely.Polygon([(2000, 800), (2000, 0), (800, 0), (0, 0), (0, 800), (0, 4400), (800, 4400),
+                                  (800, 800)]), []))
 def test_the_bounds_per_part_are_never_above_the_plan(sensors_compiled, case):
     # an L, T or U with furniture, a row direction per part (the gyro robot, its 13.2° shifts):
     # the parts' bounds summed, length and image, are at most the per-cell plan's, and each
