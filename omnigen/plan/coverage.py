@@ -1758,7 +1758,7 @@ def parts_lower_bounds(room, robot, parts, run_split_mm: float | None = None):
     for i, (poly, ang) in enumerate(parts):
         try:
             pre[i] = _crab_rows_cells(Room(room.name, poly, (), poly), robot, None, ang, travel_deg)
-        except FormatLimit:
+        except FormatLimit:             # (a UserError too, but not a part too small)
             raise
         except UserError:               # too small for the robot on its own: its floor stays missed
             continue
