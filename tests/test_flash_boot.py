@@ -150,15 +150,14 @@ def test_a_board_that_does_not_answer_is_one_line_saying_what_to_check(tmp_path,
     assert proc.stderr.startswith(said)                  # avrdude's own lines, passed through first
 
 
-@pytest.mark.parametrize("programmer", [None, "arduino"])
-def test_the_real_avrdude_on_a_port_that_is_not_there_ends_in_one_line(tmp_path, programmer):
-    """avrdude 7.1 itself (no stand-in): after `cannot open port` it goes on with -c wiring and
-    never ends; flash stops it a few seconds after it said so."""
-    extra = ["--programmer", programmer] if programmer else []
-    proc = run_omnigen_process("flash", *_hex(tmp_path, MEGA), "--port", "/dev/omnigen-no-such-port", *extra,
+def test_the_real_avrdude_on_a_port_that_is_not_there_ends_in_one_line(tmp_path):
+    """avrdude 7.1 itself (no stand-in): after `cannot open port` it goes on with -c wiring (the
+    Mega's default) and never ends (-c arduino and stk500v2 end at once); flash stops it a few
+    seconds after it said so."""
+    proc = run_omnigen_process("flash", *_hex(tmp_path, MEGA), "--port", "/dev/omnigen-no-such-port",
                                cwd=ROOT, timeout=60)
     line = _one_error(proc)
-    assert f"could not open --port /dev/omnigen-no-such-port for -c {programmer or 'wiring'}" in line, line
+    assert "could not open --port /dev/omnigen-no-such-port for -c wiring" in line, line
 
 
 def test_an_isp_programmer_that_finds_no_chip_is_one_line(tmp_path):
