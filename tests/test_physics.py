@@ -113,7 +113,7 @@ def test_any_disturbance_file_is_a_description_or_one_line(sections, seed):
 
 @pytest.mark.parametrize("text, fragments", [
     ("[yaw]\nrate_deg_s = 100\n", ("yaw.rate_deg_s: out of range", "<= 90")),
-    ("[contact]\nside_slip_weight = 0\n", ("contact.side_slip_weight: out of range", "> 0")),
+    ("[contact]\nside_slip_weight = 0\n", ("contact.side_slip_weight: out of range", ">= 0.0001")),
     ('[contact]\ntyre = "brush"\n', ("contact.tyre: unknown tyre model", '"dynamic"')),
     ("[wheel_slip]\nfraction = -0.1\n", ("wheel_slip.fraction: out of range", ">= 0")),
     ("[gyro]\nbias = 0.5\n", ("gyro.bias: unknown key", "bias_deg_s")),
@@ -133,6 +133,42 @@ def test_a_bad_disturbance_is_one_error_line_exit_2(tmp_path):
     (tmp_path / "bad.toml").write_text("[yaw]\nrate_deg_s = 100\n")
     proc = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "bad.toml")
     assert_one_error_line(proc, str(tmp_path / "bad.toml"), "yaw.rate_deg_s: out of range", "<= 90")
+
+
+# a weight whose square underflowed was a singular least squares (a LinAlgError traceback), an
+# inertia of 1e-300 a non-finite twist (a ValueError traceback; in simavr a garbled gyro command)
+_CONTACT_KEYS = ("rolling_weight", "side_slip_weight", "mass_kg", "inertia_kg_m2")
+_CONTACT_RANGES = dict(zip(_CONTACT_KEYS, (true_robot.WEIGHT_RANGE, true_robot.WEIGHT_RANGE,
+                                           true_robot.MASS_RANGE_KG, true_robot.INERTIA_RANGE_KG_M2)))
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[contact]\nrolling_weight = 1e-300\nside_slip_weight = 1e-300\n", "contact.rolling_weight"),
+    ("[contact]\nrolling_weight = 1e-200\n", "contact.rolling_weight"),
+    ('[contact]\ntyre = "dynamic"\ninertia_kg_m2 = 1e-300\n', "contact.inertia_kg_m2"),
+    ('[contact]\ntyre = "dynamic"\nmass_kg = 1e-300\n', "contact.mass_kg"),
+])
+def test_a_contact_beyond_the_proven_range_is_one_error_line(tmp_path, text, key):
+    (tmp_path / "t.toml").write_text(text)
+    proc = run_omnigen("sim", "--model", "--line-mm", "300", "--true-robot", tmp_path / "t.toml")
+    assert_one_error_line(proc, str(tmp_path / "t.toml"), f"{key}: out of range", ">= 0.00")
+
+
+@given(key=st.sampled_from(_CONTACT_KEYS), value=st.floats(min_value=0, exclude_min=True, allow_infinity=False))
+@example(key="rolling_weight", value=1e-300)
+@example(key="inertia_kg_m2", value=1e-300)
+@example(key="side_slip_weight", value=1e-4)
+@hsettings(max_examples=200, deadline=None)
+def test_a_contact_value_is_refused_or_within_the_range_the_model_is_proven_over(key, value):
+    """Any positive value: one line naming the key, or a value test_any_valid_disturbance_drives_a_
+    finite_path's range holds (the forward model is finite there)."""
+    lo, hi = _CONTACT_RANGES[key]
+    try:
+        d = _parse(f'[contact]\ntyre = "dynamic"\n{key} = {value!r}\n').disturbance
+    except UserError as e:
+        assert str(e).startswith(f"true.toml: contact.{key}: out of range") and not lo <= value <= hi
+        return
+    assert lo <= getattr(d, key) <= hi
 
 
 # ---- the ideal robot ----------------------------------------------------------------------------
@@ -300,8 +336,9 @@ def test_a_sessions_pose_steps_only_its_new_frames():
 _finite = st.floats(allow_nan=False, allow_infinity=False)
 
 
-@given(rolling=st.floats(1e-4, 1e4), side=st.floats(1e-4, 1e4), tyre=st.sampled_from(true_robot.TYRES),
-       mass=st.floats(1e-3, 1000), inertia=st.floats(1e-3, 1000), stiffness=st.floats(1e-3, 1e6),
+@given(rolling=st.floats(*true_robot.WEIGHT_RANGE), side=st.floats(*true_robot.WEIGHT_RANGE),
+       tyre=st.sampled_from(true_robot.TYRES), mass=st.floats(*true_robot.MASS_RANGE_KG),
+       inertia=st.floats(*true_robot.INERTIA_RANGE_KG_M2), stiffness=st.floats(1e-3, 1e6),
        slip=st.floats(0, 0.5), corr=st.floats(1e-3, 1e3), yaw=st.floats(-90, 90), seed=st.integers(0, 2**32 - 1))
 @example(rolling=1e-4, side=1e4, tyre="dynamic", mass=1e-3, inertia=1e-3, stiffness=1e6, slip=0.5, corr=1e-3,
          yaw=90.0, seed=0)

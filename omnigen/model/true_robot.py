@@ -35,6 +35,13 @@ GAIN_RANGE = (0.0, 2.0)      # exclusive, inclusive
 BATTERY_MAX_V = 60.0
 SEED_MAX = 2**32 - 1
 TYRES = ("kinematic", "dynamic")
+# The contact's weights are squared in its least squares and the dynamic tyre divides by the mass
+# and the inertia: below these a weight's square underflows (a singular system) or the chassis'
+# time constant is far under a step (a non-finite twist). The ranges are what the forward model
+# is proven finite over (tests/test_physics.py).
+WEIGHT_RANGE = (1e-4, 1e4)
+MASS_RANGE_KG = (1e-3, 1000.0)
+INERTIA_RANGE_KG_M2 = (1e-3, 1000.0)
 ADC_REF_MV = 5000.0          # the harness's AVCC and AREF (docs/harness.md)
 
 
@@ -188,12 +195,12 @@ def _integer(path, key, value, lo, hi) -> int:
 # section -> key -> (Disturbance field, check): the disturbances and the sensors' errors
 _DISTURBANCE_KEYS = {
     "contact": {
-        "rolling_weight": ("rolling_weight", lambda p, k, v: _number(p, k, v, 0.0, 1e4, lo_open=True)),
-        "side_slip_weight": ("side_slip_weight", lambda p, k, v: _number(p, k, v, 0.0, 1e4, lo_open=True)),
+        "rolling_weight": ("rolling_weight", lambda p, k, v: _number(p, k, v, *WEIGHT_RANGE)),
+        "side_slip_weight": ("side_slip_weight", lambda p, k, v: _number(p, k, v, *WEIGHT_RANGE)),
         "tyre": ("tyre", lambda p, k, v: v if isinstance(v, str) and v in TYRES
                  else _fail(p, k, "unknown tyre model", v, " or ".join(f'"{t}"' for t in TYRES))),
-        "mass_kg": ("mass_kg", lambda p, k, v: _number(p, k, v, 0.0, 1000.0, lo_open=True)),
-        "inertia_kg_m2": ("inertia_kg_m2", lambda p, k, v: _number(p, k, v, 0.0, 1000.0, lo_open=True)),
+        "mass_kg": ("mass_kg", lambda p, k, v: _number(p, k, v, *MASS_RANGE_KG)),
+        "inertia_kg_m2": ("inertia_kg_m2", lambda p, k, v: _number(p, k, v, *INERTIA_RANGE_KG_M2)),
         "stiffness_n": ("stiffness_n", lambda p, k, v: _number(p, k, v, 1e-3, 1e6)),
     },
     "wheel_slip": {
