@@ -5,9 +5,13 @@ Python's recursion limit. Each case is one `error:` line naming the file and the
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 import shapely
+from hypothesis import example, given
+from hypothesis import settings as hsettings
+from hypothesis import strategies as st
 
 from conftest import assert_one_error_line, geojson_polygon, room_file_error, run_omnigen, write_input
 from omnigen.errors import UserError
@@ -101,6 +105,36 @@ def test_the_skip_order_is_the_depth_first_one_without_recursion():
     order = C._skip_order(3000, 3)
     assert sorted(order) == list(range(1, 2999))
     assert all(abs(b - a) >= 3 for a, b in zip([0, *order], order))
+
+
+def _valid_skip_order(order, n, skip):
+    return sorted(order) == list(range(1, n - 1)) and all(abs(b - a) >= skip for a, b in zip([0, *order], order))
+
+
+# a 50 mm cleaning stripe's rows in a 2 x 1.5 m room: (31, 17) has no order, and the search tried
+# every one (the planner hung for over ten minutes); (44, 17) has one the search backtracked for
+@given(n=st.integers(2, 40), skip=st.integers(0, 20))
+@example(n=31, skip=17)
+@example(n=44, skip=17)
+@example(n=27, skip=8)
+@hsettings(max_examples=40, deadline=None)
+def test_the_skip_order_exists_iff_there_are_twice_skip_rows_and_is_found_at_once(n, skip):
+    t = time.process_time()
+    order = C._skip_order(n, skip)
+    assert time.process_time() - t < 5.0          # the search gives up within its steps
+    m = n - 2
+    if skip > 1 and 1 <= m < 2 * skip:
+        assert order is None
+    else:
+        assert order is not None and _valid_skip_order(order, n, skip), (n, skip, order)
+
+
+def test_a_50_mm_stripes_rows_plan_in_seconds(tmp_path):
+    p = tmp_path / "cleaner.toml"
+    p.write_text(open("robots/zheng2013.toml").read() + "\n[cleaning]\nwidth_mm = 50\n")
+    t = time.process_time()
+    plan = C.plan(R.rectangle(2000, 1500), load(p), "rows")
+    assert time.process_time() - t < 60.0 and plan.summary()["coverage_of_reachable_pct"] > 90.0
 
 
 @pytest.mark.parametrize("strategy, fragment", [

@@ -1384,17 +1384,38 @@ def _rows_in_box(room, robot, bounds, spacing_mm):
     return bl.legs, lap_start
 
 
+# Steps of the depth-first search before it gives up for the interleaved order (about a second):
+# the corpus's rooms need a few dozen (skip 2..5), a 1,000-row room about 1,100, skip 7 up to
+# 190,000; near m = 2·skip a larger skip backtracks for ever (skip 8, 25 rows: over a minute; a
+# 50 mm cleaning stripe's rows, skip 17, hung the planner).
+SKIP_ORDER_STEPS = 500_000
+
+
 def _skip_order(n: int, skip: int):
     """An order of rows 1..n-2, starting from row 0, each step changing the row by >= skip
     (depth-first, nearest first). An explicit stack, not recursion: a long room has thousands
-    of rows, deeper than Python's recursion limit."""
+    of rows, deeper than Python's recursion limit.
+
+    With m = n - 2 rows an order exists iff skip <= 1 or m >= 2·skip: below that row `skip` has
+    no other row skip away, so it can only follow row 0 and end the order (None at once, where
+    the search tried every order). Where the search takes more than SKIP_ORDER_STEPS steps the
+    interleaved order is returned: the upper half's rows between the lower half's, h+1, 1,
+    h+2, 2, ... (h = m // 2 >= skip, every step h or h + 1 rows)."""
+    m = n - 2
+    if m >= 1 and skip > 1 and m < 2 * skip:
+        return None
     todo = set(range(1, n - 1))
     order: list[int] = []
+    steps = 0
 
     def tries(cur):         # the rows to try after `cur`, nearest first, as todo is on arrival
         return cur, iter(sorted(todo, key=lambda r: (abs(r - cur), r)))
     stack = [tries(0)]
     while todo:
+        steps += 1
+        if steps > SKIP_ORDER_STEPS:
+            h = m // 2
+            return [r for i in range(1, m - h + 1) for r in ((h + i, i) if i <= h else (h + i,))]
         cur, rows = stack[-1]
         for j in rows:
             if abs(j - cur) >= skip:
