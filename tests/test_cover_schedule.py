@@ -329,6 +329,9 @@ def test_schedule_room_geojson_text_report(tmp_path):
     (["--room-mm", "3000x2000", "--circle-mm", "500"], ["--circle-mm", "conflicts with --room-mm"]),
     (["--room-mm", "3000x2000", "--room", "x.geojson"], ["--room", "conflicts with --room-mm"]),
     (["--room-mm", "3000x2000", "--planner", "clamp"], ["--planner", "does not apply to a room"]),
+    # accepted and ignored, even negative (without a room: "not a distance")
+    (["--room-mm", "3000x2000", "--max-departure-mm", "5"], ["--max-departure-mm", "does not apply to a room"]),
+    (["--room-mm", "3000x2000", "--max-departure-mm", "-1"], ["--max-departure-mm", "does not apply to a room"]),
     (["--coverage", "rows"], ["--coverage", "only applies to a room"]),
     (["--room-mm", "3000x2000", "--coverage", "zigzag"], ["--coverage", "invalid choice"]),
 ])

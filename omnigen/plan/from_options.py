@@ -51,6 +51,10 @@ def room_from(opts: Options):
     if opts.typed("planner"):
         raise UserError(f"{opts.name('planner')}: does not apply to a room (got it with {src}; a room's "
                         "spiral is planned with track, its rows are legs)")
+    if opts.typed("max_departure_mm"):
+        # accepted and ignored it let a user believe the room's plan was held to it
+        raise UserError(f"{opts.name('max_departure_mm')}: does not apply to a room (got it with {src}; a "
+                        "room's plan is its own path, reported by its coverage and collision)")
     from .room import load_room, parse_room_mm      # shapely: only for a room
     if rooms[0] == "room_mm":
         return parse_room_mm(opts.value("room_mm"), src)
