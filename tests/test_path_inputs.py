@@ -34,6 +34,12 @@ from omnigen.plan import paths
     # Python's conditional parsed: the curve was x, exit 0
     (("--y", "x if x else 1", "--x-range", "0:10"), "--y: cannot parse 'x if x else 1' (got the Python word 'if'"),
     (("--y", "x or 1", "--x-range", "0:10"), "(got the Python word 'or'"),
+    # far longer than the samples resolve: "the curve has a cusp ... near theta = 0" (a spiral of
+    # 1e9 turns sampled at one angle each 25,000 turns), "not continuous near theta = 12.5"
+    (("--spiral", "--turns", "1e9"), "--turns: the path is 8.184e+17 m long"),
+    (("--spiral", "--turns", "1e300"), "--turns: the path is inf m long"),        # was "has no length"
+    (("--r", "1000", "--theta-range", "0:1e6"), "--r: the path is 1e+06 m long"),
+    (("--x", "1000*cos(t)", "--y", "1000*sin(t)", "--t-range", "0:1e7"), "--x/--y: the path is 1e+07 m long"),
     # a room's crab rows ignored the tolerance: 0 and -5 planned, exit 0
     (("--room-mm", "3000x2000", "--coverage", "crab-rows", "--tolerance-mm", "0"), "--tolerance-mm: out of range"),
     (("--room-mm", "3000x2000", "--tolerance-mm", "-5"), "--tolerance-mm: out of range (got -5.0"),
@@ -84,3 +90,19 @@ def test_any_expression_is_a_path_or_one_line(expr, end):
     else:
         assert paths.MIN_LENGTH_MM <= path.length_mm <= paths.MAX_LENGTH_MM
     assert time.process_time() - t0 < 10.0, expr
+
+
+# a circle of radius r over theta 0..end: a path of its length, or the length's error; never a
+# cusp or a jump the samples made up
+@settings(max_examples=25, deadline=None)
+@given(radius=st.floats(100, 1e6), end=st.floats(0.01, 1e8))
+@example(radius=1000.0, end=1e6)
+@example(radius=100.0, end=650.0)
+def test_a_long_circle_is_its_length_or_the_lengths_error(radius, end):
+    try:
+        path = paths.polar(repr(radius), f"0:{end!r}")
+    except UserError as e:
+        assert radius * end > paths.MAX_LENGTH_MM * (1 - 1e-9), str(e)
+        assert "beyond the schedule format's range" in str(e), str(e)
+    else:
+        assert path.length_mm == pytest.approx(radius * end, rel=1e-6)

@@ -33,6 +33,7 @@ from ..errors import ParamError
 
 MAX_SPACING_MM = 1.0        # sample spacing ceiling: chord error kappa*h^2/8 < 1e-4 mm at R = 1 m
 MIN_SAMPLES = 2001          # short paths are sampled finer than 1 mm
+UNDERSAMPLED_FRACTION = 0.01  # of the fine steps failing the cusp or jump checks: a curve too long to sample
 MAX_LENGTH_MM = 65_000.0    # the schedule's position is uint32 mm*2^16 (65.5 m); no longer paths
 # the shortest path planned: below ~0.1 mm no schedule step is left, and a circle of 1e-20 mm
 # radius sampled its 2001 points so close that the follower's window overflowed (a traceback)
@@ -75,12 +76,12 @@ def sample_count(length_mm: float) -> int:
 
 
 def _check_length(length_mm: float, param) -> None:
-    if not math.isfinite(length_mm) or length_mm <= 0:
+    if math.isnan(length_mm) or length_mm <= 0:
         raise ParamError(param, f"the path has no length (got {length_mm:g} mm; expected > 0)")
     if length_mm < MIN_LENGTH_MM:
         raise ParamError(param, f"the path is too short to schedule (got {length_mm:.3g} mm; expected at least "
                          f"{MIN_LENGTH_MM:g} mm: lengths are in mm)")
-    if length_mm > MAX_LENGTH_MM:
+    if length_mm > MAX_LENGTH_MM:      # inf too: a length beyond a double's range
         raise ParamError(param, f"the path is {length_mm / 1000:.4g} m long, beyond the schedule "
                          f"format's range (got {length_mm:.6g} mm; expected <= {MAX_LENGTH_MM:.0f} mm)")
 
@@ -118,7 +119,16 @@ def _evaluate(fn, t, param, tname: str):
     return v
 
 
-def _check_continuous(t, values, derivatives, param, tname: str) -> None:
+def _check_continuous(t, bad, param, tname: str) -> None:
+    """Raise for the first pole or jump of `bad`, _discontinuities' mask."""
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ParamError(param, f"not continuous near {tname} = {(t[i] + t[i + 1]) / 2:.6g} (got a pole or a "
+                         f"jump between {tname} = {t[i]:.6g} and {t[i + 1]:.6g}: the value leaps where its "
+                         "derivative does not; expected a curve continuous over the whole range)")
+
+
+def _discontinuities(t, values, derivatives) -> np.ndarray:
     """A pole or a jump between two fine samples: the step of x (or y) from one to the next
     disagrees with its derivative at both ends. Where the derivative has one sign at both ends
     a curve the grid resolves moves that way, by at most a few times the larger of the two
@@ -138,11 +148,7 @@ def _check_continuous(t, values, derivatives, param, tname: str) -> None:
             backwards = one_sign & (rate * a < 0) & (np.abs(rate) > floor)
             leap = one_sign & (np.abs(rate) > 4 * np.maximum(np.abs(a), np.abs(b)) + floor)
             bad |= backwards | leap
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise ParamError(param, f"not continuous near {tname} = {(t[i] + t[i + 1]) / 2:.6g} (got a pole or a "
-                         f"jump between {tname} = {t[i]:.6g} and {t[i + 1]:.6g}: the value leaps where its "
-                         "derivative does not; expected a curve continuous over the whole range)")
+    return bad
 
 
 def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, param, tname: str,
@@ -156,15 +162,23 @@ def from_parametric(curve: ParametricCurve, t0: float, t1: float, *, param, tnam
         speed = np.hypot(dx, dy)
         # the tangent turning back or jumping: a cusp, a corner (abs(x)) or a pole of even order
         turn = np.abs(np.angle(np.exp(1j * np.diff(np.arctan2(dy, dx)))))
-        if (turn > CUSP_TURN_RAD).any():
-            where = t[np.argmax(turn > CUSP_TURN_RAD)]
+        cusp = turn > CUSP_TURN_RAD
+        jumps = _discontinuities(t, (_evaluate(curve.x, t, param, tname), _evaluate(curve.y, t, param, tname)),
+                                 (dx, dy))
+        with np.errstate(over="ignore", invalid="ignore"):
+            s_fine = cumulative_simpson(speed, t)
+        length = float(s_fine[-1])
+        # a cusp, a pole or a jump is a few samples; most of them failing is a curve far longer
+        # than the samples resolve (a circle over 0:1e6 rad, a spiral of 1e9 turns): its length,
+        # not a cusp, is what is wrong
+        if max(cusp.mean(), jumps.mean()) > UNDERSAMPLED_FRACTION and not length <= MAX_LENGTH_MM:
+            _check_length(length, param)
+        if cusp.any():
+            where = t[np.argmax(cusp)]
             raise ParamError(param, f"the curve has a cusp, a corner or a pole near {tname} = {where:.6g} (got "
                              f"its tangent turning by more than {CUSP_TURN_RAD:g} rad between two of {n_fine} "
                              f"samples; expected a regular curve: (dx/d{tname}, dy/d{tname}) continuous and != 0)")
-        _check_continuous(t, (_evaluate(curve.x, t, param, tname), _evaluate(curve.y, t, param, tname)),
-                          (dx, dy), param, tname)
-        s_fine = cumulative_simpson(speed, t)
-        length = float(s_fine[-1])
+        _check_continuous(t, jumps, param, tname)
         _check_length(length, param)
         needed = FINE_PER_SAMPLE * sample_count(length)
         if needed <= n_fine:
@@ -232,6 +246,12 @@ def spiral(spacing_mm: float, turns: float) -> Path:
         raise ParamError("spacing_mm", f"not a positive length (got {spacing_mm!r}; expected > 0 mm)", spacing_mm)
     if not (math.isfinite(turns) and turns > 0):
         raise ParamError("turns", f"not a positive number of turns (got {turns!r}; expected > 0)", turns)
+    # its length in closed form first: a spiral of 1e9 turns samples every 25,000th turn at one
+    # angle, which looks like a cusp at the centre rather than 8e20 mm of path
+    with np.errstate(over="ignore", invalid="ignore"):
+        length = float(spiral_arc_length_mm(spacing_mm, 2 * math.pi * turns))
+    if not length <= MAX_LENGTH_MM:
+        _check_length(length, ("spacing_mm", "turns"))
     b = spacing_mm / (2 * math.pi)
     c, s_ = np.cos, np.sin
     curve = ParametricCurve(
