@@ -3,12 +3,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import time
 
 import numpy as np
 import pytest
 import shapely
 from conftest import plans_once
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 
 from omnigen.plan import coverage as C
 from omnigen.model import drive_model as dm
@@ -16,7 +19,8 @@ from omnigen.model import kinematics as k
 from omnigen.plan import legs as L
 from omnigen.plan import room as R
 from omnigen.errors import UserError
-from omnigen.model.robot import load
+from omnigen.model import footprint as fp
+from omnigen.model.robot import Cleaning, load
 
 ROBOT = load("robots/zheng2013.toml")
 FRAME_S = 0.02
@@ -395,9 +399,30 @@ def test_a_cleaning_stripe_is_planned_to_and_measured(tmp_path):
                                                      # 20 mm: over five minutes of planning a 3 x 2 m room
                                                      (49.9, 0.0, "expected at least 50 mm")])
 def test_a_stripe_outside_the_hull_is_the_robot_files_error(tmp_path, width, offset, fragment):
-    robot = _cleaning_robot(tmp_path, width, offset)
+    # refused as the file loads: `omnigen generate` and `angles` took a 2000 mm stripe, exit 0
+    with pytest.raises(UserError, match=fragment):
+        _cleaning_robot(tmp_path, width, offset)
+    # and by the planners for a robot made in code
+    robot = dataclasses.replace(ROBOT, cleaning=Cleaning(width, offset))
     with pytest.raises(UserError, match=fragment):
         C.plan(R.rectangle(3000, 2000), robot, "best")
+
+
+@settings(max_examples=40, deadline=None)
+@given(width=st.floats(0.001, 2000), offset=st.floats(-1000, 1000))
+@example(width=2000.0, offset=0.0)
+@example(width=200.0, offset=1000.0)
+def test_any_stripe_the_file_takes_lies_within_the_hull(tmp_path_factory, width, offset):
+    try:
+        robot = _cleaning_robot(tmp_path_factory.mktemp("c"), width, offset)
+    except UserError as e:
+        assert re.match(r".*cleaner\.toml: cleaning\.(width|offset)_mm: ", str(e)), str(e)
+        return
+    half_length, hull_width = fp.straight_hull_mm(robot)
+    assert C.MIN_STRIPE_MM <= robot.cleaning.width_mm <= hull_width + 1e-9
+    assert abs(robot.cleaning.offset_mm) <= half_length
+    bd = C.body(robot)
+    assert (bd.half_length_mm, bd.width_mm) == (half_length, hull_width)     # the planners' hull
 
 
 def test_cleaning_keys_are_checked(tmp_path):

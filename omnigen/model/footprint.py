@@ -16,6 +16,7 @@ import numpy as np
 import shapely
 
 from . import kinematics
+from ..errors import UserError
 
 _CORNERS = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]], dtype=float)
 
@@ -42,6 +43,38 @@ def footprint(robot, servo_deg, pose=(0.0, 0.0, 0.0)) -> shapely.Polygon:
     """The footprint polygon for one steering state (4,) at a pose (x, y, theta)."""
     pts = wheel_corners_mm(robot, np.reshape(servo_deg, (4, 1)))[0]
     return shapely.convex_hull(shapely.multipoints(_to_world(pts[None], *[np.array([v]) for v in pose])[0]))
+
+
+# The narrowest cleaning stripe planned: rows are spaced 10 mm under its width, so at 10 mm or
+# less they did not advance (one row was planned, 0.03 % of a 3 x 2 m room cleaned), and a 20 mm
+# stripe took over five minutes for that room; at 50 mm it takes 7 s of CPU.
+MIN_STRIPE_MM = 50.0
+
+
+def straight_hull_mm(robot) -> tuple[float, float]:
+    """(half length, width) of the wheels' hull straight ahead, about point A: what a
+    [cleaning] stripe must lie within."""
+    box = footprint(robot, kinematics.inverse(robot.geometry, [0.0]).servo_deg[:, 0]).bounds
+    return box[2], 2 * box[3]
+
+
+def check_stripe(robot) -> None:
+    """A [cleaning] stripe the planners take: at least MIN_STRIPE_MM wide and within the hull
+    straight ahead. UserError naming the robot file and the key; the loader calls it, so a file
+    is refused before anything is planned (omnigen generate, angles, sim without a room too)."""
+    c = robot.cleaning
+    if c is None:
+        return
+    half_length, width = straight_hull_mm(robot)
+    if c.width_mm < MIN_STRIPE_MM:
+        raise UserError(f"{robot.path}: cleaning.width_mm: narrower than the planners take (got {c.width_mm:g}; "
+                        f"expected at least {MIN_STRIPE_MM:g} mm, up to the wheels' hull {width:.1f} mm)")
+    if c.width_mm > width + 1e-9:
+        raise UserError(f"{robot.path}: cleaning.width_mm: wider than the wheels' hull (got {c.width_mm:g}; "
+                        f"expected at most {width:.1f} mm)")
+    if abs(c.offset_mm) > half_length:
+        raise UserError(f"{robot.path}: cleaning.offset_mm: outside the wheels' hull (got {c.offset_mm:g}; "
+                        f"expected within ±{half_length:.1f} mm)")
 
 
 def extent_mm(robot, servo_deg) -> tuple[float, float]:

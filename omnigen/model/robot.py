@@ -860,6 +860,9 @@ def parse(text: str, path: str = "<robot>") -> Robot:
         raise UserError(f"{path}: name: not a plain name (got {robot.name!r}; expected {NAME_RULE})")
     from .kinematics import check_straight_ahead  # numpy: not at import (omnigen config's start)
     check_straight_ahead(robot)
+    if robot.cleaning is not None:
+        from .footprint import check_stripe     # shapely: only for a robot with [cleaning]
+        check_stripe(robot)
     if robot.encoders is not None:
         odometry_constants(robot)
     return robot

@@ -316,27 +316,17 @@ def body(robot, travel_deg: float | None = None) -> Body:
     return Body(a, b, bx, by, 2 * b)
 
 
-# The narrowest cleaning stripe planned: rows are spaced 10 mm under its width, so at 10 mm or
-# less they did not advance (one row was planned, 0.03 % of a 3 x 2 m room cleaned), and a 20 mm
-# stripe took over five minutes for that room; at 50 mm it takes 7 s of CPU.
-MIN_STRIPE_MM = 50.0
+MIN_STRIPE_MM = fp.MIN_STRIPE_MM      # the narrowest cleaning stripe planned (omnigen.model.footprint)
 
 
 def stripe(robot, bd: Body) -> tuple[float, float]:
     """(width, offset along the chassis) of what is cleaned: [cleaning]'s stripe, else the
-    hull (its width, centred). UserError if the stripe does not lie within the hull."""
+    hull (its width, centred). UserError if the stripe does not lie within the hull (a robot
+    made in code: a loaded file was checked as it loaded)."""
     c = robot.cleaning
     if c is None:
         return bd.width_mm, 0.0
-    if c.width_mm < MIN_STRIPE_MM:
-        raise UserError(f"{robot.path}: cleaning.width_mm: narrower than the planners take (got {c.width_mm:g}; "
-                        f"expected at least {MIN_STRIPE_MM:g} mm, up to the wheels' hull {bd.width_mm:.1f} mm)")
-    if c.width_mm > bd.width_mm + 1e-9:
-        raise UserError(f"{robot.path}: cleaning.width_mm: wider than the wheels' hull (got {c.width_mm:g}; "
-                        f"expected at most {bd.width_mm:.1f} mm)")
-    if abs(c.offset_mm) > bd.half_length_mm:
-        raise UserError(f"{robot.path}: cleaning.offset_mm: outside the wheels' hull (got {c.offset_mm:g}; "
-                        f"expected within ±{bd.half_length_mm:.1f} mm)")
+    fp.check_stripe(robot)
     return c.width_mm, c.offset_mm
 
 
