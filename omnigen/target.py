@@ -25,6 +25,12 @@ TICK_HZ = 1_000_000 // FRAME_US     # 50 control ticks a second
 FRAME_S = FRAME_US / 1e6           # the same frame in seconds
 CYCLES_PER_TICK = F_CPU_HZ // TICK_HZ                   # 320,000 CPU cycles a frame
 PULSE_MAX_US = 19_000               # a pulse leaves at least 1 ms of low time in the frame
+# Fewest cycles between two of an encoder's A edges the firmware counts: its handler reads
+# channel B before B changes, behind the longest interrupt that can hold it off (the control
+# tick, <= 1000 cycles; a TWI interrupt, ~170), with B set half of it before each A edge. At the
+# 50 Hz tick: 80 counts a frame, 4,000 a second (the robot file's counts_per_rev is checked
+# against it at motor.max_wheel_speed_mm_s; the co-simulation spreads edges no closer).
+ENCODER_MIN_EDGE_CYCLES = 4000
 
 # The default part's memories (omnigen.mcu: each part's own), and the project's budgets for the
 # firmware on every part (docs/performance.md): flash for the firmware itself (code, tables,

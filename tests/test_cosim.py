@@ -326,6 +326,23 @@ def test_sim_on_a_sensor_robot_is_co_simulated(tmp_path):
     assert plain["max_deviation_mm"] < out["max_deviation_mm"]        # no yawing floor
 
 
+def test_an_encoder_too_fine_to_count_names_the_file_that_states_it(tmp_path):
+    # "cosim: the left or right encoder can turn ... of the true-robot or robot file": which?
+    robot = robot_mod.load(SENSORS_ROBOT)
+    true = true_robot.parse("[encoders]\ncounts_per_rev = 20000\n", "fine.toml")
+    with pytest.raises(UserError) as e:
+        cosim.Lockstep(robot, true)
+    assert str(e.value).startswith("fine.toml: encoders.counts_per_rev: the left or right encoder can turn 424 ")
+    # the robot file's own counts, within what the firmware counts at its wheel limit (3,769), but
+    # not at twice it: a true side gain of 2
+    fine = tmp_path / "fine_robot.toml"
+    fine.write_text(SENSORS_ROBOT.read_text().replace("counts_per_rev = 1410", "counts_per_rev = 3000"))
+    robot = robot_mod.load(fine)
+    with pytest.raises(UserError) as e:
+        cosim.Lockstep(robot, true_robot.parse("[motor_gain]\nleft = 2.0\n", "fast.toml"))
+    assert str(e.value).startswith(f"{fine}: encoders.counts_per_rev: "), str(e.value)
+
+
 @st.composite
 def disturbance_files(draw):
     """A true-robot file with a random choice of the floor's and the sensors' sections."""

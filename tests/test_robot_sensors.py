@@ -4,6 +4,7 @@ external-interrupt edge modes and TWI pins, and the flash budget that follows fr
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -92,6 +93,10 @@ def test_imu_defaults_and_register_values():
     (_enc().replace("1410", "1"), ("encoders.counts_per_rev", ">= 2")),
     (_enc().replace("1410", "70000"), ("encoders.counts_per_rev", "<= 65535")),
     (_enc() + "left_reversed = 1\n", ("encoders.left_reversed", "true or false")),
+    # loaded and generated, exit 0; only `omnigen sim` refused it, naming no file
+    (_enc().replace("1410", "65535"), ("encoders.counts_per_rev: too fine for the firmware to count",
+                                       "69535 counts a second", "at most 3769")),
+    (_enc().replace("1410", "3770"), ("encoders.counts_per_rev: too fine", "at most 4000")),
 ])
 def test_a_bad_sensor_value_is_one_error_line(table, fragments):
     text = _paper_with(table) if not table.startswith("imu =") else table + PAPER.read_text()
@@ -327,3 +332,21 @@ def test_a_robot_with_every_optional_section_builds_within_the_budgets(tmp_path,
     sizes = build.sizes(elf)
     assert sizes.ram <= target.RAM_BUDGET_BYTES, sizes.ram
     assert not build.footprint(elf, tmp_path / "fw", target.flash_budget_bytes(sensors=True)).over_budget()
+
+
+@hsettings(max_examples=40, deadline=None)
+@given(cpr=st.integers(2, 65535), speed=st.floats(1.0, 540.0))
+@example(cpr=3769, speed=200.0)
+@example(cpr=65535, speed=200.0)
+def test_an_encoder_loads_only_as_fine_as_the_firmware_counts(cpr, speed):
+    """At the wheel limit the firmware keeps, a file's encoder brings edges no closer than its
+    handler counts (target.ENCODER_MIN_EDGE_CYCLES), or the file is refused naming the key."""
+    text = _paper_with(_enc().replace("1410", str(cpr))).replace(
+        "max_wheel_speed_mm_s = 200.0", f"max_wheel_speed_mm_s = {speed!r}")
+    try:
+        r = parse(text, "r.toml")
+    except UserError as e:
+        assert str(e).startswith("r.toml: encoders.counts_per_rev: "), str(e)
+        return
+    per_s = r.motor.max_wheel_speed_mm_s * cpr / (2 * math.pi * r.geometry.wheel_radius_mm)
+    assert per_s * target.ENCODER_MIN_EDGE_CYCLES <= target.F_CPU_HZ

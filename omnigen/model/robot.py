@@ -893,6 +893,16 @@ def odometry_constants(robot: Robot) -> OdometryConstants:
         raise UserError(f"{robot.path}: encoders: the side wheels' contact points are {track:.3g} mm apart "
                         "straight ahead, so the encoders cannot tell a turn (got a robot with [encoders] and no "
                         "track; expected a geometry whose wheels stand apart across the chassis, or no [encoders])")
+    # the other end: at the wheel limit the firmware keeps, edges closer than its handler counts
+    from ..target import ENCODER_MIN_EDGE_CYCLES, F_CPU_HZ
+    per_s = F_CPU_HZ / ENCODER_MIN_EDGE_CYCLES
+    speed = robot.motor.max_wheel_speed_mm_s
+    if speed / per_count > per_s:
+        finest = int(per_s * 2 * math.pi * radius / speed)
+        raise UserError(f"{key}: too fine for the firmware to count (got {enc.counts_per_rev}: a wheel at "
+                        f"motor.max_wheel_speed_mm_s {speed:g} mm/s on a {radius:g} mm wheel turns "
+                        f"{speed / per_count:.0f} counts a second; expected at most {per_s:.0f}, a "
+                        f"counts_per_rev of at most {finest}, or a lower motor.max_wheel_speed_mm_s)")
     uint32_max = (1 << 32) - 1          # both constants are generated as uint32_t
 
     def fits(cpr: int) -> bool:

@@ -40,17 +40,14 @@ from .. import progress
 from ..errors import UserError
 from ..model import drive_model, physics, true_robot
 from ..plan.compiled import CompiledRobot
-from ..target import F_CPU_HZ, FRAME_S, SERVO_PRESCALER
+from ..target import ENCODER_MIN_EDGE_CYCLES, F_CPU_HZ, FRAME_S, SERVO_PRESCALER
 from . import harness, sim
 
 FRAME_CYCLES = round(FRAME_S * F_CPU_HZ)   # the servo frame: the 50 Hz tick
 # The firmware reads a gyro's bias over its first 512 reads after boot (10.24 s at 50 Hz,
 # docs/sensors.md) with the robot at rest: a robot with [imu] gets `run` after that.
 RUN_AT_IMU_S = 11.0
-# Fewest cycles between two A edges: B is set half of it before each A edge, and the firmware's
-# encoder handler must read B before it changes, behind the longest interrupt that can hold it
-# off (the control tick, <= 1000 cycles; a TWI interrupt, ~170).
-MIN_EDGE_CYCLES = 4000
+MIN_EDGE_CYCLES = ENCODER_MIN_EDGE_CYCLES   # fewest cycles between two A edges (omnigen.target)
 DIR_READ_CYCLES = F_CPU_HZ // 1000          # sim.frames_from_trace reads the direction pins here
 SENSOR_SIDES = (("left", 0), ("right", 1))  # each side's encoder turns with its front wheel (FL, FR)
 
@@ -101,11 +98,17 @@ def max_counts_per_frame(robot, true, cpr: int) -> float:
     return speed * FRAME_S * cpr / (2 * math.pi * robot.geometry.wheel_radius_mm)
 
 
-def _too_fine(side: str, counts: float, cpr: int) -> UserError:
+def _too_fine(side: str, counts: float, cpr: int, source: str) -> UserError:
+    """`source`: the file whose encoders.counts_per_rev the physics counts with."""
     return UserError(
-        f"cosim: the {side} encoder can turn {counts:.0f} counts in a 20 ms frame (got {cpr} counts/rev; expected "
-        f"at most {FRAME_CYCLES // MIN_EDGE_CYCLES} a frame, what the firmware's encoder interrupt can count "
-        "behind its tick: fewer counts_per_rev in [encoders] of the true-robot or robot file)")
+        f"{source}: encoders.counts_per_rev: the {side} encoder can turn {counts:.0f} counts in a 20 ms frame "
+        f"(got {cpr} counts/rev; expected at most {FRAME_CYCLES // MIN_EDGE_CYCLES} a frame, what the firmware's "
+        "encoder interrupt can count behind its tick: fewer counts_per_rev)")
+
+
+def counts_source(robot, true) -> str:
+    """The file counts_per_rev comes from: the true-robot file's [encoders], else the robot file."""
+    return robot_of(robot).path if true.disturbance.encoder_counts_per_rev is None else true.path
 
 
 @dataclass
@@ -211,13 +214,14 @@ class Lockstep:
                  pose0=(0.0, 0.0, 0.0), edge_gap_cycles: int | None = None):
         self.robot = robot = robot_of(robot)
         self.cpr = counts_per_rev(robot, true)
+        self._cpr_source = counts_source(robot, true)
         # the physics counts with the encoders' resolution (its Pose.encoder_counts)
         ptrue = true if self.cpr is None else replace(
             true, disturbance=replace(true.disturbance, encoder_counts_per_rev=self.cpr))
         if self.cpr is not None:                 # before any run: no half-done session
             most = max_counts_per_frame(robot, true, self.cpr)
             if most * MIN_EDGE_CYCLES > FRAME_CYCLES:
-                raise _too_fine("left or right", most, self.cpr)
+                raise _too_fine("left or right", most, self.cpr, counts_source(robot, true))
         self.physics = physics.Physics(robot, ptrue, drive_model.ServoModel.from_robot(robot)
                                        if servo_model is None else servo_model, pose0)
         self.frames: _Frames | None = None
@@ -258,7 +262,7 @@ class Lockstep:
                 if n == 0:
                     continue
                 if abs(n) * MIN_EDGE_CYCLES > FRAME_CYCLES:      # beyond what __init__ checked
-                    raise _too_fine(side, abs(n), self.cpr)
+                    raise _too_fine(side, abs(n), self.cpr, self._cpr_source)
                 e = getattr(enc, side)
                 # the pins' sense: a reversed encoder turns the other way for the same wheel
                 out.append(f"quad {e.a.name} {e.b.name} {-n if e.reversed else n} {FRAME_CYCLES}{self._quad_gap}")
