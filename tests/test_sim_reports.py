@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import DEFAULT_ROBOT, run_omnigen
+from conftest import DEFAULT_ROBOT, assert_one_error_line, run_omnigen
 
 
 @pytest.mark.simavr
@@ -69,3 +69,19 @@ def test_the_pulse_comparison_uses_the_eeproms_trims(tmp_path):
     assert rep["max_servo_error_ticks"] < 1.0       # the robot file's trims would leave 20 ticks
     # (no horn offset here takes the trim back: the modules fight, the run ends short, and says so)
     assert (rep["completed"], rep["reason"]) == (False, "stopped")
+
+
+@pytest.mark.parametrize("name, content, fragment", [
+    ("dir", None, "cannot read"),                      # was the harness's "omnigen-sim: error: ...", after planning
+    ("short.bin", b"\0" * 4095, "not an EEPROM image"),
+    ("version", b"Linux version 6\n", "not an EEPROM image"),    # /proc/version: loaded, then not saved
+])
+def test_a_pty_sessions_eeprom_that_is_not_an_image_is_refused_before_it_starts(tmp_path, name, content, fragment):
+    path = tmp_path / name
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    proc = run_omnigen("sim", "--pty", "--line-mm", "150", "--eeprom", path, cwd=tmp_path)
+    assert_one_error_line(proc, "--eeprom: ", fragment)
+    assert proc.stdout == ""                            # no pty announced

@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import shutil
 import signal
 import subprocess
@@ -147,6 +148,11 @@ def run(args) -> int:
         raise UserError(f"--eeprom: the directory {str(Path(args.eeprom).parent)!r} does not exist (got "
                         f"{args.eeprom!r}; expected FILE in an existing directory)")
     eeprom = read_eeprom(args.eeprom) if args.eeprom and not args.pty else None
+    if args.eeprom and args.pty and os.path.lexists(args.eeprom):
+        # loaded if it is there (saved at exit): checked before any planning, as a run's is; the
+        # harness refused a directory in its own words after the plan, and took a 135-byte file
+        # it then could not save to
+        read_eeprom(args.eeprom)
     if args.control and not args.pty:
         raise UserError("--control: only with --pty (got --control alone; expected `omnigen sim --pty --control`)")
     if args.model and args.pty:
