@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from omnigen.plan import paths, schedule as S
@@ -112,7 +113,11 @@ def _corner_checks(path, pts, radius_mm):
     assert np.max(np.abs(path.kappa_per_mm)) <= (1 + 1e-9) / radius_mm
     straight = path.kappa_per_mm == 0
     if straight.any():
-        assert paths.distance_to_polyline(path.x_mm[straight], path.y_mm[straight], pts[:, 0], pts[:, 1]).max() <= tol
+        # every leg, not distance_to_polyline's eight nearest vertices: those can all be short
+        # legs' (eight 20 mm legs, then one of 385 mm) while the nearest leg is the long one
+        qx, qy = path.x_mm[straight][:, None], path.y_mm[straight][:, None]
+        dist = paths._segment_distance(qx, qy, pts[:-1, 0], pts[:-1, 1], pts[1:, 0], pts[1:, 1]).min(axis=1)
+        assert dist.max() <= tol
 
 
 def test_clothoid_corners_are_curvature_continuous():
@@ -146,9 +151,19 @@ def test_clothoid_radius_checked_against_radius_min_and_the_legs(tmp_path):
     assert r["max_deviation_mm"] <= 0.05 and r["waypoints_off"] == [2, 3, 4]
 
 
+@pytest.mark.parametrize("corners", ["fillet", "clothoid"])
+def test_a_corner_turning_almost_back_is_named_with_its_turn(tmp_path, corners):
+    # "need 6620000032.1 mm of it (got 331; ...)": the radius a 179.99999° corner takes, not why
+    f = tmp_path / "back.csv"
+    f.write_text("0,0\n1000,0\n0,0.0001\n")
+    assert_one_error_line(run_omnigen("schedule", "--csv", f, "--corners", corners), "--corner-radius-mm",
+                          "at leg 1 (waypoints 1-2", "its corner at waypoint 2 turning 179.99999°")
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(st.floats(20, 2000), st.floats(-2.6, 2.6)), min_size=1, max_size=15),
        st.floats(1.0, 3000.0), st.booleans())
+@example([(20.0, 0.0)] * 8 + [(385.0, 2.0)], 1.0, False)     # the long leg beyond the eight nearest vertices
 def test_rounded_corners_over_any_polyline(tmp_path_factory, legs, radius_mm, clothoid):
     """Any polyline, either corner: a path through the first and last waypoint, the legs
     straight, the curvature within 1/R (continuous for clothoids), or a ParamError naming the
@@ -163,6 +178,11 @@ def test_rounded_corners_over_any_polyline(tmp_path_factory, legs, radius_mm, cl
         path = paths.fillet_waypoints(str(f), radius_mm, clothoid=clothoid)
     except ParamError as e:
         assert e.params == ("radius_mm",) and "need" in e.message
+        # the corner it names turns as it says
+        k, deg = re.search(r"its corner at waypoint (\d+) turning ([0-9.e+-]+)°", e.message).groups()
+        d = np.diff(np.array(pts), axis=0)
+        turns = (np.diff(np.arctan2(d[:, 1], d[:, 0])) + np.pi) % (2 * np.pi) - np.pi
+        assert float(deg) == pytest.approx(math.degrees(abs(turns[int(k) - 2])), rel=1e-6, abs=1e-6)
         return
     arr = np.array(pts)
     _corner_checks(path, arr, radius_mm)

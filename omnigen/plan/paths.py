@@ -603,10 +603,14 @@ def fillet_waypoints(csv_file: str, radius_mm: float, clothoid: bool = False) ->
     room = np.concatenate([[0.0], cut]) + np.concatenate([cut, [0.0]])    # per leg: both ends' cuts
     if np.any(room > length * (1 + 1e-9)):
         i = int(np.argmax(room > length * (1 + 1e-9)))
+        # the corner that takes most of the leg (cut[j] is the corner at waypoint j + 2): one
+        # turning almost back needs a radius of kilometres, which alone says little
+        ends = [j for j in (i - 1, i) if 0 <= j < len(cut)]
+        j = max(ends, key=lambda j: cut[j])
         raise ParamError("radius_mm", f"the {'clothoid corners' if clothoid else 'fillets'} at leg {i + 1} "
                          f"(waypoints {i + 1}-{i + 2}, {length[i]:.1f} mm) need {room[i]:.1f} mm of it (got "
-                         f"{radius_mm:g}; expected a radius whose corners fit the legs, or waypoints further apart)",
-                         radius_mm)
+                         f"{radius_mm:g}, its corner at waypoint {j + 2} turning {math.degrees(abs(turn[j])):.8g}°; "
+                         "expected a radius whose corners fit the legs, or waypoints further apart)", radius_mm)
     # curvature along the path, (length, curvature at its start, at its end): linear in each piece
     pieces = []
     for i in range(len(length)):
