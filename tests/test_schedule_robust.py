@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnigen.plan import paths, schedule as S
+from omnigen.plan import paths, planner, schedule as S
 from omnigen.model import robot as robot_mod
 from omnigen.plan.fit import COARSE_DKAPPA_MAX, fit
 from omnigen.plan.tables import tables_for
@@ -71,4 +71,21 @@ def test_the_end_is_moved_onto_the_plans_end(my300, monkeypatch):
     monkeypatch.setattr(S, "fit", long_end)
     sch = S.schedule_for(my300, paths.line(600.0), speed_mm_s=200)
     assert abs(S.end_overrun_mm(sch.replay, sch.plan)) <= 2.0 ** -8
+    _holds(sch)
+
+
+def test_a_profile_of_many_knots_is_kept_as_it_is_not_simplified_for_minutes(monkeypatch):
+    """A drawn robot whose follower's profile on a 900 mm circle has 471 knots: its linear
+    programmes took 9-144 s each, five minutes in all; beyond SIMPLIFY_MAX_KNOTS the profile is
+    fit as it is, within the tolerance."""
+    real = planner._minimax_knots
+    sizes = []
+
+    def counted(g, *args):
+        sizes.append(g.shape[1])
+        return real(g, *args)
+    monkeypatch.setattr(planner, "_minimax_knots", counted)
+    robot = robot_mod.load(HERE / "robots" / "many_knots.toml")
+    sch = S.schedule_for(robot, paths.circle(-900.0))
+    assert all(n <= planner.SIMPLIFY_MAX_KNOTS for n in sizes), sizes
     _holds(sch)

@@ -42,6 +42,11 @@ LP_STRIDE = 4
 # cells (128 MiB each) the profile is kept as it is rather than simplified, so a long path on a
 # tight robot costs memory in proportion to its length, not its square.
 SIMPLIFY_MAX_CELLS = 16_000_000
+# The linear programme's time grows about as knots^1.5 (HiGHS, dense: 49 knots 0.5 s, 471 knots
+# 12 s, 925 knots 50-144 s on the development machine) and a round may solve it three times:
+# beyond this many knots the profile is kept as it is (the fit then takes more segments), so no
+# path plans for minutes. The suite's and the schedule matrix's paths take at most 51.
+SIMPLIFY_MAX_KNOTS = 128
 # The follower changes curvature at up to this share of the rate limit (Limits.rate_per_mm2:
 # the servos' slew, and the modules' swing per frame), so the pieces have room to follow it.
 FOLLOW_RATE_SHARE = 0.9
@@ -585,7 +590,7 @@ def simplify(path: Path, limits: Limits, s: np.ndarray, kappa: np.ndarray) -> np
         return out
 
     for _ in range(SIMPLIFY_ROUNDS):
-        if len(s) * (len(knots) + 1) > SIMPLIFY_MAX_CELLS:
+        if len(s) * (len(knots) + 1) > SIMPLIFY_MAX_CELLS or len(knots) > SIMPLIFY_MAX_KNOTS:
             return kappa
         basis = _hat_basis(s, knots)
         lin = across(np.column_stack([basis, kappa]))
