@@ -250,10 +250,8 @@ def test_the_per_cell_l_driven_by_the_sensors_firmware_open_loop(tmp_path):
     # when the turn was reached by millimetre zig-zags (Chain.turn now also tries places on the
     # robot's line), 2.73 mm while the arc law's first ticks out of each crab pair steered
     # against the swing's yaw the gyro had not shown yet (+2.3 mm for a moment; the settle into
-    # an arc run now waits GYRO_LAG_TICKS for it); within the 5 mm clearance the plan keeps.
-    # 1.96 -> 2.43 mm when the gyro's configuration writes moved from RAM to flash (imu.c, 8 B of
-    # RAM): nothing else changed, so the figure moves with the boot's timing by half a millimetre
-    assert rep["max_deviation_mm"] <= 2.5
+    # an arc run now waits GYRO_LAG_TICKS for it); within the 5 mm clearance the plan keeps
+    assert rep["max_deviation_mm"] <= 2.2
 
 
 # ---- random rooms with arms -----------------------------------------------------------------------------
