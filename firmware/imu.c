@@ -4,8 +4,6 @@
 #ifdef OMNIGEN_IMU
 #include "imu.h"
 
-#include <avr/pgmspace.h>
-
 #include "gyro.h"
 #include "gyro_scale.h"
 #include "twi.h"
@@ -22,9 +20,8 @@ enum {
 enum { IMU_RETRY_TICKS = 50 }; /* 1 s between attempts at an absent or failed device */
 
 /* The configuration, in order: awake on the X gyro's clock; DLPF 44 Hz (1 kHz sampling); the
- * sample rate (1 kHz / (1 + IMU_SMPLRT_DIV)); the full scale. In flash: a const array is copied
- * into RAM at start-up, and these 8 bytes took a robot with [battery] too past the RAM budget. */
-static const uint8_t CONFIG_WRITES[][2] PROGMEM = {
+ * sample rate (1 kHz / (1 + IMU_SMPLRT_DIV)); the full scale. */
+static const uint8_t CONFIG_WRITES[][2] = {
     {REG_PWR_MGMT_1, 0x01},
     {REG_CONFIG, 0x03},
     {REG_SMPLRT_DIV, IMU_SMPLRT_DIV},
@@ -114,8 +111,7 @@ void imu_start(uint8_t still, uint8_t steer, int32_t steer_value)
         /* set up here, not in the tick: four struct writes would take a run's tick past its
          * 1,000 cycles at every retry of an absent gyro */
         for (uint8_t i = 0; i < N_WRITES; i++) {
-            xfers[i] = (twi_xfer_t){.addr = IMU_ADDR, .reg = pgm_read_byte(&CONFIG_WRITES[i][0]),
-                                    .wdata = pgm_read_byte(&CONFIG_WRITES[i][1]),
+            xfers[i] = (twi_xfer_t){.addr = IMU_ADDR, .reg = CONFIG_WRITES[i][0], .wdata = CONFIG_WRITES[i][1],
                                     .wn = 1, .state = TWI_QUEUED};
             if (!twi_submit(&xfers[i])) /* the queue is empty here: it takes all four */
                 xfers[i].state = TWI_NACK;

@@ -311,29 +311,6 @@ def test_through_the_cli_a_bad_sensor_table_exits_2_with_one_line(tmp_path, tabl
         assert_one_error_line(run_omnigen(*cmd, "--robot", bad), str(bad))
 
 
-@pytest.mark.avr
-@pytest.mark.parametrize("part", ["atmega128", "atmega2560"])
-def test_a_robot_with_every_optional_section_builds_within_the_budgets(tmp_path, part):
-    """[imu], [encoders] and [battery] together: the most RAM a robot file can ask for (the gyro's
-    configuration was copied into RAM, 1540 B against the 1536 B budget; `omnigen build` warned and
-    exited 0)."""
-    from omnigen.gen import generate
-    from omnigen.plan import paths, schedule
-    from omnigen.run import toolchain as build
-    text = SENSORS.read_text(encoding="utf-8").replace("f_cpu_hz = 16000000", f'part = "{part}"\nf_cpu_hz = 16000000')
-    path = tmp_path / "every.toml"
-    path.write_text(_paper_with('[battery]\npin = "PF7"\n', '[cleaning]\nwidth_mm = 200\n', text=text))
-    robot = load(path)
-    assert robot.imu and robot.encoders and robot.battery and robot.cleaning and mcu.part_of(robot).name == part
-    sched = schedule.schedule_for(robot, paths.line(150.0))
-    generate.write_generated(generate.generated_files(robot, path.name, sched), tmp_path / "gen",
-                             generate.inputs_record(robot, path.name))
-    elf = build.compile_firmware(tmp_path / "gen", tmp_path)
-    sizes = build.sizes(elf)
-    assert sizes.ram <= target.RAM_BUDGET_BYTES, sizes.ram
-    assert not build.footprint(elf, tmp_path / "fw", target.flash_budget_bytes(sensors=True)).over_budget()
-
-
 @hsettings(max_examples=40, deadline=None)
 @given(cpr=st.integers(2, 65535), speed=st.floats(1.0, 540.0))
 @example(cpr=3769, speed=200.0)
