@@ -7,6 +7,7 @@ failure leaves nothing half-written.
 from __future__ import annotations
 
 import argparse
+import ast
 import difflib
 import os
 import re
@@ -47,7 +48,7 @@ def _named_command(argv) -> str | None:
 
 # ---- the parser ---------------------------------------------------------------------------------
 _ARGUMENT_PREFIX = re.compile(r"^argument (\S+): ")
-_UNKNOWN_COMMAND = re.compile(r"^argument COMMAND: invalid choice: '(.*)' \(choose from ")
+_UNKNOWN_COMMAND = re.compile(r"^argument COMMAND: invalid choice: (.*) \(choose from [^(]*\)$", re.S)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -143,7 +144,7 @@ class _Parser(argparse.ArgumentParser):
         if unknown:         # argparse lists every command here, the ones --help leaves out too
             listed = [a.dest for act in self._actions if isinstance(act, argparse._SubParsersAction)
                       for a in act._choices_actions]
-            word = unknown.group(1)
+            word = ast.literal_eval(unknown.group(1))     # argparse gives the word's repr
             close = difflib.get_close_matches(word, listed, n=1, cutoff=0.6)
             hint = ("; a crab is `omnigen drive --crab-deg PHI`" if word == "crab"      # the line protocol's word
                     else f"; did you mean {close[0]}?" if close else "")

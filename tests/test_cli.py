@@ -12,8 +12,10 @@ import subprocess
 import sys
 
 import pytest
+from hypothesis import example, given, settings, strategies as st
 from conftest import DEFAULT_ROBOT, REPO, assert_one_error_line, run_omnigen
 
+from omnigen import cli
 from omnigen.gen import codegen
 from omnigen.model import kinematics
 from omnigen.plan import paths, schedule
@@ -267,6 +269,16 @@ def test_the_cli_names_the_option_as_typed(args, fragments):
 ])
 def test_unknown_options_say_so_and_suggest(args, fragments):
     assert_one_error_line(run_omnigen(*args), *fragments)
+
+
+@settings(max_examples=60, deadline=None)
+@given(word=st.text(st.characters(blacklist_categories=("Cs", "Cc")), min_size=1, max_size=20)
+       .filter(lambda w: not w.startswith("-") and w.strip() == w and w not in cli.SUBCOMMANDS))
+@example(word="crab")
+@example(word="'quoted'")
+def test_any_word_that_is_no_command_is_one_line_naming_it(word):
+    proc = run_omnigen(word)
+    assert_one_error_line(proc, f"{cli.one_line(word)}: not a command of omnigen", "`omnigen --help`")
 
 
 @pytest.mark.parametrize("word, fragments", [

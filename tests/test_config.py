@@ -9,6 +9,7 @@ import json
 import shutil
 
 import pytest
+from hypothesis import example, given, settings as hsettings, strategies as st
 from conftest import REPO, assert_one_error_line, run_omnigen
 from test_link import harness_pty
 
@@ -75,6 +76,17 @@ def robot(elf, tmp_path):
 def test_bad_assignments_are_refused_before_the_port_opens(assignment, fragments):
     proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", "modules.FR.trim_us=1", assignment)
     assert_one_error_line(proc, *fragments)
+    assert "no such port" not in proc.stderr
+
+
+@hsettings(max_examples=40, deadline=None)
+@given(word=st.text(st.characters(blacklist_categories=("Cs",)), min_size=1, max_size=30)
+       .filter(lambda w: "=" not in w and not w.startswith("-")))
+@example(word="list")
+@example(word=" ")
+def test_any_word_without_a_value_is_one_line_before_the_port_opens(word):
+    proc = omnigen("config", "--port", "/dev/omnigen-no-such-port", word)
+    assert_one_error_line(proc, "not KEY=VALUE", "with no KEY=VALUE lists the settings")
     assert "no such port" not in proc.stderr
 
 

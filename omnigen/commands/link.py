@@ -158,10 +158,10 @@ def check_line_numbers(radius_mm: float | None, crab_deg: float | None, speed_mm
                         f"{top:.1f} mm, or inf for straight ahead)")
 
 
-def drive_fix(reply: str, args) -> str:
+def drive_fix(code: int, args) -> str:
     """For a radius the robot refuses, with --robot: the radius it takes, from the file's table
     (worked out only on this error path: the table takes about a second)."""
-    if reply != f"error:{protocol.BY_NAME['RADIUS'].number}" or not args.robot or args.radius is None:
+    if code != protocol.BY_NAME["RADIUS"].number or not args.robot or args.radius is None:
         return ""
     from ..plan.compiled import compiled
     robot = _robot(args)
@@ -180,7 +180,7 @@ def cmd_drive(args) -> int:
         first = link.request(line)
         if not first.ok:
             raise LinkError(f"`{line}`: refused by the robot: {protocol.describe(first.reply)}"
-                            f"{drive_fix(first.reply, args)}")
+                            f"{drive_fix(first.code, args)}")
         if args.duration is None:
             print(f"{said}: the robot's deadman stops it unless refreshed")
             return 0

@@ -304,8 +304,8 @@ def body(robot, travel_deg: float | None = None) -> Body:
     """travel_deg: the crab shifts' travel angle (None: crab_travel_deg(robot))."""
     travel_deg = crab_travel_deg(robot) if travel_deg is None else travel_deg
     s0 = L.straight_servo_deg(robot)
-    box = fp.footprint(robot, s0).bounds
-    a, b = box[2], box[3]
+    a, width = fp.straight_hull_mm(robot)
+    b = width / 2
     bx = by = 0.0
     for travel in (travel_deg, -travel_deg):
         phi = L.crab_phi_for_travel_deg(robot, travel)

@@ -221,7 +221,7 @@ class Lockstep:
         if self.cpr is not None:                 # before any run: no half-done session
             most = max_counts_per_frame(robot, true, self.cpr)
             if most * MIN_EDGE_CYCLES > FRAME_CYCLES:
-                raise _too_fine("left or right", most, self.cpr, counts_source(robot, true))
+                raise _too_fine("left or right", most, self.cpr, self._cpr_source)
         self.physics = physics.Physics(robot, ptrue, drive_model.ServoModel.from_robot(robot)
                                        if servo_model is None else servo_model, pose0)
         self.frames: _Frames | None = None
